@@ -1,0 +1,1 @@
+"""multisinter.fem: the scikit-fem axisymmetric die model of the specimen."""

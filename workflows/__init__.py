@@ -1,0 +1,1 @@
+"""multisinter.workflows: scene files, orchestration, the store and the command line."""
