@@ -1,1 +1,20 @@
-"""multisinter.fem: the scikit-fem axisymmetric die model of the specimen."""
+"""multisinter.fem: the scikit-fem axisymmetric die model of the specimen (SPEC 9).
+
+It sees the material only through ``homogenization.material_point`` (any MaterialPoint
+backing) and the schedule through temperature(t)/pressure(t)/stage_name(t)/boundaries.
+
+    from homogenization.material_point import ProcessSchedule
+    from homogenization.olevsky import OlevskyMaterial
+    from fem import DieConfig, run_die
+    ds = run_die(OlevskyMaterial(), ProcessSchedule.hot_pressing(30e6), DieConfig(wall_friction=0.3))
+"""
+from .die import DieConfig, DieModel, run_die
+from .errors import FEMError, MaterialError, MeshError, StepError
+from .mesh import check_mesh, die_mesh, graded_points
+from .output import plot_density, to_dataset, write_netcdf, write_vtu_series, write_xdmf
+
+__all__ = [
+    "DieConfig", "DieModel", "run_die", "FEMError", "MaterialError", "MeshError", "StepError",
+    "check_mesh", "die_mesh", "graded_points", "plot_density", "to_dataset", "write_netcdf",
+    "write_vtu_series", "write_xdmf",
+]

@@ -1,0 +1,375 @@
+"""The axisymmetric die model of the specimen (SPEC 9), driven by a process schedule.
+
+Each right-hand side evaluation is one quasi-static solve (``fem.solver``) on the current
+Lagrangian mesh with the material point's coefficients at the quadrature points:
+
+- stages in ``compaction_stages`` (default: ``loading``) use the rate-independent compaction
+  tangent; the unknown is the velocity of the *rate* problem driven by the punch-force rate
+  ``-dp/dt pi R^2``, and the stress at the quadrature points is integrated as state;
+- every other stage uses the linear viscous sintering law ``sigma = 2 G D' + K e I + sigma_s I``
+  driven by the punch force ``-p pi R^2``.
+
+Time integration: an embedded explicit Runge-Kutta pair (``bs32`` default, ``dp54``, or fixed
+step ``euler``) on the node positions (and the loading-stage stress), with error control on
+the positions relative to the specimen height, steps clipped to the stage boundaries.
+
+Density (SPEC 9, ``rho <- rho exp(-e_dot dt)``): every quadrature point is a Lagrangian
+material point with volume ``dV = 2 pi r |J| w``; over a step ``e_dot dt`` is taken as the
+logarithmic change of that volume on the moved mesh, ``ln(dV_new/dV_old)``, which is the exact
+integral of ``tr D`` along the discrete mesh motion. So ``rho_new = rho_old exp(-e_dot dt)`` is
+``rho dV`` = const per point: mass is conserved to round-off, by construction.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+import time as _time
+from dataclasses import asdict, dataclass, field, replace
+
+import numpy as np
+from skfem import (Basis, ElementQuad1, ElementQuad2, ElementTriP1, ElementTriP2, ElementVector,
+                   FacetBasis, asm)
+
+from homogenization.material_point import COMPACTION, VISCOUS
+
+from .errors import FEMError, MaterialError, MeshError, StepError
+from .forms import TWO_PI, dev, prestress_power, punch_traction, strain_rate, to_tensor, tr, viscous_power
+from .integrate import TABLEAUS
+from .mesh import check_mesh, die_mesh
+from .solver import DofSets, solve_quasistatic
+
+__all__ = ["DieConfig", "DieModel", "run_die"]
+
+
+@dataclass(frozen=True)
+class DieConfig:
+    """Every option of the die model (SI units). Validated on construction."""
+
+    # geometry and mesh
+    radius: float = 0.06  # m, the 120 mm specimen
+    height: float = 0.03  # m, initial fill height **[decision]** (SPEC 9)
+    fill_density: float = 0.60  # relative density of the loose fill
+    nr: int = 8
+    nz: int = 4
+    element: str = "tri"  # tri | quad
+    order: int = 1  # 1 | 2 (isoparametric quadratic)
+    grading_r: float = 1.0
+    grading_z: float = 1.0
+    refine: int = 0
+    intorder: int | None = None  # default 2*order + 1
+    # boundary conditions
+    punch: str = "rigid"  # rigid | flexible
+    wall_friction: float = 0.0  # mu_w; 0 = frictionless wall
+    punch_friction: float = 0.0  # top punch face
+    bottom_friction: float = 0.0  # bottom punch face
+    friction_regularization: float = 1e-3  # v_eps / max|v|
+    # stages
+    compaction_stages: tuple = ("loading",)
+    # time stepping
+    method: str = "bs32"  # bs32 | dp54 | euler (fixed step)
+    rtol: float = 1e-6  # local error in positions / specimen height per step
+    adaptive: bool = True
+    dt_fixed: float | None = None  # fixed step [s] when adaptive is False
+    dt_initial_fraction: float = 1e-3  # first step as a fraction of the stage duration
+    dt_max_fraction: float = 0.1  # largest step as a fraction of the stage duration
+    dt_min: float = 1e-9  # s
+    picard_tol: float = 1e-10  # friction iterations: relative change of the velocity
+    picard_maxiter: int = 50
+    # failure
+    last_good_path: str | None = None  # where to write the last good state on failure
+
+    def __post_init__(self):
+        for k in ("radius", "height", "rtol", "dt_initial_fraction", "dt_max_fraction", "dt_min",
+                  "friction_regularization", "picard_tol"):
+            v = getattr(self, k)
+            if not np.isfinite(v) or v <= 0:
+                raise ValueError(f"DieConfig.{k} must be > 0, got {v!r}")
+        if not (0.0 < self.fill_density < 1.0):
+            raise ValueError(f"DieConfig.fill_density must lie in (0, 1), got {self.fill_density!r}")
+        if self.method not in TABLEAUS:
+            raise ValueError(f"DieConfig.method must be one of {sorted(TABLEAUS)}, got {self.method!r}")
+        if self.method == "euler" and self.adaptive:
+            raise ValueError("DieConfig.method 'euler' has no error estimate: set adaptive=False and dt_fixed")
+        if not self.adaptive and (self.dt_fixed is None or not self.dt_fixed > 0):
+            raise ValueError(f"DieConfig.dt_fixed must be > 0 s when adaptive is False, got {self.dt_fixed!r}")
+        if self.punch not in ("rigid", "flexible"):
+            raise ValueError(f"DieConfig.punch must be 'rigid' or 'flexible', got {self.punch!r}")
+        for k in ("wall_friction", "punch_friction", "bottom_friction"):
+            v = getattr(self, k)
+            if not np.isfinite(v) or v < 0:
+                raise ValueError(f"DieConfig.{k} must be >= 0, got {v!r}")
+
+    def mesh(self):
+        return die_mesh(self.radius, self.height, self.nr, self.nz, self.element, self.order,
+                        self.grading_r, self.grading_z, self.refine)
+
+
+class _Reject(Exception):
+    """A trial state the step controller may retry with a smaller step."""
+
+    def __init__(self, kind, message, error=None):
+        super().__init__(message)
+        self.kind = kind
+        self.error = error
+
+
+def _vector_element(mesh):
+    name = type(mesh).__name__
+    table = {"MeshTri1": ElementTriP1, "MeshTri2": ElementTriP2, "MeshQuad1": ElementQuad1, "MeshQuad2": ElementQuad2}
+    if name not in table:
+        raise MeshError(f"unsupported mesh type {name}; use MeshTri/MeshTri2/MeshQuad/MeshQuad2")
+    return ElementVector(table[name]()), (2 if name.endswith("2") else 1)
+
+
+class DieModel:
+    """Axisymmetric die model. ``material``: any ``homogenization.material_point.MaterialPoint``;
+    ``schedule``: any object with ``temperature(t)``, ``pressure(t)``, ``stage_name(t)`` and
+    ``boundaries`` (e.g. ``homogenization.material_point.ProcessSchedule``)."""
+
+    def __init__(self, material, schedule, config: DieConfig = DieConfig(), mesh=None):
+        self.material, self.schedule, self.config = material, schedule, config
+        mesh = config.mesh() if mesh is None else mesh
+        check_mesh(mesh, "input mesh")
+        for name in ("axis", "wall", "bottom", "top"):
+            if mesh.boundaries is None or name not in mesh.boundaries:
+                raise MeshError(f"input mesh lacks the named boundary {name!r} (axis, wall, bottom, top)")
+        self.element, order = _vector_element(mesh)
+        self.intorder = config.intorder or 2 * order + 1
+        self.mesh0 = mesh
+        basis = Basis(mesh, self.element, intorder=self.intorder)
+        if not (np.allclose(basis.doflocs[:, 0::2], mesh.doflocs) and np.allclose(basis.doflocs[:, 1::2], mesh.doflocs)):
+            raise MeshError("velocity dofs do not coincide with the mesh nodes (use an isoparametric mesh)")
+        self.dofs = DofSets.build(basis, mesh, config.punch, config.wall_friction, config.punch_friction,
+                                  config.bottom_friction)
+        self.R = float(mesh.doflocs[0].max())
+        det = basis.mapping.detDF(basis.X)
+        if np.any(det <= 0):  # check_mesh passed: all negative -> clockwise numbering
+            raise MeshError("input mesh is numbered clockwise; renumber its elements counter-clockwise")
+        self.dV0 = TWO_PI * basis.mapping.F(basis.X)[0] * basis.dx
+        self.mass_q = config.fill_density * self.dV0  # Lagrangian mass of every quadrature point
+        self.n_vertices = int(mesh.t[: (3 if mesh.t.shape[0] in (3, 6) else 4)].max()) + 1
+        self.n_solves = 0
+        self.records: list[dict] = []
+
+    # -- one right-hand side ------------------------------------------------------------------
+    def _geometry(self, X):
+        mesh = replace(self.mesh0, doflocs=X)
+        basis = Basis(mesh, self.element, intorder=self.intorder)
+        det = basis.mapping.detDF(basis.X)
+        if np.any(det <= 0):
+            bad = np.where(np.any(det <= 0, axis=1))[0]
+            raise _Reject("inversion", f"{bad.size} element(s) inverted, first element {int(bad[0])} "
+                          f"(Jacobian determinant {det[bad[0]].min():.3e})", bad)
+        r = basis.mapping.F(basis.X)[0]
+        return mesh, basis, r, TWO_PI * r * basis.dx
+
+    def _pressure_rate(self, t, k):
+        b = self.schedule.boundaries
+        t0, t1 = float(b[k]), float(b[k + 1])
+        eps = 1e-9 * (t1 - t0)
+        return (self.schedule.pressure(t1 - eps) - self.schedule.pressure(t0)) / (t1 - t0 - eps)
+
+    def evaluate(self, t, X, S, regime, k):
+        """One quasi-static solve at time ``t`` on positions ``X`` (and stress state ``S``)."""
+        cfg = self.config
+        mesh, basis, r, dV = self._geometry(X)
+        rho = self.mass_q / dV
+        T = float(self.schedule.temperature(t))
+        bad = ~np.isfinite(rho) | (rho <= 0) | (rho >= 1)
+        if np.any(bad):
+            e, q = np.argwhere(bad)[0]
+            raise _Reject("density", f"relative density {rho[e, q]:.9g} outside (0, 1) at element {int(e)}, "
+                          f"quadrature point {int(q)} (the material has no law there)")
+        if regime == VISCOUS:
+            coef = self.material.viscous_coefficients(rho, T)
+            G, K = np.broadcast_to(coef.shear_viscosity, rho.shape), np.broadcast_to(coef.bulk_viscosity, rho.shape)
+            s0 = np.broadcast_to(coef.sintering_stress, rho.shape)
+            names = ("shear viscosity G", "bulk viscosity K")
+            load = float(self.schedule.pressure(t))
+        else:
+            tan = self.material.compaction_tangent(rho, T)
+            G, K = np.broadcast_to(tan.shear_modulus, rho.shape), np.broadcast_to(tan.bulk_modulus, rho.shape)
+            s0 = None
+            names = ("compaction shear modulus G_t", "compaction bulk modulus K_t")
+            load = self._pressure_rate(t, k)
+        for name, arr in zip(names, (G, K)):
+            badm = ~np.isfinite(arr) | (arr <= 0)
+            if np.any(badm):
+                e, q = np.argwhere(badm)[0]
+                raise MaterialError(
+                    f"material {getattr(self.material, 'name', type(self.material).__name__)!r} returned a "
+                    f"non-positive or non-finite {name} = {arr[e, q]!r} at element {int(e)}, quadrature point "
+                    f"{int(q)} (relative density {rho[e, q]:.6g}, T = {T:.2f} K, t = {t:.6g} s)", time=t)
+        if s0 is not None and not np.all(np.isfinite(s0)):
+            raise MaterialError(f"material returned a non-finite sintering stress at t = {t:.6g} s", time=t)
+        A = asm(viscous_power, basis, G=np.ascontiguousarray(G), K=np.ascontiguousarray(K))
+        b = np.zeros(basis.N)
+        if s0 is not None:
+            s0 = np.ascontiguousarray(s0)
+            b -= asm(prestress_power, basis, s_rr=s0, s_zz=s0, s_tt=s0, s_rz=np.zeros_like(s0))
+        if cfg.punch == "flexible":
+            fb = FacetBasis(mesh, self.element, facets=mesh.boundaries["top"], intorder=self.intorder)
+            b += asm(punch_traction, fb, pressure=load)
+        sol = solve_quasistatic(A, b, self.dofs, -load * np.pi * self.R**2, cfg.friction_regularization,
+                                cfg.picard_tol, cfg.picard_maxiter, time=t)
+        self.n_solves += 1
+        uh = basis.interpolate(sol.u)
+        D = strain_rate(uh, r)
+        Dd = dev(D)
+        rate = (2.0 * G * Dd[0] + K * tr(D), 2.0 * G * Dd[1] + K * tr(D), 2.0 * G * Dd[2] + K * tr(D), 2.0 * G * Dd[3])
+        if regime == VISCOUS:
+            sigma = np.stack([rate[0] + s0, rate[1] + s0, rate[2] + s0, rate[3]])
+            dS = None
+        else:
+            sigma = S
+            dS = np.stack(rate)
+        V = np.stack([sol.u[0::2], sol.u[1::2]])
+        return dict(t=t, X=X, V=V, dS=dS, sigma=sigma, D=np.stack(D), rho=rho, dV=dV, T=T, load=load,
+                    regime=regime, sol=sol, basis=basis, mesh=mesh)
+
+    # -- bookkeeping of one accepted state ----------------------------------------------------
+    def _record(self, ev, k, dt):
+        d = self.dofs
+        basis, sol = ev["basis"], ev["sol"]
+        dV, rho = ev["dV"], ev["rho"]
+        Vc = dV.sum(axis=1)
+        w = dV / Vc[:, None]
+        p_now = float(self.schedule.pressure(ev["t"]))
+        if ev["regime"] == VISCOUS:
+            punch = p_now * np.pi * self.R**2
+            bottom = float(np.sum(sol.reaction[d.bottom_z]))
+            wall = float(np.sum(sol.friction_force[d.wall_z])) if d.friction else 0.0
+        else:  # forces carried by the stress state
+            S = ev["sigma"]
+            fint = asm(prestress_power, basis, s_rr=S[0], s_zz=S[1], s_tt=S[2], s_rz=S[3])
+            punch = -float(np.sum(fint[d.top_z]))
+            bottom = float(np.sum(fint[d.bottom_z]))
+            inner = np.ones(d.n, bool)
+            inner[0::2] = False
+            inner[d.top_z] = False
+            inner[d.bottom_z] = False
+            wall = float(np.sum(fint[inner]))
+        X = ev["X"]
+        top = self.mesh0.boundaries["top"]
+        top_nodes = np.unique(self.mesh0.facets[:, top])
+        rec = dict(
+            time=ev["t"], stage=self.schedule.stages[k].name if hasattr(self.schedule, "stages") else str(k),
+            regime=ev["regime"], temperature=ev["T"], pressure=p_now, dt=dt,
+            X=X.copy(), V=ev["V"].copy(),
+            rho_cell=self.mass_q.sum(axis=1) / Vc,
+            sigma_cell=to_tensor(np.einsum("cen,en->ce", ev["sigma"], w)),
+            D_cell=to_tensor(np.einsum("cen,en->ce", ev["D"], w)),
+            height=float(X[1, top_nodes].mean()),
+            mean_density=float(np.sum(self.mass_q) / np.sum(dV)),
+            mass=float(np.sum(rho * dV)), volume=float(np.sum(dV)),
+            punch_force=punch, bottom_force=bottom, wall_friction_force=wall,
+            punch_velocity=float(ev["V"][1, top_nodes].mean()),
+            picard_iterations=sol.iterations,
+        )
+        self.records.append(rec)
+        return rec
+
+    def _fail(self, exc_type, message, t):
+        from .output import to_dataset, write_netcdf
+
+        path = self.config.last_good_path or os.path.join(tempfile.gettempdir(), f"multisinter_fem_last_good_{os.getpid()}.nc")
+        written = None
+        if self.records:
+            write_netcdf(to_dataset(self, status=f"failed at t={t:.9g} s: {message}"), path)
+            written = path
+        return exc_type(f"t = {t:.9g} s: {message}", time=t, last_good_path=written)
+
+    # -- the run ------------------------------------------------------------------------------
+    def run(self):
+        """Integrate the whole schedule; returns the ``xarray.Dataset`` of ``fem.output``."""
+        from .output import to_dataset
+
+        cfg = self.config
+        tab = TABLEAUS[cfg.method]
+        b = np.asarray(self.schedule.boundaries, dtype=float)
+        names = [self.schedule.stage_name(0.5 * (b[k] + b[k + 1])) for k in range(len(b) - 1)]
+        t = float(b[0])
+        X = self.mesh0.doflocs.copy()
+        S = np.zeros((4,) + self.mass_q.shape)
+        self.records = []
+        self.wall_time = 0.0
+        t_start = _time.perf_counter()
+        self._record(self._safe_eval(t, X, S, COMPACTION if names[0] in cfg.compaction_stages else VISCOUS, 0), 0, 0.0)
+        for k in range(len(b) - 1):
+            regime = COMPACTION if names[k] in cfg.compaction_stages else VISCOUS
+            t0, t1 = float(b[k]), float(b[k + 1])
+            dur = t1 - t0
+            if regime == COMPACTION:  # stress state starts from the last recorded stress
+                S = self._last_sigma if hasattr(self, "_last_sigma") else S
+            h = cfg.dt_fixed if not cfg.adaptive else cfg.dt_initial_fraction * dur
+            hmax = cfg.dt_max_fraction * dur if cfg.adaptive else cfg.dt_fixed
+            k1 = self._safe_eval(t, X, S, regime, k)
+            while t < t1 - 1e-12 * dur:
+                h = min(h, hmax, t1 - t)
+                if t1 - (t + h) < 1e-9 * dur:
+                    h = t1 - t
+                try:
+                    ks = [k1]
+                    for i in range(1, tab.stages):
+                        Xi = X + h * sum(a * kk["V"] for a, kk in zip(tab.a[i], ks))
+                        Si = S + h * sum(a * kk["dS"] for a, kk in zip(tab.a[i], ks)) if regime == COMPACTION else S
+                        ti = t + tab.c[i] * h
+                        ks.append(self.evaluate(ti, Xi, Si, regime, k))
+                    if tab.fsal:
+                        X_new, S_new, k_new = ks[-1]["X"], ks[-1]["sigma"] if regime == COMPACTION else S, ks[-1]
+                    else:
+                        X_new = X + h * sum(bb * kk["V"] for bb, kk in zip(tab.b, ks))
+                        S_new = S + h * sum(bb * kk["dS"] for bb, kk in zip(tab.b, ks)) if regime == COMPACTION else S
+                        k_new = self.evaluate(t + h, X_new, S_new, regime, k)
+                except _Reject as rej:
+                    if not cfg.adaptive:
+                        raise self._fail(StepError if rej.kind == "inversion" else MaterialError,
+                                         f"the step dt = {h:.6g} s ({names[k]} stage) gives {rej}", t) from None
+                    h *= 0.25
+                    if h < cfg.dt_min:
+                        raise self._fail(StepError if rej.kind == "inversion" else MaterialError,
+                                         f"step fell below dt_min = {cfg.dt_min:g} s in the {names[k]} stage: {rej}", t) from None
+                    continue
+                except FEMError as exc:
+                    raise self._fail(type(exc), str(exc), t) from None
+                if cfg.adaptive:
+                    eX = h * sum(e * kk["V"] for e, kk in zip(tab.b_err, ks))
+                    H = max(float(np.ptp(X[1])), 1e-300)
+                    err = np.max(np.abs(eX)) / (cfg.rtol * H)
+                    if regime == COMPACTION:
+                        eS = h * sum(e * kk["dS"] for e, kk in zip(tab.b_err, ks))
+                        scale = max(np.max(np.abs(S_new)), float(self.schedule.pressure(t + h)), 1.0)
+                        err = max(err, np.max(np.abs(eS)) / (cfg.rtol * scale))
+                    fac = 5.0 if err == 0 else min(5.0, max(0.2, 0.9 * err ** (-1.0 / (tab.error_order + 1))))
+                    if err > 1.0:
+                        h *= fac
+                        if h < cfg.dt_min:
+                            raise self._fail(StepError, f"step fell below dt_min = {cfg.dt_min:g} s in the "
+                                             f"{names[k]} stage (error control)", t)
+                        continue
+                t, X, S, k1 = t + h, X_new, S_new, k_new
+                self._record(k_new, k, h)
+                if cfg.adaptive:
+                    h *= fac
+            self._last_sigma = k1["sigma"]
+        self.wall_time = _time.perf_counter() - t_start
+        return to_dataset(self)
+
+    def _safe_eval(self, t, X, S, regime, k):
+        try:
+            return self.evaluate(t, X, S, regime, k)
+        except _Reject as rej:
+            raise self._fail(StepError if rej.kind == "inversion" else MaterialError, str(rej), t) from None
+        except FEMError as exc:
+            raise self._fail(type(exc), str(exc), t) from None
+
+
+def run_die(material, schedule, config: DieConfig = DieConfig(), mesh=None, output=None):
+    """Run the die model; optionally write the Dataset to ``output`` (netCDF). Returns it."""
+    model = DieModel(material, schedule, config, mesh)
+    ds = model.run()
+    if output is not None:
+        from .output import write_netcdf
+
+        write_netcdf(ds, output)
+    return ds

@@ -1,0 +1,92 @@
+"""Weak forms of the axisymmetric quasi-static problem (SPEC 9), written as on paper.
+
+Unknown: velocity ``v = (v_r, v_z)`` (in the rate-independent loading regime, its rate
+problem). Coordinates ``x = (r, z)``. Rate of deformation in the (r, z, theta) components::
+
+    D_rr = d v_r/dr,  D_zz = d v_z/dz,  D_rz = (d v_r/dz + d v_z/dr)/2,  D_tt = v_r / r  (hoop)
+
+Material law (SPEC 8), at every quadrature point::
+
+    sigma = 2 G D' + K tr(D) I + sigma0      (sigma0 = sigma_s I: sintering stress)
+
+Virtual power, with the axisymmetric volume element ``dV = 2 pi r dr dz``::
+
+    int_Omega sigma(v) : D(w) dV  =  int_Gamma_top t . w dA        for all admissible w
+    a(v, w) = int (2 G D'(v):D'(w) + K tr D(v) tr D(w)) 2 pi r dr dz
+    l(w)    = int t . w 2 pi r ds  -  int sigma0 : D(w) 2 pi r dr dz
+
+Symmetric tensors are carried as their four (r, z, theta, rz) components ``(rr, zz, tt, rz)``.
+"""
+from __future__ import annotations
+
+import numpy as np
+from skfem import BilinearForm, LinearForm
+
+__all__ = [
+    "strain_rate",
+    "tr",
+    "dev",
+    "ddot",
+    "to_tensor",
+    "from_tensor",
+    "viscous_power",
+    "prestress_power",
+    "punch_traction",
+]
+
+TWO_PI = 2.0 * np.pi
+
+
+def strain_rate(v, r):
+    """(D_rr, D_zz, D_tt, D_rz) of a vector field ``v`` (a skfem DiscreteField) at radius ``r``."""
+    g = v.grad
+    return (g[0][0], g[1][1], v[0] / r, 0.5 * (g[0][1] + g[1][0]))
+
+
+def tr(A):
+    return A[0] + A[1] + A[2]
+
+
+def dev(A):
+    m = tr(A) / 3.0
+    return (A[0] - m, A[1] - m, A[2] - m, A[3])
+
+
+def ddot(A, B):
+    """A : B of two symmetric tensors in (rr, zz, tt, rz) components."""
+    return A[0] * B[0] + A[1] * B[1] + A[2] * B[2] + 2.0 * A[3] * B[3]
+
+
+def to_tensor(A):
+    """(rr, zz, tt, rz) components -> (..., 3, 3) array ordered (r, z, theta)."""
+    A = [np.asarray(a) for a in A]
+    out = np.zeros(np.broadcast(*A).shape + (3, 3))
+    out[..., 0, 0], out[..., 1, 1], out[..., 2, 2] = A[0], A[1], A[2]
+    out[..., 0, 1] = out[..., 1, 0] = A[3]
+    return out
+
+
+def from_tensor(S):
+    """(..., 3, 3) ordered (r, z, theta) -> (rr, zz, tt, rz) components (stacked on axis 0)."""
+    return np.stack([S[..., 0, 0], S[..., 1, 1], S[..., 2, 2], S[..., 0, 1]])
+
+
+@BilinearForm
+def viscous_power(v, w, p):
+    """a(v, w) = int (2 G D'(v) : D'(w) + K tr D(v) tr D(w)) 2 pi r dA."""
+    r = p.x[0]
+    Dv, Dw = strain_rate(v, r), strain_rate(w, r)
+    return (2.0 * p.G * ddot(dev(Dv), dev(Dw)) + p.K * tr(Dv) * tr(Dw)) * TWO_PI * r
+
+
+@LinearForm
+def prestress_power(w, p):
+    """int sigma0 : D(w) 2 pi r dA, with sigma0 = (s_rr, s_zz, s_tt, s_rz) at quadrature points."""
+    r = p.x[0]
+    return ddot((p.s_rr, p.s_zz, p.s_tt, p.s_rz), strain_rate(w, r)) * TWO_PI * r
+
+
+@LinearForm
+def punch_traction(w, p):
+    """int t . w 2 pi r ds on the top face, uniform traction t = -p e_z (flexible punch)."""
+    return -p.pressure * w[1] * TWO_PI * p.x[0]

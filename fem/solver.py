@@ -1,0 +1,192 @@
+"""One quasi-static solve of the die problem with the boundary conditions of SPEC 9.
+
+Boundaries (node sets of the mesh's named facets; vector dofs are interleaved, node k owns dofs
+``2k`` (r) and ``2k+1`` (z)):
+
+- axis ``v_r = 0``; die wall ``v_r = 0``; bottom punch ``v_z = 0`` (all Dirichlet, zero);
+- top punch, ``rigid`` (default): every top ``v_z`` equals one unknown punch velocity ``V``,
+  whose equation is the total force ``F = -p pi R^2`` (a master dof through a tie matrix
+  ``u = T x``); ``flexible``: uniform traction ``-p`` on the top face, ``v_z`` free;
+- regularized Coulomb friction on the die wall (and optionally the punch faces), lumped at the
+  nodes: the tangential nodal force on the body is ``f_t = -mu N v_t / sqrt(v_t^2 + v_eps^2)``
+  with ``N = max(-n . R, 0)`` the compressive nodal normal force (``R`` the reaction of the
+  normal constraint, ``n`` the outward normal sign) and ``v_eps = reg * max|v|``. The friction
+  law is solved by two Picard iterations (lagged ``N`` and ``|v_t|``), then Newton to ``picard_tol``.
+  ``mu = 0`` compiles no friction: the solve is one linear solve.
+
+The same routine solves the rate problem of the loading regime: there the load is the punch
+force rate and ``N`` the normal-force rate, so ``f_t`` is the friction-force rate of steady
+sliding (``d/dt (mu N) sign(v_t)``).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import splu
+
+from .errors import StepError
+
+__all__ = ["DofSets", "FrictionSurface", "Solution", "solve_quasistatic"]
+
+
+@dataclass(frozen=True)
+class FrictionSurface:
+    """Nodes of one sliding surface: tangential and normal dofs, outward normal sign, mu."""
+
+    name: str
+    tangential: np.ndarray
+    normal: np.ndarray
+    normal_sign: float
+    mu: float
+
+
+@dataclass(frozen=True)
+class DofSets:
+    """Dof bookkeeping built once from the initial mesh (facet sets travel with the mesh)."""
+
+    n: int
+    fixed: np.ndarray
+    top_z: np.ndarray
+    bottom_z: np.ndarray
+    wall_z: np.ndarray
+    free: np.ndarray
+    rigid: bool
+    T: sp.csr_matrix  # u = T x  (x: free dofs, then the punch dof if rigid)
+    friction: tuple
+
+    @classmethod
+    def build(cls, basis, mesh, punch: str = "rigid", wall_friction=0.0, punch_friction=0.0,
+              bottom_friction=0.0):
+        def nodes(name):
+            dofs = basis.get_dofs(mesh.boundaries[name]).all("u^1")  # r-dofs, one per node
+            return np.sort(dofs)
+
+        axis, wall, bottom, top = (nodes(k) for k in ("axis", "wall", "bottom", "top"))
+        n = basis.N
+        fixed = np.unique(np.concatenate([axis, wall, bottom + 1]))
+        top_z = np.setdiff1d(top + 1, fixed)
+        rigid = punch == "rigid"
+        if punch not in ("rigid", "flexible"):
+            raise ValueError(f"punch must be 'rigid' or 'flexible', got {punch!r}")
+        mask = np.ones(n, bool)
+        mask[fixed] = False
+        if rigid:
+            mask[top_z] = False
+        free = np.where(mask)[0]
+        ncol = free.size + (1 if rigid else 0)
+        rows = np.concatenate([free, top_z]) if rigid else free
+        cols = np.concatenate([np.arange(free.size), np.full(top_z.size, free.size)]) if rigid else np.arange(free.size)
+        T = sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(n, ncol))
+        fr = []
+        for name, mu, ns, tang, norm in (
+            ("wall", wall_friction, 1.0, wall + 1, wall),
+            ("top", punch_friction, 1.0, top, top + 1),
+            ("bottom", bottom_friction, -1.0, bottom, bottom + 1),
+        ):
+            if not np.isfinite(mu) or mu < 0:
+                raise ValueError(f"{name} friction coefficient must be >= 0, got {mu!r}")
+            if mu > 0:
+                keep = ~np.isin(tang, fixed)  # a fixed tangential dof cannot slide
+                fr.append(FrictionSurface(name, tang[keep], norm[keep], ns, float(mu)))
+        return cls(n, fixed, top_z, bottom + 1, np.setdiff1d(wall + 1, bottom + 1), free, rigid, T, tuple(fr))
+
+
+@dataclass
+class Solution:
+    u: np.ndarray  # full dof vector
+    reaction: np.ndarray  # A u - b: nodal force the supports/punch exert on the body
+    friction_force: np.ndarray  # lumped friction nodal forces on the body (full vector)
+    punch_velocity: float
+    iterations: int
+
+
+def _friction(u, R, dofs, veps, jacobian, A=None):
+    """Lumped friction nodal forces ``g`` (as a load on the left: A u - b + g = 0) and, if asked,
+    their derivative dg/du (sparse)."""
+    g = np.zeros(dofs.n)
+    rows, cols, vals = [], [], []
+    for s in dofs.friction:
+        Rn = -s.normal_sign * R[s.normal]
+        N = np.maximum(Rn, 0.0)
+        vt = u[s.tangential]
+        q = np.sqrt(vt**2 + veps**2)
+        g[s.tangential] = s.mu * N * vt / q
+        if jacobian:
+            # d/dv of mu N v/q  and  d/du of N (N = -n . (A u - b)_normal where in contact)
+            rows.append(s.tangential)
+            cols.append(s.tangential)
+            vals.append(s.mu * N * veps**2 / q**3)
+            act = Rn > 0
+            if np.any(act):
+                An = A[s.normal[act]].tocoo()
+                scale = s.mu * (vt / q)[act] * (-s.normal_sign)
+                rows.append(s.tangential[act][An.row])
+                cols.append(An.col)
+                vals.append(scale[An.row] * An.data)
+    if not jacobian:
+        return g
+    J = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(dofs.n, dofs.n))
+    return g, J
+
+
+def solve_quasistatic(A, b, dofs: DofSets, punch_force: float, regularization: float = 1e-3,
+                      tol: float = 1e-10, maxiter: int = 50, time=None) -> Solution:
+    """Solve ``A u - b + g(u) = 0`` with the constraints of ``dofs`` (see module docstring).
+
+    ``A``: assembled viscous (or tangent) matrix; ``b``: load without the punch force;
+    ``punch_force``: total z-force of the rigid punch on the body (``-p pi R^2``), ignored
+    for a flexible punch (whose traction is already in ``b``). With friction: ``v_eps`` is fixed
+    from the frictionless solution, then two Picard (lagged coefficient) iterations and Newton
+    iterations on the full regularized law to ``|dx| <= tol |x|``.
+    """
+    T = dofs.T
+    Tt = T.T.tocsr()
+    fp = np.zeros(T.shape[1])
+    if dofs.rigid:
+        fp[-1] = punch_force
+    K0 = (Tt @ A @ T).tocsc()
+    x = splu(K0).solve(Tt @ b + fp)
+    u = T @ x
+    it = 0
+    g = np.zeros(dofs.n)
+    if dofs.friction:
+        vmax = np.max(np.abs(u))
+        veps = regularization * vmax if vmax > 0 else 1.0
+        hist = []
+        for it in range(1, maxiter + 1):
+            R = A @ u - b
+            if it <= 2:  # Picard: friction as a lagged drag coefficient
+                g = _friction(u, R, dofs, veps, False)
+                c = np.divide(g, u, out=np.zeros_like(g), where=u != 0)
+                K = (K0 + Tt @ sp.diags(c) @ T).tocsc()
+                x_new = splu(K).solve(Tt @ b + fp)
+            else:  # Newton on F(x) = T^t (A T x - b + g(T x)) - fp, backtracking on |F|
+                g, J = _friction(u, R, dofs, veps, True, A)
+                F = Tt @ (R + g) - fp
+                K = (K0 + Tt @ J @ T).tocsc()
+                step = splu(K).solve(F)
+                f0 = np.linalg.norm(F)
+                lam = 1.0
+                for _ in range(30):
+                    x_new = x - lam * step
+                    u_new = T @ x_new
+                    R_new = A @ u_new - b
+                    F_new = Tt @ (R_new + _friction(u_new, R_new, dofs, veps, False)) - fp
+                    if np.linalg.norm(F_new) < f0 or lam < 1e-6:
+                        break
+                    lam *= 0.5
+            dx = np.max(np.abs(x_new - x))
+            hist.append(dx / max(np.max(np.abs(x_new)), 1e-300))
+            x = x_new
+            u = T @ x
+            if it > 2 and dx <= tol * max(np.max(np.abs(x)), 1e-300):
+                break
+        else:
+            raise StepError(f"friction iteration did not converge in {maxiter} iterations "
+                            f"(relative changes of the last iterations: {np.array2string(np.array(hist[-6:]), precision=2)})", time=time)
+        g = _friction(u, A @ u - b, dofs, veps, False)
+    R = A @ u - b
+    V = float(u[dofs.top_z[0]]) if dofs.top_z.size else 0.0
+    return Solution(u, R, -g, V, it)
