@@ -52,30 +52,32 @@ of that release line and checked with :func:`contact_law_check`):
   (e = -0.1447 for xi = 0.9).  It is only the parameter of the polynomial:
   LAMMPS 2021 does not range-check it (newer releases may).
   :func:`contact_law_check` (head-on collision of two 10 um spheres at
-  1 m/s, LAMMPS vs our law integrated with RK4) agrees to 0.1 % in restitution
-  for xi = 0.05/0.3/0.5 and to 0.5 % in maximum overlap for xi = 0.9, where
-  both restitutions are ~0 (LAMMPS 4e-5, ours 9e-9: the spheres stick).  The other LAMMPS
+  1 m/s, LAMMPS at dt_c/200 vs our law integrated with RK4) agrees to 0.5 %:
+  xi = 0.9 with limit_damping: restitution 0.1373 vs 0.1379, max overlap
+  8.645 vs 8.686 nm; xi = 0.3: 0.4227 vs 0.4231 (without clipping: both
+  restitutions ~0 at xi = 0.9, 0.3347 vs 0.3352 at xi = 0.3).  The other LAMMPS
   damping models do not fit: ``viscoelastic`` (default) is eta a m_eff
   (linear in a, not sqrt(a)), ``mass_velocity`` / ``velocity`` are constant.
-* ``tangential mindlin/force NULL 1.0 mu`` (default here, argument
-  ``tangential_model``): history holds the elastic tangential force and is
+* ``tangential mindlin/force NULL 0.0 mu`` (default here, arguments
+  ``tangential_model``, ``tangential_damping``): history holds the elastic tangential force and is
   updated incrementally, dF = -k_t v_t dt with k_t = 8 G_eff a,
   1/G_eff = 2(2-nu_i)(1+nu_i)/E_i + 2(2-nu_j)(1+nu_j)/E_j -> our k_t and our
   incremental update.  Plain ``mindlin`` (the brief's first suggestion)
   stores the tangential *displacement* and computes F_t = -k_t(a) * xi_t,
   i.e. it is not incremental in force; it costs the same.  Pass
   ``tangential_model="mindlin"`` to use it.
+* ``limit_damping`` (default here, accepted by 29Sep2021): the total normal
+  force is clipped at zero, as our N = max(N_e + c_n delta_dot, 0); the
+  Coulomb limit is then mu * that clipped N, as ours.
+* Tangential dashpot: LAMMPS adds -x_gamma_t * eta_n * v_t; our engine
+  (dem/contact_laws.py, mindlin_tangential_update) has none, so the default
+  x_gamma_t is 0.0 (the brief's example line had 1.0: pass
+  ``tangential_damping=1.0``).  With x_gamma_t = 0, LAMMPS' slip rule (reset
+  history to the capped force) is our cap.
 * Differences that remain:
-  - tangential damping: LAMMPS adds -x_gamma_t * eta_n * v_t with x_gamma_t = 1.0
-    (the value given in the brief), i.e. the same dashpot as the normal one.
-    [If our engine has no tangential dashpot this is an extra term.]
-  - Coulomb cap: LAMMPS caps at mu |F_ne + F_nd| (elastic *plus damping*
-    normal force); on slip the stored history is reset to the capped force
-    minus its damping part.
-  - LAMMPS does not clip attractive normal force at the end of a damped
-    collision (no ``limit_damping`` in this version).
-  - LAMMPS re-projects the tangential history onto the current tangent plane
-    (magnitude preserved) when it has a normal component; the test guarding
+  - Ours re-projects the stored tangential force onto the current tangent
+    plane (magnitude preserved) every step; LAMMPS does the same projection
+    only when the history has a normal component; the test guarding
     this is ``|xi.n| > 1e-10 F_scrit`` in current sources, an older form used
     ``<`` (projection effectively skipped) -- which one the Debian 29Sep2021
     binary has was not checked.  Rolling and twisting resistance are off
@@ -102,12 +104,16 @@ and the packing's critical step is the minimum over contacts (the stiffest
 contact: for a monodisperse packing the one with the largest overlap).  The
 benchmark step is ``dt = 0.2 * dt_c``.
 
-Stability margin (measured): dt_c is a single-contact bound; in a jammed
-packing (coordination ~6.5) with xi = 0.9 the explicit scheme is stable at
-0.2 and 0.25 dt_c but blows up ("Lost atoms") at 0.3 dt_c within the first
-1000 steps (500-sphere monodisperse packing, phi = 0.64, overlaps ~2 % of r).
-Expect a similar margin for any explicit scheme with this contact law: keep
-0.2.
+Stability margin (measured, 500 monodisperse spheres, phi = 0.64, jammed at
+21 MPa, coordination 6.4, overlaps ~2 % of r, xi = 0.9, 3000 steps from rest):
+dt_c is a single-contact bound, and a jammed packing is stiffer than one
+contact.  With the default law (limit_damping, no tangential dashpot) 0.2 dt_c
+is stable -- the force-balanced packing stays put (KE 1e-27 J at the end,
+pressure unchanged) -- while at 0.25 and 0.3 dt_c round-off grows until the
+packing rearranges (pressure falls to 12 and 10 MPa; limit_damping makes it
+saturate).  Without limit_damping and with x_gamma_t = 1, 0.2 dt_c already
+rearranges (21 -> 11.5 MPa) and 0.3 dt_c blows up ("Lost atoms").  Expect a
+similar margin for any explicit scheme with this contact law: keep 0.2.
 
 Pressure
 --------
@@ -315,11 +321,13 @@ def tsuji_cor_for_damping_ratio(damping_ratio: float) -> float:
 
 
 def pair_coeff_line(*, E=YOUNG, nu=POISSON, mu=FRICTION, damping_ratio=DAMPING_RATIO,
-                    tangential_model="mindlin/force", tangential_damping=1.0) -> str:
+                    tangential_model="mindlin/force", tangential_damping=0.0,
+                    limit_damping=True) -> str:
     """The exact ``pair_coeff`` line used for our contact law."""
     e = tsuji_cor_for_damping_ratio(damping_ratio)
     return (f"pair_coeff * * hertz/material {E:.10g} {e:.10g} {nu:.10g} damping tsuji "
-            f"tangential {tangential_model} NULL {tangential_damping:.10g} {mu:.10g}")
+            f"tangential {tangential_model} NULL {tangential_damping:.10g} {mu:.10g}"
+            + (" limit_damping" if limit_damping else ""))
 
 
 # --------------------------------------------------------------------------
@@ -455,7 +463,8 @@ def _read_data(path: Path):
     return pos, 0.5 * a[:, 2], box
 
 
-def _header(E, nu, mu, damping_ratio, skin, tangential_model, tangential_damping):
+def _header(E, nu, mu, damping_ratio, skin, tangential_model, tangential_damping,
+            limit_damping=True):
     return "\n".join([
         "units si",
         "atom_style sphere",
@@ -466,7 +475,7 @@ def _header(E, nu, mu, damping_ratio, skin, tangential_model, tangential_damping
         "pair_style granular",
         pair_coeff_line(E=E, nu=nu, mu=mu, damping_ratio=damping_ratio,
                         tangential_model=tangential_model,
-                        tangential_damping=tangential_damping),
+                        tangential_damping=tangential_damping, limit_damping=limit_damping),
         f"neighbor {skin:.10g} bin",
         "neigh_modify delay 0 every 1 check yes",
         "velocity all set 0.0 0.0 0.0",
@@ -607,7 +616,8 @@ def _parse_last_run(log: str) -> dict:
 # --------------------------------------------------------------------------
 def run_lammps(positions, radii, box, *, density=DENSITY, E=YOUNG, nu=POISSON, mu=FRICTION,
                damping_ratio=DAMPING_RATIO, dt, nsteps, threads=1, workdir=None, skin=None,
-               tangential_model="mindlin/force", tangential_damping=1.0, parallel="auto",
+               tangential_model="mindlin/force", tangential_damping=0.0, limit_damping=True,
+               parallel="auto",
                thermo_every=None, timeout=None, keep_files=False) -> dict:
     """Time ``nsteps`` LAMMPS steps of the periodic packing, starting from rest.
 
@@ -631,7 +641,8 @@ def run_lammps(positions, radii, box, *, density=DENSITY, E=YOUNG, nu=POISSON, m
         wd.mkdir(parents=True, exist_ok=True)
     try:
         _write_data(wd / "data.in", pos, rad, box, density)
-        script = _header(E, nu, mu, damping_ratio, skin, tangential_model, tangential_damping)
+        script = _header(E, nu, mu, damping_ratio, skin, tangential_model, tangential_damping,
+                         limit_damping)
         script += "\n".join([
             "thermo_style custom step ke press",
             "thermo_modify format float %.12g",
@@ -665,7 +676,8 @@ def run_lammps(positions, radii, box, *, density=DENSITY, E=YOUNG, nu=POISSON, m
             "skin": float(skin),
             "pair_coeff": pair_coeff_line(E=E, nu=nu, mu=mu, damping_ratio=damping_ratio,
                                           tangential_model=tangential_model,
-                                          tangential_damping=tangential_damping),
+                                          tangential_damping=tangential_damping,
+                                          limit_damping=limit_damping),
             "command": " ".join(cmd),
         }
         # cpu_time_s: user+sys of LAMMPS (all ranks, incl. startup);
@@ -835,7 +847,7 @@ def lammps_dense_packing(n, r_min, r_max, solid_fraction=0.64, seed=0, *, densit
         wd.mkdir(parents=True, exist_ok=True)
     try:
         _write_data(wd / "data.in", pos, rad, np.full(3, L0), density, title="insertion")
-        script = _header(E, nu, mu, xi_setup, skin, "mindlin/force", 1.0)
+        script = _header(E, nu, mu, xi_setup, skin, "mindlin/force", 0.0)
         script += "\n".join([
             f"fix drag all viscous {gamma:.10g}",
             f"fix comp all deform 1 x final 0 {Lf:.17g} y final 0 {Lf:.17g} "
@@ -876,8 +888,8 @@ def lammps_dense_packing(n, r_min, r_max, solid_fraction=0.64, seed=0, *, densit
 # --------------------------------------------------------------------------
 # contact-law check: head-on collision, LAMMPS vs our law integrated in numpy
 # --------------------------------------------------------------------------
-def _our_restitution(r, v_rel, density, E, nu, damping_ratio, steps_per_tc=2000):
-    """Head-on restitution of our normal law (RK4 on the overlap, no clipping)."""
+def _our_restitution(r, v_rel, density, E, nu, damping_ratio, steps_per_tc=2000, clip=True):
+    """Head-on restitution of our normal law (RK4 on the overlap; ``clip``: N >= 0)."""
     Es = effective_modulus(E, nu)
     m = density * 4.0 / 3.0 * math.pi * r ** 3
     meff, reff = 0.5 * m, 0.5 * r
@@ -889,7 +901,8 @@ def _our_restitution(r, v_rel, density, E, nu, damping_ratio, steps_per_tc=2000)
             return 0.0
         a = math.sqrt(reff * d)
         kn = 2.0 * Es * a  # tangent stiffness
-        return -(4.0 / 3.0 * Es * a * d + 2.0 * damping_ratio * math.sqrt(meff * kn) * dd) / meff
+        N = 4.0 / 3.0 * Es * a * d + 2.0 * damping_ratio * math.sqrt(meff * kn) * dd
+        return -(max(N, 0.0) if clip else N) / meff
 
     d, dd, dmax_num = 0.0, v_rel, 0.0
     for _ in range(200 * steps_per_tc):
@@ -906,7 +919,7 @@ def _our_restitution(r, v_rel, density, E, nu, damping_ratio, steps_per_tc=2000)
 
 
 def contact_law_check(r=10e-6, v_rel=1.0, *, density=DENSITY, E=YOUNG, nu=POISSON,
-                      damping_ratio=DAMPING_RATIO) -> dict:
+                      damping_ratio=DAMPING_RATIO, limit_damping=True) -> dict:
     """Coefficient of restitution of a head-on collision: LAMMPS vs our law."""
     Es = effective_modulus(E, nu)
     m = density * 4.0 / 3.0 * math.pi * r ** 3
@@ -921,7 +934,8 @@ def contact_law_check(r=10e-6, v_rel=1.0, *, density=DENSITY, E=YOUNG, nu=POISSO
     with tempfile.TemporaryDirectory(prefix="lammps_check_") as td:
         wd = Path(td)
         _write_data(wd / "data.in", pos, np.full(2, r), np.full(3, L), density)
-        script = _header(E, nu, 0.0, damping_ratio, 0.1 * r, "mindlin/force", 1.0)
+        script = _header(E, nu, 0.0, damping_ratio, 0.1 * r, "mindlin/force", 0.0,
+                         limit_damping)
         script = script.replace("velocity all set 0.0 0.0 0.0",
                                 f"velocity all set 0.0 0.0 0.0\n"
                                 f"group a id 1\ngroup b id 2\n"
@@ -940,7 +954,8 @@ def contact_law_check(r=10e-6, v_rel=1.0, *, density=DENSITY, E=YOUNG, nu=POISSO
     names, tab = _parse_last_run(log)["thermo_table"]
     e_lmp = tab[-1, names.index("v_vr")] / v_rel
     dmax_lmp = tab[:, names.index("v_ov")].max()
-    e_ours, dmax_ours = _our_restitution(r, v_rel, density, E, nu, damping_ratio)
+    e_ours, dmax_ours = _our_restitution(r, v_rel, density, E, nu, damping_ratio,
+                                         clip=limit_damping)
     return {"e_lammps": float(e_lmp), "e_ours": e_ours,
             "max_overlap_lammps": float(dmax_lmp), "max_overlap_ours": dmax_ours,
             "max_overlap_rel_diff": float(abs(dmax_lmp - dmax_ours) / dmax_ours),
