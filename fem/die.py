@@ -9,7 +9,7 @@ Lagrangian mesh with the material point's coefficients at the quadrature points:
 - every other stage uses the linear viscous sintering law ``sigma = 2 G D' + K e I + sigma_s I``
   driven by the punch force ``-p pi R^2``.
 
-Time integration: an embedded explicit Runge-Kutta pair (``bs32`` default, ``dp54``, or fixed
+Time integration: an embedded explicit Runge-Kutta pair (``dp54`` default, ``bs32``, or fixed
 step ``euler``) on the node positions (and the loading-stage stress), with error control on
 the positions relative to the specimen height, steps clipped to the stage boundaries.
 
@@ -52,7 +52,7 @@ class DieConfig:
     nr: int = 8
     nz: int = 4
     element: str = "tri"  # tri | quad
-    order: int = 1  # 1 | 2 (isoparametric quadratic)
+    order: int = 2  # 1 | 2 (isoparametric quadratic); P1 triangles lock near rho -> 1 (benchmarks/fem_speed_error.py)
     grading_r: float = 1.0
     grading_z: float = 1.0
     refine: int = 0
@@ -66,8 +66,8 @@ class DieConfig:
     # stages
     compaction_stages: tuple = ("loading",)
     # time stepping
-    method: str = "bs32"  # bs32 | dp54 | euler (fixed step)
-    rtol: float = 1e-6  # local error in positions / specimen height per step
+    method: str = "dp54"  # dp54 | bs32 | euler (fixed step)
+    rtol: float = 1e-4  # local error in positions / specimen height per step (1e-7 for ODE-level checks)
     adaptive: bool = True
     dt_fixed: float | None = None  # fixed step [s] when adaptive is False
     dt_initial_fraction: float = 1e-3  # first step as a fraction of the stage duration

@@ -53,7 +53,7 @@ def closed_die_ode(material, schedule, rho0, times):
 @pytest.fixture(scope="module")
 def frictionless():
     s = ProcessSchedule.hot_pressing(30e6)
-    return run_die(MAT, s, DieConfig(nr=2, nz=1, method="dp54", rtol=1e-7)), s
+    return run_die(MAT, s, DieConfig(order=1, nr=2, nz=1, method="dp54", rtol=1e-7)), s
 
 
 def test_frictionless_is_homogeneous_and_matches_the_closed_die_ode(frictionless):
@@ -151,14 +151,14 @@ def test_mesh_and_step_convergence_table():
     rows = []
     disp = []
     for n in (2, 4, 8):
-        ds = run_die(MAT, s, DieConfig(nr=2 * n, nz=n, wall_friction=0.3, method="dp54", rtol=1e-5))
+        ds = run_die(MAT, s, DieConfig(order=1, nr=2 * n, nz=n, wall_friction=0.3, method="dp54", rtol=1e-5))
         disp.append(0.03 - ds.height.values[-1])
     e1, e2 = abs(disp[0] - disp[1]), abs(disp[1] - disp[2])
     rows.append(("mesh", e1, e2, np.log2(e1 / e2)))
-    ref = run_die(MAT, s, DieConfig(nr=1, nz=1, method="dp54", rtol=1e-9)).mean_relative_density.values[-1]
+    ref = run_die(MAT, s, DieConfig(order=1, nr=1, nz=1, method="dp54", rtol=1e-9)).mean_relative_density.values[-1]
     errs = []
     for nsteps in (8, 16, 32):
-        ds = run_die(MAT, s, DieConfig(nr=1, nz=1, method="euler", adaptive=False, dt_fixed=600.0 / nsteps))
+        ds = run_die(MAT, s, DieConfig(order=1, nr=1, nz=1, method="euler", adaptive=False, dt_fixed=600.0 / nsteps))
         errs.append(abs(ds.mean_relative_density.values[-1] - ref))
     rows.append(("step", errs[0] - 0, errs[2], np.log2(errs[1] / errs[2])))
     print("\nconvergence   coarse-diff   fine-diff   observed order")
@@ -201,7 +201,7 @@ class NegativeViscosity(OlevskyMaterial):
 def test_non_positive_viscosity_names_it_and_writes_the_last_good_state(tmp_path):
     path = tmp_path / "last_good.nc"
     with pytest.raises(MaterialError, match="non-positive or non-finite shear viscosity") as info:
-        run_die(NegativeViscosity(), short_schedule(p=5e6), DieConfig(nr=2, nz=1, last_good_path=str(path)))
+        run_die(NegativeViscosity(), short_schedule(p=5e6), DieConfig(order=1, nr=2, nz=1, last_good_path=str(path)))
     assert info.value.time is not None and str(path) in str(info.value)
     ds = xr.open_dataset(path)
     assert "failed" in ds.attrs["status"]
@@ -219,7 +219,7 @@ class ConstantTangent(OlevskyMaterial):
 
 def test_density_beyond_one_names_it(tmp_path):
     with pytest.raises(MaterialError, match="relative density .* outside") as info:
-        run_die(ConstantTangent(), short_schedule(), DieConfig(nr=2, nz=1, dt_min=1e-2, last_good_path=str(tmp_path / "a.nc")))
+        run_die(ConstantTangent(), short_schedule(), DieConfig(order=1, nr=2, nz=1, dt_min=1e-2, last_good_path=str(tmp_path / "a.nc")))
     assert info.value.last_good_path is not None and "loading" in str(info.value)
     ds = xr.open_dataset(info.value.last_good_path)
     assert 0.6 < ds.mean_relative_density.values[-1] < 1.0
@@ -229,7 +229,7 @@ def test_density_beyond_one_names_it(tmp_path):
 def test_step_that_inverts_the_mesh_fails_with_the_last_good_state(tmp_path):
     # a fixed step longer than height / punch velocity (~2400 s here): the elements fold through
     path = tmp_path / "inv.nc"
-    cfg = DieConfig(nr=4, nz=2, wall_friction=0.3, method="euler", adaptive=False, dt_fixed=4000.0,
+    cfg = DieConfig(order=1, nr=4, nz=2, wall_friction=0.3, method="euler", adaptive=False, dt_fixed=4000.0,
                     last_good_path=str(path))
     with pytest.raises(StepError, match="inverted") as info:
         run_die(MAT, short_schedule(hold=8000.0), cfg)
