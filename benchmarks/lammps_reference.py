@@ -122,6 +122,22 @@ positive in compression, P = (2 KE_trans / 3 + sum_contacts r_ij . f_ij / 3) / V
 (kinetic part uses the thermo temperature with 3N-3 degrees of freedom).
 The value reported is the one printed at the last step.
 
+Measured (dev box: 2 cores, shared; LAMMPS 29Sep2021 Debian; default law;
+phi = 0.64; dt = 0.2 dt_c; from rest; particle-steps/s from the Loop time)
+-----------------------------------------------------------------------------
+scene (packings from lammps_dense_packing, 20000 = 2x2x2 tiles of 2500)
+                        Z     dt [s]    steps   1 proc     2 MPI ranks
+mono 10 um,   N=2000   6.60  2.80e-9   5000    2.65e6     3.45e6 (4.45e6 *)
+poly 5-15 um, N=2000   2.69  6.98e-9   5000    8.01e6     1.05e7
+mono 10 um,   N=20000  6.48  3.01e-9   1000    2.46e6     4.91e6 (500 steps)
+poly 5-15 um, N=20000  4.31  5.44e-9   1000    3.36e6     6.05e6 (300 steps)
+(*) with x_gamma_t = 1 and no limit_damping, on an idle host; the 3.45e6 run
+had 0.8 CPU-s of other load.  Pair is 90-94 % of the serial loop time.  The
+poly packings are below jamming at 0.64 (few, tiny overlaps; dt_c of N=2000
+hit the floor), so they are cheaper per particle; the mono ones are jammed
+(P = 24-32 MPa) and static from rest, hence 0-3 neighbour rebuilds.
+Reproduce: ``python benchmarks/lammps_reference.py --n 2000 20000 --poly``.
+
 Parallel runs
 -------------
 The Debian 2021 build has no OPENMP package (and no ``granular/omp`` pair
