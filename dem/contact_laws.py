@@ -1,0 +1,115 @@
+"""Contact laws of the Kelvin-Voigt compaction stage (SPEC 3.1), one small ``@njit`` function each.
+
+Notation (SPEC 1): overlap ``delta = r_i + r_j - d >= 0`` in compression, normal force ``N > 0``
+repulsive. ``r_eff = r_i r_j / (r_i + r_j)`` (Eq. 4), ``m_eff = m_i m_j / (m_i + m_j)``.
+For a particle against a rigid wall ``r_eff = r_i``, ``m_eff = m_i`` and the rigid-limit moduli.
+
+Model ids used by the kernels: ``LINEAR = 0`` (LM), ``HERTZ = 1`` (HM).
+"""
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+LINEAR = 0
+HERTZ = 1
+ELASTIC_MODELS = {"linear": LINEAR, "hertz": HERTZ}
+
+
+@njit(cache=True, inline="always")
+def linear_normal(delta, r_eff, E, beta):
+    """LM, Eqs. 2-3: ``N_e = k_n delta`` with ``k_n = 4 beta E r_eff``.
+
+    Returns ``(N_e, k_n)``. Parameters: ``E`` Young's modulus, ``beta`` stiffness scaling.
+    Valid for any ``delta >= 0``; the caller skips ``delta <= 0``.
+    """
+    k = 4.0 * beta * E * r_eff
+    return k * delta, k
+
+
+@njit(cache=True, inline="always")
+def hertz_normal(delta, r_eff, E_star):
+    """HM, Eqs. 5 and 7: ``N_e = 4/3 E* sqrt(r_eff) delta^{3/2}``, tangent ``k_n = 2 E* sqrt(r_eff delta)``.
+
+    Returns ``(N_e, k_n)``. ``E_star`` from Eq. 6. Small-strain Hertz: meaningful for
+    ``delta << r_eff``.
+    """
+    a = math.sqrt(r_eff * delta)
+    return (4.0 / 3.0) * E_star * a * delta, 2.0 * E_star * a
+
+
+@njit(cache=True, inline="always")
+def hertz_energy(delta, r_eff, E_star):
+    """Elastic energy stored in a Hertz contact, ``8/15 E* sqrt(r_eff) delta^{5/2}``."""
+    return (8.0 / 15.0) * E_star * math.sqrt(r_eff) * delta**2.5
+
+
+@njit(cache=True, inline="always")
+def normal_elastic(model, delta, r_eff, E_star, E, beta):
+    """Dispatch on the elastic model id: returns ``(N_e, k_n, U_e)`` (force, tangent, energy)."""
+    if model == HERTZ:
+        f, k = hertz_normal(delta, r_eff, E_star)
+        return f, k, 0.4 * f * delta
+    f, k = linear_normal(delta, r_eff, E, beta)
+    return f, k, 0.5 * f * delta
+
+
+@njit(cache=True, inline="always")
+def damping_coefficient(k_n, m_eff, xi):
+    """Eq. 9: ``c_n = 2 xi sqrt(m_eff k_n)`` (``xi`` the damping ratio)."""
+    return 2.0 * xi * math.sqrt(m_eff * k_n)
+
+
+@njit(cache=True, inline="always")
+def kelvin_voigt_normal(N_e, c_n, delta_dot):
+    """Kelvin-Voigt total normal force of a cohesionless contact: ``max(N_e + c_n delta_dot, 0)``."""
+    N = N_e + c_n * delta_dot
+    return N if N > 0.0 else 0.0
+
+
+@njit(cache=True, inline="always")
+def mindlin_tangential_stiffness(delta, r_eff, G_star):
+    """Eq. 11: ``k_t = 8 G* sqrt(r_eff delta)`` (Mindlin-Deresiewicz no-slip)."""
+    return 8.0 * G_star * math.sqrt(r_eff * delta)
+
+
+@njit(cache=True, inline="always")
+def mindlin_tangential_update(f0, f1, f2, n0, n1, n2, v0, v1, v2, k_t, dt, mu, N):
+    """Incremental tangential force, Eqs. 10-12, on the stored force ``(f0, f1, f2)``.
+
+    1. rotate the stored force into the current tangent plane (unit normal ``n``), keeping its
+       magnitude;
+    2. add ``-k_t v_t dt`` (``v_t`` the tangential velocity of the second body relative to the first);
+    3. cap at the Coulomb limit ``|F_t| <= mu N``.
+    Returns the new force components and whether the contact slid.
+    """
+    fn = f0 * n0 + f1 * n1 + f2 * n2
+    old = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+    f0 -= fn * n0
+    f1 -= fn * n1
+    f2 -= fn * n2
+    new = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+    if new > 0.0:
+        s = old / new
+        f0 *= s
+        f1 *= s
+        f2 *= s
+    f0 -= k_t * v0 * dt
+    f1 -= k_t * v1 * dt
+    f2 -= k_t * v2 * dt
+    mag = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+    cap = mu * N
+    slid = False
+    if mag > cap:
+        slid = True
+        if mag > 0.0:
+            s = cap / mag
+            f0 *= s
+            f1 *= s
+            f2 *= s
+        else:
+            f0 = 0.0
+            f1 = 0.0
+            f2 = 0.0
+    return f0, f1, f2, slid

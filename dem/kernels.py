@@ -1,0 +1,491 @@
+"""Numba kernels: contact forces (particle-particle, particle-wall) and leap-frog integration.
+
+Structure of arrays throughout; no Python objects inside the loops. Optional physics is
+specialised at compile time by passing ``None``: ``ft=None`` (and ``wall_ft=None``) compiles
+no tangential/friction path, ``omega=None`` no rotation. numba prunes the dead branches for a
+``None`` argument, so a frictionless scene runs a kernel without friction code.
+
+Conventions: ``l = x_j - x_i`` (minimum image), ``n = l/|l|``; the force ``F`` is the force on
+``j`` (on the wall, for wall contacts), ``-F`` acts on ``i``. The Love-Weber sum
+``S = sum_c f (x) l`` is accumulated with the force on the body at the branch start, so that
+``sigma = S / V`` is tension-positive (SPEC 1, 7).
+
+Periodic cells use fluctuating velocities ``v' = v - L x`` (``L`` the macroscopic velocity
+gradient); the affine part of the relative velocity of a pair is ``L l``.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from .contact_laws import (damping_coefficient, kelvin_voigt_normal, mindlin_tangential_stiffness,
+                           mindlin_tangential_update, normal_elastic)
+from .neighbors import inv3
+
+# wall kinds
+PLANE = 0
+CYLINDER = 1
+
+# return codes of advance()
+DONE = 0
+REBUILD = 1
+NAN = 2
+RUNAWAY = 3
+
+# diagnostics slots
+D_EEL = 0      # elastic energy in contacts [J]
+D_KE = 1       # translational kinetic energy (fluctuating velocities) [J]
+D_KER = 2      # (unused: rotational energy is included in D_KE)
+D_NC = 3       # number of particle-particle contacts
+D_NW = 4       # number of particle-wall contacts
+D_KM = 5       # max k_n / m_eff over contacts [1/s^2]
+D_DMAX = 6     # max overlap / r_eff
+D_SLIDE = 7    # number of sliding contacts
+D_SERVO_P = 8  # measured servo pressure [Pa]
+D_SERVO_T = 9  # target servo pressure [Pa]
+N_DIAG = 10
+
+# parameter tuple layout: (E_star, G_star, E, beta, xi, mu, E_star_wall, G_star_wall)
+
+
+# fast-math without the no-NaN/no-Inf assumptions, so that blow-ups are still detected
+FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+
+
+@njit(cache=True, parallel=True, fastmath=FASTMATH)
+def pair_pass(pos, vel, omega, radius, mass, H, L, pi, pj, shift, ft, model, prm, dt, Fc, Tc, kmc):
+    """Contact forces of every listed pair, in parallel over pairs (each pair writes only its own
+    slots): ``Fc[c]`` force on ``j``, ``Tc[c]`` torques on ``i`` (0:3) and ``j`` (3:6),
+    ``kmc[c] = k_n/m_eff`` (0 for a pair not in contact). Updates the tangential history ``ft``."""
+    E_star, G_star, E, beta, xi, mu = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
+    for c in prange(pi.shape[0]):
+        i = pi[c]
+        j = pj[c]
+        s0, s1, s2 = shift[c, 0], shift[c, 1], shift[c, 2]
+        l0 = pos[j, 0] - pos[i, 0] - (H[0, 0] * s0 + H[0, 1] * s1 + H[0, 2] * s2)
+        l1 = pos[j, 1] - pos[i, 1] - (H[1, 0] * s0 + H[1, 1] * s1 + H[1, 2] * s2)
+        l2 = pos[j, 2] - pos[i, 2] - (H[2, 0] * s0 + H[2, 1] * s1 + H[2, 2] * s2)
+        d2 = l0 * l0 + l1 * l1 + l2 * l2
+        rs = radius[i] + radius[j]
+        if d2 >= rs * rs:
+            Fc[c, 0] = 0.0
+            Fc[c, 1] = 0.0
+            Fc[c, 2] = 0.0
+            kmc[c] = 0.0
+            if ft is not None:
+                ft[c, 0] = 0.0
+                ft[c, 1] = 0.0
+                ft[c, 2] = 0.0
+                if omega is not None:
+                    for a in range(6):
+                        Tc[c, a] = 0.0
+            continue
+        d = math.sqrt(d2)
+        delta = rs - d
+        inv_d = 1.0 / d
+        n0 = l0 * inv_d
+        n1 = l1 * inv_d
+        n2 = l2 * inv_d
+        r_eff = radius[i] * radius[j] / rs
+        m_eff = mass[i] * mass[j] / (mass[i] + mass[j])
+        # relative velocity of j w.r.t. i (fluctuating part + affine part L l)
+        v0 = vel[j, 0] - vel[i, 0] + L[0, 0] * l0 + L[0, 1] * l1 + L[0, 2] * l2
+        v1 = vel[j, 1] - vel[i, 1] + L[1, 0] * l0 + L[1, 1] * l1 + L[1, 2] * l2
+        v2 = vel[j, 2] - vel[i, 2] + L[2, 0] * l0 + L[2, 1] * l1 + L[2, 2] * l2
+        ri_c = radius[i] - 0.5 * delta
+        rj_c = radius[j] - 0.5 * delta
+        if omega is not None:
+            # contact point velocities: + w_j x (-rj n) - w_i x (ri n)
+            wx = -(rj_c * omega[j, 0] + ri_c * omega[i, 0])
+            wy = -(rj_c * omega[j, 1] + ri_c * omega[i, 1])
+            wz = -(rj_c * omega[j, 2] + ri_c * omega[i, 2])
+            v0 += wy * n2 - wz * n1
+            v1 += wz * n0 - wx * n2
+            v2 += wx * n1 - wy * n0
+        vn = v0 * n0 + v1 * n1 + v2 * n2
+        Ne, kn, Ue = normal_elastic(model, delta, r_eff, E_star, E, beta)
+        cn = damping_coefficient(kn, m_eff, xi)
+        N = kelvin_voigt_normal(Ne, cn, -vn)
+        F0 = N * n0
+        F1 = N * n1
+        F2 = N * n2
+        if ft is not None:
+            kt = mindlin_tangential_stiffness(delta, r_eff, G_star)
+            t0, t1, t2, slid = mindlin_tangential_update(ft[c, 0], ft[c, 1], ft[c, 2], n0, n1, n2,
+                                                         v0 - vn * n0, v1 - vn * n1, v2 - vn * n2,
+                                                         kt, dt, mu, N)
+            ft[c, 0] = t0
+            ft[c, 1] = t1
+            ft[c, 2] = t2
+            F0 += t0
+            F1 += t1
+            F2 += t2
+            if omega is not None:
+                # torque on i: (ri n) x (-F) ; on j: (-rj n) x F  (only F_t contributes)
+                tx = n1 * t2 - n2 * t1
+                ty = n2 * t0 - n0 * t2
+                tz = n0 * t1 - n1 * t0
+                Tc[c, 0] = -ri_c * tx
+                Tc[c, 1] = -ri_c * ty
+                Tc[c, 2] = -ri_c * tz
+                Tc[c, 3] = -rj_c * tx
+                Tc[c, 4] = -rj_c * ty
+                Tc[c, 5] = -rj_c * tz
+        Fc[c, 0] = F0
+        Fc[c, 1] = F1
+        Fc[c, 2] = F2
+        kmc[c] = kn / m_eff
+
+
+@njit(cache=True)
+def build_adjacency(n, pi, pj):
+    """Per-particle lists of the pairs a particle belongs to (CSR), entries ``2 c + side`` with
+    side 0 for the first particle of pair ``c`` and 1 for the second, in increasing ``c``."""
+    start = np.zeros(n + 1, dtype=np.int64)
+    m = pi.shape[0]
+    for c in range(m):
+        start[pi[c] + 1] += 1
+        start[pj[c] + 1] += 1
+    for p in range(n):
+        start[p + 1] += start[p]
+    fill = start[:-1].copy()
+    ent = np.empty(2 * m, dtype=np.int64)
+    for c in range(m):
+        ent[fill[pi[c]]] = 2 * c
+        fill[pi[c]] += 1
+        ent[fill[pj[c]]] = 2 * c + 1
+        fill[pj[c]] += 1
+    return start, ent
+
+
+@njit(cache=True)
+def measure_pairs(pos, radius, H, pi, pj, shift, ft, model, prm, Fc, S, diag):
+    """Love-Weber sum and contact statistics from the pair forces of the current configuration."""
+    E_star, G_star, E, beta, mu = prm[0], prm[1], prm[2], prm[3], prm[5]
+    for c in range(pi.shape[0]):
+        i = pi[c]
+        j = pj[c]
+        s0, s1, s2 = shift[c, 0], shift[c, 1], shift[c, 2]
+        l0 = pos[j, 0] - pos[i, 0] - (H[0, 0] * s0 + H[0, 1] * s1 + H[0, 2] * s2)
+        l1 = pos[j, 1] - pos[i, 1] - (H[1, 0] * s0 + H[1, 1] * s1 + H[1, 2] * s2)
+        l2 = pos[j, 2] - pos[i, 2] - (H[2, 0] * s0 + H[2, 1] * s1 + H[2, 2] * s2)
+        d = math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
+        rs = radius[i] + radius[j]
+        if d >= rs:
+            continue
+        delta = rs - d
+        r_eff = radius[i] * radius[j] / rs
+        Ne, kn, Ue = normal_elastic(model, delta, r_eff, E_star, E, beta)
+        diag[D_EEL] += Ue
+        if ft is not None:
+            kt = mindlin_tangential_stiffness(delta, r_eff, G_star)
+            f2 = ft[c, 0] ** 2 + ft[c, 1] ** 2 + ft[c, 2] ** 2
+            if kt > 0.0:
+                diag[D_EEL] += 0.5 * f2 / kt
+            # Coulomb cap reached (relative tolerance for round-off)
+            fnn = abs(Fc[c, 0] * l0 + Fc[c, 1] * l1 + Fc[c, 2] * l2) / d
+            if f2 > 0.0 and math.sqrt(f2) >= (1.0 - 1e-9) * mu * fnn:
+                diag[D_SLIDE] += 1.0
+        l = (l0, l1, l2)
+        for a in range(3):
+            for b in range(3):
+                S[a, b] -= Fc[c, a] * l[b]
+        diag[D_NC] += 1.0
+        dr = delta / r_eff
+        if dr > diag[D_DMAX]:
+            diag[D_DMAX] = dr
+
+
+@njit(cache=True)
+def wall_forces(pos, vel, omega, radius, mass, wkind, wpt, wnrm, wrad, wvel, wall_ft, model, prm, dt,
+                force, torque, wforce, measure, S, diag):
+    """Particle-wall contacts (rigid walls), added to ``force``/``torque``: planes (``wnrm`` = unit
+    normal into the domain) and the inside of cylinders (axis through ``wpt`` along ``wnrm``, radius
+    ``wrad``). ``wforce[w, 0:3]`` is the force on wall ``w``, ``wforce[w, 3]`` the sum of the normal
+    force magnitudes on it. With ``measure`` the Love-Weber sum ``S`` and ``diag`` are updated."""
+    E, beta, xi, mu = prm[2], prm[3], prm[4], prm[5]
+    E_star_w, G_star_w = prm[6], prm[7]
+    nw = wkind.shape[0]
+    for w in range(nw):
+        for a in range(4):
+            wforce[w, a] = 0.0
+    for p in range(pos.shape[0]):
+        r = radius[p]
+        for w in range(nw):
+            dx = pos[p, 0] - wpt[w, 0]
+            dy = pos[p, 1] - wpt[w, 1]
+            dz = pos[p, 2] - wpt[w, 2]
+            ax, ay, az = wnrm[w, 0], wnrm[w, 1], wnrm[w, 2]
+            if wkind[w] == PLANE:
+                delta = r - (dx * ax + dy * ay + dz * az)
+                n0, n1, n2 = -ax, -ay, -az
+            else:
+                h = dx * ax + dy * ay + dz * az
+                ex = dx - h * ax
+                ey = dy - h * ay
+                ez = dz - h * az
+                rho = math.sqrt(ex * ex + ey * ey + ez * ez)
+                delta = r - (wrad[w] - rho)
+                if rho > 0.0:
+                    n0, n1, n2 = ex / rho, ey / rho, ez / rho
+                else:
+                    delta = -1.0
+                    n0, n1, n2 = 1.0, 0.0, 0.0
+            if delta <= 0.0:
+                if wall_ft is not None:
+                    wall_ft[p, w, 0] = 0.0
+                    wall_ft[p, w, 1] = 0.0
+                    wall_ft[p, w, 2] = 0.0
+                continue
+            rc = r - 0.5 * delta
+            # velocity of the wall relative to the particle's contact point
+            v0 = wvel[w, 0] - vel[p, 0]
+            v1 = wvel[w, 1] - vel[p, 1]
+            v2 = wvel[w, 2] - vel[p, 2]
+            if omega is not None:
+                wx, wy, wz = omega[p, 0] * rc, omega[p, 1] * rc, omega[p, 2] * rc
+                v0 -= wy * n2 - wz * n1
+                v1 -= wz * n0 - wx * n2
+                v2 -= wx * n1 - wy * n0
+            vn = v0 * n0 + v1 * n1 + v2 * n2
+            Ne, kn, Ue = normal_elastic(model, delta, r, E_star_w, E, beta)
+            cn = damping_coefficient(kn, mass[p], xi)
+            N = kelvin_voigt_normal(Ne, cn, -vn)
+            F0, F1, F2 = N * n0, N * n1, N * n2
+            if wall_ft is not None:
+                kt = mindlin_tangential_stiffness(delta, r, G_star_w)
+                t0, t1, t2, slid = mindlin_tangential_update(wall_ft[p, w, 0], wall_ft[p, w, 1], wall_ft[p, w, 2],
+                                                             n0, n1, n2, v0 - vn * n0, v1 - vn * n1, v2 - vn * n2,
+                                                             kt, dt, mu, N)
+                wall_ft[p, w, 0] = t0
+                wall_ft[p, w, 1] = t1
+                wall_ft[p, w, 2] = t2
+                F0 += t0
+                F1 += t1
+                F2 += t2
+                if omega is not None:
+                    torque[p, 0] -= rc * (n1 * t2 - n2 * t1)
+                    torque[p, 1] -= rc * (n2 * t0 - n0 * t2)
+                    torque[p, 2] -= rc * (n0 * t1 - n1 * t0)
+                if measure:
+                    if slid:
+                        diag[D_SLIDE] += 1.0
+                    if kt > 0.0:
+                        diag[D_EEL] += 0.5 * (t0 * t0 + t1 * t1 + t2 * t2) / kt
+            force[p, 0] -= F0
+            force[p, 1] -= F1
+            force[p, 2] -= F2
+            wforce[w, 0] += F0
+            wforce[w, 1] += F1
+            wforce[w, 2] += F2
+            wforce[w, 3] += N
+            km = kn / mass[p]
+            if km > diag[D_KM]:
+                diag[D_KM] = km
+            if measure:
+                diag[D_EEL] += Ue
+                # Love-Weber: force on the particle (-F) times branch vector (rc n)
+                Fv = (F0, F1, F2)
+                nv = (n0, n1, n2)
+                for a in range(3):
+                    for b in range(3):
+                        S[a, b] -= Fv[a] * rc * nv[b]
+                diag[D_NW] += 1.0
+                dr = delta / r
+                if dr > diag[D_DMAX]:
+                    diag[D_DMAX] = dr
+
+
+@njit(cache=True, parallel=True)
+def gather_integrate(dt, pos, vel, omega, mass, inertia, fbase, adj_start, adj_ent, Fc, Tc, L, Fm,
+                     pos_ref, force, torque, ke_p, u_p, vdamp):
+    """Per particle, in parallel: sum the pair forces in a fixed order (deterministic for any thread
+    count) onto ``fbase`` (external + wall forces), then the leap-frog (central difference) update
+    of velocity, spin and position. ``ke_p[p]``: kinetic energy at mid-step velocities
+    ``(v_old + v_new)/2``; ``u_p[p]``: squared non-affine displacement ``|x - Fm x_ref|^2`` since
+    the last neighbour-list build (``Fm = H H_ref^-1``). ``vdamp`` < 1 multiplies the new
+    velocities (background damping, used only to generate packings; 1 in physical runs)."""
+    for p in prange(pos.shape[0]):
+        f0 = fbase[p, 0]
+        f1 = fbase[p, 1]
+        f2 = fbase[p, 2]
+        t0 = 0.0
+        t1 = 0.0
+        t2 = 0.0
+        for e in range(adj_start[p], adj_start[p + 1]):
+            code = adj_ent[e]
+            c = code >> 1
+            if code & 1:
+                f0 += Fc[c, 0]
+                f1 += Fc[c, 1]
+                f2 += Fc[c, 2]
+                if omega is not None:
+                    t0 += Tc[c, 3]
+                    t1 += Tc[c, 4]
+                    t2 += Tc[c, 5]
+            else:
+                f0 -= Fc[c, 0]
+                f1 -= Fc[c, 1]
+                f2 -= Fc[c, 2]
+                if omega is not None:
+                    t0 += Tc[c, 0]
+                    t1 += Tc[c, 1]
+                    t2 += Tc[c, 2]
+        force[p, 0] = f0
+        force[p, 1] = f1
+        force[p, 2] = f2
+        im = dt / mass[p]
+        ke = 0.0
+        fv = (f0, f1, f2)
+        for a in range(3):
+            v_old = vel[p, a]
+            v_new = (v_old + fv[a] * im) * vdamp
+            vel[p, a] = v_new
+            vm = 0.5 * (v_old + v_new)
+            ke += 0.5 * mass[p] * vm * vm
+        if omega is not None:
+            t0 += torque[p, 0]
+            t1 += torque[p, 1]
+            t2 += torque[p, 2]
+            tv = (t0, t1, t2)
+            ii = dt / inertia[p]
+            for a in range(3):
+                torque[p, a] = tv[a]
+                w_old = omega[p, a]
+                w_new = (w_old + tv[a] * ii) * vdamp
+                omega[p, a] = w_new
+                wm = 0.5 * (w_old + w_new)
+                ke += 0.5 * inertia[p] * wm * wm
+        x0, x1, x2 = pos[p, 0], pos[p, 1], pos[p, 2]
+        u2 = 0.0
+        for a in range(3):
+            xa = pos[p, a] + (vel[p, a] + L[a, 0] * x0 + L[a, 1] * x1 + L[a, 2] * x2) * dt
+            pos[p, a] = xa
+            ua = xa - (Fm[a, 0] * pos_ref[p, 0] + Fm[a, 1] * pos_ref[p, 1] + Fm[a, 2] * pos_ref[p, 2])
+            u2 += ua * ua
+        ke_p[p] = ke
+        u_p[p] = u2
+
+
+@njit(cache=True)
+def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
+            H, L, pi, pj, shift, ft, adj_start, adj_ent,
+            wkind, wpt, wnrm, wrad, wvel, wall_ft,
+            model, prm, servo, pos_ref, H_ref, skin, ke_limit,
+            Fc, Tc, kmc, force, torque, wforce, S, diag, work, vdamp):
+    """Run up to ``nsteps`` leap-frog steps.
+
+    Stops early when the Verlet list must be rebuilt (non-affine displacement plus affine pair
+    stretch exceeds the skin) or when the state turns bad (NaN, kinetic energy above
+    ``ke_limit``). Returns ``(steps_done, t, code)`` with codes DONE, REBUILD, NAN, RUNAWAY.
+    When the call runs to the end, ``S`` and ``diag`` describe the forces of its last step;
+    ``diag[D_KM]`` is the stiffest ``k_n/m_eff`` seen in the last step in any case.
+
+    ``servo`` = (wall, area, p_start, p_end, t_start, t_end, v_max, band, alpha): a pressure-controlled
+    plane wall moving along its normal; its velocity relaxes each step by the fraction ``alpha``
+    towards ``v = v_max clip((p_target - p_meas)/band, -1, 1)`` (a first-order filter that keeps the
+    contact dashpots from driving the servo into chatter),
+    ``p_target`` ramping linearly from ``p_start`` at ``t_start`` to ``p_end`` at ``t_end``;
+    ``wall < 0`` disables it. ``ext_force`` (N,3) is a constant external force on each particle.
+    ``work`` is scratch space of shape (2, N); ``vdamp`` see :func:`gather_integrate`.
+    """
+    n = pos.shape[0]
+    sw = int(servo[0])
+    rmax = radius.max()
+    pair_range = 2.0 * rmax + skin
+    Href_inv = inv3(H_ref)
+    Fm = np.empty((3, 3))
+    Hn = np.empty((3, 3))
+    ke_p = work[0]
+    u_p = work[1]
+    walls = wkind.shape[0] > 0
+    fbase = force if walls else ext_force
+    for step in range(nsteps):
+        measure = step == nsteps - 1
+        for k in range(N_DIAG):
+            diag[k] = 0.0
+        # deformation since the last rebuild at the end of this step (H_{n+1} = H + dt L H)
+        stretch = 0.0
+        for a in range(3):
+            for b in range(3):
+                Hn[a, b] = H[a, b] + dt * (L[a, 0] * H[0, b] + L[a, 1] * H[1, b] + L[a, 2] * H[2, b])
+        for a in range(3):
+            for b in range(3):
+                Fm[a, b] = Hn[a, 0] * Href_inv[0, b] + Hn[a, 1] * Href_inv[1, b] + Hn[a, 2] * Href_inv[2, b]
+                e = Fm[a, b] - (1.0 if a == b else 0.0)
+                stretch += e * e
+        stretch = math.sqrt(stretch) * pair_range
+        pair_pass(pos, vel, omega, radius, mass, H, L, pi, pj, shift, ft, model, prm, dt, Fc, Tc, kmc)
+        if measure:
+            for a in range(3):
+                for b in range(3):
+                    S[a, b] = 0.0
+            measure_pairs(pos, radius, H, pi, pj, shift, ft, model, prm, Fc, S, diag)
+        if omega is not None:
+            for p in range(n):
+                for a in range(3):
+                    torque[p, a] = 0.0
+        if walls:
+            for p in range(n):
+                for a in range(3):
+                    force[p, a] = ext_force[p, a]
+            wall_forces(pos, vel, omega, radius, mass, wkind, wpt, wnrm, wrad, wvel, wall_ft, model, prm, dt,
+                        force, torque, wforce, measure, S, diag)
+        # pressure-controlled wall
+        if sw >= 0:
+            p_meas = -(wforce[sw, 0] * wnrm[sw, 0] + wforce[sw, 1] * wnrm[sw, 1] + wforce[sw, 2] * wnrm[sw, 2]) / servo[1]
+            t0, t1 = servo[4], servo[5]
+            if t >= t1 or t1 <= t0:
+                p_tgt = servo[3]
+            elif t <= t0:
+                p_tgt = servo[2]
+            else:
+                p_tgt = servo[2] + (servo[3] - servo[2]) * (t - t0) / (t1 - t0)
+            u = (p_tgt - p_meas) / servo[7]
+            if u > 1.0:
+                u = 1.0
+            elif u < -1.0:
+                u = -1.0
+            alpha = servo[8]
+            for a in range(3):
+                wvel[sw, a] = (1.0 - alpha) * wvel[sw, a] + alpha * servo[6] * u * wnrm[sw, a]
+            diag[D_SERVO_P] = p_meas
+            diag[D_SERVO_T] = p_tgt
+        gather_integrate(dt, pos, vel, omega, mass, inertia, fbase, adj_start, adj_ent, Fc, Tc, L, Fm,
+                         pos_ref, force, torque, ke_p, u_p, vdamp)
+        ke = 0.0
+        umax2 = 0.0
+        for p in range(n):
+            ke += ke_p[p]
+            if u_p[p] > umax2:
+                umax2 = u_p[p]
+        diag[D_KE] = ke
+        for w in range(wkind.shape[0]):
+            for a in range(3):
+                wpt[w, a] += wvel[w, a] * dt
+        for a in range(3):
+            for b in range(3):
+                H[a, b] = Hn[a, b]
+        t += dt
+        if not (math.isfinite(ke) and math.isfinite(umax2)):
+            _km(kmc, diag)
+            return step + 1, t, NAN
+        if ke > ke_limit:
+            _km(kmc, diag)
+            return step + 1, t, RUNAWAY
+        if 2.0 * math.sqrt(umax2) + stretch > skin:
+            _km(kmc, diag)
+            return step + 1, t, REBUILD
+    _km(kmc, diag)
+    return nsteps, t, DONE
+
+
+@njit(cache=True)
+def _km(kmc, diag):
+    km = diag[D_KM]
+    for c in range(kmc.shape[0]):
+        if kmc[c] > km:
+            km = kmc[c]
+    diag[D_KM] = km

@@ -1,0 +1,520 @@
+"""Scenes of the Kelvin-Voigt compaction stage (SPEC 5): two particles, the die, the periodic cell.
+
+Each scene is a plain function of validated parameters that returns an ``xarray.Dataset`` with
+units and provenance attributes. The scene-file front end (``workflows.scenefile``) maps TOML
+sections onto these parameters.
+"""
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import dataclass
+
+import numpy as np
+import xarray as xr
+
+from . import kernels as K
+from .contact_laws import ELASTIC_MODELS
+from .material import Material, get_material
+from .packing import (cube_for_fraction, height_for_fraction, random_loose_box, random_loose_cylinder,
+                      sample_radii)
+from .simulation import ContactModel, Simulation, Walls
+
+VERSION = "0.1.0"
+
+
+def _progress(total, desc, enabled):
+    try:
+        from tqdm.auto import tqdm
+    except ImportError:  # pragma: no cover - tqdm is a dependency
+        return None
+    return tqdm(total=total, desc=desc, disable=None if enabled else True, leave=False)
+
+
+def _provenance(scene, material: Material, contact: ContactModel, **extra):
+    attrs = {"scene": scene, "multisinter_version": VERSION, "elastic_model": contact.elastic,
+             "friction": contact.friction, "damping_ratio": contact.damping_ratio,
+             "rotation": int(bool(contact.rotation))}
+    attrs.update(material.as_attrs())
+    for k, v in extra.items():
+        attrs[k] = v if not isinstance(v, bool) else int(v)
+    return attrs
+
+
+def _var(dims, data, units, long_name):
+    return (dims, np.asarray(data), {"units": units, "long_name": long_name})
+
+
+# ------------------------------------------------------------------------------------------------
+# two particles
+# ------------------------------------------------------------------------------------------------
+def fig4_reference(strain, material: Material):
+    """Normalised force ``F/(4R^2)`` of two equal spheres against ``u/(2R)`` (paper's Fig. 4).
+
+    Returns a dict: ``LM_eq3_4`` (Eqs. 2-4, what the code uses: ``beta E u/(2R)``), ``LM_eq21``
+    (the paper's Eq. 21, ``2 beta E u/(2R)``: a factor 2 above Eqs. 3-4) and ``HM_eq22`` (Eq. 22,
+    ``E/(3(1-nu^2)) (u/(2R))^{3/2}``, identical to Eq. 5).
+    """
+    e = np.asarray(strain, dtype=float)
+    E, nu, beta = material.youngs_modulus, material.poisson_ratio, material.stiffness_scaling
+    return {"LM_eq3_4": beta * E * e, "LM_eq21": 2.0 * beta * E * e,
+            "HM_eq22": E / (3.0 * (1.0 - nu**2)) * e**1.5}
+
+
+def two_particle(material: Material | None = None, contact: ContactModel | None = None, *,
+                 radius: float = 10e-6, mode: str = "displacement", max_strain: float = 2e-3,
+                 n_samples: int = 41, impact_velocity: float = 0.1, safety: float = 0.01,
+                 settle_steps: int | None = None, progress: bool = False) -> xr.Dataset:
+    """Two equal spheres of radius ``radius`` pressed together (the paper's Section 3 test).
+
+    mode ``displacement``: quasi-static steps of the penetration ``u`` up to ``max_strain`` (u/2R),
+        the contact force evaluated with both spheres at rest;
+    mode ``force``: the force ``F(u)`` of the displacement curve applied as external load, the pair
+        relaxed to equilibrium under damping, and the resulting penetration recorded;
+    mode ``collision``: head-on impact at relative velocity ``2 impact_velocity``; records the
+        contact duration and the kinetic energy before and after.
+    """
+    material = material or get_material()
+    contact = (contact or ContactModel()).resolved(material)
+    if not np.isfinite(radius) or radius <= 0:
+        raise ValueError(f"scene.radius must be > 0, got {radius!r}")
+    if mode not in ("displacement", "force", "collision"):
+        raise ValueError(f"protocol.mode must be displacement, force or collision, got {mode!r}")
+    if not (0 < max_strain < 0.2):
+        raise ValueError(f"protocol.max_strain (u/2R) must lie in (0, 0.2), got {max_strain!r}")
+    R = float(radius)
+    box = np.eye(3) * 8 * R
+    c = 4 * R
+    ref = fig4_reference(np.zeros(1), material)  # noqa: F841 (validates material)
+    attrs = _provenance("two_particle", material, contact, mode=mode, radius=R)
+    if mode == "collision":
+        v0 = float(impact_velocity)
+        if not np.isfinite(v0) or v0 <= 0:
+            raise ValueError(f"protocol.impact_velocity must be > 0, got {impact_velocity!r}")
+        gap = 0.02 * R
+        pos = np.array([[c, c, c - R - gap], [c, c, c + R + gap]])
+        sim = Simulation(pos, [R, R], material, contact, H=box, periodic=[False] * 3,
+                         velocities=[[0, 0, v0], [0, 0, -v0]], safety=safety)
+        m = sim.mass
+        ke0 = 0.5 * float(np.sum(m * v0**2))
+        t_in = t_out = None
+        max_pen = 0.0
+        times, pens, forces = [], [], []
+        limit = int(20 * (2 * gap / v0) / sim.dt) + 10**6
+        for _ in range(limit):
+            sim.run(1)
+            pen = 2 * R - float(np.linalg.norm(sim.pos[1] - sim.pos[0]))
+            if sim.n_contacts and t_in is None:
+                t_in = sim.t - sim.dt  # forces of the last step used x_n at t - dt
+            if t_in is not None:
+                times.append(sim.t - sim.dt)
+                pens.append(pen)
+                forces.append(float(np.linalg.norm(sim.force[1])))
+                max_pen = max(max_pen, pen)
+                if sim.n_contacts == 0:
+                    t_out = sim.t - sim.dt
+                    break
+        if t_out is None:
+            raise RuntimeError("the collision did not end within the step budget")
+        sim.run(5)
+        v = sim.vel
+        ke1 = 0.5 * float(np.sum(m[:, None] * v**2))
+        if sim.omega is not None:
+            ke1 += 0.5 * float(np.sum(sim.inertia[:, None] * sim.omega**2))
+        attrs.update(dt=sim.dt, impact_velocity=v0)
+        return xr.Dataset(
+            {"contact_time": _var((), t_out - t_in, "s", "measured contact duration"),
+             "kinetic_energy_before": _var((), ke0, "J", "kinetic energy before impact"),
+             "kinetic_energy_after": _var((), ke1, "J", "kinetic energy after separation"),
+             "max_penetration": _var((), max_pen, "m", "largest penetration u"),
+             "penetration": _var(("time",), pens, "m", "penetration u = 2R - d"),
+             "normal_force": _var(("time",), forces, "N", "contact force")},
+            coords={"time": ("time", np.asarray(times) - t_in, {"units": "s", "long_name": "time since contact"})},
+            attrs=attrs)
+
+    strain = np.linspace(0.0, max_strain, int(n_samples))
+    u = strain * 2 * R
+    ref = fig4_reference(strain, material)
+    if mode == "displacement":
+        F = np.zeros_like(u)
+        Fe = np.zeros_like(u)
+        for k, uk in enumerate(u):
+            pos = np.array([[c, c, c - R + uk / 2], [c, c, c + R - uk / 2]])
+            sim = Simulation(pos, [R, R], material, contact, H=box, periodic=[False] * 3, overlap_limit=None)
+            sim.run(1)  # one force evaluation at rest
+            F[k] = sim.force[1, 2] if sim.n_contacts else 0.0
+            F[k] = abs(F[k])
+            Fe[k] = F[k]
+        u_out = u
+    else:
+        # force control: apply the displacement-curve force, relax under damping to equilibrium
+        u_out = np.zeros_like(u)
+        Fe = np.zeros_like(u)
+        if contact.elastic == "hertz":
+            F_target = 4.0 / 3.0 * material.E_star * math.sqrt(R / 2) * u**1.5
+        else:
+            F_target = 4 * material.stiffness_scaling * material.youngs_modulus * (R / 2) * u
+        pos = np.array([[c, c, c - R], [c, c, c + R]])
+        sim = Simulation(pos, [R, R], material, contact, H=box, periodic=[False] * 3, safety=0.1)
+        for k in range(len(u)):
+            sim.ext_force[0, 2] = F_target[k]
+            sim.ext_force[1, 2] = -F_target[k]
+            n_settle = settle_steps or 4000
+            sim.run(n_settle)
+            u_out[k] = 2 * R - float(np.linalg.norm(sim.pos[1] - sim.pos[0]))
+            Fe[k] = F_target[k]
+        F = Fe
+    ds = xr.Dataset(
+        {"penetration": _var(("sample",), u_out, "m", "penetration u = 2R - d"),
+         "normal_force": _var(("sample",), F, "N", "contact normal force"),
+         "normalized_penetration": _var(("sample",), u_out / (2 * R), "1", "u / 2R"),
+         "normalized_force": _var(("sample",), F / (4 * R**2), "Pa", "F / 4R^2"),
+         "reference_LM_eq3_4": _var(("sample",), ref["LM_eq3_4"], "Pa", "F/4R^2 from Eqs. 2-4 (used)"),
+         "reference_LM_eq21": _var(("sample",), ref["LM_eq21"], "Pa", "F/4R^2 from the paper's Eq. 21 (factor 2 above Eqs. 3-4)"),
+         "reference_HM_eq22": _var(("sample",), ref["HM_eq22"], "Pa", "F/4R^2 from Eq. 22 (= Eq. 5)")},
+        coords={"sample": np.arange(len(u))}, attrs=attrs)
+    ds.attrs["eq21_note"] = ("Eq. 21 of the paper gives F/4R^2 = 2 beta E u/2R, a factor 2 above Eqs. 3-4 "
+                             "(F/4R^2 = beta E u/2R for equal spheres); the code uses Eqs. 3-4.")
+    return ds
+
+
+# ------------------------------------------------------------------------------------------------
+# die
+# ------------------------------------------------------------------------------------------------
+@dataclass
+class DiePacking:
+    """A loose packing in the die: positions, radii, die radius, punch heights (bottom at z = 0)."""
+
+    positions: np.ndarray
+    radii: np.ndarray
+    die_radius: float
+    height: float
+    seed: int
+
+    def to_dataset(self):
+        return xr.Dataset({"position": _var(("particle", "xyz"), self.positions, "m", "particle centre"),
+                           "radius": _var(("particle",), self.radii, "m", "particle radius")},
+                          attrs={"die_radius": self.die_radius, "height": self.height, "seed": self.seed,
+                                 "kind": "die_packing"})
+
+    @classmethod
+    def from_dataset(cls, ds):
+        return cls(ds["position"].values, ds["radius"].values, float(ds.attrs["die_radius"]),
+                   float(ds.attrs["height"]), int(ds.attrs["seed"]))
+
+
+def _die_walls(R, height):
+    return Walls.build([
+        {"name": "bottom", "kind": "plane", "point": [R, R, 0.0], "normal": [0, 0, 1]},
+        {"name": "top", "kind": "plane", "point": [R, R, height], "normal": [0, 0, -1]},
+        {"name": "die", "kind": "cylinder", "point": [R, R, 0.0], "normal": [0, 0, 1], "radius": R},
+    ])
+
+
+def _die_state(sim, R):
+    W = sim.walls
+    h = W.point[1, 2] - W.point[0, 2]
+    A = math.pi * R**2
+    V = A * h
+    top = -(sim.wforce[1, :3] @ W.normal[1]) / A
+    bot = -(sim.wforce[0, :3] @ W.normal[0]) / A
+    wall = sim.wforce[2, 3] / (2 * math.pi * R * h)
+    return h, V, top, bot, wall
+
+
+def generate_die_packing(n_particles=1751, die_diameter=200e-6, *, material: Material | None = None,
+                         seed=0, distribution="normal", insertion_solid_fraction=0.35,
+                         settle_pressure=0.1e6, switch_fraction=0.5, friction=None, safety=0.2,
+                         progress=False, debug=False, **dist_kw) -> DiePacking:
+    """Random loose insertion in the die (solid fraction ``insertion_solid_fraction``), then dynamic
+    densification by the top punch (contracting boundary): constant speed up to ``switch_fraction``,
+    then pressure control at a small ``settle_pressure`` until the assembly is at rest: the loose
+    packing before loading (SPEC 5). Generation uses the Hertz law and the material's friction
+    (or ``friction``), so LM and HM runs start from the same packing. No gravity."""
+    material = material or get_material()
+    R = 0.5 * float(die_diameter)
+    if not np.isfinite(R) or R <= 0:
+        raise ValueError(f"scene.die_diameter must be > 0, got {die_diameter!r}")
+    if not (0.01 < insertion_solid_fraction < 0.45):
+        raise ValueError(f"packing.insertion_solid_fraction must lie in (0.01, 0.45), got {insertion_solid_fraction!r}")
+    rng = np.random.default_rng(seed)
+    radii = sample_radii(n_particles, rng, distribution, **dist_kw)
+    if radii.max() > 0.25 * R:
+        raise ValueError(f"largest particle radius {radii.max():.3e} m is too large for the die radius {R:.3e} m")
+    area = math.pi * R**2
+    h0 = height_for_fraction(radii, area, insertion_solid_fraction)
+    pos, radii = random_loose_cylinder(radii, R, h0, rng)
+    contact = ContactModel("hertz", friction=friction)
+    sim = Simulation(pos, radii, material, contact, H=np.diag([2 * R, 2 * R, h0]), periodic=[False] * 3,
+                     walls=_die_walls(R, h0), safety=safety)
+    # Phase 1: the top punch contracts at constant speed v_gen (40 % of the fill height in about
+    # 30000 steps) until the solid fraction reaches ``switch_fraction``; collisions are damped by
+    # the contact dashpots only (no artificial damping).
+    v_gen = 0.4 * h0 / (30000 * sim.dt)
+    sim.walls.velocity[1] = [0.0, 0.0, -v_gen]
+    bar = _progress(None, "die packing", progress)
+    settled = 0
+    phase = 1
+    for it in range(600):
+        tops, bots = [], []
+        for _ in range(10):  # punch pressures averaged over the chunk (contacts are intermittent)
+            sim.run(50)
+            h, V, top, bot, wall = _die_state(sim, R)
+            tops.append(top)
+            bots.append(bot)
+        top, bot = float(np.mean(tops)), float(np.mean(bots))
+        phi = sim.solid_volume() / V
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(solid_fraction=f"{phi:.3f}", p_top=f"{top:.2e}", p_bottom=f"{bot:.2e}")
+        if phase == 1:
+            if phi >= switch_fraction:
+                # Phase 2: pressure control at the settle pressure until the packing is at rest
+                phase = 2
+                sim.set_servo("top", area, settle_pressure, settle_pressure, 0.0, 0.0, 0.3 * v_gen,
+                              0.5 * settle_pressure)
+            continue
+        # at rest: rattlers keep some kinetic energy, so a quarter of the elastic energy is accepted
+        quiet = sim.kinetic_energy < 0.25 * max(sim.elastic_energy, 1e-30)
+        if debug:
+            print(f"packing step {sim.step}: solid fraction {phi:.4f}, p_top {top:.3e} Pa, p_bottom {bot:.3e} Pa, KE {sim.kinetic_energy:.3e} J, E_el {sim.elastic_energy:.3e} J")
+        if abs(top - settle_pressure) < 0.3 * settle_pressure and abs(bot - settle_pressure) < 0.3 * settle_pressure and quiet:
+            settled += 1
+            if settled >= 2:
+                break
+        else:
+            settled = 0
+    if bar is not None:
+        bar.close()
+    if settled < 2:
+        raise RuntimeError("die packing did not settle at packing.settle_pressure within 300000 steps")
+    h = sim.walls.point[1, 2] - sim.walls.point[0, 2]
+    return DiePacking(sim.pos.copy(), sim.radius.copy(), R, float(h), int(seed))
+
+
+def inertia_number(strain_rate, d, density, pressure):
+    """``I = |eps_dot| d sqrt(rho / p)`` (SPEC 4)."""
+    return abs(strain_rate) * d * math.sqrt(density / max(pressure, 1e-30))
+
+
+def die(packing: DiePacking | None = None, material: Material | None = None,
+        contact: ContactModel | None = None, *, pressure: float = 30e6, loading_time: float = 60.0,
+        inertia_target: float = 1e-3, expected_strain: float = 0.15, mass_scaling: float = 1.0,
+        safety: float = 0.2, n_output: int = 100, servo_band: float = 0.02, progress: bool = False,
+        packing_kw: dict | None = None) -> xr.Dataset:
+    """Die compaction at room temperature: the top punch follows a linear pressure ramp
+    ``0 -> pressure`` (from the packing's settle pressure), the bottom punch is fixed.
+
+    Quasi-static acceleration (SPEC 4): the physical ramp ``loading_time`` is run in
+    ``loading_time / time_scaling`` of simulated time, the time scaling chosen so that the inertia
+    number ``I = eps_dot d sqrt(rho s_m / p)`` at the final pressure equals ``inertia_target`` for
+    a total axial strain ``expected_strain``; the punch speed is additionally capped at
+    ``3 I_target / d sqrt(p_target / (rho s_m))`` times the height. The Kelvin-Voigt law is rate
+    independent but for its damping, so the time scaling changes only the inertial error, which is
+    reported (``inertia_number``, ``kinetic_energy`` / ``elastic_energy``).
+    """
+    material = material or get_material()
+    contact = (contact or ContactModel()).resolved(material)
+    if not np.isfinite(pressure) or pressure <= 0 or pressure > 1e9:
+        raise ValueError(f"protocol.pressure must lie in (0, 1e9] Pa, got {pressure!r}")
+    for key, v in (("loading_time", loading_time), ("inertia_target", inertia_target),
+                   ("expected_strain", expected_strain), ("servo_band", servo_band)):
+        if not np.isfinite(v) or v <= 0:
+            raise ValueError(f"{key} must be > 0, got {v!r}")
+    if packing is None:
+        packing = generate_die_packing(material=material, progress=progress, **(packing_kw or {}))
+    R = packing.die_radius
+    A = math.pi * R**2
+    h0 = packing.height
+    sim = Simulation(packing.positions, packing.radii, material, contact,
+                     H=np.diag([2 * R, 2 * R, h0 * 1.001 + 2 * packing.radii.max()]), periodic=[False] * 3,
+                     walls=_die_walls(R, h0), mass_scaling=mass_scaling, safety=safety, overlap_limit=0.05)
+    d_mean = float(2 * np.mean(packing.radii))
+    rho_s = material.density * mass_scaling
+    rate_final = inertia_target / d_mean * math.sqrt(pressure / rho_s)
+    t_sim = expected_strain / rate_final
+    time_scaling = loading_time / t_sim
+    # settle at the packing's pressure under this contact model, then ramp
+    sim.run(1)
+    _, _, p0, _, _ = _die_state(sim, R)
+    p_start = max(0.0, min(p0, 0.01 * pressure))
+    sim.set_servo("top", A, p_start, pressure, 0.0, t_sim, 3 * rate_final * h0, servo_band * pressure)
+    sim.t = 0.0
+    n_steps_est = int(t_sim / sim.dt)
+    out = {k: [] for k in ("time", "target", "top", "bottom", "wall", "stress", "density", "ke", "eel",
+                           "z", "inertia", "height", "dmax", "nw", "dt")}
+    t_out = np.linspace(0.0, t_sim, int(n_output) + 1)[1:]
+    bar = _progress(len(t_out), f"die {contact.elastic} {pressure / 1e6:g} MPa", progress)
+    h_prev, t_prev = h0, 0.0
+    m_solid = float(np.sum(material.density * 4 / 3 * np.pi * packing.radii**3))
+    wall0 = _time.perf_counter()
+    for t_next in t_out:
+        while sim.t < t_next - 0.5 * sim.dt:
+            n = max(1, int(math.ceil((t_next - sim.t) / sim.dt - 0.5)))
+            sim.run(min(n, 2000))
+            # cap the punch speed from the inertia number at the current target pressure
+            p_t = max(sim.diag[K.D_SERVO_T], 0.05 * pressure)
+            sim.servo[6] = 3.0 * inertia_target / d_mean * math.sqrt(p_t / rho_s) * (sim.walls.point[1, 2] - sim.walls.point[0, 2])
+        h, V, top, bot, wall = _die_state(sim, R)
+        rate = (h - h_prev) / max(sim.t - t_prev, 1e-300) / h
+        h_prev, t_prev = h, sim.t
+        out["time"].append(sim.t)
+        out["target"].append(sim.diag[K.D_SERVO_T])
+        out["top"].append(top)
+        out["bottom"].append(bot)
+        out["wall"].append(wall)
+        out["stress"].append(sim.love_weber(V).copy())
+        out["density"].append(m_solid / (material.theoretical_density() * V))
+        out["ke"].append(sim.kinetic_energy)
+        out["eel"].append(sim.elastic_energy)
+        out["z"].append(sim.coordination_number())
+        out["inertia"].append(inertia_number(rate, d_mean, rho_s, max(top, 1.0)))
+        out["height"].append(h)
+        out["dmax"].append(sim.diag[K.D_DMAX])
+        out["nw"].append(sim.n_wall_contacts)
+        out["dt"].append(sim.dt)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(density=f"{out['density'][-1]:.4f}", p=f"{top / 1e6:.2f}MPa")
+    if bar is not None:
+        bar.close()
+    wall_time = _time.perf_counter() - wall0
+    t = np.asarray(out["time"])
+    attrs = _provenance("die", material, contact, pressure=pressure, loading_time=loading_time,
+                        time_scaling=time_scaling, mass_scaling=mass_scaling, inertia_target=inertia_target,
+                        expected_strain=expected_strain, safety=safety, n_particles=len(packing.radii),
+                        die_diameter=2 * R, seed=packing.seed, initial_height=h0, steps=sim.step,
+                        estimated_steps=n_steps_est, wall_time=wall_time, neighbor_rebuilds=sim.rebuilds,
+                        settle_pressure=p_start)
+    ke = np.asarray(out["ke"])
+    eel = np.asarray(out["eel"])
+    ratio = ke / np.maximum(eel, 1e-300)
+    sel = np.asarray(out["target"]) >= 0.1 * pressure
+    attrs["max_kinetic_to_elastic_ratio"] = float(ratio[sel].max()) if sel.any() else float(ratio.max())
+    ds = xr.Dataset(
+        {"pressure": _var(("time",), out["target"], "Pa", "target punch pressure"),
+         "punch_stress_top": _var(("time",), out["top"], "Pa", "axial stress on the top punch (compression positive)"),
+         "punch_stress_bottom": _var(("time",), out["bottom"], "Pa", "axial stress on the bottom punch (compression positive)"),
+         "wall_stress": _var(("time",), out["wall"], "Pa", "radial stress on the die wall (compression positive)"),
+         "stress": _var(("time", "i", "j"), np.asarray(out["stress"]), "Pa", "Love-Weber stress (tension positive)"),
+         "relative_density": _var(("time",), out["density"], "1", "relative density sum(m)/(rho_theo V)"),
+         "kinetic_energy": _var(("time",), ke, "J", "kinetic energy (scaled masses)"),
+         "elastic_energy": _var(("time",), eel, "J", "elastic energy in contacts"),
+         "coordination_number": _var(("time",), out["z"], "1", "mean particle-particle contacts per particle"),
+         "inertia_number": _var(("time",), out["inertia"], "1", "inertia number |eps_dot| d sqrt(rho s_m / p)"),
+         "height": _var(("time",), out["height"], "m", "distance between the punches"),
+         "max_overlap": _var(("time",), out["dmax"], "1", "largest overlap / r_eff"),
+         "wall_contacts": _var(("time",), out["nw"], "1", "number of particle-wall contacts"),
+         "dt": _var(("time",), out["dt"], "s", "time step"),
+         "stage": _var(("time",), np.array(["loading"] * len(t)), "", "process stage")},
+        coords={"time": ("time", t, {"units": "s", "long_name": "simulated (scaled) time"}),
+                "physical_time": ("time", t * time_scaling, {"units": "s", "long_name": "process time"}),
+                "i": ["x", "y", "z"], "j": ["x", "y", "z"]},
+        attrs=attrs)
+    return ds
+
+
+# ------------------------------------------------------------------------------------------------
+# periodic cell
+# ------------------------------------------------------------------------------------------------
+def periodic_packing(n_particles=500, *, material: Material | None = None, seed=0, distribution="monodisperse",
+                     solid_fraction=0.6, insertion_solid_fraction=0.3, strain_per_step=2e-5, safety=0.2,
+                     relax_steps=2000, progress=False, **dist_kw):
+    """A periodic packing at ``solid_fraction``: random insertion in a cube, then frictionless
+    isotropic compression by affine cell deformation and a relaxation at fixed cell.
+    Returns ``(positions, radii, H)``."""
+    material = material or get_material()
+    if not (insertion_solid_fraction < solid_fraction < 0.74):
+        raise ValueError(f"packing.solid_fraction must lie in ({insertion_solid_fraction}, 0.74), got {solid_fraction!r}")
+    rng = np.random.default_rng(seed)
+    radii = sample_radii(n_particles, rng, distribution, **dist_kw)
+    Lb = cube_for_fraction(radii, insertion_solid_fraction)
+    pos, radii = random_loose_box(radii, [Lb] * 3, rng)
+    sim = Simulation(pos, radii, material.with_overrides(friction=0.0), ContactModel("hertz"),
+                     H=np.eye(3) * Lb, periodic=[True] * 3, safety=safety)
+    target_V = sim.solid_volume() / solid_fraction
+    bar = _progress(None, "periodic packing", progress)
+    while sim.cell_volume() > target_V * (1 + 1e-9):
+        # shrink at a constant strain per step, exactly onto the target volume
+        rate = strain_per_step / sim.dt
+        n = 200
+        need = math.log(sim.cell_volume() / target_V) / 3.0
+        if rate * sim.dt * n > need:
+            n = max(1, int(math.ceil(need / (rate * sim.dt))))
+            rate = need / (n * sim.dt)
+        sim.set_velocity_gradient(-rate * np.eye(3))
+        sim.run(n)
+        if bar is not None:
+            bar.update(1)
+    sim.set_velocity_gradient(np.zeros((3, 3)))
+    sim.vel[:] = 0.0
+    sim.run(relax_steps)
+    if bar is not None:
+        bar.close()
+    return sim.pos.copy(), sim.radius.copy(), sim.H.copy()
+
+
+def periodic(material: Material | None = None, contact: ContactModel | None = None, *, positions=None,
+             radii=None, H=None, n_particles=500, seed=0, distribution="monodisperse", solid_fraction=0.6,
+             strain_rate=None, strain=0.05, mass_scaling=1.0, safety=0.2, n_output=50, progress=False,
+             packing_kw=None) -> xr.Dataset:
+    """A periodic cell deformed at a constant macroscopic velocity gradient ``strain_rate`` (3x3
+    [1/s], e.g. ``-1e3`` on zz for compression, symmetric off-diagonals for shear) until the largest
+    strain component reaches ``strain``; records the Love-Weber stress, solid fraction,
+    coordination number and energies. Without ``positions`` a packing is generated."""
+    material = material or get_material()
+    contact = (contact or ContactModel()).resolved(material)
+    if positions is None:
+        positions, radii, H = periodic_packing(n_particles, material=material, seed=seed, distribution=distribution,
+                                               solid_fraction=solid_fraction, progress=progress, **(packing_kw or {}))
+    Lr = np.zeros((3, 3)) if strain_rate is None else np.asarray(strain_rate, dtype=float).reshape(3, 3)
+    if not np.all(np.isfinite(Lr)):
+        raise ValueError("protocol.strain_rate contains non-finite values")
+    if not np.isfinite(strain) or strain < 0:
+        raise ValueError(f"protocol.strain must be >= 0, got {strain!r}")
+    sim = Simulation(positions, radii, material, contact, H=H, periodic=[True] * 3,
+                     mass_scaling=mass_scaling, safety=safety)
+    sim.set_velocity_gradient(Lr)
+    rmax = float(np.abs(Lr).max())
+    duration = strain / rmax if rmax > 0 else 1000 * sim.dt
+    t_out = np.linspace(0, duration, int(n_output) + 1)
+    m_solid = float(np.sum(material.density * 4 / 3 * np.pi * sim.radius**3))
+    out = {k: [] for k in ("time", "stress", "density", "ke", "eel", "z", "H")}
+    bar = _progress(len(t_out), "periodic", progress)
+    wall0 = _time.perf_counter()
+    for k, t_next in enumerate(t_out):
+        while sim.t < t_next - 0.5 * sim.dt or (k == 0 and sim.step == 0):
+            n = max(1, int(math.ceil((t_next - sim.t) / sim.dt - 0.5)))
+            sim.run(min(n, 2000))
+        V = sim.cell_volume()
+        out["time"].append(sim.t)
+        out["stress"].append(sim.love_weber(V).copy())
+        out["density"].append(m_solid / (material.theoretical_density() * V))
+        out["ke"].append(sim.kinetic_energy)
+        out["eel"].append(sim.elastic_energy)
+        out["z"].append(sim.coordination_number())
+        out["H"].append(sim.H.copy())
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    D = 0.5 * (Lr + Lr.T)
+    attrs = _provenance("periodic", material, contact, n_particles=len(sim.radius), seed=seed,
+                        mass_scaling=mass_scaling, safety=safety, steps=sim.step,
+                        wall_time=_time.perf_counter() - wall0, neighbor_rebuilds=sim.rebuilds)
+    return xr.Dataset(
+        {"stress": _var(("time", "i", "j"), np.asarray(out["stress"]), "Pa", "Love-Weber stress (tension positive)"),
+         "pressure": _var(("time",), [-np.trace(s) / 3 for s in out["stress"]], "Pa", "mean pressure -tr(sigma)/3"),
+         "relative_density": _var(("time",), out["density"], "1", "solid fraction sum(m)/(rho_theo V)"),
+         "strain_rate": _var(("i", "j"), D, "1/s", "macroscopic strain rate sym(L)"),
+         "cell": _var(("time", "i", "j"), np.asarray(out["H"]), "m", "cell matrix (columns: cell vectors)"),
+         "kinetic_energy": _var(("time",), out["ke"], "J", "kinetic energy of the fluctuating motion"),
+         "elastic_energy": _var(("time",), out["eel"], "J", "elastic energy in contacts"),
+         "coordination_number": _var(("time",), out["z"], "1", "mean contacts per particle")},
+        coords={"time": ("time", np.asarray(out["time"]), {"units": "s", "long_name": "simulated time"}),
+                "i": ["x", "y", "z"], "j": ["x", "y", "z"]},
+        attrs=attrs)
+
+
+__all__ = ["two_particle", "fig4_reference", "die", "generate_die_packing", "DiePacking", "periodic",
+           "periodic_packing", "inertia_number", "ELASTIC_MODELS"]

@@ -1,0 +1,412 @@
+"""The DEM simulation object: particle state (structure of arrays), cell, walls, neighbour list,
+time step control, failure handling. Scenes build one and drive it; the heavy lifting is in
+:mod:`dem.kernels`.
+"""
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import time as _time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import kernels as K
+from .contact_laws import ELASTIC_MODELS, HERTZ
+from .material import Material
+from .neighbors import _wrap, build_neighbor_list, transfer_history
+
+
+class SimulationError(RuntimeError):
+    """A run that went bad (NaN, runaway kinetic energy). ``step``, ``time``, ``cause`` and the path
+    of the saved last good state (``state_path``) are attributes."""
+
+    def __init__(self, cause, step, time, state_path):
+        self.cause, self.step, self.time, self.state_path = cause, step, time, state_path
+        super().__init__(f"simulation stopped at step {step} (t = {time:.6e} s): {cause}; "
+                         f"last good state saved to {state_path}")
+
+
+@dataclass
+class ContactModel:
+    """Contact-law choices of SPEC 3.1 for a scene.
+
+    ``elastic``: ``"hertz"`` (Eq. 5) or ``"linear"`` (Eqs. 2-3). ``friction``/``damping_ratio``
+    default to the material's values. ``rotation`` defaults to on exactly when friction is on
+    (without tangential forces there are no moments).
+    """
+
+    elastic: str = "hertz"
+    friction: float | None = None
+    damping_ratio: float | None = None
+    rotation: bool | None = None
+
+    def __post_init__(self):
+        if self.elastic not in ELASTIC_MODELS:
+            raise ValueError(f"contact.elastic must be one of {sorted(ELASTIC_MODELS)}, got {self.elastic!r}")
+        if self.friction is not None and (not np.isfinite(self.friction) or self.friction < 0):
+            raise ValueError(f"contact.friction must be >= 0, got {self.friction!r}")
+        if self.damping_ratio is not None and (not np.isfinite(self.damping_ratio) or self.damping_ratio < 0):
+            raise ValueError(f"contact.damping_ratio must be >= 0, got {self.damping_ratio!r}")
+
+    def resolved(self, material: Material) -> "ContactModel":
+        mu = material.friction if self.friction is None else self.friction
+        xi = material.damping_ratio if self.damping_ratio is None else self.damping_ratio
+        rot = (mu > 0) if self.rotation is None else bool(self.rotation)
+        return ContactModel(self.elastic, mu, xi, rot)
+
+    def params(self, material: Material) -> tuple:
+        c = self.resolved(material)
+        return (material.E_star, material.G_star, material.youngs_modulus, material.stiffness_scaling,
+                c.damping_ratio, c.friction, material.E_star_wall, material.G_star_wall)
+
+
+@dataclass
+class Walls:
+    """Rigid walls as arrays: ``kind`` (PLANE/CYLINDER), ``point``, ``normal`` (plane: unit normal into
+    the domain; cylinder: axis direction), ``radius`` (cylinders), ``velocity``."""
+
+    kind: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    point: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    normal: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    radius: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    names: tuple = ()
+
+    @classmethod
+    def build(cls, specs):
+        """``specs``: list of dicts with keys name, kind ('plane'|'cylinder'), point, normal, radius."""
+        kinds = {"plane": K.PLANE, "cylinder": K.CYLINDER}
+        kind = np.array([kinds[s["kind"]] for s in specs], dtype=np.int64)
+        point = np.array([s["point"] for s in specs], dtype=float).reshape(-1, 3)
+        normal = np.array([np.asarray(s["normal"], float) / np.linalg.norm(s["normal"]) for s in specs]).reshape(-1, 3)
+        radius = np.array([s.get("radius", 0.0) for s in specs], dtype=float)
+        return cls(kind, point, normal, radius, np.zeros((len(specs), 3)), tuple(s["name"] for s in specs))
+
+    def index(self, name):
+        return self.names.index(name)
+
+
+class Simulation:
+    """A DEM assembly ready to integrate.
+
+    Parameters
+    ----------
+    positions, radii : (N,3), (N,) arrays [m]
+    material : Material
+    contact : ContactModel
+    H : (3,3) cell matrix (columns = cell vectors, origin 0). For walled scenes a bounding box.
+    periodic : three booleans
+    walls : Walls or None
+    mass_scaling : factor ``s_m`` on every mass and moment of inertia (SPEC 4)
+    safety : time step as a fraction of the critical step ``2 sqrt(m_eff/k_n)``
+    dt : fixed step [s]; must not exceed the critical step (checked)
+    skin : Verlet skin [m]; default 0.2 r_min
+    overlap_limit : largest initial overlap / r_eff accepted (default 0.05)
+    hertz_reference_overlap : overlap / r_eff used to bound the Hertz stiffness for the critical
+        step before contacts are that deep (default 0.01, i.e. above 50 MPa compaction overlaps)
+    failure_path : where the last good state is written if the run goes bad
+    """
+
+    def __init__(self, positions, radii, material: Material, contact: ContactModel, *, H, periodic,
+                 walls: Walls | None = None, mass_scaling: float = 1.0, safety: float = 0.2,
+                 dt: float | None = None, skin: float | None = None, overlap_limit: float = 0.05,
+                 hertz_reference_overlap: float = 0.01, failure_path: str | None = None,
+                 velocities=None):
+        pos = np.ascontiguousarray(positions, dtype=float).reshape(-1, 3).copy()
+        rad = np.ascontiguousarray(radii, dtype=float).reshape(-1).copy()
+        if pos.shape[0] != rad.shape[0]:
+            raise ValueError(f"positions ({pos.shape[0]}) and radii ({rad.shape[0]}) differ in length")
+        if pos.shape[0] < 1:
+            raise ValueError("a simulation needs at least one particle")
+        if not np.all(np.isfinite(pos)):
+            raise ValueError("positions contain non-finite values")
+        if np.any(~np.isfinite(rad)) or np.any(rad <= 0):
+            bad = rad[~(np.isfinite(rad) & (rad > 0))][0]
+            raise ValueError(f"particle radius must be > 0, got {bad!r}")
+        for key, v in (("mass_scaling", mass_scaling), ("safety", safety)):
+            if not np.isfinite(v) or v <= 0:
+                raise ValueError(f"numerics.{key} must be > 0, got {v!r}")
+        if safety >= 1.0:
+            raise ValueError(f"numerics.safety must be < 1 (fraction of the critical step), got {safety!r}")
+        self.material = material
+        self.contact = contact.resolved(material)
+        self.model = ELASTIC_MODELS[self.contact.elastic]
+        self.prm = np.array(contact.params(material), dtype=float)
+        self.H = np.ascontiguousarray(H, dtype=float).copy()
+        self.periodic = np.array(periodic, dtype=np.bool_)
+        self.walls = walls if walls is not None else Walls()
+        self.mass_scaling = float(mass_scaling)
+        self.safety = float(safety)
+        self.hertz_reference_overlap = float(hertz_reference_overlap)
+        self.pos = pos
+        self.radius = rad
+        self.vel = np.zeros_like(pos) if velocities is None else np.array(velocities, dtype=float).reshape(-1, 3)
+        mass = material.density * 4.0 / 3.0 * np.pi * rad**3
+        self.mass = mass * self.mass_scaling
+        self.inertia = 0.4 * self.mass * rad**2
+        self.omega = np.zeros_like(pos) if self.contact.rotation else None
+        self.ext_force = np.zeros_like(pos)
+        self.L = np.zeros((3, 3))
+        self.t = 0.0
+        self.step = 0
+        self.skin = 0.2 * float(rad.min()) if skin is None else float(skin)
+        if not np.isfinite(self.skin) or self.skin <= 0:
+            raise ValueError(f"numerics.skin must be > 0, got {skin!r}")
+        self.failure_path = failure_path
+        self.servo = np.array([-1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0])
+        self.friction_on = self.contact.friction > 0
+        nw = len(self.walls.kind)
+        self.wall_ft = np.zeros((len(rad), nw, 3)) if self.friction_on else None
+        self.force = np.zeros_like(pos)
+        self.torque = np.zeros_like(pos)
+        self.wforce = np.zeros((nw, 4))
+        self.work = np.zeros((2, len(rad)))
+        self.S = np.zeros((3, 3))
+        self.diag = np.zeros(K.N_DIAG)
+        self.rebuilds = 0
+        self.pi = np.zeros(0, dtype=np.int64)
+        self.pj = np.zeros(0, dtype=np.int64)
+        self.hist = np.zeros((0, 3))
+        self._rebuild()
+        self._check_initial_overlaps(overlap_limit)
+        self._km_seen = 0.0
+        self.dt_critical = self.critical_step()
+        if dt is None:
+            self.dt = self.safety * self.dt_critical
+            self.fixed_dt = False
+        else:
+            if not np.isfinite(dt) or dt <= 0:
+                raise ValueError(f"numerics.dt must be > 0, got {dt!r}")
+            if dt > self.dt_critical:
+                raise ValueError(f"numerics.dt = {dt:.4e} s exceeds the critical step {self.dt_critical:.4e} s "
+                                 f"(2 sqrt(m_eff/k_n) on the stiffest contact)")
+            self.dt = float(dt)
+            self.fixed_dt = True
+        self.wall_time = 0.0
+        # velocity damping rate [1/s] applied to every particle; for packing generation only
+        self.background_damping = 0.0
+
+    # -- neighbour list and history ----------------------------------------------------------
+    @property
+    def ft(self):
+        return self.hist[:, 0:3] if self.friction_on else None
+
+    def _rebuild(self):
+        if self.periodic.any():
+            _wrap(self.pos, self.H, np.linalg.inv(self.H), self.periodic)
+        pi, pj, shift = build_neighbor_list(self.pos, self.radius, self.H, self.periodic, self.skin)
+        if self.friction_on and len(self.pi):
+            self.hist = transfer_history(self.pi, self.pj, self.hist, pi, pj, len(self.radius))
+        else:
+            self.hist = np.zeros((len(pi), 3))
+        self.pi, self.pj, self.shift = pi, pj, shift
+        self.adj_start, self.adj_ent = K.build_adjacency(len(self.radius), pi, pj)
+        m = len(pi)
+        self.Fc = np.zeros((m, 3))
+        self.Tc = np.zeros((m, 6))
+        self.kmc = np.zeros(m)
+        self.pos_ref = self.pos.copy()
+        self.H_ref = self.H.copy()
+        self.rebuilds += 1
+
+    def _check_initial_overlaps(self, limit):
+        if limit is None:
+            return
+        d = self.pair_overlaps()
+        if len(d) and d.max() > limit:
+            k = int(np.argmax(d))
+            raise ValueError(f"initial overlap of particles {self.pi[k]} and {self.pj[k]} is {d[k]:.4f} r_eff, "
+                             f"above the limit numerics.overlap_limit = {limit}")
+        for w in range(len(self.walls.kind)):
+            dw = self.wall_overlaps(w)
+            if len(dw) and dw.max() > limit:
+                p = int(np.argmax(dw))
+                raise ValueError(f"initial overlap of particle {p} with wall {self.walls.names[w]!r} is "
+                                 f"{dw[p]:.4f} r, above the limit numerics.overlap_limit = {limit}")
+
+    def branch_vectors(self):
+        """Minimum-image branch vectors ``x_j - x_i`` of the listed pairs, shape (M, 3)."""
+        l = self.pos[self.pj] - self.pos[self.pi]
+        if self.periodic.any():
+            s = l @ np.linalg.inv(self.H).T
+            s = s - np.where(self.periodic, np.floor(s + 0.5), 0.0)
+            l = s @ self.H.T
+        return l
+
+    def pair_overlaps(self):
+        """Overlap / r_eff of every listed pair (negative: gap)."""
+        if len(self.pi) == 0:
+            return np.zeros(0)
+        d = np.linalg.norm(self.branch_vectors(), axis=1)
+        ri, rj = self.radius[self.pi], self.radius[self.pj]
+        return (ri + rj - d) / (ri * rj / (ri + rj))
+
+    def wall_overlaps(self, w):
+        """Overlap / r of every particle with wall ``w`` (negative: gap)."""
+        W = self.walls
+        dx = self.pos - W.point[w]
+        a = W.normal[w]
+        if W.kind[w] == K.PLANE:
+            dist = dx @ a
+        else:
+            e = dx - np.outer(dx @ a, a)
+            dist = W.radius[w] - np.linalg.norm(e, axis=1)
+        return (self.radius - dist) / self.radius
+
+    # -- time step ----------------------------------------------------------------------------
+    def critical_step(self):
+        """``2 sqrt(m_eff/k_n)`` on the stiffest contact present or possible (SPEC 4).
+
+        LM: the stiffness ratio ``k_n/m_eff`` is largest for the smallest particles (pair or wall).
+        HM: the tangent grows with overlap; the bound uses the deepest current overlap or
+        ``hertz_reference_overlap``, whichever is larger, and the stiffness seen during the run.
+        """
+        m = self.material
+        rmin = float(self.radius.min())
+        mmin = m.density * 4 / 3 * np.pi * rmin**3 * self.mass_scaling
+        if self.model == HERTZ:
+            dref = self.hertz_reference_overlap
+            cur = self.pair_overlaps()
+            if len(cur):
+                dref = max(dref, float(cur.max()))
+            # pair of two smallest particles and smallest particle on a wall
+            km_pair = 2 * m.E_star * math.sqrt(dref) * (rmin / 2) / (mmin / 2)
+            km_wall = 2 * m.E_star_wall * math.sqrt(dref) * rmin / mmin
+            km = max(km_pair, km_wall)
+        else:
+            km = 4 * m.stiffness_scaling * m.youngs_modulus * rmin / mmin
+        km = max(km, getattr(self, "_km_seen", 0.0))
+        return 2.0 / math.sqrt(km)
+
+    # -- driving --------------------------------------------------------------------------------
+    def set_velocity_gradient(self, L):
+        """Macroscopic velocity gradient of a periodic cell: ``dH/dt = L H`` (affine)."""
+        L = np.asarray(L, dtype=float).reshape(3, 3)
+        if not np.all(np.isfinite(L)):
+            raise ValueError("velocity gradient contains non-finite values")
+        self.L = L.copy()
+
+    def set_servo(self, wall, area, p_start, p_end, t_start, t_end, v_max, band, relax_steps=100):
+        """Pressure-controlled plane wall (see :func:`dem.kernels.advance`); the wall velocity follows
+        the control law with a relaxation time of ``relax_steps`` steps."""
+        w = self.walls.index(wall) if isinstance(wall, str) else int(wall)
+        if self.walls.kind[w] != K.PLANE:
+            raise ValueError("only plane walls can be pressure-controlled")
+        if band <= 0 or v_max < 0 or area <= 0:
+            raise ValueError(f"servo needs band > 0, v_max >= 0, area > 0; got {band}, {v_max}, {area}")
+        self.servo = np.array([w, area, p_start, p_end, t_start, t_end, v_max, band,
+                               1.0 / max(1.0, float(relax_steps))], dtype=float)
+
+    def clear_servo(self):
+        self.servo[0] = -1.0
+
+    _STATE = ("pos", "vel", "omega", "H", "hist", "pi", "pj", "shift", "adj_start", "adj_ent", "wall_ft",
+              "pos_ref", "H_ref", "Fc", "Tc", "kmc")
+
+    def snapshot(self):
+        """A deep copy of the full mutable state (for restarts and failure dumps)."""
+        return {k: (None if getattr(self, k) is None else np.array(getattr(self, k), copy=True))
+                for k in self._STATE} | {
+            "wall_point": self.walls.point.copy(), "wall_velocity": self.walls.velocity.copy(),
+            "t": self.t, "step": self.step, "dt": self.dt}
+
+    def restore(self, snap):
+        for k in self._STATE:
+            setattr(self, k, None if snap[k] is None else np.array(snap[k], copy=True))
+        self.walls.point[:] = snap["wall_point"]
+        self.walls.velocity[:] = snap["wall_velocity"]
+        self.t, self.step, self.dt = snap["t"], snap["step"], snap["dt"]
+
+    def _save_failure(self, snap, cause):
+        import xarray as xr
+        path = self.failure_path or os.path.join(tempfile.gettempdir(), f"multisinter-failure-{os.getpid()}-{int(_time.time())}.nc")
+        ds = xr.Dataset(
+            {"position": (("particle", "xyz"), snap["pos"], {"units": "m"}),
+             "velocity": (("particle", "xyz"), snap["vel"], {"units": "m/s"}),
+             "radius": (("particle",), self.radius, {"units": "m"}),
+             "cell": (("xyz", "cell_vector"), snap["H"], {"units": "m"}),
+             "wall_point": (("wall", "xyz"), snap["wall_point"], {"units": "m"})},
+            attrs={"cause": cause, "step": snap["step"], "time": snap["t"], "dt": snap["dt"],
+                   "note": "last good state before the failure"})
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        ds.to_netcdf(path)
+        return path
+
+    def run(self, nsteps, ke_limit=None):
+        """Advance ``nsteps`` steps, rebuilding the neighbour list and adapting the step as needed.
+
+        ``ke_limit`` [J]: kinetic energy above which the run counts as blown up; default
+        1e3 times (kinetic + elastic energy at the start of each chunk, floored by the energy of
+        the assembly moving at 1 m/s).
+        """
+        done = 0
+        M = float(self.mass.sum())
+        t0 = _time.perf_counter()
+        while done < nsteps:
+            snap = self.snapshot()
+            lim = ke_limit
+            if lim is None:
+                lim = 1e3 * max(self.diag[K.D_KE] + self.diag[K.D_EEL], 0.5 * M * 1.0)
+            ft = self.ft
+            k, t, code = K.advance(nsteps - done, self.t, self.dt, self.pos, self.vel, self.omega, self.radius,
+                                   self.mass, self.inertia, self.ext_force, self.H, self.L,
+                                   self.pi, self.pj, self.shift, ft, self.adj_start, self.adj_ent,
+                                   self.walls.kind, self.walls.point, self.walls.normal,
+                                   self.walls.radius, self.walls.velocity, self.wall_ft, self.model, self.prm,
+                                   self.servo, self.pos_ref, self.H_ref, self.skin, lim,
+                                   self.Fc, self.Tc, self.kmc, self.force, self.torque, self.wforce, self.S,
+                                   self.diag, self.work, math.exp(-self.background_damping * self.dt))
+            self.t = t
+            self.step += k
+            done += k
+            if code == K.NAN or code == K.RUNAWAY:
+                cause = "non-finite positions or energy (NaN)" if code == K.NAN else \
+                    f"runaway kinetic energy ({self.diag[K.D_KE]:.3e} J > limit {lim:.3e} J)"
+                path = self._save_failure(snap, cause)
+                self.wall_time += _time.perf_counter() - t0
+                raise SimulationError(cause, self.step, self.t, path)
+            self._km_seen = max(self._km_seen, float(self.diag[K.D_KM]))
+            if code == K.REBUILD:
+                self._rebuild()
+            if not self.fixed_dt:
+                self.dt = self.safety * self.critical_step()
+            elif self._km_seen > 0 and self.dt > 2.0 / math.sqrt(self._km_seen):
+                path = self._save_failure(snap, "step above critical")
+                raise SimulationError(f"fixed step {self.dt:.3e} s exceeds the critical step "
+                                      f"{2.0 / math.sqrt(self._km_seen):.3e} s of the stiffest contact",
+                                      self.step, self.t, path)
+        self.wall_time += _time.perf_counter() - t0
+        return self
+
+    # -- measures -------------------------------------------------------------------------------
+    @property
+    def kinetic_energy(self):
+        return float(self.diag[K.D_KE])
+
+    @property
+    def elastic_energy(self):
+        return float(self.diag[K.D_EEL])
+
+    @property
+    def n_contacts(self):
+        return int(self.diag[K.D_NC])
+
+    @property
+    def n_wall_contacts(self):
+        return int(self.diag[K.D_NW])
+
+    def coordination_number(self):
+        """Mean number of particle-particle contacts per particle, ``2 N_c / N``."""
+        return 2.0 * self.diag[K.D_NC] / len(self.radius)
+
+    def love_weber(self, volume):
+        """Love-Weber stress ``(1/V) sum f (x) l`` (tension positive) of the last force evaluation."""
+        return self.S / volume
+
+    def cell_volume(self):
+        return abs(float(np.linalg.det(self.H)))
+
+    def solid_volume(self):
+        return float(np.sum(4.0 / 3.0 * np.pi * self.radius**3))
