@@ -100,7 +100,11 @@ def two_particle(material: Material | None = None, contact: ContactModel | None 
         t_in = t_out = None
         max_pen = 0.0
         times, pens, forces = [], [], []
-        limit = int(20 * (2 * gap / v0) / sim.dt) + 10**6
+        # fly until just before contact in one chunk, then step by step
+        n_fly = int(gap / (v0 * sim.dt)) - 2
+        if n_fly > 0:
+            sim.run(n_fly)
+        limit = 10**6
         for _ in range(limit):
             sim.run(1)
             pen = 2 * R - float(np.linalg.norm(sim.pos[1] - sim.pos[0]))
