@@ -1,0 +1,167 @@
+"""The ``multisinter`` command line (``python -m workflows`` is the same program).
+
+Subcommands are registered in :data:`COMMANDS` (name -> function adding the subparser and setting
+``func``); ``sweep``, ``multiscale`` and ``report`` will join ``run`` there.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tomllib
+from pathlib import Path
+
+from .scenefile import SceneError, deep_merge, load_scene, write_atomic
+
+PROG = "multisinter"
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+
+
+def _max_threads():
+    import numba
+    return int(numba.config.NUMBA_NUM_THREADS)
+
+
+def _threads(text):
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
+    return n
+
+
+def parse_set(items):
+    """``["section.key=VALUE", ...]`` -> nested overrides; VALUE is read as a TOML value (``300``,
+    ``1e-3``, ``true``, ``[1, 2]``, ``"text"``); a bare word that is no TOML value is a string."""
+    over: dict = {}
+    for item in items or []:
+        name, sep, text = item.partition("=")
+        parts = name.strip().split(".")
+        if not sep or len(parts) != 2 or not all(parts):
+            raise SceneError(f"--set expects SECTION.KEY=VALUE (e.g. scene.n_particles=300), got {item!r}")
+        try:
+            value = tomllib.loads(f"v = {text.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = text.strip()
+        over = deep_merge(over, {parts[0]: {parts[1]: value}})
+    return over
+
+
+# ------------------------------------------------------------------------------------------------
+# run
+# ------------------------------------------------------------------------------------------------
+def add_run(sub):
+    p = sub.add_parser(
+        "run", help="run one scene file and write its dataset",
+        description="Run one scene (TOML, see workflows/scenes/) and write its xarray dataset as netCDF. "
+                    "The scene file is validated completely before any work starts. Beside OUT.nc it "
+                    "writes OUT.png (plot) and OUT.csv (table) when the scene's [output] asks for them. "
+                    "Every file is written under a temporary name and renamed when complete.",
+        epilog="Exit status: 0 done; 1 the simulation failed; 2 bad scene file or arguments. "
+               "Example: multisinter run workflows/scenes/die_hertz_30MPa.toml -o die_hm.nc "
+               "--set scene.n_particles=300 --threads 2")
+    p.add_argument("scene", metavar="SCENE.toml", help="the scene file")
+    p.add_argument("-o", "--output", metavar="OUT.nc", required=True,
+                   help="netCDF file to write (its folder must exist); the plot and table go beside it "
+                        "as OUT.png and OUT.csv")
+    p.add_argument("--threads", metavar="N", type=_threads, default=None,
+                   help="numba threads (default: numerics.threads of the scene, else all cores: "
+                        f"{_max_threads()} here)")
+    p.add_argument("--no-progress", dest="progress", action="store_false",
+                   help="no progress bars (they go to stderr, and only on a terminal)")
+    p.add_argument("--plot", action=argparse.BooleanOptionalAction, default=None,
+                   help="write (or not) OUT.png; default: output.plot of the scene (true if absent)")
+    p.add_argument("--table", action=argparse.BooleanOptionalAction, default=None,
+                   help="write (or not) OUT.csv where the scene has a table; default: output.table of "
+                        "the scene (true for two_particle if absent)")
+    p.add_argument("--set", metavar="SECTION.KEY=VALUE", action="append", default=[],
+                   help="override one key of the scene file (repeatable), e.g. --set scene.n_particles=300 "
+                        "--set protocol.pressure=5e6; VALUE is a TOML value")
+    p.add_argument("--overwrite", action=argparse.BooleanOptionalAction, default=True,
+                   help="replace an existing OUT.nc (default: yes); --no-overwrite refuses")
+    p.set_defaults(func=cmd_run)
+    return p
+
+
+def cmd_run(args) -> int:
+    from . import plots
+    from .scenefile import run_scene
+
+    out = Path(args.output)
+    # everything that can be checked is checked before the run starts
+    if out.suffix == "":
+        raise SceneError(f"-o {out}: give the netCDF file name, e.g. {out}.nc")
+    if out.is_dir():
+        raise SceneError(f"-o {out}: is a folder; give a file name such as {out / 'result.nc'}")
+    folder = out.resolve().parent
+    if not folder.is_dir():
+        raise SceneError(f"-o {out}: folder {folder} does not exist")
+    if not os.access(folder, os.W_OK):
+        raise SceneError(f"-o {out}: folder {folder} is not writable")
+    if out.exists() and not args.overwrite:
+        raise SceneError(f"-o {out}: exists (and --no-overwrite was given)")
+    overrides = parse_set(args.set)
+    scene = load_scene(args.scene, overrides or None)
+    threads = args.threads or scene.threads or _max_threads()
+    if threads > _max_threads():
+        raise SceneError(f"--threads {threads}: at most {_max_threads()} (the cores numba can use)")
+    plot = scene.plot if args.plot is None else args.plot
+    table = scene.table if args.table is None else args.table
+
+    ds = run_scene(scene, progress=args.progress, threads=threads)
+    ds.attrs["threads"] = threads
+    write_atomic(out, lambda tmp: ds.to_netcdf(tmp))
+    written = [out]
+    if plot:
+        written.append(plots.plot_dataset(ds, out.with_suffix(".png")))
+    if table:
+        t = plots.write_table(ds, out.with_suffix(".csv"))
+        if t is not None:
+            written.append(t)
+    print("wrote " + ", ".join(str(w) for w in written))
+    return EXIT_OK
+
+
+COMMANDS = {"run": add_run}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=PROG, description="multisinter: multiscale modelling of pressure-assisted sintering. "
+                               "Run DEM scenes from scene files (TOML); results are xarray/netCDF.",
+        epilog=f"'{PROG} COMMAND --help' documents each command. 'python -m workflows' is the same program.")
+    try:
+        from importlib.metadata import version
+        v = version("multisinter")
+    except Exception:  # noqa: BLE001 - not installed
+        v = "unknown"
+    parser.add_argument("--version", action="version", version=f"{PROG} {v}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for add in COMMANDS.values():
+        add(sub)
+    return parser
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except SceneError as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as e:  # noqa: BLE001
+        from dem.simulation import SimulationError
+        if isinstance(e, SimulationError):
+            print(f"{PROG}: error: {e}", file=sys.stderr)
+            return EXIT_FAILED
+        raise
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

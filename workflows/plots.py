@@ -1,0 +1,271 @@
+"""Plots and tables of scene datasets (matplotlib, Agg backend: no display needed).
+
+- :func:`plot_two_particle`: the paper's Fig. 4 analog, ``F/4R^2`` vs ``u/2R`` with Eqs. 3-4, 21, 22;
+- :func:`plot_die`: the Fig. 10 analog, relative density vs punch pressure (one or several
+  datasets on one axes), and the punch, wall and Love-Weber stresses vs the target pressure;
+- :func:`plot_periodic`: stress components and solid fraction vs strain;
+- :func:`write_table`: the curves as CSV or markdown (by the file suffix, or ``fmt``).
+
+:func:`plot_dataset` and :func:`table_frame` dispatch on the dataset's ``scene`` attribute.
+"""
+from __future__ import annotations
+
+import csv
+import io
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+EQ21_NOTE = ("Eq. 21 of the paper is a factor 2 above Eqs. 3-4 for the linear model (LM); the code "
+             "uses Eqs. 3-4. Eq. 22 agrees with Eq. 5 (HM).")
+
+
+def _as_list(ds):
+    return list(ds) if isinstance(ds, (list, tuple)) else [ds]
+
+
+def _label(ds):
+    model = {"hertz": "HM", "linear": "LM"}.get(ds.attrs.get("elastic_model"), ds.attrs.get("elastic_model", "?"))
+    return model
+
+
+def _save(fig, path, layout=True):
+    from .scenefile import write_atomic
+    if layout:
+        fig.tight_layout()
+    write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=130, format="png"))
+    plt.close(fig)
+    return Path(path)
+
+
+# ------------------------------------------------------------------------------------------------
+# two particles
+# ------------------------------------------------------------------------------------------------
+def plot_two_particle(ds, path):
+    """``F/4R^2`` [MPa] vs ``u/2R``: simulated points and the three references of the dataset.
+    Left: linear axes with the references of the simulated law; right: log-log with all three
+    (LM slope 1, HM slope 3/2). The Eq. 21 note goes below."""
+    if "normalized_force" not in ds:
+        return _plot_collision(ds, path)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.8))
+    x = ds["normalized_penetration"].values
+    refs = [("reference_LM_eq3_4", "-", "C0", "LM, Eqs. 3-4 (used)", "linear"),
+            ("reference_LM_eq21", "--", "C0", "LM, Eq. 21 (paper, 2x)", "linear"),
+            ("reference_HM_eq22", "-", "C1", "HM, Eq. 22 (= Eq. 5)", "hertz")]
+    model = ds.attrs.get("elastic_model")
+    pos = x > 0
+    for k, ax in enumerate(axes):
+        for name, ls, c, lab, m in refs:
+            if k == 0 and m != model:
+                continue
+            xx, yy = (x, ds[name].values) if k == 0 else (x[pos], ds[name].values[pos])
+            ax.plot(xx, yy / 1e6, ls, color=c, label=lab)
+        y = ds["normalized_force"].values
+        xx, yy = (x, y) if k == 0 else (x[pos], y[pos])
+        ax.plot(xx, yy / 1e6, "o", mfc="none", color="k", ms=5,
+                label=f"DEM, {_label(ds)} ({ds.attrs.get('mode', '')} control)")
+        ax.set_xlabel("normalized penetration u / 2R [-]")
+        ax.set_ylabel("normalized force F / 4R² [MPa]")
+        ax.legend(loc="upper left", fontsize=8)
+        ax.grid(alpha=0.3, which="both")
+    axes[1].set_xscale("log")
+    axes[1].set_yscale("log")
+    axes[0].set_title(f"Two equal spheres, {_label(ds)} (Fig. 4 analog)")
+    axes[1].set_title("all references, log-log")
+    fig.text(0.5, 0.01, ds.attrs.get("eq21_note", EQ21_NOTE), ha="center", va="bottom", fontsize=8,
+             color="0.3", wrap=True)
+    fig.tight_layout(rect=(0, 0.05, 1, 1))
+    return _save(fig, path, layout=False)
+
+
+def _wrap(text, width):
+    import textwrap
+    return "\n".join(textwrap.wrap(text, width))
+
+
+def _plot_collision(ds, path):
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
+    t = ds["time"].values
+    a1.plot(t * 1e9, ds["normal_force"].values, "-k")
+    a1.set_xlabel("time since contact [ns]")
+    a1.set_ylabel("contact force [N]")
+    a2.plot(ds["penetration"].values * 1e9, ds["normal_force"].values, "-k")
+    a2.set_xlabel("penetration u [nm]")
+    a2.set_ylabel("contact force [N]")
+    ke0, ke1 = float(ds["kinetic_energy_before"]), float(ds["kinetic_energy_after"])
+    fig.suptitle(f"Two-sphere collision, {_label(ds)}: contact time {float(ds['contact_time']) * 1e9:.2f} ns, "
+                 f"restitution sqrt(KE1/KE0) = {np.sqrt(ke1 / ke0):.3f}", fontsize=10)
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+# ------------------------------------------------------------------------------------------------
+# die
+# ------------------------------------------------------------------------------------------------
+def plot_die(datasets, path, labels=None):
+    """Left: relative density vs punch pressure (Fig. 10 analog) for one or several runs.
+    Right: top and bottom punch stress, wall stress and Love-Weber ``-sigma_zz`` vs target pressure."""
+    dss = _as_list(datasets)
+    labels = labels or [_label(d) for d in dss]
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.5))
+    for k, (ds, lab) in enumerate(zip(dss, labels)):
+        c = f"C{k}"
+        p = ds["pressure"].values / 1e6
+        a1.plot(p, ds["relative_density"].values, "-", color=c, label=lab)
+        ls = "-" if k == 0 else "--"
+        a2.plot(p, ds["punch_stress_top"].values / 1e6, ls, color="C0", label=f"{lab} top punch")
+        a2.plot(p, ds["punch_stress_bottom"].values / 1e6, ls, color="C1", label=f"{lab} bottom punch")
+        a2.plot(p, ds["wall_stress"].values / 1e6, ls, color="C2", label=f"{lab} die wall (radial)")
+        a2.plot(p, -ds["stress"].sel(i="z", j="z").values / 1e6, ls, color="C3", lw=1,
+                label=f"{lab} Love-Weber -σzz")
+    a1.set_xlabel("punch pressure [MPa]")
+    a1.set_ylabel("relative density [-]")
+    a1.set_title("Die compaction (Fig. 10 analog)")
+    a1.legend(fontsize=8)
+    a2.set_xlabel("target punch pressure [MPa]")
+    a2.set_ylabel("stress, compression positive [MPa]")
+    a2.set_title("Punch, wall and Love-Weber stresses")
+    a2.legend(fontsize=7, ncol=1 if len(dss) == 1 else 2)
+    pmax = max(float(d["pressure"].max()) for d in dss) / 1e6
+    a2.plot([0, pmax], [0, pmax], color="0.6", lw=0.8, zorder=0)
+    n = dss[0].attrs.get("n_particles", "?")
+    fig.suptitle(f"{n} particles, die diameter {dss[0].attrs.get('die_diameter', float('nan')) * 1e6:.0f} µm",
+                 fontsize=9)
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+# ------------------------------------------------------------------------------------------------
+# periodic
+# ------------------------------------------------------------------------------------------------
+def periodic_strain(ds):
+    """Strain of the dominant component, ``max|D| t`` (the scene stops when it reaches ``strain``),
+    signed like that component; and the log strains ``ln(H_ii / H_ii(0))`` per axis."""
+    D = ds["strain_rate"].values
+    k = np.unravel_index(np.argmax(np.abs(D)), D.shape)
+    t = ds["time"].values - ds["time"].values[0]
+    H = ds["cell"].values
+    log = np.log(np.einsum("tii->ti", H) / np.diag(H[0]))
+    return D[k] * t, log
+
+
+def plot_periodic(ds, path):
+    """Stress components and pressure (left) and solid fraction (right) vs strain."""
+    eps, _ = periodic_strain(ds)
+    x = np.abs(eps)
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.5))
+    for i, c in enumerate("xyz"):
+        a1.plot(x, -ds["stress"].sel(i=c, j=c).values / 1e6, label=f"-σ{c}{c}", color=f"C{i}")
+    for i, (a, b) in enumerate((("x", "y"), ("x", "z"), ("y", "z"))):
+        a1.plot(x, ds["stress"].sel(i=a, j=b).values / 1e6, ":", lw=1, color=f"C{i + 3}", label=f"σ{a}{b}")
+    a1.plot(x, ds["pressure"].values / 1e6, "-k", lw=2, label="p = -tr(σ)/3")
+    a1.set_xlabel("strain |ε| of the dominant component [-]")
+    a1.set_ylabel("stress, compression positive [MPa]")
+    a1.set_title("Periodic cell: Love-Weber stress")
+    a1.legend(fontsize=8)
+    a2.plot(x, ds["relative_density"].values, "-k")
+    a2.set_xlabel("strain |ε| of the dominant component [-]")
+    a2.set_ylabel("solid fraction [-]")
+    a2.set_title(f"{ds.attrs.get('n_particles', '?')} particles, {_label(ds)}")
+    for a in (a1, a2):
+        a.grid(alpha=0.3)
+    return _save(fig, path)
+
+
+def plot_dataset(ds, path):
+    """The plot for a scene dataset, by its ``scene`` attribute."""
+    scene = ds.attrs.get("scene")
+    fn = {"two_particle": plot_two_particle, "die": plot_die, "periodic": plot_periodic}.get(scene)
+    if fn is None:
+        raise ValueError(f"no plot for a dataset of scene {scene!r}")
+    return fn(ds, path)
+
+
+# ------------------------------------------------------------------------------------------------
+# tables
+# ------------------------------------------------------------------------------------------------
+def two_particle_table(ds):
+    """Columns (name, values) of the Fig. 4 curves, forces in Pa."""
+    return [("u/2R", ds["normalized_penetration"].values),
+            ("F/4R^2 simulated [Pa]", ds["normalized_force"].values),
+            ("F/4R^2 LM Eqs 3-4 [Pa]", ds["reference_LM_eq3_4"].values),
+            ("F/4R^2 LM Eq 21 [Pa]", ds["reference_LM_eq21"].values),
+            ("F/4R^2 HM Eq 22 [Pa]", ds["reference_HM_eq22"].values)]
+
+
+def die_table(ds):
+    return [("time [s]", ds["time"].values), ("physical time [s]", ds["physical_time"].values),
+            ("target pressure [Pa]", ds["pressure"].values),
+            ("top punch stress [Pa]", ds["punch_stress_top"].values),
+            ("bottom punch stress [Pa]", ds["punch_stress_bottom"].values),
+            ("wall stress [Pa]", ds["wall_stress"].values),
+            ("Love-Weber -sigma_zz [Pa]", -ds["stress"].sel(i="z", j="z").values),
+            ("relative density", ds["relative_density"].values),
+            ("coordination number", ds["coordination_number"].values)]
+
+
+def periodic_table(ds):
+    eps, _ = periodic_strain(ds)
+    cols = [("time [s]", ds["time"].values), ("strain", eps)]
+    for a, b in (("x", "x"), ("y", "y"), ("z", "z"), ("x", "y"), ("x", "z"), ("y", "z")):
+        cols.append((f"sigma_{a}{b} [Pa]", ds["stress"].sel(i=a, j=b).values))
+    cols += [("pressure [Pa]", ds["pressure"].values), ("solid fraction", ds["relative_density"].values),
+             ("coordination number", ds["coordination_number"].values)]
+    return cols
+
+
+def table_frame(ds):
+    """The table columns of a scene dataset, or ``None`` where it has none (a collision)."""
+    scene = ds.attrs.get("scene")
+    if scene == "two_particle":
+        return two_particle_table(ds) if "normalized_force" in ds else None
+    if scene == "die":
+        return die_table(ds)
+    if scene == "periodic":
+        return periodic_table(ds)
+    return None
+
+
+def format_table(columns, fmt="csv"):
+    """``columns``: list of (name, values). ``fmt``: ``csv`` or ``markdown``."""
+    names = [c[0] for c in columns]
+    rows = list(zip(*[np.asarray(c[1], dtype=float) for c in columns]))
+    if fmt == "csv":
+        buf = io.StringIO()
+        w = csv.writer(buf, lineterminator="\n")
+        w.writerow(names)
+        w.writerows([[f"{v:.10g}" for v in r] for r in rows])
+        return buf.getvalue()
+    if fmt in ("markdown", "md"):
+        lines = ["| " + " | ".join(names) + " |", "|" + "|".join("---:" for _ in names) + "|"]
+        lines += ["| " + " | ".join(f"{v:.6g}" for v in r) + " |" for r in rows]
+        return "\n".join(lines) + "\n"
+    raise ValueError(f"table format must be csv or markdown, got {fmt!r}")
+
+
+def write_table(ds, path, fmt=None):
+    """Write the dataset's table (two_particle: u/2R, simulated F/4R^2, LM Eqs 3-4, LM Eq 21, HM Eq 22)
+    as CSV or markdown (``fmt``, default from the suffix: ``.md`` is markdown). Returns the path, or
+    ``None`` if the dataset has no table."""
+    from .scenefile import write_atomic
+    cols = table_frame(ds)
+    if cols is None:
+        return None
+    path = Path(path)
+    fmt = fmt or ("markdown" if path.suffix.lower() in (".md", ".markdown") else "csv")
+    text = format_table(cols, fmt)
+
+    def write(tmp):
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text)
+    return write_atomic(path, write)
+
+
+__all__ = ["plot_two_particle", "plot_die", "plot_periodic", "plot_dataset", "write_table", "format_table",
+           "table_frame", "two_particle_table", "periodic_strain"]

@@ -1,0 +1,600 @@
+"""Scene files: TOML in, a validated scene out, then a run that returns an ``xarray.Dataset``.
+
+A scene file has the sections of DESIGN "Scene files"::
+
+    [scene]     kind = "two_particle" | "die" | "periodic", plus the geometry
+    [material]  preset = "NiAl" and overrides of any :class:`dem.material.Material` field
+    [contact]   elastic = "hertz" | "linear", friction, damping_ratio, rotation (SPEC 3.1)
+    [packing]   size distribution (:func:`dem.packing.sample_radii`), seed, generation, or a file
+    [protocol]  what is done to the sample
+    [numerics]  step safety, quasi-static scaling, outputs, threads
+    [output]    plot / table beside the netCDF
+
+Everything is checked by :func:`load_scene` before any work starts. Every problem is a
+:class:`SceneError` (a ``ValueError``) whose message names the file, the ``section.key`` and the
+offending value, and suggests the closest valid name for a misspelt one. A key that exists but is
+not used by the scene's kind (``protocol.pressure`` in a two-particle scene) is an error too: a
+silently ignored key is a wrong result nobody notices.
+
+Units are SI (SPEC 1). Keys of temperatures may be given in Celsius with a ``_C`` suffix
+(``material.melting_point_C = 1638``); giving both forms is an error.
+
+Relative paths in a file (``packing.file``, ``output.packing``) are relative to the scene file's
+folder; for a scene given as a dict, to the current directory.
+"""
+from __future__ import annotations
+
+import copy
+import difflib
+import json
+import math
+import os
+import tempfile
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import xarray as xr
+
+from dem.material import PRESETS, Material, get_material
+
+KINDS = ("two_particle", "die", "periodic")
+TP, DIE, PER = frozenset({"two_particle"}), frozenset({"die"}), frozenset({"periodic"})
+ALL = frozenset(KINDS)
+DISTRIBUTIONS = {  # distribution -> its parameters (dem.packing.sample_radii)
+    "normal": ("mean_diameter", "std_diameter", "min_diameter", "max_diameter"),
+    "monodisperse": ("radius",),
+    "uniform": ("r_min", "r_max"),
+    "histogram": ("bin_edges", "counts"),
+}
+COMPONENTS = ("xx", "yy", "zz", "xy", "xz", "yz")
+CELSIUS_OFFSET = 273.15
+
+
+class SceneError(ValueError):
+    """An invalid scene file. ``path`` (file or ``None``), ``key`` (``section.key`` or ``None``) and
+    ``value`` are attributes; the message names all three."""
+
+    def __init__(self, message, *, path=None, key=None, value=None):
+        self.path, self.key, self.value = path, key, value
+        self.reason = message
+        super().__init__(f"{path}: {message}" if path else message)
+
+
+# ------------------------------------------------------------------------------------------------
+# the schema
+# ------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Key:
+    """One key of a section: its type, the scene kinds that use it, its allowed range or choices."""
+
+    type: str  # float | int | bool | str | matrix3 | float_list
+    kinds: frozenset = ALL
+    lo: float | None = None  # lower bound
+    hi: float | None = None  # upper bound
+    lo_open: bool = True
+    hi_open: bool = True
+    choices: tuple | None = None
+    doc: str = ""
+
+    def range_text(self):
+        if self.lo is not None and self.hi is not None:
+            return f"lie in {'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}{')' if self.hi_open else ']'}"
+        if self.lo is not None:
+            return f"be {'>' if self.lo_open else '>='} {self.lo:g}"
+        if self.hi is not None:
+            return f"be {'<' if self.hi_open else '<='} {self.hi:g}"
+        return ""
+
+    def in_range(self, v):
+        if self.lo is not None and (v <= self.lo if self.lo_open else v < self.lo):
+            return False
+        if self.hi is not None and (v >= self.hi if self.hi_open else v > self.hi):
+            return False
+        return True
+
+
+def _pos(kinds=ALL, doc="", **kw):
+    return Key("float", kinds, lo=0.0, doc=doc, **kw)
+
+
+_MATERIAL_KEYS = {"preset": Key("str", choices=tuple(sorted(PRESETS)), doc="material preset")}
+for _f in fields(Material):
+    # ranges are checked by Material itself (its ValueError names material.<key>)
+    _MATERIAL_KEYS[_f.name] = Key("str" if _f.name == "name" else "float", doc=f"Material.{_f.name}")
+
+SCHEMA: dict[str, dict[str, Key]] = {
+    "scene": {
+        "kind": Key("str", choices=KINDS, doc="two_particle | die | periodic"),
+        "description": Key("str", doc="free text, copied to the dataset"),
+        "radius": _pos(TP, "sphere radius [m]"),
+        "die_diameter": _pos(DIE, "die diameter [m]"),
+        "n_particles": Key("int", DIE | PER, lo=2, lo_open=False, doc="number of particles"),
+    },
+    "material": _MATERIAL_KEYS,
+    "contact": {
+        "elastic": Key("str", choices=("hertz", "linear"), doc="Hertz (Eq. 5) or linear (Eqs. 2-3)"),
+        "friction": Key("float", lo=0.0, lo_open=False, doc="Coulomb coefficient (default: material)"),
+        "damping_ratio": Key("float", lo=0.0, lo_open=False, doc="xi of Eq. 9 (default: material)"),
+        "rotation": Key("bool", doc="particle rotation (default: on when friction > 0)"),
+    },
+    "packing": {
+        "distribution": Key("str", DIE | PER, choices=tuple(DISTRIBUTIONS), doc="size distribution"),
+        "mean_diameter": _pos(DIE | PER, "normal: mean diameter [m]"),
+        "std_diameter": _pos(DIE | PER, "normal: standard deviation of the diameter [m]"),
+        "min_diameter": _pos(DIE | PER, "normal: truncation below [m]"),
+        "max_diameter": _pos(DIE | PER, "normal: truncation above [m]"),
+        "radius": _pos(DIE | PER, "monodisperse: radius [m]"),
+        "r_min": _pos(DIE | PER, "uniform: smallest radius [m]"),
+        "r_max": _pos(DIE | PER, "uniform: largest radius [m]"),
+        "bin_edges": Key("float_list", DIE | PER, doc="histogram: diameter bin edges [m]"),
+        "counts": Key("float_list", DIE | PER, doc="histogram: number per bin"),
+        "seed": Key("int", DIE | PER, lo=0, lo_open=False, doc="random seed"),
+        "insertion_solid_fraction": Key("float", DIE | PER, lo=0.01, hi=0.45,
+                                        doc="solid fraction of the random insertion"),
+        "settle_pressure": _pos(DIE, "punch pressure of the loose packing [Pa]"),
+        "switch_fraction": Key("float", DIE, lo=0.0, hi=0.74,
+                               doc="solid fraction where generation switches to pressure control"),
+        "friction": Key("float", DIE, lo=0.0, lo_open=False, doc="friction during generation"),
+        "solid_fraction": Key("float", PER, lo=0.0, hi=0.74, doc="solid fraction of the periodic packing"),
+        "strain_per_step": _pos(PER, "isotropic compression strain per step"),
+        "relax_steps": Key("int", PER, lo=0, lo_open=False, doc="relaxation steps at fixed cell"),
+        "file": Key("str", DIE, doc="a saved DiePacking (netCDF) instead of generating one"),
+    },
+    "protocol": {
+        "mode": Key("str", TP, choices=("displacement", "force", "collision"), doc="two-particle control"),
+        "max_strain": Key("float", TP, lo=0.0, hi=0.2, doc="largest u/2R"),
+        "n_samples": Key("int", TP, lo=2, lo_open=False, doc="points on the curve"),
+        "impact_velocity": _pos(TP, "collision: speed of each sphere [m/s]"),
+        "pressure": Key("float", DIE, lo=0.0, hi=1e9, hi_open=False, doc="final punch pressure [Pa]"),
+        "loading_time": _pos(DIE, "duration of the linear ramp [s] (physical)"),
+        "strain_rate": Key("matrix3", PER, doc="velocity gradient L [1/s], dH/dt = L H"),
+        **{f"strain_rate_{c}": Key("float", PER, doc=f"strain rate component {c} [1/s]") for c in COMPONENTS},
+        "strain": Key("float", PER, lo=0.0, lo_open=False, doc="largest strain component to reach"),
+    },
+    "numerics": {
+        "safety": Key("float", lo=0.0, hi=1.0, doc="step / critical step"),
+        "mass_scaling": _pos(DIE | PER, "mass scaling factor s_m"),
+        "inertia_target": _pos(DIE, "target inertia number"),
+        "expected_strain": _pos(DIE, "expected axial strain (sets the time scaling)"),
+        "servo_band": _pos(DIE, "punch servo band / pressure"),
+        "n_output": Key("int", DIE | PER, lo=1, lo_open=False, doc="number of output records"),
+        "settle_steps": Key("int", TP, lo=1, lo_open=False, doc="force mode: steps per load level"),
+        "threads": Key("int", lo=1, lo_open=False, doc="numba threads"),
+    },
+    "output": {
+        "plot": Key("bool", doc="write a PNG plot beside the netCDF"),
+        "table": Key("bool", doc="write a CSV table beside the netCDF"),
+        "packing": Key("str", DIE, doc="save the generated die packing to this netCDF file"),
+    },
+}
+SECTION_KINDS = {"scene": ALL, "material": ALL, "contact": ALL, "packing": DIE | PER, "protocol": ALL,
+                 "numerics": ALL, "output": ALL}
+CELSIUS_KEYS = {("material", "melting_point")}  # keys of temperatures [K]; key_C is Celsius
+
+
+def _suggest(name, candidates):
+    close = difflib.get_close_matches(name, list(candidates), n=1, cutoff=0.6)
+    return close[0] if close else None
+
+
+# ------------------------------------------------------------------------------------------------
+# loading
+# ------------------------------------------------------------------------------------------------
+def deep_merge(base: dict, over: dict | None) -> dict:
+    """``over`` merged into a copy of ``base``, tables recursively; a value ``None`` removes the key."""
+    out = copy.deepcopy(base)
+    for k, v in (over or {}).items():
+        if v is None:
+            out.pop(k, None)
+        elif isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = deep_merge(out[k], v)
+        else:
+            out[k] = copy.deepcopy(v)
+    return out
+
+
+def read_toml(path) -> dict:
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise SceneError("no such scene file", path=path) from None
+    except IsADirectoryError:
+        raise SceneError("is a folder, not a scene file", path=path) from None
+    except tomllib.TOMLDecodeError as e:
+        raise SceneError(f"not valid TOML: {e}", path=path) from None
+
+
+@dataclass
+class Scene:
+    """A validated scene: what :func:`run_scene` needs and nothing else."""
+
+    kind: str
+    config: dict  # the validated, merged configuration (SI, Celsius converted)
+    material: Material
+    contact: Any  # dem.simulation.ContactModel
+    kwargs: dict  # keyword arguments of the dem.scenes function (material/contact/packing aside)
+    packing_kw: dict | None = None  # die / periodic generation parameters
+    packing_file: Path | None = None
+    save_packing: Path | None = None
+    threads: int | None = None
+    output: dict = field(default_factory=dict)
+    path: Path | None = None
+
+    @property
+    def plot(self) -> bool:
+        return bool(self.output.get("plot", True))
+
+    @property
+    def table(self) -> bool:
+        return bool(self.output.get("table", self.kind == "two_particle"))
+
+
+def load_scene(source, overrides: dict | None = None) -> Scene:
+    """Read (a path) or take (a dict) a scene, merge ``overrides`` over it, validate everything.
+
+    ``overrides`` is a nested dict ``{section: {key: value}}`` merged over the file; a value ``None``
+    removes a key. An override of ``packing.file`` replaces the file's whole ``[packing]`` section
+    and its ``scene.n_particles`` / ``scene.die_diameter`` (they come from the packing then).
+    Raises :class:`SceneError` on the first problem found."""
+    if isinstance(source, (str, os.PathLike)):
+        path = Path(source)
+        raw = read_toml(path)
+        base = path.resolve().parent
+    elif isinstance(source, dict):
+        path, raw, base = None, source, Path.cwd()
+    else:
+        raise TypeError(f"a scene is a path or a dict, got {type(source).__name__}")
+    if overrides is not None and not isinstance(overrides, dict):
+        raise TypeError("overrides must be a nested dict {section: {key: value}}")
+    if isinstance((overrides or {}).get("packing"), dict) and "file" in overrides["packing"] \
+            and isinstance(raw.get("packing"), dict):
+        # a packing file given as an override replaces the file's generation parameters and geometry
+        raw = deep_merge(raw, {"packing": None})
+        if isinstance(raw.get("scene"), dict):
+            raw = deep_merge(raw, {"scene": {"n_particles": None, "die_diameter": None}})
+    cfg = deep_merge(raw, overrides)
+    return _validate(cfg, path, base)
+
+
+def _err(path, key, value, msg):
+    return SceneError(f"{key}: {msg}" if key else msg, path=path, key=key, value=value)
+
+
+def _check_value(path, sec, name, spec: Key, v):
+    """Type- and range-check one value; returns it converted (int/float/ndarray)."""
+    key = f"{sec}.{name}"
+    got = f"got {v!r} ({type(v).__name__})"
+    if spec.type == "bool":
+        if not isinstance(v, bool):
+            raise _err(path, key, v, f"must be true or false, {got}")
+        return v
+    if spec.type == "str":
+        if not isinstance(v, str):
+            raise _err(path, key, v, f"must be a string, {got}")
+        if spec.choices is not None and v not in spec.choices:
+            hint = _suggest(v, spec.choices)
+            raise _err(path, key, v, f"must be one of {', '.join(spec.choices)}, got {v!r}"
+                       + (f"; did you mean {hint!r}?" if hint else ""))
+        return v
+    if spec.type in ("float", "int"):
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            what = "an integer" if spec.type == "int" else "a number"
+            extra = " (write numbers without quotes)" if isinstance(v, str) else ""
+            raise _err(path, key, v, f"must be {what}, {got}{extra}")
+        if not math.isfinite(v):
+            raise _err(path, key, v, f"must be finite, got {v!r}")
+        if spec.type == "int":
+            if isinstance(v, float) and not v.is_integer():
+                raise _err(path, key, v, f"must be an integer, got {v!r}")
+            v = int(v)
+        else:
+            v = float(v)
+        if not spec.in_range(v):
+            raise _err(path, key, v, f"must {spec.range_text()}, got {v!r}")
+        return v
+    if spec.type == "float_list":
+        if not isinstance(v, list) or not v or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                       for x in v):
+            raise _err(path, key, v, f"must be a non-empty list of numbers, {got}")
+        return [float(x) for x in v]
+    if spec.type == "matrix3":
+        ok = (isinstance(v, list) and len(v) == 3 and all(isinstance(r, list) and len(r) == 3 for r in v)
+              and all(isinstance(x, (int, float)) and not isinstance(x, bool) for r in v for x in r))
+        if not ok:
+            raise _err(path, key, v, f"must be a 3x3 nested list of numbers [[xx, xy, xz], [yx, yy, yz], "
+                       f"[zx, zy, zz]], {got}")
+        m = np.asarray(v, dtype=float)
+        if not np.all(np.isfinite(m)):
+            raise _err(path, key, v, "must contain only finite numbers")
+        return m.tolist()
+    raise AssertionError(spec.type)  # pragma: no cover
+
+
+def _validate(cfg: dict, path, base: Path) -> Scene:
+    if not isinstance(cfg, dict):
+        raise _err(path, None, cfg, "a scene must be a table of sections")
+    # -- sections -------------------------------------------------------------------------------
+    for sec, body in cfg.items():
+        if sec not in SCHEMA:
+            hint = _suggest(sec, SCHEMA)
+            raise _err(path, sec, body, f"unknown section [{sec}]"
+                       + (f"; did you mean [{hint}]?" if hint else "")
+                       + f" (sections: {', '.join(f'[{s}]' for s in SCHEMA)})")
+        if not isinstance(body, dict):
+            raise _err(path, sec, body, f"[{sec}] must be a table of keys, got {body!r}")
+    scene = cfg.get("scene")
+    if scene is None or "kind" not in scene:
+        raise _err(path, "scene.kind", None, f"missing: every scene file needs [scene] kind = "
+                   f"{' | '.join(repr(k) for k in KINDS)}")
+    kind = _check_value(path, "scene", "kind", SCHEMA["scene"]["kind"], scene["kind"])
+    # -- keys -----------------------------------------------------------------------------------
+    out: dict[str, dict] = {}
+    for sec, body in cfg.items():
+        if kind not in SECTION_KINDS[sec]:
+            raise _err(path, sec, body, f"section [{sec}] is not used by a {kind} scene")
+        schema = SCHEMA[sec]
+        vals = {}
+        for name, v in body.items():
+            if name.endswith("_C") and (sec, name[:-2]) in CELSIUS_KEYS:
+                kelvin = name[:-2]
+                if kelvin in body:
+                    raise _err(path, f"{sec}.{name}", v, f"give either {sec}.{kelvin} [K] or {sec}.{name} "
+                               f"[degC], not both")
+                v = _check_value(path, sec, name, Key("float"), v) + CELSIUS_OFFSET
+                name = kelvin
+            spec = schema.get(name)
+            if spec is None:
+                hint = _suggest(name, schema)
+                elsewhere = [s for s in SCHEMA if s != sec and name in SCHEMA[s]]
+                msg = f"unknown key {name!r} in [{sec}]"
+                if hint:
+                    msg += f"; did you mean {sec}.{hint}?"
+                elif elsewhere:
+                    msg += f"; did you mean {elsewhere[0]}.{name}?"
+                raise _err(path, f"{sec}.{name}", v, msg + f" (keys of [{sec}]: {', '.join(schema)})")
+            if kind not in spec.kinds:
+                users = " and ".join(sorted(spec.kinds))
+                raise _err(path, f"{sec}.{name}", v, f"is not used by a {kind} scene (only by {users})")
+            vals[name] = _check_value(path, sec, name, spec, v)
+        out[sec] = vals
+    for sec in SCHEMA:
+        if kind in SECTION_KINDS[sec]:
+            out.setdefault(sec, {})
+    return _build(kind, out, path, base)
+
+
+def _resolve(base: Path, p: str) -> Path:
+    q = Path(p).expanduser()
+    return q if q.is_absolute() else base / q
+
+
+def _build(kind, cfg, path, base) -> Scene:
+    """Cross-key checks, then the dem objects and keyword arguments."""
+    from dem.simulation import ContactModel
+
+    def fail(key, value, msg):
+        return _err(path, key, value, msg)
+
+    sc, mat, con, pk, pr, nu, op = (cfg.get(s, {}) for s in ("scene", "material", "contact", "packing",
+                                                             "protocol", "numerics", "output"))
+    # material and contact: the dem constructors check the ranges and name the key
+    m_over = {k: v for k, v in mat.items() if k != "preset"}
+    try:
+        material = get_material(mat.get("preset", "NiAl"), **m_over)
+    except (ValueError, KeyError) as e:
+        msg = e.args[0] if e.args else str(e)
+        key = next((f"material.{k}" for k in m_over if f"material.{k}" in str(msg)), None)
+        raise SceneError(str(msg), path=path, key=key) from None
+    try:
+        contact = ContactModel(**con)
+    except ValueError as e:
+        raise SceneError(str(e), path=path, key=next((f"contact.{k}" for k in con if f"contact.{k}" in str(e)),
+                                                         None)) from None
+    resolved = contact.resolved(material)
+    threads = nu.get("threads")
+    if threads is not None:
+        import numba
+        if threads > numba.config.NUMBA_NUM_THREADS:
+            raise fail("numerics.threads", threads, f"must be <= {numba.config.NUMBA_NUM_THREADS} (the cores "
+                       f"numba can use), got {threads}")
+    common = {k: nu[k] for k in ("safety", "mass_scaling", "n_output") if k in nu}
+    scene = Scene(kind, cfg, material, contact, {}, threads=threads, output=dict(op), path=path)
+
+    if kind == "two_particle":
+        scene.kwargs = {k: v for k, v in {**sc, **pr}.items() if k in ("radius", "mode", "max_strain",
+                                                                        "n_samples", "impact_velocity")}
+        scene.kwargs.update({k: nu[k] for k in ("safety", "settle_steps") if k in nu})
+        mode = pr.get("mode", "displacement")
+        if mode != "collision" and "impact_velocity" in pr:
+            raise fail("protocol.impact_velocity", pr["impact_velocity"],
+                       f"is only used with protocol.mode = 'collision' (mode is {mode!r})")
+        if mode == "collision":
+            for k in ("max_strain", "n_samples"):
+                if k in pr:
+                    raise fail(f"protocol.{k}", pr[k], "is not used with protocol.mode = 'collision'")
+        if mode != "force" and "settle_steps" in nu:
+            raise fail("numerics.settle_steps", nu["settle_steps"], "is only used with protocol.mode = 'force'")
+        if "table" in op and op["table"] and mode == "collision":
+            raise fail("output.table", True, "a collision has no force-penetration table; set it false")
+        return scene
+
+    # -- packings -------------------------------------------------------------------------------
+    dist_default = "normal" if kind == "die" else "monodisperse"
+    dist = pk.get("distribution", dist_default)
+    for d, keys in DISTRIBUTIONS.items():
+        for k in keys:
+            if k in pk and d != dist:
+                raise fail(f"packing.{k}", pk[k], f"is a parameter of distribution = {d!r}, but "
+                           f"packing.distribution is {dist!r}")
+    if dist == "histogram" and not ("bin_edges" in pk and "counts" in pk):
+        raise fail("packing.bin_edges", pk.get("bin_edges"), "distribution = 'histogram' needs both "
+                   "packing.bin_edges and packing.counts")
+    if dist == "uniform" and not ("r_min" in pk and "r_max" in pk):
+        raise fail("packing.r_min", pk.get("r_min"), "distribution = 'uniform' needs packing.r_min and "
+                   "packing.r_max")
+    dist_kw = {k: pk[k] for k in DISTRIBUTIONS[dist] if k in pk}
+    n = sc.get("n_particles", 1751 if kind == "die" else 500)
+
+    if kind == "die":
+        R = 0.5 * sc.get("die_diameter", 200e-6)
+        if "file" in pk:
+            extra = [k for k in pk if k != "file"]
+            if extra:
+                raise fail(f"packing.{extra[0]}", pk[extra[0]], "is a generation parameter; it cannot be "
+                           "combined with packing.file (the packing is read, not generated)")
+            if "packing" in op:
+                raise fail("output.packing", op["packing"], "nothing is generated when packing.file is set")
+            f = _resolve(base, pk["file"])
+            if not f.is_file():
+                raise fail("packing.file", pk["file"], f"no such file: {f}")
+            try:
+                from dem.scenes import DiePacking
+                with xr.open_dataset(f) as ds:
+                    packing = DiePacking.from_dataset(ds.load())
+            except Exception as e:  # noqa: BLE001 - any unreadable file is a scene error
+                raise fail("packing.file", pk["file"], f"cannot read a die packing from {f}: {e}") from None
+            if "n_particles" in sc and sc["n_particles"] != len(packing.radii):
+                raise fail("scene.n_particles", sc["n_particles"], f"the packing file {f} holds "
+                           f"{len(packing.radii)} particles")
+            if "die_diameter" in sc and not math.isclose(sc["die_diameter"], 2 * packing.die_radius, rel_tol=1e-9):
+                raise fail("scene.die_diameter", sc["die_diameter"], f"the packing file {f} has a die "
+                           f"diameter of {2 * packing.die_radius!r} m")
+            scene.packing_file = f
+            scene.kwargs["packing"] = packing
+        else:
+            isf = pk.get("insertion_solid_fraction", 0.35)
+            sw = pk.get("switch_fraction", 0.5)
+            if sw <= isf:
+                raise fail("packing.switch_fraction", sw, f"must exceed packing.insertion_solid_fraction ({isf})")
+            radii = _trial_radii(path, n, dist, dist_kw, pk.get("seed", 0))
+            if radii.max() > 0.25 * R:
+                raise fail("scene.die_diameter", 2 * R, f"is too small for the largest particle (radius "
+                           f"{radii.max():.3e} m must not exceed a quarter of the die radius)")
+            scene.packing_kw = {"n_particles": n, "die_diameter": 2 * R, "distribution": dist, **dist_kw,
+                                **{k: pk[k] for k in ("seed", "insertion_solid_fraction", "settle_pressure",
+                                                      "switch_fraction", "friction") if k in pk}}
+            if "packing" in op:
+                scene.save_packing = _resolve(base, op["packing"])
+                if not scene.save_packing.parent.is_dir():
+                    raise fail("output.packing", op["packing"], f"folder {scene.save_packing.parent} does not exist")
+        scene.kwargs.update({k: pr[k] for k in ("pressure", "loading_time") if k in pr})
+        scene.kwargs.update(common)
+        scene.kwargs.update({k: nu[k] for k in ("inertia_target", "expected_strain", "servo_band") if k in nu})
+        return scene
+
+    # periodic
+    phi = pk.get("solid_fraction", 0.6)
+    isf = pk.get("insertion_solid_fraction", 0.3)
+    if isf >= phi:
+        raise fail("packing.insertion_solid_fraction", isf, f"must be below packing.solid_fraction ({phi})")
+    _trial_radii(path, n, dist, dist_kw, pk.get("seed", 0))
+    comps = [k for k in pr if k.startswith("strain_rate_")]
+    if "strain_rate" in pr and comps:
+        raise fail(f"protocol.{comps[0]}", pr[comps[0]], "give protocol.strain_rate (3x3) or per-component "
+                   "keys, not both")
+    if "strain_rate" in pr:
+        L = np.asarray(pr["strain_rate"], dtype=float)
+    else:
+        L = np.zeros((3, 3))
+        ax = {"x": 0, "y": 1, "z": 2}
+        for k in comps:
+            i, j = (ax[c] for c in k[-2:])
+            L[i, j] = L[j, i] = pr[k]  # a strain rate component: symmetric, no spin
+    strain = pr.get("strain", 0.05)
+    if strain > 0 and not np.any(L):
+        raise fail("protocol.strain_rate", L.tolist(), f"is zero, so protocol.strain = {strain!r} is never "
+                   "reached; give a nonzero strain rate (or strain = 0 for a relaxation)")
+    scene.packing_kw = {k: pk[k] for k in ("insertion_solid_fraction", "strain_per_step", "relax_steps")
+                        if k in pk}
+    scene.packing_kw.update(dist_kw)
+    scene.kwargs = {"n_particles": n, "distribution": dist, "solid_fraction": phi, "strain_rate": L,
+                    "strain": strain, **common, **({"seed": pk["seed"]} if "seed" in pk else {})}
+    return scene
+
+
+def _trial_radii(path, n, dist, dist_kw, seed):
+    """Draw the radii once now so that a bad distribution fails before any work."""
+    from dem.packing import sample_radii
+    try:
+        return sample_radii(n, np.random.default_rng(seed), dist, **dist_kw)
+    except ValueError as e:
+        key = next((w.strip(".,:()'") for w in str(e).split() if w.startswith("packing.")), None)
+        raise SceneError(str(e), path=path, key=key) from None
+
+
+# ------------------------------------------------------------------------------------------------
+# running
+# ------------------------------------------------------------------------------------------------
+def _jsonable(cfg):
+    return json.loads(json.dumps(cfg, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
+
+
+def write_atomic(path, write: Callable[[str], None]):
+    """Call ``write(tmp)`` on a temporary name in ``path``'s folder, then rename onto ``path``; on any
+    failure the temporary file is removed and ``path`` is left as it was."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+    os.close(fd)
+    mask = os.umask(0)
+    os.umask(mask)
+    os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600; the result gets the usual permissions
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def run_scene(source, progress: bool = True, overrides: dict | None = None,
+              threads: int | None = None) -> xr.Dataset:
+    """Validate a scene (path, dict or :class:`Scene`) and run it; returns the scene's dataset with
+    the validated configuration in ``attrs["scene_config"]`` (JSON) and the file in
+    ``attrs["scene_file"]``. ``overrides``: nested dict merged over the file (``None`` removes a key).
+    ``threads``: numba threads for this run (default: ``numerics.threads`` or unchanged)."""
+    scene = source if isinstance(source, Scene) else load_scene(source, overrides)
+    if isinstance(source, Scene) and overrides:
+        raise TypeError("overrides apply to a file or dict, not to an already validated Scene")
+    from dem import scenes as S
+
+    n_threads = threads or scene.threads
+    old = None
+    if n_threads:
+        import numba
+        old = numba.get_num_threads()
+        numba.set_num_threads(int(n_threads))
+    try:
+        kw = dict(scene.kwargs)
+        if scene.kind == "two_particle":
+            ds = S.two_particle(scene.material, scene.contact, progress=progress, **kw)
+        elif scene.kind == "die":
+            if "packing" not in kw:
+                pk = S.generate_die_packing(material=scene.material, progress=progress, **scene.packing_kw)
+                if scene.save_packing is not None:
+                    write_atomic(scene.save_packing, lambda tmp: pk.to_dataset().to_netcdf(tmp))
+                kw["packing"] = pk
+            ds = S.die(material=scene.material, contact=scene.contact, progress=progress, **kw)
+        else:
+            ds = S.periodic(scene.material, scene.contact, progress=progress, packing_kw=scene.packing_kw, **kw)
+    finally:
+        if old is not None:
+            import numba
+            numba.set_num_threads(old)
+    ds.attrs["scene_file"] = str(scene.path) if scene.path else ""
+    ds.attrs["scene_config"] = json.dumps(_jsonable(scene.config), sort_keys=True)
+    if "description" in scene.config.get("scene", {}):
+        ds.attrs["description"] = scene.config["scene"]["description"]
+    if scene.packing_file is not None:
+        ds.attrs["packing_file"] = str(scene.packing_file)
+    return ds
+
+
+__all__ = ["SceneError", "Scene", "SCHEMA", "load_scene", "run_scene", "read_toml", "deep_merge",
+           "write_atomic"]
