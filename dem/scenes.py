@@ -393,8 +393,10 @@ def die(packing: DiePacking | None = None, material: Material | None = None,
     ke = np.asarray(out["ke"])
     eel = np.asarray(out["eel"])
     ratio = ke / np.maximum(eel, 1e-300)
-    sel = np.asarray(out["target"]) >= 0.1 * pressure
+    # quasi-static check: the ramp start (switch from the settle state) is excluded
+    sel = np.asarray(out["target"]) >= 0.2 * pressure
     attrs["max_kinetic_to_elastic_ratio"] = float(ratio[sel].max()) if sel.any() else float(ratio.max())
+    attrs["max_kinetic_to_elastic_ratio_note"] = "maximum of kinetic/elastic energy over samples with target >= 20 % of the final pressure"
     ds = xr.Dataset(
         {"pressure": _var(("time",), out["target"], "Pa", "target punch pressure"),
          "punch_stress_top": _var(("time",), out["top"], "Pa", "axial stress on the top punch (compression positive)"),
