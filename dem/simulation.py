@@ -123,8 +123,8 @@ class Simulation:
         if not np.all(np.isfinite(pos)):
             raise ValueError("positions contain non-finite values")
         if np.any(~np.isfinite(rad)) or np.any(rad <= 0):
-            bad = rad[~(np.isfinite(rad) & (rad > 0))][0]
-            raise ValueError(f"particle radius must be > 0, got {bad!r}")
+            k = int(np.nonzero(~(np.isfinite(rad) & (rad > 0)))[0][0])
+            raise ValueError(f"particle radius must be > 0, got {float(rad[k])!r} (particle {k})")
         for key, v in (("mass_scaling", mass_scaling), ("safety", safety)):
             if not np.isfinite(v) or v <= 0:
                 raise ValueError(f"numerics.{key} must be > 0, got {v!r}")

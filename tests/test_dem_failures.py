@@ -1,0 +1,102 @@
+"""Bad input is rejected before any work with the key and value named; runs that go bad stop with
+the step, the cause and the last good state saved."""
+import math
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from dem.material import get_material
+from dem.packing import sample_radii
+from dem.scenes import periodic_packing
+from dem.simulation import ContactModel, Simulation, SimulationError
+
+R = 10e-6
+
+
+def _pair(gap=0.0, **kw):
+    c = 40e-6
+    pos = np.array([[c, c, c - R - gap / 2], [c, c, c + R + gap / 2]])
+    return pos, np.array([R, R])
+
+
+@pytest.mark.parametrize("key,value,match", [
+    ("youngs_modulus", -1e9, "youngs_modulus"),
+    ("poisson_ratio", 0.5, "poisson_ratio"),
+    ("poisson_ratio", -1.0, "poisson_ratio"),
+    ("friction", -0.01, "friction"),
+    ("density", 0.0, "density"),
+    ("dihedral_angle_deg", 190.0, "dihedral_angle_deg"),
+])
+def test_non_physical_material_rejected(key, value, match):
+    with pytest.raises(ValueError, match=match) as e:
+        get_material("NiAl", **{key: value})
+    assert repr(value) in str(e.value) or str(value) in str(e.value)
+
+
+def test_bad_contact_and_radii_rejected():
+    with pytest.raises(ValueError, match="contact.elastic"):
+        ContactModel("hooke")
+    with pytest.raises(ValueError, match="contact.friction"):
+        ContactModel("hertz", friction=-1.0)
+    pos, r = _pair(1e-6)
+    with pytest.raises(ValueError, match="radius must be > 0, got -1e-05"):
+        Simulation(pos, [R, -R], get_material(), ContactModel(), H=np.eye(3) * 80e-6, periodic=[False] * 3)
+    with pytest.raises(ValueError, match="packing.distribution"):
+        sample_radii(10, np.random.default_rng(0), "lognormal")
+    with pytest.raises(ValueError, match="packing.r_min"):
+        sample_radii(10, np.random.default_rng(0), "uniform", r_min=5e-6, r_max=1e-6)
+
+
+def test_initial_overlap_limit():
+    pos, r = _pair(gap=-0.1 * R)  # overlap 0.1 R = 0.2 r_eff
+    with pytest.raises(ValueError, match=r"initial overlap .* 0\.2000 r_eff, above the limit numerics.overlap_limit = 0.05"):
+        Simulation(pos, r, get_material(), ContactModel(), H=np.eye(3) * 80e-6, periodic=[False] * 3)
+    Simulation(pos, r, get_material(), ContactModel(), H=np.eye(3) * 80e-6, periodic=[False] * 3, overlap_limit=0.3)
+
+
+def test_step_above_critical_rejected():
+    pos, r = _pair(gap=0.01 * R)
+    sim = Simulation(pos, r, get_material(), ContactModel("linear"), H=np.eye(3) * 80e-6, periodic=[False] * 3)
+    # LM: k = 4 beta E r_eff, m_eff = m/2 -> dt_c = 2 sqrt(m_eff/k) for the pair, the wall bound is equal
+    m = 5910 * 4 / 3 * math.pi * R**3
+    dtc = 2 * math.sqrt(0.5 * m / (4 * 0.5 * 183e9 * R / 2))
+    assert sim.dt_critical == pytest.approx(dtc, rel=1e-12)
+    with pytest.raises(ValueError, match="numerics.dt = .* exceeds the critical step"):
+        Simulation(pos, r, get_material(), ContactModel("linear"), H=np.eye(3) * 80e-6, periodic=[False] * 3,
+                   dt=1.01 * dtc)
+    with pytest.raises(ValueError, match="numerics.safety"):
+        Simulation(pos, r, get_material(), ContactModel(), H=np.eye(3) * 80e-6, periodic=[False] * 3, safety=1.5)
+
+
+def test_unstable_step_blows_up_with_saved_state(tmp_path):
+    """Leap-frog with a dashpot is stable only for dt < dt_c (sqrt(1 + xi^2) - xi): with xi = 0.9 a fixed
+    step of 0.9 dt_c is unstable in a jammed (persistently loaded) packing; the run must stop with the
+    cause and the last good state on disk."""
+    pos, r, H = periodic_packing(120, seed=1, solid_fraction=0.64, relax_steps=500)
+    path = tmp_path / "failed.nc"
+    sim = Simulation(pos, r, get_material(), ContactModel("linear"), H=H, periodic=[True] * 3,
+                     failure_path=str(path))
+    sim.dt = 0.9 * sim.dt_critical
+    sim.fixed_dt = True
+    with pytest.raises(SimulationError) as e:
+        for _ in range(400):
+            sim.run(50)
+    err = e.value
+    assert err.cause.startswith(("runaway kinetic energy", "non-finite"))
+    assert err.step > 0 and err.state_path == str(path)
+    ds = xr.open_dataset(path)
+    assert np.all(np.isfinite(ds.position.values))
+    assert ds.attrs["step"] < err.step
+    assert f"step {err.step}" in str(err)
+
+
+def test_nan_is_detected(tmp_path):
+    pos, r = _pair(gap=0.05 * R)
+    sim = Simulation(pos, r, get_material(), ContactModel(), H=np.eye(3) * 80e-6, periodic=[False] * 3,
+                     failure_path=str(tmp_path / "nan.nc"))
+    sim.run(3)
+    sim.vel[0, 0] = np.nan
+    with pytest.raises(SimulationError, match="NaN"):
+        sim.run(10)
+    assert (tmp_path / "nan.nc").exists()
