@@ -145,3 +145,30 @@ def test_thin_periodic_cell_is_rejected():
     with pytest.raises(ValueError, match="periodic cell width"):
         Simulation(pos, [2.8e-6, 2.8e-6], get_material(), ContactModel(), H=np.eye(3) * 12e-6, periodic=[True] * 3)
 
+
+
+def test_history_survives_rebuilds_skin_invariance(packing):
+    """Friction history is carried across neighbour-list rebuilds by pair key: a run that rebuilds
+    often (tiny skin) and one that never rebuilds give the same trajectory up to the round-off of
+    re-wrapping positions into the cell (a lost tangential force would change positions by O(1e-9 m))."""
+    pos, radius, H = packing
+    res = []
+    for skin in (0.005 * radius.min(), 0.4 * radius.min()):
+        sim = Simulation(pos, radius, get_material(friction=0.3), ContactModel("hertz"), H=H, periodic=[True] * 3,
+                         skin=skin, dt=2e-9)
+        sim.set_velocity_gradient(np.array([[0, 1e4, 0], [0, 0, 0], [0, 0, 0]]))  # simple shear
+        sim.run(600)
+        res.append((sim.rebuilds, sim.pos.copy(), sim.omega.copy()))
+    assert res[0][0] >= 10 * res[1][0]
+    L = H[0, 0]
+    d = res[0][1] - res[1][1]
+    d -= L * np.round(d / L)  # same particle, possibly wrapped differently
+    assert np.max(np.abs(d)) < 1e-12 * L
+    np.testing.assert_allclose(res[0][2], res[1][2], rtol=1e-7, atol=1e-9 * np.abs(res[1][2]).max())
+
+
+def test_mass_scaling_stretches_the_critical_step(packing):
+    pos, radius, H = packing
+    dts = [Simulation(pos, radius, get_material(), ContactModel("linear"), H=H, periodic=[True] * 3,
+                      mass_scaling=s).dt for s in (1.0, 4.0)]
+    assert dts[1] / dts[0] == pytest.approx(2.0, rel=1e-12)
