@@ -155,6 +155,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)
         return 130
+    except OSError as e:  # writing the results (disk full, permissions)
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return EXIT_FAILED
     except Exception as e:  # noqa: BLE001
         from dem.simulation import SimulationError
         if isinstance(e, SimulationError):

@@ -152,7 +152,7 @@ def periodic_strain(ds):
     t = ds["time"].values - ds["time"].values[0]
     H = ds["cell"].values
     log = np.log(np.einsum("tii->ti", H) / np.diag(H[0]))
-    return D[k] * t, log
+    return D[k] * t + 0.0, log
 
 
 def plot_periodic(ds, path):

@@ -583,6 +583,10 @@ def run_scene(source, progress: bool = True, overrides: dict | None = None,
             ds = S.die(material=scene.material, contact=scene.contact, progress=progress, **kw)
         else:
             ds = S.periodic(scene.material, scene.contact, progress=progress, packing_kw=scene.packing_kw, **kw)
+    except ValueError as e:
+        # what only the run can find out (a random insertion that does not fit, say) is still a
+        # problem of the scene's values: report it the same way
+        raise SceneError(f"during the run: {e}", path=scene.path) from e
     finally:
         if old is not None:
             import numba
