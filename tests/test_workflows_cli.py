@@ -387,3 +387,15 @@ def test_value_error_during_the_run_is_a_scene_error():
            "packing": {"insertion_solid_fraction": 0.449, "switch_fraction": 0.6, "seed": 1}}
     with pytest.raises(SceneError, match="during the run: random insertion"):
         run_scene(cfg, progress=False, threads=1)
+
+
+def test_two_particle_collision_plot_and_no_table(tmp_path):
+    cfg = {"scene": {"kind": "two_particle"}, "contact": {"friction": 0.0},
+           "protocol": {"mode": "collision", "impact_velocity": 0.1}}
+    ds = run_scene(cfg, progress=False, threads=1)
+    assert 0 < float(ds["kinetic_energy_after"]) < float(ds["kinetic_energy_before"])  # damped (xi = 0.9)
+    from workflows.plots import plot_dataset
+    assert plot_dataset(ds, tmp_path / "c.png").stat().st_size > 1000
+    assert write_table(ds, tmp_path / "c.csv") is None and not (tmp_path / "c.csv").exists()
+    _error({**cfg, "output": {"table": True}}, "output.table", "collision")
+    _error({**cfg, "protocol": {"mode": "collision", "max_strain": 1e-3}}, "protocol.max_strain", "collision")
