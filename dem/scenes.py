@@ -18,7 +18,7 @@ from .contact_laws import ELASTIC_MODELS
 from .material import Material, get_material
 from .packing import (cube_for_fraction, height_for_fraction, random_loose_box, random_loose_cylinder,
                       sample_radii)
-from .simulation import ContactModel, Simulation, Walls
+from .simulation import ContactModel, Simulation, SimulationError, Walls
 
 VERSION = "0.1.0"
 
@@ -291,7 +291,8 @@ def generate_die_packing(n_particles=1751, die_diameter=200e-6, *, material: Mat
     if bar is not None:
         bar.close()
     if settled < 2:
-        raise RuntimeError("die packing did not settle at packing.settle_pressure within 300000 steps")
+        cause = "die packing did not settle at packing.settle_pressure within 300000 steps"
+        raise SimulationError(cause, sim.step, sim.t, sim._save_failure(sim.snapshot(), cause))
     h = sim.walls.point[1, 2] - sim.walls.point[0, 2]
     return DiePacking(sim.pos.copy(), sim.radius.copy(), R, float(h), int(seed))
 
@@ -321,8 +322,8 @@ def die(packing: DiePacking | None = None, material: Material | None = None,
     contact = (contact or ContactModel()).resolved(material)
     if not np.isfinite(pressure) or pressure <= 0 or pressure > 1e9:
         raise ValueError(f"protocol.pressure must lie in (0, 1e9] Pa, got {pressure!r}")
-    for key, v in (("loading_time", loading_time), ("inertia_target", inertia_target),
-                   ("expected_strain", expected_strain), ("servo_band", servo_band)):
+    for key, v in (("protocol.loading_time", loading_time), ("numerics.inertia_target", inertia_target),
+                   ("numerics.expected_strain", expected_strain), ("numerics.servo_band", servo_band)):
         if not np.isfinite(v) or v <= 0:
             raise ValueError(f"{key} must be > 0, got {v!r}")
     if packing is None:
@@ -353,7 +354,8 @@ def die(packing: DiePacking | None = None, material: Material | None = None,
     m_solid = float(np.sum(material.density * 4 / 3 * np.pi * packing.radii**3))
     wall0 = _time.perf_counter()
     for t_next in t_out:
-        while sim.t < t_next - 0.5 * sim.dt:
+        # records within half a step of their time; the last one at or past the end of the ramp
+        while sim.t < t_next - 0.5 * sim.dt or (t_next == t_out[-1] and sim.t < t_next):
             n = max(1, int(math.ceil((t_next - sim.t) / sim.dt - 0.5)))
             sim.run(min(n, 2000))
             # cap the punch speed from the inertia number at the current target pressure

@@ -261,7 +261,8 @@ class Simulation:
 
         LM: the stiffness ratio ``k_n/m_eff`` is largest for the smallest particles (pair or wall).
         HM: the tangent grows with overlap; the bound uses the deepest current overlap or
-        ``hertz_reference_overlap``, whichever is larger, and the stiffness seen during the run.
+        ``hertz_reference_overlap``, whichever is larger, on the smallest particle, and the stiffest
+        contact of the last step. Wall contacts count only when the scene has walls.
         """
         m = self.material
         rmin = float(self.radius.min())
@@ -272,9 +273,10 @@ class Simulation:
             if len(cur):
                 dref = max(dref, float(cur.max()))
             # pair of two smallest particles and smallest particle on a wall
-            km_pair = 2 * m.E_star * math.sqrt(dref) * (rmin / 2) / (mmin / 2)
-            km_wall = 2 * m.E_star_wall * math.sqrt(dref) * rmin / mmin
-            km = max(km_pair, km_wall)
+            # k_n = 2 E* sqrt(r_eff delta) = 2 E* r_eff sqrt(delta / r_eff)
+            km = 2 * m.E_star * (rmin / 2) * math.sqrt(dref) / (mmin / 2)
+            if len(self.walls.kind):
+                km = max(km, 2 * m.E_star_wall * rmin * math.sqrt(dref) / mmin)
         else:
             km = 4 * m.stiffness_scaling * m.youngs_modulus * rmin / mmin
         km = max(km, getattr(self, "_km_seen", 0.0))
@@ -367,7 +369,7 @@ class Simulation:
                 path = self._save_failure(snap, cause)
                 self.wall_time += _time.perf_counter() - t0
                 raise SimulationError(cause, self.step, self.t, path)
-            self._km_seen = max(self._km_seen, float(self.diag[K.D_KM]))
+            self._km_seen = float(self.diag[K.D_KM])  # stiffest contact of the last step
             if code == K.REBUILD:
                 self._rebuild()
             if not self.fixed_dt:
