@@ -33,7 +33,7 @@ from skfem import (Basis, ElementQuad1, ElementQuad2, ElementTriP1, ElementTriP2
 from homogenization.material_point import COMPACTION, VISCOUS
 
 from .errors import FEMError, MaterialError, MeshError, StepError
-from .forms import TWO_PI, dev, prestress_power, punch_traction, strain_rate, to_tensor, tr, viscous_power
+from .forms import TWO_PI, dev, initial_stress_rate, prestress_power, punch_traction, strain_rate, to_tensor, tr, viscous_power
 from .integrate import TABLEAUS
 from .mesh import check_mesh, die_mesh
 from .solver import DofSets, solve_quasistatic
@@ -65,6 +65,7 @@ class DieConfig:
     friction_regularization: float = 1e-3  # v_eps / max|v|
     # stages
     compaction_stages: tuple = ("loading",)
+    geometric_stiffness: bool = True  # initial-stress term of the loading rate problem (fem.forms)
     # time stepping
     method: str = "dp54"  # dp54 | bs32 | euler (fixed step)
     rtol: float = 1e-4  # local error in positions / specimen height per step (1e-7 for ODE-level checks)
@@ -169,8 +170,9 @@ class DieModel:
         eps = 1e-9 * (t1 - t0)
         return (self.schedule.pressure(t1 - eps) - self.schedule.pressure(t0)) / (t1 - t0 - eps)
 
-    def evaluate(self, t, X, S, regime, k):
-        """One quasi-static solve at time ``t`` on positions ``X`` (and stress state ``S``)."""
+    def evaluate(self, t, X, S, regime, k, W=None):
+        """One quasi-static solve at time ``t`` on positions ``X`` (and, in the loading regime,
+        stress state ``S`` and friction nodal forces ``W`` on the body, both integrated as state)."""
         cfg = self.config
         mesh, basis, r, dV = self._geometry(X)
         rho = self.mass_q / dV
@@ -203,6 +205,9 @@ class DieModel:
         if s0 is not None and not np.all(np.isfinite(s0)):
             raise MaterialError(f"material returned a non-finite sintering stress at t = {t:.6g} s", time=t)
         A = asm(viscous_power, basis, G=np.ascontiguousarray(G), K=np.ascontiguousarray(K))
+        if regime != VISCOUS and cfg.geometric_stiffness:
+            Sc = [np.ascontiguousarray(c) for c in S]
+            A = A + asm(initial_stress_rate, basis, s_rr=Sc[0], s_zz=Sc[1], s_tt=Sc[2], s_rz=Sc[3])
         b = np.zeros(basis.N)
         if s0 is not None:
             s0 = np.ascontiguousarray(s0)
@@ -224,7 +229,9 @@ class DieModel:
             sigma = S
             dS = np.stack(rate)
         V = np.stack([sol.u[0::2], sol.u[1::2]])
-        return dict(t=t, X=X, V=V, dS=dS, sigma=sigma, D=np.stack(D), rho=rho, dV=dV, T=T, load=load,
+        dW = sol.friction_force if regime != VISCOUS else None
+        W = (np.zeros(self.dofs.n) if W is None else W) if regime != VISCOUS else sol.friction_force
+        return dict(t=t, X=X, V=V, dS=dS, dW=dW, W=W, sigma=sigma, D=np.stack(D), rho=rho, dV=dV, T=T, load=load,
                     regime=regime, sol=sol, basis=basis, mesh=mesh)
 
     # -- bookkeeping of one accepted state ----------------------------------------------------
@@ -239,16 +246,22 @@ class DieModel:
             punch = p_now * np.pi * self.R**2
             bottom = float(np.sum(sol.reaction[d.bottom_z]))
             wall = float(np.sum(sol.friction_force[d.wall_z])) if d.friction else 0.0
-        else:  # forces carried by the stress state
-            S = ev["sigma"]
+            equilibrium = 0.0  # the viscous stress is the solve's own: equilibrium to solver precision
+        else:  # forces carried by the integrated state: stress S and friction nodal forces W
+            S, W = ev["sigma"], ev["W"]
             fint = asm(prestress_power, basis, s_rr=S[0], s_zz=S[1], s_tt=S[2], s_rz=S[3])
-            punch = -float(np.sum(fint[d.top_z]))
+            # the top-wall corner nodes move with the punch: their friction is not punch force
+            punch = -float(np.sum(fint[d.top_z] - W[d.top_z]))
             bottom = float(np.sum(fint[d.bottom_z]))
-            inner = np.ones(d.n, bool)
-            inner[0::2] = False
-            inner[d.top_z] = False
-            inner[d.bottom_z] = False
-            wall = float(np.sum(fint[inner]))
+            wall = float(np.sum(W[d.wall_z]))
+            # equilibrium of the integrated stress with the loads on the current mesh: interior
+            # nodes carry no force, wall nodes carry the friction W, the punch carries p pi R^2
+            free = np.ones(d.n, bool)
+            free[d.fixed] = False
+            free[d.top_z] = False
+            scale = max(abs(p_now) * np.pi * self.R**2, 1e-300)
+            equilibrium = max(float(np.max(np.abs(fint[free] - W[free]), initial=0.0)),
+                              abs(punch - p_now * np.pi * self.R**2)) / scale
         X = ev["X"]
         top = self.mesh0.boundaries["top"]
         top_nodes = np.unique(self.mesh0.facets[:, top])
@@ -263,6 +276,7 @@ class DieModel:
             mean_density=float(np.sum(self.mass_q) / np.sum(dV)),
             mass=float(np.sum(rho * dV)), volume=float(np.sum(dV)),
             punch_force=punch, bottom_force=bottom, wall_friction_force=wall,
+            applied_punch_force=p_now * np.pi * self.R**2, equilibrium_error=equilibrium,
             punch_velocity=float(ev["V"][1, top_nodes].mean()),
             picard_iterations=sol.iterations,
         )
@@ -291,6 +305,7 @@ class DieModel:
         t = float(b[0])
         X = self.mesh0.doflocs.copy()
         S = np.zeros((4,) + self.mass_q.shape)
+        W = np.zeros(self.dofs.n)
         self.records = []
         self.wall_time = 0.0
         t_start = _time.perf_counter()
@@ -301,9 +316,10 @@ class DieModel:
             dur = t1 - t0
             if regime == COMPACTION:  # stress state starts from the last recorded stress
                 S = self._last_sigma if hasattr(self, "_last_sigma") else S
+                W = self._last_W if hasattr(self, "_last_W") else W
             h = cfg.dt_fixed if not cfg.adaptive else cfg.dt_initial_fraction * dur
             hmax = cfg.dt_max_fraction * dur if cfg.adaptive else cfg.dt_fixed
-            k1 = self._safe_eval(t, X, S, regime, k)
+            k1 = self._safe_eval(t, X, S, regime, k, W)
             while t < t1 - 1e-12 * dur:
                 h = min(h, hmax, t1 - t)
                 if t1 - (t + h) < 1e-9 * dur:
@@ -313,14 +329,17 @@ class DieModel:
                     for i in range(1, tab.stages):
                         Xi = X + h * sum(a * kk["V"] for a, kk in zip(tab.a[i], ks))
                         Si = S + h * sum(a * kk["dS"] for a, kk in zip(tab.a[i], ks)) if regime == COMPACTION else S
+                        Wi = W + h * sum(a * kk["dW"] for a, kk in zip(tab.a[i], ks)) if regime == COMPACTION else W
                         ti = t + tab.c[i] * h
-                        ks.append(self.evaluate(ti, Xi, Si, regime, k))
+                        ks.append(self.evaluate(ti, Xi, Si, regime, k, Wi))
                     if tab.fsal:
                         X_new, S_new, k_new = ks[-1]["X"], ks[-1]["sigma"] if regime == COMPACTION else S, ks[-1]
+                        W_new = ks[-1]["W"]
                     else:
                         X_new = X + h * sum(bb * kk["V"] for bb, kk in zip(tab.b, ks))
                         S_new = S + h * sum(bb * kk["dS"] for bb, kk in zip(tab.b, ks)) if regime == COMPACTION else S
-                        k_new = self.evaluate(t + h, X_new, S_new, regime, k)
+                        W_new = W + h * sum(bb * kk["dW"] for bb, kk in zip(tab.b, ks)) if regime == COMPACTION else W
+                        k_new = self.evaluate(t + h, X_new, S_new, regime, k, W_new)
                 except _Reject as rej:
                     if not cfg.adaptive:
                         raise self._fail(StepError if rej.kind == "inversion" else MaterialError,
@@ -347,17 +366,18 @@ class DieModel:
                             raise self._fail(StepError, f"step fell below dt_min = {cfg.dt_min:g} s in the "
                                              f"{names[k]} stage (error control)", t)
                         continue
-                t, X, S, k1 = t + h, X_new, S_new, k_new
+                t, X, S, W, k1 = t + h, X_new, S_new, W_new, k_new
                 self._record(k_new, k, h)
                 if cfg.adaptive:
                     h *= fac
             self._last_sigma = k1["sigma"]
+            self._last_W = k1["W"]
         self.wall_time = _time.perf_counter() - t_start
         return to_dataset(self)
 
-    def _safe_eval(self, t, X, S, regime, k):
+    def _safe_eval(self, t, X, S, regime, k, W=None):
         try:
-            return self.evaluate(t, X, S, regime, k)
+            return self.evaluate(t, X, S, regime, k, W)
         except _Reject as rej:
             raise self._fail(StepError if rej.kind == "inversion" else MaterialError, str(rej), t) from None
         except FEMError as exc:

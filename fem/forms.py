@@ -15,6 +15,16 @@ Virtual power, with the axisymmetric volume element ``dV = 2 pi r dr dz``::
     a(v, w) = int (2 G D'(v):D'(w) + K tr D(v) tr D(w)) 2 pi r dr dz
     l(w)    = int t . w 2 pi r ds  -  int sigma0 : D(w) 2 pi r dr dz
 
+Loading regime (rate problem, updated Lagrangian): the equilibrium ``int sigma : grad w dV = l(w)``
+holds on the moving mesh at all times, so its time derivative (with ``w`` convected by the mesh,
+``d/dt grad w = -grad w L``, ``d/dt dV = tr L dV``) is the rate equation::
+
+    int (C : D(v)) : D(w) dV + int (sigma : grad w tr L(v) - sigma : (grad w L(v))) dV = dl/dt (w)
+
+The second integral (``initial_stress_rate``, nonsymmetric) is the geometric (initial-stress)
+term; without it the integrated stress drifts out of equilibrium with the punch force by the
+order of sigma/M times the strain (0.3 % at the end of a 30 MPa loading with wall friction).
+
 Symmetric tensors are carried as their four (r, z, theta, rz) components ``(rr, zz, tt, rz)``.
 """
 from __future__ import annotations
@@ -32,6 +42,7 @@ __all__ = [
     "viscous_power",
     "prestress_power",
     "punch_traction",
+    "initial_stress_rate",
 ]
 
 TWO_PI = 2.0 * np.pi
@@ -90,3 +101,26 @@ def prestress_power(w, p):
 def punch_traction(w, p):
     """int t . w 2 pi r ds on the top face, uniform traction t = -p e_z (flexible punch)."""
     return -p.pressure * w[1] * TWO_PI * p.x[0]
+
+
+def _grad_with_hoop(v, r):
+    """Full velocity gradient in (r, z, theta): 2x2 in-plane block and the hoop entry v_r/r."""
+    g = v.grad
+    return ((g[0][0], g[0][1]), (g[1][0], g[1][1])), v[0] / r
+
+
+@BilinearForm
+def initial_stress_rate(v, w, p):
+    """int (sigma : grad w tr L(v) - sigma : (grad w L(v))) 2 pi r dA, sigma = (s_rr, s_zz, s_tt, s_rz).
+
+    ``grad w`` and ``L(v) = grad v`` are the unsymmetrized gradients with the hoop entries
+    ``w_r/r`` and ``v_r/r`` (axisymmetry: no r-theta or z-theta coupling).
+    """
+    r = p.x[0]
+    Gw, hw = _grad_with_hoop(w, r)
+    Lv, hv = _grad_with_hoop(v, r)
+    S = ((p.s_rr, p.s_rz), (p.s_rz, p.s_zz))
+    trL = Lv[0][0] + Lv[1][1] + hv
+    s_gw = sum(S[i][j] * Gw[i][j] for i in range(2) for j in range(2)) + p.s_tt * hw
+    s_gwl = sum(S[i][j] * Gw[i][k] * Lv[k][j] for i in range(2) for j in range(2) for k in range(2)) + p.s_tt * hw * hv
+    return (s_gw * trL - s_gwl) * TWO_PI * r

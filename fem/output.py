@@ -48,6 +48,8 @@ def to_dataset(model, status: str = "complete") -> xr.Dataset:
             "punch_force": ("time", g("punch_force"), _a("N", "compressive force of the top punch on the specimen")),
             "bottom_force": ("time", g("bottom_force"), _a("N", "reaction of the bottom punch on the specimen (upward)")),
             "wall_friction_force": ("time", g("wall_friction_force"), _a("N", "upward friction force of the die wall on the specimen")),
+            "applied_punch_force": ("time", g("applied_punch_force"), _a("N", "prescribed punch force p(t) pi R^2")),
+            "equilibrium_error": ("time", g("equilibrium_error"), _a("1", "loading stage: max(|interior nodal force|, |punch force - p pi R^2|) of the integrated stress, over p pi R^2")),
             "punch_velocity": ("time", g("punch_velocity"), _a("m/s", "top punch velocity (z)")),
             "picard_iterations": ("time", g("picard_iterations"), _a("1", "friction iterations of the last solve")),
             "position": (("time", "node", "component"), np.stack([r["X"].T for r in recs]), _a("m", "node position")),
