@@ -9,12 +9,12 @@ backing) and the schedule through temperature(t)/pressure(t)/stage_name(t)/bound
     ds = run_die(OlevskyMaterial(), ProcessSchedule.hot_pressing(30e6), DieConfig(wall_friction=0.3))
 """
 from .die import DieConfig, DieModel, run_die
-from .errors import FEMError, MaterialError, MeshError, StepError
+from .errors import FEMError, LockingWarning, MaterialError, MeshError, StepError
 from .mesh import check_mesh, die_mesh, graded_points
 from .output import plot_density, to_dataset, write_netcdf, write_vtu_series, write_xdmf
 
 __all__ = [
-    "DieConfig", "DieModel", "run_die", "FEMError", "MaterialError", "MeshError", "StepError",
+    "DieConfig", "DieModel", "run_die", "FEMError", "LockingWarning", "MaterialError", "MeshError", "StepError",
     "check_mesh", "die_mesh", "graded_points", "plot_density", "to_dataset", "write_netcdf",
     "write_vtu_series", "write_xdmf",
 ]

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import warnings
 import time as _time
 from dataclasses import asdict, dataclass, field, replace
 
@@ -32,13 +33,13 @@ from skfem import (Basis, ElementQuad1, ElementQuad2, ElementTriP1, ElementTriP2
 
 from homogenization.material_point import COMPACTION, VISCOUS
 
-from .errors import FEMError, MaterialError, MeshError, StepError
+from .errors import FEMError, LockingWarning, MaterialError, MeshError, StepError
 from .forms import TWO_PI, dev, initial_stress_rate, prestress_power, punch_traction, strain_rate, to_tensor, tr, viscous_power
 from .integrate import TABLEAUS
 from .mesh import check_mesh, die_mesh
 from .solver import DofSets, solve_quasistatic
 
-__all__ = ["DieConfig", "DieModel", "run_die"]
+__all__ = ["DieConfig", "DieModel", "run_die", "LockingWarning"]
 
 
 @dataclass(frozen=True)
@@ -135,6 +136,12 @@ class DieModel:
             if mesh.boundaries is None or name not in mesh.boundaries:
                 raise MeshError(f"input mesh lacks the named boundary {name!r} (axis, wall, bottom, top)")
         self.element, order = _vector_element(mesh)
+        if order == 1:
+            warnings.warn(
+                "linear (P1/Q1) velocity elements are not recommended: with the Olevsky material they lock "
+                "volumetrically as the density approaches 1 (K/G = 4/3 rho/(1 - rho) is about 20 at rho = 0.94, "
+                "40 at 0.97), and the density field with wall friction then gets worse under mesh refinement "
+                "(benchmarks/out/fem_speed_error.md); use order=2 (the default)", LockingWarning, stacklevel=2)
         self.intorder = config.intorder or 2 * order + 1
         self.mesh0 = mesh
         basis = Basis(mesh, self.element, intorder=self.intorder)
@@ -269,7 +276,7 @@ class DieModel:
             time=ev["t"], stage=self.schedule.stages[k].name if hasattr(self.schedule, "stages") else str(k),
             regime=ev["regime"], temperature=ev["T"], pressure=p_now, dt=dt,
             X=X.copy(), V=ev["V"].copy(),
-            rho_cell=self.mass_q.sum(axis=1) / Vc,
+            rho_cell=self.mass_q.sum(axis=1) / Vc, cell_volume=Vc,
             sigma_cell=to_tensor(np.einsum("cen,en->ce", ev["sigma"], w)),
             D_cell=to_tensor(np.einsum("cen,en->ce", ev["D"], w)),
             height=float(X[1, top_nodes].mean()),

@@ -1,7 +1,7 @@
 """Errors of the FE die model. Each names what failed, where and when."""
 from __future__ import annotations
 
-__all__ = ["FEMError", "MeshError", "MaterialError", "StepError"]
+__all__ = ["FEMError", "MeshError", "MaterialError", "StepError", "LockingWarning"]
 
 
 class FEMError(RuntimeError):
@@ -27,3 +27,7 @@ class MaterialError(FEMError, ValueError):
 
 class StepError(FEMError):
     """A time step could not be completed (mesh inversion, step below dt_min, no convergence)."""
+
+
+class LockingWarning(UserWarning):
+    """A linear velocity element was chosen: it locks as the body approaches full density."""

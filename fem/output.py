@@ -55,6 +55,7 @@ def to_dataset(model, status: str = "complete") -> xr.Dataset:
             "position": (("time", "node", "component"), np.stack([r["X"].T for r in recs]), _a("m", "node position")),
             "velocity": (("time", "node", "component"), np.stack([r["V"].T for r in recs]), _a("m/s", "node velocity")),
             "relative_density": (("time", "cell"), np.stack([r["rho_cell"] for r in recs]), _a("1", "cell relative density")),
+            "cell_volume": (("time", "cell"), np.stack([r["cell_volume"] for r in recs]), _a("m3", "cell volume (2 pi r weighted)")),
             "stress": (("time", "cell", "i", "j"), np.stack([r["sigma_cell"] for r in recs]), _a("Pa", "cell-mean Cauchy stress, tension positive")),
             "strain_rate": (("time", "cell", "i", "j"), np.stack([r["D_cell"] for r in recs]), _a("1/s", "cell-mean rate of deformation")),
             "cells": (("cell", "vertex"), mesh.t[:nv].T.astype(np.int64), {"long_name": "corner vertices of each cell (node indices)"}),

@@ -15,6 +15,8 @@ from homogenization.material_point import CompactionTangent, LinearViscous, Proc
 from homogenization.olevsky import OlevskyMaterial
 
 MAT = OlevskyMaterial()
+# the order-1 runs below are deliberate (homogeneous or failure tests): no locking there
+pytestmark = pytest.mark.filterwarnings("ignore::fem.errors.LockingWarning")
 
 
 def short_schedule(p=30e6, hold=900.0):
@@ -89,23 +91,88 @@ def _regions(ds, n):
     return rho, r, z
 
 
-def test_friction_makes_the_wall_region_less_dense_and_forces_balance(with_friction):
+def test_friction_density_field_and_forces_balance(with_friction):
+    """Single-action pressing, mu_w = 0.3, frictionless punch faces, end of a 900 s hold.
+
+    Physically expected field of a compressible viscous (and, in loading, hypoelastic Heckel)
+    body: the wall drags the material near it, so it is compressed less the farther it is from
+    the moving punch: the bottom-wall corner is the least dense region, the top-wall corner
+    (moving punch at the wall) the densest. The core is almost uniform: for H/D = 0.25 the wall
+    shear decays within about one height of the wall, so the density right under the moving
+    punch equals the centre's to 2e-4 (and is slightly *higher*, as the axial stress falls
+    with depth; Janssen). The issue's "lower near the moving punch" holds in frictional
+    plasticity models (Train's low-density zone under the punch comes from a pressure-dependent
+    yield surface), not in the linear viscous law of SPEC 8. Measured (P2 6x3): centre 0.89478,
+    under the punch +1.9e-4, bottom core -2.3e-4, near the wall -2.2e-3, top-wall corner
+    +0.011, bottom-wall corner -0.018. Tolerance 1e-3 on |top - centre|: 5x the measured value
+    and 3x the field's mesh error at this resolution (test_mesh_convergence_orders).
+    """
     ds, _ = with_friction
     n = ds.sizes["time"] - 1
     rho, r, z = _regions(ds, n)
     centre = rho[(r < 0.5) & (z > 0.3) & (z < 0.7)].mean()
+    under_punch = rho[(r < 0.5) & (z > 0.8)].mean()
+    bottom = rho[(r < 0.5) & (z < 0.2)].mean()
     wall = rho[r > 0.85].mean()
-    bottom_corner = rho[(r > 0.85) & (z < 0.35)].mean()
-    assert wall < centre - 2e-3  # measured: about 0.006 lower
-    assert bottom_corner < centre - 4e-3
-    assert np.ptp(rho) > 5e-3
-    # punch force = bottom reaction + wall friction (all in N), 1e-6 relative
+    top_corner = rho[(r > 0.85) & (z > 0.7)].mean()
+    bottom_corner = rho[(r > 0.85) & (z < 0.3)].mean()
+    assert wall < centre - 1e-3  # measured -2.2e-3
+    assert bottom_corner < centre - 0.01  # measured -0.018: the least dense region
+    lo, hi = int(np.argmin(rho)), int(np.argmax(rho))
+    assert r[lo] > 0.85 and z[lo] < 0.3 and r[hi] > 0.85 and z[hi] > 0.7  # extremes in those corners
+    assert top_corner > centre + 0.005  # measured +0.011: the densest region
+    assert abs(under_punch - centre) < 1e-3 and under_punch > bottom  # not lower under the punch
+    # punch force = bottom reaction + wall friction (all in N), 1e-6 relative, in every stage
+    F = ds.punch_force.values[1:]
+    imbalance = np.abs(F - ds.bottom_force.values[1:] - ds.wall_friction_force.values[1:]) / F
+    for regime in ("compaction", "viscous"):
+        sel = ds.regime.values[1:] == regime
+        assert sel.sum() >= 5 and imbalance[sel].max() < 1e-6, (regime, imbalance[sel].max())
     v = ds.regime.values == "viscous"
-    F = ds.punch_force.values[v]
-    imbalance = np.abs(F - ds.bottom_force.values[v] - ds.wall_friction_force.values[v]) / F
-    assert imbalance.max() < 1e-6
     assert ds.wall_friction_force.values[v].min() > 0.02 * F.min()  # friction actually carries load
     assert np.all(ds.punch_force.values[v] == pytest.approx(30e6 * np.pi * 0.06**2, rel=1e-12))
+    # loading stage: the integrated stress carries the applied punch force, its interior nodes
+    # carry nothing (measured 1e-14; 4e-4 without the initial-stress rate term)
+    c = ds.regime.values == "compaction"
+    assert ds.equilibrium_error.values[c].max() < 1e-6
+    np.testing.assert_allclose(ds.punch_force.values[c], ds.applied_punch_force.values[c], rtol=1e-6, atol=1e-6)
+    lf = ds.wall_friction_force.values[c][-1] / ds.punch_force.values[c][-1]
+    assert 0.05 < lf < 0.2  # measured 0.099: friction also carries load while loading
+
+
+def test_punch_face_friction_opposes_and_arrests_radial_slip():
+    """Without punch friction the material under the rigid punch flows inward (toward the axis)
+    at up to 2.2 % of the punch speed (the wall holds back the outer material); Coulomb friction
+    mu = 0.3 on the punch face acts outward on the body, stays below mu N, and nearly sticks the
+    face (slip < 2e-4 of the punch speed, the regularization scale is 1e-3)."""
+    from homogenization.material_point import COMPACTION, VISCOUS
+
+    for regime, t, k in ((COMPACTION, 30.0, 0), (VISCOUS, 100.0, 1)):
+        out = {}
+        for mu_p in (0.0, 0.3):
+            m = DieModel(MAT, short_schedule(), DieConfig(nr=8, nz=4, wall_friction=0.3, punch_friction=mu_p))
+            X = m.mesh0.doflocs.copy()
+            ev = m.evaluate(t, X, np.zeros((4,) + m.mass_q.shape), regime, k)
+            top = np.unique(m.mesh0.facets[:, m.mesh0.boundaries["top"]])
+            out[mu_p] = (ev, m, ev["V"][0, top] / abs(ev["sol"].punch_velocity))
+        slip0, slip1 = out[0.0][2], out[0.3][2]
+        assert slip0.min() < -0.015 and slip0.max() <= 1e-12  # inward flow, ~2.2 %
+        assert np.abs(slip1).max() < 2e-4
+        ev, m = out[0.3][:2]
+        (surf,) = [f for f in m.dofs.friction if f.name == "top"]
+        ft = ev["sol"].friction_force[surf.tangential]
+        vt = ev["sol"].u[surf.tangential]
+        N = -ev["sol"].reaction[surf.normal]
+        assert np.all(N > 0)  # the punch presses on every face node
+        assert np.all(ft * vt <= 0) and np.sum(ft) > 0  # opposes the (inward) slip: outward on the body
+        assert np.all(np.abs(ft) <= 0.3 * N * (1 + 1e-12))  # regularized Coulomb bound
+
+
+def test_linear_elements_warn_about_locking():
+    from fem import LockingWarning
+
+    with pytest.warns(LockingWarning, match="lock"):
+        DieModel(MAT, short_schedule(), DieConfig(order=1, nr=2, nz=1))
 
 
 def test_mass_is_conserved(with_friction):
@@ -143,30 +210,46 @@ def test_outputs_netcdf_vtu_xdmf_plot(with_friction):
     assert (out / "density.png").stat().st_size > 1000 and png.endswith(".png")
 
 
-def test_mesh_and_step_convergence_table():
-    """Punch displacement with wall friction under mesh refinement (P1, h halved), and the
-    frictionless density under step refinement of the fixed-step Euler update
-    rho <- rho exp(-e_dot dt) (expected order 1) against the adaptive dp54 reference."""
-    s = short_schedule(hold=600.0)
-    rows = []
-    disp = []
-    for n in (2, 4, 8):
-        ds = run_die(MAT, s, DieConfig(order=1, nr=2 * n, nz=n, wall_friction=0.3, method="dp54", rtol=1e-5))
-        disp.append(0.03 - ds.height.values[-1])
-    e1, e2 = abs(disp[0] - disp[1]), abs(disp[1] - disp[2])
-    rows.append(("mesh", e1, e2, np.log2(e1 / e2)))
-    ref = run_die(MAT, s, DieConfig(order=1, nr=1, nz=1, method="dp54", rtol=1e-9)).mean_relative_density.values[-1]
-    errs = []
-    for nsteps in (8, 16, 32):
-        ds = run_die(MAT, s, DieConfig(order=1, nr=1, nz=1, method="euler", adaptive=False, dt_fixed=600.0 / nsteps))
-        errs.append(abs(ds.mean_relative_density.values[-1] - ref))
-    rows.append(("step", errs[0] - 0, errs[2], np.log2(errs[1] / errs[2])))
-    print("\nconvergence   coarse-diff   fine-diff   observed order")
-    for r in rows:
-        print(f"{r[0]:>10s}   {r[1]:.3e}   {r[2]:.3e}   {r[3]:.2f}")
-    assert e2 < e1  # converging under mesh refinement
-    assert rows[0][3] > 0.8  # measured ~1.4 (wall-friction corner singularity limits P1)
-    assert 0.9 < np.log2(errs[0] / errs[1]) < 1.2 and 0.9 < rows[1][3] < 1.1  # first order in dt
+def _conv_schedule():
+    return short_schedule(hold=120.0)
+
+
+def test_mesh_convergence_orders():
+    """Default element (P2 triangles), wall friction 0.3, h halved: (4x2, 8x4, 16x8). Punch
+    displacement and the density field (on the material cells of the 4x2 mesh,
+    ``fem.convergence``) at the end of the hold. Expected order 2, not the 3 of smooth P2: the
+    friction traction changes sign (within v_eps) at the bottom-wall corner and the slip jumps
+    at the top-wall corner, so the solution is not smooth there. Measured 2.17 and 2.08
+    (benchmarks/out/fem_convergence.md); the time error is below 1e-10 (test below)."""
+    from fem.convergence import coarse_mesh, refinement_table
+
+    runs = [run_die(MAT, _conv_schedule(), DieConfig(nr=2 * n, nz=n, wall_friction=0.3, rtol=1e-7,
+                                                      dt_initial_fraction=0.02, dt_max_fraction=0.5))
+            for n in (2, 4, 8)]
+    tab = refinement_table(runs, coarse_mesh(DieConfig(), 4, 2))
+    print("\nmesh  displacement diff  order   density-field diff  order")
+    print(f"h->h/2  {tab['displacement_diff'][0]:.3e}          {tab['field_diff'][0]:.3e}")
+    print(f"h/2->h/4 {tab['displacement_diff'][1]:.3e} {tab['displacement_order'][0]:.2f}  "
+          f"{tab['field_diff'][1]:.3e} {tab['field_order'][0]:.2f}")
+    assert 1.6 < tab["displacement_order"][0] < 3.2
+    assert 1.6 < tab["field_order"][0] < 3.2
+    assert tab["displacement_diff"][-1] < 1e-3 * tab["displacement"][-1]
+
+
+@pytest.mark.parametrize("method,dts,lo,hi", [
+    ("dp54", (60.0, 30.0, 15.0), 4.5, 7.0),  # order 5; measured 6.2 then 5.7, 5.4 (-> 5)
+    ("euler", (60.0, 30.0, 15.0), 0.9, 1.3),  # order 1; measured 1.17 then 1.08, 1.04
+])
+def test_step_convergence_orders(method, dts, lo, hi):
+    """Fixed steps (halved) of the RK pair on P2 4x2 with wall friction: punch displacement
+    and density field at the end of the hold converge at the pair's order."""
+    from fem.convergence import coarse_mesh, refinement_table
+
+    runs = [run_die(MAT, _conv_schedule(), DieConfig(nr=4, nz=2, wall_friction=0.3, method=method,
+                                                      adaptive=False, dt_fixed=dt)) for dt in dts]
+    tab = refinement_table(runs, coarse_mesh(DieConfig(), 4, 2))
+    assert lo < tab["displacement_order"][0] < hi, tab["displacement_order"]
+    assert lo < tab["field_order"][0] < hi, tab["field_order"]
 
 
 # -- bad input --------------------------------------------------------------------------------
