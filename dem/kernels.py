@@ -23,6 +23,8 @@ from numba import njit, prange
 from .contact_laws import (damping_coefficient, kelvin_voigt_normal, mindlin_tangential_stiffness,
                            mindlin_tangential_update, normal_elastic)
 from .neighbors import inv3
+from .contact_laws import HERTZ
+from .sintering import bonded_elastic, gb_viscosity, maxwell_update, neck_update, sintering_force
 
 # wall kinds
 PLANE = 0
@@ -139,6 +141,165 @@ def pair_pass(pos, vel, omega, radius, mass, H, L, pi, pj, shift, ft, model, prm
         kmc[c] = kn / m_eff
 
 
+@njit(cache=True, parallel=True, fastmath=FASTMATH)
+def pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, ft, model, prm, sprm, dt,
+                     Fc, Tc, kmc):
+    """Pair forces with the full contact state machine of SPEC 3.3 (see :mod:`dem.sintering`):
+    cohesionless Kelvin-Voigt (state 0), Maxwell sintering contact (state 1, while ``sprm[0]`` is
+    on: no tangential force, no moment), bonded Kelvin-Voigt with offset after sintering (state 2).
+
+    ``sprm`` = (active, switch_now, D_eff, gamma_s, sin(Psi/2), cos(Psi/2), c_neck, rstar_mode,
+    tensile_strength). ``switch_now``: the first step at the switch temperature, when every
+    contact in compression becomes bonded carrying its elastic force over (force continuity)."""
+    E_star, G_star, E, beta, xi, mu = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
+    active = sprm[0] > 0.5
+    switch_now = sprm[1] > 0.5
+    D_eff = sprm[2]
+    gamma_s, sin_h, cos_h, c_neck = sprm[3], sprm[4], sprm[5], sprm[6]
+    rstar_mode = sprm[7]
+    sigma_t = sprm[8]
+    for c in prange(pi.shape[0]):
+        i = pi[c]
+        j = pj[c]
+        s0, s1, s2 = shift[c, 0], shift[c, 1], shift[c, 2]
+        l0 = pos[j, 0] - pos[i, 0] - (H[0, 0] * s0 + H[0, 1] * s1 + H[0, 2] * s2)
+        l1 = pos[j, 1] - pos[i, 1] - (H[1, 0] * s0 + H[1, 1] * s1 + H[1, 2] * s2)
+        l2 = pos[j, 2] - pos[i, 2] - (H[2, 0] * s0 + H[2, 1] * s1 + H[2, 2] * s2)
+        d = math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
+        rs = radius[i] + radius[j]
+        delta = rs - d
+        state = hist[c, 6]
+        if state < 0.5 and delta <= 0.0:
+            Fc[c, 0] = 0.0
+            Fc[c, 1] = 0.0
+            Fc[c, 2] = 0.0
+            kmc[c] = 0.0
+            for a in range(3):
+                hist[c, a] = 0.0
+            if omega is not None:
+                for a in range(6):
+                    Tc[c, a] = 0.0
+            continue
+        inv_d = 1.0 / d
+        n0 = l0 * inv_d
+        n1 = l1 * inv_d
+        n2 = l2 * inv_d
+        r_eff = radius[i] * radius[j] / rs
+        m_eff = mass[i] * mass[j] / (mass[i] + mass[j])
+        r_star = r_eff if rstar_mode > 0.5 else min(radius[i], radius[j])
+        a_max2 = (r_star * sin_h) ** 2
+        v0 = vel[j, 0] - vel[i, 0] + L[0, 0] * l0 + L[0, 1] * l1 + L[0, 2] * l2
+        v1 = vel[j, 1] - vel[i, 1] + L[1, 0] * l0 + L[1, 1] * l1 + L[1, 2] * l2
+        v2 = vel[j, 2] - vel[i, 2] + L[2, 0] * l0 + L[2, 1] * l1 + L[2, 2] * l2
+        ri_c = radius[i] - 0.5 * delta
+        rj_c = radius[j] - 0.5 * delta
+        if omega is not None:
+            wx = -(rj_c * omega[j, 0] + ri_c * omega[i, 0])
+            wy = -(rj_c * omega[j, 1] + ri_c * omega[i, 1])
+            wz = -(rj_c * omega[j, 2] + ri_c * omega[i, 2])
+            v0 += wy * n2 - wz * n1
+            v1 += wz * n0 - wx * n2
+            v2 += wx * n1 - wy * n0
+        vn = v0 * n0 + v1 * n1 + v2 * n2
+        delta_dot = -vn  # mechanical approach rate: the thermal part (r_i' + r_j') is excluded
+        # --- state transitions ---
+        if active and state < 0.5:
+            # a contact becomes a sintering contact; at the switch it keeps its elastic force
+            if switch_now:
+                Ne0, kn0, Ue0 = normal_elastic(model, delta, r_eff, E_star, E, beta)
+                hist[c, 3] = Ne0
+            else:
+                hist[c, 3] = 0.0
+            hist[c, 4] = 0.0
+            hist[c, 5] = neck_update(0.0, c_neck, r_star, delta, a_max2)
+            state = 1.0
+        elif active and state > 1.5:
+            # re-heated bonded contact: back to the Maxwell law, force continuity
+            a_ = math.sqrt(hist[c, 5])
+            Neb, knb = bonded_elastic(model, delta - hist[c, 4], r_eff, a_, E_star, E, beta)
+            hist[c, 3] = Neb
+            state = 1.0
+        elif (not active) and state > 0.5 and state < 1.5:
+            state = 2.0
+        hist[c, 6] = state
+        F0 = 0.0
+        F1 = 0.0
+        F2 = 0.0
+        if state < 0.5:
+            # cohesionless Kelvin-Voigt (below the switch, never sintered)
+            Ne, kn, Ue = normal_elastic(model, delta, r_eff, E_star, E, beta)
+            cn = damping_coefficient(kn, m_eff, xi)
+            N = kelvin_voigt_normal(Ne, cn, delta_dot)
+            delta_t = delta
+        elif state < 1.5:
+            # Maxwell sintering contact
+            a2 = neck_update(hist[c, 5], c_neck, r_star, delta, a_max2)
+            hist[c, 5] = a2
+            a = math.sqrt(a2)
+            d_e = delta - hist[c, 4]
+            if model == HERTZ:
+                kn = 2.0 * E_star * max(a, math.sqrt(r_eff * max(d_e, 0.0)))
+                if kn <= 0.0:
+                    kn = 2.0 * E_star * math.sqrt(r_eff * max(delta, 1e-12 * r_eff))
+            else:
+                kn = 4.0 * beta * E * r_eff
+            eta = gb_viscosity(a, D_eff)
+            NM_old = hist[c, 3]
+            NM = maxwell_update(NM_old, delta_dot, kn, eta, dt)
+            hist[c, 3] = NM
+            hist[c, 4] += delta_dot * dt - (NM - NM_old) / kn
+            Fs = 0.0 if a2 >= a_max2 else sintering_force(a, r_star, gamma_s, sin_h, cos_h)
+            cn = damping_coefficient(kn, m_eff, xi)
+            # damping of the elastic part of the approach rate only: dN_M / (k_n dt)
+            N = NM - Fs + cn * (NM - NM_old) / (kn * dt)
+            delta_t = -1.0  # no tangential force while sintering
+        else:
+            # bonded after sintering: Kelvin-Voigt on the elastic overlap, tension allowed
+            a = math.sqrt(hist[c, 5])
+            Ne, kn = bonded_elastic(model, delta - hist[c, 4], r_eff, a, E_star, E, beta)
+            cn = damping_coefficient(kn, m_eff, xi)
+            N = Ne + cn * delta_dot
+            if sigma_t > 0.0 and N < -sigma_t * math.pi * a * a:
+                # bond broken: a cohesionless contact from now on
+                hist[c, 6] = 0.0
+                N = 0.0
+            delta_t = max(delta - hist[c, 4], a * a / r_eff)
+        F0 = N * n0
+        F1 = N * n1
+        F2 = N * n2
+        if ft is not None:
+            if delta_t > 0.0:
+                kt = mindlin_tangential_stiffness(delta_t, r_eff, G_star)
+                t0, t1, t2, slid = mindlin_tangential_update(hist[c, 0], hist[c, 1], hist[c, 2], n0, n1, n2,
+                                                             v0 - vn * n0, v1 - vn * n1, v2 - vn * n2,
+                                                             kt, dt, mu, abs(N))
+            else:
+                t0, t1, t2 = 0.0, 0.0, 0.0
+            hist[c, 0] = t0
+            hist[c, 1] = t1
+            hist[c, 2] = t2
+            F0 += t0
+            F1 += t1
+            F2 += t2
+            if omega is not None:
+                tx = n1 * t2 - n2 * t1
+                ty = n2 * t0 - n0 * t2
+                tz = n0 * t1 - n1 * t0
+                Tc[c, 0] = -ri_c * tx
+                Tc[c, 1] = -ri_c * ty
+                Tc[c, 2] = -ri_c * tz
+                Tc[c, 3] = -rj_c * tx
+                Tc[c, 4] = -rj_c * ty
+                Tc[c, 5] = -rj_c * tz
+        elif omega is not None:
+            for a_ in range(6):
+                Tc[c, a_] = 0.0
+        Fc[c, 0] = F0
+        Fc[c, 1] = F1
+        Fc[c, 2] = F2
+        kmc[c] = kn / m_eff
+
+
 @njit(cache=True)
 def build_adjacency(n, pi, pj):
     """Per-particle lists of the pairs a particle belongs to (CSR), entries ``2 c + side`` with
@@ -162,9 +323,14 @@ def build_adjacency(n, pi, pj):
 
 @njit(cache=True)
 def measure_pairs(pos, radius, H, pi, pj, shift, ft, model, prm, Fc, S, diag):
-    """Love-Weber sum and contact statistics from the pair forces of the current configuration."""
+    """Love-Weber sum and contact statistics from the pair forces of the current configuration.
+    Every pair that carries a force counts (bonded contacts in tension included); the elastic
+    energy is that of the Kelvin-Voigt spring on the geometric overlap (an estimate for sintering
+    contacts)."""
     E_star, G_star, E, beta, mu = prm[0], prm[1], prm[2], prm[3], prm[5]
     for c in range(pi.shape[0]):
+        if Fc[c, 0] == 0.0 and Fc[c, 1] == 0.0 and Fc[c, 2] == 0.0:
+            continue
         i = pi[c]
         j = pj[c]
         s0, s1, s2 = shift[c, 0], shift[c, 1], shift[c, 2]
@@ -173,29 +339,28 @@ def measure_pairs(pos, radius, H, pi, pj, shift, ft, model, prm, Fc, S, diag):
         l2 = pos[j, 2] - pos[i, 2] - (H[2, 0] * s0 + H[2, 1] * s1 + H[2, 2] * s2)
         d = math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
         rs = radius[i] + radius[j]
-        if d >= rs:
-            continue
         delta = rs - d
         r_eff = radius[i] * radius[j] / rs
-        Ne, kn, Ue = normal_elastic(model, delta, r_eff, E_star, E, beta)
-        diag[D_EEL] += Ue
-        if ft is not None:
-            kt = mindlin_tangential_stiffness(delta, r_eff, G_star)
-            f2 = ft[c, 0] ** 2 + ft[c, 1] ** 2 + ft[c, 2] ** 2
-            if kt > 0.0:
-                diag[D_EEL] += 0.5 * f2 / kt
-            # Coulomb cap reached (relative tolerance for round-off)
-            fnn = abs(Fc[c, 0] * l0 + Fc[c, 1] * l1 + Fc[c, 2] * l2) / d
-            if f2 > 0.0 and math.sqrt(f2) >= (1.0 - 1e-9) * mu * fnn:
-                diag[D_SLIDE] += 1.0
+        if delta > 0.0:
+            Ne, kn, Ue = normal_elastic(model, delta, r_eff, E_star, E, beta)
+            diag[D_EEL] += Ue
+            if ft is not None:
+                kt = mindlin_tangential_stiffness(delta, r_eff, G_star)
+                f2 = ft[c, 0] ** 2 + ft[c, 1] ** 2 + ft[c, 2] ** 2
+                if kt > 0.0:
+                    diag[D_EEL] += 0.5 * f2 / kt
+                # Coulomb cap reached (relative tolerance for round-off)
+                fnn = abs(Fc[c, 0] * l0 + Fc[c, 1] * l1 + Fc[c, 2] * l2) / d
+                if f2 > 0.0 and math.sqrt(f2) >= (1.0 - 1e-9) * mu * fnn:
+                    diag[D_SLIDE] += 1.0
+            dr = delta / r_eff
+            if dr > diag[D_DMAX]:
+                diag[D_DMAX] = dr
         l = (l0, l1, l2)
         for a in range(3):
             for b in range(3):
                 S[a, b] -= Fc[c, a] * l[b]
         diag[D_NC] += 1.0
-        dr = delta / r_eff
-        if dr > diag[D_DMAX]:
-            diag[D_DMAX] = dr
 
 
 @njit(cache=True)
@@ -374,7 +539,8 @@ def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
             H, L, pi, pj, shift, ft, adj_start, adj_ent,
             wkind, wpt, wnrm, wrad, wvel, wall_ft,
             model, prm, servo, pos_ref, H_ref, skin, ke_limit,
-            Fc, Tc, kmc, force, torque, wforce, S, diag, work, vdamp):
+            Fc, Tc, kmc, force, torque, wforce, S, diag, work, vdamp,
+            radius0, thermal, hist, sprm):
     """Run up to ``nsteps`` leap-frog steps.
 
     Stops early when the Verlet list must be rebuilt (non-affine displacement plus affine pair
@@ -390,6 +556,13 @@ def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
     ``p_target`` ramping linearly from ``p_start`` at ``t_start`` to ``p_end`` at ``t_end``;
     ``wall < 0`` disables it. ``ext_force`` (N,3) is a constant external force on each particle.
     ``work`` is scratch space of shape (2, N); ``vdamp`` see :func:`gather_integrate`.
+
+    Temperature (SPEC 3.2): ``thermal`` = (alpha, T_0, T_a, t_a, T_rate); the temperature is
+    ``T_a + T_rate (t - t_a)`` and every radius ``radius0 (1 + alpha (T - T_0))``, updated each
+    step (``radius`` holds the current radii). Sintering (SPEC 3.3): with ``sprm`` not None the
+    pair forces come from :func:`pair_pass_sinter` on the full ``hist``; ``sprm[9:14]`` =
+    (D0 delta Omega / k_B, dH / R, time_scaling, T_switch, switched) give ``D_eff(T)`` scaled by the
+    time scaling, the switch temperature and whether the switch has happened.
     """
     n = pos.shape[0]
     sw = int(servo[0])
@@ -417,7 +590,21 @@ def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
                 e = Fm[a, b] - (1.0 if a == b else 0.0)
                 stretch += e * e
         stretch = math.sqrt(stretch) * pair_range
-        pair_pass(pos, vel, omega, radius, mass, H, L, pi, pj, shift, ft, model, prm, dt, Fc, Tc, kmc)
+        T = thermal[2] + thermal[4] * (t - thermal[3])
+        scale = 1.0 + thermal[0] * (T - thermal[1])
+        for p in range(n):
+            radius[p] = radius0[p] * scale
+        if sprm is not None:
+            active = T >= sprm[12]
+            sprm[0] = 1.0 if active else 0.0
+            sprm[1] = 1.0 if (active and sprm[13] < 0.5) else 0.0
+            sprm[2] = sprm[11] * sprm[9] * math.exp(-sprm[10] / T) / T
+            pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, ft, model, prm, sprm, dt,
+                             Fc, Tc, kmc)
+            if active:
+                sprm[13] = 1.0
+        else:
+            pair_pass(pos, vel, omega, radius, mass, H, L, pi, pj, shift, ft, model, prm, dt, Fc, Tc, kmc)
         if measure:
             for a in range(3):
                 for b in range(3):

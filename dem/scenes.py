@@ -15,7 +15,7 @@ import xarray as xr
 
 from . import kernels as K
 from .contact_laws import ELASTIC_MODELS
-from .material import Material, get_material
+from .material import T_ROOM, Material, get_material
 from .packing import (cube_for_fraction, height_for_fraction, random_loose_box, random_loose_cylinder,
                       sample_radii)
 from .simulation import ContactModel, Simulation, SimulationError, Walls
@@ -180,6 +180,110 @@ def two_particle(material: Material | None = None, contact: ContactModel | None 
     ds.attrs["eq21_note"] = ("Eq. 21 of the paper gives F/4R^2 = 2 beta E u/2R, a factor 2 above Eqs. 3-4 "
                              "(F/4R^2 = beta E u/2R for equal spheres); the code uses Eqs. 3-4.")
     return ds
+
+
+def two_particle_sintering(material: Material | None = None, contact: ContactModel | None = None, *,
+                           radius: float = 10e-6, temperature: float = 1673.15, load: float = 0.0,
+                           duration: float = 1800.0, initial_overlap: float = 1e-3, inertia_target: float = 1e-3,
+                           mass_scaling: float = 1.0, chunk_steps: int = 200, n_output: int = 100,
+                           c_neck: float = 2.0, rstar: str = "min", max_steps: int = 5_000_000) -> xr.Dataset:
+    """Two equal spheres sintering at a constant ``temperature`` [K] (>= 0.5 T_m), free
+    (``load = 0``) or pressed together by a constant force ``load`` [N] (SPEC 5).
+
+    The spheres start touching with overlap ``initial_overlap * R`` (the neck starts from it) and
+    sinter from the first step. Time scaling is adaptive: after every ``chunk_steps`` steps the
+    factor is set so that the inertia number ``I = eps_dot d sqrt(rho s_m / p)`` (``eps_dot``
+    the approach rate over 2R, ``p = N / (2R)^2``) equals ``inertia_target``, changing by at most a
+    factor 2 per chunk; the Maxwell contact is invariant under this rescaling in the inertia-free
+    limit (SPEC 4). Records over physical time: penetration, neck radius, Maxwell force,
+    viscous overlap, the time scaling used.
+    """
+    material = material or get_material()
+    contact = (contact or ContactModel()).resolved(material)
+    R = float(radius)
+    if not np.isfinite(R) or R <= 0:
+        raise ValueError(f"scene.radius must be > 0, got {radius!r}")
+    if not (material.T_switch <= temperature < material.melting_point):
+        raise ValueError(f"protocol.temperature must lie in [T_switch = {material.T_switch} K, T_m = "
+                         f"{material.melting_point} K), got {temperature!r}")
+    if not np.isfinite(load) or load < 0:
+        raise ValueError(f"protocol.load must be >= 0 N, got {load!r}")
+    if not np.isfinite(duration) or duration <= 0:
+        raise ValueError(f"protocol.duration must be > 0 s, got {duration!r}")
+    if not (0 < initial_overlap < 0.1):
+        raise ValueError(f"packing.initial_overlap (delta_0 / R) must lie in (0, 0.1), got {initial_overlap!r}")
+    scale = 1.0 + material.thermal_expansion * (temperature - T_ROOM)
+    c = 4 * R * scale
+    d0 = 2 * R * scale - initial_overlap * R * scale
+    pos = np.array([[c, c, c - d0 / 2], [c, c, c + d0 / 2]])
+    sim = Simulation(pos, [R, R], material, contact, H=np.eye(3) * 8 * R * scale, periodic=[False] * 3,
+                     mass_scaling=mass_scaling, overlap_limit=None)
+    sim.enable_sintering(time_scaling=1.0, c_neck=c_neck, rstar=rstar)
+    sim.set_temperature(temperature)
+    sim.ext_force[0, 2] = load
+    sim.ext_force[1, 2] = -load
+    rho_s = material.density * mass_scaling
+    Fs0 = math.pi * material.surface_energy * 4 * R * scale * (1 - math.cos(0.5 * material.dihedral_angle))
+    t_phys = 0.0
+    s_t = 1.0
+    rec = {k: [] for k in ("t", "delta", "a", "NM", "dv", "st", "ke")}
+    t_rec = np.geomspace(duration * 1e-4, duration, int(n_output))
+    k_rec = 0
+    prev_delta = None
+
+    def delta_now():
+        return 2 * sim.radius[0] - float(np.linalg.norm(sim.pos[1] - sim.pos[0]))
+
+    sim.time_scaling = s_t
+    steps = 0
+    while t_phys < duration and steps < max_steps:
+        n = chunk_steps
+        # do not overshoot the next record
+        t_next = t_rec[k_rec] if k_rec < len(t_rec) else duration
+        n = max(1, min(n, int(math.ceil((t_next - t_phys) / (s_t * sim.dt)))))
+        d_before = delta_now()
+        dt_used = sim.dt
+        sim.run(n)
+        steps += n
+        t_phys += s_t * dt_used * n
+        d_after = delta_now()
+        if k_rec < len(t_rec) and t_phys >= t_rec[k_rec] * (1 - 1e-9):
+            st, NM, dv, a = sim.contact_state()
+            rec["t"].append(t_phys)
+            rec["delta"].append(d_after)
+            rec["a"].append(float(a[0]) if len(a) else 0.0)
+            rec["NM"].append(float(NM[0]) if len(NM) else 0.0)
+            rec["dv"].append(float(dv[0]) if len(dv) else 0.0)
+            rec["st"].append(s_t)
+            rec["ke"].append(sim.kinetic_energy)
+            k_rec += 1
+        # adaptive time scaling from the inertia number of the last chunk
+        rate_sim = abs(d_after - d_before) / (dt_used * n) / (2 * R)
+        p = max(load + Fs0, 1e-30) / (2 * R) ** 2
+        t_in = 2 * R * math.sqrt(rho_s / p)
+        if rate_sim > 0:
+            rate_phys = rate_sim / s_t
+            target = inertia_target / (t_in * rate_phys)
+            s_t = float(np.clip(target, 0.5 * s_t, 2.0 * s_t))
+        else:
+            s_t *= 2.0
+        sim.time_scaling = s_t
+        prev_delta = d_after
+    if t_phys < duration:
+        raise RuntimeError(f"two-particle sintering reached max_steps = {max_steps} at t = {t_phys:.3e} s")
+    attrs = _provenance("two_particle_sintering", material, contact, radius=R, temperature=temperature, load=load,
+                        duration=duration, initial_overlap=initial_overlap, inertia_target=inertia_target,
+                        mass_scaling=mass_scaling, c_neck=c_neck, sintering_radius=rstar, steps=steps)
+    _ = prev_delta
+    return xr.Dataset(
+        {"penetration": _var(("time",), rec["delta"], "m", "overlap delta = 2R(T) - d"),
+         "neck_radius": _var(("time",), rec["a"], "m", "grain-boundary (neck) radius a"),
+         "maxwell_force": _var(("time",), rec["NM"], "N", "Maxwell branch force N_M"),
+         "viscous_overlap": _var(("time",), rec["dv"], "m", "viscous overlap delta_v"),
+         "time_scaling": _var(("time",), rec["st"], "1", "time scaling factor in use"),
+         "kinetic_energy": _var(("time",), rec["ke"], "J", "kinetic energy (scaled masses)")},
+        coords={"time": ("time", np.asarray(rec["t"]), {"units": "s", "long_name": "physical time"})},
+        attrs=attrs)
 
 
 # ------------------------------------------------------------------------------------------------

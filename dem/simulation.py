@@ -14,7 +14,8 @@ import numpy as np
 
 from . import kernels as K
 from .contact_laws import ELASTIC_MODELS, HERTZ
-from .material import Material
+from .material import K_BOLTZMANN, R_GAS, T_ROOM, Material
+from . import sintering as SN
 from .neighbors import _wrap, build_neighbor_list, transfer_history
 
 
@@ -141,7 +142,11 @@ class Simulation:
         self.safety = float(safety)
         self.hertz_reference_overlap = float(hertz_reference_overlap)
         self.pos = pos
-        self.radius = rad
+        self.radius0 = rad  # radii at T_0
+        self.radius = rad.copy()  # current radii r_0 (1 + alpha (T - T_0)), updated by the kernel
+        # temperature: (alpha, T_0, T_a, t_a, T_rate) -> T(t) = T_a + T_rate (t - t_a)
+        self.thermal = np.array([material.thermal_expansion, T_ROOM, T_ROOM, 0.0, 0.0])
+        self.sprm = None  # sintering parameters, see enable_sintering()
         self.vel = np.zeros_like(pos) if velocities is None else np.array(velocities, dtype=float).reshape(-1, 3)
         mass = material.density * 4.0 / 3.0 * np.pi * rad**3
         self.mass = mass * self.mass_scaling
@@ -193,14 +198,93 @@ class Simulation:
     def ft(self):
         return self.hist[:, 0:3] if self.friction_on else None
 
+    # -- temperature and sintering ----------------------------------------------------------
+    def temperature(self, t=None):
+        th = self.thermal
+        return float(th[2] + th[4] * ((self.t if t is None else t) - th[3]))
+
+    def set_temperature(self, T, rate=0.0):
+        """Prescribe a uniform temperature ``T`` [K] now, changing at ``rate`` [K/s of simulated time]."""
+        if not np.isfinite(T) or T <= 0:
+            raise ValueError(f"temperature must be > 0 K, got {T!r}")
+        if self.sprm is not None and T >= self.material.melting_point:
+            raise ValueError(f"temperature {T} K is at or above the melting point {self.material.melting_point} K")
+        self.thermal[2:5] = (T, self.t, rate)
+        self.radius[:] = self.radius0 * (1.0 + self.thermal[0] * (T - self.thermal[1]))
+
+    def enable_sintering(self, *, time_scaling=1.0, c_neck=2.0, rstar="min", tensile_strength=0.0):
+        """Switch on the contact state machine of SPEC 3.3 (Maxwell contact above 0.5 T_m).
+
+        ``time_scaling`` s_t multiplies D_eff (SPEC 4); ``c_neck`` 2 (Coble, default) or 1
+        (geometric); ``rstar`` "min" (R* = min(r_i, r_j), default) or "r_eff" (Eq. 17 as printed);
+        ``tensile_strength`` sigma_t [Pa] of bonds after sintering (0: unbreakable)."""
+        m = self.material
+        if rstar not in ("min", "r_eff"):
+            raise ValueError(f"contact.sintering_radius must be 'min' or 'r_eff', got {rstar!r}")
+        for key, v in (("numerics.time_scaling", time_scaling), ("contact.neck_coefficient", c_neck)):
+            if not np.isfinite(v) or v <= 0:
+                raise ValueError(f"{key} must be > 0, got {v!r}")
+        if not np.isfinite(tensile_strength) or tensile_strength < 0:
+            raise ValueError(f"contact.tensile_strength must be >= 0, got {tensile_strength!r}")
+        half = 0.5 * m.dihedral_angle
+        self.sprm = np.array([0.0, 0.0, 0.0, m.surface_energy, math.sin(half), math.cos(half), c_neck,
+                              1.0 if rstar == "r_eff" else 0.0, tensile_strength,
+                              m.D0_gb * m.gb_width * m.atomic_volume / K_BOLTZMANN, m.dH_gb / R_GAS,
+                              time_scaling, m.T_switch, 0.0])
+        hist = np.zeros((len(self.pi), SN.N_HIST))
+        hist[:, 0:3] = self.hist[:, 0:3]
+        self.hist = hist
+        self.friction_on = self.contact.friction > 0
+        if self.omega is None and self.contact.rotation:
+            self.omega = np.zeros_like(self.pos)
+
+    @property
+    def time_scaling(self):
+        return 1.0 if self.sprm is None else float(self.sprm[11])
+
+    @time_scaling.setter
+    def time_scaling(self, s):
+        if self.sprm is None:
+            raise ValueError("time scaling applies to sintering: call enable_sintering() first")
+        if not np.isfinite(s) or s <= 0:
+            raise ValueError(f"numerics.time_scaling must be > 0, got {s!r}")
+        self.sprm[11] = float(s)
+
+    @property
+    def sintering_active(self):
+        return self.sprm is not None and self.temperature() >= self.sprm[12]
+
+    def contact_state(self):
+        """Per listed pair: state (0 KV, 1 sintering, 2 bonded), N_M, delta_v, neck radius a."""
+        if self.sprm is None:
+            z = np.zeros(len(self.pi))
+            return z, z, z, z
+        h = self.hist
+        return h[:, SN.H_STATE].copy(), h[:, SN.H_NM].copy(), h[:, SN.H_DV].copy(), np.sqrt(h[:, SN.H_A2])
+
     def _rebuild(self):
         if self.periodic.any():
             _wrap(self.pos, self.H, np.linalg.inv(self.H), self.periodic)
         pi, pj, shift = build_neighbor_list(self.pos, self.radius, self.H, self.periodic, self.skin)
-        if self.friction_on and len(self.pi):
-            self.hist = transfer_history(self.pi, self.pj, self.hist, pi, pj, len(self.radius))
+        n = len(self.radius)
+        if self.sprm is not None and len(self.pi):
+            # bonded contacts stay listed however far they are stretched
+            bonded = self.hist[:, SN.H_STATE] > 0.5
+            if bonded.any():
+                keys = pi * n + pj
+                bi, bj = self.pi[bonded], self.pj[bonded]
+                missing = ~np.isin(bi * n + bj, keys)
+                if missing.any():
+                    from .neighbors import image_shifts
+                    pi = np.concatenate([pi, bi[missing]])
+                    pj = np.concatenate([pj, bj[missing]])
+                    order = np.argsort(pi * n + pj, kind="stable")
+                    pi, pj = pi[order], pj[order]
+                    shift = image_shifts(self.pos, self.H, self.periodic, pi, pj)
+        if (self.friction_on or self.sprm is not None) and len(self.pi):
+            self.hist = transfer_history(self.pi, self.pj, self.hist, pi, pj, n)
         else:
-            self.hist = np.zeros((len(pi), 3))
+            self.hist = np.zeros((len(pi), 3 if self.sprm is None else SN.N_HIST))
         self.pi, self.pj, self.shift = pi, pj, shift
         self.adj_start, self.adj_ent = K.build_adjacency(len(self.radius), pi, pj)
         m = len(pi)
@@ -305,7 +389,7 @@ class Simulation:
         self.servo[0] = -1.0
 
     _STATE = ("pos", "vel", "omega", "H", "hist", "pi", "pj", "shift", "adj_start", "adj_ent", "wall_ft",
-              "pos_ref", "H_ref", "Fc", "Tc", "kmc")
+              "pos_ref", "H_ref", "Fc", "Tc", "kmc", "radius", "thermal", "sprm")
 
     def snapshot(self):
         """A deep copy of the full mutable state (for restarts and failure dumps)."""
@@ -347,19 +431,33 @@ class Simulation:
         M = float(self.mass.sum())
         t0 = _time.perf_counter()
         while done < nsteps:
+            chunk = nsteps - done
+            sintering = self.sintering_active
+            if self.sprm is not None and self.thermal[4] != 0.0:
+                # end the chunk where the temperature crosses the switch, so that the compiled
+                # variant (friction and rotation off while sintering) matches the stage
+                T_now, Ts = self.temperature(), self.sprm[12]
+                rate = self.thermal[4]
+                if (rate > 0 and T_now < Ts) or (rate < 0 and T_now >= Ts):
+                    k_cross = int(math.floor((Ts - T_now) / (rate * self.dt))) + 1
+                    if 0 < k_cross < chunk:
+                        chunk = k_cross
+            ft = None if sintering else self.ft
+            omega = None if sintering else self.omega
+            wall_ft = None if sintering else self.wall_ft
             snap = self.snapshot()
             lim = ke_limit
             if lim is None:
                 lim = 1e3 * max(self.diag[K.D_KE] + self.diag[K.D_EEL], 0.5 * M * 1.0)
-            ft = self.ft
-            k, t, code = K.advance(nsteps - done, self.t, self.dt, self.pos, self.vel, self.omega, self.radius,
+            k, t, code = K.advance(chunk, self.t, self.dt, self.pos, self.vel, omega, self.radius,
                                    self.mass, self.inertia, self.ext_force, self.H, self.L,
                                    self.pi, self.pj, self.shift, ft, self.adj_start, self.adj_ent,
                                    self.walls.kind, self.walls.point, self.walls.normal,
-                                   self.walls.radius, self.walls.velocity, self.wall_ft, self.model, self.prm,
+                                   self.walls.radius, self.walls.velocity, wall_ft, self.model, self.prm,
                                    self.servo, self.pos_ref, self.H_ref, self.skin, lim,
                                    self.Fc, self.Tc, self.kmc, self.force, self.torque, self.wforce, self.S,
-                                   self.diag, self.work, math.exp(-self.background_damping * self.dt))
+                                   self.diag, self.work, math.exp(-self.background_damping * self.dt),
+                                   self.radius0, self.thermal, self.hist, self.sprm)
             self.t = t
             self.step += k
             done += k
@@ -372,6 +470,8 @@ class Simulation:
             self._km_seen = float(self.diag[K.D_KM])  # stiffest contact of the last step
             if code == K.REBUILD:
                 self._rebuild()
+            if sintering and not self.sintering_active and self.omega is not None:
+                self.omega[:] = 0.0  # rotation resumes from rest after sintering
             if not self.fixed_dt:
                 self.dt = self.safety * self.critical_step()
             elif self._km_seen > 0 and self.dt > 2.0 / math.sqrt(self._km_seen):
