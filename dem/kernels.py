@@ -201,7 +201,9 @@ def pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, f
             v1 += wz * n0 - wx * n2
             v2 += wx * n1 - wy * n0
         vn = v0 * n0 + v1 * n1 + v2 * n2
-        delta_dot = -vn  # mechanical approach rate: the thermal part (r_i' + r_j') is excluded
+        # approach rate of the overlap, including the thermal growth of the radii (r_i' + r_j'):
+        # a free thermal expansion (d' = r_i' + r_j') leaves the sintering dashpot unloaded
+        delta_dot = -vn + rs * sprm[14]
         # --- state transitions ---
         if active and state < 0.5:
             # a contact becomes a sintering contact; at the switch it keeps its elastic force
@@ -562,7 +564,8 @@ def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
     step (``radius`` holds the current radii). Sintering (SPEC 3.3): with ``sprm`` not None the
     pair forces come from :func:`pair_pass_sinter` on the full ``hist``; ``sprm[9:14]`` =
     (D0 delta Omega / k_B, dH / R, time_scaling, T_switch, switched) give ``D_eff(T)`` scaled by the
-    time scaling, the switch temperature and whether the switch has happened.
+    time scaling, the switch temperature and whether the switch has happened; ``sprm[14]`` gets the
+    thermal growth rate ``r'/r`` of the radii.
     """
     n = pos.shape[0]
     sw = int(servo[0])
@@ -599,6 +602,7 @@ def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
             sprm[0] = 1.0 if active else 0.0
             sprm[1] = 1.0 if (active and sprm[13] < 0.5) else 0.0
             sprm[2] = sprm[11] * sprm[9] * math.exp(-sprm[10] / T) / T
+            sprm[14] = thermal[0] * thermal[4] / scale  # r'/r
             pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, ft, model, prm, sprm, dt,
                              Fc, Tc, kmc)
             if active:

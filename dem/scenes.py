@@ -526,6 +526,161 @@ def die(packing: DiePacking | None = None, material: Material | None = None,
     return ds
 
 
+def hot_pressing(packing: DiePacking | None = None, material: Material | None = None,
+                 contact: ContactModel | None = None, *, schedule=None, pressure: float = 30e6,
+                 T_sinter: float = 1673.15, hold: float = 1800.0, inertia_target: float = 1e-3,
+                 mass_scaling: float = 1.0, safety: float = 0.2, min_steps_per_stage: int = 2000,
+                 chunk_steps: int = 200, n_output: int = 40, servo_band: float = 0.02, c_neck: float = 2.0,
+                 rstar: str = "min", die_expansion: float | None = None, progress: bool = False,
+                 packing_kw: dict | None = None) -> xr.Dataset:
+    """The full hot-pressing protocol in the die (SPEC 6): loading, heating, sintering, cooling,
+    unloading, driven by a :class:`dem.schedule.ProcessSchedule` (default: the paper's 1400 degC,
+    30 min hold at ``pressure``, with the documented default ramps).
+
+    Temperature is uniform and prescribed; thermal expansion acts in every stage.
+    **[decision]** The die wall expands with the coefficient ``die_expansion`` (default: the
+    powder's own, a thermally matched die), so that thermal expansion alone changes neither the
+    relative density nor the wall stress; ``die_expansion = 0`` gives a rigid, non-expanding die. Contacts switch to the Maxwell law at 0.5 T_m and back to a bonded Kelvin-Voigt
+    law below it. Time scaling is adaptive (SPEC 4): after every chunk the factor is set so that the
+    inertia number of the punch and thermal strain rates, ``I = eps_dot d sqrt(rho s_m / p)`` with
+    ``p`` the target pressure (floored at 5 % of the maximum), equals ``inertia_target``, changing by
+    at most a factor 2 per chunk and leaving every stage at least ``min_steps_per_stage`` steps.
+    Records ``n_output`` states per stage against physical time.
+    """
+    from .schedule import ProcessSchedule
+
+    material = material or get_material()
+    contact = (contact or ContactModel()).resolved(material)
+    if schedule is None:
+        schedule = ProcessSchedule.hot_pressing(pressure=pressure, T_sinter=T_sinter, hold=hold)
+    if max(max(st.T_start, st.T_end) for st in schedule.stages) >= material.melting_point:
+        raise ValueError(f"protocol: the schedule reaches the melting point {material.melting_point} K")
+    for key, v in (("numerics.inertia_target", inertia_target), ("numerics.mass_scaling", mass_scaling)):
+        if not np.isfinite(v) or v <= 0:
+            raise ValueError(f"{key} must be > 0, got {v!r}")
+    if packing is None:
+        packing = generate_die_packing(material=material, progress=progress, **(packing_kw or {}))
+    R = packing.die_radius
+    A = math.pi * R**2
+    h0 = packing.height
+    sim = Simulation(packing.positions, packing.radii, material, contact,
+                     H=np.diag([2 * R, 2 * R, h0 * 1.05 + 2 * packing.radii.max()]), periodic=[False] * 3,
+                     walls=_die_walls(R, h0), mass_scaling=mass_scaling, safety=safety, overlap_limit=0.05)
+    sim.enable_sintering(time_scaling=1.0, c_neck=c_neck, rstar=rstar)
+    alpha_die = material.thermal_expansion if die_expansion is None else float(die_expansion)
+    if not np.isfinite(alpha_die) or alpha_die < 0:
+        raise ValueError(f"scene.die_expansion must be >= 0 1/K, got {die_expansion!r}")
+    d_mean = float(2 * np.mean(packing.radii))
+    rho_s = material.density * mass_scaling
+    p_max = max(max(st.p_start, st.p_end) for st in schedule.stages)
+    m_solid = float(np.sum(material.density * 4 / 3 * np.pi * packing.radii**3))
+    b = schedule.boundaries
+    sim.run(1)
+    t_phys = 0.0
+    # first guess of the time scaling: the loading ramp at the target inertia number (15 % strain)
+    rate0 = inertia_target / d_mean * math.sqrt(p_max / rho_s)
+    s_t = schedule.stages[0].duration / (0.15 / rate0)
+    out = {k: [] for k in ("t", "stage", "T", "p", "top", "bottom", "wall", "density", "neck", "z", "ke", "eel",
+                           "st", "I", "h", "bonded")}
+    t_rec = np.concatenate([np.linspace(b[k], b[k + 1], n_output + 1)[1:] for k in range(len(schedule.stages))])
+    k_rec = 0
+    bar = _progress(len(t_rec), f"hot pressing {contact.elastic} {p_max / 1e6:g} MPa", progress)
+    wall0 = _time.perf_counter()
+    T_end = b[-1]
+    while t_phys < T_end * (1 - 1e-12):
+        k = int(schedule.stage_index(t_phys))
+        st = schedule.stages[k]
+        t_stage_end = b[k + 1]
+        # the stage sets an upper bound on the time scaling
+        s_t = min(s_t, st.duration / (min_steps_per_stage * sim.dt))
+        dt = sim.dt
+        t_next = t_rec[k_rec] if k_rec < len(t_rec) else T_end
+        remaining = min(t_next, t_stage_end) - t_phys
+        n = chunk_steps
+        if remaining <= n * s_t * dt:
+            # land exactly on the record / stage end: the last chunk uses a slightly smaller factor
+            n = max(1, int(math.ceil(remaining / (s_t * dt))))
+            s_t = remaining / (n * dt)
+        T_rate = (st.T_end - st.T_start) / st.duration
+        sim.time_scaling = s_t
+        T_a = float(schedule.temperature(t_phys))
+        sim.set_temperature(T_a, rate=T_rate * s_t)
+        # die wall radius at the mid-chunk temperature
+        T_mid = T_a + 0.5 * T_rate * s_t * dt * n
+        sim.walls.radius[2] = R * (1.0 + alpha_die * (T_mid - T_ROOM))
+        t_b = min(t_phys + s_t * dt * n, t_stage_end)
+        p_a, p_b = float(schedule.pressure(t_phys)), float(schedule.pressure(t_b))
+        h = sim.walls.point[1, 2] - sim.walls.point[0, 2]
+        v_max = 3.0 * inertia_target / d_mean * math.sqrt(max(p_a, 0.05 * p_max) / rho_s) * h
+        A_T = math.pi * float(sim.walls.radius[2]) ** 2
+        sim.set_servo("top", A_T, p_a, p_b, sim.t, sim.t + n * dt, v_max, servo_band * max(p_max, 1.0))
+        h_before = h
+        t_sim_a = sim.t
+        sim.run(n)
+        n_dt = sim.t - t_sim_a  # simulated time advanced (the step may adapt inside run())
+        t_phys = t_phys + s_t * n_dt
+        if abs(t_phys - t_stage_end) < 1e-6 * (t_stage_end - b[k]):
+            t_phys = t_stage_end
+        hh, V, top, bot, wall = _die_state(sim, float(sim.walls.radius[2]))
+        eps_rate = abs(hh - h_before) / n_dt / hh + material.thermal_expansion * abs(T_rate) * s_t
+        I = inertia_number(eps_rate, d_mean, rho_s, max(p_b, 0.05 * p_max))
+        if I > 0:
+            s_t = float(np.clip(s_t * inertia_target / I, 0.5 * s_t, 2.0 * s_t))
+        else:
+            s_t *= 2.0
+        if k_rec < len(t_rec) and t_phys >= t_rec[k_rec] * (1 - 1e-9):
+            T_now = sim.temperature()
+            state, NM, dv, a = sim.contact_state()
+            bonded = state > 0.5
+            out["t"].append(t_phys)
+            out["stage"].append(st.name)
+            out["T"].append(T_now)
+            out["p"].append(p_b)
+            out["top"].append(top)
+            out["bottom"].append(bot)
+            out["wall"].append(wall)
+            out["density"].append(m_solid / (float(material.theoretical_density(T_now)) * V))
+            out["neck"].append(float(a[bonded].mean()) if bonded.any() else 0.0)
+            out["z"].append(sim.coordination_number())
+            out["ke"].append(sim.kinetic_energy)
+            out["eel"].append(sim.elastic_energy)
+            out["st"].append(s_t)
+            out["I"].append(I)
+            out["h"].append(hh)
+            out["bonded"].append(int(bonded.sum()))
+            k_rec += 1
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(stage=st.name, density=f"{out['density'][-1]:.4f}", T=f"{T_now:.0f}K")
+    if bar is not None:
+        bar.close()
+    attrs = _provenance("hot_pressing", material, contact, pressure=p_max, inertia_target=inertia_target,
+                        mass_scaling=mass_scaling, safety=safety, n_particles=len(packing.radii), die_diameter=2 * R,
+                        seed=packing.seed, steps=sim.step, wall_time=_time.perf_counter() - wall0,
+                        neighbor_rebuilds=sim.rebuilds, c_neck=c_neck, sintering_radius=rstar,
+                        stage_names=" ".join(schedule.names),
+                        stage_boundaries=" ".join(f"{x:.6g}" for x in b))
+    t = np.asarray(out["t"])
+    return xr.Dataset(
+        {"temperature": _var(("time",), out["T"], "K", "prescribed temperature"),
+         "pressure": _var(("time",), out["p"], "Pa", "target punch pressure"),
+         "punch_stress_top": _var(("time",), out["top"], "Pa", "axial stress on the top punch (compression positive)"),
+         "punch_stress_bottom": _var(("time",), out["bottom"], "Pa", "axial stress on the bottom punch"),
+         "wall_stress": _var(("time",), out["wall"], "Pa", "radial stress on the die wall"),
+         "relative_density": _var(("time",), out["density"], "1", "relative density sum(m) / (rho_theo(T) V)"),
+         "mean_neck_radius": _var(("time",), out["neck"], "m", "mean neck radius of bonded contacts"),
+         "bonded_contacts": _var(("time",), out["bonded"], "1", "number of bonded (sintered) contacts"),
+         "coordination_number": _var(("time",), out["z"], "1", "mean contacts per particle"),
+         "kinetic_energy": _var(("time",), out["ke"], "J", "kinetic energy (scaled masses)"),
+         "elastic_energy": _var(("time",), out["eel"], "J", "elastic energy estimate in contacts"),
+         "time_scaling": _var(("time",), out["st"], "1", "time scaling factor in use"),
+         "inertia_number": _var(("time",), out["I"], "1", "inertia number of the last chunk"),
+         "height": _var(("time",), out["h"], "m", "distance between the punches"),
+         "stage": _var(("time",), np.array(out["stage"]), "", "process stage")},
+        coords={"time": ("time", t, {"units": "s", "long_name": "physical process time"})},
+        attrs=attrs)
+
+
 # ------------------------------------------------------------------------------------------------
 # periodic cell
 # ------------------------------------------------------------------------------------------------
@@ -628,5 +783,5 @@ def periodic(material: Material | None = None, contact: ContactModel | None = No
         attrs=attrs)
 
 
-__all__ = ["two_particle", "fig4_reference", "die", "generate_die_packing", "DiePacking", "periodic",
+__all__ = ["two_particle", "two_particle_sintering", "hot_pressing", "fig4_reference", "die", "generate_die_packing", "DiePacking", "periodic",
            "periodic_packing", "inertia_number", "ELASTIC_MODELS"]

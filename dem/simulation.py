@@ -230,7 +230,7 @@ class Simulation:
         self.sprm = np.array([0.0, 0.0, 0.0, m.surface_energy, math.sin(half), math.cos(half), c_neck,
                               1.0 if rstar == "r_eff" else 0.0, tensile_strength,
                               m.D0_gb * m.gb_width * m.atomic_volume / K_BOLTZMANN, m.dH_gb / R_GAS,
-                              time_scaling, m.T_switch, 0.0])
+                              time_scaling, m.T_switch, 0.0, 0.0])
         hist = np.zeros((len(self.pi), SN.N_HIST))
         hist[:, 0:3] = self.hist[:, 0:3]
         self.hist = hist

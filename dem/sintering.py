@@ -14,6 +14,9 @@ Decisions (SPEC 3.3, kept behind options):
   as a flat punch of radius ``a``, ``k_n = 2 E* max(a, sqrt(r_eff delta_e))``; the force is linear
   (``2 E* a delta_e``, tension allowed) up to ``delta_a = a^2 / r_eff`` and Hertzian beyond,
   continuous in force and stiffness. The linear model keeps ``k_n = 4 beta E r_eff``.
+- The approach rate that drives the branch is that of the overlap ``delta = r_i(T) + r_j(T) - d``,
+  thermal growth of the radii included: a free thermal expansion (``d' = r_i' + r_j'``) does not
+  load the dashpot (SPEC 3.2).
 - Time integration of the Maxwell branch: exact exponential update for a constant approach rate
   over the step, ``N_M <- N_M e^{-dt/tau} + eta delta_dot (1 - e^{-dt/tau})``, ``tau = eta / k_n``:
   stable for any ``dt / tau``; the viscous overlap takes the rest,

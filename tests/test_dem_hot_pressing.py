@@ -1,0 +1,51 @@
+"""The full hot-pressing protocol in a small die (SPEC 6): stages, flat density where nothing
+sinters, densification in the hold, bonds after cooling. The 1751-particle validation against
+the measured densities is `benchmarks/paper_fig9.py` (slow)."""
+import numpy as np
+import pytest
+
+from dem.material import get_material
+from dem.scenes import generate_die_packing, hot_pressing
+from dem.schedule import ProcessSchedule
+from dem.simulation import ContactModel
+
+
+@pytest.fixture(scope="module")
+def run():
+    m = get_material()
+    pk = generate_die_packing(300, 120e-6, material=m, seed=1)
+    sched = ProcessSchedule.hot_pressing(pressure=30e6, hold=900.0)
+    return hot_pressing(pk, m, ContactModel("hertz"), schedule=sched, n_output=8), sched, m
+
+
+def test_stages_in_order_and_prescribed_path(run):
+    ds, sched, m = run
+    st = list(dict.fromkeys(ds.stage.values.tolist()))
+    assert st == ["loading", "heating", "sintering", "cooling", "unloading"]
+    np.testing.assert_allclose(ds.temperature.values, sched.temperature(ds.time.values), rtol=1e-6)
+    assert ds.time.values[-1] == pytest.approx(sched.duration, rel=1e-9)
+    assert float(ds.temperature.max()) == pytest.approx(1673.15, rel=1e-6)
+    # the punch follows the schedule's pressure (except at the end of unloading, where it lifts off)
+    hold = ds.stage.values == "sintering"
+    np.testing.assert_allclose(ds.punch_stress_top.values[hold], 30e6, rtol=0.02)
+    assert np.all(np.isfinite(ds.relative_density.values))
+
+
+def test_density_flat_without_sintering_and_rising_in_the_hold(run):
+    ds, sched, m = run
+    T = ds.temperature.values
+    rho = ds.relative_density.values
+    stage = ds.stage.values
+    below = T < 0.95 * m.T_switch
+    heat = (stage == "heating") & below
+    cool = (stage == "cooling") & below
+    # thermal expansion alone does not change the relative density (thermally matched die)
+    assert np.ptp(rho[heat]) < 2e-3
+    assert np.ptp(rho[cool]) < 3e-3
+    hold = stage == "sintering"
+    assert np.all(np.diff(rho[hold]) > 0)
+    assert rho[hold][-1] > rho[stage == "loading"][-1] + 0.05
+    # necks grew and the bonds survive cooling and unloading
+    assert float(ds.mean_neck_radius[-1]) > 1e-6
+    assert int(ds.bonded_contacts[-1]) > 300
+    assert ds.attrs["steps"] > 0 and float(ds.time_scaling.max()) > 1e6
