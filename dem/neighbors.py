@@ -9,8 +9,6 @@ by a merge on that key (:func:`transfer_history`).
 """
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit
 

@@ -229,7 +229,6 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
     rec = {k: [] for k in ("t", "delta", "a", "NM", "dv", "st", "ke")}
     t_rec = np.geomspace(duration * 1e-4, duration, int(n_output))
     k_rec = 0
-    prev_delta = None
 
     def delta_now():
         return 2 * sim.radius[0] - float(np.linalg.norm(sim.pos[1] - sim.pos[0]))
@@ -268,13 +267,11 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
         else:
             s_t *= 2.0
         sim.time_scaling = s_t
-        prev_delta = d_after
     if t_phys < duration:
         raise RuntimeError(f"two-particle sintering reached max_steps = {max_steps} at t = {t_phys:.3e} s")
     attrs = _provenance("two_particle_sintering", material, contact, radius=R, temperature=temperature, load=load,
                         duration=duration, initial_overlap=initial_overlap, inertia_target=inertia_target,
                         mass_scaling=mass_scaling, c_neck=c_neck, sintering_radius=rstar, steps=steps)
-    _ = prev_delta
     return xr.Dataset(
         {"penetration": _var(("time",), rec["delta"], "m", "overlap delta = 2R(T) - d"),
          "neck_radius": _var(("time",), rec["a"], "m", "grain-boundary (neck) radius a"),
@@ -561,7 +558,6 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
     if packing is None:
         packing = generate_die_packing(material=material, progress=progress, **(packing_kw or {}))
     R = packing.die_radius
-    A = math.pi * R**2
     h0 = packing.height
     sim = Simulation(packing.positions, packing.radii, material, contact,
                      H=np.diag([2 * R, 2 * R, h0 * 1.05 + 2 * packing.radii.max()]), periodic=[False] * 3,

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import xarray as xr
 from scipy.integrate import solve_ivp
-from skfem import Basis, ElementTriP1
+from skfem import Basis
 
 from dem.schedule import Stage
 from fem import DieConfig, DieModel, MaterialError, MeshError, StepError, die_mesh, plot_density, run_die
