@@ -1,7 +1,8 @@
 """Scene files, the ``multisinter`` command line, plots and tables.
 
 Every shipped scene under ``workflows/scenes/`` is run here (DESIGN); the die scenes with 300
-particles in a proportionally smaller die (the full 1751-particle runs are in tests/test_dem_*).
+particles in a proportionally smaller die (the full 1751-particle runs are in tests/test_dem_*);
+the hot-pressing scenes with 200 particles, a 1 min hold and faster time scaling.
 Runs use one numba thread: the test machine is shared and oversubscribed threads are slow.
 """
 from __future__ import annotations
@@ -23,7 +24,8 @@ from workflows.scenefile import SCHEMA, SceneError, load_scene, run_scene, write
 SCENES = Path(__file__).resolve().parents[1] / "workflows" / "scenes"
 SHIPPED = sorted(p.name for p in SCENES.glob("*.toml"))
 TESTED = {"two_particle_hertz.toml", "two_particle_linear.toml", "die_hertz_30MPa.toml",
-          "die_linear_30MPa.toml", "periodic_compression.toml"}
+          "die_linear_30MPa.toml", "periodic_compression.toml", "two_particle_sintering_1400C.toml",
+          "hot_pressing_hertz_30MPa.toml", "hot_pressing_hertz_5MPa.toml"}
 # 300 particles; the die diameter scaled by (300/1751)^(1/3) keeps the aspect ratio of the fill
 SMALL_DIE = {"scene": {"n_particles": 300, "die_diameter": 200e-6 * (300 / 1751) ** (1 / 3)},
              "numerics": {"n_output": 10}}
@@ -399,3 +401,205 @@ def test_two_particle_collision_plot_and_no_table(tmp_path):
     assert write_table(ds, tmp_path / "c.csv") is None and not (tmp_path / "c.csv").exists()
     _error({**cfg, "output": {"table": True}}, "output.table", "collision")
     _error({**cfg, "protocol": {"mode": "collision", "max_strain": 1e-3}}, "protocol.max_strain", "collision")
+
+
+# ------------------------------------------------------------------------------------------------
+# sintering: two spheres at 1400 degC
+# ------------------------------------------------------------------------------------------------
+def test_two_particle_sintering_scene(tmp_path):
+    ds = run_scene(SCENES / "two_particle_sintering_1400C.toml", progress=False, threads=1,
+                   overrides={"protocol": {"duration": 60.0}, "numerics": {"n_output": 12}})
+    assert ds.attrs["scene"] == "two_particle_sintering" and ds.sizes["time"] == 12
+    assert math.isclose(ds.attrs["temperature"], 1673.15, rel_tol=1e-12)  # temperature_C = 1400
+    assert ds.attrs["c_neck"] == 2.0 and ds.attrs["sintering_radius"] == "min"
+    t = ds["time"].values
+    # records are log-spaced up to the duration; each lands within one (scaled) step after its time
+    assert np.all(np.diff(t) > 0) and 60.0 <= t[-1] < 60.0 * (1 + 1e-3) and t[0] < 1e-2
+    a, delta = ds["neck_radius"].values, ds["penetration"].values
+    R = 10e-6
+    assert np.all(np.diff(a) >= 0) and a[-1] > 1.5 * a[0] > 0, "the neck grows monotonically"
+    assert a[-1] < R * math.sin(math.radians(72.5))  # below the cap a_max = R sin(Psi/2)
+    assert np.all(np.diff(delta) > 0) and delta[0] > 0, "the centres approach"
+    # a pressed pair approaches faster than a free one
+    pressed = run_scene(SCENES / "two_particle_sintering_1400C.toml", progress=False, threads=1,
+                        overrides={"protocol": {"duration": 60.0, "load": 1e-3}, "numerics": {"n_output": 3}})
+    assert float(pressed["penetration"][-1]) > float(ds["penetration"][-1])
+    from workflows.plots import plot_dataset
+    assert plot_dataset(ds, tmp_path / "s.png").read_bytes()[:4] == b"\x89PNG"
+    rows = write_table(ds, tmp_path / "s.csv").read_text().splitlines()
+    assert rows[0].startswith("time [s],approach delta [m],neck radius [m]") and len(rows) == 13
+
+
+def test_cli_runs_two_particle_sintering(tmp_path, capsys):
+    out = tmp_path / "tps.nc"
+    assert cli.main(["run", str(SCENES / "two_particle_sintering_1400C.toml"), "-o", str(out), "--threads", "1",
+                     "--no-progress", "--set", "protocol.duration=10.0", "--set", "numerics.n_output=4",
+                     "--set", "protocol.temperature_C=1300"]) == 0
+    with xr.open_dataset(out) as ds:
+        assert math.isclose(ds.attrs["temperature"], 1573.15) and ds.sizes["time"] == 4
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["tps.csv", "tps.nc", "tps.png"]
+    # a spent step budget is a failed run (exit 1), not a traceback
+    assert cli.main(["run", str(SCENES / "two_particle_sintering_1400C.toml"), "-o", str(tmp_path / "x.nc"),
+                     "--threads", "1", "--no-progress", "--set", "numerics.max_steps=10"]) == 1
+    assert "max_steps = 10" in capsys.readouterr().err and not (tmp_path / "x.nc").exists()
+
+
+# ------------------------------------------------------------------------------------------------
+# hot pressing: the five stages of Fig. 9
+# ------------------------------------------------------------------------------------------------
+# 200 particles in a 100 um die, a 1 min hold, 2 records per stage; a larger inertia number keeps it short
+SMALL_HP = {"scene": {"n_particles": 200, "die_diameter": 100e-6}, "protocol": {"hold": 60.0},
+            "numerics": {"n_output": 2, "min_steps_per_stage": 500, "inertia_target": 3e-3}}
+
+
+@pytest.fixture(scope="module")
+def hp_runs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("hp")
+    pk = d / "packing.nc"
+    hp30 = run_scene(SCENES / "hot_pressing_hertz_30MPa.toml", progress=False, threads=1,
+                     overrides={**SMALL_HP, "output": {"packing": str(pk)}})
+    hp5 = run_scene(SCENES / "hot_pressing_hertz_5MPa.toml", progress=False, threads=1,
+                    overrides={**SMALL_HP, "packing": {"file": str(pk)}})
+    return hp30, hp5, load_scene(SCENES / "hot_pressing_hertz_30MPa.toml", overrides=SMALL_HP)
+
+
+def _last_of(ds, stage):
+    return int(np.flatnonzero(ds["stage"].values.astype(str) == stage)[-1])
+
+
+def test_hot_pressing_stages_and_schedule(hp_runs):
+    hp30, hp5, scene = hp_runs
+    schedule = scene.kwargs["schedule"]
+    names = ("loading", "heating", "sintering", "cooling", "unloading")
+    assert schedule.names == names
+    # 1400 degC, 20 K/min both ways: heating and cooling last 1380 K / (1/3 K/s) = 4140 s
+    np.testing.assert_allclose(schedule.boundaries, [0, 60, 4200, 4260, 8400, 8460], rtol=1e-12)
+    for ds, p in ((hp30, 30e6), (hp5, 5e6)):
+        assert ds.attrs["n_particles"] == 200 and ds.sizes["time"] == 10
+        stage = ds["stage"].values.astype(str)
+        seen = [s for k, s in enumerate(stage) if k == 0 or s != stage[k - 1]]
+        assert tuple(seen) == names, "stages in schedule order, each once"
+        assert ds.attrs["stage_names"] == " ".join(names)
+        from workflows.plots import stages
+        np.testing.assert_allclose([b for _, b, _ in stages(ds)] + [stages(ds)[-1][2]], schedule.boundaries,
+                                   rtol=1e-6)
+        t, T = ds["time"].values, ds["temperature"].values
+        assert np.all(np.diff(t) > 0) and math.isclose(t[-1], 8460.0, rel_tol=1e-6)
+        np.testing.assert_allclose(T, schedule.temperature(t), rtol=1e-9)
+        k = _last_of(ds, "heating")
+        assert math.isclose(t[k], 4200.0, rel_tol=1e-9) and math.isclose(T[k], 1673.15, rel_tol=1e-9)
+        assert np.all(T[stage == "sintering"] == 1673.15)
+        pr = ds["pressure"].values
+        assert np.all(pr[(stage != "loading") & (stage != "unloading")] == p)
+        assert pr[_last_of(ds, "loading")] == p and pr[-1] == 0.0
+        top = ds["punch_stress_top"].values[stage == "sintering"]
+        assert np.all(np.abs(top - p) < 0.05 * p), "the servo holds the pressure"
+        # no sintering below 0.5 T_m; necks only grow and survive cooling (bonded)
+        bonds, neck = ds["bonded_contacts"].values, ds["mean_neck_radius"].values
+        assert np.all(bonds[stage == "loading"] == 0) and np.all(neck[stage == "loading"] == 0)
+        assert bonds[-1] > 100 and np.all(np.diff(bonds) >= 0)
+        assert np.all(np.diff(neck[stage != "loading"]) >= 0) and neck[-1] > 1e-6
+        rho = ds["relative_density"].values
+        assert rho[_last_of(ds, "sintering")] > rho[_last_of(ds, "heating")] > rho[_last_of(ds, "loading")] > 0.5
+    gain = [float(d["relative_density"][_last_of(d, "cooling")] - d["relative_density"][_last_of(d, "loading")])
+            for d in (hp30, hp5)]
+    assert gain[0] > gain[1] > 0, "30 MPa densifies more than 5 MPa"
+    assert hp5.attrs["packing_file"].endswith("packing.nc")
+
+
+def test_hot_pressing_plot_table_and_netcdf(hp_runs, tmp_path):
+    hp30, hp5, _ = hp_runs
+    from workflows.plots import plot_dataset, plot_hot_pressing
+    measured = [(4260.0, 0.66, "measured (illustrative)"), (8460.0, 0.67, "measured (illustrative)")]
+    png = plot_hot_pressing([hp30, hp5], tmp_path / "fig9.png", measured=measured, labels=["30 MPa", "5 MPa"])
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert plot_dataset(hp30, tmp_path / "one.png").stat().st_size > 1000
+    with pytest.raises(ValueError, match="labels"):
+        plot_hot_pressing([hp30, hp5], tmp_path / "x.png", labels=["only one"])
+    rows = write_table(hp30, tmp_path / "hp.csv").read_text().splitlines()
+    assert rows[0].split(",")[:6] == ["time [s]", "stage", "temperature [K]", "target pressure [Pa]",
+                                      "top punch stress [Pa]", "relative density"]
+    assert "mean neck radius [m]" in rows[0] and len(rows) == 11
+    assert [r.split(",")[1] for r in rows[1:]][::2] == ["loading", "heating", "sintering", "cooling", "unloading"]
+    md = write_table(hp30, tmp_path / "hp.md").read_text().splitlines()
+    assert md[1].split("|")[2] == ":---" and "| loading |" in md[2]
+    nc = tmp_path / "hp.nc"
+    hp30.to_netcdf(nc)
+    with xr.open_dataset(nc) as back:
+        assert list(back["stage"].values.astype(str)) == list(hp30["stage"].values.astype(str))
+        assert back.attrs["stage_boundaries"] == hp30.attrs["stage_boundaries"]
+
+
+# ------------------------------------------------------------------------------------------------
+# sintering scenes: bad input
+# ------------------------------------------------------------------------------------------------
+TPS_SCENE = {"scene": {"kind": "two_particle_sintering"}}
+HP_SCENE = {"scene": {"kind": "hot_pressing", "n_particles": 200, "die_diameter": 100e-6}}
+
+
+def _with(base, **sections):
+    out = {k: dict(v) for k, v in base.items()}
+    for k, v in sections.items():
+        out[k] = {**out.get(k, {}), **v}
+    return out
+
+
+def test_sintering_temperature_checks():
+    # at or above the melting point (NiAl: T_m = 1911 K = 1637.85 degC)
+    _error(_with(TPS_SCENE, protocol={"temperature": 1911.0}), "protocol.temperature", "1911.0 K",
+           "melting point", key="protocol.temperature")
+    _error(_with(TPS_SCENE, protocol={"temperature_C": 1700}), "protocol.temperature_C", "1700.0 degC",
+           "melting point", key="protocol.temperature_C")
+    _error(_with(TPS_SCENE, protocol={"temperature": 1800.0}, material={"melting_point_C": 1500}),
+           "protocol.temperature", "1773.15 K")
+    _error(_with(TPS_SCENE, protocol={"temperature": 900.0}), "protocol.temperature", "T_switch", "955.5 K")
+    _error(_with(TPS_SCENE, protocol={"temperature_C": 1400, "temperature": 1673.15}), "protocol.temperature_C",
+           "protocol.temperature [K]", "not both")
+    _error(_with(HP_SCENE, protocol={"T_sinter_C": 1650}), "protocol.T_sinter_C", "1650.0 degC", "melting point",
+           key="protocol.T_sinter_C")
+    _error(_with(HP_SCENE, protocol={"T_sinter": 2000.0}), "protocol.T_sinter", "2000.0 K", key="protocol.T_sinter")
+    _error(_with(HP_SCENE, protocol={"T_sinter_C": 1400, "T_sinter": 1673.15}), "not both")
+    _error(_with(HP_SCENE, protocol={"T_sinter_C": -300}), "protocol.T_sinter_C", "-300.0 degC", "> 0 K")
+    _error(_with(HP_SCENE, protocol={"T_sinter": "1400C"}), "protocol.T_sinter", "must be a number")
+    s = load_scene(_with(HP_SCENE, protocol={"T_sinter_C": 1300, "heating_rate_K_per_min": 10.0,
+                                             "cooling_rate_K_per_min": 30.0, "hold": 600.0}))
+    st = s.kwargs["schedule"].stages
+    assert math.isclose(st[1].T_end, 1573.15, rel_tol=1e-12) and math.isclose(st[1].duration, 1280 * 6.0)
+    assert math.isclose(st[3].duration, 1280 * 2.0) and st[2].duration == 600.0
+
+
+def test_sintering_unknown_and_foreign_keys():
+    _error(_with(TPS_SCENE, protocol={"temperatur": 1600.0}), "protocol.temperatur",
+           "did you mean protocol.temperature", key="protocol.temperatur")
+    _error(_with(HP_SCENE, protocol={"heating_rate": 0.3}), "did you mean protocol.heating_rate_K_per_min")
+    _error(_with(HP_SCENE, protocol={"temperature_C": 1400}), "protocol.temperature_C",
+           "not used by a hot_pressing scene", key="protocol.temperature_C")
+    _error(_with(TPS_SCENE, protocol={"T_sinter_C": 1400}), "protocol.T_sinter_C", "not used by a two_particle_")
+    _error(_with(TPS_SCENE, protocol={"pressure": 1e6}), "protocol.pressure", "not used")
+    _error(_with(TPS_SCENE, numerics={"safety": 0.1}), "numerics.safety", "not used by a two_particle_sintering")
+    _error(_with(TPS_SCENE, packing={"seed": 1}), "section [packing] is not used")
+    _error(_with(HP_SCENE, numerics={"expected_strain": 0.1}), "numerics.expected_strain", "only by die")
+    _error(_with(HP_SCENE, numerics={"max_steps": 10}), "numerics.max_steps", "not used")
+    _error({"scene": {"kind": "die"}, "contact": {"neck_coefficient": 2}}, "contact.neck_coefficient",
+           "not used by a die scene")
+    _error({"scene": {"kind": "die", "die_expansion": 0.0}}, "scene.die_expansion", "only by hot_pressing")
+    _error({"scene": {"kind": "two_particle"}, "protocol": {"temperature": 1600.0}}, "protocol.temperature")
+
+
+def test_sintering_option_values():
+    _error(_with(TPS_SCENE, contact={"neck_coefficient": 3}), "contact.neck_coefficient", "one of 2, 1", "3")
+    _error(_with(TPS_SCENE, contact={"sintering_radius": "reff"}), "contact.sintering_radius",
+           "did you mean 'r_eff'")
+    _error(_with(HP_SCENE, scene={"die_expansion": -1e-6}), "scene.die_expansion", "-1e-06")
+    _error(_with(TPS_SCENE, protocol={"initial_overlap": 0.2}), "protocol.initial_overlap", "(0, 0.1)")
+    _error(_with(TPS_SCENE, protocol={"load": -1.0}), "protocol.load", ">= 0")
+    _error(_with(HP_SCENE, protocol={"hold": 0.0}), "protocol.hold", "> 0")
+    _error(_with(HP_SCENE, protocol={"cooling_rate_K_per_min": -20.0}), "protocol.cooling_rate_K_per_min")
+    _error(_with(HP_SCENE, numerics={"min_steps_per_stage": 0}), "numerics.min_steps_per_stage", ">= 1")
+    _error(_with(HP_SCENE, scene={"die_diameter": 40e-6}), "scene.die_diameter", "too small")
+    s = load_scene(_with(TPS_SCENE, contact={"neck_coefficient": 1, "sintering_radius": "r_eff"},
+                         numerics={"chunk_steps": 50}))
+    assert (s.kwargs["c_neck"], s.kwargs["rstar"], s.kwargs["chunk_steps"]) == (1.0, "r_eff", 50)
+    assert s.contact.elastic == "hertz" and s.table  # a table by default
+    hp = load_scene(_with(HP_SCENE, scene={"die_expansion": 0.0}))
+    assert hp.kwargs["die_expansion"] == 0.0 and hp.packing_kw["n_particles"] == 200

@@ -75,7 +75,7 @@ def add_run(sub):
                    help="write (or not) OUT.png; default: output.plot of the scene (true if absent)")
     p.add_argument("--table", action=argparse.BooleanOptionalAction, default=None,
                    help="write (or not) OUT.csv where the scene has a table; default: output.table of "
-                        "the scene (true for two_particle if absent)")
+                        "the scene (if absent: true for two_particle, two_particle_sintering and hot_pressing)")
     p.add_argument("--set", metavar="SECTION.KEY=VALUE", action="append", default=[],
                    help="override one key of the scene file (repeatable), e.g. --set scene.n_particles=300 "
                         "--set protocol.pressure=5e6; VALUE is a TOML value")
@@ -160,7 +160,8 @@ def main(argv=None) -> int:
         return EXIT_FAILED
     except Exception as e:  # noqa: BLE001
         from dem.simulation import SimulationError
-        if isinstance(e, SimulationError):
+        # a plain RuntimeError is how a scene reports a run that did not finish (a step budget spent)
+        if isinstance(e, SimulationError) or type(e) is RuntimeError:
             print(f"{PROG}: error: {e}", file=sys.stderr)
             return EXIT_FAILED
         raise

@@ -4,7 +4,11 @@
 - :func:`plot_die`: the Fig. 10 analog, relative density vs punch pressure (one or several
   datasets on one axes), and the punch, wall and Love-Weber stresses vs the target pressure;
 - :func:`plot_periodic`: stress components and solid fraction vs strain;
-- :func:`write_table`: the curves as CSV or markdown (by the file suffix, or ``fmt``).
+- :func:`plot_two_particle_sintering`: neck radius and approach of two sintering spheres vs time;
+- :func:`plot_hot_pressing`: the Fig. 9 analog, relative density vs process time with the stages
+  marked, temperature and pressure below, optionally measured points;
+- :func:`write_table`: the curves as CSV or markdown (by the file suffix, or ``fmt``); the
+  hot-pressing table has one row per record: time, stage, T, p, density, neck radius.
 
 :func:`plot_dataset` and :func:`table_frame` dispatch on the dataset's ``scene`` attribute.
 """
@@ -12,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import io
+import math
 from pathlib import Path
 
 import matplotlib
@@ -178,10 +183,110 @@ def plot_periodic(ds, path):
     return _save(fig, path)
 
 
+# ------------------------------------------------------------------------------------------------
+# sintering: two spheres, hot pressing
+# ------------------------------------------------------------------------------------------------
+def plot_two_particle_sintering(ds, path):
+    """Neck radius ``a/R`` (left) and approach ``delta/R`` (right) of two sintering spheres vs
+    physical time, log-log. The neck cap ``a_max/R = sin(Psi/2)`` is dashed."""
+    t = ds["time"].values
+    R = float(ds.attrs.get("radius", np.nan))
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.5))
+    a1.plot(t, ds["neck_radius"].values / R, "o-", color="C0", ms=3, label="DEM neck radius a/R")
+    psi = ds.attrs.get("material_dihedral_angle_deg")
+    if psi is not None:
+        a1.axhline(math.sin(math.radians(0.5 * float(psi))), ls="--", color="0.5",
+                   label="a_max/R = sin(Ψ/2)")
+    a1.set_ylabel("neck radius a / R [-]")
+    a1.set_title("Neck growth")
+    a2.plot(t, ds["penetration"].values / R, "o-", color="C1", ms=3, label="DEM approach δ/R")
+    a2.set_ylabel("approach (overlap) δ / R [-]")
+    a2.set_title("Approach of the centres")
+    T = ds.attrs.get("temperature", np.nan)
+    load = ds.attrs.get("load", 0.0)
+    fig.suptitle(f"Two spheres sintering, R = {R * 1e6:g} µm, T = {T:g} K ({T - 273.15:g} °C), "
+                 f"load {load:g} N, {_label(ds)}", fontsize=10)
+    for a in (a1, a2):
+        a.set_xscale("log")
+        a.set_yscale("log")
+        a.set_xlabel("physical time [s]")
+        a.grid(alpha=0.3, which="both")
+        a.legend(fontsize=8, loc="upper left")
+    return _save(fig, path)
+
+
+def stages(ds):
+    """``[(name, t_start, t_end), ...]`` of a hot-pressing dataset, from its ``stage_names`` and
+    ``stage_boundaries`` attributes (space-separated text or arrays)."""
+    names = ds.attrs.get("stage_names", "")
+    names = names.split() if isinstance(names, str) else [str(n) for n in np.atleast_1d(names)]
+    b = ds.attrs.get("stage_boundaries", "")
+    b = [float(x) for x in b.split()] if isinstance(b, str) else [float(x) for x in np.atleast_1d(b)]
+    if len(b) != len(names) + 1:
+        raise ValueError(f"dataset attrs: {len(names)} stage_names need {len(names) + 1} stage_boundaries, "
+                         f"got {len(b)}")
+    return [(n, b[k], b[k + 1]) for k, n in enumerate(names)]
+
+
+STAGE_COLORS = {"loading": "#dbe9f6", "heating": "#fde3c8", "sintering": "#f9c9c4", "cooling": "#d7ecd4",
+                "unloading": "#e6e0f0"}
+
+
+def plot_hot_pressing(datasets, path, measured=None, labels=None):
+    """The Fig. 9 analog. Top: relative density vs process time [min] for one or several runs,
+    the stages of the first dataset shaded and named; ``measured``: a list of
+    ``(time_s, density, label)`` points drawn as markers (one legend entry per label). Bottom:
+    prescribed temperature [degC] (left axis) and target pressure [MPa] (right axis)."""
+    dss = _as_list(datasets)
+    labels = labels or [f"DEM, {_label(d)}, {d.attrs.get('pressure', float('nan')) / 1e6:g} MPa" for d in dss]
+    if len(labels) != len(dss):
+        raise ValueError(f"{len(dss)} datasets need {len(dss)} labels, got {len(labels)}")
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 7), sharex=True, gridspec_kw={"height_ratios": [3, 2]})
+    st = stages(dss[0])
+    for name, t0, t1 in st:
+        for a in (a1, a2):
+            a.axvspan(t0 / 60, t1 / 60, color=STAGE_COLORS.get(name, "0.92"), alpha=0.7, lw=0, zorder=0)
+            a.axvline(t0 / 60, color="0.55", lw=0.6, zorder=1)
+        a1.text(0.5 * (t0 + t1) / 60, 1.0, name, transform=a1.get_xaxis_transform(), ha="center", va="bottom",
+                fontsize=8, rotation=0 if (t1 - t0) > 0.08 * st[-1][2] else 60)
+    for k, (ds, lab) in enumerate(zip(dss, labels)):
+        a1.plot(ds["time"].values / 60, ds["relative_density"].values, "o-", ms=3, color=f"C{k}", label=lab)
+    if measured:
+        groups: dict = {}
+        for t, rho, lab in measured:
+            groups.setdefault(lab, []).append((float(t), float(rho)))
+        for j, (lab, pts) in enumerate(groups.items()):
+            tt, rr = np.array(pts).T
+            a1.plot(tt / 60, rr, "s", mfc="none", mec=f"C{len(dss) + j}", ms=7, mew=1.5, ls="none", label=lab)
+    a1.set_ylabel("relative density [-]")
+    a1.legend(fontsize=8, loc="lower right")
+    a1.grid(alpha=0.3)
+    ds = dss[0]
+    t = ds["time"].values / 60
+    a2.plot(t, ds["temperature"].values - 273.15, "-", color="C3", label="temperature")
+    a2.set_ylabel("temperature [°C]", color="C3")
+    a2.set_xlabel("process time [min]")
+    a2.grid(alpha=0.3)
+    b = a2.twinx()
+    for k, d in enumerate(dss):
+        b.plot(d["time"].values / 60, d["pressure"].values / 1e6, "--", color=f"C{k}", lw=1.2,
+               label=f"pressure, {labels[k]}")
+    b.set_ylabel("target pressure [MPa]")
+    b.set_ylim(bottom=0)
+    h1, l1 = a2.get_legend_handles_labels()
+    h2, l2 = b.get_legend_handles_labels()
+    a2.legend(h1 + h2, l1 + l2, fontsize=7, loc="center right")
+    n = ds.attrs.get("n_particles", "?")
+    fig.suptitle(f"Hot pressing in the die (Fig. 9 analog): {n} particles, die diameter "
+                 f"{ds.attrs.get('die_diameter', float('nan')) * 1e6:.0f} µm", fontsize=10)
+    return _save(fig, path)
+
+
 def plot_dataset(ds, path):
     """The plot for a scene dataset, by its ``scene`` attribute."""
     scene = ds.attrs.get("scene")
-    fn = {"two_particle": plot_two_particle, "die": plot_die, "periodic": plot_periodic}.get(scene)
+    fn = {"two_particle": plot_two_particle, "die": plot_die, "periodic": plot_periodic,
+          "two_particle_sintering": plot_two_particle_sintering, "hot_pressing": plot_hot_pressing}.get(scene)
     if fn is None:
         raise ValueError(f"no plot for a dataset of scene {scene!r}")
     return fn(ds, path)
@@ -220,6 +325,21 @@ def periodic_table(ds):
     return cols
 
 
+def two_particle_sintering_table(ds):
+    return [("time [s]", ds["time"].values), ("approach delta [m]", ds["penetration"].values),
+            ("neck radius [m]", ds["neck_radius"].values), ("Maxwell force [N]", ds["maxwell_force"].values),
+            ("viscous overlap [m]", ds["viscous_overlap"].values), ("time scaling", ds["time_scaling"].values)]
+
+
+def hot_pressing_table(ds):
+    return [("time [s]", ds["time"].values), ("stage", ds["stage"].values.astype(str)),
+            ("temperature [K]", ds["temperature"].values), ("target pressure [Pa]", ds["pressure"].values),
+            ("top punch stress [Pa]", ds["punch_stress_top"].values),
+            ("relative density", ds["relative_density"].values),
+            ("mean neck radius [m]", ds["mean_neck_radius"].values),
+            ("bonded contacts", ds["bonded_contacts"].values)]
+
+
 def table_frame(ds):
     """The table columns of a scene dataset, or ``None`` where it has none (a collision)."""
     scene = ds.attrs.get("scene")
@@ -229,28 +349,40 @@ def table_frame(ds):
         return die_table(ds)
     if scene == "periodic":
         return periodic_table(ds)
+    if scene == "two_particle_sintering":
+        return two_particle_sintering_table(ds)
+    if scene == "hot_pressing":
+        return hot_pressing_table(ds)
     return None
 
 
 def format_table(columns, fmt="csv"):
-    """``columns``: list of (name, values). ``fmt``: ``csv`` or ``markdown``."""
+    """``columns``: list of (name, values); values are numbers or text (a stage name).
+    ``fmt``: ``csv`` or ``markdown``."""
     names = [c[0] for c in columns]
-    rows = list(zip(*[np.asarray(c[1], dtype=float) for c in columns]))
+    cols = [np.asarray(c[1]) for c in columns]
+    cols = [c if c.dtype.kind in "USO" else c.astype(float) for c in cols]
+    text = [c.dtype.kind in "USO" for c in cols]
+
+    def cell(v, is_text, digits):
+        return str(v) if is_text else f"{v:.{digits}g}"
+    rows = list(zip(*cols))
     if fmt == "csv":
         buf = io.StringIO()
         w = csv.writer(buf, lineterminator="\n")
         w.writerow(names)
-        w.writerows([[f"{v:.10g}" for v in r] for r in rows])
+        w.writerows([[cell(v, s, 10) for v, s in zip(r, text)] for r in rows])
         return buf.getvalue()
     if fmt in ("markdown", "md"):
-        lines = ["| " + " | ".join(names) + " |", "|" + "|".join("---:" for _ in names) + "|"]
-        lines += ["| " + " | ".join(f"{v:.6g}" for v in r) + " |" for r in rows]
+        lines = ["| " + " | ".join(names) + " |", "|" + "|".join(":---" if s else "---:" for s in text) + "|"]
+        lines += ["| " + " | ".join(cell(v, s, 6) for v, s in zip(r, text)) + " |" for r in rows]
         return "\n".join(lines) + "\n"
     raise ValueError(f"table format must be csv or markdown, got {fmt!r}")
 
 
 def write_table(ds, path, fmt=None):
-    """Write the dataset's table (two_particle: u/2R, simulated F/4R^2, LM Eqs 3-4, LM Eq 21, HM Eq 22)
+    """Write the dataset's table (:func:`table_frame`: two_particle: u/2R, simulated F/4R^2, LM Eqs 3-4,
+    LM Eq 21, HM Eq 22; hot_pressing: time, stage, T, p, punch stress, density, neck, bonds; ...)
     as CSV or markdown (``fmt``, default from the suffix: ``.md`` is markdown). Returns the path, or
     ``None`` if the dataset has no table."""
     from .scenefile import write_atomic
@@ -267,5 +399,6 @@ def write_table(ds, path, fmt=None):
     return write_atomic(path, write)
 
 
-__all__ = ["plot_two_particle", "plot_die", "plot_periodic", "plot_dataset", "write_table", "format_table",
-           "table_frame", "two_particle_table", "periodic_strain"]
+__all__ = ["plot_two_particle", "plot_die", "plot_periodic", "plot_two_particle_sintering", "plot_hot_pressing",
+           "plot_dataset", "write_table", "format_table", "table_frame", "two_particle_table", "periodic_strain",
+           "two_particle_sintering_table", "hot_pressing_table", "stages"]

@@ -2,11 +2,14 @@
 
 A scene file has the sections of DESIGN "Scene files"::
 
-    [scene]     kind = "two_particle" | "die" | "periodic", plus the geometry
+    [scene]     kind = "two_particle" | "die" | "periodic" | "two_particle_sintering" | "hot_pressing",
+                plus the geometry
     [material]  preset = "NiAl" and overrides of any :class:`dem.material.Material` field
-    [contact]   elastic = "hertz" | "linear", friction, damping_ratio, rotation (SPEC 3.1)
+    [contact]   elastic = "hertz" | "linear", friction, damping_ratio, rotation (SPEC 3.1); for the
+                sintering kinds neck_coefficient and sintering_radius (SPEC 3.3)
     [packing]   size distribution (:func:`dem.packing.sample_radii`), seed, generation, or a file
-    [protocol]  what is done to the sample
+    [protocol]  what is done to the sample (for hot_pressing: the five-stage
+                :class:`dem.schedule.ProcessSchedule`)
     [numerics]  step safety, quasi-static scaling, outputs, threads
     [output]    plot / table beside the netCDF
 
@@ -17,7 +20,8 @@ not used by the scene's kind (``protocol.pressure`` in a two-particle scene) is 
 silently ignored key is a wrong result nobody notices.
 
 Units are SI (SPEC 1). Keys of temperatures may be given in Celsius with a ``_C`` suffix
-(``material.melting_point_C = 1638``); giving both forms is an error.
+(``material.melting_point_C = 1638``, ``protocol.temperature_C = 1400``, ``protocol.T_sinter_C``);
+giving both forms is an error. Heating and cooling rates are in K/min (``heating_rate_K_per_min``).
 
 Relative paths in a file (``packing.file``, ``output.packing``) are relative to the scene file's
 folder; for a scene given as a dict, to the current directory.
@@ -40,8 +44,11 @@ import xarray as xr
 
 from dem.material import PRESETS, Material, get_material
 
-KINDS = ("two_particle", "die", "periodic")
+KINDS = ("two_particle", "die", "periodic", "two_particle_sintering", "hot_pressing")
 TP, DIE, PER = frozenset({"two_particle"}), frozenset({"die"}), frozenset({"periodic"})
+TPS, HP = frozenset({"two_particle_sintering"}), frozenset({"hot_pressing"})
+DIES = DIE | HP  # the kinds with a die packing
+SINTER = TPS | HP  # the kinds with the sintering contact state machine
 ALL = frozenset(KINDS)
 DISTRIBUTIONS = {  # distribution -> its parameters (dem.packing.sample_radii)
     "normal": ("mean_diameter", "std_diameter", "min_diameter", "max_diameter"),
@@ -107,11 +114,13 @@ for _f in fields(Material):
 
 SCHEMA: dict[str, dict[str, Key]] = {
     "scene": {
-        "kind": Key("str", choices=KINDS, doc="two_particle | die | periodic"),
+        "kind": Key("str", choices=KINDS, doc=" | ".join(KINDS)),
         "description": Key("str", doc="free text, copied to the dataset"),
-        "radius": _pos(TP, "sphere radius [m]"),
-        "die_diameter": _pos(DIE, "die diameter [m]"),
-        "n_particles": Key("int", DIE | PER, lo=2, lo_open=False, doc="number of particles"),
+        "radius": _pos(TP | TPS, "sphere radius [m]"),
+        "die_diameter": _pos(DIES, "die diameter [m]"),
+        "n_particles": Key("int", DIES | PER, lo=2, lo_open=False, doc="number of particles"),
+        "die_expansion": Key("float", HP, lo=0.0, lo_open=False,
+                             doc="thermal expansion coefficient of the die wall [1/K] (default: the powder's)"),
     },
     "material": _MATERIAL_KEYS,
     "contact": {
@@ -119,60 +128,83 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "friction": Key("float", lo=0.0, lo_open=False, doc="Coulomb coefficient (default: material)"),
         "damping_ratio": Key("float", lo=0.0, lo_open=False, doc="xi of Eq. 9 (default: material)"),
         "rotation": Key("bool", doc="particle rotation (default: on when friction > 0)"),
+        "neck_coefficient": Key("float", SINTER, choices=(2.0, 1.0),
+                                doc="c_neck of the neck law a^2 = c R* delta: 2 (Coble) or 1 (geometric)"),
+        "sintering_radius": Key("str", SINTER, choices=("min", "r_eff"),
+                                doc="R* of the sintering law: min(r_i, r_j) or r_eff (Eq. 17 as printed)"),
     },
     "packing": {
-        "distribution": Key("str", DIE | PER, choices=tuple(DISTRIBUTIONS), doc="size distribution"),
-        "mean_diameter": _pos(DIE | PER, "normal: mean diameter [m]"),
-        "std_diameter": _pos(DIE | PER, "normal: standard deviation of the diameter [m]"),
-        "min_diameter": _pos(DIE | PER, "normal: truncation below [m]"),
-        "max_diameter": _pos(DIE | PER, "normal: truncation above [m]"),
-        "radius": _pos(DIE | PER, "monodisperse: radius [m]"),
-        "r_min": _pos(DIE | PER, "uniform: smallest radius [m]"),
-        "r_max": _pos(DIE | PER, "uniform: largest radius [m]"),
-        "bin_edges": Key("float_list", DIE | PER, doc="histogram: diameter bin edges [m]"),
-        "counts": Key("float_list", DIE | PER, doc="histogram: number per bin"),
-        "seed": Key("int", DIE | PER, lo=0, lo_open=False, doc="random seed"),
-        "insertion_solid_fraction": Key("float", DIE | PER, lo=0.01, hi=0.45,
+        "distribution": Key("str", DIES | PER, choices=tuple(DISTRIBUTIONS), doc="size distribution"),
+        "mean_diameter": _pos(DIES | PER, "normal: mean diameter [m]"),
+        "std_diameter": _pos(DIES | PER, "normal: standard deviation of the diameter [m]"),
+        "min_diameter": _pos(DIES | PER, "normal: truncation below [m]"),
+        "max_diameter": _pos(DIES | PER, "normal: truncation above [m]"),
+        "radius": _pos(DIES | PER, "monodisperse: radius [m]"),
+        "r_min": _pos(DIES | PER, "uniform: smallest radius [m]"),
+        "r_max": _pos(DIES | PER, "uniform: largest radius [m]"),
+        "bin_edges": Key("float_list", DIES | PER, doc="histogram: diameter bin edges [m]"),
+        "counts": Key("float_list", DIES | PER, doc="histogram: number per bin"),
+        "seed": Key("int", DIES | PER, lo=0, lo_open=False, doc="random seed"),
+        "insertion_solid_fraction": Key("float", DIES | PER, lo=0.01, hi=0.45,
                                         doc="solid fraction of the random insertion"),
-        "settle_pressure": _pos(DIE, "punch pressure of the loose packing [Pa]"),
-        "switch_fraction": Key("float", DIE, lo=0.0, hi=0.74,
+        "settle_pressure": _pos(DIES, "punch pressure of the loose packing [Pa]"),
+        "switch_fraction": Key("float", DIES, lo=0.0, hi=0.74,
                                doc="solid fraction where generation switches to pressure control"),
-        "friction": Key("float", DIE, lo=0.0, lo_open=False, doc="friction during generation"),
+        "friction": Key("float", DIES, lo=0.0, lo_open=False, doc="friction during generation"),
         "solid_fraction": Key("float", PER, lo=0.0, hi=0.74, doc="solid fraction of the periodic packing"),
         "strain_per_step": _pos(PER, "isotropic compression strain per step"),
         "relax_steps": Key("int", PER, lo=0, lo_open=False, doc="relaxation steps at fixed cell"),
-        "file": Key("str", DIE, doc="a saved DiePacking (netCDF) instead of generating one"),
+        "file": Key("str", DIES, doc="a saved DiePacking (netCDF) instead of generating one"),
     },
     "protocol": {
         "mode": Key("str", TP, choices=("displacement", "force", "collision"), doc="two-particle control"),
         "max_strain": Key("float", TP, lo=0.0, hi=0.2, doc="largest u/2R"),
         "n_samples": Key("int", TP, lo=2, lo_open=False, doc="points on the curve"),
         "impact_velocity": _pos(TP, "collision: speed of each sphere [m/s]"),
-        "pressure": Key("float", DIE, lo=0.0, hi=1e9, hi_open=False, doc="final punch pressure [Pa]"),
-        "loading_time": _pos(DIE, "duration of the linear ramp [s] (physical)"),
+        "pressure": Key("float", DIES, lo=0.0, hi=1e9, hi_open=False, doc="final punch pressure [Pa]"),
+        "loading_time": _pos(DIES, "duration of the linear pressure ramp [s] (physical)"),
         "strain_rate": Key("matrix3", PER, doc="velocity gradient L [1/s], dH/dt = L H"),
         **{f"strain_rate_{c}": Key("float", PER, doc=f"strain rate component {c} [1/s]") for c in COMPONENTS},
         "strain": Key("float", PER, lo=0.0, lo_open=False, doc="largest strain component to reach"),
+        "temperature": _pos(TPS, "constant sintering temperature [K] (temperature_C: degC), in [0.5 T_m, T_m)"),
+        "load": Key("float", TPS, lo=0.0, lo_open=False, doc="constant force pressing the spheres together [N]"),
+        "duration": _pos(TPS, "physical sintering time [s]"),
+        "initial_overlap": Key("float", TPS, lo=0.0, hi=0.1, doc="initial overlap delta_0 / R (the neck starts "
+                               "from it)"),
+        "T_sinter": _pos(HP, "sintering (hold) temperature [K] (T_sinter_C: degC), below T_m"),
+        "hold": _pos(HP, "duration of the isothermal sintering stage [s]"),
+        "heating_rate_K_per_min": _pos(HP, "heating rate [K/min]"),
+        "cooling_rate_K_per_min": _pos(HP, "cooling rate [K/min]"),
+        "unloading_time": _pos(HP, "duration of the linear unloading ramp [s]"),
     },
     "numerics": {
-        "safety": Key("float", lo=0.0, hi=1.0, doc="step / critical step"),
-        "mass_scaling": _pos(DIE | PER, "mass scaling factor s_m"),
-        "inertia_target": _pos(DIE, "target inertia number"),
+        "safety": Key("float", TP | DIES | PER, lo=0.0, hi=1.0, doc="step / critical step"),
+        "mass_scaling": _pos(DIES | PER | TPS, "mass scaling factor s_m"),
+        "inertia_target": _pos(DIES | TPS, "target inertia number (sets the time scaling)"),
         "expected_strain": _pos(DIE, "expected axial strain (sets the time scaling)"),
-        "servo_band": _pos(DIE, "punch servo band / pressure"),
-        "n_output": Key("int", DIE | PER, lo=1, lo_open=False, doc="number of output records"),
+        "servo_band": _pos(DIES, "punch servo band / pressure"),
+        "n_output": Key("int", DIES | PER | TPS, lo=1, lo_open=False,
+                        doc="number of output records (hot_pressing: per stage; two_particle_sintering: "
+                            "log-spaced in time)"),
         "settle_steps": Key("int", TP, lo=1, lo_open=False, doc="force mode: steps per load level"),
+        "min_steps_per_stage": Key("int", HP, lo=1, lo_open=False,
+                                   doc="fewest time steps per stage (caps the time scaling)"),
+        "chunk_steps": Key("int", SINTER, lo=1, lo_open=False,
+                           doc="steps between updates of the adaptive time scaling"),
+        "max_steps": Key("int", TPS, lo=1, lo_open=False, doc="give up after this many time steps"),
         "threads": Key("int", lo=1, lo_open=False, doc="numba threads"),
     },
     "output": {
         "plot": Key("bool", doc="write a PNG plot beside the netCDF"),
         "table": Key("bool", doc="write a CSV table beside the netCDF"),
-        "packing": Key("str", DIE, doc="save the generated die packing to this netCDF file"),
+        "packing": Key("str", DIES, doc="save the generated die packing to this netCDF file"),
     },
 }
-SECTION_KINDS = {"scene": ALL, "material": ALL, "contact": ALL, "packing": DIE | PER, "protocol": ALL,
+SECTION_KINDS = {"scene": ALL, "material": ALL, "contact": ALL, "packing": DIES | PER, "protocol": ALL,
                  "numerics": ALL, "output": ALL}
-CELSIUS_KEYS = {("material", "melting_point")}  # keys of temperatures [K]; key_C is Celsius
+# keys of temperatures [K]; key_C is the same temperature in degC
+CELSIUS_KEYS = {("material", "melting_point"), ("protocol", "temperature"), ("protocol", "T_sinter")}
+TABLE_DEFAULT = frozenset({"two_particle", "two_particle_sintering", "hot_pressing"})  # output.table if absent
 
 
 def _suggest(name, candidates):
@@ -231,7 +263,7 @@ class Scene:
 
     @property
     def table(self) -> bool:
-        return bool(self.output.get("table", self.kind == "two_particle"))
+        return bool(self.output.get("table", self.kind in TABLE_DEFAULT))
 
 
 def load_scene(source, overrides: dict | None = None) -> Scene:
@@ -296,6 +328,8 @@ def _check_value(path, sec, name, spec: Key, v):
             v = float(v)
         if not spec.in_range(v):
             raise _err(path, key, v, f"must {spec.range_text()}, got {v!r}")
+        if spec.choices is not None and v not in spec.choices:
+            raise _err(path, key, v, f"must be one of {', '.join(f'{c:g}' for c in spec.choices)}, got {v!r}")
         return v
     if spec.type == "float_list":
         if not isinstance(v, list) or not v or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
@@ -334,18 +368,19 @@ def _validate(cfg: dict, path, base: Path) -> Scene:
     kind = _check_value(path, "scene", "kind", SCHEMA["scene"]["kind"], scene["kind"])
     # -- keys -----------------------------------------------------------------------------------
     out: dict[str, dict] = {}
+    celsius_given = set()  # "section.key" of the temperatures given in degC
     for sec, body in cfg.items():
         if kind not in SECTION_KINDS[sec]:
             raise _err(path, sec, body, f"section [{sec}] is not used by a {kind} scene")
         schema = SCHEMA[sec]
         vals = {}
         for name, v in body.items():
-            if name.endswith("_C") and (sec, name[:-2]) in CELSIUS_KEYS:
-                kelvin = name[:-2]
+            celsius = name.endswith("_C") and (sec, name[:-2]) in CELSIUS_KEYS
+            if celsius:
+                given, kelvin = name, name[:-2]
                 if kelvin in body:
                     raise _err(path, f"{sec}.{name}", v, f"give either {sec}.{kelvin} [K] or {sec}.{name} "
                                f"[degC], not both")
-                v = _check_value(path, sec, name, Key("float"), v) + CELSIUS_OFFSET
                 name = kelvin
             spec = schema.get(name)
             if spec is None:
@@ -356,16 +391,27 @@ def _validate(cfg: dict, path, base: Path) -> Scene:
                     msg += f"; did you mean {sec}.{hint}?"
                 elif elsewhere:
                     msg += f"; did you mean {elsewhere[0]}.{name}?"
-                raise _err(path, f"{sec}.{name}", v, msg + f" (keys of [{sec}]: {', '.join(schema)})")
+                mine = [k for k, sp in schema.items() if kind in sp.kinds]
+                raise _err(path, f"{sec}.{name}", v, msg + f" (keys of [{sec}] in a {kind} scene: "
+                           f"{', '.join(mine) or 'none'})")
             if kind not in spec.kinds:
-                users = " and ".join(sorted(spec.kinds))
-                raise _err(path, f"{sec}.{name}", v, f"is not used by a {kind} scene (only by {users})")
+                users = sorted(spec.kinds)
+                users = " and ".join(users) if len(users) < 3 else ", ".join(users[:-1]) + " and " + users[-1]
+                raise _err(path, f"{sec}.{given if celsius else name}", v,
+                           f"is not used by a {kind} scene (only by {users})")
+            if celsius:
+                c = _check_value(path, sec, given, Key("float"), v)
+                v = c + CELSIUS_OFFSET
+                celsius_given.add(f"{sec}.{name}")
+                if not spec.in_range(v):
+                    raise _err(path, f"{sec}.{given}", c, f"must {spec.range_text()} K, got {c!r} degC "
+                               f"= {v:.6g} K")
             vals[name] = _check_value(path, sec, name, spec, v)
         out[sec] = vals
     for sec in SCHEMA:
         if kind in SECTION_KINDS[sec]:
             out.setdefault(sec, {})
-    return _build(kind, out, path, base)
+    return _build(kind, out, path, base, celsius_given)
 
 
 def _resolve(base: Path, p: str) -> Path:
@@ -373,7 +419,7 @@ def _resolve(base: Path, p: str) -> Path:
     return q if q.is_absolute() else base / q
 
 
-def _build(kind, cfg, path, base) -> Scene:
+def _build(kind, cfg, path, base, celsius_given=frozenset()) -> Scene:
     """Cross-key checks, then the dem objects and keyword arguments."""
     from dem.simulation import ContactModel
 
@@ -390,6 +436,8 @@ def _build(kind, cfg, path, base) -> Scene:
         msg = e.args[0] if e.args else str(e)
         key = next((f"material.{k}" for k in m_over if f"material.{k}" in str(msg)), None)
         raise SceneError(str(msg), path=path, key=key) from None
+    sinter_kw = {"c_neck": con.pop("neck_coefficient", 2.0), "rstar": con.pop("sintering_radius", "min")} \
+        if kind in SINTER else {}
     try:
         contact = ContactModel(**con)
     except ValueError as e:
@@ -423,8 +471,17 @@ def _build(kind, cfg, path, base) -> Scene:
             raise fail("output.table", True, "a collision has no force-penetration table; set it false")
         return scene
 
+    if kind == "two_particle_sintering":
+        T = pr.get("temperature", 1673.15)
+        _check_sintering_temperature(fail, material, "protocol.temperature", T, celsius_given)
+        scene.kwargs = {"radius": sc.get("radius", 10e-6), "temperature": T, **sinter_kw,
+                        **{k: pr[k] for k in ("load", "duration", "initial_overlap") if k in pr},
+                        **{k: nu[k] for k in ("inertia_target", "mass_scaling", "chunk_steps", "n_output",
+                                              "max_steps") if k in nu}}
+        return scene
+
     # -- packings -------------------------------------------------------------------------------
-    dist_default = "normal" if kind == "die" else "monodisperse"
+    dist_default = "normal" if kind in DIES else "monodisperse"
     dist = pk.get("distribution", dist_default)
     for d, keys in DISTRIBUTIONS.items():
         for k in keys:
@@ -438,9 +495,9 @@ def _build(kind, cfg, path, base) -> Scene:
         raise fail("packing.r_min", pk.get("r_min"), "distribution = 'uniform' needs packing.r_min and "
                    "packing.r_max")
     dist_kw = {k: pk[k] for k in DISTRIBUTIONS[dist] if k in pk}
-    n = sc.get("n_particles", 1751 if kind == "die" else 500)
+    n = sc.get("n_particles", 1751 if kind in DIES else 500)
 
-    if kind == "die":
+    if kind in DIES:
         R = 0.5 * sc.get("die_diameter", 200e-6)
         if "file" in pk:
             extra = [k for k in pk if k != "file"]
@@ -482,9 +539,18 @@ def _build(kind, cfg, path, base) -> Scene:
                 scene.save_packing = _resolve(base, op["packing"])
                 if not scene.save_packing.parent.is_dir():
                     raise fail("output.packing", op["packing"], f"folder {scene.save_packing.parent} does not exist")
-        scene.kwargs.update({k: pr[k] for k in ("pressure", "loading_time") if k in pr})
+        if kind == "die":
+            scene.kwargs.update({k: pr[k] for k in ("pressure", "loading_time") if k in pr})
+            scene.kwargs.update(common)
+            scene.kwargs.update({k: nu[k] for k in ("inertia_target", "expected_strain", "servo_band") if k in nu})
+            return scene
+        scene.kwargs["schedule"] = _hot_pressing_schedule(fail, material, pr, celsius_given)
+        scene.kwargs.update(sinter_kw)
         scene.kwargs.update(common)
-        scene.kwargs.update({k: nu[k] for k in ("inertia_target", "expected_strain", "servo_band") if k in nu})
+        scene.kwargs.update({k: nu[k] for k in ("inertia_target", "servo_band", "min_steps_per_stage",
+                                                "chunk_steps") if k in nu})
+        if "die_expansion" in sc:
+            scene.kwargs["die_expansion"] = sc["die_expansion"]
         return scene
 
     # periodic
@@ -515,6 +581,42 @@ def _build(kind, cfg, path, base) -> Scene:
     scene.kwargs = {"n_particles": n, "distribution": dist, "solid_fraction": phi, "strain_rate": L,
                     "strain": strain, **common, **({"seed": pk["seed"]} if "seed" in pk else {})}
     return scene
+
+
+def _check_sintering_temperature(fail, material, key, T, celsius_given):
+    """``T`` [K] must lie in [T_switch, T_m): below the melting point and at or above the Maxwell
+    switch temperature 0.5 T_m where the contacts start to sinter. The message names the key and
+    the value as written (K, or degC for a ``_C`` key)."""
+    if key in celsius_given:
+        key, shown, unit = key + "_C", T - CELSIUS_OFFSET, "degC"
+    else:
+        shown, unit = T, "K"
+    Tm, Ts = material.melting_point, material.T_switch
+    if T >= Tm:
+        raise fail(key, shown, f"must be below the melting point T_m = {Tm:g} K ({Tm - CELSIUS_OFFSET:g} degC; "
+                   f"material.melting_point), got {shown!r} {unit}")
+    if T < Ts:
+        raise fail(key, shown, f"must be at least T_switch = 0.5 T_m = {Ts:g} K ({Ts - CELSIUS_OFFSET:g} degC), "
+                   f"where the contacts start to sinter, got {shown!r} {unit}")
+
+
+def _hot_pressing_schedule(fail, material, pr, celsius_given):
+    """The five-stage :class:`dem.schedule.ProcessSchedule` of the [protocol] keys (SPEC 6)."""
+    from dem.schedule import T_ROOM, ProcessSchedule
+    T = pr.get("T_sinter", 1673.15)
+    _check_sintering_temperature(fail, material, "protocol.T_sinter", T, celsius_given)
+    if T <= T_ROOM:  # only with a material whose 0.5 T_m lies below room temperature
+        key = "protocol.T_sinter_C" if "protocol.T_sinter" in celsius_given else "protocol.T_sinter"
+        raise fail(key, T, f"must exceed room temperature T_room = {T_ROOM} K, got {T!r} K")
+    kw = {"pressure": pr.get("pressure", 30e6), "T_sinter": T, "hold": pr.get("hold", 1800.0),
+          "loading_time": pr.get("loading_time", 60.0),
+          "heating_rate": pr.get("heating_rate_K_per_min", 20.0) / 60.0,
+          "cooling_rate": pr.get("cooling_rate_K_per_min", 20.0) / 60.0,
+          "unloading_time": pr.get("unloading_time", 60.0)}
+    try:
+        return ProcessSchedule.hot_pressing(**kw)
+    except ValueError as e:  # pragma: no cover - every key is range-checked above
+        raise fail(None, None, f"protocol: cannot build the hot-pressing schedule: {e}") from None
 
 
 def _trial_radii(path, n, dist, dist_kw, seed):
@@ -574,13 +676,16 @@ def run_scene(source, progress: bool = True, overrides: dict | None = None,
         kw = dict(scene.kwargs)
         if scene.kind == "two_particle":
             ds = S.two_particle(scene.material, scene.contact, progress=progress, **kw)
-        elif scene.kind == "die":
+        elif scene.kind == "two_particle_sintering":
+            ds = S.two_particle_sintering(scene.material, scene.contact, **kw)
+        elif scene.kind in DIES:
             if "packing" not in kw:
                 pk = S.generate_die_packing(material=scene.material, progress=progress, **scene.packing_kw)
                 if scene.save_packing is not None:
                     write_atomic(scene.save_packing, lambda tmp: pk.to_dataset().to_netcdf(tmp))
                 kw["packing"] = pk
-            ds = S.die(material=scene.material, contact=scene.contact, progress=progress, **kw)
+            run = S.die if scene.kind == "die" else S.hot_pressing
+            ds = run(material=scene.material, contact=scene.contact, progress=progress, **kw)
         else:
             ds = S.periodic(scene.material, scene.contact, progress=progress, packing_kw=scene.packing_kw, **kw)
     except ValueError as e:
