@@ -211,7 +211,7 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
     if not np.isfinite(duration) or duration <= 0:
         raise ValueError(f"protocol.duration must be > 0 s, got {duration!r}")
     if not (0 < initial_overlap < 0.1):
-        raise ValueError(f"packing.initial_overlap (delta_0 / R) must lie in (0, 0.1), got {initial_overlap!r}")
+        raise ValueError(f"protocol.initial_overlap (delta_0 / R) must lie in (0, 0.1), got {initial_overlap!r}")
     scale = 1.0 + material.thermal_expansion * (temperature - T_ROOM)
     c = 4 * R * scale
     d0 = 2 * R * scale - initial_overlap * R * scale
@@ -237,16 +237,23 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
     steps = 0
     while t_phys < duration and steps < max_steps:
         n = chunk_steps
-        # do not overshoot the next record
+        # land exactly on the next record: the last chunk before it uses a slightly smaller factor
         t_next = t_rec[k_rec] if k_rec < len(t_rec) else duration
-        n = max(1, min(n, int(math.ceil((t_next - t_phys) / (s_t * sim.dt)))))
+        remaining = t_next - t_phys
+        if remaining <= n * s_t * sim.dt:
+            n = max(1, int(math.ceil(remaining / (s_t * sim.dt))))
+            s_t = remaining / (n * sim.dt)
+            sim.time_scaling = s_t
         d_before = delta_now()
-        dt_used = sim.dt
+        t_sim_a = sim.t
         sim.run(n)
         steps += n
-        t_phys += s_t * dt_used * n
+        dt_used = (sim.t - t_sim_a) / n
+        t_phys += s_t * (sim.t - t_sim_a)
         d_after = delta_now()
         if k_rec < len(t_rec) and t_phys >= t_rec[k_rec] * (1 - 1e-9):
+            if abs(t_phys - t_rec[k_rec]) < 1e-9 * t_rec[k_rec]:
+                t_phys = t_rec[k_rec]
             st, NM, dv, a = sim.contact_state()
             rec["t"].append(t_phys)
             rec["delta"].append(d_after)
@@ -267,8 +274,9 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
         else:
             s_t *= 2.0
         sim.time_scaling = s_t
-    if t_phys < duration:
-        raise RuntimeError(f"two-particle sintering reached max_steps = {max_steps} at t = {t_phys:.3e} s")
+    if t_phys < duration * (1 - 1e-9):
+        cause = f"two-particle sintering reached max_steps = {max_steps} at t = {t_phys:.3e} s"
+        raise SimulationError(cause, sim.step, sim.t, sim._save_failure(sim.snapshot(), cause))
     attrs = _provenance("two_particle_sintering", material, contact, radius=R, temperature=temperature, load=load,
                         duration=duration, initial_overlap=initial_overlap, inertia_target=inertia_target,
                         mass_scaling=mass_scaling, c_neck=c_neck, sintering_radius=rstar, steps=steps)
@@ -655,7 +663,7 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
                         seed=packing.seed, steps=sim.step, wall_time=_time.perf_counter() - wall0,
                         neighbor_rebuilds=sim.rebuilds, c_neck=c_neck, sintering_radius=rstar,
                         stage_names=" ".join(schedule.names),
-                        stage_boundaries=" ".join(f"{x:.6g}" for x in b))
+                        stage_boundaries=" ".join(f"{x:.17g}" for x in b))
     t = np.asarray(out["t"])
     return xr.Dataset(
         {"temperature": _var(("time",), out["T"], "K", "prescribed temperature"),
