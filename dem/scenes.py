@@ -536,7 +536,8 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
                  T_sinter: float = 1673.15, hold: float = 1800.0, inertia_target: float = 1e-3,
                  mass_scaling: float = 1.0, safety: float = 0.2, min_steps_per_stage: int = 2000,
                  chunk_steps: int = 200, n_output: int = 40, servo_band: float = 0.02, c_neck: float = 2.0,
-                 rstar: str = "min", die_expansion: float | None = None, progress: bool = False,
+                 rstar: str = "min", die_expansion: float | None = None, checkpoint: str | None = None,
+                 checkpoint_every: int = 5, stop_after_records: int | None = None, progress: bool = False,
                  packing_kw: dict | None = None) -> xr.Dataset:
     """The full hot-pressing protocol in the die (SPEC 6): loading, heating, sintering, cooling,
     unloading, driven by a :class:`dem.schedule.ProcessSchedule` (default: the paper's 1400 degC,
@@ -551,7 +552,15 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
     ``p`` the target pressure (floored at 5 % of the maximum), equals ``inertia_target``, changing by
     at most a factor 2 per chunk and leaving every stage at least ``min_steps_per_stage`` steps.
     Records ``n_output`` states per stage against physical time.
+
+    Checkpoints: with ``checkpoint`` (a netCDF path) the full state (simulation and this driver) is
+    written atomically every ``checkpoint_every`` records; if the file exists when the run starts,
+    the run resumes from it and ends with the same numbers as an uninterrupted run (bit for bit).
+    ``stop_after_records`` ends the run early after that many records (checkpoint written), as an
+    interruption would; the partial dataset is returned.
     """
+    import os
+
     from .schedule import ProcessSchedule
 
     material = material or get_material()
@@ -579,15 +588,33 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
     p_max = max(max(st.p_start, st.p_end) for st in schedule.stages)
     m_solid = float(np.sum(material.density * 4 / 3 * np.pi * packing.radii**3))
     b = schedule.boundaries
-    sim.run(1)
-    t_phys = 0.0
-    # first guess of the time scaling: the loading ramp at the target inertia number (15 % strain)
-    rate0 = inertia_target / d_mean * math.sqrt(p_max / rho_s)
-    s_t = schedule.stages[0].duration / (0.15 / rate0)
-    out = {k: [] for k in ("t", "stage", "T", "p", "top", "bottom", "wall", "density", "neck", "z", "ke", "eel",
-                           "st", "I", "h", "bonded")}
+    keys = ("t", "stage", "T", "p", "top", "bottom", "wall", "density", "neck", "z", "ke", "eel", "st", "I", "h",
+            "bonded")
+    out = {k: [] for k in keys}
     t_rec = np.concatenate([np.linspace(b[k], b[k + 1], n_output + 1)[1:] for k in range(len(schedule.stages))])
-    k_rec = 0
+    if checkpoint is not None and os.path.exists(checkpoint):
+        extra = sim.restore_checkpoint(checkpoint)
+        t_phys, s_t, k_rec = float(extra["t_phys"]), float(extra["s_t"]), int(extra["k_rec"])
+        if k_rec > 0:
+            for k in keys:
+                vals = np.atleast_1d(extra[f"rec_{k}"])
+                out[k] = [schedule.names[int(v)] for v in vals] if k == "stage" else vals.tolist()
+    else:
+        sim.run(1)
+        t_phys = 0.0
+        # first guess of the time scaling: the loading ramp at the target inertia number (15 % strain)
+        rate0 = inertia_target / d_mean * math.sqrt(p_max / rho_s)
+        s_t = schedule.stages[0].duration / (0.15 / rate0)
+        k_rec = 0
+
+    def save():
+        extra = {"t_phys": t_phys, "s_t": s_t, "k_rec": k_rec}
+        if k_rec > 0:
+            for key in keys:
+                extra[f"rec_{key}"] = (np.array([schedule.names.index(x) for x in out[key]]) if key == "stage"
+                                       else np.asarray(out[key], dtype=float))
+        sim.save_checkpoint(checkpoint, extra)
+
     bar = _progress(len(t_rec), f"hot pressing {contact.elastic} {p_max / 1e6:g} MPa", progress)
     wall0 = _time.perf_counter()
     T_end = b[-1]
@@ -656,6 +683,11 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(stage=st.name, density=f"{out['density'][-1]:.4f}", T=f"{T_now:.0f}K")
+            stop = stop_after_records is not None and k_rec >= stop_after_records
+            if checkpoint is not None and (k_rec % max(1, int(checkpoint_every)) == 0 or stop):
+                save()
+            if stop:
+                break
     if bar is not None:
         bar.close()
     attrs = _provenance("hot_pressing", material, contact, pressure=p_max, inertia_target=inertia_target,

@@ -405,6 +405,76 @@ class Simulation:
         self.walls.velocity[:] = snap["wall_velocity"]
         self.t, self.step, self.dt = snap["t"], snap["step"], snap["dt"]
 
+    # -- checkpoints ----------------------------------------------------------------------------
+    _CKPT_ARRAYS = ("pos", "vel", "omega", "H", "hist", "pi", "pj", "shift", "adj_start", "adj_ent", "wall_ft",
+                    "pos_ref", "H_ref", "Fc", "Tc", "kmc", "radius", "thermal", "sprm", "ext_force", "L", "servo",
+                    "diag", "S", "wforce", "force", "torque")
+    _CKPT_SCALARS = ("t", "step", "dt", "_km_seen", "background_damping", "rebuilds", "fixed_dt", "friction_on")
+
+    def checkpoint_dataset(self, extra: dict | None = None):
+        """Everything the trajectory depends on, as an ``xarray.Dataset`` (float64/int64 exact):
+        restoring it with :meth:`restore_checkpoint` continues bit for bit. ``extra``: the driver's
+        own state (arrays or scalars), stored with the prefix ``scene_``."""
+        import xarray as xr
+        data = {}
+        for k in self._CKPT_ARRAYS:
+            v = getattr(self, k)
+            if v is None:
+                continue
+            v = np.asarray(v)
+            data[k] = ([f"{k}_d{i}" for i in range(v.ndim)], v)
+        data["wall_point"] = (["wall", "xyz"], self.walls.point)
+        data["wall_velocity"] = (["wall", "xyz"], self.walls.velocity)
+        data["wall_radius"] = (["wall"], self.walls.radius)
+        attrs = {k: (int(getattr(self, k)) if isinstance(getattr(self, k), (bool, np.bool_)) else getattr(self, k))
+                 for k in self._CKPT_SCALARS}
+        attrs["kind"] = "multisinter_checkpoint"
+        attrs["n_particles"] = len(self.radius0)
+        for k, v in (extra or {}).items():
+            if np.ndim(v) == 0 and not isinstance(v, np.ndarray):
+                attrs[f"scene_{k}"] = v
+            else:
+                v = np.asarray(v)
+                data[f"scene_{k}"] = ([f"scene_{k}_d{i}" for i in range(v.ndim)], v)
+        return xr.Dataset(data, attrs=attrs)
+
+    def save_checkpoint(self, path, extra: dict | None = None):
+        """Write :meth:`checkpoint_dataset` to netCDF atomically (temporary file, then rename)."""
+        path = os.fspath(path)
+        tmp = f"{path}.tmp-{os.getpid()}"
+        self.checkpoint_dataset(extra).to_netcdf(tmp)
+        os.replace(tmp, path)
+
+    def restore_checkpoint(self, source) -> dict:
+        """Restore the state written by :meth:`save_checkpoint` (path or Dataset) into this simulation
+        (built from the same particles, material and contact model); returns the driver's extra state."""
+        import xarray as xr
+        ds = xr.load_dataset(source) if not isinstance(source, xr.Dataset) else source
+        if ds.attrs.get("kind") != "multisinter_checkpoint":
+            raise ValueError(f"{source!r} is not a multisinter checkpoint")
+        if int(ds.attrs["n_particles"]) != len(self.radius0):
+            raise ValueError(f"checkpoint has {ds.attrs['n_particles']} particles, the simulation {len(self.radius0)}")
+        for k in self._CKPT_ARRAYS:
+            if k in ds:
+                setattr(self, k, np.ascontiguousarray(ds[k].values))
+            elif k in ("omega", "wall_ft", "sprm"):
+                setattr(self, k, None)
+        self.walls.point[:] = ds["wall_point"].values
+        self.walls.velocity[:] = ds["wall_velocity"].values
+        self.walls.radius[:] = ds["wall_radius"].values
+        for k in self._CKPT_SCALARS:
+            v = ds.attrs[k]
+            setattr(self, k, bool(v) if k in ("fixed_dt", "friction_on") else (int(v) if k in ("step", "rebuilds") else float(v)))
+        self.work = np.zeros((2, len(self.radius0)))
+        extra = {}
+        for k, v in ds.attrs.items():
+            if k.startswith("scene_"):
+                extra[k[6:]] = v
+        for k in ds.data_vars:
+            if k.startswith("scene_"):
+                extra[k[6:]] = ds[k].values
+        return extra
+
     def _save_failure(self, snap, cause):
         import xarray as xr
         path = self.failure_path or os.path.join(tempfile.gettempdir(), f"multisinter-failure-{os.getpid()}-{int(_time.time())}.nc")

@@ -49,3 +49,20 @@ def test_density_flat_without_sintering_and_rising_in_the_hold(run):
     assert float(ds.mean_neck_radius[-1]) > 1e-6
     assert int(ds.bonded_contacts[-1]) > 300
     assert ds.attrs["steps"] > 0 and float(ds.time_scaling.max()) > 1e6
+
+
+def test_restart_from_checkpoint_is_bit_for_bit(tmp_path):
+    m = get_material()
+    pk = generate_die_packing(150, 100e-6, material=m, seed=2)
+    sched = ProcessSchedule.hot_pressing(pressure=30e6, hold=120.0)
+    kw = dict(schedule=sched, n_output=3, inertia_target=3e-3)
+    full = hot_pressing(pk, m, ContactModel("hertz"), **kw)
+    ck = tmp_path / "ck.nc"
+    part = hot_pressing(pk, m, ContactModel("hertz"), checkpoint=str(ck), checkpoint_every=2, stop_after_records=7, **kw)
+    assert part.sizes["time"] == 7 and ck.exists()
+    resumed = hot_pressing(pk, m, ContactModel("hertz"), checkpoint=str(ck), **kw)
+    assert resumed.sizes["time"] == full.sizes["time"] == 15
+    for name in ("relative_density", "temperature", "punch_stress_top", "mean_neck_radius", "time_scaling", "height"):
+        np.testing.assert_array_equal(resumed[name].values, full[name].values)
+    np.testing.assert_array_equal(resumed.time.values, full.time.values)
+    assert resumed.attrs["steps"] == full.attrs["steps"]
