@@ -78,7 +78,7 @@ def main(argv=None):
     print("\n".join(lines))
     try:
         from workflows.plots import plot_hot_pressing
-        meas = [(t, rho, f"{p / 1e6:g} MPa measured" if k == 1 else None) for p, law, sched, ds, wall in runs
+        meas = [(t, rho, f"{p / 1e6:g} MPa measured (Table 2)") for p, law, sched, ds, wall in runs
                 if law == "hertz" for t, rho, k in measured_points(p, sched)]
         plot_hot_pressing([r[3] for r in runs], os.path.join(a.out, "fig9_hot_pressing.png"), measured=meas,
                           labels=[f"{r[1]} {r[0] / 1e6:g} MPa" for r in runs])
