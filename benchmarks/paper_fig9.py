@@ -47,6 +47,9 @@ def main(argv=None):
     ap.add_argument("--pressures", nargs="+", type=float, default=[5e6, 30e6], help="punch pressures [Pa]")
     ap.add_argument("--inertia", type=float, default=1e-3, help="target inertia number (default 1e-3)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--c-neck", type=float, default=2.0, help="neck law coefficient: 2 Coble (default), 1 geometric (Eqs. 18-19)")
+    ap.add_argument("--rstar", default="min", choices=["min", "r_eff"], help="R* in Eq. 17 and the neck law (default min)")
+    ap.add_argument("--tag", default="", help="suffix of the output names")
     ap.add_argument("--out", default=os.path.join(HERE, "out"))
     a = ap.parse_args(argv)
     os.makedirs(a.out, exist_ok=True)
@@ -59,12 +62,14 @@ def main(argv=None):
                 continue
             sched = ProcessSchedule.hot_pressing(pressure=p)
             t0 = time.perf_counter()
-            ds = hot_pressing(packing, m, ContactModel(law), schedule=sched, inertia_target=a.inertia, progress=True)
+            ds = hot_pressing(packing, m, ContactModel(law), schedule=sched, inertia_target=a.inertia, progress=True,
+                              c_neck=a.c_neck, rstar=a.rstar)
             wall = time.perf_counter() - t0
             ds.attrs["wall_time_total"] = wall
-            ds.to_netcdf(os.path.join(a.out, f"fig9_{law}_{p / 1e6:g}MPa.nc"))
+            ds.to_netcdf(os.path.join(a.out, f"fig9_{law}_{p / 1e6:g}MPa{a.tag}.nc"))
             runs.append((p, law, sched, ds, wall))
     lines = [f"# Hot pressing, {a.n} particles, 1400 degC, 30 min hold (Fig. 9 analog)", "",
+             f"Neck law c_neck = {a.c_neck:g}, R* = {a.rstar}; target inertia number {a.inertia:g}.", "",
              "Measured: Table 2 of the paper. Point times are an assumption (see the script).", "",
              "| p [MPa] | law | point | time [s] | measured | simulated | difference |", "|---|---|---|---|---|---|---|"]
     for p, law, sched, ds, wall in runs:
@@ -74,13 +79,13 @@ def main(argv=None):
     lines += ["", "| p [MPa] | law | wall time [s] | steps | final density |", "|---|---|---|---|---|"]
     for p, law, sched, ds, wall in runs:
         lines.append(f"| {p / 1e6:g} | {law} | {wall:.0f} | {ds.attrs['steps']} | {float(ds.relative_density[-1]):.4f} |")
-    open(os.path.join(a.out, "fig9_hot_pressing.md"), "w").write("\n".join(lines) + "\n")
+    open(os.path.join(a.out, f"fig9_hot_pressing{a.tag}.md"), "w").write("\n".join(lines) + "\n")
     print("\n".join(lines))
     try:
         from workflows.plots import plot_hot_pressing
         meas = [(t, rho, f"{p / 1e6:g} MPa measured (Table 2)") for p, law, sched, ds, wall in runs
                 if law == "hertz" for t, rho, k in measured_points(p, sched)]
-        plot_hot_pressing([r[3] for r in runs], os.path.join(a.out, "fig9_hot_pressing.png"), measured=meas,
+        plot_hot_pressing([r[3] for r in runs], os.path.join(a.out, f"fig9_hot_pressing{a.tag}.png"), measured=meas,
                           labels=[f"{r[1]} {r[0] / 1e6:g} MPa" for r in runs])
     except ImportError:
         import matplotlib
@@ -94,7 +99,7 @@ def main(argv=None):
         ax.set_xlabel("time [min]")
         ax.set_ylabel("relative density [-]")
         ax.legend()
-        fig.savefig(os.path.join(a.out, "fig9_hot_pressing.png"), dpi=120)
+        fig.savefig(os.path.join(a.out, f"fig9_hot_pressing{a.tag}.png"), dpi=120)
 
 
 if __name__ == "__main__":
