@@ -66,3 +66,16 @@ def test_restart_from_checkpoint_is_bit_for_bit(tmp_path):
         np.testing.assert_array_equal(resumed[name].values, full[name].values)
     np.testing.assert_array_equal(resumed.time.values, full.time.values)
     assert resumed.attrs["steps"] == full.attrs["steps"]
+
+
+@pytest.mark.slow
+def test_halving_the_inertia_target_changes_the_final_density_little():
+    """Issue 3's honesty check on the paper's specimen (1751 particles, 30 MPa, HM; about 6 minutes
+    on one core): halving the target inertia number changes the final density by less than 0.002.
+    Measured 2026-12-13: 0.77852 (I = 1e-3) vs 0.77972 (I = 5e-4)."""
+    m = get_material()
+    pk = generate_die_packing(1751, 200e-6, material=m, seed=0)
+    sched = ProcessSchedule.hot_pressing(pressure=30e6)
+    rho = [float(hot_pressing(pk, m, ContactModel("hertz"), schedule=sched, inertia_target=I, n_output=4)
+                 .relative_density[-1]) for I in (1e-3, 5e-4)]
+    assert abs(rho[0] - rho[1]) < 2e-3
