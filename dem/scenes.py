@@ -588,8 +588,8 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
     p_max = max(max(st.p_start, st.p_end) for st in schedule.stages)
     m_solid = float(np.sum(material.density * 4 / 3 * np.pi * packing.radii**3))
     b = schedule.boundaries
-    keys = ("t", "stage", "T", "p", "top", "bottom", "wall", "density", "neck", "z", "ke", "eel", "st", "I", "h",
-            "bonded")
+    keys = ("t", "stage", "T", "p", "top", "bottom", "wall", "density", "solid", "neck", "z", "ke", "eel", "st", "I",
+            "h", "bonded")
     out = {k: [] for k in keys}
     t_rec = np.concatenate([np.linspace(b[k], b[k + 1], n_output + 1)[1:] for k in range(len(schedule.stages))])
     if checkpoint is not None and os.path.exists(checkpoint):
@@ -671,6 +671,7 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
             out["bottom"].append(bot)
             out["wall"].append(wall)
             out["density"].append(m_solid / (float(material.theoretical_density(T_now)) * V))
+            out["solid"].append((sim.solid_volume() - sim.overlap_volume()) / V)
             out["neck"].append(float(a[bonded].mean()) if bonded.any() else 0.0)
             out["z"].append(sim.coordination_number())
             out["ke"].append(sim.kinetic_energy)
@@ -704,6 +705,7 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
          "punch_stress_bottom": _var(("time",), out["bottom"], "Pa", "axial stress on the bottom punch"),
          "wall_stress": _var(("time",), out["wall"], "Pa", "radial stress on the die wall"),
          "relative_density": _var(("time",), out["density"], "1", "relative density sum(m) / (rho_theo(T) V)"),
+         "solid_fraction": _var(("time",), out["solid"], "1", "solid fraction with overlap lenses and wall caps subtracted"),
          "mean_neck_radius": _var(("time",), out["neck"], "m", "mean neck radius of bonded contacts"),
          "bonded_contacts": _var(("time",), out["bonded"], "1", "number of bonded (sintered) contacts"),
          "coordination_number": _var(("time",), out["z"], "1", "mean contacts per particle"),

@@ -582,3 +582,22 @@ class Simulation:
 
     def solid_volume(self):
         return float(np.sum(4.0 / 3.0 * np.pi * self.radius**3))
+
+    def overlap_volume(self):
+        """Volume counted twice by overlapping spheres: the lenses of overlapping pairs,
+        ``pi (r_i + r_j - d)^2 (d^2 + 2 d (r_i + r_j) - 3 (r_i - r_j)^2) / (12 d)``, plus the caps cut
+        off by walls, ``pi h^2 (3 r - h) / 3`` (the die wall treated as locally plane)."""
+        v = 0.0
+        if len(self.pi):
+            d = np.linalg.norm(self.branch_vectors(), axis=1)
+            ri, rj = self.radius[self.pi], self.radius[self.pj]
+            h = ri + rj - d
+            k = (h > 0) & (d > np.abs(ri - rj))
+            v += float(np.sum(np.pi * h[k] ** 2 * (d[k] ** 2 + 2 * d[k] * (ri[k] + rj[k]) - 3 * (ri[k] - rj[k]) ** 2)
+                              / (12 * d[k])))
+        for w in range(len(self.walls.kind)):
+            h = self.wall_overlaps(w) * self.radius
+            k = h > 0
+            r = self.radius[k]
+            v += float(np.sum(np.pi * h[k] ** 2 * (3 * r - h[k]) / 3))
+        return v

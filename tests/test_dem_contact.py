@@ -180,3 +180,14 @@ def test_spinning_sphere_rolls_at_two_sevenths():
     sim.run(n)
     assert sim.vel[0, 0] == pytest.approx(2 / 7 * omega0 * r_c, rel=1e-2)
     assert sim.omega[0, 1] * r_c == pytest.approx(sim.vel[0, 0], rel=1e-2)
+
+
+def test_overlap_lens_volume_equals_two_caps():
+    """Equal spheres: the lens is two spherical caps of height delta/2, pi h^2 (3R - h)/3 each."""
+    delta = 0.05 * R
+    c = 40e-6
+    pos = np.array([[c, c, c - R + delta / 2], [c, c, c + R - delta / 2]])
+    sim = Simulation(pos, [R, R], get_material(), ContactModel(), H=np.eye(3) * 80e-6, periodic=[False] * 3,
+                     overlap_limit=None)
+    h = delta / 2
+    assert sim.overlap_volume() == pytest.approx(2 * math.pi * h**2 * (3 * R - h) / 3, rel=1e-12)

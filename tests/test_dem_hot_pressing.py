@@ -49,6 +49,13 @@ def test_density_flat_without_sintering_and_rising_in_the_hold(run):
     assert float(ds.mean_neck_radius[-1]) > 1e-6
     assert int(ds.bonded_contacts[-1]) > 300
     assert ds.attrs["steps"] > 0 and float(ds.time_scaling.max()) > 1e6
+    # overlap lenses are counted twice by sum(m) / (rho V): the solid fraction lies below it; after
+    # elastic loading by < 0.1 % (overlaps ~1e-2 r), after sintering by a few % (viscous overlaps)
+    sf, rd = ds.solid_fraction.values, ds.relative_density.values
+    lens = 1 - sf / rd
+    assert np.all(lens > 0)
+    assert lens[stage == "loading"][-1] < 1e-3
+    assert 5e-3 < lens[-1] < 0.05
 
 
 def test_restart_from_checkpoint_is_bit_for_bit(tmp_path):
