@@ -342,7 +342,8 @@ def generate_die_packing(n_particles=1751, die_diameter=200e-6, *, material: Mat
     """Random loose insertion in the die (solid fraction ``insertion_solid_fraction``), then dynamic
     densification by the top punch (contracting boundary): constant speed up to ``switch_fraction``,
     then pressure control at a small ``settle_pressure`` until the assembly is at rest: the loose
-    packing before loading (SPEC 5). Generation uses the Hertz law and the material's friction
+    packing before loading (SPEC 5). ``debug`` prints the settle diagnostics (solid fraction, punch
+    pressures, energies) every 500 steps of the pressure-controlled phase. Generation uses the Hertz law and the material's friction
     (or ``friction``), so LM and HM runs start from the same packing. No gravity."""
     material = material or get_material()
     R = 0.5 * float(die_diameter)
