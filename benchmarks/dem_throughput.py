@@ -44,7 +44,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import math
 import os
 import platform
 import statistics
@@ -313,7 +312,7 @@ def write_outputs(rows, meta, stem):
             w.writerow({k: r[k] for k in scalar})
     Path(f"{stem}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1, default=str))
 
-    L = [f"# DEM throughput: multisinter numba engine vs LAMMPS", "",
+    L = ["# DEM throughput: multisinter numba engine vs LAMMPS", "",
          f"Command: `{meta['command']}`  ",
          f"Date: {meta['date']}; host: {meta['host']}, {meta['cpus']} CPUs; numba {meta['numba']} "
          f"(threading layer {meta['threading_layer']}); LAMMPS {meta['lammps_version']} "

@@ -39,7 +39,7 @@ RUNAWAY = 3
 # diagnostics slots
 D_EEL = 0      # elastic energy in contacts [J]
 D_KE = 1       # translational kinetic energy (fluctuating velocities) [J]
-D_KER = 2      # (unused: rotational energy is included in D_KE)
+# slot 2 is free (rotational kinetic energy is included in D_KE)
 D_NC = 3       # number of particle-particle contacts
 D_NW = 4       # number of particle-wall contacts
 D_KM = 5       # max k_n / m_eff over contacts [1/s^2]

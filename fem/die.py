@@ -25,7 +25,7 @@ import os
 import tempfile
 import warnings
 import time as _time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from skfem import (Basis, ElementQuad1, ElementQuad2, ElementTriP1, ElementTriP2, ElementVector,

@@ -42,7 +42,7 @@ meaningless at rho -> 0); temperature > 0 K. Violations raise ``ValueError`` nam
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 import numpy as np
 
