@@ -22,7 +22,8 @@ from workflows.plots import format_table, plot_die, write_table
 from workflows.scenefile import SCHEMA, SceneError, load_scene, run_scene, write_atomic
 
 SCENES = Path(__file__).resolve().parents[1] / "workflows" / "scenes"
-SHIPPED = sorted(p.name for p in SCENES.glob("*.toml"))
+# workflow files (a [workflow] section) are run by tests/test_workflows_pipeline.py
+SHIPPED = sorted(p.name for p in SCENES.glob("*.toml") if "[workflow]" not in p.read_text())
 TESTED = {"two_particle_hertz.toml", "two_particle_linear.toml", "die_hertz_30MPa.toml",
           "die_linear_30MPa.toml", "periodic_compression.toml", "two_particle_sintering_1400C.toml",
           "hot_pressing_hertz_30MPa.toml", "hot_pressing_hertz_5MPa.toml"}

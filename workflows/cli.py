@@ -1,7 +1,8 @@
 """The ``multisinter`` command line (``python -m workflows`` is the same program).
 
 Subcommands are registered in :data:`COMMANDS` (name -> function adding the subparser and setting
-``func``); ``sweep``, ``multiscale`` and ``report`` will join ``run`` there.
+``func``): ``run`` (one scene), ``sweep`` (a task sweep on dask), ``multiscale`` (the pipeline of
+:mod:`workflows.pipeline`) and ``report``.
 """
 from __future__ import annotations
 
@@ -124,13 +125,145 @@ def cmd_run(args) -> int:
     return EXIT_OK
 
 
-COMMANDS = {"run": add_run}
+# ------------------------------------------------------------------------------------------------
+# sweep, multiscale, report
+# ------------------------------------------------------------------------------------------------
+def _workers(text):
+    n = _threads(text)
+    return n
+
+
+def _retries(text):
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {n}")
+    return n
+
+
+def _cluster_options(p):
+    g = p.add_argument_group("cluster")
+    g.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="run on an existing dask cluster: scheduler address (tcp://host:8786) or scheduler "
+                        "file (.json); default: cluster.scheduler of the workflow, else a local cluster")
+    g.add_argument("--workers", metavar="N", type=_workers, default=None,
+                   help="worker processes of the local cluster (1 thread each, listening on 127.0.0.1 only); "
+                        "default: cluster.n_workers of the workflow, else the cores available")
+    g.add_argument("--retries", metavar="N", type=_retries, default=None,
+                   help="re-executions of a failed task before it is recorded as failed (default: "
+                        "cluster.retries of the workflow, else 2)")
+    p.add_argument("--no-progress", dest="progress", action="store_false",
+                   help="no progress bars (they go to stderr, and only on a terminal)")
+    p.add_argument("--set", metavar="SECTION.KEY=VALUE", action="append", default=[],
+                   help="override one key of the workflow file (repeatable), e.g. --set protocol.pressure=5e6 "
+                        "--set fem.nr=4; VALUE is a TOML value")
+
+
+def _out_dir(text):
+    out = Path(text)
+    if out.exists() and not out.is_dir():
+        raise SceneError(f"-o {out}: exists and is not a folder")
+    parent = out.resolve().parent
+    if not parent.is_dir():
+        raise SceneError(f"-o {out}: folder {parent} does not exist")
+    return out
+
+
+def add_sweep(sub):
+    p = sub.add_parser(
+        "sweep", help="run the task sweep of a workflow file on a dask cluster",
+        description="Run the sweep of a workflow file: the [sweep] grid of a kind = 'sweep' workflow, or the "
+                    "RVE cases of a multiscale workflow with homogenization.material = 'table'. Every task "
+                    "result is one netCDF under DIR/tasks/<kind>/<key>.nc (key: sha256 of the task and its "
+                    "parameters), written atomically; results that exist and validate are reused, so running "
+                    "the command again computes only what is missing. A failed task is retried, then "
+                    "recorded under DIR/errors/<kind>/ while the rest goes on.",
+        epilog="Exit status: 0 every task done; 1 some tasks failed (recorded); 2 bad workflow file or "
+               "arguments. Example: multisinter sweep workflows/scenes/sweep_two_particle_sintering.toml "
+               "-o results/sweep --workers 2. Analyse with xarray.open_mfdataset('DIR/tasks/KIND/*.nc', "
+               "combine='nested', concat_dim='task').")
+    p.add_argument("workflow", metavar="WORKFLOW.toml", help="the workflow file")
+    p.add_argument("-o", "--output", metavar="DIR", required=True, help="run folder (created if missing)")
+    _cluster_options(p)
+    p.set_defaults(func=cmd_sweep)
+    return p
+
+
+def cmd_sweep(args) -> int:
+    from .pipeline import run_workflow_sweep
+    from .workflow import load_workflow
+    out = _out_dir(args.output)
+    wf = load_workflow(args.workflow, parse_set(args.set) or None)
+    res = run_workflow_sweep(wf, out, scheduler=args.scheduler, n_workers=args.workers, retries=args.retries,
+                             progress=args.progress)
+    print(f"results: {res.store.folder(res.kind)}")
+    return EXIT_OK if res.ok else EXIT_FAILED
+
+
+def add_multiscale(sub):
+    p = sub.add_parser(
+        "multiscale", help="run the multiscale hot-pressing workflow (RVE sweep -> table -> FE die -> report)",
+        description="Run a multiscale workflow file (kind = 'multiscale', see workflows/scenes/multiscale_*.toml): "
+                    "the RVE sweep over the states the process passes through (dask), the identification of "
+                    "the constitutive table, the FE die model of the specimen and the report. Every stage's "
+                    "result is stored under its key in DIR; running the command again (after an interruption, "
+                    "say) recomputes only what is missing.",
+        epilog="Exit status: 0 done; 1 a stage failed; 2 bad workflow file or arguments. Writes "
+               "DIR/constitutive_table.nc, DIR/fem/die.nc, DIR/fem/vtu/die.pvd, DIR/fem/die.xdmf, "
+               "DIR/report/index.md. Example: multisinter multiscale workflows/scenes/multiscale_nial_30MPa.toml "
+               "-o results/multiscale_30MPa")
+    p.add_argument("workflow", metavar="WORKFLOW.toml", help="the workflow file")
+    p.add_argument("-o", "--output", metavar="DIR", required=True, help="run folder (created if missing)")
+    p.add_argument("--report", action=argparse.BooleanOptionalAction, default=True,
+                   help="write the report at the end (default: yes)")
+    _cluster_options(p)
+    p.set_defaults(func=cmd_multiscale)
+    return p
+
+
+def cmd_multiscale(args) -> int:
+    from .pipeline import PipelineError, run_multiscale
+    out = _out_dir(args.output)
+    try:
+        run_multiscale(args.workflow, out, overrides=parse_set(args.set) or None, scheduler=args.scheduler,
+                       n_workers=args.workers, retries=args.retries, progress=args.progress, report=args.report)
+    except PipelineError as e:
+        print(f"{PROG}: error: {e}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def add_report(sub):
+    p = sub.add_parser(
+        "report", help="write the report of a multiscale run folder",
+        description="Write the report of a run folder of 'multisinter multiscale': PNGs (density vs time with "
+                    "the paper's measured points, the specimen's density field at the end of the hold, the "
+                    "constitutive table, the RVE runs) and index.md, with the benchmark speed-vs-error tables "
+                    "copied beside them.",
+        epilog="Example: multisinter report results/multiscale_30MPa (writes results/multiscale_30MPa/report/)")
+    p.add_argument("run", metavar="DIR", help="the run folder (with manifest.json)")
+    p.add_argument("-o", "--output", metavar="REPORT_DIR", default=None,
+                   help="folder of the report (default: DIR/report)")
+    p.set_defaults(func=cmd_report)
+    return p
+
+
+def cmd_report(args) -> int:
+    from .report import make_report
+    print(f"wrote {make_report(args.run, args.output)}")
+    return EXIT_OK
+
+
+COMMANDS = {"run": add_run, "sweep": add_sweep, "multiscale": add_multiscale, "report": add_report}
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=PROG, description="multisinter: multiscale modelling of pressure-assisted sintering. "
-                               "Run DEM scenes from scene files (TOML); results are xarray/netCDF.",
+                               "Run DEM scenes from scene files and multiscale workflows from workflow files "
+                               "(TOML); results are xarray/netCDF.",
         epilog=f"'{PROG} COMMAND --help' documents each command. 'python -m workflows' is the same program.")
     try:
         from importlib.metadata import version

@@ -1,0 +1,234 @@
+"""The multiscale hot-pressing pipeline (``multisinter multiscale WORKFLOW.toml -o DIR``).
+
+Stages, each a pure function of its inputs whose result is stored under its key in ``DIR``
+(:mod:`workflows.store`), so a second run, or a run restarted after an interruption, recomputes
+only what is missing:
+
+1. **RVE sweep** (``homogenization.material = "table"``): the cases of
+   ``homogenization.identify.default_cases(**[homogenization])`` -- the states the process passes
+   through -- run as dask tasks ``homogenization.rve.run_rve_case(**case)`` (``DIR/tasks/rve``).
+2. **Identification**: ``homogenization.identify.identify_table(runs, **[homogenization.identify])``,
+   the constitutive table (coords ``relative_density``, ``temperature``), keyed by the keys of its
+   runs. With ``material = "olevsky"`` the closed-form Olevsky law is tabulated instead on a grid
+   (:func:`olevsky_table`), so the report shows the same curves either way. Copied to
+   ``output.table`` (default ``DIR/constitutive_table.nc``).
+3. **FE die model**: ``fem.run_die(material, schedule, fem.DieConfig(**[fem]))`` with the material
+   ``homogenization.table.TableMaterial(table)`` or ``OlevskyMaterial``; the dataset goes to
+   ``DIR/fem/die.nc``, the VTU series to ``DIR/fem/vtu/die.pvd`` and ``DIR/fem/die.xdmf``. With the
+   Olevsky material the frictionless closed-die ODE (:func:`workflows.tasks.olevsky_closed_die`) is
+   stored beside it as a reference curve.
+4. **Report** (:func:`workflows.report.make_report`): ``DIR/report/index.md`` and its PNGs.
+
+``DIR/manifest.json`` names the products; ``DIR/workflow.toml`` is a copy of the workflow file
+and ``DIR/workflow.json`` its validated content.
+"""
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from .scenefile import SceneError, write_atomic
+from .store import Store, _write_json_atomic, canonical_json, task_key
+from .sweep import SweepResult, run_sweep
+from .tasks import olevsky_closed_die, olevsky_from_params
+from .workflow import Workflow, load_workflow
+
+__all__ = ["PipelineError", "run_multiscale", "run_workflow_sweep", "stored", "olevsky_table", "rve_cases"]
+
+
+class PipelineError(RuntimeError):
+    """A stage of the pipeline could not finish (its message says which and where the errors are)."""
+
+
+def stored(store: Store, kind: str, name: str, params: dict, compute, extra_attrs=None):
+    """The result of the step ``name(params)``: loaded from the store when a valid file exists,
+    else ``compute()``-d and stored. Returns ``(dataset, key, was_cached)``."""
+    key = task_key(name, params)
+    status = store.status(kind, key)
+    if status == "valid":
+        return store.load(kind, key), key, True
+    if status != "missing":
+        store.path(kind, key).unlink()
+    ds = compute()
+    store.write(kind, key, ds, name, params, extra_attrs)
+    return store.load(kind, key), key, False
+
+
+def olevsky_table(olevsky: dict | None = None, material: dict | None = None, fill_density: float = 0.60,
+                  relative_density=None, temperature=None) -> xr.Dataset:
+    """The Olevsky law as a constitutive table in the layout of the identified ones: coords
+    ``relative_density`` and ``temperature`` [K]; ``sintering_stress`` [Pa], ``bulk_viscosity`` and
+    ``shear_viscosity`` [Pa s]; the compaction curve ``compaction_axial_stress`` (closed-die axial
+    stress reaching each density from ``fill_density``, Heckel) and ``lateral_stress_ratio``."""
+    m = olevsky_from_params(olevsky, material)
+    rho = np.linspace(0.5, 0.99, 50) if relative_density is None else np.asarray(relative_density, float)
+    T = (np.array([1073.15, 1273.15, 1473.15, 1673.15]) if temperature is None
+         else np.asarray(temperature, float))
+    R, TT = np.meshgrid(rho, T, indexing="ij")
+    c = m.viscous_coefficients(R, TT)
+    sig_c = np.where(rho > fill_density, m.closed_die_axial_stress(np.maximum(rho, fill_density + 1e-12),
+                                                                   fill_density), 0.0)
+    a = lambda u, n: {"units": u, "long_name": n}  # noqa: E731
+    ds = xr.Dataset(
+        {"sintering_stress": (("relative_density", "temperature"), np.asarray(c.sintering_stress) * np.ones_like(R),
+                              a("Pa", "sintering stress sigma_s")),
+         "bulk_viscosity": (("relative_density", "temperature"), np.asarray(c.bulk_viscosity), a("Pa s", "bulk viscosity K")),
+         "shear_viscosity": (("relative_density", "temperature"), np.asarray(c.shear_viscosity), a("Pa s", "shear viscosity G")),
+         "compaction_axial_stress": (("relative_density",), sig_c, a("Pa", "closed-die axial stress of the loading stage")),
+         "lateral_stress_ratio": (("relative_density",), np.full(rho.shape, m.lateral_stress_ratio),
+                                  a("1", "closed-die lateral stress ratio sigma_rr / sigma_zz"))},
+        coords={"relative_density": ("relative_density", rho, a("1", "relative density")),
+                "temperature": ("temperature", T, a("K", "temperature"))})
+    ds.attrs.update({"source": "closed-form Olevsky law (homogenization.olevsky)", "fill_density": fill_density,
+                     **{k: (int(v) if isinstance(v, bool) else v) for k, v in m.attrs().items()}})
+    return ds
+
+
+def rve_cases(wf: Workflow) -> list[dict]:
+    """The RVE cases of the identification: ``default_cases(**[homogenization] options)``."""
+    from homogenization.identify import default_cases
+    return [dict(c) for c in default_cases(**wf.case_options())]
+
+
+def _client(wf: Workflow, scheduler, n_workers, verbose=True):
+    from .sweep import dask_client
+    cl = wf.section("cluster")
+    return dask_client(scheduler or cl.get("scheduler"), n_workers or cl.get("n_workers"), verbose=verbose)
+
+
+def _say(msg, quiet):
+    if not quiet:
+        print(msg, flush=True)
+
+
+def run_workflow_sweep(wf: Workflow, out, client=None, scheduler=None, n_workers=None, retries=None,
+                       progress=True, quiet=False) -> SweepResult:
+    """The sweep of a workflow: its [sweep] grid (kind ``sweep``) or the RVE cases of a multiscale
+    workflow with ``homogenization.material = "table"``."""
+    store = Store(out)
+    retries = wf.retries if retries is None else retries
+    if wf.kind == "sweep":
+        task, params, kind = wf.section("sweep")["task"], wf.sweep_params(), None
+    elif wf.material_kind == "table":
+        task, params, kind = "rve_case", rve_cases(wf), "rve"
+    else:
+        raise SceneError("homogenization.material is 'olevsky': this multiscale workflow has no RVE sweep "
+                         "(set homogenization.material = 'table')", path=wf.path, key="homogenization.material")
+    if client is None:
+        with _client(wf, scheduler, n_workers, verbose=not quiet) as c:
+            res = run_sweep(task, params, store, kind=kind, client=c, retries=retries, progress=progress)
+    else:
+        res = run_sweep(task, params, store, kind=kind, client=client, retries=retries, progress=progress)
+    _say(res.summary(), quiet)
+    if res.failed:
+        _say(f"failed tasks recorded under {store.root / 'errors' / res.kind}", quiet)
+    return res
+
+
+def _prepare(out: Path, wf: Workflow):
+    out.mkdir(parents=True, exist_ok=True)
+    if wf.text is not None:
+        write_atomic(out / "workflow.toml", lambda tmp: Path(tmp).write_text(wf.text))
+    _write_json_atomic(out / "workflow.json", json.loads(canonical_json(wf.config)))
+
+
+def run_multiscale(source, out, overrides=None, client=None, scheduler=None, n_workers=None, retries=None,
+                   progress=True, report=True, quiet=False) -> dict:
+    """Run the whole pipeline (module docstring) into the folder ``out``; returns the manifest
+    (product name -> path relative to ``out``, plus ``stages``: what was computed or reused)."""
+    t0 = time.perf_counter()
+    wf = source if isinstance(source, Workflow) else load_workflow(source, overrides)
+    if wf.kind != "multiscale":
+        raise SceneError(f"workflow.kind is {wf.kind!r}; 'multisinter multiscale' runs kind = 'multiscale' "
+                         "(use 'multisinter sweep' for a sweep)", path=wf.path, key="workflow.kind")
+    out = Path(out)
+    paths = wf.output_paths(out)
+    _prepare(out, wf)
+    store = Store(out)
+    root = out.resolve()
+    rel = lambda p: str(Path(p).resolve().relative_to(root))  # noqa: E731
+    manifest = {"workflow": wf.name, "material": wf.material_kind, "stages": {}}
+    schedule = wf.schedule()
+    fem_cfg = wf.fem_config()
+    fill = fem_cfg.get("fill_density", 0.60)
+    protocol = wf.section("protocol")
+
+    # 1-2. RVE sweep and identification, or the Olevsky table
+    if wf.material_kind == "table":
+        res = run_workflow_sweep(wf, out, client=client, scheduler=scheduler, n_workers=n_workers,
+                                 retries=retries, progress=progress, quiet=quiet)
+        manifest["stages"]["rve"] = {"computed": len(res.computed), "cached": len(res.cached),
+                                     "failed": len(res.failed)}
+        if res.failed:
+            raise PipelineError(f"{len(res.failed)} of {len(dict.fromkeys(res.keys))} RVE runs failed after "
+                                f"their retries (errors under {store.root / 'errors' / 'rve'}); the table is "
+                                "identified only from a complete sweep. Run the same command again to retry them.")
+        keys = list(dict.fromkeys(res.keys))
+        opts = wf.identify_options()
+
+        def identify():
+            from homogenization.identify import identify_table
+            return identify_table([store.load("rve", k) for k in keys], **opts)
+        table, tkey, cached = stored(store, "table", "homogenization.identify.identify_table",
+                                     {"runs": keys, "options": opts}, identify)
+        from homogenization.table import TableMaterial
+        material = TableMaterial(table)
+        mat_params = {"kind": "table", "table": tkey}
+    else:
+        op = wf.olevsky_params()
+        table, tkey, cached = stored(store, "table", "workflows.pipeline:olevsky_table",
+                                     {"olevsky": op, "material": wf.section("material"), "fill_density": fill},
+                                     lambda: olevsky_table(op, wf.section("material"), fill))
+        material = olevsky_from_params(op, wf.section("material"))
+        mat_params = {"kind": "olevsky", "params": op, "material": wf.section("material")}
+        ref, rkey, rc = stored(store, "reference", "workflows.tasks:olevsky_closed_die",
+                               {"protocol": protocol, "olevsky": op, "material": wf.section("material"),
+                                "fill_density": fill},
+                               lambda: olevsky_closed_die(protocol, op, wf.section("material"), fill))
+        manifest["reference"] = rel(store.path("reference", rkey))
+    manifest["stages"]["table"] = "reused" if cached else "computed"
+    paths["table"].parent.mkdir(parents=True, exist_ok=True)
+    write_atomic(paths["table"], lambda tmp: shutil.copyfile(store.path("table", tkey), tmp))
+    manifest["table"] = rel(paths["table"])
+    _say(f"constitutive table ({wf.material_kind}): {paths['table']}", quiet)
+
+    # 3. FE die model
+    import fem
+    fem_dir = paths["fem"]
+    fem_dir.mkdir(parents=True, exist_ok=True)
+    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in fem_cfg.items()}
+
+    def die():
+        _say("FE die model: running (scikit-fem, axisymmetric)", quiet)
+        return fem.run_die(material, schedule, fem.DieConfig(**kw, last_good_path=str(fem_dir / "last_good.nc")))
+    params = {"material": mat_params, "protocol": protocol, "fem": fem_cfg}
+    die_ds, dkey, cached = stored(store, "fem", "fem.run_die", params, die)
+    manifest["stages"]["fem"] = "reused" if cached else "computed"
+    die_nc = fem_dir / "die.nc"
+    write_atomic(die_nc, lambda tmp: die_ds.to_netcdf(tmp))
+    manifest["fem"] = rel(die_nc)
+    fe = wf.section("fem")
+    stride = fe.get("output_stride", 1)
+    if fe.get("vtu", True):
+        manifest["vtu"] = rel(fem.write_vtu_series(die_ds, fem_dir / "vtu", stride=stride))
+    if fe.get("xdmf", True):
+        manifest["xdmf"] = rel(fem.write_xdmf(die_ds, fem_dir / "die.xdmf", stride=stride))
+    _say(f"FE die model: {die_nc} (end of hold: mean relative density "
+         f"{float(die_ds.sinter.stage('sintering').sinter.density[-1]):.4f})", quiet)
+    manifest["pressure"] = float(schedule.stages[0].p_end)
+    manifest["wall_s"] = round(time.perf_counter() - t0, 2)
+    _write_json_atomic(out / "manifest.json", manifest)
+
+    # 4. report
+    if report:
+        from .report import make_report
+        index = make_report(out, paths["report"])
+        manifest["report"] = rel(index)
+        _write_json_atomic(out / "manifest.json", manifest)
+        _say(f"report: {index}", quiet)
+    return manifest

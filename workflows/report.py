@@ -1,0 +1,225 @@
+"""The report of a multiscale run folder (``multisinter report DIR``): PNGs and ``index.md``.
+
+Reads ``DIR/manifest.json`` (written by :func:`workflows.pipeline.run_multiscale`) and writes, in
+one folder (default ``DIR/report``):
+
+- ``density_vs_time.png``: mean relative density of the FE specimen vs process time, the stages
+  shaded, the Olevsky closed-die reference (when the material is Olevsky) and the paper's measured
+  points (``benchmarks/data/nial_hot_pressing_density.csv``, times as in :mod:`workflows.accessor`);
+- ``density_field.png``: the specimen's density field at the end of the hold (``fem.plot_density``);
+- ``constitutive_table.png``: sintering stress, bulk and shear viscosity vs density per
+  temperature, and the compaction curves of the table;
+- ``rve_runs.png`` (with an RVE sweep): density vs time of every RVE run;
+- ``benchmarks/``: copies of the speed-vs-error tables and plots of ``benchmarks/results``;
+- ``index.md``: what was run, the simulated-vs-measured table, links to all of the above.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import xarray as xr  # noqa: E402
+
+from . import accessor  # noqa: F401,E402 - ds.sinter
+from .plots import STAGE_COLORS, _save  # noqa: E402
+from .scenefile import SceneError, write_atomic  # noqa: E402
+
+__all__ = ["make_report", "BENCHMARK_RESULTS"]
+
+BENCHMARK_RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
+
+
+def _open(path) -> xr.Dataset:
+    with xr.open_dataset(path) as ds:
+        return ds.load()
+
+
+def _shade(ax, stages):
+    for name, t0, t1 in stages:
+        ax.axvspan(t0 / 60, t1 / 60, color=STAGE_COLORS.get(name, "0.92"), alpha=0.7, lw=0, zorder=0)
+        ax.text(0.5 * (t0 + t1) / 60, 1.0, name, transform=ax.get_xaxis_transform(), ha="center",
+                va="bottom", fontsize=7)
+
+
+def plot_density_history(die, path, reference=None, comparison=None):
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True, gridspec_kw={"height_ratios": [3, 1.4]})
+    st = die.sinter.stages()
+    _shade(a1, st)
+    rho = die.sinter.density
+    a1.plot(rho["time"] / 60, rho, "-", color="C0", lw=1.8, label="FE die model, mean relative density")
+    if "relative_density" in die and die["relative_density"].ndim == 2:
+        r = die["relative_density"]
+        a1.fill_between(die["time"] / 60, r.min("cell"), r.max("cell"), color="C0", alpha=0.2, lw=0,
+                        label="FE cell density range")
+    if reference is not None:
+        a1.plot(reference["time"] / 60, reference.sinter.density, "--", color="C2", lw=1.2,
+                label="Olevsky closed-die ODE (frictionless)")
+    if comparison is not None:
+        a1.plot(comparison["time"] / 60, comparison["measured"], "s", mfc="none", mec="C3", ms=7, mew=1.5,
+                label=f"measured (Table 2), {comparison.attrs['pressure'] / 1e6:g} MPa")
+    a1.set_ylabel("relative density [-]")
+    a1.grid(alpha=0.3)
+    a1.legend(fontsize=8, loc="lower right")
+    a2.plot(die["time"] / 60, die["temperature"] - 273.15, color="C3")
+    a2.set_ylabel("T [°C]", color="C3")
+    a2.set_xlabel("process time [min]")
+    a2.grid(alpha=0.3)
+    b = a2.twinx()
+    b.plot(die["time"] / 60, die["pressure"] / 1e6, "--", color="C1")
+    b.set_ylabel("p [MPa]", color="C1")
+    return _save(fig, path)
+
+
+def plot_table(table, path):
+    """Sintering stress, bulk and shear viscosity vs density (one line per temperature) and every
+    variable over density alone (the compaction curves)."""
+    two = [v for v in ("sintering_stress", "bulk_viscosity", "shear_viscosity")
+           if v in table and set(table[v].dims) == {"relative_density", "temperature"}]
+    one = [v for v in table.data_vars if table[v].dims == ("relative_density",)]
+    n = len(two) + (1 if one else 0)
+    if n == 0:
+        raise ValueError("the constitutive table has none of sintering_stress, bulk_viscosity, shear_viscosity "
+                         "over (relative_density, temperature)")
+    fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.8), squeeze=False)
+    rho = table["relative_density"].values
+    for ax, v in zip(axes[0], two):
+        da = table[v].transpose("relative_density", "temperature")
+        for k, T in enumerate(table["temperature"].values):
+            ax.plot(rho, da.values[:, k], color=f"C{k}", label=f"{T - 273.15:.0f} °C")
+        if v != "sintering_stress":
+            ax.set_yscale("log")
+        ax.set_title(da.attrs.get("long_name", v), fontsize=9)
+        ax.set_xlabel("relative density")
+        ax.set_ylabel(f"{v} [{da.attrs.get('units', '')}]")
+        ax.grid(alpha=0.3, which="both")
+        ax.legend(fontsize=7)
+    if one:
+        ax = axes[0][len(two)]
+        twin = None
+        for k, v in enumerate(one):
+            da = table[v]
+            if da.attrs.get("units") == "Pa":
+                ok = da.values > 0
+                ax.plot(rho[ok], da.values[ok], color=f"C{k}", label=f"{v} [Pa]")
+            else:
+                twin = twin or ax.twinx()
+                twin.plot(rho, da.values, "--", color=f"C{k}", label=f"{v} [{da.attrs.get('units', '')}] (right)")
+        ax.set_yscale("log")
+        ax.set_title("compaction (loading stage)", fontsize=9)
+        ax.set_xlabel("relative density")
+        ax.grid(alpha=0.3)
+        h, lab = ax.get_legend_handles_labels()
+        if twin is not None:
+            h2, l2 = twin.get_legend_handles_labels()
+            h, lab = h + h2, lab + l2
+        ax.legend(h, lab, fontsize=7)
+    return _save(fig, path)
+
+
+def plot_rve_runs(runs, path):
+    fig, ax = plt.subplots(figsize=(7, 4.2))
+    for k, ds in enumerate(runs):
+        try:
+            rho = ds.sinter.density
+        except KeyError:
+            continue
+        lab = " ".join(f"{a}={ds.attrs[a]}" for a in ("control", "case_pressure", "case_temperature")
+                       if a in ds.attrs)
+        ax.plot(rho["time"], rho, "-", color=f"C{k % 10}", lw=1, label=lab or f"run {k}")
+    ax.set_xscale("symlog", linthresh=1.0)
+    ax.set_xlabel("physical time [s]")
+    ax.set_ylabel("relative density")
+    ax.grid(alpha=0.3)
+    if len(runs) <= 12:
+        ax.legend(fontsize=6)
+    ax.set_title(f"RVE runs of the identification ({len(runs)})", fontsize=9)
+    return _save(fig, path)
+
+
+def _md_table(header, rows):
+    out = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    out += ["| " + " | ".join(rows_i) + " |" for rows_i in rows]
+    return out
+
+
+def make_report(run_dir, report_dir=None) -> Path:
+    """Write the report of ``run_dir`` into ``report_dir`` (default ``run_dir/report``); returns the
+    path of ``index.md``."""
+    run = Path(run_dir)
+    mf = run / "manifest.json"
+    if not mf.is_file():
+        raise SceneError(f"{run}: no manifest.json; is this the output folder of 'multisinter multiscale'?")
+    with open(mf) as fh:
+        manifest = json.load(fh)
+    out = Path(report_dir) if report_dir is not None else run / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    die = _open(run / manifest["fem"])
+    table = _open(run / manifest["table"])
+    reference = _open(run / manifest["reference"]) if manifest.get("reference") else None
+    try:
+        comparison = die.sinter.compare_measured()
+    except KeyError:
+        comparison = None
+    figs = {"density_vs_time.png": "Relative density vs process time",
+            "density_field.png": "Density field at the end of the hold",
+            "constitutive_table.png": "Constitutive table"}
+    plot_density_history(die, out / "density_vs_time.png", reference, comparison)
+    import fem
+    tmp = out / f".density_field.{os.getpid()}.png"  # plot_density picks the format by the suffix
+    fem.plot_density(die, tmp)
+    os.replace(tmp, out / "density_field.png")
+    plot_table(table, out / "constitutive_table.png")
+    rve = run / "tasks" / "rve"
+    if rve.is_dir():
+        from .store import Store
+        st = Store(run)
+        runs = [st.load("rve", k) for k in st.keys("rve")]
+        if runs:
+            plot_rve_runs(runs, out / "rve_runs.png")
+            figs["rve_runs.png"] = "RVE runs"
+    bench = []
+    if BENCHMARK_RESULTS.is_dir():
+        (out / "benchmarks").mkdir(exist_ok=True)
+        for p in sorted(BENCHMARK_RESULTS.iterdir()):
+            if p.suffix in (".md", ".png") and p.is_file():
+                shutil.copyfile(p, out / "benchmarks" / p.name)
+                if p.suffix == ".md":
+                    bench.append(p)
+
+    sint = die.sinter.stage("sintering")
+    lines = [f"# multisinter report: {manifest.get('workflow', run.name)}", "",
+             f"Material: **{manifest.get('material')}**; pressure {manifest.get('pressure', float('nan')) / 1e6:g} MPa; "
+             f"FE mesh {die.attrs.get('n_cells', '?')} cells, wall friction {die.attrs.get('fem_wall_friction', '?')}; "
+             f"pipeline wall time {manifest.get('wall_s', float('nan')):.1f} s.", "",
+             f"Mean relative density at the end of the hold: **{float(sint.sinter.density[-1]):.4f}** "
+             f"(cells {float(sint['relative_density'][-1].min()):.4f} to {float(sint['relative_density'][-1].max()):.4f}); "
+             f"after unloading {float(die.sinter.density[-1]):.4f}.", "",
+             "Stages: " + ", ".join(f"{k}: {v}" for k, v in manifest.get("stages", {}).items()), ""]
+    if comparison is not None:
+        lines += ["## Simulated vs measured (Table 2 of the paper)", "",
+                  "Times of the points are an assumption (heating ramp at 1100/1250/1400 °C, then 1/3, "
+                  "2/3 and the end of the hold).", ""]
+        lines += _md_table(["point", "time [min]", "measured", "simulated", "difference"],
+                           [[str(int(p)), f"{t / 60:.1f}", f"{m:.3f}", f"{s:.3f}", f"{s - m:+.3f}"]
+                            for p, t, m, s in zip(comparison["point"].values, comparison["time"].values,
+                                                  comparison["measured"].values, comparison["simulated"].values)])
+        lines.append("")
+    lines += ["## Figures", ""] + [f"![{t}]({n})" for n, t in figs.items()] + [""]
+    lines += ["## Files", "", f"- FE dataset: `{manifest['fem']}`; constitutive table: `{manifest['table']}`"]
+    for k in ("vtu", "xdmf"):
+        if manifest.get(k):
+            lines.append(f"- {k.upper()}: `{manifest[k]}` (ParaView)")
+    if bench:
+        lines += ["", "## Benchmarks (speed vs error)", ""]
+        lines += [f"- [{p.stem}](benchmarks/{p.name})" for p in bench]
+    lines.append("")
+    index = out / "index.md"
+    write_atomic(index, lambda tmp: Path(tmp).write_text("\n".join(lines)))
+    return index

@@ -1,0 +1,223 @@
+"""Sweeps: many pure tasks run on a dask cluster (or in this process), every result in the store.
+
+:func:`run_sweep` takes a task (:mod:`workflows.tasks`), a list of parameter tables and a
+:class:`workflows.store.Store`, and
+
+1. keys every task (:func:`workflows.store.task_key`; identical parameter tables run once),
+2. skips the tasks whose result file exists and validates; a file that does not validate
+   (truncated, corrupt, from an interrupted writer) is deleted and its task recomputed,
+3. submits the rest to the dask client (``retries`` re-executions after an exception, default 2;
+   a task whose worker dies is rescheduled by dask on another worker),
+4. writes each result as it completes (in this process: one writer, atomic rename onto the
+   key's file, so a task computed twice -- its first worker was killed after finishing, say --
+   still leaves exactly one file), with a tqdm progress bar over the completed futures,
+5. records a task that failed after its retries (``errors/<kind>/<key>.json`` with the traceback)
+   and goes on with the rest.
+
+Interrupting a sweep loses only the tasks in flight: running it again computes only what is
+missing. :func:`dask_client` gives a client: a ``distributed.LocalCluster`` on loopback
+(``127.0.0.1``) sized to the machine, worker processes with one thread and ``NUMBA_NUM_THREADS=1``
+each, or a connection to an existing scheduler (``--scheduler ADDRESS``).
+"""
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+
+import xarray as xr
+
+from .store import Store, task_key
+from .tasks import execute, resolve
+
+__all__ = ["SweepResult", "run_sweep", "dask_client", "available_cores", "WORKER_ENV"]
+
+WORKER_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+              "OPENBLAS_NUM_THREADS": "1"}
+DEFAULT_RETRIES = 2
+
+
+def available_cores() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+@dataclass
+class SweepResult:
+    """What a sweep did. ``keys`` follow the order of the parameter list (duplicates included)."""
+
+    store: Store
+    kind: str
+    task: str
+    keys: list
+    params: list
+    computed: list = field(default_factory=list)
+    cached: list = field(default_factory=list)
+    replaced: dict = field(default_factory=dict)  # key -> why its old file was unusable
+    failed: dict = field(default_factory=dict)  # key -> error text
+    wall_s: float = 0.0
+
+    @property
+    def ok(self) -> bool:
+        return not self.failed
+
+    def datasets(self) -> list:
+        """The results in the order of ``keys`` (``None`` for a failed task)."""
+        return [None if k in self.failed else self.store.load(self.kind, k) for k in self.keys]
+
+    def open_mfdataset(self, **kw) -> xr.Dataset:
+        return self.store.open_mfdataset(self.kind, [k for k in dict.fromkeys(self.keys) if k not in self.failed],
+                                         **kw)
+
+    def summary(self) -> str:
+        n = len(dict.fromkeys(self.keys))
+        s = (f"{self.kind}: {n} tasks, {len(self.computed)} computed, {len(self.cached)} already done, "
+             f"{len(self.failed)} failed ({self.wall_s:.1f} s)")
+        if self.replaced:
+            s += f"; {len(self.replaced)} unusable result files recomputed"
+        return s
+
+
+def _progress(total, desc, progress):
+    from tqdm.auto import tqdm
+    return tqdm(total=total, desc=desc, unit="task", disable=None if progress else True, file=sys.stderr)
+
+
+def run_sweep(task, params_list, store, kind: str | None = None, client=None, retries: int = DEFAULT_RETRIES,
+              progress: bool = True, on_result=None) -> SweepResult:
+    """Run ``task`` once per parameter table of ``params_list`` (module docstring).
+
+    ``task``: a registry name of :data:`workflows.tasks.TASKS`, ``"module:function"`` or a
+    module-level function. ``store``: a :class:`Store` or a run folder. ``kind``: the folder of the
+    results (default: the task name). ``client``: a ``distributed.Client``; ``None`` runs the
+    tasks one after the other in this process (same retries, same files). ``on_result(key,
+    status)`` is called after each task is written or recorded as failed (``status`` ``"done"`` or
+    ``"failed"``); an exception raised there stops the sweep (what was written stays)."""
+    t0 = time.perf_counter()
+    if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
+        raise ValueError(f"retries must be a whole number >= 0, got {retries!r}")
+    store = store if isinstance(store, Store) else Store(store)
+    name, ref = resolve(task)
+    kind = kind or name.replace(":", "_").replace(".", "_")
+    params_list = [dict(p) for p in params_list]
+    keys = [task_key(name, p) for p in params_list]
+    res = SweepResult(store, kind, name, keys, params_list)
+    store.remove_partials(kind)
+    pending = {}
+    for k, p in zip(keys, params_list):
+        if k in pending or k in res.cached:
+            continue
+        status = store.status(kind, k)
+        if status == "valid":
+            res.cached.append(k)
+            continue
+        if status != "missing":
+            res.replaced[k] = status
+            store.path(kind, k).unlink()
+        pending[k] = p
+
+    def done(k, ds):
+        store.write(kind, k, ds, name, pending[k])
+        res.computed.append(k)
+        if on_result is not None:
+            on_result(k, "done")
+
+    def failed(k, err, attempts, tb=None):
+        store.record_error(kind, k, name, pending[k], err, attempts, tb)
+        res.failed[k] = f"{type(err).__name__}: {err}" if isinstance(err, BaseException) else str(err)
+        if on_result is not None:
+            on_result(k, "failed")
+
+    bar = _progress(len(pending), kind, progress)
+    try:
+        if client is None:
+            for k, p in pending.items():
+                for attempt in range(retries + 1):
+                    try:
+                        ds = execute(ref, p)
+                    except Exception as e:  # noqa: BLE001 - recorded, the sweep goes on
+                        if attempt == retries:
+                            failed(k, e, attempt + 1)
+                    else:
+                        done(k, ds)
+                        break
+                bar.update(1)
+        else:
+            from distributed import as_completed
+            futures = {client.submit(execute, ref, p, key=f"{kind}-{k}", retries=retries, pure=False): k
+                       for k, p in pending.items()}
+            try:
+                for fut in as_completed(list(futures)):
+                    k = futures[fut]
+                    if fut.status == "finished":
+                        done(k, fut.result())
+                    else:
+                        try:
+                            err, tb = fut.exception(), fut.traceback()
+                        except BaseException as e:  # noqa: BLE001 - cancelled (the cluster went away)
+                            err, tb = e, None
+                        import traceback as _tb
+                        text = "".join(_tb.format_exception(type(err), err, tb)) if tb is not None else None
+                        failed(k, err, retries + 1, text)
+                    fut.release()
+                    bar.update(1)
+            finally:
+                for fut in futures:  # an interrupted sweep leaves nothing running on the cluster
+                    if fut.status == "pending":
+                        fut.cancel()
+    finally:
+        bar.close()
+        store.remove_partials(kind)
+        res.wall_s = time.perf_counter() - t0
+    return res
+
+
+@contextlib.contextmanager
+def dask_client(scheduler: str | None = None, n_workers: int | None = None, memory_limit="auto",
+                verbose: bool = True, dashboard: bool = True):
+    """A ``distributed.Client``: connected to ``scheduler`` (an address such as
+    ``tcp://10.0.0.5:8786``, or a scheduler file path ending in ``.json``) or to a new
+    ``LocalCluster`` of ``n_workers`` processes (default: the cores this process may use), one
+    thread each, listening on 127.0.0.1 only, ``NUMBA_NUM_THREADS=1`` in every worker. Prints the
+    dashboard address (when bokeh is installed) if ``verbose``."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        if scheduler.endswith(".json"):
+            client = Client(scheduler_file=scheduler)
+        else:
+            client = Client(scheduler)
+        cluster = None
+        where = f"dask: connected to {scheduler}"
+    else:
+        n = int(n_workers or available_cores())
+        if n < 1:
+            raise ValueError(f"n_workers must be >= 1, got {n}")
+        with dask.config.set({"distributed.nanny.pre-spawn-environ": dict(WORKER_ENV)}):
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                   dashboard_address="127.0.0.1:0" if dashboard else None,
+                                   memory_limit=memory_limit, env=dict(WORKER_ENV),
+                                   silence_logs=logging.CRITICAL)
+        client = Client(cluster)
+        where = f"dask: local cluster of {n} worker processes (1 thread each) at {cluster.scheduler_address}"
+    if verbose:
+        link = None
+        try:
+            import bokeh  # noqa: F401 - the dashboard needs it
+            link = client.dashboard_link
+        except Exception:  # noqa: BLE001
+            pass
+        print(where + (f"; dashboard {link}" if link else "; dashboard: unavailable (pip install bokeh)"),
+              flush=True)
+    try:
+        yield client
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

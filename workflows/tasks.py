@@ -1,0 +1,211 @@
+"""The task functions a sweep runs: pure functions of their parameters, each returning a Dataset.
+
+A task is named by a registry name (:data:`TASKS`); a workflow file may only name these (it is
+data: nothing in it is imported or evaluated). From Python, :func:`workflows.sweep.run_sweep` also
+takes any importable module-level function. The task key is the hash of the name and the
+parameters (:func:`workflows.store.task_key`), so a task must be a pure function of them:
+same parameters, same numbers (the DEM is deterministic for a seed with one numba thread).
+
+Registered tasks:
+
+``rve_case``
+    one periodic-RVE run, ``homogenization.rve.run_rve_case(**case)`` (imported when it runs).
+``two_particle_sintering``
+    two NiAl spheres sintering (``dem.scenes.two_particle_sintering``): a cheap real DEM task.
+``periodic_compression``
+    a small periodic cell compressed at a constant strain rate (``dem.scenes.periodic``): real
+    DEM work of seconds, the load of ``benchmarks/sweep_scaling.py``.
+``olevsky_closed_die``
+    the closed-form Olevsky material in a frictionless closed die through the hot-pressing
+    schedule (:func:`olevsky_closed_die`): an ODE, milliseconds.
+"""
+from __future__ import annotations
+
+import importlib
+import os
+
+import numpy as np
+import xarray as xr
+
+__all__ = ["TASKS", "resolve", "execute", "olevsky_closed_die", "two_particle_sintering_task",
+           "periodic_compression_task", "rve_case_task", "schedule_from_protocol", "olevsky_from_params"]
+
+
+# ------------------------------------------------------------------------------------------------
+# helpers shared with the pipeline
+# ------------------------------------------------------------------------------------------------
+PROTOCOL_DEFAULTS = {"pressure": 30e6, "T_sinter": 1673.15, "hold": 1800.0, "loading_time": 60.0,
+                     "heating_rate_K_per_min": 20.0, "cooling_rate_K_per_min": 20.0, "unloading_time": 60.0}
+OLEVSKY_KEYS = ("eta0_ref", "T_ref", "arrhenius", "particle_radius", "heckel_coefficient", "lateral_stress_ratio")
+
+
+def schedule_from_protocol(protocol: dict):
+    """The five-stage :class:`dem.schedule.ProcessSchedule` of a validated ``[protocol]`` table
+    (SI, rates in K/min as in scene files)."""
+    from dem.schedule import ProcessSchedule
+    p = {**PROTOCOL_DEFAULTS, **protocol}
+    return ProcessSchedule.hot_pressing(pressure=p["pressure"], T_sinter=p["T_sinter"], hold=p["hold"],
+                                        loading_time=p["loading_time"],
+                                        heating_rate=p["heating_rate_K_per_min"] / 60.0,
+                                        cooling_rate=p["cooling_rate_K_per_min"] / 60.0,
+                                        unloading_time=p["unloading_time"])
+
+
+def material_from_params(material: dict | None):
+    from dem.material import get_material
+    m = dict(material or {})
+    return get_material(m.pop("preset", "NiAl"), **m)
+
+
+def olevsky_from_params(params: dict | None = None, material: dict | None = None):
+    """An :class:`homogenization.olevsky.OlevskyMaterial` from its parameters (``OLEVSKY_KEYS``)."""
+    from homogenization.olevsky import OlevskyMaterial
+    kw = {k: v for k, v in (params or {}).items() if k in OLEVSKY_KEYS}
+    return OlevskyMaterial(material=material_from_params(material), **kw)
+
+
+def _var(dims, data, units, long_name):
+    return (dims, data, {"units": units, "long_name": long_name})
+
+
+def stage_attrs(schedule) -> dict:
+    """The ``stage_names`` / ``stage_boundaries`` attributes in the form ``dem.scenes.hot_pressing``
+    writes them (space-separated text)."""
+    return {"stage_names": " ".join(schedule.names),
+            "stage_boundaries": " ".join(f"{x:.17g}" for x in schedule.boundaries)}
+
+
+# ------------------------------------------------------------------------------------------------
+# tasks
+# ------------------------------------------------------------------------------------------------
+def olevsky_closed_die(protocol: dict | None = None, olevsky: dict | None = None, material: dict | None = None,
+                       fill_density: float = 0.60, n_output: int = 40, rtol: float = 1e-8) -> xr.Dataset:
+    """Relative density of a frictionless closed die through the hot-pressing schedule with the
+    Olevsky material (SPEC 8-9 reference, no FE): loading by the Heckel closed-die curve
+    ``rho = 1 - (1 - rho_fill) exp(-k_H p)``, the other stages by ``d rho/dt = -rho e_dot`` with
+    ``e_dot = -(p + sigma_s) / (4/3 G + K)`` (``LinearViscous.closed_die_strain_rate``), integrated
+    with ``scipy.integrate.solve_ivp`` (LSODA, relative tolerance ``rtol``), ``n_output`` records
+    per stage."""
+    from scipy.integrate import solve_ivp
+
+    sched = schedule_from_protocol(protocol or {})
+    mat = olevsky_from_params(olevsky, material)
+    b = sched.boundaries
+    t_all, rho_all, stage_all = [], [], []
+    rho = float(fill_density)
+    for k, st in enumerate(sched.stages):
+        tt = np.linspace(b[k], b[k + 1], int(n_output) + 1)
+        if k > 0:
+            tt = tt[1:]
+        if st.name == "loading":
+            r = mat.closed_die_density(sched.pressure(tt), fill_density)
+        else:
+            def f(t, y):
+                y = np.clip(y, 1e-6, 1 - 1e-9)
+                e = mat.viscous_coefficients(y, sched.temperature(t)).closed_die_strain_rate(sched.pressure(t))
+                return -y * e
+            sol = solve_ivp(f, (b[k], b[k + 1]), [rho], method="LSODA", t_eval=tt, rtol=rtol, atol=1e-12)
+            if not sol.success:  # pragma: no cover - a stiff failure is a bug to see
+                raise RuntimeError(f"olevsky_closed_die: stage {st.name}: {sol.message}")
+            r = sol.y[0]
+        rho = float(r[-1])
+        t_all.append(tt)
+        rho_all.append(r)
+        stage_all += [st.name] * len(tt)
+    t = np.concatenate(t_all)
+    ds = xr.Dataset(
+        {"relative_density": _var(("time",), np.concatenate(rho_all), "1", "relative density (closed die)"),
+         "temperature": _var(("time",), sched.temperature(t), "K", "prescribed temperature"),
+         "pressure": _var(("time",), sched.pressure(t), "Pa", "prescribed axial pressure"),
+         "stage": ("time", np.array(stage_all), {"long_name": "process stage"})},
+        coords={"time": _var(("time",), t, "s", "process time")})
+    ds.attrs.update({"scene": "olevsky_closed_die", "pressure": float(sched.stages[0].p_end),
+                     "fill_density": float(fill_density), **stage_attrs(sched),
+                     **{k: (int(v) if isinstance(v, bool) else v) for k, v in mat.attrs().items()}})
+    return ds
+
+
+def two_particle_sintering_task(material: dict | None = None, **params) -> xr.Dataset:
+    """``dem.scenes.two_particle_sintering(material, **params)`` (a cheap real DEM task)."""
+    from dem.scenes import two_particle_sintering
+    return two_particle_sintering(material_from_params(material), **params)
+
+
+def _tps_parameters():
+    import inspect
+    from dem.scenes import two_particle_sintering
+    names = [n for n in inspect.signature(two_particle_sintering).parameters if n != "contact"]
+    return names
+
+
+two_particle_sintering_task.parameters = _tps_parameters  # what a workflow file may set
+
+
+def periodic_compression_task(material: dict | None = None, n_particles: int = 60, seed: int = 0,
+                              solid_fraction: float = 0.55, strain_rate_zz: float = -1e2, strain: float = 0.02,
+                              n_output: int = 10, relax_steps: int = 500) -> xr.Dataset:
+    """A periodic cell of ``n_particles`` (monodisperse NiAl, 7.5 um) packed to ``solid_fraction``
+    and compressed along z at ``strain_rate_zz`` [1/s] to ``strain`` (``dem.scenes.periodic``)."""
+    from dem.scenes import periodic
+    L = np.zeros((3, 3))
+    L[2, 2] = strain_rate_zz
+    return periodic(material_from_params(material), n_particles=n_particles, seed=seed,
+                    distribution="monodisperse", solid_fraction=solid_fraction, strain_rate=L, strain=strain,
+                    n_output=n_output, packing_kw={"radius": 7.5e-6, "relax_steps": relax_steps})
+
+
+def rve_case_task(**case) -> xr.Dataset:
+    """One periodic-RVE run of the homogenization layer: ``homogenization.rve.run_rve_case(**case)``."""
+    from homogenization.rve import run_rve_case
+    return run_rve_case(**case)
+
+
+TASKS = {
+    "rve_case": "workflows.tasks:rve_case_task",
+    "two_particle_sintering": "workflows.tasks:two_particle_sintering_task",
+    "periodic_compression": "workflows.tasks:periodic_compression_task",
+    "olevsky_closed_die": "workflows.tasks:olevsky_closed_die",
+}
+
+
+def resolve(task):
+    """``(name, "module:function")`` of a registry name, an import path ``"module:function"`` or a
+    module-level function. The name enters the task key."""
+    if callable(task):
+        ref = f"{task.__module__}:{task.__qualname__}"
+        if "<" in ref:
+            raise ValueError(f"a task must be a module-level function (importable by workers), got {ref}")
+        return ref, ref
+    if not isinstance(task, str):
+        raise TypeError(f"a task is a registry name, 'module:function' or a function, got {task!r}")
+    if task in TASKS:
+        return task, TASKS[task]
+    if ":" in task:
+        return task, task
+    import difflib
+    hint = difflib.get_close_matches(task, list(TASKS), n=1, cutoff=0.6)
+    raise ValueError(f"unknown task {task!r}" + (f"; did you mean {hint[0]!r}?" if hint else "")
+                     + f" (tasks: {', '.join(TASKS)})")
+
+
+def load_function(ref: str):
+    module, _, name = ref.partition(":")
+    obj = importlib.import_module(module)
+    for part in name.split("."):
+        obj = getattr(obj, part)
+    return obj
+
+
+def execute(ref: str, params: dict) -> xr.Dataset:
+    """Run one task where it lands (a dask worker or this process) with one numba thread: numba's
+    threading layer collapses when several worker processes share cores."""
+    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+    try:
+        import numba
+        numba.set_num_threads(1)
+    except Exception:  # noqa: BLE001 - numba absent or already pinned lower
+        pass
+    ds = load_function(ref)(**params)
+    if not isinstance(ds, xr.Dataset):
+        raise TypeError(f"task {ref} returned {type(ds).__name__}, not an xarray.Dataset")
+    return ds.load()
