@@ -92,7 +92,11 @@ def olevsky_table(olevsky: dict | None = None, material: dict | None = None, fil
 def rve_cases(wf: Workflow) -> list[dict]:
     """The RVE cases of the identification: ``default_cases(**[homogenization] options)``."""
     from homogenization.identify import default_cases
-    return [dict(c) for c in default_cases(**wf.case_options())]
+    opts = wf.case_options()
+    over = {k: v for k, v in wf.section("material").items() if k != "preset"}
+    if over and "material" not in opts:
+        opts["material"] = over  # [material] overrides reach the RVE runs
+    return [dict(c) for c in default_cases(**opts)]
 
 
 def _client(wf: Workflow, scheduler, n_workers, verbose=True):
@@ -155,7 +159,7 @@ def run_multiscale(source, out, overrides=None, client=None, scheduler=None, n_w
     manifest = {"workflow": wf.name, "material": wf.material_kind, "stages": {}}
     schedule = wf.schedule()
     fem_cfg = wf.fem_config()
-    fill = fem_cfg.get("fill_density", 0.60)
+    fill = fem_cfg.get("fill_density", 0.60)  # Olevsky path; the table path takes the table's fill
     protocol = wf.section("protocol")
 
     # 1-2. RVE sweep and identification, or the Olevsky table
@@ -177,8 +181,12 @@ def run_multiscale(source, out, overrides=None, client=None, scheduler=None, n_w
         table, tkey, cached = stored(store, "table", "homogenization.identify.identify_table",
                                      {"runs": keys, "options": opts}, identify)
         from homogenization.table import TableMaterial
-        material = TableMaterial(table)
-        mat_params = {"kind": "table", "table": tkey}
+        extrap = wf.section("homogenization").get("extrapolation", "error")
+        material = TableMaterial(table, extrapolation=extrap)
+        mat_params = {"kind": "table", "table": tkey, "extrapolation": extrap}
+        if "fill_density" not in fem_cfg and getattr(material, "has_compaction", False):
+            # the FE fill starts where the RVE compaction curve starts (the RVE's jammed packing)
+            fem_cfg = {**fem_cfg, "fill_density": float(material.fill_density)}
     else:
         op = wf.olevsky_params()
         table, tkey, cached = stored(store, "table", "workflows.pipeline:olevsky_table",
@@ -205,7 +213,10 @@ def run_multiscale(source, out, overrides=None, client=None, scheduler=None, n_w
 
     def die():
         _say("FE die model: running (scikit-fem, axisymmetric)", quiet)
-        return fem.run_die(material, schedule, fem.DieConfig(**kw, last_good_path=str(fem_dir / "last_good.nc")))
+        try:
+            return fem.run_die(material, schedule, fem.DieConfig(**kw, last_good_path=str(fem_dir / "last_good.nc")))
+        except fem.FEMError as e:
+            raise PipelineError(f"FE die model ({wf.material_kind} material) failed: {e}") from e
     params = {"material": mat_params, "protocol": protocol, "fem": fem_cfg}
     die_ds, dkey, cached = stored(store, "fem", "fem.run_die", params, die)
     manifest["stages"]["fem"] = "reused" if cached else "computed"

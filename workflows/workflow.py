@@ -87,6 +87,8 @@ WORKFLOW_SCHEMA: dict[str, dict[str, Key]] = {
         "particle_radius": _k("float", MS, "Olevsky: r0 of the sintering stress [m]", lo=0.0),
         "heckel_coefficient": _k("float", MS, "Olevsky: Heckel k_H [1/Pa]", lo=0.0),
         "lateral_stress_ratio": _k("float", MS, "Olevsky: k0", lo=0.0, hi=1.0, lo_open=False),
+        "extrapolation": _k("str", MS, "table: outside the table's densities 'error' (default) or 'clamp'",
+                            choices=("error", "clamp")),
     },
     "sweep": {"task": _k("str", SW, "a registered task: " + " | ".join(TASKS), choices=tuple(TASKS))},
     "fem": {},  # filled lazily (imports fem)
@@ -209,7 +211,8 @@ class Workflow:
 
     def case_options(self) -> dict:
         h = self.section("homogenization")
-        return {k: v for k, v in h.items() if k not in OLEVSKY_KEYS and k not in ("material", "identify")}
+        return {k: v for k, v in h.items() if k not in OLEVSKY_KEYS and k not in ("material", "identify",
+                                                                                   "extrapolation")}
 
     def identify_options(self) -> dict:
         return dict(self.section("homogenization").get("identify", {}))
@@ -353,8 +356,8 @@ def _cross_checks(kind, cfg, path):
     mk = h.get("material", "olevsky")
     extra = {k: v for k, v in h.items() if k not in WORKFLOW_SCHEMA["homogenization"] and k != "identify"}
     if mk == "olevsky":
-        if extra or "identify" in h:
-            k = next(iter(extra), "identify")
+        if extra or "identify" in h or "extrapolation" in h:
+            k = next(iter(extra), "identify" if "identify" in h else "extrapolation")
             raise _err(path, f"homogenization.{k}", h[k], "is an option of the RVE identification, used only with "
                        "homogenization.material = 'table' (material is 'olevsky')")
         try:
