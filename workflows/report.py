@@ -82,7 +82,9 @@ def plot_table(table, path):
     variable over density alone (the compaction curves)."""
     two = [v for v in ("sintering_stress", "bulk_viscosity", "shear_viscosity")
            if v in table and set(table[v].dims) == {"relative_density", "temperature"}]
-    one = [v for v in table.data_vars if table[v].dims == ("relative_density",)]
+    # compaction curves: 1-D over a density coordinate (relative_density or compaction_density)
+    one = [v for v in table.data_vars if table[v].ndim == 1 and "density" in table[v].dims[0]
+           and (v.startswith("compaction_") or v == "lateral_stress_ratio")]
     n = len(two) + (1 if one else 0)
     if n == 0:
         raise ValueError("the constitutive table has none of sintering_stress, bulk_viscosity, shear_viscosity "
@@ -105,12 +107,13 @@ def plot_table(table, path):
         twin = None
         for k, v in enumerate(one):
             da = table[v]
+            x = table[da.dims[0]].values
             if da.attrs.get("units") == "Pa":
                 ok = da.values > 0
-                ax.plot(rho[ok], da.values[ok], color=f"C{k}", label=f"{v} [Pa]")
+                ax.plot(x[ok], da.values[ok], color=f"C{k}", label=f"{v} [Pa]")
             else:
                 twin = twin or ax.twinx()
-                twin.plot(rho, da.values, "--", color=f"C{k}", label=f"{v} [{da.attrs.get('units', '')}] (right)")
+                twin.plot(x, da.values, "--", color=f"C{k}", label=f"{v} [{da.attrs.get('units', '')}] (right)")
         ax.set_yscale("log")
         ax.set_title("compaction (loading stage)", fontsize=9)
         ax.set_xlabel("relative density")
