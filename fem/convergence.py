@@ -17,7 +17,7 @@ from skfem import MeshQuad, MeshTri
 
 from .mesh import die_mesh
 
-__all__ = ["region_density", "end_index", "observed_orders", "refinement_table"]
+__all__ = ["region_density", "probe_cells", "end_index", "observed_orders", "refinement_table"]
 
 
 def end_index(ds, stage="sintering"):
@@ -40,6 +40,18 @@ def region_density(ds, n, coarse):
     M = np.bincount(owner, mass, minlength=nc)
     V = np.bincount(owner, vol, minlength=nc)
     return M / V, V
+
+
+def probe_cells(ds, n, pr, pz):
+    """Index of the cell holding the material point that started at ``(pr R, pz H0)`` (normalized
+    initial coordinates), and its current position at record ``n``. The mesh is Lagrangian, so a
+    cell is a material region: the probe follows the material (robust to a non-flat top face)."""
+    nv = int(ds.attrs["n_vertices"])
+    X0 = ds.position.values[0, :nv].T
+    cells = ds.cells.values.T
+    lin = (MeshTri if cells.shape[0] == 3 else MeshQuad)(X0, cells, sort_t=False)
+    idx = lin.element_finder()(np.asarray(pr, float) * X0[0].max(), np.asarray(pz, float) * X0[1].max())
+    return idx, ds.position.values[n][ds.cells.values[idx]].mean(axis=1)
 
 
 def coarse_mesh(cfg, nr, nz):

@@ -138,10 +138,13 @@ class DieModel:
         self.element, order = _vector_element(mesh)
         if order == 1:
             warnings.warn(
-                "linear (P1/Q1) velocity elements are not recommended: with the Olevsky material they lock "
-                "volumetrically as the density approaches 1 (K/G = 4/3 rho/(1 - rho) is about 20 at rho = 0.94, "
-                "40 at 0.97), and the density field with wall friction then gets worse under mesh refinement "
-                "(benchmarks/out/fem_speed_error.md); use order=2 (the default)", LockingWarning, stacklevel=2)
+                "linear (P1/Q1) velocity elements lock volumetrically as the body approaches full density "
+                "(the bulk-to-shear viscosity ratio K/G grows without bound; Olevsky: K/G = 4/3 rho/(1 - rho), "
+                "20 at rho = 0.94): with wall friction the cell densities then oscillate from cell to cell and "
+                "the oscillation grows under mesh refinement (P1 triangles, full protocol, 30 MPa, mu_w 0.3: "
+                "largest jump between neighbouring cells 0.06 at 8x4, 0.12 at 16x8, against 0.006 for P2 8x4; "
+                "benchmarks/results/fem_speed_error.md). Mean density and punch displacement stay usable; "
+                "the density field does not. Use order=2 (the default)", LockingWarning, stacklevel=2)
         self.intorder = config.intorder or 2 * order + 1
         self.mesh0 = mesh
         basis = Basis(mesh, self.element, intorder=self.intorder)
@@ -210,7 +213,11 @@ class DieModel:
                     f"non-positive or non-finite {name} = {arr[e, q]!r} at element {int(e)}, quadrature point "
                     f"{int(q)} (relative density {rho[e, q]:.6g}, T = {T:.2f} K, t = {t:.6g} s)", time=t)
         if s0 is not None and not np.all(np.isfinite(s0)):
-            raise MaterialError(f"material returned a non-finite sintering stress at t = {t:.6g} s", time=t)
+            e, q = np.argwhere(~np.isfinite(s0))[0]
+            raise MaterialError(
+                f"material {getattr(self.material, 'name', type(self.material).__name__)!r} returned a "
+                f"non-finite sintering stress sigma_s = {s0[e, q]!r} at element {int(e)}, quadrature point "
+                f"{int(q)} (relative density {rho[e, q]:.6g}, T = {T:.2f} K, t = {t:.6g} s)", time=t)
         A = asm(viscous_power, basis, G=np.ascontiguousarray(G), K=np.ascontiguousarray(K))
         if regime != VISCOUS and cfg.geometric_stiffness:
             Sc = [np.ascontiguousarray(c) for c in S]
@@ -219,11 +226,13 @@ class DieModel:
         if s0 is not None:
             s0 = np.ascontiguousarray(s0)
             b -= asm(prestress_power, basis, s_rr=s0, s_zz=s0, s_tt=s0, s_rz=np.zeros_like(s0))
+        trac = None
         if cfg.punch == "flexible":
             fb = FacetBasis(mesh, self.element, facets=mesh.boundaries["top"], intorder=self.intorder)
-            b += asm(punch_traction, fb, pressure=load)
+            trac = asm(punch_traction, fb, pressure=load)
+            b += trac
         sol = solve_quasistatic(A, b, self.dofs, -load * np.pi * self.R**2, cfg.friction_regularization,
-                                cfg.picard_tol, cfg.picard_maxiter, time=t)
+                                cfg.picard_tol, cfg.picard_maxiter, time=t, normal_load=trac)
         self.n_solves += 1
         uh = basis.interpolate(sol.u)
         D = strain_rate(uh, r)
@@ -295,10 +304,18 @@ class DieModel:
 
         path = self.config.last_good_path or os.path.join(tempfile.gettempdir(), f"multisinter_fem_last_good_{os.getpid()}.nc")
         written = None
+        try:
+            stage = f" ({self.schedule.stage_name(t)} stage)"
+        except Exception:  # noqa: BLE001 - the schedule's own trouble must not hide this failure
+            stage = ""
         if self.records:
-            write_netcdf(to_dataset(self, status=f"failed at t={t:.9g} s: {message}"), path)
+            last = self.records[-1]["time"]
+            write_netcdf(to_dataset(self, status=f"failed at t={t:.9g} s{stage}: {message}"), path)
             written = path
-        return exc_type(f"t = {t:.9g} s: {message}", time=t, last_good_path=written)
+            message = f"{message}; last good state: t = {last:.9g} s"
+        else:
+            message = f"{message}; no state to write (failed on the initial state)"
+        return exc_type(f"t = {t:.9g} s{stage}: {message}", time=t, last_good_path=written)
 
     # -- the run ------------------------------------------------------------------------------
     def run(self):

@@ -99,8 +99,12 @@ def prestress_power(w, p):
 
 @LinearForm
 def punch_traction(w, p):
-    """int t . w 2 pi r ds on the top face, uniform traction t = -p e_z (flexible punch)."""
-    return -p.pressure * w[1] * TWO_PI * p.x[0]
+    """int t . w 2 pi r ds on the top face, uniform pressure t = -p n (flexible punch; n the
+    outward normal of the current face). Its z-resultant is p times the *projected* area, p pi R^2
+    for any shape of the face (the face spans 0 <= r <= R), so the punch force is the prescribed
+    one however the face bends; a dead load -p e_z per current area would exceed it by the
+    face's extra area (2 % once friction bends the face)."""
+    return -p.pressure * (w[0] * p.n[0] + w[1] * p.n[1]) * TWO_PI * p.x[0]
 
 
 def _grad_with_hoop(v, r):

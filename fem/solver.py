@@ -10,7 +10,8 @@ Boundaries (node sets of the mesh's named facets; vector dofs are interleaved, n
 - regularized Coulomb friction on the die wall (and optionally the punch faces), lumped at the
   nodes: the tangential nodal force on the body is ``f_t = -mu N v_t / sqrt(v_t^2 + v_eps^2)``
   with ``N = max(-n . R, 0)`` the compressive nodal normal force (``R`` the reaction of the
-  normal constraint, ``n`` the outward normal sign) and ``v_eps = reg * max|v|``. The friction
+  normal constraint, ``n`` the outward normal sign; on the face of a flexible punch, which has
+  no normal constraint, ``R`` is the prescribed traction's nodal load) and ``v_eps = reg * max|v|``. The friction
   law is solved by two Picard iterations (lagged ``N`` and ``|v_t|``), then Newton to ``picard_tol``.
   ``mu = 0`` compiles no friction: the solve is one linear solve.
 
@@ -40,6 +41,7 @@ class FrictionSurface:
     normal: np.ndarray
     normal_sign: float
     mu: float
+    prescribed: bool = False  # normal force = the prescribed traction load (flexible punch face)
 
 
 @dataclass(frozen=True)
@@ -85,11 +87,12 @@ class DofSets:
             ("top", punch_friction, 1.0, top, top + 1),
             ("bottom", bottom_friction, -1.0, bottom, bottom + 1),
         ):
+            prescribed = name == "top" and not rigid
             if not np.isfinite(mu) or mu < 0:
                 raise ValueError(f"{name} friction coefficient must be >= 0, got {mu!r}")
             if mu > 0:
                 keep = ~np.isin(tang, fixed)  # a fixed tangential dof cannot slide
-                fr.append(FrictionSurface(name, tang[keep], norm[keep], ns, float(mu)))
+                fr.append(FrictionSurface(name, tang[keep], norm[keep], ns, float(mu), prescribed))
         return cls(n, fixed, top_z, bottom + 1, np.setdiff1d(wall + 1, bottom + 1), free, rigid, T, tuple(fr))
 
 
@@ -102,13 +105,14 @@ class Solution:
     iterations: int
 
 
-def _friction(u, R, dofs, veps, jacobian, A=None):
+def _friction(u, R, dofs, veps, jacobian, A=None, b=None):
     """Lumped friction nodal forces ``g`` (as a load on the left: A u - b + g = 0) and, if asked,
-    their derivative dg/du (sparse)."""
+    their derivative dg/du (sparse). ``b``: the load vector (normal force of a prescribed-traction
+    surface)."""
     g = np.zeros(dofs.n)
     rows, cols, vals = [], [], []
     for s in dofs.friction:
-        Rn = -s.normal_sign * R[s.normal]
+        Rn = -s.normal_sign * (b[s.normal] if s.prescribed else R[s.normal])
         N = np.maximum(Rn, 0.0)
         vt = u[s.tangential]
         q = np.sqrt(vt**2 + veps**2)
@@ -119,7 +123,7 @@ def _friction(u, R, dofs, veps, jacobian, A=None):
             cols.append(s.tangential)
             vals.append(s.mu * N * veps**2 / q**3)
             act = Rn > 0
-            if np.any(act):
+            if np.any(act) and not s.prescribed:  # a prescribed N does not depend on u
                 An = A[s.normal[act]].tocoo()
                 scale = s.mu * (vt / q)[act] * (-s.normal_sign)
                 rows.append(s.tangential[act][An.row])
@@ -132,15 +136,17 @@ def _friction(u, R, dofs, veps, jacobian, A=None):
 
 
 def solve_quasistatic(A, b, dofs: DofSets, punch_force: float, regularization: float = 1e-3,
-                      tol: float = 1e-10, maxiter: int = 50, time=None) -> Solution:
+                      tol: float = 1e-10, maxiter: int = 50, time=None, normal_load=None) -> Solution:
     """Solve ``A u - b + g(u) = 0`` with the constraints of ``dofs`` (see module docstring).
 
     ``A``: assembled viscous (or tangent) matrix; ``b``: load without the punch force;
     ``punch_force``: total z-force of the rigid punch on the body (``-p pi R^2``), ignored
     for a flexible punch (whose traction is already in ``b``). With friction: ``v_eps`` is fixed
     from the frictionless solution, then two Picard (lagged coefficient) iterations and Newton
-    iterations on the full regularized law to ``|dx| <= tol |x|``.
+    iterations on the full regularized law to ``|dx| <= tol |x|``. ``normal_load``: nodal load of
+    the flexible punch's traction (the normal force of its face friction), else unused.
     """
+    nb = normal_load
     T = dofs.T
     Tt = T.T.tocsr()
     fp = np.zeros(T.shape[1])
@@ -158,12 +164,12 @@ def solve_quasistatic(A, b, dofs: DofSets, punch_force: float, regularization: f
         for it in range(1, maxiter + 1):
             R = A @ u - b
             if it <= 2:  # Picard: friction as a lagged drag coefficient
-                g = _friction(u, R, dofs, veps, False)
+                g = _friction(u, R, dofs, veps, False, b=nb)
                 c = np.divide(g, u, out=np.zeros_like(g), where=u != 0)
                 K = (K0 + Tt @ sp.diags(c) @ T).tocsc()
                 x_new = splu(K).solve(Tt @ b + fp)
             else:  # Newton on F(x) = T^t (A T x - b + g(T x)) - fp, backtracking on |F|
-                g, J = _friction(u, R, dofs, veps, True, A)
+                g, J = _friction(u, R, dofs, veps, True, A, b=nb)
                 F = Tt @ (R + g) - fp
                 K = (K0 + Tt @ J @ T).tocsc()
                 step = splu(K).solve(F)
@@ -173,7 +179,7 @@ def solve_quasistatic(A, b, dofs: DofSets, punch_force: float, regularization: f
                     x_new = x - lam * step
                     u_new = T @ x_new
                     R_new = A @ u_new - b
-                    F_new = Tt @ (R_new + _friction(u_new, R_new, dofs, veps, False)) - fp
+                    F_new = Tt @ (R_new + _friction(u_new, R_new, dofs, veps, False, b=nb)) - fp
                     if np.linalg.norm(F_new) < f0 or lam < 1e-6:
                         break
                     lam *= 0.5
@@ -186,7 +192,7 @@ def solve_quasistatic(A, b, dofs: DofSets, punch_force: float, regularization: f
         else:
             raise StepError(f"friction iteration did not converge in {maxiter} iterations "
                             f"(relative changes of the last iterations: {np.array2string(np.array(hist[-6:]), precision=2)})", time=time)
-        g = _friction(u, A @ u - b, dofs, veps, False)
+        g = _friction(u, A @ u - b, dofs, veps, False, b=nb)
     R = A @ u - b
     V = float(u[dofs.top_z[0]]) if dofs.top_z.size else 0.0
     return Solution(u, R, -g, V, it)

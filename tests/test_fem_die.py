@@ -71,6 +71,8 @@ def test_frictionless_is_homogeneous_and_matches_the_closed_die_ode(frictionless
     ref = closed_die_ode(MAT, s, 0.6, ds.time.values)
     err = np.abs(ds.mean_relative_density.values - ref).max()
     assert err < 1e-6, err
+    # mass over the whole protocol (conserved by construction: rho dV per quadrature point)
+    assert np.abs(ds.mass.values / ds.mass.values[0] - 1).max() < 1e-10
     # and the end values are the physically expected ones (0.60 fill, 30 MPa)
     assert ds.mean_relative_density.values[-1] == pytest.approx(0.98599, abs=1e-4)
 
@@ -94,18 +96,31 @@ def _regions(ds, n):
 def test_friction_density_field_and_forces_balance(with_friction):
     """Single-action pressing, mu_w = 0.3, frictionless punch faces, end of a 900 s hold.
 
-    Physically expected field of a compressible viscous (and, in loading, hypoelastic Heckel)
-    body: the wall drags the material near it, so it is compressed less the farther it is from
-    the moving punch: the bottom-wall corner is the least dense region, the top-wall corner
-    (moving punch at the wall) the densest. The core is almost uniform: for H/D = 0.25 the wall
-    shear decays within about one height of the wall, so the density right under the moving
-    punch equals the centre's to 2e-4 (and is slightly *higher*, as the axial stress falls
-    with depth; Janssen). The issue's "lower near the moving punch" holds in frictional
-    plasticity models (Train's low-density zone under the punch comes from a pressure-dependent
-    yield surface), not in the linear viscous law of SPEC 8. Measured (P2 6x3): centre 0.89478,
-    under the punch +1.9e-4, bottom core -2.3e-4, near the wall -2.2e-3, top-wall corner
-    +0.011, bottom-wall corner -0.018. Tolerance 1e-3 on |top - centre|: 5x the measured value
-    and 3x the field's mesh error at this resolution (test_mesh_convergence_orders).
+    What holds for this model, and what does not (named points and all punch options:
+    benchmarks/results/fem_friction_field.md). The wall drags the material next to it, so the
+    material near the wall is compressed less, and the less the farther it is from the moving
+    punch: the wall band is less dense than the centre and the bottom-wall corner is the least
+    dense region (every option). The issue's "lower near the moving punch" does *not* hold
+    here, for two reasons:
+
+    - the wall's influence does not reach the axis. Away from the wall the specimen is a
+      closed-die column with no shear; a wall disturbance decays like exp(-pi d / h) with the
+      distance d from the wall (h the height: 60 mm against 20-30 mm, 1e-4), so the axis column
+      is uniform in z (the point under the punch on the axis equals the centre to 1e-4 for a
+      rigid punch with or without punch-face friction, at the end of loading and of the hold);
+    - under a linear viscous law (and the hypoelastic Heckel tangent of loading) the local
+      densification rate is set by the local mean stress, ``e = (sigma_m - sigma_s)/K``, and
+      friction on the wall only takes axial force away with depth (Janssen): no mechanism puts
+      less stress under the punch than below it. The low-density zone under the punch of
+      powder compaction (Train 1957) comes from pressure-dependent plasticity (a shear cone /
+      arching from the punch edge), which this material law does not have. Even a tall
+      specimen (H/D = 1, where the wall does reach the axis) is denser under the punch than at
+      the centre (+75e-4 with a frictionless rigid punch, +13e-4 with punch friction 0.3).
+
+    Measured (P2 6x3, here): centre 0.89478, under the punch +1.9e-4, bottom core -2.3e-4,
+    wall band -2.2e-3, top-wall corner +0.011, bottom-wall corner -0.018. Tolerance 1e-3 on
+    |top - centre|: 5x the measured value and 3x the field's mesh error at this resolution
+    (test_mesh_convergence_orders).
     """
     ds, _ = with_friction
     n = ds.sizes["time"] - 1
@@ -166,6 +181,58 @@ def test_punch_face_friction_opposes_and_arrests_radial_slip():
         assert np.all(N > 0)  # the punch presses on every face node
         assert np.all(ft * vt <= 0) and np.sum(ft) > 0  # opposes the (inward) slip: outward on the body
         assert np.all(np.abs(ft) <= 0.3 * N * (1 + 1e-12))  # regularized Coulomb bound
+
+
+def test_flexible_punch_face_friction_takes_its_normal_force_from_the_traction():
+    """A flexible punch is a prescribed traction, with no normal reaction: its face friction takes
+    N from the traction's nodal load. Without it the face slips inward at 4 % of the punch speed;
+    with mu = 0.3 the slip drops below 3e-4 (measured 2.6e-4; regularization scale 1e-3)."""
+    from skfem import FacetBasis, asm
+
+    from fem.forms import punch_traction
+    from homogenization.material_point import COMPACTION, VISCOUS
+
+    for regime, t, k in ((COMPACTION, 30.0, 0), (VISCOUS, 100.0, 1)):
+        slips = {}
+        for mu_p in (0.0, 0.3):
+            m = DieModel(MAT, short_schedule(), DieConfig(nr=8, nz=4, punch="flexible", wall_friction=0.3,
+                                                          punch_friction=mu_p))
+            ev = m.evaluate(t, m.mesh0.doflocs.copy(), np.zeros((4,) + m.mass_q.shape), regime, k)
+            top = np.unique(m.mesh0.facets[:, m.mesh0.boundaries["top"]])
+            slips[mu_p] = ev["V"][0, top] / np.abs(ev["V"][1, top]).max()
+        assert slips[0.0].min() < -0.03 and np.abs(slips[0.3]).max() < 3e-4
+        (surf,) = [f for f in m.dofs.friction if f.name == "top"]
+        fb = FacetBasis(m.mesh0, m.element, facets=m.mesh0.boundaries["top"], intorder=m.intorder)
+        N = -asm(punch_traction, fb, pressure=ev["load"])[surf.normal]
+        ft, vt = ev["sol"].friction_force[surf.tangential], ev["sol"].u[surf.tangential]
+        assert np.all(N > 0) and np.all(ft * vt <= 0) and np.sum(ft) > 0
+        assert np.all(np.abs(ft) <= 0.3 * N * (1 + 1e-12))
+
+
+def test_flexible_punch_force_is_the_prescribed_one_on_the_bent_face():
+    """The flexible punch is a pressure -p n on the current face: its z-resultant is p pi R^2
+    however friction bends the face (a dead load -p e_z per current area gave 2 % more, and the
+    force balance failed by that much). Balance 1e-6 relative in the viscous stages (measured
+    1e-14). Known gap, not asserted: in the loading stage the rate problem lacks the pressure's
+    load-stiffness term (d(n dA)/dt), so the integrated stress drifts from equilibrium by
+    3e-3 of p pi R^2 with a flexible punch (1e-14 with the rigid one)."""
+    from skfem import FacetBasis, asm
+
+    from fem.forms import punch_traction
+
+    cfg = DieConfig(nr=4, nz=2, punch="flexible", wall_friction=0.3, punch_friction=0.3, rtol=1e-3)
+    m = DieModel(MAT, short_schedule(hold=300.0), cfg)
+    ds = m.run()
+    top_z = ds.position.values[-1, np.unique(m.mesh0.facets[:, m.mesh0.boundaries["top"]]), 1]
+    assert np.ptp(top_z) > 1e-3 * ds.height.values[-1]  # the face did bend
+    mesh = dataclasses.replace(m.mesh0, doflocs=ds.position.values[-1].T)
+    fb = FacetBasis(mesh, m.element, facets=mesh.boundaries["top"], intorder=m.intorder)
+    fz = asm(punch_traction, fb, pressure=30e6)[1::2].sum()
+    assert fz == pytest.approx(-30e6 * np.pi * 0.06**2, rel=1e-12)
+    v = ds.regime.values == "viscous"
+    F = ds.punch_force.values[v]
+    assert np.max(np.abs(F - ds.bottom_force.values[v] - ds.wall_friction_force.values[v]) / F) < 1e-6
+    assert ds.wall_friction_force.values[v].min() > 0.02 * F.min()
 
 
 def test_linear_elements_warn_about_locking():
