@@ -115,7 +115,8 @@ def test_friction_density_field_and_forces_balance(with_friction):
       powder compaction (Train 1957) comes from pressure-dependent plasticity (a shear cone /
       arching from the punch edge), which this material law does not have. Even a tall
       specimen (H/D = 1, where the wall does reach the axis) is denser under the punch than at
-      the centre (+75e-4 with a frictionless rigid punch, +13e-4 with punch friction 0.3).
+      the centre (+113e-4 with a frictionless rigid punch, +48e-4 with punch friction 0.3,
+      +210e-4 with a flexible punch; full protocol, end of the hold).
 
     Measured (P2 6x3, here): centre 0.89478, under the punch +1.9e-4, bottom core -2.3e-4,
     wall band -2.2e-3, top-wall corner +0.011, bottom-wall corner -0.018. Tolerance 1e-3 on
@@ -209,7 +210,7 @@ def test_flexible_punch_face_friction_takes_its_normal_force_from_the_traction()
         assert np.all(np.abs(ft) <= 0.3 * N * (1 + 1e-12))
 
 
-def test_flexible_punch_force_is_the_prescribed_one_on_the_bent_face():
+def test_flexible_punch_force_and_density_field():
     """The flexible punch is a pressure -p n on the current face: its z-resultant is p pi R^2
     however friction bends the face (a dead load -p e_z per current area gave 2 % more, and the
     force balance failed by that much). Balance 1e-6 relative in the viscous stages (measured
@@ -233,6 +234,17 @@ def test_flexible_punch_force_is_the_prescribed_one_on_the_bent_face():
     F = ds.punch_force.values[v]
     assert np.max(np.abs(F - ds.bottom_force.values[v] - ds.wall_friction_force.values[v]) / F) < 1e-6
     assert ds.wall_friction_force.values[v].min() > 0.02 * F.min()
+    # the field: a flexible punch does not force the outer ring down, so the whole wall band,
+    # top-wall corner included, is less dense than the centre; still no low-density zone under
+    # the punch (away from the wall). Region means, this 4x2 run (6x3 in brackets): centre
+    # 0.7821 (0.7819), wall band -0.0143 (-0.0120), bottom-wall corner -0.0237 (-0.0246),
+    # top-wall corner -0.0049 (-0.0012), under the punch +0.0020 (+0.0024).
+    rho, r, z = _regions(ds, ds.sizes["time"] - 1)
+    centre = rho[(r < 0.5) & (z > 0.3) & (z < 0.7)].mean()
+    assert rho[r > 0.85].mean() < centre - 5e-3
+    assert rho[(r > 0.85) & (z < 0.3)].mean() < centre - 0.01
+    assert rho[(r > 0.85) & (z > 0.7)].mean() < centre
+    assert rho[(r < 0.5) & (z > 0.8)].mean() > centre
 
 
 def test_linear_elements_warn_about_locking():
