@@ -49,6 +49,17 @@ D_SERVO_P = 8  # measured servo pressure [Pa]
 D_SERVO_T = 9  # target servo pressure [Pa]
 N_DIAG = 10
 
+# cell servo layout (stress control of a periodic cell, see advance())
+CS_ACTIVE, CS_BAND, CS_RATE, CS_ALPHA, CS_TAUI = 0, 1, 2, 3, 4
+CS_MASK = 5      # 9 entries: 1 where the component (a, b) is stress-controlled
+CS_TARGET = 14   # 9 entries: target Cauchy stress [Pa] (tension positive)
+CS_INT = 23      # 9 entries: time integral of the normalised error [s]
+CS_FILT = 32     # 9 entries: filtered measured stress [Pa]
+CS_RAW = 41      # 9 entries: stress of the last step [Pa]
+CS_SUM = 50      # 9 entries: sum of the per-step stress since the caller last cleared it [Pa]
+CS_NSUM = 59     # number of steps in that sum
+N_CSERVO = 60
+
 # parameter tuple layout: (E_star, G_star, E, beta, xi, mu, E_star_wall, G_star_wall)
 
 
@@ -366,6 +377,83 @@ def measure_pairs(pos, radius, H, pi, pj, shift, ft, model, prm, Fc, S, diag):
 
 
 @njit(cache=True)
+def cell_stress(pos, H, pi, pj, shift, Fc, S):
+    """Love-Weber sum ``S = sum_c f (x) l`` (tension positive, like :func:`measure_pairs`) over every
+    pair that carries a force; nothing else. Used by the cell servo every step."""
+    for a in range(3):
+        for b in range(3):
+            S[a, b] = 0.0
+    for c in range(pi.shape[0]):
+        f0, f1, f2 = Fc[c, 0], Fc[c, 1], Fc[c, 2]
+        if f0 == 0.0 and f1 == 0.0 and f2 == 0.0:
+            continue
+        i = pi[c]
+        j = pj[c]
+        s0, s1, s2 = shift[c, 0], shift[c, 1], shift[c, 2]
+        l0 = pos[j, 0] - pos[i, 0] - (H[0, 0] * s0 + H[0, 1] * s1 + H[0, 2] * s2)
+        l1 = pos[j, 1] - pos[i, 1] - (H[1, 0] * s0 + H[1, 1] * s1 + H[1, 2] * s2)
+        l2 = pos[j, 2] - pos[i, 2] - (H[2, 0] * s0 + H[2, 1] * s1 + H[2, 2] * s2)
+        S[0, 0] -= f0 * l0
+        S[0, 1] -= f0 * l1
+        S[0, 2] -= f0 * l2
+        S[1, 0] -= f1 * l0
+        S[1, 1] -= f1 * l1
+        S[1, 2] -= f1 * l2
+        S[2, 0] -= f2 * l0
+        S[2, 1] -= f2 * l1
+        S[2, 2] -= f2 * l2
+
+
+@njit(cache=True)
+def cell_servo_update(cservo, Sc, H, L, dt):
+    """Stress control of a periodic cell, per component (SPEC 5: strain-rate, stress or mixed).
+
+    For every stress-controlled component ``(a, b)`` (``cservo[CS_MASK + 3a + b] = 1``; off-diagonal
+    components symmetric), the measured Cauchy stress ``sigma = S / V`` is low-pass filtered with the
+    fraction ``alpha`` per step, the normalised error ``e = (sigma_target - sigma_f) / band`` is
+    integrated in time, and the velocity gradient is set to
+    ``L_ab = rate_max clip(e + int(e) dt / tau_I, -1, 1)`` (a PI controller: raising the stress
+    needs a larger, more tensile, strain rate in a viscous or elastic body; the integral is frozen
+    while the output saturates, so that it does not wind up). Strain-rate-controlled
+    components keep the ``L`` the caller set. Every step the (symmetrised) stress is also stored in
+    ``CS_RAW`` and added to ``CS_SUM`` (``CS_NSUM`` counts the steps), for time averages; with
+    an all-zero mask the servo only measures."""
+    V = abs(H[0, 0] * (H[1, 1] * H[2, 2] - H[1, 2] * H[2, 1]) - H[0, 1] * (H[1, 0] * H[2, 2] - H[1, 2] * H[2, 0])
+            + H[0, 2] * (H[1, 0] * H[2, 1] - H[1, 1] * H[2, 0]))
+    band = cservo[CS_BAND]
+    rate = cservo[CS_RATE]
+    alpha = cservo[CS_ALPHA]
+    tau_inv = cservo[CS_TAUI]
+    cservo[CS_NSUM] += 1.0
+    for a in range(3):
+        for b in range(a, 3):
+            k = 3 * a + b
+            sig = 0.5 * (Sc[a, b] + Sc[b, a]) / V
+            cservo[CS_RAW + k] = sig
+            cservo[CS_RAW + 3 * b + a] = sig
+            cservo[CS_SUM + k] += sig
+            if b != a:
+                cservo[CS_SUM + 3 * b + a] += sig
+            if cservo[CS_MASK + k] < 0.5:
+                continue
+            f = (1.0 - alpha) * cservo[CS_FILT + k] + alpha * sig
+            cservo[CS_FILT + k] = f
+            e = (cservo[CS_TARGET + k] - f) / band
+            u = e + cservo[CS_INT + k] * tau_inv
+            # conditional integration (anti-windup): the integral grows only while the output is
+            # not saturated, or when the error drives it back from saturation
+            if (u < 1.0 or e < 0.0) and (u > -1.0 or e > 0.0):
+                cservo[CS_INT + k] += e * dt
+                u = e + cservo[CS_INT + k] * tau_inv
+            if u > 1.0:
+                u = 1.0
+            elif u < -1.0:
+                u = -1.0
+            L[a, b] = rate * u
+            L[b, a] = rate * u
+
+
+@njit(cache=True)
 def wall_forces(pos, vel, omega, radius, mass, wkind, wpt, wnrm, wrad, wvel, wall_ft, model, prm, dt,
                 force, torque, wforce, measure, S, diag):
     """Particle-wall contacts (rigid walls), added to ``force``/``torque``: planes (``wnrm`` = unit
@@ -542,7 +630,7 @@ def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
             wkind, wpt, wnrm, wrad, wvel, wall_ft,
             model, prm, servo, pos_ref, H_ref, skin, ke_limit,
             Fc, Tc, kmc, force, torque, wforce, S, diag, work, vdamp,
-            radius0, thermal, hist, sprm):
+            radius0, thermal, hist, sprm, cservo, Sc):
     """Run up to ``nsteps`` leap-frog steps.
 
     Stops early when the Verlet list must be rebuilt (non-affine displacement plus affine pair
@@ -566,6 +654,11 @@ def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
     (D0 delta Omega / k_B, dH / R, time_scaling, T_switch, switched) give ``D_eff(T)`` scaled by the
     time scaling, the switch temperature and whether the switch has happened; ``sprm[14]`` gets the
     thermal growth rate ``r'/r`` of the radii.
+
+    Cell servo (periodic cells): with ``cservo[CS_ACTIVE] = 1`` the stress-controlled components of
+    ``L`` are updated at the end of every step by :func:`cell_servo_update` from the Love-Weber
+    stress of that step (``Sc`` is scratch space, 3x3), so that the next step deforms the cell
+    consistently with its particles.
     """
     n = pos.shape[0]
     sw = int(servo[0])
@@ -660,6 +753,9 @@ def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
             for b in range(3):
                 H[a, b] = Hn[a, b]
         t += dt
+        if cservo[CS_ACTIVE] > 0.5:
+            cell_stress(pos, H, pi, pj, shift, Fc, Sc)
+            cell_servo_update(cservo, Sc, H, L, dt)
         if not (math.isfinite(ke) and math.isfinite(umax2)):
             _km(kmc, diag)
             return step + 1, t, NAN

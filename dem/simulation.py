@@ -161,6 +161,8 @@ class Simulation:
             raise ValueError(f"numerics.skin must be > 0, got {skin!r}")
         self.failure_path = failure_path
         self.servo = np.array([-1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0])
+        self.cservo = np.zeros(K.N_CSERVO)
+        self._Sc = np.zeros((3, 3))
         self.friction_on = self.contact.friction > 0
         nw = len(self.walls.kind)
         self.wall_ft = np.zeros((len(rad), nw, 3)) if self.friction_on else None
@@ -388,8 +390,71 @@ class Simulation:
     def clear_servo(self):
         self.servo[0] = -1.0
 
+    def set_cell_stress_control(self, mask, target, *, band, rate_max, relax_steps=50, integral_steps=1000,
+                                reset=False):
+        """Stress control of chosen components of a periodic cell (see :func:`dem.kernels.cell_servo_update`).
+
+        ``mask`` (3x3 booleans, symmetric): the stress-controlled components; the others follow the
+        velocity gradient set with :meth:`set_velocity_gradient`. ``target`` (3x3) [Pa], tension
+        positive. ``band`` [Pa]: the stress error that asks for the full rate ``rate_max`` [1/s];
+        the measured stress is filtered over ``relax_steps`` steps and the integral term acts over
+        ``integral_steps`` steps (of the current step size). ``reset`` clears the integral and the
+        filter (a new control problem); otherwise they carry over, so a control changed between
+        chunks stays smooth."""
+        if not self.periodic.all():
+            raise ValueError("cell stress control needs a periodic cell in all three directions")
+        mask = np.asarray(mask, dtype=bool).reshape(3, 3)
+        target = np.asarray(target, dtype=float).reshape(3, 3)
+        if not (np.array_equal(mask, mask.T) and np.allclose(target, target.T)):
+            raise ValueError("cell stress control: mask and target must be symmetric")
+        if not np.all(np.isfinite(target)):
+            raise ValueError("cell stress control: target stress contains non-finite values")
+        for key, v in (("band", band), ("rate_max", rate_max), ("relax_steps", relax_steps),
+                       ("integral_steps", integral_steps)):
+            if not np.isfinite(v) or v <= 0:
+                raise ValueError(f"cell stress control: {key} must be > 0, got {v!r}")
+        cs = self.cservo
+        first = cs[K.CS_ACTIVE] < 0.5
+        cs[K.CS_ACTIVE] = 1.0
+        cs[K.CS_BAND] = band
+        cs[K.CS_RATE] = rate_max
+        cs[K.CS_ALPHA] = 1.0 / max(1.0, float(relax_steps))
+        cs[K.CS_TAUI] = 1.0 / (float(integral_steps) * self.dt)
+        newmask = mask.reshape(-1).astype(float)
+        if reset or first:
+            cs[K.CS_INT:K.CS_INT + 9] = 0.0
+            # start the filter from the current stress so that the controller does not kick
+            cs[K.CS_FILT:K.CS_FILT + 9] = self.S.reshape(-1) / self.cell_volume() if first else cs[K.CS_RAW:K.CS_RAW + 9]
+        else:
+            turned_on = (newmask > 0.5) & (cs[K.CS_MASK:K.CS_MASK + 9] < 0.5)
+            cs[K.CS_INT:K.CS_INT + 9][turned_on] = 0.0
+            cs[K.CS_FILT:K.CS_FILT + 9][turned_on] = cs[K.CS_RAW:K.CS_RAW + 9][turned_on]
+        cs[K.CS_MASK:K.CS_MASK + 9] = newmask
+        cs[K.CS_TARGET:K.CS_TARGET + 9] = target.reshape(-1)
+
+    def clear_cell_stress_control(self):
+        self.cservo[:] = 0.0
+
+    def mean_cell_stress(self, clear=True):
+        """Mean Love-Weber stress (3x3) [Pa] over the steps since the last clear (needs the cell servo
+        active, see :meth:`set_cell_stress_control`); ``clear`` starts a new average."""
+        cs = self.cservo
+        n = cs[K.CS_NSUM]
+        if n < 1:
+            raise ValueError("no stress has been measured since the last clear: run some steps with the cell servo on")
+        m = cs[K.CS_SUM:K.CS_SUM + 9].reshape(3, 3) / n
+        if clear:
+            cs[K.CS_SUM:K.CS_SUM + 9] = 0.0
+            cs[K.CS_NSUM] = 0.0
+        return m.copy()
+
+    @property
+    def cell_stress(self):
+        """Love-Weber stress of the last step as the cell servo measured it (3x3) [Pa]."""
+        return self.cservo[K.CS_RAW:K.CS_RAW + 9].reshape(3, 3).copy()
+
     _STATE = ("pos", "vel", "omega", "H", "hist", "pi", "pj", "shift", "adj_start", "adj_ent", "wall_ft",
-              "pos_ref", "H_ref", "Fc", "Tc", "kmc", "radius", "thermal", "sprm")
+              "pos_ref", "H_ref", "Fc", "Tc", "kmc", "radius", "thermal", "sprm", "L", "cservo")
 
     def snapshot(self):
         """A deep copy of the full mutable state (for restarts and failure dumps)."""
@@ -407,7 +472,7 @@ class Simulation:
 
     # -- checkpoints ----------------------------------------------------------------------------
     _CKPT_ARRAYS = ("pos", "vel", "omega", "H", "hist", "pi", "pj", "shift", "adj_start", "adj_ent", "wall_ft",
-                    "pos_ref", "H_ref", "Fc", "Tc", "kmc", "radius", "thermal", "sprm", "ext_force", "L", "servo",
+                    "pos_ref", "H_ref", "Fc", "Tc", "kmc", "radius", "thermal", "sprm", "ext_force", "L", "servo", "cservo",
                     "diag", "S", "wforce", "force", "torque")
     _CKPT_SCALARS = ("t", "step", "dt", "_km_seen", "background_damping", "rebuilds", "fixed_dt", "friction_on")
 
@@ -527,7 +592,7 @@ class Simulation:
                                    self.servo, self.pos_ref, self.H_ref, self.skin, lim,
                                    self.Fc, self.Tc, self.kmc, self.force, self.torque, self.wforce, self.S,
                                    self.diag, self.work, math.exp(-self.background_damping * self.dt),
-                                   self.radius0, self.thermal, self.hist, self.sprm)
+                                   self.radius0, self.thermal, self.hist, self.sprm, self.cservo, self._Sc)
             self.t = t
             self.step += k
             done += k

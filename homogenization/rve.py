@@ -1,0 +1,571 @@
+"""The periodic representative volume (RVE) with the full contact physics, as a material (SPEC 5, 7, 8).
+
+An :class:`RVE` is a periodic DEM cell (``dem.Simulation`` with the sintering state machine on)
+driven per component of the macroscopic strain rate or stress (:class:`Control`):
+
+- strain-rate control: the cell deforms affinely with the prescribed (mechanical) rate;
+- stress control: a PI servo on the velocity gradient (:func:`dem.kernels.cell_servo_update`) holds
+  the Love-Weber stress at its target;
+- mixed: e.g. closed die (lateral strain rate 0, axial stress ``-p``), free sintering (stress 0).
+
+Time and mass scaling follow SPEC 4: the run chooses the time-scaling factor ``s_t`` after every
+chunk so that the inertia number ``I = |D| d sqrt(rho_s s_m / p_ref)`` equals ``inertia_target``
+(``p_ref`` the larger of the controlled stress and a sintering-stress scale). Rates and times in
+the results are physical (simulated ones divided by ``s_t``); strain rates are mechanical (the
+thermal expansion rate ``alpha T_dot / (1 + alpha (T - T_0))`` removed), consistent with the
+relative density of SPEC 7, which thermal expansion alone does not change.
+
+Results are ``xarray.Dataset`` s with ``time`` (physical) and the DESIGN names: ``stress``
+(time, i, j; averaged over the steps since the previous record), ``strain_rate`` (time, i, j),
+``relative_density``, ``temperature``, ``coordination_number``, ``mean_neck_radius``, neck
+statistics, energies and the scaling factors in use.
+
+:func:`run_rve_case` is the pure function a sweep calls: one case dict in, one Dataset out,
+deterministic for a seed and thread count.
+"""
+from __future__ import annotations
+
+import functools
+import json
+import math
+import time as _time
+from dataclasses import dataclass, field
+
+import numpy as np
+import xarray as xr
+
+from dem.material import T_ROOM, Material, get_material
+from dem.scenes import VERSION, periodic_packing
+from dem import kernels as K
+from dem.simulation import ContactModel, Simulation
+
+__all__ = ["Control", "RVE", "CONTROLS", "run_rve_case", "generate_rve"]
+
+CONTROLS = ("free_sintering", "hydrostatic", "uniaxial", "closed_die", "strain_rate", "compaction")
+_AXES = {"x": 0, "y": 1, "z": 2, 0: 0, 1: 1, 2: 2}
+
+
+def _axis(axis):
+    if axis not in _AXES:
+        raise ValueError(f"axis must be one of 'x', 'y', 'z' (or 0, 1, 2), got {axis!r}")
+    return _AXES[axis]
+
+
+@dataclass(frozen=True)
+class Control:
+    """What is prescribed on each component of a periodic cell.
+
+    ``stress_mask`` (3x3 bool, symmetric): True where the stress is prescribed (``stress`` [Pa],
+    tension positive), False where the mechanical strain rate is (``strain_rate`` [1/s], physical
+    time). Off-diagonal components are strain-rate controlled (zero: the cell does not shear) in
+    the presets. ``stress_end``: with a value, the stress target ramps linearly from ``stress``
+    to ``stress_end`` over the run's duration (the compaction stage).
+    """
+
+    name: str
+    stress_mask: np.ndarray
+    stress: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+    strain_rate: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+    stress_end: np.ndarray | None = None
+
+    def __post_init__(self):
+        m = np.asarray(self.stress_mask, dtype=bool).reshape(3, 3)
+        s = np.asarray(self.stress, dtype=float).reshape(3, 3)
+        d = np.asarray(self.strain_rate, dtype=float).reshape(3, 3)
+        for key, a in (("stress", s), ("strain_rate", d)):
+            if not np.all(np.isfinite(a)):
+                raise ValueError(f"control {self.name!r}: {key} contains non-finite values")
+            if not np.allclose(a, a.T, rtol=0, atol=1e-12 * max(1.0, np.abs(a).max())):
+                raise ValueError(f"control {self.name!r}: {key} must be symmetric")
+        if not np.array_equal(m, m.T):
+            raise ValueError(f"control {self.name!r}: stress_mask must be symmetric")
+        object.__setattr__(self, "stress_mask", m)
+        object.__setattr__(self, "stress", np.where(m, s, 0.0))
+        object.__setattr__(self, "strain_rate", np.where(m, 0.0, d))
+        if self.stress_end is not None:
+            e = np.asarray(self.stress_end, dtype=float).reshape(3, 3)
+            if not np.all(np.isfinite(e)):
+                raise ValueError(f"control {self.name!r}: stress_end contains non-finite values")
+            object.__setattr__(self, "stress_end", np.where(m, e, 0.0))
+
+    @property
+    def mixed(self) -> bool:
+        return bool(self.stress_mask.any())
+
+    def target(self, fraction: float):
+        """Stress target at ``fraction`` (0..1) of the run."""
+        if self.stress_end is None:
+            return self.stress
+        return self.stress + (self.stress_end - self.stress) * min(max(fraction, 0.0), 1.0)
+
+    @property
+    def stress_scale(self) -> float:
+        s = np.abs(self.stress).max()
+        if self.stress_end is not None:
+            s = max(s, np.abs(self.stress_end).max())
+        return float(s)
+
+    # -- presets ------------------------------------------------------------------------------
+    @classmethod
+    def free_sintering(cls):
+        """Stress 0 on the normal components (free sintering, SPEC 8)."""
+        return cls("free_sintering", np.eye(3, dtype=bool))
+
+    @classmethod
+    def hydrostatic(cls, pressure):
+        """Normal stresses ``-pressure``."""
+        return cls("hydrostatic", np.eye(3, dtype=bool), -float(pressure) * np.eye(3))
+
+    @classmethod
+    def uniaxial(cls, pressure, axis="z"):
+        """Axial stress ``-pressure`` along ``axis``, the two lateral normal stresses 0."""
+        a = _axis(axis)
+        s = np.zeros((3, 3))
+        s[a, a] = -float(pressure)
+        return cls("uniaxial", np.eye(3, dtype=bool), s)
+
+    @classmethod
+    def closed_die(cls, pressure, axis="z", pressure_start=None):
+        """Axial stress ``-pressure`` along ``axis``, lateral strain rates 0 (a frictionless die).
+        With ``pressure_start`` the axial stress ramps from it to ``pressure`` (compaction)."""
+        a = _axis(axis)
+        m = np.zeros((3, 3), dtype=bool)
+        m[a, a] = True
+        s = np.zeros((3, 3))
+        if pressure_start is None:
+            s[a, a] = -float(pressure)
+            return cls("closed_die", m, s)
+        s[a, a] = -float(pressure_start)
+        e = np.zeros((3, 3))
+        e[a, a] = -float(pressure)
+        return cls("compaction", m, s, stress_end=e)
+
+    @classmethod
+    def rate(cls, strain_rate):
+        """Every component strain-rate controlled (3x3 [1/s], symmetric)."""
+        return cls("strain_rate", np.zeros((3, 3), dtype=bool), strain_rate=strain_rate)
+
+
+def generate_rve(n_particles=300, *, seed=0, jamming_pressure=0.1e6, distribution="normal", material=None,
+                 contact=None, insertion_density=0.5, generation_inertia=5e-3, progress=False, **dist_kw):
+    """A jammed periodic packing (SPEC 5 size distribution by default): random loose insertion,
+    frictionless affine compression to ``insertion_density``, then hydrostatic compression under
+    stress control with the full Kelvin-Voigt contact (friction included) to
+    ``jamming_pressure`` [Pa] at room temperature, until the stress holds within 2 % and the kinetic
+    energy has decayed (at the inertia number ``generation_inertia``: only the end state matters).
+    The density is what the packing reaches (about 0.64 for the default powder). Returns
+    ``(positions, radii, H)`` with the particles at rest."""
+    if distribution == "normal":
+        dist_kw = {"mean_diameter": 15e-6, "std_diameter": 4e-6, "min_diameter": 5e-6, "max_diameter": 30e-6} | dist_kw
+    if not np.isfinite(jamming_pressure) or jamming_pressure <= 0:
+        raise ValueError(f"jamming_pressure must be > 0 Pa, got {jamming_pressure!r}")
+    material = material or get_material()
+    pos, rad, H = periodic_packing(int(n_particles), material=material, seed=seed, distribution=distribution,
+                                   solid_fraction=insertion_density, progress=progress, **dist_kw)
+    rve = RVE(pos, rad, H, material, contact, seed=seed, inertia_target=generation_inertia)
+    rve.equilibrate(Control.hydrostatic(jamming_pressure), progress=progress)
+    sim = rve.sim
+    sim.vel[:] = 0.0
+    if sim.omega is not None:
+        sim.omega[:] = 0.0
+    return sim.pos.copy(), sim.radius0.copy(), sim.H.copy()
+
+
+def _var(dims, data, units, long_name):
+    return (dims, np.asarray(data), {"units": units, "long_name": long_name})
+
+
+class RVE:
+    """A periodic RVE that carries its state between calls of :meth:`run` (a material point's
+    history). Temperature changes expand the cell affinely with the particles.
+
+    Parameters
+    ----------
+    positions, radii, H : the packing at room temperature (``generate_rve``)
+    material, contact : NiAl and Hertz by default (SPEC 2-3)
+    inertia_target : the target inertia number of the time scaling (SPEC 4)
+    mass_scaling : ``s_m`` on every mass (SPEC 4); the time scaling does the rest
+    c_neck, rstar : the neck law and the radius of the sintering force (SPEC 3.3 decisions)
+    chunk_steps : steps between control and scaling updates
+    servo_band : stress error (as a fraction of the reference stress) that asks for the full rate
+    """
+
+    def __init__(self, positions, radii, H, material: Material | None = None, contact: ContactModel | None = None, *,
+                 inertia_target: float = 1e-3, mass_scaling: float = 1.0, safety: float = 0.2, c_neck: float = 2.0,
+                 rstar: str = "min", chunk_steps: int = 100, servo_band: float = 0.05, seed=None):
+        self.material = material or get_material()
+        self.contact = (contact or ContactModel("hertz")).resolved(self.material)
+        for key, v in (("inertia_target", inertia_target), ("mass_scaling", mass_scaling),
+                       ("servo_band", servo_band)):
+            if not np.isfinite(v) or v <= 0:
+                raise ValueError(f"RVE: {key} must be > 0, got {v!r}")
+        if int(chunk_steps) < 1:
+            raise ValueError(f"RVE: chunk_steps must be >= 1, got {chunk_steps!r}")
+        self.sim = Simulation(positions, radii, self.material, self.contact, H=H, periodic=[True] * 3,
+                              mass_scaling=mass_scaling, safety=safety)
+        self.sim.enable_sintering(time_scaling=1.0, c_neck=c_neck, rstar=rstar)
+        self.inertia_target = float(inertia_target)
+        self.mass_scaling = float(mass_scaling)
+        self.chunk_steps = int(chunk_steps)
+        self.servo_band = float(servo_band)
+        self.c_neck, self.rstar, self.seed = c_neck, rstar, seed
+        self.time = 0.0  # physical time [s]
+        self.s_t = None  # time scaling in use (None: not yet chosen)
+        self.m_solid = float(np.sum(self.material.density * 4 / 3 * np.pi * self.sim.radius0**3))
+        self.d_mean = float(2 * np.mean(self.sim.radius0))
+        g = self.material.surface_energy
+        # sintering-stress scale 3 gamma_s / r (1 - rho)^2 at the start (Olevsky's form, SPEC 8)
+        self.sigma_ref = 3 * g / (0.5 * self.d_mean) * (1 - self.relative_density) ** 2
+        self.sim.set_cell_stress_control(np.zeros((3, 3), dtype=bool), np.zeros((3, 3)), band=1.0, rate_max=1.0)
+        self.sim.run(1)
+
+    @classmethod
+    def generate(cls, n_particles=300, *, seed=0, jamming_pressure=0.1e6, distribution="normal", material=None,
+                 contact=None, progress=False, packing_kw=None, **kw):
+        """A new RVE on a packing from :func:`generate_rve`."""
+        pos, rad, H = generate_rve(n_particles, seed=seed, jamming_pressure=jamming_pressure, distribution=distribution,
+                                   material=material, contact=contact, progress=progress, **(packing_kw or {}))
+        return cls(pos, rad, H, material, contact, seed=seed, **kw)
+
+    # -- state ------------------------------------------------------------------------------
+    @property
+    def temperature(self) -> float:
+        return self.sim.temperature()
+
+    @property
+    def relative_density(self) -> float:
+        T = self.sim.temperature()
+        return self.m_solid / (float(self.material.theoretical_density(T)) * self.sim.cell_volume())
+
+    def set_temperature(self, T):
+        """Jump to temperature ``T`` [K]: radii and cell expand together (free thermal expansion,
+        nothing loaded by it)."""
+        T = float(T)
+        if not np.isfinite(T) or T <= 0:
+            raise ValueError(f"RVE: temperature must be a finite positive value in kelvin, got {T!r}")
+        if T >= self.material.melting_point:
+            raise ValueError(f"RVE: temperature {T} K is at or above the melting point {self.material.melting_point} K")
+        sim = self.sim
+        a = self.material.thermal_expansion
+        f = (1 + a * (T - T_ROOM)) / (1 + a * (sim.temperature() - T_ROOM))
+        if f != 1.0:
+            sim.pos *= f
+            sim.H *= f
+            sim.pos_ref *= f
+            sim.H_ref *= f
+        sim.set_temperature(T)
+
+    def state(self) -> xr.Dataset:
+        """The full state (checkpoint): restore with :meth:`restore`."""
+        return self.sim.checkpoint_dataset({"rve_time": self.time, "rve_s_t": -1.0 if self.s_t is None else self.s_t})
+
+    def restore(self, ds: xr.Dataset):
+        extra = self.sim.restore_checkpoint(ds)
+        self.time = float(extra["rve_time"])
+        self.s_t = None if float(extra["rve_s_t"]) < 0 else float(extra["rve_s_t"])
+
+    # -- running ----------------------------------------------------------------------------
+    def _reference_stress(self, control: Control):
+        return max(control.stress_scale, self.sigma_ref)
+
+    def equilibrate(self, control: Control, *, rtol=0.02, ke_ratio=0.05, calm_chunks=5, max_steps=2_000_000,
+                    progress=False):
+        """Run a constant stress ``control`` at the present temperature until, for ``calm_chunks``
+        chunks in a row, every controlled stress is within ``rtol`` of its target (relative to the
+        largest target) and the kinetic energy is below ``ke_ratio`` times the elastic energy (not
+        lower: rattlers, particles without contacts, keep their kinetic energy).
+        Used to make packings (rate-independent contacts: the physical time is not advanced)."""
+        if not control.mixed or control.stress_end is not None:
+            raise ValueError("RVE.equilibrate needs a constant stress control")
+        if np.any(control.strain_rate != 0.0):
+            raise ValueError("RVE.equilibrate: the strain-rate-controlled components must be 0")
+        sim = self.sim
+        p_ref = self._reference_stress(control)
+        rho_s = self.material.density * self.mass_scaling
+        rate_target = self.inertia_target / self.d_mean * math.sqrt(p_ref / rho_s)
+        sim.set_velocity_gradient(np.where(control.stress_mask, sim.L, 0.0))
+        sim.set_cell_stress_control(control.stress_mask, control.stress, band=self.servo_band * p_ref,
+                                    rate_max=3.0 * rate_target, reset=True)
+        scale = max(np.abs(control.stress).max(), 1e-300)
+        calm = 0
+        steps0 = sim.step
+        sim.cservo[K.CS_SUM:K.CS_NSUM + 1] = 0.0
+        while calm < calm_chunks:
+            if sim.step - steps0 > max_steps:
+                raise RuntimeError(f"RVE.equilibrate ({control.name}): not settled within {max_steps} steps "
+                                   f"(stress {np.diag(sim.cell_stress)} Pa, target {np.diag(control.stress)} Pa)")
+            sim.run(self.chunk_steps)
+            err = np.abs(np.where(control.stress_mask, sim.mean_cell_stress() - control.stress, 0.0)).max() / scale
+            ok = err < rtol and sim.kinetic_energy < ke_ratio * max(sim.elastic_energy, 1e-300)
+            calm = calm + 1 if ok else 0
+        sim.set_velocity_gradient(np.zeros((3, 3)))
+        return self
+
+    def run(self, control: Control, *, duration: float | None = None, final_density: float | None = None,
+            temperature_rate: float = 0.0, n_output: int = 40, max_steps: int = 5_000_000,
+            max_strain: float = 0.25, progress: bool = False) -> xr.Dataset:
+        """Drive the RVE under ``control`` for ``duration`` [s of physical time] or until the relative
+        density reaches ``final_density`` (whichever comes first; at least one is needed).
+        ``temperature_rate`` [K/s] changes the temperature during the run (radii expand; the
+        thermal strain rate is added to the strain-rate-controlled components). Records
+        ``n_output`` states, evenly spaced in time (or in density when only ``final_density`` is
+        given). The run also ends, with a last record and ``attrs["stopped"] = "max_strain"``, when a
+        principal logarithmic strain of the cell since the start exceeds ``max_strain`` (a
+        shape-changing control such as uniaxial stress would otherwise shear the cell below the
+        width the neighbour search needs). Raises ``RuntimeError`` if ``max_steps`` run out first."""
+        if not isinstance(control, Control):
+            raise TypeError(f"control must be a homogenization.rve.Control, got {type(control).__name__}")
+        if duration is None and final_density is None:
+            raise ValueError("RVE.run needs a duration or a final_density")
+        if duration is not None and (not np.isfinite(duration) or duration <= 0):
+            raise ValueError(f"RVE.run: duration must be > 0 s, got {duration!r}")
+        rho0 = self.relative_density
+        if final_density is not None:
+            if not (np.isfinite(final_density) and rho0 < final_density < 1.0):
+                raise ValueError(f"RVE.run: final_density must lie in ({rho0:.4f} (now), 1), got {final_density!r}")
+        if int(n_output) < 1:
+            raise ValueError(f"RVE.run: n_output must be >= 1, got {n_output!r}")
+        if not np.isfinite(temperature_rate):
+            raise ValueError(f"RVE.run: temperature_rate must be finite, got {temperature_rate!r}")
+        if temperature_rate != 0.0 and duration is None:
+            raise ValueError("RVE.run: a temperature_rate needs a duration")
+        if duration is not None and temperature_rate != 0.0:
+            T_end = self.temperature + temperature_rate * duration
+            if T_end >= self.material.melting_point or T_end <= 0:
+                raise ValueError(f"RVE.run: the temperature would reach {T_end:.1f} K")
+        sim, mat = self.sim, self.material
+        alpha = mat.thermal_expansion
+        p_ref = self._reference_stress(control)
+        rho_s = mat.density * self.mass_scaling
+        rate_target = self.inertia_target / self.d_mean * math.sqrt(p_ref / rho_s)  # simulated [1/s]
+        D_phys = np.asarray(control.strain_rate)
+        nD = float(np.linalg.norm(D_phys))
+        if not control.mixed and nD == 0.0 and temperature_rate == 0.0:
+            raise ValueError("RVE.run: a strain-rate control with zero rate and no stress control does nothing")
+        kv_only = self.temperature < self.material.T_switch and (
+            temperature_rate == 0.0 or self.temperature + temperature_rate * duration < self.material.T_switch)
+        if kv_only:
+            # rate-independent contacts: the time scaling only maps the run onto the physical time;
+            # it is fixed so that a strain of 5 % over the run has the target inertia number
+            if duration is None:
+                raise ValueError("RVE.run below the switch temperature needs a duration")
+            self.s_t = duration * rate_target / 0.05
+        elif not control.mixed and nD > 0:
+            self.s_t = rate_target / nD  # pure rate control: the exact factor
+        else:
+            # stress or mixed control: start low (the contacts are then stiff in simulated time, so
+            # the servo reaches its target within a small strain) and let the factor grow by at
+            # most 2 per chunk towards the target inertia number
+            self.s_t = 1.0 if self.s_t is None else 0.01 * self.s_t
+        sim.set_cell_stress_control(control.stress_mask, control.target(0.0), band=self.servo_band * p_ref,
+                                    rate_max=3.0 * rate_target, reset=True)
+        t0 = self.time
+        t_end = None if duration is None else t0 + duration
+        if t_end is not None:
+            marks = np.linspace(t0, t_end, int(n_output) + 1)[1:]
+        else:
+            marks = np.linspace(rho0, final_density, int(n_output) + 1)[1:]
+        keys = ("t", "T", "rho", "stress", "err", "D", "z", "neck", "neck_std", "bonded", "ke", "eel", "st", "I", "H")
+        out = {k: [] for k in keys}
+        from tqdm import tqdm
+        bar = tqdm(total=len(marks), desc=f"RVE {control.name}", disable=not progress, leave=False)
+        S_acc = np.zeros((3, 3))
+        tgt_acc = np.zeros((3, 3))
+        n_acc = 0
+        H_rec = sim.H.copy()
+        t_rec = self.time
+        T_rec = self.temperature
+        steps0 = sim.step
+        wall0 = _time.perf_counter()
+        k_mark = 0
+        H_start = sim.H.copy()
+        stopped = "end"
+        sim.cservo[K.CS_SUM:K.CS_NSUM + 1] = 0.0  # a fresh stress average
+        while k_mark < len(marks):
+            if sim.step - steps0 > max_steps:
+                bar.close()
+                raise RuntimeError(f"RVE.run ({control.name}): {max_steps} steps used before the end "
+                                   f"(t = {self.time:.4g} s, relative density {self.relative_density:.4f}); "
+                                   f"raise max_steps or the inertia target")
+            s_t = self.s_t
+            n = self.chunk_steps
+            if t_end is not None:
+                remaining = min(marks[k_mark], t_end) - self.time
+                if remaining <= n * s_t * sim.dt:
+                    n = max(1, int(math.ceil(remaining / (s_t * sim.dt))))
+                    s_t = remaining / (n * sim.dt)
+            sim.time_scaling = s_t
+            T_a = self.temperature
+            sim.set_temperature(T_a, rate=temperature_rate * s_t)
+            thermal_rate = alpha * temperature_rate / (1 + alpha * (T_a - T_ROOM))  # physical
+            L = s_t * (D_phys + thermal_rate * np.eye(3))
+            sim.set_velocity_gradient(np.where(control.stress_mask, sim.L, L))
+            frac = 0.0 if t_end is None else (self.time - t0) / duration
+            sim.set_cell_stress_control(control.stress_mask, control.target(frac), band=self.servo_band * p_ref,
+                                        rate_max=3.0 * rate_target)
+            H_a = sim.H.copy()
+            t_sim = sim.t
+            sim.run(n)
+            dt_sim = sim.t - t_sim
+            self.time += s_t * dt_sim
+            S_acc += sim.mean_cell_stress(clear=True) * n
+            tgt_acc += control.target(frac) * n
+            n_acc += n
+            # chunk strain rate (simulated) -> inertia number -> next time scaling
+            Dm = _log_rate(H_a, sim.H, dt_sim)
+            I = float(np.linalg.norm(Dm)) * self.d_mean * math.sqrt(rho_s / p_ref)
+            if kv_only:
+                pass
+            elif control.mixed or nD == 0:
+                self.s_t = float(np.clip(s_t * self.inertia_target / I, 0.5 * s_t, 2.0 * s_t)) if I > 0 else 2.0 * s_t
+            else:
+                self.s_t = rate_target / nD
+            rho = self.relative_density
+            reached = (self.time >= marks[k_mark] * (1 - 1e-12)) if t_end is not None else (rho >= marks[k_mark])
+            if t_end is not None and final_density is not None and rho >= final_density:
+                reached, marks = True, marks[:k_mark + 1]
+                stopped = "final_density"
+            if np.abs(_log_rate(H_start, sim.H, 1.0)).max() > max_strain:
+                reached, marks = True, marks[:k_mark + 1]
+                stopped = "max_strain"
+            if not reached:
+                continue
+            T_now = self.temperature
+            dt_rec = self.time - t_rec
+            a = alpha
+            D_rec = _log_rate(H_rec, sim.H, dt_rec) - math.log((1 + a * (T_now - T_ROOM)) / (1 + a * (T_rec - T_ROOM))) / dt_rec * np.eye(3)
+            state, NM, dv, a2 = sim.contact_state()
+            neck = a2[state > 0.5]
+            out["t"].append(self.time)
+            out["T"].append(T_now)
+            out["rho"].append(rho)
+            out["stress"].append(S_acc / max(n_acc, 1))
+            tgt_mean = tgt_acc / max(n_acc, 1)
+            out["err"].append(float(np.abs(np.where(control.stress_mask, out["stress"][-1] - tgt_mean, 0.0)).max()) / p_ref)
+            out["D"].append(D_rec)
+            out["z"].append(sim.coordination_number())
+            out["neck"].append(float(neck.mean()) if neck.size else 0.0)
+            out["neck_std"].append(float(neck.std()) if neck.size else 0.0)
+            out["bonded"].append(int(neck.size))
+            out["ke"].append(sim.kinetic_energy)
+            out["eel"].append(sim.elastic_energy)
+            out["st"].append(s_t)
+            out["I"].append(I)
+            out["H"].append(sim.H.copy())
+            S_acc[:] = 0.0
+            tgt_acc[:] = 0.0
+            n_acc = 0
+            H_rec = sim.H.copy()
+            t_rec, T_rec = self.time, T_now
+            k_mark += 1
+            bar.update(1)
+            bar.set_postfix(density=f"{rho:.4f}")
+        bar.close()
+        ctrl = control
+        attrs = {"scene": "periodic_rve", "control": ctrl.name, "n_particles": len(sim.radius0),
+                 "seed": -1 if self.seed is None else int(self.seed), "inertia_target": self.inertia_target,
+                 "mass_scaling": self.mass_scaling, "servo_band": self.servo_band, "chunk_steps": self.chunk_steps,
+                 "c_neck": self.c_neck, "sintering_radius": self.rstar, "elastic": self.contact.elastic,
+                 "steps": sim.step - steps0, "stopped": stopped, "wall_time": _time.perf_counter() - wall0,
+                 "reference_stress": p_ref, "initial_density": rho0,
+                 "stress_mask": " ".join(str(int(v)) for v in ctrl.stress_mask.reshape(-1)),
+                 "stress_target": " ".join(f"{v:.17g}" for v in ctrl.stress.reshape(-1)),
+                 "strain_rate_target": " ".join(f"{v:.17g}" for v in ctrl.strain_rate.reshape(-1))}
+        attrs["multisinter_version"] = VERSION
+        attrs |= {f"material_{k}": v for k, v in mat.as_attrs().items()} if hasattr(mat, "as_attrs") else {}
+        ij = {"i": ["x", "y", "z"], "j": ["x", "y", "z"]}
+        stress = np.asarray(out["stress"]).reshape(-1, 3, 3)
+        return xr.Dataset(
+            {"stress": _var(("time", "i", "j"), stress, "Pa",
+                            "Love-Weber stress (tension positive), mean over the steps since the previous record"),
+             "stress_error": _var(("time",), out["err"], "1",
+                                  "largest |mean stress - target| of the controlled components / reference stress"),
+             "mean_stress": _var(("time",), np.trace(stress, axis1=1, axis2=2) / 3, "Pa", "mean stress tr(sigma)/3"),
+             "strain_rate": _var(("time", "i", "j"), np.asarray(out["D"]).reshape(-1, 3, 3), "1/s",
+                                 "mechanical strain rate sym(log(H_b H_a^-1))/dt minus the thermal rate, since the previous record"),
+             "relative_density": _var(("time",), out["rho"], "1", "relative density sum(m) / (rho_theo(T) V)"),
+             "temperature": _var(("time",), out["T"], "K", "temperature"),
+             "coordination_number": _var(("time",), out["z"], "1", "mean contacts per particle"),
+             "mean_neck_radius": _var(("time",), out["neck"], "m", "mean neck radius of bonded contacts"),
+             "neck_radius_std": _var(("time",), out["neck_std"], "m", "standard deviation of the neck radius"),
+             "bonded_contacts": _var(("time",), out["bonded"], "1", "number of bonded (sintered) contacts"),
+             "kinetic_energy": _var(("time",), out["ke"], "J", "kinetic energy of the fluctuating motion (scaled masses)"),
+             "elastic_energy": _var(("time",), out["eel"], "J", "elastic energy estimate in contacts"),
+             "time_scaling": _var(("time",), out["st"], "1", "time scaling factor s_t in use"),
+             "inertia_number": _var(("time",), out["I"], "1", "inertia number of the last chunk"),
+             "cell": _var(("time", "i", "j"), np.asarray(out["H"]).reshape(-1, 3, 3), "m", "cell matrix (columns: cell vectors)")},
+            coords={"time": ("time", np.asarray(out["t"]), {"units": "s", "long_name": "physical time"})} | ij,
+            attrs=attrs)
+
+
+def _log_rate(Ha, Hb, dt):
+    """Symmetric logarithmic strain rate of the cell between two states: sym(log(Hb Ha^-1)) / dt."""
+    F = Hb @ np.linalg.inv(Ha)
+    # polar: for the small increments of a chunk, log(U) ~ sym(F - I) - (F-I)^2/2 sym is enough;
+    # use the eigen-decomposition of C = F^T F for exactness
+    C = F.T @ F
+    w, v = np.linalg.eigh(0.5 * (C + C.T))
+    E = (v * (0.5 * np.log(w))) @ v.T
+    return E / dt
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_packing(n_particles, seed, jamming_pressure, elastic, material_json):
+    """Packings are pure functions of their inputs: a process that runs several cases on one
+    packing generates it once."""
+    pos, rad, H = generate_rve(n_particles, seed=seed, jamming_pressure=jamming_pressure,
+                               material=get_material(**json.loads(material_json)), contact=ContactModel(elastic))
+    for a in (pos, rad, H):
+        a.setflags(write=False)
+    return pos, rad, H
+
+
+def run_rve_case(*, control: str, pressure: float = 0.0, temperature: float = 1673.15, n_particles: int = 300,
+                 seed: int = 0, jamming_pressure: float = 0.1e6, final_density: float | None = 0.8,
+                 duration: float | None = None, axis: str = "z", strain_rate=None, inertia_target: float = 2e-3,
+                 mass_scaling: float = 1.0, elastic: str = "hertz", c_neck: float = 2.0, rstar: str = "min",
+                 compaction_pressure: float = 0.0, n_output: int = 40, max_steps: int = 5_000_000,
+                 material: dict | None = None, label: str = "", progress: bool = False) -> xr.Dataset:
+    """One RVE run from a plain case description (what a sweep task calls; pure and deterministic).
+
+    ``control``: ``free_sintering`` | ``hydrostatic`` | ``uniaxial`` | ``closed_die`` (at
+    ``pressure`` [Pa] along ``axis``) | ``strain_rate`` (``strain_rate`` 3x3 [1/s]) | ``compaction``
+    (room-temperature closed-die loading, axial stress ramped 0 -> ``pressure`` over ``duration``,
+    default 60 s, recorded against time). The sintering controls first generate a jammed packing
+    (:func:`generate_rve` at ``jamming_pressure``), optionally load it in a closed die to ``compaction_pressure`` at room
+    temperature, then jump to ``temperature`` and run to ``final_density`` (or ``duration``).
+    ``material``: overrides of the NiAl preset. ``label`` is stored in the attrs (e.g. ``fit`` or
+    ``holdout`` for :func:`homogenization.identify.identify_table`).
+    """
+    if control not in CONTROLS:
+        raise ValueError(f"control must be one of {CONTROLS}, got {control!r}")
+    if not np.isfinite(pressure) or pressure < 0:
+        raise ValueError(f"pressure must be >= 0 Pa, got {pressure!r}")
+    mat = get_material(**(material or {}))
+    if control in ("hydrostatic", "uniaxial", "closed_die") and pressure == 0:
+        raise ValueError(f"control {control!r} needs a pressure > 0 (use free_sintering for zero stress)")
+    pos, rad, H = _cached_packing(int(n_particles), int(seed), float(jamming_pressure), elastic,
+                                  json.dumps(material or {}, sort_keys=True))
+    rve = RVE(pos, rad, H, mat, ContactModel(elastic), seed=seed, inertia_target=inertia_target,
+              mass_scaling=mass_scaling, c_neck=c_neck, rstar=rstar)
+    case_attrs = {"case_pressure": float(pressure), "case_axis": str(axis), "case_temperature": float(temperature),
+                  "compaction_pressure": float(compaction_pressure), "label": str(label)}
+    if control == "compaction":
+        ds = rve.run(Control.closed_die(pressure, axis=axis, pressure_start=0.0),
+                     duration=60.0 if duration is None else duration, n_output=n_output, max_steps=max_steps,
+                     progress=progress)
+        ds.attrs |= case_attrs | {"case_temperature": float(rve.temperature)}
+        return ds
+    if compaction_pressure > 0:
+        rve.run(Control.closed_die(compaction_pressure, axis=axis, pressure_start=0.0), duration=60.0, n_output=1,
+                max_steps=max_steps)
+    rve.set_temperature(temperature)
+    ctrl = {"free_sintering": lambda: Control.free_sintering(),
+            "hydrostatic": lambda: Control.hydrostatic(pressure),
+            "uniaxial": lambda: Control.uniaxial(pressure, axis),
+            "closed_die": lambda: Control.closed_die(pressure, axis),
+            "strain_rate": lambda: Control.rate(np.zeros((3, 3)) if strain_rate is None else strain_rate)}[control]()
+    ds = rve.run(ctrl, duration=duration, final_density=final_density, n_output=n_output, max_steps=max_steps,
+                 progress=progress)
+    ds.attrs |= case_attrs
+    return ds

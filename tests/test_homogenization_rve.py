@@ -1,0 +1,158 @@
+"""The periodic RVE as a material (homogenization/rve.py, identify.py, rve_material.py; SPEC 5, 7, 8).
+
+One jammed packing of 300 particles (seed 3) is shared by the tests (generation ~15 s)."""
+import numpy as np
+import pytest
+
+from homogenization.identify import default_cases, history_error, identify_table, rate_error
+from homogenization.material_point import MaterialState
+from homogenization.rve import RVE, Control, _cached_packing, run_rve_case
+from homogenization.rve_material import RVEMaterial
+from homogenization.table import TableMaterial
+
+T_S = 1673.15
+N, SEED = 300, 3
+
+
+@pytest.fixture(scope="module")
+def packing():
+    return _cached_packing(N, SEED, 1e5, "hertz", "{}")
+
+
+@pytest.fixture(scope="module")
+def closed_die_runs(packing):
+    out = {}
+    for ax in "xyz":
+        r = RVE(*packing, inertia_target=2e-3)
+        r.set_temperature(T_S)
+        ds = r.run(Control.closed_die(30e6, ax), final_density=r.relative_density + 0.03, n_output=24)
+        out[ax] = (r, ds)
+    return out
+
+
+def test_jammed_packing(packing):
+    r = RVE(*packing)
+    # a jammed frictional packing of the SPEC 5 powder at 0.1 MPa: about 0.64, z about 5
+    assert 0.62 < r.relative_density < 0.67
+    assert r.sim.coordination_number() > 4.0
+
+
+def test_closed_die_is_frame_indifferent_and_the_stress_symmetric(closed_die_runs):
+    """The same packing loaded along x, y or z: the time to densify by 0.03 agrees within the
+    packing's scatter. Measured (300 particles): 5.8 / 7.2 / 6.0 s along x / y / z; three packings
+    (seeds 3, 4, 5) loaded along z: 6.0 / 8.0 / 6.7 s, a spread (max - min)/mean of 0.28. The
+    axes must not spread more than 0.35; the lateral stress ratio likewise (measured 0.64-0.72)."""
+    times, k0 = [], []
+    for a, (rve, ds) in closed_die_runs.items():
+        ax = "xyz".index(a)
+        lat = [k for k in range(3) if k != ax]
+        S = ds["stress"].values[-1]
+        assert ds["stress_error"].values[-1] < 0.005  # the servo holds -30 MPa within 0.5 %
+        assert S[ax, ax] == pytest.approx(-30e6, rel=0.005)
+        # lateral strain rates are held at 0 exactly (strain-rate control)
+        D = ds["strain_rate"].values[-1]
+        assert np.abs(D[lat, lat]).max() < 1e-9 * abs(D[ax, ax])
+        times.append(float(ds["time"].values[-1]))
+        k0.append(0.5 * (S[lat[0], lat[0]] + S[lat[1], lat[1]]) / S[ax, ax])
+        # central forces while sintering: the Love-Weber sum is symmetric to round-off
+        Sraw = rve.sim.S
+        assert np.abs(Sraw - Sraw.T).max() < 1e-12 * np.abs(Sraw).max()
+    spread = (max(times) - min(times)) / np.mean(times)
+    assert spread < 0.35
+    assert max(k0) - min(k0) < 0.15
+    assert 0.4 < np.mean(k0) < 0.9
+
+
+def test_rate_control_reproduces_the_stress_controlled_run(closed_die_runs, packing):
+    """The live-RVE material point under strain-rate control, fed the strain rates the stress-
+    controlled closed die took, returns the axial stress that run held (-30 MPa) and the density
+    that mass conservation gives, rho0 exp(-sum tr(D) dt): the cell update H <- (I + L dt) H is
+    first order, its relative error below |strain| x (step strain, < 1e-5) / 2, so 1e-7."""
+    _, ds = closed_die_runs["z"]
+    r = RVE(*packing, inertia_target=2e-3)
+    r.set_temperature(T_S)
+    mp = RVEMaterial(r)
+    state = mp.initial_state()
+    rho0 = float(state.relative_density[0])
+    t = np.concatenate([[0.0], ds["time"].values])
+    ez = 0.0
+    axial = []
+    for k in range(1, len(t)):
+        D = np.zeros((1, 3, 3))
+        D[0, 2, 2] = float(ds["strain_rate"].values[k - 1, 2, 2])
+        dt = t[k] - t[k - 1]
+        stress, state = mp.update(state, T_S, D, dt)
+        ez += D[0, 2, 2] * dt
+        assert float(state.relative_density[0]) == pytest.approx(rho0 * np.exp(-ez), rel=1e-7)
+        if k >= 3:  # after the start-up transient of the stress-controlled run
+            axial.append(stress[0, 2, 2])
+    # Measured: the first intervals, where necks grow from nothing and the stress-controlled run's
+    # servo and time scaling settle, differ by up to 50 %, then 13-15 % around 0.01 of
+    # densification (rearrangements of a 300-particle cell follow a slightly different path), and
+    # 7 % falling to 1.8 % over the second half (a 2 % shortfall remains). Asserted: the last
+    # third within 4 %, the second half's mean within 3.5 %.
+    axial = np.asarray(axial)
+    assert np.abs(axial[2 * len(axial) // 3:] / -30e6 - 1).max() < 0.04
+    assert np.mean(axial[len(axial) // 2:]) == pytest.approx(-30e6, rel=0.035)
+    # the state and the RVE agree, and a wrong density is refused
+    with pytest.raises(ValueError, match="its RVE"):
+        mp.update(MaterialState.initial([0.7]), T_S, np.zeros((1, 3, 3)), 1.0)
+
+
+@pytest.fixture(scope="module")
+def table_and_runs():
+    cases = default_cases(n_particles=N, seeds=(SEED,), final_density=0.71, free_final_density=0.675,
+                          pressures=(5e6, 30e6), holdout_pressures=(15e6,), n_output=20)
+    runs = [run_rve_case(**c) for c in cases]
+    return identify_table(runs), runs
+
+
+def test_identified_law_reproduces_runs_it_was_not_fitted_to(table_and_runs):
+    """Fitted on free sintering, hydrostatic 5 and 30 MPa and a 30 MPa closed die; the 15 MPa
+    hydrostatic and closed-die runs are held out. The law integrated as an ODE (scipy) follows
+    their density histories within 2e-3 over a densification of ~0.06 (measured 3e-4 and 1e-3 on
+    another packing); strain rates within 10 % (median; measured 0.5 % / 3 % on packing 1 and up
+    to 7.5 % here: the closed die's fabric anisotropy, see homogenization.identify)."""
+    table, runs = table_and_runs
+    assert table.attrs["n_holdout_runs"] == 2
+    assert np.all(table["bulk_viscosity"] > 0) and np.all(table["shear_viscosity"] > 0)
+    assert np.all(table["sintering_stress"] > 0)
+    # K grows with density (necks grow): monotonic at the reference temperature
+    K = table["bulk_viscosity"].sel(temperature=T_S, method="nearest").values
+    assert np.all(np.diff(K) > 0)
+    held = [r for r in runs if r.attrs["label"] == "holdout"]
+    for r in held:
+        h = history_error(table, r)
+        assert h["n"] >= 5 and h["densification"] > 0.03
+        assert h["max_density_error"] < 2e-3, (r.attrs["control"], h)
+        assert rate_error(table, r)["median"] < 0.10
+    # the isotropic fit passes through the isotropic runs: residual small against the pressures
+    assert float(table["fit_residual"].max()) < 0.02 * 5e6
+
+
+def test_table_temperature_scaling_and_compaction(table_and_runs):
+    table, runs = table_and_runs
+    from dem.material import get_material
+    m = get_material()
+    mat = TableMaterial(table)
+    rho = float(table["relative_density"].values[2])
+    hi = mat.viscous_coefficients(rho, T_S)
+    lo = mat.viscous_coefficients(rho, 1373.15)
+    assert float(lo.bulk_viscosity / hi.bulk_viscosity) == pytest.approx(float(m.D_eff(T_S) / m.D_eff(1373.15)), rel=1e-9)
+    assert float(lo.sintering_stress) == pytest.approx(float(hi.sintering_stress), rel=1e-12)
+    # the compaction curve: the loading-stage densification at 30 MPa, axial stress increasing
+    sax = table["compaction_axial_stress"].values
+    assert np.all(np.diff(sax) >= 0) and sax[-1] > 20e6
+    t = mat.compaction_tangent(float(table["compaction_density"].values[5]))
+    assert float(t.bulk_modulus) > 0 and float(t.shear_modulus) > 0
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="control must be one of"):
+        run_rve_case(control="biaxial")
+    with pytest.raises(ValueError, match="needs a pressure > 0"):
+        run_rve_case(control="hydrostatic", pressure=0.0)
+    with pytest.raises(ValueError, match="stress_mask must be symmetric"):
+        Control("x", np.triu(np.ones((3, 3), dtype=bool)))
+    with pytest.raises(ValueError, match="axis must be one of"):
+        Control.closed_die(1e6, axis="w")

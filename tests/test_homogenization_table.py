@@ -1,0 +1,102 @@
+"""Constitutive tables as material points: interpolation, temperature scaling, bad input, I/O,
+the compaction tangent (homogenization/table.py, SPEC 8). Synthetic tables with known closed
+forms, so every number here has an independent reference."""
+import math
+import numpy as np
+import pytest
+import xarray as xr
+from scipy.integrate import solve_ivp
+
+from dem.material import K_BOLTZMANN, R_GAS, get_material
+from homogenization.table import TableExtrapolationWarning, TableMaterial
+
+MAT = get_material()
+
+
+def d_eff(T):
+    """SPEC 2, written out independently of dem.material: D0 delta Omega / (k_B T) exp(-dH / R T)."""
+    return MAT.D0_gb * MAT.gb_width * MAT.atomic_volume / (K_BOLTZMANN * T) * np.exp(-MAT.dH_gb / (R_GAS * T))
+
+
+def synthetic_table(T_ref=1673.15, temps=(1273.15, 1473.15, 1673.15)):
+    rho = np.linspace(0.64, 0.90, 14)
+    T = np.asarray(temps)
+    K_ref = 1e9 * np.exp(20 * (rho - 0.64))  # exponential in rho: log-linear interpolation is exact
+    G_ref = 0.4 * K_ref
+    ss = 2e5 + 1e6 * (rho - 0.64)  # linear in rho: linear interpolation is exact
+    scale = d_eff(T_ref) / d_eff(T)
+    rc = np.linspace(0.64, 0.66, 11)
+    sax = 1e6 * np.exp(150 * (rc - 0.64))  # closed-die axial stress
+    return xr.Dataset(
+        {"bulk_viscosity": (("relative_density", "temperature"), K_ref[:, None] * scale[None, :]),
+         "shear_viscosity": (("relative_density", "temperature"), G_ref[:, None] * scale[None, :]),
+         "sintering_stress": (("relative_density", "temperature"), np.repeat(ss[:, None], len(T), 1)),
+         "compaction_axial_stress": (("compaction_density",), sax),
+         "compaction_lateral_ratio": (("compaction_density",), np.full(len(rc), 0.6))},
+        coords={"relative_density": rho, "temperature": T, "compaction_density": rc})
+
+
+def test_interpolation_log_space_and_one_over_T():
+    tab = TableMaterial(synthetic_table())
+    rho = np.array([0.6513, 0.7777, 0.8999])
+    T = np.array([1673.15, 1573.15, 1300.0])  # 1573/1300 K lie between table temperatures
+    c = tab.viscous_coefficients(rho, T)
+    K_exact = 1e9 * np.exp(20 * (rho - 0.64)) * d_eff(1673.15) / d_eff(T)
+    # ln K linear in rho and ln(K/T) linear in 1/T: both interpolations are exact (round-off only)
+    np.testing.assert_allclose(c.bulk_viscosity, K_exact, rtol=1e-10)
+    np.testing.assert_allclose(c.shear_viscosity / c.bulk_viscosity, 0.4, rtol=1e-12)
+    np.testing.assert_allclose(c.sintering_stress, 2e5 + 1e6 * (rho - 0.64), rtol=1e-12)
+    # at a table temperature the D_eff scaling is reproduced to round-off
+    c0 = tab.viscous_coefficients(0.7, 1473.15)
+    np.testing.assert_allclose(c0.bulk_viscosity, 1e9 * math.exp(20 * 0.06) * d_eff(1673.15) / d_eff(1473.15), rtol=1e-12)
+
+
+def test_outside_the_table_is_an_error_or_a_flagged_clamp(tmp_path):
+    ds = synthetic_table()
+    tab = TableMaterial(ds)
+    with pytest.raises(ValueError, match=r"relative_density 0\.95.*outside the table \[0\.64, 0\.9\]"):
+        tab.viscous_coefficients(np.array([0.7, 0.95]), 1673.15)
+    with pytest.raises(ValueError, match=r"temperature 1700.*outside the table"):
+        tab.viscous_coefficients(0.7, 1700.0)
+    with pytest.raises(ValueError, match="relative_density must lie in"):
+        tab.viscous_coefficients(1.2, 1673.15)
+    with pytest.raises(ValueError, match="temperature must be a finite positive"):
+        tab.viscous_coefficients(0.7, -5.0)
+    flag = TableMaterial(ds, extrapolation="clamp")
+    with pytest.warns(TableExtrapolationWarning, match="clamped"):
+        c = flag.viscous_coefficients(np.array([0.95, 0.7]), 1673.15)
+    assert flag.extrapolated == 1
+    edge = TableMaterial(ds).viscous_coefficients(0.9, 1673.15)
+    assert c.bulk_viscosity[0] == pytest.approx(float(edge.bulk_viscosity), rel=1e-12)
+    with pytest.raises(ValueError, match="extrapolation must be one of"):
+        TableMaterial(ds, extrapolation="linear")
+    bad = ds.copy()
+    bad["bulk_viscosity"] = bad["bulk_viscosity"] * 0.0
+    with pytest.raises(ValueError, match="bulk_viscosity has non-finite or non-positive"):
+        TableMaterial(bad)
+    path = tmp_path / "table.nc"
+    ds.to_netcdf(path)
+    again = TableMaterial(str(path)).viscous_coefficients(0.8, 1473.15)
+    assert float(again.bulk_viscosity) == float(tab.viscous_coefficients(0.8, 1473.15).bulk_viscosity)
+
+
+def test_compaction_tangent_reproduces_the_closed_die_curve():
+    """Integrating the tangent along a closed-die path, d sigma_zz = (K_t + 4/3 G_t) d eps_zz with
+    d eps_zz = -d rho / rho, recovers the table's (piecewise-linear) axial stress curve: an ODE
+    solved by scipy, to its tolerance; the curve itself is within 1 % of the exponential it
+    samples (linear interpolation error (h 150)^2 / 8 = 1.1 % for the 0.002 spacing)."""
+    tab = TableMaterial(synthetic_table())
+
+    def rhs(rho, y):
+        t = tab.compaction_tangent(rho)
+        return [(float(t.bulk_modulus) + 4.0 / 3.0 * float(t.shear_modulus)) / rho]
+
+    sol = solve_ivp(rhs, (0.641, 0.659), [float(tab.closed_die_axial_stress(0.641))], rtol=1e-10, atol=1e-3,
+                    dense_output=True, max_step=1e-4)
+    for r in (0.645, 0.65, 0.659):
+        assert sol.sol(r)[0] == pytest.approx(float(tab.closed_die_axial_stress(r)), rel=1e-6)
+        assert float(tab.closed_die_axial_stress(r)) == pytest.approx(1e6 * math.exp(150 * (r - 0.64)), rel=0.012)
+    t = tab.compaction_tangent(0.65)
+    # lateral ratio k0 = 0.6: K_t / G_t = 2 (1 + 2 k0) / (3 (1 - k0))
+    assert float(t.bulk_modulus / t.shear_modulus) == pytest.approx(2 * 2.2 / (3 * 0.4), rel=1e-12)
+    assert tab.fill_density == pytest.approx(0.64)
