@@ -1,8 +1,11 @@
 """The paper's Fig. 9 analog: relative density of the 1751-particle NiAl specimen through the
-whole hot-pressing protocol (1400 degC, 30 min hold) at 5 and 30 MPa, HM (and LM at 30 MPa),
+whole hot-pressing protocol (1400 degC, 30 min hold) at 5 and 30 MPa, HM and LM,
 against the six measured points of Table 2 (`shared/data/nial_hot_pressing_density.csv`).
 
-    python benchmarks/paper_fig9.py [--n 1751] [--laws hertz linear] [--pressures 5e6 30e6] [--out benchmarks/out]
+    python benchmarks/paper_fig9.py [--n 1751] [--laws hertz linear] [--pressures 5e6 30e6] [--tag _LM] [--out benchmarks/out]
+
+Every law runs at every pressure given. Run it single-threaded (NUMBA_NUM_THREADS=1) on a shared
+machine; the table gives wall and CPU time.
 
 The paper does not give the times of the measured points. **Assumption** (stated in the data file
 for points 4-6): points 1-3 lie on the heating ramp at 1100, 1250 and 1400 degC, points 4-6 at 10,
@@ -43,12 +46,14 @@ def measured_points(pressure, schedule):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=1751, help="particles (default 1751)")
-    ap.add_argument("--laws", nargs="+", default=["hertz", "linear"], help="elastic laws (LM only at 30 MPa)")
+    ap.add_argument("--laws", nargs="+", default=["hertz", "linear"], help="elastic laws (each at every pressure)")
     ap.add_argument("--pressures", nargs="+", type=float, default=[5e6, 30e6], help="punch pressures [Pa]")
     ap.add_argument("--inertia", type=float, default=1e-3, help="target inertia number (default 1e-3)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--c-neck", type=float, default=2.0, help="neck law coefficient: 2 Coble (default), 1 geometric (Eqs. 18-19)")
     ap.add_argument("--rstar", default="min", choices=["min", "r_eff"], help="R* in Eq. 17 and the neck law (default min)")
+    ap.add_argument("--compare", nargs="*", default=[],
+                    help="earlier fig9_*.nc datasets (e.g. the HM runs) shown beside these runs in the table and plot")
     ap.add_argument("--tag", default="", help="suffix of the output names")
     ap.add_argument("--out", default=os.path.join(HERE, "out"))
     a = ap.parse_args(argv)
@@ -58,16 +63,22 @@ def main(argv=None):
     runs = []
     for p in a.pressures:
         for law in a.laws:
-            if law == "linear" and abs(p - 30e6) > 1:
-                continue
             sched = ProcessSchedule.hot_pressing(pressure=p)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             ds = hot_pressing(packing, m, ContactModel(law), schedule=sched, inertia_target=a.inertia, progress=True,
                               c_neck=a.c_neck, rstar=a.rstar)
             wall = time.perf_counter() - t0
             ds.attrs["wall_time_total"] = wall
+            ds.attrs["cpu_time_total"] = time.process_time() - c0
             ds.to_netcdf(os.path.join(a.out, f"fig9_{law}_{p / 1e6:g}MPa{a.tag}.nc"))
             runs.append((p, law, sched, ds, wall))
+    import xarray as xr
+    for path in a.compare:
+        ds = xr.load_dataset(path)
+        p = float(ds.attrs["pressure"])
+        runs.append((p, f"{ds.attrs['elastic_model']} ({os.path.basename(path)})", ProcessSchedule.hot_pressing(pressure=p),
+                     ds, float(ds.attrs.get("wall_time_total", ds.attrs["wall_time"]))))
+        ds.attrs.setdefault("cpu_time_total", float("nan"))
     lines = [f"# Hot pressing, {a.n} particles, 1400 degC, 30 min hold (Fig. 9 analog)", "",
              f"Neck law c_neck = {a.c_neck:g}, R* = {a.rstar}; target inertia number {a.inertia:g}.", "",
              "Measured: Table 2 of the paper. Point times are an assumption (see the script).", "",
@@ -76,15 +87,18 @@ def main(argv=None):
         for t, rho, k in measured_points(p, sched):
             sim = float(np.interp(t, ds.time.values, ds.relative_density.values))
             lines.append(f"| {p / 1e6:g} | {law} | {k} | {t:.0f} | {rho:.3f} | {sim:.3f} | {sim - rho:+.3f} |")
-    lines += ["", "| p [MPa] | law | wall time [s] | steps | final density |", "|---|---|---|---|---|"]
+    lines += ["", "| p [MPa] | law | wall time [s] | CPU time [s] | steps | end-of-hold density | final density |",
+              "|---|---|---|---|---|---|---|"]
     for p, law, sched, ds, wall in runs:
-        lines.append(f"| {p / 1e6:g} | {law} | {wall:.0f} | {ds.attrs['steps']} | {float(ds.relative_density[-1]):.4f} |")
+        hold = float(ds.relative_density.values[ds.stage.values == "sintering"][-1])
+        lines.append(f"| {p / 1e6:g} | {law} | {wall:.0f} | {ds.attrs['cpu_time_total']:.0f} | {ds.attrs['steps']} | "
+                     f"{hold:.4f} | {float(ds.relative_density[-1]):.4f} |")
     open(os.path.join(a.out, f"fig9_hot_pressing{a.tag}.md"), "w").write("\n".join(lines) + "\n")
     print("\n".join(lines))
     try:
         from workflows.plots import plot_hot_pressing
         meas = [(t, rho, f"{p / 1e6:g} MPa measured (Table 2)") for p, law, sched, ds, wall in runs
-                if law == "hertz" for t, rho, k in measured_points(p, sched)]
+                if law == runs[0][1] for t, rho, k in measured_points(p, sched)]
         plot_hot_pressing([r[3] for r in runs], os.path.join(a.out, f"fig9_hot_pressing{a.tag}.png"), measured=meas,
                           labels=[f"{r[1]} {r[0] / 1e6:g} MPa" for r in runs])
     except ImportError:
