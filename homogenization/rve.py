@@ -346,10 +346,11 @@ class RVE:
             temperature_rate == 0.0 or self.temperature + temperature_rate * duration < self.material.T_switch)
         if kv_only:
             # rate-independent contacts: the time scaling only maps the run onto the physical time;
-            # it is fixed so that a strain of 5 % over the run has the target inertia number
+            # it is fixed: the exact factor for pure rate control, else such that a strain of 5 %
+            # over the run has the target inertia number
             if duration is None:
                 raise ValueError("RVE.run below the switch temperature needs a duration")
-            self.s_t = duration * rate_target / 0.05
+            self.s_t = rate_target / nD if (not control.mixed and nD > 0) else duration * rate_target / 0.05
         elif not control.mixed and nD > 0:
             self.s_t = rate_target / nD  # pure rate control: the exact factor
         else:
