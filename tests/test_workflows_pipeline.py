@@ -238,8 +238,9 @@ WORKFLOWS = sorted(p.name for p in SCENES.glob("*.toml") if "[workflow]" in p.re
 
 
 def test_every_shipped_workflow_is_run_here():
-    assert WORKFLOWS == ["multiscale_nial_30MPa.toml", "multiscale_nial_5MPa.toml",
-                         "sweep_two_particle_sintering.toml"]
+    # the table workflows (multiscale_nial_30MPa / _5MPa) are run in test_workflows_table.py
+    assert WORKFLOWS == ["multiscale_nial_30MPa.toml", "multiscale_nial_30MPa_olevsky.toml",
+                         "multiscale_nial_5MPa.toml", "sweep_two_particle_sintering.toml"]
     for name in WORKFLOWS:
         for line in (SCENES / name).read_text().splitlines():
             s = line.strip()
@@ -266,7 +267,8 @@ def test_multiscale_frictionless_reproduces_the_closed_die_ode(tmp_path):
     positions (1e-3 here); 2e-3 in density covers it with margin; mass is conserved exactly by
     rho*exp(-e dt)."""
     over = {**TINY_FEM, "fem": {**TINY_FEM["fem"], "wall_friction": 0.0}}
-    m = run_multiscale(SCENES / "multiscale_nial_30MPa.toml", tmp_path, overrides=over, report=False, quiet=True)
+    m = run_multiscale(SCENES / "multiscale_nial_30MPa_olevsky.toml", tmp_path, overrides=over, report=False,
+                       quiet=True)
     die = xr.open_dataset(tmp_path / m["fem"]).load()
     ode = xr.open_dataset(tmp_path / m["reference"]).load()
     end = die.sinter.stage("sintering").sinter.density[-1]
@@ -281,7 +283,7 @@ def test_multiscale_frictionless_reproduces_the_closed_die_ode(tmp_path):
 
 def test_multiscale_cli_resume_report_and_outputs(tmp_path, capsys):
     out = tmp_path / "run"
-    argv = ["multiscale", str(SCENES / "multiscale_nial_30MPa.toml"), "-o", str(out), "--no-progress",
+    argv = ["multiscale", str(SCENES / "multiscale_nial_30MPa_olevsky.toml"), "-o", str(out), "--no-progress",
             "--set", "fem.nr=2", "--set", "fem.nz=2", "--set", "fem.rtol=1e-3", "--set", "fem.dt_max_fraction=0.25"]
     assert cli.main(argv) == 0
     man = json.loads((out / "manifest.json").read_text())
@@ -313,8 +315,11 @@ def test_multiscale_cli_resume_report_and_outputs(tmp_path, capsys):
 
 
 def test_multiscale_5MPa_workflow(tmp_path):
-    over = {"fem": {**TINY_FEM["fem"], "vtu": False, "xdmf": False}}
-    m = run_multiscale(SCENES / "multiscale_nial_5MPa.toml", tmp_path, overrides=over, report=False, quiet=True)
+    """The Olevsky law at 5 MPa (the Olevsky workflow with its pressure set: 'olevsky' stays
+    selectable for either pressure; the shipped 5 MPa workflow is the table path)."""
+    over = {"protocol": {"pressure": 5e6}, "fem": {**TINY_FEM["fem"], "vtu": False, "xdmf": False}}
+    m = run_multiscale(SCENES / "multiscale_nial_30MPa_olevsky.toml", tmp_path, overrides=over, report=False,
+                       quiet=True)
     assert "vtu" not in m and not (tmp_path / "fem" / "vtu").exists()
     die = xr.open_dataset(tmp_path / m["fem"]).load()
     assert m["pressure"] == 5e6 and float(die["pressure"].max()) == pytest.approx(5e6, rel=1e-12)

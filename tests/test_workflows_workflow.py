@@ -25,7 +25,8 @@ def _fails(cfg, key, *texts):
 
 def test_shipped_workflows_validate():
     wf = load_workflow(SCENES / "multiscale_nial_30MPa.toml")
-    assert wf.kind == "multiscale" and wf.material_kind == "olevsky"
+    assert wf.kind == "multiscale" and wf.material_kind == "table"
+    assert load_workflow(SCENES / "multiscale_nial_30MPa_olevsky.toml").material_kind == "olevsky"
     s = wf.schedule()
     assert s.stages[2].T_start == pytest.approx(1673.15, abs=1e-12)  # T_sinter_C = 1400
     assert s.stages[0].p_end == 30e6 and s.stages[2].duration == 1800.0

@@ -16,7 +16,11 @@ only what is missing:
    ``homogenization.table.TableMaterial(table)`` or ``OlevskyMaterial``; the dataset goes to
    ``DIR/fem/die.nc``, the VTU series to ``DIR/fem/vtu/die.pvd`` and ``DIR/fem/die.xdmf``. With the
    Olevsky material the frictionless closed-die ODE (:func:`workflows.tasks.olevsky_closed_die`) is
-   stored beside it as a reference curve.
+   stored beside it as a reference curve. With the table, the FE fill is the table's
+   ``fill_density`` unless ``[fem] fill_density`` is given; ``homogenization.extrapolation``
+   (``"error"`` | ``"clamp"``) decides what happens outside the table, clamped evaluations are
+   counted (``die.nc`` attr ``table_extrapolated_points``) and ``manifest["table_coverage"]``
+   (:func:`table_coverage`) says how far the FE densities went against the table's range.
 4. **Report** (:func:`workflows.report.make_report`): ``DIR/report/index.md`` and its PNGs.
 
 ``DIR/manifest.json`` names the products; ``DIR/workflow.toml`` is a copy of the workflow file
@@ -38,7 +42,8 @@ from .sweep import SweepResult, run_sweep
 from .tasks import olevsky_closed_die, olevsky_from_params
 from .workflow import Workflow, load_workflow
 
-__all__ = ["PipelineError", "run_multiscale", "run_workflow_sweep", "stored", "olevsky_table", "rve_cases"]
+__all__ = ["PipelineError", "run_multiscale", "run_workflow_sweep", "stored", "olevsky_table", "rve_cases",
+           "table_coverage"]
 
 
 class PipelineError(RuntimeError):
@@ -89,6 +94,29 @@ def olevsky_table(olevsky: dict | None = None, material: dict | None = None, fil
     return ds
 
 
+def table_coverage(table: xr.Dataset, die: xr.Dataset) -> dict:
+    """Where the FE run went against the table: the lowest and highest cell density of the stages
+    the viscous law serves (all but ``loading``) and of the loading stage (the compaction curve),
+    the table's ranges and the number of clamped material-point evaluations
+    (``die.attrs['table_extrapolated_points']``)."""
+    stage = np.asarray(die["stage"].values).astype(str)
+    rho = np.asarray(die["relative_density"].values)
+    visc = stage != "loading"
+    rc = table["compaction_density"].values if "compaction_density" in table else [np.nan]
+    rt = table["relative_density"].values
+    out = {"fe_min": float(rho[visc].min()), "fe_max": float(rho[visc].max()),
+           "table_min": float(rt[0]), "table_max": float(rt[-1]),
+           "fe_loading_max": float(rho[~visc].max()) if (~visc).any() else float("nan"),
+           "compaction_max": float(rc[-1]),
+           "extrapolated_points": int(die.attrs.get("table_extrapolated_points", 0)),
+           "extrapolation": str(die.attrs.get("extrapolation", "error"))}
+    above = rho[visc].max(axis=1) > rt[-1] if visc.any() else np.zeros(0, bool)
+    times = np.asarray(die["time"].values)[visc]
+    out["first_time_above_table"] = float(times[above][0]) if above.any() else None
+    out["first_stage_above_table"] = str(stage[visc][above][0]) if above.any() else None
+    return out
+
+
 def rve_cases(wf: Workflow) -> list[dict]:
     """The RVE cases of the identification: ``default_cases(**[homogenization] options)``."""
     from homogenization.identify import default_cases
@@ -97,6 +125,12 @@ def rve_cases(wf: Workflow) -> list[dict]:
     if over and "material" not in opts:
         opts["material"] = over  # [material] overrides reach the RVE runs
     return [dict(c) for c in default_cases(**opts)]
+
+
+def _packing_of(case: dict):
+    """The packing an RVE case starts from (``homogenization.rve._cached_packing``'s inputs)."""
+    return (case.get("n_particles", 300), case.get("seed", 0), case.get("jamming_pressure", 0.1e6),
+            case.get("elastic", "hertz"), canonical_json(case.get("material") or {}))
 
 
 def _client(wf: Workflow, scheduler, n_workers, verbose=True):
@@ -113,21 +147,27 @@ def _say(msg, quiet):
 def run_workflow_sweep(wf: Workflow, out, client=None, scheduler=None, n_workers=None, retries=None,
                        progress=True, quiet=False) -> SweepResult:
     """The sweep of a workflow: its [sweep] grid (kind ``sweep``) or the RVE cases of a multiscale
-    workflow with ``homogenization.material = "table"``."""
+    workflow with ``homogenization.material = "table"`` (the cases of one packing seed prefer one
+    worker, which then generates that packing once). ``client``: a ``distributed.Client``; ``None``
+    starts a cluster (``scheduler`` / ``n_workers`` / ``[cluster]``); ``False`` runs the tasks one
+    after the other in this process (no dask; the tests use it)."""
     store = Store(out)
     retries = wf.retries if retries is None else retries
+    group = None
     if wf.kind == "sweep":
         task, params, kind = wf.section("sweep")["task"], wf.sweep_params(), None
     elif wf.material_kind == "table":
         task, params, kind = "rve_case", rve_cases(wf), "rve"
+        group = _packing_of
     else:
         raise SceneError("homogenization.material is 'olevsky': this multiscale workflow has no RVE sweep "
                          "(set homogenization.material = 'table')", path=wf.path, key="homogenization.material")
     if client is None:
         with _client(wf, scheduler, n_workers, verbose=not quiet) as c:
-            res = run_sweep(task, params, store, kind=kind, client=c, retries=retries, progress=progress)
+            res = run_sweep(task, params, store, kind=kind, client=c, retries=retries, progress=progress, group=group)
     else:
-        res = run_sweep(task, params, store, kind=kind, client=client, retries=retries, progress=progress)
+        res = run_sweep(task, params, store, kind=kind, client=client or None, retries=retries, progress=progress,
+                        group=group)
     _say(res.summary(), quiet)
     if res.failed:
         _say(f"failed tasks recorded under {store.root / 'errors' / res.kind}", quiet)
@@ -212,14 +252,37 @@ def run_multiscale(source, out, overrides=None, client=None, scheduler=None, n_w
     kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in fem_cfg.items()}
 
     def die():
+        import warnings
         _say("FE die model: running (scikit-fem, axisymmetric)", quiet)
+        counted = hasattr(material, "extrapolated")
+        if counted:
+            material.extrapolated = 0
         try:
-            return fem.run_die(material, schedule, fem.DieConfig(**kw, last_good_path=str(fem_dir / "last_good.nc")))
+            with warnings.catch_warnings():
+                if counted:  # one warning per clamped call would flood the console: counted instead
+                    from homogenization.table import TableExtrapolationWarning
+                    warnings.simplefilter("ignore", TableExtrapolationWarning)
+                ds = fem.run_die(material, schedule, fem.DieConfig(**kw, last_good_path=str(fem_dir / "last_good.nc")))
         except fem.FEMError as e:
             raise PipelineError(f"FE die model ({wf.material_kind} material) failed: {e}") from e
+        except ValueError as e:
+            if "outside the table" not in str(e):
+                raise
+            raise PipelineError(f"FE die model left the constitutive table: {e} (homogenization.extrapolation = "
+                                "'error'; extend the table, e.g. a higher homogenization.final_density, or set "
+                                "homogenization.extrapolation = 'clamp')") from e
+        if counted:
+            ds.attrs["table_extrapolated_points"] = int(material.extrapolated)
+        return ds
     params = {"material": mat_params, "protocol": protocol, "fem": fem_cfg}
     die_ds, dkey, cached = stored(store, "fem", "fem.run_die", params, die)
     manifest["stages"]["fem"] = "reused" if cached else "computed"
+    if wf.material_kind == "table":
+        manifest["table_coverage"] = table_coverage(table, die_ds)
+        cov = manifest["table_coverage"]
+        _say(f"FE density range {cov['fe_min']:.4f} .. {cov['fe_max']:.4f} (viscous stages) against the table's "
+             f"{cov['table_min']:.4f} .. {cov['table_max']:.4f}: {cov['extrapolated_points']} material-point "
+             f"evaluations outside it ({cov['extrapolation']})", quiet)
     die_nc = fem_dir / "die.nc"
     write_atomic(die_nc, lambda tmp: die_ds.to_netcdf(tmp))
     manifest["fem"] = rel(die_nc)

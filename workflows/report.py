@@ -4,14 +4,17 @@ Reads ``DIR/manifest.json`` (written by :func:`workflows.pipeline.run_multiscale
 one folder (default ``DIR/report``):
 
 - ``density_vs_time.png``: mean relative density of the FE specimen vs process time, the stages
-  shaded, the Olevsky closed-die reference (when the material is Olevsky) and the paper's measured
-  points (``benchmarks/data/nial_hot_pressing_density.csv``, times as in :mod:`workflows.accessor`);
+  shaded, the Olevsky closed-die reference (when the material is Olevsky), the density range of an
+  RVE-identified table and the paper's measured points
+  (``benchmarks/data/nial_hot_pressing_density.csv``, times as in :mod:`workflows.accessor`);
 - ``density_field.png``: the specimen's density field at the end of the hold (``fem.plot_density``);
 - ``constitutive_table.png``: sintering stress, bulk and shear viscosity vs density per
   temperature, and the compaction curves of the table;
 - ``rve_runs.png`` (with an RVE sweep): density vs time of every RVE run;
 - ``benchmarks/``: copies of the speed-vs-error tables and plots of ``benchmarks/results``;
-- ``index.md``: what was run, the simulated-vs-measured table, links to all of the above.
+- ``index.md``: what was run, the simulated-vs-measured table, for an RVE-identified table its
+  ranges, the held-out error (attrs ``holdout_rate_error_*``, per held-out run) and how far the FE
+  densities went against it (clamped evaluations counted), links to all of the above.
 """
 from __future__ import annotations
 
@@ -48,7 +51,7 @@ def _shade(ax, stages):
                 va="bottom", fontsize=7)
 
 
-def plot_density_history(die, path, reference=None, comparison=None):
+def plot_density_history(die, path, reference=None, comparison=None, table_range=None):
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True, gridspec_kw={"height_ratios": [3, 1.4]})
     st = die.sinter.stages()
     _shade(a1, st)
@@ -61,6 +64,9 @@ def plot_density_history(die, path, reference=None, comparison=None):
     if reference is not None:
         a1.plot(reference["time"] / 60, reference.sinter.density, "--", color="C2", lw=1.2,
                 label="Olevsky closed-die ODE (frictionless)")
+    if table_range is not None:
+        for k, edge in enumerate(table_range):
+            a1.axhline(edge, color="0.4", ls=":", lw=1, label="density range of the constitutive table" if k == 0 else None)
     if comparison is not None:
         a1.plot(comparison["time"] / 60, comparison["measured"], "s", mfc="none", mec="C3", ms=7, mew=1.5,
                 label=f"measured (Table 2), {comparison.attrs['pressure'] / 1e6:g} MPa")
@@ -152,6 +158,42 @@ def _md_table(header, rows):
     return out
 
 
+def _table_section(table, die) -> list:
+    """Markdown on an RVE-identified table: what it was fitted to, its ranges, the held-out error
+    and where the FE run went against it."""
+    from .pipeline import table_coverage
+    a = table.attrs
+    cov = table_coverage(table, die)
+    lines = ["## Constitutive table (identified from RVE runs)", "",
+             f"Fitted to {a.get('n_fit_runs', '?')} RVE sintering runs at {float(a.get('reference_temperature', np.nan)) - 273.15:.0f} °C "
+             f"(plus the compaction runs), {a.get('n_holdout_runs', 0)} held out; "
+             f"viscous law tabulated for relative density {cov['table_min']:.4f} to {cov['table_max']:.4f}, "
+             f"compaction curve from the fill {float(table['compaction_density'][0]):.4f} to {cov['compaction_max']:.4f} "
+             f"(axial stress {float(table['compaction_axial_stress'][-1]) / 1e6:.1f} MPa).", ""]
+    if "holdout_rate_error_median" in a:
+        lines += [f"Held-out error (relative error of the volumetric strain rate of the identified law against "
+                  f"RVE runs not used in the fit, inside the table): median **{float(a['holdout_rate_error_median']):.3f}**, "
+                  f"max {float(a['holdout_rate_error_max']):.3f}.", ""]
+        try:
+            rows = json.loads(a.get("holdout_runs", "[]"))
+        except ValueError:
+            rows = []
+        if rows:
+            lines += _md_table(["run", "pressure [MPa]", "seed", "median", "max", "records"],
+                               [[str(r.get("control")), f"{float(r.get('case_pressure', 0)) / 1e6:g}", str(r.get("seed", "")),
+                                 f"{r.get('median', float('nan')):.3f}", f"{r.get('max', float('nan')):.3f}",
+                                 f"{int(r.get('n', 0))}"] for r in rows])
+            lines.append("")
+    else:
+        lines += ["No held-out RVE runs: no error estimate (add `holdout_pressures` to [homogenization]).", ""]
+    lines += [f"FE run against the table: cell densities {cov['fe_min']:.4f} to {cov['fe_max']:.4f} in the viscous "
+              f"stages (loading stage up to {cov['fe_loading_max']:.4f}); extrapolation `{cov['extrapolation']}`, "
+              f"**{cov['extrapolated_points']}** material-point evaluations outside the table"
+              + (f" (first above the table at {cov['first_time_above_table'] / 60:.1f} min, {cov['first_stage_above_table']} stage;"
+                 " there the edge values are used)" if cov["first_time_above_table"] is not None else "") + ".", ""]
+    return lines
+
+
 def make_report(run_dir, report_dir=None) -> Path:
     """Write the report of ``run_dir`` into ``report_dir`` (default ``run_dir/report``); returns the
     path of ``index.md``."""
@@ -173,7 +215,9 @@ def make_report(run_dir, report_dir=None) -> Path:
     figs = {"density_vs_time.png": "Relative density vs process time",
             "density_field.png": "Density field at the end of the hold",
             "constitutive_table.png": "Constitutive table"}
-    plot_density_history(die, out / "density_vs_time.png", reference, comparison)
+    identified = "compaction_density" in table and "n_fit_runs" in table.attrs  # RVE-identified table
+    trange = (float(table["relative_density"][0]), float(table["relative_density"][-1])) if identified else None
+    plot_density_history(die, out / "density_vs_time.png", reference, comparison, trange)
     import fem
     tmp = out / f".density_field.{os.getpid()}.png"  # plot_density picks the format by the suffix
     fem.plot_density(die, tmp)
@@ -214,6 +258,8 @@ def make_report(run_dir, report_dir=None) -> Path:
                             for p, t, m, s in zip(comparison["point"].values, comparison["time"].values,
                                                   comparison["measured"].values, comparison["simulated"].values)])
         lines.append("")
+    if identified:
+        lines += _table_section(table, die)
     lines += ["## Figures", ""] + [f"![{t}]({n})" for n, t in figs.items()] + [""]
     lines += ["## Files", "", f"- FE dataset: `{manifest['fem']}`; constitutive table: `{manifest['table']}`"]
     for k in ("vtu", "xdmf"):

@@ -88,8 +88,18 @@ def _progress(total, desc, progress):
     return tqdm(total=total, desc=desc, unit="task", disable=None if progress else True, file=sys.stderr)
 
 
+def _placement(client, groups: list) -> dict:
+    """Worker per group (group -> worker address), round robin, or ``{}`` when the groups cannot be
+    spread evenly over the workers (then dask places every task itself)."""
+    workers = sorted(client.scheduler_info().get("workers", {}))
+    uniq = list(dict.fromkeys(groups))
+    if not workers or len(uniq) < len(workers) or len(uniq) % len(workers):
+        return {}
+    return {g: workers[i % len(workers)] for i, g in enumerate(uniq)}
+
+
 def run_sweep(task, params_list, store, kind: str | None = None, client=None, retries: int = DEFAULT_RETRIES,
-              progress: bool = True, on_result=None) -> SweepResult:
+              progress: bool = True, on_result=None, group=None) -> SweepResult:
     """Run ``task`` once per parameter table of ``params_list`` (module docstring).
 
     ``task``: a registry name of :data:`workflows.tasks.TASKS`, ``"module:function"`` or a
@@ -97,7 +107,10 @@ def run_sweep(task, params_list, store, kind: str | None = None, client=None, re
     results (default: the task name). ``client``: a ``distributed.Client``; ``None`` runs the
     tasks one after the other in this process (same retries, same files). ``on_result(key,
     status)`` is called after each task is written or recorded as failed (``status`` ``"done"`` or
-    ``"failed"``); an exception raised there stops the sweep (what was written stays)."""
+    ``"failed"``); an exception raised there stops the sweep (what was written stays).
+    ``group(params)`` (optional): tasks of one group prefer one worker (a loose dask restriction,
+    round robin over the workers, only when the groups divide evenly among them), e.g. the RVE
+    cases of one packing seed, whose packing a worker process then generates once."""
     t0 = time.perf_counter()
     if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
         raise ValueError(f"retries must be a whole number >= 0, got {retries!r}")
@@ -149,8 +162,12 @@ def run_sweep(task, params_list, store, kind: str | None = None, client=None, re
                 bar.update(1)
         else:
             from distributed import as_completed
-            futures = {client.submit(execute, ref, p, key=f"{kind}-{k}", retries=retries, pure=False): k
-                       for k, p in pending.items()}
+            where = _placement(client, [group(p) for p in pending.values()]) if group is not None else {}
+            futures = {}
+            for k, p in pending.items():
+                w = where.get(group(p)) if where else None
+                extra = {"workers": [w], "allow_other_workers": True} if w else {}
+                futures[client.submit(execute, ref, p, key=f"{kind}-{k}", retries=retries, pure=False, **extra)] = k
             try:
                 for fut in as_completed(list(futures)):
                     k = futures[fut]

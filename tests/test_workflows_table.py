@@ -1,0 +1,156 @@
+"""The default multiscale workflow on its real path, with tiny settings: RVE sweep -> identification
+-> constitutive table (netCDF) -> FE die model with ``TableMaterial`` -> report, and its resume.
+
+The shipped ``multiscale_nial_30MPa.toml`` is run with overrides that make it cheap: 250-particle
+RVEs, one packing seed, short density spans (free sintering to 0.655, the rest to 0.75), a 5-minute
+hold (the specimen leaves the 0.75 table in it: flagged and counted; a table that ends far below
+the densities of a long hold is clamped so much that the specimen runs away to rho = 1), the RVE
+runs in this process (no dask: the cluster path is tested in test_workflows_pipeline.py), a 2x2 FE
+mesh with loose step control. One numba thread (the machine is shared). The DEM is deterministic
+for a seed and one thread, so the resumed run must give bit-identical numbers.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+import workflows  # noqa: F401 - ds.sinter
+from workflows.pipeline import PipelineError, run_multiscale, table_coverage
+from workflows.workflow import load_workflow
+
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+SCENES = Path(__file__).resolve().parents[1] / "workflows" / "scenes"
+TINY = {"protocol": {"hold": 300.0},
+        "homogenization": {"n_particles": 250, "seeds": [0], "final_density": 0.75, "free_final_density": 0.655,
+                           "holdout_pressures": [15e6], "n_output": 20},
+        "fem": {"nr": 2, "nz": 2, "rtol": 1e-3, "dt_max_fraction": 0.25, "vtu": False, "xdmf": True}}
+
+
+def test_shipped_table_workflows_are_the_table_path():
+    for name, p in (("multiscale_nial_30MPa.toml", 30e6), ("multiscale_nial_5MPa.toml", 5e6)):
+        wf = load_workflow(SCENES / name)
+        assert wf.material_kind == "table" and wf.section("protocol")["pressure"] == p
+        h = wf.section("homogenization")
+        # the compaction curve must go past the process pressure (cells under the punch see more)
+        assert h["compaction_pressure"] >= 1.5 * p
+        assert "fill_density" not in wf.section("fem")  # the FE fill is the table's
+    assert load_workflow(SCENES / "multiscale_nial_30MPa_olevsky.toml").material_kind == "olevsky"
+
+
+@pytest.fixture(scope="module")
+def table_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("table") / "run"
+    man = run_multiscale(SCENES / "multiscale_nial_30MPa.toml", out, overrides=TINY, client=False,
+                         progress=False, quiet=True)
+    return out, man
+
+
+def test_table_path_end_to_end(table_run):
+    out, man = table_run
+    assert man["material"] == "table"
+    assert man["stages"]["rve"] == {"computed": 7, "cached": 0, "failed": 0}  # 5 fit + 2 held-out runs
+    assert man["stages"]["table"] == "computed" and man["stages"]["fem"] == "computed"
+    table = xr.open_dataset(out / man["table"]).load()
+    rho = table["relative_density"].values
+    # the table spans the fitted runs: from the jammed packing (~0.64, first usable bin above it)
+    # to the hydrostatic / closed-die end (0.75, the last bin of width 0.0025 at or below it)
+    assert 0.640 < rho[0] < 0.655 and 0.74 < rho[-1] <= 0.75
+    K = table["bulk_viscosity"].sel(temperature=table.attrs["reference_temperature"]).values
+    G = table["shear_viscosity"].sel(temperature=table.attrs["reference_temperature"]).values
+    # a denser packing has more and larger necks: K and G grow with density (strictly, bin to bin,
+    # over this span K grows by more than x3; measured x10)
+    assert np.all(np.diff(K) > 0) and K[-1] / K[0] > 3
+    assert np.all(G > 0)
+    # K, G ~ 1/D_eff(T): colder is more viscous
+    Kt = table["bulk_viscosity"].isel(relative_density=0).values
+    assert np.all(np.diff(Kt) < 0)
+    # held-out error: median relative error of the strain rate of the held-out 15 MPa runs; the
+    # law is linear in the stress and 15 MPa lies between the fitted 5 and 30 MPa, so the median
+    # is small (measured 0.01-0.03 at 300 particles); 0.25 allows the scatter of 250 particles
+    assert 0 < table.attrs["holdout_rate_error_median"] < 0.25
+    # FE: the fill is the table's fill density (the compaction curve's start)
+    die = xr.open_dataset(out / man["fem"]).load()
+    assert float(die["relative_density"].isel(time=0).mean()) == pytest.approx(table.attrs["fill_density"], abs=1e-12)
+    mass = die["mass"].values
+    assert np.max(np.abs(mass / mass[0] - 1)) < 1e-10  # rho <- rho exp(-e dt) conserves mass exactly
+    hold = die.sinter.stage("sintering").sinter.density.values
+    # densification under 30 MPa at 1400 degC: the mean density increases monotonically over the hold
+    assert np.all(np.diff(hold) >= 0) and hold[-1] - hold[0] > 0.003
+    # the FE run stays inside the table or is flagged: this tiny table ends at 0.75, the specimen
+    # goes beyond it in the hold, so with extrapolation = "clamp" the evaluations are counted
+    cov = man["table_coverage"]
+    assert cov == table_coverage(table, die)
+    assert cov["extrapolation"] == "clamp"
+    assert cov["fe_max"] > cov["table_max"] and cov["extrapolated_points"] > 0
+    assert cov["fe_min"] >= cov["table_min"] - 1e-9  # the heating stage starts inside the table
+    assert cov["fe_loading_max"] <= cov["compaction_max"]  # the loading stays on the compaction curve
+    # report
+    rep = out / "report"
+    for name in ("density_vs_time.png", "density_field.png", "constitutive_table.png", "rve_runs.png", "index.md"):
+        assert (rep / name).stat().st_size > 1000, name
+    index = (rep / "index.md").read_text()
+    assert "Held-out error" in index and f"{table.attrs['holdout_rate_error_median']:.3f}" in index
+    assert f"**{cov['extrapolated_points']}** material-point evaluations outside the table" in index
+    assert "| 6 |" in index and "0.992" in index  # the measured points of Table 2 at 30 MPa
+    assert (out / man["xdmf"]).is_file() and "vtu" not in man
+
+
+def test_table_path_resume_recomputes_nothing_same_numbers(table_run):
+    out, man = table_run
+    die1 = xr.open_dataset(out / man["fem"]).load()
+    # a truncated RVE result is detected and recomputed (bit-identical: deterministic DEM)
+    rve = sorted((out / "tasks" / "rve").glob("*.nc"))
+    assert len(rve) == 7
+    victim = rve[0]
+    good = victim.read_bytes()
+    victim.write_bytes(good[: len(good) // 3])
+    man2 = run_multiscale(SCENES / "multiscale_nial_30MPa.toml", out, overrides=TINY, client=False,
+                          progress=False, quiet=True, report=False)
+    assert man2["stages"]["rve"] == {"computed": 1, "cached": 6, "failed": 0}
+    assert man2["stages"]["table"] == "reused" and man2["stages"]["fem"] == "reused"
+    a = xr.open_dataset(victim).load()
+    die2 = xr.open_dataset(out / man2["fem"]).load()
+    np.testing.assert_array_equal(die2["relative_density"].values, die1["relative_density"].values)
+    assert a.attrs["multisinter_key"] == victim.stem
+
+
+def test_table_path_error_mode_names_the_density(tmp_path, table_run):
+    """With extrapolation = 'error' the same FE run stops with a pipeline error naming the density
+    outside the table (the RVE runs and the table are reused from the first run's folder). Which
+    edge it meets first depends on the mesh: a quadrature point of a bottom cell, compacted less
+    under the wall friction, can lie a little below the table's first bin while the cell means
+    stay inside."""
+    out, man = table_run
+    import shutil
+    shutil.copytree(out / "tasks", tmp_path / "tasks")
+    over = {**TINY, "homogenization": {**TINY["homogenization"], "extrapolation": "error"}}
+    with pytest.raises(PipelineError, match=r"left the constitutive table: .*relative_density 0\.\d+ lies outside the table \[0\.64"):
+        run_multiscale(SCENES / "multiscale_nial_30MPa.toml", tmp_path, overrides=over, client=False,
+                       progress=False, quiet=True, report=False)
+
+
+def test_5MPa_table_workflow(tmp_path, table_run):
+    """The shipped 5 MPa table workflow, tiny: its fit runs are those of the 30 MPa one (same
+    keys, reused from a copy of its store) but for the compaction run (to 15 MPa)."""
+    out, man = table_run
+    import shutil
+    shutil.copytree(out / "tasks" / "rve", tmp_path / "tasks" / "rve")
+    over = {**TINY, "fem": {**TINY["fem"], "xdmf": False}}
+    m = run_multiscale(SCENES / "multiscale_nial_5MPa.toml", tmp_path, overrides=over, client=False,
+                       progress=False, quiet=True)
+    assert m["stages"]["rve"] == {"computed": 1, "cached": 6, "failed": 0} and m["pressure"] == 5e6
+    table = xr.open_dataset(tmp_path / m["table"]).load()
+    # the compaction curve ends at the 15 MPa of its run (the curve is the running maximum of the
+    # RVE's axial stress; the servo follows the ramp within a few per cent)
+    assert float(table["compaction_axial_stress"][-1]) == pytest.approx(15e6, rel=0.05)
+    die = xr.open_dataset(tmp_path / m["fem"]).load()
+    hold = die.sinter.stage("sintering").sinter.density.values
+    hold30 = xr.open_dataset(out / man["fem"]).load().sinter.stage("sintering").sinter.density.values
+    # same law, less pressure: densifies monotonically, and less than at 30 MPa
+    assert np.all(np.diff(hold) >= 0) and hold[-1] < hold30[-1] - 0.01
+    assert "| 6 |" in (tmp_path / "report" / "index.md").read_text()  # the 5 MPa points of Table 2
