@@ -10,7 +10,7 @@ closed die 30 MPa at 1400 degC, a short span of densification) and ``identify_ta
     python benchmarks/rve_size.py                    # N = 250 500 1000 2000 4000
     python benchmarks/rve_size.py --sizes 250 500 --seeds 3
 
-Writes ``benchmarks/out/rve_size.{md,png,nc}`` (copy the md/png to benchmarks/results/).
+Writes ``benchmarks/out/rve_size.{md,png,json}`` (copy the md/png to benchmarks/results/).
 """
 from __future__ import annotations
 
@@ -67,16 +67,17 @@ def main(argv=None):
             print(f"N={r['n']:5d} seed={r['seed']} {r['wall']:7.1f} s  " +
                   "  ".join(f"K{k}={r.get(f'K{k}', float('nan')):.3g}" for k in range(3)), flush=True)
             res.append(r)
-    write(res, a.out)
+    write(res, a.out, a.workers)
 
 
-def write(res, out):
+def write(res, out, workers=2):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     sizes = sorted({r["n"] for r in res})
     lines = ["# RVE size against scatter: identified coefficients at 1400 degC", "",
-             "Command: `python benchmarks/rve_size.py` (2 worker processes, one numba thread each, shared 2-core host).",
+             f"Command: `python benchmarks/rve_size.py --workers {workers}` ({workers} worker process(es), one numba "
+             "thread each, shared 2-core host).",
              "Per N: mean and relative scatter (sample standard deviation / mean, over packing seeds) of the",
              "sintering stress sigma_s, bulk viscosity K and shear viscosity G at each density; wall time per",
              "identification (4 RVE runs: free sintering, hydrostatic 5 and 30 MPa, closed die 30 MPa).", "",
@@ -109,6 +110,9 @@ def write(res, out):
     fig.suptitle("Identified coefficients vs RVE size (each point one packing seed)")
     fig.tight_layout()
     fig.savefig(os.path.join(out, "rve_size.png"), dpi=120)
+    import json
+    with open(os.path.join(out, "rve_size.json"), "w") as f:
+        json.dump(res, f, indent=1)
     with open(os.path.join(out, "rve_size.md"), "w") as f:
         f.write("\n".join(lines) + "\n")
     print("\n".join(lines))
