@@ -154,3 +154,15 @@ def test_5MPa_table_workflow(tmp_path, table_run):
     # same law, less pressure: densifies monotonically, and less than at 30 MPa
     assert np.all(np.diff(hold) >= 0) and hold[-1] < hold30[-1] - 0.01
     assert "| 6 |" in (tmp_path / "report" / "index.md").read_text()  # the 5 MPa points of Table 2
+
+
+def test_run_folder_parents_are_created_a_file_in_the_way_is_an_error(tmp_path):
+    """The README's main job writes to results/multiscale_30MPa in a fresh checkout, where
+    results/ does not exist yet."""
+    from workflows.cli import _out_dir
+    from workflows.scenefile import SceneError
+    assert _out_dir(str(tmp_path / "results" / "multiscale_30MPa")) == tmp_path / "results" / "multiscale_30MPa"
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(SceneError, match="is not a folder"):
+        _out_dir(str(tmp_path / "file" / "sub" / "run"))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]  # nothing created by the check

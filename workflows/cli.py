@@ -165,9 +165,13 @@ def _out_dir(text):
     out = Path(text)
     if out.exists() and not out.is_dir():
         raise SceneError(f"-o {out}: exists and is not a folder")
-    parent = out.resolve().parent
-    if not parent.is_dir():
-        raise SceneError(f"-o {out}: folder {parent} does not exist")
+    # the run folder and any missing folders above it are created (mkdir -p), so that the README's
+    # "-o results/multiscale_30MPa" works in a fresh checkout; a file in the way is an error
+    anc = out.resolve().parent
+    while not anc.exists():
+        anc = anc.parent
+    if not anc.is_dir():
+        raise SceneError(f"-o {out}: {anc} is not a folder")
     return out
 
 

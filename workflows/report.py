@@ -99,8 +99,16 @@ def plot_table(table, path):
     rho = table["relative_density"].values
     for ax, v in zip(axes[0], two):
         da = table[v].transpose("relative_density", "temperature")
+        hot = np.nanmedian(np.abs(da.values[:, -1])) if da.sizes["temperature"] else np.nan
+        off = []
         for k, T in enumerate(table["temperature"].values):
+            if v != "sintering_stress" and np.nanmedian(da.values[:, k]) > 1e8 * hot:
+                off.append(f"{T - 273.15:.0f}")  # e.g. room temperature: a rigid body, x 1e27
+                continue
             ax.plot(rho, da.values[:, k], color=f"C{k}", label=f"{T - 273.15:.0f} °C")
+        if off:
+            ax.text(0.02, 0.98, f"off scale (> 1e8 x the {table['temperature'].values[-1] - 273.15:.0f} °C value): "
+                    f"{', '.join(off)} °C", transform=ax.transAxes, fontsize=6, va="top")
         if v != "sintering_stress":
             ax.set_yscale("log")
         ax.set_title(da.attrs.get("long_name", v), fontsize=9)
