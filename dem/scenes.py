@@ -535,7 +535,8 @@ def die(packing: DiePacking | None = None, material: Material | None = None,
 def hot_pressing(packing: DiePacking | None = None, material: Material | None = None,
                  contact: ContactModel | None = None, *, schedule=None, pressure: float = 30e6,
                  T_sinter: float = 1673.15, hold: float = 1800.0, inertia_target: float = 1e-3,
-                 mass_scaling: float = 1.0, safety: float = 0.2, min_steps_per_stage: int = 2000,
+                 mass_scaling: float = 1.0, mass_scaling_mode: str = "uniform",
+                 mass_scaling_radius: float | None = None, safety: float = 0.2, min_steps_per_stage: int = 2000,
                  chunk_steps: int = 200, n_output: int = 40, servo_band: float = 0.02, c_neck: float = 2.0,
                  rstar: str = "min", die_expansion: float | None = None, checkpoint: str | None = None,
                  checkpoint_every: int = 5, stop_after_records: int | None = None, progress: bool = False,
@@ -553,6 +554,14 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
     ``p`` the target pressure (floored at 5 % of the maximum), equals ``inertia_target``, changing by
     at most a factor 2 per chunk and leaving every stage at least ``min_steps_per_stage`` steps.
     Records ``n_output`` states per stage against physical time.
+
+    Mass scaling (SPEC 4): ``mass_scaling`` s_m on every mass; ``mass_scaling_mode = "per_particle"``
+    scales particle ``i`` by ``s_m max(1, (r_ref / r_i)^2)`` (``r_ref = mass_scaling_radius``, default
+    the mean radius; see :func:`dem.simulation.per_particle_mass_factors`), which raises the
+    critical step by ``r_ref / r_min``. The inertia number uses the scaled masses: ``rho s_m`` above
+    is the scaled density of the assembly, ``rho sum(m') / sum(m)``. The factors are reported in the
+    attributes (``mass_scaling_mode``, ``mass_scaling_radius``, ``mass_density_factor``,
+    ``mass_scaling_max``).
 
     Checkpoints: with ``checkpoint`` (a netCDF path) the full state (simulation and this driver) is
     written atomically every ``checkpoint_every`` records; if the file exists when the run starts,
@@ -579,18 +588,19 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
     h0 = packing.height
     sim = Simulation(packing.positions, packing.radii, material, contact,
                      H=np.diag([2 * R, 2 * R, h0 * 1.05 + 2 * packing.radii.max()]), periodic=[False] * 3,
-                     walls=_die_walls(R, h0), mass_scaling=mass_scaling, safety=safety, overlap_limit=0.05)
+                     walls=_die_walls(R, h0), mass_scaling=mass_scaling, mass_scaling_mode=mass_scaling_mode,
+                     mass_scaling_radius=mass_scaling_radius, safety=safety, overlap_limit=0.05)
     sim.enable_sintering(time_scaling=1.0, c_neck=c_neck, rstar=rstar)
     alpha_die = material.thermal_expansion if die_expansion is None else float(die_expansion)
     if not np.isfinite(alpha_die) or alpha_die < 0:
         raise ValueError(f"scene.die_expansion must be >= 0 1/K, got {die_expansion!r}")
     d_mean = float(2 * np.mean(packing.radii))
-    rho_s = material.density * mass_scaling
+    rho_s = material.density * sim.mass_density_factor  # scaled density (uniform: rho s_m)
     p_max = max(max(st.p_start, st.p_end) for st in schedule.stages)
     m_solid = float(np.sum(material.density * 4 / 3 * np.pi * packing.radii**3))
     b = schedule.boundaries
     keys = ("t", "stage", "T", "p", "top", "bottom", "wall", "density", "solid", "neck", "z", "ke", "eel", "st", "I",
-            "h", "bonded")
+            "h", "bonded", "steps")
     out = {k: [] for k in keys}
     t_rec = np.concatenate([np.linspace(b[k], b[k + 1], n_output + 1)[1:] for k in range(len(schedule.stages))])
     if checkpoint is not None and os.path.exists(checkpoint):
@@ -681,6 +691,7 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
             out["I"].append(I)
             out["h"].append(hh)
             out["bonded"].append(int(bonded.sum()))
+            out["steps"].append(sim.step)
             k_rec += 1
             if bar is not None:
                 bar.update(1)
@@ -693,7 +704,10 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
     if bar is not None:
         bar.close()
     attrs = _provenance("hot_pressing", material, contact, pressure=p_max, inertia_target=inertia_target,
-                        mass_scaling=mass_scaling, safety=safety, n_particles=len(packing.radii), die_diameter=2 * R,
+                        mass_scaling=mass_scaling, mass_scaling_mode=mass_scaling_mode,
+                        mass_scaling_radius=(sim.mass_scaling_radius if sim.mass_scaling_radius is not None else 0.0),
+                        mass_density_factor=sim.mass_density_factor, mass_scaling_max=float(sim.mass_factors.max()),
+                        safety=safety, n_particles=len(packing.radii), die_diameter=2 * R,
                         seed=packing.seed, steps=sim.step, wall_time=_time.perf_counter() - wall0,
                         neighbor_rebuilds=sim.rebuilds, c_neck=c_neck, sintering_radius=rstar,
                         stage_names=" ".join(schedule.names),
@@ -715,6 +729,7 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
          "time_scaling": _var(("time",), out["st"], "1", "time scaling factor in use"),
          "inertia_number": _var(("time",), out["I"], "1", "inertia number of the last chunk"),
          "height": _var(("time",), out["h"], "m", "distance between the punches"),
+         "steps": _var(("time",), np.asarray(out["steps"], dtype=np.int64), "1", "time steps done so far"),
          "stage": _var(("time",), np.array(out["stage"]), "", "process stage")},
         coords={"time": ("time", t, {"units": "s", "long_name": "physical process time"})},
         attrs=attrs)

@@ -19,6 +19,22 @@ from . import sintering as SN
 from .neighbors import _wrap, build_neighbor_list, transfer_history
 
 
+def per_particle_mass_factors(radii, r_ref):
+    """Per-particle mass scaling factors ``s_i = max(1, (r_ref / r_i)^2)`` (SPEC 4, polydisperse).
+
+    Both contact laws have ``k_n`` proportional to the radius at a given relative overlap
+    (LM ``4 beta E r_eff``, HM ``2 E* r_eff sqrt(delta / r_eff)``) while ``m ~ r^3``, so the
+    critical step ``2 sqrt(m / k_n)`` grows like ``r`` and is set by the smallest particles.
+    ``m_i' = m_i (r_ref / r_i)^2`` makes ``m' / k_n`` the same for every particle below ``r_ref``:
+    each gets the critical step of an unscaled ``r_ref`` particle, and its local inertia number
+    ``eps_dot sqrt(m_i' / (p d_i))`` equals that of an unscaled ``r_ref`` particle, so no particle
+    is more inertial than the unscaled ones above ``r_ref``. Particles above ``r_ref`` keep their mass,
+    so the mass (most of it in the large particles) grows much less than with a uniform factor
+    buying the same step: the step gains ``r_ref / r_min``."""
+    r = np.asarray(radii, dtype=float)
+    return np.maximum(1.0, (float(r_ref) / r) ** 2)
+
+
 class SimulationError(RuntimeError):
     """A run that went bad (NaN, runaway kinetic energy). ``step``, ``time``, ``cause`` and the path
     of the saved last good state (``state_path``) are attributes."""
@@ -101,6 +117,11 @@ class Simulation:
     periodic : three booleans
     walls : Walls or None
     mass_scaling : factor ``s_m`` on every mass and moment of inertia (SPEC 4)
+    mass_scaling_mode : ``"uniform"`` (default: every mass times ``s_m``) or ``"per_particle"``:
+        particle ``i`` gets ``m_i' = s_m m_i max(1, (r_ref / r_i)^2)`` (see :func:`per_particle_mass_factors`):
+        the particles smaller than ``r_ref``, which set the critical step, are scaled up most, so
+        that each has the critical step (and local inertia time) of an unscaled ``r_ref`` particle
+    mass_scaling_radius : ``r_ref`` [m] of the per-particle mode (default: the mean radius)
     safety : time step as a fraction of the critical step ``2 sqrt(m_eff/k_n)``
     dt : fixed step [s]; must not exceed the critical step (checked)
     skin : Verlet skin [m]; default 0.2 r_min
@@ -111,7 +132,8 @@ class Simulation:
     """
 
     def __init__(self, positions, radii, material: Material, contact: ContactModel, *, H, periodic,
-                 walls: Walls | None = None, mass_scaling: float = 1.0, safety: float = 0.2,
+                 walls: Walls | None = None, mass_scaling: float = 1.0, mass_scaling_mode: str = "uniform",
+                 mass_scaling_radius: float | None = None, safety: float = 0.2,
                  dt: float | None = None, skin: float | None = None, overlap_limit: float = 0.05,
                  hertz_reference_overlap: float = 0.01, failure_path: str | None = None,
                  velocities=None):
@@ -139,6 +161,19 @@ class Simulation:
         self.periodic = np.array(periodic, dtype=np.bool_)
         self.walls = walls if walls is not None else Walls()
         self.mass_scaling = float(mass_scaling)
+        if mass_scaling_mode not in ("uniform", "per_particle"):
+            raise ValueError(f"numerics.mass_scaling_mode must be 'uniform' or 'per_particle', got {mass_scaling_mode!r}")
+        self.mass_scaling_mode = mass_scaling_mode
+        if mass_scaling_mode == "per_particle":
+            self.mass_scaling_radius = float(np.mean(rad)) if mass_scaling_radius is None else float(mass_scaling_radius)
+            if not np.isfinite(self.mass_scaling_radius) or self.mass_scaling_radius <= 0:
+                raise ValueError(f"numerics.mass_scaling_radius must be > 0, got {mass_scaling_radius!r}")
+            self.mass_factors = self.mass_scaling * per_particle_mass_factors(rad, self.mass_scaling_radius)
+        else:
+            if mass_scaling_radius is not None:
+                raise ValueError("numerics.mass_scaling_radius is only used with mass_scaling_mode = 'per_particle'")
+            self.mass_scaling_radius = None
+            self.mass_factors = np.full(len(rad), self.mass_scaling)
         self.safety = float(safety)
         self.hertz_reference_overlap = float(hertz_reference_overlap)
         self.pos = pos
@@ -149,7 +184,10 @@ class Simulation:
         self.sprm = None  # sintering parameters, see enable_sintering()
         self.vel = np.zeros_like(pos) if velocities is None else np.array(velocities, dtype=float).reshape(-1, 3)
         mass = material.density * 4.0 / 3.0 * np.pi * rad**3
-        self.mass = mass * self.mass_scaling
+        self.mass = mass * self.mass_factors
+        # mass-weighted mean mass factor: the scaled density of the assembly is rho * this
+        self.mass_density_factor = (self.mass_scaling if mass_scaling_mode == "uniform"
+                                    else float(self.mass.sum() / mass.sum()))
         self.inertia = 0.4 * self.mass * rad**2
         self.omega = np.zeros_like(pos) if self.contact.rotation else None
         self.ext_force = np.zeros_like(pos)
@@ -351,6 +389,8 @@ class Simulation:
         contact of the last step. Wall contacts count only when the scene has walls.
         """
         m = self.material
+        if self.mass_scaling_mode == "per_particle":
+            return self._critical_step_per_particle()
         rmin = float(self.radius.min())
         mmin = m.density * 4 / 3 * np.pi * rmin**3 * self.mass_scaling
         if self.model == HERTZ:
@@ -365,6 +405,26 @@ class Simulation:
                 km = max(km, 2 * m.E_star_wall * rmin * math.sqrt(dref) / mmin)
         else:
             km = 4 * m.stiffness_scaling * m.youngs_modulus * rmin / mmin
+        km = max(km, getattr(self, "_km_seen", 0.0))
+        return 2.0 / math.sqrt(km)
+
+    def _critical_step_per_particle(self):
+        """The bound of :meth:`critical_step` for any masses: for a pair, ``k_n / m_eff`` is
+        ``c (x_i r_j + x_j r_i) / (r_i + r_j)`` with ``x = r / m`` and ``c = 2 E* sqrt(delta / r_eff)``
+        (HM) or ``4 beta E`` (LM), a weighted mean of ``c x_i`` and ``c x_j``: no pair is stiffer than
+        the self-pair of the particle with the largest ``r / m``; a wall contact gives ``c_wall x``."""
+        m = self.material
+        x = float(np.max(self.radius / self.mass))
+        if self.model == HERTZ:
+            dref = self.hertz_reference_overlap
+            cur = self.pair_overlaps()
+            if len(cur):
+                dref = max(dref, float(cur.max()))
+            km = 2 * m.E_star * math.sqrt(dref) * x
+            if len(self.walls.kind):
+                km = max(km, 2 * m.E_star_wall * math.sqrt(dref) * x)
+        else:
+            km = 4 * m.stiffness_scaling * m.youngs_modulus * x
         km = max(km, getattr(self, "_km_seen", 0.0))
         return 2.0 / math.sqrt(km)
 

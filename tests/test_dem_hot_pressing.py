@@ -86,3 +86,30 @@ def test_halving_the_inertia_target_changes_the_final_density_little():
     rho = [float(hot_pressing(pk, m, ContactModel("hertz"), schedule=sched, inertia_target=I, n_output=4)
                  .relative_density[-1]) for I in (1e-3, 5e-4)]
     assert abs(rho[0] - rho[1]) < 2e-3
+
+
+def test_per_particle_mass_scaling_same_answer_in_fewer_steps(run):
+    """Per-particle mass scaling (m_i' = m_i max(1, (r_mean / r_i)^2)) at the same target inertia
+    number, same 300-particle protocol as the fixture: the step grows by r_mean / r_min, so the run
+    takes fewer steps (measured 0.42-0.44 of them at 300 particles), and the density at the end of
+    the hold (point 6 of Table 2) is the same within the scatter of equally valid 300-particle runs:
+    in benchmarks/results/sintering_speed_error_N300.md the end-of-hold densities of runs whose
+    last halving of the inertia target changed them by <= 2.3e-4 (uniform and per-particle, each
+    at I = 2.5e-4) differ by 2.7e-3, and uniform runs at I = 2e-3 .. 2.5e-4 span 3.0e-3: at 300
+    particles the result is defined to about 3e-3 (discrete rearrangements). Measured here: 1.4e-3."""
+    ds, sched, m = run
+    pk = generate_die_packing(300, 120e-6, material=m, seed=1)
+    pp = hot_pressing(pk, m, ContactModel("hertz"), schedule=sched, n_output=8, mass_scaling_mode="per_particle")
+    assert pp.attrs["mass_scaling_mode"] == "per_particle"
+    assert pp.attrs["mass_scaling_radius"] == pytest.approx(float(pk.radii.mean()), rel=1e-12)
+    r = pk.radii
+    assert pp.attrs["mass_scaling_max"] == pytest.approx((r.mean() / r.min()) ** 2, rel=1e-12)
+    w = r**3
+    assert pp.attrs["mass_density_factor"] == pytest.approx(np.sum(w * np.maximum(1, (r.mean() / r) ** 2)) / w.sum(),
+                                                            rel=1e-12)
+    assert pp.attrs["steps"] < 0.6 * ds.attrs["steps"]
+    hold = lambda d: float(d.relative_density.values[d.stage.values == "sintering"][-1])  # noqa: E731
+    assert abs(hold(pp) - hold(ds)) < HOLD_TOL
+
+
+HOLD_TOL = 3e-3  # scatter of equally valid 300-particle runs (docstring above)

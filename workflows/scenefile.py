@@ -180,6 +180,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "numerics": {
         "safety": Key("float", TP | DIES | PER, lo=0.0, hi=1.0, doc="step / critical step"),
         "mass_scaling": _pos(DIES | PER | TPS, "mass scaling factor s_m"),
+        "mass_scaling_mode": Key("str", HP, choices=("uniform", "per_particle"),
+                                 doc="uniform: every mass times s_m; per_particle: m_i s_m max(1, (r_mean/r_i)^2)"),
         "inertia_target": _pos(DIES | TPS, "target inertia number (sets the time scaling)"),
         "expected_strain": _pos(DIE, "expected axial strain (sets the time scaling)"),
         "servo_band": _pos(DIES, "punch servo band / pressure"),
@@ -548,7 +550,7 @@ def _build(kind, cfg, path, base, celsius_given=frozenset()) -> Scene:
         scene.kwargs.update(sinter_kw)
         scene.kwargs.update(common)
         scene.kwargs.update({k: nu[k] for k in ("inertia_target", "servo_band", "min_steps_per_stage",
-                                                "chunk_steps") if k in nu})
+                                                "chunk_steps", "mass_scaling_mode") if k in nu})
         if "die_expansion" in sc:
             scene.kwargs["die_expansion"] = sc["die_expansion"]
         return scene
