@@ -135,19 +135,20 @@ def test_table_path_error_mode_names_the_density(tmp_path, table_run):
 
 
 def test_5MPa_table_workflow(tmp_path, table_run):
-    """The shipped 5 MPa table workflow, tiny: its fit runs are those of the 30 MPa one (same
-    keys, reused from a copy of its store) but for the compaction run (to 15 MPa)."""
+    """The shipped 5 MPa table workflow, tiny: its RVE runs and its table are those of the 30 MPa
+    one (same cases, same keys: reused from a copy of its store); only the FE run differs."""
     out, man = table_run
     import shutil
-    shutil.copytree(out / "tasks" / "rve", tmp_path / "tasks" / "rve")
+    shutil.copytree(out / "tasks", tmp_path / "tasks")
     over = {**TINY, "fem": {**TINY["fem"], "xdmf": False}}
     m = run_multiscale(SCENES / "multiscale_nial_5MPa.toml", tmp_path, overrides=over, client=False,
                        progress=False, quiet=True)
-    assert m["stages"]["rve"] == {"computed": 1, "cached": 6, "failed": 0} and m["pressure"] == 5e6
+    assert m["stages"]["rve"] == {"computed": 0, "cached": 7, "failed": 0} and m["pressure"] == 5e6
+    assert m["stages"]["table"] == "reused" and m["stages"]["fem"] == "computed"
     table = xr.open_dataset(tmp_path / m["table"]).load()
-    # the compaction curve ends at the 15 MPa of its run (the curve is the running maximum of the
-    # RVE's axial stress; the servo follows the ramp within a few per cent)
-    assert float(table["compaction_axial_stress"][-1]) == pytest.approx(15e6, rel=0.05)
+    # the compaction curve ends near the 50 MPa of its run (the curve is the running maximum of the
+    # RVE's axial stress, recorded as averages over the intervals of the ramp: up to a few per cent low)
+    assert float(table["compaction_axial_stress"][-1]) == pytest.approx(50e6, rel=0.06)
     die = xr.open_dataset(tmp_path / m["fem"]).load()
     hold = die.sinter.stage("sintering").sinter.density.values
     hold30 = xr.open_dataset(out / man["fem"]).load().sinter.stage("sintering").sinter.density.values
