@@ -1,0 +1,91 @@
+"""FE^2 (workflows.fe2): live RVEs as the die model's material (issue 7). Tiny RVEs (250
+particles, seed 0), a 2x1 P2 mesh, a 3 s hold at 1400 degC and 30 MPa: about a minute in all."""
+import os
+
+import numpy as np
+import pytest
+
+from dem.schedule import ProcessSchedule, Stage
+from fem import DieConfig
+from homogenization.rve import Control
+from workflows.fe2 import FE2Error, RVESpec, cluster_1d, initial_state, run_fe2
+
+T, P, HOLD, PRE = 1673.15, 30e6, 3.0, 0.3
+SCHED = ProcessSchedule((Stage("sintering", HOLD, T, T, P, P),))
+CFG = DieConfig(nr=2, nz=1)
+KW = dict(n_clusters=1, strain_step=0.005, presinter=PRE)
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return RVESpec.from_packing(250, seed=0)
+
+
+@pytest.fixture(scope="module")
+def start(spec):
+    return initial_state(spec, T, P, PRE)
+
+
+@pytest.fixture(scope="module")
+def full(spec, start):
+    return run_fe2(spec, SCHED, CFG, initial=start, **KW)
+
+
+def test_frictionless_fe2_reproduces_the_closed_die_rve(spec, start, full):
+    # the same packing and schedule as one closed-die RVE run (stress control, 30 MPa)
+    rve = spec.build(start[0])
+    rho0 = rve.relative_density
+    ref = rve.run(Control.closed_die(P), duration=HOLD, n_output=1)
+    rho_ref = float(ref["relative_density"].values[-1])
+    rho_fe = float(full["mean_relative_density"].values[-1])
+    assert full["time"].values[-1] == pytest.approx(HOLD, rel=1e-12)
+    assert full["mean_relative_density"].values[0] == pytest.approx(rho0, abs=1e-12)
+    # tolerance 0.004 in relative density: the packing scatter of the densification of a
+    # 250-particle RVE (500 particles, 3 seeds: +-0.0015 over the full protocol, benchmarks/results/
+    # rve_vs_die.md; x sqrt(2) for half the particles, two standard deviations: 0.004). The
+    # explicit coupling's stress error oscillates from step to step (cluster_rve_stress) but the
+    # density, an integral of the rate, averages it out. Measured: |diff| = 0.0013.
+    assert abs(rho_fe - rho_ref) < 0.004
+    assert rho_fe - rho0 > 0.005  # it did densify (more than the tolerance above, so the check has teeth)
+    # homogeneous: every cell at the same density; mass conserved to round-off
+    cells = full["relative_density"].values[-1]
+    assert np.ptp(cells) < 1e-9
+    m = full["mass"].values
+    assert abs(m[-1] / m[0] - 1) < 1e-12
+    # the FE density is the RVE's own (the cluster's volumetric rate drives it exactly)
+    rve_rho = full["cluster_rve_density"].values[-2, 0]
+    assert rve_rho == pytest.approx(rho_fe, abs=1e-6)
+
+
+def test_resume_from_checkpoint_gives_identical_numbers(spec, start, full, tmp_path):
+    ck = tmp_path / "ck"
+    part = run_fe2(spec, SCHED, CFG, initial=start, checkpoint_dir=str(ck), max_steps=2, **KW)
+    assert part["time"].values[-1] < HOLD  # interrupted
+    assert (ck / "manifest.json").exists()
+    res = run_fe2(spec, SCHED, CFG, initial=start, checkpoint_dir=str(ck), resume=True, **KW)
+    # bit for bit: every task is a pure function of (state, inputs)
+    np.testing.assert_array_equal(res["time"].values, full["time"].values)
+    np.testing.assert_array_equal(res["position"].values, full["position"].values)
+    np.testing.assert_array_equal(res["cluster_bulk_viscosity"].values, full["cluster_bulk_viscosity"].values)
+
+
+def test_cluster_1d_separates_and_orders():
+    v = np.array([1.0, 1.1, 5.0, 5.2, 9.0, 0.9])
+    lab = cluster_1d(v, np.ones(6), 3)
+    assert lab.tolist() == [0, 0, 1, 1, 2, 0]
+    assert cluster_1d(np.zeros(4), np.ones(4), 1).tolist() == [0, 0, 0, 0]
+
+
+def test_bad_input_is_named(spec, start):
+    with pytest.raises(FE2Error, match="n_clusters"):
+        run_fe2(spec, SCHED, CFG, initial=start, n_clusters=0)
+    with pytest.raises(FE2Error, match="strain_step"):
+        run_fe2(spec, SCHED, CFG, initial=start, strain_step=0.5)
+    with pytest.raises(FE2Error, match="compaction stages"):
+        run_fe2(spec, ProcessSchedule.hot_pressing(30e6), CFG, initial=start)
+    with pytest.raises(FE2Error, match="trusted_density needs a table"):
+        run_fe2(spec, SCHED, CFG, initial=start, trusted_density=(0.6, 0.7))
+    with pytest.raises(FE2Error, match="spec"):
+        run_fe2("not a spec", SCHED, CFG)
+    with pytest.raises(FE2Error, match="n_clusters must lie"):
+        cluster_1d(np.zeros(3), np.ones(3), 4)
