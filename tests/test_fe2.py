@@ -44,7 +44,7 @@ def test_frictionless_fe2_reproduces_the_closed_die_rve(spec, start, full):
     # 250-particle RVE (500 particles, 3 seeds: +-0.0015 over the full protocol, benchmarks/results/
     # rve_vs_die.md; x sqrt(2) for half the particles, two standard deviations: 0.004). The
     # explicit coupling's stress error oscillates from step to step (cluster_rve_stress) but the
-    # density, an integral of the rate, averages it out. Measured: |diff| = 0.0013.
+    # density, an integral of the rate, averages it out. Measured over a 5 s hold: |diff| = 0.0016.
     assert abs(rho_fe - rho_ref) < 0.004
     assert rho_fe - rho0 > 0.005  # it did densify (more than the tolerance above, so the check has teeth)
     # homogeneous: every cell at the same density; mass conserved to round-off
