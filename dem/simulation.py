@@ -546,11 +546,11 @@ class Simulation:
             v = getattr(self, k)
             if v is None:
                 continue
-            v = np.asarray(v)
+            v = np.array(v, copy=True)  # a snapshot: the live arrays keep changing
             data[k] = ([f"{k}_d{i}" for i in range(v.ndim)], v)
-        data["wall_point"] = (["wall", "xyz"], self.walls.point)
-        data["wall_velocity"] = (["wall", "xyz"], self.walls.velocity)
-        data["wall_radius"] = (["wall"], self.walls.radius)
+        data["wall_point"] = (["wall", "xyz"], self.walls.point.copy())
+        data["wall_velocity"] = (["wall", "xyz"], self.walls.velocity.copy())
+        data["wall_radius"] = (["wall"], self.walls.radius.copy())
         attrs = {k: (int(getattr(self, k)) if isinstance(getattr(self, k), (bool, np.bool_)) else getattr(self, k))
                  for k in self._CKPT_SCALARS}
         attrs["kind"] = "multisinter_checkpoint"
@@ -559,7 +559,7 @@ class Simulation:
             if np.ndim(v) == 0 and not isinstance(v, np.ndarray):
                 attrs[f"scene_{k}"] = v
             else:
-                v = np.asarray(v)
+                v = np.array(v, copy=True)
                 data[f"scene_{k}"] = ([f"scene_{k}_d{i}" for i in range(v.ndim)], v)
         return xr.Dataset(data, attrs=attrs)
 
@@ -581,7 +581,7 @@ class Simulation:
             raise ValueError(f"checkpoint has {ds.attrs['n_particles']} particles, the simulation {len(self.radius0)}")
         for k in self._CKPT_ARRAYS:
             if k in ds:
-                setattr(self, k, np.ascontiguousarray(ds[k].values))
+                setattr(self, k, np.array(ds[k].values, order="C", copy=True))  # never share with the Dataset
             elif k in ("omega", "wall_ft", "sprm"):
                 setattr(self, k, None)
         self.walls.point[:] = ds["wall_point"].values

@@ -319,6 +319,9 @@ class RVE:
             raise ValueError("RVE.run needs a duration or a final_density")
         if duration is not None and (not np.isfinite(duration) or duration <= 0):
             raise ValueError(f"RVE.run: duration must be > 0 s, got {duration!r}")
+        if duration is not None and duration <= 1e-12 * max(abs(self.time), 1e-300):
+            raise ValueError(f"RVE.run: duration {duration!r} s is below the resolution of the RVE's clock "
+                             f"(t = {self.time!r} s)")
         rho0 = self.relative_density
         if final_density is not None:
             if not (np.isfinite(final_density) and rho0 < final_density < 1.0):

@@ -156,3 +156,26 @@ def test_bad_input():
         Control("x", np.triu(np.ones((3, 3), dtype=bool)))
     with pytest.raises(ValueError, match="axis must be one of"):
         Control.closed_die(1e6, axis="w")
+
+
+def test_state_is_a_snapshot_and_probes_leave_the_rve_as_it_was(packing):
+    """RVE.state() is a copy: running on after it, then restoring, gives back the saved state bit
+    for bit; the probe tangent of RVEMaterial leaves its RVE unchanged."""
+    r = RVE(*packing, inertia_target=2e-3)
+    r.set_temperature(T_S)
+    r.run(Control.closed_die(30e6), duration=0.5, n_output=1)
+    saved = r.state()
+    before = {k: saved[k].values.copy() for k in ("pos", "vel", "H", "hist")}
+    r.run(Control.closed_die(30e6), duration=0.5, n_output=1)
+    for k, v in before.items():
+        np.testing.assert_array_equal(saved[k].values, v)  # the saved state did not move with the RVE
+    r.restore(saved)
+    for k, v in before.items():
+        np.testing.assert_array_equal(getattr(r.sim, k if k != "H" else "H"), v)
+    mp = RVEMaterial(r)
+    snap = r.state()
+    c = mp.viscous_coefficients([r.relative_density], T_S, rate=1e-3)
+    after = r.state()
+    for k in ("pos", "vel", "H", "hist"):
+        np.testing.assert_array_equal(after[k].values, snap[k].values)
+    assert float(c.bulk_viscosity[0]) > 0 and float(c.shear_viscosity[0]) > 0
