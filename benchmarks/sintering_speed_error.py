@@ -2,8 +2,9 @@
 issue 3): wall and CPU time and final relative density over a range of target inertia numbers,
 for the uniform mass scaling (the default) and, with ``--modes uniform per_particle``, the
 per-particle mass scaling; the error is measured against the run with the smallest target of the
-first mode (the run converged in the scaling factors: the table lists the change of every
-halving, which must shrink towards the reference).
+first mode, for the final density (after unloading) and the density at the end of the hold. The
+table lists the change of every halving: the reference counts as converged only where they shrink
+(at 300 and 1751 particles they do not below about 1e-3: benchmarks/results/sintering_speed_error_*.md).
 
     python benchmarks/sintering_speed_error.py [--n 1751] [--pressure 30e6] [--inertia 2e-3 1e-3 5e-4 2.5e-4]
         [--modes uniform per_particle] [--hold 1800] [--tag ""]

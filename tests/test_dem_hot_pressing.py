@@ -76,15 +76,21 @@ def test_restart_from_checkpoint_is_bit_for_bit(tmp_path):
 
 
 @pytest.mark.slow
-def test_halving_the_inertia_target_changes_the_final_density_little():
-    """Issue 3's honesty check on the paper's specimen (1751 particles, 30 MPa, HM; about 6 minutes
-    on one core): halving the target inertia number changes the final density by less than 0.002.
-    Measured 2026-12-13: 0.77852 (I = 1e-3) vs 0.77972 (I = 5e-4)."""
+@pytest.mark.parametrize("mode", ["uniform", "per_particle"])
+def test_halving_the_inertia_target_changes_the_final_density_little(mode):
+    """Issue 3's honesty check on the paper's specimen (1751 particles, 30 MPa, HM; uniform about
+    6 minutes, per-particle about 2.5 minutes of CPU): halving the target inertia number from 1e-3
+    changes the final density by less than 0.002. The configuration is that of
+    benchmarks/sintering_speed_error.py (n_output = 10): the numbers are its tabulated runs,
+    final density uniform 0.77852 -> 0.77972 (+0.0012), per-particle 0.78251 -> 0.78180 (-0.0007).
+    The record layout changes the chunking and so the final density by up to 0.002 at this size
+    (n_output = 40 gives 0.7766 at I = 1e-3), which is why it is pinned. Necessary, not sufficient:
+    the two mass-scaling modes differ by 0.004 at I = 1e-3 (see sintering_speed_error_N1751.md)."""
     m = get_material()
     pk = generate_die_packing(1751, 200e-6, material=m, seed=0)
     sched = ProcessSchedule.hot_pressing(pressure=30e6)
-    rho = [float(hot_pressing(pk, m, ContactModel("hertz"), schedule=sched, inertia_target=I, n_output=4)
-                 .relative_density[-1]) for I in (1e-3, 5e-4)]
+    rho = [float(hot_pressing(pk, m, ContactModel("hertz"), schedule=sched, inertia_target=I, n_output=10,
+                              mass_scaling_mode=mode).relative_density[-1]) for I in (1e-3, 5e-4)]
     assert abs(rho[0] - rho[1]) < 2e-3
 
 
