@@ -20,7 +20,6 @@ import os
 import time
 
 import numba
-import numpy as np
 
 from dem.material import get_material
 from dem.scenes import generate_die_packing, hot_pressing

@@ -3,7 +3,6 @@
 The critical step of the scaled masses, its bound over every possible pair, a stable undamped
 collision at that step, the scene-file key and the hot-pressing attributes. Whether it pays on the
 die protocol is measured in benchmarks/sintering_speed_error.py (results file)."""
-import math
 
 import numpy as np
 import pytest
