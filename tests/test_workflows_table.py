@@ -27,7 +27,7 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 SCENES = Path(__file__).resolve().parents[1] / "workflows" / "scenes"
 TINY = {"protocol": {"hold": 300.0},
         "homogenization": {"n_particles": 250, "seeds": [0], "final_density": 0.75, "free_final_density": 0.655,
-                           "holdout_pressures": [15e6], "n_output": 20},
+                           "holdout_pressures": [15e6], "holdout_seeds": [], "n_output": 20},
         "fem": {"nr": 2, "nz": 2, "rtol": 1e-3, "dt_max_fraction": 0.25, "vtu": False, "xdmf": True}}
 
 
