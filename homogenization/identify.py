@@ -45,7 +45,8 @@ __all__ = ["default_cases", "identify_table", "run_arrays", "law_rate", "law_den
 def default_cases(*, temperature: float = 1673.15, pressures=(5e6, 30e6), closed_die_pressure: float = 30e6,
                   compaction_pressure: float = 30e6, n_particles: int = 300, seeds=(0,), final_density: float = 0.85,
                   free_final_density: float = 0.72, inertia_target: float = 2e-3, holdout_pressures=(),
-                  holdout_seeds=(), n_output: int = 40, material: dict | None = None) -> list[dict]:
+                  holdout_seeds=(), n_output: int = 40, max_strain: float = 0.25,
+                  material: dict | None = None) -> list[dict]:
     """The RVE runs the identification needs, as ``run_rve_case`` keyword dicts (with a ``label``).
 
     Per packing seed: free sintering (to ``free_final_density``), hydrostatic at each of
@@ -53,6 +54,8 @@ def default_cases(*, temperature: float = 1673.15, pressures=(5e6, 30e6), closed
     ``final_density``), and a room-temperature closed-die compaction to ``compaction_pressure``.
     ``holdout_pressures`` / ``holdout_seeds`` add hydrostatic and closed-die runs labelled
     ``holdout``, which :func:`identify_table` does not fit and uses for its error estimate.
+    ``max_strain``: the largest cell strain of a run (``run_rve_case``); raise it (e.g. 0.4) for
+    closed-die runs beyond ~0.82.
     """
     if len(pressures) < 1:
         raise ValueError("default_cases: at least one hydrostatic pressure is needed (plus free sintering)")
@@ -60,7 +63,7 @@ def default_cases(*, temperature: float = 1673.15, pressures=(5e6, 30e6), closed
         if not np.isfinite(p) or p <= 0:
             raise ValueError(f"default_cases: pressures must be > 0 Pa, got {p!r}")
     common = {"temperature": float(temperature), "n_particles": int(n_particles), "inertia_target": float(inertia_target),
-              "n_output": int(n_output)}
+              "n_output": int(n_output), "max_strain": float(max_strain)}
     if material:
         common["material"] = dict(material)
     cases = []

@@ -529,7 +529,8 @@ def run_rve_case(*, control: str, pressure: float = 0.0, temperature: float = 16
                  duration: float | None = None, axis: str = "z", strain_rate=None, inertia_target: float = 2e-3,
                  mass_scaling: float = 1.0, elastic: str = "hertz", c_neck: float = 2.0, rstar: str = "min",
                  compaction_pressure: float = 0.0, n_output: int = 40, max_steps: int = 5_000_000,
-                 material: dict | None = None, label: str = "", progress: bool = False) -> xr.Dataset:
+                 max_strain: float = 0.25, material: dict | None = None, label: str = "",
+                 progress: bool = False) -> xr.Dataset:
     """One RVE run from a plain case description (what a sweep task calls; pure and deterministic).
 
     ``control``: ``free_sintering`` | ``hydrostatic`` | ``uniaxial`` | ``closed_die`` (at
@@ -539,7 +540,10 @@ def run_rve_case(*, control: str, pressure: float = 0.0, temperature: float = 16
     (:func:`generate_rve` at ``jamming_pressure``), optionally load it in a closed die to ``compaction_pressure`` at room
     temperature, then jump to ``temperature`` and run to ``final_density`` (or ``duration``).
     ``material``: overrides of the NiAl preset. ``label`` is stored in the attrs (e.g. ``fit`` or
-    ``holdout`` for :func:`homogenization.identify.identify_table`).
+    ``holdout`` for :func:`homogenization.identify.identify_table`). ``max_strain``: see
+    :meth:`RVE.run` (a closed die reaches ``ln(rho/rho0)`` axially: 0.25 stops it near 0.82 from
+    0.64; the cell must stay wider than twice the interaction range, which the neighbour search
+    checks).
     """
     if control not in CONTROLS:
         raise ValueError(f"control must be one of {CONTROLS}, got {control!r}")
@@ -570,6 +574,6 @@ def run_rve_case(*, control: str, pressure: float = 0.0, temperature: float = 16
             "closed_die": lambda: Control.closed_die(pressure, axis),
             "strain_rate": lambda: Control.rate(np.zeros((3, 3)) if strain_rate is None else strain_rate)}[control]()
     ds = rve.run(ctrl, duration=duration, final_density=final_density, n_output=n_output, max_steps=max_steps,
-                 progress=progress)
+                 max_strain=max_strain, progress=progress)
     ds.attrs |= case_attrs
     return ds
