@@ -293,11 +293,6 @@ def _compaction_curve(comp):
 # ------------------------------------------------------------------------------------------------
 # the identified law, used on runs it was not fitted to
 # ------------------------------------------------------------------------------------------------
-def _coefficients(table, rho, T):
-    from .table import TableMaterial
-    return TableMaterial(table).viscous_coefficients(rho, T)
-
-
 def law_rate(table, control: str, pressure: float, rho, T, *, extrapolation="error"):
     """Volumetric strain rate ``e_dot`` the identified law gives for a control at density ``rho``:
     free sintering ``-sigma_s/K``; hydrostatic ``(-p - sigma_s)/K``; closed die

@@ -436,8 +436,8 @@ class RVE:
                 continue
             T_now = self.temperature
             dt_rec = self.time - t_rec
-            a = alpha
-            D_rec = _log_rate(H_rec, sim.H, dt_rec) - math.log((1 + a * (T_now - T_ROOM)) / (1 + a * (T_rec - T_ROOM))) / dt_rec * np.eye(3)
+            thermal = math.log((1 + alpha * (T_now - T_ROOM)) / (1 + alpha * (T_rec - T_ROOM)))
+            D_rec = _log_rate(H_rec, sim.H, dt_rec) - thermal / dt_rec * np.eye(3)
             state, NM, dv, a2 = sim.contact_state()
             neck = a2[state > 0.5]
             out["t"].append(self.time)
@@ -465,16 +465,15 @@ class RVE:
             bar.update(1)
             bar.set_postfix(density=f"{rho:.4f}")
         bar.close()
-        ctrl = control
-        attrs = {"scene": "periodic_rve", "control": ctrl.name, "n_particles": len(sim.radius0),
+        attrs = {"scene": "periodic_rve", "control": control.name, "n_particles": len(sim.radius0),
                  "seed": -1 if self.seed is None else int(self.seed), "inertia_target": self.inertia_target,
                  "mass_scaling": self.mass_scaling, "servo_band": self.servo_band, "chunk_steps": self.chunk_steps,
                  "c_neck": self.c_neck, "sintering_radius": self.rstar, "elastic": self.contact.elastic,
                  "steps": sim.step - steps0, "stopped": stopped, "wall_time": _time.perf_counter() - wall0,
                  "reference_stress": p_ref, "initial_density": rho0,
-                 "stress_mask": " ".join(str(int(v)) for v in ctrl.stress_mask.reshape(-1)),
-                 "stress_target": " ".join(f"{v:.17g}" for v in ctrl.stress.reshape(-1)),
-                 "strain_rate_target": " ".join(f"{v:.17g}" for v in ctrl.strain_rate.reshape(-1))}
+                 "stress_mask": " ".join(str(int(v)) for v in control.stress_mask.reshape(-1)),
+                 "stress_target": " ".join(f"{v:.17g}" for v in control.stress.reshape(-1)),
+                 "strain_rate_target": " ".join(f"{v:.17g}" for v in control.strain_rate.reshape(-1))}
         attrs["multisinter_version"] = VERSION
         attrs |= {f"material_{k}": v for k, v in mat.as_attrs().items()} if hasattr(mat, "as_attrs") else {}
         ij = {"i": ["x", "y", "z"], "j": ["x", "y", "z"]}
@@ -505,9 +504,7 @@ class RVE:
 def _log_rate(Ha, Hb, dt):
     """Symmetric logarithmic strain rate of the cell between two states: sym(log(Hb Ha^-1)) / dt."""
     F = Hb @ np.linalg.inv(Ha)
-    # polar: for the small increments of a chunk, log(U) ~ sym(F - I) - (F-I)^2/2 sym is enough;
-    # use the eigen-decomposition of C = F^T F for exactness
-    C = F.T @ F
+    C = F.T @ F  # log of the right stretch U = sqrt(C), from the eigen-decomposition of C
     w, v = np.linalg.eigh(0.5 * (C + C.T))
     E = (v * (0.5 * np.log(w))) @ v.T
     return E / dt

@@ -171,7 +171,7 @@ def test_state_is_a_snapshot_and_probes_leave_the_rve_as_it_was(packing):
         np.testing.assert_array_equal(saved[k].values, v)  # the saved state did not move with the RVE
     r.restore(saved)
     for k, v in before.items():
-        np.testing.assert_array_equal(getattr(r.sim, k if k != "H" else "H"), v)
+        np.testing.assert_array_equal(getattr(r.sim, k), v)
     mp = RVEMaterial(r)
     snap = r.state()
     c = mp.viscous_coefficients([r.relative_density], T_S, rate=1e-3)

@@ -23,14 +23,20 @@ def _max_threads():
     return int(numba.config.NUMBA_NUM_THREADS)
 
 
-def _threads(text):
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {n}")
-    return n
+def _whole_number(minimum):
+    """An argparse type: a whole number >= ``minimum``."""
+    def parse(text):
+        try:
+            n = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+        if n < minimum:
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {n}")
+        return n
+    return parse
+
+
+_threads = _whole_number(1)
 
 
 def parse_set(items):
@@ -128,19 +134,8 @@ def cmd_run(args) -> int:
 # ------------------------------------------------------------------------------------------------
 # sweep, multiscale, report
 # ------------------------------------------------------------------------------------------------
-def _workers(text):
-    n = _threads(text)
-    return n
-
-
-def _retries(text):
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {n}")
-    return n
+_workers = _whole_number(1)
+_retries = _whole_number(0)
 
 
 def _cluster_options(p):

@@ -214,6 +214,19 @@ def _suggest(name, candidates):
     return close[0] if close else None
 
 
+def unknown_key_message(sec, name, candidates, sections):
+    """``unknown key 'name' in [sec]``, with the closest of ``candidates`` or, failing that, the
+    first other section of ``sections`` (a mapping section -> keys) that has the key."""
+    hint = _suggest(name, candidates)
+    elsewhere = [s for s in sections if s != sec and name in sections[s]]
+    msg = f"unknown key {name!r} in [{sec}]"
+    if hint:
+        msg += f"; did you mean {sec}.{hint}?"
+    elif elsewhere:
+        msg += f"; did you mean {elsewhere[0]}.{name}?"
+    return msg
+
+
 # ------------------------------------------------------------------------------------------------
 # loading
 # ------------------------------------------------------------------------------------------------
@@ -386,13 +399,7 @@ def _validate(cfg: dict, path, base: Path) -> Scene:
                 name = kelvin
             spec = schema.get(name)
             if spec is None:
-                hint = _suggest(name, schema)
-                elsewhere = [s for s in SCHEMA if s != sec and name in SCHEMA[s]]
-                msg = f"unknown key {name!r} in [{sec}]"
-                if hint:
-                    msg += f"; did you mean {sec}.{hint}?"
-                elif elsewhere:
-                    msg += f"; did you mean {elsewhere[0]}.{name}?"
+                msg = unknown_key_message(sec, name, schema, SCHEMA)
                 mine = [k for k, sp in schema.items() if kind in sp.kinds]
                 raise _err(path, f"{sec}.{name}", v, msg + f" (keys of [{sec}] in a {kind} scene: "
                            f"{', '.join(mine) or 'none'})")

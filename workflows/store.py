@@ -31,12 +31,13 @@ import hashlib
 import json
 import math
 import os
-import tempfile
 import traceback as _tb
 from pathlib import Path
 
 import numpy as np
 import xarray as xr
+
+from .scenefile import write_atomic
 
 __all__ = ["canonical_json", "task_key", "data_digest", "Store", "COMPLETE_ATTR", "KEY_ATTR", "version"]
 
@@ -118,17 +119,14 @@ def _attr_value(v):
 
 
 def _write_json_atomic(path: Path, obj):
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
-    try:
-        with os.fdopen(fd, "w") as fh:
+
+    def write(tmp):
+        with open(tmp, "w") as fh:
             json.dump(obj, fh, indent=1, sort_keys=True)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+
+    return write_atomic(path, write)
 
 
 class Store:
@@ -197,9 +195,8 @@ class Store:
         out.attrs.pop(COMPLETE_ATTR, None)
         out.attrs.pop(DIGEST_ATTR, None)
         final = self.path(kind, key)
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{final.name}.", suffix=".part")
-        os.close(fd)
-        try:
+
+        def write(tmp):
             out.to_netcdf(tmp, engine="netcdf4")
             with xr.open_dataset(tmp, engine="netcdf4", cache=False) as back:
                 digest = data_digest(back.load())
@@ -207,12 +204,8 @@ class Store:
             with netCDF4.Dataset(tmp, "a") as nc:
                 nc.setncattr(DIGEST_ATTR, digest)
                 nc.setncattr(COMPLETE_ATTR, 1)  # the last thing written
-            os.chmod(tmp, 0o644)
-            os.replace(tmp, final)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+
+        write_atomic(final, write)
         self.clear_error(kind, key)
         return final
 

@@ -25,14 +25,14 @@ file, ``section.key`` and the value, with the closest valid key for a misspelt o
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import inspect
 import itertools
 import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from .scenefile import CELSIUS_OFFSET, SCHEMA as SCENE_SCHEMA, Key, SceneError, _check_value, deep_merge, read_toml
+from .scenefile import (CELSIUS_OFFSET, SCHEMA as SCENE_SCHEMA, Key, SceneError, _check_value, _suggest, deep_merge,
+                        read_toml, unknown_key_message)
 from .tasks import OLEVSKY_KEYS, TASKS, load_function
 
 __all__ = ["Workflow", "WORKFLOW_SCHEMA", "load_workflow", "inside"]
@@ -115,11 +115,6 @@ def _schema():
     if not WORKFLOW_SCHEMA["fem"]:
         WORKFLOW_SCHEMA["fem"] = _fem_keys()
     return WORKFLOW_SCHEMA
-
-
-def _suggest(name, candidates):
-    c = difflib.get_close_matches(name, list(candidates), n=1, cutoff=0.6)
-    return c[0] if c else None
 
 
 def _err(path, key, value, msg):
@@ -296,13 +291,8 @@ def load_workflow(source, overrides: dict | None = None) -> Workflow:
                 if sec == "homogenization":  # options of the RVE cases, checked below
                     vals[name] = _check_any(path, f"{sec}.{name}", v)
                     continue
-                hint = _suggest(name, list(schema[sec]) + [s for (t, s) in SUBTABLES if t == sec])
-                elsewhere = [s for s in schema if s != sec and name in schema[s]]
-                msg = f"unknown key {name!r} in [{sec}]"
-                if hint:
-                    msg += f"; did you mean {sec}.{hint}?"
-                elif elsewhere:
-                    msg += f"; did you mean {elsewhere[0]}.{name}?"
+                msg = unknown_key_message(sec, name, list(schema[sec]) + [s for (t, s) in SUBTABLES if t == sec],
+                                          schema)
                 raise _err(path, f"{sec}.{name}", v, msg + f" (keys of [{sec}]: {', '.join(schema[sec]) or 'none'})")
             if spec.type == "str_list":
                 if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
