@@ -1,5 +1,5 @@
 """FE^2 (workflows.fe2): live RVEs as the die model's material (issue 7). Tiny RVEs (250
-particles, seed 0), a 2x1 P2 mesh, a 3 s hold at 1400 degC and 30 MPa: about a minute in all."""
+particles, seed 0), a 2x1 P2 mesh, a 3 s hold at 1400 degC and 30 MPa: about 1.5 minutes in all."""
 import os
 
 import numpy as np
@@ -42,9 +42,8 @@ def test_frictionless_fe2_reproduces_the_closed_die_rve(spec, start, full):
     assert full["mean_relative_density"].values[0] == pytest.approx(rho0, abs=1e-12)
     # tolerance 0.004 in relative density: the packing scatter of the densification of a
     # 250-particle RVE (500 particles, 3 seeds: +-0.0015 over the full protocol, benchmarks/results/
-    # rve_vs_die.md; x sqrt(2) for half the particles, two standard deviations: 0.004). The
-    # explicit coupling's stress error oscillates from step to step (cluster_rve_stress) but the
-    # density, an integral of the rate, averages it out. Measured over a 5 s hold: |diff| = 0.0016.
+    # rve_vs_die.md; x sqrt(2) for half the particles, two standard deviations: 0.004). Measured
+    # (3 s hold, implicit coupling): |diff| = 0.0003.
     assert abs(rho_fe - rho_ref) < 0.004
     assert rho_fe - rho0 > 0.005  # it did densify (more than the tolerance above, so the check has teeth)
     # homogeneous: every cell at the same density; mass conserved to round-off
@@ -55,6 +54,52 @@ def test_frictionless_fe2_reproduces_the_closed_die_rve(spec, start, full):
     # the FE density is the RVE's own (the cluster's volumetric rate drives it exactly)
     rve_rho = full["cluster_rve_density"].values[-2, 0]
     assert rve_rho == pytest.approx(rho_fe, abs=1e-6)
+
+
+def test_implicit_coupling_holds_the_rve_at_the_punch_pressure(full):
+    # frictionless and homogeneous: the FE stress is -P in z exactly (equilibrium), so the RVE's
+    # step-mean sigma_zz must be -P to within the coupling tolerance. Explicit coupling
+    # (iterations=1) on this scene: sigma_zz from -56.5 to -12.6 MPa (RMS error 14.8 MPa);
+    # implicit (iterations=4, tolerance 0.05): -31.3 to -29.8 MPa (benchmarks/results/fe2_comparison.md).
+    szz = full["cluster_rve_stress"].values[:-1, 0, 1, 1]
+    res = full["cluster_coupling_residual"].values[:-1, 0]
+    its = full["coupling_iterations"].values[:-1]
+    assert np.all(its >= 1) and np.all(its <= 4)
+    # a step is accepted below the tolerance unless it ran out of iterations
+    assert np.all((res <= 0.05) | (its == 4))
+    # 0.1 P = 3 MPa: twice the tolerance (the residual bounds the mean stress and the deviator along
+    # dev D; sigma_zz adds both, and the orthogonal deviator is not controlled). Explicit: 26.5 MPa.
+    assert np.max(np.abs(szz + P)) < 0.1 * P
+    assert np.any(its > 1)  # the iteration did something on this scene (first solve residual 0.08 mean)
+
+
+def test_killing_a_worker_during_a_step_loses_nothing(spec, start, full, tmp_path):
+    # a dask cluster of 2 worker processes (1 numba thread each); the fault file makes the first
+    # RVE advance of step 1 kill its worker (os._exit) before it returns: dask reruns that task
+    # from the same inputs on a live worker and the run goes on
+    from workflows.sweep import dask_client
+
+    n = 2  # steps
+    fault = tmp_path / "fault"
+    fault.write_text("kill the worker that takes the next RVE advance")
+    with dask_client(n_workers=2, verbose=False, dashboard=False) as client:
+        client.wait_for_workers(2)
+        before = set(client.run(os.getpid).values())
+        res = run_fe2(spec, SCHED, CFG, initial=start, client=client, max_steps=n, fault_path=str(fault), **KW)
+        client.wait_for_workers(2, timeout=60)
+        after = set(client.run(os.getpid).values())
+    assert not fault.exists()  # a worker took the fault ...
+    assert len(before - after) == 1  # ... and died (the nanny started a new process)
+    assert res.attrs["fe2_steps"] == n
+    # bit for bit the same as the run without a fault (in this process, any thread count: the
+    # contact passes write one slot per pair or particle, no parallel reduction), state by state
+    k = n + 1
+    np.testing.assert_array_equal(res["time"].values, full["time"].values[:k])
+    np.testing.assert_array_equal(res["position"].values, full["position"].values[:k])
+    np.testing.assert_array_equal(res["relative_density"].values, full["relative_density"].values[:k])
+    np.testing.assert_array_equal(res["height"].values, full["height"].values[:k])
+    np.testing.assert_array_equal(res["cluster_rve_stress"].values[:n], full["cluster_rve_stress"].values[:n])
+    assert float(res["height"].values[0] - res["height"].values[-1]) > 0  # the punch moved
 
 
 def test_resume_from_checkpoint_gives_identical_numbers(spec, start, full, tmp_path):
@@ -85,6 +130,10 @@ def test_bad_input_is_named(spec, start):
         run_fe2(spec, ProcessSchedule.hot_pressing(30e6), CFG, initial=start)
     with pytest.raises(FE2Error, match="trusted_density needs a table"):
         run_fe2(spec, SCHED, CFG, initial=start, trusted_density=(0.6, 0.7))
+    with pytest.raises(FE2Error, match="iterations"):
+        run_fe2(spec, SCHED, CFG, initial=start, iterations=0)
+    with pytest.raises(FE2Error, match="tolerance"):
+        run_fe2(spec, SCHED, CFG, initial=start, tolerance=0.0)
     with pytest.raises(FE2Error, match="spec"):
         run_fe2("not a spec", SCHED, CFG)
     with pytest.raises(FE2Error, match="n_clusters must lie"):

@@ -163,9 +163,13 @@ def advance_task(spec: RVESpec, state: xr.Dataset, temperature: float, strain_ra
     order r, z, theta). Returns ``(new state, {"stress": 3x3 FE order (mean over the step),
     "relative_density": ...})``. ``fault_path`` (tests): if that file exists, delete it and kill
     this worker process, once."""
-    if fault_path is not None and os.path.exists(fault_path):
-        os.remove(fault_path)
-        os._exit(1)
+    if fault_path is not None:
+        try:
+            os.remove(fault_path)  # atomic: of tasks racing for the file exactly one removes it
+        except FileNotFoundError:
+            pass
+        else:
+            os._exit(1)
     rve = spec.build(state)
     _at_temperature(rve, float(temperature))
     D = _to_rve(strain_rate_fe)
@@ -205,6 +209,22 @@ def operating_coefficients(probe, op) -> np.ndarray:
         if g > 0:
             G = g
     return np.array([G, K, sig])
+
+
+def coupling_residual(S_rve, S_fe, D) -> float:
+    """How far the RVE's step-mean stress ``S_rve`` is from the FE stress ``S_fe`` at its
+    cluster (both 3x3), in the two components the linear viscous law can match at the cluster's
+    rate ``D``: the mean stress and the deviator along ``dev D``. Returns
+    ``sqrt(d_m^2 + d_dev^2)`` [Pa]."""
+    S_rve, S_fe, D = (np.asarray(a, float) for a in (S_rve, S_fe, D))
+    dm = (np.trace(S_rve) - np.trace(S_fe)) / 3.0
+    Dd = D - np.trace(D) / 3 * np.eye(3)
+    nd = float(np.sqrt(np.sum(Dd * Dd)))
+    dd = 0.0
+    if nd > 1e-2 * abs(float(np.trace(D))) and nd > 0:
+        dS = S_rve - S_fe
+        dd = float(np.sum((dS - np.trace(dS) / 3 * np.eye(3)) * Dd)) / nd
+    return float(np.hypot(dm, dd))
 
 
 # -- clustering -----------------------------------------------------------------------------------
@@ -316,7 +336,8 @@ def run_fe2(spec: RVESpec, schedule, config: DieConfig = DieConfig(), *, n_clust
             presinter: float = 0.3, strain_step: float = 0.005, dt_max: float | None = None,
             table=None, trusted_density=None, client=None, retries: int = 2, checkpoint_dir=None,
             resume: bool = False, max_steps: int = 10_000, fault_path: str | None = None,
-            initial: xr.Dataset | None = None, progress: bool = False) -> xr.Dataset:
+            initial: xr.Dataset | None = None, progress: bool = False, iterations: int = 4,
+            tolerance: float = 0.05) -> xr.Dataset:
     """Run the die model with live RVEs (FE^2; with ``table``: adaptive). Returns the die
     Dataset of ``fem.output.to_dataset`` plus the FE^2 diagnostics per time and cluster
     (``cluster_*`` variables, ``quadrature_cluster``) and attrs ``fe2_*``.
@@ -326,13 +347,20 @@ def run_fe2(spec: RVESpec, schedule, config: DieConfig = DieConfig(), *, n_clust
     ``presinter`` seconds of closed die at the first stage's pressure (``config.fill_density``
     is replaced by it). ``strain_step``: the largest volumetric strain of a point per step.
     ``table``: a ``homogenization.table.TableMaterial``; ``trusted_density`` (lo, hi) narrows its
-    density range."""
+    density range. ``iterations``: the most solves-and-advances per step (1: the explicit
+    coupling, the law through the last step's operating point); the step is accepted once every
+    active RVE's step-mean stress is within ``tolerance`` x the punch pressure of the FE stress at
+    its cluster (:func:`coupling_residual`), or after ``iterations`` tries."""
     if not isinstance(spec, RVESpec):
         raise FE2Error(f"spec must be a workflows.fe2.RVESpec, got {type(spec).__name__}")
     if isinstance(n_clusters, bool) or not isinstance(n_clusters, (int, np.integer)) or n_clusters < 1:
         raise FE2Error(f"n_clusters must be a whole number >= 1, got {n_clusters!r}")
     if not (np.isfinite(strain_step) and 0 < strain_step <= 0.05):
         raise FE2Error(f"strain_step must lie in (0, 0.05], got {strain_step!r}")
+    if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 1:
+        raise FE2Error(f"iterations must be a whole number >= 1, got {iterations!r}")
+    if not (np.isfinite(tolerance) and tolerance > 0):
+        raise FE2Error(f"tolerance must be > 0 (a fraction of the punch pressure), got {tolerance!r}")
     if not (np.isfinite(presinter) and presinter >= 0):
         raise FE2Error(f"presinter must be >= 0 s, got {presinter!r}")
     if dt_max is not None and not (np.isfinite(dt_max) and dt_max > 0):
@@ -374,7 +402,8 @@ def run_fe2(spec: RVESpec, schedule, config: DieConfig = DieConfig(), *, n_clust
                   dt_fixed=config.dt_fixed or 1.0)
     attrs = {"material_point": "fe2" if table is None else "fe2_adaptive", "fe2_n_clusters": int(n_clusters),
              "fe2_n_particles": int(len(spec.radii)), "fe2_seed": int(spec.seed), "fe2_presinter_s": float(presinter),
-             "fe2_strain_step": float(strain_step), "fe2_probe_strain": float(spec.probe_strain)}
+             "fe2_strain_step": float(strain_step), "fe2_probe_strain": float(spec.probe_strain),
+             "fe2_max_iterations": int(iterations), "fe2_tolerance": float(tolerance)}
     if table is not None:
         attrs |= {f"fe2_{k}": v for k, v in table.attrs().items() if k != "material_point"}
     mat_fe = _StepCoefficients((1, 1), attrs)
@@ -440,46 +469,71 @@ def run_fe2(spec: RVESpec, schedule, config: DieConfig = DieConfig(), *, n_clust
                                           for j in act])
             for j, c in zip(act, got):
                 coef[j] = operating_coefficients(c, ops[j])
-        G, K, s = coef[labels, 0], coef[labels, 1], coef[labels, 2]
+        probes = {j: c for j, c in zip(act, got)} if act else {}
+        tab = None
         if table is not None and np.any(inside):
             tc = table.viscous_coefficients(np.clip(rho[inside], lo, hi), T)
-            G[inside], K[inside], s[inside] = tc.shear_viscosity, tc.bulk_viscosity, tc.sintering_stress
-        mat_fe.G[:], mat_fe.K[:], mat_fe.s[:] = G, K, s
-        ev = model.evaluate(t, X, None, VISCOUS, k_stage)
+            tab = (tc.shear_viscosity, tc.bulk_viscosity, tc.sintering_stress)
+        d = {"time": t, "rho_cluster": rho_c, "rve_density": np.full(k_eff, np.nan),
+             "rve_stress": np.full((k_eff, 3, 3), np.nan), "active": active.copy(), "n_inside": int(inside.sum()),
+             "catch_ups": catch_ups, "residual": np.full(k_eff, np.nan), "iterations": 0,
+             "residual_first": np.full(k_eff, np.nan)}
         done = t >= t_end * (1 - 1e-12) or step >= max_steps
-        eq = ev["D"][0] + ev["D"][1] + ev["D"][2]
-        h = 0.0 if done else min(dt_max, t_end - t, strain_step / max(float(np.max(np.abs(eq))), 1e-300))
-        if not done:
+        scale = max(abs(p), 1e6)
+        # the step, iterated (implicit coupling): solve with the coefficients; advance every active
+        # RVE from the step's start state under its cluster's rate; if an RVE's step-mean stress
+        # differs from the FE stress at its cluster by more than `tolerance` x p, put the law
+        # through the RVE's new operating point (same probed tangent) and redo the step
+        out = []
+        for it in range(1 if done else iterations):
+            G, K, s = coef[labels, 0], coef[labels, 1], coef[labels, 2]
+            if tab is not None:
+                G[inside], K[inside], s[inside] = tab
+            mat_fe.G[:], mat_fe.K[:], mat_fe.s[:] = G, K, s
+            ev = model.evaluate(t, X, None, VISCOUS, k_stage)
+            eq = ev["D"][0] + ev["D"][1] + ev["D"][2]
+            h = 0.0 if done else min(dt_max, t_end - t, strain_step / max(float(np.max(np.abs(eq))), 1e-300))
+            if done:
+                break
             h = min(max(h, 1e-6 * t_end), t_end - t)  # a floor: the RVE clock must move
             if t_end - (t + h) < 1e-9 * t_end:
                 h = t_end - t
+            X_new = X + h * ev["V"]
+            dV_new = _geometry(model, X_new)
+            Dc, Sfe = [], []
+            Dq, Sq = ev["D"], ev["sigma"]
+            for j in range(k_eff):
+                m = labels == j
+                w = dV[m] / dV[m].sum()
+                e_v = np.log(dV_new[m].sum() / dV[m].sum()) / h
+                Dm = to_tensor([np.sum(Dq[i][m] * w) for i in range(4)])
+                Dm = Dm - np.trace(Dm) / 3 * np.eye(3) + e_v / 3 * np.eye(3)
+                Dc.append(Dm)
+                Sfe.append(to_tensor([np.sum(Sq[i][m] * w) for i in range(4)]))
+            d["iterations"] = it + 1
+            if not act:
+                break
+            out = runner.map(advance_task, [(spec, states[j], T, Dc[j], h, fault_path) for j in act])
+            for j, (st, info) in zip(act, out):
+                d["residual"][j] = coupling_residual(info["stress"], Sfe[j], Dc[j]) / scale
+                d["rve_density"][j] = info["relative_density"]
+                d["rve_stress"][j] = info["stress"]
+            if it == 0:
+                d["residual_first"][:] = d["residual"]
+            if np.nanmax(d["residual"]) <= tolerance or it + 1 == iterations:
+                break
+            for j, (st, info) in zip(act, out):
+                coef[j] = operating_coefficients(probes[j], {"stress": info["stress"], "strain_rate": Dc[j]})
+        d["coef"] = coef.copy()
         model._record(ev, k_stage, h)
-        spread = max(float(np.sqrt(np.average((rho[labels == j] - rho_c[j]) ** 2, weights=dV[labels == j])))
-                     for j in range(k_eff))
-        d = {"time": t, "coef": coef, "rho_cluster": rho_c, "rve_density": np.full(k_eff, np.nan),
-             "rve_stress": np.full((k_eff, 3, 3), np.nan), "active": active.copy(), "n_inside": int(inside.sum()),
-             "catch_ups": catch_ups, "spread": spread}
+        d["spread"] = max(float(np.sqrt(np.average((rho[labels == j] - rho_c[j]) ** 2, weights=dV[labels == j])))
+                          for j in range(k_eff))
         if done:
             diag.append(d)
             break
-        X_new = X + h * ev["V"]
-        dV_new = _geometry(model, X_new)
-        Dc = []
-        Dq = ev["D"]
-        for j in range(k_eff):
-            m = labels == j
-            w = dV[m] / dV[m].sum()
-            e_v = np.log(dV_new[m].sum() / dV[m].sum()) / h
-            Dm = to_tensor([np.sum(Dq[i][m] * w) for i in range(4)])
-            Dm = Dm - np.trace(Dm) / 3 * np.eye(3) + e_v / 3 * np.eye(3)
-            Dc.append(Dm)
-        if act:
-            out = runner.map(advance_task, [(spec, states[j], T, Dc[j], h, fault_path) for j in act])
-            for j, (st, info) in zip(act, out):
-                states[j] = st
-                ops[j] = {"stress": info["stress"], "strain_rate": Dc[j]}
-                d["rve_density"][j] = info["relative_density"]
-                d["rve_stress"][j] = info["stress"]
+        for j, (st, info) in zip(act, out):
+            states[j] = st
+            ops[j] = {"stress": info["stress"], "strain_rate": Dc[j]}
         for j in range(k_eff):
             if not active[j]:
                 idle[j] = True
@@ -512,6 +566,12 @@ def run_fe2(spec: RVESpec, schedule, config: DieConfig = DieConfig(), *, n_clust
                              {"units": "1", "long_name": "quadrature points inside the table's trusted region"})
     ds["cluster_density_spread"] = (("time",), np.array([x["spread"] for x in diag]),
                                     {"units": "1", "long_name": "largest volume-weighted RMS density deviation inside a cluster"})
+    ds["cluster_coupling_residual"] = (("time", "cluster"), np.stack([x["residual"] for x in diag]),
+                                       {"units": "1", "long_name": "accepted step: |RVE step-mean stress - FE stress at the cluster| / punch pressure (NaN: RVE not called)"})
+    ds["cluster_coupling_residual_first"] = (("time", "cluster"), np.stack([x["residual_first"] for x in diag]),
+                                             {"units": "1", "long_name": "the same after the first solve of the step (the explicit coupling's error)"})
+    ds["coupling_iterations"] = (("time",), np.array([x["iterations"] for x in diag], dtype=np.int64),
+                                 {"units": "1", "long_name": "solves and RVE advances in the step from this time"})
     ds["quadrature_cluster"] = (("cell", "quadrature_point"), labels.astype(np.int64),
                                 {"long_name": "cluster of each quadrature point"})
     ds = ds.assign_coords(cluster=("cluster", cl))
