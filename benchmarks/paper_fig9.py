@@ -49,6 +49,8 @@ def main(argv=None):
     ap.add_argument("--laws", nargs="+", default=["hertz", "linear"], help="elastic laws (each at every pressure)")
     ap.add_argument("--pressures", nargs="+", type=float, default=[5e6, 30e6], help="punch pressures [Pa]")
     ap.add_argument("--inertia", type=float, default=1e-3, help="target inertia number (default 1e-3)")
+    ap.add_argument("--mass-scaling-mode", default="uniform", choices=["uniform", "per_particle"],
+                    help="mass scaling (default uniform; per_particle: m_i' = m_i max(1, (r_mean / r_i)^2))")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--c-neck", type=float, default=2.0, help="neck law coefficient: 2 Coble (default), 1 geometric (Eqs. 18-19)")
     ap.add_argument("--rstar", default="min", choices=["min", "r_eff"], help="R* in Eq. 17 and the neck law (default min)")
@@ -66,7 +68,7 @@ def main(argv=None):
             sched = ProcessSchedule.hot_pressing(pressure=p)
             t0, c0 = time.perf_counter(), time.process_time()
             ds = hot_pressing(packing, m, ContactModel(law), schedule=sched, inertia_target=a.inertia, progress=True,
-                              c_neck=a.c_neck, rstar=a.rstar)
+                              c_neck=a.c_neck, rstar=a.rstar, mass_scaling_mode=a.mass_scaling_mode)
             wall = time.perf_counter() - t0
             ds.attrs["wall_time_total"] = wall
             ds.attrs["cpu_time_total"] = time.process_time() - c0
@@ -80,7 +82,10 @@ def main(argv=None):
                      ds, float(ds.attrs.get("wall_time_total", ds.attrs["wall_time"]))))
         ds.attrs.setdefault("cpu_time_total", float("nan"))
     lines = [f"# Hot pressing, {a.n} particles, 1400 degC, 30 min hold (Fig. 9 analog)", "",
-             f"Neck law c_neck = {a.c_neck:g}, R* = {a.rstar}; target inertia number {a.inertia:g}.", "",
+             f"Neck law c_neck = {a.c_neck:g}, R* = {a.rstar}; target inertia number {a.inertia:g}, "
+             f"{a.mass_scaling_mode} mass scaling. Command: `NUMBA_NUM_THREADS=1 python benchmarks/paper_fig9.py "
+             f"--laws {' '.join(a.laws)} --pressures {' '.join(f'{x:g}' for x in a.pressures)} --inertia {a.inertia:g} "
+             f"--mass-scaling-mode {a.mass_scaling_mode}" + (f" --tag {a.tag}" if a.tag else "") + "`", "",
              "Measured: Table 2 of the paper. Point times are an assumption (see the script).", "",
              "| p [MPa] | law | point | time [s] | measured | simulated | difference |", "|---|---|---|---|---|---|---|"]
     for p, law, sched, ds, wall in runs:
@@ -93,6 +98,19 @@ def main(argv=None):
         hold = float(ds.relative_density.values[ds.stage.values == "sintering"][-1])
         lines.append(f"| {p / 1e6:g} | {law} | {wall:.0f} | {ds.attrs['cpu_time_total']:.0f} | {ds.attrs['steps']} | "
                      f"{hold:.4f} | {float(ds.relative_density[-1]):.4f} |")
+    T_switch = 0.5 * m.melting_point
+    lines += ["", "Flat stages (the paper: density kept at the same level while heating and cooling below the "
+              f"switch at 0.5 T_m = {T_switch:.1f} K; densities interpolated from the records):", "",
+              "| p [MPa] | law | end of loading | at the switch (heating) | change | at the switch (cooling) | "
+              "end of cooling | change |", "|---|---|---|---|---|---|---|---|"]
+    for p, law, sched, ds, wall in runs:
+        b = sched.boundaries
+        heat, cool = sched.stages[1], sched.stages[3]
+        t_up = b[1] + (T_switch - heat.T_start) / (heat.T_end - heat.T_start) * heat.duration
+        t_down = b[3] + (T_switch - cool.T_start) / (cool.T_end - cool.T_start) * cool.duration
+        r = [float(np.interp(t, ds.time.values, ds.relative_density.values)) for t in (b[1], t_up, t_down, b[4])]
+        lines.append(f"| {p / 1e6:g} | {law} | {r[0]:.4f} | {r[1]:.4f} | {r[1] - r[0]:+.4f} | {r[2]:.4f} | {r[3]:.4f} | "
+                     f"{r[3] - r[2]:+.4f} |")
     open(os.path.join(a.out, f"fig9_hot_pressing{a.tag}.md"), "w").write("\n".join(lines) + "\n")
     print("\n".join(lines))
     try:

@@ -237,19 +237,20 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
     steps = 0
     while t_phys < duration and steps < max_steps:
         n = chunk_steps
-        # land exactly on the next record: the last chunk before it uses a slightly smaller factor
+        # land exactly on the next record: this chunk uses a slightly smaller factor s_c
         t_next = t_rec[k_rec] if k_rec < len(t_rec) else duration
         remaining = t_next - t_phys
+        s_c = s_t
         if remaining <= n * s_t * sim.dt:
             n = max(1, int(math.ceil(remaining / (s_t * sim.dt))))
-            s_t = remaining / (n * sim.dt)
-            sim.time_scaling = s_t
+            s_c = remaining / (n * sim.dt)
+        sim.time_scaling = s_c
         d_before = delta_now()
         t_sim_a = sim.t
         sim.run(n)
         steps += n
         dt_used = (sim.t - t_sim_a) / n
-        t_phys += s_t * (sim.t - t_sim_a)
+        t_phys += s_c * (sim.t - t_sim_a)
         d_after = delta_now()
         if k_rec < len(t_rec) and t_phys >= t_rec[k_rec] * (1 - 1e-9):
             if abs(t_phys - t_rec[k_rec]) < 1e-9 * t_rec[k_rec]:
@@ -263,17 +264,17 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
             rec["st"].append(s_t)
             rec["ke"].append(sim.kinetic_energy)
             k_rec += 1
-        # adaptive time scaling from the inertia number of the last chunk
+        # adaptive time scaling from the inertia number of the last chunk (its physical approach
+        # rate; a shortened landing chunk does not pull the factor down)
         rate_sim = abs(d_after - d_before) / (dt_used * n) / (2 * R)
         p = max(load + Fs0, 1e-30) / (2 * R) ** 2
         t_in = 2 * R * math.sqrt(rho_s / p)
         if rate_sim > 0:
-            rate_phys = rate_sim / s_t
+            rate_phys = rate_sim / s_c
             target = inertia_target / (t_in * rate_phys)
             s_t = float(np.clip(target, 0.5 * s_t, 2.0 * s_t))
         else:
             s_t *= 2.0
-        sim.time_scaling = s_t
     if t_phys < duration * (1 - 1e-9):
         cause = f"two-particle sintering reached max_steps = {max_steps} at t = {t_phys:.3e} s"
         raise SimulationError(cause, sim.step, sim.t, sim._save_failure(sim.snapshot(), cause))
@@ -314,6 +315,15 @@ class DiePacking:
     def from_dataset(cls, ds):
         return cls(ds["position"].values, ds["radius"].values, float(ds.attrs["die_radius"]),
                    float(ds.attrs["height"]), int(ds.attrs["seed"]))
+
+
+def _slope(t, y):
+    """Least-squares slope of ``y`` against ``t`` (two points or more; 0 if ``t`` does not advance)."""
+    t = np.asarray(t, dtype=float)
+    y = np.asarray(y, dtype=float)
+    tc = t - t.mean()
+    den = float(np.dot(tc, tc))
+    return float(np.dot(tc, y - y.mean()) / den) if den > 0 else 0.0
 
 
 def _die_walls(R, height):
@@ -537,8 +547,9 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
                  T_sinter: float = 1673.15, hold: float = 1800.0, inertia_target: float = 1e-3,
                  mass_scaling: float = 1.0, mass_scaling_mode: str = "uniform",
                  mass_scaling_radius: float | None = None, safety: float = 0.2, min_steps_per_stage: int = 2000,
-                 chunk_steps: int = 200, n_output: int = 40, servo_band: float = 0.02, c_neck: float = 2.0,
-                 rstar: str = "min", die_expansion: float | None = None, checkpoint: str | None = None,
+                 chunk_steps: int = 200, rate_window: int = 1000, n_output: int = 40, servo_band: float = 0.02,
+                 c_neck: float = 2.0, rstar: str = "min", die_expansion: float | None = None,
+                 checkpoint: str | None = None,
                  checkpoint_every: int = 5, stop_after_records: int | None = None, progress: bool = False,
                  packing_kw: dict | None = None) -> xr.Dataset:
     """The full hot-pressing protocol in the die (SPEC 6): loading, heating, sintering, cooling,
@@ -549,11 +560,17 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
     **[decision]** The die wall expands with the coefficient ``die_expansion`` (default: the
     powder's own, a thermally matched die), so that thermal expansion alone changes neither the
     relative density nor the wall stress; ``die_expansion = 0`` gives a rigid, non-expanding die. Contacts switch to the Maxwell law at 0.5 T_m and back to a bonded Kelvin-Voigt
-    law below it. Time scaling is adaptive (SPEC 4): after every chunk the factor is set so that the
-    inertia number of the punch and thermal strain rates, ``I = eps_dot d sqrt(rho s_m / p)`` with
-    ``p`` the target pressure (floored at 5 % of the maximum), equals ``inertia_target``, changing by
-    at most a factor 2 per chunk and leaving every stage at least ``min_steps_per_stage`` steps.
-    Records ``n_output`` states per stage against physical time.
+    law below it. Time scaling is adaptive (SPEC 4): after every chunk of ``chunk_steps`` steps the
+    factor is set so that the inertia number ``I = eps_dot d sqrt(rho s_m / p)`` equals
+    ``inertia_target``, with ``p`` the target pressure (floored at 5 % of the maximum) and
+    ``eps_dot = s_t (|d ln h / dt| + alpha |dT/dt|)``: the punch strain rate in *physical* time is the
+    least-squares slope of ``ln h`` at the chunk ends of the last ``rate_window`` steps of the
+    current stage (a process property, independent of the factor, and filtered against the servo's
+    oscillation of the punch), the thermal rate is the schedule's. The factor changes by at most 2x
+    per 200 steps (so the punch servo, relaxing over 100 steps, can follow) and leaves every stage
+    at least ``min_steps_per_stage`` steps; chunks shortened to land on a record or a stage end use
+    a smaller factor for that chunk only. Records ``n_output`` states per stage
+    against physical time.
 
     Mass scaling (SPEC 4): ``mass_scaling`` s_m on every mass; ``mass_scaling_mode = "per_particle"``
     scales particle ``i`` by ``s_m max(1, (r_ref / r_i)^2)`` (``r_ref = mass_scaling_radius``, default
@@ -582,6 +599,9 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
     for key, v in (("numerics.inertia_target", inertia_target), ("numerics.mass_scaling", mass_scaling)):
         if not np.isfinite(v) or v <= 0:
             raise ValueError(f"{key} must be > 0, got {v!r}")
+    for key, v in (("numerics.chunk_steps", chunk_steps), ("numerics.rate_window", rate_window)):  # steps
+        if int(v) != v or v < 1:
+            raise ValueError(f"{key} must be a whole number >= 1, got {v!r}")
     if packing is None:
         packing = generate_die_packing(material=material, progress=progress, **(packing_kw or {}))
     R = packing.die_radius
@@ -606,6 +626,9 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
     if checkpoint is not None and os.path.exists(checkpoint):
         extra = sim.restore_checkpoint(checkpoint)
         t_phys, s_t, k_rec = float(extra["t_phys"]), float(extra["s_t"]), int(extra["k_rec"])
+        win_stage = int(extra["win_stage"])
+        win_t, win_lnh = np.atleast_1d(extra["win_t"]).tolist(), np.atleast_1d(extra["win_lnh"]).tolist()
+        win_k = [int(x) for x in np.atleast_1d(extra["win_k"])]
         if k_rec > 0:
             for k in keys:
                 vals = np.atleast_1d(extra[f"rec_{k}"])
@@ -617,9 +640,12 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
         rate0 = inertia_target / d_mean * math.sqrt(p_max / rho_s)
         s_t = schedule.stages[0].duration / (0.15 / rate0)
         k_rec = 0
+        win_stage, win_t, win_lnh, win_k = -1, [], [], []  # the controller's window: physical time, ln h, step
 
     def save():
-        extra = {"t_phys": t_phys, "s_t": s_t, "k_rec": k_rec}
+        extra = {"t_phys": t_phys, "s_t": s_t, "k_rec": k_rec, "win_stage": win_stage,
+                 "win_t": np.asarray(win_t, dtype=float), "win_lnh": np.asarray(win_lnh, dtype=float),
+                 "win_k": np.asarray(win_k, dtype=np.int64)}
         if k_rec > 0:
             for key in keys:
                 extra[f"rec_{key}"] = (np.array([schedule.names.index(x) for x in out[key]]) if key == "stage"
@@ -633,43 +659,51 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
         k = int(schedule.stage_index(t_phys))
         st = schedule.stages[k]
         t_stage_end = b[k + 1]
+        if k != win_stage:  # a new stage: the rate window starts afresh
+            win_stage, win_t, win_k = k, [t_phys], [sim.step]
+            win_lnh = [math.log(sim.walls.point[1, 2] - sim.walls.point[0, 2])]
         # the stage sets an upper bound on the time scaling
         s_t = min(s_t, st.duration / (min_steps_per_stage * sim.dt))
         dt = sim.dt
         t_next = t_rec[k_rec] if k_rec < len(t_rec) else T_end
         remaining = min(t_next, t_stage_end) - t_phys
-        n = chunk_steps
+        n = int(chunk_steps)
+        s_c = s_t  # the factor of this chunk
         if remaining <= n * s_t * dt:
-            # land exactly on the record / stage end: the last chunk uses a slightly smaller factor
+            # land exactly on the record / stage end: this chunk uses a slightly smaller factor
             n = max(1, int(math.ceil(remaining / (s_t * dt))))
-            s_t = remaining / (n * dt)
+            s_c = remaining / (n * dt)
         T_rate = (st.T_end - st.T_start) / st.duration
-        sim.time_scaling = s_t
+        sim.time_scaling = s_c
         T_a = float(schedule.temperature(t_phys))
-        sim.set_temperature(T_a, rate=T_rate * s_t)
+        sim.set_temperature(T_a, rate=T_rate * s_c)
         # die wall radius at the mid-chunk temperature
-        T_mid = T_a + 0.5 * T_rate * s_t * dt * n
+        T_mid = T_a + 0.5 * T_rate * s_c * dt * n
         sim.walls.radius[2] = R * (1.0 + alpha_die * (T_mid - T_ROOM))
-        t_b = min(t_phys + s_t * dt * n, t_stage_end)
+        t_b = min(t_phys + s_c * dt * n, t_stage_end)
         p_a, p_b = float(schedule.pressure(t_phys)), float(schedule.pressure(t_b))
         h = sim.walls.point[1, 2] - sim.walls.point[0, 2]
         v_max = 3.0 * inertia_target / d_mean * math.sqrt(max(p_a, 0.05 * p_max) / rho_s) * h
         A_T = math.pi * float(sim.walls.radius[2]) ** 2
         sim.set_servo("top", A_T, p_a, p_b, sim.t, sim.t + n * dt, v_max, servo_band * max(p_max, 1.0))
-        h_before = h
         t_sim_a = sim.t
         sim.run(n)
         n_dt = sim.t - t_sim_a  # simulated time advanced (the step may adapt inside run())
-        t_phys = t_phys + s_t * n_dt
+        t_phys = t_phys + s_c * n_dt
         if abs(t_phys - t_stage_end) < 1e-6 * (t_stage_end - b[k]):
+            # the step adapted inside the chunk (a rebuild): snap to the stage end, temperature with it
             t_phys = t_stage_end
+            sim.set_temperature(float(schedule.temperature(t_phys)), rate=T_rate * s_c)
         hh, V, top, bot, wall = _die_state(sim, float(sim.walls.radius[2]))
-        eps_rate = abs(hh - h_before) / n_dt / hh + material.thermal_expansion * abs(T_rate) * s_t
-        I = inertia_number(eps_rate, d_mean, rho_s, max(p_b, 0.05 * p_max))
-        if I > 0:
-            s_t = float(np.clip(s_t * inertia_target / I, 0.5 * s_t, 2.0 * s_t))
-        else:
-            s_t *= 2.0
+        win_t.append(t_phys)
+        win_lnh.append(math.log(hh))
+        win_k.append(sim.step)
+        while len(win_k) > 2 and win_k[1] <= sim.step - rate_window:  # keep the last rate_window steps
+            del win_t[0], win_lnh[0], win_k[0]
+        rate_phys = abs(_slope(win_t, win_lnh)) + material.thermal_expansion * abs(T_rate)
+        I = inertia_number(rate_phys * s_t, d_mean, rho_s, max(p_b, 0.05 * p_max))
+        f_max = 2.0 ** (n / 200.0)  # at most 2x per 200 steps
+        s_t = float(np.clip(s_t * inertia_target / I, s_t / f_max, s_t * f_max)) if I > 0 else s_t * f_max
         if k_rec < len(t_rec) and t_phys >= t_rec[k_rec] * (1 - 1e-9):
             T_now = sim.temperature()
             state, NM, dv, a = sim.contact_state()
@@ -707,7 +741,8 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
                         mass_scaling=mass_scaling, mass_scaling_mode=mass_scaling_mode,
                         mass_scaling_radius=(sim.mass_scaling_radius if sim.mass_scaling_radius is not None else 0.0),
                         mass_density_factor=sim.mass_density_factor, mass_scaling_max=float(sim.mass_factors.max()),
-                        safety=safety, n_particles=len(packing.radii), die_diameter=2 * R,
+                        chunk_steps=int(chunk_steps), rate_window=int(rate_window), safety=safety,
+                        n_particles=len(packing.radii), die_diameter=2 * R,
                         seed=packing.seed, steps=sim.step, wall_time=_time.perf_counter() - wall0,
                         neighbor_rebuilds=sim.rebuilds, c_neck=c_neck, sintering_radius=rstar,
                         stage_names=" ".join(schedule.names),
@@ -726,8 +761,10 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
          "coordination_number": _var(("time",), out["z"], "1", "mean contacts per particle"),
          "kinetic_energy": _var(("time",), out["ke"], "J", "kinetic energy (scaled masses)"),
          "elastic_energy": _var(("time",), out["eel"], "J", "elastic energy estimate in contacts"),
-         "time_scaling": _var(("time",), out["st"], "1", "time scaling factor in use"),
-         "inertia_number": _var(("time",), out["I"], "1", "inertia number of the last chunk"),
+         "time_scaling": _var(("time",), out["st"], "1",
+                              "time scaling factor of the controller (a chunk landing on a record uses a smaller one)"),
+         "inertia_number": _var(("time",), out["I"], "1",
+                                "inertia number at that factor from the filtered physical strain rate"),
          "height": _var(("time",), out["h"], "m", "distance between the punches"),
          "steps": _var(("time",), np.asarray(out["steps"], dtype=np.int64), "1", "time steps done so far"),
          "stage": _var(("time",), np.array(out["stage"]), "", "process stage")},

@@ -75,6 +75,26 @@ def test_restart_from_checkpoint_is_bit_for_bit(tmp_path):
     assert resumed.attrs["steps"] == full.attrs["steps"]
 
 
+def test_time_scaling_controller_ignores_punch_noise():
+    """Hard case for the adaptive time scaling: updates every 50 steps (a quarter of the default).
+    The controller fits the physical strain rate over the last ``rate_window`` steps and changes
+    the factor by at most 2x per 200 steps, so it must hold the target inertia number through the
+    hold and leave the punch servo at its steady state: a proportional servo with band b that
+    needs a third of its speed limit (the limit is 3x the target rate) sits b/3 = 0.67 % below the
+    target pressure. The one-chunk controller this replaced fell into a cycle with the servo here:
+    pressure 5.2 % low on average (8.8 % at worst), inertia number 1.35x the target."""
+    m = get_material()
+    pk = generate_die_packing(150, 100e-6, material=m, seed=2)
+    sched = ProcessSchedule.hot_pressing(pressure=30e6, hold=120.0)
+    ds = hot_pressing(pk, m, ContactModel("hertz"), schedule=sched, n_output=6, inertia_target=1e-3, chunk_steps=50)
+    hold = ds.stage.values == "sintering"
+    ratio = ds.punch_stress_top.values[hold] / ds.pressure.values[hold]
+    steady = 1.0 - 0.02 / 3.0  # servo_band 0.02
+    assert np.all(np.abs(ratio - steady) < 2e-3)
+    assert np.mean(ds.inertia_number.values[hold]) == pytest.approx(1e-3, rel=0.05)
+    assert ds.attrs["chunk_steps"] == 50 and ds.attrs["rate_window"] == 1000
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["uniform", "per_particle"])
 def test_halving_the_inertia_target_changes_the_final_density_little(mode):

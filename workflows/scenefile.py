@@ -193,6 +193,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                    doc="fewest time steps per stage (caps the time scaling)"),
         "chunk_steps": Key("int", SINTER, lo=1, lo_open=False,
                            doc="steps between updates of the adaptive time scaling"),
+        "rate_window": Key("int", HP, lo=1, lo_open=False,
+                           doc="steps over which the punch strain rate is fitted for the time scaling"),
         "max_steps": Key("int", TPS, lo=1, lo_open=False, doc="give up after this many time steps"),
         "threads": Key("int", lo=1, lo_open=False, doc="numba threads"),
     },
@@ -557,7 +559,7 @@ def _build(kind, cfg, path, base, celsius_given=frozenset()) -> Scene:
         scene.kwargs.update(sinter_kw)
         scene.kwargs.update(common)
         scene.kwargs.update({k: nu[k] for k in ("inertia_target", "servo_band", "min_steps_per_stage",
-                                                "chunk_steps", "mass_scaling_mode") if k in nu})
+                                                "chunk_steps", "rate_window", "mass_scaling_mode") if k in nu})
         if "die_expansion" in sc:
             scene.kwargs["die_expansion"] = sc["die_expansion"]
         return scene
