@@ -102,16 +102,69 @@ def test_killing_a_worker_during_a_step_loses_nothing(spec, start, full, tmp_pat
     assert float(res["height"].values[0] - res["height"].values[-1]) > 0  # the punch moved
 
 
+def test_adaptive_uses_the_table_inside_its_range_and_the_rve_outside(spec, start):
+    # a table that is the start RVE's own linear law (constant in density), trusted up to 0.6515;
+    # with wall friction the densification is not uniform, so the fastest cluster leaves the
+    # trusted range a step before the other: one step with a cluster on its RVE and one on the table
+    import xarray as xr
+    from homogenization.table import TableMaterial
+    from workflows.fe2 import operating_coefficients, probe_task
+
+    s0, op0 = start
+    c = operating_coefficients(probe_task(spec, s0, T, abs(np.trace(op0["strain_rate"]))), op0)
+    tab = xr.Dataset({k: (("relative_density", "temperature"), np.full((2, 2), v))
+                      for k, v in zip(("shear_viscosity", "bulk_viscosity", "sintering_stress"), c)},
+                     coords={"relative_density": [0.64, 0.70], "temperature": [T - 100, T]})
+    sched = ProcessSchedule((Stage("sintering", 0.4, T, T, P, P),))
+    ds = run_fe2(spec, sched, DieConfig(nr=2, nz=1, wall_friction=0.3), initial=start, n_clusters=2,
+                 table=TableMaterial(tab), trusted_density=(0.5, 0.6515), max_steps=2, presinter=PRE)
+    nq = ds.sizes["cell"] * ds.sizes["quadrature_point"]
+    on_tab = ds["points_on_table"].values
+    act = ds["cluster_active"].values
+    G = ds["cluster_shear_viscosity"].values
+    # step 0: every point at the fill density 0.6501 < 0.6515: all on the table, no RVE probed
+    assert on_tab[0] == nq and act[0].tolist() == [0, 0] and np.all(np.isnan(G[0]))
+    # step 1: the fast cluster left the range (labels follow the pilot volumetric rate, most negative
+    # first, so the fastest-densifying cluster is 0)
+    assert 0 < on_tab[1] < nq and act[1].tolist() == [1, 0]
+    assert np.isfinite(G[1, 0]) and np.isnan(G[1, 1])
+    rc = ds["cluster_relative_density"].values
+    assert rc[1, 0] > 0.6515 > rc[1, 1]
+    assert ds.attrs["fe2_rve_catch_ups"] == 2  # each idle RVE brought to its cluster's density once
+    # the caught-up RVE: brought to its cluster's density exactly (the last part under rate
+    # control), then advanced with the cluster's exact volumetric rate, so after the step it is at
+    # the cluster's density again (1e-6 as in the homogeneous test; a catch-up that stopped at its
+    # first check past the target, as before, was 2.3e-4 off here)
+    assert abs(ds["cluster_rve_density"].values[1, 0] - rc[2, 0]) < 1e-6
+
+
 def test_resume_from_checkpoint_gives_identical_numbers(spec, start, full, tmp_path):
     ck = tmp_path / "ck"
     part = run_fe2(spec, SCHED, CFG, initial=start, checkpoint_dir=str(ck), max_steps=2, **KW)
     assert part["time"].values[-1] < HOLD  # interrupted
-    assert (ck / "manifest.json").exists()
+    # JSON for the FE state, netCDF for the RVE; only the last complete step is kept
+    assert sorted(p.name for p in ck.iterdir()) == ["manifest.json", "step000002_fe.json", "step000002_rve000.nc"]
     res = run_fe2(spec, SCHED, CFG, initial=start, checkpoint_dir=str(ck), resume=True, **KW)
     # bit for bit: every task is a pure function of (state, inputs)
     np.testing.assert_array_equal(res["time"].values, full["time"].values)
     np.testing.assert_array_equal(res["position"].values, full["position"].values)
     np.testing.assert_array_equal(res["cluster_bulk_viscosity"].values, full["cluster_bulk_viscosity"].values)
+
+
+def test_checkpoint_json_round_trip_is_exact():
+    from workflows.fe2 import _from_json, _to_json
+    import json
+
+    x = {"X": np.array([[0.1, 1 / 3], [np.nan, -np.inf]]), "labels": np.array([[0, 2]], dtype=np.int64),
+         "idle": np.array([True, False]), "t": np.float64(2 / 3), "step": np.int64(7), "flag": np.bool_(True),
+         "pair": (1, "a"), "rows": [{"s": "sintering", "v": 1e-300}]}
+    y = _from_json(json.loads(json.dumps(_to_json(x))))
+    np.testing.assert_array_equal(y["X"], x["X"])  # NaN at the same place, every other bit the same
+    assert y["X"].dtype == np.float64 and y["labels"].dtype == np.int64 and y["idle"].dtype == bool
+    assert y["t"] == 2 / 3 and y["step"] == 7 and y["flag"] is True and y["pair"] == (1, "a")
+    assert y["rows"] == [{"s": "sintering", "v": 1e-300}]
+    with pytest.raises(FE2Error, match="cannot store a object"):
+        _to_json({"bad": object()})
 
 
 def test_cluster_1d_separates_and_orders():

@@ -29,7 +29,8 @@ drives it step by step and supplies, per step, coefficients measured on live RVE
   reruns from the same inputs: the result is the same (the RVE is deterministic for its state
   and a thread count of 1).
 - **Checkpoint** (``checkpoint_dir``): after every step the FE state (positions, time, step,
-  records) and every cluster's ``RVE.state()`` are written, then a manifest (atomic rename, last);
+  records; JSON, floats written exactly) and every cluster's ``RVE.state()`` (netCDF) are
+  written, then a manifest (atomic rename, last; the step before is then deleted);
   ``resume=True`` continues from the last manifest and gives the same numbers as a run that was
   not interrupted.
 - **Adaptivity** (``table``): a point whose density and temperature lie inside the table's
@@ -43,7 +44,6 @@ from __future__ import annotations
 
 import json
 import os
-import pickle
 import time as _time
 from dataclasses import dataclass, field, replace
 
@@ -178,11 +178,21 @@ def advance_task(spec: RVESpec, state: xr.Dataset, temperature: float, strain_ra
 
 
 def catch_up_task(spec: RVESpec, state: xr.Dataset, temperature: float, pressure: float, density: float):
-    """Bring an idle RVE to ``density`` by a closed-die run at ``pressure`` (adaptivity)."""
+    """Bring an idle RVE to ``density`` by a closed-die run at ``pressure`` (adaptivity): stress
+    control for the first 3/4, then the closed-die strain rate reached, to ``density`` exactly."""
     rve = spec.build(state)
     _at_temperature(rve, float(temperature))
-    if density > rve.relative_density + 1e-6:
-        ds = rve.run(Control.closed_die(float(pressure)), final_density=float(density), n_output=1)
+    rho = rve.relative_density
+    if density > rho + 1e-6:
+        # stress control to 3/4 of the way (it stops at the first check past its target), then
+        # the rest at the closed-die strain rate it ended with: rate control sets the volume, so
+        # the RVE arrives at ``density`` exactly
+        ds = rve.run(Control.closed_die(float(pressure)), final_density=float(rho + 0.75 * (density - rho)),
+                     n_output=1)
+        ez = float(ds["strain_rate"].values[-1][2, 2])
+        gap = np.log(float(density) / rve.relative_density)
+        if gap > 0 and ez < 0:
+            ds = rve.run(Control.rate(np.diag([0.0, 0.0, ez])), duration=gap / -ez, n_output=1)
     else:  # already there (or beyond: flagged by the caller's density record): a short run for the operating point
         ds = rve.run(Control.closed_die(float(pressure)), duration=1e-3 * max(rve.time, 1.0), n_output=1)
     return RVESpec.snapshot(rve), {"stress": _to_fe(ds["stress"].values[-1]), "strain_rate": _to_fe(ds["strain_rate"].values[-1])}
@@ -301,6 +311,46 @@ class _Runner:
 
 
 # -- checkpoint -----------------------------------------------------------------------------------
+CHECKPOINT_FORMAT = 2  # 1: the FE state as a pickle (not read any more); 2: JSON
+
+
+def _to_json(obj):
+    """Plain JSON data for the FE state: arrays as ``{"__array__": dtype, "shape", "data"}``,
+    tuples tagged; floats are written by ``repr`` (exact round trip, NaN/inf as JSON extensions)."""
+    if isinstance(obj, np.ndarray):
+        return {"__array__": obj.dtype.str, "shape": list(obj.shape), "data": obj.ravel().tolist()}
+    if isinstance(obj, dict):
+        bad = [k for k in obj if not isinstance(k, str)]
+        if bad:
+            raise FE2Error(f"checkpoint: dict key {bad[0]!r} is not a string")
+        return {k: _to_json(v) for k, v in obj.items()}
+    if isinstance(obj, tuple):
+        return {"__tuple__": [_to_json(v) for v in obj]}
+    if isinstance(obj, list):
+        return [_to_json(v) for v in obj]
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj)
+    if obj is None or isinstance(obj, str):
+        return obj
+    raise FE2Error(f"checkpoint: cannot store a {type(obj).__name__} in JSON")
+
+
+def _from_json(obj):
+    if isinstance(obj, dict):
+        if "__array__" in obj:
+            return np.array(obj["data"], dtype=np.dtype(obj["__array__"])).reshape(obj["shape"])
+        if "__tuple__" in obj:
+            return tuple(_from_json(v) for v in obj["__tuple__"])
+        return {k: _from_json(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_from_json(v) for v in obj]
+    return obj
+
+
 def _write_checkpoint(folder, step, fe, states, records, diag):
     os.makedirs(folder, exist_ok=True)
     tag = f"step{step:06d}"
@@ -309,14 +359,22 @@ def _write_checkpoint(folder, step, fe, states, records, diag):
         tmp = p + ".tmp"
         st.to_netcdf(tmp)
         os.replace(tmp, p)
-    p = os.path.join(folder, f"{tag}_fe.pkl")
-    with open(p + ".tmp", "wb") as f:
-        pickle.dump({"fe": fe, "records": records, "diag": diag}, f)
+    p = os.path.join(folder, f"{tag}_fe.json")
+    with open(p + ".tmp", "w") as f:
+        json.dump(_to_json({"fe": fe, "records": records, "diag": diag}), f)
     os.replace(p + ".tmp", p)
     man = os.path.join(folder, "manifest.json")
+    old = None
+    if os.path.exists(man):
+        with open(man) as f:
+            old = json.load(f).get("tag")
     with open(man + ".tmp", "w") as f:
-        json.dump({"step": step, "tag": tag, "n_clusters": len(states)}, f)
+        json.dump({"format": CHECKPOINT_FORMAT, "step": step, "tag": tag, "n_clusters": len(states)}, f)
     os.replace(man + ".tmp", man)  # the manifest last: a step counts only once it is complete
+    if old and old != tag:  # the step before is superseded
+        for name in os.listdir(folder):
+            if name.startswith(old + "_"):
+                os.remove(os.path.join(folder, name))
 
 
 def _read_checkpoint(folder):
@@ -325,8 +383,11 @@ def _read_checkpoint(folder):
         return None
     with open(man) as f:
         m = json.load(f)
-    with open(os.path.join(folder, f"{m['tag']}_fe.pkl"), "rb") as f:
-        d = pickle.load(f)
+    if m.get("format") != CHECKPOINT_FORMAT:
+        raise FE2Error(f"checkpoint {folder!r}: format {m.get('format', 1)!r}, this version reads format "
+                       f"{CHECKPOINT_FORMAT} only (start the run again without resume=True)")
+    with open(os.path.join(folder, f"{m['tag']}_fe.json")) as f:
+        d = _from_json(json.load(f))
     states = [xr.load_dataset(os.path.join(folder, f"{m['tag']}_rve{j:03d}.nc")) for j in range(m["n_clusters"])]
     return d["fe"], states, d["records"], d["diag"]
 
