@@ -5,7 +5,7 @@ hold of ``--hold`` s at 1400 degC and 30 MPa from the FE^2 start state (250-part
 0.3 s of closed die first). Runs:
 
 - (a) FE^2, implicit coupling, k clusters: the reference; FE^2 with k+1 clusters gives the
-  clustering error, the uncertainty of (a);
+  clustering error and (a) with dt_max halved the time-stepping error, the uncertainty of (a);
 - (b) adaptive, k clusters: the table where a point lies in its trusted region, the cluster's RVE
   elsewhere. The trusted region is narrowed to densities <= ``--trusted-hi`` (default 0.6605, which
   the points pass in the last third of the hold), so that the run covers more than the table is
@@ -16,7 +16,7 @@ hold of ``--hold`` s at 1400 degC and 30 MPa from the FE^2 start state (250-part
   RVE's sigma_zz must be -30 MPa.
 
 The table is identified here from 250-particle RVE runs of the same seed (``homogenization.identify``).
-Writes benchmarks/results/fe2_comparison.{md,png}. About 7 minutes on one core per worker:
+Writes benchmarks/results/fe2_comparison.{md,png}. About 9 minutes (2 workers, 1 thread each):
 
     NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 python benchmarks/fe2_comparison.py
 """
@@ -90,16 +90,17 @@ def main(argv=None):
     trusted = (0.5, float(a.trusted_hi))
     A, F, B = f"(a) FE2 k={a.k}", f"FE2 k={a.k + 1}", f"(b) adaptive k={a.k}"
     E = f"FE2 k={a.k} explicit"
+    A2 = f"(a) FE2 k={a.k}, dt_max / 2"
     C1, C2 = "(c') table, FE2 driver steps", "(c') table, FE2 driver, dt_max / 2"
     out, stab, steps = {}, {}, {}
     with dask_client(n_workers=a.workers, verbose=False, dashboard=False) as client:
-        todo = [(A, dict(n_clusters=a.k)), (F, dict(n_clusters=a.k + 1)),
+        todo = [(A, dict(n_clusters=a.k)), (A2, dict(n_clusters=a.k, dt_max=0.05 * a.hold)), (F, dict(n_clusters=a.k + 1)),
                 (B, dict(n_clusters=a.k, table=TableMaterial(table_ds, extrapolation="clamp"), trusted_density=trusted))]
         if not a.no_stability:
             todo.append((E, dict(n_clusters=a.k, iterations=1)))
         for name, kw in todo:
             ds = run_fe2(spec, sched, cfg, initial=start, client=client, **kw)
-            (stab if name == E else out)[name] = ds
+            (stab if name == E else steps if name == A2 else out)[name] = ds
             print(name, ds.attrs["wall_time_s"], float(ds.mean_relative_density[-1]), flush=True)
         # the table through the FE^2 driver's own explicit Euler steps (trusted everywhere: no RVE
         # is called): its difference from (c) is the time-stepping error of (a) and (b)
@@ -166,17 +167,26 @@ def main(argv=None):
               f"is {t_table / wref:.2f} of one (a) run). "
               f"**(d) vs (a):** punch travel {(travel(out['(d) Olevsky']) - tref) / tref:+.1%} "
               f"(the Olevsky defaults are not fitted to this RVE)."]
+    a2 = steps[A2]
+    e_a = (tref - travel(a2)) / travel(a2)
+    rich = 2 * travel(a2) - tref  # first order in dt (the table runs below show it): Richardson
+    lines += ["", f"**Time stepping of (a)** (explicit Euler in the node positions, {ref.attrs['fe2_steps']} steps, "
+              f"dt_max = {0.1 * a.hold:g} s): against the same run with dt_max halved "
+              f"({a2.attrs['fe2_steps']} steps, {a2.attrs['wall_time_s']:.0f} s): punch travel {e_a:+.2%}, max cell density "
+              f"{np.max(np.abs(a2['relative_density'].values[-1] - rref)):.4f}. Extrapolated to dt -> 0 (first order): "
+              f"travel {1e3 * rich:.4f} mm; (c) against that: {(travel(tab) - rich) / rich:+.2%}. "
+              f"(c) against (a) with dt_max halved: travel {(travel(tab) - travel(a2)) / travel(a2):+.2%}, "
+              f"max cell density {np.max(np.abs(tab['relative_density'].values[-1] - a2['relative_density'].values[-1])):.4f}."]
     c1, c2 = steps[C1], steps[C2]
     e_step = (travel(c1) - travel(tab)) / travel(tab)
-    lines += ["", f"**Time stepping of (a), (b):** the table through the FE2 driver's explicit Euler steps "
+    lines += ["", f"**The same check on the table:** the table through the FE2 driver's explicit Euler steps "
               f"({c1.attrs['fe2_steps']} steps, dt_max = {0.1 * a.hold:g} s, as (a)) against (c) (adaptive dp54): "
               f"punch travel {e_step:+.2%}, max cell density "
               f"{np.max(np.abs(c1['relative_density'].values[-1] - tab['relative_density'].values[-1])):.4f}; "
               f"with dt_max halved ({c2.attrs['fe2_steps']} steps): travel "
-              f"{(travel(c2) - travel(tab)) / travel(tab):+.2%}. The same law with the same steps as (a): "
-              f"travel {(travel(c1) - tref) / tref:+.2%} vs (a), max cell density error "
-              f"{np.max(np.abs(c1['relative_density'].values[-1] - rref)):.4f} (the table's own error, "
-              f"without the stepping error)."]
+              f"{(travel(c2) - travel(tab)) / travel(tab):+.2%} (first order). The table's law is stiffer in "
+              f"time than (a) (its densification rate is higher at the start of the hold and changes faster), so the same steps are less accurate "
+              f"on it: (b), which uses the table for most of the hold, carries up to this error; (a) does not."]
     # adaptivity
     ad = out[B]
     on_tab = ad["points_on_table"].values
@@ -231,11 +241,12 @@ def main(argv=None):
     ax[1, 0].bar(range(len(names)), [out[n].attrs["wall_time_s"] for n in names])
     ax[1, 0].set_xticks(range(len(names)), [n.split(" ", 1)[0] if n.startswith("(") else n for n in names])
     ax[1, 0].set_yscale("log"); ax[1, 0].set_ylabel("wall time [s]")
-    for name, ds in [(f"{A} implicit", ref)] + list(stab.items()):
+    for n, (name, ds) in enumerate([(f"{A} implicit", ref)] + list(stab.items())):
         s = ds["cluster_rve_stress"].values[:-1, :, 1, 1] / 1e6
-        for j in range(s.shape[1]):
-            ax[1, 1].plot(ds["time"].values[:-1], s[:, j], ".-" if "explicit" in name or "=1" in name else "o-",
-                          label=name if j == 0 else None, ms=3)
+        for j in range(s.shape[1]):  # one colour per run, one line style per cluster
+            ax[1, 1].plot(ds["time"].values[:-1], s[:, j], ("-", "--", ":")[j % 3], color=f"C{n}",
+                          marker="." if "explicit" in name or "=1" in name else "o", ms=3,
+                          label=name + (" (one line per cluster)" if s.shape[1] > 1 else "") if j == 0 else None)
     ax[1, 1].axhline(-P / 1e6, color="k", lw=0.5)
     ax[1, 1].set_xlabel("time in hold [s]"); ax[1, 1].set_ylabel("RVE step-mean sigma_zz [MPa]"); ax[1, 1].legend(fontsize=7)
     fig.tight_layout()

@@ -144,11 +144,17 @@ def test_resume_from_checkpoint_gives_identical_numbers(spec, start, full, tmp_p
     assert part["time"].values[-1] < HOLD  # interrupted
     # JSON for the FE state, netCDF for the RVE; only the last complete step is kept
     assert sorted(p.name for p in ck.iterdir()) == ["manifest.json", "step000002_fe.json", "step000002_rve000.nc"]
-    res = run_fe2(spec, SCHED, CFG, initial=start, checkpoint_dir=str(ck), resume=True, **KW)
-    # bit for bit: every task is a pure function of (state, inputs)
-    np.testing.assert_array_equal(res["time"].values, full["time"].values)
-    np.testing.assert_array_equal(res["position"].values, full["position"].values)
-    np.testing.assert_array_equal(res["cluster_bulk_viscosity"].values, full["cluster_bulk_viscosity"].values)
+    # resume for two more steps (not to the end: the test is about the restart, and it is cheaper)
+    res = run_fe2(spec, SCHED, CFG, initial=start, checkpoint_dir=str(ck), resume=True, max_steps=4, **KW)
+    assert res.attrs["fe2_steps"] == 4
+    # bit for bit against the run that was not interrupted, the records before the restart (read
+    # back from the JSON) and after it: every task is a pure function of (state, inputs)
+    k = 5
+    for v in ("time", "position", "relative_density", "cluster_bulk_viscosity", "cluster_rve_stress",
+              "cluster_coupling_residual", "coupling_iterations"):
+        np.testing.assert_array_equal(res[v].values[:k - 1], full[v].values[:k - 1], err_msg=v)
+    for v in ("time", "position", "relative_density", "cluster_bulk_viscosity"):
+        np.testing.assert_array_equal(res[v].values[k - 1], full[v].values[k - 1], err_msg=v)
 
 
 def test_checkpoint_json_round_trip_is_exact():

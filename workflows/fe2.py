@@ -21,7 +21,13 @@ drives it step by step and supplies, per step, coefficients measured on live RVE
   3. the mesh moves by ``dt v``; each cluster's RVE is advanced by ``dt`` under strain-rate
      control with the cluster's rate: volumetric part ``ln(V_c(t+dt)/V_c(t))/dt`` (exact, so the
      RVE's density is the cluster's mass-weighted density), deviatoric part the volume-weighted
-     mean of the points' ``dev D``. FE axes ``(r, z, theta)`` map to RVE ``(x, z, y)``.
+     mean of the points' ``dev D``. FE axes ``(r, z, theta)`` map to RVE ``(x, z, y)``;
+  4. implicit coupling (``iterations`` > 1): if an RVE's step-mean stress differs from the FE
+     stress at its cluster by more than ``tolerance`` x p (:func:`coupling_residual`), its law is
+     put through the RVE's new operating point (same probed tangent) and 2-3 are redone from the
+     step's start state (a secant iteration on the cluster's rate). ``iterations=1`` is the
+     explicit coupling, whose RVE stress oscillated step to step (-56 .. -13 MPa around -30 MPa
+     in the frictionless one-cluster case; implicit: -31.3 .. -29.8 MPa).
 
 - **Tasks.** Probes and advances are pure functions of ``(RVESpec, state Dataset, inputs)``
   (:func:`probe_task`, :func:`advance_task`); they run as dask tasks on a given client (or in
