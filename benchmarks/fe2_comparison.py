@@ -16,7 +16,7 @@ hold of ``--hold`` s at 1400 degC and 30 MPa from the FE^2 start state (250-part
   RVE's sigma_zz must be -30 MPa.
 
 The table is identified here from 250-particle RVE runs of the same seed (``homogenization.identify``).
-Writes benchmarks/results/fe2_comparison.{md,png}. About 9 minutes (2 workers, 1 thread each):
+Writes benchmarks/results/fe2_comparison.{md,png}. About 8 minutes (2 workers, 1 thread each):
 
     NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 python benchmarks/fe2_comparison.py
 """

@@ -173,6 +173,21 @@ def test_checkpoint_json_round_trip_is_exact():
         _to_json({"bad": object()})
 
 
+def test_coupling_residual_measures_mean_stress_and_deviator_along_the_rate():
+    from workflows.fe2 import coupling_residual
+
+    D = np.diag([0.0, -1e-3, 0.0])  # closed die
+    S = np.diag([-20e6, -30e6, -20e6])
+    assert coupling_residual(S, S, D) == 0.0
+    assert coupling_residual(S - 3e6 * np.eye(3), S, D) == pytest.approx(3e6, rel=1e-12)  # mean stress only
+    # a deviator along dev D counts with its projection ...
+    Dd = D - np.trace(D) / 3 * np.eye(3)
+    n = Dd / np.sqrt(np.sum(Dd * Dd))
+    assert coupling_residual(S + 2e6 * n, S, D) == pytest.approx(2e6, rel=1e-12)
+    # ... and one orthogonal to it (shear) is not seen: the isotropic law cannot match it
+    assert coupling_residual(S + 1e6 * (np.eye(3)[[0]].T @ np.eye(3)[[2]] + np.eye(3)[[2]].T @ np.eye(3)[[0]]), S, D) == 0.0
+
+
 def test_cluster_1d_separates_and_orders():
     v = np.array([1.0, 1.1, 5.0, 5.2, 9.0, 0.9])
     lab = cluster_1d(v, np.ones(6), 3)
