@@ -159,7 +159,8 @@ def main(argv=None):
             cc = [c for c in configs if c["mode"] == mode]
             ax.loglog([c["cpu"] for c in cc], [max(c[key + "_rms"], 1e-5) for c in cc], "o-" if k == 0 else "s--",
                       label=f"{mode}: RMS error of one run")
-            ax.loglog([c["cpu"] for c in cc], [max(abs(c[key + "_bias"]), 1e-5) for c in cc], "o:" if k == 0 else "s:",
+            cb = [c for c in cc if c["I"] != I_ref]  # the reference's own bias is 0 by construction
+            ax.loglog([c["cpu"] for c in cb], [max(abs(c[key + "_bias"]), 1e-5) for c in cb], "o:" if k == 0 else "s:",
                       mfc="none", label=f"{mode}: |bias| of the ensemble mean")
             for c in cc:
                 ax.annotate(f"I={c['I']:g}", (c["cpu"], max(c[key + "_rms"], 1e-5)), fontsize=7)

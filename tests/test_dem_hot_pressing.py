@@ -99,13 +99,14 @@ def test_time_scaling_controller_ignores_punch_noise():
 @pytest.mark.parametrize("mode", ["uniform", "per_particle"])
 def test_halving_the_inertia_target_changes_the_final_density_little(mode):
     """Issue 3's honesty check on the paper's specimen (1751 particles, 30 MPa, HM; uniform about
-    6 minutes, per-particle about 2.5 minutes of CPU): halving the target inertia number from 1e-3
+    5 minutes, per-particle about 2 minutes of CPU): halving the target inertia number from 1e-3
     changes the final density by less than 0.002. The configuration is that of
-    benchmarks/sintering_speed_error.py (n_output = 10): the numbers are its tabulated runs,
-    final density uniform 0.77852 -> 0.77972 (+0.0012), per-particle 0.78251 -> 0.78180 (-0.0007).
-    The record layout changes the chunking and so the final density by up to 0.002 at this size
-    (n_output = 40 gives 0.7766 at I = 1e-3), which is why it is pinned. Necessary, not sufficient:
-    the two mass-scaling modes differ by 0.004 at I = 1e-3 (see sintering_speed_error_N1751.md)."""
+    benchmarks/sintering_speed_error.py (n_output = 10, chunk_steps = 200): its runs gave final
+    densities uniform 0.78164 -> 0.78258 (+0.0009), per-particle 0.78258 -> 0.78337 (+0.0008);
+    across replicas (chunk_steps 190/200/210) the final density scatters by up to 0.0012 (sd) at
+    I = 2.5e-4 (stick-slip at lift-off), so 0.002 is about two standard deviations of a difference
+    of two runs. The ensemble means converge (sintering_speed_error_N1751.md: end-of-hold halvings
+    +0.0037, +0.0009, -0.0002 per-particle)."""
     m = get_material()
     pk = generate_die_packing(1751, 200e-6, material=m, seed=0)
     sched = ProcessSchedule.hot_pressing(pressure=30e6)
