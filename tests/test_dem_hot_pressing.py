@@ -118,12 +118,12 @@ def test_halving_the_inertia_target_changes_the_final_density_little(mode):
 def test_per_particle_mass_scaling_same_answer_in_fewer_steps(run):
     """Per-particle mass scaling (m_i' = m_i max(1, (r_mean / r_i)^2)) at the same target inertia
     number, same 300-particle protocol as the fixture: the step grows by r_mean / r_min, so the run
-    takes fewer steps (measured 0.42-0.44 of them at 300 particles), and the density at the end of
-    the hold (point 6 of Table 2) is the same within the scatter of equally valid 300-particle runs:
-    in benchmarks/results/sintering_speed_error_N300.md the end-of-hold densities of runs whose
-    last halving of the inertia target changed them by <= 2.3e-4 (uniform and per-particle, each
-    at I = 2.5e-4) differ by 2.7e-3, and uniform runs at I = 2e-3 .. 2.5e-4 span 3.0e-3: at 300
-    particles the result is defined to about 3e-3 (discrete rearrangements). Measured here: 1.4e-3."""
+    takes fewer steps (measured 0.36 of them here, 0.37-0.39 in the benchmark), and the density at
+    the end of the hold (point 6 of Table 2) is the same within what defines a 300-particle result:
+    in benchmarks/results/sintering_speed_error_N300.md (3 replicas per configuration) the
+    ensemble means of the two modes at I = 1e-3 differ by 2.3e-3 and at I = 2.5e-4 by 3.3e-3, the
+    replicas at I = 2.5e-4 scatter with sd 3.0e-3, and no halving sequence converges below about
+    2e-3 at this size (at 1751 particles it does, to 1e-4). Measured here: 1.2e-3."""
     ds, sched, m = run
     pk = generate_die_packing(300, 120e-6, material=m, seed=1)
     pp = hot_pressing(pk, m, ContactModel("hertz"), schedule=sched, n_output=8, mass_scaling_mode="per_particle")
