@@ -35,6 +35,11 @@ def per_particle_mass_factors(radii, r_ref):
     return np.maximum(1.0, (float(r_ref) / r) ** 2)
 
 
+# an adaptive step below this fraction of the initial one means an instability, not stiffening:
+# stiffening by overlap (Hertz, k ~ sqrt(delta)) or by a neck (k = 2 E* a, a <= r) lowers the
+# critical step by a factor of about 5 at most
+DT_COLLAPSE = 0.01
+
 class SimulationError(RuntimeError):
     """A run that went bad (NaN, runaway kinetic energy). ``step``, ``time``, ``cause`` and the path
     of the saved last good state (``state_path``) are attributes."""
@@ -669,6 +674,15 @@ class Simulation:
                 self.omega[:] = 0.0  # rotation resumes from rest after sintering
             if not self.fixed_dt:
                 self.dt = self.safety * self.critical_step()
+                if self.dt < DT_COLLAPSE * self.safety * self.dt_critical:
+                    speed = np.sqrt(np.sum(self.vel**2, axis=1))
+                    p = int(np.argmax(speed))
+                    cause = (f"time step collapsed to {self.dt:.3e} s, below {DT_COLLAPSE:g} of the initial "
+                             f"{self.safety * self.dt_critical:.3e} s: a contact went unstable (stiffest "
+                             f"k_n/m_eff {self._km_seen:.3e} 1/s^2; particle {p} at {speed[p]:.3e} m/s)")
+                    path = self._save_failure(snap, cause)
+                    self.wall_time += _time.perf_counter() - t0
+                    raise SimulationError(cause, self.step, self.t, path)
             elif self._km_seen > 0 and self.dt > 2.0 / math.sqrt(self._km_seen):
                 path = self._save_failure(snap, "step above critical")
                 raise SimulationError(f"fixed step {self.dt:.3e} s exceeds the critical step "

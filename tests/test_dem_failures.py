@@ -100,3 +100,24 @@ def test_nan_is_detected(tmp_path):
     with pytest.raises(SimulationError, match="NaN"):
         sim.run(10)
     assert (tmp_path / "nan.nc").exists()
+
+
+def test_collapsing_adaptive_step_stops_the_run(tmp_path):
+    """A contact that goes unstable raises the stiffness it reports every step, so the adaptive step
+    shrinks chunk after chunk (seen in a cooling die with necks at the cap and 36x the paper's
+    diffusivity: 2.3e-9 s -> 2e-19 s, velocities 1e49 m/s, a run that never ends). Legitimate
+    stiffening lowers the critical step by about 5x at most, so a step below 1/100 of the initial
+    one stops the run with the cause and the last good state. Here the collapse is injected: the
+    critical step reported drops 1000x after the first chunk."""
+    pos, r = _pair(gap=-0.01 * R)
+    path = tmp_path / "collapse.nc"
+    sim = Simulation(pos, r, get_material(), ContactModel(), H=np.eye(3) * 80e-6, periodic=[False] * 3,
+                     failure_path=str(path))
+    dt0 = sim.dt
+    sim.run(20)
+    assert sim.dt == pytest.approx(dt0, rel=0.5)  # a healthy pair keeps its step
+    sim.critical_step = lambda: 1e-3 * sim.dt_critical
+    with pytest.raises(SimulationError, match="time step collapsed") as e:
+        sim.run(20)
+    assert e.value.state_path == str(path) and path.exists()
+    assert "particle" in e.value.cause and "k_n/m_eff" in e.value.cause
