@@ -679,9 +679,9 @@ class Simulation:
                     p = int(np.argmax(speed))
                     cause = (f"time step collapsed to {self.dt:.3e} s, below {DT_COLLAPSE:g} of the initial "
                              f"{self.safety * self.dt_critical:.3e} s: a contact went unstable (stiffest "
-                             f"k_n/m_eff {self._km_seen:.3e} 1/s^2; particle {p} at {speed[p]:.3e} m/s). The "
-                             "critical step bounds single contacts; a particle held by many stiff contacts (large "
-                             "necks at high density) needs a smaller one: lower numerics.safety (e.g. 0.1)")
+                             f"k_n/m_eff {self._km_seen:.3e} 1/s^2; particle {p} at {speed[p]:.3e} m/s). Seen with fast "
+                             "sintering (large necks at high density); a smaller step ran: lower numerics.safety "
+                             "(e.g. 0.1)")
                     path = self._save_failure(snap, cause)
                     self.wall_time += _time.perf_counter() - t0
                     raise SimulationError(cause, self.step, self.t, path)
