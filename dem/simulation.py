@@ -40,6 +40,7 @@ def per_particle_mass_factors(radii, r_ref):
 # critical step by a factor of about 5 at most
 DT_COLLAPSE = 0.01
 
+
 class SimulationError(RuntimeError):
     """A run that went bad (NaN, runaway kinetic energy). ``step``, ``time``, ``cause`` and the path
     of the saved last good state (``state_path``) are attributes."""
