@@ -62,6 +62,8 @@ from fem.output import to_dataset
 from homogenization.material_point import VISCOUS, LinearViscous, MaterialPointBase, check_relative_density
 from homogenization.rve import RVE, Control, _cached_packing
 
+from .scenefile import write_atomic
+
 __all__ = ["RVESpec", "FE2Error", "probe_task", "advance_task", "catch_up_task", "initial_state", "operating_coefficients", "run_fe2",
            "cluster_1d", "FE_TO_RVE"]
 
@@ -357,26 +359,26 @@ def _from_json(obj):
     return obj
 
 
+def _write_json(obj, path):
+    with open(path, "w") as f:
+        json.dump(obj, f)
+
+
 def _write_checkpoint(folder, step, fe, states, records, diag):
     os.makedirs(folder, exist_ok=True)
     tag = f"step{step:06d}"
     for j, st in enumerate(states):
-        p = os.path.join(folder, f"{tag}_rve{j:03d}.nc")
-        tmp = p + ".tmp"
-        st.to_netcdf(tmp)
-        os.replace(tmp, p)
-    p = os.path.join(folder, f"{tag}_fe.json")
-    with open(p + ".tmp", "w") as f:
-        json.dump(_to_json({"fe": fe, "records": records, "diag": diag}), f)
-    os.replace(p + ".tmp", p)
+        write_atomic(os.path.join(folder, f"{tag}_rve{j:03d}.nc"), st.to_netcdf)
+    write_atomic(os.path.join(folder, f"{tag}_fe.json"),
+                 lambda tmp: _write_json(_to_json({"fe": fe, "records": records, "diag": diag}), tmp))
     man = os.path.join(folder, "manifest.json")
     old = None
     if os.path.exists(man):
         with open(man) as f:
             old = json.load(f).get("tag")
-    with open(man + ".tmp", "w") as f:
-        json.dump({"format": CHECKPOINT_FORMAT, "step": step, "tag": tag, "n_clusters": len(states)}, f)
-    os.replace(man + ".tmp", man)  # the manifest last: a step counts only once it is complete
+    # the manifest last: a step counts only once it is complete
+    write_atomic(man, lambda tmp: _write_json({"format": CHECKPOINT_FORMAT, "step": step, "tag": tag,
+                                                "n_clusters": len(states)}, tmp))
     if old and old != tag:  # the step before is superseded
         for name in os.listdir(folder):
             if name.startswith(old + "_"):
@@ -497,7 +499,6 @@ def run_fe2(spec: RVESpec, schedule, config: DieConfig = DieConfig(), *, n_clust
         fe, states, records, diag = state
         X, t, step, labels, ops, idle = fe["X"], fe["t"], fe["step"], fe["labels"], fe["ops"], fe["idle"]
         k_eff = len(states)
-        model.records = list(records)
     model.records = list(records)
 
     Tq_lo = Tq_hi = None
