@@ -776,3 +776,138 @@ def _km(kmc, diag):
         if kmc[c] > km:
             km = kmc[c]
     diag[D_KM] = km
+
+
+@njit(cache=True)
+def _spectral_matvec(x, y, inv_sqm, pi, pj, nrm, w, wblk):
+    """``y = M^-1/2 A M^-1/2 x`` for ``A = sum_c w_c (e_i - e_j)(e_i - e_j)^T (x) n_c n_c^T`` plus the
+    per-particle wall blocks ``wblk`` (3x3, symmetric): the normal stiffness (or damping) matrix."""
+    n = inv_sqm.shape[0]
+    for p in range(n):
+        s = inv_sqm[p]
+        u0, u1, u2 = x[3 * p] * s, x[3 * p + 1] * s, x[3 * p + 2] * s
+        y[3 * p] = wblk[p, 0, 0] * u0 + wblk[p, 0, 1] * u1 + wblk[p, 0, 2] * u2
+        y[3 * p + 1] = wblk[p, 1, 0] * u0 + wblk[p, 1, 1] * u1 + wblk[p, 1, 2] * u2
+        y[3 * p + 2] = wblk[p, 2, 0] * u0 + wblk[p, 2, 1] * u1 + wblk[p, 2, 2] * u2
+    for c in range(pi.shape[0]):
+        i = pi[c]
+        j = pj[c]
+        si = inv_sqm[i]
+        sj = inv_sqm[j]
+        d0 = x[3 * i] * si - x[3 * j] * sj
+        d1 = x[3 * i + 1] * si - x[3 * j + 1] * sj
+        d2 = x[3 * i + 2] * si - x[3 * j + 2] * sj
+        f = w[c] * (d0 * nrm[c, 0] + d1 * nrm[c, 1] + d2 * nrm[c, 2])
+        for a in range(3):
+            y[3 * i + a] += f * nrm[c, a]
+            y[3 * j + a] -= f * nrm[c, a]
+    for p in range(n):
+        s = inv_sqm[p]
+        y[3 * p] *= s
+        y[3 * p + 1] *= s
+        y[3 * p + 2] *= s
+
+
+@njit(cache=True)
+def _power_iteration(x, y, inv_sqm, pi, pj, nrm, w, wblk, iters):
+    """Largest eigenvalue of the symmetric positive semi-definite ``M^-1/2 A M^-1/2`` by power
+    iteration from ``x`` (overwritten with the last iterate, unit norm): the Rayleigh quotient, a
+    lower bound that converges from below."""
+    nx = math.sqrt(np.sum(x * x))
+    if nx == 0.0:
+        return 0.0
+    x /= nx
+    lam = 0.0
+    for it in range(iters):
+        _spectral_matvec(x, y, inv_sqm, pi, pj, nrm, w, wblk)
+        lam = np.sum(x * y)
+        ny = math.sqrt(np.sum(y * y))
+        if ny == 0.0:
+            return 0.0
+        for k in range(x.shape[0]):
+            x[k] = y[k] / ny
+    return lam
+
+
+@njit(cache=True)
+def spectral_radii(pos, radius, mass, H, pi, pj, shift, kmc, wkind, wpt, wnrm, wrad, model, prm,
+                   xk, xc, iters):
+    """Sharp estimates of the largest eigenvalues of ``M^-1 K`` and ``M^-1 C`` (normal contact
+    stiffness and damping of the contacts present, particle-particle with ``k_n = kmc m_eff`` as
+    used in the last step and particle-wall recomputed here), by ``iters`` power iterations each
+    from the vectors ``xk`` and ``xc`` (warm starts, updated). Returns ``(lam_K, lam_C)``.
+
+    Why: the leap-frog with the contact damping taken at the half-step velocity is stable for a
+    mode of frequency ``w`` and damping rate ``g`` only if ``dt^2 w^2 + 2 dt g < 4``. A particle
+    caged by many stiff, damped contacts (large necks at high density) has ``g`` several times the
+    single-contact ``c/m_eff``, so the single-contact critical step alone does not keep it stable."""
+    xi = prm[4]
+    E, beta, E_star_w = prm[2], prm[3], prm[6]
+    nc = pi.shape[0]
+    n = pos.shape[0]
+    cnt = 0
+    for c in range(nc):
+        if kmc[c] > 0.0:
+            cnt += 1
+    qi = np.empty(cnt, dtype=np.int64)
+    qj = np.empty(cnt, dtype=np.int64)
+    nrm = np.empty((cnt, 3))
+    wk = np.empty(cnt)
+    wc = np.empty(cnt)
+    q = 0
+    for c in range(nc):
+        if kmc[c] <= 0.0:
+            continue
+        i = pi[c]
+        j = pj[c]
+        s0, s1, s2 = shift[c, 0], shift[c, 1], shift[c, 2]
+        l0 = pos[j, 0] - pos[i, 0] - (H[0, 0] * s0 + H[0, 1] * s1 + H[0, 2] * s2)
+        l1 = pos[j, 1] - pos[i, 1] - (H[1, 0] * s0 + H[1, 1] * s1 + H[1, 2] * s2)
+        l2 = pos[j, 2] - pos[i, 2] - (H[2, 0] * s0 + H[2, 1] * s1 + H[2, 2] * s2)
+        d = math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
+        m_eff = mass[i] * mass[j] / (mass[i] + mass[j])
+        kn = kmc[c] * m_eff
+        qi[q] = i
+        qj[q] = j
+        nrm[q, 0] = l0 / d
+        nrm[q, 1] = l1 / d
+        nrm[q, 2] = l2 / d
+        wk[q] = kn
+        wc[q] = damping_coefficient(kn, m_eff, xi)
+        q += 1
+    bk = np.zeros((n, 3, 3))
+    bc = np.zeros((n, 3, 3))
+    for p in range(n):
+        r = radius[p]
+        for w in range(wkind.shape[0]):
+            dx = pos[p, 0] - wpt[w, 0]
+            dy = pos[p, 1] - wpt[w, 1]
+            dz = pos[p, 2] - wpt[w, 2]
+            ax, ay, az = wnrm[w, 0], wnrm[w, 1], wnrm[w, 2]
+            if wkind[w] == PLANE:
+                delta = r - (dx * ax + dy * ay + dz * az)
+                n0, n1, n2 = ax, ay, az
+            else:
+                h = dx * ax + dy * ay + dz * az
+                ex = dx - h * ax
+                ey = dy - h * ay
+                ez = dz - h * az
+                rho = math.sqrt(ex * ex + ey * ey + ez * ez)
+                if rho <= 0.0:
+                    continue
+                delta = r - (wrad[w] - rho)
+                n0, n1, n2 = ex / rho, ey / rho, ez / rho
+            if delta <= 0.0:
+                continue
+            Ne, kn, Ue = normal_elastic(model, delta, r, E_star_w, E, beta)
+            cn = damping_coefficient(kn, mass[p], xi)
+            nv = (n0, n1, n2)
+            for a in range(3):
+                for b in range(3):
+                    bk[p, a, b] += kn * nv[a] * nv[b]
+                    bc[p, a, b] += cn * nv[a] * nv[b]
+    inv_sqm = 1.0 / np.sqrt(mass)
+    y = np.empty(3 * n)
+    lam_k = _power_iteration(xk, y, inv_sqm, qi, qj, nrm, wk, bk, iters)
+    lam_c = _power_iteration(xc, y, inv_sqm, qi, qj, nrm, wc, bc, iters)
+    return lam_k, lam_c

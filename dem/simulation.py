@@ -40,6 +40,16 @@ def per_particle_mass_factors(radii, r_ref):
 # critical step by a factor of about 5 at most
 DT_COLLAPSE = 0.01
 
+# the adaptive step stays below this fraction of the damped multi-contact stability limit
+# (:meth:`Simulation.spectral_step`); power iteration estimates that limit from below, and runs
+# blew up within a few thousand steps once the step reached it (issue 3: 300-particle die, 30 MPa,
+# D_gb x17.7)
+SPECTRAL_FRACTION = 0.8
+# power iterations per estimate: the first from a random start, then warm-started from the
+# previous estimate's vectors (the contact network changes little between two estimates)
+SPECTRAL_ITERS_FIRST = 60
+SPECTRAL_ITERS = 6
+
 
 class SimulationError(RuntimeError):
     """A run that went bad (NaN, runaway kinetic energy). ``step``, ``time``, ``cause`` and the path
@@ -128,8 +138,13 @@ class Simulation:
         the particles smaller than ``r_ref``, which set the critical step, are scaled up most, so
         that each has the critical step (and local inertia time) of an unscaled ``r_ref`` particle
     mass_scaling_radius : ``r_ref`` [m] of the per-particle mode (default: the mean radius)
-    safety : time step as a fraction of the critical step ``2 sqrt(m_eff/k_n)``
-    dt : fixed step [s]; must not exceed the critical step (checked)
+    safety : time step as a fraction of the critical step ``2 sqrt(m_eff/k_n)`` of the stiffest
+        contact; the adaptive step is also kept below ``SPECTRAL_FRACTION`` (0.8) of the damped
+        limit of the whole assembly (:meth:`spectral_step`), re-estimated after every kernel call.
+        That second limit bites where many stiff damped contacts cage a particle (large necks at
+        high density, bonded contacts in cooling), not in loose or lightly loaded packings
+    dt : fixed step [s]; must not exceed the critical step (checked at the start) nor the damped
+        assembly limit (checked after every kernel call: the run stops with a SimulationError)
     skin : Verlet skin [m]; default 0.2 r_min
     overlap_limit : largest initial overlap / r_eff accepted (default 0.05)
     hertz_reference_overlap : overlap / r_eff used to bound the Hertz stiffness for the critical
@@ -223,6 +238,12 @@ class Simulation:
         self._rebuild()
         self._check_initial_overlaps(overlap_limit)
         self._km_seen = 0.0
+        # power-iteration vectors of the spectral step estimate (warm starts; part of the state)
+        x0 = np.random.default_rng(20261214).standard_normal(3 * len(rad))
+        self.spectral_x0 = x0 / np.linalg.norm(x0)
+        self.spectral_xk = self.spectral_x0.copy()
+        self.spectral_xc = self.spectral_x0.copy()
+        self.spectral_calls = 0
         self.dt_critical = self.critical_step()
         if dt is None:
             self.dt = self.safety * self.dt_critical
@@ -434,6 +455,31 @@ class Simulation:
         km = max(km, getattr(self, "_km_seen", 0.0))
         return 2.0 / math.sqrt(km)
 
+    def spectral_step(self):
+        """The damped stability limit of the contacts present, from the whole assembly rather than
+        one contact: the step with ``dt^2 lam_K + 2 dt lam_C = 4``, ``lam_K`` and ``lam_C`` the largest
+        eigenvalues of ``M^-1 K`` and ``M^-1 C`` (normal contact stiffness and damping, walls
+        included), estimated by warm-started power iteration (:func:`dem.kernels.spectral_radii`).
+
+        The leap-frog takes the damping at the half-step velocity; for a mode of frequency ``w`` and
+        damping rate ``g`` it is stable only if ``dt^2 w^2 + 2 dt g < 4``. On one contact with the
+        damping ratio ``xi`` this is ``w dt < 2 (sqrt(1 + xi^2) - xi)`` (0.89 for ``xi = 0.9``), which
+        the default ``safety`` 0.2 of :meth:`critical_step` keeps; but a particle caged by many stiff
+        damped contacts (large necks at high density) has a damping rate several times that of one
+        contact. Returns ``inf`` without contacts. Tangential springs and rotation are not included."""
+        # keep every mode present in the warm starts (a new unstable region may appear elsewhere)
+        for x in (self.spectral_xk, self.spectral_xc):
+            x += 0.05 * self.spectral_x0
+        lam_k, lam_c = K.spectral_radii(self.pos, self.radius, self.mass, self.H, self.pi, self.pj, self.shift,
+                                        self.kmc, self.walls.kind, self.walls.point, self.walls.normal,
+                                        self.walls.radius, self.model, self.prm, self.spectral_xk, self.spectral_xc,
+                                        SPECTRAL_ITERS if self.spectral_calls else SPECTRAL_ITERS_FIRST)
+        self.spectral_calls += 1
+        self.spectral_lambda = (float(lam_k), float(lam_c))
+        if lam_k <= 0.0:
+            return math.inf
+        return (math.sqrt(lam_c * lam_c + 4.0 * lam_k) - lam_c) / lam_k
+
     # -- driving --------------------------------------------------------------------------------
     def set_velocity_gradient(self, L):
         """Macroscopic velocity gradient of a periodic cell: ``dH/dt = L H`` (affine)."""
@@ -520,7 +566,8 @@ class Simulation:
         return self.cservo[K.CS_RAW:K.CS_RAW + 9].reshape(3, 3).copy()
 
     _STATE = ("pos", "vel", "omega", "H", "hist", "pi", "pj", "shift", "adj_start", "adj_ent", "wall_ft",
-              "pos_ref", "H_ref", "Fc", "Tc", "kmc", "radius", "thermal", "sprm", "L", "cservo")
+              "pos_ref", "H_ref", "Fc", "Tc", "kmc", "radius", "thermal", "sprm", "L", "cservo",
+              "spectral_xk", "spectral_xc")
 
     def snapshot(self):
         """A deep copy of the full mutable state (for restarts and failure dumps)."""
@@ -539,8 +586,9 @@ class Simulation:
     # -- checkpoints ----------------------------------------------------------------------------
     _CKPT_ARRAYS = ("pos", "vel", "omega", "H", "hist", "pi", "pj", "shift", "adj_start", "adj_ent", "wall_ft",
                     "pos_ref", "H_ref", "Fc", "Tc", "kmc", "radius", "thermal", "sprm", "ext_force", "L", "servo", "cservo",
-                    "diag", "S", "wforce", "force", "torque")
-    _CKPT_SCALARS = ("t", "step", "dt", "_km_seen", "background_damping", "rebuilds", "fixed_dt", "friction_on")
+                    "diag", "S", "wforce", "force", "torque", "spectral_xk", "spectral_xc")
+    _CKPT_SCALARS = ("t", "step", "dt", "_km_seen", "background_damping", "rebuilds", "fixed_dt", "friction_on",
+                     "spectral_calls")
 
     def checkpoint_dataset(self, extra: dict | None = None):
         """Everything the trajectory depends on, as an ``xarray.Dataset`` (float64/int64 exact):
@@ -594,8 +642,10 @@ class Simulation:
         self.walls.velocity[:] = ds["wall_velocity"].values
         self.walls.radius[:] = ds["wall_radius"].values
         for k in self._CKPT_SCALARS:
+            if k not in ds.attrs:  # written before the key existed (spectral_calls)
+                continue
             v = ds.attrs[k]
-            setattr(self, k, bool(v) if k in ("fixed_dt", "friction_on") else (int(v) if k in ("step", "rebuilds") else float(v)))
+            setattr(self, k, bool(v) if k in ("fixed_dt", "friction_on") else (int(v) if k in ("step", "rebuilds", "spectral_calls") else float(v)))
         self.work = np.zeros((2, len(self.radius0)))
         extra = {}
         for k, v in ds.attrs.items():
@@ -669,27 +719,28 @@ class Simulation:
                 self.wall_time += _time.perf_counter() - t0
                 raise SimulationError(cause, self.step, self.t, path)
             self._km_seen = float(self.diag[K.D_KM])  # stiffest contact of the last step
+            dt_spec = self.spectral_step()  # on the contacts of the last step, before a rebuild clears them
             if code == K.REBUILD:
                 self._rebuild()
             if sintering and not self.sintering_active and self.omega is not None:
                 self.omega[:] = 0.0  # rotation resumes from rest after sintering
             if not self.fixed_dt:
-                self.dt = self.safety * self.critical_step()
+                self.dt = min(self.safety * self.critical_step(), SPECTRAL_FRACTION * dt_spec)
                 if self.dt < DT_COLLAPSE * self.safety * self.dt_critical:
                     speed = np.sqrt(np.sum(self.vel**2, axis=1))
                     p = int(np.argmax(speed))
                     cause = (f"time step collapsed to {self.dt:.3e} s, below {DT_COLLAPSE:g} of the initial "
                              f"{self.safety * self.dt_critical:.3e} s: a contact went unstable (stiffest "
-                             f"k_n/m_eff {self._km_seen:.3e} 1/s^2; particle {p} at {speed[p]:.3e} m/s). Seen with fast "
-                             "sintering (large necks at high density); a smaller step ran: lower numerics.safety "
-                             "(e.g. 0.1)")
+                             f"k_n/m_eff {self._km_seen:.3e} 1/s^2; particle {p} at {speed[p]:.3e} m/s); "
+                             "a smaller step may run: lower numerics.safety (e.g. 0.1)")
                     path = self._save_failure(snap, cause)
                     self.wall_time += _time.perf_counter() - t0
                     raise SimulationError(cause, self.step, self.t, path)
-            elif self._km_seen > 0 and self.dt > 2.0 / math.sqrt(self._km_seen):
+            elif self._km_seen > 0 and self.dt > min(2.0 / math.sqrt(self._km_seen), dt_spec):
                 path = self._save_failure(snap, "step above critical")
-                raise SimulationError(f"fixed step {self.dt:.3e} s exceeds the critical step "
-                                      f"{2.0 / math.sqrt(self._km_seen):.3e} s of the stiffest contact",
+                raise SimulationError(f"fixed step {self.dt:.3e} s exceeds the critical step: "
+                                      f"{2.0 / math.sqrt(self._km_seen):.3e} s of the stiffest contact, "
+                                      f"{dt_spec:.3e} s of the damped assembly (Simulation.spectral_step)",
                                       self.step, self.t, path)
         self.wall_time += _time.perf_counter() - t0
         return self

@@ -140,3 +140,32 @@ def test_per_particle_mass_scaling_same_answer_in_fewer_steps(run):
 
 
 HOLD_TOL = 3e-3  # scatter of equally valid 300-particle runs (docstring above)
+
+
+def test_die_just_below_the_melting_point_stays_quasi_static():
+    """Hard case in the die: the full protocol with the hold 11 K below the melting point (D_eff
+    5.2x that of 1400 degC; necks reach their cap, many stiff damped contacts cage the small
+    particles). The single-contact critical step alone went unstable here in the hold (this
+    packing: step collapse and 6e10 m/s at step 96027, issue 3); with the damped-assembly limit
+    (Simulation.spectral_step) the run is quasi-static to the end. Quasi-static means: the kinetic
+    energy of cooling and unloading (bonded contacts at full necks) stays within 10x the hold's,
+    where the controller sets the inertia number (measured: 2.4x; a run that survived the old step
+    at D x17.7 had 2e4x), and the particles rattle so little that the neighbour list is rebuilt
+    less than once per 100 steps (measured 1/400; that surviving run: 1/24)."""
+    m = get_material()
+    pk = generate_die_packing(150, 100e-6, material=m, seed=0)
+    T = m.melting_point - 11.15
+    sched = ProcessSchedule.hot_pressing(pressure=30e6, T_sinter=T)
+    ds = hot_pressing(pk, m, ContactModel("hertz"), schedule=sched, n_output=20, inertia_target=1e-3,
+                      mass_scaling_mode="per_particle")
+    st = ds.stage.values
+    assert float(ds.temperature.max()) == pytest.approx(T, abs=1e-6)
+    for v in ("relative_density", "kinetic_energy", "elastic_energy", "punch_stress_top"):
+        assert np.all(np.isfinite(ds[v].values)), v
+    ke = ds.kinetic_energy.values
+    ke_hold = ke[st == "sintering"].max()
+    assert ke[(st == "cooling") | (st == "unloading")].max() < 10.0 * ke_hold
+    assert ds.attrs["neighbor_rebuilds"] < 0.01 * ds.attrs["steps"]
+    # it sintered: denser at the end of the hold than at its start
+    rho = ds.relative_density.values
+    assert rho[st == "sintering"][-1] > rho[st == "heating"][-1] + 0.05

@@ -28,7 +28,6 @@ from workflows.sweep import dask_client, run_sweep
 from workflows.tasks import olevsky_closed_die
 from workflows.workflow import load_workflow
 
-os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 SCENES = Path(__file__).resolve().parents[1] / "workflows" / "scenes"
 # cheap: ~0.05 s per task; slow: ~0.3-0.6 s per task (long enough to kill a worker mid-task)
 CHEAP = [{"duration": 600.0, "temperature": 1473.15 + 25.0 * i, "n_output": 6} for i in range(8)]

@@ -12,7 +12,6 @@ for a seed and one thread, so the resumed run must give bit-identical numbers.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +22,6 @@ import workflows  # noqa: F401 - ds.sinter
 from workflows.pipeline import PipelineError, run_multiscale, table_coverage
 from workflows.workflow import load_workflow
 
-os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 SCENES = Path(__file__).resolve().parents[1] / "workflows" / "scenes"
 TINY = {"protocol": {"hold": 300.0},
         "homogenization": {"n_particles": 250, "seeds": [0], "final_density": 0.75, "free_final_density": 0.655,

@@ -178,7 +178,9 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "unloading_time": _pos(HP, "duration of the linear unloading ramp [s]"),
     },
     "numerics": {
-        "safety": Key("float", TP | DIES | PER, lo=0.0, hi=1.0, doc="step / critical step"),
+        "safety": Key("float", TP | DIES | PER, lo=0.0, hi=1.0,
+                      doc="step / critical step of the stiffest contact (the adaptive step also stays below "
+                          "0.8 of the damped limit of the whole assembly)"),
         "mass_scaling": _pos(DIES | PER | TPS, "mass scaling factor s_m"),
         "mass_scaling_mode": Key("str", HP, choices=("uniform", "per_particle"),
                                  doc="uniform: every mass times s_m; per_particle: m_i s_m max(1, (r_mean/r_i)^2)"),

@@ -22,7 +22,6 @@ Registered tasks:
 from __future__ import annotations
 
 import importlib
-import os
 
 import numpy as np
 import xarray as xr
@@ -198,8 +197,9 @@ def load_function(ref: str):
 
 def execute(ref: str, params: dict) -> xr.Dataset:
     """Run one task where it lands (a dask worker or this process) with one numba thread: numba's
-    threading layer collapses when several worker processes share cores."""
-    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+    threading layer collapses when several worker processes share cores. (Workers get
+    ``NUMBA_NUM_THREADS=1`` in their environment from :mod:`workflows.sweep`; setting it here would
+    make numba's next compilation in this process fail once its threads run with another count.)"""
     try:
         import numba
         numba.set_num_threads(1)
