@@ -244,6 +244,7 @@ class Simulation:
         self.spectral_xk = self.spectral_x0.copy()
         self.spectral_xc = self.spectral_x0.copy()
         self.spectral_calls = 0
+        self.spectral_lambda = (0.0, 0.0)  # (lam_K, lam_C) of the last estimate [1/s^2, 1/s]
         self.dt_critical = self.critical_step()
         if dt is None:
             self.dt = self.safety * self.dt_critical

@@ -102,11 +102,11 @@ def test_halving_the_inertia_target_changes_the_final_density_little(mode):
     5 minutes, per-particle about 2 minutes of CPU): halving the target inertia number from 1e-3
     changes the final density by less than 0.002. The configuration is that of
     benchmarks/sintering_speed_error.py (n_output = 10, chunk_steps = 200): its runs gave final
-    densities uniform 0.78164 -> 0.78258 (+0.0009), per-particle 0.78258 -> 0.78337 (+0.0008);
+    densities uniform 0.78164 -> 0.78258 (+0.0009), per-particle 0.78254 -> 0.78335 (+0.0008);
     across replicas (chunk_steps 190/200/210) the final density scatters by up to 0.0012 (sd) at
     I = 2.5e-4 (stick-slip at lift-off), so 0.002 is about two standard deviations of a difference
     of two runs. The ensemble means converge (sintering_speed_error_N1751.md: end-of-hold halvings
-    +0.0037, +0.0009, -0.0002 per-particle)."""
+    +0.0030, +0.0008, -0.0001 per-particle, with the damped-assembly step limit)."""
     m = get_material()
     pk = generate_die_packing(1751, 200e-6, material=m, seed=0)
     sched = ProcessSchedule.hot_pressing(pressure=30e6)
