@@ -840,7 +840,11 @@ def spectral_radii(pos, radius, mass, H, pi, pj, shift, kmc, wkind, wpt, wnrm, w
     Why: the leap-frog with the contact damping taken at the half-step velocity is stable for a
     mode of frequency ``w`` and damping rate ``g`` only if ``dt^2 w^2 + 2 dt g < 4``. A particle
     caged by many stiff, damped contacts (large necks at high density) has ``g`` several times the
-    single-contact ``c/m_eff``, so the single-contact critical step alone does not keep it stable."""
+    single-contact ``c/m_eff``, so the single-contact critical step alone does not keep it stable.
+
+    A Maxwell contact enters with its full elastic stiffness and damping; over a step its exact
+    update relaxes both by ``(1 - e^-x) / x`` (``x = dt k_n / eta``), so the estimate is conservative
+    for contacts in the viscous regime (``x >> 1``) and sharp in the elastic one."""
     xi = prm[4]
     E, beta, E_star_w = prm[2], prm[3], prm[6]
     nc = pi.shape[0]

@@ -92,8 +92,9 @@ def jammed():
 def test_power_iteration_matches_dense_eigenvalues(jammed):
     """The kernel's estimates against numpy's dense symmetric eigenvalues of ``M^-1/2 A M^-1/2``.
     Power iteration converges from below (a Rayleigh quotient): after 3000 iterations it is within
-    1e-3 (the spectrum's top is dense); it never exceeds the true value; and the 6 warm-started
-    iterations of each run step have converged over the 20 steps already run to within 2 %."""
+    1e-3 (the spectrum's top is dense); it never exceeds the true value; and the estimate the run
+    itself made (60 iterations on its first kernel call, 6 warm-started ones on each later call) is
+    within 2 %."""
     sim, Km, Cm = jammed
     s = np.repeat(1 / np.sqrt(sim.mass), 3)
     lk = np.linalg.eigvalsh(s[:, None] * Km * s[None, :]).max()
