@@ -453,6 +453,27 @@ def cell_servo_update(cservo, Sc, H, L, dt):
             L[b, a] = rate * u
 
 
+@njit(cache=True, inline="always")
+def wall_gap(px, py, pz, r, kind, wpt, wnrm, wrad, w):
+    """Overlap ``delta`` of a sphere (centre ``p``, radius ``r``) with wall ``w`` and the unit normal
+    ``n`` from the centre towards the wall (the direction of the force on the wall): planes (``wnrm`` = unit normal into the domain) and the inside of cylinders (axis through ``wpt``
+    along ``wnrm``, radius ``wrad``). A centre on a cylinder's axis gives ``delta = -1`` (no contact)."""
+    dx = px - wpt[w, 0]
+    dy = py - wpt[w, 1]
+    dz = pz - wpt[w, 2]
+    ax, ay, az = wnrm[w, 0], wnrm[w, 1], wnrm[w, 2]
+    if kind == PLANE:
+        return r - (dx * ax + dy * ay + dz * az), -ax, -ay, -az
+    h = dx * ax + dy * ay + dz * az
+    ex = dx - h * ax
+    ey = dy - h * ay
+    ez = dz - h * az
+    rho = math.sqrt(ex * ex + ey * ey + ez * ez)
+    if rho > 0.0:
+        return r - (wrad[w] - rho), ex / rho, ey / rho, ez / rho
+    return -1.0, 1.0, 0.0, 0.0
+
+
 @njit(cache=True)
 def wall_forces(pos, vel, omega, radius, mass, wkind, wpt, wnrm, wrad, wvel, wall_ft, model, prm, dt,
                 force, torque, wforce, measure, S, diag):
@@ -469,25 +490,7 @@ def wall_forces(pos, vel, omega, radius, mass, wkind, wpt, wnrm, wrad, wvel, wal
     for p in range(pos.shape[0]):
         r = radius[p]
         for w in range(nw):
-            dx = pos[p, 0] - wpt[w, 0]
-            dy = pos[p, 1] - wpt[w, 1]
-            dz = pos[p, 2] - wpt[w, 2]
-            ax, ay, az = wnrm[w, 0], wnrm[w, 1], wnrm[w, 2]
-            if wkind[w] == PLANE:
-                delta = r - (dx * ax + dy * ay + dz * az)
-                n0, n1, n2 = -ax, -ay, -az
-            else:
-                h = dx * ax + dy * ay + dz * az
-                ex = dx - h * ax
-                ey = dy - h * ay
-                ez = dz - h * az
-                rho = math.sqrt(ex * ex + ey * ey + ez * ez)
-                delta = r - (wrad[w] - rho)
-                if rho > 0.0:
-                    n0, n1, n2 = ex / rho, ey / rho, ez / rho
-                else:
-                    delta = -1.0
-                    n0, n1, n2 = 1.0, 0.0, 0.0
+            delta, n0, n1, n2 = wall_gap(pos[p, 0], pos[p, 1], pos[p, 2], r, wkind[w], wpt, wnrm, wrad, w)
             if delta <= 0.0:
                 if wall_ft is not None:
                     wall_ft[p, w, 0] = 0.0
@@ -884,23 +887,7 @@ def spectral_radii(pos, radius, mass, H, pi, pj, shift, kmc, wkind, wpt, wnrm, w
     for p in range(n):
         r = radius[p]
         for w in range(wkind.shape[0]):
-            dx = pos[p, 0] - wpt[w, 0]
-            dy = pos[p, 1] - wpt[w, 1]
-            dz = pos[p, 2] - wpt[w, 2]
-            ax, ay, az = wnrm[w, 0], wnrm[w, 1], wnrm[w, 2]
-            if wkind[w] == PLANE:
-                delta = r - (dx * ax + dy * ay + dz * az)
-                n0, n1, n2 = ax, ay, az
-            else:
-                h = dx * ax + dy * ay + dz * az
-                ex = dx - h * ax
-                ey = dy - h * ay
-                ez = dz - h * az
-                rho = math.sqrt(ex * ex + ey * ey + ez * ez)
-                if rho <= 0.0:
-                    continue
-                delta = r - (wrad[w] - rho)
-                n0, n1, n2 = ex / rho, ey / rho, ez / rho
+            delta, n0, n1, n2 = wall_gap(pos[p, 0], pos[p, 1], pos[p, 2], r, wkind[w], wpt, wnrm, wrad, w)
             if delta <= 0.0:
                 continue
             Ne, kn, Ue = normal_elastic(model, delta, r, E_star_w, E, beta)
