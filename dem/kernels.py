@@ -67,6 +67,15 @@ N_CSERVO = 60
 FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 
+@njit(cache=True, inline="always")
+def branch_vector(pos, H, shift, c, i, j):
+    """``l = x_j - x_i - H s_c`` of pair ``c`` (``s_c`` its periodic image shift in cell units)."""
+    s0, s1, s2 = shift[c, 0], shift[c, 1], shift[c, 2]
+    return (pos[j, 0] - pos[i, 0] - (H[0, 0] * s0 + H[0, 1] * s1 + H[0, 2] * s2),
+            pos[j, 1] - pos[i, 1] - (H[1, 0] * s0 + H[1, 1] * s1 + H[1, 2] * s2),
+            pos[j, 2] - pos[i, 2] - (H[2, 0] * s0 + H[2, 1] * s1 + H[2, 2] * s2))
+
+
 @njit(cache=True, parallel=True, fastmath=FASTMATH)
 def pair_pass(pos, vel, omega, radius, mass, H, L, pi, pj, shift, ft, model, prm, dt, Fc, Tc, kmc):
     """Contact forces of every listed pair, in parallel over pairs (each pair writes only its own
@@ -76,10 +85,7 @@ def pair_pass(pos, vel, omega, radius, mass, H, L, pi, pj, shift, ft, model, prm
     for c in prange(pi.shape[0]):
         i = pi[c]
         j = pj[c]
-        s0, s1, s2 = shift[c, 0], shift[c, 1], shift[c, 2]
-        l0 = pos[j, 0] - pos[i, 0] - (H[0, 0] * s0 + H[0, 1] * s1 + H[0, 2] * s2)
-        l1 = pos[j, 1] - pos[i, 1] - (H[1, 0] * s0 + H[1, 1] * s1 + H[1, 2] * s2)
-        l2 = pos[j, 2] - pos[i, 2] - (H[2, 0] * s0 + H[2, 1] * s1 + H[2, 2] * s2)
+        l0, l1, l2 = branch_vector(pos, H, shift, c, i, j)
         d2 = l0 * l0 + l1 * l1 + l2 * l2
         rs = radius[i] + radius[j]
         if d2 >= rs * rs:
@@ -172,10 +178,7 @@ def pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, f
     for c in prange(pi.shape[0]):
         i = pi[c]
         j = pj[c]
-        s0, s1, s2 = shift[c, 0], shift[c, 1], shift[c, 2]
-        l0 = pos[j, 0] - pos[i, 0] - (H[0, 0] * s0 + H[0, 1] * s1 + H[0, 2] * s2)
-        l1 = pos[j, 1] - pos[i, 1] - (H[1, 0] * s0 + H[1, 1] * s1 + H[1, 2] * s2)
-        l2 = pos[j, 2] - pos[i, 2] - (H[2, 0] * s0 + H[2, 1] * s1 + H[2, 2] * s2)
+        l0, l1, l2 = branch_vector(pos, H, shift, c, i, j)
         d = math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
         rs = radius[i] + radius[j]
         delta = rs - d
@@ -346,10 +349,7 @@ def measure_pairs(pos, radius, H, pi, pj, shift, ft, model, prm, Fc, S, diag):
             continue
         i = pi[c]
         j = pj[c]
-        s0, s1, s2 = shift[c, 0], shift[c, 1], shift[c, 2]
-        l0 = pos[j, 0] - pos[i, 0] - (H[0, 0] * s0 + H[0, 1] * s1 + H[0, 2] * s2)
-        l1 = pos[j, 1] - pos[i, 1] - (H[1, 0] * s0 + H[1, 1] * s1 + H[1, 2] * s2)
-        l2 = pos[j, 2] - pos[i, 2] - (H[2, 0] * s0 + H[2, 1] * s1 + H[2, 2] * s2)
+        l0, l1, l2 = branch_vector(pos, H, shift, c, i, j)
         d = math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
         rs = radius[i] + radius[j]
         delta = rs - d
@@ -389,10 +389,7 @@ def cell_stress(pos, H, pi, pj, shift, Fc, S):
             continue
         i = pi[c]
         j = pj[c]
-        s0, s1, s2 = shift[c, 0], shift[c, 1], shift[c, 2]
-        l0 = pos[j, 0] - pos[i, 0] - (H[0, 0] * s0 + H[0, 1] * s1 + H[0, 2] * s2)
-        l1 = pos[j, 1] - pos[i, 1] - (H[1, 0] * s0 + H[1, 1] * s1 + H[1, 2] * s2)
-        l2 = pos[j, 2] - pos[i, 2] - (H[2, 0] * s0 + H[2, 1] * s1 + H[2, 2] * s2)
+        l0, l1, l2 = branch_vector(pos, H, shift, c, i, j)
         S[0, 0] -= f0 * l0
         S[0, 1] -= f0 * l1
         S[0, 2] -= f0 * l2
@@ -867,10 +864,7 @@ def spectral_radii(pos, radius, mass, H, pi, pj, shift, kmc, wkind, wpt, wnrm, w
             continue
         i = pi[c]
         j = pj[c]
-        s0, s1, s2 = shift[c, 0], shift[c, 1], shift[c, 2]
-        l0 = pos[j, 0] - pos[i, 0] - (H[0, 0] * s0 + H[0, 1] * s1 + H[0, 2] * s2)
-        l1 = pos[j, 1] - pos[i, 1] - (H[1, 0] * s0 + H[1, 1] * s1 + H[1, 2] * s2)
-        l2 = pos[j, 2] - pos[i, 2] - (H[2, 0] * s0 + H[2, 1] * s1 + H[2, 2] * s2)
+        l0, l1, l2 = branch_vector(pos, H, shift, c, i, j)
         d = math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
         m_eff = mass[i] * mass[j] / (mass[i] + mass[j])
         kn = kmc[c] * m_eff

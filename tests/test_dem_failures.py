@@ -70,20 +70,32 @@ def test_step_above_critical_rejected():
         Simulation(pos, r, get_material(), ContactModel(), H=np.eye(3) * 80e-6, periodic=[False] * 3, safety=1.5)
 
 
-def test_unstable_fixed_step_stops_the_run(tmp_path):
+@pytest.fixture(scope="module")
+def jammed_packing():
+    return periodic_packing(120, seed=1, solid_fraction=0.64, relax_steps=500)
+
+
+def _jammed_at_fixed_step(tmp_path, packing, fraction):
+    """The jammed packing (LM) settled for 500 adaptive steps, then switched to a fixed step of
+    ``fraction`` of the single-contact critical step; failures are written to ``tmp_path``."""
+    pos, r, H = packing
+    path = tmp_path / "failed.nc"
+    sim = Simulation(pos, r, get_material(), ContactModel("linear"), H=H, periodic=[True] * 3,
+                     failure_path=str(path))
+    sim.run(500)  # settle the (Hertz-made) packing with the linear law at the adaptive step
+    sim.dt = fraction * sim.dt_critical
+    sim.fixed_dt = True
+    return sim, path
+
+
+def test_unstable_fixed_step_stops_the_run(tmp_path, jammed_packing):
     """Leap-frog with a dashpot is stable only for dt < dt_c (sqrt(1 + xi^2) - xi) on one contact
     (0.445 dt_c for xi = 0.9) and for less in a jammed packing, where particles are caged by several
     damped contacts: a fixed step of 0.9 dt_c is unstable. The damped-assembly limit
     (Simulation.spectral_step) stops the run after its first call of the kernel with both limits named and the
     last good state on disk."""
-    pos, r, H = periodic_packing(120, seed=1, solid_fraction=0.64, relax_steps=500)
-    path = tmp_path / "failed.nc"
-    sim = Simulation(pos, r, get_material(), ContactModel("linear"), H=H, periodic=[True] * 3,
-                     failure_path=str(path))
-    sim.run(500)  # settle the (Hertz-made) packing with the linear law at the adaptive step
+    sim, path = _jammed_at_fixed_step(tmp_path, jammed_packing, 0.9)
     step0 = sim.step
-    sim.dt = 0.9 * sim.dt_critical
-    sim.fixed_dt = True
     with pytest.raises(SimulationError, match="damped assembly") as e:
         sim.run(20)
     err = e.value
@@ -94,17 +106,10 @@ def test_unstable_fixed_step_stops_the_run(tmp_path):
     assert np.all(np.isfinite(ds.position.values)) and step0 <= ds.attrs["step"] < err.step
 
 
-def test_unstable_step_blows_up_with_saved_state(tmp_path):
+def test_unstable_step_blows_up_with_saved_state(tmp_path, jammed_packing):
     """The same unstable step with the stability checks disabled (an instability they miss): the
     run blows up and must stop with the cause and the last good state on disk."""
-    pos, r, H = periodic_packing(120, seed=1, solid_fraction=0.64, relax_steps=500)
-    path = tmp_path / "failed.nc"
-    sim = Simulation(pos, r, get_material(), ContactModel("linear"), H=H, periodic=[True] * 3,
-                     failure_path=str(path))
-    sim.run(500)  # settle the (Hertz-made) packing with the linear law at the adaptive step
-    step0 = sim.step
-    sim.dt = 0.9 * sim.dt_critical
-    sim.fixed_dt = True
+    sim, path = _jammed_at_fixed_step(tmp_path, jammed_packing, 0.9)
     sim.spectral_step = lambda: math.inf
     with pytest.raises(SimulationError) as e:
         for _ in range(400):
