@@ -3,16 +3,25 @@
 Subcommands are registered in :data:`COMMANDS` (name -> function adding the subparser and setting
 ``func``): ``run`` (one scene), ``sweep`` (a task sweep on dask), ``multiscale`` (the pipeline of
 :mod:`workflows.pipeline`) and ``report``.
+
+Every command checks everything it can before any work starts, and a problem found then is exit
+status 2 with a message naming the ``section.key``, option or path, and nothing written: the scene
+or workflow file completely (:mod:`workflows.scenefile`, :mod:`workflows.workflow`: types, ranges,
+finite numbers, particle counts, ...), ``--set`` items, the numbers of ``--threads`` / ``--workers``
+(at most ``MAX_WORKERS``) / ``--retries`` (at most ``MAX_RETRIES``), ``--scheduler`` (an address, or
+a scheduler file that exists; not together with ``--workers``) and the output location ``-o``
+(:func:`workflows.scenefile.check_writable`: its folder, or the nearest existing folder above a run
+folder still to be created, must be a writable folder; probed with a file removed at once).
 """
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import tomllib
 from pathlib import Path
 
-from .scenefile import SceneError, deep_merge, load_scene, write_atomic
+from .scenefile import SceneError, check_writable, deep_merge, load_scene, write_atomic
+from .workflow import MAX_RETRIES, MAX_WORKERS, check_scheduler
 
 PROG = "multisinter"
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
@@ -23,8 +32,8 @@ def _max_threads():
     return int(numba.config.NUMBA_NUM_THREADS)
 
 
-def _whole_number(minimum):
-    """An argparse type: a whole number >= ``minimum``."""
+def _whole_number(minimum, maximum=None):
+    """An argparse type: a whole number in [``minimum``, ``maximum``]."""
     def parse(text):
         try:
             n = int(text)
@@ -32,6 +41,8 @@ def _whole_number(minimum):
             raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
         if n < minimum:
             raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {n}")
+        if maximum is not None and n > maximum:
+            raise argparse.ArgumentTypeError(f"must be <= {maximum}, got {n}")
         return n
     return parse
 
@@ -102,11 +113,7 @@ def cmd_run(args) -> int:
         raise SceneError(f"-o {out}: give the netCDF file name, e.g. {out}.nc")
     if out.is_dir():
         raise SceneError(f"-o {out}: is a folder; give a file name such as {out / 'result.nc'}")
-    folder = out.resolve().parent
-    if not folder.is_dir():
-        raise SceneError(f"-o {out}: folder {folder} does not exist")
-    if not os.access(folder, os.W_OK):
-        raise SceneError(f"-o {out}: folder {folder} is not writable")
+    check_writable(out, "-o")
     if out.exists() and not args.overwrite:
         raise SceneError(f"-o {out}: exists (and --no-overwrite was given)")
     overrides = parse_set(args.set)
@@ -116,6 +123,10 @@ def cmd_run(args) -> int:
         raise SceneError(f"--threads {threads}: at most {_max_threads()} (the cores numba can use)")
     plot = scene.plot if args.plot is None else args.plot
     table = scene.table if args.table is None else args.table
+    for on, suffix, option in ((plot, ".png", "--plot"), (table, ".csv", "--table")):
+        if on and out.with_suffix(suffix).is_dir():
+            raise SceneError(f"-o {out}: {out.with_suffix(suffix)} is a folder, so the {suffix[1:]} beside "
+                             f"{out.name} cannot be written (move it, or give --no-{option[2:]})")
 
     ds = run_scene(scene, progress=args.progress, threads=threads)
     ds.attrs["threads"] = threads
@@ -134,8 +145,8 @@ def cmd_run(args) -> int:
 # ------------------------------------------------------------------------------------------------
 # sweep, multiscale, report
 # ------------------------------------------------------------------------------------------------
-_workers = _whole_number(1)
-_retries = _whole_number(0)
+_workers = _whole_number(1, MAX_WORKERS)
+_retries = _whole_number(0, MAX_RETRIES)
 
 
 def _cluster_options(p):
@@ -157,17 +168,25 @@ def _cluster_options(p):
 
 
 def _out_dir(text):
-    out = Path(text)
-    if out.exists() and not out.is_dir():
-        raise SceneError(f"-o {out}: exists and is not a folder")
     # the run folder and any missing folders above it are created (mkdir -p), so that the README's
-    # "-o results/multiscale_30MPa" works in a fresh checkout; a file in the way is an error
-    anc = out.resolve().parent
-    while not anc.exists():
-        anc = anc.parent
-    if not anc.is_dir():
-        raise SceneError(f"-o {out}: {anc} is not a folder")
-    return out
+    # "-o results/multiscale_30MPa" works in a fresh checkout; a file in the way is an error, and
+    # so is a folder that cannot be written
+    return check_writable(text, "-o", folder=True)
+
+
+def _cluster_args(args, wf):
+    """``--scheduler`` / ``--workers`` against each other and the workflow's [cluster], before work."""
+    cl = wf.section("cluster")
+    if args.scheduler is not None:
+        check_scheduler(args.scheduler, "--scheduler", exists=True)
+        if args.workers is not None:
+            raise SceneError(f"--workers {args.workers}: sizes a local cluster; it cannot be combined with "
+                             f"--scheduler (the existing cluster has its own workers)")
+    elif "scheduler" in cl:
+        if args.workers is not None:
+            raise SceneError(f"--workers {args.workers}: sizes a local cluster, but the workflow's cluster.scheduler "
+                             f"= {cl['scheduler']!r} connects to an existing one (give --scheduler to override it)")
+        check_scheduler(cl["scheduler"], "cluster.scheduler", wf.path, exists=True)
 
 
 def add_sweep(sub):
@@ -195,6 +214,7 @@ def cmd_sweep(args) -> int:
     from .workflow import load_workflow
     out = _out_dir(args.output)
     wf = load_workflow(args.workflow, parse_set(args.set) or None)
+    _cluster_args(args, wf)
     res = run_workflow_sweep(wf, out, scheduler=args.scheduler, n_workers=args.workers, retries=args.retries,
                              progress=args.progress)
     print(f"results: {res.store.folder(res.kind)}")
@@ -224,9 +244,12 @@ def add_multiscale(sub):
 
 def cmd_multiscale(args) -> int:
     from .pipeline import PipelineError, run_multiscale
+    from .workflow import load_workflow
     out = _out_dir(args.output)
+    wf = load_workflow(args.workflow, parse_set(args.set) or None)
+    _cluster_args(args, wf)
     try:
-        run_multiscale(args.workflow, out, overrides=parse_set(args.set) or None, scheduler=args.scheduler,
+        run_multiscale(wf, out, scheduler=args.scheduler,
                        n_workers=args.workers, retries=args.retries, progress=args.progress, report=args.report)
     except PipelineError as e:
         print(f"{PROG}: error: {e}", file=sys.stderr)

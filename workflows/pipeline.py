@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from .scenefile import SceneError, write_atomic
+from .scenefile import SceneError, check_writable, write_atomic
 from .store import Store, _write_json_atomic, canonical_json, task_key
 from .sweep import SweepResult, run_sweep
 from .tasks import olevsky_closed_die, olevsky_from_params
@@ -192,6 +192,10 @@ def run_multiscale(source, out, overrides=None, client=None, scheduler=None, n_w
                          "(use 'multisinter sweep' for a sweep)", path=wf.path, key="workflow.kind")
     out = Path(out)
     paths = wf.output_paths(out)
+    # every place written is checked before any work starts (nothing is created by the checks)
+    check_writable(out, "output folder", folder=True, path=wf.path)
+    for k, p in paths.items():
+        check_writable(p, f"output.{k}", folder=k != "table", create=True, path=wf.path)
     _prepare(out, wf)
     store = Store(out)
     root = out.resolve()

@@ -15,6 +15,12 @@ one folder (default ``DIR/report``):
 - ``index.md``: what was run, the simulated-vs-measured table, for an RVE-identified table its
   ranges, the held-out error (attrs ``holdout_rate_error_*``, per held-out run) and how far the FE
   densities went against it (clamped evaluations counted), links to all of the above.
+
+Before anything is written the run folder is checked (:func:`read_manifest`): ``manifest.json``
+must be readable UTF-8 JSON, a table whose ``fem`` and ``table`` (and optional ``reference``) name
+files inside the folder that open as netCDF, and the report folder must be writable. A damaged or
+truncated manifest or result file is a :class:`~workflows.scenefile.SceneError` naming the file
+(``multisinter report``: exit status 2), never a traceback.
 """
 from __future__ import annotations
 
@@ -32,9 +38,9 @@ import xarray as xr  # noqa: E402
 
 from . import accessor  # noqa: F401,E402 - ds.sinter
 from .plots import STAGE_COLORS, _save  # noqa: E402
-from .scenefile import SceneError, write_atomic  # noqa: E402
+from .scenefile import SceneError, check_writable, read_text_file, write_atomic  # noqa: E402
 
-__all__ = ["make_report", "BENCHMARK_RESULTS"]
+__all__ = ["make_report", "read_manifest", "BENCHMARK_RESULTS"]
 
 BENCHMARK_RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
 
@@ -42,6 +48,56 @@ BENCHMARK_RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "result
 def _open(path) -> xr.Dataset:
     with xr.open_dataset(path) as ds:
         return ds.load()
+
+
+MANIFEST_FILES = {"fem": True, "table": True, "reference": False}  # key -> required
+
+
+def read_manifest(run) -> dict:
+    """``run/manifest.json`` checked: JSON text holding a table whose ``fem`` / ``table`` /
+    ``reference`` entries are paths of files inside ``run``; SceneError naming the file otherwise."""
+    from .workflow import inside
+    run = Path(run)
+    mf = run / "manifest.json"
+    if not run.is_dir():
+        raise SceneError(f"{run}: no such run folder" if not run.exists() else f"{run}: is not a folder")
+    if not mf.exists():
+        raise SceneError(f"{run}: no manifest.json; is this the output folder of 'multisinter multiscale'?")
+    text = read_text_file(mf, "manifest", fmt="JSON")
+    hint = "run 'multisinter multiscale' with this output folder again to rewrite it"
+    try:
+        manifest = json.loads(text)
+    except ValueError as e:
+        where = f": line {e.lineno}, column {e.colno}" if isinstance(e, json.JSONDecodeError) else ""
+        raise SceneError(f"damaged manifest: not valid JSON ({getattr(e, 'msg', e)}{where}); {hint}", path=mf) from None
+    if not isinstance(manifest, dict):
+        raise SceneError(f"damaged manifest: must be a JSON object, got {type(manifest).__name__}; {hint}", path=mf)
+    for k, required in MANIFEST_FILES.items():
+        if k not in manifest or (not required and not manifest[k]):
+            if required:
+                raise SceneError(f"damaged manifest: no {k!r} entry (the run did not finish?); {hint}", path=mf,
+                                 key=k)
+            continue
+        f = inside(run, manifest[k], f"manifest {k}", mf)
+        if not f.is_file():
+            raise SceneError(f"manifest {k}: names {manifest[k]!r}, which is not a file in {run}; {hint}", path=mf,
+                             key=k)
+    for k in ("pressure", "wall_s"):
+        if k in manifest and (isinstance(manifest[k], bool) or not isinstance(manifest[k], (int, float))):
+            raise SceneError(f"damaged manifest: {k} must be a number, got {manifest[k]!r}; {hint}", path=mf, key=k)
+    if not isinstance(manifest.get("stages", {}), dict):
+        raise SceneError(f"damaged manifest: stages must be a table, got {manifest['stages']!r}; {hint}", path=mf,
+                         key="stages")
+    return manifest
+
+
+def _open_result(run, manifest, k) -> xr.Dataset:
+    f = Path(run) / manifest[k]
+    try:
+        return _open(f)
+    except Exception as e:  # noqa: BLE001 - any unreadable result is a damaged run folder
+        raise SceneError(f"manifest {k}: cannot read {f} as netCDF ({type(e).__name__}: {e}); run "
+                         "'multisinter multiscale' with this output folder again to recompute it", key=k) from None
 
 
 def _shade(ax, stages):
@@ -206,16 +262,13 @@ def make_report(run_dir, report_dir=None) -> Path:
     """Write the report of ``run_dir`` into ``report_dir`` (default ``run_dir/report``); returns the
     path of ``index.md``."""
     run = Path(run_dir)
-    mf = run / "manifest.json"
-    if not mf.is_file():
-        raise SceneError(f"{run}: no manifest.json; is this the output folder of 'multisinter multiscale'?")
-    with open(mf) as fh:
-        manifest = json.load(fh)
+    manifest = read_manifest(run)
     out = Path(report_dir) if report_dir is not None else run / "report"
+    check_writable(out, "-o" if report_dir is not None else "report folder", folder=True)
+    die = _open_result(run, manifest, "fem")
+    table = _open_result(run, manifest, "table")
+    reference = _open_result(run, manifest, "reference") if manifest.get("reference") else None
     out.mkdir(parents=True, exist_ok=True)
-    die = _open(run / manifest["fem"])
-    table = _open(run / manifest["table"])
-    reference = _open(run / manifest["reference"]) if manifest.get("reference") else None
     try:
         comparison = die.sinter.compare_measured()
     except KeyError:

@@ -25,14 +25,40 @@ giving both forms is an error. Heating and cooling rates are in K/min (``heating
 
 Relative paths in a file (``packing.file``, ``output.packing``) are relative to the scene file's
 folder; for a scene given as a dict, to the current directory.
+
+Rules every value obeys (shared with workflow files, :mod:`workflows.workflow`):
+
+- a file must be a readable UTF-8 text file of at most :data:`MAX_FILE_BYTES` (a folder, a missing
+  or unreadable file, a binary file are refused by name); a key given twice is refused naming its
+  ``section.key`` and line (tomllib alone does not name it);
+- numbers are finite (``nan``, ``inf`` and integers beyond float range are refused), also inside
+  lists (``packing.bin_edges``, ``protocol.strain_rate``: the message names the entry); integers
+  fit a 64-bit integer (the kernels' type);
+- particle counts are bounded: ``scene.n_particles`` (and every other key that sets a particle
+  count: ``[homogenization] n_particles`` and sweep parameters of workflow files) is at most
+  :data:`MAX_PARTICLES` = 1,000,000. A simulation holds about 2-3 kB per particle: positions,
+  velocities, forces, torques, radii, masses (~40 float64 per particle) and, per listed pair
+  (~200 B each, 6-8 pairs per particle in a dense packing), the pair list with its history, force
+  and stiffness columns. Measured (peak RSS, 8,000 vs 64,000 particles, periodic sintering cell
+  with friction, 3 pairs per particle): 1.9 kB per particle. So the bound is ~3 GB per run -- and
+  per dask worker, each of which holds its own run. Larger counts are refused before any array is
+  allocated;
+- record counts (``numerics.n_output``, ``protocol.n_samples``) are at most :data:`MAX_RECORDS`;
+- a die fill must be at least one particle diameter high: a die so wide for its particles that the
+  loose fill would be thinner than one particle is refused (its insertion grid would grow with the
+  square of the die diameter, gigabytes for a die of centimetres);
+- an output file's folder must exist and be writable (``output.packing``; checked with a probe
+  file that is removed at once), so a run never ends in an unwritable location.
 """
 from __future__ import annotations
 
 import copy
+import dataclasses
 import difflib
 import json
 import math
 import os
+import sys
 import tempfile
 import tomllib
 from dataclasses import dataclass, field, fields
@@ -58,6 +84,10 @@ DISTRIBUTIONS = {  # distribution -> its parameters (dem.packing.sample_radii)
 }
 COMPONENTS = ("xx", "yy", "zz", "xy", "xz", "yz")
 CELSIUS_OFFSET = 273.15
+MAX_PARTICLES = 1_000_000  # particles of one run (~2-3 kB each: ~3 GB; module docstring)
+MAX_RECORDS = 100_000  # output records of one run (n_output, n_samples)
+MAX_INT = 2**63 - 1  # integers go to numba kernels as int64
+MAX_FILE_BYTES = 10 * 2**20  # a scene or workflow file is a small text file
 
 
 class SceneError(ValueError):
@@ -77,7 +107,7 @@ class SceneError(ValueError):
 class Key:
     """One key of a section: its type, the scene kinds that use it, its allowed range or choices."""
 
-    type: str  # float | int | bool | str | matrix3 | float_list
+    type: str  # float | int | bool | str | matrix3 | float_list | int_list | str_list
     kinds: frozenset = ALL
     lo: float | None = None  # lower bound
     hi: float | None = None  # upper bound
@@ -85,14 +115,16 @@ class Key:
     hi_open: bool = True
     choices: tuple | None = None
     doc: str = ""
+    min_len: int = 1  # *_list: fewest entries (lo, hi and choices apply to every entry)
 
     def range_text(self):
+        f = (lambda x: f"{int(x):,}") if self.type.startswith("int") else (lambda x: f"{x:g}")
         if self.lo is not None and self.hi is not None:
-            return f"lie in {'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}{')' if self.hi_open else ']'}"
+            return f"lie in {'(' if self.lo_open else '['}{f(self.lo)}, {f(self.hi)}{')' if self.hi_open else ']'}"
         if self.lo is not None:
-            return f"be {'>' if self.lo_open else '>='} {self.lo:g}"
+            return f"be {'>' if self.lo_open else '>='} {f(self.lo)}"
         if self.hi is not None:
-            return f"be {'<' if self.hi_open else '<='} {self.hi:g}"
+            return f"be {'<' if self.hi_open else '<='} {f(self.hi)}"
         return ""
 
     def in_range(self, v):
@@ -118,7 +150,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "description": Key("str", doc="free text, copied to the dataset"),
         "radius": _pos(TP | TPS, "sphere radius [m]"),
         "die_diameter": _pos(DIES, "die diameter [m]"),
-        "n_particles": Key("int", DIES | PER, lo=2, lo_open=False, doc="number of particles"),
+        "n_particles": Key("int", DIES | PER, lo=2, lo_open=False, hi=MAX_PARTICLES, hi_open=False,
+                           doc=f"number of particles (at most {MAX_PARTICLES:,}: ~3 kB each)"),
         "die_expansion": Key("float", HP, lo=0.0, lo_open=False,
                              doc="thermal expansion coefficient of the die wall [1/K] (default: the powder's)"),
     },
@@ -142,8 +175,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "radius": _pos(DIES | PER, "monodisperse: radius [m]"),
         "r_min": _pos(DIES | PER, "uniform: smallest radius [m]"),
         "r_max": _pos(DIES | PER, "uniform: largest radius [m]"),
-        "bin_edges": Key("float_list", DIES | PER, doc="histogram: diameter bin edges [m]"),
-        "counts": Key("float_list", DIES | PER, doc="histogram: number per bin"),
+        "bin_edges": Key("float_list", DIES | PER, lo=0.0, min_len=2, doc="histogram: diameter bin edges [m]"),
+        "counts": Key("float_list", DIES | PER, lo=0.0, lo_open=False, doc="histogram: number per bin"),
         "seed": Key("int", DIES | PER, lo=0, lo_open=False, doc="random seed"),
         "insertion_solid_fraction": Key("float", DIES | PER, lo=0.01, hi=0.45,
                                         doc="solid fraction of the random insertion"),
@@ -159,7 +192,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "protocol": {
         "mode": Key("str", TP, choices=("displacement", "force", "collision"), doc="two-particle control"),
         "max_strain": Key("float", TP, lo=0.0, hi=0.2, doc="largest u/2R"),
-        "n_samples": Key("int", TP, lo=2, lo_open=False, doc="points on the curve"),
+        "n_samples": Key("int", TP, lo=2, lo_open=False, hi=MAX_RECORDS, hi_open=False, doc="points on the curve"),
         "impact_velocity": _pos(TP, "collision: speed of each sphere [m/s]"),
         "pressure": Key("float", DIES, lo=0.0, hi=1e9, hi_open=False, doc="final punch pressure [Pa]"),
         "loading_time": _pos(DIES, "duration of the linear pressure ramp [s] (physical)"),
@@ -187,7 +220,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "inertia_target": _pos(DIES | TPS, "target inertia number (sets the time scaling)"),
         "expected_strain": _pos(DIE, "expected axial strain (sets the time scaling)"),
         "servo_band": _pos(DIES, "punch servo band / pressure"),
-        "n_output": Key("int", DIES | PER | TPS, lo=1, lo_open=False,
+        "n_output": Key("int", DIES | PER | TPS, lo=1, lo_open=False, hi=MAX_RECORDS, hi_open=False,
                         doc="number of output records (hot_pressing: per stage; two_particle_sintering: "
                             "log-spaced in time)"),
         "settle_steps": Key("int", TP, lo=1, lo_open=False, doc="force mode: steps per load level"),
@@ -247,17 +280,95 @@ def deep_merge(base: dict, over: dict | None) -> dict:
     return out
 
 
-def read_toml(path) -> dict:
+def read_text_file(path, what: str = "scene file", limit: int = MAX_FILE_BYTES, fmt: str = "TOML") -> str:
+    """The text of a small UTF-8 file (a leading byte-order mark dropped). A missing, unreadable
+    (folder, permissions), oversized, binary or non-UTF-8 file is a SceneError naming ``path``."""
     path = Path(path)
     try:
         with open(path, "rb") as fh:
-            return tomllib.load(fh)
+            data = fh.read(limit + 1)  # bounded: a device or a huge file is not read whole
     except FileNotFoundError:
-        raise SceneError("no such scene file", path=path) from None
+        raise SceneError(f"no such {what}", path=path) from None
     except IsADirectoryError:
-        raise SceneError("is a folder, not a scene file", path=path) from None
+        raise SceneError(f"is a folder, not a {what}", path=path) from None
+    except PermissionError:
+        raise SceneError(f"cannot read the {what}: permission denied", path=path) from None
+    except OSError as e:
+        raise SceneError(f"cannot read the {what}: {e.strerror or e}", path=path) from None
+    if len(data) > limit:
+        raise SceneError(f"is larger than {limit // 2**20} MiB; a {what} is a small text file", path=path)
+    if b"\0" in data:
+        raise SceneError(f"is a binary file (it contains NUL bytes), not a {what} ({fmt} text)", path=path)
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise SceneError(f"is not UTF-8 text (byte 0x{data[e.start]:02x} at offset {e.start}); a {what} is "
+                         f"{fmt} text in UTF-8", path=path) from None
+    return text[1:] if text.startswith("\ufeff") else text
+
+
+def parse_toml(text: str, path=None) -> dict:
+    """``tomllib.loads(text)``; a syntax error is a SceneError, a key given twice names its
+    ``section.key`` (tomllib's message does not)."""
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
+        dup = _duplicate_key(text, str(e))
+        if dup is not None:
+            key, line = dup
+            raise SceneError(f"{key}: is given twice (again at line {line}); give each key once", path=path,
+                             key=key) from None
         raise SceneError(f"not valid TOML: {e}", path=path) from None
+
+
+def read_toml(path, what: str = "scene file") -> dict:
+    """The TOML file ``path`` as a dict (:func:`read_text_file`, :func:`parse_toml`)."""
+    return parse_toml(read_text_file(path, what), Path(path))
+
+
+_KEY_PART = r"""[A-Za-z0-9_-]+|"(?:[^"\\]|\\.)*"|'[^']*'"""  # a bare, "basic" or 'literal' key
+
+
+def _toml_key(text: str):
+    """The dotted key at the start of ``text`` (bare or quoted parts) and the rest, or ``None``."""
+    import re
+    part = rf"\s*(?:{_KEY_PART})\s*"
+    m = re.match(rf"({part}(?:\.{part})*)(.*)$", text)
+    if not m:
+        return None
+    parts = re.findall(_KEY_PART, m.group(1))
+    return [x[1:-1] if x[:1] in "\"'" else x for x in parts], m.group(2)
+
+
+def _duplicate_key(text: str, message: str):
+    """``(section.key, line)`` of the key or table a TOML error says is defined twice, else ``None``."""
+    import re
+    if not ("Cannot overwrite a value" in message or "twice" in message or "Duplicate" in message):
+        return None
+    lines = text.splitlines()
+    m = re.search(r"at line (\d+)", message)
+    n = int(m.group(1)) if m else max((i + 1 for i, ln in enumerate(lines) if ln.strip()), default=0)
+    if not 1 <= n <= len(lines):
+        return None
+    header: list = []
+    for ln in lines[:n - 1]:  # the table the line belongs to: the last header above it
+        s = ln.strip()
+        if s.startswith("["):
+            k = _toml_key(s.strip("[]").strip())
+            if k is not None:
+                header = k[0]
+    s = lines[n - 1].strip()
+    if s.startswith("["):  # a table header: [a.b] declared twice, or over a key a.b
+        k = _toml_key(s.strip("[]").strip())
+        return (".".join(k[0]), n) if k else None
+    k = _toml_key(s)
+    if k is None or not k[1].lstrip().startswith("="):
+        return None
+    name = header + k[0]
+    inline = re.search(r"Duplicate inline table key '([^']*)'", message)
+    if inline:
+        name.append(inline.group(1))
+    return ".".join(name), n
 
 
 @dataclass
@@ -316,56 +427,87 @@ def _err(path, key, value, msg):
     return SceneError(f"{key}: {msg}" if key else msg, path=path, key=key, value=value)
 
 
-def _check_value(path, sec, name, spec: Key, v):
-    """Type- and range-check one value; returns it converted (int/float/ndarray)."""
-    key = f"{sec}.{name}"
+class _Bad(Exception):
+    """What is wrong with one value (the caller adds the key)."""
+
+
+def _scalar(spec: Key, v):
+    """One bool / str / float / int value checked against ``spec``; returns it converted."""
     got = f"got {v!r} ({type(v).__name__})"
     if spec.type == "bool":
         if not isinstance(v, bool):
-            raise _err(path, key, v, f"must be true or false, {got}")
+            raise _Bad(f"must be true or false, {got}")
         return v
     if spec.type == "str":
         if not isinstance(v, str):
-            raise _err(path, key, v, f"must be a string, {got}")
+            raise _Bad(f"must be a string, {got}")
         if spec.choices is not None and v not in spec.choices:
             hint = _suggest(v, spec.choices)
-            raise _err(path, key, v, f"must be one of {', '.join(spec.choices)}, got {v!r}"
+            raise _Bad(f"must be one of {', '.join(spec.choices)}, got {v!r}"
                        + (f"; did you mean {hint!r}?" if hint else ""))
         return v
     if spec.type in ("float", "int"):
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             what = "an integer" if spec.type == "int" else "a number"
             extra = " (write numbers without quotes)" if isinstance(v, str) else ""
-            raise _err(path, key, v, f"must be {what}, {got}{extra}")
+            raise _Bad(f"must be {what}, {got}{extra}")
+        if isinstance(v, int) and abs(v) > (MAX_INT if spec.type == "int" else sys.float_info.max):
+            shown = repr(v) if len(str(v)) <= 30 else f"an integer of {len(str(abs(v)))} digits"
+            raise _Bad(f"must be finite and fit a 64-bit {'integer' if spec.type == 'int' else 'float'}, got {shown}")
         if not math.isfinite(v):
-            raise _err(path, key, v, f"must be finite, got {v!r}")
+            raise _Bad(f"must be finite, got {v!r}")
         if spec.type == "int":
             if isinstance(v, float) and not v.is_integer():
-                raise _err(path, key, v, f"must be an integer, got {v!r}")
+                raise _Bad(f"must be an integer, got {v!r}")
+            if abs(v) > MAX_INT:
+                raise _Bad(f"must fit a 64-bit integer, got {v!r}")
             v = int(v)
         else:
             v = float(v)
         if not spec.in_range(v):
-            raise _err(path, key, v, f"must {spec.range_text()}, got {v!r}")
+            raise _Bad(f"must {spec.range_text()}, got {v!r}")
         if spec.choices is not None and v not in spec.choices:
-            raise _err(path, key, v, f"must be one of {', '.join(f'{c:g}' for c in spec.choices)}, got {v!r}")
+            raise _Bad(f"must be one of {', '.join(f'{c:g}' for c in spec.choices)}, got {v!r}")
         return v
-    if spec.type == "float_list":
-        if not isinstance(v, list) or not v or not all(isinstance(x, (int, float)) and not isinstance(x, bool)
-                                                       for x in v):
-            raise _err(path, key, v, f"must be a non-empty list of numbers, {got}")
-        return [float(x) for x in v]
-    if spec.type == "matrix3":
-        ok = (isinstance(v, list) and len(v) == 3 and all(isinstance(r, list) and len(r) == 3 for r in v)
-              and all(isinstance(x, (int, float)) and not isinstance(x, bool) for r in v for x in r))
-        if not ok:
-            raise _err(path, key, v, f"must be a 3x3 nested list of numbers [[xx, xy, xz], [yx, yy, yz], "
-                       f"[zx, zy, zz]], {got}")
-        m = np.asarray(v, dtype=float)
-        if not np.all(np.isfinite(m)):
-            raise _err(path, key, v, "must contain only finite numbers")
-        return m.tolist()
     raise AssertionError(spec.type)  # pragma: no cover
+
+
+def _check_value(path, sec, name, spec: Key, v):
+    """Type- and range-check one value; returns it converted (int/float/list). ``*_list``: a list
+    of at least ``spec.min_len`` entries, each checked like a scalar (the message names the entry)."""
+    key = f"{sec}.{name}"
+    got = f"got {v!r} ({type(v).__name__})"
+    try:
+        if spec.type.endswith("_list"):
+            item = dataclasses.replace(spec, type=spec.type[:-5])
+            noun = {"float": "numbers", "int": "integers", "str": "strings"}[item.type]
+            if not isinstance(v, list) or len(v) < spec.min_len:
+                least = "a non-empty list of" if spec.min_len == 1 else (
+                    "a list of" if spec.min_len == 0 else f"a list of at least {spec.min_len}")
+                raise _Bad(f"must be {least} {noun}, {got}")
+            out = []
+            for i, x in enumerate(v):
+                try:
+                    out.append(_scalar(item, x))
+                except _Bad as e:
+                    raise _Bad(f"entry {i + 1} of {len(v)}: {e}") from None
+            return out
+        if spec.type == "matrix3":
+            ok = (isinstance(v, list) and len(v) == 3 and all(isinstance(r, list) and len(r) == 3 for r in v)
+                  and all(isinstance(x, (int, float)) and not isinstance(x, bool) for r in v for x in r))
+            if not ok:
+                raise _Bad(f"must be a 3x3 nested list of numbers [[xx, xy, xz], [yx, yy, yz], [zx, zy, zz]], {got}")
+            item = Key("float")
+            for i, r in enumerate(v):
+                for j, x in enumerate(r):
+                    try:
+                        _scalar(item, x)
+                    except _Bad as e:
+                        raise _Bad(f"must contain only finite numbers; row {i + 1}, column {j + 1}: {e}") from None
+            return np.asarray(v, dtype=float).tolist()
+        return _scalar(spec, v)
+    except _Bad as e:
+        raise _err(path, key, v, str(e)) from None
 
 
 def _validate(cfg: dict, path, base: Path) -> Scene:
@@ -520,6 +662,8 @@ def _build(kind, cfg, path, base, celsius_given=frozenset()) -> Scene:
             if "packing" in op:
                 raise fail("output.packing", op["packing"], "nothing is generated when packing.file is set")
             f = _resolve(base, pk["file"])
+            if f.is_dir():
+                raise fail("packing.file", pk["file"], f"{f} is a folder, not a saved packing (netCDF)")
             if not f.is_file():
                 raise fail("packing.file", pk["file"], f"no such file: {f}")
             try:
@@ -545,13 +689,19 @@ def _build(kind, cfg, path, base, celsius_given=frozenset()) -> Scene:
             if radii.max() > 0.25 * R:
                 raise fail("scene.die_diameter", 2 * R, f"is too small for the largest particle (radius "
                            f"{radii.max():.3e} m must not exceed a quarter of the die radius)")
+            fill = float(np.sum(4.0 / 3.0 * np.pi * radii**3) / (np.pi * R**2 * isf))  # dem.packing.height_for_fraction
+            if fill < 2 * radii.max():
+                raise fail("scene.die_diameter", 2 * R, f"is too large for {n} particles: their loose fill (solid "
+                           f"fraction {isf:g}) would be {fill:.3e} m high, less than one particle diameter "
+                           f"({2 * radii.max():.3e} m); use a smaller die or more particles")
             scene.packing_kw = {"n_particles": n, "die_diameter": 2 * R, "distribution": dist, **dist_kw,
                                 **{k: pk[k] for k in ("seed", "insertion_solid_fraction", "settle_pressure",
                                                       "switch_fraction", "friction") if k in pk}}
             if "packing" in op:
                 scene.save_packing = _resolve(base, op["packing"])
-                if not scene.save_packing.parent.is_dir():
-                    raise fail("output.packing", op["packing"], f"folder {scene.save_packing.parent} does not exist")
+                why = unwritable(scene.save_packing)
+                if why is not None:
+                    raise fail("output.packing", op["packing"], f"{scene.save_packing}: {why}")
         if kind == "die":
             scene.kwargs.update({k: pr[k] for k in ("pressure", "loading_time") if k in pr})
             scene.kwargs.update(common)
@@ -649,11 +799,65 @@ def _jsonable(cfg):
     return json.loads(json.dumps(cfg, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
 
 
+def _probe(folder: Path):
+    """Create and remove a file in ``folder``: the one sure test that it can be written (permission
+    bits, read-only file systems, ACLs, quotas of zero); raises OSError."""
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".multisinter-probe-")
+    os.close(fd)
+    os.unlink(tmp)
+
+
+def unwritable(target, folder: bool = False, create: bool = False) -> str | None:
+    """Why the output location ``target`` could not be written, or ``None`` (:func:`check_writable`)."""
+    t = Path(target)
+    if create and not folder:  # a file whose missing folders are created
+        return "is a folder; give a file name" if t.is_dir() else unwritable(t.parent, folder=True)
+    if folder:
+        if t.exists() and not t.is_dir():
+            return "exists and is not a folder"
+        where = t.resolve() if t.exists() else t.resolve().parent
+        while not where.exists():
+            where = where.parent
+        if not where.is_dir():
+            return f"{where} is a file, not a folder"
+    else:
+        if t.is_dir():
+            return "is a folder; give a file name"
+        where = t.resolve().parent
+        if not where.is_dir():
+            anc = where
+            while not anc.exists():
+                anc = anc.parent
+            return f"{anc} is a file, not a folder" if not anc.is_dir() else f"folder {where} does not exist"
+    try:
+        _probe(where)
+    except OSError as e:
+        return f"folder {where} is not writable ({e.strerror or e})"
+    return None
+
+
+def check_writable(target, option: str = "-o", *, folder: bool = False, create: bool = False, path=None) -> Path:
+    """Refuse, before any work starts, an output location that could not be written; returns
+    ``Path(target)``. ``folder=False``: ``target`` is a file to (re)place; its folder must exist
+    (``create``: or is created) and be writable and ``target`` must not be a folder.
+    ``folder=True``: ``target`` is a folder that is created with its missing parents (``mkdir -p``);
+    it, or else its nearest existing ancestor, must be a writable folder (a file in the way is
+    refused). Nothing is left behind: writability is probed with a file removed at once. The
+    SceneError names ``option`` and ``target`` as given."""
+    why = unwritable(target, folder, create)
+    if why is not None:
+        raise SceneError(f"{option} {target}: {why}", path=path, key=option, value=str(target))
+    return Path(target)
+
+
 def write_atomic(path, write: Callable[[str], None]):
     """Call ``write(tmp)`` on a temporary name in ``path``'s folder, then rename onto ``path``; on any
     failure the temporary file is removed and ``path`` is left as it was."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+    except OSError as e:  # name the file the user asked for, not the temporary one
+        raise OSError(e.errno, f"cannot write {path}: {e.strerror}") from None
     os.close(fd)
     mask = os.umask(0)
     os.umask(mask)
@@ -718,5 +922,5 @@ def run_scene(source, progress: bool = True, overrides: dict | None = None,
     return ds
 
 
-__all__ = ["SceneError", "Scene", "SCHEMA", "load_scene", "run_scene", "read_toml", "deep_merge",
-           "write_atomic"]
+__all__ = ["SceneError", "Scene", "SCHEMA", "load_scene", "run_scene", "read_toml", "read_text_file",
+           "parse_toml", "deep_merge", "write_atomic", "check_writable", "MAX_PARTICLES", "MAX_RECORDS"]

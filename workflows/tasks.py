@@ -159,6 +159,15 @@ def rve_case_task(**case) -> xr.Dataset:
     return run_rve_case(**case)
 
 
+def _rve_parameters():
+    import inspect
+    from homogenization.rve import run_rve_case
+    return list(inspect.signature(run_rve_case).parameters)
+
+
+rve_case_task.parameters = _rve_parameters  # what a workflow file may set
+
+
 TASKS = {
     "rve_case": "workflows.tasks:rve_case_task",
     "two_particle_sintering": "workflows.tasks:two_particle_sintering_task",

@@ -21,6 +21,27 @@ A workflow file is data: no value is evaluated or imported (a sweep names a task
 never a module); every output path must resolve inside the output folder (absolute paths and
 ``..`` that leave it are errors). Errors are :class:`workflows.scenefile.SceneError` naming the
 file, ``section.key`` and the value, with the closest valid key for a misspelt one.
+
+Every value is checked by value at load time, before anything is computed or written, with the
+rules of scene files (:mod:`workflows.scenefile`: types, finite numbers also inside lists, 64-bit
+integers, at most ``MAX_PARTICLES`` particles, the file readable UTF-8 text without repeated keys):
+
+- ``[fem]``: each field by its type and range (:data:`FEM_RULES`: ``nr``/``nz`` >= 1, ``element``
+  tri | quad, ``order`` 1 | 2, ``intorder`` 1-19, ``compaction_stages`` names of stages, ...), the
+  mesh at most :data:`MAX_FE_CELLS` cells (``nr * nz * 4**refine``), then ``fem.DieConfig`` is
+  constructed (its own checks);
+- ``[homogenization]`` options of the RVE cases and ``[homogenization.identify]``, and
+  ``[sweep.fixed]`` / every entry of each ``[sweep.grid]`` list: by name against the function's
+  signature, by value with the rule of the same-named parameter (:func:`parameter_rules`: the
+  scene-file rule where one exists, e.g. ``temperature`` as ``protocol.temperature``,
+  ``n_particles`` as ``scene.n_particles``; otherwise the type of the function's default); a
+  sintering temperature must lie in [T_switch, T_m) of the material; ``material``, ``protocol`` and
+  ``olevsky`` tables are checked like the sections of the same name; ``default_cases`` is called
+  once (it is cheap and pure) so its own checks run now;
+- ``[sweep.grid]``: non-empty lists, at most :data:`MAX_SWEEP_TASKS` tasks in all;
+- ``[cluster]``: ``n_workers`` at most :data:`MAX_WORKERS`, ``retries`` at most
+  :data:`MAX_RETRIES`, ``scheduler`` an address ``scheme://host:port`` / ``host:port`` or a
+  ``.json`` scheduler file.
 """
 from __future__ import annotations
 
@@ -31,11 +52,17 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from .scenefile import (CELSIUS_OFFSET, SCHEMA as SCENE_SCHEMA, Key, SceneError, _check_value, _suggest, deep_merge,
-                        read_toml, unknown_key_message)
+from .scenefile import (CELSIUS_OFFSET, SCHEMA as SCENE_SCHEMA, Key, SceneError, _check_sintering_temperature,
+                        _check_value, _suggest, deep_merge, parse_toml, read_text_file, unknown_key_message)
 from .tasks import OLEVSKY_KEYS, TASKS, load_function
 
-__all__ = ["Workflow", "WORKFLOW_SCHEMA", "load_workflow", "inside"]
+__all__ = ["Workflow", "WORKFLOW_SCHEMA", "load_workflow", "inside", "parameter_rules", "check_scheduler",
+           "MAX_WORKERS", "MAX_RETRIES", "MAX_SWEEP_TASKS", "MAX_FE_CELLS"]
+
+MAX_WORKERS = 256  # worker processes of a local cluster (cluster.n_workers, --workers)
+MAX_RETRIES = 100  # re-executions of a failed task (cluster.retries, --retries)
+MAX_SWEEP_TASKS = 100_000  # tasks of one sweep (the product of the [sweep.grid] list lengths)
+MAX_FE_CELLS = 100_000  # cells of the FE mesh, nr * nz * 4**refine (P2: ~8 unknowns per cell)
 
 KINDS = ("multiscale", "sweep")
 MS, SW = frozenset({"multiscale"}), frozenset({"sweep"})
@@ -46,9 +73,32 @@ def _k(type_, kinds=BOTH, doc="", **kw):
     return Key(type_, kinds, doc=doc, **kw)
 
 
+_POS = {"lo": 0.0}  # > 0
+_NONNEG = {"lo": 0.0, "lo_open": False}  # >= 0
+_FRACTION = {"lo": 0.0, "hi": 1.0, "hi_open": False}  # (0, 1]
+FEM_RULES = {  # ranges of the fem.DieConfig fields ([fem]); types come from the defaults
+    "radius": _POS, "height": _POS, "fill_density": {"lo": 0.0, "hi": 1.0},
+    "nr": {"lo": 1, "lo_open": False}, "nz": {"lo": 1, "lo_open": False},
+    "element": {"choices": ("tri", "quad")}, "order": {"choices": (1, 2)},
+    "grading_r": _POS, "grading_z": _POS, "refine": {"lo": 0, "lo_open": False, "hi": 6, "hi_open": False},
+    "intorder": {"lo": 1, "lo_open": False, "hi": 19, "hi_open": False},  # scikit-fem's triangle rules end at 19
+    "punch": {"choices": ("rigid", "flexible")},
+    "wall_friction": _NONNEG, "punch_friction": _NONNEG, "bottom_friction": _NONNEG,
+    "friction_regularization": _POS,
+    "compaction_stages": {"min_len": 0},  # choices: the stage names (dem.schedule.STAGE_NAMES)
+    "rtol": {"lo": 0.0, "hi": 1.0}, "dt_fixed": _POS, "dt_initial_fraction": _FRACTION,
+    "dt_max_fraction": _FRACTION, "dt_min": _POS, "picard_tol": _POS, "picard_maxiter": {"lo": 1, "lo_open": False},
+}
+
+
 def _fem_keys():
-    """Keys of [fem]: the fields of fem.DieConfig (typed by their defaults) and the export options."""
+    """Keys of [fem]: the fields of fem.DieConfig (typed by their defaults, ranges of
+    :data:`FEM_RULES`) and the export options."""
     import fem
+    from dem.schedule import STAGE_NAMES
+    from fem.integrate import TABLEAUS
+    rules = {**FEM_RULES, "compaction_stages": {"min_len": 0, "choices": STAGE_NAMES},
+             "method": {"choices": tuple(sorted(TABLEAUS))}}
     keys = {}
     for f in dataclasses.fields(fem.DieConfig):
         if f.name in ("last_good_path",):  # a path: the pipeline sets it inside the output folder
@@ -57,7 +107,7 @@ def _fem_keys():
         t = ("bool" if isinstance(d, bool) else "int" if isinstance(d, int) else "float" if isinstance(d, float)
              else "str_list" if isinstance(d, tuple) else "str" if isinstance(d, str)
              else "int" if f.name in ("intorder",) else "float")
-        keys[f.name] = _k(t, MS, f"fem.DieConfig.{f.name} (default {d!r})")
+        keys[f.name] = _k(t, MS, f"fem.DieConfig.{f.name} (default {d!r})", **rules.get(f.name, {}))
     keys["vtu"] = _k("bool", MS, "write the VTU series (ParaView .pvd), default true")
     keys["xdmf"] = _k("bool", MS, "write the XDMF time series, default true")
     keys["output_stride"] = _k("int", MS, "every n-th step in VTU/XDMF", lo=1, lo_open=False)
@@ -93,10 +143,12 @@ WORKFLOW_SCHEMA: dict[str, dict[str, Key]] = {
     "sweep": {"task": _k("str", SW, "a registered task: " + " | ".join(TASKS), choices=tuple(TASKS))},
     "fem": {},  # filled lazily (imports fem)
     "cluster": {
-        "n_workers": _k("int", BOTH, "local cluster size (default: the cores available)", lo=1, lo_open=False),
+        "n_workers": _k("int", BOTH, f"local cluster size (default: the cores available; at most {MAX_WORKERS})",
+                        lo=1, lo_open=False, hi=MAX_WORKERS, hi_open=False),
         "scheduler": _k("str", BOTH, "address of an existing dask scheduler (tcp://host:8786 or a .json "
                         "scheduler file)"),
-        "retries": _k("int", BOTH, "re-executions of a failed task (default 2)", lo=0, lo_open=False),
+        "retries": _k("int", BOTH, f"re-executions of a failed task (default 2; at most {MAX_RETRIES})", lo=0,
+                      lo_open=False, hi=MAX_RETRIES, hi_open=False),
     },
     "output": {
         "table": _k("str", MS, "constitutive table (netCDF), default constitutive_table.nc"),
@@ -143,34 +195,247 @@ def inside(root, rel, key="output", path=None) -> Path:
     return target
 
 
+def _value(path, label, spec, v):
+    """:func:`_check_value` of the value at ``label`` (``section.key``, possibly dotted deeper)."""
+    sec, _, name = label.rpartition(".")
+    return _check_value(path, sec, name, spec, v) if sec else _check_value(path, label, "", spec, v)
+
+
+def _check_table(path, label, body, keys, celsius=frozenset()) -> dict:
+    """A table under ``label`` whose keys are ``keys`` (name -> Key); ``name_C`` for a name of
+    ``celsius`` is the same temperature in degC. Returns the converted values."""
+    if not isinstance(body, dict):
+        raise _err(path, label, body, f"[{label}] must be a table of keys, got {body!r}")
+    vals = {}
+    for name, v in body.items():
+        shown = name
+        if name.endswith("_C") and name[:-2] in celsius:
+            if name[:-2] in body:
+                raise _err(path, f"{label}.{name}", v, f"give either {label}.{name[:-2]} [K] or {label}.{name} "
+                           f"[degC], not both")
+            c = _check_value(path, label, name, Key("float"), v)
+            name, v = name[:-2], c + CELSIUS_OFFSET
+        spec = keys.get(name)
+        if spec is None:
+            msg = unknown_key_message(label, name, list(keys), {})
+            raise _err(path, f"{label}.{name}", v, msg + f" (keys of [{label}]: {', '.join(keys) or 'none'})")
+        vals[name] = _check_value(path, label, shown, spec, v)
+    return vals
+
+
 def _check_any(path, key, v):
-    """A parameter value of a sweep or of the homogenization layer: TOML data only."""
+    """A parameter value of a sweep or of the homogenization layer: TOML data only, numbers finite."""
     if isinstance(v, dict):
         return {k: _check_any(path, f"{key}.{k}", x) for k, x in v.items()}
     if isinstance(v, list):
         return [_check_any(path, key, x) for x in v]
-    if isinstance(v, (bool, int, float, str)):
-        if isinstance(v, float) and v != v:
-            raise _err(path, key, v, "must be a number, got nan")
+    if isinstance(v, (bool, str)):
+        return v
+    if isinstance(v, (int, float)):
+        _value(path, key, Key("int" if isinstance(v, int) else "float"), v)
         return v
     raise _err(path, key, v, f"must be a number, string, boolean, list or table, got {type(v).__name__}")
 
 
-def _check_params(path, section, fn, params: dict):
-    """Names of ``params`` against the signature of ``fn`` (any name when it takes ``**kw``)."""
+# ------------------------------------------------------------------------------------------------
+# parameters of tasks and of the RVE identification, by value
+# ------------------------------------------------------------------------------------------------
+_RULES: dict[str, Key] = {}
+SINTERING_TASKS = ("two_particle_sintering",)  # their ``temperature`` must lie in [T_switch, T_m)
+
+
+def _scene_rule(sec, name, **kw):
+    """The rule of a scene-file key, for a parameter of the same meaning."""
+    return dataclasses.replace(SCENE_SCHEMA[sec][name], kinds=BOTH, **kw)
+
+
+def parameter_rules() -> dict[str, Key]:
+    """Rule (type, range, choices) per parameter name of the registered tasks, of
+    ``homogenization.identify.default_cases`` and of ``identify_table``: a parameter of the same
+    name means the same thing in each; where a scene file has the same quantity its rule is used."""
+    if _RULES:
+        return _RULES
+    from homogenization.rve import CONTROLS
+    pressure = {"hi": 1e9, "hi_open": False}
+    _RULES.update({
+        "radius": _scene_rule("scene", "radius"),
+        "n_particles": _scene_rule("scene", "n_particles"),
+        "temperature": _scene_rule("protocol", "temperature"),
+        "load": _scene_rule("protocol", "load"),
+        "duration": _scene_rule("protocol", "duration"),
+        "initial_overlap": _scene_rule("protocol", "initial_overlap"),
+        "strain": _scene_rule("protocol", "strain"),
+        "strain_rate": _scene_rule("protocol", "strain_rate"),
+        "strain_rate_zz": _scene_rule("protocol", "strain_rate_zz"),
+        "seed": _scene_rule("packing", "seed"),
+        "solid_fraction": _scene_rule("packing", "solid_fraction"),
+        "relax_steps": _scene_rule("packing", "relax_steps"),
+        "inertia_target": _scene_rule("numerics", "inertia_target"),
+        "mass_scaling": _scene_rule("numerics", "mass_scaling"),
+        "chunk_steps": _scene_rule("numerics", "chunk_steps"),
+        "n_output": _scene_rule("numerics", "n_output"),
+        "max_steps": _scene_rule("numerics", "max_steps"),
+        "c_neck": _scene_rule("contact", "neck_coefficient"),
+        "rstar": _scene_rule("contact", "sintering_radius"),
+        "elastic": _scene_rule("contact", "elastic"),
+        "pressure": _k("float", doc="pressure [Pa]", lo=0.0, lo_open=False, **pressure),
+        "jamming_pressure": _k("float", doc="pressure of the jammed packing [Pa]", lo=0.0, **pressure),
+        "closed_die_pressure": _k("float", doc="[Pa]", lo=0.0, **pressure),
+        "compaction_pressure": _k("float", doc="[Pa]", lo=0.0, lo_open=False, **pressure),
+        "pressures": _k("float_list", doc="[Pa]", lo=0.0, **pressure),
+        "holdout_pressures": _k("float_list", doc="[Pa]", lo=0.0, min_len=0, **pressure),
+        "seeds": _k("int_list", doc="packing seeds", lo=0, lo_open=False),
+        "holdout_seeds": _k("int_list", doc="packing seeds", lo=0, lo_open=False, min_len=0),
+        "final_density": _k("float", doc="relative density", lo=0.0, hi=1.0),
+        "free_final_density": _k("float", doc="relative density", lo=0.0, hi=1.0),
+        "fill_density": _k("float", doc="relative density", lo=0.0, hi=1.0),
+        "max_strain": _k("float", doc="largest cell strain", lo=0.0, hi=1.0, hi_open=False),
+        "control": _k("str", doc="RVE control", choices=tuple(CONTROLS)),
+        "axis": _k("str", doc="loading axis", choices=("x", "y", "z")),
+        "label": _k("str", doc="label of an RVE run"),
+        "progress": _k("bool", doc="progress bar"),
+        "rtol": _k("float", doc="relative tolerance", lo=0.0, hi=1.0),
+        "density_bins": _k("float_list", doc="table densities (increasing)", lo=0.0, hi=1.0, min_len=2),
+        "bin_width": _k("float", doc="density bin", lo=0.0, hi=0.5),
+        "temperatures": _k("float_list", doc="table temperatures [K]", lo=0.0),
+        "stress_tol": _k("float", doc="stress error of a usable record", lo=0.0),
+        "min_levels": _k("int", doc="isotropic runs per density bin", lo=1, lo_open=False),
+    })
+    return _RULES
+
+
+def _default_rule(fn, name):
+    """A rule from the type of the default of ``name`` in ``fn`` (``None`` when it has none)."""
+    try:
+        p = inspect.signature(fn).parameters.get(name)
+    except (TypeError, ValueError):  # pragma: no cover - builtins
+        return None
+    d = None if p is None else p.default
+    if isinstance(d, bool):
+        return _k("bool")
+    if isinstance(d, int):
+        return _k("int")
+    if isinstance(d, float):
+        return _k("float")
+    if isinstance(d, str):
+        return _k("str")
+    return None
+
+
+def _material_of(path, label, mat):
+    """A dem Material of a [material]-like table (checked like the section)."""
+    from dem.material import get_material
+    vals = _check_table(path, label, mat, WORKFLOW_SCHEMA["material"], celsius={"melting_point"})
+    try:
+        return get_material(vals.get("preset", "NiAl"), **{k: v for k, v in vals.items() if k != "preset"})
+    except (ValueError, KeyError) as e:
+        msg = e.args[0] if e.args else str(e)
+        key = next((f"{label}.{k}" for k in vals if f"material.{k}" in str(msg)), None)
+        raise _err(path, key, None, f"[{label}]: {msg}") from None
+
+
+def _check_protocol(path, label, pr, material):
+    """A [protocol]-like table: its keys, the hold temperature in [T_switch, T_m), the schedule."""
+    vals = _check_table(path, label, pr, WORKFLOW_SCHEMA["protocol"], celsius={"T_sinter"})
+    T = vals.get("T_sinter", 1673.15)
+    if not (material.T_switch <= T < material.melting_point):
+        shown = f"{T - CELSIUS_OFFSET:g} degC" if "T_sinter_C" in pr else f"{T:g} K"
+        raise _err(path, f"{label}.T_sinter", T, f"must lie in [T_switch = {material.T_switch:g} K, T_m = "
+                   f"{material.melting_point:g} K), got {shown}")
+    try:
+        from .tasks import schedule_from_protocol
+        schedule_from_protocol(vals)
+    except ValueError as e:
+        raise _err(path, None, None, f"[{label}]: {e}") from None
+    return vals
+
+
+def _check_olevsky(path, label, params, material_cfg):
+    keys = {k: WORKFLOW_SCHEMA["homogenization"][k] for k in OLEVSKY_KEYS}
+    vals = _check_table(path, label, params, keys)
+    try:
+        from .tasks import olevsky_from_params
+        olevsky_from_params(vals, material_cfg)
+    except ValueError as e:
+        raise _err(path, None, None, f"[{label}]: {e}") from None
+    return vals
+
+
+def _check_parameter(path, label, fn, name, v, materials=(), material_cfg=None):
+    """One value of the parameter ``name`` of ``fn`` (``label``: ``section.key`` for messages);
+    returns it as written, integers as int."""
+    if name == "material":
+        if not isinstance(v, dict):
+            raise _err(path, label, v, f"must be a table of material keys ([material] overrides), got {v!r}")
+        _material_of(path, label, v)
+        return v
+    if name == "protocol":
+        if not isinstance(v, dict):
+            raise _err(path, label, v, f"must be a table of [protocol] keys, got {v!r}")
+        for m in materials:
+            _check_protocol(path, label, v, m)
+        return v
+    if name == "olevsky":
+        if not isinstance(v, dict):
+            raise _err(path, label, v, f"must be a table of Olevsky parameters ({', '.join(OLEVSKY_KEYS)}), got {v!r}")
+        _check_olevsky(path, label, v, material_cfg)
+        return v
+    rule = parameter_rules().get(name) or _default_rule(fn, name)
+    if rule is None:
+        return _check_any(path, label, v)
+    sec, key = label.rsplit(".", 1)
+    out = _check_value(path, sec, key, rule, v)
+    if name == "density_bins" and any(b <= a for a, b in zip(out, out[1:])):
+        raise _err(path, label, v, f"must be increasing, got {v!r}")
+    return out if rule.type in ("int", "int_list") else v
+
+
+def _check_params(path, section, fn, params: dict, materials=(), material_cfg=None, grid=False,
+                  sintering=False, exclude=()) -> dict:
+    """``params`` against ``fn``: names against its signature (any name when it takes ``**kw``
+    and names none; never those of ``exclude``, which the caller passes itself), values by
+    :func:`_check_parameter` (``grid``: each a non-empty list of values, every entry checked).
+    ``sintering``: ``temperature`` must lie in [T_switch, T_m) of each of ``materials`` (dem
+    Materials). Returns the values (integers as int)."""
     sig = inspect.signature(fn)
     if hasattr(fn, "parameters"):  # a wrapper names the parameters it passes on
         names = list(fn.parameters())
     elif any(p.kind is p.VAR_KEYWORD for p in sig.parameters.values()):
-        return
+        names = None
     else:
         names = [n for n, p in sig.parameters.items() if p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)]
-    for k in params:
+    if names is not None:
+        names = [n for n in names if n not in exclude]
+    for k in params if names is not None else ():
         if k not in names:
             hint = _suggest(k, names)
             raise _err(path, f"{section}.{k}", params[k], f"unknown parameter {k!r} of {fn.__module__}."
                        f"{fn.__qualname__}" + (f"; did you mean {section}.{hint}?" if hint else "")
                        + f" (parameters: {', '.join(names)})")
+    out = {}
+    for k, v in params.items():
+        label = f"{section}.{k}"
+        values = v if grid else [v]
+        if grid and (not isinstance(v, list) or not v):
+            raise _err(path, label, v, "must be a non-empty list of values (the grid axis)")
+        checked = []
+        for i, x in enumerate(values):
+            try:
+                checked.append(_check_parameter(path, label, fn, k, x, materials, material_cfg))
+            except SceneError as e:
+                if not grid:
+                    raise
+                rest = e.reason[len(e.key) + 2:] if e.key and e.reason.startswith(f"{e.key}: ") else e.reason
+                where = f"entry {i + 1} of {len(values)}" + ("" if e.key == label else f" of {label}")
+                raise SceneError(f"{e.key or label}: {where}: {rest}", path=path, key=e.key or label,
+                                 value=e.value) from None
+            if sintering and k == "temperature":
+                def fail(key, value, msg):
+                    return _err(path, key, value, msg)
+                for m in materials:
+                    _check_sintering_temperature(fail, m, label, float(x), ())
+        out[k] = checked if grid else checked[0]
+    return out
 
 
 @dataclass
@@ -244,11 +509,8 @@ def load_workflow(source, overrides: dict | None = None) -> Workflow:
     text = None
     if isinstance(source, (str, os.PathLike)):
         path = Path(source)
-        raw = read_toml(path)
-        try:
-            text = path.read_text()
-        except OSError:  # pragma: no cover - read a moment ago
-            text = None
+        text = read_text_file(path, "workflow file")
+        raw = parse_toml(text, path)
     elif isinstance(source, dict):
         path, raw = None, source
     else:
@@ -277,7 +539,7 @@ def load_workflow(source, overrides: dict | None = None) -> Workflow:
             if (sec, name) in SUBTABLES:
                 if not isinstance(v, dict):
                     raise _err(path, f"{sec}.{name}", v, f"must be a table ([{sec}.{name}])")
-                vals[name] = _check_any(path, f"{sec}.{name}", v)
+                vals[name] = _check_any(path, f"{sec}.{name}", v)  # by value in _cross_checks
                 continue
             shown = name
             if name.endswith("_C") and (sec, name[:-2]) in CELSIUS:
@@ -288,21 +550,40 @@ def load_workflow(source, overrides: dict | None = None) -> Workflow:
                 name, v = name[:-2], c + CELSIUS_OFFSET
             spec = schema[sec].get(name)
             if spec is None:
-                if sec == "homogenization":  # options of the RVE cases, checked below
+                if sec == "homogenization":  # options of the RVE cases, checked by value below
                     vals[name] = _check_any(path, f"{sec}.{name}", v)
                     continue
                 msg = unknown_key_message(sec, name, list(schema[sec]) + [s for (t, s) in SUBTABLES if t == sec],
                                           schema)
                 raise _err(path, f"{sec}.{name}", v, msg + f" (keys of [{sec}]: {', '.join(schema[sec]) or 'none'})")
-            if spec.type == "str_list":
-                if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
-                    raise _err(path, f"{sec}.{shown}", v, f"must be a list of strings, got {v!r}")
-                vals[name] = list(v)
-                continue
             vals[name] = _check_value(path, sec, shown, spec, v)
         out[sec] = vals
     _cross_checks(kind, out, path)
     return Workflow(kind, out, path, text)
+
+
+def check_scheduler(address, key="cluster.scheduler", path=None, exists=False) -> str:
+    """A dask scheduler address: ``scheme://host:port``, ``host:port`` or a scheduler file ending in
+    ``.json`` (``exists``: the file must exist and be readable, checked when the run starts)."""
+    import re
+    if not isinstance(address, str) or not address.strip():
+        raise _err(path, key, address, "must be a scheduler address (tcp://host:8786) or a scheduler file (.json)")
+    if address.endswith(".json"):
+        if exists:
+            f = Path(address)
+            if not f.is_file():
+                raise _err(path, key, address, f"no such scheduler file: {f}")
+            if not os.access(f, os.R_OK):
+                raise _err(path, key, address, f"cannot read the scheduler file {f}")
+        return address
+    if not re.fullmatch(r"[A-Za-z][A-Za-z0-9+.-]*://\S+|[^\s/]+:\d{1,5}", address):
+        raise _err(path, key, address, "must be a scheduler address such as tcp://127.0.0.1:8786 (scheme://host:port "
+                   "or host:port) or a scheduler file ending in .json")
+    return address
+
+
+def _fem_cells(fe) -> int:
+    return int(fe.get("nr", 8)) * int(fe.get("nz", 4)) * 4 ** int(fe.get("refine", 0))
 
 
 def _cross_checks(kind, cfg, path):
@@ -314,6 +595,8 @@ def _cross_checks(kind, cfg, path):
     except (ValueError, KeyError) as e:
         raise _err(path, None, None, f"[material]: {e.args[0] if e.args else e}") from None
     cl = cfg.get("cluster", {})
+    if "scheduler" in cl:
+        check_scheduler(cl["scheduler"], "cluster.scheduler", path)
     if "scheduler" in cl and "n_workers" in cl:
         raise _err(path, "cluster.n_workers", cl["n_workers"], "sizes the local cluster; it cannot be combined "
                    "with cluster.scheduler (the existing cluster has its own workers)")
@@ -328,8 +611,27 @@ def _cross_checks(kind, cfg, path):
                 raise _err(path, f"sweep.grid.{k}", v, "must be a non-empty list of values (the grid axis)")
             if k in fixed:
                 raise _err(path, f"sweep.grid.{k}", v, f"is also in [sweep.fixed]; give it once")
-        _check_params(path, "sweep.fixed", fn, fixed)
-        _check_params(path, "sweep.grid", fn, grid)
+        n_tasks = 1
+        for v in grid.values():
+            n_tasks *= len(v)
+        if n_tasks > MAX_SWEEP_TASKS:
+            k = max(grid, key=lambda g: len(grid[g]))
+            raise _err(path, f"sweep.grid.{k}", f"{len(grid[k])} values", f"the grid makes {n_tasks:,} tasks "
+                       f"({' x '.join(str(len(v)) for v in grid.values())}); at most {MAX_SWEEP_TASKS:,}")
+        # the material of the tasks: [sweep.fixed] material, else the [material] section
+        mat_cfg = fixed.get("material", cfg.get("material") or None)
+        if "material" in fixed:
+            material = _material_of(path, "sweep.fixed.material", fixed["material"])
+        materials = [material]
+        if "material" in grid:
+            _check_params(path, "sweep.grid", fn, {"material": grid["material"]}, grid=True)
+            materials = [_material_of(path, "sweep.grid.material", m) for m in grid["material"]]
+        sintering = sw["task"] in SINTERING_TASKS
+        if "fixed" in sw:
+            sw["fixed"] = _check_params(path, "sweep.fixed", fn, fixed, [material], mat_cfg, sintering=sintering)
+        if "grid" in sw:
+            sw["grid"] = _check_params(path, "sweep.grid", fn, grid, materials, mat_cfg, grid=True,
+                                       sintering=sintering)
         return
     pr = cfg.get("protocol", {})
     T = pr.get("T_sinter", 1673.15)
@@ -366,9 +668,22 @@ def _cross_checks(kind, cfg, path):
         except ImportError as e:
             raise _err(path, "homogenization.material", mk, f"'table' needs homogenization.identify and "
                        f"homogenization.table, which this installation lacks ({e})") from None
-        _check_params(path, "homogenization", default_cases, extra)
-        _check_params(path, "homogenization.identify", identify_table, h.get("identify", {}))
+        # by name and by value (the RVE runs use the [material] section), then default_cases itself
+        _check_params(path, "homogenization", default_cases, extra, [material], cfg.get("material"), sintering=True)
+        _check_params(path, "homogenization.identify", identify_table, h.get("identify", {}), exclude=("runs",))
+        try:
+            default_cases(**extra)
+        except (ValueError, TypeError) as e:
+            msg = str(e)
+            key = next((f"homogenization.{k}" for k in extra if k in msg), None)
+            raise _err(path, key, extra.get(key[len("homogenization."):]) if key else None,
+                       f"[homogenization]: {msg}") from None
     fe = cfg.get("fem", {})
+    cells = _fem_cells(fe)
+    if cells > MAX_FE_CELLS:
+        k = "refine" if "refine" in fe else ("nr" if fe.get("nr", 8) >= fe.get("nz", 4) else "nz")
+        raise _err(path, f"fem.{k}", fe.get(k), f"the mesh would have {cells:,} cells (nr * nz * 4**refine = "
+                   f"{fe.get('nr', 8)} * {fe.get('nz', 4)} * 4**{fe.get('refine', 0)}); at most {MAX_FE_CELLS:,}")
     import fem
     try:
         fem.DieConfig(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in fe.items()
