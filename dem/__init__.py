@@ -1,5 +1,9 @@
 """multisinter.dem: the numba discrete element microscale (particles, contacts, walls,
 periodic cell, integrator, scenes). Imports nothing else of the project."""
+from . import numba_cache as _numba_cache
+
+_numba_cache.install()  # before any kernel module compiles or loads from the cache
+
 from .material import Material, get_material, PRESETS
 from .schedule import ProcessSchedule, Stage
 

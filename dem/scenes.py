@@ -18,7 +18,8 @@ from .contact_laws import ELASTIC_MODELS
 from .material import T_ROOM, Material, get_material
 from .packing import (cube_for_fraction, height_for_fraction, random_loose_box, random_loose_cylinder,
                       sample_radii)
-from .simulation import ContactModel, Simulation, SimulationError, Walls
+from .versions import library_versions
+from .simulation import SETTLE_FORCE_RATIO, ContactModel, Simulation, SimulationError, Walls
 
 VERSION = "0.1.0"
 
@@ -36,6 +37,7 @@ def _provenance(scene, material: Material, contact: ContactModel, **extra):
              "friction": contact.friction, "damping_ratio": contact.damping_ratio,
              "rotation": int(bool(contact.rotation))}
     attrs.update(material.as_attrs())
+    attrs.update(library_versions())
     for k, v in extra.items():
         attrs[k] = v if not isinstance(v, bool) else int(v)
     return attrs
@@ -398,10 +400,12 @@ def generate_die_packing(n_particles=1751, die_diameter=200e-6, *, material: Mat
                 sim.set_servo("top", area, settle_pressure, settle_pressure, 0.0, 0.0, 0.3 * v_gen,
                               0.5 * settle_pressure)
             continue
-        # at rest: rattlers keep some kinetic energy, so a quarter of the elastic energy is accepted
-        quiet = sim.kinetic_energy < 0.25 * max(sim.elastic_energy, 1e-30)
+        # at rest: the unbalanced-force ratio, which rattlers (no contacts, free to move) do not enter
+        ufr = sim.unbalanced_force_ratio()
+        quiet = ufr < SETTLE_FORCE_RATIO
         if debug:
-            print(f"packing step {sim.step}: solid fraction {phi:.4f}, p_top {top:.3e} Pa, p_bottom {bot:.3e} Pa, KE {sim.kinetic_energy:.3e} J, E_el {sim.elastic_energy:.3e} J")
+            print(f"packing step {sim.step}: solid fraction {phi:.4f}, p_top {top:.3e} Pa, p_bottom {bot:.3e} Pa, "
+                  f"KE {sim.kinetic_energy:.3e} J, E_el {sim.elastic_energy:.3e} J, force ratio {ufr:.3e}")
         if abs(top - settle_pressure) < 0.3 * settle_pressure and abs(bot - settle_pressure) < 0.3 * settle_pressure and quiet:
             settled += 1
             if settled >= 2:

@@ -49,6 +49,9 @@ SPECTRAL_FRACTION = 0.8
 # previous estimate's vectors (the contact network changes little between two estimates)
 SPECTRAL_ITERS_FIRST = 60
 SPECTRAL_ITERS = 6
+# an assembly counts as at rest (packing generation) when its unbalanced-force ratio
+# (:meth:`Simulation.unbalanced_force_ratio`) is below this, the usual threshold of YADE and PFC
+SETTLE_FORCE_RATIO = 0.01
 
 
 class SimulationError(RuntimeError):
@@ -232,6 +235,7 @@ class Simulation:
         self.S = np.zeros((3, 3))
         self.diag = np.zeros(K.N_DIAG)
         self.rebuilds = 0
+        self._last_contacts = None  # (pi, pj, Fc) of the last step when a rebuild replaced them
         self.pi = np.zeros(0, dtype=np.int64)
         self.pj = np.zeros(0, dtype=np.int64)
         self.hist = np.zeros((0, 3))
@@ -722,7 +726,10 @@ class Simulation:
             self._km_seen = float(self.diag[K.D_KM])  # stiffest contact of the last step
             dt_spec = self.spectral_step()  # on the contacts of the last step, before a rebuild clears them
             if code == K.REBUILD:
+                self._last_contacts = (self.pi, self.pj, self.Fc)  # the rebuild replaces them
                 self._rebuild()
+            else:
+                self._last_contacts = None
             if sintering and not self.sintering_active and self.omega is not None:
                 self.omega[:] = 0.0  # rotation resumes from rest after sintering
             if not self.fixed_dt:
@@ -762,6 +769,24 @@ class Simulation:
     @property
     def n_wall_contacts(self):
         return int(self.diag[K.D_NW])
+
+    def unbalanced_force_ratio(self):
+        """Mean ``|net force|`` on the particles that carry a contact force, over the mean
+        ``|contact force|`` of the loaded particle pairs, at the last step (the unbalanced-force
+        ratio of YADE and PFC): 0 in static equilibrium, about 1 in a collision-dominated flow.
+        Particles without loaded pair contacts (rattlers, or particles that touch only walls) do not
+        enter, so their motion cannot keep an assembly from counting as settled. ``nan`` before
+        any pair contact carries force."""
+        pi, pj, Fc = self._last_contacts or (self.pi, self.pj, self.Fc)
+        f = np.sqrt(np.einsum("ij,ij->i", Fc, Fc))
+        loaded = f > 0.0
+        if not np.any(loaded):
+            return math.nan
+        carrier = np.zeros(len(self.radius), dtype=bool)
+        carrier[pi[loaded]] = True
+        carrier[pj[loaded]] = True
+        net = np.sqrt(np.einsum("ij,ij->i", self.force[carrier], self.force[carrier]))
+        return float(net.mean() / f[loaded].mean())
 
     def coordination_number(self):
         """Mean number of particle-particle contacts per particle, ``2 N_c / N``."""

@@ -21,6 +21,8 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 import xarray as xr
 
+from dem.versions import library_versions
+
 __all__ = ["to_dataset", "write_netcdf", "write_vtu_series", "write_xdmf", "plot_density"]
 
 
@@ -70,6 +72,7 @@ def to_dataset(model, status: str = "complete") -> xr.Dataset:
     attrs = {f"fem_{k}": (str(v) if not isinstance(v, (int, float)) or isinstance(v, bool) else v)
              for k, v in vars(cfg).items() if v is not None}
     attrs.update({k: (v if isinstance(v, (int, float, str)) else str(v)) for k, v in model.material.attrs().items()})
+    attrs.update(library_versions())
     attrs.update(
         title="multisinter axisymmetric die model (scikit-fem)",
         status=status,

@@ -37,6 +37,7 @@ import numpy as np
 import xarray as xr
 
 from dem.material import T_ROOM, get_material
+from dem.versions import library_versions
 
 __all__ = ["default_cases", "identify_table", "run_arrays", "law_rate", "law_density_history", "rate_error",
            "history_error"]
@@ -236,7 +237,7 @@ def identify_table(runs, *, density_bins=None, bin_width: float = 0.005, tempera
          "fit_residual": (("relative_density",), res, {"units": "Pa", "long_name": "rms residual of the sigma_m fit"})},
         coords={"relative_density": ("relative_density", rho_b, {"units": "1", "long_name": "relative density"}),
                 "temperature": ("temperature", Tg, {"units": "K", "long_name": "temperature"})},
-        attrs={"kind": "multisinter_constitutive_table", "reference_temperature": T_ref,
+        attrs=library_versions() | {"kind": "multisinter_constitutive_table", "reference_temperature": T_ref,
                "temperature_scaling": "K, G ~ 1/D_eff(T); sigma_s independent of T (SPEC 8)",
                "stress_tol": stress_tol, "n_fit_runs": len(sinter), "n_holdout_runs": len(holdout),
                "runs": json.dumps([_describe(r) for r in runs])})

@@ -37,9 +37,15 @@ import xarray as xr
 from dem.material import T_ROOM, Material, get_material
 from dem.scenes import VERSION, periodic_packing
 from dem import kernels as K
-from dem.simulation import ContactModel, Simulation
+from dem.versions import library_versions
+from dem.simulation import SETTLE_FORCE_RATIO, ContactModel, Simulation
 
-__all__ = ["Control", "RVE", "CONTROLS", "run_rve_case", "generate_rve"]
+__all__ = ["Control", "RVE", "CONTROLS", "run_rve_case", "generate_rve", "SettlingError", "SETTLE_MAX_STEPS"]
+
+# Bound on the steps a packing may take to come to rest (RVE.equilibrate, generate_rve). The
+# SPEC 5 powder settles at 0.1 MPa in about 40 000 steps at 250 particles (unbalanced-force ratio
+# below 0.01); 300 000 steps are about 20 s of one core at 300 particles.
+SETTLE_MAX_STEPS = 300_000
 
 CONTROLS = ("free_sintering", "hydrostatic", "uniaxial", "closed_die", "strain_rate", "compaction")
 _AXES = {"x": 0, "y": 1, "z": 2, 0: 0, 1: 1, 2: 2}
@@ -147,14 +153,16 @@ class Control:
 
 
 def generate_rve(n_particles=300, *, seed=0, jamming_pressure=0.1e6, distribution="normal", material=None,
-                 contact=None, insertion_density=0.5, generation_inertia=5e-3, progress=False, **dist_kw):
+                 contact=None, insertion_density=0.5, generation_inertia=5e-3, max_steps=SETTLE_MAX_STEPS,
+                 progress=False, **dist_kw):
     """A jammed periodic packing (SPEC 5 size distribution by default): random loose insertion,
     frictionless affine compression to ``insertion_density``, then hydrostatic compression under
     stress control with the full Kelvin-Voigt contact (friction included) to
-    ``jamming_pressure`` [Pa] at room temperature, until the stress holds within 2 % and the kinetic
-    energy has decayed (at the inertia number ``generation_inertia``: only the end state matters).
-    The density is what the packing reaches (about 0.64 for the default powder). Returns
-    ``(positions, radii, H)`` with the particles at rest."""
+    ``jamming_pressure`` [Pa] at room temperature, until the stress holds within 2 % and the
+    unbalanced-force ratio is below ``SETTLE_FORCE_RATIO`` = 0.01 (:meth:`RVE.equilibrate`, at the inertia number
+    ``generation_inertia``: only the end state matters), at most ``max_steps`` steps
+    (:class:`SettlingError` otherwise). The density is what the packing reaches (about 0.64 for
+    the default powder). Returns ``(positions, radii, H)`` with the particles at rest."""
     if distribution == "normal":
         dist_kw = {"mean_diameter": 15e-6, "std_diameter": 4e-6, "min_diameter": 5e-6, "max_diameter": 30e-6} | dist_kw
     if not np.isfinite(jamming_pressure) or jamming_pressure <= 0:
@@ -163,12 +171,16 @@ def generate_rve(n_particles=300, *, seed=0, jamming_pressure=0.1e6, distributio
     pos, rad, H = periodic_packing(int(n_particles), material=material, seed=seed, distribution=distribution,
                                    solid_fraction=insertion_density, progress=progress, **dist_kw)
     rve = RVE(pos, rad, H, material, contact, seed=seed, inertia_target=generation_inertia)
-    rve.equilibrate(Control.hydrostatic(jamming_pressure), progress=progress)
+    rve.equilibrate(Control.hydrostatic(jamming_pressure), max_steps=max_steps, progress=progress)
     sim = rve.sim
     sim.vel[:] = 0.0
     if sim.omega is not None:
         sim.omega[:] = 0.0
     return sim.pos.copy(), sim.radius0.copy(), sim.H.copy()
+
+
+class SettlingError(RuntimeError):
+    """A packing that did not come to rest within its bounded number of steps."""
 
 
 def _var(dims, data, units, long_name):
@@ -268,17 +280,26 @@ class RVE:
     def _reference_stress(self, control: Control):
         return max(control.stress_scale, self.sigma_ref)
 
-    def equilibrate(self, control: Control, *, rtol=0.02, ke_ratio=0.05, calm_chunks=5, max_steps=2_000_000,
-                    progress=False):
+    def equilibrate(self, control: Control, *, rtol=0.02, force_ratio=SETTLE_FORCE_RATIO, calm_chunks=5,
+                    max_steps=SETTLE_MAX_STEPS, progress=False):
         """Run a constant stress ``control`` at the present temperature until, for ``calm_chunks``
         chunks in a row, every controlled stress is within ``rtol`` of its target (relative to the
-        largest target) and the kinetic energy is below ``ke_ratio`` times the elastic energy (not
-        lower: rattlers, particles without contacts, keep their kinetic energy).
-        Used to make packings (rate-independent contacts: the physical time is not advanced)."""
+        largest target) and the assembly is at rest: the unbalanced-force ratio
+        (:meth:`dem.simulation.Simulation.unbalanced_force_ratio`, mean net force on the loaded
+        particles over the mean contact force) is below ``force_ratio``. Rattlers (particles
+        without contacts, which keep their kinetic energy and spin) do not enter that measure, so
+        they cannot keep a packing from settling. Used to make packings (rate-independent contacts:
+        the physical time is not advanced).
+
+        A run that has not settled after ``max_steps`` steps (default :data:`SETTLE_MAX_STEPS`; the
+        check runs every ``chunk_steps``, so at most ``max_steps + chunk_steps`` steps) raises
+        :class:`SettlingError` with the stress error and the force ratio reached."""
         if not control.mixed or control.stress_end is not None:
             raise ValueError("RVE.equilibrate needs a constant stress control")
         if np.any(control.strain_rate != 0.0):
             raise ValueError("RVE.equilibrate: the strain-rate-controlled components must be 0")
+        if isinstance(max_steps, bool) or int(max_steps) != max_steps or max_steps < 1:
+            raise ValueError(f"RVE.equilibrate: max_steps must be a whole number >= 1, got {max_steps!r}")
         sim = self.sim
         p_ref = self._reference_stress(control)
         rho_s = self.material.density * self.mass_scaling
@@ -290,13 +311,17 @@ class RVE:
         calm = 0
         steps0 = sim.step
         sim.cservo[K.CS_SUM:K.CS_NSUM + 1] = 0.0
+        err = ufr = math.nan
         while calm < calm_chunks:
-            if sim.step - steps0 > max_steps:
-                raise RuntimeError(f"RVE.equilibrate ({control.name}): not settled within {max_steps} steps "
-                                   f"(stress {np.diag(sim.cell_stress)} Pa, target {np.diag(control.stress)} Pa)")
+            if sim.step - steps0 >= max_steps:
+                raise SettlingError(
+                    f"RVE.equilibrate ({control.name}): not settled within {int(max_steps)} steps: stress error "
+                    f"{err:.3g} of the target (needs < {rtol:g}), unbalanced-force ratio {ufr:.3g} (needs < "
+                    f"{force_ratio:g}); stress {np.diag(sim.cell_stress)} Pa, target {np.diag(control.stress)} Pa")
             sim.run(self.chunk_steps)
             err = np.abs(np.where(control.stress_mask, sim.mean_cell_stress() - control.stress, 0.0)).max() / scale
-            ok = err < rtol and sim.kinetic_energy < ke_ratio * max(sim.elastic_energy, 1e-300)
+            ufr = sim.unbalanced_force_ratio()
+            ok = err < rtol and ufr < force_ratio  # nan (no loaded contact) is not at rest
             calm = calm + 1 if ok else 0
         sim.set_velocity_gradient(np.zeros((3, 3)))
         return self
@@ -465,7 +490,7 @@ class RVE:
             bar.update(1)
             bar.set_postfix(density=f"{rho:.4f}")
         bar.close()
-        attrs = {"scene": "periodic_rve", "control": control.name, "n_particles": len(sim.radius0),
+        attrs = library_versions() | {"scene": "periodic_rve", "control": control.name, "n_particles": len(sim.radius0),
                  "seed": -1 if self.seed is None else int(self.seed), "inertia_target": self.inertia_target,
                  "mass_scaling": self.mass_scaling, "servo_band": self.servo_band, "chunk_steps": self.chunk_steps,
                  "c_neck": self.c_neck, "sintering_radius": self.rstar, "elastic": self.contact.elastic,

@@ -103,7 +103,7 @@ def test_killing_a_worker_during_a_step_loses_nothing(spec, start, full, tmp_pat
 
 
 def test_adaptive_uses_the_table_inside_its_range_and_the_rve_outside(spec, start):
-    # a table that is the start RVE's own linear law (constant in density), trusted up to 0.6515;
+    # a table that is the start RVE's own linear law (constant in density), trusted a little above the fill density;
     # with wall friction the densification is not uniform, so the fastest cluster leaves the
     # trusted range a step before the other: one step with a cluster on its RVE and one on the table
     import xarray as xr
@@ -111,25 +111,30 @@ def test_adaptive_uses_the_table_inside_its_range_and_the_rve_outside(spec, star
     from workflows.fe2 import operating_coefficients, probe_task
 
     s0, op0 = start
+    # trusted up to 0.0014 above the fill density (the gap one step of the fast cluster crosses
+    # and the slow one does not: 0.6501 -> 0.6515 on the packing this test was written on), so
+    # that the test follows the packing instead of one packing's numbers
+    rho_fill = spec.build(s0).relative_density
+    trusted = rho_fill + 0.0014
     c = operating_coefficients(probe_task(spec, s0, T, abs(np.trace(op0["strain_rate"]))), op0)
     tab = xr.Dataset({k: (("relative_density", "temperature"), np.full((2, 2), v))
                       for k, v in zip(("shear_viscosity", "bulk_viscosity", "sintering_stress"), c)},
                      coords={"relative_density": [0.64, 0.70], "temperature": [T - 100, T]})
     sched = ProcessSchedule((Stage("sintering", 0.4, T, T, P, P),))
     ds = run_fe2(spec, sched, DieConfig(nr=2, nz=1, wall_friction=0.3), initial=start, n_clusters=2,
-                 table=TableMaterial(tab), trusted_density=(0.5, 0.6515), max_steps=2, presinter=PRE)
+                 table=TableMaterial(tab), trusted_density=(0.5, trusted), max_steps=2, presinter=PRE)
     nq = ds.sizes["cell"] * ds.sizes["quadrature_point"]
     on_tab = ds["points_on_table"].values
     act = ds["cluster_active"].values
     G = ds["cluster_shear_viscosity"].values
-    # step 0: every point at the fill density 0.6501 < 0.6515: all on the table, no RVE probed
+    # step 0: every point at the fill density, below the trusted limit: all on the table, no RVE probed
     assert on_tab[0] == nq and act[0].tolist() == [0, 0] and np.all(np.isnan(G[0]))
     # step 1: the fast cluster left the range (labels follow the pilot volumetric rate, most negative
     # first, so the fastest-densifying cluster is 0)
     assert 0 < on_tab[1] < nq and act[1].tolist() == [1, 0]
     assert np.isfinite(G[1, 0]) and np.isnan(G[1, 1])
     rc = ds["cluster_relative_density"].values
-    assert rc[1, 0] > 0.6515 > rc[1, 1]
+    assert rc[1, 0] > trusted > rc[1, 1]
     assert ds.attrs["fe2_rve_catch_ups"] == 2  # each idle RVE brought to its cluster's density once
     # the caught-up RVE: brought to its cluster's density exactly (the last part under rate
     # control), then advanced with the cluster's exact volumetric rate, so after the step it is at

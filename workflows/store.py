@@ -37,6 +37,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from dem.versions import library_versions
+
 from .scenefile import write_atomic
 
 __all__ = ["canonical_json", "task_key", "data_digest", "Store", "COMPLETE_ATTR", "KEY_ATTR", "version"]
@@ -190,6 +192,8 @@ class Store:
         out.attrs.update({TASK_ATTR: task, KEY_ATTR: key, PARAMS_ATTR: canonical_json(params),
                           "multisinter_version": version(),
                           "multisinter_created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")})
+        for k, v in library_versions().items():  # where the task did not record its own
+            out.attrs.setdefault(k, v)
         for k, v in (extra_attrs or {}).items():
             out.attrs[k] = _attr_value(v)
         out.attrs.pop(COMPLETE_ATTR, None)
