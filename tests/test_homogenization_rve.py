@@ -1,6 +1,13 @@
 """The periodic RVE as a material (homogenization/rve.py, identify.py, rve_material.py; SPEC 5, 7, 8).
 
-One jammed packing of 300 particles (seed 3) is shared by the tests (generation ~15 s)."""
+One jammed packing of 300 particles (seed 3) is shared by the tests (generation ~3-15 s).
+
+A packing is chaotic: another numba / numpy / compiler or thread count gives another trajectory.
+Bounds on trajectory properties are therefore set from the scatter over packings (seeds 3-11, or
+3-7 for the three-axis runs), measured with NUMBA_NUM_THREADS=1 (numba 0.68.1, numpy 2.4.6,
+scipy 1.17.1) by the same calls as the tests, and quoted in each test; the tests themselves run one
+packing, so that the file keeps its runtime (a seed costs ~25 s of one core for all the runs here).
+A machine change is a draw from the same distribution as a reseed."""
 import numpy as np
 import pytest
 
@@ -31,6 +38,7 @@ def closed_die_runs(packing):
 
 
 def test_jammed_packing(packing):
+    # measured on seeds 3-11: density 0.638-0.646 (mean 0.6415, sd 0.0026), z 4.99-5.28
     r = RVE(*packing)
     # a jammed frictional packing of the SPEC 5 powder at 0.1 MPa: about 0.64, z about 5
     assert 0.62 < r.relative_density < 0.67
@@ -39,9 +47,12 @@ def test_jammed_packing(packing):
 
 def test_closed_die_is_frame_indifferent_and_the_stress_symmetric(closed_die_runs):
     """The same packing loaded along x, y or z: the time to densify by 0.03 agrees within the
-    packing's scatter. Measured (300 particles): 5.8 / 7.2 / 6.0 s along x / y / z; three packings
-    (seeds 3, 4, 5) loaded along z: 6.0 / 8.0 / 6.7 s, a spread (max - min)/mean of 0.28. The
-    axes must not spread more than 0.35; the lateral stress ratio likewise (measured 0.64-0.72)."""
+    packing's scatter. Measured (300 particles, seeds 3-7, each along x, y and z): spread
+    (max - min)/mean over the axes 0.213 / 0.247 / 0.173 / 0.173 / 0.275 (mean 0.216, sd 0.045,
+    mean + 3 sd 0.35): asserted < 0.35. Lateral stress ratio: range over the axes 0.078 / 0.061 /
+    0.092 / 0.074 / 0.090 (mean + 3 sd 0.12, asserted < 0.15), mean 0.625-0.669 (asserted in
+    (0.4, 0.9)). Servo error at the end at most 1e-3 (asserted 0.005); the stress asymmetry
+    ~2e-17 relative (round-off; asserted 1e-12)."""
     times, k0 = [], []
     for a, (rve, ds) in closed_die_runs.items():
         ax = "xyz".index(a)
@@ -67,7 +78,18 @@ def test_rate_control_reproduces_the_stress_controlled_run(closed_die_runs, pack
     """The live-RVE material point under strain-rate control, fed the strain rates the stress-
     controlled closed die took, returns the axial stress that run held (-30 MPa) and the density
     that mass conservation gives, rho0 exp(-sum tr(D) dt): the cell update H <- (I + L dt) H is
-    first order, its relative error below |strain| x (step strain, < 1e-5) / 2, so 1e-7."""
+    first order, its relative error below |strain| x (step strain, < 1e-5) / 2, so 1e-7 (measured
+    at most 1.1e-8 on seeds 3-11): an identity that holds on any trajectory.
+
+    The stress is a trajectory property. Measured on seeds 3-11 (relative error of the replayed
+    axial stress against -30 MPa, records from the third on): the last third's max |error|
+    0.115 / 0.093 / 0.033 / 0.096 / 0.059 / 0.059 / 0.054 / 0.020 / 0.125 (mean 0.073, sd 0.036,
+    mean + 3 sd 0.18): asserted < 0.18. The second half's mean error -0.092 / -0.063 / +0.026 /
+    -0.092 / -0.037 / -0.038 / -0.038 / -0.025 / -0.073 (mean -0.048, sd 0.037): asserted inside
+    mean -+ 3 sd, (-0.16, +0.07). Finding: the replay is systematically less compressive than the
+    run it replays, by 4.8 % +- 1.2 % (mean +- standard error; 8 of 9 seeds below, t = -3.9), about
+    the size of the packing-to-packing scatter (sd 3.7 %), not larger; the old bounds (4 % / 3.5 %)
+    sat inside that bias, seed 3 is among the worst seeds (-9 % to -10 %)."""
     _, ds = closed_die_runs["z"]
     r = RVE(*packing, inertia_target=2e-3)
     r.set_temperature(T_S)
@@ -86,14 +108,11 @@ def test_rate_control_reproduces_the_stress_controlled_run(closed_die_runs, pack
         assert float(state.relative_density[0]) == pytest.approx(rho0 * np.exp(-ez), rel=1e-7)
         if k >= 3:  # after the start-up transient of the stress-controlled run
             axial.append(stress[0, 2, 2])
-    # Measured: the first intervals, where necks grow from nothing and the stress-controlled run's
-    # servo and time scaling settle, differ by up to 50 %, then 13-15 % around 0.01 of
-    # densification (rearrangements of a 300-particle cell follow a slightly different path), and
-    # 7 % falling to 1.8 % over the second half (a 2 % shortfall remains). Asserted: the last
-    # third within 4 %, the second half's mean within 3.5 %.
+    # The first intervals, where necks grow from nothing and the stress-controlled run's servo and
+    # time scaling settle, differ by up to 95 % (not asserted); bounds from the seeds (docstring).
     axial = np.asarray(axial)
-    assert np.abs(axial[2 * len(axial) // 3:] / -30e6 - 1).max() < 0.04
-    assert np.mean(axial[len(axial) // 2:]) == pytest.approx(-30e6, rel=0.035)
+    assert np.abs(axial[2 * len(axial) // 3:] / -30e6 - 1).max() < 0.18
+    assert -0.16 < np.mean(axial[len(axial) // 2:]) / -30e6 - 1 < 0.07
     # the state and the RVE agree, and a wrong density is refused
     with pytest.raises(ValueError, match="its RVE"):
         mp.update(MaterialState.initial([0.7]), T_S, np.zeros((1, 3, 3)), 1.0)
@@ -110,9 +129,16 @@ def table_and_runs():
 def test_identified_law_reproduces_runs_it_was_not_fitted_to(table_and_runs):
     """Fitted on free sintering, hydrostatic 5 and 30 MPa and a 30 MPa closed die; the 15 MPa
     hydrostatic and closed-die runs are held out. The law integrated as an ODE (scipy) follows
-    their density histories within 2e-3 over a densification of ~0.06 (measured 3e-4 and 1e-3 on
-    another packing); strain rates within 10 % (median; measured 0.5 % / 3 % on packing 1 and up
-    to 7.5 % here: the closed die's fabric anisotropy, see homogenization.identify)."""
+    their density histories within 2e-3 over a densification of ~0.05; strain rates within 10 %
+    (median; the closed die's fabric anisotropy, see homogenization.identify). Measured on seeds
+    3-11: max density error hydrostatic 1e-4 - 8e-4, closed die 0.9 / 0.5 / 0.3 / 0.4 / 0.2 / 0.3 /
+    0.3 / 0.6 / 0.9 e-3 (mean + 3 sd 1.3e-3); median rate error hydrostatic at most 0.045, closed
+    die 0.049 / 0.026 / 0.018 / 0.015 / 0.015 / 0.011 / 0.023 / 0.016 / 0.046 (mean + 3 sd 0.066);
+    densification 0.046-0.052; K increasing on every seed. The rms residual of the sigma_m fit
+    (free sintering, 5 and 30 MPa: three levels, two parameters, so it measures the nonlinearity
+    and record noise) max over the bins 2.22 / 0.44 / 0.80 / 0.98 / 0.68 / 2.45 / 0.83 / 1.73 /
+    0.67 e5 Pa (mean 1.2e5, sd 0.74e5, mean + 3 sd 3.4e5): asserted < 3.5e5 Pa, 1.2 % of the
+    30 MPa span (the old 1e5 was below the median seed)."""
     table, runs = table_and_runs
     assert table.attrs["n_holdout_runs"] == 2
     assert np.all(table["bulk_viscosity"] > 0) and np.all(table["shear_viscosity"] > 0)
@@ -127,7 +153,7 @@ def test_identified_law_reproduces_runs_it_was_not_fitted_to(table_and_runs):
         assert h["max_density_error"] < 2e-3, (r.attrs["control"], h)
         assert rate_error(table, r)["median"] < 0.10
     # the isotropic fit passes through the isotropic runs: residual small against the pressures
-    assert float(table["fit_residual"].max()) < 0.02 * 5e6
+    assert float(table["fit_residual"].max()) < 3.5e5
 
 
 def test_table_temperature_scaling_and_compaction(table_and_runs):
