@@ -5,7 +5,8 @@ flags of ``dem.kernels.FASTMATH``. This script makes two copies of ``dem/`` in a
 that differ only in that line (``FASTMATH = False`` and the former set
 ``{"nsz", "arcp", "contract", "afn", "reassoc"}``), each with its own numba cache, and in each:
 
-* ``friction``: a jammed periodic packing of ``--n`` particles (Hertz-Mindlin, friction 0.3,
+* ``friction``: a jammed periodic packing of ``--n`` particles (5-10 um radii, solid fraction 0.645,
+  coordination about 6; Hertz-Mindlin, friction 0.3,
   rotation), ``--steps`` steps under slow isotropic compression (the ``pair_pass`` path);
 * ``sintering``: the same packing at 1400 C with the Maxwell sintering contact under
   hydrostatic compression (the ``pair_pass_sinter`` path).
@@ -44,13 +45,13 @@ from dem.simulation import ContactModel, Simulation
 from dem import kernels
 n, steps, case = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
 mat = get_material()
-pos, rad, H = periodic_packing(n, seed=7, distribution="uniform", r_min=6e-6, r_max=10e-6, solid_fraction=0.63,
+pos, rad, H = periodic_packing(n, seed=7, distribution="uniform", r_min=6e-6, r_max=10e-6, solid_fraction=0.645,
                                relax_steps=2000)
 sim = Simulation(pos, rad, mat, ContactModel("hertz", friction=0.3, rotation=True), H=H, periodic=[True] * 3)
 if case == "sintering":
     sim.enable_sintering(time_scaling=1e3)
     sim.set_temperature(1673.15)
-sim.set_velocity_gradient(np.diag([-0.2, -0.2, -0.2]) / max(sim.dt, 1e-30) * 1e-7)
+sim.set_velocity_gradient(np.diag([-1.0, -1.0, -1.0]) * 1e-6 / sim.dt)  # strain 1e-6 per step
 sim.run(200)  # compile (or load) and start
 t0 = time.perf_counter()
 sim.run(steps)

@@ -63,8 +63,12 @@ N_CSERVO = 60
 # parameter tuple layout: (E_star, G_star, E, beta, xi, mu, E_star_wall, G_star_wall)
 
 
-# fast-math without the no-NaN/no-Inf assumptions, so that blow-ups are still detected
-FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+# No fast-math in the pair kernels (README "Reproducibility"): the former flags
+# {"nsz", "arcp", "contract", "afn", "reassoc"} bought nothing (benchmarks/fastmath.py, N = 2000,
+# one thread: strict / fast-math time 0.98 with friction, 0.96 sintering; the same positions to
+# the bit after 1000 steps), while "reassoc" and "contract" (FMA) let the rounding, and so a
+# chaotic packing's trajectory, depend on the compiler and the CPU.
+FASTMATH = False
 
 
 @njit(cache=True, inline="always")
