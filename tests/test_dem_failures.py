@@ -70,6 +70,13 @@ def test_step_above_critical_rejected():
         Simulation(pos, r, get_material(), ContactModel(), H=np.eye(3) * 80e-6, periodic=[False] * 3, safety=1.5)
 
 
+# The packing is compressed to 0.64, the jamming point of frictionless monodisperse spheres, so
+# its largest overlap depends on the trajectory: measured 0.045 / 0.063 / 0.038 / 0.075 / 0.036 /
+# 0.062 / 0.027 / 0.048 r_eff on seeds 0-7 (mean 0.049, sd 0.017, mean + 3 sd 0.10) against the
+# default limit 0.05. These tests are about stability, not the initial overlap: 0.15.
+OVERLAP_LIMIT = 0.15
+
+
 @pytest.fixture(scope="module")
 def jammed_packing():
     return periodic_packing(120, seed=1, solid_fraction=0.64, relax_steps=500)
@@ -81,7 +88,8 @@ def _jammed_at_fixed_step(tmp_path, packing, fraction):
     pos, r, H = packing
     path = tmp_path / "failed.nc"
     sim = Simulation(pos, r, get_material(), ContactModel("linear"), H=H, periodic=[True] * 3,
-                     failure_path=str(path))
+                     failure_path=str(path),
+                     overlap_limit=OVERLAP_LIMIT)
     sim.run(500)  # settle the (Hertz-made) packing with the linear law at the adaptive step
     sim.dt = fraction * sim.dt_critical
     sim.fixed_dt = True

@@ -64,13 +64,21 @@ def test_wall_contact_closed_form():
     assert lam_c == pytest.approx(2 * XI * math.sqrt(mass * kw) / mass, rel=1e-9)
 
 
+# The packing is compressed to 0.64, the jamming point of frictionless monodisperse spheres, so
+# its largest overlap depends on the trajectory: measured 0.045 / 0.063 / 0.038 / 0.075 / 0.036 /
+# 0.062 / 0.027 / 0.048 r_eff on seeds 0-7 (mean 0.049, sd 0.017, mean + 3 sd 0.10) against the
+# default limit 0.05. These tests are about stability, not the initial overlap: 0.15.
+OVERLAP_LIMIT = 0.15
+
+
 @pytest.fixture(scope="module")
 def jammed():
     """A jammed periodic packing (LM, per-particle mass scaling: unequal masses and stiffnesses),
     its contacts loaded, and its normal stiffness and damping matrices assembled here in numpy."""
     pos, r, H = periodic_packing(120, seed=1, solid_fraction=0.64, relax_steps=500)
     sim = Simulation(pos, r, get_material(), ContactModel("linear"), H=H, periodic=[True] * 3,
-                     mass_scaling_mode="per_particle")
+                     mass_scaling_mode="per_particle",
+                     overlap_limit=OVERLAP_LIMIT)
     sim.run(20)
     n = len(r)
     Km = np.zeros((3 * n, 3 * n))
