@@ -48,8 +48,11 @@ def test_jammed_packing(packing):
 def test_closed_die_is_frame_indifferent_and_the_stress_symmetric(closed_die_runs):
     """The same packing loaded along x, y or z: the time to densify by 0.03 agrees within the
     packing's scatter. Measured (300 particles, seeds 3-7, each along x, y and z): spread
-    (max - min)/mean over the axes 0.213 / 0.247 / 0.173 / 0.173 / 0.275 (mean 0.216, sd 0.045,
-    mean + 3 sd 0.35): asserted < 0.35. Lateral stress ratio: range over the axes 0.078 / 0.061 /
+    (max - min)/mean over the axes 0.213 / 0.247 / 0.173 / 0.173 / 0.275 with one numba thread, and
+    0.362 for seed 3 with two threads in CI (another trajectory of the same packing). The range of
+    three draws is about 1.7 sigma on average, so the six give sigma = 0.24 / 1.7 = 0.14 for one
+    axis's time; the range of three draws exceeds 4.1 sigma (0.58) with probability 1 %: asserted
+    < 0.6. A frame-dependent law (one axis loaded twice as fast) gives about 0.7. Lateral stress ratio: range over the axes 0.078 / 0.061 /
     0.092 / 0.074 / 0.090 (mean + 3 sd 0.12, asserted < 0.15), mean 0.625-0.669 (asserted in
     (0.4, 0.9)). Servo error at the end at most 1e-3 (asserted 0.005); the stress asymmetry
     ~2e-17 relative (round-off; asserted 1e-12)."""
@@ -69,7 +72,7 @@ def test_closed_die_is_frame_indifferent_and_the_stress_symmetric(closed_die_run
         Sraw = rve.sim.S
         assert np.abs(Sraw - Sraw.T).max() < 1e-12 * np.abs(Sraw).max()
     spread = (max(times) - min(times)) / np.mean(times)
-    assert spread < 0.35
+    assert spread < 0.6
     assert max(k0) - min(k0) < 0.15
     assert 0.4 < np.mean(k0) < 0.9
 

@@ -162,6 +162,6 @@ def test_run_folder_parents_are_created_a_file_in_the_way_is_an_error(tmp_path):
     from workflows.scenefile import SceneError
     assert _out_dir(str(tmp_path / "results" / "multiscale_30MPa")) == tmp_path / "results" / "multiscale_30MPa"
     (tmp_path / "file").write_text("x")
-    with pytest.raises(SceneError, match="is not a folder"):
+    with pytest.raises(SceneError, match="is a file, not a folder"):
         _out_dir(str(tmp_path / "file" / "sub" / "run"))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["file"]  # nothing created by the check
