@@ -52,7 +52,7 @@ def test_closed_die_is_frame_indifferent_and_the_stress_symmetric(closed_die_run
     0.362 for seed 3 with two threads in CI (another trajectory of the same packing). The range of
     three draws is about 1.7 sigma on average, so the six give sigma = 0.24 / 1.7 = 0.14 for one
     axis's time; the range of three draws exceeds 4.1 sigma (0.58) with probability 1 %: asserted
-    < 0.6. A frame-dependent law (one axis loaded twice as fast) gives about 0.7. Lateral stress ratio: range over the axes 0.078 / 0.061 /
+    < 0.6 (an axis that densified twice as fast as the others would alone give 0.6). Lateral stress ratio: range over the axes 0.078 / 0.061 /
     0.092 / 0.074 / 0.090 (mean + 3 sd 0.12, asserted < 0.15), mean 0.625-0.669 (asserted in
     (0.4, 0.9)). Servo error at the end at most 1e-3 (asserted 0.005); the stress asymmetry
     ~2e-17 relative (round-off; asserted 1e-12)."""
