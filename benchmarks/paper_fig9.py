@@ -25,6 +25,7 @@ from dem.material import get_material
 from dem.scenes import generate_die_packing, hot_pressing
 from dem.schedule import ProcessSchedule
 from dem.simulation import ContactModel
+from dem.sintering import CAPS, DEFAULT_CAP, DEFAULT_LAW, LAWS
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DATA = os.path.join(HERE, "data", "nial_hot_pressing_density.csv")
@@ -52,8 +53,10 @@ def main(argv=None):
     ap.add_argument("--mass-scaling-mode", default="uniform", choices=["uniform", "per_particle"],
                     help="mass scaling (default uniform; per_particle: m_i' = m_i max(1, (r_mean / r_i)^2))")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--c-neck", type=float, default=2.0, help="neck law coefficient: 2 Coble (default), 1 geometric (Eqs. 18-19)")
-    ap.add_argument("--rstar", default="min", choices=["min", "r_eff"], help="R* in Eq. 17 and the neck law (default min)")
+    ap.add_argument("--sintering-law", default=DEFAULT_LAW, choices=list(LAWS),
+                    help=f"sintering law (SPEC 3.3, dem.sintering; default {DEFAULT_LAW})")
+    ap.add_argument("--neck-cap", default=DEFAULT_CAP, choices=list(CAPS),
+                    help=f"what happens at the neck cap a_max (default {DEFAULT_CAP})")
     ap.add_argument("--compare", nargs="*", default=[],
                     help="earlier fig9_*.nc datasets (e.g. the HM runs) shown beside these runs in the table and plot")
     ap.add_argument("--tag", default="", help="suffix of the output names")
@@ -68,7 +71,8 @@ def main(argv=None):
             sched = ProcessSchedule.hot_pressing(pressure=p)
             t0, c0 = time.perf_counter(), time.process_time()
             ds = hot_pressing(packing, m, ContactModel(law), schedule=sched, inertia_target=a.inertia, progress=True,
-                              c_neck=a.c_neck, rstar=a.rstar, mass_scaling_mode=a.mass_scaling_mode)
+                              sintering_law=a.sintering_law, neck_cap=a.neck_cap,
+                              mass_scaling_mode=a.mass_scaling_mode)
             wall = time.perf_counter() - t0
             ds.attrs["wall_time_total"] = wall
             ds.attrs["cpu_time_total"] = time.process_time() - c0
@@ -82,10 +86,11 @@ def main(argv=None):
                      ds, float(ds.attrs.get("wall_time_total", ds.attrs["wall_time"]))))
         ds.attrs.setdefault("cpu_time_total", float("nan"))
     lines = [f"# Hot pressing, {a.n} particles, 1400 degC, 30 min hold (Fig. 9 analog)", "",
-             f"Neck law c_neck = {a.c_neck:g}, R* = {a.rstar}; target inertia number {a.inertia:g}, "
+             f"Sintering law {a.sintering_law}, neck cap {a.neck_cap}; target inertia number {a.inertia:g}, "
              f"{a.mass_scaling_mode} mass scaling. Command: `NUMBA_NUM_THREADS=1 python benchmarks/paper_fig9.py "
              f"--laws {' '.join(a.laws)} --pressures {' '.join(f'{x:g}' for x in a.pressures)} --inertia {a.inertia:g} "
-             f"--mass-scaling-mode {a.mass_scaling_mode}" + (f" --tag {a.tag}" if a.tag else "") + "`", "",
+             f"--mass-scaling-mode {a.mass_scaling_mode} --sintering-law {a.sintering_law} --neck-cap {a.neck_cap}"
+             + (f" --tag {a.tag}" if a.tag else "") + "`", "",
              "Measured: Table 2 of the paper. Point times are an assumption (see the script).", "",
              "| p [MPa] | law | point | time [s] | measured | simulated | difference |", "|---|---|---|---|---|---|---|"]
     for p, law, sched, ds, wall in runs:

@@ -24,7 +24,9 @@ from .contact_laws import (damping_coefficient, kelvin_voigt_normal, mindlin_tan
                            mindlin_tangential_update, normal_elastic)
 from .neighbors import inv3
 from .contact_laws import HERTZ
-from .sintering import bonded_elastic, gb_viscosity, maxwell_update, neck_update, sintering_force
+from . import sintering as SN
+from .sintering import (bonded_elastic, bonded_offset, force_radius, gb_viscosity, maxwell_update, neck_law,
+                        sintering_force)
 
 # wall kinds
 PLANE = 0
@@ -166,19 +168,21 @@ def pair_pass(pos, vel, omega, radius, mass, H, L, pi, pj, shift, ft, model, prm
 def pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, ft, model, prm, sprm, dt,
                      Fc, Tc, kmc):
     """Pair forces with the full contact state machine of SPEC 3.3 (see :mod:`dem.sintering`):
-    cohesionless Kelvin-Voigt (state 0), Maxwell sintering contact (state 1, while ``sprm[0]`` is
-    on: no tangential force, no moment), bonded Kelvin-Voigt with offset after sintering (state 2).
+    cohesionless Kelvin-Voigt (state 0), Maxwell sintering contact (state 1, while sintering is
+    on: no tangential force, no moment), bonded Kelvin-Voigt with offset after sintering (state 2),
+    elastic bond with offset at the neck cap while sintering (state 3, ``cap = "stop"``).
 
-    ``sprm`` = (active, switch_now, D_eff, gamma_s, sin(Psi/2), cos(Psi/2), c_neck, rstar_mode,
-    tensile_strength). ``switch_now``: the first step at the switch temperature, when every
-    contact in compression becomes bonded carrying its elastic force over (force continuity)."""
+    ``sprm`` slots: ``dem.sintering.S_*`` (the law and the cap among them). ``switch_now``: the
+    first step at the switch temperature, when every contact in compression becomes bonded
+    carrying its elastic force over (force continuity)."""
     E_star, G_star, E, beta, xi, mu = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
-    active = sprm[0] > 0.5
-    switch_now = sprm[1] > 0.5
-    D_eff = sprm[2]
-    gamma_s, sin_h, cos_h, c_neck = sprm[3], sprm[4], sprm[5], sprm[6]
-    rstar_mode = sprm[7]
-    sigma_t = sprm[8]
+    active = sprm[SN.S_ACTIVE] > 0.5
+    switch_now = sprm[SN.S_SWITCH_NOW] > 0.5
+    D_eff = sprm[SN.S_DEFF]
+    gamma_s, sin_h, cos_h = sprm[SN.S_GAMMA], sprm[SN.S_SIN_HALF], sprm[SN.S_COS_HALF]
+    law = int(sprm[SN.S_LAW])
+    cap = int(sprm[SN.S_CAP])
+    sigma_t = sprm[SN.S_SIGMA_T]
     for c in prange(pi.shape[0]):
         i = pi[c]
         j = pj[c]
@@ -204,7 +208,8 @@ def pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, f
         n2 = l2 * inv_d
         r_eff = radius[i] * radius[j] / rs
         m_eff = mass[i] * mass[j] / (mass[i] + mass[j])
-        r_star = r_eff if rstar_mode > 0.5 else min(radius[i], radius[j])
+        r_min = min(radius[i], radius[j])
+        r_star = force_radius(law, r_min, r_eff)
         a_max2 = (r_star * sin_h) ** 2
         v0 = vel[j, 0] - vel[i, 0] + L[0, 0] * l0 + L[0, 1] * l1 + L[0, 2] * l2
         v1 = vel[j, 1] - vel[i, 1] + L[1, 0] * l0 + L[1, 1] * l1 + L[1, 2] * l2
@@ -231,9 +236,11 @@ def pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, f
             else:
                 hist[c, 3] = 0.0
             hist[c, 4] = 0.0
-            hist[c, 5] = neck_update(0.0, c_neck, r_star, delta, a_max2)
+            hist[c, 7] = delta
+            a2_0 = neck_law(law, 0.0, delta, delta, r_min, r_eff)
+            hist[c, 5] = a2_0 if (cap == SN.CAP_NONE or a2_0 <= a_max2) else a_max2
             state = 1.0
-        elif active and state > 1.5:
+        elif active and state > 1.5 and state < 2.5:
             # re-heated bonded contact: back to the Maxwell law, force continuity
             a_ = math.sqrt(hist[c, 5])
             Neb, knb = bonded_elastic(model, delta - hist[c, 4], r_eff, a_, E_star, E, beta)
@@ -241,6 +248,8 @@ def pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, f
             state = 1.0
         elif (not active) and state > 0.5 and state < 1.5:
             state = 2.0
+        elif (not active) and state > 2.5:
+            state = 2.0  # equilibrium bond (cap "stop") cooled: the same bond, friction on again
         hist[c, 6] = state
         F0 = 0.0
         F1 = 0.0
@@ -253,7 +262,9 @@ def pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, f
             delta_t = delta
         elif state < 1.5:
             # Maxwell sintering contact
-            a2 = neck_update(hist[c, 5], c_neck, r_star, delta, a_max2)
+            a2 = neck_law(law, hist[c, 5], delta, hist[c, 7], r_min, r_eff)
+            if cap != SN.CAP_NONE and a2 > a_max2:
+                a2 = a_max2
             hist[c, 5] = a2
             a = math.sqrt(a2)
             d_e = delta - hist[c, 4]
@@ -273,8 +284,14 @@ def pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, f
             # damping of the elastic part of the approach rate only: dN_M / (k_n dt)
             N = NM - Fs + cn * (NM - NM_old) / (kn * dt)
             delta_t = -1.0  # no tangential force while sintering
+            if cap == SN.CAP_STOP and a2 >= a_max2:
+                # equilibrium neck: an elastic bond from the next step on, its offset set so that
+                # it carries the Maxwell force (force continuity)
+                hist[c, 4] = delta - bonded_offset(model, NM, r_eff, a, E_star, E, beta)
+                hist[c, 6] = 3.0
         else:
-            # bonded after sintering: Kelvin-Voigt on the elastic overlap, tension allowed
+            # bonded: after sintering (state 2), or at the neck cap while sintering (state 3):
+            # Kelvin-Voigt on the elastic overlap, tension allowed
             a = math.sqrt(hist[c, 5])
             Ne, kn = bonded_elastic(model, delta - hist[c, 4], r_eff, a, E_star, E, beta)
             cn = damping_coefficient(kn, m_eff, xi)
@@ -283,7 +300,8 @@ def pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, f
                 # bond broken: a cohesionless contact from now on
                 hist[c, 6] = 0.0
                 N = 0.0
-            delta_t = max(delta - hist[c, 4], a * a / r_eff)
+            # no tangential force while sintering (state 3)
+            delta_t = max(delta - hist[c, 4], a * a / r_eff) if state < 2.5 else -1.0
         F0 = N * n0
         F1 = N * n1
         F2 = N * n2

@@ -20,6 +20,7 @@ from .packing import (cube_for_fraction, height_for_fraction, random_loose_box, 
                       sample_radii)
 from .versions import library_versions
 from .simulation import SETTLE_FORCE_RATIO, ContactModel, Simulation, SimulationError, Walls
+from .sintering import DEFAULT_CAP, DEFAULT_LAW
 
 VERSION = "0.1.0"
 
@@ -188,7 +189,8 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
                            radius: float = 10e-6, temperature: float = 1673.15, load: float = 0.0,
                            duration: float = 1800.0, initial_overlap: float = 1e-3, inertia_target: float = 1e-3,
                            mass_scaling: float = 1.0, chunk_steps: int = 200, n_output: int = 100,
-                           c_neck: float = 2.0, rstar: str = "min", max_steps: int = 5_000_000) -> xr.Dataset:
+                           sintering_law: str = DEFAULT_LAW, neck_cap: str = DEFAULT_CAP,
+                           max_steps: int = 5_000_000) -> xr.Dataset:
     """Two equal spheres sintering at a constant ``temperature`` [K] (>= 0.5 T_m), free
     (``load = 0``) or pressed together by a constant force ``load`` [N] (SPEC 5).
 
@@ -198,7 +200,8 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
     the approach rate over 2R, ``p = N / (2R)^2``) equals ``inertia_target``, changing by at most a
     factor 2 per chunk; the Maxwell contact is invariant under this rescaling in the inertia-free
     limit (SPEC 4). Records over physical time: penetration, neck radius, Maxwell force,
-    viscous overlap, the time scaling used.
+    viscous overlap, contact state, the time scaling used. ``sintering_law``, ``neck_cap``: see
+    :mod:`dem.sintering` (SPEC 3.3).
     """
     material = material or get_material()
     contact = (contact or ContactModel()).resolved(material)
@@ -220,7 +223,7 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
     pos = np.array([[c, c, c - d0 / 2], [c, c, c + d0 / 2]])
     sim = Simulation(pos, [R, R], material, contact, H=np.eye(3) * 8 * R * scale, periodic=[False] * 3,
                      mass_scaling=mass_scaling, overlap_limit=None)
-    sim.enable_sintering(time_scaling=1.0, c_neck=c_neck, rstar=rstar)
+    sim.enable_sintering(time_scaling=1.0, law=sintering_law, cap=neck_cap)
     sim.set_temperature(temperature)
     sim.ext_force[0, 2] = load
     sim.ext_force[1, 2] = -load
@@ -228,7 +231,7 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
     Fs0 = math.pi * material.surface_energy * 4 * R * scale * (1 - math.cos(0.5 * material.dihedral_angle))
     t_phys = 0.0
     s_t = 1.0
-    rec = {k: [] for k in ("t", "delta", "a", "NM", "dv", "st", "ke")}
+    rec = {k: [] for k in ("t", "delta", "a", "NM", "dv", "st", "ke", "state")}
     t_rec = np.geomspace(duration * 1e-4, duration, int(n_output))
     k_rec = 0
 
@@ -263,6 +266,7 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
             rec["a"].append(float(a[0]) if len(a) else 0.0)
             rec["NM"].append(float(NM[0]) if len(NM) else 0.0)
             rec["dv"].append(float(dv[0]) if len(dv) else 0.0)
+            rec["state"].append(float(st[0]) if len(st) else 0.0)
             rec["st"].append(s_t)
             rec["ke"].append(sim.kinetic_energy)
             k_rec += 1
@@ -282,12 +286,14 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
         raise SimulationError(cause, sim.step, sim.t, sim._save_failure(sim.snapshot(), cause))
     attrs = _provenance("two_particle_sintering", material, contact, radius=R, temperature=temperature, load=load,
                         duration=duration, initial_overlap=initial_overlap, inertia_target=inertia_target,
-                        mass_scaling=mass_scaling, c_neck=c_neck, sintering_radius=rstar, steps=steps)
+                        mass_scaling=mass_scaling, sintering_law=sintering_law, neck_cap=neck_cap, steps=steps)
     return xr.Dataset(
         {"penetration": _var(("time",), rec["delta"], "m", "overlap delta = 2R(T) - d"),
          "neck_radius": _var(("time",), rec["a"], "m", "grain-boundary (neck) radius a"),
          "maxwell_force": _var(("time",), rec["NM"], "N", "Maxwell branch force N_M"),
          "viscous_overlap": _var(("time",), rec["dv"], "m", "viscous overlap delta_v"),
+         "contact_state": _var(("time",), rec["state"], "1",
+                               "0 Kelvin-Voigt, 1 sintering, 2 bonded, 3 at the neck cap (cap 'stop')"),
          "time_scaling": _var(("time",), rec["st"], "1", "time scaling factor in use"),
          "kinetic_energy": _var(("time",), rec["ke"], "J", "kinetic energy (scaled masses)")},
         coords={"time": ("time", np.asarray(rec["t"]), {"units": "s", "long_name": "physical time"})},
@@ -552,13 +558,14 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
                  mass_scaling: float = 1.0, mass_scaling_mode: str = "uniform",
                  mass_scaling_radius: float | None = None, safety: float = 0.2, min_steps_per_stage: int = 2000,
                  chunk_steps: int = 200, rate_window: int = 1000, n_output: int = 40, servo_band: float = 0.02,
-                 c_neck: float = 2.0, rstar: str = "min", die_expansion: float | None = None,
+                 sintering_law: str = DEFAULT_LAW, neck_cap: str = DEFAULT_CAP, die_expansion: float | None = None,
                  checkpoint: str | None = None,
                  checkpoint_every: int = 5, stop_after_records: int | None = None, progress: bool = False,
                  packing_kw: dict | None = None) -> xr.Dataset:
     """The full hot-pressing protocol in the die (SPEC 6): loading, heating, sintering, cooling,
     unloading, driven by a :class:`dem.schedule.ProcessSchedule` (default: the paper's 1400 degC,
-    30 min hold at ``pressure``, with the documented default ramps).
+    30 min hold at ``pressure``, with the documented default ramps). ``sintering_law``, ``neck_cap``:
+    the named sintering law and neck-cap behaviour of :mod:`dem.sintering` (SPEC 3.3).
 
     Temperature is uniform and prescribed; thermal expansion acts in every stage.
     **[decision]** The die wall expands with the coefficient ``die_expansion`` (default: the
@@ -614,7 +621,7 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
                      H=np.diag([2 * R, 2 * R, h0 * 1.05 + 2 * packing.radii.max()]), periodic=[False] * 3,
                      walls=_die_walls(R, h0), mass_scaling=mass_scaling, mass_scaling_mode=mass_scaling_mode,
                      mass_scaling_radius=mass_scaling_radius, safety=safety, overlap_limit=0.05)
-    sim.enable_sintering(time_scaling=1.0, c_neck=c_neck, rstar=rstar)
+    sim.enable_sintering(time_scaling=1.0, law=sintering_law, cap=neck_cap)
     alpha_die = material.thermal_expansion if die_expansion is None else float(die_expansion)
     if not np.isfinite(alpha_die) or alpha_die < 0:
         raise ValueError(f"scene.die_expansion must be >= 0 1/K, got {die_expansion!r}")
@@ -748,7 +755,7 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
                         chunk_steps=int(chunk_steps), rate_window=int(rate_window), safety=safety,
                         n_particles=len(packing.radii), die_diameter=2 * R,
                         seed=packing.seed, steps=sim.step, wall_time=_time.perf_counter() - wall0,
-                        neighbor_rebuilds=sim.rebuilds, c_neck=c_neck, sintering_radius=rstar,
+                        neighbor_rebuilds=sim.rebuilds, sintering_law=sintering_law, neck_cap=neck_cap,
                         stage_names=" ".join(schedule.names),
                         stage_boundaries=" ".join(f"{x:.17g}" for x in b))
     t = np.asarray(out["t"])

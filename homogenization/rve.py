@@ -38,6 +38,7 @@ from dem.material import T_ROOM, Material, get_material
 from dem.scenes import VERSION, periodic_packing
 from dem import kernels as K
 from dem.versions import library_versions
+from dem.sintering import DEFAULT_CAP, DEFAULT_LAW
 from dem.simulation import SETTLE_FORCE_RATIO, ContactModel, Simulation
 
 __all__ = ["Control", "RVE", "CONTROLS", "run_rve_case", "generate_rve", "SettlingError", "SETTLE_MAX_STEPS"]
@@ -197,14 +198,15 @@ class RVE:
     material, contact : NiAl and Hertz by default (SPEC 2-3)
     inertia_target : the target inertia number of the time scaling (SPEC 4)
     mass_scaling : ``s_m`` on every mass (SPEC 4); the time scaling does the rest
-    c_neck, rstar : the neck law and the radius of the sintering force (SPEC 3.3 decisions)
+    sintering_law, neck_cap : the sintering law and the neck-cap behaviour (SPEC 3.3, :mod:`dem.sintering`)
     chunk_steps : steps between control and scaling updates
     servo_band : stress error (as a fraction of the reference stress) that asks for the full rate
     """
 
     def __init__(self, positions, radii, H, material: Material | None = None, contact: ContactModel | None = None, *,
-                 inertia_target: float = 1e-3, mass_scaling: float = 1.0, safety: float = 0.2, c_neck: float = 2.0,
-                 rstar: str = "min", chunk_steps: int = 100, servo_band: float = 0.05, seed=None):
+                 inertia_target: float = 1e-3, mass_scaling: float = 1.0, safety: float = 0.2,
+                 sintering_law: str = DEFAULT_LAW, neck_cap: str = DEFAULT_CAP, chunk_steps: int = 100,
+                 servo_band: float = 0.05, seed=None):
         self.material = material or get_material()
         self.contact = (contact or ContactModel("hertz")).resolved(self.material)
         for key, v in (("inertia_target", inertia_target), ("mass_scaling", mass_scaling),
@@ -215,12 +217,12 @@ class RVE:
             raise ValueError(f"RVE: chunk_steps must be >= 1, got {chunk_steps!r}")
         self.sim = Simulation(positions, radii, self.material, self.contact, H=H, periodic=[True] * 3,
                               mass_scaling=mass_scaling, safety=safety)
-        self.sim.enable_sintering(time_scaling=1.0, c_neck=c_neck, rstar=rstar)
+        self.sim.enable_sintering(time_scaling=1.0, law=sintering_law, cap=neck_cap)
         self.inertia_target = float(inertia_target)
         self.mass_scaling = float(mass_scaling)
         self.chunk_steps = int(chunk_steps)
         self.servo_band = float(servo_band)
-        self.c_neck, self.rstar, self.seed = c_neck, rstar, seed
+        self.sintering_law, self.neck_cap, self.seed = sintering_law, neck_cap, seed
         self.time = 0.0  # physical time [s]
         self.s_t = None  # time scaling in use (None: not yet chosen)
         self.m_solid = float(np.sum(self.material.density * 4 / 3 * np.pi * self.sim.radius0**3))
@@ -493,7 +495,7 @@ class RVE:
         attrs = library_versions() | {"scene": "periodic_rve", "control": control.name, "n_particles": len(sim.radius0),
                  "seed": -1 if self.seed is None else int(self.seed), "inertia_target": self.inertia_target,
                  "mass_scaling": self.mass_scaling, "servo_band": self.servo_band, "chunk_steps": self.chunk_steps,
-                 "c_neck": self.c_neck, "sintering_radius": self.rstar, "elastic": self.contact.elastic,
+                 "sintering_law": self.sintering_law, "neck_cap": self.neck_cap, "elastic": self.contact.elastic,
                  "steps": sim.step - steps0, "stopped": stopped, "wall_time": _time.perf_counter() - wall0,
                  "reference_stress": p_ref, "initial_density": rho0,
                  "stress_mask": " ".join(str(int(v)) for v in control.stress_mask.reshape(-1)),
@@ -549,7 +551,8 @@ def _cached_packing(n_particles, seed, jamming_pressure, elastic, material_json)
 def run_rve_case(*, control: str, pressure: float = 0.0, temperature: float = 1673.15, n_particles: int = 300,
                  seed: int = 0, jamming_pressure: float = 0.1e6, final_density: float | None = 0.8,
                  duration: float | None = None, axis: str = "z", strain_rate=None, inertia_target: float = 2e-3,
-                 mass_scaling: float = 1.0, elastic: str = "hertz", c_neck: float = 2.0, rstar: str = "min",
+                 mass_scaling: float = 1.0, elastic: str = "hertz", sintering_law: str = DEFAULT_LAW,
+                 neck_cap: str = DEFAULT_CAP,
                  compaction_pressure: float = 0.0, n_output: int = 40, max_steps: int = 5_000_000,
                  max_strain: float = 0.25, material: dict | None = None, label: str = "",
                  progress: bool = False) -> xr.Dataset:
@@ -577,7 +580,7 @@ def run_rve_case(*, control: str, pressure: float = 0.0, temperature: float = 16
     pos, rad, H = _cached_packing(int(n_particles), int(seed), float(jamming_pressure), elastic,
                                   json.dumps(material or {}, sort_keys=True))
     rve = RVE(pos, rad, H, mat, ContactModel(elastic), seed=seed, inertia_target=inertia_target,
-              mass_scaling=mass_scaling, c_neck=c_neck, rstar=rstar)
+              mass_scaling=mass_scaling, sintering_law=sintering_law, neck_cap=neck_cap)
     case_attrs = {"case_pressure": float(pressure), "case_axis": str(axis), "case_temperature": float(temperature),
                   "compaction_pressure": float(compaction_pressure), "label": str(label)}
     if control == "compaction":

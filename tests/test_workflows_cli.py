@@ -412,7 +412,7 @@ def test_two_particle_sintering_scene(tmp_path):
                    overrides={"protocol": {"duration": 60.0}, "numerics": {"n_output": 12}})
     assert ds.attrs["scene"] == "two_particle_sintering" and ds.sizes["time"] == 12
     assert math.isclose(ds.attrs["temperature"], 1673.15, rel_tol=1e-12)  # temperature_C = 1400
-    assert ds.attrs["c_neck"] == 2.0 and ds.attrs["sintering_radius"] == "min"
+    assert ds.attrs["sintering_law"] == "coble_min" and ds.attrs["neck_cap"] == "creep"
     t = ds["time"].values
     # records are log-spaced up to the duration; each lands within one (scaled) step after its time
     assert np.all(np.diff(t) > 0) and 60.0 <= t[-1] < 60.0 * (1 + 1e-3) and t[0] < 1e-2
@@ -581,16 +581,16 @@ def test_sintering_unknown_and_foreign_keys():
     _error(_with(TPS_SCENE, packing={"seed": 1}), "section [packing] is not used")
     _error(_with(HP_SCENE, numerics={"expected_strain": 0.1}), "numerics.expected_strain", "only by die")
     _error(_with(HP_SCENE, numerics={"max_steps": 10}), "numerics.max_steps", "not used")
-    _error({"scene": {"kind": "die"}, "contact": {"neck_coefficient": 2}}, "contact.neck_coefficient",
+    _error({"scene": {"kind": "die"}, "contact": {"sintering_law": "paper"}}, "contact.sintering_law",
            "not used by a die scene")
     _error({"scene": {"kind": "die", "die_expansion": 0.0}}, "scene.die_expansion", "only by hot_pressing")
     _error({"scene": {"kind": "two_particle"}, "protocol": {"temperature": 1600.0}}, "protocol.temperature")
 
 
 def test_sintering_option_values():
-    _error(_with(TPS_SCENE, contact={"neck_coefficient": 3}), "contact.neck_coefficient", "one of 2, 1", "3")
-    _error(_with(TPS_SCENE, contact={"sintering_radius": "reff"}), "contact.sintering_radius",
-           "did you mean 'r_eff'")
+    _error(_with(TPS_SCENE, contact={"sintering_law": "papr"}), "contact.sintering_law", "did you mean 'paper'")
+    _error(_with(TPS_SCENE, contact={"neck_cap": "stopp"}), "contact.neck_cap", "did you mean 'stop'")
+    _error(_with(TPS_SCENE, contact={"neck_coefficient": 2}), "contact.neck_coefficient")  # the former option
     _error(_with(HP_SCENE, scene={"die_expansion": -1e-6}), "scene.die_expansion", "-1e-06")
     _error(_with(TPS_SCENE, protocol={"initial_overlap": 0.2}), "protocol.initial_overlap", "(0, 0.1)")
     _error(_with(TPS_SCENE, protocol={"load": -1.0}), "protocol.load", ">= 0")
@@ -598,9 +598,9 @@ def test_sintering_option_values():
     _error(_with(HP_SCENE, protocol={"cooling_rate_K_per_min": -20.0}), "protocol.cooling_rate_K_per_min")
     _error(_with(HP_SCENE, numerics={"min_steps_per_stage": 0}), "numerics.min_steps_per_stage", ">= 1")
     _error(_with(HP_SCENE, scene={"die_diameter": 40e-6}), "scene.die_diameter", "too small")
-    s = load_scene(_with(TPS_SCENE, contact={"neck_coefficient": 1, "sintering_radius": "r_eff"},
+    s = load_scene(_with(TPS_SCENE, contact={"sintering_law": "paper", "neck_cap": "stop"},
                          numerics={"chunk_steps": 50}))
-    assert (s.kwargs["c_neck"], s.kwargs["rstar"], s.kwargs["chunk_steps"]) == (1.0, "r_eff", 50)
+    assert (s.kwargs["sintering_law"], s.kwargs["neck_cap"], s.kwargs["chunk_steps"]) == ("paper", "stop", 50)
     assert s.contact.elastic == "hertz" and s.table  # a table by default
     hp = load_scene(_with(HP_SCENE, scene={"die_expansion": 0.0}))
     assert hp.kwargs["die_expansion"] == 0.0 and hp.packing_kw["n_particles"] == 200

@@ -6,7 +6,8 @@ A scene file has the sections of DESIGN "Scene files"::
                 plus the geometry
     [material]  preset = "NiAl" and overrides of any :class:`dem.material.Material` field
     [contact]   elastic = "hertz" | "linear", friction, damping_ratio, rotation (SPEC 3.1); for the
-                sintering kinds neck_coefficient and sintering_radius (SPEC 3.3)
+                sintering kinds sintering_law = "coble_min" | "kratos" | "paper" | "paper_half"
+                and neck_cap = "creep" | "stop" | "none" (SPEC 3.3, :mod:`dem.sintering`)
     [packing]   size distribution (:func:`dem.packing.sample_radii`), seed, generation, or a file
     [protocol]  what is done to the sample (for hot_pressing: the five-stage
                 :class:`dem.schedule.ProcessSchedule`)
@@ -69,6 +70,7 @@ import numpy as np
 import xarray as xr
 
 from dem.material import PRESETS, Material, get_material
+from dem.sintering import CAPS as SN_CAPS, DEFAULT_CAP as SN_DEFAULT_CAP, DEFAULT_LAW as SN_DEFAULT_LAW, LAWS as SN_LAWS
 
 KINDS = ("two_particle", "die", "periodic", "two_particle_sintering", "hot_pressing")
 TP, DIE, PER = frozenset({"two_particle"}), frozenset({"die"}), frozenset({"periodic"})
@@ -161,10 +163,14 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "friction": Key("float", lo=0.0, lo_open=False, doc="Coulomb coefficient (default: material)"),
         "damping_ratio": Key("float", lo=0.0, lo_open=False, doc="xi of Eq. 9 (default: material)"),
         "rotation": Key("bool", doc="particle rotation (default: on when friction > 0)"),
-        "neck_coefficient": Key("float", SINTER, choices=(2.0, 1.0),
-                                doc="c_neck of the neck law a^2 = c R* delta: 2 (Coble) or 1 (geometric)"),
-        "sintering_radius": Key("str", SINTER, choices=("min", "r_eff"),
-                                doc="R* of the sintering law: min(r_i, r_j) or r_eff (Eq. 17 as printed)"),
+        "sintering_law": Key("str", SINTER, choices=tuple(SN_LAWS),
+                             doc="sintering law (SPEC 3.3): coble_min (default: R* = min(r_i, r_j), a^2 = 2 R* "
+                                 "delta), kratos (the authors' code: a = 1.43 sqrt(R*^2 - (b/2)^2)), paper "
+                                 "(Eqs. 17-20 as printed: r_eff, a^2 = 2 r_eff delta), paper_half (Eq. 18 read "
+                                 "as a_0 = sqrt(r_eff delta_0 / 2))"),
+        "neck_cap": Key("str", SINTER, choices=tuple(SN_CAPS),
+                        doc="at the neck cap a_max: creep (default: neck frozen, the dashpot goes on), stop "
+                            "(elastic bond with offset, no more approach), none (the neck keeps its law)"),
     },
     "packing": {
         "distribution": Key("str", DIES | PER, choices=tuple(DISTRIBUTIONS), doc="size distribution"),
@@ -591,8 +597,8 @@ def _build(kind, cfg, path, base, celsius_given=frozenset()) -> Scene:
         msg = e.args[0] if e.args else str(e)
         key = next((f"material.{k}" for k in m_over if f"material.{k}" in str(msg)), None)
         raise SceneError(str(msg), path=path, key=key) from None
-    sinter_kw = {"c_neck": con.pop("neck_coefficient", 2.0), "rstar": con.pop("sintering_radius", "min")} \
-        if kind in SINTER else {}
+    sinter_kw = {"sintering_law": con.pop("sintering_law", SN_DEFAULT_LAW),
+                 "neck_cap": con.pop("neck_cap", SN_DEFAULT_CAP)} if kind in SINTER else {}
     try:
         contact = ContactModel(**con)
     except ValueError as e:
