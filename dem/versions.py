@@ -6,7 +6,16 @@ from __future__ import annotations
 import functools
 from importlib import metadata
 
-__all__ = ["LIBRARIES", "library_versions"]
+__all__ = ["LIBRARIES", "library_versions", "MODEL_REVISION"]
+
+# The revision of the numerics: part of every task key of the result store (with the package
+# version, ``workflows.store.model_version``), so results of another revision are recomputed,
+# never reused. Bump rule: add one whenever a change can change the numbers of any result (a
+# contact law, an integrator or time-scaling detail, a settling criterion, a default parameter,
+# compiler flags), in the same commit as that change; never for refactors that keep every result
+# bit for bit. History: 1 up to the numba cache lock; 2 kernels without fast-math, packings settle
+# by the unbalanced-force ratio (SETTLE_MAX_STEPS).
+MODEL_REVISION = 2
 
 # attribute name -> distribution name
 LIBRARIES = {"numba_version": "numba", "llvmlite_version": "llvmlite", "numpy_version": "numpy",

@@ -23,7 +23,7 @@ import xarray as xr
 import workflows  # noqa: F401 - ds.sinter
 from workflows import cli
 from workflows.pipeline import olevsky_table, run_multiscale, run_workflow_sweep
-from workflows.store import COMPLETE_ATTR, Store, canonical_json, task_key
+from workflows.store import COMPLETE_ATTR, Store, canonical_json, model_version, task_key
 from workflows.sweep import dask_client, run_sweep
 from workflows.tasks import olevsky_closed_die
 from workflows.workflow import load_workflow
@@ -52,8 +52,8 @@ def _neck(store, kind, key):
 # ------------------------------------------------------------------------------------------------
 def test_task_key_is_sha256_of_canonical_json():
     key = task_key("t", {"b": [1.5, "x"], "a": 1})
-    text = '{"params":{"a":1,"b":[1.5,"x"]},"task":"t"}'
-    assert canonical_json({"task": "t", "params": {"b": [1.5, "x"], "a": 1}}) == text
+    text = '{"model":"%s","params":{"a":1,"b":[1.5,"x"]},"task":"t"}' % model_version()
+    assert canonical_json({"task": "t", "params": {"b": [1.5, "x"], "a": 1}, "model": model_version()}) == text
     assert key == hashlib.sha256(text.encode()).hexdigest()
     # order of keys does not matter; an int and a float are different parameters; numpy == python
     assert task_key("t", {"a": 1, "b": [1.5, "x"]}) == key
@@ -106,8 +106,11 @@ def test_open_mfdataset_over_a_run_folder(tmp_path):
         assert m.sizes["task"] == 3 and list(m["task"].values) == sorted(set(res.keys))
         for k, ds in zip(res.keys, res.datasets()):
             np.testing.assert_array_equal(m["neck_radius"].sel(task=k).values, ds["neck_radius"].values)
-    with xr.open_mfdataset(str(tmp_path / "tasks" / "two_particle_sintering" / "*.nc"), combine="nested",
-                           concat_dim="task", join="outer") as m:
+            np.testing.assert_array_equal(m["time"].sel(task=k).values, ds["time"].values)
+            assert float(m["temperature"].sel(task=k)) == dict(zip(res.keys, res.params))[k]["temperature"]
+    from workflows.store import MF_OPTIONS, as_run
+    with xr.open_mfdataset(str(tmp_path / "tasks" / "two_particle_sintering" / "*.nc"), preprocess=as_run,
+                           **MF_OPTIONS) as m:
         assert m.sizes["task"] == 3
 
 
@@ -247,17 +250,18 @@ def test_every_shipped_workflow_is_run_here():
                 assert "#" in s, f"{name}: key without a comment: {s}"
 
 
-def test_shipped_sweep_workflow_on_the_local_cluster(tmp_path, client, capsys):
+def test_shipped_sweep_workflow_on_the_local_cluster(tmp_path, client):
     wf = load_workflow(SCENES / "sweep_two_particle_sintering.toml")
     res = run_workflow_sweep(wf, tmp_path, client=client, progress=False)
     assert res.ok and len(res.computed) == 6  # 3 temperatures x 2 radii
     with res.open_mfdataset() as m:
-        assert m.sizes["task"] == 6
-        neck = m["neck_radius"].isel(time=-1).values
+        assert m.sizes["task"] == 6 and (m["n_records"] == m.sizes["record"]).all()
+        assert sorted(set(map(float, m["radius"].values))) == [5e-6, 10e-6]  # the grid as coordinates
+        neck = m["neck_radius"].isel(record=-1).values
     # the neck grows faster when hotter (D_eff Arrhenius) and relative to a smaller sphere:
     # every run grew its neck from the initial contact, and the spread is real
     assert np.all(neck > 0) and neck.max() / neck.min() > 1.5
-    assert "6 computed" in capsys.readouterr().out
+    assert "6 computed" in (tmp_path / "run.log").read_text()
 
 
 def test_multiscale_frictionless_reproduces_the_closed_die_ode(tmp_path):

@@ -11,6 +11,10 @@ RVE runs and :func:`workflows.tasks.olevsky_closed_die`::
     ds.sinter.stage("sintering")            # the records of one process stage
     ds.sinter.compare_measured()            # simulated vs Table 2 of the paper, point by point
 
+A sweep dataset (``workflows.store.Store(DIR).open_mfdataset(kind)``: dims ``task, record``,
+``time`` a coordinate) gives one run with ``sw.sinter.run(key)`` (or ``sw.isel(task=0).sinter``):
+the run's own records (the padding at its end dropped, ``n_records``) over ``time``.
+
 Measured points: ``benchmarks/data/nial_hot_pressing_density.csv`` (Table 2 of Nosewicz et al.
 2017) at the dataset's pressure. The paper gives no times; the assumption of
 ``benchmarks/paper_fig9.py`` is used: points 1-3 on the heating ramp at 1100, 1250 and 1400 degC,
@@ -44,12 +48,28 @@ def _text_list(v):
     return v.split() if isinstance(v, str) else [str(x) for x in np.atleast_1d(v)]
 
 
+def _one_run(ds: xr.Dataset) -> xr.Dataset:
+    """One task of a sweep dataset (dim ``record``, coordinate ``time(record)``, no ``task`` dim)
+    back over ``time``, its first ``n_records`` records; anything else unchanged."""
+    if "record" in ds.dims and "task" not in ds.dims and "time" in ds.coords and ds["time"].dims == ("record",):
+        n = int(ds["n_records"]) if "n_records" in ds.coords and ds["n_records"].ndim == 0 else ds.sizes["record"]
+        ds = ds.isel(record=slice(0, n)).swap_dims({"record": "time"}).drop_vars("record")
+    return ds
+
+
 @xr.register_dataset_accessor("sinter")
 class SinterAccessor:
     """``ds.sinter``: density, densification rate, stages, comparison with measured points."""
 
     def __init__(self, ds: xr.Dataset):
-        self._ds = ds
+        self._ds = _one_run(ds)
+
+    def run(self, task) -> xr.Dataset:
+        """One run of a sweep dataset (dims ``task, record``) in the layout of a single result:
+        over ``time``, its padding dropped."""
+        if "task" not in self._ds.dims:
+            raise KeyError("this dataset has no task dimension (it is one run already)")
+        return _one_run(self._ds.sel(task=task))
 
     # -- the density history --------------------------------------------------------------------
     @property

@@ -12,6 +12,11 @@ finite numbers, particle counts, ...), ``--set`` items, the numbers of ``--threa
 a scheduler file that exists; not together with ``--workers``) and the output location ``-o``
 (:func:`workflows.scenefile.check_writable`: its folder, or the nearest existing folder above a run
 folder still to be created, must be a writable folder; probed with a file removed at once).
+
+Every subcommand takes ``--log-level`` (DEBUG | INFO | WARNING | ERROR | CRITICAL, default INFO):
+the ``multisinter`` log (:mod:`workflows.logs`: progress, status, failed tasks) goes to stderr
+from that level up; ``sweep`` and ``multiscale`` also write it to ``DIR/run.log``. The commands
+print only their own summary lines to stdout.
 """
 from __future__ import annotations
 
@@ -200,8 +205,8 @@ def add_sweep(sub):
                     "recorded under DIR/errors/<kind>/ while the rest goes on.",
         epilog="Exit status: 0 every task done; 1 some tasks failed (recorded); 2 bad workflow file or "
                "arguments. Example: multisinter sweep workflows/scenes/sweep_two_particle_sintering.toml "
-               "-o results/sweep --workers 2. Analyse with xarray.open_mfdataset('DIR/tasks/KIND/*.nc', "
-               "combine='nested', concat_dim='task').")
+               "-o results/sweep --workers 2. Analyse with workflows.store.Store('DIR').open_mfdataset('KIND') "
+               "(dims task, record; time and the task parameters as coordinates). The log: DIR/run.log.")
     p.add_argument("workflow", metavar="WORKFLOW.toml", help="the workflow file")
     p.add_argument("-o", "--output", metavar="DIR", required=True, help="run folder (created if missing)")
     _cluster_options(p)
@@ -217,7 +222,8 @@ def cmd_sweep(args) -> int:
     _cluster_args(args, wf)
     res = run_workflow_sweep(wf, out, scheduler=args.scheduler, n_workers=args.workers, retries=args.retries,
                              progress=args.progress)
-    print(f"results: {res.store.folder(res.kind)}")
+    print(res.summary())
+    print(f"results: {res.store.folder(res.kind)} (log: {Path(out) / 'run.log'})")
     return EXIT_OK if res.ok else EXIT_FAILED
 
 
@@ -249,11 +255,17 @@ def cmd_multiscale(args) -> int:
     wf = load_workflow(args.workflow, parse_set(args.set) or None)
     _cluster_args(args, wf)
     try:
-        run_multiscale(wf, out, scheduler=args.scheduler,
-                       n_workers=args.workers, retries=args.retries, progress=args.progress, report=args.report)
+        man = run_multiscale(wf, out, scheduler=args.scheduler,
+                             n_workers=args.workers, retries=args.retries, progress=args.progress, report=args.report)
     except PipelineError as e:
-        print(f"{PROG}: error: {e}", file=sys.stderr)
+        print(f"{PROG}: error: {e} (log: {Path(out) / 'run.log'})", file=sys.stderr)
         return EXIT_FAILED
+    stages = ", ".join(f"{k} {v}" if isinstance(v, str) else f"{k} {v['computed']} computed, {v['cached']} reused"
+                       for k, v in man["stages"].items())
+    stale = sum(man.get("stale", {}).values())
+    report = Path(out) / man["report"] if "report" in man else "not written"
+    print(f"done in {man['wall_s']:.1f} s: {stages}; {stale} stale results recomputed; report: {report}; "
+          f"log: {Path(out) / 'run.log'}")
     return EXIT_OK
 
 
@@ -274,7 +286,11 @@ def add_report(sub):
 
 def cmd_report(args) -> int:
     from .report import make_report
+    from .store import Store
     print(f"wrote {make_report(args.run, args.output)}")
+    summ = Store(args.run).summary()
+    if summ:
+        print("stored results: " + "; ".join(f"{k} {c['valid']} valid, {c['stale']} stale" for k, c in summ.items()))
     return EXIT_OK
 
 
@@ -294,14 +310,20 @@ def build_parser() -> argparse.ArgumentParser:
         v = "unknown"
     parser.add_argument("--version", action="version", version=f"{PROG} {v}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    from .logs import LEVELS
     for add in COMMANDS.values():
-        add(sub)
+        p = add(sub)
+        p.add_argument("--log-level", metavar="LEVEL", default="INFO", type=str.upper, choices=LEVELS,
+                       help="log on stderr from this level up: " + " | ".join(LEVELS) + " (default: INFO); "
+                            "sweep and multiscale also write the log to DIR/run.log")
     return parser
 
 
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    from .logs import configure
+    configure(args.log_level)
     try:
         return args.func(args)
     except SceneError as e:

@@ -24,11 +24,17 @@ only what is missing:
 4. **Report** (:func:`workflows.report.make_report`): ``DIR/report/index.md`` and its PNGs.
 
 ``DIR/manifest.json`` names the products; ``DIR/workflow.toml`` is a copy of the workflow file
-and ``DIR/workflow.json`` its validated content.
+and ``DIR/workflow.json`` its validated content; ``DIR/run.log`` the log of every run in the folder
+(:func:`workflows.logs.run_log`: the stages, every failed task with its traceback, dask's warnings).
+
+Every stored result carries the model version in its key (:mod:`workflows.store`): a result of
+another model version is stale and recomputed, never reused; ``manifest["stale"]`` counts, per
+kind, the stale results this run replaced, and the report says so.
 """
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 import time
 from pathlib import Path
@@ -36,8 +42,9 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from .logs import get_logger, run_log
 from .scenefile import SceneError, check_writable, write_atomic
-from .store import Store, _write_json_atomic, canonical_json, task_key
+from .store import Store, _write_json_atomic, canonical_json, model_version, task_key
 from .sweep import SweepResult, run_sweep
 from .tasks import olevsky_closed_die, olevsky_from_params
 from .workflow import Workflow, load_workflow
@@ -46,21 +53,33 @@ __all__ = ["PipelineError", "run_multiscale", "run_workflow_sweep", "stored", "o
            "table_coverage"]
 
 
+log = get_logger("pipeline")
+
+
 class PipelineError(RuntimeError):
     """A stage of the pipeline could not finish (its message says which and where the errors are)."""
 
 
-def stored(store: Store, kind: str, name: str, params: dict, compute, extra_attrs=None):
+def stored(store: Store, kind: str, name: str, params: dict, compute, extra_attrs=None, stale=None):
     """The result of the step ``name(params)``: loaded from the store when a valid file exists,
-    else ``compute()``-d and stored. Returns ``(dataset, key, was_cached)``."""
+    else ``compute()``-d and stored; a stale result of the same step (another model version) is
+    deleted once the new one is written and counted in ``stale[kind]`` (a dict, if given).
+    Returns ``(dataset, key, was_cached)``."""
     key = task_key(name, params)
     status = store.status(kind, key)
     if status == "valid":
         return store.load(kind, key), key, True
     if status != "missing":
         store.path(kind, key).unlink()
+    old = store.stale(kind).get((name, canonical_json(params)), [])
+    if old:
+        log.info("%s: the stored result of %s is stale (another model version): recomputing", kind, name)
     ds = compute()
     store.write(kind, key, ds, name, params, extra_attrs)
+    for q in old:
+        q.unlink(missing_ok=True)
+    if stale is not None and old:
+        stale[kind] = stale.get(kind, 0) + 1
     return store.load(kind, key), key, False
 
 
@@ -140,8 +159,8 @@ def _client(wf: Workflow, scheduler, n_workers, verbose=True):
 
 
 def _say(msg, quiet):
-    if not quiet:
-        print(msg, flush=True)
+    """A status line: INFO (DEBUG with ``quiet``) on the ``multisinter.pipeline`` logger."""
+    log.log(logging.DEBUG if quiet else logging.INFO, msg)
 
 
 def run_workflow_sweep(wf: Workflow, out, client=None, scheduler=None, n_workers=None, retries=None,
@@ -150,7 +169,12 @@ def run_workflow_sweep(wf: Workflow, out, client=None, scheduler=None, n_workers
     workflow with ``homogenization.material = "table"`` (the cases of one packing seed prefer one
     worker, which then generates that packing once). ``client``: a ``distributed.Client``; ``None``
     starts a cluster (``scheduler`` / ``n_workers`` / ``[cluster]``); ``False`` runs the tasks one
-    after the other in this process (no dask; the tests use it)."""
+    after the other in this process (no dask; the tests use it). Logs to ``out/run.log``."""
+    with run_log(out):
+        return _workflow_sweep(wf, out, client, scheduler, n_workers, retries, progress, quiet)
+
+
+def _workflow_sweep(wf, out, client, scheduler, n_workers, retries, progress, quiet) -> SweepResult:
     store = Store(out)
     retries = wf.retries if retries is None else retries
     group = None
@@ -170,7 +194,7 @@ def run_workflow_sweep(wf: Workflow, out, client=None, scheduler=None, n_workers
                         group=group)
     _say(res.summary(), quiet)
     if res.failed:
-        _say(f"failed tasks recorded under {store.root / 'errors' / res.kind}", quiet)
+        log.warning("%d failed tasks recorded under %s", len(res.failed), store.root / "errors" / res.kind)
     return res
 
 
@@ -197,10 +221,21 @@ def run_multiscale(source, out, overrides=None, client=None, scheduler=None, n_w
     for k, p in paths.items():
         check_writable(p, f"output.{k}", folder=k != "table", create=True, path=wf.path)
     _prepare(out, wf)
+    with run_log(out):
+        log.info("multiscale workflow %r (model %s) into %s", wf.name, model_version(), out)
+        try:
+            return _stages(wf, out, paths, client, scheduler, n_workers, retries, progress, report, quiet, t0)
+        except Exception as e:
+            log.error("the run stopped: %s: %s", type(e).__name__, e, exc_info=not isinstance(e, PipelineError))
+            raise
+
+
+def _stages(wf, out, paths, client, scheduler, n_workers, retries, progress, report, quiet, t0) -> dict:
     store = Store(out)
     root = out.resolve()
     rel = lambda p: str(Path(p).resolve().relative_to(root))  # noqa: E731
-    manifest = {"workflow": wf.name, "material": wf.material_kind, "stages": {}}
+    manifest = {"workflow": wf.name, "material": wf.material_kind, "model": model_version(), "stages": {}}
+    stale = {}  # kind -> stale results of another model version recomputed by this run
     schedule = wf.schedule()
     fem_cfg = wf.fem_config()
     fill = fem_cfg.get("fill_density", 0.60)  # Olevsky path; the table path takes the table's fill
@@ -212,6 +247,8 @@ def run_multiscale(source, out, overrides=None, client=None, scheduler=None, n_w
                                  retries=retries, progress=progress, quiet=quiet)
         manifest["stages"]["rve"] = {"computed": len(res.computed), "cached": len(res.cached),
                                      "failed": len(res.failed)}
+        if res.stale:
+            stale["rve"] = len(res.stale)
         if res.failed:
             raise PipelineError(f"{len(res.failed)} of {len(dict.fromkeys(res.keys))} RVE runs failed after "
                                 f"their retries (errors under {store.root / 'errors' / 'rve'}); the table is "
@@ -223,7 +260,7 @@ def run_multiscale(source, out, overrides=None, client=None, scheduler=None, n_w
             from homogenization.identify import identify_table
             return identify_table([store.load("rve", k) for k in keys], **opts)
         table, tkey, cached = stored(store, "table", "homogenization.identify.identify_table",
-                                     {"runs": keys, "options": opts}, identify)
+                                     {"runs": keys, "options": opts}, identify, stale=stale)
         from homogenization.table import TableMaterial
         extrap = wf.section("homogenization").get("extrapolation", "error")
         material = TableMaterial(table, extrapolation=extrap)
@@ -235,13 +272,13 @@ def run_multiscale(source, out, overrides=None, client=None, scheduler=None, n_w
         op = wf.olevsky_params()
         table, tkey, cached = stored(store, "table", "workflows.pipeline:olevsky_table",
                                      {"olevsky": op, "material": wf.section("material"), "fill_density": fill},
-                                     lambda: olevsky_table(op, wf.section("material"), fill))
+                                     lambda: olevsky_table(op, wf.section("material"), fill), stale=stale)
         material = olevsky_from_params(op, wf.section("material"))
         mat_params = {"kind": "olevsky", "params": op, "material": wf.section("material")}
         ref, rkey, rc = stored(store, "reference", "workflows.tasks:olevsky_closed_die",
                                {"protocol": protocol, "olevsky": op, "material": wf.section("material"),
                                 "fill_density": fill},
-                               lambda: olevsky_closed_die(protocol, op, wf.section("material"), fill))
+                               lambda: olevsky_closed_die(protocol, op, wf.section("material"), fill), stale=stale)
         manifest["reference"] = rel(store.path("reference", rkey))
     manifest["stages"]["table"] = "reused" if cached else "computed"
     paths["table"].parent.mkdir(parents=True, exist_ok=True)
@@ -279,7 +316,7 @@ def run_multiscale(source, out, overrides=None, client=None, scheduler=None, n_w
             ds.attrs["table_extrapolated_points"] = int(material.extrapolated)
         return ds
     params = {"material": mat_params, "protocol": protocol, "fem": fem_cfg}
-    die_ds, dkey, cached = stored(store, "fem", "fem.run_die", params, die)
+    die_ds, dkey, cached = stored(store, "fem", "fem.run_die", params, die, stale=stale)
     manifest["stages"]["fem"] = "reused" if cached else "computed"
     if wf.material_kind == "table":
         manifest["table_coverage"] = table_coverage(table, die_ds)
@@ -298,6 +335,10 @@ def run_multiscale(source, out, overrides=None, client=None, scheduler=None, n_w
         manifest["xdmf"] = rel(fem.write_xdmf(die_ds, fem_dir / "die.xdmf", stride=stride))
     _say(f"FE die model: {die_nc} (end of hold: mean relative density "
          f"{float(die_ds.sinter.stage('sintering').sinter.density[-1]):.4f})", quiet)
+    manifest["stale"] = stale
+    if stale:
+        _say("stale results of another model version recomputed: "
+             + ", ".join(f"{k} {n}" for k, n in stale.items()), quiet)
     manifest["pressure"] = float(schedule.stages[0].p_end)
     manifest["wall_s"] = round(time.perf_counter() - t0, 2)
     _write_json_atomic(out / "manifest.json", manifest)

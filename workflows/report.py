@@ -12,7 +12,9 @@ one folder (default ``DIR/report``):
   temperature, and the compaction curves of the table;
 - ``rve_runs.png`` (with an RVE sweep): density vs time of every RVE run;
 - ``benchmarks/``: copies of the speed-vs-error tables and plots of ``benchmarks/results``;
-- ``index.md``: what was run, the simulated-vs-measured table, for an RVE-identified table its
+- ``index.md``: what was run (and by which model version: how many stored results were stale,
+  of another model version, and recomputed by the run, how many are stale in the folder now:
+  :func:`store_lines`), the simulated-vs-measured table, for an RVE-identified table its
   ranges, the held-out error (attrs ``holdout_rate_error_*``, per held-out run) and how far the FE
   densities went against it (clamped evaluations counted), links to all of the above.
 
@@ -40,7 +42,7 @@ from . import accessor  # noqa: F401,E402 - ds.sinter
 from .plots import STAGE_COLORS, _save  # noqa: E402
 from .scenefile import SceneError, check_writable, read_text_file, write_atomic  # noqa: E402
 
-__all__ = ["make_report", "read_manifest", "BENCHMARK_RESULTS"]
+__all__ = ["make_report", "read_manifest", "store_lines", "BENCHMARK_RESULTS"]
 
 BENCHMARK_RESULTS = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
 
@@ -258,6 +260,28 @@ def _table_section(table, die) -> list:
     return lines
 
 
+def store_lines(run, manifest) -> list[str]:
+    """The markdown lines on the store of ``run``: the model version of the run, the stale results
+    it recomputed (``manifest["stale"]``) and, per kind, the valid and stale files now
+    (:meth:`workflows.store.Store.summary`)."""
+    from .store import Store, model_version
+    summ = Store(run).summary()
+    lines = ["## Stored results", "",
+             f"Model version of the run: `{manifest.get('model', 'not recorded')}` (this installation: "
+             f"`{model_version()}`).", ""]
+    recomputed = manifest.get("stale") or {}
+    n = sum(int(v) for v in recomputed.values())
+    lines.append(f"Stale results (of another model version) recomputed by the run: **{n}**"
+                 + (" (" + ", ".join(f"{k}: {v}" for k, v in recomputed.items()) + ")" if n else "") + ".")
+    lines.append("")
+    if summ:
+        lines += _md_table(["kind", "valid", "stale", "unusable", "failed"],
+                           [[k, str(c["valid"]), str(c["stale"]), str(c["unusable"]), str(c["failed"])]
+                            for k, c in summ.items()])
+        lines.append("")
+    return lines
+
+
 def make_report(run_dir, report_dir=None) -> Path:
     """Write the report of ``run_dir`` into ``report_dir`` (default ``run_dir/report``); returns the
     path of ``index.md``."""
@@ -321,6 +345,7 @@ def make_report(run_dir, report_dir=None) -> Path:
         lines.append("")
     if identified:
         lines += _table_section(table, die)
+    lines += store_lines(run, manifest)
     lines += ["## Figures", ""] + [f"![{t}]({n})" for n, t in figs.items()] + [""]
     lines += ["## Files", "", f"- FE dataset: `{manifest['fem']}`; constitutive table: `{manifest['table']}`"]
     for k in ("vtu", "xdmf"):

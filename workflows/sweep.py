@@ -5,14 +5,18 @@
 
 1. keys every task (:func:`workflows.store.task_key`; identical parameter tables run once),
 2. skips the tasks whose result file exists and validates; a file that does not validate
-   (truncated, corrupt, from an interrupted writer) is deleted and its task recomputed,
+   (truncated, corrupt, from an interrupted writer) is deleted and its task recomputed; a result
+   of the same task and parameters computed by another model version (``dem.versions.MODEL_REVISION``
+   or package version: another key) is **stale**: the task is recomputed, the stale file deleted
+   once the new result is written, and the count reported (:attr:`SweepResult.stale`),
 3. submits the rest to the dask client (``retries`` re-executions after an exception, default 2;
    a task whose worker dies is rescheduled by dask on another worker),
 4. writes each result as it completes (in this process: one writer, atomic rename onto the
    key's file, so a task computed twice -- its first worker was killed after finishing, say --
    still leaves exactly one file), with a tqdm progress bar over the completed futures,
 5. records a task that failed after its retries (``errors/<kind>/<key>.json`` with the traceback)
-   and goes on with the rest.
+   and goes on with the rest; every failed attempt is logged at WARNING, a task that failed for
+   good at ERROR with its traceback (logger ``multisinter.sweep``, :mod:`workflows.logs`).
 
 Interrupting a sweep loses only the tasks in flight: running it again computes only what is
 missing. :func:`dask_client` gives a client: a ``distributed.LocalCluster`` on loopback
@@ -30,8 +34,11 @@ from dataclasses import dataclass, field
 
 import xarray as xr
 
-from .store import Store, task_key
+from .logs import get_logger
+from .store import Store, canonical_json, task_key
 from .tasks import execute, resolve
+
+log = get_logger("sweep")
 
 __all__ = ["SweepResult", "run_sweep", "dask_client", "available_cores", "WORKER_ENV"]
 
@@ -59,6 +66,7 @@ class SweepResult:
     computed: list = field(default_factory=list)
     cached: list = field(default_factory=list)
     replaced: dict = field(default_factory=dict)  # key -> why its old file was unusable
+    stale: dict = field(default_factory=dict)  # key -> model versions of the stale results it replaces
     failed: dict = field(default_factory=dict)  # key -> error text
     wall_s: float = 0.0
 
@@ -78,6 +86,8 @@ class SweepResult:
         n = len(dict.fromkeys(self.keys))
         s = (f"{self.kind}: {n} tasks, {len(self.computed)} computed, {len(self.cached)} already done, "
              f"{len(self.failed)} failed ({self.wall_s:.1f} s)")
+        if self.stale:
+            s += f"; {len(self.stale)} stale results of another model version recomputed"
         if self.replaced:
             s += f"; {len(self.replaced)} unusable result files recomputed"
         return s
@@ -133,16 +143,36 @@ def run_sweep(task, params_list, store, kind: str | None = None, client=None, re
             res.replaced[k] = status
             store.path(kind, k).unlink()
         pending[k] = p
+    stale_files = {}
+    if pending:
+        index = store.stale(kind)
+        for k, p in pending.items():
+            paths = index.get((name, canonical_json(p)))
+            if paths:
+                stale_files[k] = paths
+                res.stale[k] = sorted({_model_of(q) for q in paths})
+        if res.stale:
+            log.info("%s: %d of %d results to compute replace stale results of another model version (%s)",
+                     kind, len(res.stale), len(pending), ", ".join(sorted({m for v in res.stale.values() for m in v})))
+    log.info("%s: %d tasks, %d already done, %d to compute", kind, len(dict.fromkeys(keys)), len(res.cached),
+             len(pending))
 
     def done(k, ds):
         store.write(kind, k, ds, name, pending[k])
+        for q in stale_files.get(k, ()):
+            q.unlink(missing_ok=True)
         res.computed.append(k)
         if on_result is not None:
             on_result(k, "done")
 
     def failed(k, err, attempts, tb=None):
-        store.record_error(kind, k, name, pending[k], err, attempts, tb)
+        path = store.record_error(kind, k, name, pending[k], err, attempts, tb)
         res.failed[k] = f"{type(err).__name__}: {err}" if isinstance(err, BaseException) else str(err)
+        if tb is None and isinstance(err, BaseException):
+            import traceback as _tb
+            tb = "".join(_tb.format_exception(type(err), err, err.__traceback__))
+        log.error("%s task %s failed after %d attempt(s): %s (params %s; recorded in %s)\n%s", kind, k[:12],
+                  attempts, res.failed[k], canonical_json(pending[k]), path, (tb or "").rstrip())
         if on_result is not None:
             on_result(k, "failed")
 
@@ -156,6 +186,9 @@ def run_sweep(task, params_list, store, kind: str | None = None, client=None, re
                     except Exception as e:  # noqa: BLE001 - recorded, the sweep goes on
                         if attempt == retries:
                             failed(k, e, attempt + 1)
+                        else:
+                            log.warning("%s task %s: attempt %d of %d failed (%s: %s); retrying", kind, k[:12],
+                                        attempt + 1, retries + 1, type(e).__name__, e)
                     else:
                         done(k, ds)
                         break
@@ -194,14 +227,21 @@ def run_sweep(task, params_list, store, kind: str | None = None, client=None, re
     return res
 
 
+def _model_of(path) -> str:
+    from .store import MODEL_ATTR, _file_attrs
+    return str((_file_attrs(path) or {}).get(MODEL_ATTR, "before model versions"))
+
+
 @contextlib.contextmanager
 def dask_client(scheduler: str | None = None, n_workers: int | None = None, memory_limit="auto",
                 verbose: bool = True, dashboard: bool = True):
     """A ``distributed.Client``: connected to ``scheduler`` (an address such as
     ``tcp://10.0.0.5:8786``, or a scheduler file path ending in ``.json``) or to a new
     ``LocalCluster`` of ``n_workers`` processes (default: the cores this process may use), one
-    thread each, listening on 127.0.0.1 only, ``NUMBA_NUM_THREADS=1`` in every worker. Prints the
-    dashboard address (when bokeh is installed) if ``verbose``."""
+    thread each, listening on 127.0.0.1 only, ``NUMBA_NUM_THREADS=1`` in every worker, dask's logs
+    kept from WARNING up (they go to the run's ``run.log``, :mod:`workflows.logs`). Logs the
+    dashboard address (when bokeh is installed: ``pip install -e ".[dashboard]"``) at INFO if
+    ``verbose``."""
     import dask
     from distributed import Client, LocalCluster
 
@@ -220,7 +260,7 @@ def dask_client(scheduler: str | None = None, n_workers: int | None = None, memo
             cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                                    dashboard_address="127.0.0.1:0" if dashboard else None,
                                    memory_limit=memory_limit, env=dict(WORKER_ENV),
-                                   silence_logs=logging.CRITICAL)
+                                   silence_logs=logging.WARNING)
         client = Client(cluster)
         where = f"dask: local cluster of {n} worker processes (1 thread each) at {cluster.scheduler_address}"
     if verbose:
@@ -230,8 +270,8 @@ def dask_client(scheduler: str | None = None, n_workers: int | None = None, memo
             link = client.dashboard_link
         except Exception:  # noqa: BLE001
             pass
-        print(where + (f"; dashboard {link}" if link else "; dashboard: unavailable (pip install bokeh)"),
-              flush=True)
+        log.info(where + (f"; dashboard {link}" if link else
+                          '; dashboard: unavailable (needs bokeh: pip install -e ".[dashboard]")'))
     try:
         yield client
     finally:
