@@ -226,7 +226,7 @@ def pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, f
         vn = v0 * n0 + v1 * n1 + v2 * n2
         # approach rate of the overlap, including the thermal growth of the radii (r_i' + r_j'):
         # a free thermal expansion (d' = r_i' + r_j') leaves the sintering dashpot unloaded
-        delta_dot = -vn + rs * sprm[14]
+        delta_dot = -vn + rs * sprm[SN.S_RDOT]
         # --- state transitions ---
         if active and state < 0.5:
             # a contact becomes a sintering contact; at the switch it keeps its elastic force
@@ -672,10 +672,10 @@ def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
     Temperature (SPEC 3.2): ``thermal`` = (alpha, T_0, T_a, t_a, T_rate); the temperature is
     ``T_a + T_rate (t - t_a)`` and every radius ``radius0 (1 + alpha (T - T_0))``, updated each
     step (``radius`` holds the current radii). Sintering (SPEC 3.3): with ``sprm`` not None the
-    pair forces come from :func:`pair_pass_sinter` on the full ``hist``; ``sprm[9:14]`` =
-    (D0 delta Omega / k_B, dH / R, time_scaling, T_switch, switched) give ``D_eff(T)`` scaled by the
-    time scaling, the switch temperature and whether the switch has happened; ``sprm[14]`` gets the
-    thermal growth rate ``r'/r`` of the radii.
+    pair forces come from :func:`pair_pass_sinter` on the full ``hist``; the slots
+    ``dem.sintering.S_D0_GB, S_DH_R, S_TIME_SCALING, S_T_SWITCH, S_SWITCHED`` give ``D_eff(T)``
+    scaled by the time scaling (into ``S_DEFF``), the switch temperature and whether the switch
+    has happened; ``S_RDOT`` gets the thermal growth rate ``r'/r`` of the radii.
 
     Cell servo (periodic cells): with ``cservo[CS_ACTIVE] = 1`` the stress-controlled components of
     ``L`` are updated at the end of every step by :func:`cell_servo_update` from the Love-Weber
@@ -713,15 +713,15 @@ def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
         for p in range(n):
             radius[p] = radius0[p] * scale
         if sprm is not None:
-            active = T >= sprm[12]
-            sprm[0] = 1.0 if active else 0.0
-            sprm[1] = 1.0 if (active and sprm[13] < 0.5) else 0.0
-            sprm[2] = sprm[11] * sprm[9] * math.exp(-sprm[10] / T) / T
-            sprm[14] = thermal[0] * thermal[4] / scale  # r'/r
+            active = T >= sprm[SN.S_T_SWITCH]
+            sprm[SN.S_ACTIVE] = 1.0 if active else 0.0
+            sprm[SN.S_SWITCH_NOW] = 1.0 if (active and sprm[SN.S_SWITCHED] < 0.5) else 0.0
+            sprm[SN.S_DEFF] = sprm[SN.S_TIME_SCALING] * sprm[SN.S_D0_GB] * math.exp(-sprm[SN.S_DH_R] / T) / T
+            sprm[SN.S_RDOT] = thermal[0] * thermal[4] / scale  # r'/r
             pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, ft, model, prm, sprm, dt,
                              Fc, Tc, kmc)
             if active:
-                sprm[13] = 1.0
+                sprm[SN.S_SWITCHED] = 1.0
         else:
             pair_pass(pos, vel, omega, radius, mass, H, L, pi, pj, shift, ft, model, prm, dt, Fc, Tc, kmc)
         if measure:

@@ -325,7 +325,7 @@ class Simulation:
 
     @property
     def time_scaling(self):
-        return 1.0 if self.sprm is None else float(self.sprm[11])
+        return 1.0 if self.sprm is None else float(self.sprm[SN.S_TIME_SCALING])
 
     @property
     def sintering_law(self):
@@ -343,11 +343,11 @@ class Simulation:
             raise ValueError("time scaling applies to sintering: call enable_sintering() first")
         if not np.isfinite(s) or s <= 0:
             raise ValueError(f"numerics.time_scaling must be > 0, got {s!r}")
-        self.sprm[11] = float(s)
+        self.sprm[SN.S_TIME_SCALING] = float(s)
 
     @property
     def sintering_active(self):
-        return self.sprm is not None and self.temperature() >= self.sprm[12]
+        return self.sprm is not None and self.temperature() >= self.sprm[SN.S_T_SWITCH]
 
     def contact_state(self):
         """Per listed pair: state (0 KV, 1 sintering, 2 bonded, 3 at the neck cap with cap "stop"),
@@ -716,7 +716,7 @@ class Simulation:
             if self.sprm is not None and self.thermal[4] != 0.0:
                 # end the chunk where the temperature crosses the switch, so that the compiled
                 # variant (friction and rotation off while sintering) matches the stage
-                T_now, Ts = self.temperature(), self.sprm[12]
+                T_now, Ts = self.temperature(), self.sprm[SN.S_T_SWITCH]
                 rate = self.thermal[4]
                 if (rate > 0 and T_now < Ts) or (rate < 0 and T_now >= Ts):
                     k_cross = int(math.floor((Ts - T_now) / (rate * self.dt))) + 1
