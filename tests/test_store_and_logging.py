@@ -308,3 +308,33 @@ def test_multiscale_run_recomputes_every_stage_of_another_model_revision(tmp_pat
     assert "recomputed by the run: **3**" in index and model_version() in index
     log = (out / "run.log").read_text()
     assert log.count("multiscale workflow") == 3 and "is stale (another model version): recomputing" in log
+
+
+def test_run_log_of_a_sweep_on_a_local_cluster(tmp_path):
+    """A local cluster resets the level of every stream handler of the ``distributed`` logger while
+    it runs (distributed.utils.silence_logging_cmgr): the run's own INFO lines must survive it."""
+    src = tmp_path / "sweep.toml"
+    src.write_text(SWEEP_TOML)
+    out = tmp_path / "run"
+    res = run_workflow_sweep(load_workflow(src), out, n_workers=1, progress=False)
+    assert res.ok and len(res.computed) == 2
+    log = (out / "run.log").read_text()
+    assert "dask: local cluster of 1 worker processes" in log
+    assert "olevsky_closed_die: 2 tasks, 0 already done, 2 to compute" in log
+    assert "2 computed, 0 already done, 0 failed" in log
+
+
+def test_cli_sweep_prints_its_summary_once_and_logs_the_rest(tmp_path, capsys):
+    src = tmp_path / "sweep.toml"
+    src.write_text(SWEEP_TOML)
+    out = tmp_path / "run"
+    assert cli.main(["sweep", str(src), "-o", str(out), "--workers", "1", "--no-progress"]) == 0
+    cap = capsys.readouterr()
+    assert cap.out.count("2 tasks, 2 computed") == 1 and "2 tasks, 2 computed" not in cap.err
+    assert "2 to compute" in cap.err and "print" not in cap.err  # the log on stderr at INFO
+    assert cap.out.count("2 tasks, 2 computed") == 1
+    assert "2 tasks, 2 computed" in (out / "run.log").read_text()  # the summary is in the log too
+    assert cli.main(["sweep", str(src), "-o", str(out), "--workers", "1", "--no-progress",
+                     "--log-level", "WARNING"]) == 0
+    cap = capsys.readouterr()
+    assert cap.err == "" and "2 already done" in cap.out

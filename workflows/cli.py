@@ -323,7 +323,7 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     from .logs import configure
-    configure(args.log_level)
+    configure(args.log_level, summaries=False)  # the commands print their summaries on stdout
     try:
         return args.func(args)
     except SceneError as e:

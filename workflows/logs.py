@@ -21,7 +21,7 @@ import logging
 import sys
 from pathlib import Path
 
-__all__ = ["LOGGER", "LEVELS", "get_logger", "configure", "run_log", "RUN_LOG"]
+__all__ = ["LOGGER", "LEVELS", "SUMMARY", "get_logger", "configure", "run_log", "RUN_LOG"]
 
 LOGGER = "multisinter"
 RUN_LOG = "run.log"
@@ -44,9 +44,27 @@ class _ConsoleFormatter(logging.Formatter):
 _CONSOLE_ATTR = "_multisinter_console"
 
 
-def configure(level="INFO", stream=None) -> logging.Handler:
+class _StderrHandler(logging.StreamHandler):
+    """A StreamHandler on whatever ``sys.stderr`` is when a record is written (pytest and other
+    hosts swap it), never a stream closed since."""
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value):
+        pass
+
+
+SUMMARY = "multisinter_summary"  # ``extra={SUMMARY: True}``: a line the command line prints itself
+
+
+def configure(level="INFO", stream=None, summaries=True) -> logging.Handler:
     """Show the ``multisinter`` log on ``stream`` (default stderr) from ``level`` up (a name of
-    :data:`LEVELS` or a number); replaces a console handler set up before. Returns the handler."""
+    :data:`LEVELS` or a number); replaces a console handler set up before. ``summaries=False``
+    leaves out the lines logged with ``extra={SUMMARY: True}`` (the command line prints those on
+    stdout; they still go to ``run.log``). Returns the handler."""
     lv = logging.getLevelName(level.upper()) if isinstance(level, str) else int(level)
     if not isinstance(lv, int):
         raise ValueError(f"log level must be one of {', '.join(LEVELS)}, got {level!r}")
@@ -54,10 +72,12 @@ def configure(level="INFO", stream=None) -> logging.Handler:
     for h in list(log.handlers):
         if getattr(h, _CONSOLE_ATTR, False):
             log.removeHandler(h)
-    h = logging.StreamHandler(stream or sys.stderr)
+    h = logging.StreamHandler(stream) if stream is not None else _StderrHandler()
     setattr(h, _CONSOLE_ATTR, True)
     h.setLevel(lv)
     h.setFormatter(_ConsoleFormatter("%(message)s"))
+    if not summaries:
+        h.addFilter(lambda r: not getattr(r, SUMMARY, False))
     log.addHandler(h)
     log.setLevel(lv)
     return h
@@ -74,23 +94,28 @@ def run_log(folder, level=logging.INFO, dask_level=logging.WARNING):
     if any(isinstance(h, logging.FileHandler) and Path(h.baseFilename) == path for h in log.handlers):
         yield path  # an outer run_log of this folder already writes it
         return
+    # two handlers on the one file: distributed.utils.silence_logging_cmgr sets every StreamHandler
+    # (FileHandler is one) of the "distributed" logger to its level while a local cluster runs, so
+    # a handler shared with it would drop our INFO lines for that time
     fh = logging.FileHandler(path, mode="a", encoding="utf-8")
-    fh.setLevel(min(level, dask_level))
+    fh.setLevel(level)
     fh.setFormatter(logging.Formatter(FILE_FORMAT))
-    ours = f"{LOGGER}."
-    fh.addFilter(lambda r: r.levelno >= (level if r.name == LOGGER or r.name.startswith(ours) else dask_level))
+    dask_fh = logging.FileHandler(path, mode="a", encoding="utf-8")
+    dask_fh.setLevel(dask_level)
+    dask_fh.setFormatter(logging.Formatter(FILE_FORMAT))
     old_level = log.level
     if log.getEffectiveLevel() > level:
         log.setLevel(level)
     log.addHandler(fh)
     dask_logs = [logging.getLogger(n) for n in DASK_LOGGERS]
     for d in dask_logs:
-        d.addHandler(fh)
+        d.addHandler(dask_fh)
     try:
         yield path
     finally:
         log.removeHandler(fh)
         log.setLevel(old_level)
         for d in dask_logs:
-            d.removeHandler(fh)
+            d.removeHandler(dask_fh)
         fh.close()
+        dask_fh.close()

@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from .logs import get_logger, run_log
+from .logs import SUMMARY, get_logger, run_log
 from .scenefile import SceneError, check_writable, write_atomic
 from .store import Store, _write_json_atomic, canonical_json, model_version, task_key
 from .sweep import SweepResult, run_sweep
@@ -158,9 +158,10 @@ def _client(wf: Workflow, scheduler, n_workers, verbose=True):
     return dask_client(scheduler or cl.get("scheduler"), n_workers or cl.get("n_workers"), verbose=verbose)
 
 
-def _say(msg, quiet):
-    """A status line: INFO (DEBUG with ``quiet``) on the ``multisinter.pipeline`` logger."""
-    log.log(logging.DEBUG if quiet else logging.INFO, msg)
+def _say(msg, quiet, summary=False):
+    """A status line: INFO (DEBUG with ``quiet``) on the ``multisinter.pipeline`` logger;
+    ``summary``: a line the command line prints itself (:data:`workflows.logs.SUMMARY`)."""
+    log.log(logging.DEBUG if quiet else logging.INFO, msg, extra={SUMMARY: True} if summary else None)
 
 
 def run_workflow_sweep(wf: Workflow, out, client=None, scheduler=None, n_workers=None, retries=None,
@@ -192,7 +193,7 @@ def _workflow_sweep(wf, out, client, scheduler, n_workers, retries, progress, qu
     else:
         res = run_sweep(task, params, store, kind=kind, client=client or None, retries=retries, progress=progress,
                         group=group)
-    _say(res.summary(), quiet)
+    _say(res.summary(), quiet, summary=True)
     if res.failed:
         log.warning("%d failed tasks recorded under %s", len(res.failed), store.root / "errors" / res.kind)
     return res
@@ -226,7 +227,9 @@ def run_multiscale(source, out, overrides=None, client=None, scheduler=None, n_w
         try:
             return _stages(wf, out, paths, client, scheduler, n_workers, retries, progress, report, quiet, t0)
         except Exception as e:
-            log.error("the run stopped: %s: %s", type(e).__name__, e, exc_info=not isinstance(e, PipelineError))
+            # the command line reports it itself (SUMMARY): on the console once, in run.log in full
+            log.error("the run stopped: %s: %s", type(e).__name__, e, exc_info=not isinstance(e, PipelineError),
+                      extra={SUMMARY: True})
             raise
 
 
