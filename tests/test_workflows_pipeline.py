@@ -28,6 +28,8 @@ from workflows.sweep import dask_client, run_sweep
 from workflows.tasks import olevsky_closed_die
 from workflows.workflow import load_workflow
 
+ENV_BEFORE = os.environ.get("NUMBA_NUM_THREADS")  # the test process's own setting (None: numba's default)
+
 SCENES = Path(__file__).resolve().parents[1] / "workflows" / "scenes"
 # cheap: ~0.05 s per task; slow: ~0.3-0.6 s per task (long enough to kill a worker mid-task)
 CHEAP = [{"duration": 600.0, "temperature": 1473.15 + 25.0 * i, "n_output": 6} for i in range(8)]
@@ -196,6 +198,9 @@ def test_local_cluster_listens_on_loopback_with_one_numba_thread(client):
     assert info["address"].startswith("tcp://127.0.0.1:")
     assert len(info["workers"]) == 2 and all(a.startswith("tcp://127.0.0.1:") for a in info["workers"])
     assert set(client.run(lambda: os.environ.get("NUMBA_NUM_THREADS")).values()) == {"1"}
+    assert set(client.run(lambda: __import__("numba").get_num_threads()).values()) == {1}
+    # ... and not in this process: numba here would refuse to compile anything new
+    assert os.environ.get("NUMBA_NUM_THREADS") == ENV_BEFORE
     assert set(w["nthreads"] for w in info["workers"].values()) == {1}
 
 

@@ -256,11 +256,13 @@ def dask_client(scheduler: str | None = None, n_workers: int | None = None, memo
         n = int(n_workers or available_cores())
         if n < 1:
             raise ValueError(f"n_workers must be >= 1, got {n}")
-        with dask.config.set({"distributed.nanny.pre-spawn-environ": dict(WORKER_ENV)}):
-            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                   dashboard_address="127.0.0.1:0" if dashboard else None,
-                                   memory_limit=memory_limit, env=dict(WORKER_ENV),
-                                   silence_logs=logging.WARNING)
+        # the workers' environment through ``env`` only: distributed's "pre-spawn-environ" would set
+        # it in this process too (the nannies of a local cluster live here), and numba refuses a
+        # later compilation here once its environment says another thread count than it started with
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                               dashboard_address="127.0.0.1:0" if dashboard else None,
+                               memory_limit=memory_limit, env=dict(WORKER_ENV),
+                               silence_logs=logging.WARNING)
         client = Client(cluster)
         where = f"dask: local cluster of {n} worker processes (1 thread each) at {cluster.scheduler_address}"
     if verbose:
