@@ -202,8 +202,16 @@ def run_sweep(task, params_list, store, kind: str | None = None, client=None, re
                 extra = {"workers": [w], "allow_other_workers": True} if w else {}
                 futures[client.submit(execute, ref, p, key=f"{kind}-{k}", retries=retries, pure=False, **extra)] = k
             try:
-                for fut in as_completed(list(futures)):
+                pending_futures = as_completed(list(futures))
+                for fut in pending_futures:
                     k = futures[fut]
+                    if fut.status not in ("finished", "error", "cancelled"):
+                        # finished on a worker that died before the result was fetched: dask
+                        # recomputes it elsewhere, so wait for it again instead of calling it failed
+                        log.warning("%s task %s: its result was lost with its worker; recomputed elsewhere",
+                                    kind, k[:12])
+                        pending_futures.add(fut)
+                        continue
                     if fut.status == "finished":
                         done(k, fut.result())
                     else:
