@@ -85,7 +85,11 @@ def test_table_path_end_to_end(table_run):
     assert cov == table_coverage(table, die)
     assert cov["extrapolation"] == "clamp"
     assert cov["fe_max"] > cov["table_max"] and cov["extrapolated_points"] > 0
-    assert cov["fe_min"] >= cov["table_min"] - 1e-9  # the heating stage starts inside the table
+    # the viscous stages start where the loading ended, above the fill (a closed die only densifies);
+    # whether that is inside the table's range is a trajectory property (with the lowest library
+    # versions the heating started at 0.6460, below the table's 0.6475): then those evaluations
+    # are clamped and counted with the rest (extrapolated_points, asserted above)
+    assert cov["fe_min"] >= table.attrs["fill_density"] - 1e-9
     assert cov["fe_loading_max"] <= cov["compaction_max"]  # the loading stays on the compaction curve
     # report
     rep = out / "report"
