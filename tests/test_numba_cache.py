@@ -91,6 +91,8 @@ def _saves(tmp_path, mode):
              for name in ("a", "b", "c")]
     assert [p.wait(timeout=300) for p in procs] == [0, 0, 0]
     import pickle
+
+    import dem  # noqa: F401 - the reader stamps the index as the writers did (dem.numba_cache)
     from numba.core.caching import IndexDataCacheFile
     f = IndexDataCacheFile(str(folder), "kernel", "stamp")
     got = {}
@@ -110,3 +112,33 @@ def test_without_the_lock_concurrent_saves_lose_or_mix_entries(tmp_path):
     """The control: the same saves without the lock go wrong (so the test above can fail)."""
     got = _saves(tmp_path, "unlocked")
     assert sum(v != k for k, v in got.items()) > 0
+
+
+STALE = textwrap.dedent("""
+    import sys
+    sys.path.insert(0, sys.argv[1])
+    from dem.probe_kernel import probe
+    print(probe())
+""")
+
+
+def test_a_change_in_another_module_of_dem_recompiles_the_kernels(tmp_path):
+    """numba keys a cache entry on the function's own file only: a kernel that reads a constant
+    (or inlines a law) from another module kept its old machine code when only that module
+    changed. With the package digest in the stamp, the new value is compiled in."""
+    import shutil
+    pkg = tmp_path / "src" / "dem"
+    shutil.copytree(ROOT / "dem", pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    (pkg / "probe_law.py").write_text("FACTOR = 1.0\n")
+    (pkg / "probe_kernel.py").write_text("from numba import njit\nfrom .probe_law import FACTOR\n\n\n"
+                                         "@njit(cache=True)\ndef probe():\n    return 3.0 * FACTOR\n")
+    env = dict(_env(tmp_path / "cache"), PYTHONPATH="")
+    run = lambda: subprocess.run([sys.executable, "-c", STALE, str(tmp_path / "src")], env=env,  # noqa: E731
+                                 capture_output=True, text=True, timeout=300)
+    first = run()
+    assert first.returncode == 0, first.stderr[-2000:]
+    assert float(first.stdout) == 3.0 and any((tmp_path / "cache").rglob("*.nbi"))
+    (pkg / "probe_law.py").write_text("FACTOR = 2.0\n")  # same size, the kernel's file untouched
+    second = run()
+    assert second.returncode == 0, second.stderr[-2000:]
+    assert float(second.stdout) == 6.0

@@ -15,18 +15,13 @@ def jammed():
     return generate_rve(120, seed=2, jamming_pressure=P_JAM)
 
 
-def _contact_forces(sim):
-    """Pair forces and net particle forces, recomputed in numpy from the pair list (independent of
-    Simulation.unbalanced_force_ratio): the forces of the last step."""
-    pi, pj, Fc = sim._last_contacts or (sim.pi, sim.pj, sim.Fc)
-    return pi, pj, Fc
-
-
 def test_unbalanced_force_ratio_is_the_mean_net_over_the_mean_contact_force(jammed):
     rve = RVE(*jammed)
     sim = rve.sim
     sim.run(50)
-    pi, pj, Fc = _contact_forces(sim)
+    # the pair forces of the last step (a neighbour rebuild after it keeps them in _last_contacts);
+    # the ratio is recomputed from them here, independently of Simulation.unbalanced_force_ratio
+    pi, pj, Fc = sim._last_contacts or (sim.pi, sim.pj, sim.Fc)
     f = np.linalg.norm(Fc, axis=1)
     net = np.zeros((len(sim.radius), 3))  # Newton's third law: +F on j, -F on i
     np.add.at(net, pj, Fc)
