@@ -16,6 +16,7 @@ import xarray as xr
 from . import kernels as K
 from .contact_laws import ELASTIC_MODELS
 from .material import T_ROOM, Material, get_material
+from .measures import default_spacing, union_solid_fraction
 from .packing import (cube_for_fraction, height_for_fraction, random_loose_box, random_loose_cylinder,
                       sample_radii)
 from .versions import library_versions
@@ -630,8 +631,9 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
     p_max = max(max(st.p_start, st.p_end) for st in schedule.stages)
     m_solid = float(np.sum(material.density * 4 / 3 * np.pi * packing.radii**3))
     b = schedule.boundaries
-    keys = ("t", "stage", "T", "p", "top", "bottom", "wall", "density", "solid", "neck", "z", "ke", "eel", "st", "I",
-            "h", "bonded", "steps")
+    keys = ("t", "stage", "T", "p", "top", "bottom", "wall", "density", "solid", "union", "neck", "z", "ke", "eel",
+            "st", "I", "h", "bonded", "steps")
+    union_spacing = default_spacing(packing.radii)  # one grid for the whole run (the radii at room temperature)
     out = {k: [] for k in keys}
     t_rec = np.concatenate([np.linspace(b[k], b[k + 1], n_output + 1)[1:] for k in range(len(schedule.stages))])
     if checkpoint is not None and os.path.exists(checkpoint):
@@ -642,7 +644,7 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
         win_k = [int(x) for x in np.atleast_1d(extra["win_k"])]
         if k_rec > 0:
             for k in keys:
-                vals = np.atleast_1d(extra[f"rec_{k}"])
+                vals = np.atleast_1d(extra.get(f"rec_{k}", np.full(k_rec, np.nan)))  # NaN: written before the key
                 out[k] = [schedule.names[int(v)] for v in vals] if k == "stage" else vals.tolist()
     else:
         sim.run(1)
@@ -728,6 +730,7 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
             out["wall"].append(wall)
             out["density"].append(m_solid / (float(material.theoretical_density(T_now)) * V))
             out["solid"].append((sim.solid_volume() - sim.overlap_volume()) / V)
+            out["union"].append(union_solid_fraction(sim, spacing=union_spacing))
             out["neck"].append(float(a[bonded].mean()) if bonded.any() else 0.0)
             out["z"].append(sim.coordination_number())
             out["ke"].append(sim.kinetic_energy)
@@ -767,6 +770,10 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
          "wall_stress": _var(("time",), out["wall"], "Pa", "radial stress on the die wall"),
          "relative_density": _var(("time",), out["density"], "1", "relative density sum(m) / (rho_theo(T) V)"),
          "solid_fraction": _var(("time",), out["solid"], "1", "solid fraction with overlap lenses and wall caps subtracted"),
+         "union_solid_fraction": (("time",), np.asarray(out["union"]),
+                                  {"units": "1", "spacing": union_spacing,
+                                   "long_name": "solid fraction: the union of the spheres inside the die, "
+                                                "measured on a grid of spacing h (attribute spacing, m)"}),
          "mean_neck_radius": _var(("time",), out["neck"], "m", "mean neck radius of bonded contacts"),
          "bonded_contacts": _var(("time",), out["bonded"], "1", "number of bonded (sintered) contacts"),
          "coordination_number": _var(("time",), out["z"], "1", "mean contacts per particle"),
