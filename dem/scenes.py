@@ -16,6 +16,7 @@ import xarray as xr
 from . import kernels as K
 from .contact_laws import ELASTIC_MODELS
 from .material import T_ROOM, Material, get_material
+from .mass_conservation import grow_radii, needs_rebuild
 from .measures import default_spacing, union_solid_fraction
 from .packing import (cube_for_fraction, height_for_fraction, random_loose_box, random_loose_cylinder,
                       sample_radii)
@@ -559,14 +560,17 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
                  mass_scaling: float = 1.0, mass_scaling_mode: str = "uniform",
                  mass_scaling_radius: float | None = None, safety: float = 0.2, min_steps_per_stage: int = 2000,
                  chunk_steps: int = 200, rate_window: int = 1000, n_output: int = 40, servo_band: float = 0.02,
-                 sintering_law: str = DEFAULT_LAW, neck_cap: str = DEFAULT_CAP, die_expansion: float | None = None,
-                 checkpoint: str | None = None,
+                 sintering_law: str = DEFAULT_LAW, neck_cap: str = DEFAULT_CAP, mass_conservation: bool | str = False,
+                 die_expansion: float | None = None, checkpoint: str | None = None,
                  checkpoint_every: int = 5, stop_after_records: int | None = None, progress: bool = False,
                  packing_kw: dict | None = None) -> xr.Dataset:
     """The full hot-pressing protocol in the die (SPEC 6): loading, heating, sintering, cooling,
     unloading, driven by a :class:`dem.schedule.ProcessSchedule` (default: the paper's 1400 degC,
     30 min hold at ``pressure``, with the documented default ramps). ``sintering_law``, ``neck_cap``:
     the named sintering law and neck-cap behaviour of :mod:`dem.sintering` (SPEC 3.3).
+    ``mass_conservation``: ``True`` / ``"global"`` or ``"particle"``: the particles grow to return
+    the overlap volume (:mod:`dem.mass_conservation`, after Olmos, Martin and Bouvard), after
+    every chunk; ``False`` (default): no growth.
 
     Temperature is uniform and prescribed; thermal expansion acts in every stage.
     **[decision]** The die wall expands with the coefficient ``die_expansion`` (default: the
@@ -611,6 +615,8 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
     for key, v in (("numerics.inertia_target", inertia_target), ("numerics.mass_scaling", mass_scaling)):
         if not np.isfinite(v) or v <= 0:
             raise ValueError(f"{key} must be > 0, got {v!r}")
+    if not (isinstance(mass_conservation, (bool, np.bool_)) or mass_conservation in ("global", "particle")):
+        raise ValueError(f"contact.mass_conservation must be true, false, 'global' or 'particle', got {mass_conservation!r}")
     for key, v in (("numerics.chunk_steps", chunk_steps), ("numerics.rate_window", rate_window)):  # steps
         if int(v) != v or v < 1:
             raise ValueError(f"{key} must be a whole number >= 1, got {v!r}")
@@ -631,8 +637,8 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
     p_max = max(max(st.p_start, st.p_end) for st in schedule.stages)
     m_solid = float(np.sum(material.density * 4 / 3 * np.pi * packing.radii**3))
     b = schedule.boundaries
-    keys = ("t", "stage", "T", "p", "top", "bottom", "wall", "density", "solid", "union", "neck", "z", "ke", "eel",
-            "st", "I", "h", "bonded", "steps")
+    keys = ("t", "stage", "T", "p", "top", "bottom", "wall", "density", "solid", "union", "growth", "neck", "z", "ke",
+            "eel", "st", "I", "h", "bonded", "steps")
     union_spacing = default_spacing(packing.radii)  # one grid for the whole run (the radii at room temperature)
     out = {k: [] for k in keys}
     t_rec = np.concatenate([np.linspace(b[k], b[k + 1], n_output + 1)[1:] for k in range(len(schedule.stages))])
@@ -668,6 +674,9 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
     bar = _progress(len(t_rec), f"hot pressing {contact.elastic} {p_max / 1e6:g} MPa", progress)
     wall0 = _time.perf_counter()
     T_end = b[-1]
+    mc_ref, mc_rebuilds = sim.radius.copy(), sim.rebuilds  # radii when the neighbour list was built
+    r_solid0 = np.array(packing.radii, dtype=float, copy=True)  # the particles' own radii at T_0
+    growth = float(np.max(sim.radius0 / r_solid0) - 1.0)
     while t_phys < T_end * (1 - 1e-12):
         k = int(schedule.stage_index(t_phys))
         st = schedule.stages[k]
@@ -702,6 +711,13 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
         t_sim_a = sim.t
         sim.run(n)
         n_dt = sim.t - t_sim_a  # simulated time advanced (the step may adapt inside run())
+        if mass_conservation:
+            if sim.rebuilds != mc_rebuilds:
+                mc_ref, mc_rebuilds = sim.radius.copy(), sim.rebuilds
+            growth = grow_radii(sim, r_solid0, n_dt, mass_conservation if isinstance(mass_conservation, str)
+                                else "global", union_spacing)
+            if needs_rebuild(sim, mc_ref):
+                sim.rebuild_neighbor_list()
         t_phys = t_phys + s_c * n_dt
         if abs(t_phys - t_stage_end) < 1e-6 * (t_stage_end - b[k]):
             # the step adapted inside the chunk (a rebuild): snap to the stage end, temperature with it
@@ -731,6 +747,7 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
             out["density"].append(m_solid / (float(material.theoretical_density(T_now)) * V))
             out["solid"].append((sim.solid_volume() - sim.overlap_volume()) / V)
             out["union"].append(union_solid_fraction(sim, spacing=union_spacing))
+            out["growth"].append(growth)
             out["neck"].append(float(a[bonded].mean()) if bonded.any() else 0.0)
             out["z"].append(sim.coordination_number())
             out["ke"].append(sim.kinetic_energy)
@@ -759,6 +776,7 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
                         n_particles=len(packing.radii), die_diameter=2 * R,
                         seed=packing.seed, steps=sim.step, wall_time=_time.perf_counter() - wall0,
                         neighbor_rebuilds=sim.rebuilds, sintering_law=sintering_law, neck_cap=neck_cap,
+                        mass_conservation=str(mass_conservation),
                         stage_names=" ".join(schedule.names),
                         stage_boundaries=" ".join(f"{x:.17g}" for x in b))
     t = np.asarray(out["t"])
@@ -774,6 +792,8 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
                                   {"units": "1", "spacing": union_spacing,
                                    "long_name": "solid fraction: the union of the spheres inside the die, "
                                                 "measured on a grid of spacing h (attribute spacing, m)"}),
+         "radius_growth": _var(("time",), out["growth"], "1",
+                               "largest relative radius growth of a particle (mass conservation; 0 without)"),
          "mean_neck_radius": _var(("time",), out["neck"], "m", "mean neck radius of bonded contacts"),
          "bonded_contacts": _var(("time",), out["bonded"], "1", "number of bonded (sintered) contacts"),
          "coordination_number": _var(("time",), out["z"], "1", "mean contacts per particle"),

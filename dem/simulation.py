@@ -60,8 +60,8 @@ class SimulationError(RuntimeError):
 
     def __init__(self, cause, step, time, state_path):
         self.cause, self.step, self.time, self.state_path = cause, step, time, state_path
-        super().__init__(f"simulation stopped at step {step} (t = {time:.6e} s): {cause}; "
-                         f"last good state saved to {state_path}")
+        saved = f"last good state saved to {state_path}" if state_path else "no state saved"
+        super().__init__(f"simulation stopped at step {step} (t = {time:.6e} s): {cause}; {saved}")
 
 
 @dataclass
@@ -358,6 +358,13 @@ class Simulation:
         h = self.hist
         return h[:, SN.H_STATE].copy(), h[:, SN.H_NM].copy(), h[:, SN.H_DV].copy(), np.sqrt(h[:, SN.H_A2])
 
+    def rebuild_neighbor_list(self):
+        """Rebuild the neighbour list now (between runs; e.g. after the radii grew,
+        :mod:`dem.mass_conservation`), keeping the last step's contacts for the step control as
+        :meth:`run` does."""
+        self._last_contacts = (self.pi, self.pj, self.Fc)
+        self._rebuild()
+
     def _rebuild(self):
         if self.periodic.any():
             _wrap(self.pos, self.H, np.linalg.inv(self.H), self.periodic)
@@ -595,7 +602,7 @@ class Simulation:
         return self.cservo[K.CS_RAW:K.CS_RAW + 9].reshape(3, 3).copy()
 
     _STATE = ("pos", "vel", "omega", "H", "hist", "pi", "pj", "shift", "adj_start", "adj_ent", "wall_ft",
-              "pos_ref", "H_ref", "Fc", "Tc", "kmc", "radius", "thermal", "sprm", "L", "cservo",
+              "pos_ref", "H_ref", "Fc", "Tc", "kmc", "radius", "radius0", "thermal", "sprm", "L", "cservo",
               "spectral_xk", "spectral_xc")
 
     def snapshot(self):
@@ -614,7 +621,7 @@ class Simulation:
 
     # -- checkpoints ----------------------------------------------------------------------------
     _CKPT_ARRAYS = ("pos", "vel", "omega", "H", "hist", "pi", "pj", "shift", "adj_start", "adj_ent", "wall_ft",
-                    "pos_ref", "H_ref", "Fc", "Tc", "kmc", "radius", "thermal", "sprm", "ext_force", "L", "servo", "cservo",
+                    "pos_ref", "H_ref", "Fc", "Tc", "kmc", "radius", "radius0", "thermal", "sprm", "ext_force", "L", "servo", "cservo",
                     "diag", "S", "wforce", "force", "torque", "spectral_xk", "spectral_xc")
     _CKPT_SCALARS = ("t", "step", "dt", "_km_seen", "background_damping", "rebuilds", "fixed_dt", "friction_on",
                      "spectral_calls")

@@ -14,14 +14,13 @@ cap ``a_max = R_F sin(Psi/2)`` (Eq. 20); ``R_min = min(r_i, r_j)``, ``r_eff = r_
 ===============  =======  ==========================================================================
 law              R_F      neck
 ===============  =======  ==========================================================================
-``coble_min``    R_min    Coble, ``a^2 = max(a^2, 2 R_min delta)``, non-decreasing. **The default**:
-                          the law of this project before issue 13, kept bit for bit; the issue asks
-                          to switch the default to ``"paper"`` once Delta H_gb is calibrated.
+``coble_min``    R_min    Coble, ``a^2 = max(a^2, 2 R_min delta)``, non-decreasing: the default of
+                          this project before issue 13, kept bit for bit.
 ``kratos``       R_min    the authors' later Kratos DEM code (``DEM_sintering_continuum_CL.cpp``):
                           ``a = 1.43 sqrt(R_min^2 - (b/2)^2)``, ``b = 2 R_min - delta`` (the centre
                           distance for equal spheres), from the *current* overlap (not a ratchet);
                           ``a^2 = 1.43^2 (R_min delta - delta^2/4)`` ~ Coble for small overlaps.
-``paper``        r_eff    Eqs. 17-20 as printed. Eq. 18 ("from simple geometrical considerations",
+``paper``        r_eff    **The default.** Eqs. 17-20 as printed. Eq. 18 ("from simple geometrical considerations",
                           garbled in the text) read as the intersection circle of the two spheres,
                           ``a_0^2 = 2 r_eff delta_0``; Eq. 19, ``a' = -r_eff v_rn / a``, grows
                           ``a^2`` by ``2 r_eff`` per unit of approach: ``a^2 = max(a^2, a_0^2 +
@@ -37,7 +36,7 @@ is no law of the paper or of the authors' code and is no longer offered.
 
 What happens when the neck reaches ``a_max`` (``cap``; **[decision, open]**, SPEC 3.3):
 
-- ``"creep"`` (**the default**, the behaviour before issue 13): the neck is frozen at ``a_max``,
+- ``"creep"`` (**the default**, measured best against Table 2 of the three): the neck is frozen at ``a_max``,
   ``F_s = 0``, the dashpot goes on at ``eta(a_max)``: under a load ``F`` the approach rate is
   ``F / eta(a_max)`` for ever.
 - ``"stop"`` (SPEC 3.3 and the authors' code): the contact has reached equilibrium and becomes an
@@ -110,8 +109,8 @@ CAP_CREEP = 0
 CAP_STOP = 1
 CAP_NONE = 2
 CAPS = {"creep": CAP_CREEP, "stop": CAP_STOP, "none": CAP_NONE}
-DEFAULT_LAW = "coble_min"  # issue 13: to become "paper" after the calibration of Delta H_gb
-DEFAULT_CAP = "creep"      # issue 13: the calibration decides
+DEFAULT_LAW = "paper"  # SPEC 3.3 [decision, revised]: the paper's law (issue 13)
+DEFAULT_CAP = "creep"  # SPEC 3.3: measured against Table 2 (README, "Calibration"): the best of the three
 KRATOS_NECK_FACTOR = 1.43  # a = 1.43 sqrt(R*^2 - (b/2)^2) in the Kratos code
 
 

@@ -47,7 +47,8 @@ def default_cases(*, temperature: float = 1673.15, pressures=(5e6, 30e6), closed
                   compaction_pressure: float = 30e6, n_particles: int = 300, seeds=(0,), final_density: float = 0.85,
                   free_final_density: float = 0.72, inertia_target: float = 2e-3, holdout_pressures=(),
                   holdout_seeds=(), n_output: int = 40, max_strain: float = 0.25,
-                  material: dict | None = None) -> list[dict]:
+                  material: dict | None = None, sintering_law: str | None = None,
+                  neck_cap: str | None = None) -> list[dict]:
     """The RVE runs the identification needs, as ``run_rve_case`` keyword dicts (with a ``label``).
 
     Per packing seed: free sintering (to ``free_final_density``), hydrostatic at each of
@@ -56,7 +57,8 @@ def default_cases(*, temperature: float = 1673.15, pressures=(5e6, 30e6), closed
     ``holdout_pressures`` / ``holdout_seeds`` add hydrostatic and closed-die runs labelled
     ``holdout``, which :func:`identify_table` does not fit and uses for its error estimate.
     ``max_strain``: the largest cell strain of a run (``run_rve_case``); raise it (e.g. 0.4) for
-    closed-die runs beyond ~0.82.
+    closed-die runs beyond ~0.82. ``sintering_law``, ``neck_cap``: those of every run (default:
+    ``dem.sintering``'s; given only when set, so the cases of the default stay as they were).
     """
     if len(pressures) < 1:
         raise ValueError("default_cases: at least one hydrostatic pressure is needed (plus free sintering)")
@@ -67,6 +69,10 @@ def default_cases(*, temperature: float = 1673.15, pressures=(5e6, 30e6), closed
               "n_output": int(n_output), "max_strain": float(max_strain)}
     if material:
         common["material"] = dict(material)
+    if sintering_law is not None:
+        common["sintering_law"] = str(sintering_law)
+    if neck_cap is not None:
+        common["neck_cap"] = str(neck_cap)
     cases = []
     for seed in seeds:
         c = common | {"seed": int(seed), "label": "fit"}

@@ -11,7 +11,13 @@ with ``K ~ 1/D_eff ~ T exp(dH/RT)`` these are exactly linear in ``1/T``), the si
 linearly. Outside
 the table ``extrapolation`` decides: ``"error"`` (default) raises ``ValueError`` naming the value
 and the range; ``"clamp"`` uses the nearest edge value, warns (``TableExtrapolationWarning``)
-and counts the points in :attr:`TableMaterial.extrapolated`: flagged, never silent.
+and counts the points in :attr:`TableMaterial.extrapolated`: flagged, never silent;
+``"olevsky"`` is ``"clamp"`` but above the densest row, where the viscosities follow the porosity
+dependence of the closed-form Olevsky law (SPEC 8) from the edge value ``e``:
+``G = G_e (rho/rho_e)^2``, ``K = K_e (rho/rho_e)^3 (1 - rho_e)/(1 - rho)``,
+``sigma_s = sigma_s,e (rho/rho_e)^2``, so the bulk viscosity grows without bound as the pores close
+and a specimen driven past the table approaches rho = 1 instead of reaching it (with ``"clamp"``
+the edge viscosities let it run to 1 in finite time). Flagged and counted the same way.
 
 Compaction tangent (loading stage), as documented in ``material_point``: the constrained modulus
 ``M = rho d|sigma_zz|/d rho`` with the slope of the tabulated curve's segment (so that a closed-die
@@ -31,7 +37,7 @@ from .material_point import (CompactionTangent, LinearViscous, MaterialPointBase
 
 __all__ = ["TableMaterial", "TableExtrapolationWarning", "EXTRAPOLATION"]
 
-EXTRAPOLATION = ("error", "clamp")
+EXTRAPOLATION = ("error", "clamp", "olevsky")
 
 
 class TableExtrapolationWarning(UserWarning):
@@ -150,9 +156,16 @@ class TableMaterial(MaterialPointBase):
         T = check_temperature(temperature, self.name)
         rho, T = np.broadcast_arrays(rho, T)
         w = self._weights(rho, T)
-        return LinearViscous(shear_viscosity=T * np.exp(self._bilinear(self.lnG, w)),
-                             bulk_viscosity=T * np.exp(self._bilinear(self.lnK, w)),
-                             sintering_stress=self._bilinear(self.ss, w))
+        G = T * np.exp(self._bilinear(self.lnG, w))
+        K = T * np.exp(self._bilinear(self.lnK, w))
+        ss = self._bilinear(self.ss, w)
+        if self.extrapolation == "olevsky":
+            hi = float(self.rho[-1])
+            x = np.where(rho > hi, np.minimum(rho, 1.0 - 1e-12) / hi, 1.0)  # 1 inside the table
+            G = G * x * x
+            K = K * x ** 3 * np.where(rho > hi, (1.0 - hi) / np.maximum(1.0 - rho, 1e-12), 1.0)
+            ss = ss * x * x
+        return LinearViscous(shear_viscosity=G, bulk_viscosity=K, sintering_stress=ss)
 
     def compaction_tangent(self, relative_density, temperature=None) -> CompactionTangent:
         if not self.has_compaction:

@@ -50,12 +50,17 @@ def test_density_flat_without_sintering_and_rising_in_the_hold(run):
     assert int(ds.bonded_contacts[-1]) > 300
     assert ds.attrs["steps"] > 0 and float(ds.time_scaling.max()) > 1e6
     # overlap lenses are counted twice by sum(m) / (rho V): the solid fraction lies below it; after
-    # elastic loading by < 0.1 % (overlaps ~1e-2 r), after sintering by a few % (viscous overlaps)
-    sf, rd = ds.solid_fraction.values, ds.relative_density.values
+    # elastic loading by < 0.1 % (overlaps ~1e-2 r), after sintering by more than 0.5 % (viscous overlaps)
+    sf, rd, un = ds.solid_fraction.values, ds.relative_density.values, ds.union_solid_fraction.values
     lens = 1 - sf / rd
     assert np.all(lens > 0)
     assert lens[stage == "loading"][-1] < 1e-3
-    assert 5e-3 < lens[-1] < 0.05
+    assert lens[-1] > 5e-3
+    # the exact union of the spheres lies between the pairwise-corrected bound (Bonferroni) and the sum
+    # of the volumes, within the grid's error (a few 1e-5, dem.measures); the pairwise bound misses
+    # only the triple overlaps, under 1 % of the volume at these densities (0.3-0.4 % measured at 0.97)
+    assert np.all(sf <= un + 1e-4) and np.all(un <= rd + 1e-4) and np.all(un <= 1.0)
+    assert np.all(un - sf < 0.01)
 
 
 def test_restart_from_checkpoint_is_bit_for_bit(tmp_path):

@@ -49,7 +49,9 @@ def _ode(ds, material, T, load, i0):
 def test_two_spheres_follow_the_quasi_static_ode(T, load):
     numba.set_num_threads(1)
     m = get_material()
-    ds = two_particle_sintering(m, temperature=T, load=load, duration=1800.0, n_output=60)
+    # the ODE above is that of the Coble neck with R* = R (law "coble_min"); every law against its
+    # own ODE: tests/test_sintering_laws.py
+    ds = two_particle_sintering(m, temperature=T, load=load, duration=1800.0, n_output=60, sintering_law="coble_min")
     numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
     i0 = int(np.searchsorted(ds.time.values, 1.0))  # past the initial elastic/inertial transient
     t, d_ode, a_ode = _ode(ds, m, T, load, i0)

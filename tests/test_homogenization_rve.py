@@ -123,8 +123,10 @@ def test_rate_control_reproduces_the_stress_controlled_run(closed_die_runs, pack
 
 @pytest.fixture(scope="module")
 def table_and_runs():
+    # the identification method on the Coble law (its bounds below were measured with it; the paper's
+    # law densifies ~4x faster at the same D_eff and leaves a larger start-up residual in the first bin)
     cases = default_cases(n_particles=N, seeds=(SEED,), final_density=0.71, free_final_density=0.675,
-                          pressures=(5e6, 30e6), holdout_pressures=(15e6,), n_output=20)
+                          pressures=(5e6, 30e6), holdout_pressures=(15e6,), n_output=20, sintering_law="coble_min")
     runs = [run_rve_case(**c) for c in cases]
     return identify_table(runs), runs
 

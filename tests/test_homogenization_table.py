@@ -80,6 +80,44 @@ def test_outside_the_table_is_an_error_or_a_flagged_clamp(tmp_path):
     assert float(again.bulk_viscosity) == float(tab.viscous_coefficients(0.8, 1473.15).bulk_viscosity)
 
 
+def test_olevsky_extrapolation_above_the_table_closes_the_pores_asymptotically():
+    import warnings
+    ds = synthetic_table()
+    tab = TableMaterial(ds, extrapolation="olevsky")
+    edge = TableMaterial(ds).viscous_coefficients(0.9, 1673.15)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", TableExtrapolationWarning)
+        c = tab.viscous_coefficients(np.array([0.7, 0.95, 0.99]), 1673.15)
+    assert tab.extrapolated == 2  # flagged and counted as a clamp is
+    inside = TableMaterial(ds).viscous_coefficients(0.7, 1673.15)
+    assert c.bulk_viscosity[0] == float(inside.bulk_viscosity)  # inside the table: unchanged
+    x = np.array([0.95, 0.99]) / 0.9
+    # Olevsky (SPEC 8): G ~ (1 - theta)^2, K ~ (1 - theta)^3 / theta, sigma_s ~ (1 - theta)^2, theta = 1 - rho
+    np.testing.assert_allclose(c.shear_viscosity[1:], float(edge.shear_viscosity) * x ** 2, rtol=1e-12)
+    np.testing.assert_allclose(c.bulk_viscosity[1:], float(edge.bulk_viscosity) * x ** 3 * 0.1 / np.array([0.05, 0.01]),
+                               rtol=1e-12)
+    np.testing.assert_allclose(c.sintering_stress[1:], float(edge.sintering_stress) * x ** 2, rtol=1e-12)
+    # a closed die at 30 MPa driven far past the table: d rho/dt = -rho e_dot, e_dot = -(p + s)/(4/3 G + K);
+    # near rho = 1, K ~ 1/(1 - rho) so the porosity decays exponentially: rho stays below 1
+    from scipy.integrate import solve_ivp
+
+    def rhs(t, y):  # y = ln(1 - rho): the porosity's logarithm, finite as long as rho < 1
+        rho = 1.0 - math.exp(float(y[0]))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", TableExtrapolationWarning)
+            v = tab.viscous_coefficients(rho, 1673.15)
+        rate = rho * (30e6 + float(v.sintering_stress)) / (4 / 3 * float(v.shear_viscosity) + float(v.bulk_viscosity))
+        return [-rate / (1.0 - rho)]
+    # K ~ K_e (1/0.9)^3 0.1 / theta: theta decays with the time constant 0.137 K_e / p; over K_e / p
+    # (7.3 time constants) from theta = 0.1 to ~7e-5
+    t_end = float(edge.bulk_viscosity) / 30e6
+    sol = solve_ivp(rhs, (0, t_end), [math.log(0.1)], rtol=1e-10, atol=1e-12, method="LSODA")
+    # ln(1 - rho) falls at most linearly in time (K ~ 1/(1 - rho)): rho approaches 1 and never reaches it
+    assert sol.success and 0.99 < 1 - math.exp(sol.y[0, -1]) < 1.0
+    slope = np.diff(sol.y[0]) / np.diff(sol.t)
+    assert np.all(slope < 0) and slope[-1] > 2 * slope.min()  # the decay rate of the porosity stays bounded
+
+
 def test_compaction_tangent_reproduces_the_closed_die_curve():
     """Integrating the tangent along a closed-die path, d sigma_zz = (K_t + 4/3 G_t) d eps_zz with
     d eps_zz = -d rho / rho, recovers the table's (piecewise-linear) axial stress curve: an ODE

@@ -121,7 +121,7 @@ def test_laws_differ_as_printed():
     # non-decreasing (paper, coble) vs the current overlap (kratos)
     assert neck_paper(5.0 * Rm * d, LAW_PAPER, r_eff, d, d) == 5.0 * Rm * d
     assert neck_coble_min(5.0 * Rm * d, Rm, d) == 5.0 * Rm * d
-    assert sintering_law() == "coble_min"
+    assert sintering_law() == "paper"  # the default (SPEC 3.3, issue 13)
     with pytest.warns(DeprecationWarning):
         assert sintering_law(c_neck=2.0, rstar="r_eff") == "paper"
     with pytest.raises(ValueError, match="no longer offered"):

@@ -6,7 +6,8 @@ RVEs, one packing seed, short density spans (free sintering to 0.655, the rest t
 hold (the specimen leaves the 0.75 table in it: flagged and counted; a table that ends far below
 the densities of a long hold is clamped so much that the specimen runs away to rho = 1), the RVE
 runs in this process (no dask: the cluster path is tested in test_workflows_pipeline.py), a 2x2 FE
-mesh with loose step control. One numba thread (the machine is shared). The DEM is deterministic
+mesh with loose step control, the Coble law ("coble_min"; the paper's law, the default, densifies
+~4x faster and takes the 0.75 table's specimen to rho = 1 within the 5-minute hold). One numba thread (the machine is shared). The DEM is deterministic
 for a seed and one thread, so the resumed run must give bit-identical numbers.
 """
 from __future__ import annotations
@@ -23,9 +24,11 @@ from workflows.pipeline import PipelineError, run_multiscale, table_coverage
 from workflows.workflow import load_workflow
 
 SCENES = Path(__file__).resolve().parents[1] / "workflows" / "scenes"
-TINY = {"protocol": {"hold": 300.0},
+TINY = {"comparison_material": None,  # the main job's second chain: not here
+        "protocol": {"hold": 300.0},
         "homogenization": {"n_particles": 250, "seeds": [0], "final_density": 0.75, "free_final_density": 0.655,
-                           "holdout_pressures": [15e6], "holdout_seeds": [], "n_output": 20},
+                           "holdout_pressures": [15e6], "holdout_seeds": [], "n_output": 20,
+                           "sintering_law": "coble_min"},
         "fem": {"nr": 2, "nz": 2, "rtol": 1e-3, "dt_max_fraction": 0.25, "vtu": False, "xdmf": True}}
 
 

@@ -16,9 +16,12 @@ A sweep dataset (``workflows.store.Store(DIR).open_mfdataset(kind)``: dims ``tas
 the run's own records (the padding at its end dropped, ``n_records``) over ``time``.
 
 Measured points: ``benchmarks/data/nial_hot_pressing_density.csv`` (Table 2 of Nosewicz et al.
-2017) at the dataset's pressure. The paper gives no times; the assumption of
-``benchmarks/paper_fig9.py`` is used: points 1-3 on the heating ramp at 1100, 1250 and 1400 degC,
-points 4-6 at 1/3, 2/3 and the end of the hold.
+2017) at the dataset's pressure. The paper gives no times (its Fig. 11, the scheme of the points,
+is not in the text), so the times are a named, documented input (:data:`POINT_TIMES`, SPEC 10):
+
+- ``"heating_hold"`` (the default, as in ``benchmarks/paper_fig9.py``): points 1-3 on the heating
+  ramp at 1100, 1250 and 1400 degC, points 4-6 at 1/3, 2/3 and the end of the hold;
+- ``"hold"``: all six in the hold, equally spaced from its start to its end (0, 6, ..., 30 min).
 """
 from __future__ import annotations
 
@@ -33,6 +36,12 @@ __all__ = ["SinterAccessor", "MEASURED_CSV", "read_measured"]
 MEASURED_CSV = Path(__file__).resolve().parents[1] / "benchmarks" / "data" / "nial_hot_pressing_density.csv"
 HEATING_POINTS_C = (1100.0, 1250.0, 1400.0)
 HOLD_FRACTIONS = (1 / 3, 2 / 3, 1.0)
+POINT_TIMES = {  # name -> (heating-ramp temperatures [degC], fractions of the hold), points in order
+    "heating_hold": (HEATING_POINTS_C, HOLD_FRACTIONS),
+    "hold": ((), (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)),
+}
+DEFAULT_POINT_TIMES = "heating_hold"
+DENSITY_MEASURES = ("relative_density", "solid_fraction", "union_solid_fraction")
 
 
 def read_measured(path=None) -> list[dict]:
@@ -151,34 +160,49 @@ class SinterAccessor:
             return float(ds["pressure"].max())
         raise KeyError("no pressure in this dataset (attribute or variable)")
 
-    def measured_times(self) -> list[float]:
-        """Times [s] of measured points 1-6 under the module's assumption."""
+    def measured_times(self, mapping: str = DEFAULT_POINT_TIMES) -> list[float]:
+        """Times [s] of measured points 1-6 under the named assumption ``mapping`` of
+        :data:`POINT_TIMES` (module docstring)."""
+        if mapping not in POINT_TIMES:
+            raise KeyError(f"unknown point_times {mapping!r}; known: {', '.join(POINT_TIMES)}")
+        heating_C, hold_fractions = POINT_TIMES[mapping]
         st = {n: (t0, t1) for n, t0, t1 in self.stages()}
         if "heating" not in st or "sintering" not in st:
             raise KeyError("the measured points need a heating and a sintering stage")
-        h = self.stage("heating")
-        t, T = h["time"].values, h["temperature"].values
         times = []
-        for Tc in HEATING_POINTS_C:
+        if heating_C:
+            h = self.stage("heating")
+            t, T = h["time"].values, h["temperature"].values
+        for Tc in heating_C:
             Tk = Tc + 273.15
             if Tk > T.max() + 1e-9:
                 times.append(float("nan"))
             else:
                 times.append(float(np.interp(Tk, T, t)))
         t0, t1 = st["sintering"]
-        times += [t0 + f * (t1 - t0) for f in HOLD_FRACTIONS]
+        times += [t0 + f * (t1 - t0) for f in hold_fractions]
         return times
 
-    def compare_measured(self, csv_path=None, pressure: float | None = None) -> xr.Dataset:
+    def compare_measured(self, csv_path=None, pressure: float | None = None, point_times: str = DEFAULT_POINT_TIMES,
+                         measure: str | None = None) -> xr.Dataset:
         """Simulated (interpolated in time) vs measured relative density at each measured point of
-        the dataset's pressure (or ``pressure`` [Pa]). Dataset over ``point``: ``time``,
+        the dataset's pressure (or ``pressure`` [Pa]), the points at the times of ``point_times``
+        (:data:`POINT_TIMES`); ``measure``: the simulated variable (one of
+        :data:`DENSITY_MEASURES`; default :attr:`density`). Dataset over ``point``: ``time``,
         ``measured``, ``simulated``, ``difference`` (simulated - measured)."""
         p = self.pressure() if pressure is None else float(pressure)
         rows = [r for r in read_measured(csv_path) if abs(r["pressure_MPa"] * 1e6 - p) < 1.0]
         if not rows:
             raise KeyError(f"no measured points at {p / 1e6:g} MPa")
-        times = self.measured_times()
-        rho = self.density
+        times = self.measured_times(point_times)
+        if measure is None:
+            rho = self.density
+        elif measure not in DENSITY_MEASURES:
+            raise KeyError(f"unknown density measure {measure!r}; known: {', '.join(DENSITY_MEASURES)}")
+        elif measure not in self._ds or self._ds[measure].dims != ("time",):
+            raise KeyError(f"this dataset has no {measure!r} over time")
+        else:
+            rho = self._ds[measure]
         tt, rr = rho["time"].values.astype(float), rho.values.astype(float)
         pts = np.array([r["point"] for r in rows])
         t = np.array([times[k - 1] for k in pts])
@@ -189,4 +213,5 @@ class SinterAccessor:
              "measured": ("point", meas, {"units": "1", "long_name": "measured relative density (Table 2)"}),
              "simulated": ("point", sim, {"units": "1", "long_name": "simulated relative density"}),
              "difference": ("point", sim - meas, {"units": "1", "long_name": "simulated - measured"})},
-            coords={"point": ("point", pts)}, attrs={"pressure": p})
+            coords={"point": ("point", pts)}, attrs={"pressure": p, "point_times": point_times,
+                                                     "measure": str(rho.name)})

@@ -2,7 +2,7 @@
 
 Subcommands are registered in :data:`COMMANDS` (name -> function adding the subparser and setting
 ``func``): ``run`` (one scene), ``sweep`` (a task sweep on dask), ``multiscale`` (the pipeline of
-:mod:`workflows.pipeline`) and ``report``.
+:mod:`workflows.pipeline`), ``report`` and ``calibrate`` (:mod:`workflows.calibrate`).
 
 Every command checks everything it can before any work starts, and a problem found then is exit
 status 2 with a message naming the ``section.key``, option or path, and nothing written: the scene
@@ -294,7 +294,60 @@ def cmd_report(args) -> int:
     return EXIT_OK
 
 
-COMMANDS = {"run": add_run, "sweep": add_sweep, "multiscale": add_multiscale, "report": add_report}
+def add_calibrate(sub):
+    p = sub.add_parser(
+        "calibrate", help="fit dH_gb to the measured densities of Table 2 (the paper's fitting parameter)",
+        description="Calibrate the activation enthalpy of grain-boundary diffusion dH_gb, the paper's one fitting "
+                    "parameter, against the measured densities (Table 2) at the fitting pressure with the die "
+                    "scene: a first bracket, then golden-section search, every trial the full hot-pressing "
+                    "protocol for every packing seed, each run a task of the store (cached: running the command "
+                    "again reuses every run) on a dask cluster. Then the held-out pressures, the best value per "
+                    "pressure, the sensitivity to the inputs the paper does not give and a verification at the "
+                    "paper's particle count. Every key of CALIBRATION.toml is optional "
+                    "(workflows/calibrations/calibration_nial.toml documents them all).",
+        epilog="Exit status: 0 done; 1 the calibration could not finish (the reason is printed); 2 bad file or "
+               "arguments. Writes DIR/material.toml (name it from a scene or workflow file as [material] "
+               "file = ...), DIR/calibration.nc, DIR/calibration.json, DIR/report/index.md (fit.png, objective.png), "
+               "DIR/run.log. Example: multisinter calibrate workflows/calibrations/calibration_nial.toml "
+               "-o results/calibration")
+    p.add_argument("calibration", metavar="CALIBRATION.toml", nargs="?", default=None,
+                   help="the calibration file (default: every default)")
+    p.add_argument("-o", "--output", metavar="DIR", required=True, help="run folder (created if missing)")
+    p.add_argument("--sensitivity", action=argparse.BooleanOptionalAction, default=None,
+                   help="run the sensitivity alternatives (default: calibration.sensitivity of the file, else yes)")
+    p.add_argument("--verification", action=argparse.BooleanOptionalAction, default=None,
+                   help="run the verification at verification.n_particles (default: verification.enabled, else yes)")
+    _cluster_options(p)
+    p.set_defaults(func=cmd_calibrate)
+    return p
+
+
+def cmd_calibrate(args) -> int:
+    from .calibrate import CalibrationError, load_calibration, run_calibration
+    out = _out_dir(args.output)
+    cfg = load_calibration(args.calibration, parse_set(args.set) or None)
+    if args.scheduler is not None:
+        check_scheduler(args.scheduler, "--scheduler", exists=True)
+        if args.workers is not None:
+            raise SceneError(f"--workers {args.workers}: sizes a local cluster; it cannot be combined with --scheduler")
+    try:
+        s = run_calibration(cfg, out, scheduler=args.scheduler, n_workers=args.workers, retries=args.retries,
+                            progress=args.progress, sensitivity=args.sensitivity, verification=args.verification)
+    except CalibrationError as e:
+        print(f"{PROG}: error: {e} (log: {Path(out) / 'run.log'})", file=sys.stderr)
+        return EXIT_FAILED
+    f = s["fit"]
+    held = ", ".join(f"{h['pressure'] / 1e6:g} MPa largest difference {h.get('max_abs', float('nan')):.3f}"
+                     for h in s["held_out"])
+    print(f"{s['parameter']} = {f['best'] / 1e3:.2f} kJ/mol (seeds ±{f['seed_std'] / 1e3:.1f}; paper "
+          f"{s['paper_value'] / 1e3:.0f}) at {s['fit_pressure'] / 1e6:g} MPa: RMS {f['rms']:.4f}, largest difference "
+          f"{f['trial']['max_abs']:.3f}; held out: {held}; {s['wall_s'] / 60:.1f} min. Material: "
+          f"{Path(out) / 'material.toml'}; report: {s['report']}")
+    return EXIT_OK
+
+
+COMMANDS = {"run": add_run, "sweep": add_sweep, "multiscale": add_multiscale, "report": add_report,
+            "calibrate": add_calibrate}
 
 
 def build_parser() -> argparse.ArgumentParser:

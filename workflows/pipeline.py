@@ -206,6 +206,9 @@ def _prepare(out: Path, wf: Workflow):
     _write_json_atomic(out / "workflow.json", json.loads(canonical_json(wf.config)))
 
 
+COMPARISON = "comparison"  # sub-folder of the comparison chain ([comparison_material])
+
+
 def run_multiscale(source, out, overrides=None, client=None, scheduler=None, n_workers=None, retries=None,
                    progress=True, report=True, quiet=False) -> dict:
     """Run the whole pipeline (module docstring) into the folder ``out``; returns the manifest
@@ -225,7 +228,28 @@ def run_multiscale(source, out, overrides=None, client=None, scheduler=None, n_w
     with run_log(out):
         log.info("multiscale workflow %r (model %s) into %s", wf.name, model_version(), out)
         try:
-            return _stages(wf, out, paths, client, scheduler, n_workers, retries, progress, report, quiet, t0)
+            cmp_wf = wf.comparison()
+            man = _stages(wf, out, paths, client, scheduler, n_workers, retries, progress,
+                          report and cmp_wf is None, quiet, t0)
+            if cmp_wf is not None:
+                # the same chain with the comparison material, into out/comparison (its own store)
+                _say(f"comparison chain with [comparison_material] into {out / COMPARISON}", quiet)
+                sub = out / COMPARISON
+                _prepare(sub, cmp_wf)
+                cm = _stages(cmp_wf, sub, cmp_wf.output_paths(sub), client, scheduler, n_workers, retries, progress,
+                             False, quiet, time.perf_counter())
+                man["comparison"] = f"{COMPARISON}/{cm['fem']}"
+                man["comparison_stages"] = cm["stages"]
+                man["material_params"] = {"main": wf.section("material"), "comparison": cmp_wf.section("material")}
+                man["wall_s"] = round(time.perf_counter() - t0, 2)
+                _write_json_atomic(out / "manifest.json", man)
+                if report:
+                    from .report import make_report
+                    index = make_report(out, paths["report"])
+                    man["report"] = str(Path(index).resolve().relative_to(out.resolve()))
+                    _write_json_atomic(out / "manifest.json", man)
+                    _say(f"report: {index}", quiet)
+            return man
         except Exception as e:
             # the command line reports it itself (SUMMARY): on the console once, in run.log in full
             log.error("the run stopped: %s: %s", type(e).__name__, e, exc_info=not isinstance(e, PipelineError),

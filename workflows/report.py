@@ -52,7 +52,7 @@ def _open(path) -> xr.Dataset:
         return ds.load()
 
 
-MANIFEST_FILES = {"fem": True, "table": True, "reference": False}  # key -> required
+MANIFEST_FILES = {"fem": True, "table": True, "reference": False, "comparison": False}  # key -> required
 
 
 def read_manifest(run) -> dict:
@@ -109,12 +109,28 @@ def _shade(ax, stages):
                 va="bottom", fontsize=7)
 
 
-def plot_density_history(die, path, reference=None, comparison=None, table_range=None):
+def _material_label(params) -> str:
+    """``NiAl, dH_gb 184 kJ/mol`` of a [material] table (the preset's value when not overridden)."""
+    from dem.material import get_material
+    p = dict(params or {})
+    try:
+        m = get_material(p.pop("preset", "NiAl"), **{k: v for k, v in p.items() if k != "file"})
+    except (KeyError, ValueError):
+        return "material"
+    return f"{m.name}, dH_gb {m.dH_gb / 1e3:.1f} kJ/mol"
+
+
+def plot_density_history(die, path, reference=None, comparison=None, table_range=None, other=None,
+                         label="FE die model, mean relative density"):
+    """``other``: ``(die dataset, label)`` of a second chain (the comparison material), drawn dashed."""
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True, gridspec_kw={"height_ratios": [3, 1.4]})
     st = die.sinter.stages()
     _shade(a1, st)
     rho = die.sinter.density
-    a1.plot(rho["time"] / 60, rho, "-", color="C0", lw=1.8, label="FE die model, mean relative density")
+    a1.plot(rho["time"] / 60, rho, "-", color="C0", lw=1.8, label=label)
+    if other is not None:
+        o = other[0].sinter.density
+        a1.plot(o["time"] / 60, o, "--", color="C4", lw=1.6, label=other[1])
     if "relative_density" in die and die["relative_density"].ndim == 2:
         r = die["relative_density"]
         a1.fill_between(die["time"] / 60, r.min("cell"), r.max("cell"), color="C0", alpha=0.2, lw=0,
@@ -292,17 +308,24 @@ def make_report(run_dir, report_dir=None) -> Path:
     die = _open_result(run, manifest, "fem")
     table = _open_result(run, manifest, "table")
     reference = _open_result(run, manifest, "reference") if manifest.get("reference") else None
+    other = _open_result(run, manifest, "comparison") if manifest.get("comparison") else None
+    mats = manifest.get("material_params", {})
+    main_label = f"FE die, mean density: {_material_label(mats.get('main'))}" if other is not None else \
+        "FE die model, mean relative density"
+    other_label = f"FE die, mean density: {_material_label(mats.get('comparison'))}" if other is not None else None
     out.mkdir(parents=True, exist_ok=True)
     try:
         comparison = die.sinter.compare_measured()
+        other_cmp = other.sinter.compare_measured() if other is not None else None
     except KeyError:
-        comparison = None
+        comparison = other_cmp = None
     figs = {"density_vs_time.png": "Relative density vs process time",
             "density_field.png": "Density field at the end of the hold",
             "constitutive_table.png": "Constitutive table"}
     identified = "compaction_density" in table and "n_fit_runs" in table.attrs  # RVE-identified table
     trange = (float(table["relative_density"][0]), float(table["relative_density"][-1])) if identified else None
-    plot_density_history(die, out / "density_vs_time.png", reference, comparison, trange)
+    plot_density_history(die, out / "density_vs_time.png", reference, comparison, trange,
+                         (other, other_label) if other is not None else None, main_label)
     import fem
     tmp = out / f".density_field.{os.getpid()}.png"  # plot_density picks the format by the suffix
     fem.plot_density(die, tmp)
@@ -334,14 +357,31 @@ def make_report(run_dir, report_dir=None) -> Path:
              f"(cells {float(sint['relative_density'][-1].min()):.4f} to {float(sint['relative_density'][-1].max()):.4f}); "
              f"after unloading {float(die.sinter.density[-1]):.4f}.", "",
              "Stages: " + ", ".join(f"{k}: {v}" for k, v in manifest.get("stages", {}).items()), ""]
+    if other is not None:
+        o_sint = other.sinter.stage("sintering")
+        lines[-1:-1] = [f"Comparison chain ({_material_label(mats.get('comparison'))}): end of the hold "
+                        f"**{float(o_sint.sinter.density[-1]):.4f}**, after unloading {float(other.sinter.density[-1]):.4f}.",
+                        ""]
     if comparison is not None:
         lines += ["## Simulated vs measured (Table 2 of the paper)", "",
                   "Times of the points are an assumption (heating ramp at 1100/1250/1400 °C, then 1/3, "
-                  "2/3 and the end of the hold).", ""]
-        lines += _md_table(["point", "time [min]", "measured", "simulated", "difference"],
-                           [[str(int(p)), f"{t / 60:.1f}", f"{m:.3f}", f"{s:.3f}", f"{s - m:+.3f}"]
-                            for p, t, m, s in zip(comparison["point"].values, comparison["time"].values,
-                                                  comparison["measured"].values, comparison["simulated"].values)])
+                  "2/3 and the end of the hold; workflows.accessor.POINT_TIMES).", ""]
+        if other_cmp is None:
+            lines += _md_table(["point", "time [min]", "measured", "simulated", "difference"],
+                               [[str(int(p)), f"{t / 60:.1f}", f"{m:.3f}", f"{s:.3f}", f"{s - m:+.3f}"]
+                                for p, t, m, s in zip(comparison["point"].values, comparison["time"].values,
+                                                      comparison["measured"].values, comparison["simulated"].values)])
+        else:
+            lines += [f"Both chains: **{_material_label(mats.get('main'))}** ([material]) and "
+                      f"**{_material_label(mats.get('comparison'))}** ([comparison_material], "
+                      f"`{manifest['comparison']}`).", ""]
+            lines += _md_table(["point", "time [min]", "measured", "simulated", "difference",
+                                "comparison chain", "difference"],
+                               [[str(int(p)), f"{t / 60:.1f}", f"{m:.3f}", f"{s:.3f}", f"{s - m:+.3f}", f"{o:.3f}",
+                                 f"{o - m:+.3f}"]
+                                for p, t, m, s, o in zip(comparison["point"].values, comparison["time"].values,
+                                                         comparison["measured"].values, comparison["simulated"].values,
+                                                         other_cmp["simulated"].values)])
         lines.append("")
     if identified:
         lines += _table_section(table, die)

@@ -4,10 +4,13 @@ A scene file has the sections of DESIGN "Scene files"::
 
     [scene]     kind = "two_particle" | "die" | "periodic" | "two_particle_sintering" | "hot_pressing",
                 plus the geometry
-    [material]  preset = "NiAl" and overrides of any :class:`dem.material.Material` field
+    [material]  preset = "NiAl" and overrides of any :class:`dem.material.Material` field, or
+                file = "material.toml" (a material file: its [material] table, e.g. the one
+                ``multisinter calibrate`` writes; keys beside ``file`` override it)
     [contact]   elastic = "hertz" | "linear", friction, damping_ratio, rotation (SPEC 3.1); for the
-                sintering kinds sintering_law = "coble_min" | "kratos" | "paper" | "paper_half"
-                and neck_cap = "creep" | "stop" | "none" (SPEC 3.3, :mod:`dem.sintering`)
+                sintering kinds sintering_law = "paper" | "paper_half" | "kratos" | "coble_min"
+                and neck_cap = "creep" | "stop" | "none" (SPEC 3.3, :mod:`dem.sintering`); for
+                hot_pressing mass_conservation = true | false (:mod:`dem.mass_conservation`)
     [packing]   size distribution (:func:`dem.packing.sample_radii`), seed, generation, or a file
     [protocol]  what is done to the sample (for hot_pressing: the five-stage
                 :class:`dem.schedule.ProcessSchedule`)
@@ -164,13 +167,15 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "damping_ratio": Key("float", lo=0.0, lo_open=False, doc="xi of Eq. 9 (default: material)"),
         "rotation": Key("bool", doc="particle rotation (default: on when friction > 0)"),
         "sintering_law": Key("str", SINTER, choices=tuple(SN_LAWS),
-                             doc="sintering law (SPEC 3.3): coble_min (default: R* = min(r_i, r_j), a^2 = 2 R* "
-                                 "delta), kratos (the authors' code: a = 1.43 sqrt(R*^2 - (b/2)^2)), paper "
-                                 "(Eqs. 17-20 as printed: r_eff, a^2 = 2 r_eff delta), paper_half (Eq. 18 read "
-                                 "as a_0 = sqrt(r_eff delta_0 / 2))"),
+                             doc="sintering law (SPEC 3.3): paper (default; Eqs. 17-20 as printed: r_eff, "
+                                 "a^2 = 2 r_eff delta), paper_half (Eq. 18 read as a_0 = sqrt(r_eff delta_0 / 2)), "
+                                 "kratos (the authors' code: a = 1.43 sqrt(R*^2 - (b/2)^2)), coble_min (R* = "
+                                 "min(r_i, r_j), a^2 = 2 R* delta: the default before issue 13)"),
         "neck_cap": Key("str", SINTER, choices=tuple(SN_CAPS),
                         doc="at the neck cap a_max: creep (default: neck frozen, the dashpot goes on), stop "
                             "(elastic bond with offset, no more approach), none (the neck keeps its law)"),
+        "mass_conservation": Key("bool", HP, doc="radius growth returns the overlap volume (dem.mass_conservation, "
+                                                  "global mode; default false)"),
     },
     "packing": {
         "distribution": Key("str", DIES | PER, choices=tuple(DISTRIBUTIONS), doc="size distribution"),
@@ -425,8 +430,40 @@ def load_scene(source, overrides: dict | None = None) -> Scene:
         raw = deep_merge(raw, {"packing": None})
         if isinstance(raw.get("scene"), dict):
             raw = deep_merge(raw, {"scene": {"n_particles": None, "die_diameter": None}})
-    cfg = deep_merge(raw, overrides)
+    cfg = resolve_material_file(deep_merge(raw, overrides), path, base)
     return _validate(cfg, path, base)
+
+
+def material_file_table(file, base, key="material.file", path=None) -> dict:
+    """The ``[material]`` table (preset and overrides) of a material file, e.g. the ``material.toml``
+    that ``multisinter calibrate`` writes; ``file`` relative to the folder ``base``. The file must
+    exist, be TOML with a ``[material]`` table and not name another file; its values are checked
+    where the table is used, like those of a ``[material]`` section."""
+    if not isinstance(file, str) or not file.strip():
+        raise SceneError(f"{key}: must be the path of a material file, got {file!r}", path=path, key=key, value=file)
+    p = _resolve(Path(base), file)
+    if not p.is_file():
+        raise SceneError(f"{key}: no such material file {p}", path=path, key=key, value=file)
+    cfg = parse_toml(read_text_file(p, "material file"), p)
+    mat = cfg.get("material")
+    if not isinstance(mat, dict):
+        raise SceneError(f"{key}: the material file {p} has no [material] table", path=path, key=key, value=file)
+    if "file" in mat:
+        raise SceneError(f"material.file: a material file cannot name another material file", path=p,
+                         key="material.file", value=mat["file"])
+    return dict(mat)
+
+
+def resolve_material_file(cfg: dict, path=None, base=None) -> dict:
+    """``cfg`` with ``[material] file = ...`` replaced by that file's table; the keys given beside
+    ``file`` override the file's. ``base``: the folder relative paths start from (default: that of
+    ``path``, else the current one)."""
+    mat = cfg.get("material")
+    if not isinstance(mat, dict) or "file" not in mat:
+        return cfg
+    base = base if base is not None else (Path(path).resolve().parent if path is not None else Path.cwd())
+    rest = {k: v for k, v in mat.items() if k != "file"}
+    return {**cfg, "material": {**material_file_table(mat["file"], base, path=path), **rest}}
 
 
 def _err(path, key, value, msg):
@@ -599,6 +636,8 @@ def _build(kind, cfg, path, base, celsius_given=frozenset()) -> Scene:
         raise SceneError(str(msg), path=path, key=key) from None
     sinter_kw = {"sintering_law": con.pop("sintering_law", SN_DEFAULT_LAW),
                  "neck_cap": con.pop("neck_cap", SN_DEFAULT_CAP)} if kind in SINTER else {}
+    if kind in HP:
+        sinter_kw["mass_conservation"] = bool(con.pop("mass_conservation", False))
     try:
         contact = ContactModel(**con)
     except ValueError as e:

@@ -15,6 +15,10 @@ Registered tasks:
 ``periodic_compression``
     a small periodic cell compressed at a constant strain rate (``dem.scenes.periodic``): real
     DEM work of seconds, the load of ``benchmarks/sweep_scaling.py``.
+``die_hot_pressing``
+    the full hot-pressing protocol in the die (``dem.scenes.hot_pressing``) on a generated loose
+    packing: one trial of the calibration (:mod:`workflows.calibrate`), tens of seconds at 300
+    particles.
 ``olevsky_closed_die``
     the closed-form Olevsky material in a frictionless closed die through the hot-pressing
     schedule (:func:`olevsky_closed_die`): an ODE, milliseconds.
@@ -26,7 +30,7 @@ import importlib
 import numpy as np
 import xarray as xr
 
-__all__ = ["TASKS", "resolve", "execute", "olevsky_closed_die", "two_particle_sintering_task",
+__all__ = ["TASKS", "resolve", "execute", "olevsky_closed_die", "two_particle_sintering_task", "die_hot_pressing_task",
            "periodic_compression_task", "rve_case_task", "schedule_from_protocol", "olevsky_from_params"]
 
 
@@ -168,8 +172,57 @@ def _rve_parameters():
 rve_case_task.parameters = _rve_parameters  # what a workflow file may set
 
 
+DIE_PACKING_DEFAULTS = {"insertion_solid_fraction": 0.35, "settle_pressure": 0.1e6, "friction": None}
+DIE_NUMERICS_DEFAULTS = {"inertia_target": 1e-3, "mass_scaling_mode": "per_particle", "n_output": 40}
+_PACKINGS: dict = {}  # packing cache of this process: (parameters) -> DiePacking
+
+
+def die_packing(n_particles: int, die_diameter: float, seed: int, packing: dict | None = None,
+                material: dict | None = None):
+    """The loose die packing of ``dem.scenes.generate_die_packing`` for these parameters, generated
+    once per process (deterministic for a seed and a thread count; the trials of a calibration
+    differ only in sintering parameters, which the packing does not use)."""
+    import json
+
+    from dem.scenes import generate_die_packing
+    pk = {**DIE_PACKING_DEFAULTS, **(packing or {})}
+    mat = material_from_params(material)
+    elastic = {k: getattr(mat, k) for k in ("youngs_modulus", "poisson_ratio", "friction", "damping_ratio",
+                                            "density")}
+    key = json.dumps([int(n_particles), float(die_diameter), int(seed), pk, elastic], sort_keys=True)
+    if key not in _PACKINGS:
+        if len(_PACKINGS) > 16:
+            _PACKINGS.clear()
+        _PACKINGS[key] = generate_die_packing(int(n_particles), float(die_diameter), material=mat, seed=int(seed),
+                                              **pk)
+    return _PACKINGS[key]
+
+
+def die_hot_pressing_task(n_particles: int = 300, die_diameter: float = 120e-6, seed: int = 0,
+                          packing: dict | None = None, material: dict | None = None, protocol: dict | None = None,
+                          sintering_law: str | None = None, neck_cap: str | None = None,
+                          mass_conservation: bool = False, numerics: dict | None = None) -> xr.Dataset:
+    """The hot-pressing protocol (``[protocol]`` of :func:`schedule_from_protocol`) in a die of
+    ``die_diameter`` filled with ``n_particles`` (packing ``seed``, ``packing`` options of
+    ``generate_die_packing``: :data:`DIE_PACKING_DEFAULTS`), Hertz contacts, the named sintering
+    law and neck cap (default: ``dem.sintering``'s), ``mass_conservation`` (radius growth,
+    :mod:`dem.mass_conservation`), ``numerics`` of ``hot_pressing``
+    (:data:`DIE_NUMERICS_DEFAULTS`)."""
+    from dem.scenes import hot_pressing
+    from dem.simulation import ContactModel
+    from dem.sintering import DEFAULT_CAP, DEFAULT_LAW
+    num = {**DIE_NUMERICS_DEFAULTS, **(numerics or {})}
+    pk = die_packing(n_particles, die_diameter, seed, packing, material)
+    ds = hot_pressing(pk, material_from_params(material), ContactModel("hertz"),
+                      schedule=schedule_from_protocol(protocol or {}), sintering_law=sintering_law or DEFAULT_LAW,
+                      neck_cap=neck_cap or DEFAULT_CAP, mass_conservation=bool(mass_conservation), **num)
+    ds.attrs["packing_height"] = pk.height
+    return ds
+
+
 TASKS = {
     "rve_case": "workflows.tasks:rve_case_task",
+    "die_hot_pressing": "workflows.tasks:die_hot_pressing_task",
     "two_particle_sintering": "workflows.tasks:two_particle_sintering_task",
     "periodic_compression": "workflows.tasks:periodic_compression_task",
     "olevsky_closed_die": "workflows.tasks:olevsky_closed_die",

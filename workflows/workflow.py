@@ -3,7 +3,11 @@
 Sections (every key is optional unless said so; units SI, temperatures also in Celsius with ``_C``)::
 
     [workflow]        kind = "multiscale" | "sweep" (required), name, description
-    [material]        preset = "NiAl" plus overrides of any dem.material.Material field
+    [material]        preset = "NiAl" plus overrides of any dem.material.Material field, or
+                      file = "material.toml" (a material file, e.g. of ``multisinter calibrate``)
+    [comparison_material]  (multiscale, optional) the same keys: the whole chain runs a second time
+                      with this material into DIR/comparison/, and the report shows both (e.g. the
+                      calibrated material in [material], the paper's Table 1 here)
     [protocol]        the five-stage hot-pressing schedule (SPEC 6): pressure, T_sinter (T_sinter_C),
                       hold, loading_time, heating_rate_K_per_min, cooling_rate_K_per_min, unloading_time
     [homogenization]  material = "olevsky" | "table"; Olevsky parameters (eta0_ref, T_ref, arrhenius,
@@ -53,7 +57,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .scenefile import (CELSIUS_OFFSET, SCHEMA as SCENE_SCHEMA, Key, SceneError, _check_sintering_temperature,
-                        _check_value, _suggest, deep_merge, parse_toml, read_text_file, unknown_key_message)
+                        _check_value, _suggest, deep_merge, parse_toml, read_text_file, resolve_material_file,
+                        unknown_key_message)
 from .tasks import OLEVSKY_KEYS, TASKS, load_function
 
 __all__ = ["Workflow", "WORKFLOW_SCHEMA", "load_workflow", "inside", "parameter_rules", "check_scheduler",
@@ -119,6 +124,7 @@ WORKFLOW_SCHEMA: dict[str, dict[str, Key]] = {
                  "name": _k("str", doc="a name for the run"),
                  "description": _k("str", doc="free text")},
     "material": dict(SCENE_SCHEMA["material"]),
+    "comparison_material": dict(SCENE_SCHEMA["material"]),
     "protocol": {
         "pressure": _k("float", MS, "final punch pressure [Pa]", lo=0.0, hi=1e9, hi_open=False),
         "T_sinter": _k("float", MS, "hold temperature [K] (T_sinter_C: degC)", lo=0.0),
@@ -137,8 +143,9 @@ WORKFLOW_SCHEMA: dict[str, dict[str, Key]] = {
         "particle_radius": _k("float", MS, "Olevsky: r0 of the sintering stress [m]", lo=0.0),
         "heckel_coefficient": _k("float", MS, "Olevsky: Heckel k_H [1/Pa]", lo=0.0),
         "lateral_stress_ratio": _k("float", MS, "Olevsky: k0", lo=0.0, hi=1.0, lo_open=False),
-        "extrapolation": _k("str", MS, "table: outside the table's densities 'error' (default) or 'clamp'",
-                            choices=("error", "clamp")),
+        "extrapolation": _k("str", MS, "table: outside the table's densities 'error' (default), 'clamp' or "
+                            "'olevsky' (clamp, and above the table the Olevsky porosity dependence)",
+                            choices=("error", "clamp", "olevsky")),
     },
     "sweep": {"task": _k("str", SW, "a registered task: " + " | ".join(TASKS), choices=tuple(TASKS))},
     "fem": {},  # filled lazily (imports fem)
@@ -156,10 +163,10 @@ WORKFLOW_SCHEMA: dict[str, dict[str, Key]] = {
         "report": _k("str", MS, "folder of the report, default report"),
     },
 }
-SECTION_KINDS = {"workflow": BOTH, "material": BOTH, "protocol": MS, "homogenization": MS, "sweep": SW,
-                 "fem": MS, "cluster": BOTH, "output": MS}
+SECTION_KINDS = {"workflow": BOTH, "material": BOTH, "comparison_material": MS, "protocol": MS,
+                 "homogenization": MS, "sweep": SW, "fem": MS, "cluster": BOTH, "output": MS}
 SUBTABLES = {("homogenization", "identify"), ("sweep", "fixed"), ("sweep", "grid")}
-CELSIUS = {("protocol", "T_sinter"), ("material", "melting_point")}
+CELSIUS = {("protocol", "T_sinter"), ("material", "melting_point"), ("comparison_material", "melting_point")}
 OUTPUT_DEFAULTS = {"table": "constitutive_table.nc", "fem": "fem", "report": "report"}
 
 
@@ -450,6 +457,16 @@ class Workflow:
     def section(self, name) -> dict:
         return self.config.get(name, {})
 
+    def comparison(self) -> "Workflow | None":
+        """The workflow of the comparison chain ([comparison_material] as its [material]), or None."""
+        if "comparison_material" not in self.config:
+            return None
+        cfg = {k: v for k, v in self.config.items() if k != "comparison_material"}
+        cfg["material"] = dict(self.config["comparison_material"])
+        name = self.section("workflow").get("name", "multiscale")
+        cfg["workflow"] = {**self.section("workflow"), "name": f"{name} (comparison material)"}
+        return Workflow(self.kind, cfg, self.path, None)
+
     @property
     def name(self) -> str:
         return self.section("workflow").get("name", self.path.stem if self.path else "workflow")
@@ -515,7 +532,10 @@ def load_workflow(source, overrides: dict | None = None) -> Workflow:
         path, raw = None, source
     else:
         raise TypeError(f"a workflow is a path or a dict, got {type(source).__name__}")
-    cfg = deep_merge(raw, overrides)
+    cfg = resolve_material_file(deep_merge(raw, overrides), path)
+    if isinstance(cfg.get("comparison_material"), dict) and "file" in cfg["comparison_material"]:
+        cfg = {**cfg, "comparison_material": resolve_material_file(
+            {"material": cfg["comparison_material"]}, path)["material"]}
     schema = _schema()
     for sec, body in cfg.items():
         if sec not in schema:
@@ -588,6 +608,9 @@ def _fem_cells(fe) -> int:
 
 def _cross_checks(kind, cfg, path):
     from dem.material import get_material
+
+    if "comparison_material" in cfg:
+        _material_of(path, "comparison_material", cfg["comparison_material"])
 
     mat = dict(cfg.get("material", {}))
     try:
