@@ -28,6 +28,7 @@ def main(argv=None):
     ap.add_argument("--caps", nargs="+", default=["creep", "none", "stop"])
     ap.add_argument("--seeds", nargs="+", type=int, default=[0])
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--point-times", default=None, help="times of the points (default: the calibration file's)")
     a = ap.parse_args(argv)
     rows = []
     t0 = time.perf_counter()
@@ -35,17 +36,20 @@ def main(argv=None):
         for cap in a.caps:
             cfg = load_calibration(a.calibration, {"contact": {"neck_cap": cap},
                                                    "calibration": {"seeds": a.seeds, "sensitivity": False,
-                                                                   "fit_held_out": False},
+                                                                   "fit_held_out": False,
+                                                                   **({"point_times": a.point_times}
+                                                                      if a.point_times else {})},
                                                    "verification": {"enabled": False}})
-            s = run_calibration(cfg, os.path.join(HERE, "out", f"caps_{cap}"), client=client, progress=False,
-                                store=a.store)
+            tag = f"caps_{cap}" + (f"_{a.point_times}" if a.point_times else "")
+            s = run_calibration(cfg, os.path.join(HERE, "out", tag), client=client, progress=False, store=a.store)
             rows.append((cap, s))
             print(cap, s["fit"]["best"], s["fit"]["rms"], flush=True)
     wall = time.perf_counter() - t0
-    cfg = load_calibration(a.calibration)
+    cfg = load_calibration(a.calibration, {"calibration": {"point_times": a.point_times}} if a.point_times else None)
     md = [f"# Neck cap against Table 2: the calibration of dH_gb per cap ({cfg.law} law)", "",
           f"Command: `NUMBA_NUM_THREADS=1 python benchmarks/calibration_caps.py --caps {' '.join(a.caps)} "
-          f"--seeds {' '.join(map(str, a.seeds))}`; {cfg.n_particles} particles, {cfg.measure}, points "
+          f"--seeds {' '.join(map(str, a.seeds))}" + (f" --point-times {a.point_times}" if a.point_times else "")
+          + f"`; {cfg.n_particles} particles, {cfg.measure}, points "
           f"`{cfg.point_times}`, fitted at {cfg.fit_pressure / 1e6:g} MPa; {wall / 60:.1f} min wall on {a.workers} "
           "workers (stored runs reused).", "",
           "| cap | fitted dH_gb [kJ/mol] | at bound | fit RMS | fit largest diff. | held-out largest diff. | "
@@ -61,7 +65,7 @@ def main(argv=None):
         t = s["fit"]["trial"]
         md.append(f"- {cap}: " + " ".join(f"{x:.3f}" for x in t["simulated"]) + " (measured "
                   + " ".join(f"{x:.3f}" for x in t["measured"]) + ")")
-    path = os.path.join(HERE, "results", "calibration_caps.md")
+    path = os.path.join(HERE, "results", "calibration_caps" + (f"_{a.point_times}" if a.point_times else "") + ".md")
     with open(path, "w") as fh:
         fh.write("\n".join(md) + "\n")
     print("wrote", path)

@@ -39,7 +39,9 @@ from .integrate import TABLEAUS
 from .mesh import check_mesh, die_mesh
 from .solver import DofSets, solve_quasistatic
 
-__all__ = ["DieConfig", "DieModel", "run_die", "LockingWarning"]
+__all__ = ["DieConfig", "DieModel", "run_die", "LockingWarning", "FULL_DENSITY_GAP"]
+
+FULL_DENSITY_GAP = 1e-9  # a point this close to full density is evaluated as 1 - gap (DieModel.evaluate)
 
 
 @dataclass(frozen=True)
@@ -187,10 +189,15 @@ class DieModel:
         mesh, basis, r, dV = self._geometry(X)
         rho = self.mass_q / dV
         T = float(self.schedule.temperature(t))
-        bad = ~np.isfinite(rho) | (rho <= 0) | (rho >= 1)
+        # a point at full density (a material whose viscosity diverges there, e.g. a table with
+        # extrapolation = "olevsky", drives the porosity to 0 exponentially, below round-off within
+        # tens of relaxation times) is evaluated at 1 - FULL_DENSITY_GAP; only a density beyond
+        # 1 + FULL_DENSITY_GAP is an error
+        bad = ~np.isfinite(rho) | (rho <= 0) | (rho > 1.0 + FULL_DENSITY_GAP)
+        rho = np.minimum(rho, 1.0 - FULL_DENSITY_GAP)
         if np.any(bad):
             e, q = np.argwhere(bad)[0]
-            raise _Reject("density", f"relative density {rho[e, q]:.9g} outside (0, 1) at element {int(e)}, "
+            raise _Reject("density", f"relative density {(self.mass_q / dV)[e, q]:.9g} outside (0, 1) at element {int(e)}, "
                           f"quadrature point {int(q)} (the material has no law there)")
         if regime == VISCOUS:
             coef = self.material.viscous_coefficients(rho, T)

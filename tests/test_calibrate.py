@@ -53,8 +53,11 @@ def test_golden_search_reports_a_minimum_at_the_bound():
 def test_parabola_minimum_is_exact_for_a_parabola_and_falls_back_otherwise():
     xs = [0.0, 1.0, 2.0, 3.0, 5.0]
     assert parabola_minimum(xs, [(x - 1.3) ** 2 for x in xs]) == pytest.approx(1.3, abs=1e-12)
-    assert parabola_minimum(xs, [x for x in xs]) == 0.0  # minimum at the edge: the best point itself
-    assert parabola_minimum(xs, [math.inf] * 5) != parabola_minimum(xs, [math.inf] * 5)  # nan
+    assert math.isnan(parabola_minimum(xs, [x for x in xs]))  # the minimum at the edge: not bracketed
+    assert math.isnan(parabola_minimum(xs, [math.inf, 1.0, 2.0, 3.0, 4.0]))  # a failed neighbour: not bracketed
+    assert math.isnan(parabola_minimum(xs, [math.inf] * 5))
+    # unsorted input, the neighbours by position: the same vertex
+    assert parabola_minimum(xs[::-1], [(x - 1.3) ** 2 for x in xs[::-1]]) == pytest.approx(1.3, abs=1e-12)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -184,10 +187,10 @@ def test_small_calibration_writes_its_files_and_records_the_failed_trial(small_r
     # the fitted value is the best of the values tried, and within the bounds
     done = ds.where(ds["status"] == "done", drop=True)
     main = done.where((done["case"] == "main") & (done["pressure"] == 30e6), drop=True)
-    assert s["fit"]["best"] == float(main["value"][int(main["rms"].argmin())])
+    assert s["fit"]["best"] == float(main["value"][int(np.argmin(main["rms"].values))])
     assert 150e3 <= s["fit"]["best"] <= 200e3
     # the RMS is that of the seed-mean curve against Table 2 at the stated times
-    i = int(main["rms"].argmin())
+    i = int(np.argmin(main["rms"].values))
     diff = main["simulated"][i].mean("seed") - main["measured"][i]
     assert float(np.sqrt((diff ** 2).mean())) == pytest.approx(float(main["rms"][i]), rel=1e-12)
     assert s["max_measure"] <= 1.0  # the union solid fraction cannot pass 1

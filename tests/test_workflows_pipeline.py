@@ -366,3 +366,22 @@ def test_olevsky_table_values():
     assert float(p.bulk_viscosity) == pytest.approx(float(c.bulk_viscosity), rel=1e-12)
     assert float(p.shear_viscosity) == pytest.approx(float(c.shear_viscosity), rel=1e-12)
     assert float(p.sintering_stress) == pytest.approx(float(c.sintering_stress), rel=1e-12)
+
+
+def test_comparison_material_runs_the_chain_again_and_the_report_shows_both(tmp_path):
+    """[comparison_material]: the same chain with another material into DIR/comparison; its FE result
+    is the one a run with that material as [material] gives (bit for bit: the chain is deterministic),
+    and the report's table of measured points gets its column."""
+    other = {"preset": "NiAl", "surface_energy": 3.14}  # twice the sintering stress of the Olevsky law
+    over = {**TINY_FEM, "comparison_material": other}
+    m = run_multiscale(SCENES / "multiscale_nial_30MPa_olevsky.toml", tmp_path / "both", overrides=over, quiet=True)
+    assert m["comparison"] == "comparison/fem/die.nc"
+    alone = run_multiscale(SCENES / "multiscale_nial_30MPa_olevsky.toml", tmp_path / "alone",
+                           overrides={**TINY_FEM, "material": other}, report=False, quiet=True)
+    a = xr.open_dataset(tmp_path / "both" / m["comparison"]).load()
+    b = xr.open_dataset(tmp_path / "alone" / alone["fem"]).load()
+    np.testing.assert_array_equal(a["mean_relative_density"].values, b["mean_relative_density"].values)
+    main = xr.open_dataset(tmp_path / "both" / m["fem"]).load()
+    assert float(a.sinter.density[-1]) > float(main.sinter.density[-1])  # the larger sintering stress densifies more
+    text = (tmp_path / "both" / m["report"]).read_text()
+    assert "comparison chain" in text and "[comparison_material]" in text

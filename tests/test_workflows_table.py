@@ -25,10 +25,11 @@ from workflows.workflow import load_workflow
 
 SCENES = Path(__file__).resolve().parents[1] / "workflows" / "scenes"
 TINY = {"comparison_material": None,  # the main job's second chain: not here
+        "material": {"file": None},  # Table 1 of the paper, not the calibrated material
         "protocol": {"hold": 300.0},
         "homogenization": {"n_particles": 250, "seeds": [0], "final_density": 0.75, "free_final_density": 0.655,
                            "holdout_pressures": [15e6], "holdout_seeds": [], "n_output": 20,
-                           "sintering_law": "coble_min"},
+                           "sintering_law": "coble_min", "extrapolation": "clamp"},
         "fem": {"nr": 2, "nz": 2, "rtol": 1e-3, "dt_max_fraction": 0.25, "vtu": False, "xdmf": True}}
 
 

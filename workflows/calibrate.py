@@ -370,21 +370,18 @@ def golden_search(evaluate, lo: float, hi: float, n_grid: int, xtol: float, max_
 
 
 def parabola_minimum(xs, ys) -> float:
-    """Vertex of the parabola through the three lowest finite points (the lowest point itself when
-    they do not make an upward parabola): the per-seed optimum from the values tried."""
-    pts = sorted((y, x) for x, y in zip(xs, ys) if np.isfinite(y))
-    if not pts:
+    """Vertex of the parabola through the lowest finite point and its nearest finite neighbours on
+    either side: the per-seed optimum from the values tried. NaN when the lowest point has no
+    finite neighbour on one side (at a bound, or next to a failed value: not bracketed)."""
+    order = sorted(range(len(xs)), key=lambda k: xs[k])
+    xs, ys = [float(xs[k]) for k in order], [float(ys[k]) for k in order]
+    fin = [k for k in range(len(xs)) if np.isfinite(ys[k])]
+    if not fin:
         return float("nan")
-    if len(pts) < 3:
-        return float(pts[0][1])
-    (y0, x0), rest = pts[0], pts[1:]
-    # the two nearest neighbours of the best point that bracket it, else the next two lowest
-    left = [(x, y) for y, x in rest if x < x0]
-    right = [(x, y) for y, x in rest if x > x0]
-    if left and right:
-        (x1, y1), (x2, y2) = max(left), min(right)
-    else:
-        return float(x0)
+    b = min(fin, key=lambda k: ys[k])
+    if b == 0 or b == len(xs) - 1 or not (np.isfinite(ys[b - 1]) and np.isfinite(ys[b + 1])):
+        return float("nan")
+    (x1, y1), (x0, y0), (x2, y2) = (xs[b - 1], ys[b - 1]), (xs[b], ys[b]), (xs[b + 1], ys[b + 1])
     A = np.array([[x1 ** 2, x1, 1.0], [x0 ** 2, x0, 1.0], [x2 ** 2, x2, 1.0]])
     try:
         p = np.linalg.solve(A, [y1, y0, y2])
@@ -420,7 +417,7 @@ class Trial:
 
     @property
     def mean(self) -> np.ndarray:
-        return np.mean(self.simulated, axis=0)
+        return np.mean(self.simulated, axis=0)  # NaN where a seed failed
 
     @property
     def rms(self) -> float:
@@ -435,9 +432,11 @@ class Trial:
         return float(np.max(np.abs(self.mean - self.measured)))
 
     def seed_rms(self) -> np.ndarray:
-        if not self.ok or self.simulated is None:
+        """RMS per seed (inf for a seed whose run failed)."""
+        if self.simulated is None:
             return np.full(len(self.keys), np.inf)
-        return np.sqrt(np.mean((self.simulated - self.measured) ** 2, axis=1))
+        r = np.sqrt(np.mean((self.simulated - self.measured) ** 2, axis=1))
+        return np.where(np.isfinite(r), r, np.inf)
 
     @property
     def cpu_s(self) -> float:
@@ -501,16 +500,20 @@ class Calibrator:
         return trials
 
     def _compare(self, t: Trial):
-        if not t.ok:
-            return
+        """Simulated points per seed (NaN rows for failed seeds); the objective needs every seed."""
         sims = []
         for ds in t.datasets:
+            if ds is None:
+                sims.append(None)
+                continue
             cmp = ds.sinter.compare_measured(self.cfg.measured_file, pressure=t.pressure, point_times=t.point_times,
                                              measure=t.measure)
             sims.append(cmp["simulated"].values)
             t.points, t.times, t.measured = cmp["point"].values, cmp["time"].values, cmp["measured"].values
             t.max_measure = max(np.nan_to_num(t.max_measure, nan=-1.0), float(ds[t.measure].max()))
-        t.simulated = np.array(sims)
+        if t.points is None:
+            return
+        t.simulated = np.array([x if x is not None else np.full(len(t.points), np.nan) for x in sims])
 
     def search(self, pressure, case: dict) -> dict:
         """The golden-section fit at ``pressure`` for ``case``; returns the search result with the
@@ -682,9 +685,10 @@ def _trial_summary(t: Trial) -> dict:
 
 def _fit_summary(r: dict) -> dict:
     so = np.array(r["seed_optima"], dtype=float)
+    std = float(np.std(so, ddof=1)) if so.size > 1 and np.all(np.isfinite(so)) else float("nan")
     return {"best": r["best"], "rms": r["f"], "bracket": list(r["bracket"]), "at_bound": r["at_bound"],
             "n_trials": len(r["scores"]), "scores": {f"{k:.6g}": v for k, v in r["scores"].items()},
-            "seed_optima": so.tolist(), "seed_std": float(np.std(so, ddof=1)) if so.size > 1 else 0.0,
+            "seed_optima": so.tolist(), "seed_std": std,
             "pressure": r["pressure"], "case": r["case"], "point_times": r["point_times"], "wall_s": r["wall_s"],
             "trial": _trial_summary(r["trial"])}
 

@@ -135,8 +135,10 @@ def make_calibration_report(out, cal, fit, held, paper, per_pressure, summary) -
          f"Command: `multisinter calibrate {cfg.path or '(defaults)'} -o {out}`. Model {summary['versions']['model']}.",
          "",
          f"Fitted at {cfg.fit_pressure / 1e6:g} MPa: **{cfg.parameter} = {fit['best'] / 1e3:.2f} kJ/mol** "
-         f"(seed scatter of the per-seed optima ±{summary['fit']['seed_std'] / 1e3:.1f} kJ/mol; the paper's "
-         f"{cfg.paper_value / 1e3:.0f} kJ/mol){' — AT THE BOUND of the search' if fit['at_bound'] else ''}; "
+         + (f"(seed scatter of the per-seed optima ±{summary['fit']['seed_std'] / 1e3:.1f} kJ/mol; "
+            if np.isfinite(summary['fit']['seed_std']) else
+            "(per-seed optima not bracketed: a bound or a failed value next to the best; ")
+         + f"the paper's {cfg.paper_value / 1e3:.0f} kJ/mol){' — AT THE BOUND of the search' if fit['at_bound'] else ''}; "
          f"RMS {tr.rms:.4f}, largest difference {tr.max_abs:.4f}.",
          ""]
     ok_fit = tr.rms <= TARGETS["fit_rms"] and tr.max_abs <= TARGETS["fit_max"]
@@ -156,6 +158,14 @@ def make_calibration_report(out, cal, fit, held, paper, per_pressure, summary) -
             f"({len(cal.trials)} trials, {len(summary['failed_trials'])} failed).",
           "", "![fit](fit.png)", ""]
     gaps = _stage_gaps(tr)
+    top = max(float(np.max(tr.measured)), *[float(np.max(t.measured)) for t in held.values() if t.ok])
+    if summary["max_measure"] < top:
+        above = [f"{p / 1e6:g} MPa point {int(pt)} ({m:.3f})" for p, t in [(cfg.fit_pressure, tr), *held.items()] if t.ok
+                 for pt, m in zip(t.points, t.measured) if m > summary["max_measure"]]
+        L += [f"**Why the fit falls short:** the densest state of any trial reaches {cfg.measure} = "
+              f"{summary['max_measure']:.3f}, below {len(above)} measured points ({', '.join(above)}): no value of "
+              f"{cfg.parameter} reaches them with this model (law, cap, mass conservation and packing as above). "
+              "Lowering the parameter further makes the runs fail (recorded below) rather than denser.", ""]
     L += ["## Point by point", "", f"### {cfg.fit_pressure / 1e6:g} MPa (fitted)", "",
           *_points_table(cfg, tr, paper[cfg.fit_pressure], ver_trials.get(cfg.fit_pressure)), "",
           "Mean difference by stage of the points: " + ", ".join(f"{k} {v:+.3f}" for k, v in gaps.items()) + ".", ""]
@@ -170,7 +180,8 @@ def make_calibration_report(out, cal, fit, held, paper, per_pressure, summary) -
           *_md_table(["pressure [MPa]", "best [kJ/mol]", "seed scatter [kJ/mol]", "RMS", "largest difference",
                       "trials", "at bound"],
                      [[f"{r['pressure'] / 1e6:g}", f"{r['best'] / 1e3:.2f}",
-                       f"±{np.std(r['seed_optima'], ddof=1) / 1e3:.1f}" if len(r['seed_optima']) > 1 else "—",
+                       f"±{np.std(r['seed_optima'], ddof=1) / 1e3:.1f}" if len(r['seed_optima']) > 1
+                       and np.all(np.isfinite(r['seed_optima'])) else "not bracketed",
                        _f(r["f"], 4), _f(r["trial"].max_abs, 4), str(len(r["scores"])), str(r["at_bound"])]
                       for r in searches]), ""]
     if len(searches) > 1:

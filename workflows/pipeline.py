@@ -236,11 +236,17 @@ def run_multiscale(source, out, overrides=None, client=None, scheduler=None, n_w
                 _say(f"comparison chain with [comparison_material] into {out / COMPARISON}", quiet)
                 sub = out / COMPARISON
                 _prepare(sub, cmp_wf)
-                cm = _stages(cmp_wf, sub, cmp_wf.output_paths(sub), client, scheduler, n_workers, retries, progress,
-                             False, quiet, time.perf_counter())
-                man["comparison"] = f"{COMPARISON}/{cm['fem']}"
-                man["comparison_stages"] = cm["stages"]
                 man["material_params"] = {"main": wf.section("material"), "comparison": cmp_wf.section("material")}
+                try:
+                    cm = _stages(cmp_wf, sub, cmp_wf.output_paths(sub), client, scheduler, n_workers, retries,
+                                 progress, False, quiet, time.perf_counter())
+                except PipelineError as e:
+                    # the main chain's results stand; the comparison's failure is recorded and reported
+                    log.warning("the comparison chain did not finish: %s", e)
+                    man["comparison_error"] = str(e)
+                else:
+                    man["comparison"] = f"{COMPARISON}/{cm['fem']}"
+                    man["comparison_stages"] = cm["stages"]
                 man["wall_s"] = round(time.perf_counter() - t0, 2)
                 _write_json_atomic(out / "manifest.json", man)
                 if report:

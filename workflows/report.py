@@ -357,6 +357,9 @@ def make_report(run_dir, report_dir=None) -> Path:
              f"(cells {float(sint['relative_density'][-1].min()):.4f} to {float(sint['relative_density'][-1].max()):.4f}); "
              f"after unloading {float(die.sinter.density[-1]):.4f}.", "",
              "Stages: " + ", ".join(f"{k}: {v}" for k, v in manifest.get("stages", {}).items()), ""]
+    if manifest.get("comparison_error"):
+        lines[-1:-1] = [f"Comparison chain ({_material_label(mats.get('comparison'))}, [comparison_material]): "
+                        f"**did not finish**: {manifest['comparison_error']}", ""]
     if other is not None:
         o_sint = other.sinter.stage("sintering")
         lines[-1:-1] = [f"Comparison chain ({_material_label(mats.get('comparison'))}): end of the hold "
