@@ -272,7 +272,8 @@ def _table_section(table, die) -> list:
               f"stages (loading stage up to {cov['fe_loading_max']:.4f}); extrapolation `{cov['extrapolation']}`, "
               f"**{cov['extrapolated_points']}** material-point evaluations outside the table"
               + (f" (first above the table at {cov['first_time_above_table'] / 60:.1f} min, {cov['first_stage_above_table']} stage;"
-                 " there the edge values are used)" if cov["first_time_above_table"] is not None else "") + ".", ""]
+                 + (" there the Olevsky porosity law from the edge values)" if cov["extrapolation"] == "olevsky"
+                    else " there the edge values are used)") if cov["first_time_above_table"] is not None else "") + ".", ""]
     return lines
 
 
