@@ -38,9 +38,8 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
-import os
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np

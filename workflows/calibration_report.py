@@ -130,7 +130,6 @@ def make_calibration_report(out, cal, fit, held, paper, per_pressure, summary) -
     searches = [fit, *per_pressure.values()]
     _plot_objective(rep / "objective.png", searches)
     tr = fit["trial"]
-    units = summary["units"]
     L = [f"# Calibration of {cfg.parameter} against Table 2", "",
          f"Command: `multisinter calibrate {cfg.path or '(defaults)'} -o {out}`. Model {summary['versions']['model']}.",
          "",
