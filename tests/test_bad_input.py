@@ -344,7 +344,6 @@ def _run_with_file(tmp, name):
 
 OUTPUTS = [
     ("run_parent_is_a_file", "run", TP, lambda tmp: _a_file(tmp) / "o.nc", ["-o", "afile", "is a file"]),
-    ("run_no_folder", "run", TP, lambda tmp: tmp / "nofolder" / "o.nc", ["-o", "does not exist"]),
     ("run_no_suffix", "run", TP, lambda tmp: tmp / "result", ["-o", "give the netCDF file name"]),
     ("run_output_is_a_folder", "run", TP, lambda tmp: _existing_folder(tmp, "res.nc"), ["-o", "is a folder"]),
     ("run_plot_is_a_folder", "run", TP, lambda tmp: _existing_folder(tmp, "o.png").with_suffix(".nc"),

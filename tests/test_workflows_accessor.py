@@ -69,3 +69,13 @@ def test_compare_measured_points_of_the_closed_die_ode():
     np.testing.assert_allclose(five["measured"].values, [0.788, 0.804, 0.887, 0.902, 0.907, 0.922])
     with pytest.raises(KeyError, match="12 MPa"):
         ds.sinter.compare_measured(pressure=12e6)
+
+
+def test_hot_pressing_plots_get_the_measured_points_of_their_pressure():
+    from workflows.plots import measured_points
+    from workflows.tasks import olevsky_closed_die
+    pts = measured_points(olevsky_closed_die({"pressure": 30e6}, n_output=10))
+    assert [round(m, 3) for _, m, _ in pts] == [0.888, 0.905, 0.917, 0.978, 0.985, 0.992]  # Table 2, 30 MPa
+    assert all("30 MPa" in label for _, _, label in pts)
+    assert [t for t, _, _ in pts] == sorted(t for t, _, _ in pts)
+    assert measured_points(olevsky_closed_die({"pressure": 12e6}, n_output=10)) is None  # no points at 12 MPa

@@ -304,8 +304,6 @@ def test_cli_in_process_errors(tmp_path, capsys):
     assert cli.main(["run", str(bad), "-o", str(tmp_path / "o.nc")]) == 2
     assert "material.poisson_ratio" in capsys.readouterr().err
     good = str(SCENES / "two_particle_hertz.toml")
-    assert cli.main(["run", good, "-o", str(tmp_path / "nofolder" / "o.nc")]) == 2
-    assert "does not exist" in capsys.readouterr().err
     assert cli.main(["run", good, "-o", str(tmp_path / "o.nc"), "--set", "scene.radius"]) == 2
     assert "SECTION.KEY=VALUE" in capsys.readouterr().err
     assert cli.main(["run", good, "-o", str(tmp_path / "o.nc"), "--set", "scene.radus=1e-5"]) == 2
@@ -314,6 +312,9 @@ def test_cli_in_process_errors(tmp_path, capsys):
         cli.main(["run", good, "-o", str(tmp_path / "o.nc"), "--threads", "0"])
     assert e.value.code == 2
     assert list(tmp_path.iterdir()) == [bad]
+    # a missing folder is created, as 'multisinter multiscale -o' does (issue 15)
+    assert cli.main(["run", good, "-o", str(tmp_path / "nofolder" / "deeper" / "o.nc"), "--no-plot"]) == 0
+    assert (tmp_path / "nofolder" / "deeper" / "o.nc").is_file()
 
 
 def test_cli_failed_run_leaves_no_partial_file(tmp_path, monkeypatch, capsys):

@@ -87,7 +87,7 @@ def add_run(sub):
                "--set scene.n_particles=300 --threads 2")
     p.add_argument("scene", metavar="SCENE.toml", help="the scene file")
     p.add_argument("-o", "--output", metavar="OUT.nc", required=True,
-                   help="netCDF file to write (its folder must exist); the plot and table go beside it "
+                   help="netCDF file to write (missing folders are created once the run has finished); the plot and table go beside it "
                         "as OUT.png and OUT.csv")
     p.add_argument("--threads", metavar="N", type=_threads, default=None,
                    help="numba threads (default: numerics.threads of the scene, else all cores: "
@@ -118,7 +118,7 @@ def cmd_run(args) -> int:
         raise SceneError(f"-o {out}: give the netCDF file name, e.g. {out}.nc")
     if out.is_dir():
         raise SceneError(f"-o {out}: is a folder; give a file name such as {out / 'result.nc'}")
-    check_writable(out, "-o")
+    check_writable(out, "-o", create=True)  # a missing folder is created (as multiscale does), after the run
     if out.exists() and not args.overwrite:
         raise SceneError(f"-o {out}: exists (and --no-overwrite was given)")
     overrides = parse_set(args.set)
@@ -135,6 +135,7 @@ def cmd_run(args) -> int:
 
     ds = run_scene(scene, progress=args.progress, threads=threads)
     ds.attrs["threads"] = threads
+    out.parent.mkdir(parents=True, exist_ok=True)
     write_atomic(out, lambda tmp: ds.to_netcdf(tmp))
     written = [out]
     if plot:

@@ -289,7 +289,25 @@ def plot_dataset(ds, path):
           "two_particle_sintering": plot_two_particle_sintering, "hot_pressing": plot_hot_pressing}.get(scene)
     if fn is None:
         raise ValueError(f"no plot for a dataset of scene {scene!r}")
+    if scene == "hot_pressing":
+        return fn(ds, path, measured=measured_points(ds))
     return fn(ds, path)
+
+
+def measured_points(ds):
+    """The paper's measured densities (Table 2) at the run's pressure, at the default assumed
+    times (``workflows.accessor.POINT_TIMES``), as ``plot_hot_pressing``'s ``measured``; ``None``
+    where the paper has none (another pressure, or no heating and hold stage)."""
+    import workflows  # noqa: F401 - ds.sinter
+    from .accessor import DEFAULT_POINT_TIMES
+    try:
+        cmp = ds.sinter.compare_measured()
+    except KeyError:
+        return None
+    label = (f"measured (Table 2), {cmp.attrs['pressure'] / 1e6:g} MPa; times assumed "
+             f"('{DEFAULT_POINT_TIMES}')")
+    return [(float(t), float(m), label) for t, m in zip(cmp["time"].values, cmp["measured"].values)
+            if np.isfinite(t)]
 
 
 # ------------------------------------------------------------------------------------------------

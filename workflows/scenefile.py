@@ -856,7 +856,14 @@ def unwritable(target, folder: bool = False, create: bool = False) -> str | None
     """Why the output location ``target`` could not be written, or ``None`` (:func:`check_writable`)."""
     t = Path(target)
     if create and not folder:  # a file whose missing folders are created
-        return "is a folder; give a file name" if t.is_dir() else unwritable(t.parent, folder=True)
+        if t.is_dir():
+            return "is a folder; give a file name"
+        anc = t.resolve().parent
+        while not anc.exists():
+            anc = anc.parent
+        if not anc.is_dir():
+            return f"{anc} is a file, not a folder"
+        return unwritable(t.parent, folder=True)
     if folder:
         if t.exists() and not t.is_dir():
             return "exists and is not a folder"
