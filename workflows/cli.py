@@ -180,9 +180,8 @@ def _out_dir(text):
     return check_writable(text, "-o", folder=True)
 
 
-def _cluster_args(args, wf):
-    """``--scheduler`` / ``--workers`` against each other and the workflow's [cluster], before work."""
-    cl = wf.section("cluster")
+def _cluster_args(args, cl: dict, path=None):
+    """``--scheduler`` / ``--workers`` against each other and the file's [cluster] table ``cl``, before work."""
     if args.scheduler is not None:
         check_scheduler(args.scheduler, "--scheduler", exists=True)
         if args.workers is not None:
@@ -192,7 +191,7 @@ def _cluster_args(args, wf):
         if args.workers is not None:
             raise SceneError(f"--workers {args.workers}: sizes a local cluster, but the workflow's cluster.scheduler "
                              f"= {cl['scheduler']!r} connects to an existing one (give --scheduler to override it)")
-        check_scheduler(cl["scheduler"], "cluster.scheduler", wf.path, exists=True)
+        check_scheduler(cl["scheduler"], "cluster.scheduler", path, exists=True)
 
 
 def add_sweep(sub):
@@ -220,7 +219,7 @@ def cmd_sweep(args) -> int:
     from .workflow import load_workflow
     out = _out_dir(args.output)
     wf = load_workflow(args.workflow, parse_set(args.set) or None)
-    _cluster_args(args, wf)
+    _cluster_args(args, wf.section("cluster"), wf.path)
     res = run_workflow_sweep(wf, out, scheduler=args.scheduler, n_workers=args.workers, retries=args.retries,
                              progress=args.progress)
     print(res.summary())
@@ -254,7 +253,7 @@ def cmd_multiscale(args) -> int:
     from .workflow import load_workflow
     out = _out_dir(args.output)
     wf = load_workflow(args.workflow, parse_set(args.set) or None)
-    _cluster_args(args, wf)
+    _cluster_args(args, wf.section("cluster"), wf.path)
     try:
         man = run_multiscale(wf, out, scheduler=args.scheduler,
                              n_workers=args.workers, retries=args.retries, progress=args.progress, report=args.report)
@@ -327,10 +326,7 @@ def cmd_calibrate(args) -> int:
     from .calibrate import CalibrationError, load_calibration, run_calibration
     out = _out_dir(args.output)
     cfg = load_calibration(args.calibration, parse_set(args.set) or None)
-    if args.scheduler is not None:
-        check_scheduler(args.scheduler, "--scheduler", exists=True)
-        if args.workers is not None:
-            raise SceneError(f"--workers {args.workers}: sizes a local cluster; it cannot be combined with --scheduler")
+    _cluster_args(args, cfg.cluster, cfg.path)
     try:
         s = run_calibration(cfg, out, scheduler=args.scheduler, n_workers=args.workers, retries=args.retries,
                             progress=args.progress, sensitivity=args.sensitivity, verification=args.verification)
