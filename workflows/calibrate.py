@@ -60,8 +60,6 @@ MEASURES = ("union_solid_fraction", "relative_density", "solid_fraction")
 PACKING_KEYS = ("insertion_solid_fraction", "settle_pressure", "packing_friction")
 PROTOCOL_KEYS = ("loading_time", "heating_rate_K_per_min", "cooling_rate_K_per_min", "unloading_time", "hold")
 OBJECTIVE_KEYS = ("point_times", "measure")  # alternatives that reuse the same runs
-MODEL_KEYS = ("mass_conservation",)
-SENSITIVITY_KEYS = ("name",) + OBJECTIVE_KEYS + MODEL_KEYS + PACKING_KEYS + PROTOCOL_KEYS
 DEFAULT_SENSITIVITY = (
     {"name": "points in the hold", "point_times": "hold"},
     {"name": "density as sum(m) / (rho V)", "measure": "relative_density"},

@@ -449,7 +449,7 @@ def material_file_table(file, base, key="material.file", path=None) -> dict:
     if not isinstance(mat, dict):
         raise SceneError(f"{key}: the material file {p} has no [material] table", path=path, key=key, value=file)
     if "file" in mat:
-        raise SceneError(f"material.file: a material file cannot name another material file", path=p,
+        raise SceneError("material.file: a material file cannot name another material file", path=p,
                          key="material.file", value=mat["file"])
     return dict(mat)
 
