@@ -80,7 +80,9 @@ def add_run(sub):
         "run", help="run one scene file and write its dataset",
         description="Run one scene (TOML, see workflows/scenes/) and write its xarray dataset as netCDF. "
                     "The scene file is validated completely before any work starts. Beside OUT.nc it "
-                    "writes OUT.png (plot) and OUT.csv (table) when the scene's [output] asks for them. "
+                    "writes OUT.png (plot) and OUT.csv (table) when the scene's [output] asks for them, "
+                    "and with output.particles = \"vtu\" the particle series OUT_particles.pvd (open it in "
+                    "ParaView) with its frames in OUT_particles/. "
                     "Every file is written under a temporary name and renamed when complete.",
         epilog="Exit status: 0 done; 1 the simulation failed; 2 bad scene file or arguments. "
                "Example: multisinter run workflows/scenes/die_hertz_30MPa.toml -o die_hm.nc "
@@ -133,7 +135,12 @@ def cmd_run(args) -> int:
             raise SceneError(f"-o {out}: {out.with_suffix(suffix)} is a folder, so the {suffix[1:]} beside "
                              f"{out.name} cannot be written (move it, or give --no-{option[2:]})")
 
-    ds = run_scene(scene, progress=args.progress, threads=threads)
+    particles = None
+    if scene.output.get("particles"):
+        # the frames are written during the run, so their folder must exist before it
+        particles = out.with_suffix("")
+        out.parent.mkdir(parents=True, exist_ok=True)
+    ds = run_scene(scene, progress=args.progress, threads=threads, particles=particles)
     ds.attrs["threads"] = threads
     out.parent.mkdir(parents=True, exist_ok=True)
     write_atomic(out, lambda tmp: ds.to_netcdf(tmp))
@@ -144,6 +151,8 @@ def cmd_run(args) -> int:
         t = plots.write_table(ds, out.with_suffix(".csv"))
         if t is not None:
             written.append(t)
+    if particles is not None:
+        written.append(ds.attrs["particle_output"])
     print("wrote " + ", ".join(str(w) for w in written))
     return EXIT_OK
 
@@ -343,8 +352,188 @@ def cmd_calibrate(args) -> int:
     return EXIT_OK
 
 
+# ------------------------------------------------------------------------------------------------
+# check
+# ------------------------------------------------------------------------------------------------
+FILE_TYPES = {"scene": "run", "workflow": "multiscale | sweep", "calibration": "calibrate"}
+
+
+def detect_file_type(path) -> str | None:
+    """``"scene"`` | ``"workflow"`` | ``"calibration"`` by the file's ``[scene]`` / ``[workflow]`` /
+    ``[calibration]`` table (a header, or a dotted key ``scene.kind = ...`` at the top); ``None``
+    when the file cannot be read or has none of them. The text is only looked at here: the
+    loader of the type reads and checks the file itself (so its messages are the command's)."""
+    import re
+    try:
+        with open(path, "rb") as fh:
+            text = fh.read(MAX_DETECT_BYTES).decode("utf-8", errors="replace")
+    except OSError:
+        return None
+    found = []
+    for t in FILE_TYPES:
+        if re.search(rf"^\s*(\[\s*{t}\s*\]|{t}\s*\.\s*[A-Za-z_]+\s*=)", text, re.MULTILINE):
+            found.append(t)
+    if len(found) > 1:
+        raise SceneError(f"has {' and '.join(f'[{t}]' for t in found)}: a file is one of a scene ([scene]), a "
+                         f"workflow ([workflow]) or a calibration ([calibration]); give --as TYPE to check it as one",
+                         path=Path(path))
+    return found[0] if found else None
+
+
+def _plain(obj, limit: int = 64):
+    """``obj`` as JSON data: dataclasses as tables, arrays as lists (larger ones as a summary:
+    shape, min, max), paths as strings."""
+    import dataclasses
+    import numpy as np
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: _plain(getattr(obj, f.name), limit) for f in dataclasses.fields(obj)}
+    if isinstance(obj, np.ndarray):
+        if obj.size <= limit:
+            return _plain(obj.tolist(), limit)
+        return {"array": list(obj.shape), "dtype": str(obj.dtype), "min": float(np.min(obj)),
+                "max": float(np.max(obj))}
+    if isinstance(obj, dict):
+        return {str(k): _plain(v, limit) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v, limit) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    if obj is None or isinstance(obj, (bool, int, float, str)):
+        return obj
+    return str(obj)
+
+
+def resolved_scene(scene) -> dict:
+    """What ``multisinter run`` would run: the validated configuration, the resolved material and
+    contact model and the keyword arguments of the ``dem.scenes`` function."""
+    from .scenefile import DIES
+    fn = {"two_particle": "two_particle", "two_particle_sintering": "two_particle_sintering", "die": "die",
+          "hot_pressing": "hot_pressing", "periodic": "periodic"}[scene.kind]
+    kw = dict(scene.kwargs)
+    if "packing" in kw:  # a packing read from packing.file
+        pk = kw["packing"]
+        kw["packing"] = {"file": str(scene.packing_file), "n_particles": int(len(pk.radii)),
+                         "die_radius": pk.die_radius, "height": pk.height, "seed": pk.seed}
+    out = {"type": "scene", "command": "multisinter run", "file": str(scene.path) if scene.path else None,
+           "kind": scene.kind, "config": scene.config, "material": scene.material,
+           "contact": scene.contact.resolved(scene.material), "function": f"dem.scenes.{fn}", "kwargs": kw}
+    if scene.kind in DIES and "packing" not in scene.kwargs:
+        out["packing"] = {"function": "dem.scenes.generate_die_packing", "kwargs": scene.packing_kw}
+    elif scene.packing_kw:
+        out["packing_kw"] = scene.packing_kw
+    if scene.save_packing is not None:
+        out["save_packing"] = scene.save_packing
+    out["threads"] = scene.threads
+    out["output"] = {"plot": scene.plot, "table": scene.table}
+    return _plain(out)
+
+
+def resolved_workflow(wf) -> dict:
+    """What ``multisinter multiscale`` / ``sweep`` would run: the validated configuration, the
+    resolved material, schedule, FE configuration and the tasks."""
+    import fem
+    from dem.material import get_material
+    from .workflow import OUTPUT_DEFAULTS
+    mat = dict(wf.section("material"))
+    out = {"type": "workflow", "command": f"multisinter {wf.kind}", "file": str(wf.path) if wf.path else None,
+           "kind": wf.kind, "name": wf.name, "config": wf.config,
+           "material": get_material(mat.pop("preset", "NiAl"), **mat)}
+    if wf.kind == "sweep":
+        from .tasks import TASKS
+        params = wf.sweep_params()
+        out.update({"task": wf.section("sweep")["task"], "function": TASKS[wf.section("sweep")["task"]],
+                    "n_tasks": len(params), "tasks": params[:MAX_LISTED]})
+    elif wf.kind == "multiscale":
+        out["schedule"] = wf.schedule()
+        h = {"material": wf.material_kind}
+        if wf.material_kind == "olevsky":
+            from .tasks import olevsky_from_params
+            h["olevsky"] = olevsky_from_params(wf.olevsky_params(), wf.section("material")).attrs()
+        else:
+            from .pipeline import rve_cases
+            cases = rve_cases(wf)
+            h.update({"n_rve_cases": len(cases), "rve_cases": cases[:MAX_LISTED],
+                      "identify": wf.identify_options(),
+                      "extrapolation": wf.section("homogenization").get("extrapolation", "error")})
+        out["homogenization"] = h
+        fe = wf.section("fem")
+        out["fem"] = {"config": fem.DieConfig(**{k: (tuple(v) if isinstance(v, list) else v)
+                                                 for k, v in wf.fem_config().items()}),
+                      "vtu": fe.get("vtu", True), "xdmf": fe.get("xdmf", True),
+                      "output_stride": fe.get("output_stride", 1)}
+        out["output"] = {**OUTPUT_DEFAULTS, **wf.section("output")}
+    if "comparison_material" in wf.config:
+        cm = dict(wf.config["comparison_material"])
+        out["comparison_material"] = get_material(cm.pop("preset", "NiAl"), **cm)
+    return _plain(out)
+
+
+def resolved_calibration(cfg) -> dict:
+    import dataclasses
+    d = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name != "text"}
+    return _plain({"type": "calibration", "command": "multisinter calibrate", "file": cfg.path, **d,
+                   "paper_value": cfg.paper_value})
+
+
+MAX_DETECT_BYTES = 11 * 2**20  # more than a scene file may hold (scenefile.MAX_FILE_BYTES)
+MAX_LISTED = 20  # tasks / RVE cases printed by check (the count is printed too)
+
+
+def add_check(sub):
+    p = sub.add_parser(
+        "check", help="validate a scene, workflow or calibration file and print what would run",
+        description="Validate a scene file ([scene]), workflow file ([workflow]) or calibration file "
+                    "([calibration]) with the loader of the command that runs it ('run', 'multiscale' / "
+                    "'sweep', 'calibrate'), so a bad file is refused with the same message and exit status. "
+                    "On success print the resolved parameters as JSON on stdout: the validated configuration "
+                    "with --set applied, the material with every field, and for a scene the keyword arguments "
+                    "the dem.scenes function receives (for a workflow the schedule, FE configuration and "
+                    "tasks). Nothing is run and nothing is written.",
+        epilog="Exit status: 0 the file is valid; 2 it is not (the message names the file, section.key and "
+               "value). Examples: multisinter check workflows/scenes/hot_pressing_hertz_30MPa.toml "
+               "--set scene.n_particles=300; multisinter check workflows/scenes/multiscale_nial_30MPa.toml; "
+               "multisinter check my.toml --as scene")
+    p.add_argument("file", metavar="FILE", help="the scene, workflow or calibration file (TOML)")
+    p.add_argument("--as", dest="as_type", choices=tuple(FILE_TYPES), default=None,
+                   help="check the file as this type (default: by its [scene], [workflow] or [calibration] "
+                        "table)")
+    p.add_argument("--set", metavar="SECTION.KEY=VALUE", action="append", default=[],
+                   help="override one key of the file (repeatable), as for the command that runs it; VALUE is "
+                        "a TOML value")
+    p.set_defaults(func=cmd_check, scheduler=None, workers=None)
+    return p
+
+
+def cmd_check(args) -> int:
+    import json
+    t = args.as_type or detect_file_type(args.file)
+    if t is None:
+        from .scenefile import read_text_file
+        read_text_file(args.file, "scene, workflow or calibration file")  # names an unreadable file
+        raise SceneError("has no [scene], [workflow] or [calibration] table, so it is none of a scene, workflow "
+                         "or calibration file (give --as scene | workflow | calibration to check it as one)",
+                         path=Path(args.file))
+    overrides = parse_set(args.set)
+    if t == "scene":
+        res = resolved_scene(load_scene(args.file, overrides or None))
+    elif t == "workflow":
+        from .workflow import load_workflow
+        wf = load_workflow(args.file, overrides or None)
+        _cluster_args(args, wf.section("cluster"), wf.path)
+        res = resolved_workflow(wf)
+    else:
+        from .calibrate import load_calibration
+        cfg = load_calibration(args.file, overrides or None)
+        _cluster_args(args, cfg.cluster, cfg.path)
+        res = resolved_calibration(cfg)
+    print(json.dumps(res, indent=2))
+    return EXIT_OK
+
+
 COMMANDS = {"run": add_run, "sweep": add_sweep, "multiscale": add_multiscale, "report": add_report,
-            "calibrate": add_calibrate}
+            "calibrate": add_calibrate, "check": add_check}
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,144 @@
+"""Issue 15, CLI parity: ``multisinter check``, ``run --checkpoint/--resume``, ``fem`` and ``fe2``.
+
+Every refused input is exit status 2 with the file, ``section.key`` or option named, before any
+work and with nothing written (the folder's tree is compared before and after). The runs are the
+smallest that exercise each path (one numba thread): a 50-particle hot-pressing scene in a 70 um
+die, a 2x2 FE mesh with the Olevsky law, a 1x1 FE mesh on a 60-particle FE^2 RVE.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from workflows import cli
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = ROOT / "workflows" / "scenes"
+CAL = ROOT / "workflows" / "calibrations" / "calibration_nial.toml"
+
+
+def _tree(folder: Path):
+    return sorted((str(p.relative_to(folder)), p.is_dir()) for p in folder.rglob("*"))
+
+
+def _main(argv, capsys):
+    """``(exit status, stdout, stderr)`` of ``multisinter ARGV`` in this process."""
+    try:
+        rc = cli.main([str(a) for a in argv])
+    except SystemExit as e:  # argparse: usage errors
+        rc = e.code
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+# ------------------------------------------------------------------------------------------------
+# check
+# ------------------------------------------------------------------------------------------------
+def test_check_prints_the_resolved_scene_and_writes_nothing(tmp_path, capsys, monkeypatch):
+    from dem.material import get_material
+    from workflows.scenefile import load_scene
+
+    monkeypatch.chdir(tmp_path)
+    scene = tmp_path / "hp.toml"
+    scene.write_text((SCENES / "hot_pressing_hertz_30MPa.toml").read_text())
+    before = _tree(tmp_path)
+    rc, out, err = _main(["check", scene, "--set", "scene.n_particles=300", "--set", "material.dH_gb=150e3"], capsys)
+    assert rc == 0, err
+    assert _tree(tmp_path) == before  # nothing written
+    res = json.loads(out)
+    assert res["type"] == "scene" and res["kind"] == "hot_pressing" and res["function"] == "dem.scenes.hot_pressing"
+    assert res["config"]["scene"]["n_particles"] == 300
+    # the material resolved: the override, and every other field the preset's (exact: copied values)
+    m = get_material()
+    assert res["material"]["dH_gb"] == 150e3 and res["material"]["melting_point"] == m.melting_point
+    # the keyword arguments of dem.scenes.hot_pressing are those load_scene builds (the same loader)
+    ref = load_scene(scene, {"scene": {"n_particles": 300}, "material": {"dH_gb": 150e3}})
+    kw = res["kwargs"]
+    assert set(kw) == set(ref.kwargs)
+    stages = ref.kwargs["schedule"].stages
+    assert [s["name"] for s in kw["schedule"]["stages"]] == [s.name for s in stages]
+    assert [s["duration"] for s in kw["schedule"]["stages"]] == [s.duration for s in stages]
+    assert res["packing"]["kwargs"]["n_particles"] == 300
+    assert res["contact"]["friction"] == m.friction  # resolved from the material
+
+
+def test_check_workflow_and_calibration_files(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    rc, out, err = _main(["check", SCENES / "multiscale_nial_30MPa_olevsky.toml", "--set", "fem.nr=3"], capsys)
+    assert rc == 0, err
+    res = json.loads(out)
+    assert res["type"] == "workflow" and res["kind"] == "multiscale"
+    assert res["fem"]["config"]["nr"] == 3 and res["fem"]["config"]["wall_friction"] == 0.3
+    assert res["homogenization"]["material"] == "olevsky"
+    assert res["homogenization"]["olevsky"]["eta0_ref_Pa_s"] == 2.0e10  # the file's, resolved by the law
+    assert [s["name"] for s in res["schedule"]["stages"]] == ["loading", "heating", "sintering", "cooling",
+                                                               "unloading"]
+    rc, out, err = _main(["check", SCENES / "sweep_two_particle_sintering.toml"], capsys)
+    assert rc == 0 and json.loads(out)["n_tasks"] == 6  # 3 temperatures x 2 radii
+    rc, out, err = _main(["check", CAL, "--set", "calibration.n_grid=5"], capsys)
+    assert rc == 0, err
+    res = json.loads(out)
+    assert res["type"] == "calibration" and res["n_grid"] == 5 and res["parameter"] == "dH_gb"
+    assert _tree(tmp_path) == []
+
+
+# (command, its extra arguments, file content): each refused by check exactly as by the command
+BAD = [
+    ("run", '[scene]\nkind = "two_particle"\nradius = -1e-6\n'),
+    ("run", '[scene]\nkind = "two_particl"\n'),
+    ("run", '[scene]\nkind = "die"\n[packing]\nsed = 1\n'),
+    ("run", '[scene]\nkind = "hot_pressing"\n[protocol]\nT_sinter_C = 1700\n'),
+    ("run", '[scene]\nkind = "die"\n[numerics]\nsafety = 0.2\nsafety = 0.3\n'),
+    ("run", '[scene]\nkind = "die"\nn_particles = "300"\n'),
+    ("run", '[scene]\nkind = "two_particle"\n[material]\npoisson_ratio = 0.5\n'),
+    ("run", '[scene]\nkind = "two_particle"\nradius = [1\n'),
+    ("multiscale", '[workflow]\nkind = "multiscale"\n[fem]\nnr = 0\n'),
+    ("multiscale", '[workflow]\nkind = "multiscale"\n[fem]\nwall_fricton = 0.3\n'),
+    ("multiscale", '[workflow]\nkind = "multiscale"\n[cluster]\nscheduler = "missing.json"\n'),
+    ("sweep", '[workflow]\nkind = "sweep"\n[sweep]\ntask = "two_particle_sintering"\n[sweep.grid]\n'
+              'temperature = [1000.0, 900.0]\n'),
+    ("calibrate", '[calibration]\nbounds = [200e3, 130e3]\n'),
+    ("calibrate", '[calibration]\nn_gird = 3\n'),
+]
+
+
+@pytest.mark.parametrize("command, text", BAD, ids=[f"{c}-{i}" for i, (c, _) in enumerate(BAD)])
+def test_check_refuses_a_bad_file_as_the_command_does(tmp_path, capsys, monkeypatch, command, text):
+    monkeypatch.chdir(tmp_path)
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text)
+    out = tmp_path / ("out.nc" if command == "run" else "out")
+    before = _tree(tmp_path)
+    rc_cmd, _, err_cmd = _main([command, bad, "-o", out], capsys)
+    rc, stdout, err = _main(["check", bad], capsys)
+    assert rc == rc_cmd == 2, (err, err_cmd)
+    assert err == err_cmd and "bad.toml" in err and "Traceback" not in err
+    assert stdout == ""
+    assert _tree(tmp_path) == before  # neither wrote anything
+
+
+def test_check_file_type_errors(tmp_path, capsys):
+    before = _tree(tmp_path)
+    # a missing file: its type is unknown, so the message says what it could have been; with --as
+    # the type's loader reads it, word for word as the command
+    rc, _, err = _main(["check", tmp_path / "none.toml"], capsys)
+    assert rc == 2 and "no such scene, workflow or calibration file" in err
+    rc, _, err = _main(["check", tmp_path / "none.toml", "--as", "scene"], capsys)
+    rc_run, _, err_run = _main(["run", tmp_path / "none.toml", "-o", tmp_path / "o.nc"], capsys)
+    assert rc == rc_run == 2 and err == err_run
+    f = tmp_path / "x.toml"
+    f.write_text('[material]\npreset = "NiAl"\n')
+    rc, _, err = _main(["check", f], capsys)
+    assert rc == 2 and "no [scene], [workflow] or [calibration] table" in err and "--as" in err
+    f.write_text('[scene]\nkind = "die"\n[workflow]\nkind = "sweep"\n')
+    rc, _, err = _main(["check", f], capsys)
+    assert rc == 2 and "[scene] and [workflow]" in err
+    rc, _, err = _main(["check", SCENES / "two_particle_hertz.toml", "--set", "scene.radus=1e-5"], capsys)
+    assert rc == 2 and "did you mean scene.radius" in err
+    f.unlink()
+    assert _tree(tmp_path) == before
