@@ -142,3 +142,86 @@ def test_check_file_type_errors(tmp_path, capsys):
     assert rc == 2 and "did you mean scene.radius" in err
     f.unlink()
     assert _tree(tmp_path) == before
+
+
+# ------------------------------------------------------------------------------------------------
+# run --checkpoint / --resume
+# ------------------------------------------------------------------------------------------------
+HP = SCENES / "hot_pressing_hertz_30MPa.toml"
+# 60 particles in a 100 um die (the largest particle must stay below a quarter of the die radius),
+# a 1 min hold, 2 records per stage (10 in all), a larger inertia number: ~15 s on one thread
+HP_SET = ["--set", "scene.n_particles=60", "--set", "scene.die_diameter=100e-6", "--set", "protocol.hold=60.0",
+          "--set", "numerics.n_output=2", "--set", "numerics.min_steps_per_stage=500",
+          "--set", "numerics.inertia_target=3e-3"]
+HP_ARGS = ["--threads", "1", "--no-progress", "--no-plot", "--no-table"]
+
+
+def _same_dataset(a: xr.Dataset, b: xr.Dataset, skip_attrs=("wall_time",)):
+    """Bit for bit: every variable and coordinate (NaN where the other has NaN), every attribute
+    but the wall-clock time."""
+    assert set(a.variables) == set(b.variables)
+    for v in a.variables:
+        np.testing.assert_array_equal(a[v].values, b[v].values, err_msg=v)
+    assert {k: v for k, v in a.attrs.items() if k not in skip_attrs} == \
+        {k: v for k, v in b.attrs.items() if k not in skip_attrs}
+
+
+def test_run_checkpoint_and_resume_give_the_straight_run(tmp_path, capsys, monkeypatch):
+    from dem import scenes
+
+    straight = tmp_path / "straight" / "hp.nc"
+    rc, out, err = _main(["run", HP, "-o", straight, *HP_ARGS, *HP_SET], capsys)
+    assert rc == 0, err
+    # an interruption after 4 of the 10 records, as Ctrl-C would come (the checkpoint is written
+    # at records 3 and 4 with --checkpoint-every 3; dem.scenes.hot_pressing's stop_after_records)
+    orig = scenes.hot_pressing
+
+    def interrupted(*a, **k):
+        orig(*a, stop_after_records=4, **k)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(scenes, "hot_pressing", interrupted)
+    run = tmp_path / "run"
+    res = run / "hp.nc"
+    rc, out, err = _main(["run", HP, "-o", res, *HP_ARGS, *HP_SET, "--checkpoint", "--checkpoint-every", "3"],
+                         capsys)
+    monkeypatch.undo()
+    ck, tag = run / "hp.checkpoint.nc", run / "hp.checkpoint.json"
+    assert rc == 130 and f"the checkpoint {ck} is kept" in err
+    assert ck.is_file() and tag.is_file() and not res.exists()
+    with xr.open_dataset(ck) as c:
+        assert int(c.attrs["scene_k_rec"]) == 4
+    assert json.loads(tag.read_text())["scene_config"]["scene"]["n_particles"] == 60
+
+    # refused before any work (exit 2), the folder unchanged
+    before = _tree(tmp_path)
+    for extra, fragment in (
+            ([], f"--checkpoint {ck}: exists (a run that was interrupted): give --resume"),
+            (["--checkpoint"], "give --resume to continue"),
+            (["--resume", "--set", "protocol.hold=61.0"], "was written for another scene (differs in protocol.hold)"),
+            (["--resume", "--checkpoint", tmp_path / "none.nc"], f"there is no checkpoint {tmp_path / 'none.nc'}"),
+            (["--checkpoint-every", "2"], "--checkpoint-every 2: needs --checkpoint")):
+        if not extra or extra[0] == "--checkpoint-every":
+            extra = extra if extra else ["--checkpoint", ck]
+        rc, _, err = _main(["run", HP, "-o", res, *HP_ARGS, *HP_SET, *extra], capsys)
+        assert rc == 2 and fragment in err and "Traceback" not in err, (extra, err)
+    rc, _, err = _main(["run", SCENES / "die_hertz_30MPa.toml", "-o", tmp_path / "die.nc", "--checkpoint"], capsys)
+    assert rc == 2 and "--checkpoint: a die scene has no checkpoints; only hot_pressing scenes" in err
+    assert _tree(tmp_path) == before
+
+    # resumed: the same dataset as the straight run, bit for bit; the checkpoint is gone
+    seen = []
+
+    def spy(*a, **k):  # the scene function starts from the checkpoint
+        seen.append((k["checkpoint"], os.path.isfile(k["checkpoint"])))
+        return orig(*a, **k)
+
+    monkeypatch.setattr(scenes, "hot_pressing", spy)
+    rc, out, err = _main(["run", HP, "-o", res, *HP_ARGS, *HP_SET, "--resume"], capsys)
+    monkeypatch.undo()
+    assert rc == 0, err
+    assert seen == [(str(ck), True)]
+    assert f"(checkpoint {ck} removed)" in out and not ck.exists() and not tag.exists()
+    with xr.open_dataset(straight) as a, xr.open_dataset(res) as b:
+        assert a.sizes["time"] == 10
+        _same_dataset(a.load(), b.load())

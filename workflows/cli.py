@@ -106,6 +106,7 @@ def add_run(sub):
                         "--set protocol.pressure=5e6; VALUE is a TOML value")
     p.add_argument("--overwrite", action=argparse.BooleanOptionalAction, default=True,
                    help="replace an existing OUT.nc (default: yes); --no-overwrite refuses")
+    _checkpoint_options(p)
     p.set_defaults(func=cmd_run)
     return p
 
@@ -134,13 +135,23 @@ def cmd_run(args) -> int:
         if on and out.with_suffix(suffix).is_dir():
             raise SceneError(f"-o {out}: {out.with_suffix(suffix)} is a folder, so the {suffix[1:]} beside "
                              f"{out.name} cannot be written (move it, or give --no-{option[2:]})")
+    ck, ck_every = _checkpoint_args(args, out, scene)
 
     particles = None
     if scene.output.get("particles"):
         # the frames are written during the run, so their folder must exist before it
         particles = out.with_suffix("")
         out.parent.mkdir(parents=True, exist_ok=True)
-    ds = run_scene(scene, progress=args.progress, threads=threads, particles=particles)
+    if ck is not None:
+        _start_checkpoint(ck, scene)
+    try:
+        ds = run_scene(scene, progress=args.progress, threads=threads, particles=particles, checkpoint=ck,
+                       checkpoint_every=ck_every)
+    except BaseException:
+        if ck is not None and ck.exists():
+            print(f"{PROG}: the checkpoint {ck} is kept: the same command with --resume continues from it",
+                  file=sys.stderr)
+        raise
     ds.attrs["threads"] = threads
     out.parent.mkdir(parents=True, exist_ok=True)
     write_atomic(out, lambda tmp: ds.to_netcdf(tmp))
@@ -153,8 +164,102 @@ def cmd_run(args) -> int:
             written.append(t)
     if particles is not None:
         written.append(ds.attrs["particle_output"])
-    print("wrote " + ", ".join(str(w) for w in written))
+    done = ""
+    if ck is not None:  # the result is written: the checkpoint has served
+        ck.unlink(missing_ok=True)
+        _checkpoint_tag(ck).unlink(missing_ok=True)
+        done = f" (checkpoint {ck} removed)"
+    print("wrote " + ", ".join(str(w) for w in written) + done)
     return EXIT_OK
+
+
+CHECKPOINT_SUFFIX = ".checkpoint.nc"  # the default checkpoint: OUT.checkpoint.nc beside OUT.nc
+CHECKPOINT_EVERY = 5  # records between checkpoints (dem.scenes.hot_pressing's default)
+
+
+def _checkpoint_options(p):
+    g = p.add_argument_group(
+        "checkpoints (hot_pressing scenes)",
+        "A long hot-pressing run can write its full state (simulation and driver) to a checkpoint file "
+        "and continue from it after an interruption, ending with the same numbers as a run that was not "
+        "interrupted (bit for bit). The checkpoint (and OUT.checkpoint.json, the scene it belongs to) is "
+        "removed once OUT.nc is written; after a failure or an interruption it is kept. Example: "
+        "multisinter run workflows/scenes/hot_pressing_hertz_30MPa.toml -o hp.nc --checkpoint; after an "
+        "interruption: the same command with --resume instead of --checkpoint.")
+    g.add_argument("--checkpoint", metavar="FILE", nargs="?", const="", default=None,
+                   help=f"write checkpoints to FILE (default, --checkpoint alone: OUT{CHECKPOINT_SUFFIX} beside "
+                        "OUT.nc); refused when FILE exists (an interrupted run: give --resume, or remove it)")
+    g.add_argument("--checkpoint-every", metavar="N", type=_whole_number(1, 100_000), default=None,
+                   help=f"records between checkpoints (default: {CHECKPOINT_EVERY}; the last record before an "
+                        "interruption is never more than N records back)")
+    g.add_argument("--resume", action="store_true",
+                   help="continue from the checkpoint (--checkpoint FILE, default OUT" + CHECKPOINT_SUFFIX +
+                        ") of an interrupted run of the same scene and --set; refused when there is none, or "
+                        "when it was written for another scene")
+
+
+def _checkpoint_tag(ck: Path) -> Path:
+    """The file beside a checkpoint that names the scene it belongs to (its validated configuration)."""
+    return ck.with_name(ck.name[:-len(CHECKPOINT_SUFFIX)] + ".checkpoint.json" if ck.name.endswith(CHECKPOINT_SUFFIX)
+                        else ck.name + ".json")
+
+
+def _scene_fingerprint(scene) -> dict:
+    import json
+    from .scenefile import _jsonable
+    return json.loads(json.dumps(_jsonable(scene.config), sort_keys=True))
+
+
+def _checkpoint_args(args, out: Path, scene):
+    """``(checkpoint, checkpoint_every)`` of ``--checkpoint`` / ``--checkpoint-every`` / ``--resume``
+    (``(None, None)`` without them), every problem a SceneError before the run."""
+    from .scenefile import HP
+    if args.checkpoint is None and not args.resume:
+        if args.checkpoint_every is not None:
+            raise SceneError(f"--checkpoint-every {args.checkpoint_every}: needs --checkpoint (or --resume)")
+        return None, None
+    opt = "--resume" if args.resume else "--checkpoint"
+    if scene.kind not in HP:
+        raise SceneError(f"{opt}: a {scene.kind} scene has no checkpoints; only {', '.join(sorted(HP))} scenes "
+                         "(dem.scenes.hot_pressing) write them", path=scene.path, key="scene.kind", value=scene.kind)
+    ck = Path(args.checkpoint) if args.checkpoint else out.with_name(out.stem + CHECKPOINT_SUFFIX)
+    if ck.suffix == "":
+        raise SceneError(f"--checkpoint {ck}: give the netCDF file name, e.g. {ck}.nc")
+    if ck.resolve() == out.resolve():
+        raise SceneError(f"--checkpoint {ck}: is the output file -o {out}; give another name")
+    check_writable(ck, "--checkpoint", create=True)
+    tag = _checkpoint_tag(ck)
+    if args.resume:
+        if not ck.is_file():
+            raise SceneError(f"--resume: there is no checkpoint {ck} to continue from (start the run without "
+                             "--resume; --checkpoint writes one)")
+        if tag.is_file():
+            import json
+            try:
+                written = json.loads(tag.read_text()).get("scene_config")
+            except (OSError, ValueError, AttributeError):
+                written = None
+            now = _scene_fingerprint(scene)
+            if written is not None and written != now:
+                diff = sorted(f"{s}.{k}" for s in set(written) | set(now)
+                              for k in set(written.get(s, {})) | set(now.get(s, {}))
+                              if written.get(s, {}).get(k) != now.get(s, {}).get(k))
+                raise SceneError(f"--resume: the checkpoint {ck} was written for another scene (differs in "
+                                 f"{', '.join(diff[:5]) or 'its sections'}); resume with the same file and --set, "
+                                 "or remove the checkpoint to start afresh")
+    elif ck.exists():
+        raise SceneError(f"--checkpoint {ck}: exists (a run that was interrupted): give --resume to continue "
+                         "from it, or remove it to start afresh")
+    return ck, args.checkpoint_every
+
+
+def _start_checkpoint(ck: Path, scene):
+    """Create the checkpoint's folder and write the file naming its scene (atomic)."""
+    import json
+    ck.parent.mkdir(parents=True, exist_ok=True)
+    tag = {"scene_file": str(scene.path) if scene.path else None, "scene_config": _scene_fingerprint(scene),
+           "checkpoint": ck.name}
+    write_atomic(_checkpoint_tag(ck), lambda tmp: Path(tmp).write_text(json.dumps(tag, indent=1)))
 
 
 # ------------------------------------------------------------------------------------------------

@@ -925,14 +925,27 @@ def write_atomic(path, write: Callable[[str], None]):
 
 
 def run_scene(source, progress: bool = True, overrides: dict | None = None,
-              threads: int | None = None) -> xr.Dataset:
+              threads: int | None = None, checkpoint=None,
+              checkpoint_every: int | None = None) -> xr.Dataset:
     """Validate a scene (path, dict or :class:`Scene`) and run it; returns the scene's dataset with
     the validated configuration in ``attrs["scene_config"]`` (JSON) and the file in
     ``attrs["scene_file"]``. ``overrides``: nested dict merged over the file (``None`` removes a key).
+    ``checkpoint``: a netCDF path for the scene function's checkpoints (hot_pressing only; a file
+    that exists is resumed from, bit for bit), written every ``checkpoint_every`` records.
     ``threads``: numba threads for this run (default: ``numerics.threads`` or unchanged)."""
     scene = source if isinstance(source, Scene) else load_scene(source, overrides)
     if isinstance(source, Scene) and overrides:
         raise TypeError("overrides apply to a file or dict, not to an already validated Scene")
+    ck_kw = {}  # checkpoints: only the scene functions that take them (dem.scenes.hot_pressing)
+    if checkpoint is not None or checkpoint_every is not None:
+        if scene.kind not in HP:
+            raise SceneError(f"a {scene.kind} scene has no checkpoints (only {', '.join(sorted(HP))} "
+                             "scenes do)", path=scene.path, key="scene.kind", value=scene.kind)
+        if checkpoint is None:
+            raise SceneError("checkpoint_every is given without a checkpoint file", path=scene.path)
+        ck_kw["checkpoint"] = str(checkpoint)
+        if checkpoint_every is not None:
+            ck_kw["checkpoint_every"] = int(checkpoint_every)
     from dem import scenes as S
 
     n_threads = threads or scene.threads
@@ -954,7 +967,7 @@ def run_scene(source, progress: bool = True, overrides: dict | None = None,
                     write_atomic(scene.save_packing, lambda tmp: pk.to_dataset().to_netcdf(tmp))
                 kw["packing"] = pk
             run = S.die if scene.kind == "die" else S.hot_pressing
-            ds = run(material=scene.material, contact=scene.contact, progress=progress, **kw)
+            ds = run(material=scene.material, contact=scene.contact, progress=progress, **kw, **ck_kw)
         else:
             ds = S.periodic(scene.material, scene.contact, progress=progress, packing_kw=scene.packing_kw, **kw)
     except ValueError as e:
