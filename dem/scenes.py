@@ -18,6 +18,7 @@ from .contact_laws import ELASTIC_MODELS
 from .material import T_ROOM, Material, get_material
 from .mass_conservation import grow_radii, needs_rebuild
 from .measures import default_spacing, union_solid_fraction
+from .particle_output import ParticleOutput
 from .packing import (cube_for_fraction, height_for_fraction, random_loose_box, random_loose_cylinder,
                       sample_radii)
 from .versions import library_versions
@@ -69,7 +70,8 @@ def fig4_reference(strain, material: Material):
 def two_particle(material: Material | None = None, contact: ContactModel | None = None, *,
                  radius: float = 10e-6, mode: str = "displacement", max_strain: float = 2e-3,
                  n_samples: int = 41, impact_velocity: float = 0.1, safety: float = 0.01,
-                 settle_steps: int | None = None, progress: bool = False) -> xr.Dataset:
+                 settle_steps: int | None = None, progress: bool = False,
+                 particle_output: ParticleOutput | None = None) -> xr.Dataset:
     """Two equal spheres of radius ``radius`` pressed together (the paper's Section 3 test).
 
     mode ``displacement``: quasi-static steps of the penetration ``u`` up to ``max_strain`` (u/2R),
@@ -78,6 +80,10 @@ def two_particle(material: Material | None = None, contact: ContactModel | None 
         relaxed to equilibrium under damping, and the resulting penetration recorded;
     mode ``collision``: head-on impact at relative velocity ``2 impact_velocity``; records the
         contact duration and the kinetic energy before and after.
+
+    ``particle_output``: a :class:`dem.particle_output.ParticleOutput` (frames: displacement, the
+    state of every sample, its time the sample number; force, the state before the first load and
+    after each load level; collision, every step in contact, at the simulated time).
     """
     material = material or get_material()
     contact = (contact or ContactModel()).resolved(material)
@@ -107,6 +113,8 @@ def two_particle(material: Material | None = None, contact: ContactModel | None 
         times, pens, forces = [], [], []
         # fly until just before contact in one chunk, then step by step
         n_fly = int(gap / (v0 * sim.dt)) - 2
+        if particle_output is not None:
+            particle_output.begin(sim, sim.t)
         if n_fly > 0:
             sim.run(n_fly)
         limit = 10**6
@@ -120,6 +128,8 @@ def two_particle(material: Material | None = None, contact: ContactModel | None 
                 pens.append(pen)
                 forces.append(float(np.linalg.norm(sim.force[1])))
                 max_pen = max(max_pen, pen)
+                if particle_output is not None:
+                    particle_output.record(sim, sim.t, len(times), last=sim.n_contacts == 0)
                 if sim.n_contacts == 0:
                     t_out = sim.t - sim.dt
                     break
@@ -151,6 +161,10 @@ def two_particle(material: Material | None = None, contact: ContactModel | None 
             pos = np.array([[c, c, c - R + uk / 2], [c, c, c + R - uk / 2]])
             sim = Simulation(pos, [R, R], material, contact, H=box, periodic=[False] * 3, overlap_limit=None)
             sim.run(1)  # one force evaluation at rest
+            if particle_output is not None:
+                if k == 0:
+                    particle_output.begin(sim, 0.0)
+                particle_output.record(sim, float(k + 1), k + 1, last=k == len(u) - 1)
             F[k] = sim.force[1, 2] if sim.n_contacts else 0.0
             F[k] = abs(F[k])
             Fe[k] = F[k]
@@ -165,6 +179,8 @@ def two_particle(material: Material | None = None, contact: ContactModel | None 
             F_target = 4 * material.stiffness_scaling * material.youngs_modulus * (R / 2) * u
         pos = np.array([[c, c, c - R], [c, c, c + R]])
         sim = Simulation(pos, [R, R], material, contact, H=box, periodic=[False] * 3, safety=0.1)
+        if particle_output is not None:
+            particle_output.begin(sim, 0.0)
         for k in range(len(u)):
             sim.ext_force[0, 2] = F_target[k]
             sim.ext_force[1, 2] = -F_target[k]
@@ -172,6 +188,8 @@ def two_particle(material: Material | None = None, contact: ContactModel | None 
             sim.run(n_settle)
             u_out[k] = 2 * R - float(np.linalg.norm(sim.pos[1] - sim.pos[0]))
             Fe[k] = F_target[k]
+            if particle_output is not None:
+                particle_output.record(sim, float(k + 1), k + 1, last=k == len(u) - 1)
         F = Fe
     ds = xr.Dataset(
         {"penetration": _var(("sample",), u_out, "m", "penetration u = 2R - d"),
@@ -192,7 +210,7 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
                            duration: float = 1800.0, initial_overlap: float = 1e-3, inertia_target: float = 1e-3,
                            mass_scaling: float = 1.0, chunk_steps: int = 200, n_output: int = 100,
                            sintering_law: str = DEFAULT_LAW, neck_cap: str = DEFAULT_CAP,
-                           max_steps: int = 5_000_000) -> xr.Dataset:
+                           max_steps: int = 5_000_000, particle_output: ParticleOutput | None = None) -> xr.Dataset:
     """Two equal spheres sintering at a constant ``temperature`` [K] (>= 0.5 T_m), free
     (``load = 0``) or pressed together by a constant force ``load`` [N] (SPEC 5).
 
@@ -203,7 +221,8 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
     factor 2 per chunk; the Maxwell contact is invariant under this rescaling in the inertia-free
     limit (SPEC 4). Records over physical time: penetration, neck radius, Maxwell force,
     viscous overlap, contact state, the time scaling used. ``sintering_law``, ``neck_cap``: see
-    :mod:`dem.sintering` (SPEC 3.3).
+    :mod:`dem.sintering` (SPEC 3.3). ``particle_output``: a :class:`dem.particle_output.ParticleOutput`
+    (frames at physical time).
     """
     material = material or get_material()
     contact = (contact or ContactModel()).resolved(material)
@@ -242,6 +261,8 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
 
     sim.time_scaling = s_t
     steps = 0
+    if particle_output is not None:
+        particle_output.begin(sim, 0.0)
     while t_phys < duration and steps < max_steps:
         n = chunk_steps
         # land exactly on the next record: this chunk uses a slightly smaller factor s_c
@@ -272,6 +293,8 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
             rec["st"].append(s_t)
             rec["ke"].append(sim.kinetic_energy)
             k_rec += 1
+            if particle_output is not None:
+                particle_output.record(sim, t_phys, k_rec, last=k_rec == len(t_rec))
         # adaptive time scaling from the inertia number of the last chunk (its physical approach
         # rate; a shortened landing chunk does not pull the factor down)
         rate_sim = abs(d_after - d_before) / (dt_used * n) / (2 * R)
@@ -438,7 +461,7 @@ def die(packing: DiePacking | None = None, material: Material | None = None,
         contact: ContactModel | None = None, *, pressure: float = 30e6, loading_time: float = 60.0,
         inertia_target: float = 1e-3, expected_strain: float = 0.15, mass_scaling: float = 1.0,
         safety: float = 0.2, n_output: int = 100, servo_band: float = 0.02, progress: bool = False,
-        packing_kw: dict | None = None) -> xr.Dataset:
+        packing_kw: dict | None = None, particle_output: ParticleOutput | None = None) -> xr.Dataset:
     """Die compaction at room temperature: the top punch follows a linear pressure ramp
     ``0 -> pressure`` (from the packing's settle pressure), the bottom punch is fixed.
 
@@ -448,7 +471,8 @@ def die(packing: DiePacking | None = None, material: Material | None = None,
     a total axial strain ``expected_strain``; the punch speed is additionally capped at
     ``3 I_target / d sqrt(p_target / (rho s_m))`` times the height. The Kelvin-Voigt law is rate
     independent but for its damping, so the time scaling changes only the inertial error, which is
-    reported (``inertia_number``, ``kinetic_energy`` / ``elastic_energy``).
+    reported (``inertia_number``, ``kinetic_energy`` / ``elastic_energy``). ``particle_output``: a
+    :class:`dem.particle_output.ParticleOutput` (frames at process time, ``physical_time``).
     """
     material = material or get_material()
     contact = (contact or ContactModel()).resolved(material)
@@ -485,6 +509,8 @@ def die(packing: DiePacking | None = None, material: Material | None = None,
     h_prev, t_prev = h0, 0.0
     m_solid = float(np.sum(material.density * 4 / 3 * np.pi * packing.radii**3))
     wall0 = _time.perf_counter()
+    if particle_output is not None:
+        particle_output.begin(sim, 0.0)
     for t_next in t_out:
         # records within half a step of their time; the last one at or past the end of the ramp
         while sim.t < t_next - 0.5 * sim.dt or (t_next == t_out[-1] and sim.t < t_next):
@@ -511,6 +537,8 @@ def die(packing: DiePacking | None = None, material: Material | None = None,
         out["dmax"].append(sim.diag[K.D_DMAX])
         out["nw"].append(sim.n_wall_contacts)
         out["dt"].append(sim.dt)
+        if particle_output is not None:
+            particle_output.record(sim, sim.t * time_scaling, len(out["time"]), last=t_next == t_out[-1])
         if bar is not None:
             bar.update(1)
             bar.set_postfix(density=f"{out['density'][-1]:.4f}", p=f"{top / 1e6:.2f}MPa")
@@ -563,7 +591,7 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
                  sintering_law: str = DEFAULT_LAW, neck_cap: str = DEFAULT_CAP, mass_conservation: bool | str = False,
                  die_expansion: float | None = None, checkpoint: str | None = None,
                  checkpoint_every: int = 5, stop_after_records: int | None = None, progress: bool = False,
-                 packing_kw: dict | None = None) -> xr.Dataset:
+                 packing_kw: dict | None = None, particle_output: ParticleOutput | None = None) -> xr.Dataset:
     """The full hot-pressing protocol in the die (SPEC 6): loading, heating, sintering, cooling,
     unloading, driven by a :class:`dem.schedule.ProcessSchedule` (default: the paper's 1400 degC,
     30 min hold at ``pressure``, with the documented default ramps). ``sintering_law``, ``neck_cap``:
@@ -601,6 +629,9 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
     the run resumes from it and ends with the same numbers as an uninterrupted run (bit for bit).
     ``stop_after_records`` ends the run early after that many records (checkpoint written), as an
     interruption would; the partial dataset is returned.
+
+    ``particle_output``: a :class:`dem.particle_output.ParticleOutput` (frames at physical process
+    time; a resumed run keeps the frames written up to its checkpoint and rewrites the later ones).
     """
     import os
 
@@ -642,7 +673,8 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
     union_spacing = default_spacing(packing.radii)  # one grid for the whole run (the radii at room temperature)
     out = {k: [] for k in keys}
     t_rec = np.concatenate([np.linspace(b[k], b[k + 1], n_output + 1)[1:] for k in range(len(schedule.stages))])
-    if checkpoint is not None and os.path.exists(checkpoint):
+    resumed = checkpoint is not None and os.path.exists(checkpoint)
+    if resumed:
         extra = sim.restore_checkpoint(checkpoint)
         t_phys, s_t, k_rec = float(extra["t_phys"]), float(extra["s_t"]), int(extra["k_rec"])
         win_stage = int(extra["win_stage"])
@@ -677,6 +709,8 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
     mc_ref, mc_rebuilds = sim.radius.copy(), sim.rebuilds  # radii when the neighbour list was built
     r_solid0 = np.array(packing.radii, dtype=float, copy=True)  # the particles' own radii at T_0
     growth = float(np.max(sim.radius0 / r_solid0) - 1.0)
+    if particle_output is not None:
+        particle_output.begin(sim, t_phys, resume_at=k_rec if resumed else None)
     while t_phys < T_end * (1 - 1e-12):
         k = int(schedule.stage_index(t_phys))
         st = schedule.stages[k]
@@ -758,6 +792,8 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
             out["bonded"].append(int(bonded.sum()))
             out["steps"].append(sim.step)
             k_rec += 1
+            if particle_output is not None:
+                particle_output.record(sim, t_phys, k_rec, last=k_rec == len(t_rec))
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(stage=st.name, density=f"{out['density'][-1]:.4f}", T=f"{T_now:.0f}K")
@@ -853,11 +889,12 @@ def periodic_packing(n_particles=500, *, material: Material | None = None, seed=
 def periodic(material: Material | None = None, contact: ContactModel | None = None, *, positions=None,
              radii=None, H=None, n_particles=500, seed=0, distribution="monodisperse", solid_fraction=0.6,
              strain_rate=None, strain=0.05, mass_scaling=1.0, safety=0.2, n_output=50, progress=False,
-             packing_kw=None) -> xr.Dataset:
+             packing_kw=None, particle_output: ParticleOutput | None = None) -> xr.Dataset:
     """A periodic cell deformed at a constant macroscopic velocity gradient ``strain_rate`` (3x3
     [1/s], e.g. ``-1e3`` on zz for compression, symmetric off-diagonals for shear) until the largest
     strain component reaches ``strain``; records the Love-Weber stress, solid fraction,
-    coordination number and energies. Without ``positions`` a packing is generated."""
+    coordination number and energies. Without ``positions`` a packing is generated.
+    ``particle_output``: a :class:`dem.particle_output.ParticleOutput` (frames at simulated time)."""
     material = material or get_material()
     contact = (contact or ContactModel()).resolved(material)
     if positions is None:
@@ -878,6 +915,8 @@ def periodic(material: Material | None = None, contact: ContactModel | None = No
     out = {k: [] for k in ("time", "stress", "density", "ke", "eel", "z", "H")}
     bar = _progress(len(t_out), "periodic", progress)
     wall0 = _time.perf_counter()
+    if particle_output is not None:
+        particle_output.begin(sim, sim.t)
     for k, t_next in enumerate(t_out):
         while sim.t < t_next - 0.5 * sim.dt or (k == 0 and sim.step == 0):
             n = max(1, int(math.ceil((t_next - sim.t) / sim.dt - 0.5)))
@@ -890,6 +929,8 @@ def periodic(material: Material | None = None, contact: ContactModel | None = No
         out["eel"].append(sim.elastic_energy)
         out["z"].append(sim.coordination_number())
         out["H"].append(sim.H.copy())
+        if particle_output is not None:
+            particle_output.record(sim, sim.t, k + 1, last=k == len(t_out) - 1)
         if bar is not None:
             bar.update(1)
     if bar is not None:

@@ -655,10 +655,9 @@ class Simulation:
 
     def save_checkpoint(self, path, extra: dict | None = None):
         """Write :meth:`checkpoint_dataset` to netCDF atomically (temporary file, then rename)."""
-        path = os.fspath(path)
-        tmp = f"{path}.tmp-{os.getpid()}"
-        self.checkpoint_dataset(extra).to_netcdf(tmp)
-        os.replace(tmp, path)
+        from .atomic import write_atomic
+        ds = self.checkpoint_dataset(extra)
+        write_atomic(path, lambda tmp: ds.to_netcdf(tmp))
 
     def restore_checkpoint(self, source) -> dict:
         """Restore the state written by :meth:`save_checkpoint` (path or Dataset) into this simulation

@@ -254,7 +254,7 @@ def test_dask_client_keeps_warnings_and_points_at_the_dashboard_extra():
 def test_every_subcommand_takes_log_level(tmp_path, capsys):
     parser = cli.build_parser()
     for name in cli.COMMANDS:
-        argv = {"run": ["run", "s.toml", "-o", "o.nc"], "report": ["report", "d"]}.get(name, [name, "w.toml", "-o", "d"])
+        argv = {"run": ["run", "s.toml", "-o", "o.nc"], "report": ["report", "d"], "check": ["check", "s.toml"]}.get(name, [name, "w.toml", "-o", "d"])
         assert parser.parse_args(argv + ["--log-level", "debug"]).log_level == "DEBUG"
         assert parser.parse_args(argv).log_level == "INFO"
     with pytest.raises(SystemExit):

@@ -67,12 +67,14 @@ import tempfile
 import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import xarray as xr
 
+from dem.atomic import write_atomic  # noqa: F401 (one atomic write for the package; re-exported)
 from dem.material import PRESETS, Material, get_material
+from dem.particle_output import FORMATS as PARTICLE_FORMATS
 from dem.sintering import CAPS as SN_CAPS, DEFAULT_CAP as SN_DEFAULT_CAP, DEFAULT_LAW as SN_DEFAULT_LAW, LAWS as SN_LAWS
 
 KINDS = ("two_particle", "die", "periodic", "two_particle_sintering", "hot_pressing")
@@ -248,6 +250,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "plot": Key("bool", doc="write a PNG plot beside the netCDF"),
         "table": Key("bool", doc="write a CSV table beside the netCDF"),
         "packing": Key("str", DIES, doc="save the generated die packing to this netCDF file"),
+        "particles": Key("str", choices=PARTICLE_FORMATS,
+                         doc="write the particles, contacts and walls for ParaView: OUT_particles.pvd and "
+                             "OUT_particles/*.vtu beside OUT.nc (dem.particle_output)"),
+        "every": Key("int", lo=1, lo_open=False, hi=MAX_RECORDS, hi_open=False,
+                     doc="with particles: write every N-th record (and always the first state and the last record)"),
     },
 }
 SECTION_KINDS = {"scene": ALL, "material": ALL, "contact": ALL, "packing": DIES | PER, "protocol": ALL,
@@ -650,6 +657,8 @@ def _build(kind, cfg, path, base, celsius_given=frozenset()) -> Scene:
         if threads > numba.config.NUMBA_NUM_THREADS:
             raise fail("numerics.threads", threads, f"must be <= {numba.config.NUMBA_NUM_THREADS} (the cores "
                        f"numba can use), got {threads}")
+    if "every" in op and "particles" not in op:
+        raise fail("output.every", op["every"], "is only used with output.particles (e.g. particles = \"vtu\")")
     common = {k: nu[k] for k in ("safety", "mass_scaling", "n_output") if k in nu}
     scene = Scene(kind, cfg, material, contact, {}, threads=threads, output=dict(op), path=path)
 
@@ -902,37 +911,18 @@ def check_writable(target, option: str = "-o", *, folder: bool = False, create: 
     return Path(target)
 
 
-def write_atomic(path, write: Callable[[str], None]):
-    """Call ``write(tmp)`` on a temporary name in ``path``'s folder, then rename onto ``path``; on any
-    failure the temporary file is removed and ``path`` is left as it was."""
-    path = Path(path)
-    try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
-    except OSError as e:  # name the file the user asked for, not the temporary one
-        raise OSError(e.errno, f"cannot write {path}: {e.strerror}") from None
-    os.close(fd)
-    mask = os.umask(0)
-    os.umask(mask)
-    os.chmod(tmp, 0o666 & ~mask)  # mkstemp makes 0600; the result gets the usual permissions
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
-
-
 def run_scene(source, progress: bool = True, overrides: dict | None = None,
-              threads: int | None = None, checkpoint=None,
+              threads: int | None = None, particles=None, checkpoint=None,
               checkpoint_every: int | None = None) -> xr.Dataset:
     """Validate a scene (path, dict or :class:`Scene`) and run it; returns the scene's dataset with
     the validated configuration in ``attrs["scene_config"]`` (JSON) and the file in
     ``attrs["scene_file"]``. ``overrides``: nested dict merged over the file (``None`` removes a key).
     ``checkpoint``: a netCDF path for the scene function's checkpoints (hot_pressing only; a file
     that exists is resumed from, bit for bit), written every ``checkpoint_every`` records.
-    ``threads``: numba threads for this run (default: ``numerics.threads`` or unchanged)."""
+    ``threads``: numba threads for this run (default: ``numerics.threads`` or unchanged).
+    ``particles``: the base name ``OUT`` of the particle output the scene's ``output.particles``
+    asks for (``OUT_particles.pvd``, ``OUT_particles/``; :mod:`dem.particle_output`); required then,
+    and refused otherwise."""
     scene = source if isinstance(source, Scene) else load_scene(source, overrides)
     if isinstance(source, Scene) and overrides:
         raise TypeError("overrides apply to a file or dict, not to an already validated Scene")
@@ -947,6 +937,22 @@ def run_scene(source, progress: bool = True, overrides: dict | None = None,
         if checkpoint_every is not None:
             ck_kw["checkpoint_every"] = int(checkpoint_every)
     from dem import scenes as S
+    from dem.particle_output import ParticleOutput
+
+    fmt = scene.output.get("particles")
+    if fmt is not None and particles is None:
+        raise SceneError("output.particles is set: give the base name of the particle files (run_scene(..., "
+                         "particles='results/run'); multisinter run uses OUT of -o OUT.nc)", path=scene.path,
+                         key="output.particles", value=fmt)
+    if fmt is None and particles is not None:
+        raise SceneError(f"particles={str(particles)!r}: the scene does not ask for particle output (set "
+                         "output.particles = \"vtu\")", path=scene.path, key="output.particles")
+    writer = None
+    if fmt is not None:
+        try:
+            writer = ParticleOutput(particles, every=scene.output.get("every", 1), fmt=fmt)
+        except ValueError as e:
+            raise SceneError(str(e), path=scene.path, key="output.particles", value=fmt) from None
 
     n_threads = threads or scene.threads
     old = None
@@ -956,6 +962,8 @@ def run_scene(source, progress: bool = True, overrides: dict | None = None,
         numba.set_num_threads(int(n_threads))
     try:
         kw = dict(scene.kwargs)
+        if writer is not None:
+            kw["particle_output"] = writer
         if scene.kind == "two_particle":
             ds = S.two_particle(scene.material, scene.contact, progress=progress, **kw)
         elif scene.kind == "two_particle_sintering":
@@ -984,6 +992,8 @@ def run_scene(source, progress: bool = True, overrides: dict | None = None,
         ds.attrs["description"] = scene.config["scene"]["description"]
     if scene.packing_file is not None:
         ds.attrs["packing_file"] = str(scene.packing_file)
+    if writer is not None:
+        ds.attrs["particle_output"] = str(writer.pvd)
     return ds
 
 
