@@ -16,11 +16,13 @@ Dataset layout (every variable has ``units`` and ``long_name``):
 from __future__ import annotations
 
 import os
+from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
 import xarray as xr
 
+from dem.atomic import write_atomic
 from dem.versions import library_versions
 
 __all__ = ["to_dataset", "write_netcdf", "write_vtu_series", "write_xdmf", "plot_density"]
@@ -91,7 +93,7 @@ def to_dataset(model, status: str = "complete") -> xr.Dataset:
 def write_netcdf(ds: xr.Dataset, path) -> str:
     path = os.fspath(path)
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    ds.to_netcdf(path)
+    write_atomic(path, lambda tmp: ds.to_netcdf(tmp))
     return path
 
 
@@ -129,14 +131,14 @@ def write_vtu_series(ds: xr.Dataset, directory, stride: int = 1) -> str:
     for n in range(0, ds.sizes["time"], stride):
         pts, pdata, cdata = _step_data(ds, n)
         name = f"die_{n:05d}.vtu"
-        meshio.write(os.path.join(directory, name), meshio.Mesh(pts, cells, point_data=pdata, cell_data=cdata))
+        mesh = meshio.Mesh(pts, cells, point_data=pdata, cell_data=cdata)
+        write_atomic(os.path.join(directory, name), lambda tmp: meshio.write(tmp, mesh, file_format="vtu"))
         entries.append((float(ds["time"].values[n]), name))
     pvd = os.path.join(directory, "die.pvd")
-    with open(pvd, "w") as f:
-        f.write('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n<Collection>\n')
-        for t, name in entries:
-            f.write(f'<DataSet timestep="{t!r}" part="0" file={quoteattr(name)}/>\n')
-        f.write("</Collection>\n</VTKFile>\n")
+    text = ('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n<Collection>\n'
+            + "".join(f'<DataSet timestep="{t!r}" part="0" file={quoteattr(name)}/>\n' for t, name in entries)
+            + "</Collection>\n</VTKFile>\n")
+    write_atomic(pvd, lambda tmp: Path(tmp).write_text(text))
     return pvd
 
 
@@ -147,11 +149,15 @@ def write_xdmf(ds: xr.Dataset, path, stride: int = 1) -> str:
 
     cells = _meshio_cells(ds)
     pts0, _, _ = _step_data(ds, 0)
-    with meshio.xdmf.TimeSeriesWriter(os.fspath(path), data_format="XML") as w:
-        w.write_points_cells(pts0, cells)
-        for n in range(0, ds.sizes["time"], stride):
-            _, pdata, cdata = _step_data(ds, n)
-            w.write_data(float(ds["time"].values[n]), point_data=pdata, cell_data=cdata)
+
+    def write(tmp):
+        with meshio.xdmf.TimeSeriesWriter(tmp, data_format="XML") as w:
+            w.write_points_cells(pts0, cells)
+            for n in range(0, ds.sizes["time"], stride):
+                _, pdata, cdata = _step_data(ds, n)
+                w.write_data(float(ds["time"].values[n]), point_data=pdata, cell_data=cdata)
+
+    write_atomic(path, write)
     return os.fspath(path)
 
 

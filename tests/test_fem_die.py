@@ -287,6 +287,7 @@ def test_outputs_netcdf_vtu_xdmf_plot(with_friction):
         assert r.num_steps == len(range(0, ds.sizes["time"], 10))
     png = plot_density(ds, out / "density.png")
     assert (out / "density.png").stat().st_size > 1000 and png.endswith(".png")
+    assert not list(out.rglob("*.part"))  # every file written atomically (dem.atomic), no leftovers
 
 
 def _conv_schedule():
