@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -162,8 +163,10 @@ def _same_dataset(a: xr.Dataset, b: xr.Dataset, skip_attrs=("wall_time",)):
     assert set(a.variables) == set(b.variables)
     for v in a.variables:
         np.testing.assert_array_equal(a[v].values, b[v].values, err_msg=v)
-    assert {k: v for k, v in a.attrs.items() if k not in skip_attrs} == \
-        {k: v for k, v in b.attrs.items() if k not in skip_attrs}
+    keys = (set(a.attrs) | set(b.attrs)) - set(skip_attrs)
+    differ = [k for k in keys if k not in a.attrs or k not in b.attrs
+              or not np.array_equal(np.asarray(a.attrs[k]), np.asarray(b.attrs[k]))]
+    assert not differ, {k: (a.attrs.get(k), b.attrs.get(k)) for k in differ}
 
 
 def test_run_checkpoint_and_resume_give_the_straight_run(tmp_path, capsys, monkeypatch):
@@ -225,3 +228,105 @@ def test_run_checkpoint_and_resume_give_the_straight_run(tmp_path, capsys, monke
     with xr.open_dataset(straight) as a, xr.open_dataset(res) as b:
         assert a.sizes["time"] == 10
         _same_dataset(a.load(), b.load())
+
+
+# ------------------------------------------------------------------------------------------------
+# fem
+# ------------------------------------------------------------------------------------------------
+OLEVSKY = SCENES / "multiscale_nial_30MPa_olevsky.toml"
+# a 2x2 mesh and loose time-step control: the FE stage in seconds (tests/test_workflows_pipeline.py)
+TINY_FEM = {"nr": 2, "nz": 2, "rtol": 1e-3, "dt_max_fraction": 0.25}
+FEM_SET = [x for k, v in TINY_FEM.items() for x in ("--set", f"fem.{k}={v}")]
+
+
+@pytest.fixture(scope="module")
+def olevsky_run(tmp_path_factory):
+    """The multiscale pipeline on the Olevsky workflow with the tiny mesh: (folder, manifest)."""
+    from workflows.pipeline import run_multiscale
+    folder = tmp_path_factory.mktemp("ms")
+    return folder, run_multiscale(OLEVSKY, folder, overrides={"fem": TINY_FEM}, report=False, quiet=True)
+
+
+def test_fem_alone_gives_the_pipeline_s_fe_result(tmp_path, capsys, olevsky_run):
+    ms, man = olevsky_run
+    out = tmp_path / "fem"
+    rc, stdout, err = _main(["fem", OLEVSKY, "-o", out, *FEM_SET], capsys)
+    assert rc == 0, err
+    for f in ("fem/die.nc", "fem/vtu/die.pvd", "fem/die.xdmf", "run.log"):
+        assert (out / f).is_file(), f
+    # the same function on the same inputs: the same stored key and the same numbers, bit for bit
+    with xr.open_dataset(ms / man["fem"]) as a, xr.open_dataset(out / "fem" / "die.nc") as b:
+        a, b = a.load(), b.load()
+    assert a.attrs["multisinter_key"] == b.attrs["multisinter_key"]
+    # attributes too, but the clock times and the folder of the last-good state (each run its own)
+    _same_dataset(a, b, skip_attrs=("wall_time_s", "multisinter_created", "fem_last_good_path"))
+    hold = float(b.sinter.stage("sintering").sinter.density[-1])
+    assert f"mean relative density {hold:.4f} at the end of the hold" in stdout and "computed" in stdout
+    assert "FE die model" in (out / "run.log").read_text()
+    # a second run reuses the stored result
+    rc, stdout, err = _main(["fem", OLEVSKY, "-o", out, *FEM_SET, "--set", "fem.vtu=false"], capsys)
+    assert rc == 0 and "(olevsky, reused)" in stdout
+
+
+def test_fem_refuses_bad_input_before_work(tmp_path, capsys):
+    table_wf = SCENES / "multiscale_nial_30MPa.toml"
+    bad = tmp_path / "bad.nc"
+    bad.write_text("not netCDF")
+    notab = tmp_path / "notab.nc"
+    xr.Dataset({"x": ("a", [1.0])}).to_netcdf(notab)
+    sweep = SCENES / "sweep_two_particle_sintering.toml"
+    before = _tree(tmp_path)
+    for argv, fragment in (
+            ([OLEVSKY, "--set", "fem.nr=0"], "fem.nr"),
+            ([OLEVSKY, "--set", "fem.wall_fricton=0.1"], "did you mean fem.wall_friction"),
+            ([OLEVSKY, "--table", notab], "--table " + str(notab) + ": the workflow's homogenization.material is "
+                                                                    "'olevsky'"),
+            ([table_wf], "homogenization.material is 'table': give --table PATH"),
+            ([table_wf, "--table", tmp_path / "none.nc"], f"--table {tmp_path / 'none.nc'}: no such file"),
+            ([table_wf, "--table", bad], "cannot read a netCDF file"),
+            ([table_wf, "--table", notab], "is not a constitutive table (it lacks relative_density"),
+            ([sweep], "workflow.kind is 'sweep'; 'multisinter fem' runs")):
+        rc, _, err = _main(["fem", *argv, "-o", tmp_path / "out"], capsys)
+        assert rc == 2 and fragment in err and "Traceback" not in err, (argv, err)
+    assert _tree(tmp_path) == before
+
+
+def _table_of(olevsky_table: Path, out: Path, fill=0.60) -> Path:
+    """A constitutive table in the layout of the identified ones (a compaction curve on its own
+    densities) made of the pipeline's tabulated Olevsky law, written to ``out``."""
+    t = xr.load_dataset(olevsky_table)
+    rho = t["relative_density"].values
+    above = rho > fill
+    tab = t.drop_vars(["compaction_axial_stress", "lateral_stress_ratio"])
+    tab = tab.assign_coords(compaction_density=("compaction_density", np.r_[fill, rho[above]]))
+    tab["compaction_axial_stress"] = ("compaction_density", np.r_[0.0, t["compaction_axial_stress"].values[above]])
+    tab["compaction_lateral_ratio"] = ("compaction_density", np.full(above.sum() + 1, 0.4))
+    tab.attrs = {k: v for k, v in tab.attrs.items() if not k.startswith("multisinter")}
+    tab.attrs["fill_density"] = fill
+    tab.to_netcdf(out)
+    return out
+
+
+def test_fem_with_a_table_is_run_die_of_that_table(tmp_path, capsys, olevsky_run):
+    import fem
+    from homogenization.table import TableMaterial
+    from workflows.workflow import load_workflow
+
+    ms, man = olevsky_run
+    table = _table_of(ms / man["table"], tmp_path / "table.nc")
+    wf_file = SCENES / "multiscale_nial_30MPa.toml"  # homogenization.material = "table", no fem.fill_density
+    out = tmp_path / "run"
+    rc, stdout, err = _main(["fem", wf_file, "-o", out, "--table", table, *FEM_SET, "--set",
+                             "homogenization.extrapolation=clamp"], capsys)
+    assert rc == 0, err
+    assert "FE die model (table, computed)" in stdout
+    # the same as fem.run_die of that table (the FE fill: the table's fill_density), bit for bit
+    wf = load_workflow(wf_file, {"fem": TINY_FEM, "homogenization": {"extrapolation": "clamp"}})
+    with warnings.catch_warnings():  # clamped evaluations: the command counts them instead
+        warnings.simplefilter("ignore")
+        ref = fem.run_die(TableMaterial(xr.load_dataset(table), extrapolation="clamp"), wf.schedule(),
+                          fem.DieConfig(**wf.fem_config(), fill_density=0.60))
+    with xr.open_dataset(out / "fem" / "die.nc") as b:
+        b = b.load()
+    for v in ("relative_density", "mean_relative_density", "position", "time"):
+        np.testing.assert_array_equal(b[v].values, ref[v].values, err_msg=v)

@@ -383,6 +383,107 @@ def cmd_multiscale(args) -> int:
     return EXIT_OK
 
 
+def add_fem(sub):
+    p = sub.add_parser(
+        "fem", help="run the FE die model alone (the FE stage of a multiscale workflow)",
+        description="Run the axisymmetric FE die model of a multiscale workflow file alone: the stage 'multisinter "
+                    "multiscale' runs after the table, with the same inputs ([protocol], [material], [fem], "
+                    "[homogenization]) and the same code (workflows.pipeline.fe_stage), so the same inputs give "
+                    "the same numbers. The material: the closed-form Olevsky law of [homogenization] "
+                    "(homogenization.material = 'olevsky'), or with --table a constitutive table written by a "
+                    "multiscale run (homogenization.material = 'table'; homogenization.extrapolation applies). "
+                    "The result is stored under its key in DIR (DIR/tasks/fem/): running the command again "
+                    "reuses it.",
+        epilog="Exit status: 0 done; 1 the FE run failed; 2 bad workflow file or arguments. Writes DIR/fem/die.nc "
+               "(output.fem of the workflow), DIR/fem/vtu/die.pvd and DIR/fem/die.xdmf (unless fem.vtu / fem.xdmf "
+               "= false), DIR/run.log. Examples: multisinter fem workflows/scenes/multiscale_nial_30MPa_olevsky.toml "
+               "-o results/fem_olevsky --set fem.nr=4 --set fem.nz=2; multisinter fem "
+               "workflows/scenes/multiscale_nial_30MPa.toml -o results/fem_table --table "
+               "results/multiscale_30MPa/constitutive_table.nc")
+    p.add_argument("workflow", metavar="WORKFLOW.toml", help="the workflow file (kind = 'multiscale')")
+    p.add_argument("-o", "--output", metavar="DIR", required=True, help="run folder (created if missing)")
+    p.add_argument("--table", metavar="PATH", default=None,
+                   help="constitutive table (netCDF, e.g. DIR/constitutive_table.nc of a multiscale run) as the "
+                        "material; needs homogenization.material = 'table' (default: none, the Olevsky law of "
+                        "[homogenization])")
+    p.add_argument("--set", metavar="SECTION.KEY=VALUE", action="append", default=[],
+                   help="override one key of the workflow file (repeatable), e.g. --set fem.nr=4 "
+                        "--set protocol.pressure=5e6; VALUE is a TOML value")
+    p.set_defaults(func=cmd_fem)
+    return p
+
+
+def _read_table(text: str):
+    """The constitutive table ``--table PATH`` and its key: the store key it was written under (a
+    table of a multiscale run), else the digest of its data."""
+    import xarray as xr
+    from .store import KEY_ATTR, data_digest
+    f = Path(text)
+    if f.is_dir():
+        raise SceneError(f"--table {text}: is a folder, not a constitutive table (netCDF)")
+    if not f.is_file():
+        raise SceneError(f"--table {text}: no such file")
+    try:
+        table = xr.load_dataset(f)
+    except Exception as e:  # noqa: BLE001 - any unreadable file is a usage error
+        raise SceneError(f"--table {text}: cannot read a netCDF file: {e}") from None
+    missing = [v for v in ("relative_density", "temperature", "sintering_stress", "bulk_viscosity",
+                           "shear_viscosity") if v not in table.variables]
+    if missing:
+        raise SceneError(f"--table {text}: is not a constitutive table (it lacks {', '.join(missing)}; "
+                         "a multiscale run writes one as DIR/constitutive_table.nc)")
+    return table, str(table.attrs.get(KEY_ATTR) or data_digest(table))
+
+
+def cmd_fem(args) -> int:
+    from .logs import run_log
+    from .pipeline import PipelineError, fe_stage, olevsky_material, table_material, write_fe_outputs
+    from .store import Store
+    from .workflow import load_workflow
+    out = _out_dir(args.output)
+    wf = load_workflow(args.workflow, parse_set(args.set) or None)
+    if wf.kind != "multiscale":
+        raise SceneError(f"workflow.kind is {wf.kind!r}; 'multisinter fem' runs the FE die model of a kind = "
+                         "'multiscale' workflow", path=wf.path, key="workflow.kind", value=wf.kind)
+    fem_dir = wf.output_paths(out)["fem"]
+    check_writable(fem_dir, "output.fem", folder=True, path=wf.path)
+    fem_cfg = wf.fem_config()
+    if args.table is not None:
+        if wf.material_kind != "table":
+            raise SceneError(f"--table {args.table}: the workflow's homogenization.material is "
+                             f"{wf.material_kind!r}; a table is the material of homogenization.material = 'table' "
+                             "(leave out --table for the Olevsky law, or give a table workflow)", path=wf.path,
+                             key="homogenization.material", value=wf.material_kind)
+        table, tkey = _read_table(args.table)
+        try:
+            material, mat_params, fem_cfg = table_material(wf, table, tkey, fem_cfg)
+        except (ValueError, KeyError, TypeError) as e:
+            raise SceneError(f"--table {args.table}: not a usable constitutive table: {e}") from None
+    else:
+        if wf.material_kind == "table":
+            raise SceneError("homogenization.material is 'table': give --table PATH, the constitutive table of a "
+                             "multiscale run (DIR/constitutive_table.nc), or run 'multisinter multiscale'",
+                             path=wf.path, key="homogenization.material", value="table")
+        material, mat_params = olevsky_material(wf)
+    from .logs import get_logger
+    log = get_logger("fem")
+    with run_log(out):
+        log.info("FE die model of %r (%s material) into %s", wf.name, mat_params["kind"], out)
+        try:
+            die_ds, _, cached = fe_stage(wf, Store(out), fem_dir, material, mat_params, fem_cfg)
+            written = write_fe_outputs(wf, die_ds, fem_dir)
+        except PipelineError as e:
+            log.error("the run stopped: %s", e)
+            print(f"{PROG}: error: {e} (log: {Path(out) / 'run.log'})", file=sys.stderr)
+            return EXIT_FAILED
+    rho = die_ds.sinter.density
+    hold = float(die_ds.sinter.stage("sintering").sinter.density[-1])
+    print(f"FE die model ({mat_params['kind']}, {'reused' if cached else 'computed'}): mean relative density "
+          f"{hold:.4f} at the end of the hold, {float(rho[-1]):.4f} at the end; wrote "
+          + ", ".join(str(p) for p in written.values()) + f"; log: {Path(out) / 'run.log'}")
+    return EXIT_OK
+
+
 def add_report(sub):
     p = sub.add_parser(
         "report", help="write the report of a multiscale run folder",
@@ -638,7 +739,7 @@ def cmd_check(args) -> int:
 
 
 COMMANDS = {"run": add_run, "sweep": add_sweep, "multiscale": add_multiscale, "report": add_report,
-            "calibrate": add_calibrate, "check": add_check}
+            "calibrate": add_calibrate, "check": add_check, "fem": add_fem}
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -263,6 +263,85 @@ def run_multiscale(source, out, overrides=None, client=None, scheduler=None, n_w
             raise
 
 
+def olevsky_material(wf: Workflow):
+    """The FE material of ``homogenization.material = "olevsky"`` and its parameters (the key of the FE
+    result): ``(OlevskyMaterial, params)``."""
+    op = wf.olevsky_params()
+    return olevsky_from_params(op, wf.section("material")), {"kind": "olevsky", "params": op,
+                                                              "material": wf.section("material")}
+
+
+def table_material(wf: Workflow, table: xr.Dataset, tkey: str, fem_cfg: dict):
+    """The FE material of a constitutive table (its store key ``tkey``), with the workflow's
+    ``homogenization.extrapolation``: ``(TableMaterial, params, fem_cfg)``; the FE fill is the table's
+    ``fill_density`` unless ``[fem] fill_density`` is given."""
+    from homogenization.table import TableMaterial
+    extrap = wf.section("homogenization").get("extrapolation", "error")
+    material = TableMaterial(table, extrapolation=extrap)
+    mat_params = {"kind": "table", "table": tkey, "extrapolation": extrap}
+    if "fill_density" not in fem_cfg and getattr(material, "has_compaction", False):
+        # the FE fill starts where the RVE compaction curve starts (the RVE's jammed packing)
+        fem_cfg = {**fem_cfg, "fill_density": float(material.fill_density)}
+    return material, mat_params, fem_cfg
+
+
+def fe_stage(wf: Workflow, store: Store, fem_dir: Path, material, mat_params: dict, fem_cfg: dict, stale=None,
+             quiet=False):
+    """Stage 3: ``fem.run_die(material, schedule, fem.DieConfig(**fem_cfg))`` of the workflow's
+    schedule, stored under its key (``mat_params``, [protocol], ``fem_cfg``) in ``store``, so that
+    the same inputs give the stored result. Returns ``(dataset, key, was_cached)``; a failed FE run
+    is a :class:`PipelineError`."""
+    import fem
+    schedule = wf.schedule()
+    fem_dir.mkdir(parents=True, exist_ok=True)
+    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in fem_cfg.items()}
+
+    def die():
+        import warnings
+        _say("FE die model: running (scikit-fem, axisymmetric)", quiet)
+        counted = hasattr(material, "extrapolated")
+        if counted:
+            material.extrapolated = 0
+        try:
+            with warnings.catch_warnings():
+                if counted:  # one warning per clamped call would flood the console: counted instead
+                    from homogenization.table import TableExtrapolationWarning
+                    warnings.simplefilter("ignore", TableExtrapolationWarning)
+                ds = fem.run_die(material, schedule, fem.DieConfig(**kw, last_good_path=str(fem_dir / "last_good.nc")))
+        except fem.FEMError as e:
+            raise PipelineError(f"FE die model ({mat_params['kind']} material) failed: {e}") from e
+        except ValueError as e:
+            if "outside the table" not in str(e):
+                raise
+            raise PipelineError(f"FE die model left the constitutive table: {e} (homogenization.extrapolation = "
+                                "'error'; extend the table, e.g. a higher homogenization.final_density, or set "
+                                "homogenization.extrapolation = 'clamp')") from e
+        if counted:
+            ds.attrs["table_extrapolated_points"] = int(material.extrapolated)
+        return ds
+    params = {"material": mat_params, "protocol": wf.section("protocol"), "fem": fem_cfg}
+    return stored(store, "fem", "fem.run_die", params, die, stale=stale)
+
+
+def write_fe_outputs(wf: Workflow, die_ds: xr.Dataset, fem_dir: Path, quiet=False) -> dict:
+    """``fem_dir/die.nc`` (atomic) and the VTU series / XDMF file the [fem] section asks for
+    (``vtu``, ``xdmf``, ``output_stride``); returns ``{"fem": path, "vtu": path, "xdmf": path}``
+    (those written)."""
+    import fem
+    die_nc = fem_dir / "die.nc"
+    write_atomic(die_nc, lambda tmp: die_ds.to_netcdf(tmp))
+    out = {"fem": die_nc}
+    fe = wf.section("fem")
+    stride = fe.get("output_stride", 1)
+    if fe.get("vtu", True):
+        out["vtu"] = fem.write_vtu_series(die_ds, fem_dir / "vtu", stride=stride)
+    if fe.get("xdmf", True):
+        out["xdmf"] = fem.write_xdmf(die_ds, fem_dir / "die.xdmf", stride=stride)
+    _say(f"FE die model: {die_nc} (end of hold: mean relative density "
+         f"{float(die_ds.sinter.stage('sintering').sinter.density[-1]):.4f})", quiet)
+    return out
+
+
 def _stages(wf, out, paths, client, scheduler, n_workers, retries, progress, report, quiet, t0) -> dict:
     store = Store(out)
     root = out.resolve()
@@ -294,20 +373,13 @@ def _stages(wf, out, paths, client, scheduler, n_workers, retries, progress, rep
             return identify_table([store.load("rve", k) for k in keys], **opts)
         table, tkey, cached = stored(store, "table", "homogenization.identify.identify_table",
                                      {"runs": keys, "options": opts}, identify, stale=stale)
-        from homogenization.table import TableMaterial
-        extrap = wf.section("homogenization").get("extrapolation", "error")
-        material = TableMaterial(table, extrapolation=extrap)
-        mat_params = {"kind": "table", "table": tkey, "extrapolation": extrap}
-        if "fill_density" not in fem_cfg and getattr(material, "has_compaction", False):
-            # the FE fill starts where the RVE compaction curve starts (the RVE's jammed packing)
-            fem_cfg = {**fem_cfg, "fill_density": float(material.fill_density)}
+        material, mat_params, fem_cfg = table_material(wf, table, tkey, fem_cfg)
     else:
         op = wf.olevsky_params()
         table, tkey, cached = stored(store, "table", "workflows.pipeline:olevsky_table",
                                      {"olevsky": op, "material": wf.section("material"), "fill_density": fill},
                                      lambda: olevsky_table(op, wf.section("material"), fill), stale=stale)
-        material = olevsky_from_params(op, wf.section("material"))
-        mat_params = {"kind": "olevsky", "params": op, "material": wf.section("material")}
+        material, mat_params = olevsky_material(wf)
         ref, rkey, rc = stored(store, "reference", "workflows.tasks:olevsky_closed_die",
                                {"protocol": protocol, "olevsky": op, "material": wf.section("material"),
                                 "fill_density": fill},
@@ -320,36 +392,8 @@ def _stages(wf, out, paths, client, scheduler, n_workers, retries, progress, rep
     _say(f"constitutive table ({wf.material_kind}): {paths['table']}", quiet)
 
     # 3. FE die model
-    import fem
     fem_dir = paths["fem"]
-    fem_dir.mkdir(parents=True, exist_ok=True)
-    kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in fem_cfg.items()}
-
-    def die():
-        import warnings
-        _say("FE die model: running (scikit-fem, axisymmetric)", quiet)
-        counted = hasattr(material, "extrapolated")
-        if counted:
-            material.extrapolated = 0
-        try:
-            with warnings.catch_warnings():
-                if counted:  # one warning per clamped call would flood the console: counted instead
-                    from homogenization.table import TableExtrapolationWarning
-                    warnings.simplefilter("ignore", TableExtrapolationWarning)
-                ds = fem.run_die(material, schedule, fem.DieConfig(**kw, last_good_path=str(fem_dir / "last_good.nc")))
-        except fem.FEMError as e:
-            raise PipelineError(f"FE die model ({wf.material_kind} material) failed: {e}") from e
-        except ValueError as e:
-            if "outside the table" not in str(e):
-                raise
-            raise PipelineError(f"FE die model left the constitutive table: {e} (homogenization.extrapolation = "
-                                "'error'; extend the table, e.g. a higher homogenization.final_density, or set "
-                                "homogenization.extrapolation = 'clamp')") from e
-        if counted:
-            ds.attrs["table_extrapolated_points"] = int(material.extrapolated)
-        return ds
-    params = {"material": mat_params, "protocol": protocol, "fem": fem_cfg}
-    die_ds, dkey, cached = stored(store, "fem", "fem.run_die", params, die, stale=stale)
+    die_ds, dkey, cached = fe_stage(wf, store, fem_dir, material, mat_params, fem_cfg, stale=stale, quiet=quiet)
     manifest["stages"]["fem"] = "reused" if cached else "computed"
     if wf.material_kind == "table":
         manifest["table_coverage"] = table_coverage(table, die_ds)
@@ -357,17 +401,7 @@ def _stages(wf, out, paths, client, scheduler, n_workers, retries, progress, rep
         _say(f"FE density range {cov['fe_min']:.4f} .. {cov['fe_max']:.4f} (viscous stages) against the table's "
              f"{cov['table_min']:.4f} .. {cov['table_max']:.4f}: {cov['extrapolated_points']} material-point "
              f"evaluations outside it ({cov['extrapolation']})", quiet)
-    die_nc = fem_dir / "die.nc"
-    write_atomic(die_nc, lambda tmp: die_ds.to_netcdf(tmp))
-    manifest["fem"] = rel(die_nc)
-    fe = wf.section("fem")
-    stride = fe.get("output_stride", 1)
-    if fe.get("vtu", True):
-        manifest["vtu"] = rel(fem.write_vtu_series(die_ds, fem_dir / "vtu", stride=stride))
-    if fe.get("xdmf", True):
-        manifest["xdmf"] = rel(fem.write_xdmf(die_ds, fem_dir / "die.xdmf", stride=stride))
-    _say(f"FE die model: {die_nc} (end of hold: mean relative density "
-         f"{float(die_ds.sinter.stage('sintering').sinter.density[-1]):.4f})", quiet)
+    manifest.update({k: rel(v) for k, v in write_fe_outputs(wf, die_ds, fem_dir, quiet).items()})
     manifest["stale"] = stale
     if stale:
         _say("stale results of another model version recomputed: "
