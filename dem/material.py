@@ -7,7 +7,8 @@ import numpy as np
 
 R_GAS = 8.314462618  # J/(mol K)
 K_BOLTZMANN = 1.380649e-23  # J/K
-T_ROOM = 293.15  # K
+T_ROOM = 293.15  # K, room temperature: the reference temperature T_0 of SPEC 3.2
+T_SINTER = 1673.15  # K, the paper's sintering temperature (1400 degC): the default of every sintering stage
 
 
 @dataclass(frozen=True)

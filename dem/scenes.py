@@ -15,7 +15,7 @@ import xarray as xr
 
 from . import kernels as K
 from .contact_laws import ELASTIC_MODELS
-from .material import T_ROOM, Material, get_material
+from .material import T_ROOM, T_SINTER, Material, get_material
 from .mass_conservation import grow_radii, needs_rebuild
 from .measures import default_spacing, union_solid_fraction
 from .particle_output import ParticleOutput
@@ -206,7 +206,7 @@ def two_particle(material: Material | None = None, contact: ContactModel | None 
 
 
 def two_particle_sintering(material: Material | None = None, contact: ContactModel | None = None, *,
-                           radius: float = 10e-6, temperature: float = 1673.15, load: float = 0.0,
+                           radius: float = 10e-6, temperature: float = T_SINTER, load: float = 0.0,
                            duration: float = 1800.0, initial_overlap: float = 1e-3, inertia_target: float = 1e-3,
                            mass_scaling: float = 1.0, chunk_steps: int = 200, n_output: int = 100,
                            sintering_law: str = DEFAULT_LAW, neck_cap: str = DEFAULT_CAP,
@@ -584,7 +584,7 @@ def die(packing: DiePacking | None = None, material: Material | None = None,
 
 def hot_pressing(packing: DiePacking | None = None, material: Material | None = None,
                  contact: ContactModel | None = None, *, schedule=None, pressure: float = 30e6,
-                 T_sinter: float = 1673.15, hold: float = 1800.0, inertia_target: float = 1e-3,
+                 T_sinter: float = T_SINTER, hold: float = 1800.0, inertia_target: float = 1e-3,
                  mass_scaling: float = 1.0, mass_scaling_mode: str = "uniform",
                  mass_scaling_radius: float | None = None, safety: float = 0.2, min_steps_per_stage: int = 2000,
                  chunk_steps: int = 200, rate_window: int = 1000, n_output: int = 40, servo_band: float = 0.02,

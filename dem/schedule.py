@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-T_ROOM = 293.15  # K, reference temperature T_0 of SPEC 3.2
+from .material import T_ROOM, T_SINTER  # noqa: F401 (T_ROOM re-exported: the reference temperature T_0)
 
 STAGE_NAMES = ("loading", "heating", "sintering", "cooling", "unloading")
 
@@ -63,7 +63,7 @@ class ProcessSchedule:
     def hot_pressing(
         cls,
         pressure: float = 30e6,
-        T_sinter: float = 1673.15,
+        T_sinter: float = T_SINTER,
         hold: float = 1800.0,
         loading_time: float = 60.0,
         heating_rate: float = 20.0 / 60.0,

@@ -36,14 +36,14 @@ import math
 import numpy as np
 import xarray as xr
 
-from dem.material import T_ROOM, get_material
+from dem.material import T_ROOM, T_SINTER, get_material
 from dem.versions import library_versions
 
 __all__ = ["default_cases", "identify_table", "run_arrays", "law_rate", "law_density_history", "rate_error",
            "history_error"]
 
 
-def default_cases(*, temperature: float = 1673.15, pressures=(5e6, 30e6), closed_die_pressure: float = 30e6,
+def default_cases(*, temperature: float = T_SINTER, pressures=(5e6, 30e6), closed_die_pressure: float = 30e6,
                   compaction_pressure: float = 30e6, n_particles: int = 300, seeds=(0,), final_density: float = 0.85,
                   free_final_density: float = 0.72, inertia_target: float = 2e-3, holdout_pressures=(),
                   holdout_seeds=(), n_output: int = 40, max_strain: float = 0.25,

@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dem.material import R_GAS, Material, get_material
+from dem.material import R_GAS, T_SINTER, Material, get_material
 
 from .material_point import (
     CompactionTangent,
@@ -64,7 +64,7 @@ class OlevskyMaterial(MaterialPointBase):
     """Olevsky viscous law plus Heckel compaction; see the module docstring for every formula."""
 
     eta0_ref: float = 2.0e10  # Pa s at T_ref
-    T_ref: float = 1673.15  # K
+    T_ref: float = T_SINTER  # K (1400 degC)
     arrhenius: bool = True
     particle_radius: float = 7.5e-6  # r0 [m]
     heckel_coefficient: float = 5e-9  # k_H [1/Pa]

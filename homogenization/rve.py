@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import xarray as xr
 
-from dem.material import T_ROOM, Material, get_material
+from dem.material import T_ROOM, T_SINTER, Material, get_material
 from dem.scenes import VERSION, periodic_packing
 from dem import kernels as K
 from dem.versions import library_versions
@@ -548,7 +548,7 @@ def _cached_packing(n_particles, seed, jamming_pressure, elastic, material_json)
     return pos, rad, H
 
 
-def run_rve_case(*, control: str, pressure: float = 0.0, temperature: float = 1673.15, n_particles: int = 300,
+def run_rve_case(*, control: str, pressure: float = 0.0, temperature: float = T_SINTER, n_particles: int = 300,
                  seed: int = 0, jamming_pressure: float = 0.1e6, final_density: float | None = 0.8,
                  duration: float | None = None, axis: str = "z", strain_rate=None, inertia_target: float = 2e-3,
                  mass_scaling: float = 1.0, elastic: str = "hertz", sintering_law: str = DEFAULT_LAW,

@@ -73,7 +73,7 @@ import numpy as np
 import xarray as xr
 
 from dem.atomic import write_atomic  # noqa: F401 (one atomic write for the package; re-exported)
-from dem.material import PRESETS, Material, get_material
+from dem.material import PRESETS, T_SINTER, Material, get_material
 from dem.particle_output import FORMATS as PARTICLE_FORMATS
 from dem.sintering import CAPS as SN_CAPS, DEFAULT_CAP as SN_DEFAULT_CAP, DEFAULT_LAW as SN_DEFAULT_LAW, LAWS as SN_LAWS
 
@@ -681,7 +681,7 @@ def _build(kind, cfg, path, base, celsius_given=frozenset()) -> Scene:
         return scene
 
     if kind == "two_particle_sintering":
-        T = pr.get("temperature", 1673.15)
+        T = pr.get("temperature", T_SINTER)
         _check_sintering_temperature(fail, material, "protocol.temperature", T, celsius_given)
         scene.kwargs = {"radius": sc.get("radius", 10e-6), "temperature": T, **sinter_kw,
                         **{k: pr[k] for k in ("load", "duration", "initial_overlap") if k in pr},
@@ -820,7 +820,7 @@ def _check_sintering_temperature(fail, material, key, T, celsius_given):
 def _hot_pressing_schedule(fail, material, pr, celsius_given):
     """The five-stage :class:`dem.schedule.ProcessSchedule` of the [protocol] keys (SPEC 6)."""
     from dem.schedule import T_ROOM, ProcessSchedule
-    T = pr.get("T_sinter", 1673.15)
+    T = pr.get("T_sinter", T_SINTER)
     _check_sintering_temperature(fail, material, "protocol.T_sinter", T, celsius_given)
     if T <= T_ROOM:  # only with a material whose 0.5 T_m lies below room temperature
         key = "protocol.T_sinter_C" if "protocol.T_sinter" in celsius_given else "protocol.T_sinter"

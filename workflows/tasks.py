@@ -30,6 +30,8 @@ import importlib
 import numpy as np
 import xarray as xr
 
+from dem.material import T_SINTER
+
 __all__ = ["TASKS", "resolve", "execute", "olevsky_closed_die", "two_particle_sintering_task", "die_hot_pressing_task",
            "periodic_compression_task", "rve_case_task", "schedule_from_protocol", "olevsky_from_params"]
 
@@ -37,7 +39,7 @@ __all__ = ["TASKS", "resolve", "execute", "olevsky_closed_die", "two_particle_si
 # ------------------------------------------------------------------------------------------------
 # helpers shared with the pipeline
 # ------------------------------------------------------------------------------------------------
-PROTOCOL_DEFAULTS = {"pressure": 30e6, "T_sinter": 1673.15, "hold": 1800.0, "loading_time": 60.0,
+PROTOCOL_DEFAULTS = {"pressure": 30e6, "T_sinter": T_SINTER, "hold": 1800.0, "loading_time": 60.0,
                      "heating_rate_K_per_min": 20.0, "cooling_rate_K_per_min": 20.0, "unloading_time": 60.0}
 OLEVSKY_KEYS = ("eta0_ref", "T_ref", "arrhenius", "particle_radius", "heckel_coefficient", "lateral_stress_ratio")
 
