@@ -33,6 +33,7 @@ from skfem import (Basis, ElementQuad1, ElementQuad2, ElementTriP1, ElementTriP2
 
 from homogenization.material_point import COMPACTION, VISCOUS
 
+from .assembly import Assembly
 from .errors import FEMError, LockingWarning, MaterialError, MeshError, StepError
 from .forms import TWO_PI, dev, initial_stress_rate, prestress_power, punch_traction, strain_rate, to_tensor, tr, viscous_power
 from .integrate import TABLEAUS
@@ -160,21 +161,22 @@ class DieModel:
             raise MeshError("input mesh is numbered clockwise; renumber its elements counter-clockwise")
         self.dV0 = TWO_PI * basis.mapping.F(basis.X)[0] * basis.dx
         self.mass_q = config.fill_density * self.dV0  # Lagrangian mass of every quadrature point
+        self.assembly = Assembly(mesh, self.element, self.intorder)  # fixed structure of every solve
+        self.top_nodes = np.unique(mesh.facets[:, mesh.boundaries["top"]])
         self.n_vertices = int(mesh.t[: (3 if mesh.t.shape[0] in (3, 6) else 4)].max()) + 1
         self.n_solves = 0
         self.records: list[dict] = []
 
     # -- one right-hand side ------------------------------------------------------------------
     def _geometry(self, X):
-        mesh = replace(self.mesh0, doflocs=X)
-        basis = Basis(mesh, self.element, intorder=self.intorder)
-        det = basis.mapping.detDF(basis.X)
+        geom = self.assembly.geometry(X)
+        det = geom.detJ
         if np.any(det <= 0):
             bad = np.where(np.any(det <= 0, axis=1))[0]
             raise _Reject("inversion", f"{bad.size} element(s) inverted, first element {int(bad[0])} "
                           f"(Jacobian determinant {det[bad[0]].min():.3e})", bad)
-        r = basis.mapping.F(basis.X)[0]
-        return mesh, basis, r, TWO_PI * r * basis.dx
+        r = geom.x[0]
+        return geom, r, TWO_PI * r * geom.dx
 
     def _pressure_rate(self, t, k):
         b = self.schedule.boundaries
@@ -186,7 +188,8 @@ class DieModel:
         """One quasi-static solve at time ``t`` on positions ``X`` (and, in the loading regime,
         stress state ``S`` and friction nodal forces ``W`` on the body, both integrated as state)."""
         cfg = self.config
-        mesh, basis, r, dV = self._geometry(X)
+        geom, r, dV = self._geometry(X)
+        asb = self.assembly
         rho = self.mass_q / dV
         T = float(self.schedule.temperature(t))
         # a point at full density (a material whose viscosity diverges there, e.g. a table with
@@ -225,23 +228,24 @@ class DieModel:
                 f"material {getattr(self.material, 'name', type(self.material).__name__)!r} returned a "
                 f"non-finite sintering stress sigma_s = {s0[e, q]!r} at element {int(e)}, quadrature point "
                 f"{int(q)} (relative density {rho[e, q]:.6g}, T = {T:.2f} K, t = {t:.6g} s)", time=t)
-        A = asm(viscous_power, basis, G=np.ascontiguousarray(G), K=np.ascontiguousarray(K))
+        fields = asb.fields(geom)
+        a = asb.local(viscous_power, geom, fields, G=G, K=K)
         if regime != VISCOUS and cfg.geometric_stiffness:
-            Sc = [np.ascontiguousarray(c) for c in S]
-            A = A + asm(initial_stress_rate, basis, s_rr=Sc[0], s_zz=Sc[1], s_tt=Sc[2], s_rz=Sc[3])
-        b = np.zeros(basis.N)
+            a = a + asb.local(initial_stress_rate, geom, fields, s_rr=S[0], s_zz=S[1], s_tt=S[2], s_rz=S[3])
+        A = asb.matrix(a)
+        b = np.zeros(asb.N)
         if s0 is not None:
-            s0 = np.ascontiguousarray(s0)
-            b -= asm(prestress_power, basis, s_rr=s0, s_zz=s0, s_tt=s0, s_rz=np.zeros_like(s0))
+            b -= asb.linear(prestress_power, geom, fields, s_rr=s0, s_zz=s0, s_tt=s0, s_rz=np.zeros_like(s0))
         trac = None
         if cfg.punch == "flexible":
+            mesh = replace(self.mesh0, doflocs=X)
             fb = FacetBasis(mesh, self.element, facets=mesh.boundaries["top"], intorder=self.intorder)
             trac = asm(punch_traction, fb, pressure=load)
             b += trac
         sol = solve_quasistatic(A, b, self.dofs, -load * np.pi * self.R**2, cfg.friction_regularization,
                                 cfg.picard_tol, cfg.picard_maxiter, time=t, normal_load=trac)
         self.n_solves += 1
-        uh = basis.interpolate(sol.u)
+        uh = asb.interpolate(geom, sol.u)
         D = strain_rate(uh, r)
         Dd = dev(D)
         rate = (2.0 * G * Dd[0] + K * tr(D), 2.0 * G * Dd[1] + K * tr(D), 2.0 * G * Dd[2] + K * tr(D), 2.0 * G * Dd[3])
@@ -255,12 +259,12 @@ class DieModel:
         dW = sol.friction_force if regime != VISCOUS else None
         W = (np.zeros(self.dofs.n) if W is None else W) if regime != VISCOUS else sol.friction_force
         return dict(t=t, X=X, V=V, dS=dS, dW=dW, W=W, sigma=sigma, D=np.stack(D), rho=rho, dV=dV, T=T, load=load,
-                    regime=regime, sol=sol, basis=basis, mesh=mesh)
+                    regime=regime, sol=sol, geometry=geom)
 
     # -- bookkeeping of one accepted state ----------------------------------------------------
     def _record(self, ev, k, dt):
         d = self.dofs
-        basis, sol = ev["basis"], ev["sol"]
+        sol = ev["sol"]
         dV, rho = ev["dV"], ev["rho"]
         Vc = dV.sum(axis=1)
         w = dV / Vc[:, None]
@@ -272,7 +276,7 @@ class DieModel:
             equilibrium = 0.0  # the viscous stress is the solve's own: equilibrium to solver precision
         else:  # forces carried by the integrated state: stress S and friction nodal forces W
             S, W = ev["sigma"], ev["W"]
-            fint = asm(prestress_power, basis, s_rr=S[0], s_zz=S[1], s_tt=S[2], s_rz=S[3])
+            fint = self.assembly.linear(prestress_power, ev["geometry"], s_rr=S[0], s_zz=S[1], s_tt=S[2], s_rz=S[3])
             # the top-wall corner nodes move with the punch: their friction is not punch force
             punch = -float(np.sum(fint[d.top_z] - W[d.top_z]))
             bottom = float(np.sum(fint[d.bottom_z]))
@@ -286,8 +290,7 @@ class DieModel:
             equilibrium = max(float(np.max(np.abs(fint[free] - W[free]), initial=0.0)),
                               abs(punch - p_now * np.pi * self.R**2)) / scale
         X = ev["X"]
-        top = self.mesh0.boundaries["top"]
-        top_nodes = np.unique(self.mesh0.facets[:, top])
+        top_nodes = self.top_nodes
         rec = dict(
             time=ev["t"], stage=self.schedule.stages[k].name if hasattr(self.schedule, "stages") else str(k),
             regime=ev["regime"], temperature=ev["T"], pressure=p_now, dt=dt,
