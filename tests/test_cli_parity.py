@@ -330,3 +330,83 @@ def test_fem_with_a_table_is_run_die_of_that_table(tmp_path, capsys, olevsky_run
         b = b.load()
     for v in ("relative_density", "mean_relative_density", "position", "time"):
         np.testing.assert_array_equal(b[v].values, ref[v].values, err_msg=v)
+
+
+# ------------------------------------------------------------------------------------------------
+# fe2
+# ------------------------------------------------------------------------------------------------
+FE2 = SCENES / "fe2_nial_30MPa.toml"
+# one cluster of a 30-particle RVE on a 1x1 mesh, a 0.3 s hold in steps of at most 0.1 s, explicit
+# coupling: three steps of a few seconds (tests/test_fe2.py checks the physics on 250 particles)
+FE2_SET = ["--set", "fe2.n_particles=30", "--set", "fe2.n_clusters=1", "--set", "protocol.hold=0.3",
+           "--set", "fe2.dt_max=0.1", "--set", "fe2.iterations=1", "--set", "fem.nr=1", "--set", "fem.nz=1",
+           "--no-progress"]
+
+
+@pytest.fixture
+def one_thread():
+    """One numba thread for the RVE runs in this process (the test machine is shared)."""
+    import numba
+    old = numba.get_num_threads()
+    numba.set_num_threads(1)
+    yield
+    numba.set_num_threads(old)
+
+
+def test_fe2_runs_and_resumes_with_the_same_numbers(tmp_path, capsys, one_thread):
+    straight = tmp_path / "straight"
+    rc, out, err = _main(["fe2", FE2, "-o", straight, *FE2_SET], capsys)
+    assert rc == 0, err
+    ds = xr.load_dataset(straight / "fe2.nc")
+    n = int(ds.attrs["fe2_steps"])
+    assert n >= 3 and ds["time"].values[-1] == pytest.approx(0.3, rel=1e-12)
+    assert ds["mean_relative_density"].values[-1] > ds["mean_relative_density"].values[0]  # it densified
+    assert f"mean relative density {float(ds['mean_relative_density'].values[-1]):.4f}" in out
+    assert not (straight / "checkpoint").exists() and (straight / "run.log").is_file()
+
+    # stopped after 1 step (fe2.max_steps): exit 1, no result, the checkpoint kept
+    run = tmp_path / "run"
+    rc, out, err = _main(["fe2", FE2, "-o", run, *FE2_SET, "--set", "fe2.max_steps=1"], capsys)
+    assert rc == 1 and "fe2.max_steps = 1 steps reached" in err and "--resume" in err
+    assert (run / "checkpoint" / "manifest.json").is_file() and not (run / "fe2.nc").exists()
+    before = _tree(tmp_path)
+    for extra, fragment in (([], "holds the checkpoint of an FE^2 run that did not finish"),
+                            (["--resume", "--set", "fe2.strain_step=0.004"],
+                             "was written for other inputs (differs in fe2.strain_step)")):
+        rc, _, err = _main(["fe2", FE2, "-o", run, *FE2_SET, *extra], capsys)
+        assert rc == 2 and fragment in err and "Traceback" not in err, err
+    rc, _, err = _main(["fe2", FE2, "-o", tmp_path / "new", *FE2_SET, "--resume"], capsys)
+    assert rc == 2 and f"there is no checkpoint {tmp_path / 'new' / 'checkpoint'}" in err
+    assert _tree(tmp_path) == before
+
+    # resumed (fe2.max_steps and [cluster] may differ): the straight run's numbers, bit for bit
+    rc, out, err = _main(["fe2", FE2, "-o", run, *FE2_SET, "--resume"], capsys)
+    assert rc == 0, err
+    assert not (run / "checkpoint").exists()
+    # every variable and attribute but the clock and the task and solve counts of this process
+    _same_dataset(ds, xr.load_dataset(run / "fe2.nc"), skip_attrs=("wall_time_s", "fe2_tasks", "n_solves"))
+
+
+def test_fe2_refuses_bad_input_before_work(tmp_path, capsys):
+    before = _tree(tmp_path)
+    for extra, fragment in (
+            (["--set", "protocol.loading_time=60.0"], "protocol.loading_time: is not used by a fe2 workflow"),
+            (["--set", "fem.fill_density=0.6"], "fem.fill_density: is not used by a fe2 workflow"),
+            (["--set", "fe2.n_clusers=2"], "did you mean fe2.n_clusters?"),
+            (["--set", "fe2.n_clusters=15"], "fe2.n_clusters: must not exceed the quadrature points of the mesh (14 for"),
+            (["--set", "fe2.strain_step=0.5"], "fe2.strain_step: must lie in (0, 0.05]"),
+            (["--set", "protocol.T_sinter_C=600"], "protocol.T_sinter: must lie in [T_switch"),
+            (["--set", "homogenization.material=\"olevsky\""], "section [homogenization] is not used by a fe2 workflow"),
+            (["--workers", "0"], "--workers")):
+        rc, _, err = _main(["fe2", FE2, "-o", tmp_path / "out", "--set", "fem.nr=1", "--set", "fem.nz=1", *extra],
+                           capsys)
+        assert rc == 2 and fragment in err and "Traceback" not in err, (extra, err)
+    rc, _, err = _main(["fe2", OLEVSKY, "-o", tmp_path / "out"], capsys)
+    assert rc == 2 and "workflow.kind is 'multiscale'; 'multisinter fe2' runs kind = 'fe2'" in err
+    # the shipped file: valid, and check prints what run_fe2 would get
+    rc, out, err = _main(["check", FE2], capsys)
+    res = json.loads(out)
+    assert rc == 0 and res["kind"] == "fe2" and res["run_fe2"]["n_clusters"] == 2
+    assert [s["name"] for s in res["schedule"]["stages"]] == ["sintering"]
+    assert res["schedule"]["stages"][0]["T_start"] == pytest.approx(1673.15, abs=1e-9)
+    assert _tree(tmp_path) == before

@@ -484,6 +484,58 @@ def cmd_fem(args) -> int:
     return EXIT_OK
 
 
+def add_fe2(sub):
+    p = sub.add_parser(
+        "fe2", help="run an FE^2 workflow: the die model with live DEM RVEs as its material",
+        description="Run an FE^2 workflow file (kind = 'fe2', see workflows/scenes/fe2_nial_30MPa.toml): the "
+                    "axisymmetric die model through the isothermal hold of [protocol], its quadrature points in "
+                    "[fe2] n_clusters clusters, each with a live DEM RVE that is probed for its viscosities and "
+                    "advanced with its cluster's strain rate every step (workflows.fe2.run_fe2; the RVE tasks on "
+                    "dask, or in this process when one worker is all the run can use). After every step a "
+                    "checkpoint is written to DIR/checkpoint/; after an interruption --resume continues from "
+                    "it with the same numbers as a run that was not interrupted. The checkpoint is removed once "
+                    "DIR/fe2.nc is written.",
+        epilog="Exit status: 0 done; 1 the run failed or stopped at fe2.max_steps before the end of the hold (the "
+               "checkpoint is kept); 2 bad workflow file or arguments. Writes DIR/fe2.nc (the die dataset with the "
+               "clusters' RVE diagnostics), DIR/workflow.toml, DIR/run.log. Example: multisinter fe2 "
+               "workflows/scenes/fe2_nial_30MPa.toml -o results/fe2_30MPa; after an interruption: multisinter fe2 "
+               "workflows/scenes/fe2_nial_30MPa.toml -o results/fe2_30MPa --resume")
+    p.add_argument("workflow", metavar="WORKFLOW.toml", help="the workflow file (kind = 'fe2')")
+    p.add_argument("-o", "--output", metavar="DIR", required=True, help="run folder (created if missing)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue from DIR/checkpoint/ (refused when there is none, or when it was written for "
+                        "other inputs; default: start afresh, refused over an existing checkpoint)")
+    _cluster_options(p)
+    p.set_defaults(func=cmd_fe2)
+    return p
+
+
+def cmd_fe2(args) -> int:
+    from .fe2 import FE2_RESULT, FE2Error, FE2Incomplete, check_fe2_checkpoint, run_fe2_workflow
+    from .workflow import load_workflow
+    out = _out_dir(args.output)
+    wf = load_workflow(args.workflow, parse_set(args.set) or None)
+    if wf.kind != "fe2":
+        raise SceneError(f"workflow.kind is {wf.kind!r}; 'multisinter fe2' runs kind = 'fe2' (use 'multisinter "
+                         f"{'sweep' if wf.kind == 'sweep' else 'multiscale'}' for this one)", path=wf.path,
+                         key="workflow.kind", value=wf.kind)
+    _cluster_args(args, wf.section("cluster"), wf.path)
+    if (Path(out) / FE2_RESULT).is_dir():
+        raise SceneError(f"-o {out}: {Path(out) / FE2_RESULT} is a folder, so the result cannot be written")
+    check_fe2_checkpoint(wf, out, args.resume)
+    try:
+        ds = run_fe2_workflow(wf, out, scheduler=args.scheduler, n_workers=args.workers, retries=args.retries,
+                              resume=args.resume, progress=args.progress)
+    except (FE2Incomplete, FE2Error) as e:
+        print(f"{PROG}: error: {e} (log: {Path(out) / 'run.log'})", file=sys.stderr)
+        return EXIT_FAILED
+    print(f"FE^2 ({ds.attrs['fe2_n_clusters_used']} clusters of {ds.attrs['fe2_n_particles']}-particle RVEs): mean "
+          f"relative density {float(ds['mean_relative_density'].values[-1]):.4f} at the end of the hold "
+          f"(t = {float(ds['time'].values[-1]):g} s; from {ds.attrs['fe2_initial_relative_density']:.4f}), "
+          f"{ds.attrs['fe2_steps']} steps; wrote {Path(out) / FE2_RESULT}; log: {Path(out) / 'run.log'}")
+    return EXIT_OK
+
+
 def add_report(sub):
     p = sub.add_parser(
         "report", help="write the report of a multiscale run folder",
@@ -561,7 +613,7 @@ def cmd_calibrate(args) -> int:
 # ------------------------------------------------------------------------------------------------
 # check
 # ------------------------------------------------------------------------------------------------
-FILE_TYPES = {"scene": "run", "workflow": "multiscale | sweep", "calibration": "calibrate"}
+FILE_TYPES = {"scene": "run", "workflow": "multiscale | sweep | fe2", "calibration": "calibrate"}
 
 
 def detect_file_type(path) -> str | None:
@@ -670,6 +722,14 @@ def resolved_workflow(wf) -> dict:
                       "vtu": fe.get("vtu", True), "xdmf": fe.get("xdmf", True),
                       "output_stride": fe.get("output_stride", 1)}
         out["output"] = {**OUTPUT_DEFAULTS, **wf.section("output")}
+    elif wf.kind == "fe2":
+        from .workflow import fe2_quadrature_points
+        spec_kw, run_kw = wf.fe2_options()
+        out.update({"schedule": wf.fe2_schedule(), "rve": {"function": "workflows.fe2.RVESpec.from_packing",
+                                                           "kwargs": spec_kw},
+                    "run_fe2": run_kw, "fem": fem.DieConfig(**{k: (tuple(v) if isinstance(v, list) else v)
+                                                               for k, v in wf.fem_config().items()}),
+                    "quadrature_points": fe2_quadrature_points(wf.section("fem"))})
     if "comparison_material" in wf.config:
         cm = dict(wf.config["comparison_material"])
         out["comparison_material"] = get_material(cm.pop("preset", "NiAl"), **cm)
@@ -692,7 +752,7 @@ def add_check(sub):
         "check", help="validate a scene, workflow or calibration file and print what would run",
         description="Validate a scene file ([scene]), workflow file ([workflow]) or calibration file "
                     "([calibration]) with the loader of the command that runs it ('run', 'multiscale' / "
-                    "'sweep', 'calibrate'), so a bad file is refused with the same message and exit status. "
+                    "'sweep' / 'fe2', 'calibrate'), so a bad file is refused with the same message and exit status. "
                     "On success print the resolved parameters as JSON on stdout: the validated configuration "
                     "with --set applied, the material with every field, and for a scene the keyword arguments "
                     "the dem.scenes function receives (for a workflow the schedule, FE configuration and "
@@ -739,7 +799,7 @@ def cmd_check(args) -> int:
 
 
 COMMANDS = {"run": add_run, "sweep": add_sweep, "multiscale": add_multiscale, "report": add_report,
-            "calibrate": add_calibrate, "check": add_check, "fem": add_fem}
+            "calibrate": add_calibrate, "check": add_check, "fem": add_fem, "fe2": add_fe2}
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -647,3 +647,130 @@ def run_fe2(spec: RVESpec, schedule, config: DieConfig = DieConfig(), *, n_clust
                  "fe2_n_clusters_used": int(k_eff), "fe2_steps": int(step),
                  "fe2_initial_relative_density": float(rho_fill)}
     return ds
+
+
+# -- the workflow (``multisinter fe2 WORKFLOW.toml -o DIR``) ----------------------------------------
+FE2_RESULT = "fe2.nc"  # DIR/fe2.nc
+CHECKPOINT = "checkpoint"  # DIR/checkpoint/ (manifest.json, the last step's FE state and RVE states)
+CHECKPOINT_TAG = "workflow.json"  # in DIR/checkpoint/: the inputs the checkpoint belongs to
+
+
+class FE2Incomplete(RuntimeError):
+    """The run stopped before the end of the hold (``fe2.max_steps``); its checkpoint is kept."""
+
+
+def fe2_fingerprint(wf) -> dict:
+    """The inputs that decide an FE^2 run's numbers: the validated workflow without [cluster] (where
+    the tasks run), ``fe2.max_steps`` (how far it goes) and the run's name and description."""
+    from .store import canonical_json
+    cfg = json.loads(canonical_json(wf.config))
+    cfg.pop("cluster", None)
+    cfg.get("fe2", {}).pop("max_steps", None)
+    for k in ("name", "description"):
+        cfg.get("workflow", {}).pop(k, None)
+    return cfg
+
+
+def check_fe2_checkpoint(wf, out, resume: bool):
+    """Before any work: ``resume`` needs the checkpoint of a run of the same inputs in
+    ``out/checkpoint``; without ``resume`` there must be none (a run that was interrupted). Returns
+    the checkpoint folder; a problem is a :class:`workflows.scenefile.SceneError`."""
+    from pathlib import Path
+
+    from .scenefile import SceneError
+    ck = Path(out) / CHECKPOINT
+    man = ck / "manifest.json"
+    if resume:
+        if not man.is_file():
+            raise SceneError(f"--resume: there is no checkpoint {ck} to continue from (start the run without "
+                             "--resume)")
+        tag = ck / CHECKPOINT_TAG
+        if tag.is_file():
+            try:
+                written = json.loads(tag.read_text())
+            except (OSError, ValueError):
+                written = None
+            now = fe2_fingerprint(wf)
+            if written is not None and written != now:
+                diff = sorted(f"{s}.{k}" for s in set(written) | set(now)
+                              for k in set(written.get(s, {})) | set(now.get(s, {}))
+                              if written.get(s, {}).get(k) != now.get(s, {}).get(k))
+                raise SceneError(f"--resume: the checkpoint {ck} was written for other inputs (differs in "
+                                 f"{', '.join(diff[:5]) or 'its sections'}); resume with the same workflow and "
+                                 "--set (fe2.max_steps and [cluster] may change), or remove it to start afresh",
+                                 path=wf.path)
+    elif man.exists():
+        raise SceneError(f"-o {out}: holds the checkpoint of an FE^2 run that did not finish ({ck}): give --resume "
+                         "to continue from it, or remove it to start afresh", path=wf.path)
+    return ck
+
+
+def run_fe2_workflow(wf, out, client=None, scheduler=None, n_workers=None, retries=None, resume: bool = False,
+                     progress: bool = True) -> xr.Dataset:
+    """Run a ``kind = "fe2"`` workflow into the folder ``out``: :func:`run_fe2` of its [fe2],
+    [protocol] (the hold: :meth:`workflows.workflow.Workflow.fe2_schedule`), [material] and [fem],
+    checkpoints in ``out/checkpoint/`` after every step, the result in ``out/fe2.nc`` (atomic; the
+    checkpoint is removed then), the log in ``out/run.log``. ``resume``: continue from the
+    checkpoint (the same numbers as a run that was not interrupted). Where the tasks run:
+    ``client`` (``False``: in this process); else ``scheduler`` / ``n_workers`` / [cluster]; else a
+    local cluster of ``min(cores, n_clusters)`` workers, and in this process when that is one.
+    A run that reaches ``fe2.max_steps`` before the end of the hold raises :class:`FE2Incomplete`
+    (its checkpoint kept)."""
+    import shutil
+    from pathlib import Path
+
+    from .logs import get_logger, run_log
+    from .pipeline import _prepare
+    from .scenefile import SceneError
+    from .sweep import available_cores, dask_client
+
+    if wf.kind != "fe2":
+        raise SceneError(f"workflow.kind is {wf.kind!r}; an FE^2 run is a kind = 'fe2' workflow", path=wf.path,
+                         key="workflow.kind", value=wf.kind)
+    out = Path(out)
+    ck = check_fe2_checkpoint(wf, out, resume)
+    spec_kw, run_kw = wf.fe2_options()
+    sched = wf.fe2_schedule()
+    cfg = DieConfig(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in wf.fem_config().items()})
+    cl = wf.section("cluster")
+    address = scheduler or cl.get("scheduler")
+    workers = n_workers or cl.get("n_workers") or min(available_cores(), int(run_kw.get("n_clusters", 1)))
+    retries = wf.retries if retries is None else retries
+    log = get_logger("fe2")
+    _prepare(out, wf)
+    with run_log(out):
+        log.info("FE^2 workflow %r into %s (%s)", wf.name, out, "resumed from its checkpoint" if resume else "started")
+        ck.mkdir(parents=True, exist_ok=True)
+        write_atomic(ck / CHECKPOINT_TAG, lambda tmp: _write_json(fe2_fingerprint(wf), tmp))
+        spec = RVESpec.from_packing(**spec_kw)
+
+        def go(c):
+            return run_fe2(spec, sched, cfg, client=c, retries=retries, checkpoint_dir=str(ck), resume=resume,
+                           progress=progress, **run_kw)
+        try:
+            if client is not None:
+                ds = go(client or None)
+            elif address is None and workers == 1:
+                log.info("the RVE tasks run in this process (one worker)")
+                ds = go(None)
+            else:
+                with dask_client(address, None if address else workers) as c:
+                    ds = go(c)
+        except BaseException:
+            if (ck / "manifest.json").is_file():
+                log.warning("the run stopped; its checkpoint %s is kept (--resume continues from it)", ck)
+            raise
+        t_end = float(sched.duration)
+        t = float(ds["time"].values[-1])
+        if t < t_end * (1 - 1e-9):
+            msg = (f"fe2.max_steps = {run_kw.get('max_steps', 10_000)} steps reached at t = {t:.6g} s of the "
+                   f"{t_end:g} s hold; the checkpoint {ck} is kept: run again with --resume (and a larger "
+                   "fe2.max_steps) to continue")
+            log.error(msg)
+            raise FE2Incomplete(msg)
+        ds.attrs.update({"workflow": wf.name, "workflow_file": str(wf.path) if wf.path else ""})
+        write_atomic(out / FE2_RESULT, ds.to_netcdf)
+        shutil.rmtree(ck)
+        log.info("FE^2: %s (mean relative density %.4f at the end of the hold, %d steps)", out / FE2_RESULT,
+                 float(ds["mean_relative_density"].values[-1]), int(ds.attrs["fe2_steps"]))
+    return ds

@@ -2,7 +2,7 @@
 
 Sections (every key is optional unless said so; units SI, temperatures also in Celsius with ``_C``)::
 
-    [workflow]        kind = "multiscale" | "sweep" (required), name, description
+    [workflow]        kind = "multiscale" | "sweep" | "fe2" (required), name, description
     [material]        preset = "NiAl" plus overrides of any dem.material.Material field, or
                       file = "material.toml" (a material file, e.g. of ``multisinter calibrate``)
     [comparison_material]  (multiscale, optional) the same keys: the whole chain runs a second time
@@ -18,6 +18,11 @@ Sections (every key is optional unless said so; units SI, temperatures also in C
                       of every task; [sweep.grid] lists whose Cartesian product makes the tasks
     [fem]             fem.DieConfig fields (radius, height, fill_density, nr, nz, wall_friction, ...)
                       plus vtu, xdmf (write them, default true) and output_stride
+    [fe2]             (kind = "fe2", ``multisinter fe2``) the options of workflows.fe2.run_fe2 (n_clusters,
+                      presinter, strain_step, dt_max, max_steps, iterations, tolerance) and of each cluster's
+                      RVE (workflows.fe2.RVESpec.from_packing: n_particles, seed, jamming_pressure, elastic,
+                      inertia_target, probe_strain); [protocol] is the hold only (pressure, T_sinter, hold),
+                      [fem] the mesh, punch and friction keys (the driver sets the fill and its steps)
     [cluster]         n_workers, scheduler (address of an existing dask scheduler), retries
     [output]          table, fem, report: paths inside the output folder
 
@@ -56,7 +61,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from .scenefile import (CELSIUS_OFFSET, SCHEMA as SCENE_SCHEMA, Key, SceneError, _check_sintering_temperature,
+from .scenefile import (CELSIUS_OFFSET, MAX_PARTICLES, SCHEMA as SCENE_SCHEMA, Key, SceneError, _check_sintering_temperature,
                         _check_value, _suggest, deep_merge, parse_toml, read_text_file, resolve_material_file,
                         unknown_key_message)
 from .tasks import OLEVSKY_KEYS, TASKS, load_function
@@ -69,9 +74,18 @@ MAX_RETRIES = 100  # re-executions of a failed task (cluster.retries, --retries)
 MAX_SWEEP_TASKS = 100_000  # tasks of one sweep (the product of the [sweep.grid] list lengths)
 MAX_FE_CELLS = 100_000  # cells of the FE mesh, nr * nz * 4**refine (P2: ~8 unknowns per cell)
 
-KINDS = ("multiscale", "sweep")
-MS, SW = frozenset({"multiscale"}), frozenset({"sweep"})
+KINDS = ("multiscale", "sweep", "fe2")
+MS, SW, FE2 = frozenset({"multiscale"}), frozenset({"sweep"}), frozenset({"fe2"})
 BOTH = MS | SW
+EVERY = MS | SW | FE2
+MAX_FE2_CLUSTERS = 1000  # RVEs of one FE^2 run (fe2.n_clusters)
+# [protocol] of an FE^2 run: the isothermal hold of the hot-pressing schedule (its other stages are
+# not RVE sintering states: the loading at room temperature, the ramps through T_switch)
+FE2_PROTOCOL = ("pressure", "T_sinter", "hold")
+# [fem] keys an FE^2 run does not use: the driver sets the fill density (the RVE's), its own explicit
+# steps (strain-adapted) and runs viscous stages only
+FE2_FEM_UNUSED = ("fill_density", "adaptive", "method", "rtol", "dt_fixed", "dt_initial_fraction", "dt_max_fraction",
+                  "dt_min", "compaction_stages", "geometric_stiffness", "vtu", "xdmf", "output_stride")
 
 
 def _k(type_, kinds=BOTH, doc="", **kw):
@@ -157,14 +171,37 @@ WORKFLOW_SCHEMA: dict[str, dict[str, Key]] = {
         "retries": _k("int", BOTH, f"re-executions of a failed task (default 2; at most {MAX_RETRIES})", lo=0,
                       lo_open=False, hi=MAX_RETRIES, hi_open=False),
     },
+    "fe2": {  # workflows.fe2.run_fe2 and the RVE of every cluster (workflows.fe2.RVESpec.from_packing)
+        "n_clusters": _k("int", FE2, "clusters of quadrature points, one live RVE each (default 1)", lo=1, lo_open=False,
+                         hi=MAX_FE2_CLUSTERS, hi_open=False),
+        "presinter": _k("float", FE2, "closed-die RVE run before the first step [s] (default 0.3)", lo=0.0),
+        "strain_step": _k("float", FE2, "largest volumetric strain of a point per step (default 0.005)", lo=0.0,
+                          hi=0.05, hi_open=False),
+        "dt_max": _k("float", FE2, "largest step [s] (default: a tenth of the hold)", lo=0.0),
+        "max_steps": _k("int", FE2, "give up after this many steps (default 10000; a checkpoint is kept)", lo=1,
+                        lo_open=False, hi=10_000_000, hi_open=False),
+        "iterations": _k("int", FE2, "most solves and RVE advances per step (1: explicit coupling; default 4)", lo=1,
+                         lo_open=False, hi=100, hi_open=False),
+        "tolerance": _k("float", FE2, "accepted coupling residual, a fraction of the punch pressure (default 0.05)",
+                        lo=0.0),
+        "n_particles": _k("int", FE2, "particles of each RVE (default 250)", lo=20, lo_open=False,
+                          hi=MAX_PARTICLES, hi_open=False),
+        "seed": _k("int", FE2, "packing seed of the RVE (default 0)", lo=0, lo_open=False),
+        "jamming_pressure": _k("float", FE2, "pressure of the jammed RVE packing [Pa] (default 0.1e6)", lo=0.0,
+                               hi=1e9, hi_open=False),
+        "elastic": _k("str", FE2, "contact law of the RVE (default hertz)", choices=("hertz", "linear")),
+        "inertia_target": _k("float", FE2, "inertia number of the RVE runs (default 2e-3)", lo=0.0),
+        "probe_strain": _k("float", FE2, "strain of each probe of the RVE's viscosities (default 2e-3)", lo=0.0,
+                           hi=0.1),
+    },
     "output": {
         "table": _k("str", MS, "constitutive table (netCDF), default constitutive_table.nc"),
         "fem": _k("str", MS, "folder of the FE results, default fem"),
         "report": _k("str", MS, "folder of the report, default report"),
     },
 }
-SECTION_KINDS = {"workflow": BOTH, "material": BOTH, "comparison_material": MS, "protocol": MS,
-                 "homogenization": MS, "sweep": SW, "fem": MS, "cluster": BOTH, "output": MS}
+SECTION_KINDS = {"workflow": EVERY, "material": EVERY, "comparison_material": MS, "protocol": MS | FE2,
+                 "homogenization": MS, "sweep": SW, "fem": MS | FE2, "cluster": EVERY, "output": MS, "fe2": FE2}
 SUBTABLES = {("homogenization", "identify"), ("sweep", "fixed"), ("sweep", "grid")}
 CELSIUS = {("protocol", "T_sinter"), ("material", "melting_point"), ("comparison_material", "melting_point")}
 OUTPUT_DEFAULTS = {"table": "constitutive_table.nc", "fem": "fem", "report": "report"}
@@ -503,6 +540,23 @@ class Workflow:
         op = {**OUTPUT_DEFAULTS, **self.section("output")}
         return {k: inside(root, v, f"output.{k}", self.path) for k, v in op.items()}
 
+    def fe2_schedule(self):
+        """The schedule of an FE^2 run: the isothermal hold of [protocol] (one stage, "sintering")."""
+        from dem.schedule import ProcessSchedule, Stage
+        pr = self.section("protocol")
+        T, p = pr.get("T_sinter", 1673.15), pr.get("pressure", 30e6)
+        return ProcessSchedule((Stage("sintering", pr.get("hold", 1800.0), T, T, p, p),))
+
+    def fe2_options(self) -> tuple[dict, dict]:
+        """``(RVESpec.from_packing keyword arguments, run_fe2 keyword arguments)`` of [fe2] and [material]."""
+        f2 = self.section("fe2")
+        spec = {k: f2[k] for k in ("n_particles", "seed", "jamming_pressure", "elastic", "inertia_target",
+                                   "probe_strain") if k in f2}
+        spec["material"] = dict(self.section("material"))
+        run = {k: f2[k] for k in ("n_clusters", "presinter", "strain_step", "dt_max", "max_steps", "iterations",
+                                  "tolerance") if k in f2}
+        return spec, run
+
     def sweep_params(self) -> list[dict]:
         """The tasks of a ``sweep`` workflow: [sweep.fixed] merged with each point of the grid;
         ``material`` / ``protocol`` sections go to tasks that take them."""
@@ -606,6 +660,36 @@ def _fem_cells(fe) -> int:
     return int(fe.get("nr", 8)) * int(fe.get("nz", 4)) * 4 ** int(fe.get("refine", 0))
 
 
+def fe2_quadrature_points(fe: dict) -> int:
+    """Quadrature points of the FE mesh of a [fem] table (what ``fe2.n_clusters`` may not exceed):
+    cells (``nr * nz * 4**refine``, twice that for triangles) times the points of the rule
+    (``intorder``, default ``2 * order + 1``)."""
+    from skfem.quadrature import get_quadrature
+    from skfem.refdom import RefQuad, RefTri
+    order, element = int(fe.get("order", 2)), fe.get("element", "tri")
+    rule = get_quadrature(RefTri if element == "tri" else RefQuad, int(fe.get("intorder") or 2 * order + 1))
+    return (2 if element == "tri" else 1) * _fem_cells(fe) * int(rule[1].size)
+
+
+def _fe2_checks(cfg, path):
+    """A fe2 workflow: [protocol] is the hold only, [fem] has no key the FE^2 driver sets itself,
+    the clusters fit the mesh."""
+    pr, fe, f2 = cfg.get("protocol", {}), cfg.get("fem", {}), cfg.get("fe2", {})
+    for k, v in pr.items():
+        if k not in FE2_PROTOCOL:
+            raise _err(path, f"protocol.{k}", v, "is not used by a fe2 workflow: FE^2 runs the isothermal hold "
+                       "of the hot-pressing schedule (keys: pressure, T_sinter or T_sinter_C, hold)")
+    for k, v in fe.items():
+        if k in FE2_FEM_UNUSED:
+            raise _err(path, f"fem.{k}", v, "is not used by a fe2 workflow (the FE^2 driver starts from the RVE's "
+                       "density, takes its own explicit strain-adapted steps, runs the viscous hold only and "
+                       "writes DIR/fe2.nc)")
+    n = f2.get("n_clusters", 1)
+    if _fem_cells(fe) <= MAX_FE_CELLS and n > fe2_quadrature_points(fe):
+        raise _err(path, "fe2.n_clusters", n, f"must not exceed the quadrature points of the mesh "
+                   f"({fe2_quadrature_points(fe)} for fem.nr = {fe.get('nr', 8)}, fem.nz = {fe.get('nz', 4)})")
+
+
 def _cross_checks(kind, cfg, path):
     from dem.material import get_material
 
@@ -657,20 +741,25 @@ def _cross_checks(kind, cfg, path):
                                        sintering=sintering)
         return
     pr = cfg.get("protocol", {})
+    if kind == "fe2":
+        _fe2_checks(cfg, path)
     T = pr.get("T_sinter", 1673.15)
     if not (material.T_switch <= T < material.melting_point):
         shown = f"{T - CELSIUS_OFFSET:g} degC" if "T_sinter" in pr else f"{T:g} K"
         raise _err(path, "protocol.T_sinter", T, f"must lie in [T_switch = {material.T_switch:g} K, T_m = "
                    f"{material.melting_point:g} K), got {shown}")
-    try:
-        from .tasks import schedule_from_protocol
-        schedule_from_protocol(pr)
-    except ValueError as e:
-        raise _err(path, None, None, f"[protocol]: {e}") from None
+    if kind == "multiscale":
+        try:
+            from .tasks import schedule_from_protocol
+            schedule_from_protocol(pr)
+        except ValueError as e:
+            raise _err(path, None, None, f"[protocol]: {e}") from None
     h = cfg.get("homogenization", {})
     mk = h.get("material", "olevsky")
     extra = {k: v for k, v in h.items() if k not in WORKFLOW_SCHEMA["homogenization"] and k != "identify"}
-    if mk == "olevsky":
+    if kind == "fe2":
+        pass  # no [homogenization]: the material of every point is a live RVE
+    elif mk == "olevsky":
         if extra or "identify" in h or "extrapolation" in h:
             k = next(iter(extra), "identify" if "identify" in h else "extrapolation")
             raise _err(path, f"homogenization.{k}", h[k], "is an option of the RVE identification, used only with "
