@@ -15,6 +15,13 @@ Boundaries (node sets of the mesh's named facets; vector dofs are interleaved, n
   law is solved by two Picard iterations (lagged ``N`` and ``|v_t|``), then Newton to ``picard_tol``.
   ``mu = 0`` compiles no friction: the solve is one linear solve.
 
+Linear algebra (issue 17): the friction terms of the Picard and Newton matrices live in the rows
+of the ``k`` sliding (tangential) dofs only, ``K = K0 + E M`` (``E`` those rows of the identity,
+``M`` a dense ``k x n`` block), so every iteration solves with the one factorization of the
+frictionless ``K0`` by the Sherman-Morrison-Woodbury identity
+``K^-1 f = y - Z (I + M Z)^-1 M y`` with ``y = K0^-1 f``, ``Z = K0^-1 E``: the same linear systems as
+factorizing each ``K``, to round-off, at one factorization per solve.
+
 The same routine solves the rate problem of the loading regime: there the load is the punch
 force rate and ``N`` the normal-force rate, so ``f_t`` is the friction-force rate of steady
 sliding (``d/dt (mu N) sign(v_t)``).
@@ -22,6 +29,7 @@ sliding (``d/dt (mu N) sign(v_t)``).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -95,6 +103,28 @@ class DofSets:
                 fr.append(FrictionSurface(name, tang[keep], norm[keep], ns, float(mu), prescribed))
         return cls(n, fixed, top_z, bottom + 1, np.setdiff1d(wall + 1, bottom + 1), free, rigid, T, tuple(fr))
 
+    # -- derived once (the dataclass is frozen: cached on first use) -------------------------------
+    @cached_property
+    def Tt(self) -> sp.csr_matrix:
+        return self.T.T.tocsr()
+
+    @cached_property
+    def reduced(self) -> np.ndarray:
+        """Index in ``x`` of every full dof (``-1``: fixed): ``u = T x`` is ``u[a] = x[reduced[a]]``."""
+        red = np.full(self.n, -1)
+        red[self.free] = np.arange(self.free.size)
+        if self.rigid:
+            red[self.top_z] = self.free.size
+        return red
+
+    @cached_property
+    def sliding(self):
+        """``(rows, tangential, row_of)``: the reduced rows of the sliding dofs (the rows the
+        friction terms change), every sliding dof of all surfaces, and its position in ``rows``."""
+        tang = np.unique(np.concatenate([s.tangential for s in self.friction])) if self.friction else np.zeros(0, int)
+        rows = np.unique(self.reduced[tang])
+        return rows, tang, np.searchsorted(rows, self.reduced[tang])
+
 
 @dataclass
 class Solution:
@@ -105,13 +135,17 @@ class Solution:
     iterations: int
 
 
-def _friction(u, R, dofs, veps, jacobian, A=None, b=None):
+def _friction(u, R, dofs, veps, jacobian, A_rows=None, b=None):
     """Lumped friction nodal forces ``g`` (as a load on the left: A u - b + g = 0) and, if asked,
-    their derivative dg/du (sparse). ``b``: the load vector (normal force of a prescribed-traction
-    surface)."""
+    the rows of the sliding dofs of the reduced Jacobian ``T^t (dg/du) T`` (dense, ``k x n_x``, rows
+    ``dofs.sliding[0]``). ``A_rows``: per surface, the rows of its normal dofs of ``A T`` (dense; the
+    normal force ``N = -n . (A u - b)_normal`` depends on ``u`` where in contact); ``b``: the load
+    vector (normal force of a prescribed-traction surface)."""
     g = np.zeros(dofs.n)
-    rows, cols, vals = [], [], []
-    for s in dofs.friction:
+    if jacobian:
+        rows, _, _ = dofs.sliding
+        M = np.zeros((rows.size, dofs.T.shape[1]))
+    for k, s in enumerate(dofs.friction):
         Rn = -s.normal_sign * (b[s.normal] if s.prescribed else R[s.normal])
         N = np.maximum(Rn, 0.0)
         vt = u[s.tangential]
@@ -119,20 +153,30 @@ def _friction(u, R, dofs, veps, jacobian, A=None, b=None):
         g[s.tangential] = s.mu * N * vt / q
         if jacobian:
             # d/dv of mu N v/q  and  d/du of N (N = -n . (A u - b)_normal where in contact)
-            rows.append(s.tangential)
-            cols.append(s.tangential)
-            vals.append(s.mu * N * veps**2 / q**3)
+            red = dofs.reduced[s.tangential]
+            at = np.searchsorted(rows, red)
+            np.add.at(M, (at, red), s.mu * N * veps**2 / q**3)
             act = Rn > 0
             if np.any(act) and not s.prescribed:  # a prescribed N does not depend on u
-                An = A[s.normal[act]].tocoo()
                 scale = s.mu * (vt / q)[act] * (-s.normal_sign)
-                rows.append(s.tangential[act][An.row])
-                cols.append(An.col)
-                vals.append(scale[An.row] * An.data)
+                np.add.at(M, at[act], scale[:, None] * A_rows[k][act])
     if not jacobian:
         return g
-    J = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(dofs.n, dofs.n))
-    return g, J
+    return g, M
+
+
+def _rows_update_solver(lu, rows, n):
+    """``solve(M, f)``: the solution of ``(K0 + E M) x = f`` (``E``: the columns ``rows`` of the
+    identity, ``M`` dense ``len(rows) x n``) from the factorization ``lu`` of ``K0`` (Woodbury)."""
+    E = np.zeros((n, rows.size))
+    E[rows, np.arange(rows.size)] = 1.0
+    Z = lu.solve(E)
+    eye = np.eye(rows.size)
+
+    def solve(M, f):
+        y = lu.solve(f)
+        return y - Z @ np.linalg.solve(eye + M @ Z, M @ y)
+    return solve
 
 
 def solve_quasistatic(A, b, dofs: DofSets, punch_force: float, regularization: float = 1e-3,
@@ -148,31 +192,36 @@ def solve_quasistatic(A, b, dofs: DofSets, punch_force: float, regularization: f
     """
     nb = normal_load
     T = dofs.T
-    Tt = T.T.tocsr()
+    Tt = dofs.Tt
     fp = np.zeros(T.shape[1])
     if dofs.rigid:
         fp[-1] = punch_force
     K0 = (Tt @ A @ T).tocsc()
-    x = splu(K0).solve(Tt @ b + fp)
+    lu = splu(K0)
+    x = lu.solve(Tt @ b + fp)
     u = T @ x
     it = 0
     g = np.zeros(dofs.n)
     if dofs.friction:
         vmax = np.max(np.abs(u))
         veps = regularization * vmax if vmax > 0 else 1.0
+        rows, tang, row_of = dofs.sliding
+        solve = _rows_update_solver(lu, rows, T.shape[1])
+        A_rows = [(A[s.normal] @ T).toarray() for s in dofs.friction]
+        red_t = dofs.reduced[tang]
         hist = []
         for it in range(1, maxiter + 1):
             R = A @ u - b
             if it <= 2:  # Picard: friction as a lagged drag coefficient
                 g = _friction(u, R, dofs, veps, False, b=nb)
-                c = np.divide(g, u, out=np.zeros_like(g), where=u != 0)
-                K = (K0 + Tt @ sp.diags(c) @ T).tocsc()
-                x_new = splu(K).solve(Tt @ b + fp)
+                c = np.divide(g[tang], u[tang], out=np.zeros(tang.size), where=u[tang] != 0)
+                M = np.zeros((rows.size, T.shape[1]))
+                np.add.at(M, (row_of, red_t), c)
+                x_new = solve(M, Tt @ b + fp)
             else:  # Newton on F(x) = T^t (A T x - b + g(T x)) - fp, backtracking on |F|
-                g, J = _friction(u, R, dofs, veps, True, A, b=nb)
+                g, M = _friction(u, R, dofs, veps, True, A_rows, b=nb)
                 F = Tt @ (R + g) - fp
-                K = (K0 + Tt @ J @ T).tocsc()
-                step = splu(K).solve(F)
+                step = solve(M, F)
                 f0 = np.linalg.norm(F)
                 lam = 1.0
                 for _ in range(30):

@@ -1,0 +1,68 @@
+"""fem.solver: the friction rows of the Newton matrix and their Woodbury solve with the one
+factorization of the frictionless matrix (issue 17)."""
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from scipy.sparse.linalg import splu, spsolve
+
+from fem import DieConfig, DieModel
+from fem.forms import viscous_power
+from fem.solver import _friction, _rows_update_solver, solve_quasistatic
+from homogenization.material_point import ProcessSchedule
+from homogenization.olevsky import OlevskyMaterial
+
+
+@pytest.mark.parametrize("punch", ["rigid", "flexible"])
+def test_friction_rows_are_the_jacobian_and_the_woodbury_solve_is_exact(punch):
+    m = DieModel(OlevskyMaterial(), ProcessSchedule.hot_pressing(30e6),
+                 DieConfig(nr=4, nz=2, punch=punch, wall_friction=0.3, punch_friction=0.2))
+    d = m.dofs
+    g = m.assembly.geometry(m.mesh0.doflocs)
+    ne, nq = g.dx.shape
+    A = m.assembly.bilinear(viscous_power, g, G=np.full((ne, nq), 1e9), K=np.full((ne, nq), 3e9))
+    rng = np.random.default_rng(1)
+    b = rng.standard_normal(d.n) * 1e3
+    T, Tt = d.T, d.Tt
+    K0 = (Tt @ A @ T).tocsc()
+    x = rng.standard_normal(T.shape[1]) * 1e-6
+    veps = 1e-8
+    A_rows = [(A[s.normal] @ T).toarray() for s in d.friction]
+
+    def F(x, veps=veps):
+        u = T @ x
+        R = A @ u - b
+        return Tt @ (R + _friction(u, R, d, veps, False, b=b))
+
+    u = T @ x
+    _, M = _friction(u, A @ u - b, d, veps, True, A_rows, b=b)
+    rows = d.sliding[0]
+    E = sp.csr_matrix((np.ones(rows.size), (rows, np.arange(rows.size))), shape=(T.shape[1], rows.size))
+    K = (K0 + E @ sp.csr_matrix(M)).toarray()
+    for _ in range(3):  # directional derivatives by central differences
+        dx = rng.standard_normal(x.size) * 1e-12
+        fd = (F(x + dx) - F(x - dx)) / 2
+        assert np.allclose(fd, K @ dx, rtol=0, atol=1e-6 * np.abs(K @ dx).max())
+    f = rng.standard_normal(x.size)
+    ours = _rows_update_solver(splu(K0), rows, T.shape[1])(M, f)
+    ref = spsolve(sp.csc_matrix(K), f)
+    assert np.allclose(ours, ref, rtol=0, atol=1e-10 * np.abs(ref).max())
+    sol = solve_quasistatic(A, b, d, -1e3, time=0.0, normal_load=b)
+    assert sol.iterations > 2  # friction iterations ran: the residual of the regularized law vanishes
+    veps_solve = 1e-3 * np.max(np.abs(T @ splu(K0).solve(Tt @ b + _fp(d, -1e3))))  # from the frictionless solve
+    res = F(_x_of(sol.u, d), veps_solve) - _fp(d, -1e3)
+    assert np.linalg.norm(res) <= 1e-8 * np.linalg.norm(Tt @ b)
+
+
+def _x_of(u, d):
+    x = np.zeros(d.T.shape[1])
+    x[: d.free.size] = u[d.free]
+    if d.rigid:
+        x[-1] = u[d.top_z[0]]
+    return x
+
+
+def _fp(d, punch_force):
+    fp = np.zeros(d.T.shape[1])
+    if d.rigid:
+        fp[-1] = punch_force
+    return fp
