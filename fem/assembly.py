@@ -9,9 +9,11 @@ what moves with array operations:
   every quadrature point, its Jacobian ``J = dx/dxi``, ``dx = |det J| w`` and the global
   gradients ``grad phi_k = J^-T dphi_k/dxi`` (what ``skfem.Basis`` computes, without rebuilding it);
 - :meth:`Assembly.bilinear` / :meth:`Assembly.linear`: a form of :mod:`fem.forms` evaluated once
-  on all pairs of local basis functions (the basis-function indices are two more broadcast axes of
-  the same arrays ``skfem`` passes it one pair at a time), integrated ``sum_q f dx`` per element and
-  summed into the fixed CSR pattern (or the load vector) by one ``np.bincount``;
+  per quadrature point on the six unit features of each argument (value and gradient components:
+  the form's coefficient matrix, as the form is bilinear and first order), contracted with the basis
+  functions' features and ``dx`` per element (``einsum``) and summed into the fixed CSR pattern (or
+  the load vector) by one ``np.bincount``, instead of ``skfem.asm``'s Python loop over the pairs of
+  local basis functions;
 - :meth:`Assembly.interpolate`: a finite element field at the quadrature points.
 
 The forms are the same functions ``skfem.asm`` calls (``form.form``), so the weak form stays
@@ -88,46 +90,65 @@ class Assembly:
         grad = np.einsum("baeq,kbq->akeq", inv, self.dphi)
         return Geometry(x=x, detJ=det, dx=np.abs(det) * self.weights, grad=grad)
 
-    def fields(self, g: Geometry):
-        """Trial and test vector basis functions as DiscreteFields with the local index on extra
-        axes: trial (2, n_loc, 1, ne, nq), test (2, 1, n_loc, ne, nq); function 2k + c is
-        ``phi_k e_c``."""
-        n_loc = 2 * self.nb
-        val = np.zeros((2, n_loc, self.ne, self.nq))
-        grd = np.zeros((2, 2, n_loc, self.ne, self.nq))
-        phi = np.broadcast_to(self.phi[:, None, :], (self.nb, self.ne, self.nq))
+    # -- forms ----------------------------------------------------------------------------------
+    # A first-order bilinear form is f(v, w) = sum_ab C_ab(x) F_a(v) F_b(w) over the six features
+    # F = (v_r, v_z, dv_r/dr, dv_r/dz, dv_z/dr, dv_z/dz) of each argument; C_ab is the form itself on
+    # the unit features (a field whose feature a is 1 and the others 0). The local basis function
+    # 2k + c is phi_k e_c: its features are phi_k (value c) and grad phi_k (gradient row c).
+    _FEATURE = np.array([[0, 2, 3], [1, 4, 5]])  # feature of (component c, [value, d/dr, d/dz])
+
+    @staticmethod
+    def _units(axis):
+        val = np.zeros((2, 6))
+        grd = np.zeros((2, 2, 6))
+        val[0, 0] = val[1, 1] = 1.0
         for c in range(2):
-            val[c, c::2] = phi
-            grd[c, :, c::2] = g.grad
-        trial = DiscreteField(value=val[:, :, None], grad=grd[:, :, :, None])
-        test = DiscreteField(value=val[:, None], grad=grd[:, :, None])
-        return trial, test
+            for a in range(2):
+                grd[c, a, 2 + 2 * c + a] = 1.0
+        shape = (6, 1) if axis == 0 else (1, 6)
+        return DiscreteField(value=val.reshape((2,) + shape + (1, 1)), grad=grd.reshape((2, 2) + shape + (1, 1)))
 
-    def local(self, form, g: Geometry, fields=None, **coeffs) -> np.ndarray:
-        """Element matrices ``data[j, i, e]`` (trial j, test i) of ``form`` (a ``skfem.BilinearForm``
-        of ``fem.forms``) with quadrature-point coefficients ``coeffs`` (arrays (ne, nq));
-        ``fields``: :meth:`fields` of ``g``, when already built."""
-        trial, test = self.fields(g) if fields is None else fields
-        p = SimpleNamespace(x=g.x, **coeffs)
-        return np.sum(form.form(trial, test, p) * g.dx, axis=-1)
+    def _coefficients(self, form, g: Geometry, *units, **coeffs):
+        """The form on the unit features, times dx, by (component, value/d/dr/d/dz) per argument:
+        (2, 3, 2, 3, ne, nq) for a bilinear form (trial first), (2, 3, ne, nq) for a linear one."""
+        C = form.form(*units, SimpleNamespace(x=g.x, **coeffs))
+        C = np.broadcast_to(C, (6,) * len(units) + g.dx.shape) * g.dx
+        F = self._FEATURE
+        return C[F][:, :, F] if len(units) == 2 else C[F]
 
-    def bilinear(self, form, g: Geometry, fields=None, **coeffs) -> sp.csr_matrix:
-        """The matrix of ``form`` (see :meth:`local`) in the fixed CSR pattern."""
-        return self.matrix(self.local(form, g, fields, **coeffs))
+    def _shape(self, g: Geometry):
+        """(3, nb, ne, nq): value, d/dr and d/dz of the scalar basis functions."""
+        return np.concatenate([np.broadcast_to(self.phi[None, :, None, :], (1, self.nb, self.ne, self.nq)), g.grad])
+
+    def coefficients(self, form, g: Geometry, **coeffs) -> np.ndarray:
+        """The coefficient matrix (times dx) of ``form`` (a ``skfem.BilinearForm`` of ``fem.forms``,
+        bilinear and first order) with quadrature-point coefficients ``coeffs`` (arrays (ne, nq)):
+        linear in the form, so the coefficients of a sum of forms are the sum of theirs."""
+        return self._coefficients(form, g, self._units(0), self._units(1), **coeffs)
+
+    def local(self, C, g: Geometry) -> np.ndarray:
+        """Element matrices ``data[j, i, e]`` (trial j, test i) of the :meth:`coefficients` ``C``."""
+        P = self._shape(g)
+        W = np.einsum("cadbeq,bleq->cadleq", C, P)
+        K = np.einsum("akeq,cadleq->kclde", P, W)
+        return K.reshape(2 * self.nb, 2 * self.nb, self.ne)
+
+    def bilinear(self, form, g: Geometry, **coeffs) -> sp.csr_matrix:
+        """The matrix of ``form`` (see :meth:`coefficients`) in the fixed CSR pattern."""
+        return self.matrix(self.local(self.coefficients(form, g, **coeffs), g))
 
     def matrix(self, data) -> sp.csr_matrix:
         """CSR matrix of local entries ``data[j, i, e]`` (trial j, test i) in the fixed pattern."""
-        vals = np.bincount(self.slot, weights=np.broadcast_to(data, (2 * self.nb, 2 * self.nb, self.ne)).ravel(),
-                           minlength=self.nnz)
+        vals = np.bincount(self.slot, weights=data.ravel(), minlength=self.nnz)
         return sp.csr_matrix((vals, self.indices, self.indptr), shape=(self.N, self.N))
 
-    def linear(self, form, g: Geometry, fields=None, **coeffs) -> np.ndarray:
-        """The load vector of ``form`` (a ``skfem.LinearForm``) with coefficients ``coeffs``."""
-        test = (self.fields(g) if fields is None else fields)[1]
-        test = DiscreteField(value=np.asarray(test)[:, 0], grad=test.grad[:, :, 0])
-        p = SimpleNamespace(x=g.x, **coeffs)
-        data = np.sum(form.form(test, p) * g.dx, axis=-1)  # (test, ne)
-        return np.bincount(self.vslot, weights=np.broadcast_to(data, (2 * self.nb, self.ne)).ravel(), minlength=self.N)
+    def linear(self, form, g: Geometry, **coeffs) -> np.ndarray:
+        """The load vector of ``form`` (a ``skfem.LinearForm``, first order) with coefficients ``coeffs``."""
+        u = self._units(0)
+        test = DiscreteField(value=np.asarray(u)[:, :, 0], grad=u.grad[:, :, :, 0])  # (2, 6, 1, 1)
+        C = self._coefficients(form, g, test, **coeffs)  # (2, 3, ne, nq)
+        L = np.einsum("dbeq,bleq->lde", C, self._shape(g))
+        return np.bincount(self.vslot, weights=L.reshape(2 * self.nb, self.ne).ravel(), minlength=self.N)
 
     def interpolate(self, g: Geometry, u) -> DiscreteField:
         """The vector field of dofs ``u`` at the quadrature points: value (2, ne, nq), grad (2, 2, ne, nq)."""

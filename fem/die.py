@@ -228,14 +228,13 @@ class DieModel:
                 f"material {getattr(self.material, 'name', type(self.material).__name__)!r} returned a "
                 f"non-finite sintering stress sigma_s = {s0[e, q]!r} at element {int(e)}, quadrature point "
                 f"{int(q)} (relative density {rho[e, q]:.6g}, T = {T:.2f} K, t = {t:.6g} s)", time=t)
-        fields = asb.fields(geom)
-        a = asb.local(viscous_power, geom, fields, G=G, K=K)
+        C = asb.coefficients(viscous_power, geom, G=G, K=K)
         if regime != VISCOUS and cfg.geometric_stiffness:
-            a = a + asb.local(initial_stress_rate, geom, fields, s_rr=S[0], s_zz=S[1], s_tt=S[2], s_rz=S[3])
-        A = asb.matrix(a)
+            C = C + asb.coefficients(initial_stress_rate, geom, s_rr=S[0], s_zz=S[1], s_tt=S[2], s_rz=S[3])
+        A = asb.matrix(asb.local(C, geom))
         b = np.zeros(asb.N)
         if s0 is not None:
-            b -= asb.linear(prestress_power, geom, fields, s_rr=s0, s_zz=s0, s_tt=s0, s_rz=np.zeros_like(s0))
+            b -= asb.linear(prestress_power, geom, s_rr=s0, s_zz=s0, s_tt=s0, s_rz=np.zeros_like(s0))
         trac = None
         if cfg.punch == "flexible":
             mesh = replace(self.mesh0, doflocs=X)
