@@ -117,13 +117,91 @@ class DofSets:
             red[self.top_z] = self.free.size
         return red
 
+    def to_full(self, x) -> np.ndarray:
+        """``T x``: the full dof vector of the reduced unknowns ``x`` (fixed dofs 0)."""
+        return np.append(x, 0.0)[self.reduced]
+
     @cached_property
-    def sliding(self):
-        """``(rows, tangential, row_of)``: the reduced rows of the sliding dofs (the rows the
-        friction terms change), every sliding dof of all surfaces, and its position in ``rows``."""
-        tang = np.unique(np.concatenate([s.tangential for s in self.friction])) if self.friction else np.zeros(0, int)
-        rows = np.unique(self.reduced[tang])
-        return rows, tang, np.searchsorted(rows, self.reduced[tang])
+    def _kept(self):
+        return np.where(self.reduced >= 0)[0]
+
+    def to_reduced(self, v) -> np.ndarray:
+        """``T^t v``: the reduced vector of a full one (the punch entry sums its tied dofs)."""
+        k = self._kept
+        return np.bincount(self.reduced[k], weights=v[k], minlength=self.T.shape[1])
+
+    def reduce_matrix(self, A) -> sp.csc_matrix:
+        """``T^t A T`` of a sparse ``A`` by one scatter of ``A.data``; the map from ``A``'s sparsity
+        pattern to the reduced one is built on the first call and kept while the pattern is the
+        same (the die model assembles every matrix into one fixed pattern)."""
+        A = A.tocsr()
+        c = self.__dict__.get("_reduction")
+        if c is None or not (np.array_equal(c[0], A.indptr) and np.array_equal(c[1], A.indices)):
+            m = self.T.shape[1]
+            r = self.reduced[np.repeat(np.arange(self.n), np.diff(A.indptr))]
+            k = self.reduced[A.indices]
+            keep = (r >= 0) & (k >= 0)
+            uniq, slot = np.unique(k[keep].astype(np.int64) * m + r[keep], return_inverse=True)  # column-major
+            c = (A.indptr.copy(), A.indices.copy(), keep, slot, (uniq % m).astype(np.int32),
+                 np.searchsorted(uniq // m, np.arange(m + 1)).astype(np.int32))
+            object.__setattr__(self, "_reduction", c)
+        _, _, keep, slot, indices, indptr = c
+        data = np.bincount(slot, weights=A.data[keep], minlength=indices.size)
+        m = self.T.shape[1]
+        return sp.csc_matrix((data, indices, indptr), shape=(m, m))
+
+    def reduce_columns(self, Md) -> np.ndarray:
+        """``Md T`` of a dense ``Md`` (rows of a full matrix): its reduced columns."""
+        out = Md[:, self.free]
+        if self.rigid:
+            out = np.concatenate([out, Md[:, self.top_z].sum(axis=1, keepdims=True)], axis=1)
+        return out
+
+    @cached_property
+    def sliding(self) -> "Sliding":
+        return Sliding.build(self)
+
+
+@dataclass(frozen=True)
+class Sliding:
+    """Every sliding (tangential) dof of all friction surfaces in one set, with its surface's
+    normal dof, outward normal sign, mu and whether its normal force is prescribed; ``red``: its
+    index in ``x``; ``rows``: the distinct reduced rows the friction terms change; ``at``: the
+    position of each sliding dof's row in ``rows``."""
+
+    tangential: np.ndarray
+    normal: np.ndarray
+    normal_sign: np.ndarray
+    mu: np.ndarray
+    prescribed: np.ndarray
+    red: np.ndarray
+    rows: np.ndarray
+    at: np.ndarray
+
+    @property
+    def distinct_rows(self) -> bool:
+        return self.rows.size == self.red.size
+
+    @classmethod
+    def build(cls, dofs: "DofSets"):
+        surf = dofs.friction
+        cat = lambda f: np.concatenate([f(s) for s in surf]) if surf else np.zeros(0)  # noqa: E731
+        tang = cat(lambda s: s.tangential).astype(int)
+        if np.unique(tang).size != tang.size:
+            raise ValueError("a dof slides on two friction surfaces")
+        red = dofs.reduced[tang]
+        rows = np.unique(red)
+        return cls(tang, cat(lambda s: s.normal).astype(int), cat(lambda s: np.full(s.tangential.size, s.normal_sign)),
+                   cat(lambda s: np.full(s.tangential.size, s.mu)),
+                   cat(lambda s: np.full(s.tangential.size, s.prescribed)).astype(bool), red, rows,
+                   np.searchsorted(rows, red))
+
+    def normal_force(self, R, b=None):
+        """Compressive nodal normal force ``-n . R`` of every sliding dof (``b`` on a prescribed surface)."""
+        Rn = R[self.normal]
+        if b is not None and np.any(self.prescribed):
+            Rn = np.where(self.prescribed, b[self.normal], Rn)
+        return -self.normal_sign * Rn
 
 
 @dataclass
@@ -135,34 +213,41 @@ class Solution:
     iterations: int
 
 
+def coulomb_regularized(vt, N, mu, veps):
+    """Regularized Coulomb friction force on the body, as a load on the left:
+    ``mu N v_t / sqrt(v_t^2 + v_eps^2)`` (``N >= 0`` the compressive normal force)."""
+    return mu * N * vt / np.sqrt(vt**2 + veps**2)
+
+
 def _friction(u, R, dofs, veps, jacobian, A_rows=None, b=None):
     """Lumped friction nodal forces ``g`` (as a load on the left: A u - b + g = 0) and, if asked,
     the rows of the sliding dofs of the reduced Jacobian ``T^t (dg/du) T`` (dense, ``k x n_x``, rows
-    ``dofs.sliding[0]``). ``A_rows``: per surface, the rows of its normal dofs of ``A T`` (dense; the
-    normal force ``N = -n . (A u - b)_normal`` depends on ``u`` where in contact); ``b``: the load
+    ``dofs.sliding.rows``). ``A_rows``: the rows of ``A T`` of the sliding dofs' normal dofs (dense;
+    the normal force ``N = -n . (A u - b)_normal`` depends on ``u`` where in contact); ``b``: the load
     vector (normal force of a prescribed-traction surface)."""
+    sl = dofs.sliding
     g = np.zeros(dofs.n)
-    if jacobian:
-        rows, _, _ = dofs.sliding
-        M = np.zeros((rows.size, dofs.T.shape[1]))
-    for k, s in enumerate(dofs.friction):
-        Rn = -s.normal_sign * (b[s.normal] if s.prescribed else R[s.normal])
-        N = np.maximum(Rn, 0.0)
-        vt = u[s.tangential]
-        q = np.sqrt(vt**2 + veps**2)
-        g[s.tangential] = s.mu * N * vt / q
-        if jacobian:
-            # d/dv of mu N v/q  and  d/du of N (N = -n . (A u - b)_normal where in contact)
-            red = dofs.reduced[s.tangential]
-            at = np.searchsorted(rows, red)
-            np.add.at(M, (at, red), s.mu * N * veps**2 / q**3)
-            act = Rn > 0
-            if np.any(act) and not s.prescribed:  # a prescribed N does not depend on u
-                scale = s.mu * (vt / q)[act] * (-s.normal_sign)
-                np.add.at(M, at[act], scale[:, None] * A_rows[k][act])
+    Rn = sl.normal_force(R, b)
+    N = np.maximum(Rn, 0.0)
+    vt = u[sl.tangential]
+    g[sl.tangential] = coulomb_regularized(vt, N, sl.mu, veps)
     if not jacobian:
         return g
-    return g, M
+    # d/dv of mu N v/q  and  d/du of N (N = -n . (A u - b)_normal where in contact)
+    q = np.sqrt(vt**2 + veps**2)
+    act = (Rn > 0) & ~sl.prescribed  # a prescribed N does not depend on u
+    Ms = A_rows * np.where(act, sl.mu * (vt / q) * (-sl.normal_sign), 0.0)[:, None]  # one row per sliding dof
+    Ms[np.arange(vt.size), sl.red] += sl.mu * N * veps**2 / q**3
+    return g, _sum_rows(Ms, sl)
+
+
+def _sum_rows(Ms, sl):
+    """The rows of the sliding dofs ``Ms`` summed into the distinct reduced rows ``sl.rows``."""
+    if sl.distinct_rows:
+        return Ms[np.argsort(sl.at)]
+    M = np.zeros((sl.rows.size, Ms.shape[1]))
+    np.add.at(M, sl.at, Ms)
+    return M
 
 
 def _rows_update_solver(lu, rows, n):
@@ -192,50 +277,57 @@ def solve_quasistatic(A, b, dofs: DofSets, punch_force: float, regularization: f
     """
     nb = normal_load
     T = dofs.T
-    Tt = dofs.Tt
     fp = np.zeros(T.shape[1])
     if dofs.rigid:
         fp[-1] = punch_force
-    K0 = (Tt @ A @ T).tocsc()
+    K0 = dofs.reduce_matrix(A)  # T^t A T
     lu = splu(K0)
-    x = lu.solve(Tt @ b + fp)
-    u = T @ x
+    rhs = dofs.to_reduced(b) + fp
+    x = lu.solve(rhs)
+    u = dofs.to_full(x)
     it = 0
     g = np.zeros(dofs.n)
     if dofs.friction:
         vmax = np.max(np.abs(u))
         veps = regularization * vmax if vmax > 0 else 1.0
-        rows, tang, row_of = dofs.sliding
+        sl = dofs.sliding
+        rows, tang = sl.rows, sl.tangential
         solve = _rows_update_solver(lu, rows, T.shape[1])
-        A_rows = [(A[s.normal] @ T).toarray() for s in dofs.friction]
-        red_t = dofs.reduced[tang]
+        A_rows = dofs.reduce_columns(A[sl.normal].toarray())
         hist = []
         for it in range(1, maxiter + 1):
             R = A @ u - b
             if it <= 2:  # Picard: friction as a lagged drag coefficient
                 g = _friction(u, R, dofs, veps, False, b=nb)
                 c = np.divide(g[tang], u[tang], out=np.zeros(tang.size), where=u[tang] != 0)
-                M = np.zeros((rows.size, T.shape[1]))
-                np.add.at(M, (row_of, red_t), c)
-                x_new = solve(M, Tt @ b + fp)
+                Ms = np.zeros((tang.size, T.shape[1]))
+                Ms[np.arange(tang.size), sl.red] = c
+                x_new = solve(_sum_rows(Ms, sl), rhs)
             else:  # Newton on F(x) = T^t (A T x - b + g(T x)) - fp, backtracking on |F|
                 g, M = _friction(u, R, dofs, veps, True, A_rows, b=nb)
-                F = Tt @ (R + g) - fp
+                F_R = dofs.to_reduced(R) - fp
+                F = F_R + dofs.to_reduced(g)
                 step = solve(M, F)
+                # along x - lam step, only the sliding dofs and their normal forces enter the
+                # friction: R(x - lam step) = R(x) - lam A T step, v_t = (x - lam step)[red]
+                A_step = A @ dofs.to_full(step)
+                F_step = dofs.to_reduced(A_step)
+                Rn = sl.normal_force(R, nb)
+                Rn_step = np.where(sl.prescribed, 0.0, -sl.normal_sign * A_step[sl.normal])  # a prescribed N is fixed
                 f0 = np.linalg.norm(F)
                 lam = 1.0
                 for _ in range(30):
                     x_new = x - lam * step
-                    u_new = T @ x_new
-                    R_new = A @ u_new - b
-                    F_new = Tt @ (R_new + _friction(u_new, R_new, dofs, veps, False, b=nb)) - fp
+                    N_new = np.maximum(Rn - lam * Rn_step, 0.0)
+                    g_t = coulomb_regularized(x_new[sl.red], N_new, sl.mu, veps)
+                    F_new = F_R - lam * F_step + np.bincount(sl.red, weights=g_t, minlength=x.size)
                     if np.linalg.norm(F_new) < f0 or lam < 1e-6:
                         break
                     lam *= 0.5
             dx = np.max(np.abs(x_new - x))
             hist.append(dx / max(np.max(np.abs(x_new)), 1e-300))
             x = x_new
-            u = T @ x
+            u = dofs.to_full(x)
             if it > 2 and dx <= tol * max(np.max(np.abs(x)), 1e-300):
                 break
         else:

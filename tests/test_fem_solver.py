@@ -26,7 +26,7 @@ def test_friction_rows_are_the_jacobian_and_the_woodbury_solve_is_exact(punch):
     K0 = (Tt @ A @ T).tocsc()
     x = rng.standard_normal(T.shape[1]) * 1e-6
     veps = 1e-8
-    A_rows = [(A[s.normal] @ T).toarray() for s in d.friction]
+    A_rows = d.reduce_columns(A[d.sliding.normal].toarray())
 
     def F(x, veps=veps):
         u = T @ x
@@ -35,7 +35,7 @@ def test_friction_rows_are_the_jacobian_and_the_woodbury_solve_is_exact(punch):
 
     u = T @ x
     _, M = _friction(u, A @ u - b, d, veps, True, A_rows, b=b)
-    rows = d.sliding[0]
+    rows = d.sliding.rows
     E = sp.csr_matrix((np.ones(rows.size), (rows, np.arange(rows.size))), shape=(T.shape[1], rows.size))
     K = (K0 + E @ sp.csr_matrix(M)).toarray()
     for _ in range(3):  # directional derivatives by central differences
