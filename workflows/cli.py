@@ -1,8 +1,11 @@
 """The ``multisinter`` command line (``python -m workflows`` is the same program).
 
 Subcommands are registered in :data:`COMMANDS` (name -> function adding the subparser and setting
-``func``): ``run`` (one scene), ``sweep`` (a task sweep on dask), ``multiscale`` (the pipeline of
-:mod:`workflows.pipeline`), ``report`` and ``calibrate`` (:mod:`workflows.calibrate`).
+``func``): ``run`` (one scene; ``--checkpoint`` / ``--resume`` for hot pressing), ``sweep`` (a task
+sweep on dask), ``multiscale`` (the pipeline of :mod:`workflows.pipeline`), ``fem`` (its FE stage
+alone), ``fe2`` (:func:`workflows.fe2.run_fe2_workflow`), ``report``, ``calibrate``
+(:mod:`workflows.calibrate`) and ``check`` (validate a file with the loader of the command that
+runs it and print the resolved parameters, writing nothing).
 
 Every command checks everything it can before any work starts, and a problem found then is exit
 status 2 with a message naming the ``section.key``, option or path, and nothing written: the scene
@@ -15,7 +18,8 @@ folder still to be created, must be a writable folder; probed with a file remove
 
 Every subcommand takes ``--log-level`` (DEBUG | INFO | WARNING | ERROR | CRITICAL, default INFO):
 the ``multisinter`` log (:mod:`workflows.logs`: progress, status, failed tasks) goes to stderr
-from that level up; ``sweep`` and ``multiscale`` also write it to ``DIR/run.log``. The commands
+from that level up; ``sweep``, ``multiscale``, ``calibrate``, ``fem`` and ``fe2`` also write it to
+``DIR/run.log``. The commands
 print only their own summary lines to stdout.
 """
 from __future__ import annotations
@@ -820,7 +824,7 @@ def build_parser() -> argparse.ArgumentParser:
         p = add(sub)
         p.add_argument("--log-level", metavar="LEVEL", default="INFO", type=str.upper, choices=LEVELS,
                        help="log on stderr from this level up: " + " | ".join(LEVELS) + " (default: INFO); "
-                            "sweep and multiscale also write the log to DIR/run.log")
+                            "the commands with a run folder (-o DIR) also write the log to DIR/run.log")
     return parser
 
 
