@@ -61,6 +61,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from dem.material import T_SINTER
+
 from .scenefile import (CELSIUS_OFFSET, MAX_PARTICLES, SCHEMA as SCENE_SCHEMA, Key, SceneError, _check_sintering_temperature,
                         _check_value, _suggest, deep_merge, parse_toml, read_text_file, resolve_material_file,
                         unknown_key_message)
@@ -381,7 +383,7 @@ def _material_of(path, label, mat):
 def _check_protocol(path, label, pr, material):
     """A [protocol]-like table: its keys, the hold temperature in [T_switch, T_m), the schedule."""
     vals = _check_table(path, label, pr, WORKFLOW_SCHEMA["protocol"], celsius={"T_sinter"})
-    T = vals.get("T_sinter", 1673.15)
+    T = vals.get("T_sinter", T_SINTER)
     if not (material.T_switch <= T < material.melting_point):
         shown = f"{T - CELSIUS_OFFSET:g} degC" if "T_sinter_C" in pr else f"{T:g} K"
         raise _err(path, f"{label}.T_sinter", T, f"must lie in [T_switch = {material.T_switch:g} K, T_m = "
@@ -544,7 +546,7 @@ class Workflow:
         """The schedule of an FE^2 run: the isothermal hold of [protocol] (one stage, "sintering")."""
         from dem.schedule import ProcessSchedule, Stage
         pr = self.section("protocol")
-        T, p = pr.get("T_sinter", 1673.15), pr.get("pressure", 30e6)
+        T, p = pr.get("T_sinter", T_SINTER), pr.get("pressure", 30e6)
         return ProcessSchedule((Stage("sintering", pr.get("hold", 1800.0), T, T, p, p),))
 
     def fe2_options(self) -> tuple[dict, dict]:
@@ -743,7 +745,7 @@ def _cross_checks(kind, cfg, path):
     pr = cfg.get("protocol", {})
     if kind == "fe2":
         _fe2_checks(cfg, path)
-    T = pr.get("T_sinter", 1673.15)
+    T = pr.get("T_sinter", T_SINTER)
     if not (material.T_switch <= T < material.melting_point):
         shown = f"{T - CELSIUS_OFFSET:g} degC" if "T_sinter" in pr else f"{T:g} K"
         raise _err(path, "protocol.T_sinter", T, f"must lie in [T_switch = {material.T_switch:g} K, T_m = "
