@@ -24,6 +24,7 @@ from .packing import (cube_for_fraction, height_for_fraction, random_loose_box, 
 from .versions import library_versions
 from .simulation import SETTLE_FORCE_RATIO, ContactModel, Simulation, SimulationError, Walls
 from .sintering import DEFAULT_CAP, DEFAULT_LAW
+from .time_scaling import TimeScalingController, factor_for_rate, inertia_number
 
 VERSION = "0.1.0"
 
@@ -251,7 +252,8 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
     rho_s = material.density * mass_scaling
     Fs0 = math.pi * material.surface_energy * 4 * R * scale * (1 - math.cos(0.5 * material.dihedral_angle))
     t_phys = 0.0
-    s_t = 1.0
+    # the factor at which the physical approach rate has the target inertia number, 0.5x..2x per chunk
+    scaling = TimeScalingController(1.0, inertia_target, chunk_steps)
     rec = {k: [] for k in ("t", "delta", "a", "NM", "dv", "st", "ke", "state")}
     t_rec = np.geomspace(duration * 1e-4, duration, int(n_output))
     k_rec = 0
@@ -259,19 +261,14 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
     def delta_now():
         return 2 * sim.radius[0] - float(np.linalg.norm(sim.pos[1] - sim.pos[0]))
 
-    sim.time_scaling = s_t
+    sim.time_scaling = scaling.factor
     steps = 0
     if particle_output is not None:
         particle_output.begin(sim, 0.0)
     while t_phys < duration and steps < max_steps:
-        n = chunk_steps
         # land exactly on the next record: this chunk uses a slightly smaller factor s_c
         t_next = t_rec[k_rec] if k_rec < len(t_rec) else duration
-        remaining = t_next - t_phys
-        s_c = s_t
-        if remaining <= n * s_t * sim.dt:
-            n = max(1, int(math.ceil(remaining / (s_t * sim.dt))))
-            s_c = remaining / (n * sim.dt)
+        n, s_c = scaling.plan(t_next - t_phys, sim.dt)
         sim.time_scaling = s_c
         d_before = delta_now()
         t_sim_a = sim.t
@@ -290,7 +287,7 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
             rec["NM"].append(float(NM[0]) if len(NM) else 0.0)
             rec["dv"].append(float(dv[0]) if len(dv) else 0.0)
             rec["state"].append(float(st[0]) if len(st) else 0.0)
-            rec["st"].append(s_t)
+            rec["st"].append(scaling.factor)
             rec["ke"].append(sim.kinetic_energy)
             k_rec += 1
             if particle_output is not None:
@@ -300,12 +297,7 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
         rate_sim = abs(d_after - d_before) / (dt_used * n) / (2 * R)
         p = max(load + Fs0, 1e-30) / (2 * R) ** 2
         t_in = 2 * R * math.sqrt(rho_s / p)
-        if rate_sim > 0:
-            rate_phys = rate_sim / s_c
-            target = inertia_target / (t_in * rate_phys)
-            s_t = float(np.clip(target, 0.5 * s_t, 2.0 * s_t))
-        else:
-            s_t *= 2.0
+        scaling.update(factor_for_rate(rate_sim / s_c, t_in, inertia_target) if rate_sim > 0 else None)
     if t_phys < duration * (1 - 1e-9):
         cause = f"two-particle sintering reached max_steps = {max_steps} at t = {t_phys:.3e} s"
         raise SimulationError(cause, sim.step, sim.t, sim._save_failure(sim.snapshot(), cause))
@@ -450,11 +442,6 @@ def generate_die_packing(n_particles=1751, die_diameter=200e-6, *, material: Mat
         raise SimulationError(cause, sim.step, sim.t, sim._save_failure(sim.snapshot(), cause))
     h = sim.walls.point[1, 2] - sim.walls.point[0, 2]
     return DiePacking(sim.pos.copy(), sim.radius.copy(), R, float(h), int(seed))
-
-
-def inertia_number(strain_rate, d, density, pressure):
-    """``I = |eps_dot| d sqrt(rho / p)`` (SPEC 4)."""
-    return abs(strain_rate) * d * math.sqrt(density / max(pressure, 1e-30))
 
 
 def die(packing: DiePacking | None = None, material: Material | None = None,
