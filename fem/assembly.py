@@ -92,29 +92,26 @@ class Assembly:
 
     # -- forms ----------------------------------------------------------------------------------
     # A first-order bilinear form is f(v, w) = sum_ab C_ab(x) F_a(v) F_b(w) over the six features
-    # F = (v_r, v_z, dv_r/dr, dv_r/dz, dv_z/dr, dv_z/dz) of each argument; C_ab is the form itself on
-    # the unit features (a field whose feature a is 1 and the others 0). The local basis function
-    # 2k + c is phi_k e_c: its features are phi_k (value c) and grad phi_k (gradient row c).
-    _FEATURE = np.array([[0, 2, 3], [1, 4, 5]])  # feature of (component c, [value, d/dr, d/dz])
-
+    # F = (v_r, dv_r/dr, dv_r/dz, v_z, dv_z/dr, dv_z/dz) of each argument, feature 3c + a: component
+    # c, a = value, d/dr, d/dz; C_ab is the form itself on the unit features (a field whose feature a
+    # is 1 and the others 0). The local basis function 2k + c is phi_k e_c: its features are phi_k
+    # (value of component c) and grad phi_k (gradient row c).
     @staticmethod
     def _units(axis):
         val = np.zeros((2, 6))
         grd = np.zeros((2, 2, 6))
-        val[0, 0] = val[1, 1] = 1.0
         for c in range(2):
+            val[c, 3 * c] = 1.0
             for a in range(2):
-                grd[c, a, 2 + 2 * c + a] = 1.0
+                grd[c, a, 3 * c + 1 + a] = 1.0
         shape = (6, 1) if axis == 0 else (1, 6)
         return DiscreteField(value=val.reshape((2,) + shape + (1, 1)), grad=grd.reshape((2, 2) + shape + (1, 1)))
 
     def _coefficients(self, form, g: Geometry, *units, **coeffs):
         """The form on the unit features, times dx, by (component, value/d/dr/d/dz) per argument:
         (2, 3, 2, 3, ne, nq) for a bilinear form (trial first), (2, 3, ne, nq) for a linear one."""
-        C = form.form(*units, SimpleNamespace(x=g.x, **coeffs))
-        C = np.broadcast_to(C, (6,) * len(units) + g.dx.shape) * g.dx
-        F = self._FEATURE
-        return C[F][:, :, F] if len(units) == 2 else C[F]
+        C = form.form(*units, SimpleNamespace(x=g.x, **coeffs)) * g.dx
+        return np.broadcast_to(C, (6,) * len(units) + g.dx.shape).reshape((2, 3) * len(units) + g.dx.shape)
 
     def _shape(self, g: Geometry):
         """(3, nb, ne, nq): value, d/dr and d/dz of the scalar basis functions."""

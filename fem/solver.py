@@ -182,6 +182,11 @@ class Sliding:
     def distinct_rows(self) -> bool:
         return self.rows.size == self.red.size
 
+    @cached_property
+    def row_order(self) -> np.ndarray:
+        """The sliding dof of each row of ``rows`` (when ``distinct_rows``)."""
+        return np.argsort(self.at)
+
     @classmethod
     def build(cls, dofs: "DofSets"):
         surf = dofs.friction
@@ -244,7 +249,7 @@ def _friction(u, R, dofs, veps, jacobian, A_rows=None, b=None):
 def _sum_rows(Ms, sl):
     """The rows of the sliding dofs ``Ms`` summed into the distinct reduced rows ``sl.rows``."""
     if sl.distinct_rows:
-        return Ms[np.argsort(sl.at)]
+        return Ms[sl.row_order]
     M = np.zeros((sl.rows.size, Ms.shape[1]))
     np.add.at(M, sl.at, Ms)
     return M
