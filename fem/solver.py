@@ -130,25 +130,17 @@ class DofSets:
         k = self._kept
         return np.bincount(self.reduced[k], weights=v[k], minlength=self.T.shape[1])
 
-    def reduce_matrix(self, A) -> sp.csc_matrix:
-        """``T^t A T`` of a sparse ``A`` by one scatter of ``A.data``; the map from ``A``'s sparsity
-        pattern to the reduced one is built on the first call and kept while the pattern is the
-        same (the die model assembles every matrix into one fixed pattern)."""
+    def factorize(self, A):
+        """LU factorization of the reduced matrix ``T^t A T`` (an object with ``solve(f)`` for a
+        vector or the columns of an array), by :class:`Reduction` (built for ``A``'s sparsity
+        pattern on the first call, kept while the pattern is the same: the die model assembles
+        every matrix into one fixed pattern)."""
         A = A.tocsr()
-        c = self.__dict__.get("_reduction")
-        if c is None or not (np.array_equal(c[0], A.indptr) and np.array_equal(c[1], A.indices)):
-            m = self.T.shape[1]
-            r = self.reduced[np.repeat(np.arange(self.n), np.diff(A.indptr))]
-            k = self.reduced[A.indices]
-            keep = (r >= 0) & (k >= 0)
-            uniq, slot = np.unique(k[keep].astype(np.int64) * m + r[keep], return_inverse=True)  # column-major
-            c = (A.indptr.copy(), A.indices.copy(), keep, slot, (uniq % m).astype(np.int32),
-                 np.searchsorted(uniq // m, np.arange(m + 1)).astype(np.int32))
-            object.__setattr__(self, "_reduction", c)
-        _, _, keep, slot, indices, indptr = c
-        data = np.bincount(slot, weights=A.data[keep], minlength=indices.size)
-        m = self.T.shape[1]
-        return sp.csc_matrix((data, indices, indptr), shape=(m, m))
+        red = self.__dict__.get("_reduction")
+        if red is None or not red.matches(A):
+            red = Reduction(self, A)
+            object.__setattr__(self, "_reduction", red)
+        return red.factorize(A)
 
     def reduce_columns(self, Md) -> np.ndarray:
         """``Md T`` of a dense ``Md`` (rows of a full matrix): its reduced columns."""
@@ -160,6 +152,98 @@ class DofSets:
     @cached_property
     def sliding(self) -> "Sliding":
         return Sliding.build(self)
+
+
+BAND_MAX = 64  # widest half-bandwidth factorized as a band (LAPACK gbtrf); wider: SuperLU
+
+
+class Reduction:
+    """``T^t A T`` of matrices with one sparsity pattern, by one scatter of ``A.data``, and its LU.
+
+    Banded (the default mesh): the reduced dofs but the rigid punch's are put in the reverse
+    Cuthill-McKee order of their pattern, a band of half-width ``kl``, factorized by LAPACK
+    ``gbtrf`` (partial pivoting; no fill-reducing analysis per matrix); the punch dof, tied to every
+    top dof (a dense row and column), is eliminated by its Schur complement: for
+    ``K = [[K11, k12], [k21, k22]]``, ``x2 = (f2 - k21 K11^-1 f1) / (k22 - k21 K11^-1 k12)`` and
+    ``x1 = K11^-1 (f1 - k12 x2)``. Wider than ``BAND_MAX`` (fine meshes): SuperLU on the CSC matrix.
+    """
+
+    def __init__(self, dofs: "DofSets", A):
+        from scipy.sparse.csgraph import reverse_cuthill_mckee
+
+        m = dofs.T.shape[1]
+        self.indptr, self.indices, self.m = A.indptr.copy(), A.indices.copy(), m
+        r = dofs.reduced[np.repeat(np.arange(dofs.n), np.diff(A.indptr))]
+        k = dofs.reduced[A.indices]
+        self.keep = (r >= 0) & (k >= 0)
+        r, k = r[self.keep], k[self.keep]
+        uniq, self.slot = np.unique(k.astype(np.int64) * m + r, return_inverse=True)  # CSC: column-major
+        self.csc = ((uniq % m).astype(np.int32), np.searchsorted(uniq // m, np.arange(m + 1)).astype(np.int32))
+        nb = m - 1 if dofs.rigid else m  # the band: every reduced dof but the punch's
+        inner = (r < nb) & (k < nb)
+        pat = sp.csr_matrix((np.ones(int(inner.sum())), (r[inner], k[inner])), shape=(nb, nb))
+        self.order = reverse_cuthill_mckee((pat + pat.T).tocsr(), symmetric_mode=True).astype(int)
+        at = np.empty(nb, int)
+        at[self.order] = np.arange(nb)  # position of each band dof in the order
+        i, j = at[np.minimum(r, nb - 1)], at[np.minimum(k, nb - 1)]
+        self.kl = int(np.max(np.abs(i - j)[inner], initial=0))
+        self.banded = self.kl <= BAND_MAX and nb > 0
+        self.nb, self.rigid, self.ld = nb, dofs.rigid, 3 * self.kl + 1  # gbtrf: kl more rows for the pivots' fill
+        nband = self.ld * nb
+        # flat index of every entry: the band (row 2 kl + i - j, column j), then k12, k21, k22
+        self.target = np.select([inner, (r < nb) & (k == nb), (r == nb) & (k < nb)],
+                                [(2 * self.kl + i - j) * nb + j, nband + i, nband + nb + j], nband + 2 * nb)
+        self.size = nband + 2 * nb + 1
+
+    def matches(self, A) -> bool:
+        return np.array_equal(self.indptr, A.indptr) and np.array_equal(self.indices, A.indices)
+
+    def matrix(self, A) -> sp.csc_matrix:
+        """``T^t A T`` (CSC) of a matrix with this pattern."""
+        m = self.m
+        data = np.bincount(self.slot, weights=A.data[self.keep], minlength=self.csc[0].size)
+        return sp.csc_matrix((data, *self.csc), shape=(m, m))
+
+    def factorize(self, A):
+        if not self.banded:
+            return splu(self.matrix(A))
+        return _BorderedBandLU(self, np.bincount(self.target, weights=A.data[self.keep], minlength=self.size))
+
+
+class _BorderedBandLU:
+    """The LU of :class:`Reduction` (banded case): ``solve(f)`` in the reduced dofs' order."""
+
+    def __init__(self, red: Reduction, data):
+        from scipy.linalg.lapack import dgbtrf
+
+        n, kl = red.nb, red.kl
+        ab = data[: red.ld * n].reshape(red.ld, n)
+        self.red = red
+        self.lu, self.piv, info = dgbtrf(ab, kl, kl, overwrite_ab=True)
+        if info != 0:
+            raise RuntimeError(f"Factor is exactly singular (gbtrf info {info})")
+        if red.rigid:
+            off = red.ld * n
+            self.k12, self.k21, k22 = data[off: off + n], data[off + n: off + 2 * n], data[off + 2 * n]
+            self.w = self._band_solve(self.k12)
+            self.schur = k22 - self.k21 @ self.w
+
+    def _band_solve(self, f):
+        from scipy.linalg.lapack import dgbtrs
+
+        x, info = dgbtrs(self.lu, self.red.kl, self.red.kl, f, self.piv)
+        return x
+
+    def solve(self, f):
+        red = self.red
+        x = np.empty_like(f, dtype=float)
+        y = self._band_solve(f[red.order])
+        if red.rigid:
+            x2 = (f[-1] - self.k21 @ y) / self.schur
+            y = y - (self.w[:, None] * x2 if y.ndim == 2 else self.w * x2)
+            x[-1] = x2
+        x[red.order] = y
+        return x
 
 
 @dataclass(frozen=True)
@@ -285,8 +369,7 @@ def solve_quasistatic(A, b, dofs: DofSets, punch_force: float, regularization: f
     fp = np.zeros(T.shape[1])
     if dofs.rigid:
         fp[-1] = punch_force
-    K0 = dofs.reduce_matrix(A)  # T^t A T
-    lu = splu(K0)
+    lu = dofs.factorize(A)  # of T^t A T
     rhs = dofs.to_reduced(b) + fp
     x = lu.solve(rhs)
     u = dofs.to_full(x)

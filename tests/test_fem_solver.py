@@ -66,3 +66,24 @@ def _fp(d, punch_force):
     if d.rigid:
         fp[-1] = punch_force
     return fp
+
+
+@pytest.mark.parametrize("punch", ["rigid", "flexible"])
+@pytest.mark.parametrize("band_max", [64, 0])  # 0: SuperLU
+def test_reduced_matrix_and_its_factorization(punch, band_max, monkeypatch):
+    import fem.solver as solver
+
+    monkeypatch.setattr(solver, "BAND_MAX", band_max)
+    m = DieModel(OlevskyMaterial(), ProcessSchedule.hot_pressing(30e6), DieConfig(nr=6, nz=3, punch=punch))
+    d = m.dofs
+    g = m.assembly.geometry(m.mesh0.doflocs)
+    rng = np.random.default_rng(2)
+    A = m.assembly.bilinear(viscous_power, g, G=rng.uniform(1, 2, g.dx.shape), K=rng.uniform(1, 5, g.dx.shape))
+    red = solver.Reduction(d, A)
+    assert red.banded == (band_max > 0)
+    K0 = (d.Tt @ A @ d.T).tocsc()
+    assert abs(red.matrix(A) - K0).max() <= 1e-14 * abs(K0).max()
+    lu = d.factorize(A)
+    for f in (rng.standard_normal(K0.shape[0]), rng.standard_normal((K0.shape[0], 3))):
+        ref = spsolve(K0, f).reshape(f.shape)
+        assert np.allclose(lu.solve(f), ref, rtol=0, atol=1e-12 * np.abs(ref).max())
