@@ -37,6 +37,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+import dask.array  # noqa: E402,F401  xarray imports it on the first Dataset it builds (0.5 s); the pipeline has it loaded
 import numpy as np  # noqa: E402
 import xarray as xr  # noqa: E402
 
@@ -150,6 +151,7 @@ def main(argv=None):
     ap.add_argument("--save", help="write the density fields to FILE_<material>.nc (with this run's timing row)")
     ap.add_argument("--baseline", help="compare with FILE_<material>.nc written by --save")
     ap.add_argument("--label", default=None, help="label of this run's rows (default: 'after' with --baseline, else 'this run')")
+    ap.add_argument("--note", action="append", default=[], help="a line added under the table (repeatable)")
     ap.add_argument("--no-profile", action="store_true")
     ap.add_argument("--out", default=str(OUT))
     args = ap.parse_args(argv)
@@ -187,6 +189,7 @@ def main(argv=None):
              "difference: max |rho - rho_before| of the cell relative density over all cells and records.", "",
              head, "|" + "---|" * (head.count("|") - 1)]
     lines += table_rows(before, "before") + table_rows(rows, label)
+    notes += [f"- {n}" for n in args.note]
     if notes:
         lines += [""] + notes
     if prof:
