@@ -24,7 +24,7 @@ from .packing import (cube_for_fraction, height_for_fraction, random_loose_box, 
 from .versions import library_versions
 from .simulation import SETTLE_FORCE_RATIO, ContactModel, Simulation, SimulationError, Walls
 from .sintering import DEFAULT_CAP, DEFAULT_LAW
-from .time_scaling import TimeScalingController, factor_for_rate, inertia_number
+from .time_scaling import LogRateWindow, TimeScalingController, factor_for_rate, inertia_number
 
 VERSION = "0.1.0"
 
@@ -342,15 +342,6 @@ class DiePacking:
                    float(ds.attrs["height"]), int(ds.attrs["seed"]))
 
 
-def _slope(t, y):
-    """Least-squares slope of ``y`` against ``t`` (two points or more; 0 if ``t`` does not advance)."""
-    t = np.asarray(t, dtype=float)
-    y = np.asarray(y, dtype=float)
-    tc = t - t.mean()
-    den = float(np.dot(tc, tc))
-    return float(np.dot(tc, y - y.mean()) / den) if den > 0 else 0.0
-
-
 def _die_walls(R, height):
     return Walls.build([
         {"name": "bottom", "kind": "plane", "point": [R, R, 0.0], "normal": [0, 0, 1]},
@@ -661,12 +652,13 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
     out = {k: [] for k in keys}
     t_rec = np.concatenate([np.linspace(b[k], b[k + 1], n_output + 1)[1:] for k in range(len(schedule.stages))])
     resumed = checkpoint is not None and os.path.exists(checkpoint)
+    # s_t I_target / I from the windowed punch rate, at most 2x per 200 steps (the servo can follow)
+    scaling = TimeScalingController(None, inertia_target, int(chunk_steps), max_change=2.0, change_steps=200.0,
+                                    window=LogRateWindow(rate_window))
     if resumed:
         extra = sim.restore_checkpoint(checkpoint)
-        t_phys, s_t, k_rec = float(extra["t_phys"]), float(extra["s_t"]), int(extra["k_rec"])
-        win_stage = int(extra["win_stage"])
-        win_t, win_lnh = np.atleast_1d(extra["win_t"]).tolist(), np.atleast_1d(extra["win_lnh"]).tolist()
-        win_k = [int(x) for x in np.atleast_1d(extra["win_k"])]
+        t_phys, k_rec = float(extra["t_phys"]), int(extra["k_rec"])
+        scaling.restore(extra)
         if k_rec > 0:
             for k in keys:
                 vals = np.atleast_1d(extra.get(f"rec_{k}", np.full(k_rec, np.nan)))  # NaN: written before the key
@@ -676,14 +668,12 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
         t_phys = 0.0
         # first guess of the time scaling: the loading ramp at the target inertia number (15 % strain)
         rate0 = inertia_target / d_mean * math.sqrt(p_max / rho_s)
-        s_t = schedule.stages[0].duration / (0.15 / rate0)
+        scaling.factor = schedule.stages[0].duration / (0.15 / rate0)
         k_rec = 0
-        win_stage, win_t, win_lnh, win_k = -1, [], [], []  # the controller's window: physical time, ln h, step
 
     def save():
-        extra = {"t_phys": t_phys, "s_t": s_t, "k_rec": k_rec, "win_stage": win_stage,
-                 "win_t": np.asarray(win_t, dtype=float), "win_lnh": np.asarray(win_lnh, dtype=float),
-                 "win_k": np.asarray(win_k, dtype=np.int64)}
+        ts = scaling.state()  # s_t and the rate window (win_stage, win_t, win_lnh, win_k)
+        extra = {"t_phys": t_phys, "s_t": ts.pop("s_t"), "k_rec": k_rec, **ts}
         if k_rec > 0:
             for key in keys:
                 extra[f"rec_{key}"] = (np.array([schedule.names.index(x) for x in out[key]]) if key == "stage"
@@ -702,20 +692,15 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
         k = int(schedule.stage_index(t_phys))
         st = schedule.stages[k]
         t_stage_end = b[k + 1]
-        if k != win_stage:  # a new stage: the rate window starts afresh
-            win_stage, win_t, win_k = k, [t_phys], [sim.step]
-            win_lnh = [math.log(sim.walls.point[1, 2] - sim.walls.point[0, 2])]
+        window = scaling.window
+        if k != window.stage:  # a new stage: the rate window starts afresh
+            window.start(k, t_phys, sim.walls.point[1, 2] - sim.walls.point[0, 2], sim.step)
         # the stage sets an upper bound on the time scaling
-        s_t = min(s_t, st.duration / (min_steps_per_stage * sim.dt))
+        scaling.cap(st.duration / (min_steps_per_stage * sim.dt))
         dt = sim.dt
         t_next = t_rec[k_rec] if k_rec < len(t_rec) else T_end
-        remaining = min(t_next, t_stage_end) - t_phys
-        n = int(chunk_steps)
-        s_c = s_t  # the factor of this chunk
-        if remaining <= n * s_t * dt:
-            # land exactly on the record / stage end: this chunk uses a slightly smaller factor
-            n = max(1, int(math.ceil(remaining / (s_t * dt))))
-            s_c = remaining / (n * dt)
+        # land exactly on the record / stage end: this chunk uses a slightly smaller factor s_c
+        n, s_c = scaling.plan(min(t_next, t_stage_end) - t_phys, dt)
         T_rate = (st.T_end - st.T_start) / st.duration
         sim.time_scaling = s_c
         T_a = float(schedule.temperature(t_phys))
@@ -745,15 +730,10 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
             t_phys = t_stage_end
             sim.set_temperature(float(schedule.temperature(t_phys)), rate=T_rate * s_c)
         hh, V, top, bot, wall = _die_state(sim, float(sim.walls.radius[2]))
-        win_t.append(t_phys)
-        win_lnh.append(math.log(hh))
-        win_k.append(sim.step)
-        while len(win_k) > 2 and win_k[1] <= sim.step - rate_window:  # keep the last rate_window steps
-            del win_t[0], win_lnh[0], win_k[0]
-        rate_phys = abs(_slope(win_t, win_lnh)) + material.thermal_expansion * abs(T_rate)
-        I = inertia_number(rate_phys * s_t, d_mean, rho_s, max(p_b, 0.05 * p_max))
-        f_max = 2.0 ** (n / 200.0)  # at most 2x per 200 steps
-        s_t = float(np.clip(s_t * inertia_target / I, s_t / f_max, s_t * f_max)) if I > 0 else s_t * f_max
+        window.add(t_phys, hh, sim.step)  # keeps the last rate_window steps
+        rate_phys = window.rate() + material.thermal_expansion * abs(T_rate)
+        I = inertia_number(rate_phys * scaling.factor, d_mean, rho_s, max(p_b, 0.05 * p_max))
+        scaling.update_from_inertia(I)
         if k_rec < len(t_rec) and t_phys >= t_rec[k_rec] * (1 - 1e-9):
             T_now = sim.temperature()
             state, NM, dv, a = sim.contact_state()
@@ -773,7 +753,7 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
             out["z"].append(sim.coordination_number())
             out["ke"].append(sim.kinetic_energy)
             out["eel"].append(sim.elastic_energy)
-            out["st"].append(s_t)
+            out["st"].append(scaling.factor)
             out["I"].append(I)
             out["h"].append(hh)
             out["bonded"].append(int(bonded.sum()))
