@@ -40,6 +40,8 @@ from dem import kernels as K
 from dem.versions import library_versions
 from dem.sintering import DEFAULT_CAP, DEFAULT_LAW
 from dem.simulation import SETTLE_FORCE_RATIO, ContactModel, Simulation
+from dem.recording import Recorder
+from dem.time_scaling import TimeScalingController, inertia_number
 
 __all__ = ["Control", "RVE", "CONTROLS", "run_rve_case", "generate_rve", "SettlingError", "SETTLE_MAX_STEPS"]
 
@@ -184,8 +186,33 @@ class SettlingError(RuntimeError):
     """A packing that did not come to rest within its bounded number of steps."""
 
 
-def _var(dims, data, units, long_name):
-    return (dims, np.asarray(data), {"units": units, "long_name": long_name})
+def _recorder() -> Recorder:
+    """The variables :meth:`RVE.run` records (one value per record)."""
+    ij = ("time", "i", "j")
+    rec = Recorder()
+    rec.coordinate("t", "time", "s", "physical time")
+    rec.variable("stress", "stress", "Pa",
+                 "Love-Weber stress (tension positive), mean over the steps since the previous record", dims=ij,
+                 shape=(3, 3))
+    rec.variable("err", "stress_error", "1",
+                 "largest |mean stress - target| of the controlled components / reference stress")
+    rec.derived("mean_stress", "Pa", "mean stress tr(sigma)/3",
+                lambda r: np.trace(np.asarray(r["stress"]).reshape(-1, 3, 3), axis1=1, axis2=2) / 3)
+    rec.variable("D", "strain_rate", "1/s",
+                 "mechanical strain rate sym(log(H_b H_a^-1))/dt minus the thermal rate, since the previous record",
+                 dims=ij, shape=(3, 3))
+    rec.variable("rho", "relative_density", "1", "relative density sum(m) / (rho_theo(T) V)")
+    rec.variable("T", "temperature", "K", "temperature")
+    rec.variable("z", "coordination_number", "1", "mean contacts per particle")
+    rec.variable("neck", "mean_neck_radius", "m", "mean neck radius of bonded contacts")
+    rec.variable("neck_std", "neck_radius_std", "m", "standard deviation of the neck radius")
+    rec.variable("bonded", "bonded_contacts", "1", "number of bonded (sintered) contacts")
+    rec.variable("ke", "kinetic_energy", "J", "kinetic energy of the fluctuating motion (scaled masses)")
+    rec.variable("eel", "elastic_energy", "J", "elastic energy estimate in contacts")
+    rec.variable("st", "time_scaling", "1", "time scaling factor s_t in use")
+    rec.variable("I", "inertia_number", "1", "inertia number of the last chunk")
+    rec.variable("H", "cell", "m", "cell matrix (columns: cell vectors)", dims=ij, shape=(3, 3))
+    return rec
 
 
 class RVE:
@@ -390,14 +417,17 @@ class RVE:
             self.s_t = 1.0 if self.s_t is None else 0.01 * self.s_t
         sim.set_cell_stress_control(control.stress_mask, control.target(0.0), band=self.servo_band * p_ref,
                                     rate_max=3.0 * rate_target, reset=True)
+        # stress and mixed controls adapt the factor: s_c I_target / I of the last chunk, 0.5x..2x
+        # about that chunk's factor s_c; a pure rate control and a run below the switch keep theirs
+        adaptive = not kv_only and (control.mixed or nD == 0)
+        scaling = TimeScalingController(self.s_t, self.inertia_target, self.chunk_steps, about_chunk=True)
         t0 = self.time
         t_end = None if duration is None else t0 + duration
         if t_end is not None:
             marks = np.linspace(t0, t_end, int(n_output) + 1)[1:]
         else:
             marks = np.linspace(rho0, final_density, int(n_output) + 1)[1:]
-        keys = ("t", "T", "rho", "stress", "err", "D", "z", "neck", "neck_std", "bonded", "ke", "eel", "st", "I", "H")
-        out = {k: [] for k in keys}
+        rec = _recorder()
         from tqdm import tqdm
         bar = tqdm(total=len(marks), desc=f"RVE {control.name}", disable=not progress, leave=False)
         S_acc = np.zeros((3, 3))
@@ -418,13 +448,8 @@ class RVE:
                 raise RuntimeError(f"RVE.run ({control.name}): {max_steps} steps used before the end "
                                    f"(t = {self.time:.4g} s, relative density {self.relative_density:.4f}); "
                                    f"raise max_steps or the inertia target")
-            s_t = self.s_t
-            n = self.chunk_steps
-            if t_end is not None:
-                remaining = min(marks[k_mark], t_end) - self.time
-                if remaining <= n * s_t * sim.dt:
-                    n = max(1, int(math.ceil(remaining / (s_t * sim.dt))))
-                    s_t = remaining / (n * sim.dt)
+            # the chunk; with a duration it lands exactly on the next record at a smaller factor
+            n, s_t = scaling.plan(None if t_end is None else min(marks[k_mark], t_end) - self.time, sim.dt)
             sim.time_scaling = s_t
             T_a = self.temperature
             sim.set_temperature(T_a, rate=temperature_rate * s_t)
@@ -444,13 +469,9 @@ class RVE:
             n_acc += n
             # chunk strain rate (simulated) -> inertia number -> next time scaling
             Dm = _log_rate(H_a, sim.H, dt_sim)
-            I = float(np.linalg.norm(Dm)) * self.d_mean * math.sqrt(rho_s / p_ref)
-            if kv_only:
-                pass
-            elif control.mixed or nD == 0:
-                self.s_t = float(np.clip(s_t * self.inertia_target / I, 0.5 * s_t, 2.0 * s_t)) if I > 0 else 2.0 * s_t
-            else:
-                self.s_t = rate_target / nD
+            I = inertia_number(float(np.linalg.norm(Dm)), self.d_mean, rho_s, p_ref)
+            if adaptive:
+                self.s_t = scaling.update_from_inertia(I)
             rho = self.relative_density
             reached = (self.time >= marks[k_mark] * (1 - 1e-12)) if t_end is not None else (rho >= marks[k_mark])
             if t_end is not None and final_density is not None and rho >= final_density:
@@ -467,22 +488,13 @@ class RVE:
             D_rec = _log_rate(H_rec, sim.H, dt_rec) - thermal / dt_rec * np.eye(3)
             state, NM, dv, a2 = sim.contact_state()
             neck = a2[state > 0.5]
-            out["t"].append(self.time)
-            out["T"].append(T_now)
-            out["rho"].append(rho)
-            out["stress"].append(S_acc / max(n_acc, 1))
+            S_mean = S_acc / max(n_acc, 1)
             tgt_mean = tgt_acc / max(n_acc, 1)
-            out["err"].append(float(np.abs(np.where(control.stress_mask, out["stress"][-1] - tgt_mean, 0.0)).max()) / p_ref)
-            out["D"].append(D_rec)
-            out["z"].append(sim.coordination_number())
-            out["neck"].append(float(neck.mean()) if neck.size else 0.0)
-            out["neck_std"].append(float(neck.std()) if neck.size else 0.0)
-            out["bonded"].append(int(neck.size))
-            out["ke"].append(sim.kinetic_energy)
-            out["eel"].append(sim.elastic_energy)
-            out["st"].append(s_t)
-            out["I"].append(I)
-            out["H"].append(sim.H.copy())
+            err = float(np.abs(np.where(control.stress_mask, S_mean - tgt_mean, 0.0)).max()) / p_ref
+            rec.append(t=self.time, T=T_now, rho=rho, stress=S_mean, err=err, D=D_rec, z=sim.coordination_number(),
+                       neck=float(neck.mean()) if neck.size else 0.0, neck_std=float(neck.std()) if neck.size else 0.0,
+                       bonded=int(neck.size), ke=sim.kinetic_energy, eel=sim.elastic_energy, st=s_t, I=I,
+                       H=sim.H.copy())
             S_acc[:] = 0.0
             tgt_acc[:] = 0.0
             n_acc = 0
@@ -503,29 +515,7 @@ class RVE:
                  "strain_rate_target": " ".join(f"{v:.17g}" for v in control.strain_rate.reshape(-1))}
         attrs["multisinter_version"] = VERSION
         attrs |= {f"material_{k}": v for k, v in mat.as_attrs().items()} if hasattr(mat, "as_attrs") else {}
-        ij = {"i": ["x", "y", "z"], "j": ["x", "y", "z"]}
-        stress = np.asarray(out["stress"]).reshape(-1, 3, 3)
-        return xr.Dataset(
-            {"stress": _var(("time", "i", "j"), stress, "Pa",
-                            "Love-Weber stress (tension positive), mean over the steps since the previous record"),
-             "stress_error": _var(("time",), out["err"], "1",
-                                  "largest |mean stress - target| of the controlled components / reference stress"),
-             "mean_stress": _var(("time",), np.trace(stress, axis1=1, axis2=2) / 3, "Pa", "mean stress tr(sigma)/3"),
-             "strain_rate": _var(("time", "i", "j"), np.asarray(out["D"]).reshape(-1, 3, 3), "1/s",
-                                 "mechanical strain rate sym(log(H_b H_a^-1))/dt minus the thermal rate, since the previous record"),
-             "relative_density": _var(("time",), out["rho"], "1", "relative density sum(m) / (rho_theo(T) V)"),
-             "temperature": _var(("time",), out["T"], "K", "temperature"),
-             "coordination_number": _var(("time",), out["z"], "1", "mean contacts per particle"),
-             "mean_neck_radius": _var(("time",), out["neck"], "m", "mean neck radius of bonded contacts"),
-             "neck_radius_std": _var(("time",), out["neck_std"], "m", "standard deviation of the neck radius"),
-             "bonded_contacts": _var(("time",), out["bonded"], "1", "number of bonded (sintered) contacts"),
-             "kinetic_energy": _var(("time",), out["ke"], "J", "kinetic energy of the fluctuating motion (scaled masses)"),
-             "elastic_energy": _var(("time",), out["eel"], "J", "elastic energy estimate in contacts"),
-             "time_scaling": _var(("time",), out["st"], "1", "time scaling factor s_t in use"),
-             "inertia_number": _var(("time",), out["I"], "1", "inertia number of the last chunk"),
-             "cell": _var(("time", "i", "j"), np.asarray(out["H"]).reshape(-1, 3, 3), "m", "cell matrix (columns: cell vectors)")},
-            coords={"time": ("time", np.asarray(out["t"]), {"units": "s", "long_name": "physical time"})} | ij,
-            attrs=attrs)
+        return rec.dataset(coords={"i": ["x", "y", "z"], "j": ["x", "y", "z"]}, attrs=attrs)
 
 
 def _log_rate(Ha, Hb, dt):
