@@ -24,6 +24,7 @@ from .packing import (cube_for_fraction, height_for_fraction, random_loose_box, 
 from .versions import library_versions
 from .simulation import SETTLE_FORCE_RATIO, ContactModel, Simulation, SimulationError, Walls
 from .sintering import DEFAULT_CAP, DEFAULT_LAW
+from .recording import Recorder, variable
 from .time_scaling import LogRateWindow, TimeScalingController, factor_for_rate, inertia_number
 
 VERSION = "0.1.0"
@@ -46,10 +47,6 @@ def _provenance(scene, material: Material, contact: ContactModel, **extra):
     for k, v in extra.items():
         attrs[k] = v if not isinstance(v, bool) else int(v)
     return attrs
-
-
-def _var(dims, data, units, long_name):
-    return (dims, np.asarray(data), {"units": units, "long_name": long_name})
 
 
 # ------------------------------------------------------------------------------------------------
@@ -143,12 +140,12 @@ def two_particle(material: Material | None = None, contact: ContactModel | None 
             ke1 += 0.5 * float(np.sum(sim.inertia[:, None] * sim.omega**2))
         attrs.update(dt=sim.dt, impact_velocity=v0)
         return xr.Dataset(
-            {"contact_time": _var((), t_out - t_in, "s", "measured contact duration"),
-             "kinetic_energy_before": _var((), ke0, "J", "kinetic energy before impact"),
-             "kinetic_energy_after": _var((), ke1, "J", "kinetic energy after separation"),
-             "max_penetration": _var((), max_pen, "m", "largest penetration u"),
-             "penetration": _var(("time",), pens, "m", "penetration u = 2R - d"),
-             "normal_force": _var(("time",), forces, "N", "contact force")},
+            {"contact_time": variable((), t_out - t_in, "s", "measured contact duration"),
+             "kinetic_energy_before": variable((), ke0, "J", "kinetic energy before impact"),
+             "kinetic_energy_after": variable((), ke1, "J", "kinetic energy after separation"),
+             "max_penetration": variable((), max_pen, "m", "largest penetration u"),
+             "penetration": variable(("time",), pens, "m", "penetration u = 2R - d"),
+             "normal_force": variable(("time",), forces, "N", "contact force")},
             coords={"time": ("time", np.asarray(times) - t_in, {"units": "s", "long_name": "time since contact"})},
             attrs=attrs)
 
@@ -193,13 +190,13 @@ def two_particle(material: Material | None = None, contact: ContactModel | None 
                 particle_output.record(sim, float(k + 1), k + 1, last=k == len(u) - 1)
         F = Fe
     ds = xr.Dataset(
-        {"penetration": _var(("sample",), u_out, "m", "penetration u = 2R - d"),
-         "normal_force": _var(("sample",), F, "N", "contact normal force"),
-         "normalized_penetration": _var(("sample",), u_out / (2 * R), "1", "u / 2R"),
-         "normalized_force": _var(("sample",), F / (4 * R**2), "Pa", "F / 4R^2"),
-         "reference_LM_eq3_4": _var(("sample",), ref["LM_eq3_4"], "Pa", "F/4R^2 from Eqs. 2-4 (used)"),
-         "reference_LM_eq21": _var(("sample",), ref["LM_eq21"], "Pa", "F/4R^2 from the paper's Eq. 21 (factor 2 above Eqs. 3-4)"),
-         "reference_HM_eq22": _var(("sample",), ref["HM_eq22"], "Pa", "F/4R^2 from Eq. 22 (= Eq. 5)")},
+        {"penetration": variable(("sample",), u_out, "m", "penetration u = 2R - d"),
+         "normal_force": variable(("sample",), F, "N", "contact normal force"),
+         "normalized_penetration": variable(("sample",), u_out / (2 * R), "1", "u / 2R"),
+         "normalized_force": variable(("sample",), F / (4 * R**2), "Pa", "F / 4R^2"),
+         "reference_LM_eq3_4": variable(("sample",), ref["LM_eq3_4"], "Pa", "F/4R^2 from Eqs. 2-4 (used)"),
+         "reference_LM_eq21": variable(("sample",), ref["LM_eq21"], "Pa", "F/4R^2 from the paper's Eq. 21 (factor 2 above Eqs. 3-4)"),
+         "reference_HM_eq22": variable(("sample",), ref["HM_eq22"], "Pa", "F/4R^2 from Eq. 22 (= Eq. 5)")},
         coords={"sample": np.arange(len(u))}, attrs=attrs)
     ds.attrs["eq21_note"] = ("Eq. 21 of the paper gives F/4R^2 = 2 beta E u/2R, a factor 2 above Eqs. 3-4 "
                              "(F/4R^2 = beta E u/2R for equal spheres); the code uses Eqs. 3-4.")
@@ -254,7 +251,15 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
     t_phys = 0.0
     # the factor at which the physical approach rate has the target inertia number, 0.5x..2x per chunk
     scaling = TimeScalingController(1.0, inertia_target, chunk_steps)
-    rec = {k: [] for k in ("t", "delta", "a", "NM", "dv", "st", "ke", "state")}
+    rec = Recorder()
+    rec.coordinate("t", "time", "s", "physical time")
+    rec.variable("delta", "penetration", "m", "overlap delta = 2R(T) - d")
+    rec.variable("a", "neck_radius", "m", "grain-boundary (neck) radius a")
+    rec.variable("NM", "maxwell_force", "N", "Maxwell branch force N_M")
+    rec.variable("dv", "viscous_overlap", "m", "viscous overlap delta_v")
+    rec.variable("state", "contact_state", "1", "0 Kelvin-Voigt, 1 sintering, 2 bonded, 3 at the neck cap (cap 'stop')")
+    rec.variable("st", "time_scaling", "1", "time scaling factor in use")
+    rec.variable("ke", "kinetic_energy", "J", "kinetic energy (scaled masses)")
     t_rec = np.geomspace(duration * 1e-4, duration, int(n_output))
     k_rec = 0
 
@@ -281,14 +286,9 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
             if abs(t_phys - t_rec[k_rec]) < 1e-9 * t_rec[k_rec]:
                 t_phys = t_rec[k_rec]
             st, NM, dv, a = sim.contact_state()
-            rec["t"].append(t_phys)
-            rec["delta"].append(d_after)
-            rec["a"].append(float(a[0]) if len(a) else 0.0)
-            rec["NM"].append(float(NM[0]) if len(NM) else 0.0)
-            rec["dv"].append(float(dv[0]) if len(dv) else 0.0)
-            rec["state"].append(float(st[0]) if len(st) else 0.0)
-            rec["st"].append(scaling.factor)
-            rec["ke"].append(sim.kinetic_energy)
+            rec.append(t=t_phys, delta=d_after, a=float(a[0]) if len(a) else 0.0,
+                       NM=float(NM[0]) if len(NM) else 0.0, dv=float(dv[0]) if len(dv) else 0.0,
+                       state=float(st[0]) if len(st) else 0.0, st=scaling.factor, ke=sim.kinetic_energy)
             k_rec += 1
             if particle_output is not None:
                 particle_output.record(sim, t_phys, k_rec, last=k_rec == len(t_rec))
@@ -304,17 +304,7 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
     attrs = _provenance("two_particle_sintering", material, contact, radius=R, temperature=temperature, load=load,
                         duration=duration, initial_overlap=initial_overlap, inertia_target=inertia_target,
                         mass_scaling=mass_scaling, sintering_law=sintering_law, neck_cap=neck_cap, steps=steps)
-    return xr.Dataset(
-        {"penetration": _var(("time",), rec["delta"], "m", "overlap delta = 2R(T) - d"),
-         "neck_radius": _var(("time",), rec["a"], "m", "grain-boundary (neck) radius a"),
-         "maxwell_force": _var(("time",), rec["NM"], "N", "Maxwell branch force N_M"),
-         "viscous_overlap": _var(("time",), rec["dv"], "m", "viscous overlap delta_v"),
-         "contact_state": _var(("time",), rec["state"], "1",
-                               "0 Kelvin-Voigt, 1 sintering, 2 bonded, 3 at the neck cap (cap 'stop')"),
-         "time_scaling": _var(("time",), rec["st"], "1", "time scaling factor in use"),
-         "kinetic_energy": _var(("time",), rec["ke"], "J", "kinetic energy (scaled masses)")},
-        coords={"time": ("time", np.asarray(rec["t"]), {"units": "s", "long_name": "physical time"})},
-        attrs=attrs)
+    return rec.dataset(attrs=attrs)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -331,8 +321,8 @@ class DiePacking:
     seed: int
 
     def to_dataset(self):
-        return xr.Dataset({"position": _var(("particle", "xyz"), self.positions, "m", "particle centre"),
-                           "radius": _var(("particle",), self.radii, "m", "particle radius")},
+        return xr.Dataset({"position": variable(("particle", "xyz"), self.positions, "m", "particle centre"),
+                           "radius": variable(("particle",), self.radii, "m", "particle radius")},
                           attrs={"die_radius": self.die_radius, "height": self.height, "seed": self.seed,
                                  "kind": "die_packing"})
 
@@ -538,21 +528,21 @@ def die(packing: DiePacking | None = None, material: Material | None = None,
     attrs["max_kinetic_to_elastic_ratio"] = float(ratio[sel].max()) if sel.any() else float(ratio.max())
     attrs["max_kinetic_to_elastic_ratio_note"] = "maximum of kinetic/elastic energy over samples with target >= 20 % of the final pressure"
     ds = xr.Dataset(
-        {"pressure": _var(("time",), out["target"], "Pa", "target punch pressure"),
-         "punch_stress_top": _var(("time",), out["top"], "Pa", "axial stress on the top punch (compression positive)"),
-         "punch_stress_bottom": _var(("time",), out["bottom"], "Pa", "axial stress on the bottom punch (compression positive)"),
-         "wall_stress": _var(("time",), out["wall"], "Pa", "radial stress on the die wall (compression positive)"),
-         "stress": _var(("time", "i", "j"), np.asarray(out["stress"]), "Pa", "Love-Weber stress (tension positive)"),
-         "relative_density": _var(("time",), out["density"], "1", "relative density sum(m)/(rho_theo V)"),
-         "kinetic_energy": _var(("time",), ke, "J", "kinetic energy (scaled masses)"),
-         "elastic_energy": _var(("time",), eel, "J", "elastic energy in contacts"),
-         "coordination_number": _var(("time",), out["z"], "1", "mean particle-particle contacts per particle"),
-         "inertia_number": _var(("time",), out["inertia"], "1", "inertia number |eps_dot| d sqrt(rho s_m / p)"),
-         "height": _var(("time",), out["height"], "m", "distance between the punches"),
-         "max_overlap": _var(("time",), out["dmax"], "1", "largest overlap / r_eff"),
-         "wall_contacts": _var(("time",), out["nw"], "1", "number of particle-wall contacts"),
-         "dt": _var(("time",), out["dt"], "s", "time step"),
-         "stage": _var(("time",), np.array(["loading"] * len(t)), "", "process stage")},
+        {"pressure": variable(("time",), out["target"], "Pa", "target punch pressure"),
+         "punch_stress_top": variable(("time",), out["top"], "Pa", "axial stress on the top punch (compression positive)"),
+         "punch_stress_bottom": variable(("time",), out["bottom"], "Pa", "axial stress on the bottom punch (compression positive)"),
+         "wall_stress": variable(("time",), out["wall"], "Pa", "radial stress on the die wall (compression positive)"),
+         "stress": variable(("time", "i", "j"), np.asarray(out["stress"]), "Pa", "Love-Weber stress (tension positive)"),
+         "relative_density": variable(("time",), out["density"], "1", "relative density sum(m)/(rho_theo V)"),
+         "kinetic_energy": variable(("time",), ke, "J", "kinetic energy (scaled masses)"),
+         "elastic_energy": variable(("time",), eel, "J", "elastic energy in contacts"),
+         "coordination_number": variable(("time",), out["z"], "1", "mean particle-particle contacts per particle"),
+         "inertia_number": variable(("time",), out["inertia"], "1", "inertia number |eps_dot| d sqrt(rho s_m / p)"),
+         "height": variable(("time",), out["height"], "m", "distance between the punches"),
+         "max_overlap": variable(("time",), out["dmax"], "1", "largest overlap / r_eff"),
+         "wall_contacts": variable(("time",), out["nw"], "1", "number of particle-wall contacts"),
+         "dt": variable(("time",), out["dt"], "s", "time step"),
+         "stage": variable(("time",), np.array(["loading"] * len(t)), "", "process stage")},
         coords={"time": ("time", t, {"units": "s", "long_name": "simulated (scaled) time"}),
                 "physical_time": ("time", t * time_scaling, {"units": "s", "long_name": "process time"}),
                 "i": ["x", "y", "z"], "j": ["x", "y", "z"]},
@@ -649,7 +639,30 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
     keys = ("t", "stage", "T", "p", "top", "bottom", "wall", "density", "solid", "union", "growth", "neck", "z", "ke",
             "eel", "st", "I", "h", "bonded", "steps")
     union_spacing = default_spacing(packing.radii)  # one grid for the whole run (the radii at room temperature)
-    out = {k: [] for k in keys}
+    rec = Recorder(keys)  # the columns in the order of the checkpoint
+    rec.coordinate("t", "time", "s", "physical process time")
+    rec.variable("T", "temperature", "K", "prescribed temperature")
+    rec.variable("p", "pressure", "Pa", "target punch pressure")
+    rec.variable("top", "punch_stress_top", "Pa", "axial stress on the top punch (compression positive)")
+    rec.variable("bottom", "punch_stress_bottom", "Pa", "axial stress on the bottom punch")
+    rec.variable("wall", "wall_stress", "Pa", "radial stress on the die wall")
+    rec.variable("density", "relative_density", "1", "relative density sum(m) / (rho_theo(T) V)")
+    rec.variable("solid", "solid_fraction", "1", "solid fraction with overlap lenses and wall caps subtracted")
+    rec.variable("union", "union_solid_fraction", "1", "solid fraction: the union of the spheres inside the die, "
+                 "measured on a grid of spacing h (attribute spacing, m)", attrs={"spacing": union_spacing})
+    rec.variable("growth", "radius_growth", "1",
+                 "largest relative radius growth of a particle (mass conservation; 0 without)")
+    rec.variable("neck", "mean_neck_radius", "m", "mean neck radius of bonded contacts")
+    rec.variable("bonded", "bonded_contacts", "1", "number of bonded (sintered) contacts")
+    rec.variable("z", "coordination_number", "1", "mean contacts per particle")
+    rec.variable("ke", "kinetic_energy", "J", "kinetic energy (scaled masses)")
+    rec.variable("eel", "elastic_energy", "J", "elastic energy estimate in contacts")
+    rec.variable("st", "time_scaling", "1",
+                 "time scaling factor of the controller (a chunk landing on a record uses a smaller one)")
+    rec.variable("I", "inertia_number", "1", "inertia number at that factor from the filtered physical strain rate")
+    rec.variable("h", "height", "m", "distance between the punches")
+    rec.variable("steps", "steps", "1", "time steps done so far", dtype=np.int64)
+    rec.variable("stage", "stage", "", "process stage")
     t_rec = np.concatenate([np.linspace(b[k], b[k + 1], n_output + 1)[1:] for k in range(len(schedule.stages))])
     resumed = checkpoint is not None and os.path.exists(checkpoint)
     # s_t I_target / I from the windowed punch rate, at most 2x per 200 steps (the servo can follow)
@@ -662,7 +675,7 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
         if k_rec > 0:
             for k in keys:
                 vals = np.atleast_1d(extra.get(f"rec_{k}", np.full(k_rec, np.nan)))  # NaN: written before the key
-                out[k] = [schedule.names[int(v)] for v in vals] if k == "stage" else vals.tolist()
+                rec.columns[k] = [schedule.names[int(v)] for v in vals] if k == "stage" else vals.tolist()
     else:
         sim.run(1)
         t_phys = 0.0
@@ -675,9 +688,9 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
         ts = scaling.state()  # s_t and the rate window (win_stage, win_t, win_lnh, win_k)
         extra = {"t_phys": t_phys, "s_t": ts.pop("s_t"), "k_rec": k_rec, **ts}
         if k_rec > 0:
-            for key in keys:
-                extra[f"rec_{key}"] = (np.array([schedule.names.index(x) for x in out[key]]) if key == "stage"
-                                       else np.asarray(out[key], dtype=float))
+            for key, vals in rec.columns.items():
+                extra[f"rec_{key}"] = (np.array([schedule.names.index(x) for x in vals]) if key == "stage"
+                                       else np.asarray(vals, dtype=float))
         sim.save_checkpoint(checkpoint, extra)
 
     bar = _progress(len(t_rec), f"hot pressing {contact.elastic} {p_max / 1e6:g} MPa", progress)
@@ -738,32 +751,19 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
             T_now = sim.temperature()
             state, NM, dv, a = sim.contact_state()
             bonded = state > 0.5
-            out["t"].append(t_phys)
-            out["stage"].append(st.name)
-            out["T"].append(T_now)
-            out["p"].append(p_b)
-            out["top"].append(top)
-            out["bottom"].append(bot)
-            out["wall"].append(wall)
-            out["density"].append(m_solid / (float(material.theoretical_density(T_now)) * V))
-            out["solid"].append((sim.solid_volume() - sim.overlap_volume()) / V)
-            out["union"].append(union_solid_fraction(sim, spacing=union_spacing))
-            out["growth"].append(growth)
-            out["neck"].append(float(a[bonded].mean()) if bonded.any() else 0.0)
-            out["z"].append(sim.coordination_number())
-            out["ke"].append(sim.kinetic_energy)
-            out["eel"].append(sim.elastic_energy)
-            out["st"].append(scaling.factor)
-            out["I"].append(I)
-            out["h"].append(hh)
-            out["bonded"].append(int(bonded.sum()))
-            out["steps"].append(sim.step)
+            rec.append(t=t_phys, stage=st.name, T=T_now, p=p_b, top=top, bottom=bot, wall=wall,
+                       density=m_solid / (float(material.theoretical_density(T_now)) * V),
+                       solid=(sim.solid_volume() - sim.overlap_volume()) / V,
+                       union=union_solid_fraction(sim, spacing=union_spacing), growth=growth,
+                       neck=float(a[bonded].mean()) if bonded.any() else 0.0, z=sim.coordination_number(),
+                       ke=sim.kinetic_energy, eel=sim.elastic_energy, st=scaling.factor, I=I, h=hh,
+                       bonded=int(bonded.sum()), steps=sim.step)
             k_rec += 1
             if particle_output is not None:
                 particle_output.record(sim, t_phys, k_rec, last=k_rec == len(t_rec))
             if bar is not None:
                 bar.update(1)
-                bar.set_postfix(stage=st.name, density=f"{out['density'][-1]:.4f}", T=f"{T_now:.0f}K")
+                bar.set_postfix(stage=st.name, density=f"{rec['density'][-1]:.4f}", T=f"{T_now:.0f}K")
             stop = stop_after_records is not None and k_rec >= stop_after_records
             if checkpoint is not None and (k_rec % max(1, int(checkpoint_every)) == 0 or stop):
                 save()
@@ -782,35 +782,7 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
                         mass_conservation=str(mass_conservation),
                         stage_names=" ".join(schedule.names),
                         stage_boundaries=" ".join(f"{x:.17g}" for x in b))
-    t = np.asarray(out["t"])
-    return xr.Dataset(
-        {"temperature": _var(("time",), out["T"], "K", "prescribed temperature"),
-         "pressure": _var(("time",), out["p"], "Pa", "target punch pressure"),
-         "punch_stress_top": _var(("time",), out["top"], "Pa", "axial stress on the top punch (compression positive)"),
-         "punch_stress_bottom": _var(("time",), out["bottom"], "Pa", "axial stress on the bottom punch"),
-         "wall_stress": _var(("time",), out["wall"], "Pa", "radial stress on the die wall"),
-         "relative_density": _var(("time",), out["density"], "1", "relative density sum(m) / (rho_theo(T) V)"),
-         "solid_fraction": _var(("time",), out["solid"], "1", "solid fraction with overlap lenses and wall caps subtracted"),
-         "union_solid_fraction": (("time",), np.asarray(out["union"]),
-                                  {"units": "1", "spacing": union_spacing,
-                                   "long_name": "solid fraction: the union of the spheres inside the die, "
-                                                "measured on a grid of spacing h (attribute spacing, m)"}),
-         "radius_growth": _var(("time",), out["growth"], "1",
-                               "largest relative radius growth of a particle (mass conservation; 0 without)"),
-         "mean_neck_radius": _var(("time",), out["neck"], "m", "mean neck radius of bonded contacts"),
-         "bonded_contacts": _var(("time",), out["bonded"], "1", "number of bonded (sintered) contacts"),
-         "coordination_number": _var(("time",), out["z"], "1", "mean contacts per particle"),
-         "kinetic_energy": _var(("time",), out["ke"], "J", "kinetic energy (scaled masses)"),
-         "elastic_energy": _var(("time",), out["eel"], "J", "elastic energy estimate in contacts"),
-         "time_scaling": _var(("time",), out["st"], "1",
-                              "time scaling factor of the controller (a chunk landing on a record uses a smaller one)"),
-         "inertia_number": _var(("time",), out["I"], "1",
-                                "inertia number at that factor from the filtered physical strain rate"),
-         "height": _var(("time",), out["h"], "m", "distance between the punches"),
-         "steps": _var(("time",), np.asarray(out["steps"], dtype=np.int64), "1", "time steps done so far"),
-         "stage": _var(("time",), np.array(out["stage"]), "", "process stage")},
-        coords={"time": ("time", t, {"units": "s", "long_name": "physical process time"})},
-        attrs=attrs)
+    return rec.dataset(attrs=attrs)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -907,14 +879,14 @@ def periodic(material: Material | None = None, contact: ContactModel | None = No
                         mass_scaling=mass_scaling, safety=safety, steps=sim.step,
                         wall_time=_time.perf_counter() - wall0, neighbor_rebuilds=sim.rebuilds)
     return xr.Dataset(
-        {"stress": _var(("time", "i", "j"), np.asarray(out["stress"]), "Pa", "Love-Weber stress (tension positive)"),
-         "pressure": _var(("time",), [-np.trace(s) / 3 for s in out["stress"]], "Pa", "mean pressure -tr(sigma)/3"),
-         "relative_density": _var(("time",), out["density"], "1", "solid fraction sum(m)/(rho_theo V)"),
-         "strain_rate": _var(("i", "j"), D, "1/s", "macroscopic strain rate sym(L)"),
-         "cell": _var(("time", "i", "j"), np.asarray(out["H"]), "m", "cell matrix (columns: cell vectors)"),
-         "kinetic_energy": _var(("time",), out["ke"], "J", "kinetic energy of the fluctuating motion"),
-         "elastic_energy": _var(("time",), out["eel"], "J", "elastic energy in contacts"),
-         "coordination_number": _var(("time",), out["z"], "1", "mean contacts per particle")},
+        {"stress": variable(("time", "i", "j"), np.asarray(out["stress"]), "Pa", "Love-Weber stress (tension positive)"),
+         "pressure": variable(("time",), [-np.trace(s) / 3 for s in out["stress"]], "Pa", "mean pressure -tr(sigma)/3"),
+         "relative_density": variable(("time",), out["density"], "1", "solid fraction sum(m)/(rho_theo V)"),
+         "strain_rate": variable(("i", "j"), D, "1/s", "macroscopic strain rate sym(L)"),
+         "cell": variable(("time", "i", "j"), np.asarray(out["H"]), "m", "cell matrix (columns: cell vectors)"),
+         "kinetic_energy": variable(("time",), out["ke"], "J", "kinetic energy of the fluctuating motion"),
+         "elastic_energy": variable(("time",), out["eel"], "J", "elastic energy in contacts"),
+         "coordination_number": variable(("time",), out["z"], "1", "mean contacts per particle")},
         coords={"time": ("time", np.asarray(out["time"]), {"units": "s", "long_name": "simulated time"}),
                 "i": ["x", "y", "z"], "j": ["x", "y", "z"]},
         attrs=attrs)
