@@ -470,8 +470,23 @@ def die(packing: DiePacking | None = None, material: Material | None = None,
     sim.set_servo("top", A, p_start, pressure, 0.0, t_sim, 3 * rate_final * h0, servo_band * pressure)
     sim.t = 0.0
     n_steps_est = int(t_sim / sim.dt)
-    out = {k: [] for k in ("time", "target", "top", "bottom", "wall", "stress", "density", "ke", "eel",
-                           "z", "inertia", "height", "dmax", "nw", "dt")}
+    rec = Recorder()
+    rec.coordinate("time", "time", "s", "simulated (scaled) time")
+    rec.variable("target", "pressure", "Pa", "target punch pressure")
+    rec.variable("top", "punch_stress_top", "Pa", "axial stress on the top punch (compression positive)")
+    rec.variable("bottom", "punch_stress_bottom", "Pa", "axial stress on the bottom punch (compression positive)")
+    rec.variable("wall", "wall_stress", "Pa", "radial stress on the die wall (compression positive)")
+    rec.variable("stress", "stress", "Pa", "Love-Weber stress (tension positive)", dims=("time", "i", "j"), shape=(3, 3))
+    rec.variable("density", "relative_density", "1", "relative density sum(m)/(rho_theo V)")
+    rec.variable("ke", "kinetic_energy", "J", "kinetic energy (scaled masses)")
+    rec.variable("eel", "elastic_energy", "J", "elastic energy in contacts")
+    rec.variable("z", "coordination_number", "1", "mean particle-particle contacts per particle")
+    rec.variable("inertia", "inertia_number", "1", "inertia number |eps_dot| d sqrt(rho s_m / p)")
+    rec.variable("height", "height", "m", "distance between the punches")
+    rec.variable("dmax", "max_overlap", "1", "largest overlap / r_eff")
+    rec.variable("nw", "wall_contacts", "1", "number of particle-wall contacts")
+    rec.variable("dt", "dt", "s", "time step")
+    rec.derived("stage", "", "process stage", lambda r: np.array(["loading"] * len(r)))
     t_out = np.linspace(0.0, t_sim, int(n_output) + 1)[1:]
     bar = _progress(len(t_out), f"die {contact.elastic} {pressure / 1e6:g} MPa", progress)
     h_prev, t_prev = h0, 0.0
@@ -490,64 +505,33 @@ def die(packing: DiePacking | None = None, material: Material | None = None,
         h, V, top, bot, wall = _die_state(sim, R)
         rate = (h - h_prev) / max(sim.t - t_prev, 1e-300) / h
         h_prev, t_prev = h, sim.t
-        out["time"].append(sim.t)
-        out["target"].append(sim.diag[K.D_SERVO_T])
-        out["top"].append(top)
-        out["bottom"].append(bot)
-        out["wall"].append(wall)
-        out["stress"].append(sim.love_weber(V).copy())
-        out["density"].append(m_solid / (material.theoretical_density() * V))
-        out["ke"].append(sim.kinetic_energy)
-        out["eel"].append(sim.elastic_energy)
-        out["z"].append(sim.coordination_number())
-        out["inertia"].append(inertia_number(rate, d_mean, rho_s, max(top, 1.0)))
-        out["height"].append(h)
-        out["dmax"].append(sim.diag[K.D_DMAX])
-        out["nw"].append(sim.n_wall_contacts)
-        out["dt"].append(sim.dt)
+        rec.append(time=sim.t, target=sim.diag[K.D_SERVO_T], top=top, bottom=bot, wall=wall,
+                   stress=sim.love_weber(V).copy(), density=m_solid / (material.theoretical_density() * V),
+                   ke=sim.kinetic_energy, eel=sim.elastic_energy, z=sim.coordination_number(),
+                   inertia=inertia_number(rate, d_mean, rho_s, max(top, 1.0)), height=h, dmax=sim.diag[K.D_DMAX],
+                   nw=sim.n_wall_contacts, dt=sim.dt)
         if particle_output is not None:
-            particle_output.record(sim, sim.t * time_scaling, len(out["time"]), last=t_next == t_out[-1])
+            particle_output.record(sim, sim.t * time_scaling, len(rec), last=t_next == t_out[-1])
         if bar is not None:
             bar.update(1)
-            bar.set_postfix(density=f"{out['density'][-1]:.4f}", p=f"{top / 1e6:.2f}MPa")
+            bar.set_postfix(density=f"{rec['density'][-1]:.4f}", p=f"{top / 1e6:.2f}MPa")
     if bar is not None:
         bar.close()
     wall_time = _time.perf_counter() - wall0
-    t = np.asarray(out["time"])
+    t = np.asarray(rec["time"])
     attrs = _provenance("die", material, contact, pressure=pressure, loading_time=loading_time,
                         time_scaling=time_scaling, mass_scaling=mass_scaling, inertia_target=inertia_target,
                         expected_strain=expected_strain, safety=safety, n_particles=len(packing.radii),
                         die_diameter=2 * R, seed=packing.seed, initial_height=h0, steps=sim.step,
                         estimated_steps=n_steps_est, wall_time=wall_time, neighbor_rebuilds=sim.rebuilds,
                         settle_pressure=p_start)
-    ke = np.asarray(out["ke"])
-    eel = np.asarray(out["eel"])
-    ratio = ke / np.maximum(eel, 1e-300)
+    ratio = np.asarray(rec["ke"]) / np.maximum(np.asarray(rec["eel"]), 1e-300)
     # quasi-static check: the ramp start (switch from the settle state) is excluded
-    sel = np.asarray(out["target"]) >= 0.2 * pressure
+    sel = np.asarray(rec["target"]) >= 0.2 * pressure
     attrs["max_kinetic_to_elastic_ratio"] = float(ratio[sel].max()) if sel.any() else float(ratio.max())
     attrs["max_kinetic_to_elastic_ratio_note"] = "maximum of kinetic/elastic energy over samples with target >= 20 % of the final pressure"
-    ds = xr.Dataset(
-        {"pressure": variable(("time",), out["target"], "Pa", "target punch pressure"),
-         "punch_stress_top": variable(("time",), out["top"], "Pa", "axial stress on the top punch (compression positive)"),
-         "punch_stress_bottom": variable(("time",), out["bottom"], "Pa", "axial stress on the bottom punch (compression positive)"),
-         "wall_stress": variable(("time",), out["wall"], "Pa", "radial stress on the die wall (compression positive)"),
-         "stress": variable(("time", "i", "j"), np.asarray(out["stress"]), "Pa", "Love-Weber stress (tension positive)"),
-         "relative_density": variable(("time",), out["density"], "1", "relative density sum(m)/(rho_theo V)"),
-         "kinetic_energy": variable(("time",), ke, "J", "kinetic energy (scaled masses)"),
-         "elastic_energy": variable(("time",), eel, "J", "elastic energy in contacts"),
-         "coordination_number": variable(("time",), out["z"], "1", "mean particle-particle contacts per particle"),
-         "inertia_number": variable(("time",), out["inertia"], "1", "inertia number |eps_dot| d sqrt(rho s_m / p)"),
-         "height": variable(("time",), out["height"], "m", "distance between the punches"),
-         "max_overlap": variable(("time",), out["dmax"], "1", "largest overlap / r_eff"),
-         "wall_contacts": variable(("time",), out["nw"], "1", "number of particle-wall contacts"),
-         "dt": variable(("time",), out["dt"], "s", "time step"),
-         "stage": variable(("time",), np.array(["loading"] * len(t)), "", "process stage")},
-        coords={"time": ("time", t, {"units": "s", "long_name": "simulated (scaled) time"}),
-                "physical_time": ("time", t * time_scaling, {"units": "s", "long_name": "process time"}),
-                "i": ["x", "y", "z"], "j": ["x", "y", "z"]},
-        attrs=attrs)
-    return ds
+    return rec.dataset(coords={"physical_time": ("time", t * time_scaling, {"units": "s", "long_name": "process time"}),
+                               "i": ["x", "y", "z"], "j": ["x", "y", "z"]}, attrs=attrs)
 
 
 def hot_pressing(packing: DiePacking | None = None, material: Material | None = None,
@@ -851,7 +835,17 @@ def periodic(material: Material | None = None, contact: ContactModel | None = No
     duration = strain / rmax if rmax > 0 else 1000 * sim.dt
     t_out = np.linspace(0, duration, int(n_output) + 1)
     m_solid = float(np.sum(material.density * 4 / 3 * np.pi * sim.radius**3))
-    out = {k: [] for k in ("time", "stress", "density", "ke", "eel", "z", "H")}
+    D = 0.5 * (Lr + Lr.T)
+    rec = Recorder()
+    rec.coordinate("time", "time", "s", "simulated time")
+    rec.variable("stress", "stress", "Pa", "Love-Weber stress (tension positive)", dims=("time", "i", "j"), shape=(3, 3))
+    rec.derived("pressure", "Pa", "mean pressure -tr(sigma)/3", lambda r: [-np.trace(s) / 3 for s in r["stress"]])
+    rec.variable("density", "relative_density", "1", "solid fraction sum(m)/(rho_theo V)")
+    rec.derived("strain_rate", "1/s", "macroscopic strain rate sym(L)", lambda r: D, dims=("i", "j"))
+    rec.variable("H", "cell", "m", "cell matrix (columns: cell vectors)", dims=("time", "i", "j"), shape=(3, 3))
+    rec.variable("ke", "kinetic_energy", "J", "kinetic energy of the fluctuating motion")
+    rec.variable("eel", "elastic_energy", "J", "elastic energy in contacts")
+    rec.variable("z", "coordination_number", "1", "mean contacts per particle")
     bar = _progress(len(t_out), "periodic", progress)
     wall0 = _time.perf_counter()
     if particle_output is not None:
@@ -861,35 +855,18 @@ def periodic(material: Material | None = None, contact: ContactModel | None = No
             n = max(1, int(math.ceil((t_next - sim.t) / sim.dt - 0.5)))
             sim.run(min(n, 2000))
         V = sim.cell_volume()
-        out["time"].append(sim.t)
-        out["stress"].append(sim.love_weber(V).copy())
-        out["density"].append(m_solid / (material.theoretical_density() * V))
-        out["ke"].append(sim.kinetic_energy)
-        out["eel"].append(sim.elastic_energy)
-        out["z"].append(sim.coordination_number())
-        out["H"].append(sim.H.copy())
+        rec.append(time=sim.t, stress=sim.love_weber(V).copy(), density=m_solid / (material.theoretical_density() * V),
+                   ke=sim.kinetic_energy, eel=sim.elastic_energy, z=sim.coordination_number(), H=sim.H.copy())
         if particle_output is not None:
             particle_output.record(sim, sim.t, k + 1, last=k == len(t_out) - 1)
         if bar is not None:
             bar.update(1)
     if bar is not None:
         bar.close()
-    D = 0.5 * (Lr + Lr.T)
     attrs = _provenance("periodic", material, contact, n_particles=len(sim.radius), seed=seed,
                         mass_scaling=mass_scaling, safety=safety, steps=sim.step,
                         wall_time=_time.perf_counter() - wall0, neighbor_rebuilds=sim.rebuilds)
-    return xr.Dataset(
-        {"stress": variable(("time", "i", "j"), np.asarray(out["stress"]), "Pa", "Love-Weber stress (tension positive)"),
-         "pressure": variable(("time",), [-np.trace(s) / 3 for s in out["stress"]], "Pa", "mean pressure -tr(sigma)/3"),
-         "relative_density": variable(("time",), out["density"], "1", "solid fraction sum(m)/(rho_theo V)"),
-         "strain_rate": variable(("i", "j"), D, "1/s", "macroscopic strain rate sym(L)"),
-         "cell": variable(("time", "i", "j"), np.asarray(out["H"]), "m", "cell matrix (columns: cell vectors)"),
-         "kinetic_energy": variable(("time",), out["ke"], "J", "kinetic energy of the fluctuating motion"),
-         "elastic_energy": variable(("time",), out["eel"], "J", "elastic energy in contacts"),
-         "coordination_number": variable(("time",), out["z"], "1", "mean contacts per particle")},
-        coords={"time": ("time", np.asarray(out["time"]), {"units": "s", "long_name": "simulated time"}),
-                "i": ["x", "y", "z"], "j": ["x", "y", "z"]},
-        attrs=attrs)
+    return rec.dataset(coords={"i": ["x", "y", "z"], "j": ["x", "y", "z"]}, attrs=attrs)
 
 
 __all__ = ["two_particle", "two_particle_sintering", "hot_pressing", "fig4_reference", "die", "generate_die_packing", "DiePacking", "periodic",
