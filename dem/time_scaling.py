@@ -197,6 +197,9 @@ class LogRateWindow:
         self.k = [int(x) for x in np.atleast_1d(extra["win_k"])]
 
 
+SERVO_CUT = 8.0  # largest cut of the factor per update when a pressure servo is saturated
+
+
 class TimeScalingController:
     """The time-scaling factor ``s_t`` of a chunked driver, steered to a target inertia number.
 
@@ -269,9 +272,30 @@ class TimeScalingController:
         self.factor = clipped_factor(proposed, self.reference, self.limit())
         return self.factor
 
-    def update_from_inertia(self, inertia):
+    def update_from_inertia(self, inertia, load_ratio=None):
         """Set the factor from the inertia number ``I`` measured at the reference factor:
-        ``s I_target / I`` (:func:`rescaled_factor`), clipped."""
+        ``s I_target / I`` (:func:`rescaled_factor`), clipped.
+
+        Parameters
+        ----------
+        inertia : float
+            The inertia number ``I`` [1] measured at the reference factor.
+        load_ratio : float or None
+            For a driver with a pressure servo: the measured load over its target [1], given only
+            when the servo is saturated (short of its target by more than its proportional band,
+            the punch at its speed limit). The measured rate is then the servo's speed limit, not
+            the material's, so ``I`` says nothing about the time scaling; the factor is cut to
+            ``s min(1/2, max(load_ratio, 1 / SERVO_CUT))`` (at least halved, at most cut ``SERVO_CUT``
+            x per update, past the usual limit), so that the load comes back within a few chunks.
+
+        Returns
+        -------
+        float
+            The new factor ``s_t``.
+        """
+        if load_ratio is not None:
+            self.factor = self.reference * min(0.5, max(float(load_ratio), 1.0 / SERVO_CUT))
+            return self.factor
         return self.update(rescaled_factor(self.reference, inertia, self.inertia_target))
 
     def state(self):

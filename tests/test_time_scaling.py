@@ -94,6 +94,20 @@ def test_controller_limit_per_steps_and_cap():
     assert c.factor == 3.0
 
 
+def test_controller_cut_when_the_servo_is_saturated():
+    """A saturated pressure servo: the measured rate is the punch's speed limit, so the inertia
+    number is ignored and the factor is cut by the load ratio, at least halved, at most by
+    SERVO_CUT, past the usual 2x limit; without a load ratio the inertia rule applies."""
+    from dem.time_scaling import SERVO_CUT
+    c = TimeScalingController(1e8, 1e-3, 200, max_change=2.0, change_steps=200.0)
+    c.plan(None, 1.0)
+    assert c.update_from_inertia(1e-4, load_ratio=0.9) == 0.5e8  # small deficit: halved, whatever I says
+    assert c.update_from_inertia(1e-4, load_ratio=0.2) == pytest.approx(0.1e8, rel=EPS)  # by the ratio
+    assert c.update_from_inertia(1e-4, load_ratio=0.0) == pytest.approx(0.1e8 / SERVO_CUT, rel=EPS)
+    f = c.factor
+    assert c.update_from_inertia(1e-3) == f  # at the target and not saturated: unchanged
+
+
 def test_least_squares_slope_against_polyfit():
     rng = np.random.default_rng(1)
     t = np.sort(rng.uniform(0.0, 50.0, 25))
