@@ -31,6 +31,7 @@ import warnings
 import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
+NOTES_MARK = "## Notes kept by hand"  # fe2_comparison.md from this heading on is not generated
 sys.path.insert(0, os.path.dirname(HERE))
 
 
@@ -228,8 +229,15 @@ def main(argv=None):
                          f"{float(ds.mean_relative_density[-1]):.4f} | {1e3 * travel(ds):.4f} | "
                          f"{ds.attrs['wall_time_s']:.1f} |")
     os.makedirs(os.path.join(HERE, "results"), exist_ok=True)
-    with open(os.path.join(HERE, "results", "fe2_comparison.md"), "w") as f:
-        f.write("\n".join(lines) + "\n")
+    md = os.path.join(HERE, "results", "fe2_comparison.md")
+    kept = ""  # the sections below NOTES_MARK are written by hand: a new run keeps them
+    if os.path.exists(md):
+        with open(md) as f:
+            old = f.read()
+        if NOTES_MARK in old:
+            kept = "\n" + old[old.index(NOTES_MARK):]
+    with open(md, "w") as f:
+        f.write("\n".join(lines) + "\n" + kept)
 
     fig, ax = plt.subplots(2, 2, figsize=(12, 8))
     for name, ds in out.items():

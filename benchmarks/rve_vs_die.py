@@ -28,9 +28,9 @@ import numpy as np
 
 def rve_protocol(n, seed, pressure, T_s=1673.15, hold=1800.0, rate_K_min=20.0, n_output=20):
     from dem.material import T_ROOM, get_material
-    from homogenization.rve import RVE, Control, _cached_packing
+    from homogenization.rve import RVE, Control, cached_packing
     m = get_material()
-    r = RVE(*_cached_packing(n, seed, 1e5, "hertz", "{}"), inertia_target=2e-3)
+    r = RVE(*cached_packing(n, seed, 1e5, "hertz", "{}"), inertia_target=2e-3)
     t0 = time.perf_counter()
     d_load = r.run(Control.closed_die(pressure, pressure_start=0.0), duration=60.0, n_output=4)
     sim = r.sim

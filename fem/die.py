@@ -47,7 +47,16 @@ FULL_DENSITY_GAP = 1e-9  # a point this close to full density is evaluated as 1 
 
 @dataclass(frozen=True)
 class DieConfig:
-    """Every option of the die model (SI units). Validated on construction."""
+    """Every option of the die model (SI units), one per field with its unit in the comment;
+    validated on construction (``ValueError`` naming the field and value).
+
+    Groups: geometry and mesh (``radius``, ``height`` [m], ``fill_density`` [1], ``nr``, ``nz``,
+    ``element``, ``order``, gradings, ``refine``, ``intorder``; :meth:`mesh`), boundary conditions
+    (``punch``, friction coefficients [1], ``friction_regularization`` [1]), the stages solved
+    with the compaction tangent (``compaction_stages``, ``geometric_stiffness``), time stepping
+    (``method``, ``rtol``, ``adaptive``, ``dt_*`` [s or fractions of a stage], Picard options)
+    and ``last_good_path`` (where a failed run writes its last good state).
+    """
 
     # geometry and mesh
     radius: float = 0.06  # m, the 120 mm specimen
@@ -105,6 +114,7 @@ class DieConfig:
                 raise ValueError(f"DieConfig.{k} must be >= 0, got {v!r}")
 
     def mesh(self):
+        """The specimen mesh of these options (:func:`fem.mesh.die_mesh`)."""
         return die_mesh(self.radius, self.height, self.nr, self.nz, self.element, self.order,
                         self.grading_r, self.grading_z, self.refine)
 
@@ -127,9 +137,30 @@ def _vector_element(mesh):
 
 
 class DieModel:
-    """Axisymmetric die model. ``material``: any ``homogenization.material_point.MaterialPoint``;
-    ``schedule``: any object with ``temperature(t)``, ``pressure(t)``, ``stage_name(t)`` and
-    ``boundaries`` (e.g. ``homogenization.material_point.ProcessSchedule``)."""
+    """Axisymmetric die model (module docstring).
+
+    Parameters
+    ----------
+    material : homogenization.material_point.MaterialPoint
+        Any backing (closed form, table, FE^2 coefficients).
+    schedule
+        Any object with ``temperature(t)`` [K], ``pressure(t)`` [Pa], ``stage_name(t)`` and
+        ``boundaries`` [s] (e.g. ``homogenization.material_point.ProcessSchedule``).
+    config : DieConfig
+        The options.
+    mesh : skfem mesh, optional
+        An isoparametric mesh with the boundaries ``axis``, ``wall``, ``bottom``, ``top``
+        (default: ``config.mesh()``).
+
+    Attributes
+    ----------
+    mesh0, element, intorder
+        The initial mesh [m], the velocity element and the quadrature order.
+    mass_q : numpy.ndarray
+        Lagrangian mass of every quadrature point, (n_cells, n_points) [m^3 of solid].
+    records : list of dict
+        The accepted states (:meth:`record`), the rows of ``fem.output.to_dataset``.
+    """
 
     def __init__(self, material, schedule, config: DieConfig = DieConfig(), mesh=None):
         self.material, self.schedule, self.config = material, schedule, config
@@ -185,8 +216,31 @@ class DieModel:
         return (self.schedule.pressure(t1 - eps) - self.schedule.pressure(t0)) / (t1 - t0 - eps)
 
     def evaluate(self, t, X, S, regime, k, W=None):
-        """One quasi-static solve at time ``t`` on positions ``X`` (and, in the loading regime,
-        stress state ``S`` and friction nodal forces ``W`` on the body, both integrated as state)."""
+        """One quasi-static solve.
+
+        Parameters
+        ----------
+        t : float
+            Time [s].
+        X : numpy.ndarray
+            Node positions (2, n_nodes) [m].
+        S : numpy.ndarray or None
+            Loading regime: the integrated stress (4, n_cells, n_points) [Pa] (rr, zz, tt, rz).
+        regime : str
+            ``VISCOUS`` or ``COMPACTION`` (``homogenization.material_point``).
+        k : int
+            Index of the schedule stage.
+        W : numpy.ndarray, optional
+            Loading regime: the integrated friction nodal forces on the body [N].
+
+        Returns
+        -------
+        dict
+            ``V`` node velocities (2, n_nodes) [m/s]; ``sigma`` and ``D`` stress [Pa] and strain
+            rate [1/s] at the points (4, n_cells, n_points); ``dS``, ``dW`` their rates in the
+            loading regime; ``rho`` [1] and ``dV`` [m^3] at the points; ``T`` [K], ``load`` (the
+            punch pressure [Pa] or its rate [Pa/s]); and the inputs.
+        """
         cfg = self.config
         geom, r, dV = self._geometry(X)
         asb = self.assembly
@@ -261,7 +315,23 @@ class DieModel:
                     regime=regime, sol=sol, geometry=geom)
 
     # -- bookkeeping of one accepted state ----------------------------------------------------
-    def _record(self, ev, k, dt):
+    def record(self, ev, k, dt):
+        """Append the accepted state ``ev`` to :attr:`records` (the rows of ``fem.output.to_dataset``).
+
+        Parameters
+        ----------
+        ev : dict
+            The result of :meth:`evaluate` for the state to record.
+        k : int
+            Index of the schedule stage the state belongs to (names the ``stage`` column).
+        dt : float
+            The step [s] that led to the state (0 for the initial state).
+
+        Returns
+        -------
+        dict
+            The record appended: time [s], stage, positions [m], cell densities [1], forces [N], ...
+        """
         d = self.dofs
         sol = ev["sol"]
         dV, rho = ev["dV"], ev["rho"]
@@ -328,7 +398,14 @@ class DieModel:
 
     # -- the run ------------------------------------------------------------------------------
     def run(self):
-        """Integrate the whole schedule; returns the ``xarray.Dataset`` of ``fem.output``."""
+        """Integrate the whole schedule.
+
+        Returns
+        -------
+        xarray.Dataset
+            The records as :func:`fem.output.to_dataset` lays them out. A failure raises a
+            :class:`fem.errors.FEMError` after writing the last good state.
+        """
         from .output import to_dataset
 
         cfg = self.config
@@ -342,7 +419,7 @@ class DieModel:
         self.records = []
         self.wall_time = 0.0
         t_start = _time.perf_counter()
-        self._record(self._safe_eval(t, X, S, COMPACTION if names[0] in cfg.compaction_stages else VISCOUS, 0), 0, 0.0)
+        self.record(self._safe_eval(t, X, S, COMPACTION if names[0] in cfg.compaction_stages else VISCOUS, 0), 0, 0.0)
         for k in range(len(b) - 1):
             regime = COMPACTION if names[k] in cfg.compaction_stages else VISCOUS
             t0, t1 = float(b[k]), float(b[k + 1])
@@ -400,7 +477,7 @@ class DieModel:
                                              f"{names[k]} stage (error control)", t)
                         continue
                 t, X, S, W, k1 = t + h, X_new, S_new, W_new, k_new
-                self._record(k_new, k, h)
+                self.record(k_new, k, h)
                 if cfg.adaptive:
                     h *= fac
             self._last_sigma = k1["sigma"]
@@ -418,7 +495,20 @@ class DieModel:
 
 
 def run_die(material, schedule, config: DieConfig = DieConfig(), mesh=None, output=None):
-    """Run the die model; optionally write the Dataset to ``output`` (netCDF). Returns it."""
+    """Run the die model.
+
+    Parameters
+    ----------
+    material, schedule, config, mesh
+        As :class:`DieModel`.
+    output : str or pathlib.Path, optional
+        Also write the Dataset there (netCDF).
+
+    Returns
+    -------
+    xarray.Dataset
+        :meth:`DieModel.run`'s.
+    """
     model = DieModel(material, schedule, config, mesh)
     ds = model.run()
     if output is not None:

@@ -43,7 +43,8 @@ from dem.simulation import SETTLE_FORCE_RATIO, ContactModel, Simulation
 from dem.recording import Recorder
 from dem.time_scaling import TimeScalingController, inertia_number
 
-__all__ = ["Control", "RVE", "CONTROLS", "run_rve_case", "generate_rve", "SettlingError", "SETTLE_MAX_STEPS"]
+__all__ = ["Control", "RVE", "CONTROLS", "run_rve_case", "generate_rve", "cached_packing", "SettlingError",
+           "SETTLE_MAX_STEPS"]
 
 # Bound on the steps a packing may take to come to rest (RVE.equilibrate, generate_rve). The
 # SPEC 5 powder settles at 0.1 MPa in about 40 000 steps at 250 particles (unbalanced-force ratio
@@ -528,9 +529,28 @@ def _log_rate(Ha, Hb, dt):
 
 
 @functools.lru_cache(maxsize=8)
-def _cached_packing(n_particles, seed, jamming_pressure, elastic, material_json):
-    """Packings are pure functions of their inputs: a process that runs several cases on one
-    packing generates it once."""
+def cached_packing(n_particles, seed, jamming_pressure, elastic, material_json):
+    """The jammed packing of :func:`generate_rve`, generated once per process for its inputs
+    (packings are pure functions of them; the last 8 are kept).
+
+    Parameters
+    ----------
+    n_particles : int
+        Number of particles.
+    seed : int
+        Packing seed.
+    jamming_pressure : float
+        Pressure the packing is jammed at [Pa].
+    elastic : str
+        Elastic contact law, ``"hertz"`` or ``"linear"``.
+    material_json : str
+        Overrides of the NiAl preset as JSON text (sorted keys: the cache key).
+
+    Returns
+    -------
+    (numpy.ndarray, numpy.ndarray, numpy.ndarray)
+        Positions (n, 3) [m], radii (n,) [m] and the cell matrix H (3, 3) [m], read-only.
+    """
     pos, rad, H = generate_rve(n_particles, seed=seed, jamming_pressure=jamming_pressure,
                                material=get_material(**json.loads(material_json)), contact=ContactModel(elastic))
     for a in (pos, rad, H):
@@ -567,7 +587,7 @@ def run_rve_case(*, control: str, pressure: float = 0.0, temperature: float = T_
     mat = get_material(**(material or {}))
     if control in ("hydrostatic", "uniaxial", "closed_die") and pressure == 0:
         raise ValueError(f"control {control!r} needs a pressure > 0 (use free_sintering for zero stress)")
-    pos, rad, H = _cached_packing(int(n_particles), int(seed), float(jamming_pressure), elastic,
+    pos, rad, H = cached_packing(int(n_particles), int(seed), float(jamming_pressure), elastic,
                                   json.dumps(material or {}, sort_keys=True))
     rve = RVE(pos, rad, H, mat, ContactModel(elastic), seed=seed, inertia_target=inertia_target,
               mass_scaling=mass_scaling, sintering_law=sintering_law, neck_cap=neck_cap)

@@ -1,4 +1,4 @@
-"""FE^2 (workflows.fe2): live RVEs as the die model's material (issue 7). Tiny RVEs (250
+"""FE^2 (fem.fe2, run by workflows.fe2): live RVEs as the die model's material (issue 7). Tiny RVEs (250
 particles, seed 0), a 2x1 P2 mesh, a 3 s hold at 1400 degC and 30 MPa: about 1.5 minutes in all."""
 import os
 
@@ -8,7 +8,8 @@ import pytest
 from dem.schedule import ProcessSchedule, Stage
 from fem import DieConfig
 from homogenization.rve import Control
-from workflows.fe2 import FE2Error, RVESpec, cluster_1d, initial_state, run_fe2
+from fem.fe2 import FE2Error, cluster_1d
+from workflows.fe2 import RVESpec, initial_state, run_fe2
 
 T, P, HOLD, PRE = 1673.15, 30e6, 3.0, 0.3
 SCHED = ProcessSchedule((Stage("sintering", HOLD, T, T, P, P),))
@@ -108,7 +109,8 @@ def test_adaptive_uses_the_table_inside_its_range_and_the_rve_outside(spec, star
     # trusted range a step before the other: one step with a cluster on its RVE and one on the table
     import xarray as xr
     from homogenization.table import TableMaterial
-    from workflows.fe2 import operating_coefficients, probe_task
+    from fem.fe2 import operating_coefficients
+    from workflows.fe2 import probe_task
 
     s0, op0 = start
     # trusted up to 0.0014 above the fill density (the gap one step of the fast cluster crosses
@@ -179,7 +181,7 @@ def test_checkpoint_json_round_trip_is_exact():
 
 
 def test_coupling_residual_measures_mean_stress_and_deviator_along_the_rate():
-    from workflows.fe2 import coupling_residual
+    from fem.fe2 import coupling_residual
 
     D = np.diag([0.0, -1e-3, 0.0])  # closed die
     S = np.diag([-20e6, -30e6, -20e6])

@@ -13,7 +13,7 @@ import pytest
 
 from homogenization.identify import default_cases, history_error, identify_table, rate_error
 from homogenization.material_point import MaterialState
-from homogenization.rve import RVE, Control, _cached_packing, run_rve_case
+from homogenization.rve import RVE, Control, cached_packing, run_rve_case
 from homogenization.rve_material import RVEMaterial
 from homogenization.table import TableMaterial
 
@@ -23,7 +23,7 @@ N, SEED = 300, 3
 
 @pytest.fixture(scope="module")
 def packing():
-    return _cached_packing(N, SEED, 1e5, "hertz", "{}")
+    return cached_packing(N, SEED, 1e5, "hertz", "{}")
 
 
 @pytest.fixture(scope="module")

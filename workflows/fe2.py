@@ -1,82 +1,63 @@
-"""Concurrent FE^2: live DEM RVEs as the material of the axisymmetric die model (issue 7).
+"""FE^2 runs: live DEM RVEs as the cluster micro models of :class:`fem.fe2.FE2Coupling`.
 
-The die model (``fem``) sees a material only through the material-point protocol; this module
-drives it step by step and supplies, per step, coefficients measured on live RVEs:
+The coupling method is :mod:`fem.fe2`; this module runs it with RVEs:
 
-- **Clusters.** The quadrature points are grouped into ``n_clusters`` clusters by state: 1-D
-  k-means (volume weighted) of the volumetric strain rate of a pilot solve, i.e. the rate at
-  which each point's density state moves (at t = 0 the fill is homogeneous, so density itself
-  cannot separate the points; the rate does, and the density field follows it). Membership is
-  fixed for the run, so each cluster's RVE carries the history of the same material. The
-  clustering error is measured by running a finer ``n_clusters`` (``benchmarks/fe2_comparison.py``)
-  and reported per run as the largest volume-weighted density spread inside a cluster
-  (``cluster_density_spread``).
-- **Step** (explicit Euler in the node positions, strain-adapted: ``dt = strain_step / max|tr D|``
-  clipped to ``dt_max`` and the end of the schedule):
+- :class:`RVESpec`: everything that builds a cluster's RVE (plain data, travels with every task);
+- the RVE tasks :func:`initial_state`, :func:`probe_task`, :func:`advance_task` and
+  :func:`catch_up_task`: pure functions of ``(RVESpec, state Dataset, inputs)``, so a task that a
+  dead worker lost is rerun by dask from the same inputs with the same result (the RVE is
+  deterministic for its state with one numba thread);
+- :class:`RVEClusters`: the :class:`fem.fe2.MicroModel` that submits those tasks to a dask client
+  (or runs them in this process with ``client=None``);
+- :func:`run_fe2`: a coupled run, with a checkpoint after every step (the FE state as JSON,
+  floats written exactly, and every cluster's ``RVE.state()`` as netCDF, then a manifest,
+  atomically and last; the step before is then deleted) and ``resume`` from the last manifest,
+  which gives the same numbers as a run that was not interrupted;
+- :func:`run_fe2_workflow`: a ``kind = "fe2"`` workflow (``multisinter fe2 WORKFLOW.toml -o DIR``).
 
-  1. every active cluster's RVE is probed (:meth:`homogenization.rve_material.RVEMaterial.viscous_coefficients`
-     on a copy restored from the cluster's ``RVE.state()``) for ``G, K, sigma_s`` at the cluster's
-     last strain rate;
-  2. one quasi-static solve (``fem.DieModel.evaluate``) with those coefficients at the points;
-  3. the mesh moves by ``dt v``; each cluster's RVE is advanced by ``dt`` under strain-rate
-     control with the cluster's rate: volumetric part ``ln(V_c(t+dt)/V_c(t))/dt`` (exact, so the
-     RVE's density is the cluster's mass-weighted density), deviatoric part the volume-weighted
-     mean of the points' ``dev D``. FE axes ``(r, z, theta)`` map to RVE ``(x, z, y)``;
-  4. implicit coupling (``iterations`` > 1): if an RVE's step-mean stress differs from the FE
-     stress at its cluster by more than ``tolerance`` x p (:func:`coupling_residual`), its law is
-     put through the RVE's new operating point (same probed tangent) and 2-3 are redone from the
-     step's start state (a secant iteration on the cluster's rate). ``iterations=1`` is the
-     explicit coupling, whose RVE stress oscillated step to step (-56 .. -13 MPa around -30 MPa
-     in the frictionless one-cluster case; implicit: -31.3 .. -29.8 MPa).
-
-- **Tasks.** Probes and advances are pure functions of ``(RVESpec, state Dataset, inputs)``
-  (:func:`probe_task`, :func:`advance_task`); they run as dask tasks on a given client (or in
-  this process with ``client=None``). A worker that dies mid-step only loses a task that dask
-  reruns from the same inputs: the result is the same (the RVE is deterministic for its state
-  and a thread count of 1).
-- **Checkpoint** (``checkpoint_dir``): after every step the FE state (positions, time, step,
-  records; JSON, floats written exactly) and every cluster's ``RVE.state()`` (netCDF) are
-  written, then a manifest (atomic rename, last; the step before is then deleted);
-  ``resume=True`` continues from the last manifest and gives the same numbers as a run that was
-  not interrupted.
-- **Adaptivity** (``table``): a point whose density and temperature lie inside the table's
-  trusted region (``TableMaterial.density_range`` and temperatures, optionally narrowed by
-  ``trusted_density``) takes the table's coefficients; only clusters with a point outside call
-  their RVE. A cluster whose RVE was idle while its points used the table has no history at the
-  new density: its RVE is brought there by a closed-die run at the present pressure and
-  temperature (the die interior's path; an approximation, flagged in ``rve_catch_up``).
+FE axes ``(r, z, theta)`` map to RVE axes ``(x, z, y)`` (:data:`FE_TO_RVE`).
 """
 from __future__ import annotations
 
 import json
 import os
 import time as _time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 import xarray as xr
 
-from fem.die import DieConfig, DieModel
-from fem.forms import TWO_PI, to_tensor
-from fem.output import to_dataset
-from homogenization.material_point import VISCOUS, LinearViscous, MaterialPointBase, check_relative_density
-from homogenization.rve import RVE, Control, _cached_packing
+from fem.die import DieConfig
+from fem.fe2 import (FE2Coupling, FE2Error, FE2State, check_coupling_options, coupled_model, coupling_dataset)
+from homogenization.rve import RVE, Control, cached_packing
 
 from .scenefile import write_atomic
 
-__all__ = ["RVESpec", "FE2Error", "probe_task", "advance_task", "catch_up_task", "initial_state", "operating_coefficients", "run_fe2",
-           "cluster_1d", "FE_TO_RVE"]
+__all__ = ["RVESpec", "FE2Error", "probe_task", "advance_task", "catch_up_task", "initial_state", "RVEClusters",
+           "run_fe2", "FE_TO_RVE", "FE2Incomplete", "run_fe2_workflow", "check_fe2_checkpoint", "fe2_fingerprint"]
 
 FE_TO_RVE = np.array([0, 2, 1])  # RVE axis (x, y, z) <- FE component (r, theta, z)
 
 
-class FE2Error(ValueError):
-    """Bad input to the FE^2 driver (names the offending key and value)."""
-
-
 @dataclass(frozen=True, eq=False)
 class RVESpec:
-    """Everything that builds a cluster's RVE (plain data; travels with every task)."""
+    """Everything that builds a cluster's RVE (plain data; travels with every task).
+
+    Parameters
+    ----------
+    positions, radii, H : numpy.ndarray
+        The packing: particle positions (n, 3) [m], radii (n,) [m], periodic cell matrix (3, 3) [m].
+    seed : int
+        The RVE's seed.
+    elastic : str
+        Elastic contact law, ``"hertz"`` or ``"linear"``.
+    material : dict
+        Overrides of the NiAl preset (``dem.material.get_material``).
+    inertia_target : float
+        Inertia number the RVE's time scaling aims at [1].
+    probe_strain : float
+        Strain of each probe run of :func:`probe_task` [1].
+    """
 
     positions: np.ndarray
     radii: np.ndarray
@@ -90,14 +71,35 @@ class RVESpec:
     @classmethod
     def from_packing(cls, n_particles: int = 250, seed: int = 0, jamming_pressure: float = 0.1e6,
                      elastic: str = "hertz", material: dict | None = None, **kw) -> "RVESpec":
-        """The jammed packing of :func:`homogenization.rve.generate_rve` (cached per process)."""
+        """The spec of the jammed packing of :func:`homogenization.rve.generate_rve`
+        (:func:`homogenization.rve.cached_packing`: generated once per process).
+
+        Parameters
+        ----------
+        n_particles : int
+            Number of particles, at least 20.
+        seed : int
+            Packing and RVE seed.
+        jamming_pressure : float
+            Pressure the packing is jammed at [Pa].
+        elastic, material
+            As the fields of the same name.
+        **kw
+            The other fields (``inertia_target``, ``probe_strain``).
+
+        Returns
+        -------
+        RVESpec
+        """
         if int(n_particles) < 20:
             raise FE2Error(f"RVESpec: n_particles must be >= 20, got {n_particles!r}")
-        pos, rad, H = _cached_packing(int(n_particles), int(seed), float(jamming_pressure), elastic,
+        pos, rad, H = cached_packing(int(n_particles), int(seed), float(jamming_pressure), elastic,
                                       json.dumps(material or {}, sort_keys=True))
         return cls(np.array(pos), np.array(rad), np.array(H), int(seed), elastic, dict(material or {}), **kw)
 
     def build(self, state: xr.Dataset | None = None) -> RVE:
+        """A new :class:`homogenization.rve.RVE` of this spec, restored from a copy of ``state``
+        (an ``RVE.state()`` Dataset) if given."""
         from dem.material import get_material
         from dem.simulation import ContactModel
 
@@ -132,11 +134,27 @@ def _at_temperature(rve, T):
 
 # -- the tasks (pure functions of their arguments) ------------------------------------------------
 def initial_state(spec: RVESpec, temperature: float, pressure: float, presinter: float):
-    """The RVE state every cluster starts from: the packing at ``temperature`` after a closed-die
-    run at ``pressure`` for ``presinter`` seconds (the jammed packing has no necks: its first
-    response to the load is the instantaneous contact indentation, not a linear viscous law,
-    so the FE^2 run starts once the necks carry the load). Returns ``(state, operating point)``:
-    the stress and strain rate (3x3, FE order) of the last part of that run."""
+    """The RVE state every cluster starts from: the packing after a closed-die run.
+
+    The jammed packing has no necks: its first response to a load is the instantaneous contact
+    indentation, not a linear viscous law, so the FE^2 run starts once the necks carry the load.
+
+    Parameters
+    ----------
+    spec : RVESpec
+    temperature : float
+        Temperature of the run [K].
+    pressure : float
+        Closed-die axial pressure [Pa].
+    presinter : float
+        Duration of the run [s], > 0.
+
+    Returns
+    -------
+    (xarray.Dataset, dict)
+        The RVE state and its operating point ``{"stress": 3x3 [Pa], "strain_rate": 3x3 [1/s]}``
+        (FE order r, z, theta) over the last part of the run.
+    """
     rve = spec.build()
     rve.set_temperature(float(temperature))
     if presinter <= 0:
@@ -146,7 +164,28 @@ def initial_state(spec: RVESpec, temperature: float, pressure: float, presinter:
 
 
 def probe_task(spec: RVESpec, state: xr.Dataset, temperature: float, rate: float) -> np.ndarray:
-    """``[G, K, sigma_s]`` of the RVE in ``state`` (probed copies; pure)."""
+    """The linear viscous tangent of the RVE in ``state``, probed on copies (pure).
+
+    Three runs from the same state at strain rates of magnitude ``rate`` for ``spec.probe_strain``
+    each (two isotropic, one isochoric), the stress averaged over the second half of each (the
+    contacts have relaxed): ``K`` from the two isotropic runs, ``sigma_s`` their intercept, ``G``
+    from the isochoric one.
+
+    Parameters
+    ----------
+    spec : RVESpec
+    state : xarray.Dataset
+        An ``RVE.state()``.
+    temperature : float
+        [K].
+    rate : float
+        Magnitude of the probe strain rates [1/s], > 0.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``[G, K, sigma_s]`` ([Pa s], [Pa s], [Pa]).
+    """
     e1 = abs(float(rate))
     if not (np.isfinite(e1) and e1 > 0):
         raise FE2Error(f"probe rate must be > 0 1/s, got {rate!r}")
@@ -167,10 +206,28 @@ def probe_task(spec: RVESpec, state: xr.Dataset, temperature: float, rate: float
 
 def advance_task(spec: RVESpec, state: xr.Dataset, temperature: float, strain_rate_fe, dt: float,
                  fault_path: str | None = None):
-    """Advance the RVE in ``state`` by ``dt`` under the strain rate ``strain_rate_fe`` (3x3, FE
-    order r, z, theta). Returns ``(new state, {"stress": 3x3 FE order (mean over the step),
-    "relative_density": ...})``. ``fault_path`` (tests): if that file exists, delete it and kill
-    this worker process, once."""
+    """Advance the RVE in ``state`` under a prescribed strain rate (pure).
+
+    Parameters
+    ----------
+    spec : RVESpec
+    state : xarray.Dataset
+        An ``RVE.state()``.
+    temperature : float
+        [K].
+    strain_rate_fe : array_like
+        3x3 strain rate [1/s] in FE order (r, z, theta); its symmetric part drives the cell.
+    dt : float
+        Duration [s].
+    fault_path : str, optional
+        Tests: if that file exists, delete it and kill this worker process (once).
+
+    Returns
+    -------
+    (xarray.Dataset, dict)
+        The new state and ``{"stress": 3x3 [Pa] (FE order, mean over the step),
+        "relative_density": [1]}``.
+    """
     if fault_path is not None:
         try:
             os.remove(fault_path)  # atomic: of tasks racing for the file exactly one removes it
@@ -186,8 +243,31 @@ def advance_task(spec: RVESpec, state: xr.Dataset, temperature: float, strain_ra
 
 
 def catch_up_task(spec: RVESpec, state: xr.Dataset, temperature: float, pressure: float, density: float):
-    """Bring an idle RVE to ``density`` by a closed-die run at ``pressure`` (adaptivity): stress
-    control for the first 3/4, then the closed-die strain rate reached, to ``density`` exactly."""
+    """Bring an idle RVE to ``density`` by a closed-die run (adaptive FE^2; pure).
+
+    A cluster whose RVE was idle while its points used the table has no history at its new
+    density; the die interior's path (closed die at the present pressure and temperature) brings
+    it there, an approximation: stress control for the first 3/4 of the way, then the closed-die
+    strain rate reached, to ``density`` exactly. Already there or beyond: a short closed-die run
+    for the operating point.
+
+    Parameters
+    ----------
+    spec : RVESpec
+    state : xarray.Dataset
+        An ``RVE.state()``.
+    temperature : float
+        [K].
+    pressure : float
+        Closed-die axial pressure [Pa].
+    density : float
+        Target relative density [1].
+
+    Returns
+    -------
+    (xarray.Dataset, dict)
+        The new state and its operating point ``{"stress": 3x3 [Pa], "strain_rate": 3x3 [1/s]}``.
+    """
     rve = spec.build(state)
     _at_temperature(rve, float(temperature))
     rho = rve.relative_density
@@ -206,103 +286,8 @@ def catch_up_task(spec: RVESpec, state: xr.Dataset, temperature: float, pressure
     return RVESpec.snapshot(rve), {"stress": _to_fe(ds["stress"].values[-1]), "strain_rate": _to_fe(ds["strain_rate"].values[-1])}
 
 
-def operating_coefficients(probe, op) -> np.ndarray:
-    """``[G, K, sigma_s]`` for the next step from the probed tangent and the RVE's last operating
-    point ``op`` (its stress and strain rate over the last step): ``K`` is the probed tangent,
-    ``sigma_s = sigma_m - K e_dot`` puts the law through the operating point, and ``G`` is the
-    secant ``sigma' : D' / (2 D' : D')`` there (the probed ``G`` where the deviator is negligible).
-    Why: the RVE's rate response is not linear, so the intercept of two probes (the probed
-    ``sigma_s``) is not the stress at the operating rate (it came out at -13 MPa for a 250-particle
-    RVE at 0.65 and 1400 degC, where the closed-die run says the law must give -30 MPa at its own
-    rate); through the operating point, one explicit step is one secant iteration on the rate."""
-    G, K, _ = (float(v) for v in probe)
-    S, D = np.asarray(op["stress"]), np.asarray(op["strain_rate"])
-    e = float(np.trace(D))
-    sig = float(np.trace(S)) / 3.0 - K * e
-    Dd = D - e / 3 * np.eye(3)
-    Sd = S - np.trace(S) / 3 * np.eye(3)
-    nd = float(np.sum(Dd * Dd))
-    if nd > (1e-2 * e) ** 2:
-        g = float(np.sum(Sd * Dd)) / (2.0 * nd)
-        if g > 0:
-            G = g
-    return np.array([G, K, sig])
 
-
-def coupling_residual(S_rve, S_fe, D) -> float:
-    """How far the RVE's step-mean stress ``S_rve`` is from the FE stress ``S_fe`` at its
-    cluster (both 3x3), in the two components the linear viscous law can match at the cluster's
-    rate ``D``: the mean stress and the deviator along ``dev D``. Returns
-    ``sqrt(d_m^2 + d_dev^2)`` [Pa]."""
-    S_rve, S_fe, D = (np.asarray(a, float) for a in (S_rve, S_fe, D))
-    dm = (np.trace(S_rve) - np.trace(S_fe)) / 3.0
-    Dd = D - np.trace(D) / 3 * np.eye(3)
-    nd = float(np.sqrt(np.sum(Dd * Dd)))
-    dd = 0.0
-    if nd > 1e-2 * abs(float(np.trace(D))) and nd > 0:
-        dS = S_rve - S_fe
-        dd = float(np.sum((dS - np.trace(dS) / 3 * np.eye(3)) * Dd)) / nd
-    return float(np.hypot(dm, dd))
-
-
-# -- clustering -----------------------------------------------------------------------------------
-def cluster_1d(values, weights, k: int, iterations: int = 50) -> np.ndarray:
-    """Volume-weighted 1-D k-means; labels 0..k-1 ordered by the cluster mean. Deterministic."""
-    v = np.asarray(values, float).ravel()
-    w = np.asarray(weights, float).ravel()
-    if k < 1 or k > v.size:
-        raise FE2Error(f"n_clusters must lie in [1, {v.size}] (the number of quadrature points), got {k!r}")
-    lo, hi = float(v.min()), float(v.max())
-    c0 = lo + (np.arange(k) + 0.5) * (hi - lo) / k  # evenly spaced centres over the range to start
-    labels = np.argmin(np.abs(v[:, None] - c0[None, :]), axis=1)
-    for _ in range(iterations):
-        c = np.array([np.average(v[labels == j], weights=w[labels == j]) if np.any(labels == j) else np.inf
-                      for j in range(k)])
-        new = np.argmin(np.abs(v[:, None] - c[None, :]), axis=1)
-        if np.array_equal(new, labels):
-            break
-        labels = new
-    # relabel in order of the cluster means, drop empty clusters
-    used = np.unique(labels)
-    means = np.array([np.average(v[labels == j], weights=w[labels == j]) for j in used])
-    remap = {int(j): i for i, j in enumerate(used[np.argsort(means, kind="stable")])}
-    return np.array([remap[int(j)] for j in labels])
-
-
-# -- the material the die model sees during one solve -------------------------------------------
-class _StepCoefficients(MaterialPointBase):
-    """Coefficients fixed for one solve, one per quadrature point (set by the driver)."""
-
-    name = "fe2"
-
-    def __init__(self, shape, attrs):
-        self.G = np.ones(shape)
-        self.K = np.ones(shape)
-        self.s = np.zeros(shape)
-        self._attrs = attrs
-
-    def viscous_coefficients(self, relative_density, temperature) -> LinearViscous:
-        rho = check_relative_density(relative_density, self.name)
-        if rho.shape != self.G.shape:
-            raise FE2Error(f"fe2: coefficients for {self.G.shape} points, asked for {rho.shape}")
-        return LinearViscous(self.G.copy(), self.K.copy(), self.s.copy())
-
-    def compaction_tangent(self, relative_density, temperature):
-        raise FE2Error("fe2: the FE^2 driver runs viscous stages only (no room-temperature loading stage)")
-
-    def attrs(self):
-        return dict(self._attrs)
-
-
-def _geometry(model, X):
-    from skfem import Basis
-
-    basis = Basis(replace(model.mesh0, doflocs=X), model.element, intorder=model.intorder)
-    r = basis.mapping.F(basis.X)[0]
-    dV = TWO_PI * r * basis.dx
-    return dV
-
-
+# -- the micro models of the coupling: RVE tasks, here or on a dask cluster ------------------------
 class _Runner:
     """Submit tasks to a dask client, or run them here."""
 
@@ -316,6 +301,44 @@ class _Runner:
             return [fn(*a) for a in arglists]
         futs = [self.client.submit(fn, *a, pure=False, retries=self.retries) for a in arglists]
         return self.client.gather(futs)
+
+
+class RVEClusters:
+    """The clusters' RVEs as a :class:`fem.fe2.MicroModel`: each request becomes one RVE task.
+
+    Parameters
+    ----------
+    spec : RVESpec
+        The RVE every cluster runs.
+    client : distributed.Client or None
+        Where the tasks run (``None``: in this process, one after the other).
+    retries : int
+        dask retries of a task whose worker died.
+    fault_path : str, optional
+        Tests: see :func:`advance_task`.
+    """
+
+    def __init__(self, spec: RVESpec, client=None, retries: int = 2, fault_path: str | None = None):
+        self.spec, self.fault_path = spec, fault_path
+        self.runner = _Runner(client, retries)
+
+    @property
+    def n_tasks(self) -> int:
+        """Tasks submitted so far."""
+        return self.runner.n_tasks
+
+    def initial(self, temperature: float, pressure: float, presinter: float):
+        """:func:`initial_state` as a task: ``(state, operating point)``."""
+        return self.runner.map(initial_state, [(self.spec, temperature, pressure, presinter)])[0]
+
+    def probe(self, requests):
+        return self.runner.map(probe_task, [(self.spec, s, T, rate) for s, T, rate in requests])
+
+    def advance(self, requests):
+        return self.runner.map(advance_task, [(self.spec, s, T, D, dt, self.fault_path) for s, T, D, dt in requests])
+
+    def catch_up(self, requests):
+        return self.runner.map(catch_up_task, [(self.spec, s, T, p, rho) for s, T, p, rho in requests])
 
 
 # -- checkpoint -----------------------------------------------------------------------------------
@@ -400,6 +423,7 @@ def _read_checkpoint(folder):
     return d["fe"], states, d["records"], d["diag"]
 
 
+
 # -- the driver -----------------------------------------------------------------------------------
 def run_fe2(spec: RVESpec, schedule, config: DieConfig = DieConfig(), *, n_clusters: int = 1,
             presinter: float = 0.3, strain_step: float = 0.005, dt_max: float | None = None,
@@ -407,246 +431,142 @@ def run_fe2(spec: RVESpec, schedule, config: DieConfig = DieConfig(), *, n_clust
             resume: bool = False, max_steps: int = 10_000, fault_path: str | None = None,
             initial: xr.Dataset | None = None, progress: bool = False, iterations: int = 4,
             tolerance: float = 0.05) -> xr.Dataset:
-    """Run the die model with live RVEs (FE^2; with ``table``: adaptive). Returns the die
-    Dataset of ``fem.output.to_dataset`` plus the FE^2 diagnostics per time and cluster
-    (``cluster_*`` variables, ``quadrature_cluster``) and attrs ``fe2_*``.
+    """Run the die model with live RVEs (FE^2; with ``table``: adaptive), :class:`fem.fe2.FE2Coupling`.
 
-    ``schedule``: isothermal or not, but every stage viscous (the loading stage at room
-    temperature is not an RVE sintering state). The fill density is the RVE's after
-    ``presinter`` seconds of closed die at the first stage's pressure (``config.fill_density``
-    is replaced by it). ``strain_step``: the largest volumetric strain of a point per step.
-    ``table``: a ``homogenization.table.TableMaterial``; ``trusted_density`` (lo, hi) narrows its
-    density range. ``iterations``: the most solves-and-advances per step (1: the explicit
-    coupling, the law through the last step's operating point); the step is accepted once every
-    active RVE's step-mean stress is within ``tolerance`` x the punch pressure of the FE stress at
-    its cluster (:func:`coupling_residual`), or after ``iterations`` tries."""
+    Parameters
+    ----------
+    spec : RVESpec
+        The RVE of every cluster.
+    schedule
+        The process schedule (e.g. ``dem.schedule.ProcessSchedule``), isothermal or not, every
+        stage viscous and at or above the material's switch temperature (the room-temperature
+        loading stage is not an RVE sintering state).
+    config : fem.DieConfig
+        The die model; its ``fill_density`` is replaced by the RVE's after ``presinter``.
+    n_clusters : int
+        Number of clusters (at most; empty ones are dropped).
+    presinter : float
+        Closed-die run of the packing at the first pressure before the FE^2 run starts [s]
+        (:func:`initial_state`).
+    strain_step : float
+        Largest volumetric strain of a point per step, in (0, 0.05] [1].
+    dt_max : float, optional
+        Largest step [s] (default: a tenth of the schedule).
+    table : homogenization.table.TableMaterial, optional
+        Points inside its trusted region take its coefficients (adaptive FE^2).
+    trusted_density : (float, float), optional
+        Narrows the table's density range [1].
+    client : distributed.Client, optional
+        Where the RVE tasks run (``None``: in this process).
+    retries : int
+        dask retries of a task whose worker died.
+    checkpoint_dir : str, optional
+        Folder of the checkpoint written after every step.
+    resume : bool
+        Continue from the checkpoint in ``checkpoint_dir`` (if there is one).
+    max_steps : int
+        Stop after this many steps.
+    fault_path : str, optional
+        Tests: see :func:`advance_task`.
+    initial : (xarray.Dataset, dict), optional
+        The result of :func:`initial_state`, if already computed.
+    progress : bool
+        Show a progress bar.
+    iterations : int
+        Most solves and RVE advances per step (1: explicit coupling).
+    tolerance : float
+        Accept a step once every RVE's step-mean stress is within ``tolerance`` x the punch
+        pressure of the FE stress at its cluster (:func:`fem.fe2.coupling_residual`) [1].
+
+    Returns
+    -------
+    xarray.Dataset
+        The die Dataset of :func:`fem.output.to_dataset` plus the FE^2 diagnostics
+        (:func:`fem.fe2.coupling_dataset`) and attrs ``fe2_*``.
+    """
+    opts = dict(n_clusters=n_clusters, strain_step=strain_step, dt_max=dt_max, iterations=iterations,
+                tolerance=tolerance, table=table, trusted_density=trusted_density)
+    _check_inputs(spec, schedule, config, presinter, opts)
+    micro = RVEClusters(spec, client, retries, fault_path)
+    wall0 = _time.perf_counter()
+    t_end = float(np.asarray(schedule.boundaries, float)[-1])
+    saved = _read_checkpoint(checkpoint_dir) if (resume and checkpoint_dir) else None
+    if saved is None:
+        T0, p0 = float(schedule.temperature(0.0)), float(schedule.pressure(0.0))
+        s0, op0 = initial if initial is not None else micro.initial(T0, p0, presinter)
+        rho_fill = spec.build(s0).relative_density
+    else:
+        rho_fill = saved[0]["rho_fill"]
+    model = coupled_model(schedule, config, rho_fill, _provenance(spec, presinter, **opts))
+    coupling = FE2Coupling(model, micro, schedule, strain_step=strain_step,
+                           dt_max=float(dt_max) if dt_max is not None else 0.1 * t_end, iterations=iterations,
+                           tolerance=tolerance, max_steps=max_steps, table=table, trusted_density=trusted_density)
+    if saved is None:
+        st, diag = coupling.start(s0, op0, n_clusters), []
+    else:
+        st, diag = _restored(saved, model)
+    st, diag = _march(coupling, st, diag, checkpoint_dir, rho_fill, progress)
+    model.wall_time = _time.perf_counter() - wall0
+    ds = coupling_dataset(model, diag, st.labels)
+    ds.attrs |= {"fe2_tasks": int(micro.n_tasks), "fe2_rve_catch_ups": int(diag[-1]["catch_ups"]),
+                 "fe2_n_clusters_used": int(len(st.states)), "fe2_steps": int(st.step),
+                 "fe2_initial_relative_density": float(rho_fill)}
+    return ds
+
+
+def _check_inputs(spec, schedule, config, presinter, opts):
+    """Every input of :func:`run_fe2` checked before any work: :class:`FE2Error` naming the first bad one."""
     if not isinstance(spec, RVESpec):
         raise FE2Error(f"spec must be a workflows.fe2.RVESpec, got {type(spec).__name__}")
-    if isinstance(n_clusters, bool) or not isinstance(n_clusters, (int, np.integer)) or n_clusters < 1:
-        raise FE2Error(f"n_clusters must be a whole number >= 1, got {n_clusters!r}")
-    if not (np.isfinite(strain_step) and 0 < strain_step <= 0.05):
-        raise FE2Error(f"strain_step must lie in (0, 0.05], got {strain_step!r}")
-    if isinstance(iterations, bool) or not isinstance(iterations, (int, np.integer)) or iterations < 1:
-        raise FE2Error(f"iterations must be a whole number >= 1, got {iterations!r}")
-    if not (np.isfinite(tolerance) and tolerance > 0):
-        raise FE2Error(f"tolerance must be > 0 (a fraction of the punch pressure), got {tolerance!r}")
     if not (np.isfinite(presinter) and presinter >= 0):
         raise FE2Error(f"presinter must be >= 0 s, got {presinter!r}")
-    if dt_max is not None and not (np.isfinite(dt_max) and dt_max > 0):
-        raise FE2Error(f"dt_max must be > 0 s, got {dt_max!r}")
-    names = schedule.names
-    bad = [n for n in names if n in config.compaction_stages]
-    if bad:
-        raise FE2Error(f"schedule stages {bad} are compaction stages of the die model; FE^2 runs viscous stages only "
-                       f"(give a schedule that starts at the sintering temperature, or set DieConfig.compaction_stages=())")
-    T0 = float(schedule.temperature(0.0))
+    check_coupling_options(schedule, config, **opts)
     from dem.material import get_material
+    T0 = float(schedule.temperature(0.0))
     mat = get_material(**spec.material)
     if T0 < mat.T_switch:
         raise FE2Error(f"schedule starts at {T0:.2f} K, below the switch temperature {mat.T_switch:.2f} K of the "
                        f"viscous contacts: FE^2 needs a sintering state")
-    if trusted_density is not None:
-        lo, hi = (float(v) for v in trusted_density)
-        if not (0 < lo < hi < 1):
-            raise FE2Error(f"trusted_density must be (lo, hi) with 0 < lo < hi < 1, got {trusted_density!r}")
-        if table is None:
-            raise FE2Error("trusted_density needs a table")
-    if table is not None and not hasattr(table, "density_range"):
-        raise FE2Error(f"table must be a homogenization.table.TableMaterial, got {type(table).__name__}")
 
-    runner = _Runner(client, retries)
-    wall0 = _time.perf_counter()
-    b = np.asarray(schedule.boundaries, float)
-    t_end = float(b[-1])
-    dt_max = float(dt_max) if dt_max is not None else 0.1 * t_end
 
-    state = _read_checkpoint(checkpoint_dir) if (resume and checkpoint_dir) else None
-    if state is None:
-        s0, op0 = initial if initial is not None else runner.map(
-            initial_state, [(spec, T0, float(schedule.pressure(0.0)), presinter)])[0]
-        rho_fill = spec.build(s0).relative_density
-    else:
-        rho_fill = state[0]["rho_fill"]
-    cfg = replace(config, fill_density=float(rho_fill), adaptive=False, method="euler",
-                  dt_fixed=config.dt_fixed or 1.0)
+def _provenance(spec, presinter, *, n_clusters, strain_step, iterations, tolerance, table, **_) -> dict:
+    """The attrs the coupled model's material reports (``material_point``, ``fe2_*``)."""
     attrs = {"material_point": "fe2" if table is None else "fe2_adaptive", "fe2_n_clusters": int(n_clusters),
              "fe2_n_particles": int(len(spec.radii)), "fe2_seed": int(spec.seed), "fe2_presinter_s": float(presinter),
              "fe2_strain_step": float(strain_step), "fe2_probe_strain": float(spec.probe_strain),
              "fe2_max_iterations": int(iterations), "fe2_tolerance": float(tolerance)}
     if table is not None:
         attrs |= {f"fe2_{k}": v for k, v in table.attrs().items() if k != "material_point"}
-    mat_fe = _StepCoefficients((1, 1), attrs)
-    model = DieModel(mat_fe, schedule, cfg)
-    mat_fe.G, mat_fe.K, mat_fe.s = (np.ones(model.mass_q.shape), np.ones(model.mass_q.shape),
-                                    np.zeros(model.mass_q.shape))
-    nq = model.mass_q.shape
-    if state is None:
-        X = model.mesh0.doflocs.copy()
-        t, step = float(b[0]), 0
-        dV = _geometry(model, X)
-        # pilot solve: the initial RVE's coefficients at every point
-        c0 = runner.map(probe_task, [(spec, s0, T0, abs(float(np.trace(op0["strain_rate"]))))])[0]
-        mat_fe.G[:], mat_fe.K[:], mat_fe.s[:] = operating_coefficients(c0, op0)
-        ev = model.evaluate(t, X, None, VISCOUS, 0)
-        e_pilot = ev["D"][0] + ev["D"][1] + ev["D"][2]
-        labels = cluster_1d(e_pilot, dV, int(n_clusters)).reshape(nq)
-        k_eff = int(labels.max()) + 1
-        states = [s0] * k_eff
-        ops = [op0] * k_eff
-        idle = np.zeros(k_eff, bool)  # RVE not advanced in the last step (its points used the table)
-        records, diag = [], []
-    else:
-        fe, states, records, diag = state
-        X, t, step, labels, ops, idle = fe["X"], fe["t"], fe["step"], fe["labels"], fe["ops"], fe["idle"]
-        k_eff = len(states)
-    model.records = list(records)
+    return attrs
 
-    Tq_lo = Tq_hi = None
-    if table is not None:
-        lo, hi = table.density_range
-        if trusted_density is not None:
-            lo, hi = max(lo, trusted_density[0]), min(hi, trusted_density[1])
-        Tq_lo, Tq_hi = float(np.min(table.T)), float(np.max(table.T))
+
+def _restored(saved, model):
+    """The coupling state and diagnostics of a checkpoint; the model gets its records back."""
+    fe, states, records, diag = saved
+    model.records = list(records)
     catch_ups = int(diag[-1]["catch_ups"]) if diag else 0
+    return FE2State(fe["X"], fe["t"], fe["step"], fe["labels"], states, fe["ops"], fe["idle"], catch_ups), diag
+
+
+def _march(coupling: FE2Coupling, st: FE2State, diag: list, checkpoint_dir, rho_fill, progress):
+    """Step to the end of the schedule (or ``max_steps``), a checkpoint after every step.
+    Returns the last state and the diagnostics of every recorded step."""
     from tqdm import tqdm
-    bar = tqdm(total=t_end, desc=f"FE2 k={k_eff}", disable=not progress, leave=False)
+
+    bar = tqdm(total=coupling.t_end, desc=f"FE2 k={len(st.states)}", disable=not progress, leave=False)
     while True:
-        dV = _geometry(model, X)
-        rho = model.mass_q / dV
-        T = float(schedule.temperature(t))
-        p = float(schedule.pressure(t))
-        k_stage = int(schedule.stage_index(t))
-        if table is not None:
-            inside = (rho >= lo) & (rho <= hi) & (T >= Tq_lo) & (T <= Tq_hi)
-        else:
-            inside = np.zeros(nq, bool)
-        rho_c = np.array([np.sum(model.mass_q[labels == j]) / np.sum(dV[labels == j]) for j in range(k_eff)])
-        active = np.array([np.any(~inside[labels == j]) for j in range(k_eff)])
-        # idle RVEs that are needed again: bring them to their cluster's density
-        need = [j for j in range(k_eff) if active[j] and idle[j]]
-        if need:
-            new = runner.map(catch_up_task, [(spec, states[j], T, p, float(rho_c[j])) for j in need])
-            for j, (st, op) in zip(need, new):
-                states[j], ops[j] = st, op
-                idle[j] = False
-            catch_ups += len(need)
-        act = [j for j in range(k_eff) if active[j]]
-        coef = np.full((k_eff, 3), np.nan)
-        if act:
-            got = runner.map(probe_task, [(spec, states[j], T, abs(float(np.trace(ops[j]["strain_rate"]))))
-                                          for j in act])
-            for j, c in zip(act, got):
-                coef[j] = operating_coefficients(c, ops[j])
-        probes = {j: c for j, c in zip(act, got)} if act else {}
-        tab = None
-        if table is not None and np.any(inside):
-            tc = table.viscous_coefficients(np.clip(rho[inside], lo, hi), T)
-            tab = (tc.shear_viscosity, tc.bulk_viscosity, tc.sintering_stress)
-        d = {"time": t, "rho_cluster": rho_c, "rve_density": np.full(k_eff, np.nan),
-             "rve_stress": np.full((k_eff, 3, 3), np.nan), "active": active.copy(), "n_inside": int(inside.sum()),
-             "catch_ups": catch_ups, "residual": np.full(k_eff, np.nan), "iterations": 0,
-             "residual_first": np.full(k_eff, np.nan)}
-        done = t >= t_end * (1 - 1e-12) or step >= max_steps
-        scale = max(abs(p), 1e6)
-        # the step, iterated (implicit coupling): solve with the coefficients; advance every active
-        # RVE from the step's start state under its cluster's rate; if an RVE's step-mean stress
-        # differs from the FE stress at its cluster by more than `tolerance` x p, put the law
-        # through the RVE's new operating point (same probed tangent) and redo the step
-        out = []
-        for it in range(1 if done else iterations):
-            G, K, s = coef[labels, 0], coef[labels, 1], coef[labels, 2]
-            if tab is not None:
-                G[inside], K[inside], s[inside] = tab
-            mat_fe.G[:], mat_fe.K[:], mat_fe.s[:] = G, K, s
-            ev = model.evaluate(t, X, None, VISCOUS, k_stage)
-            eq = ev["D"][0] + ev["D"][1] + ev["D"][2]
-            h = 0.0 if done else min(dt_max, t_end - t, strain_step / max(float(np.max(np.abs(eq))), 1e-300))
-            if done:
-                break
-            h = min(max(h, 1e-6 * t_end), t_end - t)  # a floor: the RVE clock must move
-            if t_end - (t + h) < 1e-9 * t_end:
-                h = t_end - t
-            X_new = X + h * ev["V"]
-            dV_new = _geometry(model, X_new)
-            Dc, Sfe = [], []
-            Dq, Sq = ev["D"], ev["sigma"]
-            for j in range(k_eff):
-                m = labels == j
-                w = dV[m] / dV[m].sum()
-                e_v = np.log(dV_new[m].sum() / dV[m].sum()) / h
-                Dm = to_tensor([np.sum(Dq[i][m] * w) for i in range(4)])
-                Dm = Dm - np.trace(Dm) / 3 * np.eye(3) + e_v / 3 * np.eye(3)
-                Dc.append(Dm)
-                Sfe.append(to_tensor([np.sum(Sq[i][m] * w) for i in range(4)]))
-            d["iterations"] = it + 1
-            if not act:
-                break
-            out = runner.map(advance_task, [(spec, states[j], T, Dc[j], h, fault_path) for j in act])
-            for j, (st, info) in zip(act, out):
-                d["residual"][j] = coupling_residual(info["stress"], Sfe[j], Dc[j]) / scale
-                d["rve_density"][j] = info["relative_density"]
-                d["rve_stress"][j] = info["stress"]
-            if it == 0:
-                d["residual_first"][:] = d["residual"]
-            if np.nanmax(d["residual"]) <= tolerance or it + 1 == iterations:
-                break
-            for j, (st, info) in zip(act, out):
-                coef[j] = operating_coefficients(probes[j], {"stress": info["stress"], "strain_rate": Dc[j]})
-        d["coef"] = coef.copy()
-        model._record(ev, k_stage, h)
-        d["spread"] = max(float(np.sqrt(np.average((rho[labels == j] - rho_c[j]) ** 2, weights=dV[labels == j])))
-                          for j in range(k_eff))
-        if done:
-            diag.append(d)
-            break
-        for j, (st, info) in zip(act, out):
-            states[j] = st
-            ops[j] = {"stress": info["stress"], "strain_rate": Dc[j]}
-        for j in range(k_eff):
-            if not active[j]:
-                idle[j] = True
+        new, d = coupling.step(st)
         diag.append(d)
-        X, t, step = X_new, t + h, step + 1
-        bar.update(h)
+        if new is None:
+            break
+        bar.update(new.t - st.t)
+        st = new
         if checkpoint_dir:
-            fe = {"X": X, "t": t, "step": step, "labels": labels, "ops": list(ops), "idle": idle.copy(),
-                  "rho_fill": rho_fill}
-            _write_checkpoint(checkpoint_dir, step, fe, states, model.records, diag)
+            fe = {"X": st.X, "t": st.t, "step": st.step, "labels": st.labels, "ops": list(st.ops),
+                  "idle": st.idle.copy(), "rho_fill": rho_fill}
+            _write_checkpoint(checkpoint_dir, st.step, fe, st.states, coupling.model.records, diag)
     bar.close()
-    model.wall_time = _time.perf_counter() - wall0
-    ds = to_dataset(model)
-    cl = np.arange(k_eff)
-    ds["cluster_shear_viscosity"] = (("time", "cluster"), np.stack([x["coef"][:, 0] for x in diag]),
-                                     {"units": "Pa s", "long_name": "shear viscosity probed on the cluster's RVE"})
-    ds["cluster_bulk_viscosity"] = (("time", "cluster"), np.stack([x["coef"][:, 1] for x in diag]),
-                                    {"units": "Pa s", "long_name": "bulk viscosity probed on the cluster's RVE"})
-    ds["cluster_sintering_stress"] = (("time", "cluster"), np.stack([x["coef"][:, 2] for x in diag]),
-                                      {"units": "Pa", "long_name": "sintering stress probed on the cluster's RVE"})
-    ds["cluster_relative_density"] = (("time", "cluster"), np.stack([x["rho_cluster"] for x in diag]),
-                                      {"units": "1", "long_name": "mass-weighted relative density of the cluster's points"})
-    ds["cluster_rve_density"] = (("time", "cluster"), np.stack([x["rve_density"] for x in diag]),
-                                 {"units": "1", "long_name": "relative density of the cluster's RVE after the step from this time (NaN: not advanced)"})
-    ds["cluster_rve_stress"] = (("time", "cluster", "i", "j"), np.stack([x["rve_stress"] for x in diag]),
-                                {"units": "Pa", "long_name": "RVE stress, mean over the step from this time (FE order r, z, theta)"})
-    ds["cluster_active"] = (("time", "cluster"), np.stack([x["active"] for x in diag]).astype(np.int8),
-                            {"units": "1", "long_name": "1: the cluster's RVE was called in the step"})
-    ds["points_on_table"] = (("time",), np.array([x["n_inside"] for x in diag]),
-                             {"units": "1", "long_name": "quadrature points inside the table's trusted region"})
-    ds["cluster_density_spread"] = (("time",), np.array([x["spread"] for x in diag]),
-                                    {"units": "1", "long_name": "largest volume-weighted RMS density deviation inside a cluster"})
-    ds["cluster_coupling_residual"] = (("time", "cluster"), np.stack([x["residual"] for x in diag]),
-                                       {"units": "1", "long_name": "accepted step: |RVE step-mean stress - FE stress at the cluster| / punch pressure (NaN: RVE not called)"})
-    ds["cluster_coupling_residual_first"] = (("time", "cluster"), np.stack([x["residual_first"] for x in diag]),
-                                             {"units": "1", "long_name": "the same after the first solve of the step (the explicit coupling's error)"})
-    ds["coupling_iterations"] = (("time",), np.array([x["iterations"] for x in diag], dtype=np.int64),
-                                 {"units": "1", "long_name": "solves and RVE advances in the step from this time"})
-    ds["quadrature_cluster"] = (("cell", "quadrature_point"), labels.astype(np.int64),
-                                {"long_name": "cluster of each quadrature point"})
-    ds = ds.assign_coords(cluster=("cluster", cl))
-    ds.attrs |= {"fe2_tasks": int(runner.n_tasks), "fe2_rve_catch_ups": int(catch_ups),
-                 "fe2_n_clusters_used": int(k_eff), "fe2_steps": int(step),
-                 "fe2_initial_relative_density": float(rho_fill)}
-    return ds
+    return st, diag
 
 
 # -- the workflow (``multisinter fe2 WORKFLOW.toml -o DIR``) ----------------------------------------
@@ -660,8 +580,19 @@ class FE2Incomplete(RuntimeError):
 
 
 def fe2_fingerprint(wf) -> dict:
-    """The inputs that decide an FE^2 run's numbers: the validated workflow without [cluster] (where
-    the tasks run), ``fe2.max_steps`` (how far it goes) and the run's name and description."""
+    """The inputs that decide an FE^2 run's numbers.
+
+    Parameters
+    ----------
+    wf : workflows.workflow.Workflow
+        A validated ``kind = "fe2"`` workflow.
+
+    Returns
+    -------
+    dict
+        Its configuration without [cluster] (where the tasks run), ``fe2.max_steps`` (how far it
+        goes) and the run's name and description.
+    """
     from .store import canonical_json
     cfg = json.loads(canonical_json(wf.config))
     cfg.pop("cluster", None)
@@ -672,9 +603,23 @@ def fe2_fingerprint(wf) -> dict:
 
 
 def check_fe2_checkpoint(wf, out, resume: bool):
-    """Before any work: ``resume`` needs the checkpoint of a run of the same inputs in
-    ``out/checkpoint``; without ``resume`` there must be none (a run that was interrupted). Returns
-    the checkpoint folder; a problem is a :class:`workflows.scenefile.SceneError`."""
+    """Check the checkpoint folder before any work.
+
+    Parameters
+    ----------
+    wf : workflows.workflow.Workflow
+        The workflow to run.
+    out : str or pathlib.Path
+        The output folder.
+    resume : bool
+        ``True``: ``out/checkpoint`` must hold the checkpoint of a run of the same inputs
+        (:func:`fe2_fingerprint`); ``False``: it must hold none (a run that was interrupted).
+
+    Returns
+    -------
+    pathlib.Path
+        The checkpoint folder. A problem is a :class:`workflows.scenefile.SceneError`.
+    """
     from pathlib import Path
 
     from .scenefile import SceneError
@@ -707,15 +652,39 @@ def check_fe2_checkpoint(wf, out, resume: bool):
 
 def run_fe2_workflow(wf, out, client=None, scheduler=None, n_workers=None, retries=None, resume: bool = False,
                      progress: bool = True) -> xr.Dataset:
-    """Run a ``kind = "fe2"`` workflow into the folder ``out``: :func:`run_fe2` of its [fe2],
-    [protocol] (the hold: :meth:`workflows.workflow.Workflow.fe2_schedule`), [material] and [fem],
-    checkpoints in ``out/checkpoint/`` after every step, the result in ``out/fe2.nc`` (atomic; the
-    checkpoint is removed then), the log in ``out/run.log``. ``resume``: continue from the
-    checkpoint (the same numbers as a run that was not interrupted). Where the tasks run:
-    ``client`` (``False``: in this process); else ``scheduler`` / ``n_workers`` / [cluster]; else a
-    local cluster of ``min(cores, n_clusters)`` workers, and in this process when that is one.
-    A run that reaches ``fe2.max_steps`` before the end of the hold raises :class:`FE2Incomplete`
-    (its checkpoint kept)."""
+    """Run a ``kind = "fe2"`` workflow into a folder.
+
+    :func:`run_fe2` of its [fe2], [protocol] (the hold:
+    :meth:`workflows.workflow.Workflow.fe2_schedule`), [material] and [fem]; checkpoints in
+    ``out/checkpoint/`` after every step, the result in ``out/fe2.nc`` (atomic; the checkpoint
+    is removed then), the log in ``out/run.log``.
+
+    Parameters
+    ----------
+    wf : workflows.workflow.Workflow
+        The validated workflow.
+    out : str or pathlib.Path
+        The output folder.
+    client : distributed.Client or False, optional
+        Where the tasks run (``False``: in this process).
+    scheduler : str, optional
+        Without ``client``: the address of a dask scheduler (else [cluster]).
+    n_workers : int, optional
+        Without ``client`` and scheduler: workers of a local cluster (else [cluster], else
+        ``min(cores, n_clusters)``; one worker runs the tasks in this process).
+    retries : int, optional
+        dask retries of a lost task (default: the workflow's).
+    resume : bool
+        Continue from the checkpoint (the same numbers as a run that was not interrupted).
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    xarray.Dataset
+        The result written to ``out/fe2.nc``. A run that reaches ``fe2.max_steps`` before the
+        end of the hold raises :class:`FE2Incomplete` (its checkpoint kept).
+    """
     import shutil
     from pathlib import Path
 
@@ -774,3 +743,4 @@ def run_fe2_workflow(wf, out, client=None, scheduler=None, n_workers=None, retri
         log.info("FE^2: %s (mean relative density %.4f at the end of the hold, %d steps)", out / FE2_RESULT,
                  float(ds["mean_relative_density"].values[-1]), int(ds.attrs["fe2_steps"]))
     return ds
+
