@@ -35,7 +35,7 @@ import xarray as xr
 from .material_point import (CompactionTangent, LinearViscous, MaterialPointBase, check_relative_density,
                              check_temperature)
 
-__all__ = ["TableMaterial", "TableExtrapolationWarning", "EXTRAPOLATION"]
+__all__ = ["TableMaterial", "TableExtrapolationWarning", "EXTRAPOLATION", "table_coverage"]
 
 EXTRAPOLATION = ("error", "clamp", "olevsky")
 
@@ -189,3 +189,42 @@ class TableMaterial(MaterialPointBase):
             if k in self.table.attrs:
                 a[f"table_{k}"] = self.table.attrs[k]
         return a
+
+
+def table_coverage(table: xr.Dataset, die: xr.Dataset) -> dict:
+    """Where an FE run went against a constitutive table.
+
+    Parameters
+    ----------
+    table : xarray.Dataset
+        The table (coords ``relative_density`` and, with a compaction curve, ``compaction_density``).
+    die : xarray.Dataset
+        The die model's result (``stage``, ``relative_density`` on time x cell, ``time`` [s]; attrs
+        ``table_extrapolated_points``, ``extrapolation``).
+
+    Returns
+    -------
+    dict
+        ``fe_min``, ``fe_max``: lowest and highest cell density [1] of the stages the viscous law
+        serves (all but ``loading``); ``fe_loading_max``: highest of the loading stage (NaN
+        without one); ``table_min``, ``table_max``: the table's density range; ``compaction_max``:
+        the end of its compaction curve (NaN without one); ``extrapolated_points``: clamped
+        material-point evaluations; ``extrapolation``: the mode; ``first_time_above_table`` [s]
+        and ``first_stage_above_table``: where a cell first went above the table (``None``: never).
+    """
+    stage = np.asarray(die["stage"].values).astype(str)
+    rho = np.asarray(die["relative_density"].values)
+    visc = stage != "loading"
+    rc = table["compaction_density"].values if "compaction_density" in table else [np.nan]
+    rt = table["relative_density"].values
+    out = {"fe_min": float(rho[visc].min()), "fe_max": float(rho[visc].max()),
+           "table_min": float(rt[0]), "table_max": float(rt[-1]),
+           "fe_loading_max": float(rho[~visc].max()) if (~visc).any() else float("nan"),
+           "compaction_max": float(rc[-1]),
+           "extrapolated_points": int(die.attrs.get("table_extrapolated_points", 0)),
+           "extrapolation": str(die.attrs.get("extrapolation", "error"))}
+    above = rho[visc].max(axis=1) > rt[-1] if visc.any() else np.zeros(0, bool)
+    times = np.asarray(die["time"].values)[visc]
+    out["first_time_above_table"] = float(times[above][0]) if above.any() else None
+    out["first_stage_above_table"] = str(stage[visc][above][0]) if above.any() else None
+    return out

@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from dem import get_material
+from dem.schedule import Stage
 from homogenization.material_point import (COMPACTION, VISCOUS, MaterialPoint, MaterialState,
                                            ProcessSchedule)
 from homogenization.olevsky import OlevskyMaterial
@@ -95,3 +96,69 @@ def test_bad_parameters_and_step():
 
 def test_schedule_is_reexported():
     assert ProcessSchedule.hot_pressing().names[0] == "loading"
+
+
+# -- the helpers of homogenization.olevsky: parameters, table, closed-die history ---------------
+def test_olevsky_from_params_takes_the_law_keys_and_the_material():
+    from dataclasses import fields
+
+    from homogenization.olevsky import OLEVSKY_KEYS, olevsky_from_params
+    # the keys a workflow may set are the law's own fields
+    assert set(OLEVSKY_KEYS) == {f.name for f in fields(OlevskyMaterial)} - {"material", "name"}
+    m = olevsky_from_params({"eta0_ref": 3e10, "arrhenius": False, "not_a_key": 1},
+                            {"preset": "NiAl", "surface_energy": 2.0})
+    assert m.eta0_ref == 3e10 and m.arrhenius is False and m.material.surface_energy == 2.0
+    assert olevsky_from_params() == OlevskyMaterial()  # defaults: the NiAl preset
+
+
+def test_olevsky_table_is_the_closed_form_on_its_grid():
+    from homogenization.olevsky import olevsky_table
+    eta, r0, gamma, kH, rho0 = 4e10, 5e-6, 1.57, 5e-9, 0.6
+    rho = np.array([0.55, 0.6, 0.7, 0.9])
+    t = olevsky_table({"eta0_ref": eta, "arrhenius": False, "particle_radius": r0}, None, rho0, rho, [1500.0, 1600.0])
+    th = (1 - rho)[:, None]
+    # SPEC 8 as printed (theta the porosity); one formula evaluated two ways: round-off only
+    np.testing.assert_allclose(t["shear_viscosity"].values, eta * (1 - th) ** 2 * np.ones((1, 2)), rtol=1e-14)
+    np.testing.assert_allclose(t["bulk_viscosity"].values, 4 / 3 * eta * (1 - th) ** 3 / th * np.ones((1, 2)),
+                               rtol=1e-14)
+    np.testing.assert_allclose(t["sintering_stress"].values, 3 * gamma / r0 * (1 - th) ** 2 * np.ones((1, 2)),
+                               rtol=1e-14)
+    # Heckel above the fill, 0 at and below it
+    heckel = np.where(rho > rho0, np.log((1 - rho0) / (1 - rho)) / kH, 0.0)
+    np.testing.assert_allclose(t["compaction_axial_stress"].values, heckel, rtol=1e-12, atol=0)
+    assert t["temperature"].attrs["units"] == "K" and t["bulk_viscosity"].attrs["units"] == "Pa s"
+
+
+def test_olevsky_closed_die_follows_its_closed_form():
+    """Isothermal hold at constant pressure, eta0 constant: with 4/3 G + K = 4/3 eta rho^2/(1 - rho)
+    the closed-die law separates, t(rho) = int_rho0^rho 4 eta r / (3 (1 - r)(p + c r^2)) dr with
+    c = 3 gamma_s / r0 (the sintering stress over rho^2): quadrature instead of the ODE. Tolerance
+    1e-6 of the hold: LSODA at rtol 1e-8 over the whole hold (measured: 4e-8)."""
+    from scipy.integrate import quad
+
+    from homogenization.olevsky import olevsky_closed_die
+    eta, p, rho0, hold, T = 2e10, 30e6, 0.62, 600.0, 1673.15
+    c = 3 * 1.57 / 7.5e-6
+    sched = ProcessSchedule((Stage("sintering", hold, T, T, p, p),))
+    ds = olevsky_closed_die(sched, {"eta0_ref": eta, "arrhenius": False}, None, rho0, n_output=20)
+    rho, t = ds["relative_density"].values, ds["time"].values
+    assert t.size == 21 and rho[0] == rho0 and np.all(np.diff(rho) > 0)
+    t_of = [quad(lambda r: 4 * eta * r / (3 * (1 - r) * (p + c * r * r)), rho0, x, epsabs=0, epsrel=1e-12)[0]
+            for x in rho]
+    np.testing.assert_allclose(t_of, t, rtol=0, atol=1e-6 * hold)
+    assert ds.attrs["stage_names"] == "sintering" and ds.attrs["fill_density"] == rho0
+
+
+def test_olevsky_closed_die_loading_is_heckel_and_the_task_is_the_same_run():
+    from homogenization.olevsky import olevsky_closed_die
+    from workflows.tasks import olevsky_closed_die_task
+    sched = ProcessSchedule.hot_pressing(pressure=20e6, hold=300.0)
+    ds = olevsky_closed_die(sched, fill_density=0.6, n_output=8)
+    load = ds["stage"].values == "loading"
+    np.testing.assert_allclose(ds["relative_density"].values[load],
+                               1 - 0.4 * np.exp(-5e-9 * ds["pressure"].values[load]), rtol=1e-15)
+    assert list(dict.fromkeys(ds["stage"].values)) == list(sched.names)
+    # the registered task reads the same schedule from a [protocol] table
+    task = olevsky_closed_die_task({"pressure": 20e6, "hold": 300.0}, fill_density=0.6, n_output=8)
+    import xarray as xr
+    xr.testing.assert_identical(task, ds)

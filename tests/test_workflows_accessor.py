@@ -6,7 +6,7 @@ import pytest
 import xarray as xr
 
 import workflows  # noqa: F401 - registers ds.sinter
-from workflows.tasks import olevsky_closed_die
+from workflows.tasks import olevsky_closed_die_task
 
 
 def _synthetic(rho, t, **attrs):
@@ -57,7 +57,7 @@ def test_compare_measured_points_of_the_closed_die_ode():
     293.15 K after a 60 s loading -> 1100 degC at 60 + 1080*3 = 3300 s, 1250 degC at 3750 s,
     1400 degC at 60 + 1380*3 = 4200 s; the hold is 4200..6000 s. The simulated value at the end of the hold is
     the ODE's last hold record (interpolation at a record time is exact)."""
-    ds = olevsky_closed_die({"pressure": 30e6}, n_output=30)
+    ds = olevsky_closed_die_task({"pressure": 30e6}, n_output=30)
     cmp = ds.sinter.compare_measured()
     np.testing.assert_allclose(cmp["time"].values, [3300.0, 3750.0, 4200.0, 4800.0, 5400.0, 6000.0], atol=1e-6)
     np.testing.assert_allclose(cmp["measured"].values, [0.888, 0.905, 0.917, 0.978, 0.985, 0.992])
@@ -65,7 +65,7 @@ def test_compare_measured_points_of_the_closed_die_ode():
     assert float(cmp["simulated"].values[-1]) == pytest.approx(end, abs=1e-12)
     np.testing.assert_allclose(cmp["difference"], cmp["simulated"] - cmp["measured"], atol=1e-15)
     assert cmp.attrs["pressure"] == 30e6
-    five = olevsky_closed_die({"pressure": 5e6}, n_output=10).sinter.compare_measured()
+    five = olevsky_closed_die_task({"pressure": 5e6}, n_output=10).sinter.compare_measured()
     np.testing.assert_allclose(five["measured"].values, [0.788, 0.804, 0.887, 0.902, 0.907, 0.922])
     with pytest.raises(KeyError, match="12 MPa"):
         ds.sinter.compare_measured(pressure=12e6)
@@ -73,9 +73,9 @@ def test_compare_measured_points_of_the_closed_die_ode():
 
 def test_hot_pressing_plots_get_the_measured_points_of_their_pressure():
     from workflows.plots import measured_points
-    from workflows.tasks import olevsky_closed_die
-    pts = measured_points(olevsky_closed_die({"pressure": 30e6}, n_output=10))
+    from workflows.tasks import olevsky_closed_die_task
+    pts = measured_points(olevsky_closed_die_task({"pressure": 30e6}, n_output=10))
     assert [round(m, 3) for _, m, _ in pts] == [0.888, 0.905, 0.917, 0.978, 0.985, 0.992]  # Table 2, 30 MPa
     assert all("30 MPa" in label for _, _, label in pts)
     assert [t for t, _, _ in pts] == sorted(t for t, _, _ in pts)
-    assert measured_points(olevsky_closed_die({"pressure": 12e6}, n_output=10)) is None  # no points at 12 MPa
+    assert measured_points(olevsky_closed_die_task({"pressure": 12e6}, n_output=10)) is None  # no points at 12 MPa

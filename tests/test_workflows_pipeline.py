@@ -21,11 +21,12 @@ import pytest
 import xarray as xr
 
 import workflows  # noqa: F401 - ds.sinter
+from homogenization.olevsky import olevsky_table
 from workflows import cli
-from workflows.pipeline import olevsky_table, run_multiscale, run_workflow_sweep
+from workflows.pipeline import run_multiscale, run_workflow_sweep
 from workflows.store import COMPLETE_ATTR, Store, canonical_json, model_version, task_key
 from workflows.sweep import dask_client, run_sweep
-from workflows.tasks import olevsky_closed_die
+from workflows.tasks import olevsky_closed_die_task
 from workflows.workflow import load_workflow
 
 ENV_BEFORE = os.environ.get("NUMBA_NUM_THREADS")  # the test process's own setting (None: numba's default)
@@ -67,7 +68,7 @@ def test_task_key_is_sha256_of_canonical_json():
 
 def test_store_write_provenance_and_validation(tmp_path):
     st = Store(tmp_path)
-    ds = olevsky_closed_die({"pressure": 30e6}, n_output=5)
+    ds = olevsky_closed_die_task({"pressure": 30e6}, n_output=5)
     params = {"protocol": {"pressure": 30e6}, "n_output": 5}
     key = task_key("ode", params)
     st.write("ode", key, ds, "ode", params)

@@ -20,7 +20,8 @@ import pytest
 import xarray as xr
 
 import workflows  # noqa: F401 - ds.sinter
-from workflows.pipeline import PipelineError, run_multiscale, table_coverage
+from homogenization.table import table_coverage
+from workflows.pipeline import PipelineError, run_multiscale
 from workflows.workflow import load_workflow
 
 SCENES = Path(__file__).resolve().parents[1] / "workflows" / "scenes"

@@ -10,17 +10,17 @@ only what is missing:
 2. **Identification**: ``homogenization.identify.identify_table(runs, **[homogenization.identify])``,
    the constitutive table (coords ``relative_density``, ``temperature``), keyed by the keys of its
    runs. With ``material = "olevsky"`` the closed-form Olevsky law is tabulated instead on a grid
-   (:func:`olevsky_table`), so the report shows the same curves either way. Copied to
+   (:func:`homogenization.olevsky.olevsky_table`), so the report shows the same curves either way. Copied to
    ``output.table`` (default ``DIR/constitutive_table.nc``).
 3. **FE die model**: ``fem.run_die(material, schedule, fem.DieConfig(**[fem]))`` with the material
    ``homogenization.table.TableMaterial(table)`` or ``OlevskyMaterial``; the dataset goes to
    ``DIR/fem/die.nc``, the VTU series to ``DIR/fem/vtu/die.pvd`` and ``DIR/fem/die.xdmf``. With the
-   Olevsky material the frictionless closed-die ODE (:func:`workflows.tasks.olevsky_closed_die`) is
+   Olevsky material the frictionless closed-die ODE (:func:`homogenization.olevsky.olevsky_closed_die`) is
    stored beside it as a reference curve. With the table, the FE fill is the table's
    ``fill_density`` unless ``[fem] fill_density`` is given; ``homogenization.extrapolation``
    (``"error"`` | ``"clamp"``) decides what happens outside the table, clamped evaluations are
    counted (``die.nc`` attr ``table_extrapolated_points``) and ``manifest["table_coverage"]``
-   (:func:`table_coverage`) says how far the FE densities went against the table's range.
+   (:func:`homogenization.table.table_coverage`) says how far the FE densities went against the table's range.
 4. **Report** (:func:`workflows.report.make_report`): ``DIR/report/index.md`` and its PNGs.
 
 ``DIR/manifest.json`` names the products; ``DIR/workflow.toml`` is a copy of the workflow file
@@ -39,18 +39,19 @@ import shutil
 import time
 from pathlib import Path
 
-import numpy as np
 import xarray as xr
+
+from homogenization.olevsky import olevsky_from_params, olevsky_table
+from homogenization.table import table_coverage
 
 from .logs import SUMMARY, get_logger, run_log
 from .scenefile import SceneError, check_writable, write_atomic
 from .store import Store, _write_json_atomic, canonical_json, model_version, task_key
 from .sweep import SweepResult, run_sweep
-from .tasks import olevsky_closed_die, olevsky_from_params
+from .tasks import olevsky_closed_die_task
 from .workflow import Workflow, load_workflow
 
-__all__ = ["PipelineError", "run_multiscale", "run_workflow_sweep", "stored", "olevsky_table", "rve_cases",
-           "table_coverage"]
+__all__ = ["PipelineError", "run_multiscale", "run_workflow_sweep", "stored", "rve_cases"]
 
 
 log = get_logger("pipeline")
@@ -83,59 +84,6 @@ def stored(store: Store, kind: str, name: str, params: dict, compute, extra_attr
     return store.load(kind, key), key, False
 
 
-def olevsky_table(olevsky: dict | None = None, material: dict | None = None, fill_density: float = 0.60,
-                  relative_density=None, temperature=None) -> xr.Dataset:
-    """The Olevsky law as a constitutive table in the layout of the identified ones: coords
-    ``relative_density`` and ``temperature`` [K]; ``sintering_stress`` [Pa], ``bulk_viscosity`` and
-    ``shear_viscosity`` [Pa s]; the compaction curve ``compaction_axial_stress`` (closed-die axial
-    stress reaching each density from ``fill_density``, Heckel) and ``lateral_stress_ratio``."""
-    m = olevsky_from_params(olevsky, material)
-    rho = np.linspace(0.5, 0.99, 50) if relative_density is None else np.asarray(relative_density, float)
-    T = (np.array([1073.15, 1273.15, 1473.15, 1673.15]) if temperature is None
-         else np.asarray(temperature, float))
-    R, TT = np.meshgrid(rho, T, indexing="ij")
-    c = m.viscous_coefficients(R, TT)
-    sig_c = np.where(rho > fill_density, m.closed_die_axial_stress(np.maximum(rho, fill_density + 1e-12),
-                                                                   fill_density), 0.0)
-    a = lambda u, n: {"units": u, "long_name": n}  # noqa: E731
-    ds = xr.Dataset(
-        {"sintering_stress": (("relative_density", "temperature"), np.asarray(c.sintering_stress) * np.ones_like(R),
-                              a("Pa", "sintering stress sigma_s")),
-         "bulk_viscosity": (("relative_density", "temperature"), np.asarray(c.bulk_viscosity), a("Pa s", "bulk viscosity K")),
-         "shear_viscosity": (("relative_density", "temperature"), np.asarray(c.shear_viscosity), a("Pa s", "shear viscosity G")),
-         "compaction_axial_stress": (("relative_density",), sig_c, a("Pa", "closed-die axial stress of the loading stage")),
-         "lateral_stress_ratio": (("relative_density",), np.full(rho.shape, m.lateral_stress_ratio),
-                                  a("1", "closed-die lateral stress ratio sigma_rr / sigma_zz"))},
-        coords={"relative_density": ("relative_density", rho, a("1", "relative density")),
-                "temperature": ("temperature", T, a("K", "temperature"))})
-    ds.attrs.update({"source": "closed-form Olevsky law (homogenization.olevsky)", "fill_density": fill_density,
-                     **{k: (int(v) if isinstance(v, bool) else v) for k, v in m.attrs().items()}})
-    return ds
-
-
-def table_coverage(table: xr.Dataset, die: xr.Dataset) -> dict:
-    """Where the FE run went against the table: the lowest and highest cell density of the stages
-    the viscous law serves (all but ``loading``) and of the loading stage (the compaction curve),
-    the table's ranges and the number of clamped material-point evaluations
-    (``die.attrs['table_extrapolated_points']``)."""
-    stage = np.asarray(die["stage"].values).astype(str)
-    rho = np.asarray(die["relative_density"].values)
-    visc = stage != "loading"
-    rc = table["compaction_density"].values if "compaction_density" in table else [np.nan]
-    rt = table["relative_density"].values
-    out = {"fe_min": float(rho[visc].min()), "fe_max": float(rho[visc].max()),
-           "table_min": float(rt[0]), "table_max": float(rt[-1]),
-           "fe_loading_max": float(rho[~visc].max()) if (~visc).any() else float("nan"),
-           "compaction_max": float(rc[-1]),
-           "extrapolated_points": int(die.attrs.get("table_extrapolated_points", 0)),
-           "extrapolation": str(die.attrs.get("extrapolation", "error"))}
-    above = rho[visc].max(axis=1) > rt[-1] if visc.any() else np.zeros(0, bool)
-    times = np.asarray(die["time"].values)[visc]
-    out["first_time_above_table"] = float(times[above][0]) if above.any() else None
-    out["first_stage_above_table"] = str(stage[visc][above][0]) if above.any() else None
-    return out
-
-
 def rve_cases(wf: Workflow) -> list[dict]:
     """The RVE cases of the identification: ``default_cases(**[homogenization] options)``."""
     from homogenization.identify import default_cases
@@ -147,7 +95,7 @@ def rve_cases(wf: Workflow) -> list[dict]:
 
 
 def _packing_of(case: dict):
-    """The packing an RVE case starts from (``homogenization.rve._cached_packing``'s inputs)."""
+    """The packing an RVE case starts from (``homogenization.rve.cached_packing``'s inputs)."""
     return (case.get("n_particles", 300), case.get("seed", 0), case.get("jamming_pressure", 0.1e6),
             case.get("elastic", "hertz"), canonical_json(case.get("material") or {}))
 
@@ -383,7 +331,7 @@ def _stages(wf, out, paths, client, scheduler, n_workers, retries, progress, rep
         ref, rkey, rc = stored(store, "reference", "workflows.tasks:olevsky_closed_die",
                                {"protocol": protocol, "olevsky": op, "material": wf.section("material"),
                                 "fill_density": fill},
-                               lambda: olevsky_closed_die(protocol, op, wf.section("material"), fill), stale=stale)
+                               lambda: olevsky_closed_die_task(protocol, op, wf.section("material"), fill), stale=stale)
         manifest["reference"] = rel(store.path("reference", rkey))
     manifest["stages"]["table"] = "reused" if cached else "computed"
     paths["table"].parent.mkdir(parents=True, exist_ok=True)

@@ -243,7 +243,7 @@ def _md_table(header, rows):
 def _table_section(table, die) -> list:
     """Markdown on an RVE-identified table: what it was fitted to, its ranges, the held-out error
     and where the FE run went against it."""
-    from .pipeline import table_coverage
+    from homogenization.table import table_coverage
     a = table.attrs
     cov = table_coverage(table, die)
     lines = ["## Constitutive table (identified from RVE runs)", "",

@@ -21,7 +21,8 @@ Registered tasks:
     particles.
 ``olevsky_closed_die``
     the closed-form Olevsky material in a frictionless closed die through the hot-pressing
-    schedule (:func:`olevsky_closed_die`): an ODE, milliseconds.
+    schedule (:func:`olevsky_closed_die_task`, :func:`homogenization.olevsky.olevsky_closed_die`):
+    an ODE, milliseconds.
 """
 from __future__ import annotations
 
@@ -31,9 +32,10 @@ import numpy as np
 import xarray as xr
 
 from dem.material import T_SINTER
+from homogenization.olevsky import olevsky_from_params  # noqa: F401 - re-exported: workflows.cli imports it from here
 
-__all__ = ["TASKS", "resolve", "execute", "olevsky_closed_die", "two_particle_sintering_task", "die_hot_pressing_task",
-           "periodic_compression_task", "rve_case_task", "schedule_from_protocol", "olevsky_from_params"]
+__all__ = ["TASKS", "resolve", "execute", "olevsky_closed_die_task", "two_particle_sintering_task",
+           "die_hot_pressing_task", "periodic_compression_task", "rve_case_task", "schedule_from_protocol"]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -41,7 +43,6 @@ __all__ = ["TASKS", "resolve", "execute", "olevsky_closed_die", "two_particle_si
 # ------------------------------------------------------------------------------------------------
 PROTOCOL_DEFAULTS = {"pressure": 30e6, "T_sinter": T_SINTER, "hold": 1800.0, "loading_time": 60.0,
                      "heating_rate_K_per_min": 20.0, "cooling_rate_K_per_min": 20.0, "unloading_time": 60.0}
-OLEVSKY_KEYS = ("eta0_ref", "T_ref", "arrhenius", "particle_radius", "heckel_coefficient", "lateral_stress_ratio")
 
 
 def schedule_from_protocol(protocol: dict):
@@ -62,72 +63,15 @@ def material_from_params(material: dict | None):
     return get_material(m.pop("preset", "NiAl"), **m)
 
 
-def olevsky_from_params(params: dict | None = None, material: dict | None = None):
-    """An :class:`homogenization.olevsky.OlevskyMaterial` from its parameters (``OLEVSKY_KEYS``)."""
-    from homogenization.olevsky import OlevskyMaterial
-    kw = {k: v for k, v in (params or {}).items() if k in OLEVSKY_KEYS}
-    return OlevskyMaterial(material=material_from_params(material), **kw)
-
-
-def _var(dims, data, units, long_name):
-    return (dims, data, {"units": units, "long_name": long_name})
-
-
-def stage_attrs(schedule) -> dict:
-    """The ``stage_names`` / ``stage_boundaries`` attributes in the form ``dem.scenes.hot_pressing``
-    writes them (space-separated text)."""
-    return {"stage_names": " ".join(schedule.names),
-            "stage_boundaries": " ".join(f"{x:.17g}" for x in schedule.boundaries)}
-
-
 # ------------------------------------------------------------------------------------------------
 # tasks
 # ------------------------------------------------------------------------------------------------
-def olevsky_closed_die(protocol: dict | None = None, olevsky: dict | None = None, material: dict | None = None,
-                       fill_density: float = 0.60, n_output: int = 40, rtol: float = 1e-8) -> xr.Dataset:
-    """Relative density of a frictionless closed die through the hot-pressing schedule with the
-    Olevsky material (SPEC 8-9 reference, no FE): loading by the Heckel closed-die curve
-    ``rho = 1 - (1 - rho_fill) exp(-k_H p)``, the other stages by ``d rho/dt = -rho e_dot`` with
-    ``e_dot = -(p + sigma_s) / (4/3 G + K)`` (``LinearViscous.closed_die_strain_rate``), integrated
-    with ``scipy.integrate.solve_ivp`` (LSODA, relative tolerance ``rtol``), ``n_output`` records
-    per stage."""
-    from scipy.integrate import solve_ivp
-
-    sched = schedule_from_protocol(protocol or {})
-    mat = olevsky_from_params(olevsky, material)
-    b = sched.boundaries
-    t_all, rho_all, stage_all = [], [], []
-    rho = float(fill_density)
-    for k, st in enumerate(sched.stages):
-        tt = np.linspace(b[k], b[k + 1], int(n_output) + 1)
-        if k > 0:
-            tt = tt[1:]
-        if st.name == "loading":
-            r = mat.closed_die_density(sched.pressure(tt), fill_density)
-        else:
-            def f(t, y):
-                y = np.clip(y, 1e-6, 1 - 1e-9)
-                e = mat.viscous_coefficients(y, sched.temperature(t)).closed_die_strain_rate(sched.pressure(t))
-                return -y * e
-            sol = solve_ivp(f, (b[k], b[k + 1]), [rho], method="LSODA", t_eval=tt, rtol=rtol, atol=1e-12)
-            if not sol.success:  # pragma: no cover - a stiff failure is a bug to see
-                raise RuntimeError(f"olevsky_closed_die: stage {st.name}: {sol.message}")
-            r = sol.y[0]
-        rho = float(r[-1])
-        t_all.append(tt)
-        rho_all.append(r)
-        stage_all += [st.name] * len(tt)
-    t = np.concatenate(t_all)
-    ds = xr.Dataset(
-        {"relative_density": _var(("time",), np.concatenate(rho_all), "1", "relative density (closed die)"),
-         "temperature": _var(("time",), sched.temperature(t), "K", "prescribed temperature"),
-         "pressure": _var(("time",), sched.pressure(t), "Pa", "prescribed axial pressure"),
-         "stage": ("time", np.array(stage_all), {"long_name": "process stage"})},
-        coords={"time": _var(("time",), t, "s", "process time")})
-    ds.attrs.update({"scene": "olevsky_closed_die", "pressure": float(sched.stages[0].p_end),
-                     "fill_density": float(fill_density), **stage_attrs(sched),
-                     **{k: (int(v) if isinstance(v, bool) else v) for k, v in mat.attrs().items()}})
-    return ds
+def olevsky_closed_die_task(protocol: dict | None = None, olevsky: dict | None = None, material: dict | None = None,
+                            fill_density: float = 0.60, n_output: int = 40, rtol: float = 1e-8) -> xr.Dataset:
+    """:func:`homogenization.olevsky.olevsky_closed_die` through the schedule of a ``[protocol]``
+    table (:func:`schedule_from_protocol`); the other parameters as there."""
+    from homogenization.olevsky import olevsky_closed_die
+    return olevsky_closed_die(schedule_from_protocol(protocol or {}), olevsky, material, fill_density, n_output, rtol)
 
 
 def two_particle_sintering_task(material: dict | None = None, **params) -> xr.Dataset:
@@ -227,7 +171,7 @@ TASKS = {
     "die_hot_pressing": "workflows.tasks:die_hot_pressing_task",
     "two_particle_sintering": "workflows.tasks:two_particle_sintering_task",
     "periodic_compression": "workflows.tasks:periodic_compression_task",
-    "olevsky_closed_die": "workflows.tasks:olevsky_closed_die",
+    "olevsky_closed_die": "workflows.tasks:olevsky_closed_die_task",
 }
 
 

@@ -62,11 +62,12 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dem.material import T_SINTER
+from homogenization.olevsky import OLEVSKY_KEYS
 
 from .scenefile import (CELSIUS_OFFSET, MAX_PARTICLES, SCHEMA as SCENE_SCHEMA, Key, SceneError, _check_sintering_temperature,
                         _check_value, _suggest, deep_merge, parse_toml, read_text_file, resolve_material_file,
                         unknown_key_message)
-from .tasks import OLEVSKY_KEYS, TASKS, load_function
+from .tasks import TASKS, load_function
 
 __all__ = ["Workflow", "WORKFLOW_SCHEMA", "load_workflow", "inside", "parameter_rules", "check_scheduler",
            "MAX_WORKERS", "MAX_RETRIES", "MAX_SWEEP_TASKS", "MAX_FE_CELLS"]
@@ -400,7 +401,7 @@ def _check_olevsky(path, label, params, material_cfg):
     keys = {k: WORKFLOW_SCHEMA["homogenization"][k] for k in OLEVSKY_KEYS}
     vals = _check_table(path, label, params, keys)
     try:
-        from .tasks import olevsky_from_params
+        from homogenization.olevsky import olevsky_from_params
         olevsky_from_params(vals, material_cfg)
     except ValueError as e:
         raise _err(path, None, None, f"[{label}]: {e}") from None
@@ -767,7 +768,7 @@ def _cross_checks(kind, cfg, path):
             raise _err(path, f"homogenization.{k}", h[k], "is an option of the RVE identification, used only with "
                        "homogenization.material = 'table' (material is 'olevsky')")
         try:
-            from .tasks import olevsky_from_params
+            from homogenization.olevsky import olevsky_from_params
             olevsky_from_params({k: v for k, v in h.items() if k in OLEVSKY_KEYS}, cfg.get("material"))
         except ValueError as e:
             raise _err(path, None, None, f"[homogenization]: {e}") from None
