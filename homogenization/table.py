@@ -68,7 +68,24 @@ def _locate(x, grid, name, mode, owner):
 
 
 class TableMaterial(MaterialPointBase):
-    """Material point backed by an identified constitutive table (xarray Dataset or netCDF path)."""
+    """Material point backed by an identified constitutive table (module docstring).
+
+    Parameters
+    ----------
+    table : xarray.Dataset or str or pathlib.Path
+        The table (or its netCDF file): ``sintering_stress`` [Pa], ``bulk_viscosity`` and
+        ``shear_viscosity`` [Pa s] on (``relative_density`` [1], ``temperature`` [K]), both
+        increasing; optionally the compaction curve ``compaction_axial_stress`` [Pa] and
+        ``compaction_lateral_ratio`` [1] (and ``compaction_lateral_stress`` [Pa]) on
+        ``compaction_density`` [1].
+    extrapolation : str
+        Outside the table: ``"error"``, ``"clamp"`` or ``"olevsky"`` (:data:`EXTRAPOLATION`).
+
+    Attributes
+    ----------
+    extrapolated : int
+        Points evaluated outside the table so far (clamped).
+    """
 
     name = "table"
 
@@ -121,13 +138,14 @@ class TableMaterial(MaterialPointBase):
 
     @property
     def fill_density(self) -> float:
-        """Density at the start of the compaction curve (the fill an FE model should start from)."""
+        """Density at the start of the compaction curve [1] (the fill an FE model should start from)."""
         if not self.has_compaction:
             raise ValueError("constitutive table has no compaction curve")
         return float(self.rho_c[0])
 
     @property
     def density_range(self):
+        """``(lowest, highest)`` relative density of the viscous table [1]."""
         return float(self.rho[0]), float(self.rho[-1])
 
     def _weights(self, rho, T):
@@ -152,6 +170,9 @@ class TableMaterial(MaterialPointBase):
                 + wi * wj * F[i1, j1])
 
     def viscous_coefficients(self, relative_density, temperature) -> LinearViscous:
+        """``G``, ``K`` [Pa s] and ``sigma_s`` [Pa] at relative density [1] and temperature [K]
+        (broadcast together), interpolated as in the module docstring.
+        """
         rho = check_relative_density(relative_density, self.name)
         T = check_temperature(temperature, self.name)
         rho, T = np.broadcast_arrays(rho, T)
@@ -168,6 +189,7 @@ class TableMaterial(MaterialPointBase):
         return LinearViscous(shear_viscosity=G, bulk_viscosity=K, sintering_stress=ss)
 
     def compaction_tangent(self, relative_density, temperature=None) -> CompactionTangent:
+        """The compaction tangent ``G_t``, ``K_t`` [Pa] at relative density [1] (module docstring)."""
         if not self.has_compaction:
             raise ValueError("constitutive table has no compaction curve: add a 'compaction' RVE run")
         rho = check_relative_density(relative_density, self.name)
@@ -177,12 +199,13 @@ class TableMaterial(MaterialPointBase):
         return CompactionTangent(shear_modulus=M * (1.0 - k0) / 2.0, bulk_modulus=M * (1.0 + 2.0 * k0) / 3.0)
 
     def closed_die_axial_stress(self, relative_density):
-        """The tabulated closed-die axial stress (compression positive) at ``relative_density``."""
+        """The tabulated closed-die axial stress [Pa] (compression positive) at relative density [1]."""
         rho = check_relative_density(relative_density, self.name)
         k, w = _locate(rho, self.rho_c, "compaction density", self.extrapolation, self)
         return (1 - w) * self.sax[k] + w * self.sax[k + 1]
 
     def attrs(self) -> dict:
+        """The table's provenance as netCDF attributes (density range, temperatures, extrapolation)."""
         a = {"material_point": self.name, "table_density_range": f"{self.rho[0]:.4f} {self.rho[-1]:.4f}",
              "table_temperatures": " ".join(f"{t:.2f}" for t in self.T), "extrapolation": self.extrapolation}
         for k in ("reference_temperature", "holdout_rate_error_median", "holdout_rate_error_max"):

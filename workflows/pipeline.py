@@ -62,10 +62,31 @@ class PipelineError(RuntimeError):
 
 
 def stored(store: Store, kind: str, name: str, params: dict, compute, extra_attrs=None, stale=None):
-    """The result of the step ``name(params)``: loaded from the store when a valid file exists,
-    else ``compute()``-d and stored; a stale result of the same step (another model version) is
-    deleted once the new one is written and counted in ``stale[kind]`` (a dict, if given).
-    Returns ``(dataset, key, was_cached)``."""
+    """The result of the step ``name(params)``, computed at most once per model version.
+
+    Parameters
+    ----------
+    store : workflows.store.Store
+        The run folder's store.
+    kind : str
+        The store's sub-folder (``rve``, ``table``, ``fem``, ``reference``).
+    name : str
+        The step's name (enters the key with ``params``).
+    params : dict
+        JSON data: the step's inputs.
+    compute : callable
+        ``compute() -> xarray.Dataset``, called when no valid stored result exists.
+    extra_attrs : dict, optional
+        Attributes stored with a new result.
+    stale : dict, optional
+        ``stale[kind]`` counts the stale results (another model version) of the same step that a
+        new result replaced (they are deleted once it is written).
+
+    Returns
+    -------
+    (xarray.Dataset, str, bool)
+        ``(dataset, key, was_cached)``.
+    """
     key = task_key(name, params)
     status = store.status(kind, key)
     if status == "valid":
@@ -114,11 +135,28 @@ def _say(msg, quiet, summary=False):
 
 def run_workflow_sweep(wf: Workflow, out, client=None, scheduler=None, n_workers=None, retries=None,
                        progress=True, quiet=False) -> SweepResult:
-    """The sweep of a workflow: its [sweep] grid (kind ``sweep``) or the RVE cases of a multiscale
-    workflow with ``homogenization.material = "table"`` (the cases of one packing seed prefer one
-    worker, which then generates that packing once). ``client``: a ``distributed.Client``; ``None``
-    starts a cluster (``scheduler`` / ``n_workers`` / ``[cluster]``); ``False`` runs the tasks one
-    after the other in this process (no dask; the tests use it). Logs to ``out/run.log``."""
+    """The sweep of a workflow, logged to ``out/run.log``.
+
+    Parameters
+    ----------
+    wf : workflows.workflow.Workflow
+        A ``kind = "sweep"`` workflow (its [sweep] grid) or a multiscale one with
+        ``homogenization.material = "table"`` (its RVE cases; the cases of one packing seed
+        prefer one worker, which then generates that packing once).
+    out : str or pathlib.Path
+        The run folder.
+    client : distributed.Client or False, optional
+        ``None`` starts a cluster (``scheduler`` / ``n_workers`` / ``[cluster]``); ``False`` runs
+        the tasks one after the other in this process (no dask; the tests use it).
+    scheduler, n_workers, retries
+        Where and how (``retries``: re-executions of a failed task; default the workflow's).
+    progress, quiet : bool
+        A progress bar; status lines at DEBUG instead of INFO.
+
+    Returns
+    -------
+    workflows.sweep.SweepResult
+    """
     with run_log(out):
         return _workflow_sweep(wf, out, client, scheduler, n_workers, retries, progress, quiet)
 
@@ -159,8 +197,27 @@ COMPARISON = "comparison"  # sub-folder of the comparison chain ([comparison_mat
 
 def run_multiscale(source, out, overrides=None, client=None, scheduler=None, n_workers=None, retries=None,
                    progress=True, report=True, quiet=False) -> dict:
-    """Run the whole pipeline (module docstring) into the folder ``out``; returns the manifest
-    (product name -> path relative to ``out``, plus ``stages``: what was computed or reused)."""
+    """Run the whole pipeline (module docstring) into a folder.
+
+    Parameters
+    ----------
+    source : str, pathlib.Path or workflows.workflow.Workflow
+        The workflow file (or the loaded workflow), ``kind = "multiscale"``.
+    out : str or pathlib.Path
+        The run folder.
+    overrides : dict, optional
+        ``--set`` overrides of the workflow file.
+    client, scheduler, n_workers, retries, progress, quiet
+        As :func:`run_workflow_sweep`.
+    report : bool
+        Also write the report (:func:`workflows.report.make_report`).
+
+    Returns
+    -------
+    dict
+        The manifest: product name -> path relative to ``out``, plus ``stages`` (what was computed
+        or reused), ``stale``, ``table_coverage`` (table material), ``wall_s`` [s].
+    """
     t0 = time.perf_counter()
     wf = source if isinstance(source, Workflow) else load_workflow(source, overrides)
     if wf.kind != "multiscale":

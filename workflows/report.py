@@ -300,8 +300,20 @@ def store_lines(run, manifest) -> list[str]:
 
 
 def make_report(run_dir, report_dir=None) -> Path:
-    """Write the report of ``run_dir`` into ``report_dir`` (default ``run_dir/report``); returns the
-    path of ``index.md``."""
+    """Write the report of a run folder.
+
+    Parameters
+    ----------
+    run_dir : str or pathlib.Path
+        The output folder of ``multisinter multiscale`` (checked first: :func:`read_manifest`).
+    report_dir : str or pathlib.Path, optional
+        Where to write (default ``run_dir/report``).
+
+    Returns
+    -------
+    pathlib.Path
+        The path of ``index.md``.
+    """
     run = Path(run_dir)
     manifest = read_manifest(run)
     out = Path(report_dir) if report_dir is not None else run / "report"

@@ -46,8 +46,19 @@ PROTOCOL_DEFAULTS = {"pressure": 30e6, "T_sinter": T_SINTER, "hold": 1800.0, "lo
 
 
 def schedule_from_protocol(protocol: dict):
-    """The five-stage :class:`dem.schedule.ProcessSchedule` of a validated ``[protocol]`` table
-    (SI, rates in K/min as in scene files)."""
+    """The five-stage hot-pressing schedule of a ``[protocol]`` table.
+
+    Parameters
+    ----------
+    protocol : dict
+        A validated ``[protocol]`` table: ``pressure`` [Pa], ``T_sinter`` [K], ``hold``,
+        ``loading_time``, ``unloading_time`` [s], ``heating_rate_K_per_min``,
+        ``cooling_rate_K_per_min`` [K/min]; missing keys take :data:`PROTOCOL_DEFAULTS`.
+
+    Returns
+    -------
+    dem.schedule.ProcessSchedule
+    """
     from dem.schedule import ProcessSchedule
     p = {**PROTOCOL_DEFAULTS, **protocol}
     return ProcessSchedule.hot_pressing(pressure=p["pressure"], T_sinter=p["T_sinter"], hold=p["hold"],
@@ -58,6 +69,9 @@ def schedule_from_protocol(protocol: dict):
 
 
 def material_from_params(material: dict | None):
+    """A :class:`dem.material.Material` from a ``[material]`` table: ``preset`` (default ``"NiAl"``)
+    and overrides of its fields (SI units).
+    """
     from dem.material import get_material
     m = dict(material or {})
     return get_material(m.pop("preset", "NiAl"), **m)
@@ -68,8 +82,27 @@ def material_from_params(material: dict | None):
 # ------------------------------------------------------------------------------------------------
 def olevsky_closed_die_task(protocol: dict | None = None, olevsky: dict | None = None, material: dict | None = None,
                             fill_density: float = 0.60, n_output: int = 40, rtol: float = 1e-8) -> xr.Dataset:
-    """:func:`homogenization.olevsky.olevsky_closed_die` through the schedule of a ``[protocol]``
-    table (:func:`schedule_from_protocol`); the other parameters as there."""
+    """The registered task ``olevsky_closed_die``: :func:`homogenization.olevsky.olevsky_closed_die`
+    through the schedule of a ``[protocol]`` table.
+
+    Parameters
+    ----------
+    protocol : dict, optional
+        A ``[protocol]`` table (:func:`schedule_from_protocol`).
+    olevsky, material : dict, optional
+        The law's parameters and the material (:func:`homogenization.olevsky.olevsky_from_params`).
+    fill_density : float
+        Relative density of the fill [1].
+    n_output : int
+        Records per stage.
+    rtol : float
+        Relative tolerance of the ODE solver.
+
+    Returns
+    -------
+    xarray.Dataset
+        ``relative_density`` [1], ``temperature`` [K], ``pressure`` [Pa], ``stage`` on ``time`` [s].
+    """
     from homogenization.olevsky import olevsky_closed_die
     return olevsky_closed_die(schedule_from_protocol(protocol or {}), olevsky, material, fill_density, n_output, rtol)
 
@@ -125,9 +158,28 @@ _PACKINGS: dict = {}  # packing cache of this process: (parameters) -> DiePackin
 
 def die_packing(n_particles: int, die_diameter: float, seed: int, packing: dict | None = None,
                 material: dict | None = None):
-    """The loose die packing of ``dem.scenes.generate_die_packing`` for these parameters, generated
-    once per process (deterministic for a seed and a thread count; the trials of a calibration
-    differ only in sintering parameters, which the packing does not use)."""
+    """The loose die packing of ``dem.scenes.generate_die_packing``, generated once per process.
+
+    Deterministic for a seed and a thread count; the trials of a calibration differ only in
+    sintering parameters, which the packing does not use.
+
+    Parameters
+    ----------
+    n_particles : int
+        Number of particles.
+    die_diameter : float
+        Die diameter [m].
+    seed : int
+        Packing seed.
+    packing : dict, optional
+        Options of ``generate_die_packing`` (:data:`DIE_PACKING_DEFAULTS`).
+    material : dict, optional
+        A ``[material]`` table (:func:`material_from_params`).
+
+    Returns
+    -------
+    dem.scenes.DiePacking
+    """
     import json
 
     from dem.scenes import generate_die_packing
@@ -176,8 +228,19 @@ TASKS = {
 
 
 def resolve(task):
-    """``(name, "module:function")`` of a registry name, an import path ``"module:function"`` or a
-    module-level function. The name enters the task key."""
+    """The registry name and import path of a task.
+
+    Parameters
+    ----------
+    task : str or callable
+        A registry name (:data:`TASKS`), an import path ``"module:function"`` or a module-level
+        function.
+
+    Returns
+    -------
+    (str, str)
+        ``(name, "module:function")``; the name enters the task key.
+    """
     if callable(task):
         ref = f"{task.__module__}:{task.__qualname__}"
         if "<" in ref:
@@ -196,6 +259,7 @@ def resolve(task):
 
 
 def load_function(ref: str):
+    """The function an import path ``"module:function"`` names (``function`` may be dotted)."""
     module, _, name = ref.partition(":")
     obj = importlib.import_module(module)
     for part in name.split("."):
