@@ -30,6 +30,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from skfem import (Basis, ElementQuad1, ElementQuad2, ElementTriP1, ElementTriP2, ElementVector,
                    FacetBasis, asm)
+from skfem.mapping import MappingIsoparametric
 
 from homogenization.material_point import COMPACTION, VISCOUS
 
@@ -136,6 +137,46 @@ def _vector_element(mesh):
     return ElementVector(table[name]()), (2 if name.endswith("2") else 1)
 
 
+class _VolumeMap:
+    """What :meth:`DieModel.point_volumes` keeps between calls: the isoparametric map's element
+    dofs, shape functions and derivatives at the reference quadrature points, and the weights
+    (``None`` for an affine mapping: then a basis is built per call)."""
+
+    def __init__(self, element_dofs, phi, dphi, weights):
+        self.element_dofs, self.phi, self.dphi, self.weights = element_dofs, phi, dphi, weights
+
+    @classmethod
+    def build(cls, mesh, element, intorder):
+        basis = Basis(mesh, element, intorder=intorder)
+        mapping = basis.mapping
+        if not isinstance(mapping, MappingIsoparametric):
+            return cls(None, None, None, None)
+        t = mapping.mesh.dofs.element_dofs
+        shape = [mapping.elem.lbasis(basis.X, k) for k in range(t.shape[0])]
+        weights = np.broadcast_to(basis.W, (basis.nelems, basis.W.shape[-1]))
+        return cls(t, [f for f, _ in shape], [d for _, d in shape], weights)
+
+    def volumes(self, X, mesh, element, intorder):
+        if self.element_dofs is None:
+            basis = Basis(replace(mesh, doflocs=X), element, intorder=intorder)
+            return TWO_PI * basis.mapping.F(basis.X)[0] * basis.dx
+        # the operations of skfem's MappingIsoparametric (Fmap, J, detDF) and CellBasis.dx, in
+        # the same order, so that the result is the same to the last bit
+        t = self.element_dofs
+        shape = (t.shape[1], self.weights.shape[1])
+
+        def field(i, values):
+            out = np.zeros(shape)
+            for k in range(t.shape[0]):
+                out += X[i, t[k, :]][:, None] * values(k)
+            return out
+
+        r = field(0, lambda k: self.phi[k])
+        J = [[field(i, lambda k, j=j: self.dphi[k][j]) for j in range(2)] for i in range(2)]
+        det = J[0][0] * J[1][1] - J[0][1] * J[1][0]
+        return TWO_PI * r * (np.abs(det) * self.weights)
+
+
 class DieModel:
     """Axisymmetric die model (module docstring).
 
@@ -197,6 +238,7 @@ class DieModel:
         self.n_vertices = int(mesh.t[: (3 if mesh.t.shape[0] in (3, 6) else 4)].max()) + 1
         self.n_solves = 0
         self.records: list[dict] = []
+        self._volume_map = None  # point_volumes: built on first use
 
     # -- one right-hand side ------------------------------------------------------------------
     def _geometry(self, X):
@@ -208,6 +250,29 @@ class DieModel:
                           f"(Jacobian determinant {det[bad[0]].min():.3e})", bad)
         r = geom.x[0]
         return geom, r, TWO_PI * r * geom.dx
+
+    def point_volumes(self, X) -> np.ndarray:
+        """Volumes of the quadrature points on node positions ``X``.
+
+        The same numbers, bit for bit, as ``2 pi r dx`` of a ``skfem.Basis`` of the element on
+        the mesh moved to ``X``, without rebuilding that mesh and basis: what does not change
+        with the node positions (element dofs, the geometry element's shape functions and their
+        derivatives at the reference quadrature points, the weights) is computed on the first
+        call. Meshes with an affine mapping (linear triangles) build the basis every call.
+
+        Parameters
+        ----------
+        X : numpy.ndarray
+            Node positions (2, n_nodes) [m].
+
+        Returns
+        -------
+        numpy.ndarray
+            ``dV = 2 pi r |det J| w`` (n_cells, n_quadrature_points) [m^3].
+        """
+        if self._volume_map is None:
+            self._volume_map = _VolumeMap.build(self.mesh0, self.element, self.intorder)
+        return self._volume_map.volumes(X, self.mesh0, self.element, self.intorder)
 
     def _pressure_rate(self, t, k):
         b = self.schedule.boundaries

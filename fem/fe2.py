@@ -40,11 +40,11 @@ import xarray as xr
 from homogenization.material_point import VISCOUS, LinearViscous, MaterialPointBase, check_relative_density
 
 from .die import DieConfig, DieModel
-from .forms import TWO_PI, to_tensor
+from .forms import to_tensor
 from .output import to_dataset
 
 __all__ = ["FE2Error", "MicroModel", "cluster_1d", "operating_coefficients", "coupling_residual",
-           "StepCoefficients", "point_volumes", "check_coupling_options", "coupled_model", "FE2State",
+           "StepCoefficients", "check_coupling_options", "coupled_model", "FE2State",
            "FE2Coupling", "coupling_dataset"]
 
 
@@ -213,17 +213,6 @@ class StepCoefficients(MaterialPointBase):
         return dict(self._attrs)
 
 
-def point_volumes(model: DieModel, X) -> np.ndarray:
-    """Volumes ``dV = 2 pi r |J| w`` [m^3] of the die model's quadrature points on node positions
-    ``X`` ([m], shape ``(2, n_nodes)``); shape ``(n_cells, n_quadrature_points)``."""
-    from skfem import Basis
-
-    basis = Basis(replace(model.mesh0, doflocs=X), model.element, intorder=model.intorder)
-    r = basis.mapping.F(basis.X)[0]
-    dV = TWO_PI * r * basis.dx
-    return dV
-
-
 def _whole(v) -> bool:
     return not isinstance(v, bool) and isinstance(v, (int, np.integer))
 
@@ -334,7 +323,7 @@ class FE2Coupling:
         model = self.model
         X = model.mesh0.doflocs.copy()
         t = float(np.asarray(self.schedule.boundaries, float)[0])
-        dV = point_volumes(model, X)
+        dV = model.point_volumes(X)
         T0 = float(self.schedule.temperature(0.0))
         c0 = self.micro.probe([(state, T0, abs(float(np.trace(op["strain_rate"]))))])[0]
         self.material.G[:], self.material.K[:], self.material.s[:] = operating_coefficients(c0, op)
@@ -357,7 +346,7 @@ class FE2Coupling:
         model, labels = self.model, st.labels
         k = len(st.states)
         states, ops, idle = list(st.states), list(st.ops), st.idle.copy()
-        dV = point_volumes(model, st.X)
+        dV = model.point_volumes(st.X)
         rho = model.mass_q / dV
         T = float(self.schedule.temperature(st.t))
         p = float(self.schedule.pressure(st.t))
@@ -469,7 +458,7 @@ class FE2Coupling:
             if done:
                 return ev, 0.0, Dc, out
             h = self._step_size(ev, st.t)
-            Dc, Sfe = self._cluster_means(ev, st.labels, dV, point_volumes(self.model, st.X + h * ev["V"]), h)
+            Dc, Sfe = self._cluster_means(ev, st.labels, dV, self.model.point_volumes(st.X + h * ev["V"]), h)
             d["iterations"] = it + 1
             if not act:
                 break

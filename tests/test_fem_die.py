@@ -400,3 +400,23 @@ def test_step_that_inverts_the_mesh_fails_with_the_last_good_state(tmp_path):
     ds = xr.open_dataset(path)
     assert ds.sizes["time"] >= 1 and "failed" in ds.attrs["status"]
     ds.close()
+
+
+@pytest.mark.parametrize("element,order", [("tri", 2), ("quad", 1), ("quad", 2), ("tri", 1)])
+def test_point_volumes_are_those_of_a_basis_on_the_moved_mesh(element, order):
+    """DieModel.point_volumes keeps the topology's part between calls: the same numbers, bit for
+    bit, as 2 pi r dx of a skfem Basis built on the moved mesh; the undeformed specimen's volume is
+    pi R^2 H (straight-sided elements: exact up to round-off, 1e-12)."""
+    import warnings
+
+    from fem.forms import TWO_PI
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # P1/Q1 locking warning
+        model = DieModel(MAT, ProcessSchedule.hot_pressing(30e6), DieConfig(element=element, order=order, nr=3, nz=2))
+    X0 = model.mesh0.doflocs
+    assert model.point_volumes(X0).sum() == pytest.approx(np.pi * 0.06**2 * 0.03, rel=1e-12)
+    rng = np.random.default_rng(1)
+    for _ in range(2):  # the second call reuses what the first kept
+        X = X0 * (1 + 1e-3 * rng.standard_normal(X0.shape))
+        b = Basis(dataclasses.replace(model.mesh0, doflocs=X), model.element, intorder=model.intorder)
+        np.testing.assert_array_equal(model.point_volumes(X), TWO_PI * b.mapping.F(b.X)[0] * b.dx)
