@@ -314,12 +314,29 @@ class FE2Coupling:
 
     @property
     def material(self) -> StepCoefficients:
+        """The die model's material (the coefficients of the next solve)."""
         return self.model.material
 
     def start(self, state, op, n_clusters: int) -> FE2State:
-        """The state at the start of the schedule: every cluster's micro model in ``state`` with
-        operating point ``op``; the clusters from a pilot solve with the coefficients of that
-        state at every point (:func:`cluster_1d` of its volumetric strain rate, volume weighted)."""
+        """The coupling state at the start of the schedule.
+
+        The clusters come from a pilot solve with the coefficients of ``state`` at every point:
+        :func:`cluster_1d` of its volumetric strain rate, volume weighted. Every cluster's micro model
+        starts in ``state``.
+
+        Parameters
+        ----------
+        state
+            The micro state every cluster starts from.
+        op : dict
+            Its operating point ``{"stress": 3x3 [Pa], "strain_rate": 3x3 [1/s]}``.
+        n_clusters : int
+            Number of clusters asked for (empty ones are dropped).
+
+        Returns
+        -------
+        FE2State
+        """
         model = self.model
         X = model.mesh0.doflocs.copy()
         t = float(np.asarray(self.schedule.boundaries, float)[0])
