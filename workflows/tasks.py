@@ -21,7 +21,8 @@ Registered tasks:
     particles.
 ``olevsky_closed_die``
     the closed-form Olevsky material in a frictionless closed die through the hot-pressing
-    schedule (:func:`olevsky_closed_die`): an ODE, milliseconds.
+    schedule (:func:`olevsky_closed_die_task`, :func:`homogenization.olevsky.olevsky_closed_die`):
+    an ODE, milliseconds.
 """
 from __future__ import annotations
 
@@ -31,9 +32,10 @@ import numpy as np
 import xarray as xr
 
 from dem.material import T_SINTER
+from homogenization.olevsky import olevsky_from_params  # noqa: F401 - re-exported: workflows.cli imports it from here
 
-__all__ = ["TASKS", "resolve", "execute", "olevsky_closed_die", "two_particle_sintering_task", "die_hot_pressing_task",
-           "periodic_compression_task", "rve_case_task", "schedule_from_protocol", "olevsky_from_params"]
+__all__ = ["TASKS", "resolve", "execute", "olevsky_closed_die_task", "two_particle_sintering_task",
+           "die_hot_pressing_task", "periodic_compression_task", "rve_case_task", "schedule_from_protocol"]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -41,12 +43,22 @@ __all__ = ["TASKS", "resolve", "execute", "olevsky_closed_die", "two_particle_si
 # ------------------------------------------------------------------------------------------------
 PROTOCOL_DEFAULTS = {"pressure": 30e6, "T_sinter": T_SINTER, "hold": 1800.0, "loading_time": 60.0,
                      "heating_rate_K_per_min": 20.0, "cooling_rate_K_per_min": 20.0, "unloading_time": 60.0}
-OLEVSKY_KEYS = ("eta0_ref", "T_ref", "arrhenius", "particle_radius", "heckel_coefficient", "lateral_stress_ratio")
 
 
 def schedule_from_protocol(protocol: dict):
-    """The five-stage :class:`dem.schedule.ProcessSchedule` of a validated ``[protocol]`` table
-    (SI, rates in K/min as in scene files)."""
+    """The five-stage hot-pressing schedule of a ``[protocol]`` table.
+
+    Parameters
+    ----------
+    protocol : dict
+        A validated ``[protocol]`` table: ``pressure`` [Pa], ``T_sinter`` [K], ``hold``,
+        ``loading_time``, ``unloading_time`` [s], ``heating_rate_K_per_min``,
+        ``cooling_rate_K_per_min`` [K/min]; missing keys take :data:`PROTOCOL_DEFAULTS`.
+
+    Returns
+    -------
+    dem.schedule.ProcessSchedule
+    """
     from dem.schedule import ProcessSchedule
     p = {**PROTOCOL_DEFAULTS, **protocol}
     return ProcessSchedule.hot_pressing(pressure=p["pressure"], T_sinter=p["T_sinter"], hold=p["hold"],
@@ -57,77 +69,42 @@ def schedule_from_protocol(protocol: dict):
 
 
 def material_from_params(material: dict | None):
+    """A :class:`dem.material.Material` from a ``[material]`` table: ``preset`` (default ``"NiAl"``)
+    and overrides of its fields (SI units).
+    """
     from dem.material import get_material
     m = dict(material or {})
     return get_material(m.pop("preset", "NiAl"), **m)
 
 
-def olevsky_from_params(params: dict | None = None, material: dict | None = None):
-    """An :class:`homogenization.olevsky.OlevskyMaterial` from its parameters (``OLEVSKY_KEYS``)."""
-    from homogenization.olevsky import OlevskyMaterial
-    kw = {k: v for k, v in (params or {}).items() if k in OLEVSKY_KEYS}
-    return OlevskyMaterial(material=material_from_params(material), **kw)
-
-
-def _var(dims, data, units, long_name):
-    return (dims, data, {"units": units, "long_name": long_name})
-
-
-def stage_attrs(schedule) -> dict:
-    """The ``stage_names`` / ``stage_boundaries`` attributes in the form ``dem.scenes.hot_pressing``
-    writes them (space-separated text)."""
-    return {"stage_names": " ".join(schedule.names),
-            "stage_boundaries": " ".join(f"{x:.17g}" for x in schedule.boundaries)}
-
-
 # ------------------------------------------------------------------------------------------------
 # tasks
 # ------------------------------------------------------------------------------------------------
-def olevsky_closed_die(protocol: dict | None = None, olevsky: dict | None = None, material: dict | None = None,
-                       fill_density: float = 0.60, n_output: int = 40, rtol: float = 1e-8) -> xr.Dataset:
-    """Relative density of a frictionless closed die through the hot-pressing schedule with the
-    Olevsky material (SPEC 8-9 reference, no FE): loading by the Heckel closed-die curve
-    ``rho = 1 - (1 - rho_fill) exp(-k_H p)``, the other stages by ``d rho/dt = -rho e_dot`` with
-    ``e_dot = -(p + sigma_s) / (4/3 G + K)`` (``LinearViscous.closed_die_strain_rate``), integrated
-    with ``scipy.integrate.solve_ivp`` (LSODA, relative tolerance ``rtol``), ``n_output`` records
-    per stage."""
-    from scipy.integrate import solve_ivp
+def olevsky_closed_die_task(protocol: dict | None = None, olevsky: dict | None = None, material: dict | None = None,
+                            fill_density: float = 0.60, n_output: int = 40, rtol: float = 1e-8) -> xr.Dataset:
+    """The registered task ``olevsky_closed_die``: :func:`homogenization.olevsky.olevsky_closed_die`
+    through the schedule of a ``[protocol]`` table.
 
-    sched = schedule_from_protocol(protocol or {})
-    mat = olevsky_from_params(olevsky, material)
-    b = sched.boundaries
-    t_all, rho_all, stage_all = [], [], []
-    rho = float(fill_density)
-    for k, st in enumerate(sched.stages):
-        tt = np.linspace(b[k], b[k + 1], int(n_output) + 1)
-        if k > 0:
-            tt = tt[1:]
-        if st.name == "loading":
-            r = mat.closed_die_density(sched.pressure(tt), fill_density)
-        else:
-            def f(t, y):
-                y = np.clip(y, 1e-6, 1 - 1e-9)
-                e = mat.viscous_coefficients(y, sched.temperature(t)).closed_die_strain_rate(sched.pressure(t))
-                return -y * e
-            sol = solve_ivp(f, (b[k], b[k + 1]), [rho], method="LSODA", t_eval=tt, rtol=rtol, atol=1e-12)
-            if not sol.success:  # pragma: no cover - a stiff failure is a bug to see
-                raise RuntimeError(f"olevsky_closed_die: stage {st.name}: {sol.message}")
-            r = sol.y[0]
-        rho = float(r[-1])
-        t_all.append(tt)
-        rho_all.append(r)
-        stage_all += [st.name] * len(tt)
-    t = np.concatenate(t_all)
-    ds = xr.Dataset(
-        {"relative_density": _var(("time",), np.concatenate(rho_all), "1", "relative density (closed die)"),
-         "temperature": _var(("time",), sched.temperature(t), "K", "prescribed temperature"),
-         "pressure": _var(("time",), sched.pressure(t), "Pa", "prescribed axial pressure"),
-         "stage": ("time", np.array(stage_all), {"long_name": "process stage"})},
-        coords={"time": _var(("time",), t, "s", "process time")})
-    ds.attrs.update({"scene": "olevsky_closed_die", "pressure": float(sched.stages[0].p_end),
-                     "fill_density": float(fill_density), **stage_attrs(sched),
-                     **{k: (int(v) if isinstance(v, bool) else v) for k, v in mat.attrs().items()}})
-    return ds
+    Parameters
+    ----------
+    protocol : dict, optional
+        A ``[protocol]`` table (:func:`schedule_from_protocol`).
+    olevsky, material : dict, optional
+        The law's parameters and the material (:func:`homogenization.olevsky.olevsky_from_params`).
+    fill_density : float
+        Relative density of the fill [1].
+    n_output : int
+        Records per stage.
+    rtol : float
+        Relative tolerance of the ODE solver.
+
+    Returns
+    -------
+    xarray.Dataset
+        ``relative_density`` [1], ``temperature`` [K], ``pressure`` [Pa], ``stage`` on ``time`` [s].
+    """
+    from homogenization.olevsky import olevsky_closed_die
+    return olevsky_closed_die(schedule_from_protocol(protocol or {}), olevsky, material, fill_density, n_output, rtol)
 
 
 def two_particle_sintering_task(material: dict | None = None, **params) -> xr.Dataset:
@@ -181,9 +158,28 @@ _PACKINGS: dict = {}  # packing cache of this process: (parameters) -> DiePackin
 
 def die_packing(n_particles: int, die_diameter: float, seed: int, packing: dict | None = None,
                 material: dict | None = None):
-    """The loose die packing of ``dem.scenes.generate_die_packing`` for these parameters, generated
-    once per process (deterministic for a seed and a thread count; the trials of a calibration
-    differ only in sintering parameters, which the packing does not use)."""
+    """The loose die packing of ``dem.scenes.generate_die_packing``, generated once per process.
+
+    Deterministic for a seed and a thread count; the trials of a calibration differ only in
+    sintering parameters, which the packing does not use.
+
+    Parameters
+    ----------
+    n_particles : int
+        Number of particles.
+    die_diameter : float
+        Die diameter [m].
+    seed : int
+        Packing seed.
+    packing : dict, optional
+        Options of ``generate_die_packing`` (:data:`DIE_PACKING_DEFAULTS`).
+    material : dict, optional
+        A ``[material]`` table (:func:`material_from_params`).
+
+    Returns
+    -------
+    dem.scenes.DiePacking
+    """
     import json
 
     from dem.scenes import generate_die_packing
@@ -227,13 +223,24 @@ TASKS = {
     "die_hot_pressing": "workflows.tasks:die_hot_pressing_task",
     "two_particle_sintering": "workflows.tasks:two_particle_sintering_task",
     "periodic_compression": "workflows.tasks:periodic_compression_task",
-    "olevsky_closed_die": "workflows.tasks:olevsky_closed_die",
+    "olevsky_closed_die": "workflows.tasks:olevsky_closed_die_task",
 }
 
 
 def resolve(task):
-    """``(name, "module:function")`` of a registry name, an import path ``"module:function"`` or a
-    module-level function. The name enters the task key."""
+    """The registry name and import path of a task.
+
+    Parameters
+    ----------
+    task : str or callable
+        A registry name (:data:`TASKS`), an import path ``"module:function"`` or a module-level
+        function.
+
+    Returns
+    -------
+    (str, str)
+        ``(name, "module:function")``; the name enters the task key.
+    """
     if callable(task):
         ref = f"{task.__module__}:{task.__qualname__}"
         if "<" in ref:
@@ -252,6 +259,7 @@ def resolve(task):
 
 
 def load_function(ref: str):
+    """The function an import path ``"module:function"`` names (``function`` may be dotted)."""
     module, _, name = ref.partition(":")
     obj = importlib.import_module(module)
     for part in name.split("."):
