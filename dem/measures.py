@@ -49,10 +49,13 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["union_solid_fraction", "union_sums", "default_spacing", "DEFAULT_SPACING_FRACTION", "MAX_GRID_POINTS"]
+__all__ = ["union_solid_fraction", "core_union_solid_fraction", "union_sums", "default_spacing",
+           "DEFAULT_SPACING_FRACTION", "CORE_MARGIN_DIAMETERS", "MAX_GRID_POINTS"]
 
 #: the default grid spacing as a fraction of the smallest particle diameter
 DEFAULT_SPACING_FRACTION = 1.0 / 8.0
+#: the margin of :func:`core_union_solid_fraction` from every wall, in mean particle diameters
+CORE_MARGIN_DIAMETERS = 1.0
 #: the largest mask (bytes = points) :func:`union_solid_fraction` allocates
 MAX_GRID_POINTS = 2**30
 
@@ -231,3 +234,40 @@ def union_solid_fraction(positions, radii=None, *, centre=None, die_radius=None,
                          f"points (bytes), above MAX_GRID_POINTS = {MAX_GRID_POINTS}; use a larger spacing")
     covered, total = union_sums(pos, rad, cx, cy, R, z0, z1, nx, ny, nz)
     return covered / total
+
+
+def core_union_solid_fraction(sim, margin, spacing=None):
+    """The union solid fraction of the die's core: the cylinder ``margin`` inside the die wall and
+    both punches (:func:`union_solid_fraction` on that smaller cylinder).
+
+    A die of a few hundred particles has a wall layer in which the spheres cannot fill the space
+    next to the flat punches and the die wall (the porosity of a packing rises towards a wall over
+    about one diameter). Within one diameter of a wall lies about 40 % of a 120 um die of 300
+    particles of 15 um, but a negligible part of the paper's 120 mm specimen. The core excludes
+    that layer and is the die's measure of the bulk density; the whole die stays the measure of the
+    die itself. Like the whole-die fraction it lies in [0, 1].
+
+    Parameters
+    ----------
+    sim : dem.simulation.Simulation
+        A simulation with the die walls ``bottom``, ``top`` and ``die``.
+    margin : float
+        Distance of the core from every wall [m], e.g. ``CORE_MARGIN_DIAMETERS`` mean diameters.
+    spacing : float or None
+        Grid spacing [m] (default: :func:`default_spacing` of the current radii).
+
+    Returns
+    -------
+    float
+        The fraction [1], or NaN when the die has no core (``R <= margin`` or the height at most
+        ``2 margin``).
+    """
+    margin = float(margin)
+    if not (math.isfinite(margin) and margin >= 0.0):
+        raise ValueError(f"core_union_solid_fraction: margin must be >= 0 m, got {margin!r}")
+    cx, cy, R, z0, z1 = _die_geometry(sim)
+    if R <= margin or z1 - z0 <= 2.0 * margin:
+        return float("nan")
+    return union_solid_fraction(np.asarray(sim.pos, dtype=np.float64), np.asarray(sim.radius, dtype=np.float64),
+                                centre=(cx, cy), die_radius=R - margin, z_bottom=z0 + margin, z_top=z1 - margin,
+                                spacing=spacing)

@@ -262,6 +262,35 @@ def test_simulation_input_and_deterministic():
         union_solid_fraction(sim, rad)
 
 
+def test_core_of_the_die():
+    """The core (``margin`` inside the die wall and both punches) against the closed form: one sphere
+    inside the core covers 4/3 pi r^3 of pi (R - m)^2 (H - 2 m), within the envelope of radii
+    r -/+ delta (delta the half-diagonal of a cell); a second sphere in the wall layer adds nothing
+    to the core; no core when the margin reaches the radius or half the height."""
+    from dem.material import get_material
+    from dem.measures import core_union_solid_fraction
+    from dem.scenes import _die_walls
+    from dem.simulation import ContactModel, Simulation
+
+    Rd, H, m, r, h = 20e-6, 40e-6, 5e-6, 8e-6, 0.25e-6
+    pos = np.array([[Rd, Rd, 0.5 * H], [Rd, Rd + 17e-6, 2.5e-6]])  # the second: in the layer
+    rad = np.array([r, 2.4e-6])
+    sim = Simulation(pos, rad, get_material(), ContactModel("hertz"), H=np.diag([2 * Rd, 2 * Rd, H]),
+                     periodic=[False] * 3, walls=_die_walls(Rd, H), overlap_limit=10.0)
+    Vc = math.pi * (Rd - m) ** 2 * (H - 2 * m)
+    d = 0.5 * math.sqrt(3.0) * h
+    f = core_union_solid_fraction(sim, m, spacing=h)
+    assert sphere(r - d) / Vc <= f <= sphere(r + d) / Vc
+    # the grid error of one sphere is about 0.1 (h / r)^2 = 1e-4 rms (dem.measures): 20x margin
+    assert f == pytest.approx(sphere(r) / Vc, rel=2e-3)
+    whole = union_solid_fraction(sim, spacing=h)
+    assert whole < f  # the layer's sphere adds less than the core's volume share removes
+    assert math.isnan(core_union_solid_fraction(sim, Rd, spacing=h))
+    assert math.isnan(core_union_solid_fraction(sim, 0.5 * H, spacing=h))
+    with pytest.raises(ValueError, match="margin must be >= 0"):
+        core_union_solid_fraction(sim, -1e-6)
+
+
 @pytest.mark.parametrize("kw, match", [
     (dict(spacing=0.0), "spacing must be > 0"),
     (dict(spacing=float("nan")), "spacing must be > 0"),
