@@ -16,6 +16,11 @@ import numpy as np
 from .material import T_ROOM, T_SINTER  # noqa: F401 (T_ROOM re-exported: the reference temperature T_0)
 
 STAGE_NAMES = ("loading", "heating", "sintering", "cooling", "unloading")
+# the documented defaults of the hot-pressing protocol (module docstring)
+DEFAULT_PRESSURE = 30e6  # Pa, the paper's higher punch pressure
+DEFAULT_HOLD = 1800.0  # s, the paper's 30 min hold
+DEFAULT_RAMP_TIME = 60.0  # s, the loading and the unloading ramp
+DEFAULT_RATE_K_PER_MIN = 20.0  # K/min, heating and cooling
 
 
 @dataclass(frozen=True)
@@ -62,13 +67,13 @@ class ProcessSchedule:
     @classmethod
     def hot_pressing(
         cls,
-        pressure: float = 30e6,
+        pressure: float = DEFAULT_PRESSURE,
         T_sinter: float = T_SINTER,
-        hold: float = 1800.0,
-        loading_time: float = 60.0,
-        heating_rate: float = 20.0 / 60.0,
-        cooling_rate: float = 20.0 / 60.0,
-        unloading_time: float = 60.0,
+        hold: float = DEFAULT_HOLD,
+        loading_time: float = DEFAULT_RAMP_TIME,
+        heating_rate: float = DEFAULT_RATE_K_PER_MIN / 60.0,
+        cooling_rate: float = DEFAULT_RATE_K_PER_MIN / 60.0,
+        unloading_time: float = DEFAULT_RAMP_TIME,
         T_room: float = T_ROOM,
     ) -> "ProcessSchedule":
         """The five-stage hot-pressing protocol of SPEC 6 (rates in K/s, times in s)."""

@@ -1,0 +1,231 @@
+"""Parameters of a scene and the registry of scenes.
+
+A scene's parameters are a frozen dataclass whose fields are declared with :func:`param`: the
+default, the unit, the bounds and a one-line description of each live there and nowhere else.
+``section`` names the group a parameter belongs to (``scene`` geometry, ``packing``, ``contact``,
+``protocol``, ``numerics``), which is where a scene file puts it; a field without a section is a
+parameter of the Python call only (an array, a schedule object, a checkpoint path).
+
+:class:`Scene` ties a parameter class to its run function, its table and (registered from
+``workflows.plots``, which holds the matplotlib code) its plot; :data:`SCENES` maps the scene
+kind to it.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+MAX_PARTICLES = 1_000_000  # particles of one run (~2-3 kB each: ~3 GB; workflows.scenefile)
+MAX_RECORDS = 100_000  # output records of one run (n_output, n_samples)
+
+
+def param(default, doc: str, *, units: str = "", section: str | None = None, type: str | None = None,
+          lo: float | None = None, hi: float | None = None, lo_open: bool = True, hi_open: bool = True,
+          choices: tuple | None = None, min_len: int = 1, key_doc: str | None = None):
+    """A dataclass field of scene parameters with its metadata.
+
+    Parameters
+    ----------
+    default
+        The default value (``None``: "not given", resolved by the run).
+    doc : str
+        One line: what the parameter is.
+    units : str
+        SI unit (``"1"`` dimensionless, ``""`` for text and flags).
+    section : str, optional
+        The group of the parameter (``scene``, ``packing``, ``contact``, ``protocol``,
+        ``numerics``); ``None`` for call-only parameters.
+    type : str, optional
+        ``float | int | bool | str | matrix3 | float_list``; default from the default's type.
+    lo, hi : float, optional
+        Bounds; ``lo_open`` / ``hi_open`` say whether they are excluded (default: yes).
+    choices : tuple, optional
+        The allowed values of a text parameter.
+    min_len : int
+        Fewest entries of a list parameter.
+    key_doc : str, optional
+        A longer description for the scene-file key (default: ``doc`` and the unit).
+
+    Returns
+    -------
+    dataclasses.Field
+    """
+    if type is None:
+        type = ("bool" if isinstance(default, bool) else "int" if isinstance(default, int)
+                else "str" if isinstance(default, str) else "float")
+    meta = {"doc": doc, "units": units, "section": section, "type": type, "lo": lo, "hi": hi,
+            "lo_open": lo_open, "hi_open": hi_open, "choices": choices, "min_len": min_len,
+            "key_doc": key_doc}
+    return field(default=default, metadata={"param": meta})
+
+
+def specs(cls) -> dict[str, dict]:
+    """``{field name: metadata}`` of the :func:`param` fields of a parameter class (in order)."""
+    return {f.name: f.metadata["param"] for f in dataclasses.fields(cls) if "param" in f.metadata}
+
+
+def defaults(cls) -> dict[str, Any]:
+    """``{field name: default}`` of a parameter class."""
+    return {f.name: f.default for f in dataclasses.fields(cls)}
+
+
+def range_text(m: dict) -> str:
+    """``lie in (0, 0.2)``, ``be >= 1``, ... for the bounds of a parameter's metadata ``m``."""
+    f = (lambda x: f"{int(x):,}") if m["type"].startswith("int") else (lambda x: f"{x:g}")
+    lo, hi = m["lo"], m["hi"]
+    if lo is not None and hi is not None:
+        return f"lie in {'(' if m['lo_open'] else '['}{f(lo)}, {f(hi)}{')' if m['hi_open'] else ']'}"
+    if lo is not None:
+        return f"be {'>' if m['lo_open'] else '>='} {f(lo)}"
+    if hi is not None:
+        return f"be {'<' if m['hi_open'] else '<='} {f(hi)}"
+    return ""
+
+
+def in_range(m: dict, v) -> bool:
+    """Whether the number ``v`` lies within the bounds of the metadata ``m``."""
+    lo, hi = m["lo"], m["hi"]
+    if lo is not None and (v <= lo if m["lo_open"] else v < lo):
+        return False
+    if hi is not None and (v >= hi if m["hi_open"] else v > hi):
+        return False
+    return True
+
+
+def check(params) -> None:
+    """Validate the :func:`param` fields of ``params`` (a parameter dataclass instance): numbers
+    finite and within their bounds, text among its choices. ``None`` is accepted where it is the
+    default. Raises ``ValueError`` naming ``section.name`` (or the field name), the allowed range
+    and the value."""
+    dflt = defaults(type(params))
+    for name, m in specs(type(params)).items():
+        v = getattr(params, name)
+        if v is None and dflt[name] is None:
+            continue
+        key = f"{m['section']}.{name}" if m["section"] else name
+        if m["type"] in ("float", "int"):
+            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+                raise ValueError(f"{key} must be a number, got {v!r}")
+            if not math.isfinite(v):
+                raise ValueError(f"{key} must be finite, got {v!r}")
+            if m["type"] == "int" and int(v) != v:
+                raise ValueError(f"{key} must be a whole number, got {v!r}")
+            if not in_range(m, v):
+                raise ValueError(f"{key} must {range_text(m)}, got {v!r}")
+        elif m["type"] == "str" and m["choices"] is not None and v not in m["choices"]:
+            raise ValueError(f"{key} must be one of {', '.join(m['choices'])}, got {v!r}")
+
+
+@dataclass(frozen=True)
+class Scene:
+    """One registered scene.
+
+    Parameters
+    ----------
+    params : type
+        Its frozen parameter dataclass (:func:`param` fields).
+    run : callable
+        ``run(params, material=None, contact=None, **options) -> xarray.Dataset``.
+    function : str
+        The public function of :mod:`dem.scenes` that runs it with keyword arguments (what a
+        scene file is turned into, and what ``multisinter check`` names).
+    packing : type, optional
+        The parameter class of the packing the scene generates (e.g. ``DiePackingParams``).
+    from_file : callable, optional
+        ``from_file(values) -> dict``: the cross-parameter rules of the scene as a scene file
+        states them and the keyword arguments of ``function`` (``values``: a
+        ``workflows.scenefile.FileValues``); default: the parameters given, as they are.
+    table : callable, optional
+        ``table(ds) -> [(column name, values), ...]`` or ``None`` where a dataset has none.
+    table_default : bool
+        Whether a scene file writes the table when ``output.table`` is absent.
+    checkpoints : bool
+        Whether the run writes and resumes checkpoints (``checkpoint=`` keyword).
+    plot : callable, optional
+        ``plot(ds, path) -> path``; registered with :func:`register_plot`.
+    """
+
+    params: type
+    run: Callable
+    function: str
+    packing: type | None = None
+    from_file: Callable | None = None
+    table: Callable | None = None
+    table_default: bool = False
+    checkpoints: bool = False
+    plot: Callable | None = None
+
+    @property
+    def doc(self) -> str:
+        """The first line of the parameter class's docstring."""
+        return (self.params.__doc__ or "").strip().splitlines()[0]
+
+    def call(self, material=None, contact=None, **kwargs):
+        """Run the scene through its public function (looked up in :mod:`dem.scenes` at call time).
+
+        Parameters
+        ----------
+        material : dem.material.Material, optional
+        contact : dem.simulation.ContactModel, optional
+        **kwargs
+            Keyword arguments of the public function.
+
+        Returns
+        -------
+        xarray.Dataset
+        """
+        import dem.scenes
+        return getattr(dem.scenes, self.function)(material=material, contact=contact, **kwargs)
+
+
+SCENES: dict[str, Scene] = {}
+
+
+def register_plot(kind: str, fn: Callable) -> Callable:
+    """Register ``fn(ds, path)`` as the plot of the scene ``kind``; returns ``fn``."""
+    SCENES[kind] = dataclasses.replace(SCENES[kind], plot=fn)
+    return fn
+
+
+# ------------------------------------------------------------------------------------------------
+# shared pieces of the packings
+# ------------------------------------------------------------------------------------------------
+DISTRIBUTIONS = {  # distribution -> its parameters (dem.packing.sample_radii)
+    "normal": ("mean_diameter", "std_diameter", "min_diameter", "max_diameter"),
+    "monodisperse": ("radius",),
+    "uniform": ("r_min", "r_max"),
+    "histogram": ("bin_edges", "counts"),
+}
+SIZE_KEYS = tuple(k for keys in DISTRIBUTIONS.values() for k in keys)
+
+
+@dataclass(frozen=True)
+class SizeDistribution:
+    """Parameters of the particle size distribution (:func:`dem.packing.sample_radii`); ``None``:
+    the distribution's own default."""
+
+    mean_diameter: float | None = param(None, "normal: mean diameter", units="m", section="packing", lo=0.0)
+    std_diameter: float | None = param(None, "normal: standard deviation of the diameter", units="m",
+                                       section="packing", lo=0.0)
+    min_diameter: float | None = param(None, "normal: truncation below", units="m", section="packing", lo=0.0)
+    max_diameter: float | None = param(None, "normal: truncation above", units="m", section="packing", lo=0.0)
+    radius: float | None = param(None, "monodisperse: radius", units="m", section="packing", lo=0.0)
+    r_min: float | None = param(None, "uniform: smallest radius", units="m", section="packing", lo=0.0)
+    r_max: float | None = param(None, "uniform: largest radius", units="m", section="packing", lo=0.0)
+    bin_edges: tuple | None = param(None, "histogram: diameter bin edges", units="m", section="packing",
+                                    type="float_list", lo=0.0, min_len=2)
+    counts: tuple | None = param(None, "histogram: number per bin", units="1", section="packing",
+                                 type="float_list", lo=0.0, lo_open=False)
+
+    def size_kw(self) -> dict:
+        """The size parameters that are given, as keyword arguments of ``sample_radii``."""
+        return {k: getattr(self, k) for k in SIZE_KEYS if getattr(self, k) is not None}
+
+
+def split_size_kw(kw: dict) -> tuple[dict, dict]:
+    """``(size parameters, the rest)`` of a keyword dict."""
+    return ({k: v for k, v in kw.items() if k in SIZE_KEYS}, {k: v for k, v in kw.items() if k not in SIZE_KEYS})

@@ -1,0 +1,430 @@
+"""The full hot-pressing protocol in the die: loading, heating, sintering, cooling, unloading (SPEC 6)."""
+from __future__ import annotations
+
+import math
+import os
+import time as _time
+from dataclasses import dataclass
+
+import numpy as np
+import xarray as xr
+
+from ..material import T_ROOM, T_SINTER, Material, get_material
+from ..mass_conservation import grow_radii, needs_rebuild
+from ..measures import default_spacing, union_solid_fraction
+from ..particle_output import ParticleOutput
+from ..recording import Recorder
+from ..schedule import DEFAULT_HOLD, DEFAULT_RAMP_TIME, DEFAULT_RATE_K_PER_MIN, ProcessSchedule
+from ..simulation import ContactModel, Simulation
+from ..time_scaling import LogRateWindow, TimeScalingController, inertia_number
+from ._common import _progress, _provenance
+from ._params import MAX_RECORDS, check, defaults, param
+from .die import pressure_param, safety_param, servo_band_param
+from .die_packing import DiePacking, _die_state, _die_walls, generate_die_packing
+from .two_particle_sintering import chunk_steps_param, neck_cap_param, sintering_law_param
+
+CHECKPOINT_EVERY = 5  # records between checkpoints (the default of run's checkpoint_every)
+
+
+@dataclass(frozen=True)
+class HotPressingParams:
+    """Hot pressing in the die: the five-stage protocol of SPEC 6 at a uniform, prescribed temperature."""
+
+    schedule: ProcessSchedule | None = param(None, "the process schedule (default: the five stages of the "
+                                             "protocol fields below)", type="schedule")
+    pressure: float = pressure_param("punch pressure held from heating to cooling")
+    T_sinter: float = param(T_SINTER, "sintering (hold) temperature, below T_m", units="K", section="protocol",
+                            lo=0.0, key_doc="sintering (hold) temperature [K] (T_sinter_C: degC), below T_m")
+    hold: float = param(DEFAULT_HOLD, "duration of the isothermal sintering stage", units="s", section="protocol",
+                        lo=0.0)
+    loading_time: float = param(DEFAULT_RAMP_TIME, "duration of the linear pressure ramp (physical)", units="s",
+                                section="protocol", lo=0.0)
+    heating_rate_K_per_min: float = param(DEFAULT_RATE_K_PER_MIN, "heating rate", units="K/min",
+                                          section="protocol", lo=0.0)
+    cooling_rate_K_per_min: float = param(DEFAULT_RATE_K_PER_MIN, "cooling rate", units="K/min",
+                                          section="protocol", lo=0.0)
+    unloading_time: float = param(DEFAULT_RAMP_TIME, "duration of the linear unloading ramp", units="s",
+                                  section="protocol", lo=0.0)
+    die_expansion: float | None = param(None, "thermal expansion coefficient of the die wall (default: the "
+                                        "powder's)", units="1/K", section="scene", type="float", lo=0.0,
+                                        lo_open=False)
+    sintering_law: str = sintering_law_param()
+    neck_cap: str = neck_cap_param()
+    mass_conservation: bool | str = param(False, "radius growth returns the overlap volume (dem.mass_conservation; "
+                                          "true: global mode, or 'global' / 'particle')", section="contact",
+                                          type="bool", key_doc="radius growth returns the overlap volume "
+                                          "(dem.mass_conservation, global mode; default false)")
+    inertia_target: float = param(1e-3, "target inertia number (sets the time scaling)", units="1",
+                                  section="numerics", lo=0.0)
+    servo_band: float = servo_band_param()
+    min_steps_per_stage: int = param(2000, "fewest time steps per stage (caps the time scaling)", units="1",
+                                     section="numerics", lo=1, lo_open=False)
+    chunk_steps: int = chunk_steps_param()
+    rate_window: int = param(1000, "steps over which the punch strain rate is fitted for the time scaling",
+                             units="1", section="numerics", lo=1, lo_open=False)
+    mass_scaling_mode: str = param("uniform", "uniform: every mass times s_m; per_particle: m_i s_m "
+                                   "max(1, (r_mean/r_i)^2)", section="numerics", choices=("uniform", "per_particle"))
+    safety: float = safety_param(0.2)
+    mass_scaling: float = param(1.0, "mass scaling factor s_m", units="1", section="numerics", lo=0.0)
+    mass_scaling_radius: float | None = param(None, "reference radius of per-particle mass scaling (default: "
+                                              "the mean radius)", units="m", type="float")
+    n_output: int = param(40, "number of output records per stage", units="1", section="numerics", lo=1,
+                          lo_open=False, hi=MAX_RECORDS, hi_open=False)
+
+    def __post_init__(self):
+        check(self)
+        mc = self.mass_conservation
+        if not (isinstance(mc, (bool, np.bool_)) or mc in ("global", "particle")):
+            raise ValueError(f"contact.mass_conservation must be true, false, 'global' or 'particle', got {mc!r}")
+
+    def process_schedule(self) -> ProcessSchedule:
+        """``schedule``, or the five-stage hot-pressing schedule of the protocol fields.
+
+        Returns
+        -------
+        dem.schedule.ProcessSchedule
+        """
+        if self.schedule is not None:
+            return self.schedule
+        return ProcessSchedule.hot_pressing(pressure=self.pressure, T_sinter=self.T_sinter, hold=self.hold,
+                                            loading_time=self.loading_time,
+                                            heating_rate=self.heating_rate_K_per_min / 60.0,
+                                            cooling_rate=self.cooling_rate_K_per_min / 60.0,
+                                            unloading_time=self.unloading_time)
+
+
+_D = defaults(HotPressingParams)
+
+
+def run(params: HotPressingParams, material: Material | None = None, contact: ContactModel | None = None, *,
+        packing: DiePacking | None = None, checkpoint: str | None = None, checkpoint_every: int = CHECKPOINT_EVERY,
+        stop_after_records: int | None = None, progress: bool = False, packing_kw: dict | None = None,
+        particle_output: ParticleOutput | None = None) -> xr.Dataset:
+    """The full hot-pressing protocol in the die (SPEC 6): loading, heating, sintering, cooling,
+    unloading, driven by ``params.process_schedule()``.
+
+    Temperature is uniform and prescribed; thermal expansion acts in every stage.
+    **[decision]** The die wall expands with the coefficient ``die_expansion`` (default: the
+    powder's own, a thermally matched die), so that thermal expansion alone changes neither the
+    relative density nor the wall stress; ``die_expansion = 0`` gives a rigid, non-expanding die.
+    Contacts switch to the Maxwell law at 0.5 T_m and back to a bonded Kelvin-Voigt law below it.
+    ``mass_conservation``: ``True`` / ``"global"`` or ``"particle"``: the particles grow to return
+    the overlap volume (:mod:`dem.mass_conservation`, after Olmos, Martin and Bouvard) after every
+    chunk.
+
+    Time scaling is adaptive (SPEC 4): after every chunk of ``chunk_steps`` steps the factor is set
+    so that the inertia number ``I = eps_dot d sqrt(rho s_m / p)`` equals ``inertia_target``, with
+    ``p`` the target pressure (floored at 5 % of the maximum) and ``eps_dot = s_t (|d ln h / dt| +
+    alpha |dT/dt|)``: the punch strain rate in *physical* time is the least-squares slope of ``ln h``
+    at the chunk ends of the last ``rate_window`` steps of the current stage (a process property,
+    independent of the factor, and filtered against the servo's oscillation of the punch), the
+    thermal rate is the schedule's. The factor changes by at most 2x per 200 steps (so the punch
+    servo, relaxing over 100 steps, can follow) and leaves every stage at least
+    ``min_steps_per_stage`` steps; chunks shortened to land on a record or a stage end use a smaller
+    factor for that chunk only. Records ``n_output`` states per stage against physical time.
+
+    Mass scaling (SPEC 4): ``mass_scaling`` s_m on every mass; ``mass_scaling_mode = "per_particle"``
+    scales particle ``i`` by ``s_m max(1, (r_ref / r_i)^2)`` (``r_ref = mass_scaling_radius``, default
+    the mean radius; see :func:`dem.simulation.per_particle_mass_factors`), which raises the
+    critical step by ``r_ref / r_min``. The inertia number uses the scaled masses. The factors are
+    reported in the attributes (``mass_scaling_mode``, ``mass_scaling_radius``,
+    ``mass_density_factor``, ``mass_scaling_max``).
+
+    Parameters
+    ----------
+    params : HotPressingParams
+    material : dem.material.Material, optional
+        Default: the NiAl preset.
+    contact : dem.simulation.ContactModel, optional
+        The law below 0.5 T_m; default Hertz with the material's friction and damping.
+    packing : DiePacking, optional
+        The loose packing; default: generated with ``packing_kw``.
+    checkpoint : str, optional
+        A netCDF path: the full state (simulation and this driver) is written atomically every
+        ``checkpoint_every`` records; if the file exists when the run starts, the run resumes from
+        it and ends with the same numbers as an uninterrupted run (bit for bit).
+    checkpoint_every : int
+        Records between checkpoints.
+    stop_after_records : int, optional
+        End the run early after that many records (checkpoint written), as an interruption would;
+        the partial dataset is returned.
+    progress : bool
+        Show a progress bar.
+    packing_kw : dict, optional
+        Keyword arguments of :func:`dem.scenes.generate_die_packing`.
+    particle_output : dem.particle_output.ParticleOutput, optional
+        Frames at physical process time; a resumed run keeps the frames written up to its
+        checkpoint and rewrites the later ones.
+
+    Returns
+    -------
+    xarray.Dataset
+        Over physical process ``time`` [s]: ``stage``, ``temperature`` [K], target ``pressure`` [Pa],
+        punch and wall stresses [Pa], ``relative_density``, ``solid_fraction``,
+        ``union_solid_fraction`` [1], ``radius_growth``, ``mean_neck_radius`` [m],
+        ``bonded_contacts``, ``coordination_number``, energies [J], ``time_scaling``,
+        ``inertia_number``, ``height`` [m], ``steps``.
+
+    Raises
+    ------
+    ValueError
+        A schedule that reaches the melting point of the material.
+    """
+    p = params
+    schedule = p.process_schedule()
+    inertia_target, mass_scaling, mass_scaling_mode, mass_scaling_radius = (p.inertia_target, p.mass_scaling,
+                                                                            p.mass_scaling_mode, p.mass_scaling_radius)
+    safety, min_steps_per_stage, chunk_steps, rate_window = p.safety, p.min_steps_per_stage, p.chunk_steps, p.rate_window
+    n_output, servo_band, sintering_law, neck_cap = p.n_output, p.servo_band, p.sintering_law, p.neck_cap
+    mass_conservation, die_expansion = p.mass_conservation, p.die_expansion
+    material = material or get_material()
+    contact = (contact or ContactModel()).resolved(material)
+    if max(max(st.T_start, st.T_end) for st in schedule.stages) >= material.melting_point:
+        raise ValueError(f"protocol: the schedule reaches the melting point {material.melting_point} K")
+    if packing is None:
+        packing = generate_die_packing(material=material, progress=progress, **(packing_kw or {}))
+    R = packing.die_radius
+    h0 = packing.height
+    sim = Simulation(packing.positions, packing.radii, material, contact,
+                     H=np.diag([2 * R, 2 * R, h0 * 1.05 + 2 * packing.radii.max()]), periodic=[False] * 3,
+                     walls=_die_walls(R, h0), mass_scaling=mass_scaling, mass_scaling_mode=mass_scaling_mode,
+                     mass_scaling_radius=mass_scaling_radius, safety=safety, overlap_limit=0.05)
+    sim.enable_sintering(time_scaling=1.0, law=sintering_law, cap=neck_cap)
+    alpha_die = material.thermal_expansion if die_expansion is None else float(die_expansion)
+    d_mean = float(2 * np.mean(packing.radii))
+    rho_s = material.density * sim.mass_density_factor  # scaled density (uniform: rho s_m)
+    p_max = max(max(st.p_start, st.p_end) for st in schedule.stages)
+    m_solid = float(np.sum(material.density * 4 / 3 * np.pi * packing.radii**3))
+    b = schedule.boundaries
+    keys = ("t", "stage", "T", "p", "top", "bottom", "wall", "density", "solid", "union", "growth", "neck", "z", "ke",
+            "eel", "st", "I", "h", "bonded", "steps")
+    union_spacing = default_spacing(packing.radii)  # one grid for the whole run (the radii at room temperature)
+    rec = Recorder(keys)  # the columns in the order of the checkpoint
+    rec.coordinate("t", "time", "s", "physical process time")
+    rec.variable("T", "temperature", "K", "prescribed temperature")
+    rec.variable("p", "pressure", "Pa", "target punch pressure")
+    rec.variable("top", "punch_stress_top", "Pa", "axial stress on the top punch (compression positive)")
+    rec.variable("bottom", "punch_stress_bottom", "Pa", "axial stress on the bottom punch")
+    rec.variable("wall", "wall_stress", "Pa", "radial stress on the die wall")
+    rec.variable("density", "relative_density", "1", "relative density sum(m) / (rho_theo(T) V)")
+    rec.variable("solid", "solid_fraction", "1", "solid fraction with overlap lenses and wall caps subtracted")
+    rec.variable("union", "union_solid_fraction", "1", "solid fraction: the union of the spheres inside the die, "
+                 "measured on a grid of spacing h (attribute spacing, m)", attrs={"spacing": union_spacing})
+    rec.variable("growth", "radius_growth", "1",
+                 "largest relative radius growth of a particle (mass conservation; 0 without)")
+    rec.variable("neck", "mean_neck_radius", "m", "mean neck radius of bonded contacts")
+    rec.variable("bonded", "bonded_contacts", "1", "number of bonded (sintered) contacts")
+    rec.variable("z", "coordination_number", "1", "mean contacts per particle")
+    rec.variable("ke", "kinetic_energy", "J", "kinetic energy (scaled masses)")
+    rec.variable("eel", "elastic_energy", "J", "elastic energy estimate in contacts")
+    rec.variable("st", "time_scaling", "1",
+                 "time scaling factor of the controller (a chunk landing on a record uses a smaller one)")
+    rec.variable("I", "inertia_number", "1", "inertia number at that factor from the filtered physical strain rate")
+    rec.variable("h", "height", "m", "distance between the punches")
+    rec.variable("steps", "steps", "1", "time steps done so far", dtype=np.int64)
+    rec.variable("stage", "stage", "", "process stage")
+    t_rec = np.concatenate([np.linspace(b[k], b[k + 1], n_output + 1)[1:] for k in range(len(schedule.stages))])
+    resumed = checkpoint is not None and os.path.exists(checkpoint)
+    # s_t I_target / I from the windowed punch rate, at most 2x per 200 steps (the servo can follow)
+    scaling = TimeScalingController(None, inertia_target, int(chunk_steps), max_change=2.0, change_steps=200.0,
+                                    window=LogRateWindow(rate_window))
+    if resumed:
+        extra = sim.restore_checkpoint(checkpoint)
+        t_phys, k_rec = float(extra["t_phys"]), int(extra["k_rec"])
+        scaling.restore(extra)
+        if k_rec > 0:
+            for k in keys:
+                vals = np.atleast_1d(extra.get(f"rec_{k}", np.full(k_rec, np.nan)))  # NaN: written before the key
+                rec.columns[k] = [schedule.names[int(v)] for v in vals] if k == "stage" else vals.tolist()
+    else:
+        sim.run(1)
+        t_phys = 0.0
+        # first guess of the time scaling: the loading ramp at the target inertia number (15 % strain)
+        rate0 = inertia_target / d_mean * math.sqrt(p_max / rho_s)
+        scaling.factor = schedule.stages[0].duration / (0.15 / rate0)
+        k_rec = 0
+
+    def save():
+        ts = scaling.state()  # s_t and the rate window (win_stage, win_t, win_lnh, win_k)
+        extra = {"t_phys": t_phys, "s_t": ts.pop("s_t"), "k_rec": k_rec, **ts}
+        if k_rec > 0:
+            for key, vals in rec.columns.items():
+                extra[f"rec_{key}"] = (np.array([schedule.names.index(x) for x in vals]) if key == "stage"
+                                       else np.asarray(vals, dtype=float))
+        sim.save_checkpoint(checkpoint, extra)
+
+    bar = _progress(len(t_rec), f"hot pressing {contact.elastic} {p_max / 1e6:g} MPa", progress)
+    wall0 = _time.perf_counter()
+    T_end = b[-1]
+    mc_ref, mc_rebuilds = sim.radius.copy(), sim.rebuilds  # radii when the neighbour list was built
+    r_solid0 = np.array(packing.radii, dtype=float, copy=True)  # the particles' own radii at T_0
+    growth = float(np.max(sim.radius0 / r_solid0) - 1.0)
+    if particle_output is not None:
+        particle_output.begin(sim, t_phys, resume_at=k_rec if resumed else None)
+    while t_phys < T_end * (1 - 1e-12):
+        k = int(schedule.stage_index(t_phys))
+        st = schedule.stages[k]
+        t_stage_end = b[k + 1]
+        window = scaling.window
+        if k != window.stage:  # a new stage: the rate window starts afresh
+            window.start(k, t_phys, sim.walls.point[1, 2] - sim.walls.point[0, 2], sim.step)
+        # the stage sets an upper bound on the time scaling
+        scaling.cap(st.duration / (min_steps_per_stage * sim.dt))
+        dt = sim.dt
+        t_next = t_rec[k_rec] if k_rec < len(t_rec) else T_end
+        # land exactly on the record / stage end: this chunk uses a slightly smaller factor s_c
+        n, s_c = scaling.plan(min(t_next, t_stage_end) - t_phys, dt)
+        T_rate = (st.T_end - st.T_start) / st.duration
+        sim.time_scaling = s_c
+        T_a = float(schedule.temperature(t_phys))
+        sim.set_temperature(T_a, rate=T_rate * s_c)
+        # die wall radius at the mid-chunk temperature
+        T_mid = T_a + 0.5 * T_rate * s_c * dt * n
+        sim.walls.radius[2] = R * (1.0 + alpha_die * (T_mid - T_ROOM))
+        t_b = min(t_phys + s_c * dt * n, t_stage_end)
+        p_a, p_b = float(schedule.pressure(t_phys)), float(schedule.pressure(t_b))
+        h = sim.walls.point[1, 2] - sim.walls.point[0, 2]
+        v_max = 3.0 * inertia_target / d_mean * math.sqrt(max(p_a, 0.05 * p_max) / rho_s) * h
+        A_T = math.pi * float(sim.walls.radius[2]) ** 2
+        sim.set_servo("top", A_T, p_a, p_b, sim.t, sim.t + n * dt, v_max, servo_band * max(p_max, 1.0))
+        t_sim_a = sim.t
+        sim.run(n)
+        n_dt = sim.t - t_sim_a  # simulated time advanced (the step may adapt inside run())
+        if mass_conservation:
+            if sim.rebuilds != mc_rebuilds:
+                mc_ref, mc_rebuilds = sim.radius.copy(), sim.rebuilds
+            growth = grow_radii(sim, r_solid0, n_dt, mass_conservation if isinstance(mass_conservation, str)
+                                else "global", union_spacing)
+            if needs_rebuild(sim, mc_ref):
+                sim.rebuild_neighbor_list()
+        t_phys = t_phys + s_c * n_dt
+        if abs(t_phys - t_stage_end) < 1e-6 * (t_stage_end - b[k]):
+            # the step adapted inside the chunk (a rebuild): snap to the stage end, temperature with it
+            t_phys = t_stage_end
+            sim.set_temperature(float(schedule.temperature(t_phys)), rate=T_rate * s_c)
+        hh, V, top, bot, wall = _die_state(sim, float(sim.walls.radius[2]))
+        window.add(t_phys, hh, sim.step)  # keeps the last rate_window steps
+        rate_phys = window.rate() + material.thermal_expansion * abs(T_rate)
+        I = inertia_number(rate_phys * scaling.factor, d_mean, rho_s, max(p_b, 0.05 * p_max))
+        scaling.update_from_inertia(I)
+        if k_rec < len(t_rec) and t_phys >= t_rec[k_rec] * (1 - 1e-9):
+            T_now = sim.temperature()
+            state, NM, dv, a = sim.contact_state()
+            bonded = state > 0.5
+            rec.append(t=t_phys, stage=st.name, T=T_now, p=p_b, top=top, bottom=bot, wall=wall,
+                       density=m_solid / (float(material.theoretical_density(T_now)) * V),
+                       solid=(sim.solid_volume() - sim.overlap_volume()) / V,
+                       union=union_solid_fraction(sim, spacing=union_spacing), growth=growth,
+                       neck=float(a[bonded].mean()) if bonded.any() else 0.0, z=sim.coordination_number(),
+                       ke=sim.kinetic_energy, eel=sim.elastic_energy, st=scaling.factor, I=I, h=hh,
+                       bonded=int(bonded.sum()), steps=sim.step)
+            k_rec += 1
+            if particle_output is not None:
+                particle_output.record(sim, t_phys, k_rec, last=k_rec == len(t_rec))
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(stage=st.name, density=f"{rec['density'][-1]:.4f}", T=f"{T_now:.0f}K")
+            stop = stop_after_records is not None and k_rec >= stop_after_records
+            if checkpoint is not None and (k_rec % max(1, int(checkpoint_every)) == 0 or stop):
+                save()
+            if stop:
+                break
+    if bar is not None:
+        bar.close()
+    attrs = _provenance("hot_pressing", material, contact, pressure=p_max, inertia_target=inertia_target,
+                        mass_scaling=mass_scaling, mass_scaling_mode=mass_scaling_mode,
+                        mass_scaling_radius=(sim.mass_scaling_radius if sim.mass_scaling_radius is not None else 0.0),
+                        mass_density_factor=sim.mass_density_factor, mass_scaling_max=float(sim.mass_factors.max()),
+                        chunk_steps=int(chunk_steps), rate_window=int(rate_window), safety=safety,
+                        n_particles=len(packing.radii), die_diameter=2 * R,
+                        seed=packing.seed, steps=sim.step, wall_time=_time.perf_counter() - wall0,
+                        neighbor_rebuilds=sim.rebuilds, sintering_law=sintering_law, neck_cap=neck_cap,
+                        mass_conservation=str(mass_conservation),
+                        stage_names=" ".join(schedule.names),
+                        stage_boundaries=" ".join(f"{x:.17g}" for x in b))
+    return rec.dataset(attrs=attrs)
+
+
+def hot_pressing(packing: DiePacking | None = None, material: Material | None = None,
+                 contact: ContactModel | None = None, *, schedule=None, pressure: float = _D["pressure"],
+                 T_sinter: float = _D["T_sinter"], hold: float = _D["hold"], inertia_target: float = _D["inertia_target"],
+                 mass_scaling: float = _D["mass_scaling"], mass_scaling_mode: str = _D["mass_scaling_mode"],
+                 mass_scaling_radius: float | None = _D["mass_scaling_radius"], safety: float = _D["safety"],
+                 min_steps_per_stage: int = _D["min_steps_per_stage"], chunk_steps: int = _D["chunk_steps"],
+                 rate_window: int = _D["rate_window"], n_output: int = _D["n_output"],
+                 servo_band: float = _D["servo_band"], sintering_law: str = _D["sintering_law"],
+                 neck_cap: str = _D["neck_cap"], mass_conservation: bool | str = _D["mass_conservation"],
+                 die_expansion: float | None = _D["die_expansion"], checkpoint: str | None = None,
+                 checkpoint_every: int = CHECKPOINT_EVERY, stop_after_records: int | None = None,
+                 progress: bool = False, packing_kw: dict | None = None,
+                 particle_output: ParticleOutput | None = None) -> xr.Dataset:
+    """The full hot-pressing protocol in the die (:func:`run` of :class:`HotPressingParams`).
+
+    Without ``schedule``: the paper's protocol at ``pressure``, ``T_sinter`` and ``hold`` with the
+    documented default ramps (:meth:`dem.schedule.ProcessSchedule.hot_pressing`).
+
+    Parameters
+    ----------
+    packing, material, contact, checkpoint, checkpoint_every, stop_after_records, progress, packing_kw, \
+particle_output
+        As :func:`run`.
+    schedule, pressure, T_sinter, hold, inertia_target, mass_scaling, mass_scaling_mode, mass_scaling_radius, \
+safety, min_steps_per_stage, chunk_steps, rate_window, n_output, servo_band, sintering_law, neck_cap, \
+mass_conservation, die_expansion
+        The fields of :class:`HotPressingParams` (defaults, units and bounds there).
+
+    Returns
+    -------
+    xarray.Dataset
+        See :func:`run`.
+    """
+    p = HotPressingParams(schedule=schedule, pressure=pressure, T_sinter=T_sinter, hold=hold,
+                          inertia_target=inertia_target, mass_scaling=mass_scaling,
+                          mass_scaling_mode=mass_scaling_mode, mass_scaling_radius=mass_scaling_radius, safety=safety,
+                          min_steps_per_stage=min_steps_per_stage, chunk_steps=chunk_steps, rate_window=rate_window,
+                          n_output=n_output, servo_band=servo_band, sintering_law=sintering_law, neck_cap=neck_cap,
+                          mass_conservation=mass_conservation, die_expansion=die_expansion)
+    return run(p, material, contact, packing=packing, checkpoint=checkpoint, checkpoint_every=checkpoint_every,
+               stop_after_records=stop_after_records, progress=progress, packing_kw=packing_kw,
+               particle_output=particle_output)
+
+
+SCHEDULE_KEYS = ("pressure", "T_sinter", "hold", "loading_time", "heating_rate_K_per_min", "cooling_rate_K_per_min",
+                 "unloading_time")
+
+
+def from_file(v) -> dict:
+    """The keyword arguments of :func:`hot_pressing` from a scene file's values ``v``
+    (``workflows.scenefile.FileValues``): the packing, the schedule of the [protocol] keys (checked
+    against the material), the sintering law and the parameters given."""
+    from .die_packing import packing_from_file
+    kw = packing_from_file(v)
+    pr = v.section("protocol")
+    T = pr.get("T_sinter", _D["T_sinter"])
+    v.check_sintering_temperature("protocol.T_sinter", T)
+    if T <= T_ROOM:  # only with a material whose 0.5 T_m lies below room temperature
+        key = "protocol.T_sinter_C" if "protocol.T_sinter" in v.celsius_given else "protocol.T_sinter"
+        raise v.fail(key, T, f"must exceed room temperature T_room = {T_ROOM} K, got {T!r} K")
+    try:
+        kw["schedule"] = HotPressingParams(**{k: pr[k] for k in SCHEDULE_KEYS if k in pr}).process_schedule()
+    except ValueError as e:  # pragma: no cover - every key is range-checked before
+        raise v.fail(None, None, f"protocol: cannot build the hot-pressing schedule: {e}") from None
+    given = v.given(HotPressingParams)
+    for k in SCHEDULE_KEYS:
+        given.pop(k, None)
+    kw["sintering_law"] = given.pop("sintering_law", _D["sintering_law"])
+    kw["neck_cap"] = given.pop("neck_cap", _D["neck_cap"])
+    kw["mass_conservation"] = bool(given.pop("mass_conservation", _D["mass_conservation"]))
+    kw.update({k: given.pop(k) for k in ("safety", "mass_scaling", "n_output") if k in given})
+    kw.update(given)
+    return kw
+
+
+def table(ds):
+    """Columns (name, values), one row per record: time, stage, T, p, punch stress, density, neck, bonds."""
+    return [("time [s]", ds["time"].values), ("stage", ds["stage"].values.astype(str)),
+            ("temperature [K]", ds["temperature"].values), ("target pressure [Pa]", ds["pressure"].values),
+            ("top punch stress [Pa]", ds["punch_stress_top"].values),
+            ("relative density", ds["relative_density"].values),
+            ("mean neck radius [m]", ds["mean_neck_radius"].values),
+            ("bonded contacts", ds["bonded_contacts"].values)]
