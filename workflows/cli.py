@@ -29,8 +29,19 @@ import sys
 import tomllib
 from pathlib import Path
 
-from .scenefile import SceneError, check_writable, deep_merge, load_scene, write_atomic
+from dem.scenes.hot_pressing import CHECKPOINT_EVERY as _CHECKPOINT_EVERY
+
+from .scenefile import (CHECKPOINT_KINDS, TABLE_DEFAULT, SceneError, check_writable, deep_merge, load_scene,
+                        write_atomic)
 from .workflow import MAX_RETRIES, MAX_WORKERS, check_scheduler
+
+
+def _kinds_text(kinds) -> str:
+    """``a, b and c`` of the scene kinds ``kinds``, in registry order."""
+    from dem.scenes import SCENES
+    names = [k for k in SCENES if k in kinds]
+    return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
+
 
 PROG = "multisinter"
 EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
@@ -104,7 +115,7 @@ def add_run(sub):
                    help="write (or not) OUT.png; default: output.plot of the scene (true if absent)")
     p.add_argument("--table", action=argparse.BooleanOptionalAction, default=None,
                    help="write (or not) OUT.csv where the scene has a table; default: output.table of "
-                        "the scene (if absent: true for two_particle, two_particle_sintering and hot_pressing)")
+                        f"the scene (if absent: true for {_kinds_text(TABLE_DEFAULT)})")
     p.add_argument("--set", metavar="SECTION.KEY=VALUE", action="append", default=[],
                    help="override one key of the scene file (repeatable), e.g. --set scene.n_particles=300 "
                         "--set protocol.pressure=5e6; VALUE is a TOML value")
@@ -161,7 +172,9 @@ def cmd_run(args) -> int:
     write_atomic(out, lambda tmp: ds.to_netcdf(tmp))
     written = [out]
     if plot:
-        written.append(plots.plot_dataset(ds, out.with_suffix(".png")))
+        png = plots.plot_dataset(ds, out.with_suffix(".png"))
+        if png is not None:  # a scene without a plot
+            written.append(png)
     if table:
         t = plots.write_table(ds, out.with_suffix(".csv"))
         if t is not None:
@@ -178,7 +191,7 @@ def cmd_run(args) -> int:
 
 
 CHECKPOINT_SUFFIX = ".checkpoint.nc"  # the default checkpoint: OUT.checkpoint.nc beside OUT.nc
-CHECKPOINT_EVERY = 5  # records between checkpoints (dem.scenes.hot_pressing's default)
+CHECKPOINT_EVERY = _CHECKPOINT_EVERY  # records between checkpoints (dem.scenes.hot_pressing's default)
 
 
 def _checkpoint_options(p):
@@ -217,15 +230,14 @@ def _scene_fingerprint(scene) -> dict:
 def _checkpoint_args(args, out: Path, scene):
     """``(checkpoint, checkpoint_every)`` of ``--checkpoint`` / ``--checkpoint-every`` / ``--resume``
     (``(None, None)`` without them), every problem a SceneError before the run."""
-    from .scenefile import HP
     if args.checkpoint is None and not args.resume:
         if args.checkpoint_every is not None:
             raise SceneError(f"--checkpoint-every {args.checkpoint_every}: needs --checkpoint (or --resume)")
         return None, None
     opt = "--resume" if args.resume else "--checkpoint"
-    if scene.kind not in HP:
-        raise SceneError(f"{opt}: a {scene.kind} scene has no checkpoints; only {', '.join(sorted(HP))} scenes "
-                         "(dem.scenes.hot_pressing) write them", path=scene.path, key="scene.kind", value=scene.kind)
+    if scene.kind not in CHECKPOINT_KINDS:
+        raise SceneError(f"{opt}: a {scene.kind} scene has no checkpoints; only {', '.join(sorted(CHECKPOINT_KINDS))} "
+                         f"scenes ({', '.join(f'dem.scenes.{k}' for k in sorted(CHECKPOINT_KINDS))}) write them", path=scene.path, key="scene.kind", value=scene.kind)
     ck = Path(args.checkpoint) if args.checkpoint else out.with_name(out.stem + CHECKPOINT_SUFFIX)
     if ck.suffix == "":
         raise SceneError(f"--checkpoint {ck}: give the netCDF file name, e.g. {ck}.nc")
@@ -671,8 +683,8 @@ def resolved_scene(scene) -> dict:
     """What ``multisinter run`` would run: the validated configuration, the resolved material and
     contact model and the keyword arguments of the ``dem.scenes`` function."""
     from .scenefile import DIES
-    fn = {"two_particle": "two_particle", "two_particle_sintering": "two_particle_sintering", "die": "die",
-          "hot_pressing": "hot_pressing", "periodic": "periodic"}[scene.kind]
+    from dem.scenes import SCENES
+    fn = SCENES[scene.kind].function
     kw = dict(scene.kwargs)
     if "packing" in kw:  # a packing read from packing.file
         pk = kw["packing"]

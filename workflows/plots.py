@@ -10,7 +10,9 @@
 - :func:`write_table`: the curves as CSV or markdown (by the file suffix, or ``fmt``); the
   hot-pressing table has one row per record: time, stage, T, p, density, neck radius.
 
-:func:`plot_dataset` and :func:`table_frame` dispatch on the dataset's ``scene`` attribute.
+:func:`plot_dataset` and :func:`table_frame` dispatch on the dataset's ``scene`` attribute through the
+registry :data:`dem.scenes.SCENES`: the plots are registered with their scenes here (matplotlib stays
+out of ``dem``), the tables live in the scene modules.
 """
 from __future__ import annotations
 
@@ -24,6 +26,13 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+
+from dem.scenes import SCENES, register_plot  # noqa: E402
+from dem.scenes.die import table as die_table  # noqa: E402,F401 (the tables live with their scenes)
+from dem.scenes.hot_pressing import table as hot_pressing_table  # noqa: E402
+from dem.scenes.periodic import strain as periodic_strain, table as periodic_table  # noqa: E402,F401
+from dem.scenes.two_particle import table as two_particle_table  # noqa: E402
+from dem.scenes.two_particle_sintering import table as two_particle_sintering_table  # noqa: E402
 
 EQ21_NOTE = ("Eq. 21 of the paper is a factor 2 above Eqs. 3-4 for the linear model (LM); the code "
              "uses Eqs. 3-4. Eq. 22 agrees with Eq. 5 (HM).")
@@ -149,17 +158,6 @@ def plot_die(datasets, path, labels=None):
 # ------------------------------------------------------------------------------------------------
 # periodic
 # ------------------------------------------------------------------------------------------------
-def periodic_strain(ds):
-    """Strain of the dominant component, ``max|D| t`` (the scene stops when it reaches ``strain``),
-    signed like that component; and the log strains ``ln(H_ii / H_ii(0))`` per axis."""
-    D = ds["strain_rate"].values
-    k = np.unravel_index(np.argmax(np.abs(D)), D.shape)
-    t = ds["time"].values - ds["time"].values[0]
-    H = ds["cell"].values
-    log = np.log(np.einsum("tii->ti", H) / np.diag(H[0]))
-    return D[k] * t + 0.0, log
-
-
 def plot_periodic(ds, path):
     """Stress components and pressure (left) and solid fraction (right) vs strain."""
     eps, _ = periodic_strain(ds)
@@ -283,15 +281,13 @@ def plot_hot_pressing(datasets, path, measured=None, labels=None):
 
 
 def plot_dataset(ds, path):
-    """The plot for a scene dataset, by its ``scene`` attribute."""
+    """The plot of a scene dataset, by its ``scene`` attribute (the plot registered with the scene,
+    :data:`dem.scenes.SCENES`); ``None`` for a registered scene without a plot."""
     scene = ds.attrs.get("scene")
-    fn = {"two_particle": plot_two_particle, "die": plot_die, "periodic": plot_periodic,
-          "two_particle_sintering": plot_two_particle_sintering, "hot_pressing": plot_hot_pressing}.get(scene)
-    if fn is None:
+    if scene not in SCENES:
         raise ValueError(f"no plot for a dataset of scene {scene!r}")
-    if scene == "hot_pressing":
-        return fn(ds, path, measured=measured_points(ds))
-    return fn(ds, path)
+    fn = SCENES[scene].plot
+    return None if fn is None else fn(ds, path)
 
 
 def measured_points(ds):
@@ -313,65 +309,13 @@ def measured_points(ds):
 # ------------------------------------------------------------------------------------------------
 # tables
 # ------------------------------------------------------------------------------------------------
-def two_particle_table(ds):
-    """Columns (name, values) of the Fig. 4 curves, forces in Pa."""
-    return [("u/2R", ds["normalized_penetration"].values),
-            ("F/4R^2 simulated [Pa]", ds["normalized_force"].values),
-            ("F/4R^2 LM Eqs 3-4 [Pa]", ds["reference_LM_eq3_4"].values),
-            ("F/4R^2 LM Eq 21 [Pa]", ds["reference_LM_eq21"].values),
-            ("F/4R^2 HM Eq 22 [Pa]", ds["reference_HM_eq22"].values)]
-
-
-def die_table(ds):
-    return [("time [s]", ds["time"].values), ("physical time [s]", ds["physical_time"].values),
-            ("target pressure [Pa]", ds["pressure"].values),
-            ("top punch stress [Pa]", ds["punch_stress_top"].values),
-            ("bottom punch stress [Pa]", ds["punch_stress_bottom"].values),
-            ("wall stress [Pa]", ds["wall_stress"].values),
-            ("Love-Weber -sigma_zz [Pa]", -ds["stress"].sel(i="z", j="z").values),
-            ("relative density", ds["relative_density"].values),
-            ("coordination number", ds["coordination_number"].values)]
-
-
-def periodic_table(ds):
-    eps, _ = periodic_strain(ds)
-    cols = [("time [s]", ds["time"].values), ("strain", eps)]
-    for a, b in (("x", "x"), ("y", "y"), ("z", "z"), ("x", "y"), ("x", "z"), ("y", "z")):
-        cols.append((f"sigma_{a}{b} [Pa]", ds["stress"].sel(i=a, j=b).values))
-    cols += [("pressure [Pa]", ds["pressure"].values), ("solid fraction", ds["relative_density"].values),
-             ("coordination number", ds["coordination_number"].values)]
-    return cols
-
-
-def two_particle_sintering_table(ds):
-    return [("time [s]", ds["time"].values), ("approach delta [m]", ds["penetration"].values),
-            ("neck radius [m]", ds["neck_radius"].values), ("Maxwell force [N]", ds["maxwell_force"].values),
-            ("viscous overlap [m]", ds["viscous_overlap"].values), ("time scaling", ds["time_scaling"].values)]
-
-
-def hot_pressing_table(ds):
-    return [("time [s]", ds["time"].values), ("stage", ds["stage"].values.astype(str)),
-            ("temperature [K]", ds["temperature"].values), ("target pressure [Pa]", ds["pressure"].values),
-            ("top punch stress [Pa]", ds["punch_stress_top"].values),
-            ("relative density", ds["relative_density"].values),
-            ("mean neck radius [m]", ds["mean_neck_radius"].values),
-            ("bonded contacts", ds["bonded_contacts"].values)]
-
-
 def table_frame(ds):
-    """The table columns of a scene dataset, or ``None`` where it has none (a collision)."""
-    scene = ds.attrs.get("scene")
-    if scene == "two_particle":
-        return two_particle_table(ds) if "normalized_force" in ds else None
-    if scene == "die":
-        return die_table(ds)
-    if scene == "periodic":
-        return periodic_table(ds)
-    if scene == "two_particle_sintering":
-        return two_particle_sintering_table(ds)
-    if scene == "hot_pressing":
-        return hot_pressing_table(ds)
-    return None
+    """The table columns of a scene dataset (the table registered with the scene,
+    :data:`dem.scenes.SCENES`), or ``None`` where it has none (a collision, an unknown scene)."""
+    entry = SCENES.get(ds.attrs.get("scene"))
+    if entry is None or entry.table is None:
+        return None
+    return entry.table(ds)
 
 
 def format_table(columns, fmt="csv"):
@@ -416,6 +360,14 @@ def write_table(ds, path, fmt=None):
             fh.write(text)
     return write_atomic(path, write)
 
+
+# the plots of the registered scenes (here, not in dem.scenes: they need matplotlib, and the hot-pressing
+# plot marks the paper's measured densities through the workflows accessor)
+register_plot("two_particle", plot_two_particle)
+register_plot("die", plot_die)
+register_plot("periodic", plot_periodic)
+register_plot("two_particle_sintering", plot_two_particle_sintering)
+register_plot("hot_pressing", lambda ds, path: plot_hot_pressing(ds, path, measured=measured_points(ds)))
 
 __all__ = ["plot_two_particle", "plot_die", "plot_periodic", "plot_two_particle_sintering", "plot_hot_pressing",
            "plot_dataset", "write_table", "format_table", "table_frame", "two_particle_table", "periodic_strain",

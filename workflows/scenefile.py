@@ -2,8 +2,8 @@
 
 A scene file has the sections of DESIGN "Scene files"::
 
-    [scene]     kind = "two_particle" | "die" | "periodic" | "two_particle_sintering" | "hot_pressing",
-                plus the geometry
+    [scene]     kind = one of the registered scenes (:data:`dem.scenes.SCENES`: "two_particle",
+                "die", "periodic", "two_particle_sintering", "hot_pressing"), plus the geometry
     [material]  preset = "NiAl" and overrides of any :class:`dem.material.Material` field, or
                 file = "material.toml" (a material file: its [material] table, e.g. the one
                 ``multisinter calibrate`` writes; keys beside ``file`` override it)
@@ -16,6 +16,13 @@ A scene file has the sections of DESIGN "Scene files"::
                 :class:`dem.schedule.ProcessSchedule`)
     [numerics]  step safety, quasi-static scaling, outputs, threads
     [output]    plot / table beside the netCDF
+
+The keys of [scene], [packing], [protocol], [numerics] and the sintering keys of [contact] are the
+parameters of the registered scenes: :data:`SCHEMA` is built from their parameter dataclasses
+(type, bounds, doc; :func:`build_schema`), a key is used by the kinds whose parameters declare it,
+and its default is the dataclass field's. A scene's own rules between keys and its keyword
+arguments come from its ``from_file`` (:class:`FileValues`); :func:`run_scene` runs it through the
+registry.
 
 Everything is checked by :func:`load_scene` before any work starts. Every problem is a
 :class:`SceneError` (a ``ValueError``) whose message names the file, the ``section.key`` and the
@@ -73,26 +80,17 @@ import numpy as np
 import xarray as xr
 
 from dem.atomic import write_atomic  # noqa: F401 (one atomic write for the package; re-exported)
-from dem.material import PRESETS, T_SINTER, Material, get_material
+from dem.material import PRESETS, Material, get_material
 from dem.particle_output import FORMATS as PARTICLE_FORMATS
-from dem.sintering import CAPS as SN_CAPS, DEFAULT_CAP as SN_DEFAULT_CAP, DEFAULT_LAW as SN_DEFAULT_LAW, LAWS as SN_LAWS
+from dem.scenes import DISTRIBUTIONS, MAX_PARTICLES, MAX_RECORDS, SCENES, DiePackingParams
+from dem.scenes._params import in_range, range_text, specs as param_specs
 
-KINDS = ("two_particle", "die", "periodic", "two_particle_sintering", "hot_pressing")
-TP, DIE, PER = frozenset({"two_particle"}), frozenset({"die"}), frozenset({"periodic"})
-TPS, HP = frozenset({"two_particle_sintering"}), frozenset({"hot_pressing"})
-DIES = DIE | HP  # the kinds with a die packing
-SINTER = TPS | HP  # the kinds with the sintering contact state machine
+KINDS = tuple(SCENES)  # the registered scenes (dem.scenes.SCENES), in registry order
 ALL = frozenset(KINDS)
-DISTRIBUTIONS = {  # distribution -> its parameters (dem.packing.sample_radii)
-    "normal": ("mean_diameter", "std_diameter", "min_diameter", "max_diameter"),
-    "monodisperse": ("radius",),
-    "uniform": ("r_min", "r_max"),
-    "histogram": ("bin_edges", "counts"),
-}
-COMPONENTS = ("xx", "yy", "zz", "xy", "xz", "yz")
+CHECKPOINT_KINDS = frozenset(k for k, sc in SCENES.items() if sc.checkpoints)  # run_scene(checkpoint=...)
+DIES = frozenset(k for k, sc in SCENES.items() if sc.packing is DiePackingParams)  # packing.file, output.packing
+COMPONENTS = ("xx", "yy", "zz", "xy", "xz", "yz")  # the keys name_xx ... of a 3x3 (matrix3) parameter
 CELSIUS_OFFSET = 273.15
-MAX_PARTICLES = 1_000_000  # particles of one run (~2-3 kB each: ~3 GB; module docstring)
-MAX_RECORDS = 100_000  # output records of one run (n_output, n_samples)
 MAX_INT = 2**63 - 1  # integers go to numba kernels as int64
 MAX_FILE_BYTES = 10 * 2**20  # a scene or workflow file is a small text file
 
@@ -125,143 +123,106 @@ class Key:
     min_len: int = 1  # *_list: fewest entries (lo, hi and choices apply to every entry)
 
     def range_text(self):
-        f = (lambda x: f"{int(x):,}") if self.type.startswith("int") else (lambda x: f"{x:g}")
-        if self.lo is not None and self.hi is not None:
-            return f"lie in {'(' if self.lo_open else '['}{f(self.lo)}, {f(self.hi)}{')' if self.hi_open else ']'}"
-        if self.lo is not None:
-            return f"be {'>' if self.lo_open else '>='} {f(self.lo)}"
-        if self.hi is not None:
-            return f"be {'<' if self.hi_open else '<='} {f(self.hi)}"
-        return ""
+        return range_text(vars(self))
 
     def in_range(self, v):
-        if self.lo is not None and (v <= self.lo if self.lo_open else v < self.lo):
-            return False
-        if self.hi is not None and (v >= self.hi if self.hi_open else v > self.hi):
-            return False
-        return True
-
-
-def _pos(kinds=ALL, doc="", **kw):
-    return Key("float", kinds, lo=0.0, doc=doc, **kw)
+        return in_range(vars(self), v)
 
 
 _MATERIAL_KEYS = {"preset": Key("str", choices=tuple(sorted(PRESETS)), doc="material preset")}
 for _f in fields(Material):
     # ranges are checked by Material itself (its ValueError names material.<key>)
     _MATERIAL_KEYS[_f.name] = Key("str" if _f.name == "name" else "float", doc=f"Material.{_f.name}")
+CONTACT_KEYS = {  # dem.simulation.ContactModel (every scene); the other [contact] keys are scene parameters
+    "elastic": Key("str", choices=("hertz", "linear"), doc="Hertz (Eq. 5) or linear (Eqs. 2-3)"),
+    "friction": Key("float", lo=0.0, lo_open=False, doc="Coulomb coefficient (default: material)"),
+    "damping_ratio": Key("float", lo=0.0, lo_open=False, doc="xi of Eq. 9 (default: material)"),
+    "rotation": Key("bool", doc="particle rotation (default: on when friction > 0)"),
+}
+SECTIONS = ("scene", "material", "contact", "packing", "protocol", "numerics", "output")
 
-SCHEMA: dict[str, dict[str, Key]] = {
-    "scene": {
-        "kind": Key("str", choices=KINDS, doc=" | ".join(KINDS)),
-        "description": Key("str", doc="free text, copied to the dataset"),
-        "radius": _pos(TP | TPS, "sphere radius [m]"),
-        "die_diameter": _pos(DIES, "die diameter [m]"),
-        "n_particles": Key("int", DIES | PER, lo=2, lo_open=False, hi=MAX_PARTICLES, hi_open=False,
-                           doc=f"number of particles (at most {MAX_PARTICLES:,}: ~3 kB each)"),
-        "die_expansion": Key("float", HP, lo=0.0, lo_open=False,
-                             doc="thermal expansion coefficient of the die wall [1/K] (default: the powder's)"),
-    },
-    "material": _MATERIAL_KEYS,
-    "contact": {
-        "elastic": Key("str", choices=("hertz", "linear"), doc="Hertz (Eq. 5) or linear (Eqs. 2-3)"),
-        "friction": Key("float", lo=0.0, lo_open=False, doc="Coulomb coefficient (default: material)"),
-        "damping_ratio": Key("float", lo=0.0, lo_open=False, doc="xi of Eq. 9 (default: material)"),
-        "rotation": Key("bool", doc="particle rotation (default: on when friction > 0)"),
-        "sintering_law": Key("str", SINTER, choices=tuple(SN_LAWS),
-                             doc="sintering law (SPEC 3.3): paper (default; Eqs. 17-20 as printed: r_eff, "
-                                 "a^2 = 2 r_eff delta), paper_half (Eq. 18 read as a_0 = sqrt(r_eff delta_0 / 2)), "
-                                 "kratos (the authors' code: a = 1.43 sqrt(R*^2 - (b/2)^2)), coble_min (R* = "
-                                 "min(r_i, r_j), a^2 = 2 R* delta: the default before issue 13)"),
-        "neck_cap": Key("str", SINTER, choices=tuple(SN_CAPS),
-                        doc="at the neck cap a_max: creep (default: neck frozen, the dashpot goes on), stop "
-                            "(elastic bond with offset, no more approach), none (the neck keeps its law)"),
-        "mass_conservation": Key("bool", HP, doc="radius growth returns the overlap volume (dem.mass_conservation, "
-                                                  "global mode; default false)"),
-    },
-    "packing": {
-        "distribution": Key("str", DIES | PER, choices=tuple(DISTRIBUTIONS), doc="size distribution"),
-        "mean_diameter": _pos(DIES | PER, "normal: mean diameter [m]"),
-        "std_diameter": _pos(DIES | PER, "normal: standard deviation of the diameter [m]"),
-        "min_diameter": _pos(DIES | PER, "normal: truncation below [m]"),
-        "max_diameter": _pos(DIES | PER, "normal: truncation above [m]"),
-        "radius": _pos(DIES | PER, "monodisperse: radius [m]"),
-        "r_min": _pos(DIES | PER, "uniform: smallest radius [m]"),
-        "r_max": _pos(DIES | PER, "uniform: largest radius [m]"),
-        "bin_edges": Key("float_list", DIES | PER, lo=0.0, min_len=2, doc="histogram: diameter bin edges [m]"),
-        "counts": Key("float_list", DIES | PER, lo=0.0, lo_open=False, doc="histogram: number per bin"),
-        "seed": Key("int", DIES | PER, lo=0, lo_open=False, doc="random seed"),
-        "insertion_solid_fraction": Key("float", DIES | PER, lo=0.01, hi=0.45,
-                                        doc="solid fraction of the random insertion"),
-        "settle_pressure": _pos(DIES, "punch pressure of the loose packing [Pa]"),
-        "switch_fraction": Key("float", DIES, lo=0.0, hi=0.74,
-                               doc="solid fraction where generation switches to pressure control"),
-        "friction": Key("float", DIES, lo=0.0, lo_open=False, doc="friction during generation"),
-        "solid_fraction": Key("float", PER, lo=0.0, hi=0.74, doc="solid fraction of the periodic packing"),
-        "strain_per_step": _pos(PER, "isotropic compression strain per step"),
-        "relax_steps": Key("int", PER, lo=0, lo_open=False, doc="relaxation steps at fixed cell"),
-        "file": Key("str", DIES, doc="a saved DiePacking (netCDF) instead of generating one"),
-    },
-    "protocol": {
-        "mode": Key("str", TP, choices=("displacement", "force", "collision"), doc="two-particle control"),
-        "max_strain": Key("float", TP, lo=0.0, hi=0.2, doc="largest u/2R"),
-        "n_samples": Key("int", TP, lo=2, lo_open=False, hi=MAX_RECORDS, hi_open=False, doc="points on the curve"),
-        "impact_velocity": _pos(TP, "collision: speed of each sphere [m/s]"),
-        "pressure": Key("float", DIES, lo=0.0, hi=1e9, hi_open=False, doc="final punch pressure [Pa]"),
-        "loading_time": _pos(DIES, "duration of the linear pressure ramp [s] (physical)"),
-        "strain_rate": Key("matrix3", PER, doc="velocity gradient L [1/s], dH/dt = L H"),
-        **{f"strain_rate_{c}": Key("float", PER, doc=f"strain rate component {c} [1/s]") for c in COMPONENTS},
-        "strain": Key("float", PER, lo=0.0, lo_open=False, doc="largest strain component to reach"),
-        "temperature": _pos(TPS, "constant sintering temperature [K] (temperature_C: degC), in [0.5 T_m, T_m)"),
-        "load": Key("float", TPS, lo=0.0, lo_open=False, doc="constant force pressing the spheres together [N]"),
-        "duration": _pos(TPS, "physical sintering time [s]"),
-        "initial_overlap": Key("float", TPS, lo=0.0, hi=0.1, doc="initial overlap delta_0 / R (the neck starts "
-                               "from it)"),
-        "T_sinter": _pos(HP, "sintering (hold) temperature [K] (T_sinter_C: degC), below T_m"),
-        "hold": _pos(HP, "duration of the isothermal sintering stage [s]"),
-        "heating_rate_K_per_min": _pos(HP, "heating rate [K/min]"),
-        "cooling_rate_K_per_min": _pos(HP, "cooling rate [K/min]"),
-        "unloading_time": _pos(HP, "duration of the linear unloading ramp [s]"),
-    },
-    "numerics": {
-        "safety": Key("float", TP | DIES | PER, lo=0.0, hi=1.0,
-                      doc="step / critical step of the stiffest contact (the adaptive step also stays below "
-                          "0.8 of the damped limit of the whole assembly)"),
-        "mass_scaling": _pos(DIES | PER | TPS, "mass scaling factor s_m"),
-        "mass_scaling_mode": Key("str", HP, choices=("uniform", "per_particle"),
-                                 doc="uniform: every mass times s_m; per_particle: m_i s_m max(1, (r_mean/r_i)^2)"),
-        "inertia_target": _pos(DIES | TPS, "target inertia number (sets the time scaling)"),
-        "expected_strain": _pos(DIE, "expected axial strain (sets the time scaling)"),
-        "servo_band": _pos(DIES, "punch servo band / pressure"),
-        "n_output": Key("int", DIES | PER | TPS, lo=1, lo_open=False, hi=MAX_RECORDS, hi_open=False,
-                        doc="number of output records (hot_pressing: per stage; two_particle_sintering: "
-                            "log-spaced in time)"),
-        "settle_steps": Key("int", TP, lo=1, lo_open=False, doc="force mode: steps per load level"),
-        "min_steps_per_stage": Key("int", HP, lo=1, lo_open=False,
-                                   doc="fewest time steps per stage (caps the time scaling)"),
-        "chunk_steps": Key("int", SINTER, lo=1, lo_open=False,
-                           doc="steps between updates of the adaptive time scaling"),
-        "rate_window": Key("int", HP, lo=1, lo_open=False,
-                           doc="steps over which the punch strain rate is fitted for the time scaling"),
-        "max_steps": Key("int", TPS, lo=1, lo_open=False, doc="give up after this many time steps"),
-        "threads": Key("int", lo=1, lo_open=False, doc="numba threads"),
-    },
-    "output": {
+
+def scene_parameters(kind) -> list[tuple[str, str, type]]:
+    """``[(section, field name, parameter class), ...]``: the scene-file keys of the parameters of
+    the scene ``kind`` (its parameter class and its packing's), in declaration order."""
+    sc = SCENES[kind]
+    out = []
+    for cls in (sc.params, sc.packing):
+        if cls is not None:
+            out += [(m["section"], name, cls) for name, m in param_specs(cls).items() if m["section"]]
+    return out
+
+
+def _param_key(m: dict, kinds) -> Key:
+    units = m["units"]
+    doc = m["key_doc"] or (f"{m['doc']} [{units}]" if units not in ("", "1") else m["doc"])
+    return Key(m["type"], frozenset(kinds), lo=m["lo"], hi=m["hi"], lo_open=m["lo_open"], hi_open=m["hi_open"],
+               choices=m["choices"], doc=doc, min_len=m["min_len"])
+
+
+def build_schema() -> dict[str, dict[str, Key]]:
+    """The scene-file schema: the keys every scene has (kind, material, contact model, threads,
+    output) and the parameters of the registered scenes (:data:`dem.scenes.SCENES`), each key used
+    by the kinds that declare it. A parameter declared by several scenes must have one type and
+    range; its doc is the first scene's."""
+    schema: dict[str, dict[str, Key]] = {sec: {} for sec in SECTIONS}
+    schema["scene"] = {"kind": Key("str", choices=KINDS, doc=" | ".join(KINDS)),
+                       "description": Key("str", doc="free text, copied to the dataset")}
+    schema["material"] = _MATERIAL_KEYS
+    schema["contact"] = dict(CONTACT_KEYS)
+    users: dict[tuple, list] = {}
+    first: dict[tuple, dict] = {}
+    for kind in KINDS:
+        for sec, name, cls in scene_parameters(kind):
+            m = param_specs(cls)[name]
+            if (sec, name) in first:
+                f = first[(sec, name)]
+                same = ("type", "lo", "hi", "lo_open", "hi_open", "choices", "min_len")
+                if any(f[k] != m[k] for k in same):
+                    raise TypeError(f"{cls.__name__}.{name}: {sec}.{name} is declared by another scene with another "
+                                    "type or range; give it the same one (or another name)")
+            else:
+                first[(sec, name)] = m
+            users.setdefault((sec, name), []).append(kind)
+    for (sec, name), kinds in users.items():
+        key = _param_key(first[(sec, name)], kinds)
+        other = {}  # the docs of the other scenes that declare it, where they say something else
+        for kind in kinds[1:]:
+            m = next(param_specs(cls)[n] for s_, n, cls in scene_parameters(kind) if (s_, n) == (sec, name))
+            if m["doc"] != first[(sec, name)]["doc"] and m["doc"] not in other.values():
+                other[kind] = m["doc"]
+        if other:
+            key = dataclasses.replace(key, doc=key.doc + "".join(f"; {k}: {d}" for k, d in other.items()))
+        schema[sec][name] = key
+        if key.type == "matrix3":  # its components as keys of their own (symmetric, no spin)
+            for c in COMPONENTS:
+                schema[sec][f"{name}_{c}"] = Key("float", key.kinds, doc=f"{name} component {c} "
+                                                 f"[{first[(sec, name)]['units']}]")
+    if DIES:
+        schema["packing"]["file"] = Key("str", DIES, doc="a saved DiePacking (netCDF) instead of generating one")
+    schema["numerics"]["threads"] = Key("int", lo=1, lo_open=False, doc="numba threads")
+    schema["output"] = {
         "plot": Key("bool", doc="write a PNG plot beside the netCDF"),
         "table": Key("bool", doc="write a CSV table beside the netCDF"),
-        "packing": Key("str", DIES, doc="save the generated die packing to this netCDF file"),
+        **({"packing": Key("str", DIES, doc="save the generated die packing to this netCDF file")} if DIES else {}),
         "particles": Key("str", choices=PARTICLE_FORMATS,
                          doc="write the particles, contacts and walls for ParaView: OUT_particles.pvd and "
                              "OUT_particles/*.vtu beside OUT.nc (dem.particle_output)"),
         "every": Key("int", lo=1, lo_open=False, hi=MAX_RECORDS, hi_open=False,
                      doc="with particles: write every N-th record (and always the first state and the last record)"),
-    },
-}
-SECTION_KINDS = {"scene": ALL, "material": ALL, "contact": ALL, "packing": DIES | PER, "protocol": ALL,
-                 "numerics": ALL, "output": ALL}
-# keys of temperatures [K]; key_C is the same temperature in degC
-CELSIUS_KEYS = {("material", "melting_point"), ("protocol", "temperature"), ("protocol", "T_sinter")}
-TABLE_DEFAULT = frozenset({"two_particle", "two_particle_sintering", "hot_pressing"})  # output.table if absent
+    }
+    return schema
+
+
+SCHEMA: dict[str, dict[str, Key]] = build_schema()
+# a section is used by the kinds that have a key in it (material, contact, output: every kind)
+SECTION_KINDS = {sec: ALL if sec in ("scene", "material", "contact", "protocol", "numerics", "output")
+                 else frozenset().union(*(k.kinds for k in keys.values())) for sec, keys in SCHEMA.items()}
+# keys of temperatures [K]; key_C is the same temperature in degC: material.melting_point and every
+# scene parameter in K
+CELSIUS_KEYS = {("material", "melting_point")} | {
+    (sec, name) for kind in KINDS for sec, name, cls in scene_parameters(kind) if param_specs(cls)[name]["units"] == "K"}
+TABLE_DEFAULT = frozenset(k for k, sc in SCENES.items() if sc.table_default)  # output.table if absent
 
 
 def _suggest(name, candidates):
@@ -624,15 +585,81 @@ def _resolve(base: Path, p: str) -> Path:
     return q if q.is_absolute() else base / q
 
 
+class FileValues:
+    """The validated values of a scene file, as a scene's ``from_file`` (:class:`dem.scenes.Scene`)
+    reads them to check the rules between its keys and to build its keyword arguments.
+
+    ``packing_kw``, ``packing_file``, ``save_packing``: set by ``from_file`` where the scene
+    generates (or reads, or saves) a packing.
+    """
+
+    def __init__(self, kind, cfg, material, path, base, celsius_given):
+        self.kind, self.cfg, self.material, self.path, self.base = kind, cfg, material, path, base
+        self.celsius_given = celsius_given  # "section.key" of the temperatures given in degC
+        self.packing_kw = self.packing_file = self.save_packing = None
+
+    def section(self, sec) -> dict:
+        """The keys given in ``[sec]`` (validated values; temperatures in K)."""
+        return self.cfg.get(sec, {})
+
+    def given(self, cls, *sections) -> dict:
+        """``{field: value}`` of the parameters of the class ``cls`` given in the file (in
+        ``sections`` only, if named), in the order of the class."""
+        out = {}
+        for name, m in param_specs(cls).items():
+            if m["section"] and (not sections or m["section"] in sections) and name in self.section(m["section"]):
+                out[name] = self.section(m["section"])[name]
+        return out
+
+    def fail(self, key, value, msg) -> SceneError:
+        """The SceneError for ``key`` (``section.key``) and ``value`` of this file."""
+        return _err(self.path, key, value, msg)
+
+    def resolve(self, p) -> Path:
+        """A path of the file, relative to its folder."""
+        return _resolve(self.base, p)
+
+    def unwritable(self, target):
+        """Why ``target`` could not be written, or ``None`` (:func:`unwritable`)."""
+        return unwritable(target)
+
+    def trial_radii(self, n, dist, dist_kw, seed):
+        """The radii of the packing drawn once, so that a bad distribution fails before any work."""
+        return _trial_radii(self.path, n, dist, dist_kw, seed)
+
+    def size_distribution(self, default) -> tuple[str, dict]:
+        """``(distribution, its parameters given)`` of ``[packing]``; a parameter of another
+        distribution, or a histogram or uniform distribution without both of its parameters, is
+        refused."""
+        pk = self.section("packing")
+        dist = pk.get("distribution", default)
+        for d, keys in DISTRIBUTIONS.items():
+            for k in keys:
+                if k in pk and d != dist:
+                    raise self.fail(f"packing.{k}", pk[k], f"is a parameter of distribution = {d!r}, but "
+                                    f"packing.distribution is {dist!r}")
+        if dist == "histogram" and not ("bin_edges" in pk and "counts" in pk):
+            raise self.fail("packing.bin_edges", pk.get("bin_edges"), "distribution = 'histogram' needs both "
+                            "packing.bin_edges and packing.counts")
+        if dist == "uniform" and not ("r_min" in pk and "r_max" in pk):
+            raise self.fail("packing.r_min", pk.get("r_min"), "distribution = 'uniform' needs packing.r_min and "
+                            "packing.r_max")
+        return dist, {k: pk[k] for k in DISTRIBUTIONS[dist] if k in pk}
+
+    def check_sintering_temperature(self, key, T):
+        """``T`` [K] of ``key`` must lie in [T_switch, T_m) of the material (:func:`_check_sintering_temperature`)."""
+        _check_sintering_temperature(self.fail, self.material, key, T, self.celsius_given)
+
+
 def _build(kind, cfg, path, base, celsius_given=frozenset()) -> Scene:
-    """Cross-key checks, then the dem objects and keyword arguments."""
+    """The material and contact model, then the scene's own rules and keyword arguments (its
+    ``from_file``, :data:`dem.scenes.SCENES`)."""
     from dem.simulation import ContactModel
 
     def fail(key, value, msg):
         return _err(path, key, value, msg)
 
-    sc, mat, con, pk, pr, nu, op = (cfg.get(s, {}) for s in ("scene", "material", "contact", "packing",
-                                                             "protocol", "numerics", "output"))
+    mat, con, nu, op = (cfg.get(s, {}) for s in ("material", "contact", "numerics", "output"))
     # material and contact: the dem constructors check the ranges and name the key
     m_over = {k: v for k, v in mat.items() if k != "preset"}
     try:
@@ -641,16 +668,13 @@ def _build(kind, cfg, path, base, celsius_given=frozenset()) -> Scene:
         msg = e.args[0] if e.args else str(e)
         key = next((f"material.{k}" for k in m_over if f"material.{k}" in str(msg)), None)
         raise SceneError(str(msg), path=path, key=key) from None
-    sinter_kw = {"sintering_law": con.pop("sintering_law", SN_DEFAULT_LAW),
-                 "neck_cap": con.pop("neck_cap", SN_DEFAULT_CAP)} if kind in SINTER else {}
-    if kind in HP:
-        sinter_kw["mass_conservation"] = bool(con.pop("mass_conservation", False))
+    own = {k: con.pop(k) for k in [k for k in con if k not in CONTACT_KEYS]}  # the scene's [contact] parameters
     try:
         contact = ContactModel(**con)
     except ValueError as e:
         raise SceneError(str(e), path=path, key=next((f"contact.{k}" for k in con if f"contact.{k}" in str(e)),
                                                          None)) from None
-    resolved = contact.resolved(material)
+    contact.resolved(material)
     threads = nu.get("threads")
     if threads is not None:
         import numba
@@ -659,144 +683,12 @@ def _build(kind, cfg, path, base, celsius_given=frozenset()) -> Scene:
                        f"numba can use), got {threads}")
     if "every" in op and "particles" not in op:
         raise fail("output.every", op["every"], "is only used with output.particles (e.g. particles = \"vtu\")")
-    common = {k: nu[k] for k in ("safety", "mass_scaling", "n_output") if k in nu}
     scene = Scene(kind, cfg, material, contact, {}, threads=threads, output=dict(op), path=path)
-
-    if kind == "two_particle":
-        scene.kwargs = {k: v for k, v in {**sc, **pr}.items() if k in ("radius", "mode", "max_strain",
-                                                                        "n_samples", "impact_velocity")}
-        scene.kwargs.update({k: nu[k] for k in ("safety", "settle_steps") if k in nu})
-        mode = pr.get("mode", "displacement")
-        if mode != "collision" and "impact_velocity" in pr:
-            raise fail("protocol.impact_velocity", pr["impact_velocity"],
-                       f"is only used with protocol.mode = 'collision' (mode is {mode!r})")
-        if mode == "collision":
-            for k in ("max_strain", "n_samples"):
-                if k in pr:
-                    raise fail(f"protocol.{k}", pr[k], "is not used with protocol.mode = 'collision'")
-        if mode != "force" and "settle_steps" in nu:
-            raise fail("numerics.settle_steps", nu["settle_steps"], "is only used with protocol.mode = 'force'")
-        if "table" in op and op["table"] and mode == "collision":
-            raise fail("output.table", True, "a collision has no force-penetration table; set it false")
-        return scene
-
-    if kind == "two_particle_sintering":
-        T = pr.get("temperature", T_SINTER)
-        _check_sintering_temperature(fail, material, "protocol.temperature", T, celsius_given)
-        scene.kwargs = {"radius": sc.get("radius", 10e-6), "temperature": T, **sinter_kw,
-                        **{k: pr[k] for k in ("load", "duration", "initial_overlap") if k in pr},
-                        **{k: nu[k] for k in ("inertia_target", "mass_scaling", "chunk_steps", "n_output",
-                                              "max_steps") if k in nu}}
-        return scene
-
-    # -- packings -------------------------------------------------------------------------------
-    dist_default = "normal" if kind in DIES else "monodisperse"
-    dist = pk.get("distribution", dist_default)
-    for d, keys in DISTRIBUTIONS.items():
-        for k in keys:
-            if k in pk and d != dist:
-                raise fail(f"packing.{k}", pk[k], f"is a parameter of distribution = {d!r}, but "
-                           f"packing.distribution is {dist!r}")
-    if dist == "histogram" and not ("bin_edges" in pk and "counts" in pk):
-        raise fail("packing.bin_edges", pk.get("bin_edges"), "distribution = 'histogram' needs both "
-                   "packing.bin_edges and packing.counts")
-    if dist == "uniform" and not ("r_min" in pk and "r_max" in pk):
-        raise fail("packing.r_min", pk.get("r_min"), "distribution = 'uniform' needs packing.r_min and "
-                   "packing.r_max")
-    dist_kw = {k: pk[k] for k in DISTRIBUTIONS[dist] if k in pk}
-    n = sc.get("n_particles", 1751 if kind in DIES else 500)
-
-    if kind in DIES:
-        R = 0.5 * sc.get("die_diameter", 200e-6)
-        if "file" in pk:
-            extra = [k for k in pk if k != "file"]
-            if extra:
-                raise fail(f"packing.{extra[0]}", pk[extra[0]], "is a generation parameter; it cannot be "
-                           "combined with packing.file (the packing is read, not generated)")
-            if "packing" in op:
-                raise fail("output.packing", op["packing"], "nothing is generated when packing.file is set")
-            f = _resolve(base, pk["file"])
-            if f.is_dir():
-                raise fail("packing.file", pk["file"], f"{f} is a folder, not a saved packing (netCDF)")
-            if not f.is_file():
-                raise fail("packing.file", pk["file"], f"no such file: {f}")
-            try:
-                from dem.scenes import DiePacking
-                with xr.open_dataset(f) as ds:
-                    packing = DiePacking.from_dataset(ds.load())
-            except Exception as e:  # noqa: BLE001 - any unreadable file is a scene error
-                raise fail("packing.file", pk["file"], f"cannot read a die packing from {f}: {e}") from None
-            if "n_particles" in sc and sc["n_particles"] != len(packing.radii):
-                raise fail("scene.n_particles", sc["n_particles"], f"the packing file {f} holds "
-                           f"{len(packing.radii)} particles")
-            if "die_diameter" in sc and not math.isclose(sc["die_diameter"], 2 * packing.die_radius, rel_tol=1e-9):
-                raise fail("scene.die_diameter", sc["die_diameter"], f"the packing file {f} has a die "
-                           f"diameter of {2 * packing.die_radius!r} m")
-            scene.packing_file = f
-            scene.kwargs["packing"] = packing
-        else:
-            isf = pk.get("insertion_solid_fraction", 0.35)
-            sw = pk.get("switch_fraction", 0.5)
-            if sw <= isf:
-                raise fail("packing.switch_fraction", sw, f"must exceed packing.insertion_solid_fraction ({isf})")
-            radii = _trial_radii(path, n, dist, dist_kw, pk.get("seed", 0))
-            if radii.max() > 0.25 * R:
-                raise fail("scene.die_diameter", 2 * R, f"is too small for the largest particle (radius "
-                           f"{radii.max():.3e} m must not exceed a quarter of the die radius)")
-            fill = float(np.sum(4.0 / 3.0 * np.pi * radii**3) / (np.pi * R**2 * isf))  # dem.packing.height_for_fraction
-            if fill < 2 * radii.max():
-                raise fail("scene.die_diameter", 2 * R, f"is too large for {n} particles: their loose fill (solid "
-                           f"fraction {isf:g}) would be {fill:.3e} m high, less than one particle diameter "
-                           f"({2 * radii.max():.3e} m); use a smaller die or more particles")
-            scene.packing_kw = {"n_particles": n, "die_diameter": 2 * R, "distribution": dist, **dist_kw,
-                                **{k: pk[k] for k in ("seed", "insertion_solid_fraction", "settle_pressure",
-                                                      "switch_fraction", "friction") if k in pk}}
-            if "packing" in op:
-                scene.save_packing = _resolve(base, op["packing"])
-                why = unwritable(scene.save_packing)
-                if why is not None:
-                    raise fail("output.packing", op["packing"], f"{scene.save_packing}: {why}")
-        if kind == "die":
-            scene.kwargs.update({k: pr[k] for k in ("pressure", "loading_time") if k in pr})
-            scene.kwargs.update(common)
-            scene.kwargs.update({k: nu[k] for k in ("inertia_target", "expected_strain", "servo_band") if k in nu})
-            return scene
-        scene.kwargs["schedule"] = _hot_pressing_schedule(fail, material, pr, celsius_given)
-        scene.kwargs.update(sinter_kw)
-        scene.kwargs.update(common)
-        scene.kwargs.update({k: nu[k] for k in ("inertia_target", "servo_band", "min_steps_per_stage",
-                                                "chunk_steps", "rate_window", "mass_scaling_mode") if k in nu})
-        if "die_expansion" in sc:
-            scene.kwargs["die_expansion"] = sc["die_expansion"]
-        return scene
-
-    # periodic
-    phi = pk.get("solid_fraction", 0.6)
-    isf = pk.get("insertion_solid_fraction", 0.3)
-    if isf >= phi:
-        raise fail("packing.insertion_solid_fraction", isf, f"must be below packing.solid_fraction ({phi})")
-    _trial_radii(path, n, dist, dist_kw, pk.get("seed", 0))
-    comps = [k for k in pr if k.startswith("strain_rate_")]
-    if "strain_rate" in pr and comps:
-        raise fail(f"protocol.{comps[0]}", pr[comps[0]], "give protocol.strain_rate (3x3) or per-component "
-                   "keys, not both")
-    if "strain_rate" in pr:
-        L = np.asarray(pr["strain_rate"], dtype=float)
-    else:
-        L = np.zeros((3, 3))
-        ax = {"x": 0, "y": 1, "z": 2}
-        for k in comps:
-            i, j = (ax[c] for c in k[-2:])
-            L[i, j] = L[j, i] = pr[k]  # a strain rate component: symmetric, no spin
-    strain = pr.get("strain", 0.05)
-    if strain > 0 and not np.any(L):
-        raise fail("protocol.strain_rate", L.tolist(), f"is zero, so protocol.strain = {strain!r} is never "
-                   "reached; give a nonzero strain rate (or strain = 0 for a relaxation)")
-    scene.packing_kw = {k: pk[k] for k in ("insertion_solid_fraction", "strain_per_step", "relax_steps")
-                        if k in pk}
-    scene.packing_kw.update(dist_kw)
-    scene.kwargs = {"n_particles": n, "distribution": dist, "solid_fraction": phi, "strain_rate": L,
-                    "strain": strain, **common, **({"seed": pk["seed"]} if "seed" in pk else {})}
+    values = FileValues(kind, {**cfg, "contact": {**con, **own}}, material, path, base, celsius_given)
+    entry = SCENES[kind]
+    scene.kwargs = entry.from_file(values) if entry.from_file is not None else values.given(entry.params)
+    scene.packing_kw, scene.packing_file, scene.save_packing = (values.packing_kw, values.packing_file,
+                                                                values.save_packing)
     return scene
 
 
@@ -815,25 +707,6 @@ def _check_sintering_temperature(fail, material, key, T, celsius_given):
     if T < Ts:
         raise fail(key, shown, f"must be at least T_switch = 0.5 T_m = {Ts:g} K ({Ts - CELSIUS_OFFSET:g} degC), "
                    f"where the contacts start to sinter, got {shown!r} {unit}")
-
-
-def _hot_pressing_schedule(fail, material, pr, celsius_given):
-    """The five-stage :class:`dem.schedule.ProcessSchedule` of the [protocol] keys (SPEC 6)."""
-    from dem.schedule import T_ROOM, ProcessSchedule
-    T = pr.get("T_sinter", T_SINTER)
-    _check_sintering_temperature(fail, material, "protocol.T_sinter", T, celsius_given)
-    if T <= T_ROOM:  # only with a material whose 0.5 T_m lies below room temperature
-        key = "protocol.T_sinter_C" if "protocol.T_sinter" in celsius_given else "protocol.T_sinter"
-        raise fail(key, T, f"must exceed room temperature T_room = {T_ROOM} K, got {T!r} K")
-    kw = {"pressure": pr.get("pressure", 30e6), "T_sinter": T, "hold": pr.get("hold", 1800.0),
-          "loading_time": pr.get("loading_time", 60.0),
-          "heating_rate": pr.get("heating_rate_K_per_min", 20.0) / 60.0,
-          "cooling_rate": pr.get("cooling_rate_K_per_min", 20.0) / 60.0,
-          "unloading_time": pr.get("unloading_time", 60.0)}
-    try:
-        return ProcessSchedule.hot_pressing(**kw)
-    except ValueError as e:  # pragma: no cover - every key is range-checked above
-        raise fail(None, None, f"protocol: cannot build the hot-pressing schedule: {e}") from None
 
 
 def _trial_radii(path, n, dist, dist_kw, seed):
@@ -926,10 +799,11 @@ def run_scene(source, progress: bool = True, overrides: dict | None = None,
     scene = source if isinstance(source, Scene) else load_scene(source, overrides)
     if isinstance(source, Scene) and overrides:
         raise TypeError("overrides apply to a file or dict, not to an already validated Scene")
-    ck_kw = {}  # checkpoints: only the scene functions that take them (dem.scenes.hot_pressing)
+    entry = SCENES[scene.kind]
+    ck_kw = {}  # checkpoints: only the scenes that take them (dem.scenes.hot_pressing)
     if checkpoint is not None or checkpoint_every is not None:
-        if scene.kind not in HP:
-            raise SceneError(f"a {scene.kind} scene has no checkpoints (only {', '.join(sorted(HP))} "
+        if not entry.checkpoints:
+            raise SceneError(f"a {scene.kind} scene has no checkpoints (only {', '.join(sorted(CHECKPOINT_KINDS))} "
                              "scenes do)", path=scene.path, key="scene.kind", value=scene.kind)
         if checkpoint is None:
             raise SceneError("checkpoint_every is given without a checkpoint file", path=scene.path)
@@ -964,20 +838,15 @@ def run_scene(source, progress: bool = True, overrides: dict | None = None,
         kw = dict(scene.kwargs)
         if writer is not None:
             kw["particle_output"] = writer
-        if scene.kind == "two_particle":
-            ds = S.two_particle(scene.material, scene.contact, progress=progress, **kw)
-        elif scene.kind == "two_particle_sintering":
-            ds = S.two_particle_sintering(scene.material, scene.contact, **kw)
-        elif scene.kind in DIES:
-            if "packing" not in kw:
+        if scene.packing_kw is not None:
+            if entry.packing is DiePackingParams:  # generated here, so that output.packing can save it
                 pk = S.generate_die_packing(material=scene.material, progress=progress, **scene.packing_kw)
                 if scene.save_packing is not None:
                     write_atomic(scene.save_packing, lambda tmp: pk.to_dataset().to_netcdf(tmp))
                 kw["packing"] = pk
-            run = S.die if scene.kind == "die" else S.hot_pressing
-            ds = run(material=scene.material, contact=scene.contact, progress=progress, **kw, **ck_kw)
-        else:
-            ds = S.periodic(scene.material, scene.contact, progress=progress, packing_kw=scene.packing_kw, **kw)
+            else:
+                kw["packing_kw"] = scene.packing_kw
+        ds = entry.call(scene.material, scene.contact, progress=progress, **kw, **ck_kw)
     except ValueError as e:
         # what only the run can find out (a random insertion that does not fit, say) is still a
         # problem of the scene's values: report it the same way

@@ -18,8 +18,7 @@ from ._params import MAX_RECORDS, check, defaults, param
 
 SINTERING_LAW_DOC = ("sintering law (SPEC 3.3): paper (default; Eqs. 17-20 as printed: r_eff, a^2 = 2 r_eff delta), "
                      "paper_half (Eq. 18 read as a_0 = sqrt(r_eff delta_0 / 2)), kratos (the authors' code: "
-                     "a = 1.43 sqrt(R*^2 - (b/2)^2)), coble_min (R* = min(r_i, r_j), a^2 = 2 R* delta: the default "
-                     "before issue 13)")
+                     "a = 1.43 sqrt(R*^2 - (b/2)^2)), coble_min (R* = min(r_i, r_j), a^2 = 2 R* delta)")
 NECK_CAP_DOC = ("at the neck cap a_max: creep (default: neck frozen, the dashpot goes on), stop (elastic bond with "
                 "offset, no more approach), none (the neck keeps its law)")
 
@@ -197,13 +196,13 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
                            mass_scaling: float = _D["mass_scaling"], chunk_steps: int = _D["chunk_steps"],
                            n_output: int = _D["n_output"], sintering_law: str = _D["sintering_law"],
                            neck_cap: str = _D["neck_cap"], max_steps: int = _D["max_steps"],
-                           particle_output: ParticleOutput | None = None) -> xr.Dataset:
+                           particle_output: ParticleOutput | None = None, progress: bool = False) -> xr.Dataset:
     """Two equal spheres sintering at a constant ``temperature`` [K] (>= 0.5 T_m), free
     (``load = 0``) or pressed together by a constant force ``load`` [N] (SPEC 5).
 
     Parameters
     ----------
-    material, contact, particle_output
+    material, contact, particle_output, progress
         As :func:`run`.
     radius, temperature, load, duration, initial_overlap, inertia_target, mass_scaling, chunk_steps, \
 n_output, sintering_law, neck_cap, max_steps
@@ -218,7 +217,7 @@ n_output, sintering_law, neck_cap, max_steps
                                    initial_overlap=initial_overlap, inertia_target=inertia_target,
                                    mass_scaling=mass_scaling, chunk_steps=chunk_steps, n_output=n_output,
                                    sintering_law=sintering_law, neck_cap=neck_cap, max_steps=max_steps)
-    return run(p, material, contact, particle_output=particle_output)
+    return run(p, material, contact, progress=progress, particle_output=particle_output)
 
 
 def from_file(v) -> dict:
