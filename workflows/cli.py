@@ -684,7 +684,6 @@ def resolved_scene(scene) -> dict:
     contact model and the keyword arguments of the ``dem.scenes`` function."""
     from .scenefile import DIES
     from dem.scenes import SCENES
-    fn = SCENES[scene.kind].function
     kw = dict(scene.kwargs)
     if "packing" in kw:  # a packing read from packing.file
         pk = kw["packing"]
@@ -692,7 +691,8 @@ def resolved_scene(scene) -> dict:
                          "die_radius": pk.die_radius, "height": pk.height, "seed": pk.seed}
     out = {"type": "scene", "command": "multisinter run", "file": str(scene.path) if scene.path else None,
            "kind": scene.kind, "config": scene.config, "material": scene.material,
-           "contact": scene.contact.resolved(scene.material), "function": f"dem.scenes.{fn}", "kwargs": kw}
+           "contact": scene.contact.resolved(scene.material), "function": SCENES[scene.kind].entry_point,
+           "kwargs": kw}
     if scene.kind in DIES and "packing" not in scene.kwargs:
         out["packing"] = {"function": "dem.scenes.generate_die_packing", "kwargs": scene.packing_kw}
     elif scene.packing_kw:

@@ -130,9 +130,10 @@ class Scene:
         Its frozen parameter dataclass (:func:`param` fields).
     run : callable
         ``run(params, material=None, contact=None, **options) -> xarray.Dataset``.
-    function : str
+    function : str, optional
         The public function of :mod:`dem.scenes` that runs it with keyword arguments (what a
-        scene file is turned into, and what ``multisinter check`` names).
+        scene file is turned into, and what ``multisinter check`` names); without one,
+        :meth:`call` builds the parameters and calls ``run``.
     packing : type, optional
         The parameter class of the packing the scene generates (e.g. ``DiePackingParams``).
     from_file : callable, optional
@@ -151,7 +152,7 @@ class Scene:
 
     params: type
     run: Callable
-    function: str
+    function: str | None = None
     packing: type | None = None
     from_file: Callable | None = None
     table: Callable | None = None
@@ -164,22 +165,36 @@ class Scene:
         """The first line of the parameter class's docstring."""
         return (self.params.__doc__ or "").strip().splitlines()[0]
 
+    @property
+    def entry_point(self) -> str:
+        """The dotted name of what :meth:`call` runs."""
+        if self.function is not None:
+            return f"dem.scenes.{self.function}"
+        return f"{self.run.__module__}.{self.run.__name__}"
+
     def call(self, material=None, contact=None, **kwargs):
-        """Run the scene through its public function (looked up in :mod:`dem.scenes` at call time).
+        """Run the scene with keyword arguments: through its public function (looked up in
+        :mod:`dem.scenes` at call time), or, without one, ``run(params(**fields), material,
+        contact, **options)`` (the keyword arguments that are not parameter fields are options of
+        ``run``: ``progress``, ``particle_output``, ...).
 
         Parameters
         ----------
         material : dem.material.Material, optional
         contact : dem.simulation.ContactModel, optional
         **kwargs
-            Keyword arguments of the public function.
+            Keyword arguments of the public function (parameters and options).
 
         Returns
         -------
         xarray.Dataset
         """
-        import dem.scenes
-        return getattr(dem.scenes, self.function)(material=material, contact=contact, **kwargs)
+        if self.function is not None:
+            import dem.scenes
+            return getattr(dem.scenes, self.function)(material=material, contact=contact, **kwargs)
+        names = {f.name for f in dataclasses.fields(self.params)}
+        params = self.params(**{k: v for k, v in kwargs.items() if k in names})
+        return self.run(params, material, contact, **{k: v for k, v in kwargs.items() if k not in names})
 
 
 SCENES: dict[str, Scene] = {}
