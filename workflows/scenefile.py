@@ -165,14 +165,15 @@ def build_schema() -> dict[str, dict[str, Key]]:
     output) and the parameters of the registered scenes (:data:`dem.scenes.SCENES`), each key used
     by the kinds that declare it. A parameter declared by several scenes must have one type and
     range; its doc is the first scene's."""
+    kinds_now = tuple(SCENES)
     schema: dict[str, dict[str, Key]] = {sec: {} for sec in SECTIONS}
-    schema["scene"] = {"kind": Key("str", choices=KINDS, doc=" | ".join(KINDS)),
+    schema["scene"] = {"kind": Key("str", choices=kinds_now, doc=" | ".join(kinds_now)),
                        "description": Key("str", doc="free text, copied to the dataset")}
     schema["material"] = _MATERIAL_KEYS
     schema["contact"] = dict(CONTACT_KEYS)
     users: dict[tuple, list] = {}
     first: dict[tuple, dict] = {}
-    for kind in KINDS:
+    for kind in kinds_now:
         for sec, name, cls in scene_parameters(kind):
             m = param_specs(cls)[name]
             if (sec, name) in first:
@@ -223,6 +224,57 @@ SECTION_KINDS = {sec: ALL if sec in ("scene", "material", "contact", "protocol",
 CELSIUS_KEYS = {("material", "melting_point")} | {
     (sec, name) for kind in KINDS for sec, name, cls in scene_parameters(kind) if param_specs(cls)[name]["units"] == "K"}
 TABLE_DEFAULT = frozenset(k for k, sc in SCENES.items() if sc.table_default)  # output.table if absent
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def example_file(kind: str) -> str:
+    """A commented scene file of the scene ``kind``: every key it takes, commented out at its
+    default with its doc (uncomment a line to change it); the [material], [contact] and [output]
+    keys every scene has are named in comments.
+
+    Parameters
+    ----------
+    kind : str
+        A registered scene (:data:`dem.scenes.SCENES`).
+
+    Returns
+    -------
+    str
+        TOML text; it loads as it is where the defaults make a scene (a periodic cell needs a
+        strain rate).
+    """
+    entry = SCENES[kind]
+    lines = [f"# {entry.doc}", "[scene]", f"kind = {json.dumps(kind)}"]
+    by_section: dict[str, list] = {}
+    for sec, name, cls in scene_parameters(kind):
+        by_section.setdefault(sec, []).append((name, cls))
+    for sec in SECTIONS:
+        if kind not in SECTION_KINDS[sec]:
+            continue
+        if sec != "scene":
+            lines += ["", f"[{sec}]"]
+        if sec == "material":
+            lines.append('preset = "NiAl"                # or file = "material.toml"; override any Material field here')
+        elif sec == "contact":
+            lines.append('# elastic = "hertz"            # hertz (Eq. 5) | linear (Eqs. 2-3); friction, damping_ratio, '
+                         "rotation: the material's")
+        elif sec == "output":
+            lines.append('# plot = true, table = true, particles = "vtu", every = 1')
+        for name, cls in by_section.get(sec, []):
+            d = next(f.default for f in fields(cls) if f.name == name)
+            m = param_specs(cls)[name]
+            text = f"# {name} = {_toml_value(d)}" if d is not None else f"# {name} ="
+            lines.append(f"{text:<30} # {_param_key(m, [kind]).doc}")
+    return "\n".join(lines) + "\n"
 
 
 def _suggest(name, candidates):
@@ -866,5 +918,5 @@ def run_scene(source, progress: bool = True, overrides: dict | None = None,
     return ds
 
 
-__all__ = ["SceneError", "Scene", "SCHEMA", "load_scene", "run_scene", "read_toml", "read_text_file",
+__all__ = ["SceneError", "Scene", "SCHEMA", "FileValues", "build_schema", "example_file", "load_scene", "run_scene", "read_toml", "read_text_file",
            "parse_toml", "deep_merge", "write_atomic", "check_writable", "MAX_PARTICLES", "MAX_RECORDS"]
