@@ -180,8 +180,12 @@ def build_schema() -> dict[str, dict[str, Key]]:
                 f = first[(sec, name)]
                 same = ("type", "lo", "hi", "lo_open", "hi_open", "choices", "min_len")
                 if any(f[k] != m[k] for k in same):
-                    raise TypeError(f"{cls.__name__}.{name}: {sec}.{name} is declared by another scene with another "
-                                    "type or range; give it the same one (or another name)")
+                    def text(x):
+                        return f"{x['type']}" + (f" that must {range_text(x)}" if range_text(x) else "") + (
+                            f" among {', '.join(map(str, x['choices']))}" if x["choices"] else "")
+                    raise TypeError(f"{sec}.{name}: {cls.__name__} declares it as {text(m)}, the "
+                                    f"{users[(sec, name)][0]} scene as {text(f)}; one key has one type and range "
+                                    "(use the shared declaration of dem.scenes.common_params, or another name)")
             else:
                 first[(sec, name)] = m
             users.setdefault((sec, name), []).append(kind)

@@ -239,8 +239,3 @@ class SizeDistribution:
     def size_kw(self) -> dict:
         """The size parameters that are given, as keyword arguments of ``sample_radii``."""
         return {k: getattr(self, k) for k in SIZE_KEYS if getattr(self, k) is not None}
-
-
-def split_size_kw(kw: dict) -> tuple[dict, dict]:
-    """``(size parameters, the rest)`` of a keyword dict."""
-    return ({k: v for k, v in kw.items() if k in SIZE_KEYS}, {k: v for k, v in kw.items() if k not in SIZE_KEYS})

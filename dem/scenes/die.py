@@ -12,47 +12,27 @@ from .. import kernels as K
 from ..material import Material, get_material
 from ..particle_output import ParticleOutput
 from ..recording import Recorder
-from ..schedule import DEFAULT_PRESSURE, DEFAULT_RAMP_TIME
 from ..simulation import ContactModel, Simulation
 from ..time_scaling import inertia_number
 from ._common import _progress, _provenance
-from ._params import MAX_RECORDS, check, defaults, param
+from . import common_params as P
+from ._params import check, defaults, param
 from .die_packing import DiePacking, _die_state, _die_walls, generate_die_packing
-
-
-def pressure_param(doc="final punch pressure"):
-    """The ``pressure`` parameter of the die scenes."""
-    return param(DEFAULT_PRESSURE, doc, units="Pa", section="protocol", lo=0.0, hi=1e9, hi_open=False)
-
-
-def servo_band_param():
-    """The ``servo_band`` parameter of the die scenes."""
-    return param(0.02, "punch servo band / pressure", units="1", section="numerics", lo=0.0)
-
-
-def safety_param(default):
-    """The ``safety`` parameter (step / critical step) with the scene's default."""
-    return param(default, "step / critical step of the stiffest contact", units="1", section="numerics",
-                 lo=0.0, hi=1.0, key_doc="step / critical step of the stiffest contact (the adaptive step also "
-                                         "stays below 0.8 of the damped limit of the whole assembly)")
 
 
 @dataclass(frozen=True)
 class DieParams:
     """Die compaction at room temperature: the top punch follows a linear pressure ramp."""
 
-    pressure: float = pressure_param()
-    loading_time: float = param(DEFAULT_RAMP_TIME, "duration of the linear pressure ramp (physical)", units="s",
-                                section="protocol", lo=0.0)
-    inertia_target: float = param(1e-3, "target inertia number (sets the time scaling)", units="1",
-                                  section="numerics", lo=0.0)
+    pressure: float = P.pressure()
+    loading_time: float = P.loading_time()
+    inertia_target: float = P.inertia_target()
     expected_strain: float = param(0.15, "expected axial strain (sets the time scaling)", units="1",
                                    section="numerics", lo=0.0)
-    mass_scaling: float = param(1.0, "mass scaling factor s_m", units="1", section="numerics", lo=0.0)
-    safety: float = safety_param(0.2)
-    n_output: int = param(100, "number of output records", units="1", section="numerics", lo=1, lo_open=False,
-                          hi=MAX_RECORDS, hi_open=False)
-    servo_band: float = servo_band_param()
+    mass_scaling: float = P.mass_scaling()
+    safety: float = P.safety(0.2)
+    n_output: int = P.n_output(100)
+    servo_band: float = P.servo_band()
 
     def __post_init__(self):
         check(self)

@@ -12,7 +12,8 @@ from ..packing import height_for_fraction, random_loose_cylinder, sample_radii
 from ..recording import variable
 from ..simulation import SETTLE_FORCE_RATIO, ContactModel, Simulation, SimulationError, Walls
 from ._common import _progress
-from ._params import MAX_PARTICLES, SizeDistribution, check, defaults, param, split_size_kw
+from . import common_params as P
+from ._params import SizeDistribution, check, defaults, param
 
 
 @dataclass
@@ -76,21 +77,18 @@ def _die_state(sim, R):
 class DiePackingParams(SizeDistribution):
     """The loose packing in the die: random insertion, then densification by the top punch."""
 
-    n_particles: int = param(1751, f"number of particles (at most {MAX_PARTICLES:,}: ~3 kB each)", units="1",
-                             section="scene", lo=2, lo_open=False, hi=MAX_PARTICLES, hi_open=False)
+    n_particles: int = P.n_particles(1751)
     die_diameter: float = param(200e-6, "die diameter", units="m", section="scene", lo=0.0)
-    seed: int = param(0, "random seed", units="1", section="packing", lo=0, lo_open=False)
-    distribution: str = param("normal", "size distribution", section="packing",
-                              choices=("normal", "monodisperse", "uniform", "histogram"))
-    insertion_solid_fraction: float = param(0.35, "solid fraction of the random insertion", units="1",
-                                            section="packing", lo=0.01, hi=0.45)
+    seed: int = P.seed()
+    distribution: str = P.distribution("normal")
+    insertion_solid_fraction: float = P.insertion_solid_fraction(0.35)
     settle_pressure: float = param(0.1e6, "punch pressure of the loose packing", units="Pa", section="packing",
                                    lo=0.0)
     switch_fraction: float = param(0.5, "solid fraction where generation switches to pressure control", units="1",
                                    section="packing", lo=0.0, hi=0.74)
     friction: float | None = param(None, "friction during generation (default: the material's)", units="1",
                                    section="packing", type="float", lo=0.0, lo_open=False)
-    safety: float = param(0.2, "step / critical step during generation", units="1", lo=0.0, hi=1.0)
+    safety: float = P.generation_safety()
 
     def __post_init__(self):
         check(self)
@@ -279,4 +277,4 @@ def packing_from_file(v) -> dict:
     return {}
 
 
-__all__ = ["DiePacking", "DiePackingParams", "generate_die_packing", "packing_from_file", "split_size_kw"]
+__all__ = ["DiePacking", "DiePackingParams", "generate_die_packing", "packing_from_file"]

@@ -18,10 +18,9 @@ from ..schedule import DEFAULT_HOLD, DEFAULT_RAMP_TIME, DEFAULT_RATE_K_PER_MIN, 
 from ..simulation import ContactModel, Simulation
 from ..time_scaling import LogRateWindow, TimeScalingController, inertia_number
 from ._common import _progress, _provenance
-from ._params import MAX_RECORDS, check, defaults, param
-from .die import pressure_param, safety_param, servo_band_param
+from . import common_params as P
+from ._params import check, defaults, param
 from .die_packing import DiePacking, _die_state, _die_walls, generate_die_packing
-from .two_particle_sintering import chunk_steps_param, neck_cap_param, sintering_law_param
 
 CHECKPOINT_EVERY = 5  # records between checkpoints (the default of run's checkpoint_every)
 
@@ -32,13 +31,12 @@ class HotPressingParams:
 
     schedule: ProcessSchedule | None = param(None, "the process schedule (default: the five stages of the "
                                              "protocol fields below)", type="schedule")
-    pressure: float = pressure_param("punch pressure held from heating to cooling")
+    pressure: float = P.pressure(doc="punch pressure held from heating to cooling")
     T_sinter: float = param(T_SINTER, "sintering (hold) temperature, below T_m", units="K", section="protocol",
                             lo=0.0, key_doc="sintering (hold) temperature [K] (T_sinter_C: degC), below T_m")
     hold: float = param(DEFAULT_HOLD, "duration of the isothermal sintering stage", units="s", section="protocol",
                         lo=0.0)
-    loading_time: float = param(DEFAULT_RAMP_TIME, "duration of the linear pressure ramp (physical)", units="s",
-                                section="protocol", lo=0.0)
+    loading_time: float = P.loading_time()
     heating_rate_K_per_min: float = param(DEFAULT_RATE_K_PER_MIN, "heating rate", units="K/min",
                                           section="protocol", lo=0.0)
     cooling_rate_K_per_min: float = param(DEFAULT_RATE_K_PER_MIN, "cooling rate", units="K/min",
@@ -48,28 +46,26 @@ class HotPressingParams:
     die_expansion: float | None = param(None, "thermal expansion coefficient of the die wall (default: the "
                                         "powder's)", units="1/K", section="scene", type="float", lo=0.0,
                                         lo_open=False)
-    sintering_law: str = sintering_law_param()
-    neck_cap: str = neck_cap_param()
+    sintering_law: str = P.sintering_law()
+    neck_cap: str = P.neck_cap()
     mass_conservation: bool | str = param(False, "radius growth returns the overlap volume (dem.mass_conservation; "
                                           "true: global mode, or 'global' / 'particle')", section="contact",
                                           type="bool", key_doc="radius growth returns the overlap volume "
                                           "(dem.mass_conservation, global mode; default false)")
-    inertia_target: float = param(1e-3, "target inertia number (sets the time scaling)", units="1",
-                                  section="numerics", lo=0.0)
-    servo_band: float = servo_band_param()
+    inertia_target: float = P.inertia_target()
+    servo_band: float = P.servo_band()
     min_steps_per_stage: int = param(2000, "fewest time steps per stage (caps the time scaling)", units="1",
                                      section="numerics", lo=1, lo_open=False)
-    chunk_steps: int = chunk_steps_param()
+    chunk_steps: int = P.chunk_steps()
     rate_window: int = param(1000, "steps over which the punch strain rate is fitted for the time scaling",
                              units="1", section="numerics", lo=1, lo_open=False)
     mass_scaling_mode: str = param("uniform", "uniform: every mass times s_m; per_particle: m_i s_m "
                                    "max(1, (r_mean/r_i)^2)", section="numerics", choices=("uniform", "per_particle"))
-    safety: float = safety_param(0.2)
-    mass_scaling: float = param(1.0, "mass scaling factor s_m", units="1", section="numerics", lo=0.0)
+    safety: float = P.safety(0.2)
+    mass_scaling: float = P.mass_scaling()
     mass_scaling_radius: float | None = param(None, "reference radius of per-particle mass scaling (default: "
                                               "the mean radius)", units="m", type="float")
-    n_output: int = param(40, "number of output records per stage", units="1", section="numerics", lo=1,
-                          lo_open=False, hi=MAX_RECORDS, hi_open=False)
+    n_output: int = P.n_output(40, "number of output records per stage")
 
     def __post_init__(self):
         check(self)

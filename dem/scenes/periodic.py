@@ -14,8 +14,8 @@ from ..particle_output import ParticleOutput
 from ..recording import Recorder
 from ..simulation import ContactModel, Simulation
 from ._common import _progress, _provenance
-from ._params import MAX_PARTICLES, MAX_RECORDS, SizeDistribution, check, defaults, param
-from .die import safety_param
+from . import common_params as P
+from ._params import SizeDistribution, check, defaults, param
 
 COMPONENTS = ("xx", "yy", "zz", "xy", "xz", "yz")
 
@@ -24,20 +24,17 @@ COMPONENTS = ("xx", "yy", "zz", "xy", "xz", "yz")
 class PeriodicPackingParams(SizeDistribution):
     """A periodic packing: random insertion in a cube, frictionless isotropic compression, relaxation."""
 
-    n_particles: int = param(500, f"number of particles (at most {MAX_PARTICLES:,}: ~3 kB each)", units="1",
-                             section="scene", lo=2, lo_open=False, hi=MAX_PARTICLES, hi_open=False)
-    seed: int = param(0, "random seed", units="1", section="packing", lo=0, lo_open=False)
-    distribution: str = param("monodisperse", "size distribution", section="packing",
-                              choices=("normal", "monodisperse", "uniform", "histogram"))
+    n_particles: int = P.n_particles(500)
+    seed: int = P.seed()
+    distribution: str = P.distribution("monodisperse")
     solid_fraction: float = param(0.6, "solid fraction of the periodic packing", units="1", section="packing",
                                   lo=0.0, hi=0.74)
-    insertion_solid_fraction: float = param(0.3, "solid fraction of the random insertion", units="1",
-                                            section="packing", lo=0.01, hi=0.45)
+    insertion_solid_fraction: float = P.insertion_solid_fraction(0.3)
     strain_per_step: float = param(2e-5, "isotropic compression strain per step", units="1", section="packing",
                                    lo=0.0)
     relax_steps: int = param(2000, "relaxation steps at fixed cell", units="1", section="packing", lo=0,
                              lo_open=False)
-    safety: float = param(0.2, "step / critical step during generation", units="1", lo=0.0, hi=1.0)
+    safety: float = P.generation_safety()
 
     def __post_init__(self):
         check(self)
@@ -51,10 +48,9 @@ class PeriodicParams:
                                       section="protocol", type="matrix3")
     strain: float = param(0.05, "largest strain component to reach", units="1", section="protocol", lo=0.0,
                           lo_open=False)
-    mass_scaling: float = param(1.0, "mass scaling factor s_m", units="1", section="numerics", lo=0.0)
-    safety: float = safety_param(0.2)
-    n_output: int = param(50, "number of output records", units="1", section="numerics", lo=1, lo_open=False,
-                          hi=MAX_RECORDS, hi_open=False)
+    mass_scaling: float = P.mass_scaling()
+    safety: float = P.safety(0.2)
+    n_output: int = P.n_output(50)
 
     def __post_init__(self):
         check(self)

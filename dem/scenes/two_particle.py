@@ -12,6 +12,7 @@ from ..particle_output import ParticleOutput
 from ..recording import variable
 from ..simulation import ContactModel, Simulation
 from ._common import _provenance
+from . import common_params as P
 from ._params import MAX_RECORDS, check, defaults, param
 
 
@@ -33,17 +34,14 @@ def fig4_reference(strain, material: Material):
 class TwoParticleParams:
     """Two equal spheres pressed together: displacement, force or collision control."""
 
-    radius: float = param(10e-6, "sphere radius", units="m", section="scene", lo=0.0)
+    radius: float = P.radius()
     mode: str = param("displacement", "two-particle control", section="protocol",
                       choices=("displacement", "force", "collision"))
     max_strain: float = param(2e-3, "largest u/2R", units="1", section="protocol", lo=0.0, hi=0.2)
     n_samples: int = param(41, "points on the curve", units="1", section="protocol", lo=2, lo_open=False,
                            hi=MAX_RECORDS, hi_open=False)
     impact_velocity: float = param(0.1, "collision: speed of each sphere", units="m/s", section="protocol", lo=0.0)
-    safety: float = param(0.01, "step / critical step of the stiffest contact", units="1", section="numerics",
-                          lo=0.0, hi=1.0,
-                          key_doc="step / critical step of the stiffest contact (the adaptive step also stays "
-                                  "below 0.8 of the damped limit of the whole assembly)")
+    safety: float = P.safety(0.01)
     settle_steps: int | None = param(None, "force mode: steps per load level (default 4000)", units="1",
                                      section="numerics", type="int", lo=1, lo_open=False)
 

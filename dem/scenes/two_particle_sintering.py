@@ -11,41 +11,16 @@ from ..material import T_ROOM, T_SINTER, Material, get_material
 from ..particle_output import ParticleOutput
 from ..recording import Recorder
 from ..simulation import ContactModel, Simulation, SimulationError
-from ..sintering import CAPS, DEFAULT_CAP, DEFAULT_LAW, LAWS
 from ..time_scaling import TimeScalingController, factor_for_rate
 from ._common import _provenance
-from ._params import MAX_RECORDS, check, defaults, param
-
-SINTERING_LAW_DOC = ("sintering law (SPEC 3.3): paper (default; Eqs. 17-20 as printed: r_eff, a^2 = 2 r_eff delta), "
-                     "paper_half (Eq. 18 read as a_0 = sqrt(r_eff delta_0 / 2)), kratos (the authors' code: "
-                     "a = 1.43 sqrt(R*^2 - (b/2)^2)), coble_min (R* = min(r_i, r_j), a^2 = 2 R* delta)")
-NECK_CAP_DOC = ("at the neck cap a_max: creep (default: neck frozen, the dashpot goes on), stop (elastic bond with "
-                "offset, no more approach), none (the neck keeps its law)")
-
-
-def sintering_law_param():
-    """The ``sintering_law`` parameter of the sintering scenes (:mod:`dem.sintering`)."""
-    return param(DEFAULT_LAW, "sintering law (SPEC 3.3, dem.sintering)", section="contact", choices=tuple(LAWS),
-                 key_doc=SINTERING_LAW_DOC)
-
-
-def neck_cap_param():
-    """The ``neck_cap`` parameter of the sintering scenes (:mod:`dem.sintering`)."""
-    return param(DEFAULT_CAP, "behaviour at the neck cap a_max (dem.sintering)", section="contact",
-                 choices=tuple(CAPS), key_doc=NECK_CAP_DOC)
-
-
-def chunk_steps_param():
-    """The ``chunk_steps`` parameter of the sintering scenes (time-scaling updates)."""
-    return param(200, "steps between updates of the adaptive time scaling", units="1", section="numerics",
-                 lo=1, lo_open=False)
-
+from . import common_params as P
+from ._params import check, defaults, param
 
 @dataclass(frozen=True)
 class TwoParticleSinteringParams:
     """Two equal spheres sintering at a constant temperature, free or pressed by a constant force."""
 
-    radius: float = param(10e-6, "sphere radius", units="m", section="scene", lo=0.0)
+    radius: float = P.radius()
     temperature: float = param(T_SINTER, "constant sintering temperature, in [0.5 T_m, T_m)", units="K",
                                section="protocol", lo=0.0,
                                key_doc="constant sintering temperature [K] (temperature_C: degC), in [0.5 T_m, T_m)")
@@ -54,14 +29,12 @@ class TwoParticleSinteringParams:
     duration: float = param(1800.0, "physical sintering time", units="s", section="protocol", lo=0.0)
     initial_overlap: float = param(1e-3, "initial overlap delta_0 / R (the neck starts from it)", units="1",
                                    section="protocol", lo=0.0, hi=0.1)
-    inertia_target: float = param(1e-3, "target inertia number (sets the time scaling)", units="1",
-                                  section="numerics", lo=0.0)
-    mass_scaling: float = param(1.0, "mass scaling factor s_m", units="1", section="numerics", lo=0.0)
-    chunk_steps: int = chunk_steps_param()
-    n_output: int = param(100, "number of output records (log-spaced in time)", units="1", section="numerics",
-                          lo=1, lo_open=False, hi=MAX_RECORDS, hi_open=False)
-    sintering_law: str = sintering_law_param()
-    neck_cap: str = neck_cap_param()
+    inertia_target: float = P.inertia_target()
+    mass_scaling: float = P.mass_scaling()
+    chunk_steps: int = P.chunk_steps()
+    n_output: int = P.n_output(100, "number of output records (log-spaced in time)")
+    sintering_law: str = P.sintering_law()
+    neck_cap: str = P.neck_cap()
     max_steps: int = param(5_000_000, "give up after this many time steps", units="1", section="numerics",
                            lo=1, lo_open=False)
 
