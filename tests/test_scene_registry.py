@@ -106,7 +106,8 @@ def test_a_registered_scene_gets_its_keys_and_runs_through_the_registry(monkeypa
         return {"omega": params.omega, "progress": progress}
 
     monkeypatch.setitem(SCENES, "spin", Scene(_Spin, run))
-    with pytest.raises(TypeError, match=r"protocol.pressure: _Spin declares it as float that must lie in \(0, 2\), the die scene as"):
+    with pytest.raises(TypeError, match=r"protocol.pressure: _Spin declares it as float that must lie in "
+                                        r"\(0, 2\), the die scene as"):
         build_schema()
     monkeypatch.setitem(SCENES, "spin", Scene(dataclasses.make_dataclass(
         "_Spin2", [("omega", float, param(1.0, "angular speed", units="1/s", section="protocol", lo=0.0))],

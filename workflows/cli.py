@@ -237,7 +237,8 @@ def _checkpoint_args(args, out: Path, scene):
     opt = "--resume" if args.resume else "--checkpoint"
     if scene.kind not in CHECKPOINT_KINDS:
         raise SceneError(f"{opt}: a {scene.kind} scene has no checkpoints; only {', '.join(sorted(CHECKPOINT_KINDS))} "
-                         f"scenes ({', '.join(f'dem.scenes.{k}' for k in sorted(CHECKPOINT_KINDS))}) write them", path=scene.path, key="scene.kind", value=scene.kind)
+                         f"scenes ({', '.join(f'dem.scenes.{k}' for k in sorted(CHECKPOINT_KINDS))}) write them",
+                         path=scene.path, key="scene.kind", value=scene.kind)
     ck = Path(args.checkpoint) if args.checkpoint else out.with_name(out.stem + CHECKPOINT_SUFFIX)
     if ck.suffix == "":
         raise SceneError(f"--checkpoint {ck}: give the netCDF file name, e.g. {ck}.nc")

@@ -226,7 +226,8 @@ SECTION_KINDS = {sec: ALL if sec in ("scene", "material", "contact", "protocol",
 # keys of temperatures [K]; key_C is the same temperature in degC: material.melting_point and every
 # scene parameter in K
 CELSIUS_KEYS = {("material", "melting_point")} | {
-    (sec, name) for kind in KINDS for sec, name, cls in scene_parameters(kind) if param_specs(cls)[name]["units"] == "K"}
+    (sec, name) for kind in KINDS for sec, name, cls in scene_parameters(kind)
+    if param_specs(cls)[name]["units"] == "K"}
 TABLE_DEFAULT = frozenset(k for k, sc in SCENES.items() if sc.table_default)  # output.table if absent
 
 

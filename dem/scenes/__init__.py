@@ -1,7 +1,8 @@
 """Scenes of the DEM: two particles, two sintering spheres, the die, hot pressing, the periodic cell.
 
 Each scene is one module of this package: a frozen parameter dataclass (defaults, units, bounds
-and a one-line doc per field; :func:`dem.scenes._params.param`), a ``run(params, material,
+and a one-line doc per field; :func:`dem.scenes._params.param`, and for a parameter several scenes
+share, its one declaration in :mod:`dem.scenes.common_params`), a ``run(params, material,
 contact, ...) -> xarray.Dataset``, a public function with keyword arguments (``hot_pressing(...)``)
 that builds the parameters and runs, a table of its dataset and ``from_file``, its cross-key rules
 as a scene file states them. It is registered once, below, in :data:`SCENES`; the scene-file

@@ -79,7 +79,8 @@ def run(params: DieParams, material: Material | None = None, contact: ContactMod
         ``coordination_number``, ``inertia_number``, ``height`` [m], ``max_overlap``, ``dt`` [s].
     """
     p = params
-    pressure, loading_time, inertia_target, expected_strain = p.pressure, p.loading_time, p.inertia_target, p.expected_strain
+    pressure, loading_time = p.pressure, p.loading_time
+    inertia_target, expected_strain = p.inertia_target, p.expected_strain
     mass_scaling, safety, n_output, servo_band = p.mass_scaling, p.safety, p.n_output, p.servo_band
     material = material or get_material()
     contact = (contact or ContactModel()).resolved(material)

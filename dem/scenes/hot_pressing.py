@@ -170,7 +170,8 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
     schedule = p.process_schedule()
     inertia_target, mass_scaling, mass_scaling_mode, mass_scaling_radius = (p.inertia_target, p.mass_scaling,
                                                                             p.mass_scaling_mode, p.mass_scaling_radius)
-    safety, min_steps_per_stage, chunk_steps, rate_window = p.safety, p.min_steps_per_stage, p.chunk_steps, p.rate_window
+    safety, min_steps_per_stage = p.safety, p.min_steps_per_stage
+    chunk_steps, rate_window = p.chunk_steps, p.rate_window
     n_output, servo_band, sintering_law, neck_cap = p.n_output, p.servo_band, p.sintering_law, p.neck_cap
     mass_conservation, die_expansion = p.mass_conservation, p.die_expansion
     material = material or get_material()

@@ -82,7 +82,8 @@ def run(params: TwoParticleSinteringParams, material: Material | None = None, co
         ``max_steps`` reached before ``duration``.
     """
     p = params
-    radius, temperature, load, duration, initial_overlap = p.radius, p.temperature, p.load, p.duration, p.initial_overlap
+    radius, temperature, load, duration = p.radius, p.temperature, p.load, p.duration
+    initial_overlap = p.initial_overlap
     inertia_target, mass_scaling, chunk_steps, n_output = p.inertia_target, p.mass_scaling, p.chunk_steps, p.n_output
     sintering_law, neck_cap, max_steps = p.sintering_law, p.neck_cap, p.max_steps
     material = material or get_material()
