@@ -8,7 +8,9 @@ from ..versions import library_versions
 VERSION = "0.1.0"
 
 
-def _progress(total, desc, enabled):
+def progress_bar(total, desc, enabled):
+    """A tqdm progress bar of ``total`` steps (``None``: open-ended) named ``desc``, shown when
+    ``enabled`` and stderr is a terminal; ``None`` without tqdm."""
     try:
         from tqdm.auto import tqdm
     except ImportError:  # pragma: no cover - tqdm is a dependency
@@ -16,7 +18,25 @@ def _progress(total, desc, enabled):
     return tqdm(total=total, desc=desc, disable=None if enabled else True, leave=False)
 
 
-def _provenance(scene, material: Material, contact: ContactModel, **extra):
+def provenance(scene, material: Material, contact: ContactModel, **extra) -> dict:
+    """The provenance attributes of a scene dataset.
+
+    Parameters
+    ----------
+    scene : str
+        The scene kind (the ``scene`` attribute that plots and tables dispatch on).
+    material : dem.material.Material
+    contact : dem.simulation.ContactModel
+        Resolved against the material.
+    **extra
+        Further attributes (booleans stored as 0 / 1).
+
+    Returns
+    -------
+    dict
+        ``scene``, the package version, the contact model, the material fields and the library
+        versions, then ``extra``.
+    """
     attrs = {"scene": scene, "multisinter_version": VERSION, "elastic_model": contact.elastic,
              "friction": contact.friction, "damping_ratio": contact.damping_ratio,
              "rotation": int(bool(contact.rotation))}

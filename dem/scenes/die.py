@@ -14,7 +14,7 @@ from ..particle_output import ParticleOutput
 from ..recording import Recorder
 from ..simulation import ContactModel, Simulation
 from ..time_scaling import inertia_number
-from ._common import _progress, _provenance
+from ._common import progress_bar, provenance
 from . import common_params as P
 from ._params import check, defaults, param
 from .die_packing import DiePacking, _die_state, _die_walls, generate_die_packing
@@ -122,7 +122,7 @@ def run(params: DieParams, material: Material | None = None, contact: ContactMod
     rec.variable("dt", "dt", "s", "time step")
     rec.derived("stage", "", "process stage", lambda r: np.array(["loading"] * len(r)))
     t_out = np.linspace(0.0, t_sim, int(n_output) + 1)[1:]
-    bar = _progress(len(t_out), f"die {contact.elastic} {pressure / 1e6:g} MPa", progress)
+    bar = progress_bar(len(t_out), f"die {contact.elastic} {pressure / 1e6:g} MPa", progress)
     h_prev, t_prev = h0, 0.0
     m_solid = float(np.sum(material.density * 4 / 3 * np.pi * packing.radii**3))
     wall0 = _time.perf_counter()
@@ -153,7 +153,7 @@ def run(params: DieParams, material: Material | None = None, contact: ContactMod
         bar.close()
     wall_time = _time.perf_counter() - wall0
     t = np.asarray(rec["time"])
-    attrs = _provenance("die", material, contact, pressure=pressure, loading_time=loading_time,
+    attrs = provenance("die", material, contact, pressure=pressure, loading_time=loading_time,
                         time_scaling=time_scaling, mass_scaling=mass_scaling, inertia_target=inertia_target,
                         expected_strain=expected_strain, safety=safety, n_particles=len(packing.radii),
                         die_diameter=2 * R, seed=packing.seed, initial_height=h0, steps=sim.step,

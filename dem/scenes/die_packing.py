@@ -11,7 +11,7 @@ from ..material import Material, get_material
 from ..packing import height_for_fraction, random_loose_cylinder, sample_radii
 from ..recording import variable
 from ..simulation import SETTLE_FORCE_RATIO, ContactModel, Simulation, SimulationError, Walls
-from ._common import _progress
+from ._common import progress_bar
 from . import common_params as P
 from ._params import SizeDistribution, check, defaults, param
 
@@ -149,7 +149,7 @@ def run(params: DiePackingParams, material: Material | None = None, *, progress:
     # the contact dashpots only (no artificial damping).
     v_gen = 0.4 * h0 / (30000 * sim.dt)
     sim.walls.velocity[1] = [0.0, 0.0, -v_gen]
-    bar = _progress(None, "die packing", progress)
+    bar = progress_bar(None, "die packing", progress)
     settled = 0
     phase = 1
     for it in range(600):

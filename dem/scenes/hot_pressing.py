@@ -17,7 +17,7 @@ from ..recording import Recorder
 from ..schedule import DEFAULT_HOLD, DEFAULT_RAMP_TIME, DEFAULT_RATE_K_PER_MIN, ProcessSchedule
 from ..simulation import ContactModel, Simulation
 from ..time_scaling import LogRateWindow, TimeScalingController, inertia_number
-from ._common import _progress, _provenance
+from ._common import progress_bar, provenance
 from . import common_params as P
 from ._params import check, defaults, param
 from .die_packing import DiePacking, _die_state, _die_walls, generate_die_packing
@@ -250,7 +250,7 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
                                        else np.asarray(vals, dtype=float))
         sim.save_checkpoint(checkpoint, extra)
 
-    bar = _progress(len(t_rec), f"hot pressing {contact.elastic} {p_max / 1e6:g} MPa", progress)
+    bar = progress_bar(len(t_rec), f"hot pressing {contact.elastic} {p_max / 1e6:g} MPa", progress)
     wall0 = _time.perf_counter()
     T_end = b[-1]
     mc_ref, mc_rebuilds = sim.radius.copy(), sim.rebuilds  # radii when the neighbour list was built
@@ -328,7 +328,7 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
                 break
     if bar is not None:
         bar.close()
-    attrs = _provenance("hot_pressing", material, contact, pressure=p_max, inertia_target=inertia_target,
+    attrs = provenance("hot_pressing", material, contact, pressure=p_max, inertia_target=inertia_target,
                         mass_scaling=mass_scaling, mass_scaling_mode=mass_scaling_mode,
                         mass_scaling_radius=(sim.mass_scaling_radius if sim.mass_scaling_radius is not None else 0.0),
                         mass_density_factor=sim.mass_density_factor, mass_scaling_max=float(sim.mass_factors.max()),

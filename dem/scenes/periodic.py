@@ -13,7 +13,7 @@ from ..packing import cube_for_fraction, random_loose_box, sample_radii
 from ..particle_output import ParticleOutput
 from ..recording import Recorder
 from ..simulation import ContactModel, Simulation
-from ._common import _progress, _provenance
+from ._common import progress_bar, provenance
 from . import common_params as P
 from ._params import SizeDistribution, check, defaults, param
 
@@ -97,7 +97,7 @@ def run_packing(params: PeriodicPackingParams, material: Material | None = None,
     sim = Simulation(pos, radii, material.with_overrides(friction=0.0), ContactModel("hertz"),
                      H=np.eye(3) * Lb, periodic=[True] * 3, safety=safety)
     target_V = sim.solid_volume() / solid_fraction
-    bar = _progress(None, "periodic packing", progress)
+    bar = progress_bar(None, "periodic packing", progress)
     while sim.cell_volume() > target_V * (1 + 1e-9):
         # shrink at a constant strain per step, exactly onto the target volume
         rate = strain_per_step / sim.dt
@@ -205,7 +205,7 @@ def run(params: PeriodicParams, material: Material | None = None, contact: Conta
     rec.variable("ke", "kinetic_energy", "J", "kinetic energy of the fluctuating motion")
     rec.variable("eel", "elastic_energy", "J", "elastic energy in contacts")
     rec.variable("z", "coordination_number", "1", "mean contacts per particle")
-    bar = _progress(len(t_out), "periodic", progress)
+    bar = progress_bar(len(t_out), "periodic", progress)
     wall0 = _time.perf_counter()
     if particle_output is not None:
         particle_output.begin(sim, sim.t)
@@ -222,7 +222,7 @@ def run(params: PeriodicParams, material: Material | None = None, contact: Conta
             bar.update(1)
     if bar is not None:
         bar.close()
-    attrs = _provenance("periodic", material, contact, n_particles=len(sim.radius), seed=seed,
+    attrs = provenance("periodic", material, contact, n_particles=len(sim.radius), seed=seed,
                         mass_scaling=mass_scaling, safety=safety, steps=sim.step,
                         wall_time=_time.perf_counter() - wall0, neighbor_rebuilds=sim.rebuilds)
     return rec.dataset(coords={"i": ["x", "y", "z"], "j": ["x", "y", "z"]}, attrs=attrs)

@@ -11,7 +11,7 @@ from ..material import Material, get_material
 from ..particle_output import ParticleOutput
 from ..recording import variable
 from ..simulation import ContactModel, Simulation
-from ._common import _provenance
+from ._common import provenance
 from . import common_params as P
 from ._params import MAX_RECORDS, check, defaults, param
 
@@ -85,7 +85,7 @@ def run(params: TwoParticleParams, material: Material | None = None, contact: Co
     box = np.eye(3) * 8 * R
     c = 4 * R
     ref = fig4_reference(np.zeros(1), material)  # noqa: F841 (validates material)
-    attrs = _provenance("two_particle", material, contact, mode=mode, radius=R)
+    attrs = provenance("two_particle", material, contact, mode=mode, radius=R)
     if mode == "collision":
         v0 = float(impact_velocity)
         gap = 0.02 * R

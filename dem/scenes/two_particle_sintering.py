@@ -12,7 +12,7 @@ from ..particle_output import ParticleOutput
 from ..recording import Recorder
 from ..simulation import ContactModel, Simulation, SimulationError
 from ..time_scaling import TimeScalingController, factor_for_rate
-from ._common import _provenance
+from ._common import provenance
 from . import common_params as P
 from ._params import check, defaults, param
 
@@ -157,7 +157,7 @@ def run(params: TwoParticleSinteringParams, material: Material | None = None, co
     if t_phys < duration * (1 - 1e-9):
         cause = f"two-particle sintering reached max_steps = {max_steps} at t = {t_phys:.3e} s"
         raise SimulationError(cause, sim.step, sim.t, sim._save_failure(sim.snapshot(), cause))
-    attrs = _provenance("two_particle_sintering", material, contact, radius=R, temperature=temperature, load=load,
+    attrs = provenance("two_particle_sintering", material, contact, radius=R, temperature=temperature, load=load,
                         duration=duration, initial_overlap=initial_overlap, inertia_target=inertia_target,
                         mass_scaling=mass_scaling, sintering_law=sintering_law, neck_cap=neck_cap, steps=steps)
     return rec.dataset(attrs=attrs)
