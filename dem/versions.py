@@ -15,8 +15,9 @@ __all__ = ["LIBRARIES", "library_versions", "MODEL_REVISION"]
 # compiler flags), in the same commit as that change; never for refactors that keep every result
 # bit for bit. History: 1 up to the numba cache lock; 2 kernels without fast-math, packings settle
 # by the unbalanced-force ratio (SETTLE_MAX_STEPS); 3 the paper's sintering law by default
-# (dem.sintering.DEFAULT_LAW, issue 13).
-MODEL_REVISION = 3
+# (dem.sintering.DEFAULT_LAW, issue 13); 4 the time scaling of hot pressing cut while the punch
+# servo is saturated (dem.time_scaling, issue 13) and the core solid fraction recorded.
+MODEL_REVISION = 4
 
 # attribute name -> distribution name
 LIBRARIES = {"numba_version": "numba", "llvmlite_version": "llvmlite", "numpy_version": "numpy",

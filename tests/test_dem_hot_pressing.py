@@ -61,6 +61,25 @@ def test_density_flat_without_sintering_and_rising_in_the_hold(run):
     # only the triple overlaps, under 1 % of the volume at these densities (0.3-0.4 % measured at 0.97)
     assert np.all(sf <= un + 1e-4) and np.all(un <= rd + 1e-4) and np.all(un <= 1.0)
     assert np.all(un - sf < 0.01)
+    # the wall layer (within a diameter of the die wall and the punches) is looser than the core
+    core = ds.core_union_solid_fraction.values
+    assert np.all(core <= 1.0) and core[hold][-1] > un[hold][-1]
+
+
+def test_the_punch_carries_the_load_after_the_switch():
+    """At the switch temperature the contacts turn viscous and the packing can densify faster than
+    the punch may move at a time scaling chosen while nothing moved; the controller cuts the factor
+    while the servo is saturated (dem.time_scaling), so the load is back within the heating ramp:
+    from 300 K above the switch on (about 15 min at 20 K/min) the punch carries the target within
+    the 2 % of the hold (the servo's band is 2 %). Without the cut it carried 8-10 MPa of 30 there."""
+    m = get_material()
+    pk = generate_die_packing(150, 100e-6, material=m, seed=2)
+    sched = ProcessSchedule.hot_pressing(pressure=30e6, hold=120.0)
+    ds = hot_pressing(pk, m, ContactModel("hertz"), schedule=sched, n_output=20, inertia_target=3e-3)
+    T, st = ds.temperature.values, ds.stage.values
+    sel = (st == "heating") & (T >= m.T_switch + 300.0)
+    assert sel.sum() >= 4
+    np.testing.assert_allclose(ds.punch_stress_top.values[sel], 30e6, rtol=0.02)
 
 
 def test_restart_from_checkpoint_is_bit_for_bit(tmp_path):

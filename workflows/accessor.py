@@ -41,7 +41,7 @@ POINT_TIMES = {  # name -> (heating-ramp temperatures [degC], fractions of the h
     "hold": ((), (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)),
 }
 DEFAULT_POINT_TIMES = "heating_hold"
-DENSITY_MEASURES = ("relative_density", "solid_fraction", "union_solid_fraction")
+DENSITY_MEASURES = ("relative_density", "solid_fraction", "union_solid_fraction", "core_union_solid_fraction")
 
 
 def read_measured(path=None) -> list[dict]:

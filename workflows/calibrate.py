@@ -56,7 +56,7 @@ __all__ = ["CalibrationConfig", "CalibrationError", "load_calibration", "run_cal
 
 TASK = "die_hot_pressing"
 PARAMETERS = {"dH_gb": ("J/mol", "activation enthalpy of grain-boundary diffusion")}
-MEASURES = ("union_solid_fraction", "relative_density", "solid_fraction")
+MEASURES = ("union_solid_fraction", "core_union_solid_fraction", "relative_density", "solid_fraction")
 PACKING_KEYS = ("insertion_solid_fraction", "settle_pressure", "packing_friction")
 PROTOCOL_KEYS = ("loading_time", "heating_rate_K_per_min", "cooling_rate_K_per_min", "unloading_time", "hold")
 OBJECTIVE_KEYS = ("point_times", "measure")  # alternatives that reuse the same runs

@@ -11,7 +11,7 @@ import xarray as xr
 
 from ..material import T_ROOM, T_SINTER, Material, get_material
 from ..mass_conservation import grow_radii, needs_rebuild
-from ..measures import default_spacing, union_solid_fraction
+from ..measures import CORE_MARGIN_DIAMETERS, core_union_solid_fraction, default_spacing, union_solid_fraction
 from ..particle_output import ParticleOutput
 from ..recording import Recorder
 from ..schedule import DEFAULT_HOLD, DEFAULT_RAMP_TIME, DEFAULT_RATE_K_PER_MIN, ProcessSchedule
@@ -157,7 +157,8 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
     xarray.Dataset
         Over physical process ``time`` [s]: ``stage``, ``temperature`` [K], target ``pressure`` [Pa],
         punch and wall stresses [Pa], ``relative_density``, ``solid_fraction``,
-        ``union_solid_fraction`` [1], ``radius_growth``, ``mean_neck_radius`` [m],
+        ``union_solid_fraction`` and ``core_union_solid_fraction`` (the die without its wall layer,
+        :func:`dem.measures.core_union_solid_fraction`) [1], ``radius_growth``, ``mean_neck_radius`` [m],
         ``bonded_contacts``, ``coordination_number``, energies [J], ``time_scaling``,
         ``inertia_number``, ``height`` [m], ``steps``.
 
@@ -194,8 +195,9 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
     m_solid = float(np.sum(material.density * 4 / 3 * np.pi * packing.radii**3))
     b = schedule.boundaries
     keys = ("t", "stage", "T", "p", "top", "bottom", "wall", "density", "solid", "union", "growth", "neck", "z", "ke",
-            "eel", "st", "I", "h", "bonded", "steps")
+            "eel", "st", "I", "h", "bonded", "steps", "core")
     union_spacing = default_spacing(packing.radii)  # one grid for the whole run (the radii at room temperature)
+    core_margin = CORE_MARGIN_DIAMETERS * 2.0 * float(np.mean(packing.radii))  # the core: this far from every wall
     rec = Recorder(keys)  # the columns in the order of the checkpoint
     rec.coordinate("t", "time", "s", "physical process time")
     rec.variable("T", "temperature", "K", "prescribed temperature")
@@ -207,6 +209,9 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
     rec.variable("solid", "solid_fraction", "1", "solid fraction with overlap lenses and wall caps subtracted")
     rec.variable("union", "union_solid_fraction", "1", "solid fraction: the union of the spheres inside the die, "
                  "measured on a grid of spacing h (attribute spacing, m)", attrs={"spacing": union_spacing})
+    rec.variable("core", "core_union_solid_fraction", "1", "solid fraction of the die's core: the union of the "
+                 "spheres at least a margin (attribute margin, m) from the die wall and both punches",
+                 attrs={"spacing": union_spacing, "margin": core_margin})
     rec.variable("growth", "radius_growth", "1",
                  "largest relative radius growth of a particle (mass conservation; 0 without)")
     rec.variable("neck", "mean_neck_radius", "m", "mean neck radius of bonded contacts")
@@ -303,7 +308,10 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
         window.add(t_phys, hh, sim.step)  # keeps the last rate_window steps
         rate_phys = window.rate() + material.thermal_expansion * abs(T_rate)
         I = inertia_number(rate_phys * scaling.factor, d_mean, rho_s, max(p_b, 0.05 * p_max))
-        scaling.update_from_inertia(I)
+        # a saturated servo (the punch at its speed limit, short of the target by more than twice its
+        # band) does not apply the load, and I then measures the punch's speed limit: cut the factor
+        short = p_b > 0.0 and p_b - top > 2.0 * servo_band * max(p_max, 1.0)
+        scaling.update_from_inertia(I, load_ratio=max(top, 0.0) / p_b if short else None)
         if k_rec < len(t_rec) and t_phys >= t_rec[k_rec] * (1 - 1e-9):
             T_now = sim.temperature()
             state, NM, dv, a = sim.contact_state()
@@ -312,6 +320,7 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
                        density=m_solid / (float(material.theoretical_density(T_now)) * V),
                        solid=(sim.solid_volume() - sim.overlap_volume()) / V,
                        union=union_solid_fraction(sim, spacing=union_spacing), growth=growth,
+                       core=core_union_solid_fraction(sim, core_margin, spacing=union_spacing),
                        neck=float(a[bonded].mean()) if bonded.any() else 0.0, z=sim.coordination_number(),
                        ke=sim.kinetic_energy, eel=sim.elastic_energy, st=scaling.factor, I=I, h=hh,
                        bonded=int(bonded.sum()), steps=sim.step)
