@@ -18,25 +18,122 @@ ELASTIC_MODELS = {"linear": LINEAR, "hertz": HERTZ}
 
 
 @njit(cache=True, inline="always")
-def linear_normal(delta, r_eff, E, beta):
-    """LM, Eqs. 2-3: ``N_e = k_n delta`` with ``k_n = 4 beta E r_eff``.
+def linear_stiffness(r_eff, E, beta):
+    """LM normal stiffness, Eq. 3 (SPEC 3.1): ``k_n = 4 beta E r_eff``.
 
-    Returns ``(N_e, k_n)``. Parameters: ``E`` Young's modulus, ``beta`` stiffness scaling.
-    Valid for any ``delta >= 0``; the caller skips ``delta <= 0``.
+    Parameters
+    ----------
+    r_eff : float
+        Effective radius [m] (``r_i`` against a wall).
+    E : float
+        Young's modulus [Pa].
+    beta : float
+        Stiffness scaling of the linear model [-].
+
+    Returns
+    -------
+    float
+        ``k_n`` [N/m], independent of the overlap.
     """
-    k = 4.0 * beta * E * r_eff
+    return 4.0 * beta * E * r_eff
+
+
+@njit(cache=True, inline="always")
+def linear_normal(delta, r_eff, E, beta):
+    """LM normal force, Eqs. 2-3 (SPEC 3.1): ``N_e = k_n delta``, ``k_n`` from :func:`linear_stiffness`.
+
+    Parameters
+    ----------
+    delta : float
+        Overlap [m]; valid for any ``delta >= 0`` (the caller skips ``delta <= 0``).
+    r_eff, E, beta : float
+        As in :func:`linear_stiffness` ([m], [Pa], [-]).
+
+    Returns
+    -------
+    N_e : float
+        Elastic normal force [N].
+    k_n : float
+        Normal stiffness [N/m].
+    """
+    k = linear_stiffness(r_eff, E, beta)
     return k * delta, k
 
 
 @njit(cache=True, inline="always")
-def hertz_normal(delta, r_eff, E_star):
-    """HM, Eqs. 5 and 7: ``N_e = 4/3 E* sqrt(r_eff) delta^{3/2}``, tangent ``k_n = 2 E* sqrt(r_eff delta)``.
+def hertz_stiffness(delta, r_eff, E_star):
+    """HM tangent normal stiffness, Eq. 7 (SPEC 3.1): ``k_n = dN_e/d delta = 2 E* sqrt(r_eff delta)``.
 
-    Returns ``(N_e, k_n)``. ``E_star`` from Eq. 6. Small-strain Hertz: meaningful for
-    ``delta << r_eff``.
+    Parameters
+    ----------
+    delta : float
+        Overlap [m], ``>= 0``.
+    r_eff : float
+        Effective radius [m].
+    E_star : float
+        Effective modulus ``E*`` of Eq. 6 [Pa].
+
+    Returns
+    -------
+    float
+        ``k_n`` [N/m].
+    """
+    return 2.0 * E_star * math.sqrt(r_eff * delta)
+
+
+@njit(cache=True, inline="always")
+def hertz_normal(delta, r_eff, E_star):
+    """HM normal force, Eqs. 5 and 7 (SPEC 3.1): ``N_e = 4/3 E* sqrt(r_eff) delta^{3/2}``.
+
+    Small-strain Hertz: meaningful for ``delta << r_eff``.
+
+    Parameters
+    ----------
+    delta : float
+        Overlap [m], ``>= 0``.
+    r_eff : float
+        Effective radius [m].
+    E_star : float
+        Effective modulus ``E*`` of Eq. 6 [Pa].
+
+    Returns
+    -------
+    N_e : float
+        Elastic normal force [N].
+    k_n : float
+        Tangent stiffness [N/m], :func:`hertz_stiffness`.
     """
     a = math.sqrt(r_eff * delta)
-    return (4.0 / 3.0) * E_star * a * delta, 2.0 * E_star * a
+    return (4.0 / 3.0) * E_star * a * delta, hertz_stiffness(delta, r_eff, E_star)
+
+
+@njit(cache=True, inline="always")
+def normal_stiffness_bound(model, overlap_ratio, r_eff, E_star, E, beta):
+    """Normal stiffness at a given relative overlap ``delta / r_eff``, for the critical step (SPEC 4).
+
+    HM, Eq. 7 written on the relative overlap: ``k_n = 2 E* r_eff sqrt(delta / r_eff)``; LM, Eq. 3:
+    ``k_n = 4 beta E r_eff`` (any overlap). With ``r_eff = 1`` it is the stiffness per unit
+    effective radius, ``k_n / r_eff``.
+
+    Parameters
+    ----------
+    model : int
+        ``HERTZ`` or ``LINEAR``.
+    overlap_ratio : float
+        ``delta / r_eff`` [-], ``>= 0`` (HM only).
+    r_eff : float
+        Effective radius [m].
+    E_star, E, beta : float
+        ``E*`` [Pa] (HM), Young's modulus [Pa] and stiffness scaling [-] (LM).
+
+    Returns
+    -------
+    float
+        ``k_n`` [N/m].
+    """
+    if model == HERTZ:
+        return 2.0 * E_star * r_eff * math.sqrt(overlap_ratio)
+    return linear_stiffness(r_eff, E, beta)
 
 
 @njit(cache=True, inline="always")

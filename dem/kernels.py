@@ -23,10 +23,10 @@ from numba import njit, prange
 from .contact_laws import (damping_coefficient, kelvin_voigt_normal, mindlin_tangential_stiffness,
                            mindlin_tangential_update, normal_elastic)
 from .neighbors import inv3
-from .contact_laws import HERTZ
 from . import sintering as SN
-from .sintering import (bonded_elastic, bonded_offset, force_radius, gb_viscosity, maxwell_update, neck_law,
-                        sintering_force)
+from .sintering import (bond_broken, bonded_elastic, bonded_normal_force, bonded_offset, effective_diffusivity,
+                        force_radius, gb_viscosity, maxwell_normal_force, maxwell_stiffness, maxwell_update,
+                        maxwell_viscous_increment, neck_cap_squared, neck_law, sintering_force)
 
 # wall kinds
 PLANE = 0
@@ -210,7 +210,7 @@ def pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, f
         m_eff = mass[i] * mass[j] / (mass[i] + mass[j])
         r_min = min(radius[i], radius[j])
         r_star = force_radius(law, r_min, r_eff)
-        a_max2 = (r_star * sin_h) ** 2
+        a_max2 = neck_cap_squared(r_star, sin_h)
         v0 = vel[j, 0] - vel[i, 0] + L[0, 0] * l0 + L[0, 1] * l1 + L[0, 2] * l2
         v1 = vel[j, 1] - vel[i, 1] + L[1, 0] * l0 + L[1, 1] * l1 + L[1, 2] * l2
         v2 = vel[j, 2] - vel[i, 2] + L[2, 0] * l0 + L[2, 1] * l1 + L[2, 2] * l2
@@ -267,22 +267,16 @@ def pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, f
                 a2 = a_max2
             hist[c, 5] = a2
             a = math.sqrt(a2)
-            d_e = delta - hist[c, 4]
-            if model == HERTZ:
-                kn = 2.0 * E_star * max(a, math.sqrt(r_eff * max(d_e, 0.0)))
-                if kn <= 0.0:
-                    kn = 2.0 * E_star * math.sqrt(r_eff * max(delta, 1e-12 * r_eff))
-            else:
-                kn = 4.0 * beta * E * r_eff
+            kn = maxwell_stiffness(model, a, delta - hist[c, 4], delta, r_eff, E_star, E, beta)
             eta = gb_viscosity(a, D_eff)
             NM_old = hist[c, 3]
             NM = maxwell_update(NM_old, delta_dot, kn, eta, dt)
             hist[c, 3] = NM
-            hist[c, 4] += delta_dot * dt - (NM - NM_old) / kn
+            hist[c, 4] += maxwell_viscous_increment(delta_dot, dt, NM, NM_old, kn)
             Fs = 0.0 if a2 >= a_max2 else sintering_force(a, r_star, gamma_s, sin_h, cos_h)
             cn = damping_coefficient(kn, m_eff, xi)
             # damping of the elastic part of the approach rate only: dN_M / (k_n dt)
-            N = NM - Fs + cn * (NM - NM_old) / (kn * dt)
+            N = maxwell_normal_force(NM, NM_old, Fs, cn, kn, dt)
             delta_t = -1.0  # no tangential force while sintering
             if cap == SN.CAP_STOP and a2 >= a_max2:
                 # equilibrium neck: an elastic bond from the next step on, its offset set so that
@@ -295,8 +289,8 @@ def pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, f
             a = math.sqrt(hist[c, 5])
             Ne, kn = bonded_elastic(model, delta - hist[c, 4], r_eff, a, E_star, E, beta)
             cn = damping_coefficient(kn, m_eff, xi)
-            N = Ne + cn * delta_dot
-            if sigma_t > 0.0 and N < -sigma_t * math.pi * a * a:
+            N = bonded_normal_force(Ne, cn, delta_dot)
+            if bond_broken(N, a, sigma_t):
                 # bond broken: a cohesionless contact from now on
                 hist[c, 6] = 0.0
                 N = 0.0
@@ -716,7 +710,7 @@ def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
             active = T >= sprm[SN.S_T_SWITCH]
             sprm[SN.S_ACTIVE] = 1.0 if active else 0.0
             sprm[SN.S_SWITCH_NOW] = 1.0 if (active and sprm[SN.S_SWITCHED] < 0.5) else 0.0
-            sprm[SN.S_DEFF] = sprm[SN.S_TIME_SCALING] * sprm[SN.S_D0_GB] * math.exp(-sprm[SN.S_DH_R] / T) / T
+            sprm[SN.S_DEFF] = effective_diffusivity(T, sprm[SN.S_D0_GB], sprm[SN.S_DH_R], sprm[SN.S_TIME_SCALING])
             sprm[SN.S_RDOT] = thermal[0] * thermal[4] / scale  # r'/r
             pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, ft, model, prm, sprm, dt,
                              Fc, Tc, kmc)

@@ -36,6 +36,7 @@ together and below 1.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from . import sintering as SN
 from .simulation import SimulationError
@@ -121,13 +122,10 @@ def grow_radii(sim, radius_solid0: np.ndarray, chunk_time: float, mode: str = "g
             r_eff = ri * rj / (ri + rj)
             a = np.sqrt(h[c, SN.H_A2])
             d = np.linalg.norm(sim.branch_vectors()[c], axis=1)
-            d_e = np.maximum(ri + rj - d - h[c, SN.H_DV], 0.0)
+            delta = ri + rj - d
             m = sim.material
-            if sim.contact.elastic == "hertz":
-                kn = 2.0 * m.E_star * np.maximum(a, np.sqrt(r_eff * d_e))
-                kn = np.where(kn > 0, kn, 2.0 * m.E_star * np.sqrt(r_eff * 1e-12 * r_eff))
-            else:
-                kn = 4.0 * m.stiffness_scaling * m.youngs_modulus * r_eff
+            kn = _maxwell_stiffnesses(sim.model, a, delta - h[c, SN.H_DV], delta, r_eff, m.E_star,
+                                      m.youngs_modulus, m.stiffness_scaling)
             eta = np.pi * a ** 4 / (8.0 * float(sim.sprm[SN.S_DEFF]))
             rate = dd[c] / chunk_time
             with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
@@ -138,6 +136,15 @@ def grow_radii(sim, radius_solid0: np.ndarray, chunk_time: float, mode: str = "g
     sim.radius0 = r_new / th  # a new array: the packing's radii (often the same array) stay as they are
     sim.radius[:] = r_new
     return float(np.max(sim.radius0 / radius_solid0) - 1.0)
+
+
+@njit(cache=True)
+def _maxwell_stiffnesses(model, a, delta_e, delta, r_eff, E_star, E, beta):
+    """:func:`dem.sintering.maxwell_stiffness` of each listed contact [N/m]."""
+    k = np.empty(a.shape[0])
+    for q in range(a.shape[0]):
+        k[q] = SN.maxwell_stiffness(model, a[q], delta_e[q], delta[q], r_eff[q], E_star, E, beta)
+    return k
 
 
 def needs_rebuild(sim, radius_at_rebuild: np.ndarray) -> bool:

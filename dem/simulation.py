@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import kernels as K
-from .contact_laws import ELASTIC_MODELS, HERTZ
+from .contact_laws import ELASTIC_MODELS, HERTZ, normal_stiffness_bound
 from .material import K_BOLTZMANN, R_GAS, T_ROOM, Material
 from . import sintering as SN
 from .neighbors import _wrap, build_neighbor_list, transfer_history
@@ -461,15 +461,21 @@ class Simulation:
             cur = self.pair_overlaps()
             if len(cur):
                 dref = max(dref, float(cur.max()))
-            # pair of two smallest particles and smallest particle on a wall
-            # k_n = 2 E* sqrt(r_eff delta) = 2 E* r_eff sqrt(delta / r_eff)
-            km = 2 * m.E_star * (rmin / 2) * math.sqrt(dref) / (mmin / 2)
+            # pair of two smallest particles (r_eff = r_min / 2, m_eff = m_min / 2) and smallest
+            # particle on a wall (r_eff = r_min, m_eff = m_min)
+            km = self._stiffness_bound(dref, rmin / 2, m.E_star) / (mmin / 2)
             if len(self.walls.kind):
-                km = max(km, 2 * m.E_star_wall * rmin * math.sqrt(dref) / mmin)
+                km = max(km, self._stiffness_bound(dref, rmin, m.E_star_wall) / mmin)
         else:
-            km = 4 * m.stiffness_scaling * m.youngs_modulus * rmin / mmin
+            km = self._stiffness_bound(0.0, rmin, m.E_star) / mmin
         km = max(km, getattr(self, "_km_seen", 0.0))
         return 2.0 / math.sqrt(km)
+
+    def _stiffness_bound(self, overlap_ratio, r_eff, E_star):
+        """:func:`dem.contact_laws.normal_stiffness_bound` of this simulation's law and material [N/m]."""
+        m = self.material
+        return float(normal_stiffness_bound(self.model, float(overlap_ratio), float(r_eff), float(E_star),
+                                            float(m.youngs_modulus), float(m.stiffness_scaling)))
 
     def _critical_step_per_particle(self):
         """The bound of :meth:`critical_step` for any masses: for a pair, ``k_n / m_eff`` is
@@ -483,11 +489,12 @@ class Simulation:
             cur = self.pair_overlaps()
             if len(cur):
                 dref = max(dref, float(cur.max()))
-            km = 2 * m.E_star * math.sqrt(dref) * x
+            # k_n / r_eff (the bound with r_eff = 1) times r / m
+            km = self._stiffness_bound(dref, 1.0, m.E_star) * x
             if len(self.walls.kind):
-                km = max(km, 2 * m.E_star_wall * math.sqrt(dref) * x)
+                km = max(km, self._stiffness_bound(dref, 1.0, m.E_star_wall) * x)
         else:
-            km = 4 * m.stiffness_scaling * m.youngs_modulus * x
+            km = self._stiffness_bound(0.0, 1.0, m.E_star) * x
         km = max(km, getattr(self, "_km_seen", 0.0))
         return 2.0 / math.sqrt(km)
 

@@ -65,7 +65,7 @@ import math
 
 from numba import njit
 
-from .contact_laws import HERTZ
+from .contact_laws import HERTZ, hertz_stiffness, linear_stiffness
 
 KV = 0
 SINTERING = 1
@@ -173,23 +173,156 @@ def force_radius(law, r_min, r_eff):
 
 
 @njit(cache=True, inline="always")
+def neck_cap_squared(r_star, sin_half):
+    """Eq. 20, the largest neck (SPEC 3.3): ``a_max^2 = (R_F sin(Psi/2))^2``.
+
+    Parameters
+    ----------
+    r_star : float
+        ``R_F`` of :func:`force_radius` [m].
+    sin_half : float
+        ``sin(Psi/2)``, ``Psi`` the dihedral angle [-].
+
+    Returns
+    -------
+    float
+        ``a_max^2`` [m^2].
+    """
+    return (r_star * sin_half) ** 2
+
+
+@njit(cache=True, inline="always")
 def sintering_force(a, r_star, gamma_s, sin_half, cos_half):
-    """Eq. 17 as a positive magnitude: ``F_s = pi gamma_s [4 R* (1 - cos(Psi/2)) + a sin(Psi/2)]``."""
+    """Sintering (driving) force, Eq. 17 (SPEC 3.3), as a positive (attractive) magnitude:
+    ``F_s = pi gamma_s [4 R_F (1 - cos(Psi/2)) + a sin(Psi/2)]``.
+
+    Parameters
+    ----------
+    a : float
+        Neck radius [m].
+    r_star : float
+        ``R_F`` of :func:`force_radius` [m].
+    gamma_s : float
+        Surface energy [J/m^2].
+    sin_half, cos_half : float
+        ``sin(Psi/2)``, ``cos(Psi/2)`` [-].
+
+    Returns
+    -------
+    float
+        ``F_s`` [N], ``>= 0``.
+    """
     return math.pi * gamma_s * (4.0 * r_star * (1.0 - cos_half) + a * sin_half)
 
 
 @njit(cache=True, inline="always")
+def effective_diffusivity(T, d0_gb, dh_r, time_scaling):
+    """Grain-boundary diffusion parameter of Eqs. 14-16 (SPEC 3.3, 4), time scaling included:
+    ``D_eff = s_t D0 delta_gb Omega / (k_B T) exp(-Delta H_gb / (R T))``.
+
+    Parameters
+    ----------
+    T : float
+        Temperature [K].
+    d0_gb : float
+        ``D0 delta_gb Omega / k_B`` [m^5 K / (J s)] (slot ``S_D0_GB``).
+    dh_r : float
+        ``Delta H_gb / R`` [K] (slot ``S_DH_R``).
+    time_scaling : float
+        ``s_t`` [-] (SPEC 4).
+
+    Returns
+    -------
+    float
+        ``D_eff`` [m^5 / (J s)] = [m^4 / (Pa s)].
+    """
+    return time_scaling * d0_gb * math.exp(-dh_r / T) / T
+
+
+@njit(cache=True, inline="always")
 def gb_viscosity(a, D_eff):
-    """Eq. 14: ``eta = pi a^4 / (8 D_eff)``."""
+    """Viscosity of the neck, Eq. 14 (SPEC 3.3): ``eta = pi a^4 / (8 D_eff)``.
+
+    Parameters
+    ----------
+    a : float
+        Neck radius [m].
+    D_eff : float
+        :func:`effective_diffusivity` [m^4 / (Pa s)].
+
+    Returns
+    -------
+    float
+        ``eta`` [N s / m].
+    """
     a2 = a * a
     return math.pi * a2 * a2 / (8.0 * D_eff)
 
 
 @njit(cache=True, inline="always")
-def maxwell_update(N_M, delta_dot, k_n, eta, dt):
-    """Exact update of ``dN/dt = k_n (delta_dot - N/eta)`` for constant ``delta_dot`` over ``dt``.
+def maxwell_stiffness(model, a, delta_e, delta, r_eff, E_star, E, beta):
+    """Normal stiffness of the elastic spring of the Maxwell branch (SPEC 3.3, the decision on the
+    bonded stiffness; paper Eq. 13 with ``k_n`` of Eqs. 3 and 7).
 
-    ``eta = 0`` (no neck yet) gives ``N = 0``: the branch is a free slider."""
+    HM: the neck as a flat punch of radius ``a`` or the Hertz tangent on the elastic overlap,
+    whichever is stiffer, ``k_n = 2 E* max(a, sqrt(r_eff max(delta_e, 0)))``; without a neck and
+    without elastic overlap (``k_n = 0``) the Hertz tangent on the total overlap,
+    ``2 E* sqrt(r_eff max(delta, 1e-12 r_eff))``, so that ``k_n > 0``. LM: ``k_n = 4 beta E r_eff``.
+
+    Parameters
+    ----------
+    model : int
+        ``HERTZ`` or ``LINEAR``.
+    a : float
+        Neck radius [m].
+    delta_e : float
+        Elastic overlap ``delta - delta_v`` [m].
+    delta : float
+        Total overlap [m].
+    r_eff : float
+        Effective radius [m].
+    E_star, E, beta : float
+        ``E*`` [Pa], Young's modulus [Pa], stiffness scaling [-].
+
+    Returns
+    -------
+    float
+        ``k_n`` [N/m], ``> 0``.
+    """
+    if model == HERTZ:
+        kn = 2.0 * E_star * max(a, math.sqrt(r_eff * max(delta_e, 0.0)))
+        if kn <= 0.0:
+            kn = hertz_stiffness(max(delta, 1e-12 * r_eff), r_eff, E_star)
+        return kn
+    return linear_stiffness(r_eff, E, beta)
+
+
+@njit(cache=True, inline="always")
+def maxwell_update(N_M, delta_dot, k_n, eta, dt):
+    """Maxwell branch force over one step, Eq. 13 (SPEC 3.3): the exact solution of
+    ``dN_M/dt = k_n (delta_dot - N_M / eta)`` for a constant ``delta_dot`` over ``dt``,
+    ``N_M e^{-x} + eta delta_dot (1 - e^{-x})`` with ``x = dt k_n / eta``.
+
+    ``eta = 0`` (no neck yet) gives ``N_M = 0``: the branch is a free slider.
+
+    Parameters
+    ----------
+    N_M : float
+        Maxwell force at the start of the step [N].
+    delta_dot : float
+        Approach rate of the overlap [m/s].
+    k_n : float
+        :func:`maxwell_stiffness` [N/m].
+    eta : float
+        :func:`gb_viscosity` [N s/m].
+    dt : float
+        Time step [s].
+
+    Returns
+    -------
+    float
+        ``N_M`` at the end of the step [N].
+    """
     if eta <= 0.0:
         return 0.0
     x = dt * k_n / eta
@@ -200,13 +333,88 @@ def maxwell_update(N_M, delta_dot, k_n, eta, dt):
 
 
 @njit(cache=True, inline="always")
-def bonded_elastic(model, delta_e, r_eff, a, E_star, E, beta):
-    """Elastic force and tangent of a bonded contact on the elastic overlap ``delta_e`` (may be < 0).
+def maxwell_viscous_increment(delta_dot, dt, N_M, N_M_old, k_n):
+    """Growth of the viscous (permanent) overlap over one step (SPEC 3.3): the approach not taken
+    by the spring, ``d delta_v = delta_dot dt - (N_M - N_M_old) / k_n``.
 
-    LM: ``k delta_e`` with ``k = 4 beta E r_eff``. HM: flat punch of the neck radius ``a`` below
-    ``delta_a = a^2/r_eff`` (``2 E* a delta_e``), Hertz above, continuous in force and stiffness."""
+    Parameters
+    ----------
+    delta_dot : float
+        Approach rate [m/s].
+    dt : float
+        Time step [s].
+    N_M, N_M_old : float
+        Maxwell force after and before the step [N].
+    k_n : float
+        :func:`maxwell_stiffness` [N/m].
+
+    Returns
+    -------
+    float
+        ``d delta_v`` [m].
+    """
+    return delta_dot * dt - (N_M - N_M_old) / k_n
+
+
+@njit(cache=True, inline="always")
+def maxwell_normal_force(N_M, N_M_old, F_s, c_n, k_n, dt):
+    """Total normal force of a sintering contact (SPEC 3.3, Eqs. 13 and 17): the Maxwell force less
+    the sintering force, damped on the elastic part of the approach,
+    ``N = N_M - F_s + c_n (N_M - N_M_old) / (k_n dt)``.
+
+    Parameters
+    ----------
+    N_M, N_M_old : float
+        Maxwell force after and before the step [N].
+    F_s : float
+        :func:`sintering_force` [N] (0 at the neck cap).
+    c_n : float
+        Damping coefficient, Eq. 9 [N s/m].
+    k_n : float
+        :func:`maxwell_stiffness` [N/m].
+    dt : float
+        Time step [s].
+
+    Returns
+    -------
+    float
+        ``N`` [N], repulsive positive (may be negative: the neck pulls).
+    """
+    return N_M - F_s + c_n * (N_M - N_M_old) / (k_n * dt)
+
+
+@njit(cache=True, inline="always")
+def bonded_elastic(model, delta_e, r_eff, a, E_star, E, beta):
+    """Elastic force and tangent of a bonded contact (SPEC 3.3, the decision on the bonded
+    stiffness) on the elastic overlap ``delta_e`` (may be < 0: tension).
+
+    LM: ``k delta_e`` with ``k = 4 beta E r_eff`` (Eq. 3). HM: flat punch of the neck radius ``a``
+    below ``delta_a = a^2 / r_eff`` (``2 E* a delta_e``), Hertz above
+    (``2 E* a delta_a + 4/3 E* sqrt(r_eff) (delta_e^{3/2} - delta_a^{3/2})``), continuous in force
+    and stiffness.
+
+    Parameters
+    ----------
+    model : int
+        ``HERTZ`` or ``LINEAR``.
+    delta_e : float
+        Elastic overlap ``delta - delta_v`` [m].
+    r_eff : float
+        Effective radius [m].
+    a : float
+        Neck radius [m], ``> 0`` for HM.
+    E_star, E, beta : float
+        ``E*`` [Pa], Young's modulus [Pa], stiffness scaling [-].
+
+    Returns
+    -------
+    N_e : float
+        Elastic normal force [N].
+    k_n : float
+        Tangent stiffness [N/m].
+    """
     if model != HERTZ:
-        k = 4.0 * beta * E * r_eff
+        k = linear_stiffness(r_eff, E, beta)
         return k * delta_e, k
     d_a = a * a / r_eff
     if delta_e <= d_a:
@@ -218,11 +426,66 @@ def bonded_elastic(model, delta_e, r_eff, a, E_star, E, beta):
 
 
 @njit(cache=True, inline="always")
+def bonded_normal_force(N_e, c_n, delta_dot):
+    """Total normal force of a bonded contact (SPEC 3.3): Kelvin-Voigt on the elastic overlap,
+    tension allowed, ``N = N_e + c_n delta_dot``.
+
+    Parameters
+    ----------
+    N_e : float
+        :func:`bonded_elastic` force [N].
+    c_n : float
+        Damping coefficient, Eq. 9 [N s/m].
+    delta_dot : float
+        Approach rate [m/s].
+
+    Returns
+    -------
+    float
+        ``N`` [N], repulsive positive.
+    """
+    return N_e + c_n * delta_dot
+
+
+@njit(cache=True, inline="always")
+def bond_broken(N, a, sigma_t):
+    """Whether a bond fails in tension (SPEC 3.3): ``sigma_t > 0`` and ``N < -sigma_t pi a^2``.
+
+    Parameters
+    ----------
+    N : float
+        Normal force [N], repulsive positive.
+    a : float
+        Neck radius [m].
+    sigma_t : float
+        Tensile strength [Pa]; 0 makes bonds unbreakable.
+
+    Returns
+    -------
+    bool
+    """
+    return sigma_t > 0.0 and N < -sigma_t * math.pi * a * a
+
+
+@njit(cache=True, inline="always")
 def bonded_offset(model, N, r_eff, a, E_star, E, beta):
     """Inverse of :func:`bonded_elastic`: the elastic overlap ``delta_e`` at which the bond carries
-    ``N`` (``cap = "stop"``: the offset ``delta_v = delta - delta_e`` keeps the force continuous)."""
+    ``N`` (``cap = "stop"``: the offset ``delta_v = delta - delta_e`` keeps the force continuous).
+
+    Parameters
+    ----------
+    model, r_eff, a, E_star, E, beta
+        As in :func:`bonded_elastic`.
+    N : float
+        Elastic normal force [N].
+
+    Returns
+    -------
+    float
+        ``delta_e`` [m].
+    """
     if model != HERTZ:
-        return N / (4.0 * beta * E * r_eff)
+        return N / linear_stiffness(r_eff, E, beta)
     d_a = a * a / r_eff
     f_a = 2.0 * E_star * a * d_a
     if N <= f_a:
