@@ -38,31 +38,13 @@ REBUILD = 1
 NAN = 2
 RUNAWAY = 3
 
-# diagnostics slots
-D_EEL = 0      # elastic energy in contacts [J]
-D_KE = 1       # translational kinetic energy (fluctuating velocities) [J]
-# slot 2 is free (rotational kinetic energy is included in D_KE)
-D_NC = 3       # number of particle-particle contacts
-D_NW = 4       # number of particle-wall contacts
-D_KM = 5       # max k_n / m_eff over contacts [1/s^2]
-D_DMAX = 6     # max overlap / r_eff
-D_SLIDE = 7    # number of sliding contacts
-D_SERVO_P = 8  # measured servo pressure [Pa]
-D_SERVO_T = 9  # target servo pressure [Pa]
-N_DIAG = 10
-
-# cell servo layout (stress control of a periodic cell, see advance())
-CS_ACTIVE, CS_BAND, CS_RATE, CS_ALPHA, CS_TAUI = 0, 1, 2, 3, 4
-CS_MASK = 5      # 9 entries: 1 where the component (a, b) is stress-controlled
-CS_TARGET = 14   # 9 entries: target Cauchy stress [Pa] (tension positive)
-CS_INT = 23      # 9 entries: time integral of the normalised error [s]
-CS_FILT = 32     # 9 entries: filtered measured stress [Pa]
-CS_RAW = 41      # 9 entries: stress of the last step [Pa]
-CS_SUM = 50      # 9 entries: sum of the per-step stress since the caller last cleared it [Pa]
-CS_NSUM = 59     # number of steps in that sum
-N_CSERVO = 60
-
-# parameter tuple layout: (E_star, G_star, E, beta, xi, mu, E_star_wall, G_star_wall)
+# the slots of the packed arrays (dem.layout), importable from here as before
+from .layout import (CS_ACTIVE, CS_ALPHA, CS_BAND, CS_FILT, CS_INT, CS_MASK, CS_NSUM, CS_RATE, CS_RAW,  # noqa: F401
+                     CS_SUM, CS_TARGET, CS_TAUI, D_DMAX, D_EEL, D_KE, D_KM, D_NC, D_NW, D_SERVO_P, D_SERVO_T,
+                     D_SLIDE, N_CSERVO, N_DIAG, P_BETA, P_E, P_E_STAR, P_E_STAR_WALL, P_G_STAR, P_G_STAR_WALL,
+                     P_MU, P_XI, SV_ALPHA, SV_AREA, SV_BAND, SV_P_END, SV_P_START, SV_T_END, SV_T_START,
+                     SV_V_MAX, SV_WALL, TH_ALPHA, TH_RATE, TH_T0, TH_TA, TH_TIME_A, WF_NORMAL)
+from .sintering import BONDED, EQUILIBRIUM, H_A2, H_D0, H_DV, H_FT, H_NM, H_STATE, KV, SINTERING
 
 
 # No fast-math in the pair kernels (README "Reproducibility"): the former flags
@@ -87,7 +69,7 @@ def pair_pass(pos, vel, omega, radius, mass, H, L, pi, pj, shift, ft, model, prm
     """Contact forces of every listed pair, in parallel over pairs (each pair writes only its own
     slots): ``Fc[c]`` force on ``j``, ``Tc[c]`` torques on ``i`` (0:3) and ``j`` (3:6),
     ``kmc[c] = k_n/m_eff`` (0 for a pair not in contact). Updates the tangential history ``ft``."""
-    E_star, G_star, E, beta, xi, mu = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
+    E_star, G_star, E, beta, xi, mu = prm[P_E_STAR], prm[P_G_STAR], prm[P_E], prm[P_BETA], prm[P_XI], prm[P_MU]
     for c in prange(pi.shape[0]):
         i = pi[c]
         j = pj[c]
@@ -175,9 +157,9 @@ def pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, f
     ``sprm`` slots: ``dem.sintering.S_*`` (the law and the cap among them). ``switch_now``: the
     first step at the switch temperature, when every contact in compression becomes bonded
     carrying its elastic force over (force continuity)."""
-    E_star, G_star, E, beta, xi, mu = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
-    active = sprm[SN.S_ACTIVE] > 0.5
-    switch_now = sprm[SN.S_SWITCH_NOW] > 0.5
+    E_star, G_star, E, beta, xi, mu = prm[P_E_STAR], prm[P_G_STAR], prm[P_E], prm[P_BETA], prm[P_XI], prm[P_MU]
+    active = sprm[SN.S_ACTIVE] != 0.0
+    switch_now = sprm[SN.S_SWITCH_NOW] != 0.0
     D_eff = sprm[SN.S_DEFF]
     gamma_s, sin_h, cos_h = sprm[SN.S_GAMMA], sprm[SN.S_SIN_HALF], sprm[SN.S_COS_HALF]
     law = int(sprm[SN.S_LAW])
@@ -190,14 +172,14 @@ def pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, f
         d = math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
         rs = radius[i] + radius[j]
         delta = rs - d
-        state = hist[c, 6]
-        if state < 0.5 and delta <= 0.0:
+        state = int(hist[c, H_STATE])
+        if state == KV and delta <= 0.0:
             Fc[c, 0] = 0.0
             Fc[c, 1] = 0.0
             Fc[c, 2] = 0.0
             kmc[c] = 0.0
             for a in range(3):
-                hist[c, a] = 0.0
+                hist[c, H_FT + a] = 0.0
             if omega is not None:
                 for a in range(6):
                     Tc[c, a] = 0.0
@@ -228,51 +210,51 @@ def pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, f
         # a free thermal expansion (d' = r_i' + r_j') leaves the sintering dashpot unloaded
         delta_dot = -vn + rs * sprm[SN.S_RDOT]
         # --- state transitions ---
-        if active and state < 0.5:
+        if active and state == KV:
             # a contact becomes a sintering contact; at the switch it keeps its elastic force
             if switch_now:
                 Ne0, kn0, Ue0 = normal_elastic(model, delta, r_eff, E_star, E, beta)
-                hist[c, 3] = Ne0
+                hist[c, H_NM] = Ne0
             else:
-                hist[c, 3] = 0.0
-            hist[c, 4] = 0.0
-            hist[c, 7] = delta
+                hist[c, H_NM] = 0.0
+            hist[c, H_DV] = 0.0
+            hist[c, H_D0] = delta
             a2_0 = neck_law(law, 0.0, delta, delta, r_min, r_eff)
-            hist[c, 5] = a2_0 if (cap == SN.CAP_NONE or a2_0 <= a_max2) else a_max2
-            state = 1.0
-        elif active and state > 1.5 and state < 2.5:
+            hist[c, H_A2] = a2_0 if (cap == SN.CAP_NONE or a2_0 <= a_max2) else a_max2
+            state = SINTERING
+        elif active and state == BONDED:
             # re-heated bonded contact: back to the Maxwell law, force continuity
-            a_ = math.sqrt(hist[c, 5])
-            Neb, knb = bonded_elastic(model, delta - hist[c, 4], r_eff, a_, E_star, E, beta)
-            hist[c, 3] = Neb
-            state = 1.0
-        elif (not active) and state > 0.5 and state < 1.5:
-            state = 2.0
-        elif (not active) and state > 2.5:
-            state = 2.0  # equilibrium bond (cap "stop") cooled: the same bond, friction on again
-        hist[c, 6] = state
+            a_ = math.sqrt(hist[c, H_A2])
+            Neb, knb = bonded_elastic(model, delta - hist[c, H_DV], r_eff, a_, E_star, E, beta)
+            hist[c, H_NM] = Neb
+            state = SINTERING
+        elif (not active) and state == SINTERING:
+            state = BONDED
+        elif (not active) and state == EQUILIBRIUM:
+            state = BONDED  # equilibrium bond (cap "stop") cooled: the same bond, friction on again
+        hist[c, H_STATE] = float(state)
         F0 = 0.0
         F1 = 0.0
         F2 = 0.0
-        if state < 0.5:
+        if state == KV:
             # cohesionless Kelvin-Voigt (below the switch, never sintered)
             Ne, kn, Ue = normal_elastic(model, delta, r_eff, E_star, E, beta)
             cn = damping_coefficient(kn, m_eff, xi)
             N = kelvin_voigt_normal(Ne, cn, delta_dot)
             delta_t = delta
-        elif state < 1.5:
+        elif state == SINTERING:
             # Maxwell sintering contact
-            a2 = neck_law(law, hist[c, 5], delta, hist[c, 7], r_min, r_eff)
+            a2 = neck_law(law, hist[c, H_A2], delta, hist[c, H_D0], r_min, r_eff)
             if cap != SN.CAP_NONE and a2 > a_max2:
                 a2 = a_max2
-            hist[c, 5] = a2
+            hist[c, H_A2] = a2
             a = math.sqrt(a2)
-            kn = maxwell_stiffness(model, a, delta - hist[c, 4], delta, r_eff, E_star, E, beta)
+            kn = maxwell_stiffness(model, a, delta - hist[c, H_DV], delta, r_eff, E_star, E, beta)
             eta = gb_viscosity(a, D_eff)
-            NM_old = hist[c, 3]
+            NM_old = hist[c, H_NM]
             NM = maxwell_update(NM_old, delta_dot, kn, eta, dt)
-            hist[c, 3] = NM
-            hist[c, 4] += maxwell_viscous_increment(delta_dot, dt, NM, NM_old, kn)
+            hist[c, H_NM] = NM
+            hist[c, H_DV] += maxwell_viscous_increment(delta_dot, dt, NM, NM_old, kn)
             Fs = 0.0 if a2 >= a_max2 else sintering_force(a, r_star, gamma_s, sin_h, cos_h)
             cn = damping_coefficient(kn, m_eff, xi)
             # damping of the elastic part of the approach rate only: dN_M / (k_n dt)
@@ -281,35 +263,36 @@ def pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, f
             if cap == SN.CAP_STOP and a2 >= a_max2:
                 # equilibrium neck: an elastic bond from the next step on, its offset set so that
                 # it carries the Maxwell force (force continuity)
-                hist[c, 4] = delta - bonded_offset(model, NM, r_eff, a, E_star, E, beta)
-                hist[c, 6] = 3.0
+                hist[c, H_DV] = delta - bonded_offset(model, NM, r_eff, a, E_star, E, beta)
+                hist[c, H_STATE] = float(EQUILIBRIUM)
         else:
             # bonded: after sintering (state 2), or at the neck cap while sintering (state 3):
             # Kelvin-Voigt on the elastic overlap, tension allowed
-            a = math.sqrt(hist[c, 5])
-            Ne, kn = bonded_elastic(model, delta - hist[c, 4], r_eff, a, E_star, E, beta)
+            a = math.sqrt(hist[c, H_A2])
+            Ne, kn = bonded_elastic(model, delta - hist[c, H_DV], r_eff, a, E_star, E, beta)
             cn = damping_coefficient(kn, m_eff, xi)
             N = bonded_normal_force(Ne, cn, delta_dot)
             if bond_broken(N, a, sigma_t):
                 # bond broken: a cohesionless contact from now on
-                hist[c, 6] = 0.0
+                hist[c, H_STATE] = float(KV)
                 N = 0.0
             # no tangential force while sintering (state 3)
-            delta_t = max(delta - hist[c, 4], a * a / r_eff) if state < 2.5 else -1.0
+            delta_t = max(delta - hist[c, H_DV], a * a / r_eff) if state == BONDED else -1.0
         F0 = N * n0
         F1 = N * n1
         F2 = N * n2
         if ft is not None:
             if delta_t > 0.0:
                 kt = mindlin_tangential_stiffness(delta_t, r_eff, G_star)
-                t0, t1, t2, slid = mindlin_tangential_update(hist[c, 0], hist[c, 1], hist[c, 2], n0, n1, n2,
+                t0, t1, t2, slid = mindlin_tangential_update(hist[c, H_FT], hist[c, H_FT + 1], hist[c, H_FT + 2],
+                                                             n0, n1, n2,
                                                              v0 - vn * n0, v1 - vn * n1, v2 - vn * n2,
                                                              kt, dt, mu, abs(N))
             else:
                 t0, t1, t2 = 0.0, 0.0, 0.0
-            hist[c, 0] = t0
-            hist[c, 1] = t1
-            hist[c, 2] = t2
+            hist[c, H_FT] = t0
+            hist[c, H_FT + 1] = t1
+            hist[c, H_FT + 2] = t2
             F0 += t0
             F1 += t1
             F2 += t2
@@ -359,7 +342,7 @@ def measure_pairs(pos, radius, H, pi, pj, shift, ft, model, prm, Fc, S, diag):
     Every pair that carries a force counts (bonded contacts in tension included); the elastic
     energy is that of the Kelvin-Voigt spring on the geometric overlap (an estimate for sintering
     contacts)."""
-    E_star, G_star, E, beta, mu = prm[0], prm[1], prm[2], prm[3], prm[5]
+    E_star, G_star, E, beta, mu = prm[P_E_STAR], prm[P_G_STAR], prm[P_E], prm[P_BETA], prm[P_MU]
     for c in range(pi.shape[0]):
         if Fc[c, 0] == 0.0 and Fc[c, 1] == 0.0 and Fc[c, 2] == 0.0:
             continue
@@ -447,7 +430,7 @@ def cell_servo_update(cservo, Sc, H, L, dt):
             cservo[CS_SUM + k] += sig
             if b != a:
                 cservo[CS_SUM + 3 * b + a] += sig
-            if cservo[CS_MASK + k] < 0.5:
+            if cservo[CS_MASK + k] == 0.0:
                 continue
             f = (1.0 - alpha) * cservo[CS_FILT + k] + alpha * sig
             cservo[CS_FILT + k] = f
@@ -494,8 +477,8 @@ def wall_forces(pos, vel, omega, radius, mass, wkind, wpt, wnrm, wrad, wvel, wal
     normal into the domain) and the inside of cylinders (axis through ``wpt`` along ``wnrm``, radius
     ``wrad``). ``wforce[w, 0:3]`` is the force on wall ``w``, ``wforce[w, 3]`` the sum of the normal
     force magnitudes on it. With ``measure`` the Love-Weber sum ``S`` and ``diag`` are updated."""
-    E, beta, xi, mu = prm[2], prm[3], prm[4], prm[5]
-    E_star_w, G_star_w = prm[6], prm[7]
+    E, beta, xi, mu = prm[P_E], prm[P_BETA], prm[P_XI], prm[P_MU]
+    E_star_w, G_star_w = prm[P_E_STAR_WALL], prm[P_G_STAR_WALL]
     nw = wkind.shape[0]
     for w in range(nw):
         for a in range(4):
@@ -551,7 +534,7 @@ def wall_forces(pos, vel, omega, radius, mass, wkind, wpt, wnrm, wrad, wvel, wal
             wforce[w, 0] += F0
             wforce[w, 1] += F1
             wforce[w, 2] += F2
-            wforce[w, 3] += N
+            wforce[w, WF_NORMAL] += N
             km = kn / mass[p]
             if km > diag[D_KM]:
                 diag[D_KM] = km
@@ -677,7 +660,7 @@ def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
     consistently with its particles.
     """
     n = pos.shape[0]
-    sw = int(servo[0])
+    sw = int(servo[SV_WALL])
     rmax = radius.max()
     pair_range = 2.0 * rmax + skin
     Href_inv = inv3(H_ref)
@@ -702,16 +685,16 @@ def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
                 e = Fm[a, b] - (1.0 if a == b else 0.0)
                 stretch += e * e
         stretch = math.sqrt(stretch) * pair_range
-        T = thermal[2] + thermal[4] * (t - thermal[3])
-        scale = 1.0 + thermal[0] * (T - thermal[1])
+        T = thermal[TH_TA] + thermal[TH_RATE] * (t - thermal[TH_TIME_A])
+        scale = 1.0 + thermal[TH_ALPHA] * (T - thermal[TH_T0])
         for p in range(n):
             radius[p] = radius0[p] * scale
         if sprm is not None:
             active = T >= sprm[SN.S_T_SWITCH]
             sprm[SN.S_ACTIVE] = 1.0 if active else 0.0
-            sprm[SN.S_SWITCH_NOW] = 1.0 if (active and sprm[SN.S_SWITCHED] < 0.5) else 0.0
+            sprm[SN.S_SWITCH_NOW] = 1.0 if (active and sprm[SN.S_SWITCHED] == 0.0) else 0.0
             sprm[SN.S_DEFF] = effective_diffusivity(T, sprm[SN.S_D0_GB], sprm[SN.S_DH_R], sprm[SN.S_TIME_SCALING])
-            sprm[SN.S_RDOT] = thermal[0] * thermal[4] / scale  # r'/r
+            sprm[SN.S_RDOT] = thermal[TH_ALPHA] * thermal[TH_RATE] / scale  # r'/r
             pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, ft, model, prm, sprm, dt,
                              Fc, Tc, kmc)
             if active:
@@ -735,22 +718,24 @@ def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
                         force, torque, wforce, measure, S, diag)
         # pressure-controlled wall
         if sw >= 0:
-            p_meas = -(wforce[sw, 0] * wnrm[sw, 0] + wforce[sw, 1] * wnrm[sw, 1] + wforce[sw, 2] * wnrm[sw, 2]) / servo[1]
-            t0, t1 = servo[4], servo[5]
+            p_meas = -(wforce[sw, 0] * wnrm[sw, 0] + wforce[sw, 1] * wnrm[sw, 1]
+                       + wforce[sw, 2] * wnrm[sw, 2]) / servo[SV_AREA]
+            t0, t1 = servo[SV_T_START], servo[SV_T_END]
+            p0, p1 = servo[SV_P_START], servo[SV_P_END]
             if t >= t1 or t1 <= t0:
-                p_tgt = servo[3]
+                p_tgt = p1
             elif t <= t0:
-                p_tgt = servo[2]
+                p_tgt = p0
             else:
-                p_tgt = servo[2] + (servo[3] - servo[2]) * (t - t0) / (t1 - t0)
-            u = (p_tgt - p_meas) / servo[7]
+                p_tgt = p0 + (p1 - p0) * (t - t0) / (t1 - t0)
+            u = (p_tgt - p_meas) / servo[SV_BAND]
             if u > 1.0:
                 u = 1.0
             elif u < -1.0:
                 u = -1.0
-            alpha = servo[8]
+            alpha = servo[SV_ALPHA]
             for a in range(3):
-                wvel[sw, a] = (1.0 - alpha) * wvel[sw, a] + alpha * servo[6] * u * wnrm[sw, a]
+                wvel[sw, a] = (1.0 - alpha) * wvel[sw, a] + alpha * servo[SV_V_MAX] * u * wnrm[sw, a]
             diag[D_SERVO_P] = p_meas
             diag[D_SERVO_T] = p_tgt
         gather_integrate(dt, pos, vel, omega, mass, inertia, fbase, adj_start, adj_ent, Fc, Tc, L, Fm,
@@ -769,7 +754,7 @@ def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
             for b in range(3):
                 H[a, b] = Hn[a, b]
         t += dt
-        if cservo[CS_ACTIVE] > 0.5:
+        if cservo[CS_ACTIVE] != 0.0:
             cell_stress(pos, H, pi, pj, shift, Fc, Sc)
             cell_servo_update(cservo, Sc, H, L, dt)
         if not (math.isfinite(ke) and math.isfinite(umax2)):
@@ -861,8 +846,8 @@ def spectral_radii(pos, radius, mass, H, pi, pj, shift, kmc, wkind, wpt, wnrm, w
     A Maxwell contact enters with its full elastic stiffness and damping; over a step its exact
     update relaxes both by ``(1 - e^-x) / x`` (``x = dt k_n / eta``), so the estimate is conservative
     for contacts in the viscous regime (``x >> 1``) and sharp in the elastic one."""
-    xi = prm[4]
-    E, beta, E_star_w = prm[2], prm[3], prm[6]
+    xi = prm[P_XI]
+    E, beta, E_star_w = prm[P_E], prm[P_BETA], prm[P_E_STAR_WALL]
     nc = pi.shape[0]
     n = pos.shape[0]
     cnt = 0

@@ -39,6 +39,7 @@ import numpy as np
 from numba import njit
 
 from . import sintering as SN
+from .layout import TH_ALPHA, TH_T0
 from .simulation import SimulationError
 
 __all__ = ["own_caps", "grow_radii", "needs_rebuild", "MAX_GROWTH", "MAX_STEP_GROWTH", "MODES",
@@ -89,7 +90,7 @@ def grow_radii(sim, radius_solid0: np.ndarray, chunk_time: float, mode: str = "g
     far, ``max(r0 / r_solid0) - 1``."""
     if mode not in MODES:
         raise ValueError(f"mass conservation mode must be one of {', '.join(MODES)}, got {mode!r}")
-    th = 1.0 + float(sim.thermal[0]) * (sim.temperature() - float(sim.thermal[1]))
+    th = 1.0 + float(sim.thermal[TH_ALPHA]) * (sim.temperature() - float(sim.thermal[TH_T0]))
     r_own = radius_solid0 * th
     if mode == "particle":
         caps = own_caps(sim)
@@ -115,7 +116,7 @@ def grow_radii(sim, radius_solid0: np.ndarray, chunk_time: float, mode: str = "g
     if len(sim.pi) and sim.sprm is not None and chunk_time > 0:
         h = sim.hist
         dd = dr[sim.pi] + dr[sim.pj]
-        maxwell = (h[:, SN.H_STATE] > 0.5) & (h[:, SN.H_STATE] < 1.5)
+        maxwell = h[:, SN.H_STATE] == SN.SINTERING
         if maxwell.any():
             c = np.flatnonzero(maxwell)
             ri, rj = sim.radius[sim.pi[c]], sim.radius[sim.pj[c]]

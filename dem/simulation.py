@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import kernels as K
+from . import layout as L
 from .contact_laws import ELASTIC_MODELS, HERTZ, normal_stiffness_bound
 from .material import K_BOLTZMANN, R_GAS, T_ROOM, Material
 from . import sintering as SN
@@ -93,9 +94,24 @@ class ContactModel:
         return ContactModel(self.elastic, mu, xi, rot)
 
     def params(self, material: Material) -> tuple:
+        """The kernels' contact-law parameters, slot by slot as :mod:`dem.layout` names them (``P_*``).
+
+        Parameters
+        ----------
+        material : Material
+
+        Returns
+        -------
+        tuple of float
+            ``N_PRM`` values: moduli [Pa], damping ratio and friction coefficient [-].
+        """
         c = self.resolved(material)
-        return (material.E_star, material.G_star, material.youngs_modulus, material.stiffness_scaling,
-                c.damping_ratio, c.friction, material.E_star_wall, material.G_star_wall)
+        p = [0.0] * L.N_PRM
+        p[L.P_E_STAR], p[L.P_G_STAR] = material.E_star, material.G_star
+        p[L.P_E], p[L.P_BETA] = material.youngs_modulus, material.stiffness_scaling
+        p[L.P_XI], p[L.P_MU] = c.damping_ratio, c.friction
+        p[L.P_E_STAR_WALL], p[L.P_G_STAR_WALL] = material.E_star_wall, material.G_star_wall
+        return tuple(p)
 
 
 @dataclass
@@ -204,7 +220,9 @@ class Simulation:
         self.radius0 = rad  # radii at T_0
         self.radius = rad.copy()  # current radii r_0 (1 + alpha (T - T_0)), updated by the kernel
         # temperature: (alpha, T_0, T_a, t_a, T_rate) -> T(t) = T_a + T_rate (t - t_a)
-        self.thermal = np.array([material.thermal_expansion, T_ROOM, T_ROOM, 0.0, 0.0])
+        self.thermal = np.zeros(L.N_THERMAL)
+        self.thermal[L.TH_ALPHA] = material.thermal_expansion
+        self.thermal[L.TH_T0] = self.thermal[L.TH_TA] = T_ROOM
         self.sprm = None  # sintering parameters, see enable_sintering()
         self.vel = np.zeros_like(pos) if velocities is None else np.array(velocities, dtype=float).reshape(-1, 3)
         mass = material.density * 4.0 / 3.0 * np.pi * rad**3
@@ -222,7 +240,8 @@ class Simulation:
         if not np.isfinite(self.skin) or self.skin <= 0:
             raise ValueError(f"numerics.skin must be > 0, got {skin!r}")
         self.failure_path = failure_path
-        self.servo = np.array([-1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0])
+        self.servo = np.zeros(L.N_SERVO)  # off (SV_WALL < 0); area, band and relaxation 1 keep it finite
+        self.servo[[L.SV_WALL, L.SV_AREA, L.SV_BAND, L.SV_ALPHA]] = (-1.0, 1.0, 1.0, 1.0)
         self.cservo = np.zeros(K.N_CSERVO)
         self._Sc = np.zeros((3, 3))
         self.friction_on = self.contact.friction > 0
@@ -230,7 +249,7 @@ class Simulation:
         self.wall_ft = np.zeros((len(rad), nw, 3)) if self.friction_on else None
         self.force = np.zeros_like(pos)
         self.torque = np.zeros_like(pos)
-        self.wforce = np.zeros((nw, 4))
+        self.wforce = np.zeros((nw, L.N_WFORCE))
         self.work = np.zeros((2, len(rad)))
         self.S = np.zeros((3, 3))
         self.diag = np.zeros(K.N_DIAG)
@@ -268,12 +287,12 @@ class Simulation:
     # -- neighbour list and history ----------------------------------------------------------
     @property
     def ft(self):
-        return self.hist[:, 0:3] if self.friction_on else None
+        return self.hist[:, SN.H_FT:SN.H_FT + 3] if self.friction_on else None
 
     # -- temperature and sintering ----------------------------------------------------------
     def temperature(self, t=None):
         th = self.thermal
-        return float(th[2] + th[4] * ((self.t if t is None else t) - th[3]))
+        return float(th[L.TH_TA] + th[L.TH_RATE] * ((self.t if t is None else t) - th[L.TH_TIME_A]))
 
     def set_temperature(self, T, rate=0.0):
         """Prescribe a uniform temperature ``T`` [K] now, changing at ``rate`` [K/s of simulated time]."""
@@ -281,8 +300,8 @@ class Simulation:
             raise ValueError(f"temperature must be > 0 K, got {T!r}")
         if self.sprm is not None and T >= self.material.melting_point:
             raise ValueError(f"temperature {T} K is at or above the melting point {self.material.melting_point} K")
-        self.thermal[2:5] = (T, self.t, rate)
-        self.radius[:] = self.radius0 * (1.0 + self.thermal[0] * (T - self.thermal[1]))
+        self.thermal[[L.TH_TA, L.TH_TIME_A, L.TH_RATE]] = (T, self.t, rate)
+        self.radius[:] = self.radius0 * (1.0 + self.thermal[L.TH_ALPHA] * (T - self.thermal[L.TH_T0]))
 
     def enable_sintering(self, *, time_scaling=1.0, law=None, cap=None, tensile_strength=0.0, c_neck=None,
                          rstar=None):
@@ -317,7 +336,7 @@ class Simulation:
         sprm[SN.S_T_SWITCH] = m.T_switch
         self.sprm = sprm
         hist = np.zeros((len(self.pi), SN.N_HIST))
-        hist[:, 0:3] = self.hist[:, 0:3]
+        hist[:, SN.H_FT:SN.H_FT + 3] = self.hist[:, SN.H_FT:SN.H_FT + 3]
         self.hist = hist
         self.friction_on = self.contact.friction > 0
         if self.omega is None and self.contact.rotation:
@@ -372,7 +391,7 @@ class Simulation:
         n = len(self.radius)
         if self.sprm is not None and len(self.pi):
             # bonded contacts stay listed however far they are stretched
-            bonded = self.hist[:, SN.H_STATE] > 0.5
+            bonded = self.hist[:, SN.H_STATE] != SN.KV
             if bonded.any():
                 keys = pi * n + pj
                 bi, bj = self.pi[bonded], self.pj[bonded]
@@ -387,7 +406,7 @@ class Simulation:
         if (self.friction_on or self.sprm is not None) and len(self.pi):
             self.hist = transfer_history(self.pi, self.pj, self.hist, pi, pj, n)
         else:
-            self.hist = np.zeros((len(pi), 3 if self.sprm is None else SN.N_HIST))
+            self.hist = np.zeros((len(pi), SN.N_HIST_FT if self.sprm is None else SN.N_HIST))
         self.pi, self.pj, self.shift = pi, pj, shift
         self.adj_start, self.adj_ent = K.build_adjacency(len(self.radius), pi, pj)
         m = len(pi)
@@ -539,11 +558,15 @@ class Simulation:
             raise ValueError("only plane walls can be pressure-controlled")
         if band <= 0 or v_max < 0 or area <= 0:
             raise ValueError(f"servo needs band > 0, v_max >= 0, area > 0; got {band}, {v_max}, {area}")
-        self.servo = np.array([w, area, p_start, p_end, t_start, t_end, v_max, band,
-                               1.0 / max(1.0, float(relax_steps))], dtype=float)
+        servo = np.zeros(L.N_SERVO)
+        servo[L.SV_WALL], servo[L.SV_AREA], servo[L.SV_BAND] = w, area, band
+        servo[L.SV_P_START], servo[L.SV_P_END] = p_start, p_end
+        servo[L.SV_T_START], servo[L.SV_T_END] = t_start, t_end
+        servo[L.SV_V_MAX], servo[L.SV_ALPHA] = v_max, 1.0 / max(1.0, float(relax_steps))
+        self.servo = servo
 
     def clear_servo(self):
-        self.servo[0] = -1.0
+        self.servo[L.SV_WALL] = -1.0
 
     def set_cell_stress_control(self, mask, target, *, band, rate_max, relax_steps=50, integral_steps=1000,
                                 reset=False):
@@ -569,7 +592,7 @@ class Simulation:
             if not np.isfinite(v) or v <= 0:
                 raise ValueError(f"cell stress control: {key} must be > 0, got {v!r}")
         cs = self.cservo
-        first = cs[K.CS_ACTIVE] < 0.5
+        first = cs[K.CS_ACTIVE] == 0.0
         cs[K.CS_ACTIVE] = 1.0
         cs[K.CS_BAND] = band
         cs[K.CS_RATE] = rate_max
@@ -581,7 +604,7 @@ class Simulation:
             # start the filter from the current stress so that the controller does not kick
             cs[K.CS_FILT:K.CS_FILT + 9] = self.S.reshape(-1) / self.cell_volume() if first else cs[K.CS_RAW:K.CS_RAW + 9]
         else:
-            turned_on = (newmask > 0.5) & (cs[K.CS_MASK:K.CS_MASK + 9] < 0.5)
+            turned_on = (newmask != 0.0) & (cs[K.CS_MASK:K.CS_MASK + 9] == 0.0)
             cs[K.CS_INT:K.CS_INT + 9][turned_on] = 0.0
             cs[K.CS_FILT:K.CS_FILT + 9][turned_on] = cs[K.CS_RAW:K.CS_RAW + 9][turned_on]
         cs[K.CS_MASK:K.CS_MASK + 9] = newmask
@@ -726,11 +749,11 @@ class Simulation:
         while done < nsteps:
             chunk = nsteps - done
             sintering = self.sintering_active
-            if self.sprm is not None and self.thermal[4] != 0.0:
+            if self.sprm is not None and self.thermal[L.TH_RATE] != 0.0:
                 # end the chunk where the temperature crosses the switch, so that the compiled
                 # variant (friction and rotation off while sintering) matches the stage
                 T_now, Ts = self.temperature(), self.sprm[SN.S_T_SWITCH]
-                rate = self.thermal[4]
+                rate = self.thermal[L.TH_RATE]
                 if (rate > 0 and T_now < Ts) or (rate < 0 and T_now >= Ts):
                     k_cross = int(math.floor((Ts - T_now) / (rate * self.dt))) + 1
                     if 0 < k_cross < chunk:

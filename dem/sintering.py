@@ -74,6 +74,7 @@ EQUILIBRIUM = 3  # cap = "stop": elastic bond with offset while sintering
 
 # history columns
 H_FT = 0       # 0..2 tangential force
+N_HIST_FT = 3  # the history without sintering: the tangential force only
 H_NM = 3       # Maxwell force
 H_DV = 4       # viscous overlap
 H_A2 = 5       # neck radius squared
