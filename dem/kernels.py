@@ -47,6 +47,10 @@ from .layout import (CS_ACTIVE, CS_ALPHA, CS_BAND, CS_FILT, CS_INT, CS_MASK, CS_
 from .sintering import BONDED, EQUILIBRIUM, H_A2, H_D0, H_DV, H_FT, H_NM, H_STATE, KV, SINTERING
 
 
+# The kernels take the structures of dem.layout and read their fields one assignment per line
+# (``pos = particles.pos``): numba 0.68's parallel pass miscompiled a tuple-unpack of several array
+# fields (``pi, pj, ..., kmc = pairs.pi, pairs.pj, ..., pairs.kmc``): the last array was not written.
+
 # No fast-math in the pair kernels (README "Reproducibility"): the former flags
 # {"nsz", "arcp", "contract", "afn", "reassoc"} bought nothing (benchmarks/fastmath.py, N = 2000,
 # one thread: strict / fast-math time 0.98 with friction, 0.96 sintering; the same positions to
@@ -65,10 +69,37 @@ def branch_vector(pos, H, shift, c, i, j):
 
 
 @njit(cache=True, parallel=True, fastmath=FASTMATH)
-def pair_pass(pos, vel, omega, radius, mass, H, L, pi, pj, shift, ft, model, prm, dt, Fc, Tc, kmc):
-    """Contact forces of every listed pair, in parallel over pairs (each pair writes only its own
-    slots): ``Fc[c]`` force on ``j``, ``Tc[c]`` torques on ``i`` (0:3) and ``j`` (3:6),
-    ``kmc[c] = k_n/m_eff`` (0 for a pair not in contact). Updates the tangential history ``ft``."""
+def pair_pass(particles, cell, pairs, laws, dt, omega, ft):
+    """Kelvin-Voigt contact forces (SPEC 3.1) of every listed pair, in parallel over pairs (each
+    pair writes only its own slots).
+
+    Parameters
+    ----------
+    particles, cell, pairs, laws : dem.layout.Particles, Cell, Pairs, Laws
+        The kernel state; ``pairs.Fc[c]`` gets the force on ``j`` [N], ``pairs.Tc[c]`` the torques
+        on ``i`` (0:3) and ``j`` (3:6) [N m], ``pairs.kmc[c]`` ``k_n / m_eff`` [1/s^2] (0 for a pair
+        not in contact).
+    dt : float
+        Time step [s].
+    omega : (N, 3) float or None
+        Spins [1/s]; ``None`` compiles no rotation.
+    ft : (M, 3) float or None
+        Tangential force history [N], updated; ``None`` compiles no friction.
+    """
+    pos = particles.pos
+    vel = particles.vel
+    radius = particles.radius
+    mass = particles.mass
+    H = cell.H
+    L = cell.L
+    pi = pairs.pi
+    pj = pairs.pj
+    shift = pairs.shift
+    Fc = pairs.Fc
+    Tc = pairs.Tc
+    kmc = pairs.kmc
+    model = laws.model
+    prm = laws.prm
     E_star, G_star, E, beta, xi, mu = prm[P_E_STAR], prm[P_G_STAR], prm[P_E], prm[P_BETA], prm[P_XI], prm[P_MU]
     for c in prange(pi.shape[0]):
         i = pi[c]
@@ -147,16 +178,44 @@ def pair_pass(pos, vel, omega, radius, mass, H, L, pi, pj, shift, ft, model, prm
 
 
 @njit(cache=True, parallel=True, fastmath=FASTMATH)
-def pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, ft, model, prm, sprm, dt,
-                     Fc, Tc, kmc):
+def pair_pass_sinter(particles, cell, pairs, laws, sprm, dt, omega, ft):
     """Pair forces with the full contact state machine of SPEC 3.3 (see :mod:`dem.sintering`):
-    cohesionless Kelvin-Voigt (state 0), Maxwell sintering contact (state 1, while sintering is
-    on: no tangential force, no moment), bonded Kelvin-Voigt with offset after sintering (state 2),
-    elastic bond with offset at the neck cap while sintering (state 3, ``cap = "stop"``).
+    cohesionless Kelvin-Voigt (``KV``), Maxwell sintering contact (``SINTERING``, while sintering
+    is on: no tangential force, no moment), bonded Kelvin-Voigt with offset after sintering
+    (``BONDED``), elastic bond with offset at the neck cap while sintering (``EQUILIBRIUM``,
+    ``cap = "stop"``). At the first step at the switch temperature (slot ``S_SWITCH_NOW``) every
+    contact in compression becomes a sintering contact carrying its elastic force over (force
+    continuity).
 
-    ``sprm`` slots: ``dem.sintering.S_*`` (the law and the cap among them). ``switch_now``: the
-    first step at the switch temperature, when every contact in compression becomes bonded
-    carrying its elastic force over (force continuity)."""
+    Parameters
+    ----------
+    particles, cell, pairs, laws : dem.layout.Particles, Cell, Pairs, Laws
+        The kernel state, as in :func:`pair_pass`; ``pairs.hist`` (M, N_HIST) is the full contact
+        history (columns ``H_*``), updated.
+    sprm : (N_SPRM,) float
+        Sintering parameters, slots ``dem.sintering.S_*`` (the law and the cap among them).
+    dt : float
+        Time step [s].
+    omega : (N, 3) float or None
+        Spins [1/s]; ``None`` compiles no rotation.
+    ft : array or None
+        Not ``None`` when friction is on (the tangential force lives in ``hist``).
+    """
+    pos = particles.pos
+    vel = particles.vel
+    radius = particles.radius
+    mass = particles.mass
+    H = cell.H
+    L = cell.L
+    pi = pairs.pi
+    pj = pairs.pj
+    shift = pairs.shift
+    Fc = pairs.Fc
+    Tc = pairs.Tc
+    kmc = pairs.kmc
+    hist = pairs.hist
+    model = laws.model
+    prm = laws.prm
     E_star, G_star, E, beta, xi, mu = prm[P_E_STAR], prm[P_G_STAR], prm[P_E], prm[P_BETA], prm[P_XI], prm[P_MU]
     active = sprm[SN.S_ACTIVE] != 0.0
     switch_now = sprm[SN.S_SWITCH_NOW] != 0.0
@@ -337,11 +396,23 @@ def build_adjacency(n, pi, pj):
 
 
 @njit(cache=True)
-def measure_pairs(pos, radius, H, pi, pj, shift, ft, model, prm, Fc, S, diag):
-    """Love-Weber sum and contact statistics from the pair forces of the current configuration.
-    Every pair that carries a force counts (bonded contacts in tension included); the elastic
-    energy is that of the Kelvin-Voigt spring on the geometric overlap (an estimate for sintering
-    contacts)."""
+def measure_pairs(particles, cell, pairs, laws, scratch, ft):
+    """Love-Weber sum (into ``scratch.S``) and contact statistics (into ``scratch.diag``) from the
+    pair forces of the current configuration. Every pair that carries a force counts (bonded
+    contacts in tension included); the elastic energy is that of the Kelvin-Voigt spring on the
+    geometric overlap (an estimate for sintering contacts). ``ft``: the tangential force history
+    (M, 3) [N] or ``None``."""
+    pos = particles.pos
+    radius = particles.radius
+    H = cell.H
+    pi = pairs.pi
+    pj = pairs.pj
+    shift = pairs.shift
+    Fc = pairs.Fc
+    model = laws.model
+    prm = laws.prm
+    S = scratch.S
+    diag = scratch.diag
     E_star, G_star, E, beta, mu = prm[P_E_STAR], prm[P_G_STAR], prm[P_E], prm[P_BETA], prm[P_MU]
     for c in range(pi.shape[0]):
         if Fc[c, 0] == 0.0 and Fc[c, 1] == 0.0 and Fc[c, 2] == 0.0:
@@ -376,9 +447,15 @@ def measure_pairs(pos, radius, H, pi, pj, shift, ft, model, prm, Fc, S, diag):
 
 
 @njit(cache=True)
-def cell_stress(pos, H, pi, pj, shift, Fc, S):
-    """Love-Weber sum ``S = sum_c f (x) l`` (tension positive, like :func:`measure_pairs`) over every
-    pair that carries a force; nothing else. Used by the cell servo every step."""
+def cell_stress(particles, cell, pairs, S):
+    """Love-Weber sum ``S = sum_c f (x) l`` [N m] (tension positive, like :func:`measure_pairs`) over
+    every pair that carries a force; nothing else. Used by the cell servo every step."""
+    pos = particles.pos
+    H = cell.H
+    pi = pairs.pi
+    pj = pairs.pj
+    shift = pairs.shift
+    Fc = pairs.Fc
     for a in range(3):
         for b in range(3):
             S[a, b] = 0.0
@@ -471,12 +548,30 @@ def wall_gap(px, py, pz, r, kind, wpt, wnrm, wrad, w):
 
 
 @njit(cache=True)
-def wall_forces(pos, vel, omega, radius, mass, wkind, wpt, wnrm, wrad, wvel, wall_ft, model, prm, dt,
-                force, torque, wforce, measure, S, diag):
-    """Particle-wall contacts (rigid walls), added to ``force``/``torque``: planes (``wnrm`` = unit
-    normal into the domain) and the inside of cylinders (axis through ``wpt`` along ``wnrm``, radius
-    ``wrad``). ``wforce[w, 0:3]`` is the force on wall ``w``, ``wforce[w, 3]`` the sum of the normal
-    force magnitudes on it. With ``measure`` the Love-Weber sum ``S`` and ``diag`` are updated."""
+def wall_forces(particles, walls, laws, dt, measure, scratch, omega, wall_ft):
+    """Particle-wall contacts (rigid walls, Kelvin-Voigt of SPEC 3.1), added to ``particles.force``
+    and ``particles.torque``: planes (``walls.normal`` = unit normal into the domain) and the inside
+    of cylinders (axis through ``walls.point`` along ``walls.normal``, radius ``walls.radius``).
+    ``walls.force[w, 0:3]`` is the force on wall ``w`` [N], ``walls.force[w, WF_NORMAL]`` the sum
+    of the normal force magnitudes on it. With ``measure`` the Love-Weber sum ``scratch.S`` and
+    ``scratch.diag`` are updated. ``omega`` (N, 3) [1/s] and ``wall_ft`` (N, W, 3) [N] may be
+    ``None`` (no rotation, no friction)."""
+    pos = particles.pos
+    vel = particles.vel
+    radius = particles.radius
+    mass = particles.mass
+    force = particles.force
+    torque = particles.torque
+    wkind = walls.kind
+    wpt = walls.point
+    wnrm = walls.normal
+    wrad = walls.radius
+    wvel = walls.velocity
+    wforce = walls.force
+    model = laws.model
+    prm = laws.prm
+    S = scratch.S
+    diag = scratch.diag
     E, beta, xi, mu = prm[P_E], prm[P_BETA], prm[P_XI], prm[P_MU]
     E_star_w, G_star_w = prm[P_E_STAR_WALL], prm[P_G_STAR_WALL]
     nw = wkind.shape[0]
@@ -553,14 +648,25 @@ def wall_forces(pos, vel, omega, radius, mass, wkind, wpt, wnrm, wrad, wvel, wal
 
 
 @njit(cache=True, parallel=True)
-def gather_integrate(dt, pos, vel, omega, mass, inertia, fbase, adj_start, adj_ent, Fc, Tc, L, Fm,
-                     pos_ref, force, torque, ke_p, u_p, vdamp):
+def gather_integrate(dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega):
     """Per particle, in parallel: sum the pair forces in a fixed order (deterministic for any thread
     count) onto ``fbase`` (external + wall forces), then the leap-frog (central difference) update
     of velocity, spin and position. ``ke_p[p]``: kinetic energy at mid-step velocities
-    ``(v_old + v_new)/2``; ``u_p[p]``: squared non-affine displacement ``|x - Fm x_ref|^2`` since
-    the last neighbour-list build (``Fm = H H_ref^-1``). ``vdamp`` < 1 multiplies the new
-    velocities (background damping, used only to generate packings; 1 in physical runs)."""
+    ``(v_old + v_new)/2`` [J]; ``u_p[p]``: squared non-affine displacement ``|x - Fm x_ref|^2``
+    [m^2] since the last neighbour-list build (``Fm = H H_ref^-1``). ``vdamp`` < 1 multiplies the
+    new velocities (background damping, used only to generate packings; 1 in physical runs).
+    ``L``: the velocity gradient [1/s]; ``omega`` the spins or ``None``."""
+    pos = particles.pos
+    vel = particles.vel
+    mass = particles.mass
+    inertia = particles.inertia
+    force = particles.force
+    torque = particles.torque
+    adj_start = pairs.adj_start
+    adj_ent = pairs.adj_ent
+    Fc = pairs.Fc
+    Tc = pairs.Tc
+    pos_ref = pairs.pos_ref
     for p in prange(pos.shape[0]):
         f0 = fbase[p, 0]
         f1 = fbase[p, 1]
@@ -624,41 +730,84 @@ def gather_integrate(dt, pos, vel, omega, mass, inertia, fbase, adj_start, adj_e
 
 
 @njit(cache=True)
-def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
-            H, L, pi, pj, shift, ft, adj_start, adj_ent,
-            wkind, wpt, wnrm, wrad, wvel, wall_ft,
-            model, prm, servo, pos_ref, H_ref, skin, ke_limit,
-            Fc, Tc, kmc, force, torque, wforce, S, diag, work, vdamp,
-            radius0, thermal, hist, sprm, cservo, Sc):
+def advance(nsteps, t, dt, skin, ke_limit, vdamp, particles, cell, pairs, walls, laws, scratch,
+            omega, ft, wall_ft, sprm):
     """Run up to ``nsteps`` leap-frog steps.
 
     Stops early when the Verlet list must be rebuilt (non-affine displacement plus affine pair
     stretch exceeds the skin) or when the state turns bad (NaN, kinetic energy above
-    ``ke_limit``). Returns ``(steps_done, t, code)`` with codes DONE, REBUILD, NAN, RUNAWAY.
-    When the call runs to the end, ``S`` and ``diag`` describe the forces of its last step;
-    ``diag[D_KM]`` is the stiffest ``k_n/m_eff`` seen in the last step in any case.
+    ``ke_limit``). When the call runs to the end, ``scratch.S`` and ``scratch.diag`` describe the
+    forces of its last step; ``diag[D_KM]`` is the stiffest ``k_n/m_eff`` seen in the last step in
+    any case.
 
-    ``servo`` = (wall, area, p_start, p_end, t_start, t_end, v_max, band, alpha): a pressure-controlled
-    plane wall moving along its normal; its velocity relaxes each step by the fraction ``alpha``
-    towards ``v = v_max clip((p_target - p_meas)/band, -1, 1)`` (a first-order filter that keeps the
-    contact dashpots from driving the servo into chatter),
-    ``p_target`` ramping linearly from ``p_start`` at ``t_start`` to ``p_end`` at ``t_end``;
-    ``wall < 0`` disables it. ``ext_force`` (N,3) is a constant external force on each particle.
-    ``work`` is scratch space of shape (2, N); ``vdamp`` see :func:`gather_integrate`.
+    Pressure servo (``walls.servo``, slots ``SV_*``): a pressure-controlled plane wall moving along
+    its normal; its velocity relaxes each step by the fraction ``SV_ALPHA`` towards
+    ``v = v_max clip((p_target - p_meas) / band, -1, 1)`` (a first-order filter that keeps the
+    contact dashpots from driving the servo into chatter), ``p_target`` ramping linearly from
+    ``SV_P_START`` at ``SV_T_START`` to ``SV_P_END`` at ``SV_T_END``; ``SV_WALL < 0`` disables it.
 
-    Temperature (SPEC 3.2): ``thermal`` = (alpha, T_0, T_a, t_a, T_rate); the temperature is
-    ``T_a + T_rate (t - t_a)`` and every radius ``radius0 (1 + alpha (T - T_0))``, updated each
-    step (``radius`` holds the current radii). Sintering (SPEC 3.3): with ``sprm`` not None the
-    pair forces come from :func:`pair_pass_sinter` on the full ``hist``; the slots
-    ``dem.sintering.S_D0_GB, S_DH_R, S_TIME_SCALING, S_T_SWITCH, S_SWITCHED`` give ``D_eff(T)``
-    scaled by the time scaling (into ``S_DEFF``), the switch temperature and whether the switch
-    has happened; ``S_RDOT`` gets the thermal growth rate ``r'/r`` of the radii.
+    Temperature (SPEC 3.2, ``laws.thermal``, slots ``TH_*``): ``T = T_a + T_rate (t - t_a)`` and
+    every radius ``radius0 (1 + alpha (T - T_0))``, updated each step (``particles.radius`` holds
+    the current radii). Sintering (SPEC 3.3): with ``sprm`` not None the pair forces come from
+    :func:`pair_pass_sinter` on the full ``pairs.hist``; the slots ``dem.sintering.S_D0_GB,
+    S_DH_R, S_TIME_SCALING, S_T_SWITCH, S_SWITCHED`` give ``D_eff(T)`` scaled by the time scaling
+    (into ``S_DEFF``), the switch temperature and whether the switch has happened; ``S_RDOT`` gets
+    the thermal growth rate ``r'/r`` of the radii.
 
-    Cell servo (periodic cells): with ``cservo[CS_ACTIVE] = 1`` the stress-controlled components of
-    ``L`` are updated at the end of every step by :func:`cell_servo_update` from the Love-Weber
-    stress of that step (``Sc`` is scratch space, 3x3), so that the next step deforms the cell
-    consistently with its particles.
+    Cell servo (periodic cells, ``cell.servo``, slots ``CS_*``): with ``CS_ACTIVE`` on, the
+    stress-controlled components of ``cell.L`` are updated at the end of every step by
+    :func:`cell_servo_update` from the Love-Weber stress of that step, so that the next step
+    deforms the cell consistently with its particles.
+
+    Parameters
+    ----------
+    nsteps : int
+        Largest number of steps.
+    t, dt : float
+        Time at the start and step [s].
+    skin : float
+        Verlet skin [m].
+    ke_limit : float
+        Kinetic energy above which the run counts as blown up [J].
+    vdamp : float
+        Velocity factor per step (background damping), see :func:`gather_integrate`.
+    particles, cell, pairs, walls, laws, scratch : dem.layout structures
+        The kernel state (updated in place).
+    omega, ft, wall_ft, sprm : array or None
+        Spins (N, 3) [1/s], tangential force history of pairs (M, 3) and walls (N, W, 3) [N],
+        sintering parameters; ``None`` compiles the kernel without rotation, friction or
+        sintering.
+
+    Returns
+    -------
+    steps_done : int
+    t : float
+        Time at the end [s].
+    code : int
+        ``DONE``, ``REBUILD``, ``NAN`` or ``RUNAWAY``.
     """
+    pos = particles.pos
+    radius = particles.radius
+    radius0 = particles.radius0
+    force = particles.force
+    ext_force = particles.ext_force
+    torque = particles.torque
+    H = cell.H
+    L = cell.L
+    cservo = cell.servo
+    kmc = pairs.kmc
+    H_ref = pairs.H_ref
+    wkind = walls.kind
+    wpt = walls.point
+    wnrm = walls.normal
+    wvel = walls.velocity
+    wforce = walls.force
+    servo = walls.servo
+    thermal = laws.thermal
+    S = scratch.S
+    diag = scratch.diag
+    work = scratch.work
+    Sc = scratch.Sc
     n = pos.shape[0]
     sw = int(servo[SV_WALL])
     rmax = radius.max()
@@ -668,8 +817,8 @@ def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
     Hn = np.empty((3, 3))
     ke_p = work[0]
     u_p = work[1]
-    walls = wkind.shape[0] > 0
-    fbase = force if walls else ext_force
+    has_walls = wkind.shape[0] > 0
+    fbase = force if has_walls else ext_force
     for step in range(nsteps):
         measure = step == nsteps - 1
         for k in range(N_DIAG):
@@ -695,27 +844,25 @@ def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
             sprm[SN.S_SWITCH_NOW] = 1.0 if (active and sprm[SN.S_SWITCHED] == 0.0) else 0.0
             sprm[SN.S_DEFF] = effective_diffusivity(T, sprm[SN.S_D0_GB], sprm[SN.S_DH_R], sprm[SN.S_TIME_SCALING])
             sprm[SN.S_RDOT] = thermal[TH_ALPHA] * thermal[TH_RATE] / scale  # r'/r
-            pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, ft, model, prm, sprm, dt,
-                             Fc, Tc, kmc)
+            pair_pass_sinter(particles, cell, pairs, laws, sprm, dt, omega, ft)
             if active:
                 sprm[SN.S_SWITCHED] = 1.0
         else:
-            pair_pass(pos, vel, omega, radius, mass, H, L, pi, pj, shift, ft, model, prm, dt, Fc, Tc, kmc)
+            pair_pass(particles, cell, pairs, laws, dt, omega, ft)
         if measure:
             for a in range(3):
                 for b in range(3):
                     S[a, b] = 0.0
-            measure_pairs(pos, radius, H, pi, pj, shift, ft, model, prm, Fc, S, diag)
+            measure_pairs(particles, cell, pairs, laws, scratch, ft)
         if omega is not None:
             for p in range(n):
                 for a in range(3):
                     torque[p, a] = 0.0
-        if walls:
+        if has_walls:
             for p in range(n):
                 for a in range(3):
                     force[p, a] = ext_force[p, a]
-            wall_forces(pos, vel, omega, radius, mass, wkind, wpt, wnrm, wrad, wvel, wall_ft, model, prm, dt,
-                        force, torque, wforce, measure, S, diag)
+            wall_forces(particles, walls, laws, dt, measure, scratch, omega, wall_ft)
         # pressure-controlled wall
         if sw >= 0:
             p_meas = -(wforce[sw, 0] * wnrm[sw, 0] + wforce[sw, 1] * wnrm[sw, 1]
@@ -738,8 +885,7 @@ def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
                 wvel[sw, a] = (1.0 - alpha) * wvel[sw, a] + alpha * servo[SV_V_MAX] * u * wnrm[sw, a]
             diag[D_SERVO_P] = p_meas
             diag[D_SERVO_T] = p_tgt
-        gather_integrate(dt, pos, vel, omega, mass, inertia, fbase, adj_start, adj_ent, Fc, Tc, L, Fm,
-                         pos_ref, force, torque, ke_p, u_p, vdamp)
+        gather_integrate(dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega)
         ke = 0.0
         umax2 = 0.0
         for p in range(n):
@@ -755,7 +901,7 @@ def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
                 H[a, b] = Hn[a, b]
         t += dt
         if cservo[CS_ACTIVE] != 0.0:
-            cell_stress(pos, H, pi, pj, shift, Fc, Sc)
+            cell_stress(particles, cell, pairs, Sc)
             cell_servo_update(cservo, Sc, H, L, dt)
         if not (math.isfinite(ke) and math.isfinite(umax2)):
             _km(kmc, diag)
@@ -831,8 +977,7 @@ def _power_iteration(x, y, inv_sqm, pi, pj, nrm, w, wblk, iters):
 
 
 @njit(cache=True)
-def spectral_radii(pos, radius, mass, H, pi, pj, shift, kmc, wkind, wpt, wnrm, wrad, model, prm,
-                   xk, xc, iters):
+def spectral_radii(particles, cell, pairs, walls, laws, xk, xc, iters):
     """Sharp estimates of the largest eigenvalues of ``M^-1 K`` and ``M^-1 C`` (normal contact
     stiffness and damping of the contacts present, particle-particle with ``k_n = kmc m_eff`` as
     used in the last step and particle-wall recomputed here), by ``iters`` power iterations each
@@ -845,7 +990,38 @@ def spectral_radii(pos, radius, mass, H, pi, pj, shift, kmc, wkind, wpt, wnrm, w
 
     A Maxwell contact enters with its full elastic stiffness and damping; over a step its exact
     update relaxes both by ``(1 - e^-x) / x`` (``x = dt k_n / eta``), so the estimate is conservative
-    for contacts in the viscous regime (``x >> 1``) and sharp in the elastic one."""
+    for contacts in the viscous regime (``x >> 1``) and sharp in the elastic one.
+
+    Parameters
+    ----------
+    particles, cell, pairs, walls, laws : dem.layout structures
+        The kernel state after a step (``pairs.kmc`` as that step left it).
+    xk, xc : (3 N,) float
+        Start vectors, overwritten with the last iterates.
+    iters : int
+        Power iterations per estimate.
+
+    Returns
+    -------
+    lam_K : float
+        Largest eigenvalue of ``M^-1 K`` [1/s^2].
+    lam_C : float
+        Largest eigenvalue of ``M^-1 C`` [1/s].
+    """
+    pos = particles.pos
+    radius = particles.radius
+    mass = particles.mass
+    H = cell.H
+    pi = pairs.pi
+    pj = pairs.pj
+    shift = pairs.shift
+    kmc = pairs.kmc
+    wkind = walls.kind
+    wpt = walls.point
+    wnrm = walls.normal
+    wrad = walls.radius
+    model = laws.model
+    prm = laws.prm
     xi = prm[P_XI]
     E, beta, E_star_w = prm[P_E], prm[P_BETA], prm[P_E_STAR_WALL]
     nc = pi.shape[0]

@@ -1,13 +1,115 @@
-"""Slots of the packed float arrays the kernels read and write, by name.
+"""The kernel state by name: the structures :func:`dem.kernels.advance` takes and the slots of
+the packed float arrays inside them.
 
-The kernels take small contiguous float arrays for parameters and controller state (numba passes
-them without boxing); every slot is named here, once. The contact history columns and the
-sintering parameters are named in :mod:`dem.sintering` (``H_*``, ``S_*``), next to the law that
-uses them.
+:class:`dem.simulation.Simulation` owns the arrays (structure of arrays) and groups them, for
+each kernel call, into six named tuples that numba compiles to plain structs:
 
-Flags stored in these arrays hold exactly ``0.0`` (off) or ``1.0`` (on).
+==============  ==================================================================================
+``Particles``   per particle: position, velocity, current and reference radii, mass, inertia,
+                external force, total force and torque
+``Cell``        the cell matrix ``H``, its velocity gradient ``L`` and the cell stress servo
+``Pairs``       the Verlet pair list with its image shifts, adjacency, contact history, the
+                reference state of the list (``pos_ref``, ``H_ref``) and the per-pair results
+``Walls``       the rigid walls, the forces on them and the wall pressure servo
+``Laws``        the contact-law id and parameters (``prm``) and the temperature (``thermal``)
+``Scratch``     the measured Love-Weber sum ``S``, the diagnostics ``diag`` and work space
+==============  ==================================================================================
+
+The optional parts (spin ``omega``, tangential history ``ft`` and ``wall_ft``, sintering
+parameters ``sprm``) stay separate arguments: numba compiles a kernel without them when they are
+``None`` (a frictionless scene runs no friction code), which it does for plain arguments only.
+
+Packed arrays hold parameters and controller state as contiguous floats; every slot is named here,
+once. The contact history columns and the sintering parameters are named in :mod:`dem.sintering`
+(``H_*``, ``S_*``), next to the law that uses them. Flags in these arrays hold exactly ``0.0``
+(off) or ``1.0`` (on).
 """
 from __future__ import annotations
+
+from collections import namedtuple
+
+Particles = namedtuple("Particles", ["pos", "vel", "radius", "radius0", "mass", "inertia", "ext_force",
+                                     "force", "torque"])
+Particles.__doc__ = """Per-particle arrays (N particles).
+
+pos, vel : (N, 3) float
+    Position [m] and (fluctuating) velocity [m/s].
+radius, radius0 : (N,) float
+    Current radius and radius at ``T_0`` [m].
+mass, inertia : (N,) float
+    Mass [kg] and moment of inertia [kg m^2] (mass scaling included).
+ext_force, force, torque : (N, 3) float
+    Constant external force, total force of the last step [N], torque [N m].
+"""
+
+Cell = namedtuple("Cell", ["H", "L", "servo"])
+Cell.__doc__ = """The periodic (or bounding) cell.
+
+H : (3, 3) float
+    Cell matrix, columns the cell vectors [m].
+L : (3, 3) float
+    Macroscopic velocity gradient, ``dH/dt = L H`` [1/s].
+servo : (N_CSERVO,) float
+    Cell stress servo, slots ``CS_*``.
+"""
+
+Pairs = namedtuple("Pairs", ["pi", "pj", "shift", "adj_start", "adj_ent", "hist", "pos_ref", "H_ref",
+                             "Fc", "Tc", "kmc"])
+Pairs.__doc__ = """The Verlet pair list (M pairs) and everything carried per pair.
+
+pi, pj : (M,) int64
+    The two particles of each pair, ``pi < pj``.
+shift : (M, 3) float
+    Periodic image shift of ``pj`` in cell units.
+adj_start, adj_ent : int64
+    Per-particle pair lists (CSR, :func:`dem.kernels.build_adjacency`).
+hist : (M, 3) or (M, N_HIST) float
+    Contact history, columns ``H_*`` of :mod:`dem.sintering`.
+pos_ref, H_ref : float
+    Positions [m] and cell matrix [m] when the list was built.
+Fc, Tc, kmc : float
+    Force on ``pj`` (M, 3) [N], torques on ``pi`` and ``pj`` (M, 6) [N m], ``k_n / m_eff`` (M,)
+    [1/s^2] of the last step.
+"""
+
+Walls = namedtuple("Walls", ["kind", "point", "normal", "radius", "velocity", "force", "servo"])
+Walls.__doc__ = """Rigid walls (W walls).
+
+kind : (W,) int64
+    ``PLANE`` or ``CYLINDER`` (:mod:`dem.kernels`).
+point, normal, velocity : (W, 3) float
+    A point [m], the unit normal into the domain (plane) or the axis (cylinder), velocity [m/s].
+radius : (W,) float
+    Cylinder radius [m].
+force : (W, N_WFORCE) float
+    Force on each wall [N], slots 0..2 and ``WF_NORMAL``.
+servo : (N_SERVO,) float
+    Pressure servo of one plane wall, slots ``SV_*``.
+"""
+
+Laws = namedtuple("Laws", ["model", "prm", "thermal"])
+Laws.__doc__ = """Contact-law choice and parameters.
+
+model : int
+    ``LINEAR`` or ``HERTZ`` (:mod:`dem.contact_laws`).
+prm : (N_PRM,) float
+    Moduli and coefficients, slots ``P_*``.
+thermal : (N_THERMAL,) float
+    Temperature history and thermal expansion, slots ``TH_*``.
+"""
+
+Scratch = namedtuple("Scratch", ["S", "diag", "work", "Sc"])
+Scratch.__doc__ = """Measured results and work space.
+
+S : (3, 3) float
+    Love-Weber sum ``sum f (x) l`` of the last measured step [N m].
+diag : (N_DIAG,) float
+    Diagnostics, slots ``D_*``.
+work : (2, N) float
+    Work space of :func:`dem.kernels.advance`.
+Sc : (3, 3) float
+    Work space of the cell servo.
+"""
 
 # contact-law parameters ``prm`` (Simulation.prm, from ContactModel.params)
 P_E_STAR = 0        # E* of two particles, Eq. 6 [Pa]

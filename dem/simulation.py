@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import kernels as K
-from . import layout as L
+from . import layout
 from .contact_laws import ELASTIC_MODELS, HERTZ, normal_stiffness_bound
 from .material import K_BOLTZMANN, R_GAS, T_ROOM, Material
 from . import sintering as SN
@@ -106,11 +106,11 @@ class ContactModel:
             ``N_PRM`` values: moduli [Pa], damping ratio and friction coefficient [-].
         """
         c = self.resolved(material)
-        p = [0.0] * L.N_PRM
-        p[L.P_E_STAR], p[L.P_G_STAR] = material.E_star, material.G_star
-        p[L.P_E], p[L.P_BETA] = material.youngs_modulus, material.stiffness_scaling
-        p[L.P_XI], p[L.P_MU] = c.damping_ratio, c.friction
-        p[L.P_E_STAR_WALL], p[L.P_G_STAR_WALL] = material.E_star_wall, material.G_star_wall
+        p = [0.0] * layout.N_PRM
+        p[layout.P_E_STAR], p[layout.P_G_STAR] = material.E_star, material.G_star
+        p[layout.P_E], p[layout.P_BETA] = material.youngs_modulus, material.stiffness_scaling
+        p[layout.P_XI], p[layout.P_MU] = c.damping_ratio, c.friction
+        p[layout.P_E_STAR_WALL], p[layout.P_G_STAR_WALL] = material.E_star_wall, material.G_star_wall
         return tuple(p)
 
 
@@ -220,9 +220,9 @@ class Simulation:
         self.radius0 = rad  # radii at T_0
         self.radius = rad.copy()  # current radii r_0 (1 + alpha (T - T_0)), updated by the kernel
         # temperature: (alpha, T_0, T_a, t_a, T_rate) -> T(t) = T_a + T_rate (t - t_a)
-        self.thermal = np.zeros(L.N_THERMAL)
-        self.thermal[L.TH_ALPHA] = material.thermal_expansion
-        self.thermal[L.TH_T0] = self.thermal[L.TH_TA] = T_ROOM
+        self.thermal = np.zeros(layout.N_THERMAL)
+        self.thermal[layout.TH_ALPHA] = material.thermal_expansion
+        self.thermal[layout.TH_T0] = self.thermal[layout.TH_TA] = T_ROOM
         self.sprm = None  # sintering parameters, see enable_sintering()
         self.vel = np.zeros_like(pos) if velocities is None else np.array(velocities, dtype=float).reshape(-1, 3)
         mass = material.density * 4.0 / 3.0 * np.pi * rad**3
@@ -240,8 +240,8 @@ class Simulation:
         if not np.isfinite(self.skin) or self.skin <= 0:
             raise ValueError(f"numerics.skin must be > 0, got {skin!r}")
         self.failure_path = failure_path
-        self.servo = np.zeros(L.N_SERVO)  # off (SV_WALL < 0); area, band and relaxation 1 keep it finite
-        self.servo[[L.SV_WALL, L.SV_AREA, L.SV_BAND, L.SV_ALPHA]] = (-1.0, 1.0, 1.0, 1.0)
+        self.servo = np.zeros(layout.N_SERVO)  # off (SV_WALL < 0); area, band and relaxation 1 keep it finite
+        self.servo[[layout.SV_WALL, layout.SV_AREA, layout.SV_BAND, layout.SV_ALPHA]] = (-1.0, 1.0, 1.0, 1.0)
         self.cservo = np.zeros(K.N_CSERVO)
         self._Sc = np.zeros((3, 3))
         self.friction_on = self.contact.friction > 0
@@ -249,7 +249,7 @@ class Simulation:
         self.wall_ft = np.zeros((len(rad), nw, 3)) if self.friction_on else None
         self.force = np.zeros_like(pos)
         self.torque = np.zeros_like(pos)
-        self.wforce = np.zeros((nw, L.N_WFORCE))
+        self.wforce = np.zeros((nw, layout.N_WFORCE))
         self.work = np.zeros((2, len(rad)))
         self.S = np.zeros((3, 3))
         self.diag = np.zeros(K.N_DIAG)
@@ -284,6 +284,28 @@ class Simulation:
         # velocity damping rate [1/s] applied to every particle; for packing generation only
         self.background_damping = 0.0
 
+    # -- kernel state ---------------------------------------------------------------------------
+    def kernel_state(self):
+        """The arrays of this simulation grouped as the kernels take them (:mod:`dem.layout`).
+
+        The structures hold the live arrays (no copies); they are built for each kernel call, since
+        a neighbour-list rebuild or a restore replaces arrays.
+
+        Returns
+        -------
+        tuple
+            ``(Particles, Cell, Pairs, Walls, Laws, Scratch)``.
+        """
+        W = self.walls
+        return (layout.Particles(self.pos, self.vel, self.radius, self.radius0, self.mass, self.inertia,
+                                 self.ext_force, self.force, self.torque),
+                layout.Cell(self.H, self.L, self.cservo),
+                layout.Pairs(self.pi, self.pj, self.shift, self.adj_start, self.adj_ent, self.hist, self.pos_ref,
+                             self.H_ref, self.Fc, self.Tc, self.kmc),
+                layout.Walls(W.kind, W.point, W.normal, W.radius, W.velocity, self.wforce, self.servo),
+                layout.Laws(self.model, self.prm, self.thermal),
+                layout.Scratch(self.S, self.diag, self.work, self._Sc))
+
     # -- neighbour list and history ----------------------------------------------------------
     @property
     def ft(self):
@@ -292,7 +314,7 @@ class Simulation:
     # -- temperature and sintering ----------------------------------------------------------
     def temperature(self, t=None):
         th = self.thermal
-        return float(th[L.TH_TA] + th[L.TH_RATE] * ((self.t if t is None else t) - th[L.TH_TIME_A]))
+        return float(th[layout.TH_TA] + th[layout.TH_RATE] * ((self.t if t is None else t) - th[layout.TH_TIME_A]))
 
     def set_temperature(self, T, rate=0.0):
         """Prescribe a uniform temperature ``T`` [K] now, changing at ``rate`` [K/s of simulated time]."""
@@ -300,8 +322,8 @@ class Simulation:
             raise ValueError(f"temperature must be > 0 K, got {T!r}")
         if self.sprm is not None and T >= self.material.melting_point:
             raise ValueError(f"temperature {T} K is at or above the melting point {self.material.melting_point} K")
-        self.thermal[[L.TH_TA, L.TH_TIME_A, L.TH_RATE]] = (T, self.t, rate)
-        self.radius[:] = self.radius0 * (1.0 + self.thermal[L.TH_ALPHA] * (T - self.thermal[L.TH_T0]))
+        self.thermal[[layout.TH_TA, layout.TH_TIME_A, layout.TH_RATE]] = (T, self.t, rate)
+        self.radius[:] = self.radius0 * (1.0 + self.thermal[layout.TH_ALPHA] * (T - self.thermal[layout.TH_T0]))
 
     def enable_sintering(self, *, time_scaling=1.0, law=None, cap=None, tensile_strength=0.0, c_neck=None,
                          rstar=None):
@@ -532,9 +554,8 @@ class Simulation:
         # keep every mode present in the warm starts (a new unstable region may appear elsewhere)
         for x in (self.spectral_xk, self.spectral_xc):
             x += 0.05 * self.spectral_x0
-        lam_k, lam_c = K.spectral_radii(self.pos, self.radius, self.mass, self.H, self.pi, self.pj, self.shift,
-                                        self.kmc, self.walls.kind, self.walls.point, self.walls.normal,
-                                        self.walls.radius, self.model, self.prm, self.spectral_xk, self.spectral_xc,
+        particles, cell, pairs, walls, laws, _ = self.kernel_state()
+        lam_k, lam_c = K.spectral_radii(particles, cell, pairs, walls, laws, self.spectral_xk, self.spectral_xc,
                                         SPECTRAL_ITERS if self.spectral_calls else SPECTRAL_ITERS_FIRST)
         self.spectral_calls += 1
         self.spectral_lambda = (float(lam_k), float(lam_c))
@@ -558,15 +579,15 @@ class Simulation:
             raise ValueError("only plane walls can be pressure-controlled")
         if band <= 0 or v_max < 0 or area <= 0:
             raise ValueError(f"servo needs band > 0, v_max >= 0, area > 0; got {band}, {v_max}, {area}")
-        servo = np.zeros(L.N_SERVO)
-        servo[L.SV_WALL], servo[L.SV_AREA], servo[L.SV_BAND] = w, area, band
-        servo[L.SV_P_START], servo[L.SV_P_END] = p_start, p_end
-        servo[L.SV_T_START], servo[L.SV_T_END] = t_start, t_end
-        servo[L.SV_V_MAX], servo[L.SV_ALPHA] = v_max, 1.0 / max(1.0, float(relax_steps))
+        servo = np.zeros(layout.N_SERVO)
+        servo[layout.SV_WALL], servo[layout.SV_AREA], servo[layout.SV_BAND] = w, area, band
+        servo[layout.SV_P_START], servo[layout.SV_P_END] = p_start, p_end
+        servo[layout.SV_T_START], servo[layout.SV_T_END] = t_start, t_end
+        servo[layout.SV_V_MAX], servo[layout.SV_ALPHA] = v_max, 1.0 / max(1.0, float(relax_steps))
         self.servo = servo
 
     def clear_servo(self):
-        self.servo[L.SV_WALL] = -1.0
+        self.servo[layout.SV_WALL] = -1.0
 
     def set_cell_stress_control(self, mask, target, *, band, rate_max, relax_steps=50, integral_steps=1000,
                                 reset=False):
@@ -749,11 +770,11 @@ class Simulation:
         while done < nsteps:
             chunk = nsteps - done
             sintering = self.sintering_active
-            if self.sprm is not None and self.thermal[L.TH_RATE] != 0.0:
+            if self.sprm is not None and self.thermal[layout.TH_RATE] != 0.0:
                 # end the chunk where the temperature crosses the switch, so that the compiled
                 # variant (friction and rotation off while sintering) matches the stage
                 T_now, Ts = self.temperature(), self.sprm[SN.S_T_SWITCH]
-                rate = self.thermal[L.TH_RATE]
+                rate = self.thermal[layout.TH_RATE]
                 if (rate > 0 and T_now < Ts) or (rate < 0 and T_now >= Ts):
                     k_cross = int(math.floor((Ts - T_now) / (rate * self.dt))) + 1
                     if 0 < k_cross < chunk:
@@ -765,15 +786,9 @@ class Simulation:
             lim = ke_limit
             if lim is None:
                 lim = 1e3 * max(self.diag[K.D_KE] + self.diag[K.D_EEL], 0.5 * M * 1.0)
-            k, t, code = K.advance(chunk, self.t, self.dt, self.pos, self.vel, omega, self.radius,
-                                   self.mass, self.inertia, self.ext_force, self.H, self.L,
-                                   self.pi, self.pj, self.shift, ft, self.adj_start, self.adj_ent,
-                                   self.walls.kind, self.walls.point, self.walls.normal,
-                                   self.walls.radius, self.walls.velocity, wall_ft, self.model, self.prm,
-                                   self.servo, self.pos_ref, self.H_ref, self.skin, lim,
-                                   self.Fc, self.Tc, self.kmc, self.force, self.torque, self.wforce, self.S,
-                                   self.diag, self.work, math.exp(-self.background_damping * self.dt),
-                                   self.radius0, self.thermal, self.hist, self.sprm, self.cservo, self._Sc)
+            k, t, code = K.advance(chunk, self.t, self.dt, self.skin, lim,
+                                   math.exp(-self.background_damping * self.dt), *self.kernel_state(),
+                                   omega, ft, wall_ft, self.sprm)
             self.t = t
             self.step += k
             done += k
