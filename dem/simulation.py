@@ -1,55 +1,37 @@
 """The DEM simulation object: particle state (structure of arrays), cell, walls, neighbour list,
-time step control, failure handling. Scenes build one and drive it; the heavy lifting is in
-:mod:`dem.kernels`.
+the run loop with its failure handling, and the measures of the last step. Scenes build one and
+drive it; the heavy lifting is in :mod:`dem.kernels`.
+
+:class:`Simulation` is put together from parts that each live in their own module:
+
+- :mod:`dem.thermal`: temperature, thermal expansion and the sintering stage;
+- :mod:`dem.step_control`: the critical and the damped (spectral) step limits;
+- :mod:`dem.driving`: walls, the wall pressure servo, the cell velocity gradient and stress servo;
+- :mod:`dem.checkpoint`: snapshots, checkpoints and failure dumps.
 """
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 import time as _time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from . import kernels as K
 from . import layout
-from .contact_laws import ELASTIC_MODELS, HERTZ, normal_stiffness_bound
-from .material import K_BOLTZMANN, R_GAS, T_ROOM, Material
 from . import sintering as SN
+from .checkpoint import Checkpointing
+from .contact_laws import ELASTIC_MODELS
+from .driving import Driving, Walls
+from .material import T_ROOM, Material
 from .neighbors import _wrap, build_neighbor_list, transfer_history
+from .step_control import (DT_COLLAPSE, SPECTRAL_FRACTION, SPECTRAL_ITERS, SPECTRAL_ITERS_FIRST,  # noqa: F401
+                           StepControl, per_particle_mass_factors)
+from .thermal import Thermal, sintering_law  # noqa: F401
 
+__all__ = ["ContactModel", "Simulation", "SimulationError", "Walls", "per_particle_mass_factors", "sintering_law",
+           "DT_COLLAPSE", "SPECTRAL_FRACTION", "SETTLE_FORCE_RATIO"]
 
-def per_particle_mass_factors(radii, r_ref):
-    """Per-particle mass scaling factors ``s_i = max(1, (r_ref / r_i)^2)`` (SPEC 4, polydisperse).
-
-    Both contact laws have ``k_n`` proportional to the radius at a given relative overlap
-    (LM ``4 beta E r_eff``, HM ``2 E* r_eff sqrt(delta / r_eff)``) while ``m ~ r^3``, so the
-    critical step ``2 sqrt(m / k_n)`` grows like ``r`` and is set by the smallest particles.
-    ``m_i' = m_i (r_ref / r_i)^2`` makes ``m' / k_n`` the same for every particle below ``r_ref``:
-    each gets the critical step of an unscaled ``r_ref`` particle, and its local inertia number
-    ``eps_dot sqrt(m_i' / (p d_i))`` equals that of an unscaled ``r_ref`` particle, so no particle
-    is more inertial than the unscaled ones above ``r_ref``. Particles above ``r_ref`` keep their mass,
-    so the mass (most of it in the large particles) grows much less than with a uniform factor
-    buying the same step: the step gains ``r_ref / r_min``."""
-    r = np.asarray(radii, dtype=float)
-    return np.maximum(1.0, (float(r_ref) / r) ** 2)
-
-
-# an adaptive step below this fraction of the initial one means an instability, not stiffening:
-# stiffening by overlap (Hertz, k ~ sqrt(delta)) or by a neck (k = 2 E* a, a <= r) lowers the
-# critical step by a factor of about 5 at most
-DT_COLLAPSE = 0.01
-
-# the adaptive step stays below this fraction of the damped multi-contact stability limit
-# (:meth:`Simulation.spectral_step`); power iteration estimates that limit from below, and runs
-# blew up within a few thousand steps once the step reached it (issue 3: 300-particle die, 30 MPa,
-# D_gb x17.7)
-SPECTRAL_FRACTION = 0.8
-# power iterations per estimate: the first from a random start, then warm-started from the
-# previous estimate's vectors (the contact network changes little between two estimates)
-SPECTRAL_ITERS_FIRST = 60
-SPECTRAL_ITERS = 6
 # an assembly counts as at rest (packing generation) when its unbalanced-force ratio
 # (:meth:`Simulation.unbalanced_force_ratio`) is below this, the usual threshold of YADE and PFC
 SETTLE_FORCE_RATIO = 0.01
@@ -114,33 +96,7 @@ class ContactModel:
         return tuple(p)
 
 
-@dataclass
-class Walls:
-    """Rigid walls as arrays: ``kind`` (PLANE/CYLINDER), ``point``, ``normal`` (plane: unit normal into
-    the domain; cylinder: axis direction), ``radius`` (cylinders), ``velocity``."""
-
-    kind: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    point: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    normal: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    radius: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    velocity: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    names: tuple = ()
-
-    @classmethod
-    def build(cls, specs):
-        """``specs``: list of dicts with keys name, kind ('plane'|'cylinder'), point, normal, radius."""
-        kinds = {"plane": K.PLANE, "cylinder": K.CYLINDER}
-        kind = np.array([kinds[s["kind"]] for s in specs], dtype=np.int64)
-        point = np.array([s["point"] for s in specs], dtype=float).reshape(-1, 3)
-        normal = np.array([np.asarray(s["normal"], float) / np.linalg.norm(s["normal"]) for s in specs]).reshape(-1, 3)
-        radius = np.array([s.get("radius", 0.0) for s in specs], dtype=float)
-        return cls(kind, point, normal, radius, np.zeros((len(specs), 3)), tuple(s["name"] for s in specs))
-
-    def index(self, name):
-        return self.names.index(name)
-
-
-class Simulation:
+class Simulation(Thermal, StepControl, Driving, Checkpointing):
     """A DEM assembly ready to integrate.
 
     Parameters
@@ -311,94 +267,6 @@ class Simulation:
     def ft(self):
         return self.hist[:, SN.H_FT:SN.H_FT + 3] if self.friction_on else None
 
-    # -- temperature and sintering ----------------------------------------------------------
-    def temperature(self, t=None):
-        th = self.thermal
-        return float(th[layout.TH_TA] + th[layout.TH_RATE] * ((self.t if t is None else t) - th[layout.TH_TIME_A]))
-
-    def set_temperature(self, T, rate=0.0):
-        """Prescribe a uniform temperature ``T`` [K] now, changing at ``rate`` [K/s of simulated time]."""
-        if not np.isfinite(T) or T <= 0:
-            raise ValueError(f"temperature must be > 0 K, got {T!r}")
-        if self.sprm is not None and T >= self.material.melting_point:
-            raise ValueError(f"temperature {T} K is at or above the melting point {self.material.melting_point} K")
-        self.thermal[[layout.TH_TA, layout.TH_TIME_A, layout.TH_RATE]] = (T, self.t, rate)
-        self.radius[:] = self.radius0 * (1.0 + self.thermal[layout.TH_ALPHA] * (T - self.thermal[layout.TH_T0]))
-
-    def enable_sintering(self, *, time_scaling=1.0, law=None, cap=None, tensile_strength=0.0, c_neck=None,
-                         rstar=None):
-        """Switch on the contact state machine of SPEC 3.3 (Maxwell contact above 0.5 T_m).
-
-        ``time_scaling`` s_t multiplies D_eff (SPEC 4); ``law`` the sintering law, one of
-        ``dem.sintering.LAWS``: ``"coble_min"`` (default, the law before issue 13), ``"kratos"``,
-        ``"paper"`` (Eqs. 17-20 as printed), ``"paper_half"`` (the other reading of Eq. 18);
-        ``cap`` what happens at the neck cap ``a_max``: ``"creep"`` (default), ``"stop"``,
-        ``"none"`` (see :mod:`dem.sintering`; issue 13 asks for ``law = "paper"`` by default once
-        Delta H_gb is calibrated, and for the cap the calibration chooses);
-        ``tensile_strength`` sigma_t [Pa] of bonds after sintering (0: unbreakable).
-        ``c_neck``, ``rstar``: deprecated, mapped to a law (2 and "min": coble_min; 2 and "r_eff": paper)."""
-        m = self.material
-        law = sintering_law(law, c_neck, rstar)
-        cap = SN.DEFAULT_CAP if cap is None else cap
-        if cap not in SN.CAPS:
-            raise ValueError(f"contact.neck_cap must be one of {', '.join(map(repr, SN.CAPS))}, got {cap!r}")
-        if not np.isfinite(time_scaling) or time_scaling <= 0:
-            raise ValueError(f"numerics.time_scaling must be > 0, got {time_scaling!r}")
-        if not np.isfinite(tensile_strength) or tensile_strength < 0:
-            raise ValueError(f"contact.tensile_strength must be >= 0, got {tensile_strength!r}")
-        half = 0.5 * m.dihedral_angle
-        sprm = np.zeros(SN.N_SPRM)
-        sprm[SN.S_GAMMA] = m.surface_energy
-        sprm[SN.S_SIN_HALF], sprm[SN.S_COS_HALF] = math.sin(half), math.cos(half)
-        sprm[SN.S_LAW], sprm[SN.S_CAP] = SN.LAWS[law], SN.CAPS[cap]
-        sprm[SN.S_SIGMA_T] = tensile_strength
-        sprm[SN.S_D0_GB] = m.D0_gb * m.gb_width * m.atomic_volume / K_BOLTZMANN
-        sprm[SN.S_DH_R] = m.dH_gb / R_GAS
-        sprm[SN.S_TIME_SCALING] = time_scaling
-        sprm[SN.S_T_SWITCH] = m.T_switch
-        self.sprm = sprm
-        hist = np.zeros((len(self.pi), SN.N_HIST))
-        hist[:, SN.H_FT:SN.H_FT + 3] = self.hist[:, SN.H_FT:SN.H_FT + 3]
-        self.hist = hist
-        self.friction_on = self.contact.friction > 0
-        if self.omega is None and self.contact.rotation:
-            self.omega = np.zeros_like(self.pos)
-
-    @property
-    def time_scaling(self):
-        return 1.0 if self.sprm is None else float(self.sprm[SN.S_TIME_SCALING])
-
-    @property
-    def sintering_law(self):
-        """The name of the sintering law in use (None before :meth:`enable_sintering`)."""
-        return None if self.sprm is None else {v: k for k, v in SN.LAWS.items()}[int(self.sprm[SN.S_LAW])]
-
-    @property
-    def neck_cap(self):
-        """The neck-cap behaviour in use (None before :meth:`enable_sintering`)."""
-        return None if self.sprm is None else {v: k for k, v in SN.CAPS.items()}[int(self.sprm[SN.S_CAP])]
-
-    @time_scaling.setter
-    def time_scaling(self, s):
-        if self.sprm is None:
-            raise ValueError("time scaling applies to sintering: call enable_sintering() first")
-        if not np.isfinite(s) or s <= 0:
-            raise ValueError(f"numerics.time_scaling must be > 0, got {s!r}")
-        self.sprm[SN.S_TIME_SCALING] = float(s)
-
-    @property
-    def sintering_active(self):
-        return self.sprm is not None and self.temperature() >= self.sprm[SN.S_T_SWITCH]
-
-    def contact_state(self):
-        """Per listed pair: state (0 KV, 1 sintering, 2 bonded, 3 at the neck cap with cap "stop"),
-        N_M, delta_v, neck radius a."""
-        if self.sprm is None:
-            z = np.zeros(len(self.pi))
-            return z, z, z, z
-        h = self.hist
-        return h[:, SN.H_STATE].copy(), h[:, SN.H_NM].copy(), h[:, SN.H_DV].copy(), np.sqrt(h[:, SN.H_A2])
-
     def rebuild_neighbor_list(self):
         """Rebuild the neighbour list now (between runs; e.g. after the radii grew,
         :mod:`dem.mass_conservation`), keeping the last step's contacts for the step control as
@@ -482,280 +350,6 @@ class Simulation:
             e = dx - np.outer(dx @ a, a)
             dist = W.radius[w] - np.linalg.norm(e, axis=1)
         return (self.radius - dist) / self.radius
-
-    # -- time step ----------------------------------------------------------------------------
-    def critical_step(self):
-        """``2 sqrt(m_eff/k_n)`` on the stiffest contact present or possible (SPEC 4).
-
-        LM: the stiffness ratio ``k_n/m_eff`` is largest for the smallest particles (pair or wall).
-        HM: the tangent grows with overlap; the bound uses the deepest current overlap or
-        ``hertz_reference_overlap``, whichever is larger, on the smallest particle, and the stiffest
-        contact of the last step. Wall contacts count only when the scene has walls.
-        """
-        m = self.material
-        if self.mass_scaling_mode == "per_particle":
-            return self._critical_step_per_particle()
-        rmin = float(self.radius.min())
-        mmin = m.density * 4 / 3 * np.pi * rmin**3 * self.mass_scaling
-        if self.model == HERTZ:
-            dref = self.hertz_reference_overlap
-            cur = self.pair_overlaps()
-            if len(cur):
-                dref = max(dref, float(cur.max()))
-            # pair of two smallest particles (r_eff = r_min / 2, m_eff = m_min / 2) and smallest
-            # particle on a wall (r_eff = r_min, m_eff = m_min)
-            km = self._stiffness_bound(dref, rmin / 2, m.E_star) / (mmin / 2)
-            if len(self.walls.kind):
-                km = max(km, self._stiffness_bound(dref, rmin, m.E_star_wall) / mmin)
-        else:
-            km = self._stiffness_bound(0.0, rmin, m.E_star) / mmin
-        km = max(km, getattr(self, "_km_seen", 0.0))
-        return 2.0 / math.sqrt(km)
-
-    def _stiffness_bound(self, overlap_ratio, r_eff, E_star):
-        """:func:`dem.contact_laws.normal_stiffness_bound` of this simulation's law and material [N/m]."""
-        m = self.material
-        return float(normal_stiffness_bound(self.model, float(overlap_ratio), float(r_eff), float(E_star),
-                                            float(m.youngs_modulus), float(m.stiffness_scaling)))
-
-    def _critical_step_per_particle(self):
-        """The bound of :meth:`critical_step` for any masses: for a pair, ``k_n / m_eff`` is
-        ``c (x_i r_j + x_j r_i) / (r_i + r_j)`` with ``x = r / m`` and ``c = 2 E* sqrt(delta / r_eff)``
-        (HM) or ``4 beta E`` (LM), a weighted mean of ``c x_i`` and ``c x_j``: no pair is stiffer than
-        the self-pair of the particle with the largest ``r / m``; a wall contact gives ``c_wall x``."""
-        m = self.material
-        x = float(np.max(self.radius / self.mass))
-        if self.model == HERTZ:
-            dref = self.hertz_reference_overlap
-            cur = self.pair_overlaps()
-            if len(cur):
-                dref = max(dref, float(cur.max()))
-            # k_n / r_eff (the bound with r_eff = 1) times r / m
-            km = self._stiffness_bound(dref, 1.0, m.E_star) * x
-            if len(self.walls.kind):
-                km = max(km, self._stiffness_bound(dref, 1.0, m.E_star_wall) * x)
-        else:
-            km = self._stiffness_bound(0.0, 1.0, m.E_star) * x
-        km = max(km, getattr(self, "_km_seen", 0.0))
-        return 2.0 / math.sqrt(km)
-
-    def spectral_step(self):
-        """The damped stability limit of the contacts present, from the whole assembly rather than
-        one contact: the step with ``dt^2 lam_K + 2 dt lam_C = 4``, ``lam_K`` and ``lam_C`` the largest
-        eigenvalues of ``M^-1 K`` and ``M^-1 C`` (normal contact stiffness and damping, walls
-        included), estimated by warm-started power iteration (:func:`dem.kernels.spectral_radii`).
-
-        The leap-frog takes the damping at the half-step velocity; for a mode of frequency ``w`` and
-        damping rate ``g`` it is stable only if ``dt^2 w^2 + 2 dt g < 4``. On one contact with the
-        damping ratio ``xi`` this is ``w dt < 2 (sqrt(1 + xi^2) - xi)`` (0.89 for ``xi = 0.9``), which
-        the default ``safety`` 0.2 of :meth:`critical_step` keeps; but a particle caged by many stiff
-        damped contacts (large necks at high density) has a damping rate several times that of one
-        contact. Returns ``inf`` without contacts. Tangential springs and rotation are not included."""
-        # keep every mode present in the warm starts (a new unstable region may appear elsewhere)
-        for x in (self.spectral_xk, self.spectral_xc):
-            x += 0.05 * self.spectral_x0
-        particles, cell, pairs, walls, laws, _ = self.kernel_state()
-        lam_k, lam_c = K.spectral_radii(particles, cell, pairs, walls, laws, self.spectral_xk, self.spectral_xc,
-                                        SPECTRAL_ITERS if self.spectral_calls else SPECTRAL_ITERS_FIRST)
-        self.spectral_calls += 1
-        self.spectral_lambda = (float(lam_k), float(lam_c))
-        if lam_k <= 0.0:
-            return math.inf
-        return (math.sqrt(lam_c * lam_c + 4.0 * lam_k) - lam_c) / lam_k
-
-    # -- driving --------------------------------------------------------------------------------
-    def set_velocity_gradient(self, L):
-        """Macroscopic velocity gradient of a periodic cell: ``dH/dt = L H`` (affine)."""
-        L = np.asarray(L, dtype=float).reshape(3, 3)
-        if not np.all(np.isfinite(L)):
-            raise ValueError("velocity gradient contains non-finite values")
-        self.L = L.copy()
-
-    def set_servo(self, wall, area, p_start, p_end, t_start, t_end, v_max, band, relax_steps=100):
-        """Pressure-controlled plane wall (see :func:`dem.kernels.advance`); the wall velocity follows
-        the control law with a relaxation time of ``relax_steps`` steps."""
-        w = self.walls.index(wall) if isinstance(wall, str) else int(wall)
-        if self.walls.kind[w] != K.PLANE:
-            raise ValueError("only plane walls can be pressure-controlled")
-        if band <= 0 or v_max < 0 or area <= 0:
-            raise ValueError(f"servo needs band > 0, v_max >= 0, area > 0; got {band}, {v_max}, {area}")
-        servo = np.zeros(layout.N_SERVO)
-        servo[layout.SV_WALL], servo[layout.SV_AREA], servo[layout.SV_BAND] = w, area, band
-        servo[layout.SV_P_START], servo[layout.SV_P_END] = p_start, p_end
-        servo[layout.SV_T_START], servo[layout.SV_T_END] = t_start, t_end
-        servo[layout.SV_V_MAX], servo[layout.SV_ALPHA] = v_max, 1.0 / max(1.0, float(relax_steps))
-        self.servo = servo
-
-    def clear_servo(self):
-        self.servo[layout.SV_WALL] = -1.0
-
-    def set_cell_stress_control(self, mask, target, *, band, rate_max, relax_steps=50, integral_steps=1000,
-                                reset=False):
-        """Stress control of chosen components of a periodic cell (see :func:`dem.kernels.cell_servo_update`).
-
-        ``mask`` (3x3 booleans, symmetric): the stress-controlled components; the others follow the
-        velocity gradient set with :meth:`set_velocity_gradient`. ``target`` (3x3) [Pa], tension
-        positive. ``band`` [Pa]: the stress error that asks for the full rate ``rate_max`` [1/s];
-        the measured stress is filtered over ``relax_steps`` steps and the integral term acts over
-        ``integral_steps`` steps (of the current step size). ``reset`` clears the integral and the
-        filter (a new control problem); otherwise they carry over, so a control changed between
-        chunks stays smooth."""
-        if not self.periodic.all():
-            raise ValueError("cell stress control needs a periodic cell in all three directions")
-        mask = np.asarray(mask, dtype=bool).reshape(3, 3)
-        target = np.asarray(target, dtype=float).reshape(3, 3)
-        if not (np.array_equal(mask, mask.T) and np.allclose(target, target.T)):
-            raise ValueError("cell stress control: mask and target must be symmetric")
-        if not np.all(np.isfinite(target)):
-            raise ValueError("cell stress control: target stress contains non-finite values")
-        for key, v in (("band", band), ("rate_max", rate_max), ("relax_steps", relax_steps),
-                       ("integral_steps", integral_steps)):
-            if not np.isfinite(v) or v <= 0:
-                raise ValueError(f"cell stress control: {key} must be > 0, got {v!r}")
-        cs = self.cservo
-        first = cs[K.CS_ACTIVE] == 0.0
-        cs[K.CS_ACTIVE] = 1.0
-        cs[K.CS_BAND] = band
-        cs[K.CS_RATE] = rate_max
-        cs[K.CS_ALPHA] = 1.0 / max(1.0, float(relax_steps))
-        cs[K.CS_TAUI] = 1.0 / (float(integral_steps) * self.dt)
-        newmask = mask.reshape(-1).astype(float)
-        if reset or first:
-            cs[K.CS_INT:K.CS_INT + 9] = 0.0
-            # start the filter from the current stress so that the controller does not kick
-            cs[K.CS_FILT:K.CS_FILT + 9] = self.S.reshape(-1) / self.cell_volume() if first else cs[K.CS_RAW:K.CS_RAW + 9]
-        else:
-            turned_on = (newmask != 0.0) & (cs[K.CS_MASK:K.CS_MASK + 9] == 0.0)
-            cs[K.CS_INT:K.CS_INT + 9][turned_on] = 0.0
-            cs[K.CS_FILT:K.CS_FILT + 9][turned_on] = cs[K.CS_RAW:K.CS_RAW + 9][turned_on]
-        cs[K.CS_MASK:K.CS_MASK + 9] = newmask
-        cs[K.CS_TARGET:K.CS_TARGET + 9] = target.reshape(-1)
-
-    def clear_cell_stress_control(self):
-        self.cservo[:] = 0.0
-
-    def mean_cell_stress(self, clear=True):
-        """Mean Love-Weber stress (3x3) [Pa] over the steps since the last clear (needs the cell servo
-        active, see :meth:`set_cell_stress_control`); ``clear`` starts a new average."""
-        cs = self.cservo
-        n = cs[K.CS_NSUM]
-        if n < 1:
-            raise ValueError("no stress has been measured since the last clear: run some steps with the cell servo on")
-        m = cs[K.CS_SUM:K.CS_SUM + 9].reshape(3, 3) / n
-        if clear:
-            cs[K.CS_SUM:K.CS_SUM + 9] = 0.0
-            cs[K.CS_NSUM] = 0.0
-        return m.copy()
-
-    @property
-    def cell_stress(self):
-        """Love-Weber stress of the last step as the cell servo measured it (3x3) [Pa]."""
-        return self.cservo[K.CS_RAW:K.CS_RAW + 9].reshape(3, 3).copy()
-
-    _STATE = ("pos", "vel", "omega", "H", "hist", "pi", "pj", "shift", "adj_start", "adj_ent", "wall_ft",
-              "pos_ref", "H_ref", "Fc", "Tc", "kmc", "radius", "radius0", "thermal", "sprm", "L", "cservo",
-              "spectral_xk", "spectral_xc")
-
-    def snapshot(self):
-        """A deep copy of the full mutable state (for restarts and failure dumps)."""
-        return {k: (None if getattr(self, k) is None else np.array(getattr(self, k), copy=True))
-                for k in self._STATE} | {
-            "wall_point": self.walls.point.copy(), "wall_velocity": self.walls.velocity.copy(),
-            "t": self.t, "step": self.step, "dt": self.dt}
-
-    def restore(self, snap):
-        for k in self._STATE:
-            setattr(self, k, None if snap[k] is None else np.array(snap[k], copy=True))
-        self.walls.point[:] = snap["wall_point"]
-        self.walls.velocity[:] = snap["wall_velocity"]
-        self.t, self.step, self.dt = snap["t"], snap["step"], snap["dt"]
-
-    # -- checkpoints ----------------------------------------------------------------------------
-    _CKPT_ARRAYS = ("pos", "vel", "omega", "H", "hist", "pi", "pj", "shift", "adj_start", "adj_ent", "wall_ft",
-                    "pos_ref", "H_ref", "Fc", "Tc", "kmc", "radius", "radius0", "thermal", "sprm", "ext_force", "L", "servo", "cservo",
-                    "diag", "S", "wforce", "force", "torque", "spectral_xk", "spectral_xc")
-    _CKPT_SCALARS = ("t", "step", "dt", "_km_seen", "background_damping", "rebuilds", "fixed_dt", "friction_on",
-                     "spectral_calls")
-
-    def checkpoint_dataset(self, extra: dict | None = None):
-        """Everything the trajectory depends on, as an ``xarray.Dataset`` (float64/int64 exact):
-        restoring it with :meth:`restore_checkpoint` continues bit for bit. ``extra``: the driver's
-        own state (arrays or scalars), stored with the prefix ``scene_``."""
-        import xarray as xr
-        data = {}
-        for k in self._CKPT_ARRAYS:
-            v = getattr(self, k)
-            if v is None:
-                continue
-            v = np.array(v, copy=True)  # a snapshot: the live arrays keep changing
-            data[k] = ([f"{k}_d{i}" for i in range(v.ndim)], v)
-        data["wall_point"] = (["wall", "xyz"], self.walls.point.copy())
-        data["wall_velocity"] = (["wall", "xyz"], self.walls.velocity.copy())
-        data["wall_radius"] = (["wall"], self.walls.radius.copy())
-        attrs = {k: (int(getattr(self, k)) if isinstance(getattr(self, k), (bool, np.bool_)) else getattr(self, k))
-                 for k in self._CKPT_SCALARS}
-        attrs["kind"] = "multisinter_checkpoint"
-        attrs["n_particles"] = len(self.radius0)
-        for k, v in (extra or {}).items():
-            if np.ndim(v) == 0 and not isinstance(v, np.ndarray):
-                attrs[f"scene_{k}"] = v
-            else:
-                v = np.array(v, copy=True)
-                data[f"scene_{k}"] = ([f"scene_{k}_d{i}" for i in range(v.ndim)], v)
-        return xr.Dataset(data, attrs=attrs)
-
-    def save_checkpoint(self, path, extra: dict | None = None):
-        """Write :meth:`checkpoint_dataset` to netCDF atomically (temporary file, then rename)."""
-        from .atomic import write_atomic
-        ds = self.checkpoint_dataset(extra)
-        write_atomic(path, lambda tmp: ds.to_netcdf(tmp))
-
-    def restore_checkpoint(self, source) -> dict:
-        """Restore the state written by :meth:`save_checkpoint` (path or Dataset) into this simulation
-        (built from the same particles, material and contact model); returns the driver's extra state."""
-        import xarray as xr
-        ds = xr.load_dataset(source) if not isinstance(source, xr.Dataset) else source
-        if ds.attrs.get("kind") != "multisinter_checkpoint":
-            raise ValueError(f"{source!r} is not a multisinter checkpoint")
-        if int(ds.attrs["n_particles"]) != len(self.radius0):
-            raise ValueError(f"checkpoint has {ds.attrs['n_particles']} particles, the simulation {len(self.radius0)}")
-        for k in self._CKPT_ARRAYS:
-            if k in ds:
-                setattr(self, k, np.array(ds[k].values, order="C", copy=True))  # never share with the Dataset
-            elif k in ("omega", "wall_ft", "sprm"):
-                setattr(self, k, None)
-        self.walls.point[:] = ds["wall_point"].values
-        self.walls.velocity[:] = ds["wall_velocity"].values
-        self.walls.radius[:] = ds["wall_radius"].values
-        for k in self._CKPT_SCALARS:
-            if k not in ds.attrs:  # written before the key existed (spectral_calls)
-                continue
-            v = ds.attrs[k]
-            setattr(self, k, bool(v) if k in ("fixed_dt", "friction_on") else (int(v) if k in ("step", "rebuilds", "spectral_calls") else float(v)))
-        self.work = np.zeros((2, len(self.radius0)))
-        extra = {}
-        for k, v in ds.attrs.items():
-            if k.startswith("scene_"):
-                extra[k[6:]] = v
-        for k in ds.data_vars:
-            if k.startswith("scene_"):
-                extra[k[6:]] = ds[k].values
-        return extra
-
-    def _save_failure(self, snap, cause):
-        import xarray as xr
-        path = self.failure_path or os.path.join(tempfile.gettempdir(), f"multisinter-failure-{os.getpid()}-{int(_time.time())}.nc")
-        ds = xr.Dataset(
-            {"position": (("particle", "xyz"), snap["pos"], {"units": "m"}),
-             "velocity": (("particle", "xyz"), snap["vel"], {"units": "m/s"}),
-             "radius": (("particle",), self.radius, {"units": "m"}),
-             "cell": (("xyz", "cell_vector"), snap["H"], {"units": "m"}),
-             "wall_point": (("wall", "xyz"), snap["wall_point"], {"units": "m"})},
-            attrs={"cause": cause, "step": snap["step"], "time": snap["t"], "dt": snap["dt"],
-                   "note": "last good state before the failure"})
-        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        ds.to_netcdf(path)
-        return path
 
     def run(self, nsteps, ke_limit=None):
         """Advance ``nsteps`` steps, rebuilding the neighbour list and adapting the step as needed.
@@ -895,29 +489,3 @@ class Simulation:
             r = self.radius[k]
             v += float(np.sum(np.pi * h[k] ** 2 * (3 * r - h[k]) / 3))
         return v
-
-
-def sintering_law(law=None, c_neck=None, rstar=None) -> str:
-    """The name of a sintering law (``dem.sintering.LAWS``), from ``law`` or from the deprecated
-    options ``c_neck`` / ``rstar`` (``c_neck = 2`` with ``rstar = "min"``: ``"coble_min"``, with
-    ``"r_eff"``: ``"paper"``); ``None`` everywhere gives the default ``dem.sintering.DEFAULT_LAW``."""
-    if c_neck is not None or rstar is not None:
-        import warnings
-        c = 2.0 if c_neck is None else float(c_neck)
-        r = "min" if rstar is None else rstar
-        if r not in ("min", "r_eff"):
-            raise ValueError(f"contact.sintering_radius must be 'min' or 'r_eff', got {rstar!r}")
-        if c != 2.0:
-            raise ValueError(f"contact.neck_coefficient = {c_neck!r} (a^2 = c R* delta) is no longer offered: "
-                             "c = 1 is neither the printed law nor the authors' code; use contact.sintering_law "
-                             "'paper', 'paper_half', 'kratos' or 'coble_min'")
-        mapped = "coble_min" if r == "min" else "paper"
-        if law is not None and law != mapped:
-            raise ValueError(f"contact.sintering_law = {law!r} contradicts the deprecated c_neck = {c_neck!r}, "
-                             f"rstar = {rstar!r} (= {mapped!r}); give the law only")
-        warnings.warn(f"c_neck / rstar are deprecated: use law={mapped!r}", DeprecationWarning, stacklevel=3)
-        return mapped
-    law = SN.DEFAULT_LAW if law is None else law
-    if law not in SN.LAWS:
-        raise ValueError(f"contact.sintering_law must be one of {', '.join(map(repr, SN.LAWS))}, got {law!r}")
-    return law
