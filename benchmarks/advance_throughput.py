@@ -15,8 +15,9 @@ compressed to a mean overlap of about 0.5 % of the radius, so that every particl
 - ``sintering``: the same above the switch temperature (``pair_pass_sinter``, Maxwell contacts).
 
 Each process builds the scene, runs a warm-up, then times ``--steps`` steps three times and
-reports the median; the table gives the median over the repeats, per tree, and the ratio
-new / old of the throughput (> 1: the new tree is faster).
+reports the median, per second of wall time and per second of its own CPU time (on a shared host
+the CPU time of a one-thread run is the steadier measure); the table gives the medians over the
+repeats, per tree, and the ratio new / old of the throughput (> 1: the new tree is faster).
 """
 from __future__ import annotations
 
@@ -58,12 +59,14 @@ def fcc_scene(kind, cells=8, seed=0):
 def worker(kind, steps):
     sim = fcc_scene(kind)
     sim.run(200)  # compile (or load from the cache) and start the threads
-    times = []
+    wall, cpu = [], []
     for _ in range(3):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         sim.run(steps)
-        times.append(time.perf_counter() - t0)
-    return {"steps_per_s": steps / statistics.median(times), "n": len(sim.radius), "contacts": sim.n_contacts}
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return {"steps_per_s": steps / statistics.median(wall), "steps_per_cpu_s": steps / statistics.median(cpu),
+            "n": len(sim.radius), "contacts": sim.n_contacts}
 
 
 def main(argv=None):
@@ -93,15 +96,21 @@ def main(argv=None):
                         raise RuntimeError(out.stderr)
                     r = json.loads(out.stdout.strip().splitlines()[-1])
                     if rep:
-                        res.setdefault((th, kind, str(tree)), []).append(r["steps_per_s"])
-                    print(f"rep {rep} threads {th} {kind:9s} {tree}: {r['steps_per_s']:.1f} steps/s "
-                          f"(N {r['n']}, contacts {r['contacts']})", flush=True)
-    print("\n| threads | scene | old steps/s | new steps/s | new / old |\n|---|---|---|---|---|")
+                        res.setdefault((th, kind, str(tree)), []).append(r)
+                    print(f"rep {rep} threads {th} {kind:9s} {tree}: {r['steps_per_s']:.1f} steps/s wall, "
+                          f"{r['steps_per_cpu_s']:.1f} steps per CPU s (N {r['n']}, contacts {r['contacts']})",
+                          flush=True)
+    print("\nmedians over the repeats; wall: steps per second of wall time, CPU: per second of process CPU time"
+          "\n\n| threads | scene | old wall | new wall | new / old | old CPU | new CPU | new / old |"
+          "\n|---|---|---|---|---|---|---|---|")
     for th in a.threads:
         for kind in a.kinds:
-            o = statistics.median(res[(th, kind, str(a.trees[0]))])
-            n = statistics.median(res[(th, kind, str(a.trees[1]))])
-            print(f"| {th} | {kind} | {o:.1f} | {n:.1f} | {n / o:.3f} |")
+            row = []
+            for key in ("steps_per_s", "steps_per_cpu_s"):
+                o = statistics.median(r[key] for r in res[(th, kind, str(a.trees[0]))])
+                n = statistics.median(r[key] for r in res[(th, kind, str(a.trees[1]))])
+                row += [f"{o:.1f}", f"{n:.1f}", f"{n / o:.3f}"]
+            print(f"| {th} | {kind} | " + " | ".join(row) + " |")
     return 0
 
 

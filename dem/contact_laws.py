@@ -5,6 +5,10 @@ repulsive. ``r_eff = r_i r_j / (r_i + r_j)`` (Eq. 4), ``m_eff = m_i m_j / (m_i +
 For a particle against a rigid wall ``r_eff = r_i``, ``m_eff = m_i`` and the rigid-limit moduli.
 
 Model ids used by the kernels: ``LINEAR = 0`` (LM), ``HERTZ = 1`` (HM).
+
+Every stiffness and force of these laws is written here once: the pair and wall kernels
+(:mod:`dem.kernels`), the step limits (:mod:`dem.step_control`) and the tests call these
+functions. The laws of the sintering stage (Maxwell, bonded) are in :mod:`dem.sintering`.
 """
 from __future__ import annotations
 
@@ -138,13 +142,44 @@ def normal_stiffness_bound(model, overlap_ratio, r_eff, E_star, E, beta):
 
 @njit(cache=True, inline="always")
 def hertz_energy(delta, r_eff, E_star):
-    """Elastic energy stored in a Hertz contact, ``8/15 E* sqrt(r_eff) delta^{5/2}``."""
+    """Elastic energy of a Hertz contact (SPEC 3.1, the integral of Eq. 5):
+    ``U_e = 8/15 E* sqrt(r_eff) delta^{5/2}``.
+
+    Parameters
+    ----------
+    delta, r_eff, E_star : float
+        Overlap [m], effective radius [m], ``E*`` [Pa].
+
+    Returns
+    -------
+    float
+        ``U_e`` [J].
+    """
     return (8.0 / 15.0) * E_star * math.sqrt(r_eff) * delta**2.5
 
 
 @njit(cache=True, inline="always")
 def normal_elastic(model, delta, r_eff, E_star, E, beta):
-    """Dispatch on the elastic model id: returns ``(N_e, k_n, U_e)`` (force, tangent, energy)."""
+    """The elastic normal law of the model (SPEC 3.1): :func:`hertz_normal` or :func:`linear_normal`.
+
+    Parameters
+    ----------
+    model : int
+        ``HERTZ`` or ``LINEAR``.
+    delta, r_eff : float
+        Overlap and effective radius [m].
+    E_star, E, beta : float
+        ``E*`` [Pa] (HM), Young's modulus [Pa] and stiffness scaling [-] (LM).
+
+    Returns
+    -------
+    N_e : float
+        Elastic normal force [N].
+    k_n : float
+        Tangent stiffness [N/m].
+    U_e : float
+        Elastic energy [J]: ``2/5 N_e delta`` (HM), ``1/2 N_e delta`` (LM).
+    """
     if model == HERTZ:
         f, k = hertz_normal(delta, r_eff, E_star)
         return f, k, 0.4 * f * delta
@@ -154,20 +189,65 @@ def normal_elastic(model, delta, r_eff, E_star, E, beta):
 
 @njit(cache=True, inline="always")
 def damping_coefficient(k_n, m_eff, xi):
-    """Eq. 9: ``c_n = 2 xi sqrt(m_eff k_n)`` (``xi`` the damping ratio)."""
+    """Normal damping coefficient, Eq. 9 (SPEC 3.1): ``c_n = 2 xi sqrt(m_eff k_n)``.
+
+    Parameters
+    ----------
+    k_n : float
+        Normal stiffness [N/m].
+    m_eff : float
+        Effective mass [kg].
+    xi : float
+        Damping ratio [-] (1: critical).
+
+    Returns
+    -------
+    float
+        ``c_n`` [N s/m].
+    """
     return 2.0 * xi * math.sqrt(m_eff * k_n)
 
 
 @njit(cache=True, inline="always")
 def kelvin_voigt_normal(N_e, c_n, delta_dot):
-    """Kelvin-Voigt total normal force of a cohesionless contact: ``max(N_e + c_n delta_dot, 0)``."""
+    """Total normal force of a cohesionless Kelvin-Voigt contact (SPEC 3.1, Eqs. 8-9):
+    ``N = max(N_e + c_n delta_dot, 0)`` (no tension).
+
+    Parameters
+    ----------
+    N_e : float
+        Elastic force [N].
+    c_n : float
+        :func:`damping_coefficient` [N s/m].
+    delta_dot : float
+        Approach rate of the overlap [m/s].
+
+    Returns
+    -------
+    float
+        ``N`` [N], ``>= 0``.
+    """
     N = N_e + c_n * delta_dot
     return N if N > 0.0 else 0.0
 
 
 @njit(cache=True, inline="always")
 def mindlin_tangential_stiffness(delta, r_eff, G_star):
-    """Eq. 11: ``k_t = 8 G* sqrt(r_eff delta)`` (Mindlin-Deresiewicz no-slip)."""
+    """Tangential stiffness, Eq. 11 (SPEC 3.1): ``k_t = 8 G* sqrt(r_eff delta)`` (Mindlin-Deresiewicz,
+    no slip).
+
+    Parameters
+    ----------
+    delta, r_eff : float
+        Overlap and effective radius [m].
+    G_star : float
+        Effective shear modulus ``G*`` [Pa].
+
+    Returns
+    -------
+    float
+        ``k_t`` [N/m].
+    """
     return 8.0 * G_star * math.sqrt(r_eff * delta)
 
 
@@ -179,7 +259,30 @@ def mindlin_tangential_update(f0, f1, f2, n0, n1, n2, v0, v1, v2, k_t, dt, mu, N
        magnitude;
     2. add ``-k_t v_t dt`` (``v_t`` the tangential velocity of the second body relative to the first);
     3. cap at the Coulomb limit ``|F_t| <= mu N``.
-    Returns the new force components and whether the contact slid.
+
+    Parameters
+    ----------
+    f0, f1, f2 : float
+        Stored tangential force [N].
+    n0, n1, n2 : float
+        Unit contact normal [-].
+    v0, v1, v2 : float
+        Tangential relative velocity [m/s].
+    k_t : float
+        :func:`mindlin_tangential_stiffness` [N/m].
+    dt : float
+        Time step [s].
+    mu : float
+        Friction coefficient [-].
+    N : float
+        Normal force magnitude [N].
+
+    Returns
+    -------
+    f0, f1, f2 : float
+        New tangential force [N].
+    slid : bool
+        Whether the Coulomb cap was reached.
     """
     fn = f0 * n0 + f1 * n1 + f2 * n2
     old = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)

@@ -17,8 +17,23 @@ from . import layout
 
 @dataclass
 class Walls:
-    """Rigid walls as arrays: ``kind`` (PLANE/CYLINDER), ``point``, ``normal`` (plane: unit normal into
-    the domain; cylinder: axis direction), ``radius`` (cylinders), ``velocity``."""
+    """Rigid walls as arrays (W walls).
+
+    Parameters
+    ----------
+    kind : (W,) int64
+        ``dem.kernels.PLANE`` or ``CYLINDER``.
+    point : (W, 3) float
+        A point of the plane, or of the cylinder's axis [m].
+    normal : (W, 3) float
+        Plane: unit normal into the domain; cylinder: axis direction [-].
+    radius : (W,) float
+        Cylinder radius [m] (unused for planes).
+    velocity : (W, 3) float
+        Wall velocity [m/s].
+    names : tuple of str
+        One name per wall (:meth:`index`).
+    """
 
     kind: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     point: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))

@@ -1,6 +1,9 @@
 """Numba kernels: contact forces (particle-particle, particle-wall) and leap-frog integration.
 
-Structure of arrays throughout; no Python objects inside the loops. Optional physics is
+Structure of arrays throughout, grouped into the named structures of :mod:`dem.layout`
+(``Particles``, ``Cell``, ``Pairs``, ``Walls``, ``Laws``, ``Scratch``); no Python objects inside the
+loops. The laws themselves are the functions of :mod:`dem.contact_laws` and :mod:`dem.sintering`;
+the kernels only evaluate them per contact. Optional physics is
 specialised at compile time by passing ``None``: ``ft=None`` (and ``wall_ft=None``) compiles
 no tangential/friction path, ``omega=None`` no rotation. numba prunes the dead branches for a
 ``None`` argument, so a frictionless scene runs a kernel without friction code.
@@ -397,11 +400,22 @@ def build_adjacency(n, pi, pj):
 
 @njit(cache=True)
 def measure_pairs(particles, cell, pairs, laws, scratch, ft):
-    """Love-Weber sum (into ``scratch.S``) and contact statistics (into ``scratch.diag``) from the
-    pair forces of the current configuration. Every pair that carries a force counts (bonded
-    contacts in tension included); the elastic energy is that of the Kelvin-Voigt spring on the
-    geometric overlap (an estimate for sintering contacts). ``ft``: the tangential force history
-    (M, 3) [N] or ``None``."""
+    """Love-Weber sum and contact statistics from the pair forces of the current configuration.
+
+    Every pair that carries a force counts (bonded contacts in tension included); the elastic
+    energy is that of the Kelvin-Voigt spring on the geometric overlap (an estimate for sintering
+    contacts).
+
+    Parameters
+    ----------
+    particles, cell, pairs, laws : dem.layout.Particles, Cell, Pairs, Laws
+        The kernel state after the pair pass (``pairs.Fc``).
+    scratch : dem.layout.Scratch
+        ``S`` gets ``sum f (x) l`` [N m] added; ``diag`` the elastic energy ``D_EEL`` [J], the
+        counts ``D_NC``, ``D_SLIDE`` and the largest relative overlap ``D_DMAX``.
+    ft : (M, 3) float or None
+        Tangential force history [N]; ``None`` without friction.
+    """
     pos = particles.pos
     radius = particles.radius
     H = cell.H
@@ -448,8 +462,16 @@ def measure_pairs(particles, cell, pairs, laws, scratch, ft):
 
 @njit(cache=True)
 def cell_stress(particles, cell, pairs, S):
-    """Love-Weber sum ``S = sum_c f (x) l`` [N m] (tension positive, like :func:`measure_pairs`) over
-    every pair that carries a force; nothing else. Used by the cell servo every step."""
+    """Love-Weber sum ``S = sum_c f (x) l`` (tension positive, like :func:`measure_pairs`) over
+    every pair that carries a force; nothing else. Used by the cell servo every step.
+
+    Parameters
+    ----------
+    particles, cell, pairs : dem.layout.Particles, Cell, Pairs
+        The kernel state after the pair pass.
+    S : (3, 3) float
+        Overwritten with the sum [N m].
+    """
     pos = particles.pos
     H = cell.H
     pi = pairs.pi
@@ -552,10 +574,22 @@ def wall_forces(particles, walls, laws, dt, measure, scratch, omega, wall_ft):
     """Particle-wall contacts (rigid walls, Kelvin-Voigt of SPEC 3.1), added to ``particles.force``
     and ``particles.torque``: planes (``walls.normal`` = unit normal into the domain) and the inside
     of cylinders (axis through ``walls.point`` along ``walls.normal``, radius ``walls.radius``).
-    ``walls.force[w, 0:3]`` is the force on wall ``w`` [N], ``walls.force[w, WF_NORMAL]`` the sum
-    of the normal force magnitudes on it. With ``measure`` the Love-Weber sum ``scratch.S`` and
-    ``scratch.diag`` are updated. ``omega`` (N, 3) [1/s] and ``wall_ft`` (N, W, 3) [N] may be
-    ``None`` (no rotation, no friction)."""
+
+    Parameters
+    ----------
+    particles, walls, laws : dem.layout.Particles, Walls, Laws
+        The kernel state; ``walls.force[w, 0:3]`` gets the force on wall ``w`` [N],
+        ``walls.force[w, WF_NORMAL]`` the sum of the normal force magnitudes on it [N].
+    dt : float
+        Time step [s].
+    measure : bool
+        Whether to add to the Love-Weber sum ``scratch.S`` and to ``scratch.diag``.
+    scratch : dem.layout.Scratch
+    omega : (N, 3) float or None
+        Spins [1/s]; ``None`` compiles no rotation.
+    wall_ft : (N, W, 3) float or None
+        Tangential force history of the wall contacts [N]; ``None`` compiles no friction.
+    """
     pos = particles.pos
     vel = particles.vel
     radius = particles.radius
@@ -651,11 +685,29 @@ def wall_forces(particles, walls, laws, dt, measure, scratch, omega, wall_ft):
 def gather_integrate(dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega):
     """Per particle, in parallel: sum the pair forces in a fixed order (deterministic for any thread
     count) onto ``fbase`` (external + wall forces), then the leap-frog (central difference) update
-    of velocity, spin and position. ``ke_p[p]``: kinetic energy at mid-step velocities
-    ``(v_old + v_new)/2`` [J]; ``u_p[p]``: squared non-affine displacement ``|x - Fm x_ref|^2``
-    [m^2] since the last neighbour-list build (``Fm = H H_ref^-1``). ``vdamp`` < 1 multiplies the
-    new velocities (background damping, used only to generate packings; 1 in physical runs).
-    ``L``: the velocity gradient [1/s]; ``omega`` the spins or ``None``."""
+    of velocity, spin and position.
+
+    Parameters
+    ----------
+    dt : float
+        Time step [s].
+    particles, pairs : dem.layout.Particles, Pairs
+        The kernel state (``particles.force`` gets the total force [N]).
+    L : (3, 3) float
+        Velocity gradient of the cell [1/s].
+    Fm : (3, 3) float
+        ``H_{n+1} H_ref^-1``, the deformation since the last neighbour-list build [-].
+    fbase : (N, 3) float
+        External plus wall forces [N].
+    ke_p, u_p : (N,) float
+        Get the kinetic energy at mid-step velocities ``(v_old + v_new)/2`` [J] and the squared
+        non-affine displacement ``|x - Fm x_ref|^2`` since the last build [m^2].
+    vdamp : float
+        Factor < 1 on the new velocities (background damping, used only to generate packings;
+        1 in physical runs).
+    omega : (N, 3) float or None
+        Spins [1/s]; ``None`` compiles no rotation.
+    """
     pos = particles.pos
     vel = particles.vel
     mass = particles.mass

@@ -117,7 +117,22 @@ KRATOS_NECK_FACTOR = 1.43  # a = 1.43 sqrt(R*^2 - (b/2)^2) in the Kratos code
 
 @njit(cache=True, inline="always")
 def neck_coble_min(a2, r_min, delta):
-    """Coble neck (law ``coble_min``): ``a^2 = max(a^2, 2 R_min delta)``, non-decreasing."""
+    """Coble neck (law ``coble_min``, SPEC 3.3): ``a^2 = max(a^2, 2 R_min delta)``, non-decreasing.
+
+    Parameters
+    ----------
+    a2 : float
+        Neck radius squared so far [m^2].
+    r_min : float
+        ``min(r_i, r_j)`` [m].
+    delta : float
+        Overlap [m].
+
+    Returns
+    -------
+    float
+        New ``a^2`` [m^2].
+    """
     g = 2.0 * r_min * delta
     if g > a2:
         a2 = g
@@ -126,8 +141,21 @@ def neck_coble_min(a2, r_min, delta):
 
 @njit(cache=True, inline="always")
 def neck_kratos(r_min, delta):
-    """Kratos neck (law ``kratos``): ``a = 1.43 sqrt(R^2 - (b/2)^2)``, ``b = 2 R_min - delta``, from
-    the current overlap."""
+    """Kratos neck (law ``kratos``, SPEC 3.3): ``a = 1.43 sqrt(R^2 - (b/2)^2)``, ``b = 2 R_min - delta``,
+    from the current overlap (0 for a gap).
+
+    Parameters
+    ----------
+    r_min : float
+        ``min(r_i, r_j)`` [m].
+    delta : float
+        Overlap [m].
+
+    Returns
+    -------
+    float
+        ``a^2`` [m^2].
+    """
     h = 0.5 * (2.0 * r_min - delta)
     g = r_min * r_min - h * h
     if g < 0.0:
@@ -137,8 +165,23 @@ def neck_kratos(r_min, delta):
 
 @njit(cache=True, inline="always")
 def neck_initial(law, r_eff, delta0):
-    """Eq. 18, the neck at the start of sintering: ``a_0^2 = 2 r_eff delta_0`` (``paper``, the
-    geometric intersection) or ``r_eff delta_0 / 2`` (``paper_half``)."""
+    """The neck at the start of sintering, Eq. 18 (SPEC 3.3): ``a_0^2 = 2 r_eff delta_0`` (``paper``,
+    the geometric intersection) or ``r_eff delta_0 / 2`` (``paper_half``); 0 for ``delta_0 < 0``.
+
+    Parameters
+    ----------
+    law : int
+        ``LAW_PAPER`` or ``LAW_PAPER_HALF``.
+    r_eff : float
+        Effective radius [m].
+    delta0 : float
+        Overlap at the start of sintering [m].
+
+    Returns
+    -------
+    float
+        ``a_0^2`` [m^2].
+    """
     if law == LAW_PAPER_HALF:
         return 0.5 * r_eff * max(delta0, 0.0)
     return 2.0 * r_eff * max(delta0, 0.0)
@@ -146,8 +189,25 @@ def neck_initial(law, r_eff, delta0):
 
 @njit(cache=True, inline="always")
 def neck_paper(a2, law, r_eff, delta, delta0):
-    """Eqs. 18-19 integrated (laws ``paper``, ``paper_half``): ``a^2 = max(a^2, a_0^2 + 2 r_eff
-    (delta - delta_0))``, non-decreasing."""
+    """Eqs. 18-19 integrated (laws ``paper``, ``paper_half``; SPEC 3.3):
+    ``a^2 = max(a^2, a_0^2 + 2 r_eff (delta - delta_0))``, non-decreasing.
+
+    Parameters
+    ----------
+    a2 : float
+        Neck radius squared so far [m^2].
+    law : int
+        ``LAW_PAPER`` or ``LAW_PAPER_HALF`` (the reading of Eq. 18, :func:`neck_initial`).
+    r_eff : float
+        Effective radius [m].
+    delta, delta0 : float
+        Overlap now and at the start of sintering [m].
+
+    Returns
+    -------
+    float
+        New ``a^2`` [m^2].
+    """
     g = neck_initial(law, r_eff, delta0) + 2.0 * r_eff * (delta - delta0)
     if g > a2:
         a2 = g
@@ -156,7 +216,25 @@ def neck_paper(a2, law, r_eff, delta, delta0):
 
 @njit(cache=True, inline="always")
 def neck_law(law, a2, delta, delta0, r_min, r_eff):
-    """The uncapped neck ``a^2`` of the contact's law after an overlap ``delta`` (see the table above)."""
+    """The uncapped neck ``a^2`` of the contact's law after an overlap ``delta`` (the table of the
+    module docstring; SPEC 3.3).
+
+    Parameters
+    ----------
+    law : int
+        ``LAW_*``.
+    a2 : float
+        Neck radius squared so far [m^2].
+    delta, delta0 : float
+        Overlap now and at the start of sintering [m].
+    r_min, r_eff : float
+        ``min(r_i, r_j)`` and the effective radius [m].
+
+    Returns
+    -------
+    float
+        ``a^2`` [m^2].
+    """
     if law == LAW_KRATOS:
         return neck_kratos(r_min, delta)
     if law == LAW_PAPER or law == LAW_PAPER_HALF:
@@ -166,8 +244,21 @@ def neck_law(law, a2, delta, delta0, r_min, r_eff):
 
 @njit(cache=True, inline="always")
 def force_radius(law, r_min, r_eff):
-    """``R_F`` of Eq. 17 and of ``a_max = R_F sin(Psi/2)`` (Eq. 20): ``r_eff`` for the paper's laws,
-    ``min(r_i, r_j)`` for ``coble_min`` and ``kratos``."""
+    """``R_F`` of Eq. 17 and of ``a_max = R_F sin(Psi/2)`` (Eq. 20; SPEC 3.3): ``r_eff`` for the
+    paper's laws, ``min(r_i, r_j)`` for ``coble_min`` and ``kratos``.
+
+    Parameters
+    ----------
+    law : int
+        ``LAW_*``.
+    r_min, r_eff : float
+        ``min(r_i, r_j)`` and the effective radius [m].
+
+    Returns
+    -------
+    float
+        ``R_F`` [m].
+    """
     if law == LAW_PAPER or law == LAW_PAPER_HALF:
         return r_eff
     return r_min

@@ -19,11 +19,31 @@ class Thermal:
     """Temperature and sintering of :class:`dem.simulation.Simulation` (see the module docstring)."""
 
     def temperature(self, t=None):
+        """The prescribed temperature, ``T_a + T_rate (t - t_a)`` (slots ``TH_*``).
+
+        Parameters
+        ----------
+        t : float, optional
+            Time [s]; default the simulation's current time.
+
+        Returns
+        -------
+        float
+            Temperature [K].
+        """
         th = self.thermal
         return float(th[layout.TH_TA] + th[layout.TH_RATE] * ((self.t if t is None else t) - th[layout.TH_TIME_A]))
 
     def set_temperature(self, T, rate=0.0):
-        """Prescribe a uniform temperature ``T`` [K] now, changing at ``rate`` [K/s of simulated time]."""
+        """Prescribe a uniform temperature from now on; the radii follow at once (SPEC 3.2).
+
+        Parameters
+        ----------
+        T : float
+            Temperature now [K], below the melting point once sintering is enabled.
+        rate : float
+            Heating rate [K/s of simulated time].
+        """
         if not np.isfinite(T) or T <= 0:
             raise ValueError(f"temperature must be > 0 K, got {T!r}")
         if self.sprm is not None and T >= self.material.melting_point:
