@@ -110,9 +110,8 @@ def test_power_iteration_matches_dense_eigenvalues(jammed):
     warm_k, warm_c = sim.spectral_lambda
     assert warm_k == pytest.approx(lk, rel=0.02) and warm_c == pytest.approx(lc, rel=0.02)
     xk, xc = sim.spectral_x0.copy(), sim.spectral_x0.copy()
-    ek, ec = K.spectral_radii(sim.pos, sim.radius, sim.mass, sim.H, sim.pi, sim.pj, sim.shift, sim.kmc,
-                              sim.walls.kind, sim.walls.point, sim.walls.normal, sim.walls.radius, sim.model,
-                              sim.prm, xk, xc, 3000)
+    particles, cell, pairs, walls, laws, _ = sim.kernel_state()
+    ek, ec = K.spectral_radii(particles, cell, pairs, walls, laws, xk, xc, 3000)
     assert ek == pytest.approx(lk, rel=1e-3) and ec == pytest.approx(lc, rel=1e-3)
     assert ek <= lk * (1 + 1e-9) and ec <= lc * (1 + 1e-9)
     # the caged modes: the assembly damps several times faster than its most damped single contact
@@ -138,9 +137,8 @@ def test_spectral_step_is_the_stability_limit_of_the_leapfrog(jammed):
     (its top eigenvalue crosses the unit circle within 2 %)."""
     sim, Km, Cm = jammed
     xk, xc = sim.spectral_x0.copy(), sim.spectral_x0.copy()
-    lk, lc = K.spectral_radii(sim.pos, sim.radius, sim.mass, sim.H, sim.pi, sim.pj, sim.shift, sim.kmc,
-                              sim.walls.kind, sim.walls.point, sim.walls.normal, sim.walls.radius, sim.model,
-                              sim.prm, xk, xc, 3000)
+    particles, cell, pairs, walls, laws, _ = sim.kernel_state()
+    lk, lc = K.spectral_radii(particles, cell, pairs, walls, laws, xk, xc, 3000)
     dts = (math.sqrt(lc * lc + 4 * lk) - lc) / lk
     assert _amplification_radius(sim.mass, Km, Cm, 0.98 * dts) < 1 + 1e-6
     assert _amplification_radius(sim.mass, Km, Cm, 1.02 * dts) > 1 + 1e-3
