@@ -1,6 +1,9 @@
 """Numba kernels: contact forces (particle-particle, particle-wall) and leap-frog integration.
 
-Structure of arrays throughout; no Python objects inside the loops. Optional physics is
+Structure of arrays throughout, grouped into the named structures of :mod:`dem.layout`
+(``Particles``, ``Cell``, ``Pairs``, ``Walls``, ``Laws``, ``Scratch``); no Python objects inside the
+loops. The laws themselves are the functions of :mod:`dem.contact_laws` and :mod:`dem.sintering`;
+the kernels only evaluate them per contact. Optional physics is
 specialised at compile time by passing ``None``: ``ft=None`` (and ``wall_ft=None``) compiles
 no tangential/friction path, ``omega=None`` no rotation. numba prunes the dead branches for a
 ``None`` argument, so a frictionless scene runs a kernel without friction code.
@@ -23,10 +26,10 @@ from numba import njit, prange
 from .contact_laws import (damping_coefficient, kelvin_voigt_normal, mindlin_tangential_stiffness,
                            mindlin_tangential_update, normal_elastic)
 from .neighbors import inv3
-from .contact_laws import HERTZ
 from . import sintering as SN
-from .sintering import (bonded_elastic, bonded_offset, force_radius, gb_viscosity, maxwell_update, neck_law,
-                        sintering_force)
+from .sintering import (bond_broken, bonded_elastic, bonded_normal_force, bonded_offset, effective_diffusivity,
+                        force_radius, gb_viscosity, maxwell_normal_force, maxwell_stiffness, maxwell_update,
+                        maxwell_viscous_increment, neck_cap_squared, neck_law, sintering_force)
 
 # wall kinds
 PLANE = 0
@@ -38,32 +41,18 @@ REBUILD = 1
 NAN = 2
 RUNAWAY = 3
 
-# diagnostics slots
-D_EEL = 0      # elastic energy in contacts [J]
-D_KE = 1       # translational kinetic energy (fluctuating velocities) [J]
-# slot 2 is free (rotational kinetic energy is included in D_KE)
-D_NC = 3       # number of particle-particle contacts
-D_NW = 4       # number of particle-wall contacts
-D_KM = 5       # max k_n / m_eff over contacts [1/s^2]
-D_DMAX = 6     # max overlap / r_eff
-D_SLIDE = 7    # number of sliding contacts
-D_SERVO_P = 8  # measured servo pressure [Pa]
-D_SERVO_T = 9  # target servo pressure [Pa]
-N_DIAG = 10
+# the slots of the packed arrays (dem.layout), importable from here as before
+from .layout import (CS_ACTIVE, CS_ALPHA, CS_BAND, CS_FILT, CS_INT, CS_MASK, CS_NSUM, CS_RATE, CS_RAW,  # noqa: F401
+                     CS_SUM, CS_TARGET, CS_TAUI, D_DMAX, D_EEL, D_KE, D_KM, D_NC, D_NW, D_SERVO_P, D_SERVO_T,
+                     D_SLIDE, N_CSERVO, N_DIAG, P_BETA, P_E, P_E_STAR, P_E_STAR_WALL, P_G_STAR, P_G_STAR_WALL,
+                     P_MU, P_XI, SV_ALPHA, SV_AREA, SV_BAND, SV_P_END, SV_P_START, SV_T_END, SV_T_START,
+                     SV_V_MAX, SV_WALL, TH_ALPHA, TH_RATE, TH_T0, TH_TA, TH_TIME_A, WF_NORMAL)
+from .sintering import BONDED, EQUILIBRIUM, H_A2, H_D0, H_DV, H_FT, H_NM, H_STATE, KV, SINTERING
 
-# cell servo layout (stress control of a periodic cell, see advance())
-CS_ACTIVE, CS_BAND, CS_RATE, CS_ALPHA, CS_TAUI = 0, 1, 2, 3, 4
-CS_MASK = 5      # 9 entries: 1 where the component (a, b) is stress-controlled
-CS_TARGET = 14   # 9 entries: target Cauchy stress [Pa] (tension positive)
-CS_INT = 23      # 9 entries: time integral of the normalised error [s]
-CS_FILT = 32     # 9 entries: filtered measured stress [Pa]
-CS_RAW = 41      # 9 entries: stress of the last step [Pa]
-CS_SUM = 50      # 9 entries: sum of the per-step stress since the caller last cleared it [Pa]
-CS_NSUM = 59     # number of steps in that sum
-N_CSERVO = 60
 
-# parameter tuple layout: (E_star, G_star, E, beta, xi, mu, E_star_wall, G_star_wall)
-
+# The kernels take the structures of dem.layout and read their fields one assignment per line
+# (``pos = particles.pos``): numba 0.68's parallel pass miscompiled a tuple-unpack of several array
+# fields (``pi, pj, ..., kmc = pairs.pi, pairs.pj, ..., pairs.kmc``): the last array was not written.
 
 # No fast-math in the pair kernels (README "Reproducibility"): the former flags
 # {"nsz", "arcp", "contract", "afn", "reassoc"} bought nothing (benchmarks/fastmath.py, N = 2000,
@@ -83,11 +72,38 @@ def branch_vector(pos, H, shift, c, i, j):
 
 
 @njit(cache=True, parallel=True, fastmath=FASTMATH)
-def pair_pass(pos, vel, omega, radius, mass, H, L, pi, pj, shift, ft, model, prm, dt, Fc, Tc, kmc):
-    """Contact forces of every listed pair, in parallel over pairs (each pair writes only its own
-    slots): ``Fc[c]`` force on ``j``, ``Tc[c]`` torques on ``i`` (0:3) and ``j`` (3:6),
-    ``kmc[c] = k_n/m_eff`` (0 for a pair not in contact). Updates the tangential history ``ft``."""
-    E_star, G_star, E, beta, xi, mu = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
+def pair_pass(particles, cell, pairs, laws, dt, omega, ft):
+    """Kelvin-Voigt contact forces (SPEC 3.1) of every listed pair, in parallel over pairs (each
+    pair writes only its own slots).
+
+    Parameters
+    ----------
+    particles, cell, pairs, laws : dem.layout.Particles, Cell, Pairs, Laws
+        The kernel state; ``pairs.Fc[c]`` gets the force on ``j`` [N], ``pairs.Tc[c]`` the torques
+        on ``i`` (0:3) and ``j`` (3:6) [N m], ``pairs.kmc[c]`` ``k_n / m_eff`` [1/s^2] (0 for a pair
+        not in contact).
+    dt : float
+        Time step [s].
+    omega : (N, 3) float or None
+        Spins [1/s]; ``None`` compiles no rotation.
+    ft : (M, 3) float or None
+        Tangential force history [N], updated; ``None`` compiles no friction.
+    """
+    pos = particles.pos
+    vel = particles.vel
+    radius = particles.radius
+    mass = particles.mass
+    H = cell.H
+    L = cell.L
+    pi = pairs.pi
+    pj = pairs.pj
+    shift = pairs.shift
+    Fc = pairs.Fc
+    Tc = pairs.Tc
+    kmc = pairs.kmc
+    model = laws.model
+    prm = laws.prm
+    E_star, G_star, E, beta, xi, mu = prm[P_E_STAR], prm[P_G_STAR], prm[P_E], prm[P_BETA], prm[P_XI], prm[P_MU]
     for c in prange(pi.shape[0]):
         i = pi[c]
         j = pj[c]
@@ -165,19 +181,47 @@ def pair_pass(pos, vel, omega, radius, mass, H, L, pi, pj, shift, ft, model, prm
 
 
 @njit(cache=True, parallel=True, fastmath=FASTMATH)
-def pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, ft, model, prm, sprm, dt,
-                     Fc, Tc, kmc):
+def pair_pass_sinter(particles, cell, pairs, laws, sprm, dt, omega, ft):
     """Pair forces with the full contact state machine of SPEC 3.3 (see :mod:`dem.sintering`):
-    cohesionless Kelvin-Voigt (state 0), Maxwell sintering contact (state 1, while sintering is
-    on: no tangential force, no moment), bonded Kelvin-Voigt with offset after sintering (state 2),
-    elastic bond with offset at the neck cap while sintering (state 3, ``cap = "stop"``).
+    cohesionless Kelvin-Voigt (``KV``), Maxwell sintering contact (``SINTERING``, while sintering
+    is on: no tangential force, no moment), bonded Kelvin-Voigt with offset after sintering
+    (``BONDED``), elastic bond with offset at the neck cap while sintering (``EQUILIBRIUM``,
+    ``cap = "stop"``). At the first step at the switch temperature (slot ``S_SWITCH_NOW``) every
+    contact in compression becomes a sintering contact carrying its elastic force over (force
+    continuity).
 
-    ``sprm`` slots: ``dem.sintering.S_*`` (the law and the cap among them). ``switch_now``: the
-    first step at the switch temperature, when every contact in compression becomes bonded
-    carrying its elastic force over (force continuity)."""
-    E_star, G_star, E, beta, xi, mu = prm[0], prm[1], prm[2], prm[3], prm[4], prm[5]
-    active = sprm[SN.S_ACTIVE] > 0.5
-    switch_now = sprm[SN.S_SWITCH_NOW] > 0.5
+    Parameters
+    ----------
+    particles, cell, pairs, laws : dem.layout.Particles, Cell, Pairs, Laws
+        The kernel state, as in :func:`pair_pass`; ``pairs.hist`` (M, N_HIST) is the full contact
+        history (columns ``H_*``), updated.
+    sprm : (N_SPRM,) float
+        Sintering parameters, slots ``dem.sintering.S_*`` (the law and the cap among them).
+    dt : float
+        Time step [s].
+    omega : (N, 3) float or None
+        Spins [1/s]; ``None`` compiles no rotation.
+    ft : array or None
+        Not ``None`` when friction is on (the tangential force lives in ``hist``).
+    """
+    pos = particles.pos
+    vel = particles.vel
+    radius = particles.radius
+    mass = particles.mass
+    H = cell.H
+    L = cell.L
+    pi = pairs.pi
+    pj = pairs.pj
+    shift = pairs.shift
+    Fc = pairs.Fc
+    Tc = pairs.Tc
+    kmc = pairs.kmc
+    hist = pairs.hist
+    model = laws.model
+    prm = laws.prm
+    E_star, G_star, E, beta, xi, mu = prm[P_E_STAR], prm[P_G_STAR], prm[P_E], prm[P_BETA], prm[P_XI], prm[P_MU]
+    active = sprm[SN.S_ACTIVE] != 0.0
+    switch_now = sprm[SN.S_SWITCH_NOW] != 0.0
     D_eff = sprm[SN.S_DEFF]
     gamma_s, sin_h, cos_h = sprm[SN.S_GAMMA], sprm[SN.S_SIN_HALF], sprm[SN.S_COS_HALF]
     law = int(sprm[SN.S_LAW])
@@ -190,14 +234,14 @@ def pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, f
         d = math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
         rs = radius[i] + radius[j]
         delta = rs - d
-        state = hist[c, 6]
-        if state < 0.5 and delta <= 0.0:
+        state = int(hist[c, H_STATE])
+        if state == KV and delta <= 0.0:
             Fc[c, 0] = 0.0
             Fc[c, 1] = 0.0
             Fc[c, 2] = 0.0
             kmc[c] = 0.0
             for a in range(3):
-                hist[c, a] = 0.0
+                hist[c, H_FT + a] = 0.0
             if omega is not None:
                 for a in range(6):
                     Tc[c, a] = 0.0
@@ -210,7 +254,7 @@ def pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, f
         m_eff = mass[i] * mass[j] / (mass[i] + mass[j])
         r_min = min(radius[i], radius[j])
         r_star = force_radius(law, r_min, r_eff)
-        a_max2 = (r_star * sin_h) ** 2
+        a_max2 = neck_cap_squared(r_star, sin_h)
         v0 = vel[j, 0] - vel[i, 0] + L[0, 0] * l0 + L[0, 1] * l1 + L[0, 2] * l2
         v1 = vel[j, 1] - vel[i, 1] + L[1, 0] * l0 + L[1, 1] * l1 + L[1, 2] * l2
         v2 = vel[j, 2] - vel[i, 2] + L[2, 0] * l0 + L[2, 1] * l1 + L[2, 2] * l2
@@ -228,94 +272,89 @@ def pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, f
         # a free thermal expansion (d' = r_i' + r_j') leaves the sintering dashpot unloaded
         delta_dot = -vn + rs * sprm[SN.S_RDOT]
         # --- state transitions ---
-        if active and state < 0.5:
+        if active and state == KV:
             # a contact becomes a sintering contact; at the switch it keeps its elastic force
             if switch_now:
                 Ne0, kn0, Ue0 = normal_elastic(model, delta, r_eff, E_star, E, beta)
-                hist[c, 3] = Ne0
+                hist[c, H_NM] = Ne0
             else:
-                hist[c, 3] = 0.0
-            hist[c, 4] = 0.0
-            hist[c, 7] = delta
+                hist[c, H_NM] = 0.0
+            hist[c, H_DV] = 0.0
+            hist[c, H_D0] = delta
             a2_0 = neck_law(law, 0.0, delta, delta, r_min, r_eff)
-            hist[c, 5] = a2_0 if (cap == SN.CAP_NONE or a2_0 <= a_max2) else a_max2
-            state = 1.0
-        elif active and state > 1.5 and state < 2.5:
+            hist[c, H_A2] = a2_0 if (cap == SN.CAP_NONE or a2_0 <= a_max2) else a_max2
+            state = SINTERING
+        elif active and state == BONDED:
             # re-heated bonded contact: back to the Maxwell law, force continuity
-            a_ = math.sqrt(hist[c, 5])
-            Neb, knb = bonded_elastic(model, delta - hist[c, 4], r_eff, a_, E_star, E, beta)
-            hist[c, 3] = Neb
-            state = 1.0
-        elif (not active) and state > 0.5 and state < 1.5:
-            state = 2.0
-        elif (not active) and state > 2.5:
-            state = 2.0  # equilibrium bond (cap "stop") cooled: the same bond, friction on again
-        hist[c, 6] = state
+            a_ = math.sqrt(hist[c, H_A2])
+            Neb, knb = bonded_elastic(model, delta - hist[c, H_DV], r_eff, a_, E_star, E, beta)
+            hist[c, H_NM] = Neb
+            state = SINTERING
+        elif (not active) and state == SINTERING:
+            state = BONDED
+        elif (not active) and state == EQUILIBRIUM:
+            state = BONDED  # equilibrium bond (cap "stop") cooled: the same bond, friction on again
+        hist[c, H_STATE] = float(state)
         F0 = 0.0
         F1 = 0.0
         F2 = 0.0
-        if state < 0.5:
+        if state == KV:
             # cohesionless Kelvin-Voigt (below the switch, never sintered)
             Ne, kn, Ue = normal_elastic(model, delta, r_eff, E_star, E, beta)
             cn = damping_coefficient(kn, m_eff, xi)
             N = kelvin_voigt_normal(Ne, cn, delta_dot)
             delta_t = delta
-        elif state < 1.5:
+        elif state == SINTERING:
             # Maxwell sintering contact
-            a2 = neck_law(law, hist[c, 5], delta, hist[c, 7], r_min, r_eff)
+            a2 = neck_law(law, hist[c, H_A2], delta, hist[c, H_D0], r_min, r_eff)
             if cap != SN.CAP_NONE and a2 > a_max2:
                 a2 = a_max2
-            hist[c, 5] = a2
+            hist[c, H_A2] = a2
             a = math.sqrt(a2)
-            d_e = delta - hist[c, 4]
-            if model == HERTZ:
-                kn = 2.0 * E_star * max(a, math.sqrt(r_eff * max(d_e, 0.0)))
-                if kn <= 0.0:
-                    kn = 2.0 * E_star * math.sqrt(r_eff * max(delta, 1e-12 * r_eff))
-            else:
-                kn = 4.0 * beta * E * r_eff
+            kn = maxwell_stiffness(model, a, delta - hist[c, H_DV], delta, r_eff, E_star, E, beta)
             eta = gb_viscosity(a, D_eff)
-            NM_old = hist[c, 3]
+            NM_old = hist[c, H_NM]
             NM = maxwell_update(NM_old, delta_dot, kn, eta, dt)
-            hist[c, 3] = NM
-            hist[c, 4] += delta_dot * dt - (NM - NM_old) / kn
+            hist[c, H_NM] = NM
+            hist[c, H_DV] += maxwell_viscous_increment(delta_dot, dt, NM, NM_old, kn)
             Fs = 0.0 if a2 >= a_max2 else sintering_force(a, r_star, gamma_s, sin_h, cos_h)
             cn = damping_coefficient(kn, m_eff, xi)
             # damping of the elastic part of the approach rate only: dN_M / (k_n dt)
-            N = NM - Fs + cn * (NM - NM_old) / (kn * dt)
+            N = maxwell_normal_force(NM, NM_old, Fs, cn, kn, dt)
             delta_t = -1.0  # no tangential force while sintering
             if cap == SN.CAP_STOP and a2 >= a_max2:
                 # equilibrium neck: an elastic bond from the next step on, its offset set so that
                 # it carries the Maxwell force (force continuity)
-                hist[c, 4] = delta - bonded_offset(model, NM, r_eff, a, E_star, E, beta)
-                hist[c, 6] = 3.0
+                hist[c, H_DV] = delta - bonded_offset(model, NM, r_eff, a, E_star, E, beta)
+                hist[c, H_STATE] = float(EQUILIBRIUM)
         else:
             # bonded: after sintering (state 2), or at the neck cap while sintering (state 3):
             # Kelvin-Voigt on the elastic overlap, tension allowed
-            a = math.sqrt(hist[c, 5])
-            Ne, kn = bonded_elastic(model, delta - hist[c, 4], r_eff, a, E_star, E, beta)
+            a = math.sqrt(hist[c, H_A2])
+            Ne, kn = bonded_elastic(model, delta - hist[c, H_DV], r_eff, a, E_star, E, beta)
             cn = damping_coefficient(kn, m_eff, xi)
-            N = Ne + cn * delta_dot
-            if sigma_t > 0.0 and N < -sigma_t * math.pi * a * a:
+            N = bonded_normal_force(Ne, cn, delta_dot)
+            if bond_broken(N, a, sigma_t):
                 # bond broken: a cohesionless contact from now on
-                hist[c, 6] = 0.0
+                hist[c, H_STATE] = float(KV)
                 N = 0.0
             # no tangential force while sintering (state 3)
-            delta_t = max(delta - hist[c, 4], a * a / r_eff) if state < 2.5 else -1.0
+            delta_t = max(delta - hist[c, H_DV], a * a / r_eff) if state == BONDED else -1.0
         F0 = N * n0
         F1 = N * n1
         F2 = N * n2
         if ft is not None:
             if delta_t > 0.0:
                 kt = mindlin_tangential_stiffness(delta_t, r_eff, G_star)
-                t0, t1, t2, slid = mindlin_tangential_update(hist[c, 0], hist[c, 1], hist[c, 2], n0, n1, n2,
+                t0, t1, t2, slid = mindlin_tangential_update(hist[c, H_FT], hist[c, H_FT + 1], hist[c, H_FT + 2],
+                                                             n0, n1, n2,
                                                              v0 - vn * n0, v1 - vn * n1, v2 - vn * n2,
                                                              kt, dt, mu, abs(N))
             else:
                 t0, t1, t2 = 0.0, 0.0, 0.0
-            hist[c, 0] = t0
-            hist[c, 1] = t1
-            hist[c, 2] = t2
+            hist[c, H_FT] = t0
+            hist[c, H_FT + 1] = t1
+            hist[c, H_FT + 2] = t2
             F0 += t0
             F1 += t1
             F2 += t2
@@ -360,12 +399,35 @@ def build_adjacency(n, pi, pj):
 
 
 @njit(cache=True)
-def measure_pairs(pos, radius, H, pi, pj, shift, ft, model, prm, Fc, S, diag):
+def measure_pairs(particles, cell, pairs, laws, scratch, ft):
     """Love-Weber sum and contact statistics from the pair forces of the current configuration.
+
     Every pair that carries a force counts (bonded contacts in tension included); the elastic
     energy is that of the Kelvin-Voigt spring on the geometric overlap (an estimate for sintering
-    contacts)."""
-    E_star, G_star, E, beta, mu = prm[0], prm[1], prm[2], prm[3], prm[5]
+    contacts).
+
+    Parameters
+    ----------
+    particles, cell, pairs, laws : dem.layout.Particles, Cell, Pairs, Laws
+        The kernel state after the pair pass (``pairs.Fc``).
+    scratch : dem.layout.Scratch
+        ``S`` gets ``sum f (x) l`` [N m] added; ``diag`` the elastic energy ``D_EEL`` [J], the
+        counts ``D_NC``, ``D_SLIDE`` and the largest relative overlap ``D_DMAX``.
+    ft : (M, 3) float or None
+        Tangential force history [N]; ``None`` without friction.
+    """
+    pos = particles.pos
+    radius = particles.radius
+    H = cell.H
+    pi = pairs.pi
+    pj = pairs.pj
+    shift = pairs.shift
+    Fc = pairs.Fc
+    model = laws.model
+    prm = laws.prm
+    S = scratch.S
+    diag = scratch.diag
+    E_star, G_star, E, beta, mu = prm[P_E_STAR], prm[P_G_STAR], prm[P_E], prm[P_BETA], prm[P_MU]
     for c in range(pi.shape[0]):
         if Fc[c, 0] == 0.0 and Fc[c, 1] == 0.0 and Fc[c, 2] == 0.0:
             continue
@@ -399,9 +461,23 @@ def measure_pairs(pos, radius, H, pi, pj, shift, ft, model, prm, Fc, S, diag):
 
 
 @njit(cache=True)
-def cell_stress(pos, H, pi, pj, shift, Fc, S):
-    """Love-Weber sum ``S = sum_c f (x) l`` (tension positive, like :func:`measure_pairs`) over every
-    pair that carries a force; nothing else. Used by the cell servo every step."""
+def cell_stress(particles, cell, pairs, S):
+    """Love-Weber sum ``S = sum_c f (x) l`` (tension positive, like :func:`measure_pairs`) over
+    every pair that carries a force; nothing else. Used by the cell servo every step.
+
+    Parameters
+    ----------
+    particles, cell, pairs : dem.layout.Particles, Cell, Pairs
+        The kernel state after the pair pass.
+    S : (3, 3) float
+        Overwritten with the sum [N m].
+    """
+    pos = particles.pos
+    H = cell.H
+    pi = pairs.pi
+    pj = pairs.pj
+    shift = pairs.shift
+    Fc = pairs.Fc
     for a in range(3):
         for b in range(3):
             S[a, b] = 0.0
@@ -453,7 +529,7 @@ def cell_servo_update(cservo, Sc, H, L, dt):
             cservo[CS_SUM + k] += sig
             if b != a:
                 cservo[CS_SUM + 3 * b + a] += sig
-            if cservo[CS_MASK + k] < 0.5:
+            if cservo[CS_MASK + k] == 0.0:
                 continue
             f = (1.0 - alpha) * cservo[CS_FILT + k] + alpha * sig
             cservo[CS_FILT + k] = f
@@ -494,14 +570,44 @@ def wall_gap(px, py, pz, r, kind, wpt, wnrm, wrad, w):
 
 
 @njit(cache=True)
-def wall_forces(pos, vel, omega, radius, mass, wkind, wpt, wnrm, wrad, wvel, wall_ft, model, prm, dt,
-                force, torque, wforce, measure, S, diag):
-    """Particle-wall contacts (rigid walls), added to ``force``/``torque``: planes (``wnrm`` = unit
-    normal into the domain) and the inside of cylinders (axis through ``wpt`` along ``wnrm``, radius
-    ``wrad``). ``wforce[w, 0:3]`` is the force on wall ``w``, ``wforce[w, 3]`` the sum of the normal
-    force magnitudes on it. With ``measure`` the Love-Weber sum ``S`` and ``diag`` are updated."""
-    E, beta, xi, mu = prm[2], prm[3], prm[4], prm[5]
-    E_star_w, G_star_w = prm[6], prm[7]
+def wall_forces(particles, walls, laws, dt, measure, scratch, omega, wall_ft):
+    """Particle-wall contacts (rigid walls, Kelvin-Voigt of SPEC 3.1), added to ``particles.force``
+    and ``particles.torque``: planes (``walls.normal`` = unit normal into the domain) and the inside
+    of cylinders (axis through ``walls.point`` along ``walls.normal``, radius ``walls.radius``).
+
+    Parameters
+    ----------
+    particles, walls, laws : dem.layout.Particles, Walls, Laws
+        The kernel state; ``walls.force[w, 0:3]`` gets the force on wall ``w`` [N],
+        ``walls.force[w, WF_NORMAL]`` the sum of the normal force magnitudes on it [N].
+    dt : float
+        Time step [s].
+    measure : bool
+        Whether to add to the Love-Weber sum ``scratch.S`` and to ``scratch.diag``.
+    scratch : dem.layout.Scratch
+    omega : (N, 3) float or None
+        Spins [1/s]; ``None`` compiles no rotation.
+    wall_ft : (N, W, 3) float or None
+        Tangential force history of the wall contacts [N]; ``None`` compiles no friction.
+    """
+    pos = particles.pos
+    vel = particles.vel
+    radius = particles.radius
+    mass = particles.mass
+    force = particles.force
+    torque = particles.torque
+    wkind = walls.kind
+    wpt = walls.point
+    wnrm = walls.normal
+    wrad = walls.radius
+    wvel = walls.velocity
+    wforce = walls.force
+    model = laws.model
+    prm = laws.prm
+    S = scratch.S
+    diag = scratch.diag
+    E, beta, xi, mu = prm[P_E], prm[P_BETA], prm[P_XI], prm[P_MU]
+    E_star_w, G_star_w = prm[P_E_STAR_WALL], prm[P_G_STAR_WALL]
     nw = wkind.shape[0]
     for w in range(nw):
         for a in range(4):
@@ -557,7 +663,7 @@ def wall_forces(pos, vel, omega, radius, mass, wkind, wpt, wnrm, wrad, wvel, wal
             wforce[w, 0] += F0
             wforce[w, 1] += F1
             wforce[w, 2] += F2
-            wforce[w, 3] += N
+            wforce[w, WF_NORMAL] += N
             km = kn / mass[p]
             if km > diag[D_KM]:
                 diag[D_KM] = km
@@ -576,14 +682,43 @@ def wall_forces(pos, vel, omega, radius, mass, wkind, wpt, wnrm, wrad, wvel, wal
 
 
 @njit(cache=True, parallel=True)
-def gather_integrate(dt, pos, vel, omega, mass, inertia, fbase, adj_start, adj_ent, Fc, Tc, L, Fm,
-                     pos_ref, force, torque, ke_p, u_p, vdamp):
+def gather_integrate(dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega):
     """Per particle, in parallel: sum the pair forces in a fixed order (deterministic for any thread
     count) onto ``fbase`` (external + wall forces), then the leap-frog (central difference) update
-    of velocity, spin and position. ``ke_p[p]``: kinetic energy at mid-step velocities
-    ``(v_old + v_new)/2``; ``u_p[p]``: squared non-affine displacement ``|x - Fm x_ref|^2`` since
-    the last neighbour-list build (``Fm = H H_ref^-1``). ``vdamp`` < 1 multiplies the new
-    velocities (background damping, used only to generate packings; 1 in physical runs)."""
+    of velocity, spin and position.
+
+    Parameters
+    ----------
+    dt : float
+        Time step [s].
+    particles, pairs : dem.layout.Particles, Pairs
+        The kernel state (``particles.force`` gets the total force [N]).
+    L : (3, 3) float
+        Velocity gradient of the cell [1/s].
+    Fm : (3, 3) float
+        ``H_{n+1} H_ref^-1``, the deformation since the last neighbour-list build [-].
+    fbase : (N, 3) float
+        External plus wall forces [N].
+    ke_p, u_p : (N,) float
+        Get the kinetic energy at mid-step velocities ``(v_old + v_new)/2`` [J] and the squared
+        non-affine displacement ``|x - Fm x_ref|^2`` since the last build [m^2].
+    vdamp : float
+        Factor < 1 on the new velocities (background damping, used only to generate packings;
+        1 in physical runs).
+    omega : (N, 3) float or None
+        Spins [1/s]; ``None`` compiles no rotation.
+    """
+    pos = particles.pos
+    vel = particles.vel
+    mass = particles.mass
+    inertia = particles.inertia
+    force = particles.force
+    torque = particles.torque
+    adj_start = pairs.adj_start
+    adj_ent = pairs.adj_ent
+    Fc = pairs.Fc
+    Tc = pairs.Tc
+    pos_ref = pairs.pos_ref
     for p in prange(pos.shape[0]):
         f0 = fbase[p, 0]
         f1 = fbase[p, 1]
@@ -647,43 +782,86 @@ def gather_integrate(dt, pos, vel, omega, mass, inertia, fbase, adj_start, adj_e
 
 
 @njit(cache=True)
-def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
-            H, L, pi, pj, shift, ft, adj_start, adj_ent,
-            wkind, wpt, wnrm, wrad, wvel, wall_ft,
-            model, prm, servo, pos_ref, H_ref, skin, ke_limit,
-            Fc, Tc, kmc, force, torque, wforce, S, diag, work, vdamp,
-            radius0, thermal, hist, sprm, cservo, Sc):
+def advance(nsteps, t, dt, skin, ke_limit, vdamp, particles, cell, pairs, walls, laws, scratch,
+            omega, ft, wall_ft, sprm):
     """Run up to ``nsteps`` leap-frog steps.
 
     Stops early when the Verlet list must be rebuilt (non-affine displacement plus affine pair
     stretch exceeds the skin) or when the state turns bad (NaN, kinetic energy above
-    ``ke_limit``). Returns ``(steps_done, t, code)`` with codes DONE, REBUILD, NAN, RUNAWAY.
-    When the call runs to the end, ``S`` and ``diag`` describe the forces of its last step;
-    ``diag[D_KM]`` is the stiffest ``k_n/m_eff`` seen in the last step in any case.
+    ``ke_limit``). When the call runs to the end, ``scratch.S`` and ``scratch.diag`` describe the
+    forces of its last step; ``diag[D_KM]`` is the stiffest ``k_n/m_eff`` seen in the last step in
+    any case.
 
-    ``servo`` = (wall, area, p_start, p_end, t_start, t_end, v_max, band, alpha): a pressure-controlled
-    plane wall moving along its normal; its velocity relaxes each step by the fraction ``alpha``
-    towards ``v = v_max clip((p_target - p_meas)/band, -1, 1)`` (a first-order filter that keeps the
-    contact dashpots from driving the servo into chatter),
-    ``p_target`` ramping linearly from ``p_start`` at ``t_start`` to ``p_end`` at ``t_end``;
-    ``wall < 0`` disables it. ``ext_force`` (N,3) is a constant external force on each particle.
-    ``work`` is scratch space of shape (2, N); ``vdamp`` see :func:`gather_integrate`.
+    Pressure servo (``walls.servo``, slots ``SV_*``): a pressure-controlled plane wall moving along
+    its normal; its velocity relaxes each step by the fraction ``SV_ALPHA`` towards
+    ``v = v_max clip((p_target - p_meas) / band, -1, 1)`` (a first-order filter that keeps the
+    contact dashpots from driving the servo into chatter), ``p_target`` ramping linearly from
+    ``SV_P_START`` at ``SV_T_START`` to ``SV_P_END`` at ``SV_T_END``; ``SV_WALL < 0`` disables it.
 
-    Temperature (SPEC 3.2): ``thermal`` = (alpha, T_0, T_a, t_a, T_rate); the temperature is
-    ``T_a + T_rate (t - t_a)`` and every radius ``radius0 (1 + alpha (T - T_0))``, updated each
-    step (``radius`` holds the current radii). Sintering (SPEC 3.3): with ``sprm`` not None the
-    pair forces come from :func:`pair_pass_sinter` on the full ``hist``; the slots
-    ``dem.sintering.S_D0_GB, S_DH_R, S_TIME_SCALING, S_T_SWITCH, S_SWITCHED`` give ``D_eff(T)``
-    scaled by the time scaling (into ``S_DEFF``), the switch temperature and whether the switch
-    has happened; ``S_RDOT`` gets the thermal growth rate ``r'/r`` of the radii.
+    Temperature (SPEC 3.2, ``laws.thermal``, slots ``TH_*``): ``T = T_a + T_rate (t - t_a)`` and
+    every radius ``radius0 (1 + alpha (T - T_0))``, updated each step (``particles.radius`` holds
+    the current radii). Sintering (SPEC 3.3): with ``sprm`` not None the pair forces come from
+    :func:`pair_pass_sinter` on the full ``pairs.hist``; the slots ``dem.sintering.S_D0_GB,
+    S_DH_R, S_TIME_SCALING, S_T_SWITCH, S_SWITCHED`` give ``D_eff(T)`` scaled by the time scaling
+    (into ``S_DEFF``), the switch temperature and whether the switch has happened; ``S_RDOT`` gets
+    the thermal growth rate ``r'/r`` of the radii.
 
-    Cell servo (periodic cells): with ``cservo[CS_ACTIVE] = 1`` the stress-controlled components of
-    ``L`` are updated at the end of every step by :func:`cell_servo_update` from the Love-Weber
-    stress of that step (``Sc`` is scratch space, 3x3), so that the next step deforms the cell
-    consistently with its particles.
+    Cell servo (periodic cells, ``cell.servo``, slots ``CS_*``): with ``CS_ACTIVE`` on, the
+    stress-controlled components of ``cell.L`` are updated at the end of every step by
+    :func:`cell_servo_update` from the Love-Weber stress of that step, so that the next step
+    deforms the cell consistently with its particles.
+
+    Parameters
+    ----------
+    nsteps : int
+        Largest number of steps.
+    t, dt : float
+        Time at the start and step [s].
+    skin : float
+        Verlet skin [m].
+    ke_limit : float
+        Kinetic energy above which the run counts as blown up [J].
+    vdamp : float
+        Velocity factor per step (background damping), see :func:`gather_integrate`.
+    particles, cell, pairs, walls, laws, scratch : dem.layout structures
+        The kernel state (updated in place).
+    omega, ft, wall_ft, sprm : array or None
+        Spins (N, 3) [1/s], tangential force history of pairs (M, 3) and walls (N, W, 3) [N],
+        sintering parameters; ``None`` compiles the kernel without rotation, friction or
+        sintering.
+
+    Returns
+    -------
+    steps_done : int
+    t : float
+        Time at the end [s].
+    code : int
+        ``DONE``, ``REBUILD``, ``NAN`` or ``RUNAWAY``.
     """
+    pos = particles.pos
+    radius = particles.radius
+    radius0 = particles.radius0
+    force = particles.force
+    ext_force = particles.ext_force
+    torque = particles.torque
+    H = cell.H
+    L = cell.L
+    cservo = cell.servo
+    kmc = pairs.kmc
+    H_ref = pairs.H_ref
+    wkind = walls.kind
+    wpt = walls.point
+    wnrm = walls.normal
+    wvel = walls.velocity
+    wforce = walls.force
+    servo = walls.servo
+    thermal = laws.thermal
+    S = scratch.S
+    diag = scratch.diag
+    work = scratch.work
+    Sc = scratch.Sc
     n = pos.shape[0]
-    sw = int(servo[0])
+    sw = int(servo[SV_WALL])
     rmax = radius.max()
     pair_range = 2.0 * rmax + skin
     Href_inv = inv3(H_ref)
@@ -691,8 +869,8 @@ def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
     Hn = np.empty((3, 3))
     ke_p = work[0]
     u_p = work[1]
-    walls = wkind.shape[0] > 0
-    fbase = force if walls else ext_force
+    has_walls = wkind.shape[0] > 0
+    fbase = force if has_walls else ext_force
     for step in range(nsteps):
         measure = step == nsteps - 1
         for k in range(N_DIAG):
@@ -708,59 +886,58 @@ def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
                 e = Fm[a, b] - (1.0 if a == b else 0.0)
                 stretch += e * e
         stretch = math.sqrt(stretch) * pair_range
-        T = thermal[2] + thermal[4] * (t - thermal[3])
-        scale = 1.0 + thermal[0] * (T - thermal[1])
+        T = thermal[TH_TA] + thermal[TH_RATE] * (t - thermal[TH_TIME_A])
+        scale = 1.0 + thermal[TH_ALPHA] * (T - thermal[TH_T0])
         for p in range(n):
             radius[p] = radius0[p] * scale
         if sprm is not None:
             active = T >= sprm[SN.S_T_SWITCH]
             sprm[SN.S_ACTIVE] = 1.0 if active else 0.0
-            sprm[SN.S_SWITCH_NOW] = 1.0 if (active and sprm[SN.S_SWITCHED] < 0.5) else 0.0
-            sprm[SN.S_DEFF] = sprm[SN.S_TIME_SCALING] * sprm[SN.S_D0_GB] * math.exp(-sprm[SN.S_DH_R] / T) / T
-            sprm[SN.S_RDOT] = thermal[0] * thermal[4] / scale  # r'/r
-            pair_pass_sinter(pos, vel, omega, radius, mass, H, L, pi, pj, shift, hist, ft, model, prm, sprm, dt,
-                             Fc, Tc, kmc)
+            sprm[SN.S_SWITCH_NOW] = 1.0 if (active and sprm[SN.S_SWITCHED] == 0.0) else 0.0
+            sprm[SN.S_DEFF] = effective_diffusivity(T, sprm[SN.S_D0_GB], sprm[SN.S_DH_R], sprm[SN.S_TIME_SCALING])
+            sprm[SN.S_RDOT] = thermal[TH_ALPHA] * thermal[TH_RATE] / scale  # r'/r
+            pair_pass_sinter(particles, cell, pairs, laws, sprm, dt, omega, ft)
             if active:
                 sprm[SN.S_SWITCHED] = 1.0
         else:
-            pair_pass(pos, vel, omega, radius, mass, H, L, pi, pj, shift, ft, model, prm, dt, Fc, Tc, kmc)
+            pair_pass(particles, cell, pairs, laws, dt, omega, ft)
         if measure:
             for a in range(3):
                 for b in range(3):
                     S[a, b] = 0.0
-            measure_pairs(pos, radius, H, pi, pj, shift, ft, model, prm, Fc, S, diag)
+            measure_pairs(particles, cell, pairs, laws, scratch, ft)
         if omega is not None:
             for p in range(n):
                 for a in range(3):
                     torque[p, a] = 0.0
-        if walls:
+        if has_walls:
             for p in range(n):
                 for a in range(3):
                     force[p, a] = ext_force[p, a]
-            wall_forces(pos, vel, omega, radius, mass, wkind, wpt, wnrm, wrad, wvel, wall_ft, model, prm, dt,
-                        force, torque, wforce, measure, S, diag)
+            wall_forces(particles, walls, laws, dt, measure, scratch, omega, wall_ft)
         # pressure-controlled wall
         if sw >= 0:
-            p_meas = -(wforce[sw, 0] * wnrm[sw, 0] + wforce[sw, 1] * wnrm[sw, 1] + wforce[sw, 2] * wnrm[sw, 2]) / servo[1]
-            t0, t1 = servo[4], servo[5]
+            p_meas = -(wforce[sw, 0] * wnrm[sw, 0] + wforce[sw, 1] * wnrm[sw, 1]
+                       + wforce[sw, 2] * wnrm[sw, 2]) / servo[SV_AREA]
+            t0, t1 = servo[SV_T_START], servo[SV_T_END]
+            p0, p1 = servo[SV_P_START], servo[SV_P_END]
             if t >= t1 or t1 <= t0:
-                p_tgt = servo[3]
+                p_tgt = p1
             elif t <= t0:
-                p_tgt = servo[2]
+                p_tgt = p0
             else:
-                p_tgt = servo[2] + (servo[3] - servo[2]) * (t - t0) / (t1 - t0)
-            u = (p_tgt - p_meas) / servo[7]
+                p_tgt = p0 + (p1 - p0) * (t - t0) / (t1 - t0)
+            u = (p_tgt - p_meas) / servo[SV_BAND]
             if u > 1.0:
                 u = 1.0
             elif u < -1.0:
                 u = -1.0
-            alpha = servo[8]
+            alpha = servo[SV_ALPHA]
             for a in range(3):
-                wvel[sw, a] = (1.0 - alpha) * wvel[sw, a] + alpha * servo[6] * u * wnrm[sw, a]
+                wvel[sw, a] = (1.0 - alpha) * wvel[sw, a] + alpha * servo[SV_V_MAX] * u * wnrm[sw, a]
             diag[D_SERVO_P] = p_meas
             diag[D_SERVO_T] = p_tgt
-        gather_integrate(dt, pos, vel, omega, mass, inertia, fbase, adj_start, adj_ent, Fc, Tc, L, Fm,
-                         pos_ref, force, torque, ke_p, u_p, vdamp)
+        gather_integrate(dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega)
         ke = 0.0
         umax2 = 0.0
         for p in range(n):
@@ -775,8 +952,8 @@ def advance(nsteps, t, dt, pos, vel, omega, radius, mass, inertia, ext_force,
             for b in range(3):
                 H[a, b] = Hn[a, b]
         t += dt
-        if cservo[CS_ACTIVE] > 0.5:
-            cell_stress(pos, H, pi, pj, shift, Fc, Sc)
+        if cservo[CS_ACTIVE] != 0.0:
+            cell_stress(particles, cell, pairs, Sc)
             cell_servo_update(cservo, Sc, H, L, dt)
         if not (math.isfinite(ke) and math.isfinite(umax2)):
             _km(kmc, diag)
@@ -852,8 +1029,7 @@ def _power_iteration(x, y, inv_sqm, pi, pj, nrm, w, wblk, iters):
 
 
 @njit(cache=True)
-def spectral_radii(pos, radius, mass, H, pi, pj, shift, kmc, wkind, wpt, wnrm, wrad, model, prm,
-                   xk, xc, iters):
+def spectral_radii(particles, cell, pairs, walls, laws, xk, xc, iters):
     """Sharp estimates of the largest eigenvalues of ``M^-1 K`` and ``M^-1 C`` (normal contact
     stiffness and damping of the contacts present, particle-particle with ``k_n = kmc m_eff`` as
     used in the last step and particle-wall recomputed here), by ``iters`` power iterations each
@@ -866,9 +1042,40 @@ def spectral_radii(pos, radius, mass, H, pi, pj, shift, kmc, wkind, wpt, wnrm, w
 
     A Maxwell contact enters with its full elastic stiffness and damping; over a step its exact
     update relaxes both by ``(1 - e^-x) / x`` (``x = dt k_n / eta``), so the estimate is conservative
-    for contacts in the viscous regime (``x >> 1``) and sharp in the elastic one."""
-    xi = prm[4]
-    E, beta, E_star_w = prm[2], prm[3], prm[6]
+    for contacts in the viscous regime (``x >> 1``) and sharp in the elastic one.
+
+    Parameters
+    ----------
+    particles, cell, pairs, walls, laws : dem.layout structures
+        The kernel state after a step (``pairs.kmc`` as that step left it).
+    xk, xc : (3 N,) float
+        Start vectors, overwritten with the last iterates.
+    iters : int
+        Power iterations per estimate.
+
+    Returns
+    -------
+    lam_K : float
+        Largest eigenvalue of ``M^-1 K`` [1/s^2].
+    lam_C : float
+        Largest eigenvalue of ``M^-1 C`` [1/s].
+    """
+    pos = particles.pos
+    radius = particles.radius
+    mass = particles.mass
+    H = cell.H
+    pi = pairs.pi
+    pj = pairs.pj
+    shift = pairs.shift
+    kmc = pairs.kmc
+    wkind = walls.kind
+    wpt = walls.point
+    wnrm = walls.normal
+    wrad = walls.radius
+    model = laws.model
+    prm = laws.prm
+    xi = prm[P_XI]
+    E, beta, E_star_w = prm[P_E], prm[P_BETA], prm[P_E_STAR_WALL]
     nc = pi.shape[0]
     n = pos.shape[0]
     cnt = 0
