@@ -242,8 +242,8 @@ def core_union_solid_fraction(sim, margin, spacing=None):
 
     A die of a few hundred particles has a wall layer in which the spheres cannot fill the space
     next to the flat punches and the die wall (the porosity of a packing rises towards a wall over
-    about one diameter). Within one diameter of a wall lies about 40 % of a 120 um die of 300
-    particles of 15 um, but a negligible part of the paper's 120 mm specimen. The core excludes
+    about one diameter). Within one diameter of a wall lies two thirds of a 120 um die 70 um high
+    with 300 particles of 15 um, but a negligible part of the paper's 120 mm specimen. The core excludes
     that layer and is the die's measure of the bulk density; the whole die stays the measure of the
     die itself. Like the whole-die fraction it lies in [0, 1].
 
