@@ -127,7 +127,7 @@ def grow_radii(sim, radius_solid0: np.ndarray, chunk_time: float, mode: str = "g
             m = sim.material
             kn = _maxwell_stiffnesses(sim.model, a, delta - h[c, SN.H_DV], delta, r_eff, m.E_star,
                                       m.youngs_modulus, m.stiffness_scaling)
-            eta = np.pi * a ** 4 / (8.0 * float(sim.sprm[SN.S_DEFF]))
+            eta = _viscosities(a, float(sim.sprm[SN.S_DEFF]))
             rate = dd[c] / chunk_time
             with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
                 x = np.where(eta > 0, chunk_time * kn / np.where(eta > 0, eta, 1.0), np.inf)
@@ -137,6 +137,15 @@ def grow_radii(sim, radius_solid0: np.ndarray, chunk_time: float, mode: str = "g
     sim.radius0 = r_new / th  # a new array: the packing's radii (often the same array) stay as they are
     sim.radius[:] = r_new
     return float(np.max(sim.radius0 / radius_solid0) - 1.0)
+
+
+@njit(cache=True)
+def _viscosities(a, D_eff):
+    """:func:`dem.sintering.gb_viscosity` (Eq. 14) of each listed contact [N s/m]."""
+    eta = np.empty(a.shape[0])
+    for q in range(a.shape[0]):
+        eta[q] = SN.gb_viscosity(a[q], D_eff)
+    return eta
 
 
 @njit(cache=True)

@@ -38,7 +38,7 @@ from dem.material import T_ROOM, T_SINTER, Material, get_material
 from dem.scenes import VERSION, periodic_packing
 from dem import kernels as K
 from dem.versions import library_versions
-from dem.sintering import DEFAULT_CAP, DEFAULT_LAW
+from dem.sintering import DEFAULT_CAP, DEFAULT_LAW, KV
 from dem.simulation import SETTLE_FORCE_RATIO, ContactModel, Simulation
 from dem.recording import Recorder
 from dem.time_scaling import TimeScalingController, inertia_number
@@ -488,7 +488,7 @@ class RVE:
             thermal = math.log((1 + alpha * (T_now - T_ROOM)) / (1 + alpha * (T_rec - T_ROOM)))
             D_rec = _log_rate(H_rec, sim.H, dt_rec) - thermal / dt_rec * np.eye(3)
             state, NM, dv, a2 = sim.contact_state()
-            neck = a2[state > 0.5]
+            neck = a2[state != KV]  # every contact that has sintered (dem.sintering states)
             S_mean = S_acc / max(n_acc, 1)
             tgt_mean = tgt_acc / max(n_acc, 1)
             err = float(np.abs(np.where(control.stress_mask, S_mean - tgt_mean, 0.0)).max()) / p_ref

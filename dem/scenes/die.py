@@ -9,6 +9,7 @@ import numpy as np
 import xarray as xr
 
 from .. import kernels as K
+from ..layout import SV_V_MAX
 from ..material import Material, get_material
 from ..particle_output import ParticleOutput
 from ..recording import Recorder
@@ -135,7 +136,7 @@ def run(params: DieParams, material: Material | None = None, contact: ContactMod
             sim.run(min(n, 2000))
             # cap the punch speed from the inertia number at the current target pressure
             p_t = max(sim.diag[K.D_SERVO_T], 0.05 * pressure)
-            sim.servo[6] = 3.0 * inertia_target / d_mean * math.sqrt(p_t / rho_s) * (sim.walls.point[1, 2] - sim.walls.point[0, 2])
+            sim.servo[SV_V_MAX] = 3.0 * inertia_target / d_mean * math.sqrt(p_t / rho_s) * (sim.walls.point[1, 2] - sim.walls.point[0, 2])
         h, V, top, bot, wall = _die_state(sim, R)
         rate = (h - h_prev) / max(sim.t - t_prev, 1e-300) / h
         h_prev, t_prev = h, sim.t

@@ -16,6 +16,7 @@ from ..particle_output import ParticleOutput
 from ..recording import Recorder
 from ..schedule import DEFAULT_HOLD, DEFAULT_RAMP_TIME, DEFAULT_RATE_K_PER_MIN, ProcessSchedule
 from ..simulation import ContactModel, Simulation
+from ..sintering import KV
 from ..time_scaling import LogRateWindow, TimeScalingController, inertia_number
 from ._common import progress_bar, provenance
 from . import common_params as P
@@ -315,7 +316,7 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
         if k_rec < len(t_rec) and t_phys >= t_rec[k_rec] * (1 - 1e-9):
             T_now = sim.temperature()
             state, NM, dv, a = sim.contact_state()
-            bonded = state > 0.5
+            bonded = state != KV  # every contact that has sintered (dem.sintering states)
             rec.append(t=t_phys, stage=st.name, T=T_now, p=p_b, top=top, bottom=bot, wall=wall,
                        density=m_solid / (float(material.theoretical_density(T_now)) * V),
                        solid=(sim.solid_volume() - sim.overlap_volume()) / V,
