@@ -82,6 +82,13 @@ def test_parabola_minimum_is_exact_for_a_parabola_and_falls_back_otherwise():
     ({"sensitivity": [{"point_times": "hold"}]}, "sensitivity[0].name", "missing"),
     ({"sensitivity": [{"name": "x"}]}, "sensitivity[0]", "changes nothing"),
     ({"sensitivity": [{"name": "x", "heating_rate": 10.0}]}, "sensitivity[0].heating_rate", "unknown key"),
+    ({"sensitivity": [{"name": "x", "material": {"dH_gb": 150e3}}]}, "sensitivity[0].material.dH_gb",
+     "fitted parameter"),
+    ({"sensitivity": [{"name": "x", "material": {"surface_energy": -1.0}}]}, "sensitivity[0].material.surface_energy",
+     "> 0"),
+    ({"sensitivity": [{"name": "x", "material": {"surface_enrgy": 3.0}}]}, "sensitivity[0].material.surface_enrgy",
+     "surface_energy"),
+    ({"sensitivity": [{"name": "x", "material": {}}]}, "sensitivity[0].material", "empty"),
     ({"calibraton": {}}, "calibraton", "calibration"),
 ])
 def test_bad_calibration_input_names_the_key(cfg, key, text):
@@ -89,6 +96,19 @@ def test_bad_calibration_input_names_the_key(cfg, key, text):
         load_calibration(cfg)
     assert e.value.key == key
     assert text in str(e.value)
+
+
+def test_a_material_alternative_changes_that_field_of_its_runs_only(tmp_path):
+    from workflows.calibrate import Calibrator
+    cfg = load_calibration({"sensitivity": [{"name": "gamma x2", "material": {"surface_energy": 3.14}}]})
+    case = cfg.sensitivity[0]
+    assert case["material"] == {"surface_energy": 3.14}
+    cal = Calibrator(cfg, tmp_path / "cal")
+    alt = cal.run_params(150e3, 30e6, case, 0)["material"]
+    main = cal.run_params(150e3, 30e6, {"name": "main"}, 0)["material"]
+    assert alt == {**main, "surface_energy": 3.14} and main.get("surface_energy") is None
+    assert alt["dH_gb"] == main["dH_gb"] == 150e3  # the fitted parameter is the trial's
+    assert cal._memo_key(30e6, case, {}) != cal._memo_key(30e6, {"name": "main"}, {})  # other runs
 
 
 def test_the_command_line_refuses_bad_input_with_status_2_before_any_work(tmp_path, capsys):

@@ -271,7 +271,7 @@ def load_calibration(source=None, overrides: dict | None = None) -> CalibrationC
                           "die_diameter": v.get("die_diameter", 200e-6), "seeds": list(v.get("seeds", [0]))}
     kw["cluster"] = dict(vals["cluster"])
     if sens_in is not None:
-        kw["sensitivity"] = tuple(_check_sensitivity(path, sens_in, material))
+        kw["sensitivity"] = tuple(_check_sensitivity(path, sens_in, mat, kw.get("parameter", "dH_gb")))
     cc = CalibrationConfig(path=str(path) if path else None, text=text, material_source=material_source, **kw)
     _check_points(cc, path)
     return cc
@@ -284,7 +284,7 @@ def _packing_of(d: dict) -> dict:
     return pk
 
 
-def _check_sensitivity(path, items, material) -> list[dict]:
+def _check_sensitivity(path, items, material_table, parameter) -> list[dict]:
     from .workflow import _check_protocol
     if not isinstance(items, list) or not all(isinstance(x, dict) for x in items):
         raise _fail(path, "sensitivity", items, "must be an array of tables ([[sensitivity]] with name = ...)")
@@ -294,22 +294,35 @@ def _check_sensitivity(path, items, material) -> list[dict]:
              "mass_conservation": schema["contact"]["mass_conservation"],
              **{k: schema["die"][k] for k in PACKING_KEYS},
              **{k: schema["protocol"][k] for k in PROTOCOL_KEYS}}
-    from .workflow import _check_table
+    from .workflow import _check_table, _material_of
     out, names = [], set()
     for i, item in enumerate(items):
         label = f"sensitivity[{i}]"
-        vals = _check_table(path, label, item, rules)
+        mat_over = item.get("material") if isinstance(item, dict) else None
+        vals = _check_table(path, label, {k: v for k, v in item.items() if k != "material"}, rules)
+        if mat_over is not None:
+            # a second parameter: the search again with other material values (the fitted one excluded)
+            mo = _check_table(path, f"{label}.material", mat_over, schema["material"], celsius={"melting_point"})
+            if "preset" in mo or "file" in mo:
+                raise _fail(path, f"{label}.material", mat_over, "changes material fields only (no preset or file)")
+            if parameter in mo:
+                raise _fail(path, f"{label}.material.{parameter}", mo[parameter],
+                            "is the fitted parameter: every alternative fits it again")
+            if not mo:
+                raise _fail(path, f"{label}.material", mat_over, "is empty: give the material fields it changes")
+            _material_of(path, f"{label}.material", {**material_table, **mo})
+            vals["material"] = mo
         if "name" not in vals:
             raise _fail(path, f"{label}.name", None, "missing: every alternative has a name")
         if vals["name"] in names:
             raise _fail(path, f"{label}.name", vals["name"], "is used twice")
         if len(vals) == 1:
             raise _fail(path, label, item, "changes nothing: give point_times, measure, mass_conservation, a packing "
-                        "or a protocol key")
+                        "or a protocol key, or a [material] table of fields")
         names.add(vals["name"])
         prot = {k: vals[k] for k in PROTOCOL_KEYS if k in vals}
         if prot:
-            _check_protocol(path, label, prot, material)
+            _check_protocol(path, label, prot, _material_of(path, "material", material_table))
         out.append(vals)
     return out
 
@@ -460,7 +473,8 @@ class Calibrator:
         prot = {**cfg.protocol, "pressure": float(pressure), **{k: case[k] for k in PROTOCOL_KEYS if k in case}}
         pk = {**cfg.packing, **_packing_of(case)}
         return {"n_particles": int(n_particles or cfg.n_particles), "die_diameter": float(die_diameter or cfg.die_diameter),
-                "seed": int(seed), "packing": pk, "material": {**cfg.material, cfg.parameter: float(value)},
+                "seed": int(seed), "packing": pk,
+                "material": {**cfg.material, **case.get("material", {}), cfg.parameter: float(value)},
                 "protocol": prot, "sintering_law": cfg.law, "neck_cap": cfg.cap,
                 "mass_conservation": bool(case.get("mass_conservation", cfg.mass_conservation)),
                 "numerics": dict(cfg.numerics)}
@@ -664,7 +678,10 @@ def _calibrate(cfg, out, client, retries, progress, sensitivity, verification, s
 
 
 def _changes(case):
-    return {k: v for k, v in case.items() if k != "name"}
+    """What an alternative changes, flat: ``{"point_times": "hold", "material.surface_energy": 0.785}``."""
+    out = {k: v for k, v in case.items() if k not in ("name", "material")}
+    out.update({f"material.{k}": v for k, v in case.get("material", {}).items()})
+    return out
 
 
 def _trial_summary(t: Trial) -> dict:

@@ -150,7 +150,9 @@ def make_calibration_report(out, cal, fit, held, paper, per_pressure, summary) -
           f"any trial: {summary['max_measure']:.4f}; it cannot pass 1). Points at the times `{cfg.point_times}` "
           f"(workflows.accessor.POINT_TIMES). {cfg.n_particles} particles in a {cfg.die_diameter * 1e6:g} µm die, "
           f"seeds {', '.join(map(str, cfg.seeds))}.",
-          f"- Cost: search and held-out {summary['calibration_wall_s'] / 60:.1f} min wall"
+          f"- Cost: the search at {cfg.fit_pressure / 1e6:g} MPa with its held-out check "
+          f"{summary.get('search_wall_s', summary['calibration_wall_s']) / 60:.1f} min wall (the issue-13 target: "
+          f"≤ 20 min), with the per-pressure searches {summary['calibration_wall_s'] / 60:.1f} min"
           + (f", sensitivity {summary.get('sensitivity_wall_s', 0) / 60:.1f} min" if summary["sensitivity"] else "")
           + (f", verification {summary.get('verification_wall_s', 0) / 60:.1f} min" if summary["verification"] else "")
           + f"; {summary['wall_s'] / 60:.1f} min in all, {summary['cpu_s'] / 60:.1f} min of run CPU "
