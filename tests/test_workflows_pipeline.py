@@ -205,6 +205,41 @@ def test_local_cluster_listens_on_loopback_with_one_numba_thread(client):
     assert set(w["nthreads"] for w in info["workers"].values()) == {1}
 
 
+FRESH_WORKER_SCRIPT = """
+import numba  # imported by the main module, as the multisinter command does: the spawned workers too
+from workflows.sweep import dask_client
+from workflows.tasks import run_pinned
+
+
+def compile_new():
+    @numba.njit(cache=False)
+    def affine(x):
+        return 2 * x + 1
+    return affine(20), numba.config.NUMBA_NUM_THREADS, numba.get_num_threads()
+
+
+if __name__ == "__main__":
+    with dask_client(n_workers=1, verbose=False, dashboard=False) as c:
+        print("RESULT", c.submit(run_pinned, compile_new, pure=False).result())
+"""
+
+
+def test_a_fresh_worker_compiles_a_new_kernel_after_its_threads_are_pinned(tmp_path):
+    """The first kernel a worker compiles (an empty numba cache: a fresh clone's first main job)
+    after its task pinned one thread. The worker process imports the parent's main module, and
+    with it numba at the parent's thread count (none set here: the cores), before the nanny sets
+    ``NUMBA_NUM_THREADS=1``; numba then refused the compilation ("Cannot set NUMBA_NUM_THREADS
+    ... once the threads have been launched")."""
+    import subprocess
+    import sys
+    script = tmp_path / "fresh_worker.py"
+    script.write_text(FRESH_WORKER_SCRIPT)
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_NUM_THREADS"}
+    env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[1]), env.get("PYTHONPATH", "")])
+    r = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=300)
+    assert "RESULT (41, 1, 1)" in r.stdout, r.stdout[-2000:] + r.stderr[-3000:]
+
+
 def test_killing_a_worker_mid_sweep_loses_nothing_and_duplicates_nothing(tmp_path, client):
     serial = run_sweep("two_particle_sintering", SLOW, tmp_path / "serial", progress=False)
     killed = []

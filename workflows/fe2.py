@@ -299,7 +299,8 @@ class _Runner:
         self.n_tasks += len(arglists)
         if self.client is None:
             return [fn(*a) for a in arglists]
-        futs = [self.client.submit(fn, *a, pure=False, retries=self.retries) for a in arglists]
+        from .tasks import run_pinned
+        futs = [self.client.submit(run_pinned, fn, *a, pure=False, retries=self.retries) for a in arglists]
         return self.client.gather(futs)
 
 

@@ -27,6 +27,7 @@ Registered tasks:
 from __future__ import annotations
 
 import importlib
+import os
 
 import numpy as np
 import xarray as xr
@@ -267,16 +268,49 @@ def load_function(ref: str):
     return obj
 
 
-def execute(ref: str, params: dict) -> xr.Dataset:
-    """Run one task where it lands (a dask worker or this process) with one numba thread: numba's
-    threading layer collapses when several worker processes share cores. (Workers get
-    ``NUMBA_NUM_THREADS=1`` in their environment from :mod:`workflows.sweep`; setting it here would
-    make numba's next compilation in this process fail once its threads run with another count.)"""
+def _numba_config_from_environment():
+    """Make numba's thread count that of this process's environment before its threads start.
+
+    A dask nanny sets the worker's environment (``NUMBA_NUM_THREADS=1``) only after the spawned
+    worker process has imported the parent's main module, and with it numba, whose configuration
+    then holds the parent's count (the cores). numba re-reads its environment at every compilation
+    and refuses one whose ``NUMBA_NUM_THREADS`` differs from the count its threads were started
+    with, so the first kernel a worker compiles (a fresh clone, an empty numba cache) would fail.
+    Re-read here, while no thread runs yet; a no-op where the two agree."""
+    try:
+        import numba
+        from numba.np.ufunc import parallel
+    except ImportError:
+        return
+    env = os.environ.get("NUMBA_NUM_THREADS")
+    if (env is not None and not getattr(parallel, "_is_initialized", True)
+            and int(env) != numba.config.NUMBA_NUM_THREADS):
+        numba.config.reload_config()
+
+
+def pin_numba_threads():
+    """One numba thread for what this thread runs next (numba's count is per thread), after
+    :func:`_numba_config_from_environment`: the first call of every task on a worker."""
+    _numba_config_from_environment()
     try:
         import numba
         numba.set_num_threads(1)
     except Exception:  # noqa: BLE001 - numba absent or already pinned lower
         pass
+
+
+def run_pinned(fn, *args):
+    """``fn(*args)`` after :func:`pin_numba_threads` (tasks submitted as plain functions)."""
+    pin_numba_threads()
+    return fn(*args)
+
+
+def execute(ref: str, params: dict) -> xr.Dataset:
+    """Run one task where it lands (a dask worker or this process) with one numba thread: numba's
+    threading layer collapses when several worker processes share cores. (Workers get
+    ``NUMBA_NUM_THREADS=1`` in their environment from :mod:`workflows.sweep`; setting it here would
+    make numba's next compilation in this process fail once its threads run with another count.)"""
+    pin_numba_threads()
     ds = load_function(ref)(**params)
     if not isinstance(ds, xr.Dataset):
         raise TypeError(f"task {ref} returned {type(ds).__name__}, not an xarray.Dataset")
