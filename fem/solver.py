@@ -12,7 +12,12 @@ Boundaries (node sets of the mesh's named facets; vector dofs are interleaved, n
   with ``N = max(-n . R, 0)`` the compressive nodal normal force (``R`` the reaction of the
   normal constraint, ``n`` the outward normal sign; on the face of a flexible punch, which has
   no normal constraint, ``R`` is the prescribed traction's nodal load) and ``v_eps = reg * max|v|``. The friction
-  law is solved by two Picard iterations (lagged ``N`` and ``|v_t|``), then Newton to ``picard_tol``.
+  law is solved by two Picard iterations (lagged ``N`` and ``|v_t|``), then Newton to ``picard_tol``,
+  or to round-off: where the relative change stops shrinking (four Newton iterations in a row
+  all below ``ROUNDOFF_TOL`` = 1e-7, none less than a tenth of the one before them; Newton's
+  quadratic convergence shrinks each by far more), the iteration has reached the accuracy of the
+  linear algebra and stops (``Solution.roundoff``). Seen near full density, where the bulk
+  viscosity grows without bound: the changes stall at 2-5e-10 against ``picard_tol`` = 1e-10.
   ``mu = 0`` compiles no friction: the solve is one linear solve.
 
 Linear algebra (issue 17): the friction terms of the Picard and Newton matrices live in the rows
@@ -37,7 +42,9 @@ from scipy.sparse.linalg import splu
 
 from .errors import StepError
 
-__all__ = ["DofSets", "FrictionSurface", "Solution", "solve_quasistatic"]
+__all__ = ["DofSets", "FrictionSurface", "Solution", "solve_quasistatic", "ROUNDOFF_TOL"]
+
+ROUNDOFF_TOL = 1e-7  # friction iterations: relative changes below this that no longer shrink are round-off
 
 
 @dataclass(frozen=True)
@@ -300,6 +307,7 @@ class Solution:
     friction_force: np.ndarray  # lumped friction nodal forces on the body (full vector)
     punch_velocity: float
     iterations: int
+    roundoff: bool = False  # the friction iteration stopped at round-off, above its tolerance (module docstring)
 
 
 def coulomb_regularized(vt, N, mu, veps):
@@ -374,6 +382,7 @@ def solve_quasistatic(A, b, dofs: DofSets, punch_force: float, regularization: f
     x = lu.solve(rhs)
     u = dofs.to_full(x)
     it = 0
+    roundoff = False
     g = np.zeros(dofs.n)
     if dofs.friction:
         vmax = np.max(np.abs(u))
@@ -418,10 +427,20 @@ def solve_quasistatic(A, b, dofs: DofSets, punch_force: float, regularization: f
             u = dofs.to_full(x)
             if it > 2 and dx <= tol * max(np.max(np.abs(x)), 1e-300):
                 break
+            if it > 6 and _stalled_at_roundoff(hist[-5:]):
+                roundoff = True
+                break
         else:
             raise StepError(f"friction iteration did not converge in {maxiter} iterations "
                             f"(relative changes of the last iterations: {np.array2string(np.array(hist[-6:]), precision=2)})", time=time)
         g = _friction(u, A @ u - b, dofs, veps, False, b=nb)
     R = A @ u - b
     V = float(u[dofs.top_z[0]]) if dofs.top_z.size else 0.0
-    return Solution(u, R, -g, V, it)
+    return Solution(u, R, -g, V, it, roundoff)
+
+
+def _stalled_at_roundoff(last5) -> bool:
+    """The last four relative changes all below :data:`ROUNDOFF_TOL` and none less than a tenth of
+    the change before it (``last5``: the last five changes): no longer converging, at round-off."""
+    h = np.asarray(last5, dtype=float)
+    return h.size == 5 and bool(np.all(h[1:] <= ROUNDOFF_TOL) and np.all(h[1:] >= 0.1 * h[:-1]))

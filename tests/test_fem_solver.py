@@ -87,3 +87,16 @@ def test_reduced_matrix_and_its_factorization(punch, band_max, monkeypatch):
     for f in (rng.standard_normal(K0.shape[0]), rng.standard_normal((K0.shape[0], 3))):
         ref = spsolve(K0, f).reshape(f.shape)
         assert np.allclose(lu.solve(f), ref, rtol=0, atol=1e-12 * np.abs(ref).max())
+
+
+def test_the_friction_iteration_stops_at_roundoff_only_where_it_has_stopped_converging():
+    """Newton's changes shrink quadratically (never stalled); changes that hover at 2-5e-10, as seen
+    near full density against picard_tol = 1e-10, are round-off; a slow linear convergence above
+    ROUNDOFF_TOL, or one large change among the last four, is not."""
+    from fem.solver import ROUNDOFF_TOL, _stalled_at_roundoff
+    assert not _stalled_at_roundoff([1e-2, 1e-4, 1e-8, 1e-16, 1e-17])  # quadratic: each far below the last
+    assert _stalled_at_roundoff([5.26e-10, 3.10e-10, 1.88e-10, 2.55e-10, 1.76e-10])  # the stall of the main job
+    assert not _stalled_at_roundoff([0.5 * 10 * ROUNDOFF_TOL] * 5)  # stalled, but above the round-off level
+    assert not _stalled_at_roundoff([1e-9, 2e-9, 5e-6, 1e-9, 1e-9])  # one change above ROUNDOFF_TOL
+    assert not _stalled_at_roundoff([1e-8, 5e-10, 2.5e-11, 1.25e-12, 6.25e-14])  # still converging, 20-fold per step
+    assert not _stalled_at_roundoff([1e-10] * 4)  # fewer than five changes: too early to tell
