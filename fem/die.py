@@ -41,9 +41,13 @@ from .integrate import TABLEAUS
 from .mesh import check_mesh, die_mesh
 from .solver import DofSets, solve_quasistatic
 
-__all__ = ["DieConfig", "DieModel", "run_die", "LockingWarning", "FULL_DENSITY_GAP"]
+__all__ = ["DieConfig", "DieModel", "run_die", "LockingWarning", "FULL_DENSITY_GAP", "FULL_DENSITY_OVERSHOOT"]
 
 FULL_DENSITY_GAP = 1e-9  # a point this close to full density is evaluated as 1 - gap (DieModel.evaluate)
+# ... and may creep past full density by at most this before it is an error: evaluated at 1 - gap, a
+# porosity law (Olevsky: K ~ G / gap) still compresses the point at ~gap / tau per unit time (tau the
+# shear relaxation time), so it crosses 1 + gap after 2 tau, 1 + 1e-6 only after ~1000 tau
+FULL_DENSITY_OVERSHOOT = 1e-6
 
 
 @dataclass(frozen=True)
@@ -314,8 +318,8 @@ class DieModel:
         # a point at full density (a material whose viscosity diverges there, e.g. a table with
         # extrapolation = "olevsky", drives the porosity to 0 exponentially, below round-off within
         # tens of relaxation times) is evaluated at 1 - FULL_DENSITY_GAP; only a density beyond
-        # 1 + FULL_DENSITY_GAP is an error
-        bad = ~np.isfinite(rho) | (rho <= 0) | (rho > 1.0 + FULL_DENSITY_GAP)
+        # 1 + FULL_DENSITY_OVERSHOOT is an error
+        bad = ~np.isfinite(rho) | (rho <= 0) | (rho > 1.0 + FULL_DENSITY_OVERSHOOT)
         rho = np.minimum(rho, 1.0 - FULL_DENSITY_GAP)
         if np.any(bad):
             e, q = np.argwhere(bad)[0]

@@ -420,3 +420,17 @@ def test_point_volumes_are_those_of_a_basis_on_the_moved_mesh(element, order):
         X = X0 * (1 + 1e-3 * rng.standard_normal(X0.shape))
         b = Basis(dataclasses.replace(model.mesh0, doflocs=X), model.element, intorder=model.intorder)
         np.testing.assert_array_equal(model.point_volumes(X), TWO_PI * b.mapping.F(b.X)[0] * b.dx)
+
+
+def test_a_specimen_driven_to_full_density_holds_there():
+    """An Olevsky material 100 times faster than the default (near full density the porosity
+    relaxes with tau = 4/3 eta0 / p ~ 9 s): 900 s at 30 MPa is ~100 tau, so the porosity would fall
+    to ~1e-44, far below round-off. The points are evaluated at 1 - FULL_DENSITY_GAP, creep past 1
+    at ~gap / tau, and the run ends fully dense, no point beyond 1 + FULL_DENSITY_OVERSHOOT (it
+    stopped at 1 + gap, two tau after the cap, before)."""
+    from fem.die import FULL_DENSITY_GAP, FULL_DENSITY_OVERSHOOT
+    fast = OlevskyMaterial(eta0_ref=2e8)
+    res = run_die(fast, short_schedule(p=30e6, hold=900.0), DieConfig(order=1, nr=2, nz=1, rtol=1e-6))
+    rho = res["relative_density"].values
+    assert rho[-1].min() > 1.0 - 1e3 * FULL_DENSITY_GAP  # fully dense, as the ODE says (1 - 1e-44)
+    assert rho.max() <= 1.0 + FULL_DENSITY_OVERSHOOT
