@@ -1,0 +1,646 @@
+"""Quasi-static implicit integration of the viscous (sintering) stages (issue 17, part 1).
+
+Above the switch temperature every particle contact is a Maxwell contact (SPEC 3.3; rotations and
+tangential forces off) and the assembly is in quasi-static equilibrium: the inertia the explicit
+scheme carries (and bounds with the inertia number, mass and time scaling) is removed, not bounded.
+One step of length ``dt`` solves for the particle velocities ``v`` (constant over the step) and,
+under pressure control, the punch velocity ``w`` that balance every force at the end of the step.
+
+Per contact the end-of-step force is affine in its approach rate ``delta_dot``, through the exact
+Maxwell update of :func:`dem.sintering.maxwell_update` (the same function the explicit kernel
+calls): ``N = A + B delta_dot - F_s`` with ``A = maxwell_update(N_M, 0, k_n, eta, dt) = N_M e^{-x}``
+and ``B = maxwell_update(0, 1, k_n, eta, dt) = eta (1 - e^{-x})``, ``x = dt k_n / eta``, and
+``delta_dot = -n . (v_j - v_i) + (r_i + r_j) r'/r`` (the thermal growth of the radii does not load
+the dashpot, SPEC 3.2). With ``g_c`` the gradient of ``delta_dot`` in the unknowns ``u = (v, w)``
+the force balance ``sum_c -g_c N_c + f_ext = 0`` is the sparse symmetric positive semi-definite
+system
+
+    (sum_c B_c g_c g_c^T + Z) u = f_ext - sum_c g_c (A_c - F_s,c + B_c delta_dot_0,c)
+
+(``3 N`` unknowns, plus ``w`` with the load ``p A`` on its right-hand side). Walls are rigid
+Kelvin-Voigt contacts as in the explicit code (:func:`dem.contact_laws.normal_elastic`, Hertz or
+linear), taken implicitly (backward Euler on the overlap at the end of the step, Newton-linearised;
+a contact that would pull is dropped: walls act as unilateral constraints). The contact damping
+``c_n`` of the explicit code is left out: it scales with ``sqrt(mass)`` and is negligible against
+``eta`` in the inertia-free limit (``c_n ~ 1e-3 N s/m``, ``eta ~ 1e4 N s/m`` for a 1 um neck at
+1400 degC).
+
+**Neck (nonlinear).** ``eta = pi a^4 / (8 D_eff)`` (:func:`dem.sintering.gb_viscosity`) grows with
+the approach through the neck law (:func:`dem.sintering.neck_law`, capped as the explicit kernel
+does). It is taken at the end of the step (backward Euler in the neck), found by a fixed-point
+iteration of the linear solve (``max_iter``, stopping when ``eta`` and the wall overlaps change by
+less than ``iter_tol``): stable for a young contact with a tiny neck, whose explicit-in-``eta`` step
+would overshoot without bound. The wall contacts are Newton-linearised in the same loop.
+
+**Regularisation.** Tangential (sliding) relative motion has no stiffness while sintering and a
+particle without contacts none at all, so the matrix is singular. Two drags make it definite
+(stated; their effect on the density curve is measured in ``benchmarks/implicit_vs_explicit.py``):
+a tangential drag ``eps_t B_c (I - n n^T)`` on the relative velocity of every Maxwell contact, and
+an absolute drag ``eps_a B_med`` on every particle velocity and on the punch (``B_med`` the median
+``B_c`` of the step).
+
+**Neck of the step.** ``theta = 1/2`` (default) takes ``eta`` and ``F_s`` at the neck midway through
+the step, ``a^2 + theta (a^2_end - a^2)`` (second order; ``theta = 1`` the end, first order); the
+stored neck is the end one. With ``cap = "stop"`` a step in which a neck reaches its cap is redone to
+end there (the approach stops at the cap).
+
+**Step size (the rule).** After a step of ``dt`` the next is ``dt * clip(0.9 min_k tol_k / e_k,
+0.5, 2)`` over the measured changes ``e_k`` of that step: the largest relative change of the neck
+area ``a^2`` of a contact whose neck is past its youth (``a^2 > young_neck * r_eff^2``; younger
+necks are stable by the backward-Euler neck and would otherwise hold the step at the scale of
+their first seconds), tolerance ``tol_neck``; the change of ``ln D_eff(T)`` over the step
+(the temperature ramp), ``tol_diffusivity``; the largest particle displacement over the Verlet
+skin, ``tol_displacement`` (contacts that close within a step start at the next one, as in the
+explicit scheme; this bounds their initial overlap and keeps the neighbour list valid). A step
+whose neck change exceeded ``3 tol_neck`` is redone at the smaller step. Steps land exactly on the
+requested end time.
+
+Contact states: a Kelvin-Voigt pair that comes into overlap while sintering becomes a Maxwell
+contact at the start of the next step with ``N_M = 0`` and its neck from its overlap, exactly as in
+:func:`dem.kernels.pair_pass_sinter` (so no Kelvin-Voigt pair contact exists in these stages); with
+``cap = "stop"`` a contact at the neck cap becomes the elastic bond of :mod:`dem.sintering` (state
+3), taken like a wall contact (Newton-linearised elastic force).
+"""
+from __future__ import annotations
+
+import math
+import time as _time
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from numba import njit
+
+from . import sintering as SN
+from .contact_laws import normal_elastic
+from .kernels import branch_vector, wall_gap
+from .layout import (D_NC, D_NW, P_BETA, P_E, P_E_STAR, P_E_STAR_WALL, TH_ALPHA, TH_RATE, TH_T0, WF_NORMAL)
+from .sintering import (EQUILIBRIUM, H_A2, H_D0, H_DV, H_NM, H_STATE, KV, SINTERING, bonded_elastic, bonded_offset,
+                        effective_diffusivity, force_radius, gb_viscosity, maxwell_stiffness, maxwell_update,
+                        maxwell_viscous_increment, neck_cap_squared, neck_law, sintering_force)
+
+__all__ = ["QuasiStatic", "QuasiStaticError"]
+
+
+class QuasiStaticError(RuntimeError):
+    """The implicit step failed (singular system, non-finite solution, step collapse)."""
+
+
+@njit(cache=True)
+def start_contacts(pos, radius, H, pi, pj, shift, hist, law, cap, sin_h):
+    """The state transitions of :func:`dem.kernels.pair_pass_sinter` at the start of a step while
+    sintering is on: a Kelvin-Voigt pair in overlap becomes a Maxwell contact with ``N_M = 0``,
+    ``delta_v = 0``, ``delta_0 = delta`` and its neck from its overlap (capped). Returns the number
+    of new contacts."""
+    new = 0
+    for c in range(pi.shape[0]):
+        if int(hist[c, H_STATE]) != KV:
+            continue
+        i = pi[c]
+        j = pj[c]
+        l0, l1, l2 = branch_vector(pos, H, shift, c, i, j)
+        d = math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
+        rs = radius[i] + radius[j]
+        delta = rs - d
+        if delta <= 0.0:
+            continue
+        r_eff = radius[i] * radius[j] / rs
+        r_min = min(radius[i], radius[j])
+        a_max2 = neck_cap_squared(force_radius(law, r_min, r_eff), sin_h)
+        hist[c, H_NM] = 0.0
+        hist[c, H_DV] = 0.0
+        hist[c, H_D0] = delta
+        a2_0 = neck_law(law, 0.0, delta, delta, r_min, r_eff)
+        hist[c, H_A2] = a2_0 if (cap == SN.CAP_NONE or a2_0 <= a_max2) else a_max2
+        hist[c, H_STATE] = float(SINTERING)
+        new += 1
+    return new
+
+
+@njit(cache=True)
+def contact_terms(pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, model, prm, sprm, theta,
+                  nrm, Bc, N0c, a2e, kind, cross):
+    """Per listed pair, the affine end-of-step force ``N = N0 + B g.u`` about ``u`` (the
+    unknowns of the current iterate): normal ``nrm`` (j from i), ``Bc``, ``N0c`` (everything but the
+    mechanical approach: ``A - F_s + B (r_i + r_j) r'/r`` for a Maxwell contact), the end-of-step
+    neck ``a2e`` (Maxwell), ``kind`` (0 none, 1 Maxwell, 2 elastic bond of cap "stop") and ``cross``,
+    the fraction of the step at which a neck reaches its cap (2: it does not).
+
+    The neck, ``k_n`` and ``eta`` are those of the overlap at the end of the step predicted by
+    ``u`` (backward Euler in the neck, module docstring)."""
+    E_star = prm[P_E_STAR]
+    E = prm[P_E]
+    beta = prm[P_BETA]
+    law = int(sprm[SN.S_LAW])
+    cap = int(sprm[SN.S_CAP])
+    gamma_s = sprm[SN.S_GAMMA]
+    sin_h = sprm[SN.S_SIN_HALF]
+    cos_h = sprm[SN.S_COS_HALF]
+    for c in range(pi.shape[0]):
+        state = int(hist[c, H_STATE])
+        kind[c] = 0
+        Bc[c] = 0.0
+        N0c[c] = 0.0
+        if state != SINTERING and state != EQUILIBRIUM:
+            continue
+        i = pi[c]
+        j = pj[c]
+        l0, l1, l2 = branch_vector(pos, H, shift, c, i, j)
+        d = math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
+        n0 = l0 / d
+        n1 = l1 / d
+        n2 = l2 / d
+        nrm[c, 0] = n0
+        nrm[c, 1] = n1
+        nrm[c, 2] = n2
+        rs = radius[i] + radius[j]
+        delta = rs - d
+        r_eff = radius[i] * radius[j] / rs
+        r_min = min(radius[i], radius[j])
+        vn = (n0 * (u[3 * j] - u[3 * i]) + n1 * (u[3 * j + 1] - u[3 * i + 1])
+              + n2 * (u[3 * j + 2] - u[3 * i + 2]))
+        dd0 = rs * rdot  # thermal part of the approach rate
+        delta_end = delta + (dd0 - vn) * dt
+        a2_old = hist[c, H_A2]
+        if state == EQUILIBRIUM:
+            a = math.sqrt(a2_old)
+            de_end = delta_end - hist[c, H_DV]
+            Ne, kn = bonded_elastic(model, de_end, r_eff, a, E_star, E, beta)
+            # N = Ne(de_end*) + kn (de(u) - de_end*), de(u) = delta - dv + (dd0 - g.u) dt
+            # N = Ne(de*) + kn (de(u) - de*), de(u) = delta - dv + (dd0 - vn(u)) dt: N = N0 + B (-vn(u))
+            Bc[c] = kn * dt
+            N0c[c] = Ne + kn * vn * dt
+            kind[c] = 2
+            a2e[c] = a2_old
+            continue
+        r_star = force_radius(law, r_min, r_eff)
+        a_max2 = neck_cap_squared(r_star, sin_h)
+        a2 = neck_law(law, a2_old, delta_end, hist[c, H_D0], r_min, r_eff)
+        cross[c] = 2.0
+        if cap != SN.CAP_NONE and a2 > a_max2:
+            if a2_old < a_max2:
+                cross[c] = (a_max2 - a2_old) / (a2 - a2_old)  # fraction of the step at which it reaches the cap
+            a2 = a_max2
+        a2e[c] = a2
+        a2t = a2_old + theta * (a2 - a2_old)  # the neck of the step: theta = 1 its end, 1/2 its middle
+        a = math.sqrt(a2t)
+        kn = maxwell_stiffness(model, a, delta - hist[c, H_DV], delta, r_eff, E_star, E, beta)
+        eta = gb_viscosity(a, D_eff)
+        A = maxwell_update(hist[c, H_NM], 0.0, kn, eta, dt)
+        B = maxwell_update(0.0, 1.0, kn, eta, dt)
+        Fs = 0.0 if a2t >= a_max2 else sintering_force(a, r_star, gamma_s, sin_h, cos_h)
+        Bc[c] = B
+        N0c[c] = A - Fs + B * dd0
+        kind[c] = 1
+
+
+@njit(cache=True)
+def wall_terms(pos, radius_end, wkind, wpt, wnrm, wrad, wvel, servo_wall, u, dt, model, prm, reach,
+               wp, ww, wn, wB, wN0):
+    """Particle-wall contacts at the end of the step (the end-of-step radii ``radius_end``, the die
+    radius ``wrad`` at the end-of-step temperature), Newton-linearised about the overlap the iterate
+    ``u`` predicts: ``N = N0 + B g.u`` with ``g.u = n . v_p - n . v_wall`` (the servo wall's speed
+    ``w = u[3N]`` along its normal). Candidates: particles within ``reach`` of a wall. Returns the
+    number of entries written to ``wp`` (particle), ``ww`` (wall), ``wn`` (normal from the centre to
+    the wall), ``wB``, ``wN0``."""
+    E = prm[P_E]
+    beta = prm[P_BETA]
+    E_star_w = prm[P_E_STAR_WALL]
+    n = pos.shape[0]
+    q = 0
+    for p in range(n):
+        r = radius_end[p]
+        for w in range(wkind.shape[0]):
+            delta0, n0, n1, n2 = wall_gap(pos[p, 0], pos[p, 1], pos[p, 2], r, wkind[w], wpt, wnrm, wrad, w)
+            if delta0 < -reach:
+                continue
+            # prescribed wall velocity (not the servo's), then the iterate
+            vw = wvel[w, 0] * n0 + wvel[w, 1] * n1 + wvel[w, 2] * n2
+            gu = n0 * u[3 * p] + n1 * u[3 * p + 1] + n2 * u[3 * p + 2]
+            cw = 0.0
+            if w == servo_wall:
+                vw = 0.0
+                cw = wnrm[w, 0] * n0 + wnrm[w, 1] * n1 + wnrm[w, 2] * n2
+                gu -= cw * u[3 * n]
+            base = delta0 - vw * dt  # overlap at the end of the step without the unknowns
+            d_star = base + gu * dt
+            if d_star <= 0.0:
+                continue
+            Ne, kn, Ue = normal_elastic(model, d_star, r, E_star_w, E, beta)
+            if q >= wp.shape[0]:
+                return -1
+            wp[q] = p
+            ww[q] = w
+            wn[q, 0] = n0
+            wn[q, 1] = n1
+            wn[q, 2] = n2
+            wB[q] = kn * dt
+            # N(u) = Ne + kn (base + g.u dt - d_star) = [Ne + kn (base - d_star)] + kn dt g.u
+            wN0[q] = Ne + kn * (base - d_star)
+            q += 1
+    return q
+
+
+@njit(cache=True)
+def assemble(n, nu, pi, pj, nrm, Bc, N0c, kind, eps_t, wp, ww, wn, wB, wN0, nwc, servo_wall, wnrm, zeta, ext_force, load, rows, cols, vals, rhs):
+    """COO entries of the system matrix and its right-hand side (module docstring). Pair ``c``:
+    ``g = (+n on i, -n on j)``, the block ``B g g^T`` plus the tangential drag ``eps_t B (I - n n^T)``
+    on the relative velocity; wall contact: ``g = (n on p, -(n . normal) on the servo's w)``; the
+    absolute drag ``zeta`` on every unknown. Returns the number of entries."""
+    q = 0
+    for k in range(nu):
+        rhs[k] = 0.0
+    for p in range(n):
+        for a in range(3):
+            rhs[3 * p + a] = ext_force[p, a]
+    if servo_wall >= 0:
+        rhs[3 * n] = load
+    for k in range(nu):
+        rows[q] = k
+        cols[q] = k
+        vals[q] = zeta
+        q += 1
+    for c in range(pi.shape[0]):
+        if kind[c] == 0:
+            continue
+        i = pi[c]
+        j = pj[c]
+        B = Bc[c]
+        Bt = eps_t * B if kind[c] == 1 else 0.0
+        for a in range(3):
+            # -g N0: on i -n N0, on j +n N0
+            rhs[3 * i + a] -= nrm[c, a] * N0c[c]
+            rhs[3 * j + a] += nrm[c, a] * N0c[c]
+            for b in range(3):
+                m = B * nrm[c, a] * nrm[c, b] + Bt * ((1.0 if a == b else 0.0) - nrm[c, a] * nrm[c, b])
+                rows[q] = 3 * i + a
+                cols[q] = 3 * i + b
+                vals[q] = m
+                rows[q + 1] = 3 * j + a
+                cols[q + 1] = 3 * j + b
+                vals[q + 1] = m
+                rows[q + 2] = 3 * i + a
+                cols[q + 2] = 3 * j + b
+                vals[q + 2] = -m
+                rows[q + 3] = 3 * j + a
+                cols[q + 3] = 3 * i + b
+                vals[q + 3] = -m
+                q += 4
+    for e in range(nwc):
+        p = wp[e]
+        w = ww[e]
+        B = wB[e]
+        g0 = wn[e, 0]
+        g1 = wn[e, 1]
+        g2 = wn[e, 2]
+        gw = 0.0
+        if w == servo_wall:
+            gw = -(wnrm[w, 0] * g0 + wnrm[w, 1] * g1 + wnrm[w, 2] * g2)
+        g = (g0, g1, g2)
+        for a in range(3):
+            rhs[3 * p + a] -= g[a] * wN0[e]
+            for b in range(3):
+                rows[q] = 3 * p + a
+                cols[q] = 3 * p + b
+                vals[q] = B * g[a] * g[b]
+                q += 1
+        if gw != 0.0:
+            rhs[3 * n] -= gw * wN0[e]
+            for a in range(3):
+                rows[q] = 3 * p + a
+                cols[q] = 3 * n
+                vals[q] = B * g[a] * gw
+                rows[q + 1] = 3 * n
+                cols[q + 1] = 3 * p + a
+                vals[q + 1] = B * g[a] * gw
+                q += 2
+            rows[q] = 3 * n
+            cols[q] = 3 * n
+            vals[q] = B * gw * gw
+            q += 1
+    return q
+
+
+@njit(cache=True)
+def update_contacts(pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, model, prm, sprm, theta, Fc):
+    """The state update of the step with the solved velocities ``u``, by the explicit kernel's law
+    functions: the neck at the end-of-step overlap (:func:`dem.sintering.neck_law`, capped), the
+    exact Maxwell update of ``N_M`` (:func:`dem.sintering.maxwell_update`) and the viscous overlap
+    (:func:`dem.sintering.maxwell_viscous_increment`); ``cap = "stop"``: the transition to the
+    elastic bond at the cap (force continuity). ``Fc`` gets the force on ``j``. Returns
+    the number of contacts carrying a force."""
+    E_star = prm[P_E_STAR]
+    E = prm[P_E]
+    beta = prm[P_BETA]
+    law = int(sprm[SN.S_LAW])
+    cap = int(sprm[SN.S_CAP])
+    gamma_s = sprm[SN.S_GAMMA]
+    sin_h = sprm[SN.S_SIN_HALF]
+    cos_h = sprm[SN.S_COS_HALF]
+    ncon = 0
+    for c in range(pi.shape[0]):
+        state = int(hist[c, H_STATE])
+        Fc[c, 0] = 0.0
+        Fc[c, 1] = 0.0
+        Fc[c, 2] = 0.0
+        if state != SINTERING and state != EQUILIBRIUM:
+            continue
+        i = pi[c]
+        j = pj[c]
+        l0, l1, l2 = branch_vector(pos, H, shift, c, i, j)
+        d = math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
+        n0 = l0 / d
+        n1 = l1 / d
+        n2 = l2 / d
+        rs = radius[i] + radius[j]
+        delta = rs - d
+        r_eff = radius[i] * radius[j] / rs
+        r_min = min(radius[i], radius[j])
+        vn = (n0 * (u[3 * j] - u[3 * i]) + n1 * (u[3 * j + 1] - u[3 * i + 1])
+              + n2 * (u[3 * j + 2] - u[3 * i + 2]))
+        delta_dot = -vn + rs * rdot
+        delta_end = delta + delta_dot * dt
+        if state == EQUILIBRIUM:
+            a = math.sqrt(hist[c, H_A2])
+            Ne, kn = bonded_elastic(model, delta_end - hist[c, H_DV], r_eff, a, E_star, E, beta)
+            N = Ne
+        else:
+            r_star = force_radius(law, r_min, r_eff)
+            a_max2 = neck_cap_squared(r_star, sin_h)
+            a2 = neck_law(law, hist[c, H_A2], delta_end, hist[c, H_D0], r_min, r_eff)
+            if cap != SN.CAP_NONE and a2 > a_max2:
+                a2 = a_max2
+            a2t = hist[c, H_A2] + theta * (a2 - hist[c, H_A2])
+            hist[c, H_A2] = a2
+            a = math.sqrt(a2t)
+            kn = maxwell_stiffness(model, a, delta - hist[c, H_DV], delta, r_eff, E_star, E, beta)
+            eta = gb_viscosity(a, D_eff)
+            NM_old = hist[c, H_NM]
+            NM = maxwell_update(NM_old, delta_dot, kn, eta, dt)
+            hist[c, H_NM] = NM
+            hist[c, H_DV] += maxwell_viscous_increment(delta_dot, dt, NM, NM_old, kn)
+            Fs = 0.0 if a2t >= a_max2 else sintering_force(a, r_star, gamma_s, sin_h, cos_h)
+            N = NM - Fs
+            a = math.sqrt(a2)
+            if cap == SN.CAP_STOP and a2 >= a_max2:
+                hist[c, H_DV] = delta_end - bonded_offset(model, NM, r_eff, a, E_star, E, beta)
+                hist[c, H_STATE] = float(EQUILIBRIUM)
+        Fc[c, 0] = N * n0
+        Fc[c, 1] = N * n1
+        Fc[c, 2] = N * n2
+        if N != 0.0:
+            ncon += 1
+    return ncon
+
+
+@njit(cache=True)
+def neck_change(pi, pj, radius, hist, a2e, young):
+    """Largest relative change ``|a2e / a^2 - 1|`` over Maxwell contacts past their youth
+    (``a^2 > young r_eff^2``)."""
+    e = 0.0
+    for c in range(pi.shape[0]):
+        if int(hist[c, H_STATE]) != SINTERING:
+            continue
+        ri = radius[pi[c]]
+        rj = radius[pj[c]]
+        r_eff = ri * rj / (ri + rj)
+        a2 = hist[c, H_A2]
+        if a2 <= young * r_eff * r_eff:
+            continue
+        x = abs(a2e[c] / a2 - 1.0)
+        if x > e:
+            e = x
+    return e
+
+
+class QuasiStatic:
+    """The implicit quasi-static integrator of the sintering stages (module docstring).
+
+    Parameters
+    ----------
+    eps_tangential : float
+        Tangential drag ``eps_t`` relative to each contact's ``B`` (regularisation) [1].
+    eps_absolute : float
+        Absolute drag on every velocity relative to the median ``B`` [1].
+    tol_neck, tol_diffusivity, tol_displacement : float
+        Step-size tolerances (module docstring) [1].
+    young_neck : float
+        Necks with ``a^2 <= young_neck r_eff^2`` do not limit the step [1].
+    max_iter, iter_tol : int, float
+        Fixed-point iterations of the neck and wall linearisation per step and their tolerance.
+    dt_first : float
+        First step [s].
+    """
+
+    def __init__(self, *, eps_tangential=1e-2, eps_absolute=1e-6, tol_neck=0.05, tol_diffusivity=0.05,
+                 tol_displacement=0.5, young_neck=1e-2, max_iter=6, iter_tol=1e-3, dt_first=1e-2, theta=0.5):
+        for k, v in (("eps_tangential", eps_tangential), ("eps_absolute", eps_absolute), ("tol_neck", tol_neck),
+                     ("tol_diffusivity", tol_diffusivity), ("tol_displacement", tol_displacement),
+                     ("dt_first", dt_first)):
+            if not np.isfinite(v) or v < 0 or (v == 0 and k not in ("eps_tangential",)):
+                raise ValueError(f"numerics.implicit {k} must be > 0, got {v!r}")
+        self.eps_t, self.eps_a = float(eps_tangential), float(eps_absolute)
+        self.tol_neck, self.tol_D, self.tol_x = float(tol_neck), float(tol_diffusivity), float(tol_displacement)
+        self.young = float(young_neck)
+        if not 0.5 <= theta <= 1.0:
+            raise ValueError(f"numerics.implicit theta must lie in [0.5, 1], got {theta!r}")
+        self.theta = float(theta)
+        self.max_iter, self.iter_tol = int(max_iter), float(iter_tol)
+        self.dt = float(dt_first)
+        self.u = None
+        self.steps = 0
+        self.solves = 0
+        self.rejected = 0
+        self.new_contacts = 0
+        self.cpu = 0.0
+
+    # ------------------------------------------------------------------------------------------
+    def advance(self, sim, t_end, temperature, pressure=None, servo_wall=-1, area=None, wall_radius=None,
+                after_step=None):
+        """Implicit steps from ``sim.t`` to ``t_end`` (simulated = physical time: no time scaling).
+
+        Parameters
+        ----------
+        sim : dem.simulation.Simulation
+            With sintering enabled and the switch done (every contact a Maxwell contact).
+        t_end : float
+            End time [s] (landed on exactly).
+        temperature : callable
+            ``T(t)`` [K].
+        pressure : callable, optional
+            Target pressure ``p(t)`` [Pa] on the servo wall.
+        servo_wall : int
+            Index of the pressure-controlled plane wall (``< 0``: none).
+        area : callable, optional
+            Area ``A(T)`` [m^2] the pressure acts on.
+        wall_radius : callable, optional
+            ``(wall index, T) -> radius`` of the cylinders at ``T`` (thermal expansion of the die).
+        after_step : callable, optional
+            ``after_step(sim, dt)`` after every step (e.g. mass conservation).
+        """
+        t0 = _time.process_time()
+        sim.time_scaling = 1.0
+        while sim.t < t_end * (1 - 1e-14) - 1e-300:
+            dt = min(self.dt, t_end - sim.t)
+            if t_end - sim.t - dt < 1e-3 * dt:
+                dt = t_end - sim.t
+            full = dt >= self.dt * (1 - 1e-12)
+            dt_used, dt_next = self._step(sim, dt, temperature, pressure, servo_wall, area, wall_radius)
+            if after_step is not None:
+                after_step(sim, dt_used)
+            if full or dt_used < dt or dt_next < self.dt:  # a landing step does not shrink the step
+                self.dt = dt_next
+        self.cpu += _time.process_time() - t0
+
+    def _step(self, sim, dt, temperature, pressure, servo_wall, area, wall_radius):
+        n = len(sim.radius)
+        servo = servo_wall >= 0
+        nu = 3 * n + (1 if servo else 0)
+        t_a = sim.t
+        T_a = float(temperature(t_a))
+        sprm = sim.sprm
+        prm = sim.prm
+        law, cap, sin_h = int(sprm[SN.S_LAW]), int(sprm[SN.S_CAP]), float(sprm[SN.S_SIN_HALF])
+        self.new_contacts += start_contacts(sim.pos, sim.radius, sim.H, sim.pi, sim.pj, sim.shift, sim.hist, law,
+                                            cap, sin_h)
+        for attempt in range(8):
+            T_b = float(temperature(t_a + dt))
+            T_m = 0.5 * (T_a + T_b)
+            sim.set_temperature(T_a, rate=(T_b - T_a) / dt)
+            th = sim.thermal
+            scale = 1.0 + th[TH_ALPHA] * (T_a - th[TH_T0])
+            rdot = float(th[TH_ALPHA] * th[TH_RATE] / scale)
+            D_eff = effective_diffusivity(T_m, sprm[SN.S_D0_GB], sprm[SN.S_DH_R], 1.0)
+            sprm[SN.S_DEFF] = D_eff
+            radius_end = sim.radius0 * (1.0 + th[TH_ALPHA] * (T_b - th[TH_T0]))
+            W = sim.walls
+            wrad = W.radius.copy()
+            if wall_radius is not None:
+                for w in range(len(W.kind)):
+                    if W.kind[w] != 0:
+                        wrad[w] = wall_radius(w, T_b)
+            load = 0.0
+            if servo:
+                load = float(pressure(t_a + dt)) * float(area(T_b))
+            u, info = self._solve(sim, n, nu, dt, D_eff, rdot, radius_end, wrad, servo_wall, load)
+            # step-size measures
+            e_neck = neck_change(sim.pi, sim.pj, sim.radius, sim.hist, info["a2e"], self.young)
+            e_D = abs(sprm[SN.S_DH_R] * (1.0 / T_a - 1.0 / T_b) + math.log(T_a / T_b)) if T_b != T_a else 0.0
+            disp = float(np.sqrt(np.max(np.sum(u[:3 * n].reshape(n, 3) ** 2, axis=1)))) * dt
+            e_x = disp / sim.skin
+            ratio = min(self.tol_neck / max(e_neck, 1e-300), self.tol_D / max(e_D, 1e-300),
+                        self.tol_x / max(e_x, 1e-300))
+            if (e_neck > 3 * self.tol_neck or e_x > 3 * self.tol_x) and attempt < 7:
+                self.rejected += 1
+                dt = dt * max(0.1, 0.9 * ratio)
+                continue
+            if cap == SN.CAP_STOP and info["cross"] < 0.9 and attempt < 7:
+                # cap "stop": the approach ends at the cap; land on it (a step past it would overshoot)
+                self.rejected += 1
+                dt = dt * max(info["cross"] * 1.001, 1e-3)
+                continue
+            break
+        # state update with the solved velocities (the explicit kernel's law functions)
+        ncon = update_contacts(sim.pos, sim.radius, sim.H, sim.pi, sim.pj, sim.shift, sim.hist, u, dt, D_eff, rdot,
+                               sim.model, prm, sprm, self.theta, sim.Fc)
+        v = u[:3 * n].reshape(n, 3)
+        sim.vel[:] = v
+        sim.pos += v * dt
+        W = sim.walls
+        W.radius[:] = wrad
+        sim.wforce[:] = 0.0
+        wp, ww, wn, wN = info["walls"]
+        for e in range(len(wp)):
+            f = wN[e] * wn[e]
+            sim.wforce[ww[e], :3] += f
+            sim.wforce[ww[e], WF_NORMAL] += wN[e]
+        if servo:
+            W.point[servo_wall] += u[3 * n] * W.normal[servo_wall] * dt
+            W.velocity[servo_wall] = 0.0
+        sim.t = t_a + dt
+        sim.set_temperature(T_b, rate=(T_b - T_a) / dt)
+        sim.diag[:] = 0.0
+        sim.diag[D_NC] = ncon
+        sim.diag[D_NW] = len(wp)
+        sim.step += 1
+        self.steps += 1
+        self.u = u
+        # neighbour list: rebuild when a particle moved half the skin since the last build
+        d2 = np.max(np.sum((sim.pos - sim.pos_ref) ** 2, axis=1))
+        if 2.0 * math.sqrt(d2) > sim.skin:
+            sim.rebuild_neighbor_list()
+            self.u = None
+        return dt, dt * min(2.0, max(0.5, 0.9 * ratio))
+
+    def _solve(self, sim, n, nu, dt, D_eff, rdot, radius_end, wrad, servo_wall, load):
+        m = len(sim.pi)
+        u = np.zeros(nu)
+        if self.u is not None and len(self.u) == nu:
+            u[:] = self.u  # warm start: the last step's velocities
+        nrm = np.zeros((m, 3))
+        Bc = np.zeros(m)
+        N0c = np.zeros(m)
+        a2e = np.zeros(m)
+        kind = np.zeros(m, dtype=np.int64)
+        cross = np.full(m, 2.0)
+        cap_w = 8 * n + 16
+        wp = np.zeros(cap_w, dtype=np.int64)
+        ww = np.zeros(cap_w, dtype=np.int64)
+        wn = np.zeros((cap_w, 3))
+        wB = np.zeros(cap_w)
+        wN0 = np.zeros(cap_w)
+        W = sim.walls
+        reach = sim.skin
+        nnz_max = nu + 36 * m + 16 * cap_w
+        rows = np.zeros(nnz_max, dtype=np.int64)
+        cols = np.zeros(nnz_max, dtype=np.int64)
+        vals = np.zeros(nnz_max)
+        rhs = np.zeros(nu)
+        eta_prev = None
+        dstar_prev = None
+        for it in range(self.max_iter):
+            contact_terms(sim.pos, sim.radius, sim.H, sim.pi, sim.pj, sim.shift, sim.hist, u, dt, D_eff, rdot,
+                          sim.model, sim.prm, sim.sprm, self.theta, nrm, Bc, N0c, a2e, kind, cross)
+            nwc = wall_terms(sim.pos, radius_end, W.kind, W.point, W.normal, wrad, W.velocity, servo_wall, u, dt,
+                             sim.model, sim.prm, reach, wp, ww, wn, wB, wN0)
+            if nwc < 0:
+                raise QuasiStaticError("too many wall contacts for the work space")
+            act = Bc[kind > 0]
+            B_med = float(np.median(act)) if len(act) else (float(np.median(wB[:nwc])) if nwc else 1.0)
+            zeta = self.eps_a * B_med
+            q = assemble(n, nu, sim.pi, sim.pj, nrm, Bc, N0c, kind, self.eps_t, wp, ww, wn, wB, wN0, nwc, servo_wall,
+                         W.normal, zeta, sim.ext_force, load, rows, cols, vals, rhs)
+            A = sp.csc_matrix((vals[:q], (rows[:q], cols[:q])), shape=(nu, nu))
+            try:
+                lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A")
+                u_new = lu.solve(rhs)
+            except RuntimeError as e:
+                raise QuasiStaticError(f"quasi-static system is singular at t = {sim.t:.6e} s: {e}") from None
+            self.solves += 1
+            if not np.all(np.isfinite(u_new)):
+                raise QuasiStaticError(f"non-finite quasi-static velocities at t = {sim.t:.6e} s")
+            # convergence of the neck (eta ~ a^4) and of the wall linearisation
+            conv = True
+            if eta_prev is not None:
+                k1 = kind == 1
+                if k1.any():
+                    r = np.abs(a2e[k1] / np.maximum(eta_prev[k1], 1e-300) - 1.0)
+                    conv = float(r.max()) < self.iter_tol
+            else:
+                conv = False
+            u = u_new
+            eta_prev = a2e.copy()
+            if conv and it > 0:
+                break
+        # the wall forces at the solution
+        nwc = wall_terms(sim.pos, radius_end, W.kind, W.point, W.normal, wrad, W.velocity, servo_wall, u, dt,
+                         sim.model, sim.prm, reach, wp, ww, wn, wB, wN0)
+        Nw = np.zeros(nwc)
+        for e in range(nwc):
+            g = wn[e] @ u[3 * wp[e]:3 * wp[e] + 3]
+            if ww[e] == servo_wall:
+                g -= (W.normal[ww[e]] @ wn[e]) * u[3 * n]
+            Nw[e] = wN0[e] + wB[e] * g
+        keep = Nw > 0
+        return u, {"a2e": a2e, "cross": float(cross.min()) if m else 2.0, "walls": (wp[:nwc][keep], ww[:nwc][keep], wn[:nwc][keep],
+                                          Nw[keep]), "iters": it + 1}

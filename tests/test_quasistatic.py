@@ -1,0 +1,105 @@
+"""The quasi-static implicit integration of the sintering stages (dem.quasistatic, issue 17):
+two spheres, free and under load, against the independent quasi-static ODE of
+tests/test_sintering_laws.py (SPEC 3.3), and the system's pieces."""
+import math
+
+import numpy as np
+import pytest
+import xarray as xr
+
+from dem.material import T_ROOM, get_material
+from dem.quasistatic import QuasiStatic
+from dem.simulation import ContactModel, Simulation
+from test_sintering_laws import LOAD, OVERLAP0, _ode
+
+R = 10e-6
+T = 1673.15
+
+
+def _two_spheres(m, load, law, cap, **kw):
+    """Two equal spheres as the two_particle_sintering scene sets them up; the switch step (force
+    continuity) explicit, then the implicit integrator through the records of that scene."""
+    scale = 1 + m.thermal_expansion * (T - T_ROOM)
+    c = 4 * R * scale
+    d0 = 2 * R * scale - OVERLAP0 * R * scale
+    pos = np.array([[c, c, c - d0 / 2], [c, c, c + d0 / 2]])
+    sim = Simulation(pos, [R, R], m, ContactModel("hertz"), H=np.eye(3) * 8 * R * scale, periodic=[False] * 3,
+                     overlap_limit=None)
+    sim.enable_sintering(time_scaling=1.0, law=law, cap=cap)
+    sim.set_temperature(T)
+    sim.ext_force[0, 2] = load
+    sim.ext_force[1, 2] = -load
+    sim.run(1)  # the switch: every contact in compression becomes a Maxwell contact
+    sim.t = 0.0
+    qs = QuasiStatic(**kw)
+    rows = []
+    for tr in np.geomspace(1800 * 1e-4, 1800, 60):
+        qs.advance(sim, tr, lambda t: T)
+        st, NM, dv, a = sim.contact_state()
+        rows.append((tr, 2 * sim.radius[0] - np.linalg.norm(sim.pos[1] - sim.pos[0]), a[0]))
+    rows = np.array(rows)
+    ds = xr.Dataset({"penetration": ("time", rows[:, 1]), "neck_radius": ("time", rows[:, 2])},
+                    coords={"time": rows[:, 0]})
+    return ds, qs, sim
+
+
+def _errors(ds, m, load, law, cap, growth=5.0):
+    i0 = int(np.searchsorted(ds.time.values, 1.0))  # as the explicit test: past the switch transient
+    d_ode, a_ode, amax2 = _ode(ds, m, T, load, law, cap, i0)
+    d = ds.penetration.values[i0:]
+    app, app_ode = d - d[0], d_ode - d_ode[0]
+    late = app_ode > 0.05 * app_ode[-1]
+    assert d[-1] > growth * d[0]  # the approach grows several-fold: not a trivial comparison
+    return (float(np.max(np.abs(ds.neck_radius.values[i0:] / a_ode - 1))),
+            float(np.max(np.abs(app[late] / app_ode[late] - 1))))
+
+
+@pytest.mark.parametrize("load", [0.0, LOAD])
+def test_two_spheres_follow_the_quasi_static_ode(load):
+    """Midpoint neck (theta = 1/2, the default): second order in the step; measured 1e-5 (neck) and
+    7e-5 (approach) at the default tolerances, so 1e-3 is a tenth of the issue's 1 % and still
+    ten times the measured error."""
+    m = get_material()
+    ds, qs, sim = _two_spheres(m, load, "paper", "creep")
+    err_a, err_d = _errors(ds, m, load, "paper", "creep")
+    print(f"load {load}: {qs.steps} steps, {qs.solves} solves; errors neck {err_a:.1e}, approach {err_d:.1e}")
+    assert err_a < 1e-3 and err_d < 1e-3
+    assert qs.steps < 400  # 60 records over four decades of time: the step grows with the neck
+    # no inertia: the velocities balance the forces, the particles' momentum is zero
+    np.testing.assert_allclose(sim.vel[0] + sim.vel[1], 0.0, atol=1e-6 * np.abs(sim.vel).max())
+
+
+def test_backward_euler_neck_is_first_order():
+    """theta = 1 (the neck at the end of the step) is first order: its error at tol_neck 0.05 is
+    about 2 % (measured 1.85 %), and it falls with the tolerance; the midpoint neck is far closer."""
+    m = get_material()
+    errs = []
+    for tol in (0.05, 0.0125):
+        ds, qs, sim = _two_spheres(m, 0.0, "paper", "creep", theta=1.0, tol_neck=tol)
+        errs.append(_errors(ds, m, 0.0, "paper", "creep")[1])
+    assert 5e-3 < errs[0] < 5e-2
+    assert errs[1] < 0.5 * errs[0]
+
+
+@pytest.mark.parametrize("cap", ["creep", "stop"])
+def test_neck_cap_follows_the_ode(cap):
+    """Past a_max (Psi = 24 deg puts it at ~50 s under the load, as in tests/test_sintering_laws.py):
+    "creep" F_s = 0 and the approach at load / eta(a_max); "stop" the elastic bond, no approach."""
+    m = get_material(dihedral_angle_deg=24.0)
+    ds, qs, sim = _two_spheres(m, LOAD, "coble_min", cap)
+    err_a, err_d = _errors(ds, m, LOAD, "coble_min", cap, growth=3.0)
+    print(f"cap {cap}: errors neck {err_a:.1e}, approach {err_d:.1e}")
+    st, NM, dv, a = sim.contact_state()
+    Rt = R * (1 + m.thermal_expansion * (T - T_ROOM))
+    assert a[0] == pytest.approx(Rt * math.sin(0.5 * m.dihedral_angle), rel=1e-12)  # at the cap
+    assert st[0] == (3 if cap == "stop" else 1)
+    # measured 3.6e-4 (creep: the kink of F_s at the cap falls inside a step) and 8e-5 (stop: the
+    # step lands on the cap)
+    assert err_a < 1e-3 and err_d < 2e-3
+
+
+def test_options_checked():
+    with pytest.raises(ValueError, match="theta"):
+        QuasiStatic(theta=0.2)
+    with pytest.raises(ValueError, match="tol_neck"):
+        QuasiStatic(tol_neck=0.0)
