@@ -451,6 +451,8 @@ class QuasiStatic:
         self.steps = 0
         self.solves = 0
         self.rejected = 0
+        self.jumps = 0
+        self.limits = [0, 0, 0]  # steps limited by the neck, the diffusivity, the displacement
         self.new_contacts = 0
         self.cpu = 0.0
 
@@ -503,6 +505,7 @@ class QuasiStatic:
         law, cap, sin_h = int(sprm[SN.S_LAW]), int(sprm[SN.S_CAP]), float(sprm[SN.S_SIN_HALF])
         self.new_contacts += start_contacts(sim.pos, sim.radius, sim.H, sim.pi, sim.pj, sim.shift, sim.hist, law,
                                             cap, sin_h)
+        dt_try, e_prev, dt_prev, jump = dt, math.inf, dt, False
         for attempt in range(8):
             T_b = float(temperature(t_a + dt))
             T_m = 0.5 * (T_a + T_b)
@@ -528,10 +531,20 @@ class QuasiStatic:
             e_D = abs(sprm[SN.S_DH_R] * (1.0 / T_a - 1.0 / T_b) + math.log(T_a / T_b)) if T_b != T_a else 0.0
             disp = float(np.sqrt(np.max(np.sum(u[:3 * n].reshape(n, 3) ** 2, axis=1)))) * dt
             e_x = disp / sim.skin
-            ratio = min(self.tol_neck / max(e_neck, 1e-300), self.tol_D / max(e_D, 1e-300),
-                        self.tol_x / max(e_x, 1e-300))
+            ratios = (self.tol_neck / max(e_neck, 1e-300), self.tol_D / max(e_D, 1e-300),
+                      self.tol_x / max(e_x, 1e-300))
+            ratio = min(ratios)
+            e_step = max(e_neck / self.tol_neck, e_x / self.tol_x)
+            if attempt > 0 and e_step > 0.5 * e_prev and dt <= 0.5 * dt_prev:
+                # the change did not shrink with the step: an instantaneous (elastic) response to the
+                # state the step starts from (a hand-over from the explicit scheme, a contact that
+                # closed), not a rate; taken in this step, and the next one starts at the first try's
+                self.jumps += 1
+                jump = True
+                break
             if (e_neck > 3 * self.tol_neck or e_x > 3 * self.tol_x) and attempt < 7:
                 self.rejected += 1
+                e_prev, dt_prev = e_step, dt
                 dt = dt * max(0.1, 0.9 * ratio)
                 continue
             if cap == SN.CAP_STOP and info["cross"] < 0.9 and attempt < 7:
@@ -564,13 +577,14 @@ class QuasiStatic:
         sim.diag[D_NW] = len(wp)
         sim.step += 1
         self.steps += 1
+        self.limits[int(np.argmin(ratios))] += 1
         self.u = u
         # neighbour list: rebuild when a particle moved half the skin since the last build
         d2 = np.max(np.sum((sim.pos - sim.pos_ref) ** 2, axis=1))
         if 2.0 * math.sqrt(d2) > sim.skin:
             sim.rebuild_neighbor_list()
             self.u = None
-        return dt, dt * min(2.0, max(0.5, 0.9 * ratio))
+        return dt, (dt_try if jump else dt * min(2.0, max(0.5, 0.9 * ratio)))
 
     def _solve(self, sim, n, nu, dt, D_eff, rdot, radius_end, wrad, servo_wall, load):
         m = len(sim.pi)

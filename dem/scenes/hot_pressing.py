@@ -13,10 +13,11 @@ from ..material import T_ROOM, T_SINTER, Material, get_material
 from ..mass_conservation import grow_radii, needs_rebuild
 from ..measures import CORE_MARGIN_DIAMETERS, core_union_solid_fraction, default_spacing, union_solid_fraction
 from ..particle_output import ParticleOutput
+from ..quasistatic import QuasiStatic
 from ..recording import Recorder
 from ..schedule import DEFAULT_HOLD, DEFAULT_RAMP_TIME, DEFAULT_RATE_K_PER_MIN, ProcessSchedule
 from ..simulation import ContactModel, Simulation
-from ..sintering import KV
+from ..sintering import KV, S_SWITCHED, S_T_SWITCH
 from ..time_scaling import LogRateWindow, TimeScalingController, inertia_number
 from ._common import progress_bar, provenance
 from . import common_params as P
@@ -67,6 +68,15 @@ class HotPressingParams:
     mass_scaling_radius: float | None = param(None, "reference radius of per-particle mass scaling (default: "
                                               "the mean radius)", units="m", type="float")
     n_output: int = P.n_output(40, "number of output records per stage")
+    integrator: str = param("explicit", "the sintering stages above T_switch: explicit (leap-frog, time and mass "
+                            "scaling) or implicit (quasi-static, dem.quasistatic; loading, heating and cooling below "
+                            "T_switch and unloading stay explicit)", section="numerics",
+                            choices=("explicit", "implicit"))
+    implicit_drag: float = param(1e-2, "implicit: tangential drag of a contact over its normal viscous coefficient "
+                                 "(the regularisation of sliding, dem.quasistatic)", units="1", section="numerics",
+                                 lo=0.0, lo_open=False)
+    implicit_tol: float = param(0.05, "implicit: largest relative change of a neck area per step (the step rule of "
+                                "dem.quasistatic)", units="1", section="numerics", lo=0.0, hi=1.0)
 
     def __post_init__(self):
         check(self)
@@ -264,6 +274,28 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
     growth = float(np.max(sim.radius0 / r_solid0) - 1.0)
     if particle_output is not None:
         particle_output.begin(sim, t_phys, resume_at=k_rec if resumed else None)
+    implicit = p.integrator == "implicit"
+    if implicit and checkpoint is not None:
+        raise ValueError("numerics.integrator = 'implicit' does not write checkpoints yet (its step state is not "
+                         "saved): run without a checkpoint")
+    qs = QuasiStatic(eps_tangential=p.implicit_drag, tol_neck=p.implicit_tol) if implicit else None
+    T_sw = float(sim.sprm[S_T_SWITCH])
+    t_off = _implicit_end(schedule, T_sw)
+    in_implicit = False
+
+    def die_radius(w, T):
+        return R * (1.0 + alpha_die * (T - T_ROOM))
+
+    def mc_step(sim_, dt_):
+        nonlocal growth, mc_ref, mc_rebuilds
+        if sim_.rebuilds != mc_rebuilds:
+            mc_ref, mc_rebuilds = sim_.radius.copy(), sim_.rebuilds
+        growth = grow_radii(sim_, r_solid0, dt_, mass_conservation if isinstance(mass_conservation, str)
+                            else "global", union_spacing)
+        if needs_rebuild(sim_, mc_ref):
+            sim_.rebuild_neighbor_list()
+            qs.u = None
+
     while t_phys < T_end * (1 - 1e-12):
         k = int(schedule.stage_index(t_phys))
         st = schedule.stages[k]
@@ -271,48 +303,74 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
         window = scaling.window
         if k != window.stage:  # a new stage: the rate window starts afresh
             window.start(k, t_phys, sim.walls.point[1, 2] - sim.walls.point[0, 2], sim.step)
-        # the stage sets an upper bound on the time scaling
-        scaling.cap(st.duration / (min_steps_per_stage * sim.dt))
-        dt = sim.dt
         t_next = t_rec[k_rec] if k_rec < len(t_rec) else T_end
-        # land exactly on the record / stage end: this chunk uses a slightly smaller factor s_c
-        n, s_c = scaling.plan(min(t_next, t_stage_end) - t_phys, dt)
-        T_rate = (st.T_end - st.T_start) / st.duration
-        sim.time_scaling = s_c
-        T_a = float(schedule.temperature(t_phys))
-        sim.set_temperature(T_a, rate=T_rate * s_c)
-        # die wall radius at the mid-chunk temperature
-        T_mid = T_a + 0.5 * T_rate * s_c * dt * n
-        sim.walls.radius[2] = R * (1.0 + alpha_die * (T_mid - T_ROOM))
-        t_b = min(t_phys + s_c * dt * n, t_stage_end)
-        p_a, p_b = float(schedule.pressure(t_phys)), float(schedule.pressure(t_b))
-        h = sim.walls.point[1, 2] - sim.walls.point[0, 2]
-        v_max = 3.0 * inertia_target / d_mean * math.sqrt(max(p_a, 0.05 * p_max) / rho_s) * h
-        A_T = math.pi * float(sim.walls.radius[2]) ** 2
-        sim.set_servo("top", A_T, p_a, p_b, sim.t, sim.t + n * dt, v_max, servo_band * max(p_max, 1.0))
-        t_sim_a = sim.t
-        sim.run(n)
-        n_dt = sim.t - t_sim_a  # simulated time advanced (the step may adapt inside run())
-        if mass_conservation:
-            if sim.rebuilds != mc_rebuilds:
-                mc_ref, mc_rebuilds = sim.radius.copy(), sim.rebuilds
-            growth = grow_radii(sim, r_solid0, n_dt, mass_conservation if isinstance(mass_conservation, str)
-                                else "global", union_spacing)
-            if needs_rebuild(sim, mc_ref):
-                sim.rebuild_neighbor_list()
-        t_phys = t_phys + s_c * n_dt
-        if abs(t_phys - t_stage_end) < 1e-6 * (t_stage_end - b[k]):
-            # the step adapted inside the chunk (a rebuild): snap to the stage end, temperature with it
-            t_phys = t_stage_end
-            sim.set_temperature(float(schedule.temperature(t_phys)), rate=T_rate * s_c)
-        hh, V, top, bot, wall = _die_state(sim, float(sim.walls.radius[2]))
-        window.add(t_phys, hh, sim.step)  # keeps the last rate_window steps
-        rate_phys = window.rate() + material.thermal_expansion * abs(T_rate)
-        I = inertia_number(rate_phys * scaling.factor, d_mean, rho_s, max(p_b, 0.05 * p_max))
-        # a saturated servo (the punch at its speed limit, short of the target by more than twice its
-        # band) does not apply the load, and I then measures the punch's speed limit: cut the factor
-        short = p_b > 0.0 and p_b - top > 2.0 * servo_band * max(p_max, 1.0)
-        scaling.update_from_inertia(I, load_ratio=max(top, 0.0) / p_b if short else None)
+        if implicit and sim.sprm[S_SWITCHED] != 0.0 and t_phys < t_off * (1 - 1e-12) and sim.sintering_active:
+            # the quasi-static implicit scheme (dem.quasistatic): physical time, no time or mass scaling
+            in_implicit = True
+            t_b = min(t_next, t_stage_end, t_off)
+            off = t_phys - sim.t
+            qs.advance(sim, sim.t + (t_b - t_phys), lambda t: float(schedule.temperature(t + off)),
+                       pressure=lambda t: float(schedule.pressure(t + off)), servo_wall=1,
+                       area=lambda T: math.pi * die_radius(2, T) ** 2, wall_radius=die_radius,
+                       after_step=mc_step if mass_conservation else None)
+            t_phys = t_b
+            T_rate = (st.T_end - st.T_start) / st.duration
+            sim.set_temperature(float(schedule.temperature(t_phys)), rate=T_rate)
+            p_b = float(schedule.pressure(t_phys))
+            hh, V, top, bot, wall = _die_state(sim, float(sim.walls.radius[2]))
+            I = 0.0
+        else:
+            if in_implicit:
+                # back to the explicit scheme (cooling below T_switch): from rest, the rate window afresh
+                in_implicit = False
+                sim.vel[:] = 0.0
+                sim.walls.velocity[:] = 0.0
+                window.start(k, t_phys, sim.walls.point[1, 2] - sim.walls.point[0, 2], sim.step)
+            # the stage sets an upper bound on the time scaling
+            scaling.cap(st.duration / (min_steps_per_stage * sim.dt))
+            dt = sim.dt
+            # land exactly on the record / stage end: this chunk uses a slightly smaller factor s_c
+            n, s_c = scaling.plan(min(t_next, t_stage_end) - t_phys, dt)
+            T_rate = (st.T_end - st.T_start) / st.duration
+            sim.time_scaling = s_c
+            T_a = float(schedule.temperature(t_phys))
+            if implicit and sim.sprm[S_SWITCHED] == 0.0 and T_rate > 0.0 and T_a < T_sw:
+                # the explicit scheme makes the switch (its first step at T_switch: force continuity),
+                # one step more, then hands over to the implicit one
+                n = max(1, min(n, int(math.floor((T_sw - T_a) / (T_rate * s_c * dt))) + 2))
+            sim.set_temperature(T_a, rate=T_rate * s_c)
+            # die wall radius at the mid-chunk temperature
+            T_mid = T_a + 0.5 * T_rate * s_c * dt * n
+            sim.walls.radius[2] = R * (1.0 + alpha_die * (T_mid - T_ROOM))
+            t_b = min(t_phys + s_c * dt * n, t_stage_end)
+            p_a, p_b = float(schedule.pressure(t_phys)), float(schedule.pressure(t_b))
+            h = sim.walls.point[1, 2] - sim.walls.point[0, 2]
+            v_max = 3.0 * inertia_target / d_mean * math.sqrt(max(p_a, 0.05 * p_max) / rho_s) * h
+            A_T = math.pi * float(sim.walls.radius[2]) ** 2
+            sim.set_servo("top", A_T, p_a, p_b, sim.t, sim.t + n * dt, v_max, servo_band * max(p_max, 1.0))
+            t_sim_a = sim.t
+            sim.run(n)
+            n_dt = sim.t - t_sim_a  # simulated time advanced (the step may adapt inside run())
+            if mass_conservation:
+                if sim.rebuilds != mc_rebuilds:
+                    mc_ref, mc_rebuilds = sim.radius.copy(), sim.rebuilds
+                growth = grow_radii(sim, r_solid0, n_dt, mass_conservation if isinstance(mass_conservation, str)
+                                    else "global", union_spacing)
+                if needs_rebuild(sim, mc_ref):
+                    sim.rebuild_neighbor_list()
+            t_phys = t_phys + s_c * n_dt
+            if abs(t_phys - t_stage_end) < 1e-6 * (t_stage_end - b[k]):
+                # the step adapted inside the chunk (a rebuild): snap to the stage end, temperature with it
+                t_phys = t_stage_end
+                sim.set_temperature(float(schedule.temperature(t_phys)), rate=T_rate * s_c)
+            hh, V, top, bot, wall = _die_state(sim, float(sim.walls.radius[2]))
+            window.add(t_phys, hh, sim.step)  # keeps the last rate_window steps
+            rate_phys = window.rate() + material.thermal_expansion * abs(T_rate)
+            I = inertia_number(rate_phys * scaling.factor, d_mean, rho_s, max(p_b, 0.05 * p_max))
+            # a saturated servo (the punch at its speed limit, short of the target by more than twice its
+            # band) does not apply the load, and I then measures the punch's speed limit: cut the factor
+            short = p_b > 0.0 and p_b - top > 2.0 * servo_band * max(p_max, 1.0)
+            scaling.update_from_inertia(I, load_ratio=max(top, 0.0) / p_b if short else None)
         if k_rec < len(t_rec) and t_phys >= t_rec[k_rec] * (1 - 1e-9):
             T_now = sim.temperature()
             state, NM, dv, a = sim.contact_state()
@@ -346,10 +404,27 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
                         n_particles=len(packing.radii), die_diameter=2 * R,
                         seed=packing.seed, steps=sim.step, wall_time=_time.perf_counter() - wall0,
                         neighbor_rebuilds=sim.rebuilds, sintering_law=sintering_law, neck_cap=neck_cap,
-                        mass_conservation=str(mass_conservation),
+                        mass_conservation=str(mass_conservation), integrator=p.integrator,
+                        **({"implicit_drag": p.implicit_drag, "implicit_tol": p.implicit_tol,
+                            "implicit_steps": qs.steps, "implicit_solves": qs.solves,
+                            "implicit_rejected": qs.rejected, "implicit_new_contacts": qs.new_contacts,
+                            "implicit_cpu": qs.cpu} if implicit else {}),
                         stage_names=" ".join(schedule.names),
                         stage_boundaries=" ".join(f"{x:.17g}" for x in b))
     return rec.dataset(attrs=attrs)
+
+
+def _implicit_end(schedule, T_switch):
+    """The time the implicit window of ``numerics.integrator = "implicit"`` ends: where the schedule's
+    temperature falls back below ``T_switch`` after having reached it (``inf`` if never)."""
+    b = schedule.boundaries
+    reached = False
+    for k, st in enumerate(schedule.stages):
+        if max(st.T_start, st.T_end) >= T_switch:
+            reached = True
+        if reached and st.T_start >= T_switch > st.T_end:
+            return float(b[k] + (st.T_start - T_switch) / (st.T_start - st.T_end) * st.duration)
+    return math.inf
 
 
 def hot_pressing(packing: DiePacking | None = None, material: Material | None = None,
@@ -361,7 +436,9 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
                  rate_window: int = _D["rate_window"], n_output: int = _D["n_output"],
                  servo_band: float = _D["servo_band"], sintering_law: str = _D["sintering_law"],
                  neck_cap: str = _D["neck_cap"], mass_conservation: bool | str = _D["mass_conservation"],
-                 die_expansion: float | None = _D["die_expansion"], checkpoint: str | None = None,
+                 die_expansion: float | None = _D["die_expansion"], integrator: str = _D["integrator"],
+                 implicit_drag: float = _D["implicit_drag"], implicit_tol: float = _D["implicit_tol"],
+                 checkpoint: str | None = None,
                  checkpoint_every: int = CHECKPOINT_EVERY, stop_after_records: int | None = None,
                  progress: bool = False, packing_kw: dict | None = None,
                  particle_output: ParticleOutput | None = None) -> xr.Dataset:
@@ -377,7 +454,7 @@ particle_output
         As :func:`run`.
     schedule, pressure, T_sinter, hold, inertia_target, mass_scaling, mass_scaling_mode, mass_scaling_radius, \
 safety, min_steps_per_stage, chunk_steps, rate_window, n_output, servo_band, sintering_law, neck_cap, \
-mass_conservation, die_expansion
+mass_conservation, die_expansion, integrator, implicit_drag, implicit_tol
         The fields of :class:`HotPressingParams` (defaults, units and bounds there).
 
     Returns
@@ -390,7 +467,8 @@ mass_conservation, die_expansion
                           mass_scaling_mode=mass_scaling_mode, mass_scaling_radius=mass_scaling_radius, safety=safety,
                           min_steps_per_stage=min_steps_per_stage, chunk_steps=chunk_steps, rate_window=rate_window,
                           n_output=n_output, servo_band=servo_band, sintering_law=sintering_law, neck_cap=neck_cap,
-                          mass_conservation=mass_conservation, die_expansion=die_expansion)
+                          mass_conservation=mass_conservation, die_expansion=die_expansion,
+                          integrator=integrator, implicit_drag=implicit_drag, implicit_tol=implicit_tol)
     return run(p, material, contact, packing=packing, checkpoint=checkpoint, checkpoint_every=checkpoint_every,
                stop_after_records=stop_after_records, progress=progress, packing_kw=packing_kw,
                particle_output=particle_output)
