@@ -52,8 +52,13 @@ their first seconds), tolerance ``tol_neck``; the change of ``ln D_eff(T)`` over
 (the temperature ramp), ``tol_diffusivity``; the largest particle displacement over the Verlet
 skin, ``tol_displacement`` (contacts that close within a step start at the next one, as in the
 explicit scheme; this bounds their initial overlap and keeps the neighbour list valid). A step
-whose neck change exceeded ``3 tol_neck`` is redone at the smaller step. Steps land exactly on the
-requested end time.
+whose neck change exceeded ``3 tol_neck`` (or displacement ``3 tol_displacement``) is redone at the
+smaller step, unless the redone step, at most half as long, changed by more than half as much: a
+change that does not shrink with the step is an instantaneous (elastic) response to the state the
+step starts from, not a rate (the hand-over from the explicit scheme, whose state is balanced only
+to its inertia and servo band; the jump of young necks of a few nanometres); it is taken at that
+step (counted in ``jumps``) and the next step starts at the first try's length. Steps land exactly
+on the requested end time.
 
 Contact states: a Kelvin-Voigt pair that comes into overlap while sintering becomes a Maxwell
 contact at the start of the next step with ``N_M = 0`` and its neck from its overlap, exactly as in

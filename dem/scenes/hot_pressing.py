@@ -137,6 +137,18 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
     reported in the attributes (``mass_scaling_mode``, ``mass_scaling_radius``,
     ``mass_density_factor``, ``mass_scaling_max``).
 
+    Integrator (``integrator``, issue 17): ``"explicit"`` (the default) runs every stage as above.
+    ``"implicit"`` runs the sintering window, from the explicit step that makes the switch (force
+    continuity) to where the schedule's temperature falls back below ``T_switch`` (heating past the
+    switch, the hold, cooling down to the switch; :func:`_implicit_now`), with the quasi-static
+    implicit step of :class:`dem.quasistatic.QuasiStatic`: no inertia, no time or mass scaling
+    (``time_scaling`` 1, ``inertia_number`` and ``kinetic_energy`` 0 there), the top punch's speed an
+    unknown with the load ``p A`` on its right-hand side (the punch carries the load at the end of
+    every step), the step from its neck-change rule (``implicit_tol``), the sliding regularised by
+    ``implicit_drag``. The explicit scheme takes over again below ``T_switch``, from rest. The
+    attributes ``implicit_*`` count steps, linear solves, rejected steps and the CPU time of the
+    implicit part. No checkpoints with it yet.
+
     Parameters
     ----------
     params : HotPressingParams
@@ -179,6 +191,10 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
         A schedule that reaches the melting point of the material.
     """
     p = params
+    implicit = p.integrator == "implicit"
+    if implicit and checkpoint is not None:
+        raise ValueError("numerics.integrator = 'implicit' does not write checkpoints yet (its step state is not "
+                         "saved): run without a checkpoint")
     schedule = p.process_schedule()
     inertia_target, mass_scaling, mass_scaling_mode, mass_scaling_radius = (p.inertia_target, p.mass_scaling,
                                                                             p.mass_scaling_mode, p.mass_scaling_radius)
@@ -274,10 +290,6 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
     growth = float(np.max(sim.radius0 / r_solid0) - 1.0)
     if particle_output is not None:
         particle_output.begin(sim, t_phys, resume_at=k_rec if resumed else None)
-    implicit = p.integrator == "implicit"
-    if implicit and checkpoint is not None:
-        raise ValueError("numerics.integrator = 'implicit' does not write checkpoints yet (its step state is not "
-                         "saved): run without a checkpoint")
     qs = QuasiStatic(eps_tangential=p.implicit_drag, tol_neck=p.implicit_tol) if implicit else None
     T_sw = float(sim.sprm[S_T_SWITCH])
     t_off = _implicit_end(schedule, T_sw)
@@ -304,15 +316,11 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
         if k != window.stage:  # a new stage: the rate window starts afresh
             window.start(k, t_phys, sim.walls.point[1, 2] - sim.walls.point[0, 2], sim.step)
         t_next = t_rec[k_rec] if k_rec < len(t_rec) else T_end
-        if implicit and sim.sprm[S_SWITCHED] != 0.0 and t_phys < t_off * (1 - 1e-12) and sim.sintering_active:
+        if implicit and _implicit_now(sim, t_phys, t_off):
             # the quasi-static implicit scheme (dem.quasistatic): physical time, no time or mass scaling
             in_implicit = True
             t_b = min(t_next, t_stage_end, t_off)
-            off = t_phys - sim.t
-            qs.advance(sim, sim.t + (t_b - t_phys), lambda t: float(schedule.temperature(t + off)),
-                       pressure=lambda t: float(schedule.pressure(t + off)), servo_wall=1,
-                       area=lambda T: math.pi * die_radius(2, T) ** 2, wall_radius=die_radius,
-                       after_step=mc_step if mass_conservation else None)
+            _implicit_chunk(qs, sim, schedule, t_phys, t_b, die_radius, mc_step if mass_conservation else None)
             t_phys = t_b
             T_rate = (st.T_end - st.T_start) / st.duration
             sim.set_temperature(float(schedule.temperature(t_phys)), rate=T_rate)
@@ -381,7 +389,8 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
                        union=union_solid_fraction(sim, spacing=union_spacing), growth=growth,
                        core=core_union_solid_fraction(sim, core_margin, spacing=union_spacing),
                        neck=float(a[bonded].mean()) if bonded.any() else 0.0, z=sim.coordination_number(),
-                       ke=sim.kinetic_energy, eel=sim.elastic_energy, st=scaling.factor, I=I, h=hh,
+                       ke=sim.kinetic_energy, eel=sim.elastic_energy, I=I, h=hh,
+                       st=1.0 if in_implicit else scaling.factor,  # implicit: physical time
                        bonded=int(bonded.sum()), steps=sim.step)
             k_rec += 1
             if particle_output is not None:
@@ -405,13 +414,37 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
                         seed=packing.seed, steps=sim.step, wall_time=_time.perf_counter() - wall0,
                         neighbor_rebuilds=sim.rebuilds, sintering_law=sintering_law, neck_cap=neck_cap,
                         mass_conservation=str(mass_conservation), integrator=p.integrator,
-                        **({"implicit_drag": p.implicit_drag, "implicit_tol": p.implicit_tol,
-                            "implicit_steps": qs.steps, "implicit_solves": qs.solves,
-                            "implicit_rejected": qs.rejected, "implicit_new_contacts": qs.new_contacts,
-                            "implicit_cpu": qs.cpu} if implicit else {}),
+                        **(_implicit_attrs(p, qs) if implicit else {}),
                         stage_names=" ".join(schedule.names),
                         stage_boundaries=" ".join(f"{x:.17g}" for x in b))
     return rec.dataset(attrs=attrs)
+
+
+def _implicit_attrs(p, qs):
+    """The implicit scheme's options and counts for the dataset attributes."""
+    return {"implicit_drag": p.implicit_drag, "implicit_tol": p.implicit_tol, "implicit_steps": qs.steps,
+            "implicit_solves": qs.solves, "implicit_rejected": qs.rejected, "implicit_jumps": qs.jumps,
+            "implicit_new_contacts": qs.new_contacts, "implicit_cpu": qs.cpu}
+
+
+def _implicit_now(sim, t_phys, t_off):
+    """The switch rule of ``numerics.integrator = "implicit"``: the implicit scheme runs once the
+    explicit one has made the switch to the Maxwell law (its first step at ``T_switch``, force
+    continuity: :mod:`dem.sintering`), while sintering is on, up to ``t_off`` (:func:`_implicit_end`),
+    where the schedule's temperature falls back below ``T_switch``; the explicit scheme does the rest
+    (loading, heating up to the switch, cooling below it, unloading)."""
+    return sim.sprm[S_SWITCHED] != 0.0 and sim.sintering_active and t_phys < t_off * (1 - 1e-12)
+
+
+def _implicit_chunk(qs, sim, schedule, t_a, t_b, die_radius, after_step):
+    """Implicit steps over the process interval ``[t_a, t_b]`` (physical time; the simulation's own
+    clock ``sim.t`` runs on from the explicit stages): the prescribed temperature, the die radius
+    expanding with it, and the top punch (wall 1) pressure-controlled, its speed an unknown with the
+    load ``p(t) pi R_die(T)^2`` on its right-hand side."""
+    off = t_a - sim.t
+    qs.advance(sim, sim.t + (t_b - t_a), lambda t: float(schedule.temperature(t + off)),
+               pressure=lambda t: float(schedule.pressure(t + off)), servo_wall=sim.walls.index("top"),
+               area=lambda T: math.pi * die_radius(2, T) ** 2, wall_radius=die_radius, after_step=after_step)
 
 
 def _implicit_end(schedule, T_switch):
