@@ -422,3 +422,7 @@ def test_comparison_material_runs_the_chain_again_and_the_report_shows_both(tmp_
     assert float(a.sinter.density[-1]) > float(main.sinter.density[-1])  # the larger sintering stress densifies more
     text = (tmp_path / "both" / m["report"]).read_text()
     assert "comparison chain" in text and "[comparison_material]" in text
+    for name in ("heating_hold", "hold"):  # both assumptions on the point times, each with its RMS
+        c = main.sinter.compare_measured(point_times=name)
+        d = c["simulated"].values - c["measured"].values
+        assert f"### Points at `{name}`" in text and f"RMS {np.sqrt(np.mean(d**2)):.3f}" in text

@@ -39,6 +39,7 @@ import numpy as np  # noqa: E402
 import xarray as xr  # noqa: E402
 
 from . import accessor  # noqa: F401,E402 - ds.sinter
+from .accessor import POINT_TIMES  # noqa: E402
 from .plots import STAGE_COLORS, _save  # noqa: E402
 from .scenefile import SceneError, check_writable, read_text_file, write_atomic  # noqa: E402
 
@@ -299,6 +300,32 @@ def store_lines(run, manifest) -> list[str]:
     return lines
 
 
+def _rms_max(c):
+    d = c["simulated"].values - c["measured"].values
+    return float(np.sqrt(np.mean(d**2))), float(np.max(np.abs(d)))
+
+
+def _measured_section(name, c, other=None) -> list[str]:
+    """The point-by-point table of one assumption on the point times, with its RMS and largest
+    difference (per chain)."""
+    heads = ["point", "time [min]", "measured", "simulated", "difference"]
+    cols = [c["point"].values, c["time"].values, c["measured"].values, c["simulated"].values]
+    if other is not None:
+        heads += ["comparison chain", "difference"]
+        cols.append(other["simulated"].values)
+    rows = []
+    for v in zip(*cols):
+        p, t, m, sim = v[:4]
+        row = [str(int(p)), f"{t / 60:.1f}", f"{m:.3f}", f"{sim:.3f}", f"{sim - m:+.3f}"]
+        if other is not None:
+            row += [f"{v[4]:.3f}", f"{v[4] - m:+.3f}"]
+        rows.append(row)
+    summary = "RMS {:.3f}, largest difference {:.3f}".format(*_rms_max(c))
+    if other is not None:
+        summary += "; comparison chain: RMS {:.3f}, largest difference {:.3f}".format(*_rms_max(other))
+    return [f"### Points at `{name}`", "", *_md_table(heads, rows), "", summary + ".", ""]
+
+
 def make_report(run_dir, report_dir=None) -> Path:
     """Write the report of a run folder.
 
@@ -380,25 +407,18 @@ def make_report(run_dir, report_dir=None) -> Path:
                         ""]
     if comparison is not None:
         lines += ["## Simulated vs measured (Table 2 of the paper)", "",
-                  "Times of the points are an assumption (heating ramp at 1100/1250/1400 °C, then 1/3, "
-                  "2/3 and the end of the hold; workflows.accessor.POINT_TIMES).", ""]
-        if other_cmp is None:
-            lines += _md_table(["point", "time [min]", "measured", "simulated", "difference"],
-                               [[str(int(p)), f"{t / 60:.1f}", f"{m:.3f}", f"{s:.3f}", f"{s - m:+.3f}"]
-                                for p, t, m, s in zip(comparison["point"].values, comparison["time"].values,
-                                                      comparison["measured"].values, comparison["simulated"].values)])
-        else:
+                  "Times of the points are an assumption (not in the paper; workflows.accessor.POINT_TIMES), "
+                  "so both are shown: `heating_hold` (the default: points 1-3 on the heating ramp at "
+                  "1100/1250/1400 °C, 4-6 at 1/3, 2/3 and the end of the hold; the plot's markers) and `hold` "
+                  "(all six in the hold, 0, 6, ..., 30 min: the shipped calibration's).", ""]
+        if other_cmp is not None:
             lines += [f"Both chains: **{_material_label(mats.get('main'))}** ([material]) and "
                       f"**{_material_label(mats.get('comparison'))}** ([comparison_material], "
                       f"`{manifest['comparison']}`).", ""]
-            lines += _md_table(["point", "time [min]", "measured", "simulated", "difference",
-                                "comparison chain", "difference"],
-                               [[str(int(p)), f"{t / 60:.1f}", f"{m:.3f}", f"{s:.3f}", f"{s - m:+.3f}", f"{o:.3f}",
-                                 f"{o - m:+.3f}"]
-                                for p, t, m, s, o in zip(comparison["point"].values, comparison["time"].values,
-                                                         comparison["measured"].values, comparison["simulated"].values,
-                                                         other_cmp["simulated"].values)])
-        lines.append("")
+        for name in POINT_TIMES:
+            main_c = die.sinter.compare_measured(point_times=name)
+            other_c = other.sinter.compare_measured(point_times=name) if other_cmp is not None else None
+            lines += _measured_section(name, main_c, other_c)
     if identified:
         lines += _table_section(table, die)
     lines += store_lines(run, manifest)
