@@ -158,11 +158,14 @@ def test_history_survives_rebuilds_skin_invariance(packing):
                          skin=skin, dt=2e-9)
         sim.set_velocity_gradient(np.array([[0, 1e4, 0], [0, 0, 0], [0, 0, 0]]))  # simple shear
         sim.run(600)
-        res.append((sim.rebuilds, sim.pos.copy(), sim.omega.copy()))
+        res.append((sim.rebuilds, sim.pos.copy(), sim.omega.copy(), sim.H.copy()))
     assert res[0][0] >= 10 * res[1][0]
-    L = H[0, 0]
-    d = res[0][1] - res[1][1]
-    d -= L * np.round(d / L)  # same particle, possibly wrapped differently
+    np.testing.assert_array_equal(res[0][3], res[1][3])  # the cell moves by the imposed gradient alone
+    L, Hs = H[0, 0], res[0][3]
+    # same particle, possibly wrapped differently: by whole columns of the sheared cell (wrapped
+    # across y, a particle shifts by H[:, 1], which carries the shear H[0, 1] = 1.2e-2 L here)
+    s = np.linalg.solve(Hs, (res[0][1] - res[1][1]).T).T
+    d = (s - np.round(s)) @ Hs.T
     assert np.max(np.abs(d)) < 1e-12 * L
     np.testing.assert_allclose(res[0][2], res[1][2], rtol=1e-7, atol=1e-9 * np.abs(res[1][2]).max())
 
