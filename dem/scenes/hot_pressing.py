@@ -299,6 +299,7 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
         return R * (1.0 + alpha_die * (T - T_ROOM))
 
     def mc_step(sim_, dt_):
+        """Mass conservation after a step of ``dt_`` (both schemes); True if it rebuilt the neighbour list."""
         nonlocal growth, mc_ref, mc_rebuilds
         if sim_.rebuilds != mc_rebuilds:
             mc_ref, mc_rebuilds = sim_.radius.copy(), sim_.rebuilds
@@ -306,7 +307,12 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
                             else "global", union_spacing)
         if needs_rebuild(sim_, mc_ref):
             sim_.rebuild_neighbor_list()
-            qs.u = None
+            return True
+        return False
+
+    def mc_step_implicit(sim_, dt_):
+        if mc_step(sim_, dt_):
+            qs.u = None  # the warm start belongs to the former contact list
 
     while t_phys < T_end * (1 - 1e-12):
         k = int(schedule.stage_index(t_phys))
@@ -320,7 +326,7 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
             # the quasi-static implicit scheme (dem.quasistatic): physical time, no time or mass scaling
             in_implicit = True
             t_b = min(t_next, t_stage_end, t_off)
-            _implicit_chunk(qs, sim, schedule, t_phys, t_b, die_radius, mc_step if mass_conservation else None)
+            _implicit_chunk(qs, sim, schedule, t_phys, t_b, die_radius, mc_step_implicit if mass_conservation else None)
             t_phys = t_b
             T_rate = (st.T_end - st.T_start) / st.duration
             sim.set_temperature(float(schedule.temperature(t_phys)), rate=T_rate)
@@ -360,12 +366,7 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
             sim.run(n)
             n_dt = sim.t - t_sim_a  # simulated time advanced (the step may adapt inside run())
             if mass_conservation:
-                if sim.rebuilds != mc_rebuilds:
-                    mc_ref, mc_rebuilds = sim.radius.copy(), sim.rebuilds
-                growth = grow_radii(sim, r_solid0, n_dt, mass_conservation if isinstance(mass_conservation, str)
-                                    else "global", union_spacing)
-                if needs_rebuild(sim, mc_ref):
-                    sim.rebuild_neighbor_list()
+                mc_step(sim, n_dt)
             t_phys = t_phys + s_c * n_dt
             if abs(t_phys - t_stage_end) < 1e-6 * (t_stage_end - b[k]):
                 # the step adapted inside the chunk (a rebuild): snap to the stage end, temperature with it
