@@ -217,6 +217,19 @@ def test_small_calibration_writes_its_files_and_records_the_failed_trial(small_r
     assert json.loads((out / "calibration.json").read_text())["fit"]["best"] == s["fit"]["best"]
 
 
+def test_the_per_pressure_optima_give_the_pressure_dependence(small_run):
+    """dH_gb(p) through the two optima: the slope, its intercept and the errors at each pressure are
+    those of the searches, and the report states them."""
+    out, s = small_run
+    pd = s["pressure_dependence"]
+    b30, b5 = s["fit"]["best"], s["per_pressure"][0]["best"]
+    assert pd["slope"] == pytest.approx((b30 - b5) / 25e6, rel=1e-12)
+    assert pd["intercept"] + pd["slope"] * 5e6 == pytest.approx(b5, rel=1e-12)
+    assert pd["slope_in_omega"] == pytest.approx(pd["slope"] / (1.2e-29 * 6.02214076e23), rel=1e-12)
+    assert [a["rms"] for a in pd["at"]] == pytest.approx([s["fit"]["rms"], s["per_pressure"][0]["rms"]], rel=1e-12)
+    assert "A second parameter that closes it, measured" in (out / "report" / "index.md").read_text()
+
+
 def test_a_second_calibration_reuses_every_run(small_run):
     out, s = small_run
     s2 = _calibrate_with_a_failing_value(out)

@@ -625,6 +625,7 @@ def _calibrate(cfg, out, client, retries, progress, sensitivity, verification, s
         for p in cfg.held_out_pressures:
             per_pressure[p] = cal.search(p, main)
         summary["per_pressure"] = [_fit_summary(r) for r in per_pressure.values()]
+        summary["pressure_dependence"] = pressure_dependence(cfg, fit, per_pressure)
     paper = {p: cal.at(cfg.paper_value, p, main) for p in (cfg.fit_pressure, *cfg.held_out_pressures)}
     summary["paper"] = [_trial_summary(t) for t in paper.values()]
     summary["calibration_wall_s"] = time.perf_counter() - t0
@@ -675,6 +676,31 @@ def _calibrate(cfg, out, client, retries, progress, sensitivity, verification, s
     summary["report"] = str(make_calibration_report(out, cal, fit, held, paper, per_pressure, summary))
     _write_json(out / "calibration.json", summary)
     return summary
+
+
+def pressure_dependence(cfg: CalibrationConfig, fit: dict, per_pressure: dict) -> dict | None:
+    """The second parameter measured by the per-pressure searches (issue 13): ``dH_gb`` linear in the
+    applied pressure through the optima of the two pressures, ``dH_gb(p) = dH_0 + V* p``. At each of
+    the two pressures its value is that pressure's optimum, so its errors there are the measured ones
+    of the per-pressure search (no further run). ``V*`` is an apparent activation volume [m^3/mol],
+    given also in molar atomic volumes ``Omega N_A`` of the material. ``None`` unless the parameter is
+    ``dH_gb`` and exactly one held-out pressure was searched."""
+    if cfg.parameter != "dH_gb" or len(per_pressure) != 1:
+        return None
+    from dem.material import get_material
+    from .tasks import material_from_params
+    (p_h, r_h), = per_pressure.items()
+    p_f = cfg.fit_pressure
+    slope = (fit["best"] - r_h["best"]) / (p_f - p_h)
+    try:
+        omega = float(material_from_params(cfg.material).atomic_volume)
+    except Exception:  # noqa: BLE001 - a material the runs accepted; fall back to the preset's
+        omega = float(get_material().atomic_volume)
+    molar = omega * 6.02214076e23
+    at = [{"pressure": p, "value": r["best"], "rms": r["trial"].rms, "max_abs": r["trial"].max_abs,
+           "at_bound": r["at_bound"]} for p, r in ((p_f, fit), (p_h, r_h))]
+    return {"slope": slope, "intercept": fit["best"] - slope * p_f, "molar_atomic_volume": molar,
+            "slope_in_omega": slope / molar, "at": at}
 
 
 def _changes(case):

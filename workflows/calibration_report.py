@@ -189,6 +189,24 @@ def make_calibration_report(out, cal, fit, held, paper, per_pressure, summary) -
         d = [abs(r["best"] - fit["best"]) / 1e3 for r in searches[1:]]
         L += [f"One value serves both pressures only if their optima agree within their scatter: they differ by "
               f"{', '.join(f'{x:.1f}' for x in d)} kJ/mol.", ""]
+    pdep = summary.get("pressure_dependence")
+    if pdep:
+        ok = [a["rms"] <= TARGETS["fit_rms"] and a["max_abs"] <= TARGETS["fit_max"] and not a["at_bound"]
+              for a in pdep["at"]]
+        L += ["**A second parameter that closes it, measured:** dH_gb linear in the applied pressure through the "
+              f"two optima, dH_gb(p) = {pdep['intercept'] / 1e3:.2f} kJ/mol + V* p with V* = "
+              f"{pdep['slope']:.3g} m³/mol ({pdep['slope_in_omega']:.0f} molar atomic volumes Ω N_A = "
+              f"{pdep['molar_atomic_volume']:.3g} m³/mol). At each pressure it takes that pressure's optimum, so "
+              "its errors are the measured ones of the table above: "
+              + "; ".join(f"{a['pressure'] / 1e6:g} MPa RMS {a['rms']:.4f}, largest {a['max_abs']:.3f}"
+                          for a in pdep["at"])
+              + f" (fit targets RMS ≤ {TARGETS['fit_rms']}, every point within {TARGETS['fit_max']}: "
+              + ("met at both" if all(ok) else "not met at " + ", ".join(
+                  f"{a['pressure'] / 1e6:g} MPa" for a, o in zip(pdep["at"], ok) if not o))
+              + "). Read as the pressure dependence of grain-boundary diffusion, V* would be an activation "
+                "volume; measured ones are of the order of one Ω N_A, so a V* of this size says the model lacks "
+                "a mechanism whose rate depends on pressure less than linearly, not that diffusion slows "
+                "under pressure.", ""]
     L += ["![objective](objective.png)", ""]
     if summary["sensitivity"]:
         L += ["## Sensitivity to the inputs the paper does not give", "",
