@@ -28,6 +28,7 @@ from .neighbors import _wrap, build_neighbor_list, transfer_history
 from .step_control import (DT_COLLAPSE, SPECTRAL_FRACTION, SPECTRAL_ITERS, SPECTRAL_ITERS_FIRST,  # noqa: F401
                            StepControl, per_particle_mass_factors)
 from .thermal import Thermal, sintering_law  # noqa: F401
+from .threads import POLICY as THREADS
 
 __all__ = ["ContactModel", "Simulation", "SimulationError", "Walls", "per_particle_mass_factors", "sintering_law",
            "DT_COLLAPSE", "SPECTRAL_FRACTION", "SETTLE_FORCE_RATIO"]
@@ -380,9 +381,10 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
             lim = ke_limit
             if lim is None:
                 lim = 1e3 * max(self.diag[K.D_KE] + self.diag[K.D_EEL], 0.5 * M * 1.0)
-            k, t, code = K.advance(chunk, self.t, self.dt, self.skin, lim,
-                                   math.exp(-self.background_damping * self.dt), *self.kernel_state(),
-                                   omega, ft, wall_ft, self.sprm)
+            # the thread count from the host's idle cores (dem.threads; the result does not depend on it)
+            k, t, code = THREADS.call(K.advance, chunk, self.t, self.dt, self.skin, lim,
+                                      math.exp(-self.background_damping * self.dt), *self.kernel_state(),
+                                      omega, ft, wall_ft, self.sprm)
             self.t = t
             self.step += k
             done += k

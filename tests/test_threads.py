@@ -1,0 +1,92 @@
+"""The thread-count rule of dem.threads on a simulated host (the readings of /proc/stat and of the
+process's own CPU time replaced), and that a run's result does not depend on it."""
+import numba
+import numpy as np
+import pytest
+
+from dem import threads as TH
+
+
+class FakeHost:
+    """A host of ``n`` CPUs on which other processes burn ``other`` cores and this one ``own``."""
+
+    def __init__(self, monkeypatch, n=2, other=0.0, own=1.0):
+        self.t, self.n, self.other, self.own = 100.0, n, other, own
+        self.busy, self.cpu = 0.0, 0.0
+        monkeypatch.setattr(TH, "_host_busy", lambda: (self.busy, self.n))
+        monkeypatch.setattr(TH, "_own_cpu", lambda: self.cpu)
+        monkeypatch.setattr(TH, "_n_cpu_available", lambda: self.n)
+        monkeypatch.setattr(TH.time, "perf_counter", lambda: self.t)
+        monkeypatch.setattr(TH.time, "sleep", self.advance)
+
+    def advance(self, dt):
+        self.t += dt
+        self.busy += (self.other + self.own) * dt
+        self.cpu += self.own * dt
+
+
+@pytest.mark.parametrize("other, expected", [(0.0, 2), (0.3, 2), (0.6, 1), (1.0, 1), (1.9, 1)])
+def test_two_threads_only_when_half_a_core_is_idle(monkeypatch, other, expected):
+    host = FakeHost(monkeypatch, other=other)
+    pol = TH.ThreadPolicy()
+    assert pol.choose(2) == expected  # the first call samples the host
+    host.advance(1.0)
+    assert pol.choose(2) == expected
+    assert pol.other_cores == pytest.approx(other, abs=1e-9)
+
+
+def test_the_choice_follows_the_load_and_never_exceeds_the_request(monkeypatch):
+    host = FakeHost(monkeypatch, n=4, other=0.0, own=4.0)
+    pol = TH.ThreadPolicy()
+    assert pol.choose(4) == 4 and pol.choose(3) == 3  # within MIN_INTERVAL: the last choice, capped
+    host.other = 2.0
+    host.advance(1.0)
+    assert pol.choose(4) == 2
+    host.other = 0.0
+    host.advance(1.0)
+    assert pol.choose(4) == 4
+
+
+def test_one_thread_requested_or_fixed_mode_reads_nothing(monkeypatch):
+    monkeypatch.setattr(TH, "_host_busy", lambda: pytest.fail("read /proc/stat"))
+    assert TH.ThreadPolicy().choose(1) == 1
+    monkeypatch.setenv(TH.ENV, "fixed")
+    assert TH.ThreadPolicy().choose(2) == 2
+    monkeypatch.setenv(TH.ENV, "sometimes")
+    with pytest.raises(ValueError, match="MULTISINTER_THREADS"):
+        TH.ThreadPolicy()
+
+
+def test_call_restores_the_requested_count(monkeypatch):
+    FakeHost(monkeypatch, other=1.0)
+    pol = TH.ThreadPolicy()
+    numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
+    requested = numba.get_num_threads()
+    seen = pol.call(numba.get_num_threads)
+    assert seen == 1 and numba.get_num_threads() == requested
+    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+
+
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two numba threads")
+def test_a_run_is_the_same_whatever_the_policy_chooses(monkeypatch):
+    """Forced to one thread by a loaded (fake) host, a run gives the bits of the two-thread run."""
+    from dem.material import get_material
+    from dem.scenes import periodic_packing
+    from dem.simulation import ContactModel, Simulation
+    pos, radii, H = periodic_packing(120, seed=3, distribution="uniform", r_min=8e-6, r_max=12e-6,
+                                     solid_fraction=0.64, relax_steps=500)
+    out = []
+    for other in (0.0, 1.5):
+        FakeHost(monkeypatch, other=other)
+        monkeypatch.setattr(TH, "POLICY", TH.ThreadPolicy())
+        import dem.simulation as S
+        monkeypatch.setattr(S, "THREADS", TH.POLICY)
+        numba.set_num_threads(2)
+        sim = Simulation(pos, radii, get_material(), ContactModel("hertz"), H=H, periodic=[True] * 3)
+        sim.set_velocity_gradient(np.diag([1e3, -1e3, 0.0]))
+        sim.run(600)
+        out.append((TH.POLICY.choice, sim.pos.copy(), sim.vel.copy()))
+    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    assert (out[0][0], out[1][0]) == (2, 1)
+    np.testing.assert_array_equal(out[0][1], out[1][1])
+    np.testing.assert_array_equal(out[0][2], out[1][2])
