@@ -225,9 +225,16 @@ def test_the_per_pressure_optima_give_the_pressure_dependence(small_run):
     b30, b5 = s["fit"]["best"], s["per_pressure"][0]["best"]
     assert pd["slope"] == pytest.approx((b30 - b5) / 25e6, rel=1e-12)
     assert pd["intercept"] + pd["slope"] * 5e6 == pytest.approx(b5, rel=1e-12)
-    assert pd["slope_in_omega"] == pytest.approx(pd["slope"] / (1.2e-29 * 6.02214076e23), rel=1e-12)
+    assert pd["slope_in_omega"] == pytest.approx(pd["slope"] / (1.2e-29 * 6.02214076e23), rel=1e-9)
     assert [a["rms"] for a in pd["at"]] == pytest.approx([s["fit"]["rms"], s["per_pressure"][0]["rms"]], rel=1e-12)
     assert "A second parameter that closes it, measured" in (out / "report" / "index.md").read_text()
+
+
+def test_the_reading_of_the_pressure_slope_follows_its_size():
+    from workflows.calibration_report import _activation_volume_reading
+    assert "no activation volume" in _activation_volume_reading(-2.0)
+    assert "plausible physical second parameter" in _activation_volume_reading(1.0)
+    assert "lacks a mechanism" in _activation_volume_reading(61.0)
 
 
 def test_a_second_calibration_reuses_every_run(small_run):

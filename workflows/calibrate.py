@@ -687,16 +687,12 @@ def pressure_dependence(cfg: CalibrationConfig, fit: dict, per_pressure: dict) -
     ``dH_gb`` and exactly one held-out pressure was searched."""
     if cfg.parameter != "dH_gb" or len(per_pressure) != 1:
         return None
-    from dem.material import get_material
+    from dem.material import K_BOLTZMANN, R_GAS
     from .tasks import material_from_params
     (p_h, r_h), = per_pressure.items()
     p_f = cfg.fit_pressure
     slope = (fit["best"] - r_h["best"]) / (p_f - p_h)
-    try:
-        omega = float(material_from_params(cfg.material).atomic_volume)
-    except Exception:  # noqa: BLE001 - a material the runs accepted; fall back to the preset's
-        omega = float(get_material().atomic_volume)
-    molar = omega * 6.02214076e23
+    molar = float(material_from_params(cfg.material).atomic_volume) * R_GAS / K_BOLTZMANN  # Omega N_A
     at = [{"pressure": p, "value": r["best"], "rms": r["trial"].rms, "max_abs": r["trial"].max_abs,
            "at_bound": r["at_bound"]} for p, r in ((p_f, fit), (p_h, r_h))]
     return {"slope": slope, "intercept": fit["best"] - slope * p_f, "molar_atomic_volume": molar,

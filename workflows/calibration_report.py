@@ -117,6 +117,20 @@ def _stage_gaps(trial):
     return {k: float(np.mean(v)) for k, v in by.items()}
 
 
+def _activation_volume_reading(v_omega):
+    """What a pressure slope of dH_gb of ``v_omega`` molar atomic volumes means: measured activation
+    volumes of diffusion in metals are of the order of one (about 0.5-1.5 Omega N_A)."""
+    if v_omega <= 0:
+        return ("V* ≤ 0: the model densifies too slowly at the higher pressure relative to the lower; no "
+                "activation volume of diffusion reads that way.")
+    if v_omega <= 3:
+        return ("Read as the pressure dependence of grain-boundary diffusion, V* is of the size of measured "
+                "activation volumes (about one Ω N_A): a plausible physical second parameter.")
+    return ("Read as the pressure dependence of grain-boundary diffusion, V* would be an activation volume; "
+            "measured ones are of the order of one Ω N_A, so a V* of this size says the model lacks a mechanism "
+            "whose rate depends on pressure less than linearly, not that diffusion slows under pressure.")
+
+
 def make_calibration_report(out, cal, fit, held, paper, per_pressure, summary) -> Path:
     cfg = cal.cfg
     rep = Path(out) / "report"
@@ -203,10 +217,7 @@ def make_calibration_report(out, cal, fit, held, paper, per_pressure, summary) -
               + f" (fit targets RMS ≤ {TARGETS['fit_rms']}, every point within {TARGETS['fit_max']}: "
               + ("met at both" if all(ok) else "not met at " + ", ".join(
                   f"{a['pressure'] / 1e6:g} MPa" for a, o in zip(pdep["at"], ok) if not o))
-              + "). Read as the pressure dependence of grain-boundary diffusion, V* would be an activation "
-                "volume; measured ones are of the order of one Ω N_A, so a V* of this size says the model lacks "
-                "a mechanism whose rate depends on pressure less than linearly, not that diffusion slows "
-                "under pressure.", ""]
+              + "). " + _activation_volume_reading(pdep["slope_in_omega"]), ""]
     L += ["![objective](objective.png)", ""]
     if summary["sensitivity"]:
         L += ["## Sensitivity to the inputs the paper does not give", "",
