@@ -123,7 +123,9 @@ def test_affine_compression_and_stress_response(packing):
     assert ds.stress.attrs["units"] == "Pa"
 
 
-def test_same_result_on_one_and_two_threads(packing):
+def test_same_result_on_one_and_two_threads(packing, monkeypatch):
+    import dem.simulation
+    monkeypatch.setattr(dem.simulation.THREADS, "mode", "fixed")  # two threads even on a loaded host (dem.threads)
     pos, radius, H = packing
     out = []
     for th in (1, 2, 1):
