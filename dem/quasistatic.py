@@ -76,6 +76,11 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numba import njit
 
+try:  # LDL^T with a reusable symbolic analysis (issue 17); SuperLU in symmetric mode without it
+    import qdldl
+except ImportError:  # pragma: no cover - qdldl is a dependency; kept optional for platforms without its wheel
+    qdldl = None
+
 from . import sintering as SN
 from .contact_laws import normal_elastic
 from .kernels import branch_vector, wall_gap
@@ -85,6 +90,46 @@ from .sintering import (EQUILIBRIUM, H_A2, H_D0, H_DV, H_NM, H_STATE, KV, SINTER
                         maxwell_viscous_increment, neck_cap_squared, neck_law, sintering_force)
 
 __all__ = ["QuasiStatic", "QuasiStaticError"]
+
+
+class SPDFactor:
+    """The sparse symmetric positive definite solve of every step (the linear algebra was two thirds
+    of an implicit run with SuperLU's general LU: ``gstrf``, 4.5 ms per 900-unknown system of a
+    300-particle die).
+
+    With ``qdldl`` (LDL^T, no pivoting: the matrix is symmetric positive definite by the
+    regularisation): the AMD ordering and the symbolic factorisation are made once per sparsity
+    pattern, and a matrix with the pattern of the previous one (the fixed-point iterations of a step,
+    and every step without a contact change) only refactorises its values (``update``): 2.3 ms new,
+    1.3 ms refactorised, against SuperLU's 4.5 ms (``benchmarks/results/implicit_vs_explicit.md``).
+    Without ``qdldl``: SuperLU in symmetric mode without pivoting (2.9 ms). Both use the upper
+    triangle; the assembled matrix is symmetric to round-off. ``patterns``/``refactorisations`` count
+    the two kinds of factorisation."""
+
+    def __init__(self):
+        self._solver = None
+        self._indptr = None
+        self._indices = None
+        self.patterns = 0
+        self.refactorisations = 0
+
+    def solve(self, A, rhs):
+        """``A^-1 rhs`` for a CSC matrix ``A`` with sorted indices (``scipy.sparse.csc_matrix`` of COO
+        entries); raises ``ValueError``/``RuntimeError`` on a singular matrix."""
+        if qdldl is None:
+            lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+            self.patterns += 1
+            return lu.solve(rhs)
+        same = (self._solver is not None and len(A.indices) == len(self._indices)
+                and np.array_equal(A.indptr, self._indptr) and np.array_equal(A.indices, self._indices))
+        if same:
+            self._solver.update(A)
+            self.refactorisations += 1
+        else:
+            self._solver = qdldl.Solver(A)
+            self._indptr, self._indices = A.indptr.copy(), A.indices.copy()
+            self.patterns += 1
+        return self._solver.solve(rhs)
 
 
 class QuasiStaticError(RuntimeError):
@@ -453,6 +498,7 @@ class QuasiStatic:
         self.max_iter, self.iter_tol = int(max_iter), float(iter_tol)
         self.dt = float(dt_first)
         self.u = None
+        self.factor = SPDFactor()
         self.steps = 0
         self.solves = 0
         self.rejected = 0
@@ -631,9 +677,8 @@ class QuasiStatic:
                          W.normal, zeta, sim.ext_force, load, rows, cols, vals, rhs)
             A = sp.csc_matrix((vals[:q], (rows[:q], cols[:q])), shape=(nu, nu))
             try:
-                lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A")
-                u_new = lu.solve(rhs)
-            except RuntimeError as e:
+                u_new = self.factor.solve(A, rhs)
+            except (RuntimeError, ValueError) as e:
                 raise QuasiStaticError(f"quasi-static system is singular at t = {sim.t:.6e} s: {e}") from None
             self.solves += 1
             if not np.all(np.isfinite(u_new)):

@@ -103,3 +103,35 @@ def test_options_checked():
         QuasiStatic(theta=0.2)
     with pytest.raises(ValueError, match="tol_neck"):
         QuasiStatic(tol_neck=0.0)
+
+
+@pytest.mark.parametrize("with_qdldl", [True, False])
+def test_spd_factor_solves_and_reuses_its_pattern(monkeypatch, with_qdldl):
+    """SPDFactor against scipy's spsolve on a sparse SPD matrix (a graph Laplacian plus a diagonal, as
+    the regularised contact system): a new pattern is analysed once, the same pattern refactorised."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg  # noqa: F401 - sp.linalg.norm
+    from scipy.sparse.linalg import spsolve
+    from dem import quasistatic as Q
+    if not with_qdldl:
+        monkeypatch.setattr(Q, "qdldl", None)
+    elif Q.qdldl is None:
+        pytest.skip("qdldl not installed")
+    rng = np.random.default_rng(1)
+    n = 300
+    i, j = rng.integers(0, n, 1500), rng.integers(0, n, 1500)
+    w = rng.uniform(1.0, 1e4, 1500)
+    Lap = sp.coo_matrix((np.r_[-w, -w, w, w], (np.r_[i, j, i, j], np.r_[j, i, i, j])), shape=(n, n)).tocsc()
+    f = Q.SPDFactor()
+    for k, scale in enumerate((1.0, 3.0)):
+        A = (Lap * scale + sp.identity(n) * 1e-3).tocsc()
+        A.sort_indices()
+        b = rng.standard_normal(n)
+        x = f.solve(A, b)
+        ref = spsolve(A, b)
+        # backward error (both factorisations are backward stable: ~1e-16; the forward error carries
+        # the condition number, ~1e10 here)
+        normA = sp.linalg.norm(A, 1)
+        for y in (x, ref):
+            assert np.linalg.norm(A @ y - b, 1) <= 1e-12 * (normA * np.linalg.norm(y, 1) + np.linalg.norm(b, 1))
+    assert (f.patterns, f.refactorisations) == ((1, 1) if with_qdldl else (2, 0))
