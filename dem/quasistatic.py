@@ -28,8 +28,9 @@ a contact that would pull is dropped: walls act as unilateral constraints). The 
 **Neck (nonlinear).** ``eta = pi a^4 / (8 D_eff)`` (:func:`dem.sintering.gb_viscosity`) grows with
 the approach through the neck law (:func:`dem.sintering.neck_law`, capped as the explicit kernel
 does). It is taken at the end of the step (backward Euler in the neck), found by a fixed-point
-iteration of the linear solve (``max_iter``, stopping when ``eta`` and the wall overlaps change by
-less than ``iter_tol``): stable for a young contact with a tiny neck, whose explicit-in-``eta`` step
+iteration of the linear solve (``max_iter``, stopping when the neck the solution gives differs from
+the one it was solved with, and the solution from the velocities the walls were linearised at, by
+less than ``iter_tol``: one solve per step when both hold): stable for a young contact with a tiny neck, whose explicit-in-``eta`` step
 would overshoot without bound. The wall contacts are Newton-linearised in the same loop.
 
 **Regularisation.** Tangential (sliding) relative motion has no stiffness while sintering and a
@@ -661,15 +662,18 @@ class QuasiStatic:
         cols = np.zeros(nnz_max, dtype=np.int64)
         vals = np.zeros(nnz_max)
         rhs = np.zeros(nu)
-        eta_prev = None
-        dstar_prev = None
-        for it in range(self.max_iter):
+
+        def terms(u):
             contact_terms(sim.pos, sim.radius, sim.H, sim.pi, sim.pj, sim.shift, sim.hist, u, dt, D_eff, rdot,
                           sim.model, sim.prm, sim.sprm, self.theta, nrm, Bc, N0c, a2e, kind, cross)
             nwc = wall_terms(sim.pos, radius_end, W.kind, W.point, W.normal, wrad, W.velocity, servo_wall, u, dt,
                              sim.model, sim.prm, reach, wp, ww, wn, wB, wN0)
             if nwc < 0:
                 raise QuasiStaticError("too many wall contacts for the work space")
+            return nwc
+
+        nwc = terms(u)
+        for it in range(self.max_iter):
             act = Bc[kind > 0]
             B_med = float(np.median(act)) if len(act) else (float(np.median(wB[:nwc])) if nwc else 1.0)
             zeta = self.eps_a * B_med
@@ -683,18 +687,17 @@ class QuasiStatic:
             self.solves += 1
             if not np.all(np.isfinite(u_new)):
                 raise QuasiStaticError(f"non-finite quasi-static velocities at t = {sim.t:.6e} s")
-            # convergence of the neck (eta ~ a^4) and of the wall linearisation
-            conv = True
-            if eta_prev is not None:
-                k1 = kind == 1
-                if k1.any():
-                    r = np.abs(a2e[k1] / np.maximum(eta_prev[k1], 1e-300) - 1.0)
-                    conv = float(r.max()) < self.iter_tol
-            else:
-                conv = False
+            # convergence: the neck the solution gives (eta ~ a^4) against the one it was solved with,
+            # and the velocities (the point the walls were linearised at) against the solution, both
+            # within iter_tol; the terms at the solution are those of the next iteration, if any
+            a2_used = a2e.copy()
+            du = float(np.max(np.abs(u_new - u))) if nu else 0.0
             u = u_new
-            eta_prev = a2e.copy()
-            if conv and it > 0:
+            nwc = terms(u)
+            k1 = kind == 1
+            neck_ok = not k1.any() or float(np.max(np.abs(a2e[k1] / np.maximum(a2_used[k1], 1e-300) - 1.0))) \
+                < self.iter_tol
+            if neck_ok and du <= self.iter_tol * max(float(np.max(np.abs(u))), 1e-300):
                 break
         # the wall forces at the solution
         nwc = wall_terms(sim.pos, radius_end, W.kind, W.point, W.normal, wrad, W.velocity, servo_wall, u, dt,
