@@ -30,8 +30,8 @@ the approach through the neck law (:func:`dem.sintering.neck_law`, capped as the
 does). It is taken at the end of the step (backward Euler in the neck), found by a fixed-point
 iteration of the linear solve (``max_iter``, stopping when the neck the solution gives differs from
 the one it was solved with, and the solution from the velocities the walls were linearised at, by
-less than ``iter_tol``: one solve per step when both hold): stable for a young contact with a tiny neck, whose explicit-in-``eta`` step
-would overshoot without bound. The wall contacts are Newton-linearised in the same loop.
+less than ``iter_tol``: one solve per step when both hold): stable for a young contact with a tiny
+neck, whose explicit-in-``eta`` step would overshoot without bound. The wall contacts are Newton-linearised in the same loop.
 
 **Regularisation.** Tangential (sliding) relative motion has no stiffness while sintering and a
 particle without contacts none at all, so the matrix is singular. Two drags make it definite
@@ -121,8 +121,8 @@ class SPDFactor:
             lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
             self.patterns += 1
             return lu.solve(rhs)
-        same = (self._solver is not None and len(A.indices) == len(self._indices)
-                and np.array_equal(A.indptr, self._indptr) and np.array_equal(A.indices, self._indices))
+        same = (self._solver is not None and np.array_equal(A.indptr, self._indptr)
+                and np.array_equal(A.indices, self._indices))
         if same:
             self._solver.update(A)
             self.refactorisations += 1
@@ -699,9 +699,7 @@ class QuasiStatic:
                 < self.iter_tol
             if neck_ok and du <= self.iter_tol * max(float(np.max(np.abs(u))), 1e-300):
                 break
-        # the wall forces at the solution
-        nwc = wall_terms(sim.pos, radius_end, W.kind, W.point, W.normal, wrad, W.velocity, servo_wall, u, dt,
-                         sim.model, sim.prm, reach, wp, ww, wn, wB, wN0)
+        # the wall forces at the solution (the loop's last terms() were taken at it)
         Nw = np.zeros(nwc)
         for e in range(nwc):
             g = wn[e] @ u[3 * wp[e]:3 * wp[e] + 3]
