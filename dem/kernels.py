@@ -6,7 +6,11 @@ loops. The laws themselves are the functions of :mod:`dem.contact_laws` and :mod
 the kernels only evaluate them per contact. Optional physics is
 specialised at compile time by passing ``None``: ``ft=None`` (and ``wall_ft=None``) compiles
 no tangential/friction path, ``omega=None`` no rotation. numba prunes the dead branches for a
-``None`` argument, so a frictionless scene runs a kernel without friction code.
+``None`` argument, so a frictionless scene runs a kernel without friction code. The same way
+``advance(..., parallel=None)`` compiles a variant whose pair and particle loops are plain loops
+(for processes on one thread, such as the workers of a sweep: numba's parallel passes took about
+half of the compilation time), ``parallel=PARALLEL`` one whose loops run in blocks on numba's
+threads.
 
 Conventions: ``l = x_j - x_i`` (minimum image), ``n = l/|l|``; the force ``F`` is the force on
 ``j`` (on the wall, for wall contacts), ``-F`` acts on ``i``. The Love-Weber sum
@@ -35,6 +39,9 @@ from .sintering import (bond_broken, bonded_elastic, bonded_normal_force, bonded
 PLANE = 0
 CYLINDER = 1
 
+#: pass as ``parallel`` to :func:`advance` for its variant on numba's threads (``None``: plain loops)
+PARALLEL = np.zeros(1)
+
 # return codes of advance()
 DONE = 0
 REBUILD = 1
@@ -62,7 +69,7 @@ from .sintering import BONDED, EQUILIBRIUM, H_A2, H_D0, H_DV, H_FT, H_NM, H_STAT
 FASTMATH = False
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def branch_vector(pos, H, shift, c, i, j):
     """``l = x_j - x_i - H s_c`` of pair ``c`` (``s_c`` its periodic image shift in cell units)."""
     s0, s1, s2 = shift[c, 0], shift[c, 1], shift[c, 2]
@@ -71,13 +78,15 @@ def branch_vector(pos, H, shift, c, i, j):
             pos[j, 2] - pos[i, 2] - (H[2, 0] * s0 + H[2, 1] * s1 + H[2, 2] * s2))
 
 
-@njit(cache=True, parallel=True, fastmath=FASTMATH)
-def pair_pass(particles, cell, pairs, laws, dt, omega, ft):
-    """Kelvin-Voigt contact forces (SPEC 3.1) of every listed pair, in parallel over pairs (each
-    pair writes only its own slots).
+@njit(cache=True, fastmath=FASTMATH)
+def kv_pairs(lo, hi, particles, cell, pairs, laws, dt, omega, ft):
+    """Kelvin-Voigt contact forces (SPEC 3.1) of the listed pairs ``lo .. hi - 1`` (each pair writes
+    only its own slots, so any split of the pairs gives the same bits).
 
     Parameters
     ----------
+    lo, hi : int
+        The range of pairs.
     particles, cell, pairs, laws : dem.layout.Particles, Cell, Pairs, Laws
         The kernel state; ``pairs.Fc[c]`` gets the force on ``j`` [N], ``pairs.Tc[c]`` the torques
         on ``i`` (0:3) and ``j`` (3:6) [N m], ``pairs.kmc[c]`` ``k_n / m_eff`` [1/s^2] (0 for a pair
@@ -104,7 +113,7 @@ def pair_pass(particles, cell, pairs, laws, dt, omega, ft):
     model = laws.model
     prm = laws.prm
     E_star, G_star, E, beta, xi, mu = prm[P_E_STAR], prm[P_G_STAR], prm[P_E], prm[P_BETA], prm[P_XI], prm[P_MU]
-    for c in prange(pi.shape[0]):
+    for c in range(lo, hi):
         i = pi[c]
         j = pj[c]
         l0, l1, l2 = branch_vector(pos, H, shift, c, i, j)
@@ -180,9 +189,10 @@ def pair_pass(particles, cell, pairs, laws, dt, omega, ft):
         kmc[c] = kn / m_eff
 
 
-@njit(cache=True, parallel=True, fastmath=FASTMATH)
-def pair_pass_sinter(particles, cell, pairs, laws, sprm, dt, omega, ft):
-    """Pair forces with the full contact state machine of SPEC 3.3 (see :mod:`dem.sintering`):
+@njit(cache=True, fastmath=FASTMATH)
+def sinter_pairs(lo, hi, particles, cell, pairs, laws, sprm, dt, omega, ft):
+    """Pair forces of the listed pairs ``lo .. hi - 1`` with the full contact state machine of SPEC
+    3.3 (see :mod:`dem.sintering`):
     cohesionless Kelvin-Voigt (``KV``), Maxwell sintering contact (``SINTERING``, while sintering
     is on: no tangential force, no moment), bonded Kelvin-Voigt with offset after sintering
     (``BONDED``), elastic bond with offset at the neck cap while sintering (``EQUILIBRIUM``,
@@ -192,8 +202,10 @@ def pair_pass_sinter(particles, cell, pairs, laws, sprm, dt, omega, ft):
 
     Parameters
     ----------
+    lo, hi : int
+        The range of pairs.
     particles, cell, pairs, laws : dem.layout.Particles, Cell, Pairs, Laws
-        The kernel state, as in :func:`pair_pass`; ``pairs.hist`` (M, N_HIST) is the full contact
+        The kernel state, as in :func:`kv_pairs`; ``pairs.hist`` (M, N_HIST) is the full contact
         history (columns ``H_*``), updated.
     sprm : (N_SPRM,) float
         Sintering parameters, slots ``dem.sintering.S_*`` (the law and the cap among them).
@@ -227,7 +239,7 @@ def pair_pass_sinter(particles, cell, pairs, laws, sprm, dt, omega, ft):
     law = int(sprm[SN.S_LAW])
     cap = int(sprm[SN.S_CAP])
     sigma_t = sprm[SN.S_SIGMA_T]
-    for c in prange(pi.shape[0]):
+    for c in range(lo, hi):
         i = pi[c]
         j = pj[c]
         l0, l1, l2 = branch_vector(pos, H, shift, c, i, j)
@@ -548,7 +560,7 @@ def cell_servo_update(cservo, Sc, H, L, dt):
             L[b, a] = rate * u
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def wall_gap(px, py, pz, r, kind, wpt, wnrm, wrad, w):
     """Overlap ``delta`` of a sphere (centre ``p``, radius ``r``) with wall ``w`` and the unit normal
     ``n`` from the centre towards the wall (the direction of the force on the wall): planes (``wnrm`` = unit normal into the domain) and the inside of cylinders (axis through ``wpt``
@@ -681,14 +693,16 @@ def wall_forces(particles, walls, laws, dt, measure, scratch, omega, wall_ft):
                     diag[D_DMAX] = dr
 
 
-@njit(cache=True, parallel=True)
-def gather_integrate(dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega):
-    """Per particle, in parallel: sum the pair forces in a fixed order (deterministic for any thread
-    count) onto ``fbase`` (external + wall forces), then the leap-frog (central difference) update
-    of velocity, spin and position.
+@njit(cache=True)
+def integrate_particles(lo, hi, dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega):
+    """Per particle ``lo .. hi - 1``: sum the pair forces in a fixed order (deterministic for any
+    split of the particles) onto ``fbase`` (external + wall forces), then the leap-frog (central
+    difference) update of velocity, spin and position.
 
     Parameters
     ----------
+    lo, hi : int
+        The range of particles.
     dt : float
         Time step [s].
     particles, pairs : dem.layout.Particles, Pairs
@@ -719,7 +733,7 @@ def gather_integrate(dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega
     Fc = pairs.Fc
     Tc = pairs.Tc
     pos_ref = pairs.pos_ref
-    for p in prange(pos.shape[0]):
+    for p in range(lo, hi):
         f0 = fbase[p, 0]
         f1 = fbase[p, 1]
         f2 = fbase[p, 2]
@@ -781,9 +795,42 @@ def gather_integrate(dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega
         u_p[p] = u2
 
 
+# ------------------------------------------------------------------------------------------------
+# the loops of a step on numba's threads: the same per-pair and per-particle functions over blocks
+# ------------------------------------------------------------------------------------------------
+#: pairs (or particles) per block of a parallel loop; the threads share the blocks in numba's static
+#: split. Every pair and particle writes only its own slots, so the bits do not depend on it.
+BLOCK = 64
+
+
+@njit(cache=True, parallel=True)
+def pair_pass(particles, cell, pairs, laws, dt, omega, ft):
+    """:func:`kv_pairs` of every listed pair, in blocks of :data:`BLOCK` pairs on numba's threads."""
+    n = pairs.pi.shape[0]
+    for b in prange((n + BLOCK - 1) // BLOCK):
+        kv_pairs(b * BLOCK, min(n, (b + 1) * BLOCK), particles, cell, pairs, laws, dt, omega, ft)
+
+
+@njit(cache=True, parallel=True)
+def pair_pass_sinter(particles, cell, pairs, laws, sprm, dt, omega, ft):
+    """:func:`sinter_pairs` of every listed pair, in blocks of :data:`BLOCK` pairs on numba's threads."""
+    n = pairs.pi.shape[0]
+    for b in prange((n + BLOCK - 1) // BLOCK):
+        sinter_pairs(b * BLOCK, min(n, (b + 1) * BLOCK), particles, cell, pairs, laws, sprm, dt, omega, ft)
+
+
+@njit(cache=True, parallel=True)
+def gather_integrate(dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega):
+    """:func:`integrate_particles` of every particle, in blocks of :data:`BLOCK` on numba's threads."""
+    n = particles.pos.shape[0]
+    for b in prange((n + BLOCK - 1) // BLOCK):
+        integrate_particles(b * BLOCK, min(n, (b + 1) * BLOCK), dt, particles, pairs, L, Fm, fbase, ke_p, u_p,
+                            vdamp, omega)
+
+
 @njit(cache=True)
 def advance(nsteps, t, dt, skin, ke_limit, vdamp, particles, cell, pairs, walls, laws, scratch,
-            omega, ft, wall_ft, sprm):
+            omega, ft, wall_ft, sprm, parallel):
     """Run up to ``nsteps`` leap-frog steps.
 
     Stops early when the Verlet list must be rebuilt (non-affine displacement plus affine pair
@@ -829,6 +876,12 @@ def advance(nsteps, t, dt, skin, ke_limit, vdamp, particles, cell, pairs, walls,
         Spins (N, 3) [1/s], tangential force history of pairs (M, 3) and walls (N, W, 3) [N],
         sintering parameters; ``None`` compiles the kernel without rotation, friction or
         sintering.
+    parallel : array or None
+        ``None``: the pair and particle loops run as plain loops, and the variant compiles without
+        numba's parallel passes (a process on one thread, such as a sweep's worker, compiles in
+        about half the time); an array (:data:`PARALLEL`): they run on numba's threads
+        (:func:`pair_pass`, :func:`pair_pass_sinter`, :func:`gather_integrate`). Both give the same
+        bits. (numba prunes the untaken branch only for a ``None`` argument, hence this way round.)
 
     Returns
     -------
@@ -861,6 +914,7 @@ def advance(nsteps, t, dt, skin, ke_limit, vdamp, particles, cell, pairs, walls,
     work = scratch.work
     Sc = scratch.Sc
     n = pos.shape[0]
+    n_pairs = pairs.pi.shape[0]
     sw = int(servo[SV_WALL])
     rmax = radius.max()
     pair_range = 2.0 * rmax + skin
@@ -896,9 +950,14 @@ def advance(nsteps, t, dt, skin, ke_limit, vdamp, particles, cell, pairs, walls,
             sprm[SN.S_SWITCH_NOW] = 1.0 if (active and sprm[SN.S_SWITCHED] == 0.0) else 0.0
             sprm[SN.S_DEFF] = effective_diffusivity(T, sprm[SN.S_D0_GB], sprm[SN.S_DH_R], sprm[SN.S_TIME_SCALING])
             sprm[SN.S_RDOT] = thermal[TH_ALPHA] * thermal[TH_RATE] / scale  # r'/r
-            pair_pass_sinter(particles, cell, pairs, laws, sprm, dt, omega, ft)
+            if parallel is None:
+                sinter_pairs(0, n_pairs, particles, cell, pairs, laws, sprm, dt, omega, ft)
+            else:
+                pair_pass_sinter(particles, cell, pairs, laws, sprm, dt, omega, ft)
             if active:
                 sprm[SN.S_SWITCHED] = 1.0
+        elif parallel is None:
+            kv_pairs(0, n_pairs, particles, cell, pairs, laws, dt, omega, ft)
         else:
             pair_pass(particles, cell, pairs, laws, dt, omega, ft)
         if measure:
@@ -937,7 +996,10 @@ def advance(nsteps, t, dt, skin, ke_limit, vdamp, particles, cell, pairs, walls,
                 wvel[sw, a] = (1.0 - alpha) * wvel[sw, a] + alpha * servo[SV_V_MAX] * u * wnrm[sw, a]
             diag[D_SERVO_P] = p_meas
             diag[D_SERVO_T] = p_tgt
-        gather_integrate(dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega)
+        if parallel is None:
+            integrate_particles(0, n, dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega)
+        else:
+            gather_integrate(dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega)
         ke = 0.0
         umax2 = 0.0
         for p in range(n):

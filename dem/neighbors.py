@@ -13,7 +13,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def inv3(H):
     """Inverse of a 3x3 matrix (explicit cofactors)."""
     a, b, c = H[0, 0], H[0, 1], H[0, 2]
@@ -36,7 +36,7 @@ def inv3(H):
     return out
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def min_image(xi, xj, H, Hinv, per, out):
     """Branch vector ``x_j - x_i`` (minimum image along periodic axes) written into ``out``."""
     dx0 = xj[0] - xi[0]

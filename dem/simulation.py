@@ -15,6 +15,7 @@ import math
 import time as _time
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from . import kernels as K
@@ -381,10 +382,13 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
             lim = ke_limit
             if lim is None:
                 lim = 1e3 * max(self.diag[K.D_KE] + self.diag[K.D_EEL], 0.5 * M * 1.0)
-            # the thread count from the host's idle cores (dem.threads; the result does not depend on it)
+            # the thread count from the host's idle cores (dem.threads; the result does not depend on
+            # it); a process asked to run on one thread takes the kernel's serial variant, which
+            # compiles in about half the time (the same bits)
+            parallel = None if numba.get_num_threads() == 1 else K.PARALLEL
             k, t, code = THREADS.call(K.advance, chunk, self.t, self.dt, self.skin, lim,
                                       math.exp(-self.background_damping * self.dt), *self.kernel_state(),
-                                      omega, ft, wall_ft, self.sprm)
+                                      omega, ft, wall_ft, self.sprm, parallel)
             self.t = t
             self.step += k
             done += k
