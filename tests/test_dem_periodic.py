@@ -123,6 +123,7 @@ def test_affine_compression_and_stress_response(packing):
     assert ds.stress.attrs["units"] == "Pa"
 
 
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two numba threads")
 def test_same_result_on_one_and_two_threads(packing, monkeypatch):
     import dem.simulation
     monkeypatch.setattr(dem.simulation.THREADS, "mode", "fixed")  # two threads even on a loaded host (dem.threads)

@@ -90,3 +90,39 @@ def test_a_run_is_the_same_whatever_the_policy_chooses(monkeypatch):
     assert (out[0][0], out[1][0]) == (2, 1)
     np.testing.assert_array_equal(out[0][1], out[1][1])
     np.testing.assert_array_equal(out[0][2], out[1][2])
+
+
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two numba threads")
+@pytest.mark.parametrize("sintering", [False, True], ids=["friction", "sintering"])
+def test_the_one_thread_variant_gives_the_bits_of_the_parallel_one(monkeypatch, sintering):
+    """One requested thread runs advance's plain-loop variant (compiled without numba's parallel
+    passes), two the block-parallel one (dem.kernels.BLOCK pairs or particles per block, over a
+    packing of several blocks): the same bits on the friction and on the sintering path."""
+    import dem.simulation as S
+    from dem import kernels as K
+    from dem.material import get_material
+    from dem.scenes import periodic_packing
+    from dem.simulation import ContactModel, Simulation
+    monkeypatch.setattr(S.THREADS, "mode", "fixed")  # two threads even on a loaded host
+    pos, radii, H = periodic_packing(300, seed=4, distribution="uniform", r_min=8e-6, r_max=12e-6,
+                                     solid_fraction=0.64, relax_steps=300)
+    assert pos.shape[0] > 3 * K.BLOCK
+    out = []
+    for th in (1, 2):
+        numba.set_num_threads(th)
+        sim = Simulation(pos, radii, get_material(), ContactModel("hertz"), H=H, periodic=[True] * 3)
+        if sintering:
+            sim.enable_sintering(time_scaling=1e3)
+            sim.set_temperature(1673.15)
+        sim.set_velocity_gradient(np.diag([-2e2, -2e2, -2e2]))
+        sim.run(400)
+        out.append((sim.pos.copy(), sim.vel.copy(), sim.hist.copy()))
+    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    assert sim.pi.shape[0] > 3 * K.BLOCK
+    if sintering:
+        assert sim.sintering_active and np.count_nonzero(sim.hist[:, K.H_STATE] == K.SINTERING) > 100
+    # the variants compiled: a plain-loop one (parallel=None) and a parallel one (an array)
+    last = {str(sig[-1]) for sig in K.advance.signatures}
+    assert "none" in last and any(s.startswith("array") for s in last)
+    for a, b in zip(out[0], out[1]):
+        np.testing.assert_array_equal(a, b)
