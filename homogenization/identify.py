@@ -22,8 +22,14 @@ Runs (``homogenization.rve.run_rve_case`` Datasets) at one reference temperature
 
 Temperature (SPEC 8): in the viscous-dominated limit the RVE's only temperature dependence is
 ``D_eff(T)``, so ``K, G ~ 1/D_eff(T)`` at fixed microstructure and ``sigma_s`` does not depend on
-``T``. The table is built at the reference temperature and scaled to the requested ones; how
-well that holds is measured against RVE runs at other temperatures (:func:`rate_error`).
+``T``. The table is built at the reference temperature and scaled to the requested ones with the
+``D_eff`` of the runs' own material (read from their attrs, :func:`run_material`; recorded in the
+table's attrs ``material_*``); how well that holds is measured against RVE runs at other
+temperatures (:func:`rate_error`).
+
+Another material (:func:`rescale_table`): a material that differs only in the parameters of
+``D_eff`` (:data:`DIFFUSION_FIELDS`) has the same table with the viscosities scaled by the ratio of
+the diffusivities, without new RVE runs (the argument is in its docstring).
 
 Records used: those whose controlled stress is within ``stress_tol`` of its target (the servo
 transient at a run's start is dropped) and whose density lies in the run's range.
@@ -36,11 +42,21 @@ import math
 import numpy as np
 import xarray as xr
 
-from dem.material import T_ROOM, T_SINTER, get_material
+from dataclasses import asdict, fields
+
+from dem.material import T_ROOM, T_SINTER, Material, get_material
 from dem.versions import library_versions
 
 __all__ = ["default_cases", "identify_table", "run_arrays", "law_rate", "law_density_history", "rate_error",
-           "history_error"]
+           "history_error", "DIFFUSION_FIELDS", "run_material", "table_material", "as_material", "rescalable",
+           "rescale_table"]
+
+# The Material fields that enter the DEM model only through D_eff(T) = D0_gb exp(-dH_gb/(R T))
+# gb_width atomic_volume / (k_B T) (SPEC 2, Eqs. 15-16; dem.thermal.Simulation.enable_sintering
+# folds them into the two slots S_D0_GB, S_DH_R), and D_eff only through the neck viscosity
+# eta = pi a^4 / (8 D_eff) (Eq. 14): :func:`rescale_table`.
+DIFFUSION_FIELDS = ("D0_gb", "dH_gb", "gb_width", "atomic_volume")
+_MATERIAL_FIELDS = tuple(f.name for f in fields(Material))
 
 
 def default_cases(*, temperature: float = T_SINTER, pressures=(5e6, 30e6), closed_die_pressure: float = 30e6,
@@ -144,6 +160,9 @@ def identify_table(runs, *, density_bins=None, bin_width: float = 0.005, tempera
     not viscous; there the table continues the ``1/D_eff`` scaling, which makes the viscosities so
     large (x 2e4 at the switch, x 1e27 at room temperature, relative to 1400 degC) that a viscous
     solver sees a rigid body, which is what the heating ramp below the switch should be.
+    The scaling uses the ``D_eff`` of the runs' material (:func:`run_material`; all sintering runs
+    must share it; runs without material attrs count as the NiAl preset), recorded in the attrs
+    ``material_<field>`` (:meth:`dem.material.Material.as_attrs`).
     Returns an ``xarray.Dataset`` with coords ``relative_density``, ``temperature``,
     ``compaction_density`` and variables ``sintering_stress``, ``bulk_viscosity``,
     ``shear_viscosity`` (relative_density, temperature), the fit diagnostics and the compaction
@@ -222,7 +241,7 @@ def identify_table(runs, *, density_bins=None, bin_width: float = 0.005, tempera
     if bad.any():
         keep = ~bad
         rho_b, K, ss, G, Gd, n_lev, res = rho_b[keep], K[keep], ss[keep], G[keep], Gd[keep], n_lev[keep], res[keep]
-    mat = get_material()
+    mat = _runs_material(sinter)  # the D_eff of the runs' own material scales the table (SPEC 8)
     if temperatures is None:
         temperatures = np.concatenate([[T_ROOM, mat.T_switch], np.arange(T_ref, mat.T_switch, -100.0)])
     Tg = np.asarray(sorted(set(round(float(t), 6) for t in np.atleast_1d(temperatures))), dtype=float)
@@ -246,7 +265,7 @@ def identify_table(runs, *, density_bins=None, bin_width: float = 0.005, tempera
         attrs=library_versions() | {"kind": "multisinter_constitutive_table", "reference_temperature": T_ref,
                "temperature_scaling": "K, G ~ 1/D_eff(T); sigma_s independent of T (SPEC 8)",
                "stress_tol": stress_tol, "n_fit_runs": len(sinter), "n_holdout_runs": len(holdout),
-               "runs": json.dumps([_describe(r) for r in runs])})
+               "runs": json.dumps([_describe(r) for r in runs])} | mat.as_attrs())
     if comp:
         ds = ds.merge(_compaction_curve(comp))
         ds.attrs["fill_density"] = float(ds["compaction_density"].values[0])
@@ -257,6 +276,143 @@ def identify_table(runs, *, density_bins=None, bin_width: float = 0.005, tempera
         ds.attrs["holdout_runs"] = json.dumps([_describe(r) | {k: float(v) for k, v in e.items()}
                                                for r, e in zip(holdout, err)])
     return ds
+
+
+def run_material(run: xr.Dataset) -> Material | None:
+    """The material of an RVE run from its attrs, or ``None`` when it carries none.
+
+    :meth:`homogenization.rve.RVE.run` writes ``material_`` + :meth:`Material.as_attrs`, i.e.
+    ``material_material_dH_gb`` [J/mol] etc.; ``material_dH_gb`` (the table's form) is read too.
+    Every field must be present once one is.
+    """
+    vals = {}
+    for f in _MATERIAL_FIELDS:
+        for k in (f"material_material_{f}", f"material_{f}"):
+            if k in run.attrs:
+                v = run.attrs[k]
+                vals[f] = str(v) if f == "name" else float(v)
+                break
+    if not vals:
+        return None
+    missing = [f for f in _MATERIAL_FIELDS if f not in vals]
+    if missing:
+        raise ValueError(f"run_material: the run's attrs name some material fields but not {missing}")
+    return Material(**vals)
+
+
+def table_material(table: xr.Dataset) -> Material | None:
+    """The material a table was identified with (its attrs ``material_<field>``), or ``None`` (a
+    table written before the attrs existed)."""
+    return run_material(xr.Dataset(attrs={k: v for k, v in table.attrs.items() if k.startswith("material_")}))
+
+
+def _runs_material(runs) -> Material:
+    """The one material of ``runs`` (NiAl when they carry none); runs of two materials are refused."""
+    mats = {m for m in (run_material(r) for r in runs) if m is not None}
+    if len(mats) > 1:
+        a, b = list(mats)[:2]
+        diff = [f for f in _MATERIAL_FIELDS if getattr(a, f) != getattr(b, f)]
+        raise ValueError(f"identify_table: the sintering runs are of different materials (they differ in {diff}); "
+                         "a table is identified from runs of one material")
+    return mats.pop() if mats else get_material()
+
+
+def as_material(m) -> Material:
+    """A Material, or a dict of [material] keys (``preset`` plus overrides)."""
+    if isinstance(m, Material):
+        return m
+    d = dict(m or {})
+    return get_material(d.pop("preset", "NiAl"), **d)
+
+
+def rescalable(source, target) -> list[str]:
+    """The fields (other than ``name`` and :data:`DIFFUSION_FIELDS`) in which ``target`` differs from
+    ``source``: empty when :func:`rescale_table` can turn a table of ``source`` into one of
+    ``target``. Materials or dicts of [material] keys."""
+    a, b = asdict(as_material(source)), asdict(as_material(target))
+    return [f for f in _MATERIAL_FIELDS if f != "name" and f not in DIFFUSION_FIELDS and a[f] != b[f]]
+
+
+def rescale_table(table: xr.Dataset, material, *, source=None) -> xr.Dataset:
+    """The constitutive table of ``material`` from a table of a material that differs from it only
+    in the parameters of ``D_eff`` (:data:`DIFFUSION_FIELDS`: ``dH_gb``, ``D0_gb``, ``gb_width``,
+    ``atomic_volume``), without RVE runs:
+
+        K_2(rho, T) = K_1(rho, T) D_eff,1(T) / D_eff,2(T),  G_2 likewise,
+        sigma_s,2 = sigma_s,1,  compaction curve unchanged,
+
+    ``D_eff(T) = D0_gb exp(-dH_gb / (R T)) delta_gb Omega / (k_B T)`` (SPEC 2, Eqs. 15-16). At the
+    reference temperature ``T_ref`` of the RVE runs this is ``K_2 = K_1 / f`` with
+    ``f = D_eff,2(T_ref) / D_eff,1(T_ref)`` (attr ``diffusivity_ratio``); at the other table
+    temperatures it is the table of ``T_ref`` scaled with material 2's own ``1/D_eff,2(T)``, as
+    :func:`identify_table` would scale it.
+
+    Why (SPEC 3.3, 8): those parameters enter the DEM model only through ``D_eff``, and ``D_eff``
+    only through the neck viscosity ``eta = pi a^4 / (8 D_eff)`` of the Maxwell contact
+    ``dN/dt = k (d delta/dt - N / eta)``; the neck (``a`` from the overlap) and the driving force
+    ``F_s`` are geometric. With ``D_eff,2 = f D_eff,1`` the trajectory ``delta_2(t) = delta_1(f t)``,
+    ``N_2(t) = N_1(f t)`` solves the contacts of material 2 exactly (elastic ``k`` included):
+    the isothermal RVE runs of material 2 are those of material 1 in rescaled time, their stresses
+    at a density the same and their strain rates ``f`` times larger. Only inertia (and the contact
+    damping, a rate term) breaks the invariance, and the RVE's time-scaling controller holds the
+    inertia number at its target in both. The room-temperature compaction run does not depend on
+    ``D_eff`` at all. Measured on the main job (benchmarks/results/comparison_rescale.md):
+    the rescaled table against the RVE runs of material 2.
+
+    Parameters
+    ----------
+    table : xarray.Dataset
+        A table of :func:`identify_table` (or of this function).
+    material : dem.material.Material or dict
+        The material of the new table (a dict: [material] keys, ``preset`` plus overrides).
+    source : dem.material.Material or dict, optional
+        The table's material; default the one recorded in its attrs (:func:`table_material`),
+        needed for a table written before they existed.
+
+    Returns
+    -------
+    xarray.Dataset
+        The table of ``material``; attrs ``material_*`` its fields, ``rescaled_from`` (JSON: the
+        source's ``D_eff`` parameters and their units), ``diffusivity_ratio`` ``f`` at
+        ``reference_temperature``; the held-out errors are the source table's (relative rate
+        errors: unchanged in rescaled time).
+
+    Raises
+    ------
+    ValueError
+        When the materials differ in anything but :data:`DIFFUSION_FIELDS` (naming the fields), or
+        the table records no material and ``source`` is not given.
+    """
+    src = table_material(table) if source is None else as_material(source)
+    if src is None:
+        raise ValueError("rescale_table: the table records no material (attrs material_*; a table identified "
+                         "before they existed): pass source=, the material of its RVE runs")
+    dst = as_material(material)
+    other = rescalable(src, dst)
+    if other:
+        raise ValueError(f"rescale_table: the material differs from the table's in {other}, not only in the D_eff "
+                         f"parameters {list(DIFFUSION_FIELDS)}; such a table needs its own RVE runs "
+                         f"({', '.join(f'{f}: {getattr(src, f)!r} -> {getattr(dst, f)!r}' for f in other)})")
+    T = np.asarray(table["temperature"].values, dtype=float)
+    T_ref = float(table.attrs.get("reference_temperature", T[-1]))
+    factor = xr.DataArray(np.asarray(src.D_eff(T) / dst.D_eff(T)), dims=("temperature",),
+                          coords={"temperature": table["temperature"]})  # K_2 / K_1 = D_eff,1 / D_eff,2
+    f_ref = float(dst.D_eff(T_ref) / src.D_eff(T_ref))
+    out = table.copy()
+    scaled = {k: (table[k] * factor).transpose(*table[k].dims) for k in ("bulk_viscosity", "shear_viscosity")}
+    if "shear_viscosity_deviatoric" in table:  # at the reference temperature
+        scaled["shear_viscosity_deviatoric"] = table["shear_viscosity_deviatoric"] / f_ref
+    for k, da in scaled.items():
+        da.attrs = dict(table[k].attrs)
+        out[k] = da
+    units = {"D0_gb": "m^2/s", "dH_gb": "J/mol", "gb_width": "m", "atomic_volume": "m^3"}
+    out.attrs = {k: v for k, v in table.attrs.items() if not k.startswith("material_")} | dst.as_attrs()
+    out.attrs["rescaled_from"] = json.dumps({f: getattr(src, f) for f in DIFFUSION_FIELDS} | {"units": units})
+    out.attrs["diffusivity_ratio"] = f_ref
+    out.attrs["temperature_scaling"] = (f"rescaled from the table of another material (rescaled_from): K, G x "
+                                        f"D_eff,1(T)/D_eff,2(T) (x {1 / f_ref:.6g} at {T_ref:g} K), sigma_s and the "
+                                        "compaction curve unchanged; K, G ~ 1/D_eff(T) (SPEC 8)")
+    return out
 
 
 def _describe(r: xr.Dataset) -> dict:

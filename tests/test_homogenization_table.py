@@ -1,7 +1,11 @@
 """Constitutive tables as material points: interpolation, temperature scaling, bad input, I/O,
-the compaction tangent (homogenization/table.py, SPEC 8). Synthetic tables with known closed
-forms, so every number here has an independent reference."""
+the compaction tangent (homogenization/table.py, SPEC 8); the temperature scaling of an
+identified table with its runs' material and the table of another D_eff (homogenization/identify.py,
+issue 17). Synthetic tables and runs with known closed forms, so every number here has an
+independent reference."""
+import json
 import math
+
 import numpy as np
 import pytest
 import xarray as xr
@@ -13,9 +17,9 @@ from homogenization.table import TableExtrapolationWarning, TableMaterial
 MAT = get_material()
 
 
-def d_eff(T):
+def d_eff(T, dH=MAT.dH_gb, D0=MAT.D0_gb, width=MAT.gb_width, omega=MAT.atomic_volume):
     """SPEC 2, written out independently of dem.material: D0 delta Omega / (k_B T) exp(-dH / R T)."""
-    return MAT.D0_gb * MAT.gb_width * MAT.atomic_volume / (K_BOLTZMANN * T) * np.exp(-MAT.dH_gb / (R_GAS * T))
+    return D0 * width * omega / (K_BOLTZMANN * T) * np.exp(-dH / (R_GAS * T))
 
 
 def synthetic_table(T_ref=1673.15, temps=(1273.15, 1473.15, 1673.15)):
@@ -138,3 +142,114 @@ def test_compaction_tangent_reproduces_the_closed_die_curve():
     # lateral ratio k0 = 0.6: K_t / G_t = 2 (1 + 2 k0) / (3 (1 - k0))
     assert float(t.bulk_modulus / t.shear_modulus) == pytest.approx(2 * 2.2 / (3 * 0.4), rel=1e-12)
     assert tab.fill_density == pytest.approx(0.64)
+
+
+# ------------------------------------------------------------------------------------------------
+# the D_eff of the runs' material (identify_table) and the table of another D_eff (rescale_table)
+# ------------------------------------------------------------------------------------------------
+T_REF = 1673.15
+K_LAW, G_LAW, SS_LAW = 1e10, 4e9, 1e6  # Pa s, Pa s, Pa: the linear law the synthetic runs obey
+
+
+def synthetic_run(control, pressure, material, n=20):
+    """A run of the law ``sigma_m - sigma_s = K e_dot`` (closed die: ``sigma_zz - sigma_s =
+    (K + 4/3 G) e_dot``) from density 0.65 to 0.75, with the attrs an RVE run carries (the
+    material as ``homogenization.rve.RVE.run`` writes it: ``material_`` + ``Material.as_attrs()``)."""
+    rho = np.linspace(0.65, 0.75, n)
+    S, D = np.zeros((n, 3, 3)), np.zeros((n, 3, 3))
+    if control == "closed_die":
+        S[:, 0, 0] = S[:, 1, 1] = -0.5 * pressure
+        S[:, 2, 2] = -pressure
+        D[:, 2, 2] = (-pressure - SS_LAW) / (K_LAW + 4.0 / 3.0 * G_LAW)
+    else:
+        for k in range(3):
+            S[:, k, k] = -pressure
+            D[:, k, k] = (-pressure - SS_LAW) / K_LAW / 3.0
+    attrs = {"control": control, "case_pressure": float(pressure), "label": "fit", "initial_density": 0.649}
+    attrs |= {f"material_{k}": v for k, v in material.as_attrs().items()}
+    return xr.Dataset({"relative_density": ("time", rho), "stress": (("time", "i", "j"), S),
+                       "strain_rate": (("time", "i", "j"), D), "temperature": ("time", np.full(n, T_REF))},
+                      coords={"time": np.arange(n, dtype=float)}, attrs=attrs)
+
+
+def synthetic_runs(material):
+    return [synthetic_run("free_sintering", 0.0, material), synthetic_run("hydrostatic", 5e6, material),
+            synthetic_run("hydrostatic", 30e6, material), synthetic_run("closed_die", 30e6, material)]
+
+
+def test_identified_table_scales_with_the_runs_material():
+    """Issue 17: the table of runs of a material with another dH_gb (the calibrated 163 kJ/mol) is
+    scaled to the other temperatures with that dH_gb, not with the NiAl preset's 184 kJ/mol (the
+    two differ by x 4.5 at 1400 degC and x 3e3 at room temperature, far outside round-off); the
+    material is recorded in the table. The law is exact in the synthetic runs, so K, G, sigma_s at
+    the reference temperature are the law's to round-off."""
+    from homogenization.identify import identify_table, table_material
+    other = get_material(dH_gb=163e3)
+    tab = identify_table(synthetic_runs(other))
+    T = tab["temperature"].values
+    assert T_REF in T and len(T) >= 4
+    K = tab["bulk_viscosity"].isel(relative_density=5)
+    np.testing.assert_allclose(K.sel(temperature=T_REF), K_LAW, rtol=1e-9)
+    np.testing.assert_allclose(tab["shear_viscosity"].isel(relative_density=5).sel(temperature=T_REF), G_LAW, rtol=1e-9)
+    np.testing.assert_allclose(tab["sintering_stress"].isel(relative_density=5), SS_LAW, rtol=1e-9)
+    np.testing.assert_allclose(K.values / float(K.sel(temperature=T_REF)), d_eff(T_REF, dH=163e3) / d_eff(T, dH=163e3),
+                               rtol=1e-12)
+    assert tab.attrs["material_dH_gb"] == 163e3 and table_material(tab) == other
+    # runs of two materials in one fit are refused
+    with pytest.raises(ValueError, match=r"different materials.*dH_gb"):
+        identify_table(synthetic_runs(other)[:3] + synthetic_runs(MAT)[3:])
+
+
+def test_rescale_table_is_the_table_of_the_other_d_eff():
+    """K_2 / K_1 = D_eff,1 / D_eff,2 at every table temperature (at T_ref the diffusivity ratio f),
+    i.e. the table of T_ref scaled with material 2's own 1/D_eff,2(T); sigma_s and the compaction
+    curve unchanged; rescaling back gives the table again (round-off); the same as a table
+    identified from runs of material 2 when those are material 1's in rescaled time (their strain
+    rates f times larger at the same stresses)."""
+    from homogenization.identify import identify_table, rescale_table, table_material
+    tab1 = identify_table(synthetic_runs(MAT))
+    new = {"preset": "NiAl", "dH_gb": 163e3, "D0_gb": 5e-5, "gb_width": 0.4e-9, "atomic_volume": 1.3e-29}
+    tab2 = rescale_table(tab1, new)
+    T = tab1["temperature"].values
+    d1 = d_eff(T)
+    d2 = d_eff(T, dH=163e3, D0=5e-5, width=0.4e-9, omega=1.3e-29)
+    f = float(d_eff(T_REF, dH=163e3, D0=5e-5, width=0.4e-9, omega=1.3e-29) / d_eff(T_REF))
+    assert tab2.attrs["diffusivity_ratio"] == pytest.approx(f, rel=1e-12)
+    for k in ("bulk_viscosity", "shear_viscosity"):
+        ratio = (tab2[k] / tab1[k]).transpose("relative_density", "temperature").values
+        np.testing.assert_allclose(ratio, np.broadcast_to(d1 / d2, ratio.shape), rtol=1e-12)
+        ref = tab2[k].sel(temperature=T_REF)
+        np.testing.assert_allclose(ref, tab1[k].sel(temperature=T_REF) / f, rtol=1e-12)
+        np.testing.assert_allclose((tab2[k] / ref).transpose("relative_density", "temperature").values,
+                                   np.broadcast_to(d2[T == T_REF] / d2, ratio.shape), rtol=1e-12)
+    np.testing.assert_array_equal(tab2["sintering_stress"].values, tab1["sintering_stress"].values)
+    np.testing.assert_allclose(tab2["shear_viscosity_deviatoric"], tab1["shear_viscosity_deviatoric"] / f, rtol=1e-12)
+    assert table_material(tab2) == get_material(**{k: v for k, v in new.items() if k != "preset"})
+    src = json.loads(tab2.attrs["rescaled_from"])
+    assert src["dH_gb"] == MAT.dH_gb and src["D0_gb"] == MAT.D0_gb and src["units"]["dH_gb"] == "J/mol"
+    back = rescale_table(tab2, MAT)
+    np.testing.assert_allclose(back["bulk_viscosity"], tab1["bulk_viscosity"], rtol=1e-12)
+    # the runs of material 2 in rescaled time (same stresses, strain rates x f) identify the same table
+    runs2 = synthetic_runs(get_material(dH_gb=163e3, D0_gb=5e-5, gb_width=0.4e-9, atomic_volume=1.3e-29))
+    for r in runs2:
+        r["strain_rate"] = r["strain_rate"] * f
+    direct = identify_table(runs2)
+    np.testing.assert_allclose(tab2["bulk_viscosity"], direct["bulk_viscosity"], rtol=1e-9)
+    np.testing.assert_allclose(tab2["shear_viscosity"], direct["shear_viscosity"], rtol=1e-9)
+
+
+def test_rescale_table_refuses_a_material_that_differs_in_another_field():
+    from homogenization.identify import identify_table, rescalable, rescale_table
+    tab = identify_table(synthetic_runs(MAT))
+    with pytest.raises(ValueError, match=r"differs from the table's in \['youngs_modulus'\].*own RVE runs"):
+        rescale_table(tab, {"preset": "NiAl", "youngs_modulus": 150e9, "dH_gb": 170e3})
+    with pytest.raises(ValueError, match=r"\['surface_energy', 'dihedral_angle_deg'\]"):
+        rescale_table(tab, get_material(surface_energy=2.0, dihedral_angle_deg=120.0))
+    assert rescalable(MAT, {"preset": "NiAl", "dH_gb": 1e5, "name": "other"}) == []  # the name is no physics
+    assert rescalable(MAT, get_material(density=6000.0, thermal_expansion=1e-5)) == ["density", "thermal_expansion"]
+    old = tab.copy()
+    old.attrs = {k: v for k, v in tab.attrs.items() if not k.startswith("material_")}  # before issue 17
+    with pytest.raises(ValueError, match="records no material.*source="):
+        rescale_table(old, get_material(dH_gb=170e3))
+    np.testing.assert_allclose(rescale_table(old, get_material(dH_gb=170e3), source=MAT)["bulk_viscosity"],
+                               rescale_table(tab, get_material(dH_gb=170e3))["bulk_viscosity"], rtol=0)
