@@ -426,3 +426,30 @@ def test_comparison_material_runs_the_chain_again_and_the_report_shows_both(tmp_
         c = main.sinter.compare_measured(point_times=name)
         d = c["simulated"].values - c["measured"].values
         assert f"### Points at `{name}`" in text and f"RMS {np.sqrt(np.mean(d**2)):.3f}" in text
+
+
+def test_comparison_table_mode_rescales_only_a_material_of_another_d_eff():
+    """homogenization.comparison (issue 17): "rescale" (the default) takes the main table through
+    rescale_table when the comparison material differs only in the D_eff parameters (the shipped
+    main job: dH_gb 163 kJ/mol against 184), else the chain runs its own RVE sweep and says why;
+    "run" always runs it; a bad value is a clear error at load time, and the key is refused on the
+    Olevsky path (no RVE runs to spare there)."""
+    from workflows.pipeline import comparison_table_mode
+    from workflows.scenefile import SceneError
+    main = SCENES / "multiscale_nial_30MPa.toml"
+    wf = load_workflow(main)
+    mode, why = comparison_table_mode(wf, wf.comparison())
+    assert mode == "rescale" and "only in dH_gb" in why
+    wf = load_workflow(main, {"homogenization": {"comparison": "run"}})
+    assert comparison_table_mode(wf, wf.comparison())[0] == "run"
+    wf = load_workflow(main, {"comparison_material": {"file": None, "preset": "NiAl", "dH_gb": 170e3,
+                                                      "surface_energy": 2.0}})
+    mode, why = comparison_table_mode(wf, wf.comparison())
+    assert mode == "run" and "differs from [material] in surface_energy" in why
+    assert "comparison" not in wf.case_options()  # not an option of the RVE cases
+    with pytest.raises(SceneError, match=r"homogenization\.comparison: must be one of rescale, run, got 'rescaled'"):
+        load_workflow(main, {"homogenization": {"comparison": "rescaled"}})
+    with pytest.raises(SceneError, match=r"homogenization\.comparison.*only with homogenization\.material = 'table'"):
+        load_workflow(SCENES / "multiscale_nial_30MPa_olevsky.toml", {"homogenization": {"comparison": "run"}})
+    ol = load_workflow(SCENES / "multiscale_nial_30MPa_olevsky.toml", {"comparison_material": {"dH_gb": 170e3}})
+    assert comparison_table_mode(ol, ol.comparison())[0] == "run"

@@ -164,6 +164,43 @@ def test_5MPa_table_workflow(tmp_path, table_run):
     assert "| 6 |" in (tmp_path / "report" / "index.md").read_text()  # the 5 MPa points of Table 2
 
 
+def test_comparison_chain_rescales_the_main_table(tmp_path, table_run):
+    """[comparison_material] with another dH_gb only (issue 17): the comparison chain runs no RVE
+    sweep; its table is the main one with K, G x D_eff,1(T) / D_eff,2(T) (rescale_table: to
+    round-off), stored under a key of the main table's key and the material, so a second run
+    reuses it; the higher dH_gb densifies less (a lower one takes this tiny clamped table's specimen
+    to rho = 1, see the module docstring); the report says where the table came from."""
+    out, man = table_run
+    import shutil
+
+    from dem.material import get_material
+    shutil.copytree(out / "tasks", tmp_path / "tasks")
+    over = {**TINY, "comparison_material": {"preset": "NiAl", "dH_gb": 190e3},
+            "fem": {**TINY["fem"], "xdmf": False}}
+    m = run_multiscale(SCENES / "multiscale_nial_30MPa.toml", tmp_path, overrides=over, client=False,
+                       progress=False, quiet=True)
+    assert m["stages"]["rve"] == {"computed": 0, "cached": 7, "failed": 0} and m["stages"]["table"] == "reused"
+    assert m["comparison_table"] == "rescaled" and "only in dH_gb" in m["comparison_table_reason"]
+    assert m["comparison_stages"] == {"table": "computed", "fem": "computed"}  # no RVE stage
+    assert not (tmp_path / "comparison" / "tasks" / "rve").exists()
+    t1 = xr.open_dataset(tmp_path / m["table"]).load()
+    t2 = xr.open_dataset(tmp_path / "comparison" / "constitutive_table.nc").load()
+    T = t1["temperature"].values
+    m1, m2 = get_material(), get_material(dH_gb=190e3)
+    np.testing.assert_allclose((t2["bulk_viscosity"] / t1["bulk_viscosity"]).values,
+                               np.broadcast_to(m1.D_eff(T) / m2.D_eff(T), t1["bulk_viscosity"].shape), rtol=1e-12)
+    f = float(m2.D_eff(t1.attrs["reference_temperature"]) / m1.D_eff(t1.attrs["reference_temperature"]))
+    assert m["comparison_diffusivity_ratio"] == pytest.approx(f, rel=1e-12) and 0.6 < f < 0.7
+    die1 = xr.open_dataset(tmp_path / m["fem"]).load()
+    die2 = xr.open_dataset(tmp_path / m["comparison"]).load()
+    assert float(die2.sinter.stage("sintering").sinter.density[-1]) < float(die1.sinter.stage("sintering").sinter.density[-1])
+    index = (tmp_path / m["report"]).read_text()
+    assert "main table rescaled by the D_eff ratio" in index and f"{f:.4g}" in index
+    m2nd = run_multiscale(SCENES / "multiscale_nial_30MPa.toml", tmp_path, overrides=over, client=False,
+                          progress=False, quiet=True, report=False)
+    assert m2nd["comparison_stages"] == {"table": "reused", "fem": "reused"}
+
+
 def test_run_folder_parents_are_created_a_file_in_the_way_is_an_error(tmp_path):
     """The README's main job writes to results/multiscale_30MPa in a fresh checkout, where
     results/ does not exist yet."""

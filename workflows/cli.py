@@ -732,6 +732,9 @@ def resolved_workflow(wf) -> dict:
             h.update({"n_rve_cases": len(cases), "rve_cases": cases[:MAX_LISTED],
                       "identify": wf.identify_options(),
                       "extrapolation": wf.section("homogenization").get("extrapolation", "error")})
+            if wf.comparison() is not None:  # the comparison chain's table: rescaled or its own RVE runs
+                from .pipeline import comparison_table_mode
+                h["comparison_table"] = dict(zip(("mode", "reason"), comparison_table_mode(wf, wf.comparison())))
         out["homogenization"] = h
         fe = wf.section("fem")
         out["fem"] = {"config": fem.DieConfig(**{k: (tuple(v) if isinstance(v, list) else v)

@@ -9,7 +9,7 @@ only what is missing:
    through -- run as dask tasks ``homogenization.rve.run_rve_case(**case)`` (``DIR/tasks/rve``).
 2. **Identification**: ``homogenization.identify.identify_table(runs, **[homogenization.identify])``,
    the constitutive table (coords ``relative_density``, ``temperature``), keyed by the keys of its
-   runs. With ``material = "olevsky"`` the closed-form Olevsky law is tabulated instead on a grid
+   runs and the ``D_eff`` parameters it is scaled with in temperature (those of the runs' material). With ``material = "olevsky"`` the closed-form Olevsky law is tabulated instead on a grid
    (:func:`homogenization.olevsky.olevsky_table`), so the report shows the same curves either way. Copied to
    ``output.table`` (default ``DIR/constitutive_table.nc``).
 3. **FE die model**: ``fem.run_die(material, schedule, fem.DieConfig(**[fem]))`` with the material
@@ -22,6 +22,17 @@ only what is missing:
    counted (``die.nc`` attr ``table_extrapolated_points``) and ``manifest["table_coverage"]``
    (:func:`homogenization.table.table_coverage`) says how far the FE densities went against the table's range.
 4. **Report** (:func:`workflows.report.make_report`): ``DIR/report/index.md`` and its PNGs.
+
+**Comparison chain** (``[comparison_material]``, into ``DIR/comparison/``): stages 1-3 again with
+that material, or, with ``homogenization.comparison = "rescale"`` (the default) and a comparison
+material that differs from ``[material]`` only in the parameters of ``D_eff`` (``dH_gb``,
+``D0_gb``, ``gb_width``, ``atomic_volume``), stages 1-2 replaced by
+``homogenization.identify.rescale_table(main table, comparison material)``: its RVE runs would be
+the main chain's in rescaled time (the argument is in that docstring; the measured difference in
+``benchmarks/results/comparison_rescale.md``), so the ten RVE runs are not run a second time.
+The rescaled table is stored under the key of (the main table's key, the comparison material);
+:func:`comparison_table_mode` decides and says why, ``manifest["comparison_table"]`` records
+``"rescaled"`` or ``"identified"``. ``homogenization.comparison = "run"``: its own RVE runs always.
 
 ``DIR/manifest.json`` names the products; ``DIR/workflow.toml`` is a copy of the workflow file
 and ``DIR/workflow.json`` its validated content; ``DIR/run.log`` the log of every run in the folder
@@ -51,7 +62,7 @@ from .sweep import SweepResult, run_sweep
 from .tasks import olevsky_closed_die_task
 from .workflow import Workflow, load_workflow
 
-__all__ = ["PipelineError", "run_multiscale", "run_workflow_sweep", "stored", "rve_cases"]
+__all__ = ["PipelineError", "run_multiscale", "run_workflow_sweep", "stored", "rve_cases", "comparison_table_mode"]
 
 
 log = get_logger("pipeline")
@@ -193,6 +204,30 @@ def _prepare(out: Path, wf: Workflow):
 
 
 COMPARISON = "comparison"  # sub-folder of the comparison chain ([comparison_material])
+COMPARISON_MODES = ("rescale", "run")  # homogenization.comparison (default "rescale")
+
+
+def comparison_table_mode(wf: Workflow, cmp_wf: Workflow) -> tuple[str, str]:
+    """How the comparison chain gets its constitutive table: ``("rescale", why)`` -- the main
+    table through :func:`homogenization.identify.rescale_table` -- when ``homogenization.comparison``
+    is ``"rescale"`` (the default), the workflow is on the table path and the comparison material
+    differs from [material] only in the ``D_eff`` parameters
+    (:data:`homogenization.identify.DIFFUSION_FIELDS`); else ``("run", why)``: the chain runs its
+    own RVE sweep (or, on the Olevsky path, tabulates the Olevsky law of its material)."""
+    from homogenization.identify import DIFFUSION_FIELDS, as_material, rescalable
+    if wf.material_kind != "table":
+        return "run", "homogenization.material = 'olevsky': the closed-form law of the comparison material"
+    asked = wf.section("homogenization").get("comparison", "rescale")
+    if asked == "run":
+        return "run", "homogenization.comparison = 'run': its own RVE runs"
+    other = rescalable(wf.section("material"), cmp_wf.section("material"))
+    if other:
+        return "run", (f"its own RVE runs: the comparison material differs from [material] in {', '.join(other)}, "
+                       f"not only in the D_eff parameters ({', '.join(DIFFUSION_FIELDS)})")
+    a, b = as_material(wf.section("material")), as_material(cmp_wf.section("material"))
+    diff = [f for f in DIFFUSION_FIELDS if getattr(a, f) != getattr(b, f)]
+    return "rescale", ("the main table rescaled by the D_eff ratio (homogenization.identify.rescale_table): the "
+                       f"comparison material differs from [material] only in {', '.join(diff) or 'nothing'}")
 
 
 def run_multiscale(source, out, overrides=None, client=None, scheduler=None, n_workers=None, retries=None,
@@ -238,13 +273,19 @@ def run_multiscale(source, out, overrides=None, client=None, scheduler=None, n_w
                           report and cmp_wf is None, quiet, t0)
             if cmp_wf is not None:
                 # the same chain with the comparison material, into out/comparison (its own store)
-                _say(f"comparison chain with [comparison_material] into {out / COMPARISON}", quiet)
+                mode, why = comparison_table_mode(wf, cmp_wf)
+                _say(f"comparison chain with [comparison_material] into {out / COMPARISON}; its table: {why}", quiet)
                 sub = out / COMPARISON
                 _prepare(sub, cmp_wf)
                 man["material_params"] = {"main": wf.section("material"), "comparison": cmp_wf.section("material")}
+                man["comparison_table"] = ("rescaled" if mode == "rescale"
+                                           else "identified" if wf.material_kind == "table" else "olevsky")
+                man["comparison_table_reason"] = why
+                rescale = ({"table": Store(out).load("table", man["table_key"]), "key": man["table_key"]}
+                           if mode == "rescale" else None)
                 try:
                     cm = _stages(cmp_wf, sub, cmp_wf.output_paths(sub), client, scheduler, n_workers, retries,
-                                 progress, False, quiet, time.perf_counter())
+                                 progress, False, quiet, time.perf_counter(), rescale=rescale)
                 except PipelineError as e:
                     # the main chain's results stand; the comparison's failure is recorded and reported
                     log.warning("the comparison chain did not finish: %s", e)
@@ -252,6 +293,8 @@ def run_multiscale(source, out, overrides=None, client=None, scheduler=None, n_w
                 else:
                     man["comparison"] = f"{COMPARISON}/{cm['fem']}"
                     man["comparison_stages"] = cm["stages"]
+                    if "diffusivity_ratio" in cm:
+                        man["comparison_diffusivity_ratio"] = cm["diffusivity_ratio"]
                 man["wall_s"] = round(time.perf_counter() - t0, 2)
                 _write_json_atomic(out / "manifest.json", man)
                 if report:
@@ -347,7 +390,10 @@ def write_fe_outputs(wf: Workflow, die_ds: xr.Dataset, fem_dir: Path, quiet=Fals
     return out
 
 
-def _stages(wf, out, paths, client, scheduler, n_workers, retries, progress, report, quiet, t0) -> dict:
+def _stages(wf, out, paths, client, scheduler, n_workers, retries, progress, report, quiet, t0, rescale=None) -> dict:
+    """Stages 1-4 of ``wf`` into ``out``; ``rescale`` (the comparison chain, :func:`comparison_table_mode`):
+    ``{"table": Dataset, "key": its store key}``, the main table that
+    :func:`homogenization.identify.rescale_table` turns into this chain's instead of stages 1-2."""
     store = Store(out)
     root = out.resolve()
     rel = lambda p: str(Path(p).resolve().relative_to(root))  # noqa: E731
@@ -358,8 +404,19 @@ def _stages(wf, out, paths, client, scheduler, n_workers, retries, progress, rep
     fill = fem_cfg.get("fill_density", 0.60)  # Olevsky path; the table path takes the table's fill
     protocol = wf.section("protocol")
 
-    # 1-2. RVE sweep and identification, or the Olevsky table
-    if wf.material_kind == "table":
+    # 1-2. RVE sweep and identification, or the rescaled main table, or the Olevsky table
+    if wf.material_kind == "table" and rescale is not None:
+        from homogenization.identify import rescale_table
+        mat_cfg = wf.section("material")
+        table, tkey, cached = stored(store, "table", "homogenization.identify.rescale_table",
+                                     {"table": rescale["key"], "material": mat_cfg},
+                                     lambda: rescale_table(rescale["table"], mat_cfg), stale=stale)
+        manifest["table_source"] = "rescaled"
+        manifest["diffusivity_ratio"] = float(table.attrs["diffusivity_ratio"])
+        _say(f"constitutive table: the main table ({rescale['key'][:12]}) rescaled, K and G / "
+             f"{manifest['diffusivity_ratio']:.4g} at the reference temperature (D_eff ratio); no RVE runs", quiet)
+        material, mat_params, fem_cfg = table_material(wf, table, tkey, fem_cfg)
+    elif wf.material_kind == "table":
         res = run_workflow_sweep(wf, out, client=client, scheduler=scheduler, n_workers=n_workers,
                                  retries=retries, progress=progress, quiet=quiet)
         manifest["stages"]["rve"] = {"computed": len(res.computed), "cached": len(res.cached),
@@ -376,8 +433,15 @@ def _stages(wf, out, paths, client, scheduler, n_workers, retries, progress, rep
         def identify():
             from homogenization.identify import identify_table
             return identify_table([store.load("rve", k) for k in keys], **opts)
+        # the D_eff the table is scaled with in temperature (the runs' material) is in the key: a
+        # table identified before issue 17 was scaled with the NiAl preset's whatever the runs' material
+        from homogenization.identify import DIFFUSION_FIELDS, as_material
+        runs_mat = as_material(wf.section("material"))
+        scaling = {f: getattr(runs_mat, f) for f in DIFFUSION_FIELDS}
         table, tkey, cached = stored(store, "table", "homogenization.identify.identify_table",
-                                     {"runs": keys, "options": opts}, identify, stale=stale)
+                                     {"runs": keys, "options": opts, "temperature_scaling": scaling}, identify,
+                                     stale=stale)
+        manifest["table_source"] = "identified"
         material, mat_params, fem_cfg = table_material(wf, table, tkey, fem_cfg)
     else:
         op = wf.olevsky_params()
@@ -391,6 +455,7 @@ def _stages(wf, out, paths, client, scheduler, n_workers, retries, progress, rep
                                lambda: olevsky_closed_die_task(protocol, op, wf.section("material"), fill), stale=stale)
         manifest["reference"] = rel(store.path("reference", rkey))
     manifest["stages"]["table"] = "reused" if cached else "computed"
+    manifest["table_key"] = tkey
     paths["table"].parent.mkdir(parents=True, exist_ok=True)
     write_atomic(paths["table"], lambda tmp: shutil.copyfile(store.path("table", tkey), tmp))
     manifest["table"] = rel(paths["table"])

@@ -278,6 +278,19 @@ def _table_section(table, die) -> list:
     return lines
 
 
+def _comparison_table_sentence(manifest, table) -> str:
+    """One sentence on where the comparison chain's table came from (``manifest["comparison_table"]``)."""
+    if manifest.get("comparison_table") != "rescaled" or "comparison_diffusivity_ratio" not in manifest:
+        return ""
+    f = float(manifest["comparison_diffusivity_ratio"])
+    T = float(table.attrs.get("reference_temperature", np.nan)) - 273.15
+    return (f" Its constitutive table is the main table rescaled by the D_eff ratio, without RVE runs of its own "
+            f"(the materials differ only in the D_eff parameters; homogenization.identify.rescale_table): "
+            f"D_eff,comparison / D_eff,main = {f:.4g} at {T:.0f} °C, K and G divided by {f:.4g}, sigma_s and the "
+            "compaction curve the same, exact up to inertia (measured: benchmarks/results/comparison_rescale.md; "
+            "homogenization.comparison = \"run\" for its own RVE runs).")
+
+
 def store_lines(run, manifest) -> list[str]:
     """The markdown lines on the store of ``run``: the model version of the run, the stale results
     it recomputed (``manifest["stale"]``) and, per kind, the valid and stale files now
@@ -403,8 +416,8 @@ def make_report(run_dir, report_dir=None) -> Path:
     if other is not None:
         o_sint = other.sinter.stage("sintering")
         lines[-1:-1] = [f"Comparison chain ({_material_label(mats.get('comparison'))}): end of the hold "
-                        f"**{float(o_sint.sinter.density[-1]):.4f}**, after unloading {float(other.sinter.density[-1]):.4f}.",
-                        ""]
+                        f"**{float(o_sint.sinter.density[-1]):.4f}**, after unloading {float(other.sinter.density[-1]):.4f}."
+                        + _comparison_table_sentence(manifest, table), ""]
     if comparison is not None:
         lines += ["## Simulated vs measured (Table 2 of the paper)", "",
                   "Times of the points are an assumption (not in the paper; workflows.accessor.POINT_TIMES), "

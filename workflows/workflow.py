@@ -11,9 +11,11 @@ Sections (every key is optional unless said so; units SI, temperatures also in C
     [protocol]        the five-stage hot-pressing schedule (SPEC 6): pressure, T_sinter (T_sinter_C),
                       hold, loading_time, heating_rate_K_per_min, cooling_rate_K_per_min, unloading_time
     [homogenization]  material = "olevsky" | "table"; Olevsky parameters (eta0_ref, T_ref, arrhenius,
-                      particle_radius, heckel_coefficient, lateral_stress_ratio); with "table" every
-                      other key goes to homogenization.identify.default_cases and the sub-table
-                      [homogenization.identify] to identify_table
+                      particle_radius, heckel_coefficient, lateral_stress_ratio); with "table":
+                      extrapolation, comparison = "rescale" | "run" (the comparison chain's table:
+                      the main one rescaled by the D_eff ratio where allowed, or its own RVE runs),
+                      every other key goes to homogenization.identify.default_cases and the
+                      sub-table [homogenization.identify] to identify_table
     [sweep]           (kind = "sweep") task = a name of workflows.tasks.TASKS; [sweep.fixed] parameters
                       of every task; [sweep.grid] lists whose Cartesian product makes the tasks
     [fem]             fem.DieConfig fields (radius, height, fill_density, nr, nz, wall_friction, ...)
@@ -163,6 +165,11 @@ WORKFLOW_SCHEMA: dict[str, dict[str, Key]] = {
         "extrapolation": _k("str", MS, "table: outside the table's densities 'error' (default), 'clamp' or "
                             "'olevsky' (clamp, and above the table the Olevsky porosity dependence)",
                             choices=("error", "clamp", "olevsky")),
+        "comparison": _k("str", MS, "table: the table of the comparison chain ([comparison_material]): 'rescale' "
+                         "(default) the main table rescaled by the D_eff ratio when the comparison material differs "
+                         "only in dH_gb, D0_gb, gb_width, atomic_volume (homogenization.identify.rescale_table: its "
+                         "RVE runs would be the main ones in rescaled time; otherwise its own RVE runs) | 'run' its "
+                         "own RVE runs always", choices=("rescale", "run")),
     },
     "sweep": {"task": _k("str", SW, "a registered task: " + " | ".join(TASKS), choices=tuple(TASKS))},
     "fem": {},  # filled lazily (imports fem)
@@ -529,7 +536,7 @@ class Workflow:
     def case_options(self) -> dict:
         h = self.section("homogenization")
         return {k: v for k, v in h.items() if k not in OLEVSKY_KEYS and k not in ("material", "identify",
-                                                                                   "extrapolation")}
+                                                                                   "extrapolation", "comparison")}
 
     def identify_options(self) -> dict:
         return dict(self.section("homogenization").get("identify", {}))
@@ -763,8 +770,9 @@ def _cross_checks(kind, cfg, path):
     if kind == "fe2":
         pass  # no [homogenization]: the material of every point is a live RVE
     elif mk == "olevsky":
-        if extra or "identify" in h or "extrapolation" in h:
-            k = next(iter(extra), "identify" if "identify" in h else "extrapolation")
+        table_only = [k for k in ("identify", "extrapolation", "comparison") if k in h]
+        if extra or table_only:
+            k = next(iter(extra), table_only[0] if table_only else None)
             raise _err(path, f"homogenization.{k}", h[k], "is an option of the RVE identification, used only with "
                        "homogenization.material = 'table' (material is 'olevsky')")
         try:
