@@ -245,6 +245,19 @@ def main(argv=None):
           f"`wall_time`, packings and compilation not included; the stored comparison chain took "
           f"{cman.get('wall_s', float('nan')):.1f} s of wall time with its FE run). The rescaling: {rescale_s * 1e3:.1f} ms.",
           ""]
+    hold_keys = [k for k in d_r if k.startswith("point") and "(hold," in k] + ["end of hold"]
+    summary = (f"**Summary.** Rescaled against the comparison chain's own table at {T_ref - 273.15:.0f} °C: K median "
+               f"{stats['bulk_viscosity']['median']:.1e} (max {stats['bulk_viscosity']['max']:.1e}), G median "
+               f"{stats['shear_viscosity']['median']:.1e} (max {stats['shear_viscosity']['max']:.1e}), sigma_s median "
+               f"{np.median(ss_abs) / 1e3:.2f} kPa (max {ss_abs.max() / 1e3:.0f} kPa); the maxima of K and G at density "
+               f"{common[stats['bulk_viscosity']['argmax']]:.4f} and {common[stats['shear_viscosity']['argmax']]:.4f} "
+               f"(the table starts at {common[0]:.4f}); to compare, the packing scatter the table reports (held-out "
+               f"strain-rate error) has median {t1.attrs.get('holdout_rate_error_median', float('nan')):.3f}. FE mean density: largest "
+               f"|rescaled - own| {np.max(np.abs(diffs)):.4f} (on the heating ramp), "
+               f"{max(abs(d_r[k] - d_i[k]) for k in hold_keys):.4f} in the hold; the two materials' chains differ by "
+               f"up to {max(abs(d_i[k] - d_main[k]) for k in d_i if k.startswith('point')):.3f}. Saved: "
+               f"{len(runs2)} RVE runs ({rve_wall:.0f} s of run time) for a {rescale_s * 1e3:.0f} ms rescaling.")
+    L[6:6] = [summary, ""]
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text("\n".join(L))
     print("\n".join(L))
