@@ -356,8 +356,11 @@ def rescale_table(table: xr.Dataset, material, *, source=None) -> xr.Dataset:
     at a density the same and their strain rates ``f`` times larger. Only inertia (and the contact
     damping, a rate term) breaks the invariance, and the RVE's time-scaling controller holds the
     inertia number at its target in both. The room-temperature compaction run does not depend on
-    ``D_eff`` at all. Measured on the main job (benchmarks/results/comparison_rescale.md):
-    the rescaled table against the RVE runs of material 2.
+    ``D_eff`` at all. Measured on the main job (``benchmarks/results/comparison_rescale.md``,
+    dH_gb 184 -> 163 kJ/mol, f = 4.51): the ten RVE runs of material 2 take 0.1-0.5 % fewer steps
+    and end within 0.2 % of ``t_1 / f``; the rescaled table against theirs at ``T_ref``: K within
+    5e-5 (median) and 3 % (max, the first density bins), G 1.6e-3 and 2 %, against a held-out
+    packing scatter of 5 % (median strain-rate error); the FE die's mean density within 0.0025.
 
     Parameters
     ----------
