@@ -9,7 +9,8 @@ only what is missing:
    through -- run as dask tasks ``homogenization.rve.run_rve_case(**case)`` (``DIR/tasks/rve``).
 2. **Identification**: ``homogenization.identify.identify_table(runs, **[homogenization.identify])``,
    the constitutive table (coords ``relative_density``, ``temperature``), keyed by the keys of its
-   runs and the ``D_eff`` parameters it is scaled with in temperature (those of the runs' material). With ``material = "olevsky"`` the closed-form Olevsky law is tabulated instead on a grid
+   runs and the ``D_eff`` parameters it is scaled with in temperature (those of the runs'
+   material). With ``material = "olevsky"`` the closed-form Olevsky law is tabulated instead on a grid
    (:func:`homogenization.olevsky.olevsky_table`), so the report shows the same curves either way. Copied to
    ``output.table`` (default ``DIR/constitutive_table.nc``).
 3. **FE die model**: ``fem.run_die(material, schedule, fem.DieConfig(**[fem]))`` with the material
@@ -204,7 +205,6 @@ def _prepare(out: Path, wf: Workflow):
 
 
 COMPARISON = "comparison"  # sub-folder of the comparison chain ([comparison_material])
-COMPARISON_MODES = ("rescale", "run")  # homogenization.comparison (default "rescale")
 
 
 def comparison_table_mode(wf: Workflow, cmp_wf: Workflow) -> tuple[str, str]:

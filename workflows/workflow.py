@@ -80,6 +80,7 @@ MAX_SWEEP_TASKS = 100_000  # tasks of one sweep (the product of the [sweep.grid]
 MAX_FE_CELLS = 100_000  # cells of the FE mesh, nr * nz * 4**refine (P2: ~8 unknowns per cell)
 
 KINDS = ("multiscale", "sweep", "fe2")
+COMPARISON_TABLES = ("rescale", "run")  # homogenization.comparison (workflows.pipeline.comparison_table_mode)
 MS, SW, FE2 = frozenset({"multiscale"}), frozenset({"sweep"}), frozenset({"fe2"})
 BOTH = MS | SW
 EVERY = MS | SW | FE2
@@ -169,7 +170,7 @@ WORKFLOW_SCHEMA: dict[str, dict[str, Key]] = {
                          "(default) the main table rescaled by the D_eff ratio when the comparison material differs "
                          "only in dH_gb, D0_gb, gb_width, atomic_volume (homogenization.identify.rescale_table: its "
                          "RVE runs would be the main ones in rescaled time; otherwise its own RVE runs) | 'run' its "
-                         "own RVE runs always", choices=("rescale", "run")),
+                         "own RVE runs always", choices=COMPARISON_TABLES),
     },
     "sweep": {"task": _k("str", SW, "a registered task: " + " | ".join(TASKS), choices=tuple(TASKS))},
     "fem": {},  # filled lazily (imports fem)
