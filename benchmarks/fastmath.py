@@ -1,6 +1,6 @@
 """What fast-math buys the DEM kernels, and what it costs in reproducibility.
 
-The two pair kernels (``dem.kernels.pair_pass``, ``pair_pass_sinter``) are compiled with the
+The two pair kernels (``dem.kernels.kv_pairs``, ``sinter_pairs``) are compiled with the
 flags of ``dem.kernels.FASTMATH``. This script makes two copies of ``dem/`` in a temporary folder
 that differ only in that line (``FASTMATH = False`` and the former set
 ``{"nsz", "arcp", "contract", "afn", "reassoc"}``), each with its own numba cache, and in each:

@@ -21,7 +21,7 @@ HERTZ = 1
 ELASTIC_MODELS = {"linear": LINEAR, "hertz": HERTZ}
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def linear_stiffness(r_eff, E, beta):
     """LM normal stiffness, Eq. 3 (SPEC 3.1): ``k_n = 4 beta E r_eff``.
 
@@ -42,7 +42,7 @@ def linear_stiffness(r_eff, E, beta):
     return 4.0 * beta * E * r_eff
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def linear_normal(delta, r_eff, E, beta):
     """LM normal force, Eqs. 2-3 (SPEC 3.1): ``N_e = k_n delta``, ``k_n`` from :func:`linear_stiffness`.
 
@@ -64,7 +64,7 @@ def linear_normal(delta, r_eff, E, beta):
     return k * delta, k
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def hertz_stiffness(delta, r_eff, E_star):
     """HM tangent normal stiffness, Eq. 7 (SPEC 3.1): ``k_n = dN_e/d delta = 2 E* sqrt(r_eff delta)``.
 
@@ -85,7 +85,7 @@ def hertz_stiffness(delta, r_eff, E_star):
     return 2.0 * E_star * math.sqrt(r_eff * delta)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def hertz_normal(delta, r_eff, E_star):
     """HM normal force, Eqs. 5 and 7 (SPEC 3.1): ``N_e = 4/3 E* sqrt(r_eff) delta^{3/2}``.
 
@@ -111,7 +111,7 @@ def hertz_normal(delta, r_eff, E_star):
     return (4.0 / 3.0) * E_star * a * delta, hertz_stiffness(delta, r_eff, E_star)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def normal_stiffness_bound(model, overlap_ratio, r_eff, E_star, E, beta):
     """Normal stiffness at a given relative overlap ``delta / r_eff``, for the critical step (SPEC 4).
 
@@ -140,7 +140,7 @@ def normal_stiffness_bound(model, overlap_ratio, r_eff, E_star, E, beta):
     return linear_stiffness(r_eff, E, beta)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def hertz_energy(delta, r_eff, E_star):
     """Elastic energy of a Hertz contact (SPEC 3.1, the integral of Eq. 5):
     ``U_e = 8/15 E* sqrt(r_eff) delta^{5/2}``.
@@ -158,7 +158,7 @@ def hertz_energy(delta, r_eff, E_star):
     return (8.0 / 15.0) * E_star * math.sqrt(r_eff) * delta**2.5
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def normal_elastic(model, delta, r_eff, E_star, E, beta):
     """The elastic normal law of the model (SPEC 3.1): :func:`hertz_normal` or :func:`linear_normal`.
 
@@ -187,7 +187,7 @@ def normal_elastic(model, delta, r_eff, E_star, E, beta):
     return f, k, 0.5 * f * delta
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def damping_coefficient(k_n, m_eff, xi):
     """Normal damping coefficient, Eq. 9 (SPEC 3.1): ``c_n = 2 xi sqrt(m_eff k_n)``.
 
@@ -208,7 +208,7 @@ def damping_coefficient(k_n, m_eff, xi):
     return 2.0 * xi * math.sqrt(m_eff * k_n)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def kelvin_voigt_normal(N_e, c_n, delta_dot):
     """Total normal force of a cohesionless Kelvin-Voigt contact (SPEC 3.1, Eqs. 8-9):
     ``N = max(N_e + c_n delta_dot, 0)`` (no tension).
@@ -231,7 +231,7 @@ def kelvin_voigt_normal(N_e, c_n, delta_dot):
     return N if N > 0.0 else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def mindlin_tangential_stiffness(delta, r_eff, G_star):
     """Tangential stiffness, Eq. 11 (SPEC 3.1): ``k_t = 8 G* sqrt(r_eff delta)`` (Mindlin-Deresiewicz,
     no slip).
@@ -251,7 +251,7 @@ def mindlin_tangential_stiffness(delta, r_eff, G_star):
     return 8.0 * G_star * math.sqrt(r_eff * delta)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def mindlin_tangential_update(f0, f1, f2, n0, n1, n2, v0, v1, v2, k_t, dt, mu, N):
     """Incremental tangential force, Eqs. 10-12, on the stored force ``(f0, f1, f2)``.
 

@@ -68,8 +68,15 @@ from .sintering import BONDED, EQUILIBRIUM, H_A2, H_D0, H_DV, H_FT, H_NM, H_STAT
 # chaotic packing's trajectory, depend on the compiler and the CPU.
 FASTMATH = False
 
+# numpy's error model in the per-pair and per-particle functions and the laws they call
+# (``error_model="numpy"``): a division by zero gives inf or NaN, which advance() reports as NAN (the
+# run stops with its last good state saved) instead of raising ZeroDivisionError from inside the
+# step. numba's parallel loops always had it; the plain-loop variant and the laws, no longer inlined
+# into the parallel loops, declare it (seen: tests/test_dem_failures.py's blow-up raised
+# ZeroDivisionError without it). It changes nothing for a divisor other than zero.
 
-@njit(cache=True)
+
+@njit(cache=True, error_model="numpy")
 def branch_vector(pos, H, shift, c, i, j):
     """``l = x_j - x_i - H s_c`` of pair ``c`` (``s_c`` its periodic image shift in cell units)."""
     s0, s1, s2 = shift[c, 0], shift[c, 1], shift[c, 2]
@@ -78,7 +85,7 @@ def branch_vector(pos, H, shift, c, i, j):
             pos[j, 2] - pos[i, 2] - (H[2, 0] * s0 + H[2, 1] * s1 + H[2, 2] * s2))
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def kv_pairs(lo, hi, particles, cell, pairs, laws, dt, omega, ft):
     """Kelvin-Voigt contact forces (SPEC 3.1) of the listed pairs ``lo .. hi - 1`` (each pair writes
     only its own slots, so any split of the pairs gives the same bits).
@@ -189,7 +196,7 @@ def kv_pairs(lo, hi, particles, cell, pairs, laws, dt, omega, ft):
         kmc[c] = kn / m_eff
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def sinter_pairs(lo, hi, particles, cell, pairs, laws, sprm, dt, omega, ft):
     """Pair forces of the listed pairs ``lo .. hi - 1`` with the full contact state machine of SPEC
     3.3 (see :mod:`dem.sintering`):
@@ -693,7 +700,7 @@ def wall_forces(particles, walls, laws, dt, measure, scratch, omega, wall_ft):
                     diag[D_DMAX] = dr
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def integrate_particles(lo, hi, dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega):
     """Per particle ``lo .. hi - 1``: sum the pair forces in a fixed order (deterministic for any
     split of the particles) onto ``fbase`` (external + wall forces), then the leap-frog (central

@@ -63,7 +63,7 @@ on the requested end time.
 
 Contact states: a Kelvin-Voigt pair that comes into overlap while sintering becomes a Maxwell
 contact at the start of the next step with ``N_M = 0`` and its neck from its overlap, exactly as in
-:func:`dem.kernels.pair_pass_sinter` (so no Kelvin-Voigt pair contact exists in these stages); with
+:func:`dem.kernels.sinter_pairs` (so no Kelvin-Voigt pair contact exists in these stages); with
 ``cap = "stop"`` a contact at the neck cap becomes the elastic bond of :mod:`dem.sintering` (state
 3), taken like a wall contact (Newton-linearised elastic force).
 """
@@ -139,7 +139,7 @@ class QuasiStaticError(RuntimeError):
 
 @njit(cache=True)
 def start_contacts(pos, radius, H, pi, pj, shift, hist, law, cap, sin_h):
-    """The state transitions of :func:`dem.kernels.pair_pass_sinter` at the start of a step while
+    """The state transitions of :func:`dem.kernels.sinter_pairs` at the start of a step while
     sintering is on: a Kelvin-Voigt pair in overlap becomes a Maxwell contact with ``N_M = 0``,
     ``delta_v = 0``, ``delta_0 = delta`` and its neck from its overlap (capped). Returns the number
     of new contacts."""

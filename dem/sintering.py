@@ -115,7 +115,7 @@ DEFAULT_CAP = "creep"  # SPEC 3.3: Table 2 rejects "stop" and does not separate 
 KRATOS_NECK_FACTOR = 1.43  # a = 1.43 sqrt(R*^2 - (b/2)^2) in the Kratos code
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def neck_coble_min(a2, r_min, delta):
     """Coble neck (law ``coble_min``, SPEC 3.3): ``a^2 = max(a^2, 2 R_min delta)``, non-decreasing.
 
@@ -139,7 +139,7 @@ def neck_coble_min(a2, r_min, delta):
     return a2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def neck_kratos(r_min, delta):
     """Kratos neck (law ``kratos``, SPEC 3.3): ``a = 1.43 sqrt(R^2 - (b/2)^2)``, ``b = 2 R_min - delta``,
     from the current overlap (0 for a gap).
@@ -163,7 +163,7 @@ def neck_kratos(r_min, delta):
     return KRATOS_NECK_FACTOR * KRATOS_NECK_FACTOR * g
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def neck_initial(law, r_eff, delta0):
     """The neck at the start of sintering, Eq. 18 (SPEC 3.3): ``a_0^2 = 2 r_eff delta_0`` (``paper``,
     the geometric intersection) or ``r_eff delta_0 / 2`` (``paper_half``); 0 for ``delta_0 < 0``.
@@ -187,7 +187,7 @@ def neck_initial(law, r_eff, delta0):
     return 2.0 * r_eff * max(delta0, 0.0)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def neck_paper(a2, law, r_eff, delta, delta0):
     """Eqs. 18-19 integrated (laws ``paper``, ``paper_half``; SPEC 3.3):
     ``a^2 = max(a^2, a_0^2 + 2 r_eff (delta - delta_0))``, non-decreasing.
@@ -214,7 +214,7 @@ def neck_paper(a2, law, r_eff, delta, delta0):
     return a2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def neck_law(law, a2, delta, delta0, r_min, r_eff):
     """The uncapped neck ``a^2`` of the contact's law after an overlap ``delta`` (the table of the
     module docstring; SPEC 3.3).
@@ -242,7 +242,7 @@ def neck_law(law, a2, delta, delta0, r_min, r_eff):
     return neck_coble_min(a2, r_min, delta)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def force_radius(law, r_min, r_eff):
     """``R_F`` of Eq. 17 and of ``a_max = R_F sin(Psi/2)`` (Eq. 20; SPEC 3.3): ``r_eff`` for the
     paper's laws, ``min(r_i, r_j)`` for ``coble_min`` and ``kratos``.
@@ -264,7 +264,7 @@ def force_radius(law, r_min, r_eff):
     return r_min
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def neck_cap_squared(r_star, sin_half):
     """Eq. 20, the largest neck (SPEC 3.3): ``a_max^2 = (R_F sin(Psi/2))^2``.
 
@@ -283,7 +283,7 @@ def neck_cap_squared(r_star, sin_half):
     return (r_star * sin_half) ** 2
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def sintering_force(a, r_star, gamma_s, sin_half, cos_half):
     """Sintering (driving) force, Eq. 17 (SPEC 3.3), as a positive (attractive) magnitude:
     ``F_s = pi gamma_s [4 R_F (1 - cos(Psi/2)) + a sin(Psi/2)]``.
@@ -307,7 +307,7 @@ def sintering_force(a, r_star, gamma_s, sin_half, cos_half):
     return math.pi * gamma_s * (4.0 * r_star * (1.0 - cos_half) + a * sin_half)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def effective_diffusivity(T, d0_gb, dh_r, time_scaling):
     """Grain-boundary diffusion parameter of Eqs. 14-16 (SPEC 3.3, 4), time scaling included:
     ``D_eff = s_t D0 delta_gb Omega / (k_B T) exp(-Delta H_gb / (R T))``.
@@ -331,7 +331,7 @@ def effective_diffusivity(T, d0_gb, dh_r, time_scaling):
     return time_scaling * d0_gb * math.exp(-dh_r / T) / T
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def gb_viscosity(a, D_eff):
     """Viscosity of the neck, Eq. 14 (SPEC 3.3): ``eta = pi a^4 / (8 D_eff)``.
 
@@ -351,7 +351,7 @@ def gb_viscosity(a, D_eff):
     return math.pi * a2 * a2 / (8.0 * D_eff)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def maxwell_stiffness(model, a, delta_e, delta, r_eff, E_star, E, beta):
     """Normal stiffness of the elastic spring of the Maxwell branch (SPEC 3.3, the decision on the
     bonded stiffness; paper Eq. 13 with ``k_n`` of Eqs. 3 and 7).
@@ -389,7 +389,7 @@ def maxwell_stiffness(model, a, delta_e, delta, r_eff, E_star, E, beta):
     return linear_stiffness(r_eff, E, beta)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def maxwell_update(N_M, delta_dot, k_n, eta, dt):
     """Maxwell branch force over one step, Eq. 13 (SPEC 3.3): the exact solution of
     ``dN_M/dt = k_n (delta_dot - N_M / eta)`` for a constant ``delta_dot`` over ``dt``,
@@ -424,7 +424,7 @@ def maxwell_update(N_M, delta_dot, k_n, eta, dt):
     return N_M * e + eta * delta_dot * (1.0 - e)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def maxwell_viscous_increment(delta_dot, dt, N_M, N_M_old, k_n):
     """Growth of the viscous (permanent) overlap over one step (SPEC 3.3): the approach not taken
     by the spring, ``d delta_v = delta_dot dt - (N_M - N_M_old) / k_n``.
@@ -448,7 +448,7 @@ def maxwell_viscous_increment(delta_dot, dt, N_M, N_M_old, k_n):
     return delta_dot * dt - (N_M - N_M_old) / k_n
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def maxwell_normal_force(N_M, N_M_old, F_s, c_n, k_n, dt):
     """Total normal force of a sintering contact (SPEC 3.3, Eqs. 13 and 17): the Maxwell force less
     the sintering force, damped on the elastic part of the approach,
@@ -475,7 +475,7 @@ def maxwell_normal_force(N_M, N_M_old, F_s, c_n, k_n, dt):
     return N_M - F_s + c_n * (N_M - N_M_old) / (k_n * dt)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def bonded_elastic(model, delta_e, r_eff, a, E_star, E, beta):
     """Elastic force and tangent of a bonded contact (SPEC 3.3, the decision on the bonded
     stiffness) on the elastic overlap ``delta_e`` (may be < 0: tension).
@@ -517,7 +517,7 @@ def bonded_elastic(model, delta_e, r_eff, a, E_star, E, beta):
     return f, 2.0 * E_star * sq * math.sqrt(delta_e)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def bonded_normal_force(N_e, c_n, delta_dot):
     """Total normal force of a bonded contact (SPEC 3.3): Kelvin-Voigt on the elastic overlap,
     tension allowed, ``N = N_e + c_n delta_dot``.
@@ -539,7 +539,7 @@ def bonded_normal_force(N_e, c_n, delta_dot):
     return N_e + c_n * delta_dot
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def bond_broken(N, a, sigma_t):
     """Whether a bond fails in tension (SPEC 3.3): ``sigma_t > 0`` and ``N < -sigma_t pi a^2``.
 
@@ -559,7 +559,7 @@ def bond_broken(N, a, sigma_t):
     return sigma_t > 0.0 and N < -sigma_t * math.pi * a * a
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def bonded_offset(model, N, r_eff, a, E_star, E, beta):
     """Inverse of :func:`bonded_elastic`: the elastic overlap ``delta_e`` at which the bond carries
     ``N`` (``cap = "stop"``: the offset ``delta_v = delta - delta_e`` keeps the force continuous).

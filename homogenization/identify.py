@@ -64,7 +64,7 @@ def default_cases(*, temperature: float = T_SINTER, pressures=(5e6, 30e6), close
                   free_final_density: float = 0.72, inertia_target: float = 2e-3, holdout_pressures=(),
                   holdout_seeds=(), n_output: int = 40, max_strain: float = 0.25,
                   material: dict | None = None, sintering_law: str | None = None,
-                  neck_cap: str | None = None) -> list[dict]:
+                  neck_cap: str | None = None, mass_scaling_mode: str | None = None) -> list[dict]:
     """The RVE runs the identification needs, as ``run_rve_case`` keyword dicts (with a ``label``).
 
     Per packing seed: free sintering (to ``free_final_density``), hydrostatic at each of
@@ -74,7 +74,8 @@ def default_cases(*, temperature: float = T_SINTER, pressures=(5e6, 30e6), close
     ``holdout``, which :func:`identify_table` does not fit and uses for its error estimate.
     ``max_strain``: the largest cell strain of a run (``run_rve_case``); raise it (e.g. 0.4) for
     closed-die runs beyond ~0.82. ``sintering_law``, ``neck_cap``: those of every run (default:
-    ``dem.sintering``'s; given only when set, so the cases of the default stay as they were).
+    ``dem.sintering``'s; given only when set, so the cases of the default stay as they were);
+    ``mass_scaling_mode`` likewise (``run_rve_case``'s ``"uniform"`` when not set).
     """
     if len(pressures) < 1:
         raise ValueError("default_cases: at least one hydrostatic pressure is needed (plus free sintering)")
@@ -89,6 +90,8 @@ def default_cases(*, temperature: float = T_SINTER, pressures=(5e6, 30e6), close
         common["sintering_law"] = str(sintering_law)
     if neck_cap is not None:
         common["neck_cap"] = str(neck_cap)
+    if mass_scaling_mode is not None:
+        common["mass_scaling_mode"] = str(mass_scaling_mode)
     cases = []
     for seed in seeds:
         c = common | {"seed": int(seed), "label": "fit"}

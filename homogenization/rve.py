@@ -226,15 +226,20 @@ class RVE:
     material, contact : NiAl and Hertz by default (SPEC 2-3)
     inertia_target : the target inertia number of the time scaling (SPEC 4)
     mass_scaling : ``s_m`` on every mass (SPEC 4); the time scaling does the rest
+    mass_scaling_mode : ``"uniform"`` (default) or ``"per_particle"``: particle ``i`` gets
+        ``s_m m_i max(1, (r_mean / r_i)^2)`` (:func:`dem.simulation.per_particle_mass_factors`), so
+        the small particles no longer set the critical step; the inertia number uses the scaled
+        density of the assembly, ``rho_s = rho x`` the mass-weighted mean factor
+        (``Simulation.mass_density_factor``), so the time scaling holds the same target
     sintering_law, neck_cap : the sintering law and the neck-cap behaviour (SPEC 3.3, :mod:`dem.sintering`)
     chunk_steps : steps between control and scaling updates
     servo_band : stress error (as a fraction of the reference stress) that asks for the full rate
     """
 
     def __init__(self, positions, radii, H, material: Material | None = None, contact: ContactModel | None = None, *,
-                 inertia_target: float = 1e-3, mass_scaling: float = 1.0, safety: float = 0.2,
-                 sintering_law: str = DEFAULT_LAW, neck_cap: str = DEFAULT_CAP, chunk_steps: int = 100,
-                 servo_band: float = 0.05, seed=None):
+                 inertia_target: float = 1e-3, mass_scaling: float = 1.0, mass_scaling_mode: str = "uniform",
+                 safety: float = 0.2, sintering_law: str = DEFAULT_LAW, neck_cap: str = DEFAULT_CAP,
+                 chunk_steps: int = 100, servo_band: float = 0.05, seed=None):
         self.material = material or get_material()
         self.contact = (contact or ContactModel("hertz")).resolved(self.material)
         for key, v in (("inertia_target", inertia_target), ("mass_scaling", mass_scaling),
@@ -244,10 +249,11 @@ class RVE:
         if int(chunk_steps) < 1:
             raise ValueError(f"RVE: chunk_steps must be >= 1, got {chunk_steps!r}")
         self.sim = Simulation(positions, radii, self.material, self.contact, H=H, periodic=[True] * 3,
-                              mass_scaling=mass_scaling, safety=safety)
+                              mass_scaling=mass_scaling, mass_scaling_mode=mass_scaling_mode, safety=safety)
         self.sim.enable_sintering(time_scaling=1.0, law=sintering_law, cap=neck_cap)
         self.inertia_target = float(inertia_target)
         self.mass_scaling = float(mass_scaling)
+        self.mass_scaling_mode = mass_scaling_mode
         self.chunk_steps = int(chunk_steps)
         self.servo_band = float(servo_band)
         self.sintering_law, self.neck_cap, self.seed = sintering_law, neck_cap, seed
@@ -332,7 +338,7 @@ class RVE:
             raise ValueError(f"RVE.equilibrate: max_steps must be a whole number >= 1, got {max_steps!r}")
         sim = self.sim
         p_ref = self._reference_stress(control)
-        rho_s = self.material.density * self.mass_scaling
+        rho_s = self.material.density * self.sim.mass_density_factor  # scaled density (uniform: rho s_m)
         rate_target = self.inertia_target / self.d_mean * math.sqrt(p_ref / rho_s)
         sim.set_velocity_gradient(np.where(control.stress_mask, sim.L, 0.0))
         sim.set_cell_stress_control(control.stress_mask, control.stress, band=self.servo_band * p_ref,
@@ -394,7 +400,7 @@ class RVE:
         sim, mat = self.sim, self.material
         alpha = mat.thermal_expansion
         p_ref = self._reference_stress(control)
-        rho_s = mat.density * self.mass_scaling
+        rho_s = mat.density * sim.mass_density_factor  # scaled density (uniform: rho s_m)
         rate_target = self.inertia_target / self.d_mean * math.sqrt(p_ref / rho_s)  # simulated [1/s]
         D_phys = np.asarray(control.strain_rate)
         nD = float(np.linalg.norm(D_phys))
@@ -507,7 +513,8 @@ class RVE:
         bar.close()
         attrs = library_versions() | {"scene": "periodic_rve", "control": control.name, "n_particles": len(sim.radius0),
                  "seed": -1 if self.seed is None else int(self.seed), "inertia_target": self.inertia_target,
-                 "mass_scaling": self.mass_scaling, "servo_band": self.servo_band, "chunk_steps": self.chunk_steps,
+                 "mass_scaling": self.mass_scaling, "mass_scaling_mode": self.mass_scaling_mode,
+                 "mass_density_factor": float(sim.mass_density_factor), "servo_band": self.servo_band, "chunk_steps": self.chunk_steps,
                  "sintering_law": self.sintering_law, "neck_cap": self.neck_cap, "elastic": self.contact.elastic,
                  "steps": sim.step - steps0, "stopped": stopped, "wall_time": _time.perf_counter() - wall0,
                  "reference_stress": p_ref, "initial_density": rho0,
@@ -561,7 +568,8 @@ def cached_packing(n_particles, seed, jamming_pressure, elastic, material_json):
 def run_rve_case(*, control: str, pressure: float = 0.0, temperature: float = T_SINTER, n_particles: int = 300,
                  seed: int = 0, jamming_pressure: float = 0.1e6, final_density: float | None = 0.8,
                  duration: float | None = None, axis: str = "z", strain_rate=None, inertia_target: float = 2e-3,
-                 mass_scaling: float = 1.0, elastic: str = "hertz", sintering_law: str = DEFAULT_LAW,
+                 mass_scaling: float = 1.0, mass_scaling_mode: str = "uniform", elastic: str = "hertz",
+                 sintering_law: str = DEFAULT_LAW,
                  neck_cap: str = DEFAULT_CAP,
                  compaction_pressure: float = 0.0, n_output: int = 40, max_steps: int = 5_000_000,
                  max_strain: float = 0.25, material: dict | None = None, label: str = "",
@@ -590,7 +598,8 @@ def run_rve_case(*, control: str, pressure: float = 0.0, temperature: float = T_
     pos, rad, H = cached_packing(int(n_particles), int(seed), float(jamming_pressure), elastic,
                                   json.dumps(material or {}, sort_keys=True))
     rve = RVE(pos, rad, H, mat, ContactModel(elastic), seed=seed, inertia_target=inertia_target,
-              mass_scaling=mass_scaling, sintering_law=sintering_law, neck_cap=neck_cap)
+              mass_scaling=mass_scaling, mass_scaling_mode=mass_scaling_mode, sintering_law=sintering_law,
+              neck_cap=neck_cap)
     case_attrs = {"case_pressure": float(pressure), "case_axis": str(axis), "case_temperature": float(temperature),
                   "compaction_pressure": float(compaction_pressure), "label": str(label)}
     if control == "compaction":

@@ -327,6 +327,7 @@ def parameter_rules() -> dict[str, Key]:
         "relax_steps": _scene_rule("packing", "relax_steps"),
         "inertia_target": _scene_rule("numerics", "inertia_target"),
         "mass_scaling": _scene_rule("numerics", "mass_scaling"),
+        "mass_scaling_mode": _scene_rule("numerics", "mass_scaling_mode"),
         "chunk_steps": _scene_rule("numerics", "chunk_steps"),
         "n_output": _scene_rule("numerics", "n_output"),
         "max_steps": _scene_rule("numerics", "max_steps"),
