@@ -210,3 +210,30 @@ def test_state_is_a_snapshot_and_probes_leave_the_rve_as_it_was(packing):
     for k in ("pos", "vel", "H", "hist"):
         np.testing.assert_array_equal(after[k].values, snap[k].values)
     assert float(c.bulk_viscosity[0]) > 0 and float(c.shear_viscosity[0]) > 0
+
+
+def test_per_particle_mass_scaling_takes_fewer_steps_at_the_same_inertia_target(packing):
+    """``mass_scaling_mode = "per_particle"`` (issue 17): the smallest particles no longer set the
+    critical step, so the same densification takes fewer steps (0.43-0.63 of them over the ten
+    RVE runs of the main job, benchmarks/results/rve_mass_scaling.md; 0.62 here, +0.06 at 30 MPa),
+    while the time scaling holds the inertia number on the scaled density (rho x the mass-weighted
+    mean factor); uniform runs are as before (factor 1)."""
+    runs = {}
+    for mode in ("uniform", "per_particle"):
+        r = RVE(*packing, inertia_target=2e-3, mass_scaling_mode=mode)
+        r.set_temperature(T_S)
+        rho0 = r.relative_density
+        runs[mode] = (r, r.run(Control.hydrostatic(30e6), final_density=rho0 + 0.06, n_output=8))
+    (_, du), (_, dp) = runs["uniform"], runs["per_particle"]
+    assert du.attrs["mass_scaling_mode"] == "uniform" and du.attrs["mass_density_factor"] == 1.0
+    # SPEC 5 powder (15 +- 4 um): (r_mean / r)^2 > 1 for the smaller half, mass-weighted ~1.1
+    assert dp.attrs["mass_scaling_mode"] == "per_particle" and 1.02 < dp.attrs["mass_density_factor"] < 1.3
+    assert float(du.relative_density[-1]) >= du.attrs["initial_density"] + 0.0599
+    assert float(dp.relative_density[-1]) >= dp.attrs["initial_density"] + 0.0599
+    assert dp.attrs["steps"] < 0.8 * du.attrs["steps"]
+    # the time scaling reaches its target in both (records after the first, the start-up)
+    for ds in (du, dp):
+        I = np.asarray(ds["inertia_number"].values[1:])
+        assert np.median(I) == pytest.approx(2e-3, rel=0.5)
+    with pytest.raises(ValueError, match="mass_scaling_mode"):
+        RVE(*packing, mass_scaling_mode="heavy")
