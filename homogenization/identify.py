@@ -38,11 +38,10 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import asdict, fields
 
 import numpy as np
 import xarray as xr
-
-from dataclasses import asdict, fields
 
 from dem.material import T_ROOM, T_SINTER, Material, get_material
 from dem.versions import library_versions
