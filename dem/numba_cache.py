@@ -20,8 +20,21 @@ editable install, say), and the process crashes or computes the old law. :func:`
 adds a digest of every ``dem/*.py`` to the source stamp of every index, so that a change anywhere
 in the package recompiles its kernels.
 
-The stamp is added everywhere; the lock needs ``fcntl``: where it does not exist (Windows) or the lock file cannot be created (a read-only cache
-folder, where numba does not write either), numba's own behaviour is kept.
+Several processes that start on an empty cache at once (the dask workers of a first run) would
+also each compile the same specializations, each paying the full compilation.
+:func:`install` therefore also wraps ``Dispatcher.compile`` of every cached function: the first
+process to compile a specialization (function and argument types) holds an exclusive
+``fcntl.flock`` on a ``.<digest of the types>.compiling`` file beside the function's index while it
+compiles and saves it; another process that needs the same specialization waits, then loads it
+from the cache. Processes that compile different specializations work in parallel (a sweep gives
+its second worker a different part to compile first: ``homogenization.rve.compile_sintering_kernels``).
+A lock is requested only on a miss in the process's own overloads, inside numba's in-process
+compiler lock, and while it is held only callees are compiled (a call graph has no cycles), so
+that no two processes can wait on each other.
+
+The stamp is added everywhere; the locks need ``fcntl``: where it does not exist (Windows) or the
+lock file cannot be created (a read-only cache folder, where numba does not write either), numba's
+own behaviour is kept.
 """
 from __future__ import annotations
 
@@ -72,6 +85,32 @@ def _stamped(init, digest):
     return wrapper
 
 
+def _compile_locked(compile_):
+    from numba.core import sigutils
+    from numba.core.compiler_lock import global_compiler_lock
+
+    @functools.wraps(compile_)
+    def wrapper(self, sig):
+        index = getattr(getattr(getattr(self, "_cache", None), "_cache_file", None), "_index_path", None)
+        if index is None:  # not a cached function
+            return compile_(self, sig)
+        with global_compiler_lock:
+            args, _ = sigutils.normalize_signature(sig)
+            if tuple(args) in self.overloads:  # compiled or loaded in this process already
+                return compile_(self, sig)
+            tag = hashlib.sha256(str(tuple(args)).encode()).hexdigest()[:16]
+            try:
+                fh = open(f"{index}.{tag}.compiling", "a")
+            except OSError:
+                return compile_(self, sig)
+            with fh:  # closing the file releases the lock
+                fcntl.flock(fh.fileno(), fcntl.LOCK_EX)
+                return compile_(self, sig)
+
+    setattr(wrapper, _MARK, True)
+    return wrapper
+
+
 def installed() -> bool:
     """Whether the cache of this process is locked."""
     from numba.core.caching import IndexDataCacheFile
@@ -79,8 +118,8 @@ def installed() -> bool:
 
 
 def install() -> bool:
-    """Lock numba's cache index and stamp it with :func:`package_digest` for this process
-    (idempotent). Returns whether it is locked."""
+    """Lock numba's cache index and its compilations and stamp it with :func:`package_digest` for
+    this process (idempotent). Returns whether it is locked."""
     from numba.core.caching import IndexDataCacheFile
     if not getattr(IndexDataCacheFile.__init__, _MARK, False):
         IndexDataCacheFile.__init__ = _stamped(IndexDataCacheFile.__init__, package_digest())
@@ -89,4 +128,7 @@ def install() -> bool:
     if not installed():
         IndexDataCacheFile.save = _locked(IndexDataCacheFile.save, fcntl.LOCK_EX)
         IndexDataCacheFile.load = _locked(IndexDataCacheFile.load, fcntl.LOCK_SH)
+    from numba.core.dispatcher import Dispatcher
+    if not getattr(Dispatcher.compile, _MARK, False):
+        Dispatcher.compile = _compile_locked(Dispatcher.compile)
     return True

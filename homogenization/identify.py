@@ -63,7 +63,8 @@ def default_cases(*, temperature: float = T_SINTER, pressures=(5e6, 30e6), close
                   free_final_density: float = 0.72, inertia_target: float = 2e-3, holdout_pressures=(),
                   holdout_seeds=(), n_output: int = 40, max_strain: float = 0.25,
                   material: dict | None = None, sintering_law: str | None = None,
-                  neck_cap: str | None = None, mass_scaling_mode: str | None = None) -> list[dict]:
+                  neck_cap: str | None = None, mass_scaling_mode: str | None = None,
+                  packing: str | None = None) -> list[dict]:
     """The RVE runs the identification needs, as ``run_rve_case`` keyword dicts (with a ``label``).
 
     Per packing seed: free sintering (to ``free_final_density``), hydrostatic at each of
@@ -74,7 +75,8 @@ def default_cases(*, temperature: float = T_SINTER, pressures=(5e6, 30e6), close
     ``max_strain``: the largest cell strain of a run (``run_rve_case``); raise it (e.g. 0.4) for
     closed-die runs beyond ~0.82. ``sintering_law``, ``neck_cap``: those of every run (default:
     ``dem.sintering``'s; given only when set, so the cases of the default stay as they were);
-    ``mass_scaling_mode`` likewise (``run_rve_case``'s ``"uniform"`` when not set).
+    ``mass_scaling_mode``, ``packing`` likewise (``run_rve_case``'s ``"uniform"``, ``"library"``
+    when not set).
     """
     if len(pressures) < 1:
         raise ValueError("default_cases: at least one hydrostatic pressure is needed (plus free sintering)")
@@ -91,6 +93,8 @@ def default_cases(*, temperature: float = T_SINTER, pressures=(5e6, 30e6), close
         common["neck_cap"] = str(neck_cap)
     if mass_scaling_mode is not None:
         common["mass_scaling_mode"] = str(mass_scaling_mode)
+    if packing is not None:
+        common["packing"] = str(packing)
     cases = []
     for seed in seeds:
         c = common | {"seed": int(seed), "label": "fit"}
@@ -112,6 +116,24 @@ def default_cases(*, temperature: float = T_SINTER, pressures=(5e6, 30e6), close
 
 ISOTROPIC = ("free_sintering", "hydrostatic")
 DEVIATORIC = ("closed_die", "uniaxial")
+
+
+def relative_cost(case: dict, start_density: float = 0.64, mean_radius: float = 7.5e-6) -> float:
+    """The steps an RVE case of :func:`default_cases` will take, up to a common factor (for the
+    order of a sweep: the slowest first). ``RVE.run`` holds the strain-rate norm at
+    ``I / d sqrt(p_ref / rho)``, ``p_ref`` the larger of the pressure and the sintering-stress scale
+    ``3 gamma_s / r (1 - rho)^2``, so a run to ``final_density`` takes steps in proportion to
+    ``ln(rho_1 / rho_0) / (k sqrt(p_ref))``, ``k = |e_dot| / |D|``: sqrt(3) for an isotropic run,
+    1 for a closed die (one strain component). Over the main job's runs this ranks them as their
+    steps do (free sintering 87-102 k, closed die at 15 MPa 57-61 k, ... hydrostatic at 30 MPa
+    24 k). The room-temperature compaction (a fixed 60 s at a fixed factor, ~2 k steps): 0."""
+    if case.get("control") == "compaction" or not case.get("final_density"):
+        return 0.0
+    mat = get_material(**(case.get("material") or {}))
+    sigma_ref = 3.0 * mat.surface_energy / mean_radius * (1.0 - start_density) ** 2
+    p_ref = max(float(case.get("pressure", 0.0)), sigma_ref)
+    k = 1.0 if case.get("control") in DEVIATORIC else math.sqrt(3.0)
+    return math.log(float(case["final_density"]) / start_density) / (k * math.sqrt(p_ref))
 
 
 def run_arrays(ds: xr.Dataset, stress_tol: float = 0.1):

@@ -43,8 +43,8 @@ from dem.simulation import SETTLE_FORCE_RATIO, ContactModel, Simulation
 from dem.recording import Recorder
 from dem.time_scaling import TimeScalingController, inertia_number
 
-__all__ = ["Control", "RVE", "CONTROLS", "run_rve_case", "generate_rve", "cached_packing", "SettlingError",
-           "SETTLE_MAX_STEPS"]
+__all__ = ["Control", "RVE", "CONTROLS", "run_rve_case", "generate_rve", "cached_packing", "PACKING_SOURCES",
+           "packing_source", "compile_sintering_kernels", "SettlingError", "SETTLE_MAX_STEPS"]
 
 # Bound on the steps a packing may take to come to rest (RVE.equilibrate, generate_rve). The
 # SPEC 5 powder settles at 0.1 MPa in about 40 000 steps at 250 particles (unbalanced-force ratio
@@ -535,10 +535,48 @@ def _log_rate(Ha, Hb, dt):
     return E / dt
 
 
+PACKING_SOURCES = ("library", "generate")
+
+
+def compile_sintering_kernels(temperature: float = T_SINTER) -> float:
+    """Compile (or load from numba's cache) the kernels of an RVE run at the sintering
+    temperature, on a 27-particle lattice, without those of the room-temperature contact that
+    every RVE compiles first (:class:`RVE` takes a step when it is made). A sweep's second worker
+    runs this before its first case, so that two workers on an empty cache compile the two
+    specializations at the same time; :mod:`dem.numba_cache` has each compiled once and loaded by
+    the other. Returns the seconds it took (about 17 s on an empty cache, a fraction of a second
+    on a full one)."""
+    t0 = _time.perf_counter()
+    mat = get_material()
+    f = 1.0 + mat.thermal_expansion * (float(temperature) - T_ROOM)
+    r, n = 7.5e-6, 3
+    a = 2.0 * r * 0.998  # neighbours overlap by 0.2 % of the diameter
+    g = (np.arange(n) + 0.5) * a
+    pos = np.array([[x, y, z] for x in g for y in g for z in g]) * f
+    sim = Simulation(pos, np.full(len(pos), r), mat, ContactModel("hertz"), H=np.eye(3) * n * a * f,
+                     periodic=[True] * 3)
+    sim.enable_sintering(time_scaling=1.0, law=DEFAULT_LAW, cap=DEFAULT_CAP)
+    sim.set_temperature(float(temperature))
+    sim.set_cell_stress_control(np.ones((3, 3), dtype=bool), np.zeros((3, 3)), band=1e5, rate_max=1.0)
+    sim.run(10)
+    return _time.perf_counter() - t0
+
+
+def packing_source(n_particles, seed, jamming_pressure, elastic, material_json, source="library") -> str:
+    """Where :func:`cached_packing` takes this packing from: ``"library:<file name>"`` or
+    ``"generated"``."""
+    if source == "library":
+        from .library import lookup, packing_name
+        if lookup(n_particles, seed, jamming_pressure, elastic, material_json, quiet=True) is not None:
+            return "library:" + packing_name(n_particles, seed, jamming_pressure, elastic, material_json)
+    return "generated"
+
+
 @functools.lru_cache(maxsize=8)
-def cached_packing(n_particles, seed, jamming_pressure, elastic, material_json):
-    """The jammed packing of :func:`generate_rve`, generated once per process for its inputs
-    (packings are pure functions of them; the last 8 are kept).
+def cached_packing(n_particles, seed, jamming_pressure, elastic, material_json, source="library"):
+    """The jammed packing of :func:`generate_rve` for these inputs: the packing library's
+    (:mod:`homogenization.library`) when it holds one and ``source`` is ``"library"``, else
+    generated; once per process (packings are pure functions of their inputs; the last 8 are kept).
 
     Parameters
     ----------
@@ -552,14 +590,25 @@ def cached_packing(n_particles, seed, jamming_pressure, elastic, material_json):
         Elastic contact law, ``"hertz"`` or ``"linear"``.
     material_json : str
         Overrides of the NiAl preset as JSON text (sorted keys: the cache key).
+    source : str
+        ``"library"`` (the shipped packing where there is one, else generated) or ``"generate"``.
 
     Returns
     -------
     (numpy.ndarray, numpy.ndarray, numpy.ndarray)
         Positions (n, 3) [m], radii (n,) [m] and the cell matrix H (3, 3) [m], read-only.
     """
-    pos, rad, H = generate_rve(n_particles, seed=seed, jamming_pressure=jamming_pressure,
-                               material=get_material(**json.loads(material_json)), contact=ContactModel(elastic))
+    if source not in PACKING_SOURCES:
+        raise ValueError(f"packing source must be one of {PACKING_SOURCES}, got {source!r}")
+    shipped = None
+    if source == "library":
+        from .library import lookup
+        shipped = lookup(n_particles, seed, jamming_pressure, elastic, material_json)
+    if shipped is not None:
+        pos, rad, H = shipped
+    else:
+        pos, rad, H = generate_rve(n_particles, seed=seed, jamming_pressure=jamming_pressure,
+                                   material=get_material(**json.loads(material_json)), contact=ContactModel(elastic))
     for a in (pos, rad, H):
         a.setflags(write=False)
     return pos, rad, H
@@ -573,17 +622,20 @@ def run_rve_case(*, control: str, pressure: float = 0.0, temperature: float = T_
                  neck_cap: str = DEFAULT_CAP,
                  compaction_pressure: float = 0.0, n_output: int = 40, max_steps: int = 5_000_000,
                  max_strain: float = 0.25, material: dict | None = None, label: str = "",
-                 progress: bool = False) -> xr.Dataset:
+                 packing: str = "library", progress: bool = False) -> xr.Dataset:
     """One RVE run from a plain case description (what a sweep task calls; pure and deterministic).
 
     ``control``: ``free_sintering`` | ``hydrostatic`` | ``uniaxial`` | ``closed_die`` (at
     ``pressure`` [Pa] along ``axis``) | ``strain_rate`` (``strain_rate`` 3x3 [1/s]) | ``compaction``
     (room-temperature closed-die loading, axial stress ramped 0 -> ``pressure`` over ``duration``,
-    default 60 s, recorded against time). The sintering controls first generate a jammed packing
-    (:func:`generate_rve` at ``jamming_pressure``), optionally load it in a closed die to ``compaction_pressure`` at room
+    default 60 s, recorded against time). Every control starts from a jammed packing
+    (:func:`generate_rve` at ``jamming_pressure``, or the library's, see ``packing``); the
+    sintering controls optionally load it in a closed die to ``compaction_pressure`` at room
     temperature, then jump to ``temperature`` and run to ``final_density`` (or ``duration``).
     ``material``: overrides of the NiAl preset. ``label`` is stored in the attrs (e.g. ``fit`` or
-    ``holdout`` for :func:`homogenization.identify.identify_table`). ``max_strain``: see
+    ``holdout`` for :func:`homogenization.identify.identify_table`). ``packing``: ``"library"``
+    (the shipped packing of these inputs where :mod:`homogenization.library` holds one, else
+    generated) or ``"generate"`` (:func:`cached_packing`). ``max_strain``: see
     :meth:`RVE.run` (a closed die reaches ``ln(rho/rho0)`` axially: 0.25 stops it near 0.82 from
     0.64; the cell must stay wider than twice the interaction range, which the neighbour search
     checks).
@@ -596,12 +648,14 @@ def run_rve_case(*, control: str, pressure: float = 0.0, temperature: float = T_
     if control in ("hydrostatic", "uniaxial", "closed_die") and pressure == 0:
         raise ValueError(f"control {control!r} needs a pressure > 0 (use free_sintering for zero stress)")
     pos, rad, H = cached_packing(int(n_particles), int(seed), float(jamming_pressure), elastic,
-                                  json.dumps(material or {}, sort_keys=True))
+                                  json.dumps(material or {}, sort_keys=True), packing)
     rve = RVE(pos, rad, H, mat, ContactModel(elastic), seed=seed, inertia_target=inertia_target,
               mass_scaling=mass_scaling, mass_scaling_mode=mass_scaling_mode, sintering_law=sintering_law,
               neck_cap=neck_cap)
     case_attrs = {"case_pressure": float(pressure), "case_axis": str(axis), "case_temperature": float(temperature),
-                  "compaction_pressure": float(compaction_pressure), "label": str(label)}
+                  "compaction_pressure": float(compaction_pressure), "label": str(label),
+                  "packing_source": packing_source(int(n_particles), int(seed), float(jamming_pressure), elastic,
+                                                   json.dumps(material or {}, sort_keys=True), packing)}
     if control == "compaction":
         ds = rve.run(Control.closed_die(pressure, axis=axis, pressure_start=0.0),
                      duration=60.0 if duration is None else duration, n_output=n_output, max_steps=max_steps,

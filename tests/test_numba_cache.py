@@ -142,3 +142,49 @@ def test_a_change_in_another_module_of_dem_recompiles_the_kernels(tmp_path):
     second = run()
     assert second.returncode == 0, second.stderr[-2000:]
     assert float(second.stdout) == 6.0
+
+
+COMPILE = textwrap.dedent("""
+    import sys, time
+    sys.path.insert(0, sys.argv[1])
+    import dem  # installs the locks (unless told not to)
+    from numba.core import compiler, dispatcher
+    if sys.argv[2] == "unlocked":
+        dispatcher.Dispatcher.compile = dispatcher.Dispatcher.compile.__wrapped__
+    compile_extra = compiler.compile_extra
+    def slow(*args, **kwargs):
+        time.sleep(3.0)  # a compilation that takes long enough for the other process to ask for it
+        return compile_extra(*args, **kwargs)
+    compiler.compile_extra = slow
+    from probe_double import double
+    assert double(1.5) == 3.0
+    print(sum(double.stats.cache_misses.values()))
+""")
+
+
+def _compilers(tmp_path, mode):
+    src = tmp_path / mode
+    src.mkdir()
+    (src / "probe_double.py").write_text("from numba import njit\n\n\n@njit(cache=True)\ndef double(x):\n"
+                                         "    return 2.0 * x\n")
+    env = _env(tmp_path / f"cache_{mode}")
+    procs = [subprocess.Popen([sys.executable, "-c", COMPILE, str(src), mode], env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    misses = []
+    for p in procs:
+        out, err = p.communicate(timeout=300)
+        assert p.returncode == 0, err[-3000:]
+        misses.append(int(out.strip()))
+    return misses
+
+
+def test_of_two_processes_asking_for_one_specialization_at_once_one_compiles(tmp_path):
+    """Both start on an empty cache and ask for ``double(float64)`` while the other compiles it
+    (each compilation takes 3 s here): the second waits for the first's lock and loads its machine
+    code from the cache (a cache hit, no compilation)."""
+    assert sorted(_compilers(tmp_path, "locked")) == [0, 1]
+
+
+def test_without_the_compile_lock_both_processes_compile(tmp_path):
+    """The control: without the lock both compile (so the test above can fail)."""
+    assert _compilers(tmp_path, "unlocked") == [1, 1]

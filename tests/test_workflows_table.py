@@ -136,9 +136,16 @@ def test_table_path_error_mode_names_the_density(tmp_path, table_run):
     import shutil
     shutil.copytree(out / "tasks", tmp_path / "tasks")
     over = {**TINY, "homogenization": {**TINY["homogenization"], "extrapolation": "error"}}
-    with pytest.raises(PipelineError, match=r"left the constitutive table: .*relative_density 0\.\d+ lies outside the table \[0\.64"):
+    with pytest.raises(PipelineError, match=r"left the constitutive table: .*relative_density 0\.\d+ lies outside "
+                                            r"the table \[(0\.\d+), (0\.\d+)\]") as err:
         run_multiscale(SCENES / "multiscale_nial_30MPa.toml", tmp_path, overrides=over, client=False,
                        progress=False, quiet=True, report=False)
+    # the range it names is the table's own
+    import re
+    lo, hi = map(float, re.search(r"outside the table \[(0\.\d+), (0\.\d+)\]", str(err.value)).groups())
+    with xr.open_dataset(out / "constitutive_table.nc") as tab:
+        rho = tab["relative_density"].values
+    assert lo == pytest.approx(rho.min(), abs=1e-4) and hi == pytest.approx(rho.max(), abs=1e-4)
 
 
 def test_5MPa_table_workflow(tmp_path, table_run):

@@ -45,6 +45,7 @@ kind, the stale results this run replaced, and the report says so.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import shutil
@@ -130,7 +131,15 @@ def rve_cases(wf: Workflow) -> list[dict]:
 def _packing_of(case: dict):
     """The packing an RVE case starts from (``homogenization.rve.cached_packing``'s inputs)."""
     return (case.get("n_particles", 300), case.get("seed", 0), case.get("jamming_pressure", 0.1e6),
-            case.get("elastic", "hertz"), canonical_json(case.get("material") or {}))
+            case.get("elastic", "hertz"), canonical_json(case.get("material") or {}), case.get("packing", "library"))
+
+
+def _rve_priority(case: dict) -> int:
+    """The slowest RVE runs first (:func:`homogenization.identify.relative_cost`: free sintering,
+    then the closed dies, ...), so that on a few workers the sweep does not end with one of them
+    running alone."""
+    from homogenization.identify import relative_cost
+    return int(round(1e9 * relative_cost(case)))
 
 
 def _client(wf: Workflow, scheduler, n_workers, verbose=True):
@@ -176,21 +185,28 @@ def run_workflow_sweep(wf: Workflow, out, client=None, scheduler=None, n_workers
 def _workflow_sweep(wf, out, client, scheduler, n_workers, retries, progress, quiet) -> SweepResult:
     store = Store(out)
     retries = wf.retries if retries is None else retries
-    group = None
+    group = priority = warmup = None
     if wf.kind == "sweep":
         task, params, kind = wf.section("sweep")["task"], wf.sweep_params(), None
     elif wf.material_kind == "table":
         task, params, kind = "rve_case", rve_cases(wf), "rve"
-        group = _packing_of
+        from homogenization.rve import packing_source
+        # a packing to generate is generated once per worker when its cases share one; the
+        # library's need no placement (dask balances the runs itself)
+        if any(packing_source(*_packing_of(c)) == "generated" for c in params):
+            group = _packing_of
+        priority = _rve_priority
+        from homogenization.rve import compile_sintering_kernels as warmup
     else:
         raise SceneError("homogenization.material is 'olevsky': this multiscale workflow has no RVE sweep "
                          "(set homogenization.material = 'table')", path=wf.path, key="homogenization.material")
     if client is None:
         with _client(wf, scheduler, n_workers, verbose=not quiet) as c:
-            res = run_sweep(task, params, store, kind=kind, client=c, retries=retries, progress=progress, group=group)
+            res = run_sweep(task, params, store, kind=kind, client=c, retries=retries, progress=progress, group=group,
+                            priority=priority, warmup=warmup)
     else:
         res = run_sweep(task, params, store, kind=kind, client=client or None, retries=retries, progress=progress,
-                        group=group)
+                        group=group, priority=priority, warmup=warmup)
     _say(res.summary(), quiet, summary=True)
     if res.failed:
         log.warning("%d failed tasks recorded under %s", len(res.failed), store.root / "errors" / res.kind)
@@ -269,46 +285,75 @@ def run_multiscale(source, out, overrides=None, client=None, scheduler=None, n_w
         log.info("multiscale workflow %r (model %s) into %s", wf.name, model_version(), out)
         try:
             cmp_wf = wf.comparison()
-            man = _stages(wf, out, paths, client, scheduler, n_workers, retries, progress,
-                          report and cmp_wf is None, quiet, t0)
-            if cmp_wf is not None:
-                # the same chain with the comparison material, into out/comparison (its own store)
-                mode, why = comparison_table_mode(wf, cmp_wf)
-                _say(f"comparison chain with [comparison_material] into {out / COMPARISON}; its table: {why}", quiet)
-                sub = out / COMPARISON
-                _prepare(sub, cmp_wf)
-                man["material_params"] = {"main": wf.section("material"), "comparison": cmp_wf.section("material")}
-                man["comparison_table"] = ("rescaled" if mode == "rescale"
-                                           else "identified" if wf.material_kind == "table" else "olevsky")
-                man["comparison_table_reason"] = why
-                rescale = ({"table": Store(out).load("table", man["table_key"]), "key": man["table_key"]}
-                           if mode == "rescale" else None)
-                try:
-                    cm = _stages(cmp_wf, sub, cmp_wf.output_paths(sub), client, scheduler, n_workers, retries,
-                                 progress, False, quiet, time.perf_counter(), rescale=rescale)
-                except PipelineError as e:
-                    # the main chain's results stand; the comparison's failure is recorded and reported
-                    log.warning("the comparison chain did not finish: %s", e)
-                    man["comparison_error"] = str(e)
-                else:
-                    man["comparison"] = f"{COMPARISON}/{cm['fem']}"
-                    man["comparison_stages"] = cm["stages"]
-                    if "diffusivity_ratio" in cm:
-                        man["comparison_diffusivity_ratio"] = cm["diffusivity_ratio"]
-                man["wall_s"] = round(time.perf_counter() - t0, 2)
-                _write_json_atomic(out / "manifest.json", man)
-                if report:
-                    from .report import make_report
-                    index = make_report(out, paths["report"])
-                    man["report"] = str(Path(index).resolve().relative_to(out.resolve()))
-                    _write_json_atomic(out / "manifest.json", man)
-                    _say(f"report: {index}", quiet)
-            return man
+            mode, why = comparison_table_mode(wf, cmp_wf) if cmp_wf is not None else (None, None)
+            # the run's own local cluster lives through every stage when the table path needs one:
+            # the RVE sweep, then the comparison chain's FE run on a worker beside the main chain's
+            own = (client is None and wf.material_kind == "table"
+                   and not (scheduler or wf.section("cluster").get("scheduler")))
+            with (_client(wf, None, n_workers, verbose=not quiet) if own else contextlib.nullcontext(client)) as c:
+                return _chains(wf, cmp_wf, mode, why, out, paths, c, own, scheduler, n_workers, retries, progress,
+                               report, quiet, t0)
         except Exception as e:
             # the command line reports it itself (SUMMARY): on the console once, in run.log in full
             log.error("the run stopped: %s: %s", type(e).__name__, e, exc_info=not isinstance(e, PipelineError),
                       extra={SUMMARY: True})
             raise
+
+
+def _chains(wf, cmp_wf, mode, why, out, paths, client, own, scheduler, n_workers, retries, progress, report, quiet,
+            t0) -> dict:
+    """The main chain and the comparison chain of :func:`run_multiscale` (``own``: ``client`` is
+    this run's local cluster, which may run the comparison chain's FE model)."""
+    sub = out / COMPARISON
+    pre = {}  # the comparison chain's rescaled table and FE future, prepared beside the main chain
+
+    def after_table(table, tkey):
+        if not (own and cmp_wf is not None and mode == "rescale"):
+            return
+        _prepare(sub, cmp_wf)
+        cstore, pre_stale = Store(sub), {}
+        done = _rescaled(cmp_wf, cstore, {"table": table, "key": tkey}, pre_stale)
+        pre["rescale"] = {"table": table, "key": tkey, "done": done + (pre_stale,)}
+        material, mat_params, fem_cfg = table_material(cmp_wf, done[0], done[1], cmp_wf.fem_config())
+        pre["future"] = submit_fe(client, cmp_wf, cstore, cmp_wf.output_paths(sub)["fem"], material, mat_params,
+                                  fem_cfg)
+        if pre["future"] is not None:
+            _say("comparison chain: its FE model started on a dask worker, beside the main chain's", quiet)
+
+    man = _stages(wf, out, paths, client, scheduler, n_workers, retries, progress, report and cmp_wf is None, quiet, t0,
+                  after_table=after_table)
+    if cmp_wf is None:
+        return man
+    # the same chain with the comparison material, into out/comparison (its own store)
+    _say(f"comparison chain with [comparison_material] into {sub}; its table: {why}", quiet)
+    _prepare(sub, cmp_wf)
+    man["material_params"] = {"main": wf.section("material"), "comparison": cmp_wf.section("material")}
+    man["comparison_table"] = ("rescaled" if mode == "rescale"
+                               else "identified" if wf.material_kind == "table" else "olevsky")
+    man["comparison_table_reason"] = why
+    rescale = pre.get("rescale") or ({"table": Store(out).load("table", man["table_key"]), "key": man["table_key"]}
+                                     if mode == "rescale" else None)
+    try:
+        cm = _stages(cmp_wf, sub, cmp_wf.output_paths(sub), client, scheduler, n_workers, retries, progress, False,
+                     quiet, time.perf_counter(), rescale=rescale, fe_future=pre.get("future"))
+    except PipelineError as e:
+        # the main chain's results stand; the comparison's failure is recorded and reported
+        log.warning("the comparison chain did not finish: %s", e)
+        man["comparison_error"] = str(e)
+    else:
+        man["comparison"] = f"{COMPARISON}/{cm['fem']}"
+        man["comparison_stages"] = cm["stages"]
+        if "diffusivity_ratio" in cm:
+            man["comparison_diffusivity_ratio"] = cm["diffusivity_ratio"]
+    man["wall_s"] = round(time.perf_counter() - t0, 2)
+    _write_json_atomic(out / "manifest.json", man)
+    if report:
+        from .report import make_report
+        index = make_report(out, paths["report"])
+        man["report"] = str(Path(index).resolve().relative_to(out.resolve()))
+        _write_json_atomic(out / "manifest.json", man)
+        _say(f"report: {index}", quiet)
+    return man
 
 
 def olevsky_material(wf: Workflow):
@@ -333,42 +378,70 @@ def table_material(wf: Workflow, table: xr.Dataset, tkey: str, fem_cfg: dict):
     return material, mat_params, fem_cfg
 
 
-def fe_stage(wf: Workflow, store: Store, fem_dir: Path, material, mat_params: dict, fem_cfg: dict, stale=None,
-             quiet=False):
-    """Stage 3: ``fem.run_die(material, schedule, fem.DieConfig(**fem_cfg))`` of the workflow's
-    schedule, stored under its key (``mat_params``, [protocol], ``fem_cfg``) in ``store``, so that
-    the same inputs give the stored result. Returns ``(dataset, key, was_cached)``; a failed FE run
-    is a :class:`PipelineError`."""
+def run_die_task(material, schedule, kw: dict, last_good_path: str, mat_kind: str) -> xr.Dataset:
+    """``fem.run_die`` of stage 3 (in this process or on a dask worker): the table material's
+    clamped evaluations counted (``attrs["table_extrapolated_points"]``) instead of one warning
+    each; a failed FE run is a :class:`PipelineError`."""
+    import warnings
+
     import fem
-    schedule = wf.schedule()
-    fem_dir.mkdir(parents=True, exist_ok=True)
+    counted = hasattr(material, "extrapolated")
+    if counted:
+        material.extrapolated = 0
+    try:
+        with warnings.catch_warnings():
+            if counted:  # one warning per clamped call would flood the console: counted instead
+                from homogenization.table import TableExtrapolationWarning
+                warnings.simplefilter("ignore", TableExtrapolationWarning)
+            ds = fem.run_die(material, schedule, fem.DieConfig(**kw, last_good_path=last_good_path))
+    except fem.FEMError as e:
+        raise PipelineError(f"FE die model ({mat_kind} material) failed: {e}") from e
+    except ValueError as e:
+        if "outside the table" not in str(e):
+            raise
+        raise PipelineError(f"FE die model left the constitutive table: {e} (homogenization.extrapolation = "
+                            "'error'; extend the table, e.g. a higher homogenization.final_density, or set "
+                            "homogenization.extrapolation = 'clamp')") from e
+    if counted:
+        ds.attrs["table_extrapolated_points"] = int(material.extrapolated)
+    return ds
+
+
+def _fe_inputs(wf: Workflow, fem_dir: Path, mat_params: dict, fem_cfg: dict):
+    """``(schedule, run_die_task keywords, store params)`` of stage 3."""
     kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in fem_cfg.items()}
+    params = {"material": mat_params, "protocol": wf.section("protocol"), "fem": fem_cfg}
+    return wf.schedule(), kw, params
+
+
+def fe_stage(wf: Workflow, store: Store, fem_dir: Path, material, mat_params: dict, fem_cfg: dict, stale=None,
+             quiet=False, future=None):
+    """Stage 3: ``fem.run_die(material, schedule, fem.DieConfig(**fem_cfg))`` of the workflow's
+    schedule (:func:`run_die_task`), stored under its key (``mat_params``, [protocol], ``fem_cfg``)
+    in ``store``, so that the same inputs give the stored result. ``future``: that run already
+    submitted to dask (:func:`submit_fe`), whose result is waited for instead. Returns
+    ``(dataset, key, was_cached)``; a failed FE run is a :class:`PipelineError`."""
+    fem_dir.mkdir(parents=True, exist_ok=True)
+    schedule, kw, params = _fe_inputs(wf, fem_dir, mat_params, fem_cfg)
 
     def die():
-        import warnings
+        if future is not None:
+            _say("FE die model: waiting for its run on a dask worker (started beside the main chain's)", quiet)
+            return future.result()
         _say("FE die model: running (scikit-fem, axisymmetric)", quiet)
-        counted = hasattr(material, "extrapolated")
-        if counted:
-            material.extrapolated = 0
-        try:
-            with warnings.catch_warnings():
-                if counted:  # one warning per clamped call would flood the console: counted instead
-                    from homogenization.table import TableExtrapolationWarning
-                    warnings.simplefilter("ignore", TableExtrapolationWarning)
-                ds = fem.run_die(material, schedule, fem.DieConfig(**kw, last_good_path=str(fem_dir / "last_good.nc")))
-        except fem.FEMError as e:
-            raise PipelineError(f"FE die model ({mat_params['kind']} material) failed: {e}") from e
-        except ValueError as e:
-            if "outside the table" not in str(e):
-                raise
-            raise PipelineError(f"FE die model left the constitutive table: {e} (homogenization.extrapolation = "
-                                "'error'; extend the table, e.g. a higher homogenization.final_density, or set "
-                                "homogenization.extrapolation = 'clamp')") from e
-        if counted:
-            ds.attrs["table_extrapolated_points"] = int(material.extrapolated)
-        return ds
-    params = {"material": mat_params, "protocol": wf.section("protocol"), "fem": fem_cfg}
+        return run_die_task(material, schedule, kw, str(fem_dir / "last_good.nc"), mat_params["kind"])
     return stored(store, "fem", "fem.run_die", params, die, stale=stale)
+
+
+def submit_fe(client, wf: Workflow, store: Store, fem_dir: Path, material, mat_params: dict, fem_cfg: dict):
+    """Stage 3 of ``wf`` submitted to ``client`` (a local cluster: the worker writes the
+    ``last_good`` file into ``fem_dir``), or ``None`` when its result is stored already."""
+    schedule, kw, params = _fe_inputs(wf, fem_dir, mat_params, fem_cfg)
+    if store.status("fem", task_key("fem.run_die", params)) == "valid":
+        return None
+    fem_dir.mkdir(parents=True, exist_ok=True)
+    return client.submit(run_die_task, material, schedule, kw, str(fem_dir / "last_good.nc"), mat_params["kind"],
+                         pure=False, key=f"fem-{task_key('fem.run_die', params)}")
 
 
 def write_fe_outputs(wf: Workflow, die_ds: xr.Dataset, fem_dir: Path, quiet=False) -> dict:
@@ -390,10 +463,23 @@ def write_fe_outputs(wf: Workflow, die_ds: xr.Dataset, fem_dir: Path, quiet=Fals
     return out
 
 
-def _stages(wf, out, paths, client, scheduler, n_workers, retries, progress, report, quiet, t0, rescale=None) -> dict:
+def _rescaled(wf: Workflow, store: Store, rescale: dict, stale: dict):
+    """The comparison chain's table from the main one (:func:`homogenization.identify.rescale_table`),
+    stored: ``(table, key, was_cached)``."""
+    from homogenization.identify import rescale_table
+    mat_cfg = wf.section("material")
+    return stored(store, "table", "homogenization.identify.rescale_table", {"table": rescale["key"], "material": mat_cfg},
+                  lambda: rescale_table(rescale["table"], mat_cfg), stale=stale)
+
+
+def _stages(wf, out, paths, client, scheduler, n_workers, retries, progress, report, quiet, t0, rescale=None,
+            after_table=None, fe_future=None) -> dict:
     """Stages 1-4 of ``wf`` into ``out``; ``rescale`` (the comparison chain, :func:`comparison_table_mode`):
     ``{"table": Dataset, "key": its store key}``, the main table that
-    :func:`homogenization.identify.rescale_table` turns into this chain's instead of stages 1-2."""
+    :func:`homogenization.identify.rescale_table` turns into this chain's instead of stages 1-2 (with
+    ``"done": (table, key, was_cached, stale)`` when that was done already). ``after_table(table, key)``
+    is called once the table is there, before stage 3; ``fe_future``: stage 3 already running on dask
+    (:func:`submit_fe`)."""
     store = Store(out)
     root = out.resolve()
     rel = lambda p: str(Path(p).resolve().relative_to(root))  # noqa: E731
@@ -406,11 +492,11 @@ def _stages(wf, out, paths, client, scheduler, n_workers, retries, progress, rep
 
     # 1-2. RVE sweep and identification, or the rescaled main table, or the Olevsky table
     if wf.material_kind == "table" and rescale is not None:
-        from homogenization.identify import rescale_table
-        mat_cfg = wf.section("material")
-        table, tkey, cached = stored(store, "table", "homogenization.identify.rescale_table",
-                                     {"table": rescale["key"], "material": mat_cfg},
-                                     lambda: rescale_table(rescale["table"], mat_cfg), stale=stale)
+        if "done" in rescale:
+            table, tkey, cached, pre_stale = rescale["done"]
+            stale.update(pre_stale)
+        else:
+            table, tkey, cached = _rescaled(wf, store, rescale, stale)
         manifest["table_source"] = "rescaled"
         manifest["diffusivity_ratio"] = float(table.attrs["diffusivity_ratio"])
         _say(f"constitutive table: the main table ({rescale['key'][:12]}) rescaled, K and G / "
@@ -463,7 +549,10 @@ def _stages(wf, out, paths, client, scheduler, n_workers, retries, progress, rep
 
     # 3. FE die model
     fem_dir = paths["fem"]
-    die_ds, dkey, cached = fe_stage(wf, store, fem_dir, material, mat_params, fem_cfg, stale=stale, quiet=quiet)
+    if after_table is not None:
+        after_table(table, tkey)
+    die_ds, dkey, cached = fe_stage(wf, store, fem_dir, material, mat_params, fem_cfg, stale=stale, quiet=quiet,
+                                    future=fe_future)
     manifest["stages"]["fem"] = "reused" if cached else "computed"
     if wf.material_kind == "table":
         manifest["table_coverage"] = table_coverage(table, die_ds)

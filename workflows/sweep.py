@@ -109,7 +109,7 @@ def _placement(client, groups: list) -> dict:
 
 
 def run_sweep(task, params_list, store, kind: str | None = None, client=None, retries: int = DEFAULT_RETRIES,
-              progress: bool = True, on_result=None, group=None) -> SweepResult:
+              progress: bool = True, on_result=None, group=None, priority=None, warmup=None) -> SweepResult:
     """Run ``task`` once per parameter table of ``params_list`` (module docstring).
 
     ``task``: a registry name of :data:`workflows.tasks.TASKS`, ``"module:function"`` or a
@@ -120,7 +120,13 @@ def run_sweep(task, params_list, store, kind: str | None = None, client=None, re
     ``"failed"``); an exception raised there stops the sweep (what was written stays).
     ``group(params)`` (optional): tasks of one group prefer one worker (a loose dask restriction,
     round robin over the workers, only when the groups divide evenly among them), e.g. the RVE
-    cases of one packing seed, whose packing a worker process then generates once."""
+    cases of one packing seed, whose packing a worker process then generates once.
+    ``priority(params)`` (optional, a number): on dask, tasks of a higher priority start first
+    (dask's ``priority``; equal ones in the order given), e.g. the slowest first, so that the
+    workers finish together. ``warmup`` (optional, a function of no arguments): on dask with two
+    or more workers, run on the second worker before its first task, when there are tasks to run
+    (e.g. compiling another part of the kernels than the first tasks compile); its failure is
+    logged, not fatal."""
     t0 = time.perf_counter()
     if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
         raise ValueError(f"retries must be a whole number >= 0, got {retries!r}")
@@ -196,10 +202,18 @@ def run_sweep(task, params_list, store, kind: str | None = None, client=None, re
         else:
             from distributed import as_completed
             where = _placement(client, [group(p) for p in pending.values()]) if group is not None else {}
+            warm = None
+            if warmup is not None and pending:
+                workers = sorted(client.scheduler_info().get("workers", {}))
+                if len(workers) >= 2:
+                    warm = client.submit(warmup, workers=[workers[1]], allow_other_workers=False, priority=1000,
+                                         pure=False, key=f"{kind}-warmup")
             futures = {}
             for k, p in pending.items():
                 w = where.get(group(p)) if where else None
                 extra = {"workers": [w], "allow_other_workers": True} if w else {}
+                if priority is not None:
+                    extra["priority"] = priority(p)
                 futures[client.submit(execute, ref, p, key=f"{kind}-{k}", retries=retries, pure=False, **extra)] = k
             try:
                 pending_futures = as_completed(list(futures))
@@ -228,6 +242,12 @@ def run_sweep(task, params_list, store, kind: str | None = None, client=None, re
                 for fut in futures:  # an interrupted sweep leaves nothing running on the cluster
                     if fut.status == "pending":
                         fut.cancel()
+                if warm is not None:
+                    if warm.status == "error":
+                        log.warning("%s: the warm-up task failed (%s); the tasks did not need it", kind,
+                                    warm.exception())
+                    elif warm.status == "pending":
+                        warm.cancel()
     finally:
         bar.close()
         store.remove_partials(kind)

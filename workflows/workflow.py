@@ -310,7 +310,7 @@ def parameter_rules() -> dict[str, Key]:
     name means the same thing in each; where a scene file has the same quantity its rule is used."""
     if _RULES:
         return _RULES
-    from homogenization.rve import CONTROLS
+    from homogenization.rve import CONTROLS, PACKING_SOURCES
     pressure = {"hi": 1e9, "hi_open": False}
     _RULES.update({
         "radius": _scene_rule("scene", "radius"),
@@ -349,6 +349,8 @@ def parameter_rules() -> dict[str, Key]:
         "control": _k("str", doc="RVE control", choices=tuple(CONTROLS)),
         "axis": _k("str", doc="loading axis", choices=("x", "y", "z")),
         "label": _k("str", doc="label of an RVE run"),
+        "packing": _k("str", doc="where an RVE run's packing comes from (homogenization.library)",
+                      choices=tuple(PACKING_SOURCES)),
         "progress": _k("bool", doc="progress bar"),
         "rtol": _k("float", doc="relative tolerance", lo=0.0, hi=1.0),
         "density_bins": _k("float_list", doc="table densities (increasing)", lo=0.0, hi=1.0, min_len=2),
