@@ -122,11 +122,12 @@ def run_sweep(task, params_list, store, kind: str | None = None, client=None, re
     round robin over the workers, only when the groups divide evenly among them), e.g. the RVE
     cases of one packing seed, whose packing a worker process then generates once.
     ``priority(params)`` (optional, a number): on dask, tasks of a higher priority start first
-    (dask's ``priority``; equal ones in the order given), e.g. the slowest first, so that the
-    workers finish together. ``warmup`` (optional, a function of no arguments): on dask with two
-    or more workers, run on the second worker before its first task, when there are tasks to run
-    (e.g. compiling another part of the kernels than the first tasks compile); its failure is
-    logged, not fatal."""
+    (equal ones in the order given), e.g. the slowest first, so that the workers finish together:
+    the tasks are then handed out one per free worker (a worker runs what it was given in the
+    order it came, so a queue per worker would keep the order only at the start). ``warmup``
+    (optional, a function of no arguments): on dask with two or more workers, run on the second
+    worker before its first task, when there are tasks to run (e.g. compiling another part of the
+    kernels than the first tasks compile); its failure is logged, not fatal."""
     t0 = time.perf_counter()
     if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
         raise ValueError(f"retries must be a whole number >= 0, got {retries!r}")
@@ -202,22 +203,41 @@ def run_sweep(task, params_list, store, kind: str | None = None, client=None, re
         else:
             from distributed import as_completed
             where = _placement(client, [group(p) for p in pending.values()]) if group is not None else {}
+            n_workers = len(client.scheduler_info().get("workers", {}))
+            queue = list(pending.items())
+            window = len(queue)  # every task at once; with a priority, one per worker at a time
+            if priority is not None:
+                # dask places a task on a worker when it is submitted and runs a worker's queue in
+                # the order it came, so the order is kept by handing out the next task only when a
+                # worker is free: the slowest first, then whichever is next for the worker that ends
+                queue.sort(key=lambda kp: -priority(kp[1]))
+                window = max(1, n_workers)
+            queue.reverse()  # popped from the end
             warm = None
-            if warmup is not None and pending:
+            if warmup is not None and queue and n_workers >= 2:
                 workers = sorted(client.scheduler_info().get("workers", {}))
-                if len(workers) >= 2:
-                    warm = client.submit(warmup, workers=[workers[1]], allow_other_workers=False, priority=1000,
-                                         pure=False, key=f"{kind}-warmup")
+                warm = client.submit(warmup, workers=[workers[1]], allow_other_workers=False, pure=False,
+                                     key=f"{kind}-warmup")
             futures = {}
-            for k, p in pending.items():
+
+            def submit_next():
+                k, p = queue.pop()
                 w = where.get(group(p)) if where else None
                 extra = {"workers": [w], "allow_other_workers": True} if w else {}
-                if priority is not None:
-                    extra["priority"] = priority(p)
-                futures[client.submit(execute, ref, p, key=f"{kind}-{k}", retries=retries, pure=False, **extra)] = k
+                fut = client.submit(execute, ref, p, key=f"{kind}-{k}", retries=retries, pure=False, **extra)
+                futures[fut] = k
+                return fut
+            first = [submit_next() for _ in range(min(len(queue), window - (warm is not None)))]
             try:
-                pending_futures = as_completed(list(futures))
+                pending_futures = as_completed(first + ([warm] if warm is not None else []))
                 for fut in pending_futures:
+                    if fut is warm:  # the second worker is free: its first task
+                        if warm.status == "error":
+                            log.warning("%s: the warm-up task failed (%s); the tasks do not need it", kind,
+                                        warm.exception())
+                        if queue:
+                            pending_futures.add(submit_next())
+                        continue
                     k = futures[fut]
                     if fut.status not in ("finished", "error", "cancelled"):
                         # finished on a worker that died before the result was fetched: dask
@@ -238,16 +258,12 @@ def run_sweep(task, params_list, store, kind: str | None = None, client=None, re
                         failed(k, err, retries + 1, text)
                     fut.release()
                     bar.update(1)
+                    if queue:
+                        pending_futures.add(submit_next())
             finally:
-                for fut in futures:  # an interrupted sweep leaves nothing running on the cluster
-                    if fut.status == "pending":
+                for fut in list(futures) + ([warm] if warm is not None else []):
+                    if fut.status == "pending":  # an interrupted sweep leaves nothing running on the cluster
                         fut.cancel()
-                if warm is not None:
-                    if warm.status == "error":
-                        log.warning("%s: the warm-up task failed (%s); the tasks did not need it", kind,
-                                    warm.exception())
-                    elif warm.status == "pending":
-                        warm.cancel()
     finally:
         bar.close()
         store.remove_partials(kind)
