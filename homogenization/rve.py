@@ -544,8 +544,8 @@ def compile_sintering_kernels(temperature: float = T_SINTER) -> float:
     every RVE compiles first (:class:`RVE` takes a step when it is made). A sweep's second worker
     runs this before its first case, so that two workers on an empty cache compile the two
     specializations at the same time; :mod:`dem.numba_cache` has each compiled once and loaded by
-    the other. Returns the seconds it took (about 17 s on an empty cache, a fraction of a second
-    on a full one)."""
+    the other. Returns the seconds it took (15-30 s on an empty cache on this project's 2-core
+    host, a fraction of a second on a full one)."""
     t0 = _time.perf_counter()
     mat = get_material()
     f = 1.0 + mat.thermal_expansion * (float(temperature) - T_ROOM)

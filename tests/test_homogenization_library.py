@@ -91,3 +91,13 @@ def test_a_file_that_holds_other_inputs_is_refused(tmp_path):
 def test_bad_source():
     with pytest.raises(ValueError, match="packing source"):
         cached_packing(300, 0, 0.1e6, "hertz", "{}", "shipped")
+
+
+def test_the_workflow_option_asks_for_generation():
+    from workflows.scenefile import SceneError
+    wf = load_workflow(SCENES / "multiscale_nial_30MPa.toml", {"homogenization": {"packing": "generate"}})
+    cases = rve_cases(wf)
+    assert {c["packing"] for c in cases} == {"generate"}
+    assert {packing_source(*_packing_of(c)) for c in cases} == {"generated"}
+    with pytest.raises(SceneError, match="packing"):
+        load_workflow(SCENES / "multiscale_nial_30MPa.toml", {"homogenization": {"packing": "shipped"}})

@@ -453,3 +453,40 @@ def test_comparison_table_mode_rescales_only_a_material_of_another_d_eff():
         load_workflow(SCENES / "multiscale_nial_30MPa_olevsky.toml", {"homogenization": {"comparison": "run"}})
     ol = load_workflow(SCENES / "multiscale_nial_30MPa_olevsky.toml", {"comparison_material": {"dH_gb": 170e3}})
     assert comparison_table_mode(ol, ol.comparison())[0] == "run"
+
+
+def _timed(name: str, pause: float, p: int):
+    """A task that records when it started (test helper)."""
+    import time
+    t = time.time()
+    time.sleep(pause)
+    return xr.Dataset(attrs={"start": t, "pid": os.getpid(), "p": p, "name": name})
+
+
+def _warm():
+    import time
+    time.sleep(1.0)
+    return os.getpid()
+
+
+def test_a_sweep_with_priorities_starts_them_in_order_one_per_free_worker(tmp_path, client):
+    """dask runs a worker's queue in the order the tasks came, so with every task submitted at
+    once (the old way) the order held only for the first two. Handed out one per free worker, the
+    starts follow the priority; the warm-up holds the second worker first."""
+    import sys
+
+    import cloudpickle
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers cannot import tests/
+    try:
+        ps = [3, 6, 1, 5, 2, 4]
+        params = [{"name": f"t{p}", "pause": 0.3, "p": p} for p in ps]
+        res = run_sweep(_timed, params, tmp_path, client=client, progress=False, priority=lambda q: q["p"],
+                        warmup=_warm)
+    finally:
+        cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    assert res.ok and len(res.computed) == len(ps)
+    runs = sorted(res.datasets(), key=lambda ds: ds.attrs["start"])
+    assert [int(ds.attrs["p"]) for ds in runs] == sorted(ps, reverse=True)
+    # the first task ran while the warm-up (1 s) held the other worker: both workers took part
+    assert len({int(ds.attrs["pid"]) for ds in runs}) == 2
+    assert runs[1].attrs["pid"] == runs[0].attrs["pid"]  # the second one waited for the first's worker

@@ -407,7 +407,7 @@ def run_die_task(material, schedule, kw: dict, last_good_path: str, mat_kind: st
     return ds
 
 
-def _fe_inputs(wf: Workflow, fem_dir: Path, mat_params: dict, fem_cfg: dict):
+def _fe_inputs(wf: Workflow, mat_params: dict, fem_cfg: dict):
     """``(schedule, run_die_task keywords, store params)`` of stage 3."""
     kw = {k: (tuple(v) if isinstance(v, list) else v) for k, v in fem_cfg.items()}
     params = {"material": mat_params, "protocol": wf.section("protocol"), "fem": fem_cfg}
@@ -422,7 +422,7 @@ def fe_stage(wf: Workflow, store: Store, fem_dir: Path, material, mat_params: di
     submitted to dask (:func:`submit_fe`), whose result is waited for instead. Returns
     ``(dataset, key, was_cached)``; a failed FE run is a :class:`PipelineError`."""
     fem_dir.mkdir(parents=True, exist_ok=True)
-    schedule, kw, params = _fe_inputs(wf, fem_dir, mat_params, fem_cfg)
+    schedule, kw, params = _fe_inputs(wf, mat_params, fem_cfg)
 
     def die():
         if future is not None:
@@ -436,7 +436,7 @@ def fe_stage(wf: Workflow, store: Store, fem_dir: Path, material, mat_params: di
 def submit_fe(client, wf: Workflow, store: Store, fem_dir: Path, material, mat_params: dict, fem_cfg: dict):
     """Stage 3 of ``wf`` submitted to ``client`` (a local cluster: the worker writes the
     ``last_good`` file into ``fem_dir``), or ``None`` when its result is stored already."""
-    schedule, kw, params = _fe_inputs(wf, fem_dir, mat_params, fem_cfg)
+    schedule, kw, params = _fe_inputs(wf, mat_params, fem_cfg)
     if store.status("fem", task_key("fem.run_die", params)) == "valid":
         return None
     fem_dir.mkdir(parents=True, exist_ok=True)

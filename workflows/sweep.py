@@ -203,7 +203,7 @@ def run_sweep(task, params_list, store, kind: str | None = None, client=None, re
         else:
             from distributed import as_completed
             where = _placement(client, [group(p) for p in pending.values()]) if group is not None else {}
-            n_workers = len(client.scheduler_info().get("workers", {}))
+            workers = sorted(client.scheduler_info().get("workers", {}))
             queue = list(pending.items())
             window = len(queue)  # every task at once; with a priority, one per worker at a time
             if priority is not None:
@@ -211,11 +211,10 @@ def run_sweep(task, params_list, store, kind: str | None = None, client=None, re
                 # the order it came, so the order is kept by handing out the next task only when a
                 # worker is free: the slowest first, then whichever is next for the worker that ends
                 queue.sort(key=lambda kp: -priority(kp[1]))
-                window = max(1, n_workers)
+                window = max(1, len(workers))
             queue.reverse()  # popped from the end
             warm = None
-            if warmup is not None and queue and n_workers >= 2:
-                workers = sorted(client.scheduler_info().get("workers", {}))
+            if warmup is not None and queue and len(workers) >= 2:
                 warm = client.submit(warmup, workers=[workers[1]], allow_other_workers=False, pure=False,
                                      key=f"{kind}-warmup")
             futures = {}
