@@ -100,17 +100,24 @@ def test_the_one_thread_variant_gives_the_bits_of_the_parallel_one(monkeypatch, 
     packing of several blocks): the same bits on the friction and on the sintering path."""
     import dem.simulation as S
     from dem import kernels as K
-    from dem.material import get_material
+    from dem.material import T_ROOM, get_material
     from dem.scenes import periodic_packing
     from dem.simulation import ContactModel, Simulation
     monkeypatch.setattr(S.THREADS, "mode", "fixed")  # two threads even on a loaded host
     pos, radii, H = periodic_packing(300, seed=4, distribution="uniform", r_min=8e-6, r_max=12e-6,
                                      solid_fraction=0.64, relax_steps=300)
     assert pos.shape[0] > 3 * K.BLOCK
+    mat = get_material()
+    if sintering:
+        # the cell and the centres expand with the radii (as RVE.set_temperature does): a jump of
+        # the radii alone by alpha dT = 2 % overlaps every contact at once, and on some machines'
+        # trajectories the kinetic energy ran away within 8 steps
+        f = 1.0 + mat.thermal_expansion * (1673.15 - T_ROOM)
+        pos, H = pos * f, H * f
     out = []
     for th in (1, 2):
         numba.set_num_threads(th)
-        sim = Simulation(pos, radii, get_material(), ContactModel("hertz"), H=H, periodic=[True] * 3)
+        sim = Simulation(pos, radii, mat, ContactModel("hertz"), H=H, periodic=[True] * 3)
         if sintering:
             sim.enable_sintering(time_scaling=1e3)
             sim.set_temperature(1673.15)
