@@ -465,7 +465,7 @@ def _timed(name: str, pause: float, p: int):
 
 def _warm():
     import time
-    time.sleep(1.0)
+    time.sleep(1.15)  # not a multiple of the tasks' 0.3 s
     return os.getpid()
 
 
@@ -478,15 +478,18 @@ def test_a_sweep_with_priorities_starts_them_in_order_one_per_free_worker(tmp_pa
     import cloudpickle
     cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers cannot import tests/
     try:
-        ps = [3, 6, 1, 5, 2, 4]
+        ps = [3, 6, 1, 9, 5, 2, 10, 4, 8, 7]  # 3 s of tasks: the other worker joins after its warm-up
         params = [{"name": f"t{p}", "pause": 0.3, "p": p} for p in ps]
         res = run_sweep(_timed, params, tmp_path, client=client, progress=False, priority=lambda q: q["p"],
                         warmup=_warm)
     finally:
         cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
     assert res.ok and len(res.computed) == len(ps)
-    runs = sorted(res.datasets(), key=lambda ds: ds.attrs["start"])
-    assert [int(ds.attrs["p"]) for ds in runs] == sorted(ps, reverse=True)
-    # the first task ran while the warm-up (1 s) held the other worker: both workers took part
-    assert len({int(ds.attrs["pid"]) for ds in runs}) == 2
-    assert runs[1].attrs["pid"] == runs[0].attrs["pid"]  # the second one waited for the first's worker
+    start = {int(ds.attrs["p"]): float(ds.attrs["start"]) for ds in res.datasets()}
+    order = sorted(ps, reverse=True)
+    # each task starts no earlier than the one of the next higher priority, within 50 ms (two
+    # workers that free up together take the next two at once); submitted all at once, the second
+    # worker took low-priority tasks as soon as its warm-up ended, 0.3 s and more out of order
+    assert all(start[b] >= start[a] - 0.05 for a, b in zip(order, order[1:])), start
+    # the first tasks ran while the warm-up held the other worker, which then took part
+    assert len({int(ds.attrs["pid"]) for ds in res.datasets()}) == 2
