@@ -562,9 +562,10 @@ def compile_sintering_kernels(temperature: float = T_SINTER) -> float:
     return _time.perf_counter() - t0
 
 
+@functools.lru_cache(maxsize=32)
 def packing_source(n_particles, seed, jamming_pressure, elastic, material_json, source="library") -> str:
     """Where :func:`cached_packing` takes this packing from: ``"library:<file name>"`` or
-    ``"generated"``."""
+    ``"generated"`` (once per process and inputs: the pipeline asks for every case, each run once more)."""
     if source == "library":
         from .library import lookup, packing_name
         if lookup(n_particles, seed, jamming_pressure, elastic, material_json, quiet=True) is not None:
