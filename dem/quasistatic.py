@@ -98,39 +98,151 @@ class SPDFactor:
     of an implicit run with SuperLU's general LU: ``gstrf``, 4.5 ms per 900-unknown system of a
     300-particle die).
 
-    With ``qdldl`` (LDL^T, no pivoting: the matrix is symmetric positive definite by the
-    regularisation): the AMD ordering and the symbolic factorisation are made once per sparsity
-    pattern, and a matrix with the pattern of the previous one (the fixed-point iterations of a step,
-    and every step without a contact change) only refactorises its values (``update``): 2.3 ms new,
-    1.3 ms refactorised, against SuperLU's 4.5 ms (``benchmarks/results/implicit_vs_explicit.md``).
-    Without ``qdldl``: SuperLU in symmetric mode without pivoting (2.9 ms). Both use the upper
-    triangle; the assembled matrix is symmetric to round-off. ``patterns``/``refactorisations`` count
-    the two kinds of factorisation."""
+    **Factorisation.** With ``qdldl`` (LDL^T, no pivoting: the matrix is symmetric positive definite
+    by the regularisation): the AMD ordering and the symbolic factorisation are made once per
+    sparsity pattern, and a matrix with the pattern of the factorised one only refactorises its
+    values (``update``): 2.3 ms new, 1.3 ms refactorised, against SuperLU's 4.5 ms
+    (``benchmarks/results/implicit_vs_explicit.md``). Without ``qdldl``: SuperLU in symmetric mode
+    without pivoting (2.9 ms). ``patterns``/``refactorisations`` count the two kinds.
 
-    def __init__(self):
+    **Reuse (:meth:`solve_coo`, the integrator's path).** The matrix of one step differs little from
+    the last factorised one (the necks grow by a few per cent per step; a new contact adds one
+    block). Its solve is conjugate gradients preconditioned by that factor, started from the last
+    solution: converged when the preconditioned residual, ``r^T M^-1 r``, is below ``pcg_tol^2
+    |x^T b|`` (an energy-norm relative error of ``pcg_tol``; ``x^T b`` estimates ``b^T A^-1 b``).
+    Only when it has not converged in ``pcg_max`` iterations is the matrix refactorised and solved
+    directly. The upper-triangle CSC structure of the step's COO entries (the order
+    :func:`assemble` writes them in) is built once per entry pattern and its values summed with
+    ``numpy.bincount`` (scipy's COO to CSC conversion, duplicate summation and ``triu`` were a third
+    of the step). ``pcg_solves``/``pcg_iterations`` count the iterative solves and their
+    iterations."""
+
+    def __init__(self, pcg_tol=1e-6, pcg_max=12, pcg_refactor=6):
+        if not (np.isfinite(pcg_tol) and 0 < pcg_tol < 1):
+            raise ValueError(f"pcg_tol must lie in (0, 1), got {pcg_tol!r}")
+        if int(pcg_max) < 0:
+            raise ValueError(f"pcg_max must be >= 0, got {pcg_max!r}")
+        self.pcg_tol, self.pcg_max, self.pcg_refactor = float(pcg_tol), int(pcg_max), int(pcg_refactor)
+        self._stale = False  # the last iterative solve took more than pcg_refactor iterations
         self._solver = None
         self._indptr = None
         self._indices = None
+        self._coo = None  # (rows, cols) of the last COO pattern, and its CSC structure:
+        self._upper = None  # the entries in the upper triangle,
+        self._map = None  # their CSC slot,
+        self._csc = None  # (indptr, indices) of the upper triangle
         self.patterns = 0
         self.refactorisations = 0
+        self.pcg_solves = 0
+        self.pcg_iterations = 0
 
-    def solve(self, A, rhs):
-        """``A^-1 rhs`` for a CSC matrix ``A`` with sorted indices (``scipy.sparse.csc_matrix`` of COO
-        entries); raises ``ValueError``/``RuntimeError`` on a singular matrix."""
+    def _factor(self, A):
+        """Factorise the upper-triangle CSC matrix ``A`` (sorted indices)."""
+        self._solver_n = A.shape[0]
         if qdldl is None:
-            lu = spla.splu(A, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options=dict(SymmetricMode=True))
+            full = (A + sp.triu(A, 1).T).tocsc()
+            self._solver = spla.splu(full, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                                     options=dict(SymmetricMode=True))
+            self._indptr = None
             self.patterns += 1
-            return lu.solve(rhs)
-        same = (self._solver is not None and np.array_equal(A.indptr, self._indptr)
+            return
+        same = (self._solver is not None and self._indptr is not None and np.array_equal(A.indptr, self._indptr)
                 and np.array_equal(A.indices, self._indices))
         if same:
-            self._solver.update(A)
+            self._solver.update(A, upper=True)
             self.refactorisations += 1
         else:
-            self._solver = qdldl.Solver(A)
+            self._solver = qdldl.Solver(A, upper=True)
             self._indptr, self._indices = A.indptr.copy(), A.indices.copy()
             self.patterns += 1
+
+    def solve(self, A, rhs):
+        """``A^-1 rhs`` by a fresh factorisation of the CSC matrix ``A`` (sorted indices, both
+        triangles); raises ``ValueError``/``RuntimeError`` on a singular matrix."""
+        self._factor(sp.triu(A, format="csc"))
         return self._solver.solve(rhs)
+
+    def _structure(self, rows, cols, nu):
+        """The upper-triangle CSC structure of the COO entries ``(rows, cols)``."""
+        upper = np.flatnonzero(rows <= cols)
+        keys = cols[upper] * nu + rows[upper]
+        uniq, inv = np.unique(keys, return_inverse=True)
+        indptr = np.zeros(nu + 1, dtype=np.int64)
+        np.cumsum(np.bincount(uniq // nu, minlength=nu), out=indptr[1:])
+        self._coo = (rows.copy(), cols.copy())
+        self._upper, self._map = upper, inv.astype(np.int64)
+        self._csc = (indptr, (uniq % nu).astype(np.int64))
+
+    def solve_coo(self, rows, cols, vals, rhs, x0=None):
+        """``A^-1 rhs`` for the symmetric matrix of the COO entries ``(rows, cols, vals)``
+        (duplicates summed), iteratively from ``x0`` with the last factor where it serves (class
+        docstring); raises ``ValueError``/``RuntimeError`` on a singular matrix."""
+        nu = len(rhs)
+        if self._coo is None or not (np.array_equal(rows, self._coo[0]) and np.array_equal(cols, self._coo[1])):
+            self._structure(rows, cols, nu)
+        indptr, indices = self._csc
+        data = np.bincount(self._map, weights=vals[self._upper], minlength=len(indices))
+        if self._solver is not None and self._solver_n == nu and self.pcg_max > 0 and not self._stale:
+            x = np.zeros(nu) if x0 is None else np.array(x0, dtype=float)
+            it, ok = _pcg(indptr, indices, data, rhs, x, self._solver.solve, self.pcg_tol, self.pcg_max)
+            self.pcg_iterations += it
+            if ok:
+                self.pcg_solves += 1
+                self._stale = it > self.pcg_refactor
+                return x
+        self._stale = False
+        self._factor(sp.csc_matrix((data, indices, indptr), shape=(nu, nu)))
+        return self._solver.solve(rhs)
+
+    _solver_n = -1
+
+
+@njit(cache=True)
+def sym_matvec(indptr, indices, data, x, y):
+    """``y = A x`` for the symmetric matrix whose upper triangle is the CSC ``(indptr, indices, data)``."""
+    for k in range(y.shape[0]):
+        y[k] = 0.0
+    for j in range(indptr.shape[0] - 1):
+        xj = x[j]
+        s = 0.0
+        for q in range(indptr[j], indptr[j + 1]):
+            i = indices[q]
+            a = data[q]
+            y[i] += a * xj
+            if i != j:
+                s += a * x[i]
+        y[j] += s
+
+
+def _pcg(indptr, indices, data, b, x, precond, tol, max_iter):
+    """Conjugate gradients on the upper-CSC symmetric matrix from ``x`` (updated in place),
+    preconditioned by ``precond``; returns (iterations, converged) with convergence at
+    ``r^T M^-1 r <= tol^2 |x^T b|`` (:class:`SPDFactor`)."""
+    Ax = np.empty_like(b)
+    sym_matvec(indptr, indices, data, x, Ax)
+    r = b - Ax
+    z = precond(r)
+    rz = float(r @ z)
+    tol2 = tol * tol
+    if rz <= tol2 * abs(float(x @ b)):
+        return 0, True
+    p = z.copy()
+    for it in range(1, max_iter + 1):
+        sym_matvec(indptr, indices, data, p, Ax)
+        pAp = float(p @ Ax)
+        if not pAp > 0.0:
+            return it, False
+        alpha = rz / pAp
+        x += alpha * p
+        r -= alpha * Ax
+        z = precond(r)
+        rz_new = float(r @ z)
+        if rz_new <= tol2 * abs(float(x @ b)):
+            return it, True
+        p *= rz_new / rz
+        p += z
+        rz = rz_new
+    return max_iter, False
 
 
 class QuasiStaticError(RuntimeError):
@@ -507,6 +619,8 @@ class QuasiStatic:
         self.limits = [0, 0, 0]  # steps limited by the neck, the diffusivity, the displacement
         self.new_contacts = 0
         self.cpu = 0.0
+        self._work_key = None
+        self._work_arrays = None
 
     # ------------------------------------------------------------------------------------------
     def advance(self, sim, t_end, temperature, pressure=None, servo_wall=-1, area=None, wall_radius=None,
@@ -615,10 +729,10 @@ class QuasiStatic:
         W.radius[:] = wrad
         sim.wforce[:] = 0.0
         wp, ww, wn, wN = info["walls"]
-        for e in range(len(wp)):
-            f = wN[e] * wn[e]
-            sim.wforce[ww[e], :3] += f
-            sim.wforce[ww[e], WF_NORMAL] += wN[e]
+        for w in np.unique(ww):
+            on = ww == w
+            sim.wforce[w, :3] = wN[on] @ wn[on]
+            sim.wforce[w, WF_NORMAL] = wN[on].sum()
         if servo:
             W.point[servo_wall] += u[3 * n] * W.normal[servo_wall] * dt
             W.velocity[servo_wall] = 0.0
@@ -638,30 +752,34 @@ class QuasiStatic:
             self.u = None
         return dt, (dt_try if jump else dt * min(2.0, max(0.5, 0.9 * ratio)))
 
+    def _work(self, n, nu, m):
+        """Work arrays of :meth:`_solve` for ``m`` contact pairs (kept while their sizes hold)."""
+        key = (n, nu, m)
+        if self._work_key != key:
+            cap_w = 8 * n + 16
+            nnz_max = nu + 36 * m + 16 * cap_w
+            self._work_arrays = {
+                "nrm": np.zeros((m, 3)), "Bc": np.zeros(m), "N0c": np.zeros(m), "a2e": np.zeros(m),
+                "kind": np.zeros(m, dtype=np.int64), "cross": np.zeros(m),
+                "wp": np.zeros(cap_w, dtype=np.int64), "ww": np.zeros(cap_w, dtype=np.int64),
+                "wn": np.zeros((cap_w, 3)), "wB": np.zeros(cap_w), "wN0": np.zeros(cap_w),
+                "rows": np.zeros(nnz_max, dtype=np.int64), "cols": np.zeros(nnz_max, dtype=np.int64),
+                "vals": np.zeros(nnz_max), "rhs": np.zeros(nu)}
+            self._work_key = key
+        return self._work_arrays
+
     def _solve(self, sim, n, nu, dt, D_eff, rdot, radius_end, wrad, servo_wall, load):
         m = len(sim.pi)
         u = np.zeros(nu)
         if self.u is not None and len(self.u) == nu:
             u[:] = self.u  # warm start: the last step's velocities
-        nrm = np.zeros((m, 3))
-        Bc = np.zeros(m)
-        N0c = np.zeros(m)
-        a2e = np.zeros(m)
-        kind = np.zeros(m, dtype=np.int64)
-        cross = np.full(m, 2.0)
-        cap_w = 8 * n + 16
-        wp = np.zeros(cap_w, dtype=np.int64)
-        ww = np.zeros(cap_w, dtype=np.int64)
-        wn = np.zeros((cap_w, 3))
-        wB = np.zeros(cap_w)
-        wN0 = np.zeros(cap_w)
+        w = self._work(n, nu, m)
+        nrm, Bc, N0c, a2e, kind, cross = w["nrm"], w["Bc"], w["N0c"], w["a2e"], w["kind"], w["cross"]
+        cross[:] = 2.0
+        wp, ww, wn, wB, wN0 = w["wp"], w["ww"], w["wn"], w["wB"], w["wN0"]
+        rows, cols, vals, rhs = w["rows"], w["cols"], w["vals"], w["rhs"]
         W = sim.walls
         reach = sim.skin
-        nnz_max = nu + 36 * m + 16 * cap_w
-        rows = np.zeros(nnz_max, dtype=np.int64)
-        cols = np.zeros(nnz_max, dtype=np.int64)
-        vals = np.zeros(nnz_max)
-        rhs = np.zeros(nu)
 
         def terms(u):
             contact_terms(sim.pos, sim.radius, sim.H, sim.pi, sim.pj, sim.shift, sim.hist, u, dt, D_eff, rdot,
@@ -679,9 +797,8 @@ class QuasiStatic:
             zeta = self.eps_a * B_med
             q = assemble(n, nu, sim.pi, sim.pj, nrm, Bc, N0c, kind, self.eps_t, wp, ww, wn, wB, wN0, nwc, servo_wall,
                          W.normal, zeta, sim.ext_force, load, rows, cols, vals, rhs)
-            A = sp.csc_matrix((vals[:q], (rows[:q], cols[:q])), shape=(nu, nu))
             try:
-                u_new = self.factor.solve(A, rhs)
+                u_new = self.factor.solve_coo(rows[:q], cols[:q], vals[:q], rhs, u)
             except (RuntimeError, ValueError) as e:
                 raise QuasiStaticError(f"quasi-static system is singular at t = {sim.t:.6e} s: {e}") from None
             self.solves += 1
@@ -700,12 +817,11 @@ class QuasiStatic:
             if neck_ok and du <= self.iter_tol * max(float(np.max(np.abs(u))), 1e-300):
                 break
         # the wall forces at the solution (the loop's last terms() were taken at it)
-        Nw = np.zeros(nwc)
-        for e in range(nwc):
-            g = wn[e] @ u[3 * wp[e]:3 * wp[e] + 3]
-            if ww[e] == servo_wall:
-                g -= (W.normal[ww[e]] @ wn[e]) * u[3 * n]
-            Nw[e] = wN0[e] + wB[e] * g
+        g = np.einsum("ea,ea->e", wn[:nwc], u[:3 * n].reshape(n, 3)[wp[:nwc]])
+        if servo_wall >= 0:
+            on = ww[:nwc] == servo_wall
+            g[on] -= (wn[:nwc][on] @ W.normal[servo_wall]) * u[3 * n]
+        Nw = wN0[:nwc] + wB[:nwc] * g
         keep = Nw > 0
         return u, {"a2e": a2e, "cross": float(cross.min()) if m else 2.0, "walls": (wp[:nwc][keep], ww[:nwc][keep], wn[:nwc][keep],
                                           Nw[keep]), "iters": it + 1}

@@ -135,3 +135,76 @@ def test_spd_factor_solves_and_reuses_its_pattern(monkeypatch, with_qdldl):
         for y in (x, ref):
             assert np.linalg.norm(A @ y - b, 1) <= 1e-12 * (normA * np.linalg.norm(y, 1) + np.linalg.norm(b, 1))
     assert (f.patterns, f.refactorisations) == ((1, 1) if with_qdldl else (2, 0))
+
+
+def _coo_system(i, j, w, n):
+    """COO entries (both triangles, duplicates as assemble writes them) of the weighted graph
+    Laplacian of the pairs ``(i, j)`` plus a unit diagonal: the shape of the regularised contact
+    system (condition number ~1e5)."""
+    rows = np.r_[np.arange(n), i, j, i, j]
+    cols = np.r_[np.arange(n), j, i, i, j]
+    vals = np.r_[np.ones(n), -w, -w, w, w]
+    return rows, cols, vals
+
+
+@pytest.mark.parametrize("with_qdldl", [True, False])
+def test_spd_factor_coo_path_reuses_the_factor_as_preconditioner(monkeypatch, with_qdldl):
+    """SPDFactor.solve_coo (the integrator's path) against scipy's spsolve: the first matrix is
+    factorised; a matrix of the same pattern with its weights changed by up to 3 % (a step's necks),
+    and one with a new pair (a new contact), are solved by conjugate gradients preconditioned by
+    that factor, to its energy-norm tolerance; a matrix the factor no longer fits (weights scaled by
+    up to 100) is refactorised and solved directly. Errors in the energy norm relative to the
+    solution's: a direct solve's is round-off times the condition number (< 1e-9); the iterative one
+    stops at pcg_tol against a preconditioner within 3 % of the matrix (< 2 pcg_tol)."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import spsolve
+    from dem import quasistatic as Q
+    if not with_qdldl:
+        monkeypatch.setattr(Q, "qdldl", None)
+    elif Q.qdldl is None:
+        pytest.skip("qdldl not installed")
+    rng = np.random.default_rng(3)
+    n, m = 300, 1500
+    i, j = rng.integers(0, n, m), rng.integers(0, n, m)
+    w = rng.uniform(1.0, 1e4, m)
+    f = Q.SPDFactor()
+    x = None
+
+    def check(i, j, w):
+        nonlocal x
+        r, c, v = _coo_system(i, j, w, n)
+        b = rng.standard_normal(n)
+        x = f.solve_coo(r, c, v, b, x)
+        A = sp.coo_matrix((v, (r, c)), shape=(n, n)).tocsc()
+        ref = spsolve(A, b)
+        return float(np.sqrt((x - ref) @ (A @ (x - ref)) / (ref @ b)))  # energy-norm relative error
+
+    assert check(i, j, w) < 1e-9
+    assert (f.patterns, f.pcg_solves) == (1, 0)  # factorised, solved directly
+    w2 = w * rng.uniform(0.97, 1.03, m)
+    assert check(i, j, w2) < 2 * f.pcg_tol
+    assert (f.patterns, f.pcg_solves) == (1, 1)  # iterative, to its tolerance
+    # one more pair: a new pattern, still preconditioned by the old factor
+    i3, j3, w3 = np.r_[i, 0], np.r_[j, 1], np.r_[w2, 50.0]
+    assert check(i3, j3, w3) < 2 * f.pcg_tol
+    assert (f.patterns, f.pcg_solves) == (1, 2)
+    # weights the factor no longer fits: refactorised (the new pattern analysed), solved directly
+    assert check(i3, j3, w3 * rng.uniform(1.0, 100.0, m + 1)) < 1e-9
+    assert f.pcg_solves == 2 and f.patterns + f.refactorisations == 2
+    assert f.pcg_iterations > 0
+
+
+def test_sym_matvec_is_the_symmetric_product():
+    """The upper-triangle CSC product against scipy's full matrix."""
+    import scipy.sparse as sp
+    from dem.quasistatic import sym_matvec
+    rng = np.random.default_rng(4)
+    n = 50
+    r, c, v = _coo_system(rng.integers(0, n, 200), rng.integers(0, n, 200), rng.uniform(1.0, 1e4, 200), n)
+    A = sp.coo_matrix((v, (r, c)), shape=(n, n)).tocsc()
+    U = sp.triu(A, format="csc")
+    U.sort_indices()
+    x = rng.standard_normal(n)
+    y = np.empty(n)
+    sym_matvec(U.indptr.astype(np.int64), U.indices.astype(np.int64), U.data, x, y)
+    np.testing.assert_allclose(y, A @ x, rtol=1e-12, atol=1e-12 * np.abs(A @ x).max())

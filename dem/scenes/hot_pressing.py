@@ -428,6 +428,7 @@ def _implicit_attrs(p, qs):
             "implicit_solves": qs.solves, "implicit_rejected": qs.rejected, "implicit_jumps": qs.jumps,
             "implicit_new_contacts": qs.new_contacts, "implicit_cpu": qs.cpu,
             "implicit_new_patterns": qs.factor.patterns, "implicit_refactorisations": qs.factor.refactorisations,
+            "implicit_pcg_solves": qs.factor.pcg_solves, "implicit_pcg_iterations": qs.factor.pcg_iterations,
             "implicit_solver": "superlu" if quasistatic.qdldl is None else "qdldl"}
 
 
