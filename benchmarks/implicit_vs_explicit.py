@@ -7,12 +7,16 @@ tangential drag eps_t, scene key ``numerics.implicit_drag``, and the absolute dr
 :class:`dem.quasistatic.QuasiStatic`) on the end-of-hold density.
 
 Writes ``benchmarks/results/implicit_vs_explicit.md`` (rewritten after every run, so a partial run
-leaves its rows), ``implicit_vs_explicit.png`` and, with ``--regularisation``,
-``implicit_vs_explicit_regularisation.md``.
+leaves its rows), ``implicit_vs_explicit.png``, with ``--regularisation``
+``implicit_vs_explicit_regularisation.md``, and with ``--tolerances`` the implicit scheme's speed
+against its step error (``numerics.implicit_tol``, the first seed, each pressure, the smallest
+tolerance the reference; the explicit run beside it) in ``implicit_vs_explicit_tolerance.md`` and
+``.png``.
 
     NUMBA_NUM_THREADS=1 python benchmarks/implicit_vs_explicit.py                # 300 particles, seeds 0 1 2, 30 and 5 MPa
     NUMBA_NUM_THREADS=1 python benchmarks/implicit_vs_explicit.py --no-comparison --regularisation --seeds 0 --pressures 30e6
     NUMBA_NUM_THREADS=1 python benchmarks/implicit_vs_explicit.py --n 1751 --die 200e-6 --seeds 0 --pressures 30e6
+    NUMBA_NUM_THREADS=1 python benchmarks/implicit_vs_explicit.py --no-comparison --seeds 0 --tolerances 0.0125 0.05 0.1 0.2 0.5
 """
 from __future__ import annotations
 
@@ -98,6 +102,62 @@ def _write_reg(path, args, reg, n_particles):
         f.write("\n".join(L) + "\n")
 
 
+def _write_tol(path, args, tol_rows, n_particles):
+    L = ["# Implicit scheme: speed against step error (issue 17)", "",
+         f"Hot-pressing die, {n_particles} particles, die diameter {args.die * 1e6:g} um, seed {args.seeds[0]}, "
+         f"Hertz, hold {args.hold:g} s, the full protocol. The implicit scheme at each step tolerance "
+         "`numerics.implicit_tol` (the largest relative change of a mature neck's area per step, "
+         "dem.quasistatic); reference: the smallest tolerance. The explicit scheme (the scene's default inertia "
+         "number and mass scaling) of the same packing beside it: its difference is to the implicit reference "
+         "(the explicit scheme's own error against its converged limit is in the sintering speed-vs-error "
+         "tables). CPU: `time.process_time()` of `hot_pressing`, one thread.", "",
+         "Command: `NUMBA_NUM_THREADS=1 python benchmarks/implicit_vs_explicit.py " + " ".join(args.argv) + "`", "",
+         "| p [MPa] | scheme | implicit_tol | steps (explicit: all; implicit: its own) | solves | CPU [s] | CPU implicit part [s] | rho end of hold "
+         "| minus reference | rho final | minus reference |",
+         "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for p in sorted({r["p"] for r in tol_rows}, reverse=True):
+        rows = [r for r in tol_rows if r["p"] == p]
+        imp = [r for r in rows if r["scheme"] == "implicit"]
+        if not imp:
+            continue
+        ref = min(imp, key=lambda r: r["tol"])
+        for r in sorted(rows, key=lambda r: (r["scheme"] != "implicit", r["tol"] or 0)):
+            L.append(f"| {p / 1e6:g} | {r['scheme']} | {'' if r['tol'] is None else format(r['tol'], 'g')} | "
+                     f"{r['steps']} | {r['solves'] if r['solves'] is not None else ''} | {r['cpu']:.1f} | "
+                     f"{'' if r['qcpu'] is None else format(r['qcpu'], '.1f')} | {r['h']:.5f} | "
+                     f"{r['h'] - ref['h']:+.5f} | {r['f']:.5f} | {r['f'] - ref['f']:+.5f} |")
+    with open(path, "w") as f:
+        f.write("\n".join(L) + "\n")
+
+
+def _plot_tol(path, tol_rows):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for p, c in zip(sorted({r["p"] for r in tol_rows}, reverse=True), ("C0", "C1", "C2", "C3")):
+        rows = [r for r in tol_rows if r["p"] == p]
+        imp = sorted([r for r in rows if r["scheme"] == "implicit"], key=lambda r: r["tol"])
+        if len(imp) < 2:
+            continue
+        ref = imp[0]
+        ax.loglog([r["cpu"] for r in imp[1:]], [max(abs(r["f"] - ref["f"]), 1e-6) for r in imp[1:]], "o-", color=c,
+                  label=f"{p / 1e6:g} MPa implicit (final density)")
+        for r in imp[1:]:
+            ax.annotate(f"{r['tol']:g}", (r["cpu"], max(abs(r["f"] - ref["f"]), 1e-6)), fontsize=8,
+                        textcoords="offset points", xytext=(4, 4))
+        for r in rows:
+            if r["scheme"] == "explicit":
+                ax.loglog([r["cpu"]], [max(abs(r["f"] - ref["f"]), 1e-6)], "s", color=c, mfc="none",
+                          label=f"{p / 1e6:g} MPa explicit, against the implicit reference")
+    ax.axhline(0.002, color="k", ls=":", lw=1, label="issue 17: 0.002")
+    ax.set_xlabel("CPU of the full protocol [s]")
+    ax.set_ylabel("|final density - reference|")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=300)
@@ -109,6 +169,9 @@ def main(argv=None):
     ap.add_argument("--regularisation", action="store_true",
                     help="also the eps_t / eps_a study (first seed and pressure; its own table)")
     ap.add_argument("--no-comparison", action="store_true", help="skip the implicit vs explicit table")
+    ap.add_argument("--tolerances", type=float, nargs="+", default=None,
+                    help="also the implicit speed-vs-error study at these numerics.implicit_tol values (first seed, "
+                         "each pressure; the smallest is the reference; its own table)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     args.argv = sys.argv[1:] if argv is None else list(argv)
@@ -152,6 +215,25 @@ def main(argv=None):
                         "steps": ds.attrs["implicit_steps"]})
             print(f"eps_t {eps_t:g} eps_a {eps_a:g}: end of hold {h:.5f} ({h - base:+.5f})", flush=True)
             _write_reg(path[:-3] + "_regularisation.md", args, reg, args.n)
+    if args.tolerances:
+        seed = args.seeds[0]
+        pk = generate_die_packing(args.n, args.die, material=m, seed=seed)
+        tol_rows = []
+        tpath = path[:-3] + "_tolerance.md"
+        for p in args.pressures:
+            ds, cpu = _run(pk, m, p, args.hold, "explicit", args.n_output)
+            tol_rows.append({"p": p, "scheme": "explicit", "tol": None, "steps": int(ds.steps.values[-1]),
+                             "solves": None, "cpu": cpu, "qcpu": None, "h": _end_of_hold(ds),
+                             "f": float(ds.relative_density[-1])})
+            for tol in sorted(args.tolerances):
+                ds, cpu = _run(pk, m, p, args.hold, "implicit", args.n_output, implicit_tol=tol)
+                tol_rows.append({"p": p, "scheme": "implicit", "tol": tol, "steps": ds.attrs["implicit_steps"],
+                                 "solves": ds.attrs["implicit_solves"], "cpu": cpu, "qcpu": ds.attrs["implicit_cpu"],
+                                 "h": _end_of_hold(ds), "f": float(ds.relative_density[-1])})
+                print(f"p {p / 1e6:g} MPa implicit_tol {tol:g}: end of hold {tol_rows[-1]['h']:.5f} final "
+                      f"{tol_rows[-1]['f']:.5f} CPU {cpu:.1f} s", flush=True)
+                _write_tol(tpath, args, tol_rows, args.n)
+        _plot_tol(tpath[:-3] + ".png", tol_rows)
     if curves:
         import matplotlib
         matplotlib.use("Agg")

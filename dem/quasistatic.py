@@ -31,7 +31,13 @@ does). It is taken at the end of the step (backward Euler in the neck), found by
 iteration of the linear solve (``max_iter``, stopping when the neck the solution gives differs from
 the one it was solved with, and the solution from the velocities the walls were linearised at, by
 less than ``iter_tol``: one solve per step when both hold): stable for a young contact with a tiny
-neck, whose explicit-in-``eta`` step would overshoot without bound. The wall contacts are Newton-linearised in the same loop.
+neck, whose explicit-in-``eta`` step would overshoot without bound. With ``newton`` (default) each
+iteration's matrix carries every Maxwell contact's tangent ``dN/d delta_dot`` with the neck
+following the approach (:func:`maxwell_terms` at the iterate and at a one-sided difference of
+``1e-6`` of the rate; floored at ``B/10`` so that the system stays positive definite) instead of
+``B`` at the frozen neck: the same converged step in fewer solves (measured 2.5 against 2.8 per
+step on a 300-particle die, 3.8 against 5.1 at 1751 particles). The wall contacts are
+Newton-linearised in the same loop.
 
 **Regularisation.** Tangential (sliding) relative motion has no stiffness while sintering and a
 particle without contacts none at all, so the matrix is singular. Two drags make it definite
@@ -110,20 +116,27 @@ class SPDFactor:
     block). Its solve is conjugate gradients preconditioned by that factor, started from the last
     solution: converged when the preconditioned residual, ``r^T M^-1 r``, is below ``pcg_tol^2
     |x^T b|`` (an energy-norm relative error of ``pcg_tol``; ``x^T b`` estimates ``b^T A^-1 b``).
-    Only when it has not converged in ``pcg_max`` iterations is the matrix refactorised and solved
-    directly. The upper-triangle CSC structure of the step's COO entries (the order
-    :func:`assemble` writes them in) is built once per entry pattern and its values summed with
-    ``numpy.bincount`` (scipy's COO to CSC conversion, duplicate summation and ``triu`` were a third
-    of the step). ``pcg_solves``/``pcg_iterations`` count the iterative solves and their
-    iterations."""
+    When it has not converged in ``pcg_max`` iterations the matrix is refactorised and solved
+    directly; a solve that took more than half of ``pcg_max`` has the next one refactorise first.
+    ``pcg_max = "auto"`` (default) sets it per factorisation to the number of iterations that cost
+    one factorisation, from the factor's column counts ``c_j``: ``sum c_j^2`` against ``4 nnz(L) +
+    4 nnz(A)`` floating-point operations per iteration (two triangular solves and the product), at
+    least 8 and at most 200 (measured: ~14 for a 300-particle die, ~70 for 1751 particles, where a
+    factorisation takes 70 ms and an iteration 1.6 ms). The count is a property of the pattern, so
+    the result does not depend on timings. The upper-triangle CSC structure of the step's COO
+    entries (the order :func:`assemble` writes them in) is built once per entry pattern and its
+    values summed with ``numpy.bincount`` (scipy's COO to CSC conversion, duplicate summation and
+    ``triu`` were a third of the step). ``pcg_solves``/``pcg_iterations`` count the iterative solves
+    and their iterations."""
 
-    def __init__(self, pcg_tol=1e-6, pcg_max=12, pcg_refactor=6):
+    def __init__(self, pcg_tol=1e-6, pcg_max="auto"):
         if not (np.isfinite(pcg_tol) and 0 < pcg_tol < 1):
             raise ValueError(f"pcg_tol must lie in (0, 1), got {pcg_tol!r}")
-        if int(pcg_max) < 0:
-            raise ValueError(f"pcg_max must be >= 0, got {pcg_max!r}")
-        self.pcg_tol, self.pcg_max, self.pcg_refactor = float(pcg_tol), int(pcg_max), int(pcg_refactor)
-        self._stale = False  # the last iterative solve took more than pcg_refactor iterations
+        if pcg_max != "auto" and not (isinstance(pcg_max, (int, np.integer)) and pcg_max >= 0):
+            raise ValueError(f"pcg_max must be 'auto' or an integer >= 0, got {pcg_max!r}")
+        self.pcg_tol, self.pcg_max = float(pcg_tol), pcg_max
+        self._cap = 8 if pcg_max == "auto" else int(pcg_max)  # the iteration limit in force
+        self._stale = False  # the last iterative solve took more than half the limit
         self._solver = None
         self._indptr = None
         self._indices = None
@@ -155,6 +168,11 @@ class SPDFactor:
             self._solver = qdldl.Solver(A, upper=True)
             self._indptr, self._indices = A.indptr.copy(), A.indices.copy()
             self.patterns += 1
+            if self.pcg_max == "auto":
+                L = self._solver.factors()[0]
+                c = np.diff(L.indptr).astype(float)
+                per_iteration = 4.0 * (L.nnz + A.nnz)
+                self._cap = int(np.clip(float(c @ c) / per_iteration, 8, 200))
 
     def solve(self, A, rhs):
         """``A^-1 rhs`` by a fresh factorisation of the CSC matrix ``A`` (sorted indices, both
@@ -182,13 +200,13 @@ class SPDFactor:
             self._structure(rows, cols, nu)
         indptr, indices = self._csc
         data = np.bincount(self._map, weights=vals[self._upper], minlength=len(indices))
-        if self._solver is not None and self._solver_n == nu and self.pcg_max > 0 and not self._stale:
+        if self._solver is not None and self._solver_n == nu and self._cap > 0 and not self._stale:
             x = np.zeros(nu) if x0 is None else np.array(x0, dtype=float)
-            it, ok = _pcg(indptr, indices, data, rhs, x, self._solver.solve, self.pcg_tol, self.pcg_max)
+            it, ok = _pcg(indptr, indices, data, rhs, x, self._solver.solve, self.pcg_tol, self._cap)
             self.pcg_iterations += it
             if ok:
                 self.pcg_solves += 1
-                self._stale = it > self.pcg_refactor
+                self._stale = 2 * it > self._cap
                 return x
         self._stale = False
         self._factor(sp.csc_matrix((data, indices, indptr), shape=(nu, nu)))
@@ -281,8 +299,33 @@ def start_contacts(pos, radius, H, pi, pj, shift, hist, law, cap, sin_h):
 
 
 @njit(cache=True)
-def contact_terms(pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, model, prm, sprm, theta,
-                  nrm, Bc, N0c, a2e, kind, cross):
+def maxwell_terms(law, cap, a2_old, delta, delta_end, delta0, N_M, delta_v, r_min, r_eff, model, D_eff, dt, theta,
+                  E_star, E, beta, gamma_s, sin_h, cos_h):
+    """The end-of-step force of a Maxwell contact whose overlap goes from ``delta`` to ``delta_end``,
+    ``N = A + B rate - F_s`` (module docstring): returns the end neck ``a^2`` (capped), the fraction of
+    the step at which it reaches its cap (2: it does not), ``A``, ``B`` and ``F_s``, at the neck of the
+    step ``a^2_old + theta (a^2_end - a^2_old)``."""
+    r_star = force_radius(law, r_min, r_eff)
+    a_max2 = neck_cap_squared(r_star, sin_h)
+    a2 = neck_law(law, a2_old, delta_end, delta0, r_min, r_eff)
+    cross = 2.0
+    if cap != SN.CAP_NONE and a2 > a_max2:
+        if a2_old < a_max2:
+            cross = (a_max2 - a2_old) / (a2 - a2_old)  # fraction of the step at which it reaches the cap
+        a2 = a_max2
+    a2t = a2_old + theta * (a2 - a2_old)  # the neck of the step: theta = 1 its end, 1/2 its middle
+    a = math.sqrt(a2t)
+    kn = maxwell_stiffness(model, a, delta - delta_v, delta, r_eff, E_star, E, beta)
+    eta = gb_viscosity(a, D_eff)
+    A = maxwell_update(N_M, 0.0, kn, eta, dt)
+    B = maxwell_update(0.0, 1.0, kn, eta, dt)
+    Fs = 0.0 if a2t >= a_max2 else sintering_force(a, r_star, gamma_s, sin_h, cos_h)
+    return a2, cross, A, B, Fs
+
+
+@njit(cache=True)
+def contact_terms(pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, model, prm, sprm, theta, newton,
+                  nrm, Bc, Tc, N0c, a2e, kind, cross):
     """Per listed pair, the affine end-of-step force ``N = N0 + B g.u`` about ``u`` (the
     unknowns of the current iterate): normal ``nrm`` (j from i), ``Bc``, ``N0c`` (everything but the
     mechanical approach: ``A - F_s + B (r_i + r_j) r'/r`` for a Maxwell contact), the end-of-step
@@ -303,6 +346,7 @@ def contact_terms(pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, model
         state = int(hist[c, H_STATE])
         kind[c] = 0
         Bc[c] = 0.0
+        Tc[c] = 0.0
         N0c[c] = 0.0
         if state != SINTERING and state != EQUILIBRIUM:
             continue
@@ -332,28 +376,30 @@ def contact_terms(pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, model
             # N = Ne(de_end*) + kn (de(u) - de_end*), de(u) = delta - dv + (dd0 - g.u) dt
             # N = Ne(de*) + kn (de(u) - de*), de(u) = delta - dv + (dd0 - vn(u)) dt: N = N0 + B (-vn(u))
             Bc[c] = kn * dt
+            Tc[c] = kn * dt
             N0c[c] = Ne + kn * vn * dt
             kind[c] = 2
             a2e[c] = a2_old
             continue
-        r_star = force_radius(law, r_min, r_eff)
-        a_max2 = neck_cap_squared(r_star, sin_h)
-        a2 = neck_law(law, a2_old, delta_end, hist[c, H_D0], r_min, r_eff)
-        cross[c] = 2.0
-        if cap != SN.CAP_NONE and a2 > a_max2:
-            if a2_old < a_max2:
-                cross[c] = (a_max2 - a2_old) / (a2 - a2_old)  # fraction of the step at which it reaches the cap
-            a2 = a_max2
+        rate = dd0 - vn  # approach rate of the iterate
+        a2, cr, A, B, Fs = maxwell_terms(law, cap, a2_old, delta, delta_end, hist[c, H_D0], hist[c, H_NM],
+                                         hist[c, H_DV], r_min, r_eff, model, D_eff, dt, theta, E_star, E, beta,
+                                         gamma_s, sin_h, cos_h)
+        cross[c] = cr
         a2e[c] = a2
-        a2t = a2_old + theta * (a2 - a2_old)  # the neck of the step: theta = 1 its end, 1/2 its middle
-        a = math.sqrt(a2t)
-        kn = maxwell_stiffness(model, a, delta - hist[c, H_DV], delta, r_eff, E_star, E, beta)
-        eta = gb_viscosity(a, D_eff)
-        A = maxwell_update(hist[c, H_NM], 0.0, kn, eta, dt)
-        B = maxwell_update(0.0, 1.0, kn, eta, dt)
-        Fs = 0.0 if a2t >= a_max2 else sintering_force(a, r_star, gamma_s, sin_h, cos_h)
+        N = A + B * rate - Fs
+        T = B
+        if newton:
+            # the tangent dN/d(rate) with the neck following the approach (one-sided difference);
+            # floored at B / 10 so that the system stays positive definite
+            h = 1e-6 * max(abs(rate), 1e-9 * r_eff / dt)
+            _, _, A2, B2, Fs2 = maxwell_terms(law, cap, a2_old, delta, delta_end + h * dt, hist[c, H_D0],
+                                              hist[c, H_NM], hist[c, H_DV], r_min, r_eff, model, D_eff, dt, theta,
+                                              E_star, E, beta, gamma_s, sin_h, cos_h)
+            T = max((A2 + B2 * (rate + h) - Fs2 - N) / h, 0.1 * B)
         Bc[c] = B
-        N0c[c] = A - Fs + B * dd0
+        Tc[c] = T
+        N0c[c] = N - T * rate + T * dd0  # N = N0 + T (-vn(u)) about the iterate
         kind[c] = 1
 
 
@@ -405,7 +451,7 @@ def wall_terms(pos, radius_end, wkind, wpt, wnrm, wrad, wvel, servo_wall, u, dt,
 
 
 @njit(cache=True)
-def assemble(n, nu, pi, pj, nrm, Bc, N0c, kind, eps_t, wp, ww, wn, wB, wN0, nwc, servo_wall, wnrm, zeta, ext_force, load, rows, cols, vals, rhs):
+def assemble(n, nu, pi, pj, nrm, Bc, Tc, N0c, kind, eps_t, wp, ww, wn, wB, wN0, nwc, servo_wall, wnrm, zeta, ext_force, load, rows, cols, vals, rhs):
     """COO entries of the system matrix and its right-hand side (module docstring). Pair ``c``:
     ``g = (+n on i, -n on j)``, the block ``B g g^T`` plus the tangential drag ``eps_t B (I - n n^T)``
     on the relative velocity; wall contact: ``g = (n on p, -(n . normal) on the servo's w)``; the
@@ -428,8 +474,8 @@ def assemble(n, nu, pi, pj, nrm, Bc, N0c, kind, eps_t, wp, ww, wn, wB, wN0, nwc,
             continue
         i = pi[c]
         j = pj[c]
-        B = Bc[c]
-        Bt = eps_t * B if kind[c] == 1 else 0.0
+        B = Tc[c]
+        Bt = eps_t * Bc[c] if kind[c] == 1 else 0.0
         for a in range(3):
             # -g N0: on i -n N0, on j +n N0
             rhs[3 * i + a] -= nrm[c, a] * N0c[c]
@@ -591,12 +637,16 @@ class QuasiStatic:
         Necks with ``a^2 <= young_neck r_eff^2`` do not limit the step [1].
     max_iter, iter_tol : int, float
         Fixed-point iterations of the neck and wall linearisation per step and their tolerance.
+    newton : bool
+        Each iteration with the contacts' tangents (module docstring); False: ``B`` at the
+        iterate's neck (Picard).
     dt_first : float
         First step [s].
     """
 
     def __init__(self, *, eps_tangential=1e-2, eps_absolute=1e-6, tol_neck=0.05, tol_diffusivity=0.05,
-                 tol_displacement=0.5, young_neck=1e-2, max_iter=6, iter_tol=1e-3, dt_first=1e-2, theta=0.5):
+                 tol_displacement=0.5, young_neck=1e-2, max_iter=6, iter_tol=1e-3, dt_first=1e-2, theta=0.5,
+                 newton=True):
         for k, v in (("eps_tangential", eps_tangential), ("eps_absolute", eps_absolute), ("tol_neck", tol_neck),
                      ("tol_diffusivity", tol_diffusivity), ("tol_displacement", tol_displacement),
                      ("dt_first", dt_first)):
@@ -608,6 +658,7 @@ class QuasiStatic:
         if not 0.5 <= theta <= 1.0:
             raise ValueError(f"numerics.implicit theta must lie in [0.5, 1], got {theta!r}")
         self.theta = float(theta)
+        self.newton = bool(newton)
         self.max_iter, self.iter_tol = int(max_iter), float(iter_tol)
         self.dt = float(dt_first)
         self.u = None
@@ -759,7 +810,7 @@ class QuasiStatic:
             cap_w = 8 * n + 16
             nnz_max = nu + 36 * m + 16 * cap_w
             self._work_arrays = {
-                "nrm": np.zeros((m, 3)), "Bc": np.zeros(m), "N0c": np.zeros(m), "a2e": np.zeros(m),
+                "nrm": np.zeros((m, 3)), "Bc": np.zeros(m), "Tc": np.zeros(m), "N0c": np.zeros(m), "a2e": np.zeros(m),
                 "kind": np.zeros(m, dtype=np.int64), "cross": np.zeros(m),
                 "wp": np.zeros(cap_w, dtype=np.int64), "ww": np.zeros(cap_w, dtype=np.int64),
                 "wn": np.zeros((cap_w, 3)), "wB": np.zeros(cap_w), "wN0": np.zeros(cap_w),
@@ -774,7 +825,8 @@ class QuasiStatic:
         if self.u is not None and len(self.u) == nu:
             u[:] = self.u  # warm start: the last step's velocities
         w = self._work(n, nu, m)
-        nrm, Bc, N0c, a2e, kind, cross = w["nrm"], w["Bc"], w["N0c"], w["a2e"], w["kind"], w["cross"]
+        nrm, Bc, Tc, N0c, a2e, kind, cross = (w["nrm"], w["Bc"], w["Tc"], w["N0c"], w["a2e"], w["kind"],
+                                              w["cross"])
         cross[:] = 2.0
         wp, ww, wn, wB, wN0 = w["wp"], w["ww"], w["wn"], w["wB"], w["wN0"]
         rows, cols, vals, rhs = w["rows"], w["cols"], w["vals"], w["rhs"]
@@ -783,7 +835,8 @@ class QuasiStatic:
 
         def terms(u):
             contact_terms(sim.pos, sim.radius, sim.H, sim.pi, sim.pj, sim.shift, sim.hist, u, dt, D_eff, rdot,
-                          sim.model, sim.prm, sim.sprm, self.theta, nrm, Bc, N0c, a2e, kind, cross)
+                          sim.model, sim.prm, sim.sprm, self.theta, self.newton, nrm, Bc, Tc, N0c, a2e, kind,
+                          cross)
             nwc = wall_terms(sim.pos, radius_end, W.kind, W.point, W.normal, wrad, W.velocity, servo_wall, u, dt,
                              sim.model, sim.prm, reach, wp, ww, wn, wB, wN0)
             if nwc < 0:
@@ -795,7 +848,7 @@ class QuasiStatic:
             act = Bc[kind > 0]
             B_med = float(np.median(act)) if len(act) else (float(np.median(wB[:nwc])) if nwc else 1.0)
             zeta = self.eps_a * B_med
-            q = assemble(n, nu, sim.pi, sim.pj, nrm, Bc, N0c, kind, self.eps_t, wp, ww, wn, wB, wN0, nwc, servo_wall,
+            q = assemble(n, nu, sim.pi, sim.pj, nrm, Bc, Tc, N0c, kind, self.eps_t, wp, ww, wn, wB, wN0, nwc, servo_wall,
                          W.normal, zeta, sim.ext_force, load, rows, cols, vals, rhs)
             try:
                 u_new = self.factor.solve_coo(rows[:q], cols[:q], vals[:q], rhs, u)

@@ -63,9 +63,21 @@ def _ode(ds, m, T, load, law, cap, i0):
         return [(load + Fs) / eta / (1 - dFs / (2 * Estar * a))]
 
     t = ds.time.values
-    sol = solve_ivp(rhs, [t[i0], t[-1]], [float(ds.penetration[i0])], t_eval=t[i0:], rtol=1e-10, atol=1e-18,
-                    method="LSODA", max_step=(t[-1] - t[i0]) / 200)
-    d = sol.y[0]
+
+    def at_cap(t, y):
+        return a2_of(y[0]) - amax2
+
+    # "stop": the approach ends at the cap; the integration ends there (an event, not the rhs's jump to
+    # zero, which LSODA would chatter on at rtol 1e-10) and the penetration stays
+    at_cap.terminal = cap == "stop"
+    d0 = float(ds.penetration[i0])
+    if cap == "stop" and a2_of(d0) >= amax2:
+        d = np.full(len(t) - i0, d0)
+    else:
+        sol = solve_ivp(rhs, [t[i0], t[-1]], [d0], t_eval=t[i0:], rtol=1e-10, atol=1e-18, method="LSODA",
+                        max_step=(t[-1] - t[i0]) / 200, events=at_cap if cap == "stop" else None)
+        d = np.full(len(t) - i0, sol.y_events[0][0][0] if cap == "stop" and sol.status == 1 else np.nan)
+        d[:sol.y.shape[1]] = sol.y[0]
     a2 = np.array([a2_of(x) for x in d])
     if cap != "none":
         a2 = np.minimum(a2, amax2)
