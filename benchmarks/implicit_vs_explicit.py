@@ -66,7 +66,7 @@ def _write(path, args, rows, n_particles):
          f"default sintering law and neck cap, hold {args.hold:g} s, 20 K/min, loading and unloading 60 s; "
          f"{args.n_output} records per stage. CPU: `time.process_time()` of `hot_pressing` alone (packing "
          "generation and numba compilation excluded), one thread (`NUMBA_NUM_THREADS=1`), on a shared 2-core "
-         "machine under `nice -n 19` (timings are upper bounds).", "",
+         "machine (timings are upper bounds).", "",
          "Command: `NUMBA_NUM_THREADS=1 python benchmarks/implicit_vs_explicit.py " + " ".join(args.argv) + "`", "",
          "| seed | p [MPa] | rho end of hold, explicit | implicit | diff | rho final, explicit | implicit | diff "
          "| CPU explicit [s] | CPU implicit [s] | implicit part [s] | implicit steps | solves |",
