@@ -326,9 +326,11 @@ def maxwell_terms(law, cap, a2_old, delta, delta_end, delta0, N_M, delta_v, r_mi
 @njit(cache=True)
 def contact_terms(pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, model, prm, sprm, theta, newton,
                   nrm, Bc, Tc, N0c, a2e, kind, cross):
-    """Per listed pair, the affine end-of-step force ``N = N0 + B g.u`` about ``u`` (the
-    unknowns of the current iterate): normal ``nrm`` (j from i), ``Bc``, ``N0c`` (everything but the
-    mechanical approach: ``A - F_s + B (r_i + r_j) r'/r`` for a Maxwell contact), the end-of-step
+    """Per listed pair, the affine end-of-step force ``N = N0 + T g.u`` about ``u`` (the
+    unknowns of the current iterate): normal ``nrm`` (j from i), ``Bc`` (the Maxwell update's ``B``
+    at the iterate's neck), ``Tc`` (the tangent the matrix carries: ``dN/d delta_dot`` with the neck
+    following the approach with ``newton``, else ``B``), ``N0c`` (everything but the mechanical
+    approach: ``A - F_s + B (r_i + r_j) r'/r`` for a Maxwell contact without ``newton``), the end-of-step
     neck ``a2e`` (Maxwell), ``kind`` (0 none, 1 Maxwell, 2 elastic bond of cap "stop") and ``cross``,
     the fraction of the step at which a neck reaches its cap (2: it does not).
 
@@ -453,7 +455,7 @@ def wall_terms(pos, radius_end, wkind, wpt, wnrm, wrad, wvel, servo_wall, u, dt,
 @njit(cache=True)
 def assemble(n, nu, pi, pj, nrm, Bc, Tc, N0c, kind, eps_t, wp, ww, wn, wB, wN0, nwc, servo_wall, wnrm, zeta, ext_force, load, rows, cols, vals, rhs):
     """COO entries of the system matrix and its right-hand side (module docstring). Pair ``c``:
-    ``g = (+n on i, -n on j)``, the block ``B g g^T`` plus the tangential drag ``eps_t B (I - n n^T)``
+    ``g = (+n on i, -n on j)``, the block ``T g g^T`` plus the tangential drag ``eps_t B (I - n n^T)``
     on the relative velocity; wall contact: ``g = (n on p, -(n . normal) on the servo's w)``; the
     absolute drag ``zeta`` on every unknown. Returns the number of entries."""
     q = 0
