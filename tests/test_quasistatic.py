@@ -69,6 +69,21 @@ def test_two_spheres_follow_the_quasi_static_ode(load):
     np.testing.assert_allclose(sim.vel[0] + sim.vel[1], 0.0, atol=1e-6 * np.abs(sim.vel).max())
 
 
+@pytest.mark.parametrize("load", [0.0, LOAD])
+def test_newton_tangents_give_the_picard_step_in_fewer_solves(load):
+    """The Maxwell contacts' Newton tangents change the iteration, not its fixed point: the records
+    agree with the frozen-neck (Picard) iteration's within the fixed point's tolerance iter_tol = 1e-3
+    (measured 2e-5 free, 2e-4 under the load, where the step sequences differ by three steps), in
+    fewer solves (measured 0.71 of them both times)."""
+    m = get_material()
+    ds_n, qs_n, _ = _two_spheres(m, load, "paper", "creep")
+    ds_p, qs_p, _ = _two_spheres(m, load, "paper", "creep", newton=False)
+    assert qs_n.newton and not qs_p.newton
+    for v in ("penetration", "neck_radius"):
+        assert np.max(np.abs(ds_n[v].values / ds_p[v].values - 1)) < 1e-3
+    assert qs_n.solves < 0.8 * qs_p.solves
+
+
 def test_backward_euler_neck_is_first_order():
     """theta = 1 (the neck at the end of the step) is first order: its error at tol_neck 0.05 is
     about 2 % (measured 1.85 %), and it falls with the tolerance; the midpoint neck is far closer."""
