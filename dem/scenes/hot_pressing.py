@@ -147,7 +147,10 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
     every step), the step from its neck-change rule (``implicit_tol``), the sliding regularised by
     ``implicit_drag``. The explicit scheme takes over again below ``T_switch``, from rest. The
     attributes ``implicit_*`` count steps, linear solves, rejected steps and the CPU time of the
-    implicit part. No checkpoints with it yet.
+    implicit part, and of the linear algebra (:class:`dem.quasistatic.SPDFactor`) the sparsity
+    patterns analysed (``implicit_new_patterns``), the refactorisations, and the solves done by
+    conjugate gradients on the last factor with their iterations (``implicit_pcg_solves``,
+    ``implicit_pcg_iterations``). No checkpoints with it yet.
 
     Parameters
     ----------
