@@ -138,6 +138,7 @@ class SPDFactor:
         self._cap = 8 if pcg_max == "auto" else int(pcg_max)  # the iteration limit in force
         self._stale = False  # the last iterative solve took more than half the limit
         self._solver = None
+        self._solver_n = -1  # the size of the factorised matrix
         self._indptr = None
         self._indices = None
         self._coo = None  # (rows, cols) of the last COO pattern, and its CSC structure:
@@ -211,8 +212,6 @@ class SPDFactor:
         self._stale = False
         self._factor(sp.csc_matrix((data, indices, indptr), shape=(nu, nu)))
         return self._solver.solve(rhs)
-
-    _solver_n = -1
 
 
 @njit(cache=True)

@@ -69,7 +69,7 @@ def _ode(ds, m, T, load, law, cap, i0):
 
     # "stop": the approach ends at the cap; the integration ends there (an event, not the rhs's jump to
     # zero, which LSODA would chatter on at rtol 1e-10) and the penetration stays
-    at_cap.terminal = cap == "stop"
+    at_cap.terminal = True
     d0 = float(ds.penetration[i0])
     if cap == "stop" and a2_of(d0) >= amax2:
         d = np.full(len(t) - i0, d0)
