@@ -324,7 +324,7 @@ def maxwell_terms(law, cap, a2_old, delta, delta_end, delta0, N_M, delta_v, r_mi
 
 @njit(cache=True)
 def contact_terms(pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, model, prm, sprm, theta, newton,
-                  nrm, Bc, Tc, N0c, a2e, kind, cross):
+                  va, vf, nrm, Bc, Tc, N0c, a2e, kind, cross):
     """Per listed pair, the affine end-of-step force ``N = N0 + T g.u`` about ``u`` (the
     unknowns of the current iterate): normal ``nrm`` (j from i), ``Bc`` (the Maxwell update's ``B``
     at the iterate's neck), ``Tc`` (the tangent the matrix carries: ``dN/d delta_dot`` with the neck
@@ -334,7 +334,10 @@ def contact_terms(pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, model
     the fraction of the step at which a neck reaches its cap (2: it does not).
 
     The neck, ``k_n`` and ``eta`` are those of the overlap at the end of the step predicted by
-    ``u`` (backward Euler in the neck, module docstring)."""
+    ``u`` (backward Euler in the neck, module docstring). Periodic cell: ``va[c] = n . L l`` is the
+    affine part of the pair's normal relative velocity at the iterate (``L`` the prescribed part plus
+    the stress-controlled unknowns), ``vf[c]`` its prescribed part (:func:`cell_terms`); both 0
+    without a cell."""
     E_star = prm[P_E_STAR]
     E = prm[P_E]
     beta = prm[P_BETA]
@@ -368,21 +371,21 @@ def contact_terms(pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, model
         vn = (n0 * (u[3 * j] - u[3 * i]) + n1 * (u[3 * j + 1] - u[3 * i + 1])
               + n2 * (u[3 * j + 2] - u[3 * i + 2]))
         dd0 = rs * rdot  # thermal part of the approach rate
-        delta_end = delta + (dd0 - vn) * dt
+        rate = dd0 - vn - va[c]  # approach rate of the iterate
+        delta_end = delta + rate * dt
         a2_old = hist[c, H_A2]
         if state == EQUILIBRIUM:
             a = math.sqrt(a2_old)
             de_end = delta_end - hist[c, H_DV]
             Ne, kn = bonded_elastic(model, de_end, r_eff, a, E_star, E, beta)
-            # N = Ne(de_end*) + kn (de(u) - de_end*), de(u) = delta - dv + (dd0 - g.u) dt
-            # N = Ne(de*) + kn (de(u) - de*), de(u) = delta - dv + (dd0 - vn(u)) dt: N = N0 + B (-vn(u))
+            # N = Ne(de*) + kn (de(u) - de*), de(u) = delta - dv + (dd0 - vf + g.u) dt (g.u = -vn(u) - the
+            # unknowns' affine part): N = N0 + B g.u
             Bc[c] = kn * dt
             Tc[c] = kn * dt
-            N0c[c] = Ne + kn * vn * dt
+            N0c[c] = Ne + kn * (vn + va[c] - vf[c]) * dt
             kind[c] = 2
             a2e[c] = a2_old
             continue
-        rate = dd0 - vn  # approach rate of the iterate
         a2, cr, A, B, Fs = maxwell_terms(law, cap, a2_old, delta, delta_end, hist[c, H_D0], hist[c, H_NM],
                                          hist[c, H_DV], r_min, r_eff, model, D_eff, dt, theta, E_star, E, beta,
                                          gamma_s, sin_h, cos_h)
@@ -400,7 +403,7 @@ def contact_terms(pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, model
             T = max((A2 + B2 * (rate + h) - Fs2 - N) / h, 0.1 * B)
         Bc[c] = B
         Tc[c] = T
-        N0c[c] = N - T * rate + T * dd0  # N = N0 + T (-vn(u)) about the iterate
+        N0c[c] = N - T * rate + T * (dd0 - vf[c])  # N = N0 + T g.u about the iterate
         kind[c] = 1
 
 
@@ -452,12 +455,18 @@ def wall_terms(pos, radius_end, wkind, wpt, wnrm, wrad, wvel, servo_wall, u, dt,
 
 
 @njit(cache=True)
-def assemble(n, nu, pi, pj, nrm, Bc, Tc, N0c, kind, eps_t, wp, ww, wn, wB, wN0, nwc, servo_wall, wnrm, zeta, ext_force, load, rows, cols, vals, rhs):
+def assemble(n, nu, pi, pj, nrm, Bc, Tc, N0c, kind, eps_t, wp, ww, wn, wB, wN0, nwc, servo_wall, wnrm, zeta, ext_force,
+             load, cD, loadD, rows, cols, vals, rhs):
     """COO entries of the system matrix and its right-hand side (module docstring). Pair ``c``:
-    ``g = (+n on i, -n on j)``, the block ``T g g^T`` plus the tangential drag ``eps_t B (I - n n^T)``
-    on the relative velocity; wall contact: ``g = (n on p, -(n . normal) on the servo's w)``; the
-    absolute drag ``zeta`` on every unknown. Returns the number of entries."""
+    ``g = (+n on i, -n on j, -cD[c] on the cell's rate unknowns)``, the block ``T g g^T`` plus the
+    tangential drag ``eps_t B (I - n n^T)`` on the (fluctuating) relative velocity; wall contact:
+    ``g = (n on p, -(n . normal) on the servo's w)``; the absolute drag ``zeta`` on every velocity
+    and the punch. The ``nD = cD.shape[1]`` unknowns of a periodic cell's stress-controlled
+    components come last, with the loads ``loadD`` (``V sigma* : E_k``, :func:`cell_terms`).
+    Returns the number of entries."""
     q = 0
+    nD = cD.shape[1]
+    base = nu - nD
     for k in range(nu):
         rhs[k] = 0.0
     for p in range(n):
@@ -465,7 +474,9 @@ def assemble(n, nu, pi, pj, nrm, Bc, Tc, N0c, kind, eps_t, wp, ww, wn, wB, wN0, 
             rhs[3 * p + a] = ext_force[p, a]
     if servo_wall >= 0:
         rhs[3 * n] = load
-    for k in range(nu):
+    for k in range(nD):
+        rhs[base + k] = loadD[k]
+    for k in range(base):
         rows[q] = k
         cols[q] = k
         vals[q] = zeta
@@ -477,6 +488,30 @@ def assemble(n, nu, pi, pj, nrm, Bc, Tc, N0c, kind, eps_t, wp, ww, wn, wB, wN0, 
         j = pj[c]
         B = Tc[c]
         Bt = eps_t * Bc[c] if kind[c] == 1 else 0.0
+        for k in range(nD):
+            # g_k = -cD[c, k]: -g_k N0 on the right; T g g^T with the particles and the other rates
+            ck = cD[c, k]
+            rhs[base + k] += ck * N0c[c]
+            for a in range(3):
+                m = B * nrm[c, a] * ck
+                rows[q] = 3 * i + a
+                cols[q] = base + k
+                vals[q] = -m
+                rows[q + 1] = base + k
+                cols[q + 1] = 3 * i + a
+                vals[q + 1] = -m
+                rows[q + 2] = 3 * j + a
+                cols[q + 2] = base + k
+                vals[q + 2] = m
+                rows[q + 3] = base + k
+                cols[q + 3] = 3 * j + a
+                vals[q + 3] = m
+                q += 4
+            for l in range(nD):
+                rows[q] = base + k
+                cols[q] = base + l
+                vals[q] = B * ck * cD[c, l]
+                q += 1
         for a in range(3):
             # -g N0: on i -n N0, on j +n N0
             rhs[3 * i + a] -= nrm[c, a] * N0c[c]
@@ -532,13 +567,37 @@ def assemble(n, nu, pi, pj, nrm, Bc, Tc, N0c, kind, eps_t, wp, ww, wn, wB, wN0, 
 
 
 @njit(cache=True)
-def update_contacts(pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, model, prm, sprm, theta, Fc):
+def cell_terms(pos, H, pi, pj, shift, Lfix, comps, vf, cD, lv):
+    """Per listed pair of a periodic cell, at the start of the step: the branch vector ``lv[c] = l``,
+    the prescribed affine part ``vf[c] = n . Lfix l`` of the normal relative velocity, and its
+    gradient in the rates of the stress-controlled components ``comps[k] = (a, b)``
+    (``L_ab = L_ba = D_k``): ``cD[c, k] = n_a l_a`` (a = b), ``n_a l_b + n_b l_a`` (a != b)."""
+    for c in range(pi.shape[0]):
+        l0, l1, l2 = branch_vector(pos, H, shift, c, pi[c], pj[c])
+        d = math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
+        n = (l0 / d, l1 / d, l2 / d)
+        l = (l0, l1, l2)
+        s = 0.0
+        for a in range(3):
+            lv[c, a] = l[a]
+            for b in range(3):
+                s += n[a] * Lfix[a, b] * l[b]
+        vf[c] = s
+        for k in range(comps.shape[0]):
+            a = comps[k, 0]
+            b = comps[k, 1]
+            cD[c, k] = n[a] * l[a] if a == b else n[a] * l[b] + n[b] * l[a]
+
+
+@njit(cache=True)
+def update_contacts(pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, model, prm, sprm, theta, va, Fc):
     """The state update of the step with the solved velocities ``u``, by the explicit kernel's law
     functions: the neck at the end-of-step overlap (:func:`dem.sintering.neck_law`, capped), the
     exact Maxwell update of ``N_M`` (:func:`dem.sintering.maxwell_update`) and the viscous overlap
     (:func:`dem.sintering.maxwell_viscous_increment`); ``cap = "stop"``: the transition to the
-    elastic bond at the cap (force continuity). ``Fc`` gets the force on ``j``. Returns
-    the number of contacts carrying a force."""
+    elastic bond at the cap (force continuity). ``va``: the affine part of the normal relative
+    velocities (:func:`contact_terms`). ``Fc`` gets the force on ``j``. Returns the number of
+    contacts carrying a force."""
     E_star = prm[P_E_STAR]
     E = prm[P_E]
     beta = prm[P_BETA]
@@ -568,7 +627,7 @@ def update_contacts(pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, mod
         r_min = min(radius[i], radius[j])
         vn = (n0 * (u[3 * j] - u[3 * i]) + n1 * (u[3 * j + 1] - u[3 * i + 1])
               + n2 * (u[3 * j + 2] - u[3 * i + 2]))
-        delta_dot = -vn + rs * rdot
+        delta_dot = -vn - va[c] + rs * rdot
         delta_end = delta + delta_dot * dt
         if state == EQUILIBRIUM:
             a = math.sqrt(hist[c, H_A2])
@@ -673,10 +732,13 @@ class QuasiStatic:
         self.cpu = 0.0
         self._work_key = None
         self._work_arrays = None
+        self._cell = None  # (comps, stress(t), rate(t)) of a periodic cell while advance() runs
+        self.stress = None  # periodic cell: the Love-Weber stress of the last step [Pa]
+        self.stress_integral = np.zeros((3, 3))  # its integral over the steps [Pa s] (callers reset it)
 
     # ------------------------------------------------------------------------------------------
     def advance(self, sim, t_end, temperature, pressure=None, servo_wall=-1, area=None, wall_radius=None,
-                after_step=None):
+                after_step=None, cell_mask=None, cell_stress=None, cell_rate=None, stop=None):
         """Implicit steps from ``sim.t`` to ``t_end`` (simulated = physical time: no time scaling).
 
         Parameters
@@ -697,8 +759,35 @@ class QuasiStatic:
             ``(wall index, T) -> radius`` of the cylinders at ``T`` (thermal expansion of the die).
         after_step : callable, optional
             ``after_step(sim, dt)`` after every step (e.g. mass conservation).
+        cell_mask : (3, 3) bool, optional
+            A periodic cell under mixed control (the RVE, :class:`homogenization.rve.Control`): True
+            where the stress is prescribed, ``cell_stress(t)`` (3x3) [Pa, tension positive]; the
+            other components of the velocity gradient are ``cell_rate(t)`` (3x3) [1/s]. The rates
+            ``L_ab = L_ba`` of the stress-controlled components are unknowns of the step, with the
+            loads ``V sigma*_aa`` (``2 V sigma*_ab`` off the diagonal) against the Love-Weber sums
+            ``-sum_c N_c (n_a l_b + n_b l_a) / 2``: the system stays symmetric (the virtual power of
+            the contact forces in an affine rate), and the step ends in equilibrium at the
+            prescribed stress. Positions ``x += (v + L x) dt``, cell ``H += dt L H`` (the explicit
+            kernel's update; ``v`` are the fluctuating velocities, and the regularising drags act on
+            them). :attr:`stress` is the step's Love-Weber stress, :attr:`stress_integral` its sum
+            times the step.
+        stop : callable, optional
+            ``stop(sim)`` after every step; True ends the advance there (before ``t_end``).
         """
         t0 = _time.process_time()
+        self._cell = None
+        if cell_mask is not None:
+            m = np.asarray(cell_mask, dtype=bool).reshape(3, 3)
+            if not np.array_equal(m, m.T):
+                raise ValueError("cell_mask must be symmetric")
+            if not sim.periodic.all():
+                raise ValueError("cell control needs a periodic cell in all three directions")
+            if m.any() and cell_stress is None:
+                raise ValueError("cell_mask has stress-controlled components: cell_stress is needed")
+            comps = np.array([(a, b) for a in range(3) for b in range(a, 3) if m[a, b]], dtype=np.int64).reshape(-1, 2)
+            zero = np.zeros((3, 3))
+            self._cell = (comps, cell_stress if cell_stress is not None else (lambda t: zero),
+                          cell_rate if cell_rate is not None else (lambda t: zero), m)
         sim.time_scaling = 1.0
         while sim.t < t_end * (1 - 1e-14) - 1e-300:
             dt = min(self.dt, t_end - sim.t)
@@ -710,12 +799,17 @@ class QuasiStatic:
                 after_step(sim, dt_used)
             if full or dt_used < dt or dt_next < self.dt:  # a landing step does not shrink the step
                 self.dt = dt_next
+            if stop is not None and stop(sim):
+                break
+        self._cell = None
         self.cpu += _time.process_time() - t0
 
     def _step(self, sim, dt, temperature, pressure, servo_wall, area, wall_radius):
         n = len(sim.radius)
         servo = servo_wall >= 0
-        nu = 3 * n + (1 if servo else 0)
+        cell = self._cell
+        nD = 0 if cell is None else len(cell[0])
+        nu = 3 * n + (1 if servo else 0) + nD
         t_a = sim.t
         T_a = float(temperature(t_a))
         sprm = sim.sprm
@@ -743,11 +837,20 @@ class QuasiStatic:
             load = 0.0
             if servo:
                 load = float(pressure(t_a + dt)) * float(area(T_b))
+            L_cell = self._cell_terms(sim, n, nu, t_a, dt)
             u, info = self._solve(sim, n, nu, dt, D_eff, rdot, radius_end, wrad, servo_wall, load)
+            if cell is not None:
+                L_cell = L_cell.copy()
+                for k, (a, b) in enumerate(cell[0]):
+                    L_cell[a, b] = L_cell[b, a] = u[nu - nD + k]
             # step-size measures
             e_neck = neck_change(sim.pi, sim.pj, sim.radius, sim.hist, info["a2e"], self.young)
             e_D = abs(sprm[SN.S_DH_R] * (1.0 / T_a - 1.0 / T_b) + math.log(T_a / T_b)) if T_b != T_a else 0.0
+            # the largest displacement relative to the neighbours: the fluctuation plus the affine
+            # stretch of a pair at the list's range
             disp = float(np.sqrt(np.max(np.sum(u[:3 * n].reshape(n, 3) ** 2, axis=1)))) * dt
+            if cell is not None:
+                disp += float(np.linalg.norm(L_cell)) * (2.0 * float(sim.radius.max()) + sim.skin) * dt
             e_x = disp / sim.skin
             ratios = (self.tol_neck / max(e_neck, 1e-300), self.tol_D / max(e_D, 1e-300),
                       self.tol_x / max(e_x, 1e-300))
@@ -772,11 +875,22 @@ class QuasiStatic:
                 continue
             break
         # state update with the solved velocities (the explicit kernel's law functions)
+        wk = self._work_arrays
         ncon = update_contacts(sim.pos, sim.radius, sim.H, sim.pi, sim.pj, sim.shift, sim.hist, u, dt, D_eff, rdot,
-                               sim.model, prm, sprm, self.theta, sim.Fc)
+                               sim.model, prm, sprm, self.theta, wk["va"], sim.Fc)
         v = u[:3 * n].reshape(n, 3)
         sim.vel[:] = v
-        sim.pos += v * dt
+        if cell is not None:
+            # the Love-Weber stress of the step (the branch vectors the balance was written with), then
+            # the affine update of the explicit kernel: x += (v + L x) dt, H += dt L H
+            S = -(sim.Fc.T @ wk["lv"])
+            self.stress = 0.5 * (S + S.T) / sim.cell_volume()
+            self.stress_integral += self.stress * dt
+            sim.pos += (v + sim.pos @ L_cell.T) * dt
+            sim.H[:] = sim.H + dt * (L_cell @ sim.H)
+            sim.L[:] = L_cell
+        else:
+            sim.pos += v * dt
         W = sim.walls
         W.radius[:] = wrad
         sim.wforce[:] = 0.0
@@ -797,20 +911,25 @@ class QuasiStatic:
         self.steps += 1
         self.limits[int(np.argmin(ratios))] += 1
         self.u = u
-        # neighbour list: rebuild when a particle moved half the skin since the last build
-        d2 = np.max(np.sum((sim.pos - sim.pos_ref) ** 2, axis=1))
-        if 2.0 * math.sqrt(d2) > sim.skin:
+        # neighbour list: the explicit kernel's rule (non-affine displacement since the last build,
+        # twice, plus the affine stretch of a pair at the list's range, against the skin)
+        Fm = sim.H @ np.linalg.inv(sim.H_ref)
+        d2 = np.max(np.sum((sim.pos - sim.pos_ref @ Fm.T) ** 2, axis=1))
+        stretch = float(np.linalg.norm(Fm - np.eye(3))) * (2.0 * float(sim.radius.max()) + sim.skin)
+        if 2.0 * math.sqrt(d2) + stretch > sim.skin:
             sim.rebuild_neighbor_list()
             self.u = None
         return dt, (dt_try if jump else dt * min(2.0, max(0.5, 0.9 * ratio)))
 
-    def _work(self, n, nu, m):
-        """Work arrays of :meth:`_solve` for ``m`` contact pairs (kept while their sizes hold)."""
-        key = (n, nu, m)
+    def _work(self, n, nu, m, nD=0):
+        """Work arrays of :meth:`_solve` for ``m`` contact pairs and ``nD`` cell rates (kept while
+        their sizes hold)."""
+        key = (n, nu, m, nD)
         if self._work_key != key:
             cap_w = 8 * n + 16
-            nnz_max = nu + 36 * m + 16 * cap_w
+            nnz_max = nu + (36 + 12 * nD + nD * nD) * m + 16 * cap_w
             self._work_arrays = {
+                "va": np.zeros(m), "vf": np.zeros(m), "cD": np.zeros((m, nD)), "lv": np.zeros((m, 3)),
                 "nrm": np.zeros((m, 3)), "Bc": np.zeros(m), "Tc": np.zeros(m), "N0c": np.zeros(m), "a2e": np.zeros(m),
                 "kind": np.zeros(m, dtype=np.int64), "cross": np.zeros(m),
                 "wp": np.zeros(cap_w, dtype=np.int64), "ww": np.zeros(cap_w, dtype=np.int64),
@@ -820,12 +939,33 @@ class QuasiStatic:
             self._work_key = key
         return self._work_arrays
 
+    def _cell_terms(self, sim, n, nu, t_a, dt):
+        """The per-pair affine terms of a periodic cell for a step from ``t_a`` (:func:`cell_terms`:
+        the prescribed rate at mid-step, the loads at its end); zeros without a cell. Returns the
+        prescribed velocity gradient."""
+        cell = self._cell
+        nD = 0 if cell is None else len(cell[0])
+        w = self._work(n, nu, len(sim.pi), nD)
+        if cell is None:
+            return np.zeros((3, 3))
+        comps, stress, rate, mask = cell
+        Lfix = np.where(mask, 0.0, np.asarray(rate(t_a + 0.5 * dt), dtype=float).reshape(3, 3))
+        cell_terms(sim.pos, sim.H, sim.pi, sim.pj, sim.shift, Lfix, comps, w["vf"], w["cD"], w["lv"])
+        sig = np.asarray(stress(t_a + dt), dtype=float).reshape(3, 3)
+        V = sim.cell_volume()
+        w["loadD"] = np.array([V * sig[a, b] * (1.0 if a == b else 2.0) for a, b in comps])
+        return Lfix
+
     def _solve(self, sim, n, nu, dt, D_eff, rdot, radius_end, wrad, servo_wall, load):
         m = len(sim.pi)
         u = np.zeros(nu)
         if self.u is not None and len(self.u) == nu:
             u[:] = self.u  # warm start: the last step's velocities
-        w = self._work(n, nu, m)
+        cell = self._cell
+        nD = 0 if cell is None else len(cell[0])
+        w = self._work(n, nu, m, nD)
+        va, vf, cD = w["va"], w["vf"], w["cD"]
+        loadD = w.get("loadD", np.zeros(0)) if nD else np.zeros(0)
         nrm, Bc, Tc, N0c, a2e, kind, cross = (w["nrm"], w["Bc"], w["Tc"], w["N0c"], w["a2e"], w["kind"],
                                               w["cross"])
         cross[:] = 2.0
@@ -833,10 +973,13 @@ class QuasiStatic:
         rows, cols, vals, rhs = w["rows"], w["cols"], w["vals"], w["rhs"]
         W = sim.walls
         reach = sim.skin
+        r_max = float(sim.radius.max())
 
         def terms(u):
+            if nD:
+                np.add(vf, cD @ u[nu - nD:], out=va)
             contact_terms(sim.pos, sim.radius, sim.H, sim.pi, sim.pj, sim.shift, sim.hist, u, dt, D_eff, rdot,
-                          sim.model, sim.prm, sim.sprm, self.theta, self.newton, nrm, Bc, Tc, N0c, a2e, kind,
+                          sim.model, sim.prm, sim.sprm, self.theta, self.newton, va, vf, nrm, Bc, Tc, N0c, a2e, kind,
                           cross)
             nwc = wall_terms(sim.pos, radius_end, W.kind, W.point, W.normal, wrad, W.velocity, servo_wall, u, dt,
                              sim.model, sim.prm, reach, wp, ww, wn, wB, wN0)
@@ -850,7 +993,7 @@ class QuasiStatic:
             B_med = float(np.median(act)) if len(act) else (float(np.median(wB[:nwc])) if nwc else 1.0)
             zeta = self.eps_a * B_med
             q = assemble(n, nu, sim.pi, sim.pj, nrm, Bc, Tc, N0c, kind, self.eps_t, wp, ww, wn, wB, wN0, nwc, servo_wall,
-                         W.normal, zeta, sim.ext_force, load, rows, cols, vals, rhs)
+                         W.normal, zeta, sim.ext_force, load, cD, loadD, rows, cols, vals, rhs)
             try:
                 u_new = self.factor.solve_coo(rows[:q], cols[:q], vals[:q], rhs, u)
             except (RuntimeError, ValueError) as e:
@@ -861,14 +1004,19 @@ class QuasiStatic:
             # convergence: the neck the solution gives (eta ~ a^4) against the one it was solved with,
             # and the velocities (the point the walls were linearised at) against the solution, both
             # within iter_tol; the terms at the solution are those of the next iteration, if any
+            # (the cell's rates, of other units, against their own scale)
             a2_used = a2e.copy()
-            du = float(np.max(np.abs(u_new - u))) if nu else 0.0
+            nv = nu - nD
+            du = float(np.max(np.abs(u_new[:nv] - u[:nv]))) if nv else 0.0
+            dD = float(np.max(np.abs(u_new[nv:] - u[nv:]))) if nD else 0.0
             u = u_new
             nwc = terms(u)
             k1 = kind == 1
             neck_ok = not k1.any() or float(np.max(np.abs(a2e[k1] / np.maximum(a2_used[k1], 1e-300) - 1.0))) \
                 < self.iter_tol
-            if neck_ok and du <= self.iter_tol * max(float(np.max(np.abs(u))), 1e-300):
+            Dmax = float(np.max(np.abs(u[nv:]))) if nD else 0.0
+            v_scale = max(float(np.max(np.abs(u[:nv]))) if nv else 0.0, Dmax * 2.0 * r_max, 1e-300)
+            if neck_ok and du <= self.iter_tol * v_scale and dD <= self.iter_tol * max(Dmax, 1e-300):
                 break
         # the wall forces at the solution (the loop's last terms() were taken at it)
         g = np.einsum("ea,ea->e", wn[:nwc], u[:3 * n].reshape(n, 3)[wp[:nwc]])

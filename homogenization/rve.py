@@ -38,10 +38,11 @@ from dem.material import T_ROOM, T_SINTER, Material, get_material
 from dem.scenes import VERSION, periodic_packing
 from dem import kernels as K
 from dem.versions import library_versions
-from dem.sintering import DEFAULT_CAP, DEFAULT_LAW, KV
+from dem.sintering import DEFAULT_CAP, DEFAULT_LAW, KV, S_SWITCHED
 from dem.simulation import SETTLE_FORCE_RATIO, ContactModel, Simulation
 from dem.recording import Recorder
 from dem.time_scaling import TimeScalingController, inertia_number
+from dem.quasistatic import QuasiStatic
 
 __all__ = ["Control", "RVE", "CONTROLS", "run_rve_case", "generate_rve", "cached_packing", "PACKING_SOURCES",
            "packing_source", "compile_sintering_kernels", "SettlingError", "SETTLE_MAX_STEPS"]
@@ -52,6 +53,7 @@ __all__ = ["Control", "RVE", "CONTROLS", "run_rve_case", "generate_rve", "cached
 SETTLE_MAX_STEPS = 300_000
 
 CONTROLS = ("free_sintering", "hydrostatic", "uniaxial", "closed_die", "strain_rate", "compaction")
+INTEGRATORS = ("explicit", "implicit")
 _AXES = {"x": 0, "y": 1, "z": 2, 0: 0, 1: 1, 2: 2}
 
 
@@ -208,8 +210,8 @@ def _recorder() -> Recorder:
     rec.variable("neck", "mean_neck_radius", "m", "mean neck radius of bonded contacts")
     rec.variable("neck_std", "neck_radius_std", "m", "standard deviation of the neck radius")
     rec.variable("bonded", "bonded_contacts", "1", "number of bonded (sintered) contacts")
-    rec.variable("ke", "kinetic_energy", "J", "kinetic energy of the fluctuating motion (scaled masses)")
-    rec.variable("eel", "elastic_energy", "J", "elastic energy estimate in contacts")
+    rec.variable("ke", "kinetic_energy", "J", "kinetic energy of the fluctuating motion (scaled masses; 0 in implicit runs)")
+    rec.variable("eel", "elastic_energy", "J", "elastic energy estimate in contacts (0 in implicit runs)")
     rec.variable("st", "time_scaling", "1", "time scaling factor s_t in use")
     rec.variable("I", "inertia_number", "1", "inertia number of the last chunk")
     rec.variable("H", "cell", "m", "cell matrix (columns: cell vectors)", dims=ij, shape=(3, 3))
@@ -234,12 +236,24 @@ class RVE:
     sintering_law, neck_cap : the sintering law and the neck-cap behaviour (SPEC 3.3, :mod:`dem.sintering`)
     chunk_steps : steps between control and scaling updates
     servo_band : stress error (as a fraction of the reference stress) that asks for the full rate
+    integrator : ``"explicit"`` (default: leap-frog with time and mass scaling, the servo on the
+        velocity gradient) or ``"implicit"``: a run at or above the switch temperature throughout
+        (the sintering regime) takes the quasi-static implicit steps of
+        :class:`dem.quasistatic.QuasiStatic` (issue 17): physical time, no inertia, no time or mass
+        scaling and no servo; the rates of the stress-controlled components are unknowns of each
+        step, so the controlled stress is met in every step, not on average. The first run above
+        the switch makes the switch with one explicit step (force continuity). Runs that reach
+        below the switch temperature (loading, cooling) stay explicit and start from rest.
+    implicit_tol, implicit_drag : the implicit scheme's step rule (largest relative change of a
+        neck area per step) and tangential drag, as ``numerics.implicit_tol`` and
+        ``numerics.implicit_drag`` of the die scene
     """
 
     def __init__(self, positions, radii, H, material: Material | None = None, contact: ContactModel | None = None, *,
                  inertia_target: float = 1e-3, mass_scaling: float = 1.0, mass_scaling_mode: str = "uniform",
                  safety: float = 0.2, sintering_law: str = DEFAULT_LAW, neck_cap: str = DEFAULT_CAP,
-                 chunk_steps: int = 100, servo_band: float = 0.05, seed=None):
+                 chunk_steps: int = 100, servo_band: float = 0.05, seed=None, integrator: str = "explicit",
+                 implicit_tol: float = 0.05, implicit_drag: float = 1e-2):
         self.material = material or get_material()
         self.contact = (contact or ContactModel("hertz")).resolved(self.material)
         for key, v in (("inertia_target", inertia_target), ("mass_scaling", mass_scaling),
@@ -248,6 +262,12 @@ class RVE:
                 raise ValueError(f"RVE: {key} must be > 0, got {v!r}")
         if int(chunk_steps) < 1:
             raise ValueError(f"RVE: chunk_steps must be >= 1, got {chunk_steps!r}")
+        if integrator not in INTEGRATORS:
+            raise ValueError(f"RVE: integrator must be one of {INTEGRATORS}, got {integrator!r}")
+        self.integrator = integrator
+        # the implicit scheme's state (step size, warm start) carries over between runs
+        self.quasistatic = (QuasiStatic(tol_neck=implicit_tol, eps_tangential=implicit_drag)
+                            if integrator == "implicit" else None)
         self.sim = Simulation(positions, radii, self.material, self.contact, H=H, periodic=[True] * 3,
                               mass_scaling=mass_scaling, mass_scaling_mode=mass_scaling_mode, safety=safety)
         self.sim.enable_sintering(time_scaling=1.0, law=sintering_law, cap=neck_cap)
@@ -408,6 +428,14 @@ class RVE:
             raise ValueError("RVE.run: a strain-rate control with zero rate and no stress control does nothing")
         kv_only = self.temperature < self.material.T_switch and (
             temperature_rate == 0.0 or self.temperature + temperature_rate * duration < self.material.T_switch)
+        T_low = self.temperature if duration is None else min(self.temperature, self.temperature
+                                                                + temperature_rate * duration)
+        if self.integrator == "implicit" and T_low >= self.material.T_switch:
+            return self._run_implicit(control, duration=duration, final_density=final_density,
+                                      temperature_rate=temperature_rate, n_output=n_output, max_steps=max_steps,
+                                      max_strain=max_strain, progress=progress)
+        if self.integrator == "implicit":
+            sim.vel[:] = 0.0  # the explicit scheme takes over from rest (the implicit velocities are physical)
         if kv_only:
             # rate-independent contacts: the time scaling only maps the run onto the physical time;
             # it is fixed: the exact factor for pure rate control, else such that a strain of 5 %
@@ -489,34 +517,135 @@ class RVE:
                 stopped = "max_strain"
             if not reached:
                 continue
-            T_now = self.temperature
-            dt_rec = self.time - t_rec
-            thermal = math.log((1 + alpha * (T_now - T_ROOM)) / (1 + alpha * (T_rec - T_ROOM)))
-            D_rec = _log_rate(H_rec, sim.H, dt_rec) - thermal / dt_rec * np.eye(3)
-            state, NM, dv, a2 = sim.contact_state()
-            neck = a2[state != KV]  # every contact that has sintered (dem.sintering states)
-            S_mean = S_acc / max(n_acc, 1)
-            tgt_mean = tgt_acc / max(n_acc, 1)
-            err = float(np.abs(np.where(control.stress_mask, S_mean - tgt_mean, 0.0)).max()) / p_ref
-            rec.append(t=self.time, T=T_now, rho=rho, stress=S_mean, err=err, D=D_rec, z=sim.coordination_number(),
-                       neck=float(neck.mean()) if neck.size else 0.0, neck_std=float(neck.std()) if neck.size else 0.0,
-                       bonded=int(neck.size), ke=sim.kinetic_energy, eel=sim.elastic_energy, st=s_t, I=I,
-                       H=sim.H.copy())
+            self._record(rec, control, p_ref, S_acc / max(n_acc, 1), tgt_acc / max(n_acc, 1), H_rec, t_rec, T_rec,
+                         s_t, I)
             S_acc[:] = 0.0
             tgt_acc[:] = 0.0
             n_acc = 0
             H_rec = sim.H.copy()
-            t_rec, T_rec = self.time, T_now
+            t_rec, T_rec = self.time, self.temperature
             k_mark += 1
             bar.update(1)
             bar.set_postfix(density=f"{rho:.4f}")
         bar.close()
+        return self._dataset(rec, control, rho0, p_ref, sim.step - steps0, stopped, _time.perf_counter() - wall0,
+                             "explicit")
+
+    def _record(self, rec, control, p_ref, S_mean, tgt_mean, H_rec, t_rec, T_rec, s_t, I):
+        """Append the state now to ``rec``: ``S_mean``/``tgt_mean`` the mean stress and target since
+        the last record, which was at time ``t_rec``, temperature ``T_rec`` and cell ``H_rec``."""
+        sim, alpha = self.sim, self.material.thermal_expansion
+        T_now = self.temperature
+        dt_rec = self.time - t_rec
+        thermal = math.log((1 + alpha * (T_now - T_ROOM)) / (1 + alpha * (T_rec - T_ROOM)))
+        D_rec = _log_rate(H_rec, sim.H, dt_rec) - thermal / dt_rec * np.eye(3)
+        state, NM, dv, a2 = sim.contact_state()
+        neck = a2[state != KV]  # every contact that has sintered (dem.sintering states)
+        err = float(np.abs(np.where(control.stress_mask, S_mean - tgt_mean, 0.0)).max()) / p_ref
+        rec.append(t=self.time, T=T_now, rho=self.relative_density, stress=S_mean, err=err, D=D_rec,
+                   z=sim.coordination_number(), neck=float(neck.mean()) if neck.size else 0.0,
+                   neck_std=float(neck.std()) if neck.size else 0.0, bonded=int(neck.size), ke=sim.kinetic_energy,
+                   eel=sim.elastic_energy, st=s_t, I=I, H=sim.H.copy())
+
+    def _run_implicit(self, control, *, duration, final_density, temperature_rate, n_output, max_steps, max_strain,
+                      progress):
+        """:meth:`run` with the quasi-static implicit scheme (``integrator = "implicit"``, a run at or
+        above the switch temperature throughout): the records as the explicit run's, the stress their
+        time average over the steps (met in every step for the controlled components), the time
+        scaling 1 and the inertia number 0."""
+        sim, mat, qs = self.sim, self.material, self.quasistatic
+        alpha = mat.thermal_expansion
+        p_ref = self._reference_stress(control)
+        rho0 = self.relative_density
+        if sim.sprm[S_SWITCHED] == 0.0:
+            # the explicit scheme makes the switch to the Maxwell law (its first step at T_switch carries
+            # the elastic forces over); physical time, at rest
+            sim.time_scaling = 1.0
+            sim.set_temperature(self.temperature)
+            sim.set_velocity_gradient(np.zeros((3, 3)))
+            sim.set_cell_stress_control(np.zeros((3, 3), dtype=bool), np.zeros((3, 3)), band=1.0, rate_max=1.0,
+                                        reset=True)
+            t_a = sim.t
+            sim.run(1)
+            self.time += sim.t - t_a
+            sim.vel[:] = 0.0
+        t0, T0, ts0 = self.time, self.temperature, sim.t
+        t_end = None if duration is None else t0 + duration
+        marks = (np.linspace(t0, t_end, int(n_output) + 1)[1:] if t_end is not None
+                 else np.linspace(rho0, final_density, int(n_output) + 1)[1:])
+        D_phys = np.asarray(control.strain_rate, dtype=float)
+
+        def temperature(ts):
+            return T0 + temperature_rate * (ts - ts0)
+
+        def rate(ts):  # the strain-rate-controlled components: mechanical plus thermal rate
+            T = temperature(ts)
+            return D_phys + alpha * temperature_rate / (1 + alpha * (T - T_ROOM)) * np.eye(3)
+
+        def target(ts):
+            return control.target(0.0 if duration is None else (ts - ts0) / duration)
+
+        H_start = sim.H.copy()
+        state = {"stopped": "end"}
+
+        def stop(sim_):
+            if np.abs(_log_rate(H_start, sim_.H, 1.0)).max() > max_strain:
+                state["stopped"] = "max_strain"
+                return True
+            if qs.steps - steps0 > max_steps:
+                return True  # raised by the loop
+            rho = self.relative_density
+            if t_end is not None and final_density is not None and rho >= final_density:
+                state["stopped"] = "final_density"
+                return True
+            return t_end is None and rho >= marks[k_mark]
+
+        rec = _recorder()
+        from tqdm import tqdm
+        bar = tqdm(total=len(marks), desc=f"RVE {control.name} (implicit)", disable=not progress, leave=False)
+        steps0, wall0 = qs.steps, _time.perf_counter()
+        H_rec, t_rec, T_rec = sim.H.copy(), self.time, self.temperature
+        k_mark = 0
+        while k_mark < len(marks):
+            if qs.steps - steps0 > max_steps:
+                bar.close()
+                raise RuntimeError(f"RVE.run ({control.name}, implicit): {max_steps} steps used before the end "
+                                   f"(t = {self.time:.4g} s, relative density {self.relative_density:.4f})")
+            qs.stress_integral[:] = 0.0
+            ts_a = sim.t
+            # up to the next record (a duration), or far enough for the density to be reached
+            horizon = marks[k_mark] - self.time if t_end is not None else math.inf
+            if not math.isfinite(horizon):
+                horizon = 1e6 * max(self.time - t0, qs.dt, 1.0)
+            qs.advance(sim, ts_a + horizon, temperature, cell_mask=control.stress_mask, cell_stress=target,
+                       cell_rate=rate, stop=stop)
+            span = sim.t - ts_a
+            self.time += span
+            S_mean = qs.stress_integral / span if span > 0 else qs.stress
+            self._record(rec, control, p_ref, S_mean, target(ts_a + 0.5 * span), H_rec, t_rec, T_rec, 1.0, 0.0)
+            H_rec, t_rec, T_rec = sim.H.copy(), self.time, self.temperature
+            k_mark += 1
+            bar.update(1)
+            bar.set_postfix(density=f"{self.relative_density:.4f}")
+            if state["stopped"] != "end":
+                break
+        bar.close()
+        sim.set_velocity_gradient(np.zeros((3, 3)))
+        ds = self._dataset(rec, control, rho0, p_ref, qs.steps - steps0, state["stopped"], _time.perf_counter() - wall0,
+                           "implicit")
+        ds.attrs |= {"implicit_tol": qs.tol_neck, "implicit_drag": qs.eps_t, "implicit_solves": qs.solves,
+                     "implicit_rejected": qs.rejected, "implicit_cpu": qs.cpu}
+        return ds
+
+    def _dataset(self, rec, control, rho0, p_ref, steps, stopped, wall_time, integrator):
+        """The records of a run as a Dataset with its attributes (``integrator``: the scheme that ran)."""
+        sim, mat = self.sim, self.material
         attrs = library_versions() | {"scene": "periodic_rve", "control": control.name, "n_particles": len(sim.radius0),
                  "seed": -1 if self.seed is None else int(self.seed), "inertia_target": self.inertia_target,
                  "mass_scaling": self.mass_scaling, "mass_scaling_mode": self.mass_scaling_mode,
                  "mass_density_factor": float(sim.mass_density_factor), "servo_band": self.servo_band, "chunk_steps": self.chunk_steps,
                  "sintering_law": self.sintering_law, "neck_cap": self.neck_cap, "elastic": self.contact.elastic,
-                 "steps": sim.step - steps0, "stopped": stopped, "wall_time": _time.perf_counter() - wall0,
+                 "integrator": integrator, "steps": steps, "stopped": stopped, "wall_time": wall_time,
                  "reference_stress": p_ref, "initial_density": rho0,
                  "stress_mask": " ".join(str(int(v)) for v in control.stress_mask.reshape(-1)),
                  "stress_target": " ".join(f"{v:.17g}" for v in control.stress.reshape(-1)),
@@ -623,7 +752,8 @@ def run_rve_case(*, control: str, pressure: float = 0.0, temperature: float = T_
                  neck_cap: str = DEFAULT_CAP,
                  compaction_pressure: float = 0.0, n_output: int = 40, max_steps: int = 5_000_000,
                  max_strain: float = 0.25, material: dict | None = None, label: str = "",
-                 packing: str = "library", progress: bool = False) -> xr.Dataset:
+                 packing: str = "library", integrator: str = "explicit", implicit_tol: float = 0.05,
+                 progress: bool = False) -> xr.Dataset:
     """One RVE run from a plain case description (what a sweep task calls; pure and deterministic).
 
     ``control``: ``free_sintering`` | ``hydrostatic`` | ``uniaxial`` | ``closed_die`` (at
@@ -639,7 +769,8 @@ def run_rve_case(*, control: str, pressure: float = 0.0, temperature: float = T_
     generated) or ``"generate"`` (:func:`cached_packing`). ``max_strain``: see
     :meth:`RVE.run` (a closed die reaches ``ln(rho/rho0)`` axially: 0.25 stops it near 0.82 from
     0.64; the cell must stay wider than twice the interaction range, which the neighbour search
-    checks).
+    checks). ``integrator``, ``implicit_tol``: see :class:`RVE` (the sintering controls above the
+    switch temperature run implicit with ``"implicit"``; the compaction stays explicit).
     """
     if control not in CONTROLS:
         raise ValueError(f"control must be one of {CONTROLS}, got {control!r}")
@@ -652,7 +783,7 @@ def run_rve_case(*, control: str, pressure: float = 0.0, temperature: float = T_
                                   json.dumps(material or {}, sort_keys=True), packing)
     rve = RVE(pos, rad, H, mat, ContactModel(elastic), seed=seed, inertia_target=inertia_target,
               mass_scaling=mass_scaling, mass_scaling_mode=mass_scaling_mode, sintering_law=sintering_law,
-              neck_cap=neck_cap)
+              neck_cap=neck_cap, integrator=integrator, implicit_tol=implicit_tol)
     case_attrs = {"case_pressure": float(pressure), "case_axis": str(axis), "case_temperature": float(temperature),
                   "compaction_pressure": float(compaction_pressure), "label": str(label),
                   "packing_source": packing_source(int(n_particles), int(seed), float(jamming_pressure), elastic,
