@@ -978,6 +978,8 @@ class QuasiStatic:
         def terms(u):
             if nD:
                 np.add(vf, cD @ u[nu - nD:], out=va)
+            else:
+                va[:] = vf  # the prescribed part only (zeros without a cell)
             contact_terms(sim.pos, sim.radius, sim.H, sim.pi, sim.pj, sim.shift, sim.hist, u, dt, D_eff, rdot,
                           sim.model, sim.prm, sim.sprm, self.theta, self.newton, va, vf, nrm, Bc, Tc, N0c, a2e, kind,
                           cross)

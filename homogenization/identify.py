@@ -64,7 +64,8 @@ def default_cases(*, temperature: float = T_SINTER, pressures=(5e6, 30e6), close
                   holdout_seeds=(), n_output: int = 40, max_strain: float = 0.25,
                   material: dict | None = None, sintering_law: str | None = None,
                   neck_cap: str | None = None, mass_scaling_mode: str | None = None,
-                  packing: str | None = None) -> list[dict]:
+                  packing: str | None = None, integrator: str | None = None,
+                  implicit_tol: float | None = None) -> list[dict]:
     """The RVE runs the identification needs, as ``run_rve_case`` keyword dicts (with a ``label``).
 
     Per packing seed: free sintering (to ``free_final_density``), hydrostatic at each of
@@ -76,7 +77,9 @@ def default_cases(*, temperature: float = T_SINTER, pressures=(5e6, 30e6), close
     closed-die runs beyond ~0.82. ``sintering_law``, ``neck_cap``: those of every run (default:
     ``dem.sintering``'s; given only when set, so the cases of the default stay as they were);
     ``mass_scaling_mode``, ``packing`` likewise (``run_rve_case``'s ``"uniform"``, ``"library"``
-    when not set).
+    when not set); ``integrator``, ``implicit_tol`` likewise: ``"implicit"`` runs the sintering
+    cases with the quasi-static implicit scheme (:class:`homogenization.rve.RVE`; the compaction
+    stays explicit; ``benchmarks/results/rve_implicit.md`` compares the two).
     """
     if len(pressures) < 1:
         raise ValueError("default_cases: at least one hydrostatic pressure is needed (plus free sintering)")
@@ -95,6 +98,10 @@ def default_cases(*, temperature: float = T_SINTER, pressures=(5e6, 30e6), close
         common["mass_scaling_mode"] = str(mass_scaling_mode)
     if packing is not None:
         common["packing"] = str(packing)
+    if integrator is not None:
+        common["integrator"] = str(integrator)
+    if implicit_tol is not None:
+        common["implicit_tol"] = float(implicit_tol)
     cases = []
     for seed in seeds:
         c = common | {"seed": int(seed), "label": "fit"}

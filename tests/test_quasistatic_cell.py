@@ -158,6 +158,35 @@ def test_rve_implicit_closed_die_against_explicit():
     assert gain_im > 0.005 and abs(gain_im - gain_ex) < 0.002
 
 
+def test_rve_implicit_strain_rate_probes_against_explicit():
+    """Pure strain-rate control (every component prescribed: no rate unknowns, the affine part
+    of each pair's approach prescribed), as the FE2 probes run it: a 250-particle RVE pre-sintered 0.3 s
+    in a closed die at 30 MPa, then two axial rates for a strain of 2e-3, each from that state with both
+    schemes. The stresses agree within 3 % in every record (measured 0.3-0.8 %: the packing barely
+    rearranges over such a strain; the explicit scheme carries its inertia error), and the faster
+    rate gives the larger stress in both."""
+    pos, rad, H = cached_packing(250, 0, 0.1e6, "hertz", "{}", "library")
+    rve = RVE(pos, rad, H, seed=0, inertia_target=2e-3)
+    rve.set_temperature(T_SINTER)
+    rve.run(Control.closed_die(30e6), duration=0.3, n_output=1)
+    state = rve.state().copy(deep=True)
+    out = {}
+    for integrator in ("explicit", "implicit"):
+        for rate in (0.02, 0.04):
+            r = RVE(pos, rad, H, seed=0, inertia_target=2e-3, integrator=integrator)
+            r.restore(state.copy(deep=True))
+            ds = r.run(Control.rate(np.diag([0.0, 0.0, -rate])), duration=2e-3 / rate, n_output=4)
+            assert ds.attrs["integrator"] == integrator
+            out[integrator, rate] = ds.stress.values
+    for rate in (0.02, 0.04):
+        ex, im = out["explicit", rate], out["implicit", rate]
+        print(rate, ex[:, 2, 2] / 1e6, im[:, 2, 2] / 1e6)
+        np.testing.assert_allclose(im[:, 2, 2], ex[:, 2, 2], rtol=0.03)
+        np.testing.assert_allclose(im[:, 0, 0], ex[:, 0, 0], rtol=0.03)
+    for k in ("explicit", "implicit"):
+        assert out[k, 0.04][-1, 2, 2] < out[k, 0.02][-1, 2, 2] < 0
+
+
 def test_rve_integrator_checked_and_cold_runs_stay_explicit():
     pos, rad, H = cached_packing(300, 0, 0.1e6, "hertz", "{}", "library")
     with pytest.raises(ValueError, match="integrator"):

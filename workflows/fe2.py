@@ -57,6 +57,9 @@ class RVESpec:
         Inertia number the RVE's time scaling aims at [1].
     probe_strain : float
         Strain of each probe run of :func:`probe_task` [1].
+    integrator : str
+        The RVE's scheme above the switch temperature, ``"explicit"`` (default) or ``"implicit"``
+        (:class:`homogenization.rve.RVE`).
     """
 
     positions: np.ndarray
@@ -67,6 +70,7 @@ class RVESpec:
     material: dict = field(default_factory=dict)
     inertia_target: float = 2e-3
     probe_strain: float = 2e-3
+    integrator: str = "explicit"
 
     @classmethod
     def from_packing(cls, n_particles: int = 250, seed: int = 0, jamming_pressure: float = 0.1e6,
@@ -85,7 +89,7 @@ class RVESpec:
         elastic, material
             As the fields of the same name.
         **kw
-            The other fields (``inertia_target``, ``probe_strain``).
+            The other fields (``inertia_target``, ``probe_strain``, ``integrator``).
 
         Returns
         -------
@@ -104,7 +108,7 @@ class RVESpec:
         from dem.simulation import ContactModel
 
         rve = RVE(self.positions, self.radii, self.H, get_material(**self.material), ContactModel(self.elastic),
-                  seed=self.seed, inertia_target=self.inertia_target)
+                  seed=self.seed, inertia_target=self.inertia_target, integrator=self.integrator)
         if state is not None:
             # a deep copy: RVE.restore keeps the Dataset's arrays as the simulation's own, and
             # RVE.state() returns views of them, so running would change the caller's Dataset
@@ -535,6 +539,7 @@ def _provenance(spec, presinter, *, n_clusters, strain_step, iterations, toleran
     attrs = {"material_point": "fe2" if table is None else "fe2_adaptive", "fe2_n_clusters": int(n_clusters),
              "fe2_n_particles": int(len(spec.radii)), "fe2_seed": int(spec.seed), "fe2_presinter_s": float(presinter),
              "fe2_strain_step": float(strain_step), "fe2_probe_strain": float(spec.probe_strain),
+             "fe2_integrator": spec.integrator,
              "fe2_max_iterations": int(iterations), "fe2_tolerance": float(tolerance)}
     if table is not None:
         attrs |= {f"fe2_{k}": v for k, v in table.attrs().items() if k != "material_point"}

@@ -310,9 +310,13 @@ def parameter_rules() -> dict[str, Key]:
     name means the same thing in each; where a scene file has the same quantity its rule is used."""
     if _RULES:
         return _RULES
-    from homogenization.rve import CONTROLS, PACKING_SOURCES
+    from homogenization.rve import CONTROLS, INTEGRATORS, PACKING_SOURCES
     pressure = {"hi": 1e9, "hi_open": False}
     _RULES.update({
+        "integrator": _k("str", doc="the RVE's sintering runs: explicit (leap-frog, time scaling) or implicit "
+                         "(quasi-static, dem.quasistatic)", choices=tuple(INTEGRATORS)),
+        "implicit_tol": _k("float", doc="implicit: largest relative change of a neck area per step", lo=0.0,
+                           hi=1.0, hi_open=False),
         "radius": _scene_rule("scene", "radius"),
         "n_particles": _scene_rule("scene", "n_particles"),
         "temperature": _scene_rule("protocol", "temperature"),
