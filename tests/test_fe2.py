@@ -57,6 +57,20 @@ def test_frictionless_fe2_reproduces_the_closed_die_rve(spec, start, full):
     assert rve_rho == pytest.approx(rho_fe, abs=1e-6)
 
 
+def test_fe2_with_implicit_rves_densifies_as_with_explicit_ones(start, full):
+    """The RVEs on the quasi-static implicit scheme (``RVESpec(integrator="implicit")``: the probes and
+    advances under pure strain-rate control), from the same pre-sintered state: the final mean
+    density within 0.004 of the explicit RVEs' (the tolerance of the test above, the packing scatter;
+    measured 2.5e-4), in the same time; it did densify by more than that."""
+    spec_i = RVESpec.from_packing(250, seed=0, integrator="implicit")
+    ds = run_fe2(spec_i, SCHED, CFG, initial=start, **KW)
+    assert ds.attrs["fe2_integrator"] == "implicit"
+    assert ds["time"].values[-1] == pytest.approx(HOLD, rel=1e-12)
+    rho_i, rho_e = (float(d["mean_relative_density"].values[-1]) for d in (ds, full))
+    assert abs(rho_i - rho_e) < 0.004
+    assert rho_i - float(ds["mean_relative_density"].values[0]) > 0.005
+
+
 def test_implicit_coupling_holds_the_rve_at_the_punch_pressure(full):
     # frictionless and homogeneous: the FE stress is -P in z exactly (equilibrium), so the RVE's
     # step-mean sigma_zz must be -P to within the coupling tolerance. Explicit coupling
