@@ -19,6 +19,7 @@ The table is identified here from 250-particle RVE runs of the same seed (``homo
 Writes benchmarks/results/fe2_comparison.{md,png}. About 8 minutes (2 workers, 1 thread each):
 
     NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 python benchmarks/fe2_comparison.py
+    NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 python benchmarks/fe2_comparison.py --integrator implicit   # -> fe2_comparison_implicit.*
 """
 from __future__ import annotations
 
@@ -59,6 +60,9 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--trusted-hi", type=float, default=0.6605, help="upper end of the table's trusted density range in (b)")
     ap.add_argument("--no-stability", action="store_true", help="skip the explicit-coupling runs")
+    ap.add_argument("--integrator", default="explicit", choices=("explicit", "implicit"),
+                    help="the RVEs' scheme above T_switch (RVESpec.integrator) and that of the table's RVE runs; "
+                         "implicit writes results/fe2_comparison_implicit.{md,png}")
     a = ap.parse_args(argv)
 
     import matplotlib
@@ -76,11 +80,11 @@ def main(argv=None):
     T, P = 1673.15, 30e6
     sched = ProcessSchedule((Stage("sintering", a.hold, T, T, P, P),))
     cfg = DieConfig(nr=a.nr, nz=a.nz, wall_friction=a.friction)
-    spec = RVESpec.from_packing(a.n_particles, seed=0)
+    spec = RVESpec.from_packing(a.n_particles, seed=0, integrator=a.integrator)
     start = initial_state(spec, T, P, 0.3)
     rho0 = spec.build(start[0]).relative_density
     t0 = time.perf_counter()
-    common = dict(n_particles=a.n_particles, seed=0, n_output=20)
+    common = dict(n_particles=a.n_particles, seed=0, n_output=20, integrator=a.integrator)
     runs = [run_rve_case(control="free_sintering", final_density=0.68, **common),
             run_rve_case(control="hydrostatic", pressure=5e6, final_density=0.72, **common),
             run_rve_case(control="hydrostatic", pressure=30e6, final_density=0.72, **common),
@@ -138,7 +142,9 @@ def main(argv=None):
     lines = [f"# FE2 vs adaptive vs table vs Olevsky: {a.nr}x{a.nz} P2 die mesh, mu_w = {a.friction}, "
              f"{a.hold:g} s hold at 1400 degC, 30 MPa",
              "", f"Written by `NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 python benchmarks/fe2_comparison.py` "
-             f"(defaults: --nr {a.nr} --nz {a.nz} --k {a.k} --hold {a.hold:g} --trusted-hi {a.trusted_hi}).", "",
+             f"(defaults: --nr {a.nr} --nz {a.nz} --k {a.k} --hold {a.hold:g} --trusted-hi {a.trusted_hi} "
+             f"--integrator {a.integrator}).", "",
+             f"RVE scheme above T_switch: **{a.integrator}** (`RVESpec.integrator`; the table's RVE runs too).", "",
              f"Start: {a.n_particles}-particle RVE (seed 0) after 0.3 s of closed die, relative density {rho0:.4f}, "
              f"the 120 mm x 30 mm fill. Table identified from 4 RVE runs of the same packing in {t_table:.0f} s "
              f"(density range {table.density_range[0]:.3f}-{table.density_range[1]:.3f}; not counted in (b), (c)). "
@@ -229,7 +235,8 @@ def main(argv=None):
                          f"{float(ds.mean_relative_density[-1]):.4f} | {1e3 * travel(ds):.4f} | "
                          f"{ds.attrs['wall_time_s']:.1f} |")
     os.makedirs(os.path.join(HERE, "results"), exist_ok=True)
-    md = os.path.join(HERE, "results", "fe2_comparison.md")
+    stem = "fe2_comparison" + ("" if a.integrator == "explicit" else "_" + a.integrator)
+    md = os.path.join(HERE, "results", stem + ".md")
     kept = ""  # the sections below NOTES_MARK are written by hand: a new run keeps them
     if os.path.exists(md):
         with open(md) as f:
@@ -258,7 +265,7 @@ def main(argv=None):
     ax[1, 1].axhline(-P / 1e6, color="k", lw=0.5)
     ax[1, 1].set_xlabel("time in hold [s]"); ax[1, 1].set_ylabel("RVE step-mean sigma_zz [MPa]"); ax[1, 1].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(os.path.join(HERE, "results", "fe2_comparison.png"), dpi=110)
+    fig.savefig(os.path.join(HERE, "results", stem + ".png"), dpi=110)
     print("\n".join(lines))
 
 

@@ -9,7 +9,8 @@ steps, the physical time to the final density, the largest error of the controll
 records (relative to the reference stress), and the volumetric densification rate ``-tr D`` at
 common densities: its relative difference from the explicit run's (median and largest over the
 densities between the switch transient and the end). With ``--tolerances`` the implicit scheme runs
-at each ``implicit_tol``.
+at each ``implicit_tol``; against the smallest of them (the reference of the step error) the same rate
+difference and the relative difference of the physical time the run took to its final density.
 
 Writes ``benchmarks/results/rve_implicit.md`` and ``rve_implicit.png`` (rewritten after every case).
 
@@ -51,11 +52,13 @@ def _write(path, args, rows):
              "the same densities (the records' midpoints, interpolated), over the densities past the first "
              "tenth of the densification (the switch transient) - median and largest.", "",
              "| case | scheme | implicit_tol | CPU [s] | steps | solves | physical time [s] | final density | "
-             "largest stress error / p_ref | rate difference, median | rate difference, largest |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "largest stress error / p_ref | rate vs explicit, median | rate vs explicit, largest | "
+             "rate vs smallest tol, median | rate vs smallest tol, largest | time vs smallest tol |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['case']} | {r['scheme']} | {r['tol']} | {r['cpu']:.1f} | {r['steps']} | {r['solves']} | "
-                     f"{r['t']:.4g} | {r['rho']:.4f} | {r['err']:.1e} | {r['dmed']} | {r['dmax']} |")
+                     f"{r['t']:.4g} | {r['rho']:.4f} | {r['err']:.1e} | {r['dmed']} | {r['dmax']} | "
+                     f"{r.get('rmed', '-')} | {r.get('rmax', '-')} | {r.get('dt', '-')} |")
     with open(path, "w") as f:
         f.write("\n".join(lines) + "\n")
 
@@ -77,8 +80,8 @@ def main(argv=None):
     run_rve_case(**warm, integrator="implicit")
     rows, curves = [], []
     for c in cases:
-        res = {}
-        for scheme, tol in [("explicit", None)] + [("implicit", t) for t in args.tolerances]:
+        res, t_of = {}, {}
+        for scheme, tol in [("explicit", None)] + [("implicit", t) for t in sorted(args.tolerances)]:
             kw = {} if tol is None else {"integrator": "implicit", "implicit_tol": tol}
             t0 = time.process_time()
             ds = run_rve_case(**c, **kw)
@@ -90,13 +93,20 @@ def main(argv=None):
                    "t": float(ds.time[-1] - ds.time[0] + (ds.time[1] - ds.time[0] if ds.sizes["time"] > 1 else 0)),
                    "rho": rho1, "err": float(ds.stress_error.max()), "dmed": "-", "dmax": "-"}
             if tol is not None:
-                ex = res[("explicit", None)]
                 lo = rho0 + 0.1 * (rho1 - rho0)
-                grid = np.linspace(lo, min(rho1, float(ex.relative_density[-1])), 40)[1:-1]
-                d = _rate_on(ds, grid) / _rate_on(ex, grid) - 1
-                d = d[np.isfinite(d)]
-                if d.size:
-                    row["dmed"], row["dmax"] = f"{np.median(np.abs(d)):.3f}", f"{np.max(np.abs(d)):.3f}"
+                tol0 = min(args.tolerances)
+                for ref, k_med, k_max in ((res[("explicit", None)], "dmed", "dmax"),
+                                          (res[("implicit", tol0)], "rmed", "rmax")):
+                    if ref is ds:
+                        continue
+                    grid = np.linspace(lo, min(rho1, float(ref.relative_density[-1])), 40)[1:-1]
+                    d = _rate_on(ds, grid) / _rate_on(ref, grid) - 1
+                    d = d[np.isfinite(d)]
+                    if d.size:
+                        row[k_med], row[k_max] = f"{np.median(np.abs(d)):.4f}", f"{np.max(np.abs(d)):.4f}"
+                if tol != tol0:
+                    row["dt"] = f"{row['t'] / t_of[tol0] - 1:+.4f}"
+                t_of[tol] = row["t"]
             rows.append(row)
             print(row, flush=True)
             _write(args.out, args, rows)
