@@ -63,6 +63,8 @@ def main(argv=None):
     ap.add_argument("--integrator", default="explicit", choices=("explicit", "implicit"),
                     help="the RVEs' scheme above T_switch (RVESpec.integrator) and that of the table's RVE runs; "
                          "implicit writes results/fe2_comparison_implicit.{md,png}")
+    ap.add_argument("--stem", default=None, help="output name in results/ (default fe2_comparison, "
+                    "fe2_comparison_implicit with --integrator implicit)")
     a = ap.parse_args(argv)
 
     import matplotlib
@@ -235,7 +237,7 @@ def main(argv=None):
                          f"{float(ds.mean_relative_density[-1]):.4f} | {1e3 * travel(ds):.4f} | "
                          f"{ds.attrs['wall_time_s']:.1f} |")
     os.makedirs(os.path.join(HERE, "results"), exist_ok=True)
-    stem = "fe2_comparison" + ("" if a.integrator == "explicit" else "_" + a.integrator)
+    stem = a.stem or "fe2_comparison" + ("" if a.integrator == "explicit" else "_" + a.integrator)
     md = os.path.join(HERE, "results", stem + ".md")
     kept = ""  # the sections below NOTES_MARK are written by hand: a new run keeps them
     if os.path.exists(md):
