@@ -63,6 +63,7 @@ def main(argv=None):
     ap.add_argument("--integrator", default="explicit", choices=("explicit", "implicit"),
                     help="the RVEs' scheme above T_switch (RVESpec.integrator) and that of the table's RVE runs; "
                          "implicit writes results/fe2_comparison_implicit.{md,png}")
+    ap.add_argument("--implicit-tol", type=float, default=0.05, help="implicit_tol of the implicit RVEs")
     ap.add_argument("--stem", default=None, help="output name in results/ (default fe2_comparison, "
                     "fe2_comparison_implicit with --integrator implicit)")
     a = ap.parse_args(argv)
@@ -82,11 +83,11 @@ def main(argv=None):
     T, P = 1673.15, 30e6
     sched = ProcessSchedule((Stage("sintering", a.hold, T, T, P, P),))
     cfg = DieConfig(nr=a.nr, nz=a.nz, wall_friction=a.friction)
-    spec = RVESpec.from_packing(a.n_particles, seed=0, integrator=a.integrator)
+    spec = RVESpec.from_packing(a.n_particles, seed=0, integrator=a.integrator, implicit_tol=a.implicit_tol)
     start = initial_state(spec, T, P, 0.3)
     rho0 = spec.build(start[0]).relative_density
     t0 = time.perf_counter()
-    common = dict(n_particles=a.n_particles, seed=0, n_output=20, integrator=a.integrator)
+    common = dict(n_particles=a.n_particles, seed=0, n_output=20, integrator=a.integrator, implicit_tol=a.implicit_tol)
     runs = [run_rve_case(control="free_sintering", final_density=0.68, **common),
             run_rve_case(control="hydrostatic", pressure=5e6, final_density=0.72, **common),
             run_rve_case(control="hydrostatic", pressure=30e6, final_density=0.72, **common),
@@ -145,7 +146,7 @@ def main(argv=None):
              f"{a.hold:g} s hold at 1400 degC, 30 MPa",
              "", f"Written by `NUMBA_NUM_THREADS=1 OMP_NUM_THREADS=1 python benchmarks/fe2_comparison.py` "
              f"(defaults: --nr {a.nr} --nz {a.nz} --k {a.k} --hold {a.hold:g} --trusted-hi {a.trusted_hi} "
-             f"--integrator {a.integrator}).", "",
+             f"--integrator {a.integrator} --implicit-tol {a.implicit_tol:g}).", "",
              f"RVE scheme above T_switch: **{a.integrator}** (`RVESpec.integrator`; the table's RVE runs too).", "",
              f"Start: {a.n_particles}-particle RVE (seed 0) after 0.3 s of closed die, relative density {rho0:.4f}, "
              f"the 120 mm x 30 mm fill. Table identified from 4 RVE runs of the same packing in {t_table:.0f} s "

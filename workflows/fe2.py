@@ -60,6 +60,8 @@ class RVESpec:
     integrator : str
         The RVE's scheme above the switch temperature, ``"explicit"`` (default) or ``"implicit"``
         (:class:`homogenization.rve.RVE`).
+    implicit_tol : float
+        The implicit scheme's step rule (largest relative change of a neck area per step) [1].
     """
 
     positions: np.ndarray
@@ -71,6 +73,7 @@ class RVESpec:
     inertia_target: float = 2e-3
     probe_strain: float = 2e-3
     integrator: str = "explicit"
+    implicit_tol: float = 0.05
 
     @classmethod
     def from_packing(cls, n_particles: int = 250, seed: int = 0, jamming_pressure: float = 0.1e6,
@@ -89,7 +92,7 @@ class RVESpec:
         elastic, material
             As the fields of the same name.
         **kw
-            The other fields (``inertia_target``, ``probe_strain``, ``integrator``).
+            The other fields (``inertia_target``, ``probe_strain``, ``integrator``, ``implicit_tol``).
 
         Returns
         -------
@@ -108,7 +111,8 @@ class RVESpec:
         from dem.simulation import ContactModel
 
         rve = RVE(self.positions, self.radii, self.H, get_material(**self.material), ContactModel(self.elastic),
-                  seed=self.seed, inertia_target=self.inertia_target, integrator=self.integrator)
+                  seed=self.seed, inertia_target=self.inertia_target, integrator=self.integrator,
+                  implicit_tol=self.implicit_tol)
         if state is not None:
             # a deep copy: RVE.restore keeps the Dataset's arrays as the simulation's own, and
             # RVE.state() returns views of them, so running would change the caller's Dataset
@@ -539,7 +543,7 @@ def _provenance(spec, presinter, *, n_clusters, strain_step, iterations, toleran
     attrs = {"material_point": "fe2" if table is None else "fe2_adaptive", "fe2_n_clusters": int(n_clusters),
              "fe2_n_particles": int(len(spec.radii)), "fe2_seed": int(spec.seed), "fe2_presinter_s": float(presinter),
              "fe2_strain_step": float(strain_step), "fe2_probe_strain": float(spec.probe_strain),
-             "fe2_integrator": spec.integrator,
+             "fe2_integrator": spec.integrator, "fe2_implicit_tol": float(spec.implicit_tol),
              "fe2_max_iterations": int(iterations), "fe2_tolerance": float(tolerance)}
     if table is not None:
         attrs |= {f"fe2_{k}": v for k, v in table.attrs().items() if k != "material_point"}

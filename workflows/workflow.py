@@ -204,6 +204,8 @@ WORKFLOW_SCHEMA: dict[str, dict[str, Key]] = {
         "inertia_target": _k("float", FE2, "inertia number of the RVE runs (default 2e-3)", lo=0.0),
         "integrator": _k("str", FE2, "the RVEs above the switch temperature: explicit (default; leap-frog, time "
                          "scaling) or implicit (quasi-static, dem.quasistatic)", choices=("explicit", "implicit")),
+        "implicit_tol": _k("float", FE2, "implicit RVEs: largest relative change of a neck area per step (default "
+                           "0.05)", lo=0.0, hi=1.0, hi_open=False),
         "probe_strain": _k("float", FE2, "strain of each probe of the RVE's viscosities (default 2e-3)", lo=0.0,
                            hi=0.1),
     },
@@ -571,7 +573,7 @@ class Workflow:
         """``(RVESpec.from_packing keyword arguments, run_fe2 keyword arguments)`` of [fe2] and [material]."""
         f2 = self.section("fe2")
         spec = {k: f2[k] for k in ("n_particles", "seed", "jamming_pressure", "elastic", "inertia_target",
-                                   "probe_strain", "integrator") if k in f2}
+                                   "probe_strain", "integrator", "implicit_tol") if k in f2}
         spec["material"] = dict(self.section("material"))
         run = {k: f2[k] for k in ("n_clusters", "presinter", "strain_step", "dt_max", "max_steps", "iterations",
                                   "tolerance") if k in f2}
