@@ -158,6 +158,27 @@ def test_rve_implicit_closed_die_against_explicit():
     assert gain_im > 0.005 and abs(gain_im - gain_ex) < 0.002
 
 
+def test_rve_implicit_heating_against_explicit():
+    """Hydrostatic 30 MPa while heating at 10 K/s from 1523 to 1623 K (above the switch throughout):
+    the cell's rates carry the thermal expansion, the records the mechanical rate. The implicit run
+    meets the stress and its volumetric rate after the first record is the explicit one within 10 %
+    (measured 0-2 %), the density within 0.002 (measured 3e-4)."""
+    pos, rad, H = cached_packing(300, 0, 0.1e6, "hertz", "{}", "library")
+    out = {}
+    for integrator in ("explicit", "implicit"):
+        rve = RVE(pos, rad, H, seed=0, inertia_target=2e-3, integrator=integrator)
+        rve.set_temperature(T_SINTER - 150)
+        out[integrator] = rve.run(Control.hydrostatic(30e6), duration=10.0, temperature_rate=10.0, n_output=5)
+    ex, im = out["explicit"], out["implicit"]
+    assert im.attrs["integrator"] == "implicit"
+    assert float(im.temperature[-1]) == pytest.approx(T_SINTER - 50, abs=1e-6)
+    np.testing.assert_allclose(np.trace(im.stress.values, axis1=1, axis2=2)[1:] / 3, -30e6, rtol=1e-6)
+    r_ex, r_im = (np.trace(d.strain_rate.values, axis1=1, axis2=2)[1:] for d in (ex, im))
+    print("D_vol explicit", r_ex, "implicit", r_im)
+    assert np.all(r_im < 0) and np.max(np.abs(r_im / r_ex - 1)) < 0.10
+    assert abs(float(im.relative_density[-1] - ex.relative_density[-1])) < 0.002
+
+
 def test_rve_implicit_strain_rate_probes_against_explicit():
     """Pure strain-rate control (every component prescribed: no rate unknowns, the affine part
     of each pair's approach prescribed), as the FE2 probes run it: a 250-particle RVE pre-sintered 0.3 s
