@@ -243,7 +243,10 @@ class RVE:
         scaling and no servo; the rates of the stress-controlled components are unknowns of each
         step, so the controlled stress is met in every step, not on average. The first run above
         the switch makes the switch with one explicit step (force continuity). Runs that reach
-        below the switch temperature (loading, cooling) stay explicit and start from rest.
+        below the switch temperature (loading, cooling) stay explicit and start from rest. The
+        implicit scheme's step size and warm start carry over between runs of this RVE, not through
+        :meth:`state` / :meth:`restore` (a restored RVE starts at the first step of
+        :class:`dem.quasistatic.QuasiStatic`).
     implicit_tol, implicit_drag : the implicit scheme's step rule (largest relative change of a
         neck area per step) and tangential drag, as ``numerics.implicit_tol`` and
         ``numerics.implicit_drag`` of the die scene
