@@ -911,11 +911,14 @@ class QuasiStatic:
         self.steps += 1
         self.limits[int(np.argmin(ratios))] += 1
         self.u = u
-        # neighbour list: the explicit kernel's rule (non-affine displacement since the last build,
-        # twice, plus the affine stretch of a pair at the list's range, against the skin)
-        Fm = sim.H @ np.linalg.inv(sim.H_ref)
-        d2 = np.max(np.sum((sim.pos - sim.pos_ref @ Fm.T) ** 2, axis=1))
-        stretch = float(np.linalg.norm(Fm - np.eye(3))) * (2.0 * float(sim.radius.max()) + sim.skin)
+        # neighbour list: the explicit kernel's rule (twice the displacement since the last build; in a
+        # periodic cell the non-affine one, plus the affine stretch of a pair at the list's range)
+        if cell is not None:
+            Fm = sim.H @ np.linalg.inv(sim.H_ref)
+            d2 = np.max(np.sum((sim.pos - sim.pos_ref @ Fm.T) ** 2, axis=1))
+            stretch = float(np.linalg.norm(Fm - np.eye(3))) * (2.0 * float(sim.radius.max()) + sim.skin)
+        else:
+            d2, stretch = np.max(np.sum((sim.pos - sim.pos_ref) ** 2, axis=1)), 0.0
         if 2.0 * math.sqrt(d2) + stretch > sim.skin:
             sim.rebuild_neighbor_list()
             self.u = None

@@ -271,6 +271,7 @@ class RVE:
         # the implicit scheme's state (step size, warm start) carries over between runs
         self.quasistatic = (QuasiStatic(tol_neck=implicit_tol, eps_tangential=implicit_drag)
                             if integrator == "implicit" else None)
+        self._implicit_last = False  # the last run was implicit
         self.sim = Simulation(positions, radii, self.material, self.contact, H=H, periodic=[True] * 3,
                               mass_scaling=mass_scaling, mass_scaling_mode=mass_scaling_mode, safety=safety)
         self.sim.enable_sintering(time_scaling=1.0, law=sintering_law, cap=neck_cap)
@@ -437,8 +438,9 @@ class RVE:
             return self._run_implicit(control, duration=duration, final_density=final_density,
                                       temperature_rate=temperature_rate, n_output=n_output, max_steps=max_steps,
                                       max_strain=max_strain, progress=progress)
-        if self.integrator == "implicit":
+        if self._implicit_last:
             sim.vel[:] = 0.0  # the explicit scheme takes over from rest (the implicit velocities are physical)
+            self._implicit_last = False
         if kv_only:
             # rate-independent contacts: the time scaling only maps the run onto the physical time;
             # it is fixed: the exact factor for pure rate control, else such that a strain of 5 %
@@ -606,7 +608,8 @@ class RVE:
         rec = _recorder()
         from tqdm import tqdm
         bar = tqdm(total=len(marks), desc=f"RVE {control.name} (implicit)", disable=not progress, leave=False)
-        steps0, wall0 = qs.steps, _time.perf_counter()
+        steps0, solves0, cpu0, wall0 = qs.steps, qs.solves, qs.cpu, _time.perf_counter()
+        self._implicit_last = True
         H_rec, t_rec, T_rec = sim.H.copy(), self.time, self.temperature
         k_mark = 0
         while k_mark < len(marks):
@@ -636,8 +639,8 @@ class RVE:
         sim.set_velocity_gradient(np.zeros((3, 3)))
         ds = self._dataset(rec, control, rho0, p_ref, qs.steps - steps0, state["stopped"], _time.perf_counter() - wall0,
                            "implicit")
-        ds.attrs |= {"implicit_tol": qs.tol_neck, "implicit_drag": qs.eps_t, "implicit_solves": qs.solves,
-                     "implicit_rejected": qs.rejected, "implicit_cpu": qs.cpu}
+        ds.attrs |= {"implicit_tol": qs.tol_neck, "implicit_drag": qs.eps_t, "implicit_solves": qs.solves - solves0,
+                     "implicit_cpu": qs.cpu - cpu0}
         return ds
 
     def _dataset(self, rec, control, rho0, p_ref, steps, stopped, wall_time, integrator):
