@@ -90,7 +90,7 @@ def main(argv=None):
             rho0, rho1 = ds.attrs["initial_density"], float(ds.relative_density[-1])
             row = {"case": _name(c), "scheme": scheme, "tol": "-" if tol is None else f"{tol:g}", "cpu": cpu,
                    "steps": ds.attrs["steps"], "solves": ds.attrs.get("implicit_solves", "-"),
-                   "t": float(ds.time[-1] - ds.time[0] + (ds.time[1] - ds.time[0] if ds.sizes["time"] > 1 else 0)),
+                   "t": float(ds.time[-1]),  # the run's RVE starts its clock at 0 (run_rve_case, no compaction)
                    "rho": rho1, "err": float(ds.stress_error.max()), "dmed": "-", "dmax": "-"}
             if tol is not None:
                 lo = rho0 + 0.1 * (rho1 - rho0)
