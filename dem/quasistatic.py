@@ -96,7 +96,14 @@ from .sintering import (EQUILIBRIUM, H_A2, H_D0, H_DV, H_NM, H_STATE, KV, SINTER
                         effective_diffusivity, force_radius, gb_viscosity, maxwell_stiffness, maxwell_update,
                         maxwell_viscous_increment, neck_cap_squared, neck_law, sintering_force)
 
-__all__ = ["QuasiStatic", "QuasiStaticError"]
+__all__ = ["QuasiStatic", "QuasiStaticError", "INTEGRATORS", "TOL_NECK", "EPS_TANGENTIAL"]
+
+#: the schemes of the sintering stages (the die scene's ``numerics.integrator``, the RVE's ``integrator``)
+INTEGRATORS = ("explicit", "implicit")
+#: the defaults of the step rule (``tol_neck``) and the tangential drag (``eps_tangential``), in one place for
+#: :class:`QuasiStatic`, the die scene (``numerics.implicit_tol``, ``implicit_drag``), the RVE and FE²
+TOL_NECK = 0.05
+EPS_TANGENTIAL = 1e-2
 
 
 class SPDFactor:
@@ -704,7 +711,7 @@ class QuasiStatic:
         First step [s].
     """
 
-    def __init__(self, *, eps_tangential=1e-2, eps_absolute=1e-6, tol_neck=0.05, tol_diffusivity=0.05,
+    def __init__(self, *, eps_tangential=EPS_TANGENTIAL, eps_absolute=1e-6, tol_neck=TOL_NECK, tol_diffusivity=0.05,
                  tol_displacement=0.5, young_neck=1e-2, max_iter=6, iter_tol=1e-3, dt_first=1e-2, theta=0.5,
                  newton=True):
         for k, v in (("eps_tangential", eps_tangential), ("eps_absolute", eps_absolute), ("tol_neck", tol_neck),

@@ -42,7 +42,7 @@ from dem.sintering import DEFAULT_CAP, DEFAULT_LAW, KV, S_SWITCHED
 from dem.simulation import SETTLE_FORCE_RATIO, ContactModel, Simulation
 from dem.recording import Recorder
 from dem.time_scaling import TimeScalingController, inertia_number
-from dem.quasistatic import QuasiStatic
+from dem.quasistatic import EPS_TANGENTIAL, INTEGRATORS, TOL_NECK, QuasiStatic
 
 __all__ = ["Control", "RVE", "CONTROLS", "run_rve_case", "generate_rve", "cached_packing", "PACKING_SOURCES",
            "packing_source", "compile_sintering_kernels", "SettlingError", "SETTLE_MAX_STEPS"]
@@ -53,7 +53,6 @@ __all__ = ["Control", "RVE", "CONTROLS", "run_rve_case", "generate_rve", "cached
 SETTLE_MAX_STEPS = 300_000
 
 CONTROLS = ("free_sintering", "hydrostatic", "uniaxial", "closed_die", "strain_rate", "compaction")
-INTEGRATORS = ("explicit", "implicit")
 _AXES = {"x": 0, "y": 1, "z": 2, 0: 0, 1: 1, 2: 2}
 
 
@@ -256,7 +255,7 @@ class RVE:
                  inertia_target: float = 1e-3, mass_scaling: float = 1.0, mass_scaling_mode: str = "uniform",
                  safety: float = 0.2, sintering_law: str = DEFAULT_LAW, neck_cap: str = DEFAULT_CAP,
                  chunk_steps: int = 100, servo_band: float = 0.05, seed=None, integrator: str = "explicit",
-                 implicit_tol: float = 0.05, implicit_drag: float = 1e-2):
+                 implicit_tol: float = TOL_NECK, implicit_drag: float = EPS_TANGENTIAL):
         self.material = material or get_material()
         self.contact = (contact or ContactModel("hertz")).resolved(self.material)
         for key, v in (("inertia_target", inertia_target), ("mass_scaling", mass_scaling),
@@ -758,7 +757,7 @@ def run_rve_case(*, control: str, pressure: float = 0.0, temperature: float = T_
                  neck_cap: str = DEFAULT_CAP,
                  compaction_pressure: float = 0.0, n_output: int = 40, max_steps: int = 5_000_000,
                  max_strain: float = 0.25, material: dict | None = None, label: str = "",
-                 packing: str = "library", integrator: str = "explicit", implicit_tol: float = 0.05,
+                 packing: str = "library", integrator: str = "explicit", implicit_tol: float = TOL_NECK,
                  progress: bool = False) -> xr.Dataset:
     """One RVE run from a plain case description (what a sweep task calls; pure and deterministic).
 

@@ -29,6 +29,7 @@ import xarray as xr
 
 from fem.die import DieConfig
 from fem.fe2 import (FE2Coupling, FE2Error, FE2State, check_coupling_options, coupled_model, coupling_dataset)
+from dem.quasistatic import TOL_NECK
 from homogenization.rve import RVE, Control, cached_packing
 
 from .scenefile import write_atomic
@@ -73,7 +74,7 @@ class RVESpec:
     inertia_target: float = 2e-3
     probe_strain: float = 2e-3
     integrator: str = "explicit"
-    implicit_tol: float = 0.05
+    implicit_tol: float = TOL_NECK
 
     @classmethod
     def from_packing(cls, n_particles: int = 250, seed: int = 0, jamming_pressure: float = 0.1e6,

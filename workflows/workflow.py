@@ -64,6 +64,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dem.material import T_SINTER
+from dem.quasistatic import INTEGRATORS
 from homogenization.olevsky import OLEVSKY_KEYS
 
 from .scenefile import (CELSIUS_OFFSET, MAX_PARTICLES, SCHEMA as SCENE_SCHEMA, Key, SceneError, _check_sintering_temperature,
@@ -203,7 +204,7 @@ WORKFLOW_SCHEMA: dict[str, dict[str, Key]] = {
         "elastic": _k("str", FE2, "contact law of the RVE (default hertz)", choices=("hertz", "linear")),
         "inertia_target": _k("float", FE2, "inertia number of the RVE runs (default 2e-3)", lo=0.0),
         "integrator": _k("str", FE2, "the RVEs above the switch temperature: explicit (default; leap-frog, time "
-                         "scaling) or implicit (quasi-static, dem.quasistatic)", choices=("explicit", "implicit")),
+                         "scaling) or implicit (quasi-static, dem.quasistatic)", choices=INTEGRATORS),
         "implicit_tol": _k("float", FE2, "implicit RVEs: largest relative change of a neck area per step (default "
                            "0.05)", lo=0.0, hi=1.0, hi_open=False),
         "probe_strain": _k("float", FE2, "strain of each probe of the RVE's viscosities (default 2e-3)", lo=0.0,
@@ -314,7 +315,7 @@ def parameter_rules() -> dict[str, Key]:
     name means the same thing in each; where a scene file has the same quantity its rule is used."""
     if _RULES:
         return _RULES
-    from homogenization.rve import CONTROLS, INTEGRATORS, PACKING_SOURCES
+    from homogenization.rve import CONTROLS, PACKING_SOURCES
     pressure = {"hi": 1e9, "hi_open": False}
     _RULES.update({
         "integrator": _k("str", doc="the RVE's sintering runs: explicit (leap-frog, time scaling) or implicit "

@@ -13,7 +13,7 @@ from ..material import T_ROOM, T_SINTER, Material, get_material
 from ..mass_conservation import grow_radii, needs_rebuild
 from ..measures import CORE_MARGIN_DIAMETERS, core_union_solid_fraction, default_spacing, union_solid_fraction
 from ..particle_output import ParticleOutput
-from ..quasistatic import QuasiStatic
+from ..quasistatic import EPS_TANGENTIAL, INTEGRATORS, TOL_NECK, QuasiStatic
 from ..recording import Recorder
 from ..schedule import DEFAULT_HOLD, DEFAULT_RAMP_TIME, DEFAULT_RATE_K_PER_MIN, ProcessSchedule
 from ..simulation import ContactModel, Simulation
@@ -71,11 +71,11 @@ class HotPressingParams:
     integrator: str = param("explicit", "the sintering stages above T_switch: explicit (leap-frog, time and mass "
                             "scaling) or implicit (quasi-static, dem.quasistatic; loading, heating and cooling below "
                             "T_switch and unloading stay explicit)", section="numerics",
-                            choices=("explicit", "implicit"))
-    implicit_drag: float = param(1e-2, "implicit: tangential drag of a contact over its normal viscous coefficient "
+                            choices=INTEGRATORS)
+    implicit_drag: float = param(EPS_TANGENTIAL, "implicit: tangential drag of a contact over its normal viscous coefficient "
                                  "(the regularisation of sliding, dem.quasistatic)", units="1", section="numerics",
                                  lo=0.0, lo_open=False)
-    implicit_tol: float = param(0.05, "implicit: largest relative change of a neck area per step (the step rule of "
+    implicit_tol: float = param(TOL_NECK, "implicit: largest relative change of a neck area per step (the step rule of "
                                 "dem.quasistatic)", units="1", section="numerics", lo=0.0, hi=1.0)
 
     def __post_init__(self):
