@@ -58,6 +58,7 @@ sys.path.insert(0, str(HERE.parent))
 import numpy as np  # noqa: E402
 
 import lammps_reference as LR  # noqa: E402
+from dem_limit import Limit  # noqa: E402
 
 OUT = HERE / "out"
 CACHE = OUT / "lammps"
@@ -206,6 +207,17 @@ def run_case(n, kind, phi, args, numba):
         dt = sim.dt
         sim = make_sim(pos, rad, box, dt, skin, args.mu, args.damping_ratio)
         dt_source = "ours (LAMMPS dt above our critical step)"
+    # the damped assembly's stable step (SPEC 5: the dashpots lower it below the contacts' 2/omega);
+    # a fixed dt above it stops our run (Simulation.run), so both codes then run at 0.9 of it
+    probe = make_sim(pos, rad, box, None, skin, args.mu, args.damping_ratio)
+    probe.run(1)
+    dt_spec = probe.spectral_step()
+    if dt > dt_spec:
+        print(f"  LAMMPS' dt = {dt:.4e} s exceeds the damped assembly's stable step {dt_spec:.4e} s: "
+              f"both run with 0.9 of it")
+        dt = 0.9 * dt_spec
+        sim = make_sim(pos, rad, box, dt, skin, args.mu, args.damping_ratio)
+        dt_source = "0.9 of the damped stable step (LAMMPS dt above it)"
     setup_s = time.perf_counter() - t0
     snap = sim.snapshot()
     steps = args.steps or max(100, int(round(args.particle_steps / n)))
@@ -233,11 +245,23 @@ def run_case(n, kind, phi, args, numba):
         # warm-up: compiled code loaded, thread pool started, caches filled
         sim.restore(snap)
         sim.run(min(steps, 50))
+        # the limit (benchmarks/dem_limit.py): one core, the engine's pairs at the start, no rebuilds
+        limit = None
+        if thr == 1 and not args.no_limit:
+            sim.restore(snap)
+            limit = Limit(sim)
+            limit.run(min(steps, 50))  # compiled (or loaded) before timing
         busy = LR.wait_for_idle(args.wait_idle, threshold=args.idle_threshold) if args.wait_idle > 0 else None
-        ours, lmp = [], []
+        ours, lmp, lim = [], [], []
         for rep in range(max(args.repeats, args.lammps_repeats)):
             if rep < args.repeats:
                 ours.append(ours_once(sim, snap, steps))
+                if limit is not None:
+                    wall, xl = limit.run(steps)
+                    dx = xl - sim.pos
+                    dx -= box * np.round(dx / box)  # the engine wraps its positions at a rebuild
+                    lim.append({"time_s": wall, "particle_steps_per_s": len(rad) * steps / wall,
+                                "check": float(np.abs(dx).max() / rad.min())})
             if rep < args.lammps_repeats:
                 try:
                     lmp.append(lammps_once(pos, rad, box, dt, steps, thr, skin, args.mu, args.damping_ratio))
@@ -251,6 +275,7 @@ def run_case(n, kind, phi, args, numba):
                 break
         o_psps = med([r["particle_steps_per_s"] for r in ours])
         l_psps = med([r["particle_steps_per_s"] for r in lmp])
+        lim_psps = med([r["particle_steps_per_s"] for r in lim])
         row = dict(base)
         row.update({
             "threads": thr,
@@ -274,6 +299,11 @@ def run_case(n, kind, phi, args, numba):
             "lammps_pair_percent": med([r.get("timing", {}).get("Pair", {}).get("percent") for r in lmp]),
             "lammps_other_cores": med([r["other_cores"] for r in lmp]),
             "ratio_ours_over_lammps": (o_psps / l_psps) if (o_psps and l_psps) else None,
+            "limit_particle_steps_per_s": lim_psps,
+            "limit_psps_all": [r["particle_steps_per_s"] for r in lim],
+            "ratio_limit_over_lammps": (lim_psps / l_psps) if (lim_psps and l_psps) else None,
+            "ratio_ours_over_limit": (o_psps / lim_psps) if (o_psps and lim_psps) else None,
+            "limit_check": max((r["check"] for r in lim), default=None),
             "pressure_ours_start_Pa": p_ours0,
             "pressure_lammps_start_Pa": lmp[0]["pressure_initial_Pa"] if lmp else None,
             "pressure_ours_end_Pa": ours[0]["pressure_end_Pa"],
@@ -337,6 +367,21 @@ def write_outputs(rows, meta, stem):
                  f"{fmt(r['ratio_ours_over_lammps'], '.2f')} | {fmt(r['ours_rebuilds'], 'g')} / "
                  f"{fmt(r['lammps_builds'], 'g')} | {fmt(r['ours_other_cores'], '.2f')} / "
                  f"{fmt(r['lammps_other_cores'], '.2f')} |")
+    lrows = [r for r in rows if r.get("limit_particle_steps_per_s")]
+    if lrows:
+        L += ["", "The limit (`benchmarks/dem_limit.py`, one core): a hand-written loop over the engine's pairs at "
+              "the start (no neighbour search, no rebuilds), the same law, forces added as each pair is computed, "
+              "then the leap-frog; nothing else (no energies, no rebuild tracking, no stress, no step control). "
+              "Timed in the same invocation, interleaved with the engine's runs. check: the largest position "
+              "difference from the engine's run of the same steps over the smallest radius.", "",
+              "| case | N | limit p-steps/s | ours p-steps/s | LAMMPS p-steps/s | limit / LAMMPS | ours / LAMMPS "
+              "| ours / limit | check |",
+              "|---|---|---|---|---|---|---|---|---|"]
+        for r in lrows:
+            L.append(f"| {r['case']} | {r['n']} | {fmt(r['limit_particle_steps_per_s'])} | "
+                     f"{fmt(r['ours_particle_steps_per_s'])} | {fmt(r['lammps_particle_steps_per_s'])} | "
+                     f"{fmt(r['ratio_limit_over_lammps'], '.2f')} | {fmt(r['ratio_ours_over_lammps'], '.2f')} | "
+                     f"{fmt(r['ratio_ours_over_limit'], '.2f')} | {fmt(r['limit_check'], '.1e')} |")
     L += ["", "Parallel speed-up (2 threads / 1 thread):", ""]
     by = {(r["case"], r["threads"]): r for r in rows}
     for case in dict.fromkeys(r["case"] for r in rows):
@@ -373,26 +418,28 @@ def plot(rows, path, meta):
     cases = list(dict.fromkeys(r["case"] for r in rows))
     threads = sorted({r["threads"] for r in rows})
     series = [(code, t) for t in threads for code in ("ours", "lammps")]
+    if any(r.get("limit_particle_steps_per_s") for r in rows):
+        series.insert(0, ("limit", 1))
     fig, ax = plt.subplots(figsize=(max(6, 1.8 * len(cases)), 4.2))
     width = 0.8 / len(series)
-    colors = {("ours", 1): "#1f77b4", ("ours", 2): "#6baed6", ("lammps", 1): "#d62728", ("lammps", 2): "#fc9272"}
+    colors = {("limit", 1): "#7f7f7f", ("ours", 1): "#1f77b4", ("ours", 2): "#6baed6", ("lammps", 1): "#d62728", ("lammps", 2): "#fc9272"}
     by = {(r["case"], r["threads"]): r for r in rows}
     vals = []
     for k, (code, t) in enumerate(series):
         xs, ys, lo, hi = [], [], [], []
         for c, case in enumerate(cases):
             r = by.get((case, t))
-            if r is None or r[f"{code}_particle_steps_per_s"] is None:
+            if r is None or r.get(f"{code}_particle_steps_per_s") is None:
                 continue
             y = r[f"{code}_particle_steps_per_s"]
-            allv = r["ours_psps_all"] if code == "ours" else r["lammps_psps_all"]
+            allv = r[f"{code}_psps_all"]
             xs.append(c + (k - (len(series) - 1) / 2) * width)
             ys.append(y)
             lo.append(y - min(allv))
             hi.append(max(allv) - y)
             vals.append(y)
-        label = ("ours (numba)" if code == "ours" else "LAMMPS") + f", {t} {'thread' if code == 'ours' else 'rank'}" \
-            + ("s" if t > 1 else "")
+        label = {"ours": "ours (numba)", "lammps": "LAMMPS", "limit": "limit loop"}[code] \
+            + f", {t} {'rank' if code == 'lammps' else 'thread'}" + ("s" if t > 1 else "")
         ax.bar(xs, ys, width, yerr=[lo, hi], capsize=2, label=label, color=colors.get((code, t)))
     if vals and max(vals) / max(min(vals), 1.0) > 30:
         ax.set_yscale("log")
@@ -431,6 +478,7 @@ def main(argv=None):
     ap.add_argument("--idle-threshold", type=float, default=0.15, help="host busy fraction counted as quiet")
     ap.add_argument("--max-run-s", type=float, default=15.0, help="stop repeating a case after a run this long")
     ap.add_argument("--out", type=str, default=None, help="output stem (default benchmarks/out/dem_throughput)")
+    ap.add_argument("--no-limit", action="store_true", help="skip the limit loop (benchmarks/dem_limit.py)")
     args = ap.parse_args(argv)
     if args.n is None:
         args.n = [500] if args.quick else [2000, 20000]

@@ -275,7 +275,7 @@ def mindlin_tangential_update(f0, f1, f2, n0, n1, n2, v0, v1, v2, k_t, dt, mu, N
     mu : float
         Friction coefficient [-].
     N : float
-        Normal force magnitude [N].
+        Normal force magnitude [N], >= 0.
 
     Returns
     -------
@@ -284,32 +284,32 @@ def mindlin_tangential_update(f0, f1, f2, n0, n1, n2, v0, v1, v2, k_t, dt, mu, N
     slid : bool
         Whether the Coulomb cap was reached.
     """
+    # 1. the projection onto the tangent plane, rescaled to the old magnitude (one root: the
+    #    ratio of the squared magnitudes)
     fn = f0 * n0 + f1 * n1 + f2 * n2
-    old = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+    old2 = f0 * f0 + f1 * f1 + f2 * f2
     f0 -= fn * n0
     f1 -= fn * n1
     f2 -= fn * n2
-    new = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
-    if new > 0.0:
-        s = old / new
+    new2 = f0 * f0 + f1 * f1 + f2 * f2
+    if new2 > 0.0:
+        s = math.sqrt(old2 / new2)
         f0 *= s
         f1 *= s
         f2 *= s
-    f0 -= k_t * v0 * dt
-    f1 -= k_t * v1 * dt
-    f2 -= k_t * v2 * dt
-    mag = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+    # 2. the elastic increment
+    kdt = k_t * dt
+    f0 -= kdt * v0
+    f1 -= kdt * v1
+    f2 -= kdt * v2
+    # 3. the Coulomb cap, compared on the squares (a root only when it acts)
+    mag2 = f0 * f0 + f1 * f1 + f2 * f2
     cap = mu * N
     slid = False
-    if mag > cap:
+    if mag2 > cap * cap:
         slid = True
-        if mag > 0.0:
-            s = cap / mag
-            f0 *= s
-            f1 *= s
-            f2 *= s
-        else:
-            f0 = 0.0
-            f1 = 0.0
-            f2 = 0.0
+        s = cap / math.sqrt(mag2)
+        f0 *= s
+        f1 *= s
+        f2 *= s
     return f0, f1, f2, slid

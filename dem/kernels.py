@@ -85,8 +85,19 @@ def branch_vector(pos, H, shift, c, i, j):
             pos[j, 2] - pos[i, 2] - (H[2, 0] * s0 + H[2, 1] * s1 + H[2, 2] * s2))
 
 
+@njit(cache=True)
+def has_affine_rate(L):
+    """Whether the cell deforms (``L != 0``): the pair kernels then add the affine relative
+    velocity ``L l`` (otherwise it is zero and skipped)."""
+    for a in range(3):
+        for b in range(3):
+            if L[a, b] != 0.0:
+                return True
+    return False
+
+
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def kv_pairs(lo, hi, particles, cell, pairs, laws, dt, omega, ft):
+def kv_pairs(lo, hi, particles, cell, pairs, laws, dt, omega, ft, acc, tacc):
     """Kelvin-Voigt contact forces (SPEC 3.1) of the listed pairs ``lo .. hi - 1`` (each pair writes
     only its own slots, so any split of the pairs gives the same bits).
 
@@ -104,6 +115,11 @@ def kv_pairs(lo, hi, particles, cell, pairs, laws, dt, omega, ft):
         Spins [1/s]; ``None`` compiles no rotation.
     ft : (M, 3) float or None
         Tangential force history [N], updated; ``None`` compiles no friction.
+    acc, tacc : (N, 3) float or None
+        ``None`` (the parallel variant): the forces and torques stay in ``pairs.Fc`` and
+        ``pairs.Tc`` for :func:`integrate_particles` to gather. Arrays (the plain-loop variant): each
+        pair also adds its force to ``acc`` (``-F`` to ``i``, ``F`` to ``j``) and, with rotation,
+        its torques to ``tacc`` (:func:`scatter_pair`); ``pairs.Tc`` is then not written.
     """
     pos = particles.pos
     vel = particles.vel
@@ -120,6 +136,7 @@ def kv_pairs(lo, hi, particles, cell, pairs, laws, dt, omega, ft):
     model = laws.model
     prm = laws.prm
     E_star, G_star, E, beta, xi, mu = prm[P_E_STAR], prm[P_G_STAR], prm[P_E], prm[P_BETA], prm[P_XI], prm[P_MU]
+    affine = has_affine_rate(L)
     for c in range(lo, hi):
         i = pi[c]
         j = pj[c]
@@ -135,9 +152,11 @@ def kv_pairs(lo, hi, particles, cell, pairs, laws, dt, omega, ft):
                 ft[c, 0] = 0.0
                 ft[c, 1] = 0.0
                 ft[c, 2] = 0.0
-                if omega is not None:
+                if omega is not None and acc is None:
                     for a in range(6):
                         Tc[c, a] = 0.0
+            if acc is not None:
+                scatter_pair(acc, tacc, omega, i, j, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
             continue
         d = math.sqrt(d2)
         delta = rs - d
@@ -148,9 +167,13 @@ def kv_pairs(lo, hi, particles, cell, pairs, laws, dt, omega, ft):
         r_eff = radius[i] * radius[j] / rs
         m_eff = mass[i] * mass[j] / (mass[i] + mass[j])
         # relative velocity of j w.r.t. i (fluctuating part + affine part L l)
-        v0 = vel[j, 0] - vel[i, 0] + L[0, 0] * l0 + L[0, 1] * l1 + L[0, 2] * l2
-        v1 = vel[j, 1] - vel[i, 1] + L[1, 0] * l0 + L[1, 1] * l1 + L[1, 2] * l2
-        v2 = vel[j, 2] - vel[i, 2] + L[2, 0] * l0 + L[2, 1] * l1 + L[2, 2] * l2
+        v0 = vel[j, 0] - vel[i, 0]
+        v1 = vel[j, 1] - vel[i, 1]
+        v2 = vel[j, 2] - vel[i, 2]
+        if affine:
+            v0 += L[0, 0] * l0 + L[0, 1] * l1 + L[0, 2] * l2
+            v1 += L[1, 0] * l0 + L[1, 1] * l1 + L[1, 2] * l2
+            v2 += L[2, 0] * l0 + L[2, 1] * l1 + L[2, 2] * l2
         ri_c = radius[i] - 0.5 * delta
         rj_c = radius[j] - 0.5 * delta
         if omega is not None:
@@ -168,6 +191,9 @@ def kv_pairs(lo, hi, particles, cell, pairs, laws, dt, omega, ft):
         F0 = N * n0
         F1 = N * n1
         F2 = N * n2
+        tx = 0.0
+        ty = 0.0
+        tz = 0.0
         if ft is not None:
             kt = mindlin_tangential_stiffness(delta, r_eff, G_star)
             t0, t1, t2, slid = mindlin_tangential_update(ft[c, 0], ft[c, 1], ft[c, 2], n0, n1, n2,
@@ -184,20 +210,53 @@ def kv_pairs(lo, hi, particles, cell, pairs, laws, dt, omega, ft):
                 tx = n1 * t2 - n2 * t1
                 ty = n2 * t0 - n0 * t2
                 tz = n0 * t1 - n1 * t0
-                Tc[c, 0] = -ri_c * tx
-                Tc[c, 1] = -ri_c * ty
-                Tc[c, 2] = -ri_c * tz
-                Tc[c, 3] = -rj_c * tx
-                Tc[c, 4] = -rj_c * ty
-                Tc[c, 5] = -rj_c * tz
+                if acc is None:
+                    Tc[c, 0] = -ri_c * tx
+                    Tc[c, 1] = -ri_c * ty
+                    Tc[c, 2] = -ri_c * tz
+                    Tc[c, 3] = -rj_c * tx
+                    Tc[c, 4] = -rj_c * ty
+                    Tc[c, 5] = -rj_c * tz
         Fc[c, 0] = F0
         Fc[c, 1] = F1
         Fc[c, 2] = F2
         kmc[c] = kn / m_eff
+        if acc is not None:
+            if ft is not None:
+                scatter_pair(acc, tacc, omega, i, j, F0, F1, F2, -ri_c * tx, -ri_c * ty, -ri_c * tz,
+                             -rj_c * tx, -rj_c * ty, -rj_c * tz)
+            else:
+                scatter_pair(acc, tacc, omega, i, j, F0, F1, F2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@njit(cache=True, error_model="numpy")
+def scatter_pair(acc, tacc, omega, i, j, F0, F1, F2, ti0, ti1, ti2, tj0, tj1, tj2):
+    """Add a pair's force (``-F`` on ``i``, ``F`` on ``j``) to ``acc`` and its torques to ``tacc``
+    (only with rotation, ``omega`` not ``None``).
+
+    Called for every listed pair in increasing pair index, contacts or not, this adds to each
+    particle the terms :func:`integrate_particles` would gather from ``pairs.Fc`` and ``pairs.Tc``
+    in the same order (its adjacency lists are in increasing pair index, the first particle's
+    entry first), so both give the same bits; the plain loops save the second pass over the
+    pairs (measured in ``benchmarks/dem_throughput.py``).
+    """
+    acc[i, 0] -= F0
+    acc[i, 1] -= F1
+    acc[i, 2] -= F2
+    acc[j, 0] += F0
+    acc[j, 1] += F1
+    acc[j, 2] += F2
+    if omega is not None:
+        tacc[i, 0] += ti0
+        tacc[i, 1] += ti1
+        tacc[i, 2] += ti2
+        tacc[j, 0] += tj0
+        tacc[j, 1] += tj1
+        tacc[j, 2] += tj2
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def sinter_pairs(lo, hi, particles, cell, pairs, laws, sprm, dt, omega, ft):
+def sinter_pairs(lo, hi, particles, cell, pairs, laws, sprm, dt, omega, ft, acc, tacc):
     """Pair forces of the listed pairs ``lo .. hi - 1`` with the full contact state machine of SPEC
     3.3 (see :mod:`dem.sintering`):
     cohesionless Kelvin-Voigt (``KV``), Maxwell sintering contact (``SINTERING``, while sintering
@@ -222,6 +281,9 @@ def sinter_pairs(lo, hi, particles, cell, pairs, laws, sprm, dt, omega, ft):
         Spins [1/s]; ``None`` compiles no rotation.
     ft : array or None
         Not ``None`` when friction is on (the tangential force lives in ``hist``).
+    acc, tacc : (N, 3) float or None
+        As in :func:`kv_pairs`: ``None`` leaves the forces in ``pairs.Fc`` and ``pairs.Tc`` to be
+        gathered; arrays get them added per pair (:func:`scatter_pair`).
     """
     pos = particles.pos
     vel = particles.vel
@@ -239,6 +301,7 @@ def sinter_pairs(lo, hi, particles, cell, pairs, laws, sprm, dt, omega, ft):
     model = laws.model
     prm = laws.prm
     E_star, G_star, E, beta, xi, mu = prm[P_E_STAR], prm[P_G_STAR], prm[P_E], prm[P_BETA], prm[P_XI], prm[P_MU]
+    affine = has_affine_rate(L)
     active = sprm[SN.S_ACTIVE] != 0.0
     switch_now = sprm[SN.S_SWITCH_NOW] != 0.0
     D_eff = sprm[SN.S_DEFF]
@@ -261,9 +324,11 @@ def sinter_pairs(lo, hi, particles, cell, pairs, laws, sprm, dt, omega, ft):
             kmc[c] = 0.0
             for a in range(3):
                 hist[c, H_FT + a] = 0.0
-            if omega is not None:
+            if omega is not None and acc is None:
                 for a in range(6):
                     Tc[c, a] = 0.0
+            if acc is not None:
+                scatter_pair(acc, tacc, omega, i, j, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
             continue
         inv_d = 1.0 / d
         n0 = l0 * inv_d
@@ -274,9 +339,13 @@ def sinter_pairs(lo, hi, particles, cell, pairs, laws, sprm, dt, omega, ft):
         r_min = min(radius[i], radius[j])
         r_star = force_radius(law, r_min, r_eff)
         a_max2 = neck_cap_squared(r_star, sin_h)
-        v0 = vel[j, 0] - vel[i, 0] + L[0, 0] * l0 + L[0, 1] * l1 + L[0, 2] * l2
-        v1 = vel[j, 1] - vel[i, 1] + L[1, 0] * l0 + L[1, 1] * l1 + L[1, 2] * l2
-        v2 = vel[j, 2] - vel[i, 2] + L[2, 0] * l0 + L[2, 1] * l1 + L[2, 2] * l2
+        v0 = vel[j, 0] - vel[i, 0]
+        v1 = vel[j, 1] - vel[i, 1]
+        v2 = vel[j, 2] - vel[i, 2]
+        if affine:
+            v0 += L[0, 0] * l0 + L[0, 1] * l1 + L[0, 2] * l2
+            v1 += L[1, 0] * l0 + L[1, 1] * l1 + L[1, 2] * l2
+            v2 += L[2, 0] * l0 + L[2, 1] * l1 + L[2, 2] * l2
         ri_c = radius[i] - 0.5 * delta
         rj_c = radius[j] - 0.5 * delta
         if omega is not None:
@@ -362,6 +431,9 @@ def sinter_pairs(lo, hi, particles, cell, pairs, laws, sprm, dt, omega, ft):
         F0 = N * n0
         F1 = N * n1
         F2 = N * n2
+        tx = 0.0
+        ty = 0.0
+        tz = 0.0
         if ft is not None:
             if delta_t > 0.0:
                 kt = mindlin_tangential_stiffness(delta_t, r_eff, G_star)
@@ -381,19 +453,26 @@ def sinter_pairs(lo, hi, particles, cell, pairs, laws, sprm, dt, omega, ft):
                 tx = n1 * t2 - n2 * t1
                 ty = n2 * t0 - n0 * t2
                 tz = n0 * t1 - n1 * t0
-                Tc[c, 0] = -ri_c * tx
-                Tc[c, 1] = -ri_c * ty
-                Tc[c, 2] = -ri_c * tz
-                Tc[c, 3] = -rj_c * tx
-                Tc[c, 4] = -rj_c * ty
-                Tc[c, 5] = -rj_c * tz
-        elif omega is not None:
+                if acc is None:
+                    Tc[c, 0] = -ri_c * tx
+                    Tc[c, 1] = -ri_c * ty
+                    Tc[c, 2] = -ri_c * tz
+                    Tc[c, 3] = -rj_c * tx
+                    Tc[c, 4] = -rj_c * ty
+                    Tc[c, 5] = -rj_c * tz
+        elif omega is not None and acc is None:
             for a_ in range(6):
                 Tc[c, a_] = 0.0
         Fc[c, 0] = F0
         Fc[c, 1] = F1
         Fc[c, 2] = F2
         kmc[c] = kn / m_eff
+        if acc is not None:
+            if ft is not None:
+                scatter_pair(acc, tacc, omega, i, j, F0, F1, F2, -ri_c * tx, -ri_c * ty, -ri_c * tz,
+                             -rj_c * tx, -rj_c * ty, -rj_c * tz)
+            else:
+                scatter_pair(acc, tacc, omega, i, j, F0, F1, F2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @njit(cache=True)
@@ -701,10 +780,14 @@ def wall_forces(particles, walls, laws, dt, measure, scratch, omega, wall_ft):
 
 
 @njit(cache=True, error_model="numpy")
-def integrate_particles(lo, hi, dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega):
+def integrate_particles(lo, hi, dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega, acc, tacc):
     """Per particle ``lo .. hi - 1``: sum the pair forces in a fixed order (deterministic for any
     split of the particles) onto ``fbase`` (external + wall forces), then the leap-frog (central
     difference) update of velocity, spin and position.
+
+    With ``acc`` not ``None`` (it is then ``particles.force``) the pair passes have already added
+    the pair forces to it and the pair torques to ``tacc`` (:func:`scatter_pair`: the same terms in
+    the same order as the gather here); only the update remains.
 
     Parameters
     ----------
@@ -728,6 +811,9 @@ def integrate_particles(lo, hi, dt, particles, pairs, L, Fm, fbase, ke_p, u_p, v
         1 in physical runs).
     omega : (N, 3) float or None
         Spins [1/s]; ``None`` compiles no rotation.
+    acc, tacc : (N, 3) float or None
+        The scattered pair forces (``particles.force``) and torques, see above; ``None`` to gather
+        from ``pairs``.
     """
     pos = particles.pos
     vel = particles.vel
@@ -741,6 +827,10 @@ def integrate_particles(lo, hi, dt, particles, pairs, L, Fm, fbase, ke_p, u_p, v
     Tc = pairs.Tc
     pos_ref = pairs.pos_ref
     for p in range(lo, hi):
+        if acc is not None:
+            integrate_particle(p, dt, pos, vel, mass, inertia, acc[p, 0], acc[p, 1], acc[p, 2], torque,
+                               tacc[p, 0], tacc[p, 1], tacc[p, 2], L, Fm, pos_ref, ke_p, u_p, vdamp, omega)
+            continue
         f0 = fbase[p, 0]
         f1 = fbase[p, 1]
         f2 = fbase[p, 2]
@@ -769,37 +859,78 @@ def integrate_particles(lo, hi, dt, particles, pairs, L, Fm, fbase, ke_p, u_p, v
         force[p, 0] = f0
         force[p, 1] = f1
         force[p, 2] = f2
-        im = dt / mass[p]
-        ke = 0.0
-        fv = (f0, f1, f2)
-        for a in range(3):
-            v_old = vel[p, a]
-            v_new = (v_old + fv[a] * im) * vdamp
-            vel[p, a] = v_new
-            vm = 0.5 * (v_old + v_new)
-            ke += 0.5 * mass[p] * vm * vm
-        if omega is not None:
-            t0 += torque[p, 0]
-            t1 += torque[p, 1]
-            t2 += torque[p, 2]
-            tv = (t0, t1, t2)
-            ii = dt / inertia[p]
-            for a in range(3):
-                torque[p, a] = tv[a]
-                w_old = omega[p, a]
-                w_new = (w_old + tv[a] * ii) * vdamp
-                omega[p, a] = w_new
-                wm = 0.5 * (w_old + w_new)
-                ke += 0.5 * inertia[p] * wm * wm
-        x0, x1, x2 = pos[p, 0], pos[p, 1], pos[p, 2]
-        u2 = 0.0
-        for a in range(3):
-            xa = pos[p, a] + (vel[p, a] + L[a, 0] * x0 + L[a, 1] * x1 + L[a, 2] * x2) * dt
-            pos[p, a] = xa
-            ua = xa - (Fm[a, 0] * pos_ref[p, 0] + Fm[a, 1] * pos_ref[p, 1] + Fm[a, 2] * pos_ref[p, 2])
-            u2 += ua * ua
-        ke_p[p] = ke
-        u_p[p] = u2
+        integrate_particle(p, dt, pos, vel, mass, inertia, f0, f1, f2, torque, t0, t1, t2, L, Fm, pos_ref, ke_p, u_p,
+                           vdamp, omega)
+
+
+@njit(cache=True, error_model="numpy")
+def integrate_particle(p, dt, pos, vel, mass, inertia, f0, f1, f2, torque, t0, t1, t2, L, Fm, pos_ref, ke_p, u_p,
+                       vdamp, omega):
+    """The leap-frog update of particle ``p`` under the total force ``f`` and the pair torque ``t``
+    (the wall torques in ``torque[p]`` are added here; ``torque[p]`` gets the total)."""
+    # written out per component: the same operations in the same order as a loop over the three
+    # components, but a loop indexing a tuple of the components kept them in memory (3x slower)
+    m = mass[p]
+    im = dt / m
+    vo0 = vel[p, 0]
+    vo1 = vel[p, 1]
+    vo2 = vel[p, 2]
+    v0 = (vo0 + f0 * im) * vdamp
+    v1 = (vo1 + f1 * im) * vdamp
+    v2 = (vo2 + f2 * im) * vdamp
+    vel[p, 0] = v0
+    vel[p, 1] = v1
+    vel[p, 2] = v2
+    # kinetic energy at the mid-step velocities
+    vm0 = 0.5 * (vo0 + v0)
+    vm1 = 0.5 * (vo1 + v1)
+    vm2 = 0.5 * (vo2 + v2)
+    ke = 0.5 * m * vm0 * vm0
+    ke += 0.5 * m * vm1 * vm1
+    ke += 0.5 * m * vm2 * vm2
+    if omega is not None:
+        t0 += torque[p, 0]
+        t1 += torque[p, 1]
+        t2 += torque[p, 2]
+        torque[p, 0] = t0
+        torque[p, 1] = t1
+        torque[p, 2] = t2
+        J = inertia[p]
+        ii = dt / J
+        wo0 = omega[p, 0]
+        wo1 = omega[p, 1]
+        wo2 = omega[p, 2]
+        w0 = (wo0 + t0 * ii) * vdamp
+        w1 = (wo1 + t1 * ii) * vdamp
+        w2 = (wo2 + t2 * ii) * vdamp
+        omega[p, 0] = w0
+        omega[p, 1] = w1
+        omega[p, 2] = w2
+        wm0 = 0.5 * (wo0 + w0)
+        wm1 = 0.5 * (wo1 + w1)
+        wm2 = 0.5 * (wo2 + w2)
+        ke += 0.5 * J * wm0 * wm0
+        ke += 0.5 * J * wm1 * wm1
+        ke += 0.5 * J * wm2 * wm2
+    # positions (fluctuating velocity plus the affine L x) and the non-affine displacement since
+    # the last neighbour-list build
+    x0 = pos[p, 0]
+    x1 = pos[p, 1]
+    x2 = pos[p, 2]
+    y0 = x0 + (v0 + L[0, 0] * x0 + L[0, 1] * x1 + L[0, 2] * x2) * dt
+    y1 = x1 + (v1 + L[1, 0] * x0 + L[1, 1] * x1 + L[1, 2] * x2) * dt
+    y2 = x2 + (v2 + L[2, 0] * x0 + L[2, 1] * x1 + L[2, 2] * x2) * dt
+    pos[p, 0] = y0
+    pos[p, 1] = y1
+    pos[p, 2] = y2
+    r0 = pos_ref[p, 0]
+    r1 = pos_ref[p, 1]
+    r2 = pos_ref[p, 2]
+    d0 = y0 - (Fm[0, 0] * r0 + Fm[0, 1] * r1 + Fm[0, 2] * r2)
+    d1 = y1 - (Fm[1, 0] * r0 + Fm[1, 1] * r1 + Fm[1, 2] * r2)
+    d2 = y2 - (Fm[2, 0] * r0 + Fm[2, 1] * r1 + Fm[2, 2] * r2)
+    ke_p[p] = ke
+    u_p[p] = (d0 * d0 + d1 * d1) + d2 * d2
 
 
 # ------------------------------------------------------------------------------------------------
@@ -815,7 +946,7 @@ def pair_pass(particles, cell, pairs, laws, dt, omega, ft):
     """:func:`kv_pairs` of every listed pair, in blocks of :data:`BLOCK` pairs on numba's threads."""
     n = pairs.pi.shape[0]
     for b in prange((n + BLOCK - 1) // BLOCK):
-        kv_pairs(b * BLOCK, min(n, (b + 1) * BLOCK), particles, cell, pairs, laws, dt, omega, ft)
+        kv_pairs(b * BLOCK, min(n, (b + 1) * BLOCK), particles, cell, pairs, laws, dt, omega, ft, None, None)
 
 
 @njit(cache=True, parallel=True)
@@ -823,7 +954,8 @@ def pair_pass_sinter(particles, cell, pairs, laws, sprm, dt, omega, ft):
     """:func:`sinter_pairs` of every listed pair, in blocks of :data:`BLOCK` pairs on numba's threads."""
     n = pairs.pi.shape[0]
     for b in prange((n + BLOCK - 1) // BLOCK):
-        sinter_pairs(b * BLOCK, min(n, (b + 1) * BLOCK), particles, cell, pairs, laws, sprm, dt, omega, ft)
+        sinter_pairs(b * BLOCK, min(n, (b + 1) * BLOCK), particles, cell, pairs, laws, sprm, dt, omega, ft, None,
+                     None)
 
 
 @njit(cache=True, parallel=True)
@@ -832,7 +964,7 @@ def gather_integrate(dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega
     n = particles.pos.shape[0]
     for b in prange((n + BLOCK - 1) // BLOCK):
         integrate_particles(b * BLOCK, min(n, (b + 1) * BLOCK), dt, particles, pairs, L, Fm, fbase, ke_p, u_p,
-                            vdamp, omega)
+                            vdamp, omega, None, None)
 
 
 @njit(cache=True)
@@ -887,8 +1019,11 @@ def advance(nsteps, t, dt, skin, ke_limit, vdamp, particles, cell, pairs, walls,
         ``None``: the pair and particle loops run as plain loops, and the variant compiles without
         numba's parallel passes (a process on one thread, such as a sweep's worker, compiles in
         about half the time); an array (:data:`PARALLEL`): they run on numba's threads
-        (:func:`pair_pass`, :func:`pair_pass_sinter`, :func:`gather_integrate`). Both give the same
-        bits. (numba prunes the untaken branch only for a ``None`` argument, hence this way round.)
+        (:func:`pair_pass`, :func:`pair_pass_sinter`, :func:`gather_integrate`). The plain loops add
+        each pair's force to its two particles as they go (:func:`scatter_pair`), the parallel ones
+        gather them per particle afterwards; both add the same terms in the same order and give the
+        same bits. (numba prunes the untaken branch only for a ``None`` argument, hence this way
+        round.)
 
     Returns
     -------
@@ -932,6 +1067,9 @@ def advance(nsteps, t, dt, skin, ke_limit, vdamp, particles, cell, pairs, walls,
     u_p = work[1]
     has_walls = wkind.shape[0] > 0
     fbase = force if has_walls else ext_force
+    # the plain loops add the pair forces and torques to the particles as they go (kv_pairs' acc,
+    # tacc); the parallel ones gather them afterwards (integrate_particles)
+    tacc = np.zeros((n, 3))
     for step in range(nsteps):
         measure = step == nsteps - 1
         for k in range(N_DIAG):
@@ -951,6 +1089,25 @@ def advance(nsteps, t, dt, skin, ke_limit, vdamp, particles, cell, pairs, walls,
         scale = 1.0 + thermal[TH_ALPHA] * (T - thermal[TH_T0])
         for p in range(n):
             radius[p] = radius0[p] * scale
+        # external and wall forces first: the particles' sums start from them (fbase)
+        if measure:
+            for a in range(3):
+                for b in range(3):
+                    S[a, b] = 0.0
+        if omega is not None:
+            for p in range(n):
+                for a in range(3):
+                    torque[p, a] = 0.0
+        if has_walls or parallel is None:
+            for p in range(n):
+                for a in range(3):
+                    force[p, a] = ext_force[p, a]
+        if has_walls:
+            wall_forces(particles, walls, laws, dt, measure, scratch, omega, wall_ft)
+        if parallel is None and omega is not None:
+            for p in range(n):
+                for a in range(3):
+                    tacc[p, a] = 0.0
         if sprm is not None:
             active = T >= sprm[SN.S_T_SWITCH]
             sprm[SN.S_ACTIVE] = 1.0 if active else 0.0
@@ -958,29 +1115,17 @@ def advance(nsteps, t, dt, skin, ke_limit, vdamp, particles, cell, pairs, walls,
             sprm[SN.S_DEFF] = effective_diffusivity(T, sprm[SN.S_D0_GB], sprm[SN.S_DH_R], sprm[SN.S_TIME_SCALING])
             sprm[SN.S_RDOT] = thermal[TH_ALPHA] * thermal[TH_RATE] / scale  # r'/r
             if parallel is None:
-                sinter_pairs(0, n_pairs, particles, cell, pairs, laws, sprm, dt, omega, ft)
+                sinter_pairs(0, n_pairs, particles, cell, pairs, laws, sprm, dt, omega, ft, force, tacc)
             else:
                 pair_pass_sinter(particles, cell, pairs, laws, sprm, dt, omega, ft)
             if active:
                 sprm[SN.S_SWITCHED] = 1.0
         elif parallel is None:
-            kv_pairs(0, n_pairs, particles, cell, pairs, laws, dt, omega, ft)
+            kv_pairs(0, n_pairs, particles, cell, pairs, laws, dt, omega, ft, force, tacc)
         else:
             pair_pass(particles, cell, pairs, laws, dt, omega, ft)
         if measure:
-            for a in range(3):
-                for b in range(3):
-                    S[a, b] = 0.0
             measure_pairs(particles, cell, pairs, laws, scratch, ft)
-        if omega is not None:
-            for p in range(n):
-                for a in range(3):
-                    torque[p, a] = 0.0
-        if has_walls:
-            for p in range(n):
-                for a in range(3):
-                    force[p, a] = ext_force[p, a]
-            wall_forces(particles, walls, laws, dt, measure, scratch, omega, wall_ft)
         # pressure-controlled wall
         if sw >= 0:
             p_meas = -(wforce[sw, 0] * wnrm[sw, 0] + wforce[sw, 1] * wnrm[sw, 1]
@@ -1004,7 +1149,7 @@ def advance(nsteps, t, dt, skin, ke_limit, vdamp, particles, cell, pairs, walls,
             diag[D_SERVO_P] = p_meas
             diag[D_SERVO_T] = p_tgt
         if parallel is None:
-            integrate_particles(0, n, dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega)
+            integrate_particles(0, n, dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega, force, tacc)
         else:
             gather_integrate(dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega)
         ke = 0.0

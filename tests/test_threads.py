@@ -133,3 +133,40 @@ def test_the_one_thread_variant_gives_the_bits_of_the_parallel_one(monkeypatch, 
     assert "none" in last and any(s.startswith("array") for s in last)
     for a, b in zip(out[0], out[1]):
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two numba threads")
+def test_the_one_thread_variant_gives_the_bits_of_the_parallel_one_with_walls(monkeypatch):
+    """The same with walls (a box of six plane walls pressed onto a packing, friction and rotation
+    on): the plain loops add the pair forces to the wall and external forces as they go, the
+    parallel ones gather them after the wall pass; both must add the same terms in the same order."""
+    import dem.simulation as S
+    from dem import kernels as K
+    from dem.material import get_material
+    from dem.scenes import periodic_packing
+    from dem.simulation import ContactModel, Simulation, Walls
+    monkeypatch.setattr(S.THREADS, "mode", "fixed")
+    pos, radii, H = periodic_packing(300, seed=5, distribution="uniform", r_min=8e-6, r_max=12e-6,
+                                     solid_fraction=0.64, relax_steps=300)
+    side = np.diag(H)
+    # walls pressed 0.2 um (2 % of a radius) into the outermost particles
+    lo = (pos - radii[:, None]).min(axis=0) + 0.2e-6
+    hi = (pos + radii[:, None]).max(axis=0) - 0.2e-6
+    walls = Walls.build([{"name": f"{a}{s}", "kind": "plane",
+                          "point": list(np.where(np.arange(3) == a, lo if s == "-" else hi, 0.5 * side)),
+                          "normal": list(np.where(np.arange(3) == a, 1.0 if s == "-" else -1.0, 0.0))}
+                         for a in range(3) for s in "-+"])
+    out = []
+    for th in (1, 2):
+        numba.set_num_threads(th)
+        sim = Simulation(pos, radii, get_material(), ContactModel("hertz"), H=H, periodic=[False] * 3, walls=walls,
+                         overlap_limit=None)
+        sim.ext_force[:, 2] = -1e-5  # an external force on every particle
+        sim.run(400)
+        out.append((sim.pos.copy(), sim.vel.copy(), sim.omega.copy(), sim.wforce.copy()))
+    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    # the walls carry load and the particles spin
+    assert sim.pi.shape[0] > 3 * K.BLOCK and sim.wforce[:, K.WF_NORMAL].sum() > 0.0
+    assert np.abs(sim.omega).max() > 0.0
+    for a, b in zip(out[0], out[1]):
+        np.testing.assert_array_equal(a, b)
