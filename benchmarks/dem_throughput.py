@@ -23,7 +23,7 @@ Timing: ours is the wall time of ``Simulation.run(steps)`` (numba compiled and t
 started by a warm-up run first; neighbour-list construction at set-up excluded), median of
 ``--repeats`` runs from the same state at rest; LAMMPS is the ``Loop time`` of ``run steps``
 (set-up excluded), median of ``--lammps-repeats``.  Threads: ``numba.set_num_threads`` for
-ours, ``mpirun -np`` ranks for LAMMPS (the Debian build has no threaded granular pair style).
+ours (the adaptive thread rule of ``dem.threads`` off: the count as asked), ``mpirun -np`` ranks for LAMMPS (the Debian build has no threaded granular pair style).
 ratio = ours / LAMMPS particle-steps per second (> 1: ours faster).
 
 Physics cross-check: our Love-Weber pressure -tr(sigma)/3 from the first force evaluation
@@ -194,6 +194,13 @@ def med(xs):
 # ------------------------------------------------------------------------------------------------
 def run_case(n, kind, phi, args, numba):
     pos, rad, box, pinfo = get_packing(n, kind, phi, mu=args.mu, damping_ratio=args.damping_ratio)
+    if args.order == "morton":
+        # both codes get the particles along a Morton curve (dem.packing.spatial_order), the order
+        # in which the engine's neighbours are near in memory; LAMMPS sorts its atoms spatially
+        # itself (atom_modify sort, on by default)
+        from dem.packing import spatial_order
+        o = spatial_order(pos, box)
+        pos, rad = pos[o], rad[o]
     crit = LR.critical_timestep(pos, rad, box)
     skin = 0.2 * float(rad.min()) if args.skin == "ours" else 0.2 * float(rad.max())
     dt = args.dt_factor * crit["dt_c"]
@@ -351,7 +358,8 @@ def write_outputs(rows, meta, stem):
          f"from rest, dt = {meta['dt_factor']} dt_c (LAMMPS' critical step of the stiffest contact), same "
          f"packing, dt and skin for both codes. mono: r = 10 um, phi = 0.64; poly: r ~ U(5, 15) um, "
          f"phi = {meta['poly_phi']} (0.64 is not jammed for this distribution). N = 20000 packings are "
-         f"2x2x2 tiles of 2500.  ",
+         f"2x2x2 tiles of 2500. Particle order given to both codes: "
+         f"{'along a Morton curve (dem.packing.spatial_order)' if meta.get('order') == 'morton' else 'as in the packing file'}.  ",
          f"Ours: median of {meta['repeats']} runs; LAMMPS: median of {meta['lammps_repeats']} (Loop time). "
          f"ratio = ours / LAMMPS particle-steps/s.  ",
          f"Load average at start {meta['load_start']}, at end {meta['load_end']}; busiest other "
@@ -479,6 +487,8 @@ def main(argv=None):
     ap.add_argument("--max-run-s", type=float, default=15.0, help="stop repeating a case after a run this long")
     ap.add_argument("--out", type=str, default=None, help="output stem (default benchmarks/out/dem_throughput)")
     ap.add_argument("--no-limit", action="store_true", help="skip the limit loop (benchmarks/dem_limit.py)")
+    ap.add_argument("--order", choices=["morton", "file"], default="morton",
+                    help="particle order given to both codes: along a Morton curve (default) or as in the packing file")
     args = ap.parse_args(argv)
     if args.n is None:
         args.n = [500] if args.quick else [2000, 20000]
@@ -493,12 +503,16 @@ def main(argv=None):
         return 1
     import numba
     from dem import kernels  # noqa: F401  (imports numba kernels before timing)
+    from dem.simulation import THREADS
+    # the thread count as asked: the adaptive rule (dem.threads) would read the interleaved LAMMPS
+    # runs, which use both cores just before each of ours, as a loaded host and run on one thread
+    THREADS.mode = "fixed"
     info = LR.lammps_info()
     t_start = time.perf_counter()
     meta = {"command": "python benchmarks/dem_throughput.py " + " ".join(sys.argv[1:] if argv is None else argv),
             "date": time.strftime("%Y-%m-%d %H:%M:%S"), "host": platform.node(), "cpus": os.cpu_count(),
             "numba": numba.__version__, "lammps_version": info["version"], "mu": args.mu,
-            "xi": args.damping_ratio, "dt_factor": args.dt_factor, "poly_phi": args.poly_phi,
+            "xi": args.damping_ratio, "dt_factor": args.dt_factor, "poly_phi": args.poly_phi, "order": args.order,
             "repeats": args.repeats, "lammps_repeats": args.lammps_repeats,
             "load_start": tuple(round(x, 2) for x in os.getloadavg()), "top_start": top_processes(), "notes": []}
     print(f"numba {numba.__version__}, LAMMPS {info['version']}, load {meta['load_start']}, "

@@ -199,3 +199,27 @@ def cube_for_fraction(radii, fraction):
 
 __all__ = ["sample_radii", "random_loose_box", "random_loose_cylinder", "solid_fraction",
            "height_for_fraction", "cube_for_fraction", "mean_diameter"]
+
+
+def spatial_order(positions, lengths, origin=(0.0, 0.0, 0.0), bits=10):
+    """A permutation of the particles along a Morton (Z-order) curve through the box.
+
+    Neighbours in space become neighbours in memory: the pair loops then find the data of both
+    particles of a pair in cache (LAMMPS sorts its atoms spatially for the same reason). The box
+    ``origin + [0, lengths)`` is cut into ``2**bits`` cells per axis (positions outside are wrapped
+    in); the cells are visited in the order of their interleaved coordinate bits, the particles of a
+    cell in their given order. Use it on a packing's positions and radii alike
+    (``pos[order], radii[order]``); it changes the labels only, not the packing.
+
+    Returns
+    -------
+    numpy.ndarray
+        The permutation (int).
+    """
+    x = (np.asarray(positions, dtype=float) - np.asarray(origin, dtype=float)) / np.asarray(lengths, dtype=float)
+    cells = np.floor(x * (1 << bits)).astype(np.int64) % (1 << bits)
+    key = np.zeros(len(x), dtype=np.int64)
+    for b in range(bits):
+        for a in range(3):
+            key |= ((cells[:, a] >> b) & 1) << (3 * b + a)
+    return np.argsort(key, kind="stable")

@@ -383,10 +383,12 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
             if lim is None:
                 lim = 1e3 * max(self.diag[K.D_KE] + self.diag[K.D_EEL], 0.5 * M * 1.0)
             # the thread count from the host's idle cores (dem.threads; the result does not depend on
-            # it); a process asked to run on one thread takes the kernel's serial variant, which
-            # compiles in about half the time (the same bits)
-            parallel = None if numba.get_num_threads() == 1 else K.PARALLEL
-            k, t, code = THREADS.call(K.advance, chunk, self.t, self.dt, self.skin, lim,
+            # it); a call on one thread takes the kernel's plain-loop variant (the same bits): it
+            # compiles in about half the time, and on one thread it is faster than the parallel one
+            # (its pairs add their forces to the particles as they go)
+            threads = THREADS.choose(numba.get_num_threads())
+            parallel = None if threads == 1 else K.PARALLEL
+            k, t, code = THREADS.call_on(threads, K.advance, chunk, self.t, self.dt, self.skin, lim,
                                       math.exp(-self.background_damping * self.dt), *self.kernel_state(),
                                       omega, ft, wall_ft, self.sprm, parallel)
             self.t = t

@@ -20,7 +20,9 @@ so a process asks for a core only when at least half of it is idle. The requeste
 bound and is restored after the call; with one thread requested nothing is read. The kernels'
 results do not depend on the thread count (per-contact forces gathered per particle in a fixed
 order; ``tests/test_dem_periodic.py::test_same_result_on_one_and_two_threads``), so the choice
-changes the speed only, never the trajectory.
+changes the speed only, never the trajectory. A call on one thread, chosen or requested, runs the
+kernel's plain-loop variant (``dem.kernels.advance(..., parallel=None)``), which is faster on one
+thread than the parallel one.
 
 ``MULTISINTER_THREADS=fixed`` in the environment turns the rule off (numba's count is used as is);
 the default is ``adaptive``. ``benchmarks/threads_loaded.py`` measures both on an idle and a loaded
@@ -114,8 +116,13 @@ class ThreadPolicy:
 
     def call(self, fn, *args):
         """``fn(*args)`` on the chosen number of threads, the requested count restored after it."""
+        return self.call_on(self.choose(numba.get_num_threads()), fn, *args)
+
+    @staticmethod
+    def call_on(n, fn, *args):
+        """``fn(*args)`` on ``n`` threads (a count from :meth:`choose`), the requested count restored
+        after it."""
         requested = numba.get_num_threads()
-        n = self.choose(requested)
         if n == requested:
             return fn(*args)
         numba.set_num_threads(n)
