@@ -98,8 +98,8 @@ def has_affine_rate(L):
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def kv_pairs(lo, hi, particles, cell, pairs, laws, dt, omega, ft, acc, tacc):
-    """Kelvin-Voigt contact forces (SPEC 3.1) of the listed pairs ``lo .. hi - 1`` (each pair writes
-    only its own slots, so any split of the pairs gives the same bits).
+    """Kelvin-Voigt contact forces (SPEC 3.1) of the listed pairs ``lo .. hi - 1`` (without ``acc``
+    each pair writes only its own slots, so any split of the pairs gives the same bits).
 
     Parameters
     ----------
@@ -170,10 +170,10 @@ def kv_pairs(lo, hi, particles, cell, pairs, laws, dt, omega, ft, acc, tacc):
         v0 = vel[j, 0] - vel[i, 0]
         v1 = vel[j, 1] - vel[i, 1]
         v2 = vel[j, 2] - vel[i, 2]
-        if affine:
-            v0 += L[0, 0] * l0 + L[0, 1] * l1 + L[0, 2] * l2
-            v1 += L[1, 0] * l0 + L[1, 1] * l1 + L[1, 2] * l2
-            v2 += L[2, 0] * l0 + L[2, 1] * l1 + L[2, 2] * l2
+        if affine:  # (summed left to right, as before the skip)
+            v0 = v0 + L[0, 0] * l0 + L[0, 1] * l1 + L[0, 2] * l2
+            v1 = v1 + L[1, 0] * l0 + L[1, 1] * l1 + L[1, 2] * l2
+            v2 = v2 + L[2, 0] * l0 + L[2, 1] * l1 + L[2, 2] * l2
         ri_c = radius[i] - 0.5 * delta
         rj_c = radius[j] - 0.5 * delta
         if omega is not None:
@@ -342,10 +342,10 @@ def sinter_pairs(lo, hi, particles, cell, pairs, laws, sprm, dt, omega, ft, acc,
         v0 = vel[j, 0] - vel[i, 0]
         v1 = vel[j, 1] - vel[i, 1]
         v2 = vel[j, 2] - vel[i, 2]
-        if affine:
-            v0 += L[0, 0] * l0 + L[0, 1] * l1 + L[0, 2] * l2
-            v1 += L[1, 0] * l0 + L[1, 1] * l1 + L[1, 2] * l2
-            v2 += L[2, 0] * l0 + L[2, 1] * l1 + L[2, 2] * l2
+        if affine:  # (summed left to right, as before the skip)
+            v0 = v0 + L[0, 0] * l0 + L[0, 1] * l1 + L[0, 2] * l2
+            v1 = v1 + L[1, 0] * l0 + L[1, 1] * l1 + L[1, 2] * l2
+            v2 = v2 + L[2, 0] * l0 + L[2, 1] * l1 + L[2, 2] * l2
         ri_c = radius[i] - 0.5 * delta
         rj_c = radius[j] - 0.5 * delta
         if omega is not None:
