@@ -40,7 +40,10 @@ per-particle mass scaling; and the 1751 loose packing):
 The errors of the individual spheres (relative volume error, rms over grid offsets, about
 ``0.1 (h / r)^2``: 6e-3 at ``r / h = 4``, 2e-3 at 8) are of either sign and average out, so the
 error of the fraction is about ``0.1 f (h / r)^2 / sqrt(N)``: a few 1e-5 for these dies, but a few
-1e-3 for a handful of spheres at ``r / h = 4`` (give a finer ``spacing`` there).
+1e-3 for a handful of spheres at ``r / h = 4`` (give a finer ``spacing`` there). From record to record
+of one run it varies more than the table suggests: the 40 records of the 300-particle die of
+``tests/test_dem_hot_pressing.py`` lay within -1.1e-4 .. +1.1e-4 of the pairwise bound while that
+bound is tight (loading and heating, no triple overlaps).
 """
 from __future__ import annotations
 

@@ -57,9 +57,14 @@ def test_density_flat_without_sintering_and_rising_in_the_hold(run):
     assert lens[stage == "loading"][-1] < 1e-3
     assert lens[-1] > 5e-3
     # the exact union of the spheres lies between the pairwise-corrected bound (Bonferroni) and the sum
-    # of the volumes, within the grid's error (a few 1e-5, dem.measures); the pairwise bound misses
-    # only the triple overlaps, under 1 % of the volume at these densities (0.3-0.4 % measured at 0.97)
-    assert np.all(sf <= un + 1e-4) and np.all(un <= rd + 1e-4) and np.all(un <= 1.0)
+    # of the volumes, within the grid's error (dem.measures); the pairwise bound misses only the triple
+    # overlaps, under 1 % of the volume at these densities (0.3-0.4 % measured at 0.97). The grid's
+    # error is of either sign from record to record: while the bound is tight (loading, heating) the
+    # sampled union of this die's 40 records lay within -1.1e-4 .. +1.1e-4 of it (measured on the
+    # trajectory that a last-bit change of the friction law gave; the former margin of 1e-4 had
+    # passed on the one before), so the margin is 3e-4, three times the largest seen
+    grid = 3e-4
+    assert np.all(sf <= un + grid) and np.all(un <= rd + grid) and np.all(un <= 1.0)
     assert np.all(un - sf < 0.01)
     # the wall layer (within a diameter of the die wall and the punches) is looser than the core
     core = ds.core_union_solid_fraction.values

@@ -127,17 +127,22 @@ def test_adaptive_uses_the_table_inside_its_range_and_the_rve_outside(spec, star
     from workflows.fe2 import probe_task
 
     s0, op0 = start
-    # trusted up to 0.0014 above the fill density (the gap one step of the fast cluster crosses
-    # and the slow one does not: 0.6501 -> 0.6515 on the packing this test was written on), so
-    # that the test follows the packing instead of one packing's numbers
-    rho_fill = spec.build(s0).relative_density
-    trusted = rho_fill + 0.0014
     c = operating_coefficients(probe_task(spec, s0, T, abs(np.trace(op0["strain_rate"]))), op0)
     tab = xr.Dataset({k: (("relative_density", "temperature"), np.full((2, 2), v))
                       for k, v in zip(("shear_viscosity", "bulk_viscosity", "sintering_stress"), c)},
                      coords={"relative_density": [0.64, 0.70], "temperature": [T - 100, T]})
     sched = ProcessSchedule((Stage("sintering", 0.4, T, T, P, P),))
-    ds = run_fe2(spec, sched, DieConfig(nr=2, nz=1, wall_friction=0.3), initial=start, n_clusters=2,
+    cfg = DieConfig(nr=2, nz=1, wall_friction=0.3)
+    # the trusted limit between the two clusters' densities after the first step, from a first
+    # step with every point on the table (no RVE called: the same step as the run's own first one),
+    # so that the test follows the packing instead of one packing's numbers
+    pilot = run_fe2(spec, sched, cfg, initial=start, n_clusters=2, table=TableMaterial(tab),
+                    trusted_density=(0.5, 0.99), max_steps=1, presinter=PRE)
+    assert pilot["points_on_table"].values[0] == pilot.sizes["cell"] * pilot.sizes["quadrature_point"]
+    fast, slow = pilot["cluster_relative_density"].values[1]
+    assert fast > slow > spec.build(s0).relative_density
+    trusted = 0.5 * (fast + slow)
+    ds = run_fe2(spec, sched, cfg, initial=start, n_clusters=2,
                  table=TableMaterial(tab), trusted_density=(0.5, trusted), max_steps=2, presinter=PRE)
     nq = ds.sizes["cell"] * ds.sizes["quadrature_point"]
     on_tab = ds["points_on_table"].values

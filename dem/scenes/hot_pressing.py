@@ -371,8 +371,10 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
             if mass_conservation:
                 mc_step(sim, n_dt)
             t_phys = t_phys + s_c * n_dt
-            if abs(t_phys - t_stage_end) < 1e-6 * (t_stage_end - b[k]):
-                # the step adapted inside the chunk (a rebuild): snap to the stage end, temperature with it
+            if abs(t_phys - t_stage_end) < max(1e-6 * (t_stage_end - b[k]), s_c * max(dt, sim.dt)):
+                # the step adapted inside the chunk (a rebuild): the chunk ends within a step of the
+                # stage end; snap to it, temperature with it (else the next stage would start from a
+                # record past its start taken at this stage's temperature)
                 t_phys = t_stage_end
                 sim.set_temperature(float(schedule.temperature(t_phys)), rate=T_rate * s_c)
             hh, V, top, bot, wall = _die_state(sim, float(sim.walls.radius[2]))
