@@ -381,7 +381,8 @@ def write_outputs(rows, meta, stem):
               "the start (no neighbour search, no rebuilds), the same law, forces added as each pair is computed, "
               "then the leap-frog; nothing else (no energies, no rebuild tracking, no stress, no step control). "
               "Timed in the same invocation, interleaved with the engine's runs. check: the largest position "
-              "difference from the engine's run of the same steps over the smallest radius.", "",
+              "difference from the engine's run of the same steps over the smallest radius (order 1 where the "
+              "engine rebuilt its list: the limit misses the contacts that formed since).", "",
               "| case | N | limit p-steps/s | ours p-steps/s | LAMMPS p-steps/s | limit / LAMMPS | ours / LAMMPS "
               "| ours / limit | check |",
               "|---|---|---|---|---|---|---|---|---|"]
