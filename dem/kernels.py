@@ -8,9 +8,11 @@ specialised at compile time by passing ``None``: ``ft=None`` (and ``wall_ft=None
 no tangential/friction path, ``omega=None`` no rotation. numba prunes the dead branches for a
 ``None`` argument, so a frictionless scene runs a kernel without friction code. The same way
 ``advance(..., parallel=None)`` compiles a variant whose pair and particle loops are plain loops
-(for processes on one thread, such as the workers of a sweep: numba's parallel passes took about
-half of the compilation time), ``parallel=PARALLEL`` one whose loops run in blocks on numba's
-threads.
+(for calls on one thread, such as the workers of a sweep: numba's parallel passes took about
+half of the compilation time; its pairs add their forces to the particles as they go), and
+``parallel=PARALLEL`` one whose loops run in blocks on numba's threads (the pairs store their
+forces, which a second pass gathers per particle). Both add the same terms in the same order and
+give the same bits.
 
 Conventions: ``l = x_j - x_i`` (minimum image), ``n = l/|l|``; the force ``F`` is the force on
 ``j`` (on the wall, for wall contacts), ``-F`` acts on ``i``. The Love-Weber sum
