@@ -2,8 +2,8 @@
 
 ``limit_steps`` is a hand-written loop over a fixed list of pairs (the engine's Verlet list at the
 start of the run: no neighbour search, no rebuilds) with the Hertz normal law, the tangent
-dashpot and the incremental Mindlin spring with the Coulomb cap (``dem.contact_laws``, Eqs. 5-12
-of the paper), the forces and torques added to the particles as each pair is computed, then the
+dashpot and the incremental Mindlin spring with the Coulomb cap (Eqs. 5-12 of the paper; the
+Mindlin update is ``dem.contact_laws.mindlin_tangential_update`` itself), the forces and torques added to the particles as each pair is computed, then the
 leap-frog update. Nothing else: no kinetic energy, no displacement tracking for a rebuild, no
 cell deformation, no walls, no temperature, no stress, no stability estimate, no Python between
 steps. ``benchmarks/dem_throughput.py`` reports it beside the engine and LAMMPS, as the issue's
@@ -21,6 +21,8 @@ import time
 
 import numpy as np
 from numba import njit
+
+from dem.contact_laws import mindlin_tangential_update
 
 
 @njit(cache=True, error_model="numpy")
@@ -75,32 +77,10 @@ def limit_steps(nsteps, dt, pos, vel, omega, force, torque, radius, mass, inerti
             N = (4.0 / 3.0) * E_star * s * delta - 2.0 * xi * math.sqrt(m_eff * kn) * vn
             if N < 0.0:
                 N = 0.0
-            # Mindlin: rotate into the tangent plane keeping the magnitude, add k_t v_t dt, cap
-            f0 = ft[c, 0]
-            f1 = ft[c, 1]
-            f2 = ft[c, 2]
-            fn = f0 * n0 + f1 * n1 + f2 * n2
-            old2 = f0 * f0 + f1 * f1 + f2 * f2
-            f0 -= fn * n0
-            f1 -= fn * n1
-            f2 -= fn * n2
-            new2 = f0 * f0 + f1 * f1 + f2 * f2
-            if new2 > 0.0:
-                g = math.sqrt(old2 / new2)
-                f0 *= g
-                f1 *= g
-                f2 *= g
-            kdt = 8.0 * G_star * s * dt
-            f0 -= kdt * (v0 - vn * n0)
-            f1 -= kdt * (v1 - vn * n1)
-            f2 -= kdt * (v2 - vn * n2)
-            mag2 = f0 * f0 + f1 * f1 + f2 * f2
-            cap = mu * N
-            if mag2 > cap * cap:
-                g = cap / math.sqrt(mag2)
-                f0 *= g
-                f1 *= g
-                f2 *= g
+            # Mindlin: rotate into the tangent plane keeping the magnitude, add k_t v_t dt, cap (the
+            # engine's law function; LLVM inlines it)
+            f0, f1, f2, _ = mindlin_tangential_update(ft[c, 0], ft[c, 1], ft[c, 2], n0, n1, n2, v0 - vn * n0,
+                                                      v1 - vn * n1, v2 - vn * n2, 8.0 * G_star * s, dt, mu, N)
             ft[c, 0] = f0
             ft[c, 1] = f1
             ft[c, 2] = f2

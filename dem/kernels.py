@@ -866,30 +866,37 @@ def integrate_particles(lo, hi, dt, particles, pairs, L, Fm, fbase, ke_p, u_p, v
 
 
 @njit(cache=True, error_model="numpy")
+def kick(x, p, f0, f1, f2, c, vdamp, m):
+    """The leap-frog kick ``x[p] <- (x[p] + c f) vdamp`` of a velocity (``c = dt / m``) or a spin
+    (``c = dt / J``); returns the new components and ``1/2 m |x_mid|^2`` at the mid-step value.
+
+    Written out per component: a loop over a tuple of the three components kept them in memory
+    (the update took 3x as long)."""
+    o0 = x[p, 0]
+    o1 = x[p, 1]
+    o2 = x[p, 2]
+    n0 = (o0 + f0 * c) * vdamp
+    n1 = (o1 + f1 * c) * vdamp
+    n2 = (o2 + f2 * c) * vdamp
+    x[p, 0] = n0
+    x[p, 1] = n1
+    x[p, 2] = n2
+    h0 = 0.5 * (o0 + n0)
+    h1 = 0.5 * (o1 + n1)
+    h2 = 0.5 * (o2 + n2)
+    e = 0.5 * m * h0 * h0
+    e += 0.5 * m * h1 * h1
+    e += 0.5 * m * h2 * h2
+    return n0, n1, n2, e
+
+
+@njit(cache=True, error_model="numpy")
 def integrate_particle(p, dt, pos, vel, mass, inertia, f0, f1, f2, torque, t0, t1, t2, L, Fm, pos_ref, ke_p, u_p,
                        vdamp, omega):
     """The leap-frog update of particle ``p`` under the total force ``f`` and the pair torque ``t``
     (the wall torques in ``torque[p]`` are added here; ``torque[p]`` gets the total)."""
-    # written out per component: the same operations in the same order as a loop over the three
-    # components, but a loop indexing a tuple of the components kept them in memory (3x slower)
     m = mass[p]
-    im = dt / m
-    vo0 = vel[p, 0]
-    vo1 = vel[p, 1]
-    vo2 = vel[p, 2]
-    v0 = (vo0 + f0 * im) * vdamp
-    v1 = (vo1 + f1 * im) * vdamp
-    v2 = (vo2 + f2 * im) * vdamp
-    vel[p, 0] = v0
-    vel[p, 1] = v1
-    vel[p, 2] = v2
-    # kinetic energy at the mid-step velocities
-    vm0 = 0.5 * (vo0 + v0)
-    vm1 = 0.5 * (vo1 + v1)
-    vm2 = 0.5 * (vo2 + v2)
-    ke = 0.5 * m * vm0 * vm0
-    ke += 0.5 * m * vm1 * vm1
-    ke += 0.5 * m * vm2 * vm2
+    v0, v1, v2, ke = kick(vel, p, f0, f1, f2, dt / m, vdamp, m)
     if omega is not None:
         t0 += torque[p, 0]
         t1 += torque[p, 1]
@@ -898,22 +905,8 @@ def integrate_particle(p, dt, pos, vel, mass, inertia, f0, f1, f2, torque, t0, t
         torque[p, 1] = t1
         torque[p, 2] = t2
         J = inertia[p]
-        ii = dt / J
-        wo0 = omega[p, 0]
-        wo1 = omega[p, 1]
-        wo2 = omega[p, 2]
-        w0 = (wo0 + t0 * ii) * vdamp
-        w1 = (wo1 + t1 * ii) * vdamp
-        w2 = (wo2 + t2 * ii) * vdamp
-        omega[p, 0] = w0
-        omega[p, 1] = w1
-        omega[p, 2] = w2
-        wm0 = 0.5 * (wo0 + w0)
-        wm1 = 0.5 * (wo1 + w1)
-        wm2 = 0.5 * (wo2 + w2)
-        ke += 0.5 * J * wm0 * wm0
-        ke += 0.5 * J * wm1 * wm1
-        ke += 0.5 * J * wm2 * wm2
+        _, _, _, ke_rot = kick(omega, p, t0, t1, t2, dt / J, vdamp, J)
+        ke += ke_rot
     # positions (fluctuating velocity plus the affine L x) and the non-affine displacement since
     # the last neighbour-list build
     x0 = pos[p, 0]
