@@ -5,7 +5,7 @@ parallel loops.
 ``Simulation.run`` takes when numba runs on one thread) and a block-parallel one
 (``parallel=PARALLEL``); both give the same bits. This script times both on the same scene in the
 same process, interleaved (so that the drift of a shared host's speed cancels), the parallel variant
-run on one numba thread (``Simulation.run`` is made to believe that two were requested)::
+run on one numba thread (``Simulation.run``'s thread choice is replaced by the variant's)::
 
     python benchmarks/kernel_variants.py [--kinds friction sintering] [--repeats 6] [--steps 400]
 
@@ -23,13 +23,19 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
-class _Requested:
-    """Stands in for ``numba`` inside ``dem.simulation``: the thread count ``Simulation.run`` sees."""
+class _Variant:
+    """Stands in for ``dem.simulation.THREADS``: ``Simulation.run`` takes the plain loops when it
+    chooses one thread and the parallel ones otherwise; here the choice is ``n`` and every call runs
+    on numba's one thread."""
     n = 1
 
     @classmethod
-    def get_num_threads(cls):
+    def choose(cls, requested):
         return cls.n
+
+    @staticmethod
+    def call_on(n, fn, *args):
+        return fn(*args)
 
 
 def main(argv=None):
@@ -43,17 +49,17 @@ def main(argv=None):
     import dem.simulation as S
     from advance_throughput import fcc_scene
     numba.set_num_threads(1)
-    S.numba = _Requested  # the variant follows _Requested.n; numba itself runs one thread
+    S.THREADS = _Variant  # the variant follows _Variant.n; numba itself runs one thread
     variants = {"plain loops": 1, "parallel, one thread": 2}
     for kind in a.kinds:
         sim = fcc_scene(kind)
         for n in variants.values():  # compile (or load) both
-            _Requested.n = n
+            _Variant.n = n
             sim.run(200)
         res = {v: [] for v in variants}
         for rep in range(a.repeats):
             for v in (list(variants) if rep % 2 == 0 else list(variants)[::-1]):
-                _Requested.n = variants[v]
+                _Variant.n = variants[v]
                 c0 = time.process_time()
                 sim.run(a.steps)
                 res[v].append(a.steps / (time.process_time() - c0))
