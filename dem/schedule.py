@@ -150,6 +150,29 @@ class ProcessSchedule:
                 return float(b[k] + s.duration * (T - s.T_start) / (s.T_end - s.T_start))
         return None
 
+    def window_at_or_above(self, T: float) -> tuple[float, float] | None:
+        """``(t_on, t_off)``: the first and the last time [s] at which the temperature is at or
+        above ``T`` [K] (``None`` if never), checked to be one window (the temperature does not
+        fall below ``T`` between them; ``ValueError`` otherwise)."""
+        t_on = self.first_time_at_temperature(T)
+        if t_on is None:
+            return None
+        b = self.boundaries
+        t_off = float(b[-1])
+        for k in range(len(self.stages) - 1, -1, -1):
+            s = self.stages[k]
+            if max(s.T_start, s.T_end) < T:
+                t_off = float(b[k])
+                continue
+            if s.T_end < T:  # falls through T in this stage
+                t_off = float(b[k] + s.duration * (T - s.T_start) / (s.T_end - s.T_start))
+            break
+        ts = np.concatenate([b[(b > t_on) & (b < t_off)], [0.5 * (t_on + t_off)]])
+        if np.any(self.temperature(ts) < T - 1e-9 * max(abs(T), 1.0)):
+            raise ValueError(f"the schedule's temperature falls below {T:.2f} K between {t_on:g} and {t_off:g} s: "
+                             "more than one window at or above it")
+        return float(t_on), float(t_off)
+
     def scaled(self, time_scaling: float) -> "ProcessSchedule":
         """The same schedule with every duration divided by ``time_scaling`` (SPEC 4)."""
         if not np.isfinite(time_scaling) or time_scaling <= 0:

@@ -466,14 +466,26 @@ class DieModel:
         return exc_type(f"t = {t:.9g} s{stage}: {message}", time=t, last_good_path=written)
 
     # -- the run ------------------------------------------------------------------------------
-    def run(self):
-        """Integrate the whole schedule.
+    def run(self, t_start: float | None = None, t_stop: float | None = None, X0=None):
+        """Integrate the schedule, or the part ``[t_start, t_stop]`` of it.
+
+        Parameters
+        ----------
+        t_start, t_stop : float, optional
+            Where to start and stop [s] (default: the schedule's start and end). Steps are sized
+            as in the whole run (fractions of the whole stage), the last one of a part clipped to
+            ``t_stop``, so a run in parts takes the whole run's steps up to the cut. A part may
+            not start inside a stage of ``config.compaction_stages`` (the integrated stress is
+            not an input).
+        X0 : numpy.ndarray, optional
+            Node positions (2, n_nodes) [m] at ``t_start`` (default: the mesh's).
 
         Returns
         -------
         xarray.Dataset
-            The records as :func:`fem.output.to_dataset` lays them out. A failure raises a
-            :class:`fem.errors.FEMError` after writing the last good state.
+            The records as :func:`fem.output.to_dataset` lays them out (those of this part only,
+            the first one at ``t_start``). A failure raises a :class:`fem.errors.FEMError` after
+            writing the last good state.
         """
         from .output import to_dataset
 
@@ -481,18 +493,31 @@ class DieModel:
         tab = TABLEAUS[cfg.method]
         b = np.asarray(self.schedule.boundaries, dtype=float)
         names = [self.schedule.stage_name(0.5 * (b[k] + b[k + 1])) for k in range(len(b) - 1)]
-        t = float(b[0])
-        X = self.mesh0.doflocs.copy()
+        t = float(b[0]) if t_start is None else float(t_start)
+        t_stop = float(b[-1]) if t_stop is None else float(t_stop)
+        if not (b[0] <= t < t_stop <= b[-1]):
+            raise ValueError(f"DieModel.run: need {b[0]:g} <= t_start < t_stop <= {b[-1]:g} s, got {t!r}, {t_stop!r}")
+        k_first = int(self.schedule.stage_index(t))
+        if t > b[k_first] and names[k_first] in cfg.compaction_stages:
+            raise ValueError(f"DieModel.run: t_start = {t:g} s lies inside the compaction stage {names[k_first]!r} "
+                             "(its integrated stress is not an input): start at a stage boundary or in a viscous stage")
+        X = self.mesh0.doflocs.copy() if X0 is None else np.array(X0, dtype=float)
+        if X.shape != self.mesh0.doflocs.shape:
+            raise ValueError(f"DieModel.run: X0 must have shape {self.mesh0.doflocs.shape}, got {X.shape}")
         S = np.zeros((4,) + self.mass_q.shape)
         W = np.zeros(self.dofs.n)
         self.records = []
         self.wall_time = 0.0
-        t_start = _time.perf_counter()
-        self.record(self._safe_eval(t, X, S, COMPACTION if names[0] in cfg.compaction_stages else VISCOUS, 0), 0, 0.0)
-        for k in range(len(b) - 1):
+        t_wall = _time.perf_counter()
+        self.record(self._safe_eval(t, X, S, COMPACTION if names[k_first] in cfg.compaction_stages else VISCOUS,
+                                    k_first), k_first, 0.0)
+        for k in range(k_first, len(b) - 1):
+            if b[k] >= t_stop:
+                break
             regime = COMPACTION if names[k] in cfg.compaction_stages else VISCOUS
             t0, t1 = float(b[k]), float(b[k + 1])
             dur = t1 - t0
+            t1 = min(t1, t_stop)
             if regime == COMPACTION:  # stress state starts from the last recorded stress
                 S = self._last_sigma if hasattr(self, "_last_sigma") else S
                 W = self._last_W if hasattr(self, "_last_W") else W
@@ -551,7 +576,7 @@ class DieModel:
                     h *= fac
             self._last_sigma = k1["sigma"]
             self._last_W = k1["W"]
-        self.wall_time = _time.perf_counter() - t_start
+        self.wall_time = _time.perf_counter() - t_wall
         return to_dataset(self)
 
     def _safe_eval(self, t, X, S, regime, k, W=None):

@@ -45,11 +45,14 @@ from .output import to_dataset
 
 __all__ = ["FE2Error", "MicroModel", "cluster_1d", "operating_coefficients", "coupling_residual",
            "StepCoefficients", "check_coupling_options", "coupled_model", "FE2State",
-           "FE2Coupling", "coupling_dataset"]
+           "FE2Coupling", "coupling_dataset", "outside_diagnostics", "DT_MAX"]
 
 
 class FE2Error(ValueError):
     """Bad input to FE^2 (names the offending key and value)."""
+
+
+DT_MAX = 10.0  # K: the largest temperature change of one coupled step (the temperature is the step start's)
 
 
 class MicroModel(Protocol):
@@ -218,9 +221,11 @@ def _whole(v) -> bool:
 
 
 def check_coupling_options(schedule, config: DieConfig, *, n_clusters=1, strain_step=0.005, dt_max=None,
-                           iterations=4, tolerance=0.05, table=None, trusted_density=None) -> None:
+                           iterations=4, tolerance=0.05, table=None, trusted_density=None, dT_max=DT_MAX,
+                           window=None) -> None:
     """Raise :class:`FE2Error` naming the first bad option of :class:`FE2Coupling` (arguments as
-    there); ``schedule`` must have no stage in ``config.compaction_stages``."""
+    there); no stage of ``schedule`` that overlaps ``window`` (``(t_start, t_stop)`` [s], default
+    the whole schedule) may be in ``config.compaction_stages``."""
     if not _whole(n_clusters) or n_clusters < 1:
         raise FE2Error(f"n_clusters must be a whole number >= 1, got {n_clusters!r}")
     if not (np.isfinite(strain_step) and 0 < strain_step <= 0.05):
@@ -231,7 +236,11 @@ def check_coupling_options(schedule, config: DieConfig, *, n_clusters=1, strain_
         raise FE2Error(f"tolerance must be > 0 (a fraction of the punch pressure), got {tolerance!r}")
     if dt_max is not None and not (np.isfinite(dt_max) and dt_max > 0):
         raise FE2Error(f"dt_max must be > 0 s, got {dt_max!r}")
-    bad = [n for n in schedule.names if n in config.compaction_stages]
+    if not (np.isfinite(dT_max) and dT_max > 0):
+        raise FE2Error(f"dT_max must be > 0 K, got {dT_max!r}")
+    b = np.asarray(schedule.boundaries, float)
+    lo, hi = (b[0], b[-1]) if window is None else window
+    bad = [n for n, t0, t1 in zip(schedule.names, b[:-1], b[1:]) if n in config.compaction_stages and t1 > lo and t0 < hi]
     if bad:
         raise FE2Error(f"schedule stages {bad} are compaction stages of the die model; FE^2 runs viscous stages only "
                        f"(give a schedule that starts at the sintering temperature, or set DieConfig.compaction_stages=())")
@@ -298,14 +307,29 @@ class FE2Coupling:
         outside call their micro model.
     trusted_density : tuple of float, optional
         ``(lo, hi)`` relative densities that narrow the table's density range.
+    dT_max : float
+        Largest temperature change of a step [K] (the step's temperature is that of its start,
+        and no step crosses a stage boundary).
+    t_start, t_stop : float, optional
+        The part of the schedule the coupling runs [s] (default: all of it).
+    shape : material point, optional
+        Its density dependence carries a cluster's coefficients to each of its points: ``G`` and
+        ``K`` times ``shape``'s ratio between the point's density and the cluster's, ``sigma_s``
+        plus the difference (default: every point of a cluster takes the cluster's coefficients).
+        Over a long run the points of a cluster drift apart in density; without it a dense point
+        keeps the cluster's viscosities and can be driven past full density.
     """
 
     def __init__(self, model: DieModel, micro: MicroModel, schedule, *, strain_step: float, dt_max: float,
-                 iterations: int, tolerance: float, max_steps: int, table=None, trusted_density=None):
+                 iterations: int, tolerance: float, max_steps: int, table=None, trusted_density=None,
+                 dT_max: float = DT_MAX, t_start: float | None = None, t_stop: float | None = None, shape=None):
         self.model, self.micro, self.schedule, self.table = model, micro, schedule, table
+        self.shape, self._spread = shape, None
         self.strain_step, self.dt_max, self.iterations = strain_step, dt_max, iterations
-        self.tolerance, self.max_steps = tolerance, max_steps
-        self.t_end = float(np.asarray(schedule.boundaries, float)[-1])
+        self.tolerance, self.max_steps, self.dT_max = tolerance, max_steps, float(dT_max)
+        b = np.asarray(schedule.boundaries, float)
+        self.t_begin = float(b[0] if t_start is None else t_start)
+        self.t_end = float(b[-1] if t_stop is None else t_stop)
         if table is not None:
             lo, hi = table.density_range
             if trusted_density is not None:
@@ -337,18 +361,31 @@ class FE2Coupling:
         -------
         FE2State
         """
-        model = self.model
-        X = model.mesh0.doflocs.copy()
-        t = float(np.asarray(self.schedule.boundaries, float)[0])
-        dV = model.point_volumes(X)
-        T0 = float(self.schedule.temperature(0.0))
+        X = self.model.mesh0.doflocs.copy()
+        t = self.t_begin
+        T0 = float(self.schedule.temperature(t))
         c0 = self.micro.probe([(state, T0, abs(float(np.trace(op["strain_rate"]))))])[0]
-        self.material.G[:], self.material.K[:], self.material.s[:] = operating_coefficients(c0, op)
-        ev = model.evaluate(t, X, None, VISCOUS, 0)
-        e_pilot = ev["D"][0] + ev["D"][1] + ev["D"][2]
-        labels = cluster_1d(e_pilot, dV, int(n_clusters)).reshape(model.mass_q.shape)
+        labels = self.pilot_labels(t, X, operating_coefficients(c0, op), n_clusters)
         k = int(labels.max()) + 1
         return FE2State(X, t, 0, labels, [state] * k, [op] * k, np.zeros(k, bool))
+
+    def pilot_labels(self, t: float, X, coefficients, n_clusters: int, solve: bool = False):
+        """The clusters of a pilot solve at ``t`` on node positions ``X`` with ``coefficients``
+        (``[G, K, sigma_s]`` for every point, or three arrays of the points' shape):
+        :func:`cluster_1d` of its volumetric strain rate, volume weighted.
+
+        Returns
+        -------
+        numpy.ndarray
+            The cluster of every quadrature point, (n_cells, n_quadrature_points); with
+            ``solve``, also the pilot solve (:meth:`fem.die.DieModel.evaluate`).
+        """
+        model = self.model
+        self.material.G[:], self.material.K[:], self.material.s[:] = coefficients
+        ev = model.evaluate(t, X, None, VISCOUS, int(self.schedule.stage_index(t)))
+        e_pilot = ev["D"][0] + ev["D"][1] + ev["D"][2]
+        labels = cluster_1d(e_pilot, model.point_volumes(X), int(n_clusters)).reshape(model.mass_q.shape)
+        return (labels, ev) if solve else labels
 
     def step(self, st: FE2State):
         """One coupled step from ``st`` (module docstring), recorded in the model's records.
@@ -379,6 +416,7 @@ class FE2Coupling:
              "catch_ups": catch_ups, "residual": np.full(k, np.nan), "iterations": 0,
              "residual_first": np.full(k, np.nan)}
         done = st.t >= self.t_end * (1 - 1e-12) or st.step >= self.max_steps
+        self._spread = self._shape_factors(rho, rho_c, labels, T)
         ev, h, Dc, out = self._iterate(st, states, act, coef, probes, self._table_coefficients(rho, inside, T),
                                        inside, dV, T, max(abs(p), 1e6), k_stage, done, d)
         d["coef"] = coef.copy()
@@ -431,22 +469,44 @@ class FE2Coupling:
             coef[j] = operating_coefficients(c, ops[j])
         return coef, dict(zip(act, got))
 
+    def _shape_factors(self, rho, rho_c, labels, T):
+        """``(G ratio, K ratio, sigma_s difference)`` at every point from ``shape``'s density
+        dependence between the point's density and its cluster's (``None`` without ``shape``)."""
+        if self.shape is None:
+            return None
+        pt = self.shape.viscous_coefficients(np.minimum(rho, 1.0 - 1e-9), T)
+        cl = self.shape.viscous_coefficients(np.minimum(rho_c[labels], 1.0 - 1e-9), T)
+        return (pt.shear_viscosity / cl.shear_viscosity, pt.bulk_viscosity / cl.bulk_viscosity,
+                pt.sintering_stress - cl.sintering_stress)
+
     def _solve(self, coef, tab, inside, labels, t, X, k_stage):
-        """One solve with the clusters' coefficients (the table's at the points inside)."""
+        """One solve with the clusters' coefficients (carried to the points' densities by
+        ``shape``; the table's at the points inside)."""
         mat = self.material
         G, K, s = coef[labels, 0], coef[labels, 1], coef[labels, 2]
+        if self._spread is not None:
+            fG, fK, ds = self._spread
+            G, K, s = G * fG, K * fK, s + ds
         if tab is not None:
             G[inside], K[inside], s[inside] = tab
         mat.G[:], mat.K[:], mat.s[:] = G, K, s
         return self.model.evaluate(t, X, None, VISCOUS, k_stage)
 
     def _step_size(self, ev, t):
-        """The strain-adapted step [s] from the solve ``ev`` at ``t``."""
+        """The strain-adapted step [s] from the solve ``ev`` at ``t``: at most ``strain_step`` of
+        volumetric strain at any point, ``dt_max``, ``dT_max`` of temperature change, and no
+        further than the end of the stage or of the run."""
         eq = ev["D"][0] + ev["D"][1] + ev["D"][2]
-        h = min(self.dt_max, self.t_end - t, self.strain_step / max(float(np.max(np.abs(eq))), 1e-300))
-        h = min(max(h, 1e-6 * self.t_end), self.t_end - t)  # a floor: the micro clock must move
-        if self.t_end - (t + h) < 1e-9 * self.t_end:
-            h = self.t_end - t
+        sc = self.schedule
+        span = self.t_end - self.t_begin
+        k = int(sc.stage_index(t + 1e-9 * span))  # a step that ended a stage (to round-off) starts the next
+        st, t1 = sc.stages[k], min(float(sc.boundaries[k + 1]), self.t_end)
+        T_rate = abs(st.T_end - st.T_start) / st.duration
+        h = min(self.dt_max, self.strain_step / max(float(np.max(np.abs(eq))), 1e-300),
+                self.dT_max / T_rate if T_rate > 0 else np.inf)
+        h = min(max(h, 1e-6 * span), t1 - t)  # a floor: the micro clock must move
+        if t1 - (t + h) < 1e-9 * span:
+            h = t1 - t
         return h
 
     def _cluster_means(self, ev, labels, dV, dV_new, h):
@@ -491,6 +551,28 @@ class FE2Coupling:
             for j, (_, info) in zip(act, out):
                 coef[j] = operating_coefficients(probes[j], {"stress": info["stress"], "strain_rate": Dc[j]})
         return ev, h, Dc, out
+
+
+def outside_diagnostics(records: list, n_clusters: int, n_points: int, catch_ups: int = 0) -> list:
+    """The diagnostics rows of die records outside the coupled window (:func:`coupling_dataset`):
+    no RVE called, every point on the outside material, the cluster variables NaN.
+
+    Parameters
+    ----------
+    records : list of dict
+        The die model's records (their ``time``).
+    n_clusters : int
+    n_points : int
+        Quadrature points of the mesh.
+    catch_ups : int
+        Catch-ups so far.
+    """
+    k = int(n_clusters)
+    return [{"time": r["time"], "rho_cluster": np.full(k, np.nan), "rve_density": np.full(k, np.nan),
+             "rve_stress": np.full((k, 3, 3), np.nan), "active": np.zeros(k, bool), "n_inside": int(n_points),
+             "catch_ups": int(catch_ups), "residual": np.full(k, np.nan), "iterations": 0,
+             "residual_first": np.full(k, np.nan), "coef": np.full((k, 3), np.nan), "spread": np.nan,
+             "coupled": False} for r in records]
 
 
 def coupling_dataset(model: DieModel, diag: list, labels) -> xr.Dataset:
@@ -538,6 +620,9 @@ def coupling_dataset(model: DieModel, diag: list, labels) -> xr.Dataset:
                                                     "coupling's error)"))
     ds["coupling_iterations"] = (("time",), np.array([x["iterations"] for x in diag], dtype=np.int64),
                                  a("1", "solves and RVE advances in the step from this time"))
+    ds["rve_coupled"] = (("time",), np.array([x.get("coupled", True) for x in diag], dtype=np.int8),
+                         a("1", "1: the state's solve took the clusters' RVE coefficients (0: outside the "
+                                "sintering window, the outside material)"))
     ds["quadrature_cluster"] = (("cell", "quadrature_point"), labels.astype(np.int64),
                                 {"long_name": "cluster of each quadrature point"})
     return ds.assign_coords(cluster=("cluster", np.arange(int(labels.max()) + 1)))

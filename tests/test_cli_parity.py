@@ -17,6 +17,7 @@ import pytest
 import xarray as xr
 
 from workflows import cli
+from workflows.workflow import load_workflow
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ROOT / "workflows" / "scenes"
@@ -410,3 +411,48 @@ def test_fe2_refuses_bad_input_before_work(tmp_path, capsys):
     assert [s["name"] for s in res["schedule"]["stages"]] == ["sintering"]
     assert res["schedule"]["stages"][0]["T_start"] == pytest.approx(1673.15, abs=1e-9)
     assert _tree(tmp_path) == before
+
+
+FE2_FULL = SCENES / "fe2_nial_30MPa_protocol.toml"
+# the whole protocol, reduced: one cluster of a 60-particle RVE on a 1x1 mesh, ramps at 3000 K/min
+# in coupled steps of at most 100 K, a 3 s hold, explicit coupling, the outside table's runs to 0.75:
+# about 10 s (tests/test_fe2_protocol.py checks the physics on 250 particles)
+FE2_FULL_SET = ["--set", "fe2.n_particles=60", "--set", "fe2.n_clusters=1", "--set", "protocol.hold=3.0",
+                "--set", "protocol.heating_rate_K_per_min=3000", "--set", "protocol.cooling_rate_K_per_min=3000",
+                "--set", "fe2.dT_max=100", "--set", "fe2.iterations=1", "--set", "fem.nr=1", "--set", "fem.nz=1",
+                "--no-progress"]
+
+
+def test_fe2_whole_protocol_workflow_identifies_its_table_and_reads_one(tmp_path, capsys, one_thread):
+    run = tmp_path / "run"
+    rc, out, err = _main(["fe2", FE2_FULL, "-o", run, *FE2_FULL_SET, "--set", "fe2.table_final_density=0.75",
+                          "--workers", "1"], capsys)
+    assert rc == 0, err
+    ds, tab = xr.load_dataset(run / "fe2.nc"), xr.load_dataset(run / "outside_table.nc")
+    sched = load_workflow(FE2_FULL, {"protocol": {"hold": 3.0, "heating_rate_K_per_min": 3000.0,
+                                                  "cooling_rate_K_per_min": 3000.0}}).fe2_schedule()
+    assert sched.names == ("loading", "heating", "sintering", "cooling", "unloading")
+    assert ds["time"].values[-1] == pytest.approx(sched.duration, rel=1e-12)
+    assert set(ds["stage"].values) == set(sched.names)
+    # the coupled records: every step of the window and its closing state
+    assert int(ds["rve_coupled"].values.sum()) == ds.attrs["fe2_steps"] + 1
+    assert "compaction_axial_stress" in tab and float(tab["relative_density"].max()) == pytest.approx(0.75, abs=0.02)
+    assert f"mean relative density {float(ds['mean_relative_density'].values[-1]):.4f} at the end" in out
+    # the same table from a file (relative to the workflow file: here an absolute path): the same run, bit for bit
+    rc, _, err = _main(["fe2", FE2_FULL, "-o", tmp_path / "file", *FE2_FULL_SET, "--set",
+                        f"fe2.table=\"{run / 'outside_table.nc'}\"", "--workers", "1"], capsys)
+    assert rc == 0, err
+    _same_dataset(ds, xr.load_dataset(tmp_path / "file" / "fe2.nc"), skip_attrs=("wall_time_s", "fe2_tasks", "n_solves"))
+    assert not (tmp_path / "file" / "outside_table.nc").exists()
+    # bad input named before work
+    for extra, fragment in ((["--set", "fe2.table_final_density=0.8", "--set", f"fe2.table=\"{run / 'outside_table.nc'}\""],
+                             "fe2.table_final_density: is an option of fe2.table = 'identify'"),
+                            (["--set", "fe2.protocol=\"hold\""], "fe2.table: belongs to the outside table of fe2.protocol = 'full'")):
+        rc, _, err = _main(["fe2", FE2_FULL, "-o", tmp_path / "bad", *FE2_FULL_SET, *extra], capsys)
+        assert rc == 2 and fragment in err and "Traceback" not in err, (extra, err)
+    rc, _, err = _main(["fe2", FE2_FULL, "-o", tmp_path / "missing", *FE2_FULL_SET, "--set",
+                        f"fe2.table=\"{tmp_path / 'no_such.nc'}\"", "--workers", "1"], capsys)
+    assert rc == 2 and "fe2.table: cannot read the constitutive table" in err and "Traceback" not in err, err
+    rc, out, _ = _main(["check", FE2_FULL], capsys)
+    res = json.loads(out)
+    assert rc == 0 and [s["name"] for s in res["schedule"]["stages"]] == list(sched.names)

@@ -282,8 +282,8 @@ WORKFLOWS = sorted(p.name for p in SCENES.glob("*.toml") if "[workflow]" in p.re
 
 def test_every_shipped_workflow_is_run_here():
     # the table workflows (multiscale_nial_30MPa / _5MPa) are run in test_workflows_table.py, the
-    # FE2 workflow (reduced) in test_cli_parity.py
-    assert WORKFLOWS == ["fe2_nial_30MPa.toml", "multiscale_nial_30MPa.toml", "multiscale_nial_30MPa_olevsky.toml",
+    # FE2 workflows (reduced) in test_cli_parity.py
+    assert WORKFLOWS == ["fe2_nial_30MPa.toml", "fe2_nial_30MPa_protocol.toml", "multiscale_nial_30MPa.toml", "multiscale_nial_30MPa_olevsky.toml",
                          "multiscale_nial_5MPa.toml", "sweep_two_particle_sintering.toml"]
     for name in WORKFLOWS:
         for line in (SCENES / name).read_text().splitlines():

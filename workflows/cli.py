@@ -505,15 +505,17 @@ def add_fe2(sub):
     p = sub.add_parser(
         "fe2", help="run an FE^2 workflow: the die model with live DEM RVEs as its material",
         description="Run an FE^2 workflow file (kind = 'fe2', see workflows/scenes/fe2_nial_30MPa.toml): the "
-                    "axisymmetric die model through the isothermal hold of [protocol], its quadrature points in "
-                    "[fe2] n_clusters clusters, each with a live DEM RVE that is probed for its viscosities and "
+                    "axisymmetric die model through the isothermal hold of [protocol] (or, with fe2.protocol = "
+                    "'full', workflows/scenes/fe2_nial_30MPa_protocol.toml, through the whole [protocol]: the RVEs "
+                    "at or above the switch temperature, the outside table fe2.table elsewhere), its quadrature "
+                    "points in [fe2] n_clusters clusters, each with a live DEM RVE that is probed for its viscosities and "
                     "advanced with its cluster's strain rate every step (workflows.fe2.run_fe2; the RVE tasks on "
                     "dask, or in this process when one worker is all the run can use). After every step a "
                     "checkpoint is written to DIR/checkpoint/; after an interruption --resume continues from "
                     "it with the same numbers as a run that was not interrupted. The checkpoint is removed once "
                     "DIR/fe2.nc is written.",
-        epilog="Exit status: 0 done; 1 the run failed or stopped at fe2.max_steps before the end of the hold (the "
-               "checkpoint is kept); 2 bad workflow file or arguments. Writes DIR/fe2.nc (the die dataset with the "
+        epilog="Exit status: 0 done; 1 the run failed or stopped at fe2.max_steps before the end of its schedule "
+               "(the checkpoint is kept); 2 bad workflow file or arguments. Writes DIR/fe2.nc (the die dataset with the "
                "clusters' RVE diagnostics), DIR/workflow.toml, DIR/run.log. Example: multisinter fe2 "
                "workflows/scenes/fe2_nial_30MPa.toml -o results/fe2_30MPa; after an interruption: multisinter fe2 "
                "workflows/scenes/fe2_nial_30MPa.toml -o results/fe2_30MPa --resume")
@@ -547,9 +549,9 @@ def cmd_fe2(args) -> int:
         print(f"{PROG}: error: {e} (log: {Path(out) / 'run.log'})", file=sys.stderr)
         return EXIT_FAILED
     print(f"FE^2 ({ds.attrs['fe2_n_clusters_used']} clusters of {ds.attrs['fe2_n_particles']}-particle RVEs): mean "
-          f"relative density {float(ds['mean_relative_density'].values[-1]):.4f} at the end of the hold "
+          f"relative density {float(ds['mean_relative_density'].values[-1]):.4f} at the end "
           f"(t = {float(ds['time'].values[-1]):g} s; from {ds.attrs['fe2_initial_relative_density']:.4f}), "
-          f"{ds.attrs['fe2_steps']} steps; wrote {Path(out) / FE2_RESULT}; log: {Path(out) / 'run.log'}")
+          f"{ds.attrs['fe2_steps']} coupled steps; wrote {Path(out) / FE2_RESULT}; log: {Path(out) / 'run.log'}")
     return EXIT_OK
 
 

@@ -22,20 +22,23 @@ from __future__ import annotations
 import json
 import os
 import time as _time
-from dataclasses import dataclass, field
+import warnings
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import xarray as xr
 
-from fem.die import DieConfig
-from fem.fe2 import (FE2Coupling, FE2Error, FE2State, check_coupling_options, coupled_model, coupling_dataset)
+from fem.die import DieConfig, DieModel
+from fem.fe2 import (DT_MAX, FE2Coupling, FE2Error, FE2State, check_coupling_options, coupled_model, coupling_dataset,
+                     outside_diagnostics)
 from dem.quasistatic import TOL_NECK
 from homogenization.rve import RVE, Control, cached_packing
 
 from .scenefile import write_atomic
 
 __all__ = ["RVESpec", "FE2Error", "probe_task", "advance_task", "catch_up_task", "initial_state", "RVEClusters",
-           "run_fe2", "FE_TO_RVE", "FE2Incomplete", "run_fe2_workflow", "check_fe2_checkpoint", "fe2_fingerprint"]
+           "run_fe2", "FE_TO_RVE", "FE2Incomplete", "loaded_state", "sintering_window",
+           "outside_table_cases", "identify_outside_table", "run_fe2_workflow", "check_fe2_checkpoint", "fe2_fingerprint"]
 
 FE_TO_RVE = np.array([0, 2, 1])  # RVE axis (x, y, z) <- FE component (r, theta, z)
 
@@ -170,6 +173,56 @@ def initial_state(spec: RVESpec, temperature: float, pressure: float, presinter:
         raise FE2Error(f"presinter must be > 0 s (the operating point of the first step), got {presinter!r}")
     ds = rve.run(Control.closed_die(float(pressure)), duration=float(presinter), n_output=1)
     return RVESpec.snapshot(rve), {"stress": _to_fe(ds["stress"].values[-1]), "strain_rate": _to_fe(ds["strain_rate"].values[-1])}
+
+
+def loaded_state(spec: RVESpec, density: float, loading_time: float, temperature: float, pressure: float,
+                 presinter: float):
+    """A cluster's RVE state at the start of the sintering window of a whole protocol (pure).
+
+    The room-temperature loading of the protocol brought the cluster's points to ``density``
+    (the die model with the outside material); the RVE follows it: the packing is compacted in
+    closed die at room temperature to that density exactly (rate control of the axial strain
+    over ``loading_time``; a packing already that dense is not compacted), heated to
+    ``temperature`` (free thermal expansion; at ``T_switch`` the contacts bond) and held in
+    closed die at ``pressure`` for ``presinter`` seconds for its operating point.
+
+    Parameters
+    ----------
+    spec : RVESpec
+    density : float
+        The cluster's relative density at the start of the window [1].
+    loading_time : float
+        Duration of the room-temperature compaction [s], > 0.
+    temperature : float
+        Temperature at the start of the window [K] (at or above the switch temperature).
+    pressure : float
+        Closed-die axial pressure there [Pa].
+    presinter : float
+        Duration of the closed-die hold [s], > 0.
+
+    Returns
+    -------
+    (xarray.Dataset, dict)
+        As :func:`initial_state`, the operating point with ``"loaded_density"`` (after the
+        compaction) [1] and ``"loaded_axial_stress"`` (its axial stress then, tension positive;
+        NaN without compaction) [Pa].
+    """
+    if not (np.isfinite(loading_time) and loading_time > 0):
+        raise FE2Error(f"loading_time must be > 0 s, got {loading_time!r}")
+    if not (np.isfinite(presinter) and presinter > 0):
+        raise FE2Error(f"presinter must be > 0 s (the operating point of the first step), got {presinter!r}")
+    rve = spec.build()
+    gap = float(np.log(float(density) / rve.relative_density))
+    s_zz = np.nan
+    if gap > 1e-9:
+        ds = rve.run(Control.rate(np.diag([0.0, 0.0, -gap / float(loading_time)])), duration=float(loading_time),
+                     n_output=1)
+        s_zz = float(ds["stress"].values[-1][2, 2])
+    rho_loaded = rve.relative_density
+    rve.set_temperature(float(temperature))
+    ds = rve.run(Control.closed_die(float(pressure)), duration=float(presinter), n_output=1)
+    return RVESpec.snapshot(rve), {"stress": _to_fe(ds["stress"].values[-1]), "strain_rate": _to_fe(ds["strain_rate"].values[-1]),
+                                   "loaded_density": rho_loaded, "loaded_axial_stress": s_zz}
 
 
 def probe_task(spec: RVESpec, state: xr.Dataset, temperature: float, rate: float) -> np.ndarray:
@@ -341,6 +394,11 @@ class RVEClusters:
         """:func:`initial_state` as a task: ``(state, operating point)``."""
         return self.runner.map(initial_state, [(self.spec, temperature, pressure, presinter)])[0]
 
+    def loaded(self, requests):
+        """:func:`loaded_state` as tasks; requests ``(density, loading_time, temperature, pressure,
+        presinter)``, results ``(state, operating point)``."""
+        return self.runner.map(loaded_state, [(self.spec,) + tuple(r) for r in requests])
+
     def probe(self, requests):
         return self.runner.map(probe_task, [(self.spec, s, T, rate) for s, T, rate in requests])
 
@@ -435,33 +493,68 @@ def _read_checkpoint(folder):
 
 
 # -- the driver -----------------------------------------------------------------------------------
+def sintering_window(schedule, T_switch: float):
+    """``(t_on, t_off)`` [s]: the part of ``schedule`` at or above ``T_switch`` [K], its ends moved
+    inward to round-off so that the temperature there is not below ``T_switch`` (an RVE at a
+    temperature a round-off below it would leave the Maxwell law). ``FE2Error`` if the schedule
+    never reaches it."""
+    try:
+        w = schedule.window_at_or_above(float(T_switch))
+    except ValueError as exc:
+        raise FE2Error(str(exc)) from None
+    if w is None:
+        raise FE2Error(f"the schedule never reaches the switch temperature {T_switch:.2f} K: no sintering stage "
+                       "for the RVEs")
+    t_on, t_off = w
+    while float(schedule.temperature(t_on)) < T_switch:
+        t_on = float(np.nextafter(t_on, np.inf))
+    while float(schedule.temperature(t_off)) < T_switch:
+        t_off = float(np.nextafter(t_off, -np.inf))
+    return t_on, t_off
+
+
 def run_fe2(spec: RVESpec, schedule, config: DieConfig = DieConfig(), *, n_clusters: int = 1,
             presinter: float = 0.3, strain_step: float = 0.005, dt_max: float | None = None,
             table=None, trusted_density=None, client=None, retries: int = 2, checkpoint_dir=None,
             resume: bool = False, max_steps: int = 10_000, fault_path: str | None = None,
             initial: xr.Dataset | None = None, progress: bool = False, iterations: int = 4,
-            tolerance: float = 0.05) -> xr.Dataset:
+            tolerance: float = 0.05, outside=None, dT_max: float = DT_MAX, shape=None) -> xr.Dataset:
     """Run the die model with live RVEs (FE^2; with ``table``: adaptive), :class:`fem.fe2.FE2Coupling`.
+
+    Two kinds of run:
+
+    - **the sintering window only** (``outside`` not given): every stage of ``schedule`` is
+      viscous and at or above the material's switch temperature; every cluster starts from
+      :func:`initial_state` and the die's fill density is the RVE's after ``presinter``;
+    - **a whole protocol** (``outside`` given, e.g. ``ProcessSchedule.hot_pressing``): outside
+      the window ``[t_on, t_off]`` where the temperature is at or above ``T_switch``
+      (:func:`sintering_window`: the loading at room temperature, the heating up to the switch,
+      the cooling below it, the unloading) the RVE's response is not a viscous law, and the die
+      runs on ``outside`` (its adaptive steps, ``config``'s options, the fill density the start
+      of its compaction curve). At ``t_on`` the clusters come from a pilot solve with
+      ``outside``'s coefficients, and each cluster's RVE is compacted at room temperature to the
+      cluster's density, heated and presintered at the
+      cluster's mean axial stress (:func:`loaded_state`); in the window the run
+      is coupled as in the first kind; from ``t_off`` on ``outside`` again.
 
     Parameters
     ----------
     spec : RVESpec
         The RVE of every cluster.
     schedule
-        The process schedule (e.g. ``dem.schedule.ProcessSchedule``), isothermal or not, every
-        stage viscous and at or above the material's switch temperature (the room-temperature
-        loading stage is not an RVE sintering state).
+        The process schedule (e.g. ``dem.schedule.ProcessSchedule``).
     config : fem.DieConfig
-        The die model; its ``fill_density`` is replaced by the RVE's after ``presinter``.
+        The die model; its ``fill_density`` is replaced by the RVE's after ``presinter`` (or by
+        ``outside``'s fill density).
     n_clusters : int
         Number of clusters (at most; empty ones are dropped).
     presinter : float
-        Closed-die run of the packing at the first pressure before the FE^2 run starts [s]
-        (:func:`initial_state`).
+        Closed-die run of the RVE at the window's first temperature and pressure before the
+        first coupled step [s] (:func:`initial_state`, :func:`loaded_state`).
     strain_step : float
         Largest volumetric strain of a point per step, in (0, 0.05] [1].
     dt_max : float, optional
-        Largest step [s] (default: a tenth of the schedule).
+        Largest step [s] (default: a tenth of the window).
     table : homogenization.table.TableMaterial, optional
         Points inside its trusted region take its coefficients (adaptive FE^2).
     trusted_density : (float, float), optional
@@ -471,15 +564,16 @@ def run_fe2(spec: RVESpec, schedule, config: DieConfig = DieConfig(), *, n_clust
     retries : int
         dask retries of a task whose worker died.
     checkpoint_dir : str, optional
-        Folder of the checkpoint written after every step.
+        Folder of the checkpoint written after every coupled step (a resumed whole protocol
+        runs its part before the window again: it is the same, deterministic die run).
     resume : bool
         Continue from the checkpoint in ``checkpoint_dir`` (if there is one).
     max_steps : int
-        Stop after this many steps.
+        Stop after this many coupled steps (a whole protocol then stops inside its window).
     fault_path : str, optional
         Tests: see :func:`advance_task`.
     initial : (xarray.Dataset, dict), optional
-        The result of :func:`initial_state`, if already computed.
+        The result of :func:`initial_state`, if already computed (the window-only kind).
     progress : bool
         Show a progress bar.
     iterations : int
@@ -487,56 +581,179 @@ def run_fe2(spec: RVESpec, schedule, config: DieConfig = DieConfig(), *, n_clust
     tolerance : float
         Accept a step once every RVE's step-mean stress is within ``tolerance`` x the punch
         pressure of the FE stress at its cluster (:func:`fem.fe2.coupling_residual`) [1].
+    outside : homogenization.table.TableMaterial, optional
+        The die's material outside the sintering window (a whole protocol): a table with a
+        compaction curve when the schedule has a stage of ``config.compaction_stages``, best
+        identified from runs of the same RVE.
+    dT_max : float
+        Largest temperature change of a coupled step [K] (the RVEs and the solve take the
+        temperature of the step's start).
+    shape : material point or False, optional
+        Carries each cluster's coefficients to its points' densities by its density dependence
+        (:class:`fem.fe2.FE2Coupling`; default: ``outside`` in a whole protocol, where the
+        points of a cluster drift apart in density over the hold, else none; ``False``: none).
 
     Returns
     -------
     xarray.Dataset
         The die Dataset of :func:`fem.output.to_dataset` plus the FE^2 diagnostics
-        (:func:`fem.fe2.coupling_dataset`) and attrs ``fe2_*``.
+        (:func:`fem.fe2.coupling_dataset`; ``rve_coupled`` 0 outside the window) and attrs
+        ``fe2_*``.
     """
     opts = dict(n_clusters=n_clusters, strain_step=strain_step, dt_max=dt_max, iterations=iterations,
-                tolerance=tolerance, table=table, trusted_density=trusted_density)
-    _check_inputs(spec, schedule, config, presinter, opts)
-    micro = RVEClusters(spec, client, retries, fault_path)
-    wall0 = _time.perf_counter()
-    t_end = float(np.asarray(schedule.boundaries, float)[-1])
-    saved = _read_checkpoint(checkpoint_dir) if (resume and checkpoint_dir) else None
-    if saved is None:
-        T0, p0 = float(schedule.temperature(0.0)), float(schedule.pressure(0.0))
-        s0, op0 = initial if initial is not None else micro.initial(T0, p0, presinter)
-        rho_fill = spec.build(s0).relative_density
-    else:
-        rho_fill = saved[0]["rho_fill"]
-    model = coupled_model(schedule, config, rho_fill, _provenance(spec, presinter, **opts))
-    coupling = FE2Coupling(model, micro, schedule, strain_step=strain_step,
-                           dt_max=float(dt_max) if dt_max is not None else 0.1 * t_end, iterations=iterations,
-                           tolerance=tolerance, max_steps=max_steps, table=table, trusted_density=trusted_density)
-    if saved is None:
-        st, diag = coupling.start(s0, op0, n_clusters), []
-    else:
-        st, diag = _restored(saved, model)
-    st, diag = _march(coupling, st, diag, checkpoint_dir, rho_fill, progress)
-    model.wall_time = _time.perf_counter() - wall0
-    ds = coupling_dataset(model, diag, st.labels)
-    ds.attrs |= {"fe2_tasks": int(micro.n_tasks), "fe2_rve_catch_ups": int(diag[-1]["catch_ups"]),
-                 "fe2_n_clusters_used": int(len(st.states)), "fe2_steps": int(st.step),
-                 "fe2_initial_relative_density": float(rho_fill)}
-    return ds
+                tolerance=tolerance, table=table, trusted_density=trusted_density, dT_max=dT_max)
+    t_on, t_off = _check_inputs(spec, schedule, config, presinter, outside, opts)
+    with warnings.catch_warnings():
+        if outside is not None:  # the outside table's clamped points are counted, not warned about one by one
+            from homogenization.table import TableExtrapolationWarning
+            warnings.simplefilter("ignore", TableExtrapolationWarning)
+            if hasattr(outside, "extrapolated"):
+                outside.extrapolated = 0
+        micro = RVEClusters(spec, client, retries, fault_path)
+        wall0 = _time.perf_counter()
+        b = np.asarray(schedule.boundaries, float)
+        saved = _read_checkpoint(checkpoint_dir) if (resume and checkpoint_dir) else None
+        pre = post = None
+        if outside is not None:
+            rho_fill = float(outside.fill_density) if getattr(outside, "has_compaction", False) else config.fill_density
+            out_cfg = replace(config, fill_density=rho_fill)
+            if t_on > b[0]:
+                pre = DieModel(outside, schedule, out_cfg)
+                pre.run(t_stop=t_on)
+        elif saved is None:
+            T0, p0 = float(schedule.temperature(t_on)), float(schedule.pressure(t_on))
+            s0, op0 = initial if initial is not None else micro.initial(T0, p0, presinter)
+            rho_fill = spec.build(s0).relative_density
+        else:
+            rho_fill = saved[0]["rho_fill"]
+        window = t_off - t_on
+        model = coupled_model(schedule, config, rho_fill, _provenance(spec, presinter, **opts))
+        coupling = FE2Coupling(model, micro, schedule, strain_step=strain_step,
+                               dt_max=float(dt_max) if dt_max is not None else 0.1 * window, iterations=iterations,
+                               tolerance=tolerance, max_steps=max_steps, table=table, trusted_density=trusted_density,
+                               dT_max=dT_max, t_start=t_on, t_stop=t_off,
+                               shape=(outside if shape is None else shape) or None)
+        if saved is not None:
+            st, diag = _restored(saved, model)
+        elif outside is None:
+            st, diag = coupling.start(s0, op0, n_clusters), []
+        else:
+            st, diag = _start_window(coupling, micro, outside, pre, t_on, n_clusters, presinter, schedule, config), []
+        st, diag = _march(coupling, st, diag, checkpoint_dir, rho_fill, progress)
+        k, nq = len(st.states), int(model.mass_q.size)
+        if outside is not None:
+            if st.t >= t_off * (1 - 1e-12) and t_off < b[-1] * (1 - 1e-12):
+                post = DieModel(outside, schedule, out_cfg)
+                post.run(t_start=t_off, X0=st.X)
+            before = pre.records[:-1] if pre is not None else []  # its last state is the window's first
+            after = post.records[1:] if post is not None else []
+            model.records = before + model.records + after
+            diag = (outside_diagnostics(before, k, nq) + diag
+                    + outside_diagnostics(after, k, nq, int(diag[-1]["catch_ups"])))
+        model.wall_time = _time.perf_counter() - wall0
+        ds = coupling_dataset(model, diag, st.labels)
+        ds.attrs |= {"fe2_tasks": int(micro.n_tasks), "fe2_rve_catch_ups": int(diag[-1]["catch_ups"]),
+                     "fe2_n_clusters_used": int(k), "fe2_steps": int(st.step),
+                     "fe2_initial_relative_density": float(rho_fill), "fe2_window_start_s": float(t_on),
+                     "fe2_window_end_s": float(t_off), "fe2_dT_max_K": float(dT_max),
+                     "fe2_outside_material": "" if outside is None else getattr(outside, "name", type(outside).__name__),
+                     "fe2_shape_material": "" if coupling.shape is None else getattr(coupling.shape, "name",
+                                                                                      type(coupling.shape).__name__)}
+        if outside is not None:
+            ds.attrs |= {f"fe2_outside_{key}": v for key, v in outside.attrs().items() if key != "material_point"}
+            ds.attrs["fe2_outside_extrapolated_points"] = int(getattr(outside, "extrapolated", 0))
+        return ds
 
 
-def _check_inputs(spec, schedule, config, presinter, opts):
-    """Every input of :func:`run_fe2` checked before any work: :class:`FE2Error` naming the first bad one."""
+def outside_table_cases(spec: RVESpec, pressure: float = 30e6, final_density: float = 0.88,
+                        compaction_pressure: float = 50e6, max_strain: float = 0.4, n_output: int = 20) -> list:
+    """The RVE runs (keyword arguments of :func:`homogenization.rve.run_rve_case`) of the table a
+    whole-protocol FE^2 run takes outside its window: the packing and scheme of ``spec``; free
+    sintering (to 0.70), hydrostatic at 5 MPa and at ``pressure``, closed die at ``pressure`` (each
+    to ``final_density``) and a room-temperature closed-die compaction to ``compaction_pressure``
+    (above the process pressure, so that the loading stays on the curve) [Pa]."""
+    material = dict(spec.material) or None  # the spec's packing: the same key of cached_packing
+    common = dict(n_particles=int(len(spec.radii)), seed=int(spec.seed), elastic=spec.elastic, material=material,
+                  inertia_target=float(spec.inertia_target), integrator=spec.integrator,
+                  implicit_tol=float(spec.implicit_tol), n_output=int(n_output), max_strain=float(max_strain))
+    return [dict(control="free_sintering", final_density=0.70, **common),
+            dict(control="hydrostatic", pressure=5e6, final_density=float(final_density), **common),
+            dict(control="hydrostatic", pressure=float(pressure), final_density=float(final_density), **common),
+            dict(control="closed_die", pressure=float(pressure), final_density=float(final_density), **common),
+            dict(control="compaction", pressure=float(compaction_pressure), **common)]
+
+
+def identify_outside_table(spec: RVESpec, client=None, **kw) -> xr.Dataset:
+    """The table of :func:`outside_table_cases` (``kw``), its runs as dask tasks on ``client``
+    (``None``: here), identified by :func:`homogenization.identify.identify_table`."""
+    from homogenization.identify import identify_table
+
+    cases = outside_table_cases(spec, **kw)
+    if client is None:
+        runs = [_run_case(c) for c in cases]
+    else:
+        from .tasks import run_pinned
+        runs = client.gather([client.submit(run_pinned, _run_case, c, pure=False) for c in cases])
+    return identify_table(runs)
+
+
+def _run_case(case: dict) -> xr.Dataset:
+    from homogenization.rve import run_rve_case
+    return run_rve_case(**case)
+
+
+def _start_window(coupling, micro, outside, pre, t_on, n_clusters, presinter, schedule, config):
+    """The coupling state at ``t_on`` of a whole protocol: the clusters of a pilot solve with the
+    outside material's coefficients on the die's state there, each cluster's RVE loaded to its
+    density and presintered at its mean axial stress in that solve (:func:`loaded_state`)."""
+    model = coupling.model
+    X = pre.records[-1]["X"].copy() if pre is not None else model.mesh0.doflocs.copy()
+    T, p = float(schedule.temperature(t_on)), float(schedule.pressure(t_on))
+    dV = model.point_volumes(X)
+    c = outside.viscous_coefficients(np.minimum(model.mass_q / dV, 1.0 - 1e-9), T)
+    labels, ev = coupling.pilot_labels(t_on, X, (c.shear_viscosity, c.bulk_viscosity, c.sintering_stress),
+                                       n_clusters, solve=True)
+    k = int(labels.max()) + 1
+    rho_c = [float(np.sum(model.mass_q[labels == j]) / np.sum(dV[labels == j])) for j in range(k)]
+    # each RVE's presinter at its cluster's mean axial stress (with wall friction below the punch's)
+    p_c = [float(-np.sum(ev["sigma"][1][labels == j] * dV[labels == j]) / np.sum(dV[labels == j])) for j in range(k)]
+    b = np.asarray(schedule.boundaries, float)
+    loading = sum(float(min(b[i + 1], t_on) - b[i]) for i, n in enumerate(schedule.names)
+                  if n in config.compaction_stages and b[i] < t_on) or 60.0
+    got = micro.loaded([(rho, loading, T, max(pc, 1e-3 * p), presinter) for rho, pc in zip(rho_c, p_c)])
+    return FE2State(X, t_on, 0, labels, [g[0] for g in got], [g[1] for g in got], np.zeros(k, bool))
+
+
+def _check_inputs(spec, schedule, config, presinter, outside, opts):
+    """Every input of :func:`run_fe2` checked before any work: :class:`FE2Error` naming the first
+    bad one. Returns the coupled window ``(t_on, t_off)`` [s]."""
     if not isinstance(spec, RVESpec):
         raise FE2Error(f"spec must be a workflows.fe2.RVESpec, got {type(spec).__name__}")
     if not (np.isfinite(presinter) and presinter >= 0):
         raise FE2Error(f"presinter must be >= 0 s, got {presinter!r}")
-    check_coupling_options(schedule, config, **opts)
     from dem.material import get_material
-    T0 = float(schedule.temperature(0.0))
     mat = get_material(**spec.material)
-    if T0 < mat.T_switch:
-        raise FE2Error(f"schedule starts at {T0:.2f} K, below the switch temperature {mat.T_switch:.2f} K of the "
-                       f"viscous contacts: FE^2 needs a sintering state")
+    b = np.asarray(schedule.boundaries, float)
+    if outside is None:
+        check_coupling_options(schedule, config, **opts)
+        T0 = float(schedule.temperature(0.0))
+        if T0 < mat.T_switch:
+            raise FE2Error(f"schedule starts at {T0:.2f} K, below the switch temperature {mat.T_switch:.2f} K of the "
+                           f"viscous contacts: FE^2 needs a sintering state (or give `outside`, the die's material "
+                           "outside the sintering window, for a whole protocol)")
+        return float(b[0]), float(b[-1])
+    if not hasattr(outside, "viscous_coefficients") or not hasattr(outside, "compaction_tangent"):
+        raise FE2Error(f"outside must be a material point (e.g. a homogenization.table.TableMaterial), got "
+                       f"{type(outside).__name__}")
+    t_on, t_off = sintering_window(schedule, mat.T_switch)
+    check_coupling_options(schedule, config, window=(t_on, t_off), **opts)
+    comp = [n for n, t0 in zip(schedule.names, b[:-1]) if n in config.compaction_stages and t0 < t_on]
+    if comp and not getattr(outside, "has_compaction", True):
+        raise FE2Error(f"outside has no compaction curve, and the schedule's stages {comp} are compaction stages "
+                       "of the die model: give a table identified with a 'compaction' RVE run")
+    if not presinter > 0:
+        raise FE2Error(f"presinter must be > 0 s (the operating point of the first step), got {presinter!r}")
+    return t_on, t_off
 
 
 def _provenance(spec, presinter, *, n_clusters, strain_step, iterations, tolerance, table, **_) -> dict:
@@ -564,7 +781,7 @@ def _march(coupling: FE2Coupling, st: FE2State, diag: list, checkpoint_dir, rho_
     Returns the last state and the diagnostics of every recorded step."""
     from tqdm import tqdm
 
-    bar = tqdm(total=coupling.t_end, desc=f"FE2 k={len(st.states)}", disable=not progress, leave=False)
+    bar = tqdm(total=coupling.t_end - coupling.t_begin, desc=f"FE2 k={len(st.states)}", disable=not progress, leave=False)
     while True:
         new, d = coupling.step(st)
         diag.append(d)
@@ -586,8 +803,50 @@ CHECKPOINT = "checkpoint"  # DIR/checkpoint/ (manifest.json, the last step's FE 
 CHECKPOINT_TAG = "workflow.json"  # in DIR/checkpoint/: the inputs the checkpoint belongs to
 
 
+OUTSIDE_TABLE = "outside_table.nc"  # DIR/outside_table.nc: the identified outside table of fe2.protocol = "full"
+
+
+def _outside_table(wf, spec, client, out, sched, resume):
+    """The outside table of a ``fe2.protocol = "full"`` workflow: ``fe2.table`` read (relative to
+    the workflow file), or identified from the clusters' RVE (:func:`identify_outside_table`, its
+    runs on ``client``) and written to ``out/OUTSIDE_TABLE`` (read back when resuming)."""
+    from pathlib import Path
+
+    from homogenization.table import TableMaterial
+    from .logs import get_logger
+    from .scenefile import SceneError
+    log = get_logger("fe2")
+    src = wf.section("fe2").get("table", "identify")
+    if src == "identify":
+        path = Path(out) / OUTSIDE_TABLE
+        if resume and path.is_file():
+            ds = xr.load_dataset(path)
+            log.info("outside table: %s (identified by the interrupted run)", path)
+        else:
+            t0 = _time.perf_counter()
+            ds = identify_outside_table(spec, client, pressure=float(np.max([s.p_end for s in sched.stages])),
+                                        final_density=float(wf.section("fe2").get("table_final_density", 0.88)))
+            write_atomic(path, ds.to_netcdf)
+            log.info("outside table identified from %d RVE runs in %.1f s: %s", 5, _time.perf_counter() - t0, path)
+    else:
+        path = Path(src).expanduser()
+        if not path.is_absolute() and wf.path is not None:
+            path = Path(wf.path).parent / path
+        try:
+            ds = xr.load_dataset(path)
+        except (OSError, ValueError) as exc:
+            raise SceneError(f"fe2.table: cannot read the constitutive table {path}: {exc}", path=wf.path,
+                             key="fe2.table", value=src) from None
+        log.info("outside table: %s", path)
+    try:
+        return TableMaterial(ds, extrapolation="olevsky")
+    except (KeyError, ValueError) as exc:
+        raise SceneError(f"fe2.table: {path} is not a constitutive table: {exc}", path=wf.path, key="fe2.table",
+                         value=src) from None
+
+
 class FE2Incomplete(RuntimeError):
-    """The run stopped before the end of the hold (``fe2.max_steps``); its checkpoint is kept."""
+    """The run stopped before the end of its schedule (``fe2.max_steps``); its checkpoint is kept."""
 
 
 def fe2_fingerprint(wf) -> dict:
@@ -665,8 +924,10 @@ def run_fe2_workflow(wf, out, client=None, scheduler=None, n_workers=None, retri
                      progress: bool = True) -> xr.Dataset:
     """Run a ``kind = "fe2"`` workflow into a folder.
 
-    :func:`run_fe2` of its [fe2], [protocol] (the hold:
-    :meth:`workflows.workflow.Workflow.fe2_schedule`), [material] and [fem]; checkpoints in
+    :func:`run_fe2` of its [fe2], [protocol] (the hold, or the whole schedule with
+    ``fe2.protocol = "full"``: :meth:`workflows.workflow.Workflow.fe2_schedule`; then the outside
+    table of ``fe2.table``, by default identified into ``out/outside_table.nc``), [material] and
+    [fem]; checkpoints in
     ``out/checkpoint/`` after every step, the result in ``out/fe2.nc`` (atomic; the checkpoint
     is removed then), the log in ``out/run.log``.
 
@@ -694,7 +955,7 @@ def run_fe2_workflow(wf, out, client=None, scheduler=None, n_workers=None, retri
     -------
     xarray.Dataset
         The result written to ``out/fe2.nc``. A run that reaches ``fe2.max_steps`` before the
-        end of the hold raises :class:`FE2Incomplete` (its checkpoint kept).
+        end of the schedule raises :class:`FE2Incomplete` (its checkpoint kept).
     """
     import shutil
     from pathlib import Path
@@ -725,8 +986,11 @@ def run_fe2_workflow(wf, out, client=None, scheduler=None, n_workers=None, retri
         spec = RVESpec.from_packing(**spec_kw)
 
         def go(c):
+            kw = dict(run_kw)
+            if wf.fe2_protocol == "full":
+                kw["outside"] = _outside_table(wf, spec, c, out, sched, resume)
             return run_fe2(spec, sched, cfg, client=c, retries=retries, checkpoint_dir=str(ck), resume=resume,
-                           progress=progress, **run_kw)
+                           progress=progress, **kw)
         try:
             if client is not None:
                 ds = go(client or None)
@@ -744,14 +1008,14 @@ def run_fe2_workflow(wf, out, client=None, scheduler=None, n_workers=None, retri
         t = float(ds["time"].values[-1])
         if t < t_end * (1 - 1e-9):
             msg = (f"fe2.max_steps = {run_kw.get('max_steps', 10_000)} steps reached at t = {t:.6g} s of the "
-                   f"{t_end:g} s hold; the checkpoint {ck} is kept: run again with --resume (and a larger "
+                   f"{t_end:g} s {'schedule' if wf.fe2_protocol == 'full' else 'hold'}; the checkpoint {ck} is kept: run again with --resume (and a larger "
                    "fe2.max_steps) to continue")
             log.error(msg)
             raise FE2Incomplete(msg)
         ds.attrs.update({"workflow": wf.name, "workflow_file": str(wf.path) if wf.path else ""})
         write_atomic(out / FE2_RESULT, ds.to_netcdf)
         shutil.rmtree(ck)
-        log.info("FE^2: %s (mean relative density %.4f at the end of the hold, %d steps)", out / FE2_RESULT,
+        log.info("FE^2: %s (mean relative density %.4f at the end, %d coupled steps)", out / FE2_RESULT,
                  float(ds["mean_relative_density"].values[-1]), int(ds.attrs["fe2_steps"]))
     return ds
 

@@ -24,7 +24,9 @@ Sections (every key is optional unless said so; units SI, temperatures also in C
                       presinter, strain_step, dt_max, max_steps, iterations, tolerance) and of each cluster's
                       RVE (workflows.fe2.RVESpec.from_packing: n_particles, seed, jamming_pressure, elastic,
                       inertia_target, probe_strain); [protocol] is the hold only (pressure, T_sinter, hold),
-                      [fem] the mesh, punch and friction keys (the driver sets the fill and its steps)
+                      [fem] the mesh, punch and friction keys (the driver sets the fill and its steps);
+                      protocol = "full" runs the whole [protocol] (the RVEs at or above the switch
+                      temperature, the outside table fe2.table elsewhere, [fem]'s steps there)
     [cluster]         n_workers, scheduler (address of an existing dask scheduler), retries
     [output]          table, fem, report: paths inside the output folder
 
@@ -93,6 +95,8 @@ FE2_PROTOCOL = ("pressure", "T_sinter", "hold")
 # steps (strain-adapted) and runs viscous stages only
 FE2_FEM_UNUSED = ("fill_density", "adaptive", "method", "rtol", "dt_fixed", "dt_initial_fraction", "dt_max_fraction",
                   "dt_min", "compaction_stages", "geometric_stiffness", "vtu", "xdmf", "output_stride")
+# ... with fe2.protocol = "full" the time-stepping keys serve the die's parts outside the window
+FE2_FEM_UNUSED_FULL = ("fill_density", "vtu", "xdmf", "output_stride")
 
 
 def _k(type_, kinds=BOTH, doc="", **kw):
@@ -209,6 +213,15 @@ WORKFLOW_SCHEMA: dict[str, dict[str, Key]] = {
                            "0.05)", lo=0.0, hi=1.0, hi_open=False),
         "probe_strain": _k("float", FE2, "strain of each probe of the RVE's viscosities (default 2e-3)", lo=0.0,
                            hi=0.1),
+        "protocol": _k("str", FE2, "hold (default): the isothermal hold of [protocol] on live RVEs | full: the whole "
+                       "five-stage protocol, the RVEs in the window at or above the switch temperature and the "
+                       "outside table elsewhere", choices=("hold", "full")),
+        "table": _k("str", FE2, "protocol = full: the outside table, 'identify' (default: from five runs of the "
+                    "clusters' RVE, written to DIR/outside_table.nc) or a constitutive table (netCDF with a "
+                    "compaction curve, e.g. a multiscale run's constitutive_table.nc; relative to the workflow file)"),
+        "table_final_density": _k("float", FE2, "table = 'identify': where its hydrostatic and closed-die RVE runs "
+                                  "end (default 0.88)", lo=0.7, hi=0.99, lo_open=False, hi_open=False),
+        "dT_max": _k("float", FE2, "largest temperature change of a coupled step [K] (default 10)", lo=0.0),
     },
     "output": {
         "table": _k("str", MS, "constitutive table (netCDF), default constitutive_table.nc"),
@@ -563,9 +576,17 @@ class Workflow:
         op = {**OUTPUT_DEFAULTS, **self.section("output")}
         return {k: inside(root, v, f"output.{k}", self.path) for k, v in op.items()}
 
+    @property
+    def fe2_protocol(self) -> str:
+        """``"hold"`` or ``"full"`` (``fe2.protocol``)."""
+        return self.section("fe2").get("protocol", "hold")
+
     def fe2_schedule(self):
-        """The schedule of an FE^2 run: the isothermal hold of [protocol] (one stage, "sintering")."""
+        """The schedule of an FE^2 run: the isothermal hold of [protocol] (one stage, "sintering"),
+        or with ``fe2.protocol = "full"`` the five-stage schedule of [protocol]."""
         from dem.schedule import ProcessSchedule, Stage
+        if self.fe2_protocol == "full":
+            return self.schedule()
         pr = self.section("protocol")
         T, p = pr.get("T_sinter", T_SINTER), pr.get("pressure", 30e6)
         return ProcessSchedule((Stage("sintering", pr.get("hold", 1800.0), T, T, p, p),))
@@ -577,7 +598,7 @@ class Workflow:
                                    "probe_strain", "integrator", "implicit_tol") if k in f2}
         spec["material"] = dict(self.section("material"))
         run = {k: f2[k] for k in ("n_clusters", "presinter", "strain_step", "dt_max", "max_steps", "iterations",
-                                  "tolerance") if k in f2}
+                                  "tolerance", "dT_max") if k in f2}
         return spec, run
 
     def sweep_params(self) -> list[dict]:
@@ -695,18 +716,27 @@ def fe2_quadrature_points(fe: dict) -> int:
 
 
 def _fe2_checks(cfg, path):
-    """A fe2 workflow: [protocol] is the hold only, [fem] has no key the FE^2 driver sets itself,
-    the clusters fit the mesh."""
+    """A fe2 workflow: [protocol] is the hold only (unless fe2.protocol = "full"), [fem] has no key
+    the FE^2 driver sets itself, the clusters fit the mesh."""
     pr, fe, f2 = cfg.get("protocol", {}), cfg.get("fem", {}), cfg.get("fe2", {})
+    full = f2.get("protocol", "hold") == "full"
+    for k in ("table", "table_final_density"):
+        if not full and k in f2:
+            raise _err(path, f"fe2.{k}", f2[k], "belongs to the outside table of fe2.protocol = 'full' (set it, "
+                       f"or remove fe2.{k})")
+    if "table_final_density" in f2 and f2.get("table", "identify") != "identify":
+        raise _err(path, "fe2.table_final_density", f2["table_final_density"], "is an option of fe2.table = "
+                   "'identify' (the table is read from a file here)")
     for k, v in pr.items():
-        if k not in FE2_PROTOCOL:
-            raise _err(path, f"protocol.{k}", v, "is not used by a fe2 workflow: FE^2 runs the isothermal hold "
-                       "of the hot-pressing schedule (keys: pressure, T_sinter or T_sinter_C, hold)")
+        if k not in FE2_PROTOCOL and not full:
+            raise _err(path, f"protocol.{k}", v, "is not used by a fe2 workflow of the hold: FE^2 runs the "
+                       "isothermal hold of the hot-pressing schedule (keys: pressure, T_sinter or T_sinter_C, hold; "
+                       "fe2.protocol = 'full' runs the whole schedule)")
     for k, v in fe.items():
-        if k in FE2_FEM_UNUSED:
-            raise _err(path, f"fem.{k}", v, "is not used by a fe2 workflow (the FE^2 driver starts from the RVE's "
-                       "density, takes its own explicit strain-adapted steps, runs the viscous hold only and "
-                       "writes DIR/fe2.nc)")
+        if k in (FE2_FEM_UNUSED_FULL if full else FE2_FEM_UNUSED):
+            raise _err(path, f"fem.{k}", v, "is not used by a fe2 workflow (the FE^2 driver starts from the "
+                       "RVE's density, or with fe2.protocol = 'full' from the outside table's fill, takes its own "
+                       "explicit strain-adapted steps in the coupled window and writes DIR/fe2.nc)")
     n = f2.get("n_clusters", 1)
     if _fem_cells(fe) <= MAX_FE_CELLS and n > fe2_quadrature_points(fe):
         raise _err(path, "fe2.n_clusters", n, f"must not exceed the quadrature points of the mesh "

@@ -1,0 +1,181 @@
+"""FE^2 of the whole 30 MPa hot-pressing protocol on the default die mesh (issue 17).
+
+``run_fe2(..., outside=table)``: loading, heating up to the switch, cooling below it and unloading
+on the RVE-identified table (the RVE's response there is not a viscous law); from the switch
+temperature on heating to it again on cooling, live RVEs (k clusters, implicit scheme), each
+cluster's RVE compacted at room temperature to its cluster's density at the switch
+(``workflows.fe2.loaded_state``).
+
+Rows:
+
+- (a) FE^2, k clusters, the die's default 8 x 4 P2 mesh, wall friction 0.3, on two dask workers;
+- (a') the same with ``dT_max`` halved (``--no-dT-check`` skips it): the temperature-step error;
+- (c) the same table alone through the die model's own adaptive steps (what the main job runs).
+
+The table is identified first from RVE runs of the same packing (free sintering, hydrostatic at 5
+and 30 MPa, closed die at 30 MPa to ``--final-density``, a room-temperature compaction to 50 MPa),
+not counted in the FE^2 time.
+
+    python benchmarks/fe2_protocol.py            # about 15 minutes on 2 cores
+    python benchmarks/fe2_protocol.py --quick    # a 60 K/min protocol with a 60 s hold (a smoke run)
+
+Writes ``benchmarks/results/fe2_protocol.{md,png}`` (``--out`` another stem).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+
+
+def at(ds, t):
+    """The record at time ``t`` [s] (every run's steps end on the stage boundaries)."""
+    i = int(np.argmin(np.abs(ds["time"].values - t)))
+    assert abs(ds["time"].values[i] - t) < 1e-6 * max(t, 1.0), (ds["time"].values[i], t)
+    return i
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--nr", type=int, default=8)
+    ap.add_argument("--nz", type=int, default=4)
+    ap.add_argument("--friction", type=float, default=0.3)
+    ap.add_argument("--k", type=int, default=2, help="clusters (one RVE each)")
+    ap.add_argument("--n-particles", type=int, default=250)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--implicit-tol", type=float, default=0.2)
+    ap.add_argument("--dT-max", type=float, default=10.0, help="largest temperature change of a coupled step [K]")
+    ap.add_argument("--hold", type=float, default=1800.0, help="[s]")
+    ap.add_argument("--rate", type=float, default=20.0, help="heating and cooling rate [K/min]")
+    ap.add_argument("--final-density", type=float, default=0.88, help="end of the table's sintering runs")
+    ap.add_argument("--no-dT-check", action="store_true", help="skip the run with dT_max halved")
+    ap.add_argument("--quick", action="store_true", help="60 K/min, a 60 s hold, a 4 x 2 mesh, no dT check")
+    ap.add_argument("--out", default=str(HERE / "results" / "fe2_protocol"))
+    a = ap.parse_args(argv)
+    if a.quick:
+        a.rate, a.hold, a.nr, a.nz, a.no_dT_check = 60.0, 60.0, 4, 2, True
+    os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from dem.schedule import ProcessSchedule
+    from fem import DieConfig, run_die
+    from homogenization.identify import identify_table
+    from homogenization.rve import run_rve_case
+    from homogenization.table import TableMaterial
+    from workflows.fe2 import RVESpec, run_fe2
+    from workflows.sweep import dask_client
+
+    P = 30e6
+    sched = ProcessSchedule.hot_pressing(P, hold=a.hold, heating_rate=a.rate / 60.0, cooling_rate=a.rate / 60.0)
+    cfg = DieConfig(nr=a.nr, nz=a.nz, wall_friction=a.friction)
+    spec = RVESpec.from_packing(a.n_particles, seed=0, integrator="implicit", implicit_tol=a.implicit_tol)
+    t0 = time.perf_counter()
+    common = dict(n_particles=a.n_particles, seed=0, n_output=20, integrator="implicit", implicit_tol=a.implicit_tol,
+                  max_strain=0.4)
+    runs = [run_rve_case(control="free_sintering", final_density=0.70, **common),
+            run_rve_case(control="hydrostatic", pressure=5e6, final_density=a.final_density, **common),
+            run_rve_case(control="hydrostatic", pressure=30e6, final_density=a.final_density, **common),
+            run_rve_case(control="closed_die", pressure=30e6, final_density=a.final_density, **common),
+            run_rve_case(control="compaction", pressure=50e6, **common)]
+    table_ds = identify_table(runs)
+    t_table = time.perf_counter() - t0
+    print(f"table: {t_table:.1f} s", flush=True)
+
+    def table():
+        return TableMaterial(table_ds, extrapolation="olevsky")
+
+    out, cpu = {}, {}
+    A, A2, C = f"(a) FE2 k={a.k}", f"(a') FE2 k={a.k}, dT_max / 2", "(c) table"
+    with dask_client(n_workers=a.workers, verbose=False, dashboard=False) as client:
+        todo = [(A, a.dT_max)] + ([] if a.no_dT_check else [(A2, 0.5 * a.dT_max)])
+        for name, dT in todo:
+            c0 = time.process_time()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                ds = run_fe2(spec, sched, cfg, n_clusters=a.k, outside=table(), client=client, dT_max=dT)
+            cpu[name] = time.process_time() - c0
+            out[name] = ds
+            print(name, f"{ds.attrs['wall_time_s']:.1f} s", float(ds.mean_relative_density[-1]), flush=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        c0 = time.process_time()
+        tab = table()
+        ds = run_die(tab, sched, DieConfig(nr=a.nr, nz=a.nz, wall_friction=a.friction, fill_density=tab.fill_density))
+        cpu[C] = time.process_time() - c0
+    out[C] = ds
+    print(C, f"{ds.attrs['wall_time_s']:.1f} s", float(ds.mean_relative_density[-1]), flush=True)
+
+    ref = out[A]
+    b = np.asarray(sched.boundaries, float)
+
+    def travel(ds, i=-1):
+        return float(ds["height"].values[0] - ds["height"].values[i]) * 1e3
+
+    lines = [f"# FE2 of the whole hot-pressing protocol: {a.nr}x{a.nz} P2 die mesh, mu_w = {a.friction}, 30 MPa, "
+             f"1400 degC, {a.hold:g} s hold, {a.rate:g} K/min", "",
+             f"Written by `python benchmarks/fe2_protocol.py{' --quick' if a.quick else ''}` (`run_fe2(..., "
+             f"outside=table)`, {a.k} clusters of {a.n_particles}-particle RVEs, implicit scheme, implicit_tol "
+             f"{a.implicit_tol:g}, dT_max {a.dT_max:g} K, {a.workers} dask workers of one thread on this 2-core "
+             f"machine).", "",
+             f"The outside material (and (c)) is the table identified from 5 RVE runs of the same packing in "
+             f"{t_table:.0f} s (density range {tab.density_range[0]:.3f}-{tab.density_range[1]:.3f}, Olevsky "
+             f"extrapolation above it; not counted below). Sintering window (T >= T_switch): "
+             f"{ref.attrs['fe2_window_start_s']:.1f} to {ref.attrs['fe2_window_end_s']:.1f} s of "
+             f"{float(sched.duration):.0f} s.", "",
+             "| run | end of loading | end of hold | final mean density | punch travel [mm] | coupled steps | "
+             "RVE tasks | wall time [s] | CPU of this process [s] |", "|---|---|---|---|---|---|---|---|---|"]
+    for name, ds in out.items():
+        coupled = int(ds["rve_coupled"].values.sum()) if "rve_coupled" in ds else 0
+        tasks = ds.attrs.get("fe2_tasks", 0)
+        lines.append(f"| {name} | {float(ds.mean_relative_density[at(ds, b[1])]):.4f} | "
+                     f"{float(ds.mean_relative_density[at(ds, b[3])]):.4f} | "
+                     f"{float(ds.mean_relative_density[-1]):.4f} | {travel(ds):.3f} | {coupled} | {tasks} | "
+                     f"{ds.attrs['wall_time_s']:.1f} | {cpu[name]:.1f} |")
+    rr, rc = ref["relative_density"].values[-1], out[C]["relative_density"].values[-1]
+    lines += ["", f"**(c) vs (a):** final mean density {float(out[C].mean_relative_density[-1] - ref.mean_relative_density[-1]):+.4f}, "
+              f"largest cell difference {float(np.max(np.abs(rc - rr))):.4f}, punch travel "
+              f"{(travel(out[C]) - travel(ref)) / travel(ref):+.2%}."]
+    if A2 in out:
+        r2 = out[A2]
+        lines += ["", f"**Temperature step** (dT_max {a.dT_max:g} against {0.5 * a.dT_max:g} K): end of hold "
+                  f"{float(ref.mean_relative_density[at(ref, b[3])] - r2.mean_relative_density[at(r2, b[3])]):+.5f}, "
+                  "final mean density "
+                  f"{float(ref.mean_relative_density[-1] - r2.mean_relative_density[-1]):+.5f}, largest cell "
+                  f"difference {float(np.max(np.abs(rr - r2['relative_density'].values[-1]))):.5f}, punch travel "
+                  f"{(travel(ref) - travel(r2)) / travel(r2):+.2%}."]
+    co = ref["rve_coupled"].values.astype(bool)
+    res = ref["cluster_coupling_residual"].values[co]
+    lines += ["", f"Coupling of (a): residual after the accepted iteration median {np.nanmedian(res):.3f}, largest "
+              f"{np.nanmax(res):.3f} (of the punch pressure; accepted at 0.05 or after 4 iterations); "
+              f"{int(np.sum(ref['coupling_iterations'].values[co] == 4))} of {int(co.sum())} steps used all 4 iterations. "
+              f"The first cluster RVE starts the window {float(ref['cluster_rve_density'].values[co][0, 0] - ref['cluster_relative_density'].values[co][0, 0]):+.1e} "
+              "off its cluster's density (its closed-die presinter)."]
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(a.out + ".md").write_text("\n".join(lines) + "\n")
+    fig, ax = plt.subplots(1, 2, figsize=(11, 4))
+    for name, ds in out.items():
+        t = ds["time"].values / 60.0
+        ax[0].plot(t, ds.mean_relative_density.values, label=name)
+        ax[1].plot(ds["temperature"].values - 273.15, ds.mean_relative_density.values, label=name)
+    for x in ax:
+        x.set_ylabel("mean relative density")
+        x.grid(alpha=0.3)
+    ax[0].set_xlabel("time [min]")
+    ax[1].set_xlabel("temperature [degC]")
+    ax[0].legend()
+    fig.suptitle("FE2 of the whole protocol vs the RVE-identified table")
+    fig.tight_layout()
+    fig.savefig(a.out + ".png", dpi=120)
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
