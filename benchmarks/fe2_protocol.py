@@ -10,6 +10,7 @@ Rows:
 
 - (a) FE^2, k clusters, the die's default 8 x 4 P2 mesh, wall friction 0.3, on two dask workers;
 - (a') the same with ``dT_max`` halved (``--no-dT-check`` skips it): the temperature-step error;
+- (a'') the same with one cluster more (``--no-k-check`` skips it): the clustering error;
 - (c) the same table alone through the die model's own adaptive steps (what the main job runs).
 
 The table is identified first from RVE runs of the same packing (free sintering, hydrostatic at 5
@@ -55,11 +56,12 @@ def main(argv=None):
     ap.add_argument("--rate", type=float, default=20.0, help="heating and cooling rate [K/min]")
     ap.add_argument("--final-density", type=float, default=0.88, help="end of the table's sintering runs")
     ap.add_argument("--no-dT-check", action="store_true", help="skip the run with dT_max halved")
+    ap.add_argument("--no-k-check", action="store_true", help="skip the run with one cluster more")
     ap.add_argument("--quick", action="store_true", help="60 K/min, a 60 s hold, a 4 x 2 mesh, no dT check")
     ap.add_argument("--out", default=str(HERE / "results" / "fe2_protocol"))
     a = ap.parse_args(argv)
     if a.quick:
-        a.rate, a.hold, a.nr, a.nz, a.no_dT_check = 60.0, 60.0, 4, 2, True
+        a.rate, a.hold, a.nr, a.nz, a.no_dT_check, a.no_k_check = 60.0, 60.0, 4, 2, True, True
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
     import matplotlib
@@ -93,14 +95,15 @@ def main(argv=None):
         return TableMaterial(table_ds, extrapolation="olevsky")
 
     out, cpu = {}, {}
-    A, A2, C = f"(a) FE2 k={a.k}", f"(a') FE2 k={a.k}, dT_max / 2", "(c) table"
+    A, A2, A3, C = f"(a) FE2 k={a.k}", f"(a') FE2 k={a.k}, dT_max / 2", f"(a'') FE2 k={a.k + 1}", "(c) table"
     with dask_client(n_workers=a.workers, verbose=False, dashboard=False) as client:
-        todo = [(A, a.dT_max)] + ([] if a.no_dT_check else [(A2, 0.5 * a.dT_max)])
-        for name, dT in todo:
+        todo = ([(A, a.dT_max, a.k)] + ([] if a.no_dT_check else [(A2, 0.5 * a.dT_max, a.k)])
+                + ([] if a.no_k_check else [(A3, a.dT_max, a.k + 1)]))
+        for name, dT, k in todo:
             c0 = time.process_time()
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                ds = run_fe2(spec, sched, cfg, n_clusters=a.k, outside=table(), client=client, dT_max=dT)
+                ds = run_fe2(spec, sched, cfg, n_clusters=k, outside=table(), client=client, dT_max=dT)
             cpu[name] = time.process_time() - c0
             out[name] = ds
             print(name, f"{ds.attrs['wall_time_s']:.1f} s", float(ds.mean_relative_density[-1]), flush=True)
@@ -151,6 +154,23 @@ def main(argv=None):
                   f"{float(ref.mean_relative_density[-1] - r2.mean_relative_density[-1]):+.5f}, largest cell "
                   f"difference {float(np.max(np.abs(rr - r2['relative_density'].values[-1]))):.5f}, punch travel "
                   f"{(travel(ref) - travel(r2)) / travel(r2):+.2%}."]
+    if A3 in out:
+        r3 = out[A3]
+        lines += ["", f"**Clusters** (k = {a.k} against {a.k + 1}; the clustering error): end of hold "
+                  f"{float(ref.mean_relative_density[at(ref, b[3])] - r3.mean_relative_density[at(r3, b[3])]):+.5f}, "
+                  f"final mean density {float(ref.mean_relative_density[-1] - r3.mean_relative_density[-1]):+.5f}, "
+                  f"largest cell difference {float(np.max(np.abs(rr - r3['relative_density'].values[-1]))):.5f}, "
+                  f"punch travel {(travel(ref) - travel(r3)) / travel(r3):+.2%}."]
+    hi = tab.density_range[1]
+    past = out[C]["time"].values[np.argmax(out[C]["mean_relative_density"].values > hi)]
+    def gap(t):
+        return float(np.interp(t, out[C]["time"].values, out[C]["mean_relative_density"].values)
+                     - np.interp(t, ref["time"].values, ref["mean_relative_density"].values))
+    lines += ["", f"Where (c) leaves its table: its mean density passes the table's last row ({hi:.3f}) at "
+              f"t = {past:.0f} s (the hold runs {b[2]:.0f}-{b[3]:.0f} s); above it the table's viscosities follow "
+              f"the Olevsky porosity law from the edge. (c) - (a) in mean density: {gap(b[2]):+.4f} at the start "
+              f"of the hold, {gap(past):+.4f} there, {gap(b[3]):+.4f} at the end of the hold, "
+              f"{gap(float(b[-1])):+.4f} at the end."]
     co = ref["rve_coupled"].values.astype(bool)
     res = ref["cluster_coupling_residual"].values[co]
     lines += ["", f"Coupling of (a): residual after the accepted iteration median {np.nanmedian(res):.3f}, largest "

@@ -12,12 +12,15 @@ dask tasks and checkpoints the run).
 - **Coefficients** (:func:`operating_coefficients`): a probed tangent ``[G, K, sigma_s]`` put
   through the micro model's last operating point (its stress and strain rate over the last step).
 - **Step** (:meth:`FE2Coupling.step`, explicit Euler in the node positions, strain-adapted:
-  ``dt = strain_step / max|tr D|`` clipped to ``dt_max`` and the end of the schedule):
+  ``dt = strain_step / max|tr D|`` clipped to ``dt_max``, to ``dT_max`` of temperature change and
+  to the end of the stage and of the run, ``[t_start, t_stop]``, which may be a part of the
+  schedule):
 
   1. idle micro models whose points left the table are caught up to their cluster's density;
   2. every active cluster's micro model is probed for ``G, K, sigma_s`` at its last strain rate;
   3. one quasi-static solve (:meth:`fem.die.DieModel.evaluate`) with those coefficients at the
-     points (the table's inside its trusted region);
+     points (carried to each point's density by ``shape``'s density dependence when given; the
+     table's inside its trusted region);
   4. each active micro model is advanced by ``dt`` under its cluster's rate: volumetric part
      ``ln(V_c(t+dt)/V_c(t))/dt`` (exact, so its density is the cluster's mass-weighted density),
      deviatoric part the volume-weighted mean of the points' ``dev D``;

@@ -9,7 +9,9 @@ The coupling method is :mod:`fem.fe2`; this module runs it with RVEs:
   deterministic for its state with one numba thread);
 - :class:`RVEClusters`: the :class:`fem.fe2.MicroModel` that submits those tasks to a dask client
   (or runs them in this process with ``client=None``);
-- :func:`run_fe2`: a coupled run, with a checkpoint after every step (the FE state as JSON,
+- :func:`run_fe2`: a coupled run of the sintering window, or of a whole protocol with an
+  ``outside`` table for the stages below the switch temperature (:func:`sintering_window`,
+  :func:`loaded_state`, :func:`identify_outside_table`), with a checkpoint after every step (the FE state as JSON,
   floats written exactly, and every cluster's ``RVE.state()`` as netCDF, then a manifest,
   atomically and last; the step before is then deleted) and ``resume`` from the last manifest,
   which gives the same numbers as a run that was not interrupted;
