@@ -1,4 +1,4 @@
-"""FE^2 of the whole 30 MPa hot-pressing protocol on the default die mesh (issue 17).
+"""FE^2 of the whole hot-pressing protocol (30 MPa; ``--pressure``) on the default die mesh (issue 17).
 
 ``run_fe2(..., outside=table)``: loading, heating up to the switch, cooling below it and unloading
 on the RVE-identified table (the RVE's response there is not a viscous law); from the switch
@@ -13,9 +13,10 @@ Rows:
 - (a'') the same with one cluster more (``--no-k-check`` skips it): the clustering error;
 - (c) the same table alone through the die model's own adaptive steps (what the main job runs).
 
-The table is identified first from RVE runs of the same packing (free sintering, hydrostatic at 5
-and 30 MPa, closed die at 30 MPa to ``--final-density``, a room-temperature compaction to 50 MPa),
-not counted in the FE^2 time.
+The table is identified first from RVE runs of the same packing
+(``workflows.fe2.identify_outside_table``: free sintering, hydrostatic at 5 MPa and the process
+pressure, closed die at the process pressure to ``--final-density``, a room-temperature compaction to
+50 MPa), not counted in the FE^2 time.
 
     python benchmarks/fe2_protocol.py            # about 15 minutes on 2 cores
     python benchmarks/fe2_protocol.py --quick    # a 60 K/min protocol with a 60 s hold (a smoke run)
@@ -52,6 +53,7 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--implicit-tol", type=float, default=0.2)
     ap.add_argument("--dT-max", type=float, default=10.0, help="largest temperature change of a coupled step [K]")
+    ap.add_argument("--pressure", type=float, default=30e6, help="punch pressure [Pa]")
     ap.add_argument("--hold", type=float, default=1800.0, help="[s]")
     ap.add_argument("--rate", type=float, default=20.0, help="heating and cooling rate [K/min]")
     ap.add_argument("--final-density", type=float, default=0.88, help="end of the table's sintering runs")
@@ -69,25 +71,16 @@ def main(argv=None):
     import matplotlib.pyplot as plt
     from dem.schedule import ProcessSchedule
     from fem import DieConfig, run_die
-    from homogenization.identify import identify_table
-    from homogenization.rve import run_rve_case
     from homogenization.table import TableMaterial
-    from workflows.fe2 import RVESpec, run_fe2
+    from workflows.fe2 import RVESpec, identify_outside_table, run_fe2
     from workflows.sweep import dask_client
 
-    P = 30e6
+    P = float(a.pressure)
     sched = ProcessSchedule.hot_pressing(P, hold=a.hold, heating_rate=a.rate / 60.0, cooling_rate=a.rate / 60.0)
     cfg = DieConfig(nr=a.nr, nz=a.nz, wall_friction=a.friction)
     spec = RVESpec.from_packing(a.n_particles, seed=0, integrator="implicit", implicit_tol=a.implicit_tol)
     t0 = time.perf_counter()
-    common = dict(n_particles=a.n_particles, seed=0, n_output=20, integrator="implicit", implicit_tol=a.implicit_tol,
-                  max_strain=0.4)
-    runs = [run_rve_case(control="free_sintering", final_density=0.70, **common),
-            run_rve_case(control="hydrostatic", pressure=5e6, final_density=a.final_density, **common),
-            run_rve_case(control="hydrostatic", pressure=30e6, final_density=a.final_density, **common),
-            run_rve_case(control="closed_die", pressure=30e6, final_density=a.final_density, **common),
-            run_rve_case(control="compaction", pressure=50e6, **common)]
-    table_ds = identify_table(runs)
+    table_ds = identify_outside_table(spec, pressure=P, final_density=a.final_density)
     t_table = time.perf_counter() - t0
     print(f"table: {t_table:.1f} s", flush=True)
 
@@ -122,13 +115,15 @@ def main(argv=None):
     def travel(ds, i=-1):
         return float(ds["height"].values[0] - ds["height"].values[i]) * 1e3
 
-    lines = [f"# FE2 of the whole hot-pressing protocol: {a.nr}x{a.nz} P2 die mesh, mu_w = {a.friction}, 30 MPa, "
+    lines = [f"# FE2 of the whole hot-pressing protocol: {a.nr}x{a.nz} P2 die mesh, mu_w = {a.friction}, {P / 1e6:g} MPa, "
              f"1400 degC, {a.hold:g} s hold, {a.rate:g} K/min", "",
              f"Written by `python benchmarks/fe2_protocol.py{' --quick' if a.quick else ''}` (`run_fe2(..., "
              f"outside=table)`, {a.k} clusters of {a.n_particles}-particle RVEs, implicit scheme, implicit_tol "
              f"{a.implicit_tol:g}, dT_max {a.dT_max:g} K, {a.workers} dask workers of one thread on this 2-core "
              f"machine).", "",
-             f"The outside material (and (c)) is the table identified from 5 RVE runs of the same packing in "
+             f"The outside material (and (c)) is the table identified from 5 RVE runs of the same packing "
+             f"(`workflows.fe2.identify_outside_table`: free sintering, hydrostatic at 5 MPa and {P / 1e6:g} MPa, "
+             f"closed die at {P / 1e6:g} MPa to {a.final_density:g}, a room-temperature compaction to 50 MPa) in "
              f"{t_table:.0f} s (density range {tab.density_range[0]:.3f}-{tab.density_range[1]:.3f}, Olevsky "
              f"extrapolation above it; not counted below). Sintering window (T >= T_switch): "
              f"{ref.attrs['fe2_window_start_s']:.1f} to {ref.attrs['fe2_window_end_s']:.1f} s of "

@@ -327,7 +327,7 @@ class FE2Coupling:
                  iterations: int, tolerance: float, max_steps: int, table=None, trusted_density=None,
                  dT_max: float = DT_MAX, t_start: float | None = None, t_stop: float | None = None, shape=None):
         self.model, self.micro, self.schedule, self.table = model, micro, schedule, table
-        self.shape, self._spread = shape, None
+        self.shape = shape
         self.strain_step, self.dt_max, self.iterations = strain_step, dt_max, iterations
         self.tolerance, self.max_steps, self.dT_max = tolerance, max_steps, float(dT_max)
         b = np.asarray(schedule.boundaries, float)
@@ -419,9 +419,9 @@ class FE2Coupling:
              "catch_ups": catch_ups, "residual": np.full(k, np.nan), "iterations": 0,
              "residual_first": np.full(k, np.nan)}
         done = st.t >= self.t_end * (1 - 1e-12) or st.step >= self.max_steps
-        self._spread = self._shape_factors(rho, rho_c, labels, T)
         ev, h, Dc, out = self._iterate(st, states, act, coef, probes, self._table_coefficients(rho, inside, T),
-                                       inside, dV, T, max(abs(p), 1e6), k_stage, done, d)
+                                       inside, dV, T, max(abs(p), 1e6), k_stage, done, d,
+                                       self._shape_factors(rho, rho_c, labels, T))
         d["coef"] = coef.copy()
         model.record(ev, k_stage, h)
         d["spread"] = max(float(np.sqrt(np.average((rho[labels == j] - rho_c[j]) ** 2, weights=dV[labels == j])))
@@ -482,13 +482,13 @@ class FE2Coupling:
         return (pt.shear_viscosity / cl.shear_viscosity, pt.bulk_viscosity / cl.bulk_viscosity,
                 pt.sintering_stress - cl.sintering_stress)
 
-    def _solve(self, coef, tab, inside, labels, t, X, k_stage):
-        """One solve with the clusters' coefficients (carried to the points' densities by
-        ``shape``; the table's at the points inside)."""
+    def _solve(self, coef, tab, inside, labels, t, X, k_stage, shape_f=None):
+        """One solve with the clusters' coefficients (carried to the points' densities by the
+        factors ``shape_f`` of :meth:`_shape_factors`; the table's at the points inside)."""
         mat = self.material
         G, K, s = coef[labels, 0], coef[labels, 1], coef[labels, 2]
-        if self._spread is not None:
-            fG, fK, ds = self._spread
+        if shape_f is not None:
+            fG, fK, ds = shape_f
             G, K, s = G * fG, K * fK, s + ds
         if tab is not None:
             G[inside], K[inside], s[inside] = tab
@@ -527,14 +527,14 @@ class FE2Coupling:
             Sfe.append(to_tensor([np.sum(Sq[i][m] * w) for i in range(4)]))
         return Dc, Sfe
 
-    def _iterate(self, st, states, act, coef, probes, tab, inside, dV, T, scale, k_stage, done, d):
+    def _iterate(self, st, states, act, coef, probes, tab, inside, dV, T, scale, k_stage, done, d, shape_f=None):
         """Solve, advance the active micro models, and repeat with the law through their new
         operating points until the residuals are within the tolerance (``coef`` and ``d`` are
         updated in place). Returns the last solve, the step, the clusters' rates and the
         advances; at the end of the run only the closing solve (step 0)."""
         out, Dc = [], []
         for it in range(1 if done else self.iterations):
-            ev = self._solve(coef, tab, inside, st.labels, st.t, st.X, k_stage)
+            ev = self._solve(coef, tab, inside, st.labels, st.t, st.X, k_stage, shape_f)
             if done:
                 return ev, 0.0, Dc, out
             h = self._step_size(ev, st.t)

@@ -1,7 +1,7 @@
 """FE^2 of a whole hot-pressing protocol (issue 17): ``run_fe2(..., outside=table)`` runs the loading,
 the heating up to the switch, the cooling below it and the unloading on the table and the sintering
 window on live RVEs. A fast protocol (3000 K/min, a 3 s hold) on a 2x1 P2 mesh with wall friction,
-250-particle implicit RVEs: about a minute."""
+250-particle implicit RVEs: about 80 s."""
 import numpy as np
 import pytest
 
@@ -12,7 +12,7 @@ from fem.die import DieModel
 from fem.fe2 import FE2Error
 from homogenization.olevsky import OlevskyMaterial
 from homogenization.table import TableExtrapolationWarning
-from workflows.fe2 import RVESpec, loaded_state, run_fe2, sintering_window
+from workflows.fe2 import RVESpec, identify_outside_table, loaded_state, run_fe2, sintering_window
 
 P, RATE, HOLD = 30e6, 3000.0 / 60.0, 3.0
 SCHED = ProcessSchedule.hot_pressing(P, hold=HOLD, heating_rate=RATE, cooling_rate=RATE)
@@ -27,18 +27,9 @@ def spec():
 
 
 @pytest.fixture(scope="module")
-def table():
-    from homogenization.identify import identify_table
-    from homogenization.rve import run_rve_case
-    from homogenization.table import TableMaterial
-
-    common = dict(n_particles=250, seed=0, n_output=10, integrator="implicit", implicit_tol=0.2)
-    runs = [run_rve_case(control="free_sintering", final_density=0.67, **common),
-            run_rve_case(control="hydrostatic", pressure=5e6, final_density=0.70, **common),
-            run_rve_case(control="hydrostatic", pressure=30e6, final_density=0.70, **common),
-            run_rve_case(control="closed_die", pressure=30e6, final_density=0.70, **common),
-            run_rve_case(control="compaction", pressure=50e6, **common)]
-    return identify_table(runs)
+def table(spec):
+    # the workflow's outside table (fe2.table = "identify"), its sintering runs ending at 0.70
+    return identify_outside_table(spec, final_density=0.70)
 
 
 def _tab(table):
@@ -174,3 +165,5 @@ def test_protocol_input_errors_are_named(spec, table):
         run_fe2(spec, SCHED, CFG, outside="table.nc", **KW)
     with pytest.raises(FE2Error, match="never reaches"):
         run_fe2(spec, ProcessSchedule.loading_only(P), CFG, outside=_tab(table), **KW)
+    with pytest.raises(FE2Error, match="initial is the start of a window-only run"):
+        run_fe2(spec, SCHED, CFG, outside=_tab(table), initial=(None, None), **KW)

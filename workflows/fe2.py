@@ -605,6 +605,9 @@ def run_fe2(spec: RVESpec, schedule, config: DieConfig = DieConfig(), *, n_clust
     opts = dict(n_clusters=n_clusters, strain_step=strain_step, dt_max=dt_max, iterations=iterations,
                 tolerance=tolerance, table=table, trusted_density=trusted_density, dT_max=dT_max)
     t_on, t_off = _check_inputs(spec, schedule, config, presinter, outside, opts)
+    if outside is not None and initial is not None:
+        raise FE2Error("initial is the start of a window-only run; a whole protocol (outside given) starts every "
+                       "cluster's RVE from loaded_state")
     with warnings.catch_warnings():
         if outside is not None:  # the outside table's clamped points are counted, not warned about one by one
             from homogenization.table import TableExtrapolationWarning
