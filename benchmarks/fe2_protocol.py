@@ -14,8 +14,8 @@ Rows:
 - (c) the same table alone through the die model's own adaptive steps (what the main job runs).
 
 The table is identified first from RVE runs of the same packing
-(``workflows.fe2.identify_outside_table``: free sintering, hydrostatic at 5 MPa and the process
-pressure, closed die at the process pressure to ``--final-density``, a room-temperature compaction to
+(``workflows.fe2.identify_outside_table``: free sintering, hydrostatic at 5 and 30 MPa and the
+process pressure, closed die at the process pressure to ``--final-density``, a room-temperature compaction to
 50 MPa), not counted in the FE^2 time.
 
     python benchmarks/fe2_protocol.py            # about 15 minutes on 2 cores
@@ -121,8 +121,9 @@ def main(argv=None):
              f"outside=table)`, {a.k} clusters of {a.n_particles}-particle RVEs, implicit scheme, implicit_tol "
              f"{a.implicit_tol:g}, dT_max {a.dT_max:g} K, {a.workers} dask workers of one thread on this 2-core "
              f"machine).", "",
-             f"The outside material (and (c)) is the table identified from 5 RVE runs of the same packing "
-             f"(`workflows.fe2.identify_outside_table`: free sintering, hydrostatic at 5 MPa and {P / 1e6:g} MPa, "
+             f"The outside material (and (c)) is the table identified from RVE runs of the same packing "
+             f"(`workflows.fe2.identify_outside_table`: free sintering, hydrostatic at "
+             f"{', '.join(f'{q / 1e6:g}' for q in sorted({5e6, 30e6, P}))} MPa, "
              f"closed die at {P / 1e6:g} MPa to {a.final_density:g}, a room-temperature compaction to 50 MPa) in "
              f"{t_table:.0f} s (density range {tab.density_range[0]:.3f}-{tab.density_range[1]:.3f}, Olevsky "
              f"extrapolation above it; not counted below). Sintering window (T >= T_switch): "
@@ -157,15 +158,21 @@ def main(argv=None):
                   f"largest cell difference {float(np.max(np.abs(rr - r3['relative_density'].values[-1]))):.5f}, "
                   f"punch travel {(travel(ref) - travel(r3)) / travel(r3):+.2%}."]
     hi = tab.density_range[1]
-    past = out[C]["time"].values[np.argmax(out[C]["mean_relative_density"].values > hi)]
+    above = out[C]["mean_relative_density"].values > hi
     def gap(t):
         return float(np.interp(t, out[C]["time"].values, out[C]["mean_relative_density"].values)
                      - np.interp(t, ref["time"].values, ref["mean_relative_density"].values))
-    lines += ["", f"Where (c) leaves its table: its mean density passes the table's last row ({hi:.3f}) at "
-              f"t = {past:.0f} s (the hold runs {b[2]:.0f}-{b[3]:.0f} s); above it the table's viscosities follow "
-              f"the Olevsky porosity law from the edge. (c) - (a) in mean density: {gap(b[2]):+.4f} at the start "
-              f"of the hold, {gap(past):+.4f} there, {gap(b[3]):+.4f} at the end of the hold, "
-              f"{gap(float(b[-1])):+.4f} at the end."]
+    if above.any():
+        past = float(out[C]["time"].values[np.argmax(above)])
+        lines += ["", f"Where (c) leaves its table: its mean density passes the table's last row ({hi:.3f}) at "
+                  f"t = {past:.0f} s (the hold runs {b[2]:.0f}-{b[3]:.0f} s); above it the table's viscosities "
+                  f"follow the Olevsky porosity law from the edge. (c) - (a) in mean density: {gap(b[2]):+.4f} at "
+                  f"the start of the hold, {gap(past):+.4f} there, {gap(b[3]):+.4f} at the end of the hold, "
+                  f"{gap(float(b[-1])):+.4f} at the end."]
+    else:
+        lines += ["", f"(c) stays inside its table (mean density below its last row, {hi:.3f}). (c) - (a) in mean "
+                  f"density: {gap(b[2]):+.4f} at the start of the hold, {gap(b[3]):+.4f} at its end, "
+                  f"{gap(float(b[-1])):+.4f} at the end."]
     co = ref["rve_coupled"].values.astype(bool)
     res = ref["cluster_coupling_residual"].values[co]
     lines += ["", f"Coupling of (a): residual after the accepted iteration median {np.nanmedian(res):.3f}, largest "

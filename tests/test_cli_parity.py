@@ -438,6 +438,7 @@ def test_fe2_whole_protocol_workflow_identifies_its_table_and_reads_one(tmp_path
     assert int(ds["rve_coupled"].values.sum()) == ds.attrs["fe2_steps"] + 1
     assert "compaction_axial_stress" in tab and float(tab["relative_density"].max()) == pytest.approx(0.75, abs=0.02)
     assert f"mean relative density {float(ds['mean_relative_density'].values[-1]):.4f} at the end" in out
+    assert (run / "density_vs_time.png").stat().st_size > 10_000  # the plot (a PNG of the history)
     # the same table from a file (relative to the workflow file: here an absolute path): the same run, bit for bit
     rc, _, err = _main(["fe2", FE2_FULL, "-o", tmp_path / "file", *FE2_FULL_SET, "--set",
                         f"fe2.table=\"{run / 'outside_table.nc'}\"", "--workers", "1"], capsys)

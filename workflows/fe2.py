@@ -674,18 +674,19 @@ def outside_table_cases(spec: RVESpec, pressure: float = 30e6, final_density: fl
                         compaction_pressure: float = 50e6, max_strain: float = 0.4, n_output: int = 20) -> list:
     """The RVE runs (keyword arguments of :func:`homogenization.rve.run_rve_case`) of the table a
     whole-protocol FE^2 run takes outside its window: the packing and scheme of ``spec``; free
-    sintering (to 0.70), hydrostatic at 5 MPa and at ``pressure``, closed die at ``pressure`` (each
-    to ``final_density``) and a room-temperature closed-die compaction to ``compaction_pressure``
-    (above the process pressure, so that the loading stays on the curve) [Pa]."""
+    sintering (to 0.70), hydrostatic at 5 and 30 MPa and at ``pressure`` (the fit of ``K`` and
+    ``sigma_s`` above the free-sintering run needs two levels at least), closed die at
+    ``pressure`` (each to ``final_density``) and a room-temperature closed-die compaction to
+    ``compaction_pressure`` (above the process pressure, so that the loading stays on the curve) [Pa]."""
     material = dict(spec.material) or None  # the spec's packing: the same key of cached_packing
     common = dict(n_particles=int(len(spec.radii)), seed=int(spec.seed), elastic=spec.elastic, material=material,
                   inertia_target=float(spec.inertia_target), integrator=spec.integrator,
                   implicit_tol=float(spec.implicit_tol), n_output=int(n_output), max_strain=float(max_strain))
-    return [dict(control="free_sintering", final_density=0.70, **common),
-            dict(control="hydrostatic", pressure=5e6, final_density=float(final_density), **common),
-            dict(control="hydrostatic", pressure=float(pressure), final_density=float(final_density), **common),
-            dict(control="closed_die", pressure=float(pressure), final_density=float(final_density), **common),
-            dict(control="compaction", pressure=float(compaction_pressure), **common)]
+    levels = sorted({5e6, 30e6, float(pressure)})
+    return ([dict(control="free_sintering", final_density=0.70, **common)]
+            + [dict(control="hydrostatic", pressure=q, final_density=float(final_density), **common) for q in levels]
+            + [dict(control="closed_die", pressure=float(pressure), final_density=float(final_density), **common),
+               dict(control="compaction", pressure=float(compaction_pressure), **common)])
 
 
 def identify_outside_table(spec: RVESpec, client=None, **kw) -> xr.Dataset:
@@ -808,6 +809,26 @@ CHECKPOINT = "checkpoint"  # DIR/checkpoint/ (manifest.json, the last step's FE 
 CHECKPOINT_TAG = "workflow.json"  # in DIR/checkpoint/: the inputs the checkpoint belongs to
 
 
+FE2_PLOT = "density_vs_time.png"  # DIR/density_vs_time.png: the mean density, the cells' range, Table 2 where it applies
+
+
+def _plot_result(ds, path, log):
+    """The mean relative density of an FE^2 result against process time, the cells' range, the
+    stages, the coupled window's edges and the paper's measured points where they apply (a
+    plotting failure is logged: the result is already written)."""
+    try:
+        import workflows  # noqa: F401 - ds.sinter
+        from .report import plot_density_history
+        try:
+            measured = ds.sinter.compare_measured()
+        except (KeyError, ValueError):  # no heating and hold stage, or a pressure the paper did not measure
+            measured = None
+        plot_density_history(ds, path, comparison=measured, label="FE$^2$, mean relative density")
+        log.info("plot: %s", path)
+    except Exception as exc:  # noqa: BLE001
+        log.warning("the plot %s was not written: %s", path, exc)
+
+
 OUTSIDE_TABLE = "outside_table.nc"  # DIR/outside_table.nc: the identified outside table of fe2.protocol = "full"
 
 
@@ -832,7 +853,7 @@ def _outside_table(wf, spec, client, out, sched, resume):
             ds = identify_outside_table(spec, client, pressure=float(np.max([s.p_end for s in sched.stages])),
                                         final_density=float(wf.section("fe2").get("table_final_density", 0.88)))
             write_atomic(path, ds.to_netcdf)
-            log.info("outside table identified from %d RVE runs in %.1f s: %s", 5, _time.perf_counter() - t0, path)
+            log.info("outside table identified from the clusters' RVE in %.1f s: %s", _time.perf_counter() - t0, path)
     else:
         path = Path(src).expanduser()
         if not path.is_absolute() and wf.path is not None:
@@ -1020,6 +1041,7 @@ def run_fe2_workflow(wf, out, client=None, scheduler=None, n_workers=None, retri
         ds.attrs.update({"workflow": wf.name, "workflow_file": str(wf.path) if wf.path else ""})
         write_atomic(out / FE2_RESULT, ds.to_netcdf)
         shutil.rmtree(ck)
+        _plot_result(ds, out / FE2_PLOT, log)
         log.info("FE^2: %s (mean relative density %.4f at the end, %d coupled steps)", out / FE2_RESULT,
                  float(ds["mean_relative_density"].values[-1]), int(ds.attrs["fe2_steps"]))
     return ds

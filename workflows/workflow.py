@@ -216,8 +216,8 @@ WORKFLOW_SCHEMA: dict[str, dict[str, Key]] = {
         "protocol": _k("str", FE2, "hold (default): the isothermal hold of [protocol] on live RVEs | full: the whole "
                        "five-stage protocol, the RVEs in the window at or above the switch temperature and the "
                        "outside table elsewhere", choices=("hold", "full")),
-        "table": _k("str", FE2, "protocol = full: the outside table, 'identify' (default: from five runs of the "
-                    "clusters' RVE, written to DIR/outside_table.nc) or a constitutive table (netCDF with a "
+        "table": _k("str", FE2, "protocol = full: the outside table, 'identify' (default: from runs of the "
+                    "clusters' RVE, workflows.fe2.outside_table_cases, written to DIR/outside_table.nc) or a constitutive table (netCDF with a "
                     "compaction curve, e.g. a multiscale run's constitutive_table.nc; relative to the workflow file)"),
         "table_final_density": _k("float", FE2, "table = 'identify': where its hydrostatic and closed-die RVE runs "
                                   "end (default 0.88)", lo=0.7, hi=0.99, lo_open=False, hi_open=False),
