@@ -548,6 +548,13 @@ def cmd_fe2(args) -> int:
     except (FE2Incomplete, FE2Error) as e:
         print(f"{PROG}: error: {e} (log: {Path(out) / 'run.log'})", file=sys.stderr)
         return EXIT_FAILED
+    except SceneError:  # a bad input found at run time (e.g. fe2.table unreadable): exit 2 in main
+        raise
+    except ValueError as e:  # the inputs were checked: an RVE or the die model reached a limit of its model
+        ck = Path(out) / "checkpoint"
+        kept = f"; the last good step's checkpoint is kept in {ck}" if (ck / "manifest.json").is_file() else ""
+        print(f"{PROG}: error: the FE^2 run failed: {e}{kept} (log: {Path(out) / 'run.log'})", file=sys.stderr)
+        return EXIT_FAILED
     print(f"FE^2 ({ds.attrs['fe2_n_clusters_used']} clusters of {ds.attrs['fe2_n_particles']}-particle RVEs): mean "
           f"relative density {float(ds['mean_relative_density'].values[-1]):.4f} at the end "
           f"(t = {float(ds['time'].values[-1]):g} s; from {ds.attrs['fe2_initial_relative_density']:.4f}), "
