@@ -142,21 +142,16 @@ def main(argv=None):
     lines += ["", f"**(c) vs (a):** final mean density {float(out[C].mean_relative_density[-1] - ref.mean_relative_density[-1]):+.4f}, "
               f"largest cell difference {float(np.max(np.abs(rc - rr))):.4f}, punch travel "
               f"{(travel(out[C]) - travel(ref)) / travel(ref):+.2%}."]
+    def against(other):
+        """``ref`` - ``other``: end of hold, final mean density, largest final cell difference, punch travel."""
+        return (f"end of hold {float(ref.mean_relative_density[at(ref, b[3])] - other.mean_relative_density[at(other, b[3])]):+.5f}, "
+                f"final mean density {float(ref.mean_relative_density[-1] - other.mean_relative_density[-1]):+.5f}, "
+                f"largest cell difference {float(np.max(np.abs(rr - other['relative_density'].values[-1]))):.5f}, "
+                f"punch travel {(travel(ref) - travel(other)) / travel(other):+.2%}.")
     if A2 in out:
-        r2 = out[A2]
-        lines += ["", f"**Temperature step** (dT_max {a.dT_max:g} against {0.5 * a.dT_max:g} K): end of hold "
-                  f"{float(ref.mean_relative_density[at(ref, b[3])] - r2.mean_relative_density[at(r2, b[3])]):+.5f}, "
-                  "final mean density "
-                  f"{float(ref.mean_relative_density[-1] - r2.mean_relative_density[-1]):+.5f}, largest cell "
-                  f"difference {float(np.max(np.abs(rr - r2['relative_density'].values[-1]))):.5f}, punch travel "
-                  f"{(travel(ref) - travel(r2)) / travel(r2):+.2%}."]
+        lines += ["", f"**Temperature step** (dT_max {a.dT_max:g} against {0.5 * a.dT_max:g} K): {against(out[A2])}"]
     if A3 in out:
-        r3 = out[A3]
-        lines += ["", f"**Clusters** (k = {a.k} against {a.k + 1}; the clustering error): end of hold "
-                  f"{float(ref.mean_relative_density[at(ref, b[3])] - r3.mean_relative_density[at(r3, b[3])]):+.5f}, "
-                  f"final mean density {float(ref.mean_relative_density[-1] - r3.mean_relative_density[-1]):+.5f}, "
-                  f"largest cell difference {float(np.max(np.abs(rr - r3['relative_density'].values[-1]))):.5f}, "
-                  f"punch travel {(travel(ref) - travel(r3)) / travel(r3):+.2%}."]
+        lines += ["", f"**Clusters** (k = {a.k} against {a.k + 1}; the clustering error): {against(out[A3])}"]
     hi = tab.density_range[1]
     above = out[C]["mean_relative_density"].values > hi
     def gap(t):
