@@ -814,8 +814,8 @@ FE2_PLOT = "density_vs_time.png"  # DIR/density_vs_time.png: the mean density, t
 
 def _plot_result(ds, path, log):
     """The mean relative density of an FE^2 result against process time, the cells' range, the
-    stages, the coupled window's edges and the paper's measured points where they apply (a
-    plotting failure is logged: the result is already written)."""
+    stages, the coupled window's edges (a whole protocol) and the paper's measured points where
+    they apply (a plotting failure is logged: the result is already written)."""
     try:
         import workflows  # noqa: F401 - ds.sinter
         from .report import plot_density_history
@@ -823,7 +823,11 @@ def _plot_result(ds, path, log):
             measured = ds.sinter.compare_measured()
         except (KeyError, ValueError):  # no heating and hold stage, or a pressure the paper did not measure
             measured = None
-        plot_density_history(ds, path, comparison=measured, label="FE$^2$, mean relative density")
+        window = None
+        if ds.attrs.get("fe2_outside_material"):  # a whole protocol: mark the window of live RVEs
+            window = (float(ds.attrs["fe2_window_start_s"]), float(ds.attrs["fe2_window_end_s"]),
+                      "RVEs coupled (T >= T_switch)")
+        plot_density_history(ds, path, comparison=measured, label="FE$^2$, mean relative density", window=window)
         log.info("plot: %s", path)
     except Exception as exc:  # noqa: BLE001
         log.warning("the plot %s was not written: %s", path, exc)

@@ -122,8 +122,10 @@ def _material_label(params) -> str:
 
 
 def plot_density_history(die, path, reference=None, comparison=None, table_range=None, other=None,
-                         label="FE die model, mean relative density"):
-    """``other``: ``(die dataset, label)`` of a second chain (the comparison material), drawn dashed."""
+                         label="FE die model, mean relative density", window=None):
+    """``other``: ``(die dataset, label)`` of a second chain (the comparison material), drawn dashed;
+    ``window``: ``(t_start, t_end, label)`` [s] of a part of the run marked by two dotted lines (e.g.
+    where FE^2 coupled its RVEs)."""
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True, gridspec_kw={"height_ratios": [3, 1.4]})
     st = die.sinter.stages()
     _shade(a1, st)
@@ -142,6 +144,9 @@ def plot_density_history(die, path, reference=None, comparison=None, table_range
     if table_range is not None:
         for k, edge in enumerate(table_range):
             a1.axhline(edge, color="0.4", ls=":", lw=1, label="density range of the constitutive table" if k == 0 else None)
+    if window is not None:
+        for k, t in enumerate(window[:2]):
+            a1.axvline(t / 60, color="C0", ls=":", lw=1.2, label=window[2] if k == 0 else None)
     if comparison is not None:
         a1.plot(comparison["time"] / 60, comparison["measured"], "s", mfc="none", mec="C3", ms=7, mew=1.5,
                 label=f"measured (Table 2), {comparison.attrs['pressure'] / 1e6:g} MPa")
