@@ -243,7 +243,8 @@ def check_coupling_options(schedule, config: DieConfig, *, n_clusters=1, strain_
         raise FE2Error(f"dT_max must be > 0 K, got {dT_max!r}")
     b = np.asarray(schedule.boundaries, float)
     lo, hi = (b[0], b[-1]) if window is None else window
-    bad = [n for n, t0, t1 in zip(schedule.names, b[:-1], b[1:]) if n in config.compaction_stages and t1 > lo and t0 < hi]
+    bad = [n for n, t0, t1 in zip(schedule.names, b[:-1], b[1:])
+           if n in config.compaction_stages and t1 > lo and t0 < hi]
     if bad:
         raise FE2Error(f"schedule stages {bad} are compaction stages of the die model; FE^2 runs viscous stages only "
                        f"(give a schedule that starts at the sintering temperature, or set DieConfig.compaction_stages=())")

@@ -71,7 +71,7 @@ def test_die_run_in_parts_is_the_whole_run():
 def test_sintering_window_is_where_the_temperature_is_at_or_above_the_switch():
     t_on, t_off = sintering_window(SCHED, T_SWITCH)
     b = SCHED.boundaries
-    # closed form: 20 K/min ... here 3000 K/min ramps from room temperature
+    # closed form: the 3000 K/min ramps cross T_switch on the heating and on the cooling
     T_room = SCHED.stages[0].T_start
     assert t_on == pytest.approx(b[1] + (T_SWITCH - T_room) / RATE, rel=1e-12)
     assert t_off == pytest.approx(b[3] + (SCHED.stages[3].T_start - T_SWITCH) / RATE, rel=1e-12)

@@ -40,7 +40,8 @@ from .scenefile import write_atomic
 
 __all__ = ["RVESpec", "FE2Error", "probe_task", "advance_task", "catch_up_task", "initial_state", "RVEClusters",
            "run_fe2", "FE_TO_RVE", "FE2Incomplete", "loaded_state", "sintering_window",
-           "outside_table_cases", "identify_outside_table", "run_fe2_workflow", "check_fe2_checkpoint", "fe2_fingerprint"]
+           "outside_table_cases", "identify_outside_table", "run_fe2_workflow", "check_fe2_checkpoint",
+           "fe2_fingerprint"]
 
 FE_TO_RVE = np.array([0, 2, 1])  # RVE axis (x, y, z) <- FE component (r, theta, z)
 
@@ -223,8 +224,9 @@ def loaded_state(spec: RVESpec, density: float, loading_time: float, temperature
     rho_loaded = rve.relative_density
     rve.set_temperature(float(temperature))
     ds = rve.run(Control.closed_die(float(pressure)), duration=float(presinter), n_output=1)
-    return RVESpec.snapshot(rve), {"stress": _to_fe(ds["stress"].values[-1]), "strain_rate": _to_fe(ds["strain_rate"].values[-1]),
-                                   "loaded_density": rho_loaded, "loaded_axial_stress": s_zz}
+    op = {"stress": _to_fe(ds["stress"].values[-1]), "strain_rate": _to_fe(ds["strain_rate"].values[-1]),
+          "loaded_density": rho_loaded, "loaded_axial_stress": s_zz}
+    return RVESpec.snapshot(rve), op
 
 
 def probe_task(spec: RVESpec, state: xr.Dataset, temperature: float, rate: float) -> np.ndarray:
@@ -787,7 +789,8 @@ def _march(coupling: FE2Coupling, st: FE2State, diag: list, checkpoint_dir, rho_
     Returns the last state and the diagnostics of every recorded step."""
     from tqdm import tqdm
 
-    bar = tqdm(total=coupling.t_end - coupling.t_begin, desc=f"FE2 k={len(st.states)}", disable=not progress, leave=False)
+    bar = tqdm(total=coupling.t_end - coupling.t_begin, desc=f"FE2 k={len(st.states)}", disable=not progress,
+               leave=False)
     while True:
         new, d = coupling.step(st)
         diag.append(d)
@@ -809,7 +812,7 @@ CHECKPOINT = "checkpoint"  # DIR/checkpoint/ (manifest.json, the last step's FE 
 CHECKPOINT_TAG = "workflow.json"  # in DIR/checkpoint/: the inputs the checkpoint belongs to
 
 
-FE2_PLOT = "density_vs_time.png"  # DIR/density_vs_time.png: the mean density, the cells' range, Table 2 where it applies
+FE2_PLOT = "density_vs_time.png"  # DIR/density_vs_time.png: mean density, cells' range, Table 2 where it applies
 
 
 def _plot_result(ds, path, log):

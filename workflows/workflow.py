@@ -217,8 +217,9 @@ WORKFLOW_SCHEMA: dict[str, dict[str, Key]] = {
                        "five-stage protocol, the RVEs in the window at or above the switch temperature and the "
                        "outside table elsewhere", choices=("hold", "full")),
         "table": _k("str", FE2, "protocol = full: the outside table, 'identify' (default: from runs of the "
-                    "clusters' RVE, workflows.fe2.outside_table_cases, written to DIR/outside_table.nc) or a constitutive table (netCDF with a "
-                    "compaction curve, e.g. a multiscale run's constitutive_table.nc; relative to the workflow file)"),
+                    "clusters' RVE, workflows.fe2.outside_table_cases, written to DIR/outside_table.nc) or a "
+                    "constitutive table (netCDF with a compaction curve, e.g. a multiscale run's "
+                    "constitutive_table.nc; relative to the workflow file)"),
         "table_final_density": _k("float", FE2, "table = 'identify': where its hydrostatic and closed-die RVE runs "
                                   "end (default 0.88)", lo=0.7, hi=0.99, lo_open=False, hi_open=False),
         "dT_max": _k("float", FE2, "largest temperature change of a coupled step [K] (default 10)", lo=0.0),
