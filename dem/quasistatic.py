@@ -330,6 +330,25 @@ def maxwell_terms(law, cap, a2_old, delta, delta_end, delta0, N_M, delta_v, r_mi
 
 
 @njit(cache=True)
+def median_active(Bc, kind):
+    """The median of ``Bc`` over the contacts with ``kind > 0`` (``numpy.median``'s value), -1 without
+    any (the step's ``B_med``; in numba: numpy's wrappers were 4 % of a 250-particle RVE's step)."""
+    m = 0
+    for c in range(kind.shape[0]):
+        if kind[c] > 0:
+            m += 1
+    if m == 0:
+        return -1.0
+    act = np.empty(m)
+    m = 0
+    for c in range(kind.shape[0]):
+        if kind[c] > 0:
+            act[m] = Bc[c]
+            m += 1
+    return np.median(act)
+
+
+@njit(cache=True)
 def contact_terms(pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, model, prm, sprm, theta, newton,
                   va, vf, nrm, Bc, Tc, N0c, a2e, kind, cross):
     """Per listed pair, the affine end-of-step force ``N = N0 + T g.u`` about ``u`` (the
@@ -704,6 +723,12 @@ class QuasiStatic:
         Necks with ``a^2 <= young_neck r_eff^2`` do not limit the step [1].
     max_iter, iter_tol : int, float
         Fixed-point iterations of the neck and wall linearisation per step and their tolerance.
+    solve_tol : float, optional
+        Tolerance of each linear solve (:class:`SPDFactor`'s ``pcg_tol``, an energy-norm relative
+        error); default ``iter_tol / 10``, so that the solve's error stays below what the fixed
+        point accepts. Measured on a 250-particle RVE in closed die (``benchmarks/rve_implicit.py``):
+        the stresses within 0.1 % of those at 1e-6 (the step error of ``tol_neck = 0.2`` is 1 %),
+        1.2x faster.
     newton : bool
         Each iteration with the contacts' tangents (module docstring); False: ``B`` at the
         iterate's neck (Picard).
@@ -713,7 +738,7 @@ class QuasiStatic:
 
     def __init__(self, *, eps_tangential=EPS_TANGENTIAL, eps_absolute=1e-6, tol_neck=TOL_NECK, tol_diffusivity=0.05,
                  tol_displacement=0.5, young_neck=1e-2, max_iter=6, iter_tol=1e-3, dt_first=1e-2, theta=0.5,
-                 newton=True):
+                 newton=True, solve_tol=None):
         for k, v in (("eps_tangential", eps_tangential), ("eps_absolute", eps_absolute), ("tol_neck", tol_neck),
                      ("tol_diffusivity", tol_diffusivity), ("tol_displacement", tol_displacement),
                      ("dt_first", dt_first)):
@@ -729,7 +754,7 @@ class QuasiStatic:
         self.max_iter, self.iter_tol = int(max_iter), float(iter_tol)
         self.dt = float(dt_first)
         self.u = None
-        self.factor = SPDFactor()
+        self.factor = SPDFactor(pcg_tol=0.1 * self.iter_tol if solve_tol is None else solve_tol)
         self.steps = 0
         self.solves = 0
         self.rejected = 0
@@ -1001,8 +1026,9 @@ class QuasiStatic:
 
         nwc = terms(u)
         for it in range(self.max_iter):
-            act = Bc[kind > 0]
-            B_med = float(np.median(act)) if len(act) else (float(np.median(wB[:nwc])) if nwc else 1.0)
+            B_med = median_active(Bc, kind)
+            if B_med < 0.0:
+                B_med = float(np.median(wB[:nwc])) if nwc else 1.0
             zeta = self.eps_a * B_med
             q = assemble(n, nu, sim.pi, sim.pj, nrm, Bc, Tc, N0c, kind, self.eps_t, wp, ww, wn, wB, wN0, nwc, servo_wall,
                          W.normal, zeta, sim.ext_force, load, cD, loadD, rows, cols, vals, rhs)

@@ -95,11 +95,12 @@ def test_lattice_under_hydrostatic_stress_follows_the_ode(load):
     err_a, err_d = _rel_errors(t, rows[:, 1], rows[:, 2], d_ode, a_ode, i0)
     print(f"p {p:.3g} Pa: {qs.steps} steps, {qs.solves} solves; errors neck {err_a:.1e}, approach {err_d:.1e}")
     assert err_a < 1e-3 and err_d < 1e-3
-    # the controlled stress: equilibrium at the target in every step (to the solver's tolerance, and
-    # the drag on the fluctuations, which are zero here): within 1e-6 of the larger of p and the
-    # sintering-stress scale 3 gamma_s / R (measured: 1e-3 Pa free, against 6e5 Pa)
+    # the controlled stress: equilibrium at the target in every step (to the tolerance of the linear
+    # solve, an energy-norm relative error, and the drag on the fluctuations, which are zero here):
+    # within that tolerance (1e-4) of the larger of p and the sintering-stress scale 3 gamma_s / R
+    # (measured: 6e-6 of it free, 3 Pa against 5e5 Pa; 1e-3 Pa with the solve at 1e-6)
     scale = max(p, 3 * m.surface_energy / R)
-    np.testing.assert_allclose(rows[:, 7:10], -p, rtol=0, atol=1e-6 * scale)
+    np.testing.assert_allclose(rows[:, 7:10], -p, rtol=0, atol=qs.factor.pcg_tol * scale)
     np.testing.assert_allclose(rows[:, 5], rows[:, 6], rtol=1e-12)  # d_x = d_y (= d_z, the approach above)
     np.testing.assert_allclose(rows[:, 4], rows[:, 1], rtol=1e-9, atol=1e-9 * R)
     assert rows[:, 3].max() < 1e-6  # every z contact has the same neck
@@ -125,7 +126,7 @@ def test_lattice_in_a_closed_die_follows_the_ode():
     err_a, err_d = _rel_errors(t, rows[:, 1], rows[:, 2], d_ode, a_ode, i0)
     print(f"closed die: {qs.steps} steps; errors neck {err_a:.1e}, approach {err_d:.1e}")
     assert err_a < 1e-3 and err_d < 1e-3
-    np.testing.assert_allclose(rows[:, 9], -p, rtol=1e-6)
+    np.testing.assert_allclose(rows[:, 9], -p, rtol=qs.factor.pcg_tol)  # to the linear solve's tolerance
 
 
 def test_rve_implicit_closed_die_against_explicit():
