@@ -189,15 +189,12 @@ class SPDFactor:
         return self._solver.solve(rhs)
 
     def _structure(self, rows, cols, nu):
-        """The upper-triangle CSC structure of the COO entries ``(rows, cols)``."""
-        upper = np.flatnonzero(rows <= cols)
-        keys = cols[upper] * nu + rows[upper]
-        uniq, inv = np.unique(keys, return_inverse=True)
-        indptr = np.zeros(nu + 1, dtype=np.int64)
-        np.cumsum(np.bincount(uniq // nu, minlength=nu), out=indptr[1:])
+        """The upper-triangle CSC structure of the COO entries ``(rows, cols)``
+        (:func:`upper_csc_structure`)."""
+        upper, slot, indptr, indices = upper_csc_structure(rows, cols, nu)
         self._coo = (rows.copy(), cols.copy())
-        self._upper, self._map = upper, inv.astype(np.int64)
-        self._csc = (indptr, (uniq % nu).astype(np.int64))
+        self._upper, self._map = upper, slot
+        self._csc = (indptr, indices)
 
     def solve_coo(self, rows, cols, vals, rhs, x0=None):
         """``A^-1 rhs`` for the symmetric matrix of the COO entries ``(rows, cols, vals)``
@@ -219,6 +216,62 @@ class SPDFactor:
         self._stale = False
         self._factor(sp.csc_matrix((data, indices, indptr), shape=(nu, nu)))
         return self._solver.solve(rhs)
+
+
+@njit(cache=True)
+def upper_csc_structure(rows, cols, nu):
+    """The upper-triangle CSC structure of the COO entries ``(rows, cols)`` of an ``nu x nu``
+    symmetric matrix: the entries with ``row <= col`` (``upper``, in entry order), the CSC slot of
+    each (``slot``; duplicates share one), and the CSC ``indptr``, ``indices`` (rows sorted within
+    each column). The slots are those of the sorted unique keys ``col nu + row``, as
+    ``numpy.unique`` gives them, by buckets per column (``numpy.unique`` sorted every key: 1.0 ms
+    against 0.44 ms for a 250-particle RVE's 33 000 entries; a new pattern comes every other step)."""
+    m = rows.shape[0]
+    n_up = 0
+    count = np.zeros(nu + 1, dtype=np.int64)
+    for e in range(m):
+        if rows[e] <= cols[e]:
+            n_up += 1
+            count[cols[e] + 1] += 1
+    upper = np.empty(n_up, dtype=np.int64)
+    k = 0
+    for e in range(m):
+        if rows[e] <= cols[e]:
+            upper[k] = e
+            k += 1
+    start = np.cumsum(count)  # the entries of column c at start[c] .. start[c + 1] - 1
+    fill = start[:nu].copy()
+    by_col = np.empty(n_up, dtype=np.int64)  # positions in upper, bucketed by column
+    for q in range(n_up):
+        c = cols[upper[q]]
+        by_col[fill[c]] = q
+        fill[c] += 1
+    slot = np.empty(n_up, dtype=np.int64)
+    indptr = np.zeros(nu + 1, dtype=np.int64)
+    indices = np.empty(n_up, dtype=np.int64)
+    mark = np.full(nu, -1, dtype=np.int64)  # the column that last saw a row
+    rank = np.empty(nu, dtype=np.int64)  # a row's slot in the present column
+    n_slot = 0
+    for c in range(nu):
+        a, b = start[c], start[c + 1]
+        k0 = n_slot
+        for x in range(a, b):  # the column's distinct rows, then sorted (insertion: about a dozen)
+            r = rows[upper[by_col[x]]]
+            if mark[r] != c:
+                mark[r] = c
+                y = n_slot - 1
+                while y >= k0 and indices[y] > r:
+                    indices[y + 1] = indices[y]
+                    y -= 1
+                indices[y + 1] = r
+                n_slot += 1
+        for y in range(k0, n_slot):
+            rank[indices[y]] = y
+        for x in range(a, b):
+            q = by_col[x]
+            slot[q] = rank[rows[upper[q]]]
+        indptr[c + 1] = n_slot
+    return upper, slot, indptr, indices[:n_slot].copy()
 
 
 @njit(cache=True)
@@ -752,7 +805,8 @@ class QuasiStatic:
         self.theta = float(theta)
         self.newton = bool(newton)
         self.max_iter, self.iter_tol = int(max_iter), float(iter_tol)
-        self.dt = float(dt_first)
+        self.dt_first = float(dt_first)
+        self.dt = self.dt_first
         self.u = None
         self.factor = SPDFactor(pcg_tol=0.1 * self.iter_tol if solve_tol is None else solve_tol)
         self.steps = 0
@@ -767,6 +821,14 @@ class QuasiStatic:
         self._cell = None  # (comps, stress(t), rate(t)) of a periodic cell while advance() runs
         self.stress = None  # periodic cell: the Love-Weber stress of the last step [Pa]
         self.stress_integral = np.zeros((3, 3))  # its integral over the steps [Pa s] (callers reset it)
+
+    def restart(self):
+        """Forget the step size and the warm start (the next step is ``dt_first`` from rest), as
+        for a new integrator; the linear algebra's factor is kept: on a run from the same state
+        (the probes of :func:`workflows.fe2.probe_task`) it preconditions the first solves, which a
+        new integrator factorises afresh."""
+        self.dt = self.dt_first
+        self.u = None
 
     # ------------------------------------------------------------------------------------------
     def advance(self, sim, t_end, temperature, pressure=None, servo_wall=-1, area=None, wall_radius=None,

@@ -223,3 +223,28 @@ def test_sym_matvec_is_the_symmetric_product():
     y = np.empty(n)
     sym_matvec(U.indptr.astype(np.int64), U.indices.astype(np.int64), U.data, x, y)
     np.testing.assert_allclose(y, A @ x, rtol=1e-12, atol=1e-12 * np.abs(A @ x).max())
+
+
+def test_upper_csc_structure_is_scipys_upper_triangle():
+    """The upper-triangle CSC structure built from COO entries (duplicates included) against
+    scipy's: summing the entries into their slots gives scipy's ``triu`` of the summed matrix
+    exactly (the same pattern, rows sorted within each column; sums of the same terms in entry
+    order), and the slots of the upper entries point at their own (row, col)."""
+    import scipy.sparse as sp
+    from dem.quasistatic import upper_csc_structure
+    rng = np.random.default_rng(5)
+    n = 80
+    r, c, v = _coo_system(rng.integers(0, n, 400), rng.integers(0, n, 400), rng.uniform(1.0, 1e4, 400), n)
+    upper, slot, indptr, indices = upper_csc_structure(r, c, n)
+    np.testing.assert_array_equal(upper, np.flatnonzero(r <= c))
+    data = np.zeros(indices.size)
+    np.add.at(data, slot, v[upper])
+    U = sp.triu(sp.coo_matrix((v, (r, c)), shape=(n, n)).tocsc(), format="csc")
+    U.sum_duplicates()
+    U.sort_indices()
+    np.testing.assert_array_equal(indptr, U.indptr)
+    np.testing.assert_array_equal(indices, U.indices)
+    np.testing.assert_allclose(data, U.data, rtol=1e-14)
+    col_of_slot = np.repeat(np.arange(n), np.diff(indptr))
+    np.testing.assert_array_equal(indices[slot], r[upper])
+    np.testing.assert_array_equal(col_of_slot[slot], c[upper])

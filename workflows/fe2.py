@@ -256,8 +256,15 @@ def probe_task(spec: RVESpec, state: xr.Dataset, temperature: float, rate: float
     if not (np.isfinite(e1) and e1 > 0):
         raise FE2Error(f"probe rate must be > 0 1/s, got {rate!r}")
     out = []
+    rve = None
     for D in (-e1 / 3 * np.eye(3), -2 * e1 / 3 * np.eye(3), e1 * np.diag([0.5, 0.5, -1.0])):
-        rve = spec.build(state)  # every probe from the same state (the scheme of RVEMaterial.viscous_coefficients)
+        # every probe from the same state (the scheme of RVEMaterial.viscous_coefficients); implicit
+        # RVEs are restored in place with a fresh step and the last factor kept (15 % of the task)
+        if rve is None or spec.integrator != "implicit":
+            rve = spec.build(state)
+        else:
+            rve.restore(state.copy(deep=True))
+            rve.quasistatic.restart()
         _at_temperature(rve, float(temperature))
         ds = rve.run(Control.rate(D), duration=spec.probe_strain / e1, n_output=4)
         out.append((D, ds["stress"].values[2:].mean(axis=0)))  # the second half: the contacts have relaxed
