@@ -24,6 +24,7 @@ Writes benchmarks/results/fe2_comparison.{md,png}. About 8 minutes (2 workers, 1
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
 import time
@@ -67,41 +68,47 @@ def main(argv=None):
     ap.add_argument("--stem", default=None, help="output name in results/ (default fe2_comparison, "
                     "fe2_comparison_implicit with --integrator implicit)")
     a = ap.parse_args(argv)
+    t_begin = time.perf_counter()
 
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from dem.schedule import ProcessSchedule, Stage
     from fem import DieConfig, run_die
-    from homogenization.identify import identify_table
+    from homogenization.identify import identify_table, relative_cost
     from homogenization.olevsky import OlevskyMaterial
     from homogenization.rve import run_rve_case
     from homogenization.table import TableMaterial
     from workflows.fe2 import RVESpec, initial_state, run_fe2
     from workflows.sweep import dask_client
+    from workflows.tasks import run_pinned
 
     T, P = 1673.15, 30e6
     sched = ProcessSchedule((Stage("sintering", a.hold, T, T, P, P),))
     cfg = DieConfig(nr=a.nr, nz=a.nz, wall_friction=a.friction)
     spec = RVESpec.from_packing(a.n_particles, seed=0, integrator=a.integrator, implicit_tol=a.implicit_tol)
-    start = initial_state(spec, T, P, 0.3)
-    rho0 = spec.build(start[0]).relative_density
-    t0 = time.perf_counter()
     common = dict(n_particles=a.n_particles, seed=0, n_output=20, integrator=a.integrator, implicit_tol=a.implicit_tol)
-    runs = [run_rve_case(control="free_sintering", final_density=0.68, **common),
-            run_rve_case(control="hydrostatic", pressure=5e6, final_density=0.72, **common),
-            run_rve_case(control="hydrostatic", pressure=30e6, final_density=0.72, **common),
-            run_rve_case(control="closed_die", pressure=30e6, final_density=0.72, **common)]
-    table_ds = identify_table(runs)
-    t_table = time.perf_counter() - t0
-    table = TableMaterial(table_ds, extrapolation="clamp")
-    trusted = (0.5, float(a.trusted_hi))
+    cases = [dict(control="free_sintering", final_density=0.68, **common),
+             dict(control="hydrostatic", pressure=5e6, final_density=0.72, **common),
+             dict(control="hydrostatic", pressure=30e6, final_density=0.72, **common),
+             dict(control="closed_die", pressure=30e6, final_density=0.72, **common)]
     A, F, B = f"(a) FE2 k={a.k}", f"FE2 k={a.k + 1}", f"(b) adaptive k={a.k}"
     E = f"FE2 k={a.k} explicit"
     A2 = f"(a) FE2 k={a.k}, dt_max / 2"
     C1, C2 = "(c') table, FE2 driver steps", "(c') table, FE2 driver, dt_max / 2"
     out, stab, steps = {}, {}, {}
     with dask_client(n_workers=a.workers, verbose=False, dashboard=False) as client:
+        # the start state and the table's RVE runs as tasks on the workers (the slowest runs first)
+        t0 = time.perf_counter()
+        start_f = client.submit(run_pinned, functools.partial(initial_state, spec, T, P, 0.3), pure=False)
+        futures = {i: client.submit(run_pinned, functools.partial(run_rve_case, **cases[i]), pure=False)
+                   for i in sorted(range(len(cases)), key=lambda i: -relative_cost(cases[i]))}
+        table_ds = identify_table(client.gather([futures[i] for i in range(len(cases))]))
+        start = start_f.result()
+        t_table = time.perf_counter() - t0
+        rho0 = spec.build(start[0]).relative_density
+        table = TableMaterial(table_ds, extrapolation="clamp")
+        trusted = (0.5, float(a.trusted_hi))
         todo = [(A, dict(n_clusters=a.k)), (A2, dict(n_clusters=a.k, dt_max=0.05 * a.hold)), (F, dict(n_clusters=a.k + 1)),
                 (B, dict(n_clusters=a.k, table=TableMaterial(table_ds, extrapolation="clamp"), trusted_density=trusted))]
         if not a.no_stability:
@@ -149,7 +156,8 @@ def main(argv=None):
              f"--integrator {a.integrator} --implicit-tol {a.implicit_tol:g}).", "",
              f"RVE scheme above T_switch: **{a.integrator}** (`RVESpec.integrator`; the table's RVE runs too).", "",
              f"Start: {a.n_particles}-particle RVE (seed 0) after 0.3 s of closed die, relative density {rho0:.4f}, "
-             f"the 120 mm x 30 mm fill. Table identified from 4 RVE runs of the same packing in {t_table:.0f} s "
+             f"the 120 mm x 30 mm fill. Table identified from 4 RVE runs of the same packing on the workers, beside "
+             f"the start state's closed-die run, in {t_table:.0f} s "
              f"(density range {table.density_range[0]:.3f}-{table.density_range[1]:.3f}; not counted in (b), (c)). "
              f"FE2 runs: implicit coupling (at most 4 solves and RVE advances per step, accepted when the "
              f"RVE's step-mean stress is within 0.05 p of the FE stress at its cluster), "
@@ -237,6 +245,8 @@ def main(argv=None):
                          f"{st['sstd']:.1f} | {st['rmean']:.3f} / {st['rmax']:.3f} | {st['r1mean']:.3f} | "
                          f"{float(ds.mean_relative_density[-1]):.4f} | {1e3 * travel(ds):.4f} | "
                          f"{ds.attrs['wall_time_s']:.1f} |")
+    lines += ["", f"**The whole benchmark:** {time.perf_counter() - t_begin:.0f} s of wall time (imports, the dask "
+              f"cluster's start, the start state, the table, every run above; the plot not included)."]
     os.makedirs(os.path.join(HERE, "results"), exist_ok=True)
     stem = a.stem or "fe2_comparison" + ("" if a.integrator == "explicit" else "_" + a.integrator)
     md = os.path.join(HERE, "results", stem + ".md")

@@ -1,0 +1,136 @@
+"""Wall time of ``benchmarks/fe2_comparison.py`` for several checkouts and RVE schemes, same host.
+
+The FE^2 comparison benchmark's own table gives each run's wall time on the host it ran on, and
+this project's hosts differ by up to 3x in speed: a ratio against a number from another day is not
+a measurement. This script runs the benchmark (the whole of it, with the stability runs) for each
+configuration in turn, alternating within each repeat so that the host's drift falls on all of them
+alike, and writes the medians and their ratios to the first configuration.
+
+A configuration is ``TREE[:ARGS]``: a checkout of the project (a ``git worktree`` of an older
+commit, or this one) and the arguments for its ``benchmarks/fe2_comparison.py`` (comma-separated).
+Every run uses this interpreter with ``PYTHONPATH=TREE`` (it takes precedence over an editable
+install, here and in the dask workers), one numba thread per process, and a warm numba cache
+(``--warmup`` runs each configuration once first, not counted). A tree whose benchmark knows
+``--stem`` writes to ``results/fe2_speed_tmp.*`` (removed afterwards); an older one overwrites its
+own ``results/fe2_comparison.*`` (use a worktree).
+
+    git worktree add /tmp/base 7ba9200   # the code before issue 17
+    python benchmarks/fe2_comparison_speed.py /tmp/base . .:--integrator,implicit \\
+        .:--integrator,implicit,--implicit-tol,0.2 --repeats 2 --warmup
+
+Writes ``benchmarks/results/fe2_comparison_speed.md``: per configuration the commit, the whole
+benchmark's wall time, that of the reference run (a) and of the other FE^2 runs, the ratios, and
+(a)'s final mean density and punch travel (the answer the speed must not change beyond the
+benchmark's uncertainty).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "benchmarks" / "results" / "fe2_comparison_speed.md"
+RUN_LINE = re.compile(r"^(\(a\) FE2 k=\d+|\(a\) FE2 k=\d+, dt_max / 2|FE2 k=\d+|\(b\) adaptive k=\d+|"
+                      r"FE2 k=\d+ explicit|frictionless \d) ([0-9.]+)", re.M)
+
+
+def parse_config(text: str) -> tuple[Path, list[str]]:
+    """``TREE[:ARGS]`` -> (tree, argument list)."""
+    tree, _, args = text.partition(":")
+    path = Path(tree).resolve()
+    if not (path / "benchmarks" / "fe2_comparison.py").is_file():
+        raise SystemExit(f"{path} has no benchmarks/fe2_comparison.py")
+    return path, [a for a in args.split(",") if a]
+
+
+def run_once(tree: Path, args: list[str]) -> dict:
+    """One whole run of the tree's benchmark: wall times and (a)'s answer."""
+    bench = tree / "benchmarks" / "fe2_comparison.py"
+    has_stem = "--stem" in bench.read_text()
+    stem = "fe2_speed_tmp" if has_stem else ("fe2_comparison" if "implicit" not in args else "fe2_comparison_implicit")
+    cmd = [sys.executable, "-u", str(bench), *args] + (["--stem", stem] if has_stem else [])
+    env = dict(os.environ, PYTHONPATH=str(tree), NUMBA_NUM_THREADS="1", OMP_NUM_THREADS="1")
+    env.pop("NUMBA_CACHE_DIR", None)
+    t0 = time.perf_counter()
+    p = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if p.returncode != 0:
+        raise RuntimeError(f"{tree} {args}: the benchmark failed:\n{p.stderr[-3000:]}")
+    runs = {}
+    for name, t in RUN_LINE.findall(p.stdout):
+        runs[name] = float(t)
+    md = tree / "benchmarks" / "results" / f"{stem}.md"
+    row = re.search(r"^\| \(a\) FE2 k=\d+ \| ([0-9.]+) \| ([0-9.]+) \|", md.read_text(), re.M)
+    if has_stem:
+        for ext in (".md", ".png"):
+            (tree / "benchmarks" / "results" / f"{stem}{ext}").unlink(missing_ok=True)
+    a_name = next(k for k in runs if k.startswith("(a)") and "dt_max" not in k)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=tree, capture_output=True,
+                            text=True).stdout.strip()
+    return {"commit": commit, "whole_s": wall, "a_s": runs[a_name], "fe2_s": sum(runs.values()),
+            "density": float(row.group(1)), "travel_mm": float(row.group(2))}
+
+
+def _values(rows, key):
+    return ", ".join(f"{x[key]:.4f}" for x in rows)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("configs", nargs="+", help="TREE[:ARG,ARG,...]; the first is the reference of the ratios")
+    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--warmup", action="store_true", help="run each configuration once first (numba's cache)")
+    a = ap.parse_args(argv)
+    if a.repeats < 1:
+        raise SystemExit("--repeats must be >= 1")
+    configs = [parse_config(c) for c in a.configs]
+    if a.warmup:
+        for tree, args in configs:
+            print("warm-up", tree, " ".join(args), flush=True)
+            run_once(tree, args)
+    results = [[] for _ in configs]
+    for r in range(a.repeats):
+        for i, (tree, args) in enumerate(configs):
+            res = run_once(tree, args)
+            results[i].append(res)
+            print(f"repeat {r} {tree} {' '.join(args)}: whole {res['whole_s']:.1f} s, (a) {res['a_s']:.1f} s, "
+                  f"(a) density {res['density']:.4f}, travel {res['travel_mm']:.4f} mm", flush=True)
+
+    def med(i, k):
+        return statistics.median(x[k] for x in results[i])
+
+    lines = ["# The FE2 comparison benchmark's wall time, same host, same run",
+             "", f"Written by `python benchmarks/fe2_comparison_speed.py {' '.join(a.configs)} --repeats {a.repeats}"
+             f"{' --warmup' if a.warmup else ''}` on {time.strftime('%Y-%m-%d')} ({os.cpu_count()} cores; "
+             f"every process one numba thread, 2 dask workers; numba's cache warm). Medians of {a.repeats}; "
+             "ratios against the first row. Whole: the command, from the interpreter's start to its exit "
+             "(the dask cluster's start, the start state, the table's identification, every run, the plot). "
+             "FE2 runs: the sum of the runs' own wall times ((a), dt_max / 2, k+1, (b), the explicit "
+             "coupling, the two frictionless runs).", "",
+             "| tree | commit | arguments | whole [s] | speed-up | (a) [s] | speed-up | FE2 runs [s] | speed-up "
+             "| (a) final mean density | (a) punch travel [mm] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for i, (tree, args) in enumerate(configs):
+        lines.append(f"| {tree.name} | {results[i][-1]['commit']} | {' '.join(args) or '(defaults)'} | "
+                     f"{med(i, 'whole_s'):.1f} | {med(0, 'whole_s') / med(i, 'whole_s'):.2f} | "
+                     f"{med(i, 'a_s'):.2f} | {med(0, 'a_s') / med(i, 'a_s'):.2f} | {med(i, 'fe2_s'):.1f} | "
+                     f"{med(0, 'fe2_s') / med(i, 'fe2_s'):.2f} | "
+                     f"{_values(results[i], 'density')} | {_values(results[i], 'travel_mm')} |")
+    lines += ["", "Every run:", "", "| tree | arguments | repeat | whole [s] | (a) [s] | FE2 runs [s] |", "|---|---|---|---|---|---|"]
+    for i, (tree, args) in enumerate(configs):
+        for r, x in enumerate(results[i]):
+            lines.append(f"| {tree.name} | {' '.join(args) or '(defaults)'} | {r} | {x['whole_s']:.1f} | "
+                         f"{x['a_s']:.2f} | {x['fe2_s']:.1f} |")
+    OUT.parent.mkdir(parents=True, exist_ok=True)
+    OUT.write_text("\n".join(lines) + "\n")
+    print(OUT)
+
+
+if __name__ == "__main__":
+    main()
