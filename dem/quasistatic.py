@@ -888,11 +888,17 @@ class QuasiStatic:
             if t_end - sim.t - dt < 1e-3 * dt:
                 dt = t_end - sim.t
             full = dt >= self.dt * (1 - 1e-12)
-            dt_used, dt_next = self._step(sim, dt, temperature, pressure, servo_wall, area, wall_radius)
+            dt_used, dt_next, dt_free = self._step(sim, dt, temperature, pressure, servo_wall, area, wall_radius)
             if after_step is not None:
                 after_step(sim, dt_used)
-            if full or dt_used < dt or dt_next < self.dt:  # a landing step does not shrink the step
+            if full or dt_used < dt:
                 self.dt = dt_next
+            else:
+                # a shorter step that lands on t_end keeps the step in force, unless its own error asks
+                # for a smaller one: the proposal without the growth limit (the measures grow with the
+                # step), not twice the landing step (a sliver landing collapsed the step, and it took
+                # ~8 steps to regrow: 40 % of the steps of an FE^2 probe)
+                self.dt = min(self.dt, dt_free)
             if stop is not None and stop(sim):
                 break
         self._cell = None
@@ -1016,7 +1022,9 @@ class QuasiStatic:
         if 2.0 * math.sqrt(d2) + stretch > sim.skin:
             sim.rebuild_neighbor_list()
             self.u = None
-        return dt, (dt_try if jump else dt * min(2.0, max(0.5, 0.9 * ratio)))
+        if jump:
+            return dt, dt_try, math.inf
+        return dt, dt * min(2.0, max(0.5, 0.9 * ratio)), dt * 0.9 * ratio
 
     def _work(self, n, nu, m, nD=0):
         """Work arrays of :meth:`_solve` for ``m`` contact pairs and ``nD`` cell rates (kept while

@@ -24,9 +24,10 @@ T = 1673.15
 K = 3  # lattice cells per side
 
 
-def _lattice(m, mask, stress, law="paper", cap="creep"):
+def _lattice(m, mask, stress, law="paper", cap="creep", records=None):
     """The K^3 simple cubic lattice (spacing 2R - OVERLAP0 R at T), switched explicitly, then the
-    implicit scheme under ``mask``/``stress`` (no prescribed rate) through 60 records over four decades."""
+    implicit scheme under ``mask``/``stress`` (no prescribed rate) through ``records`` (default 60
+    over four decades)."""
     scale = 1 + m.thermal_expansion * (T - T_ROOM)
     d0 = (2 - OVERLAP0) * R
     g = (np.arange(K) + 0.5) * d0
@@ -41,7 +42,7 @@ def _lattice(m, mask, stress, law="paper", cap="creep"):
     sim.t = 0.0
     qs = QuasiStatic()
     rows = []
-    for tr in np.geomspace(1800 * 1e-4, 1800, 60):
+    for tr in np.geomspace(1800 * 1e-4, 1800, 60) if records is None else records:
         qs.advance(sim, tr, lambda t: T, cell_mask=mask, cell_stress=lambda t: stress)
         st, NM, dv, a = sim.contact_state()
         l = sim.branch_vectors()
@@ -105,6 +106,24 @@ def test_lattice_under_hydrostatic_stress_follows_the_ode(load):
     np.testing.assert_allclose(rows[:, 4], rows[:, 1], rtol=1e-9, atol=1e-9 * R)
     assert rows[:, 3].max() < 1e-6  # every z contact has the same neck
     assert rows[:, 10].max() < 1e-6 * R  # no fluctuating velocity [m/s] (the affine rate is ~1e-4 R/s)
+
+
+@pytest.mark.parametrize("records", ["geomspace", "linspace"])
+def test_a_record_costs_at_most_one_step(records):
+    """Records split the run into advances, each landing on its end time with a shorter step. A
+    landing step keeps the step size in force (its error does not ask for less on this smooth
+    problem), so each record adds at most one step to the run's (a sliver landing used to collapse
+    the step to twice the sliver: free sintering, 443 steps for 200 geometric records against 79
+    for one advance, 135 for 60 even ones; now 216 and 118), and the end state is the same to the
+    step error (the approach within 2e-3, twice the 1e-3 each run keeps to the ODE above)."""
+    m = get_material()
+    mask, stress = np.eye(3, dtype=bool), np.zeros((3, 3))
+    one, qs1, _ = _lattice(m, mask, stress, records=[1800.0])
+    times = np.geomspace(1800 * 1e-4, 1800, 200) if records == "geomspace" else np.linspace(30.0, 1800, 60)
+    many, qsn, _ = _lattice(m, mask, stress, records=times)
+    print(f"{records}: {qsn.steps} steps for {len(times)} records against {qs1.steps} for one advance")
+    assert qsn.steps <= qs1.steps + len(times)
+    assert abs(many[-1, 1] / one[-1, 1] - 1) < 2e-3
 
 
 def test_lattice_in_a_closed_die_follows_the_ode():
