@@ -367,13 +367,18 @@ class _Runner:
     def __init__(self, client, retries):
         self.client, self.retries = client, retries
         self.n_tasks = 0
+        self._held = []  # the last map's futures
 
     def map(self, fn, arglists):
         self.n_tasks += len(arglists)
         if self.client is None:
             return [fn(*a) for a in arglists]
         from .tasks import run_pinned
-        futs = [self.client.submit(run_pinned, fn, *a, pure=False, retries=self.retries) for a in arglists]
+        # one message for the map's tasks, and the last map's futures released after it: the
+        # client sends at most one message per 10 ms to the scheduler, so a second submit, or a
+        # submit just after a release, waited up to 10 ms (16 % of an FE^2 run of 25-130 ms maps)
+        futs = self.client.map(run_pinned, [fn] * len(arglists), *zip(*arglists), pure=False, retries=self.retries)
+        self._held = futs
         return self.client.gather(futs)
 
 
