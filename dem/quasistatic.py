@@ -65,7 +65,9 @@ change that does not shrink with the step is an instantaneous (elastic) response
 step starts from, not a rate (the hand-over from the explicit scheme, whose state is balanced only
 to its inertia and servo band; the jump of young necks of a few nanometres); it is taken at that
 step (counted in ``jumps``) and the next step starts at the first try's length. Steps land exactly
-on the requested end time.
+on the requested end time; a landing step shorter than the step in force keeps that step for the
+next advance unless its own proposal without the growth limit, ``0.9 dt min_k tol_k / e_k``, is
+smaller (records do not restart the step from a sliver).
 
 Contact states: a Kelvin-Voigt pair that comes into overlap while sintering becomes a Maxwell
 contact at the start of the next step with ``N_M = 0`` and its neck from its overlap, exactly as in

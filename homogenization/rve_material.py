@@ -108,8 +108,8 @@ class RVEMaterial(MaterialPointBase):
             saved_time, saved_st = r.time, r.s_t
             out = []
             for D in (-e1 / 3 * np.eye(3), -2 * e1 / 3 * np.eye(3), e1 * np.diag([0.5, 0.5, -1.0])):
-                ds = r.run(Control.rate(D), duration=self.probe_strain / e1, n_output=4)
-                S = ds["stress"].values[2:].mean(axis=0)  # the second half: the contacts have relaxed
+                ds = r.run(Control.rate(D), duration=self.probe_strain / e1, n_output=2)
+                S = ds["stress"].values[1]  # the mean over the second half: the contacts have relaxed
                 out.append((D, S))
                 r.restore(saved)
                 r.time, r.s_t = saved_time, saved_st

@@ -266,8 +266,8 @@ def probe_task(spec: RVESpec, state: xr.Dataset, temperature: float, rate: float
             rve.restore(state.copy(deep=True))
             rve.quasistatic.restart()
         _at_temperature(rve, float(temperature))
-        ds = rve.run(Control.rate(D), duration=spec.probe_strain / e1, n_output=4)
-        out.append((D, ds["stress"].values[2:].mean(axis=0)))  # the second half: the contacts have relaxed
+        ds = rve.run(Control.rate(D), duration=spec.probe_strain / e1, n_output=2)
+        out.append((D, ds["stress"].values[1]))  # the mean over the second half: the contacts have relaxed
     (D1, S1), (D2, S2), (D3, S3) = out
     sm1, sm2 = np.trace(S1) / 3, np.trace(S2) / 3
     K = (sm2 - sm1) / (np.trace(D2) - np.trace(D1))
