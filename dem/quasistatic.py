@@ -899,7 +899,7 @@ class QuasiStatic:
                 # a shorter step that lands on t_end keeps the step in force, unless its own error asks
                 # for a smaller one: the proposal without the growth limit (the measures grow with the
                 # step), not twice the landing step (a sliver landing collapsed the step, and it took
-                # ~8 steps to regrow: 40 % of the steps of an FE^2 probe)
+                # ~8 steps to regrow: a quarter of the steps of an FE^2 probe)
                 self.dt = min(self.dt, dt_free)
             if stop is not None and stop(sim):
                 break
