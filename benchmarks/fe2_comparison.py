@@ -16,7 +16,7 @@ hold of ``--hold`` s at 1400 degC and 30 MPa from the FE^2 start state (250-part
   RVE's sigma_zz must be -30 MPa.
 
 The table is identified here from 250-particle RVE runs of the same seed (``homogenization.identify``).
-Writes benchmarks/results/fe2_comparison.{md,png}. 2.3 minutes with explicit RVEs, 27 s with implicit ones
+Writes benchmarks/results/fe2_comparison.{md,png}. 2.5 minutes with explicit RVEs, 28 s with implicit ones
 at --implicit-tol 0.2 (2 workers, 1 thread each; results/fe2_comparison_speed.md, 2026-12-24; 8 minutes on the
 host of 2026-12-15):
 

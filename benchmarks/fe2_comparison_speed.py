@@ -77,9 +77,7 @@ def run_once(tree: Path, args: list[str]) -> dict:
         for ext in (".md", ".png"):
             (tree / "benchmarks" / "results" / f"{stem}{ext}").unlink(missing_ok=True)
     a_name = next(k for k in runs if k.startswith("(a)") and "dt_max" not in k)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=tree, capture_output=True,
-                            text=True).stdout.strip()
-    return {"commit": commit, "whole_s": wall, "a_s": runs[a_name], "fe2_s": sum(runs.values()),
+    return {"whole_s": wall, "a_s": runs[a_name], "fe2_s": sum(runs.values()),
             "density": float(row.group(1)), "travel_mm": float(row.group(2))}
 
 
@@ -124,12 +122,13 @@ def run_reference(tree: Path, args: list[str], repeats: int) -> dict:
     for flag, key, conv in (("--integrator", "integrator", str), ("--implicit-tol", "implicit_tol", float)):
         if flag in args:
             opts[key] = conv(args[args.index(flag) + 1])
-    driver = Path(tempfile.mkdtemp()) / "fe2_reference_driver.py"
-    driver.write_text(REFERENCE_DRIVER)
     env = dict(os.environ, PYTHONPATH=str(tree), NUMBA_NUM_THREADS="1", OMP_NUM_THREADS="1")
     env.pop("NUMBA_CACHE_DIR", None)
-    p = subprocess.run([sys.executable, str(driver), json.dumps(opts)], cwd=tree, env=env, capture_output=True,
-                       text=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        driver = Path(tmp) / "fe2_reference_driver.py"
+        driver.write_text(REFERENCE_DRIVER)
+        p = subprocess.run([sys.executable, str(driver), json.dumps(opts)], cwd=tree, env=env, capture_output=True,
+                           text=True)
     if p.returncode != 0:
         raise RuntimeError(f"{tree} {args}: the reference driver failed:\n{p.stderr[-3000:]}")
     line = next(x for x in p.stdout.splitlines() if x.startswith("RESULT "))
