@@ -35,8 +35,8 @@ from pathlib import Path
 def fcc_scene(kind, cells=8, seed=0):
     import numpy as np
 
-    from dem.material import T_SINTER, get_material
-    from dem.simulation import ContactModel, Simulation
+    from multisinter.dem.material import T_SINTER, get_material
+    from multisinter.dem.simulation import ContactModel, Simulation
 
     m = get_material()
     r0 = 10e-6

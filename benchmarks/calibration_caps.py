@@ -19,8 +19,8 @@ ROOT = os.path.dirname(HERE)
 
 
 def main(argv=None):
-    from workflows.calibrate import load_calibration, run_calibration
-    from workflows.sweep import dask_client
+    from multisinter.workflows.calibrate import load_calibration, run_calibration
+    from multisinter.workflows.sweep import dask_client
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--calibration", default=os.path.join(ROOT, "workflows", "calibrations", "calibration_nial.toml"))
     ap.add_argument("--store", default=os.path.join(ROOT, "results", "calibration"),

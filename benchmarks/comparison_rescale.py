@@ -58,8 +58,8 @@ def _git(*args):
 def reidentify(run_dir: Path, table_path: Path):
     """The table of ``table_path`` identified again with the current code from the RVE runs its
     store attrs name (``multisinter_params``: runs and options), and those runs."""
-    from homogenization.identify import identify_table
-    from workflows.store import Store
+    from multisinter.homogenization.identify import identify_table
+    from multisinter.workflows.store import Store
     stored = xr.load_dataset(table_path)
     params = json.loads(stored.attrs["multisinter_params"])
     st = Store(run_dir)
@@ -75,7 +75,7 @@ def rel_stats(a, b):
 
 def holdout_rate_errors(table, runs):
     """Median and max relative strain-rate error of ``table``'s law against each held-out run."""
-    from homogenization.identify import rate_error
+    from multisinter.homogenization.identify import rate_error
     out = []
     for r in runs:
         if r.attrs.get("label") == "holdout":
@@ -87,8 +87,8 @@ def holdout_rate_errors(table, runs):
 
 def fe_run(wf, table, label, tmp):
     """The pipeline's FE stage on ``table`` (a private store under ``tmp``): (die dataset, seconds)."""
-    from workflows.pipeline import fe_stage, table_material
-    from workflows.store import Store
+    from multisinter.workflows.pipeline import fe_stage, table_material
+    from multisinter.workflows.store import Store
     material, mat_params, fem_cfg = table_material(wf, table, label, wf.fem_config())
     t0 = time.perf_counter()
     ds, _, _ = fe_stage(wf, Store(Path(tmp) / label), Path(tmp) / label / "fem", material, mat_params, fem_cfg,
@@ -99,7 +99,7 @@ def fe_run(wf, table, label, tmp):
 def densities(die):
     """Mean relative density at the end of the hold, after unloading, at the six measured points
     (both assumptions on their times) and the RMS / largest difference against Table 2."""
-    import workflows  # noqa: F401 - ds.sinter
+    from multisinter import workflows  # noqa: F401 - ds.sinter
     out = {"end of hold": float(die.sinter.stage("sintering").sinter.density[-1]),
            "after unloading": float(die.sinter.density[-1])}
     for name in ("heating_hold", "hold"):
@@ -137,9 +137,9 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "comparison_rescale.md")
     a = ap.parse_args(argv)
     run = a.run_dir
-    from dem.material import get_material
-    from homogenization.identify import rescale_table
-    from workflows.workflow import load_workflow
+    from multisinter.dem.material import get_material
+    from multisinter.homogenization.identify import rescale_table
+    from multisinter.workflows.workflow import load_workflow
 
     wf = load_workflow(json.loads((run / "workflow.json").read_text()))
     cmp_wf = wf.comparison()

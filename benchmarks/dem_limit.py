@@ -22,7 +22,7 @@ import time
 import numpy as np
 from numba import njit
 
-from dem.contact_laws import mindlin_tangential_update
+from multisinter.dem.contact_laws import mindlin_tangential_update
 
 
 @njit(cache=True, error_model="numpy")

@@ -148,8 +148,8 @@ def get_packing(n, kind, phi, seed=0, mu=LR.FRICTION, damping_ratio=LR.DAMPING_R
 # our engine
 # ------------------------------------------------------------------------------------------------
 def make_sim(pos, rad, box, dt, skin, mu, damping_ratio):
-    from dem.material import get_material
-    from dem.simulation import ContactModel, Simulation
+    from multisinter.dem.material import get_material
+    from multisinter.dem.simulation import ContactModel, Simulation
     mat = get_material(friction=mu, damping_ratio=damping_ratio)
     # overlap_limit=None: the jammed packings have overlaps up to ~6 % of r_eff (limit 5 %)
     return Simulation(pos, rad, mat, ContactModel("hertz"), H=np.diag(box), periodic=[True] * 3,
@@ -198,7 +198,7 @@ def run_case(n, kind, phi, args, numba):
         # both codes get the particles along a Morton curve (dem.packing.spatial_order), the order
         # in which the engine's neighbours are near in memory; LAMMPS sorts its atoms spatially
         # itself (atom_modify sort, on by default)
-        from dem.packing import spatial_order
+        from multisinter.dem.packing import spatial_order
         o = spatial_order(pos, box)
         pos, rad = pos[o], rad[o]
     crit = LR.critical_timestep(pos, rad, box)
@@ -503,8 +503,8 @@ def main(argv=None):
         print("LAMMPS (lmp) not found: apt-get install lammps")
         return 1
     import numba
-    from dem import kernels  # noqa: F401  (imports numba kernels before timing)
-    from dem.simulation import THREADS
+    from multisinter.dem import kernels  # noqa: F401  (imports numba kernels before timing)
+    from multisinter.dem.simulation import THREADS
     # the thread count as asked: the adaptive rule (dem.threads) would read the interleaved LAMMPS
     # runs, which use both cores just before each of ours, as a loaded host and run on one thread
     THREADS.mode = "fixed"

@@ -39,10 +39,10 @@ OLD_FLAGS = '{"nsz", "arcp", "contract", "afn", "reassoc"}'
 WORKER = r'''
 import json, sys, time
 import numpy as np
-from dem.material import get_material
-from dem.scenes import periodic_packing
-from dem.simulation import ContactModel, Simulation
-from dem import kernels
+from multisinter.dem.material import get_material
+from multisinter.dem.scenes import periodic_packing
+from multisinter.dem.simulation import ContactModel, Simulation
+from multisinter.dem import kernels
 n, steps, case = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
 mat = get_material()
 pos, rad, H = periodic_packing(n, seed=7, distribution="uniform", r_min=6e-6, r_max=10e-6, solid_fraction=0.645,

@@ -75,15 +75,15 @@ def main(argv=None):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from dem.schedule import ProcessSchedule, Stage
-    from fem import DieConfig, run_die
-    from homogenization.identify import identify_table, relative_cost
-    from homogenization.olevsky import OlevskyMaterial
-    from homogenization.rve import run_rve_case
-    from homogenization.table import TableMaterial
-    from workflows.fe2 import RVESpec, initial_state, run_fe2
-    from workflows.sweep import dask_client
-    from workflows.tasks import run_pinned
+    from multisinter.dem.schedule import ProcessSchedule, Stage
+    from multisinter.fem import DieConfig, run_die
+    from multisinter.homogenization.identify import identify_table, relative_cost
+    from multisinter.homogenization.olevsky import OlevskyMaterial
+    from multisinter.homogenization.rve import run_rve_case
+    from multisinter.homogenization.table import TableMaterial
+    from multisinter.workflows.fe2 import RVESpec, initial_state, run_fe2
+    from multisinter.workflows.sweep import dask_client
+    from multisinter.workflows.tasks import run_pinned
 
     T, P = 1673.15, 30e6
     sched = ProcessSchedule((Stage("sintering", a.hold, T, T, P, P),))

@@ -88,10 +88,10 @@ import json, sys
 
 
 def main():
-    from dem.schedule import ProcessSchedule, Stage
-    from fem import DieConfig
-    from workflows.fe2 import RVESpec, initial_state, run_fe2
-    from workflows.sweep import dask_client
+    from multisinter.dem.schedule import ProcessSchedule, Stage
+    from multisinter.fem import DieConfig
+    from multisinter.workflows.fe2 import RVESpec, initial_state, run_fe2
+    from multisinter.workflows.sweep import dask_client
     opts = json.loads(sys.argv[1])
     T, P = 1673.15, 30e6
     sched = ProcessSchedule((Stage("sintering", 3.0, T, T, P, P),))

@@ -69,11 +69,11 @@ def main(argv=None):
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from dem.schedule import ProcessSchedule
-    from fem import DieConfig, run_die
-    from homogenization.table import TableMaterial
-    from workflows.fe2 import RVESpec, identify_outside_table, run_fe2
-    from workflows.sweep import dask_client
+    from multisinter.dem.schedule import ProcessSchedule
+    from multisinter.fem import DieConfig, run_die
+    from multisinter.homogenization.table import TableMaterial
+    from multisinter.workflows.fe2 import RVESpec, identify_outside_table, run_fe2
+    from multisinter.workflows.sweep import dask_client
 
     P = float(a.pressure)
     sched = ProcessSchedule.hot_pressing(P, hold=a.hold, heating_rate=a.rate / 60.0, cooling_rate=a.rate / 60.0)

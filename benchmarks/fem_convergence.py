@@ -18,11 +18,11 @@ import warnings
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
-from dem.schedule import Stage  # noqa: E402
-from fem import DieConfig, DieModel, LockingWarning, run_die  # noqa: E402
-from fem.convergence import coarse_mesh, refinement_table  # noqa: E402
-from homogenization.material_point import ProcessSchedule  # noqa: E402
-from homogenization.olevsky import OlevskyMaterial  # noqa: E402
+from multisinter.dem.schedule import Stage  # noqa: E402
+from multisinter.fem import DieConfig, DieModel, LockingWarning, run_die  # noqa: E402
+from multisinter.fem.convergence import coarse_mesh, refinement_table  # noqa: E402
+from multisinter.homogenization.material_point import ProcessSchedule  # noqa: E402
+from multisinter.homogenization.olevsky import OlevskyMaterial  # noqa: E402
 
 OUT = os.path.join(os.path.dirname(__file__), "out")
 

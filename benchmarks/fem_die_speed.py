@@ -41,10 +41,10 @@ import dask.array  # noqa: E402,F401  xarray imports it on the first Dataset it 
 import numpy as np  # noqa: E402
 import xarray as xr  # noqa: E402
 
-import fem  # noqa: E402
-from homogenization.table import TableExtrapolationWarning  # noqa: E402
-from workflows import pipeline  # noqa: E402
-from workflows.workflow import load_workflow  # noqa: E402
+from multisinter import fem  # noqa: E402
+from multisinter.homogenization.table import TableExtrapolationWarning  # noqa: E402
+from multisinter.workflows import pipeline  # noqa: E402
+from multisinter.workflows.workflow import load_workflow  # noqa: E402
 
 SCENES = ROOT / "workflows" / "scenes"
 WORKFLOWS = {"table": SCENES / "multiscale_nial_30MPa.toml", "olevsky": SCENES / "multiscale_nial_30MPa_olevsky.toml"}

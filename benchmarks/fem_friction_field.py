@@ -20,10 +20,10 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 import numpy as np  # noqa: E402
 
-from fem import DieConfig, run_die  # noqa: E402
-from fem.convergence import probe_cells  # noqa: E402
-from homogenization.material_point import ProcessSchedule  # noqa: E402
-from homogenization.olevsky import OlevskyMaterial  # noqa: E402
+from multisinter.fem import DieConfig, run_die  # noqa: E402
+from multisinter.fem.convergence import probe_cells  # noqa: E402
+from multisinter.homogenization.material_point import ProcessSchedule  # noqa: E402
+from multisinter.homogenization.olevsky import OlevskyMaterial  # noqa: E402
 
 OUT = os.path.join(os.path.dirname(__file__), "out")
 

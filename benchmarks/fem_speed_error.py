@@ -32,10 +32,10 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 import numpy as np  # noqa: E402
 
-from fem import DieConfig, DieModel, LockingWarning  # noqa: E402
-from fem.convergence import coarse_mesh, end_index, probe_cells, region_density  # noqa: E402
-from homogenization.material_point import ProcessSchedule  # noqa: E402
-from homogenization.olevsky import OlevskyMaterial  # noqa: E402
+from multisinter.fem import DieConfig, DieModel, LockingWarning  # noqa: E402
+from multisinter.fem.convergence import coarse_mesh, end_index, probe_cells, region_density  # noqa: E402
+from multisinter.homogenization.material_point import ProcessSchedule  # noqa: E402
+from multisinter.homogenization.olevsky import OlevskyMaterial  # noqa: E402
 
 OUT = os.path.join(os.path.dirname(__file__), "out")
 

@@ -24,10 +24,10 @@ from dataclasses import replace
 
 import numpy as np
 
-from dem.material import get_material
-from dem.scenes import generate_die_packing, hot_pressing
-from dem.schedule import ProcessSchedule
-from dem.simulation import ContactModel, SimulationError
+from multisinter.dem.material import get_material
+from multisinter.dem.scenes import generate_die_packing, hot_pressing
+from multisinter.dem.schedule import ProcessSchedule
+from multisinter.dem.simulation import ContactModel, SimulationError
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 

@@ -31,7 +31,7 @@ OUT = os.path.join(HERE, "results")
 
 
 def _rve_case(spec, state, D, tol):
-    from homogenization.rve import Control
+    from multisinter.homogenization.rve import Control
     rve = spec.build(state)
     qs = rve.quasistatic
     qs.factor.pcg_tol = tol
@@ -45,12 +45,12 @@ def _rve_case(spec, state, D, tol):
 def _die_case(pk, tol):
     import functools
     import importlib
-    from dem import quasistatic
-    from dem.material import get_material
-    from dem.schedule import ProcessSchedule
-    from dem.scenes import hot_pressing
-    from dem.simulation import ContactModel
-    HP = importlib.import_module("dem.scenes.hot_pressing")
+    from multisinter.dem import quasistatic
+    from multisinter.dem.material import get_material
+    from multisinter.dem.schedule import ProcessSchedule
+    from multisinter.dem.scenes import hot_pressing
+    from multisinter.dem.simulation import ContactModel
+    HP = importlib.import_module("multisinter.dem.scenes.hot_pressing")
     saved = HP.QuasiStatic
     HP.QuasiStatic = functools.partial(quasistatic.QuasiStatic, solve_tol=tol)
     try:
@@ -71,8 +71,8 @@ def main(argv=None):
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--no-die", action="store_true")
     a = ap.parse_args(argv)
-    from workflows.fe2 import RVESpec, _to_rve, initial_state
-    from dem.scenes import generate_die_packing
+    from multisinter.workflows.fe2 import RVESpec, _to_rve, initial_state
+    from multisinter.dem.scenes import generate_die_packing
 
     spec = RVESpec.from_packing(250, seed=0, integrator="implicit", implicit_tol=0.2)
     state, op = initial_state(spec, 1673.15, 30e6, 0.3)

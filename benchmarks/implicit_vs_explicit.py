@@ -29,13 +29,13 @@ import time
 
 import numpy as np
 
-from dem import quasistatic
-from dem.material import get_material
-from dem.scenes import generate_die_packing, hot_pressing
-from dem.schedule import ProcessSchedule
-from dem.simulation import ContactModel
+from multisinter.dem import quasistatic
+from multisinter.dem.material import get_material
+from multisinter.dem.scenes import generate_die_packing, hot_pressing
+from multisinter.dem.schedule import ProcessSchedule
+from multisinter.dem.simulation import ContactModel
 
-HP = importlib.import_module("dem.scenes.hot_pressing")  # the scene's module (dem.scenes.hot_pressing is its function)
+HP = importlib.import_module("multisinter.dem.scenes.hot_pressing")  # the scene's module (dem.scenes.hot_pressing is its function)
 OUT = os.path.join(os.path.dirname(__file__), "results")
 
 

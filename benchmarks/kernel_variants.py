@@ -46,7 +46,7 @@ def main(argv=None):
     a = ap.parse_args(argv)
     import numba
 
-    import dem.simulation as S
+    import multisinter.dem.simulation as S
     from advance_throughput import fcc_scene
     numba.set_num_threads(1)
     S.THREADS = _Variant  # the variant follows _Variant.n; numba itself runs one thread

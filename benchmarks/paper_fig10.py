@@ -14,9 +14,9 @@ import time
 
 import numpy as np
 
-from dem.material import get_material
-from dem.scenes import die, generate_die_packing
-from dem.simulation import ContactModel
+from multisinter.dem.material import get_material
+from multisinter.dem.scenes import die, generate_die_packing
+from multisinter.dem.simulation import ContactModel
 
 
 def main(argv=None):
@@ -35,7 +35,7 @@ def main(argv=None):
     for el in ("linear", "hertz"):
         runs[el] = die(packing, m, ContactModel(el), pressure=a.pressure, n_output=60, progress=True)
         runs[el].to_netcdf(os.path.join(a.out, f"fig10_die_{el}.nc"))
-    from workflows.plots import plot_die
+    from multisinter.workflows.plots import plot_die
     plot_die([runs["linear"], runs["hertz"]], os.path.join(a.out, "fig10_die.png"), labels=["LM (beta = 0.5)", "HM"])
     lines = [f"# Die compaction, {a.n} particles, {a.pressure / 1e6:g} MPa (Fig. 10 analog)", "",
              f"Packing generation: {t_pack:.1f} s; initial relative density "

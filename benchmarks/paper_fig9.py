@@ -21,11 +21,11 @@ import time
 
 import numpy as np
 
-from dem.material import get_material
-from dem.scenes import generate_die_packing, hot_pressing
-from dem.schedule import ProcessSchedule
-from dem.simulation import ContactModel
-from dem.sintering import CAPS, DEFAULT_CAP, DEFAULT_LAW, LAWS
+from multisinter.dem.material import get_material
+from multisinter.dem.scenes import generate_die_packing, hot_pressing
+from multisinter.dem.schedule import ProcessSchedule
+from multisinter.dem.simulation import ContactModel
+from multisinter.dem.sintering import CAPS, DEFAULT_CAP, DEFAULT_LAW, LAWS
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DATA = os.path.join(HERE, "data", "nial_hot_pressing_density.csv")
@@ -119,7 +119,7 @@ def main(argv=None):
     open(os.path.join(a.out, f"fig9_hot_pressing{a.tag}.md"), "w").write("\n".join(lines) + "\n")
     print("\n".join(lines))
     try:
-        from workflows.plots import plot_hot_pressing
+        from multisinter.workflows.plots import plot_hot_pressing
         meas = [(t, rho, f"{p / 1e6:g} MPa measured (Table 2)") for p, law, sched, ds, wall in runs
                 if law == runs[0][1] for t, rho, k in measured_points(p, sched)]
         plot_hot_pressing([r[3] for r in runs], os.path.join(a.out, f"fig9_hot_pressing{a.tag}.png"), measured=meas,

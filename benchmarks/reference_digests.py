@@ -42,10 +42,10 @@ ROOT = Path(__file__).resolve().parents[1]
 # the reference set (runs inside the commit's tree: only public entry points that all commits have)
 # ------------------------------------------------------------------------------------------------
 def _cases():
-    from dem.material import get_material
-    from dem.scenes import generate_die_packing, hot_pressing, two_particle, two_particle_sintering
-    from dem.schedule import ProcessSchedule
-    from dem.simulation import ContactModel
+    from multisinter.dem.material import get_material
+    from multisinter.dem.scenes import generate_die_packing, hot_pressing, two_particle, two_particle_sintering
+    from multisinter.dem.schedule import ProcessSchedule
+    from multisinter.dem.simulation import ContactModel
 
     m = get_material()
 
@@ -55,19 +55,19 @@ def _cases():
         return hot_pressing(pk, m, ContactModel("hertz"), schedule=sched, n_output=3, inertia_target=3e-3)
 
     def rve():
-        from homogenization.rve import run_rve_case
+        from multisinter.homogenization.rve import run_rve_case
         return run_rve_case(control="hydrostatic", pressure=30e6, n_particles=100, seed=0, final_density=0.68,
                             n_output=5)
 
     def fem_default():
-        from fem.die import DieConfig, run_die
-        from homogenization.olevsky import OlevskyMaterial
+        from multisinter.fem.die import DieConfig, run_die
+        from multisinter.homogenization.olevsky import OlevskyMaterial
         return run_die(OlevskyMaterial(), ProcessSchedule.hot_pressing(pressure=30e6), DieConfig())
 
     def multiscale_tiny():
         import xarray as xr
 
-        from workflows.pipeline import run_multiscale
+        from multisinter.workflows.pipeline import run_multiscale
         over = {"comparison_material": None, "material": {"file": None}, "protocol": {"hold": 300.0},
                 "homogenization": {"n_particles": 250, "seeds": [0], "final_density": 0.75,
                                    "free_final_density": 0.655, "holdout_pressures": [15e6], "holdout_seeds": [],

@@ -25,8 +25,8 @@ import time
 
 import numpy as np
 
-from homogenization.identify import default_cases
-from homogenization.rve import run_rve_case
+from multisinter.homogenization.identify import default_cases
+from multisinter.homogenization.rve import run_rve_case
 
 OUT = os.path.join(os.path.dirname(__file__), "results")
 

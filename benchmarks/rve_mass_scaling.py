@@ -37,7 +37,7 @@ from comparison_rescale import _git, densities, holdout_rate_errors, rel_stats  
 
 
 def _runs(run_dir: Path):
-    from workflows.store import Store
+    from multisinter.workflows.store import Store
     table = xr.load_dataset(run_dir / "constitutive_table.nc")
     keys = json.loads(table.attrs["multisinter_params"])["runs"]
     st = Store(run_dir)

@@ -28,8 +28,8 @@ SEEDS_FOR = {250: 4, 500: 4, 1000: 3, 2000: 2, 4000: 1}
 def one(args):
     n, seed, final_density, free_final = args
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
-    from homogenization.identify import default_cases, identify_table
-    from homogenization.rve import run_rve_case
+    from multisinter.homogenization.identify import default_cases, identify_table
+    from multisinter.homogenization.rve import run_rve_case
     t0 = time.perf_counter()
     cases = [c for c in default_cases(n_particles=n, seeds=(seed,), final_density=final_density,
                                       free_final_density=free_final, n_output=20) if c["control"] != "compaction"]

@@ -27,8 +27,8 @@ import numpy as np
 
 
 def rve_protocol(n, seed, pressure, T_s=1673.15, hold=1800.0, rate_K_min=20.0, n_output=20):
-    from dem.material import T_ROOM, get_material
-    from homogenization.rve import RVE, Control, cached_packing
+    from multisinter.dem.material import T_ROOM, get_material
+    from multisinter.homogenization.rve import RVE, Control, cached_packing
     m = get_material()
     r = RVE(*cached_packing(n, seed, 1e5, "hertz", "{}"), inertia_target=2e-3)
     t0 = time.perf_counter()
@@ -53,7 +53,7 @@ def rve_protocol(n, seed, pressure, T_s=1673.15, hold=1800.0, rate_K_min=20.0, n
 def die_protocol(pressure, out):
     """The die scene, stopped (checkpointed) at the end of loading and at the end of the hold, so
     that the interior solid fraction can be measured away from the walls."""
-    from dem.scenes import hot_pressing
+    from multisinter.dem.scenes import hot_pressing
     ck = os.path.join(out, f"die_{pressure / 1e6:g}MPa_checkpoint.nc")
     if os.path.exists(ck):
         os.remove(ck)
@@ -100,9 +100,9 @@ def interior_fraction(checkpoint, margins=(1.0, 2.0), n_points=200_000, seed=0):
 
 
 def temperature_scaling(n=300, seed=0, pressure=30e6, temps=(1673.15, 1473.15, 1273.15), final=0.70):
-    from dem.material import get_material
-    from homogenization.identify import _interp, run_arrays
-    from homogenization.rve import run_rve_case
+    from multisinter.dem.material import get_material
+    from multisinter.homogenization.identify import _interp, run_arrays
+    from multisinter.homogenization.rve import run_rve_case
     m = get_material()
     rows = []
     ref = None

@@ -30,10 +30,10 @@ import time
 import numba
 import numpy as np
 
-from dem.material import get_material
-from dem.scenes import generate_die_packing, hot_pressing
-from dem.schedule import ProcessSchedule
-from dem.simulation import ContactModel
+from multisinter.dem.material import get_material
+from multisinter.dem.scenes import generate_die_packing, hot_pressing
+from multisinter.dem.schedule import ProcessSchedule
+from multisinter.dem.simulation import ContactModel
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 

@@ -23,8 +23,8 @@ import time
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 
-from workflows.sweep import dask_client, run_sweep  # noqa: E402
-from workflows.tasks import periodic_compression_task  # noqa: E402
+from multisinter.workflows.sweep import dask_client, run_sweep  # noqa: E402
+from multisinter.workflows.tasks import periodic_compression_task  # noqa: E402
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 

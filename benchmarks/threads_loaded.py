@@ -54,7 +54,7 @@ def worker(kind, steps, rounds):
     import numba
     from advance_throughput import fcc_scene
 
-    from dem.threads import POLICY
+    from multisinter.dem.threads import POLICY
     sim = fcc_scene(kind)
     for th in (2, 1):
         numba.set_num_threads(th)

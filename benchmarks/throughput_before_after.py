@@ -51,8 +51,8 @@ CASES = ("jammed_mono", "jammed_poly", "sintering")
 WORKER = r"""
 import json, os, sys, time
 import numpy as np
-from dem.material import get_material
-from dem.simulation import ContactModel, Simulation
+from multisinter.dem.material import get_material
+from multisinter.dem.simulation import ContactModel, Simulation
 
 case, pack, warmup, psteps = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4])
 z = np.load(pack)
@@ -89,7 +89,7 @@ def packing(case: str, n: int, seed: int = 0) -> Path:
     sys.path.insert(0, str(ROOT))
     import numpy as np
 
-    from dem.scenes import periodic_packing
+    from multisinter.dem.scenes import periodic_packing
     kw = dict(distribution="uniform", r_min=5e-6, r_max=15e-6, solid_fraction=0.66) if kind == "poly" else \
         dict(distribution="monodisperse", radius=10e-6, solid_fraction=0.64)
     t0 = time.perf_counter()

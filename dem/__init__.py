@@ -1,5 +1,10 @@
 """multisinter.dem: the numba discrete element microscale (particles, contacts, walls,
 periodic cell, integrator, scenes). Imports nothing else of the project."""
+
+if __name__ != "multisinter.dem":  # imported as a top-level "dem" from a source tree
+    raise ImportError("this package is multisinter.dem: import multisinter.dem "
+                      "(pip install -e . installs the namespace)")
+
 from . import numba_cache as _numba_cache
 
 _numba_cache.install()  # before any kernel module compiles or loads from the cache

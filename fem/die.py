@@ -32,7 +32,7 @@ from skfem import (Basis, ElementQuad1, ElementQuad2, ElementTriP1, ElementTriP2
                    FacetBasis, asm)
 from skfem.mapping import MappingIsoparametric
 
-from homogenization.material_point import COMPACTION, VISCOUS
+from multisinter.homogenization.material_point import COMPACTION, VISCOUS
 
 from .assembly import Assembly
 from .errors import FEMError, LockingWarning, MaterialError, MeshError, StepError

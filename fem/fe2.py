@@ -40,7 +40,7 @@ from typing import Protocol
 import numpy as np
 import xarray as xr
 
-from homogenization.material_point import VISCOUS, LinearViscous, MaterialPointBase, check_relative_density
+from multisinter.homogenization.material_point import VISCOUS, LinearViscous, MaterialPointBase, check_relative_density
 
 from .die import DieConfig, DieModel
 from .forms import to_tensor

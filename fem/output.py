@@ -22,8 +22,8 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 import xarray as xr
 
-from dem.atomic import write_atomic
-from dem.versions import library_versions
+from multisinter.dem.atomic import write_atomic
+from multisinter.dem.versions import library_versions
 
 __all__ = ["to_dataset", "write_netcdf", "write_vtu_series", "write_xdmf", "plot_density"]
 

@@ -1,6 +1,6 @@
 """Worked example: a material point called from your own continuum code (SPEC 8).
 
-Run it: ``python -m homogenization.example_material_point`` (it prints the closed-die density
+Run it: ``python -m multisinter.homogenization.example_material_point`` (it prints the closed-die density
 history of the three backings). The tests run :func:`closed_die_history` and check it against an
 independently integrated ODE.
 

@@ -43,8 +43,8 @@ from dataclasses import asdict, fields
 import numpy as np
 import xarray as xr
 
-from dem.material import T_ROOM, T_SINTER, Material, get_material
-from dem.versions import library_versions
+from multisinter.dem.material import T_ROOM, T_SINTER, Material, get_material
+from multisinter.dem.versions import library_versions
 
 __all__ = ["default_cases", "identify_table", "run_arrays", "law_rate", "law_density_history", "rate_error",
            "history_error", "DIFFUSION_FIELDS", "run_material", "table_material", "as_material", "rescalable",

@@ -7,7 +7,7 @@ costs a fresh process its longest numba compilation (the loose insertion and the
 compression: about 20 s of the ~45 s a one-thread worker compiles) plus the settling run, and a
 chaotic packing differs in its bits from one CPU or library version to another. The library holds
 the packings the default workflows start from (:data:`SHIPPED`), generated once by
-``python -m homogenization.library`` and stored as netCDF under ``homogenization/packings/``:
+``python -m multisinter.homogenization.library`` and stored as netCDF under ``homogenization/packings/``:
 every machine then starts its RVE runs from the same packing, and the main job's workers compile
 only the kernels of the runs themselves.
 
@@ -59,7 +59,7 @@ def lookup(n_particles, seed, jamming_pressure, elastic, material_json, director
     """``(positions, radii, H)`` of the library's packing for these inputs (the arguments of
     :func:`homogenization.rve.cached_packing`), or ``None``: no such file, or one written under
     another model revision (a warning says so unless ``quiet``)."""
-    from dem.versions import MODEL_REVISION
+    from multisinter.dem.versions import MODEL_REVISION
     path = Path(directory or LIBRARY_DIR) / packing_name(n_particles, seed, jamming_pressure, elastic, material_json)
     if not path.is_file():
         return None
@@ -73,7 +73,7 @@ def lookup(n_particles, seed, jamming_pressure, elastic, material_json, director
         if quiet:
             return None
         log.warning("the packing library's %s was generated under model revision %s, this is revision %s: "
-                    "generating the packing instead (regenerate the library: python -m homogenization.library)",
+                    "generating the packing instead (regenerate the library: python -m multisinter.homogenization.library)",
                     path.name, ds.attrs["model_revision"], MODEL_REVISION)
         return None
     return (np.ascontiguousarray(ds["positions"].values, dtype=float),
@@ -84,8 +84,8 @@ def lookup(n_particles, seed, jamming_pressure, elastic, material_json, director
 def write_packing(path, pos, rad, H, inputs: dict):
     """Write one library file (atomically: a temporary file renamed), with the packing's solid
     fraction at 20 degC in its attributes."""
-    from dem.versions import MODEL_REVISION, library_versions
-    from workflows.store import model_version
+    from multisinter.dem.versions import MODEL_REVISION, library_versions
+    from multisinter.workflows.store import model_version
     ds = xr.Dataset({"positions": (("particle", "xyz"), np.asarray(pos, float), {"units": "m"}),
                      "radii": (("particle",), np.asarray(rad, float), {"units": "m", "long_name": "radii at 20 degC"}),
                      "cell": (("i", "j"), np.asarray(H, float), {"units": "m", "long_name": "cell matrix (columns)"})})
@@ -105,8 +105,8 @@ def write_packing(path, pos, rad, H, inputs: dict):
 def regenerate(entries=SHIPPED, directory=None, progress=True) -> list:
     """Generate every packing of ``entries`` (tuples of :func:`lookup`'s arguments) into the
     library; returns the paths written."""
-    from dem.material import get_material
-    from dem.simulation import ContactModel
+    from multisinter.dem.material import get_material
+    from multisinter.dem.simulation import ContactModel
     from .rve import generate_rve
     out = []
     directory = Path(directory or LIBRARY_DIR)

@@ -40,7 +40,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from dem.schedule import ProcessSchedule  # re-export: the FE model takes its schedule from here
+from multisinter.dem.schedule import ProcessSchedule  # re-export: the FE model takes its schedule from here
 
 __all__ = [
     "ProcessSchedule",

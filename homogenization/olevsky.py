@@ -45,7 +45,7 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 import xarray as xr
 
-from dem.material import R_GAS, T_SINTER, Material, get_material
+from multisinter.dem.material import R_GAS, T_SINTER, Material, get_material
 
 from .material_point import (
     CompactionTangent,
@@ -227,7 +227,7 @@ def olevsky_closed_die(schedule=None, olevsky: dict | None = None, material: dic
     from scipy.integrate import solve_ivp
 
     if schedule is None:
-        from dem.schedule import ProcessSchedule
+        from multisinter.dem.schedule import ProcessSchedule
         schedule = ProcessSchedule.hot_pressing()
     sched = schedule
     mat = olevsky_from_params(olevsky, material)

@@ -34,15 +34,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import xarray as xr
 
-from dem.material import T_ROOM, T_SINTER, Material, get_material
-from dem.scenes import VERSION, periodic_packing
-from dem import kernels as K
-from dem.versions import library_versions
-from dem.sintering import DEFAULT_CAP, DEFAULT_LAW, KV, S_SWITCHED
-from dem.simulation import SETTLE_FORCE_RATIO, ContactModel, Simulation
-from dem.recording import Recorder
-from dem.time_scaling import TimeScalingController, inertia_number
-from dem.quasistatic import EPS_TANGENTIAL, INTEGRATORS, TOL_NECK, QuasiStatic
+from multisinter.dem.material import T_ROOM, T_SINTER, Material, get_material
+from multisinter.dem.scenes import VERSION, periodic_packing
+from multisinter.dem import kernels as K
+from multisinter.dem.versions import library_versions
+from multisinter.dem.sintering import DEFAULT_CAP, DEFAULT_LAW, KV, S_SWITCHED
+from multisinter.dem.simulation import SETTLE_FORCE_RATIO, ContactModel, Simulation
+from multisinter.dem.recording import Recorder
+from multisinter.dem.time_scaling import TimeScalingController, inertia_number
+from multisinter.dem.quasistatic import EPS_TANGENTIAL, INTEGRATORS, TOL_NECK, QuasiStatic
 
 __all__ = ["Control", "RVE", "CONTROLS", "run_rve_case", "generate_rve", "cached_packing", "PACKING_SOURCES",
            "packing_source", "compile_sintering_kernels", "SettlingError", "SETTLE_MAX_STEPS"]

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from workflows import cli, scenefile
+from multisinter.workflows import cli, scenefile
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -425,7 +425,7 @@ def test_write_atomic_names_the_users_file_not_the_temporary_one(tmp_path, monke
 
 
 # ------------------------------------------------------------------------------------------------
-# the installed program (python -m workflows is the same program as `multisinter`)
+# the installed program (python -m multisinter is the same program as `multisinter`)
 # ------------------------------------------------------------------------------------------------
 SCRIPT = Path(sys.executable).with_name("multisinter")  # the console script of this environment
 SUBPROCESS = [
@@ -436,14 +436,14 @@ SUBPROCESS = [
 
 @pytest.mark.parametrize("case", SUBPROCESS, ids=[c[0] for c in SUBPROCESS])
 def test_the_program_exits_2_without_a_traceback(tmp_path, case):
-    """The installed ``multisinter`` (this checkout first on the path) and ``python -m workflows``."""
+    """The installed ``multisinter`` (this checkout first on the path) and ``python -m multisinter``."""
     _, cmd, text, fragments, installed = case
     src = tmp_path / "in.toml"
     src.write_text(text)
     before = _tree(tmp_path)
     out = tmp_path / ("o.nc" if cmd == "run" else "run")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
-    prog = [str(SCRIPT)] if installed and SCRIPT.is_file() else [sys.executable, "-m", "workflows"]
+    prog = [str(SCRIPT)] if installed and SCRIPT.is_file() else [sys.executable, "-m", "multisinter"]
     r = subprocess.run([*prog, cmd, str(src), "-o", str(out)], capture_output=True,
                        text=True, timeout=120, cwd=ROOT, env=env)
     assert r.returncode == 2, r.stderr

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from workflows.calibrate import (GOLDEN, CalibrationConfig, CalibrationError, golden_search, load_calibration,
+from multisinter.workflows.calibrate import (GOLDEN, CalibrationConfig, CalibrationError, golden_search, load_calibration,
                                  parabola_minimum, run_calibration, write_material)
-from workflows.scenefile import SceneError
+from multisinter.workflows.scenefile import SceneError
 
 
 # ------------------------------------------------------------------------------------------------
@@ -99,7 +99,7 @@ def test_bad_calibration_input_names_the_key(cfg, key, text):
 
 
 def test_a_material_alternative_changes_that_field_of_its_runs_only(tmp_path):
-    from workflows.calibrate import Calibrator
+    from multisinter.workflows.calibrate import Calibrator
     cfg = load_calibration({"sensitivity": [{"name": "gamma x2", "material": {"surface_energy": 3.14}}]})
     case = cfg.sensitivity[0]
     assert case["material"] == {"surface_energy": 3.14}
@@ -112,7 +112,7 @@ def test_a_material_alternative_changes_that_field_of_its_runs_only(tmp_path):
 
 
 def test_the_command_line_refuses_bad_input_with_status_2_before_any_work(tmp_path, capsys):
-    from workflows.cli import main
+    from multisinter.workflows.cli import main
     out = tmp_path / "cal"
     assert main(["calibrate", "--set", "calibration.bounds=[2e5, 1e5]", "-o", str(out)]) == 2
     assert "calibration.bounds" in capsys.readouterr().err
@@ -135,8 +135,8 @@ def test_the_shipped_calibration_file_loads_with_its_documented_defaults():
 # the material file
 # ------------------------------------------------------------------------------------------------
 def test_material_file_round_trip_into_scene_and_workflow_files(tmp_path):
-    from workflows.scenefile import load_scene
-    from workflows.workflow import load_workflow
+    from multisinter.workflows.scenefile import load_scene
+    from multisinter.workflows.workflow import load_workflow
     cfg = CalibrationConfig()
     summary = {"fit": {"seed_std": 1.5e3}, "held_out": [{"pressure": 5e6, "max_abs": 0.03}],
                "versions": {"model": "test"}}
@@ -171,12 +171,12 @@ SMALL = {"calibration": {"bounds": [150e3, 200e3], "seeds": [0], "n_grid": 3, "x
 def _calibrate_with_a_failing_value(out):
     """The small calibration in this process, the run of the lowest value failing as an unstable
     run does (a SimulationError)."""
-    import workflows.tasks as tasks
+    import multisinter.workflows.tasks as tasks
     real = tasks.die_hot_pressing_task
 
     def flaky(**params):
         if params["material"]["dH_gb"] < 151e3:
-            from dem.simulation import SimulationError
+            from multisinter.dem.simulation import SimulationError
             raise SimulationError("runaway kinetic energy (test)", 0, 0.0, None)
         return real(**params)
 
@@ -231,7 +231,7 @@ def test_the_per_pressure_optima_give_the_pressure_dependence(small_run):
 
 
 def test_the_reading_of_the_pressure_slope_follows_its_size():
-    from workflows.calibration_report import _activation_volume_reading
+    from multisinter.workflows.calibration_report import _activation_volume_reading
     assert "no activation volume" in _activation_volume_reading(-2.0)
     assert "plausible physical second parameter" in _activation_volume_reading(1.0)
     assert "lacks a mechanism" in _activation_volume_reading(61.0)

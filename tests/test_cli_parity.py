@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from workflows import cli
-from workflows.workflow import load_workflow
+from multisinter.workflows import cli
+from multisinter.workflows.workflow import load_workflow
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = ROOT / "workflows" / "scenes"
@@ -42,8 +42,8 @@ def _main(argv, capsys):
 # check
 # ------------------------------------------------------------------------------------------------
 def test_check_prints_the_resolved_scene_and_writes_nothing(tmp_path, capsys, monkeypatch):
-    from dem.material import get_material
-    from workflows.scenefile import load_scene
+    from multisinter.dem.material import get_material
+    from multisinter.workflows.scenefile import load_scene
 
     monkeypatch.chdir(tmp_path)
     scene = tmp_path / "hp.toml"
@@ -53,7 +53,7 @@ def test_check_prints_the_resolved_scene_and_writes_nothing(tmp_path, capsys, mo
     assert rc == 0, err
     assert _tree(tmp_path) == before  # nothing written
     res = json.loads(out)
-    assert res["type"] == "scene" and res["kind"] == "hot_pressing" and res["function"] == "dem.scenes.hot_pressing"
+    assert res["type"] == "scene" and res["kind"] == "hot_pressing" and res["function"] == "multisinter.dem.scenes.hot_pressing"
     assert res["config"]["scene"]["n_particles"] == 300
     # the material resolved: the override, and every other field the preset's (exact: copied values)
     m = get_material()
@@ -171,7 +171,7 @@ def _same_dataset(a: xr.Dataset, b: xr.Dataset, skip_attrs=("wall_time",)):
 
 
 def test_run_checkpoint_and_resume_give_the_straight_run(tmp_path, capsys, monkeypatch):
-    from dem import scenes
+    from multisinter.dem import scenes
 
     straight = tmp_path / "straight" / "hp.nc"
     rc, out, err = _main(["run", HP, "-o", straight, *HP_ARGS, *HP_SET], capsys)
@@ -243,7 +243,7 @@ FEM_SET = [x for k, v in TINY_FEM.items() for x in ("--set", f"fem.{k}={v}")]
 @pytest.fixture(scope="module")
 def olevsky_run(tmp_path_factory):
     """The multiscale pipeline on the Olevsky workflow with the tiny mesh: (folder, manifest)."""
-    from workflows.pipeline import run_multiscale
+    from multisinter.workflows.pipeline import run_multiscale
     folder = tmp_path_factory.mktemp("ms")
     return folder, run_multiscale(OLEVSKY, folder, overrides={"fem": TINY_FEM}, report=False, quiet=True)
 
@@ -309,9 +309,9 @@ def _table_of(olevsky_table: Path, out: Path, fill=0.60) -> Path:
 
 
 def test_fem_with_a_table_is_run_die_of_that_table(tmp_path, capsys, olevsky_run):
-    import fem
-    from homogenization.table import TableMaterial
-    from workflows.workflow import load_workflow
+    from multisinter import fem
+    from multisinter.homogenization.table import TableMaterial
+    from multisinter.workflows.workflow import load_workflow
 
     ms, man = olevsky_run
     table = _table_of(ms / man["table"], tmp_path / "table.nc")
@@ -392,7 +392,7 @@ def test_fe2_refuses_bad_input_before_work(tmp_path, capsys):
     before = _tree(tmp_path)
     for extra, fragment in (
             (["--set", "protocol.loading_time=60.0"], "protocol.loading_time: is not used by a fe2 workflow"),
-            (["--set", "fem.fill_density=0.6"], "fem.fill_density: is not used by a fe2 workflow"),
+            (["--set", "fem.fill_density=0.6"], "multisinter.fem.fill_density: is not used by a fe2 workflow"),
             (["--set", "fe2.n_clusers=2"], "did you mean fe2.n_clusters?"),
             (["--set", "fe2.n_clusters=15"], "fe2.n_clusters: must not exceed the quadrature points of the mesh (14 for"),
             (["--set", "fe2.strain_step=0.5"], "fe2.strain_step: must lie in (0, 0.05]"),

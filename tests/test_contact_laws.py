@@ -17,9 +17,9 @@ import math
 import numpy as np
 import pytest
 
-from dem import contact_laws as CL
-from dem import sintering as SN
-from dem.material import K_BOLTZMANN, R_GAS, T_SINTER, get_material
+from multisinter.dem import contact_laws as CL
+from multisinter.dem import sintering as SN
+from multisinter.dem.material import K_BOLTZMANN, R_GAS, T_SINTER, get_material
 
 ALG = 1e-12
 FD = 1e-6

@@ -6,9 +6,9 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.special import beta as beta_fn
 
-from dem.material import get_material
-from dem.scenes import fig4_reference, two_particle
-from dem.simulation import ContactModel, Simulation, Walls
+from multisinter.dem.material import get_material
+from multisinter.dem.scenes import fig4_reference, two_particle
+from multisinter.dem.simulation import ContactModel, Simulation, Walls
 
 R = 10e-6
 

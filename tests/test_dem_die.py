@@ -9,9 +9,9 @@ with NUMBA_NUM_THREADS=1 (numba 0.68.1, numpy 2.4.6), quoted in each test."""
 import numpy as np
 import pytest
 
-from dem.material import get_material
-from dem.scenes import die, generate_die_packing
-from dem.simulation import ContactModel
+from multisinter.dem.material import get_material
+from multisinter.dem.scenes import die, generate_die_packing
+from multisinter.dem.simulation import ContactModel
 
 P = 30e6
 

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from dem.material import get_material
-from dem.packing import sample_radii
-from dem.scenes import periodic_packing
-from dem.simulation import ContactModel, Simulation, SimulationError
+from multisinter.dem.material import get_material
+from multisinter.dem.packing import sample_radii
+from multisinter.dem.scenes import periodic_packing
+from multisinter.dem.simulation import ContactModel, Simulation, SimulationError
 
 R = 10e-6
 

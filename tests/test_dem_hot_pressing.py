@@ -4,10 +4,10 @@ the measured densities is `benchmarks/paper_fig9.py` (slow)."""
 import numpy as np
 import pytest
 
-from dem.material import get_material
-from dem.scenes import generate_die_packing, hot_pressing
-from dem.schedule import ProcessSchedule
-from dem.simulation import ContactModel
+from multisinter.dem.material import get_material
+from multisinter.dem.scenes import generate_die_packing, hot_pressing
+from multisinter.dem.schedule import ProcessSchedule
+from multisinter.dem.simulation import ContactModel
 
 
 @pytest.fixture(scope="module")

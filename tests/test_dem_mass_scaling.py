@@ -7,8 +7,8 @@ die protocol is measured in benchmarks/sintering_speed_error.py (results file)."
 import numpy as np
 import pytest
 
-from dem.material import get_material
-from dem.simulation import ContactModel, Simulation, Walls, per_particle_mass_factors
+from multisinter.dem.material import get_material
+from multisinter.dem.simulation import ContactModel, Simulation, Walls, per_particle_mass_factors
 
 
 def _pair(r1, r2, gap, v, model, **kw):
@@ -113,7 +113,7 @@ def test_option_errors():
 
 
 def test_scene_file_key():
-    from workflows.scenefile import SceneError, load_scene
+    from multisinter.workflows.scenefile import SceneError, load_scene
     base = {"scene": {"kind": "hot_pressing", "n_particles": 200, "die_diameter": 110e-6}}
     s = load_scene({**base, "numerics": {"mass_scaling_mode": "per_particle"}})
     assert s.kwargs["mass_scaling_mode"] == "per_particle"

@@ -6,10 +6,10 @@ import numba
 import numpy as np
 import pytest
 
-from dem.material import get_material
-from dem.neighbors import build_neighbor_list, transfer_history
-from dem.scenes import periodic, periodic_packing
-from dem.simulation import ContactModel, Simulation
+from multisinter.dem.material import get_material
+from multisinter.dem.neighbors import build_neighbor_list, transfer_history
+from multisinter.dem.scenes import periodic, periodic_packing
+from multisinter.dem.simulation import ContactModel, Simulation
 
 
 @pytest.fixture(scope="module")
@@ -125,8 +125,8 @@ def test_affine_compression_and_stress_response(packing):
 
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two numba threads")
 def test_same_result_on_one_and_two_threads(packing, monkeypatch):
-    import dem.simulation
-    monkeypatch.setattr(dem.simulation.THREADS, "mode", "fixed")  # two threads even on a loaded host (dem.threads)
+    from multisinter.dem import simulation
+    monkeypatch.setattr(simulation.THREADS, "mode", "fixed")  # two threads even on a loaded host (dem.threads)
     pos, radius, H = packing
     out = []
     for th in (1, 2, 1):

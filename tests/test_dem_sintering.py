@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from dem.material import K_BOLTZMANN, R_GAS, get_material
-from dem.scenes import two_particle_sintering
+from multisinter.dem.material import K_BOLTZMANN, R_GAS, get_material
+from multisinter.dem.scenes import two_particle_sintering
 
 R = 10e-6
 
@@ -71,8 +71,8 @@ def test_two_spheres_follow_the_quasi_static_ode(T, load):
 # ------------------------------------------------------------------------------------------------
 # hard cases
 # ------------------------------------------------------------------------------------------------
-from dem.sintering import maxwell_update  # noqa: E402
-from dem.simulation import ContactModel, Simulation  # noqa: E402
+from multisinter.dem.sintering import maxwell_update  # noqa: E402
+from multisinter.dem.simulation import ContactModel, Simulation  # noqa: E402
 
 
 def test_maxwell_update_exact_and_stable_for_huge_steps():

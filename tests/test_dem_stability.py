@@ -12,10 +12,10 @@ import math
 import numpy as np
 import pytest
 
-import dem.kernels as K
-from dem.material import get_material
-from dem.scenes import periodic_packing
-from dem.simulation import SPECTRAL_FRACTION, ContactModel, Simulation
+import multisinter.dem.kernels as K
+from multisinter.dem.material import get_material
+from multisinter.dem.scenes import periodic_packing
+from multisinter.dem.simulation import SPECTRAL_FRACTION, ContactModel, Simulation
 
 XI = get_material().damping_ratio
 
@@ -47,7 +47,7 @@ def test_one_contact_closed_form():
 def test_wall_contact_closed_form():
     """A sphere pressed into the bottom plane of a die (HM): ``w^2 = k_w / m``, ``g = c_w / m`` with the
     Hertz wall stiffness ``k_w = 2 E*_w sqrt(r delta)``."""
-    from dem.scenes import _die_walls
+    from multisinter.dem.scenes import _die_walls
 
     r, delta = 8e-6, 0.02e-6
     R = 30e-6

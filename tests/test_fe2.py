@@ -5,11 +5,11 @@ import os
 import numpy as np
 import pytest
 
-from dem.schedule import ProcessSchedule, Stage
-from fem import DieConfig
-from homogenization.rve import Control
-from fem.fe2 import FE2Error, cluster_1d
-from workflows.fe2 import RVESpec, initial_state, run_fe2
+from multisinter.dem.schedule import ProcessSchedule, Stage
+from multisinter.fem import DieConfig
+from multisinter.homogenization.rve import Control
+from multisinter.fem.fe2 import FE2Error, cluster_1d
+from multisinter.workflows.fe2 import RVESpec, initial_state, run_fe2
 
 T, P, HOLD, PRE = 1673.15, 30e6, 3.0, 0.3
 SCHED = ProcessSchedule((Stage("sintering", HOLD, T, T, P, P),))
@@ -92,7 +92,7 @@ def test_killing_a_worker_during_a_step_loses_nothing(spec, start, full, tmp_pat
     # a dask cluster of 2 worker processes (1 numba thread each); the fault file makes the first
     # RVE advance of step 1 kill its worker (os._exit) before it returns: dask reruns that task
     # from the same inputs on a live worker and the run goes on
-    from workflows.sweep import dask_client
+    from multisinter.workflows.sweep import dask_client
 
     n = 2  # steps
     fault = tmp_path / "fault"
@@ -122,9 +122,9 @@ def test_adaptive_uses_the_table_inside_its_range_and_the_rve_outside(spec, star
     # with wall friction the densification is not uniform, so the fastest cluster leaves the
     # trusted range a step before the other: one step with a cluster on its RVE and one on the table
     import xarray as xr
-    from homogenization.table import TableMaterial
-    from fem.fe2 import operating_coefficients
-    from workflows.fe2 import probe_task
+    from multisinter.homogenization.table import TableMaterial
+    from multisinter.fem.fe2 import operating_coefficients
+    from multisinter.workflows.fe2 import probe_task
 
     s0, op0 = start
     c = operating_coefficients(probe_task(spec, s0, T, abs(np.trace(op0["strain_rate"]))), op0)
@@ -184,7 +184,7 @@ def test_resume_from_checkpoint_gives_identical_numbers(spec, start, full, tmp_p
 
 
 def test_checkpoint_json_round_trip_is_exact():
-    from workflows.fe2 import _from_json, _to_json
+    from multisinter.workflows.fe2 import _from_json, _to_json
     import json
 
     x = {"X": np.array([[0.1, 1 / 3], [np.nan, -np.inf]]), "labels": np.array([[0, 2]], dtype=np.int64),
@@ -200,7 +200,7 @@ def test_checkpoint_json_round_trip_is_exact():
 
 
 def test_coupling_residual_measures_mean_stress_and_deviator_along_the_rate():
-    from fem.fe2 import coupling_residual
+    from multisinter.fem.fe2 import coupling_residual
 
     D = np.diag([0.0, -1e-3, 0.0])  # closed die
     S = np.diag([-20e6, -30e6, -20e6])

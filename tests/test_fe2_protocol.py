@@ -5,14 +5,14 @@ window on live RVEs. A fast protocol (3000 K/min, a 3 s hold) on a 2x1 P2 mesh w
 import numpy as np
 import pytest
 
-from dem.material import get_material
-from dem.schedule import ProcessSchedule, Stage
-from fem import DieConfig, run_die
-from fem.die import DieModel
-from fem.fe2 import FE2Error
-from homogenization.olevsky import OlevskyMaterial
-from homogenization.table import TableExtrapolationWarning
-from workflows.fe2 import RVESpec, identify_outside_table, loaded_state, run_fe2, sintering_window
+from multisinter.dem.material import get_material
+from multisinter.dem.schedule import ProcessSchedule, Stage
+from multisinter.fem import DieConfig, run_die
+from multisinter.fem.die import DieModel
+from multisinter.fem.fe2 import FE2Error
+from multisinter.homogenization.olevsky import OlevskyMaterial
+from multisinter.homogenization.table import TableExtrapolationWarning
+from multisinter.workflows.fe2 import RVESpec, identify_outside_table, loaded_state, run_fe2, sintering_window
 
 P, RATE, HOLD = 30e6, 3000.0 / 60.0, 3.0
 SCHED = ProcessSchedule.hot_pressing(P, hold=HOLD, heating_rate=RATE, cooling_rate=RATE)
@@ -33,7 +33,7 @@ def table(spec):
 
 
 def _tab(table):
-    from homogenization.table import TableMaterial
+    from multisinter.homogenization.table import TableMaterial
     return TableMaterial(table, extrapolation="olevsky")  # as the workflow's (fe2.table)
 
 

@@ -1,4 +1,4 @@
-"""fem.assembly: the fixed-structure assembly on the moved mesh agrees with skfem.Basis / skfem.asm
+"""multisinter.fem.assembly: the fixed-structure assembly on the moved mesh agrees with skfem.Basis / skfem.asm
 to round-off, for every element the die model takes."""
 from dataclasses import replace
 
@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from skfem import Basis, asm
 
-from fem import DieConfig
-from fem.assembly import Assembly
-from fem.die import _vector_element
-from fem.forms import initial_stress_rate, prestress_power, viscous_power
+from multisinter.fem import DieConfig
+from multisinter.fem.assembly import Assembly
+from multisinter.fem.die import _vector_element
+from multisinter.fem.forms import initial_stress_rate, prestress_power, viscous_power
 
 
 @pytest.mark.parametrize("element,order", [("tri", 2), ("tri", 1), ("quad", 2), ("quad", 1)])

@@ -8,11 +8,11 @@ import xarray as xr
 from scipy.integrate import solve_ivp
 from skfem import Basis
 
-from dem.schedule import Stage
-from fem import DieConfig, DieModel, MaterialError, MeshError, StepError, die_mesh, plot_density, run_die
-from fem.output import write_vtu_series, write_xdmf
-from homogenization.material_point import CompactionTangent, LinearViscous, ProcessSchedule
-from homogenization.olevsky import OlevskyMaterial
+from multisinter.dem.schedule import Stage
+from multisinter.fem import DieConfig, DieModel, MaterialError, MeshError, StepError, die_mesh, plot_density, run_die
+from multisinter.fem.output import write_vtu_series, write_xdmf
+from multisinter.homogenization.material_point import CompactionTangent, LinearViscous, ProcessSchedule
+from multisinter.homogenization.olevsky import OlevskyMaterial
 
 MAT = OlevskyMaterial()
 # the order-1 runs below are deliberate (homogeneous or failure tests): no locking there
@@ -161,7 +161,7 @@ def test_punch_face_friction_opposes_and_arrests_radial_slip():
     at up to 2.2 % of the punch speed (the wall holds back the outer material); Coulomb friction
     mu = 0.3 on the punch face acts outward on the body, stays below mu N, and nearly sticks the
     face (slip < 2e-4 of the punch speed, the regularization scale is 1e-3)."""
-    from homogenization.material_point import COMPACTION, VISCOUS
+    from multisinter.homogenization.material_point import COMPACTION, VISCOUS
 
     for regime, t, k in ((COMPACTION, 30.0, 0), (VISCOUS, 100.0, 1)):
         out = {}
@@ -190,8 +190,8 @@ def test_flexible_punch_face_friction_takes_its_normal_force_from_the_traction()
     with mu = 0.3 the slip drops below 3e-4 (measured 2.6e-4; regularization scale 1e-3)."""
     from skfem import FacetBasis, asm
 
-    from fem.forms import punch_traction
-    from homogenization.material_point import COMPACTION, VISCOUS
+    from multisinter.fem.forms import punch_traction
+    from multisinter.homogenization.material_point import COMPACTION, VISCOUS
 
     for regime, t, k in ((COMPACTION, 30.0, 0), (VISCOUS, 100.0, 1)):
         slips = {}
@@ -219,7 +219,7 @@ def test_flexible_punch_force_and_density_field():
     3e-3 of p pi R^2 with a flexible punch (1e-14 with the rigid one)."""
     from skfem import FacetBasis, asm
 
-    from fem.forms import punch_traction
+    from multisinter.fem.forms import punch_traction
 
     cfg = DieConfig(nr=4, nz=2, punch="flexible", wall_friction=0.3, punch_friction=0.3, rtol=1e-3)
     m = DieModel(MAT, short_schedule(hold=300.0), cfg)
@@ -248,7 +248,7 @@ def test_flexible_punch_force_and_density_field():
 
 
 def test_linear_elements_warn_about_locking():
-    from fem import LockingWarning
+    from multisinter.fem import LockingWarning
 
     with pytest.warns(LockingWarning, match="lock"):
         DieModel(MAT, short_schedule(), DieConfig(order=1, nr=2, nz=1))
@@ -301,7 +301,7 @@ def test_mesh_convergence_orders():
     friction traction changes sign (within v_eps) at the bottom-wall corner and the slip jumps
     at the top-wall corner, so the solution is not smooth there. Measured 2.17 and 2.08
     (benchmarks/out/fem_convergence.md); the time error is below 1e-10 (test below)."""
-    from fem.convergence import coarse_mesh, refinement_table
+    from multisinter.fem.convergence import coarse_mesh, refinement_table
 
     runs = [run_die(MAT, _conv_schedule(), DieConfig(nr=2 * n, nz=n, wall_friction=0.3, rtol=1e-7,
                                                       dt_initial_fraction=0.02, dt_max_fraction=0.5))
@@ -323,7 +323,7 @@ def test_mesh_convergence_orders():
 def test_step_convergence_orders(method, dts, lo, hi):
     """Fixed steps (halved) of the RK pair on P2 4x2 with wall friction: punch displacement
     and density field at the end of the hold converge at the pair's order."""
-    from fem.convergence import coarse_mesh, refinement_table
+    from multisinter.fem.convergence import coarse_mesh, refinement_table
 
     runs = [run_die(MAT, _conv_schedule(), DieConfig(nr=4, nz=2, wall_friction=0.3, method=method,
                                                       adaptive=False, dt_fixed=dt)) for dt in dts]
@@ -409,7 +409,7 @@ def test_point_volumes_are_those_of_a_basis_on_the_moved_mesh(element, order):
     pi R^2 H (straight-sided elements: exact up to round-off, 1e-12)."""
     import warnings
 
-    from fem.forms import TWO_PI
+    from multisinter.fem.forms import TWO_PI
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # P1/Q1 locking warning
         model = DieModel(MAT, ProcessSchedule.hot_pressing(30e6), DieConfig(element=element, order=order, nr=3, nz=2))
@@ -428,7 +428,7 @@ def test_a_specimen_driven_to_full_density_holds_there():
     to ~1e-44, far below round-off. The points are evaluated at 1 - FULL_DENSITY_GAP, creep past 1
     at ~gap / tau, and the run ends fully dense, no point beyond 1 + FULL_DENSITY_OVERSHOOT (it
     stopped at 1 + gap, two tau after the cap, before)."""
-    from fem.die import FULL_DENSITY_GAP, FULL_DENSITY_OVERSHOOT
+    from multisinter.fem.die import FULL_DENSITY_GAP, FULL_DENSITY_OVERSHOOT
     fast = OlevskyMaterial(eta0_ref=2e8)
     res = run_die(fast, short_schedule(p=30e6, hold=900.0), DieConfig(order=1, nr=2, nz=1, rtol=1e-6))
     rho = res["relative_density"].values

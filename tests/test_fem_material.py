@@ -5,9 +5,9 @@ import xarray as xr
 from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicSpline
 
-from dem.schedule import Stage
-from fem import DieConfig, MaterialError, run_die
-from homogenization.material_point import CompactionTangent, LinearViscous, MaterialPointBase, ProcessSchedule
+from multisinter.dem.schedule import Stage
+from multisinter.fem import DieConfig, MaterialError, run_die
+from multisinter.homogenization.material_point import CompactionTangent, LinearViscous, MaterialPointBase, ProcessSchedule
 
 R_GAS = 8.314462618
 

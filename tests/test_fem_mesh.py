@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from skfem import Basis, FacetBasis
 
-from fem.errors import MeshError
-from fem.mesh import BOUNDARIES, check_mesh, die_mesh, graded_points, jacobians, orientation
+from multisinter.fem.errors import MeshError
+from multisinter.fem.mesh import BOUNDARIES, check_mesh, die_mesh, graded_points, jacobians, orientation
 
 R, H = 0.06, 0.03
 RTOL = 1e-12

@@ -1,15 +1,15 @@
-"""fem.solver: the friction rows of the Newton matrix and their Woodbury solve with the one
+"""multisinter.fem.solver: the friction rows of the Newton matrix and their Woodbury solve with the one
 factorization of the frictionless matrix (issue 17)."""
 import numpy as np
 import pytest
 import scipy.sparse as sp
 from scipy.sparse.linalg import splu, spsolve
 
-from fem import DieConfig, DieModel
-from fem.forms import viscous_power
-from fem.solver import _friction, _rows_update_solver, solve_quasistatic
-from homogenization.material_point import ProcessSchedule
-from homogenization.olevsky import OlevskyMaterial
+from multisinter.fem import DieConfig, DieModel
+from multisinter.fem.forms import viscous_power
+from multisinter.fem.solver import _friction, _rows_update_solver, solve_quasistatic
+from multisinter.homogenization.material_point import ProcessSchedule
+from multisinter.homogenization.olevsky import OlevskyMaterial
 
 
 @pytest.mark.parametrize("punch", ["rigid", "flexible"])
@@ -71,7 +71,7 @@ def _fp(d, punch_force):
 @pytest.mark.parametrize("punch", ["rigid", "flexible"])
 @pytest.mark.parametrize("band_max", [64, 0])  # 0: SuperLU
 def test_reduced_matrix_and_its_factorization(punch, band_max, monkeypatch):
-    import fem.solver as solver
+    import multisinter.fem.solver as solver
 
     monkeypatch.setattr(solver, "BAND_MAX", band_max)
     m = DieModel(OlevskyMaterial(), ProcessSchedule.hot_pressing(30e6), DieConfig(nr=6, nz=3, punch=punch))
@@ -93,7 +93,7 @@ def test_the_friction_iteration_stops_at_roundoff_only_where_it_has_stopped_conv
     """Newton's changes shrink quadratically (never stalled); changes that hover at 2-5e-10, as seen
     near full density against picard_tol = 1e-10, are round-off; a slow linear convergence above
     ROUNDOFF_TOL, or one large change among the last four, is not."""
-    from fem.solver import ROUNDOFF_TOL, _stalled_at_roundoff
+    from multisinter.fem.solver import ROUNDOFF_TOL, _stalled_at_roundoff
     assert not _stalled_at_roundoff([1e-2, 1e-4, 1e-8, 1e-16, 1e-17])  # quadratic: each far below the last
     assert _stalled_at_roundoff([5.26e-10, 3.10e-10, 1.88e-10, 2.55e-10, 1.76e-10])  # the stall of the main job
     assert not _stalled_at_roundoff([0.5 * 10 * ROUNDOFF_TOL] * 5)  # stalled, but above the round-off level

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from homogenization.example_material_point import closed_die_history
-from homogenization.olevsky import OlevskyMaterial
-from homogenization.table import TableMaterial
+from multisinter.homogenization.example_material_point import closed_die_history
+from multisinter.homogenization.olevsky import OlevskyMaterial
+from multisinter.homogenization.table import TableMaterial
 from tests.test_homogenization_table import synthetic_table
 
 P, T, RHO0, DUR = 30e6, 1673.15, 0.65, 1800.0

@@ -7,13 +7,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dem import versions
-from dem.material import get_material
-from dem.packing import sample_radii
-from homogenization import library
-from homogenization.rve import RVE, SETTLE_FORCE_RATIO, Control, cached_packing, packing_source
-from workflows.pipeline import _packing_of, rve_cases
-from workflows.workflow import load_workflow
+from multisinter.dem import versions
+from multisinter.dem.material import get_material
+from multisinter.dem.packing import sample_radii
+from multisinter.homogenization import library
+from multisinter.homogenization.rve import RVE, SETTLE_FORCE_RATIO, Control, cached_packing, packing_source
+from multisinter.workflows.pipeline import _packing_of, rve_cases
+from multisinter.workflows.workflow import load_workflow
 
 SCENES = Path(__file__).resolve().parents[1] / "workflows" / "scenes"
 
@@ -27,7 +27,7 @@ def test_a_shipped_packing_is_current_and_belongs_to_its_seed(entry):
     n, seed, p, elastic, mjson = entry
     got = library.lookup(*entry)
     assert got is not None, (f"the packing library has no packing of {entry} at model revision "
-                             f"{versions.MODEL_REVISION}: run python -m homogenization.library")
+                             f"{versions.MODEL_REVISION}: run python -m multisinter.homogenization.library")
     pos, rad, H = got
     assert pos.shape == (n, 3) and rad.shape == (n,) and H.shape == (3, 3)
     # the radii are the seed's draw (numpy's Generator is the same on every machine; the loose
@@ -94,7 +94,7 @@ def test_bad_source():
 
 
 def test_the_workflow_option_asks_for_generation():
-    from workflows.scenefile import SceneError
+    from multisinter.workflows.scenefile import SceneError
     wf = load_workflow(SCENES / "multiscale_nial_30MPa.toml", {"homogenization": {"packing": "generate"}})
     cases = rve_cases(wf)
     assert {c["packing"] for c in cases} == {"generate"}

@@ -11,11 +11,11 @@ A machine change is a draw from the same distribution as a reseed."""
 import numpy as np
 import pytest
 
-from homogenization.identify import default_cases, history_error, identify_table, rate_error
-from homogenization.material_point import MaterialState
-from homogenization.rve import RVE, Control, cached_packing, run_rve_case
-from homogenization.rve_material import RVEMaterial
-from homogenization.table import TableMaterial
+from multisinter.homogenization.identify import default_cases, history_error, identify_table, rate_error
+from multisinter.homogenization.material_point import MaterialState
+from multisinter.homogenization.rve import RVE, Control, cached_packing, run_rve_case
+from multisinter.homogenization.rve_material import RVEMaterial
+from multisinter.homogenization.table import TableMaterial
 
 T_S = 1673.15
 N, SEED = 300, 3
@@ -163,7 +163,7 @@ def test_identified_law_reproduces_runs_it_was_not_fitted_to(table_and_runs):
 
 def test_table_temperature_scaling_and_compaction(table_and_runs):
     table, runs = table_and_runs
-    from dem.material import get_material
+    from multisinter.dem.material import get_material
     m = get_material()
     mat = TableMaterial(table)
     rho = float(table["relative_density"].values[2])

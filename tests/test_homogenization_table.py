@@ -11,8 +11,8 @@ import pytest
 import xarray as xr
 from scipy.integrate import solve_ivp
 
-from dem.material import K_BOLTZMANN, R_GAS, get_material
-from homogenization.table import TableExtrapolationWarning, TableMaterial
+from multisinter.dem.material import K_BOLTZMANN, R_GAS, get_material
+from multisinter.homogenization.table import TableExtrapolationWarning, TableMaterial
 
 MAT = get_material()
 
@@ -183,7 +183,7 @@ def test_identified_table_scales_with_the_runs_material():
     two differ by x 4.5 at 1400 degC and x 3e3 at room temperature, far outside round-off); the
     material is recorded in the table. The law is exact in the synthetic runs, so K, G, sigma_s at
     the reference temperature are the law's to round-off."""
-    from homogenization.identify import identify_table, table_material
+    from multisinter.homogenization.identify import identify_table, table_material
     other = get_material(dH_gb=163e3)
     tab = identify_table(synthetic_runs(other))
     T = tab["temperature"].values
@@ -206,7 +206,7 @@ def test_rescale_table_is_the_table_of_the_other_d_eff():
     curve unchanged; rescaling back gives the table again (round-off); the same as a table
     identified from runs of material 2 when those are material 1's in rescaled time (their strain
     rates f times larger at the same stresses)."""
-    from homogenization.identify import identify_table, rescale_table, table_material
+    from multisinter.homogenization.identify import identify_table, rescale_table, table_material
     tab1 = identify_table(synthetic_runs(MAT))
     new = {"preset": "NiAl", "dH_gb": 163e3, "D0_gb": 5e-5, "gb_width": 0.4e-9, "atomic_volume": 1.3e-29}
     tab2 = rescale_table(tab1, new)
@@ -239,7 +239,7 @@ def test_rescale_table_is_the_table_of_the_other_d_eff():
 
 
 def test_rescale_table_refuses_a_material_that_differs_in_another_field():
-    from homogenization.identify import identify_table, rescalable, rescale_table
+    from multisinter.homogenization.identify import identify_table, rescalable, rescale_table
     tab = identify_table(synthetic_runs(MAT))
     with pytest.raises(ValueError, match=r"differs from the table's in \['youngs_modulus'\].*own RVE runs"):
         rescale_table(tab, {"preset": "NiAl", "youngs_modulus": 150e9, "dH_gb": 170e3})

@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from dem import sintering as SN
-from dem.mass_conservation import MAX_GROWTH, MassConservationError, grow_radii, own_caps
-from dem.material import get_material
-from dem.simulation import ContactModel, Simulation
+from multisinter.dem import sintering as SN
+from multisinter.dem.mass_conservation import MAX_GROWTH, MassConservationError, grow_radii, own_caps
+from multisinter.dem.material import get_material
+from multisinter.dem.simulation import ContactModel, Simulation
 
 
 def _sim(pos, radii):
@@ -54,8 +54,8 @@ def test_two_overlapping_spheres_grow_until_their_union_holds_both_volumes():
 
 
 def test_global_growth_in_a_die_makes_the_union_hold_the_volume():
-    from dem.measures import union_solid_fraction
-    from dem.scenes import _die_walls
+    from multisinter.dem.measures import union_solid_fraction
+    from multisinter.dem.scenes import _die_walls
     R, Rd, h = 10e-6, 60e-6, 60e-6
     pos = np.array([[Rd - 0.7 * R, Rd, 30e-6], [Rd + 0.7 * R, Rd, 30e-6], [Rd, Rd + 1.2 * R, 30e-6]])
     sim = Simulation(pos, [R, R, R], get_material(), ContactModel("hertz"), H=np.diag([2 * Rd, 2 * Rd, h]),

@@ -18,7 +18,7 @@ import math
 import numpy as np
 import pytest
 
-from dem.measures import DEFAULT_SPACING_FRACTION, default_spacing, union_solid_fraction, union_sums
+from multisinter.dem.measures import DEFAULT_SPACING_FRACTION, default_spacing, union_solid_fraction, union_sums
 
 R = 15e-6  # die radius; the axis at (R, R) as in dem.scenes._die_walls
 Z0, Z1 = 2e-6, 32e-6  # punch planes
@@ -242,9 +242,9 @@ def test_never_above_one_and_monotone_in_the_radii():
 
 
 def test_simulation_input_and_deterministic():
-    from dem.material import get_material
-    from dem.scenes import _die_walls
-    from dem.simulation import ContactModel, Simulation
+    from multisinter.dem.material import get_material
+    from multisinter.dem.scenes import _die_walls
+    from multisinter.dem.simulation import ContactModel, Simulation
 
     pos, rad = _packing(30, seed=11)
     rad = 0.5 * rad
@@ -267,10 +267,10 @@ def test_core_of_the_die():
     inside the core covers 4/3 pi r^3 of pi (R - m)^2 (H - 2 m), within the envelope of radii
     r -/+ delta (delta the half-diagonal of a cell); a second sphere in the wall layer adds nothing
     to the core; no core when the margin reaches the radius or half the height."""
-    from dem.material import get_material
-    from dem.measures import core_union_solid_fraction
-    from dem.scenes import _die_walls
-    from dem.simulation import ContactModel, Simulation
+    from multisinter.dem.material import get_material
+    from multisinter.dem.measures import core_union_solid_fraction
+    from multisinter.dem.scenes import _die_walls
+    from multisinter.dem.simulation import ContactModel, Simulation
 
     Rd, H, m, r, h = 20e-6, 40e-6, 5e-6, 8e-6, 0.25e-6
     pos = np.array([[Rd, Rd, 0.5 * H], [Rd, Rd + 17e-6, 2.5e-6]])  # the second: in the layer

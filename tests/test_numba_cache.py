@@ -22,11 +22,11 @@ ROOT = Path(__file__).resolve().parents[1]
 WORK = textwrap.dedent("""
     import hashlib, sys
     import numpy as np
-    import dem
-    from dem import numba_cache
-    from dem.material import get_material
-    from dem.scenes import periodic_packing
-    from dem.simulation import ContactModel, Simulation
+    from multisinter import dem
+    from multisinter.dem import numba_cache
+    from multisinter.dem.material import get_material
+    from multisinter.dem.scenes import periodic_packing
+    from multisinter.dem.simulation import ContactModel, Simulation
     assert numba_cache.installed()
     order = sys.argv[1].split(",")
     pos, rad, H = periodic_packing(60, seed=1, distribution="uniform", r_min=8e-6, r_max=12e-6,
@@ -68,7 +68,7 @@ def test_concurrent_compilation_leaves_a_usable_cache(tmp_path):
 
 SAVE = textwrap.dedent("""
     import pickle, sys, time
-    import dem  # installs the lock (unless told not to)
+    from multisinter import dem  # installs the lock (unless told not to)
     from numba.core.caching import IndexDataCacheFile as C
     if sys.argv[3] == "unlocked":
         C.save, C.load = C.save.__wrapped__, C.load.__wrapped__
@@ -92,7 +92,7 @@ def _saves(tmp_path, mode):
     assert [p.wait(timeout=300) for p in procs] == [0, 0, 0]
     import pickle
 
-    import dem  # noqa: F401 - the reader stamps the index as the writers did (dem.numba_cache)
+    from multisinter import dem  # noqa: F401 - the reader stamps the index as the writers did (dem.numba_cache)
     from numba.core.caching import IndexDataCacheFile
     f = IndexDataCacheFile(str(folder), "kernel", "stamp")
     got = {}
@@ -117,7 +117,7 @@ def test_without_the_lock_concurrent_saves_lose_or_mix_entries(tmp_path):
 STALE = textwrap.dedent("""
     import sys
     sys.path.insert(0, sys.argv[1])
-    from dem.probe_kernel import probe
+    from multisinter.dem.probe_kernel import probe
     print(probe())
 """)
 
@@ -147,7 +147,7 @@ def test_a_change_in_another_module_of_dem_recompiles_the_kernels(tmp_path):
 COMPILE = textwrap.dedent("""
     import sys, time
     sys.path.insert(0, sys.argv[1])
-    import dem  # installs the locks (unless told not to)
+    from multisinter import dem  # installs the locks (unless told not to)
     from numba.core import compiler, dispatcher
     if sys.argv[2] == "unlocked":
         dispatcher.Dispatcher.compile = dispatcher.Dispatcher.compile.__wrapped__

@@ -2,11 +2,11 @@
 import numpy as np
 import pytest
 
-from dem import get_material
-from dem.schedule import Stage
-from homogenization.material_point import (COMPACTION, VISCOUS, MaterialPoint, MaterialState,
+from multisinter.dem import get_material
+from multisinter.dem.schedule import Stage
+from multisinter.homogenization.material_point import (COMPACTION, VISCOUS, MaterialPoint, MaterialState,
                                            ProcessSchedule)
-from homogenization.olevsky import OlevskyMaterial
+from multisinter.homogenization.olevsky import OlevskyMaterial
 
 
 def test_coefficients_match_the_closed_form():
@@ -102,7 +102,7 @@ def test_schedule_is_reexported():
 def test_olevsky_from_params_takes_the_law_keys_and_the_material():
     from dataclasses import fields
 
-    from homogenization.olevsky import OLEVSKY_KEYS, olevsky_from_params
+    from multisinter.homogenization.olevsky import OLEVSKY_KEYS, olevsky_from_params
     # the keys a workflow may set are the law's own fields
     assert set(OLEVSKY_KEYS) == {f.name for f in fields(OlevskyMaterial)} - {"material", "name"}
     m = olevsky_from_params({"eta0_ref": 3e10, "arrhenius": False, "not_a_key": 1},
@@ -112,7 +112,7 @@ def test_olevsky_from_params_takes_the_law_keys_and_the_material():
 
 
 def test_olevsky_table_is_the_closed_form_on_its_grid():
-    from homogenization.olevsky import olevsky_table
+    from multisinter.homogenization.olevsky import olevsky_table
     eta, r0, gamma, kH, rho0 = 4e10, 5e-6, 1.57, 5e-9, 0.6
     rho = np.array([0.55, 0.6, 0.7, 0.9])
     t = olevsky_table({"eta0_ref": eta, "arrhenius": False, "particle_radius": r0}, None, rho0, rho, [1500.0, 1600.0])
@@ -136,7 +136,7 @@ def test_olevsky_closed_die_follows_its_closed_form():
     1e-6 of the hold: LSODA at rtol 1e-8 over the whole hold (measured: 4e-8)."""
     from scipy.integrate import quad
 
-    from homogenization.olevsky import olevsky_closed_die
+    from multisinter.homogenization.olevsky import olevsky_closed_die
     eta, p, rho0, hold, T = 2e10, 30e6, 0.62, 600.0, 1673.15
     c = 3 * 1.57 / 7.5e-6
     sched = ProcessSchedule((Stage("sintering", hold, T, T, p, p),))
@@ -150,8 +150,8 @@ def test_olevsky_closed_die_follows_its_closed_form():
 
 
 def test_olevsky_closed_die_loading_is_heckel_and_the_task_is_the_same_run():
-    from homogenization.olevsky import olevsky_closed_die
-    from workflows.tasks import olevsky_closed_die_task
+    from multisinter.homogenization.olevsky import olevsky_closed_die
+    from multisinter.workflows.tasks import olevsky_closed_die_task
     sched = ProcessSchedule.hot_pressing(pressure=20e6, hold=300.0)
     ds = olevsky_closed_die(sched, fill_density=0.6, n_output=8)
     load = ds["stage"].values == "loading"

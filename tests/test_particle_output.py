@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from dem.material import T_ROOM
-from dem.particle_output import ParticleOutput
-from dem.scenes import DiePacking, hot_pressing
-from workflows import cli
+from multisinter.dem.material import T_ROOM
+from multisinter.dem.particle_output import ParticleOutput
+from multisinter.dem.scenes import DiePacking, hot_pressing
+from multisinter.workflows import cli
 from pathlib import Path
 
-from workflows.scenefile import load_scene, run_scene
+from multisinter.workflows.scenefile import load_scene, run_scene
 
 HP_FILE = Path(__file__).resolve().parents[1] / "workflows" / "scenes" / "hot_pressing_hertz_30MPa.toml"
 # 100 particles in a 100 um die, a 1 min hold, 2 records per stage (10 in all), every 2nd written

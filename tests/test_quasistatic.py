@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from dem.material import T_ROOM, get_material
-from dem.quasistatic import QuasiStatic
-from dem.simulation import ContactModel, Simulation
+from multisinter.dem.material import T_ROOM, get_material
+from multisinter.dem.quasistatic import QuasiStatic
+from multisinter.dem.simulation import ContactModel, Simulation
 from test_sintering_laws import LOAD, OVERLAP0, _ode
 
 R = 10e-6
@@ -127,7 +127,7 @@ def test_spd_factor_solves_and_reuses_its_pattern(monkeypatch, with_qdldl):
     import scipy.sparse as sp
     import scipy.sparse.linalg  # noqa: F401 - sp.linalg.norm
     from scipy.sparse.linalg import spsolve
-    from dem import quasistatic as Q
+    from multisinter.dem import quasistatic as Q
     if not with_qdldl:
         monkeypatch.setattr(Q, "qdldl", None)
     elif Q.qdldl is None:
@@ -173,7 +173,7 @@ def test_spd_factor_coo_path_reuses_the_factor_as_preconditioner(monkeypatch, wi
     stops at pcg_tol against a preconditioner within 3 % of the matrix (< 2 pcg_tol)."""
     import scipy.sparse as sp
     from scipy.sparse.linalg import spsolve
-    from dem import quasistatic as Q
+    from multisinter.dem import quasistatic as Q
     if not with_qdldl:
         monkeypatch.setattr(Q, "qdldl", None)
     elif Q.qdldl is None:
@@ -212,7 +212,7 @@ def test_spd_factor_coo_path_reuses_the_factor_as_preconditioner(monkeypatch, wi
 def test_sym_matvec_is_the_symmetric_product():
     """The upper-triangle CSC product against scipy's full matrix."""
     import scipy.sparse as sp
-    from dem.quasistatic import sym_matvec
+    from multisinter.dem.quasistatic import sym_matvec
     rng = np.random.default_rng(4)
     n = 50
     r, c, v = _coo_system(rng.integers(0, n, 200), rng.integers(0, n, 200), rng.uniform(1.0, 1e4, 200), n)
@@ -231,7 +231,7 @@ def test_upper_csc_structure_is_scipys_upper_triangle():
     exactly (the same pattern, rows sorted within each column; sums of the same terms in entry
     order), and the slots of the upper entries point at their own (row, col)."""
     import scipy.sparse as sp
-    from dem.quasistatic import upper_csc_structure
+    from multisinter.dem.quasistatic import upper_csc_structure
     rng = np.random.default_rng(5)
     n = 80
     r, c, v = _coo_system(rng.integers(0, n, 400), rng.integers(0, n, 400), rng.uniform(1.0, 1e4, 400), n)

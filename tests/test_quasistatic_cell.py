@@ -13,10 +13,10 @@ import pytest
 import xarray as xr
 from scipy.integrate import solve_ivp
 
-from dem.material import T_ROOM, T_SINTER, get_material
-from dem.quasistatic import QuasiStatic
-from dem.simulation import ContactModel, Simulation
-from homogenization.rve import RVE, Control, cached_packing
+from multisinter.dem.material import T_ROOM, T_SINTER, get_material
+from multisinter.dem.quasistatic import QuasiStatic
+from multisinter.dem.simulation import ContactModel, Simulation
+from multisinter.homogenization.rve import RVE, Control, cached_packing
 from test_sintering_laws import LOAD, OVERLAP0, _constants, _law, _ode
 
 R = 10e-6

@@ -4,11 +4,11 @@ must hold for every implicit trajectory."""
 import numpy as np
 import pytest
 
-from dem.material import get_material
-from dem.scenes import generate_die_packing, hot_pressing
-from dem.scenes.hot_pressing import HotPressingParams, _implicit_end
-from dem.schedule import ProcessSchedule
-from dem.simulation import ContactModel
+from multisinter.dem.material import get_material
+from multisinter.dem.scenes import generate_die_packing, hot_pressing
+from multisinter.dem.scenes.hot_pressing import HotPressingParams, _implicit_end
+from multisinter.dem.schedule import ProcessSchedule
+from multisinter.dem.simulation import ContactModel
 
 P = 30e6
 

@@ -8,11 +8,11 @@ import tomllib
 
 import pytest
 
-import dem.scenes as S
-from dem.scenes import SCENES, Scene, param
-from dem.scenes._params import check, defaults, specs
-from workflows import scenefile
-from workflows.scenefile import SCHEMA, SceneError, build_schema, example_file, load_scene
+import multisinter.dem.scenes as S
+from multisinter.dem.scenes import SCENES, Scene, param
+from multisinter.dem.scenes._params import check, defaults, specs
+from multisinter.workflows import scenefile
+from multisinter.workflows.scenefile import SCHEMA, SceneError, build_schema, example_file, load_scene
 
 PUBLIC = {  # public function -> the parameter classes its keyword defaults come from
     S.two_particle: (S.TwoParticleParams,),

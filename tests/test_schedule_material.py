@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from dem import ProcessSchedule, get_material
+from multisinter.dem import ProcessSchedule, get_material
 
 
 def test_hot_pressing_schedule_values():

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from homogenization.rve import RVE, Control, SettlingError, generate_rve
+from multisinter.homogenization.rve import RVE, Control, SettlingError, generate_rve
 
 P_JAM = 0.1e6
 

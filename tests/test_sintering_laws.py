@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from dem.material import K_BOLTZMANN, R_GAS, get_material
-from dem.scenes import two_particle_sintering
-from dem.simulation import sintering_law
+from multisinter.dem.material import K_BOLTZMANN, R_GAS, get_material
+from multisinter.dem.scenes import two_particle_sintering
+from multisinter.dem.simulation import sintering_law
 
 R = 10e-6
 OVERLAP0 = 1e-3  # the scene's initial overlap / R
@@ -123,7 +123,7 @@ def test_laws_differ_as_printed():
     """Early on (a << a_max) the paper's neck (r_eff, a^2 = R delta for equal spheres) is
     1/sqrt(2) of the Coble neck with R* = min; Kratos is Coble to O(delta/R); paper_half starts
     from a quarter of the paper's a_0^2."""
-    from dem.sintering import LAW_PAPER, LAW_PAPER_HALF, neck_coble_min, neck_initial, neck_kratos, neck_paper
+    from multisinter.dem.sintering import LAW_PAPER, LAW_PAPER_HALF, neck_coble_min, neck_initial, neck_kratos, neck_paper
     Rm, d = 7e-6, 1e-8
     r_eff = Rm / 2
     assert neck_coble_min(0.0, Rm, d) == 2 * Rm * d
@@ -235,8 +235,8 @@ def test_cap_none_neck_keeps_its_law(capped):
 def test_stop_bond_offset_keeps_the_force():
     """The offset set at the cap ("stop") makes the elastic bond carry the Maxwell force: the
     inverse of the bonded law in both of its HM regimes and in LM."""
-    from dem.contact_laws import HERTZ
-    from dem.sintering import bonded_elastic, bonded_offset
+    from multisinter.dem.contact_laws import HERTZ
+    from multisinter.dem.sintering import bonded_elastic, bonded_offset
     m = get_material()
     r_eff, a = 5e-6, 2e-6
     for model in (HERTZ, 1 - HERTZ):
@@ -249,7 +249,7 @@ def test_stop_bond_offset_keeps_the_force():
 def test_stop_bond_cools_into_the_bonded_state():
     """An equilibrium bond (state 3) is bonded after cooling (state 2): friction and rotation on
     again, the neck and the offset kept."""
-    from dem.simulation import ContactModel, Simulation
+    from multisinter.dem.simulation import ContactModel, Simulation
     m = get_material(dihedral_angle_deg=24.0)
     T = 1673.15
     Rt = R * (1 + m.thermal_expansion * (T - 293.15))

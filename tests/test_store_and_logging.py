@@ -15,16 +15,16 @@ import numpy as np
 import pytest
 import xarray as xr
 
-import workflows  # noqa: F401 - ds.sinter
-from dem import versions
-from workflows import cli
-from workflows import store as st
-from workflows.logs import get_logger, run_log
-from workflows.pipeline import run_workflow_sweep, stored
-from workflows.report import store_lines
-from workflows.store import MF_OPTIONS, Store, as_run, model_version, task_key
-from workflows.sweep import run_sweep
-from workflows.workflow import load_workflow
+from multisinter import workflows  # noqa: F401 - ds.sinter
+from multisinter.dem import versions
+from multisinter.workflows import cli
+from multisinter.workflows import store as st
+from multisinter.workflows.logs import get_logger, run_log
+from multisinter.workflows.pipeline import run_workflow_sweep, stored
+from multisinter.workflows.report import store_lines
+from multisinter.workflows.store import MF_OPTIONS, Store, as_run, model_version, task_key
+from multisinter.workflows.sweep import run_sweep
+from multisinter.workflows.workflow import load_workflow
 
 ROOT = Path(__file__).resolve().parents[1]
 ODE = "olevsky_closed_die"
@@ -204,7 +204,7 @@ def test_a_failing_task_leaves_its_traceback_in_run_log(tmp_path, monkeypatch):
     src = tmp_path / "sweep.toml"
     src.write_text(SWEEP_TOML)
     wf = load_workflow(src)
-    import workflows.sweep as sw
+    import multisinter.workflows.sweep as sw
     real = sw.execute
 
     def flaky(ref, params):
@@ -244,11 +244,11 @@ def test_run_log_keeps_dask_warnings_not_its_chatter(tmp_path):
 def test_dask_client_keeps_warnings_and_points_at_the_dashboard_extra():
     import inspect
 
-    import workflows.sweep as sw
+    import multisinter.workflows.sweep as sw
     src = inspect.getsource(sw.dask_client)
     assert "silence_logs=logging.WARNING" in src and 'pip install -e ".[dashboard]"' in src
     assert "print(" not in inspect.getsource(sw) and "print(" not in inspect.getsource(
-        __import__("workflows.pipeline", fromlist=["x"]))
+        __import__("multisinter.workflows.pipeline", fromlist=["x"]))
 
 
 def test_every_subcommand_takes_log_level(tmp_path, capsys):
@@ -291,7 +291,7 @@ def test_packaging_claims_what_it_does():
 def test_multiscale_run_recomputes_every_stage_of_another_model_revision(tmp_path, monkeypatch):
     """The Olevsky workflow on a 2x2 mesh (table, reference ODE, FE die): an unchanged revision
     reuses all three results, another recomputes all three and the manifest and report count them."""
-    from workflows.pipeline import run_multiscale
+    from multisinter.workflows.pipeline import run_multiscale
     src = ROOT / "workflows" / "scenes" / "multiscale_nial_30MPa_olevsky.toml"
     over = {"fem": {"nr": 2, "nz": 2, "rtol": 1e-3, "dt_max_fraction": 0.25}}
     out = tmp_path / "run"

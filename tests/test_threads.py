@@ -4,7 +4,7 @@ import numba
 import numpy as np
 import pytest
 
-from dem import threads as TH
+from multisinter.dem import threads as TH
 
 
 class FakeHost:
@@ -70,16 +70,16 @@ def test_call_restores_the_requested_count(monkeypatch):
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two numba threads")
 def test_a_run_is_the_same_whatever_the_policy_chooses(monkeypatch):
     """Forced to one thread by a loaded (fake) host, a run gives the bits of the two-thread run."""
-    from dem.material import get_material
-    from dem.scenes import periodic_packing
-    from dem.simulation import ContactModel, Simulation
+    from multisinter.dem.material import get_material
+    from multisinter.dem.scenes import periodic_packing
+    from multisinter.dem.simulation import ContactModel, Simulation
     pos, radii, H = periodic_packing(120, seed=3, distribution="uniform", r_min=8e-6, r_max=12e-6,
                                      solid_fraction=0.64, relax_steps=500)
     out = []
     for other in (0.0, 1.5):
         FakeHost(monkeypatch, other=other)
         monkeypatch.setattr(TH, "POLICY", TH.ThreadPolicy())
-        import dem.simulation as S
+        import multisinter.dem.simulation as S
         monkeypatch.setattr(S, "THREADS", TH.POLICY)
         numba.set_num_threads(2)
         sim = Simulation(pos, radii, get_material(), ContactModel("hertz"), H=H, periodic=[True] * 3)
@@ -98,11 +98,11 @@ def test_the_one_thread_variant_gives_the_bits_of_the_parallel_one(monkeypatch, 
     """One requested thread runs advance's plain-loop variant (compiled without numba's parallel
     passes), two the block-parallel one (dem.kernels.BLOCK pairs or particles per block, over a
     packing of several blocks): the same bits on the friction and on the sintering path."""
-    import dem.simulation as S
-    from dem import kernels as K
-    from dem.material import T_ROOM, get_material
-    from dem.scenes import periodic_packing
-    from dem.simulation import ContactModel, Simulation
+    import multisinter.dem.simulation as S
+    from multisinter.dem import kernels as K
+    from multisinter.dem.material import T_ROOM, get_material
+    from multisinter.dem.scenes import periodic_packing
+    from multisinter.dem.simulation import ContactModel, Simulation
     monkeypatch.setattr(S.THREADS, "mode", "fixed")  # two threads even on a loaded host
     pos, radii, H = periodic_packing(300, seed=4, distribution="uniform", r_min=8e-6, r_max=12e-6,
                                      solid_fraction=0.64, relax_steps=300)
@@ -140,11 +140,11 @@ def test_the_one_thread_variant_gives_the_bits_of_the_parallel_one_with_walls(mo
     """The same with walls (a box of six plane walls pressed onto a packing, friction and rotation
     on): the plain loops add the pair forces to the wall and external forces as they go, the
     parallel ones gather them after the wall pass; both must add the same terms in the same order."""
-    import dem.simulation as S
-    from dem import kernels as K
-    from dem.material import get_material
-    from dem.scenes import periodic_packing
-    from dem.simulation import ContactModel, Simulation, Walls
+    import multisinter.dem.simulation as S
+    from multisinter.dem import kernels as K
+    from multisinter.dem.material import get_material
+    from multisinter.dem.scenes import periodic_packing
+    from multisinter.dem.simulation import ContactModel, Simulation, Walls
     monkeypatch.setattr(S.THREADS, "mode", "fixed")
     pos, radii, H = periodic_packing(300, seed=5, distribution="uniform", r_min=8e-6, r_max=12e-6,
                                      solid_fraction=0.64, relax_steps=300)

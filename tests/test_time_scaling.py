@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from dem.time_scaling import (LogRateWindow, TimeScalingController, clipped_factor, factor_for_rate, inertia_number,
+from multisinter.dem.time_scaling import (LogRateWindow, TimeScalingController, clipped_factor, factor_for_rate, inertia_number,
                               landing_chunk, least_squares_slope, rescaled_factor)
 
 EPS = np.finfo(float).eps
@@ -98,7 +98,7 @@ def test_controller_cut_when_the_servo_is_saturated():
     """A saturated pressure servo: the measured rate is the punch's speed limit, so the inertia
     number is ignored and the factor is cut by the load ratio, at least halved, at most by
     SERVO_CUT, past the usual 2x limit; without a load ratio the inertia rule applies."""
-    from dem.time_scaling import SERVO_CUT
+    from multisinter.dem.time_scaling import SERVO_CUT
     c = TimeScalingController(1e8, 1e-3, 200, max_change=2.0, change_steps=200.0)
     c.plan(None, 1.0)
     assert c.update_from_inertia(1e-4, load_ratio=0.9) == 0.5e8  # small deficit: halved, whatever I says

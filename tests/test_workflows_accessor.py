@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import xarray as xr
 
-import workflows  # noqa: F401 - registers ds.sinter
-from workflows.tasks import olevsky_closed_die_task
+from multisinter import workflows  # noqa: F401 - registers ds.sinter
+from multisinter.workflows.tasks import olevsky_closed_die_task
 
 
 def _synthetic(rho, t, **attrs):
@@ -72,8 +72,8 @@ def test_compare_measured_points_of_the_closed_die_ode():
 
 
 def test_hot_pressing_plots_get_the_measured_points_of_their_pressure():
-    from workflows.plots import measured_points
-    from workflows.tasks import olevsky_closed_die_task
+    from multisinter.workflows.plots import measured_points
+    from multisinter.workflows.tasks import olevsky_closed_die_task
     pts = measured_points(olevsky_closed_die_task({"pressure": 30e6}, n_output=10))
     assert [round(m, 3) for _, m, _ in pts] == [0.888, 0.905, 0.917, 0.978, 0.985, 0.992]  # Table 2, 30 MPa
     assert all("30 MPa" in label for _, _, label in pts)

@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from workflows import cli
-from workflows.plots import format_table, plot_die, write_table
-from workflows.scenefile import SCHEMA, SceneError, load_scene, run_scene, write_atomic
+from multisinter.workflows import cli
+from multisinter.workflows.plots import format_table, plot_die, write_table
+from multisinter.workflows.scenefile import SCHEMA, SceneError, load_scene, run_scene, write_atomic
 
 SCENES = Path(__file__).resolve().parents[1] / "workflows" / "scenes"
 # workflow files (a [workflow] section) are run by tests/test_workflows_pipeline.py
@@ -141,7 +141,7 @@ def test_periodic_compression(tmp_path):
     s = ds["stress"].values[-1]
     assert s[2, 2] < s[0, 0] < 0 and s[2, 2] < s[1, 1] < 0  # compressed hardest along z
     assert ds["pressure"].values[-1] > ds["pressure"].values[0] > 0
-    from workflows.plots import plot_periodic
+    from multisinter.workflows.plots import plot_periodic
     assert plot_periodic(ds, tmp_path / "p.png").stat().st_size > 1000
     assert "sigma_zz [Pa]" in write_table(ds, tmp_path / "p.csv").read_text().splitlines()[0]
 
@@ -290,7 +290,7 @@ def test_cli_bad_scene_exits_2_without_traceback(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('[scene]\nkind = "two_particle"\nradius = -1e-6\n')
     out = tmp_path / "out.nc"
-    r = subprocess.run([sys.executable, "-m", "workflows", "run", str(bad), "-o", str(out)],
+    r = subprocess.run([sys.executable, "-m", "multisinter", "run", str(bad), "-o", str(out)],
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2
     assert "scene.radius" in r.stderr and "-1e-06" in r.stderr and "bad.toml" in r.stderr
@@ -335,8 +335,8 @@ def test_cli_failed_run_leaves_no_partial_file(tmp_path, monkeypatch, capsys):
 
 
 def test_cli_simulation_error_exits_1(tmp_path, monkeypatch, capsys):
-    from dem import scenes
-    from dem.simulation import SimulationError
+    from multisinter.dem import scenes
+    from multisinter.dem.simulation import SimulationError
 
     def boom(*a, **k):
         raise SimulationError("kinetic energy ran away", 12, 1e-9, str(tmp_path / "state.npz"))
@@ -368,14 +368,14 @@ def _umask():
 
 
 def test_help_documents_every_option():
-    r = subprocess.run([sys.executable, "-m", "workflows", "run", "--help"], capture_output=True, text=True,
+    r = subprocess.run([sys.executable, "-m", "multisinter", "run", "--help"], capture_output=True, text=True,
                        timeout=120)
     assert r.returncode == 0
     for opt in ("-o OUT.nc", "--output", "--threads N", "--no-progress", "--plot", "--no-plot", "--table",
                 "--set", "--overwrite", "Exit status"):
         assert opt in r.stdout, opt
     top = cli.build_parser().format_help()
-    assert "run" in top and "python -m workflows" in top
+    assert "run" in top and "python -m multisinter" in top
     for action in cli.build_parser()._subparsers._group_actions[0].choices["run"]._actions:
         assert action.help, action.dest
 
@@ -398,7 +398,7 @@ def test_two_particle_collision_plot_and_no_table(tmp_path):
            "protocol": {"mode": "collision", "impact_velocity": 0.1}}
     ds = run_scene(cfg, progress=False, threads=1)
     assert 0 < float(ds["kinetic_energy_after"]) < float(ds["kinetic_energy_before"])  # damped (xi = 0.9)
-    from workflows.plots import plot_dataset
+    from multisinter.workflows.plots import plot_dataset
     assert plot_dataset(ds, tmp_path / "c.png").stat().st_size > 1000
     assert write_table(ds, tmp_path / "c.csv") is None and not (tmp_path / "c.csv").exists()
     _error({**cfg, "output": {"table": True}}, "output.table", "collision")
@@ -426,7 +426,7 @@ def test_two_particle_sintering_scene(tmp_path):
     pressed = run_scene(SCENES / "two_particle_sintering_1400C.toml", progress=False, threads=1,
                         overrides={"protocol": {"duration": 60.0, "load": 1e-3}, "numerics": {"n_output": 3}})
     assert float(pressed["penetration"][-1]) > float(ds["penetration"][-1])
-    from workflows.plots import plot_dataset
+    from multisinter.workflows.plots import plot_dataset
     assert plot_dataset(ds, tmp_path / "s.png").read_bytes()[:4] == b"\x89PNG"
     rows = write_table(ds, tmp_path / "s.csv").read_text().splitlines()
     assert rows[0].startswith("time [s],approach delta [m],neck radius [m]") and len(rows) == 13
@@ -482,7 +482,7 @@ def test_hot_pressing_stages_and_schedule(hp_runs):
         seen = [s for k, s in enumerate(stage) if k == 0 or s != stage[k - 1]]
         assert tuple(seen) == names, "stages in schedule order, each once"
         assert ds.attrs["stage_names"] == " ".join(names)
-        from workflows.plots import stages
+        from multisinter.workflows.plots import stages
         np.testing.assert_allclose([b for _, b, _ in stages(ds)] + [stages(ds)[-1][2]], schedule.boundaries,
                                    rtol=1e-6)
         t, T = ds["time"].values, ds["temperature"].values
@@ -511,7 +511,7 @@ def test_hot_pressing_stages_and_schedule(hp_runs):
 
 def test_hot_pressing_plot_table_and_netcdf(hp_runs, tmp_path):
     hp30, hp5, _ = hp_runs
-    from workflows.plots import plot_dataset, plot_hot_pressing
+    from multisinter.workflows.plots import plot_dataset, plot_hot_pressing
     measured = [(4260.0, 0.66, "measured (illustrative)"), (8460.0, 0.67, "measured (illustrative)")]
     png = plot_hot_pressing([hp30, hp5], tmp_path / "fig9.png", measured=measured, labels=["30 MPa", "5 MPa"])
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -20,14 +20,14 @@ import numpy as np
 import pytest
 import xarray as xr
 
-import workflows  # noqa: F401 - ds.sinter
-from homogenization.olevsky import olevsky_table
-from workflows import cli
-from workflows.pipeline import run_multiscale, run_workflow_sweep
-from workflows.store import COMPLETE_ATTR, Store, canonical_json, model_version, task_key
-from workflows.sweep import dask_client, run_sweep
-from workflows.tasks import olevsky_closed_die_task
-from workflows.workflow import load_workflow
+from multisinter import workflows  # noqa: F401 - ds.sinter
+from multisinter.homogenization.olevsky import olevsky_table
+from multisinter.workflows import cli
+from multisinter.workflows.pipeline import run_multiscale, run_workflow_sweep
+from multisinter.workflows.store import COMPLETE_ATTR, Store, canonical_json, model_version, task_key
+from multisinter.workflows.sweep import dask_client, run_sweep
+from multisinter.workflows.tasks import olevsky_closed_die_task
+from multisinter.workflows.workflow import load_workflow
 
 ENV_BEFORE = os.environ.get("NUMBA_NUM_THREADS")  # the test process's own setting (None: numba's default)
 
@@ -111,7 +111,7 @@ def test_open_mfdataset_over_a_run_folder(tmp_path):
             np.testing.assert_array_equal(m["neck_radius"].sel(task=k).values, ds["neck_radius"].values)
             np.testing.assert_array_equal(m["time"].sel(task=k).values, ds["time"].values)
             assert float(m["temperature"].sel(task=k)) == dict(zip(res.keys, res.params))[k]["temperature"]
-    from workflows.store import MF_OPTIONS, as_run
+    from multisinter.workflows.store import MF_OPTIONS, as_run
     with xr.open_mfdataset(str(tmp_path / "tasks" / "two_particle_sintering" / "*.nc"), preprocess=as_run,
                            **MF_OPTIONS) as m:
         assert m.sizes["task"] == 3
@@ -207,8 +207,8 @@ def test_local_cluster_listens_on_loopback_with_one_numba_thread(client):
 
 FRESH_WORKER_SCRIPT = """
 import numba  # imported by the main module, as the multisinter command does: the spawned workers too
-from workflows.sweep import dask_client
-from workflows.tasks import run_pinned
+from multisinter.workflows.sweep import dask_client
+from multisinter.workflows.tasks import run_pinned
 
 
 def compile_new():
@@ -394,7 +394,7 @@ def test_cli_errors_are_usage_errors(tmp_path, capsys):
 def test_olevsky_table_values():
     """The tabulated law equals the closed form of SPEC 8 at a grid point (same formula: 1e-12)."""
     t = olevsky_table()
-    from homogenization.olevsky import OlevskyMaterial
+    from multisinter.homogenization.olevsky import OlevskyMaterial
     m = OlevskyMaterial()
     c = m.viscous_coefficients(0.8, 1673.15)
     p = t.sel(relative_density=t.relative_density[30], temperature=1673.15)
@@ -434,8 +434,8 @@ def test_comparison_table_mode_rescales_only_a_material_of_another_d_eff():
     main job: dH_gb 163 kJ/mol against 184), else the chain runs its own RVE sweep and says why;
     "run" always runs it; a bad value is a clear error at load time, and the key is refused on the
     Olevsky path (no RVE runs to spare there)."""
-    from workflows.pipeline import comparison_table_mode
-    from workflows.scenefile import SceneError
+    from multisinter.workflows.pipeline import comparison_table_mode
+    from multisinter.workflows.scenefile import SceneError
     main = SCENES / "multiscale_nial_30MPa.toml"
     wf = load_workflow(main)
     mode, why = comparison_table_mode(wf, wf.comparison())

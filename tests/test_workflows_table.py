@@ -19,10 +19,10 @@ import numpy as np
 import pytest
 import xarray as xr
 
-import workflows  # noqa: F401 - ds.sinter
-from homogenization.table import table_coverage
-from workflows.pipeline import PipelineError, run_multiscale
-from workflows.workflow import load_workflow
+from multisinter import workflows  # noqa: F401 - ds.sinter
+from multisinter.homogenization.table import table_coverage
+from multisinter.workflows.pipeline import PipelineError, run_multiscale
+from multisinter.workflows.workflow import load_workflow
 
 SCENES = Path(__file__).resolve().parents[1] / "workflows" / "scenes"
 TINY = {"comparison_material": None,  # the main job's second chain: not here
@@ -180,7 +180,7 @@ def test_comparison_chain_rescales_the_main_table(tmp_path, table_run):
     out, man = table_run
     import shutil
 
-    from dem.material import get_material
+    from multisinter.dem.material import get_material
     shutil.copytree(out / "tasks", tmp_path / "tasks")
     over = {**TINY, "comparison_material": {"preset": "NiAl", "dH_gb": 190e3},
             "fem": {**TINY["fem"], "xdmf": False}}
@@ -211,8 +211,8 @@ def test_comparison_chain_rescales_the_main_table(tmp_path, table_run):
 def test_run_folder_parents_are_created_a_file_in_the_way_is_an_error(tmp_path):
     """The README's main job writes to results/multiscale_30MPa in a fresh checkout, where
     results/ does not exist yet."""
-    from workflows.cli import _out_dir
-    from workflows.scenefile import SceneError
+    from multisinter.workflows.cli import _out_dir
+    from multisinter.workflows.scenefile import SceneError
     assert _out_dir(str(tmp_path / "results" / "multiscale_30MPa")) == tmp_path / "results" / "multiscale_30MPa"
     (tmp_path / "file").write_text("x")
     with pytest.raises(SceneError, match="is a file, not a folder"):

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-from workflows.scenefile import SceneError
-from workflows.workflow import inside, load_workflow
+from multisinter.workflows.scenefile import SceneError
+from multisinter.workflows.workflow import inside, load_workflow
 
 SCENES = Path(__file__).resolve().parents[1] / "workflows" / "scenes"
 MS = {"workflow": {"kind": "multiscale"}}
@@ -77,8 +77,8 @@ def test_sweep_tasks_are_registry_names_and_parameters_are_checked():
 
 def test_table_material_needs_the_identification_layer():
     try:
-        import homogenization.identify  # noqa: F401
-        import homogenization.table  # noqa: F401
+        import multisinter.homogenization.identify  # noqa: F401
+        import multisinter.homogenization.table  # noqa: F401
     except ImportError:
         _fails({**MS, "homogenization": {"material": "table"}}, "homogenization.material", "lacks")
     else:  # present: an Olevsky parameter is refused with the table

@@ -1,11 +1,11 @@
 """The ``ds.sinter`` xarray accessor: the analysis users repeat on sintering datasets.
 
-Registered when ``workflows`` is imported (``import workflows``; ``workflows/__init__.py`` imports
+Registered when ``multisinter.workflows`` is imported (``workflows/__init__.py`` imports
 this module). Works on every dataset with a ``time`` coordinate and a density history: the DEM
 scenes (``relative_density`` over ``time``), the FE die model (``mean_relative_density``), the
 RVE runs and :func:`workflows.tasks.olevsky_closed_die`::
 
-    import workflows, xarray as xr
+    import multisinter.workflows, xarray as xr
     ds = xr.open_dataset("run/fem/die.nc")
     ds.sinter.densification_rate()          # d ln(rho)/dt = rho_dot / rho [1/s] over time
     ds.sinter.stage("sintering")            # the records of one process stage

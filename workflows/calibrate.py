@@ -82,7 +82,7 @@ def _k(type_, doc, **kw):
 
 
 def _schema():
-    from dem.sintering import CAPS, LAWS
+    from multisinter.dem.sintering import CAPS, LAWS
     from .accessor import POINT_TIMES
     from .workflow import WORKFLOW_SCHEMA
     return {
@@ -173,17 +173,17 @@ class CalibrationConfig:
 
     @property
     def law(self) -> str:
-        from dem.sintering import DEFAULT_LAW
+        from multisinter.dem.sintering import DEFAULT_LAW
         return self.sintering_law or DEFAULT_LAW
 
     @property
     def cap(self) -> str:
-        from dem.sintering import DEFAULT_CAP
+        from multisinter.dem.sintering import DEFAULT_CAP
         return self.neck_cap or DEFAULT_CAP
 
     @property
     def paper_value(self) -> float:
-        from dem.material import get_material
+        from multisinter.dem.material import get_material
         return float(getattr(get_material(), self.parameter))
 
 
@@ -687,7 +687,7 @@ def pressure_dependence(cfg: CalibrationConfig, fit: dict, per_pressure: dict) -
     ``dH_gb`` and exactly one held-out pressure was searched."""
     if cfg.parameter != "dH_gb" or len(per_pressure) != 1:
         return None
-    from dem.material import K_BOLTZMANN, R_GAS
+    from multisinter.dem.material import K_BOLTZMANN, R_GAS
     from .tasks import material_from_params
     (p_h, r_h), = per_pressure.items()
     p_f = cfg.fit_pressure
@@ -730,7 +730,7 @@ def _fit_summary(r: dict) -> dict:
 
 
 def _versions() -> dict:
-    from dem.versions import library_versions
+    from multisinter.dem.versions import library_versions
     from .store import model_version
     return {"model": model_version(), **library_versions()}
 

@@ -1,4 +1,4 @@
-"""The ``multisinter`` command line (``python -m workflows`` is the same program).
+"""The ``multisinter`` command line (``python -m multisinter`` is the same program).
 
 Subcommands are registered in :data:`COMMANDS` (name -> function adding the subparser and setting
 ``func``): ``run`` (one scene; ``--checkpoint`` / ``--resume`` for hot pressing), ``sweep`` (a task
@@ -29,7 +29,7 @@ import sys
 import tomllib
 from pathlib import Path
 
-from dem.scenes.hot_pressing import CHECKPOINT_EVERY as _CHECKPOINT_EVERY
+from multisinter.dem.scenes.hot_pressing import CHECKPOINT_EVERY as _CHECKPOINT_EVERY
 
 from .scenefile import (CHECKPOINT_KINDS, TABLE_DEFAULT, SceneError, check_writable, deep_merge, load_scene,
                         write_atomic)
@@ -38,7 +38,7 @@ from .workflow import MAX_RETRIES, MAX_WORKERS, check_scheduler
 
 def _kinds_text(kinds) -> str:
     """``a, b and c`` of the scene kinds ``kinds``, in registry order."""
-    from dem.scenes import SCENES
+    from multisinter.dem.scenes import SCENES
     names = [k for k in SCENES if k in kinds]
     return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
 
@@ -693,7 +693,7 @@ def resolved_scene(scene) -> dict:
     """What ``multisinter run`` would run: the validated configuration, the resolved material and
     contact model and the keyword arguments of the ``dem.scenes`` function."""
     from .scenefile import DIES
-    from dem.scenes import SCENES
+    from multisinter.dem.scenes import SCENES
     kw = dict(scene.kwargs)
     if "packing" in kw:  # a packing read from packing.file
         pk = kw["packing"]
@@ -704,7 +704,7 @@ def resolved_scene(scene) -> dict:
            "contact": scene.contact.resolved(scene.material), "function": SCENES[scene.kind].entry_point,
            "kwargs": kw}
     if scene.kind in DIES and "packing" not in scene.kwargs:
-        out["packing"] = {"function": "dem.scenes.generate_die_packing", "kwargs": scene.packing_kw}
+        out["packing"] = {"function": "multisinter.dem.scenes.generate_die_packing", "kwargs": scene.packing_kw}
     elif scene.packing_kw:
         out["packing_kw"] = scene.packing_kw
     if scene.save_packing is not None:
@@ -717,8 +717,8 @@ def resolved_scene(scene) -> dict:
 def resolved_workflow(wf) -> dict:
     """What ``multisinter multiscale`` / ``sweep`` would run: the validated configuration, the
     resolved material, schedule, FE configuration and the tasks."""
-    import fem
-    from dem.material import get_material
+    from multisinter import fem
+    from multisinter.dem.material import get_material
     from .workflow import OUTPUT_DEFAULTS
     mat = dict(wf.section("material"))
     out = {"type": "workflow", "command": f"multisinter {wf.kind}", "file": str(wf.path) if wf.path else None,
@@ -754,7 +754,7 @@ def resolved_workflow(wf) -> dict:
     elif wf.kind == "fe2":
         from .workflow import fe2_quadrature_points
         spec_kw, run_kw = wf.fe2_options()
-        out.update({"schedule": wf.fe2_schedule(), "rve": {"function": "workflows.fe2.RVESpec.from_packing",
+        out.update({"schedule": wf.fe2_schedule(), "rve": {"function": "multisinter.workflows.fe2.RVESpec.from_packing",
                                                            "kwargs": spec_kw},
                     "run_fe2": run_kw, "fem": fem.DieConfig(**{k: (tuple(v) if isinstance(v, list) else v)
                                                                for k, v in wf.fem_config().items()}),
@@ -836,7 +836,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog=PROG, description="multisinter: multiscale modelling of pressure-assisted sintering. "
                                "Run DEM scenes from scene files and multiscale workflows from workflow files "
                                "(TOML); results are xarray/netCDF.",
-        epilog=f"'{PROG} COMMAND --help' documents each command. 'python -m workflows' is the same program.")
+        epilog=f"'{PROG} COMMAND --help' documents each command. 'python -m multisinter' is the same program.")
     try:
         from importlib.metadata import version
         v = version("multisinter")
@@ -870,7 +870,7 @@ def main(argv=None) -> int:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return EXIT_FAILED
     except Exception as e:  # noqa: BLE001
-        from dem.simulation import SimulationError
+        from multisinter.dem.simulation import SimulationError
         # a plain RuntimeError is how a scene reports a run that did not finish (a step budget spent)
         if isinstance(e, SimulationError) or type(e) is RuntimeError:
             print(f"{PROG}: error: {e}", file=sys.stderr)

@@ -30,11 +30,11 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import xarray as xr
 
-from fem.die import DieConfig, DieModel
-from fem.fe2 import (DT_MAX, FE2Coupling, FE2Error, FE2State, check_coupling_options, coupled_model, coupling_dataset,
+from multisinter.fem.die import DieConfig, DieModel
+from multisinter.fem.fe2 import (DT_MAX, FE2Coupling, FE2Error, FE2State, check_coupling_options, coupled_model, coupling_dataset,
                      outside_diagnostics)
-from dem.quasistatic import TOL_NECK
-from homogenization.rve import RVE, Control, cached_packing
+from multisinter.dem.quasistatic import TOL_NECK
+from multisinter.homogenization.rve import RVE, Control, cached_packing
 
 from .scenefile import write_atomic
 
@@ -114,8 +114,8 @@ class RVESpec:
     def build(self, state: xr.Dataset | None = None) -> RVE:
         """A new :class:`homogenization.rve.RVE` of this spec, restored from a copy of ``state``
         (an ``RVE.state()`` Dataset) if given."""
-        from dem.material import get_material
-        from dem.simulation import ContactModel
+        from multisinter.dem.material import get_material
+        from multisinter.dem.simulation import ContactModel
 
         rve = RVE(self.positions, self.radii, self.H, get_material(**self.material), ContactModel(self.elastic),
                   seed=self.seed, inertia_target=self.inertia_target, integrator=self.integrator,
@@ -624,7 +624,7 @@ def run_fe2(spec: RVESpec, schedule, config: DieConfig = DieConfig(), *, n_clust
                        "cluster's RVE from loaded_state")
     with warnings.catch_warnings():
         if outside is not None:  # the outside table's clamped points are counted, not warned about one by one
-            from homogenization.table import TableExtrapolationWarning
+            from multisinter.homogenization.table import TableExtrapolationWarning
             warnings.simplefilter("ignore", TableExtrapolationWarning)
             if hasattr(outside, "extrapolated"):
                 outside.extrapolated = 0
@@ -706,7 +706,7 @@ def outside_table_cases(spec: RVESpec, pressure: float = 30e6, final_density: fl
 def identify_outside_table(spec: RVESpec, client=None, **kw) -> xr.Dataset:
     """The table of :func:`outside_table_cases` (``kw``), its runs as dask tasks on ``client``
     (``None``: here), identified by :func:`homogenization.identify.identify_table`."""
-    from homogenization.identify import identify_table
+    from multisinter.homogenization.identify import identify_table
 
     cases = outside_table_cases(spec, **kw)
     if client is None:
@@ -718,7 +718,7 @@ def identify_outside_table(spec: RVESpec, client=None, **kw) -> xr.Dataset:
 
 
 def _run_case(case: dict) -> xr.Dataset:
-    from homogenization.rve import run_rve_case
+    from multisinter.homogenization.rve import run_rve_case
     return run_rve_case(**case)
 
 
@@ -751,7 +751,7 @@ def _check_inputs(spec, schedule, config, presinter, outside, opts):
         raise FE2Error(f"spec must be a workflows.fe2.RVESpec, got {type(spec).__name__}")
     if not (np.isfinite(presinter) and presinter >= 0):
         raise FE2Error(f"presinter must be >= 0 s, got {presinter!r}")
-    from dem.material import get_material
+    from multisinter.dem.material import get_material
     mat = get_material(**spec.material)
     b = np.asarray(schedule.boundaries, float)
     if outside is None:
@@ -832,7 +832,7 @@ def _plot_result(ds, path, log):
     stages, the coupled window's edges (a whole protocol) and the paper's measured points where
     they apply (a plotting failure is logged: the result is already written)."""
     try:
-        import workflows  # noqa: F401 - ds.sinter
+        from multisinter import workflows  # noqa: F401 - ds.sinter
         from .report import plot_density_history
         try:
             measured = ds.sinter.compare_measured()
@@ -857,7 +857,7 @@ def _outside_table(wf, spec, client, out, sched, resume):
     runs on ``client``) and written to ``out/OUTSIDE_TABLE`` (read back when resuming)."""
     from pathlib import Path
 
-    from homogenization.table import TableMaterial
+    from multisinter.homogenization.table import TableMaterial
     from .logs import get_logger
     from .scenefile import SceneError
     log = get_logger("fe2")

@@ -54,8 +54,8 @@ from pathlib import Path
 
 import xarray as xr
 
-from homogenization.olevsky import olevsky_from_params, olevsky_table
-from homogenization.table import table_coverage
+from multisinter.homogenization.olevsky import olevsky_from_params, olevsky_table
+from multisinter.homogenization.table import table_coverage
 
 from .logs import SUMMARY, get_logger, run_log
 from .scenefile import SceneError, check_writable, write_atomic
@@ -120,7 +120,7 @@ def stored(store: Store, kind: str, name: str, params: dict, compute, extra_attr
 
 def rve_cases(wf: Workflow) -> list[dict]:
     """The RVE cases of the identification: ``default_cases(**[homogenization] options)``."""
-    from homogenization.identify import default_cases
+    from multisinter.homogenization.identify import default_cases
     opts = wf.case_options()
     over = {k: v for k, v in wf.section("material").items() if k != "preset"}
     if over and "material" not in opts:
@@ -138,7 +138,7 @@ def _rve_priority(case: dict) -> int:
     """The slowest RVE runs first (:func:`homogenization.identify.relative_cost`: free sintering,
     then the closed dies, ...), so that on a few workers the sweep does not end with one of them
     running alone."""
-    from homogenization.identify import relative_cost
+    from multisinter.homogenization.identify import relative_cost
     return int(round(1e9 * relative_cost(case)))
 
 
@@ -190,13 +190,13 @@ def _workflow_sweep(wf, out, client, scheduler, n_workers, retries, progress, qu
         task, params, kind = wf.section("sweep")["task"], wf.sweep_params(), None
     elif wf.material_kind == "table":
         task, params, kind = "rve_case", rve_cases(wf), "rve"
-        from homogenization.rve import packing_source
+        from multisinter.homogenization.rve import packing_source
         # a packing to generate is generated once per worker when its cases share one; the
         # library's need no placement (dask balances the runs itself)
         if any(packing_source(*_packing_of(c)) == "generated" for c in params):
             group = _packing_of
         priority = _rve_priority
-        from homogenization.rve import compile_sintering_kernels as warmup
+        from multisinter.homogenization.rve import compile_sintering_kernels as warmup
     else:
         raise SceneError("homogenization.material is 'olevsky': this multiscale workflow has no RVE sweep "
                          "(set homogenization.material = 'table')", path=wf.path, key="homogenization.material")
@@ -230,7 +230,7 @@ def comparison_table_mode(wf: Workflow, cmp_wf: Workflow) -> tuple[str, str]:
     differs from [material] only in the ``D_eff`` parameters
     (:data:`homogenization.identify.DIFFUSION_FIELDS`); else ``("run", why)``: the chain runs its
     own RVE sweep (or, on the Olevsky path, tabulates the Olevsky law of its material)."""
-    from homogenization.identify import DIFFUSION_FIELDS, as_material, rescalable
+    from multisinter.homogenization.identify import DIFFUSION_FIELDS, as_material, rescalable
     if wf.material_kind != "table":
         return "run", "homogenization.material = 'olevsky': the closed-form law of the comparison material"
     asked = wf.section("homogenization").get("comparison", "rescale")
@@ -368,7 +368,7 @@ def table_material(wf: Workflow, table: xr.Dataset, tkey: str, fem_cfg: dict):
     """The FE material of a constitutive table (its store key ``tkey``), with the workflow's
     ``homogenization.extrapolation``: ``(TableMaterial, params, fem_cfg)``; the FE fill is the table's
     ``fill_density`` unless ``[fem] fill_density`` is given."""
-    from homogenization.table import TableMaterial
+    from multisinter.homogenization.table import TableMaterial
     extrap = wf.section("homogenization").get("extrapolation", "error")
     material = TableMaterial(table, extrapolation=extrap)
     mat_params = {"kind": "table", "table": tkey, "extrapolation": extrap}
@@ -384,14 +384,14 @@ def run_die_task(material, schedule, kw: dict, last_good_path: str, mat_kind: st
     each; a failed FE run is a :class:`PipelineError`."""
     import warnings
 
-    import fem
+    from multisinter import fem
     counted = hasattr(material, "extrapolated")
     if counted:
         material.extrapolated = 0
     try:
         with warnings.catch_warnings():
             if counted:  # one warning per clamped call would flood the console: counted instead
-                from homogenization.table import TableExtrapolationWarning
+                from multisinter.homogenization.table import TableExtrapolationWarning
                 warnings.simplefilter("ignore", TableExtrapolationWarning)
             ds = fem.run_die(material, schedule, fem.DieConfig(**kw, last_good_path=last_good_path))
     except fem.FEMError as e:
@@ -448,7 +448,7 @@ def write_fe_outputs(wf: Workflow, die_ds: xr.Dataset, fem_dir: Path, quiet=Fals
     """``fem_dir/die.nc`` (atomic) and the VTU series / XDMF file the [fem] section asks for
     (``vtu``, ``xdmf``, ``output_stride``); returns ``{"fem": path, "vtu": path, "xdmf": path}``
     (those written)."""
-    import fem
+    from multisinter import fem
     die_nc = fem_dir / "die.nc"
     write_atomic(die_nc, lambda tmp: die_ds.to_netcdf(tmp))
     out = {"fem": die_nc}
@@ -466,7 +466,7 @@ def write_fe_outputs(wf: Workflow, die_ds: xr.Dataset, fem_dir: Path, quiet=Fals
 def _rescaled(wf: Workflow, store: Store, rescale: dict, stale: dict):
     """The comparison chain's table from the main one (:func:`homogenization.identify.rescale_table`),
     stored: ``(table, key, was_cached)``."""
-    from homogenization.identify import rescale_table
+    from multisinter.homogenization.identify import rescale_table
     mat_cfg = wf.section("material")
     return stored(store, "table", "homogenization.identify.rescale_table", {"table": rescale["key"], "material": mat_cfg},
                   lambda: rescale_table(rescale["table"], mat_cfg), stale=stale)
@@ -517,11 +517,11 @@ def _stages(wf, out, paths, client, scheduler, n_workers, retries, progress, rep
         opts = wf.identify_options()
 
         def identify():
-            from homogenization.identify import identify_table
+            from multisinter.homogenization.identify import identify_table
             return identify_table([store.load("rve", k) for k in keys], **opts)
         # the D_eff the table is scaled with in temperature (the runs' material) is in the key: a
         # table identified before issue 17 was scaled with the NiAl preset's whatever the runs' material
-        from homogenization.identify import DIFFUSION_FIELDS, as_material
+        from multisinter.homogenization.identify import DIFFUSION_FIELDS, as_material
         runs_mat = as_material(wf.section("material"))
         scaling = {f: getattr(runs_mat, f) for f in DIFFUSION_FIELDS}
         table, tkey, cached = stored(store, "table", "homogenization.identify.identify_table",
@@ -531,11 +531,11 @@ def _stages(wf, out, paths, client, scheduler, n_workers, retries, progress, rep
         material, mat_params, fem_cfg = table_material(wf, table, tkey, fem_cfg)
     else:
         op = wf.olevsky_params()
-        table, tkey, cached = stored(store, "table", "workflows.pipeline:olevsky_table",
+        table, tkey, cached = stored(store, "table", "multisinter.workflows.pipeline:olevsky_table",
                                      {"olevsky": op, "material": wf.section("material"), "fill_density": fill},
                                      lambda: olevsky_table(op, wf.section("material"), fill), stale=stale)
         material, mat_params = olevsky_material(wf)
-        ref, rkey, rc = stored(store, "reference", "workflows.tasks:olevsky_closed_die",
+        ref, rkey, rc = stored(store, "reference", "multisinter.workflows.tasks:olevsky_closed_die",
                                {"protocol": protocol, "olevsky": op, "material": wf.section("material"),
                                 "fill_density": fill},
                                lambda: olevsky_closed_die_task(protocol, op, wf.section("material"), fill), stale=stale)

@@ -27,12 +27,12 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from dem.scenes import SCENES, register_plot  # noqa: E402
-from dem.scenes.die import table as die_table  # noqa: E402,F401 (the tables live with their scenes)
-from dem.scenes.hot_pressing import table as hot_pressing_table  # noqa: E402
-from dem.scenes.periodic import strain as periodic_strain, table as periodic_table  # noqa: E402,F401
-from dem.scenes.two_particle import table as two_particle_table  # noqa: E402
-from dem.scenes.two_particle_sintering import table as two_particle_sintering_table  # noqa: E402
+from multisinter.dem.scenes import SCENES, register_plot  # noqa: E402
+from multisinter.dem.scenes.die import table as die_table  # noqa: E402,F401 (the tables live with their scenes)
+from multisinter.dem.scenes.hot_pressing import table as hot_pressing_table  # noqa: E402
+from multisinter.dem.scenes.periodic import strain as periodic_strain, table as periodic_table  # noqa: E402,F401
+from multisinter.dem.scenes.two_particle import table as two_particle_table  # noqa: E402
+from multisinter.dem.scenes.two_particle_sintering import table as two_particle_sintering_table  # noqa: E402
 
 EQ21_NOTE = ("Eq. 21 of the paper is a factor 2 above Eqs. 3-4 for the linear model (LM); the code "
              "uses Eqs. 3-4. Eq. 22 agrees with Eq. 5 (HM).")
@@ -294,7 +294,7 @@ def measured_points(ds):
     """The paper's measured densities (Table 2) at the run's pressure, at the default assumed
     times (``workflows.accessor.POINT_TIMES``), as ``plot_hot_pressing``'s ``measured``; ``None``
     where the paper has none (another pressure, or no heating and hold stage)."""
-    import workflows  # noqa: F401 - ds.sinter
+    from multisinter import workflows  # noqa: F401 - ds.sinter
     from .accessor import DEFAULT_POINT_TIMES
     try:
         cmp = ds.sinter.compare_measured()

@@ -112,7 +112,7 @@ def _shade(ax, stages):
 
 def _material_label(params) -> str:
     """``NiAl, dH_gb 184 kJ/mol`` of a [material] table (the preset's value when not overridden)."""
-    from dem.material import get_material
+    from multisinter.dem.material import get_material
     p = dict(params or {})
     try:
         m = get_material(p.pop("preset", "NiAl"), **{k: v for k, v in p.items() if k != "file"})
@@ -249,7 +249,7 @@ def _md_table(header, rows):
 def _table_section(table, die) -> list:
     """Markdown on an RVE-identified table: what it was fitted to, its ranges, the held-out error
     and where the FE run went against it."""
-    from homogenization.table import table_coverage
+    from multisinter.homogenization.table import table_coverage
     a = table.attrs
     cov = table_coverage(table, die)
     lines = ["## Constitutive table (identified from RVE runs)", "",
@@ -384,7 +384,7 @@ def make_report(run_dir, report_dir=None) -> Path:
     trange = (float(table["relative_density"][0]), float(table["relative_density"][-1])) if identified else None
     plot_density_history(die, out / "density_vs_time.png", reference, comparison, trange,
                          (other, other_label) if other is not None else None, main_label)
-    import fem
+    from multisinter import fem
     tmp = out / f".density_field.{os.getpid()}.png"  # plot_density picks the format by the suffix
     fem.plot_density(die, tmp)
     os.replace(tmp, out / "density_field.png")

@@ -79,11 +79,11 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from dem.atomic import write_atomic  # noqa: F401 (one atomic write for the package; re-exported)
-from dem.material import PRESETS, Material, get_material
-from dem.particle_output import FORMATS as PARTICLE_FORMATS
-from dem.scenes import DISTRIBUTIONS, MAX_PARTICLES, MAX_RECORDS, SCENES, DiePackingParams
-from dem.scenes._params import in_range, range_text, specs as param_specs
+from multisinter.dem.atomic import write_atomic  # noqa: F401 (one atomic write for the package; re-exported)
+from multisinter.dem.material import PRESETS, Material, get_material
+from multisinter.dem.particle_output import FORMATS as PARTICLE_FORMATS
+from multisinter.dem.scenes import DISTRIBUTIONS, MAX_PARTICLES, MAX_RECORDS, SCENES, DiePackingParams
+from multisinter.dem.scenes._params import in_range, range_text, specs as param_specs
 
 KINDS = tuple(SCENES)  # the registered scenes (dem.scenes.SCENES), in registry order
 ALL = frozenset(KINDS)
@@ -711,7 +711,7 @@ class FileValues:
 def _build(kind, cfg, path, base, celsius_given=frozenset()) -> Scene:
     """The material and contact model, then the scene's own rules and keyword arguments (its
     ``from_file``, :data:`dem.scenes.SCENES`)."""
-    from dem.simulation import ContactModel
+    from multisinter.dem.simulation import ContactModel
 
     def fail(key, value, msg):
         return _err(path, key, value, msg)
@@ -768,7 +768,7 @@ def _check_sintering_temperature(fail, material, key, T, celsius_given):
 
 def _trial_radii(path, n, dist, dist_kw, seed):
     """Draw the radii once now so that a bad distribution fails before any work."""
-    from dem.packing import sample_radii
+    from multisinter.dem.packing import sample_radii
     try:
         return sample_radii(n, np.random.default_rng(seed), dist, **dist_kw)
     except ValueError as e:
@@ -867,8 +867,8 @@ def run_scene(source, progress: bool = True, overrides: dict | None = None,
         ck_kw["checkpoint"] = str(checkpoint)
         if checkpoint_every is not None:
             ck_kw["checkpoint_every"] = int(checkpoint_every)
-    from dem import scenes as S
-    from dem.particle_output import ParticleOutput
+    from multisinter.dem import scenes as S
+    from multisinter.dem.particle_output import ParticleOutput
 
     fmt = scene.output.get("particles")
     if fmt is not None and particles is None:

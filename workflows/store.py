@@ -58,7 +58,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from dem.versions import library_versions
+from multisinter.dem.versions import library_versions
 
 from .scenefile import write_atomic
 
@@ -87,7 +87,7 @@ def version() -> str:
 def model_version() -> str:
     """``"<package version>+rev<MODEL_REVISION>"`` (``dem.versions.MODEL_REVISION``, read at each
     call): the model version in every task key and result file."""
-    from dem import versions
+    from multisinter.dem import versions
     return f"{version()}+rev{int(versions.MODEL_REVISION)}"
 
 

@@ -32,8 +32,8 @@ import os
 import numpy as np
 import xarray as xr
 
-from dem.material import T_SINTER
-from homogenization.olevsky import olevsky_from_params  # noqa: F401 - re-exported: workflows.cli imports it from here
+from multisinter.dem.material import T_SINTER
+from multisinter.homogenization.olevsky import olevsky_from_params  # noqa: F401 - re-exported: workflows.cli imports it from here
 
 __all__ = ["TASKS", "resolve", "execute", "olevsky_closed_die_task", "two_particle_sintering_task",
            "die_hot_pressing_task", "periodic_compression_task", "rve_case_task", "schedule_from_protocol"]
@@ -60,7 +60,7 @@ def schedule_from_protocol(protocol: dict):
     -------
     dem.schedule.ProcessSchedule
     """
-    from dem.schedule import ProcessSchedule
+    from multisinter.dem.schedule import ProcessSchedule
     p = {**PROTOCOL_DEFAULTS, **protocol}
     return ProcessSchedule.hot_pressing(pressure=p["pressure"], T_sinter=p["T_sinter"], hold=p["hold"],
                                         loading_time=p["loading_time"],
@@ -73,7 +73,7 @@ def material_from_params(material: dict | None):
     """A :class:`dem.material.Material` from a ``[material]`` table: ``preset`` (default ``"NiAl"``)
     and overrides of its fields (SI units).
     """
-    from dem.material import get_material
+    from multisinter.dem.material import get_material
     m = dict(material or {})
     return get_material(m.pop("preset", "NiAl"), **m)
 
@@ -104,19 +104,19 @@ def olevsky_closed_die_task(protocol: dict | None = None, olevsky: dict | None =
     xarray.Dataset
         ``relative_density`` [1], ``temperature`` [K], ``pressure`` [Pa], ``stage`` on ``time`` [s].
     """
-    from homogenization.olevsky import olevsky_closed_die
+    from multisinter.homogenization.olevsky import olevsky_closed_die
     return olevsky_closed_die(schedule_from_protocol(protocol or {}), olevsky, material, fill_density, n_output, rtol)
 
 
 def two_particle_sintering_task(material: dict | None = None, **params) -> xr.Dataset:
     """``dem.scenes.two_particle_sintering(material, **params)`` (a cheap real DEM task)."""
-    from dem.scenes import two_particle_sintering
+    from multisinter.dem.scenes import two_particle_sintering
     return two_particle_sintering(material_from_params(material), **params)
 
 
 def _tps_parameters():
     import inspect
-    from dem.scenes import two_particle_sintering
+    from multisinter.dem.scenes import two_particle_sintering
     names = [n for n in inspect.signature(two_particle_sintering).parameters if n != "contact"]
     return names
 
@@ -129,7 +129,7 @@ def periodic_compression_task(material: dict | None = None, n_particles: int = 6
                               n_output: int = 10, relax_steps: int = 500) -> xr.Dataset:
     """A periodic cell of ``n_particles`` (monodisperse NiAl, 7.5 um) packed to ``solid_fraction``
     and compressed along z at ``strain_rate_zz`` [1/s] to ``strain`` (``dem.scenes.periodic``)."""
-    from dem.scenes import periodic
+    from multisinter.dem.scenes import periodic
     L = np.zeros((3, 3))
     L[2, 2] = strain_rate_zz
     return periodic(material_from_params(material), n_particles=n_particles, seed=seed,
@@ -139,13 +139,13 @@ def periodic_compression_task(material: dict | None = None, n_particles: int = 6
 
 def rve_case_task(**case) -> xr.Dataset:
     """One periodic-RVE run of the homogenization layer: ``homogenization.rve.run_rve_case(**case)``."""
-    from homogenization.rve import run_rve_case
+    from multisinter.homogenization.rve import run_rve_case
     return run_rve_case(**case)
 
 
 def _rve_parameters():
     import inspect
-    from homogenization.rve import run_rve_case
+    from multisinter.homogenization.rve import run_rve_case
     return list(inspect.signature(run_rve_case).parameters)
 
 
@@ -183,7 +183,7 @@ def die_packing(n_particles: int, die_diameter: float, seed: int, packing: dict 
     """
     import json
 
-    from dem.scenes import generate_die_packing
+    from multisinter.dem.scenes import generate_die_packing
     pk = {**DIE_PACKING_DEFAULTS, **(packing or {})}
     mat = material_from_params(material)
     elastic = {k: getattr(mat, k) for k in ("youngs_modulus", "poisson_ratio", "friction", "damping_ratio",
@@ -207,9 +207,9 @@ def die_hot_pressing_task(n_particles: int = 300, die_diameter: float = 120e-6, 
     law and neck cap (default: ``dem.sintering``'s), ``mass_conservation`` (radius growth,
     :mod:`dem.mass_conservation`), ``numerics`` of ``hot_pressing``
     (:data:`DIE_NUMERICS_DEFAULTS`)."""
-    from dem.scenes import hot_pressing
-    from dem.simulation import ContactModel
-    from dem.sintering import DEFAULT_CAP, DEFAULT_LAW
+    from multisinter.dem.scenes import hot_pressing
+    from multisinter.dem.simulation import ContactModel
+    from multisinter.dem.sintering import DEFAULT_CAP, DEFAULT_LAW
     num = {**DIE_NUMERICS_DEFAULTS, **(numerics or {})}
     pk = die_packing(n_particles, die_diameter, seed, packing, material)
     ds = hot_pressing(pk, material_from_params(material), ContactModel("hertz"),
@@ -220,11 +220,11 @@ def die_hot_pressing_task(n_particles: int = 300, die_diameter: float = 120e-6, 
 
 
 TASKS = {
-    "rve_case": "workflows.tasks:rve_case_task",
-    "die_hot_pressing": "workflows.tasks:die_hot_pressing_task",
-    "two_particle_sintering": "workflows.tasks:two_particle_sintering_task",
-    "periodic_compression": "workflows.tasks:periodic_compression_task",
-    "olevsky_closed_die": "workflows.tasks:olevsky_closed_die_task",
+    "rve_case": "multisinter.workflows.tasks:rve_case_task",
+    "die_hot_pressing": "multisinter.workflows.tasks:die_hot_pressing_task",
+    "two_particle_sintering": "multisinter.workflows.tasks:two_particle_sintering_task",
+    "periodic_compression": "multisinter.workflows.tasks:periodic_compression_task",
+    "olevsky_closed_die": "multisinter.workflows.tasks:olevsky_closed_die_task",
 }
 
 

@@ -65,9 +65,9 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from dem.material import T_SINTER
-from dem.quasistatic import INTEGRATORS
-from homogenization.olevsky import OLEVSKY_KEYS
+from multisinter.dem.material import T_SINTER
+from multisinter.dem.quasistatic import INTEGRATORS
+from multisinter.homogenization.olevsky import OLEVSKY_KEYS
 
 from .scenefile import (CELSIUS_OFFSET, MAX_PARTICLES, SCHEMA as SCENE_SCHEMA, Key, SceneError, _check_sintering_temperature,
                         _check_value, _suggest, deep_merge, parse_toml, read_text_file, resolve_material_file,
@@ -124,9 +124,9 @@ FEM_RULES = {  # ranges of the fem.DieConfig fields ([fem]); types come from the
 def _fem_keys():
     """Keys of [fem]: the fields of fem.DieConfig (typed by their defaults, ranges of
     :data:`FEM_RULES`) and the export options."""
-    import fem
-    from dem.schedule import STAGE_NAMES
-    from fem.integrate import TABLEAUS
+    from multisinter import fem
+    from multisinter.dem.schedule import STAGE_NAMES
+    from multisinter.fem.integrate import TABLEAUS
     rules = {**FEM_RULES, "compaction_stages": {"min_len": 0, "choices": STAGE_NAMES},
              "method": {"choices": tuple(sorted(TABLEAUS))}}
     keys = {}
@@ -329,7 +329,7 @@ def parameter_rules() -> dict[str, Key]:
     name means the same thing in each; where a scene file has the same quantity its rule is used."""
     if _RULES:
         return _RULES
-    from homogenization.rve import CONTROLS, PACKING_SOURCES
+    from multisinter.homogenization.rve import CONTROLS, PACKING_SOURCES
     pressure = {"hi": 1e9, "hi_open": False}
     _RULES.update({
         "integrator": _k("str", doc="the RVE's sintering runs: explicit (leap-frog, time scaling) or implicit "
@@ -405,7 +405,7 @@ def _default_rule(fn, name):
 
 def _material_of(path, label, mat):
     """A dem Material of a [material]-like table (checked like the section)."""
-    from dem.material import get_material
+    from multisinter.dem.material import get_material
     vals = _check_table(path, label, mat, WORKFLOW_SCHEMA["material"], celsius={"melting_point"})
     try:
         return get_material(vals.get("preset", "NiAl"), **{k: v for k, v in vals.items() if k != "preset"})
@@ -435,7 +435,7 @@ def _check_olevsky(path, label, params, material_cfg):
     keys = {k: WORKFLOW_SCHEMA["homogenization"][k] for k in OLEVSKY_KEYS}
     vals = _check_table(path, label, params, keys)
     try:
-        from homogenization.olevsky import olevsky_from_params
+        from multisinter.homogenization.olevsky import olevsky_from_params
         olevsky_from_params(vals, material_cfg)
     except ValueError as e:
         raise _err(path, None, None, f"[{label}]: {e}") from None
@@ -585,7 +585,7 @@ class Workflow:
     def fe2_schedule(self):
         """The schedule of an FE^2 run: the isothermal hold of [protocol] (one stage, "sintering"),
         or with ``fe2.protocol = "full"`` the five-stage schedule of [protocol]."""
-        from dem.schedule import ProcessSchedule, Stage
+        from multisinter.dem.schedule import ProcessSchedule, Stage
         if self.fe2_protocol == "full":
             return self.schedule()
         pr = self.section("protocol")
@@ -745,7 +745,7 @@ def _fe2_checks(cfg, path):
 
 
 def _cross_checks(kind, cfg, path):
-    from dem.material import get_material
+    from multisinter.dem.material import get_material
 
     if "comparison_material" in cfg:
         _material_of(path, "comparison_material", cfg["comparison_material"])
@@ -820,7 +820,7 @@ def _cross_checks(kind, cfg, path):
             raise _err(path, f"homogenization.{k}", h[k], "is an option of the RVE identification, used only with "
                        "homogenization.material = 'table' (material is 'olevsky')")
         try:
-            from homogenization.olevsky import olevsky_from_params
+            from multisinter.homogenization.olevsky import olevsky_from_params
             olevsky_from_params({k: v for k, v in h.items() if k in OLEVSKY_KEYS}, cfg.get("material"))
         except ValueError as e:
             raise _err(path, None, None, f"[homogenization]: {e}") from None
@@ -830,8 +830,8 @@ def _cross_checks(kind, cfg, path):
             raise _err(path, f"homogenization.{oly[0]}", h[oly[0]], "is a parameter of the Olevsky material, "
                        "not used with homogenization.material = 'table'")
         try:
-            from homogenization.identify import default_cases, identify_table
-            from homogenization.table import TableMaterial  # noqa: F401
+            from multisinter.homogenization.identify import default_cases, identify_table
+            from multisinter.homogenization.table import TableMaterial  # noqa: F401
         except ImportError as e:
             raise _err(path, "homogenization.material", mk, f"'table' needs homogenization.identify and "
                        f"homogenization.table, which this installation lacks ({e})") from None
@@ -851,7 +851,7 @@ def _cross_checks(kind, cfg, path):
         k = "refine" if "refine" in fe else ("nr" if fe.get("nr", 8) >= fe.get("nz", 4) else "nz")
         raise _err(path, f"fem.{k}", fe.get(k), f"the mesh would have {cells:,} cells (nr * nz * 4**refine = "
                    f"{fe.get('nr', 8)} * {fe.get('nz', 4)} * 4**{fe.get('refine', 0)}); at most {MAX_FE_CELLS:,}")
-    import fem
+    from multisinter import fem
     try:
         fem.DieConfig(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in fe.items()
                          if k not in ("vtu", "xdmf", "output_stride")})

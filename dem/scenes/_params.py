@@ -169,7 +169,7 @@ class Scene:
     def entry_point(self) -> str:
         """The dotted name of what :meth:`call` runs."""
         if self.function is not None:
-            return f"dem.scenes.{self.function}"
+            return f"multisinter.dem.scenes.{self.function}"
         return f"{self.run.__module__}.{self.run.__name__}"
 
     def call(self, material=None, contact=None, **kwargs):
@@ -190,8 +190,8 @@ class Scene:
         xarray.Dataset
         """
         if self.function is not None:
-            import dem.scenes
-            return getattr(dem.scenes, self.function)(material=material, contact=contact, **kwargs)
+            from multisinter.dem import scenes
+            return getattr(scenes, self.function)(material=material, contact=contact, **kwargs)
         names = {f.name for f in dataclasses.fields(self.params)}
         params = self.params(**{k: v for k, v in kwargs.items() if k in names})
         return self.run(params, material, contact, **{k: v for k, v in kwargs.items() if k not in names})

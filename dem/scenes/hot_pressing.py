@@ -428,7 +428,7 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
 
 def _implicit_attrs(p, qs):
     """The implicit scheme's options and counts for the dataset attributes."""
-    from dem import quasistatic
+    from multisinter.dem import quasistatic
     return {"implicit_drag": p.implicit_drag, "implicit_tol": p.implicit_tol, "implicit_steps": qs.steps,
             "implicit_solves": qs.solves, "implicit_rejected": qs.rejected, "implicit_jumps": qs.jumps,
             "implicit_new_contacts": qs.new_contacts, "implicit_cpu": qs.cpu,

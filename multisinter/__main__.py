@@ -1,0 +1,4 @@
+"""``python -m multisinter``: the ``multisinter`` command."""
+from multisinter.workflows.cli import main
+
+raise SystemExit(main())
