@@ -19,6 +19,7 @@ reports the median, per second of wall time and per second of its own CPU time (
 the CPU time of a one-thread run is the steadier measure); the table gives the medians over the
 repeats, per tree, and the ratio new / old of the throughput (> 1: the new tree is faster).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -47,10 +48,19 @@ def fcc_scene(kind, cells=8, seed=0):
     rng = np.random.default_rng(seed)
     rad = r0 * (1.0 + 0.02 * (rng.random(len(pos)) - 0.5))
     H = np.eye(3) * cells * a
-    sim = Simulation(pos, rad, m, ContactModel("hertz", friction=0.02 if kind == "friction" else 0.0),
-                     H=H, periodic=[True] * 3, overlap_limit=None)
+    sim = Simulation(
+        pos,
+        rad,
+        m,
+        ContactModel("hertz", friction=0.02 if kind == "friction" else 0.0),
+        H=H,
+        periodic=[True] * 3,
+        overlap_limit=None,
+    )
     if kind == "sintering":
-        sim.run(20)  # the step control brings dt below the damped limit of the caged particles first
+        sim.run(
+            20
+        )  # the step control brings dt below the damped limit of the caged particles first
         sim.enable_sintering()
         sim.set_temperature(T_SINTER)
     return sim
@@ -65,8 +75,12 @@ def worker(kind, steps):
         sim.run(steps)
         wall.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
-    return {"steps_per_s": steps / statistics.median(wall), "steps_per_cpu_s": steps / statistics.median(cpu),
-            "n": len(sim.radius), "contacts": sim.n_contacts}
+    return {
+        "steps_per_s": steps / statistics.median(wall),
+        "steps_per_cpu_s": steps / statistics.median(cpu),
+        "n": len(sim.radius),
+        "contacts": sim.n_contacts,
+    }
 
 
 def main(argv=None):
@@ -88,21 +102,43 @@ def main(argv=None):
             for kind in a.kinds:
                 order = a.trees if rep % 2 == 0 else a.trees[::-1]
                 for tree in order:
-                    env = dict(os.environ, PYTHONPATH=str(tree.resolve()), NUMBA_NUM_THREADS=str(th),
-                               NUMBA_CACHE_DIR=str(a.cache / tree.name))
-                    out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--worker", kind,
-                                          str(a.steps)], env=env, cwd=str(tree), capture_output=True, text=True)
+                    env = dict(
+                        os.environ,
+                        PYTHONPATH=str(tree.resolve()),
+                        NUMBA_NUM_THREADS=str(th),
+                        NUMBA_CACHE_DIR=str(a.cache / tree.name),
+                    )
+                    out = subprocess.run(
+                        [
+                            sys.executable,
+                            str(Path(__file__).resolve()),
+                            "--worker",
+                            kind,
+                            str(a.steps),
+                        ],
+                        env=env,
+                        cwd=str(tree),
+                        capture_output=True,
+                        text=True,
+                    )
                     if out.returncode:
                         raise RuntimeError(out.stderr)
                     r = json.loads(out.stdout.strip().splitlines()[-1])
                     if rep:
                         res.setdefault((th, kind, str(tree)), []).append(r)
-                    print(f"rep {rep} threads {th} {kind:9s} {tree}: {r['steps_per_s']:.1f} steps/s wall, "
-                          f"{r['steps_per_cpu_s']:.1f} steps per CPU s (N {r['n']}, contacts {r['contacts']})",
-                          flush=True)
-    print("\nmedians over the repeats; wall: steps per second of wall time, CPU: per second of process CPU time"
-          "\n\n| threads | scene | old wall | new wall | new / old | old CPU | new CPU | new / old |"
-          "\n|---|---|---|---|---|---|---|---|")
+                    print(
+                        f"rep {rep} threads {th} {kind:9s} {tree}: {r['steps_per_s']:.1f} steps/s "
+                        "wall, "
+                        f"{r['steps_per_cpu_s']:.1f} steps per CPU s (N {r['n']}, contacts "
+                        f"{r['contacts']})",
+                        flush=True,
+                    )
+    print(
+        "\nmedians over the repeats; wall: steps per second of wall time, CPU: per second of "
+        "process CPU time"
+        "\n\n| threads | scene | old wall | new wall | new / old | old CPU | new CPU | new / old |"
+        "\n|---|---|---|---|---|---|---|---|"
+    )
     for th in a.threads:
         for kind in a.kinds:
             row = []

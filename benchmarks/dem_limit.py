@@ -3,7 +3,8 @@
 ``limit_steps`` is a hand-written loop over a fixed list of pairs (the engine's Verlet list at the
 start of the run: no neighbour search, no rebuilds) with the Hertz normal law, the tangent
 dashpot and the incremental Mindlin spring with the Coulomb cap (Eqs. 5-12 of the paper; the
-Mindlin update is ``dem.contact_laws.mindlin_tangential_update`` itself), the forces and torques added to the particles as each pair is computed, then the
+Mindlin update is ``dem.contact_laws.mindlin_tangential_update`` itself), the forces and torques
+added to the particles as each pair is computed, then the
 leap-frog update. Nothing else: no kinetic energy, no displacement tracking for a rebuild, no
 cell deformation, no walls, no temperature, no stress, no stability estimate, no Python between
 steps. ``benchmarks/dem_throughput.py`` reports it beside the engine and LAMMPS, as the issue's
@@ -14,6 +15,7 @@ It is checked against the engine: from the same state, after the same steps, the
 to round-off growth (``check`` in the table: the largest position difference over the smallest
 radius).
 """
+
 from __future__ import annotations
 
 import math
@@ -26,8 +28,26 @@ from multisinter.dem.contact_laws import mindlin_tangential_update
 
 
 @njit(cache=True, error_model="numpy")
-def limit_steps(nsteps, dt, pos, vel, omega, force, torque, radius, mass, inertia, pi, pj, image, ft,
-                E_star, G_star, xi, mu):
+def limit_steps(
+    nsteps,
+    dt,
+    pos,
+    vel,
+    omega,
+    force,
+    torque,
+    radius,
+    mass,
+    inertia,
+    pi,
+    pj,
+    image,
+    ft,
+    E_star,
+    G_star,
+    xi,
+    mu,
+):
     """``nsteps`` leap-frog steps of Hertz-Mindlin spheres over the fixed pairs ``pi, pj``.
 
     ``image`` (M, 3): the Cartesian periodic image offset of each pair (``l = x_j - x_i - image``);
@@ -79,8 +99,21 @@ def limit_steps(nsteps, dt, pos, vel, omega, force, torque, radius, mass, inerti
                 N = 0.0
             # Mindlin: rotate into the tangent plane keeping the magnitude, add k_t v_t dt, cap (the
             # engine's law function; LLVM inlines it)
-            f0, f1, f2, _ = mindlin_tangential_update(ft[c, 0], ft[c, 1], ft[c, 2], n0, n1, n2, v0 - vn * n0,
-                                                      v1 - vn * n1, v2 - vn * n2, 8.0 * G_star * s, dt, mu, N)
+            f0, f1, f2, _ = mindlin_tangential_update(
+                ft[c, 0],
+                ft[c, 1],
+                ft[c, 2],
+                n0,
+                n1,
+                n2,
+                v0 - vn * n0,
+                v1 - vn * n1,
+                v2 - vn * n2,
+                8.0 * G_star * s,
+                dt,
+                mu,
+                N,
+            )
             ft[c, 0] = f0
             ft[c, 1] = f1
             ft[c, 2] = f2
@@ -119,7 +152,11 @@ class Limit:
         m = sim.material
         self.dt = float(sim.dt)
         self.start = (sim.pos.copy(), sim.vel.copy(), sim.omega.copy(), sim.ft.copy())
-        self.radius, self.mass, self.inertia = sim.radius.copy(), sim.mass.copy(), sim.inertia.copy()
+        self.radius, self.mass, self.inertia = (
+            sim.radius.copy(),
+            sim.mass.copy(),
+            sim.inertia.copy(),
+        )
         self.pi, self.pj = sim.pi.copy(), sim.pj.copy()
         self.image = np.ascontiguousarray(sim.shift @ sim.H.T)
         self.consts = (m.E_star, m.G_star, m.damping_ratio, m.friction)
@@ -130,6 +167,21 @@ class Limit:
         """``steps`` steps from the start state: (wall time [s], positions at the end)."""
         pos, vel, omega, ft = (x.copy() for x in self.start)
         t0 = time.perf_counter()
-        limit_steps(steps, self.dt, pos, vel, omega, self.force, self.torque, self.radius, self.mass, self.inertia,
-                    self.pi, self.pj, self.image, ft, *self.consts)
+        limit_steps(
+            steps,
+            self.dt,
+            pos,
+            vel,
+            omega,
+            self.force,
+            self.torque,
+            self.radius,
+            self.mass,
+            self.inertia,
+            self.pi,
+            self.pj,
+            self.image,
+            ft,
+            *self.consts,
+        )
         return time.perf_counter() - t0, pos

@@ -21,6 +21,7 @@ compiler or library change does to a chaotic packing as well.
 
 Writes ``benchmarks/out/fastmath.md`` (and prints it).
 """
+
 from __future__ import annotations
 
 import argparse
@@ -36,7 +37,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 OLD_FLAGS = '{"nsz", "arcp", "contract", "afn", "reassoc"}'
 
-WORKER = r'''
+WORKER = r"""
 import json, sys, time
 import numpy as np
 from multisinter.dem.material import get_material
@@ -45,9 +46,10 @@ from multisinter.dem.simulation import ContactModel, Simulation
 from multisinter.dem import kernels
 n, steps, case = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3]
 mat = get_material()
-pos, rad, H = periodic_packing(n, seed=7, distribution="uniform", r_min=6e-6, r_max=10e-6, solid_fraction=0.645,
-                               relax_steps=2000)
-sim = Simulation(pos, rad, mat, ContactModel("hertz", friction=0.3, rotation=True), H=H, periodic=[True] * 3)
+pos, rad, H = periodic_packing(n, seed=7, distribution="uniform", r_min=6e-6, r_max=10e-6,
+                               solid_fraction=0.645, relax_steps=2000)
+sim = Simulation(pos, rad, mat, ContactModel("hertz", friction=0.3, rotation=True), H=H,
+                 periodic=[True] * 3)
 if case == "sintering":
     sim.enable_sintering(time_scaling=1e3)
     sim.set_temperature(1673.15)
@@ -57,7 +59,7 @@ t0 = time.perf_counter()
 sim.run(steps)
 wall = time.perf_counter() - t0
 print(json.dumps({"wall": wall, "pos": sim.pos.ravel().tolist(), "flags": str(kernels.FASTMATH)}))
-'''
+"""
 
 
 def variant(tmp: Path, name: str, flags: str) -> dict:
@@ -67,13 +69,20 @@ def variant(tmp: Path, name: str, flags: str) -> dict:
     text = k.read_text()
     line = next(ln for ln in text.splitlines() if ln.startswith("FASTMATH ="))
     k.write_text(text.replace(line, f"FASTMATH = {flags}", 1))
-    env = dict(os.environ, PYTHONPATH=str(root), NUMBA_CACHE_DIR=str(root / "cache"), NUMBA_NUM_THREADS="1")
+    env = dict(
+        os.environ, PYTHONPATH=str(root), NUMBA_CACHE_DIR=str(root / "cache"), NUMBA_NUM_THREADS="1"
+    )
     return {"name": name, "env": env, "flags": flags}
 
 
 def run(v, n, steps, case):
-    out = subprocess.run([sys.executable, "-c", WORKER, str(n), str(steps), case], env=v["env"], capture_output=True,
-                         text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", WORKER, str(n), str(steps), case],
+        env=v["env"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -85,6 +94,7 @@ def main(argv=None):
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "fastmath.md"))
     a = ap.parse_args(argv)
     import numpy as np
+
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         vs = [variant(Path(tmp), "strict", "False"), variant(Path(tmp), "fastmath", OLD_FLAGS)]
@@ -99,11 +109,18 @@ def main(argv=None):
             med = {k: statistics.median(w) for k, w in walls.items()}
             scale = float(np.abs(pos["strict"]).max())
             diff = float(np.abs(pos["strict"] - pos["fastmath"]).max()) / scale
-            rows.append((case, med["strict"], med["fastmath"], med["strict"] / med["fastmath"], diff))
-    lines = [f"# fast-math in the pair kernels (N = {a.n}, {a.steps} steps, 1 thread, median of {a.repeats})", "",
-             f"`python benchmarks/fastmath.py --n {a.n} --steps {a.steps} --repeats {a.repeats}`", "",
-             "| case | strict [s] | fastmath [s] | strict / fastmath | max position difference / cell |",
-             "|---|---|---|---|---|"]
+            rows.append(
+                (case, med["strict"], med["fastmath"], med["strict"] / med["fastmath"], diff)
+            )
+    lines = [
+        f"# fast-math in the pair kernels (N = {a.n}, {a.steps} steps, 1 thread, median of "
+        f"{a.repeats})",
+        "",
+        f"`python benchmarks/fastmath.py --n {a.n} --steps {a.steps} --repeats {a.repeats}`",
+        "",
+        "| case | strict [s] | fastmath [s] | strict / fastmath | max position difference / cell |",
+        "|---|---|---|---|---|",
+    ]
     lines += [f"| {c} | {s:.3f} | {f:.3f} | {r:.3f} | {d:.2e} |" for c, s, f, r, d in rows]
     text = "\n".join(lines) + "\n"
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)

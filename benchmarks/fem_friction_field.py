@@ -5,10 +5,12 @@ the boundary options of SPEC 9 / issue 5: rigid or flexible punch, punch faces f
 with Coulomb friction 0.3 (top only, or top and bottom). Values at the end of the loading stage
 and at the end of the sintering hold, material points given by their initial normalized coordinates
 (r/R, z/H0) (the Lagrangian cell that holds them), on two meshes to show which differences are
-resolved; then a tall specimen (H/D = 1) where the wall reaches the axis. Writes ``benchmarks/out/fem_friction_field.md``.
+resolved; then a tall specimen (H/D = 1) where the wall reaches the axis. Writes
+``benchmarks/out/fem_friction_field.md``.
 
     OMP_NUM_THREADS=1 python benchmarks/fem_friction_field.py [--quick]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -67,11 +69,18 @@ def main(argv=None):
     sched = ProcessSchedule.hot_pressing(30e6)
     meshes = [(0.03, 8, 4)] if args.quick else [(0.03, 8, 4), (0.03, 16, 8), (0.12, 8, 8)]
     if args.cases:
-        meshes = [(float(h) / 1e3, *map(int, m.split("x"))) for h, m in (c.split(":") for c in args.cases)]
-    md = ["Full SPEC 6 protocol, 30 MPa, Olevsky material, die wall mu_w = 0.3, P2 triangles, dp54 rtol 1e-4. "
-          "Relative density of the (Lagrangian) cell holding the material point that started at (r/R, z/H0); "
-          "in brackets the difference to the centre (axis, mid-height) in units of 1e-4; "
-          "p = -tr(sigma)/3 [MPa] at the end of the loading stage.", ""]
+        meshes = [
+            (float(h) / 1e3, *map(int, m.split("x"))) for h, m in (c.split(":") for c in args.cases)
+        ]
+    md = [
+        "Full SPEC 6 protocol, 30 MPa, Olevsky material, die wall mu_w = 0.3, P2 triangles, dp54 "
+        "rtol 1e-4. "
+        "Relative density of the (Lagrangian) cell holding the material point that started at "
+        "(r/R, z/H0); "
+        "in brackets the difference to the centre (axis, mid-height) in units of 1e-4; "
+        "p = -tr(sigma)/3 [MPa] at the end of the loading stage.",
+        "",
+    ]
     names = list(POINTS)
     for H, nr, nz in meshes:
         for label, opts in OPTIONS if (H, nr) == (0.03, 8) else [OPTIONS[k] for k in (0, 1, 3, 4)]:
@@ -82,22 +91,40 @@ def main(argv=None):
             nh = int(np.where(ds.stage.values == "sintering")[0][-1])
             rl, pl = at_points(ds, nl)
             rh, _ = at_points(ds, nh)
-            md += [f"### H0 = {H * 1e3:.0f} mm (H/D = {H / 0.12:.2f}), {label}, {nr}x{nz} ({wall:.0f} s)", "",
-                   "| point (r/R, z/H0) | rho end of loading | p end of loading [MPa] | rho end of hold |",
-                   "|---|---|---|---|"]
+            md += [
+                f"### H0 = {H * 1e3:.0f} mm (H/D = {H / 0.12:.2f}), {label}, {nr}x{nz} ({wall:.0f} "
+                "s)",
+                "",
+                "| point (r/R, z/H0) | rho end of loading | p end of loading [MPa] | rho end of "
+                "hold |",
+                "|---|---|---|---|",
+            ]
             for k, name in enumerate(names):
-                md.append(f"| {name} {POINTS[name]} | {rl[k]:.5f} ({1e4 * (rl[k] - rl[0]):+.1f}) | {pl[k] / 1e6:.2f} | "
-                          f"{rh[k]:.5f} ({1e4 * (rh[k] - rh[0]):+.1f}) |")
-            md.append(f"| specimen mean | {ds.mean_relative_density.values[nl]:.5f} | | "
-                      f"{ds.mean_relative_density.values[nh]:.5f} |")
+                md.append(
+                    f"| {name} {POINTS[name]} | {rl[k]:.5f} ({1e4 * (rl[k] - rl[0]):+.1f}) | "
+                    f"{pl[k] / 1e6:.2f} | "
+                    f"{rh[k]:.5f} ({1e4 * (rh[k] - rh[0]):+.1f}) |"
+                )
+            md.append(
+                f"| specimen mean | {ds.mean_relative_density.values[nl]:.5f} | | "
+                f"{ds.mean_relative_density.values[nh]:.5f} |"
+            )
             F = ds.punch_force.values
             on = np.abs(F) > 1e-6 * np.abs(F).max()  # the unloading ends at p = 0
-            md += ["", f"Whole protocol: mass drift max |m/m0 - 1| = "
-                   f"{np.abs(ds.mass.values / ds.mass.values[0] - 1).max():.1e}, force balance max "
-                   f"|F_punch - F_bottom - F_wall| / F_punch = "
-                   f"{np.max(np.abs(F - ds.bottom_force.values - ds.wall_friction_force.values)[on] / np.abs(F[on])):.1e} "
-                   "(records with p > 1e-6 max p).", ""]
-            print("\n".join(md[-len(names) - 8:]), flush=True)
+            balance = np.abs(F - ds.bottom_force - ds.wall_friction_force).values[on] / np.abs(
+                F[on]
+            )
+            md += [
+                "",
+                f"Whole protocol: mass drift max |m/m0 - 1| = "
+                f"{np.abs(ds.mass.values / ds.mass.values[0] - 1).max():.1e}, force balance max "
+                f"|F_punch - F_bottom - F_wall| / F_punch = "
+                f"{np.max(balance):.1e}"
+                " "
+                "(records with p > 1e-6 max p).",
+                "",
+            ]
+            print("\n".join(md[-len(names) - 8 :]), flush=True)
     tag = "" if not args.cases else "_" + "_".join(c.replace(":", "mm_") for c in args.cases)
     with open(os.path.join(OUT, f"fem_friction_field{tag}.md"), "w") as f:
         f.write("\n".join(md) + "\n")

@@ -12,6 +12,7 @@ run on one numba thread (``Simulation.run``'s thread choice is replaced by the v
 Scene: the 2048-sphere jammed FCC crystal of ``benchmarks/advance_throughput.py``. Prints steps per
 CPU second of each variant (median of the repeats) and their ratio.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -27,6 +28,7 @@ class _Variant:
     """Stands in for ``dem.simulation.THREADS``: ``Simulation.run`` takes the plain loops when it
     chooses one thread and the parallel ones otherwise; here the choice is ``n`` and every call runs
     on numba's one thread."""
+
     n = 1
 
     @classmethod
@@ -45,9 +47,10 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=400)
     a = ap.parse_args(argv)
     import numba
+    from advance_throughput import fcc_scene
 
     import multisinter.dem.simulation as S
-    from advance_throughput import fcc_scene
+
     numba.set_num_threads(1)
     S.THREADS = _Variant  # the variant follows _Variant.n; numba itself runs one thread
     variants = {"plain loops": 1, "parallel, one thread": 2}
@@ -58,14 +61,17 @@ def main(argv=None):
             sim.run(200)
         res = {v: [] for v in variants}
         for rep in range(a.repeats):
-            for v in (list(variants) if rep % 2 == 0 else list(variants)[::-1]):
+            for v in list(variants) if rep % 2 == 0 else list(variants)[::-1]:
                 _Variant.n = variants[v]
                 c0 = time.process_time()
                 sim.run(a.steps)
                 res[v].append(a.steps / (time.process_time() - c0))
         med = {v: statistics.median(x) for v, x in res.items()}
         for v, x in res.items():
-            print(f"{kind:9s} {v:22s} {med[v]:8.1f} steps per CPU s  ({', '.join(f'{y:.0f}' for y in x)})")
+            print(
+                f"{kind:9s} {v:22s} {med[v]:8.1f} steps per CPU s  "
+                f"({', '.join(f'{y:.0f}' for y in x)})"
+            )
         print(f"{kind:9s} plain / parallel {med['plain loops'] / med['parallel, one thread']:.3f}")
     return 0
 

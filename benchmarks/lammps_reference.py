@@ -148,6 +148,7 @@ suffix if the binary has OPENMP *and* a ``granular/omp`` pair style; MPI via
 OPENMP suffix without a threaded pair style; otherwise
 :class:`LammpsUnavailableError`.  Force one with ``parallel="omp"|"mpi"``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -223,9 +224,14 @@ def lammps_info(binary: str | None = None) -> dict:
     binary = binary or lammps_available()
     if binary is None:
         raise LammpsUnavailableError("no LAMMPS binary found (apt-get install lammps)")
-    out = subprocess.run([binary, "-h"], capture_output=True, text=True,
-                         timeout=60, stdin=subprocess.DEVNULL,
-                         env=_lmp_env(1)).stdout
+    out = subprocess.run(
+        [binary, "-h"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        stdin=subprocess.DEVNULL,
+        env=_lmp_env(1),
+    ).stdout
     version = None
     m = re.search(r"Large-scale Atomic/Molecular Massively Parallel Simulator - (.+)", out)
     if m:
@@ -262,7 +268,9 @@ def _lmp_env(omp_threads: int) -> dict:
     return env
 
 
-def _launch_command(info: dict, threads: int, parallel: str) -> tuple[list[str], list[str], str, dict]:
+def _launch_command(
+    info: dict, threads: int, parallel: str
+) -> tuple[list[str], list[str], str, dict]:
     """(prefix, lmp suffix args, mode, env) for the requested thread count."""
     lmp = info["binary"]
     if threads < 1:
@@ -280,7 +288,8 @@ def _launch_command(info: dict, threads: int, parallel: str) -> tuple[list[str],
         else:
             raise LammpsUnavailableError(
                 f"threads={threads} requested but this LAMMPS has neither the OPENMP "
-                "package nor an mpirun to run it with")
+                "package nor an mpirun to run it with"
+            )
     if want == "omp":
         if not info["openmp"]:
             raise LammpsUnavailableError("LAMMPS was built without the OPENMP package")
@@ -313,7 +322,7 @@ def mindlin_shear_modulus(E: float, nu: float) -> float:
 
 def tsuji_alpha(e: float) -> float:
     """LAMMPS' ``damping tsuji`` polynomial alpha(e)."""
-    return float(sum(c * e ** k for k, c in enumerate(_TSUJI)))
+    return float(sum(c * e**k for k, c in enumerate(_TSUJI)))
 
 
 def tsuji_cor_for_damping_ratio(damping_ratio: float) -> float:
@@ -336,14 +345,23 @@ def tsuji_cor_for_damping_ratio(damping_ratio: float) -> float:
     return 0.5 * (lo + hi)
 
 
-def pair_coeff_line(*, E=YOUNG, nu=POISSON, mu=FRICTION, damping_ratio=DAMPING_RATIO,
-                    tangential_model="mindlin/force", tangential_damping=0.0,
-                    limit_damping=True) -> str:
+def pair_coeff_line(
+    *,
+    E=YOUNG,
+    nu=POISSON,
+    mu=FRICTION,
+    damping_ratio=DAMPING_RATIO,
+    tangential_model="mindlin/force",
+    tangential_damping=0.0,
+    limit_damping=True,
+) -> str:
     """The exact ``pair_coeff`` line used for our contact law."""
     e = tsuji_cor_for_damping_ratio(damping_ratio)
-    return (f"pair_coeff * * hertz/material {E:.10g} {e:.10g} {nu:.10g} damping tsuji "
-            f"tangential {tangential_model} NULL {tangential_damping:.10g} {mu:.10g}"
-            + (" limit_damping" if limit_damping else ""))
+    return (
+        f"pair_coeff * * hertz/material {E:.10g} {e:.10g} {nu:.10g} damping tsuji "
+        f"tangential {tangential_model} NULL {tangential_damping:.10g} {mu:.10g}"
+        + (" limit_damping" if limit_damping else "")
+    )
 
 
 # --------------------------------------------------------------------------
@@ -384,21 +402,24 @@ def contact_pairs(positions, radii, box):
         ii, jj, dd = [], [], []
         n = len(pos)
         for s in range(0, n, 512):
-            d = pos[s:s + 512, None, :] - pos[None, :, :]
+            d = pos[s : s + 512, None, :] - pos[None, :, :]
             d -= box * np.round(d / box)
             r = np.sqrt((d * d).sum(-1))
             a, b = np.nonzero(r < cut)
             a = a + s
             keep = a < b
-            ii.append(a[keep]); jj.append(b[keep]); dd.append(r[a[keep] - s, b[keep]])
+            ii.append(a[keep])
+            jj.append(b[keep])
+            dd.append(r[a[keep] - s, b[keep]])
         i, j, dist = np.concatenate(ii), np.concatenate(jj), np.concatenate(dd)
     overlap = rad[i] + rad[j] - dist
     keep = overlap > 0
     return i[keep], j[keep], overlap[keep]
 
 
-def critical_timestep(positions, radii, box, *, density=DENSITY, E=YOUNG, nu=POISSON,
-                      min_overlap_frac=1e-4) -> dict:
+def critical_timestep(
+    positions, radii, box, *, density=DENSITY, E=YOUNG, nu=POISSON, min_overlap_frac=1e-4
+) -> dict:
     """Hertz critical step of the stiffest contact (see module docstring).
 
     Returns dt_c, the overlap and r_eff of the limiting contact, the maximum
@@ -406,11 +427,11 @@ def critical_timestep(positions, radii, box, *, density=DENSITY, E=YOUNG, nu=POI
     """
     pos, rad, box = _check_scene(positions, radii, box)
     Es = effective_modulus(E, nu)
-    mass = density * 4.0 / 3.0 * math.pi * rad ** 3
+    mass = density * 4.0 / 3.0 * math.pi * rad**3
     i, j, ov = contact_pairs(pos, rad, box)
     # floor candidate: two smallest spheres at a tiny overlap
     rmin = rad.min()
-    mmin = density * 4.0 / 3.0 * math.pi * rmin ** 3
+    mmin = density * 4.0 / 3.0 * math.pi * rmin**3
     reff = np.concatenate([rad[i] * rad[j] / (rad[i] + rad[j]), [0.5 * rmin]])
     meff = np.concatenate([mass[i] * mass[j] / (mass[i] + mass[j]), [0.5 * mmin]])
     delta = np.concatenate([ov, [min_overlap_frac * 0.5 * rmin]])
@@ -428,7 +449,7 @@ def critical_timestep(positions, radii, box, *, density=DENSITY, E=YOUNG, nu=POI
         "mean_overlap_over_reff": float((ov / reff[:-1]).mean()) if len(ov) else 0.0,
         "n_contacts": int(len(ov)),
         "coordination": float(2.0 * len(ov) / len(rad)),
-        "solid_fraction": float((4.0 / 3.0 * math.pi * rad ** 3).sum() / box.prod()),
+        "solid_fraction": float((4.0 / 3.0 * math.pi * rad**3).sum() / box.prod()),
     }
 
 
@@ -443,8 +464,9 @@ def _write_data(path: Path, pos, rad, box, density, title="multisinter benchmark
         f.write(f"LAMMPS data file: {title}\n\n{n} atoms\n1 atom types\n\n")
         f.write(f"0 {box[0]:.17g} xlo xhi\n0 {box[1]:.17g} ylo yhi\n0 {box[2]:.17g} zlo zhi\n\n")
         f.write("Atoms # sphere\n\n")
-        table = np.column_stack([np.arange(1, n + 1), np.ones(n), 2.0 * rad,
-                                 np.full(n, float(density)), pos])
+        table = np.column_stack(
+            [np.arange(1, n + 1), np.ones(n), 2.0 * rad, np.full(n, float(density)), pos]
+        )
         np.savetxt(f, table, fmt=["%d", "%d", "%.17g", "%.17g", "%.17g", "%.17g", "%.17g"])
 
 
@@ -463,7 +485,7 @@ def _read_data(path: Path):
             natoms = int(ln.split()[0])
     start = next(k for k, ln in enumerate(text) if ln.startswith("Atoms"))
     rows = []
-    for ln in text[start + 1:]:
+    for ln in text[start + 1 :]:
         s = ln.split()
         if not s:
             if rows:
@@ -479,27 +501,41 @@ def _read_data(path: Path):
     return pos, 0.5 * a[:, 2], box
 
 
-def _header(E, nu, mu, damping_ratio, skin, tangential_model, tangential_damping,
-            limit_damping=True):
-    return "\n".join([
-        "units si",
-        "atom_style sphere",
-        "boundary p p p",
-        "newton on",
-        "comm_modify vel yes",
-        "read_data data.in",
-        "pair_style granular",
-        pair_coeff_line(E=E, nu=nu, mu=mu, damping_ratio=damping_ratio,
-                        tangential_model=tangential_model,
-                        tangential_damping=tangential_damping, limit_damping=limit_damping),
-        f"neighbor {skin:.10g} bin",
-        "neigh_modify delay 0 every 1 check yes",
-        "velocity all set 0.0 0.0 0.0",
-        "fix integ all nve/sphere",
-    ]) + "\n"
+def _header(
+    E, nu, mu, damping_ratio, skin, tangential_model, tangential_damping, limit_damping=True
+):
+    return (
+        "\n".join(
+            [
+                "units si",
+                "atom_style sphere",
+                "boundary p p p",
+                "newton on",
+                "comm_modify vel yes",
+                "read_data data.in",
+                "pair_style granular",
+                pair_coeff_line(
+                    E=E,
+                    nu=nu,
+                    mu=mu,
+                    damping_ratio=damping_ratio,
+                    tangential_model=tangential_model,
+                    tangential_damping=tangential_damping,
+                    limit_damping=limit_damping,
+                ),
+                f"neighbor {skin:.10g} bin",
+                "neigh_modify delay 0 every 1 check yes",
+                "velocity all set 0.0 0.0 0.0",
+                "fix integ all nve/sphere",
+            ]
+        )
+        + "\n"
+    )
 
 
-_LOOP_RE = re.compile(r"Loop time of ([0-9.eE+-]+) on (\d+) procs.*? for (\d+) steps with (\d+) atoms")
+_LOOP_RE = re.compile(
+    r"Loop time of ([0-9.eE+-]+) on (\d+) procs.*? for (\d+) steps with (\d+) atoms"
+)
 
 
 def _tail(text: str, n=40) -> str:
@@ -540,7 +576,9 @@ def wait_for_idle(max_wait=120.0, threshold=0.15, interval=2.0) -> float | None:
 def _run_lmp(workdir: Path, script: str, threads: int, parallel: str, timeout: float | None):
     info = lammps_info(lammps_available())
     if not info["granular"]:
-        raise LammpsUnavailableError(f"{info['binary']} lacks the GRANULAR package / pair_style granular")
+        raise LammpsUnavailableError(
+            f"{info['binary']} lacks the GRANULAR package / pair_style granular"
+        )
     prefix, suffix, mode, env = _launch_command(info, threads, parallel)
     (workdir / "in.lmp").write_text(script)
     cmd = prefix + ["-in", "in.lmp", "-log", "log.lammps", "-nocite", "-echo", "log"] + suffix
@@ -548,12 +586,24 @@ def _run_lmp(workdir: Path, script: str, threads: int, parallel: str, timeout: f
     st0 = _host_cpu()
     t0 = time.perf_counter()
     try:
-        proc = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True, env=env,
-                              timeout=timeout, stdin=subprocess.DEVNULL)
+        proc = subprocess.run(
+            cmd,
+            cwd=workdir,
+            capture_output=True,
+            text=True,
+            env=env,
+            timeout=timeout,
+            stdin=subprocess.DEVNULL,
+        )
     except subprocess.TimeoutExpired as exc:
-        log = (workdir / "log.lammps").read_text(errors="replace") if (workdir / "log.lammps").exists() else ""
-        raise LammpsError(f"LAMMPS timed out after {timeout} s: {' '.join(cmd)}\n--- log tail ---\n"
-                          f"{_tail(log)}") from exc
+        log = (
+            (workdir / "log.lammps").read_text(errors="replace")
+            if (workdir / "log.lammps").exists()
+            else ""
+        )
+        raise LammpsError(
+            f"LAMMPS timed out after {timeout} s: {' '.join(cmd)}\n--- log tail ---\n{_tail(log)}"
+        ) from exc
     wall = time.perf_counter() - t0
     ru1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     st1 = _host_cpu()
@@ -561,15 +611,21 @@ def _run_lmp(workdir: Path, script: str, threads: int, parallel: str, timeout: f
     usage = {"cpu_time_s": cpu}
     if st0 is not None and st1 is not None:
         busy = st1[0] - st0[0]
-        usage.update({"host_busy_cpu_s": busy, "other_cpu_s": max(0.0, busy - cpu),
-                      "host_cores": os.cpu_count()})
+        usage.update(
+            {
+                "host_busy_cpu_s": busy,
+                "other_cpu_s": max(0.0, busy - cpu),
+                "host_cores": os.cpu_count(),
+            }
+        )
     logp = workdir / "log.lammps"
     log = logp.read_text(errors="replace") if logp.exists() else ""
     if proc.returncode != 0 or "ERROR" in log or "Total wall time" not in log:
         raise LammpsError(
             f"LAMMPS failed (exit {proc.returncode}) in {workdir}: {' '.join(cmd)}\n"
             f"--- log tail ---\n{_tail(log)}\n--- stdout tail ---\n{_tail(proc.stdout, 20)}\n"
-            f"--- stderr tail ---\n{_tail(proc.stderr, 20)}")
+            f"--- stderr tail ---\n{_tail(proc.stderr, 20)}"
+        )
     return log, wall, cmd, mode, info, usage
 
 
@@ -579,14 +635,18 @@ def _parse_last_run(log: str) -> dict:
     if not loops:
         raise LammpsError("no 'Loop time' line in the LAMMPS log\n" + _tail(log))
     m = loops[-1]
-    out = {"loop_time_s": float(m.group(1)), "nprocs": int(m.group(2)),
-           "loop_steps": int(m.group(3)), "natoms": int(m.group(4))}
-    before = log[:m.start()]
+    out = {
+        "loop_time_s": float(m.group(1)),
+        "nprocs": int(m.group(2)),
+        "loop_steps": int(m.group(3)),
+        "natoms": int(m.group(4)),
+    }
+    before = log[: m.start()]
     # thermo block: the last header line starting with "Step"
     hdr = before.rfind("\n   Step") if "\n   Step" in before else -1
     hdr = max(hdr, before.rfind("\nStep"))
     if hdr >= 0:
-        lines = before[hdr + 1:].splitlines()
+        lines = before[hdr + 1 :].splitlines()
         names = lines[0].split()
         rows = []
         for ln in lines[1:]:
@@ -601,14 +661,16 @@ def _parse_last_run(log: str) -> dict:
             out["thermo"] = {k: v for k, v in zip(names, rows[-1])}
             out["thermo_table"] = (names, np.array(rows))
             out["thermo_first"] = {k: v for k, v in zip(names, rows[0])}
-    after = log[m.end():]
+    after = log[m.end() :]
     after = after.split("Loop time of")[0]
-    for key, pat, typ in (("neighbors_total", r"Total # of neighbors\s*=\s*([0-9.eE+-]+)", float),
-                          ("neighbors_per_atom", r"Ave neighs/atom\s*=\s*([0-9.eE+-]+)", float),
-                          ("neighbor_builds", r"Neighbor list builds\s*=\s*(\d+)", int),
-                          ("dangerous_builds", r"Dangerous builds\s*=\s*(\d+)", int),
-                          ("performance_line", r"(Performance:.*)", str),
-                          ("cpu_use_line", r"(\S+% CPU use .*)", str)):
+    for key, pat, typ in (
+        ("neighbors_total", r"Total # of neighbors\s*=\s*([0-9.eE+-]+)", float),
+        ("neighbors_per_atom", r"Ave neighs/atom\s*=\s*([0-9.eE+-]+)", float),
+        ("neighbor_builds", r"Neighbor list builds\s*=\s*(\d+)", int),
+        ("dangerous_builds", r"Dangerous builds\s*=\s*(\d+)", int),
+        ("performance_line", r"(Performance:.*)", str),
+        ("cpu_use_line", r"(\S+% CPU use .*)", str),
+    ):
         mm = re.search(pat, after)
         if mm:
             out[key] = typ(mm.group(1))
@@ -630,11 +692,29 @@ def _parse_last_run(log: str) -> dict:
 # --------------------------------------------------------------------------
 # timed benchmark
 # --------------------------------------------------------------------------
-def run_lammps(positions, radii, box, *, density=DENSITY, E=YOUNG, nu=POISSON, mu=FRICTION,
-               damping_ratio=DAMPING_RATIO, dt, nsteps, threads=1, workdir=None, skin=None,
-               tangential_model="mindlin/force", tangential_damping=0.0, limit_damping=True,
-               parallel="auto",
-               thermo_every=None, timeout=None, keep_files=False) -> dict:
+def run_lammps(
+    positions,
+    radii,
+    box,
+    *,
+    density=DENSITY,
+    E=YOUNG,
+    nu=POISSON,
+    mu=FRICTION,
+    damping_ratio=DAMPING_RATIO,
+    dt,
+    nsteps,
+    threads=1,
+    workdir=None,
+    skin=None,
+    tangential_model="mindlin/force",
+    tangential_damping=0.0,
+    limit_damping=True,
+    parallel="auto",
+    thermo_every=None,
+    timeout=None,
+    keep_files=False,
+) -> dict:
     """Time ``nsteps`` LAMMPS steps of the periodic packing, starting from rest.
 
     positions (N, 3) [m], radii (N,) [m], box (Lx, Ly, Lz) [m] of an orthogonal
@@ -657,15 +737,21 @@ def run_lammps(positions, radii, box, *, density=DENSITY, E=YOUNG, nu=POISSON, m
         wd.mkdir(parents=True, exist_ok=True)
     try:
         _write_data(wd / "data.in", pos, rad, box, density)
-        script = _header(E, nu, mu, damping_ratio, skin, tangential_model, tangential_damping,
-                         limit_damping)
-        script += "\n".join([
-            "thermo_style custom step ke press",
-            "thermo_modify format float %.12g",
-            f"thermo {int(thermo_every or nsteps)}",
-            f"timestep {dt:.12g}",
-            f"run {nsteps}",
-        ]) + "\n"
+        script = _header(
+            E, nu, mu, damping_ratio, skin, tangential_model, tangential_damping, limit_damping
+        )
+        script += (
+            "\n".join(
+                [
+                    "thermo_style custom step ke press",
+                    "thermo_modify format float %.12g",
+                    f"thermo {int(thermo_every or nsteps)}",
+                    f"timestep {dt:.12g}",
+                    f"run {nsteps}",
+                ]
+            )
+            + "\n"
+        )
         log, wall, cmd, mode, info, usage = _run_lmp(wd, script, threads, parallel, timeout)
         res = _parse_last_run(log)
         if res["loop_steps"] != nsteps:
@@ -690,17 +776,29 @@ def run_lammps(positions, radii, box, *, density=DENSITY, E=YOUNG, nu=POISSON, m
             "kinetic_energy_J": thermo.get("KinEng"),
             "dt": float(dt),
             "skin": float(skin),
-            "pair_coeff": pair_coeff_line(E=E, nu=nu, mu=mu, damping_ratio=damping_ratio,
-                                          tangential_model=tangential_model,
-                                          tangential_damping=tangential_damping,
-                                          limit_damping=limit_damping),
+            "pair_coeff": pair_coeff_line(
+                E=E,
+                nu=nu,
+                mu=mu,
+                damping_ratio=damping_ratio,
+                tangential_model=tangential_model,
+                tangential_damping=tangential_damping,
+                limit_damping=limit_damping,
+            ),
             "command": " ".join(cmd),
         }
         # cpu_time_s: user+sys of LAMMPS (all ranks, incl. startup);
         # other_cpu_s: CPU the rest of the host burnt meanwhile (contention)
         out.update(usage)
-        for k in ("neighbors_total", "neighbors_per_atom", "neighbor_builds", "dangerous_builds",
-                  "timing", "performance_line", "cpu_use_line"):
+        for k in (
+            "neighbors_total",
+            "neighbors_per_atom",
+            "neighbor_builds",
+            "dangerous_builds",
+            "timing",
+            "performance_line",
+            "cpu_use_line",
+        ):
             if k in res:
                 out[k] = res[k]
         if workdir is not None or keep_files:
@@ -751,8 +849,9 @@ def _random_nonoverlapping(radii, L, rng, max_rounds=1500):
         # a is fresh; move it if b is settled; if both fresh, move the smaller
         # sphere (ties: the larger index), so each conflict moves exactly one
         both = fresh[b]
-        move = np.where(~both, a,
-                        np.where((radii[a] < radii[b]) | ((radii[a] == radii[b]) & (a > b)), a, b))
+        move = np.where(
+            ~both, a, np.where((radii[a] < radii[b]) | ((radii[a] == radii[b]) & (a > b)), a, b)
+        )
         redo = np.unique(move)
         fresh[:] = False
         fresh[redo] = True
@@ -788,11 +887,30 @@ def _rsa_grid(radii, L, rng, max_tries=20000):
     return pos
 
 
-def lammps_dense_packing(n, r_min, r_max, solid_fraction=0.64, seed=0, *, density=DENSITY,
-                         E=YOUNG, nu=POISSON, mu=FRICTION, damping_ratio=DAMPING_RATIO,
-                         phi_start=0.25, compress_steps=None, relax_steps=None, replicate=1,
-                         setup_dt_factor=0.15, setup_damping_ratio=None, wall_speed=2.0,
-                         threads=1, workdir=None, timeout=None, return_info=False):
+def lammps_dense_packing(
+    n,
+    r_min,
+    r_max,
+    solid_fraction=0.64,
+    seed=0,
+    *,
+    density=DENSITY,
+    E=YOUNG,
+    nu=POISSON,
+    mu=FRICTION,
+    damping_ratio=DAMPING_RATIO,
+    phi_start=0.25,
+    compress_steps=None,
+    relax_steps=None,
+    replicate=1,
+    setup_dt_factor=0.15,
+    setup_damping_ratio=None,
+    wall_speed=2.0,
+    threads=1,
+    workdir=None,
+    timeout=None,
+    return_info=False,
+):
     """Dense periodic sphere packing made with LAMMPS.
 
     1. radii uniform in [r_min, r_max] (monodisperse if equal), random
@@ -812,18 +930,19 @@ def lammps_dense_packing(n, r_min, r_max, solid_fraction=0.64, seed=0, *, densit
        (coordination 2.7-4.3, pressure < 10 kPa).
     ``replicate=k`` builds n / k^3 spheres and tiles the relaxed cell k x k x k
     (cheap large scenes; the result is periodic with period L/k; done in numpy
-    because LAMMPS' ``replicate`` refuses while fix neigh/history exists).  Returns (positions (N,3), radii (N,), box (3,)), positions in
+    because LAMMPS' ``replicate`` refuses while fix neigh/history exists).  Returns (positions
+    (N,3), radii (N,), box (3,)), positions in
     [0, L); with ``return_info`` also a dict about the run.
     """
     rng = np.random.default_rng(seed)
     k = int(replicate)
-    if k < 1 or n % (k ** 3):
+    if k < 1 or n % (k**3):
         raise ValueError("n must be divisible by replicate**3")
-    nb = n // k ** 3
+    nb = n // k**3
     if r_max < r_min or r_min <= 0:
         raise ValueError("need 0 < r_min <= r_max")
     rad = np.full(nb, float(r_min)) if r_max == r_min else rng.uniform(r_min, r_max, nb)
-    vs = (4.0 / 3.0 * math.pi * rad ** 3).sum()
+    vs = (4.0 / 3.0 * math.pi * rad**3).sum()
     L0 = (vs / phi_start) ** (1.0 / 3.0)
     Lf = (vs / solid_fraction) ** (1.0 / 3.0)
     while True:
@@ -850,7 +969,7 @@ def lammps_dense_packing(n, r_min, r_max, solid_fraction=0.64, seed=0, *, densit
         compress_steps = int(max(3000, min(20000, (L0 - Lf) / wall_speed / dt)))
     if relax_steps is None:
         relax_steps = max(1000, compress_steps // 3)
-    mmean = density * 4.0 / 3.0 * math.pi * np.mean(rad ** 3)
+    mmean = density * 4.0 / 3.0 * math.pi * np.mean(rad**3)
     gamma = mmean / (1000.0 * dt)  # velocity decay time 1000 steps
     skin = 0.1 * 2.0 * rad.max()
 
@@ -864,33 +983,51 @@ def lammps_dense_packing(n, r_min, r_max, solid_fraction=0.64, seed=0, *, densit
     try:
         _write_data(wd / "data.in", pos, rad, np.full(3, L0), density, title="insertion")
         script = _header(E, nu, mu, xi_setup, skin, "mindlin/force", 0.0)
-        script += "\n".join([
-            f"fix drag all viscous {gamma:.10g}",
-            f"fix comp all deform 1 x final 0 {Lf:.17g} y final 0 {Lf:.17g} "
-            f"z final 0 {Lf:.17g} remap x",
-            "thermo_style custom step ke press vol",
-            "thermo_modify format float %.10g",
-            f"thermo {max(1, compress_steps // 10)}",
-            f"timestep {dt:.12g}",
-            f"run {compress_steps}",
-            "unfix comp",
-            f"run {relax_steps}",
-            "write_data packing.data nocoeff",
-        ]) + "\n"
+        script += (
+            "\n".join(
+                [
+                    f"fix drag all viscous {gamma:.10g}",
+                    f"fix comp all deform 1 x final 0 {Lf:.17g} y final 0 {Lf:.17g} "
+                    f"z final 0 {Lf:.17g} remap x",
+                    "thermo_style custom step ke press vol",
+                    "thermo_modify format float %.10g",
+                    f"thermo {max(1, compress_steps // 10)}",
+                    f"timestep {dt:.12g}",
+                    f"run {compress_steps}",
+                    "unfix comp",
+                    f"run {relax_steps}",
+                    "write_data packing.data nocoeff",
+                ]
+            )
+            + "\n"
+        )
         log, wall, cmd, mode, info, usage = _run_lmp(wd, script, threads, "auto", timeout)
         pos_out, rad_out, box_out = _read_data(wd / "packing.data")
         if k > 1:
             # LAMMPS' replicate refuses to run with fix neigh/history defined
-            shifts = np.array([(a, b, c) for a in range(k) for b in range(k)
-                               for c in range(k)], dtype=float) * box_out
+            shifts = (
+                np.array(
+                    [(a, b, c) for a in range(k) for b in range(k) for c in range(k)], dtype=float
+                )
+                * box_out
+            )
             pos_out = (pos_out[None, :, :] + shifts[:, None, :]).reshape(-1, 3)
-            rad_out = np.tile(rad_out, k ** 3)
+            rad_out = np.tile(rad_out, k**3)
             box_out = box_out * k
         last = _parse_last_run(log)
-        run_info = {"wall_time_s": wall, "phi_start": phi_start, "dt_setup": dt, "setup_damping_ratio": xi_setup,
-                    "compress_steps": compress_steps,
-                    "relax_steps": relax_steps, "L_start": L0, "L_final_cell": Lf,
-                    "final_thermo": last.get("thermo"), "natoms": len(rad_out), **usage}
+        run_info = {
+            "wall_time_s": wall,
+            "phi_start": phi_start,
+            "dt_setup": dt,
+            "setup_damping_ratio": xi_setup,
+            "compress_steps": compress_steps,
+            "relax_steps": relax_steps,
+            "L_start": L0,
+            "L_final_cell": Lf,
+            "final_thermo": last.get("thermo"),
+            "natoms": len(rad_out),
+            **usage,
+        }
     finally:
         if tmp is not None:
             tmp.cleanup()
@@ -907,9 +1044,9 @@ def lammps_dense_packing(n, r_min, r_max, solid_fraction=0.64, seed=0, *, densit
 def _our_restitution(r, v_rel, density, E, nu, damping_ratio, steps_per_tc=2000, clip=True):
     """Head-on restitution of our normal law (RK4 on the overlap; ``clip``: N >= 0)."""
     Es = effective_modulus(E, nu)
-    m = density * 4.0 / 3.0 * math.pi * r ** 3
+    m = density * 4.0 / 3.0 * math.pi * r**3
     meff, reff = 0.5 * m, 0.5 * r
-    dmax = (15.0 / 16.0 * meff * v_rel ** 2 / (Es * math.sqrt(reff))) ** 0.4
+    dmax = (15.0 / 16.0 * meff * v_rel**2 / (Es * math.sqrt(reff))) ** 0.4
     h = 2.0 * math.sqrt(meff / (2.0 * Es * math.sqrt(reff * dmax))) / steps_per_tc
 
     def acc(d, dd):
@@ -934,13 +1071,21 @@ def _our_restitution(r, v_rel, density, E, nu, damping_ratio, steps_per_tc=2000,
     return -dd / v_rel, dmax_num
 
 
-def contact_law_check(r=10e-6, v_rel=1.0, *, density=DENSITY, E=YOUNG, nu=POISSON,
-                      damping_ratio=DAMPING_RATIO, limit_damping=True) -> dict:
+def contact_law_check(
+    r=10e-6,
+    v_rel=1.0,
+    *,
+    density=DENSITY,
+    E=YOUNG,
+    nu=POISSON,
+    damping_ratio=DAMPING_RATIO,
+    limit_damping=True,
+) -> dict:
     """Coefficient of restitution of a head-on collision: LAMMPS vs our law."""
     Es = effective_modulus(E, nu)
-    m = density * 4.0 / 3.0 * math.pi * r ** 3
+    m = density * 4.0 / 3.0 * math.pi * r**3
     meff, reff = 0.5 * m, 0.5 * r
-    dmax = (15.0 / 16.0 * meff * v_rel ** 2 / (Es * math.sqrt(reff))) ** 0.4
+    dmax = (15.0 / 16.0 * meff * v_rel**2 / (Es * math.sqrt(reff))) ** 0.4
     dtc = 2.0 * math.sqrt(meff / (2.0 * Es * math.sqrt(reff * dmax)))
     dt = dtc / 200.0
     L = 20 * r
@@ -950,32 +1095,43 @@ def contact_law_check(r=10e-6, v_rel=1.0, *, density=DENSITY, E=YOUNG, nu=POISSO
     with tempfile.TemporaryDirectory(prefix="lammps_check_") as td:
         wd = Path(td)
         _write_data(wd / "data.in", pos, np.full(2, r), np.full(3, L), density)
-        script = _header(E, nu, 0.0, damping_ratio, 0.1 * r, "mindlin/force", 0.0,
-                         limit_damping)
-        script = script.replace("velocity all set 0.0 0.0 0.0",
-                                f"velocity all set 0.0 0.0 0.0\n"
-                                f"group a id 1\ngroup b id 2\n"
-                                f"velocity a set {v_rel / 2:.12g} 0 0\n"
-                                f"velocity b set {-v_rel / 2:.12g} 0 0")
-        script += "\n".join([
-            "variable vr equal vcm(b,x)-vcm(a,x)",
-            f"variable ov equal {2 * r:.17g}-(xcm(b,x)-xcm(a,x))",
-            "thermo_style custom step v_vr v_ov",
-            "thermo_modify format float %.12g",
-            "thermo 1",
-            f"timestep {dt:.12g}",
-            f"run {nsteps}",
-        ]) + "\n"
+        script = _header(E, nu, 0.0, damping_ratio, 0.1 * r, "mindlin/force", 0.0, limit_damping)
+        script = script.replace(
+            "velocity all set 0.0 0.0 0.0",
+            f"velocity all set 0.0 0.0 0.0\n"
+            f"group a id 1\ngroup b id 2\n"
+            f"velocity a set {v_rel / 2:.12g} 0 0\n"
+            f"velocity b set {-v_rel / 2:.12g} 0 0",
+        )
+        script += (
+            "\n".join(
+                [
+                    "variable vr equal vcm(b,x)-vcm(a,x)",
+                    f"variable ov equal {2 * r:.17g}-(xcm(b,x)-xcm(a,x))",
+                    "thermo_style custom step v_vr v_ov",
+                    "thermo_modify format float %.12g",
+                    "thermo 1",
+                    f"timestep {dt:.12g}",
+                    f"run {nsteps}",
+                ]
+            )
+            + "\n"
+        )
         log, *_ = _run_lmp(wd, script, 1, "auto", 120)
     names, tab = _parse_last_run(log)["thermo_table"]
     e_lmp = tab[-1, names.index("v_vr")] / v_rel
     dmax_lmp = tab[:, names.index("v_ov")].max()
-    e_ours, dmax_ours = _our_restitution(r, v_rel, density, E, nu, damping_ratio,
-                                         clip=limit_damping)
-    return {"e_lammps": float(e_lmp), "e_ours": e_ours,
-            "max_overlap_lammps": float(dmax_lmp), "max_overlap_ours": dmax_ours,
-            "max_overlap_rel_diff": float(abs(dmax_lmp - dmax_ours) / dmax_ours),
-            "tsuji_e": tsuji_cor_for_damping_ratio(damping_ratio)}
+    e_ours, dmax_ours = _our_restitution(
+        r, v_rel, density, E, nu, damping_ratio, clip=limit_damping
+    )
+    return {
+        "e_lammps": float(e_lmp),
+        "e_ours": e_ours,
+        "max_overlap_lammps": float(dmax_lmp),
+        "max_overlap_ours": dmax_ours,
+        "max_overlap_rel_diff": float(abs(dmax_lmp - dmax_ours) / dmax_ours),
+        "tsuji_e": tsuji_cor_for_damping_ratio(damping_ratio),
+    }
 
 
 # --------------------------------------------------------------------------
@@ -987,9 +1143,17 @@ def _scene(n, r_min, r_max, seed, replicate, cache: Path | None, mu, damping_rat
         z = np.load(cache / name)
         return z["positions"], z["radii"], z["box"], {"cached": str(cache / name)}
     t0 = time.perf_counter()
-    pos, rad, box, info = lammps_dense_packing(n, r_min, r_max, phi, seed, mu=mu,
-                                               damping_ratio=damping_ratio,
-                                               replicate=replicate, return_info=True)
+    pos, rad, box, info = lammps_dense_packing(
+        n,
+        r_min,
+        r_max,
+        phi,
+        seed,
+        mu=mu,
+        damping_ratio=damping_ratio,
+        replicate=replicate,
+        return_info=True,
+    )
     info["elapsed_s"] = time.perf_counter() - t0
     if cache is not None:
         cache.mkdir(parents=True, exist_ok=True)
@@ -1000,26 +1164,38 @@ def _scene(n, r_min, r_max, seed, replicate, cache: Path | None, mu, damping_rat
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(
         description="LAMMPS reference throughput on dense periodic NiAl packings "
-                    "(packings are made by LAMMPS and cached as .npz).")
+        "(packings are made by LAMMPS and cached as .npz)."
+    )
     ap.add_argument("--n", type=int, nargs="+", default=[2000])
     ap.add_argument("--poly", action="store_true", help="also polydisperse radii U(5, 15) um")
     ap.add_argument("--poly-only", action="store_true")
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
-    ap.add_argument("--steps", type=int, default=None,
-                    help="steps per timed run (default: max(1000, 1e7 / N))")
+    ap.add_argument(
+        "--steps", type=int, default=None, help="steps per timed run (default: max(1000, 1e7 / N))"
+    )
     ap.add_argument("--dt-factor", type=float, default=0.2, help="dt = factor * dt_c")
     ap.add_argument("--repeat", type=int, default=1, help="timed runs per case (best is kept)")
-    ap.add_argument("--replicate-above", type=int, default=10000,
-                    help="packings with more spheres are built as 2x2x2 copies of N/8")
+    ap.add_argument(
+        "--replicate-above",
+        type=int,
+        default=10000,
+        help="packings with more spheres are built as 2x2x2 copies of N/8",
+    )
     ap.add_argument("--phi", type=float, default=0.64, help="solid fraction of the packings")
     ap.add_argument("--mu", type=float, default=FRICTION)
     ap.add_argument("--damping-ratio", type=float, default=DAMPING_RATIO)
-    ap.add_argument("--wait-idle", type=float, default=60.0,
-                    help="wait up to this many s for an idle host before each timed run")
-    ap.add_argument("--cache", type=Path,
-                    default=Path(__file__).resolve().parent / "out" / "lammps")
-    ap.add_argument("--check-contact", action="store_true",
-                    help="head-on collision: LAMMPS vs our normal law")
+    ap.add_argument(
+        "--wait-idle",
+        type=float,
+        default=60.0,
+        help="wait up to this many s for an idle host before each timed run",
+    )
+    ap.add_argument(
+        "--cache", type=Path, default=Path(__file__).resolve().parent / "out" / "lammps"
+    )
+    ap.add_argument(
+        "--check-contact", action="store_true", help="head-on collision: LAMMPS vs our normal law"
+    )
     ap.add_argument("--json", type=Path, default=None, help="write all results here")
     args = ap.parse_args(argv)
 
@@ -1030,15 +1206,19 @@ def main(argv=None) -> int:
     info = lammps_info(lmp)
     print(f"LAMMPS {info['version']} at {lmp}; {info['mpi_line']}")
     print(f"packages: {' '.join(info['packages'])}")
-    print(f"GRANULAR: {info['granular']}  OPENMP: {info['openmp']}  granular/omp: "
-          f"{info['granular_omp']}  mpirun: {info['mpirun']}")
+    print(
+        f"GRANULAR: {info['granular']}  OPENMP: {info['openmp']}  granular/omp: "
+        f"{info['granular_omp']}  mpirun: {info['mpirun']}"
+    )
     print(pair_coeff_line(mu=args.mu, damping_ratio=args.damping_ratio))
     results = {"lammps": info, "args": vars(args), "runs": [], "packings": {}}
     if args.check_contact:
         chk = contact_law_check(damping_ratio=args.damping_ratio)
-        print(f"head-on collision, xi={args.damping_ratio}: restitution LAMMPS {chk['e_lammps']:.6g}"
-              f" ours {chk['e_ours']:.6g}; max overlap LAMMPS {chk['max_overlap_lammps']:.6g} m"
-              f" ours {chk['max_overlap_ours']:.6g} m (rel diff {chk['max_overlap_rel_diff']:.2e})")
+        print(
+            f"head-on collision, xi={args.damping_ratio}: restitution LAMMPS {chk['e_lammps']:.6g}"
+            f" ours {chk['e_ours']:.6g}; max overlap LAMMPS {chk['max_overlap_lammps']:.6g} m"
+            f" ours {chk['max_overlap_ours']:.6g} m (rel diff {chk['max_overlap_rel_diff']:.2e})"
+        )
         results["contact_check"] = chk
 
     kinds = [] if args.poly_only else [("mono", 10e-6, 10e-6)]
@@ -1048,24 +1228,36 @@ def main(argv=None) -> int:
     for n in args.n:
         for kind, rmin, rmax in kinds:
             rep = 2 if n > args.replicate_above and n % 8 == 0 else 1
-            pos, rad, box, pinfo = _scene(n, rmin, rmax, 0, rep, args.cache, args.mu,
-                                          args.damping_ratio, args.phi)
+            pos, rad, box, pinfo = _scene(
+                n, rmin, rmax, 0, rep, args.cache, args.mu, args.damping_ratio, args.phi
+            )
             crit = critical_timestep(pos, rad, box)
             dt = args.dt_factor * crit["dt_c"]
             nsteps = args.steps or max(1000, int(1e7 / n))
             key = f"{kind}{n}" + (f"_phi{args.phi:g}" if args.phi != 0.64 else "")
             results["packings"][key] = {"packing": pinfo, "critical": crit, "replicate": rep}
-            print(f"[{key}] N={len(rad)} phi={crit['solid_fraction']:.4f} Z={crit['coordination']:.2f}"
-                  f" max overlap/r={crit['max_overlap_over_r']:.2e} dt_c={crit['dt_c']:.4e} s"
-                  f"{' (floor)' if crit['limited_by_floor'] else ''} dt={dt:.4e} s steps={nsteps}"
-                  f"{' (2x2x2 replicated)' if rep > 1 else ''}")
+            print(
+                f"[{key}] N={len(rad)} phi={crit['solid_fraction']:.4f} "
+                f"Z={crit['coordination']:.2f}"
+                f" max overlap/r={crit['max_overlap_over_r']:.2e} dt_c={crit['dt_c']:.4e} s"
+                f"{' (floor)' if crit['limited_by_floor'] else ''} dt={dt:.4e} s steps={nsteps}"
+                f"{' (2x2x2 replicated)' if rep > 1 else ''}"
+            )
             for thr in args.threads:
                 best = None
                 for _ in range(max(1, args.repeat)):
                     busy = wait_for_idle(args.wait_idle) if args.wait_idle > 0 else None
                     try:
-                        r = run_lammps(pos, rad, box, mu=args.mu, damping_ratio=args.damping_ratio,
-                                       dt=dt, nsteps=nsteps, threads=thr)
+                        r = run_lammps(
+                            pos,
+                            rad,
+                            box,
+                            mu=args.mu,
+                            damping_ratio=args.damping_ratio,
+                            dt=dt,
+                            nsteps=nsteps,
+                            threads=thr,
+                        )
                     except (LammpsError, LammpsUnavailableError) as exc:
                         print(f"[{key}] threads={thr}: FAILED: {str(exc).splitlines()[0]}")
                         rc = 2
@@ -1079,16 +1271,20 @@ def main(argv=None) -> int:
                 r.update({"scene": kind, "replicate": rep, "critical": crit})
                 results["runs"].append(r)
                 tm = r.get("timing", {})
-                print(f"[{key}] threads={thr} ({r['parallel_mode']}, {r['nprocs']} procs): "
-                      f"loop {r['loop_time_s']:.3f} s, wall {r['wall_time_s']:.3f} s, "
-                      f"{r['particle_steps_per_s']:.4g} particle-steps/s, "
-                      f"{r['steps_per_s']:.1f} steps/s, P={r['pressure_Pa']:.4e} Pa "
-                      f"(start {r['pressure_initial_Pa']:.4e}), neigh/atom "
-                      f"{r.get('neighbors_per_atom', float('nan')):.2f}, builds "
-                      f"{r.get('neighbor_builds', -1)}, Pair {tm.get('Pair', {}).get('percent', '?')}%"
-                      f" Comm {tm.get('Comm', {}).get('percent', '?')}%, cpu {r.get('cpu_time_s', 0):.2f}"
-                      f" s, other procs {r.get('other_cpu_s', float('nan')):.2f} cpu-s, host busy "
-                      f"before {busy if busy is None else round(busy, 2)}")
+                print(
+                    f"[{key}] threads={thr} ({r['parallel_mode']}, {r['nprocs']} procs): "
+                    f"loop {r['loop_time_s']:.3f} s, wall {r['wall_time_s']:.3f} s, "
+                    f"{r['particle_steps_per_s']:.4g} particle-steps/s, "
+                    f"{r['steps_per_s']:.1f} steps/s, P={r['pressure_Pa']:.4e} Pa "
+                    f"(start {r['pressure_initial_Pa']:.4e}), neigh/atom "
+                    f"{r.get('neighbors_per_atom', float('nan')):.2f}, builds "
+                    f"{r.get('neighbor_builds', -1)}, Pair "
+                    f"{tm.get('Pair', {}).get('percent', '?')}%"
+                    f" Comm {tm.get('Comm', {}).get('percent', '?')}%, cpu "
+                    f"{r.get('cpu_time_s', 0):.2f}"
+                    f" s, other procs {r.get('other_cpu_s', float('nan')):.2f} cpu-s, host busy "
+                    f"before {busy if busy is None else round(busy, 2)}"
+                )
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(results, indent=1, default=str))

@@ -14,6 +14,7 @@ them alike; compare the ratios of the medians.
 Writes ``benchmarks/results/main_job_time.md``: per run the command's wall time, the workflow's
 own (``done in``), the RVE sweep's, and the end-of-hold densities of both chains.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -44,7 +45,9 @@ def run_once(tree: Path, out: Path) -> dict:
     env["PATH"] = f"{tree / '.venv' / 'bin'}{os.pathsep}{env.get('PATH', '')}"
     env["VIRTUAL_ENV"] = str(tree / ".venv")
     t0 = time.perf_counter()
-    p = subprocess.run(CMD.format(out=out), shell=True, cwd=tree, env=env, capture_output=True, text=True)
+    p = subprocess.run(
+        CMD.format(out=out), shell=True, cwd=tree, env=env, capture_output=True, text=True
+    )
     wall = time.perf_counter() - t0
     if p.returncode != 0:
         raise RuntimeError(f"{tree}: the main job failed:\n{p.stderr[-3000:]}")
@@ -53,10 +56,17 @@ def run_once(tree: Path, out: Path) -> dict:
     done = re.search(r"done in ([0-9.]+) s", text)
     sweep = re.search(r"rve: 10 tasks, 10 computed.*?\(([0-9.]+) s\)", log)
     holds = re.findall(r"end of hold: mean relative density ([0-9.]+)", text)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=tree, capture_output=True,
-                            text=True).stdout.strip()
-    return {"tree": str(tree), "commit": commit, "command_s": wall, "workflow_s": float(done.group(1)) if done else None,
-            "sweep_s": float(sweep.group(1)) if sweep else None, "holds": " / ".join(holds)}
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=tree, capture_output=True, text=True
+    ).stdout.strip()
+    return {
+        "tree": str(tree),
+        "commit": commit,
+        "command_s": wall,
+        "workflow_s": float(done.group(1)) if done else None,
+        "sweep_s": float(sweep.group(1)) if sweep else None,
+        "holds": " / ".join(holds),
+    }
 
 
 def main():
@@ -72,21 +82,38 @@ def main():
             r["repeat"] = rep
             rows.append(r)
             print(r, flush=True)
-    lines = ["# The main job's wall time from an empty numba cache (issue 17)", "",
-             f"`python benchmarks/main_job_time.py {' '.join(str(t) for t in a.trees)} --repeats {a.repeats}`; "
-             f"{time.strftime('%Y-%m-%d %H:%M')}; host: {os.cpu_count()} cores (shared, drifting). The README's main-job "
-             "command in each clone (its own venv; the install is not timed), the numba cache deleted before each run.", "",
-             "| repeat | commit | command [s] | workflow [s] | RVE sweep [s] | end of hold (main / comparison) |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        "# The main job's wall time from an empty numba cache (issue 17)",
+        "",
+        f"`python benchmarks/main_job_time.py {' '.join(str(t) for t in a.trees)} --repeats "
+        f"{a.repeats}`; "
+        f"{time.strftime('%Y-%m-%d %H:%M')}; host: {os.cpu_count()} cores (shared, drifting). The "
+        "README's main-job "
+        "command in each clone (its own venv; the install is not timed), the numba cache deleted "
+        "before each run.",
+        "",
+        "| repeat | commit | command [s] | workflow [s] | RVE sweep [s] | end of hold (main / "
+        "comparison) |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in rows:
-        lines.append(f"| {r['repeat']} | {r['commit']} | {r['command_s']:.1f} | {r['workflow_s']:.1f} | "
-                     f"{r['sweep_s']:.1f} | {r['holds']} |")
-    lines += ["", "| commit | runs | command median [s] | workflow median [s] | RVE sweep median [s] |", "|---|---|---|---|---|"]
+        lines.append(
+            f"| {r['repeat']} | {r['commit']} | {r['command_s']:.1f} | {r['workflow_s']:.1f} | "
+            f"{r['sweep_s']:.1f} | {r['holds']} |"
+        )
+    lines += [
+        "",
+        "| commit | runs | command median [s] | workflow median [s] | RVE sweep median [s] |",
+        "|---|---|---|---|---|",
+    ]
     for tree in a.trees:
         rs = [r for r in rows if r["tree"] == str(tree.resolve())]
-        lines.append(f"| {rs[0]['commit']} | {len(rs)} | {statistics.median(r['command_s'] for r in rs):.1f} | "
-                     f"{statistics.median(r['workflow_s'] for r in rs):.1f} | "
-                     f"{statistics.median(r['sweep_s'] for r in rs):.1f} |")
+        lines.append(
+            f"| {rs[0]['commit']} | {len(rs)} | "
+            f"{statistics.median(r['command_s'] for r in rs):.1f} | "
+            f"{statistics.median(r['workflow_s'] for r in rs):.1f} | "
+            f"{statistics.median(r['sweep_s'] for r in rs):.1f} |"
+        )
     OUT.write_text("\n".join(lines) + "\n")
     print(OUT)
 

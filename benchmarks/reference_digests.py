@@ -5,8 +5,10 @@ and package versions. This script runs a fixed reference set on each commit and 
 digest of every data variable and coordinate of every result (attributes such as wall times are
 left out; they differ between any two runs)::
 
-    python benchmarks/reference_digests.py --commits BEFORE AFTER     # two commits of this repository
-    python benchmarks/reference_digests.py --run --json out.json      # the set on the current tree only
+    python benchmarks/reference_digests.py --commits BEFORE AFTER     # two commits of this
+    repository
+    python benchmarks/reference_digests.py --run --json out.json      # the set on the current tree
+    only
 
 Each commit is checked out into its own ``git worktree`` under a temporary folder and run there in
 a fresh process with ``PYTHONPATH`` pointing at it, one numba thread and its own empty numba cache
@@ -16,13 +18,15 @@ both commits and "identical" or the variables that differ.
 
 The reference set: two spheres pressed with the Hertz and the linear law; two spheres sintering
 free and under load; 150 particles in the die through the whole hot-pressing protocol; a periodic
-RVE (homogenization.rve.run_rve_case: 100 particles sintering under 30 MPa hydrostatic pressure); the default FE die run with the
+RVE (homogenization.rve.run_rve_case: 100 particles sintering under 30 MPa hydrostatic pressure);
+the default FE die run with the
 closed-form law; a tiny multiscale workflow (RVE sweep, table, FE). About 3-5 minutes per commit
 on one core, most of it numba compilation.
 
 Digests depend on the compiler, numba, numpy and the CPU, so they are not a permanent test; the
 test suite asserts physics with tolerances.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -43,7 +47,12 @@ ROOT = Path(__file__).resolve().parents[1]
 # ------------------------------------------------------------------------------------------------
 def _cases():
     from multisinter.dem.material import get_material
-    from multisinter.dem.scenes import generate_die_packing, hot_pressing, two_particle, two_particle_sintering
+    from multisinter.dem.scenes import (
+        generate_die_packing,
+        hot_pressing,
+        two_particle,
+        two_particle_sintering,
+    )
     from multisinter.dem.schedule import ProcessSchedule
     from multisinter.dem.simulation import ContactModel
 
@@ -52,39 +61,80 @@ def _cases():
     def die_150():
         pk = generate_die_packing(150, 100e-6, material=m, seed=2)
         sched = ProcessSchedule.hot_pressing(pressure=30e6, hold=120.0)
-        return hot_pressing(pk, m, ContactModel("hertz"), schedule=sched, n_output=3, inertia_target=3e-3)
+        return hot_pressing(
+            pk, m, ContactModel("hertz"), schedule=sched, n_output=3, inertia_target=3e-3
+        )
 
     def rve():
         from multisinter.homogenization.rve import run_rve_case
-        return run_rve_case(control="hydrostatic", pressure=30e6, n_particles=100, seed=0, final_density=0.68,
-                            n_output=5)
+
+        return run_rve_case(
+            control="hydrostatic",
+            pressure=30e6,
+            n_particles=100,
+            seed=0,
+            final_density=0.68,
+            n_output=5,
+        )
 
     def fem_default():
         from multisinter.fem.die import DieConfig, run_die
         from multisinter.homogenization.olevsky import OlevskyMaterial
+
         return run_die(OlevskyMaterial(), ProcessSchedule.hot_pressing(pressure=30e6), DieConfig())
 
     def multiscale_tiny():
         import xarray as xr
 
         from multisinter.workflows.pipeline import run_multiscale
-        over = {"comparison_material": None, "material": {"file": None}, "protocol": {"hold": 300.0},
-                "homogenization": {"n_particles": 250, "seeds": [0], "final_density": 0.75,
-                                   "free_final_density": 0.655, "holdout_pressures": [15e6], "holdout_seeds": [],
-                                   "n_output": 20, "sintering_law": "coble_min", "extrapolation": "clamp"},
-                "fem": {"nr": 2, "nz": 2, "rtol": 1e-3, "dt_max_fraction": 0.25, "vtu": False, "xdmf": False}}
+
+        over = {
+            "comparison_material": None,
+            "material": {"file": None},
+            "protocol": {"hold": 300.0},
+            "homogenization": {
+                "n_particles": 250,
+                "seeds": [0],
+                "final_density": 0.75,
+                "free_final_density": 0.655,
+                "holdout_pressures": [15e6],
+                "holdout_seeds": [],
+                "n_output": 20,
+                "sintering_law": "coble_min",
+                "extrapolation": "clamp",
+            },
+            "fem": {
+                "nr": 2,
+                "nz": 2,
+                "rtol": 1e-3,
+                "dt_max_fraction": 0.25,
+                "vtu": False,
+                "xdmf": False,
+            },
+        }
         out = Path(tempfile.mkdtemp(prefix="refdig-ms-")) / "run"
-        run_multiscale(ROOT_TREE / "workflows" / "scenes" / "multiscale_nial_30MPa.toml", out, overrides=over,
-                       client=False, progress=False, quiet=True)
-        return {"table": xr.load_dataset(out / "constitutive_table.nc"), "fem": xr.load_dataset(out / "fem" / "die.nc")}
+        run_multiscale(
+            ROOT_TREE / "workflows" / "scenes" / "multiscale_nial_30MPa.toml",
+            out,
+            overrides=over,
+            client=False,
+            progress=False,
+            quiet=True,
+        )
+        return {
+            "table": xr.load_dataset(out / "constitutive_table.nc"),
+            "fem": xr.load_dataset(out / "fem" / "die.nc"),
+        }
 
     return {
         "two_particle_hertz": lambda: two_particle(m, ContactModel("hertz"), n_samples=11),
         "two_particle_linear": lambda: two_particle(m, ContactModel("linear"), n_samples=11),
-        "two_sphere_sintering_free": lambda: two_particle_sintering(m, ContactModel("hertz"), duration=120.0,
-                                                                    n_output=10),
-        "two_sphere_sintering_loaded": lambda: two_particle_sintering(m, ContactModel("hertz"), duration=120.0,
-                                                                      load=1e-3, n_output=10),
+        "two_sphere_sintering_free": lambda: two_particle_sintering(
+            m, ContactModel("hertz"), duration=120.0, n_output=10
+        ),
+        "two_sphere_sintering_loaded": lambda: two_particle_sintering(
+            m, ContactModel("hertz"), duration=120.0, load=1e-3, n_output=10
+        ),
         "die_150_hot_pressing": die_150,
         "periodic_rve": rve,
         "fem_die_default": fem_default,
@@ -110,7 +160,9 @@ def digest(ds) -> dict:
             else:
                 b = np.ascontiguousarray(v).tobytes()
             out[str(name)] = hashlib.sha256(f"{v.dtype.str}{v.shape}".encode() + b).hexdigest()
-    out["*"] = hashlib.sha256("".join(f"{k}={v};" for k, v in sorted(out.items())).encode()).hexdigest()
+    out["*"] = hashlib.sha256(
+        "".join(f"{k}={v};" for k, v in sorted(out.items())).encode()
+    ).hexdigest()
     return out
 
 
@@ -125,8 +177,11 @@ def run_set(only=None) -> dict:
             results[name] = {"digest": d, "cpu_s": time.process_time() - t0}
         except Exception as e:  # noqa: BLE001 - a case that fails is reported, not fatal
             results[name] = {"error": f"{type(e).__name__}: {e}", "cpu_s": time.process_time() - t0}
-        print(f"{name}: {results[name].get('error') or results[name]['digest']['*'][:16]} "
-              f"({results[name]['cpu_s']:.1f} s)", flush=True)
+        print(
+            f"{name}: {results[name].get('error') or results[name]['digest']['*'][:16]} "
+            f"({results[name]['cpu_s']:.1f} s)",
+            flush=True,
+        )
     return results
 
 
@@ -134,15 +189,24 @@ def run_set(only=None) -> dict:
 # two commits
 # ------------------------------------------------------------------------------------------------
 def _run_commit(commit: str, work: Path, only) -> dict:
-    sha = subprocess.run(["git", "-C", str(ROOT), "rev-parse", commit], check=True, capture_output=True,
-                         text=True).stdout.strip()
+    sha = subprocess.run(
+        ["git", "-C", str(ROOT), "rev-parse", commit], check=True, capture_output=True, text=True
+    ).stdout.strip()
     tree = work / sha[:12]
     if not tree.exists():
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), sha], check=True,
-                       capture_output=True)
+        subprocess.run(
+            ["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), sha],
+            check=True,
+            capture_output=True,
+        )
     out = work / f"{sha[:12]}.json"
-    env = dict(os.environ, PYTHONPATH=str(tree), NUMBA_NUM_THREADS="1", NUMBA_CACHE_DIR=str(work / f"nb-{sha[:12]}"),
-               MULTISINTER_REFDIG_TREE=str(tree))
+    env = dict(
+        os.environ,
+        PYTHONPATH=str(tree),
+        NUMBA_NUM_THREADS="1",
+        NUMBA_CACHE_DIR=str(work / f"nb-{sha[:12]}"),
+        MULTISINTER_REFDIG_TREE=str(tree),
+    )
     cmd = [sys.executable, str(Path(__file__).resolve()), "--run", "--json", str(out)]
     if only:
         cmd += ["--only", *only]
@@ -152,12 +216,17 @@ def _run_commit(commit: str, work: Path, only) -> dict:
 
 
 def compare(a: dict, b: dict) -> list[str]:
-    lines = [f"# Reference set: {a['commit']} ({a['sha'][:12]}) against {b['commit']} ({b['sha'][:12]})", "",
-             "Command: `python benchmarks/reference_digests.py --commits "
-             f"{a['commit']} {b['commit']}` (one numba thread, an empty numba cache per commit, same machine "
-             "and package versions).", "",
-             "| case | digest before | digest after | result | CPU s before | CPU s after |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        f"# Reference set: {a['commit']} ({a['sha'][:12]}) against {b['commit']} ({b['sha'][:12]})",
+        "",
+        "Command: `python benchmarks/reference_digests.py --commits "
+        f"{a['commit']} {b['commit']}` (one numba thread, an empty numba cache per commit, same "
+        "machine "
+        "and package versions).",
+        "",
+        "| case | digest before | digest after | result | CPU s before | CPU s after |",
+        "|---|---|---|---|---|---|",
+    ]
     same = 0
     for name in a["results"]:
         ra, rb = a["results"][name], b["results"].get(name, {"error": "missing"})
@@ -169,10 +238,16 @@ def compare(a: dict, b: dict) -> list[str]:
             if ra["digest"] == rb["digest"]:
                 verdict, same = "identical", same + 1
             else:
-                diff = sorted(k for k in set(ra["digest"]) | set(rb["digest"])
-                              if k != "*" and ra["digest"].get(k) != rb["digest"].get(k))
+                diff = sorted(
+                    k
+                    for k in set(ra["digest"]) | set(rb["digest"])
+                    if k != "*" and ra["digest"].get(k) != rb["digest"].get(k)
+                )
                 verdict = "differs: " + ", ".join(diff[:8]) + (" …" if len(diff) > 8 else "")
-        lines.append(f"| {name} | `{da}` | `{db}` | {verdict} | {ra.get('cpu_s', 0):.1f} | {rb.get('cpu_s', 0):.1f} |")
+        lines.append(
+            f"| {name} | `{da}` | `{db}` | {verdict} | {ra.get('cpu_s', 0):.1f} | "
+            f"{rb.get('cpu_s', 0):.1f} |"
+        )
     lines += ["", f"**{same} of {len(a['results'])} cases bit-identical.**", ""]
     return lines
 
@@ -182,13 +257,26 @@ ROOT_TREE = Path(os.environ.get("MULTISINTER_REFDIG_TREE", ROOT))
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--commits", nargs=2, metavar=("BEFORE", "AFTER"), help="compare these two commits")
-    p.add_argument("--run", action="store_true", help="run the set on the current tree (PYTHONPATH)")
+    p.add_argument(
+        "--commits", nargs=2, metavar=("BEFORE", "AFTER"), help="compare these two commits"
+    )
+    p.add_argument(
+        "--run", action="store_true", help="run the set on the current tree (PYTHONPATH)"
+    )
     p.add_argument("--json", type=Path, help="with --run: write the digests here")
     p.add_argument("--only", nargs="+", metavar="CASE", help="only these cases")
-    p.add_argument("--md", type=Path, default=ROOT / "benchmarks" / "results" / "reference_digests.md",
-                   help="with --commits: the markdown table (default: %(default)s)")
-    p.add_argument("--work", type=Path, default=None, help="folder for the worktrees (default: a temporary one)")
+    p.add_argument(
+        "--md",
+        type=Path,
+        default=ROOT / "benchmarks" / "results" / "reference_digests.md",
+        help="with --commits: the markdown table (default: %(default)s)",
+    )
+    p.add_argument(
+        "--work",
+        type=Path,
+        default=None,
+        help="folder for the worktrees (default: a temporary one)",
+    )
     a = p.parse_args(argv)
     if a.run:
         res = run_set(a.only)
@@ -205,8 +293,10 @@ def main(argv=None):
     a.md.write_text("\n".join(lines))
     print("\n".join(lines))
     for sha in (before["sha"], after["sha"]):
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(work / sha[:12])],
-                       capture_output=True)
+        subprocess.run(
+            ["git", "-C", str(ROOT), "worktree", "remove", "--force", str(work / sha[:12])],
+            capture_output=True,
+        )
     return 0
 
 

@@ -17,6 +17,7 @@ short against the process).
 
 Writes ``benchmarks/out/rve_vs_die.{md,png}``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -29,6 +30,7 @@ import numpy as np
 def rve_protocol(n, seed, pressure, T_s=1673.15, hold=1800.0, rate_K_min=20.0, n_output=20):
     from multisinter.dem.material import T_ROOM, get_material
     from multisinter.homogenization.rve import RVE, Control, cached_packing
+
     m = get_material()
     r = RVE(*cached_packing(n, seed, 1e5, "hertz", "{}"), inertia_target=2e-3)
     t0 = time.perf_counter()
@@ -37,40 +39,75 @@ def rve_protocol(n, seed, pressure, T_s=1673.15, hold=1800.0, rate_K_min=20.0, n
     solid_loaded = (sim.solid_volume() - sim.overlap_volume()) / sim.cell_volume()
     rate = rate_K_min / 60.0
     T_sw = m.T_switch
-    d_h1 = r.run(Control.closed_die(pressure), duration=(T_sw - 1.0 - T_ROOM) / rate, temperature_rate=rate, n_output=4)
-    d_h2 = r.run(Control.closed_die(pressure), duration=(T_s - r.temperature) / rate, temperature_rate=rate,
-                 n_output=n_output)
+    d_h1 = r.run(
+        Control.closed_die(pressure),
+        duration=(T_sw - 1.0 - T_ROOM) / rate,
+        temperature_rate=rate,
+        n_output=4,
+    )
+    d_h2 = r.run(
+        Control.closed_die(pressure),
+        duration=(T_s - r.temperature) / rate,
+        temperature_rate=rate,
+        n_output=n_output,
+    )
     d_hold = r.run(Control.closed_die(pressure), duration=hold, n_output=n_output)
     solid_end = (sim.solid_volume() - sim.overlap_volume()) / sim.cell_volume()
     wall = time.perf_counter() - t0
     t = np.concatenate([d["time"].values for d in (d_load, d_h1, d_h2, d_hold)])
     rho = np.concatenate([d["relative_density"].values for d in (d_load, d_h1, d_h2, d_hold)])
-    return {"t": t, "rho": rho, "loaded": float(d_load["relative_density"].values[-1]),
-            "heated": float(d_h2["relative_density"].values[-1]), "end": float(d_hold["relative_density"].values[-1]),
-            "solid_loaded": solid_loaded, "solid_end": solid_end, "wall": wall}
+    return {
+        "t": t,
+        "rho": rho,
+        "loaded": float(d_load["relative_density"].values[-1]),
+        "heated": float(d_h2["relative_density"].values[-1]),
+        "end": float(d_hold["relative_density"].values[-1]),
+        "solid_loaded": solid_loaded,
+        "solid_end": solid_end,
+        "wall": wall,
+    }
 
 
 def die_protocol(pressure, out):
     """The die scene, stopped (checkpointed) at the end of loading and at the end of the hold, so
     that the interior solid fraction can be measured away from the walls."""
     from multisinter.dem.scenes import hot_pressing
+
     ck = os.path.join(out, f"die_{pressure / 1e6:g}MPa_checkpoint.nc")
     if os.path.exists(ck):
         os.remove(ck)
     t0 = time.perf_counter()
     n_out = 40
-    hot_pressing(pressure=pressure, inertia_target=2e-3, n_output=n_out, checkpoint=ck, stop_after_records=n_out)
+    hot_pressing(
+        pressure=pressure,
+        inertia_target=2e-3,
+        n_output=n_out,
+        checkpoint=ck,
+        stop_after_records=n_out,
+    )
     f_load = interior_fraction(ck)
-    ds = hot_pressing(pressure=pressure, inertia_target=2e-3, n_output=n_out, checkpoint=ck,
-                      stop_after_records=3 * n_out)
+    ds = hot_pressing(
+        pressure=pressure,
+        inertia_target=2e-3,
+        n_output=n_out,
+        checkpoint=ck,
+        stop_after_records=3 * n_out,
+    )
     f_end = interior_fraction(ck)
     st = ds["stage"].values
     rho = ds["relative_density"].values
     sf = ds["solid_fraction"].values
-    return {"t": ds["time"].values, "rho": rho, "loaded": float(rho[st == "loading"][-1]),
-            "heated": float(rho[st == "heating"][-1]), "end": float(rho[st == "sintering"][-1]),
-            "solid_loaded": float(sf[st == "loading"][-1]), "solid_end": float(sf[st == "sintering"][-1]),
-            "interior": (f_load, f_end), "wall": time.perf_counter() - t0}
+    return {
+        "t": ds["time"].values,
+        "rho": rho,
+        "loaded": float(rho[st == "loading"][-1]),
+        "heated": float(rho[st == "heating"][-1]),
+        "end": float(rho[st == "sintering"][-1]),
+        "solid_loaded": float(sf[st == "loading"][-1]),
+        "solid_end": float(sf[st == "sintering"][-1]),
+        "interior": (f_load, f_end),
+        "wall": time.perf_counter() - t0,
+    }
 
 
 def interior_fraction(checkpoint, margins=(1.0, 2.0), n_points=200_000, seed=0):
@@ -78,6 +115,7 @@ def interior_fraction(checkpoint, margins=(1.0, 2.0), n_points=200_000, seed=0):
     the wall and the punches, by Monte Carlo over ``n_points`` points."""
     import xarray as xr
     from scipy.spatial import cKDTree
+
     ds = xr.load_dataset(checkpoint)
     pos = ds["pos"].values
     r = ds["radius"].values
@@ -91,25 +129,40 @@ def interior_fraction(checkpoint, margins=(1.0, 2.0), n_points=200_000, seed=0):
     res = {}
     for m in margins:
         a = R - m * d
-        pts = np.column_stack([rng.uniform(cx - a, cx + a, n_points), rng.uniform(cy - a, cy + a, n_points),
-                               rng.uniform(zb + m * d, zt - m * d, n_points)])
+        pts = np.column_stack(
+            [
+                rng.uniform(cx - a, cx + a, n_points),
+                rng.uniform(cy - a, cy + a, n_points),
+                rng.uniform(zb + m * d, zt - m * d, n_points),
+            ]
+        )
         pts = pts[np.hypot(pts[:, 0] - cx, pts[:, 1] - cy) < a]
         dist, idx = tree.query(pts, k=12)
         res[m] = float(np.mean(np.any(dist < r[idx], axis=1)))
     return res
 
 
-def temperature_scaling(n=300, seed=0, pressure=30e6, temps=(1673.15, 1473.15, 1273.15), final=0.70):
+def temperature_scaling(
+    n=300, seed=0, pressure=30e6, temps=(1673.15, 1473.15, 1273.15), final=0.70
+):
     from multisinter.dem.material import get_material
     from multisinter.homogenization.identify import _interp, run_arrays
     from multisinter.homogenization.rve import run_rve_case
+
     m = get_material()
     rows = []
     ref = None
     for T in temps:
         t0 = time.perf_counter()
-        ds = run_rve_case(control="hydrostatic", pressure=pressure, temperature=T, n_particles=n, seed=seed,
-                          final_density=final, n_output=20)
+        ds = run_rve_case(
+            control="hydrostatic",
+            pressure=pressure,
+            temperature=T,
+            n_particles=n,
+            seed=seed,
+            final_density=final,
+            n_output=20,
+        )
         a = run_arrays(ds)
         grid = np.array([0.665, 0.675, 0.685])
         e = _interp(grid, a["rho"], a["e_dot"])
@@ -132,52 +185,102 @@ def main(argv=None):
     rves = []
     for s in range(a.seeds):
         r = rve_protocol(a.n, s, a.pressure)
-        print(f"RVE seed {s}: loaded {r['loaded']:.4f} heated {r['heated']:.4f} end {r['end']:.4f} ({r['wall']:.0f} s)",
-              flush=True)
+        print(
+            f"RVE seed {s}: loaded {r['loaded']:.4f} heated {r['heated']:.4f} end {r['end']:.4f} "
+            f"({r['wall']:.0f} s)",
+            flush=True,
+        )
         rves.append(r)
     die = None if a.skip_die else die_protocol(a.pressure, a.out)
     if die:
-        print(f"die: loaded {die['loaded']:.4f} heated {die['heated']:.4f} end {die['end']:.4f} ({die['wall']:.0f} s)")
+        print(
+            f"die: loaded {die['loaded']:.4f} heated {die['heated']:.4f} end {die['end']:.4f} "
+            f"({die['wall']:.0f} s)"
+        )
     ts = temperature_scaling(pressure=a.pressure)
     P = a.pressure / 1e6
-    lines = [f"# RVE (closed-die control) vs die scene, {P:g} MPa, 1400 degC, 30 min hold", "",
-             f"Command: `python benchmarks/rve_vs_die.py --n {a.n} --seeds {a.seeds} --pressure {a.pressure:g}` "
-             "(one numba thread, shared host).", "",
-             "Relative density (SPEC 7, mass over volume) after loading, heating and the hold; solid fraction",
-             "(overlap lenses subtracted) after loading and the hold; for the die also the solid fraction of its",
-             "interior, 1 and 2 mean diameters away from the wall and the punches (Monte Carlo, 2e5 points).", "",
-             "| run | rel. density loaded | heated | end of hold | densification | solid fraction loaded | end | "
-             "change | wall [s] |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"# RVE (closed-die control) vs die scene, {P:g} MPa, 1400 degC, 30 min hold",
+        "",
+        f"Command: `python benchmarks/rve_vs_die.py --n {a.n} --seeds {a.seeds} --pressure "
+        f"{a.pressure:g}` "
+        "(one numba thread, shared host).",
+        "",
+        "Relative density (SPEC 7, mass over volume) after loading, heating and the hold; solid "
+        "fraction",
+        "(overlap lenses subtracted) after loading and the hold; for the die also the solid "
+        "fraction of its",
+        "interior, 1 and 2 mean diameters away from the wall and the punches (Monte Carlo, 2e5 "
+        "points).",
+        "",
+        "| run | rel. density loaded | heated | end of hold | densification | solid fraction "
+        "loaded | end | "
+        "change | wall [s] |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for s_, r in enumerate(rves):
-        lines.append(f"| RVE N={a.n} seed {s_} | {r['loaded']:.4f} | {r['heated']:.4f} | {r['end']:.4f} | "
-                     f"{r['end'] - r['loaded']:.4f} | {r['solid_loaded']:.4f} | {r['solid_end']:.4f} | "
-                     f"{r['solid_end'] - r['solid_loaded']:.4f} | {r['wall']:.0f} |")
+        lines.append(
+            f"| RVE N={a.n} seed {s_} | {r['loaded']:.4f} | {r['heated']:.4f} | {r['end']:.4f} | "
+            f"{r['end'] - r['loaded']:.4f} | {r['solid_loaded']:.4f} | {r['solid_end']:.4f} | "
+            f"{r['solid_end'] - r['solid_loaded']:.4f} | {r['wall']:.0f} |"
+        )
     dd = np.array([r["end"] - r["loaded"] for r in rves])
     ds_ = np.array([r["solid_end"] - r["solid_loaded"] for r in rves])
-    sd = (lambda x: x.std(ddof=1) if len(x) > 1 else float("nan"))
-    lines.append(f"| RVE mean +- sd | | | | {dd.mean():.4f} +- {sd(dd):.4f} | | | {ds_.mean():.4f} +- {sd(ds_):.4f} | |")
+
+    def sd(x):
+        return x.std(ddof=1) if len(x) > 1 else float("nan")
+
+    lines.append(
+        f"| RVE mean +- sd | | | | {dd.mean():.4f} +- {sd(dd):.4f} | | | {ds_.mean():.4f} +- "
+        f"{sd(ds_):.4f} | |"
+    )
     if die:
-        lines.append(f"| die scene, 1751 particles | {die['loaded']:.4f} | {die['heated']:.4f} | {die['end']:.4f} | "
-                     f"{die['end'] - die['loaded']:.4f} | {die['solid_loaded']:.4f} | {die['solid_end']:.4f} | "
-                     f"{die['solid_end'] - die['solid_loaded']:.4f} | {die['wall']:.0f} |")
+        lines.append(
+            f"| die scene, 1751 particles | {die['loaded']:.4f} | {die['heated']:.4f} | "
+            f"{die['end']:.4f} | "
+            f"{die['end'] - die['loaded']:.4f} | {die['solid_loaded']:.4f} | "
+            f"{die['solid_end']:.4f} | "
+            f"{die['solid_end'] - die['solid_loaded']:.4f} | {die['wall']:.0f} |"
+        )
         for m in sorted(die["interior"][0]):
             f0, f1 = die["interior"][0][m], die["interior"][1][m]
-            lines.append(f"| die interior, {m:g} d from walls | | | | | {f0:.4f} | {f1:.4f} | {f1 - f0:.4f} | |")
-    lines += ["", f"## Temperature scaling (hydrostatic {P:g} MPa, 300 particles, seed 0)", "",
-              "Volumetric strain rate at equal density against the 1400 degC rate scaled by D_eff(T)/D_eff(1400 degC).", "",
-              "| T [degC] | density | e_dot RVE [1/s] | e_dot scaled [1/s] | error | wall [s] |", "|---|---|---|---|---|---|"]
+            lines.append(
+                f"| die interior, {m:g} d from walls | | | | | {f0:.4f} | {f1:.4f} | {f1 - f0:.4f} "
+                "| |"
+            )
+    lines += [
+        "",
+        f"## Temperature scaling (hydrostatic {P:g} MPa, 300 particles, seed 0)",
+        "",
+        "Volumetric strain rate at equal density against the 1400 degC rate scaled by "
+        "D_eff(T)/D_eff(1400 degC).",
+        "",
+        "| T [degC] | density | e_dot RVE [1/s] | e_dot scaled [1/s] | error | wall [s] |",
+        "|---|---|---|---|---|---|",
+    ]
     for T, grid, e, sc, w in ts:
         for g, x, y in zip(grid, e, sc):
-            lines.append(f"| {T - 273.15:.0f} | {g:.3f} | {x:.3e} | {y:.3e} | {abs(x / y - 1):.3f} | {w:.0f} |")
+            lines.append(
+                f"| {T - 273.15:.0f} | {g:.3f} | {x:.3e} | {y:.3e} | {abs(x / y - 1):.3f} | "
+                f"{w:.0f} |"
+            )
     with open(os.path.join(a.out, "rve_vs_die.md"), "w") as f:
         f.write("\n".join(lines) + "\n")
     print("\n".join(lines))
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for s, r in enumerate(rves):
-        ax.plot(r["t"] / 60, r["rho"] - r["loaded"], color="C0", alpha=0.7, label="RVE closed die" if s == 0 else None)
+        ax.plot(
+            r["t"] / 60,
+            r["rho"] - r["loaded"],
+            color="C0",
+            alpha=0.7,
+            label="RVE closed die" if s == 0 else None,
+        )
     if die:
         ax.plot(die["t"] / 60, die["rho"] - die["loaded"], color="C3", label="die scene (1751)")
     ax.set_xlabel("time [min]")

@@ -13,6 +13,7 @@ numba compilation (or loading its cache) is not timed. Wall time per sweep, medi
 recorded before and after: on a shared machine other processes take cores and spoil the number.
 Writes ``sweep_scaling.md`` to ``--out``.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -35,15 +36,21 @@ def _warm():
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--tasks", type=int, default=8, help="tasks per sweep (default 8)")
     ap.add_argument("--repeats", type=int, default=3, help="sweeps per worker count (default 3)")
     ap.add_argument("--n", type=int, default=200, help="particles per task (default 200)")
-    ap.add_argument("--strain", type=float, default=0.03, help="compression strain per task (default 0.03)")
+    ap.add_argument(
+        "--strain", type=float, default=0.03, help="compression strain per task (default 0.03)"
+    )
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--out", default=os.path.join(HERE, "results"))
     a = ap.parse_args(argv)
-    params = [{"n_particles": a.n, "seed": s, "strain": a.strain, "n_output": 5} for s in range(a.tasks)]
+    params = [
+        {"n_particles": a.n, "seed": s, "strain": a.strain, "n_output": 5} for s in range(a.tasks)
+    ]
     load0 = os.getloadavg()
     rows = []
     for nw in a.workers:
@@ -53,7 +60,9 @@ def main(argv=None):
             for r in range(a.repeats):
                 with tempfile.TemporaryDirectory() as tmp:
                     t0 = time.perf_counter()
-                    res = run_sweep("periodic_compression", params, tmp, client=client, progress=False)
+                    res = run_sweep(
+                        "periodic_compression", params, tmp, client=client, progress=False
+                    )
                     walls.append(time.perf_counter() - t0)
                     if not res.ok or len(res.computed) != a.tasks:
                         raise SystemExit(f"sweep failed: {res.summary()}")
@@ -61,20 +70,35 @@ def main(argv=None):
         rows.append((nw, walls))
     load1 = os.getloadavg()
     base = statistics.median(rows[0][1])
-    lines = ["# Sweep scaling: dask LocalCluster, 1 thread per worker", "",
-             f"`NUMBA_NUM_THREADS=1 python benchmarks/sweep_scaling.py --tasks {a.tasks} --repeats {a.repeats} "
-             f"--n {a.n}` on {os.cpu_count()} cores. Task: `periodic_compression` ({a.n} particles, strain "
-             f"{a.strain:g}), {a.tasks} tasks per sweep, each result written to the store. Median of {a.repeats} "
-             "sweeps; numba compilation excluded (every worker ran a small task first).", "",
-             "| workers | median wall [s] | min [s] | max [s] | per task [s] | speedup | efficiency |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Sweep scaling: dask LocalCluster, 1 thread per worker",
+        "",
+        f"`NUMBA_NUM_THREADS=1 python benchmarks/sweep_scaling.py --tasks {a.tasks} --repeats "
+        f"{a.repeats} "
+        f"--n {a.n}` on {os.cpu_count()} cores. Task: `periodic_compression` ({a.n} particles, "
+        "strain "
+        f"{a.strain:g}), {a.tasks} tasks per sweep, each result written to the store. Median of "
+        f"{a.repeats} "
+        "sweeps; numba compilation excluded (every worker ran a small task first).",
+        "",
+        "| workers | median wall [s] | min [s] | max [s] | per task [s] | speedup | efficiency |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for nw, walls in rows:
         med = statistics.median(walls)
-        lines.append(f"| {nw} | {med:.2f} | {min(walls):.2f} | {max(walls):.2f} | {med / a.tasks:.2f} | "
-                     f"{base / med:.2f} | {base / med / nw:.2f} |")
-    lines += ["", f"Load average (1, 5, 15 min) before: {load0[0]:.2f}, {load0[1]:.2f}, {load0[2]:.2f}; after: "
-              f"{load1[0]:.2f}, {load1[1]:.2f}, {load1[2]:.2f}. A load above the worker count means other "
-              "processes shared the cores during the measurement, which lowers the 2-worker speedup.", ""]
+        lines.append(
+            f"| {nw} | {med:.2f} | {min(walls):.2f} | {max(walls):.2f} | {med / a.tasks:.2f} | "
+            f"{base / med:.2f} | {base / med / nw:.2f} |"
+        )
+    lines += [
+        "",
+        f"Load average (1, 5, 15 min) before: {load0[0]:.2f}, {load0[1]:.2f}, {load0[2]:.2f}; "
+        "after: "
+        f"{load1[0]:.2f}, {load1[1]:.2f}, {load1[2]:.2f}. A load above the worker count means "
+        "other "
+        "processes shared the cores during the measurement, which lowers the 2-worker speedup.",
+        "",
+    ]
     os.makedirs(a.out, exist_ok=True)
     path = os.path.join(a.out, "sweep_scaling.md")
     with open(path, "w") as fh:

@@ -2,6 +2,7 @@
 reports): the content goes to a temporary name in the target's own folder, is flushed to disk, and
 is renamed onto the target; on any failure the temporary file is removed and the target is left as
 it was. A reader therefore sees the old file or the new one, never a part."""
+
 from __future__ import annotations
 
 import os
@@ -19,7 +20,9 @@ def _fsync(path):
         return
     try:
         os.fsync(fd)
-    except OSError:  # a file system without fsync (some network mounts): the rename still protects readers
+    except (
+        OSError
+    ):  # a file system without fsync (some network mounts): the rename still protects readers
         pass
     finally:
         os.close(fd)

@@ -10,6 +10,7 @@ Every stiffness and force of these laws is written here once: the pair and wall 
 (:mod:`dem.kernels`), the step limits (:mod:`dem.step_control`) and the tests call these
 functions. The laws of the sintering stage (Maxwell, bonded) are in :mod:`dem.sintering`.
 """
+
 from __future__ import annotations
 
 import math
@@ -44,7 +45,8 @@ def linear_stiffness(r_eff, E, beta):
 
 @njit(cache=True, error_model="numpy")
 def linear_normal(delta, r_eff, E, beta):
-    """LM normal force, Eqs. 2-3 (SPEC 3.1): ``N_e = k_n delta``, ``k_n`` from :func:`linear_stiffness`.
+    """LM normal force, Eqs. 2-3 (SPEC 3.1): ``N_e = k_n delta``, ``k_n`` from
+    :func:`linear_stiffness`.
 
     Parameters
     ----------
@@ -66,7 +68,8 @@ def linear_normal(delta, r_eff, E, beta):
 
 @njit(cache=True, error_model="numpy")
 def hertz_stiffness(delta, r_eff, E_star):
-    """HM tangent normal stiffness, Eq. 7 (SPEC 3.1): ``k_n = dN_e/d delta = 2 E* sqrt(r_eff delta)``.
+    """HM tangent normal stiffness, Eq. 7 (SPEC 3.1): ``k_n = dN_e/d delta = 2 E* sqrt(r_eff
+    delta)``.
 
     Parameters
     ----------
@@ -113,7 +116,8 @@ def hertz_normal(delta, r_eff, E_star):
 
 @njit(cache=True, error_model="numpy")
 def normal_stiffness_bound(model, overlap_ratio, r_eff, E_star, E, beta):
-    """Normal stiffness at a given relative overlap ``delta / r_eff``, for the critical step (SPEC 4).
+    """Normal stiffness at a given relative overlap ``delta / r_eff``, for the critical step (SPEC
+    4).
 
     HM, Eq. 7 written on the relative overlap: ``k_n = 2 E* r_eff sqrt(delta / r_eff)``; LM, Eq. 3:
     ``k_n = 4 beta E r_eff`` (any overlap). With ``r_eff = 1`` it is the stiffness per unit
@@ -160,7 +164,8 @@ def hertz_energy(delta, r_eff, E_star):
 
 @njit(cache=True, error_model="numpy")
 def normal_elastic(model, delta, r_eff, E_star, E, beta):
-    """The elastic normal law of the model (SPEC 3.1): :func:`hertz_normal` or :func:`linear_normal`.
+    """The elastic normal law of the model (SPEC 3.1): :func:`hertz_normal` or
+    :func:`linear_normal`.
 
     Parameters
     ----------
@@ -233,7 +238,8 @@ def kelvin_voigt_normal(N_e, c_n, delta_dot):
 
 @njit(cache=True, error_model="numpy")
 def mindlin_tangential_stiffness(delta, r_eff, G_star):
-    """Tangential stiffness, Eq. 11 (SPEC 3.1): ``k_t = 8 G* sqrt(r_eff delta)`` (Mindlin-Deresiewicz,
+    """Tangential stiffness, Eq. 11 (SPEC 3.1): ``k_t = 8 G* sqrt(r_eff delta)``
+    (Mindlin-Deresiewicz,
     no slip).
 
     Parameters
@@ -257,7 +263,8 @@ def mindlin_tangential_update(f0, f1, f2, n0, n1, n2, v0, v1, v2, k_t, dt, mu, N
 
     1. rotate the stored force into the current tangent plane (unit normal ``n``), keeping its
        magnitude;
-    2. add ``-k_t v_t dt`` (``v_t`` the tangential velocity of the second body relative to the first);
+    2. add ``-k_t v_t dt`` (``v_t`` the tangential velocity of the second body relative to the
+       first);
     3. cap at the Coulomb limit ``|F_t| <= mu N``.
 
     Parameters

@@ -5,6 +5,7 @@ velocity gradient and the stress servo of a periodic cell.
 :class:`dem.simulation.Simulation` that sets the controls the kernels read
 (:func:`dem.kernels.advance`, :func:`dem.kernels.cell_servo_update`).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -44,20 +45,26 @@ class Walls:
 
     @classmethod
     def build(cls, specs):
-        """``specs``: list of dicts with keys name, kind ('plane'|'cylinder'), point, normal, radius."""
+        """``specs``: list of dicts with keys name, kind ('plane'|'cylinder'), point, normal,
+        radius."""
         kinds = {"plane": K.PLANE, "cylinder": K.CYLINDER}
         kind = np.array([kinds[s["kind"]] for s in specs], dtype=np.int64)
         point = np.array([s["point"] for s in specs], dtype=float).reshape(-1, 3)
-        normal = np.array([np.asarray(s["normal"], float) / np.linalg.norm(s["normal"]) for s in specs]).reshape(-1, 3)
+        normal = np.array(
+            [np.asarray(s["normal"], float) / np.linalg.norm(s["normal"]) for s in specs]
+        ).reshape(-1, 3)
         radius = np.array([s.get("radius", 0.0) for s in specs], dtype=float)
-        return cls(kind, point, normal, radius, np.zeros((len(specs), 3)), tuple(s["name"] for s in specs))
+        return cls(
+            kind, point, normal, radius, np.zeros((len(specs), 3)), tuple(s["name"] for s in specs)
+        )
 
     def index(self, name):
         return self.names.index(name)
 
 
 class Driving:
-    """Wall servo and cell controls of :class:`dem.simulation.Simulation` (see the module docstring)."""
+    """Wall servo and cell controls of :class:`dem.simulation.Simulation` (see the module
+    docstring)."""
 
     def set_velocity_gradient(self, L):
         """Macroscopic velocity gradient of a periodic cell: ``dH/dt = L H`` (affine)."""
@@ -67,13 +74,16 @@ class Driving:
         self.L = L.copy()
 
     def set_servo(self, wall, area, p_start, p_end, t_start, t_end, v_max, band, relax_steps=100):
-        """Pressure-controlled plane wall (see :func:`dem.kernels.advance`); the wall velocity follows
+        """Pressure-controlled plane wall (see :func:`dem.kernels.advance`); the wall velocity
+        follows
         the control law with a relaxation time of ``relax_steps`` steps."""
         w = self.walls.index(wall) if isinstance(wall, str) else int(wall)
         if self.walls.kind[w] != K.PLANE:
             raise ValueError("only plane walls can be pressure-controlled")
         if band <= 0 or v_max < 0 or area <= 0:
-            raise ValueError(f"servo needs band > 0, v_max >= 0, area > 0; got {band}, {v_max}, {area}")
+            raise ValueError(
+                f"servo needs band > 0, v_max >= 0, area > 0; got {band}, {v_max}, {area}"
+            )
         servo = np.zeros(layout.N_SERVO)
         servo[layout.SV_WALL], servo[layout.SV_AREA], servo[layout.SV_BAND] = w, area, band
         servo[layout.SV_P_START], servo[layout.SV_P_END] = p_start, p_end
@@ -84,9 +94,11 @@ class Driving:
     def clear_servo(self):
         self.servo[layout.SV_WALL] = -1.0
 
-    def set_cell_stress_control(self, mask, target, *, band, rate_max, relax_steps=50, integral_steps=1000,
-                                reset=False):
-        """Stress control of chosen components of a periodic cell (see :func:`dem.kernels.cell_servo_update`).
+    def set_cell_stress_control(
+        self, mask, target, *, band, rate_max, relax_steps=50, integral_steps=1000, reset=False
+    ):
+        """Stress control of chosen components of a periodic cell (see
+        :func:`dem.kernels.cell_servo_update`).
 
         ``mask`` (3x3 booleans, symmetric): the stress-controlled components; the others follow the
         velocity gradient set with :meth:`set_velocity_gradient`. ``target`` (3x3) [Pa], tension
@@ -103,8 +115,12 @@ class Driving:
             raise ValueError("cell stress control: mask and target must be symmetric")
         if not np.all(np.isfinite(target)):
             raise ValueError("cell stress control: target stress contains non-finite values")
-        for key, v in (("band", band), ("rate_max", rate_max), ("relax_steps", relax_steps),
-                       ("integral_steps", integral_steps)):
+        for key, v in (
+            ("band", band),
+            ("rate_max", rate_max),
+            ("relax_steps", relax_steps),
+            ("integral_steps", integral_steps),
+        ):
             if not np.isfinite(v) or v <= 0:
                 raise ValueError(f"cell stress control: {key} must be > 0, got {v!r}")
         cs = self.cservo
@@ -116,33 +132,39 @@ class Driving:
         cs[K.CS_TAUI] = 1.0 / (float(integral_steps) * self.dt)
         newmask = mask.reshape(-1).astype(float)
         if reset or first:
-            cs[K.CS_INT:K.CS_INT + 9] = 0.0
+            cs[K.CS_INT : K.CS_INT + 9] = 0.0
             # start the filter from the current stress so that the controller does not kick
-            cs[K.CS_FILT:K.CS_FILT + 9] = self.S.reshape(-1) / self.cell_volume() if first else cs[K.CS_RAW:K.CS_RAW + 9]
+            cs[K.CS_FILT : K.CS_FILT + 9] = (
+                self.S.reshape(-1) / self.cell_volume() if first else cs[K.CS_RAW : K.CS_RAW + 9]
+            )
         else:
-            turned_on = (newmask != 0.0) & (cs[K.CS_MASK:K.CS_MASK + 9] == 0.0)
-            cs[K.CS_INT:K.CS_INT + 9][turned_on] = 0.0
-            cs[K.CS_FILT:K.CS_FILT + 9][turned_on] = cs[K.CS_RAW:K.CS_RAW + 9][turned_on]
-        cs[K.CS_MASK:K.CS_MASK + 9] = newmask
-        cs[K.CS_TARGET:K.CS_TARGET + 9] = target.reshape(-1)
+            turned_on = (newmask != 0.0) & (cs[K.CS_MASK : K.CS_MASK + 9] == 0.0)
+            cs[K.CS_INT : K.CS_INT + 9][turned_on] = 0.0
+            cs[K.CS_FILT : K.CS_FILT + 9][turned_on] = cs[K.CS_RAW : K.CS_RAW + 9][turned_on]
+        cs[K.CS_MASK : K.CS_MASK + 9] = newmask
+        cs[K.CS_TARGET : K.CS_TARGET + 9] = target.reshape(-1)
 
     def clear_cell_stress_control(self):
         self.cservo[:] = 0.0
 
     def mean_cell_stress(self, clear=True):
-        """Mean Love-Weber stress (3x3) [Pa] over the steps since the last clear (needs the cell servo
+        """Mean Love-Weber stress (3x3) [Pa] over the steps since the last clear (needs the cell
+        servo
         active, see :meth:`set_cell_stress_control`); ``clear`` starts a new average."""
         cs = self.cservo
         n = cs[K.CS_NSUM]
         if n < 1:
-            raise ValueError("no stress has been measured since the last clear: run some steps with the cell servo on")
-        m = cs[K.CS_SUM:K.CS_SUM + 9].reshape(3, 3) / n
+            raise ValueError(
+                "no stress has been measured since the last clear: run some steps with the cell "
+                "servo on"
+            )
+        m = cs[K.CS_SUM : K.CS_SUM + 9].reshape(3, 3) / n
         if clear:
-            cs[K.CS_SUM:K.CS_SUM + 9] = 0.0
+            cs[K.CS_SUM : K.CS_SUM + 9] = 0.0
             cs[K.CS_NSUM] = 0.0
         return m.copy()
 
     @property
     def cell_stress(self):
         """Love-Weber stress of the last step as the cell servo measured it (3x3) [Pa]."""
-        return self.cservo[K.CS_RAW:K.CS_RAW + 9].reshape(3, 3).copy()
+        return self.cservo[K.CS_RAW : K.CS_RAW + 9].reshape(3, 3).copy()

@@ -22,6 +22,7 @@ Conventions: ``l = x_j - x_i`` (minimum image), ``n = l/|l|``; the force ``F`` i
 Periodic cells use fluctuating velocities ``v' = v - L x`` (``L`` the macroscopic velocity
 gradient); the affine part of the relative velocity of a pair is ``L l``.
 """
+
 from __future__ import annotations
 
 import math
@@ -29,19 +30,38 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from .contact_laws import (damping_coefficient, kelvin_voigt_normal, mindlin_tangential_stiffness,
-                           mindlin_tangential_update, normal_elastic)
-from .neighbors import inv3
 from . import sintering as SN
-from .sintering import (bond_broken, bonded_elastic, bonded_normal_force, bonded_offset, effective_diffusivity,
-                        force_radius, gb_viscosity, maxwell_normal_force, maxwell_stiffness, maxwell_update,
-                        maxwell_viscous_increment, neck_cap_squared, neck_law, sintering_force)
+from .contact_laws import (
+    damping_coefficient,
+    kelvin_voigt_normal,
+    mindlin_tangential_stiffness,
+    mindlin_tangential_update,
+    normal_elastic,
+)
+from .neighbors import inv3
+from .sintering import (
+    bond_broken,
+    bonded_elastic,
+    bonded_normal_force,
+    bonded_offset,
+    effective_diffusivity,
+    force_radius,
+    gb_viscosity,
+    maxwell_normal_force,
+    maxwell_stiffness,
+    maxwell_update,
+    maxwell_viscous_increment,
+    neck_cap_squared,
+    neck_law,
+    sintering_force,
+)
 
 # wall kinds
 PLANE = 0
 CYLINDER = 1
 
-#: pass as ``parallel`` to :func:`advance` for its variant on numba's threads (``None``: plain loops)
+#: pass as ``parallel`` to :func:`advance` for its variant on numba's threads (``None``: plain
+#: loops)
 PARALLEL = np.zeros(1)
 
 # return codes of advance()
@@ -51,17 +71,71 @@ NAN = 2
 RUNAWAY = 3
 
 # the slots of the packed arrays (dem.layout), importable from here as before
-from .layout import (CS_ACTIVE, CS_ALPHA, CS_BAND, CS_FILT, CS_INT, CS_MASK, CS_NSUM, CS_RATE, CS_RAW,  # noqa: F401
-                     CS_SUM, CS_TARGET, CS_TAUI, D_DMAX, D_EEL, D_KE, D_KM, D_NC, D_NW, D_SERVO_P, D_SERVO_T,
-                     D_SLIDE, N_CSERVO, N_DIAG, P_BETA, P_E, P_E_STAR, P_E_STAR_WALL, P_G_STAR, P_G_STAR_WALL,
-                     P_MU, P_XI, SV_ALPHA, SV_AREA, SV_BAND, SV_P_END, SV_P_START, SV_T_END, SV_T_START,
-                     SV_V_MAX, SV_WALL, TH_ALPHA, TH_RATE, TH_T0, TH_TA, TH_TIME_A, WF_NORMAL)
-from .sintering import BONDED, EQUILIBRIUM, H_A2, H_D0, H_DV, H_FT, H_NM, H_STATE, KV, SINTERING
-
+from .layout import (  # noqa: E402
+    CS_ACTIVE,
+    CS_ALPHA,
+    CS_BAND,
+    CS_FILT,
+    CS_INT,
+    CS_MASK,
+    CS_NSUM,
+    CS_RATE,
+    CS_RAW,  # noqa: F401
+    CS_SUM,
+    CS_TARGET,
+    CS_TAUI,
+    D_DMAX,
+    D_EEL,
+    D_KE,
+    D_KM,
+    D_NC,
+    D_NW,
+    D_SERVO_P,
+    D_SERVO_T,
+    D_SLIDE,
+    N_CSERVO,  # noqa: F401 - re-exported (K.N_CSERVO)
+    N_DIAG,
+    P_BETA,
+    P_E,
+    P_E_STAR,
+    P_E_STAR_WALL,
+    P_G_STAR,
+    P_G_STAR_WALL,
+    P_MU,
+    P_XI,
+    SV_ALPHA,
+    SV_AREA,
+    SV_BAND,
+    SV_P_END,
+    SV_P_START,
+    SV_T_END,
+    SV_T_START,
+    SV_V_MAX,
+    SV_WALL,
+    TH_ALPHA,
+    TH_RATE,
+    TH_T0,
+    TH_TA,
+    TH_TIME_A,
+    WF_NORMAL,
+)
+from .sintering import (  # noqa: E402
+    BONDED,
+    EQUILIBRIUM,
+    H_A2,
+    H_D0,
+    H_DV,
+    H_FT,
+    H_NM,
+    H_STATE,
+    KV,
+    SINTERING,
+)
 
 # The kernels take the structures of dem.layout and read their fields one assignment per line
 # (``pos = particles.pos``): numba 0.68's parallel pass miscompiled a tuple-unpack of several array
-# fields (``pi, pj, ..., kmc = pairs.pi, pairs.pj, ..., pairs.kmc``): the last array was not written.
+# fields (``pi, pj, ..., kmc = pairs.pi, pairs.pj, ..., pairs.kmc``): the last array was not
+# written.
 
 # No fast-math in the pair kernels (README "Reproducibility"): the former flags
 # {"nsz", "arcp", "contract", "afn", "reassoc"} bought nothing (benchmarks/fastmath.py, N = 2000,
@@ -71,7 +145,8 @@ from .sintering import BONDED, EQUILIBRIUM, H_A2, H_D0, H_DV, H_FT, H_NM, H_STAT
 FASTMATH = False
 
 # numpy's error model in the per-pair and per-particle functions and the laws they call
-# (``error_model="numpy"``): a division by zero gives inf or NaN, which advance() reports as NAN (the
+# (``error_model="numpy"``): a division by zero gives inf or NaN, which advance() reports as NAN
+# (the
 # run stops with its last good state saved) instead of raising ZeroDivisionError from inside the
 # step. numba's parallel loops always had it; the plain-loop variant and the laws, no longer inlined
 # into the parallel loops, declare it (seen: tests/test_dem_failures.py's blow-up raised
@@ -82,9 +157,11 @@ FASTMATH = False
 def branch_vector(pos, H, shift, c, i, j):
     """``l = x_j - x_i - H s_c`` of pair ``c`` (``s_c`` its periodic image shift in cell units)."""
     s0, s1, s2 = shift[c, 0], shift[c, 1], shift[c, 2]
-    return (pos[j, 0] - pos[i, 0] - (H[0, 0] * s0 + H[0, 1] * s1 + H[0, 2] * s2),
-            pos[j, 1] - pos[i, 1] - (H[1, 0] * s0 + H[1, 1] * s1 + H[1, 2] * s2),
-            pos[j, 2] - pos[i, 2] - (H[2, 0] * s0 + H[2, 1] * s1 + H[2, 2] * s2))
+    return (
+        pos[j, 0] - pos[i, 0] - (H[0, 0] * s0 + H[0, 1] * s1 + H[0, 2] * s2),
+        pos[j, 1] - pos[i, 1] - (H[1, 0] * s0 + H[1, 1] * s1 + H[1, 2] * s2),
+        pos[j, 2] - pos[i, 2] - (H[2, 0] * s0 + H[2, 1] * s1 + H[2, 2] * s2),
+    )
 
 
 @njit(cache=True)
@@ -119,7 +196,8 @@ def kv_pairs(lo, hi, particles, cell, pairs, laws, dt, omega, ft, acc, tacc):
         Tangential force history [N], updated; ``None`` compiles no friction.
     acc, tacc : (N, 3) float or None
         ``None`` (the parallel variant): the forces and torques stay in ``pairs.Fc`` and
-        ``pairs.Tc`` for :func:`integrate_particles` to gather. Arrays (the plain-loop variant): each
+        ``pairs.Tc`` for :func:`integrate_particles` to gather. Arrays (the plain-loop variant):
+        each
         pair also adds its force to ``acc`` (``-F`` to ``i``, ``F`` to ``j``) and, with rotation,
         its torques to ``tacc`` (:func:`scatter_pair`); ``pairs.Tc`` is then not written.
     """
@@ -137,7 +215,14 @@ def kv_pairs(lo, hi, particles, cell, pairs, laws, dt, omega, ft, acc, tacc):
     kmc = pairs.kmc
     model = laws.model
     prm = laws.prm
-    E_star, G_star, E, beta, xi, mu = prm[P_E_STAR], prm[P_G_STAR], prm[P_E], prm[P_BETA], prm[P_XI], prm[P_MU]
+    E_star, G_star, E, beta, xi, mu = (
+        prm[P_E_STAR],
+        prm[P_G_STAR],
+        prm[P_E],
+        prm[P_BETA],
+        prm[P_XI],
+        prm[P_MU],
+    )
     affine = has_affine_rate(L)
     for c in range(lo, hi):
         i = pi[c]
@@ -198,9 +283,21 @@ def kv_pairs(lo, hi, particles, cell, pairs, laws, dt, omega, ft, acc, tacc):
         tz = 0.0
         if ft is not None:
             kt = mindlin_tangential_stiffness(delta, r_eff, G_star)
-            t0, t1, t2, slid = mindlin_tangential_update(ft[c, 0], ft[c, 1], ft[c, 2], n0, n1, n2,
-                                                         v0 - vn * n0, v1 - vn * n1, v2 - vn * n2,
-                                                         kt, dt, mu, N)
+            t0, t1, t2, slid = mindlin_tangential_update(
+                ft[c, 0],
+                ft[c, 1],
+                ft[c, 2],
+                n0,
+                n1,
+                n2,
+                v0 - vn * n0,
+                v1 - vn * n1,
+                v2 - vn * n2,
+                kt,
+                dt,
+                mu,
+                N,
+            )
             ft[c, 0] = t0
             ft[c, 1] = t1
             ft[c, 2] = t2
@@ -225,8 +322,22 @@ def kv_pairs(lo, hi, particles, cell, pairs, laws, dt, omega, ft, acc, tacc):
         kmc[c] = kn / m_eff
         if acc is not None:
             if ft is not None:
-                scatter_pair(acc, tacc, omega, i, j, F0, F1, F2, -ri_c * tx, -ri_c * ty, -ri_c * tz,
-                             -rj_c * tx, -rj_c * ty, -rj_c * tz)
+                scatter_pair(
+                    acc,
+                    tacc,
+                    omega,
+                    i,
+                    j,
+                    F0,
+                    F1,
+                    F2,
+                    -ri_c * tx,
+                    -ri_c * ty,
+                    -ri_c * tz,
+                    -rj_c * tx,
+                    -rj_c * ty,
+                    -rj_c * tz,
+                )
             else:
                 scatter_pair(acc, tacc, omega, i, j, F0, F1, F2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
@@ -302,7 +413,14 @@ def sinter_pairs(lo, hi, particles, cell, pairs, laws, sprm, dt, omega, ft, acc,
     hist = pairs.hist
     model = laws.model
     prm = laws.prm
-    E_star, G_star, E, beta, xi, mu = prm[P_E_STAR], prm[P_G_STAR], prm[P_E], prm[P_BETA], prm[P_XI], prm[P_MU]
+    E_star, G_star, E, beta, xi, mu = (
+        prm[P_E_STAR],
+        prm[P_G_STAR],
+        prm[P_E],
+        prm[P_BETA],
+        prm[P_XI],
+        prm[P_MU],
+    )
     affine = has_affine_rate(L)
     active = sprm[SN.S_ACTIVE] != 0.0
     switch_now = sprm[SN.S_SWITCH_NOW] != 0.0
@@ -439,10 +557,21 @@ def sinter_pairs(lo, hi, particles, cell, pairs, laws, sprm, dt, omega, ft, acc,
         if ft is not None:
             if delta_t > 0.0:
                 kt = mindlin_tangential_stiffness(delta_t, r_eff, G_star)
-                t0, t1, t2, slid = mindlin_tangential_update(hist[c, H_FT], hist[c, H_FT + 1], hist[c, H_FT + 2],
-                                                             n0, n1, n2,
-                                                             v0 - vn * n0, v1 - vn * n1, v2 - vn * n2,
-                                                             kt, dt, mu, abs(N))
+                t0, t1, t2, slid = mindlin_tangential_update(
+                    hist[c, H_FT],
+                    hist[c, H_FT + 1],
+                    hist[c, H_FT + 2],
+                    n0,
+                    n1,
+                    n2,
+                    v0 - vn * n0,
+                    v1 - vn * n1,
+                    v2 - vn * n2,
+                    kt,
+                    dt,
+                    mu,
+                    abs(N),
+                )
             else:
                 t0, t1, t2 = 0.0, 0.0, 0.0
             hist[c, H_FT] = t0
@@ -471,8 +600,22 @@ def sinter_pairs(lo, hi, particles, cell, pairs, laws, sprm, dt, omega, ft, acc,
         kmc[c] = kn / m_eff
         if acc is not None:
             if ft is not None:
-                scatter_pair(acc, tacc, omega, i, j, F0, F1, F2, -ri_c * tx, -ri_c * ty, -ri_c * tz,
-                             -rj_c * tx, -rj_c * ty, -rj_c * tz)
+                scatter_pair(
+                    acc,
+                    tacc,
+                    omega,
+                    i,
+                    j,
+                    F0,
+                    F1,
+                    F2,
+                    -ri_c * tx,
+                    -ri_c * ty,
+                    -ri_c * tz,
+                    -rj_c * tx,
+                    -rj_c * ty,
+                    -rj_c * tz,
+                )
             else:
                 scatter_pair(acc, tacc, omega, i, j, F0, F1, F2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
@@ -604,7 +747,8 @@ def cell_servo_update(cservo, Sc, H, L, dt):
     """Stress control of a periodic cell, per component (SPEC 5: strain-rate, stress or mixed).
 
     For every stress-controlled component ``(a, b)`` (``cservo[CS_MASK + 3a + b] = 1``; off-diagonal
-    components symmetric), the measured Cauchy stress ``sigma = S / V`` is low-pass filtered with the
+    components symmetric), the measured Cauchy stress ``sigma = S / V`` is low-pass filtered with
+    the
     fraction ``alpha`` per step, the normalised error ``e = (sigma_target - sigma_f) / band`` is
     integrated in time, and the velocity gradient is set to
     ``L_ab = rate_max clip(e + int(e) dt / tau_I, -1, 1)`` (a PI controller: raising the stress
@@ -613,8 +757,11 @@ def cell_servo_update(cservo, Sc, H, L, dt):
     components keep the ``L`` the caller set. Every step the (symmetrised) stress is also stored in
     ``CS_RAW`` and added to ``CS_SUM`` (``CS_NSUM`` counts the steps), for time averages; with
     an all-zero mask the servo only measures."""
-    V = abs(H[0, 0] * (H[1, 1] * H[2, 2] - H[1, 2] * H[2, 1]) - H[0, 1] * (H[1, 0] * H[2, 2] - H[1, 2] * H[2, 0])
-            + H[0, 2] * (H[1, 0] * H[2, 1] - H[1, 1] * H[2, 0]))
+    V = abs(
+        H[0, 0] * (H[1, 1] * H[2, 2] - H[1, 2] * H[2, 1])
+        - H[0, 1] * (H[1, 0] * H[2, 2] - H[1, 2] * H[2, 0])
+        + H[0, 2] * (H[1, 0] * H[2, 1] - H[1, 1] * H[2, 0])
+    )
     band = cservo[CS_BAND]
     rate = cservo[CS_RATE]
     alpha = cservo[CS_ALPHA]
@@ -650,9 +797,12 @@ def cell_servo_update(cservo, Sc, H, L, dt):
 
 @njit(cache=True)
 def wall_gap(px, py, pz, r, kind, wpt, wnrm, wrad, w):
-    """Overlap ``delta`` of a sphere (centre ``p``, radius ``r``) with wall ``w`` and the unit normal
-    ``n`` from the centre towards the wall (the direction of the force on the wall): planes (``wnrm`` = unit normal into the domain) and the inside of cylinders (axis through ``wpt``
-    along ``wnrm``, radius ``wrad``). A centre on a cylinder's axis gives ``delta = -1`` (no contact)."""
+    """Overlap ``delta`` of a sphere (centre ``p``, radius ``r``) with wall ``w`` and the unit
+    normal
+    ``n`` from the centre towards the wall (the direction of the force on the wall): planes
+    (``wnrm`` = unit normal into the domain) and the inside of cylinders (axis through ``wpt``
+    along ``wnrm``, radius ``wrad``). A centre on a cylinder's axis gives ``delta = -1`` (no
+    contact)."""
     dx = px - wpt[w, 0]
     dy = py - wpt[w, 1]
     dz = pz - wpt[w, 2]
@@ -715,7 +865,9 @@ def wall_forces(particles, walls, laws, dt, measure, scratch, omega, wall_ft):
     for p in range(pos.shape[0]):
         r = radius[p]
         for w in range(nw):
-            delta, n0, n1, n2 = wall_gap(pos[p, 0], pos[p, 1], pos[p, 2], r, wkind[w], wpt, wnrm, wrad, w)
+            delta, n0, n1, n2 = wall_gap(
+                pos[p, 0], pos[p, 1], pos[p, 2], r, wkind[w], wpt, wnrm, wrad, w
+            )
             if delta <= 0.0:
                 if wall_ft is not None:
                     wall_ft[p, w, 0] = 0.0
@@ -739,9 +891,21 @@ def wall_forces(particles, walls, laws, dt, measure, scratch, omega, wall_ft):
             F0, F1, F2 = N * n0, N * n1, N * n2
             if wall_ft is not None:
                 kt = mindlin_tangential_stiffness(delta, r, G_star_w)
-                t0, t1, t2, slid = mindlin_tangential_update(wall_ft[p, w, 0], wall_ft[p, w, 1], wall_ft[p, w, 2],
-                                                             n0, n1, n2, v0 - vn * n0, v1 - vn * n1, v2 - vn * n2,
-                                                             kt, dt, mu, N)
+                t0, t1, t2, slid = mindlin_tangential_update(
+                    wall_ft[p, w, 0],
+                    wall_ft[p, w, 1],
+                    wall_ft[p, w, 2],
+                    n0,
+                    n1,
+                    n2,
+                    v0 - vn * n0,
+                    v1 - vn * n1,
+                    v2 - vn * n2,
+                    kt,
+                    dt,
+                    mu,
+                    N,
+                )
                 wall_ft[p, w, 0] = t0
                 wall_ft[p, w, 1] = t1
                 wall_ft[p, w, 2] = t2
@@ -782,7 +946,9 @@ def wall_forces(particles, walls, laws, dt, measure, scratch, omega, wall_ft):
 
 
 @njit(cache=True, error_model="numpy")
-def integrate_particles(lo, hi, dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega, acc, tacc):
+def integrate_particles(
+    lo, hi, dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega, acc, tacc
+):
     """Per particle ``lo .. hi - 1``: sum the pair forces in a fixed order (deterministic for any
     split of the particles) onto ``fbase`` (external + wall forces), then the leap-frog (central
     difference) update of velocity, spin and position.
@@ -830,8 +996,28 @@ def integrate_particles(lo, hi, dt, particles, pairs, L, Fm, fbase, ke_p, u_p, v
     pos_ref = pairs.pos_ref
     for p in range(lo, hi):
         if acc is not None:
-            integrate_particle(p, dt, pos, vel, mass, inertia, acc[p, 0], acc[p, 1], acc[p, 2], torque,
-                               tacc[p, 0], tacc[p, 1], tacc[p, 2], L, Fm, pos_ref, ke_p, u_p, vdamp, omega)
+            integrate_particle(
+                p,
+                dt,
+                pos,
+                vel,
+                mass,
+                inertia,
+                acc[p, 0],
+                acc[p, 1],
+                acc[p, 2],
+                torque,
+                tacc[p, 0],
+                tacc[p, 1],
+                tacc[p, 2],
+                L,
+                Fm,
+                pos_ref,
+                ke_p,
+                u_p,
+                vdamp,
+                omega,
+            )
             continue
         f0 = fbase[p, 0]
         f1 = fbase[p, 1]
@@ -861,8 +1047,28 @@ def integrate_particles(lo, hi, dt, particles, pairs, L, Fm, fbase, ke_p, u_p, v
         force[p, 0] = f0
         force[p, 1] = f1
         force[p, 2] = f2
-        integrate_particle(p, dt, pos, vel, mass, inertia, f0, f1, f2, torque, t0, t1, t2, L, Fm, pos_ref, ke_p, u_p,
-                           vdamp, omega)
+        integrate_particle(
+            p,
+            dt,
+            pos,
+            vel,
+            mass,
+            inertia,
+            f0,
+            f1,
+            f2,
+            torque,
+            t0,
+            t1,
+            t2,
+            L,
+            Fm,
+            pos_ref,
+            ke_p,
+            u_p,
+            vdamp,
+            omega,
+        )
 
 
 @njit(cache=True, error_model="numpy")
@@ -891,8 +1097,28 @@ def kick(x, p, f0, f1, f2, c, vdamp, m):
 
 
 @njit(cache=True, error_model="numpy")
-def integrate_particle(p, dt, pos, vel, mass, inertia, f0, f1, f2, torque, t0, t1, t2, L, Fm, pos_ref, ke_p, u_p,
-                       vdamp, omega):
+def integrate_particle(
+    p,
+    dt,
+    pos,
+    vel,
+    mass,
+    inertia,
+    f0,
+    f1,
+    f2,
+    torque,
+    t0,
+    t1,
+    t2,
+    L,
+    Fm,
+    pos_ref,
+    ke_p,
+    u_p,
+    vdamp,
+    omega,
+):
     """The leap-frog update of particle ``p`` under the total force ``f`` and the pair torque ``t``
     (the wall torques in ``torque[p]`` are added here; ``torque[p]`` gets the total)."""
     m = mass[p]
@@ -938,33 +1164,91 @@ BLOCK = 64
 
 @njit(cache=True, parallel=True)
 def pair_pass(particles, cell, pairs, laws, dt, omega, ft):
-    """:func:`kv_pairs` of every listed pair, in blocks of :data:`BLOCK` pairs on numba's threads."""
+    """:func:`kv_pairs` of every listed pair, in blocks of :data:`BLOCK` pairs on numba's
+    threads."""
     n = pairs.pi.shape[0]
     for b in prange((n + BLOCK - 1) // BLOCK):
-        kv_pairs(b * BLOCK, min(n, (b + 1) * BLOCK), particles, cell, pairs, laws, dt, omega, ft, None, None)
+        kv_pairs(
+            b * BLOCK,
+            min(n, (b + 1) * BLOCK),
+            particles,
+            cell,
+            pairs,
+            laws,
+            dt,
+            omega,
+            ft,
+            None,
+            None,
+        )
 
 
 @njit(cache=True, parallel=True)
 def pair_pass_sinter(particles, cell, pairs, laws, sprm, dt, omega, ft):
-    """:func:`sinter_pairs` of every listed pair, in blocks of :data:`BLOCK` pairs on numba's threads."""
+    """:func:`sinter_pairs` of every listed pair, in blocks of :data:`BLOCK` pairs on numba's
+    threads."""
     n = pairs.pi.shape[0]
     for b in prange((n + BLOCK - 1) // BLOCK):
-        sinter_pairs(b * BLOCK, min(n, (b + 1) * BLOCK), particles, cell, pairs, laws, sprm, dt, omega, ft, None,
-                     None)
+        sinter_pairs(
+            b * BLOCK,
+            min(n, (b + 1) * BLOCK),
+            particles,
+            cell,
+            pairs,
+            laws,
+            sprm,
+            dt,
+            omega,
+            ft,
+            None,
+            None,
+        )
 
 
 @njit(cache=True, parallel=True)
 def gather_integrate(dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega):
-    """:func:`integrate_particles` of every particle, in blocks of :data:`BLOCK` on numba's threads."""
+    """:func:`integrate_particles` of every particle, in blocks of :data:`BLOCK` on numba's
+    threads."""
     n = particles.pos.shape[0]
     for b in prange((n + BLOCK - 1) // BLOCK):
-        integrate_particles(b * BLOCK, min(n, (b + 1) * BLOCK), dt, particles, pairs, L, Fm, fbase, ke_p, u_p,
-                            vdamp, omega, None, None)
+        integrate_particles(
+            b * BLOCK,
+            min(n, (b + 1) * BLOCK),
+            dt,
+            particles,
+            pairs,
+            L,
+            Fm,
+            fbase,
+            ke_p,
+            u_p,
+            vdamp,
+            omega,
+            None,
+            None,
+        )
 
 
 @njit(cache=True)
-def advance(nsteps, t, dt, skin, ke_limit, vdamp, particles, cell, pairs, walls, laws, scratch,
-            omega, ft, wall_ft, sprm, parallel):
+def advance(
+    nsteps,
+    t,
+    dt,
+    skin,
+    ke_limit,
+    vdamp,
+    particles,
+    cell,
+    pairs,
+    walls,
+    laws,
+    scratch,
+    omega,
+    ft,
+    wall_ft,
+    sprm,
+    parallel,
+):
     """Run up to ``nsteps`` leap-frog steps.
 
     Stops early when the Verlet list must be rebuilt (non-affine displacement plus affine pair
@@ -1073,10 +1357,16 @@ def advance(nsteps, t, dt, skin, ke_limit, vdamp, particles, cell, pairs, walls,
         stretch = 0.0
         for a in range(3):
             for b in range(3):
-                Hn[a, b] = H[a, b] + dt * (L[a, 0] * H[0, b] + L[a, 1] * H[1, b] + L[a, 2] * H[2, b])
+                Hn[a, b] = H[a, b] + dt * (
+                    L[a, 0] * H[0, b] + L[a, 1] * H[1, b] + L[a, 2] * H[2, b]
+                )
         for a in range(3):
             for b in range(3):
-                Fm[a, b] = Hn[a, 0] * Href_inv[0, b] + Hn[a, 1] * Href_inv[1, b] + Hn[a, 2] * Href_inv[2, b]
+                Fm[a, b] = (
+                    Hn[a, 0] * Href_inv[0, b]
+                    + Hn[a, 1] * Href_inv[1, b]
+                    + Hn[a, 2] * Href_inv[2, b]
+                )
                 e = Fm[a, b] - (1.0 if a == b else 0.0)
                 stretch += e * e
         stretch = math.sqrt(stretch) * pair_range
@@ -1107,10 +1397,14 @@ def advance(nsteps, t, dt, skin, ke_limit, vdamp, particles, cell, pairs, walls,
             active = T >= sprm[SN.S_T_SWITCH]
             sprm[SN.S_ACTIVE] = 1.0 if active else 0.0
             sprm[SN.S_SWITCH_NOW] = 1.0 if (active and sprm[SN.S_SWITCHED] == 0.0) else 0.0
-            sprm[SN.S_DEFF] = effective_diffusivity(T, sprm[SN.S_D0_GB], sprm[SN.S_DH_R], sprm[SN.S_TIME_SCALING])
+            sprm[SN.S_DEFF] = effective_diffusivity(
+                T, sprm[SN.S_D0_GB], sprm[SN.S_DH_R], sprm[SN.S_TIME_SCALING]
+            )
             sprm[SN.S_RDOT] = thermal[TH_ALPHA] * thermal[TH_RATE] / scale  # r'/r
             if parallel is None:
-                sinter_pairs(0, n_pairs, particles, cell, pairs, laws, sprm, dt, omega, ft, force, tacc)
+                sinter_pairs(
+                    0, n_pairs, particles, cell, pairs, laws, sprm, dt, omega, ft, force, tacc
+                )
             else:
                 pair_pass_sinter(particles, cell, pairs, laws, sprm, dt, omega, ft)
             if active:
@@ -1123,8 +1417,14 @@ def advance(nsteps, t, dt, skin, ke_limit, vdamp, particles, cell, pairs, walls,
             measure_pairs(particles, cell, pairs, laws, scratch, ft)
         # pressure-controlled wall
         if sw >= 0:
-            p_meas = -(wforce[sw, 0] * wnrm[sw, 0] + wforce[sw, 1] * wnrm[sw, 1]
-                       + wforce[sw, 2] * wnrm[sw, 2]) / servo[SV_AREA]
+            p_meas = (
+                -(
+                    wforce[sw, 0] * wnrm[sw, 0]
+                    + wforce[sw, 1] * wnrm[sw, 1]
+                    + wforce[sw, 2] * wnrm[sw, 2]
+                )
+                / servo[SV_AREA]
+            )
             t0, t1 = servo[SV_T_START], servo[SV_T_END]
             p0, p1 = servo[SV_P_START], servo[SV_P_END]
             if t >= t1 or t1 <= t0:
@@ -1140,11 +1440,15 @@ def advance(nsteps, t, dt, skin, ke_limit, vdamp, particles, cell, pairs, walls,
                 u = -1.0
             alpha = servo[SV_ALPHA]
             for a in range(3):
-                wvel[sw, a] = (1.0 - alpha) * wvel[sw, a] + alpha * servo[SV_V_MAX] * u * wnrm[sw, a]
+                wvel[sw, a] = (1.0 - alpha) * wvel[sw, a] + alpha * servo[SV_V_MAX] * u * wnrm[
+                    sw, a
+                ]
             diag[D_SERVO_P] = p_meas
             diag[D_SERVO_T] = p_tgt
         if parallel is None:
-            integrate_particles(0, n, dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega, force, tacc)
+            integrate_particles(
+                0, n, dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega, force, tacc
+            )
         else:
             gather_integrate(dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega)
         ke = 0.0
@@ -1188,7 +1492,8 @@ def _km(kmc, diag):
 
 @njit(cache=True)
 def _spectral_matvec(x, y, inv_sqm, pi, pj, nrm, w, wblk):
-    """``y = M^-1/2 A M^-1/2 x`` for ``A = sum_c w_c (e_i - e_j)(e_i - e_j)^T (x) n_c n_c^T`` plus the
+    """``y = M^-1/2 A M^-1/2 x`` for ``A = sum_c w_c (e_i - e_j)(e_i - e_j)^T (x) n_c n_c^T`` plus
+    the
     per-particle wall blocks ``wblk`` (3x3, symmetric): the normal stiffness (or damping) matrix."""
     n = inv_sqm.shape[0]
     for p in range(n):
@@ -1250,7 +1555,8 @@ def spectral_radii(particles, cell, pairs, walls, laws, xk, xc, iters):
     single-contact ``c/m_eff``, so the single-contact critical step alone does not keep it stable.
 
     A Maxwell contact enters with its full elastic stiffness and damping; over a step its exact
-    update relaxes both by ``(1 - e^-x) / x`` (``x = dt k_n / eta``), so the estimate is conservative
+    update relaxes both by ``(1 - e^-x) / x`` (``x = dt k_n / eta``), so the estimate is
+    conservative
     for contacts in the viscous regime (``x >> 1``) and sharp in the elastic one.
 
     Parameters
@@ -1319,7 +1625,9 @@ def spectral_radii(particles, cell, pairs, walls, laws, xk, xc, iters):
     for p in range(n):
         r = radius[p]
         for w in range(wkind.shape[0]):
-            delta, n0, n1, n2 = wall_gap(pos[p, 0], pos[p, 1], pos[p, 2], r, wkind[w], wpt, wnrm, wrad, w)
+            delta, n0, n1, n2 = wall_gap(
+                pos[p, 0], pos[p, 1], pos[p, 2], r, wkind[w], wpt, wnrm, wrad, w
+            )
             if delta <= 0.0:
                 continue
             Ne, kn, Ue = normal_elastic(model, delta, r, E_star_w, E, beta)

@@ -1,4 +1,5 @@
-"""Mass conservation of overlapping spheres by radius growth (issue 13; after Olmos, Martin and Bouvard).
+"""Mass conservation of overlapping spheres by radius growth (issue 13; after Olmos, Martin and
+Bouvard).
 
 Spheres that sinter approach and overlap; the lens volume of an overlap is counted by both
 spheres, so without a correction the solid volume the packing occupies (the union of the
@@ -33,6 +34,7 @@ rest, ``d_delta_v = d_delta - dN_M / k_n``. So the growth pushes the particles a
 overlap, and the approach slows as the pores close: the union and ``sum(m) / (rho V)`` stay
 together and below 1.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -42,8 +44,15 @@ from . import sintering as SN
 from .layout import TH_ALPHA, TH_T0
 from .simulation import SimulationError
 
-__all__ = ["own_caps", "grow_radii", "needs_rebuild", "MAX_GROWTH", "MAX_STEP_GROWTH", "MODES",
-           "MassConservationError"]
+__all__ = [
+    "own_caps",
+    "grow_radii",
+    "needs_rebuild",
+    "MAX_GROWTH",
+    "MAX_STEP_GROWTH",
+    "MODES",
+    "MassConservationError",
+]
 
 MAX_GROWTH = 0.5  # relative radius growth beyond which the growth is taken to have no solution
 MAX_STEP_GROWTH = 1e-3  # largest relative radius growth per call (per chunk of steps)
@@ -66,20 +75,24 @@ def own_caps(sim) -> np.ndarray:
         ri, rj = r[sim.pi], r[sim.pj]
         k = (ri + rj - d > 0) & (d > np.abs(ri - rj))
         d, ri, rj = d[k], ri[k], rj[k]
-        xi = (d * d + ri * ri - rj * rj) / (2 * d)  # centre i to the plane of the intersection circle
+        xi = (d * d + ri * ri - rj * rj) / (
+            2 * d
+        )  # centre i to the plane of the intersection circle
         hi, hj = ri - xi, rj - (d - xi)
-        np.add.at(caps, sim.pi[k], np.pi * hi ** 2 * (3 * ri - hi) / 3)
-        np.add.at(caps, sim.pj[k], np.pi * hj ** 2 * (3 * rj - hj) / 3)
+        np.add.at(caps, sim.pi[k], np.pi * hi**2 * (3 * ri - hi) / 3)
+        np.add.at(caps, sim.pj[k], np.pi * hj**2 * (3 * rj - hj) / 3)
     for w in range(len(sim.walls.kind)):
         h = np.clip(sim.wall_overlaps(w) * r, 0.0, 2 * r)
-        caps += np.pi * h ** 2 * (3 * r - h) / 3
+        caps += np.pi * h**2 * (3 * r - h) / 3
     return caps
 
 
 MODES = ("global", "particle")
 
 
-def grow_radii(sim, radius_solid0: np.ndarray, chunk_time: float, mode: str = "global", spacing=None) -> float:
+def grow_radii(
+    sim, radius_solid0: np.ndarray, chunk_time: float, mode: str = "global", spacing=None
+) -> float:
     """One fixed-point step of the growth (module docstring): sets ``sim.radius0`` / ``sim.radius``
     and loads the contacts with the growth over ``chunk_time`` (simulated seconds of the chunk just
     run). ``radius_solid0``: the particles' own radii at T_0 (the packing's). ``mode``:
@@ -94,24 +107,37 @@ def grow_radii(sim, radius_solid0: np.ndarray, chunk_time: float, mode: str = "g
     r_own = radius_solid0 * th
     if mode == "particle":
         caps = own_caps(sim)
-        r_new = np.cbrt(r_own ** 3 + 3.0 * caps / (4.0 * np.pi))
+        r_new = np.cbrt(r_own**3 + 3.0 * caps / (4.0 * np.pi))
     else:
         from .measures import _die_geometry, union_solid_fraction
+
         _, _, R, z0, z1 = _die_geometry(sim)
         v_union = union_solid_fraction(sim, spacing=spacing) * np.pi * R * R * (z1 - z0)
-        v_own = 4.0 / 3.0 * np.pi * float(np.sum(r_own ** 3))
+        v_own = 4.0 / 3.0 * np.pi * float(np.sum(r_own**3))
         r_new = sim.radius * np.cbrt(max(v_own / v_union, 1.0))
-    r_new = np.clip(r_new, sim.radius, sim.radius * (1.0 + MAX_STEP_GROWTH))  # never shrinks, grows gradually
+    r_new = np.clip(
+        r_new, sim.radius, sim.radius * (1.0 + MAX_STEP_GROWTH)
+    )  # never shrinks, grows gradually
     g = r_new / r_own - 1.0
     if g.max() > MAX_GROWTH:
         i = int(np.argmax(g))
-        where = (f"particle {i} would grow by {g[i]:.1%} (> {MAX_GROWTH:.0%}) to return the overlap volume, its "
-                 "neighbours enclose it" if mode == "particle" else
-                 f"the radii would grow by {g[i]:.1%} (> {MAX_GROWTH:.0%}) and the union of the spheres still not hold "
-                 "the particles' volume")
+        where = (
+            f"particle {i} would grow by {g[i]:.1%} (> {MAX_GROWTH:.0%}) to return the overlap "
+            "volume, its "
+            "neighbours enclose it"
+            if mode == "particle"
+            else f"the radii would grow by {g[i]:.1%} (> {MAX_GROWTH:.0%}) and the union of the "
+            "spheres still not hold "
+            "the particles' volume"
+        )
         raise MassConservationError(
-            f"mass conservation by radius growth has no solution here: {where} (the pores are closed around "
-            "overlapping spheres): the sphere model's limit; run without mass_conservation", sim.step, sim.t, None)
+            f"mass conservation by radius growth has no solution here: {where} (the pores are "
+            "closed around "
+            "overlapping spheres): the sphere model's limit; run without mass_conservation",
+            sim.step,
+            sim.t,
+            None,
+        )
     dr = r_new - sim.radius
     if len(sim.pi) and sim.sprm is not None and chunk_time > 0:
         h = sim.hist
@@ -125,8 +151,16 @@ def grow_radii(sim, radius_solid0: np.ndarray, chunk_time: float, mode: str = "g
             d = np.linalg.norm(sim.branch_vectors()[c], axis=1)
             delta = ri + rj - d
             m = sim.material
-            kn = _maxwell_stiffnesses(sim.model, a, delta - h[c, SN.H_DV], delta, r_eff, m.E_star,
-                                      m.youngs_modulus, m.stiffness_scaling)
+            kn = _maxwell_stiffnesses(
+                sim.model,
+                a,
+                delta - h[c, SN.H_DV],
+                delta,
+                r_eff,
+                m.E_star,
+                m.youngs_modulus,
+                m.stiffness_scaling,
+            )
             eta = _viscosities(a, float(sim.sprm[SN.S_DEFF]))
             rate = dd[c] / chunk_time
             with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
@@ -134,7 +168,9 @@ def grow_radii(sim, radius_solid0: np.ndarray, chunk_time: float, mode: str = "g
                 dN = np.where(eta > 0, eta * rate * -np.expm1(-np.minimum(x, 700.0)), 0.0)
             h[c, SN.H_NM] += dN
             h[c, SN.H_DV] += dd[c] - dN / kn
-    sim.radius0 = r_new / th  # a new array: the packing's radii (often the same array) stay as they are
+    sim.radius0 = (
+        r_new / th
+    )  # a new array: the packing's radii (often the same array) stay as they are
     sim.radius[:] = r_new
     return float(np.max(sim.radius0 / radius_solid0) - 1.0)
 
@@ -160,5 +196,8 @@ def _maxwell_stiffnesses(model, a, delta_e, delta, r_eff, E_star, E, beta):
 def needs_rebuild(sim, radius_at_rebuild: np.ndarray) -> bool:
     """Whether the radii grew so much since the neighbour list was built (``radius_at_rebuild``)
     that a pair within reach could be missing: more than a quarter of the Verlet skin."""
-    return bool(np.max(sim.radius - radius_at_rebuild) > 0.25 * sim.skin) if len(radius_at_rebuild) else False
-
+    return (
+        bool(np.max(sim.radius - radius_at_rebuild) > 0.25 * sim.skin)
+        if len(radius_at_rebuild)
+        else False
+    )

@@ -1,4 +1,5 @@
 """Material presets and derived quantities (SPEC 2; Table 1 of Nosewicz et al. 2017)."""
+
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields, replace
@@ -8,7 +9,8 @@ import numpy as np
 R_GAS = 8.314462618  # J/(mol K)
 K_BOLTZMANN = 1.380649e-23  # J/K
 T_ROOM = 293.15  # K, room temperature: the reference temperature T_0 of SPEC 3.2
-T_SINTER = 1673.15  # K, the paper's sintering temperature (1400 degC): the default of every sintering stage
+# K, the paper's sintering temperature (1400 degC): the default of every sintering stage
+T_SINTER = 1673.15
 
 
 @dataclass(frozen=True)
@@ -32,8 +34,16 @@ class Material:
     melting_point: float = 1911.0  # T_m [K]
 
     def __post_init__(self):
-        positive = ("density", "youngs_modulus", "atomic_volume", "D0_gb", "dH_gb", "gb_width",
-                    "surface_energy", "melting_point")
+        positive = (
+            "density",
+            "youngs_modulus",
+            "atomic_volume",
+            "D0_gb",
+            "dH_gb",
+            "gb_width",
+            "surface_energy",
+            "melting_point",
+        )
         for k in positive:
             v = getattr(self, k)
             if not np.isfinite(v) or v <= 0:
@@ -46,9 +56,13 @@ class Material:
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"material.{k} must be >= 0, got {v!r}")
         if not np.isfinite(self.stiffness_scaling) or self.stiffness_scaling <= 0:
-            raise ValueError(f"material.stiffness_scaling must be > 0, got {self.stiffness_scaling!r}")
+            raise ValueError(
+                f"material.stiffness_scaling must be > 0, got {self.stiffness_scaling!r}"
+            )
         if not (0.0 < self.dihedral_angle_deg < 180.0):
-            raise ValueError(f"material.dihedral_angle_deg must lie in (0, 180), got {self.dihedral_angle_deg!r}")
+            raise ValueError(
+                f"material.dihedral_angle_deg must lie in (0, 180), got {self.dihedral_angle_deg!r}"
+            )
 
     # -- derived ------------------------------------------------------------------------------
     @property
@@ -96,7 +110,10 @@ class Material:
 
     def theoretical_density(self, T=T_ROOM):
         """rho_theo(T) = rho_theo / (1 + alpha (T - T_0))^3 (SPEC 7)."""
-        return self.density / (1.0 + self.thermal_expansion * (np.asarray(T, dtype=float) - T_ROOM)) ** 3
+        return (
+            self.density
+            / (1.0 + self.thermal_expansion * (np.asarray(T, dtype=float) - T_ROOM)) ** 3
+        )
 
     def with_overrides(self, **kw) -> "Material":
         names = {f.name for f in fields(self)}

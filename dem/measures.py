@@ -40,11 +40,13 @@ per-particle mass scaling; and the 1751 loose packing):
 The errors of the individual spheres (relative volume error, rms over grid offsets, about
 ``0.1 (h / r)^2``: 6e-3 at ``r / h = 4``, 2e-3 at 8) are of either sign and average out, so the
 error of the fraction is about ``0.1 f (h / r)^2 / sqrt(N)``: a few 1e-5 for these dies, but a few
-1e-3 for a handful of spheres at ``r / h = 4`` (give a finer ``spacing`` there). From record to record
+1e-3 for a handful of spheres at ``r / h = 4`` (give a finer ``spacing`` there). From record to
+record
 of one run it varies more than the table suggests: the 40 records of the 300-particle die of
 ``tests/test_dem_hot_pressing.py`` lay within -1.1e-4 .. +1.1e-4 of the pairwise bound while that
 bound is tight (loading and heating, no triple overlaps).
 """
+
 from __future__ import annotations
 
 import math
@@ -52,8 +54,15 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["union_solid_fraction", "core_union_solid_fraction", "union_sums", "default_spacing",
-           "DEFAULT_SPACING_FRACTION", "CORE_MARGIN_DIAMETERS", "MAX_GRID_POINTS"]
+__all__ = [
+    "union_solid_fraction",
+    "core_union_solid_fraction",
+    "union_sums",
+    "default_spacing",
+    "DEFAULT_SPACING_FRACTION",
+    "CORE_MARGIN_DIAMETERS",
+    "MAX_GRID_POINTS",
+]
 
 #: the default grid spacing as a fraction of the smallest particle diameter
 DEFAULT_SPACING_FRACTION = 1.0 / 8.0
@@ -71,7 +80,8 @@ def _quadrant_area(x, y, R):
     s = math.sqrt(max(R * R - y * y, 0.0))  # where the circle crosses Y = y
     if x <= s:
         return x * y
-    # y s plus the area under the circle from s to x: F(t) = (t sqrt(R^2 - t^2) + R^2 asin(t / R)) / 2
+    # y s plus the area under the circle from s to x: F(t) = (t sqrt(R^2 - t^2) + R^2 asin(t / R)) /
+    # 2
     fx = 0.5 * (x * math.sqrt(max(R * R - x * x, 0.0)) + R * R * math.asin(min(x / R, 1.0)))
     fs = 0.5 * (s * math.sqrt(max(R * R - s * s, 0.0)) + R * R * math.asin(min(s / R, 1.0)))
     return y * s + fx - fs
@@ -88,7 +98,8 @@ def _signed_area(x, y, R):
 @njit(cache=True)
 def _cell_disk_fraction(xa, xb, ya, yb, R):
     """Fraction of the cell ``[xa, xb] x [ya, yb]`` (coordinates about the disk centre) inside the
-    disk of radius ``R``: exactly 1 or 0 for cells wholly inside or outside, else the closed form."""
+    disk of radius ``R``: exactly 1 or 0 for cells wholly inside or outside, else the closed
+    form."""
     fx = max(xa * xa, xb * xb)
     fy = max(ya * ya, yb * yb)
     if fx + fy <= R * R:
@@ -97,8 +108,12 @@ def _cell_disk_fraction(xa, xb, ya, yb, R):
     ny = 0.0 if ya <= 0.0 <= yb else min(ya * ya, yb * yb)
     if nx + ny >= R * R:
         return 0.0
-    a = (_signed_area(xb, yb, R) - _signed_area(xa, yb, R) - _signed_area(xb, ya, R)
-         + _signed_area(xa, ya, R))
+    a = (
+        _signed_area(xb, yb, R)
+        - _signed_area(xa, yb, R)
+        - _signed_area(xb, ya, R)
+        + _signed_area(xa, ya, R)
+    )
     return min(1.0, max(0.0, a / ((xb - xa) * (yb - ya))))
 
 
@@ -139,9 +154,11 @@ def union_sums(pos, radius, cx, cy, R, z0, z1, nx, ny, nz):
                 k_lo = max(0, int(math.ceil((pz - c - z0) / hz - 0.5)))
                 k_hi = min(nz - 1, int(math.floor((pz + c - z0) / hz - 0.5)))
                 if k_hi >= k_lo:
-                    mask[i, j, k_lo:k_hi + 1] = 1  # a memset: twice as fast as the element loop
+                    mask[i, j, k_lo : k_hi + 1] = 1  # a memset: twice as fast as the element loop
     covered = 0.0
-    total = 0.0  # summed like covered, term by term, so that covered <= total holds in floating point
+    total = (
+        0.0  # summed like covered, term by term, so that covered <= total holds in floating point
+    )
     for i in range(nx):
         xa = -R + i * hx
         for j in range(ny):
@@ -164,16 +181,25 @@ def _die_geometry(sim):
     try:
         ib, it, ic = W.index("bottom"), W.index("top"), W.index("die")
     except (ValueError, AttributeError):
-        raise ValueError("union_solid_fraction: the simulation has no die walls 'bottom', 'top', 'die' "
-                         f"(walls: {getattr(W, 'names', None)!r})") from None
+        raise ValueError(
+            "union_solid_fraction: the simulation has no die walls 'bottom', 'top', 'die' "
+            f"(walls: {getattr(W, 'names', None)!r})"
+        ) from None
     ez = np.array([0.0, 0.0, 1.0])
     for w, allowed in ((ib, (1.0,)), (it, (-1.0,)), (ic, (1.0, -1.0))):
         n = np.asarray(W.normal[w], dtype=float)
         if not any(np.allclose(n, s * ez, atol=1e-12) for s in allowed):
-            raise ValueError(f"union_solid_fraction: wall {W.names[w]!r} has normal {n.tolist()}; "
-                             "the measure needs punches normal to z and a die axis along z")
-    return (float(W.point[ic, 0]), float(W.point[ic, 1]), float(W.radius[ic]),
-            float(W.point[ib, 2]), float(W.point[it, 2]))
+            raise ValueError(
+                f"union_solid_fraction: wall {W.names[w]!r} has normal {n.tolist()}; "
+                "the measure needs punches normal to z and a die axis along z"
+            )
+    return (
+        float(W.point[ic, 0]),
+        float(W.point[ic, 1]),
+        float(W.radius[ic]),
+        float(W.point[ib, 2]),
+        float(W.point[it, 2]),
+    )
 
 
 def default_spacing(radii):
@@ -181,8 +207,9 @@ def default_spacing(radii):
     return DEFAULT_SPACING_FRACTION * 2.0 * float(np.min(radii))
 
 
-def union_solid_fraction(positions, radii=None, *, centre=None, die_radius=None, z_bottom=None, z_top=None,
-                         spacing=None):
+def union_solid_fraction(
+    positions, radii=None, *, centre=None, die_radius=None, z_bottom=None, z_top=None, spacing=None
+):
     """Volume fraction of the die cylinder covered by the union of the spheres, sampled on the
     cell centres of a grid of spacing at most ``spacing`` (see the module docstring).
 
@@ -199,26 +226,42 @@ def union_solid_fraction(positions, radii=None, *, centre=None, die_radius=None,
     if hasattr(positions, "walls") and hasattr(positions, "radius"):
         sim = positions
         if any(v is not None for v in (radii, centre, die_radius, z_bottom, z_top)):
-            raise ValueError("union_solid_fraction: with a Simulation give only spacing; the geometry is its walls'")
+            raise ValueError(
+                "union_solid_fraction: with a Simulation give only spacing; the geometry is its "
+                "walls'"
+            )
         cx, cy, R, z0, z1 = _die_geometry(sim)
         pos = np.asarray(sim.pos, dtype=np.float64)
         rad = np.asarray(sim.radius, dtype=np.float64)
     else:
-        missing = [k for k, v in (("radii", radii), ("centre", centre), ("die_radius", die_radius),
-                                  ("z_bottom", z_bottom), ("z_top", z_top)) if v is None]
+        missing = [
+            k
+            for k, v in (
+                ("radii", radii),
+                ("centre", centre),
+                ("die_radius", die_radius),
+                ("z_bottom", z_bottom),
+                ("z_top", z_top),
+            )
+            if v is None
+        ]
         if missing:
             raise ValueError(f"union_solid_fraction: with arrays give {', '.join(missing)} too")
         pos = np.asarray(positions, dtype=np.float64)
         rad = np.asarray(radii, dtype=np.float64)
         c = np.asarray(centre, dtype=np.float64).ravel()
         if c.shape != (2,) or not np.all(np.isfinite(c)):
-            raise ValueError(f"union_solid_fraction: centre must be two finite numbers (cx, cy), got {centre!r}")
+            raise ValueError(
+                f"union_solid_fraction: centre must be two finite numbers (cx, cy), got {centre!r}"
+            )
         cx, cy = float(c[0]), float(c[1])
         R, z0, z1 = float(die_radius), float(z_bottom), float(z_top)
     if pos.ndim != 2 or pos.shape[1] != 3:
         raise ValueError(f"union_solid_fraction: positions must have shape (N, 3), got {pos.shape}")
     if rad.shape != (pos.shape[0],):
-        raise ValueError(f"union_solid_fraction: radii must have shape ({pos.shape[0]},), got {rad.shape}")
+        raise ValueError(
+            f"union_solid_fraction: radii must have shape ({pos.shape[0]},), got {rad.shape}"
+        )
     if pos.shape[0] == 0:
         raise ValueError("union_solid_fraction: no particles")
     if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(rad))) or np.any(rad <= 0):
@@ -233,8 +276,10 @@ def union_solid_fraction(positions, radii=None, *, centre=None, die_radius=None,
     nx = ny = max(1, int(math.ceil(2.0 * R / h)))
     nz = max(1, int(math.ceil((z1 - z0) / h)))
     if nx * ny * nz > MAX_GRID_POINTS:
-        raise ValueError(f"union_solid_fraction: spacing {h!r} m needs {nx}x{ny}x{nz} = {nx * ny * nz:.3g} grid "
-                         f"points (bytes), above MAX_GRID_POINTS = {MAX_GRID_POINTS}; use a larger spacing")
+        raise ValueError(
+            f"union_solid_fraction: spacing {h!r} m needs {nx}x{ny}x{nz} = {nx * ny * nz:.3g} grid "
+            f"points (bytes), above MAX_GRID_POINTS = {MAX_GRID_POINTS}; use a larger spacing"
+        )
     covered, total = union_sums(pos, rad, cx, cy, R, z0, z1, nx, ny, nz)
     return covered / total
 
@@ -246,7 +291,8 @@ def core_union_solid_fraction(sim, margin, spacing=None):
     A die of a few hundred particles has a wall layer in which the spheres cannot fill the space
     next to the flat punches and the die wall (the porosity of a packing rises towards a wall over
     about one diameter). Within one diameter of a wall lies two thirds of a 120 um die 70 um high
-    with 300 particles of 15 um, but a negligible part of the paper's 120 mm specimen. The core excludes
+    with 300 particles of 15 um, but a negligible part of the paper's 120 mm specimen. The core
+    excludes
     that layer and is the die's measure of the bulk density; the whole die stays the measure of the
     die itself. Like the whole-die fraction it lies in [0, 1].
 
@@ -271,6 +317,12 @@ def core_union_solid_fraction(sim, margin, spacing=None):
     cx, cy, R, z0, z1 = _die_geometry(sim)
     if R <= margin or z1 - z0 <= 2.0 * margin:
         return float("nan")
-    return union_solid_fraction(np.asarray(sim.pos, dtype=np.float64), np.asarray(sim.radius, dtype=np.float64),
-                                centre=(cx, cy), die_radius=R - margin, z_bottom=z0 + margin, z_top=z1 - margin,
-                                spacing=spacing)
+    return union_solid_fraction(
+        np.asarray(sim.pos, dtype=np.float64),
+        np.asarray(sim.radius, dtype=np.float64),
+        centre=(cx, cy),
+        die_radius=R - margin,
+        z_bottom=z0 + margin,
+        z_top=z1 - margin,
+        spacing=spacing,
+    )

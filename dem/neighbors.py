@@ -7,6 +7,7 @@ centre distance is below ``r_i + r_j + skin``; they come out sorted by the key `
 that contact history (tangential force, later the sintering state) is carried across rebuilds
 by a merge on that key (:func:`transfer_history`).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -57,9 +58,13 @@ def cell_widths(H):
     """Perpendicular widths of the cell along each cell vector: ``V / |a_j x a_k|``."""
     a = H[:, 0], H[:, 1], H[:, 2]
     V = abs(np.linalg.det(H))
-    return np.array([V / np.linalg.norm(np.cross(a[1], a[2])),
-                     V / np.linalg.norm(np.cross(a[2], a[0])),
-                     V / np.linalg.norm(np.cross(a[0], a[1]))])
+    return np.array(
+        [
+            V / np.linalg.norm(np.cross(a[1], a[2])),
+            V / np.linalg.norm(np.cross(a[2], a[0])),
+            V / np.linalg.norm(np.cross(a[0], a[1])),
+        ]
+    )
 
 
 @njit(cache=True)
@@ -211,14 +216,17 @@ def build_neighbor_list(pos, radius, H, per, skin):
         if per[a] and w[a] < 2.0 * cutoff:
             raise ValueError(
                 f"periodic cell width {w[a]:.3e} m along axis {a} is below twice the interaction "
-                f"range {cutoff:.3e} m (2 r_max + skin): use more particles or a thinner skin")
+                f"range {cutoff:.3e} m (2 r_max + skin): use more particles or a thinner skin"
+            )
     ncell = np.maximum(1, np.floor(w / cutoff)).astype(np.int64)
     # keep the grid modest for very elongated or nearly empty boxes
     while np.prod(ncell) > max(8 * len(radius), 27):
         ncell = np.maximum(1, ncell // 2)
     cap = max(16, 16 * len(radius))
     while True:
-        pi, pj, count = _build_pairs(pos, radius, H, Hinv, np.asarray(per, dtype=np.bool_), ncell, skin, cap)
+        pi, pj, count = _build_pairs(
+            pos, radius, H, Hinv, np.asarray(per, dtype=np.bool_), ncell, skin, cap
+        )
         if count <= cap:
             pi, pj = pi[:count].copy(), pj[:count].copy()
             return pi, pj, image_shifts(pos, H, per, pi, pj)

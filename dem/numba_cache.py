@@ -27,7 +27,8 @@ process to compile a specialization (function and argument types) holds an exclu
 ``fcntl.flock`` on a ``.<digest of the types>.compiling`` file beside the function's index while it
 compiles and saves it; another process that needs the same specialization waits, then loads it
 from the cache. Processes that compile different specializations work in parallel (a sweep gives
-its second worker a different part to compile first: ``homogenization.rve.compile_sintering_kernels``).
+its second worker a different part to compile first:
+``homogenization.rve.compile_sintering_kernels``).
 A lock is requested only on a miss in the process's own overloads, inside numba's in-process
 compiler lock, and while it is held only callees are compiled (a call graph has no cycles), so
 that no two processes can wait on each other.
@@ -36,6 +37,7 @@ The stamp is added everywhere; the locks need ``fcntl``: where it does not exist
 lock file cannot be created (a read-only cache folder, where numba does not write either), numba's
 own behaviour is kept.
 """
+
 from __future__ import annotations
 
 import functools
@@ -91,7 +93,9 @@ def _compile_locked(compile_):
 
     @functools.wraps(compile_)
     def wrapper(self, sig):
-        index = getattr(getattr(getattr(self, "_cache", None), "_cache_file", None), "_index_path", None)
+        index = getattr(
+            getattr(getattr(self, "_cache", None), "_cache_file", None), "_index_path", None
+        )
         if index is None:  # not a cached function
             return compile_(self, sig)
         with global_compiler_lock:
@@ -114,6 +118,7 @@ def _compile_locked(compile_):
 def installed() -> bool:
     """Whether the cache of this process is locked."""
     from numba.core.caching import IndexDataCacheFile
+
     return bool(getattr(IndexDataCacheFile.save, _MARK, False))
 
 
@@ -121,6 +126,7 @@ def install() -> bool:
     """Lock numba's cache index and its compilations and stamp it with :func:`package_digest` for
     this process (idempotent). Returns whether it is locked."""
     from numba.core.caching import IndexDataCacheFile
+
     if not getattr(IndexDataCacheFile.__init__, _MARK, False):
         IndexDataCacheFile.__init__ = _stamped(IndexDataCacheFile.__init__, package_digest())
     if fcntl is None:
@@ -129,6 +135,7 @@ def install() -> bool:
         IndexDataCacheFile.save = _locked(IndexDataCacheFile.save, fcntl.LOCK_EX)
         IndexDataCacheFile.load = _locked(IndexDataCacheFile.load, fcntl.LOCK_SH)
     from numba.core.dispatcher import Dispatcher
+
     if not getattr(Dispatcher.compile, _MARK, False):
         Dispatcher.compile = _compile_locked(Dispatcher.compile)
     return True

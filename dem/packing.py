@@ -5,6 +5,7 @@ is a number distribution of diameters, normal with mean 15 um and standard devia
 truncated to 5-30 um. Other choices: ``monodisperse``, ``uniform`` radii in a range, or a user
 histogram of diameters (bin edges and counts; uniform within a bin).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -17,9 +18,21 @@ def _positive(name, v):
     return float(v)
 
 
-def sample_radii(n, rng, distribution="normal", *, mean_diameter=15e-6, std_diameter=4e-6,
-                 min_diameter=5e-6, max_diameter=30e-6, radius=None, r_min=None, r_max=None,
-                 bin_edges=None, counts=None):
+def sample_radii(
+    n,
+    rng,
+    distribution="normal",
+    *,
+    mean_diameter=15e-6,
+    std_diameter=4e-6,
+    min_diameter=5e-6,
+    max_diameter=30e-6,
+    radius=None,
+    r_min=None,
+    r_max=None,
+    bin_edges=None,
+    counts=None,
+):
     """Draw ``n`` radii [m].
 
     distribution:
@@ -37,7 +50,9 @@ def sample_radii(n, rng, distribution="normal", *, mean_diameter=15e-6, std_diam
         lo = _positive("min_diameter", min_diameter)
         hi = _positive("max_diameter", max_diameter)
         if lo >= hi:
-            raise ValueError(f"packing.min_diameter ({lo}) must be below packing.max_diameter ({hi})")
+            raise ValueError(
+                f"packing.min_diameter ({lo}) must be below packing.max_diameter ({hi})"
+            )
         out = np.empty(0)
         while out.size < n:
             d = rng.normal(mu, sd, size=2 * n)
@@ -57,19 +72,24 @@ def sample_radii(n, rng, distribution="normal", *, mean_diameter=15e-6, std_diam
         if edges.ndim != 1 or c.ndim != 1 or edges.size != c.size + 1:
             raise ValueError("packing.bin_edges must have one more entry than packing.counts")
         if np.any(np.diff(edges) <= 0) or edges[0] <= 0:
-            raise ValueError(f"packing.bin_edges must be positive and increasing, got {edges.tolist()}")
+            raise ValueError(
+                f"packing.bin_edges must be positive and increasing, got {edges.tolist()}"
+            )
         if np.any(c < 0) or c.sum() <= 0:
             raise ValueError(f"packing.counts must be >= 0 with a positive sum, got {c.tolist()}")
         b = rng.choice(c.size, size=n, p=c / c.sum())
         return 0.5 * rng.uniform(edges[b], edges[b + 1])
-    raise ValueError(f"packing.distribution must be one of normal, monodisperse, uniform, histogram; "
-                     f"got {distribution!r}")
+    raise ValueError(
+        f"packing.distribution must be one of normal, monodisperse, uniform, histogram; "
+        f"got {distribution!r}"
+    )
 
 
 @njit(cache=True)
 def _insert(radii, lo, hi, cyl_r, cyl_c, periodic, seed, max_tries):
     """Sequential random insertion without overlap in a box [lo, hi] (optionally inside a vertical
-    cylinder of radius ``cyl_r`` centred at ``cyl_c`` in x-y). Returns positions and the count placed."""
+    cylinder of radius ``cyl_r`` centred at ``cyl_c`` in x-y). Returns positions and the count
+    placed."""
     np.random.seed(seed)
     n = radii.shape[0]
     rmax = radii.max()
@@ -157,27 +177,48 @@ def random_loose_box(radii, lengths, rng, periodic=(True, True, True), max_tries
     r = np.ascontiguousarray(radii[order])
     lo = np.zeros(3)
     hi = np.asarray(lengths, dtype=float)
-    pos, placed = _insert(r, lo, hi, 0.0, np.zeros(2), np.array(periodic, dtype=np.bool_),
-                          int(rng.integers(2**31 - 1)), max_tries)
+    pos, placed = _insert(
+        r,
+        lo,
+        hi,
+        0.0,
+        np.zeros(2),
+        np.array(periodic, dtype=np.bool_),
+        int(rng.integers(2**31 - 1)),
+        max_tries,
+    )
     if placed < len(r):
-        raise ValueError(f"random insertion placed only {placed} of {len(r)} particles: the insertion "
-                         f"box is too small (solid fraction {np.sum(4/3*np.pi*r**3)/np.prod(hi):.3f}); "
-                         f"lower packing.insertion_solid_fraction")
+        raise ValueError(
+            f"random insertion placed only {placed} of {len(r)} particles: the insertion "
+            f"box is too small (solid fraction {np.sum(4 / 3 * np.pi * r**3) / np.prod(hi):.3f}); "
+            f"lower packing.insertion_solid_fraction"
+        )
     return pos, r
 
 
 def random_loose_cylinder(radii, cyl_radius, height, rng, max_tries=20000):
-    """Place spheres at random without overlap inside a cylinder of radius ``cyl_radius``, axis along z
+    """Place spheres at random without overlap inside a cylinder of radius ``cyl_radius``, axis
+    along z
     through (R, R), between z = 0 and ``height``."""
     order = np.argsort(-radii, kind="stable")
     r = np.ascontiguousarray(radii[order])
     lo = np.zeros(3)
     hi = np.array([2 * cyl_radius, 2 * cyl_radius, height])
-    pos, placed = _insert(r, lo, hi, cyl_radius, np.array([cyl_radius, cyl_radius]),
-                          np.zeros(3, dtype=np.bool_), int(rng.integers(2**31 - 1)), max_tries)
+    pos, placed = _insert(
+        r,
+        lo,
+        hi,
+        cyl_radius,
+        np.array([cyl_radius, cyl_radius]),
+        np.zeros(3, dtype=np.bool_),
+        int(rng.integers(2**31 - 1)),
+        max_tries,
+    )
     if placed < len(r):
-        raise ValueError(f"random insertion placed only {placed} of {len(r)} particles in the die: "
-                         f"lower packing.insertion_solid_fraction")
+        raise ValueError(
+            f"random insertion placed only {placed} of {len(r)} particles in the die: "
+            f"lower packing.insertion_solid_fraction"
+        )
     return pos, r
 
 
@@ -197,8 +238,15 @@ def cube_for_fraction(radii, fraction):
     return float((np.sum(4.0 / 3.0 * np.pi * radii**3) / fraction) ** (1.0 / 3.0))
 
 
-__all__ = ["sample_radii", "random_loose_box", "random_loose_cylinder", "solid_fraction",
-           "height_for_fraction", "cube_for_fraction", "mean_diameter"]
+__all__ = [
+    "sample_radii",
+    "random_loose_box",
+    "random_loose_cylinder",
+    "solid_fraction",
+    "height_for_fraction",
+    "cube_for_fraction",
+    "mean_diameter",
+]
 
 
 def spatial_order(positions, lengths, origin=(0.0, 0.0, 0.0), bits=10):
@@ -216,7 +264,9 @@ def spatial_order(positions, lengths, origin=(0.0, 0.0, 0.0), bits=10):
     numpy.ndarray
         The permutation (int).
     """
-    x = (np.asarray(positions, dtype=float) - np.asarray(origin, dtype=float)) / np.asarray(lengths, dtype=float)
+    x = (np.asarray(positions, dtype=float) - np.asarray(origin, dtype=float)) / np.asarray(
+        lengths, dtype=float
+    )
     cells = np.floor(x * (1 << bits)).astype(np.int64) % (1 << bits)
     key = np.zeros(len(x), dtype=np.int64)
     for b in range(bits):

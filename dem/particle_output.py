@@ -17,7 +17,8 @@ frame, so an interrupted run leaves a valid series of the frames written so far.
 Particles (point data): ``id``, ``radius`` [m] (current, with thermal expansion and mass
 conservation growth), ``velocity`` [m/s] (simulated time; divide by the time scaling for process
 time), ``contacts`` (contacts with other particles), ``kv_contacts``, ``sintering_contacts``,
-``bonded_contacts``, ``capped_contacts`` (the contact states of :mod:`dem.sintering`: 0 Kelvin-Voigt,
+``bonded_contacts``, ``capped_contacts`` (the contact states of :mod:`dem.sintering`: 0
+Kelvin-Voigt,
 1 sintering, 2 bonded, 3 at the neck cap with ``neck_cap = "stop"``) and ``neck_radius`` [m] (mean
 neck radius of its contacts with a neck, 0 without).
 
@@ -35,6 +36,7 @@ Glyph filter with glyph type Sphere, scale array ``radius``, scale factor 2 (the
 unit diameter) and colour by ``neck_radius`` or ``bonded_contacts``; the contacts block can be
 coloured by ``normal_force`` (Tube filter for thickness).
 """
+
 from __future__ import annotations
 
 import math
@@ -72,8 +74,10 @@ class ParticleOutput:
 
     def __init__(self, base, every: int = 1, fmt: str = "vtu"):
         if fmt not in FORMATS:
-            raise ValueError(f"output.particles must be one of {', '.join(map(repr, FORMATS))} "
-                             f"(VTU through meshio), got {fmt!r}")
+            raise ValueError(
+                f"output.particles must be one of {', '.join(map(repr, FORMATS))} "
+                f"(VTU through meshio), got {fmt!r}"
+            )
         if isinstance(every, bool) or int(every) != every or every < 1:
             raise ValueError(f"output.every must be a whole number >= 1, got {every!r}")
         base = Path(base)
@@ -84,9 +88,13 @@ class ParticleOutput:
         self.pvd = base.parent / f"{base.name}_particles.pvd"
         self.folder = base.parent / f"{base.name}_particles"
         if self.folder.exists() and not self.folder.is_dir():
-            raise ValueError(f"particle output: {self.folder} is a file, not the folder of the frames (move it)")
+            raise ValueError(
+                f"particle output: {self.folder} is a file, not the folder of the frames (move it)"
+            )
         if self.pvd.is_dir():
-            raise ValueError(f"particle output: {self.pvd} is a folder, not the collection file (move it)")
+            raise ValueError(
+                f"particle output: {self.pvd} is a folder, not the collection file (move it)"
+            )
         self.entries: list[tuple[int, float]] = []  # (frame, time) in the collection
         self.written = 0
 
@@ -94,7 +102,8 @@ class ParticleOutput:
     def begin(self, sim, time: float, resume_at: int | None = None):
         """Start the series: frame 0 (the state at ``time``), after removing the frames of an
         earlier run in the folder. With ``resume_at = k`` (a run resumed from a checkpoint after
-        ``k`` records) the frames up to ``k`` already written are kept and nothing is written now."""
+        ``k`` records) the frames up to ``k`` already written are kept and nothing is written
+        now."""
         self.folder.mkdir(exist_ok=True)
         if resume_at is not None:
             self.entries = [(f, t) for f, t in self._read_collection() if f <= resume_at]
@@ -118,9 +127,12 @@ class ParticleOutput:
 
     def _write_frame(self, sim, time, frame):
         import meshio
+
         for part, (points, cells, point_data, cell_data) in frame_arrays(sim).items():
             mesh = meshio.Mesh(points, cells, point_data=point_data, cell_data=cell_data)
-            write_atomic(self.frame_path(part, frame), lambda tmp: meshio.write(tmp, mesh, file_format="vtu"))
+            write_atomic(
+                self.frame_path(part, frame), lambda tmp: meshio.write(tmp, mesh, file_format="vtu")
+            )
         self.entries = [(f, t) for f, t in self.entries if f != frame] + [(frame, float(time))]
         self.written += 1
         self._write_collection()
@@ -131,8 +143,15 @@ class ParticleOutput:
         rel = self.folder.name
         for frame, t in sorted(self.entries):
             for p, part in enumerate(PARTS):
-                ET.SubElement(coll, "DataSet", timestep=repr(float(t)), group="", part=str(p), name=part,
-                              file=f"{rel}/{part}_{frame:05d}.vtu")
+                ET.SubElement(
+                    coll,
+                    "DataSet",
+                    timestep=repr(float(t)),
+                    group="",
+                    part=str(p),
+                    name=part,
+                    file=f"{rel}/{part}_{frame:05d}.vtu",
+                )
         ET.indent(root)
         text = '<?xml version="1.0"?>\n' + ET.tostring(root, encoding="unicode") + "\n"
         write_atomic(self.pvd, lambda tmp: Path(tmp).write_text(text))
@@ -164,7 +183,8 @@ def frame_arrays(sim) -> dict:
 
 
 def _contact_selection(sim):
-    """Indices of the listed pairs that are contacts (overlap, or a neck), their states and necks."""
+    """Indices of the listed pairs that are contacts (overlap, or a neck), their states and
+    necks."""
     state, _, _, a = sim.contact_state()
     overlap = sim.pair_overlaps()
     c = np.flatnonzero((overlap > 0) | (state > 0.5))
@@ -177,11 +197,15 @@ def _particles(sim):
     i, j = sim.pi[c], sim.pj[c]
 
     def count(mask):
-        return (np.bincount(i[mask], minlength=n) + np.bincount(j[mask], minlength=n)).astype(np.int32)
+        return (np.bincount(i[mask], minlength=n) + np.bincount(j[mask], minlength=n)).astype(
+            np.int32
+        )
 
     neck = a > 0
     n_neck = count(neck)
-    a_sum = np.bincount(i[neck], weights=a[neck], minlength=n) + np.bincount(j[neck], weights=a[neck], minlength=n)
+    a_sum = np.bincount(i[neck], weights=a[neck], minlength=n) + np.bincount(
+        j[neck], weights=a[neck], minlength=n
+    )
     point_data = {
         "id": np.arange(n, dtype=np.int32),
         "radius": np.array(sim.radius, dtype=float),
@@ -234,7 +258,8 @@ def _walls(sim):
     drawn: set[int] = set()
 
     def add(ctype, p, conn, wall):
-        """One surface (or wireframe) of points ``p`` and cells ``conn`` of wall ``wall`` (-1: the cell)."""
+        """One surface (or wireframe) of points ``p`` and cells ``conn`` of wall ``wall`` (-1: the
+        cell)."""
         off = sum(len(q) for q in pts)
         pts.append(np.asarray(p, dtype=float))
         blocks.setdefault(ctype, []).append(np.asarray(conn, dtype=np.int64) + off)
@@ -249,7 +274,11 @@ def _walls(sim):
     cyl = [w for w in range(len(W.kind)) if W.kind[w] == K.CYLINDER]
     for w in cyl:
         axis = W.normal[w] / np.linalg.norm(W.normal[w])
-        caps = [v for v in range(len(W.kind)) if W.kind[v] == K.PLANE and abs(abs(W.normal[v] @ axis) - 1) < 1e-9]
+        caps = [
+            v
+            for v in range(len(W.kind))
+            if W.kind[v] == K.PLANE and abs(abs(W.normal[v] @ axis) - 1) < 1e-9
+        ]
         s = sorted(float((W.point[v] - W.point[w]) @ axis) for v in caps)
         lo, hi = (s[0], s[-1]) if len(s) >= 2 else (0.0, float(np.abs(box @ axis).sum()))
         u = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
@@ -258,12 +287,31 @@ def _walls(sim):
         phi = np.linspace(0.0, 2 * math.pi, CYLINDER_SEGMENTS, endpoint=False)
         ring = W.radius[w] * (np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * v_)
         k = np.arange(CYLINDER_SEGMENTS)
-        quads = np.stack([k, (k + 1) % CYLINDER_SEGMENTS, CYLINDER_SEGMENTS + (k + 1) % CYLINDER_SEGMENTS,
-                          CYLINDER_SEGMENTS + k], axis=1)
-        add("quad", np.vstack([W.point[w] + lo * axis + ring, W.point[w] + hi * axis + ring]), quads, w)
+        quads = np.stack(
+            [
+                k,
+                (k + 1) % CYLINDER_SEGMENTS,
+                CYLINDER_SEGMENTS + (k + 1) % CYLINDER_SEGMENTS,
+                CYLINDER_SEGMENTS + k,
+            ],
+            axis=1,
+        )
+        add(
+            "quad",
+            np.vstack([W.point[w] + lo * axis + ring, W.point[w] + hi * axis + ring]),
+            quads,
+            w,
+        )
         for v in caps:
             o = W.point[w] + float((W.point[v] - W.point[w]) @ axis) * axis
-            fan = np.stack([np.zeros(CYLINDER_SEGMENTS, dtype=np.int64), 1 + k, 1 + (k + 1) % CYLINDER_SEGMENTS], axis=1)
+            fan = np.stack(
+                [
+                    np.zeros(CYLINDER_SEGMENTS, dtype=np.int64),
+                    1 + k,
+                    1 + (k + 1) % CYLINDER_SEGMENTS,
+                ],
+                axis=1,
+            )
             add("triangle", np.vstack([o, o + ring]), fan, v)
     for w in range(len(W.kind)):
         if W.kind[w] != K.PLANE or w in drawn:
@@ -277,12 +325,20 @@ def _walls(sim):
         sq = [o + half * (a * u + b * v_) for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1))]
         add("quad", sq, [[0, 1, 2, 3]], w)
     if np.any(sim.periodic):
-        corners = np.array([box @ np.array([a, b, c], dtype=float) for a in (0, 1) for b in (0, 1) for c in (0, 1)])
+        corners = np.array(
+            [box @ np.array([a, b, c], dtype=float) for a in (0, 1) for b in (0, 1) for c in (0, 1)]
+        )
         edges = [[a, b] for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
         add("line", corners, edges, -1)
     if not pts:
-        return np.zeros((0, 3)), [("vertex", np.zeros((0, 1), dtype=np.int64))], {}, \
-            {"wall": [np.zeros(0, dtype=np.int32)], "force": [np.zeros((0, 3))]}
+        return (
+            np.zeros((0, 3)),
+            [("vertex", np.zeros((0, 1), dtype=np.int64))],
+            {},
+            {"wall": [np.zeros(0, dtype=np.int32)], "force": [np.zeros((0, 3))]},
+        )
     cells = [(t, np.vstack(b)) for t, b in blocks.items()]
-    cell_data = {name: [np.concatenate(data[t][name]) for t, _ in cells] for name in ("wall", "force")}
+    cell_data = {
+        name: [np.concatenate(data[t][name]) for t, _ in cells] for name in ("wall", "force")
+    }
     return np.vstack(pts), cells, {}, cell_data

@@ -48,7 +48,8 @@ an absolute drag ``eps_a B_med`` on every particle velocity and on the punch (``
 
 **Neck of the step.** ``theta = 1/2`` (default) takes ``eta`` and ``F_s`` at the neck midway through
 the step, ``a^2 + theta (a^2_end - a^2)`` (second order; ``theta = 1`` the end, first order); the
-stored neck is the end one. With ``cap = "stop"`` a step in which a neck reaches its cap is redone to
+stored neck is the end one. With ``cap = "stop"`` a step in which a neck reaches its cap is redone
+to
 end there (the approach stops at the cap).
 
 **Step size (the rule).** After a step of ``dt`` the next is ``dt * clip(0.9 min_k tol_k / e_k,
@@ -75,6 +76,7 @@ contact at the start of the next step with ``N_M = 0`` and its neck from its ove
 ``cap = "stop"`` a contact at the neck cap becomes the elastic bond of :mod:`dem.sintering` (state
 3), taken like a wall contact (Newton-linearised elastic force).
 """
+
 from __future__ import annotations
 
 import math
@@ -87,23 +89,57 @@ from numba import njit
 
 try:  # LDL^T with a reusable symbolic analysis (issue 17); SuperLU in symmetric mode without it
     import qdldl
-except ImportError:  # pragma: no cover - qdldl is a dependency; kept optional for platforms without its wheel
+except (
+    ImportError
+):  # pragma: no cover - qdldl is a dependency; kept optional for platforms without its wheel
     qdldl = None
 
 from . import sintering as SN
 from .contact_laws import normal_elastic
 from .kernels import branch_vector, wall_gap
-from .layout import (D_NC, D_NW, P_BETA, P_E, P_E_STAR, P_E_STAR_WALL, TH_ALPHA, TH_RATE, TH_T0, WF_NORMAL)
-from .sintering import (EQUILIBRIUM, H_A2, H_D0, H_DV, H_NM, H_STATE, KV, SINTERING, bonded_elastic, bonded_offset,
-                        effective_diffusivity, force_radius, gb_viscosity, maxwell_stiffness, maxwell_update,
-                        maxwell_viscous_increment, neck_cap_squared, neck_law, sintering_force)
+from .layout import (
+    D_NC,
+    D_NW,
+    P_BETA,
+    P_E,
+    P_E_STAR,
+    P_E_STAR_WALL,
+    TH_ALPHA,
+    TH_RATE,
+    TH_T0,
+    WF_NORMAL,
+)
+from .sintering import (
+    EQUILIBRIUM,
+    H_A2,
+    H_D0,
+    H_DV,
+    H_NM,
+    H_STATE,
+    KV,
+    SINTERING,
+    bonded_elastic,
+    bonded_offset,
+    effective_diffusivity,
+    force_radius,
+    gb_viscosity,
+    maxwell_stiffness,
+    maxwell_update,
+    maxwell_viscous_increment,
+    neck_cap_squared,
+    neck_law,
+    sintering_force,
+)
 
 __all__ = ["QuasiStatic", "QuasiStaticError", "INTEGRATORS", "TOL_NECK", "EPS_TANGENTIAL"]
 
-#: the schemes of the sintering stages (the die scene's ``numerics.integrator``, the RVE's ``integrator``)
+#: the schemes of the sintering stages (the die scene's ``numerics.integrator``, the RVE's
+#: ``integrator``)
 INTEGRATORS = ("explicit", "implicit")
-#: the defaults of the step rule (``tol_neck``) and the tangential drag (``eps_tangential``), in one place for
-#: :class:`QuasiStatic`, the die scene (``numerics.implicit_tol``, ``implicit_drag``), the RVE and FE²
+#: the defaults of the step rule (``tol_neck``) and the tangential drag (``eps_tangential``), in one
+#: place for
+#: :class:`QuasiStatic`, the die scene (``numerics.implicit_tol``, ``implicit_drag``), the RVE and
+#: FE²
 TOL_NECK = 0.05
 EPS_TANGENTIAL = 1e-2
 
@@ -164,13 +200,21 @@ class SPDFactor:
         self._solver_n = A.shape[0]
         if qdldl is None:
             full = (A + sp.triu(A, 1).T).tocsc()
-            self._solver = spla.splu(full, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                                     options=dict(SymmetricMode=True))
+            self._solver = spla.splu(
+                full,
+                permc_spec="MMD_AT_PLUS_A",
+                diag_pivot_thresh=0.0,
+                options=dict(SymmetricMode=True),
+            )
             self._indptr = None
             self.patterns += 1
             return
-        same = (self._solver is not None and self._indptr is not None and np.array_equal(A.indptr, self._indptr)
-                and np.array_equal(A.indices, self._indices))
+        same = (
+            self._solver is not None
+            and self._indptr is not None
+            and np.array_equal(A.indptr, self._indptr)
+            and np.array_equal(A.indices, self._indices)
+        )
         if same:
             self._solver.update(A, upper=True)
             self.refactorisations += 1
@@ -203,13 +247,17 @@ class SPDFactor:
         (duplicates summed), iteratively from ``x0`` with the last factor where it serves (class
         docstring); raises ``ValueError``/``RuntimeError`` on a singular matrix."""
         nu = len(rhs)
-        if self._coo is None or not (np.array_equal(rows, self._coo[0]) and np.array_equal(cols, self._coo[1])):
+        if self._coo is None or not (
+            np.array_equal(rows, self._coo[0]) and np.array_equal(cols, self._coo[1])
+        ):
             self._structure(rows, cols, nu)
         indptr, indices = self._csc
         data = np.bincount(self._map, weights=vals[self._upper], minlength=len(indices))
         if self._solver is not None and self._solver_n == nu and self._cap > 0 and not self._stale:
             x = np.zeros(nu) if x0 is None else np.array(x0, dtype=float)
-            it, ok = _pcg(indptr, indices, data, rhs, x, self._solver.solve, self.pcg_tol, self._cap)
+            it, ok = _pcg(
+                indptr, indices, data, rhs, x, self._solver.solve, self.pcg_tol, self._cap
+            )
             self.pcg_iterations += it
             if ok:
                 self.pcg_solves += 1
@@ -227,7 +275,8 @@ def upper_csc_structure(rows, cols, nu):
     each (``slot``; duplicates share one), and the CSC ``indptr``, ``indices`` (rows sorted within
     each column). The slots are those of the sorted unique keys ``col nu + row``, as
     ``numpy.unique`` gives them, by buckets per column (``numpy.unique`` sorted every key: 1.0 ms
-    against 0.44 ms for a 250-particle RVE's 33 000 entries; a new pattern comes every other step)."""
+    against 0.44 ms for a 250-particle RVE's 33 000 entries; a new pattern comes every other
+    step)."""
     m = rows.shape[0]
     n_up = 0
     count = np.zeros(nu + 1, dtype=np.int64)
@@ -278,7 +327,8 @@ def upper_csc_structure(rows, cols, nu):
 
 @njit(cache=True)
 def sym_matvec(indptr, indices, data, x, y):
-    """``y = A x`` for the symmetric matrix whose upper triangle is the CSC ``(indptr, indices, data)``."""
+    """``y = A x`` for the symmetric matrix whose upper triangle is the CSC ``(indptr, indices,
+    data)``."""
     for k in range(y.shape[0]):
         y[k] = 0.0
     for j in range(indptr.shape[0] - 1):
@@ -360,11 +410,34 @@ def start_contacts(pos, radius, H, pi, pj, shift, hist, law, cap, sin_h):
 
 
 @njit(cache=True)
-def maxwell_terms(law, cap, a2_old, delta, delta_end, delta0, N_M, delta_v, r_min, r_eff, model, D_eff, dt, theta,
-                  E_star, E, beta, gamma_s, sin_h, cos_h):
-    """The end-of-step force of a Maxwell contact whose overlap goes from ``delta`` to ``delta_end``,
-    ``N = A + B rate - F_s`` (module docstring): returns the end neck ``a^2`` (capped), the fraction of
-    the step at which it reaches its cap (2: it does not), ``A``, ``B`` and ``F_s``, at the neck of the
+def maxwell_terms(
+    law,
+    cap,
+    a2_old,
+    delta,
+    delta_end,
+    delta0,
+    N_M,
+    delta_v,
+    r_min,
+    r_eff,
+    model,
+    D_eff,
+    dt,
+    theta,
+    E_star,
+    E,
+    beta,
+    gamma_s,
+    sin_h,
+    cos_h,
+):
+    """The end-of-step force of a Maxwell contact whose overlap goes from ``delta`` to
+    ``delta_end``,
+    ``N = A + B rate - F_s`` (module docstring): returns the end neck ``a^2`` (capped), the fraction
+    of
+    the step at which it reaches its cap (2: it does not), ``A``, ``B`` and ``F_s``, at the neck of
+    the
     step ``a^2_old + theta (a^2_end - a^2_old)``."""
     r_star = force_radius(law, r_min, r_eff)
     a_max2 = neck_cap_squared(r_star, sin_h)
@@ -372,7 +445,9 @@ def maxwell_terms(law, cap, a2_old, delta, delta_end, delta0, N_M, delta_v, r_mi
     cross = 2.0
     if cap != SN.CAP_NONE and a2 > a_max2:
         if a2_old < a_max2:
-            cross = (a_max2 - a2_old) / (a2 - a2_old)  # fraction of the step at which it reaches the cap
+            cross = (a_max2 - a2_old) / (
+                a2 - a2_old
+            )  # fraction of the step at which it reaches the cap
         a2 = a_max2
     a2t = a2_old + theta * (a2 - a2_old)  # the neck of the step: theta = 1 its end, 1/2 its middle
     a = math.sqrt(a2t)
@@ -386,7 +461,8 @@ def maxwell_terms(law, cap, a2_old, delta, delta_end, delta0, N_M, delta_v, r_mi
 
 @njit(cache=True)
 def median_active(Bc, kind):
-    """The median of ``Bc`` over the contacts with ``kind > 0`` (``numpy.median``'s value), -1 without
+    """The median of ``Bc`` over the contacts with ``kind > 0`` (``numpy.median``'s value), -1
+    without
     any (the step's ``B_med``; in numba: numpy's wrappers were 4 % of a 250-particle RVE's step)."""
     m = 0
     for c in range(kind.shape[0]):
@@ -404,19 +480,47 @@ def median_active(Bc, kind):
 
 
 @njit(cache=True)
-def contact_terms(pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, model, prm, sprm, theta, newton,
-                  va, vf, nrm, Bc, Tc, N0c, a2e, kind, cross):
+def contact_terms(
+    pos,
+    radius,
+    H,
+    pi,
+    pj,
+    shift,
+    hist,
+    u,
+    dt,
+    D_eff,
+    rdot,
+    model,
+    prm,
+    sprm,
+    theta,
+    newton,
+    va,
+    vf,
+    nrm,
+    Bc,
+    Tc,
+    N0c,
+    a2e,
+    kind,
+    cross,
+):
     """Per listed pair, the affine end-of-step force ``N = N0 + T g.u`` about ``u`` (the
     unknowns of the current iterate): normal ``nrm`` (j from i), ``Bc`` (the Maxwell update's ``B``
     at the iterate's neck), ``Tc`` (the tangent the matrix carries: ``dN/d delta_dot`` with the neck
     following the approach with ``newton``, else ``B``), ``N0c`` (everything but the mechanical
-    approach: ``A - F_s + B (r_i + r_j) r'/r`` for a Maxwell contact without ``newton``), the end-of-step
-    neck ``a2e`` (Maxwell), ``kind`` (0 none, 1 Maxwell, 2 elastic bond of cap "stop") and ``cross``,
+    approach: ``A - F_s + B (r_i + r_j) r'/r`` for a Maxwell contact without ``newton``), the
+    end-of-step
+    neck ``a2e`` (Maxwell), ``kind`` (0 none, 1 Maxwell, 2 elastic bond of cap "stop") and
+    ``cross``,
     the fraction of the step at which a neck reaches its cap (2: it does not).
 
     The neck, ``k_n`` and ``eta`` are those of the overlap at the end of the step predicted by
     ``u`` (backward Euler in the neck, module docstring). Periodic cell: ``va[c] = n . L l`` is the
-    affine part of the pair's normal relative velocity at the iterate (``L`` the prescribed part plus
+    affine part of the pair's normal relative velocity at the iterate (``L`` the prescribed part
+    plus
     the stress-controlled unknowns), ``vf[c]`` its prescribed part (:func:`cell_terms`); both 0
     without a cell."""
     E_star = prm[P_E_STAR]
@@ -449,8 +553,11 @@ def contact_terms(pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, model
         delta = rs - d
         r_eff = radius[i] * radius[j] / rs
         r_min = min(radius[i], radius[j])
-        vn = (n0 * (u[3 * j] - u[3 * i]) + n1 * (u[3 * j + 1] - u[3 * i + 1])
-              + n2 * (u[3 * j + 2] - u[3 * i + 2]))
+        vn = (
+            n0 * (u[3 * j] - u[3 * i])
+            + n1 * (u[3 * j + 1] - u[3 * i + 1])
+            + n2 * (u[3 * j + 2] - u[3 * i + 2])
+        )
         dd0 = rs * rdot  # thermal part of the approach rate
         rate = dd0 - vn - va[c]  # approach rate of the iterate
         delta_end = delta + rate * dt
@@ -459,7 +566,8 @@ def contact_terms(pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, model
             a = math.sqrt(a2_old)
             de_end = delta_end - hist[c, H_DV]
             Ne, kn = bonded_elastic(model, de_end, r_eff, a, E_star, E, beta)
-            # N = Ne(de*) + kn (de(u) - de*), de(u) = delta - dv + (dd0 - vf + g.u) dt (g.u = -vn(u) - the
+            # N = Ne(de*) + kn (de(u) - de*), de(u) = delta - dv + (dd0 - vf + g.u) dt (g.u = -vn(u)
+            # - the
             # unknowns' affine part): N = N0 + B g.u
             Bc[c] = kn * dt
             Tc[c] = kn * dt
@@ -467,9 +575,28 @@ def contact_terms(pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, model
             kind[c] = 2
             a2e[c] = a2_old
             continue
-        a2, cr, A, B, Fs = maxwell_terms(law, cap, a2_old, delta, delta_end, hist[c, H_D0], hist[c, H_NM],
-                                         hist[c, H_DV], r_min, r_eff, model, D_eff, dt, theta, E_star, E, beta,
-                                         gamma_s, sin_h, cos_h)
+        a2, cr, A, B, Fs = maxwell_terms(
+            law,
+            cap,
+            a2_old,
+            delta,
+            delta_end,
+            hist[c, H_D0],
+            hist[c, H_NM],
+            hist[c, H_DV],
+            r_min,
+            r_eff,
+            model,
+            D_eff,
+            dt,
+            theta,
+            E_star,
+            E,
+            beta,
+            gamma_s,
+            sin_h,
+            cos_h,
+        )
         cross[c] = cr
         a2e[c] = a2
         N = A + B * rate - Fs
@@ -478,9 +605,28 @@ def contact_terms(pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, model
             # the tangent dN/d(rate) with the neck following the approach (one-sided difference);
             # floored at B / 10 so that the system stays positive definite
             h = 1e-6 * max(abs(rate), 1e-9 * r_eff / dt)
-            _, _, A2, B2, Fs2 = maxwell_terms(law, cap, a2_old, delta, delta_end + h * dt, hist[c, H_D0],
-                                              hist[c, H_NM], hist[c, H_DV], r_min, r_eff, model, D_eff, dt, theta,
-                                              E_star, E, beta, gamma_s, sin_h, cos_h)
+            _, _, A2, B2, Fs2 = maxwell_terms(
+                law,
+                cap,
+                a2_old,
+                delta,
+                delta_end + h * dt,
+                hist[c, H_D0],
+                hist[c, H_NM],
+                hist[c, H_DV],
+                r_min,
+                r_eff,
+                model,
+                D_eff,
+                dt,
+                theta,
+                E_star,
+                E,
+                beta,
+                gamma_s,
+                sin_h,
+                cos_h,
+            )
             T = max((A2 + B2 * (rate + h) - Fs2 - N) / h, 0.1 * B)
         Bc[c] = B
         Tc[c] = T
@@ -489,8 +635,26 @@ def contact_terms(pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, model
 
 
 @njit(cache=True)
-def wall_terms(pos, radius_end, wkind, wpt, wnrm, wrad, wvel, servo_wall, u, dt, model, prm, reach,
-               wp, ww, wn, wB, wN0):
+def wall_terms(
+    pos,
+    radius_end,
+    wkind,
+    wpt,
+    wnrm,
+    wrad,
+    wvel,
+    servo_wall,
+    u,
+    dt,
+    model,
+    prm,
+    reach,
+    wp,
+    ww,
+    wn,
+    wB,
+    wN0,
+):
     """Particle-wall contacts at the end of the step (the end-of-step radii ``radius_end``, the die
     radius ``wrad`` at the end-of-step temperature), Newton-linearised about the overlap the iterate
     ``u`` predicts: ``N = N0 + B g.u`` with ``g.u = n . v_p - n . v_wall`` (the servo wall's speed
@@ -505,7 +669,9 @@ def wall_terms(pos, radius_end, wkind, wpt, wnrm, wrad, wvel, servo_wall, u, dt,
     for p in range(n):
         r = radius_end[p]
         for w in range(wkind.shape[0]):
-            delta0, n0, n1, n2 = wall_gap(pos[p, 0], pos[p, 1], pos[p, 2], r, wkind[w], wpt, wnrm, wrad, w)
+            delta0, n0, n1, n2 = wall_gap(
+                pos[p, 0], pos[p, 1], pos[p, 2], r, wkind[w], wpt, wnrm, wrad, w
+            )
             if delta0 < -reach:
                 continue
             # prescribed wall velocity (not the servo's), then the iterate
@@ -536,8 +702,35 @@ def wall_terms(pos, radius_end, wkind, wpt, wnrm, wrad, wvel, servo_wall, u, dt,
 
 
 @njit(cache=True)
-def assemble(n, nu, pi, pj, nrm, Bc, Tc, N0c, kind, eps_t, wp, ww, wn, wB, wN0, nwc, servo_wall, wnrm, zeta, ext_force,
-             load, cD, loadD, rows, cols, vals, rhs):
+def assemble(
+    n,
+    nu,
+    pi,
+    pj,
+    nrm,
+    Bc,
+    Tc,
+    N0c,
+    kind,
+    eps_t,
+    wp,
+    ww,
+    wn,
+    wB,
+    wN0,
+    nwc,
+    servo_wall,
+    wnrm,
+    zeta,
+    ext_force,
+    load,
+    cD,
+    loadD,
+    rows,
+    cols,
+    vals,
+    rhs,
+):
     """COO entries of the system matrix and its right-hand side (module docstring). Pair ``c``:
     ``g = (+n on i, -n on j, -cD[c] on the cell's rate unknowns)``, the block ``T g g^T`` plus the
     tangential drag ``eps_t B (I - n n^T)`` on the (fluctuating) relative velocity; wall contact:
@@ -598,7 +791,9 @@ def assemble(n, nu, pi, pj, nrm, Bc, Tc, N0c, kind, eps_t, wp, ww, wn, wB, wN0, 
             rhs[3 * i + a] -= nrm[c, a] * N0c[c]
             rhs[3 * j + a] += nrm[c, a] * N0c[c]
             for b in range(3):
-                m = B * nrm[c, a] * nrm[c, b] + Bt * ((1.0 if a == b else 0.0) - nrm[c, a] * nrm[c, b])
+                m = B * nrm[c, a] * nrm[c, b] + Bt * (
+                    (1.0 if a == b else 0.0) - nrm[c, a] * nrm[c, b]
+                )
                 rows[q] = 3 * i + a
                 cols[q] = 3 * i + b
                 vals[q] = m
@@ -649,7 +844,8 @@ def assemble(n, nu, pi, pj, nrm, Bc, Tc, N0c, kind, eps_t, wp, ww, wn, wB, wN0, 
 
 @njit(cache=True)
 def cell_terms(pos, H, pi, pj, shift, Lfix, comps, vf, cD, lv):
-    """Per listed pair of a periodic cell, at the start of the step: the branch vector ``lv[c] = l``,
+    """Per listed pair of a periodic cell, at the start of the step: the branch vector ``lv[c] =
+    l``,
     the prescribed affine part ``vf[c] = n . Lfix l`` of the normal relative velocity, and its
     gradient in the rates of the stress-controlled components ``comps[k] = (a, b)``
     (``L_ab = L_ba = D_k``): ``cD[c, k] = n_a l_a`` (a = b), ``n_a l_b + n_b l_a`` (a != b)."""
@@ -671,7 +867,9 @@ def cell_terms(pos, H, pi, pj, shift, Lfix, comps, vf, cD, lv):
 
 
 @njit(cache=True)
-def update_contacts(pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, model, prm, sprm, theta, va, Fc):
+def update_contacts(
+    pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, model, prm, sprm, theta, va, Fc
+):
     """The state update of the step with the solved velocities ``u``, by the explicit kernel's law
     functions: the neck at the end-of-step overlap (:func:`dem.sintering.neck_law`, capped), the
     exact Maxwell update of ``N_M`` (:func:`dem.sintering.maxwell_update`) and the viscous overlap
@@ -706,8 +904,11 @@ def update_contacts(pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, mod
         delta = rs - d
         r_eff = radius[i] * radius[j] / rs
         r_min = min(radius[i], radius[j])
-        vn = (n0 * (u[3 * j] - u[3 * i]) + n1 * (u[3 * j + 1] - u[3 * i + 1])
-              + n2 * (u[3 * j + 2] - u[3 * i + 2]))
+        vn = (
+            n0 * (u[3 * j] - u[3 * i])
+            + n1 * (u[3 * j + 1] - u[3 * i + 1])
+            + n2 * (u[3 * j + 2] - u[3 * i + 2])
+        )
         delta_dot = -vn - va[c] + rs * rdot
         delta_end = delta + delta_dot * dt
         if state == EQUILIBRIUM:
@@ -781,7 +982,8 @@ class QuasiStatic:
     solve_tol : float, optional
         Tolerance of each linear solve (:class:`SPDFactor`'s ``pcg_tol``, an energy-norm relative
         error); default ``iter_tol / 10``, so that the solve's error stays below what the fixed
-        point accepts. Measured on a 250-particle RVE in closed die (``benchmarks/rve_implicit.py``):
+        point accepts. Measured on a 250-particle RVE in closed die
+        (``benchmarks/rve_implicit.py``):
         the stresses within 0.1 % of those at 1e-6 (the step error of ``tol_neck = 0.2`` is 1 %),
         1.2x faster.
     newton : bool
@@ -791,16 +993,38 @@ class QuasiStatic:
         First step [s].
     """
 
-    def __init__(self, *, eps_tangential=EPS_TANGENTIAL, eps_absolute=1e-6, tol_neck=TOL_NECK, tol_diffusivity=0.05,
-                 tol_displacement=0.5, young_neck=1e-2, max_iter=6, iter_tol=1e-3, dt_first=1e-2, theta=0.5,
-                 newton=True, solve_tol=None):
-        for k, v in (("eps_tangential", eps_tangential), ("eps_absolute", eps_absolute), ("tol_neck", tol_neck),
-                     ("tol_diffusivity", tol_diffusivity), ("tol_displacement", tol_displacement),
-                     ("dt_first", dt_first)):
+    def __init__(
+        self,
+        *,
+        eps_tangential=EPS_TANGENTIAL,
+        eps_absolute=1e-6,
+        tol_neck=TOL_NECK,
+        tol_diffusivity=0.05,
+        tol_displacement=0.5,
+        young_neck=1e-2,
+        max_iter=6,
+        iter_tol=1e-3,
+        dt_first=1e-2,
+        theta=0.5,
+        newton=True,
+        solve_tol=None,
+    ):
+        for k, v in (
+            ("eps_tangential", eps_tangential),
+            ("eps_absolute", eps_absolute),
+            ("tol_neck", tol_neck),
+            ("tol_diffusivity", tol_diffusivity),
+            ("tol_displacement", tol_displacement),
+            ("dt_first", dt_first),
+        ):
             if not np.isfinite(v) or v < 0 or (v == 0 and k not in ("eps_tangential",)):
                 raise ValueError(f"numerics.implicit {k} must be > 0, got {v!r}")
         self.eps_t, self.eps_a = float(eps_tangential), float(eps_absolute)
-        self.tol_neck, self.tol_D, self.tol_x = float(tol_neck), float(tol_diffusivity), float(tol_displacement)
+        self.tol_neck, self.tol_D, self.tol_x = (
+            float(tol_neck),
+            float(tol_diffusivity),
+            float(tol_displacement),
+        )
         self.young = float(young_neck)
         if not 0.5 <= theta <= 1.0:
             raise ValueError(f"numerics.implicit theta must lie in [0.5, 1], got {theta!r}")
@@ -822,7 +1046,9 @@ class QuasiStatic:
         self._work_arrays = None
         self._cell = None  # (comps, stress(t), rate(t)) of a periodic cell while advance() runs
         self.stress = None  # periodic cell: the Love-Weber stress of the last step [Pa]
-        self.stress_integral = np.zeros((3, 3))  # its integral over the steps [Pa s] (callers reset it)
+        self.stress_integral = np.zeros(
+            (3, 3)
+        )  # its integral over the steps [Pa s] (callers reset it)
 
     def restart(self):
         """Forget the step size and the warm start (the next step is ``dt_first`` from rest), as
@@ -833,8 +1059,21 @@ class QuasiStatic:
         self.u = None
 
     # ------------------------------------------------------------------------------------------
-    def advance(self, sim, t_end, temperature, pressure=None, servo_wall=-1, area=None, wall_radius=None,
-                after_step=None, cell_mask=None, cell_stress=None, cell_rate=None, stop=None):
+    def advance(
+        self,
+        sim,
+        t_end,
+        temperature,
+        pressure=None,
+        servo_wall=-1,
+        area=None,
+        wall_radius=None,
+        after_step=None,
+        cell_mask=None,
+        cell_stress=None,
+        cell_rate=None,
+        stop=None,
+    ):
         """Implicit steps from ``sim.t`` to ``t_end`` (simulated = physical time: no time scaling).
 
         Parameters
@@ -879,26 +1118,39 @@ class QuasiStatic:
             if not sim.periodic.all():
                 raise ValueError("cell control needs a periodic cell in all three directions")
             if m.any() and cell_stress is None:
-                raise ValueError("cell_mask has stress-controlled components: cell_stress is needed")
-            comps = np.array([(a, b) for a in range(3) for b in range(a, 3) if m[a, b]], dtype=np.int64).reshape(-1, 2)
+                raise ValueError(
+                    "cell_mask has stress-controlled components: cell_stress is needed"
+                )
+            comps = np.array(
+                [(a, b) for a in range(3) for b in range(a, 3) if m[a, b]], dtype=np.int64
+            ).reshape(-1, 2)
             zero = np.zeros((3, 3))
-            self._cell = (comps, cell_stress if cell_stress is not None else (lambda t: zero),
-                          cell_rate if cell_rate is not None else (lambda t: zero), m)
+            self._cell = (
+                comps,
+                cell_stress if cell_stress is not None else (lambda t: zero),
+                cell_rate if cell_rate is not None else (lambda t: zero),
+                m,
+            )
         sim.time_scaling = 1.0
         while sim.t < t_end * (1 - 1e-14) - 1e-300:
             dt = min(self.dt, t_end - sim.t)
             if t_end - sim.t - dt < 1e-3 * dt:
                 dt = t_end - sim.t
             full = dt >= self.dt * (1 - 1e-12)
-            dt_used, dt_next, dt_free = self._step(sim, dt, temperature, pressure, servo_wall, area, wall_radius)
+            dt_used, dt_next, dt_free = self._step(
+                sim, dt, temperature, pressure, servo_wall, area, wall_radius
+            )
             if after_step is not None:
                 after_step(sim, dt_used)
             if full or dt_used < dt:
                 self.dt = dt_next
             else:
-                # a shorter step that lands on t_end keeps the step in force, unless its own error asks
-                # for a smaller one: the proposal without the growth limit (the measures grow with the
-                # step), not twice the landing step (a sliver landing collapsed the step, and it took
+                # a shorter step that lands on t_end keeps the step in force, unless its own error
+                # asks
+                # for a smaller one: the proposal without the growth limit (the measures grow with
+                # the
+                # step), not twice the landing step (a sliver landing collapsed the step, and it
+                # took
                 # ~8 steps to regrow: a quarter of the steps of an FE^2 probe)
                 self.dt = min(self.dt, dt_free)
             if stop is not None and stop(sim):
@@ -917,8 +1169,9 @@ class QuasiStatic:
         sprm = sim.sprm
         prm = sim.prm
         law, cap, sin_h = int(sprm[SN.S_LAW]), int(sprm[SN.S_CAP]), float(sprm[SN.S_SIN_HALF])
-        self.new_contacts += start_contacts(sim.pos, sim.radius, sim.H, sim.pi, sim.pj, sim.shift, sim.hist, law,
-                                            cap, sin_h)
+        self.new_contacts += start_contacts(
+            sim.pos, sim.radius, sim.H, sim.pi, sim.pj, sim.shift, sim.hist, law, cap, sin_h
+        )
         dt_try, e_prev, dt_prev, jump = dt, math.inf, dt, False
         for attempt in range(8):
             T_b = float(temperature(t_a + dt))
@@ -947,21 +1200,32 @@ class QuasiStatic:
                     L_cell[a, b] = L_cell[b, a] = u[nu - nD + k]
             # step-size measures
             e_neck = neck_change(sim.pi, sim.pj, sim.radius, sim.hist, info["a2e"], self.young)
-            e_D = abs(sprm[SN.S_DH_R] * (1.0 / T_a - 1.0 / T_b) + math.log(T_a / T_b)) if T_b != T_a else 0.0
+            e_D = (
+                abs(sprm[SN.S_DH_R] * (1.0 / T_a - 1.0 / T_b) + math.log(T_a / T_b))
+                if T_b != T_a
+                else 0.0
+            )
             # the largest displacement relative to the neighbours: the fluctuation plus the affine
             # stretch of a pair at the list's range
-            disp = float(np.sqrt(np.max(np.sum(u[:3 * n].reshape(n, 3) ** 2, axis=1)))) * dt
+            disp = float(np.sqrt(np.max(np.sum(u[: 3 * n].reshape(n, 3) ** 2, axis=1)))) * dt
             if cell is not None:
-                disp += float(np.linalg.norm(L_cell)) * (2.0 * float(sim.radius.max()) + sim.skin) * dt
+                disp += (
+                    float(np.linalg.norm(L_cell)) * (2.0 * float(sim.radius.max()) + sim.skin) * dt
+                )
             e_x = disp / sim.skin
-            ratios = (self.tol_neck / max(e_neck, 1e-300), self.tol_D / max(e_D, 1e-300),
-                      self.tol_x / max(e_x, 1e-300))
+            ratios = (
+                self.tol_neck / max(e_neck, 1e-300),
+                self.tol_D / max(e_D, 1e-300),
+                self.tol_x / max(e_x, 1e-300),
+            )
             ratio = min(ratios)
             e_step = max(e_neck / self.tol_neck, e_x / self.tol_x)
             if attempt > 0 and e_step > 0.5 * e_prev and dt <= 0.5 * dt_prev:
-                # the change did not shrink with the step: an instantaneous (elastic) response to the
+                # the change did not shrink with the step: an instantaneous (elastic) response to
+                # the
                 # state the step starts from (a hand-over from the explicit scheme, a contact that
-                # closed), not a rate; taken in this step, and the next one starts at the first try's
+                # closed), not a rate; taken in this step, and the next one starts at the first
+                # try's
                 self.jumps += 1
                 jump = True
                 break
@@ -971,19 +1235,38 @@ class QuasiStatic:
                 dt = dt * max(0.1, 0.9 * ratio)
                 continue
             if cap == SN.CAP_STOP and info["cross"] < 0.9 and attempt < 7:
-                # cap "stop": the approach ends at the cap; land on it (a step past it would overshoot)
+                # cap "stop": the approach ends at the cap; land on it (a step past it would
+                # overshoot)
                 self.rejected += 1
                 dt = dt * max(info["cross"] * 1.001, 1e-3)
                 continue
             break
         # state update with the solved velocities (the explicit kernel's law functions)
         wk = self._work_arrays
-        ncon = update_contacts(sim.pos, sim.radius, sim.H, sim.pi, sim.pj, sim.shift, sim.hist, u, dt, D_eff, rdot,
-                               sim.model, prm, sprm, self.theta, wk["va"], sim.Fc)
-        v = u[:3 * n].reshape(n, 3)
+        ncon = update_contacts(
+            sim.pos,
+            sim.radius,
+            sim.H,
+            sim.pi,
+            sim.pj,
+            sim.shift,
+            sim.hist,
+            u,
+            dt,
+            D_eff,
+            rdot,
+            sim.model,
+            prm,
+            sprm,
+            self.theta,
+            wk["va"],
+            sim.Fc,
+        )
+        v = u[: 3 * n].reshape(n, 3)
         sim.vel[:] = v
         if cell is not None:
-            # the Love-Weber stress of the step (the branch vectors the balance was written with), then
+            # the Love-Weber stress of the step (the branch vectors the balance was written with),
+            # then
             # the affine update of the explicit kernel: x += (v + L x) dt, H += dt L H
             S = -(sim.Fc.T @ wk["lv"])
             self.stress = 0.5 * (S + S.T) / sim.cell_volume()
@@ -1013,12 +1296,15 @@ class QuasiStatic:
         self.steps += 1
         self.limits[int(np.argmin(ratios))] += 1
         self.u = u
-        # neighbour list: the explicit kernel's rule (twice the displacement since the last build; in a
+        # neighbour list: the explicit kernel's rule (twice the displacement since the last build;
+        # in a
         # periodic cell the non-affine one, plus the affine stretch of a pair at the list's range)
         if cell is not None:
             Fm = sim.H @ np.linalg.inv(sim.H_ref)
             d2 = np.max(np.sum((sim.pos - sim.pos_ref @ Fm.T) ** 2, axis=1))
-            stretch = float(np.linalg.norm(Fm - np.eye(3))) * (2.0 * float(sim.radius.max()) + sim.skin)
+            stretch = float(np.linalg.norm(Fm - np.eye(3))) * (
+                2.0 * float(sim.radius.max()) + sim.skin
+            )
         else:
             d2, stretch = np.max(np.sum((sim.pos - sim.pos_ref) ** 2, axis=1)), 0.0
         if 2.0 * math.sqrt(d2) + stretch > sim.skin:
@@ -1036,13 +1322,27 @@ class QuasiStatic:
             cap_w = 8 * n + 16
             nnz_max = nu + (36 + 12 * nD + nD * nD) * m + 16 * cap_w
             self._work_arrays = {
-                "va": np.zeros(m), "vf": np.zeros(m), "cD": np.zeros((m, nD)), "lv": np.zeros((m, 3)),
-                "nrm": np.zeros((m, 3)), "Bc": np.zeros(m), "Tc": np.zeros(m), "N0c": np.zeros(m), "a2e": np.zeros(m),
-                "kind": np.zeros(m, dtype=np.int64), "cross": np.zeros(m),
-                "wp": np.zeros(cap_w, dtype=np.int64), "ww": np.zeros(cap_w, dtype=np.int64),
-                "wn": np.zeros((cap_w, 3)), "wB": np.zeros(cap_w), "wN0": np.zeros(cap_w),
-                "rows": np.zeros(nnz_max, dtype=np.int64), "cols": np.zeros(nnz_max, dtype=np.int64),
-                "vals": np.zeros(nnz_max), "rhs": np.zeros(nu)}
+                "va": np.zeros(m),
+                "vf": np.zeros(m),
+                "cD": np.zeros((m, nD)),
+                "lv": np.zeros((m, 3)),
+                "nrm": np.zeros((m, 3)),
+                "Bc": np.zeros(m),
+                "Tc": np.zeros(m),
+                "N0c": np.zeros(m),
+                "a2e": np.zeros(m),
+                "kind": np.zeros(m, dtype=np.int64),
+                "cross": np.zeros(m),
+                "wp": np.zeros(cap_w, dtype=np.int64),
+                "ww": np.zeros(cap_w, dtype=np.int64),
+                "wn": np.zeros((cap_w, 3)),
+                "wB": np.zeros(cap_w),
+                "wN0": np.zeros(cap_w),
+                "rows": np.zeros(nnz_max, dtype=np.int64),
+                "cols": np.zeros(nnz_max, dtype=np.int64),
+                "vals": np.zeros(nnz_max),
+                "rhs": np.zeros(nu),
+            }
             self._work_key = key
         return self._work_arrays
 
@@ -1057,7 +1357,9 @@ class QuasiStatic:
             return np.zeros((3, 3))
         comps, stress, rate, mask = cell
         Lfix = np.where(mask, 0.0, np.asarray(rate(t_a + 0.5 * dt), dtype=float).reshape(3, 3))
-        cell_terms(sim.pos, sim.H, sim.pi, sim.pj, sim.shift, Lfix, comps, w["vf"], w["cD"], w["lv"])
+        cell_terms(
+            sim.pos, sim.H, sim.pi, sim.pj, sim.shift, Lfix, comps, w["vf"], w["cD"], w["lv"]
+        )
         sig = np.asarray(stress(t_a + dt), dtype=float).reshape(3, 3)
         V = sim.cell_volume()
         w["loadD"] = np.array([V * sig[a, b] * (1.0 if a == b else 2.0) for a, b in comps])
@@ -1073,8 +1375,15 @@ class QuasiStatic:
         w = self._work(n, nu, m, nD)
         va, vf, cD = w["va"], w["vf"], w["cD"]
         loadD = w.get("loadD", np.zeros(0)) if nD else np.zeros(0)
-        nrm, Bc, Tc, N0c, a2e, kind, cross = (w["nrm"], w["Bc"], w["Tc"], w["N0c"], w["a2e"], w["kind"],
-                                              w["cross"])
+        nrm, Bc, Tc, N0c, a2e, kind, cross = (
+            w["nrm"],
+            w["Bc"],
+            w["Tc"],
+            w["N0c"],
+            w["a2e"],
+            w["kind"],
+            w["cross"],
+        )
         cross[:] = 2.0
         wp, ww, wn, wB, wN0 = w["wp"], w["ww"], w["wn"], w["wB"], w["wN0"]
         rows, cols, vals, rhs = w["rows"], w["cols"], w["vals"], w["rhs"]
@@ -1084,14 +1393,56 @@ class QuasiStatic:
 
         def terms(u):
             if nD:
-                np.add(vf, cD @ u[nu - nD:], out=va)
+                np.add(vf, cD @ u[nu - nD :], out=va)
             else:
                 va[:] = vf  # the prescribed part only (zeros without a cell)
-            contact_terms(sim.pos, sim.radius, sim.H, sim.pi, sim.pj, sim.shift, sim.hist, u, dt, D_eff, rdot,
-                          sim.model, sim.prm, sim.sprm, self.theta, self.newton, va, vf, nrm, Bc, Tc, N0c, a2e, kind,
-                          cross)
-            nwc = wall_terms(sim.pos, radius_end, W.kind, W.point, W.normal, wrad, W.velocity, servo_wall, u, dt,
-                             sim.model, sim.prm, reach, wp, ww, wn, wB, wN0)
+            contact_terms(
+                sim.pos,
+                sim.radius,
+                sim.H,
+                sim.pi,
+                sim.pj,
+                sim.shift,
+                sim.hist,
+                u,
+                dt,
+                D_eff,
+                rdot,
+                sim.model,
+                sim.prm,
+                sim.sprm,
+                self.theta,
+                self.newton,
+                va,
+                vf,
+                nrm,
+                Bc,
+                Tc,
+                N0c,
+                a2e,
+                kind,
+                cross,
+            )
+            nwc = wall_terms(
+                sim.pos,
+                radius_end,
+                W.kind,
+                W.point,
+                W.normal,
+                wrad,
+                W.velocity,
+                servo_wall,
+                u,
+                dt,
+                sim.model,
+                sim.prm,
+                reach,
+                wp,
+                ww,
+                wn,
+                wB,
+                wN0,
+            )
             if nwc < 0:
                 raise QuasiStaticError("too many wall contacts for the work space")
             return nwc
@@ -1102,16 +1453,46 @@ class QuasiStatic:
             if B_med < 0.0:
                 B_med = float(np.median(wB[:nwc])) if nwc else 1.0
             zeta = self.eps_a * B_med
-            q = assemble(n, nu, sim.pi, sim.pj, nrm, Bc, Tc, N0c, kind, self.eps_t, wp, ww, wn, wB, wN0, nwc, servo_wall,
-                         W.normal, zeta, sim.ext_force, load, cD, loadD, rows, cols, vals, rhs)
+            q = assemble(
+                n,
+                nu,
+                sim.pi,
+                sim.pj,
+                nrm,
+                Bc,
+                Tc,
+                N0c,
+                kind,
+                self.eps_t,
+                wp,
+                ww,
+                wn,
+                wB,
+                wN0,
+                nwc,
+                servo_wall,
+                W.normal,
+                zeta,
+                sim.ext_force,
+                load,
+                cD,
+                loadD,
+                rows,
+                cols,
+                vals,
+                rhs,
+            )
             try:
                 u_new = self.factor.solve_coo(rows[:q], cols[:q], vals[:q], rhs, u)
             except (RuntimeError, ValueError) as e:
-                raise QuasiStaticError(f"quasi-static system is singular at t = {sim.t:.6e} s: {e}") from None
+                raise QuasiStaticError(
+                    f"quasi-static system is singular at t = {sim.t:.6e} s: {e}"
+                ) from None
             self.solves += 1
             if not np.all(np.isfinite(u_new)):
                 raise QuasiStaticError(f"non-finite quasi-static velocities at t = {sim.t:.6e} s")
-            # convergence: the neck the solution gives (eta ~ a^4) against the one it was solved with,
+            # convergence: the neck the solution gives (eta ~ a^4) against the one it was solved
+            # with,
             # and the velocities (the point the walls were linearised at) against the solution, both
             # within iter_tol; the terms at the solution are those of the next iteration, if any
             # (the cell's rates, of other units, against their own scale)
@@ -1122,18 +1503,29 @@ class QuasiStatic:
             u = u_new
             nwc = terms(u)
             k1 = kind == 1
-            neck_ok = not k1.any() or float(np.max(np.abs(a2e[k1] / np.maximum(a2_used[k1], 1e-300) - 1.0))) \
+            neck_ok = (
+                not k1.any()
+                or float(np.max(np.abs(a2e[k1] / np.maximum(a2_used[k1], 1e-300) - 1.0)))
                 < self.iter_tol
+            )
             Dmax = float(np.max(np.abs(u[nv:]))) if nD else 0.0
             v_scale = max(float(np.max(np.abs(u[:nv]))) if nv else 0.0, Dmax * 2.0 * r_max, 1e-300)
-            if neck_ok and du <= self.iter_tol * v_scale and dD <= self.iter_tol * max(Dmax, 1e-300):
+            if (
+                neck_ok
+                and du <= self.iter_tol * v_scale
+                and dD <= self.iter_tol * max(Dmax, 1e-300)
+            ):
                 break
         # the wall forces at the solution (the loop's last terms() were taken at it)
-        g = np.einsum("ea,ea->e", wn[:nwc], u[:3 * n].reshape(n, 3)[wp[:nwc]])
+        g = np.einsum("ea,ea->e", wn[:nwc], u[: 3 * n].reshape(n, 3)[wp[:nwc]])
         if servo_wall >= 0:
             on = ww[:nwc] == servo_wall
             g[on] -= (wn[:nwc][on] @ W.normal[servo_wall]) * u[3 * n]
         Nw = wN0[:nwc] + wB[:nwc] * g
         keep = Nw > 0
-        return u, {"a2e": a2e, "cross": float(cross.min()) if m else 2.0, "walls": (wp[:nwc][keep], ww[:nwc][keep], wn[:nwc][keep],
-                                          Nw[keep]), "iters": it + 1}
+        return u, {
+            "a2e": a2e,
+            "cross": float(cross.min()) if m else 2.0,
+            "walls": (wp[:nwc][keep], ww[:nwc][keep], wn[:nwc][keep], Nw[keep]),
+            "iters": it + 1,
+        }

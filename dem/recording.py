@@ -13,6 +13,7 @@ per variable at every record and builds the ``xarray.Dataset`` at the end::
 Values are kept as plain lists under short keys (a driver's checkpoint stores them by those keys)
 and become arrays only in :meth:`Recorder.dataset`, with ``np.asarray`` or the declared dtype.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -76,7 +77,9 @@ class Recorder:
         self._coords.append(_Declared(name, (self.dim,), units, long_name, key))
         self._column(key)
 
-    def variable(self, key, name, units, long_name, *, dims=None, dtype=None, shape=None, attrs=None):
+    def variable(
+        self, key, name, units, long_name, *, dims=None, dtype=None, shape=None, attrs=None
+    ):
         """A data variable ``name`` built from column ``key`` (one value per record).
 
         ``dims``: default ``(dim,)``; ``dtype``: the array's dtype (default ``np.asarray``'s);
@@ -84,13 +87,25 @@ class Recorder:
         that an empty column has the right rank); ``attrs``: further attributes, stored between
         ``units`` and ``long_name``.
         """
-        self._vars.append(_Declared(name, tuple(dims or (self.dim,)), units, long_name, key, dtype, shape,
-                                    attrs=dict(attrs or {})))
+        self._vars.append(
+            _Declared(
+                name,
+                tuple(dims or (self.dim,)),
+                units,
+                long_name,
+                key,
+                dtype,
+                shape,
+                attrs=dict(attrs or {}),
+            )
+        )
         self._column(key)
 
     def derived(self, name, units, long_name, compute, *, dims=None):
         """A data variable ``name`` computed from the columns at the end: ``compute(recorder)``."""
-        self._vars.append(_Declared(name, tuple(dims or (self.dim,)), units, long_name, compute=compute))
+        self._vars.append(
+            _Declared(name, tuple(dims or (self.dim,)), units, long_name, compute=compute)
+        )
 
     def append(self, **values):
         """One record: a value for every given column."""
@@ -112,5 +127,8 @@ class Recorder:
             if v.attrs:
                 a = {"units": v.units, **v.attrs, "long_name": v.long_name}
             data_vars[v.name] = (v.dims, v.data(self), a)
-        cs = {c.name: (c.dims, c.data(self), {"units": c.units, "long_name": c.long_name}) for c in self._coords}
+        cs = {
+            c.name: (c.dims, c.data(self), {"units": c.units, "long_name": c.long_name})
+            for c in self._coords
+        }
         return xr.Dataset(data_vars, coords=cs | dict(coords or {}), attrs=attrs)

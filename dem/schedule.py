@@ -7,6 +7,7 @@ Paper values (Nosewicz et al. 2017): sintering temperature 1400 degC, pressure 5
 hold 30 min. **[decision]** The paper does not give the other durations; the documented
 defaults are loading 60 s, heating 20 K/min, cooling 20 K/min, unloading 60 s.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -40,7 +41,9 @@ class Stage:
         for key in ("T_start", "T_end"):
             v = getattr(self, key)
             if not np.isfinite(v) or v <= 0.0:
-                raise ValueError(f"stage {self.name!r}: {key} must be a positive temperature in K, got {v!r}")
+                raise ValueError(
+                    f"stage {self.name!r}: {key} must be a positive temperature in K, got {v!r}"
+                )
         for key in ("p_start", "p_end"):
             v = getattr(self, key)
             if not np.isfinite(v) or v < 0.0:
@@ -94,7 +97,9 @@ class ProcessSchedule:
         )
 
     @classmethod
-    def loading_only(cls, pressure: float, duration: float = 60.0, T: float = T_ROOM) -> "ProcessSchedule":
+    def loading_only(
+        cls, pressure: float, duration: float = 60.0, T: float = T_ROOM
+    ) -> "ProcessSchedule":
         """Room-temperature compaction: pressure ramps linearly 0 -> ``pressure``."""
         return cls((Stage("loading", duration, T, T, 0.0, pressure),))
 
@@ -169,8 +174,11 @@ class ProcessSchedule:
             break
         ts = np.concatenate([b[(b > t_on) & (b < t_off)], [0.5 * (t_on + t_off)]])
         if np.any(self.temperature(ts) < T - 1e-9 * max(abs(T), 1.0)):
-            raise ValueError(f"the schedule's temperature falls below {T:.2f} K between {t_on:g} and {t_off:g} s: "
-                             "more than one window at or above it")
+            raise ValueError(
+                f"the schedule's temperature falls below {T:.2f} K between {t_on:g} and {t_off:g} "
+                "s: "
+                "more than one window at or above it"
+            )
         return float(t_on), float(t_off)
 
     def scaled(self, time_scaling: float) -> "ProcessSchedule":
@@ -178,7 +186,10 @@ class ProcessSchedule:
         if not np.isfinite(time_scaling) or time_scaling <= 0:
             raise ValueError(f"time_scaling must be > 0, got {time_scaling!r}")
         return ProcessSchedule(
-            tuple(Stage(s.name, s.duration / time_scaling, s.T_start, s.T_end, s.p_start, s.p_end) for s in self.stages)
+            tuple(
+                Stage(s.name, s.duration / time_scaling, s.T_start, s.T_end, s.p_start, s.p_end)
+                for s in self.stages
+            )
         )
 
     def sample(self, n_per_stage: int = 50):
@@ -186,6 +197,13 @@ class ProcessSchedule:
         ts = []
         b = self.boundaries
         for k in range(len(self.stages)):
-            ts.append(np.linspace(b[k], b[k + 1], n_per_stage, endpoint=(k == len(self.stages) - 1)))
+            ts.append(
+                np.linspace(b[k], b[k + 1], n_per_stage, endpoint=(k == len(self.stages) - 1))
+            )
         t = np.concatenate(ts)
-        return t, self.temperature(t), self.pressure(t), [self.stages[i].name for i in self.stage_index(t)]
+        return (
+            t,
+            self.temperature(t),
+            self.pressure(t),
+            [self.stages[i].name for i in self.stage_index(t)],
+        )

@@ -9,6 +9,7 @@ drive it; the heavy lifting is in :mod:`dem.kernels`.
 - :mod:`dem.driving`: walls, the wall pressure servo, the cell velocity gradient and stress servo;
 - :mod:`dem.checkpoint`: snapshots, checkpoints and failure dumps.
 """
+
 from __future__ import annotations
 
 import math
@@ -26,13 +27,28 @@ from .contact_laws import ELASTIC_MODELS
 from .driving import Driving, Walls
 from .material import T_ROOM, Material
 from .neighbors import _wrap, build_neighbor_list, transfer_history
-from .step_control import (DT_COLLAPSE, SPECTRAL_FRACTION, SPECTRAL_ITERS, SPECTRAL_ITERS_FIRST,  # noqa: F401
-                           StepControl, per_particle_mass_factors)
+from .step_control import (
+    DT_COLLAPSE,
+    SPECTRAL_FRACTION,
+    SPECTRAL_ITERS,  # noqa: F401 - re-exported
+    SPECTRAL_ITERS_FIRST,  # noqa: F401
+    StepControl,
+    per_particle_mass_factors,
+)
 from .thermal import Thermal, sintering_law  # noqa: F401
 from .threads import POLICY as THREADS
 
-__all__ = ["ContactModel", "Simulation", "SimulationError", "Walls", "per_particle_mass_factors", "sintering_law",
-           "DT_COLLAPSE", "SPECTRAL_FRACTION", "SETTLE_FORCE_RATIO"]
+__all__ = [
+    "ContactModel",
+    "Simulation",
+    "SimulationError",
+    "Walls",
+    "per_particle_mass_factors",
+    "sintering_law",
+    "DT_COLLAPSE",
+    "SPECTRAL_FRACTION",
+    "SETTLE_FORCE_RATIO",
+]
 
 # an assembly counts as at rest (packing generation) when its unbalanced-force ratio
 # (:meth:`Simulation.unbalanced_force_ratio`) is below this, the usual threshold of YADE and PFC
@@ -65,10 +81,14 @@ class ContactModel:
 
     def __post_init__(self):
         if self.elastic not in ELASTIC_MODELS:
-            raise ValueError(f"contact.elastic must be one of {sorted(ELASTIC_MODELS)}, got {self.elastic!r}")
+            raise ValueError(
+                f"contact.elastic must be one of {sorted(ELASTIC_MODELS)}, got {self.elastic!r}"
+            )
         if self.friction is not None and (not np.isfinite(self.friction) or self.friction < 0):
             raise ValueError(f"contact.friction must be >= 0, got {self.friction!r}")
-        if self.damping_ratio is not None and (not np.isfinite(self.damping_ratio) or self.damping_ratio < 0):
+        if self.damping_ratio is not None and (
+            not np.isfinite(self.damping_ratio) or self.damping_ratio < 0
+        ):
             raise ValueError(f"contact.damping_ratio must be >= 0, got {self.damping_ratio!r}")
 
     def resolved(self, material: Material) -> "ContactModel":
@@ -78,7 +98,8 @@ class ContactModel:
         return ContactModel(self.elastic, mu, xi, rot)
 
     def params(self, material: Material) -> tuple:
-        """The kernels' contact-law parameters, slot by slot as :mod:`dem.layout` names them (``P_*``).
+        """The kernels' contact-law parameters, slot by slot as :mod:`dem.layout` names them
+        (``P_*``).
 
         Parameters
         ----------
@@ -94,7 +115,10 @@ class ContactModel:
         p[layout.P_E_STAR], p[layout.P_G_STAR] = material.E_star, material.G_star
         p[layout.P_E], p[layout.P_BETA] = material.youngs_modulus, material.stiffness_scaling
         p[layout.P_XI], p[layout.P_MU] = c.damping_ratio, c.friction
-        p[layout.P_E_STAR_WALL], p[layout.P_G_STAR_WALL] = material.E_star_wall, material.G_star_wall
+        p[layout.P_E_STAR_WALL], p[layout.P_G_STAR_WALL] = (
+            material.E_star_wall,
+            material.G_star_wall,
+        )
         return tuple(p)
 
 
@@ -111,7 +135,8 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
     walls : Walls or None
     mass_scaling : factor ``s_m`` on every mass and moment of inertia (SPEC 4)
     mass_scaling_mode : ``"uniform"`` (default: every mass times ``s_m``) or ``"per_particle"``:
-        particle ``i`` gets ``m_i' = s_m m_i max(1, (r_ref / r_i)^2)`` (see :func:`per_particle_mass_factors`):
+        particle ``i`` gets ``m_i' = s_m m_i max(1, (r_ref / r_i)^2)`` (see
+        :func:`per_particle_mass_factors`):
         the particles smaller than ``r_ref``, which set the critical step, are scaled up most, so
         that each has the critical step (and local inertia time) of an unscaled ``r_ref`` particle
     mass_scaling_radius : ``r_ref`` [m] of the per-particle mode (default: the mean radius)
@@ -129,16 +154,33 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
     failure_path : where the last good state is written if the run goes bad
     """
 
-    def __init__(self, positions, radii, material: Material, contact: ContactModel, *, H, periodic,
-                 walls: Walls | None = None, mass_scaling: float = 1.0, mass_scaling_mode: str = "uniform",
-                 mass_scaling_radius: float | None = None, safety: float = 0.2,
-                 dt: float | None = None, skin: float | None = None, overlap_limit: float = 0.05,
-                 hertz_reference_overlap: float = 0.01, failure_path: str | None = None,
-                 velocities=None):
+    def __init__(
+        self,
+        positions,
+        radii,
+        material: Material,
+        contact: ContactModel,
+        *,
+        H,
+        periodic,
+        walls: Walls | None = None,
+        mass_scaling: float = 1.0,
+        mass_scaling_mode: str = "uniform",
+        mass_scaling_radius: float | None = None,
+        safety: float = 0.2,
+        dt: float | None = None,
+        skin: float | None = None,
+        overlap_limit: float = 0.05,
+        hertz_reference_overlap: float = 0.01,
+        failure_path: str | None = None,
+        velocities=None,
+    ):
         pos = np.ascontiguousarray(positions, dtype=float).reshape(-1, 3).copy()
         rad = np.ascontiguousarray(radii, dtype=float).reshape(-1).copy()
         if pos.shape[0] != rad.shape[0]:
-            raise ValueError(f"positions ({pos.shape[0]}) and radii ({rad.shape[0]}) differ in length")
+            raise ValueError(
+                f"positions ({pos.shape[0]}) and radii ({rad.shape[0]}) differ in length"
+            )
         if pos.shape[0] < 1:
             raise ValueError("a simulation needs at least one particle")
         if not np.all(np.isfinite(pos)):
@@ -150,7 +192,9 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
             if not np.isfinite(v) or v <= 0:
                 raise ValueError(f"numerics.{key} must be > 0, got {v!r}")
         if safety >= 1.0:
-            raise ValueError(f"numerics.safety must be < 1 (fraction of the critical step), got {safety!r}")
+            raise ValueError(
+                f"numerics.safety must be < 1 (fraction of the critical step), got {safety!r}"
+            )
         self.material = material
         self.contact = contact.resolved(material)
         self.model = ELASTIC_MODELS[self.contact.elastic]
@@ -160,16 +204,28 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
         self.walls = walls if walls is not None else Walls()
         self.mass_scaling = float(mass_scaling)
         if mass_scaling_mode not in ("uniform", "per_particle"):
-            raise ValueError(f"numerics.mass_scaling_mode must be 'uniform' or 'per_particle', got {mass_scaling_mode!r}")
+            raise ValueError(
+                "numerics.mass_scaling_mode must be 'uniform' or 'per_particle', got "
+                f"{mass_scaling_mode!r}"
+            )
         self.mass_scaling_mode = mass_scaling_mode
         if mass_scaling_mode == "per_particle":
-            self.mass_scaling_radius = float(np.mean(rad)) if mass_scaling_radius is None else float(mass_scaling_radius)
+            self.mass_scaling_radius = (
+                float(np.mean(rad)) if mass_scaling_radius is None else float(mass_scaling_radius)
+            )
             if not np.isfinite(self.mass_scaling_radius) or self.mass_scaling_radius <= 0:
-                raise ValueError(f"numerics.mass_scaling_radius must be > 0, got {mass_scaling_radius!r}")
-            self.mass_factors = self.mass_scaling * per_particle_mass_factors(rad, self.mass_scaling_radius)
+                raise ValueError(
+                    f"numerics.mass_scaling_radius must be > 0, got {mass_scaling_radius!r}"
+                )
+            self.mass_factors = self.mass_scaling * per_particle_mass_factors(
+                rad, self.mass_scaling_radius
+            )
         else:
             if mass_scaling_radius is not None:
-                raise ValueError("numerics.mass_scaling_radius is only used with mass_scaling_mode = 'per_particle'")
+                raise ValueError(
+                    "numerics.mass_scaling_radius is only used with mass_scaling_mode = "
+                    "'per_particle'"
+                )
             self.mass_scaling_radius = None
             self.mass_factors = np.full(len(rad), self.mass_scaling)
         self.safety = float(safety)
@@ -182,12 +238,19 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
         self.thermal[layout.TH_ALPHA] = material.thermal_expansion
         self.thermal[layout.TH_T0] = self.thermal[layout.TH_TA] = T_ROOM
         self.sprm = None  # sintering parameters, see enable_sintering()
-        self.vel = np.zeros_like(pos) if velocities is None else np.array(velocities, dtype=float).reshape(-1, 3)
+        self.vel = (
+            np.zeros_like(pos)
+            if velocities is None
+            else np.array(velocities, dtype=float).reshape(-1, 3)
+        )
         mass = material.density * 4.0 / 3.0 * np.pi * rad**3
         self.mass = mass * self.mass_factors
         # mass-weighted mean mass factor: the scaled density of the assembly is rho * this
-        self.mass_density_factor = (self.mass_scaling if mass_scaling_mode == "uniform"
-                                    else float(self.mass.sum() / mass.sum()))
+        self.mass_density_factor = (
+            self.mass_scaling
+            if mass_scaling_mode == "uniform"
+            else float(self.mass.sum() / mass.sum())
+        )
         self.inertia = 0.4 * self.mass * rad**2
         self.omega = np.zeros_like(pos) if self.contact.rotation else None
         self.ext_force = np.zeros_like(pos)
@@ -198,8 +261,15 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
         if not np.isfinite(self.skin) or self.skin <= 0:
             raise ValueError(f"numerics.skin must be > 0, got {skin!r}")
         self.failure_path = failure_path
-        self.servo = np.zeros(layout.N_SERVO)  # off (SV_WALL < 0); area, band and relaxation 1 keep it finite
-        self.servo[[layout.SV_WALL, layout.SV_AREA, layout.SV_BAND, layout.SV_ALPHA]] = (-1.0, 1.0, 1.0, 1.0)
+        self.servo = np.zeros(
+            layout.N_SERVO
+        )  # off (SV_WALL < 0); area, band and relaxation 1 keep it finite
+        self.servo[[layout.SV_WALL, layout.SV_AREA, layout.SV_BAND, layout.SV_ALPHA]] = (
+            -1.0,
+            1.0,
+            1.0,
+            1.0,
+        )
         self.cservo = np.zeros(K.N_CSERVO)
         self._Sc = np.zeros((3, 3))
         self.friction_on = self.contact.friction > 0
@@ -234,8 +304,10 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
             if not np.isfinite(dt) or dt <= 0:
                 raise ValueError(f"numerics.dt must be > 0, got {dt!r}")
             if dt > self.dt_critical:
-                raise ValueError(f"numerics.dt = {dt:.4e} s exceeds the critical step {self.dt_critical:.4e} s "
-                                 f"(2 sqrt(m_eff/k_n) on the stiffest contact)")
+                raise ValueError(
+                    f"numerics.dt = {dt:.4e} s exceeds the critical step {self.dt_critical:.4e} s "
+                    f"(2 sqrt(m_eff/k_n) on the stiffest contact)"
+                )
             self.dt = float(dt)
             self.fixed_dt = True
         self.wall_time = 0.0
@@ -255,19 +327,41 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
             ``(Particles, Cell, Pairs, Walls, Laws, Scratch)``.
         """
         W = self.walls
-        return (layout.Particles(self.pos, self.vel, self.radius, self.radius0, self.mass, self.inertia,
-                                 self.ext_force, self.force, self.torque),
-                layout.Cell(self.H, self.L, self.cservo),
-                layout.Pairs(self.pi, self.pj, self.shift, self.adj_start, self.adj_ent, self.hist, self.pos_ref,
-                             self.H_ref, self.Fc, self.Tc, self.kmc),
-                layout.Walls(W.kind, W.point, W.normal, W.radius, W.velocity, self.wforce, self.servo),
-                layout.Laws(self.model, self.prm, self.thermal),
-                layout.Scratch(self.S, self.diag, self.work, self._Sc))
+        return (
+            layout.Particles(
+                self.pos,
+                self.vel,
+                self.radius,
+                self.radius0,
+                self.mass,
+                self.inertia,
+                self.ext_force,
+                self.force,
+                self.torque,
+            ),
+            layout.Cell(self.H, self.L, self.cservo),
+            layout.Pairs(
+                self.pi,
+                self.pj,
+                self.shift,
+                self.adj_start,
+                self.adj_ent,
+                self.hist,
+                self.pos_ref,
+                self.H_ref,
+                self.Fc,
+                self.Tc,
+                self.kmc,
+            ),
+            layout.Walls(W.kind, W.point, W.normal, W.radius, W.velocity, self.wforce, self.servo),
+            layout.Laws(self.model, self.prm, self.thermal),
+            layout.Scratch(self.S, self.diag, self.work, self._Sc),
+        )
 
     # -- neighbour list and history ----------------------------------------------------------
     @property
     def ft(self):
-        return self.hist[:, SN.H_FT:SN.H_FT + 3] if self.friction_on else None
+        return self.hist[:, SN.H_FT : SN.H_FT + 3] if self.friction_on else None
 
     def rebuild_neighbor_list(self):
         """Rebuild the neighbour list now (between runs; e.g. after the radii grew,
@@ -290,6 +384,7 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
                 missing = ~np.isin(bi * n + bj, keys)
                 if missing.any():
                     from .neighbors import image_shifts
+
                     pi = np.concatenate([pi, bi[missing]])
                     pj = np.concatenate([pj, bj[missing]])
                     order = np.argsort(pi * n + pj, kind="stable")
@@ -315,14 +410,18 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
         d = self.pair_overlaps()
         if len(d) and d.max() > limit:
             k = int(np.argmax(d))
-            raise ValueError(f"initial overlap of particles {self.pi[k]} and {self.pj[k]} is {d[k]:.4f} r_eff, "
-                             f"above the limit numerics.overlap_limit = {limit}")
+            raise ValueError(
+                f"initial overlap of particles {self.pi[k]} and {self.pj[k]} is {d[k]:.4f} r_eff, "
+                f"above the limit numerics.overlap_limit = {limit}"
+            )
         for w in range(len(self.walls.kind)):
             dw = self.wall_overlaps(w)
             if len(dw) and dw.max() > limit:
                 p = int(np.argmax(dw))
-                raise ValueError(f"initial overlap of particle {p} with wall {self.walls.names[w]!r} is "
-                                 f"{dw[p]:.4f} r, above the limit numerics.overlap_limit = {limit}")
+                raise ValueError(
+                    f"initial overlap of particle {p} with wall {self.walls.names[w]!r} is "
+                    f"{dw[p]:.4f} r, above the limit numerics.overlap_limit = {limit}"
+                )
 
     def branch_vectors(self):
         """Minimum-image branch vectors ``x_j - x_i`` of the listed pairs, shape (M, 3)."""
@@ -382,26 +481,45 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
             lim = ke_limit
             if lim is None:
                 lim = 1e3 * max(self.diag[K.D_KE] + self.diag[K.D_EEL], 0.5 * M * 1.0)
-            # the thread count from the host's idle cores (dem.threads; the result does not depend on
+            # the thread count from the host's idle cores (dem.threads; the result does not depend
+            # on
             # it); a call on one thread takes the kernel's plain-loop variant (the same bits): it
             # compiles in about half the time, and on one thread it is faster than the parallel one
             # (its pairs add their forces to the particles as they go)
             threads = THREADS.choose(numba.get_num_threads())
             parallel = None if threads == 1 else K.PARALLEL
-            k, t, code = THREADS.call_on(threads, K.advance, chunk, self.t, self.dt, self.skin, lim,
-                                      math.exp(-self.background_damping * self.dt), *self.kernel_state(),
-                                      omega, ft, wall_ft, self.sprm, parallel)
+            k, t, code = THREADS.call_on(
+                threads,
+                K.advance,
+                chunk,
+                self.t,
+                self.dt,
+                self.skin,
+                lim,
+                math.exp(-self.background_damping * self.dt),
+                *self.kernel_state(),
+                omega,
+                ft,
+                wall_ft,
+                self.sprm,
+                parallel,
+            )
             self.t = t
             self.step += k
             done += k
             if code == K.NAN or code == K.RUNAWAY:
-                cause = "non-finite positions or energy (NaN)" if code == K.NAN else \
-                    f"runaway kinetic energy ({self.diag[K.D_KE]:.3e} J > limit {lim:.3e} J)"
+                cause = (
+                    "non-finite positions or energy (NaN)"
+                    if code == K.NAN
+                    else f"runaway kinetic energy ({self.diag[K.D_KE]:.3e} J > limit {lim:.3e} J)"
+                )
                 path = self._save_failure(snap, cause)
                 self.wall_time += _time.perf_counter() - t0
                 raise SimulationError(cause, self.step, self.t, path)
             self._km_seen = float(self.diag[K.D_KM])  # stiffest contact of the last step
-            dt_spec = self.spectral_step()  # on the contacts of the last step, before a rebuild clears them
+            dt_spec = (
+                self.spectral_step()
+            )  # on the contacts of the last step, before a rebuild clears them
             if code == K.REBUILD:
                 self._last_contacts = (self.pi, self.pj, self.Fc)  # the rebuild replaces them
                 self._rebuild()
@@ -414,19 +532,28 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
                 if self.dt < DT_COLLAPSE * self.safety * self.dt_critical:
                     speed = np.sqrt(np.sum(self.vel**2, axis=1))
                     p = int(np.argmax(speed))
-                    cause = (f"time step collapsed to {self.dt:.3e} s, below {DT_COLLAPSE:g} of the initial "
-                             f"{self.safety * self.dt_critical:.3e} s: a contact went unstable (stiffest "
-                             f"k_n/m_eff {self._km_seen:.3e} 1/s^2; particle {p} at {speed[p]:.3e} m/s); "
-                             "a smaller step may run: lower numerics.safety (e.g. 0.1)")
+                    cause = (
+                        f"time step collapsed to {self.dt:.3e} s, below {DT_COLLAPSE:g} of the "
+                        "initial "
+                        f"{self.safety * self.dt_critical:.3e} s: a contact went unstable "
+                        "(stiffest "
+                        f"k_n/m_eff {self._km_seen:.3e} 1/s^2; particle {p} at {speed[p]:.3e} "
+                        "m/s); "
+                        "a smaller step may run: lower numerics.safety (e.g. 0.1)"
+                    )
                     path = self._save_failure(snap, cause)
                     self.wall_time += _time.perf_counter() - t0
                     raise SimulationError(cause, self.step, self.t, path)
             elif self._km_seen > 0 and self.dt > min(2.0 / math.sqrt(self._km_seen), dt_spec):
                 path = self._save_failure(snap, "step above critical")
-                raise SimulationError(f"fixed step {self.dt:.3e} s exceeds the critical step: "
-                                      f"{2.0 / math.sqrt(self._km_seen):.3e} s of the stiffest contact, "
-                                      f"{dt_spec:.3e} s of the damped assembly (Simulation.spectral_step)",
-                                      self.step, self.t, path)
+                raise SimulationError(
+                    f"fixed step {self.dt:.3e} s exceeds the critical step: "
+                    f"{2.0 / math.sqrt(self._km_seen):.3e} s of the stiffest contact, "
+                    f"{dt_spec:.3e} s of the damped assembly (Simulation.spectral_step)",
+                    self.step,
+                    self.t,
+                    path,
+                )
         self.wall_time += _time.perf_counter() - t0
         return self
 
@@ -470,7 +597,8 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
         return 2.0 * self.diag[K.D_NC] / len(self.radius)
 
     def love_weber(self, volume):
-        """Love-Weber stress ``(1/V) sum f (x) l`` (tension positive) of the last force evaluation."""
+        """Love-Weber stress ``(1/V) sum f (x) l`` (tension positive) of the last force
+        evaluation."""
         return self.S / volume
 
     def cell_volume(self):
@@ -481,7 +609,8 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
 
     def overlap_volume(self):
         """Volume counted twice by overlapping spheres: the lenses of overlapping pairs,
-        ``pi (r_i + r_j - d)^2 (d^2 + 2 d (r_i + r_j) - 3 (r_i - r_j)^2) / (12 d)``, plus the caps cut
+        ``pi (r_i + r_j - d)^2 (d^2 + 2 d (r_i + r_j) - 3 (r_i - r_j)^2) / (12 d)``, plus the caps
+        cut
         off by walls, ``pi h^2 (3 r - h) / 3`` (the die wall treated as locally plane)."""
         v = 0.0
         if len(self.pi):
@@ -489,8 +618,14 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
             ri, rj = self.radius[self.pi], self.radius[self.pj]
             h = ri + rj - d
             k = (h > 0) & (d > np.abs(ri - rj))
-            v += float(np.sum(np.pi * h[k] ** 2 * (d[k] ** 2 + 2 * d[k] * (ri[k] + rj[k]) - 3 * (ri[k] - rj[k]) ** 2)
-                              / (12 * d[k])))
+            v += float(
+                np.sum(
+                    np.pi
+                    * h[k] ** 2
+                    * (d[k] ** 2 + 2 * d[k] * (ri[k] + rj[k]) - 3 * (ri[k] - rj[k]) ** 2)
+                    / (12 * d[k])
+                )
+            )
         for w in range(len(self.walls.kind)):
             h = self.wall_overlaps(w) * self.radius
             k = h > 0

@@ -9,7 +9,8 @@ equilibrium while sintering (``cap = "stop"``: the same elastic bond with offset
 ``F_s = 0``, no tangential force, no viscous approach; it becomes state 2 on cooling).
 
 Sintering laws (``law``; SPEC 3.3). ``R_F`` is the radius in the driving force (Eq. 17) and in the
-cap ``a_max = R_F sin(Psi/2)`` (Eq. 20); ``R_min = min(r_i, r_j)``, ``r_eff = r_i r_j / (r_i + r_j)``.
+cap ``a_max = R_F sin(Psi/2)`` (Eq. 20); ``R_min = min(r_i, r_j)``, ``r_eff = r_i r_j / (r_i +
+r_j)``.
 
 ===============  =======  ==========================================================================
 law              R_F      neck
@@ -20,7 +21,8 @@ law              R_F      neck
                           ``a = 1.43 sqrt(R_min^2 - (b/2)^2)``, ``b = 2 R_min - delta`` (the centre
                           distance for equal spheres), from the *current* overlap (not a ratchet);
                           ``a^2 = 1.43^2 (R_min delta - delta^2/4)`` ~ Coble for small overlaps.
-``paper``        r_eff    **The default.** Eqs. 17-20 as printed. Eq. 18 ("from simple geometrical considerations",
+``paper``        r_eff    **The default.** Eqs. 17-20 as printed. Eq. 18 ("from simple geometrical
+considerations",
                           garbled in the text) read as the intersection circle of the two spheres,
                           ``a_0^2 = 2 r_eff delta_0``; Eq. 19, ``a' = -r_eff v_rn / a``, grows
                           ``a^2`` by ``2 r_eff`` per unit of approach: ``a^2 = max(a^2, a_0^2 +
@@ -36,11 +38,13 @@ is no law of the paper or of the authors' code and is no longer offered.
 
 What happens when the neck reaches ``a_max`` (``cap``; **[decision, open]**, SPEC 3.3):
 
-- ``"creep"`` (**the default**; Table 2 rejects "stop" and does not separate "creep" from "none", README "Calibration"): the neck is frozen at ``a_max``,
+- ``"creep"`` (**the default**; Table 2 rejects "stop" and does not separate "creep" from "none",
+  README "Calibration"): the neck is frozen at ``a_max``,
   ``F_s = 0``, the dashpot goes on at ``eta(a_max)``: under a load ``F`` the approach rate is
   ``F / eta(a_max)`` for ever.
 - ``"stop"`` (SPEC 3.3 and the authors' code): the contact has reached equilibrium and becomes an
-  elastic bonded contact (state 3) with offset ``delta_v``, set at the transition so that the elastic
+  elastic bonded contact (state 3) with offset ``delta_v``, set at the transition so that the
+  elastic
   force equals the Maxwell force (force continuity); ``F_s = 0``; no further viscous approach.
 - ``"none"``: the neck keeps its law past ``a_max`` (``F_s = 0`` there), the dashpot at ``eta(a)``.
 
@@ -59,6 +63,7 @@ Other decisions (SPEC 3.3):
 
 The kernel parameters ``sprm`` are named by the ``S_*`` slots below.
 """
+
 from __future__ import annotations
 
 import math
@@ -73,31 +78,31 @@ BONDED = 2
 EQUILIBRIUM = 3  # cap = "stop": elastic bond with offset while sintering
 
 # history columns
-H_FT = 0       # 0..2 tangential force
+H_FT = 0  # 0..2 tangential force
 N_HIST_FT = 3  # the history without sintering: the tangential force only
-H_NM = 3       # Maxwell force
-H_DV = 4       # viscous overlap
-H_A2 = 5       # neck radius squared
-H_STATE = 6    # contact state
-H_D0 = 7       # overlap at the start of sintering (delta_0 of Eq. 18)
+H_NM = 3  # Maxwell force
+H_DV = 4  # viscous overlap
+H_A2 = 5  # neck radius squared
+H_STATE = 6  # contact state
+H_D0 = 7  # overlap at the start of sintering (delta_0 of Eq. 18)
 N_HIST = 8
 
 # slots of the sintering parameters ``sprm`` (set by Simulation.enable_sintering and the run loop)
-S_ACTIVE = 0       # sintering on (T >= T_switch) this step
-S_SWITCH_NOW = 1   # first step at the switch temperature
-S_DEFF = 2         # D_eff(T), time scaling included
-S_GAMMA = 3        # surface energy gamma_s
-S_SIN_HALF = 4     # sin(Psi/2)
-S_COS_HALF = 5     # cos(Psi/2)
-S_LAW = 6          # LAW_* code
-S_CAP = 7          # CAP_* code
-S_SIGMA_T = 8      # tensile strength of bonds (0: unbreakable)
-S_D0_GB = 9        # D0 delta Omega / k_B
-S_DH_R = 10        # Delta H_gb / R
+S_ACTIVE = 0  # sintering on (T >= T_switch) this step
+S_SWITCH_NOW = 1  # first step at the switch temperature
+S_DEFF = 2  # D_eff(T), time scaling included
+S_GAMMA = 3  # surface energy gamma_s
+S_SIN_HALF = 4  # sin(Psi/2)
+S_COS_HALF = 5  # cos(Psi/2)
+S_LAW = 6  # LAW_* code
+S_CAP = 7  # CAP_* code
+S_SIGMA_T = 8  # tensile strength of bonds (0: unbreakable)
+S_D0_GB = 9  # D0 delta Omega / k_B
+S_DH_R = 10  # Delta H_gb / R
 S_TIME_SCALING = 11
 S_T_SWITCH = 12
-S_SWITCHED = 13    # the switch has happened
-S_RDOT = 14        # thermal growth rate r'/r of the radii
+S_SWITCHED = 13  # the switch has happened
+S_RDOT = 14  # thermal growth rate r'/r of the radii
 N_SPRM = 15
 
 # sintering laws (S_LAW) and neck caps (S_CAP)
@@ -105,13 +110,19 @@ LAW_COBLE_MIN = 0
 LAW_KRATOS = 1
 LAW_PAPER = 2
 LAW_PAPER_HALF = 3
-LAWS = {"coble_min": LAW_COBLE_MIN, "kratos": LAW_KRATOS, "paper": LAW_PAPER, "paper_half": LAW_PAPER_HALF}
+LAWS = {
+    "coble_min": LAW_COBLE_MIN,
+    "kratos": LAW_KRATOS,
+    "paper": LAW_PAPER,
+    "paper_half": LAW_PAPER_HALF,
+}
 CAP_CREEP = 0
 CAP_STOP = 1
 CAP_NONE = 2
 CAPS = {"creep": CAP_CREEP, "stop": CAP_STOP, "none": CAP_NONE}
 DEFAULT_LAW = "paper"  # SPEC 3.3 [decision, revised]: the paper's law (issue 13)
-DEFAULT_CAP = "creep"  # SPEC 3.3: Table 2 rejects "stop" and does not separate "creep" from "none" (README, "Calibration")
+# SPEC 3.3: Table 2 rejects "stop" and does not separate "creep" from "none" (README, "Calibration")
+DEFAULT_CAP = "creep"
 KRATOS_NECK_FACTOR = 1.43  # a = 1.43 sqrt(R*^2 - (b/2)^2) in the Kratos code
 
 
@@ -141,7 +152,8 @@ def neck_coble_min(a2, r_min, delta):
 
 @njit(cache=True, error_model="numpy")
 def neck_kratos(r_min, delta):
-    """Kratos neck (law ``kratos``, SPEC 3.3): ``a = 1.43 sqrt(R^2 - (b/2)^2)``, ``b = 2 R_min - delta``,
+    """Kratos neck (law ``kratos``, SPEC 3.3): ``a = 1.43 sqrt(R^2 - (b/2)^2)``, ``b = 2 R_min -
+    delta``,
     from the current overlap (0 for a gap).
 
     Parameters
@@ -165,7 +177,8 @@ def neck_kratos(r_min, delta):
 
 @njit(cache=True, error_model="numpy")
 def neck_initial(law, r_eff, delta0):
-    """The neck at the start of sintering, Eq. 18 (SPEC 3.3): ``a_0^2 = 2 r_eff delta_0`` (``paper``,
+    """The neck at the start of sintering, Eq. 18 (SPEC 3.3): ``a_0^2 = 2 r_eff delta_0``
+    (``paper``,
     the geometric intersection) or ``r_eff delta_0 / 2`` (``paper_half``); 0 for ``delta_0 < 0``.
 
     Parameters

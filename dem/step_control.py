@@ -6,6 +6,7 @@ the critical step over a polydisperse packing.
 material, radii, masses, contacts and walls. The stiffness laws come from
 :mod:`dem.contact_laws`.
 """
+
 from __future__ import annotations
 
 import math
@@ -25,11 +26,13 @@ def per_particle_mass_factors(radii, r_ref):
     ``m_i' = m_i (r_ref / r_i)^2`` makes ``m' / k_n`` the same for every particle below ``r_ref``:
     each gets the critical step of an unscaled ``r_ref`` particle, and its local inertia number
     ``eps_dot sqrt(m_i' / (p d_i))`` equals that of an unscaled ``r_ref`` particle, so no particle
-    is more inertial than the unscaled ones above ``r_ref``. Particles above ``r_ref`` keep their mass,
+    is more inertial than the unscaled ones above ``r_ref``. Particles above ``r_ref`` keep their
+    mass,
     so the mass (most of it in the large particles) grows much less than with a uniform factor
     buying the same step: the step gains ``r_ref / r_min``."""
     r = np.asarray(radii, dtype=float)
     return np.maximum(1.0, (float(r_ref) / r) ** 2)
+
 
 # an adaptive step below this fraction of the initial one means an instability, not stiffening:
 # stiffening by overlap (Hertz, k ~ sqrt(delta)) or by a neck (k = 2 E* a, a <= r) lowers the
@@ -79,16 +82,28 @@ class StepControl:
         return 2.0 / math.sqrt(km)
 
     def _stiffness_bound(self, overlap_ratio, r_eff, E_star):
-        """:func:`dem.contact_laws.normal_stiffness_bound` of this simulation's law and material [N/m]."""
+        """:func:`dem.contact_laws.normal_stiffness_bound` of this simulation's law and material
+        [N/m]."""
         m = self.material
-        return float(normal_stiffness_bound(self.model, float(overlap_ratio), float(r_eff), float(E_star),
-                                            float(m.youngs_modulus), float(m.stiffness_scaling)))
+        return float(
+            normal_stiffness_bound(
+                self.model,
+                float(overlap_ratio),
+                float(r_eff),
+                float(E_star),
+                float(m.youngs_modulus),
+                float(m.stiffness_scaling),
+            )
+        )
 
     def _critical_step_per_particle(self):
         """The bound of :meth:`critical_step` for any masses: for a pair, ``k_n / m_eff`` is
-        ``c (x_i r_j + x_j r_i) / (r_i + r_j)`` with ``x = r / m`` and ``c = 2 E* sqrt(delta / r_eff)``
-        (HM) or ``4 beta E`` (LM), a weighted mean of ``c x_i`` and ``c x_j``: no pair is stiffer than
-        the self-pair of the particle with the largest ``r / m``; a wall contact gives ``c_wall x``."""
+        ``c (x_i r_j + x_j r_i) / (r_i + r_j)`` with ``x = r / m`` and ``c = 2 E* sqrt(delta /
+        r_eff)``
+        (HM) or ``4 beta E`` (LM), a weighted mean of ``c x_i`` and ``c x_j``: no pair is stiffer
+        than
+        the self-pair of the particle with the largest ``r / m``; a wall contact gives ``c_wall
+        x``."""
         m = self.material
         x = float(np.max(self.radius / self.mass))
         if self.model == HERTZ:
@@ -107,22 +122,34 @@ class StepControl:
 
     def spectral_step(self):
         """The damped stability limit of the contacts present, from the whole assembly rather than
-        one contact: the step with ``dt^2 lam_K + 2 dt lam_C = 4``, ``lam_K`` and ``lam_C`` the largest
+        one contact: the step with ``dt^2 lam_K + 2 dt lam_C = 4``, ``lam_K`` and ``lam_C`` the
+        largest
         eigenvalues of ``M^-1 K`` and ``M^-1 C`` (normal contact stiffness and damping, walls
         included), estimated by warm-started power iteration (:func:`dem.kernels.spectral_radii`).
 
         The leap-frog takes the damping at the half-step velocity; for a mode of frequency ``w`` and
         damping rate ``g`` it is stable only if ``dt^2 w^2 + 2 dt g < 4``. On one contact with the
-        damping ratio ``xi`` this is ``w dt < 2 (sqrt(1 + xi^2) - xi)`` (0.89 for ``xi = 0.9``), which
-        the default ``safety`` 0.2 of :meth:`critical_step` keeps; but a particle caged by many stiff
+        damping ratio ``xi`` this is ``w dt < 2 (sqrt(1 + xi^2) - xi)`` (0.89 for ``xi = 0.9``),
+        which
+        the default ``safety`` 0.2 of :meth:`critical_step` keeps; but a particle caged by many
+        stiff
         damped contacts (large necks at high density) has a damping rate several times that of one
-        contact. Returns ``inf`` without contacts. Tangential springs and rotation are not included."""
+        contact. Returns ``inf`` without contacts. Tangential springs and rotation are not
+        included."""
         # keep every mode present in the warm starts (a new unstable region may appear elsewhere)
         for x in (self.spectral_xk, self.spectral_xc):
             x += 0.05 * self.spectral_x0
         particles, cell, pairs, walls, laws, _ = self.kernel_state()
-        lam_k, lam_c = K.spectral_radii(particles, cell, pairs, walls, laws, self.spectral_xk, self.spectral_xc,
-                                        SPECTRAL_ITERS if self.spectral_calls else SPECTRAL_ITERS_FIRST)
+        lam_k, lam_c = K.spectral_radii(
+            particles,
+            cell,
+            pairs,
+            walls,
+            laws,
+            self.spectral_xk,
+            self.spectral_xc,
+            SPECTRAL_ITERS if self.spectral_calls else SPECTRAL_ITERS_FIRST,
+        )
         self.spectral_calls += 1
         self.spectral_lambda = (float(lam_k), float(lam_c))
         if lam_k <= 0.0:

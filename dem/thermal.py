@@ -4,6 +4,7 @@
 history (slots ``TH_*`` of ``thermal``), the switch to the contact state machine of
 :mod:`dem.sintering` (its parameters ``sprm``) and the per-contact sintering state.
 """
+
 from __future__ import annotations
 
 import math
@@ -16,7 +17,8 @@ from .material import K_BOLTZMANN, R_GAS
 
 
 class Thermal:
-    """Temperature and sintering of :class:`dem.simulation.Simulation` (see the module docstring)."""
+    """Temperature and sintering of :class:`dem.simulation.Simulation` (see the module
+    docstring)."""
 
     def temperature(self, t=None):
         """The prescribed temperature, ``T_a + T_rate (t - t_a)`` (slots ``TH_*``).
@@ -32,7 +34,10 @@ class Thermal:
             Temperature [K].
         """
         th = self.thermal
-        return float(th[layout.TH_TA] + th[layout.TH_RATE] * ((self.t if t is None else t) - th[layout.TH_TIME_A]))
+        return float(
+            th[layout.TH_TA]
+            + th[layout.TH_RATE] * ((self.t if t is None else t) - th[layout.TH_TIME_A])
+        )
 
     def set_temperature(self, T, rate=0.0):
         """Prescribe a uniform temperature from now on; the radii follow at once (SPEC 3.2).
@@ -47,12 +52,18 @@ class Thermal:
         if not np.isfinite(T) or T <= 0:
             raise ValueError(f"temperature must be > 0 K, got {T!r}")
         if self.sprm is not None and T >= self.material.melting_point:
-            raise ValueError(f"temperature {T} K is at or above the melting point {self.material.melting_point} K")
+            raise ValueError(
+                f"temperature {T} K is at or above the melting point {self.material.melting_point} "
+                "K"
+            )
         self.thermal[[layout.TH_TA, layout.TH_TIME_A, layout.TH_RATE]] = (T, self.t, rate)
-        self.radius[:] = self.radius0 * (1.0 + self.thermal[layout.TH_ALPHA] * (T - self.thermal[layout.TH_T0]))
+        self.radius[:] = self.radius0 * (
+            1.0 + self.thermal[layout.TH_ALPHA] * (T - self.thermal[layout.TH_T0])
+        )
 
-    def enable_sintering(self, *, time_scaling=1.0, law=None, cap=None, tensile_strength=0.0, c_neck=None,
-                         rstar=None):
+    def enable_sintering(
+        self, *, time_scaling=1.0, law=None, cap=None, tensile_strength=0.0, c_neck=None, rstar=None
+    ):
         """Switch on the contact state machine of SPEC 3.3 (Maxwell contact above 0.5 T_m).
 
         ``time_scaling`` s_t multiplies D_eff (SPEC 4); ``law`` the sintering law, one of
@@ -62,12 +73,15 @@ class Thermal:
         ``"none"`` (see :mod:`dem.sintering`; issue 13 asks for ``law = "paper"`` by default once
         Delta H_gb is calibrated, and for the cap the calibration chooses);
         ``tensile_strength`` sigma_t [Pa] of bonds after sintering (0: unbreakable).
-        ``c_neck``, ``rstar``: deprecated, mapped to a law (2 and "min": coble_min; 2 and "r_eff": paper)."""
+        ``c_neck``, ``rstar``: deprecated, mapped to a law (2 and "min": coble_min; 2 and "r_eff":
+        paper)."""
         m = self.material
         law = sintering_law(law, c_neck, rstar)
         cap = SN.DEFAULT_CAP if cap is None else cap
         if cap not in SN.CAPS:
-            raise ValueError(f"contact.neck_cap must be one of {', '.join(map(repr, SN.CAPS))}, got {cap!r}")
+            raise ValueError(
+                f"contact.neck_cap must be one of {', '.join(map(repr, SN.CAPS))}, got {cap!r}"
+            )
         if not np.isfinite(time_scaling) or time_scaling <= 0:
             raise ValueError(f"numerics.time_scaling must be > 0, got {time_scaling!r}")
         if not np.isfinite(tensile_strength) or tensile_strength < 0:
@@ -84,7 +98,7 @@ class Thermal:
         sprm[SN.S_T_SWITCH] = m.T_switch
         self.sprm = sprm
         hist = np.zeros((len(self.pi), SN.N_HIST))
-        hist[:, SN.H_FT:SN.H_FT + 3] = self.hist[:, SN.H_FT:SN.H_FT + 3]
+        hist[:, SN.H_FT : SN.H_FT + 3] = self.hist[:, SN.H_FT : SN.H_FT + 3]
         self.hist = hist
         self.friction_on = self.contact.friction > 0
         if self.omega is None and self.contact.rotation:
@@ -97,12 +111,20 @@ class Thermal:
     @property
     def sintering_law(self):
         """The name of the sintering law in use (None before :meth:`enable_sintering`)."""
-        return None if self.sprm is None else {v: k for k, v in SN.LAWS.items()}[int(self.sprm[SN.S_LAW])]
+        return (
+            None
+            if self.sprm is None
+            else {v: k for k, v in SN.LAWS.items()}[int(self.sprm[SN.S_LAW])]
+        )
 
     @property
     def neck_cap(self):
         """The neck-cap behaviour in use (None before :meth:`enable_sintering`)."""
-        return None if self.sprm is None else {v: k for k, v in SN.CAPS.items()}[int(self.sprm[SN.S_CAP])]
+        return (
+            None
+            if self.sprm is None
+            else {v: k for k, v in SN.CAPS.items()}[int(self.sprm[SN.S_CAP])]
+        )
 
     @time_scaling.setter
     def time_scaling(self, s):
@@ -123,30 +145,45 @@ class Thermal:
             z = np.zeros(len(self.pi))
             return z, z, z, z
         h = self.hist
-        return h[:, SN.H_STATE].copy(), h[:, SN.H_NM].copy(), h[:, SN.H_DV].copy(), np.sqrt(h[:, SN.H_A2])
+        return (
+            h[:, SN.H_STATE].copy(),
+            h[:, SN.H_NM].copy(),
+            h[:, SN.H_DV].copy(),
+            np.sqrt(h[:, SN.H_A2]),
+        )
 
 
 def sintering_law(law=None, c_neck=None, rstar=None) -> str:
     """The name of a sintering law (``dem.sintering.LAWS``), from ``law`` or from the deprecated
     options ``c_neck`` / ``rstar`` (``c_neck = 2`` with ``rstar = "min"``: ``"coble_min"``, with
-    ``"r_eff"``: ``"paper"``); ``None`` everywhere gives the default ``dem.sintering.DEFAULT_LAW``."""
+    ``"r_eff"``: ``"paper"``); ``None`` everywhere gives the default
+    ``dem.sintering.DEFAULT_LAW``."""
     if c_neck is not None or rstar is not None:
         import warnings
+
         c = 2.0 if c_neck is None else float(c_neck)
         r = "min" if rstar is None else rstar
         if r not in ("min", "r_eff"):
             raise ValueError(f"contact.sintering_radius must be 'min' or 'r_eff', got {rstar!r}")
         if c != 2.0:
-            raise ValueError(f"contact.neck_coefficient = {c_neck!r} (a^2 = c R* delta) is no longer offered: "
-                             "c = 1 is neither the printed law nor the authors' code; use contact.sintering_law "
-                             "'paper', 'paper_half', 'kratos' or 'coble_min'")
+            raise ValueError(
+                f"contact.neck_coefficient = {c_neck!r} (a^2 = c R* delta) is no longer offered: "
+                "c = 1 is neither the printed law nor the authors' code; use contact.sintering_law "
+                "'paper', 'paper_half', 'kratos' or 'coble_min'"
+            )
         mapped = "coble_min" if r == "min" else "paper"
         if law is not None and law != mapped:
-            raise ValueError(f"contact.sintering_law = {law!r} contradicts the deprecated c_neck = {c_neck!r}, "
-                             f"rstar = {rstar!r} (= {mapped!r}); give the law only")
-        warnings.warn(f"c_neck / rstar are deprecated: use law={mapped!r}", DeprecationWarning, stacklevel=3)
+            raise ValueError(
+                f"contact.sintering_law = {law!r} contradicts the deprecated c_neck = {c_neck!r}, "
+                f"rstar = {rstar!r} (= {mapped!r}); give the law only"
+            )
+        warnings.warn(
+            f"c_neck / rstar are deprecated: use law={mapped!r}", DeprecationWarning, stacklevel=3
+        )
         return mapped
     law = SN.DEFAULT_LAW if law is None else law
     if law not in SN.LAWS:
-        raise ValueError(f"contact.sintering_law must be one of {', '.join(map(repr, SN.LAWS))}, got {law!r}")
+        raise ValueError(
+            f"contact.sintering_law must be one of {', '.join(map(repr, SN.LAWS))}, got {law!r}"
+        )
     return law

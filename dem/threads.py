@@ -28,6 +28,7 @@ thread than the parallel one.
 the default is ``adaptive``. ``benchmarks/threads_loaded.py`` measures both on an idle and a loaded
 host.
 """
+
 from __future__ import annotations
 
 import math
@@ -91,7 +92,11 @@ class ThreadPolicy:
         if requested <= 1 or self.mode == "fixed":
             return requested
         now = time.perf_counter()
-        if self._last is not None and self.choice is not None and now - self._last[0] < MIN_INTERVAL:
+        if (
+            self._last is not None
+            and self.choice is not None
+            and now - self._last[0] < MIN_INTERVAL
+        ):
             return min(self.choice, requested)
         host = _host_busy()
         if host is None:
@@ -120,7 +125,8 @@ class ThreadPolicy:
 
     @staticmethod
     def call_on(n, fn, *args):
-        """``fn(*args)`` on ``n`` threads (a count from :meth:`choose`), the requested count restored
+        """``fn(*args)`` on ``n`` threads (a count from :meth:`choose`), the requested count
+        restored
         after it."""
         requested = numba.get_num_threads()
         if n == requested:

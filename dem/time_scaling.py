@@ -44,14 +44,23 @@ Update rule (:func:`clipped_factor`)
 The controller's state (factor and rate window) is plain floats and lists, so a driver can write
 it into a checkpoint and restore it bit for bit.
 """
+
 from __future__ import annotations
 
 import math
 
 import numpy as np
 
-__all__ = ["inertia_number", "landing_chunk", "clipped_factor", "rescaled_factor", "factor_for_rate",
-           "least_squares_slope", "LogRateWindow", "TimeScalingController"]
+__all__ = [
+    "inertia_number",
+    "landing_chunk",
+    "clipped_factor",
+    "rescaled_factor",
+    "factor_for_rate",
+    "least_squares_slope",
+    "LogRateWindow",
+    "TimeScalingController",
+]
 
 
 def inertia_number(strain_rate, d, density, pressure):
@@ -142,7 +151,8 @@ def factor_for_rate(rate, inertial_time, inertia_target):
 
 
 def least_squares_slope(t, y):
-    """Least-squares slope of ``y`` against ``t`` (two points or more; 0 if ``t`` does not advance)."""
+    """Least-squares slope of ``y`` against ``t`` (two points or more; 0 if ``t`` does not
+    advance)."""
     t = np.asarray(t, dtype=float)
     y = np.asarray(y, dtype=float)
     tc = t - t.mean()
@@ -187,13 +197,20 @@ class LogRateWindow:
 
     def state(self):
         """The window as checkpoint entries (``win_stage``, ``win_t``, ``win_lnh``, ``win_k``)."""
-        return {"win_stage": self.stage, "win_t": np.asarray(self.t, dtype=float),
-                "win_lnh": np.asarray(self.lnh, dtype=float), "win_k": np.asarray(self.k, dtype=np.int64)}
+        return {
+            "win_stage": self.stage,
+            "win_t": np.asarray(self.t, dtype=float),
+            "win_lnh": np.asarray(self.lnh, dtype=float),
+            "win_k": np.asarray(self.k, dtype=np.int64),
+        }
 
     def restore(self, extra):
         """Restore from the entries of :meth:`state`."""
         self.stage = int(extra["win_stage"])
-        self.t, self.lnh = np.atleast_1d(extra["win_t"]).tolist(), np.atleast_1d(extra["win_lnh"]).tolist()
+        self.t, self.lnh = (
+            np.atleast_1d(extra["win_t"]).tolist(),
+            np.atleast_1d(extra["win_lnh"]).tolist(),
+        )
         self.k = [int(x) for x in np.atleast_1d(extra["win_k"])]
 
 
@@ -231,8 +248,17 @@ class TimeScalingController:
         The length of the last planned chunk [steps].
     """
 
-    def __init__(self, factor, inertia_target, chunk_steps, *, max_change=2.0, change_steps=None,
-                 about_chunk=False, window: LogRateWindow | None = None):
+    def __init__(
+        self,
+        factor,
+        inertia_target,
+        chunk_steps,
+        *,
+        max_change=2.0,
+        change_steps=None,
+        about_chunk=False,
+        window: LogRateWindow | None = None,
+    ):
         self.factor = factor
         self.inertia_target = inertia_target
         self.chunk_steps = chunk_steps
@@ -285,7 +311,8 @@ class TimeScalingController:
             when the servo is saturated (short of its target by more than its proportional band,
             the punch at its speed limit). The measured rate is then the servo's speed limit, not
             the material's, so ``I`` says nothing about the time scaling; the factor is cut to
-            ``s min(1/2, max(load_ratio, 1 / SERVO_CUT))`` (at least halved, at most cut ``SERVO_CUT``
+            ``s min(1/2, max(load_ratio, 1 / SERVO_CUT))`` (at least halved, at most cut
+            ``SERVO_CUT``
             x per update, past the usual limit), so that the load comes back within a few chunks.
 
         Returns
@@ -299,7 +326,8 @@ class TimeScalingController:
         return self.update(rescaled_factor(self.reference, inertia, self.inertia_target))
 
     def state(self):
-        """The controller as checkpoint entries: ``s_t`` and the window's (:meth:`LogRateWindow.state`)."""
+        """The controller as checkpoint entries: ``s_t`` and the window's
+        (:meth:`LogRateWindow.state`)."""
         out = {"s_t": self.factor}
         if self.window is not None:
             out.update(self.window.state())

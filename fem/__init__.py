@@ -6,12 +6,15 @@ backing) and the schedule through temperature(t)/pressure(t)/stage_name(t)/bound
     from multisinter.homogenization.material_point import ProcessSchedule
     from multisinter.homogenization.olevsky import OlevskyMaterial
     from multisinter.fem import DieConfig, run_die
-    ds = run_die(OlevskyMaterial(), ProcessSchedule.hot_pressing(30e6), DieConfig(wall_friction=0.3))
+    ds = run_die(OlevskyMaterial(), ProcessSchedule.hot_pressing(30e6),
+    DieConfig(wall_friction=0.3))
 """
 
 if __name__ != "multisinter.fem":  # imported as a top-level "fem" from a source tree
-    raise ImportError("this package is multisinter.fem: import multisinter.fem "
-                      "(pip install -e . installs the namespace)")
+    raise ImportError(
+        "this package is multisinter.fem: import multisinter.fem "
+        "(pip install -e . installs the namespace)"
+    )
 
 from .die import DieConfig, DieModel, run_die
 from .errors import FEMError, LockingWarning, MaterialError, MeshError, StepError
@@ -19,7 +22,20 @@ from .mesh import check_mesh, die_mesh, graded_points
 from .output import plot_density, to_dataset, write_netcdf, write_vtu_series, write_xdmf
 
 __all__ = [
-    "DieConfig", "DieModel", "run_die", "FEMError", "LockingWarning", "MaterialError", "MeshError", "StepError",
-    "check_mesh", "die_mesh", "graded_points", "plot_density", "to_dataset", "write_netcdf",
-    "write_vtu_series", "write_xdmf",
+    "DieConfig",
+    "DieModel",
+    "run_die",
+    "FEMError",
+    "LockingWarning",
+    "MaterialError",
+    "MeshError",
+    "StepError",
+    "check_mesh",
+    "die_mesh",
+    "graded_points",
+    "plot_density",
+    "to_dataset",
+    "write_netcdf",
+    "write_vtu_series",
+    "write_xdmf",
 ]

@@ -20,6 +20,7 @@ The forms are the same functions ``skfem.asm`` calls (``form.form``), so the wea
 written once, as on paper; the entries agree with ``skfem.asm`` to round-off
 (``tests/test_fem_assembly.py``).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -54,8 +55,12 @@ class Assembly:
         # isoparametric map: the mesh's own element on its dofs
         melem = mesh.elem()
         self.map_nodes = mesh.dofs.element_dofs  # (nm, ne) into mesh.doflocs
-        self.map_phi = np.array([melem.lbasis(quad, k)[0] for k in range(self.map_nodes.shape[0])])  # (nm, nq)
-        self.map_dphi = np.array([melem.lbasis(quad, k)[1] for k in range(self.map_nodes.shape[0])])  # (nm, 2, nq)
+        self.map_phi = np.array(
+            [melem.lbasis(quad, k)[0] for k in range(self.map_nodes.shape[0])]
+        )  # (nm, nq)
+        self.map_dphi = np.array(
+            [melem.lbasis(quad, k)[1] for k in range(self.map_nodes.shape[0])]
+        )  # (nm, 2, nq)
         # velocity: scalar element per component, dofs interleaved (u_r, u_z) per node
         edofs = basis.element_dofs  # (2 nb, ne)
         if not (np.array_equal(edofs[1::2], edofs[0::2] + 1) and np.all(edofs[0::2] % 2 == 0)):
@@ -86,14 +91,17 @@ class Assembly:
         x = np.einsum("ake,kq->aeq", Xe, self.map_phi)
         J = np.einsum("ake,kbq->abeq", Xe, self.map_dphi)  # J[a, b] = d x_a / d xi_b
         det = J[0, 0] * J[1, 1] - J[0, 1] * J[1, 0]
-        inv = np.array([[J[1, 1], -J[0, 1]], [-J[1, 0], J[0, 0]]]) / det  # inv[b, a] = d xi_b / d x_a
+        inv = (
+            np.array([[J[1, 1], -J[0, 1]], [-J[1, 0], J[0, 0]]]) / det
+        )  # inv[b, a] = d xi_b / d x_a
         grad = np.einsum("baeq,kbq->akeq", inv, self.dphi)
         return Geometry(x=x, detJ=det, dx=np.abs(det) * self.weights, grad=grad)
 
     # -- forms ----------------------------------------------------------------------------------
     # A first-order bilinear form is f(v, w) = sum_ab C_ab(x) F_a(v) F_b(w) over the six features
     # F = (v_r, dv_r/dr, dv_r/dz, v_z, dv_z/dr, dv_z/dz) of each argument, feature 3c + a: component
-    # c, a = value, d/dr, d/dz; C_ab is the form itself on the unit features (a field whose feature a
+    # c, a = value, d/dr, d/dz; C_ab is the form itself on the unit features (a field whose feature
+    # a
     # is 1 and the others 0). The local basis function 2k + c is phi_k e_c: its features are phi_k
     # (value of component c) and grad phi_k (gradient row c).
     @staticmethod
@@ -105,17 +113,23 @@ class Assembly:
             for a in range(2):
                 grd[c, a, 3 * c + 1 + a] = 1.0
         shape = (6, 1) if axis == 0 else (1, 6)
-        return DiscreteField(value=val.reshape((2,) + shape + (1, 1)), grad=grd.reshape((2, 2) + shape + (1, 1)))
+        return DiscreteField(
+            value=val.reshape((2,) + shape + (1, 1)), grad=grd.reshape((2, 2) + shape + (1, 1))
+        )
 
     def _coefficients(self, form, g: Geometry, *units, **coeffs):
         """The form on the unit features, times dx, by (component, value/d/dr/d/dz) per argument:
         (2, 3, 2, 3, ne, nq) for a bilinear form (trial first), (2, 3, ne, nq) for a linear one."""
         C = form.form(*units, SimpleNamespace(x=g.x, **coeffs)) * g.dx
-        return np.broadcast_to(C, (6,) * len(units) + g.dx.shape).reshape((2, 3) * len(units) + g.dx.shape)
+        return np.broadcast_to(C, (6,) * len(units) + g.dx.shape).reshape(
+            (2, 3) * len(units) + g.dx.shape
+        )
 
     def _shape(self, g: Geometry):
         """(3, nb, ne, nq): value, d/dr and d/dz of the scalar basis functions."""
-        return np.concatenate([np.broadcast_to(self.phi[None, :, None, :], (1, self.nb, self.ne, self.nq)), g.grad])
+        return np.concatenate(
+            [np.broadcast_to(self.phi[None, :, None, :], (1, self.nb, self.ne, self.nq)), g.grad]
+        )
 
     def coefficients(self, form, g: Geometry, **coeffs) -> np.ndarray:
         """The coefficient matrix (times dx) of ``form`` (a ``skfem.BilinearForm`` of ``fem.forms``,
@@ -124,7 +138,8 @@ class Assembly:
         return self._coefficients(form, g, self._units(0), self._units(1), **coeffs)
 
     def local(self, C, g: Geometry) -> np.ndarray:
-        """Element matrices ``data[j, i, e]`` (trial j, test i) of the :meth:`coefficients` ``C``."""
+        """Element matrices ``data[j, i, e]`` (trial j, test i) of the :meth:`coefficients`
+        ``C``."""
         P = self._shape(g)
         W = np.einsum("cadbeq,bleq->cadleq", C, P)
         K = np.einsum("akeq,cadleq->kclde", P, W)
@@ -140,15 +155,21 @@ class Assembly:
         return sp.csr_matrix((vals, self.indices, self.indptr), shape=(self.N, self.N))
 
     def linear(self, form, g: Geometry, **coeffs) -> np.ndarray:
-        """The load vector of ``form`` (a ``skfem.LinearForm``, first order) with coefficients ``coeffs``."""
+        """The load vector of ``form`` (a ``skfem.LinearForm``, first order) with coefficients
+        ``coeffs``."""
         u = self._units(0)
         test = DiscreteField(value=np.asarray(u)[:, :, 0], grad=u.grad[:, :, :, 0])  # (2, 6, 1, 1)
         C = self._coefficients(form, g, test, **coeffs)  # (2, 3, ne, nq)
         L = np.einsum("dbeq,bleq->lde", C, self._shape(g))
-        return np.bincount(self.vslot, weights=L.reshape(2 * self.nb, self.ne).ravel(), minlength=self.N)
+        return np.bincount(
+            self.vslot, weights=L.reshape(2 * self.nb, self.ne).ravel(), minlength=self.N
+        )
 
     def interpolate(self, g: Geometry, u) -> DiscreteField:
-        """The vector field of dofs ``u`` at the quadrature points: value (2, ne, nq), grad (2, 2, ne, nq)."""
+        """The vector field of dofs ``u`` at the quadrature points: value (2, ne, nq), grad (2, 2,
+        ne, nq)."""
         ue = np.stack([u[self.element_dofs[0::2]], u[self.element_dofs[1::2]]])  # (2, nb, ne)
-        return DiscreteField(value=np.einsum("cke,kq->ceq", ue, self.phi),
-                             grad=np.einsum("cke,akeq->caeq", ue, g.grad))
+        return DiscreteField(
+            value=np.einsum("cke,kq->ceq", ue, self.phi),
+            grad=np.einsum("cke,akeq->caeq", ue, g.grad),
+        )

@@ -10,6 +10,7 @@ Observed orders come from successive differences of a refinement sequence with r
 ``e_k = |q_k - q_{k+1}|`` and ``p_k = log2(e_k / e_{k+1})`` (for the field, ``e_k`` is the
 volume-weighted RMS difference of the coarse-cell densities).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -50,14 +51,20 @@ def probe_cells(ds, n, pr, pz):
     X0 = ds.position.values[0, :nv].T
     cells = ds.cells.values.T
     lin = (MeshTri if cells.shape[0] == 3 else MeshQuad)(X0, cells, sort_t=False)
-    idx = lin.element_finder()(np.asarray(pr, float) * X0[0].max(), np.asarray(pz, float) * X0[1].max())
+    idx = lin.element_finder()(
+        np.asarray(pr, float) * X0[0].max(), np.asarray(pz, float) * X0[1].max()
+    )
     return idx, ds.position.values[n][ds.cells.values[idx]].mean(axis=1)
 
 
 def coarse_mesh(cfg, nr, nz):
     """The linear initial mesh whose cells are the material regions of the comparison."""
     m = die_mesh(cfg.radius, cfg.height, nr, nz, cfg.element, 1, cfg.grading_r, cfg.grading_z)
-    return MeshTri(m.p, m.t, sort_t=False) if cfg.element == "tri" else MeshQuad(m.p, m.t, sort_t=False)
+    return (
+        MeshTri(m.p, m.t, sort_t=False)
+        if cfg.element == "tri"
+        else MeshQuad(m.p, m.t, sort_t=False)
+    )
 
 
 def observed_orders(errors):
@@ -79,7 +86,15 @@ def refinement_table(runs, coarse, stage="sintering", h0=None):
         fields.append(f)
         vols.append(v)
     d_err = [abs(disp[k] - disp[k + 1]) for k in range(len(runs) - 1)]
-    f_err = [float(np.sqrt(np.sum(vols[-1] * (fields[k] - fields[k + 1]) ** 2) / np.sum(vols[-1])))
-             for k in range(len(runs) - 1)]
-    return dict(displacement=np.array(disp), displacement_diff=np.array(d_err), displacement_order=observed_orders(d_err),
-                field_diff=np.array(f_err), field_order=observed_orders(f_err), fields=fields)
+    f_err = [
+        float(np.sqrt(np.sum(vols[-1] * (fields[k] - fields[k + 1]) ** 2) / np.sum(vols[-1])))
+        for k in range(len(runs) - 1)
+    ]
+    return dict(
+        displacement=np.array(disp),
+        displacement_diff=np.array(d_err),
+        displacement_order=observed_orders(d_err),
+        field_diff=np.array(f_err),
+        field_order=observed_orders(f_err),
+        fields=fields,
+    )

@@ -19,33 +19,62 @@ logarithmic change of that volume on the moved mesh, ``ln(dV_new/dV_old)``, whic
 integral of ``tr D`` along the discrete mesh motion. So ``rho_new = rho_old exp(-e_dot dt)`` is
 ``rho dV`` = const per point: mass is conserved to round-off, by construction.
 """
+
 from __future__ import annotations
 
 import os
 import tempfile
-import warnings
 import time as _time
+import warnings
 from dataclasses import dataclass, replace
 
 import numpy as np
-from skfem import (Basis, ElementQuad1, ElementQuad2, ElementTriP1, ElementTriP2, ElementVector,
-                   FacetBasis, asm)
+from skfem import (
+    Basis,
+    ElementQuad1,
+    ElementQuad2,
+    ElementTriP1,
+    ElementTriP2,
+    ElementVector,
+    FacetBasis,
+    asm,
+)
 from skfem.mapping import MappingIsoparametric
 
 from multisinter.homogenization.material_point import COMPACTION, VISCOUS
 
 from .assembly import Assembly
 from .errors import FEMError, LockingWarning, MaterialError, MeshError, StepError
-from .forms import TWO_PI, dev, initial_stress_rate, prestress_power, punch_traction, strain_rate, to_tensor, tr, viscous_power
+from .forms import (
+    TWO_PI,
+    dev,
+    initial_stress_rate,
+    prestress_power,
+    punch_traction,
+    strain_rate,
+    to_tensor,
+    tr,
+    viscous_power,
+)
 from .integrate import TABLEAUS
 from .mesh import check_mesh, die_mesh
 from .solver import DofSets, solve_quasistatic
 
-__all__ = ["DieConfig", "DieModel", "run_die", "LockingWarning", "FULL_DENSITY_GAP", "FULL_DENSITY_OVERSHOOT"]
+__all__ = [
+    "DieConfig",
+    "DieModel",
+    "run_die",
+    "LockingWarning",
+    "FULL_DENSITY_GAP",
+    "FULL_DENSITY_OVERSHOOT",
+]
 
-FULL_DENSITY_GAP = 1e-9  # a point this close to full density is evaluated as 1 - gap (DieModel.evaluate)
+FULL_DENSITY_GAP = (
+    1e-9  # a point this close to full density is evaluated as 1 - gap (DieModel.evaluate)
+)
 # ... and may creep past full density by at most this before it is an error: evaluated at 1 - gap, a
-# porosity law (Olevsky: K ~ G / gap) still compresses the point at ~gap / tau per unit time (tau the
+# porosity law (Olevsky: K ~ G / gap) still compresses the point at ~gap / tau per unit time (tau
+# the
 # shear relaxation time), so it crosses 1 + gap after 2 tau, 1 + 1e-6 only after ~1000 tau
 FULL_DENSITY_OVERSHOOT = 1e-6
 
@@ -70,7 +99,9 @@ class DieConfig:
     nr: int = 8
     nz: int = 4
     element: str = "tri"  # tri | quad
-    order: int = 2  # 1 | 2 (isoparametric quadratic); P1 triangles lock near rho -> 1 (benchmarks/fem_speed_error.py)
+    # 1 | 2 (isoparametric quadratic); P1 triangles lock near rho -> 1
+    # (benchmarks/fem_speed_error.py)
+    order: int = 2
     grading_r: float = 1.0
     grading_z: float = 1.0
     refine: int = 0
@@ -86,7 +117,9 @@ class DieConfig:
     geometric_stiffness: bool = True  # initial-stress term of the loading rate problem (fem.forms)
     # time stepping
     method: str = "dp54"  # dp54 | bs32 | euler (fixed step)
-    rtol: float = 1e-4  # local error in positions / specimen height per step (1e-7 for ODE-level checks)
+    rtol: float = (
+        1e-4  # local error in positions / specimen height per step (1e-7 for ODE-level checks)
+    )
     adaptive: bool = True
     dt_fixed: float | None = None  # fixed step [s] when adaptive is False
     dt_initial_fraction: float = 1e-3  # first step as a fraction of the stage duration
@@ -98,19 +131,35 @@ class DieConfig:
     last_good_path: str | None = None  # where to write the last good state on failure
 
     def __post_init__(self):
-        for k in ("radius", "height", "rtol", "dt_initial_fraction", "dt_max_fraction", "dt_min",
-                  "friction_regularization", "picard_tol"):
+        for k in (
+            "radius",
+            "height",
+            "rtol",
+            "dt_initial_fraction",
+            "dt_max_fraction",
+            "dt_min",
+            "friction_regularization",
+            "picard_tol",
+        ):
             v = getattr(self, k)
             if not np.isfinite(v) or v <= 0:
                 raise ValueError(f"DieConfig.{k} must be > 0, got {v!r}")
         if not (0.0 < self.fill_density < 1.0):
-            raise ValueError(f"DieConfig.fill_density must lie in (0, 1), got {self.fill_density!r}")
+            raise ValueError(
+                f"DieConfig.fill_density must lie in (0, 1), got {self.fill_density!r}"
+            )
         if self.method not in TABLEAUS:
-            raise ValueError(f"DieConfig.method must be one of {sorted(TABLEAUS)}, got {self.method!r}")
+            raise ValueError(
+                f"DieConfig.method must be one of {sorted(TABLEAUS)}, got {self.method!r}"
+            )
         if self.method == "euler" and self.adaptive:
-            raise ValueError("DieConfig.method 'euler' has no error estimate: set adaptive=False and dt_fixed")
+            raise ValueError(
+                "DieConfig.method 'euler' has no error estimate: set adaptive=False and dt_fixed"
+            )
         if not self.adaptive and (self.dt_fixed is None or not self.dt_fixed > 0):
-            raise ValueError(f"DieConfig.dt_fixed must be > 0 s when adaptive is False, got {self.dt_fixed!r}")
+            raise ValueError(
+                f"DieConfig.dt_fixed must be > 0 s when adaptive is False, got {self.dt_fixed!r}"
+            )
         if self.punch not in ("rigid", "flexible"):
             raise ValueError(f"DieConfig.punch must be 'rigid' or 'flexible', got {self.punch!r}")
         for k in ("wall_friction", "punch_friction", "bottom_friction"):
@@ -120,8 +169,17 @@ class DieConfig:
 
     def mesh(self):
         """The specimen mesh of these options (:func:`fem.mesh.die_mesh`)."""
-        return die_mesh(self.radius, self.height, self.nr, self.nz, self.element, self.order,
-                        self.grading_r, self.grading_z, self.refine)
+        return die_mesh(
+            self.radius,
+            self.height,
+            self.nr,
+            self.nz,
+            self.element,
+            self.order,
+            self.grading_r,
+            self.grading_z,
+            self.refine,
+        )
 
 
 class _Reject(Exception):
@@ -135,7 +193,12 @@ class _Reject(Exception):
 
 def _vector_element(mesh):
     name = type(mesh).__name__
-    table = {"MeshTri1": ElementTriP1, "MeshTri2": ElementTriP2, "MeshQuad1": ElementQuad1, "MeshQuad2": ElementQuad2}
+    table = {
+        "MeshTri1": ElementTriP1,
+        "MeshTri2": ElementTriP2,
+        "MeshQuad1": ElementQuad1,
+        "MeshQuad2": ElementQuad2,
+    }
     if name not in table:
         raise MeshError(f"unsupported mesh type {name}; use MeshTri/MeshTri2/MeshQuad/MeshQuad2")
     return ElementVector(table[name]()), (2 if name.endswith("2") else 1)
@@ -213,31 +276,57 @@ class DieModel:
         check_mesh(mesh, "input mesh")
         for name in ("axis", "wall", "bottom", "top"):
             if mesh.boundaries is None or name not in mesh.boundaries:
-                raise MeshError(f"input mesh lacks the named boundary {name!r} (axis, wall, bottom, top)")
+                raise MeshError(
+                    f"input mesh lacks the named boundary {name!r} (axis, wall, bottom, top)"
+                )
         self.element, order = _vector_element(mesh)
         if order == 1:
             warnings.warn(
-                "linear (P1/Q1) velocity elements lock volumetrically as the body approaches full density "
-                "(the bulk-to-shear viscosity ratio K/G grows without bound; Olevsky: K/G = 4/3 rho/(1 - rho), "
-                "20 at rho = 0.94): with wall friction the cell densities then oscillate from cell to cell and "
-                "the oscillation grows under mesh refinement (P1 triangles, full protocol, 30 MPa, mu_w 0.3: "
-                "largest jump between neighbouring cells 0.06 at 8x4, 0.12 at 16x8, against 0.006 for P2 8x4; "
-                "benchmarks/results/fem_speed_error.md). Mean density and punch displacement stay usable; "
-                "the density field does not. Use order=2 (the default)", LockingWarning, stacklevel=2)
+                "linear (P1/Q1) velocity elements lock volumetrically as the body approaches full "
+                "density "
+                "(the bulk-to-shear viscosity ratio K/G grows without bound; Olevsky: K/G = 4/3 "
+                "rho/(1 - rho), "
+                "20 at rho = 0.94): with wall friction the cell densities then oscillate from cell "
+                "to cell and "
+                "the oscillation grows under mesh refinement (P1 triangles, full protocol, 30 MPa, "
+                "mu_w 0.3: "
+                "largest jump between neighbouring cells 0.06 at 8x4, 0.12 at 16x8, against 0.006 "
+                "for P2 8x4; "
+                "benchmarks/results/fem_speed_error.md). Mean density and punch displacement stay "
+                "usable; "
+                "the density field does not. Use order=2 (the default)",
+                LockingWarning,
+                stacklevel=2,
+            )
         self.intorder = config.intorder or 2 * order + 1
         self.mesh0 = mesh
         basis = Basis(mesh, self.element, intorder=self.intorder)
-        if not (np.allclose(basis.doflocs[:, 0::2], mesh.doflocs) and np.allclose(basis.doflocs[:, 1::2], mesh.doflocs)):
-            raise MeshError("velocity dofs do not coincide with the mesh nodes (use an isoparametric mesh)")
-        self.dofs = DofSets.build(basis, mesh, config.punch, config.wall_friction, config.punch_friction,
-                                  config.bottom_friction)
+        if not (
+            np.allclose(basis.doflocs[:, 0::2], mesh.doflocs)
+            and np.allclose(basis.doflocs[:, 1::2], mesh.doflocs)
+        ):
+            raise MeshError(
+                "velocity dofs do not coincide with the mesh nodes (use an isoparametric mesh)"
+            )
+        self.dofs = DofSets.build(
+            basis,
+            mesh,
+            config.punch,
+            config.wall_friction,
+            config.punch_friction,
+            config.bottom_friction,
+        )
         self.R = float(mesh.doflocs[0].max())
         det = basis.mapping.detDF(basis.X)
         if np.any(det <= 0):  # check_mesh passed: all negative -> clockwise numbering
-            raise MeshError("input mesh is numbered clockwise; renumber its elements counter-clockwise")
+            raise MeshError(
+                "input mesh is numbered clockwise; renumber its elements counter-clockwise"
+            )
         self.dV0 = TWO_PI * basis.mapping.F(basis.X)[0] * basis.dx
         self.mass_q = config.fill_density * self.dV0  # Lagrangian mass of every quadrature point
-        self.assembly = Assembly(mesh, self.element, self.intorder)  # fixed structure of every solve
+        self.assembly = Assembly(
+            mesh, self.element, self.intorder
+        )  # fixed structure of every solve
         self.top_nodes = np.unique(mesh.facets[:, mesh.boundaries["top"]])
         self.n_vertices = int(mesh.t[: (3 if mesh.t.shape[0] in (3, 6) else 4)].max()) + 1
         self.n_solves = 0
@@ -250,8 +339,12 @@ class DieModel:
         det = geom.detJ
         if np.any(det <= 0):
             bad = np.where(np.any(det <= 0, axis=1))[0]
-            raise _Reject("inversion", f"{bad.size} element(s) inverted, first element {int(bad[0])} "
-                          f"(Jacobian determinant {det[bad[0]].min():.3e})", bad)
+            raise _Reject(
+                "inversion",
+                f"{bad.size} element(s) inverted, first element {int(bad[0])} "
+                f"(Jacobian determinant {det[bad[0]].min():.3e})",
+                bad,
+            )
         r = geom.x[0]
         return geom, r, TWO_PI * r * geom.dx
 
@@ -323,17 +416,27 @@ class DieModel:
         rho = np.minimum(rho, 1.0 - FULL_DENSITY_GAP)
         if np.any(bad):
             e, q = np.argwhere(bad)[0]
-            raise _Reject("density", f"relative density {(self.mass_q / dV)[e, q]:.9g} outside (0, 1) at element {int(e)}, "
-                          f"quadrature point {int(q)} (the material has no law there)")
+            raise _Reject(
+                "density",
+                f"relative density {(self.mass_q / dV)[e, q]:.9g} outside (0, 1) at element "
+                f"{int(e)}, "
+                f"quadrature point {int(q)} (the material has no law there)",
+            )
         if regime == VISCOUS:
             coef = self.material.viscous_coefficients(rho, T)
-            G, K = np.broadcast_to(coef.shear_viscosity, rho.shape), np.broadcast_to(coef.bulk_viscosity, rho.shape)
+            G, K = (
+                np.broadcast_to(coef.shear_viscosity, rho.shape),
+                np.broadcast_to(coef.bulk_viscosity, rho.shape),
+            )
             s0 = np.broadcast_to(coef.sintering_stress, rho.shape)
             names = ("shear viscosity G", "bulk viscosity K")
             load = float(self.schedule.pressure(t))
         else:
             tan = self.material.compaction_tangent(rho, T)
-            G, K = np.broadcast_to(tan.shear_modulus, rho.shape), np.broadcast_to(tan.bulk_modulus, rho.shape)
+            G, K = (
+                np.broadcast_to(tan.shear_modulus, rho.shape),
+                np.broadcast_to(tan.bulk_modulus, rho.shape),
+            )
             s0 = None
             names = ("compaction shear modulus G_t", "compaction bulk modulus K_t")
             load = self._pressure_rate(t, k)
@@ -342,35 +445,63 @@ class DieModel:
             if np.any(badm):
                 e, q = np.argwhere(badm)[0]
                 raise MaterialError(
-                    f"material {getattr(self.material, 'name', type(self.material).__name__)!r} returned a "
-                    f"non-positive or non-finite {name} = {arr[e, q]!r} at element {int(e)}, quadrature point "
-                    f"{int(q)} (relative density {rho[e, q]:.6g}, T = {T:.2f} K, t = {t:.6g} s)", time=t)
+                    f"material {getattr(self.material, 'name', type(self.material).__name__)!r} "
+                    "returned a "
+                    f"non-positive or non-finite {name} = {arr[e, q]!r} at element {int(e)}, "
+                    "quadrature point "
+                    f"{int(q)} (relative density {rho[e, q]:.6g}, T = {T:.2f} K, t = {t:.6g} s)",
+                    time=t,
+                )
         if s0 is not None and not np.all(np.isfinite(s0)):
             e, q = np.argwhere(~np.isfinite(s0))[0]
             raise MaterialError(
-                f"material {getattr(self.material, 'name', type(self.material).__name__)!r} returned a "
-                f"non-finite sintering stress sigma_s = {s0[e, q]!r} at element {int(e)}, quadrature point "
-                f"{int(q)} (relative density {rho[e, q]:.6g}, T = {T:.2f} K, t = {t:.6g} s)", time=t)
+                f"material {getattr(self.material, 'name', type(self.material).__name__)!r} "
+                "returned a "
+                f"non-finite sintering stress sigma_s = {s0[e, q]!r} at element {int(e)}, "
+                "quadrature point "
+                f"{int(q)} (relative density {rho[e, q]:.6g}, T = {T:.2f} K, t = {t:.6g} s)",
+                time=t,
+            )
         C = asb.coefficients(viscous_power, geom, G=G, K=K)
         if regime != VISCOUS and cfg.geometric_stiffness:
-            C = C + asb.coefficients(initial_stress_rate, geom, s_rr=S[0], s_zz=S[1], s_tt=S[2], s_rz=S[3])
+            C = C + asb.coefficients(
+                initial_stress_rate, geom, s_rr=S[0], s_zz=S[1], s_tt=S[2], s_rz=S[3]
+            )
         A = asb.matrix(asb.local(C, geom))
         b = np.zeros(asb.N)
         if s0 is not None:
-            b -= asb.linear(prestress_power, geom, s_rr=s0, s_zz=s0, s_tt=s0, s_rz=np.zeros_like(s0))
+            b -= asb.linear(
+                prestress_power, geom, s_rr=s0, s_zz=s0, s_tt=s0, s_rz=np.zeros_like(s0)
+            )
         trac = None
         if cfg.punch == "flexible":
             mesh = replace(self.mesh0, doflocs=X)
-            fb = FacetBasis(mesh, self.element, facets=mesh.boundaries["top"], intorder=self.intorder)
+            fb = FacetBasis(
+                mesh, self.element, facets=mesh.boundaries["top"], intorder=self.intorder
+            )
             trac = asm(punch_traction, fb, pressure=load)
             b += trac
-        sol = solve_quasistatic(A, b, self.dofs, -load * np.pi * self.R**2, cfg.friction_regularization,
-                                cfg.picard_tol, cfg.picard_maxiter, time=t, normal_load=trac)
+        sol = solve_quasistatic(
+            A,
+            b,
+            self.dofs,
+            -load * np.pi * self.R**2,
+            cfg.friction_regularization,
+            cfg.picard_tol,
+            cfg.picard_maxiter,
+            time=t,
+            normal_load=trac,
+        )
         self.n_solves += 1
         uh = asb.interpolate(geom, sol.u)
         D = strain_rate(uh, r)
         Dd = dev(D)
-        rate = (2.0 * G * Dd[0] + K * tr(D), 2.0 * G * Dd[1] + K * tr(D), 2.0 * G * Dd[2] + K * tr(D), 2.0 * G * Dd[3])
+        rate = (
+            2.0 * G * Dd[0] + K * tr(D),
+            2.0 * G * Dd[1] + K * tr(D),
+            2.0 * G * Dd[2] + K * tr(D),
+            2.0 * G * Dd[3],
+        )
         if regime == VISCOUS:
             sigma = np.stack([rate[0] + s0, rate[1] + s0, rate[2] + s0, rate[3]])
             dS = None
@@ -380,12 +511,28 @@ class DieModel:
         V = np.stack([sol.u[0::2], sol.u[1::2]])
         dW = sol.friction_force if regime != VISCOUS else None
         W = (np.zeros(self.dofs.n) if W is None else W) if regime != VISCOUS else sol.friction_force
-        return dict(t=t, X=X, V=V, dS=dS, dW=dW, W=W, sigma=sigma, D=np.stack(D), rho=rho, dV=dV, T=T, load=load,
-                    regime=regime, sol=sol, geometry=geom)
+        return dict(
+            t=t,
+            X=X,
+            V=V,
+            dS=dS,
+            dW=dW,
+            W=W,
+            sigma=sigma,
+            D=np.stack(D),
+            rho=rho,
+            dV=dV,
+            T=T,
+            load=load,
+            regime=regime,
+            sol=sol,
+            geometry=geom,
+        )
 
     # -- bookkeeping of one accepted state ----------------------------------------------------
     def record(self, ev, k, dt):
-        """Append the accepted state ``ev`` to :attr:`records` (the rows of ``fem.output.to_dataset``).
+        """Append the accepted state ``ev`` to :attr:`records` (the rows of
+        ``fem.output.to_dataset``).
 
         Parameters
         ----------
@@ -411,10 +558,14 @@ class DieModel:
             punch = p_now * np.pi * self.R**2
             bottom = float(np.sum(sol.reaction[d.bottom_z]))
             wall = float(np.sum(sol.friction_force[d.wall_z])) if d.friction else 0.0
-            equilibrium = 0.0  # the viscous stress is the solve's own: equilibrium to solver precision
+            equilibrium = (
+                0.0  # the viscous stress is the solve's own: equilibrium to solver precision
+            )
         else:  # forces carried by the integrated state: stress S and friction nodal forces W
             S, W = ev["sigma"], ev["W"]
-            fint = self.assembly.linear(prestress_power, ev["geometry"], s_rr=S[0], s_zz=S[1], s_tt=S[2], s_rz=S[3])
+            fint = self.assembly.linear(
+                prestress_power, ev["geometry"], s_rr=S[0], s_zz=S[1], s_tt=S[2], s_rz=S[3]
+            )
             # the top-wall corner nodes move with the punch: their friction is not punch force
             punch = -float(np.sum(fint[d.top_z] - W[d.top_z]))
             bottom = float(np.sum(fint[d.bottom_z]))
@@ -425,22 +576,37 @@ class DieModel:
             free[d.fixed] = False
             free[d.top_z] = False
             scale = max(abs(p_now) * np.pi * self.R**2, 1e-300)
-            equilibrium = max(float(np.max(np.abs(fint[free] - W[free]), initial=0.0)),
-                              abs(punch - p_now * np.pi * self.R**2)) / scale
+            equilibrium = (
+                max(
+                    float(np.max(np.abs(fint[free] - W[free]), initial=0.0)),
+                    abs(punch - p_now * np.pi * self.R**2),
+                )
+                / scale
+            )
         X = ev["X"]
         top_nodes = self.top_nodes
         rec = dict(
-            time=ev["t"], stage=self.schedule.stages[k].name if hasattr(self.schedule, "stages") else str(k),
-            regime=ev["regime"], temperature=ev["T"], pressure=p_now, dt=dt,
-            X=X.copy(), V=ev["V"].copy(),
-            rho_cell=self.mass_q.sum(axis=1) / Vc, cell_volume=Vc,
+            time=ev["t"],
+            stage=self.schedule.stages[k].name if hasattr(self.schedule, "stages") else str(k),
+            regime=ev["regime"],
+            temperature=ev["T"],
+            pressure=p_now,
+            dt=dt,
+            X=X.copy(),
+            V=ev["V"].copy(),
+            rho_cell=self.mass_q.sum(axis=1) / Vc,
+            cell_volume=Vc,
             sigma_cell=to_tensor(np.einsum("cen,en->ce", ev["sigma"], w)),
             D_cell=to_tensor(np.einsum("cen,en->ce", ev["D"], w)),
             height=float(X[1, top_nodes].mean()),
             mean_density=float(np.sum(self.mass_q) / np.sum(dV)),
-            mass=float(np.sum(rho * dV)), volume=float(np.sum(dV)),
-            punch_force=punch, bottom_force=bottom, wall_friction_force=wall,
-            applied_punch_force=p_now * np.pi * self.R**2, equilibrium_error=equilibrium,
+            mass=float(np.sum(rho * dV)),
+            volume=float(np.sum(dV)),
+            punch_force=punch,
+            bottom_force=bottom,
+            wall_friction_force=wall,
+            applied_punch_force=p_now * np.pi * self.R**2,
+            equilibrium_error=equilibrium,
             punch_velocity=float(ev["V"][1, top_nodes].mean()),
             picard_iterations=sol.iterations,
         )
@@ -450,7 +616,9 @@ class DieModel:
     def _fail(self, exc_type, message, t):
         from .output import to_dataset, write_netcdf
 
-        path = self.config.last_good_path or os.path.join(tempfile.gettempdir(), f"multisinter_fem_last_good_{os.getpid()}.nc")
+        path = self.config.last_good_path or os.path.join(
+            tempfile.gettempdir(), f"multisinter_fem_last_good_{os.getpid()}.nc"
+        )
         written = None
         try:
             stage = f" ({self.schedule.stage_name(t)} stage)"
@@ -496,21 +664,35 @@ class DieModel:
         t = float(b[0]) if t_start is None else float(t_start)
         t_stop = float(b[-1]) if t_stop is None else float(t_stop)
         if not (b[0] <= t < t_stop <= b[-1]):
-            raise ValueError(f"DieModel.run: need {b[0]:g} <= t_start < t_stop <= {b[-1]:g} s, got {t!r}, {t_stop!r}")
+            raise ValueError(
+                f"DieModel.run: need {b[0]:g} <= t_start < t_stop <= {b[-1]:g} s, got {t!r}, "
+                f"{t_stop!r}"
+            )
         k_first = int(self.schedule.stage_index(t))
         if t > b[k_first] and names[k_first] in cfg.compaction_stages:
-            raise ValueError(f"DieModel.run: t_start = {t:g} s lies inside the compaction stage {names[k_first]!r} "
-                             "(its integrated stress is not an input): start at a stage boundary or in a viscous stage")
+            raise ValueError(
+                f"DieModel.run: t_start = {t:g} s lies inside the compaction stage "
+                f"{names[k_first]!r} "
+                "(its integrated stress is not an input): start at a stage boundary or in a "
+                "viscous stage"
+            )
         X = self.mesh0.doflocs.copy() if X0 is None else np.array(X0, dtype=float)
         if X.shape != self.mesh0.doflocs.shape:
-            raise ValueError(f"DieModel.run: X0 must have shape {self.mesh0.doflocs.shape}, got {X.shape}")
+            raise ValueError(
+                f"DieModel.run: X0 must have shape {self.mesh0.doflocs.shape}, got {X.shape}"
+            )
         S = np.zeros((4,) + self.mass_q.shape)
         W = np.zeros(self.dofs.n)
         self.records = []
         self.wall_time = 0.0
         t_wall = _time.perf_counter()
-        self.record(self._safe_eval(t, X, S, COMPACTION if names[k_first] in cfg.compaction_stages else VISCOUS,
-                                    k_first), k_first, 0.0)
+        self.record(
+            self._safe_eval(
+                t, X, S, COMPACTION if names[k_first] in cfg.compaction_stages else VISCOUS, k_first
+            ),
+            k_first,
+            0.0,
+        )
         for k in range(k_first, len(b) - 1):
             if b[k] >= t_stop:
                 break
@@ -532,26 +714,53 @@ class DieModel:
                     ks = [k1]
                     for i in range(1, tab.stages):
                         Xi = X + h * sum(a * kk["V"] for a, kk in zip(tab.a[i], ks))
-                        Si = S + h * sum(a * kk["dS"] for a, kk in zip(tab.a[i], ks)) if regime == COMPACTION else S
-                        Wi = W + h * sum(a * kk["dW"] for a, kk in zip(tab.a[i], ks)) if regime == COMPACTION else W
+                        Si = (
+                            S + h * sum(a * kk["dS"] for a, kk in zip(tab.a[i], ks))
+                            if regime == COMPACTION
+                            else S
+                        )
+                        Wi = (
+                            W + h * sum(a * kk["dW"] for a, kk in zip(tab.a[i], ks))
+                            if regime == COMPACTION
+                            else W
+                        )
                         ti = t + tab.c[i] * h
                         ks.append(self.evaluate(ti, Xi, Si, regime, k, Wi))
                     if tab.fsal:
-                        X_new, S_new, k_new = ks[-1]["X"], ks[-1]["sigma"] if regime == COMPACTION else S, ks[-1]
+                        X_new, S_new, k_new = (
+                            ks[-1]["X"],
+                            ks[-1]["sigma"] if regime == COMPACTION else S,
+                            ks[-1],
+                        )
                         W_new = ks[-1]["W"]
                     else:
                         X_new = X + h * sum(bb * kk["V"] for bb, kk in zip(tab.b, ks))
-                        S_new = S + h * sum(bb * kk["dS"] for bb, kk in zip(tab.b, ks)) if regime == COMPACTION else S
-                        W_new = W + h * sum(bb * kk["dW"] for bb, kk in zip(tab.b, ks)) if regime == COMPACTION else W
+                        S_new = (
+                            S + h * sum(bb * kk["dS"] for bb, kk in zip(tab.b, ks))
+                            if regime == COMPACTION
+                            else S
+                        )
+                        W_new = (
+                            W + h * sum(bb * kk["dW"] for bb, kk in zip(tab.b, ks))
+                            if regime == COMPACTION
+                            else W
+                        )
                         k_new = self.evaluate(t + h, X_new, S_new, regime, k, W_new)
                 except _Reject as rej:
                     if not cfg.adaptive:
-                        raise self._fail(StepError if rej.kind == "inversion" else MaterialError,
-                                         f"the step dt = {h:.6g} s ({names[k]} stage) gives {rej}", t) from None
+                        raise self._fail(
+                            StepError if rej.kind == "inversion" else MaterialError,
+                            f"the step dt = {h:.6g} s ({names[k]} stage) gives {rej}",
+                            t,
+                        ) from None
                     h *= 0.25
                     if h < cfg.dt_min:
-                        raise self._fail(StepError if rej.kind == "inversion" else MaterialError,
-                                         f"step fell below dt_min = {cfg.dt_min:g} s in the {names[k]} stage: {rej}", t) from None
+                        raise self._fail(
+                            StepError if rej.kind == "inversion" else MaterialError,
+                            f"step fell below dt_min = {cfg.dt_min:g} s in the {names[k]} stage: "
+                            f"{rej}",
+                            t,
+                        ) from None
                     continue
                 except FEMError as exc:
                     raise self._fail(type(exc), str(exc), t) from None
@@ -561,14 +770,24 @@ class DieModel:
                     err = np.max(np.abs(eX)) / (cfg.rtol * H)
                     if regime == COMPACTION:
                         eS = h * sum(e * kk["dS"] for e, kk in zip(tab.b_err, ks))
-                        scale = max(np.max(np.abs(S_new)), float(self.schedule.pressure(t + h)), 1.0)
+                        scale = max(
+                            np.max(np.abs(S_new)), float(self.schedule.pressure(t + h)), 1.0
+                        )
                         err = max(err, np.max(np.abs(eS)) / (cfg.rtol * scale))
-                    fac = 5.0 if err == 0 else min(5.0, max(0.2, 0.9 * err ** (-1.0 / (tab.error_order + 1))))
+                    fac = (
+                        5.0
+                        if err == 0
+                        else min(5.0, max(0.2, 0.9 * err ** (-1.0 / (tab.error_order + 1))))
+                    )
                     if err > 1.0:
                         h *= fac
                         if h < cfg.dt_min:
-                            raise self._fail(StepError, f"step fell below dt_min = {cfg.dt_min:g} s in the "
-                                             f"{names[k]} stage (error control)", t)
+                            raise self._fail(
+                                StepError,
+                                f"step fell below dt_min = {cfg.dt_min:g} s in the "
+                                f"{names[k]} stage (error control)",
+                                t,
+                            )
                         continue
                 t, X, S, W, k1 = t + h, X_new, S_new, W_new, k_new
                 self.record(k_new, k, h)
@@ -583,7 +802,9 @@ class DieModel:
         try:
             return self.evaluate(t, X, S, regime, k, W)
         except _Reject as rej:
-            raise self._fail(StepError if rej.kind == "inversion" else MaterialError, str(rej), t) from None
+            raise self._fail(
+                StepError if rej.kind == "inversion" else MaterialError, str(rej), t
+            ) from None
         except FEMError as exc:
             raise self._fail(type(exc), str(exc), t) from None
 

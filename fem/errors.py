@@ -1,4 +1,5 @@
 """Errors of the FE die model. Each names what failed, where and when."""
+
 from __future__ import annotations
 
 __all__ = ["FEMError", "MeshError", "MaterialError", "StepError", "LockingWarning"]
@@ -8,7 +9,9 @@ class FEMError(RuntimeError):
     """Base class. ``time``: model time [s] of the failure (None before the run starts);
     ``last_good_path``: where the last good state was written (None if nowhere)."""
 
-    def __init__(self, message: str, *, time: float | None = None, last_good_path=None, elements=None):
+    def __init__(
+        self, message: str, *, time: float | None = None, last_good_path=None, elements=None
+    ):
         self.time = time
         self.last_good_path = last_good_path
         self.elements = elements

@@ -32,6 +32,7 @@ dask tasks and checkpoints the run).
 Tensors are 3x3 in the FE order (r, z, theta); stresses in Pa, tension positive; strain rates
 in 1/s.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
@@ -40,22 +41,40 @@ from typing import Protocol
 import numpy as np
 import xarray as xr
 
-from multisinter.homogenization.material_point import VISCOUS, LinearViscous, MaterialPointBase, check_relative_density
+from multisinter.homogenization.material_point import (
+    VISCOUS,
+    LinearViscous,
+    MaterialPointBase,
+    check_relative_density,
+)
 
 from .die import DieConfig, DieModel
 from .forms import to_tensor
 from .output import to_dataset
 
-__all__ = ["FE2Error", "MicroModel", "cluster_1d", "operating_coefficients", "coupling_residual",
-           "StepCoefficients", "check_coupling_options", "coupled_model", "FE2State",
-           "FE2Coupling", "coupling_dataset", "outside_diagnostics", "DT_MAX"]
+__all__ = [
+    "FE2Error",
+    "MicroModel",
+    "cluster_1d",
+    "operating_coefficients",
+    "coupling_residual",
+    "StepCoefficients",
+    "check_coupling_options",
+    "coupled_model",
+    "FE2State",
+    "FE2Coupling",
+    "coupling_dataset",
+    "outside_diagnostics",
+    "DT_MAX",
+]
 
 
 class FE2Error(ValueError):
     """Bad input to FE^2 (names the offending key and value)."""
 
 
-DT_MAX = 10.0  # K: the largest temperature change of one coupled step (the temperature is the step start's)
+# K: the largest temperature change of one coupled step (the temperature is the step start's)
+DT_MAX = 10.0
 
 
 class MicroModel(Protocol):
@@ -64,7 +83,8 @@ class MicroModel(Protocol):
     opaque to the coupling (an ``RVE.state()`` Dataset for live RVEs)."""
 
     def probe(self, requests: list) -> list:
-        """Requests ``(state, temperature [K], rate [1/s])``; results the tangent ``[G, K, sigma_s]``
+        """Requests ``(state, temperature [K], rate [1/s])``; results the tangent ``[G, K,
+        sigma_s]``
         ([Pa s], [Pa s], [Pa]) of the model in ``state`` at that strain-rate magnitude."""
 
     def advance(self, requests: list) -> list:
@@ -101,13 +121,21 @@ def cluster_1d(values, weights, k: int, iterations: int = 50) -> np.ndarray:
     v = np.asarray(values, float).ravel()
     w = np.asarray(weights, float).ravel()
     if k < 1 or k > v.size:
-        raise FE2Error(f"n_clusters must lie in [1, {v.size}] (the number of quadrature points), got {k!r}")
+        raise FE2Error(
+            f"n_clusters must lie in [1, {v.size}] (the number of quadrature points), got {k!r}"
+        )
     lo, hi = float(v.min()), float(v.max())
     c0 = lo + (np.arange(k) + 0.5) * (hi - lo) / k  # evenly spaced centres over the range to start
     labels = np.argmin(np.abs(v[:, None] - c0[None, :]), axis=1)
     for _ in range(iterations):
-        c = np.array([np.average(v[labels == j], weights=w[labels == j]) if np.any(labels == j) else np.inf
-                      for j in range(k)])
+        c = np.array(
+            [
+                np.average(v[labels == j], weights=w[labels == j])
+                if np.any(labels == j)
+                else np.inf
+                for j in range(k)
+            ]
+        )
         new = np.argmin(np.abs(v[:, None] - c[None, :]), axis=1)
         if np.array_equal(new, labels):
             break
@@ -206,14 +234,17 @@ class StepCoefficients(MaterialPointBase):
         self._attrs = attrs
 
     def viscous_coefficients(self, relative_density, temperature) -> LinearViscous:
-        """Copies of the coefficients set for this solve; ``relative_density`` must have their shape."""
+        """Copies of the coefficients set for this solve; ``relative_density`` must have their
+        shape."""
         rho = check_relative_density(relative_density, self.name)
         if rho.shape != self.G.shape:
             raise FE2Error(f"fe2: coefficients for {self.G.shape} points, asked for {rho.shape}")
         return LinearViscous(self.G.copy(), self.K.copy(), self.s.copy())
 
     def compaction_tangent(self, relative_density, temperature):
-        raise FE2Error("fe2: the FE^2 driver runs viscous stages only (no room-temperature loading stage)")
+        raise FE2Error(
+            "fe2: the FE^2 driver runs viscous stages only (no room-temperature loading stage)"
+        )
 
     def attrs(self):
         return dict(self._attrs)
@@ -223,9 +254,20 @@ def _whole(v) -> bool:
     return not isinstance(v, bool) and isinstance(v, (int, np.integer))
 
 
-def check_coupling_options(schedule, config: DieConfig, *, n_clusters=1, strain_step=0.005, dt_max=None,
-                           iterations=4, tolerance=0.05, table=None, trusted_density=None, dT_max=DT_MAX,
-                           window=None) -> None:
+def check_coupling_options(
+    schedule,
+    config: DieConfig,
+    *,
+    n_clusters=1,
+    strain_step=0.005,
+    dt_max=None,
+    iterations=4,
+    tolerance=0.05,
+    table=None,
+    trusted_density=None,
+    dT_max=DT_MAX,
+    window=None,
+) -> None:
     """Raise :class:`FE2Error` naming the first bad option of :class:`FE2Coupling` (arguments as
     there); no stage of ``schedule`` that overlaps ``window`` (``(t_start, t_stop)`` [s], default
     the whole schedule) may be in ``config.compaction_stages``."""
@@ -236,36 +278,58 @@ def check_coupling_options(schedule, config: DieConfig, *, n_clusters=1, strain_
     if not _whole(iterations) or iterations < 1:
         raise FE2Error(f"iterations must be a whole number >= 1, got {iterations!r}")
     if not (np.isfinite(tolerance) and tolerance > 0):
-        raise FE2Error(f"tolerance must be > 0 (a fraction of the punch pressure), got {tolerance!r}")
+        raise FE2Error(
+            f"tolerance must be > 0 (a fraction of the punch pressure), got {tolerance!r}"
+        )
     if dt_max is not None and not (np.isfinite(dt_max) and dt_max > 0):
         raise FE2Error(f"dt_max must be > 0 s, got {dt_max!r}")
     if not (np.isfinite(dT_max) and dT_max > 0):
         raise FE2Error(f"dT_max must be > 0 K, got {dT_max!r}")
     b = np.asarray(schedule.boundaries, float)
     lo, hi = (b[0], b[-1]) if window is None else window
-    bad = [n for n, t0, t1 in zip(schedule.names, b[:-1], b[1:])
-           if n in config.compaction_stages and t1 > lo and t0 < hi]
+    bad = [
+        n
+        for n, t0, t1 in zip(schedule.names, b[:-1], b[1:])
+        if n in config.compaction_stages and t1 > lo and t0 < hi
+    ]
     if bad:
-        raise FE2Error(f"schedule stages {bad} are compaction stages of the die model; FE^2 runs viscous stages only "
-                       f"(give a schedule that starts at the sintering temperature, or set DieConfig.compaction_stages=())")
+        raise FE2Error(
+            f"schedule stages {bad} are compaction stages of the die model; FE^2 runs viscous "
+            "stages only "
+            "(give a schedule that starts at the sintering temperature, or set "
+            "DieConfig.compaction_stages=())"
+        )
     if trusted_density is not None:
         lo, hi = (float(v) for v in trusted_density)
         if not (0 < lo < hi < 1):
-            raise FE2Error(f"trusted_density must be (lo, hi) with 0 < lo < hi < 1, got {trusted_density!r}")
+            raise FE2Error(
+                f"trusted_density must be (lo, hi) with 0 < lo < hi < 1, got {trusted_density!r}"
+            )
         if table is None:
             raise FE2Error("trusted_density needs a table")
     if table is not None and not hasattr(table, "density_range"):
-        raise FE2Error(f"table must be a homogenization.table.TableMaterial, got {type(table).__name__}")
+        raise FE2Error(
+            f"table must be a homogenization.table.TableMaterial, got {type(table).__name__}"
+        )
 
 
 def coupled_model(schedule, config: DieConfig, fill_density: float, attrs: dict) -> DieModel:
     """The die model FE^2 drives: ``config`` with ``fill_density`` [1] and fixed-step Euler (the
     coupling chooses the steps), its material a :class:`StepCoefficients` reporting ``attrs``."""
-    cfg = replace(config, fill_density=float(fill_density), adaptive=False, method="euler",
-                  dt_fixed=config.dt_fixed or 1.0)
+    cfg = replace(
+        config,
+        fill_density=float(fill_density),
+        adaptive=False,
+        method="euler",
+        dt_fixed=config.dt_fixed or 1.0,
+    )
     mat = StepCoefficients((1, 1), attrs)
     model = DieModel(mat, schedule, cfg)
-    mat.G, mat.K, mat.s = np.ones(model.mass_q.shape), np.ones(model.mass_q.shape), np.zeros(model.mass_q.shape)
+    mat.G, mat.K, mat.s = (
+        np.ones(model.mass_q.shape),
+        np.ones(model.mass_q.shape),
+        np.zeros(model.mass_q.shape),
+    )
     return model
 
 
@@ -324,9 +388,24 @@ class FE2Coupling:
         keeps the cluster's viscosities and can be driven past full density.
     """
 
-    def __init__(self, model: DieModel, micro: MicroModel, schedule, *, strain_step: float, dt_max: float,
-                 iterations: int, tolerance: float, max_steps: int, table=None, trusted_density=None,
-                 dT_max: float = DT_MAX, t_start: float | None = None, t_stop: float | None = None, shape=None):
+    def __init__(
+        self,
+        model: DieModel,
+        micro: MicroModel,
+        schedule,
+        *,
+        strain_step: float,
+        dt_max: float,
+        iterations: int,
+        tolerance: float,
+        max_steps: int,
+        table=None,
+        trusted_density=None,
+        dT_max: float = DT_MAX,
+        t_start: float | None = None,
+        t_stop: float | None = None,
+        shape=None,
+    ):
         self.model, self.micro, self.schedule, self.table = model, micro, schedule, table
         self.shape = shape
         self.strain_step, self.dt_max, self.iterations = strain_step, dt_max, iterations
@@ -349,7 +428,8 @@ class FE2Coupling:
         """The coupling state at the start of the schedule.
 
         The clusters come from a pilot solve with the coefficients of ``state`` at every point:
-        :func:`cluster_1d` of its volumetric strain rate, volume weighted. Every cluster's micro model
+        :func:`cluster_1d` of its volumetric strain rate, volume weighted. Every cluster's micro
+        model
         starts in ``state``.
 
         Parameters
@@ -388,7 +468,9 @@ class FE2Coupling:
         self.material.G[:], self.material.K[:], self.material.s[:] = coefficients
         ev = model.evaluate(t, X, None, VISCOUS, int(self.schedule.stage_index(t)))
         e_pilot = ev["D"][0] + ev["D"][1] + ev["D"][2]
-        labels = cluster_1d(e_pilot, model.point_volumes(X), int(n_clusters)).reshape(model.mass_q.shape)
+        labels = cluster_1d(e_pilot, model.point_volumes(X), int(n_clusters)).reshape(
+            model.mass_q.shape
+        )
         return (labels, ev) if solve else labels
 
     def step(self, st: FE2State):
@@ -410,30 +492,57 @@ class FE2Coupling:
         p = float(self.schedule.pressure(st.t))
         k_stage = int(self.schedule.stage_index(st.t))
         inside = self._on_table(rho, T)
-        rho_c = np.array([np.sum(model.mass_q[labels == j]) / np.sum(dV[labels == j]) for j in range(k)])
+        rho_c = np.array(
+            [np.sum(model.mass_q[labels == j]) / np.sum(dV[labels == j]) for j in range(k)]
+        )
         active = np.array([np.any(~inside[labels == j]) for j in range(k)])
         catch_ups = st.catch_ups + self._catch_up(states, ops, idle, active, rho_c, T, p)
         act = [j for j in range(k) if active[j]]
         coef, probes = self._probe(states, ops, act, k, T)
-        d = {"time": st.t, "rho_cluster": rho_c, "rve_density": np.full(k, np.nan),
-             "rve_stress": np.full((k, 3, 3), np.nan), "active": active.copy(), "n_inside": int(inside.sum()),
-             "catch_ups": catch_ups, "residual": np.full(k, np.nan), "iterations": 0,
-             "residual_first": np.full(k, np.nan)}
+        d = {
+            "time": st.t,
+            "rho_cluster": rho_c,
+            "rve_density": np.full(k, np.nan),
+            "rve_stress": np.full((k, 3, 3), np.nan),
+            "active": active.copy(),
+            "n_inside": int(inside.sum()),
+            "catch_ups": catch_ups,
+            "residual": np.full(k, np.nan),
+            "iterations": 0,
+            "residual_first": np.full(k, np.nan),
+        }
         done = st.t >= self.t_end * (1 - 1e-12) or st.step >= self.max_steps
-        ev, h, Dc, out = self._iterate(st, states, act, coef, probes, self._table_coefficients(rho, inside, T),
-                                       inside, dV, T, max(abs(p), 1e6), k_stage, done, d,
-                                       self._shape_factors(rho, rho_c, labels, T))
+        ev, h, Dc, out = self._iterate(
+            st,
+            states,
+            act,
+            coef,
+            probes,
+            self._table_coefficients(rho, inside, T),
+            inside,
+            dV,
+            T,
+            max(abs(p), 1e6),
+            k_stage,
+            done,
+            d,
+            self._shape_factors(rho, rho_c, labels, T),
+        )
         d["coef"] = coef.copy()
         model.record(ev, k_stage, h)
-        d["spread"] = max(float(np.sqrt(np.average((rho[labels == j] - rho_c[j]) ** 2, weights=dV[labels == j])))
-                          for j in range(k))
+        d["spread"] = max(
+            float(np.sqrt(np.average((rho[labels == j] - rho_c[j]) ** 2, weights=dV[labels == j])))
+            for j in range(k)
+        )
         if done:
             return None, d
         for j, (new, info) in zip(act, out):
             states[j] = new
             ops[j] = {"stress": info["stress"], "strain_rate": Dc[j]}
         idle[~active] = True
-        return FE2State(st.X + h * ev["V"], st.t + h, st.step + 1, labels, states, ops, idle, catch_ups), d
+        return FE2State(
+            st.X + h * ev["V"], st.t + h, st.step + 1, labels, states, ops, idle, catch_ups
+        ), d
 
     # -- the parts of a step ----------------------------------------------------------------
     def _on_table(self, rho, T):
@@ -468,7 +577,9 @@ class FE2Coupling:
         coef = np.full((k, 3), np.nan)
         if not act:
             return coef, {}
-        got = self.micro.probe([(states[j], T, abs(float(np.trace(ops[j]["strain_rate"])))) for j in act])
+        got = self.micro.probe(
+            [(states[j], T, abs(float(np.trace(ops[j]["strain_rate"])))) for j in act]
+        )
         for j, c in zip(act, got):
             coef[j] = operating_coefficients(c, ops[j])
         return coef, dict(zip(act, got))
@@ -480,8 +591,11 @@ class FE2Coupling:
             return None
         pt = self.shape.viscous_coefficients(np.minimum(rho, 1.0 - 1e-9), T)
         cl = self.shape.viscous_coefficients(np.minimum(rho_c[labels], 1.0 - 1e-9), T)
-        return (pt.shear_viscosity / cl.shear_viscosity, pt.bulk_viscosity / cl.bulk_viscosity,
-                pt.sintering_stress - cl.sintering_stress)
+        return (
+            pt.shear_viscosity / cl.shear_viscosity,
+            pt.bulk_viscosity / cl.bulk_viscosity,
+            pt.sintering_stress - cl.sintering_stress,
+        )
 
     def _solve(self, coef, tab, inside, labels, t, X, k_stage, shape_f=None):
         """One solve with the clusters' coefficients (carried to the points' densities by the
@@ -503,11 +617,16 @@ class FE2Coupling:
         eq = ev["D"][0] + ev["D"][1] + ev["D"][2]
         sc = self.schedule
         span = self.t_end - self.t_begin
-        k = int(sc.stage_index(t + 1e-9 * span))  # a step that ended a stage (to round-off) starts the next
+        k = int(
+            sc.stage_index(t + 1e-9 * span)
+        )  # a step that ended a stage (to round-off) starts the next
         st, t1 = sc.stages[k], min(float(sc.boundaries[k + 1]), self.t_end)
         T_rate = abs(st.T_end - st.T_start) / st.duration
-        h = min(self.dt_max, self.strain_step / max(float(np.max(np.abs(eq))), 1e-300),
-                self.dT_max / T_rate if T_rate > 0 else np.inf)
+        h = min(
+            self.dt_max,
+            self.strain_step / max(float(np.max(np.abs(eq))), 1e-300),
+            self.dT_max / T_rate if T_rate > 0 else np.inf,
+        )
         h = min(max(h, 1e-6 * span), t1 - t)  # a floor: the micro clock must move
         if t1 - (t + h) < 1e-9 * span:
             h = t1 - t
@@ -528,7 +647,23 @@ class FE2Coupling:
             Sfe.append(to_tensor([np.sum(Sq[i][m] * w) for i in range(4)]))
         return Dc, Sfe
 
-    def _iterate(self, st, states, act, coef, probes, tab, inside, dV, T, scale, k_stage, done, d, shape_f=None):
+    def _iterate(
+        self,
+        st,
+        states,
+        act,
+        coef,
+        probes,
+        tab,
+        inside,
+        dV,
+        T,
+        scale,
+        k_stage,
+        done,
+        d,
+        shape_f=None,
+    ):
         """Solve, advance the active micro models, and repeat with the law through their new
         operating points until the residuals are within the tolerance (``coef`` and ``d`` are
         updated in place). Returns the last solve, the step, the clusters' rates and the
@@ -539,7 +674,9 @@ class FE2Coupling:
             if done:
                 return ev, 0.0, Dc, out
             h = self._step_size(ev, st.t)
-            Dc, Sfe = self._cluster_means(ev, st.labels, dV, self.model.point_volumes(st.X + h * ev["V"]), h)
+            Dc, Sfe = self._cluster_means(
+                ev, st.labels, dV, self.model.point_volumes(st.X + h * ev["V"]), h
+            )
             d["iterations"] = it + 1
             if not act:
                 break
@@ -553,7 +690,9 @@ class FE2Coupling:
             if np.nanmax(d["residual"]) <= self.tolerance or it + 1 == self.iterations:
                 break
             for j, (_, info) in zip(act, out):
-                coef[j] = operating_coefficients(probes[j], {"stress": info["stress"], "strain_rate": Dc[j]})
+                coef[j] = operating_coefficients(
+                    probes[j], {"stress": info["stress"], "strain_rate": Dc[j]}
+                )
         return ev, h, Dc, out
 
 
@@ -572,11 +711,24 @@ def outside_diagnostics(records: list, n_clusters: int, n_points: int, catch_ups
         Catch-ups so far.
     """
     k = int(n_clusters)
-    return [{"time": r["time"], "rho_cluster": np.full(k, np.nan), "rve_density": np.full(k, np.nan),
-             "rve_stress": np.full((k, 3, 3), np.nan), "active": np.zeros(k, bool), "n_inside": int(n_points),
-             "catch_ups": int(catch_ups), "residual": np.full(k, np.nan), "iterations": 0,
-             "residual_first": np.full(k, np.nan), "coef": np.full((k, 3), np.nan), "spread": np.nan,
-             "coupled": False} for r in records]
+    return [
+        {
+            "time": r["time"],
+            "rho_cluster": np.full(k, np.nan),
+            "rve_density": np.full(k, np.nan),
+            "rve_stress": np.full((k, 3, 3), np.nan),
+            "active": np.zeros(k, bool),
+            "n_inside": int(n_points),
+            "catch_ups": int(catch_ups),
+            "residual": np.full(k, np.nan),
+            "iterations": 0,
+            "residual_first": np.full(k, np.nan),
+            "coef": np.full((k, 3), np.nan),
+            "spread": np.nan,
+            "coupled": False,
+        }
+        for r in records
+    ]
 
 
 def coupling_dataset(model: DieModel, diag: list, labels) -> xr.Dataset:
@@ -602,31 +754,86 @@ def coupling_dataset(model: DieModel, diag: list, labels) -> xr.Dataset:
     per = lambda key, i=None: np.stack([x[key] if i is None else x[key][:, i] for x in diag])  # noqa: E731
     a = lambda units, long_name: {"units": units, "long_name": long_name}  # noqa: E731
     tc = ("time", "cluster")
-    ds["cluster_shear_viscosity"] = (tc, per("coef", 0), a("Pa s", "shear viscosity probed on the cluster's RVE"))
-    ds["cluster_bulk_viscosity"] = (tc, per("coef", 1), a("Pa s", "bulk viscosity probed on the cluster's RVE"))
-    ds["cluster_sintering_stress"] = (tc, per("coef", 2), a("Pa", "sintering stress probed on the cluster's RVE"))
-    ds["cluster_relative_density"] = (tc, per("rho_cluster"),
-                                      a("1", "mass-weighted relative density of the cluster's points"))
-    ds["cluster_rve_density"] = (tc, per("rve_density"), a("1", "relative density of the cluster's RVE after the "
-                                                               "step from this time (NaN: not advanced)"))
-    ds["cluster_rve_stress"] = (("time", "cluster", "i", "j"), per("rve_stress"),
-                                a("Pa", "RVE stress, mean over the step from this time (FE order r, z, theta)"))
-    ds["cluster_active"] = (tc, per("active").astype(np.int8), a("1", "1: the cluster's RVE was called in the step"))
-    ds["points_on_table"] = (("time",), np.array([x["n_inside"] for x in diag]),
-                             a("1", "quadrature points inside the table's trusted region"))
-    ds["cluster_density_spread"] = (("time",), np.array([x["spread"] for x in diag]),
-                                    a("1", "largest volume-weighted RMS density deviation inside a cluster"))
-    ds["cluster_coupling_residual"] = (tc, per("residual"),
-                                       a("1", "accepted step: |RVE step-mean stress - FE stress at the cluster| / "
-                                              "punch pressure (NaN: RVE not called)"))
-    ds["cluster_coupling_residual_first"] = (tc, per("residual_first"),
-                                             a("1", "the same after the first solve of the step (the explicit "
-                                                    "coupling's error)"))
-    ds["coupling_iterations"] = (("time",), np.array([x["iterations"] for x in diag], dtype=np.int64),
-                                 a("1", "solves and RVE advances in the step from this time"))
-    ds["rve_coupled"] = (("time",), np.array([x.get("coupled", True) for x in diag], dtype=np.int8),
-                         a("1", "1: the state's solve took the clusters' RVE coefficients (0: outside the "
-                                "sintering window, the outside material)"))
-    ds["quadrature_cluster"] = (("cell", "quadrature_point"), labels.astype(np.int64),
-                                {"long_name": "cluster of each quadrature point"})
+    ds["cluster_shear_viscosity"] = (
+        tc,
+        per("coef", 0),
+        a("Pa s", "shear viscosity probed on the cluster's RVE"),
+    )
+    ds["cluster_bulk_viscosity"] = (
+        tc,
+        per("coef", 1),
+        a("Pa s", "bulk viscosity probed on the cluster's RVE"),
+    )
+    ds["cluster_sintering_stress"] = (
+        tc,
+        per("coef", 2),
+        a("Pa", "sintering stress probed on the cluster's RVE"),
+    )
+    ds["cluster_relative_density"] = (
+        tc,
+        per("rho_cluster"),
+        a("1", "mass-weighted relative density of the cluster's points"),
+    )
+    ds["cluster_rve_density"] = (
+        tc,
+        per("rve_density"),
+        a(
+            "1",
+            "relative density of the cluster's RVE after the "
+            "step from this time (NaN: not advanced)",
+        ),
+    )
+    ds["cluster_rve_stress"] = (
+        ("time", "cluster", "i", "j"),
+        per("rve_stress"),
+        a("Pa", "RVE stress, mean over the step from this time (FE order r, z, theta)"),
+    )
+    ds["cluster_active"] = (
+        tc,
+        per("active").astype(np.int8),
+        a("1", "1: the cluster's RVE was called in the step"),
+    )
+    ds["points_on_table"] = (
+        ("time",),
+        np.array([x["n_inside"] for x in diag]),
+        a("1", "quadrature points inside the table's trusted region"),
+    )
+    ds["cluster_density_spread"] = (
+        ("time",),
+        np.array([x["spread"] for x in diag]),
+        a("1", "largest volume-weighted RMS density deviation inside a cluster"),
+    )
+    ds["cluster_coupling_residual"] = (
+        tc,
+        per("residual"),
+        a(
+            "1",
+            "accepted step: |RVE step-mean stress - FE stress at the cluster| / "
+            "punch pressure (NaN: RVE not called)",
+        ),
+    )
+    ds["cluster_coupling_residual_first"] = (
+        tc,
+        per("residual_first"),
+        a("1", "the same after the first solve of the step (the explicit coupling's error)"),
+    )
+    ds["coupling_iterations"] = (
+        ("time",),
+        np.array([x["iterations"] for x in diag], dtype=np.int64),
+        a("1", "solves and RVE advances in the step from this time"),
+    )
+    ds["rve_coupled"] = (
+        ("time",),
+        np.array([x.get("coupled", True) for x in diag], dtype=np.int8),
+        a(
+            "1",
+            "1: the state's solve took the clusters' RVE coefficients (0: outside the "
+            "sintering window, the outside material)",
+        ),
+    )
+    ds["quadrature_cluster"] = (
+        ("cell", "quadrature_point"),
+        labels.astype(np.int64),
+        {"long_name": "cluster of each quadrature point"},
+    )
     return ds.assign_coords(cluster=("cluster", np.arange(int(labels.max()) + 1)))

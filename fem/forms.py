@@ -27,6 +27,7 @@ order of sigma/M times the strain (0.3 % at the end of a 30 MPa loading with wal
 
 Symmetric tensors are carried as their four (r, z, theta, rz) components ``(rr, zz, tt, rz)``.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -115,7 +116,8 @@ def _grad_with_hoop(v, r):
 
 @BilinearForm
 def initial_stress_rate(v, w, p):
-    """int (sigma : grad w tr L(v) - sigma : (grad w L(v))) 2 pi r dA, sigma = (s_rr, s_zz, s_tt, s_rz).
+    """int (sigma : grad w tr L(v) - sigma : (grad w L(v))) 2 pi r dA, sigma = (s_rr, s_zz, s_tt,
+    s_rz).
 
     ``grad w`` and ``L(v) = grad v`` are the unsymmetrized gradients with the hoop entries
     ``w_r/r`` and ``v_r/r`` (axisymmetry: no r-theta or z-theta coupling).
@@ -126,5 +128,8 @@ def initial_stress_rate(v, w, p):
     S = ((p.s_rr, p.s_rz), (p.s_rz, p.s_zz))
     trL = Lv[0][0] + Lv[1][1] + hv
     s_gw = sum(S[i][j] * Gw[i][j] for i in range(2) for j in range(2)) + p.s_tt * hw
-    s_gwl = sum(S[i][j] * Gw[i][k] * Lv[k][j] for i in range(2) for j in range(2) for k in range(2)) + p.s_tt * hw * hv
+    s_gwl = (
+        sum(S[i][j] * Gw[i][k] * Lv[k][j] for i in range(2) for j in range(2) for k in range(2))
+        + p.s_tt * hw * hv
+    )
     return (s_gw * trL - s_gwl) * TWO_PI * r

@@ -5,6 +5,7 @@ stress at the quadrature points): ``dX/dt = v(t, X)`` where every right-hand sid
 quasi-static solve. The quasi-static constraint is satisfied at every stage, so an explicit
 pair with error control is enough; the step also stops at every stage boundary of the schedule.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -8,6 +8,7 @@ Refinement options: ``nr``, ``nz`` elements, geometric grading toward the die wa
 punch (where friction makes the gradients), uniform ``refine`` levels, triangles or
 quadrilaterals, linear or quadratic (isoparametric) geometry for order-2 elements.
 """
+
 from __future__ import annotations
 
 from dataclasses import replace

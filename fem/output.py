@@ -13,6 +13,7 @@ Dataset layout (every variable has ``units`` and ``long_name``):
   over cell volume), ``stress`` and ``strain_rate`` (time, cell, i, j);
 - static: ``cells`` (cell, vertex) connectivity of the corner vertices.
 """
+
 from __future__ import annotations
 
 import os
@@ -42,27 +43,99 @@ def to_dataset(model, status: str = "complete") -> xr.Dataset:
         {
             "temperature": ("time", g("temperature"), _a("K", "prescribed uniform temperature")),
             "pressure": ("time", g("pressure"), _a("Pa", "prescribed punch pressure")),
-            "stage": ("time", np.array([r["stage"] for r in recs], dtype=str), {"long_name": "process stage"}),
-            "regime": ("time", np.array([r["regime"] for r in recs], dtype=str), {"long_name": "material regime"}),
+            "stage": (
+                "time",
+                np.array([r["stage"] for r in recs], dtype=str),
+                {"long_name": "process stage"},
+            ),
+            "regime": (
+                "time",
+                np.array([r["regime"] for r in recs], dtype=str),
+                {"long_name": "material regime"},
+            ),
             "dt": ("time", g("dt"), _a("s", "accepted step that ended at this time")),
             "height": ("time", g("height"), _a("m", "specimen height (mean top-punch position)")),
-            "mean_relative_density": ("time", g("mean_density"), _a("1", "mass over volume / theoretical density")),
-            "mass": ("time", g("mass"), _a("m3", "integral of relative density over the volume (mass / rho_theo)")),
+            "mean_relative_density": (
+                "time",
+                g("mean_density"),
+                _a("1", "mass over volume / theoretical density"),
+            ),
+            "mass": (
+                "time",
+                g("mass"),
+                _a("m3", "integral of relative density over the volume (mass / rho_theo)"),
+            ),
             "volume": ("time", g("volume"), _a("m3", "specimen volume")),
-            "punch_force": ("time", g("punch_force"), _a("N", "compressive force of the top punch on the specimen")),
-            "bottom_force": ("time", g("bottom_force"), _a("N", "reaction of the bottom punch on the specimen (upward)")),
-            "wall_friction_force": ("time", g("wall_friction_force"), _a("N", "upward friction force of the die wall on the specimen")),
-            "applied_punch_force": ("time", g("applied_punch_force"), _a("N", "prescribed punch force p(t) pi R^2")),
-            "equilibrium_error": ("time", g("equilibrium_error"), _a("1", "loading stage: max(|interior nodal force|, |punch force - p pi R^2|) of the integrated stress, over p pi R^2")),
+            "punch_force": (
+                "time",
+                g("punch_force"),
+                _a("N", "compressive force of the top punch on the specimen"),
+            ),
+            "bottom_force": (
+                "time",
+                g("bottom_force"),
+                _a("N", "reaction of the bottom punch on the specimen (upward)"),
+            ),
+            "wall_friction_force": (
+                "time",
+                g("wall_friction_force"),
+                _a("N", "upward friction force of the die wall on the specimen"),
+            ),
+            "applied_punch_force": (
+                "time",
+                g("applied_punch_force"),
+                _a("N", "prescribed punch force p(t) pi R^2"),
+            ),
+            "equilibrium_error": (
+                "time",
+                g("equilibrium_error"),
+                _a(
+                    "1",
+                    "loading stage: max(|interior nodal force|, |punch force - p pi R^2|) of the "
+                    "integrated stress, over p pi R^2",
+                ),
+            ),
             "punch_velocity": ("time", g("punch_velocity"), _a("m/s", "top punch velocity (z)")),
-            "picard_iterations": ("time", g("picard_iterations"), _a("1", "friction iterations of the last solve")),
-            "position": (("time", "node", "component"), np.stack([r["X"].T for r in recs]), _a("m", "node position")),
-            "velocity": (("time", "node", "component"), np.stack([r["V"].T for r in recs]), _a("m/s", "node velocity")),
-            "relative_density": (("time", "cell"), np.stack([r["rho_cell"] for r in recs]), _a("1", "cell relative density")),
-            "cell_volume": (("time", "cell"), np.stack([r["cell_volume"] for r in recs]), _a("m3", "cell volume (2 pi r weighted)")),
-            "stress": (("time", "cell", "i", "j"), np.stack([r["sigma_cell"] for r in recs]), _a("Pa", "cell-mean Cauchy stress, tension positive")),
-            "strain_rate": (("time", "cell", "i", "j"), np.stack([r["D_cell"] for r in recs]), _a("1/s", "cell-mean rate of deformation")),
-            "cells": (("cell", "vertex"), mesh.t[:nv].T.astype(np.int64), {"long_name": "corner vertices of each cell (node indices)"}),
+            "picard_iterations": (
+                "time",
+                g("picard_iterations"),
+                _a("1", "friction iterations of the last solve"),
+            ),
+            "position": (
+                ("time", "node", "component"),
+                np.stack([r["X"].T for r in recs]),
+                _a("m", "node position"),
+            ),
+            "velocity": (
+                ("time", "node", "component"),
+                np.stack([r["V"].T for r in recs]),
+                _a("m/s", "node velocity"),
+            ),
+            "relative_density": (
+                ("time", "cell"),
+                np.stack([r["rho_cell"] for r in recs]),
+                _a("1", "cell relative density"),
+            ),
+            "cell_volume": (
+                ("time", "cell"),
+                np.stack([r["cell_volume"] for r in recs]),
+                _a("m3", "cell volume (2 pi r weighted)"),
+            ),
+            "stress": (
+                ("time", "cell", "i", "j"),
+                np.stack([r["sigma_cell"] for r in recs]),
+                _a("Pa", "cell-mean Cauchy stress, tension positive"),
+            ),
+            "strain_rate": (
+                ("time", "cell", "i", "j"),
+                np.stack([r["D_cell"] for r in recs]),
+                _a("1/s", "cell-mean rate of deformation"),
+            ),
+            "cells": (
+                ("cell", "vertex"),
+                mesh.t[:nv].T.astype(np.int64),
+                {"long_name": "corner vertices of each cell (node indices)"},
+            ),
         },
         coords={
             "time": ("time", g("time"), _a("s", "time")),
@@ -71,9 +144,17 @@ def to_dataset(model, status: str = "complete") -> xr.Dataset:
             "j": ("j", ["r", "z", "theta"]),
         },
     )
-    attrs = {f"fem_{k}": (str(v) if not isinstance(v, (int, float)) or isinstance(v, bool) else v)
-             for k, v in vars(cfg).items() if v is not None}
-    attrs.update({k: (v if isinstance(v, (int, float, str)) else str(v)) for k, v in model.material.attrs().items()})
+    attrs = {
+        f"fem_{k}": (str(v) if not isinstance(v, (int, float)) or isinstance(v, bool) else v)
+        for k, v in vars(cfg).items()
+        if v is not None
+    }
+    attrs.update(
+        {
+            k: (v if isinstance(v, (int, float, str)) else str(v))
+            for k, v in model.material.attrs().items()
+        }
+    )
     attrs.update(library_versions())
     attrs.update(
         title="multisinter axisymmetric die model (scikit-fem)",
@@ -115,14 +196,18 @@ def _step_data(ds, n):
     S = ds["stress"].values[n]
     cell_data = {
         "relative_density": [ds["relative_density"].values[n]],
-        "stress_rr": [S[:, 0, 0]], "stress_zz": [S[:, 1, 1]], "stress_tt": [S[:, 2, 2]], "stress_rz": [S[:, 0, 1]],
+        "stress_rr": [S[:, 0, 0]],
+        "stress_zz": [S[:, 1, 1]],
+        "stress_tt": [S[:, 2, 2]],
+        "stress_rz": [S[:, 0, 1]],
         "pressure": [-np.trace(S, axis1=1, axis2=2) / 3.0],
     }
     return pts, {"velocity": vel, "displacement": disp}, cell_data
 
 
 def write_vtu_series(ds: xr.Dataset, directory, stride: int = 1) -> str:
-    """One VTU per stored step (moving mesh) plus a ParaView ``.pvd`` collection; returns its path."""
+    """One VTU per stored step (moving mesh) plus a ParaView ``.pvd`` collection; returns its
+    path."""
     import meshio
 
     os.makedirs(directory, exist_ok=True)
@@ -132,12 +217,18 @@ def write_vtu_series(ds: xr.Dataset, directory, stride: int = 1) -> str:
         pts, pdata, cdata = _step_data(ds, n)
         name = f"die_{n:05d}.vtu"
         mesh = meshio.Mesh(pts, cells, point_data=pdata, cell_data=cdata)
-        write_atomic(os.path.join(directory, name), lambda tmp: meshio.write(tmp, mesh, file_format="vtu"))
+        write_atomic(
+            os.path.join(directory, name), lambda tmp: meshio.write(tmp, mesh, file_format="vtu")
+        )
         entries.append((float(ds["time"].values[n]), name))
     pvd = os.path.join(directory, "die.pvd")
-    text = ('<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n<Collection>\n'
-            + "".join(f'<DataSet timestep="{t!r}" part="0" file={quoteattr(name)}/>\n' for t, name in entries)
-            + "</Collection>\n</VTKFile>\n")
+    text = (
+        '<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n<Collection>\n'
+        + "".join(
+            f'<DataSet timestep="{t!r}" part="0" file={quoteattr(name)}/>\n' for t, name in entries
+        )
+        + "</Collection>\n</VTKFile>\n"
+    )
     write_atomic(pvd, lambda tmp: Path(tmp).write_text(text))
     return pvd
 

@@ -11,8 +11,10 @@ Boundaries (node sets of the mesh's named facets; vector dofs are interleaved, n
   nodes: the tangential nodal force on the body is ``f_t = -mu N v_t / sqrt(v_t^2 + v_eps^2)``
   with ``N = max(-n . R, 0)`` the compressive nodal normal force (``R`` the reaction of the
   normal constraint, ``n`` the outward normal sign; on the face of a flexible punch, which has
-  no normal constraint, ``R`` is the prescribed traction's nodal load) and ``v_eps = reg * max|v|``. The friction
-  law is solved by two Picard iterations (lagged ``N`` and ``|v_t|``), then Newton to ``picard_tol``,
+  no normal constraint, ``R`` is the prescribed traction's nodal load) and ``v_eps = reg * max|v|``.
+  The friction
+  law is solved by two Picard iterations (lagged ``N`` and ``|v_t|``), then Newton to
+  ``picard_tol``,
   or to round-off: where the relative change stops shrinking (four Newton iterations in a row
   all below ``ROUNDOFF_TOL`` = 1e-7, none less than a tenth of the one before them; Newton's
   quadratic convergence shrinks each by far more), the iteration has reached the accuracy of the
@@ -24,13 +26,15 @@ Linear algebra (issue 17): the friction terms of the Picard and Newton matrices 
 of the ``k`` sliding (tangential) dofs only, ``K = K0 + E M`` (``E`` those rows of the identity,
 ``M`` a dense ``k x n`` block), so every iteration solves with the one factorization of the
 frictionless ``K0`` by the Sherman-Morrison-Woodbury identity
-``K^-1 f = y - Z (I + M Z)^-1 M y`` with ``y = K0^-1 f``, ``Z = K0^-1 E``: the same linear systems as
+``K^-1 f = y - Z (I + M Z)^-1 M y`` with ``y = K0^-1 f``, ``Z = K0^-1 E``: the same linear systems
+as
 factorizing each ``K``, to round-off, at one factorization per solve.
 
 The same routine solves the rate problem of the loading regime: there the load is the punch
 force rate and ``N`` the normal-force rate, so ``f_t`` is the friction-force rate of steady
 sliding (``d/dt (mu N) sign(v_t)``).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -44,7 +48,9 @@ from .errors import StepError
 
 __all__ = ["DofSets", "FrictionSurface", "Solution", "solve_quasistatic", "ROUNDOFF_TOL"]
 
-ROUNDOFF_TOL = 1e-7  # friction iterations: relative changes below this that no longer shrink are round-off
+ROUNDOFF_TOL = (
+    1e-7  # friction iterations: relative changes below this that no longer shrink are round-off
+)
 
 
 @dataclass(frozen=True)
@@ -74,8 +80,15 @@ class DofSets:
     friction: tuple
 
     @classmethod
-    def build(cls, basis, mesh, punch: str = "rigid", wall_friction=0.0, punch_friction=0.0,
-              bottom_friction=0.0):
+    def build(
+        cls,
+        basis,
+        mesh,
+        punch: str = "rigid",
+        wall_friction=0.0,
+        punch_friction=0.0,
+        bottom_friction=0.0,
+    ):
         def nodes(name):
             dofs = basis.get_dofs(mesh.boundaries[name]).all("u^1")  # r-dofs, one per node
             return np.sort(dofs)
@@ -94,7 +107,11 @@ class DofSets:
         free = np.where(mask)[0]
         ncol = free.size + (1 if rigid else 0)
         rows = np.concatenate([free, top_z]) if rigid else free
-        cols = np.concatenate([np.arange(free.size), np.full(top_z.size, free.size)]) if rigid else np.arange(free.size)
+        cols = (
+            np.concatenate([np.arange(free.size), np.full(top_z.size, free.size)])
+            if rigid
+            else np.arange(free.size)
+        )
         T = sp.csr_matrix((np.ones(rows.size), (rows, cols)), shape=(n, ncol))
         fr = []
         for name, mu, ns, tang, norm in (
@@ -108,7 +125,17 @@ class DofSets:
             if mu > 0:
                 keep = ~np.isin(tang, fixed)  # a fixed tangential dof cannot slide
                 fr.append(FrictionSurface(name, tang[keep], norm[keep], ns, float(mu), prescribed))
-        return cls(n, fixed, top_z, bottom + 1, np.setdiff1d(wall + 1, bottom + 1), free, rigid, T, tuple(fr))
+        return cls(
+            n,
+            fixed,
+            top_z,
+            bottom + 1,
+            np.setdiff1d(wall + 1, bottom + 1),
+            free,
+            rigid,
+            T,
+            tuple(fr),
+        )
 
     # -- derived once (the dataclass is frozen: cached on first use) -------------------------------
     @cached_property
@@ -117,7 +144,8 @@ class DofSets:
 
     @cached_property
     def reduced(self) -> np.ndarray:
-        """Index in ``x`` of every full dof (``-1``: fixed): ``u = T x`` is ``u[a] = x[reduced[a]]``."""
+        """Index in ``x`` of every full dof (``-1``: fixed): ``u = T x`` is ``u[a] =
+        x[reduced[a]]``."""
         red = np.full(self.n, -1)
         red[self.free] = np.arange(self.free.size)
         if self.rigid:
@@ -184,8 +212,13 @@ class Reduction:
         k = dofs.reduced[A.indices]
         self.keep = (r >= 0) & (k >= 0)
         r, k = r[self.keep], k[self.keep]
-        uniq, self.slot = np.unique(k.astype(np.int64) * m + r, return_inverse=True)  # CSC: column-major
-        self.csc = ((uniq % m).astype(np.int32), np.searchsorted(uniq // m, np.arange(m + 1)).astype(np.int32))
+        uniq, self.slot = np.unique(
+            k.astype(np.int64) * m + r, return_inverse=True
+        )  # CSC: column-major
+        self.csc = (
+            (uniq % m).astype(np.int32),
+            np.searchsorted(uniq // m, np.arange(m + 1)).astype(np.int32),
+        )
         nb = m - 1 if dofs.rigid else m  # the band: every reduced dof but the punch's
         inner = (r < nb) & (k < nb)
         pat = sp.csr_matrix((np.ones(int(inner.sum())), (r[inner], k[inner])), shape=(nb, nb))
@@ -195,11 +228,18 @@ class Reduction:
         i, j = at[np.minimum(r, nb - 1)], at[np.minimum(k, nb - 1)]
         self.kl = int(np.max(np.abs(i - j)[inner], initial=0))
         self.banded = self.kl <= BAND_MAX and nb > 0
-        self.nb, self.rigid, self.ld = nb, dofs.rigid, 3 * self.kl + 1  # gbtrf: kl more rows for the pivots' fill
+        self.nb, self.rigid, self.ld = (
+            nb,
+            dofs.rigid,
+            3 * self.kl + 1,
+        )  # gbtrf: kl more rows for the pivots' fill
         nband = self.ld * nb
         # flat index of every entry: the band (row 2 kl + i - j, column j), then k12, k21, k22
-        self.target = np.select([inner, (r < nb) & (k == nb), (r == nb) & (k < nb)],
-                                [(2 * self.kl + i - j) * nb + j, nband + i, nband + nb + j], nband + 2 * nb)
+        self.target = np.select(
+            [inner, (r < nb) & (k == nb), (r == nb) & (k < nb)],
+            [(2 * self.kl + i - j) * nb + j, nband + i, nband + nb + j],
+            nband + 2 * nb,
+        )
         self.size = nband + 2 * nb + 1
 
     def matches(self, A) -> bool:
@@ -214,7 +254,9 @@ class Reduction:
     def factorize(self, A):
         if not self.banded:
             return splu(self.matrix(A))
-        return _BorderedBandLU(self, np.bincount(self.target, weights=A.data[self.keep], minlength=self.size))
+        return _BorderedBandLU(
+            self, np.bincount(self.target, weights=A.data[self.keep], minlength=self.size)
+        )
 
 
 class _BorderedBandLU:
@@ -231,7 +273,11 @@ class _BorderedBandLU:
             raise RuntimeError(f"Factor is exactly singular (gbtrf info {info})")
         if red.rigid:
             off = red.ld * n
-            self.k12, self.k21, k22 = data[off: off + n], data[off + n: off + 2 * n], data[off + 2 * n]
+            self.k12, self.k21, k22 = (
+                data[off : off + n],
+                data[off + n : off + 2 * n],
+                data[off + 2 * n],
+            )
             self.w = self._band_solve(self.k12)
             self.schur = k22 - self.k21 @ self.w
 
@@ -287,13 +333,20 @@ class Sliding:
             raise ValueError("a dof slides on two friction surfaces")
         red = dofs.reduced[tang]
         rows = np.unique(red)
-        return cls(tang, cat(lambda s: s.normal).astype(int), cat(lambda s: np.full(s.tangential.size, s.normal_sign)),
-                   cat(lambda s: np.full(s.tangential.size, s.mu)),
-                   cat(lambda s: np.full(s.tangential.size, s.prescribed)).astype(bool), red, rows,
-                   np.searchsorted(rows, red))
+        return cls(
+            tang,
+            cat(lambda s: s.normal).astype(int),
+            cat(lambda s: np.full(s.tangential.size, s.normal_sign)),
+            cat(lambda s: np.full(s.tangential.size, s.mu)),
+            cat(lambda s: np.full(s.tangential.size, s.prescribed)).astype(bool),
+            red,
+            rows,
+            np.searchsorted(rows, red),
+        )
 
     def normal_force(self, R, b=None):
-        """Compressive nodal normal force ``-n . R`` of every sliding dof (``b`` on a prescribed surface)."""
+        """Compressive nodal normal force ``-n . R`` of every sliding dof (``b`` on a prescribed
+        surface)."""
         Rn = R[self.normal]
         if b is not None and np.any(self.prescribed):
             Rn = np.where(self.prescribed, b[self.normal], Rn)
@@ -307,7 +360,9 @@ class Solution:
     friction_force: np.ndarray  # lumped friction nodal forces on the body (full vector)
     punch_velocity: float
     iterations: int
-    roundoff: bool = False  # the friction iteration stopped at round-off, above its tolerance (module docstring)
+    roundoff: bool = (
+        False  # the friction iteration stopped at round-off, above its tolerance (module docstring)
+    )
 
 
 def coulomb_regularized(vt, N, mu, veps):
@@ -320,7 +375,8 @@ def _friction(u, R, dofs, veps, jacobian, A_rows=None, b=None):
     """Lumped friction nodal forces ``g`` (as a load on the left: A u - b + g = 0) and, if asked,
     the rows of the sliding dofs of the reduced Jacobian ``T^t (dg/du) T`` (dense, ``k x n_x``, rows
     ``dofs.sliding.rows``). ``A_rows``: the rows of ``A T`` of the sliding dofs' normal dofs (dense;
-    the normal force ``N = -n . (A u - b)_normal`` depends on ``u`` where in contact); ``b``: the load
+    the normal force ``N = -n . (A u - b)_normal`` depends on ``u`` where in contact); ``b``: the
+    load
     vector (normal force of a prescribed-traction surface)."""
     sl = dofs.sliding
     g = np.zeros(dofs.n)
@@ -333,7 +389,9 @@ def _friction(u, R, dofs, veps, jacobian, A_rows=None, b=None):
     # d/dv of mu N v/q  and  d/du of N (N = -n . (A u - b)_normal where in contact)
     q = np.sqrt(vt**2 + veps**2)
     act = (Rn > 0) & ~sl.prescribed  # a prescribed N does not depend on u
-    Ms = A_rows * np.where(act, sl.mu * (vt / q) * (-sl.normal_sign), 0.0)[:, None]  # one row per sliding dof
+    Ms = (
+        A_rows * np.where(act, sl.mu * (vt / q) * (-sl.normal_sign), 0.0)[:, None]
+    )  # one row per sliding dof
     Ms[np.arange(vt.size), sl.red] += sl.mu * N * veps**2 / q**3
     return g, _sum_rows(Ms, sl)
 
@@ -358,11 +416,21 @@ def _rows_update_solver(lu, rows, n):
     def solve(M, f):
         y = lu.solve(f)
         return y - Z @ np.linalg.solve(eye + M @ Z, M @ y)
+
     return solve
 
 
-def solve_quasistatic(A, b, dofs: DofSets, punch_force: float, regularization: float = 1e-3,
-                      tol: float = 1e-10, maxiter: int = 50, time=None, normal_load=None) -> Solution:
+def solve_quasistatic(
+    A,
+    b,
+    dofs: DofSets,
+    punch_force: float,
+    regularization: float = 1e-3,
+    tol: float = 1e-10,
+    maxiter: int = 50,
+    time=None,
+    normal_load=None,
+) -> Solution:
     """Solve ``A u - b + g(u) = 0`` with the constraints of ``dofs`` (see module docstring).
 
     ``A``: assembled viscous (or tangent) matrix; ``b``: load without the punch force;
@@ -410,7 +478,9 @@ def solve_quasistatic(A, b, dofs: DofSets, punch_force: float, regularization: f
                 A_step = A @ dofs.to_full(step)
                 F_step = dofs.to_reduced(A_step)
                 Rn = sl.normal_force(R, nb)
-                Rn_step = np.where(sl.prescribed, 0.0, -sl.normal_sign * A_step[sl.normal])  # a prescribed N is fixed
+                Rn_step = np.where(
+                    sl.prescribed, 0.0, -sl.normal_sign * A_step[sl.normal]
+                )  # a prescribed N is fixed
                 f0 = np.linalg.norm(F)
                 lam = 1.0
                 for _ in range(30):
@@ -431,8 +501,12 @@ def solve_quasistatic(A, b, dofs: DofSets, punch_force: float, regularization: f
                 roundoff = True
                 break
         else:
-            raise StepError(f"friction iteration did not converge in {maxiter} iterations "
-                            f"(relative changes of the last iterations: {np.array2string(np.array(hist[-6:]), precision=2)})", time=time)
+            raise StepError(
+                f"friction iteration did not converge in {maxiter} iterations "
+                "(relative changes of the last iterations: "
+                f"{np.array2string(np.array(hist[-6:]), precision=2)})",
+                time=time,
+            )
         g = _friction(u, A @ u - b, dofs, veps, False, b=nb)
     R = A @ u - b
     V = float(u[dofs.top_z[0]]) if dofs.top_z.size else 0.0

@@ -1,6 +1,7 @@
 """Worked example: a material point called from your own continuum code (SPEC 8).
 
-Run it: ``python -m multisinter.homogenization.example_material_point`` (it prints the closed-die density
+Run it: ``python -m multisinter.homogenization.example_material_point`` (it prints the closed-die
+density
 history of the three backings). The tests run :func:`closed_die_history` and check it against an
 independently integrated ODE.
 
@@ -29,6 +30,7 @@ Backings, all with the same calls:
 Bad input fails early with the offending value: a density outside (0, 1), a non-positive
 temperature, a non-positive step, a strain rate of the wrong shape.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -38,10 +40,18 @@ from .material_point import MaterialState
 __all__ = ["closed_die_history"]
 
 
-def closed_die_history(material, *, pressure: float, temperature: float, rho0: float, duration: float,
-                       n_steps: int = 200):
+def closed_die_history(
+    material,
+    *,
+    pressure: float,
+    temperature: float,
+    rho0: float,
+    duration: float,
+    n_steps: int = 200,
+):
     """Densify one material point in a frictionless closed die (lateral strain rates 0, axial stress
-    ``-pressure``) for ``duration`` seconds in ``n_steps`` equal steps. Returns ``(times, densities)``.
+    ``-pressure``) for ``duration`` seconds in ``n_steps`` equal steps. Returns ``(times,
+    densities)``.
 
     The "solve" of this one-point FE code: with the linear viscous tangent the axial stress is
     ``sigma_zz = (K + 4/3 G) e + sigma_s`` for ``D = diag(0, 0, e)``, so ``sigma_zz = -p`` gives
@@ -51,7 +61,9 @@ def closed_die_history(material, *, pressure: float, temperature: float, rho0: f
     dt = duration / n_steps
     times, rhos = [0.0], [rho0]
     for k in range(n_steps):
-        c = material.viscous_coefficients(state.relative_density, temperature)  # tangent at the start
+        c = material.viscous_coefficients(
+            state.relative_density, temperature
+        )  # tangent at the start
         D = np.zeros((1, 3, 3))
         D[0, 2, 2] = float(c.closed_die_strain_rate(pressure)[0])
         stress, state = material.update(state, temperature, D, dt)
@@ -62,7 +74,10 @@ def closed_die_history(material, *, pressure: float, temperature: float, rho0: f
 
 def main():  # pragma: no cover - the printout of the example
     from .olevsky import OlevskyMaterial
-    t, rho = closed_die_history(OlevskyMaterial(), pressure=30e6, temperature=1673.15, rho0=0.65, duration=1800.0)
+
+    t, rho = closed_die_history(
+        OlevskyMaterial(), pressure=30e6, temperature=1673.15, rho0=0.65, duration=1800.0
+    )
     print("Olevsky, 30 MPa, 1400 degC, closed die:")
     for k in range(0, len(t), 40):
         print(f"  t = {t[k]:7.1f} s   relative density {rho[k]:.4f}")

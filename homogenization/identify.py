@@ -34,6 +34,7 @@ the diffusivities, without new RVE runs (the argument is in its docstring).
 Records used: those whose controlled stress is within ``stress_tol`` of its target (the servo
 transient at a run's start is dropped) and whose density lies in the run's range.
 """
+
 from __future__ import annotations
 
 import json
@@ -46,9 +47,21 @@ import xarray as xr
 from multisinter.dem.material import T_ROOM, T_SINTER, Material, get_material
 from multisinter.dem.versions import library_versions
 
-__all__ = ["default_cases", "identify_table", "run_arrays", "law_rate", "law_density_history", "rate_error",
-           "history_error", "DIFFUSION_FIELDS", "run_material", "table_material", "as_material", "rescalable",
-           "rescale_table"]
+__all__ = [
+    "default_cases",
+    "identify_table",
+    "run_arrays",
+    "law_rate",
+    "law_density_history",
+    "rate_error",
+    "history_error",
+    "DIFFUSION_FIELDS",
+    "run_material",
+    "table_material",
+    "as_material",
+    "rescalable",
+    "rescale_table",
+]
 
 # The Material fields that enter the DEM model only through D_eff(T) = D0_gb exp(-dH_gb/(R T))
 # gb_width atomic_volume / (k_B T) (SPEC 2, Eqs. 15-16; dem.thermal.Simulation.enable_sintering
@@ -58,14 +71,29 @@ DIFFUSION_FIELDS = ("D0_gb", "dH_gb", "gb_width", "atomic_volume")
 _MATERIAL_FIELDS = tuple(f.name for f in fields(Material))
 
 
-def default_cases(*, temperature: float = T_SINTER, pressures=(5e6, 30e6), closed_die_pressure: float = 30e6,
-                  compaction_pressure: float = 30e6, n_particles: int = 300, seeds=(0,), final_density: float = 0.85,
-                  free_final_density: float = 0.72, inertia_target: float = 2e-3, holdout_pressures=(),
-                  holdout_seeds=(), n_output: int = 40, max_strain: float = 0.25,
-                  material: dict | None = None, sintering_law: str | None = None,
-                  neck_cap: str | None = None, mass_scaling_mode: str | None = None,
-                  packing: str | None = None, integrator: str | None = None,
-                  implicit_tol: float | None = None) -> list[dict]:
+def default_cases(
+    *,
+    temperature: float = T_SINTER,
+    pressures=(5e6, 30e6),
+    closed_die_pressure: float = 30e6,
+    compaction_pressure: float = 30e6,
+    n_particles: int = 300,
+    seeds=(0,),
+    final_density: float = 0.85,
+    free_final_density: float = 0.72,
+    inertia_target: float = 2e-3,
+    holdout_pressures=(),
+    holdout_seeds=(),
+    n_output: int = 40,
+    max_strain: float = 0.25,
+    material: dict | None = None,
+    sintering_law: str | None = None,
+    neck_cap: str | None = None,
+    mass_scaling_mode: str | None = None,
+    packing: str | None = None,
+    integrator: str | None = None,
+    implicit_tol: float | None = None,
+) -> list[dict]:
     """The RVE runs the identification needs, as ``run_rve_case`` keyword dicts (with a ``label``).
 
     Per packing seed: free sintering (to ``free_final_density``), hydrostatic at each of
@@ -82,12 +110,19 @@ def default_cases(*, temperature: float = T_SINTER, pressures=(5e6, 30e6), close
     stays explicit; ``benchmarks/results/rve_implicit.md`` compares the two).
     """
     if len(pressures) < 1:
-        raise ValueError("default_cases: at least one hydrostatic pressure is needed (plus free sintering)")
+        raise ValueError(
+            "default_cases: at least one hydrostatic pressure is needed (plus free sintering)"
+        )
     for p in list(pressures) + [closed_die_pressure, compaction_pressure] + list(holdout_pressures):
         if not np.isfinite(p) or p <= 0:
             raise ValueError(f"default_cases: pressures must be > 0 Pa, got {p!r}")
-    common = {"temperature": float(temperature), "n_particles": int(n_particles), "inertia_target": float(inertia_target),
-              "n_output": int(n_output), "max_strain": float(max_strain)}
+    common = {
+        "temperature": float(temperature),
+        "n_particles": int(n_particles),
+        "inertia_target": float(inertia_target),
+        "n_output": int(n_output),
+        "max_strain": float(max_strain),
+    }
     if material:
         common["material"] = dict(material)
     if sintering_law is not None:
@@ -107,17 +142,53 @@ def default_cases(*, temperature: float = T_SINTER, pressures=(5e6, 30e6), close
         c = common | {"seed": int(seed), "label": "fit"}
         cases.append(c | {"control": "free_sintering", "final_density": float(free_final_density)})
         for p in pressures:
-            cases.append(c | {"control": "hydrostatic", "pressure": float(p), "final_density": float(final_density)})
-        cases.append(c | {"control": "closed_die", "pressure": float(closed_die_pressure),
-                          "final_density": float(final_density)})
-        cases.append(c | {"control": "compaction", "pressure": float(compaction_pressure), "final_density": None})
+            cases.append(
+                c
+                | {
+                    "control": "hydrostatic",
+                    "pressure": float(p),
+                    "final_density": float(final_density),
+                }
+            )
+        cases.append(
+            c
+            | {
+                "control": "closed_die",
+                "pressure": float(closed_die_pressure),
+                "final_density": float(final_density),
+            }
+        )
+        cases.append(
+            c
+            | {
+                "control": "compaction",
+                "pressure": float(compaction_pressure),
+                "final_density": None,
+            }
+        )
     for seed in tuple(seeds) + tuple(holdout_seeds):
         c = common | {"seed": int(seed), "label": "holdout"}
         for p in holdout_pressures:
-            cases.append(c | {"control": "hydrostatic", "pressure": float(p), "final_density": float(final_density)})
-            cases.append(c | {"control": "closed_die", "pressure": float(p), "final_density": float(final_density)})
+            cases.append(
+                c
+                | {
+                    "control": "hydrostatic",
+                    "pressure": float(p),
+                    "final_density": float(final_density),
+                }
+            )
+            cases.append(
+                c
+                | {
+                    "control": "closed_die",
+                    "pressure": float(p),
+                    "final_density": float(final_density),
+                }
+            )
         if seed in holdout_seeds:
-            cases.append(c | {"control": "free_sintering", "final_density": float(free_final_density)})
+            cases.append(
+                c | {"control": "free_sintering", "final_density": float(free_final_density)}
+            )
     return cases
 
 
@@ -159,13 +230,25 @@ def run_arrays(ds: xr.Dataset, stress_tol: float = 0.1):
     Sd = S - sm[:, None, None] * I
     Dd = D - (e / 3.0)[:, None, None] * I
     ax = {"x": 0, "y": 1, "z": 2}[str(ds.attrs.get("case_axis", "z"))]
-    ok = np.asarray(ds["stress_error"].values) < stress_tol if "stress_error" in ds else np.ones(len(rho), bool)
+    ok = (
+        np.asarray(ds["stress_error"].values) < stress_tol
+        if "stress_error" in ds
+        else np.ones(len(rho), bool)
+    )
     ok[0] = False  # the first interval holds the start-up of the servo and of the time scaling
     ok &= np.isfinite(e) & np.isfinite(sm)
     order = np.argsort(rho_mid[ok])
-    return {"rho": rho_mid[ok][order], "sigma_m": sm[ok][order], "e_dot": e[ok][order], "sigma_dev": Sd[ok][order],
-            "D_dev": Dd[ok][order], "sigma_ax": S[ok][order][:, ax, ax], "D_dev_ax": Dd[ok][order][:, ax, ax],
-            "temperature": float(np.mean(ds["temperature"].values)), "control": ds.attrs.get("control")}
+    return {
+        "rho": rho_mid[ok][order],
+        "sigma_m": sm[ok][order],
+        "e_dot": e[ok][order],
+        "sigma_dev": Sd[ok][order],
+        "D_dev": Dd[ok][order],
+        "sigma_ax": S[ok][order][:, ax, ax],
+        "D_dev_ax": Dd[ok][order][:, ax, ax],
+        "temperature": float(np.mean(ds["temperature"].values)),
+        "control": ds.attrs.get("control"),
+    }
 
 
 def _interp(x, xp, fp):
@@ -178,8 +261,15 @@ def _interp(x, xp, fp):
     return out.reshape((len(x),) + fp.shape[1:])
 
 
-def identify_table(runs, *, density_bins=None, bin_width: float = 0.005, temperatures=None, stress_tol: float = 0.1,
-                   min_levels: int = 2) -> xr.Dataset:
+def identify_table(
+    runs,
+    *,
+    density_bins=None,
+    bin_width: float = 0.005,
+    temperatures=None,
+    stress_tol: float = 0.1,
+    min_levels: int = 2,
+) -> xr.Dataset:
     """The constitutive table from RVE runs (see the module docstring).
 
     ``runs``: Datasets from :func:`homogenization.rve.run_rve_case` (``attrs['label']`` ``holdout``
@@ -207,21 +297,44 @@ def identify_table(runs, *, density_bins=None, bin_width: float = 0.005, tempera
     sinter = [r for r in fit if r.attrs.get("control") not in ("compaction", None)]
     comp = [r for r in fit if r.attrs.get("control") == "compaction"]
     if not sinter:
-        raise ValueError("identify_table: no sintering runs (free_sintering / hydrostatic / closed_die) to fit")
+        raise ValueError(
+            "identify_table: no sintering runs (free_sintering / hydrostatic / closed_die) to fit"
+        )
     T_ref = round(float(np.mean([r["temperature"].values.mean() for r in sinter])), 6)
     Ts = [float(r["temperature"].values.mean()) for r in sinter]
     if max(Ts) - min(Ts) > 1.0:
-        raise ValueError(f"identify_table: the sintering runs must share one temperature (got {min(Ts):.2f} .. {max(Ts):.2f} K); "
-                         "other temperatures follow from the D_eff scaling")
-    bad_ctrl = [r.attrs.get("control") for r in sinter if r.attrs.get("control") not in ISOTROPIC + DEVIATORIC]
+        raise ValueError(
+            f"identify_table: the sintering runs must share one temperature (got {min(Ts):.2f} .. "
+            f"{max(Ts):.2f} K); "
+            "other temperatures follow from the D_eff scaling"
+        )
+    bad_ctrl = [
+        r.attrs.get("control")
+        for r in sinter
+        if r.attrs.get("control") not in ISOTROPIC + DEVIATORIC
+    ]
     if bad_ctrl:
-        raise ValueError(f"identify_table: cannot fit runs with control {bad_ctrl[0]!r} "
-                         f"(use {ISOTROPIC + DEVIATORIC} and 'compaction')")
-    iso = [a for a in (run_arrays(r, stress_tol) for r in sinter if r.attrs["control"] in ISOTROPIC) if len(a["rho"]) >= 2]
-    dev = [a for a in (run_arrays(r, stress_tol) for r in sinter if r.attrs["control"] in DEVIATORIC) if len(a["rho"]) >= 2]
+        raise ValueError(
+            f"identify_table: cannot fit runs with control {bad_ctrl[0]!r} "
+            f"(use {ISOTROPIC + DEVIATORIC} and 'compaction')"
+        )
+    iso = [
+        a
+        for a in (run_arrays(r, stress_tol) for r in sinter if r.attrs["control"] in ISOTROPIC)
+        if len(a["rho"]) >= 2
+    ]
+    dev = [
+        a
+        for a in (run_arrays(r, stress_tol) for r in sinter if r.attrs["control"] in DEVIATORIC)
+        if len(a["rho"]) >= 2
+    ]
     if len(iso) < min_levels or not dev:
-        raise ValueError(f"identify_table: need at least {min_levels} isotropic runs (free sintering, hydrostatic) "
-                         f"and one deviatoric run (closed die, uniaxial) with usable records; got {len(iso)} and {len(dev)}")
+        raise ValueError(
+            f"identify_table: need at least {min_levels} isotropic runs (free sintering, "
+            "hydrostatic) "
+            f"and one deviatoric run (closed die, uniaxial) with usable records; got {len(iso)} "
+            f"and {len(dev)}"
+        )
     if density_bins is None:
         lo = min(a["rho"][0] for a in iso)
         hi = max(a["rho"][-1] for a in iso)
@@ -230,7 +343,9 @@ def identify_table(runs, *, density_bins=None, bin_width: float = 0.005, tempera
         dcount = np.array([sum(a["rho"][0] <= g <= a["rho"][-1] for a in dev) for g in grid])
         grid = grid[(counts >= min_levels) & (dcount >= 1)]
         if len(grid) < 2:
-            raise ValueError("identify_table: fewer than two density bins are covered by enough runs")
+            raise ValueError(
+                "identify_table: fewer than two density bins are covered by enough runs"
+            )
         density_bins = grid
     rho_b = np.asarray(density_bins, dtype=float)
     nb = len(rho_b)
@@ -258,7 +373,10 @@ def identify_table(runs, *, density_bins=None, bin_width: float = 0.005, tempera
             sax = _interp(rho_b, a["rho"], a["sigma_ax"])
             g_ax.append(0.75 * ((sax - ss) / e - K))
         else:
-            g_ax.append(_interp(rho_b, a["rho"], a["sigma_ax"] - a["sigma_m"]) / (2.0 * _interp(rho_b, a["rho"], a["D_dev_ax"])))
+            g_ax.append(
+                _interp(rho_b, a["rho"], a["sigma_ax"] - a["sigma_m"])
+                / (2.0 * _interp(rho_b, a["rho"], a["D_dev_ax"]))
+            )
         Sd = _interp(rho_b, a["rho"], a["sigma_dev"])
         Dd = _interp(rho_b, a["rho"], a["D_dev"])
         g_dev.append(np.einsum("bij,bij->b", Sd, Dd) / (2.0 * np.einsum("bij,bij->b", Dd, Dd)))
@@ -267,36 +385,92 @@ def identify_table(runs, *, density_bins=None, bin_width: float = 0.005, tempera
         Gd = np.nanmean(np.array(g_dev), axis=0) if np.isfinite(np.array(g_dev)).any() else Gd
     bad = ~(np.isfinite(K) & (K > 0) & np.isfinite(G) & (G > 0) & np.isfinite(ss))
     if bad.all():
-        raise ValueError("identify_table: no density bin gave positive K and G (need free/hydrostatic runs at two "
-                         "stress levels and a deviatoric run)")
+        raise ValueError(
+            "identify_table: no density bin gave positive K and G (need free/hydrostatic runs at "
+            "two "
+            "stress levels and a deviatoric run)"
+        )
     if bad.any():
         keep = ~bad
-        rho_b, K, ss, G, Gd, n_lev, res = rho_b[keep], K[keep], ss[keep], G[keep], Gd[keep], n_lev[keep], res[keep]
+        rho_b, K, ss, G, Gd, n_lev, res = (
+            rho_b[keep],
+            K[keep],
+            ss[keep],
+            G[keep],
+            Gd[keep],
+            n_lev[keep],
+            res[keep],
+        )
     mat = _runs_material(sinter)  # the D_eff of the runs' own material scales the table (SPEC 8)
     if temperatures is None:
-        temperatures = np.concatenate([[T_ROOM, mat.T_switch], np.arange(T_ref, mat.T_switch, -100.0)])
-    Tg = np.asarray(sorted(set(round(float(t), 6) for t in np.atleast_1d(temperatures))), dtype=float)
+        temperatures = np.concatenate(
+            [[T_ROOM, mat.T_switch], np.arange(T_ref, mat.T_switch, -100.0)]
+        )
+    Tg = np.asarray(
+        sorted(set(round(float(t), 6) for t in np.atleast_1d(temperatures))), dtype=float
+    )
     if np.any(Tg <= 0) or np.any(Tg >= mat.melting_point):
-        raise ValueError(f"identify_table: table temperatures must lie in (0, {mat.melting_point}) K, got {Tg}")
+        raise ValueError(
+            f"identify_table: table temperatures must lie in (0, {mat.melting_point}) K, got {Tg}"
+        )
     ratio = np.asarray(mat.D_eff(T_ref) / mat.D_eff(Tg))  # K(T) = K(T_ref) D_eff(T_ref) / D_eff(T)
     ds = xr.Dataset(
-        {"sintering_stress": (("relative_density", "temperature"), np.repeat(ss[:, None], len(Tg), 1),
-                              {"units": "Pa", "long_name": "sintering stress sigma_s (T-independent, SPEC 8)"}),
-         "bulk_viscosity": (("relative_density", "temperature"), K[:, None] * ratio[None, :],
-                            {"units": "Pa s", "long_name": "bulk viscosity K (scaled by 1/D_eff(T))"}),
-         "shear_viscosity": (("relative_density", "temperature"), G[:, None] * ratio[None, :],
-                             {"units": "Pa s", "long_name": "shear viscosity G (scaled by 1/D_eff(T))"}),
-         "shear_viscosity_deviatoric": (("relative_density",), Gd,
-                                        {"units": "Pa s", "long_name": "G_dev = sigma':D'/(2 D':D') of the deviatoric runs "
-                                                                       "at the reference temperature (diagnostic)"}),
-         "fit_levels": (("relative_density",), n_lev, {"units": "1", "long_name": "isotropic runs in the sigma_m-e_dot fit"}),
-         "fit_residual": (("relative_density",), res, {"units": "Pa", "long_name": "rms residual of the sigma_m fit"})},
-        coords={"relative_density": ("relative_density", rho_b, {"units": "1", "long_name": "relative density"}),
-                "temperature": ("temperature", Tg, {"units": "K", "long_name": "temperature"})},
-        attrs=library_versions() | {"kind": "multisinter_constitutive_table", "reference_temperature": T_ref,
-               "temperature_scaling": "K, G ~ 1/D_eff(T); sigma_s independent of T (SPEC 8)",
-               "stress_tol": stress_tol, "n_fit_runs": len(sinter), "n_holdout_runs": len(holdout),
-               "runs": json.dumps([_describe(r) for r in runs])} | mat.as_attrs())
+        {
+            "sintering_stress": (
+                ("relative_density", "temperature"),
+                np.repeat(ss[:, None], len(Tg), 1),
+                {"units": "Pa", "long_name": "sintering stress sigma_s (T-independent, SPEC 8)"},
+            ),
+            "bulk_viscosity": (
+                ("relative_density", "temperature"),
+                K[:, None] * ratio[None, :],
+                {"units": "Pa s", "long_name": "bulk viscosity K (scaled by 1/D_eff(T))"},
+            ),
+            "shear_viscosity": (
+                ("relative_density", "temperature"),
+                G[:, None] * ratio[None, :],
+                {"units": "Pa s", "long_name": "shear viscosity G (scaled by 1/D_eff(T))"},
+            ),
+            "shear_viscosity_deviatoric": (
+                ("relative_density",),
+                Gd,
+                {
+                    "units": "Pa s",
+                    "long_name": "G_dev = sigma':D'/(2 D':D') of the deviatoric runs "
+                    "at the reference temperature (diagnostic)",
+                },
+            ),
+            "fit_levels": (
+                ("relative_density",),
+                n_lev,
+                {"units": "1", "long_name": "isotropic runs in the sigma_m-e_dot fit"},
+            ),
+            "fit_residual": (
+                ("relative_density",),
+                res,
+                {"units": "Pa", "long_name": "rms residual of the sigma_m fit"},
+            ),
+        },
+        coords={
+            "relative_density": (
+                "relative_density",
+                rho_b,
+                {"units": "1", "long_name": "relative density"},
+            ),
+            "temperature": ("temperature", Tg, {"units": "K", "long_name": "temperature"}),
+        },
+        attrs=library_versions()
+        | {
+            "kind": "multisinter_constitutive_table",
+            "reference_temperature": T_ref,
+            "temperature_scaling": "K, G ~ 1/D_eff(T); sigma_s independent of T (SPEC 8)",
+            "stress_tol": stress_tol,
+            "n_fit_runs": len(sinter),
+            "n_holdout_runs": len(holdout),
+            "runs": json.dumps([_describe(r) for r in runs]),
+        }
+        | mat.as_attrs(),
+    )
     if comp:
         ds = ds.merge(_compaction_curve(comp))
         ds.attrs["fill_density"] = float(ds["compaction_density"].values[0])
@@ -304,8 +478,9 @@ def identify_table(runs, *, density_bins=None, bin_width: float = 0.005, tempera
         err = [rate_error(ds, r, stress_tol) for r in holdout]
         ds.attrs["holdout_rate_error_median"] = float(np.nanmedian([e["median"] for e in err]))
         ds.attrs["holdout_rate_error_max"] = float(np.nanmax([e["max"] for e in err]))
-        ds.attrs["holdout_runs"] = json.dumps([_describe(r) | {k: float(v) for k, v in e.items()}
-                                               for r, e in zip(holdout, err)])
+        ds.attrs["holdout_runs"] = json.dumps(
+            [_describe(r) | {k: float(v) for k, v in e.items()} for r, e in zip(holdout, err)]
+        )
     return ds
 
 
@@ -327,24 +502,32 @@ def run_material(run: xr.Dataset) -> Material | None:
         return None
     missing = [f for f in _MATERIAL_FIELDS if f not in vals]
     if missing:
-        raise ValueError(f"run_material: the run's attrs name some material fields but not {missing}")
+        raise ValueError(
+            f"run_material: the run's attrs name some material fields but not {missing}"
+        )
     return Material(**vals)
 
 
 def table_material(table: xr.Dataset) -> Material | None:
     """The material a table was identified with (its attrs ``material_<field>``), or ``None`` (a
     table written before the attrs existed)."""
-    return run_material(xr.Dataset(attrs={k: v for k, v in table.attrs.items() if k.startswith("material_")}))
+    return run_material(
+        xr.Dataset(attrs={k: v for k, v in table.attrs.items() if k.startswith("material_")})
+    )
 
 
 def _runs_material(runs) -> Material:
-    """The one material of ``runs`` (NiAl when they carry none); runs of two materials are refused."""
+    """The one material of ``runs`` (NiAl when they carry none); runs of two materials are
+    refused."""
     mats = {m for m in (run_material(r) for r in runs) if m is not None}
     if len(mats) > 1:
         a, b = list(mats)[:2]
         diff = [f for f in _MATERIAL_FIELDS if getattr(a, f) != getattr(b, f)]
-        raise ValueError(f"identify_table: the sintering runs are of different materials (they differ in {diff}); "
-                         "a table is identified from runs of one material")
+        raise ValueError(
+            "identify_table: the sintering runs are of different materials (they differ in "
+            f"{diff}); "
+            "a table is identified from runs of one material"
+        )
     return mats.pop() if mats else get_material()
 
 
@@ -357,11 +540,14 @@ def as_material(m) -> Material:
 
 
 def rescalable(source, target) -> list[str]:
-    """The fields (other than ``name`` and :data:`DIFFUSION_FIELDS`) in which ``target`` differs from
+    """The fields (other than ``name`` and :data:`DIFFUSION_FIELDS`) in which ``target`` differs
+    from
     ``source``: empty when :func:`rescale_table` can turn a table of ``source`` into one of
     ``target``. Materials or dicts of [material] keys."""
     a, b = asdict(as_material(source)), asdict(as_material(target))
-    return [f for f in _MATERIAL_FIELDS if f != "name" and f not in DIFFUSION_FIELDS and a[f] != b[f]]
+    return [
+        f for f in _MATERIAL_FIELDS if f != "name" and f not in DIFFUSION_FIELDS and a[f] != b[f]
+    ]
 
 
 def rescale_table(table: xr.Dataset, material, *, source=None) -> xr.Dataset:
@@ -381,7 +567,8 @@ def rescale_table(table: xr.Dataset, material, *, source=None) -> xr.Dataset:
     Why (SPEC 3.3, 8): those parameters enter the DEM model only through ``D_eff``, and ``D_eff``
     only through the neck viscosity ``eta = pi a^4 / (8 D_eff)`` of the Maxwell contact
     ``dN/dt = k (d delta/dt - N / eta)``; the neck (``a`` from the overlap) and the driving force
-    ``F_s`` are geometric. With ``D_eff,2 = f D_eff,1`` the trajectory ``delta_2(t) = delta_1(f t)``,
+    ``F_s`` are geometric. With ``D_eff,2 = f D_eff,1`` the trajectory ``delta_2(t) = delta_1(f
+    t)``,
     ``N_2(t) = N_1(f t)`` solves the contacts of material 2 exactly (elastic ``k`` included):
     the isothermal RVE runs of material 2 are those of material 1 in rescaled time, their stresses
     at a density the same and their strain rates ``f`` times larger. Only inertia (and the contact
@@ -419,39 +606,68 @@ def rescale_table(table: xr.Dataset, material, *, source=None) -> xr.Dataset:
     """
     src = table_material(table) if source is None else as_material(source)
     if src is None:
-        raise ValueError("rescale_table: the table records no material (attrs material_*; a table identified "
-                         "before they existed): pass source=, the material of its RVE runs")
+        raise ValueError(
+            "rescale_table: the table records no material (attrs material_*; a table identified "
+            "before they existed): pass source=, the material of its RVE runs"
+        )
     dst = as_material(material)
     other = rescalable(src, dst)
     if other:
-        raise ValueError(f"rescale_table: the material differs from the table's in {other}, not only in the D_eff "
-                         f"parameters {list(DIFFUSION_FIELDS)}; such a table needs its own RVE runs "
-                         f"({', '.join(f'{f}: {getattr(src, f)!r} -> {getattr(dst, f)!r}' for f in other)})")
+        raise ValueError(
+            f"rescale_table: the material differs from the table's in {other}, not only in the "
+            "D_eff "
+            f"parameters {list(DIFFUSION_FIELDS)}; such a table needs its own RVE runs "
+            f"({', '.join(f'{f}: {getattr(src, f)!r} -> {getattr(dst, f)!r}' for f in other)})"
+        )
     T = np.asarray(table["temperature"].values, dtype=float)
     T_ref = float(table.attrs.get("reference_temperature", T[-1]))
-    factor = xr.DataArray(np.asarray(src.D_eff(T) / dst.D_eff(T)), dims=("temperature",),
-                          coords={"temperature": table["temperature"]})  # K_2 / K_1 = D_eff,1 / D_eff,2
+    factor = xr.DataArray(
+        np.asarray(src.D_eff(T) / dst.D_eff(T)),
+        dims=("temperature",),
+        coords={"temperature": table["temperature"]},
+    )  # K_2 / K_1 = D_eff,1 / D_eff,2
     f_ref = float(dst.D_eff(T_ref) / src.D_eff(T_ref))
     out = table.copy()
-    scaled = {k: (table[k] * factor).transpose(*table[k].dims) for k in ("bulk_viscosity", "shear_viscosity")}
+    scaled = {
+        k: (table[k] * factor).transpose(*table[k].dims)
+        for k in ("bulk_viscosity", "shear_viscosity")
+    }
     if "shear_viscosity_deviatoric" in table:  # at the reference temperature
         scaled["shear_viscosity_deviatoric"] = table["shear_viscosity_deviatoric"] / f_ref
     for k, da in scaled.items():
         da.attrs = dict(table[k].attrs)
         out[k] = da
     units = {"D0_gb": "m^2/s", "dH_gb": "J/mol", "gb_width": "m", "atomic_volume": "m^3"}
-    out.attrs = {k: v for k, v in table.attrs.items() if not k.startswith("material_")} | dst.as_attrs()
-    out.attrs["rescaled_from"] = json.dumps({f: getattr(src, f) for f in DIFFUSION_FIELDS} | {"units": units})
+    out.attrs = {
+        k: v for k, v in table.attrs.items() if not k.startswith("material_")
+    } | dst.as_attrs()
+    out.attrs["rescaled_from"] = json.dumps(
+        {f: getattr(src, f) for f in DIFFUSION_FIELDS} | {"units": units}
+    )
     out.attrs["diffusivity_ratio"] = f_ref
-    out.attrs["temperature_scaling"] = (f"rescaled from the table of another material (rescaled_from): K, G x "
-                                        f"D_eff,1(T)/D_eff,2(T) (x {1 / f_ref:.6g} at {T_ref:g} K), sigma_s and the "
-                                        "compaction curve unchanged; K, G ~ 1/D_eff(T) (SPEC 8)")
+    out.attrs["temperature_scaling"] = (
+        f"rescaled from the table of another material (rescaled_from): K, G x "
+        f"D_eff,1(T)/D_eff,2(T) (x {1 / f_ref:.6g} at {T_ref:g} K), sigma_s and the "
+        "compaction curve unchanged; K, G ~ 1/D_eff(T) (SPEC 8)"
+    )
     return out
 
 
 def _describe(r: xr.Dataset) -> dict:
-    keys = ("control", "case_pressure", "case_temperature", "seed", "n_particles", "label", "case_axis")
-    return {k: (r.attrs[k].item() if hasattr(r.attrs.get(k), "item") else r.attrs.get(k)) for k in keys if k in r.attrs}
+    keys = (
+        "control",
+        "case_pressure",
+        "case_temperature",
+        "seed",
+        "n_particles",
+        "label",
+        "case_axis",
+    )
+    return {
+        k: (r.attrs[k].item() if hasattr(r.attrs.get(k), "item") else r.attrs.get(k))
+        for k in keys
+        if k in r.attrs
+    }
 
 
 def _compaction_curve(comp):
@@ -468,7 +684,13 @@ def _compaction_curve(comp):
         keep = sax > 0.02 * sax.max()
         # the compaction curve must be monotonic in density: keep the running maximum
         order = np.argsort(rho[keep])
-        curves.append((rho[keep][order], sax[keep][order], (slat / np.where(sax > 0, sax, np.nan))[keep][order]))
+        curves.append(
+            (
+                rho[keep][order],
+                sax[keep][order],
+                (slat / np.where(sax > 0, sax, np.nan))[keep][order],
+            )
+        )
     lo = max(c[0][0] for c in curves)
     hi = min(c[0][-1] for c in curves)
     if not hi > lo:
@@ -477,14 +699,31 @@ def _compaction_curve(comp):
     sax = np.mean([np.interp(grid, c[0], np.maximum.accumulate(c[1])) for c in curves], axis=0)
     slat = np.mean([np.interp(grid, c[0], c[1] * c[2]) for c in curves], axis=0)
     return xr.Dataset(
-        {"compaction_axial_stress": (("compaction_density",), sax,
-                                     {"units": "Pa", "long_name": "closed-die axial stress (compression positive)"}),
-         "compaction_lateral_stress": (("compaction_density",), slat,
-                                       {"units": "Pa", "long_name": "closed-die lateral stress (compression positive)"}),
-         "compaction_lateral_ratio": (("compaction_density",), slat / sax,
-                                      {"units": "1", "long_name": "lateral / axial stress in the closed die"})},
-        coords={"compaction_density": ("compaction_density", grid,
-                                       {"units": "1", "long_name": "relative density in closed-die compaction"})})
+        {
+            "compaction_axial_stress": (
+                ("compaction_density",),
+                sax,
+                {"units": "Pa", "long_name": "closed-die axial stress (compression positive)"},
+            ),
+            "compaction_lateral_stress": (
+                ("compaction_density",),
+                slat,
+                {"units": "Pa", "long_name": "closed-die lateral stress (compression positive)"},
+            ),
+            "compaction_lateral_ratio": (
+                ("compaction_density",),
+                slat / sax,
+                {"units": "1", "long_name": "lateral / axial stress in the closed die"},
+            ),
+        },
+        coords={
+            "compaction_density": (
+                "compaction_density",
+                grid,
+                {"units": "1", "long_name": "relative density in closed-die compaction"},
+            )
+        },
+    )
 
 
 # ------------------------------------------------------------------------------------------------
@@ -495,6 +734,7 @@ def law_rate(table, control: str, pressure: float, rho, T, *, extrapolation="err
     free sintering ``-sigma_s/K``; hydrostatic ``(-p - sigma_s)/K``; closed die
     ``(-p - sigma_s)/(K + 4/3 G)``; uniaxial ``(-p/3 - sigma_s)/K``."""
     from .table import TableMaterial
+
     c = TableMaterial(table, extrapolation=extrapolation).viscous_coefficients(rho, T)
     K, G, s = c.bulk_viscosity, c.shear_viscosity, c.sintering_stress
     if control == "free_sintering":
@@ -508,7 +748,9 @@ def law_rate(table, control: str, pressure: float, rho, T, *, extrapolation="err
     raise ValueError(f"law_rate: no closed-form rate for control {control!r}")
 
 
-def law_density_history(table, control: str, pressure: float, temperature: float, rho0: float, times):
+def law_density_history(
+    table, control: str, pressure: float, temperature: float, rho0: float, times
+):
     """``rho(t)`` of the identified law, ``d rho/dt = -rho e_dot(rho)``, integrated by scipy's
     ``solve_ivp`` (LSODA, rtol 1e-8) from ``rho0`` at ``times[0]``. The integrator may probe a
     little past the table's edge; there the edge value is used (a history that really leaves the
@@ -518,14 +760,22 @@ def law_density_history(table, control: str, pressure: float, temperature: float
     from scipy.integrate import solve_ivp
 
     from .table import TableExtrapolationWarning
+
     times = np.asarray(times, dtype=float)
 
     def f(t, y):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", TableExtrapolationWarning)
-            return [-y[0] * float(law_rate(table, control, pressure, y[0], temperature, extrapolation="clamp"))]
+            return [
+                -y[0]
+                * float(
+                    law_rate(table, control, pressure, y[0], temperature, extrapolation="clamp")
+                )
+            ]
 
-    sol = solve_ivp(f, (times[0], times[-1]), [rho0], t_eval=times, rtol=1e-8, atol=1e-12, method="LSODA")
+    sol = solve_ivp(
+        f, (times[0], times[-1]), [rho0], t_eval=times, rtol=1e-8, atol=1e-12, method="LSODA"
+    )
     if not sol.success:
         raise RuntimeError(f"law_density_history: {sol.message}")
     return sol.y[0]
@@ -561,7 +811,16 @@ def history_error(table, run: xr.Dataset) -> dict:
     if keep.sum() < 2:
         return {"max_density_error": float("nan"), "n": int(keep.sum())}
     T = float(np.mean(run["temperature"].values))
-    pred = law_density_history(table, run.attrs["control"], float(run.attrs.get("case_pressure", 0.0)), T,
-                               rho[keep][0], t[keep])
-    return {"max_density_error": float(np.max(np.abs(pred - rho[keep]))), "n": int(keep.sum()),
-            "densification": float(rho[keep][-1] - rho[keep][0])}
+    pred = law_density_history(
+        table,
+        run.attrs["control"],
+        float(run.attrs.get("case_pressure", 0.0)),
+        T,
+        rho[keep][0],
+        t[keep],
+    )
+    return {
+        "max_density_error": float(np.max(np.abs(pred - rho[keep]))),
+        "n": int(keep.sum()),
+        "densification": float(rho[keep][-1] - rho[keep][0]),
+    }

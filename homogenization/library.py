@@ -7,7 +7,8 @@ costs a fresh process its longest numba compilation (the loose insertion and the
 compression: about 20 s of the ~45 s a one-thread worker compiles) plus the settling run, and a
 chaotic packing differs in its bits from one CPU or library version to another. The library holds
 the packings the default workflows start from (:data:`SHIPPED`), generated once by
-``python -m multisinter.homogenization.library`` and stored as netCDF under ``homogenization/packings/``:
+``python -m multisinter.homogenization.library`` and stored as netCDF under
+``homogenization/packings/``:
 every machine then starts its RVE runs from the same packing, and the main job's workers compile
 only the kernels of the runs themselves.
 
@@ -21,6 +22,7 @@ Each file records what made it: the inputs, the model version, the library versi
 and the packing's solid fraction; the tests check its stress and rest against the generator's
 acceptance criteria.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -44,23 +46,37 @@ SHIPPED = ((300, 0, 0.1e6, "hertz", "{}"), (300, 1, 0.1e6, "hertz", "{}"))
 
 
 def _inputs(n_particles, seed, jamming_pressure, elastic, material_json) -> dict:
-    return {"n_particles": int(n_particles), "seed": int(seed), "jamming_pressure": float(jamming_pressure),
-            "elastic": str(elastic), "material": json.loads(material_json)}
+    return {
+        "n_particles": int(n_particles),
+        "seed": int(seed),
+        "jamming_pressure": float(jamming_pressure),
+        "elastic": str(elastic),
+        "material": json.loads(material_json),
+    }
 
 
 def packing_name(n_particles, seed, jamming_pressure, elastic, material_json) -> str:
     """File name of a packing in the library: the count, the seed and a digest of all inputs."""
-    key = json.dumps(_inputs(n_particles, seed, jamming_pressure, elastic, material_json), sort_keys=True,
-                     separators=(",", ":"))
-    return f"rve_n{int(n_particles)}_seed{int(seed)}_{hashlib.sha256(key.encode()).hexdigest()[:12]}.nc"
+    key = json.dumps(
+        _inputs(n_particles, seed, jamming_pressure, elastic, material_json),
+        sort_keys=True,
+        separators=(",", ":"),
+    )
+    digest = hashlib.sha256(key.encode()).hexdigest()[:12]
+    return f"rve_n{int(n_particles)}_seed{int(seed)}_{digest}.nc"
 
 
-def lookup(n_particles, seed, jamming_pressure, elastic, material_json, directory=None, quiet=False):
+def lookup(
+    n_particles, seed, jamming_pressure, elastic, material_json, directory=None, quiet=False
+):
     """``(positions, radii, H)`` of the library's packing for these inputs (the arguments of
     :func:`homogenization.rve.cached_packing`), or ``None``: no such file, or one written under
     another model revision (a warning says so unless ``quiet``)."""
     from multisinter.dem.versions import MODEL_REVISION
-    path = Path(directory or LIBRARY_DIR) / packing_name(n_particles, seed, jamming_pressure, elastic, material_json)
+
+    path = Path(directory or LIBRARY_DIR) / packing_name(
+        n_particles, seed, jamming_pressure, elastic, material_json
+    )
     if not path.is_file():
         return None
     with xr.open_dataset(path) as ds:
@@ -72,13 +88,20 @@ def lookup(n_particles, seed, jamming_pressure, elastic, material_json, director
     if int(ds.attrs["model_revision"]) != int(MODEL_REVISION):
         if quiet:
             return None
-        log.warning("the packing library's %s was generated under model revision %s, this is revision %s: "
-                    "generating the packing instead (regenerate the library: python -m multisinter.homogenization.library)",
-                    path.name, ds.attrs["model_revision"], MODEL_REVISION)
+        log.warning(
+            "the packing library's %s was generated under model revision %s, this is revision %s: "
+            "generating the packing instead (regenerate the library: python -m "
+            "multisinter.homogenization.library)",
+            path.name,
+            ds.attrs["model_revision"],
+            MODEL_REVISION,
+        )
         return None
-    return (np.ascontiguousarray(ds["positions"].values, dtype=float),
-            np.ascontiguousarray(ds["radii"].values, dtype=float),
-            np.ascontiguousarray(ds["cell"].values, dtype=float))
+    return (
+        np.ascontiguousarray(ds["positions"].values, dtype=float),
+        np.ascontiguousarray(ds["radii"].values, dtype=float),
+        np.ascontiguousarray(ds["cell"].values, dtype=float),
+    )
 
 
 def write_packing(path, pos, rad, H, inputs: dict):
@@ -86,15 +109,34 @@ def write_packing(path, pos, rad, H, inputs: dict):
     fraction at 20 degC in its attributes."""
     from multisinter.dem.versions import MODEL_REVISION, library_versions
     from multisinter.workflows.store import model_version
-    ds = xr.Dataset({"positions": (("particle", "xyz"), np.asarray(pos, float), {"units": "m"}),
-                     "radii": (("particle",), np.asarray(rad, float), {"units": "m", "long_name": "radii at 20 degC"}),
-                     "cell": (("i", "j"), np.asarray(H, float), {"units": "m", "long_name": "cell matrix (columns)"})})
-    ds.attrs = {"title": "jammed periodic RVE packing (homogenization.rve.generate_rve)",
-                "inputs": json.dumps(inputs, sort_keys=True), "model_revision": int(MODEL_REVISION),
-                "multisinter_model": model_version(), "machine": f"{platform.machine()} {platform.processor()}".strip(),
-                **library_versions()}
-    ds.attrs["relative_density"] = float(np.sum(4.0 / 3.0 * np.pi * np.asarray(rad, float) ** 3)
-                                         / abs(np.linalg.det(np.asarray(H, float))))
+
+    ds = xr.Dataset(
+        {
+            "positions": (("particle", "xyz"), np.asarray(pos, float), {"units": "m"}),
+            "radii": (
+                ("particle",),
+                np.asarray(rad, float),
+                {"units": "m", "long_name": "radii at 20 degC"},
+            ),
+            "cell": (
+                ("i", "j"),
+                np.asarray(H, float),
+                {"units": "m", "long_name": "cell matrix (columns)"},
+            ),
+        }
+    )
+    ds.attrs = {
+        "title": "jammed periodic RVE packing (homogenization.rve.generate_rve)",
+        "inputs": json.dumps(inputs, sort_keys=True),
+        "model_revision": int(MODEL_REVISION),
+        "multisinter_model": model_version(),
+        "machine": f"{platform.machine()} {platform.processor()}".strip(),
+        **library_versions(),
+    }
+    ds.attrs["relative_density"] = float(
+        np.sum(4.0 / 3.0 * np.pi * np.asarray(rad, float) ** 3)
+        / abs(np.linalg.det(np.asarray(H, float)))
+    )
     path = Path(path)
     tmp = path.with_suffix(".tmp.nc")
     ds.to_netcdf(tmp)
@@ -107,15 +149,28 @@ def regenerate(entries=SHIPPED, directory=None, progress=True) -> list:
     library; returns the paths written."""
     from multisinter.dem.material import get_material
     from multisinter.dem.simulation import ContactModel
+
     from .rve import generate_rve
+
     out = []
     directory = Path(directory or LIBRARY_DIR)
     directory.mkdir(parents=True, exist_ok=True)
     for n, seed, p, elastic, mjson in entries:
-        pos, rad, H = generate_rve(n, seed=seed, jamming_pressure=p, material=get_material(**json.loads(mjson)),
-                                   contact=ContactModel(elastic), progress=progress)
-        path = write_packing(directory / packing_name(n, seed, p, elastic, mjson), pos, rad, H,
-                             _inputs(n, seed, p, elastic, mjson))
+        pos, rad, H = generate_rve(
+            n,
+            seed=seed,
+            jamming_pressure=p,
+            material=get_material(**json.loads(mjson)),
+            contact=ContactModel(elastic),
+            progress=progress,
+        )
+        path = write_packing(
+            directory / packing_name(n, seed, p, elastic, mjson),
+            pos,
+            rad,
+            H,
+            _inputs(n, seed, p, elastic, mjson),
+        )
         out.append(path)
         print(f"{path}: {n} particles, seed {seed}")
     return out

@@ -33,6 +33,7 @@ Two regimes, chosen by the caller (the FE model maps process stages to regimes):
 In both regimes the density follows mass conservation, ``rho_new = rho exp(-tr(D) dt)``
 (SPEC 8: ``rho_dot = -rho e_dot``).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -40,7 +41,9 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from multisinter.dem.schedule import ProcessSchedule  # re-export: the FE model takes its schedule from here
+from multisinter.dem.schedule import (
+    ProcessSchedule,
+)  # re-export: the FE model takes its schedule from here
 
 __all__ = [
     "ProcessSchedule",
@@ -95,7 +98,9 @@ def check_temperature(T, who: str = "material point"):
     bad = ~np.isfinite(T) | (T <= 0.0)
     if np.any(bad):
         val = T[tuple(np.argwhere(bad)[0])] if T.ndim else float(T)
-        raise ValueError(f"{who}: temperature must be a finite positive value in kelvin, got {val!r}")
+        raise ValueError(
+            f"{who}: temperature must be a finite positive value in kelvin, got {val!r}"
+        )
     return T
 
 
@@ -140,7 +145,9 @@ class LinearViscous:
 
         sigma_zz = (4/3 G + K) e_dot + sigma_s = -p  =>  e_dot = -(p + sigma_s) / (4/3 G + K).
         """
-        return -(np.asarray(pressure) + self.sintering_stress) / (4.0 / 3.0 * self.shear_viscosity + self.bulk_viscosity)
+        return -(np.asarray(pressure) + self.sintering_stress) / (
+            4.0 / 3.0 * self.shear_viscosity + self.bulk_viscosity
+        )
 
 
 @dataclass(frozen=True)
@@ -169,7 +176,9 @@ class MaterialPoint(Protocol):
     def compaction_tangent(self, relative_density, temperature) -> CompactionTangent:
         """Tangent moduli of the rate-independent compaction regime."""
 
-    def update(self, state: MaterialState, temperature, strain_rate, dt: float, regime: str = VISCOUS):
+    def update(
+        self, state: MaterialState, temperature, strain_rate, dt: float, regime: str = VISCOUS
+    ):
         """Advance one step: returns ``(stress (...,3,3), new MaterialState)``."""
 
     def attrs(self) -> dict:
@@ -185,16 +194,22 @@ class MaterialPointBase:
 
     name = "abstract"
 
-    def viscous_coefficients(self, relative_density, temperature) -> LinearViscous:  # pragma: no cover
+    def viscous_coefficients(
+        self, relative_density, temperature
+    ) -> LinearViscous:  # pragma: no cover
         raise NotImplementedError
 
-    def compaction_tangent(self, relative_density, temperature) -> CompactionTangent:  # pragma: no cover
+    def compaction_tangent(
+        self, relative_density, temperature
+    ) -> CompactionTangent:  # pragma: no cover
         raise NotImplementedError
 
     def attrs(self) -> dict:
         return {"material_point": self.name}
 
-    def update(self, state: MaterialState, temperature, strain_rate, dt: float, regime: str = VISCOUS):
+    def update(
+        self, state: MaterialState, temperature, strain_rate, dt: float, regime: str = VISCOUS
+    ):
         if regime not in REGIMES:
             raise ValueError(f"regime must be one of {REGIMES}, got {regime!r}")
         if not np.isfinite(dt) or dt <= 0.0:

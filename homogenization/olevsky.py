@@ -38,6 +38,7 @@ it does not know about unloading.
 Limits: relative density strictly inside (0, 1) (``K`` diverges at theta -> 0 and the law is
 meaningless at rho -> 0); temperature > 0 K. Violations raise ``ValueError`` naming the value.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
@@ -55,7 +56,13 @@ from .material_point import (
     check_temperature,
 )
 
-__all__ = ["OlevskyMaterial", "OLEVSKY_KEYS", "olevsky_from_params", "olevsky_closed_die", "olevsky_table"]
+__all__ = [
+    "OlevskyMaterial",
+    "OLEVSKY_KEYS",
+    "olevsky_from_params",
+    "olevsky_closed_die",
+    "olevsky_table",
+]
 
 
 @dataclass(frozen=True)
@@ -113,12 +120,14 @@ class OlevskyMaterial(MaterialPointBase):
         return self.eta0(temperature) * rho**2
 
     def bulk_viscosity(self, relative_density, temperature):
-        """``K = 4/3 eta0(T) rho^3 / (1 - rho)`` [Pa s] at relative density [1] and temperature [K]."""
+        """``K = 4/3 eta0(T) rho^3 / (1 - rho)`` [Pa s] at relative density [1] and temperature
+        [K]."""
         rho = check_relative_density(relative_density, self.name)
         return (4.0 / 3.0) * self.eta0(temperature) * rho**3 / (1.0 - rho)
 
     def sintering_stress(self, relative_density, temperature=None):
-        """``sigma_s = 3 gamma_s / r0 rho^2`` [Pa] at relative density [1] (temperature independent)."""
+        """``sigma_s = 3 gamma_s / r0 rho^2`` [Pa] at relative density [1] (temperature
+        independent)."""
         rho = check_relative_density(relative_density, self.name)
         return 3.0 * self.material.surface_energy / self.particle_radius * rho**2
 
@@ -130,12 +139,14 @@ class OlevskyMaterial(MaterialPointBase):
         return LinearViscous(
             shear_viscosity=eta * rho**2,
             bulk_viscosity=(4.0 / 3.0) * eta * rho**3 / (1.0 - rho),
-            sintering_stress=3.0 * self.material.surface_energy / self.particle_radius * rho**2 + 0.0 * eta,
+            sintering_stress=3.0 * self.material.surface_energy / self.particle_radius * rho**2
+            + 0.0 * eta,
         )
 
     # -- compaction (loading) -------------------------------------------------------------------
     def closed_die_axial_stress(self, relative_density, fill_density):
-        """Heckel: |sigma_zz| [Pa] that compacts a ``fill_density`` powder to ``relative_density``."""
+        """Heckel: |sigma_zz| [Pa] that compacts a ``fill_density`` powder to
+        ``relative_density``."""
         rho = check_relative_density(relative_density, self.name)
         rho0 = check_relative_density(fill_density, self.name)
         return np.log((1.0 - rho0) / (1.0 - rho)) / self.heckel_coefficient
@@ -143,7 +154,9 @@ class OlevskyMaterial(MaterialPointBase):
     def closed_die_density(self, axial_pressure, fill_density):
         """Inverse Heckel: density reached in a closed die under ``axial_pressure`` [Pa]."""
         rho0 = check_relative_density(fill_density, self.name)
-        return 1.0 - (1.0 - rho0) * np.exp(-self.heckel_coefficient * np.asarray(axial_pressure, dtype=float))
+        return 1.0 - (1.0 - rho0) * np.exp(
+            -self.heckel_coefficient * np.asarray(axial_pressure, dtype=float)
+        )
 
     def compaction_tangent(self, relative_density, temperature=None) -> CompactionTangent:
         """Heckel tangent ``G_t = M (1 - k0)/2``, ``K_t = M (1 + 2 k0)/3`` [Pa] with
@@ -151,7 +164,9 @@ class OlevskyMaterial(MaterialPointBase):
         rho = check_relative_density(relative_density, self.name)
         k0 = self.lateral_stress_ratio
         M = rho / (self.heckel_coefficient * (1.0 - rho))
-        return CompactionTangent(shear_modulus=M * (1.0 - k0) / 2.0, bulk_modulus=M * (1.0 + 2.0 * k0) / 3.0)
+        return CompactionTangent(
+            shear_modulus=M * (1.0 - k0) / 2.0, bulk_modulus=M * (1.0 + 2.0 * k0) / 3.0
+        )
 
     def attrs(self) -> dict:
         """The law's parameters as netCDF attributes (units in the names)."""
@@ -172,7 +187,9 @@ OLEVSKY_KEYS = tuple(f.name for f in fields(OlevskyMaterial) if f.name not in ("
 """The parameters of :class:`OlevskyMaterial` a workflow file may set (``[homogenization]``)."""
 
 
-def olevsky_from_params(params: dict | None = None, material: dict | None = None) -> OlevskyMaterial:
+def olevsky_from_params(
+    params: dict | None = None, material: dict | None = None
+) -> OlevskyMaterial:
     """An :class:`OlevskyMaterial` from plain parameters.
 
     Parameters
@@ -195,8 +212,14 @@ def _var(dims, data, units, long_name):
     return (dims, data, {"units": units, "long_name": long_name})
 
 
-def olevsky_closed_die(schedule=None, olevsky: dict | None = None, material: dict | None = None,
-                       fill_density: float = 0.60, n_output: int = 40, rtol: float = 1e-8) -> xr.Dataset:
+def olevsky_closed_die(
+    schedule=None,
+    olevsky: dict | None = None,
+    material: dict | None = None,
+    fill_density: float = 0.60,
+    n_output: int = 40,
+    rtol: float = 1e-8,
+) -> xr.Dataset:
     """Relative density of a frictionless closed die through a schedule with the Olevsky law.
 
     Loading stage (named ``loading``): the Heckel closed-die curve
@@ -228,6 +251,7 @@ def olevsky_closed_die(schedule=None, olevsky: dict | None = None, material: dic
 
     if schedule is None:
         from multisinter.dem.schedule import ProcessSchedule
+
         schedule = ProcessSchedule.hot_pressing()
     sched = schedule
     mat = olevsky_from_params(olevsky, material)
@@ -241,11 +265,17 @@ def olevsky_closed_die(schedule=None, olevsky: dict | None = None, material: dic
         if st.name == "loading":
             r = mat.closed_die_density(sched.pressure(tt), fill_density)
         else:
+
             def f(t, y):
                 y = np.clip(y, 1e-6, 1 - 1e-9)
-                e = mat.viscous_coefficients(y, sched.temperature(t)).closed_die_strain_rate(sched.pressure(t))
+                e = mat.viscous_coefficients(y, sched.temperature(t)).closed_die_strain_rate(
+                    sched.pressure(t)
+                )
                 return -y * e
-            sol = solve_ivp(f, (b[k], b[k + 1]), [rho], method="LSODA", t_eval=tt, rtol=rtol, atol=1e-12)
+
+            sol = solve_ivp(
+                f, (b[k], b[k + 1]), [rho], method="LSODA", t_eval=tt, rtol=rtol, atol=1e-12
+            )
             if not sol.success:  # pragma: no cover - a stiff failure is a bug to see
                 raise RuntimeError(f"olevsky_closed_die: stage {st.name}: {sol.message}")
             r = sol.y[0]
@@ -255,20 +285,36 @@ def olevsky_closed_die(schedule=None, olevsky: dict | None = None, material: dic
         stage_all += [st.name] * len(tt)
     t = np.concatenate(t_all)
     ds = xr.Dataset(
-        {"relative_density": _var(("time",), np.concatenate(rho_all), "1", "relative density (closed die)"),
-         "temperature": _var(("time",), sched.temperature(t), "K", "prescribed temperature"),
-         "pressure": _var(("time",), sched.pressure(t), "Pa", "prescribed axial pressure"),
-         "stage": ("time", np.array(stage_all), {"long_name": "process stage"})},
-        coords={"time": _var(("time",), t, "s", "process time")})
-    ds.attrs.update({"scene": "olevsky_closed_die", "pressure": float(sched.stages[0].p_end),
-                     "fill_density": float(fill_density), "stage_names": " ".join(sched.names),
-                     "stage_boundaries": " ".join(f"{x:.17g}" for x in sched.boundaries),
-                     **{k: (int(v) if isinstance(v, bool) else v) for k, v in mat.attrs().items()}})
+        {
+            "relative_density": _var(
+                ("time",), np.concatenate(rho_all), "1", "relative density (closed die)"
+            ),
+            "temperature": _var(("time",), sched.temperature(t), "K", "prescribed temperature"),
+            "pressure": _var(("time",), sched.pressure(t), "Pa", "prescribed axial pressure"),
+            "stage": ("time", np.array(stage_all), {"long_name": "process stage"}),
+        },
+        coords={"time": _var(("time",), t, "s", "process time")},
+    )
+    ds.attrs.update(
+        {
+            "scene": "olevsky_closed_die",
+            "pressure": float(sched.stages[0].p_end),
+            "fill_density": float(fill_density),
+            "stage_names": " ".join(sched.names),
+            "stage_boundaries": " ".join(f"{x:.17g}" for x in sched.boundaries),
+            **{k: (int(v) if isinstance(v, bool) else v) for k, v in mat.attrs().items()},
+        }
+    )
     return ds
 
 
-def olevsky_table(olevsky: dict | None = None, material: dict | None = None, fill_density: float = 0.60,
-                  relative_density=None, temperature=None) -> xr.Dataset:
+def olevsky_table(
+    olevsky: dict | None = None,
+    material: dict | None = None,
+    fill_density: float = 0.60,
+    relative_density=None,
+    temperature=None,
+) -> xr.Dataset:
     """The Olevsky law as a constitutive table in the layout of the identified ones.
 
     Parameters
@@ -292,24 +338,62 @@ def olevsky_table(olevsky: dict | None = None, material: dict | None = None, fil
         ``lateral_stress_ratio`` [1].
     """
     m = olevsky_from_params(olevsky, material)
-    rho = np.linspace(0.5, 0.99, 50) if relative_density is None else np.asarray(relative_density, float)
-    T = (np.array([1073.15, 1273.15, 1473.15, 1673.15]) if temperature is None
-         else np.asarray(temperature, float))
+    rho = (
+        np.linspace(0.5, 0.99, 50)
+        if relative_density is None
+        else np.asarray(relative_density, float)
+    )
+    T = (
+        np.array([1073.15, 1273.15, 1473.15, 1673.15])
+        if temperature is None
+        else np.asarray(temperature, float)
+    )
     R, TT = np.meshgrid(rho, T, indexing="ij")
     c = m.viscous_coefficients(R, TT)
-    sig_c = np.where(rho > fill_density, m.closed_die_axial_stress(np.maximum(rho, fill_density + 1e-12),
-                                                                   fill_density), 0.0)
+    sig_c = np.where(
+        rho > fill_density,
+        m.closed_die_axial_stress(np.maximum(rho, fill_density + 1e-12), fill_density),
+        0.0,
+    )
     a = lambda u, n: {"units": u, "long_name": n}  # noqa: E731
     ds = xr.Dataset(
-        {"sintering_stress": (("relative_density", "temperature"), np.asarray(c.sintering_stress) * np.ones_like(R),
-                              a("Pa", "sintering stress sigma_s")),
-         "bulk_viscosity": (("relative_density", "temperature"), np.asarray(c.bulk_viscosity), a("Pa s", "bulk viscosity K")),
-         "shear_viscosity": (("relative_density", "temperature"), np.asarray(c.shear_viscosity), a("Pa s", "shear viscosity G")),
-         "compaction_axial_stress": (("relative_density",), sig_c, a("Pa", "closed-die axial stress of the loading stage")),
-         "lateral_stress_ratio": (("relative_density",), np.full(rho.shape, m.lateral_stress_ratio),
-                                  a("1", "closed-die lateral stress ratio sigma_rr / sigma_zz"))},
-        coords={"relative_density": ("relative_density", rho, a("1", "relative density")),
-                "temperature": ("temperature", T, a("K", "temperature"))})
-    ds.attrs.update({"source": "closed-form Olevsky law (homogenization.olevsky)", "fill_density": fill_density,
-                     **{k: (int(v) if isinstance(v, bool) else v) for k, v in m.attrs().items()}})
+        {
+            "sintering_stress": (
+                ("relative_density", "temperature"),
+                np.asarray(c.sintering_stress) * np.ones_like(R),
+                a("Pa", "sintering stress sigma_s"),
+            ),
+            "bulk_viscosity": (
+                ("relative_density", "temperature"),
+                np.asarray(c.bulk_viscosity),
+                a("Pa s", "bulk viscosity K"),
+            ),
+            "shear_viscosity": (
+                ("relative_density", "temperature"),
+                np.asarray(c.shear_viscosity),
+                a("Pa s", "shear viscosity G"),
+            ),
+            "compaction_axial_stress": (
+                ("relative_density",),
+                sig_c,
+                a("Pa", "closed-die axial stress of the loading stage"),
+            ),
+            "lateral_stress_ratio": (
+                ("relative_density",),
+                np.full(rho.shape, m.lateral_stress_ratio),
+                a("1", "closed-die lateral stress ratio sigma_rr / sigma_zz"),
+            ),
+        },
+        coords={
+            "relative_density": ("relative_density", rho, a("1", "relative density")),
+            "temperature": ("temperature", T, a("K", "temperature")),
+        },
+    )
+    ds.attrs.update(
+        {
+            "source": "closed-form Olevsky law (homogenization.olevsky)",
+            "fill_density": fill_density,
+            **{k: (int(v) if isinstance(v, bool) else v) for k, v in m.attrs().items()},
+        }
+    )
     return ds

@@ -1,4 +1,5 @@
-"""The periodic representative volume (RVE) with the full contact physics, as a material (SPEC 5, 7, 8).
+"""The periodic representative volume (RVE) with the full contact physics, as a material (SPEC 5, 7,
+8).
 
 An :class:`RVE` is a periodic DEM cell (``dem.Simulation`` with the sintering state machine on)
 driven per component of the macroscopic strain rate or stress (:class:`Control`):
@@ -23,6 +24,7 @@ statistics, energies and the scaling factors in use.
 :func:`run_rve_case` is the pure function a sweep calls: one case dict in, one Dataset out,
 deterministic for a seed and thread count.
 """
+
 from __future__ import annotations
 
 import functools
@@ -34,18 +36,29 @@ from dataclasses import dataclass, field
 import numpy as np
 import xarray as xr
 
-from multisinter.dem.material import T_ROOM, T_SINTER, Material, get_material
-from multisinter.dem.scenes import VERSION, periodic_packing
 from multisinter.dem import kernels as K
-from multisinter.dem.versions import library_versions
-from multisinter.dem.sintering import DEFAULT_CAP, DEFAULT_LAW, KV, S_SWITCHED
-from multisinter.dem.simulation import SETTLE_FORCE_RATIO, ContactModel, Simulation
-from multisinter.dem.recording import Recorder
-from multisinter.dem.time_scaling import TimeScalingController, inertia_number
+from multisinter.dem.material import T_ROOM, T_SINTER, Material, get_material
 from multisinter.dem.quasistatic import EPS_TANGENTIAL, INTEGRATORS, TOL_NECK, QuasiStatic
+from multisinter.dem.recording import Recorder
+from multisinter.dem.scenes import VERSION, periodic_packing
+from multisinter.dem.simulation import SETTLE_FORCE_RATIO, ContactModel, Simulation
+from multisinter.dem.sintering import DEFAULT_CAP, DEFAULT_LAW, KV, S_SWITCHED
+from multisinter.dem.time_scaling import TimeScalingController, inertia_number
+from multisinter.dem.versions import library_versions
 
-__all__ = ["Control", "RVE", "CONTROLS", "run_rve_case", "generate_rve", "cached_packing", "PACKING_SOURCES",
-           "packing_source", "compile_sintering_kernels", "SettlingError", "SETTLE_MAX_STEPS"]
+__all__ = [
+    "Control",
+    "RVE",
+    "CONTROLS",
+    "run_rve_case",
+    "generate_rve",
+    "cached_packing",
+    "PACKING_SOURCES",
+    "packing_source",
+    "compile_sintering_kernels",
+    "SettlingError",
+    "SETTLE_MAX_STEPS",
+]
 
 # Bound on the steps a packing may take to come to rest (RVE.equilibrate, generate_rve). The
 # SPEC 5 powder settles at 0.1 MPa in about 40 000 steps at 250 particles (unbalanced-force ratio
@@ -157,24 +170,48 @@ class Control:
         return cls("strain_rate", np.zeros((3, 3), dtype=bool), strain_rate=strain_rate)
 
 
-def generate_rve(n_particles=300, *, seed=0, jamming_pressure=0.1e6, distribution="normal", material=None,
-                 contact=None, insertion_density=0.5, generation_inertia=5e-3, max_steps=SETTLE_MAX_STEPS,
-                 progress=False, **dist_kw):
+def generate_rve(
+    n_particles=300,
+    *,
+    seed=0,
+    jamming_pressure=0.1e6,
+    distribution="normal",
+    material=None,
+    contact=None,
+    insertion_density=0.5,
+    generation_inertia=5e-3,
+    max_steps=SETTLE_MAX_STEPS,
+    progress=False,
+    **dist_kw,
+):
     """A jammed periodic packing (SPEC 5 size distribution by default): random loose insertion,
     frictionless affine compression to ``insertion_density``, then hydrostatic compression under
     stress control with the full Kelvin-Voigt contact (friction included) to
     ``jamming_pressure`` [Pa] at room temperature, until the stress holds within 2 % and the
-    unbalanced-force ratio is below ``SETTLE_FORCE_RATIO`` = 0.01 (:meth:`RVE.equilibrate`, at the inertia number
+    unbalanced-force ratio is below ``SETTLE_FORCE_RATIO`` = 0.01 (:meth:`RVE.equilibrate`, at the
+    inertia number
     ``generation_inertia``: only the end state matters), at most ``max_steps`` steps
     (:class:`SettlingError` otherwise). The density is what the packing reaches (about 0.64 for
     the default powder). Returns ``(positions, radii, H)`` with the particles at rest."""
     if distribution == "normal":
-        dist_kw = {"mean_diameter": 15e-6, "std_diameter": 4e-6, "min_diameter": 5e-6, "max_diameter": 30e-6} | dist_kw
+        dist_kw = {
+            "mean_diameter": 15e-6,
+            "std_diameter": 4e-6,
+            "min_diameter": 5e-6,
+            "max_diameter": 30e-6,
+        } | dist_kw
     if not np.isfinite(jamming_pressure) or jamming_pressure <= 0:
         raise ValueError(f"jamming_pressure must be > 0 Pa, got {jamming_pressure!r}")
     material = material or get_material()
-    pos, rad, H = periodic_packing(int(n_particles), material=material, seed=seed, distribution=distribution,
-                                   solid_fraction=insertion_density, progress=progress, **dist_kw)
+    pos, rad, H = periodic_packing(
+        int(n_particles),
+        material=material,
+        seed=seed,
+        distribution=distribution,
+        solid_fraction=insertion_density,
+        progress=progress,
+        **dist_kw,
+    )
     rve = RVE(pos, rad, H, material, contact, seed=seed, inertia_target=generation_inertia)
     rve.equilibrate(Control.hydrostatic(jamming_pressure), max_steps=max_steps, progress=progress)
     sim = rve.sim
@@ -193,24 +230,50 @@ def _recorder() -> Recorder:
     ij = ("time", "i", "j")
     rec = Recorder()
     rec.coordinate("t", "time", "s", "physical time")
-    rec.variable("stress", "stress", "Pa",
-                 "Love-Weber stress (tension positive), mean over the steps since the previous record", dims=ij,
-                 shape=(3, 3))
-    rec.variable("err", "stress_error", "1",
-                 "largest |mean stress - target| of the controlled components / reference stress")
-    rec.derived("mean_stress", "Pa", "mean stress tr(sigma)/3",
-                lambda r: np.trace(np.asarray(r["stress"]).reshape(-1, 3, 3), axis1=1, axis2=2) / 3)
-    rec.variable("D", "strain_rate", "1/s",
-                 "mechanical strain rate sym(log(H_b H_a^-1))/dt minus the thermal rate, since the previous record",
-                 dims=ij, shape=(3, 3))
+    rec.variable(
+        "stress",
+        "stress",
+        "Pa",
+        "Love-Weber stress (tension positive), mean over the steps since the previous record",
+        dims=ij,
+        shape=(3, 3),
+    )
+    rec.variable(
+        "err",
+        "stress_error",
+        "1",
+        "largest |mean stress - target| of the controlled components / reference stress",
+    )
+    rec.derived(
+        "mean_stress",
+        "Pa",
+        "mean stress tr(sigma)/3",
+        lambda r: np.trace(np.asarray(r["stress"]).reshape(-1, 3, 3), axis1=1, axis2=2) / 3,
+    )
+    rec.variable(
+        "D",
+        "strain_rate",
+        "1/s",
+        "mechanical strain rate sym(log(H_b H_a^-1))/dt minus the thermal rate, since the previous "
+        "record",
+        dims=ij,
+        shape=(3, 3),
+    )
     rec.variable("rho", "relative_density", "1", "relative density sum(m) / (rho_theo(T) V)")
     rec.variable("T", "temperature", "K", "temperature")
     rec.variable("z", "coordination_number", "1", "mean contacts per particle")
     rec.variable("neck", "mean_neck_radius", "m", "mean neck radius of bonded contacts")
     rec.variable("neck_std", "neck_radius_std", "m", "standard deviation of the neck radius")
     rec.variable("bonded", "bonded_contacts", "1", "number of bonded (sintered) contacts")
-    rec.variable("ke", "kinetic_energy", "J", "kinetic energy of the fluctuating motion (scaled masses; 0 in implicit runs)")
-    rec.variable("eel", "elastic_energy", "J", "elastic energy estimate in contacts (0 in implicit runs)")
+    rec.variable(
+        "ke",
+        "kinetic_energy",
+        "J",
+        "kinetic energy of the fluctuating motion (scaled masses; 0 in implicit runs)",
+    )
+    rec.variable(
+        "eel", "elastic_energy", "J", "elastic energy estimate in contacts (0 in implicit runs)"
+    )
     rec.variable("st", "time_scaling", "1", "time scaling factor s_t in use")
     rec.variable("I", "inertia_number", "1", "inertia number of the last chunk")
     rec.variable("H", "cell", "m", "cell matrix (columns: cell vectors)", dims=ij, shape=(3, 3))
@@ -232,7 +295,8 @@ class RVE:
         the small particles no longer set the critical step; the inertia number uses the scaled
         density of the assembly, ``rho_s = rho x`` the mass-weighted mean factor
         (``Simulation.mass_density_factor``), so the time scaling holds the same target
-    sintering_law, neck_cap : the sintering law and the neck-cap behaviour (SPEC 3.3, :mod:`dem.sintering`)
+    sintering_law, neck_cap : the sintering law and the neck-cap behaviour (SPEC 3.3,
+    :mod:`dem.sintering`)
     chunk_steps : steps between control and scaling updates
     servo_band : stress error (as a fraction of the reference stress) that asks for the full rate
     integrator : ``"explicit"`` (default: leap-frog with time and mass scaling, the servo on the
@@ -251,15 +315,34 @@ class RVE:
         ``numerics.implicit_drag`` of the die scene
     """
 
-    def __init__(self, positions, radii, H, material: Material | None = None, contact: ContactModel | None = None, *,
-                 inertia_target: float = 1e-3, mass_scaling: float = 1.0, mass_scaling_mode: str = "uniform",
-                 safety: float = 0.2, sintering_law: str = DEFAULT_LAW, neck_cap: str = DEFAULT_CAP,
-                 chunk_steps: int = 100, servo_band: float = 0.05, seed=None, integrator: str = "explicit",
-                 implicit_tol: float = TOL_NECK, implicit_drag: float = EPS_TANGENTIAL):
+    def __init__(
+        self,
+        positions,
+        radii,
+        H,
+        material: Material | None = None,
+        contact: ContactModel | None = None,
+        *,
+        inertia_target: float = 1e-3,
+        mass_scaling: float = 1.0,
+        mass_scaling_mode: str = "uniform",
+        safety: float = 0.2,
+        sintering_law: str = DEFAULT_LAW,
+        neck_cap: str = DEFAULT_CAP,
+        chunk_steps: int = 100,
+        servo_band: float = 0.05,
+        seed=None,
+        integrator: str = "explicit",
+        implicit_tol: float = TOL_NECK,
+        implicit_drag: float = EPS_TANGENTIAL,
+    ):
         self.material = material or get_material()
         self.contact = (contact or ContactModel("hertz")).resolved(self.material)
-        for key, v in (("inertia_target", inertia_target), ("mass_scaling", mass_scaling),
-                       ("servo_band", servo_band)):
+        for key, v in (
+            ("inertia_target", inertia_target),
+            ("mass_scaling", mass_scaling),
+            ("servo_band", servo_band),
+        ):
             if not np.isfinite(v) or v <= 0:
                 raise ValueError(f"RVE: {key} must be > 0, got {v!r}")
         if int(chunk_steps) < 1:
@@ -268,11 +351,23 @@ class RVE:
             raise ValueError(f"RVE: integrator must be one of {INTEGRATORS}, got {integrator!r}")
         self.integrator = integrator
         # the implicit scheme's state (step size, warm start) carries over between runs
-        self.quasistatic = (QuasiStatic(tol_neck=implicit_tol, eps_tangential=implicit_drag)
-                            if integrator == "implicit" else None)
+        self.quasistatic = (
+            QuasiStatic(tol_neck=implicit_tol, eps_tangential=implicit_drag)
+            if integrator == "implicit"
+            else None
+        )
         self._implicit_last = False  # the last run was implicit
-        self.sim = Simulation(positions, radii, self.material, self.contact, H=H, periodic=[True] * 3,
-                              mass_scaling=mass_scaling, mass_scaling_mode=mass_scaling_mode, safety=safety)
+        self.sim = Simulation(
+            positions,
+            radii,
+            self.material,
+            self.contact,
+            H=H,
+            periodic=[True] * 3,
+            mass_scaling=mass_scaling,
+            mass_scaling_mode=mass_scaling_mode,
+            safety=safety,
+        )
         self.sim.enable_sintering(time_scaling=1.0, law=sintering_law, cap=neck_cap)
         self.inertia_target = float(inertia_target)
         self.mass_scaling = float(mass_scaling)
@@ -287,15 +382,36 @@ class RVE:
         g = self.material.surface_energy
         # sintering-stress scale 3 gamma_s / r (1 - rho)^2 at the start (Olevsky's form, SPEC 8)
         self.sigma_ref = 3 * g / (0.5 * self.d_mean) * (1 - self.relative_density) ** 2
-        self.sim.set_cell_stress_control(np.zeros((3, 3), dtype=bool), np.zeros((3, 3)), band=1.0, rate_max=1.0)
+        self.sim.set_cell_stress_control(
+            np.zeros((3, 3), dtype=bool), np.zeros((3, 3)), band=1.0, rate_max=1.0
+        )
         self.sim.run(1)
 
     @classmethod
-    def generate(cls, n_particles=300, *, seed=0, jamming_pressure=0.1e6, distribution="normal", material=None,
-                 contact=None, progress=False, packing_kw=None, **kw):
+    def generate(
+        cls,
+        n_particles=300,
+        *,
+        seed=0,
+        jamming_pressure=0.1e6,
+        distribution="normal",
+        material=None,
+        contact=None,
+        progress=False,
+        packing_kw=None,
+        **kw,
+    ):
         """A new RVE on a packing from :func:`generate_rve`."""
-        pos, rad, H = generate_rve(n_particles, seed=seed, jamming_pressure=jamming_pressure, distribution=distribution,
-                                   material=material, contact=contact, progress=progress, **(packing_kw or {}))
+        pos, rad, H = generate_rve(
+            n_particles,
+            seed=seed,
+            jamming_pressure=jamming_pressure,
+            distribution=distribution,
+            material=material,
+            contact=contact,
+            progress=progress,
+            **(packing_kw or {}),
+        )
         return cls(pos, rad, H, material, contact, seed=seed, **kw)
 
     # -- state ------------------------------------------------------------------------------
@@ -313,9 +429,14 @@ class RVE:
         nothing loaded by it)."""
         T = float(T)
         if not np.isfinite(T) or T <= 0:
-            raise ValueError(f"RVE: temperature must be a finite positive value in kelvin, got {T!r}")
+            raise ValueError(
+                f"RVE: temperature must be a finite positive value in kelvin, got {T!r}"
+            )
         if T >= self.material.melting_point:
-            raise ValueError(f"RVE: temperature {T} K is at or above the melting point {self.material.melting_point} K")
+            raise ValueError(
+                f"RVE: temperature {T} K is at or above the melting point "
+                f"{self.material.melting_point} K"
+            )
         sim = self.sim
         a = self.material.thermal_expansion
         f = (1 + a * (T - T_ROOM)) / (1 + a * (sim.temperature() - T_ROOM))
@@ -328,7 +449,9 @@ class RVE:
 
     def state(self) -> xr.Dataset:
         """The full state (checkpoint): restore with :meth:`restore`."""
-        return self.sim.checkpoint_dataset({"rve_time": self.time, "rve_s_t": -1.0 if self.s_t is None else self.s_t})
+        return self.sim.checkpoint_dataset(
+            {"rve_time": self.time, "rve_s_t": -1.0 if self.s_t is None else self.s_t}
+        )
 
     def restore(self, ds: xr.Dataset):
         extra = self.sim.restore_checkpoint(ds)
@@ -339,8 +462,16 @@ class RVE:
     def _reference_stress(self, control: Control):
         return max(control.stress_scale, self.sigma_ref)
 
-    def equilibrate(self, control: Control, *, rtol=0.02, force_ratio=SETTLE_FORCE_RATIO, calm_chunks=5,
-                    max_steps=SETTLE_MAX_STEPS, progress=False):
+    def equilibrate(
+        self,
+        control: Control,
+        *,
+        rtol=0.02,
+        force_ratio=SETTLE_FORCE_RATIO,
+        calm_chunks=5,
+        max_steps=SETTLE_MAX_STEPS,
+        progress=False,
+    ):
         """Run a constant stress ``control`` at the present temperature until, for ``calm_chunks``
         chunks in a row, every controlled stress is within ``rtol`` of its target (relative to the
         largest target) and the assembly is at rest: the unbalanced-force ratio
@@ -358,58 +489,95 @@ class RVE:
         if np.any(control.strain_rate != 0.0):
             raise ValueError("RVE.equilibrate: the strain-rate-controlled components must be 0")
         if isinstance(max_steps, bool) or int(max_steps) != max_steps or max_steps < 1:
-            raise ValueError(f"RVE.equilibrate: max_steps must be a whole number >= 1, got {max_steps!r}")
+            raise ValueError(
+                f"RVE.equilibrate: max_steps must be a whole number >= 1, got {max_steps!r}"
+            )
         sim = self.sim
         p_ref = self._reference_stress(control)
-        rho_s = self.material.density * self.sim.mass_density_factor  # scaled density (uniform: rho s_m)
+        rho_s = (
+            self.material.density * self.sim.mass_density_factor
+        )  # scaled density (uniform: rho s_m)
         rate_target = self.inertia_target / self.d_mean * math.sqrt(p_ref / rho_s)
         sim.set_velocity_gradient(np.where(control.stress_mask, sim.L, 0.0))
-        sim.set_cell_stress_control(control.stress_mask, control.stress, band=self.servo_band * p_ref,
-                                    rate_max=3.0 * rate_target, reset=True)
+        sim.set_cell_stress_control(
+            control.stress_mask,
+            control.stress,
+            band=self.servo_band * p_ref,
+            rate_max=3.0 * rate_target,
+            reset=True,
+        )
         scale = max(np.abs(control.stress).max(), 1e-300)
         calm = 0
         steps0 = sim.step
-        sim.cservo[K.CS_SUM:K.CS_NSUM + 1] = 0.0
+        sim.cservo[K.CS_SUM : K.CS_NSUM + 1] = 0.0
         err = ufr = math.nan
         while calm < calm_chunks:
             if sim.step - steps0 >= max_steps:
                 raise SettlingError(
-                    f"RVE.equilibrate ({control.name}): not settled within {int(max_steps)} steps: stress error "
-                    f"{err:.3g} of the target (needs < {rtol:g}), unbalanced-force ratio {ufr:.3g} (needs < "
-                    f"{force_ratio:g}); stress {np.diag(sim.cell_stress)} Pa, target {np.diag(control.stress)} Pa")
+                    f"RVE.equilibrate ({control.name}): not settled within {int(max_steps)} steps: "
+                    "stress error "
+                    f"{err:.3g} of the target (needs < {rtol:g}), unbalanced-force ratio {ufr:.3g} "
+                    "(needs < "
+                    f"{force_ratio:g}); stress {np.diag(sim.cell_stress)} Pa, target "
+                    f"{np.diag(control.stress)} Pa"
+                )
             sim.run(self.chunk_steps)
-            err = np.abs(np.where(control.stress_mask, sim.mean_cell_stress() - control.stress, 0.0)).max() / scale
+            err = (
+                np.abs(
+                    np.where(control.stress_mask, sim.mean_cell_stress() - control.stress, 0.0)
+                ).max()
+                / scale
+            )
             ufr = sim.unbalanced_force_ratio()
             ok = err < rtol and ufr < force_ratio  # nan (no loaded contact) is not at rest
             calm = calm + 1 if ok else 0
         sim.set_velocity_gradient(np.zeros((3, 3)))
         return self
 
-    def run(self, control: Control, *, duration: float | None = None, final_density: float | None = None,
-            temperature_rate: float = 0.0, n_output: int = 40, max_steps: int = 5_000_000,
-            max_strain: float = 0.25, progress: bool = False) -> xr.Dataset:
-        """Drive the RVE under ``control`` for ``duration`` [s of physical time] or until the relative
+    def run(
+        self,
+        control: Control,
+        *,
+        duration: float | None = None,
+        final_density: float | None = None,
+        temperature_rate: float = 0.0,
+        n_output: int = 40,
+        max_steps: int = 5_000_000,
+        max_strain: float = 0.25,
+        progress: bool = False,
+    ) -> xr.Dataset:
+        """Drive the RVE under ``control`` for ``duration`` [s of physical time] or until the
+        relative
         density reaches ``final_density`` (whichever comes first; at least one is needed).
         ``temperature_rate`` [K/s] changes the temperature during the run (radii expand; the
         thermal strain rate is added to the strain-rate-controlled components). Records
         ``n_output`` states, evenly spaced in time (or in density when only ``final_density`` is
-        given). The run also ends, with a last record and ``attrs["stopped"] = "max_strain"``, when a
+        given). The run also ends, with a last record and ``attrs["stopped"] = "max_strain"``, when
+        a
         principal logarithmic strain of the cell since the start exceeds ``max_strain`` (a
         shape-changing control such as uniaxial stress would otherwise shear the cell below the
-        width the neighbour search needs). Raises ``RuntimeError`` if ``max_steps`` run out first."""
+        width the neighbour search needs). Raises ``RuntimeError`` if ``max_steps`` run out
+        first."""
         if not isinstance(control, Control):
-            raise TypeError(f"control must be a homogenization.rve.Control, got {type(control).__name__}")
+            raise TypeError(
+                f"control must be a homogenization.rve.Control, got {type(control).__name__}"
+            )
         if duration is None and final_density is None:
             raise ValueError("RVE.run needs a duration or a final_density")
         if duration is not None and (not np.isfinite(duration) or duration <= 0):
             raise ValueError(f"RVE.run: duration must be > 0 s, got {duration!r}")
         if duration is not None and duration <= 1e-12 * max(abs(self.time), 1e-300):
-            raise ValueError(f"RVE.run: duration {duration!r} s is below the resolution of the RVE's clock "
-                             f"(t = {self.time!r} s)")
+            raise ValueError(
+                f"RVE.run: duration {duration!r} s is below the resolution of the RVE's clock "
+                f"(t = {self.time!r} s)"
+            )
         rho0 = self.relative_density
         if final_density is not None:
             if not (np.isfinite(final_density) and rho0 < final_density < 1.0):
-                raise ValueError(f"RVE.run: final_density must lie in ({rho0:.4f} (now), 1), got {final_density!r}")
+                raise ValueError(
+                    f"RVE.run: final_density must lie in ({rho0:.4f} (now), 1), got "
+                    f"{final_density!r}"
+                )
         if int(n_output) < 1:
             raise ValueError(f"RVE.run: n_output must be >= 1, got {n_output!r}")
         if not np.isfinite(temperature_rate):
@@ -424,21 +592,40 @@ class RVE:
         alpha = mat.thermal_expansion
         p_ref = self._reference_stress(control)
         rho_s = mat.density * sim.mass_density_factor  # scaled density (uniform: rho s_m)
-        rate_target = self.inertia_target / self.d_mean * math.sqrt(p_ref / rho_s)  # simulated [1/s]
+        rate_target = (
+            self.inertia_target / self.d_mean * math.sqrt(p_ref / rho_s)
+        )  # simulated [1/s]
         D_phys = np.asarray(control.strain_rate)
         nD = float(np.linalg.norm(D_phys))
         if not control.mixed and nD == 0.0 and temperature_rate == 0.0:
-            raise ValueError("RVE.run: a strain-rate control with zero rate and no stress control does nothing")
+            raise ValueError(
+                "RVE.run: a strain-rate control with zero rate and no stress control does nothing"
+            )
         kv_only = self.temperature < self.material.T_switch and (
-            temperature_rate == 0.0 or self.temperature + temperature_rate * duration < self.material.T_switch)
-        T_low = self.temperature if duration is None else min(self.temperature, self.temperature
-                                                                + temperature_rate * duration)
+            temperature_rate == 0.0
+            or self.temperature + temperature_rate * duration < self.material.T_switch
+        )
+        T_low = (
+            self.temperature
+            if duration is None
+            else min(self.temperature, self.temperature + temperature_rate * duration)
+        )
         if self.integrator == "implicit" and T_low >= self.material.T_switch:
-            return self._run_implicit(control, duration=duration, final_density=final_density,
-                                      temperature_rate=temperature_rate, n_output=n_output, max_steps=max_steps,
-                                      max_strain=max_strain, progress=progress)
+            return self._run_implicit(
+                control,
+                duration=duration,
+                final_density=final_density,
+                temperature_rate=temperature_rate,
+                n_output=n_output,
+                max_steps=max_steps,
+                max_strain=max_strain,
+                progress=progress,
+            )
         if self._implicit_last:
-            sim.vel[:] = 0.0  # the explicit scheme takes over from rest (the implicit velocities are physical)
+            sim.vel[:] = (
+                # the explicit scheme takes over from rest (the implicit velocities are physical)
+                0.0
+            )
             self._implicit_last = False
         if kv_only:
             # rate-independent contacts: the time scaling only maps the run onto the physical time;
@@ -446,7 +633,11 @@ class RVE:
             # over the run has the target inertia number
             if duration is None:
                 raise ValueError("RVE.run below the switch temperature needs a duration")
-            self.s_t = rate_target / nD if (not control.mixed and nD > 0) else duration * rate_target / 0.05
+            self.s_t = (
+                rate_target / nD
+                if (not control.mixed and nD > 0)
+                else duration * rate_target / 0.05
+            )
         elif not control.mixed and nD > 0:
             self.s_t = rate_target / nD  # pure rate control: the exact factor
         else:
@@ -454,12 +645,19 @@ class RVE:
             # the servo reaches its target within a small strain) and let the factor grow by at
             # most 2 per chunk towards the target inertia number
             self.s_t = 1.0 if self.s_t is None else 0.01 * self.s_t
-        sim.set_cell_stress_control(control.stress_mask, control.target(0.0), band=self.servo_band * p_ref,
-                                    rate_max=3.0 * rate_target, reset=True)
+        sim.set_cell_stress_control(
+            control.stress_mask,
+            control.target(0.0),
+            band=self.servo_band * p_ref,
+            rate_max=3.0 * rate_target,
+            reset=True,
+        )
         # stress and mixed controls adapt the factor: s_c I_target / I of the last chunk, 0.5x..2x
         # about that chunk's factor s_c; a pure rate control and a run below the switch keep theirs
         adaptive = not kv_only and (control.mixed or nD == 0)
-        scaling = TimeScalingController(self.s_t, self.inertia_target, self.chunk_steps, about_chunk=True)
+        scaling = TimeScalingController(
+            self.s_t, self.inertia_target, self.chunk_steps, about_chunk=True
+        )
         t0 = self.time
         t_end = None if duration is None else t0 + duration
         if t_end is not None:
@@ -468,6 +666,7 @@ class RVE:
             marks = np.linspace(rho0, final_density, int(n_output) + 1)[1:]
         rec = _recorder()
         from tqdm import tqdm
+
         bar = tqdm(total=len(marks), desc=f"RVE {control.name}", disable=not progress, leave=False)
         S_acc = np.zeros((3, 3))
         tgt_acc = np.zeros((3, 3))
@@ -480,15 +679,19 @@ class RVE:
         k_mark = 0
         H_start = sim.H.copy()
         stopped = "end"
-        sim.cservo[K.CS_SUM:K.CS_NSUM + 1] = 0.0  # a fresh stress average
+        sim.cservo[K.CS_SUM : K.CS_NSUM + 1] = 0.0  # a fresh stress average
         while k_mark < len(marks):
             if sim.step - steps0 > max_steps:
                 bar.close()
-                raise RuntimeError(f"RVE.run ({control.name}): {max_steps} steps used before the end "
-                                   f"(t = {self.time:.4g} s, relative density {self.relative_density:.4f}); "
-                                   f"raise max_steps or the inertia target")
+                raise RuntimeError(
+                    f"RVE.run ({control.name}): {max_steps} steps used before the end "
+                    f"(t = {self.time:.4g} s, relative density {self.relative_density:.4f}); "
+                    f"raise max_steps or the inertia target"
+                )
             # the chunk; with a duration it lands exactly on the next record at a smaller factor
-            n, s_t = scaling.plan(None if t_end is None else min(marks[k_mark], t_end) - self.time, sim.dt)
+            n, s_t = scaling.plan(
+                None if t_end is None else min(marks[k_mark], t_end) - self.time, sim.dt
+            )
             sim.time_scaling = s_t
             T_a = self.temperature
             sim.set_temperature(T_a, rate=temperature_rate * s_t)
@@ -496,8 +699,12 @@ class RVE:
             L = s_t * (D_phys + thermal_rate * np.eye(3))
             sim.set_velocity_gradient(np.where(control.stress_mask, sim.L, L))
             frac = 0.0 if t_end is None else (self.time - t0) / duration
-            sim.set_cell_stress_control(control.stress_mask, control.target(frac), band=self.servo_band * p_ref,
-                                        rate_max=3.0 * rate_target)
+            sim.set_cell_stress_control(
+                control.stress_mask,
+                control.target(frac),
+                band=self.servo_band * p_ref,
+                rate_max=3.0 * rate_target,
+            )
             H_a = sim.H.copy()
             t_sim = sim.t
             sim.run(n)
@@ -512,17 +719,31 @@ class RVE:
             if adaptive:
                 self.s_t = scaling.update_from_inertia(I)
             rho = self.relative_density
-            reached = (self.time >= marks[k_mark] * (1 - 1e-12)) if t_end is not None else (rho >= marks[k_mark])
+            reached = (
+                (self.time >= marks[k_mark] * (1 - 1e-12))
+                if t_end is not None
+                else (rho >= marks[k_mark])
+            )
             if t_end is not None and final_density is not None and rho >= final_density:
-                reached, marks = True, marks[:k_mark + 1]
+                reached, marks = True, marks[: k_mark + 1]
                 stopped = "final_density"
             if np.abs(_log_rate(H_start, sim.H, 1.0)).max() > max_strain:
-                reached, marks = True, marks[:k_mark + 1]
+                reached, marks = True, marks[: k_mark + 1]
                 stopped = "max_strain"
             if not reached:
                 continue
-            self._record(rec, control, p_ref, S_acc / max(n_acc, 1), tgt_acc / max(n_acc, 1), H_rec, t_rec, T_rec,
-                         s_t, I)
+            self._record(
+                rec,
+                control,
+                p_ref,
+                S_acc / max(n_acc, 1),
+                tgt_acc / max(n_acc, 1),
+                H_rec,
+                t_rec,
+                T_rec,
+                s_t,
+                I,
+            )
             S_acc[:] = 0.0
             tgt_acc[:] = 0.0
             n_acc = 0
@@ -532,8 +753,16 @@ class RVE:
             bar.update(1)
             bar.set_postfix(density=f"{rho:.4f}")
         bar.close()
-        return self._dataset(rec, control, rho0, p_ref, sim.step - steps0, stopped, _time.perf_counter() - wall0,
-                             "explicit")
+        return self._dataset(
+            rec,
+            control,
+            rho0,
+            p_ref,
+            sim.step - steps0,
+            stopped,
+            _time.perf_counter() - wall0,
+            "explicit",
+        )
 
     def _record(self, rec, control, p_ref, S_mean, tgt_mean, H_rec, t_rec, T_rec, s_t, I):
         """Append the state now to ``rec``: ``S_mean``/``tgt_mean`` the mean stress and target since
@@ -546,15 +775,40 @@ class RVE:
         state, NM, dv, a2 = sim.contact_state()
         neck = a2[state != KV]  # every contact that has sintered (dem.sintering states)
         err = float(np.abs(np.where(control.stress_mask, S_mean - tgt_mean, 0.0)).max()) / p_ref
-        rec.append(t=self.time, T=T_now, rho=self.relative_density, stress=S_mean, err=err, D=D_rec,
-                   z=sim.coordination_number(), neck=float(neck.mean()) if neck.size else 0.0,
-                   neck_std=float(neck.std()) if neck.size else 0.0, bonded=int(neck.size), ke=sim.kinetic_energy,
-                   eel=sim.elastic_energy, st=s_t, I=I, H=sim.H.copy())
+        rec.append(
+            t=self.time,
+            T=T_now,
+            rho=self.relative_density,
+            stress=S_mean,
+            err=err,
+            D=D_rec,
+            z=sim.coordination_number(),
+            neck=float(neck.mean()) if neck.size else 0.0,
+            neck_std=float(neck.std()) if neck.size else 0.0,
+            bonded=int(neck.size),
+            ke=sim.kinetic_energy,
+            eel=sim.elastic_energy,
+            st=s_t,
+            I=I,
+            H=sim.H.copy(),
+        )
 
-    def _run_implicit(self, control, *, duration, final_density, temperature_rate, n_output, max_steps, max_strain,
-                      progress):
-        """:meth:`run` with the quasi-static implicit scheme (``integrator = "implicit"``, a run at or
-        above the switch temperature throughout): the records as the explicit run's, the stress their
+    def _run_implicit(
+        self,
+        control,
+        *,
+        duration,
+        final_density,
+        temperature_rate,
+        n_output,
+        max_steps,
+        max_strain,
+        progress,
+    ):
+        """:meth:`run` with the quasi-static implicit scheme (``integrator = "implicit"``, a run at
+        or
+        above the switch temperature throughout): the records as the explicit run's, the stress
+        their
         time average over the steps (met in every step for the controlled components), the time
         scaling 1 and the inertia number 0."""
         sim, mat, qs = self.sim, self.material, self.quasistatic
@@ -562,21 +816,26 @@ class RVE:
         p_ref = self._reference_stress(control)
         rho0 = self.relative_density
         if sim.sprm[S_SWITCHED] == 0.0:
-            # the explicit scheme makes the switch to the Maxwell law (its first step at T_switch carries
+            # the explicit scheme makes the switch to the Maxwell law (its first step at T_switch
+            # carries
             # the elastic forces over); physical time, at rest
             sim.time_scaling = 1.0
             sim.set_temperature(self.temperature)
             sim.set_velocity_gradient(np.zeros((3, 3)))
-            sim.set_cell_stress_control(np.zeros((3, 3), dtype=bool), np.zeros((3, 3)), band=1.0, rate_max=1.0,
-                                        reset=True)
+            sim.set_cell_stress_control(
+                np.zeros((3, 3), dtype=bool), np.zeros((3, 3)), band=1.0, rate_max=1.0, reset=True
+            )
             t_a = sim.t
             sim.run(1)
             self.time += sim.t - t_a
             sim.vel[:] = 0.0
         t0, T0, ts0 = self.time, self.temperature, sim.t
         t_end = None if duration is None else t0 + duration
-        marks = (np.linspace(t0, t_end, int(n_output) + 1)[1:] if t_end is not None
-                 else np.linspace(rho0, final_density, int(n_output) + 1)[1:])
+        marks = (
+            np.linspace(t0, t_end, int(n_output) + 1)[1:]
+            if t_end is not None
+            else np.linspace(rho0, final_density, int(n_output) + 1)[1:]
+        )
         D_phys = np.asarray(control.strain_rate, dtype=float)
 
         def temperature(ts):
@@ -606,7 +865,13 @@ class RVE:
 
         rec = _recorder()
         from tqdm import tqdm
-        bar = tqdm(total=len(marks), desc=f"RVE {control.name} (implicit)", disable=not progress, leave=False)
+
+        bar = tqdm(
+            total=len(marks),
+            desc=f"RVE {control.name} (implicit)",
+            disable=not progress,
+            leave=False,
+        )
         steps0, solves0, cpu0, wall0 = qs.steps, qs.solves, qs.cpu, _time.perf_counter()
         self._implicit_last = True
         H_rec, t_rec, T_rec = sim.H.copy(), self.time, self.temperature
@@ -614,20 +879,40 @@ class RVE:
         while k_mark < len(marks):
             if qs.steps - steps0 > max_steps:
                 bar.close()
-                raise RuntimeError(f"RVE.run ({control.name}, implicit): {max_steps} steps used before the end "
-                                   f"(t = {self.time:.4g} s, relative density {self.relative_density:.4f})")
+                raise RuntimeError(
+                    f"RVE.run ({control.name}, implicit): {max_steps} steps used before the end "
+                    f"(t = {self.time:.4g} s, relative density {self.relative_density:.4f})"
+                )
             qs.stress_integral[:] = 0.0
             ts_a = sim.t
             # up to the next record (a duration), or far enough for the density to be reached
             horizon = marks[k_mark] - self.time if t_end is not None else math.inf
             if not math.isfinite(horizon):
                 horizon = 1e6 * max(self.time - t0, qs.dt, 1.0)
-            qs.advance(sim, ts_a + horizon, temperature, cell_mask=control.stress_mask, cell_stress=target,
-                       cell_rate=rate, stop=stop)
+            qs.advance(
+                sim,
+                ts_a + horizon,
+                temperature,
+                cell_mask=control.stress_mask,
+                cell_stress=target,
+                cell_rate=rate,
+                stop=stop,
+            )
             span = sim.t - ts_a
             self.time += span
             S_mean = qs.stress_integral / span if span > 0 else qs.stress
-            self._record(rec, control, p_ref, S_mean, target(ts_a + 0.5 * span), H_rec, t_rec, T_rec, 1.0, 0.0)
+            self._record(
+                rec,
+                control,
+                p_ref,
+                S_mean,
+                target(ts_a + 0.5 * span),
+                H_rec,
+                t_rec,
+                T_rec,
+                1.0,
+                0.0,
+            )
             H_rec, t_rec, T_rec = sim.H.copy(), self.time, self.temperature
             k_mark += 1
             bar.update(1)
@@ -636,27 +921,58 @@ class RVE:
                 break
         bar.close()
         sim.set_velocity_gradient(np.zeros((3, 3)))
-        ds = self._dataset(rec, control, rho0, p_ref, qs.steps - steps0, state["stopped"], _time.perf_counter() - wall0,
-                           "implicit")
-        ds.attrs |= {"implicit_tol": qs.tol_neck, "implicit_drag": qs.eps_t, "implicit_solves": qs.solves - solves0,
-                     "implicit_cpu": qs.cpu - cpu0}
+        ds = self._dataset(
+            rec,
+            control,
+            rho0,
+            p_ref,
+            qs.steps - steps0,
+            state["stopped"],
+            _time.perf_counter() - wall0,
+            "implicit",
+        )
+        ds.attrs |= {
+            "implicit_tol": qs.tol_neck,
+            "implicit_drag": qs.eps_t,
+            "implicit_solves": qs.solves - solves0,
+            "implicit_cpu": qs.cpu - cpu0,
+        }
         return ds
 
     def _dataset(self, rec, control, rho0, p_ref, steps, stopped, wall_time, integrator):
-        """The records of a run as a Dataset with its attributes (``integrator``: the scheme that ran)."""
+        """The records of a run as a Dataset with its attributes (``integrator``: the scheme that
+        ran)."""
         sim, mat = self.sim, self.material
-        attrs = library_versions() | {"scene": "periodic_rve", "control": control.name, "n_particles": len(sim.radius0),
-                 "seed": -1 if self.seed is None else int(self.seed), "inertia_target": self.inertia_target,
-                 "mass_scaling": self.mass_scaling, "mass_scaling_mode": self.mass_scaling_mode,
-                 "mass_density_factor": float(sim.mass_density_factor), "servo_band": self.servo_band, "chunk_steps": self.chunk_steps,
-                 "sintering_law": self.sintering_law, "neck_cap": self.neck_cap, "elastic": self.contact.elastic,
-                 "integrator": integrator, "steps": steps, "stopped": stopped, "wall_time": wall_time,
-                 "reference_stress": p_ref, "initial_density": rho0,
-                 "stress_mask": " ".join(str(int(v)) for v in control.stress_mask.reshape(-1)),
-                 "stress_target": " ".join(f"{v:.17g}" for v in control.stress.reshape(-1)),
-                 "strain_rate_target": " ".join(f"{v:.17g}" for v in control.strain_rate.reshape(-1))}
+        attrs = library_versions() | {
+            "scene": "periodic_rve",
+            "control": control.name,
+            "n_particles": len(sim.radius0),
+            "seed": -1 if self.seed is None else int(self.seed),
+            "inertia_target": self.inertia_target,
+            "mass_scaling": self.mass_scaling,
+            "mass_scaling_mode": self.mass_scaling_mode,
+            "mass_density_factor": float(sim.mass_density_factor),
+            "servo_band": self.servo_band,
+            "chunk_steps": self.chunk_steps,
+            "sintering_law": self.sintering_law,
+            "neck_cap": self.neck_cap,
+            "elastic": self.contact.elastic,
+            "integrator": integrator,
+            "steps": steps,
+            "stopped": stopped,
+            "wall_time": wall_time,
+            "reference_stress": p_ref,
+            "initial_density": rho0,
+            "stress_mask": " ".join(str(int(v)) for v in control.stress_mask.reshape(-1)),
+            "stress_target": " ".join(f"{v:.17g}" for v in control.stress.reshape(-1)),
+            "strain_rate_target": " ".join(f"{v:.17g}" for v in control.strain_rate.reshape(-1)),
+        }
         attrs["multisinter_version"] = VERSION
-        attrs |= {f"material_{k}": v for k, v in mat.as_attrs().items()} if hasattr(mat, "as_attrs") else {}
+        attrs |= (
+            {f"material_{k}": v for k, v in mat.as_attrs().items()}
+            if hasattr(mat, "as_attrs")
+            else {}
+        )
         return rec.dataset(coords={"i": ["x", "y", "z"], "j": ["x", "y", "z"]}, attrs=attrs)
 
 
@@ -687,23 +1003,40 @@ def compile_sintering_kernels(temperature: float = T_SINTER) -> float:
     a = 2.0 * r * 0.998  # neighbours overlap by 0.2 % of the diameter
     g = (np.arange(n) + 0.5) * a
     pos = np.array([[x, y, z] for x in g for y in g for z in g]) * f
-    sim = Simulation(pos, np.full(len(pos), r), mat, ContactModel("hertz"), H=np.eye(3) * n * a * f,
-                     periodic=[True] * 3)
+    sim = Simulation(
+        pos,
+        np.full(len(pos), r),
+        mat,
+        ContactModel("hertz"),
+        H=np.eye(3) * n * a * f,
+        periodic=[True] * 3,
+    )
     sim.enable_sintering(time_scaling=1.0, law=DEFAULT_LAW, cap=DEFAULT_CAP)
     sim.set_temperature(float(temperature))
-    sim.set_cell_stress_control(np.ones((3, 3), dtype=bool), np.zeros((3, 3)), band=1e5, rate_max=1.0)
+    sim.set_cell_stress_control(
+        np.ones((3, 3), dtype=bool), np.zeros((3, 3)), band=1e5, rate_max=1.0
+    )
     sim.run(10)
     return _time.perf_counter() - t0
 
 
 @functools.lru_cache(maxsize=32)
-def packing_source(n_particles, seed, jamming_pressure, elastic, material_json, source="library") -> str:
+def packing_source(
+    n_particles, seed, jamming_pressure, elastic, material_json, source="library"
+) -> str:
     """Where :func:`cached_packing` takes this packing from: ``"library:<file name>"`` or
-    ``"generated"`` (once per process and inputs: the pipeline asks for every case, each run once more)."""
+    ``"generated"`` (once per process and inputs: the pipeline asks for every case, each run once
+    more)."""
     if source == "library":
         from .library import lookup, packing_name
-        if lookup(n_particles, seed, jamming_pressure, elastic, material_json, quiet=True) is not None:
-            return "library:" + packing_name(n_particles, seed, jamming_pressure, elastic, material_json)
+
+        if (
+            lookup(n_particles, seed, jamming_pressure, elastic, material_json, quiet=True)
+            is not None
+        ):
+            return "library:" + packing_name(
+                n_particles, seed, jamming_pressure, elastic, material_json
+            )
     return "generated"
 
 
@@ -738,27 +1071,52 @@ def cached_packing(n_particles, seed, jamming_pressure, elastic, material_json, 
     shipped = None
     if source == "library":
         from .library import lookup
+
         shipped = lookup(n_particles, seed, jamming_pressure, elastic, material_json)
     if shipped is not None:
         pos, rad, H = shipped
     else:
-        pos, rad, H = generate_rve(n_particles, seed=seed, jamming_pressure=jamming_pressure,
-                                   material=get_material(**json.loads(material_json)), contact=ContactModel(elastic))
+        pos, rad, H = generate_rve(
+            n_particles,
+            seed=seed,
+            jamming_pressure=jamming_pressure,
+            material=get_material(**json.loads(material_json)),
+            contact=ContactModel(elastic),
+        )
     for a in (pos, rad, H):
         a.setflags(write=False)
     return pos, rad, H
 
 
-def run_rve_case(*, control: str, pressure: float = 0.0, temperature: float = T_SINTER, n_particles: int = 300,
-                 seed: int = 0, jamming_pressure: float = 0.1e6, final_density: float | None = 0.8,
-                 duration: float | None = None, axis: str = "z", strain_rate=None, inertia_target: float = 2e-3,
-                 mass_scaling: float = 1.0, mass_scaling_mode: str = "uniform", elastic: str = "hertz",
-                 sintering_law: str = DEFAULT_LAW,
-                 neck_cap: str = DEFAULT_CAP,
-                 compaction_pressure: float = 0.0, n_output: int = 40, max_steps: int = 5_000_000,
-                 max_strain: float = 0.25, material: dict | None = None, label: str = "",
-                 packing: str = "library", integrator: str = "explicit", implicit_tol: float = TOL_NECK,
-                 progress: bool = False) -> xr.Dataset:
+def run_rve_case(
+    *,
+    control: str,
+    pressure: float = 0.0,
+    temperature: float = T_SINTER,
+    n_particles: int = 300,
+    seed: int = 0,
+    jamming_pressure: float = 0.1e6,
+    final_density: float | None = 0.8,
+    duration: float | None = None,
+    axis: str = "z",
+    strain_rate=None,
+    inertia_target: float = 2e-3,
+    mass_scaling: float = 1.0,
+    mass_scaling_mode: str = "uniform",
+    elastic: str = "hertz",
+    sintering_law: str = DEFAULT_LAW,
+    neck_cap: str = DEFAULT_CAP,
+    compaction_pressure: float = 0.0,
+    n_output: int = 40,
+    max_steps: int = 5_000_000,
+    max_strain: float = 0.25,
+    material: dict | None = None,
+    label: str = "",
+    packing: str = "library",
+    integrator: str = "explicit",
+    implicit_tol: float = TOL_NECK,
+    progress: bool = False,
+) -> xr.Dataset:
     """One RVE run from a plain case description (what a sweep task calls; pure and deterministic).
 
     ``control``: ``free_sintering`` | ``hydrostatic`` | ``uniaxial`` | ``closed_die`` (at
@@ -783,32 +1141,82 @@ def run_rve_case(*, control: str, pressure: float = 0.0, temperature: float = T_
         raise ValueError(f"pressure must be >= 0 Pa, got {pressure!r}")
     mat = get_material(**(material or {}))
     if control in ("hydrostatic", "uniaxial", "closed_die") and pressure == 0:
-        raise ValueError(f"control {control!r} needs a pressure > 0 (use free_sintering for zero stress)")
-    pos, rad, H = cached_packing(int(n_particles), int(seed), float(jamming_pressure), elastic,
-                                  json.dumps(material or {}, sort_keys=True), packing)
-    rve = RVE(pos, rad, H, mat, ContactModel(elastic), seed=seed, inertia_target=inertia_target,
-              mass_scaling=mass_scaling, mass_scaling_mode=mass_scaling_mode, sintering_law=sintering_law,
-              neck_cap=neck_cap, integrator=integrator, implicit_tol=implicit_tol)
-    case_attrs = {"case_pressure": float(pressure), "case_axis": str(axis), "case_temperature": float(temperature),
-                  "compaction_pressure": float(compaction_pressure), "label": str(label),
-                  "packing_source": packing_source(int(n_particles), int(seed), float(jamming_pressure), elastic,
-                                                   json.dumps(material or {}, sort_keys=True), packing)}
+        raise ValueError(
+            f"control {control!r} needs a pressure > 0 (use free_sintering for zero stress)"
+        )
+    pos, rad, H = cached_packing(
+        int(n_particles),
+        int(seed),
+        float(jamming_pressure),
+        elastic,
+        json.dumps(material or {}, sort_keys=True),
+        packing,
+    )
+    rve = RVE(
+        pos,
+        rad,
+        H,
+        mat,
+        ContactModel(elastic),
+        seed=seed,
+        inertia_target=inertia_target,
+        mass_scaling=mass_scaling,
+        mass_scaling_mode=mass_scaling_mode,
+        sintering_law=sintering_law,
+        neck_cap=neck_cap,
+        integrator=integrator,
+        implicit_tol=implicit_tol,
+    )
+    case_attrs = {
+        "case_pressure": float(pressure),
+        "case_axis": str(axis),
+        "case_temperature": float(temperature),
+        "compaction_pressure": float(compaction_pressure),
+        "label": str(label),
+        "packing_source": packing_source(
+            int(n_particles),
+            int(seed),
+            float(jamming_pressure),
+            elastic,
+            json.dumps(material or {}, sort_keys=True),
+            packing,
+        ),
+    }
     if control == "compaction":
-        ds = rve.run(Control.closed_die(pressure, axis=axis, pressure_start=0.0),
-                     duration=60.0 if duration is None else duration, n_output=n_output, max_steps=max_steps,
-                     progress=progress)
+        ds = rve.run(
+            Control.closed_die(pressure, axis=axis, pressure_start=0.0),
+            duration=60.0 if duration is None else duration,
+            n_output=n_output,
+            max_steps=max_steps,
+            progress=progress,
+        )
         ds.attrs |= case_attrs | {"case_temperature": float(rve.temperature)}
         return ds
     if compaction_pressure > 0:
-        rve.run(Control.closed_die(compaction_pressure, axis=axis, pressure_start=0.0), duration=60.0, n_output=1,
-                max_steps=max_steps)
+        rve.run(
+            Control.closed_die(compaction_pressure, axis=axis, pressure_start=0.0),
+            duration=60.0,
+            n_output=1,
+            max_steps=max_steps,
+        )
     rve.set_temperature(temperature)
-    ctrl = {"free_sintering": lambda: Control.free_sintering(),
-            "hydrostatic": lambda: Control.hydrostatic(pressure),
-            "uniaxial": lambda: Control.uniaxial(pressure, axis),
-            "closed_die": lambda: Control.closed_die(pressure, axis),
-            "strain_rate": lambda: Control.rate(np.zeros((3, 3)) if strain_rate is None else strain_rate)}[control]()
-    ds = rve.run(ctrl, duration=duration, final_density=final_density, n_output=n_output, max_steps=max_steps,
-                 max_strain=max_strain, progress=progress)
+    ctrl = {
+        "free_sintering": lambda: Control.free_sintering(),
+        "hydrostatic": lambda: Control.hydrostatic(pressure),
+        "uniaxial": lambda: Control.uniaxial(pressure, axis),
+        "closed_die": lambda: Control.closed_die(pressure, axis),
+        "strain_rate": lambda: Control.rate(
+            np.zeros((3, 3)) if strain_rate is None else strain_rate
+        ),
+    }[control]()
+    ds = rve.run(
+        ctrl,
+        duration=duration,
+        final_density=final_density,
+        n_output=n_output,
+        max_steps=max_steps,
+        max_strain=max_strain,
+        progress=progress,
+    )
     ds.attrs |= case_attrs
     return ds

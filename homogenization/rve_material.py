@@ -16,12 +16,20 @@ The density of the state must agree with the RVE's own (they follow the same kin
 ``rho exp(-tr(D) dt)``); a mismatch above ``density_tol`` is an error, because it means the
 caller and the microstructure have parted ways.
 """
+
 from __future__ import annotations
 
 import numpy as np
 
-from .material_point import (VISCOUS, LinearViscous, MaterialPointBase, MaterialState, check_relative_density,
-                             check_temperature, deviator)
+from .material_point import (
+    VISCOUS,
+    LinearViscous,
+    MaterialPointBase,
+    MaterialState,
+    check_relative_density,
+    check_temperature,
+    deviator,
+)
 from .rve import RVE, Control
 
 __all__ = ["RVEMaterial"]
@@ -52,15 +60,26 @@ class RVEMaterial(MaterialPointBase):
         rho = np.atleast_1d(check_relative_density(relative_density, self.name))
         T = np.broadcast_to(np.atleast_1d(check_temperature(temperature, self.name)), rho.shape)
         if rho.shape != self.shape:
-            raise ValueError(f"{self.name}: {rho.shape[0]} points given, this material has {len(self.rves)} RVEs")
+            raise ValueError(
+                f"{self.name}: {rho.shape[0]} points given, this material has {len(self.rves)} RVEs"
+            )
         for k, r in enumerate(self.rves):
             if abs(r.relative_density - rho[k]) > self.density_tol:
-                raise ValueError(f"{self.name}: point {k} has relative density {rho[k]:.6f}, its RVE "
-                                 f"{r.relative_density:.6f} (tolerance {self.density_tol})")
+                raise ValueError(
+                    f"{self.name}: point {k} has relative density {rho[k]:.6f}, its RVE "
+                    f"{r.relative_density:.6f} (tolerance {self.density_tol})"
+                )
         return rho, T
 
-    def update(self, state: MaterialState, temperature, strain_rate=None, dt: float = None, regime: str = VISCOUS,
-               control: Control | None = None):
+    def update(
+        self,
+        state: MaterialState,
+        temperature,
+        strain_rate=None,
+        dt: float = None,
+        regime: str = VISCOUS,
+        control: Control | None = None,
+    ):
         """Advance each RVE by ``dt`` [s]: ``strain_rate`` (points, 3, 3) [1/s] or a ``control``.
         Returns ``(stress (points, 3, 3), MaterialState)``. ``regime`` is accepted for the
         protocol; the RVE knows its own (its contacts switch with the temperature)."""
@@ -97,11 +116,17 @@ class RVEMaterial(MaterialPointBase):
         s = np.zeros(self.shape)
         for k, r in enumerate(self.rves):
             if abs(r.temperature - T[k]) > 1e-9:
-                raise ValueError(f"{self.name}: point {k} is at {r.temperature:.2f} K, asked at {T[k]:.2f} K; "
-                                 "update it to that temperature first")
+                raise ValueError(
+                    f"{self.name}: point {k} is at {r.temperature:.2f} K, asked at {T[k]:.2f} K; "
+                    "update it to that temperature first"
+                )
             e1 = rate
             if e1 is None:
-                last = None if self.last_strain_rate is None else abs(float(np.trace(self.last_strain_rate[k])))
+                last = (
+                    None
+                    if self.last_strain_rate is None
+                    else abs(float(np.trace(self.last_strain_rate[k])))
+                )
                 e1 = last if last else 1e-4
             e1 = abs(float(e1))
             saved = r.state()
@@ -109,7 +134,9 @@ class RVEMaterial(MaterialPointBase):
             out = []
             for D in (-e1 / 3 * np.eye(3), -2 * e1 / 3 * np.eye(3), e1 * np.diag([0.5, 0.5, -1.0])):
                 ds = r.run(Control.rate(D), duration=self.probe_strain / e1, n_output=2)
-                S = ds["stress"].values[1]  # the mean over the second half: the contacts have relaxed
+                S = ds["stress"].values[
+                    1
+                ]  # the mean over the second half: the contacts have relaxed
                 out.append((D, S))
                 r.restore(saved)
                 r.time, r.s_t = saved_time, saved_st
@@ -122,11 +149,17 @@ class RVEMaterial(MaterialPointBase):
         return LinearViscous(shear_viscosity=G, bulk_viscosity=K, sintering_stress=s)
 
     def compaction_tangent(self, relative_density, temperature):
-        raise NotImplementedError("RVEMaterial: the loading stage is advanced with update() (rate control); "
-                                  "a tabulated compaction tangent comes from homogenization.table.TableMaterial")
+        raise NotImplementedError(
+            "RVEMaterial: the loading stage is advanced with update() (rate control); "
+            "a tabulated compaction tangent comes from homogenization.table.TableMaterial"
+        )
 
     def attrs(self) -> dict:
         r = self.rves[0]
-        return {"material_point": self.name, "n_points": len(self.rves), "n_particles": len(r.sim.radius0),
-                "inertia_target": r.inertia_target, "probe_strain": self.probe_strain}
-
+        return {
+            "material_point": self.name,
+            "n_points": len(self.rves),
+            "n_particles": len(r.sim.radius0),
+            "inertia_target": r.inertia_target,
+            "probe_strain": self.probe_strain,
+        }

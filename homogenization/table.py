@@ -23,8 +23,10 @@ Compaction tangent (loading stage), as documented in ``material_point``: the con
 ``M = rho d|sigma_zz|/d rho`` with the slope of the tabulated curve's segment (so that a closed-die
 path integrated with the tangent follows the table's piecewise-linear curve exactly) and the
 incremental lateral ratio ``k0 = d sigma_rr / d sigma_zz`` (the slope of the least-squares line
-through ``compaction_lateral_stress`` against the axial stress; without it, the mean total ratio): ``K_t = M (1 + 2 k0)/3``, ``G_t = M (1 - k0)/2``.
+through ``compaction_lateral_stress`` against the axial stress; without it, the mean total ratio):
+``K_t = M (1 + 2 k0)/3``, ``G_t = M (1 - k0)/2``.
 """
+
 from __future__ import annotations
 
 import warnings
@@ -32,8 +34,13 @@ import warnings
 import numpy as np
 import xarray as xr
 
-from .material_point import (CompactionTangent, LinearViscous, MaterialPointBase, check_relative_density,
-                             check_temperature)
+from .material_point import (
+    CompactionTangent,
+    LinearViscous,
+    MaterialPointBase,
+    check_relative_density,
+    check_temperature,
+)
 
 __all__ = ["TableMaterial", "TableExtrapolationWarning", "EXTRAPOLATION", "table_coverage"]
 
@@ -54,11 +61,18 @@ def _locate(x, grid, name, mode, owner):
     if n_out:
         bad = float(x[out].reshape(-1)[0])
         if mode == "error":
-            raise ValueError(f"{owner.name}: {name} {bad!r} lies outside the table [{lo:.6g}, {hi:.6g}] "
-                             f"({n_out} points); extend the table or use extrapolation='clamp'")
+            raise ValueError(
+                f"{owner.name}: {name} {bad!r} lies outside the table [{lo:.6g}, {hi:.6g}] "
+                f"({n_out} points); extend the table or use extrapolation='clamp'"
+            )
         owner.extrapolated += n_out
-        warnings.warn(f"{owner.name}: {n_out} points with {name} outside [{lo:.6g}, {hi:.6g}] clamped to the edge "
-                      f"(e.g. {bad!r})", TableExtrapolationWarning, stacklevel=4)
+        warnings.warn(
+            f"{owner.name}: {n_out} points with {name} outside [{lo:.6g}, {hi:.6g}] clamped to the "
+            "edge "
+            f"(e.g. {bad!r})",
+            TableExtrapolationWarning,
+            stacklevel=4,
+        )
     x = np.clip(x, lo, hi)
     if len(grid) == 1:
         return np.zeros(x.shape, dtype=int), np.zeros(x.shape)
@@ -108,9 +122,15 @@ class TableMaterial(MaterialPointBase):
             raise ValueError("constitutive table coordinates must increase strictly")
         with np.errstate(divide="ignore", invalid="ignore"):
             self.lnK = np.log(np.asarray(t["bulk_viscosity"].values, dtype=float) / self.T[None, :])
-            self.lnG = np.log(np.asarray(t["shear_viscosity"].values, dtype=float) / self.T[None, :])
+            self.lnG = np.log(
+                np.asarray(t["shear_viscosity"].values, dtype=float) / self.T[None, :]
+            )
         self.ss = np.asarray(t["sintering_stress"].values, dtype=float)
-        for k, v in (("bulk_viscosity", self.lnK), ("shear_viscosity", self.lnG), ("sintering_stress", self.ss)):
+        for k, v in (
+            ("bulk_viscosity", self.lnK),
+            ("shear_viscosity", self.lnG),
+            ("sintering_stress", self.ss),
+        ):
             if not np.all(np.isfinite(v)):
                 raise ValueError(f"constitutive table: {k} has non-finite or non-positive values")
         self.has_compaction = "compaction_axial_stress" in table
@@ -120,7 +140,9 @@ class TableMaterial(MaterialPointBase):
             self.k0 = np.asarray(table["compaction_lateral_ratio"].values, dtype=float)
             self.slope = np.diff(self.sax) / np.diff(self.rho_c)  # d|sigma_zz|/d rho per segment
             if np.any(self.slope <= 0):
-                raise ValueError("constitutive table: the compaction curve must increase with density")
+                raise ValueError(
+                    "constitutive table: the compaction curve must increase with density"
+                )
             if "compaction_lateral_stress" in table:
                 # incremental lateral ratio d sigma_rr / d sigma_zz, the tangent's own (the total
                 # ratio is pulled towards 1 by the isotropic jamming pre-stress): the slope of the
@@ -131,14 +153,22 @@ class TableMaterial(MaterialPointBase):
                 self.k0_seg = np.full(len(self.slope), k0_inc)
             else:
                 self.k0_seg = 0.5 * (self.k0[1:] + self.k0[:-1])
-            if np.any(~np.isfinite(self.k0_seg)) or np.any(self.k0_seg < 0) or np.any(self.k0_seg >= 1):
-                raise ValueError(f"constitutive table: the incremental lateral stress ratio of the compaction curve must "
-                                 f"lie in [0, 1) (a positive shear tangent), got {self.k0_seg.min():.3f} .. "
-                                 f"{self.k0_seg.max():.3f}")
+            if (
+                np.any(~np.isfinite(self.k0_seg))
+                or np.any(self.k0_seg < 0)
+                or np.any(self.k0_seg >= 1)
+            ):
+                raise ValueError(
+                    "constitutive table: the incremental lateral stress ratio of the compaction "
+                    "curve must "
+                    f"lie in [0, 1) (a positive shear tangent), got {self.k0_seg.min():.3f} .. "
+                    f"{self.k0_seg.max():.3f}"
+                )
 
     @property
     def fill_density(self) -> float:
-        """Density at the start of the compaction curve [1] (the fill an FE model should start from)."""
+        """Density at the start of the compaction curve [1] (the fill an FE model should start
+        from)."""
         if not self.has_compaction:
             raise ValueError("constitutive table has no compaction curve")
         return float(self.rho_c[0])
@@ -166,8 +196,12 @@ class TableMaterial(MaterialPointBase):
     @staticmethod
     def _bilinear(F, w):
         i, i1, wi, j, j1, wj = w
-        return ((1 - wi) * (1 - wj) * F[i, j] + wi * (1 - wj) * F[i1, j] + (1 - wi) * wj * F[i, j1]
-                + wi * wj * F[i1, j1])
+        return (
+            (1 - wi) * (1 - wj) * F[i, j]
+            + wi * (1 - wj) * F[i1, j]
+            + (1 - wi) * wj * F[i, j1]
+            + wi * wj * F[i1, j1]
+        )
 
     def viscous_coefficients(self, relative_density, temperature) -> LinearViscous:
         """``G``, ``K`` [Pa s] and ``sigma_s`` [Pa] at relative density [1] and temperature [K]
@@ -184,30 +218,41 @@ class TableMaterial(MaterialPointBase):
             hi = float(self.rho[-1])
             x = np.where(rho > hi, np.minimum(rho, 1.0 - 1e-12) / hi, 1.0)  # 1 inside the table
             G = G * x * x
-            K = K * x ** 3 * np.where(rho > hi, (1.0 - hi) / np.maximum(1.0 - rho, 1e-12), 1.0)
+            K = K * x**3 * np.where(rho > hi, (1.0 - hi) / np.maximum(1.0 - rho, 1e-12), 1.0)
             ss = ss * x * x
         return LinearViscous(shear_viscosity=G, bulk_viscosity=K, sintering_stress=ss)
 
     def compaction_tangent(self, relative_density, temperature=None) -> CompactionTangent:
-        """The compaction tangent ``G_t``, ``K_t`` [Pa] at relative density [1] (module docstring)."""
+        """The compaction tangent ``G_t``, ``K_t`` [Pa] at relative density [1] (module
+        docstring)."""
         if not self.has_compaction:
-            raise ValueError("constitutive table has no compaction curve: add a 'compaction' RVE run")
+            raise ValueError(
+                "constitutive table has no compaction curve: add a 'compaction' RVE run"
+            )
         rho = check_relative_density(relative_density, self.name)
         k, w = _locate(rho, self.rho_c, "compaction density", self.extrapolation, self)
         M = rho * self.slope[k]
         k0 = self.k0_seg[k]
-        return CompactionTangent(shear_modulus=M * (1.0 - k0) / 2.0, bulk_modulus=M * (1.0 + 2.0 * k0) / 3.0)
+        return CompactionTangent(
+            shear_modulus=M * (1.0 - k0) / 2.0, bulk_modulus=M * (1.0 + 2.0 * k0) / 3.0
+        )
 
     def closed_die_axial_stress(self, relative_density):
-        """The tabulated closed-die axial stress [Pa] (compression positive) at relative density [1]."""
+        """The tabulated closed-die axial stress [Pa] (compression positive) at relative density
+        [1]."""
         rho = check_relative_density(relative_density, self.name)
         k, w = _locate(rho, self.rho_c, "compaction density", self.extrapolation, self)
         return (1 - w) * self.sax[k] + w * self.sax[k + 1]
 
     def attrs(self) -> dict:
-        """The table's provenance as netCDF attributes (density range, temperatures, extrapolation)."""
-        a = {"material_point": self.name, "table_density_range": f"{self.rho[0]:.4f} {self.rho[-1]:.4f}",
-             "table_temperatures": " ".join(f"{t:.2f}" for t in self.T), "extrapolation": self.extrapolation}
+        """The table's provenance as netCDF attributes (density range, temperatures,
+        extrapolation)."""
+        a = {
+            "material_point": self.name,
+            "table_density_range": f"{self.rho[0]:.4f} {self.rho[-1]:.4f}",
+            "table_temperatures": " ".join(f"{t:.2f}" for t in self.T),
+            "extrapolation": self.extrapolation,
+        }
         for k in ("reference_temperature", "holdout_rate_error_median", "holdout_rate_error_max"):
             if k in self.table.attrs:
                 a[f"table_{k}"] = self.table.attrs[k]
@@ -220,7 +265,8 @@ def table_coverage(table: xr.Dataset, die: xr.Dataset) -> dict:
     Parameters
     ----------
     table : xarray.Dataset
-        The table (coords ``relative_density`` and, with a compaction curve, ``compaction_density``).
+        The table (coords ``relative_density`` and, with a compaction curve,
+        ``compaction_density``).
     die : xarray.Dataset
         The die model's result (``stage``, ``relative_density`` on time x cell, ``time`` [s]; attrs
         ``table_extrapolated_points``, ``extrapolation``).
@@ -240,12 +286,16 @@ def table_coverage(table: xr.Dataset, die: xr.Dataset) -> dict:
     visc = stage != "loading"
     rc = table["compaction_density"].values if "compaction_density" in table else [np.nan]
     rt = table["relative_density"].values
-    out = {"fe_min": float(rho[visc].min()), "fe_max": float(rho[visc].max()),
-           "table_min": float(rt[0]), "table_max": float(rt[-1]),
-           "fe_loading_max": float(rho[~visc].max()) if (~visc).any() else float("nan"),
-           "compaction_max": float(rc[-1]),
-           "extrapolated_points": int(die.attrs.get("table_extrapolated_points", 0)),
-           "extrapolation": str(die.attrs.get("extrapolation", "error"))}
+    out = {
+        "fe_min": float(rho[visc].min()),
+        "fe_max": float(rho[visc].max()),
+        "table_min": float(rt[0]),
+        "table_max": float(rt[-1]),
+        "fe_loading_max": float(rho[~visc].max()) if (~visc).any() else float("nan"),
+        "compaction_max": float(rc[-1]),
+        "extrapolated_points": int(die.attrs.get("table_extrapolated_points", 0)),
+        "extrapolation": str(die.attrs.get("extrapolation", "error")),
+    }
     above = rho[visc].max(axis=1) > rt[-1] if visc.any() else np.zeros(0, bool)
     times = np.asarray(die["time"].values)[visc]
     out["first_time_above_table"] = float(times[above][0]) if above.any() else None

@@ -13,6 +13,7 @@ The distribution installs one namespace:
 The four subpackages live in the top-level folders ``dem/``, ``homogenization/``, ``fem/`` and
 ``workflows/`` of the source tree; ``pyproject.toml`` maps them under this package.
 """
+
 from pathlib import Path as _Path
 
 __version__ = "0.1.0"

@@ -5,6 +5,7 @@ work and with nothing written (the folder's tree is compared before and after). 
 smallest that exercise each path (one numba thread): a 50-particle hot-pressing scene in a 70 um
 die, a 2x2 FE mesh with the Olevsky law, a 1x1 FE mesh on a 60-particle FE^2 RVE.
 """
+
 from __future__ import annotations
 
 import json
@@ -49,11 +50,17 @@ def test_check_prints_the_resolved_scene_and_writes_nothing(tmp_path, capsys, mo
     scene = tmp_path / "hp.toml"
     scene.write_text((SCENES / "hot_pressing_hertz_30MPa.toml").read_text())
     before = _tree(tmp_path)
-    rc, out, err = _main(["check", scene, "--set", "scene.n_particles=300", "--set", "material.dH_gb=150e3"], capsys)
+    rc, out, err = _main(
+        ["check", scene, "--set", "scene.n_particles=300", "--set", "material.dH_gb=150e3"], capsys
+    )
     assert rc == 0, err
     assert _tree(tmp_path) == before  # nothing written
     res = json.loads(out)
-    assert res["type"] == "scene" and res["kind"] == "hot_pressing" and res["function"] == "multisinter.dem.scenes.hot_pressing"
+    assert (
+        res["type"] == "scene"
+        and res["kind"] == "hot_pressing"
+        and res["function"] == "multisinter.dem.scenes.hot_pressing"
+    )
     assert res["config"]["scene"]["n_particles"] == 300
     # the material resolved: the override, and every other field the preset's (exact: copied values)
     m = get_material()
@@ -71,15 +78,24 @@ def test_check_prints_the_resolved_scene_and_writes_nothing(tmp_path, capsys, mo
 
 def test_check_workflow_and_calibration_files(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    rc, out, err = _main(["check", SCENES / "multiscale_nial_30MPa_olevsky.toml", "--set", "fem.nr=3"], capsys)
+    rc, out, err = _main(
+        ["check", SCENES / "multiscale_nial_30MPa_olevsky.toml", "--set", "fem.nr=3"], capsys
+    )
     assert rc == 0, err
     res = json.loads(out)
     assert res["type"] == "workflow" and res["kind"] == "multiscale"
     assert res["fem"]["config"]["nr"] == 3 and res["fem"]["config"]["wall_friction"] == 0.3
     assert res["homogenization"]["material"] == "olevsky"
-    assert res["homogenization"]["olevsky"]["eta0_ref_Pa_s"] == 2.0e10  # the file's, resolved by the law
-    assert [s["name"] for s in res["schedule"]["stages"]] == ["loading", "heating", "sintering", "cooling",
-                                                               "unloading"]
+    assert (
+        res["homogenization"]["olevsky"]["eta0_ref_Pa_s"] == 2.0e10
+    )  # the file's, resolved by the law
+    assert [s["name"] for s in res["schedule"]["stages"]] == [
+        "loading",
+        "heating",
+        "sintering",
+        "cooling",
+        "unloading",
+    ]
     rc, out, err = _main(["check", SCENES / "sweep_two_particle_sintering.toml"], capsys)
     assert rc == 0 and json.loads(out)["n_tasks"] == 6  # 3 temperatures x 2 radii
     rc, out, err = _main(["check", CAL, "--set", "calibration.n_grid=5"], capsys)
@@ -102,10 +118,13 @@ BAD = [
     ("multiscale", '[workflow]\nkind = "multiscale"\n[fem]\nnr = 0\n'),
     ("multiscale", '[workflow]\nkind = "multiscale"\n[fem]\nwall_fricton = 0.3\n'),
     ("multiscale", '[workflow]\nkind = "multiscale"\n[cluster]\nscheduler = "missing.json"\n'),
-    ("sweep", '[workflow]\nkind = "sweep"\n[sweep]\ntask = "two_particle_sintering"\n[sweep.grid]\n'
-              'temperature = [1000.0, 900.0]\n'),
-    ("calibrate", '[calibration]\nbounds = [200e3, 130e3]\n'),
-    ("calibrate", '[calibration]\nn_gird = 3\n'),
+    (
+        "sweep",
+        '[workflow]\nkind = "sweep"\n[sweep]\ntask = "two_particle_sintering"\n[sweep.grid]\n'
+        "temperature = [1000.0, 900.0]\n",
+    ),
+    ("calibrate", "[calibration]\nbounds = [200e3, 130e3]\n"),
+    ("calibrate", "[calibration]\nn_gird = 3\n"),
 ]
 
 
@@ -140,7 +159,9 @@ def test_check_file_type_errors(tmp_path, capsys):
     f.write_text('[scene]\nkind = "die"\n[workflow]\nkind = "sweep"\n')
     rc, _, err = _main(["check", f], capsys)
     assert rc == 2 and "[scene] and [workflow]" in err
-    rc, _, err = _main(["check", SCENES / "two_particle_hertz.toml", "--set", "scene.radus=1e-5"], capsys)
+    rc, _, err = _main(
+        ["check", SCENES / "two_particle_hertz.toml", "--set", "scene.radus=1e-5"], capsys
+    )
     assert rc == 2 and "did you mean scene.radius" in err
     f.unlink()
     assert _tree(tmp_path) == before
@@ -152,9 +173,20 @@ def test_check_file_type_errors(tmp_path, capsys):
 HP = SCENES / "hot_pressing_hertz_30MPa.toml"
 # 60 particles in a 100 um die (the largest particle must stay below a quarter of the die radius),
 # a 1 min hold, 2 records per stage (10 in all), a larger inertia number: ~15 s on one thread
-HP_SET = ["--set", "scene.n_particles=60", "--set", "scene.die_diameter=100e-6", "--set", "protocol.hold=60.0",
-          "--set", "numerics.n_output=2", "--set", "numerics.min_steps_per_stage=500",
-          "--set", "numerics.inertia_target=3e-3"]
+HP_SET = [
+    "--set",
+    "scene.n_particles=60",
+    "--set",
+    "scene.die_diameter=100e-6",
+    "--set",
+    "protocol.hold=60.0",
+    "--set",
+    "numerics.n_output=2",
+    "--set",
+    "numerics.min_steps_per_stage=500",
+    "--set",
+    "numerics.inertia_target=3e-3",
+]
 HP_ARGS = ["--threads", "1", "--no-progress", "--no-plot", "--no-table"]
 
 
@@ -165,8 +197,13 @@ def _same_dataset(a: xr.Dataset, b: xr.Dataset, skip_attrs=("wall_time",)):
     for v in a.variables:
         np.testing.assert_array_equal(a[v].values, b[v].values, err_msg=v)
     keys = (set(a.attrs) | set(b.attrs)) - set(skip_attrs)
-    differ = [k for k in keys if k not in a.attrs or k not in b.attrs
-              or not np.array_equal(np.asarray(a.attrs[k]), np.asarray(b.attrs[k]))]
+    differ = [
+        k
+        for k in keys
+        if k not in a.attrs
+        or k not in b.attrs
+        or not np.array_equal(np.asarray(a.attrs[k]), np.asarray(b.attrs[k]))
+    ]
     assert not differ, {k: (a.attrs.get(k), b.attrs.get(k)) for k in differ}
 
 
@@ -187,8 +224,9 @@ def test_run_checkpoint_and_resume_give_the_straight_run(tmp_path, capsys, monke
     monkeypatch.setattr(scenes, "hot_pressing", interrupted)
     run = tmp_path / "run"
     res = run / "hp.nc"
-    rc, out, err = _main(["run", HP, "-o", res, *HP_ARGS, *HP_SET, "--checkpoint", "--checkpoint-every", "3"],
-                         capsys)
+    rc, out, err = _main(
+        ["run", HP, "-o", res, *HP_ARGS, *HP_SET, "--checkpoint", "--checkpoint-every", "3"], capsys
+    )
     monkeypatch.undo()
     ck, tag = run / "hp.checkpoint.nc", run / "hp.checkpoint.json"
     assert rc == 130 and f"the checkpoint {ck} is kept" in err
@@ -200,17 +238,28 @@ def test_run_checkpoint_and_resume_give_the_straight_run(tmp_path, capsys, monke
     # refused before any work (exit 2), the folder unchanged
     before = _tree(tmp_path)
     for extra, fragment in (
-            ([], f"--checkpoint {ck}: exists (a run that was interrupted): give --resume"),
-            (["--checkpoint"], "give --resume to continue"),
-            (["--resume", "--set", "protocol.hold=61.0"], "was written for another scene (differs in protocol.hold)"),
-            (["--resume", "--checkpoint", tmp_path / "none.nc"], f"there is no checkpoint {tmp_path / 'none.nc'}"),
-            (["--checkpoint-every", "2"], "--checkpoint-every 2: needs --checkpoint")):
+        ([], f"--checkpoint {ck}: exists (a run that was interrupted): give --resume"),
+        (["--checkpoint"], "give --resume to continue"),
+        (
+            ["--resume", "--set", "protocol.hold=61.0"],
+            "was written for another scene (differs in protocol.hold)",
+        ),
+        (
+            ["--resume", "--checkpoint", tmp_path / "none.nc"],
+            f"there is no checkpoint {tmp_path / 'none.nc'}",
+        ),
+        (["--checkpoint-every", "2"], "--checkpoint-every 2: needs --checkpoint"),
+    ):
         if not extra or extra[0] == "--checkpoint-every":
             extra = extra if extra else ["--checkpoint", ck]
         rc, _, err = _main(["run", HP, "-o", res, *HP_ARGS, *HP_SET, *extra], capsys)
         assert rc == 2 and fragment in err and "Traceback" not in err, (extra, err)
-    rc, _, err = _main(["run", SCENES / "die_hertz_30MPa.toml", "-o", tmp_path / "die.nc", "--checkpoint"], capsys)
-    assert rc == 2 and "--checkpoint: a die scene has no checkpoints; only hot_pressing scenes" in err
+    rc, _, err = _main(
+        ["run", SCENES / "die_hertz_30MPa.toml", "-o", tmp_path / "die.nc", "--checkpoint"], capsys
+    )
+    assert (
+        rc == 2 and "--checkpoint: a die scene has no checkpoints; only hot_pressing scenes" in err
+    )
     assert _tree(tmp_path) == before
 
     # resumed: the same dataset as the straight run, bit for bit; the checkpoint is gone
@@ -244,8 +293,11 @@ FEM_SET = [x for k, v in TINY_FEM.items() for x in ("--set", f"fem.{k}={v}")]
 def olevsky_run(tmp_path_factory):
     """The multiscale pipeline on the Olevsky workflow with the tiny mesh: (folder, manifest)."""
     from multisinter.workflows.pipeline import run_multiscale
+
     folder = tmp_path_factory.mktemp("ms")
-    return folder, run_multiscale(OLEVSKY, folder, overrides={"fem": TINY_FEM}, report=False, quiet=True)
+    return folder, run_multiscale(
+        OLEVSKY, folder, overrides={"fem": TINY_FEM}, report=False, quiet=True
+    )
 
 
 def test_fem_alone_gives_the_pipeline_s_fe_result(tmp_path, capsys, olevsky_run):
@@ -262,7 +314,10 @@ def test_fem_alone_gives_the_pipeline_s_fe_result(tmp_path, capsys, olevsky_run)
     # attributes too, but the clock times and the folder of the last-good state (each run its own)
     _same_dataset(a, b, skip_attrs=("wall_time_s", "multisinter_created", "fem_last_good_path"))
     hold = float(b.sinter.stage("sintering").sinter.density[-1])
-    assert f"mean relative density {hold:.4f} at the end of the hold" in stdout and "computed" in stdout
+    assert (
+        f"mean relative density {hold:.4f} at the end of the hold" in stdout
+        and "computed" in stdout
+    )
     assert "FE die model" in (out / "run.log").read_text()
     # a second run reuses the stored result
     rc, stdout, err = _main(["fem", OLEVSKY, "-o", out, *FEM_SET, "--set", "fem.vtu=false"], capsys)
@@ -278,15 +333,21 @@ def test_fem_refuses_bad_input_before_work(tmp_path, capsys):
     sweep = SCENES / "sweep_two_particle_sintering.toml"
     before = _tree(tmp_path)
     for argv, fragment in (
-            ([OLEVSKY, "--set", "fem.nr=0"], "fem.nr"),
-            ([OLEVSKY, "--set", "fem.wall_fricton=0.1"], "did you mean fem.wall_friction"),
-            ([OLEVSKY, "--table", notab], "--table " + str(notab) + ": the workflow's homogenization.material is "
-                                                                    "'olevsky'"),
-            ([table_wf], "homogenization.material is 'table': give --table PATH"),
-            ([table_wf, "--table", tmp_path / "none.nc"], f"--table {tmp_path / 'none.nc'}: no such file"),
-            ([table_wf, "--table", bad], "cannot read a netCDF file"),
-            ([table_wf, "--table", notab], "is not a constitutive table (it lacks relative_density"),
-            ([sweep], "workflow.kind is 'sweep'; 'multisinter fem' runs")):
+        ([OLEVSKY, "--set", "fem.nr=0"], "fem.nr"),
+        ([OLEVSKY, "--set", "fem.wall_fricton=0.1"], "did you mean fem.wall_friction"),
+        (
+            [OLEVSKY, "--table", notab],
+            "--table " + str(notab) + ": the workflow's homogenization.material is 'olevsky'",
+        ),
+        ([table_wf], "homogenization.material is 'table': give --table PATH"),
+        (
+            [table_wf, "--table", tmp_path / "none.nc"],
+            f"--table {tmp_path / 'none.nc'}: no such file",
+        ),
+        ([table_wf, "--table", bad], "cannot read a netCDF file"),
+        ([table_wf, "--table", notab], "is not a constitutive table (it lacks relative_density"),
+        ([sweep], "workflow.kind is 'sweep'; 'multisinter fem' runs"),
+    ):
         rc, _, err = _main(["fem", *argv, "-o", tmp_path / "out"], capsys)
         assert rc == 2 and fragment in err and "Traceback" not in err, (argv, err)
     assert _tree(tmp_path) == before
@@ -300,7 +361,10 @@ def _table_of(olevsky_table: Path, out: Path, fill=0.60) -> Path:
     above = rho > fill
     tab = t.drop_vars(["compaction_axial_stress", "lateral_stress_ratio"])
     tab = tab.assign_coords(compaction_density=("compaction_density", np.r_[fill, rho[above]]))
-    tab["compaction_axial_stress"] = ("compaction_density", np.r_[0.0, t["compaction_axial_stress"].values[above]])
+    tab["compaction_axial_stress"] = (
+        "compaction_density",
+        np.r_[0.0, t["compaction_axial_stress"].values[above]],
+    )
     tab["compaction_lateral_ratio"] = ("compaction_density", np.full(above.sum() + 1, 0.4))
     tab.attrs = {k: v for k, v in tab.attrs.items() if not k.startswith("multisinter")}
     tab.attrs["fill_density"] = fill
@@ -315,18 +379,35 @@ def test_fem_with_a_table_is_run_die_of_that_table(tmp_path, capsys, olevsky_run
 
     ms, man = olevsky_run
     table = _table_of(ms / man["table"], tmp_path / "table.nc")
-    wf_file = SCENES / "multiscale_nial_30MPa.toml"  # homogenization.material = "table", no fem.fill_density
+    wf_file = (
+        SCENES / "multiscale_nial_30MPa.toml"
+    )  # homogenization.material = "table", no fem.fill_density
     out = tmp_path / "run"
-    rc, stdout, err = _main(["fem", wf_file, "-o", out, "--table", table, *FEM_SET, "--set",
-                             "homogenization.extrapolation=clamp"], capsys)
+    rc, stdout, err = _main(
+        [
+            "fem",
+            wf_file,
+            "-o",
+            out,
+            "--table",
+            table,
+            *FEM_SET,
+            "--set",
+            "homogenization.extrapolation=clamp",
+        ],
+        capsys,
+    )
     assert rc == 0, err
     assert "FE die model (table, computed)" in stdout
     # the same as fem.run_die of that table (the FE fill: the table's fill_density), bit for bit
     wf = load_workflow(wf_file, {"fem": TINY_FEM, "homogenization": {"extrapolation": "clamp"}})
     with warnings.catch_warnings():  # clamped evaluations: the command counts them instead
         warnings.simplefilter("ignore")
-        ref = fem.run_die(TableMaterial(xr.load_dataset(table), extrapolation="clamp"), wf.schedule(),
-                          fem.DieConfig(**wf.fem_config(), fill_density=0.60))
+        ref = fem.run_die(
+            TableMaterial(xr.load_dataset(table), extrapolation="clamp"),
+            wf.schedule(),
+            fem.DieConfig(**wf.fem_config(), fill_density=0.60),
+        )
     with xr.open_dataset(out / "fem" / "die.nc") as b:
         b = b.load()
     for v in ("relative_density", "mean_relative_density", "position", "time"):
@@ -339,15 +420,30 @@ def test_fem_with_a_table_is_run_die_of_that_table(tmp_path, capsys, olevsky_run
 FE2 = SCENES / "fe2_nial_30MPa.toml"
 # one cluster of a 30-particle RVE on a 1x1 mesh, a 0.3 s hold in steps of at most 0.1 s, explicit
 # coupling: three steps of a few seconds (tests/test_fe2.py checks the physics on 250 particles)
-FE2_SET = ["--set", "fe2.n_particles=30", "--set", "fe2.n_clusters=1", "--set", "protocol.hold=0.3",
-           "--set", "fe2.dt_max=0.1", "--set", "fe2.iterations=1", "--set", "fem.nr=1", "--set", "fem.nz=1",
-           "--no-progress"]
+FE2_SET = [
+    "--set",
+    "fe2.n_particles=30",
+    "--set",
+    "fe2.n_clusters=1",
+    "--set",
+    "protocol.hold=0.3",
+    "--set",
+    "fe2.dt_max=0.1",
+    "--set",
+    "fe2.iterations=1",
+    "--set",
+    "fem.nr=1",
+    "--set",
+    "fem.nz=1",
+    "--no-progress",
+]
 
 
 @pytest.fixture
 def one_thread():
     """One numba thread for the RVE runs in this process (the test machine is shared)."""
     import numba
+
     old = numba.get_num_threads()
     numba.set_num_threads(1)
     yield
@@ -361,7 +457,9 @@ def test_fe2_runs_and_resumes_with_the_same_numbers(tmp_path, capsys, one_thread
     ds = xr.load_dataset(straight / "fe2.nc")
     n = int(ds.attrs["fe2_steps"])
     assert n >= 3 and ds["time"].values[-1] == pytest.approx(0.3, rel=1e-12)
-    assert ds["mean_relative_density"].values[-1] > ds["mean_relative_density"].values[0]  # it densified
+    assert (
+        ds["mean_relative_density"].values[-1] > ds["mean_relative_density"].values[0]
+    )  # it densified
     assert f"mean relative density {float(ds['mean_relative_density'].values[-1]):.4f}" in out
     assert not (straight / "checkpoint").exists() and (straight / "run.log").is_file()
 
@@ -371,9 +469,13 @@ def test_fe2_runs_and_resumes_with_the_same_numbers(tmp_path, capsys, one_thread
     assert rc == 1 and "fe2.max_steps = 1 steps reached" in err and "--resume" in err
     assert (run / "checkpoint" / "manifest.json").is_file() and not (run / "fe2.nc").exists()
     before = _tree(tmp_path)
-    for extra, fragment in (([], "holds the checkpoint of an FE^2 run that did not finish"),
-                            (["--resume", "--set", "fe2.strain_step=0.004"],
-                             "was written for other inputs (differs in fe2.strain_step)")):
+    for extra, fragment in (
+        ([], "holds the checkpoint of an FE^2 run that did not finish"),
+        (
+            ["--resume", "--set", "fe2.strain_step=0.004"],
+            "was written for other inputs (differs in fe2.strain_step)",
+        ),
+    ):
         rc, _, err = _main(["fe2", FE2, "-o", run, *FE2_SET, *extra], capsys)
         assert rc == 2 and fragment in err and "Traceback" not in err, err
     rc, _, err = _main(["fe2", FE2, "-o", tmp_path / "new", *FE2_SET, "--resume"], capsys)
@@ -385,22 +487,39 @@ def test_fe2_runs_and_resumes_with_the_same_numbers(tmp_path, capsys, one_thread
     assert rc == 0, err
     assert not (run / "checkpoint").exists()
     # every variable and attribute but the clock and the task and solve counts of this process
-    _same_dataset(ds, xr.load_dataset(run / "fe2.nc"), skip_attrs=("wall_time_s", "fe2_tasks", "n_solves"))
+    _same_dataset(
+        ds, xr.load_dataset(run / "fe2.nc"), skip_attrs=("wall_time_s", "fe2_tasks", "n_solves")
+    )
 
 
 def test_fe2_refuses_bad_input_before_work(tmp_path, capsys):
     before = _tree(tmp_path)
     for extra, fragment in (
-            (["--set", "protocol.loading_time=60.0"], "protocol.loading_time: is not used by a fe2 workflow"),
-            (["--set", "fem.fill_density=0.6"], "multisinter.fem.fill_density: is not used by a fe2 workflow"),
-            (["--set", "fe2.n_clusers=2"], "did you mean fe2.n_clusters?"),
-            (["--set", "fe2.n_clusters=15"], "fe2.n_clusters: must not exceed the quadrature points of the mesh (14 for"),
-            (["--set", "fe2.strain_step=0.5"], "fe2.strain_step: must lie in (0, 0.05]"),
-            (["--set", "protocol.T_sinter_C=600"], "protocol.T_sinter: must lie in [T_switch"),
-            (["--set", "homogenization.material=\"olevsky\""], "section [homogenization] is not used by a fe2 workflow"),
-            (["--workers", "0"], "--workers")):
-        rc, _, err = _main(["fe2", FE2, "-o", tmp_path / "out", "--set", "fem.nr=1", "--set", "fem.nz=1", *extra],
-                           capsys)
+        (
+            ["--set", "protocol.loading_time=60.0"],
+            "protocol.loading_time: is not used by a fe2 workflow",
+        ),
+        (
+            ["--set", "fem.fill_density=0.6"],
+            "multisinter.fem.fill_density: is not used by a fe2 workflow",
+        ),
+        (["--set", "fe2.n_clusers=2"], "did you mean fe2.n_clusters?"),
+        (
+            ["--set", "fe2.n_clusters=15"],
+            "fe2.n_clusters: must not exceed the quadrature points of the mesh (14 for",
+        ),
+        (["--set", "fe2.strain_step=0.5"], "fe2.strain_step: must lie in (0, 0.05]"),
+        (["--set", "protocol.T_sinter_C=600"], "protocol.T_sinter: must lie in [T_switch"),
+        (
+            ["--set", 'homogenization.material="olevsky"'],
+            "section [homogenization] is not used by a fe2 workflow",
+        ),
+        (["--workers", "0"], "--workers"),
+    ):
+        rc, _, err = _main(
+            ["fe2", FE2, "-o", tmp_path / "out", "--set", "fem.nr=1", "--set", "fem.nz=1", *extra],
+            capsys,
+        )
         assert rc == 2 and fragment in err and "Traceback" not in err, (extra, err)
     rc, _, err = _main(["fe2", OLEVSKY, "-o", tmp_path / "out"], capsys)
     assert rc == 2 and "workflow.kind is 'multiscale'; 'multisinter fe2' runs kind = 'fe2'" in err
@@ -415,45 +534,135 @@ def test_fe2_refuses_bad_input_before_work(tmp_path, capsys):
 
 FE2_FULL = SCENES / "fe2_nial_30MPa_protocol.toml"
 # the whole protocol, reduced: one cluster of a 60-particle RVE on a 1x1 mesh, ramps at 3000 K/min
-# in coupled steps of at most 100 K, a 3 s hold, explicit coupling, the outside table's runs to 0.75:
+# in coupled steps of at most 100 K, a 3 s hold, explicit coupling, the outside table's runs to
+# 0.75:
 # about 10 s (tests/test_fe2_protocol.py checks the physics on 250 particles)
-FE2_FULL_SET = ["--set", "fe2.n_particles=60", "--set", "fe2.n_clusters=1", "--set", "protocol.hold=3.0",
-                "--set", "protocol.heating_rate_K_per_min=3000", "--set", "protocol.cooling_rate_K_per_min=3000",
-                "--set", "fe2.dT_max=100", "--set", "fe2.iterations=1", "--set", "fem.nr=1", "--set", "fem.nz=1",
-                "--no-progress"]
+FE2_FULL_SET = [
+    "--set",
+    "fe2.n_particles=60",
+    "--set",
+    "fe2.n_clusters=1",
+    "--set",
+    "protocol.hold=3.0",
+    "--set",
+    "protocol.heating_rate_K_per_min=3000",
+    "--set",
+    "protocol.cooling_rate_K_per_min=3000",
+    "--set",
+    "fe2.dT_max=100",
+    "--set",
+    "fe2.iterations=1",
+    "--set",
+    "fem.nr=1",
+    "--set",
+    "fem.nz=1",
+    "--no-progress",
+]
 
 
-def test_fe2_whole_protocol_workflow_identifies_its_table_and_reads_one(tmp_path, capsys, one_thread):
+def test_fe2_whole_protocol_workflow_identifies_its_table_and_reads_one(
+    tmp_path, capsys, one_thread
+):
     run = tmp_path / "run"
-    rc, out, err = _main(["fe2", FE2_FULL, "-o", run, *FE2_FULL_SET, "--set", "fe2.table_final_density=0.75",
-                          "--workers", "1"], capsys)
+    rc, out, err = _main(
+        [
+            "fe2",
+            FE2_FULL,
+            "-o",
+            run,
+            *FE2_FULL_SET,
+            "--set",
+            "fe2.table_final_density=0.75",
+            "--workers",
+            "1",
+        ],
+        capsys,
+    )
     assert rc == 0, err
     ds, tab = xr.load_dataset(run / "fe2.nc"), xr.load_dataset(run / "outside_table.nc")
-    sched = load_workflow(FE2_FULL, {"protocol": {"hold": 3.0, "heating_rate_K_per_min": 3000.0,
-                                                  "cooling_rate_K_per_min": 3000.0}}).fe2_schedule()
+    sched = load_workflow(
+        FE2_FULL,
+        {
+            "protocol": {
+                "hold": 3.0,
+                "heating_rate_K_per_min": 3000.0,
+                "cooling_rate_K_per_min": 3000.0,
+            }
+        },
+    ).fe2_schedule()
     assert sched.names == ("loading", "heating", "sintering", "cooling", "unloading")
     assert ds["time"].values[-1] == pytest.approx(sched.duration, rel=1e-12)
     assert set(ds["stage"].values) == set(sched.names)
     # the coupled records: every step of the window and its closing state
     assert int(ds["rve_coupled"].values.sum()) == ds.attrs["fe2_steps"] + 1
-    assert "compaction_axial_stress" in tab and float(tab["relative_density"].max()) == pytest.approx(0.75, abs=0.02)
-    assert f"mean relative density {float(ds['mean_relative_density'].values[-1]):.4f} at the end" in out
+    assert "compaction_axial_stress" in tab and float(
+        tab["relative_density"].max()
+    ) == pytest.approx(0.75, abs=0.02)
+    assert (
+        f"mean relative density {float(ds['mean_relative_density'].values[-1]):.4f} at the end"
+        in out
+    )
     assert (run / "density_vs_time.png").stat().st_size > 10_000  # the plot (a PNG of the history)
-    # the same table from a file (relative to the workflow file: here an absolute path): the same run, bit for bit
-    rc, _, err = _main(["fe2", FE2_FULL, "-o", tmp_path / "file", *FE2_FULL_SET, "--set",
-                        f"fe2.table=\"{run / 'outside_table.nc'}\"", "--workers", "1"], capsys)
+    # the same table from a file (relative to the workflow file: here an absolute path): the same
+    # run, bit for bit
+    rc, _, err = _main(
+        [
+            "fe2",
+            FE2_FULL,
+            "-o",
+            tmp_path / "file",
+            *FE2_FULL_SET,
+            "--set",
+            f'fe2.table="{run / "outside_table.nc"}"',
+            "--workers",
+            "1",
+        ],
+        capsys,
+    )
     assert rc == 0, err
-    _same_dataset(ds, xr.load_dataset(tmp_path / "file" / "fe2.nc"), skip_attrs=("wall_time_s", "fe2_tasks", "n_solves"))
+    _same_dataset(
+        ds,
+        xr.load_dataset(tmp_path / "file" / "fe2.nc"),
+        skip_attrs=("wall_time_s", "fe2_tasks", "n_solves"),
+    )
     assert not (tmp_path / "file" / "outside_table.nc").exists()
     # bad input named before work
-    for extra, fragment in ((["--set", "fe2.table_final_density=0.8", "--set", f"fe2.table=\"{run / 'outside_table.nc'}\""],
-                             "fe2.table_final_density: is an option of fe2.table = 'identify'"),
-                            (["--set", "fe2.protocol=\"hold\""], "fe2.table: belongs to the outside table of fe2.protocol = 'full'")):
+    for extra, fragment in (
+        (
+            [
+                "--set",
+                "fe2.table_final_density=0.8",
+                "--set",
+                f'fe2.table="{run / "outside_table.nc"}"',
+            ],
+            "fe2.table_final_density: is an option of fe2.table = 'identify'",
+        ),
+        (
+            ["--set", 'fe2.protocol="hold"'],
+            "fe2.table: belongs to the outside table of fe2.protocol = 'full'",
+        ),
+    ):
         rc, _, err = _main(["fe2", FE2_FULL, "-o", tmp_path / "bad", *FE2_FULL_SET, *extra], capsys)
         assert rc == 2 and fragment in err and "Traceback" not in err, (extra, err)
-    rc, _, err = _main(["fe2", FE2_FULL, "-o", tmp_path / "missing", *FE2_FULL_SET, "--set",
-                        f"fe2.table=\"{tmp_path / 'no_such.nc'}\"", "--workers", "1"], capsys)
-    assert rc == 2 and "fe2.table: cannot read the constitutive table" in err and "Traceback" not in err, err
+    rc, _, err = _main(
+        [
+            "fe2",
+            FE2_FULL,
+            "-o",
+            tmp_path / "missing",
+            *FE2_FULL_SET,
+            "--set",
+            f'fe2.table="{tmp_path / "no_such.nc"}"',
+            "--workers",
+            "1",
+        ],
+        capsys,
+    )
+    assert (
+        rc == 2
+        and "fe2.table: cannot read the constitutive table" in err
+        and "Traceback" not in err
+    ), err
     rc, out, _ = _main(["check", FE2_FULL], capsys)
     res = json.loads(out)
     assert rc == 0 and [s["name"] for s in res["schedule"]["stages"]] == list(sched.names)

@@ -10,6 +10,7 @@ Tolerances:
   to ``f'`` is ~``(h / x)^2 = 1e-8`` for the power laws here (``x^1``, ``x^1.5``), rounding
   ``eps |f| / (h f') ~ 2e-16 * 1e4 = 2e-12``; 1e-6 leaves two orders of margin on both.
 """
+
 from __future__ import annotations
 
 import math
@@ -49,7 +50,9 @@ def test_linear_law(delta):
     assert k == pytest.approx(4.0 * BETA * E * R_EFF, rel=ALG)
     f, k2 = CL.linear_normal(delta, R_EFF, E, BETA)
     assert f == pytest.approx(k * delta, rel=ALG) and k2 == k
-    assert central_difference(lambda d: CL.linear_normal(d, R_EFF, E, BETA)[0], delta) == pytest.approx(k, rel=FD)
+    assert central_difference(
+        lambda d: CL.linear_normal(d, R_EFF, E, BETA)[0], delta
+    ) == pytest.approx(k, rel=FD)
 
 
 @pytest.mark.parametrize("delta", [1e-9, 1e-7, 1e-6])
@@ -58,11 +61,15 @@ def test_hertz_law(delta):
     assert f == pytest.approx(4.0 / 3.0 * E_STAR * math.sqrt(R_EFF) * delta**1.5, rel=ALG)
     assert k == pytest.approx(2.0 * E_STAR * math.sqrt(R_EFF * delta), rel=ALG)
     assert CL.hertz_stiffness(delta, R_EFF, E_STAR) == k
-    assert central_difference(lambda d: CL.hertz_normal(d, R_EFF, E_STAR)[0], delta) == pytest.approx(k, rel=FD)
+    assert central_difference(
+        lambda d: CL.hertz_normal(d, R_EFF, E_STAR)[0], delta
+    ) == pytest.approx(k, rel=FD)
     # the energy is the integral of the force
     U = CL.hertz_energy(delta, R_EFF, E_STAR)
     assert U == pytest.approx(8.0 / 15.0 * E_STAR * math.sqrt(R_EFF) * delta**2.5, rel=ALG)
-    assert central_difference(lambda d: CL.hertz_energy(d, R_EFF, E_STAR), delta) == pytest.approx(f, rel=FD)
+    assert central_difference(lambda d: CL.hertz_energy(d, R_EFF, E_STAR), delta) == pytest.approx(
+        f, rel=FD
+    )
 
 
 @pytest.mark.parametrize("delta", [1e-8, 1e-6])
@@ -83,8 +90,11 @@ def test_normal_stiffness_bound(ratio):
     k = CL.normal_stiffness_bound(CL.LINEAR, ratio, R_EFF, E_STAR, E, BETA)
     assert k == pytest.approx(CL.linear_stiffness(R_EFF, E, BETA), rel=ALG)
     # r_eff = 1: the stiffness per unit effective radius
-    assert CL.normal_stiffness_bound(CL.HERTZ, ratio, 1.0, E_STAR, E, BETA) * R_EFF == pytest.approx(
-        CL.normal_stiffness_bound(CL.HERTZ, ratio, R_EFF, E_STAR, E, BETA), rel=ALG)
+    assert CL.normal_stiffness_bound(
+        CL.HERTZ, ratio, 1.0, E_STAR, E, BETA
+    ) * R_EFF == pytest.approx(
+        CL.normal_stiffness_bound(CL.HERTZ, ratio, R_EFF, E_STAR, E, BETA), rel=ALG
+    )
 
 
 def test_damping_and_kelvin_voigt():
@@ -124,18 +134,26 @@ def test_neck_laws():
     assert SN.neck_coble_min(0.0, r_min, delta) == pytest.approx(2.0 * r_min * delta, rel=ALG)
     assert SN.neck_coble_min(1.0, r_min, delta) == 1.0  # non-decreasing
     b = 2.0 * r_min - delta
-    assert SN.neck_kratos(r_min, delta) == pytest.approx(1.43**2 * (r_min**2 - (b / 2.0) ** 2), rel=ALG)
+    assert SN.neck_kratos(r_min, delta) == pytest.approx(
+        1.43**2 * (r_min**2 - (b / 2.0) ** 2), rel=ALG
+    )
     assert SN.neck_kratos(r_min, -1e-6) == 0.0  # a gap: no neck
     assert SN.neck_initial(SN.LAW_PAPER, r_eff, d0) == pytest.approx(2.0 * r_eff * d0, rel=ALG)
     assert SN.neck_initial(SN.LAW_PAPER_HALF, r_eff, d0) == pytest.approx(0.5 * r_eff * d0, rel=ALG)
     assert SN.neck_initial(SN.LAW_PAPER, r_eff, -d0) == 0.0
     for law in (SN.LAW_PAPER, SN.LAW_PAPER_HALF):
         a0 = SN.neck_initial(law, r_eff, d0)
-        assert SN.neck_paper(0.0, law, r_eff, delta, d0) == pytest.approx(a0 + 2.0 * r_eff * (delta - d0), rel=ALG)
+        assert SN.neck_paper(0.0, law, r_eff, delta, d0) == pytest.approx(
+            a0 + 2.0 * r_eff * (delta - d0), rel=ALG
+        )
         assert SN.neck_paper(1.0, law, r_eff, delta, d0) == 1.0
-        assert SN.neck_law(law, 0.0, delta, d0, r_min, r_eff) == SN.neck_paper(0.0, law, r_eff, delta, d0)
+        assert SN.neck_law(law, 0.0, delta, d0, r_min, r_eff) == SN.neck_paper(
+            0.0, law, r_eff, delta, d0
+        )
     assert SN.neck_law(SN.LAW_KRATOS, 0.0, delta, d0, r_min, r_eff) == SN.neck_kratos(r_min, delta)
-    assert SN.neck_law(SN.LAW_COBLE_MIN, 0.0, delta, d0, r_min, r_eff) == SN.neck_coble_min(0.0, r_min, delta)
+    assert SN.neck_law(SN.LAW_COBLE_MIN, 0.0, delta, d0, r_min, r_eff) == SN.neck_coble_min(
+        0.0, r_min, delta
+    )
     assert SN.force_radius(SN.LAW_PAPER, r_min, r_eff) == r_eff
     assert SN.force_radius(SN.LAW_PAPER_HALF, r_min, r_eff) == r_eff
     assert SN.force_radius(SN.LAW_COBLE_MIN, r_min, r_eff) == r_min
@@ -148,13 +166,17 @@ def test_neck_cap_and_sintering_force():
     assert SN.neck_cap_squared(R_EFF, s) == pytest.approx((R_EFF * math.sin(half)) ** 2, rel=ALG)
     a = 3e-6
     Fs = SN.sintering_force(a, R_EFF, M.surface_energy, s, c)
-    assert Fs == pytest.approx(math.pi * M.surface_energy * (4.0 * R_EFF * (1.0 - c) + a * s), rel=ALG)
+    assert Fs == pytest.approx(
+        math.pi * M.surface_energy * (4.0 * R_EFF * (1.0 - c) + a * s), rel=ALG
+    )
     assert Fs > 0.0
 
 
 def test_effective_diffusivity_and_viscosity():
     T, s_t = T_SINTER, 7.0
-    d0 = M.D0_gb * M.gb_width * M.atomic_volume / K_BOLTZMANN  # as Simulation.enable_sintering sets it
+    d0 = (
+        M.D0_gb * M.gb_width * M.atomic_volume / K_BOLTZMANN
+    )  # as Simulation.enable_sintering sets it
     D = SN.effective_diffusivity(T, d0, M.dH_gb / R_GAS, s_t)
     expected = s_t * float(M.D_gb(T)) * M.gb_width * M.atomic_volume / (K_BOLTZMANN * T)
     assert D == pytest.approx(expected, rel=ALG)
@@ -168,27 +190,35 @@ def test_maxwell_update_is_the_exact_solution():
     tau = eta / k
     for dt in (1e-2 * tau, tau, 10.0 * tau):
         e = math.exp(-dt / tau)
-        assert SN.maxwell_update(N0, rate, k, eta, dt) == pytest.approx(N0 * e + eta * rate * (1.0 - e), rel=ALG)
+        assert SN.maxwell_update(N0, rate, k, eta, dt) == pytest.approx(
+            N0 * e + eta * rate * (1.0 - e), rel=ALG
+        )
         # a step of dt is two steps of dt / 2 (constant rate: the exact flow)
         half = SN.maxwell_update(SN.maxwell_update(N0, rate, k, eta, dt / 2), rate, k, eta, dt / 2)
         assert SN.maxwell_update(N0, rate, k, eta, dt) == pytest.approx(half, rel=ALG)
     # short step: elastic, dN = k rate dt; long step: viscous, N = eta rate
     dt = 1e-8 * tau
-    assert SN.maxwell_update(0.0, rate, k, eta, dt) == pytest.approx(k * rate * dt, rel=1e-7)  # O(dt / tau)
+    assert SN.maxwell_update(0.0, rate, k, eta, dt) == pytest.approx(
+        k * rate * dt, rel=1e-7
+    )  # O(dt / tau)
     assert SN.maxwell_update(N0, rate, k, eta, 1e3 * tau) == eta * rate
     assert SN.maxwell_update(N0, rate, k, 0.0, tau) == 0.0  # no neck: a free slider
 
 
 @pytest.mark.parametrize("delta_e", [-1e-8, 1e-9, 1e-7, 1e-6])
 def test_maxwell_stiffness_is_the_bond_tangent(delta_e):
-    a = 3e-7  # delta_a = a^2 / r_eff = 3.6e-9: the smaller overlaps on the punch, the larger Hertzian
+    # delta_a = a^2 / r_eff = 3.6e-9: the smaller overlaps on the punch, the larger Hertzian
+    a = 3e-7
     k = SN.maxwell_stiffness(CL.HERTZ, a, delta_e, 2e-6, R_EFF, E_STAR, E, BETA)
     assert k == pytest.approx(2.0 * E_STAR * max(a, math.sqrt(R_EFF * max(delta_e, 0.0))), rel=ALG)
     # the tangent of the bonded law on the same elastic overlap
-    fd = central_difference(lambda d: SN.bonded_elastic(CL.HERTZ, d, R_EFF, a, E_STAR, E, BETA)[0], delta_e)
+    fd = central_difference(
+        lambda d: SN.bonded_elastic(CL.HERTZ, d, R_EFF, a, E_STAR, E, BETA)[0], delta_e
+    )
     assert k == pytest.approx(fd, rel=FD)
-    assert SN.maxwell_stiffness(CL.LINEAR, a, delta_e, 2e-6, R_EFF, E_STAR, E, BETA) == \
-        pytest.approx(4.0 * BETA * E * R_EFF, rel=ALG)
+    assert SN.maxwell_stiffness(
+        CL.LINEAR, a, delta_e, 2e-6, R_EFF, E_STAR, E, BETA
+    ) == pytest.approx(4.0 * BETA * E * R_EFF, rel=ALG)
 
 
 def test_maxwell_stiffness_without_neck_or_elastic_overlap():
@@ -219,13 +249,19 @@ def test_bonded_elastic(delta_e):
         assert f == pytest.approx(2.0 * E_STAR * a * delta_e, rel=ALG)
         assert k == pytest.approx(2.0 * E_STAR * a, rel=ALG)
     else:
-        ref = 2.0 * E_STAR * a * d_a + 4.0 / 3.0 * E_STAR * math.sqrt(R_EFF) * (delta_e**1.5 - d_a**1.5)
+        ref = 2.0 * E_STAR * a * d_a + 4.0 / 3.0 * E_STAR * math.sqrt(R_EFF) * (
+            delta_e**1.5 - d_a**1.5
+        )
         assert f == pytest.approx(ref, rel=ALG)
         assert k == pytest.approx(2.0 * E_STAR * math.sqrt(R_EFF * delta_e), rel=ALG)
-    fd = central_difference(lambda d: SN.bonded_elastic(CL.HERTZ, d, R_EFF, a, E_STAR, E, BETA)[0], delta_e)
+    fd = central_difference(
+        lambda d: SN.bonded_elastic(CL.HERTZ, d, R_EFF, a, E_STAR, E, BETA)[0], delta_e
+    )
     assert k == pytest.approx(fd, rel=FD)
     f, k = SN.bonded_elastic(CL.LINEAR, delta_e, R_EFF, a, E_STAR, E, BETA)
-    assert k == pytest.approx(4.0 * BETA * E * R_EFF, rel=ALG) and f == pytest.approx(k * delta_e, rel=ALG)
+    assert k == pytest.approx(4.0 * BETA * E * R_EFF, rel=ALG) and f == pytest.approx(
+        k * delta_e, rel=ALG
+    )
 
 
 def test_bonded_elastic_continuous_at_the_punch_edge():
@@ -233,7 +269,9 @@ def test_bonded_elastic_continuous_at_the_punch_edge():
     d_a = a * a / R_EFF
     below = SN.bonded_elastic(CL.HERTZ, d_a * (1 - 1e-12), R_EFF, a, E_STAR, E, BETA)
     above = SN.bonded_elastic(CL.HERTZ, d_a * (1 + 1e-12), R_EFF, a, E_STAR, E, BETA)
-    np.testing.assert_allclose(below, above, rtol=1e-10)  # the jump of x by 2e-12 d_a, plus rounding
+    np.testing.assert_allclose(
+        below, above, rtol=1e-10
+    )  # the jump of x by 2e-12 d_a, plus rounding
 
 
 @pytest.mark.parametrize("model", [CL.HERTZ, CL.LINEAR])
@@ -245,7 +283,9 @@ def test_bonded_offset_inverts_bonded_elastic(model, N):
 
 
 def test_bonded_normal_force_and_breaking():
-    assert SN.bonded_normal_force(1e-3, 2.0, -1e-3) == pytest.approx(-1e-3, rel=ALG)  # tension allowed
+    assert SN.bonded_normal_force(1e-3, 2.0, -1e-3) == pytest.approx(
+        -1e-3, rel=ALG
+    )  # tension allowed
     a, sigma = 1e-6, 1e8
     limit = sigma * math.pi * a * a
     assert SN.bond_broken(-1.01 * limit, a, sigma)

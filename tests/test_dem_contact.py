@@ -1,4 +1,6 @@
-"""Contact laws against closed forms and independently integrated ODEs (SPEC 3.1, paper Eqs. 2-12, 21-22)."""
+"""Contact laws against closed forms and independently integrated ODEs (SPEC 3.1, paper Eqs. 2-12,
+21-22)."""
+
 import math
 
 import numpy as np
@@ -16,27 +18,40 @@ R = 10e-6
 @pytest.mark.parametrize("elastic", ["hertz", "linear"])
 def test_force_penetration_equals_eqs_3_to_5(elastic):
     m = get_material()
-    ds = two_particle(m, ContactModel(elastic), radius=R, mode="displacement", max_strain=3e-3, n_samples=31)
+    ds = two_particle(
+        m, ContactModel(elastic), radius=R, mode="displacement", max_strain=3e-3, n_samples=31
+    )
     u = ds.penetration.values
     F = ds.normal_force.values
     # closed forms written out here, independent of the code: Eq. 3-4 (LM), Eq. 5-6 (HM)
     Estar = 1.0 / (2 * (1 - 0.318**2) / 183e9)
     r_eff = R / 2
-    expected = 4 * 0.5 * 183e9 * r_eff * u if elastic == "linear" else 4 / 3 * Estar * math.sqrt(r_eff) * u**1.5
+    expected = (
+        4 * 0.5 * 183e9 * r_eff * u
+        if elastic == "linear"
+        else 4 / 3 * Estar * math.sqrt(r_eff) * u**1.5
+    )
     sel = u > 0
     assert np.max(np.abs(F[sel] / expected[sel] - 1)) < 1e-6
     assert F[0] < 1e-12 * F[-1]  # touching spheres: zero up to round-off of the positions
     # normalised curves of Fig. 4: Eq. 22 equals Eq. 5; Eq. 21 is a factor 2 above Eqs. 3-4
     e = ds.normalized_penetration.values
     if elastic == "hertz":
-        np.testing.assert_allclose(ds.normalized_force.values[sel], (183e9 / (3 * (1 - 0.318**2)) * e**1.5)[sel], rtol=1e-6)
+        np.testing.assert_allclose(
+            ds.normalized_force.values[sel], (183e9 / (3 * (1 - 0.318**2)) * e**1.5)[sel], rtol=1e-6
+        )
     else:
-        np.testing.assert_allclose(ds.normalized_force.values[sel], (0.5 * 183e9 * e)[sel], rtol=1e-6)
-        np.testing.assert_allclose(ds.reference_LM_eq21.values[sel] / ds.normalized_force.values[sel], 2.0, rtol=1e-6)
+        np.testing.assert_allclose(
+            ds.normalized_force.values[sel], (0.5 * 183e9 * e)[sel], rtol=1e-6
+        )
+        np.testing.assert_allclose(
+            ds.reference_LM_eq21.values[sel] / ds.normalized_force.values[sel], 2.0, rtol=1e-6
+        )
 
 
 def test_fig4_hm_softer_than_lm_below_50MPa():
-    """The paper's reading of Fig. 4: up to 50 MPa HM predicts a softer response than LM (beta = 0.5)."""
+    """The paper's reading of Fig. 4: up to 50 MPa HM predicts a softer response than LM (beta =
+    0.5)."""
     m = get_material()
     e = np.linspace(1e-5, 2e-3, 400)
     ref = fig4_reference(e, m)
@@ -51,8 +66,15 @@ def test_fig4_hm_softer_than_lm_below_50MPa():
 def test_force_control_equilibrium(elastic):
     """A prescribed force relaxes (damped dynamics) to the penetration of the static law."""
     m = get_material()
-    ds = two_particle(m, ContactModel(elastic, friction=0.0), radius=R, mode="force", max_strain=2e-3, n_samples=5,
-                      settle_steps=6000)
+    ds = two_particle(
+        m,
+        ContactModel(elastic, friction=0.0),
+        radius=R,
+        mode="force",
+        max_strain=2e-3,
+        n_samples=5,
+        settle_steps=6000,
+    )
     F = ds.normal_force.values[1:]
     u = ds.penetration.values[1:]
     Estar = m.E_star
@@ -67,7 +89,9 @@ def test_force_control_equilibrium(elastic):
 def test_undamped_frictionless_collision_conserves_energy_and_duration(elastic):
     m = get_material(damping_ratio=0.0, friction=0.0)
     v0 = 0.1
-    ds = two_particle(m, ContactModel(elastic), radius=R, mode="collision", impact_velocity=v0, safety=0.005)
+    ds = two_particle(
+        m, ContactModel(elastic), radius=R, mode="collision", impact_velocity=v0, safety=0.005
+    )
     ke0 = float(ds.kinetic_energy_before)
     ke1 = float(ds.kinetic_energy_after)
     # leap-frog is symplectic: the energy error after the collision is O(dt^2), here below 1e-4
@@ -89,7 +113,8 @@ def test_undamped_frictionless_collision_conserves_energy_and_duration(elastic):
 
 
 def test_damped_hertz_rebound_matches_ode():
-    """Normal damping c_n = 2 xi sqrt(m_eff k_n) with the no-tension cut, against scipy on the same ODE."""
+    """Normal damping c_n = 2 xi sqrt(m_eff k_n) with the no-tension cut, against scipy on the same
+    ODE."""
     m = get_material(friction=0.0)  # xi = 0.9
     v0 = 0.05
     mass = 5910 * 4 / 3 * math.pi * R**3
@@ -107,11 +132,21 @@ def test_damped_hertz_rebound_matches_ode():
 
     ev = lambda t, y: y[0] + 1e-15  # noqa: E731
     ev.terminal, ev.direction = True, -1
-    sol = solve_ivp(rhs, [0, 1e-5], [1e-16, 2 * v0], events=ev, rtol=1e-10, atol=1e-20, max_step=1e-10)
+    sol = solve_ivp(
+        rhs, [0, 1e-5], [1e-16, 2 * v0], events=ev, rtol=1e-10, atol=1e-20, max_step=1e-10
+    )
     e_ode = -sol.y_events[0][0][1] / (2 * v0)
     pos = np.array([[40e-6, 40e-6, 40e-6 - R - 0.05e-6], [40e-6, 40e-6, 40e-6 + R + 0.05e-6]])
-    sim = Simulation(pos, [R, R], m, ContactModel("hertz"), H=np.eye(3) * 80e-6, periodic=[False] * 3,
-                     velocities=[[0, 0, v0], [0, 0, -v0]], safety=0.005)
+    sim = Simulation(
+        pos,
+        [R, R],
+        m,
+        ContactModel("hertz"),
+        H=np.eye(3) * 80e-6,
+        periodic=[False] * 3,
+        velocities=[[0, 0, v0], [0, 0, -v0]],
+        safety=0.005,
+    )
     touched = False
     for _ in range(200000):
         sim.run(10)
@@ -124,12 +159,22 @@ def test_damped_hertz_rebound_matches_ode():
 
 
 def _sphere_on_floor(material, contact, Fn, omega0=None):
-    walls = Walls.build([{"name": "floor", "kind": "plane", "point": [0, 0, 0], "normal": [0, 0, 1]}])
+    walls = Walls.build(
+        [{"name": "floor", "kind": "plane", "point": [0, 0, 0], "normal": [0, 0, 1]}]
+    )
     E = material.E_star_wall
     delta = (Fn / (4 / 3 * E * math.sqrt(R))) ** (2 / 3)
     pos = np.array([[50e-6, 50e-6, R - delta]])
-    sim = Simulation(pos, [R], material, contact, H=np.eye(3) * 100e-6, periodic=[False] * 3, walls=walls,
-                     safety=0.05)
+    sim = Simulation(
+        pos,
+        [R],
+        material,
+        contact,
+        H=np.eye(3) * 100e-6,
+        periodic=[False] * 3,
+        walls=walls,
+        safety=0.05,
+    )
     sim.ext_force[0] = [0, 0, -Fn]
     if omega0 is not None:
         sim.omega[0] = omega0
@@ -137,8 +182,10 @@ def _sphere_on_floor(material, contact, Fn, omega0=None):
 
 
 def test_mindlin_stick_stiffness_and_coulomb_slip():
-    """Rotation off: a tangential load below mu N is carried by k_t = 8 G* sqrt(r delta) (Eq. 11) with the
-    tangential displacement F_t/k_t; above mu N the sphere slides with acceleration (F_t - mu N)/m."""
+    """Rotation off: a tangential load below mu N is carried by k_t = 8 G* sqrt(r delta) (Eq. 11)
+    with the
+    tangential displacement F_t/k_t; above mu N the sphere slides with acceleration (F_t - mu
+    N)/m."""
     m = get_material(friction=0.3, damping_ratio=0.9)
     c = ContactModel("hertz", rotation=False)
     Fn = 1e-3
@@ -166,7 +213,8 @@ def test_mindlin_stick_stiffness_and_coulomb_slip():
 
 
 def test_spinning_sphere_rolls_at_two_sevenths():
-    """A sphere spinning at omega0 on a floor slides, friction converts spin into rolling; rigid-body
+    """A sphere spinning at omega0 on a floor slides, friction converts spin into rolling;
+    rigid-body
     mechanics give v = (2/7) omega0 r once rolling (I = 2/5 m r^2)."""
     m = get_material(friction=0.3)
     omega0 = 1e5  # rad/s about y: contact point moves in -x, friction pushes +x
@@ -187,7 +235,14 @@ def test_overlap_lens_volume_equals_two_caps():
     delta = 0.05 * R
     c = 40e-6
     pos = np.array([[c, c, c - R + delta / 2], [c, c, c + R - delta / 2]])
-    sim = Simulation(pos, [R, R], get_material(), ContactModel(), H=np.eye(3) * 80e-6, periodic=[False] * 3,
-                     overlap_limit=None)
+    sim = Simulation(
+        pos,
+        [R, R],
+        get_material(),
+        ContactModel(),
+        H=np.eye(3) * 80e-6,
+        periodic=[False] * 3,
+        overlap_limit=None,
+    )
     h = delta / 2
     assert sim.overlap_volume() == pytest.approx(2 * math.pi * h**2 * (3 * R - h) / 3, rel=1e-12)

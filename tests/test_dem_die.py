@@ -1,10 +1,11 @@
-"""Die compaction at room temperature (the paper's Fig. 10 analog), 1751 particles, LM and HM at 30 MPa.
+"""Die compaction at room temperature (the paper's Fig. 10 analog), 1751 particles, LM and HM at 30
+MPa.
 
 A packing is chaotic: another numba / numpy / compiler or thread count gives another trajectory.
 The tests run one packing (seed 0; a packing and its two runs cost ~75 s of one core, so several
-seeds would multiply the file's runtime) with bounds set from the scatter over packings 0-4, measured
+seeds would multiply the file's runtime) with bounds set from the scatter over packings 0-4,
+measured
 with NUMBA_NUM_THREADS=1 (numba 0.68.1, numpy 2.4.6), quoted in each test."""
-
 
 import numpy as np
 import pytest
@@ -23,7 +24,10 @@ def packing():
 
 @pytest.fixture(scope="module")
 def runs(packing):
-    return {el: die(packing, get_material(), ContactModel(el), pressure=P, n_output=30) for el in ("hertz", "linear")}
+    return {
+        el: die(packing, get_material(), ContactModel(el), pressure=P, n_output=30)
+        for el in ("hertz", "linear")
+    }
 
 
 def test_packing_is_loose_and_complete(packing):
@@ -32,15 +36,20 @@ def test_packing_is_loose_and_complete(packing):
     d = 2 * packing.radii
     assert d.min() >= 5e-6 and d.max() <= 30e-6
     assert np.mean(d) == pytest.approx(15e-6, rel=0.05)  # truncated normal, mean 15 um
-    phi = np.sum(4 / 3 * np.pi * packing.radii**3) / (np.pi * packing.die_radius**2 * packing.height)
+    phi = np.sum(4 / 3 * np.pi * packing.radii**3) / (
+        np.pi * packing.die_radius**2 * packing.height
+    )
     assert 0.55 < phi < 0.64  # loose random packing, below random close packing
-    rxy = np.hypot(packing.positions[:, 0] - packing.die_radius, packing.positions[:, 1] - packing.die_radius)
+    rxy = np.hypot(
+        packing.positions[:, 0] - packing.die_radius, packing.positions[:, 1] - packing.die_radius
+    )
     assert np.all(rxy + packing.radii < packing.die_radius * (1 + 0.01))
 
 
 def test_hm_densifies_more_than_lm(runs):
     """Measured on packings 0-4: gain ratio HM/LM 4.9 / 7.3 / 5.4 / 5.6 / 6.0 (mean 5.8, sd 0.9:
-    mean - 3 sd 3.1), final densities HM - LM 0.0107 / 0.0129 / 0.0134 / 0.0108 / 0.0122 (> 0.005)."""
+    mean - 3 sd 3.1), final densities HM - LM 0.0107 / 0.0129 / 0.0134 / 0.0108 / 0.0122 (>
+    0.005)."""
     hm, lm = runs["hertz"], runs["linear"]
     for ds in (hm, lm):
         assert ds.relative_density.attrs["units"] == "1"
@@ -69,7 +78,8 @@ def test_quasi_static_and_servo_tracking(runs, elastic):
     stored elastic energy into kinetic energy in one record), so it is heavy-tailed and differs from
     trajectory to trajectory (the old bound 0.02 failed at 0.021-0.024 for seed 0 on another
     install). Measured on packings 0-4 (1751 particles, NUMBA_NUM_THREADS=1):
-    max ratio HM 0.0058 / 0.013 / 0.026 / 0.0034 / 0.0088, LM 0.021 / 0.0036 / 0.034 / 0.045 / 0.0084
+    max ratio HM 0.0058 / 0.013 / 0.026 / 0.0034 / 0.0088, LM 0.021 / 0.0036 / 0.034 / 0.045 /
+    0.0084
     (all ten: mean 0.017, sd 0.014; LM mean + 3 sd 0.074): asserted < 0.1, which still fails a run
     that is not quasi-static (ratio of order 1). The median is robust: HM 2.0 / 7.1 / 7.8 / 2.1 /
     5.5e-4, LM 1.8 / 0.8 / 2.0 / 2.8 / 1.2e-4 (HM mean + 3 sd 1.3e-3): asserted < 2e-3.
@@ -97,8 +107,10 @@ def test_quasi_static_and_servo_tracking(runs, elastic):
 
 @pytest.mark.parametrize("elastic", ["hertz", "linear"])
 def test_love_weber_matches_wall_stresses(runs, elastic):
-    """Love-Weber stress of the assembly (particle and wall contacts) against the stresses measured on
-    the punches and on the die wall; the difference is the inertial term, small in a quasi-static run.
+    """Love-Weber stress of the assembly (particle and wall contacts) against the stresses measured
+    on
+    the punches and on the die wall; the difference is the inertial term, small in a quasi-static
+    run.
     Measured on packings 0-4: max axial difference HM 0.0068 / 0.0035 / 0.0047 / 0.0044 / 0.0060
     (mean + 3 sd 0.0090), LM 0.0034-0.0051 (0.0065); lateral at most 0.0017; asserted 0.01. Bottom /
     top punch 0.951-0.991 (HM), 0.958-0.995 (LM): inside (0.9, 1.01)."""
@@ -107,8 +119,9 @@ def test_love_weber_matches_wall_stresses(runs, elastic):
     s = ds.stress.values[late]
     axial = 0.5 * (ds.punch_stress_top.values + ds.punch_stress_bottom.values)[late]
     np.testing.assert_allclose(-s[:, 2, 2], axial, rtol=0.01)
-    np.testing.assert_allclose(-0.5 * (s[:, 0, 0] + s[:, 1, 1]), ds.wall_stress.values[late], rtol=0.01)
+    np.testing.assert_allclose(
+        -0.5 * (s[:, 0, 0] + s[:, 1, 1]), ds.wall_stress.values[late], rtol=0.01
+    )
     # wall friction (mu = 0.02) carries part of the load: bottom below top, by less than 10 %
     bot, top = ds.punch_stress_bottom.values[late], ds.punch_stress_top.values[late]
     assert np.all(bot < top * 1.01) and np.all(bot > 0.9 * top)
-

@@ -1,6 +1,7 @@
 """The full hot-pressing protocol in a small die (SPEC 6): stages, flat density where nothing
 sinters, densification in the hold, bonds after cooling. The 1751-particle validation against
 the measured densities is `benchmarks/paper_fig9.py` (slow)."""
+
 import numpy as np
 import pytest
 
@@ -50,14 +51,21 @@ def test_density_flat_without_sintering_and_rising_in_the_hold(run):
     assert int(ds.bonded_contacts[-1]) > 300
     assert ds.attrs["steps"] > 0 and float(ds.time_scaling.max()) > 1e6
     # overlap lenses are counted twice by sum(m) / (rho V): the solid fraction lies below it; after
-    # elastic loading by < 0.1 % (overlaps ~1e-2 r), after sintering by more than 0.5 % (viscous overlaps)
-    sf, rd, un = ds.solid_fraction.values, ds.relative_density.values, ds.union_solid_fraction.values
+    # elastic loading by < 0.1 % (overlaps ~1e-2 r), after sintering by more than 0.5 % (viscous
+    # overlaps)
+    sf, rd, un = (
+        ds.solid_fraction.values,
+        ds.relative_density.values,
+        ds.union_solid_fraction.values,
+    )
     lens = 1 - sf / rd
     assert np.all(lens > 0)
     assert lens[stage == "loading"][-1] < 1e-3
     assert lens[-1] > 5e-3
-    # the exact union of the spheres lies between the pairwise-corrected bound (Bonferroni) and the sum
-    # of the volumes, within the grid's error (dem.measures); the pairwise bound misses only the triple
+    # the exact union of the spheres lies between the pairwise-corrected bound (Bonferroni) and the
+    # sum
+    # of the volumes, within the grid's error (dem.measures); the pairwise bound misses only the
+    # triple
     # overlaps, under 1 % of the volume at these densities (0.3-0.4 % measured at 0.97). The grid's
     # error is of either sign from record to record: while the bound is tight (loading, heating) the
     # sampled union of this die's 40 records lay within -1.1e-4 .. +1.1e-4 of it (measured on the
@@ -76,11 +84,14 @@ def test_the_punch_carries_the_load_after_the_switch():
     the punch may move at a time scaling chosen while nothing moved; the controller cuts the factor
     while the servo is saturated (dem.time_scaling), so the load is back within the heating ramp:
     from 300 K above the switch on (about 15 min at 20 K/min) the punch carries the target within
-    the 2 % of the hold (the servo's band is 2 %). Without the cut it carried 8-10 MPa of 30 there."""
+    the 2 % of the hold (the servo's band is 2 %). Without the cut it carried 8-10 MPa of 30
+    there."""
     m = get_material()
     pk = generate_die_packing(150, 100e-6, material=m, seed=2)
     sched = ProcessSchedule.hot_pressing(pressure=30e6, hold=120.0)
-    ds = hot_pressing(pk, m, ContactModel("hertz"), schedule=sched, n_output=20, inertia_target=3e-3)
+    ds = hot_pressing(
+        pk, m, ContactModel("hertz"), schedule=sched, n_output=20, inertia_target=3e-3
+    )
     T, st = ds.temperature.values, ds.stage.values
     sel = (st == "heating") & (T >= m.T_switch + 300.0)
     assert sel.sum() >= 4
@@ -94,11 +105,26 @@ def test_restart_from_checkpoint_is_bit_for_bit(tmp_path):
     kw = dict(schedule=sched, n_output=3, inertia_target=3e-3)
     full = hot_pressing(pk, m, ContactModel("hertz"), **kw)
     ck = tmp_path / "ck.nc"
-    part = hot_pressing(pk, m, ContactModel("hertz"), checkpoint=str(ck), checkpoint_every=2, stop_after_records=7, **kw)
+    part = hot_pressing(
+        pk,
+        m,
+        ContactModel("hertz"),
+        checkpoint=str(ck),
+        checkpoint_every=2,
+        stop_after_records=7,
+        **kw,
+    )
     assert part.sizes["time"] == 7 and ck.exists()
     resumed = hot_pressing(pk, m, ContactModel("hertz"), checkpoint=str(ck), **kw)
     assert resumed.sizes["time"] == full.sizes["time"] == 15
-    for name in ("relative_density", "temperature", "punch_stress_top", "mean_neck_radius", "time_scaling", "height"):
+    for name in (
+        "relative_density",
+        "temperature",
+        "punch_stress_top",
+        "mean_neck_radius",
+        "time_scaling",
+        "height",
+    ):
         np.testing.assert_array_equal(resumed[name].values, full[name].values)
     np.testing.assert_array_equal(resumed.time.values, full.time.values)
     assert resumed.attrs["steps"] == full.attrs["steps"]
@@ -115,7 +141,15 @@ def test_time_scaling_controller_ignores_punch_noise():
     m = get_material()
     pk = generate_die_packing(150, 100e-6, material=m, seed=2)
     sched = ProcessSchedule.hot_pressing(pressure=30e6, hold=120.0)
-    ds = hot_pressing(pk, m, ContactModel("hertz"), schedule=sched, n_output=6, inertia_target=1e-3, chunk_steps=50)
+    ds = hot_pressing(
+        pk,
+        m,
+        ContactModel("hertz"),
+        schedule=sched,
+        n_output=6,
+        inertia_target=1e-3,
+        chunk_steps=50,
+    )
     hold = ds.stage.values == "sintering"
     ratio = ds.punch_stress_top.values[hold] / ds.pressure.values[hold]
     steady = 1.0 - 0.02 / 3.0  # servo_band 0.02
@@ -139,8 +173,20 @@ def test_halving_the_inertia_target_changes_the_final_density_little(mode):
     m = get_material()
     pk = generate_die_packing(1751, 200e-6, material=m, seed=0)
     sched = ProcessSchedule.hot_pressing(pressure=30e6)
-    rho = [float(hot_pressing(pk, m, ContactModel("hertz"), schedule=sched, inertia_target=I, n_output=10,
-                              mass_scaling_mode=mode).relative_density[-1]) for I in (1e-3, 5e-4)]
+    rho = [
+        float(
+            hot_pressing(
+                pk,
+                m,
+                ContactModel("hertz"),
+                schedule=sched,
+                inertia_target=I,
+                n_output=10,
+                mass_scaling_mode=mode,
+            ).relative_density[-1]
+        )
+        for I in (1e-3, 5e-4)
+    ]
     assert abs(rho[0] - rho[1]) < 2e-3
 
 
@@ -155,14 +201,17 @@ def test_per_particle_mass_scaling_same_answer_in_fewer_steps(run):
     2e-3 at this size (at 1751 particles it does, to 1e-4). Measured here: 1.2e-3."""
     ds, sched, m = run
     pk = generate_die_packing(300, 120e-6, material=m, seed=1)
-    pp = hot_pressing(pk, m, ContactModel("hertz"), schedule=sched, n_output=8, mass_scaling_mode="per_particle")
+    pp = hot_pressing(
+        pk, m, ContactModel("hertz"), schedule=sched, n_output=8, mass_scaling_mode="per_particle"
+    )
     assert pp.attrs["mass_scaling_mode"] == "per_particle"
     assert pp.attrs["mass_scaling_radius"] == pytest.approx(float(pk.radii.mean()), rel=1e-12)
     r = pk.radii
     assert pp.attrs["mass_scaling_max"] == pytest.approx((r.mean() / r.min()) ** 2, rel=1e-12)
     w = r**3
-    assert pp.attrs["mass_density_factor"] == pytest.approx(np.sum(w * np.maximum(1, (r.mean() / r) ** 2)) / w.sum(),
-                                                            rel=1e-12)
+    assert pp.attrs["mass_density_factor"] == pytest.approx(
+        np.sum(w * np.maximum(1, (r.mean() / r) ** 2)) / w.sum(), rel=1e-12
+    )
     assert pp.attrs["steps"] < 0.6 * ds.attrs["steps"]
     hold = lambda d: float(d.relative_density.values[d.stage.values == "sintering"][-1])  # noqa: E731
     assert abs(hold(pp) - hold(ds)) < HOLD_TOL
@@ -185,8 +234,15 @@ def test_die_just_below_the_melting_point_stays_quasi_static():
     pk = generate_die_packing(150, 100e-6, material=m, seed=0)
     T = m.melting_point - 11.15
     sched = ProcessSchedule.hot_pressing(pressure=30e6, T_sinter=T)
-    ds = hot_pressing(pk, m, ContactModel("hertz"), schedule=sched, n_output=20, inertia_target=1e-3,
-                      mass_scaling_mode="per_particle")
+    ds = hot_pressing(
+        pk,
+        m,
+        ContactModel("hertz"),
+        schedule=sched,
+        n_output=20,
+        inertia_target=1e-3,
+        mass_scaling_mode="per_particle",
+    )
     st = ds.stage.values
     assert float(ds.temperature.max()) == pytest.approx(T, abs=1e-6)
     for v in ("relative_density", "kinetic_energy", "elastic_energy", "punch_stress_top"):

@@ -15,22 +15,44 @@ def _pair(r1, r2, gap, v, model, **kw):
     """Two spheres on the x axis, ``gap`` apart, approaching each other at ``v`` each."""
     m = get_material()
     L = 10 * (r1 + r2)
-    pos = np.array([[0.5 * L - r1 - 0.5 * gap, 0.5 * L, 0.5 * L], [0.5 * L + r2 + 0.5 * gap, 0.5 * L, 0.5 * L]])
+    pos = np.array(
+        [[0.5 * L - r1 - 0.5 * gap, 0.5 * L, 0.5 * L], [0.5 * L + r2 + 0.5 * gap, 0.5 * L, 0.5 * L]]
+    )
     vel = np.array([[v, 0.0, 0.0], [-v, 0.0, 0.0]])
-    return Simulation(pos, np.array([r1, r2]), m, ContactModel(model, friction=0.0, damping_ratio=0.0),
-                      H=np.eye(3) * L, periodic=[False] * 3, velocities=vel, **kw)
+    return Simulation(
+        pos,
+        np.array([r1, r2]),
+        m,
+        ContactModel(model, friction=0.0, damping_ratio=0.0),
+        H=np.eye(3) * L,
+        periodic=[False] * 3,
+        velocities=vel,
+        **kw,
+    )
 
 
 def test_factors_and_the_critical_step_gain_is_r_ref_over_r_min():
     r = np.array([2e-6, 4e-6, 7.5e-6, 10e-6])
-    np.testing.assert_allclose(per_particle_mass_factors(r, 7.5e-6), [(7.5 / 2) ** 2, (7.5 / 4) ** 2, 1.0, 1.0],
-                               rtol=1e-15)
-    # LM: k_n / m_eff of the self pair is 4 beta E r / m, so the bound is exact and the step grows by
+    np.testing.assert_allclose(
+        per_particle_mass_factors(r, 7.5e-6), [(7.5 / 2) ** 2, (7.5 / 4) ** 2, 1.0, 1.0], rtol=1e-15
+    )
+    # LM: k_n / m_eff of the self pair is 4 beta E r / m, so the bound is exact and the step grows
+    # by
     # exactly r_ref / r_min; the mass of the particles above r_ref is unchanged
     a = _pair(2e-6, 10e-6, 1e-6, 0.0, "linear")
-    b = _pair(2e-6, 10e-6, 1e-6, 0.0, "linear", mass_scaling_mode="per_particle", mass_scaling_radius=7.5e-6)
+    b = _pair(
+        2e-6,
+        10e-6,
+        1e-6,
+        0.0,
+        "linear",
+        mass_scaling_mode="per_particle",
+        mass_scaling_radius=7.5e-6,
+    )
     assert b.dt_critical / a.dt_critical == pytest.approx(7.5 / 2, rel=1e-12)
-    assert b.mass[1] == a.mass[1] and b.mass[0] == pytest.approx(a.mass[0] * (7.5 / 2) ** 2, rel=1e-14)
+    assert b.mass[1] == a.mass[1] and b.mass[0] == pytest.approx(
+        a.mass[0] * (7.5 / 2) ** 2, rel=1e-14
+    )
     assert b.mass_density_factor == pytest.approx(b.mass.sum() / a.mass.sum(), rel=1e-14)
     # default r_ref: the mean radius; uniform mode keeps the factor s_m exactly
     c = _pair(2e-6, 10e-6, 1e-6, 0.0, "hertz", mass_scaling_mode="per_particle", mass_scaling=2.0)
@@ -46,9 +68,18 @@ def test_per_particle_bound_covers_every_pair():
     rng = np.random.default_rng(3)
     r = rng.uniform(2.5e-6, 15e-6, 40)
     pos = np.column_stack([np.arange(40) * 40e-6 + 20e-6, np.full(40, 20e-6), np.full(40, 20e-6)])
-    sim = Simulation(pos, r, m, ContactModel("hertz"), H=np.diag([1700e-6, 40e-6, 40e-6]), periodic=[False] * 3,
-                     walls=Walls.build([{"name": "w", "kind": "plane", "point": [0, 0, 0], "normal": [0, 0, 1]}]),
-                     mass_scaling_mode="per_particle")
+    sim = Simulation(
+        pos,
+        r,
+        m,
+        ContactModel("hertz"),
+        H=np.diag([1700e-6, 40e-6, 40e-6]),
+        periodic=[False] * 3,
+        walls=Walls.build(
+            [{"name": "w", "kind": "plane", "point": [0, 0, 0], "normal": [0, 0, 1]}]
+        ),
+        mass_scaling_mode="per_particle",
+    )
     dref = sim.hertz_reference_overlap
     mass = sim.mass
     i, j = np.triu_indices(40, 0)
@@ -63,7 +94,8 @@ def test_per_particle_bound_covers_every_pair():
 
 
 def _collide(r1, r2, model, **kw):
-    """KE after / before - 1 of an undamped head-on collision at 0.05 m/s (each sphere), and the step."""
+    """KE after / before - 1 of an undamped head-on collision at 0.05 m/s (each sphere), and the
+    step."""
     s = _pair(r1, r2, 0.05e-6, 0.05, model, **kw)
     ke0 = 0.5 * float(np.sum(s.mass[:, None] * s.vel**2))
     p0 = (s.mass[:, None] * s.vel).sum(axis=0)
@@ -85,7 +117,8 @@ def test_collisions_at_the_scaled_step_are_resolved_as_well_as_the_uniform_stiff
     sphere hitting a 10 um one is resolved no worse than the stiffest contact of the uniform scheme
     at the same safety (two 2 um spheres): leap-frog's energy error after an undamped collision
     grows with (omega dt)^2, and the per-particle bound keeps omega dt of every pair at or below
-    that of the uniform stiffest pair. Measured (safety 0.2): LM 4.6e-3 vs 1.5e-2, HM 7.2e-5 vs 2.3e-4."""
+    that of the uniform stiffest pair. Measured (safety 0.2): LM 4.6e-3 vs 1.5e-2, HM 7.2e-5 vs
+    2.3e-4."""
     err_pp, dt_pp = _collide(2e-6, 10e-6, model, **PP)
     err_u, dt_u = _collide(2e-6, 2e-6, model)
     assert dt_pp / dt_u == pytest.approx(3.75, rel=0.02)
@@ -96,7 +129,8 @@ def test_small_scaled_spheres_collide_exactly_like_unscaled_reference_spheres():
     """LM is scale-free in the radius at a given m / k_n: two 2 um spheres with the per-particle
     masses (m' = m (7.5/2)^2) collide with the same step and the same energy error as two unscaled
     7.5 um spheres. Measured: relative difference 5e-7 (the 0.05 um starting gap is a different
-    fraction of the radius, so the phase of the first contact step differs slightly); tolerance 1e-4."""
+    fraction of the radius, so the phase of the first contact step differs slightly); tolerance
+    1e-4."""
     err_pp, dt_pp = _collide(2e-6, 2e-6, "linear", **PP)
     err_ref, dt_ref = _collide(7.5e-6, 7.5e-6, "linear")
     assert dt_pp == pytest.approx(dt_ref, rel=1e-12)
@@ -109,11 +143,20 @@ def test_option_errors():
     with pytest.raises(ValueError, match="mass_scaling_radius"):
         _pair(2e-6, 10e-6, 1e-6, 0.0, "hertz", mass_scaling_radius=5e-6)
     with pytest.raises(ValueError, match="mass_scaling_radius must be > 0"):
-        _pair(2e-6, 10e-6, 1e-6, 0.0, "hertz", mass_scaling_mode="per_particle", mass_scaling_radius=0.0)
+        _pair(
+            2e-6,
+            10e-6,
+            1e-6,
+            0.0,
+            "hertz",
+            mass_scaling_mode="per_particle",
+            mass_scaling_radius=0.0,
+        )
 
 
 def test_scene_file_key():
     from multisinter.workflows.scenefile import SceneError, load_scene
+
     base = {"scene": {"kind": "hot_pressing", "n_particles": 200, "die_diameter": 110e-6}}
     s = load_scene({**base, "numerics": {"mass_scaling_mode": "per_particle"}})
     assert s.kwargs["mass_scaling_mode"] == "per_particle"

@@ -1,5 +1,6 @@
 """Periodic cell: neighbour list, history transfer, Love-Weber stress against the energy derivative,
 affine deformation, determinism across thread counts."""
+
 import math
 
 import numba
@@ -15,8 +16,15 @@ from multisinter.dem.simulation import ContactModel, Simulation
 @pytest.fixture(scope="module")
 def packing():
     # a jammed frictionless packing slightly above random close packing: it carries pressure
-    return periodic_packing(250, seed=3, distribution="uniform", r_min=8e-6, r_max=12e-6, solid_fraction=0.64,
-                            relax_steps=3000)
+    return periodic_packing(
+        250,
+        seed=3,
+        distribution="uniform",
+        r_min=8e-6,
+        r_max=12e-6,
+        solid_fraction=0.64,
+        relax_steps=3000,
+    )
 
 
 def _brute_pairs(pos, radius, H, skin):
@@ -24,12 +32,12 @@ def _brute_pairs(pos, radius, H, skin):
     out = set()
     n = len(radius)
     for i in range(n):
-        d = pos[i + 1:] - pos[i]
+        d = pos[i + 1 :] - pos[i]
         s = d @ Hinv.T
         s -= np.floor(s + 0.5)
         l = s @ H.T
         dist = np.linalg.norm(l, axis=1)
-        for k in np.nonzero(dist < radius[i] + radius[i + 1:] + skin)[0]:
+        for k in np.nonzero(dist < radius[i] + radius[i + 1 :] + skin)[0]:
             out.add((i, i + 1 + k))
     return out
 
@@ -63,22 +71,23 @@ def _hertz_energy(pos, radius, H, E_star):
     U = 0.0
     Hinv = np.linalg.inv(H)
     for i in range(len(radius)):
-        d = pos[i + 1:] - pos[i]
+        d = pos[i + 1 :] - pos[i]
         s = d @ Hinv.T
         s -= np.floor(s + 0.5)
         l = s @ H.T
         dist = np.linalg.norm(l, axis=1)
-        rs = radius[i] + radius[i + 1:]
+        rs = radius[i] + radius[i + 1 :]
         ov = rs - dist
         k = ov > 0
-        r_eff = radius[i] * radius[i + 1:][k] / rs[k]
+        r_eff = radius[i] * radius[i + 1 :][k] / rs[k]
         U += np.sum(8 / 15 * E_star * np.sqrt(r_eff) * ov[k] ** 2.5)
     return U
 
 
 def test_love_weber_equals_energy_derivative(packing):
     """For elastic central forces the Love-Weber stress is the derivative of the stored energy with
-    respect to an affine strain of cell and particles: sigma_ab = (1/V) dU/d eps_ab (independent check)."""
+    respect to an affine strain of cell and particles: sigma_ab = (1/V) dU/d eps_ab (independent
+    check)."""
     pos, radius, H = packing
     m = get_material(friction=0.0, damping_ratio=0.0)
     sim = Simulation(pos, radius, m, ContactModel("hertz"), H=H, periodic=[True] * 3)
@@ -106,8 +115,16 @@ def test_love_weber_equals_energy_derivative(packing):
 def test_affine_compression_and_stress_response(packing):
     pos, radius, H = packing
     L = np.diag([0.0, 0.0, -2e3])
-    ds = periodic(get_material(), ContactModel("hertz"), positions=pos, radii=radius, H=H, strain_rate=L,
-                  strain=0.004, n_output=8)
+    ds = periodic(
+        get_material(),
+        ContactModel("hertz"),
+        positions=pos,
+        radii=radius,
+        H=H,
+        strain_rate=L,
+        strain=0.004,
+        n_output=8,
+    )
     Hzz = ds.cell.values[:, 2, 2]
     t = ds.time.values
     # forward-Euler affine update: H_zz(t) = H_zz(0) (1 + L dt)^n -> exp(L t) to O(L^2 t dt)
@@ -118,7 +135,9 @@ def test_affine_compression_and_stress_response(packing):
     assert s[-1, 2, 2] < 1.5 * s[0, 2, 2]
     assert s[-1, 2, 2] < s[-1, 0, 0]
     # mass over cell volume: the density follows the cell height exactly
-    assert ds.relative_density.values[-1] == pytest.approx(ds.relative_density.values[0] * Hzz[0] / Hzz[-1], rel=1e-12)
+    assert ds.relative_density.values[-1] == pytest.approx(
+        ds.relative_density.values[0] * Hzz[0] / Hzz[-1], rel=1e-12
+    )
     assert Hzz[0] / Hzz[-1] == pytest.approx(math.exp(0.004), rel=1e-4)
     assert ds.stress.attrs["units"] == "Pa"
 
@@ -126,12 +145,17 @@ def test_affine_compression_and_stress_response(packing):
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs two numba threads")
 def test_same_result_on_one_and_two_threads(packing, monkeypatch):
     from multisinter.dem import simulation
-    monkeypatch.setattr(simulation.THREADS, "mode", "fixed")  # two threads even on a loaded host (dem.threads)
+
+    monkeypatch.setattr(
+        simulation.THREADS, "mode", "fixed"
+    )  # two threads even on a loaded host (dem.threads)
     pos, radius, H = packing
     out = []
     for th in (1, 2, 1):
         numba.set_num_threads(th)
-        sim = Simulation(pos, radius, get_material(), ContactModel("hertz"), H=H, periodic=[True] * 3)
+        sim = Simulation(
+            pos, radius, get_material(), ContactModel("hertz"), H=H, periodic=[True] * 3
+        )
         sim.set_velocity_gradient(np.diag([1e3, -1e3, 0.0]))
         sim.run(800)
         out.append((sim.pos.copy(), sim.vel.copy(), sim.hist.copy()))
@@ -143,27 +167,45 @@ def test_same_result_on_one_and_two_threads(packing, monkeypatch):
 
 
 def test_thin_periodic_cell_is_rejected():
-    # interaction range 2 r + skin = 6.16 um, cell 12 um < 2 x 6.16 um: minimum image would be ambiguous
+    # interaction range 2 r + skin = 6.16 um, cell 12 um < 2 x 6.16 um: minimum image would be
+    # ambiguous
     pos = np.array([[3e-6, 3e-6, 3e-6], [9e-6, 3e-6, 3e-6]])
     with pytest.raises(ValueError, match="periodic cell width"):
-        Simulation(pos, [2.8e-6, 2.8e-6], get_material(), ContactModel(), H=np.eye(3) * 12e-6, periodic=[True] * 3)
-
+        Simulation(
+            pos,
+            [2.8e-6, 2.8e-6],
+            get_material(),
+            ContactModel(),
+            H=np.eye(3) * 12e-6,
+            periodic=[True] * 3,
+        )
 
 
 def test_history_survives_rebuilds_skin_invariance(packing):
     """Friction history is carried across neighbour-list rebuilds by pair key: a run that rebuilds
     often (tiny skin) and one that never rebuilds give the same trajectory up to the round-off of
-    re-wrapping positions into the cell (a lost tangential force would change positions by O(1e-9 m))."""
+    re-wrapping positions into the cell (a lost tangential force would change positions by O(1e-9
+    m))."""
     pos, radius, H = packing
     res = []
     for skin in (0.005 * radius.min(), 0.4 * radius.min()):
-        sim = Simulation(pos, radius, get_material(friction=0.3), ContactModel("hertz"), H=H, periodic=[True] * 3,
-                         skin=skin, dt=2e-9)
+        sim = Simulation(
+            pos,
+            radius,
+            get_material(friction=0.3),
+            ContactModel("hertz"),
+            H=H,
+            periodic=[True] * 3,
+            skin=skin,
+            dt=2e-9,
+        )
         sim.set_velocity_gradient(np.array([[0, 1e4, 0], [0, 0, 0], [0, 0, 0]]))  # simple shear
         sim.run(600)
         res.append((sim.rebuilds, sim.pos.copy(), sim.omega.copy(), sim.H.copy()))
     assert res[0][0] >= 10 * res[1][0]
-    np.testing.assert_array_equal(res[0][3], res[1][3])  # the cell moves by the imposed gradient alone
+    np.testing.assert_array_equal(
+        res[0][3], res[1][3]
+    )  # the cell moves by the imposed gradient alone
     L, Hs = H[0, 0], res[0][3]
     # same particle, possibly wrapped differently: by whole columns of the sheared cell (wrapped
     # across y, a particle shifts by H[:, 1], which carries the shear H[0, 1] = 1.2e-2 L here)
@@ -175,6 +217,16 @@ def test_history_survives_rebuilds_skin_invariance(packing):
 
 def test_mass_scaling_stretches_the_critical_step(packing):
     pos, radius, H = packing
-    dts = [Simulation(pos, radius, get_material(), ContactModel("linear"), H=H, periodic=[True] * 3,
-                      mass_scaling=s).dt for s in (1.0, 4.0)]
+    dts = [
+        Simulation(
+            pos,
+            radius,
+            get_material(),
+            ContactModel("linear"),
+            H=H,
+            periodic=[True] * 3,
+            mass_scaling=s,
+        ).dt
+        for s in (1.0, 4.0)
+    ]
     assert dts[1] / dts[0] == pytest.approx(2.0, rel=1e-12)

@@ -1,5 +1,6 @@
 """The Maxwell sintering contact against an independently integrated quasi-static ODE (SPEC 3.3),
 and the hard cases of the state machine."""
+
 import math
 
 import numba
@@ -37,8 +38,15 @@ def _ode(ds, material, T, load, i0):
         return [NM / eta / (1 - dFs_dd / k)]
 
     t = ds.time.values
-    sol = solve_ivp(rhs, [t[i0], t[-1]], [float(ds.penetration[i0])], t_eval=t[i0:], rtol=1e-10, atol=1e-18,
-                    method="LSODA")
+    sol = solve_ivp(
+        rhs,
+        [t[i0], t[-1]],
+        [float(ds.penetration[i0])],
+        t_eval=t[i0:],
+        rtol=1e-10,
+        atol=1e-18,
+        method="LSODA",
+    )
     d = sol.y[0]
     a = np.sqrt(np.minimum(2 * Rt * d, (Rt * math.sin(psi2)) ** 2))
     return t[i0:], d, a
@@ -51,7 +59,9 @@ def test_two_spheres_follow_the_quasi_static_ode(T, load):
     m = get_material()
     # the ODE above is that of the Coble neck with R* = R (law "coble_min"); every law against its
     # own ODE: tests/test_sintering_laws.py
-    ds = two_particle_sintering(m, temperature=T, load=load, duration=1800.0, n_output=60, sintering_law="coble_min")
+    ds = two_particle_sintering(
+        m, temperature=T, load=load, duration=1800.0, n_output=60, sintering_law="coble_min"
+    )
     numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
     i0 = int(np.searchsorted(ds.time.values, 1.0))  # past the initial elastic/inertial transient
     t, d_ode, a_ode = _ode(ds, m, T, load, i0)
@@ -71,8 +81,8 @@ def test_two_spheres_follow_the_quasi_static_ode(T, load):
 # ------------------------------------------------------------------------------------------------
 # hard cases
 # ------------------------------------------------------------------------------------------------
-from multisinter.dem.sintering import maxwell_update  # noqa: E402
 from multisinter.dem.simulation import ContactModel, Simulation  # noqa: E402
+from multisinter.dem.sintering import maxwell_update  # noqa: E402
 
 
 def test_maxwell_update_exact_and_stable_for_huge_steps():
@@ -100,8 +110,17 @@ def _pair(material, T, gap_over_R, load=0.0, mass_scaling=1.0, **kw):
     c = 4 * Rt
     d0 = 2 * Rt + gap_over_R * R
     pos = np.array([[c, c, c - d0 / 2], [c, c, c + d0 / 2]])
-    sim = Simulation(pos, [R, R], material, ContactModel("hertz"), H=np.eye(3) * 8 * Rt, periodic=[False] * 3,
-                     mass_scaling=mass_scaling, overlap_limit=None, **kw)
+    sim = Simulation(
+        pos,
+        [R, R],
+        material,
+        ContactModel("hertz"),
+        H=np.eye(3) * 8 * Rt,
+        periodic=[False] * 3,
+        mass_scaling=mass_scaling,
+        overlap_limit=None,
+        **kw,
+    )
     sim.enable_sintering(time_scaling=1.0)
     sim.set_temperature(T)
     sim.ext_force[0, 2] = load
@@ -110,8 +129,12 @@ def _pair(material, T, gap_over_R, load=0.0, mass_scaling=1.0, **kw):
 
 
 def _finite(sim):
-    return (np.all(np.isfinite(sim.pos)) and np.all(np.isfinite(sim.vel)) and np.all(np.isfinite(sim.Fc))
-            and np.all(np.isfinite(sim.hist)))
+    return (
+        np.all(np.isfinite(sim.pos))
+        and np.all(np.isfinite(sim.vel))
+        and np.all(np.isfinite(sim.Fc))
+        and np.all(np.isfinite(sim.hist))
+    )
 
 
 def test_step_far_above_relaxation_time_reaches_viscous_limit():
@@ -185,7 +208,8 @@ def test_contact_formed_during_sintering_starts_without_force():
 
 
 def test_cooling_through_the_switch_keeps_the_bond_in_tension():
-    """After sintering, the bonded contact returns to the elastic law on delta - delta_v; pulled apart
+    """After sintering, the bonded contact returns to the elastic law on delta - delta_v; pulled
+    apart
     it carries tension with the flat-punch stiffness of its neck: delta_e = -F / (2 E* a)."""
     m = get_material()
     sim = _pair(m, 1673.15, -1e-3, mass_scaling=1.0)

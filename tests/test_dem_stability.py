@@ -7,6 +7,7 @@ critical step alone let a die at high diffusivity blow up in the hold (issue 3).
 the closed form on one contact, dense eigenvalues of an assembly built independently in numpy,
 and the stability limit of the linear leap-frog from the eigenvalues of its amplification matrix.
 """
+
 import math
 
 import numpy as np
@@ -28,7 +29,9 @@ def test_one_contact_closed_form():
     c = 40e-6
     pos = np.array([[c, c, c - r1 + 0.01e-6], [c, c, c + r2 - 0.01e-6]])
     m = get_material()
-    sim = Simulation(pos, [r1, r2], m, ContactModel("linear"), H=np.eye(3) * 80e-6, periodic=[False] * 3)
+    sim = Simulation(
+        pos, [r1, r2], m, ContactModel("linear"), H=np.eye(3) * 80e-6, periodic=[False] * 3
+    )
     sim.run(1)
     m1, m2 = (m.density * 4 / 3 * math.pi * r**3 for r in (r1, r2))
     m_eff = m1 * m2 / (m1 + m2)
@@ -39,13 +42,15 @@ def test_one_contact_closed_form():
     assert lam_c == pytest.approx(cn / m_eff, rel=1e-9)
     w = math.sqrt(k / m_eff)
     assert sim.spectral_step() == pytest.approx(2 * (math.sqrt(1 + XI**2) - XI) / w, rel=1e-9)
-    # on one contact the default safety (0.2 of 2/w) stays below the limit (0.445 of 2/w for xi = 0.9):
+    # on one contact the default safety (0.2 of 2/w) stays below the limit (0.445 of 2/w for xi =
+    # 0.9):
     # the spectral bound does not bite and the step is that of critical_step
     assert sim.dt == pytest.approx(sim.safety * sim.critical_step(), rel=1e-12)
 
 
 def test_wall_contact_closed_form():
-    """A sphere pressed into the bottom plane of a die (HM): ``w^2 = k_w / m``, ``g = c_w / m`` with the
+    """A sphere pressed into the bottom plane of a die (HM): ``w^2 = k_w / m``, ``g = c_w / m`` with
+    the
     Hertz wall stiffness ``k_w = 2 E*_w sqrt(r delta)``."""
     from multisinter.dem.scenes import _die_walls
 
@@ -53,8 +58,15 @@ def test_wall_contact_closed_form():
     R = 30e-6
     pos = np.array([[R, R, r - delta]])
     m = get_material()
-    sim = Simulation(pos, [r], m, ContactModel("hertz"), H=np.diag([2 * R, 2 * R, 4 * r]), periodic=[False] * 3,
-                     walls=_die_walls(R, 4 * r))
+    sim = Simulation(
+        pos,
+        [r],
+        m,
+        ContactModel("hertz"),
+        H=np.diag([2 * R, 2 * R, 4 * r]),
+        periodic=[False] * 3,
+        walls=_die_walls(R, 4 * r),
+    )
     sim.run(1)
     mass = m.density * 4 / 3 * math.pi * r**3
     d = r - float(sim.pos[0, 2])  # the overlap after the step
@@ -76,9 +88,16 @@ def jammed():
     """A jammed periodic packing (LM, per-particle mass scaling: unequal masses and stiffnesses),
     its contacts loaded, and its normal stiffness and damping matrices assembled here in numpy."""
     pos, r, H = periodic_packing(120, seed=1, solid_fraction=0.64, relax_steps=500)
-    sim = Simulation(pos, r, get_material(), ContactModel("linear"), H=H, periodic=[True] * 3,
-                     mass_scaling_mode="per_particle",
-                     overlap_limit=OVERLAP_LIMIT)
+    sim = Simulation(
+        pos,
+        r,
+        get_material(),
+        ContactModel("linear"),
+        H=H,
+        periodic=[True] * 3,
+        mass_scaling_mode="per_particle",
+        overlap_limit=OVERLAP_LIMIT,
+    )
     sim.run(20)
     n = len(r)
     Km = np.zeros((3 * n, 3 * n))
@@ -92,7 +111,7 @@ def jammed():
         nn = np.outer(l, l) / (l @ l)
         for A, w in ((Km, k), (Cm, c)):
             for a, b, sign in ((i, i, 1), (j, j, 1), (i, j, -1), (j, i, -1)):
-                A[3 * a:3 * a + 3, 3 * b:3 * b + 3] += sign * w * nn
+                A[3 * a : 3 * a + 3, 3 * b : 3 * b + 3] += sign * w * nn
     assert act.sum() > 2 * n  # jammed: z > 4
     return sim, Km, Cm
 
@@ -131,7 +150,8 @@ def _amplification_radius(M, Km, Cm, dt):
 
 
 def test_spectral_step_is_the_stability_limit_of_the_leapfrog(jammed):
-    """``dt^2 lam_K + 2 dt lam_C = 4`` is exact for commuting ``K`` and ``C``. For the jammed packing
+    """``dt^2 lam_K + 2 dt lam_C = 4`` is exact for commuting ``K`` and ``C``. For the jammed
+    packing
     (non-commuting: contact damping goes like sqrt(k m_eff)) the amplification matrix of the linear
     leap-frog has spectral radius 1 (rigid and neutral modes) up to 0.98 of it and grows above 1.02
     (its top eigenvalue crosses the unit circle within 2 %)."""

@@ -1,7 +1,9 @@
-"""FE^2 of a whole hot-pressing protocol (issue 17): ``run_fe2(..., outside=table)`` runs the loading,
+"""FE^2 of a whole hot-pressing protocol (issue 17): ``run_fe2(..., outside=table)`` runs the
+loading,
 the heating up to the switch, the cooling below it and the unloading on the table and the sintering
 window on live RVEs. A fast protocol (3000 K/min, a 3 s hold) on a 2x1 P2 mesh with wall friction,
 250-particle implicit RVEs: about 80 s."""
+
 import numpy as np
 import pytest
 
@@ -12,7 +14,13 @@ from multisinter.fem.die import DieModel
 from multisinter.fem.fe2 import FE2Error
 from multisinter.homogenization.olevsky import OlevskyMaterial
 from multisinter.homogenization.table import TableExtrapolationWarning
-from multisinter.workflows.fe2 import RVESpec, identify_outside_table, loaded_state, run_fe2, sintering_window
+from multisinter.workflows.fe2 import (
+    RVESpec,
+    identify_outside_table,
+    loaded_state,
+    run_fe2,
+    sintering_window,
+)
 
 P, RATE, HOLD = 30e6, 3000.0 / 60.0, 3.0
 SCHED = ProcessSchedule.hot_pressing(P, hold=HOLD, heating_rate=RATE, cooling_rate=RATE)
@@ -34,6 +42,7 @@ def table(spec):
 
 def _tab(table):
     from multisinter.homogenization.table import TableMaterial
+
     return TableMaterial(table, extrapolation="olevsky")  # as the workflow's (fe2.table)
 
 
@@ -51,11 +60,14 @@ def test_die_run_in_parts_is_the_whole_run():
     b = sched.boundaries
     m = DieModel(OlevskyMaterial(), sched, cfg)
     first = m.run(t_stop=b[1])
-    second = DieModel(OlevskyMaterial(), sched, cfg).run(t_start=b[1], X0=first["position"].values[-1].T)
+    second = DieModel(OlevskyMaterial(), sched, cfg).run(
+        t_start=b[1], X0=first["position"].values[-1].T
+    )
     joined = np.concatenate([first["position"].values, second["position"].values[1:]])
     np.testing.assert_array_equal(joined, whole["position"].values)
-    np.testing.assert_array_equal(np.concatenate([first["time"].values, second["time"].values[1:]]),
-                                  whole["time"].values)
+    np.testing.assert_array_equal(
+        np.concatenate([first["time"].values, second["time"].values[1:]]), whole["time"].values
+    )
     # a cut inside a stage: the steps up to the cut are the whole run's, the last one clipped
     cut = 0.5 * (b[2] + b[3])
     part = DieModel(OlevskyMaterial(), sched, cfg).run(t_stop=cut)
@@ -77,8 +89,13 @@ def test_sintering_window_is_where_the_temperature_is_at_or_above_the_switch():
     assert t_off == pytest.approx(b[3] + (SCHED.stages[3].T_start - T_SWITCH) / RATE, rel=1e-12)
     assert SCHED.temperature(t_on) >= T_SWITCH and SCHED.temperature(t_off) >= T_SWITCH
     assert SCHED.temperature(np.nextafter(t_on, -np.inf)) < T_SWITCH + 1e-9
-    two = ProcessSchedule((Stage("a", 10, 1200, 1200, P, P), Stage("b", 10, 1200, 800, P, P),
-                           Stage("c", 10, 800, 1200, P, P)))
+    two = ProcessSchedule(
+        (
+            Stage("a", 10, 1200, 1200, P, P),
+            Stage("b", 10, 1200, 800, P, P),
+            Stage("c", 10, 800, 1200, P, P),
+        )
+    )
     with pytest.raises(FE2Error, match="more than one window"):
         sintering_window(two, T_SWITCH)
     with pytest.raises(FE2Error, match="never reaches"):
@@ -99,8 +116,11 @@ def test_whole_protocol_runs_table_outside_and_rves_inside_the_window(spec, tabl
     # the part before the window is the table's own die run, bit for bit, up to its last record
     # (the cut at t_on)
     with pytest.warns(TableExtrapolationWarning):  # one by one here; run_fe2 counts them instead
-        ref = run_die(_tab(table), SCHED, DieConfig(nr=2, nz=1, wall_friction=0.3,
-                                                    fill_density=_tab(table).fill_density))
+        ref = run_die(
+            _tab(table),
+            SCHED,
+            DieConfig(nr=2, nz=1, wall_friction=0.3, fill_density=_tab(table).fill_density),
+        )
     # the loose fill lies below the table's first row (where all its sintering runs have started,
     # past the jammed packing's density): the loading's points are clamped and counted
     assert full.attrs["fe2_outside_extrapolated_points"] > 0
@@ -108,7 +128,8 @@ def test_whole_protocol_runs_table_outside_and_rves_inside_the_window(spec, tabl
     np.testing.assert_array_equal(full["position"].values[:n_pre], ref["position"].values[:n_pre])
     # the loading densified the fill; every cluster's RVE starts the window at its cluster's density
     # (compacted to it at room temperature, exactly) plus the densification of the closed-die
-    # presinter (0.3 s at 30 MPa at the switch: the elastic contacts' indentation, measured 5.5e-4 at
+    # presinter (0.3 s at 30 MPa at the switch: the elastic contacts' indentation, measured 5.5e-4
+    # at
     # 250 particles); below 2e-3, a tenth of what the loading added
     i_load = int(np.where(full["stage"].values == "loading")[0][-1])
     added = full["mean_relative_density"].values[i_load] - full["mean_relative_density"].values[0]
@@ -121,7 +142,8 @@ def test_whole_protocol_runs_table_outside_and_rves_inside_the_window(spec, tabl
     rho_fe2, rho_tab = full["mean_relative_density"].values, ref["mean_relative_density"].values
     assert abs(rho_fe2[-1] - rho_tab[-1]) < 0.004
     assert rho_fe2[coupled][-1] - rho_fe2[coupled][0] > 0.01
-    # after the window nothing flows any more (below the switch): the unloading ends where the window did
+    # after the window nothing flows any more (below the switch): the unloading ends where the
+    # window did
     assert abs(rho_fe2[-1] - rho_fe2[coupled][-1]) < 1e-4
     assert full["pressure"].values[-1] == 0.0
 
@@ -147,16 +169,34 @@ def test_resume_inside_the_window_gives_identical_numbers(spec, table, full, tmp
     ck = tmp_path / "ck"
     part = run_fe2(spec, SCHED, CFG, outside=_tab(table), checkpoint_dir=str(ck), max_steps=2, **KW)
     assert part.attrs["fe2_steps"] == 2 and part["time"].values[-1] < full.attrs["fe2_window_end_s"]
-    res = run_fe2(spec, SCHED, CFG, outside=_tab(table), checkpoint_dir=str(ck), resume=True, max_steps=4, **KW)
+    res = run_fe2(
+        spec,
+        SCHED,
+        CFG,
+        outside=_tab(table),
+        checkpoint_dir=str(ck),
+        resume=True,
+        max_steps=4,
+        **KW,
+    )
     assert res.attrs["fe2_steps"] == 4
     n = int(np.argmax(res["rve_coupled"].values)) + 4
-    for v in ("time", "position", "relative_density", "cluster_bulk_viscosity", "cluster_rve_density"):
+    for v in (
+        "time",
+        "position",
+        "relative_density",
+        "cluster_bulk_viscosity",
+        "cluster_rve_density",
+    ):
         np.testing.assert_array_equal(res[v].values[:n], full[v].values[:n], err_msg=v)
 
 
 def test_protocol_input_errors_are_named(spec, table):
-    no_curve = _tab(table.drop_vars([v for v in table.data_vars if v.startswith("compaction")])
-                    .drop_dims("compaction_density"))
+    no_curve = _tab(
+        table.drop_vars([v for v in table.data_vars if v.startswith("compaction")]).drop_dims(
+            "compaction_density"
+        )
+    )
     with pytest.raises(FE2Error, match="no compaction curve"):
         run_fe2(spec, SCHED, CFG, outside=no_curve, **KW)
     with pytest.raises(FE2Error, match="dT_max"):

@@ -1,5 +1,7 @@
-"""multisinter.fem.assembly: the fixed-structure assembly on the moved mesh agrees with skfem.Basis / skfem.asm
+"""multisinter.fem.assembly: the fixed-structure assembly on the moved mesh agrees with skfem.Basis
+/ skfem.asm
 to round-off, for every element the die model takes."""
+
 from dataclasses import replace
 
 import numpy as np

@@ -1,4 +1,5 @@
 """The scikit-fem die model (SPEC 9) driven by the Olevsky material point."""
+
 import dataclasses
 
 import meshio
@@ -9,20 +10,37 @@ from scipy.integrate import solve_ivp
 from skfem import Basis
 
 from multisinter.dem.schedule import Stage
-from multisinter.fem import DieConfig, DieModel, MaterialError, MeshError, StepError, die_mesh, plot_density, run_die
+from multisinter.fem import (
+    DieConfig,
+    DieModel,
+    MaterialError,
+    MeshError,
+    StepError,
+    die_mesh,
+    plot_density,
+    run_die,
+)
 from multisinter.fem.output import write_vtu_series, write_xdmf
-from multisinter.homogenization.material_point import CompactionTangent, LinearViscous, ProcessSchedule
+from multisinter.homogenization.material_point import (
+    CompactionTangent,
+    LinearViscous,
+    ProcessSchedule,
+)
 from multisinter.homogenization.olevsky import OlevskyMaterial
 
 MAT = OlevskyMaterial()
 # the order-1 runs below are deliberate (homogeneous or failure tests): no locking there
-pytestmark = pytest.mark.filterwarnings("ignore::fem.errors.LockingWarning")
+pytestmark = pytest.mark.filterwarnings("ignore::multisinter.fem.errors.LockingWarning")
 
 
 def short_schedule(p=30e6, hold=900.0):
     """Loading at room temperature, then a hold at 1400 C (the heating ramp left out for speed)."""
-    return ProcessSchedule((Stage("loading", 60.0, 293.15, 293.15, 0.0, p),
-                            Stage("sintering", hold, 1673.15, 1673.15, p, p)))
+    return ProcessSchedule(
+        (
+            Stage("loading", 60.0, 293.15, 293.15, 0.0, p),
+            Stage("sintering", hold, 1673.15, 1673.15, p, p),
+        )
+    )
 
 
 def closed_die_ode(material, schedule, rho0, times):
@@ -39,13 +57,17 @@ def closed_die_ode(material, schedule, rho0, times):
             pdot = (st.p_end - st.p_start) / st.duration
             f = lambda t, y: [material.heckel_coefficient * (1 - y[0]) * pdot]  # noqa: E731
         else:
+
             def f(t, y):
                 T, p = schedule.temperature(t), schedule.pressure(t)
                 eta0 = material.eta0(T)
                 G, K = eta0 * y[0] ** 2, 4 / 3 * eta0 * y[0] ** 3 / (1 - y[0])
                 ss = 3 * material.material.surface_energy / material.particle_radius * y[0] ** 2
                 return [y[0] * (p + ss) / (4 / 3 * G + K)]
-        sol = solve_ivp(f, (b[k], b[k + 1]), [rho], method="DOP853", rtol=1e-12, atol=1e-14, dense_output=True)
+
+        sol = solve_ivp(
+            f, (b[k], b[k + 1]), [rho], method="DOP853", rtol=1e-12, atol=1e-14, dense_output=True
+        )
         sel = (times >= b[k]) & (times <= b[k + 1])
         out[sel] = sol.sol(times[sel])[0]
         rho = sol.y[0, -1]
@@ -63,7 +85,10 @@ def test_frictionless_is_homogeneous_and_matches_the_closed_die_ode(frictionless
     assert list(np.unique(ds.stage.values)) == sorted(s.names)
     # homogeneous: one density in all cells (round-off), no radial flow
     assert np.ptp(ds.relative_density.values, axis=1).max() < 1e-12
-    assert np.abs(ds.velocity.sel(component="r")).max() < 1e-12 * np.abs(ds.velocity.sel(component="z")).max()
+    assert (
+        np.abs(ds.velocity.sel(component="r")).max()
+        < 1e-12 * np.abs(ds.velocity.sel(component="z")).max()
+    )
     # stress: sigma_zz = -p in every cell at every time (the punch force is imposed exactly)
     szz = ds.stress.sel(i="z", j="z").values
     assert np.abs(szz + ds.pressure.values[:, None]).max() < 1e-6 * 30e6
@@ -135,7 +160,9 @@ def test_friction_density_field_and_forces_balance(with_friction):
     assert wall < centre - 1e-3  # measured -2.2e-3
     assert bottom_corner < centre - 0.01  # measured -0.018: the least dense region
     lo, hi = int(np.argmin(rho)), int(np.argmax(rho))
-    assert r[lo] > 0.85 and z[lo] < 0.3 and r[hi] > 0.85 and z[hi] > 0.7  # extremes in those corners
+    assert (
+        r[lo] > 0.85 and z[lo] < 0.3 and r[hi] > 0.85 and z[hi] > 0.7
+    )  # extremes in those corners
     assert top_corner > centre + 0.005  # measured +0.011: the densest region
     assert abs(under_punch - centre) < 1e-3 and under_punch > bottom  # not lower under the punch
     # punch force = bottom reaction + wall friction (all in N), 1e-6 relative, in every stage
@@ -151,7 +178,9 @@ def test_friction_density_field_and_forces_balance(with_friction):
     # carry nothing (measured 1e-14; 4e-4 without the initial-stress rate term)
     c = ds.regime.values == "compaction"
     assert ds.equilibrium_error.values[c].max() < 1e-6
-    np.testing.assert_allclose(ds.punch_force.values[c], ds.applied_punch_force.values[c], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(
+        ds.punch_force.values[c], ds.applied_punch_force.values[c], rtol=1e-6, atol=1e-6
+    )
     lf = ds.wall_friction_force.values[c][-1] / ds.punch_force.values[c][-1]
     assert 0.05 < lf < 0.2  # measured 0.099: friction also carries load while loading
 
@@ -166,7 +195,9 @@ def test_punch_face_friction_opposes_and_arrests_radial_slip():
     for regime, t, k in ((COMPACTION, 30.0, 0), (VISCOUS, 100.0, 1)):
         out = {}
         for mu_p in (0.0, 0.3):
-            m = DieModel(MAT, short_schedule(), DieConfig(nr=8, nz=4, wall_friction=0.3, punch_friction=mu_p))
+            m = DieModel(
+                MAT, short_schedule(), DieConfig(nr=8, nz=4, wall_friction=0.3, punch_friction=mu_p)
+            )
             X = m.mesh0.doflocs.copy()
             ev = m.evaluate(t, X, np.zeros((4,) + m.mass_q.shape), regime, k)
             top = np.unique(m.mesh0.facets[:, m.mesh0.boundaries["top"]])
@@ -180,7 +211,9 @@ def test_punch_face_friction_opposes_and_arrests_radial_slip():
         vt = ev["sol"].u[surf.tangential]
         N = -ev["sol"].reaction[surf.normal]
         assert np.all(N > 0)  # the punch presses on every face node
-        assert np.all(ft * vt <= 0) and np.sum(ft) > 0  # opposes the (inward) slip: outward on the body
+        assert (
+            np.all(ft * vt <= 0) and np.sum(ft) > 0
+        )  # opposes the (inward) slip: outward on the body
         assert np.all(np.abs(ft) <= 0.3 * N * (1 + 1e-12))  # regularized Coulomb bound
 
 
@@ -196,8 +229,11 @@ def test_flexible_punch_face_friction_takes_its_normal_force_from_the_traction()
     for regime, t, k in ((COMPACTION, 30.0, 0), (VISCOUS, 100.0, 1)):
         slips = {}
         for mu_p in (0.0, 0.3):
-            m = DieModel(MAT, short_schedule(), DieConfig(nr=8, nz=4, punch="flexible", wall_friction=0.3,
-                                                          punch_friction=mu_p))
+            m = DieModel(
+                MAT,
+                short_schedule(),
+                DieConfig(nr=8, nz=4, punch="flexible", wall_friction=0.3, punch_friction=mu_p),
+            )
             ev = m.evaluate(t, m.mesh0.doflocs.copy(), np.zeros((4,) + m.mass_q.shape), regime, k)
             top = np.unique(m.mesh0.facets[:, m.mesh0.boundaries["top"]])
             slips[mu_p] = ev["V"][0, top] / np.abs(ev["V"][1, top]).max()
@@ -232,7 +268,9 @@ def test_flexible_punch_force_and_density_field():
     assert fz == pytest.approx(-30e6 * np.pi * 0.06**2, rel=1e-12)
     v = ds.regime.values == "viscous"
     F = ds.punch_force.values[v]
-    assert np.max(np.abs(F - ds.bottom_force.values[v] - ds.wall_friction_force.values[v]) / F) < 1e-6
+    assert (
+        np.max(np.abs(F - ds.bottom_force.values[v] - ds.wall_friction_force.values[v]) / F) < 1e-6
+    )
     assert ds.wall_friction_force.values[v].min() > 0.02 * F.min()
     # the field: a flexible punch does not force the outer ring down, so the whole wall band,
     # top-wall corner included, is less dense than the centre; still no low-density zone under
@@ -272,7 +310,15 @@ def test_mass_is_conserved(with_friction):
 def test_outputs_netcdf_vtu_xdmf_plot(with_friction):
     ds, out = with_friction
     back = xr.open_dataset(out / "die.nc")
-    for name in ("relative_density", "stress", "strain_rate", "velocity", "height", "punch_force", "mean_relative_density"):
+    for name in (
+        "relative_density",
+        "stress",
+        "strain_rate",
+        "velocity",
+        "height",
+        "punch_force",
+        "mean_relative_density",
+    ):
         assert "units" in back[name].attrs and "long_name" in back[name].attrs
     assert back.stress.dims == ("time", "cell", "i", "j")
     np.testing.assert_allclose(back.relative_density.values, ds.relative_density.values)
@@ -303,30 +349,53 @@ def test_mesh_convergence_orders():
     (benchmarks/out/fem_convergence.md); the time error is below 1e-10 (test below)."""
     from multisinter.fem.convergence import coarse_mesh, refinement_table
 
-    runs = [run_die(MAT, _conv_schedule(), DieConfig(nr=2 * n, nz=n, wall_friction=0.3, rtol=1e-7,
-                                                      dt_initial_fraction=0.02, dt_max_fraction=0.5))
-            for n in (2, 4, 8)]
+    runs = [
+        run_die(
+            MAT,
+            _conv_schedule(),
+            DieConfig(
+                nr=2 * n,
+                nz=n,
+                wall_friction=0.3,
+                rtol=1e-7,
+                dt_initial_fraction=0.02,
+                dt_max_fraction=0.5,
+            ),
+        )
+        for n in (2, 4, 8)
+    ]
     tab = refinement_table(runs, coarse_mesh(DieConfig(), 4, 2))
     print("\nmesh  displacement diff  order   density-field diff  order")
     print(f"h->h/2  {tab['displacement_diff'][0]:.3e}          {tab['field_diff'][0]:.3e}")
-    print(f"h/2->h/4 {tab['displacement_diff'][1]:.3e} {tab['displacement_order'][0]:.2f}  "
-          f"{tab['field_diff'][1]:.3e} {tab['field_order'][0]:.2f}")
+    print(
+        f"h/2->h/4 {tab['displacement_diff'][1]:.3e} {tab['displacement_order'][0]:.2f}  "
+        f"{tab['field_diff'][1]:.3e} {tab['field_order'][0]:.2f}"
+    )
     assert 1.6 < tab["displacement_order"][0] < 3.2
     assert 1.6 < tab["field_order"][0] < 3.2
     assert tab["displacement_diff"][-1] < 1e-3 * tab["displacement"][-1]
 
 
-@pytest.mark.parametrize("method,dts,lo,hi", [
-    ("dp54", (60.0, 30.0, 15.0), 4.5, 7.0),  # order 5; measured 6.2 then 5.7, 5.4 (-> 5)
-    ("euler", (60.0, 30.0, 15.0), 0.9, 1.3),  # order 1; measured 1.17 then 1.08, 1.04
-])
+@pytest.mark.parametrize(
+    "method,dts,lo,hi",
+    [
+        ("dp54", (60.0, 30.0, 15.0), 4.5, 7.0),  # order 5; measured 6.2 then 5.7, 5.4 (-> 5)
+        ("euler", (60.0, 30.0, 15.0), 0.9, 1.3),  # order 1; measured 1.17 then 1.08, 1.04
+    ],
+)
 def test_step_convergence_orders(method, dts, lo, hi):
     """Fixed steps (halved) of the RK pair on P2 4x2 with wall friction: punch displacement
     and density field at the end of the hold converge at the pair's order."""
     from multisinter.fem.convergence import coarse_mesh, refinement_table
 
-    runs = [run_die(MAT, _conv_schedule(), DieConfig(nr=4, nz=2, wall_friction=0.3, method=method,
-                                                      adaptive=False, dt_fixed=dt)) for dt in dts]
+    runs = [
+        run_die(
+            MAT,
+            _conv_schedule(),
+            DieConfig(nr=4, nz=2, wall_friction=0.3, method=method, adaptive=False, dt_fixed=dt),
+        )
+        for dt in dts
+    ]
     tab = refinement_table(runs, coarse_mesh(DieConfig(), 4, 2))
     assert lo < tab["displacement_order"][0] < hi, tab["displacement_order"]
     assert lo < tab["field_order"][0] < hi, tab["field_order"]
@@ -364,11 +433,17 @@ class NegativeViscosity(OlevskyMaterial):
 def test_non_positive_viscosity_names_it_and_writes_the_last_good_state(tmp_path):
     path = tmp_path / "last_good.nc"
     with pytest.raises(MaterialError, match="non-positive or non-finite shear viscosity") as info:
-        run_die(NegativeViscosity(), short_schedule(p=5e6), DieConfig(order=1, nr=2, nz=1, last_good_path=str(path)))
+        run_die(
+            NegativeViscosity(),
+            short_schedule(p=5e6),
+            DieConfig(order=1, nr=2, nz=1, last_good_path=str(path)),
+        )
     assert info.value.time is not None and str(path) in str(info.value)
     ds = xr.open_dataset(path)
     assert "failed" in ds.attrs["status"]
-    assert ds.time.values[-1] <= info.value.time and ds.mean_relative_density.values[-1] <= 0.62 + 1e-3
+    assert (
+        ds.time.values[-1] <= info.value.time and ds.mean_relative_density.values[-1] <= 0.62 + 1e-3
+    )
     ds.close()
 
 
@@ -382,7 +457,11 @@ class ConstantTangent(OlevskyMaterial):
 
 def test_density_beyond_one_names_it(tmp_path):
     with pytest.raises(MaterialError, match="relative density .* outside") as info:
-        run_die(ConstantTangent(), short_schedule(), DieConfig(order=1, nr=2, nz=1, dt_min=1e-2, last_good_path=str(tmp_path / "a.nc")))
+        run_die(
+            ConstantTangent(),
+            short_schedule(),
+            DieConfig(order=1, nr=2, nz=1, dt_min=1e-2, last_good_path=str(tmp_path / "a.nc")),
+        )
     assert info.value.last_good_path is not None and "loading" in str(info.value)
     ds = xr.open_dataset(info.value.last_good_path)
     assert 0.6 < ds.mean_relative_density.values[-1] < 1.0
@@ -392,8 +471,16 @@ def test_density_beyond_one_names_it(tmp_path):
 def test_step_that_inverts_the_mesh_fails_with_the_last_good_state(tmp_path):
     # a fixed step longer than height / punch velocity (~2400 s here): the elements fold through
     path = tmp_path / "inv.nc"
-    cfg = DieConfig(order=1, nr=4, nz=2, wall_friction=0.3, method="euler", adaptive=False, dt_fixed=4000.0,
-                    last_good_path=str(path))
+    cfg = DieConfig(
+        order=1,
+        nr=4,
+        nz=2,
+        wall_friction=0.3,
+        method="euler",
+        adaptive=False,
+        dt_fixed=4000.0,
+        last_good_path=str(path),
+    )
     with pytest.raises(StepError, match="inverted") as info:
         run_die(MAT, short_schedule(hold=8000.0), cfg)
     assert "dt = 4000" in str(info.value) and "sintering" in str(info.value)
@@ -410,15 +497,22 @@ def test_point_volumes_are_those_of_a_basis_on_the_moved_mesh(element, order):
     import warnings
 
     from multisinter.fem.forms import TWO_PI
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # P1/Q1 locking warning
-        model = DieModel(MAT, ProcessSchedule.hot_pressing(30e6), DieConfig(element=element, order=order, nr=3, nz=2))
+        model = DieModel(
+            MAT,
+            ProcessSchedule.hot_pressing(30e6),
+            DieConfig(element=element, order=order, nr=3, nz=2),
+        )
     X0 = model.mesh0.doflocs
     assert model.point_volumes(X0).sum() == pytest.approx(np.pi * 0.06**2 * 0.03, rel=1e-12)
     rng = np.random.default_rng(1)
     for _ in range(2):  # the second call reuses what the first kept
         X = X0 * (1 + 1e-3 * rng.standard_normal(X0.shape))
-        b = Basis(dataclasses.replace(model.mesh0, doflocs=X), model.element, intorder=model.intorder)
+        b = Basis(
+            dataclasses.replace(model.mesh0, doflocs=X), model.element, intorder=model.intorder
+        )
         np.testing.assert_array_equal(model.point_volumes(X), TWO_PI * b.mapping.F(b.X)[0] * b.dx)
 
 
@@ -429,8 +523,11 @@ def test_a_specimen_driven_to_full_density_holds_there():
     at ~gap / tau, and the run ends fully dense, no point beyond 1 + FULL_DENSITY_OVERSHOOT (it
     stopped at 1 + gap, two tau after the cap, before)."""
     from multisinter.fem.die import FULL_DENSITY_GAP, FULL_DENSITY_OVERSHOOT
+
     fast = OlevskyMaterial(eta0_ref=2e8)
-    res = run_die(fast, short_schedule(p=30e6, hold=900.0), DieConfig(order=1, nr=2, nz=1, rtol=1e-6))
+    res = run_die(
+        fast, short_schedule(p=30e6, hold=900.0), DieConfig(order=1, nr=2, nz=1, rtol=1e-6)
+    )
     rho = res["relative_density"].values
     assert rho[-1].min() > 1.0 - 1e3 * FULL_DENSITY_GAP  # fully dense, as the ODE says (1 - 1e-44)
     assert rho.max() <= 1.0 + FULL_DENSITY_OVERSHOOT

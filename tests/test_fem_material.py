@@ -1,4 +1,5 @@
 """The die model against any MaterialPoint backing (not only Olevsky), and bad material values."""
+
 import numpy as np
 import pytest
 import xarray as xr
@@ -7,7 +8,12 @@ from scipy.interpolate import CubicSpline
 
 from multisinter.dem.schedule import Stage
 from multisinter.fem import DieConfig, MaterialError, run_die
-from multisinter.homogenization.material_point import CompactionTangent, LinearViscous, MaterialPointBase, ProcessSchedule
+from multisinter.homogenization.material_point import (
+    CompactionTangent,
+    LinearViscous,
+    MaterialPointBase,
+    ProcessSchedule,
+)
 
 R_GAS = 8.314462618
 
@@ -25,7 +31,9 @@ class TabulatedMaterial(MaterialPointBase):
         self.log_G = np.log(2.5e10 * self.rho**3)
         self.log_K = np.log(2.5e10 * self.rho**4 / (1.0 - self.rho))
         self.log_s = np.log(2e5 * self.rho**1.5)
-        self.log_M = np.log(4e7 * self.rho / (1.0 - self.rho) ** 2)  # closed-die constrained modulus
+        self.log_M = np.log(
+            4e7 * self.rho / (1.0 - self.rho) ** 2
+        )  # closed-die constrained modulus
         self.k0 = 0.35
         # smooth in rho: a piecewise-linear (kinked) table costs the explicit RK its order at
         # every node it crosses (60 nodes, rtol 1e-7: 4.8e-6 against the ODE instead of 3e-7)
@@ -39,8 +47,11 @@ class TabulatedMaterial(MaterialPointBase):
 
     def viscous_coefficients(self, relative_density, temperature):
         a = np.exp(150e3 / R_GAS * (1.0 / np.asarray(temperature, float) - 1.0 / 1673.15))
-        return LinearViscous(a * self._at(self.log_G, relative_density), a * self._at(self.log_K, relative_density),
-                             self._at(self.log_s, relative_density))
+        return LinearViscous(
+            a * self._at(self.log_G, relative_density),
+            a * self._at(self.log_K, relative_density),
+            self._at(self.log_s, relative_density),
+        )
 
     def compaction_tangent(self, relative_density, temperature=None):
         M = self._at(self.log_M, relative_density)
@@ -68,10 +79,14 @@ def closed_die_ode(material, schedule, compaction_stages, rho0, times):
                 c = material.compaction_tangent(y[0], schedule.temperature(t))
                 return [y[0] * pdot / (c.bulk_modulus + 4 / 3 * c.shear_modulus)]
         else:
+
             def f(t, y):
                 c = material.viscous_coefficients(y[0], schedule.temperature(t))
                 return [-y[0] * float(c.closed_die_strain_rate(schedule.pressure(t)))]
-        sol = solve_ivp(f, (b[k], b[k + 1]), [rho], method="DOP853", rtol=1e-12, atol=1e-14, dense_output=True)
+
+        sol = solve_ivp(
+            f, (b[k], b[k + 1]), [rho], method="DOP853", rtol=1e-12, atol=1e-14, dense_output=True
+        )
         sel = (times >= b[k]) & (times <= b[k + 1])
         out[sel] = sol.sol(times[sel])[0]
         rho = sol.y[0, -1]
@@ -83,11 +98,15 @@ def test_any_material_point_frictionless_matches_its_own_closed_die_response():
     table-backed material that is not Olevsky. Tolerance 1e-6 (the issue's); dp54 at rtol 1e-7
     gives 3e-7 on the full SPEC 6 protocol."""
     mat = TabulatedMaterial()
-    s = ProcessSchedule((Stage("loading", 60.0, 293.15, 293.15, 0.0, 30e6),
-                         Stage("heating", 300.0, 1473.15, 1673.15, 30e6, 30e6),
-                         Stage("sintering", 600.0, 1673.15, 1673.15, 30e6, 30e6),
-                         Stage("cooling", 300.0, 1673.15, 1473.15, 30e6, 30e6),
-                         Stage("unloading", 60.0, 1373.15, 1373.15, 30e6, 0.0)))
+    s = ProcessSchedule(
+        (
+            Stage("loading", 60.0, 293.15, 293.15, 0.0, 30e6),
+            Stage("heating", 300.0, 1473.15, 1673.15, 30e6, 30e6),
+            Stage("sintering", 600.0, 1673.15, 1673.15, 30e6, 30e6),
+            Stage("cooling", 300.0, 1673.15, 1473.15, 30e6, 30e6),
+            Stage("unloading", 60.0, 1373.15, 1373.15, 30e6, 0.0),
+        )
+    )
     ds = run_die(mat, s, DieConfig(nr=2, nz=1, rtol=1e-7))
     ref = closed_die_ode(mat, s, ("loading",), 0.6, ds.time.values)
     err = np.abs(ds.mean_relative_density.values - ref).max()
@@ -100,11 +119,18 @@ def test_any_material_point_frictionless_matches_its_own_closed_die_response():
 
 def test_any_material_point_with_friction_balances_forces():
     mat = TabulatedMaterial()
-    s = ProcessSchedule((Stage("loading", 60.0, 293.15, 293.15, 0.0, 30e6),
-                         Stage("sintering", 120.0, 1673.15, 1673.15, 30e6, 30e6)))
+    s = ProcessSchedule(
+        (
+            Stage("loading", 60.0, 293.15, 293.15, 0.0, 30e6),
+            Stage("sintering", 120.0, 1673.15, 1673.15, 30e6, 30e6),
+        )
+    )
     ds = run_die(mat, s, DieConfig(nr=4, nz=2, wall_friction=0.3, rtol=1e-3))
     F = ds.punch_force.values[1:]
-    assert np.max(np.abs(F - ds.bottom_force.values[1:] - ds.wall_friction_force.values[1:]) / F) < 1e-6
+    assert (
+        np.max(np.abs(F - ds.bottom_force.values[1:] - ds.wall_friction_force.values[1:]) / F)
+        < 1e-6
+    )
     assert ds.wall_friction_force.values[-1] > 0.02 * F[-1]
 
 
@@ -129,19 +155,32 @@ class Broken(TabulatedMaterial):
 
     def compaction_tangent(self, relative_density, temperature=None):
         c = super().compaction_tangent(relative_density, temperature)
-        G = self._bad(relative_density, c.shear_modulus, -1e6) if self.what == "G_t" else c.shear_modulus
+        G = (
+            self._bad(relative_density, c.shear_modulus, -1e6)
+            if self.what == "G_t"
+            else c.shear_modulus
+        )
         return CompactionTangent(G, c.bulk_modulus)
 
 
-@pytest.mark.parametrize("what,at,match,stage", [
-    ("K", 0.75, "non-positive or non-finite bulk viscosity K", "sintering"),
-    ("sigma_s", 0.75, "non-finite sintering stress", "sintering"),
-    ("G_t", 0.615, "non-positive or non-finite compaction shear modulus G_t", "loading"),
-])
-def test_bad_material_value_names_what_where_when_and_writes_the_last_good_state(tmp_path, what, at, match, stage):
+@pytest.mark.parametrize(
+    "what,at,match,stage",
+    [
+        ("K", 0.75, "non-positive or non-finite bulk viscosity K", "sintering"),
+        ("sigma_s", 0.75, "non-finite sintering stress", "sintering"),
+        ("G_t", 0.615, "non-positive or non-finite compaction shear modulus G_t", "loading"),
+    ],
+)
+def test_bad_material_value_names_what_where_when_and_writes_the_last_good_state(
+    tmp_path, what, at, match, stage
+):
     path = tmp_path / "last.nc"
-    s = ProcessSchedule((Stage("loading", 60.0, 293.15, 293.15, 0.0, 30e6),
-                         Stage("sintering", 900.0, 1673.15, 1673.15, 30e6, 30e6)))
+    s = ProcessSchedule(
+        (
+            Stage("loading", 60.0, 293.15, 293.15, 0.0, 30e6),
+            Stage("sintering", 900.0, 1673.15, 1673.15, 30e6, 30e6),
+        )
+    )
     with pytest.raises(MaterialError, match=match) as info:
         run_die(Broken(what, at), s, DieConfig(nr=2, nz=1, last_good_path=str(path)))
     msg = str(info.value)

@@ -1,5 +1,7 @@
-"""multisinter.fem.solver: the friction rows of the Newton matrix and their Woodbury solve with the one
+"""multisinter.fem.solver: the friction rows of the Newton matrix and their Woodbury solve with the
+one
 factorization of the frictionless matrix (issue 17)."""
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -14,8 +16,11 @@ from multisinter.homogenization.olevsky import OlevskyMaterial
 
 @pytest.mark.parametrize("punch", ["rigid", "flexible"])
 def test_friction_rows_are_the_jacobian_and_the_woodbury_solve_is_exact(punch):
-    m = DieModel(OlevskyMaterial(), ProcessSchedule.hot_pressing(30e6),
-                 DieConfig(nr=4, nz=2, punch=punch, wall_friction=0.3, punch_friction=0.2))
+    m = DieModel(
+        OlevskyMaterial(),
+        ProcessSchedule.hot_pressing(30e6),
+        DieConfig(nr=4, nz=2, punch=punch, wall_friction=0.3, punch_friction=0.2),
+    )
     d = m.dofs
     g = m.assembly.geometry(m.mesh0.doflocs)
     ne, nq = g.dx.shape
@@ -36,7 +41,9 @@ def test_friction_rows_are_the_jacobian_and_the_woodbury_solve_is_exact(punch):
     u = T @ x
     _, M = _friction(u, A @ u - b, d, veps, True, A_rows, b=b)
     rows = d.sliding.rows
-    E = sp.csr_matrix((np.ones(rows.size), (rows, np.arange(rows.size))), shape=(T.shape[1], rows.size))
+    E = sp.csr_matrix(
+        (np.ones(rows.size), (rows, np.arange(rows.size))), shape=(T.shape[1], rows.size)
+    )
     K = (K0 + E @ sp.csr_matrix(M)).toarray()
     for _ in range(3):  # directional derivatives by central differences
         dx = rng.standard_normal(x.size) * 1e-12
@@ -47,8 +54,12 @@ def test_friction_rows_are_the_jacobian_and_the_woodbury_solve_is_exact(punch):
     ref = spsolve(sp.csc_matrix(K), f)
     assert np.allclose(ours, ref, rtol=0, atol=1e-10 * np.abs(ref).max())
     sol = solve_quasistatic(A, b, d, -1e3, time=0.0, normal_load=b)
-    assert sol.iterations > 2  # friction iterations ran: the residual of the regularized law vanishes
-    veps_solve = 1e-3 * np.max(np.abs(T @ splu(K0).solve(Tt @ b + _fp(d, -1e3))))  # from the frictionless solve
+    assert (
+        sol.iterations > 2
+    )  # friction iterations ran: the residual of the regularized law vanishes
+    veps_solve = 1e-3 * np.max(
+        np.abs(T @ splu(K0).solve(Tt @ b + _fp(d, -1e3)))
+    )  # from the frictionless solve
     res = F(_x_of(sol.u, d), veps_solve) - _fp(d, -1e3)
     assert np.linalg.norm(res) <= 1e-8 * np.linalg.norm(Tt @ b)
 
@@ -74,11 +85,15 @@ def test_reduced_matrix_and_its_factorization(punch, band_max, monkeypatch):
     import multisinter.fem.solver as solver
 
     monkeypatch.setattr(solver, "BAND_MAX", band_max)
-    m = DieModel(OlevskyMaterial(), ProcessSchedule.hot_pressing(30e6), DieConfig(nr=6, nz=3, punch=punch))
+    m = DieModel(
+        OlevskyMaterial(), ProcessSchedule.hot_pressing(30e6), DieConfig(nr=6, nz=3, punch=punch)
+    )
     d = m.dofs
     g = m.assembly.geometry(m.mesh0.doflocs)
     rng = np.random.default_rng(2)
-    A = m.assembly.bilinear(viscous_power, g, G=rng.uniform(1, 2, g.dx.shape), K=rng.uniform(1, 5, g.dx.shape))
+    A = m.assembly.bilinear(
+        viscous_power, g, G=rng.uniform(1, 2, g.dx.shape), K=rng.uniform(1, 5, g.dx.shape)
+    )
     red = solver.Reduction(d, A)
     assert red.banded == (band_max > 0)
     K0 = (d.Tt @ A @ d.T).tocsc()
@@ -94,9 +109,18 @@ def test_the_friction_iteration_stops_at_roundoff_only_where_it_has_stopped_conv
     near full density against picard_tol = 1e-10, are round-off; a slow linear convergence above
     ROUNDOFF_TOL, or one large change among the last four, is not."""
     from multisinter.fem.solver import ROUNDOFF_TOL, _stalled_at_roundoff
-    assert not _stalled_at_roundoff([1e-2, 1e-4, 1e-8, 1e-16, 1e-17])  # quadratic: each far below the last
-    assert _stalled_at_roundoff([5.26e-10, 3.10e-10, 1.88e-10, 2.55e-10, 1.76e-10])  # the stall of the main job
-    assert not _stalled_at_roundoff([0.5 * 10 * ROUNDOFF_TOL] * 5)  # stalled, but above the round-off level
+
+    assert not _stalled_at_roundoff(
+        [1e-2, 1e-4, 1e-8, 1e-16, 1e-17]
+    )  # quadratic: each far below the last
+    assert _stalled_at_roundoff(
+        [5.26e-10, 3.10e-10, 1.88e-10, 2.55e-10, 1.76e-10]
+    )  # the stall of the main job
+    assert not _stalled_at_roundoff(
+        [0.5 * 10 * ROUNDOFF_TOL] * 5
+    )  # stalled, but above the round-off level
     assert not _stalled_at_roundoff([1e-9, 2e-9, 5e-6, 1e-9, 1e-9])  # one change above ROUNDOFF_TOL
-    assert not _stalled_at_roundoff([1e-8, 5e-10, 2.5e-11, 1.25e-12, 6.25e-14])  # still converging, 20-fold per step
+    assert not _stalled_at_roundoff(
+        [1e-8, 5e-10, 2.5e-11, 1.25e-12, 6.25e-14]
+    )  # still converging, 20-fold per step
     assert not _stalled_at_roundoff([1e-10] * 4)  # fewer than five changes: too early to tell

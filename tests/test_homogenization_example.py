@@ -1,6 +1,6 @@
 """The worked material-point example (homogenization/example_material_point.py) runs and is right:
 checked against the closed-die ODE integrated independently by scipy."""
-import numpy as np
+
 import pytest
 from scipy.integrate import solve_ivp
 
@@ -14,9 +14,11 @@ P, T, RHO0, DUR = 30e6, 1673.15, 0.65, 1800.0
 
 def ode(coeffs, duration=DUR):
     """d rho/dt = rho (p + sigma_s)/(K + 4/3 G), coefficients from a callable rho -> (G, K, s)."""
+
     def f(t, y):
         G, K, s = coeffs(y[0])
         return [y[0] * (P + s) / (K + 4.0 / 3.0 * G)]
+
     return solve_ivp(f, (0, duration), [RHO0], rtol=1e-10, atol=1e-12).y[0][-1]
 
 

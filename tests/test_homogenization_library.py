@@ -1,5 +1,6 @@
 """The packing library (homogenization/library.py): the shipped packings are current, belong to
 their seed, are jammed and at rest by the generator's own criteria, and the main job uses them."""
+
 import json
 import logging
 from pathlib import Path
@@ -11,7 +12,13 @@ from multisinter.dem import versions
 from multisinter.dem.material import get_material
 from multisinter.dem.packing import sample_radii
 from multisinter.homogenization import library
-from multisinter.homogenization.rve import RVE, SETTLE_FORCE_RATIO, Control, cached_packing, packing_source
+from multisinter.homogenization.rve import (
+    RVE,
+    SETTLE_FORCE_RATIO,
+    Control,
+    cached_packing,
+    packing_source,
+)
 from multisinter.workflows.pipeline import _packing_of, rve_cases
 from multisinter.workflows.workflow import load_workflow
 
@@ -26,8 +33,10 @@ STRESS_RTOL = 0.02
 def test_a_shipped_packing_is_current_and_belongs_to_its_seed(entry):
     n, seed, p, elastic, mjson = entry
     got = library.lookup(*entry)
-    assert got is not None, (f"the packing library has no packing of {entry} at model revision "
-                             f"{versions.MODEL_REVISION}: run python -m multisinter.homogenization.library")
+    assert got is not None, (
+        f"the packing library has no packing of {entry} at model revision "
+        f"{versions.MODEL_REVISION}: run python -m multisinter.homogenization.library"
+    )
     pos, rad, H = got
     assert pos.shape == (n, 3) and rad.shape == (n,) and H.shape == (3, 3)
     # the radii are the seed's draw (numpy's Generator is the same on every machine; the loose
@@ -42,7 +51,9 @@ def test_a_shipped_packing_is_current_and_belongs_to_its_seed(entry):
 @pytest.mark.parametrize("entry", library.SHIPPED)
 def test_a_shipped_packing_is_jammed_at_its_pressure_and_at_rest(entry):
     n, seed, p, elastic, mjson = entry
-    rve = RVE(*library.lookup(*entry), get_material(**json.loads(mjson)))  # one step: the contact forces
+    rve = RVE(
+        *library.lookup(*entry), get_material(**json.loads(mjson))
+    )  # one step: the contact forces
     sim = rve.sim
     # what generate_rve settled it to: every normal stress within 2 % of -p
     np.testing.assert_allclose(np.diag(sim.love_weber(sim.cell_volume())), -p, rtol=STRESS_RTOL)
@@ -83,7 +94,9 @@ def test_a_file_that_holds_other_inputs_is_refused(tmp_path):
     entry = library.SHIPPED[0]
     pos, rad, H = library.lookup(*entry)
     other = (entry[0], entry[1] + 7) + entry[2:]
-    library.write_packing(tmp_path / library.packing_name(*entry), pos, rad, H, library._inputs(*other))
+    library.write_packing(
+        tmp_path / library.packing_name(*entry), pos, rad, H, library._inputs(*other)
+    )
     with pytest.raises(ValueError, match="holds the packing of"):
         library.lookup(*entry, directory=tmp_path)
 
@@ -95,9 +108,14 @@ def test_bad_source():
 
 def test_the_workflow_option_asks_for_generation():
     from multisinter.workflows.scenefile import SceneError
-    wf = load_workflow(SCENES / "multiscale_nial_30MPa.toml", {"homogenization": {"packing": "generate"}})
+
+    wf = load_workflow(
+        SCENES / "multiscale_nial_30MPa.toml", {"homogenization": {"packing": "generate"}}
+    )
     cases = rve_cases(wf)
     assert {c["packing"] for c in cases} == {"generate"}
     assert {packing_source(*_packing_of(c)) for c in cases} == {"generated"}
     with pytest.raises(SceneError, match="packing"):
-        load_workflow(SCENES / "multiscale_nial_30MPa.toml", {"homogenization": {"packing": "shipped"}})
+        load_workflow(
+            SCENES / "multiscale_nial_30MPa.toml", {"homogenization": {"packing": "shipped"}}
+        )

@@ -1,4 +1,5 @@
-"""The periodic RVE as a material (homogenization/rve.py, identify.py, rve_material.py; SPEC 5, 7, 8).
+"""The periodic RVE as a material (homogenization/rve.py, identify.py, rve_material.py; SPEC 5, 7,
+8).
 
 One jammed packing of 300 particles (seed 3) is shared by the tests (generation ~3-15 s).
 
@@ -8,10 +9,16 @@ Bounds on trajectory properties are therefore set from the scatter over packings
 scipy 1.17.1) by the same calls as the tests, and quoted in each test; the tests themselves run one
 packing, so that the file keeps its runtime (a seed costs ~25 s of one core for all the runs here).
 A machine change is a draw from the same distribution as a reseed."""
+
 import numpy as np
 import pytest
 
-from multisinter.homogenization.identify import default_cases, history_error, identify_table, rate_error
+from multisinter.homogenization.identify import (
+    default_cases,
+    history_error,
+    identify_table,
+    rate_error,
+)
 from multisinter.homogenization.material_point import MaterialState
 from multisinter.homogenization.rve import RVE, Control, cached_packing, run_rve_case
 from multisinter.homogenization.rve_material import RVEMaterial
@@ -32,7 +39,9 @@ def closed_die_runs(packing):
     for ax in "xyz":
         r = RVE(*packing, inertia_target=2e-3)
         r.set_temperature(T_S)
-        ds = r.run(Control.closed_die(30e6, ax), final_density=r.relative_density + 0.03, n_output=24)
+        ds = r.run(
+            Control.closed_die(30e6, ax), final_density=r.relative_density + 0.03, n_output=24
+        )
         out[ax] = (r, ds)
     return out
 
@@ -52,7 +61,8 @@ def test_closed_die_is_frame_indifferent_and_the_stress_symmetric(closed_die_run
     0.362 for seed 3 with two threads in CI (another trajectory of the same packing). The range of
     three draws is about 1.7 sigma on average, so the six give sigma = 0.24 / 1.7 = 0.14 for one
     axis's time; the range of three draws exceeds 4.1 sigma (0.58) with probability 1 %: asserted
-    < 0.6 (an axis that densified twice as fast as the others would alone give 0.6). Lateral stress ratio: range over the axes 0.078 / 0.061 /
+    < 0.6 (an axis that densified twice as fast as the others would alone give 0.6). Lateral stress
+    ratio: range over the axes 0.078 / 0.061 /
     0.092 / 0.074 / 0.090 (mean + 3 sd 0.12, asserted < 0.15), mean 0.625-0.669 (asserted in
     (0.4, 0.9)). Servo error at the end at most 1e-3 (asserted 0.005); the stress asymmetry
     ~2e-17 relative (round-off; asserted 1e-12)."""
@@ -114,8 +124,8 @@ def test_rate_control_reproduces_the_stress_controlled_run(closed_die_runs, pack
     # The first intervals, where necks grow from nothing and the stress-controlled run's servo and
     # time scaling settle, differ by up to 95 % (not asserted); bounds from the seeds (docstring).
     axial = np.asarray(axial)
-    assert np.abs(axial[2 * len(axial) // 3:] / -30e6 - 1).max() < 0.18
-    assert -0.16 < np.mean(axial[len(axial) // 2:]) / -30e6 - 1 < 0.07
+    assert np.abs(axial[2 * len(axial) // 3 :] / -30e6 - 1).max() < 0.18
+    assert -0.16 < np.mean(axial[len(axial) // 2 :]) / -30e6 - 1 < 0.07
     # the state and the RVE agree, and a wrong density is refused
     with pytest.raises(ValueError, match="its RVE"):
         mp.update(MaterialState.initial([0.7]), T_S, np.zeros((1, 3, 3)), 1.0)
@@ -123,10 +133,20 @@ def test_rate_control_reproduces_the_stress_controlled_run(closed_die_runs, pack
 
 @pytest.fixture(scope="module")
 def table_and_runs():
-    # the identification method on the Coble law (its bounds below were measured with it; the paper's
-    # law densifies ~4x faster at the same D_eff and leaves a larger start-up residual in the first bin)
-    cases = default_cases(n_particles=N, seeds=(SEED,), final_density=0.71, free_final_density=0.675,
-                          pressures=(5e6, 30e6), holdout_pressures=(15e6,), n_output=20, sintering_law="coble_min")
+    # the identification method on the Coble law (its bounds below were measured with it; the
+    # paper's
+    # law densifies ~4x faster at the same D_eff and leaves a larger start-up residual in the first
+    # bin)
+    cases = default_cases(
+        n_particles=N,
+        seeds=(SEED,),
+        final_density=0.71,
+        free_final_density=0.675,
+        pressures=(5e6, 30e6),
+        holdout_pressures=(15e6,),
+        n_output=20,
+        sintering_law="coble_min",
+    )
     runs = [run_rve_case(**c) for c in cases]
     return identify_table(runs), runs
 
@@ -164,12 +184,15 @@ def test_identified_law_reproduces_runs_it_was_not_fitted_to(table_and_runs):
 def test_table_temperature_scaling_and_compaction(table_and_runs):
     table, runs = table_and_runs
     from multisinter.dem.material import get_material
+
     m = get_material()
     mat = TableMaterial(table)
     rho = float(table["relative_density"].values[2])
     hi = mat.viscous_coefficients(rho, T_S)
     lo = mat.viscous_coefficients(rho, 1373.15)
-    assert float(lo.bulk_viscosity / hi.bulk_viscosity) == pytest.approx(float(m.D_eff(T_S) / m.D_eff(1373.15)), rel=1e-9)
+    assert float(lo.bulk_viscosity / hi.bulk_viscosity) == pytest.approx(
+        float(m.D_eff(T_S) / m.D_eff(1373.15)), rel=1e-9
+    )
     assert float(lo.sintering_stress) == pytest.approx(float(hi.sintering_stress), rel=1e-12)
     # the compaction curve: the loading-stage densification at 30 MPa, axial stress increasing
     sax = table["compaction_axial_stress"].values
@@ -199,7 +222,9 @@ def test_state_is_a_snapshot_and_probes_leave_the_rve_as_it_was(packing):
     before = {k: saved[k].values.copy() for k in ("pos", "vel", "H", "hist")}
     r.run(Control.closed_die(30e6), duration=0.5, n_output=1)
     for k, v in before.items():
-        np.testing.assert_array_equal(saved[k].values, v)  # the saved state did not move with the RVE
+        np.testing.assert_array_equal(
+            saved[k].values, v
+        )  # the saved state did not move with the RVE
     r.restore(saved)
     for k, v in before.items():
         np.testing.assert_array_equal(getattr(r.sim, k), v)
@@ -227,7 +252,10 @@ def test_per_particle_mass_scaling_takes_fewer_steps_at_the_same_inertia_target(
     (_, du), (_, dp) = runs["uniform"], runs["per_particle"]
     assert du.attrs["mass_scaling_mode"] == "uniform" and du.attrs["mass_density_factor"] == 1.0
     # SPEC 5 powder (15 +- 4 um): (r_mean / r)^2 > 1 for the smaller half, mass-weighted ~1.1
-    assert dp.attrs["mass_scaling_mode"] == "per_particle" and 1.02 < dp.attrs["mass_density_factor"] < 1.3
+    assert (
+        dp.attrs["mass_scaling_mode"] == "per_particle"
+        and 1.02 < dp.attrs["mass_density_factor"] < 1.3
+    )
     assert float(du.relative_density[-1]) >= du.attrs["initial_density"] + 0.0599
     assert float(dp.relative_density[-1]) >= dp.attrs["initial_density"] + 0.0599
     assert dp.attrs["steps"] < 0.8 * du.attrs["steps"]

@@ -3,6 +3,7 @@ the compaction tangent (homogenization/table.py, SPEC 8); the temperature scalin
 identified table with its runs' material and the table of another D_eff (homogenization/identify.py,
 issue 17). Synthetic tables and runs with known closed forms, so every number here has an
 independent reference."""
+
 import json
 import math
 
@@ -18,7 +19,8 @@ MAT = get_material()
 
 
 def d_eff(T, dH=MAT.dH_gb, D0=MAT.D0_gb, width=MAT.gb_width, omega=MAT.atomic_volume):
-    """SPEC 2, written out independently of dem.material: D0 delta Omega / (k_B T) exp(-dH / R T)."""
+    """SPEC 2, written out independently of dem.material: D0 delta Omega / (k_B T) exp(-dH / R
+    T)."""
     return D0 * width * omega / (K_BOLTZMANN * T) * np.exp(-dH / (R_GAS * T))
 
 
@@ -32,12 +34,24 @@ def synthetic_table(T_ref=1673.15, temps=(1273.15, 1473.15, 1673.15)):
     rc = np.linspace(0.64, 0.66, 11)
     sax = 1e6 * np.exp(150 * (rc - 0.64))  # closed-die axial stress
     return xr.Dataset(
-        {"bulk_viscosity": (("relative_density", "temperature"), K_ref[:, None] * scale[None, :]),
-         "shear_viscosity": (("relative_density", "temperature"), G_ref[:, None] * scale[None, :]),
-         "sintering_stress": (("relative_density", "temperature"), np.repeat(ss[:, None], len(T), 1)),
-         "compaction_axial_stress": (("compaction_density",), sax),
-         "compaction_lateral_ratio": (("compaction_density",), np.full(len(rc), 0.6))},
-        coords={"relative_density": rho, "temperature": T, "compaction_density": rc})
+        {
+            "bulk_viscosity": (
+                ("relative_density", "temperature"),
+                K_ref[:, None] * scale[None, :],
+            ),
+            "shear_viscosity": (
+                ("relative_density", "temperature"),
+                G_ref[:, None] * scale[None, :],
+            ),
+            "sintering_stress": (
+                ("relative_density", "temperature"),
+                np.repeat(ss[:, None], len(T), 1),
+            ),
+            "compaction_axial_stress": (("compaction_density",), sax),
+            "compaction_lateral_ratio": (("compaction_density",), np.full(len(rc), 0.6)),
+        },
+        coords={"relative_density": rho, "temperature": T, "compaction_density": rc},
+    )
 
 
 def test_interpolation_log_space_and_one_over_T():
@@ -52,13 +66,17 @@ def test_interpolation_log_space_and_one_over_T():
     np.testing.assert_allclose(c.sintering_stress, 2e5 + 1e6 * (rho - 0.64), rtol=1e-12)
     # at a table temperature the D_eff scaling is reproduced to round-off
     c0 = tab.viscous_coefficients(0.7, 1473.15)
-    np.testing.assert_allclose(c0.bulk_viscosity, 1e9 * math.exp(20 * 0.06) * d_eff(1673.15) / d_eff(1473.15), rtol=1e-12)
+    np.testing.assert_allclose(
+        c0.bulk_viscosity, 1e9 * math.exp(20 * 0.06) * d_eff(1673.15) / d_eff(1473.15), rtol=1e-12
+    )
 
 
 def test_outside_the_table_is_an_error_or_a_flagged_clamp(tmp_path):
     ds = synthetic_table()
     tab = TableMaterial(ds)
-    with pytest.raises(ValueError, match=r"relative_density 0\.95.*outside the table \[0\.64, 0\.9\]"):
+    with pytest.raises(
+        ValueError, match=r"relative_density 0\.95.*outside the table \[0\.64, 0\.9\]"
+    ):
         tab.viscous_coefficients(np.array([0.7, 0.95]), 1673.15)
     with pytest.raises(ValueError, match=r"temperature 1700.*outside the table"):
         tab.viscous_coefficients(0.7, 1700.0)
@@ -81,11 +99,14 @@ def test_outside_the_table_is_an_error_or_a_flagged_clamp(tmp_path):
     path = tmp_path / "table.nc"
     ds.to_netcdf(path)
     again = TableMaterial(str(path)).viscous_coefficients(0.8, 1473.15)
-    assert float(again.bulk_viscosity) == float(tab.viscous_coefficients(0.8, 1473.15).bulk_viscosity)
+    assert float(again.bulk_viscosity) == float(
+        tab.viscous_coefficients(0.8, 1473.15).bulk_viscosity
+    )
 
 
 def test_olevsky_extrapolation_above_the_table_closes_the_pores_asymptotically():
     import warnings
+
     ds = synthetic_table()
     tab = TableMaterial(ds, extrapolation="olevsky")
     edge = TableMaterial(ds).viscous_coefficients(0.9, 1673.15)
@@ -96,12 +117,21 @@ def test_olevsky_extrapolation_above_the_table_closes_the_pores_asymptotically()
     inside = TableMaterial(ds).viscous_coefficients(0.7, 1673.15)
     assert c.bulk_viscosity[0] == float(inside.bulk_viscosity)  # inside the table: unchanged
     x = np.array([0.95, 0.99]) / 0.9
-    # Olevsky (SPEC 8): G ~ (1 - theta)^2, K ~ (1 - theta)^3 / theta, sigma_s ~ (1 - theta)^2, theta = 1 - rho
-    np.testing.assert_allclose(c.shear_viscosity[1:], float(edge.shear_viscosity) * x ** 2, rtol=1e-12)
-    np.testing.assert_allclose(c.bulk_viscosity[1:], float(edge.bulk_viscosity) * x ** 3 * 0.1 / np.array([0.05, 0.01]),
-                               rtol=1e-12)
-    np.testing.assert_allclose(c.sintering_stress[1:], float(edge.sintering_stress) * x ** 2, rtol=1e-12)
-    # a closed die at 30 MPa driven far past the table: d rho/dt = -rho e_dot, e_dot = -(p + s)/(4/3 G + K);
+    # Olevsky (SPEC 8): G ~ (1 - theta)^2, K ~ (1 - theta)^3 / theta, sigma_s ~ (1 - theta)^2, theta
+    # = 1 - rho
+    np.testing.assert_allclose(
+        c.shear_viscosity[1:], float(edge.shear_viscosity) * x**2, rtol=1e-12
+    )
+    np.testing.assert_allclose(
+        c.bulk_viscosity[1:],
+        float(edge.bulk_viscosity) * x**3 * 0.1 / np.array([0.05, 0.01]),
+        rtol=1e-12,
+    )
+    np.testing.assert_allclose(
+        c.sintering_stress[1:], float(edge.sintering_stress) * x**2, rtol=1e-12
+    )
+    # a closed die at 30 MPa driven far past the table: d rho/dt = -rho e_dot, e_dot = -(p + s)/(4/3
+    # G + K);
     # near rho = 1, K ~ 1/(1 - rho) so the porosity decays exponentially: rho stays below 1
     from scipy.integrate import solve_ivp
 
@@ -110,16 +140,24 @@ def test_olevsky_extrapolation_above_the_table_closes_the_pores_asymptotically()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", TableExtrapolationWarning)
             v = tab.viscous_coefficients(rho, 1673.15)
-        rate = rho * (30e6 + float(v.sintering_stress)) / (4 / 3 * float(v.shear_viscosity) + float(v.bulk_viscosity))
+        rate = (
+            rho
+            * (30e6 + float(v.sintering_stress))
+            / (4 / 3 * float(v.shear_viscosity) + float(v.bulk_viscosity))
+        )
         return [-rate / (1.0 - rho)]
+
     # K ~ K_e (1/0.9)^3 0.1 / theta: theta decays with the time constant 0.137 K_e / p; over K_e / p
     # (7.3 time constants) from theta = 0.1 to ~7e-5
     t_end = float(edge.bulk_viscosity) / 30e6
     sol = solve_ivp(rhs, (0, t_end), [math.log(0.1)], rtol=1e-10, atol=1e-12, method="LSODA")
-    # ln(1 - rho) falls at most linearly in time (K ~ 1/(1 - rho)): rho approaches 1 and never reaches it
+    # ln(1 - rho) falls at most linearly in time (K ~ 1/(1 - rho)): rho approaches 1 and never
+    # reaches it
     assert sol.success and 0.99 < 1 - math.exp(sol.y[0, -1]) < 1.0
     slope = np.diff(sol.y[0]) / np.diff(sol.t)
-    assert np.all(slope < 0) and slope[-1] > 2 * slope.min()  # the decay rate of the porosity stays bounded
+    assert (
+        np.all(slope < 0) and slope[-1] > 2 * slope.min()
+    )  # the decay rate of the porosity stays bounded
 
 
 def test_compaction_tangent_reproduces_the_closed_die_curve():
@@ -133,11 +171,20 @@ def test_compaction_tangent_reproduces_the_closed_die_curve():
         t = tab.compaction_tangent(rho)
         return [(float(t.bulk_modulus) + 4.0 / 3.0 * float(t.shear_modulus)) / rho]
 
-    sol = solve_ivp(rhs, (0.641, 0.659), [float(tab.closed_die_axial_stress(0.641))], rtol=1e-10, atol=1e-3,
-                    dense_output=True, max_step=1e-4)
+    sol = solve_ivp(
+        rhs,
+        (0.641, 0.659),
+        [float(tab.closed_die_axial_stress(0.641))],
+        rtol=1e-10,
+        atol=1e-3,
+        dense_output=True,
+        max_step=1e-4,
+    )
     for r in (0.645, 0.65, 0.659):
         assert sol.sol(r)[0] == pytest.approx(float(tab.closed_die_axial_stress(r)), rel=1e-6)
-        assert float(tab.closed_die_axial_stress(r)) == pytest.approx(1e6 * math.exp(150 * (r - 0.64)), rel=0.012)
+        assert float(tab.closed_die_axial_stress(r)) == pytest.approx(
+            1e6 * math.exp(150 * (r - 0.64)), rel=0.012
+        )
     t = tab.compaction_tangent(0.65)
     # lateral ratio k0 = 0.6: K_t / G_t = 2 (1 + 2 k0) / (3 (1 - k0))
     assert float(t.bulk_modulus / t.shear_modulus) == pytest.approx(2 * 2.2 / (3 * 0.4), rel=1e-12)
@@ -154,7 +201,8 @@ K_LAW, G_LAW, SS_LAW = 1e10, 4e9, 1e6  # Pa s, Pa s, Pa: the linear law the synt
 def synthetic_run(control, pressure, material, n=20):
     """A run of the law ``sigma_m - sigma_s = K e_dot`` (closed die: ``sigma_zz - sigma_s =
     (K + 4/3 G) e_dot``) from density 0.65 to 0.75, with the attrs an RVE run carries (the
-    material as ``homogenization.rve.RVE.run`` writes it: ``material_`` + ``Material.as_attrs()``)."""
+    material as ``homogenization.rve.RVE.run`` writes it: ``material_`` +
+    ``Material.as_attrs()``)."""
     rho = np.linspace(0.65, 0.75, n)
     S, D = np.zeros((n, 3, 3)), np.zeros((n, 3, 3))
     if control == "closed_die":
@@ -165,16 +213,32 @@ def synthetic_run(control, pressure, material, n=20):
         for k in range(3):
             S[:, k, k] = -pressure
             D[:, k, k] = (-pressure - SS_LAW) / K_LAW / 3.0
-    attrs = {"control": control, "case_pressure": float(pressure), "label": "fit", "initial_density": 0.649}
+    attrs = {
+        "control": control,
+        "case_pressure": float(pressure),
+        "label": "fit",
+        "initial_density": 0.649,
+    }
     attrs |= {f"material_{k}": v for k, v in material.as_attrs().items()}
-    return xr.Dataset({"relative_density": ("time", rho), "stress": (("time", "i", "j"), S),
-                       "strain_rate": (("time", "i", "j"), D), "temperature": ("time", np.full(n, T_REF))},
-                      coords={"time": np.arange(n, dtype=float)}, attrs=attrs)
+    return xr.Dataset(
+        {
+            "relative_density": ("time", rho),
+            "stress": (("time", "i", "j"), S),
+            "strain_rate": (("time", "i", "j"), D),
+            "temperature": ("time", np.full(n, T_REF)),
+        },
+        coords={"time": np.arange(n, dtype=float)},
+        attrs=attrs,
+    )
 
 
 def synthetic_runs(material):
-    return [synthetic_run("free_sintering", 0.0, material), synthetic_run("hydrostatic", 5e6, material),
-            synthetic_run("hydrostatic", 30e6, material), synthetic_run("closed_die", 30e6, material)]
+    return [
+        synthetic_run("free_sintering", 0.0, material),
+        synthetic_run("hydrostatic", 5e6, material),
+        synthetic_run("hydrostatic", 30e6, material),
+        synthetic_run("closed_die", 30e6, material),
+    ]
 
 
 def test_identified_table_scales_with_the_runs_material():
@@ -184,16 +248,22 @@ def test_identified_table_scales_with_the_runs_material():
     material is recorded in the table. The law is exact in the synthetic runs, so K, G, sigma_s at
     the reference temperature are the law's to round-off."""
     from multisinter.homogenization.identify import identify_table, table_material
+
     other = get_material(dH_gb=163e3)
     tab = identify_table(synthetic_runs(other))
     T = tab["temperature"].values
     assert T_REF in T and len(T) >= 4
     K = tab["bulk_viscosity"].isel(relative_density=5)
     np.testing.assert_allclose(K.sel(temperature=T_REF), K_LAW, rtol=1e-9)
-    np.testing.assert_allclose(tab["shear_viscosity"].isel(relative_density=5).sel(temperature=T_REF), G_LAW, rtol=1e-9)
+    np.testing.assert_allclose(
+        tab["shear_viscosity"].isel(relative_density=5).sel(temperature=T_REF), G_LAW, rtol=1e-9
+    )
     np.testing.assert_allclose(tab["sintering_stress"].isel(relative_density=5), SS_LAW, rtol=1e-9)
-    np.testing.assert_allclose(K.values / float(K.sel(temperature=T_REF)), d_eff(T_REF, dH=163e3) / d_eff(T, dH=163e3),
-                               rtol=1e-12)
+    np.testing.assert_allclose(
+        K.values / float(K.sel(temperature=T_REF)),
+        d_eff(T_REF, dH=163e3) / d_eff(T, dH=163e3),
+        rtol=1e-12,
+    )
     assert tab.attrs["material_dH_gb"] == 163e3 and table_material(tab) == other
     # runs of two materials in one fit are refused
     with pytest.raises(ValueError, match=r"different materials.*dH_gb"):
@@ -207,8 +277,15 @@ def test_rescale_table_is_the_table_of_the_other_d_eff():
     identified from runs of material 2 when those are material 1's in rescaled time (their strain
     rates f times larger at the same stresses)."""
     from multisinter.homogenization.identify import identify_table, rescale_table, table_material
+
     tab1 = identify_table(synthetic_runs(MAT))
-    new = {"preset": "NiAl", "dH_gb": 163e3, "D0_gb": 5e-5, "gb_width": 0.4e-9, "atomic_volume": 1.3e-29}
+    new = {
+        "preset": "NiAl",
+        "dH_gb": 163e3,
+        "D0_gb": 5e-5,
+        "gb_width": 0.4e-9,
+        "atomic_volume": 1.3e-29,
+    }
     tab2 = rescale_table(tab1, new)
     T = tab1["temperature"].values
     d1 = d_eff(T)
@@ -220,17 +297,27 @@ def test_rescale_table_is_the_table_of_the_other_d_eff():
         np.testing.assert_allclose(ratio, np.broadcast_to(d1 / d2, ratio.shape), rtol=1e-12)
         ref = tab2[k].sel(temperature=T_REF)
         np.testing.assert_allclose(ref, tab1[k].sel(temperature=T_REF) / f, rtol=1e-12)
-        np.testing.assert_allclose((tab2[k] / ref).transpose("relative_density", "temperature").values,
-                                   np.broadcast_to(d2[T == T_REF] / d2, ratio.shape), rtol=1e-12)
+        np.testing.assert_allclose(
+            (tab2[k] / ref).transpose("relative_density", "temperature").values,
+            np.broadcast_to(d2[T == T_REF] / d2, ratio.shape),
+            rtol=1e-12,
+        )
     np.testing.assert_array_equal(tab2["sintering_stress"].values, tab1["sintering_stress"].values)
-    np.testing.assert_allclose(tab2["shear_viscosity_deviatoric"], tab1["shear_viscosity_deviatoric"] / f, rtol=1e-12)
+    np.testing.assert_allclose(
+        tab2["shear_viscosity_deviatoric"], tab1["shear_viscosity_deviatoric"] / f, rtol=1e-12
+    )
     assert table_material(tab2) == get_material(**{k: v for k, v in new.items() if k != "preset"})
     src = json.loads(tab2.attrs["rescaled_from"])
-    assert src["dH_gb"] == MAT.dH_gb and src["D0_gb"] == MAT.D0_gb and src["units"]["dH_gb"] == "J/mol"
+    assert (
+        src["dH_gb"] == MAT.dH_gb and src["D0_gb"] == MAT.D0_gb and src["units"]["dH_gb"] == "J/mol"
+    )
     back = rescale_table(tab2, MAT)
     np.testing.assert_allclose(back["bulk_viscosity"], tab1["bulk_viscosity"], rtol=1e-12)
-    # the runs of material 2 in rescaled time (same stresses, strain rates x f) identify the same table
-    runs2 = synthetic_runs(get_material(dH_gb=163e3, D0_gb=5e-5, gb_width=0.4e-9, atomic_volume=1.3e-29))
+    # the runs of material 2 in rescaled time (same stresses, strain rates x f) identify the same
+    # table
+    runs2 = synthetic_runs(
+        get_material(dH_gb=163e3, D0_gb=5e-5, gb_width=0.4e-9, atomic_volume=1.3e-29)
+    )
     for r in runs2:
         r["strain_rate"] = r["strain_rate"] * f
     direct = identify_table(runs2)
@@ -240,16 +327,29 @@ def test_rescale_table_is_the_table_of_the_other_d_eff():
 
 def test_rescale_table_refuses_a_material_that_differs_in_another_field():
     from multisinter.homogenization.identify import identify_table, rescalable, rescale_table
+
     tab = identify_table(synthetic_runs(MAT))
-    with pytest.raises(ValueError, match=r"differs from the table's in \['youngs_modulus'\].*own RVE runs"):
+    with pytest.raises(
+        ValueError, match=r"differs from the table's in \['youngs_modulus'\].*own RVE runs"
+    ):
         rescale_table(tab, {"preset": "NiAl", "youngs_modulus": 150e9, "dH_gb": 170e3})
     with pytest.raises(ValueError, match=r"\['surface_energy', 'dihedral_angle_deg'\]"):
         rescale_table(tab, get_material(surface_energy=2.0, dihedral_angle_deg=120.0))
-    assert rescalable(MAT, {"preset": "NiAl", "dH_gb": 1e5, "name": "other"}) == []  # the name is no physics
-    assert rescalable(MAT, get_material(density=6000.0, thermal_expansion=1e-5)) == ["density", "thermal_expansion"]
+    assert (
+        rescalable(MAT, {"preset": "NiAl", "dH_gb": 1e5, "name": "other"}) == []
+    )  # the name is no physics
+    assert rescalable(MAT, get_material(density=6000.0, thermal_expansion=1e-5)) == [
+        "density",
+        "thermal_expansion",
+    ]
     old = tab.copy()
-    old.attrs = {k: v for k, v in tab.attrs.items() if not k.startswith("material_")}  # before issue 17
+    old.attrs = {
+        k: v for k, v in tab.attrs.items() if not k.startswith("material_")
+    }  # before issue 17
     with pytest.raises(ValueError, match="records no material.*source="):
         rescale_table(old, get_material(dH_gb=170e3))
-    np.testing.assert_allclose(rescale_table(old, get_material(dH_gb=170e3), source=MAT)["bulk_viscosity"],
-                               rescale_table(tab, get_material(dH_gb=170e3))["bulk_viscosity"], rtol=0)
+    np.testing.assert_allclose(
+        rescale_table(old, get_material(dH_gb=170e3), source=MAT)["bulk_viscosity"],
+        rescale_table(tab, get_material(dH_gb=170e3))["bulk_viscosity"],
+        rtol=0,
+    )

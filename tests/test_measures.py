@@ -13,12 +13,18 @@ delta = sqrt(3)/2 h):
   the spheres must therefore match the exact volume within 4 standard errors (sample standard
   deviation / sqrt(K)); the seeds are fixed, so the tests are deterministic.
 """
+
 import math
 
 import numpy as np
 import pytest
 
-from multisinter.dem.measures import DEFAULT_SPACING_FRACTION, default_spacing, union_solid_fraction, union_sums
+from multisinter.dem.measures import (
+    DEFAULT_SPACING_FRACTION,
+    default_spacing,
+    union_solid_fraction,
+    union_sums,
+)
 
 R = 15e-6  # die radius; the axis at (R, R) as in dem.scenes._die_walls
 Z0, Z1 = 2e-6, 32e-6  # punch planes
@@ -33,7 +39,9 @@ def sphere(r):
 
 def lens(r1, r2, d):
     """Volume of the lens of two overlapping spheres (as in Simulation.overlap_volume)."""
-    return math.pi * (r1 + r2 - d) ** 2 * (d * d + 2 * d * (r1 + r2) - 3 * (r1 - r2) ** 2) / (12 * d)
+    return (
+        math.pi * (r1 + r2 - d) ** 2 * (d * d + 2 * d * (r1 + r2) - 3 * (r1 - r2) ** 2) / (12 * d)
+    )
 
 
 def cap(r, t):
@@ -76,7 +84,9 @@ def test_single_sphere_inside():
     mean, se, e = shifted(c, np.array([r]), lambda u: sphere(r), h, K=64, seed=1)
     assert abs(mean) <= 4 * se
     assert se < 2e-3 * sphere(r)  # the test resolves a 1 % bias
-    assert np.max(np.abs(e)) < 0.04 * sphere(r)  # r / h = 8: measured up to 0.020 over the 64 shifts
+    assert np.max(np.abs(e)) < 0.04 * sphere(
+        r
+    )  # r / h = 8: measured up to 0.020 over the 64 shifts
 
 
 def test_two_overlapping_spheres_count_the_lens_once():
@@ -90,7 +100,9 @@ def test_two_overlapping_spheres_count_the_lens_once():
     h = r2 / 8
     dl = delta(h)
     f = union_solid_fraction(c, rad, spacing=h, **DIE)
-    assert union(r1 - dl, r2 - dl) / VD * (1 - 1e-8) <= f <= union(r1 + dl, r2 + dl) / VD * (1 + 1e-8)
+    assert (
+        union(r1 - dl, r2 - dl) / VD * (1 - 1e-8) <= f <= union(r1 + dl, r2 + dl) / VD * (1 + 1e-8)
+    )
     mean, se, _ = shifted(c, rad, lambda u: union(r1, r2), h, K=64, seed=2)
     assert abs(mean) <= 4 * se
     assert lens(r1, r2, d) > 20 * se  # counting the lens twice would fail by far
@@ -146,7 +158,9 @@ def test_three_spheres_beyond_the_pairwise_correction():
     r = 5e-6
     rad = np.full(3, r)
     ang = np.array([0.0, 2 * np.pi / 3, 4 * np.pi / 3])
-    c = np.column_stack([R + r / math.sqrt(3) * np.cos(ang), R + r / math.sqrt(3) * np.sin(ang), np.full(3, ZC)])
+    c = np.column_stack(
+        [R + r / math.sqrt(3) * np.cos(ang), R + r / math.sqrt(3) * np.sin(ang), np.full(3, ZC)]
+    )
     pairwise = 3 * sphere(r) - 3 * lens(r, r, r)
     mc, se_mc = _monte_carlo(c, rad, 2_000_000, seed=4)
     h = r / 8
@@ -175,7 +189,9 @@ def test_sphere_through_the_die_wall():
         return (p[:, 0] - R) ** 2 + (p[:, 1] - R) ** 2 <= R * R
 
     mc, se_mc = _monte_carlo(np.array([[R + rr, R, ZC]]), rad, 2_000_000, seed=6, inside=in_die)
-    assert mc < sphere(r) - cap(r, pen) - 10 * se_mc  # the concave side: more than the plane cap is cut
+    assert (
+        mc < sphere(r) - cap(r, pen) - 10 * se_mc
+    )  # the concave side: more than the plane cap is cut
     h = r / 8
     rng = np.random.default_rng(7)
     e = []
@@ -219,10 +235,13 @@ def test_packing_converges_and_matches_the_default():
     ref = union_solid_fraction(pos, rad, spacing=h0 / 4, **DIE)
     err = [abs(union_solid_fraction(pos, rad, spacing=h0 * s, **DIE) - ref) for s in (2, 1, 0.5)]
     # many spheres: the errors of the individual surfaces (up to 2e-2 of each sphere at d_min / 8,
-    # of either sign) average out; measured 1.1e-3, 2.4e-4, 2.8e-5 at d_min / 4, 8, 16 (fraction 0.30)
+    # of either sign) average out; measured 1.1e-3, 2.4e-4, 2.8e-5 at d_min / 4, 8, 16 (fraction
+    # 0.30)
     assert max(err) < 2e-3, err
     assert err[1] < 5e-4
-    assert union_solid_fraction(pos, rad, **DIE) == union_solid_fraction(pos, rad, spacing=h0, **DIE)
+    assert union_solid_fraction(pos, rad, **DIE) == union_solid_fraction(
+        pos, rad, spacing=h0, **DIE
+    )
 
 
 def test_never_above_one_and_monotone_in_the_radii():
@@ -250,12 +269,22 @@ def test_simulation_input_and_deterministic():
     rad = 0.5 * rad
     Rd, h = 20e-6, 40e-6
     pos = pos - [R, R, Z0] + [Rd, Rd, 4e-6]
-    sim = Simulation(pos, rad, get_material(), ContactModel("hertz"), H=np.diag([2 * Rd, 2 * Rd, h]),
-                     periodic=[False] * 3, walls=_die_walls(Rd, h), overlap_limit=10.0)
+    sim = Simulation(
+        pos,
+        rad,
+        get_material(),
+        ContactModel("hertz"),
+        H=np.diag([2 * Rd, 2 * Rd, h]),
+        periodic=[False] * 3,
+        walls=_die_walls(Rd, h),
+        overlap_limit=10.0,
+    )
     sim.walls.radius[2] = 1.01 * Rd  # an expanded die, as hot_pressing sets it: read from the walls
     pos0 = sim.pos.copy()
     f = union_solid_fraction(sim)
-    assert f == union_solid_fraction(pos0, rad, centre=(Rd, Rd), die_radius=1.01 * Rd, z_bottom=0.0, z_top=h)
+    assert f == union_solid_fraction(
+        pos0, rad, centre=(Rd, Rd), die_radius=1.01 * Rd, z_bottom=0.0, z_top=h
+    )
     assert f == union_solid_fraction(sim)
     assert np.array_equal(sim.pos, pos0)  # only reads
     with pytest.raises(ValueError, match="only spacing"):
@@ -263,7 +292,8 @@ def test_simulation_input_and_deterministic():
 
 
 def test_core_of_the_die():
-    """The core (``margin`` inside the die wall and both punches) against the closed form: one sphere
+    """The core (``margin`` inside the die wall and both punches) against the closed form: one
+    sphere
     inside the core covers 4/3 pi r^3 of pi (R - m)^2 (H - 2 m), within the envelope of radii
     r -/+ delta (delta the half-diagonal of a cell); a second sphere in the wall layer adds nothing
     to the core; no core when the margin reaches the radius or half the height."""
@@ -275,8 +305,16 @@ def test_core_of_the_die():
     Rd, H, m, r, h = 20e-6, 40e-6, 5e-6, 8e-6, 0.25e-6
     pos = np.array([[Rd, Rd, 0.5 * H], [Rd, Rd + 17e-6, 2.5e-6]])  # the second: in the layer
     rad = np.array([r, 2.4e-6])
-    sim = Simulation(pos, rad, get_material(), ContactModel("hertz"), H=np.diag([2 * Rd, 2 * Rd, H]),
-                     periodic=[False] * 3, walls=_die_walls(Rd, H), overlap_limit=10.0)
+    sim = Simulation(
+        pos,
+        rad,
+        get_material(),
+        ContactModel("hertz"),
+        H=np.diag([2 * Rd, 2 * Rd, H]),
+        periodic=[False] * 3,
+        walls=_die_walls(Rd, H),
+        overlap_limit=10.0,
+    )
     Vc = math.pi * (Rd - m) ** 2 * (H - 2 * m)
     d = 0.5 * math.sqrt(3.0) * h
     f = core_union_solid_fraction(sim, m, spacing=h)
@@ -291,18 +329,21 @@ def test_core_of_the_die():
         core_union_solid_fraction(sim, -1e-6)
 
 
-@pytest.mark.parametrize("kw, match", [
-    (dict(spacing=0.0), "spacing must be > 0"),
-    (dict(spacing=float("nan")), "spacing must be > 0"),
-    (dict(spacing=1e-9), "MAX_GRID_POINTS"),
-    (dict(die_radius=-1.0), "die_radius must be > 0"),
-    (dict(z_top=Z0), "z_bottom < z_top"),
-    (dict(centre=(1.0,)), "centre must be two"),
-    (dict(radii=[1e-6, 1e-6]), r"radii must have shape \(1,\)"),
-    (dict(radii=[-1e-6]), "radii finite and > 0"),
-    (dict(positions=[[0.0, 0.0]]), r"shape \(N, 3\)"),
-    (dict(z_bottom=None), "give z_bottom too"),
-])
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(spacing=0.0), "spacing must be > 0"),
+        (dict(spacing=float("nan")), "spacing must be > 0"),
+        (dict(spacing=1e-9), "MAX_GRID_POINTS"),
+        (dict(die_radius=-1.0), "die_radius must be > 0"),
+        (dict(z_top=Z0), "z_bottom < z_top"),
+        (dict(centre=(1.0,)), "centre must be two"),
+        (dict(radii=[1e-6, 1e-6]), r"radii must have shape \(1,\)"),
+        (dict(radii=[-1e-6]), "radii finite and > 0"),
+        (dict(positions=[[0.0, 0.0]]), r"shape \(N, 3\)"),
+        (dict(z_bottom=None), "give z_bottom too"),
+    ],
+)
 def test_bad_input(kw, match):
     args = dict(positions=[[R, R, ZC]], radii=[1e-6], **DIE)
     args.update(kw)

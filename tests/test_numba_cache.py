@@ -3,19 +3,19 @@
 The lock itself: processes that save many entries into one cache index at once, with the
 read-modify-write of the index widened by a sleep, keep every entry with its own data.
 
-The kernels: two processes start on an empty cache folder and compile the same kernels at once, in opposite
+The kernels: two processes start on an empty cache folder and compile the same kernels at once, in
+opposite
 order of their specializations (with and without friction), as the dask workers of a first run
 do; a third process then loads everything from that cache. Without the lock two saves can give
 two signatures the same data file, and the third process runs another specialization's machine
 code (numba issues 4807, 10128: a segmentation fault). Every process must exit cleanly and get
 bit-identical results (same code, same machine, same thread count)."""
+
 import os
 import subprocess
 import sys
 import textwrap
 from pathlib import Path
-
-import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -52,16 +52,29 @@ def _env(cache):
 def test_concurrent_compilation_leaves_a_usable_cache(tmp_path):
     cache = tmp_path / "numba_cache"
     cmd = [sys.executable, "-c", WORK]
-    first = [subprocess.Popen(cmd + [order], env=_env(cache), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                              text=True) for order in ("frictionless,friction", "friction,frictionless")]
+    first = [
+        subprocess.Popen(
+            cmd + [order],
+            env=_env(cache),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for order in ("frictionless,friction", "friction,frictionless")
+    ]
     results = []
     for p in first:
         out, err = p.communicate(timeout=900)
         assert p.returncode == 0, err[-3000:]
         results.append(out.strip())
     assert any(cache.rglob("*.nbi")), "nothing was cached: the test does not exercise the cache"
-    again = subprocess.run(cmd + ["friction,frictionless"], env=_env(cache), capture_output=True, text=True,
-                           timeout=900)
+    again = subprocess.run(
+        cmd + ["friction,frictionless"],
+        env=_env(cache),
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert again.returncode == 0, again.stderr[-3000:]  # -11 (SIGSEGV) with a corrupted cache
     assert results[0] == results[1] == again.stdout.strip()
 
@@ -87,13 +100,19 @@ SAVE = textwrap.dedent("""
 def _saves(tmp_path, mode):
     folder = tmp_path / mode
     folder.mkdir()
-    procs = [subprocess.Popen([sys.executable, "-c", SAVE, str(folder), name, mode], env=_env(tmp_path / "nc"))
-             for name in ("a", "b", "c")]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", SAVE, str(folder), name, mode], env=_env(tmp_path / "nc")
+        )
+        for name in ("a", "b", "c")
+    ]
     assert [p.wait(timeout=300) for p in procs] == [0, 0, 0]
     import pickle
 
-    from multisinter import dem  # noqa: F401 - the reader stamps the index as the writers did (dem.numba_cache)
     from numba.core.caching import IndexDataCacheFile
+
+    from multisinter import dem  # noqa: F401 - the reader stamps the index as the writers did (dem.numba_cache)
+
     f = IndexDataCacheFile(str(folder), "kernel", "stamp")
     got = {}
     for name in ("a", "b", "c"):
@@ -127,14 +146,25 @@ def test_a_change_in_another_module_of_dem_recompiles_the_kernels(tmp_path):
     (or inlines a law) from another module kept its old machine code when only that module
     changed. With the package digest in the stamp, the new value is compiled in."""
     import shutil
+
     pkg = tmp_path / "src" / "dem"
     shutil.copytree(ROOT / "dem", pkg, ignore=shutil.ignore_patterns("__pycache__"))
     (pkg / "probe_law.py").write_text("FACTOR = 1.0\n")
-    (pkg / "probe_kernel.py").write_text("from numba import njit\nfrom .probe_law import FACTOR\n\n\n"
-                                         "@njit(cache=True)\ndef probe():\n    return 3.0 * FACTOR\n")
+    (pkg / "probe_kernel.py").write_text(
+        "from numba import njit\nfrom .probe_law import FACTOR\n\n\n"
+        "@njit(cache=True)\ndef probe():\n    return 3.0 * FACTOR\n"
+    )
     env = dict(_env(tmp_path / "cache"), PYTHONPATH="")
-    run = lambda: subprocess.run([sys.executable, "-c", STALE, str(tmp_path / "src")], env=env,  # noqa: E731
-                                 capture_output=True, text=True, timeout=300)
+
+    def run():
+        return subprocess.run(
+            [sys.executable, "-c", STALE, str(tmp_path / "src")],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+
     first = run()
     assert first.returncode == 0, first.stderr[-2000:]
     assert float(first.stdout) == 3.0 and any((tmp_path / "cache").rglob("*.nbi"))
@@ -165,11 +195,20 @@ COMPILE = textwrap.dedent("""
 def _compilers(tmp_path, mode):
     src = tmp_path / mode
     src.mkdir()
-    (src / "probe_double.py").write_text("from numba import njit\n\n\n@njit(cache=True)\ndef double(x):\n"
-                                         "    return 2.0 * x\n")
+    (src / "probe_double.py").write_text(
+        "from numba import njit\n\n\n@njit(cache=True)\ndef double(x):\n    return 2.0 * x\n"
+    )
     env = _env(tmp_path / f"cache_{mode}")
-    procs = [subprocess.Popen([sys.executable, "-c", COMPILE, str(src), mode], env=env, stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", COMPILE, str(src), mode],
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for _ in range(2)
+    ]
     misses = []
     for p in procs:
         out, err = p.communicate(timeout=300)

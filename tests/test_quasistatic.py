@@ -1,16 +1,17 @@
 """The quasi-static implicit integration of the sintering stages (dem.quasistatic, issue 17):
 two spheres, free and under load, against the independent quasi-static ODE of
 tests/test_sintering_laws.py (SPEC 3.3), and the system's pieces."""
+
 import math
 
 import numpy as np
 import pytest
 import xarray as xr
+from test_sintering_laws import LOAD, OVERLAP0, _ode
 
 from multisinter.dem.material import T_ROOM, get_material
 from multisinter.dem.quasistatic import QuasiStatic
 from multisinter.dem.simulation import ContactModel, Simulation
-from test_sintering_laws import LOAD, OVERLAP0, _ode
 
 R = 10e-6
 T = 1673.15
@@ -23,8 +24,15 @@ def _two_spheres(m, load, law, cap, **kw):
     c = 4 * R * scale
     d0 = 2 * R * scale - OVERLAP0 * R * scale
     pos = np.array([[c, c, c - d0 / 2], [c, c, c + d0 / 2]])
-    sim = Simulation(pos, [R, R], m, ContactModel("hertz"), H=np.eye(3) * 8 * R * scale, periodic=[False] * 3,
-                     overlap_limit=None)
+    sim = Simulation(
+        pos,
+        [R, R],
+        m,
+        ContactModel("hertz"),
+        H=np.eye(3) * 8 * R * scale,
+        periodic=[False] * 3,
+        overlap_limit=None,
+    )
     sim.enable_sintering(time_scaling=1.0, law=law, cap=cap)
     sim.set_temperature(T)
     sim.ext_force[0, 2] = load
@@ -38,20 +46,26 @@ def _two_spheres(m, load, law, cap, **kw):
         st, NM, dv, a = sim.contact_state()
         rows.append((tr, 2 * sim.radius[0] - np.linalg.norm(sim.pos[1] - sim.pos[0]), a[0]))
     rows = np.array(rows)
-    ds = xr.Dataset({"penetration": ("time", rows[:, 1]), "neck_radius": ("time", rows[:, 2])},
-                    coords={"time": rows[:, 0]})
+    ds = xr.Dataset(
+        {"penetration": ("time", rows[:, 1]), "neck_radius": ("time", rows[:, 2])},
+        coords={"time": rows[:, 0]},
+    )
     return ds, qs, sim
 
 
 def _errors(ds, m, load, law, cap, growth=5.0):
-    i0 = int(np.searchsorted(ds.time.values, 1.0))  # as the explicit test: past the switch transient
+    i0 = int(
+        np.searchsorted(ds.time.values, 1.0)
+    )  # as the explicit test: past the switch transient
     d_ode, a_ode, amax2 = _ode(ds, m, T, load, law, cap, i0)
     d = ds.penetration.values[i0:]
     app, app_ode = d - d[0], d_ode - d_ode[0]
     late = app_ode > 0.05 * app_ode[-1]
     assert d[-1] > growth * d[0]  # the approach grows several-fold: not a trivial comparison
-    return (float(np.max(np.abs(ds.neck_radius.values[i0:] / a_ode - 1))),
-            float(np.max(np.abs(app[late] / app_ode[late] - 1))))
+    return (
+        float(np.max(np.abs(ds.neck_radius.values[i0:] / a_ode - 1))),
+        float(np.max(np.abs(app[late] / app_ode[late] - 1))),
+    )
 
 
 @pytest.mark.parametrize("load", [0.0, LOAD])
@@ -62,7 +76,10 @@ def test_two_spheres_follow_the_quasi_static_ode(load):
     m = get_material()
     ds, qs, sim = _two_spheres(m, load, "paper", "creep")
     err_a, err_d = _errors(ds, m, load, "paper", "creep")
-    print(f"load {load}: {qs.steps} steps, {qs.solves} solves; errors neck {err_a:.1e}, approach {err_d:.1e}")
+    print(
+        f"load {load}: {qs.steps} steps, {qs.solves} solves; errors neck {err_a:.1e}, approach "
+        f"{err_d:.1e}"
+    )
     assert err_a < 1e-3 and err_d < 1e-3
     assert qs.steps < 400  # 60 records over four decades of time: the step grows with the neck
     # no inertia: the velocities balance the forces, the particles' momentum is zero
@@ -72,7 +89,8 @@ def test_two_spheres_follow_the_quasi_static_ode(load):
 @pytest.mark.parametrize("load", [0.0, LOAD])
 def test_newton_tangents_give_the_picard_step_in_fewer_solves(load):
     """The Maxwell contacts' Newton tangents change the iteration, not its fixed point: the records
-    agree with the frozen-neck (Picard) iteration's within the fixed point's tolerance iter_tol = 1e-3
+    agree with the frozen-neck (Picard) iteration's within the fixed point's tolerance iter_tol =
+    1e-3
     (measured 2e-5 free, 2e-4 under the load, where the step sequences differ by three steps), in
     fewer solves (measured 0.71 of them both times)."""
     m = get_material()
@@ -86,7 +104,8 @@ def test_newton_tangents_give_the_picard_step_in_fewer_solves(load):
 
 def test_backward_euler_neck_is_first_order():
     """theta = 1 (the neck at the end of the step) is first order: its error at tol_neck 0.05 is
-    about 2 % (measured 1.85 %), and it falls with the tolerance; the midpoint neck is far closer."""
+    about 2 % (measured 1.85 %), and it falls with the tolerance; the midpoint neck is far
+    closer."""
     m = get_material()
     errs = []
     for tol in (0.05, 0.0125):
@@ -98,7 +117,8 @@ def test_backward_euler_neck_is_first_order():
 
 @pytest.mark.parametrize("cap", ["creep", "stop"])
 def test_neck_cap_follows_the_ode(cap):
-    """Past a_max (Psi = 24 deg puts it at ~50 s under the load, as in tests/test_sintering_laws.py):
+    """Past a_max (Psi = 24 deg puts it at ~50 s under the load, as in
+    tests/test_sintering_laws.py):
     "creep" F_s = 0 and the approach at load / eta(a_max); "stop" the elastic bond, no approach."""
     m = get_material(dihedral_angle_deg=24.0)
     ds, qs, sim = _two_spheres(m, LOAD, "coble_min", cap)
@@ -122,12 +142,16 @@ def test_options_checked():
 
 @pytest.mark.parametrize("with_qdldl", [True, False])
 def test_spd_factor_solves_and_reuses_its_pattern(monkeypatch, with_qdldl):
-    """SPDFactor against scipy's spsolve on a sparse SPD matrix (a graph Laplacian plus a diagonal, as
-    the regularised contact system): a new pattern is analysed once, the same pattern refactorised."""
+    """SPDFactor against scipy's spsolve on a sparse SPD matrix (a graph Laplacian plus a diagonal,
+    as
+    the regularised contact system): a new pattern is analysed once, the same pattern
+    refactorised."""
     import scipy.sparse as sp
     import scipy.sparse.linalg  # noqa: F401 - sp.linalg.norm
     from scipy.sparse.linalg import spsolve
+
     from multisinter.dem import quasistatic as Q
+
     if not with_qdldl:
         monkeypatch.setattr(Q, "qdldl", None)
     elif Q.qdldl is None:
@@ -136,7 +160,9 @@ def test_spd_factor_solves_and_reuses_its_pattern(monkeypatch, with_qdldl):
     n = 300
     i, j = rng.integers(0, n, 1500), rng.integers(0, n, 1500)
     w = rng.uniform(1.0, 1e4, 1500)
-    Lap = sp.coo_matrix((np.r_[-w, -w, w, w], (np.r_[i, j, i, j], np.r_[j, i, i, j])), shape=(n, n)).tocsc()
+    Lap = sp.coo_matrix(
+        (np.r_[-w, -w, w, w], (np.r_[i, j, i, j], np.r_[j, i, i, j])), shape=(n, n)
+    ).tocsc()
     f = Q.SPDFactor()
     for k, scale in enumerate((1.0, 3.0)):
         A = (Lap * scale + sp.identity(n) * 1e-3).tocsc()
@@ -148,7 +174,9 @@ def test_spd_factor_solves_and_reuses_its_pattern(monkeypatch, with_qdldl):
         # the condition number, ~1e10 here)
         normA = sp.linalg.norm(A, 1)
         for y in (x, ref):
-            assert np.linalg.norm(A @ y - b, 1) <= 1e-12 * (normA * np.linalg.norm(y, 1) + np.linalg.norm(b, 1))
+            assert np.linalg.norm(A @ y - b, 1) <= 1e-12 * (
+                normA * np.linalg.norm(y, 1) + np.linalg.norm(b, 1)
+            )
     assert (f.patterns, f.refactorisations) == ((1, 1) if with_qdldl else (2, 0))
 
 
@@ -173,7 +201,9 @@ def test_spd_factor_coo_path_reuses_the_factor_as_preconditioner(monkeypatch, wi
     stops at pcg_tol against a preconditioner within 3 % of the matrix (< 2 pcg_tol)."""
     import scipy.sparse as sp
     from scipy.sparse.linalg import spsolve
+
     from multisinter.dem import quasistatic as Q
+
     if not with_qdldl:
         monkeypatch.setattr(Q, "qdldl", None)
     elif Q.qdldl is None:
@@ -212,10 +242,14 @@ def test_spd_factor_coo_path_reuses_the_factor_as_preconditioner(monkeypatch, wi
 def test_sym_matvec_is_the_symmetric_product():
     """The upper-triangle CSC product against scipy's full matrix."""
     import scipy.sparse as sp
+
     from multisinter.dem.quasistatic import sym_matvec
+
     rng = np.random.default_rng(4)
     n = 50
-    r, c, v = _coo_system(rng.integers(0, n, 200), rng.integers(0, n, 200), rng.uniform(1.0, 1e4, 200), n)
+    r, c, v = _coo_system(
+        rng.integers(0, n, 200), rng.integers(0, n, 200), rng.uniform(1.0, 1e4, 200), n
+    )
     A = sp.coo_matrix((v, (r, c)), shape=(n, n)).tocsc()
     U = sp.triu(A, format="csc")
     U.sort_indices()
@@ -231,10 +265,14 @@ def test_upper_csc_structure_is_scipys_upper_triangle():
     exactly (the same pattern, rows sorted within each column; sums of the same terms in entry
     order), and the slots of the upper entries point at their own (row, col)."""
     import scipy.sparse as sp
+
     from multisinter.dem.quasistatic import upper_csc_structure
+
     rng = np.random.default_rng(5)
     n = 80
-    r, c, v = _coo_system(rng.integers(0, n, 400), rng.integers(0, n, 400), rng.uniform(1.0, 1e4, 400), n)
+    r, c, v = _coo_system(
+        rng.integers(0, n, 400), rng.integers(0, n, 400), rng.uniform(1.0, 1e4, 400), n
+    )
     upper, slot, indptr, indices = upper_csc_structure(r, c, n)
     np.testing.assert_array_equal(upper, np.flatnonzero(r <= c))
     data = np.zeros(indices.size)

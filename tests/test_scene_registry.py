@@ -1,5 +1,6 @@
 """The scene registry: parameters declared once (dataclass), the scene-file schema and the public
 functions derived from them."""
+
 from __future__ import annotations
 
 import dataclasses
@@ -12,7 +13,13 @@ import multisinter.dem.scenes as S
 from multisinter.dem.scenes import SCENES, Scene, param
 from multisinter.dem.scenes._params import check, defaults, specs
 from multisinter.workflows import scenefile
-from multisinter.workflows.scenefile import SCHEMA, SceneError, build_schema, example_file, load_scene
+from multisinter.workflows.scenefile import (
+    SCHEMA,
+    SceneError,
+    build_schema,
+    example_file,
+    load_scene,
+)
 
 PUBLIC = {  # public function -> the parameter classes its keyword defaults come from
     S.two_particle: (S.TwoParticleParams,),
@@ -57,7 +64,9 @@ def test_parameters_are_frozen_and_checked():
         S.TwoParticleParams(max_strain=0.3)
     with pytest.raises(ValueError, match=r"numerics.n_output must lie in \[1, 100,000\], got 0"):
         S.HotPressingParams(n_output=0)
-    with pytest.raises(ValueError, match="protocol.mode must be one of displacement, force, collision"):
+    with pytest.raises(
+        ValueError, match="protocol.mode must be one of displacement, force, collision"
+    ):
         S.TwoParticleParams(mode="push")
     with pytest.raises(ValueError, match="numerics.chunk_steps must be a whole number"):
         S.TwoParticleSinteringParams(chunk_steps=2.5)
@@ -73,7 +82,12 @@ def test_schema_keys_are_the_registered_parameters():
             key = SCHEMA[sec][name]
             assert kind in key.kinds
             m = specs(cls)[name]
-            assert (key.type, key.lo, key.hi, key.choices) == (m["type"], m["lo"], m["hi"], m["choices"])
+            assert (key.type, key.lo, key.hi, key.choices) == (
+                m["type"],
+                m["lo"],
+                m["hi"],
+                m["choices"],
+            )
     assert SCHEMA["scene"]["kind"].choices == tuple(SCENES)
     assert scenefile.TABLE_DEFAULT == {k for k, sc in SCENES.items() if sc.table_default}
 
@@ -95,7 +109,9 @@ class _Spin:
     """A throwaway scene."""
 
     omega: float = param(1.0, "angular speed", units="1/s", section="protocol", lo=0.0)
-    pressure: float = param(1.0, "a pressure of another range", units="Pa", section="protocol", lo=0.0, hi=2.0)
+    pressure: float = param(
+        1.0, "a pressure of another range", units="Pa", section="protocol", lo=0.0, hi=2.0
+    )
 
     def __post_init__(self):
         check(self)
@@ -106,13 +122,33 @@ def test_a_registered_scene_gets_its_keys_and_runs_through_the_registry(monkeypa
         return {"omega": params.omega, "progress": progress}
 
     monkeypatch.setitem(SCENES, "spin", Scene(_Spin, run))
-    with pytest.raises(TypeError, match=r"protocol.pressure: _Spin declares it as float that must lie in "
-                                        r"\(0, 2\), the die scene as"):
+    with pytest.raises(
+        TypeError,
+        match=r"protocol.pressure: _Spin declares it as float that must lie in "
+        r"\(0, 2\), the die scene as",
+    ):
         build_schema()
-    monkeypatch.setitem(SCENES, "spin", Scene(dataclasses.make_dataclass(
-        "_Spin2", [("omega", float, param(1.0, "angular speed", units="1/s", section="protocol", lo=0.0))],
-        frozen=True), run))
+    monkeypatch.setitem(
+        SCENES,
+        "spin",
+        Scene(
+            dataclasses.make_dataclass(
+                "_Spin2",
+                [
+                    (
+                        "omega",
+                        float,
+                        param(1.0, "angular speed", units="1/s", section="protocol", lo=0.0),
+                    )
+                ],
+                frozen=True,
+            ),
+            run,
+        ),
+    )
     schema = build_schema()
-    assert schema["protocol"]["omega"].kinds == {"spin"} and "spin" in schema["scene"]["kind"].choices
+    assert (
+        schema["protocol"]["omega"].kinds == {"spin"} and "spin" in schema["scene"]["kind"].choices
+    )
     assert SCENES["spin"].call(omega=2.0, progress=True) == {"omega": 2.0, "progress": True}
     assert SCENES["spin"].entry_point.endswith(".run")

@@ -31,7 +31,9 @@ def test_material_derived_and_validation():
     G = 183e9 / (2 * 1.318)
     assert m.G_star == pytest.approx(G / (2 * (2 - 0.318)), rel=1e-12)
     # D_gb at 1400 C from Eq. 16
-    assert m.D_gb(1673.15) == pytest.approx(2.55e-5 * np.exp(-184e3 / (8.314462618 * 1673.15)), rel=1e-12)
+    assert m.D_gb(1673.15) == pytest.approx(
+        2.55e-5 * np.exp(-184e3 / (8.314462618 * 1673.15)), rel=1e-12
+    )
     assert m.T_switch == pytest.approx(955.5)
     assert m.theoretical_density(293.15) == pytest.approx(5910.0)
     with pytest.raises(ValueError, match="poisson_ratio"):

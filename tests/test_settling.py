@@ -1,5 +1,6 @@
 """Packings come to rest by a criterion rattlers cannot defeat, and a packing that cannot come to
 rest fails within its stated bound (homogenization.rve.SETTLE_MAX_STEPS, RVE.equilibrate)."""
+
 import math
 
 import numpy as np
@@ -43,7 +44,9 @@ def test_a_spinning_rattler_does_not_keep_a_packing_from_settling(jammed):
     if sim.omega is None:
         pytest.skip("rotation is off")
     loaded = np.linalg.norm(sim.Fc, axis=1) > 0
-    n_contacts = np.bincount(np.concatenate([sim.pi[loaded], sim.pj[loaded]]), minlength=len(sim.radius))
+    n_contacts = np.bincount(
+        np.concatenate([sim.pi[loaded], sim.pj[loaded]]), minlength=len(sim.radius)
+    )
     rattlers = np.flatnonzero(n_contacts == 0)
     if rattlers.size == 0:
         pytest.skip("this packing has no rattler")
@@ -70,7 +73,9 @@ def test_a_packing_that_cannot_settle_fails_within_the_bound(jammed):
     sim.ext_force[:, 2] = sim.mass * g
     step0 = sim.step
     bound = 4000
-    with pytest.raises(SettlingError, match=rf"not settled within {bound} steps.*unbalanced-force ratio"):
+    with pytest.raises(
+        SettlingError, match=rf"not settled within {bound} steps.*unbalanced-force ratio"
+    ):
         rve.equilibrate(Control.hydrostatic(P_JAM), max_steps=bound)
     assert bound <= sim.step - step0 <= bound + rve.chunk_steps
     assert sim.unbalanced_force_ratio() > 0.1

@@ -5,6 +5,7 @@ The ODE is written here from the paper's equations, not from the kernel: force b
 ``N_M = F + F_s(a)`` (Eq. 17 for F_s), the Maxwell contact ``delta' = N_M'/k + N_M/eta`` (Eq. 13)
 with ``eta = pi a^4 / (8 D_eff)`` (Eq. 14) and ``k = 2 E* a`` (the bonded flat punch of the neck),
 and the neck ``a(delta)`` of each law; so ``delta' (1 - F_s'(delta)/k) = N_M / eta``."""
+
 import math
 
 import numba
@@ -18,13 +19,19 @@ from multisinter.dem.simulation import sintering_law
 
 R = 10e-6
 OVERLAP0 = 1e-3  # the scene's initial overlap / R
-LOAD = 1e-3      # N: about 50x the free sintering force
+LOAD = 1e-3  # N: about 50x the free sintering force
 
 
 def _constants(m, T):
     Rt = R * (1 + m.thermal_expansion * (T - 293.15))
     psi2 = 0.5 * math.radians(m.dihedral_angle_deg)
-    Deff = m.D0_gb * math.exp(-m.dH_gb / (R_GAS * T)) * m.gb_width * m.atomic_volume / (K_BOLTZMANN * T)
+    Deff = (
+        m.D0_gb
+        * math.exp(-m.dH_gb / (R_GAS * T))
+        * m.gb_width
+        * m.atomic_volume
+        / (K_BOLTZMANN * T)
+    )
     Estar = m.youngs_modulus / (2 * (1 - m.poisson_ratio**2))
     return Rt, psi2, Deff, Estar
 
@@ -67,17 +74,29 @@ def _ode(ds, m, T, load, law, cap, i0):
     def at_cap(t, y):
         return a2_of(y[0]) - amax2
 
-    # "stop": the approach ends at the cap; the integration ends there (an event, not the rhs's jump to
+    # "stop": the approach ends at the cap; the integration ends there (an event, not the rhs's jump
+    # to
     # zero, which LSODA would chatter on at rtol 1e-10) and the penetration stays
     at_cap.terminal = True
     d0 = float(ds.penetration[i0])
     if cap == "stop" and a2_of(d0) >= amax2:
         d = np.full(len(t) - i0, d0)
     else:
-        sol = solve_ivp(rhs, [t[i0], t[-1]], [d0], t_eval=t[i0:], rtol=1e-10, atol=1e-18, method="LSODA",
-                        max_step=(t[-1] - t[i0]) / 200, events=at_cap if cap == "stop" else None)
-        d = np.full(len(t) - i0, sol.y_events[0][0][0] if cap == "stop" and sol.status == 1 else np.nan)
-        d[:sol.y.shape[1]] = sol.y[0]
+        sol = solve_ivp(
+            rhs,
+            [t[i0], t[-1]],
+            [d0],
+            t_eval=t[i0:],
+            rtol=1e-10,
+            atol=1e-18,
+            method="LSODA",
+            max_step=(t[-1] - t[i0]) / 200,
+            events=at_cap if cap == "stop" else None,
+        )
+        d = np.full(
+            len(t) - i0, sol.y_events[0][0][0] if cap == "stop" and sol.status == 1 else np.nan
+        )
+        d[: sol.y.shape[1]] = sol.y[0]
     a2 = np.array([a2_of(x) for x in d])
     if cap != "none":
         a2 = np.minimum(a2, amax2)
@@ -87,8 +106,15 @@ def _ode(ds, m, T, load, law, cap, i0):
 def _run(m, T, load, law="coble_min", cap="creep"):
     numba.set_num_threads(1)
     try:
-        return two_particle_sintering(m, temperature=T, load=load, duration=1800.0, n_output=60,
-                                      sintering_law=law, neck_cap=cap)
+        return two_particle_sintering(
+            m,
+            temperature=T,
+            load=load,
+            duration=1800.0,
+            n_output=60,
+            sintering_law=law,
+            neck_cap=cap,
+        )
     finally:
         numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
 
@@ -123,13 +149,23 @@ def test_laws_differ_as_printed():
     """Early on (a << a_max) the paper's neck (r_eff, a^2 = R delta for equal spheres) is
     1/sqrt(2) of the Coble neck with R* = min; Kratos is Coble to O(delta/R); paper_half starts
     from a quarter of the paper's a_0^2."""
-    from multisinter.dem.sintering import LAW_PAPER, LAW_PAPER_HALF, neck_coble_min, neck_initial, neck_kratos, neck_paper
+    from multisinter.dem.sintering import (
+        LAW_PAPER,
+        LAW_PAPER_HALF,
+        neck_coble_min,
+        neck_initial,
+        neck_kratos,
+        neck_paper,
+    )
+
     Rm, d = 7e-6, 1e-8
     r_eff = Rm / 2
     assert neck_coble_min(0.0, Rm, d) == 2 * Rm * d
     assert neck_kratos(Rm, d) == pytest.approx(1.43**2 * Rm * d, rel=1e-3)
     assert neck_paper(0.0, LAW_PAPER, r_eff, d, d) == pytest.approx(Rm * d, rel=1e-12)
-    assert neck_initial(LAW_PAPER_HALF, r_eff, d) == pytest.approx(0.25 * neck_initial(LAW_PAPER, r_eff, d))
+    assert neck_initial(LAW_PAPER_HALF, r_eff, d) == pytest.approx(
+        0.25 * neck_initial(LAW_PAPER, r_eff, d)
+    )
     # non-decreasing (paper, coble) vs the current overlap (kratos)
     assert neck_paper(5.0 * Rm * d, LAW_PAPER, r_eff, d, d) == 5.0 * Rm * d
     assert neck_coble_min(5.0 * Rm * d, Rm, d) == 5.0 * Rm * d
@@ -155,7 +191,7 @@ def capped():
 
 def _cap_index(ds, amax2):
     """First record with the neck at the cap (a^2 >= a_max^2 to rounding)."""
-    a2 = ds.neck_radius.values ** 2
+    a2 = ds.neck_radius.values**2
     return int(np.argmax(a2 >= amax2 * (1 - 1e-12)))
 
 
@@ -182,10 +218,12 @@ def test_cap_creep_approaches_at_load_over_eta_max(capped):
     t, d = ds.time.values, ds.penetration.values
     assert np.all(ds.contact_state.values[k:] == 1)
     np.testing.assert_allclose(ds.neck_radius.values[k:], amax, rtol=1e-12)  # frozen at a_max
-    rate = np.diff(d[k + 2:]) / np.diff(t[k + 2:])  # past the force drop of F_s at the cap
+    rate = np.diff(d[k + 2 :]) / np.diff(t[k + 2 :])  # past the force drop of F_s at the cap
     expected = LOAD / (math.pi * amax**4 / (8 * Deff))
-    print(f"creep: approach rate / (F / eta(a_max)) - 1 in [{rate.min() / expected - 1:.2e}, "
-          f"{rate.max() / expected - 1:.2e}]")
+    print(
+        f"creep: approach rate / (F / eta(a_max)) - 1 in [{rate.min() / expected - 1:.2e}, "
+        f"{rate.max() / expected - 1:.2e}]"
+    )
     np.testing.assert_allclose(rate, expected, rtol=1e-2)
 
 
@@ -199,13 +237,16 @@ def test_cap_stop_ends_the_approach(capped):
     amax = Rt * math.sin(psi2)
     k = _cap_index(ds, amax**2)
     st = ds.contact_state.values
-    assert st[k - 1] == 1 and np.all(st[k + 1:] == 3)  # an equilibrium bond from the cap on
+    assert st[k - 1] == 1 and np.all(st[k + 1 :] == 3)  # an equilibrium bond from the cap on
     Fs_max = math.pi * m.surface_energy * (4 * Rt * (1 - math.cos(psi2)) + amax * math.sin(psi2))
     bound = (LOAD + Fs_max) / (2 * Estar * amax)
     d = ds.penetration.values
-    drift = np.max(np.abs(d[k + 1:] - d[k + 1]))
+    drift = np.max(np.abs(d[k + 1 :] - d[k + 1]))
     creep_approach = creep.penetration.values[-1] - creep.penetration.values[k + 1]
-    print(f"stop: drift after the cap {drift:.3e} m, elastic bound {bound:.3e} m, creep {creep_approach:.3e} m")
+    print(
+        f"stop: drift after the cap {drift:.3e} m, elastic bound {bound:.3e} m, creep "
+        f"{creep_approach:.3e} m"
+    )
     assert drift < bound < 1e-2 * creep_approach
     np.testing.assert_allclose(ds.neck_radius.values[k:], amax, rtol=1e-12)
     # the late approach rate: below 1e-3 of the creep rate F / eta(a_max)
@@ -237,12 +278,20 @@ def test_stop_bond_offset_keeps_the_force():
     inverse of the bonded law in both of its HM regimes and in LM."""
     from multisinter.dem.contact_laws import HERTZ
     from multisinter.dem.sintering import bonded_elastic, bonded_offset
+
     m = get_material()
     r_eff, a = 5e-6, 2e-6
     for model in (HERTZ, 1 - HERTZ):
-        for N in (-1e-3, 1e-4, 1e-1, 10.0):  # tension, flat punch, and Hertz above delta_a = a^2/r_eff
+        for N in (
+            -1e-3,
+            1e-4,
+            1e-1,
+            10.0,
+        ):  # tension, flat punch, and Hertz above delta_a = a^2/r_eff
             de = bonded_offset(model, N, r_eff, a, m.E_star, m.youngs_modulus, m.stiffness_scaling)
-            f, _ = bonded_elastic(model, de, r_eff, a, m.E_star, m.youngs_modulus, m.stiffness_scaling)
+            f, _ = bonded_elastic(
+                model, de, r_eff, a, m.E_star, m.youngs_modulus, m.stiffness_scaling
+            )
             assert f == pytest.approx(N, rel=1e-10)
 
 
@@ -250,13 +299,21 @@ def test_stop_bond_cools_into_the_bonded_state():
     """An equilibrium bond (state 3) is bonded after cooling (state 2): friction and rotation on
     again, the neck and the offset kept."""
     from multisinter.dem.simulation import ContactModel, Simulation
+
     m = get_material(dihedral_angle_deg=24.0)
     T = 1673.15
     Rt = R * (1 + m.thermal_expansion * (T - 293.15))
     d0 = 2 * Rt - 0.03 * Rt  # a neck past a_max = 0.21 R from the start: a^2 = 2 R delta = 0.06 R^2
     pos = np.array([[4 * Rt, 4 * Rt, 4 * Rt - d0 / 2], [4 * Rt, 4 * Rt, 4 * Rt + d0 / 2]])
-    sim = Simulation(pos, [R, R], m, ContactModel("hertz"), H=np.eye(3) * 8 * Rt, periodic=[False] * 3,
-                     overlap_limit=None)
+    sim = Simulation(
+        pos,
+        [R, R],
+        m,
+        ContactModel("hertz"),
+        H=np.eye(3) * 8 * Rt,
+        periodic=[False] * 3,
+        overlap_limit=None,
+    )
     sim.enable_sintering(law="coble_min", cap="stop")
     assert (sim.sintering_law, sim.neck_cap) == ("coble_min", "stop")
     sim.set_temperature(T)

@@ -2,6 +2,7 @@
 datasets for analysis (own record axis, parameters as coordinates, no warnings), logging (the
 ``multisinter`` logger, ``--log-level``, ``run.log``), packaging. Cheap tasks only (the Olevsky
 closed-die ODE, synthetic datasets): no DEM."""
+
 from __future__ import annotations
 
 import json
@@ -28,8 +29,10 @@ from multisinter.workflows.workflow import load_workflow
 
 ROOT = Path(__file__).resolve().parents[1]
 ODE = "olevsky_closed_die"
-CHEAP = [{"protocol": {"pressure": p, "hold": h}, "n_output": n}
-         for p, (h, n) in [(5e6, (600.0, 4)), (30e6, (600.0, 4)), (30e6, (1800.0, 7))]]
+CHEAP = [
+    {"protocol": {"pressure": p, "hold": h}, "n_output": n}
+    for p, (h, n) in [(5e6, (600.0, 4)), (30e6, (600.0, 4)), (30e6, (1800.0, 7))]
+]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -38,7 +41,9 @@ CHEAP = [{"protocol": {"pressure": p, "hold": h}, "n_output": n}
 def test_model_version_enters_the_key(monkeypatch):
     p = {"x": 1}
     k = task_key("t", p)
-    assert model_version().endswith(f"+rev{versions.MODEL_REVISION}") and versions.MODEL_REVISION >= 2
+    assert (
+        model_version().endswith(f"+rev{versions.MODEL_REVISION}") and versions.MODEL_REVISION >= 2
+    )
     assert task_key("t", p, model=model_version()) == k
     monkeypatch.setattr(versions, "MODEL_REVISION", versions.MODEL_REVISION + 1)
     assert task_key("t", p) != k
@@ -67,8 +72,9 @@ def test_another_model_revision_recomputes_every_task(tmp_path, monkeypatch):
     for k in bumped.keys:
         assert s.load(ODE, k).attrs["multisinter_model"] == model_version()
     # identical numbers: the ODE did not change, only its revision
-    np.testing.assert_array_equal(s.load(ODE, bumped.keys[0])["relative_density"].values,
-                                  before[0]["relative_density"].values)
+    np.testing.assert_array_equal(
+        s.load(ODE, bumped.keys[0])["relative_density"].values, before[0]["relative_density"].values
+    )
 
 
 def test_results_from_before_model_versions_are_stale(tmp_path):
@@ -86,6 +92,7 @@ def test_pipeline_steps_recompute_stale_results_and_the_report_counts_them(tmp_p
     def compute():
         calls.append(1)
         return xr.Dataset({"y": ("time", np.arange(3.0))}, coords={"time": [0.0, 1.0, 2.0]})
+
     counts = {}
     _, k1, cached = stored(s, "table", "step", {"a": 1}, compute, stale=counts)
     assert not cached and counts == {}
@@ -108,14 +115,26 @@ def _synthetic(tmp_path):
     s = Store(tmp_path)
     runs = {}
     for control, pressure, n in [("free", 0.0, 5), ("die", 30e6, 8), ("die", 5e6, 3)]:
-        params = {"control": control, "pressure": pressure, "seed": 0, "material": {"preset": "NiAl"}}
+        params = {
+            "control": control,
+            "pressure": pressure,
+            "seed": 0,
+            "material": {"preset": "NiAl"},
+        }
         t = np.cumsum(np.linspace(1.0, 2.0, n)) * (1 + pressure / 1e8)  # a time axis of its own
-        ds = xr.Dataset({"relative_density": ("time", 0.6 + 0.01 * np.arange(n), {"units": "1"}),
-                         "stress": (("time", "i", "j"), np.ones((n, 3, 3)) * pressure),
-                         "stage": ("time", np.array(["sintering"] * n))},
-                        coords={"time": ("time", t, {"units": "s"}), "i": [0, 1, 2], "j": [0, 1, 2]},
-                        attrs={"pressure": pressure, "stage_names": "sintering",
-                               "stage_boundaries": f"0 {t[-1]:.17g}"})
+        ds = xr.Dataset(
+            {
+                "relative_density": ("time", 0.6 + 0.01 * np.arange(n), {"units": "1"}),
+                "stress": (("time", "i", "j"), np.ones((n, 3, 3)) * pressure),
+                "stage": ("time", np.array(["sintering"] * n)),
+            },
+            coords={"time": ("time", t, {"units": "s"}), "i": [0, 1, 2], "j": [0, 1, 2]},
+            attrs={
+                "pressure": pressure,
+                "stage_names": "sintering",
+                "stage_boundaries": f"0 {t[-1]:.17g}",
+            },
+        )
         k = task_key("synthetic", params)
         s.write("synthetic", k, ds, "synthetic", params)
         runs[k] = (params, ds)
@@ -130,19 +149,27 @@ def test_sweep_dataset_layout_without_padding_or_warnings(tmp_path):
             assert dict(ds.sizes) == {"task": 3, "record": 8, "i": 3, "j": 3}
             assert ds["time"].dims == ("task", "record") and "time" not in ds.dims
             assert ds["control"].dims == ("task",) and ds["material.preset"].dims == ("task",)
-            assert ds["pressure"].dims == ("task",)  # a parameter (the datasets have it as an attribute only)
+            assert ds["pressure"].dims == (
+                "task",
+            )  # a parameter (the datasets have it as an attribute only)
             for k, (params, one) in runs.items():
                 r = ds.sel(task=k)
                 n = int(r["n_records"])
                 assert n == one.sizes["time"]
-                np.testing.assert_array_equal(r["time"].values[:n], one["time"].values)  # its own times
-                np.testing.assert_array_equal(r["relative_density"].values[:n], one["relative_density"].values)
+                np.testing.assert_array_equal(
+                    r["time"].values[:n], one["time"].values
+                )  # its own times
+                np.testing.assert_array_equal(
+                    r["relative_density"].values[:n], one["relative_density"].values
+                )
                 assert not np.isnan(r["relative_density"].values[:n]).any()  # no alignment padding
                 assert str(r["control"].values) == params["control"]
                 # the accessor works on one run of the sweep dataset
                 back = ds.sinter.run(k)
                 assert back["relative_density"].dims == ("time",) and back.sizes["time"] == n
-                np.testing.assert_allclose(back.sinter.density.values, one["relative_density"].values)
+                np.testing.assert_allclose(
+                    back.sinter.density.values, one["relative_density"].values
+                )
                 assert back.sinter.stage("sintering").sizes["time"] == n
             g = ds["relative_density"].isel(record=0).groupby("control").mean()
             assert sorted(g["control"].values) == ["die", "free"]
@@ -158,17 +185,27 @@ def test_a_parameter_named_like_a_variable(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         with s.open_mfdataset("k") as m:
-            assert float(m["task_temperature"][0]) == 1673.15 and m["temperature"].dims == ("task", "record")
+            assert float(m["task_temperature"][0]) == 1673.15 and m["temperature"].dims == (
+                "task",
+                "record",
+            )
 
 
 def test_readme_example_of_a_real_sweep_raises_no_warning(tmp_path):
     res = run_sweep(ODE, CHEAP, tmp_path, progress=False)
     readme = (ROOT / "README.md").read_text()
-    assert 'xr.open_mfdataset("DIR/tasks/rve/*.nc", preprocess=store.as_run, **store.MF_OPTIONS)' in readme
+    assert (
+        'xr.open_mfdataset("DIR/tasks/rve/*.nc", preprocess=store.as_run, **store.MF_OPTIONS)'
+        in readme
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        with xr.open_mfdataset(str(tmp_path / "tasks" / ODE / "*.nc"), preprocess=as_run, **MF_OPTIONS) as a, \
-                res.open_mfdataset() as b:
+        with (
+            xr.open_mfdataset(
+                str(tmp_path / "tasks" / ODE / "*.nc"), preprocess=as_run, **MF_OPTIONS
+            ) as a,
+            res.open_mfdataset() as b,
+        ):
             assert a.sizes["task"] == b.sizes["task"] == 3
             assert b.sizes["record"] == max(ds.sizes["time"] for ds in res.datasets())
             assert sorted(map(float, b["protocol.pressure"].values)) == [5e6, 30e6, 30e6]
@@ -176,10 +213,13 @@ def test_readme_example_of_a_real_sweep_raises_no_warning(tmp_path):
             for k, one in zip(res.keys, res.datasets()):
                 run = b.sinter.run(k)
                 np.testing.assert_array_equal(run["time"].values, one["time"].values)
-                assert float(run.sinter.stage("sintering").sinter.density[-1]) == \
-                    float(one.sinter.stage("sintering").sinter.density[-1])
-                np.testing.assert_array_equal(a["relative_density"].sel(task=k).values,
-                                              b["relative_density"].sel(task=k).values)
+                assert float(run.sinter.stage("sintering").sinter.density[-1]) == float(
+                    one.sinter.stage("sintering").sinter.density[-1]
+                )
+                np.testing.assert_array_equal(
+                    a["relative_density"].sel(task=k).values,
+                    b["relative_density"].sel(task=k).values,
+                )
 
 
 # ------------------------------------------------------------------------------------------------
@@ -205,12 +245,14 @@ def test_a_failing_task_leaves_its_traceback_in_run_log(tmp_path, monkeypatch):
     src.write_text(SWEEP_TOML)
     wf = load_workflow(src)
     import multisinter.workflows.sweep as sw
+
     real = sw.execute
 
     def flaky(ref, params):
         if params["fill_density"] == 0.55:
             raise FloatingPointError("the die ran out of powder")
         return real(ref, params)
+
     monkeypatch.setattr(sw, "execute", flaky)
     out = tmp_path / "run"
     res = run_workflow_sweep(wf, out, client=False, progress=False)
@@ -238,23 +280,33 @@ def test_run_log_keeps_dask_warnings_not_its_chatter(tmp_path):
     text = Path(path).read_text()
     assert "WARNING distributed.nanny: worker process 1234 was killed by signal 9" in text
     assert "INFO multisinter.pipeline: stage one" in text
-    assert "receive client connection" not in text and "details" not in text and "after the run" not in text
+    assert (
+        "receive client connection" not in text
+        and "details" not in text
+        and "after the run" not in text
+    )
 
 
 def test_dask_client_keeps_warnings_and_points_at_the_dashboard_extra():
     import inspect
 
     import multisinter.workflows.sweep as sw
+
     src = inspect.getsource(sw.dask_client)
     assert "silence_logs=logging.WARNING" in src and 'pip install -e ".[dashboard]"' in src
     assert "print(" not in inspect.getsource(sw) and "print(" not in inspect.getsource(
-        __import__("multisinter.workflows.pipeline", fromlist=["x"]))
+        __import__("multisinter.workflows.pipeline", fromlist=["x"])
+    )
 
 
 def test_every_subcommand_takes_log_level(tmp_path, capsys):
     parser = cli.build_parser()
     for name in cli.COMMANDS:
-        argv = {"run": ["run", "s.toml", "-o", "o.nc"], "report": ["report", "d"], "check": ["check", "s.toml"]}.get(name, [name, "w.toml", "-o", "d"])
+        argv = {
+            "run": ["run", "s.toml", "-o", "o.nc"],
+            "report": ["report", "d"],
+            "check": ["check", "s.toml"],
+        }.get(name, [name, "w.toml", "-o", "d"])
         assert parser.parse_args(argv + ["--log-level", "debug"]).log_level == "DEBUG"
         assert parser.parse_args(argv).log_level == "INFO"
     with pytest.raises(SystemExit):
@@ -278,10 +330,18 @@ def test_packaging_claims_what_it_does():
         for pat in patterns:
             assert list((ROOT / pkg).glob(pat)), f"{pkg}: {pat} matches nothing"
     lic = (ROOT / "LICENSE").read_text()
-    assert lic.startswith("MIT License") and "multisinter developers" in lic and proj["license"]["text"] == "MIT"
+    assert (
+        lic.startswith("MIT License")
+        and "multisinter developers" in lic
+        and proj["license"]["text"] == "MIT"
+    )
     yaml = pytest.importorskip("yaml")  # PyYAML: not a dependency
     cff = yaml.safe_load((ROOT / "CITATION.cff").read_text())
-    assert cff["cff-version"].startswith("1.2") and cff["version"] == proj["version"] and cff["license"] == "MIT"
+    assert (
+        cff["cff-version"].startswith("1.2")
+        and cff["version"] == proj["version"]
+        and cff["license"] == "MIT"
+    )
     ref = cff["references"][0]
     assert ref["doi"] == "10.1007/s10035-016-0699-9" and ref["journal"] == "Granular Matter"
     assert ref["authors"][0]["family-names"] == "Nosewicz" and ref["year"] == 2017
@@ -290,8 +350,10 @@ def test_packaging_claims_what_it_does():
 
 def test_multiscale_run_recomputes_every_stage_of_another_model_revision(tmp_path, monkeypatch):
     """The Olevsky workflow on a 2x2 mesh (table, reference ODE, FE die): an unchanged revision
-    reuses all three results, another recomputes all three and the manifest and report count them."""
+    reuses all three results, another recomputes all three and the manifest and report count
+    them."""
     from multisinter.workflows.pipeline import run_multiscale
+
     src = ROOT / "workflows" / "scenes" / "multiscale_nial_30MPa_olevsky.toml"
     over = {"fem": {"nr": 2, "nz": 2, "rtol": 1e-3, "dt_max_fraction": 0.25}}
     out = tmp_path / "run"
@@ -307,7 +369,10 @@ def test_multiscale_run_recomputes_every_stage_of_another_model_revision(tmp_pat
     index = (out / m3["report"]).read_text()
     assert "recomputed by the run: **3**" in index and model_version() in index
     log = (out / "run.log").read_text()
-    assert log.count("multiscale workflow") == 3 and "is stale (another model version): recomputing" in log
+    assert (
+        log.count("multiscale workflow") == 3
+        and "is stale (another model version): recomputing" in log
+    )
 
 
 def test_run_log_of_a_sweep_on_a_local_cluster(tmp_path):
@@ -334,7 +399,21 @@ def test_cli_sweep_prints_its_summary_once_and_logs_the_rest(tmp_path, capsys):
     assert "2 to compute" in cap.err and "print" not in cap.err  # the log on stderr at INFO
     assert cap.out.count("2 tasks, 2 computed") == 1
     assert "2 tasks, 2 computed" in (out / "run.log").read_text()  # the summary is in the log too
-    assert cli.main(["sweep", str(src), "-o", str(out), "--workers", "1", "--no-progress",
-                     "--log-level", "WARNING"]) == 0
+    assert (
+        cli.main(
+            [
+                "sweep",
+                str(src),
+                "-o",
+                str(out),
+                "--workers",
+                "1",
+                "--no-progress",
+                "--log-level",
+                "WARNING",
+            ]
+        )
+        == 0
+    )
     cap = capsys.readouterr()
     assert cap.err == "" and "2 already done" in cap.out

@@ -1,5 +1,6 @@
 """The thread-count rule of dem.threads on a simulated host (the readings of /proc/stat and of the
 process's own CPU time replaced), and that a run's result does not depend on it."""
+
 import numba
 import numpy as np
 import pytest
@@ -73,16 +74,27 @@ def test_a_run_is_the_same_whatever_the_policy_chooses(monkeypatch):
     from multisinter.dem.material import get_material
     from multisinter.dem.scenes import periodic_packing
     from multisinter.dem.simulation import ContactModel, Simulation
-    pos, radii, H = periodic_packing(120, seed=3, distribution="uniform", r_min=8e-6, r_max=12e-6,
-                                     solid_fraction=0.64, relax_steps=500)
+
+    pos, radii, H = periodic_packing(
+        120,
+        seed=3,
+        distribution="uniform",
+        r_min=8e-6,
+        r_max=12e-6,
+        solid_fraction=0.64,
+        relax_steps=500,
+    )
     out = []
     for other in (0.0, 1.5):
         FakeHost(monkeypatch, other=other)
         monkeypatch.setattr(TH, "POLICY", TH.ThreadPolicy())
         import multisinter.dem.simulation as S
+
         monkeypatch.setattr(S, "THREADS", TH.POLICY)
         numba.set_num_threads(2)
-        sim = Simulation(pos, radii, get_material(), ContactModel("hertz"), H=H, periodic=[True] * 3)
+        sim = Simulation(
+            pos, radii, get_material(), ContactModel("hertz"), H=H, periodic=[True] * 3
+        )
         sim.set_velocity_gradient(np.diag([1e3, -1e3, 0.0]))
         sim.run(600)
         out.append((TH.POLICY.choice, sim.pos.copy(), sim.vel.copy()))
@@ -103,9 +115,17 @@ def test_the_one_thread_variant_gives_the_bits_of_the_parallel_one(monkeypatch, 
     from multisinter.dem.material import T_ROOM, get_material
     from multisinter.dem.scenes import periodic_packing
     from multisinter.dem.simulation import ContactModel, Simulation
+
     monkeypatch.setattr(S.THREADS, "mode", "fixed")  # two threads even on a loaded host
-    pos, radii, H = periodic_packing(300, seed=4, distribution="uniform", r_min=8e-6, r_max=12e-6,
-                                     solid_fraction=0.64, relax_steps=300)
+    pos, radii, H = periodic_packing(
+        300,
+        seed=4,
+        distribution="uniform",
+        r_min=8e-6,
+        r_max=12e-6,
+        solid_fraction=0.64,
+        relax_steps=300,
+    )
     assert pos.shape[0] > 3 * K.BLOCK
     mat = get_material()
     if sintering:
@@ -127,7 +147,9 @@ def test_the_one_thread_variant_gives_the_bits_of_the_parallel_one(monkeypatch, 
     numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
     assert sim.pi.shape[0] > 3 * K.BLOCK
     if sintering:
-        assert sim.sintering_active and np.count_nonzero(sim.hist[:, K.H_STATE] == K.SINTERING) > 100
+        assert (
+            sim.sintering_active and np.count_nonzero(sim.hist[:, K.H_STATE] == K.SINTERING) > 100
+        )
     # the variants compiled: a plain-loop one (parallel=None) and a parallel one (an array)
     last = {str(sig[-1]) for sig in K.advance.signatures}
     assert "none" in last and any(s.startswith("array") for s in last)
@@ -139,28 +161,53 @@ def test_the_one_thread_variant_gives_the_bits_of_the_parallel_one(monkeypatch, 
 def test_the_one_thread_variant_gives_the_bits_of_the_parallel_one_with_walls(monkeypatch):
     """The same with walls (a box of six plane walls pressed onto a packing, friction and rotation
     on): the plain loops add the pair forces to the wall and external forces as they go, the
-    parallel ones gather them after the wall pass; both must add the same terms in the same order."""
+    parallel ones gather them after the wall pass; both must add the same terms in the same
+    order."""
     import multisinter.dem.simulation as S
     from multisinter.dem import kernels as K
     from multisinter.dem.material import get_material
     from multisinter.dem.scenes import periodic_packing
     from multisinter.dem.simulation import ContactModel, Simulation, Walls
+
     monkeypatch.setattr(S.THREADS, "mode", "fixed")
-    pos, radii, H = periodic_packing(300, seed=5, distribution="uniform", r_min=8e-6, r_max=12e-6,
-                                     solid_fraction=0.64, relax_steps=300)
+    pos, radii, H = periodic_packing(
+        300,
+        seed=5,
+        distribution="uniform",
+        r_min=8e-6,
+        r_max=12e-6,
+        solid_fraction=0.64,
+        relax_steps=300,
+    )
     side = np.diag(H)
     # walls pressed 0.2 um (2 % of a radius) into the outermost particles
     lo = (pos - radii[:, None]).min(axis=0) + 0.2e-6
     hi = (pos + radii[:, None]).max(axis=0) - 0.2e-6
-    walls = Walls.build([{"name": f"{a}{s}", "kind": "plane",
-                          "point": list(np.where(np.arange(3) == a, lo if s == "-" else hi, 0.5 * side)),
-                          "normal": list(np.where(np.arange(3) == a, 1.0 if s == "-" else -1.0, 0.0))}
-                         for a in range(3) for s in "-+"])
+    walls = Walls.build(
+        [
+            {
+                "name": f"{a}{s}",
+                "kind": "plane",
+                "point": list(np.where(np.arange(3) == a, lo if s == "-" else hi, 0.5 * side)),
+                "normal": list(np.where(np.arange(3) == a, 1.0 if s == "-" else -1.0, 0.0)),
+            }
+            for a in range(3)
+            for s in "-+"
+        ]
+    )
     out = []
     for th in (1, 2):
         numba.set_num_threads(th)
-        sim = Simulation(pos, radii, get_material(), ContactModel("hertz"), H=H, periodic=[False] * 3, walls=walls,
-                         overlap_limit=None)
+        sim = Simulation(
+            pos,
+            radii,
+            get_material(),
+            ContactModel("hertz"),
+            H=H,
+            periodic=[False] * 3,
+            walls=walls,
+            overlap_limit=None,
+        )
         sim.ext_force[:, 2] = -1e-5  # an external force on every particle
         sim.run(400)
         out.append((sim.pos.copy(), sim.vel.copy(), sim.omega.copy(), sim.wforce.copy()))

@@ -1,4 +1,5 @@
 """The ``ds.sinter`` accessor: densification rate, stage selection, comparison with Table 2."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -31,8 +32,13 @@ def test_densification_rate_of_an_exponential_is_its_exponent():
 
 def test_densification_rate_drops_repeated_times_and_uses_the_fe_density():
     t = np.array([0.0, 1.0, 1.0, 2.0, 3.0, 4.0])
-    ds = xr.Dataset({"mean_relative_density": ("time", 0.7 * np.exp(2e-3 * t)),
-                     "relative_density": (("time", "cell"), np.ones((6, 2)))}, coords={"time": t})
+    ds = xr.Dataset(
+        {
+            "mean_relative_density": ("time", 0.7 * np.exp(2e-3 * t)),
+            "relative_density": (("time", "cell"), np.ones((6, 2))),
+        },
+        coords={"time": t},
+    )
     r = ds.sinter.densification_rate()
     assert r.sizes["time"] == 5
     np.testing.assert_allclose(r.values, 2e-3, rtol=1e-9)
@@ -45,7 +51,11 @@ def test_stage_selection_by_variable_and_by_boundaries():
     ds = _synthetic(np.linspace(0.6, 0.9, 11), t, **attrs).assign(stage=("time", stage))
     h = ds.sinter.stage("heating")
     np.testing.assert_array_equal(h["time"].values, [3.0, 4.0, 5.0, 6.0])
-    assert ds.sinter.stages() == [("loading", 0.0, 2.5), ("heating", 2.5, 6.5), ("sintering", 6.5, 10.0)]
+    assert ds.sinter.stages() == [
+        ("loading", 0.0, 2.5),
+        ("heating", 2.5, 6.5),
+        ("sintering", 6.5, 10.0),
+    ]
     by_b = ds.drop_vars("stage").sinter.stage("heating")  # no stage variable: the boundaries
     np.testing.assert_array_equal(by_b["time"].values, [3.0, 4.0, 5.0, 6.0])
     with pytest.raises(KeyError, match="cooling"):
@@ -55,11 +65,14 @@ def test_stage_selection_by_variable_and_by_boundaries():
 def test_compare_measured_points_of_the_closed_die_ode():
     """Times of Table 2 (assumption of benchmarks/paper_fig9.py): heating at 20 K/min from
     293.15 K after a 60 s loading -> 1100 degC at 60 + 1080*3 = 3300 s, 1250 degC at 3750 s,
-    1400 degC at 60 + 1380*3 = 4200 s; the hold is 4200..6000 s. The simulated value at the end of the hold is
+    1400 degC at 60 + 1380*3 = 4200 s; the hold is 4200..6000 s. The simulated value at the end of
+    the hold is
     the ODE's last hold record (interpolation at a record time is exact)."""
     ds = olevsky_closed_die_task({"pressure": 30e6}, n_output=30)
     cmp = ds.sinter.compare_measured()
-    np.testing.assert_allclose(cmp["time"].values, [3300.0, 3750.0, 4200.0, 4800.0, 5400.0, 6000.0], atol=1e-6)
+    np.testing.assert_allclose(
+        cmp["time"].values, [3300.0, 3750.0, 4200.0, 4800.0, 5400.0, 6000.0], atol=1e-6
+    )
     np.testing.assert_allclose(cmp["measured"].values, [0.888, 0.905, 0.917, 0.978, 0.985, 0.992])
     end = float(ds.sinter.stage("sintering").sinter.density[-1])
     assert float(cmp["simulated"].values[-1]) == pytest.approx(end, abs=1e-12)
@@ -74,8 +87,18 @@ def test_compare_measured_points_of_the_closed_die_ode():
 def test_hot_pressing_plots_get_the_measured_points_of_their_pressure():
     from multisinter.workflows.plots import measured_points
     from multisinter.workflows.tasks import olevsky_closed_die_task
+
     pts = measured_points(olevsky_closed_die_task({"pressure": 30e6}, n_output=10))
-    assert [round(m, 3) for _, m, _ in pts] == [0.888, 0.905, 0.917, 0.978, 0.985, 0.992]  # Table 2, 30 MPa
+    assert [round(m, 3) for _, m, _ in pts] == [
+        0.888,
+        0.905,
+        0.917,
+        0.978,
+        0.985,
+        0.992,
+    ]  # Table 2, 30 MPa
     assert all("30 MPa" in label for _, _, label in pts)
     assert [t for t, _, _ in pts] == sorted(t for t, _, _ in pts)
-    assert measured_points(olevsky_closed_die_task({"pressure": 12e6}, n_output=10)) is None  # no points at 12 MPa
+    assert (
+        measured_points(olevsky_closed_die_task({"pressure": 12e6}, n_output=10)) is None
+    )  # no points at 12 MPa

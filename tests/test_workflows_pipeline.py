@@ -7,6 +7,7 @@ thread everywhere (``NUMBA_NUM_THREADS=1``): the test machine is shared. The DEM
 for one thread, so a result computed again (another worker, another run) is bit-identical: the
 tests compare with ``assert_array_equal``.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -24,18 +25,28 @@ from multisinter import workflows  # noqa: F401 - ds.sinter
 from multisinter.homogenization.olevsky import olevsky_table
 from multisinter.workflows import cli
 from multisinter.workflows.pipeline import run_multiscale, run_workflow_sweep
-from multisinter.workflows.store import COMPLETE_ATTR, Store, canonical_json, model_version, task_key
+from multisinter.workflows.store import (
+    COMPLETE_ATTR,
+    Store,
+    canonical_json,
+    model_version,
+    task_key,
+)
 from multisinter.workflows.sweep import dask_client, run_sweep
 from multisinter.workflows.tasks import olevsky_closed_die_task
 from multisinter.workflows.workflow import load_workflow
 
-ENV_BEFORE = os.environ.get("NUMBA_NUM_THREADS")  # the test process's own setting (None: numba's default)
+ENV_BEFORE = os.environ.get(
+    "NUMBA_NUM_THREADS"
+)  # the test process's own setting (None: numba's default)
 
 SCENES = Path(__file__).resolve().parents[1] / "workflows" / "scenes"
 # cheap: ~0.05 s per task; slow: ~0.3-0.6 s per task (long enough to kill a worker mid-task)
 CHEAP = [{"duration": 600.0, "temperature": 1473.15 + 25.0 * i, "n_output": 6} for i in range(8)]
-SLOW = [{"duration": 1800.0, "temperature": 1500.0 + 20.0 * i, "n_output": 6, "inertia_target": 1.5e-4}
-        for i in range(8)]
+SLOW = [
+    {"duration": 1800.0, "temperature": 1500.0 + 20.0 * i, "n_output": 6, "inertia_target": 1.5e-4}
+    for i in range(8)
+]
 # a 2x2 mesh, loose step control: the FE cost is per step (about 250 solves through the protocol)
 TINY_FEM = {"fem": {"nr": 2, "nz": 2, "rtol": 1e-3, "dt_max_fraction": 0.25}}
 
@@ -56,7 +67,10 @@ def _neck(store, kind, key):
 def test_task_key_is_sha256_of_canonical_json():
     key = task_key("t", {"b": [1.5, "x"], "a": 1})
     text = '{"model":"%s","params":{"a":1,"b":[1.5,"x"]},"task":"t"}' % model_version()
-    assert canonical_json({"task": "t", "params": {"b": [1.5, "x"], "a": 1}, "model": model_version()}) == text
+    assert (
+        canonical_json({"task": "t", "params": {"b": [1.5, "x"], "a": 1}, "model": model_version()})
+        == text
+    )
     assert key == hashlib.sha256(text.encode()).hexdigest()
     # order of keys does not matter; an int and a float are different parameters; numpy == python
     assert task_key("t", {"a": 1, "b": [1.5, "x"]}) == key
@@ -108,12 +122,19 @@ def test_open_mfdataset_over_a_run_folder(tmp_path):
     with res.open_mfdataset() as m:
         assert m.sizes["task"] == 3 and list(m["task"].values) == sorted(set(res.keys))
         for k, ds in zip(res.keys, res.datasets()):
-            np.testing.assert_array_equal(m["neck_radius"].sel(task=k).values, ds["neck_radius"].values)
+            np.testing.assert_array_equal(
+                m["neck_radius"].sel(task=k).values, ds["neck_radius"].values
+            )
             np.testing.assert_array_equal(m["time"].sel(task=k).values, ds["time"].values)
-            assert float(m["temperature"].sel(task=k)) == dict(zip(res.keys, res.params))[k]["temperature"]
+            assert (
+                float(m["temperature"].sel(task=k))
+                == dict(zip(res.keys, res.params))[k]["temperature"]
+            )
     from multisinter.workflows.store import MF_OPTIONS, as_run
-    with xr.open_mfdataset(str(tmp_path / "tasks" / "two_particle_sintering" / "*.nc"), preprocess=as_run,
-                           **MF_OPTIONS) as m:
+
+    with xr.open_mfdataset(
+        str(tmp_path / "tasks" / "two_particle_sintering" / "*.nc"), preprocess=as_run, **MF_OPTIONS
+    ) as m:
         assert m.sizes["task"] == 3
 
 
@@ -132,14 +153,22 @@ def flaky(name: str, fail_times: int):
 
 
 def test_failed_task_is_retried_then_recorded_and_the_rest_goes_on(tmp_path):
-    res = run_sweep(flaky, [{"name": "a", "fail_times": 2}, {"name": "b", "fail_times": 3}], tmp_path,
-                    retries=2, progress=False)
+    res = run_sweep(
+        flaky,
+        [{"name": "a", "fail_times": 2}, {"name": "b", "fail_times": 3}],
+        tmp_path,
+        retries=2,
+        progress=False,
+    )
     ka, kb = res.keys
     assert res.computed == [ka] and list(res.failed) == [kb]
     assert int(res.store.load(res.kind, ka)["calls"]) == 3  # 2 failures, success at the 3rd attempt
     err = res.store.errors(res.kind)
     assert len(err) == 1 and err[0]["key"] == kb and err[0]["attempts"] == 3
-    assert "transient failure 3" in err[0]["traceback"] and err[0]["params"] == {"name": "b", "fail_times": 3}
+    assert "transient failure 3" in err[0]["traceback"] and err[0]["params"] == {
+        "name": "b",
+        "fail_times": 3,
+    }
     # a real task with an impossible parameter fails the same way; its neighbours complete
     params = CHEAP[:2] + [{"temperature": 10.0}]
     res = run_sweep("two_particle_sintering", params, tmp_path, retries=1, progress=False)
@@ -158,11 +187,19 @@ def test_interrupt_then_restart_recomputes_only_the_missing(tmp_path):
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        run_sweep("two_particle_sintering", CHEAP, tmp_path / "run", progress=False, on_result=stop_after_three)
+        run_sweep(
+            "two_particle_sintering",
+            CHEAP,
+            tmp_path / "run",
+            progress=False,
+            on_result=stop_after_three,
+        )
     again = run_sweep("two_particle_sintering", CHEAP, tmp_path / "run", progress=False)
     assert sorted(again.cached) == sorted(seen) and len(again.computed) == len(CHEAP) - 3
     for k in full.keys:
-        np.testing.assert_array_equal(_neck(again.store, again.kind, k), _neck(full.store, full.kind, k))
+        np.testing.assert_array_equal(
+            _neck(again.store, again.kind, k), _neck(full.store, full.kind, k)
+        )
     # a third run computes nothing
     third = run_sweep("two_particle_sintering", CHEAP, tmp_path / "run", progress=False)
     assert third.computed == [] and len(third.cached) == len(CHEAP)
@@ -197,7 +234,9 @@ def test_truncated_and_corrupt_results_are_recomputed_never_read(tmp_path):
 def test_local_cluster_listens_on_loopback_with_one_numba_thread(client):
     info = client.scheduler_info()
     assert info["address"].startswith("tcp://127.0.0.1:")
-    assert len(info["workers"]) == 2 and all(a.startswith("tcp://127.0.0.1:") for a in info["workers"])
+    assert len(info["workers"]) == 2 and all(
+        a.startswith("tcp://127.0.0.1:") for a in info["workers"]
+    )
     assert set(client.run(lambda: os.environ.get("NUMBA_NUM_THREADS")).values()) == {"1"}
     assert set(client.run(lambda: __import__("numba").get_num_threads()).values()) == {1}
     # ... and not in this process: numba here would refuse to compile anything new
@@ -206,7 +245,7 @@ def test_local_cluster_listens_on_loopback_with_one_numba_thread(client):
 
 
 FRESH_WORKER_SCRIPT = """
-import numba  # imported by the main module, as the multisinter command does: the spawned workers too
+import numba  # imported by the main module, as the multisinter command does: spawned workers too
 from multisinter.workflows.sweep import dask_client
 from multisinter.workflows.tasks import run_pinned
 
@@ -232,11 +271,16 @@ def test_a_fresh_worker_compiles_a_new_kernel_after_its_threads_are_pinned(tmp_p
     ... once the threads have been launched")."""
     import subprocess
     import sys
+
     script = tmp_path / "fresh_worker.py"
     script.write_text(FRESH_WORKER_SCRIPT)
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_NUM_THREADS"}
-    env["PYTHONPATH"] = os.pathsep.join([str(Path(__file__).resolve().parents[1]), env.get("PYTHONPATH", "")])
-    r = subprocess.run([sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=300)
+    env["PYTHONPATH"] = os.pathsep.join(
+        [str(Path(__file__).resolve().parents[1]), env.get("PYTHONPATH", "")]
+    )
+    r = subprocess.run(
+        [sys.executable, str(script)], env=env, capture_output=True, text=True, timeout=300
+    )
     assert "RESULT (41, 1, 1)" in r.stdout, r.stdout[-2000:] + r.stderr[-3000:]
 
 
@@ -254,19 +298,29 @@ def test_killing_a_worker_mid_sweep_loses_nothing_and_duplicates_nothing(tmp_pat
             killed.append((victim, len(busy[victim])))
             os.kill(pids[victim], signal.SIGKILL)
 
-    res = run_sweep("two_particle_sintering", SLOW, tmp_path / "dask", client=client, progress=False,
-                    on_result=kill_one)
+    res = run_sweep(
+        "two_particle_sintering",
+        SLOW,
+        tmp_path / "dask",
+        client=client,
+        progress=False,
+        on_result=kill_one,
+    )
     assert killed and killed[0][1] >= 1, "no worker was busy when the first result came back"
     assert res.ok and sorted(res.computed) == sorted(serial.keys)
     names = sorted(p.name for p in res.store.folder(res.kind).iterdir())
     assert names == sorted(f"{k}.nc" for k in serial.keys)  # every key once, nothing else
     for k in serial.keys:
-        np.testing.assert_array_equal(_neck(res.store, res.kind, k), _neck(serial.store, serial.kind, k))
+        np.testing.assert_array_equal(
+            _neck(res.store, res.kind, k), _neck(serial.store, serial.kind, k)
+        )
 
 
 def test_dask_sweep_resumes_and_records_failures(tmp_path, client):
     params = CHEAP[:3] + [{"temperature": 10.0}]
-    res = run_sweep("two_particle_sintering", params, tmp_path, client=client, retries=1, progress=False)
+    res = run_sweep(
+        "two_particle_sintering", params, tmp_path, client=client, retries=1, progress=False
+    )
     assert len(res.computed) == 3 and len(res.failed) == 1
     (e,) = res.store.errors(res.kind)
     assert e["attempts"] == 2 and "protocol.temperature" in e["traceback"] + e["error"]
@@ -283,8 +337,14 @@ WORKFLOWS = sorted(p.name for p in SCENES.glob("*.toml") if "[workflow]" in p.re
 def test_every_shipped_workflow_is_run_here():
     # the table workflows (multiscale_nial_30MPa / _5MPa) are run in test_workflows_table.py, the
     # FE2 workflows (reduced) in test_cli_parity.py
-    assert WORKFLOWS == ["fe2_nial_30MPa.toml", "fe2_nial_30MPa_protocol.toml", "multiscale_nial_30MPa.toml", "multiscale_nial_30MPa_olevsky.toml",
-                         "multiscale_nial_5MPa.toml", "sweep_two_particle_sintering.toml"]
+    assert WORKFLOWS == [
+        "fe2_nial_30MPa.toml",
+        "fe2_nial_30MPa_protocol.toml",
+        "multiscale_nial_30MPa.toml",
+        "multiscale_nial_30MPa_olevsky.toml",
+        "multiscale_nial_5MPa.toml",
+        "sweep_two_particle_sintering.toml",
+    ]
     for name in WORKFLOWS:
         for line in (SCENES / name).read_text().splitlines():
             s = line.strip()
@@ -298,7 +358,10 @@ def test_shipped_sweep_workflow_on_the_local_cluster(tmp_path, client):
     assert res.ok and len(res.computed) == 6  # 3 temperatures x 2 radii
     with res.open_mfdataset() as m:
         assert m.sizes["task"] == 6 and (m["n_records"] == m.sizes["record"]).all()
-        assert sorted(set(map(float, m["radius"].values))) == [5e-6, 10e-6]  # the grid as coordinates
+        assert sorted(set(map(float, m["radius"].values))) == [
+            5e-6,
+            10e-6,
+        ]  # the grid as coordinates
         neck = m["neck_radius"].isel(record=-1).values
     # the neck grows faster when hotter (D_eff Arrhenius) and relative to a smaller sphere:
     # every run grew its neck from the initial contact, and the spread is real
@@ -312,14 +375,21 @@ def test_multiscale_frictionless_reproduces_the_closed_die_ode(tmp_path):
     positions (1e-3 here); 2e-3 in density covers it with margin; mass is conserved exactly by
     rho*exp(-e dt)."""
     over = {**TINY_FEM, "fem": {**TINY_FEM["fem"], "wall_friction": 0.0}}
-    m = run_multiscale(SCENES / "multiscale_nial_30MPa_olevsky.toml", tmp_path, overrides=over, report=False,
-                       quiet=True)
+    m = run_multiscale(
+        SCENES / "multiscale_nial_30MPa_olevsky.toml",
+        tmp_path,
+        overrides=over,
+        report=False,
+        quiet=True,
+    )
     die = xr.open_dataset(tmp_path / m["fem"]).load()
     ode = xr.open_dataset(tmp_path / m["reference"]).load()
     end = die.sinter.stage("sintering").sinter.density[-1]
     ode_end = ode.sinter.stage("sintering").sinter.density[-1]
     assert abs(float(end) - float(ode_end)) < 2e-3
-    assert abs(float(ode_end) - 0.979) < 1e-3  # homogenization/olevsky.py: 0.60 fill -> 0.979 at 30 MPa
+    assert (
+        abs(float(ode_end) - 0.979) < 1e-3
+    )  # homogenization/olevsky.py: 0.60 fill -> 0.979 at 30 MPa
     mass = die["mass"].values
     assert np.max(np.abs(mass / mass[0] - 1)) < 1e-10
     r = die["relative_density"].isel(time=-1).values
@@ -328,8 +398,21 @@ def test_multiscale_frictionless_reproduces_the_closed_die_ode(tmp_path):
 
 def test_multiscale_cli_resume_report_and_outputs(tmp_path, capsys):
     out = tmp_path / "run"
-    argv = ["multiscale", str(SCENES / "multiscale_nial_30MPa_olevsky.toml"), "-o", str(out), "--no-progress",
-            "--set", "fem.nr=2", "--set", "fem.nz=2", "--set", "fem.rtol=1e-3", "--set", "fem.dt_max_fraction=0.25"]
+    argv = [
+        "multiscale",
+        str(SCENES / "multiscale_nial_30MPa_olevsky.toml"),
+        "-o",
+        str(out),
+        "--no-progress",
+        "--set",
+        "fem.nr=2",
+        "--set",
+        "fem.nz=2",
+        "--set",
+        "fem.rtol=1e-3",
+        "--set",
+        "fem.dt_max_fraction=0.25",
+    ]
     assert cli.main(argv) == 0
     man = json.loads((out / "manifest.json").read_text())
     assert man["stages"] == {"table": "computed", "fem": "computed"}
@@ -345,7 +428,8 @@ def test_multiscale_cli_resume_report_and_outputs(tmp_path, capsys):
     cmp = die1.sinter.compare_measured()
     assert list(cmp["point"].values) == [1, 2, 3, 4, 5, 6]
     np.testing.assert_allclose(cmp["measured"].values, [0.888, 0.905, 0.917, 0.978, 0.985, 0.992])
-    # the wall friction (0.3) makes the density field non-uniform (the reason for a macroscale model)
+    # the wall friction (0.3) makes the density field non-uniform (the reason for a macroscale
+    # model)
     rho = die1.sinter.stage("sintering")["relative_density"].isel(time=-1).values
     assert rho.max() - rho.min() > 1e-3
     # run again: everything reused, same numbers; report alone
@@ -363,8 +447,13 @@ def test_multiscale_5MPa_workflow(tmp_path):
     """The Olevsky law at 5 MPa (the Olevsky workflow with its pressure set: 'olevsky' stays
     selectable for either pressure; the shipped 5 MPa workflow is the table path)."""
     over = {"protocol": {"pressure": 5e6}, "fem": {**TINY_FEM["fem"], "vtu": False, "xdmf": False}}
-    m = run_multiscale(SCENES / "multiscale_nial_30MPa_olevsky.toml", tmp_path, overrides=over, report=False,
-                       quiet=True)
+    m = run_multiscale(
+        SCENES / "multiscale_nial_30MPa_olevsky.toml",
+        tmp_path,
+        overrides=over,
+        report=False,
+        quiet=True,
+    )
     assert "vtu" not in m and not (tmp_path / "fem" / "vtu").exists()
     die = xr.open_dataset(tmp_path / m["fem"]).load()
     assert m["pressure"] == 5e6 and float(die["pressure"].max()) == pytest.approx(5e6, rel=1e-12)
@@ -395,6 +484,7 @@ def test_olevsky_table_values():
     """The tabulated law equals the closed form of SPEC 8 at a grid point (same formula: 1e-12)."""
     t = olevsky_table()
     from multisinter.homogenization.olevsky import OlevskyMaterial
+
     m = OlevskyMaterial()
     c = m.viscous_coefficients(0.8, 1673.15)
     p = t.sel(relative_density=t.relative_density[30], temperature=1673.15)
@@ -406,20 +496,36 @@ def test_olevsky_table_values():
 
 
 def test_comparison_material_runs_the_chain_again_and_the_report_shows_both(tmp_path):
-    """[comparison_material]: the same chain with another material into DIR/comparison; its FE result
-    is the one a run with that material as [material] gives (bit for bit: the chain is deterministic),
+    """[comparison_material]: the same chain with another material into DIR/comparison; its FE
+    result
+    is the one a run with that material as [material] gives (bit for bit: the chain is
+    deterministic),
     and the report's table of measured points gets its column."""
-    other = {"preset": "NiAl", "surface_energy": 3.14}  # twice the sintering stress of the Olevsky law
+    other = {
+        "preset": "NiAl",
+        "surface_energy": 3.14,
+    }  # twice the sintering stress of the Olevsky law
     over = {**TINY_FEM, "comparison_material": other}
-    m = run_multiscale(SCENES / "multiscale_nial_30MPa_olevsky.toml", tmp_path / "both", overrides=over, quiet=True)
+    m = run_multiscale(
+        SCENES / "multiscale_nial_30MPa_olevsky.toml", tmp_path / "both", overrides=over, quiet=True
+    )
     assert m["comparison"] == "comparison/fem/die.nc"
-    alone = run_multiscale(SCENES / "multiscale_nial_30MPa_olevsky.toml", tmp_path / "alone",
-                           overrides={**TINY_FEM, "material": other}, report=False, quiet=True)
+    alone = run_multiscale(
+        SCENES / "multiscale_nial_30MPa_olevsky.toml",
+        tmp_path / "alone",
+        overrides={**TINY_FEM, "material": other},
+        report=False,
+        quiet=True,
+    )
     a = xr.open_dataset(tmp_path / "both" / m["comparison"]).load()
     b = xr.open_dataset(tmp_path / "alone" / alone["fem"]).load()
-    np.testing.assert_array_equal(a["mean_relative_density"].values, b["mean_relative_density"].values)
+    np.testing.assert_array_equal(
+        a["mean_relative_density"].values, b["mean_relative_density"].values
+    )
     main = xr.open_dataset(tmp_path / "both" / m["fem"]).load()
-    assert float(a.sinter.density[-1]) > float(main.sinter.density[-1])  # the larger sintering stress densifies more
+    assert float(a.sinter.density[-1]) > float(
+        main.sinter.density[-1]
+    )  # the larger sintering stress densifies more
     text = (tmp_path / "both" / m["report"]).read_text()
     assert "comparison chain" in text and "[comparison_material]" in text
     for name in ("heating_hold", "hold"):  # both assumptions on the point times, each with its RMS
@@ -436,28 +542,48 @@ def test_comparison_table_mode_rescales_only_a_material_of_another_d_eff():
     Olevsky path (no RVE runs to spare there)."""
     from multisinter.workflows.pipeline import comparison_table_mode
     from multisinter.workflows.scenefile import SceneError
+
     main = SCENES / "multiscale_nial_30MPa.toml"
     wf = load_workflow(main)
     mode, why = comparison_table_mode(wf, wf.comparison())
     assert mode == "rescale" and "only in dH_gb" in why
     wf = load_workflow(main, {"homogenization": {"comparison": "run"}})
     assert comparison_table_mode(wf, wf.comparison())[0] == "run"
-    wf = load_workflow(main, {"comparison_material": {"file": None, "preset": "NiAl", "dH_gb": 170e3,
-                                                      "surface_energy": 2.0}})
+    wf = load_workflow(
+        main,
+        {
+            "comparison_material": {
+                "file": None,
+                "preset": "NiAl",
+                "dH_gb": 170e3,
+                "surface_energy": 2.0,
+            }
+        },
+    )
     mode, why = comparison_table_mode(wf, wf.comparison())
     assert mode == "run" and "differs from [material] in surface_energy" in why
     assert "comparison" not in wf.case_options()  # not an option of the RVE cases
-    with pytest.raises(SceneError, match=r"homogenization\.comparison: must be one of rescale, run, got 'rescaled'"):
+    with pytest.raises(
+        SceneError, match=r"homogenization\.comparison: must be one of rescale, run, got 'rescaled'"
+    ):
         load_workflow(main, {"homogenization": {"comparison": "rescaled"}})
-    with pytest.raises(SceneError, match=r"homogenization\.comparison.*only with homogenization\.material = 'table'"):
-        load_workflow(SCENES / "multiscale_nial_30MPa_olevsky.toml", {"homogenization": {"comparison": "run"}})
-    ol = load_workflow(SCENES / "multiscale_nial_30MPa_olevsky.toml", {"comparison_material": {"dH_gb": 170e3}})
+    with pytest.raises(
+        SceneError,
+        match=r"homogenization\.comparison.*only with homogenization\.material = 'table'",
+    ):
+        load_workflow(
+            SCENES / "multiscale_nial_30MPa_olevsky.toml", {"homogenization": {"comparison": "run"}}
+        )
+    ol = load_workflow(
+        SCENES / "multiscale_nial_30MPa_olevsky.toml", {"comparison_material": {"dH_gb": 170e3}}
+    )
     assert comparison_table_mode(ol, ol.comparison())[0] == "run"
 
 
 def _timed(name: str, pause: float, p: int):
     """A task that records when it started (test helper)."""
     import time
+
     t = time.time()
     time.sleep(pause)
     return xr.Dataset(attrs={"start": t, "pid": os.getpid(), "p": p, "name": name})
@@ -465,6 +591,7 @@ def _timed(name: str, pause: float, p: int):
 
 def _warm():
     import time
+
     time.sleep(1.15)  # not a multiple of the tasks' 0.3 s
     return os.getpid()
 
@@ -476,12 +603,31 @@ def test_a_sweep_with_priorities_starts_them_in_order_one_per_free_worker(tmp_pa
     import sys
 
     import cloudpickle
+
     cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers cannot import tests/
     try:
-        ps = [3, 6, 1, 9, 5, 2, 10, 4, 8, 7]  # 3 s of tasks: the other worker joins after its warm-up
+        ps = [
+            3,
+            6,
+            1,
+            9,
+            5,
+            2,
+            10,
+            4,
+            8,
+            7,
+        ]  # 3 s of tasks: the other worker joins after its warm-up
         params = [{"name": f"t{p}", "pause": 0.3, "p": p} for p in ps]
-        res = run_sweep(_timed, params, tmp_path, client=client, progress=False, priority=lambda q: q["p"],
-                        warmup=_warm)
+        res = run_sweep(
+            _timed,
+            params,
+            tmp_path,
+            client=client,
+            progress=False,
+            priority=lambda q: q["p"],
+            warmup=_warm,
+        )
     finally:
         cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
     assert res.ok and len(res.computed) == len(ps)

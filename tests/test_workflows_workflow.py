@@ -1,5 +1,6 @@
 """Workflow files: validation with clear errors, Celsius keys, data-only tasks, output paths that
 cannot leave the output folder."""
+
 from __future__ import annotations
 
 import os
@@ -39,13 +40,23 @@ def test_shipped_workflows_validate():
 
 
 def test_unknown_keys_and_sections_name_the_closest():
-    _fails({**MS, "protocol": {"presure": 5e6}}, "protocol.presure", "did you mean protocol.pressure?")
+    _fails(
+        {**MS, "protocol": {"presure": 5e6}}, "protocol.presure", "did you mean protocol.pressure?"
+    )
     _fails({**MS, "protocl": {}}, "protocl", "did you mean [protocol]?")
-    _fails({**MS, "fem": {"wall_frction": 0.1}}, "fem.wall_frction", "did you mean fem.wall_friction?")
-    _fails({**MS, "cluster": {"n_worker": 2}}, "cluster.n_worker", "did you mean cluster.n_workers?")
+    _fails(
+        {**MS, "fem": {"wall_frction": 0.1}}, "fem.wall_frction", "did you mean fem.wall_friction?"
+    )
+    _fails(
+        {**MS, "cluster": {"n_worker": 2}}, "cluster.n_worker", "did you mean cluster.n_workers?"
+    )
     _fails({"workflow": {"kind": "multiscal"}}, "workflow.kind", "did you mean 'multiscale'?")
     _fails({"protocol": {}}, "workflow.kind", "missing")
-    _fails({**MS, "sweep": {"task": "two_particle_sintering"}}, "sweep", "not used by a multiscale workflow")
+    _fails(
+        {**MS, "sweep": {"task": "two_particle_sintering"}},
+        "sweep",
+        "not used by a multiscale workflow",
+    )
 
 
 def test_values_are_checked_with_the_key_and_value():
@@ -53,25 +64,53 @@ def test_values_are_checked_with_the_key_and_value():
     _fails({**MS, "protocol": {"pressure": -1.0}}, "protocol.pressure", "-1.0")
     # 1700 degC is above the NiAl melting point (1911 K = 1637.85 degC)
     _fails({**MS, "protocol": {"T_sinter_C": 1700}}, "protocol.T_sinter", "T_m = 1911 K")
-    _fails({**MS, "protocol": {"T_sinter_C": 1400, "T_sinter": 1673.15}}, "protocol.T_sinter_C", "not both")
+    _fails(
+        {**MS, "protocol": {"T_sinter_C": 1400, "T_sinter": 1673.15}},
+        "protocol.T_sinter_C",
+        "not both",
+    )
     _fails({**MS, "fem": {"wall_friction": -0.1}}, "fem.wall_friction", "must be >= 0")
-    _fails({**MS, "homogenization": {"material": "olevsky", "n_particles": 300}}, "homogenization.n_particles",
-           "only with homogenization.material = 'table'")
-    _fails({**MS, "cluster": {"n_workers": 2, "scheduler": "tcp://127.0.0.1:8786"}}, "cluster.n_workers",
-           "cannot be combined")
+    _fails(
+        {**MS, "homogenization": {"material": "olevsky", "n_particles": 300}},
+        "homogenization.n_particles",
+        "only with homogenization.material = 'table'",
+    )
+    _fails(
+        {**MS, "cluster": {"n_workers": 2, "scheduler": "tcp://127.0.0.1:8786"}},
+        "cluster.n_workers",
+        "cannot be combined",
+    )
 
 
 def test_sweep_tasks_are_registry_names_and_parameters_are_checked():
     base = {"workflow": {"kind": "sweep"}}
     # a workflow file is data: it cannot name a module or function to import
     _fails({**base, "sweep": {"task": "os:system"}}, "sweep.task", "must be one of")
-    _fails({**base, "sweep": {"task": "two_particle_sintring"}}, "sweep.task", "did you mean 'two_particle_sintering'?")
-    _fails({**base, "sweep": {"task": "two_particle_sintering", "fixed": {"durration": 1.0}}},
-           "sweep.fixed.durration", "did you mean sweep.fixed.duration?")
-    _fails({**base, "sweep": {"task": "two_particle_sintering", "grid": {"temperature": 1500.0}}},
-           "sweep.grid.temperature", "non-empty list")
-    wf = load_workflow({**base, "sweep": {"task": "two_particle_sintering", "fixed": {"duration": 1.0},
-                                          "grid": {"temperature": [1500.0, 1600.0], "load": [0.0, 1e-4, 2e-4]}}})
+    _fails(
+        {**base, "sweep": {"task": "two_particle_sintring"}},
+        "sweep.task",
+        "did you mean 'two_particle_sintering'?",
+    )
+    _fails(
+        {**base, "sweep": {"task": "two_particle_sintering", "fixed": {"durration": 1.0}}},
+        "sweep.fixed.durration",
+        "did you mean sweep.fixed.duration?",
+    )
+    _fails(
+        {**base, "sweep": {"task": "two_particle_sintering", "grid": {"temperature": 1500.0}}},
+        "sweep.grid.temperature",
+        "non-empty list",
+    )
+    wf = load_workflow(
+        {
+            **base,
+            "sweep": {
+                "task": "two_particle_sintering",
+                "fixed": {"duration": 1.0},
+                "grid": {"temperature": [1500.0, 1600.0], "load": [0.0, 1e-4, 2e-4]},
+            },
+        }
+    )
     assert len(wf.sweep_params()) == 6
 
 
@@ -82,8 +121,11 @@ def test_table_material_needs_the_identification_layer():
     except ImportError:
         _fails({**MS, "homogenization": {"material": "table"}}, "homogenization.material", "lacks")
     else:  # present: an Olevsky parameter is refused with the table
-        _fails({**MS, "homogenization": {"material": "table", "eta0_ref": 1e10}}, "homogenization.eta0_ref",
-               "not used with homogenization.material = 'table'")
+        _fails(
+            {**MS, "homogenization": {"material": "table", "eta0_ref": 1e10}},
+            "homogenization.eta0_ref",
+            "not used with homogenization.material = 'table'",
+        )
 
 
 @pytest.mark.parametrize("rel", ["../x", "a/../../x", "/tmp/x", "~/x", "..", "."])

@@ -23,6 +23,7 @@ is not in the text), so the times are a named, documented input (:data:`POINT_TI
   ramp at 1100, 1250 and 1400 degC, points 4-6 at 1/3, 2/3 and the end of the hold;
 - ``"hold"``: all six in the hold, equally spaced from its start to its end (0, 6, ..., 30 min).
 """
+
 from __future__ import annotations
 
 import csv
@@ -33,15 +34,23 @@ import xarray as xr
 
 __all__ = ["SinterAccessor", "MEASURED_CSV", "read_measured"]
 
-MEASURED_CSV = Path(__file__).resolve().parents[1] / "benchmarks" / "data" / "nial_hot_pressing_density.csv"
+MEASURED_CSV = (
+    Path(__file__).resolve().parents[1] / "benchmarks" / "data" / "nial_hot_pressing_density.csv"
+)
 HEATING_POINTS_C = (1100.0, 1250.0, 1400.0)
 HOLD_FRACTIONS = (1 / 3, 2 / 3, 1.0)
-POINT_TIMES = {  # name -> (heating-ramp temperatures [degC], fractions of the hold), points in order
+# name -> (heating-ramp temperatures [degC], fractions of the hold), points in order
+POINT_TIMES = {
     "heating_hold": (HEATING_POINTS_C, HOLD_FRACTIONS),
     "hold": ((), (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)),
 }
 DEFAULT_POINT_TIMES = "heating_hold"
-DENSITY_MEASURES = ("relative_density", "solid_fraction", "union_solid_fraction", "core_union_solid_fraction")
+DENSITY_MEASURES = (
+    "relative_density",
+    "solid_fraction",
+    "union_solid_fraction",
+    "core_union_solid_fraction",
+)
 
 
 def read_measured(path=None) -> list[dict]:
@@ -49,8 +58,15 @@ def read_measured(path=None) -> list[dict]:
     path = Path(path or MEASURED_CSV)
     with open(path) as fh:
         rows = list(csv.DictReader(line for line in fh if not line.startswith("#")))
-    return [{"temperature_C": float(r["temperature_C"]), "pressure_MPa": float(r["pressure_MPa"]),
-             "point": int(r["point"]), "relative_density": float(r["relative_density"])} for r in rows]
+    return [
+        {
+            "temperature_C": float(r["temperature_C"]),
+            "pressure_MPa": float(r["pressure_MPa"]),
+            "point": int(r["point"]),
+            "relative_density": float(r["relative_density"]),
+        }
+        for r in rows
+    ]
 
 
 def _text_list(v):
@@ -60,8 +76,17 @@ def _text_list(v):
 def _one_run(ds: xr.Dataset) -> xr.Dataset:
     """One task of a sweep dataset (dim ``record``, coordinate ``time(record)``, no ``task`` dim)
     back over ``time``, its first ``n_records`` records; anything else unchanged."""
-    if "record" in ds.dims and "task" not in ds.dims and "time" in ds.coords and ds["time"].dims == ("record",):
-        n = int(ds["n_records"]) if "n_records" in ds.coords and ds["n_records"].ndim == 0 else ds.sizes["record"]
+    if (
+        "record" in ds.dims
+        and "task" not in ds.dims
+        and "time" in ds.coords
+        and ds["time"].dims == ("record",)
+    ):
+        n = (
+            int(ds["n_records"])
+            if "n_records" in ds.coords and ds["n_records"].ndim == 0
+            else ds.sizes["record"]
+        )
         ds = ds.isel(record=slice(0, n)).swap_dims({"record": "time"}).drop_vars("record")
     return ds
 
@@ -89,8 +114,10 @@ class SinterAccessor:
         for name in ("mean_relative_density", "relative_density"):
             if name in ds and ds[name].dims == ("time",):
                 return ds[name]
-        raise KeyError("no relative density over time in this dataset (mean_relative_density or "
-                       "relative_density with dims ('time',))")
+        raise KeyError(
+            "no relative density over time in this dataset (mean_relative_density or "
+            "relative_density with dims ('time',))"
+        )
 
     def densification_rate(self, kind: str = "density") -> xr.DataArray:
         """``kind="density"``: ``d ln(rho)/dt = rho_dot / rho`` [1/s]; ``kind="porosity"``:
@@ -113,12 +140,18 @@ class SinterAccessor:
         else:
             raise ValueError(f"kind must be 'density' or 'porosity', got {kind!r}")
         rate = sign * np.gradient(y, t, edge_order=2)
-        return xr.DataArray(rate, coords={"time": rho["time"]}, dims=("time",), name="densification_rate",
-                            attrs={"units": "1/s", "long_name": name})
+        return xr.DataArray(
+            rate,
+            coords={"time": rho["time"]},
+            dims=("time",),
+            name="densification_rate",
+            attrs={"units": "1/s", "long_name": name},
+        )
 
     # -- stages ---------------------------------------------------------------------------------
     def stages(self) -> list[tuple]:
-        """``[(name, t_start, t_end), ...]`` from the ``stage_names``/``stage_boundaries`` attributes
+        """``[(name, t_start, t_end), ...]`` from the ``stage_names``/``stage_boundaries``
+        attributes
         (DEM scenes, ODE) or ``schedule_boundaries_s`` with the ``stage`` variable (FE)."""
         a = self._ds.attrs
         if "stage_names" in a and "stage_boundaries" in a:
@@ -128,8 +161,10 @@ class SinterAccessor:
             b = [float(x) for x in np.atleast_1d(a["schedule_boundaries_s"])]
             names = list(dict.fromkeys(str(s) for s in self._ds["stage"].values))
         else:
-            raise KeyError("this dataset has no stage information (stage_names/stage_boundaries or "
-                           "schedule_boundaries_s attributes)")
+            raise KeyError(
+                "this dataset has no stage information (stage_names/stage_boundaries or "
+                "schedule_boundaries_s attributes)"
+            )
         if len(b) != len(names) + 1:
             raise ValueError(f"{len(names)} stages need {len(names) + 1} boundaries, got {len(b)}")
         return [(n, b[k], b[k + 1]) for k, n in enumerate(names)]
@@ -148,11 +183,14 @@ class SinterAccessor:
             if n == name:
                 t = ds["time"].values
                 return ds.isel(time=np.flatnonzero((t >= t0) & (t <= t1)))
-        raise KeyError(f"no stage {name!r} in this dataset (stages: {', '.join(s[0] for s in self.stages())})")
+        raise KeyError(
+            f"no stage {name!r} in this dataset (stages: {', '.join(s[0] for s in self.stages())})"
+        )
 
     # -- measured points ------------------------------------------------------------------------
     def pressure(self) -> float:
-        """The process pressure [Pa]: the ``pressure`` attribute, else the largest of the variable."""
+        """The process pressure [Pa]: the ``pressure`` attribute, else the largest of the
+        variable."""
         ds = self._ds
         if "pressure" in ds.attrs:
             return float(ds.attrs["pressure"])
@@ -183,8 +221,13 @@ class SinterAccessor:
         times += [t0 + f * (t1 - t0) for f in hold_fractions]
         return times
 
-    def compare_measured(self, csv_path=None, pressure: float | None = None, point_times: str = DEFAULT_POINT_TIMES,
-                         measure: str | None = None) -> xr.Dataset:
+    def compare_measured(
+        self,
+        csv_path=None,
+        pressure: float | None = None,
+        point_times: str = DEFAULT_POINT_TIMES,
+        measure: str | None = None,
+    ) -> xr.Dataset:
         """Simulated (interpolated in time) vs measured relative density at each measured point of
         the dataset's pressure (or ``pressure`` [Pa]), the points at the times of ``point_times``
         (:data:`POINT_TIMES`); ``measure``: the simulated variable (one of
@@ -198,7 +241,9 @@ class SinterAccessor:
         if measure is None:
             rho = self.density
         elif measure not in DENSITY_MEASURES:
-            raise KeyError(f"unknown density measure {measure!r}; known: {', '.join(DENSITY_MEASURES)}")
+            raise KeyError(
+                f"unknown density measure {measure!r}; known: {', '.join(DENSITY_MEASURES)}"
+            )
         elif measure not in self._ds or self._ds[measure].dims != ("time",):
             raise KeyError(f"this dataset has no {measure!r} over time")
         else:
@@ -209,9 +254,28 @@ class SinterAccessor:
         meas = np.array([r["relative_density"] for r in rows])
         sim = np.interp(t, tt, rr, left=np.nan, right=np.nan)
         return xr.Dataset(
-            {"time": ("point", t, {"units": "s", "long_name": "assumed time of the measurement"}),
-             "measured": ("point", meas, {"units": "1", "long_name": "measured relative density (Table 2)"}),
-             "simulated": ("point", sim, {"units": "1", "long_name": "simulated relative density"}),
-             "difference": ("point", sim - meas, {"units": "1", "long_name": "simulated - measured"})},
-            coords={"point": ("point", pts)}, attrs={"pressure": p, "point_times": point_times,
-                                                     "measure": str(rho.name)})
+            {
+                "time": (
+                    "point",
+                    t,
+                    {"units": "s", "long_name": "assumed time of the measurement"},
+                ),
+                "measured": (
+                    "point",
+                    meas,
+                    {"units": "1", "long_name": "measured relative density (Table 2)"},
+                ),
+                "simulated": (
+                    "point",
+                    sim,
+                    {"units": "1", "long_name": "simulated relative density"},
+                ),
+                "difference": (
+                    "point",
+                    sim - meas,
+                    {"units": "1", "long_name": "simulated - measured"},
+                ),
+            },
+            coords={"point": ("point", pts)},
+            attrs={"pressure": p, "point_times": point_times, "measure": str(rho.name)},
+        )

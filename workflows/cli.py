@@ -22,6 +22,7 @@ from that level up; ``sweep``, ``multiscale``, ``calibrate``, ``fem`` and ``fe2`
 ``DIR/run.log``. The commands
 print only their own summary lines to stdout.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -31,14 +32,22 @@ from pathlib import Path
 
 from multisinter.dem.scenes.hot_pressing import CHECKPOINT_EVERY as _CHECKPOINT_EVERY
 
-from .scenefile import (CHECKPOINT_KINDS, TABLE_DEFAULT, SceneError, check_writable, deep_merge, load_scene,
-                        write_atomic)
+from .scenefile import (
+    CHECKPOINT_KINDS,
+    TABLE_DEFAULT,
+    SceneError,
+    check_writable,
+    deep_merge,
+    load_scene,
+    write_atomic,
+)
 from .workflow import MAX_RETRIES, MAX_WORKERS, check_scheduler
 
 
 def _kinds_text(kinds) -> str:
     """``a, b and c`` of the scene kinds ``kinds``, in registry order."""
     from multisinter.dem.scenes import SCENES
+
     names = [k for k in SCENES if k in kinds]
     return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
 
@@ -49,11 +58,13 @@ EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
 def _max_threads():
     import numba
+
     return int(numba.config.NUMBA_NUM_THREADS)
 
 
 def _whole_number(minimum, maximum=None):
     """An argparse type: a whole number in [``minimum``, ``maximum``]."""
+
     def parse(text):
         try:
             n = int(text)
@@ -64,6 +75,7 @@ def _whole_number(minimum, maximum=None):
         if maximum is not None and n > maximum:
             raise argparse.ArgumentTypeError(f"must be <= {maximum}, got {n}")
         return n
+
     return parse
 
 
@@ -78,7 +90,9 @@ def parse_set(items):
         name, sep, text = item.partition("=")
         parts = name.strip().split(".")
         if not sep or len(parts) != 2 or not all(parts):
-            raise SceneError(f"--set expects SECTION.KEY=VALUE (e.g. scene.n_particles=300), got {item!r}")
+            raise SceneError(
+                f"--set expects SECTION.KEY=VALUE (e.g. scene.n_particles=300), got {item!r}"
+            )
         try:
             value = tomllib.loads(f"v = {text.strip()}")["v"]
         except tomllib.TOMLDecodeError:
@@ -92,35 +106,70 @@ def parse_set(items):
 # ------------------------------------------------------------------------------------------------
 def add_run(sub):
     p = sub.add_parser(
-        "run", help="run one scene file and write its dataset",
-        description="Run one scene (TOML, see workflows/scenes/) and write its xarray dataset as netCDF. "
-                    "The scene file is validated completely before any work starts. Beside OUT.nc it "
-                    "writes OUT.png (plot) and OUT.csv (table) when the scene's [output] asks for them, "
-                    "and with output.particles = \"vtu\" the particle series OUT_particles.pvd (open it in "
-                    "ParaView) with its frames in OUT_particles/. "
-                    "Every file is written under a temporary name and renamed when complete.",
+        "run",
+        help="run one scene file and write its dataset",
+        description="Run one scene (TOML, see workflows/scenes/) and write its xarray dataset as "
+        "netCDF. "
+        "The scene file is validated completely before any work starts. Beside OUT.nc it "
+        "writes OUT.png (plot) and OUT.csv (table) when the scene's [output] asks for them, "
+        'and with output.particles = "vtu" the particle series OUT_particles.pvd (open it in '
+        "ParaView) with its frames in OUT_particles/. "
+        "Every file is written under a temporary name and renamed when complete.",
         epilog="Exit status: 0 done; 1 the simulation failed; 2 bad scene file or arguments. "
-               "Example: multisinter run workflows/scenes/die_hertz_30MPa.toml -o die_hm.nc "
-               "--set scene.n_particles=300 --threads 2")
+        "Example: multisinter run workflows/scenes/die_hertz_30MPa.toml -o die_hm.nc "
+        "--set scene.n_particles=300 --threads 2",
+    )
     p.add_argument("scene", metavar="SCENE.toml", help="the scene file")
-    p.add_argument("-o", "--output", metavar="OUT.nc", required=True,
-                   help="netCDF file to write (missing folders are created once the run has finished); the plot and table go beside it "
-                        "as OUT.png and OUT.csv")
-    p.add_argument("--threads", metavar="N", type=_threads, default=None,
-                   help="numba threads (default: numerics.threads of the scene, else all cores: "
-                        f"{_max_threads()} here)")
-    p.add_argument("--no-progress", dest="progress", action="store_false",
-                   help="no progress bars (they go to stderr, and only on a terminal)")
-    p.add_argument("--plot", action=argparse.BooleanOptionalAction, default=None,
-                   help="write (or not) OUT.png; default: output.plot of the scene (true if absent)")
-    p.add_argument("--table", action=argparse.BooleanOptionalAction, default=None,
-                   help="write (or not) OUT.csv where the scene has a table; default: output.table of "
-                        f"the scene (if absent: true for {_kinds_text(TABLE_DEFAULT)})")
-    p.add_argument("--set", metavar="SECTION.KEY=VALUE", action="append", default=[],
-                   help="override one key of the scene file (repeatable), e.g. --set scene.n_particles=300 "
-                        "--set protocol.pressure=5e6; VALUE is a TOML value")
-    p.add_argument("--overwrite", action=argparse.BooleanOptionalAction, default=True,
-                   help="replace an existing OUT.nc (default: yes); --no-overwrite refuses")
+    p.add_argument(
+        "-o",
+        "--output",
+        metavar="OUT.nc",
+        required=True,
+        help="netCDF file to write (missing folders are created once the run has finished); the "
+        "plot and table go beside it "
+        "as OUT.png and OUT.csv",
+    )
+    p.add_argument(
+        "--threads",
+        metavar="N",
+        type=_threads,
+        default=None,
+        help="numba threads (default: numerics.threads of the scene, else all cores: "
+        f"{_max_threads()} here)",
+    )
+    p.add_argument(
+        "--no-progress",
+        dest="progress",
+        action="store_false",
+        help="no progress bars (they go to stderr, and only on a terminal)",
+    )
+    p.add_argument(
+        "--plot",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="write (or not) OUT.png; default: output.plot of the scene (true if absent)",
+    )
+    p.add_argument(
+        "--table",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="write (or not) OUT.csv where the scene has a table; default: output.table of "
+        f"the scene (if absent: true for {_kinds_text(TABLE_DEFAULT)})",
+    )
+    p.add_argument(
+        "--set",
+        metavar="SECTION.KEY=VALUE",
+        action="append",
+        default=[],
+        help="override one key of the scene file (repeatable), e.g. --set scene.n_particles=300 "
+        "--set protocol.pressure=5e6; VALUE is a TOML value",
+    )
+    p.add_argument(
+        "--overwrite",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="replace an existing OUT.nc (default: yes); --no-overwrite refuses",
+    )
     _checkpoint_options(p)
     p.set_defaults(func=cmd_run)
     return p
@@ -136,7 +185,9 @@ def cmd_run(args) -> int:
         raise SceneError(f"-o {out}: give the netCDF file name, e.g. {out}.nc")
     if out.is_dir():
         raise SceneError(f"-o {out}: is a folder; give a file name such as {out / 'result.nc'}")
-    check_writable(out, "-o", create=True)  # a missing folder is created (as multiscale does), after the run
+    check_writable(
+        out, "-o", create=True
+    )  # a missing folder is created (as multiscale does), after the run
     if out.exists() and not args.overwrite:
         raise SceneError(f"-o {out}: exists (and --no-overwrite was given)")
     overrides = parse_set(args.set)
@@ -148,8 +199,10 @@ def cmd_run(args) -> int:
     table = scene.table if args.table is None else args.table
     for on, suffix, option in ((plot, ".png", "--plot"), (table, ".csv", "--table")):
         if on and out.with_suffix(suffix).is_dir():
-            raise SceneError(f"-o {out}: {out.with_suffix(suffix)} is a folder, so the {suffix[1:]} beside "
-                             f"{out.name} cannot be written (move it, or give --no-{option[2:]})")
+            raise SceneError(
+                f"-o {out}: {out.with_suffix(suffix)} is a folder, so the {suffix[1:]} beside "
+                f"{out.name} cannot be written (move it, or give --no-{option[2:]})"
+            )
     ck, ck_every = _checkpoint_args(args, out, scene)
 
     particles = None
@@ -160,12 +213,21 @@ def cmd_run(args) -> int:
     if ck is not None:
         _start_checkpoint(ck, scene)
     try:
-        ds = run_scene(scene, progress=args.progress, threads=threads, particles=particles, checkpoint=ck,
-                       checkpoint_every=ck_every)
+        ds = run_scene(
+            scene,
+            progress=args.progress,
+            threads=threads,
+            particles=particles,
+            checkpoint=ck,
+            checkpoint_every=ck_every,
+        )
     except BaseException:
         if ck is not None and ck.exists():
-            print(f"{PROG}: the checkpoint {ck} is kept: the same command with --resume continues from it",
-                  file=sys.stderr)
+            print(
+                f"{PROG}: the checkpoint {ck} is kept: the same command with --resume continues "
+                "from it",
+                file=sys.stderr,
+            )
         raise
     ds.attrs["threads"] = threads
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -191,54 +253,91 @@ def cmd_run(args) -> int:
 
 
 CHECKPOINT_SUFFIX = ".checkpoint.nc"  # the default checkpoint: OUT.checkpoint.nc beside OUT.nc
-CHECKPOINT_EVERY = _CHECKPOINT_EVERY  # records between checkpoints (dem.scenes.hot_pressing's default)
+CHECKPOINT_EVERY = (
+    _CHECKPOINT_EVERY  # records between checkpoints (dem.scenes.hot_pressing's default)
+)
 
 
 def _checkpoint_options(p):
     g = p.add_argument_group(
         "checkpoints (hot_pressing scenes)",
-        "A long hot-pressing run can write its full state (simulation and driver) to a checkpoint file "
-        "and continue from it after an interruption, ending with the same numbers as a run that was not "
-        "interrupted (bit for bit). The checkpoint (and OUT.checkpoint.json, the scene it belongs to) is "
+        "A long hot-pressing run can write its full state (simulation and driver) to a checkpoint "
+        "file "
+        "and continue from it after an interruption, ending with the same numbers as a run that "
+        "was not "
+        "interrupted (bit for bit). The checkpoint (and OUT.checkpoint.json, the scene it belongs "
+        "to) is "
         "removed once OUT.nc is written; after a failure or an interruption it is kept. Example: "
-        "multisinter run workflows/scenes/hot_pressing_hertz_30MPa.toml -o hp.nc --checkpoint; after an "
-        "interruption: the same command with --resume instead of --checkpoint.")
-    g.add_argument("--checkpoint", metavar="FILE", nargs="?", const="", default=None,
-                   help=f"write checkpoints to FILE (default, --checkpoint alone: OUT{CHECKPOINT_SUFFIX} beside "
-                        "OUT.nc); refused when FILE exists (an interrupted run: give --resume, or remove it)")
-    g.add_argument("--checkpoint-every", metavar="N", type=_whole_number(1, 100_000), default=None,
-                   help=f"records between checkpoints (default: {CHECKPOINT_EVERY}; the last record before an "
-                        "interruption is never more than N records back)")
-    g.add_argument("--resume", action="store_true",
-                   help="continue from the checkpoint (--checkpoint FILE, default OUT" + CHECKPOINT_SUFFIX +
-                        ") of an interrupted run of the same scene and --set; refused when there is none, or "
-                        "when it was written for another scene")
+        "multisinter run workflows/scenes/hot_pressing_hertz_30MPa.toml -o hp.nc --checkpoint; "
+        "after an "
+        "interruption: the same command with --resume instead of --checkpoint.",
+    )
+    g.add_argument(
+        "--checkpoint",
+        metavar="FILE",
+        nargs="?",
+        const="",
+        default=None,
+        help=f"write checkpoints to FILE (default, --checkpoint alone: OUT{CHECKPOINT_SUFFIX} "
+        "beside "
+        "OUT.nc); refused when FILE exists (an interrupted run: give --resume, or remove it)",
+    )
+    g.add_argument(
+        "--checkpoint-every",
+        metavar="N",
+        type=_whole_number(1, 100_000),
+        default=None,
+        help=f"records between checkpoints (default: {CHECKPOINT_EVERY}; the last record before an "
+        "interruption is never more than N records back)",
+    )
+    g.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from the checkpoint (--checkpoint FILE, default OUT"
+        + CHECKPOINT_SUFFIX
+        + ") of an interrupted run of the same scene and --set; refused when there is none, or "
+        "when it was written for another scene",
+    )
 
 
 def _checkpoint_tag(ck: Path) -> Path:
-    """The file beside a checkpoint that names the scene it belongs to (its validated configuration)."""
-    return ck.with_name(ck.name[:-len(CHECKPOINT_SUFFIX)] + ".checkpoint.json" if ck.name.endswith(CHECKPOINT_SUFFIX)
-                        else ck.name + ".json")
+    """The file beside a checkpoint that names the scene it belongs to (its validated
+    configuration)."""
+    return ck.with_name(
+        ck.name[: -len(CHECKPOINT_SUFFIX)] + ".checkpoint.json"
+        if ck.name.endswith(CHECKPOINT_SUFFIX)
+        else ck.name + ".json"
+    )
 
 
 def _scene_fingerprint(scene) -> dict:
     import json
+
     from .scenefile import _jsonable
+
     return json.loads(json.dumps(_jsonable(scene.config), sort_keys=True))
 
 
 def _checkpoint_args(args, out: Path, scene):
-    """``(checkpoint, checkpoint_every)`` of ``--checkpoint`` / ``--checkpoint-every`` / ``--resume``
+    """``(checkpoint, checkpoint_every)`` of ``--checkpoint`` / ``--checkpoint-every`` /
+    ``--resume``
     (``(None, None)`` without them), every problem a SceneError before the run."""
     if args.checkpoint is None and not args.resume:
         if args.checkpoint_every is not None:
-            raise SceneError(f"--checkpoint-every {args.checkpoint_every}: needs --checkpoint (or --resume)")
+            raise SceneError(
+                f"--checkpoint-every {args.checkpoint_every}: needs --checkpoint (or --resume)"
+            )
         return None, None
     opt = "--resume" if args.resume else "--checkpoint"
     if scene.kind not in CHECKPOINT_KINDS:
-        raise SceneError(f"{opt}: a {scene.kind} scene has no checkpoints; only {', '.join(sorted(CHECKPOINT_KINDS))} "
-                         f"scenes ({', '.join(f'dem.scenes.{k}' for k in sorted(CHECKPOINT_KINDS))}) write them",
-                         path=scene.path, key="scene.kind", value=scene.kind)
+        raise SceneError(
+            f"{opt}: a {scene.kind} scene has no checkpoints; only "
+            f"{', '.join(sorted(CHECKPOINT_KINDS))} "
+            f"scenes ({', '.join(f'dem.scenes.{k}' for k in sorted(CHECKPOINT_KINDS))}) write them",
+            path=scene.path,
+            key="scene.kind",
+            value=scene.kind,
+        )
     ck = Path(args.checkpoint) if args.checkpoint else out.with_name(out.stem + CHECKPOINT_SUFFIX)
     if ck.suffix == "":
         raise SceneError(f"--checkpoint {ck}: give the netCDF file name, e.g. {ck}.nc")
@@ -248,34 +347,49 @@ def _checkpoint_args(args, out: Path, scene):
     tag = _checkpoint_tag(ck)
     if args.resume:
         if not ck.is_file():
-            raise SceneError(f"--resume: there is no checkpoint {ck} to continue from (start the run without "
-                             "--resume; --checkpoint writes one)")
+            raise SceneError(
+                f"--resume: there is no checkpoint {ck} to continue from (start the run without "
+                "--resume; --checkpoint writes one)"
+            )
         if tag.is_file():
             import json
+
             try:
                 written = json.loads(tag.read_text()).get("scene_config")
             except (OSError, ValueError, AttributeError):
                 written = None
             now = _scene_fingerprint(scene)
             if written is not None and written != now:
-                diff = sorted(f"{s}.{k}" for s in set(written) | set(now)
-                              for k in set(written.get(s, {})) | set(now.get(s, {}))
-                              if written.get(s, {}).get(k) != now.get(s, {}).get(k))
-                raise SceneError(f"--resume: the checkpoint {ck} was written for another scene (differs in "
-                                 f"{', '.join(diff[:5]) or 'its sections'}); resume with the same file and --set, "
-                                 "or remove the checkpoint to start afresh")
+                diff = sorted(
+                    f"{s}.{k}"
+                    for s in set(written) | set(now)
+                    for k in set(written.get(s, {})) | set(now.get(s, {}))
+                    if written.get(s, {}).get(k) != now.get(s, {}).get(k)
+                )
+                raise SceneError(
+                    f"--resume: the checkpoint {ck} was written for another scene (differs in "
+                    f"{', '.join(diff[:5]) or 'its sections'}); resume with the same file and "
+                    "--set, "
+                    "or remove the checkpoint to start afresh"
+                )
     elif ck.exists():
-        raise SceneError(f"--checkpoint {ck}: exists (a run that was interrupted): give --resume to continue "
-                         "from it, or remove it to start afresh")
+        raise SceneError(
+            f"--checkpoint {ck}: exists (a run that was interrupted): give --resume to continue "
+            "from it, or remove it to start afresh"
+        )
     return ck, args.checkpoint_every
 
 
 def _start_checkpoint(ck: Path, scene):
     """Create the checkpoint's folder and write the file naming its scene (atomic)."""
     import json
+
     ck.parent.mkdir(parents=True, exist_ok=True)
-    tag = {"scene_file": str(scene.path) if scene.path else None, "scene_config": _scene_fingerprint(scene),
-           "checkpoint": ck.name}
+    tag = {
+        "scene_file": str(scene.path) if scene.path else None,
+        "scene_config": _scene_fingerprint(scene),
+        "checkpoint": ck.name,
+    }
     write_atomic(_checkpoint_tag(ck), lambda tmp: Path(tmp).write_text(json.dumps(tag, indent=1)))
 
 
@@ -288,20 +402,43 @@ _retries = _whole_number(0, MAX_RETRIES)
 
 def _cluster_options(p):
     g = p.add_argument_group("cluster")
-    g.add_argument("--scheduler", metavar="ADDRESS", default=None,
-                   help="run on an existing dask cluster: scheduler address (tcp://host:8786) or scheduler "
-                        "file (.json); default: cluster.scheduler of the workflow, else a local cluster")
-    g.add_argument("--workers", metavar="N", type=_workers, default=None,
-                   help="worker processes of the local cluster (1 thread each, listening on 127.0.0.1 only); "
-                        "default: cluster.n_workers of the workflow, else the cores available")
-    g.add_argument("--retries", metavar="N", type=_retries, default=None,
-                   help="re-executions of a failed task before it is recorded as failed (default: "
-                        "cluster.retries of the workflow, else 2)")
-    p.add_argument("--no-progress", dest="progress", action="store_false",
-                   help="no progress bars (they go to stderr, and only on a terminal)")
-    p.add_argument("--set", metavar="SECTION.KEY=VALUE", action="append", default=[],
-                   help="override one key of the workflow file (repeatable), e.g. --set protocol.pressure=5e6 "
-                        "--set fem.nr=4; VALUE is a TOML value")
+    g.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        default=None,
+        help="run on an existing dask cluster: scheduler address (tcp://host:8786) or scheduler "
+        "file (.json); default: cluster.scheduler of the workflow, else a local cluster",
+    )
+    g.add_argument(
+        "--workers",
+        metavar="N",
+        type=_workers,
+        default=None,
+        help="worker processes of the local cluster (1 thread each, listening on 127.0.0.1 only); "
+        "default: cluster.n_workers of the workflow, else the cores available",
+    )
+    g.add_argument(
+        "--retries",
+        metavar="N",
+        type=_retries,
+        default=None,
+        help="re-executions of a failed task before it is recorded as failed (default: "
+        "cluster.retries of the workflow, else 2)",
+    )
+    p.add_argument(
+        "--no-progress",
+        dest="progress",
+        action="store_false",
+        help="no progress bars (they go to stderr, and only on a terminal)",
+    )
+    p.add_argument(
+        "--set",
+        metavar="SECTION.KEY=VALUE",
+        action="append",
+        default=[],
+        help="override one key of the workflow file (repeatable), e.g. --set protocol.pressure=5e6 "
+        "--set fem.nr=4; VALUE is a TOML value",
+    )
 
 
 def _out_dir(text):
@@ -312,34 +449,48 @@ def _out_dir(text):
 
 
 def _cluster_args(args, cl: dict, path=None):
-    """``--scheduler`` / ``--workers`` against each other and the file's [cluster] table ``cl``, before work."""
+    """``--scheduler`` / ``--workers`` against each other and the file's [cluster] table ``cl``,
+    before work."""
     if args.scheduler is not None:
         check_scheduler(args.scheduler, "--scheduler", exists=True)
         if args.workers is not None:
-            raise SceneError(f"--workers {args.workers}: sizes a local cluster; it cannot be combined with "
-                             f"--scheduler (the existing cluster has its own workers)")
+            raise SceneError(
+                f"--workers {args.workers}: sizes a local cluster; it cannot be combined with "
+                f"--scheduler (the existing cluster has its own workers)"
+            )
     elif "scheduler" in cl:
         if args.workers is not None:
-            raise SceneError(f"--workers {args.workers}: sizes a local cluster, but the workflow's cluster.scheduler "
-                             f"= {cl['scheduler']!r} connects to an existing one (give --scheduler to override it)")
+            raise SceneError(
+                f"--workers {args.workers}: sizes a local cluster, but the workflow's "
+                "cluster.scheduler "
+                f"= {cl['scheduler']!r} connects to an existing one (give --scheduler to override "
+                "it)"
+            )
         check_scheduler(cl["scheduler"], "cluster.scheduler", path, exists=True)
 
 
 def add_sweep(sub):
     p = sub.add_parser(
-        "sweep", help="run the task sweep of a workflow file on a dask cluster",
-        description="Run the sweep of a workflow file: the [sweep] grid of a kind = 'sweep' workflow, or the "
-                    "RVE cases of a multiscale workflow with homogenization.material = 'table'. Every task "
-                    "result is one netCDF under DIR/tasks/<kind>/<key>.nc (key: sha256 of the task and its "
-                    "parameters), written atomically; results that exist and validate are reused, so running "
-                    "the command again computes only what is missing. A failed task is retried, then "
-                    "recorded under DIR/errors/<kind>/ while the rest goes on.",
-        epilog="Exit status: 0 every task done; 1 some tasks failed (recorded); 2 bad workflow file or "
-               "arguments. Example: multisinter sweep workflows/scenes/sweep_two_particle_sintering.toml "
-               "-o results/sweep --workers 2. Analyse with workflows.store.Store('DIR').open_mfdataset('KIND') "
-               "(dims task, record; time and the task parameters as coordinates). The log: DIR/run.log.")
+        "sweep",
+        help="run the task sweep of a workflow file on a dask cluster",
+        description="Run the sweep of a workflow file: the [sweep] grid of a kind = 'sweep' "
+        "workflow, or the "
+        "RVE cases of a multiscale workflow with homogenization.material = 'table'. Every task "
+        "result is one netCDF under DIR/tasks/<kind>/<key>.nc (key: sha256 of the task and its "
+        "parameters), written atomically; results that exist and validate are reused, so running "
+        "the command again computes only what is missing. A failed task is retried, then "
+        "recorded under DIR/errors/<kind>/ while the rest goes on.",
+        epilog="Exit status: 0 every task done; 1 some tasks failed (recorded); 2 bad workflow "
+        "file or "
+        "arguments. Example: multisinter sweep workflows/scenes/sweep_two_particle_sintering.toml "
+        "-o results/sweep --workers 2. Analyse with "
+        "workflows.store.Store('DIR').open_mfdataset('KIND') "
+        "(dims task, record; time and the task parameters as coordinates). The log: DIR/run.log.",
+    )
     p.add_argument("workflow", metavar="WORKFLOW.toml", help="the workflow file")
-    p.add_argument("-o", "--output", metavar="DIR", required=True, help="run folder (created if missing)")
+    p.add_argument(
+        "-o", "--output", metavar="DIR", required=True, help="run folder (created if missing)"
+    )
     _cluster_options(p)
     p.set_defaults(func=cmd_sweep)
     return p
@@ -348,11 +499,18 @@ def add_sweep(sub):
 def cmd_sweep(args) -> int:
     from .pipeline import run_workflow_sweep
     from .workflow import load_workflow
+
     out = _out_dir(args.output)
     wf = load_workflow(args.workflow, parse_set(args.set) or None)
     _cluster_args(args, wf.section("cluster"), wf.path)
-    res = run_workflow_sweep(wf, out, scheduler=args.scheduler, n_workers=args.workers, retries=args.retries,
-                             progress=args.progress)
+    res = run_workflow_sweep(
+        wf,
+        out,
+        scheduler=args.scheduler,
+        n_workers=args.workers,
+        retries=args.retries,
+        progress=args.progress,
+    )
     print(res.summary())
     print(f"results: {res.store.folder(res.kind)} (log: {Path(out) / 'run.log'})")
     return EXIT_OK if res.ok else EXIT_FAILED
@@ -360,20 +518,30 @@ def cmd_sweep(args) -> int:
 
 def add_multiscale(sub):
     p = sub.add_parser(
-        "multiscale", help="run the multiscale hot-pressing workflow (RVE sweep -> table -> FE die -> report)",
-        description="Run a multiscale workflow file (kind = 'multiscale', see workflows/scenes/multiscale_*.toml): "
-                    "the RVE sweep over the states the process passes through (dask), the identification of "
-                    "the constitutive table, the FE die model of the specimen and the report. Every stage's "
-                    "result is stored under its key in DIR; running the command again (after an interruption, "
-                    "say) recomputes only what is missing.",
+        "multiscale",
+        help="run the multiscale hot-pressing workflow (RVE sweep -> table -> FE die -> report)",
+        description="Run a multiscale workflow file (kind = 'multiscale', see "
+        "workflows/scenes/multiscale_*.toml): "
+        "the RVE sweep over the states the process passes through (dask), the identification of "
+        "the constitutive table, the FE die model of the specimen and the report. Every stage's "
+        "result is stored under its key in DIR; running the command again (after an interruption, "
+        "say) recomputes only what is missing.",
         epilog="Exit status: 0 done; 1 a stage failed; 2 bad workflow file or arguments. Writes "
-               "DIR/constitutive_table.nc, DIR/fem/die.nc, DIR/fem/vtu/die.pvd, DIR/fem/die.xdmf, "
-               "DIR/report/index.md. Example: multisinter multiscale workflows/scenes/multiscale_nial_30MPa.toml "
-               "-o results/multiscale_30MPa")
+        "DIR/constitutive_table.nc, DIR/fem/die.nc, DIR/fem/vtu/die.pvd, DIR/fem/die.xdmf, "
+        "DIR/report/index.md. Example: multisinter multiscale "
+        "workflows/scenes/multiscale_nial_30MPa.toml "
+        "-o results/multiscale_30MPa",
+    )
     p.add_argument("workflow", metavar="WORKFLOW.toml", help="the workflow file")
-    p.add_argument("-o", "--output", metavar="DIR", required=True, help="run folder (created if missing)")
-    p.add_argument("--report", action=argparse.BooleanOptionalAction, default=True,
-                   help="write the report at the end (default: yes)")
+    p.add_argument(
+        "-o", "--output", metavar="DIR", required=True, help="run folder (created if missing)"
+    )
+    p.add_argument(
+        "--report",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="write the report at the end (default: yes)",
+    )
     _cluster_options(p)
     p.set_defaults(func=cmd_multiscale)
     return p
@@ -382,50 +550,84 @@ def add_multiscale(sub):
 def cmd_multiscale(args) -> int:
     from .pipeline import PipelineError, run_multiscale
     from .workflow import load_workflow
+
     out = _out_dir(args.output)
     wf = load_workflow(args.workflow, parse_set(args.set) or None)
     _cluster_args(args, wf.section("cluster"), wf.path)
     try:
-        man = run_multiscale(wf, out, scheduler=args.scheduler,
-                             n_workers=args.workers, retries=args.retries, progress=args.progress, report=args.report)
+        man = run_multiscale(
+            wf,
+            out,
+            scheduler=args.scheduler,
+            n_workers=args.workers,
+            retries=args.retries,
+            progress=args.progress,
+            report=args.report,
+        )
     except PipelineError as e:
         print(f"{PROG}: error: {e} (log: {Path(out) / 'run.log'})", file=sys.stderr)
         return EXIT_FAILED
-    stages = ", ".join(f"{k} {v}" if isinstance(v, str) else f"{k} {v['computed']} computed, {v['cached']} reused"
-                       for k, v in man["stages"].items())
+    stages = ", ".join(
+        f"{k} {v}" if isinstance(v, str) else f"{k} {v['computed']} computed, {v['cached']} reused"
+        for k, v in man["stages"].items()
+    )
     stale = sum(man.get("stale", {}).values())
     report = Path(out) / man["report"] if "report" in man else "not written"
-    print(f"done in {man['wall_s']:.1f} s: {stages}; {stale} stale results recomputed; report: {report}; "
-          f"log: {Path(out) / 'run.log'}")
+    print(
+        f"done in {man['wall_s']:.1f} s: {stages}; {stale} stale results recomputed; report: "
+        f"{report}; "
+        f"log: {Path(out) / 'run.log'}"
+    )
     return EXIT_OK
 
 
 def add_fem(sub):
     p = sub.add_parser(
-        "fem", help="run the FE die model alone (the FE stage of a multiscale workflow)",
-        description="Run the axisymmetric FE die model of a multiscale workflow file alone: the stage 'multisinter "
-                    "multiscale' runs after the table, with the same inputs ([protocol], [material], [fem], "
-                    "[homogenization]) and the same code (workflows.pipeline.fe_stage), so the same inputs give "
-                    "the same numbers. The material: the closed-form Olevsky law of [homogenization] "
-                    "(homogenization.material = 'olevsky'), or with --table a constitutive table written by a "
-                    "multiscale run (homogenization.material = 'table'; homogenization.extrapolation applies). "
-                    "The result is stored under its key in DIR (DIR/tasks/fem/): running the command again "
-                    "reuses it.",
-        epilog="Exit status: 0 done; 1 the FE run failed; 2 bad workflow file or arguments. Writes DIR/fem/die.nc "
-               "(output.fem of the workflow), DIR/fem/vtu/die.pvd and DIR/fem/die.xdmf (unless fem.vtu / fem.xdmf "
-               "= false), DIR/run.log. Examples: multisinter fem workflows/scenes/multiscale_nial_30MPa_olevsky.toml "
-               "-o results/fem_olevsky --set fem.nr=4 --set fem.nz=2; multisinter fem "
-               "workflows/scenes/multiscale_nial_30MPa.toml -o results/fem_table --table "
-               "results/multiscale_30MPa/constitutive_table.nc")
-    p.add_argument("workflow", metavar="WORKFLOW.toml", help="the workflow file (kind = 'multiscale')")
-    p.add_argument("-o", "--output", metavar="DIR", required=True, help="run folder (created if missing)")
-    p.add_argument("--table", metavar="PATH", default=None,
-                   help="constitutive table (netCDF, e.g. DIR/constitutive_table.nc of a multiscale run) as the "
-                        "material; needs homogenization.material = 'table' (default: none, the Olevsky law of "
-                        "[homogenization])")
-    p.add_argument("--set", metavar="SECTION.KEY=VALUE", action="append", default=[],
-                   help="override one key of the workflow file (repeatable), e.g. --set fem.nr=4 "
-                        "--set protocol.pressure=5e6; VALUE is a TOML value")
+        "fem",
+        help="run the FE die model alone (the FE stage of a multiscale workflow)",
+        description="Run the axisymmetric FE die model of a multiscale workflow file alone: the "
+        "stage 'multisinter "
+        "multiscale' runs after the table, with the same inputs ([protocol], [material], [fem], "
+        "[homogenization]) and the same code (workflows.pipeline.fe_stage), so the same inputs "
+        "give "
+        "the same numbers. The material: the closed-form Olevsky law of [homogenization] "
+        "(homogenization.material = 'olevsky'), or with --table a constitutive table written by a "
+        "multiscale run (homogenization.material = 'table'; homogenization.extrapolation applies). "
+        "The result is stored under its key in DIR (DIR/tasks/fem/): running the command again "
+        "reuses it.",
+        epilog="Exit status: 0 done; 1 the FE run failed; 2 bad workflow file or arguments. Writes "
+        "DIR/fem/die.nc "
+        "(output.fem of the workflow), DIR/fem/vtu/die.pvd and DIR/fem/die.xdmf (unless fem.vtu / "
+        "fem.xdmf "
+        "= false), DIR/run.log. Examples: multisinter fem "
+        "workflows/scenes/multiscale_nial_30MPa_olevsky.toml "
+        "-o results/fem_olevsky --set fem.nr=4 --set fem.nz=2; multisinter fem "
+        "workflows/scenes/multiscale_nial_30MPa.toml -o results/fem_table --table "
+        "results/multiscale_30MPa/constitutive_table.nc",
+    )
+    p.add_argument(
+        "workflow", metavar="WORKFLOW.toml", help="the workflow file (kind = 'multiscale')"
+    )
+    p.add_argument(
+        "-o", "--output", metavar="DIR", required=True, help="run folder (created if missing)"
+    )
+    p.add_argument(
+        "--table",
+        metavar="PATH",
+        default=None,
+        help="constitutive table (netCDF, e.g. DIR/constitutive_table.nc of a multiscale run) as "
+        "the "
+        "material; needs homogenization.material = 'table' (default: none, the Olevsky law of "
+        "[homogenization])",
+    )
+    p.add_argument(
+        "--set",
+        metavar="SECTION.KEY=VALUE",
+        action="append",
+        default=[],
+        help="override one key of the workflow file (repeatable), e.g. --set fem.nr=4 "
+        "--set protocol.pressure=5e6; VALUE is a TOML value",
+    )
     p.set_defaults(func=cmd_fem)
     return p
 
@@ -434,7 +636,9 @@ def _read_table(text: str):
     """The constitutive table ``--table PATH`` and its key: the store key it was written under (a
     table of a multiscale run), else the digest of its data."""
     import xarray as xr
+
     from .store import KEY_ATTR, data_digest
+
     f = Path(text)
     if f.is_dir():
         raise SceneError(f"--table {text}: is a folder, not a constitutive table (netCDF)")
@@ -444,45 +648,81 @@ def _read_table(text: str):
         table = xr.load_dataset(f)
     except Exception as e:  # noqa: BLE001 - any unreadable file is a usage error
         raise SceneError(f"--table {text}: cannot read a netCDF file: {e}") from None
-    missing = [v for v in ("relative_density", "temperature", "sintering_stress", "bulk_viscosity",
-                           "shear_viscosity") if v not in table.variables]
+    missing = [
+        v
+        for v in (
+            "relative_density",
+            "temperature",
+            "sintering_stress",
+            "bulk_viscosity",
+            "shear_viscosity",
+        )
+        if v not in table.variables
+    ]
     if missing:
-        raise SceneError(f"--table {text}: is not a constitutive table (it lacks {', '.join(missing)}; "
-                         "a multiscale run writes one as DIR/constitutive_table.nc)")
+        raise SceneError(
+            f"--table {text}: is not a constitutive table (it lacks {', '.join(missing)}; "
+            "a multiscale run writes one as DIR/constitutive_table.nc)"
+        )
     return table, str(table.attrs.get(KEY_ATTR) or data_digest(table))
 
 
 def cmd_fem(args) -> int:
     from .logs import run_log
-    from .pipeline import PipelineError, fe_stage, olevsky_material, table_material, write_fe_outputs
+    from .pipeline import (
+        PipelineError,
+        fe_stage,
+        olevsky_material,
+        table_material,
+        write_fe_outputs,
+    )
     from .store import Store
     from .workflow import load_workflow
+
     out = _out_dir(args.output)
     wf = load_workflow(args.workflow, parse_set(args.set) or None)
     if wf.kind != "multiscale":
-        raise SceneError(f"workflow.kind is {wf.kind!r}; 'multisinter fem' runs the FE die model of a kind = "
-                         "'multiscale' workflow", path=wf.path, key="workflow.kind", value=wf.kind)
+        raise SceneError(
+            f"workflow.kind is {wf.kind!r}; 'multisinter fem' runs the FE die model of a kind = "
+            "'multiscale' workflow",
+            path=wf.path,
+            key="workflow.kind",
+            value=wf.kind,
+        )
     fem_dir = wf.output_paths(out)["fem"]
     check_writable(fem_dir, "output.fem", folder=True, path=wf.path)
     fem_cfg = wf.fem_config()
     if args.table is not None:
         if wf.material_kind != "table":
-            raise SceneError(f"--table {args.table}: the workflow's homogenization.material is "
-                             f"{wf.material_kind!r}; a table is the material of homogenization.material = 'table' "
-                             "(leave out --table for the Olevsky law, or give a table workflow)", path=wf.path,
-                             key="homogenization.material", value=wf.material_kind)
+            raise SceneError(
+                f"--table {args.table}: the workflow's homogenization.material is "
+                f"{wf.material_kind!r}; a table is the material of homogenization.material = "
+                "'table' "
+                "(leave out --table for the Olevsky law, or give a table workflow)",
+                path=wf.path,
+                key="homogenization.material",
+                value=wf.material_kind,
+            )
         table, tkey = _read_table(args.table)
         try:
             material, mat_params, fem_cfg = table_material(wf, table, tkey, fem_cfg)
         except (ValueError, KeyError, TypeError) as e:
-            raise SceneError(f"--table {args.table}: not a usable constitutive table: {e}") from None
+            raise SceneError(
+                f"--table {args.table}: not a usable constitutive table: {e}"
+            ) from None
     else:
         if wf.material_kind == "table":
-            raise SceneError("homogenization.material is 'table': give --table PATH, the constitutive table of a "
-                             "multiscale run (DIR/constitutive_table.nc), or run 'multisinter multiscale'",
-                             path=wf.path, key="homogenization.material", value="table")
+            raise SceneError(
+                "homogenization.material is 'table': give --table PATH, the constitutive table of "
+                "a "
+                "multiscale run (DIR/constitutive_table.nc), or run 'multisinter multiscale'",
+                path=wf.path,
+                key="homogenization.material",
+                value="table",
+            )
         material, mat_params = olevsky_material(wf)
     from .logs import get_logger
+
     log = get_logger("fem")
     with run_log(out):
         log.info("FE die model of %r (%s material) into %s", wf.name, mat_params["kind"], out)
@@ -495,35 +735,56 @@ def cmd_fem(args) -> int:
             return EXIT_FAILED
     rho = die_ds.sinter.density
     hold = float(die_ds.sinter.stage("sintering").sinter.density[-1])
-    print(f"FE die model ({mat_params['kind']}, {'reused' if cached else 'computed'}): mean relative density "
-          f"{hold:.4f} at the end of the hold, {float(rho[-1]):.4f} at the end; wrote "
-          + ", ".join(str(p) for p in written.values()) + f"; log: {Path(out) / 'run.log'}")
+    print(
+        f"FE die model ({mat_params['kind']}, {'reused' if cached else 'computed'}): mean relative "
+        "density "
+        f"{hold:.4f} at the end of the hold, {float(rho[-1]):.4f} at the end; wrote "
+        + ", ".join(str(p) for p in written.values())
+        + f"; log: {Path(out) / 'run.log'}"
+    )
     return EXIT_OK
 
 
 def add_fe2(sub):
     p = sub.add_parser(
-        "fe2", help="run an FE^2 workflow: the die model with live DEM RVEs as its material",
-        description="Run an FE^2 workflow file (kind = 'fe2', see workflows/scenes/fe2_nial_30MPa.toml): the "
-                    "axisymmetric die model through the isothermal hold of [protocol] (or, with fe2.protocol = "
-                    "'full', workflows/scenes/fe2_nial_30MPa_protocol.toml, through the whole [protocol]: the RVEs "
-                    "at or above the switch temperature, the outside table fe2.table elsewhere), its quadrature "
-                    "points in [fe2] n_clusters clusters, each with a live DEM RVE that is probed for its viscosities and "
-                    "advanced with its cluster's strain rate every step (workflows.fe2.run_fe2; the RVE tasks on "
-                    "dask, or in this process when one worker is all the run can use). After every step a "
-                    "checkpoint is written to DIR/checkpoint/; after an interruption --resume continues from "
-                    "it with the same numbers as a run that was not interrupted. The checkpoint is removed once "
-                    "DIR/fe2.nc is written.",
-        epilog="Exit status: 0 done; 1 the run failed or stopped at fe2.max_steps before the end of its schedule "
-               "(the checkpoint is kept); 2 bad workflow file or arguments. Writes DIR/fe2.nc (the die dataset with the "
-               "clusters' RVE diagnostics), DIR/workflow.toml, DIR/run.log. Example: multisinter fe2 "
-               "workflows/scenes/fe2_nial_30MPa.toml -o results/fe2_30MPa; after an interruption: multisinter fe2 "
-               "workflows/scenes/fe2_nial_30MPa.toml -o results/fe2_30MPa --resume")
+        "fe2",
+        help="run an FE^2 workflow: the die model with live DEM RVEs as its material",
+        description="Run an FE^2 workflow file (kind = 'fe2', see "
+        "workflows/scenes/fe2_nial_30MPa.toml): the "
+        "axisymmetric die model through the isothermal hold of [protocol] (or, with fe2.protocol = "
+        "'full', workflows/scenes/fe2_nial_30MPa_protocol.toml, through the whole [protocol]: the "
+        "RVEs "
+        "at or above the switch temperature, the outside table fe2.table elsewhere), its "
+        "quadrature "
+        "points in [fe2] n_clusters clusters, each with a live DEM RVE that is probed for its "
+        "viscosities and "
+        "advanced with its cluster's strain rate every step (workflows.fe2.run_fe2; the RVE tasks "
+        "on "
+        "dask, or in this process when one worker is all the run can use). After every step a "
+        "checkpoint is written to DIR/checkpoint/; after an interruption --resume continues from "
+        "it with the same numbers as a run that was not interrupted. The checkpoint is removed "
+        "once "
+        "DIR/fe2.nc is written.",
+        epilog="Exit status: 0 done; 1 the run failed or stopped at fe2.max_steps before the end "
+        "of its schedule "
+        "(the checkpoint is kept); 2 bad workflow file or arguments. Writes DIR/fe2.nc (the die "
+        "dataset with the "
+        "clusters' RVE diagnostics), DIR/workflow.toml, DIR/run.log. Example: multisinter fe2 "
+        "workflows/scenes/fe2_nial_30MPa.toml -o results/fe2_30MPa; after an interruption: "
+        "multisinter fe2 "
+        "workflows/scenes/fe2_nial_30MPa.toml -o results/fe2_30MPa --resume",
+    )
     p.add_argument("workflow", metavar="WORKFLOW.toml", help="the workflow file (kind = 'fe2')")
-    p.add_argument("-o", "--output", metavar="DIR", required=True, help="run folder (created if missing)")
-    p.add_argument("--resume", action="store_true",
-                   help="continue from DIR/checkpoint/ (refused when there is none, or when it was written for "
-                        "other inputs; default: start afresh, refused over an existing checkpoint)")
+    p.add_argument(
+        "-o", "--output", metavar="DIR", required=True, help="run folder (created if missing)"
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from DIR/checkpoint/ (refused when there is none, or when it was written "
+        "for "
+        "other inputs; default: start afresh, refused over an existing checkpoint)",
+    )
     _cluster_options(p)
     p.set_defaults(func=cmd_fe2)
     return p
@@ -532,47 +793,84 @@ def add_fe2(sub):
 def cmd_fe2(args) -> int:
     from .fe2 import FE2_RESULT, FE2Error, FE2Incomplete, check_fe2_checkpoint, run_fe2_workflow
     from .workflow import load_workflow
+
     out = _out_dir(args.output)
     wf = load_workflow(args.workflow, parse_set(args.set) or None)
     if wf.kind != "fe2":
-        raise SceneError(f"workflow.kind is {wf.kind!r}; 'multisinter fe2' runs kind = 'fe2' (use 'multisinter "
-                         f"{'sweep' if wf.kind == 'sweep' else 'multiscale'}' for this one)", path=wf.path,
-                         key="workflow.kind", value=wf.kind)
+        raise SceneError(
+            f"workflow.kind is {wf.kind!r}; 'multisinter fe2' runs kind = 'fe2' (use 'multisinter "
+            f"{'sweep' if wf.kind == 'sweep' else 'multiscale'}' for this one)",
+            path=wf.path,
+            key="workflow.kind",
+            value=wf.kind,
+        )
     _cluster_args(args, wf.section("cluster"), wf.path)
     if (Path(out) / FE2_RESULT).is_dir():
-        raise SceneError(f"-o {out}: {Path(out) / FE2_RESULT} is a folder, so the result cannot be written")
+        raise SceneError(
+            f"-o {out}: {Path(out) / FE2_RESULT} is a folder, so the result cannot be written"
+        )
     check_fe2_checkpoint(wf, out, args.resume)
     try:
-        ds = run_fe2_workflow(wf, out, scheduler=args.scheduler, n_workers=args.workers, retries=args.retries,
-                              resume=args.resume, progress=args.progress)
+        ds = run_fe2_workflow(
+            wf,
+            out,
+            scheduler=args.scheduler,
+            n_workers=args.workers,
+            retries=args.retries,
+            resume=args.resume,
+            progress=args.progress,
+        )
     except (FE2Incomplete, FE2Error) as e:
         print(f"{PROG}: error: {e} (log: {Path(out) / 'run.log'})", file=sys.stderr)
         return EXIT_FAILED
     except SceneError:  # a bad input found at run time (e.g. fe2.table unreadable): exit 2 in main
         raise
-    except ValueError as e:  # the inputs were checked: an RVE or the die model reached a limit of its model
+    except (
+        ValueError
+    ) as e:  # the inputs were checked: an RVE or the die model reached a limit of its model
         ck = Path(out) / "checkpoint"
-        kept = f"; the last good step's checkpoint is kept in {ck}" if (ck / "manifest.json").is_file() else ""
-        print(f"{PROG}: error: the FE^2 run failed: {e}{kept} (log: {Path(out) / 'run.log'})", file=sys.stderr)
+        kept = (
+            f"; the last good step's checkpoint is kept in {ck}"
+            if (ck / "manifest.json").is_file()
+            else ""
+        )
+        print(
+            f"{PROG}: error: the FE^2 run failed: {e}{kept} (log: {Path(out) / 'run.log'})",
+            file=sys.stderr,
+        )
         return EXIT_FAILED
-    print(f"FE^2 ({ds.attrs['fe2_n_clusters_used']} clusters of {ds.attrs['fe2_n_particles']}-particle RVEs): mean "
-          f"relative density {float(ds['mean_relative_density'].values[-1]):.4f} at the end "
-          f"(t = {float(ds['time'].values[-1]):g} s; from {ds.attrs['fe2_initial_relative_density']:.4f}), "
-          f"{ds.attrs['fe2_steps']} coupled steps; wrote {Path(out) / FE2_RESULT}; log: {Path(out) / 'run.log'}")
+    print(
+        f"FE^2 ({ds.attrs['fe2_n_clusters_used']} clusters of "
+        f"{ds.attrs['fe2_n_particles']}-particle RVEs): mean "
+        f"relative density {float(ds['mean_relative_density'].values[-1]):.4f} at the end "
+        f"(t = {float(ds['time'].values[-1]):g} s; from "
+        f"{ds.attrs['fe2_initial_relative_density']:.4f}), "
+        f"{ds.attrs['fe2_steps']} coupled steps; wrote {Path(out) / FE2_RESULT}; log: "
+        f"{Path(out) / 'run.log'}"
+    )
     return EXIT_OK
 
 
 def add_report(sub):
     p = sub.add_parser(
-        "report", help="write the report of a multiscale run folder",
-        description="Write the report of a run folder of 'multisinter multiscale': PNGs (density vs time with "
-                    "the paper's measured points, the specimen's density field at the end of the hold, the "
-                    "constitutive table, the RVE runs) and index.md, with the benchmark speed-vs-error tables "
-                    "copied beside them.",
-        epilog="Example: multisinter report results/multiscale_30MPa (writes results/multiscale_30MPa/report/)")
+        "report",
+        help="write the report of a multiscale run folder",
+        description="Write the report of a run folder of 'multisinter multiscale': PNGs (density "
+        "vs time with "
+        "the paper's measured points, the specimen's density field at the end of the hold, the "
+        "constitutive table, the RVE runs) and index.md, with the benchmark speed-vs-error tables "
+        "copied beside them.",
+        epilog="Example: multisinter report results/multiscale_30MPa (writes "
+        "results/multiscale_30MPa/report/)",
+    )
     p.add_argument("run", metavar="DIR", help="the run folder (with manifest.json)")
-    p.add_argument("-o", "--output", metavar="REPORT_DIR", default=None,
-                   help="folder of the report (default: DIR/report)")
+    p.add_argument(
+        "-o",
+        "--output",
+        metavar="REPORT_DIR",
+        default=None,
+        help="folder of the report (default: DIR/report)",
+    )
     p.set_defaults(func=cmd_report)
     return p
 
@@ -580,36 +878,64 @@ def add_report(sub):
 def cmd_report(args) -> int:
     from .report import make_report
     from .store import Store
+
     print(f"wrote {make_report(args.run, args.output)}")
     summ = Store(args.run).summary()
     if summ:
-        print("stored results: " + "; ".join(f"{k} {c['valid']} valid, {c['stale']} stale" for k, c in summ.items()))
+        print(
+            "stored results: "
+            + "; ".join(f"{k} {c['valid']} valid, {c['stale']} stale" for k, c in summ.items())
+        )
     return EXIT_OK
 
 
 def add_calibrate(sub):
     p = sub.add_parser(
-        "calibrate", help="fit dH_gb to the measured densities of Table 2 (the paper's fitting parameter)",
-        description="Calibrate the activation enthalpy of grain-boundary diffusion dH_gb, the paper's one fitting "
-                    "parameter, against the measured densities (Table 2) at the fitting pressure with the die "
-                    "scene: a first bracket, then golden-section search, every trial the full hot-pressing "
-                    "protocol for every packing seed, each run a task of the store (cached: running the command "
-                    "again reuses every run) on a dask cluster. Then the held-out pressures, the best value per "
-                    "pressure, the sensitivity to the inputs the paper does not give and a verification at the "
-                    "paper's particle count. Every key of CALIBRATION.toml is optional "
-                    "(workflows/calibrations/calibration_nial.toml documents them all).",
-        epilog="Exit status: 0 done; 1 the calibration could not finish (the reason is printed); 2 bad file or "
-               "arguments. Writes DIR/material.toml (name it from a scene or workflow file as [material] "
-               "file = ...), DIR/calibration.nc, DIR/calibration.json, DIR/report/index.md (fit.png, objective.png), "
-               "DIR/run.log. Example: multisinter calibrate workflows/calibrations/calibration_nial.toml "
-               "-o results/calibration")
-    p.add_argument("calibration", metavar="CALIBRATION.toml", nargs="?", default=None,
-                   help="the calibration file (default: every default)")
-    p.add_argument("-o", "--output", metavar="DIR", required=True, help="run folder (created if missing)")
-    p.add_argument("--sensitivity", action=argparse.BooleanOptionalAction, default=None,
-                   help="run the sensitivity alternatives (default: calibration.sensitivity of the file, else yes)")
-    p.add_argument("--verification", action=argparse.BooleanOptionalAction, default=None,
-                   help="run the verification at verification.n_particles (default: verification.enabled, else yes)")
+        "calibrate",
+        help="fit dH_gb to the measured densities of Table 2 (the paper's fitting parameter)",
+        description="Calibrate the activation enthalpy of grain-boundary diffusion dH_gb, the "
+        "paper's one fitting "
+        "parameter, against the measured densities (Table 2) at the fitting pressure with the die "
+        "scene: a first bracket, then golden-section search, every trial the full hot-pressing "
+        "protocol for every packing seed, each run a task of the store (cached: running the "
+        "command "
+        "again reuses every run) on a dask cluster. Then the held-out pressures, the best value "
+        "per "
+        "pressure, the sensitivity to the inputs the paper does not give and a verification at the "
+        "paper's particle count. Every key of CALIBRATION.toml is optional "
+        "(workflows/calibrations/calibration_nial.toml documents them all).",
+        epilog="Exit status: 0 done; 1 the calibration could not finish (the reason is printed); 2 "
+        "bad file or "
+        "arguments. Writes DIR/material.toml (name it from a scene or workflow file as [material] "
+        "file = ...), DIR/calibration.nc, DIR/calibration.json, DIR/report/index.md (fit.png, "
+        "objective.png), "
+        "DIR/run.log. Example: multisinter calibrate workflows/calibrations/calibration_nial.toml "
+        "-o results/calibration",
+    )
+    p.add_argument(
+        "calibration",
+        metavar="CALIBRATION.toml",
+        nargs="?",
+        default=None,
+        help="the calibration file (default: every default)",
+    )
+    p.add_argument(
+        "-o", "--output", metavar="DIR", required=True, help="run folder (created if missing)"
+    )
+    p.add_argument(
+        "--sensitivity",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="run the sensitivity alternatives (default: calibration.sensitivity of the file, else "
+        "yes)",
+    )
+    p.add_argument(
+        "--verification",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="run the verification at verification.n_particles (default: verification.enabled, "
+        "else yes)",
+    )
     _cluster_options(p)
     p.set_defaults(func=cmd_calibrate)
     return p
@@ -617,22 +943,36 @@ def add_calibrate(sub):
 
 def cmd_calibrate(args) -> int:
     from .calibrate import CalibrationError, load_calibration, run_calibration
+
     out = _out_dir(args.output)
     cfg = load_calibration(args.calibration, parse_set(args.set) or None)
     _cluster_args(args, cfg.cluster, cfg.path)
     try:
-        s = run_calibration(cfg, out, scheduler=args.scheduler, n_workers=args.workers, retries=args.retries,
-                            progress=args.progress, sensitivity=args.sensitivity, verification=args.verification)
+        s = run_calibration(
+            cfg,
+            out,
+            scheduler=args.scheduler,
+            n_workers=args.workers,
+            retries=args.retries,
+            progress=args.progress,
+            sensitivity=args.sensitivity,
+            verification=args.verification,
+        )
     except CalibrationError as e:
         print(f"{PROG}: error: {e} (log: {Path(out) / 'run.log'})", file=sys.stderr)
         return EXIT_FAILED
     f = s["fit"]
-    held = ", ".join(f"{h['pressure'] / 1e6:g} MPa largest difference {h.get('max_abs', float('nan')):.3f}"
-                     for h in s["held_out"])
-    print(f"{s['parameter']} = {f['best'] / 1e3:.2f} kJ/mol (seeds ±{f['seed_std'] / 1e3:.1f}; paper "
-          f"{s['paper_value'] / 1e3:.0f}) at {s['fit_pressure'] / 1e6:g} MPa: RMS {f['rms']:.4f}, largest difference "
-          f"{f['trial']['max_abs']:.3f}; held out: {held}; {s['wall_s'] / 60:.1f} min. Material: "
-          f"{Path(out) / 'material.toml'}; report: {s['report']}")
+    held = ", ".join(
+        f"{h['pressure'] / 1e6:g} MPa largest difference {h.get('max_abs', float('nan')):.3f}"
+        for h in s["held_out"]
+    )
+    print(
+        f"{s['parameter']} = {f['best'] / 1e3:.2f} kJ/mol (seeds ±{f['seed_std'] / 1e3:.1f}; paper "
+        f"{s['paper_value'] / 1e3:.0f}) at {s['fit_pressure'] / 1e6:g} MPa: RMS {f['rms']:.4f}, "
+        "largest difference "
+        f"{f['trial']['max_abs']:.3f}; held out: {held}; {s['wall_s'] / 60:.1f} min. Material: "
+        f"{Path(out) / 'material.toml'}; report: {s['report']}"
+    )
     return EXIT_OK
 
 
@@ -648,6 +988,7 @@ def detect_file_type(path) -> str | None:
     when the file cannot be read or has none of them. The text is only looked at here: the
     loader of the type reads and checks the file itself (so its messages are the command's)."""
     import re
+
     try:
         with open(path, "rb") as fh:
             text = fh.read(MAX_DETECT_BYTES).decode("utf-8", errors="replace")
@@ -658,9 +999,12 @@ def detect_file_type(path) -> str | None:
         if re.search(rf"^\s*(\[\s*{t}\s*\]|{t}\s*\.\s*[A-Za-z_]+\s*=)", text, re.MULTILINE):
             found.append(t)
     if len(found) > 1:
-        raise SceneError(f"has {' and '.join(f'[{t}]' for t in found)}: a file is one of a scene ([scene]), a "
-                         f"workflow ([workflow]) or a calibration ([calibration]); give --as TYPE to check it as one",
-                         path=Path(path))
+        raise SceneError(
+            f"has {' and '.join(f'[{t}]' for t in found)}: a file is one of a scene ([scene]), a "
+            "workflow ([workflow]) or a calibration ([calibration]); give --as TYPE to check it "
+            "as one",
+            path=Path(path),
+        )
     return found[0] if found else None
 
 
@@ -668,14 +1012,20 @@ def _plain(obj, limit: int = 64):
     """``obj`` as JSON data: dataclasses as tables, arrays as lists (larger ones as a summary:
     shape, min, max), paths as strings."""
     import dataclasses
+
     import numpy as np
+
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         return {f.name: _plain(getattr(obj, f.name), limit) for f in dataclasses.fields(obj)}
     if isinstance(obj, np.ndarray):
         if obj.size <= limit:
             return _plain(obj.tolist(), limit)
-        return {"array": list(obj.shape), "dtype": str(obj.dtype), "min": float(np.min(obj)),
-                "max": float(np.max(obj))}
+        return {
+            "array": list(obj.shape),
+            "dtype": str(obj.dtype),
+            "min": float(np.min(obj)),
+            "max": float(np.max(obj)),
+        }
     if isinstance(obj, dict):
         return {str(k): _plain(v, limit) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -692,19 +1042,36 @@ def _plain(obj, limit: int = 64):
 def resolved_scene(scene) -> dict:
     """What ``multisinter run`` would run: the validated configuration, the resolved material and
     contact model and the keyword arguments of the ``dem.scenes`` function."""
-    from .scenefile import DIES
     from multisinter.dem.scenes import SCENES
+
+    from .scenefile import DIES
+
     kw = dict(scene.kwargs)
     if "packing" in kw:  # a packing read from packing.file
         pk = kw["packing"]
-        kw["packing"] = {"file": str(scene.packing_file), "n_particles": int(len(pk.radii)),
-                         "die_radius": pk.die_radius, "height": pk.height, "seed": pk.seed}
-    out = {"type": "scene", "command": "multisinter run", "file": str(scene.path) if scene.path else None,
-           "kind": scene.kind, "config": scene.config, "material": scene.material,
-           "contact": scene.contact.resolved(scene.material), "function": SCENES[scene.kind].entry_point,
-           "kwargs": kw}
+        kw["packing"] = {
+            "file": str(scene.packing_file),
+            "n_particles": int(len(pk.radii)),
+            "die_radius": pk.die_radius,
+            "height": pk.height,
+            "seed": pk.seed,
+        }
+    out = {
+        "type": "scene",
+        "command": "multisinter run",
+        "file": str(scene.path) if scene.path else None,
+        "kind": scene.kind,
+        "config": scene.config,
+        "material": scene.material,
+        "contact": scene.contact.resolved(scene.material),
+        "function": SCENES[scene.kind].entry_point,
+        "kwargs": kw,
+    }
     if scene.kind in DIES and "packing" not in scene.kwargs:
-        out["packing"] = {"function": "multisinter.dem.scenes.generate_die_packing", "kwargs": scene.packing_kw}
+        out["packing"] = {
+            "function": "multisinter.dem.scenes.generate_die_packing",
+            "kwargs": scene.packing_kw,
+        }
     elif scene.packing_kw:
         out["packing_kw"] = scene.packing_kw
     if scene.save_packing is not None:
@@ -719,46 +1086,90 @@ def resolved_workflow(wf) -> dict:
     resolved material, schedule, FE configuration and the tasks."""
     from multisinter import fem
     from multisinter.dem.material import get_material
+
     from .workflow import OUTPUT_DEFAULTS
+
     mat = dict(wf.section("material"))
-    out = {"type": "workflow", "command": f"multisinter {wf.kind}", "file": str(wf.path) if wf.path else None,
-           "kind": wf.kind, "name": wf.name, "config": wf.config,
-           "material": get_material(mat.pop("preset", "NiAl"), **mat)}
+    out = {
+        "type": "workflow",
+        "command": f"multisinter {wf.kind}",
+        "file": str(wf.path) if wf.path else None,
+        "kind": wf.kind,
+        "name": wf.name,
+        "config": wf.config,
+        "material": get_material(mat.pop("preset", "NiAl"), **mat),
+    }
     if wf.kind == "sweep":
         from .tasks import TASKS
+
         params = wf.sweep_params()
-        out.update({"task": wf.section("sweep")["task"], "function": TASKS[wf.section("sweep")["task"]],
-                    "n_tasks": len(params), "tasks": params[:MAX_LISTED]})
+        out.update(
+            {
+                "task": wf.section("sweep")["task"],
+                "function": TASKS[wf.section("sweep")["task"]],
+                "n_tasks": len(params),
+                "tasks": params[:MAX_LISTED],
+            }
+        )
     elif wf.kind == "multiscale":
         out["schedule"] = wf.schedule()
         h = {"material": wf.material_kind}
         if wf.material_kind == "olevsky":
             from .tasks import olevsky_from_params
+
             h["olevsky"] = olevsky_from_params(wf.olevsky_params(), wf.section("material")).attrs()
         else:
             from .pipeline import rve_cases
+
             cases = rve_cases(wf)
-            h.update({"n_rve_cases": len(cases), "rve_cases": cases[:MAX_LISTED],
-                      "identify": wf.identify_options(),
-                      "extrapolation": wf.section("homogenization").get("extrapolation", "error")})
-            if wf.comparison() is not None:  # the comparison chain's table: rescaled or its own RVE runs
+            h.update(
+                {
+                    "n_rve_cases": len(cases),
+                    "rve_cases": cases[:MAX_LISTED],
+                    "identify": wf.identify_options(),
+                    "extrapolation": wf.section("homogenization").get("extrapolation", "error"),
+                }
+            )
+            if (
+                wf.comparison() is not None
+            ):  # the comparison chain's table: rescaled or its own RVE runs
                 from .pipeline import comparison_table_mode
-                h["comparison_table"] = dict(zip(("mode", "reason"), comparison_table_mode(wf, wf.comparison())))
+
+                h["comparison_table"] = dict(
+                    zip(("mode", "reason"), comparison_table_mode(wf, wf.comparison()))
+                )
         out["homogenization"] = h
         fe = wf.section("fem")
-        out["fem"] = {"config": fem.DieConfig(**{k: (tuple(v) if isinstance(v, list) else v)
-                                                 for k, v in wf.fem_config().items()}),
-                      "vtu": fe.get("vtu", True), "xdmf": fe.get("xdmf", True),
-                      "output_stride": fe.get("output_stride", 1)}
+        out["fem"] = {
+            "config": fem.DieConfig(
+                **{k: (tuple(v) if isinstance(v, list) else v) for k, v in wf.fem_config().items()}
+            ),
+            "vtu": fe.get("vtu", True),
+            "xdmf": fe.get("xdmf", True),
+            "output_stride": fe.get("output_stride", 1),
+        }
         out["output"] = {**OUTPUT_DEFAULTS, **wf.section("output")}
     elif wf.kind == "fe2":
         from .workflow import fe2_quadrature_points
+
         spec_kw, run_kw = wf.fe2_options()
-        out.update({"schedule": wf.fe2_schedule(), "rve": {"function": "multisinter.workflows.fe2.RVESpec.from_packing",
-                                                           "kwargs": spec_kw},
-                    "run_fe2": run_kw, "fem": fem.DieConfig(**{k: (tuple(v) if isinstance(v, list) else v)
-                                                               for k, v in wf.fem_config().items()}),
-                    "quadrature_points": fe2_quadrature_points(wf.section("fem"))})
+        out.update(
+            {
+                "schedule": wf.fe2_schedule(),
+                "rve": {
+                    "function": "multisinter.workflows.fe2.RVESpec.from_packing",
+                    "kwargs": spec_kw,
+                },
+                "run_fe2": run_kw,
+                "fem": fem.DieConfig(
+                    **{
+                        k: (tuple(v) if isinstance(v, list) else v)
+                        for k, v in wf.fem_config().items()
+                    }
+                ),
+                "quadrature_points": fe2_quadrature_points(wf.section("fem")),
+            }
+        )
     if "comparison_material" in wf.config:
         cm = dict(wf.config["comparison_material"])
         out["comparison_material"] = get_material(cm.pop("preset", "NiAl"), **cm)
@@ -767,9 +1178,17 @@ def resolved_workflow(wf) -> dict:
 
 def resolved_calibration(cfg) -> dict:
     import dataclasses
+
     d = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name != "text"}
-    return _plain({"type": "calibration", "command": "multisinter calibrate", "file": cfg.path, **d,
-                   "paper_value": cfg.paper_value})
+    return _plain(
+        {
+            "type": "calibration",
+            "command": "multisinter calibrate",
+            "file": cfg.path,
+            **d,
+            "paper_value": cfg.paper_value,
+        }
+    )
 
 
 MAX_DETECT_BYTES = 11 * 2**20  # more than a scene file may hold (scenefile.MAX_FILE_BYTES)
@@ -778,48 +1197,70 @@ MAX_LISTED = 20  # tasks / RVE cases printed by check (the count is printed too)
 
 def add_check(sub):
     p = sub.add_parser(
-        "check", help="validate a scene, workflow or calibration file and print what would run",
-        description="Validate a scene file ([scene]), workflow file ([workflow]) or calibration file "
-                    "([calibration]) with the loader of the command that runs it ('run', 'multiscale' / "
-                    "'sweep' / 'fe2', 'calibrate'), so a bad file is refused with the same message and exit status. "
-                    "On success print the resolved parameters as JSON on stdout: the validated configuration "
-                    "with --set applied, the material with every field, and for a scene the keyword arguments "
-                    "the dem.scenes function receives (for a workflow the schedule, FE configuration and "
-                    "tasks). Nothing is run and nothing is written.",
-        epilog="Exit status: 0 the file is valid; 2 it is not (the message names the file, section.key and "
-               "value). Examples: multisinter check workflows/scenes/hot_pressing_hertz_30MPa.toml "
-               "--set scene.n_particles=300; multisinter check workflows/scenes/multiscale_nial_30MPa.toml; "
-               "multisinter check my.toml --as scene")
+        "check",
+        help="validate a scene, workflow or calibration file and print what would run",
+        description="Validate a scene file ([scene]), workflow file ([workflow]) or calibration "
+        "file "
+        "([calibration]) with the loader of the command that runs it ('run', 'multiscale' / "
+        "'sweep' / 'fe2', 'calibrate'), so a bad file is refused with the same message and exit "
+        "status. "
+        "On success print the resolved parameters as JSON on stdout: the validated configuration "
+        "with --set applied, the material with every field, and for a scene the keyword arguments "
+        "the dem.scenes function receives (for a workflow the schedule, FE configuration and "
+        "tasks). Nothing is run and nothing is written.",
+        epilog="Exit status: 0 the file is valid; 2 it is not (the message names the file, "
+        "section.key and "
+        "value). Examples: multisinter check workflows/scenes/hot_pressing_hertz_30MPa.toml "
+        "--set scene.n_particles=300; multisinter check "
+        "workflows/scenes/multiscale_nial_30MPa.toml; "
+        "multisinter check my.toml --as scene",
+    )
     p.add_argument("file", metavar="FILE", help="the scene, workflow or calibration file (TOML)")
-    p.add_argument("--as", dest="as_type", choices=tuple(FILE_TYPES), default=None,
-                   help="check the file as this type (default: by its [scene], [workflow] or [calibration] "
-                        "table)")
-    p.add_argument("--set", metavar="SECTION.KEY=VALUE", action="append", default=[],
-                   help="override one key of the file (repeatable), as for the command that runs it; VALUE is "
-                        "a TOML value")
+    p.add_argument(
+        "--as",
+        dest="as_type",
+        choices=tuple(FILE_TYPES),
+        default=None,
+        help="check the file as this type (default: by its [scene], [workflow] or [calibration] "
+        "table)",
+    )
+    p.add_argument(
+        "--set",
+        metavar="SECTION.KEY=VALUE",
+        action="append",
+        default=[],
+        help="override one key of the file (repeatable), as for the command that runs it; VALUE is "
+        "a TOML value",
+    )
     p.set_defaults(func=cmd_check, scheduler=None, workers=None)
     return p
 
 
 def cmd_check(args) -> int:
     import json
+
     t = args.as_type or detect_file_type(args.file)
     if t is None:
         from .scenefile import read_text_file
+
         read_text_file(args.file, "scene, workflow or calibration file")  # names an unreadable file
-        raise SceneError("has no [scene], [workflow] or [calibration] table, so it is none of a scene, workflow "
-                         "or calibration file (give --as scene | workflow | calibration to check it as one)",
-                         path=Path(args.file))
+        raise SceneError(
+            "has no [scene], [workflow] or [calibration] table, so it is none of a scene, workflow "
+            "or calibration file (give --as scene | workflow | calibration to check it as one)",
+            path=Path(args.file),
+        )
     overrides = parse_set(args.set)
     if t == "scene":
         res = resolved_scene(load_scene(args.file, overrides or None))
     elif t == "workflow":
         from .workflow import load_workflow
+
         wf = load_workflow(args.file, overrides or None)
         _cluster_args(args, wf.section("cluster"), wf.path)
         res = resolved_workflow(wf)
     else:
         from .calibrate import load_calibration
+
         cfg = load_calibration(args.file, overrides or None)
         _cluster_args(args, cfg.cluster, cfg.path)
         res = resolved_calibration(cfg)
@@ -827,29 +1268,48 @@ def cmd_check(args) -> int:
     return EXIT_OK
 
 
-COMMANDS = {"run": add_run, "sweep": add_sweep, "multiscale": add_multiscale, "report": add_report,
-            "calibrate": add_calibrate, "check": add_check, "fem": add_fem, "fe2": add_fe2}
+COMMANDS = {
+    "run": add_run,
+    "sweep": add_sweep,
+    "multiscale": add_multiscale,
+    "report": add_report,
+    "calibrate": add_calibrate,
+    "check": add_check,
+    "fem": add_fem,
+    "fe2": add_fe2,
+}
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog=PROG, description="multisinter: multiscale modelling of pressure-assisted sintering. "
-                               "Run DEM scenes from scene files and multiscale workflows from workflow files "
-                               "(TOML); results are xarray/netCDF.",
-        epilog=f"'{PROG} COMMAND --help' documents each command. 'python -m multisinter' is the same program.")
+        prog=PROG,
+        description="multisinter: multiscale modelling of pressure-assisted sintering. "
+        "Run DEM scenes from scene files and multiscale workflows from workflow files "
+        "(TOML); results are xarray/netCDF.",
+        epilog=f"'{PROG} COMMAND --help' documents each command. 'python -m multisinter' is the "
+        "same program.",
+    )
     try:
         from importlib.metadata import version
+
         v = version("multisinter")
     except Exception:  # noqa: BLE001 - not installed
         v = "unknown"
     parser.add_argument("--version", action="version", version=f"{PROG} {v}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     from .logs import LEVELS
+
     for add in COMMANDS.values():
         p = add(sub)
-        p.add_argument("--log-level", metavar="LEVEL", default="INFO", type=str.upper, choices=LEVELS,
-                       help="log on stderr from this level up: " + " | ".join(LEVELS) + " (default: INFO); "
-                            "the commands with a run folder (-o DIR) also write the log to DIR/run.log")
+        p.add_argument(
+            "--log-level",
+            metavar="LEVEL",
+            default="INFO",
+            type=str.upper,
+            choices=LEVELS,
+            help="log on stderr from this level up: " + " | ".join(LEVELS) + " (default: INFO); "
+            "the commands with a run folder (-o DIR) also write the log to DIR/run.log",
+        )
     return parser
 
 
@@ -857,6 +1317,7 @@ def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     from .logs import configure
+
     configure(args.log_level, summaries=False)  # the commands print their summaries on stdout
     try:
         return args.func(args)
@@ -871,7 +1332,9 @@ def main(argv=None) -> int:
         return EXIT_FAILED
     except Exception as e:  # noqa: BLE001
         from multisinter.dem.simulation import SimulationError
-        # a plain RuntimeError is how a scene reports a run that did not finish (a step budget spent)
+
+        # a plain RuntimeError is how a scene reports a run that did not finish (a step budget
+        # spent)
         if isinstance(e, SimulationError) or type(e) is RuntimeError:
             print(f"{PROG}: error: {e}", file=sys.stderr)
             return EXIT_FAILED

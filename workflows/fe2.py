@@ -11,7 +11,8 @@ The coupling method is :mod:`fem.fe2`; this module runs it with RVEs:
   (or runs them in this process with ``client=None``);
 - :func:`run_fe2`: a coupled run of the sintering window, or of a whole protocol with an
   ``outside`` table for the stages below the switch temperature (:func:`sintering_window`,
-  :func:`loaded_state`, :func:`identify_outside_table`), with a checkpoint after every step (the FE state as JSON,
+  :func:`loaded_state`, :func:`identify_outside_table`), with a checkpoint after every step (the FE
+  state as JSON,
   floats written exactly, and every cluster's ``RVE.state()`` as netCDF, then a manifest,
   atomically and last; the step before is then deleted) and ``resume`` from the last manifest,
   which gives the same numbers as a run that was not interrupted;
@@ -19,6 +20,7 @@ The coupling method is :mod:`fem.fe2`; this module runs it with RVEs:
 
 FE axes ``(r, z, theta)`` map to RVE axes ``(x, z, y)`` (:data:`FE_TO_RVE`).
 """
+
 from __future__ import annotations
 
 import json
@@ -30,18 +32,41 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import xarray as xr
 
-from multisinter.fem.die import DieConfig, DieModel
-from multisinter.fem.fe2 import (DT_MAX, FE2Coupling, FE2Error, FE2State, check_coupling_options, coupled_model, coupling_dataset,
-                     outside_diagnostics)
 from multisinter.dem.quasistatic import TOL_NECK
+from multisinter.fem.die import DieConfig, DieModel
+from multisinter.fem.fe2 import (
+    DT_MAX,
+    FE2Coupling,
+    FE2Error,
+    FE2State,
+    check_coupling_options,
+    coupled_model,
+    coupling_dataset,
+    outside_diagnostics,
+)
 from multisinter.homogenization.rve import RVE, Control, cached_packing
 
 from .scenefile import write_atomic
 
-__all__ = ["RVESpec", "FE2Error", "probe_task", "advance_task", "catch_up_task", "initial_state", "RVEClusters",
-           "run_fe2", "FE_TO_RVE", "FE2Incomplete", "loaded_state", "sintering_window",
-           "outside_table_cases", "identify_outside_table", "run_fe2_workflow", "check_fe2_checkpoint",
-           "fe2_fingerprint"]
+__all__ = [
+    "RVESpec",
+    "FE2Error",
+    "probe_task",
+    "advance_task",
+    "catch_up_task",
+    "initial_state",
+    "RVEClusters",
+    "run_fe2",
+    "FE_TO_RVE",
+    "FE2Incomplete",
+    "loaded_state",
+    "sintering_window",
+    "outside_table_cases",
+    "identify_outside_table",
+    "run_fe2_workflow",
+    "check_fe2_checkpoint",
+    "fe2_fingerprint",
+]
 
 FE_TO_RVE = np.array([0, 2, 1])  # RVE axis (x, y, z) <- FE component (r, theta, z)
 
@@ -83,8 +108,15 @@ class RVESpec:
     implicit_tol: float = TOL_NECK
 
     @classmethod
-    def from_packing(cls, n_particles: int = 250, seed: int = 0, jamming_pressure: float = 0.1e6,
-                     elastic: str = "hertz", material: dict | None = None, **kw) -> "RVESpec":
+    def from_packing(
+        cls,
+        n_particles: int = 250,
+        seed: int = 0,
+        jamming_pressure: float = 0.1e6,
+        elastic: str = "hertz",
+        material: dict | None = None,
+        **kw,
+    ) -> "RVESpec":
         """The spec of the jammed packing of :func:`homogenization.rve.generate_rve`
         (:func:`homogenization.rve.cached_packing`: generated once per process).
 
@@ -99,7 +131,8 @@ class RVESpec:
         elastic, material
             As the fields of the same name.
         **kw
-            The other fields (``inertia_target``, ``probe_strain``, ``integrator``, ``implicit_tol``).
+            The other fields (``inertia_target``, ``probe_strain``, ``integrator``,
+            ``implicit_tol``).
 
         Returns
         -------
@@ -107,9 +140,22 @@ class RVESpec:
         """
         if int(n_particles) < 20:
             raise FE2Error(f"RVESpec: n_particles must be >= 20, got {n_particles!r}")
-        pos, rad, H = cached_packing(int(n_particles), int(seed), float(jamming_pressure), elastic,
-                                      json.dumps(material or {}, sort_keys=True))
-        return cls(np.array(pos), np.array(rad), np.array(H), int(seed), elastic, dict(material or {}), **kw)
+        pos, rad, H = cached_packing(
+            int(n_particles),
+            int(seed),
+            float(jamming_pressure),
+            elastic,
+            json.dumps(material or {}, sort_keys=True),
+        )
+        return cls(
+            np.array(pos),
+            np.array(rad),
+            np.array(H),
+            int(seed),
+            elastic,
+            dict(material or {}),
+            **kw,
+        )
 
     def build(self, state: xr.Dataset | None = None) -> RVE:
         """A new :class:`homogenization.rve.RVE` of this spec, restored from a copy of ``state``
@@ -117,9 +163,17 @@ class RVESpec:
         from multisinter.dem.material import get_material
         from multisinter.dem.simulation import ContactModel
 
-        rve = RVE(self.positions, self.radii, self.H, get_material(**self.material), ContactModel(self.elastic),
-                  seed=self.seed, inertia_target=self.inertia_target, integrator=self.integrator,
-                  implicit_tol=self.implicit_tol)
+        rve = RVE(
+            self.positions,
+            self.radii,
+            self.H,
+            get_material(**self.material),
+            ContactModel(self.elastic),
+            seed=self.seed,
+            inertia_target=self.inertia_target,
+            integrator=self.integrator,
+            implicit_tol=self.implicit_tol,
+        )
         if state is not None:
             # a deep copy: RVE.restore keeps the Dataset's arrays as the simulation's own, and
             # RVE.state() returns views of them, so running would change the caller's Dataset
@@ -173,13 +227,24 @@ def initial_state(spec: RVESpec, temperature: float, pressure: float, presinter:
     rve = spec.build()
     rve.set_temperature(float(temperature))
     if presinter <= 0:
-        raise FE2Error(f"presinter must be > 0 s (the operating point of the first step), got {presinter!r}")
+        raise FE2Error(
+            f"presinter must be > 0 s (the operating point of the first step), got {presinter!r}"
+        )
     ds = rve.run(Control.closed_die(float(pressure)), duration=float(presinter), n_output=1)
-    return RVESpec.snapshot(rve), {"stress": _to_fe(ds["stress"].values[-1]), "strain_rate": _to_fe(ds["strain_rate"].values[-1])}
+    return RVESpec.snapshot(rve), {
+        "stress": _to_fe(ds["stress"].values[-1]),
+        "strain_rate": _to_fe(ds["strain_rate"].values[-1]),
+    }
 
 
-def loaded_state(spec: RVESpec, density: float, loading_time: float, temperature: float, pressure: float,
-                 presinter: float):
+def loaded_state(
+    spec: RVESpec,
+    density: float,
+    loading_time: float,
+    temperature: float,
+    pressure: float,
+    presinter: float,
+):
     """A cluster's RVE state at the start of the sintering window of a whole protocol (pure).
 
     The room-temperature loading of the protocol brought the cluster's points to ``density``
@@ -213,19 +278,28 @@ def loaded_state(spec: RVESpec, density: float, loading_time: float, temperature
     if not (np.isfinite(loading_time) and loading_time > 0):
         raise FE2Error(f"loading_time must be > 0 s, got {loading_time!r}")
     if not (np.isfinite(presinter) and presinter > 0):
-        raise FE2Error(f"presinter must be > 0 s (the operating point of the first step), got {presinter!r}")
+        raise FE2Error(
+            f"presinter must be > 0 s (the operating point of the first step), got {presinter!r}"
+        )
     rve = spec.build()
     gap = float(np.log(float(density) / rve.relative_density))
     s_zz = np.nan
     if gap > 1e-9:
-        ds = rve.run(Control.rate(np.diag([0.0, 0.0, -gap / float(loading_time)])), duration=float(loading_time),
-                     n_output=1)
+        ds = rve.run(
+            Control.rate(np.diag([0.0, 0.0, -gap / float(loading_time)])),
+            duration=float(loading_time),
+            n_output=1,
+        )
         s_zz = float(ds["stress"].values[-1][2, 2])
     rho_loaded = rve.relative_density
     rve.set_temperature(float(temperature))
     ds = rve.run(Control.closed_die(float(pressure)), duration=float(presinter), n_output=1)
-    op = {"stress": _to_fe(ds["stress"].values[-1]), "strain_rate": _to_fe(ds["strain_rate"].values[-1]),
-          "loaded_density": rho_loaded, "loaded_axial_stress": s_zz}
+    op = {
+        "stress": _to_fe(ds["stress"].values[-1]),
+        "strain_rate": _to_fe(ds["strain_rate"].values[-1]),
+        "loaded_density": rho_loaded,
+        "loaded_axial_stress": s_zz,
+    }
     return RVESpec.snapshot(rve), op
 
 
@@ -267,7 +341,9 @@ def probe_task(spec: RVESpec, state: xr.Dataset, temperature: float, rate: float
             rve.quasistatic.restart()
         _at_temperature(rve, float(temperature))
         ds = rve.run(Control.rate(D), duration=spec.probe_strain / e1, n_output=2)
-        out.append((D, ds["stress"].values[1]))  # the mean over the second half: the contacts have relaxed
+        out.append(
+            (D, ds["stress"].values[1])
+        )  # the mean over the second half: the contacts have relaxed
     (D1, S1), (D2, S2), (D3, S3) = out
     sm1, sm2 = np.trace(S1) / 3, np.trace(S2) / 3
     K = (sm2 - sm1) / (np.trace(D2) - np.trace(D1))
@@ -277,8 +353,14 @@ def probe_task(spec: RVESpec, state: xr.Dataset, temperature: float, rate: float
     return np.array([G, K, s])
 
 
-def advance_task(spec: RVESpec, state: xr.Dataset, temperature: float, strain_rate_fe, dt: float,
-                 fault_path: str | None = None):
+def advance_task(
+    spec: RVESpec,
+    state: xr.Dataset,
+    temperature: float,
+    strain_rate_fe,
+    dt: float,
+    fault_path: str | None = None,
+):
     """Advance the RVE in ``state`` under a prescribed strain rate (pure).
 
     Parameters
@@ -312,10 +394,15 @@ def advance_task(spec: RVESpec, state: xr.Dataset, temperature: float, strain_ra
     _at_temperature(rve, float(temperature))
     D = _to_rve(strain_rate_fe)
     ds = rve.run(Control.rate(0.5 * (D + D.T)), duration=float(dt), n_output=1)
-    return RVESpec.snapshot(rve), {"stress": _to_fe(ds["stress"].values[-1]), "relative_density": rve.relative_density}
+    return RVESpec.snapshot(rve), {
+        "stress": _to_fe(ds["stress"].values[-1]),
+        "relative_density": rve.relative_density,
+    }
 
 
-def catch_up_task(spec: RVESpec, state: xr.Dataset, temperature: float, pressure: float, density: float):
+def catch_up_task(
+    spec: RVESpec, state: xr.Dataset, temperature: float, pressure: float, density: float
+):
     """Bring an idle RVE to ``density`` by a closed-die run (adaptive FE^2; pure).
 
     A cluster whose RVE was idle while its points used the table has no history at its new
@@ -348,16 +435,25 @@ def catch_up_task(spec: RVESpec, state: xr.Dataset, temperature: float, pressure
         # stress control to 3/4 of the way (it stops at the first check past its target), then
         # the rest at the closed-die strain rate it ended with: rate control sets the volume, so
         # the RVE arrives at ``density`` exactly
-        ds = rve.run(Control.closed_die(float(pressure)), final_density=float(rho + 0.75 * (density - rho)),
-                     n_output=1)
+        ds = rve.run(
+            Control.closed_die(float(pressure)),
+            final_density=float(rho + 0.75 * (density - rho)),
+            n_output=1,
+        )
         ez = float(ds["strain_rate"].values[-1][2, 2])
         gap = np.log(float(density) / rve.relative_density)
         if gap > 0 and ez < 0:
             ds = rve.run(Control.rate(np.diag([0.0, 0.0, ez])), duration=gap / -ez, n_output=1)
-    else:  # already there (or beyond: flagged by the caller's density record): a short run for the operating point
-        ds = rve.run(Control.closed_die(float(pressure)), duration=1e-3 * max(rve.time, 1.0), n_output=1)
-    return RVESpec.snapshot(rve), {"stress": _to_fe(ds["stress"].values[-1]), "strain_rate": _to_fe(ds["strain_rate"].values[-1])}
-
+    # already there (or beyond: flagged by the caller's density record): a short run for the
+    # operating point
+    else:
+        ds = rve.run(
+            Control.closed_die(float(pressure)), duration=1e-3 * max(rve.time, 1.0), n_output=1
+        )
+    return RVESpec.snapshot(rve), {
+        "stress": _to_fe(ds["stress"].values[-1]),
+        "strain_rate": _to_fe(ds["strain_rate"].values[-1]),
+    }
 
 
 # -- the micro models of the coupling: RVE tasks, here or on a dask cluster ------------------------
@@ -374,10 +470,13 @@ class _Runner:
         if self.client is None:
             return [fn(*a) for a in arglists]
         from .tasks import run_pinned
+
         # one message for the map's tasks, and the last map's futures released after it: the
         # client sends at most one message per 10 ms to the scheduler, so a second submit, or a
         # submit just after a release, waited up to 10 ms (16 % of an FE^2 run of 25-130 ms maps)
-        futs = self.client.map(run_pinned, [fn] * len(arglists), *zip(*arglists), pure=False, retries=self.retries)
+        futs = self.client.map(
+            run_pinned, [fn] * len(arglists), *zip(*arglists), pure=False, retries=self.retries
+        )
         self._held = futs
         return self.client.gather(futs)
 
@@ -419,10 +518,14 @@ class RVEClusters:
         return self.runner.map(probe_task, [(self.spec, s, T, rate) for s, T, rate in requests])
 
     def advance(self, requests):
-        return self.runner.map(advance_task, [(self.spec, s, T, D, dt, self.fault_path) for s, T, D, dt in requests])
+        return self.runner.map(
+            advance_task, [(self.spec, s, T, D, dt, self.fault_path) for s, T, D, dt in requests]
+        )
 
     def catch_up(self, requests):
-        return self.runner.map(catch_up_task, [(self.spec, s, T, p, rho) for s, T, p, rho in requests])
+        return self.runner.map(
+            catch_up_task, [(self.spec, s, T, p, rho) for s, T, p, rho in requests]
+        )
 
 
 # -- checkpoint -----------------------------------------------------------------------------------
@@ -476,16 +579,22 @@ def _write_checkpoint(folder, step, fe, states, records, diag):
     tag = f"step{step:06d}"
     for j, st in enumerate(states):
         write_atomic(os.path.join(folder, f"{tag}_rve{j:03d}.nc"), st.to_netcdf)
-    write_atomic(os.path.join(folder, f"{tag}_fe.json"),
-                 lambda tmp: _write_json(_to_json({"fe": fe, "records": records, "diag": diag}), tmp))
+    write_atomic(
+        os.path.join(folder, f"{tag}_fe.json"),
+        lambda tmp: _write_json(_to_json({"fe": fe, "records": records, "diag": diag}), tmp),
+    )
     man = os.path.join(folder, "manifest.json")
     old = None
     if os.path.exists(man):
         with open(man) as f:
             old = json.load(f).get("tag")
     # the manifest last: a step counts only once it is complete
-    write_atomic(man, lambda tmp: _write_json({"format": CHECKPOINT_FORMAT, "step": step, "tag": tag,
-                                                "n_clusters": len(states)}, tmp))
+    write_atomic(
+        man,
+        lambda tmp: _write_json(
+            {"format": CHECKPOINT_FORMAT, "step": step, "tag": tag, "n_clusters": len(states)}, tmp
+        ),
+    )
     if old and old != tag:  # the step before is superseded
         for name in os.listdir(folder):
             if name.startswith(old + "_"):
@@ -499,13 +608,17 @@ def _read_checkpoint(folder):
     with open(man) as f:
         m = json.load(f)
     if m.get("format") != CHECKPOINT_FORMAT:
-        raise FE2Error(f"checkpoint {folder!r}: format {m.get('format', 1)!r}, this version reads format "
-                       f"{CHECKPOINT_FORMAT} only (start the run again without resume=True)")
+        raise FE2Error(
+            f"checkpoint {folder!r}: format {m.get('format', 1)!r}, this version reads format "
+            f"{CHECKPOINT_FORMAT} only (start the run again without resume=True)"
+        )
     with open(os.path.join(folder, f"{m['tag']}_fe.json")) as f:
         d = _from_json(json.load(f))
-    states = [xr.load_dataset(os.path.join(folder, f"{m['tag']}_rve{j:03d}.nc")) for j in range(m["n_clusters"])]
+    states = [
+        xr.load_dataset(os.path.join(folder, f"{m['tag']}_rve{j:03d}.nc"))
+        for j in range(m["n_clusters"])
+    ]
     return d["fe"], states, d["records"], d["diag"]
-
 
 
 # -- the driver -----------------------------------------------------------------------------------
@@ -519,8 +632,11 @@ def sintering_window(schedule, T_switch: float):
     except ValueError as exc:
         raise FE2Error(str(exc)) from None
     if w is None:
-        raise FE2Error(f"the schedule never reaches the switch temperature {T_switch:.2f} K: no sintering stage "
-                       "for the RVEs")
+        raise FE2Error(
+            f"the schedule never reaches the switch temperature {T_switch:.2f} K: no sintering "
+            "stage "
+            "for the RVEs"
+        )
     t_on, t_off = w
     while float(schedule.temperature(t_on)) < T_switch:
         t_on = float(np.nextafter(t_on, np.inf))
@@ -529,13 +645,33 @@ def sintering_window(schedule, T_switch: float):
     return t_on, t_off
 
 
-def run_fe2(spec: RVESpec, schedule, config: DieConfig = DieConfig(), *, n_clusters: int = 1,
-            presinter: float = 0.3, strain_step: float = 0.005, dt_max: float | None = None,
-            table=None, trusted_density=None, client=None, retries: int = 2, checkpoint_dir=None,
-            resume: bool = False, max_steps: int = 10_000, fault_path: str | None = None,
-            initial: xr.Dataset | None = None, progress: bool = False, iterations: int = 4,
-            tolerance: float = 0.05, outside=None, dT_max: float = DT_MAX, shape=None) -> xr.Dataset:
-    """Run the die model with live RVEs (FE^2; with ``table``: adaptive), :class:`fem.fe2.FE2Coupling`.
+def run_fe2(
+    spec: RVESpec,
+    schedule,
+    config: DieConfig = DieConfig(),
+    *,
+    n_clusters: int = 1,
+    presinter: float = 0.3,
+    strain_step: float = 0.005,
+    dt_max: float | None = None,
+    table=None,
+    trusted_density=None,
+    client=None,
+    retries: int = 2,
+    checkpoint_dir=None,
+    resume: bool = False,
+    max_steps: int = 10_000,
+    fault_path: str | None = None,
+    initial: xr.Dataset | None = None,
+    progress: bool = False,
+    iterations: int = 4,
+    tolerance: float = 0.05,
+    outside=None,
+    dT_max: float = DT_MAX,
+    shape=None,
+) -> xr.Dataset:
+    """Run the die model with live RVEs (FE^2; with ``table``: adaptive),
+    :class:`fem.fe2.FE2Coupling`.
 
     Two kinds of run:
 
@@ -616,15 +752,29 @@ def run_fe2(spec: RVESpec, schedule, config: DieConfig = DieConfig(), *, n_clust
         (:func:`fem.fe2.coupling_dataset`; ``rve_coupled`` 0 outside the window) and attrs
         ``fe2_*``.
     """
-    opts = dict(n_clusters=n_clusters, strain_step=strain_step, dt_max=dt_max, iterations=iterations,
-                tolerance=tolerance, table=table, trusted_density=trusted_density, dT_max=dT_max)
+    opts = dict(
+        n_clusters=n_clusters,
+        strain_step=strain_step,
+        dt_max=dt_max,
+        iterations=iterations,
+        tolerance=tolerance,
+        table=table,
+        trusted_density=trusted_density,
+        dT_max=dT_max,
+    )
     t_on, t_off = _check_inputs(spec, schedule, config, presinter, outside, opts)
     if outside is not None and initial is not None:
-        raise FE2Error("initial is the start of a window-only run; a whole protocol (outside given) starts every "
-                       "cluster's RVE from loaded_state")
+        raise FE2Error(
+            "initial is the start of a window-only run; a whole protocol (outside given) starts "
+            "every "
+            "cluster's RVE from loaded_state"
+        )
     with warnings.catch_warnings():
-        if outside is not None:  # the outside table's clamped points are counted, not warned about one by one
+        if (
+            outside is not None
+        ):  # the outside table's clamped points are counted, not warned about one by one
             from multisinter.homogenization.table import TableExtrapolationWarning
+
             warnings.simplefilter("ignore", TableExtrapolationWarning)
             if hasattr(outside, "extrapolated"):
                 outside.extrapolated = 0
@@ -634,7 +784,11 @@ def run_fe2(spec: RVESpec, schedule, config: DieConfig = DieConfig(), *, n_clust
         saved = _read_checkpoint(checkpoint_dir) if (resume and checkpoint_dir) else None
         pre = post = None
         if outside is not None:
-            rho_fill = float(outside.fill_density) if getattr(outside, "has_compaction", False) else config.fill_density
+            rho_fill = (
+                float(outside.fill_density)
+                if getattr(outside, "has_compaction", False)
+                else config.fill_density
+            )
             out_cfg = replace(config, fill_density=rho_fill)
             if t_on > b[0]:
                 pre = DieModel(outside, schedule, out_cfg)
@@ -647,60 +801,121 @@ def run_fe2(spec: RVESpec, schedule, config: DieConfig = DieConfig(), *, n_clust
             rho_fill = saved[0]["rho_fill"]
         window = t_off - t_on
         model = coupled_model(schedule, config, rho_fill, _provenance(spec, presinter, **opts))
-        coupling = FE2Coupling(model, micro, schedule, strain_step=strain_step,
-                               dt_max=float(dt_max) if dt_max is not None else 0.1 * window, iterations=iterations,
-                               tolerance=tolerance, max_steps=max_steps, table=table, trusted_density=trusted_density,
-                               dT_max=dT_max, t_start=t_on, t_stop=t_off,
-                               shape=(outside if shape is None else shape) or None)
+        coupling = FE2Coupling(
+            model,
+            micro,
+            schedule,
+            strain_step=strain_step,
+            dt_max=float(dt_max) if dt_max is not None else 0.1 * window,
+            iterations=iterations,
+            tolerance=tolerance,
+            max_steps=max_steps,
+            table=table,
+            trusted_density=trusted_density,
+            dT_max=dT_max,
+            t_start=t_on,
+            t_stop=t_off,
+            shape=(outside if shape is None else shape) or None,
+        )
         if saved is not None:
             st, diag = _restored(saved, model)
         elif outside is None:
             st, diag = coupling.start(s0, op0, n_clusters), []
         else:
-            st, diag = _start_window(coupling, micro, outside, pre, t_on, n_clusters, presinter, schedule, config), []
+            st, diag = (
+                _start_window(
+                    coupling, micro, outside, pre, t_on, n_clusters, presinter, schedule, config
+                ),
+                [],
+            )
         st, diag = _march(coupling, st, diag, checkpoint_dir, rho_fill, progress)
         k, nq = len(st.states), int(model.mass_q.size)
         if outside is not None:
             if st.t >= t_off * (1 - 1e-12) and t_off < b[-1] * (1 - 1e-12):
                 post = DieModel(outside, schedule, out_cfg)
                 post.run(t_start=t_off, X0=st.X)
-            before = pre.records[:-1] if pre is not None else []  # its last state is the window's first
+            before = (
+                pre.records[:-1] if pre is not None else []
+            )  # its last state is the window's first
             after = post.records[1:] if post is not None else []
             model.records = before + model.records + after
-            diag = (outside_diagnostics(before, k, nq) + diag
-                    + outside_diagnostics(after, k, nq, int(diag[-1]["catch_ups"])))
+            diag = (
+                outside_diagnostics(before, k, nq)
+                + diag
+                + outside_diagnostics(after, k, nq, int(diag[-1]["catch_ups"]))
+            )
         model.wall_time = _time.perf_counter() - wall0
         ds = coupling_dataset(model, diag, st.labels)
-        ds.attrs |= {"fe2_tasks": int(micro.n_tasks), "fe2_rve_catch_ups": int(diag[-1]["catch_ups"]),
-                     "fe2_n_clusters_used": int(k), "fe2_steps": int(st.step),
-                     "fe2_initial_relative_density": float(rho_fill), "fe2_window_start_s": float(t_on),
-                     "fe2_window_end_s": float(t_off), "fe2_dT_max_K": float(dT_max),
-                     "fe2_outside_material": "" if outside is None else getattr(outside, "name", type(outside).__name__),
-                     "fe2_shape_material": "" if coupling.shape is None else getattr(coupling.shape, "name",
-                                                                                      type(coupling.shape).__name__)}
+        ds.attrs |= {
+            "fe2_tasks": int(micro.n_tasks),
+            "fe2_rve_catch_ups": int(diag[-1]["catch_ups"]),
+            "fe2_n_clusters_used": int(k),
+            "fe2_steps": int(st.step),
+            "fe2_initial_relative_density": float(rho_fill),
+            "fe2_window_start_s": float(t_on),
+            "fe2_window_end_s": float(t_off),
+            "fe2_dT_max_K": float(dT_max),
+            "fe2_outside_material": ""
+            if outside is None
+            else getattr(outside, "name", type(outside).__name__),
+            "fe2_shape_material": ""
+            if coupling.shape is None
+            else getattr(coupling.shape, "name", type(coupling.shape).__name__),
+        }
         if outside is not None:
-            ds.attrs |= {f"fe2_outside_{key}": v for key, v in outside.attrs().items() if key != "material_point"}
+            ds.attrs |= {
+                f"fe2_outside_{key}": v
+                for key, v in outside.attrs().items()
+                if key != "material_point"
+            }
             ds.attrs["fe2_outside_extrapolated_points"] = int(getattr(outside, "extrapolated", 0))
         return ds
 
 
-def outside_table_cases(spec: RVESpec, pressure: float = 30e6, final_density: float = 0.88,
-                        compaction_pressure: float = 50e6, max_strain: float = 0.4, n_output: int = 20) -> list:
+def outside_table_cases(
+    spec: RVESpec,
+    pressure: float = 30e6,
+    final_density: float = 0.88,
+    compaction_pressure: float = 50e6,
+    max_strain: float = 0.4,
+    n_output: int = 20,
+) -> list:
     """The RVE runs (keyword arguments of :func:`homogenization.rve.run_rve_case`) of the table a
     whole-protocol FE^2 run takes outside its window: the packing and scheme of ``spec``; free
     sintering (to 0.70), hydrostatic at 5 and 30 MPa and at ``pressure`` (the fit of ``K`` and
     ``sigma_s`` above the free-sintering run needs two levels at least), closed die at
     ``pressure`` (each to ``final_density``) and a room-temperature closed-die compaction to
-    ``compaction_pressure`` (above the process pressure, so that the loading stays on the curve) [Pa]."""
+    ``compaction_pressure`` (above the process pressure, so that the loading stays on the curve)
+    [Pa]."""
     material = dict(spec.material) or None  # the spec's packing: the same key of cached_packing
-    common = dict(n_particles=int(len(spec.radii)), seed=int(spec.seed), elastic=spec.elastic, material=material,
-                  inertia_target=float(spec.inertia_target), integrator=spec.integrator,
-                  implicit_tol=float(spec.implicit_tol), n_output=int(n_output), max_strain=float(max_strain))
+    common = dict(
+        n_particles=int(len(spec.radii)),
+        seed=int(spec.seed),
+        elastic=spec.elastic,
+        material=material,
+        inertia_target=float(spec.inertia_target),
+        integrator=spec.integrator,
+        implicit_tol=float(spec.implicit_tol),
+        n_output=int(n_output),
+        max_strain=float(max_strain),
+    )
     levels = sorted({5e6, 30e6, float(pressure)})
-    return ([dict(control="free_sintering", final_density=0.70, **common)]
-            + [dict(control="hydrostatic", pressure=q, final_density=float(final_density), **common) for q in levels]
-            + [dict(control="closed_die", pressure=float(pressure), final_density=float(final_density), **common),
-               dict(control="compaction", pressure=float(compaction_pressure), **common)])
+    return (
+        [dict(control="free_sintering", final_density=0.70, **common)]
+        + [
+            dict(control="hydrostatic", pressure=q, final_density=float(final_density), **common)
+            for q in levels
+        ]
+        + [
+            dict(
+                control="closed_die",
+                pressure=float(pressure),
+                final_density=float(final_density),
+                **common,
+            ),
+            dict(control="compaction", pressure=float(compaction_pressure), **common),
+        ]
+    )
 
 
 def identify_outside_table(spec: RVESpec, client=None, **kw) -> xr.Dataset:
@@ -713,12 +928,14 @@ def identify_outside_table(spec: RVESpec, client=None, **kw) -> xr.Dataset:
         runs = [_run_case(c) for c in cases]
     else:
         from .tasks import run_pinned
+
         runs = client.gather([client.submit(run_pinned, _run_case, c, pure=False) for c in cases])
     return identify_table(runs)
 
 
 def _run_case(case: dict) -> xr.Dataset:
     from multisinter.homogenization.rve import run_rve_case
+
     return run_rve_case(**case)
 
 
@@ -731,16 +948,28 @@ def _start_window(coupling, micro, outside, pre, t_on, n_clusters, presinter, sc
     T, p = float(schedule.temperature(t_on)), float(schedule.pressure(t_on))
     dV = model.point_volumes(X)
     c = outside.viscous_coefficients(np.minimum(model.mass_q / dV, 1.0 - 1e-9), T)
-    labels, ev = coupling.pilot_labels(t_on, X, (c.shear_viscosity, c.bulk_viscosity, c.sintering_stress),
-                                       n_clusters, solve=True)
+    labels, ev = coupling.pilot_labels(
+        t_on, X, (c.shear_viscosity, c.bulk_viscosity, c.sintering_stress), n_clusters, solve=True
+    )
     k = int(labels.max()) + 1
     rho_c = [float(np.sum(model.mass_q[labels == j]) / np.sum(dV[labels == j])) for j in range(k)]
     # each RVE's presinter at its cluster's mean axial stress (with wall friction below the punch's)
-    p_c = [float(-np.sum(ev["sigma"][1][labels == j] * dV[labels == j]) / np.sum(dV[labels == j])) for j in range(k)]
+    p_c = [
+        float(-np.sum(ev["sigma"][1][labels == j] * dV[labels == j]) / np.sum(dV[labels == j]))
+        for j in range(k)
+    ]
     b = np.asarray(schedule.boundaries, float)
-    loading = sum(float(min(b[i + 1], t_on) - b[i]) for i, n in enumerate(schedule.names)
-                  if n in config.compaction_stages and b[i] < t_on) or 60.0
-    got = micro.loaded([(rho, loading, T, max(pc, 1e-3 * p), presinter) for rho, pc in zip(rho_c, p_c)])
+    loading = (
+        sum(
+            float(min(b[i + 1], t_on) - b[i])
+            for i, n in enumerate(schedule.names)
+            if n in config.compaction_stages and b[i] < t_on
+        )
+        or 60.0
+    )
+    got = micro.loaded(
+        [(rho, loading, T, max(pc, 1e-3 * p), presinter) for rho, pc in zip(rho_c, p_c)]
+    )
     return FE2State(X, t_on, 0, labels, [g[0] for g in got], [g[1] for g in got], np.zeros(k, bool))
 
 
@@ -752,37 +981,61 @@ def _check_inputs(spec, schedule, config, presinter, outside, opts):
     if not (np.isfinite(presinter) and presinter >= 0):
         raise FE2Error(f"presinter must be >= 0 s, got {presinter!r}")
     from multisinter.dem.material import get_material
+
     mat = get_material(**spec.material)
     b = np.asarray(schedule.boundaries, float)
     if outside is None:
         check_coupling_options(schedule, config, **opts)
         T0 = float(schedule.temperature(0.0))
         if T0 < mat.T_switch:
-            raise FE2Error(f"schedule starts at {T0:.2f} K, below the switch temperature {mat.T_switch:.2f} K of the "
-                           f"viscous contacts: FE^2 needs a sintering state (or give `outside`, the die's material "
-                           "outside the sintering window, for a whole protocol)")
+            raise FE2Error(
+                f"schedule starts at {T0:.2f} K, below the switch temperature {mat.T_switch:.2f} K "
+                "of the "
+                "viscous contacts: FE^2 needs a sintering state (or give `outside`, the die's "
+                "material "
+                "outside the sintering window, for a whole protocol)"
+            )
         return float(b[0]), float(b[-1])
     if not hasattr(outside, "viscous_coefficients") or not hasattr(outside, "compaction_tangent"):
-        raise FE2Error(f"outside must be a material point (e.g. a homogenization.table.TableMaterial), got "
-                       f"{type(outside).__name__}")
+        raise FE2Error(
+            f"outside must be a material point (e.g. a homogenization.table.TableMaterial), got "
+            f"{type(outside).__name__}"
+        )
     t_on, t_off = sintering_window(schedule, mat.T_switch)
     check_coupling_options(schedule, config, window=(t_on, t_off), **opts)
-    comp = [n for n, t0 in zip(schedule.names, b[:-1]) if n in config.compaction_stages and t0 < t_on]
+    comp = [
+        n for n, t0 in zip(schedule.names, b[:-1]) if n in config.compaction_stages and t0 < t_on
+    ]
     if comp and not getattr(outside, "has_compaction", True):
-        raise FE2Error(f"outside has no compaction curve, and the schedule's stages {comp} are compaction stages "
-                       "of the die model: give a table identified with a 'compaction' RVE run")
+        raise FE2Error(
+            f"outside has no compaction curve, and the schedule's stages {comp} are compaction "
+            "stages "
+            "of the die model: give a table identified with a 'compaction' RVE run"
+        )
     if not presinter > 0:
-        raise FE2Error(f"presinter must be > 0 s (the operating point of the first step), got {presinter!r}")
+        raise FE2Error(
+            f"presinter must be > 0 s (the operating point of the first step), got {presinter!r}"
+        )
     return t_on, t_off
 
 
-def _provenance(spec, presinter, *, n_clusters, strain_step, iterations, tolerance, table, **_) -> dict:
+def _provenance(
+    spec, presinter, *, n_clusters, strain_step, iterations, tolerance, table, **_
+) -> dict:
     """The attrs the coupled model's material reports (``material_point``, ``fe2_*``)."""
-    attrs = {"material_point": "fe2" if table is None else "fe2_adaptive", "fe2_n_clusters": int(n_clusters),
-             "fe2_n_particles": int(len(spec.radii)), "fe2_seed": int(spec.seed), "fe2_presinter_s": float(presinter),
-             "fe2_strain_step": float(strain_step), "fe2_probe_strain": float(spec.probe_strain),
-             "fe2_integrator": spec.integrator, "fe2_implicit_tol": float(spec.implicit_tol),
-             "fe2_max_iterations": int(iterations), "fe2_tolerance": float(tolerance)}
+    attrs = {
+        "material_point": "fe2" if table is None else "fe2_adaptive",
+        "fe2_n_clusters": int(n_clusters),
+        "fe2_n_particles": int(len(spec.radii)),
+        "fe2_seed": int(spec.seed),
+        "fe2_presinter_s": float(presinter),
+        "fe2_strain_step": float(strain_step),
+        "fe2_probe_strain": float(spec.probe_strain),
+        "fe2_integrator": spec.integrator,
+        "fe2_implicit_tol": float(spec.implicit_tol),
+        "fe2_max_iterations": int(iterations),
+        "fe2_tolerance": float(tolerance),
+    }
     if table is not None:
         attrs |= {f"fe2_{k}": v for k, v in table.attrs().items() if k != "material_point"}
     return attrs
@@ -793,7 +1046,9 @@ def _restored(saved, model):
     fe, states, records, diag = saved
     model.records = list(records)
     catch_ups = int(diag[-1]["catch_ups"]) if diag else 0
-    return FE2State(fe["X"], fe["t"], fe["step"], fe["labels"], states, fe["ops"], fe["idle"], catch_ups), diag
+    return FE2State(
+        fe["X"], fe["t"], fe["step"], fe["labels"], states, fe["ops"], fe["idle"], catch_ups
+    ), diag
 
 
 def _march(coupling: FE2Coupling, st: FE2State, diag: list, checkpoint_dir, rho_fill, progress):
@@ -801,8 +1056,12 @@ def _march(coupling: FE2Coupling, st: FE2State, diag: list, checkpoint_dir, rho_
     Returns the last state and the diagnostics of every recorded step."""
     from tqdm import tqdm
 
-    bar = tqdm(total=coupling.t_end - coupling.t_begin, desc=f"FE2 k={len(st.states)}", disable=not progress,
-               leave=False)
+    bar = tqdm(
+        total=coupling.t_end - coupling.t_begin,
+        desc=f"FE2 k={len(st.states)}",
+        disable=not progress,
+        leave=False,
+    )
     while True:
         new, d = coupling.step(st)
         diag.append(d)
@@ -811,20 +1070,31 @@ def _march(coupling: FE2Coupling, st: FE2State, diag: list, checkpoint_dir, rho_
         bar.update(new.t - st.t)
         st = new
         if checkpoint_dir:
-            fe = {"X": st.X, "t": st.t, "step": st.step, "labels": st.labels, "ops": list(st.ops),
-                  "idle": st.idle.copy(), "rho_fill": rho_fill}
+            fe = {
+                "X": st.X,
+                "t": st.t,
+                "step": st.step,
+                "labels": st.labels,
+                "ops": list(st.ops),
+                "idle": st.idle.copy(),
+                "rho_fill": rho_fill,
+            }
             _write_checkpoint(checkpoint_dir, st.step, fe, st.states, coupling.model.records, diag)
     bar.close()
     return st, diag
 
 
-# -- the workflow (``multisinter fe2 WORKFLOW.toml -o DIR``) ----------------------------------------
+# -- the workflow (``multisinter fe2 WORKFLOW.toml -o DIR``)
+# ----------------------------------------
 FE2_RESULT = "fe2.nc"  # DIR/fe2.nc
-CHECKPOINT = "checkpoint"  # DIR/checkpoint/ (manifest.json, the last step's FE state and RVE states)
+CHECKPOINT = (
+    "checkpoint"  # DIR/checkpoint/ (manifest.json, the last step's FE state and RVE states)
+)
 CHECKPOINT_TAG = "workflow.json"  # in DIR/checkpoint/: the inputs the checkpoint belongs to
 
 
-FE2_PLOT = "density_vs_time.png"  # DIR/density_vs_time.png: mean density, cells' range, Table 2 where it applies
+# DIR/density_vs_time.png: mean density, cells' range, Table 2 where it applies
+FE2_PLOT = "density_vs_time.png"
 
 
 def _plot_result(ds, path, log):
@@ -833,22 +1103,33 @@ def _plot_result(ds, path, log):
     they apply (a plotting failure is logged: the result is already written)."""
     try:
         from multisinter import workflows  # noqa: F401 - ds.sinter
+
         from .report import plot_density_history
+
         try:
             measured = ds.sinter.compare_measured()
-        except (KeyError, ValueError):  # no heating and hold stage, or a pressure the paper did not measure
+        except (
+            KeyError,
+            ValueError,
+        ):  # no heating and hold stage, or a pressure the paper did not measure
             measured = None
         window = None
         if ds.attrs.get("fe2_outside_material"):  # a whole protocol: mark the window of live RVEs
-            window = (float(ds.attrs["fe2_window_start_s"]), float(ds.attrs["fe2_window_end_s"]),
-                      "RVEs coupled (T >= T_switch)")
-        plot_density_history(ds, path, comparison=measured, label="FE$^2$, mean relative density", window=window)
+            window = (
+                float(ds.attrs["fe2_window_start_s"]),
+                float(ds.attrs["fe2_window_end_s"]),
+                "RVEs coupled (T >= T_switch)",
+            )
+        plot_density_history(
+            ds, path, comparison=measured, label="FE$^2$, mean relative density", window=window
+        )
         log.info("plot: %s", path)
     except Exception as exc:  # noqa: BLE001
         log.warning("the plot %s was not written: %s", path, exc)
 
 
-OUTSIDE_TABLE = "outside_table.nc"  # DIR/outside_table.nc: the identified outside table of fe2.protocol = "full"
+# DIR/outside_table.nc: the identified outside table of fe2.protocol = "full"
+OUTSIDE_TABLE = "outside_table.nc"
 
 
 def _outside_table(wf, spec, client, out, sched, resume):
@@ -858,8 +1139,10 @@ def _outside_table(wf, spec, client, out, sched, resume):
     from pathlib import Path
 
     from multisinter.homogenization.table import TableMaterial
+
     from .logs import get_logger
     from .scenefile import SceneError
+
     log = get_logger("fe2")
     src = wf.section("fe2").get("table", "identify")
     if src == "identify":
@@ -869,10 +1152,18 @@ def _outside_table(wf, spec, client, out, sched, resume):
             log.info("outside table: %s (identified by the interrupted run)", path)
         else:
             t0 = _time.perf_counter()
-            ds = identify_outside_table(spec, client, pressure=float(np.max([s.p_end for s in sched.stages])),
-                                        final_density=float(wf.section("fe2").get("table_final_density", 0.88)))
+            ds = identify_outside_table(
+                spec,
+                client,
+                pressure=float(np.max([s.p_end for s in sched.stages])),
+                final_density=float(wf.section("fe2").get("table_final_density", 0.88)),
+            )
             write_atomic(path, ds.to_netcdf)
-            log.info("outside table identified from the clusters' RVE in %.1f s: %s", _time.perf_counter() - t0, path)
+            log.info(
+                "outside table identified from the clusters' RVE in %.1f s: %s",
+                _time.perf_counter() - t0,
+                path,
+            )
     else:
         path = Path(src).expanduser()
         if not path.is_absolute() and wf.path is not None:
@@ -880,18 +1171,27 @@ def _outside_table(wf, spec, client, out, sched, resume):
         try:
             ds = xr.load_dataset(path)
         except (OSError, ValueError) as exc:
-            raise SceneError(f"fe2.table: cannot read the constitutive table {path}: {exc}", path=wf.path,
-                             key="fe2.table", value=src) from None
+            raise SceneError(
+                f"fe2.table: cannot read the constitutive table {path}: {exc}",
+                path=wf.path,
+                key="fe2.table",
+                value=src,
+            ) from None
         log.info("outside table: %s", path)
     try:
         return TableMaterial(ds, extrapolation="olevsky")
     except (KeyError, ValueError) as exc:
-        raise SceneError(f"fe2.table: {path} is not a constitutive table: {exc}", path=wf.path, key="fe2.table",
-                         value=src) from None
+        raise SceneError(
+            f"fe2.table: {path} is not a constitutive table: {exc}",
+            path=wf.path,
+            key="fe2.table",
+            value=src,
+        ) from None
 
 
 class FE2Incomplete(RuntimeError):
-    """The run stopped before the end of its schedule (``fe2.max_steps``); its checkpoint is kept."""
+    """The run stopped before the end of its schedule (``fe2.max_steps``); its checkpoint is
+    kept."""
 
 
 def fe2_fingerprint(wf) -> dict:
@@ -909,6 +1209,7 @@ def fe2_fingerprint(wf) -> dict:
         goes) and the run's name and description.
     """
     from .store import canonical_json
+
     cfg = json.loads(canonical_json(wf.config))
     cfg.pop("cluster", None)
     cfg.get("fe2", {}).pop("max_steps", None)
@@ -938,12 +1239,15 @@ def check_fe2_checkpoint(wf, out, resume: bool):
     from pathlib import Path
 
     from .scenefile import SceneError
+
     ck = Path(out) / CHECKPOINT
     man = ck / "manifest.json"
     if resume:
         if not man.is_file():
-            raise SceneError(f"--resume: there is no checkpoint {ck} to continue from (start the run without "
-                             "--resume)")
+            raise SceneError(
+                f"--resume: there is no checkpoint {ck} to continue from (start the run without "
+                "--resume)"
+            )
         tag = ck / CHECKPOINT_TAG
         if tag.is_file():
             try:
@@ -952,21 +1256,38 @@ def check_fe2_checkpoint(wf, out, resume: bool):
                 written = None
             now = fe2_fingerprint(wf)
             if written is not None and written != now:
-                diff = sorted(f"{s}.{k}" for s in set(written) | set(now)
-                              for k in set(written.get(s, {})) | set(now.get(s, {}))
-                              if written.get(s, {}).get(k) != now.get(s, {}).get(k))
-                raise SceneError(f"--resume: the checkpoint {ck} was written for other inputs (differs in "
-                                 f"{', '.join(diff[:5]) or 'its sections'}); resume with the same workflow and "
-                                 "--set (fe2.max_steps and [cluster] may change), or remove it to start afresh",
-                                 path=wf.path)
+                diff = sorted(
+                    f"{s}.{k}"
+                    for s in set(written) | set(now)
+                    for k in set(written.get(s, {})) | set(now.get(s, {}))
+                    if written.get(s, {}).get(k) != now.get(s, {}).get(k)
+                )
+                raise SceneError(
+                    f"--resume: the checkpoint {ck} was written for other inputs (differs in "
+                    f"{', '.join(diff[:5]) or 'its sections'}); resume with the same workflow and "
+                    "--set (fe2.max_steps and [cluster] may change), or remove it to start afresh",
+                    path=wf.path,
+                )
     elif man.exists():
-        raise SceneError(f"-o {out}: holds the checkpoint of an FE^2 run that did not finish ({ck}): give --resume "
-                         "to continue from it, or remove it to start afresh", path=wf.path)
+        raise SceneError(
+            f"-o {out}: holds the checkpoint of an FE^2 run that did not finish ({ck}): give "
+            "--resume "
+            "to continue from it, or remove it to start afresh",
+            path=wf.path,
+        )
     return ck
 
 
-def run_fe2_workflow(wf, out, client=None, scheduler=None, n_workers=None, retries=None, resume: bool = False,
-                     progress: bool = True) -> xr.Dataset:
+def run_fe2_workflow(
+    wf,
+    out,
+    client=None,
+    scheduler=None,
+    n_workers=None,
+    retries=None,
+    resume: bool = False,
+    progress: bool = True,
+) -> xr.Dataset:
     """Run a ``kind = "fe2"`` workflow into a folder.
 
     :func:`run_fe2` of its [fe2], [protocol] (the hold, or the whole schedule with
@@ -1011,21 +1332,34 @@ def run_fe2_workflow(wf, out, client=None, scheduler=None, n_workers=None, retri
     from .sweep import available_cores, dask_client
 
     if wf.kind != "fe2":
-        raise SceneError(f"workflow.kind is {wf.kind!r}; an FE^2 run is a kind = 'fe2' workflow", path=wf.path,
-                         key="workflow.kind", value=wf.kind)
+        raise SceneError(
+            f"workflow.kind is {wf.kind!r}; an FE^2 run is a kind = 'fe2' workflow",
+            path=wf.path,
+            key="workflow.kind",
+            value=wf.kind,
+        )
     out = Path(out)
     ck = check_fe2_checkpoint(wf, out, resume)
     spec_kw, run_kw = wf.fe2_options()
     sched = wf.fe2_schedule()
-    cfg = DieConfig(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in wf.fem_config().items()})
+    cfg = DieConfig(
+        **{k: (tuple(v) if isinstance(v, list) else v) for k, v in wf.fem_config().items()}
+    )
     cl = wf.section("cluster")
     address = scheduler or cl.get("scheduler")
-    workers = n_workers or cl.get("n_workers") or min(available_cores(), int(run_kw.get("n_clusters", 1)))
+    workers = (
+        n_workers or cl.get("n_workers") or min(available_cores(), int(run_kw.get("n_clusters", 1)))
+    )
     retries = wf.retries if retries is None else retries
     log = get_logger("fe2")
     _prepare(out, wf)
     with run_log(out):
-        log.info("FE^2 workflow %r into %s (%s)", wf.name, out, "resumed from its checkpoint" if resume else "started")
+        log.info(
+            "FE^2 workflow %r into %s (%s)",
+            wf.name,
+            out,
+            "resumed from its checkpoint" if resume else "started",
+        )
         ck.mkdir(parents=True, exist_ok=True)
         write_atomic(ck / CHECKPOINT_TAG, lambda tmp: _write_json(fe2_fingerprint(wf), tmp))
         spec = RVESpec.from_packing(**spec_kw)
@@ -1034,8 +1368,18 @@ def run_fe2_workflow(wf, out, client=None, scheduler=None, n_workers=None, retri
             kw = dict(run_kw)
             if wf.fe2_protocol == "full":
                 kw["outside"] = _outside_table(wf, spec, c, out, sched, resume)
-            return run_fe2(spec, sched, cfg, client=c, retries=retries, checkpoint_dir=str(ck), resume=resume,
-                           progress=progress, **kw)
+            return run_fe2(
+                spec,
+                sched,
+                cfg,
+                client=c,
+                retries=retries,
+                checkpoint_dir=str(ck),
+                resume=resume,
+                progress=progress,
+                **kw,
+            )
+
         try:
             if client is not None:
                 ds = go(client or None)
@@ -1047,21 +1391,30 @@ def run_fe2_workflow(wf, out, client=None, scheduler=None, n_workers=None, retri
                     ds = go(c)
         except BaseException:
             if (ck / "manifest.json").is_file():
-                log.warning("the run stopped; its checkpoint %s is kept (--resume continues from it)", ck)
+                log.warning(
+                    "the run stopped; its checkpoint %s is kept (--resume continues from it)", ck
+                )
             raise
         t_end = float(sched.duration)
         t = float(ds["time"].values[-1])
         if t < t_end * (1 - 1e-9):
-            msg = (f"fe2.max_steps = {run_kw.get('max_steps', 10_000)} steps reached at t = {t:.6g} s of the "
-                   f"{t_end:g} s {'schedule' if wf.fe2_protocol == 'full' else 'hold'}; the checkpoint {ck} is kept: run again with --resume (and a larger "
-                   "fe2.max_steps) to continue")
+            msg = (
+                f"fe2.max_steps = {run_kw.get('max_steps', 10_000)} steps reached at t = {t:.6g} s "
+                "of the "
+                f"{t_end:g} s {'schedule' if wf.fe2_protocol == 'full' else 'hold'}; the "
+                f"checkpoint {ck} is kept: run again with --resume (and a larger "
+                "fe2.max_steps) to continue"
+            )
             log.error(msg)
             raise FE2Incomplete(msg)
         ds.attrs.update({"workflow": wf.name, "workflow_file": str(wf.path) if wf.path else ""})
         write_atomic(out / FE2_RESULT, ds.to_netcdf)
         shutil.rmtree(ck)
         _plot_result(ds, out / FE2_PLOT, log)
-        log.info("FE^2: %s (mean relative density %.4f at the end, %d coupled steps)", out / FE2_RESULT,
-                 float(ds["mean_relative_density"].values[-1]), int(ds.attrs["fe2_steps"]))
+        log.info(
+            "FE^2: %s (mean relative density %.4f at the end, %d coupled steps)",
+            out / FE2_RESULT,
+            float(ds["mean_relative_density"].values[-1]),
+            int(ds.attrs["fe2_steps"]),
+        )
     return ds
-

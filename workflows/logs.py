@@ -14,6 +14,7 @@ dask's own logs (``distributed``) at WARNING and above -- a local cluster is sta
 ``silence_logs=WARNING``, so a worker that died or a task that was lost leaves its trace there.
 The file is appended to, so a resumed run adds its lines to those of the first.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -38,7 +39,11 @@ def get_logger(name: str | None = None) -> logging.Logger:
 class _ConsoleFormatter(logging.Formatter):
     def format(self, record):
         msg = super().format(record)
-        return msg if record.levelno <= logging.INFO else f"{LOGGER}: {record.levelname.lower()}: {msg}"
+        return (
+            msg
+            if record.levelno <= logging.INFO
+            else f"{LOGGER}: {record.levelname.lower()}: {msg}"
+        )
 
 
 _CONSOLE_ATTR = "_multisinter_console"
@@ -91,7 +96,9 @@ def run_log(folder, level=logging.INFO, dask_level=logging.WARNING):
     folder.mkdir(parents=True, exist_ok=True)
     path = (folder / RUN_LOG).resolve()
     log = get_logger()
-    if any(isinstance(h, logging.FileHandler) and Path(h.baseFilename) == path for h in log.handlers):
+    if any(
+        isinstance(h, logging.FileHandler) and Path(h.baseFilename) == path for h in log.handlers
+    ):
         yield path  # an outer run_log of this folder already writes it
         return
     # two handlers on the one file: distributed.utils.silence_logging_cmgr sets every StreamHandler

@@ -24,6 +24,7 @@ files inside the folder that open as netCDF, and the report folder must be writa
 truncated manifest or result file is a :class:`~workflows.scenefile.SceneError` naming the file
 (``multisinter report``: exit status 2), never a traceback.
 """
+
 from __future__ import annotations
 
 import json
@@ -53,44 +54,77 @@ def _open(path) -> xr.Dataset:
         return ds.load()
 
 
-MANIFEST_FILES = {"fem": True, "table": True, "reference": False, "comparison": False}  # key -> required
+MANIFEST_FILES = {
+    "fem": True,
+    "table": True,
+    "reference": False,
+    "comparison": False,
+}  # key -> required
 
 
 def read_manifest(run) -> dict:
     """``run/manifest.json`` checked: JSON text holding a table whose ``fem`` / ``table`` /
-    ``reference`` entries are paths of files inside ``run``; SceneError naming the file otherwise."""
+    ``reference`` entries are paths of files inside ``run``; SceneError naming the file
+    otherwise."""
     from .workflow import inside
+
     run = Path(run)
     mf = run / "manifest.json"
     if not run.is_dir():
-        raise SceneError(f"{run}: no such run folder" if not run.exists() else f"{run}: is not a folder")
+        raise SceneError(
+            f"{run}: no such run folder" if not run.exists() else f"{run}: is not a folder"
+        )
     if not mf.exists():
-        raise SceneError(f"{run}: no manifest.json; is this the output folder of 'multisinter multiscale'?")
+        raise SceneError(
+            f"{run}: no manifest.json; is this the output folder of 'multisinter multiscale'?"
+        )
     text = read_text_file(mf, "manifest", fmt="JSON")
     hint = "run 'multisinter multiscale' with this output folder again to rewrite it"
     try:
         manifest = json.loads(text)
     except ValueError as e:
-        where = f": line {e.lineno}, column {e.colno}" if isinstance(e, json.JSONDecodeError) else ""
-        raise SceneError(f"damaged manifest: not valid JSON ({getattr(e, 'msg', e)}{where}); {hint}", path=mf) from None
+        where = (
+            f": line {e.lineno}, column {e.colno}" if isinstance(e, json.JSONDecodeError) else ""
+        )
+        raise SceneError(
+            f"damaged manifest: not valid JSON ({getattr(e, 'msg', e)}{where}); {hint}", path=mf
+        ) from None
     if not isinstance(manifest, dict):
-        raise SceneError(f"damaged manifest: must be a JSON object, got {type(manifest).__name__}; {hint}", path=mf)
+        raise SceneError(
+            f"damaged manifest: must be a JSON object, got {type(manifest).__name__}; {hint}",
+            path=mf,
+        )
     for k, required in MANIFEST_FILES.items():
         if k not in manifest or (not required and not manifest[k]):
             if required:
-                raise SceneError(f"damaged manifest: no {k!r} entry (the run did not finish?); {hint}", path=mf,
-                                 key=k)
+                raise SceneError(
+                    f"damaged manifest: no {k!r} entry (the run did not finish?); {hint}",
+                    path=mf,
+                    key=k,
+                )
             continue
         f = inside(run, manifest[k], f"manifest {k}", mf)
         if not f.is_file():
-            raise SceneError(f"manifest {k}: names {manifest[k]!r}, which is not a file in {run}; {hint}", path=mf,
-                             key=k)
+            raise SceneError(
+                f"manifest {k}: names {manifest[k]!r}, which is not a file in {run}; {hint}",
+                path=mf,
+                key=k,
+            )
     for k in ("pressure", "wall_s"):
-        if k in manifest and (isinstance(manifest[k], bool) or not isinstance(manifest[k], (int, float))):
-            raise SceneError(f"damaged manifest: {k} must be a number, got {manifest[k]!r}; {hint}", path=mf, key=k)
+        if k in manifest and (
+            isinstance(manifest[k], bool) or not isinstance(manifest[k], (int, float))
+        ):
+            raise SceneError(
+                f"damaged manifest: {k} must be a number, got {manifest[k]!r}; {hint}",
+                path=mf,
+                key=k,
+            )
     if not isinstance(manifest.get("stages", {}), dict):
-        raise SceneError(f"damaged manifest: stages must be a table, got {manifest['stages']!r}; {hint}", path=mf,
-                         key="stages")
+        raise SceneError(
+            f"damaged manifest: stages must be a table, got {manifest['stages']!r}; {hint}",
+            path=mf,
+            key="stages",
+        )
     return manifest
 
 
@@ -99,20 +133,33 @@ def _open_result(run, manifest, k) -> xr.Dataset:
     try:
         return _open(f)
     except Exception as e:  # noqa: BLE001 - any unreadable result is a damaged run folder
-        raise SceneError(f"manifest {k}: cannot read {f} as netCDF ({type(e).__name__}: {e}); run "
-                         "'multisinter multiscale' with this output folder again to recompute it", key=k) from None
+        raise SceneError(
+            f"manifest {k}: cannot read {f} as netCDF ({type(e).__name__}: {e}); run "
+            "'multisinter multiscale' with this output folder again to recompute it",
+            key=k,
+        ) from None
 
 
 def _shade(ax, stages):
     for name, t0, t1 in stages:
-        ax.axvspan(t0 / 60, t1 / 60, color=STAGE_COLORS.get(name, "0.92"), alpha=0.7, lw=0, zorder=0)
-        ax.text(0.5 * (t0 + t1) / 60, 1.0, name, transform=ax.get_xaxis_transform(), ha="center",
-                va="bottom", fontsize=7)
+        ax.axvspan(
+            t0 / 60, t1 / 60, color=STAGE_COLORS.get(name, "0.92"), alpha=0.7, lw=0, zorder=0
+        )
+        ax.text(
+            0.5 * (t0 + t1) / 60,
+            1.0,
+            name,
+            transform=ax.get_xaxis_transform(),
+            ha="center",
+            va="bottom",
+            fontsize=7,
+        )
 
 
 def _material_label(params) -> str:
     """``NiAl, dH_gb 184 kJ/mol`` of a [material] table (the preset's value when not overridden)."""
     from multisinter.dem.material import get_material
+
     p = dict(params or {})
     try:
         m = get_material(p.pop("preset", "NiAl"), **{k: v for k, v in p.items() if k != "file"})
@@ -121,12 +168,24 @@ def _material_label(params) -> str:
     return f"{m.name}, dH_gb {m.dH_gb / 1e3:.1f} kJ/mol"
 
 
-def plot_density_history(die, path, reference=None, comparison=None, table_range=None, other=None,
-                         label="FE die model, mean relative density", window=None):
-    """``other``: ``(die dataset, label)`` of a second chain (the comparison material), drawn dashed;
-    ``window``: ``(t_start, t_end, label)`` [s] of a part of the run marked by two dotted lines (e.g.
+def plot_density_history(
+    die,
+    path,
+    reference=None,
+    comparison=None,
+    table_range=None,
+    other=None,
+    label="FE die model, mean relative density",
+    window=None,
+):
+    """``other``: ``(die dataset, label)`` of a second chain (the comparison material), drawn
+    dashed;
+    ``window``: ``(t_start, t_end, label)`` [s] of a part of the run marked by two dotted lines
+    (e.g.
     where FE^2 coupled its RVEs)."""
-    fig, (a1, a2) = plt.subplots(2, 1, figsize=(9, 6.5), sharex=True, gridspec_kw={"height_ratios": [3, 1.4]})
+    fig, (a1, a2) = plt.subplots(
+        2, 1, figsize=(9, 6.5), sharex=True, gridspec_kw={"height_ratios": [3, 1.4]}
+    )
     st = die.sinter.stages()
     _shade(a1, st)
     rho = die.sinter.density
@@ -136,20 +195,47 @@ def plot_density_history(die, path, reference=None, comparison=None, table_range
         a1.plot(o["time"] / 60, o, "--", color="C4", lw=1.6, label=other[1])
     if "relative_density" in die and die["relative_density"].ndim == 2:
         r = die["relative_density"]
-        a1.fill_between(die["time"] / 60, r.min("cell"), r.max("cell"), color="C0", alpha=0.2, lw=0,
-                        label="FE cell density range")
+        a1.fill_between(
+            die["time"] / 60,
+            r.min("cell"),
+            r.max("cell"),
+            color="C0",
+            alpha=0.2,
+            lw=0,
+            label="FE cell density range",
+        )
     if reference is not None:
-        a1.plot(reference["time"] / 60, reference.sinter.density, "--", color="C2", lw=1.2,
-                label="Olevsky closed-die ODE (frictionless)")
+        a1.plot(
+            reference["time"] / 60,
+            reference.sinter.density,
+            "--",
+            color="C2",
+            lw=1.2,
+            label="Olevsky closed-die ODE (frictionless)",
+        )
     if table_range is not None:
         for k, edge in enumerate(table_range):
-            a1.axhline(edge, color="0.4", ls=":", lw=1, label="density range of the constitutive table" if k == 0 else None)
+            a1.axhline(
+                edge,
+                color="0.4",
+                ls=":",
+                lw=1,
+                label="density range of the constitutive table" if k == 0 else None,
+            )
     if window is not None:
         for k, t in enumerate(window[:2]):
             a1.axvline(t / 60, color="C0", ls=":", lw=1.2, label=window[2] if k == 0 else None)
     if comparison is not None:
-        a1.plot(comparison["time"] / 60, comparison["measured"], "s", mfc="none", mec="C3", ms=7, mew=1.5,
-                label=f"measured (Table 2), {comparison.attrs['pressure'] / 1e6:g} MPa")
+        a1.plot(
+            comparison["time"] / 60,
+            comparison["measured"],
+            "s",
+            mfc="none",
+            mec="C3",
+            ms=7,
+            mew=1.5,
+            label=f"measured (Table 2), {comparison.attrs['pressure'] / 1e6:g} MPa",
+        )
     a1.set_ylabel("relative density [-]")
     a1.grid(alpha=0.3)
     a1.legend(fontsize=8, loc="lower right")
@@ -166,15 +252,25 @@ def plot_density_history(die, path, reference=None, comparison=None, table_range
 def plot_table(table, path):
     """Sintering stress, bulk and shear viscosity vs density (one line per temperature) and every
     variable over density alone (the compaction curves)."""
-    two = [v for v in ("sintering_stress", "bulk_viscosity", "shear_viscosity")
-           if v in table and set(table[v].dims) == {"relative_density", "temperature"}]
+    two = [
+        v
+        for v in ("sintering_stress", "bulk_viscosity", "shear_viscosity")
+        if v in table and set(table[v].dims) == {"relative_density", "temperature"}
+    ]
     # compaction curves: 1-D over a density coordinate (relative_density or compaction_density)
-    one = [v for v in table.data_vars if table[v].ndim == 1 and "density" in table[v].dims[0]
-           and (v.startswith("compaction_") or v == "lateral_stress_ratio")]
+    one = [
+        v
+        for v in table.data_vars
+        if table[v].ndim == 1
+        and "density" in table[v].dims[0]
+        and (v.startswith("compaction_") or v == "lateral_stress_ratio")
+    ]
     n = len(two) + (1 if one else 0)
     if n == 0:
-        raise ValueError("the constitutive table has none of sintering_stress, bulk_viscosity, shear_viscosity "
-                         "over (relative_density, temperature)")
+        raise ValueError(
+            "the constitutive table has none of sintering_stress, bulk_viscosity, shear_viscosity "
+            "over (relative_density, temperature)"
+        )
     fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.8), squeeze=False)
     rho = table["relative_density"].values
     for ax, v in zip(axes[0], two):
@@ -187,8 +283,15 @@ def plot_table(table, path):
                 continue
             ax.plot(rho, da.values[:, k], color=f"C{k}", label=f"{T - 273.15:.0f} °C")
         if off:
-            ax.text(0.02, 0.98, f"off scale (> 1e8 x the {table['temperature'].values[-1] - 273.15:.0f} °C value): "
-                    f"{', '.join(off)} °C", transform=ax.transAxes, fontsize=6, va="top")
+            ax.text(
+                0.02,
+                0.98,
+                f"off scale (> 1e8 x the {table['temperature'].values[-1] - 273.15:.0f} °C value): "
+                f"{', '.join(off)} °C",
+                transform=ax.transAxes,
+                fontsize=6,
+                va="top",
+            )
         if v != "sintering_stress":
             ax.set_yscale("log")
         ax.set_title(da.attrs.get("long_name", v), fontsize=9)
@@ -207,7 +310,13 @@ def plot_table(table, path):
                 ax.plot(x[ok], da.values[ok], color=f"C{k}", label=f"{v} [Pa]")
             else:
                 twin = twin or ax.twinx()
-                twin.plot(x, da.values, "--", color=f"C{k}", label=f"{v} [{da.attrs.get('units', '')}] (right)")
+                twin.plot(
+                    x,
+                    da.values,
+                    "--",
+                    color=f"C{k}",
+                    label=f"{v} [{da.attrs.get('units', '')}] (right)",
+                )
         ax.set_yscale("log")
         ax.set_title("compaction (loading stage)", fontsize=9)
         ax.set_xlabel("relative density")
@@ -227,8 +336,11 @@ def plot_rve_runs(runs, path):
             rho = ds.sinter.density
         except KeyError:
             continue
-        lab = " ".join(f"{a}={ds.attrs[a]}" for a in ("control", "case_pressure", "case_temperature")
-                       if a in ds.attrs)
+        lab = " ".join(
+            f"{a}={ds.attrs[a]}"
+            for a in ("control", "case_pressure", "case_temperature")
+            if a in ds.attrs
+        )
         ax.plot(rho["time"], rho, "-", color=f"C{k % 10}", lw=1, label=lab or f"run {k}")
     ax.set_xscale("symlog", linthresh=1.0)
     ax.set_xlabel("physical time [s]")
@@ -250,50 +362,101 @@ def _table_section(table, die) -> list:
     """Markdown on an RVE-identified table: what it was fitted to, its ranges, the held-out error
     and where the FE run went against it."""
     from multisinter.homogenization.table import table_coverage
+
     a = table.attrs
     cov = table_coverage(table, die)
-    lines = ["## Constitutive table (identified from RVE runs)", "",
-             f"Fitted to {a.get('n_fit_runs', '?')} RVE sintering runs at {float(a.get('reference_temperature', np.nan)) - 273.15:.0f} °C "
-             f"(plus the compaction runs), {a.get('n_holdout_runs', 0)} held out; "
-             f"viscous law tabulated for relative density {cov['table_min']:.4f} to {cov['table_max']:.4f}, "
-             f"compaction curve from the fill {float(table['compaction_density'][0]):.4f} to {cov['compaction_max']:.4f} "
-             f"(axial stress {float(table['compaction_axial_stress'][-1]) / 1e6:.1f} MPa).", ""]
+    lines = [
+        "## Constitutive table (identified from RVE runs)",
+        "",
+        f"Fitted to {a.get('n_fit_runs', '?')} RVE sintering runs at "
+        f"{float(a.get('reference_temperature', np.nan)) - 273.15:.0f} °C "
+        f"(plus the compaction runs), {a.get('n_holdout_runs', 0)} held out; "
+        f"viscous law tabulated for relative density {cov['table_min']:.4f} to "
+        f"{cov['table_max']:.4f}, "
+        f"compaction curve from the fill {float(table['compaction_density'][0]):.4f} to "
+        f"{cov['compaction_max']:.4f} "
+        f"(axial stress {float(table['compaction_axial_stress'][-1]) / 1e6:.1f} MPa).",
+        "",
+    ]
     if "holdout_rate_error_median" in a:
-        lines += [f"Held-out error (relative error of the volumetric strain rate of the identified law against "
-                  f"RVE runs not used in the fit, inside the table): median **{float(a['holdout_rate_error_median']):.3f}**, "
-                  f"max {float(a['holdout_rate_error_max']):.3f}.", ""]
+        lines += [
+            "Held-out error (relative error of the volumetric strain rate of the identified law "
+            "against "
+            "RVE runs not used in the fit, inside the table): median "
+            f"**{float(a['holdout_rate_error_median']):.3f}**, "
+            f"max {float(a['holdout_rate_error_max']):.3f}.",
+            "",
+        ]
         try:
             rows = json.loads(a.get("holdout_runs", "[]"))
         except ValueError:
             rows = []
         if rows:
-            lines += _md_table(["run", "pressure [MPa]", "seed", "median", "max", "records"],
-                               [[str(r.get("control")), f"{float(r.get('case_pressure', 0)) / 1e6:g}", str(r.get("seed", "")),
-                                 f"{r.get('median', float('nan')):.3f}", f"{r.get('max', float('nan')):.3f}",
-                                 f"{int(r.get('n', 0))}"] for r in rows])
+            lines += _md_table(
+                ["run", "pressure [MPa]", "seed", "median", "max", "records"],
+                [
+                    [
+                        str(r.get("control")),
+                        f"{float(r.get('case_pressure', 0)) / 1e6:g}",
+                        str(r.get("seed", "")),
+                        f"{r.get('median', float('nan')):.3f}",
+                        f"{r.get('max', float('nan')):.3f}",
+                        f"{int(r.get('n', 0))}",
+                    ]
+                    for r in rows
+                ],
+            )
             lines.append("")
     else:
-        lines += ["No held-out RVE runs: no error estimate (add `holdout_pressures` to [homogenization]).", ""]
-    lines += [f"FE run against the table: cell densities {cov['fe_min']:.4f} to {cov['fe_max']:.4f} in the viscous "
-              f"stages (loading stage up to {cov['fe_loading_max']:.4f}); extrapolation `{cov['extrapolation']}`, "
-              f"**{cov['extrapolated_points']}** material-point evaluations outside the table"
-              + (f" (first above the table at {cov['first_time_above_table'] / 60:.1f} min, {cov['first_stage_above_table']} stage;"
-                 + (" there the Olevsky porosity law from the edge values)" if cov["extrapolation"] == "olevsky"
-                    else " there the edge values are used)") if cov["first_time_above_table"] is not None else "") + ".", ""]
+        lines += [
+            "No held-out RVE runs: no error estimate (add `holdout_pressures` to "
+            "[homogenization]).",
+            "",
+        ]
+    lines += [
+        f"FE run against the table: cell densities {cov['fe_min']:.4f} to {cov['fe_max']:.4f} in "
+        "the viscous "
+        f"stages (loading stage up to {cov['fe_loading_max']:.4f}); extrapolation "
+        f"`{cov['extrapolation']}`, "
+        f"**{cov['extrapolated_points']}** material-point evaluations outside the table"
+        + (
+            f" (first above the table at {cov['first_time_above_table'] / 60:.1f} min, "
+            f"{cov['first_stage_above_table']} stage;"
+            + (
+                " there the Olevsky porosity law from the edge values)"
+                if cov["extrapolation"] == "olevsky"
+                else " there the edge values are used)"
+            )
+            if cov["first_time_above_table"] is not None
+            else ""
+        )
+        + ".",
+        "",
+    ]
     return lines
 
 
 def _comparison_table_sentence(manifest, table) -> str:
-    """One sentence on where the comparison chain's table came from (``manifest["comparison_table"]``)."""
-    if manifest.get("comparison_table") != "rescaled" or "comparison_diffusivity_ratio" not in manifest:
+    """One sentence on where the comparison chain's table came from
+    (``manifest["comparison_table"]``)."""
+    if (
+        manifest.get("comparison_table") != "rescaled"
+        or "comparison_diffusivity_ratio" not in manifest
+    ):
         return ""
     f = float(manifest["comparison_diffusivity_ratio"])
     T = float(table.attrs.get("reference_temperature", np.nan)) - 273.15
-    return (f" Its constitutive table is the main table rescaled by the D_eff ratio, without RVE runs of its own "
-            f"(the materials differ only in the D_eff parameters; homogenization.identify.rescale_table): "
-            f"D_eff,comparison / D_eff,main = {f:.4g} at {T:.0f} °C, K and G divided by {f:.4g}, sigma_s and the "
-            "compaction curve the same, exact up to inertia (measured: benchmarks/results/comparison_rescale.md; "
-            "homogenization.comparison = \"run\" for its own RVE runs).")
+    return (
+        " Its constitutive table is the main table rescaled by the D_eff ratio, without RVE runs "
+        "of its own "
+        "(the materials differ only in the D_eff parameters; "
+        "homogenization.identify.rescale_table): "
+        f"D_eff,comparison / D_eff,main = {f:.4g} at {T:.0f} °C, K and G divided by {f:.4g}, "
+        "sigma_s and the "
+        "compaction curve the same, exact up to inertia (measured: "
+        "benchmarks/results/comparison_rescale.md; "
+        'homogenization.comparison = "run" for its own RVE runs).'
+    )
 
 
 def store_lines(run, manifest) -> list[str]:
@@ -301,19 +464,31 @@ def store_lines(run, manifest) -> list[str]:
     it recomputed (``manifest["stale"]``) and, per kind, the valid and stale files now
     (:meth:`workflows.store.Store.summary`)."""
     from .store import Store, model_version
+
     summ = Store(run).summary()
-    lines = ["## Stored results", "",
-             f"Model version of the run: `{manifest.get('model', 'not recorded')}` (this installation: "
-             f"`{model_version()}`).", ""]
+    lines = [
+        "## Stored results",
+        "",
+        f"Model version of the run: `{manifest.get('model', 'not recorded')}` (this installation: "
+        f"`{model_version()}`).",
+        "",
+    ]
     recomputed = manifest.get("stale") or {}
     n = sum(int(v) for v in recomputed.values())
-    lines.append(f"Stale results (of another model version) recomputed by the run: **{n}**"
-                 + (" (" + ", ".join(f"{k}: {v}" for k, v in recomputed.items()) + ")" if n else "") + ".")
+    lines.append(
+        f"Stale results (of another model version) recomputed by the run: **{n}**"
+        + (" (" + ", ".join(f"{k}: {v}" for k, v in recomputed.items()) + ")" if n else "")
+        + "."
+    )
     lines.append("")
     if summ:
-        lines += _md_table(["kind", "valid", "stale", "unusable", "failed"],
-                           [[k, str(c["valid"]), str(c["stale"]), str(c["unusable"]), str(c["failed"])]
-                            for k, c in summ.items()])
+        lines += _md_table(
+            ["kind", "valid", "stale", "unusable", "failed"],
+            [
+                [k, str(c["valid"]), str(c["stale"]), str(c["unusable"]), str(c["failed"])]
+                for k, c in summ.items()
+            ],
+        )
         lines.append("")
     return lines
 
@@ -340,7 +515,9 @@ def _measured_section(name, c, other=None) -> list[str]:
         rows.append(row)
     summary = "RMS {:.3f}, largest difference {:.3f}".format(*_rms_max(c))
     if other is not None:
-        summary += "; comparison chain: RMS {:.3f}, largest difference {:.3f}".format(*_rms_max(other))
+        summary += "; comparison chain: RMS {:.3f}, largest difference {:.3f}".format(
+            *_rms_max(other)
+        )
     return [f"### Points at `{name}`", "", *_md_table(heads, rows), "", summary + ".", ""]
 
 
@@ -368,23 +545,46 @@ def make_report(run_dir, report_dir=None) -> Path:
     reference = _open_result(run, manifest, "reference") if manifest.get("reference") else None
     other = _open_result(run, manifest, "comparison") if manifest.get("comparison") else None
     mats = manifest.get("material_params", {})
-    main_label = f"FE die, mean density: {_material_label(mats.get('main'))}" if other is not None else \
-        "FE die model, mean relative density"
-    other_label = f"FE die, mean density: {_material_label(mats.get('comparison'))}" if other is not None else None
+    main_label = (
+        f"FE die, mean density: {_material_label(mats.get('main'))}"
+        if other is not None
+        else "FE die model, mean relative density"
+    )
+    other_label = (
+        f"FE die, mean density: {_material_label(mats.get('comparison'))}"
+        if other is not None
+        else None
+    )
     out.mkdir(parents=True, exist_ok=True)
     try:
         comparison = die.sinter.compare_measured()
         other_cmp = other.sinter.compare_measured() if other is not None else None
     except KeyError:
         comparison = other_cmp = None
-    figs = {"density_vs_time.png": "Relative density vs process time",
-            "density_field.png": "Density field at the end of the hold",
-            "constitutive_table.png": "Constitutive table"}
-    identified = "compaction_density" in table and "n_fit_runs" in table.attrs  # RVE-identified table
-    trange = (float(table["relative_density"][0]), float(table["relative_density"][-1])) if identified else None
-    plot_density_history(die, out / "density_vs_time.png", reference, comparison, trange,
-                         (other, other_label) if other is not None else None, main_label)
+    figs = {
+        "density_vs_time.png": "Relative density vs process time",
+        "density_field.png": "Density field at the end of the hold",
+        "constitutive_table.png": "Constitutive table",
+    }
+    identified = (
+        "compaction_density" in table and "n_fit_runs" in table.attrs
+    )  # RVE-identified table
+    trange = (
+        (float(table["relative_density"][0]), float(table["relative_density"][-1]))
+        if identified
+        else None
+    )
+    plot_density_history(
+        die,
+        out / "density_vs_time.png",
+        reference,
+        comparison,
+        trange,
+        (other, other_label) if other is not None else None,
+        main_label,
+    )
     from multisinter import fem
+
     tmp = out / f".density_field.{os.getpid()}.png"  # plot_density picks the format by the suffix
     fem.plot_density(die, tmp)
     os.replace(tmp, out / "density_field.png")
@@ -392,6 +592,7 @@ def make_report(run_dir, report_dir=None) -> Path:
     rve = run / "tasks" / "rve"
     if rve.is_dir():
         from .store import Store
+
         st = Store(run)
         runs = [st.load("rve", k) for k in st.keys("rve")]
         if runs:
@@ -407,41 +608,71 @@ def make_report(run_dir, report_dir=None) -> Path:
                     bench.append(p)
 
     sint = die.sinter.stage("sintering")
-    lines = [f"# multisinter report: {manifest.get('workflow', run.name)}", "",
-             f"Material: **{manifest.get('material')}**; pressure {manifest.get('pressure', float('nan')) / 1e6:g} MPa; "
-             f"FE mesh {die.attrs.get('n_cells', '?')} cells, wall friction {die.attrs.get('fem_wall_friction', '?')}; "
-             f"pipeline wall time {manifest.get('wall_s', float('nan')):.1f} s.", "",
-             f"Mean relative density at the end of the hold: **{float(sint.sinter.density[-1]):.4f}** "
-             f"(cells {float(sint['relative_density'][-1].min()):.4f} to {float(sint['relative_density'][-1].max()):.4f}); "
-             f"after unloading {float(die.sinter.density[-1]):.4f}.", "",
-             "Stages: " + ", ".join(f"{k}: {v}" for k, v in manifest.get("stages", {}).items()), ""]
+    lines = [
+        f"# multisinter report: {manifest.get('workflow', run.name)}",
+        "",
+        f"Material: **{manifest.get('material')}**; pressure "
+        f"{manifest.get('pressure', float('nan')) / 1e6:g} MPa; "
+        f"FE mesh {die.attrs.get('n_cells', '?')} cells, wall friction "
+        f"{die.attrs.get('fem_wall_friction', '?')}; "
+        f"pipeline wall time {manifest.get('wall_s', float('nan')):.1f} s.",
+        "",
+        f"Mean relative density at the end of the hold: **{float(sint.sinter.density[-1]):.4f}** "
+        f"(cells {float(sint['relative_density'][-1].min()):.4f} to "
+        f"{float(sint['relative_density'][-1].max()):.4f}); "
+        f"after unloading {float(die.sinter.density[-1]):.4f}.",
+        "",
+        "Stages: " + ", ".join(f"{k}: {v}" for k, v in manifest.get("stages", {}).items()),
+        "",
+    ]
     if manifest.get("comparison_error"):
-        lines[-1:-1] = [f"Comparison chain ({_material_label(mats.get('comparison'))}, [comparison_material]): "
-                        f"**did not finish**: {manifest['comparison_error']}", ""]
+        lines[-1:-1] = [
+            f"Comparison chain ({_material_label(mats.get('comparison'))}, [comparison_material]): "
+            f"**did not finish**: {manifest['comparison_error']}",
+            "",
+        ]
     if other is not None:
         o_sint = other.sinter.stage("sintering")
-        lines[-1:-1] = [f"Comparison chain ({_material_label(mats.get('comparison'))}): end of the hold "
-                        f"**{float(o_sint.sinter.density[-1]):.4f}**, after unloading {float(other.sinter.density[-1]):.4f}."
-                        + _comparison_table_sentence(manifest, table), ""]
+        lines[-1:-1] = [
+            f"Comparison chain ({_material_label(mats.get('comparison'))}): end of the hold "
+            f"**{float(o_sint.sinter.density[-1]):.4f}**, after unloading "
+            f"{float(other.sinter.density[-1]):.4f}." + _comparison_table_sentence(manifest, table),
+            "",
+        ]
     if comparison is not None:
-        lines += ["## Simulated vs measured (Table 2 of the paper)", "",
-                  "Times of the points are an assumption (not in the paper; workflows.accessor.POINT_TIMES), "
-                  "so both are shown: `heating_hold` (the default: points 1-3 on the heating ramp at "
-                  "1100/1250/1400 °C, 4-6 at 1/3, 2/3 and the end of the hold; the plot's markers) and `hold` "
-                  "(all six in the hold, 0, 6, ..., 30 min: the shipped calibration's).", ""]
+        lines += [
+            "## Simulated vs measured (Table 2 of the paper)",
+            "",
+            "Times of the points are an assumption (not in the paper; "
+            "workflows.accessor.POINT_TIMES), "
+            "so both are shown: `heating_hold` (the default: points 1-3 on the heating ramp at "
+            "1100/1250/1400 °C, 4-6 at 1/3, 2/3 and the end of the hold; the plot's markers) and "
+            "`hold` "
+            "(all six in the hold, 0, 6, ..., 30 min: the shipped calibration's).",
+            "",
+        ]
         if other_cmp is not None:
-            lines += [f"Both chains: **{_material_label(mats.get('main'))}** ([material]) and "
-                      f"**{_material_label(mats.get('comparison'))}** ([comparison_material], "
-                      f"`{manifest['comparison']}`).", ""]
+            lines += [
+                f"Both chains: **{_material_label(mats.get('main'))}** ([material]) and "
+                f"**{_material_label(mats.get('comparison'))}** ([comparison_material], "
+                f"`{manifest['comparison']}`).",
+                "",
+            ]
         for name in POINT_TIMES:
             main_c = die.sinter.compare_measured(point_times=name)
-            other_c = other.sinter.compare_measured(point_times=name) if other_cmp is not None else None
+            other_c = (
+                other.sinter.compare_measured(point_times=name) if other_cmp is not None else None
+            )
             lines += _measured_section(name, main_c, other_c)
     if identified:
         lines += _table_section(table, die)
     lines += store_lines(run, manifest)
     lines += ["## Figures", ""] + [f"![{t}]({n})" for n, t in figs.items()] + [""]
-    lines += ["## Files", "", f"- FE dataset: `{manifest['fem']}`; constitutive table: `{manifest['table']}`"]
+    lines += [
+        "## Files",
+        "",
+        f"- FE dataset: `{manifest['fem']}`; constitutive table: `{manifest['table']}`",
+    ]
     for k in ("vtu", "xdmf"):
         if manifest.get(k):
             lines.append(f"- {k.upper()}: `{manifest[k]}` (ParaView)")

@@ -61,6 +61,7 @@ Rules every value obeys (shared with workflow files, :mod:`workflows.workflow`):
 - an output file's folder must exist and be writable (``output.packing``; checked with a probe
   file that is removed at once), so a run never ends in an unwritable location.
 """
+
 from __future__ import annotations
 
 import copy
@@ -82,14 +83,32 @@ import xarray as xr
 from multisinter.dem.atomic import write_atomic  # noqa: F401 (one atomic write for the package; re-exported)
 from multisinter.dem.material import PRESETS, Material, get_material
 from multisinter.dem.particle_output import FORMATS as PARTICLE_FORMATS
-from multisinter.dem.scenes import DISTRIBUTIONS, MAX_PARTICLES, MAX_RECORDS, SCENES, DiePackingParams
-from multisinter.dem.scenes._params import in_range, range_text, specs as param_specs
+from multisinter.dem.scenes import (
+    DISTRIBUTIONS,
+    MAX_PARTICLES,
+    MAX_RECORDS,
+    SCENES,
+    DiePackingParams,
+)
+from multisinter.dem.scenes._params import in_range, range_text
+from multisinter.dem.scenes._params import specs as param_specs
 
 KINDS = tuple(SCENES)  # the registered scenes (dem.scenes.SCENES), in registry order
 ALL = frozenset(KINDS)
-CHECKPOINT_KINDS = frozenset(k for k, sc in SCENES.items() if sc.checkpoints)  # run_scene(checkpoint=...)
-DIES = frozenset(k for k, sc in SCENES.items() if sc.packing is DiePackingParams)  # packing.file, output.packing
-COMPONENTS = ("xx", "yy", "zz", "xy", "xz", "yz")  # the keys name_xx ... of a 3x3 (matrix3) parameter
+CHECKPOINT_KINDS = frozenset(
+    k for k, sc in SCENES.items() if sc.checkpoints
+)  # run_scene(checkpoint=...)
+DIES = frozenset(
+    k for k, sc in SCENES.items() if sc.packing is DiePackingParams
+)  # packing.file, output.packing
+COMPONENTS = (
+    "xx",
+    "yy",
+    "zz",
+    "xy",
+    "xz",
+    "yz",
+)  # the keys name_xx ... of a 3x3 (matrix3) parameter
 CELSIUS_OFFSET = 273.15
 MAX_INT = 2**63 - 1  # integers go to numba kernels as int64
 MAX_FILE_BYTES = 10 * 2**20  # a scene or workflow file is a small text file
@@ -132,8 +151,11 @@ class Key:
 _MATERIAL_KEYS = {"preset": Key("str", choices=tuple(sorted(PRESETS)), doc="material preset")}
 for _f in fields(Material):
     # ranges are checked by Material itself (its ValueError names material.<key>)
-    _MATERIAL_KEYS[_f.name] = Key("str" if _f.name == "name" else "float", doc=f"Material.{_f.name}")
-CONTACT_KEYS = {  # dem.simulation.ContactModel (every scene); the other [contact] keys are scene parameters
+    _MATERIAL_KEYS[_f.name] = Key(
+        "str" if _f.name == "name" else "float", doc=f"Material.{_f.name}"
+    )
+# dem.simulation.ContactModel (every scene); the other [contact] keys are scene parameters
+CONTACT_KEYS = {
     "elastic": Key("str", choices=("hertz", "linear"), doc="Hertz (Eq. 5) or linear (Eqs. 2-3)"),
     "friction": Key("float", lo=0.0, lo_open=False, doc="Coulomb coefficient (default: material)"),
     "damping_ratio": Key("float", lo=0.0, lo_open=False, doc="xi of Eq. 9 (default: material)"),
@@ -149,15 +171,26 @@ def scene_parameters(kind) -> list[tuple[str, str, type]]:
     out = []
     for cls in (sc.params, sc.packing):
         if cls is not None:
-            out += [(m["section"], name, cls) for name, m in param_specs(cls).items() if m["section"]]
+            out += [
+                (m["section"], name, cls) for name, m in param_specs(cls).items() if m["section"]
+            ]
     return out
 
 
 def _param_key(m: dict, kinds) -> Key:
     units = m["units"]
     doc = m["key_doc"] or (f"{m['doc']} [{units}]" if units not in ("", "1") else m["doc"])
-    return Key(m["type"], frozenset(kinds), lo=m["lo"], hi=m["hi"], lo_open=m["lo_open"], hi_open=m["hi_open"],
-               choices=m["choices"], doc=doc, min_len=m["min_len"])
+    return Key(
+        m["type"],
+        frozenset(kinds),
+        lo=m["lo"],
+        hi=m["hi"],
+        lo_open=m["lo_open"],
+        hi_open=m["hi_open"],
+        choices=m["choices"],
+        doc=doc,
+        min_len=m["min_len"],
+    )
 
 
 def build_schema() -> dict[str, dict[str, Key]]:
@@ -167,8 +200,10 @@ def build_schema() -> dict[str, dict[str, Key]]:
     range; its doc is the first scene's."""
     kinds_now = tuple(SCENES)
     schema: dict[str, dict[str, Key]] = {sec: {} for sec in SECTIONS}
-    schema["scene"] = {"kind": Key("str", choices=kinds_now, doc=" | ".join(kinds_now)),
-                       "description": Key("str", doc="free text, copied to the dataset")}
+    schema["scene"] = {
+        "kind": Key("str", choices=kinds_now, doc=" | ".join(kinds_now)),
+        "description": Key("str", doc="free text, copied to the dataset"),
+    }
     schema["material"] = _MATERIAL_KEYS
     schema["contact"] = dict(CONTACT_KEYS)
     users: dict[tuple, list] = {}
@@ -180,12 +215,24 @@ def build_schema() -> dict[str, dict[str, Key]]:
                 f = first[(sec, name)]
                 same = ("type", "lo", "hi", "lo_open", "hi_open", "choices", "min_len")
                 if any(f[k] != m[k] for k in same):
+
                     def text(x):
-                        return f"{x['type']}" + (f" that must {range_text(x)}" if range_text(x) else "") + (
-                            f" among {', '.join(map(str, x['choices']))}" if x["choices"] else "")
-                    raise TypeError(f"{sec}.{name}: {cls.__name__} declares it as {text(m)}, the "
-                                    f"{users[(sec, name)][0]} scene as {text(f)}; one key has one type and range "
-                                    "(use the shared declaration of dem.scenes.common_params, or another name)")
+                        return (
+                            f"{x['type']}"
+                            + (f" that must {range_text(x)}" if range_text(x) else "")
+                            + (
+                                f" among {', '.join(map(str, x['choices']))}"
+                                if x["choices"]
+                                else ""
+                            )
+                        )
+
+                    raise TypeError(
+                        f"{sec}.{name}: {cls.__name__} declares it as {text(m)}, the "
+                        f"{users[(sec, name)][0]} scene as {text(f)}; one key has one type and "
+                        "range "
+                        "(use the shared declaration of dem.scenes.common_params, or another name)"
+                    )
             else:
                 first[(sec, name)] = m
             users.setdefault((sec, name), []).append(kind)
@@ -193,42 +240,74 @@ def build_schema() -> dict[str, dict[str, Key]]:
         key = _param_key(first[(sec, name)], kinds)
         other = {}  # the docs of the other scenes that declare it, where they say something else
         for kind in kinds[1:]:
-            m = next(param_specs(cls)[n] for s_, n, cls in scene_parameters(kind) if (s_, n) == (sec, name))
+            m = next(
+                param_specs(cls)[n]
+                for s_, n, cls in scene_parameters(kind)
+                if (s_, n) == (sec, name)
+            )
             if m["doc"] != first[(sec, name)]["doc"] and m["doc"] not in other.values():
                 other[kind] = m["doc"]
         if other:
-            key = dataclasses.replace(key, doc=key.doc + "".join(f"; {k}: {d}" for k, d in other.items()))
+            key = dataclasses.replace(
+                key, doc=key.doc + "".join(f"; {k}: {d}" for k, d in other.items())
+            )
         schema[sec][name] = key
         if key.type == "matrix3":  # its components as keys of their own (symmetric, no spin)
             for c in COMPONENTS:
-                schema[sec][f"{name}_{c}"] = Key("float", key.kinds, doc=f"{name} component {c} "
-                                                 f"[{first[(sec, name)]['units']}]")
+                schema[sec][f"{name}_{c}"] = Key(
+                    "float", key.kinds, doc=f"{name} component {c} [{first[(sec, name)]['units']}]"
+                )
     if DIES:
-        schema["packing"]["file"] = Key("str", DIES, doc="a saved DiePacking (netCDF) instead of generating one")
+        schema["packing"]["file"] = Key(
+            "str", DIES, doc="a saved DiePacking (netCDF) instead of generating one"
+        )
     schema["numerics"]["threads"] = Key("int", lo=1, lo_open=False, doc="numba threads")
     schema["output"] = {
         "plot": Key("bool", doc="write a PNG plot beside the netCDF"),
         "table": Key("bool", doc="write a CSV table beside the netCDF"),
-        **({"packing": Key("str", DIES, doc="save the generated die packing to this netCDF file")} if DIES else {}),
-        "particles": Key("str", choices=PARTICLE_FORMATS,
-                         doc="write the particles, contacts and walls for ParaView: OUT_particles.pvd and "
-                             "OUT_particles/*.vtu beside OUT.nc (dem.particle_output)"),
-        "every": Key("int", lo=1, lo_open=False, hi=MAX_RECORDS, hi_open=False,
-                     doc="with particles: write every N-th record (and always the first state and the last record)"),
+        **(
+            {"packing": Key("str", DIES, doc="save the generated die packing to this netCDF file")}
+            if DIES
+            else {}
+        ),
+        "particles": Key(
+            "str",
+            choices=PARTICLE_FORMATS,
+            doc="write the particles, contacts and walls for ParaView: OUT_particles.pvd and "
+            "OUT_particles/*.vtu beside OUT.nc (dem.particle_output)",
+        ),
+        "every": Key(
+            "int",
+            lo=1,
+            lo_open=False,
+            hi=MAX_RECORDS,
+            hi_open=False,
+            doc="with particles: write every N-th record (and always the first state and the last "
+            "record)",
+        ),
     }
     return schema
 
 
 SCHEMA: dict[str, dict[str, Key]] = build_schema()
 # a section is used by the kinds that have a key in it (material, contact, output: every kind)
-SECTION_KINDS = {sec: ALL if sec in ("scene", "material", "contact", "protocol", "numerics", "output")
-                 else frozenset().union(*(k.kinds for k in keys.values())) for sec, keys in SCHEMA.items()}
+SECTION_KINDS = {
+    sec: ALL
+    if sec in ("scene", "material", "contact", "protocol", "numerics", "output")
+    else frozenset().union(*(k.kinds for k in keys.values()))
+    for sec, keys in SCHEMA.items()
+}
 # keys of temperatures [K]; key_C is the same temperature in degC: material.melting_point and every
 # scene parameter in K
 CELSIUS_KEYS = {("material", "melting_point")} | {
-    (sec, name) for kind in KINDS for sec, name, cls in scene_parameters(kind)
-    if param_specs(cls)[name]["units"] == "K"}
-TABLE_DEFAULT = frozenset(k for k, sc in SCENES.items() if sc.table_default)  # output.table if absent
+    (sec, name)
+    for kind in KINDS
+    for sec, name, cls in scene_parameters(kind)
+    if param_specs(cls)[name]["units"] == "K"
+}
+TABLE_DEFAULT = frozenset(
+    k for k, sc in SCENES.items() if sc.table_default
+)  # output.table if absent
 
 
 def _toml_value(v) -> str:
@@ -268,10 +347,16 @@ def example_file(kind: str) -> str:
         if sec != "scene":
             lines += ["", f"[{sec}]"]
         if sec == "material":
-            lines.append('preset = "NiAl"                # or file = "material.toml"; override any Material field here')
+            lines.append(
+                'preset = "NiAl"                # or file = "material.toml"; override any Material '
+                "field here"
+            )
         elif sec == "contact":
-            lines.append('# elastic = "hertz"            # hertz (Eq. 5) | linear (Eqs. 2-3); friction, damping_ratio, '
-                         "rotation: the material's")
+            lines.append(
+                '# elastic = "hertz"            # hertz (Eq. 5) | linear (Eqs. 2-3); friction, '
+                "damping_ratio, "
+                "rotation: the material's"
+            )
         elif sec == "output":
             lines.append('# plot = true, table = true, particles = "vtu", every = 1')
         for name, cls in by_section.get(sec, []):
@@ -304,7 +389,8 @@ def unknown_key_message(sec, name, candidates, sections):
 # loading
 # ------------------------------------------------------------------------------------------------
 def deep_merge(base: dict, over: dict | None) -> dict:
-    """``over`` merged into a copy of ``base``, tables recursively; a value ``None`` removes the key."""
+    """``over`` merged into a copy of ``base``, tables recursively; a value ``None`` removes the
+    key."""
     out = copy.deepcopy(base)
     for k, v in (over or {}).items():
         if v is None:
@@ -316,7 +402,9 @@ def deep_merge(base: dict, over: dict | None) -> dict:
     return out
 
 
-def read_text_file(path, what: str = "scene file", limit: int = MAX_FILE_BYTES, fmt: str = "TOML") -> str:
+def read_text_file(
+    path, what: str = "scene file", limit: int = MAX_FILE_BYTES, fmt: str = "TOML"
+) -> str:
     """The text of a small UTF-8 file (a leading byte-order mark dropped). A missing, unreadable
     (folder, permissions), oversized, binary or non-UTF-8 file is a SceneError naming ``path``."""
     path = Path(path)
@@ -332,14 +420,21 @@ def read_text_file(path, what: str = "scene file", limit: int = MAX_FILE_BYTES, 
     except OSError as e:
         raise SceneError(f"cannot read the {what}: {e.strerror or e}", path=path) from None
     if len(data) > limit:
-        raise SceneError(f"is larger than {limit // 2**20} MiB; a {what} is a small text file", path=path)
+        raise SceneError(
+            f"is larger than {limit // 2**20} MiB; a {what} is a small text file", path=path
+        )
     if b"\0" in data:
-        raise SceneError(f"is a binary file (it contains NUL bytes), not a {what} ({fmt} text)", path=path)
+        raise SceneError(
+            f"is a binary file (it contains NUL bytes), not a {what} ({fmt} text)", path=path
+        )
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as e:
-        raise SceneError(f"is not UTF-8 text (byte 0x{data[e.start]:02x} at offset {e.start}); a {what} is "
-                         f"{fmt} text in UTF-8", path=path) from None
+        raise SceneError(
+            f"is not UTF-8 text (byte 0x{data[e.start]:02x} at offset {e.start}); a {what} is "
+            f"{fmt} text in UTF-8",
+            path=path,
+        ) from None
     return text[1:] if text.startswith("\ufeff") else text
 
 
@@ -352,8 +447,11 @@ def parse_toml(text: str, path=None) -> dict:
         dup = _duplicate_key(text, str(e))
         if dup is not None:
             key, line = dup
-            raise SceneError(f"{key}: is given twice (again at line {line}); give each key once", path=path,
-                             key=key) from None
+            raise SceneError(
+                f"{key}: is given twice (again at line {line}); give each key once",
+                path=path,
+                key=key,
+            ) from None
         raise SceneError(f"not valid TOML: {e}", path=path) from None
 
 
@@ -368,6 +466,7 @@ _KEY_PART = r"""[A-Za-z0-9_-]+|"(?:[^"\\]|\\.)*"|'[^']*'"""  # a bare, "basic" o
 def _toml_key(text: str):
     """The dotted key at the start of ``text`` (bare or quoted parts) and the rest, or ``None``."""
     import re
+
     part = rf"\s*(?:{_KEY_PART})\s*"
     m = re.match(rf"({part}(?:\.{part})*)(.*)$", text)
     if not m:
@@ -377,17 +476,23 @@ def _toml_key(text: str):
 
 
 def _duplicate_key(text: str, message: str):
-    """``(section.key, line)`` of the key or table a TOML error says is defined twice, else ``None``."""
+    """``(section.key, line)`` of the key or table a TOML error says is defined twice, else
+    ``None``."""
     import re
+
     if not ("Cannot overwrite a value" in message or "twice" in message or "Duplicate" in message):
         return None
     lines = text.splitlines()
     m = re.search(r"at line (\d+)", message)
-    n = int(m.group(1)) if m else max((i + 1 for i, ln in enumerate(lines) if ln.strip()), default=0)
+    n = (
+        int(m.group(1))
+        if m
+        else max((i + 1 for i, ln in enumerate(lines) if ln.strip()), default=0)
+    )
     if not 1 <= n <= len(lines):
         return None
     header: list = []
-    for ln in lines[:n - 1]:  # the table the line belongs to: the last header above it
+    for ln in lines[: n - 1]:  # the table the line belongs to: the last header above it
         s = ln.strip()
         if s.startswith("["):
             k = _toml_key(s.strip("[]").strip())
@@ -435,7 +540,8 @@ class Scene:
 def load_scene(source, overrides: dict | None = None) -> Scene:
     """Read (a path) or take (a dict) a scene, merge ``overrides`` over it, validate everything.
 
-    ``overrides`` is a nested dict ``{section: {key: value}}`` merged over the file; a value ``None``
+    ``overrides`` is a nested dict ``{section: {key: value}}`` merged over the file; a value
+    ``None``
     removes a key. An override of ``packing.file`` replaces the file's whole ``[packing]`` section
     and its ``scene.n_particles`` / ``scene.die_diameter`` (they come from the packing then).
     Raises :class:`SceneError` on the first problem found."""
@@ -449,8 +555,11 @@ def load_scene(source, overrides: dict | None = None) -> Scene:
         raise TypeError(f"a scene is a path or a dict, got {type(source).__name__}")
     if overrides is not None and not isinstance(overrides, dict):
         raise TypeError("overrides must be a nested dict {section: {key: value}}")
-    if isinstance((overrides or {}).get("packing"), dict) and "file" in overrides["packing"] \
-            and isinstance(raw.get("packing"), dict):
+    if (
+        isinstance((overrides or {}).get("packing"), dict)
+        and "file" in overrides["packing"]
+        and isinstance(raw.get("packing"), dict)
+    ):
         # a packing file given as an override replaces the file's generation parameters and geometry
         raw = deep_merge(raw, {"packing": None})
         if isinstance(raw.get("scene"), dict):
@@ -460,22 +569,34 @@ def load_scene(source, overrides: dict | None = None) -> Scene:
 
 
 def material_file_table(file, base, key="material.file", path=None) -> dict:
-    """The ``[material]`` table (preset and overrides) of a material file, e.g. the ``material.toml``
+    """The ``[material]`` table (preset and overrides) of a material file, e.g. the
+    ``material.toml``
     that ``multisinter calibrate`` writes; ``file`` relative to the folder ``base``. The file must
     exist, be TOML with a ``[material]`` table and not name another file; its values are checked
     where the table is used, like those of a ``[material]`` section."""
     if not isinstance(file, str) or not file.strip():
-        raise SceneError(f"{key}: must be the path of a material file, got {file!r}", path=path, key=key, value=file)
+        raise SceneError(
+            f"{key}: must be the path of a material file, got {file!r}",
+            path=path,
+            key=key,
+            value=file,
+        )
     p = _resolve(Path(base), file)
     if not p.is_file():
         raise SceneError(f"{key}: no such material file {p}", path=path, key=key, value=file)
     cfg = parse_toml(read_text_file(p, "material file"), p)
     mat = cfg.get("material")
     if not isinstance(mat, dict):
-        raise SceneError(f"{key}: the material file {p} has no [material] table", path=path, key=key, value=file)
+        raise SceneError(
+            f"{key}: the material file {p} has no [material] table", path=path, key=key, value=file
+        )
     if "file" in mat:
-        raise SceneError("material.file: a material file cannot name another material file", path=p,
-                         key="material.file", value=mat["file"])
+        raise SceneError(
+            "material.file: a material file cannot name another material file",
+            path=p,
+            key="material.file",
+            value=mat["file"],
+        )
     return dict(mat)
 
 
@@ -486,7 +607,11 @@ def resolve_material_file(cfg: dict, path=None, base=None) -> dict:
     mat = cfg.get("material")
     if not isinstance(mat, dict) or "file" not in mat:
         return cfg
-    base = base if base is not None else (Path(path).resolve().parent if path is not None else Path.cwd())
+    base = (
+        base
+        if base is not None
+        else (Path(path).resolve().parent if path is not None else Path.cwd())
+    )
     rest = {k: v for k, v in mat.items() if k != "file"}
     return {**cfg, "material": {**material_file_table(mat["file"], base, path=path), **rest}}
 
@@ -511,8 +636,10 @@ def _scalar(spec: Key, v):
             raise _Bad(f"must be a string, {got}")
         if spec.choices is not None and v not in spec.choices:
             hint = _suggest(v, spec.choices)
-            raise _Bad(f"must be one of {', '.join(spec.choices)}, got {v!r}"
-                       + (f"; did you mean {hint!r}?" if hint else ""))
+            raise _Bad(
+                f"must be one of {', '.join(spec.choices)}, got {v!r}"
+                + (f"; did you mean {hint!r}?" if hint else "")
+            )
         return v
     if spec.type in ("float", "int"):
         if isinstance(v, bool) or not isinstance(v, (int, float)):
@@ -521,7 +648,10 @@ def _scalar(spec: Key, v):
             raise _Bad(f"must be {what}, {got}{extra}")
         if isinstance(v, int) and abs(v) > (MAX_INT if spec.type == "int" else sys.float_info.max):
             shown = repr(v) if len(str(v)) <= 30 else f"an integer of {len(str(abs(v)))} digits"
-            raise _Bad(f"must be finite and fit a 64-bit {'integer' if spec.type == 'int' else 'float'}, got {shown}")
+            raise _Bad(
+                f"must be finite and fit a 64-bit {'integer' if spec.type == 'int' else 'float'}, "
+                f"got {shown}"
+            )
         if not math.isfinite(v):
             raise _Bad(f"must be finite, got {v!r}")
         if spec.type == "int":
@@ -542,7 +672,8 @@ def _scalar(spec: Key, v):
 
 def _check_value(path, sec, name, spec: Key, v):
     """Type- and range-check one value; returns it converted (int/float/list). ``*_list``: a list
-    of at least ``spec.min_len`` entries, each checked like a scalar (the message names the entry)."""
+    of at least ``spec.min_len`` entries, each checked like a scalar (the message names the
+    entry)."""
     key = f"{sec}.{name}"
     got = f"got {v!r} ({type(v).__name__})"
     try:
@@ -550,8 +681,13 @@ def _check_value(path, sec, name, spec: Key, v):
             item = dataclasses.replace(spec, type=spec.type[:-5])
             noun = {"float": "numbers", "int": "integers", "str": "strings"}[item.type]
             if not isinstance(v, list) or len(v) < spec.min_len:
-                least = "a non-empty list of" if spec.min_len == 1 else (
-                    "a list of" if spec.min_len == 0 else f"a list of at least {spec.min_len}")
+                least = (
+                    "a non-empty list of"
+                    if spec.min_len == 1
+                    else (
+                        "a list of" if spec.min_len == 0 else f"a list of at least {spec.min_len}"
+                    )
+                )
                 raise _Bad(f"must be {least} {noun}, {got}")
             out = []
             for i, x in enumerate(v):
@@ -561,17 +697,28 @@ def _check_value(path, sec, name, spec: Key, v):
                     raise _Bad(f"entry {i + 1} of {len(v)}: {e}") from None
             return out
         if spec.type == "matrix3":
-            ok = (isinstance(v, list) and len(v) == 3 and all(isinstance(r, list) and len(r) == 3 for r in v)
-                  and all(isinstance(x, (int, float)) and not isinstance(x, bool) for r in v for x in r))
+            ok = (
+                isinstance(v, list)
+                and len(v) == 3
+                and all(isinstance(r, list) and len(r) == 3 for r in v)
+                and all(
+                    isinstance(x, (int, float)) and not isinstance(x, bool) for r in v for x in r
+                )
+            )
             if not ok:
-                raise _Bad(f"must be a 3x3 nested list of numbers [[xx, xy, xz], [yx, yy, yz], [zx, zy, zz]], {got}")
+                raise _Bad(
+                    "must be a 3x3 nested list of numbers [[xx, xy, xz], [yx, yy, yz], [zx, zy, "
+                    f"zz]], {got}"
+                )
             item = Key("float")
             for i, r in enumerate(v):
                 for j, x in enumerate(r):
                     try:
                         _scalar(item, x)
                     except _Bad as e:
-                        raise _Bad(f"must contain only finite numbers; row {i + 1}, column {j + 1}: {e}") from None
+                        raise _Bad(
+                            f"must contain only finite numbers; row {i + 1}, column {j + 1}: {e}"
+                        ) from None
             return np.asarray(v, dtype=float).tolist()
         return _scalar(spec, v)
     except _Bad as e:
@@ -585,15 +732,24 @@ def _validate(cfg: dict, path, base: Path) -> Scene:
     for sec, body in cfg.items():
         if sec not in SCHEMA:
             hint = _suggest(sec, SCHEMA)
-            raise _err(path, sec, body, f"unknown section [{sec}]"
-                       + (f"; did you mean [{hint}]?" if hint else "")
-                       + f" (sections: {', '.join(f'[{s}]' for s in SCHEMA)})")
+            raise _err(
+                path,
+                sec,
+                body,
+                f"unknown section [{sec}]"
+                + (f"; did you mean [{hint}]?" if hint else "")
+                + f" (sections: {', '.join(f'[{s}]' for s in SCHEMA)})",
+            )
         if not isinstance(body, dict):
             raise _err(path, sec, body, f"[{sec}] must be a table of keys, got {body!r}")
     scene = cfg.get("scene")
     if scene is None or "kind" not in scene:
-        raise _err(path, "scene.kind", None, f"missing: every scene file needs [scene] kind = "
-                   f"{' | '.join(repr(k) for k in KINDS)}")
+        raise _err(
+            path,
+            "scene.kind",
+            None,
+            f"missing: every scene file needs [scene] kind = {' | '.join(repr(k) for k in KINDS)}",
+        )
     kind = _check_value(path, "scene", "kind", SCHEMA["scene"]["kind"], scene["kind"])
     # -- keys -----------------------------------------------------------------------------------
     out: dict[str, dict] = {}
@@ -608,27 +764,47 @@ def _validate(cfg: dict, path, base: Path) -> Scene:
             if celsius:
                 given, kelvin = name, name[:-2]
                 if kelvin in body:
-                    raise _err(path, f"{sec}.{name}", v, f"give either {sec}.{kelvin} [K] or {sec}.{name} "
-                               f"[degC], not both")
+                    raise _err(
+                        path,
+                        f"{sec}.{name}",
+                        v,
+                        f"give either {sec}.{kelvin} [K] or {sec}.{name} [degC], not both",
+                    )
                 name = kelvin
             spec = schema.get(name)
             if spec is None:
                 msg = unknown_key_message(sec, name, schema, SCHEMA)
                 mine = [k for k, sp in schema.items() if kind in sp.kinds]
-                raise _err(path, f"{sec}.{name}", v, msg + f" (keys of [{sec}] in a {kind} scene: "
-                           f"{', '.join(mine) or 'none'})")
+                raise _err(
+                    path,
+                    f"{sec}.{name}",
+                    v,
+                    msg + f" (keys of [{sec}] in a {kind} scene: {', '.join(mine) or 'none'})",
+                )
             if kind not in spec.kinds:
                 users = sorted(spec.kinds)
-                users = " and ".join(users) if len(users) < 3 else ", ".join(users[:-1]) + " and " + users[-1]
-                raise _err(path, f"{sec}.{given if celsius else name}", v,
-                           f"is not used by a {kind} scene (only by {users})")
+                users = (
+                    " and ".join(users)
+                    if len(users) < 3
+                    else ", ".join(users[:-1]) + " and " + users[-1]
+                )
+                raise _err(
+                    path,
+                    f"{sec}.{given if celsius else name}",
+                    v,
+                    f"is not used by a {kind} scene (only by {users})",
+                )
             if celsius:
                 c = _check_value(path, sec, given, Key("float"), v)
                 v = c + CELSIUS_OFFSET
                 celsius_given.add(f"{sec}.{name}")
                 if not spec.in_range(v):
-                    raise _err(path, f"{sec}.{given}", c, f"must {spec.range_text()} K, got {c!r} degC "
-                               f"= {v:.6g} K")
+                    raise _err(
+                        path,
+                        f"{sec}.{given}",
+                        c,
+                        f"must {spec.range_text()} K, got {c!r} degC = {v:.6g} K",
+                    )
             vals[name] = _check_value(path, sec, name, spec, v)
         out[sec] = vals
     for sec in SCHEMA:
@@ -664,7 +840,11 @@ class FileValues:
         ``sections`` only, if named), in the order of the class."""
         out = {}
         for name, m in param_specs(cls).items():
-            if m["section"] and (not sections or m["section"] in sections) and name in self.section(m["section"]):
+            if (
+                m["section"]
+                and (not sections or m["section"] in sections)
+                and name in self.section(m["section"])
+            ):
                 out[name] = self.section(m["section"])[name]
         return out
 
@@ -693,18 +873,29 @@ class FileValues:
         for d, keys in DISTRIBUTIONS.items():
             for k in keys:
                 if k in pk and d != dist:
-                    raise self.fail(f"packing.{k}", pk[k], f"is a parameter of distribution = {d!r}, but "
-                                    f"packing.distribution is {dist!r}")
+                    raise self.fail(
+                        f"packing.{k}",
+                        pk[k],
+                        f"is a parameter of distribution = {d!r}, but "
+                        f"packing.distribution is {dist!r}",
+                    )
         if dist == "histogram" and not ("bin_edges" in pk and "counts" in pk):
-            raise self.fail("packing.bin_edges", pk.get("bin_edges"), "distribution = 'histogram' needs both "
-                            "packing.bin_edges and packing.counts")
+            raise self.fail(
+                "packing.bin_edges",
+                pk.get("bin_edges"),
+                "distribution = 'histogram' needs both packing.bin_edges and packing.counts",
+            )
         if dist == "uniform" and not ("r_min" in pk and "r_max" in pk):
-            raise self.fail("packing.r_min", pk.get("r_min"), "distribution = 'uniform' needs packing.r_min and "
-                            "packing.r_max")
+            raise self.fail(
+                "packing.r_min",
+                pk.get("r_min"),
+                "distribution = 'uniform' needs packing.r_min and packing.r_max",
+            )
         return dist, {k: pk[k] for k in DISTRIBUTIONS[dist] if k in pk}
 
     def check_sintering_temperature(self, key, T):
-        """``T`` [K] of ``key`` must lie in [T_switch, T_m) of the material (:func:`_check_sintering_temperature`)."""
+        """``T`` [K] of ``key`` must lie in [T_switch, T_m) of the material
+        (:func:`_check_sintering_temperature`)."""
         _check_sintering_temperature(self.fail, self.material, key, T, self.celsius_given)
 
 
@@ -725,27 +916,48 @@ def _build(kind, cfg, path, base, celsius_given=frozenset()) -> Scene:
         msg = e.args[0] if e.args else str(e)
         key = next((f"material.{k}" for k in m_over if f"material.{k}" in str(msg)), None)
         raise SceneError(str(msg), path=path, key=key) from None
-    own = {k: con.pop(k) for k in [k for k in con if k not in CONTACT_KEYS]}  # the scene's [contact] parameters
+    own = {
+        k: con.pop(k) for k in [k for k in con if k not in CONTACT_KEYS]
+    }  # the scene's [contact] parameters
     try:
         contact = ContactModel(**con)
     except ValueError as e:
-        raise SceneError(str(e), path=path, key=next((f"contact.{k}" for k in con if f"contact.{k}" in str(e)),
-                                                         None)) from None
+        raise SceneError(
+            str(e),
+            path=path,
+            key=next((f"contact.{k}" for k in con if f"contact.{k}" in str(e)), None),
+        ) from None
     contact.resolved(material)
     threads = nu.get("threads")
     if threads is not None:
         import numba
+
         if threads > numba.config.NUMBA_NUM_THREADS:
-            raise fail("numerics.threads", threads, f"must be <= {numba.config.NUMBA_NUM_THREADS} (the cores "
-                       f"numba can use), got {threads}")
+            raise fail(
+                "numerics.threads",
+                threads,
+                f"must be <= {numba.config.NUMBA_NUM_THREADS} (the cores "
+                f"numba can use), got {threads}",
+            )
     if "every" in op and "particles" not in op:
-        raise fail("output.every", op["every"], "is only used with output.particles (e.g. particles = \"vtu\")")
+        raise fail(
+            "output.every",
+            op["every"],
+            'is only used with output.particles (e.g. particles = "vtu")',
+        )
     scene = Scene(kind, cfg, material, contact, {}, threads=threads, output=dict(op), path=path)
-    values = FileValues(kind, {**cfg, "contact": {**con, **own}}, material, path, base, celsius_given)
+    values = FileValues(
+        kind, {**cfg, "contact": {**con, **own}}, material, path, base, celsius_given
+    )
     entry = SCENES[kind]
-    scene.kwargs = entry.from_file(values) if entry.from_file is not None else values.given(entry.params)
-    scene.packing_kw, scene.packing_file, scene.save_packing = (values.packing_kw, values.packing_file,
-                                                                values.save_packing)
+    scene.kwargs = (
+        entry.from_file(values) if entry.from_file is not None else values.given(entry.params)
+    )
+    scene.packing_kw, scene.packing_file, scene.save_packing = (
+        values.packing_kw,
+        values.packing_file,
+        values.save_packing,
+    )
     return scene
 
 
@@ -759,16 +971,25 @@ def _check_sintering_temperature(fail, material, key, T, celsius_given):
         shown, unit = T, "K"
     Tm, Ts = material.melting_point, material.T_switch
     if T >= Tm:
-        raise fail(key, shown, f"must be below the melting point T_m = {Tm:g} K ({Tm - CELSIUS_OFFSET:g} degC; "
-                   f"material.melting_point), got {shown!r} {unit}")
+        raise fail(
+            key,
+            shown,
+            f"must be below the melting point T_m = {Tm:g} K ({Tm - CELSIUS_OFFSET:g} degC; "
+            f"material.melting_point), got {shown!r} {unit}",
+        )
     if T < Ts:
-        raise fail(key, shown, f"must be at least T_switch = 0.5 T_m = {Ts:g} K ({Ts - CELSIUS_OFFSET:g} degC), "
-                   f"where the contacts start to sinter, got {shown!r} {unit}")
+        raise fail(
+            key,
+            shown,
+            f"must be at least T_switch = 0.5 T_m = {Ts:g} K ({Ts - CELSIUS_OFFSET:g} degC), "
+            f"where the contacts start to sinter, got {shown!r} {unit}",
+        )
 
 
 def _trial_radii(path, n, dist, dist_kw, seed):
     """Draw the radii once now so that a bad distribution fails before any work."""
     from multisinter.dem.packing import sample_radii
+
     try:
         return sample_radii(n, np.random.default_rng(seed), dist, **dist_kw)
     except ValueError as e:
@@ -780,7 +1001,9 @@ def _trial_radii(path, n, dist, dist_kw, seed):
 # running
 # ------------------------------------------------------------------------------------------------
 def _jsonable(cfg):
-    return json.loads(json.dumps(cfg, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o)))
+    return json.loads(
+        json.dumps(cfg, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o))
+    )
 
 
 def _probe(folder: Path):
@@ -792,7 +1015,8 @@ def _probe(folder: Path):
 
 
 def unwritable(target, folder: bool = False, create: bool = False) -> str | None:
-    """Why the output location ``target`` could not be written, or ``None`` (:func:`check_writable`)."""
+    """Why the output location ``target`` could not be written, or ``None``
+    (:func:`check_writable`)."""
     t = Path(target)
     if create and not folder:  # a file whose missing folders are created
         if t.is_dir():
@@ -819,7 +1043,11 @@ def unwritable(target, folder: bool = False, create: bool = False) -> str | None
             anc = where
             while not anc.exists():
                 anc = anc.parent
-            return f"{anc} is a file, not a folder" if not anc.is_dir() else f"folder {where} does not exist"
+            return (
+                f"{anc} is a file, not a folder"
+                if not anc.is_dir()
+                else f"folder {where} does not exist"
+            )
     try:
         _probe(where)
     except OSError as e:
@@ -827,7 +1055,9 @@ def unwritable(target, folder: bool = False, create: bool = False) -> str | None
     return None
 
 
-def check_writable(target, option: str = "-o", *, folder: bool = False, create: bool = False, path=None) -> Path:
+def check_writable(
+    target, option: str = "-o", *, folder: bool = False, create: bool = False, path=None
+) -> Path:
     """Refuse, before any work starts, an output location that could not be written; returns
     ``Path(target)``. ``folder=False``: ``target`` is a file to (re)place; its folder must exist
     (``create``: or is created) and be writable and ``target`` must not be a folder.
@@ -841,12 +1071,19 @@ def check_writable(target, option: str = "-o", *, folder: bool = False, create: 
     return Path(target)
 
 
-def run_scene(source, progress: bool = True, overrides: dict | None = None,
-              threads: int | None = None, particles=None, checkpoint=None,
-              checkpoint_every: int | None = None) -> xr.Dataset:
+def run_scene(
+    source,
+    progress: bool = True,
+    overrides: dict | None = None,
+    threads: int | None = None,
+    particles=None,
+    checkpoint=None,
+    checkpoint_every: int | None = None,
+) -> xr.Dataset:
     """Validate a scene (path, dict or :class:`Scene`) and run it; returns the scene's dataset with
     the validated configuration in ``attrs["scene_config"]`` (JSON) and the file in
-    ``attrs["scene_file"]``. ``overrides``: nested dict merged over the file (``None`` removes a key).
+    ``attrs["scene_file"]``. ``overrides``: nested dict merged over the file (``None`` removes a
+    key).
     ``checkpoint``: a netCDF path for the scene function's checkpoints (hot_pressing only; a file
     that exists is resumed from, bit for bit), written every ``checkpoint_every`` records.
     ``threads``: numba threads for this run (default: ``numerics.threads`` or unchanged).
@@ -860,8 +1097,14 @@ def run_scene(source, progress: bool = True, overrides: dict | None = None,
     ck_kw = {}  # checkpoints: only the scenes that take them (dem.scenes.hot_pressing)
     if checkpoint is not None or checkpoint_every is not None:
         if not entry.checkpoints:
-            raise SceneError(f"a {scene.kind} scene has no checkpoints (only {', '.join(sorted(CHECKPOINT_KINDS))} "
-                             "scenes do)", path=scene.path, key="scene.kind", value=scene.kind)
+            raise SceneError(
+                f"a {scene.kind} scene has no checkpoints (only "
+                f"{', '.join(sorted(CHECKPOINT_KINDS))} "
+                "scenes do)",
+                path=scene.path,
+                key="scene.kind",
+                value=scene.kind,
+            )
         if checkpoint is None:
             raise SceneError("checkpoint_every is given without a checkpoint file", path=scene.path)
         ck_kw["checkpoint"] = str(checkpoint)
@@ -872,12 +1115,20 @@ def run_scene(source, progress: bool = True, overrides: dict | None = None,
 
     fmt = scene.output.get("particles")
     if fmt is not None and particles is None:
-        raise SceneError("output.particles is set: give the base name of the particle files (run_scene(..., "
-                         "particles='results/run'); multisinter run uses OUT of -o OUT.nc)", path=scene.path,
-                         key="output.particles", value=fmt)
+        raise SceneError(
+            "output.particles is set: give the base name of the particle files (run_scene(..., "
+            "particles='results/run'); multisinter run uses OUT of -o OUT.nc)",
+            path=scene.path,
+            key="output.particles",
+            value=fmt,
+        )
     if fmt is None and particles is not None:
-        raise SceneError(f"particles={str(particles)!r}: the scene does not ask for particle output (set "
-                         "output.particles = \"vtu\")", path=scene.path, key="output.particles")
+        raise SceneError(
+            f"particles={str(particles)!r}: the scene does not ask for particle output (set "
+            'output.particles = "vtu")',
+            path=scene.path,
+            key="output.particles",
+        )
     writer = None
     if fmt is not None:
         try:
@@ -889,6 +1140,7 @@ def run_scene(source, progress: bool = True, overrides: dict | None = None,
     old = None
     if n_threads:
         import numba
+
         old = numba.get_num_threads()
         numba.set_num_threads(int(n_threads))
     try:
@@ -896,8 +1148,12 @@ def run_scene(source, progress: bool = True, overrides: dict | None = None,
         if writer is not None:
             kw["particle_output"] = writer
         if scene.packing_kw is not None:
-            if entry.packing is DiePackingParams:  # generated here, so that output.packing can save it
-                pk = S.generate_die_packing(material=scene.material, progress=progress, **scene.packing_kw)
+            if (
+                entry.packing is DiePackingParams
+            ):  # generated here, so that output.packing can save it
+                pk = S.generate_die_packing(
+                    material=scene.material, progress=progress, **scene.packing_kw
+                )
                 if scene.save_packing is not None:
                     write_atomic(scene.save_packing, lambda tmp: pk.to_dataset().to_netcdf(tmp))
                 kw["packing"] = pk
@@ -911,6 +1167,7 @@ def run_scene(source, progress: bool = True, overrides: dict | None = None,
     finally:
         if old is not None:
             import numba
+
             numba.set_num_threads(old)
     ds.attrs["scene_file"] = str(scene.path) if scene.path else ""
     ds.attrs["scene_config"] = json.dumps(_jsonable(scene.config), sort_keys=True)
@@ -923,5 +1180,21 @@ def run_scene(source, progress: bool = True, overrides: dict | None = None,
     return ds
 
 
-__all__ = ["SceneError", "Scene", "SCHEMA", "FileValues", "build_schema", "example_file", "load_scene", "run_scene", "read_toml", "read_text_file",
-           "parse_toml", "deep_merge", "write_atomic", "check_writable", "MAX_PARTICLES", "MAX_RECORDS"]
+__all__ = [
+    "SceneError",
+    "Scene",
+    "SCHEMA",
+    "FileValues",
+    "build_schema",
+    "example_file",
+    "load_scene",
+    "run_scene",
+    "read_toml",
+    "read_text_file",
+    "parse_toml",
+    "deep_merge",
+    "write_atomic",
+    "check_writable",
+    "MAX_PARTICLES",
+    "MAX_RECORDS",
+]

@@ -19,7 +19,8 @@ re-opened, its data digest (sha256 over every variable's name, dtype, shape and 
 the completeness marker ``multisinter_complete = 1`` are appended as attributes -- the marker is
 the last thing written -- and the file is renamed onto ``<key>.nc`` (``os.replace``: atomic on
 POSIX). Provenance attributes: ``multisinter_task`` (function name), ``multisinter_key``,
-``multisinter_params`` (JSON), ``multisinter_version``, ``multisinter_model`` (:func:`model_version`),
+``multisinter_params`` (JSON), ``multisinter_version``, ``multisinter_model``
+(:func:`model_version`),
 ``multisinter_created`` (UTC, ISO 8601).
 
 Validation (:meth:`Store.valid`): the file opens, carries the expected key and the completeness
@@ -38,20 +39,21 @@ only (``n_records`` along ``task`` says how long each is). The task parameters a
 along ``task`` (scalars, nested tables flattened with ``.``: ``ds.sel(task=key)``,
 ``ds.where(ds.control == "die", drop=True)``, ``ds.groupby("control")``). With xarray alone::
 
-    xr.open_mfdataset("DIR/tasks/<kind>/*.nc", preprocess=workflows.store.as_run, **workflows.store.MF_OPTIONS)
+    xr.open_mfdataset("DIR/tasks/<kind>/*.nc", preprocess=workflows.store.as_run,
+    **workflows.store.MF_OPTIONS)
 
 (:func:`as_run` does the renaming per file; :data:`MF_OPTIONS` spells out ``combine``,
 ``concat_dim``, ``join``, ``compat``, ``coords``, ``data_vars`` and ``combine_attrs``, so no
 default that xarray is changing is relied on). That form reads every file in the folder, stale or
 damaged ones included; the Store's reads only the valid ones.
 """
+
 from __future__ import annotations
 
 import datetime as _dt
 import hashlib
 import json
 import math
-import os
 import traceback as _tb
 from pathlib import Path
 
@@ -62,8 +64,20 @@ from multisinter.dem.versions import library_versions
 
 from .scenefile import write_atomic
 
-__all__ = ["canonical_json", "task_key", "data_digest", "Store", "COMPLETE_ATTR", "KEY_ATTR", "MODEL_ATTR", "version",
-           "model_version", "as_run", "MF_OPTIONS", "RECORD_DIM"]
+__all__ = [
+    "canonical_json",
+    "task_key",
+    "data_digest",
+    "Store",
+    "COMPLETE_ATTR",
+    "KEY_ATTR",
+    "MODEL_ATTR",
+    "version",
+    "model_version",
+    "as_run",
+    "MF_OPTIONS",
+    "RECORD_DIM",
+]
 
 COMPLETE_ATTR = "multisinter_complete"
 KEY_ATTR = "multisinter_key"
@@ -72,13 +86,22 @@ TASK_ATTR = "multisinter_task"
 PARAMS_ATTR = "multisinter_params"
 MODEL_ATTR = "multisinter_model"
 RECORD_DIM = "record"
-MF_OPTIONS = {"combine": "nested", "concat_dim": "task", "join": "outer", "compat": "override",
-              "coords": "minimal", "data_vars": "all", "combine_attrs": "drop_conflicts", "engine": "netcdf4"}
+MF_OPTIONS = {
+    "combine": "nested",
+    "concat_dim": "task",
+    "join": "outer",
+    "compat": "override",
+    "coords": "minimal",
+    "data_vars": "all",
+    "combine_attrs": "drop_conflicts",
+    "engine": "netcdf4",
+}
 
 
 def version() -> str:
     try:
         from importlib.metadata import version as _v
+
         return _v("multisinter")
     except Exception:  # noqa: BLE001 - not installed
         return "unknown"
@@ -88,6 +111,7 @@ def model_version() -> str:
     """``"<package version>+rev<MODEL_REVISION>"`` (``dem.versions.MODEL_REVISION``, read at each
     call): the model version in every task key and result file."""
     from multisinter.dem import versions
+
     return f"{version()}+rev{int(versions.MODEL_REVISION)}"
 
 
@@ -108,21 +132,27 @@ def _plain(obj):
         return obj
     if obj is None or isinstance(obj, (bool, int, str)):
         return obj
-    raise TypeError(f"task parameters must be JSON data (numbers, strings, lists, tables), got "
-                    f"{type(obj).__name__}: {obj!r}")
+    raise TypeError(
+        f"task parameters must be JSON data (numbers, strings, lists, tables), got "
+        f"{type(obj).__name__}: {obj!r}"
+    )
 
 
 def canonical_json(obj) -> str:
     """One text per value: sorted keys, no spaces, floats as Python's shortest round-trip repr,
     an integral float kept distinct from an int (``1.0`` vs ``1``)."""
-    return json.dumps(_plain(obj), sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False)
+    return json.dumps(
+        _plain(obj), sort_keys=True, separators=(",", ":"), ensure_ascii=True, allow_nan=False
+    )
 
 
 def task_key(name: str, params: dict, model: str | None = None) -> str:
     """sha256 (hex) of the canonical JSON of ``{"task": name, "params": params, "model": model}``,
     ``model`` the current :func:`model_version` unless given."""
     model = model_version() if model is None else model
-    return hashlib.sha256(canonical_json({"task": name, "params": params, "model": model}).encode()).hexdigest()
+    return hashlib.sha256(
+        canonical_json({"task": name, "params": params, "model": model}).encode()
+    ).hexdigest()
 
 
 def data_digest(ds: xr.Dataset) -> str:
@@ -134,8 +164,12 @@ def data_digest(ds: xr.Dataset) -> str:
         a = np.asarray(v.values)
         h.update(f"{name}|{','.join(map(str, v.dims))}|{a.shape}|".encode())
         if a.dtype.kind in "OUS":
-            h.update(b"text|" + "\x1f".join(x.decode() if isinstance(x, bytes) else str(x)
-                                            for x in a.ravel()).encode())
+            h.update(
+                b"text|"
+                + "\x1f".join(
+                    x.decode() if isinstance(x, bytes) else str(x) for x in a.ravel()
+                ).encode()
+            )
         else:
             h.update(a.dtype.str.encode() + b"|" + np.ascontiguousarray(a).tobytes())
     return h.hexdigest()
@@ -211,7 +245,8 @@ class Store:
         return self.status(kind, key) == "valid"
 
     def load(self, kind: str, key: str) -> xr.Dataset:
-        """The stored result, loaded into memory (the file is closed); ``ValueError`` unless valid."""
+        """The stored result, loaded into memory (the file is closed); ``ValueError`` unless
+        valid."""
         s = self.status(kind, key)
         if s != "valid":
             raise ValueError(f"task result {self.path(kind, key)} is {s}")
@@ -219,7 +254,9 @@ class Store:
             return ds.load()
 
     # -- writing --------------------------------------------------------------------------------
-    def write(self, kind: str, key: str, ds: xr.Dataset, task: str, params: dict, extra_attrs=None) -> Path:
+    def write(
+        self, kind: str, key: str, ds: xr.Dataset, task: str, params: dict, extra_attrs=None
+    ) -> Path:
         """Write ``ds`` atomically as the result of (``task``, ``params``) with key ``key``."""
         if task_key(task, params) != key:
             raise ValueError(f"key {key} is not the key of task {task!r} with these parameters")
@@ -227,9 +264,18 @@ class Store:
         folder.mkdir(parents=True, exist_ok=True)
         out = ds.copy()
         out.attrs = {k: _attr_value(v) for k, v in ds.attrs.items()}
-        out.attrs.update({TASK_ATTR: task, KEY_ATTR: key, PARAMS_ATTR: canonical_json(params),
-                          "multisinter_version": version(), MODEL_ATTR: model_version(),
-                          "multisinter_created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")})
+        out.attrs.update(
+            {
+                TASK_ATTR: task,
+                KEY_ATTR: key,
+                PARAMS_ATTR: canonical_json(params),
+                "multisinter_version": version(),
+                MODEL_ATTR: model_version(),
+                "multisinter_created": _dt.datetime.now(_dt.timezone.utc).isoformat(
+                    timespec="seconds"
+                ),
+            }
+        )
         for k, v in library_versions().items():  # where the task did not record its own
             out.attrs.setdefault(k, v)
         for k, v in (extra_attrs or {}).items():
@@ -243,6 +289,7 @@ class Store:
             with xr.open_dataset(tmp, engine="netcdf4", cache=False) as back:
                 digest = data_digest(back.load())
             import netCDF4
+
             with netCDF4.Dataset(tmp, "a") as nc:
                 nc.setncattr(DIGEST_ATTR, digest)
                 nc.setncattr(COMPLETE_ATTR, 1)  # the last thing written
@@ -251,16 +298,35 @@ class Store:
         self.clear_error(kind, key)
         return final
 
-    def record_error(self, kind: str, key: str, task: str, params: dict, error: BaseException | str,
-                     attempts: int, tb: str | None = None) -> Path:
-        """Record a task that failed for good (JSON: task, key, params, error, traceback, attempts)."""
+    def record_error(
+        self,
+        kind: str,
+        key: str,
+        task: str,
+        params: dict,
+        error: BaseException | str,
+        attempts: int,
+        tb: str | None = None,
+    ) -> Path:
+        """Record a task that failed for good (JSON: task, key, params, error, traceback,
+        attempts)."""
         if tb is None and isinstance(error, BaseException):
             tb = "".join(_tb.format_exception(type(error), error, error.__traceback__))
-        return _write_json_atomic(self.error_path(kind, key), {
-            "task": task, "key": key, "params": json.loads(canonical_json(params)),
-            "error": f"{type(error).__name__}: {error}" if isinstance(error, BaseException) else str(error),
-            "traceback": tb or "", "attempts": int(attempts), "multisinter_version": version(),
-            "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")})
+        return _write_json_atomic(
+            self.error_path(kind, key),
+            {
+                "task": task,
+                "key": key,
+                "params": json.loads(canonical_json(params)),
+                "error": f"{type(error).__name__}: {error}"
+                if isinstance(error, BaseException)
+                else str(error),
+                "traceback": tb or "",
+                "attempts": int(attempts),
+                "multisinter_version": version(),
+                "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+            },
+        )
 
     def clear_error(self, kind: str, key: str):
         p = self.error_path(kind, key)
@@ -276,7 +342,8 @@ class Store:
         return out
 
     def remove_partials(self, kind: str) -> int:
-        """Delete temporary files left by a writer that died (``.<name>.part``); returns how many."""
+        """Delete temporary files left by a writer that died (``.<name>.part``); returns how
+        many."""
         folder = self.folder(kind)
         n = 0
         for p in folder.glob(".*.part") if folder.is_dir() else []:
@@ -308,8 +375,12 @@ class Store:
         current = model_version()
         for p in sorted(folder.glob("*.nc")) if folder.is_dir() else []:
             a = _file_attrs(p)
-            if (not a or a.get(KEY_ATTR) != p.stem or int(a.get(COMPLETE_ATTR, 0)) != 1
-                    or a.get(MODEL_ATTR) == current):
+            if (
+                not a
+                or a.get(KEY_ATTR) != p.stem
+                or int(a.get(COMPLETE_ATTR, 0)) != 1
+                or a.get(MODEL_ATTR) == current
+            ):
                 continue
             try:
                 params = canonical_json(json.loads(str(a.get(PARAMS_ATTR, "null"))))
@@ -340,7 +411,9 @@ class Store:
         ``xarray.open_mfdataset`` and replace the options of the same name."""
         keys = sorted(dict.fromkeys(keys)) if keys is not None else self.keys(kind)
         if not keys:
-            raise FileNotFoundError(f"no valid task results of kind {kind!r} under {self.folder(kind)}")
+            raise FileNotFoundError(
+                f"no valid task results of kind {kind!r} under {self.folder(kind)}"
+            )
         paths = [str(self.path(kind, k)) for k in keys]
         rows = []
         for p in paths:
@@ -362,6 +435,7 @@ def _file_attrs(path) -> dict | None:
     """The global attributes of a netCDF file, ``None`` if it does not open."""
     try:
         import netCDF4
+
         with netCDF4.Dataset(str(path), "r") as nc:
             return {k: nc.getncattr(k) for k in nc.ncattrs()}
     except Exception:  # noqa: BLE001 - unreadable
@@ -391,6 +465,7 @@ def flat_params(params) -> dict:
             out[prefix] = ""
         else:
             out[prefix] = v
+
     if isinstance(params, dict):
         walk("", params)
     return out
@@ -421,7 +496,8 @@ def as_run(ds: xr.Dataset, params: dict | None = None) -> xr.Dataset:
     ..., with ``time`` kept as a coordinate), every variable and non-index coordinate gains the
     dimension ``task`` (coordinate: the key), and the parameters (default: the file's own,
     :func:`flat_params` of ``multisinter_params``) and ``n_records`` become coordinates along
-    ``task``; a parameter named like a variable of the dataset (``temperature``) is ``task_<name>``."""
+    ``task``; a parameter named like a variable of the dataset (``temperature``) is
+    ``task_<name>``."""
     key = str(ds.attrs.get(KEY_ATTR, ds.encoding.get("source", "")))
     if params is None:
         params = flat_params(ds.attrs.get(PARAMS_ATTR))
@@ -433,6 +509,10 @@ def as_run(ds: xr.Dataset, params: dict | None = None) -> xr.Dataset:
     ds = ds.reset_coords(names).expand_dims(task=[key]).set_coords(names)
     coords = {"n_records": ("task", np.array([n]))}
     for name, v in params.items():
-        cname = f"task_{name}" if name in ds.variables or name in ds.dims or name == "n_records" else name
+        cname = (
+            f"task_{name}"
+            if name in ds.variables or name in ds.dims or name == "n_records"
+            else name
+        )
         coords[cname] = ("task", np.array([v]))
     return ds.assign_coords(coords)

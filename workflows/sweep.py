@@ -6,7 +6,8 @@
 1. keys every task (:func:`workflows.store.task_key`; identical parameter tables run once),
 2. skips the tasks whose result file exists and validates; a file that does not validate
    (truncated, corrupt, from an interrupted writer) is deleted and its task recomputed; a result
-   of the same task and parameters computed by another model version (``dem.versions.MODEL_REVISION``
+   of the same task and parameters computed by another model version
+   (``dem.versions.MODEL_REVISION``
    or package version: another key) is **stale**: the task is recomputed, the stale file deleted
    once the new result is written, and the count reported (:attr:`SweepResult.stale`),
 3. submits the rest to the dask client (``retries`` re-executions after an exception, default 2;
@@ -23,6 +24,7 @@ missing. :func:`dask_client` gives a client: a ``distributed.LocalCluster`` on l
 (``127.0.0.1``) sized to the machine, worker processes with one thread and ``NUMBA_NUM_THREADS=1``
 each, or a connection to an existing scheduler (``--scheduler ADDRESS``).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -42,8 +44,12 @@ log = get_logger("sweep")
 
 __all__ = ["SweepResult", "run_sweep", "dask_client", "available_cores", "WORKER_ENV"]
 
-WORKER_ENV = {"NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
-              "OPENBLAS_NUM_THREADS": "1"}
+WORKER_ENV = {
+    "NUMBA_NUM_THREADS": "1",
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+}
 DEFAULT_RETRIES = 2
 
 
@@ -66,7 +72,9 @@ class SweepResult:
     computed: list = field(default_factory=list)
     cached: list = field(default_factory=list)
     replaced: dict = field(default_factory=dict)  # key -> why its old file was unusable
-    stale: dict = field(default_factory=dict)  # key -> model versions of the stale results it replaces
+    stale: dict = field(
+        default_factory=dict
+    )  # key -> model versions of the stale results it replaces
     failed: dict = field(default_factory=dict)  # key -> error text
     wall_s: float = 0.0
 
@@ -79,13 +87,17 @@ class SweepResult:
         return [None if k in self.failed else self.store.load(self.kind, k) for k in self.keys]
 
     def open_mfdataset(self, **kw) -> xr.Dataset:
-        return self.store.open_mfdataset(self.kind, [k for k in dict.fromkeys(self.keys) if k not in self.failed],
-                                         **kw)
+        return self.store.open_mfdataset(
+            self.kind, [k for k in dict.fromkeys(self.keys) if k not in self.failed], **kw
+        )
 
     def summary(self) -> str:
         n = len(dict.fromkeys(self.keys))
-        s = (f"{self.kind}: {n} tasks, {len(self.computed)} computed, {len(self.cached)} already done, "
-             f"{len(self.failed)} failed ({self.wall_s:.1f} s)")
+        s = (
+            f"{self.kind}: {n} tasks, {len(self.computed)} computed, {len(self.cached)} already "
+            "done, "
+            f"{len(self.failed)} failed ({self.wall_s:.1f} s)"
+        )
         if self.stale:
             s += f"; {len(self.stale)} stale results of another model version recomputed"
         if self.replaced:
@@ -95,7 +107,10 @@ class SweepResult:
 
 def _progress(total, desc, progress):
     from tqdm.auto import tqdm
-    return tqdm(total=total, desc=desc, unit="task", disable=None if progress else True, file=sys.stderr)
+
+    return tqdm(
+        total=total, desc=desc, unit="task", disable=None if progress else True, file=sys.stderr
+    )
 
 
 def _placement(client, groups: list) -> dict:
@@ -108,8 +123,19 @@ def _placement(client, groups: list) -> dict:
     return {g: workers[i % len(workers)] for i, g in enumerate(uniq)}
 
 
-def run_sweep(task, params_list, store, kind: str | None = None, client=None, retries: int = DEFAULT_RETRIES,
-              progress: bool = True, on_result=None, group=None, priority=None, warmup=None) -> SweepResult:
+def run_sweep(
+    task,
+    params_list,
+    store,
+    kind: str | None = None,
+    client=None,
+    retries: int = DEFAULT_RETRIES,
+    progress: bool = True,
+    on_result=None,
+    group=None,
+    priority=None,
+    warmup=None,
+) -> SweepResult:
     """Run ``task`` once per parameter table of ``params_list`` (module docstring).
 
     ``task``: a registry name of :data:`workflows.tasks.TASKS`, ``"module:function"`` or a
@@ -159,10 +185,21 @@ def run_sweep(task, params_list, store, kind: str | None = None, client=None, re
                 stale_files[k] = paths
                 res.stale[k] = sorted({_model_of(q) for q in paths})
         if res.stale:
-            log.info("%s: %d of %d results to compute replace stale results of another model version (%s)",
-                     kind, len(res.stale), len(pending), ", ".join(sorted({m for v in res.stale.values() for m in v})))
-    log.info("%s: %d tasks, %d already done, %d to compute", kind, len(dict.fromkeys(keys)), len(res.cached),
-             len(pending))
+            log.info(
+                "%s: %d of %d results to compute replace stale results of another model version "
+                "(%s)",
+                kind,
+                len(res.stale),
+                len(pending),
+                ", ".join(sorted({m for v in res.stale.values() for m in v})),
+            )
+    log.info(
+        "%s: %d tasks, %d already done, %d to compute",
+        kind,
+        len(dict.fromkeys(keys)),
+        len(res.cached),
+        len(pending),
+    )
 
     def done(k, ds):
         store.write(kind, k, ds, name, pending[k])
@@ -174,12 +211,23 @@ def run_sweep(task, params_list, store, kind: str | None = None, client=None, re
 
     def failed(k, err, attempts, tb=None):
         path = store.record_error(kind, k, name, pending[k], err, attempts, tb)
-        res.failed[k] = f"{type(err).__name__}: {err}" if isinstance(err, BaseException) else str(err)
+        res.failed[k] = (
+            f"{type(err).__name__}: {err}" if isinstance(err, BaseException) else str(err)
+        )
         if tb is None and isinstance(err, BaseException):
             import traceback as _tb
+
             tb = "".join(_tb.format_exception(type(err), err, err.__traceback__))
-        log.error("%s task %s failed after %d attempt(s): %s (params %s; recorded in %s)\n%s", kind, k[:12],
-                  attempts, res.failed[k], canonical_json(pending[k]), path, (tb or "").rstrip())
+        log.error(
+            "%s task %s failed after %d attempt(s): %s (params %s; recorded in %s)\n%s",
+            kind,
+            k[:12],
+            attempts,
+            res.failed[k],
+            canonical_json(pending[k]),
+            path,
+            (tb or "").rstrip(),
+        )
         if on_result is not None:
             on_result(k, "failed")
 
@@ -194,15 +242,27 @@ def run_sweep(task, params_list, store, kind: str | None = None, client=None, re
                         if attempt == retries:
                             failed(k, e, attempt + 1)
                         else:
-                            log.warning("%s task %s: attempt %d of %d failed (%s: %s); retrying", kind, k[:12],
-                                        attempt + 1, retries + 1, type(e).__name__, e)
+                            log.warning(
+                                "%s task %s: attempt %d of %d failed (%s: %s); retrying",
+                                kind,
+                                k[:12],
+                                attempt + 1,
+                                retries + 1,
+                                type(e).__name__,
+                                e,
+                            )
                     else:
                         done(k, ds)
                         break
                 bar.update(1)
         else:
             from distributed import as_completed
-            where = _placement(client, [group(p) for p in pending.values()]) if group is not None else {}
+
+            where = (
+                _placement(client, [group(p) for p in pending.values()])
+                if group is not None
+                else {}
+            )
             workers = sorted(client.scheduler_info().get("workers", {}))
             queue = list(pending.items())
             window = len(queue)  # every task at once; with a priority, one per worker at a time
@@ -215,25 +275,36 @@ def run_sweep(task, params_list, store, kind: str | None = None, client=None, re
             queue.reverse()  # popped from the end
             warm = None
             if warmup is not None and queue and len(workers) >= 2:
-                warm = client.submit(warmup, workers=[workers[1]], allow_other_workers=False, pure=False,
-                                     key=f"{kind}-warmup")
+                warm = client.submit(
+                    warmup,
+                    workers=[workers[1]],
+                    allow_other_workers=False,
+                    pure=False,
+                    key=f"{kind}-warmup",
+                )
             futures = {}
 
             def submit_next():
                 k, p = queue.pop()
                 w = where.get(group(p)) if where else None
                 extra = {"workers": [w], "allow_other_workers": True} if w else {}
-                fut = client.submit(execute, ref, p, key=f"{kind}-{k}", retries=retries, pure=False, **extra)
+                fut = client.submit(
+                    execute, ref, p, key=f"{kind}-{k}", retries=retries, pure=False, **extra
+                )
                 futures[fut] = k
                 return fut
+
             first = [submit_next() for _ in range(min(len(queue), window - (warm is not None)))]
             try:
                 pending_futures = as_completed(first + ([warm] if warm is not None else []))
                 for fut in pending_futures:
                     if fut is warm:  # the second worker is free: its first task
                         if warm.status == "error":
-                            log.warning("%s: the warm-up task failed (%s); the tasks do not need it", kind,
-                                        warm.exception())
+                            log.warning(
+                                "%s: the warm-up task failed (%s); the tasks do not need it",
+                                kind,
+                                warm.exception(),
+                            )
                         if queue:
                             pending_futures.add(submit_next())
                         continue
@@ -241,8 +312,11 @@ def run_sweep(task, params_list, store, kind: str | None = None, client=None, re
                     if fut.status not in ("finished", "error", "cancelled"):
                         # finished on a worker that died before the result was fetched: dask
                         # recomputes it elsewhere, so wait for it again instead of calling it failed
-                        log.warning("%s task %s: its result was lost with its worker; recomputed elsewhere",
-                                    kind, k[:12])
+                        log.warning(
+                            "%s task %s: its result was lost with its worker; recomputed elsewhere",
+                            kind,
+                            k[:12],
+                        )
                         pending_futures.add(fut)
                         continue
                     if fut.status == "finished":
@@ -253,7 +327,12 @@ def run_sweep(task, params_list, store, kind: str | None = None, client=None, re
                         except BaseException as e:  # noqa: BLE001 - cancelled (the cluster went away)
                             err, tb = e, None
                         import traceback as _tb
-                        text = "".join(_tb.format_exception(type(err), err, tb)) if tb is not None else None
+
+                        text = (
+                            "".join(_tb.format_exception(type(err), err, tb))
+                            if tb is not None
+                            else None
+                        )
                         failed(k, err, retries + 1, text)
                     fut.release()
                     bar.update(1)
@@ -261,7 +340,9 @@ def run_sweep(task, params_list, store, kind: str | None = None, client=None, re
                         pending_futures.add(submit_next())
             finally:
                 for fut in list(futures) + ([warm] if warm is not None else []):
-                    if fut.status == "pending":  # an interrupted sweep leaves nothing running on the cluster
+                    if (
+                        fut.status == "pending"
+                    ):  # an interrupted sweep leaves nothing running on the cluster
                         fut.cancel()
     finally:
         bar.close()
@@ -272,12 +353,18 @@ def run_sweep(task, params_list, store, kind: str | None = None, client=None, re
 
 def _model_of(path) -> str:
     from .store import MODEL_ATTR, _file_attrs
+
     return str((_file_attrs(path) or {}).get(MODEL_ATTR, "before model versions"))
 
 
 @contextlib.contextmanager
-def dask_client(scheduler: str | None = None, n_workers: int | None = None, memory_limit="auto",
-                verbose: bool = True, dashboard: bool = True):
+def dask_client(
+    scheduler: str | None = None,
+    n_workers: int | None = None,
+    memory_limit="auto",
+    verbose: bool = True,
+    dashboard: bool = True,
+):
     """A ``distributed.Client``: connected to ``scheduler`` (an address such as
     ``tcp://10.0.0.5:8786``, or a scheduler file path ending in ``.json``) or to a new
     ``LocalCluster`` of ``n_workers`` processes (default: the cores this process may use), one
@@ -285,7 +372,6 @@ def dask_client(scheduler: str | None = None, n_workers: int | None = None, memo
     kept from WARNING up (they go to the run's ``run.log``, :mod:`workflows.logs`). Logs the
     dashboard address (when bokeh is installed: ``pip install -e ".[dashboard]"``) at INFO if
     ``verbose``."""
-    import dask
     from distributed import Client, LocalCluster
 
     if scheduler:
@@ -302,21 +388,37 @@ def dask_client(scheduler: str | None = None, n_workers: int | None = None, memo
         # the workers' environment through ``env`` only: distributed's "pre-spawn-environ" would set
         # it in this process too (the nannies of a local cluster live here), and numba refuses a
         # later compilation here once its environment says another thread count than it started with
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address="127.0.0.1:0" if dashboard else None,
-                               memory_limit=memory_limit, env=dict(WORKER_ENV),
-                               silence_logs=logging.WARNING)
+        cluster = LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address="127.0.0.1:0" if dashboard else None,
+            memory_limit=memory_limit,
+            env=dict(WORKER_ENV),
+            silence_logs=logging.WARNING,
+        )
         client = Client(cluster)
-        where = f"dask: local cluster of {n} worker processes (1 thread each) at {cluster.scheduler_address}"
+        where = (
+            f"dask: local cluster of {n} worker processes (1 thread each) at "
+            f"{cluster.scheduler_address}"
+        )
     if verbose:
         link = None
         try:
             import bokeh  # noqa: F401 - the dashboard needs it
+
             link = client.dashboard_link
         except Exception:  # noqa: BLE001
             pass
-        log.info(where + (f"; dashboard {link}" if link else
-                          '; dashboard: unavailable (needs bokeh: pip install -e ".[dashboard]")'))
+        log.info(
+            where
+            + (
+                f"; dashboard {link}"
+                if link
+                else '; dashboard: unavailable (needs bokeh: pip install -e ".[dashboard]")'
+            )
+        )
     try:
         yield client
     finally:

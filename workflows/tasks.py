@@ -24,6 +24,7 @@ Registered tasks:
     schedule (:func:`olevsky_closed_die_task`, :func:`homogenization.olevsky.olevsky_closed_die`):
     an ODE, milliseconds.
 """
+
 from __future__ import annotations
 
 import importlib
@@ -35,15 +36,31 @@ import xarray as xr
 from multisinter.dem.material import T_SINTER
 from multisinter.homogenization.olevsky import olevsky_from_params  # noqa: F401 - re-exported: workflows.cli imports it from here
 
-__all__ = ["TASKS", "resolve", "execute", "olevsky_closed_die_task", "two_particle_sintering_task",
-           "die_hot_pressing_task", "periodic_compression_task", "rve_case_task", "schedule_from_protocol"]
+__all__ = [
+    "TASKS",
+    "resolve",
+    "execute",
+    "olevsky_closed_die_task",
+    "two_particle_sintering_task",
+    "die_hot_pressing_task",
+    "periodic_compression_task",
+    "rve_case_task",
+    "schedule_from_protocol",
+]
 
 
 # ------------------------------------------------------------------------------------------------
 # helpers shared with the pipeline
 # ------------------------------------------------------------------------------------------------
-PROTOCOL_DEFAULTS = {"pressure": 30e6, "T_sinter": T_SINTER, "hold": 1800.0, "loading_time": 60.0,
-                     "heating_rate_K_per_min": 20.0, "cooling_rate_K_per_min": 20.0, "unloading_time": 60.0}
+PROTOCOL_DEFAULTS = {
+    "pressure": 30e6,
+    "T_sinter": T_SINTER,
+    "hold": 1800.0,
+    "loading_time": 60.0,
+    "heating_rate_K_per_min": 20.0,
+    "cooling_rate_K_per_min": 20.0,
+    "unloading_time": 60.0,
+}
 
 
 def schedule_from_protocol(protocol: dict):
@@ -61,12 +78,17 @@ def schedule_from_protocol(protocol: dict):
     dem.schedule.ProcessSchedule
     """
     from multisinter.dem.schedule import ProcessSchedule
+
     p = {**PROTOCOL_DEFAULTS, **protocol}
-    return ProcessSchedule.hot_pressing(pressure=p["pressure"], T_sinter=p["T_sinter"], hold=p["hold"],
-                                        loading_time=p["loading_time"],
-                                        heating_rate=p["heating_rate_K_per_min"] / 60.0,
-                                        cooling_rate=p["cooling_rate_K_per_min"] / 60.0,
-                                        unloading_time=p["unloading_time"])
+    return ProcessSchedule.hot_pressing(
+        pressure=p["pressure"],
+        T_sinter=p["T_sinter"],
+        hold=p["hold"],
+        loading_time=p["loading_time"],
+        heating_rate=p["heating_rate_K_per_min"] / 60.0,
+        cooling_rate=p["cooling_rate_K_per_min"] / 60.0,
+        unloading_time=p["unloading_time"],
+    )
 
 
 def material_from_params(material: dict | None):
@@ -74,6 +96,7 @@ def material_from_params(material: dict | None):
     and overrides of its fields (SI units).
     """
     from multisinter.dem.material import get_material
+
     m = dict(material or {})
     return get_material(m.pop("preset", "NiAl"), **m)
 
@@ -81,8 +104,14 @@ def material_from_params(material: dict | None):
 # ------------------------------------------------------------------------------------------------
 # tasks
 # ------------------------------------------------------------------------------------------------
-def olevsky_closed_die_task(protocol: dict | None = None, olevsky: dict | None = None, material: dict | None = None,
-                            fill_density: float = 0.60, n_output: int = 40, rtol: float = 1e-8) -> xr.Dataset:
+def olevsky_closed_die_task(
+    protocol: dict | None = None,
+    olevsky: dict | None = None,
+    material: dict | None = None,
+    fill_density: float = 0.60,
+    n_output: int = 40,
+    rtol: float = 1e-8,
+) -> xr.Dataset:
     """The registered task ``olevsky_closed_die``: :func:`homogenization.olevsky.olevsky_closed_die`
     through the schedule of a ``[protocol]`` table.
 
@@ -105,18 +134,24 @@ def olevsky_closed_die_task(protocol: dict | None = None, olevsky: dict | None =
         ``relative_density`` [1], ``temperature`` [K], ``pressure`` [Pa], ``stage`` on ``time`` [s].
     """
     from multisinter.homogenization.olevsky import olevsky_closed_die
-    return olevsky_closed_die(schedule_from_protocol(protocol or {}), olevsky, material, fill_density, n_output, rtol)
+
+    return olevsky_closed_die(
+        schedule_from_protocol(protocol or {}), olevsky, material, fill_density, n_output, rtol
+    )
 
 
 def two_particle_sintering_task(material: dict | None = None, **params) -> xr.Dataset:
     """``dem.scenes.two_particle_sintering(material, **params)`` (a cheap real DEM task)."""
     from multisinter.dem.scenes import two_particle_sintering
+
     return two_particle_sintering(material_from_params(material), **params)
 
 
 def _tps_parameters():
     import inspect
+
     from multisinter.dem.scenes import two_particle_sintering
+
     names = [n for n in inspect.signature(two_particle_sintering).parameters if n != "contact"]
     return names
 
@@ -124,41 +159,74 @@ def _tps_parameters():
 two_particle_sintering_task.parameters = _tps_parameters  # what a workflow file may set
 
 
-def periodic_compression_task(material: dict | None = None, n_particles: int = 60, seed: int = 0,
-                              solid_fraction: float = 0.55, strain_rate_zz: float = -1e2, strain: float = 0.02,
-                              n_output: int = 10, relax_steps: int = 500) -> xr.Dataset:
+def periodic_compression_task(
+    material: dict | None = None,
+    n_particles: int = 60,
+    seed: int = 0,
+    solid_fraction: float = 0.55,
+    strain_rate_zz: float = -1e2,
+    strain: float = 0.02,
+    n_output: int = 10,
+    relax_steps: int = 500,
+) -> xr.Dataset:
     """A periodic cell of ``n_particles`` (monodisperse NiAl, 7.5 um) packed to ``solid_fraction``
     and compressed along z at ``strain_rate_zz`` [1/s] to ``strain`` (``dem.scenes.periodic``)."""
     from multisinter.dem.scenes import periodic
+
     L = np.zeros((3, 3))
     L[2, 2] = strain_rate_zz
-    return periodic(material_from_params(material), n_particles=n_particles, seed=seed,
-                    distribution="monodisperse", solid_fraction=solid_fraction, strain_rate=L, strain=strain,
-                    n_output=n_output, packing_kw={"radius": 7.5e-6, "relax_steps": relax_steps})
+    return periodic(
+        material_from_params(material),
+        n_particles=n_particles,
+        seed=seed,
+        distribution="monodisperse",
+        solid_fraction=solid_fraction,
+        strain_rate=L,
+        strain=strain,
+        n_output=n_output,
+        packing_kw={"radius": 7.5e-6, "relax_steps": relax_steps},
+    )
 
 
 def rve_case_task(**case) -> xr.Dataset:
-    """One periodic-RVE run of the homogenization layer: ``homogenization.rve.run_rve_case(**case)``."""
+    """One periodic-RVE run of the homogenization layer:
+    ``homogenization.rve.run_rve_case(**case)``."""
     from multisinter.homogenization.rve import run_rve_case
+
     return run_rve_case(**case)
 
 
 def _rve_parameters():
     import inspect
+
     from multisinter.homogenization.rve import run_rve_case
+
     return list(inspect.signature(run_rve_case).parameters)
 
 
 rve_case_task.parameters = _rve_parameters  # what a workflow file may set
 
 
-DIE_PACKING_DEFAULTS = {"insertion_solid_fraction": 0.35, "settle_pressure": 0.1e6, "friction": None}
-DIE_NUMERICS_DEFAULTS = {"inertia_target": 1e-3, "mass_scaling_mode": "per_particle", "n_output": 40}
+DIE_PACKING_DEFAULTS = {
+    "insertion_solid_fraction": 0.35,
+    "settle_pressure": 0.1e6,
+    "friction": None,
+}
+DIE_NUMERICS_DEFAULTS = {
+    "inertia_target": 1e-3,
+    "mass_scaling_mode": "per_particle",
+    "n_output": 40,
+}
 _PACKINGS: dict = {}  # packing cache of this process: (parameters) -> DiePacking
 
 
-def die_packing(n_particles: int, die_diameter: float, seed: int, packing: dict | None = None,
-                material: dict | None = None):
+def die_packing(
+    n_particles: int,
+    die_diameter: float,
+    seed: int,
+    packing: dict | None = None,
+    material: dict | None = None,
+):
     """The loose die packing of ``dem.scenes.generate_die_packing``, generated once per process.
 
     Deterministic for a seed and a thread count; the trials of a calibration differ only in
@@ -184,23 +252,37 @@ def die_packing(n_particles: int, die_diameter: float, seed: int, packing: dict 
     import json
 
     from multisinter.dem.scenes import generate_die_packing
+
     pk = {**DIE_PACKING_DEFAULTS, **(packing or {})}
     mat = material_from_params(material)
-    elastic = {k: getattr(mat, k) for k in ("youngs_modulus", "poisson_ratio", "friction", "damping_ratio",
-                                            "density")}
-    key = json.dumps([int(n_particles), float(die_diameter), int(seed), pk, elastic], sort_keys=True)
+    elastic = {
+        k: getattr(mat, k)
+        for k in ("youngs_modulus", "poisson_ratio", "friction", "damping_ratio", "density")
+    }
+    key = json.dumps(
+        [int(n_particles), float(die_diameter), int(seed), pk, elastic], sort_keys=True
+    )
     if key not in _PACKINGS:
         if len(_PACKINGS) > 16:
             _PACKINGS.clear()
-        _PACKINGS[key] = generate_die_packing(int(n_particles), float(die_diameter), material=mat, seed=int(seed),
-                                              **pk)
+        _PACKINGS[key] = generate_die_packing(
+            int(n_particles), float(die_diameter), material=mat, seed=int(seed), **pk
+        )
     return _PACKINGS[key]
 
 
-def die_hot_pressing_task(n_particles: int = 300, die_diameter: float = 120e-6, seed: int = 0,
-                          packing: dict | None = None, material: dict | None = None, protocol: dict | None = None,
-                          sintering_law: str | None = None, neck_cap: str | None = None,
-                          mass_conservation: bool = False, numerics: dict | None = None) -> xr.Dataset:
+def die_hot_pressing_task(
+    n_particles: int = 300,
+    die_diameter: float = 120e-6,
+    seed: int = 0,
+    packing: dict | None = None,
+    material: dict | None = None,
+    protocol: dict | None = None,
+    sintering_law: str | None = None,
+    neck_cap: str | None = None,
+    mass_conservation: bool = False,
+    numerics: dict | None = None,
+) -> xr.Dataset:
     """The hot-pressing protocol (``[protocol]`` of :func:`schedule_from_protocol`) in a die of
     ``die_diameter`` filled with ``n_particles`` (packing ``seed``, ``packing`` options of
     ``generate_die_packing``: :data:`DIE_PACKING_DEFAULTS`), Hertz contacts, the named sintering
@@ -210,11 +292,19 @@ def die_hot_pressing_task(n_particles: int = 300, die_diameter: float = 120e-6, 
     from multisinter.dem.scenes import hot_pressing
     from multisinter.dem.simulation import ContactModel
     from multisinter.dem.sintering import DEFAULT_CAP, DEFAULT_LAW
+
     num = {**DIE_NUMERICS_DEFAULTS, **(numerics or {})}
     pk = die_packing(n_particles, die_diameter, seed, packing, material)
-    ds = hot_pressing(pk, material_from_params(material), ContactModel("hertz"),
-                      schedule=schedule_from_protocol(protocol or {}), sintering_law=sintering_law or DEFAULT_LAW,
-                      neck_cap=neck_cap or DEFAULT_CAP, mass_conservation=bool(mass_conservation), **num)
+    ds = hot_pressing(
+        pk,
+        material_from_params(material),
+        ContactModel("hertz"),
+        schedule=schedule_from_protocol(protocol or {}),
+        sintering_law=sintering_law or DEFAULT_LAW,
+        neck_cap=neck_cap or DEFAULT_CAP,
+        mass_conservation=bool(mass_conservation),
+        **num,
+    )
     ds.attrs["packing_height"] = pk.height
     return ds
 
@@ -245,7 +335,9 @@ def resolve(task):
     if callable(task):
         ref = f"{task.__module__}:{task.__qualname__}"
         if "<" in ref:
-            raise ValueError(f"a task must be a module-level function (importable by workers), got {ref}")
+            raise ValueError(
+                f"a task must be a module-level function (importable by workers), got {ref}"
+            )
         return ref, ref
     if not isinstance(task, str):
         raise TypeError(f"a task is a registry name, 'module:function' or a function, got {task!r}")
@@ -254,9 +346,13 @@ def resolve(task):
     if ":" in task:
         return task, task
     import difflib
+
     hint = difflib.get_close_matches(task, list(TASKS), n=1, cutoff=0.6)
-    raise ValueError(f"unknown task {task!r}" + (f"; did you mean {hint[0]!r}?" if hint else "")
-                     + f" (tasks: {', '.join(TASKS)})")
+    raise ValueError(
+        f"unknown task {task!r}"
+        + (f"; did you mean {hint[0]!r}?" if hint else "")
+        + f" (tasks: {', '.join(TASKS)})"
+    )
 
 
 def load_function(ref: str):
@@ -283,8 +379,11 @@ def _numba_config_from_environment():
     except ImportError:
         return
     env = os.environ.get("NUMBA_NUM_THREADS")
-    if (env is not None and not getattr(parallel, "_is_initialized", True)
-            and int(env) != numba.config.NUMBA_NUM_THREADS):
+    if (
+        env is not None
+        and not getattr(parallel, "_is_initialized", True)
+        and int(env) != numba.config.NUMBA_NUM_THREADS
+    ):
         numba.config.reload_config()
 
 
@@ -294,6 +393,7 @@ def pin_numba_threads():
     _numba_config_from_environment()
     try:
         import numba
+
         numba.set_num_threads(1)
     except Exception:  # noqa: BLE001 - numba absent or already pinned lower
         pass

@@ -1,4 +1,5 @@
 """Helpers shared by the scene modules: provenance attributes and progress bars."""
+
 from __future__ import annotations
 
 from ..material import Material
@@ -37,9 +38,14 @@ def provenance(scene, material: Material, contact: ContactModel, **extra) -> dic
         ``scene``, the package version, the contact model, the material fields and the library
         versions, then ``extra``.
     """
-    attrs = {"scene": scene, "multisinter_version": VERSION, "elastic_model": contact.elastic,
-             "friction": contact.friction, "damping_ratio": contact.damping_ratio,
-             "rotation": int(bool(contact.rotation))}
+    attrs = {
+        "scene": scene,
+        "multisinter_version": VERSION,
+        "elastic_model": contact.elastic,
+        "friction": contact.friction,
+        "damping_ratio": contact.damping_ratio,
+        "rotation": int(bool(contact.rotation)),
+    }
     attrs.update(material.as_attrs())
     attrs.update(library_versions())
     for k, v in extra.items():

@@ -10,6 +10,7 @@ parameter of the Python call only (an array, a schedule object, a checkpoint pat
 ``workflows.plots``, which holds the matplotlib code) its plot; :data:`SCENES` maps the scene
 kind to it.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -23,9 +24,21 @@ MAX_PARTICLES = 1_000_000  # particles of one run (~2-3 kB each: ~3 GB; workflow
 MAX_RECORDS = 100_000  # output records of one run (n_output, n_samples)
 
 
-def param(default, doc: str, *, units: str = "", section: str | None = None, type: str | None = None,
-          lo: float | None = None, hi: float | None = None, lo_open: bool = True, hi_open: bool = True,
-          choices: tuple | None = None, min_len: int = 1, key_doc: str | None = None):
+def param(
+    default,
+    doc: str,
+    *,
+    units: str = "",
+    section: str | None = None,
+    type: str | None = None,
+    lo: float | None = None,
+    hi: float | None = None,
+    lo_open: bool = True,
+    hi_open: bool = True,
+    choices: tuple | None = None,
+    min_len: int = 1,
+    key_doc: str | None = None,
+):
     """A dataclass field of scene parameters with its metadata.
 
     Parameters
@@ -55,11 +68,28 @@ def param(default, doc: str, *, units: str = "", section: str | None = None, typ
     dataclasses.Field
     """
     if type is None:
-        type = ("bool" if isinstance(default, bool) else "int" if isinstance(default, int)
-                else "str" if isinstance(default, str) else "float")
-    meta = {"doc": doc, "units": units, "section": section, "type": type, "lo": lo, "hi": hi,
-            "lo_open": lo_open, "hi_open": hi_open, "choices": choices, "min_len": min_len,
-            "key_doc": key_doc}
+        type = (
+            "bool"
+            if isinstance(default, bool)
+            else "int"
+            if isinstance(default, int)
+            else "str"
+            if isinstance(default, str)
+            else "float"
+        )
+    meta = {
+        "doc": doc,
+        "units": units,
+        "section": section,
+        "type": type,
+        "lo": lo,
+        "hi": hi,
+        "lo_open": lo_open,
+        "hi_open": hi_open,
+        "choices": choices,
+        "min_len": min_len,
+        "key_doc": key_doc,
+    }
     return field(default=default, metadata={"param": meta})
 
 
@@ -78,7 +108,9 @@ def range_text(m: dict) -> str:
     f = (lambda x: f"{int(x):,}") if m["type"].startswith("int") else (lambda x: f"{x:g}")
     lo, hi = m["lo"], m["hi"]
     if lo is not None and hi is not None:
-        return f"lie in {'(' if m['lo_open'] else '['}{f(lo)}, {f(hi)}{')' if m['hi_open'] else ']'}"
+        return (
+            f"lie in {'(' if m['lo_open'] else '['}{f(lo)}, {f(hi)}{')' if m['hi_open'] else ']'}"
+        )
     if lo is not None:
         return f"be {'>' if m['lo_open'] else '>='} {f(lo)}"
     if hi is not None:
@@ -108,7 +140,9 @@ def check(params) -> None:
             continue
         key = f"{m['section']}.{name}" if m["section"] else name
         if m["type"] in ("float", "int"):
-            if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+            if isinstance(v, (bool, np.bool_)) or not isinstance(
+                v, (int, float, np.integer, np.floating)
+            ):
                 raise ValueError(f"{key} must be a number, got {v!r}")
             if not math.isfinite(v):
                 raise ValueError(f"{key} must be finite, got {v!r}")
@@ -191,10 +225,13 @@ class Scene:
         """
         if self.function is not None:
             from multisinter.dem import scenes
+
             return getattr(scenes, self.function)(material=material, contact=contact, **kwargs)
         names = {f.name for f in dataclasses.fields(self.params)}
         params = self.params(**{k: v for k, v in kwargs.items() if k in names})
-        return self.run(params, material, contact, **{k: v for k, v in kwargs.items() if k not in names})
+        return self.run(
+            params, material, contact, **{k: v for k, v in kwargs.items() if k not in names}
+        )
 
 
 SCENES: dict[str, Scene] = {}
@@ -223,18 +260,43 @@ class SizeDistribution:
     """Parameters of the particle size distribution (:func:`dem.packing.sample_radii`); ``None``:
     the distribution's own default."""
 
-    mean_diameter: float | None = param(None, "normal: mean diameter", units="m", section="packing", lo=0.0)
-    std_diameter: float | None = param(None, "normal: standard deviation of the diameter", units="m",
-                                       section="packing", lo=0.0)
-    min_diameter: float | None = param(None, "normal: truncation below", units="m", section="packing", lo=0.0)
-    max_diameter: float | None = param(None, "normal: truncation above", units="m", section="packing", lo=0.0)
+    mean_diameter: float | None = param(
+        None, "normal: mean diameter", units="m", section="packing", lo=0.0
+    )
+    std_diameter: float | None = param(
+        None, "normal: standard deviation of the diameter", units="m", section="packing", lo=0.0
+    )
+    min_diameter: float | None = param(
+        None, "normal: truncation below", units="m", section="packing", lo=0.0
+    )
+    max_diameter: float | None = param(
+        None, "normal: truncation above", units="m", section="packing", lo=0.0
+    )
     radius: float | None = param(None, "monodisperse: radius", units="m", section="packing", lo=0.0)
-    r_min: float | None = param(None, "uniform: smallest radius", units="m", section="packing", lo=0.0)
-    r_max: float | None = param(None, "uniform: largest radius", units="m", section="packing", lo=0.0)
-    bin_edges: tuple | None = param(None, "histogram: diameter bin edges", units="m", section="packing",
-                                    type="float_list", lo=0.0, min_len=2)
-    counts: tuple | None = param(None, "histogram: number per bin", units="1", section="packing",
-                                 type="float_list", lo=0.0, lo_open=False)
+    r_min: float | None = param(
+        None, "uniform: smallest radius", units="m", section="packing", lo=0.0
+    )
+    r_max: float | None = param(
+        None, "uniform: largest radius", units="m", section="packing", lo=0.0
+    )
+    bin_edges: tuple | None = param(
+        None,
+        "histogram: diameter bin edges",
+        units="m",
+        section="packing",
+        type="float_list",
+        lo=0.0,
+        min_len=2,
+    )
+    counts: tuple | None = param(
+        None,
+        "histogram: number per bin",
+        units="1",
+        section="packing",
+        type="float_list",
+        lo=0.0,
+        lo_open=False,
+    )
 
     def size_kw(self) -> dict:
         """The size parameters that are given, as keyword arguments of ``sample_radii``."""

@@ -1,4 +1,5 @@
 """Die compaction at room temperature: a linear pressure ramp on the top punch (SPEC 5)."""
+
 from __future__ import annotations
 
 import math
@@ -15,8 +16,8 @@ from ..particle_output import ParticleOutput
 from ..recording import Recorder
 from ..simulation import ContactModel, Simulation
 from ..time_scaling import inertia_number
-from ._common import progress_bar, provenance
 from . import common_params as P
+from ._common import progress_bar, provenance
 from ._params import check, defaults, param
 from .die_packing import DiePacking, _die_state, _die_walls, generate_die_packing
 
@@ -28,8 +29,9 @@ class DieParams:
     pressure: float = P.pressure()
     loading_time: float = P.loading_time()
     inertia_target: float = P.inertia_target()
-    expected_strain: float = param(0.15, "expected axial strain (sets the time scaling)", units="1",
-                                   section="numerics", lo=0.0)
+    expected_strain: float = param(
+        0.15, "expected axial strain (sets the time scaling)", units="1", section="numerics", lo=0.0
+    )
     mass_scaling: float = P.mass_scaling()
     safety: float = P.safety(0.2)
     n_output: int = P.n_output(100)
@@ -42,9 +44,16 @@ class DieParams:
 _D = defaults(DieParams)
 
 
-def run(params: DieParams, material: Material | None = None, contact: ContactModel | None = None, *,
-        packing: DiePacking | None = None, progress: bool = False, packing_kw: dict | None = None,
-        particle_output: ParticleOutput | None = None) -> xr.Dataset:
+def run(
+    params: DieParams,
+    material: Material | None = None,
+    contact: ContactModel | None = None,
+    *,
+    packing: DiePacking | None = None,
+    progress: bool = False,
+    packing_kw: dict | None = None,
+    particle_output: ParticleOutput | None = None,
+) -> xr.Dataset:
     """Die compaction at room temperature: the top punch follows a linear pressure ramp
     ``0 -> pressure`` (from the packing's settle pressure), the bottom punch is fixed.
 
@@ -90,9 +99,18 @@ def run(params: DieParams, material: Material | None = None, contact: ContactMod
     R = packing.die_radius
     A = math.pi * R**2
     h0 = packing.height
-    sim = Simulation(packing.positions, packing.radii, material, contact,
-                     H=np.diag([2 * R, 2 * R, h0 * 1.001 + 2 * packing.radii.max()]), periodic=[False] * 3,
-                     walls=_die_walls(R, h0), mass_scaling=mass_scaling, safety=safety, overlap_limit=0.05)
+    sim = Simulation(
+        packing.positions,
+        packing.radii,
+        material,
+        contact,
+        H=np.diag([2 * R, 2 * R, h0 * 1.001 + 2 * packing.radii.max()]),
+        periodic=[False] * 3,
+        walls=_die_walls(R, h0),
+        mass_scaling=mass_scaling,
+        safety=safety,
+        overlap_limit=0.05,
+    )
     d_mean = float(2 * np.mean(packing.radii))
     rho_s = material.density * mass_scaling
     rate_final = inertia_target / d_mean * math.sqrt(pressure / rho_s)
@@ -102,16 +120,34 @@ def run(params: DieParams, material: Material | None = None, contact: ContactMod
     sim.run(1)
     _, _, p0, _, _ = _die_state(sim, R)
     p_start = max(0.0, min(p0, 0.01 * pressure))
-    sim.set_servo("top", A, p_start, pressure, 0.0, t_sim, 3 * rate_final * h0, servo_band * pressure)
+    sim.set_servo(
+        "top", A, p_start, pressure, 0.0, t_sim, 3 * rate_final * h0, servo_band * pressure
+    )
     sim.t = 0.0
     n_steps_est = int(t_sim / sim.dt)
     rec = Recorder()
     rec.coordinate("time", "time", "s", "simulated (scaled) time")
     rec.variable("target", "pressure", "Pa", "target punch pressure")
-    rec.variable("top", "punch_stress_top", "Pa", "axial stress on the top punch (compression positive)")
-    rec.variable("bottom", "punch_stress_bottom", "Pa", "axial stress on the bottom punch (compression positive)")
-    rec.variable("wall", "wall_stress", "Pa", "radial stress on the die wall (compression positive)")
-    rec.variable("stress", "stress", "Pa", "Love-Weber stress (tension positive)", dims=("time", "i", "j"), shape=(3, 3))
+    rec.variable(
+        "top", "punch_stress_top", "Pa", "axial stress on the top punch (compression positive)"
+    )
+    rec.variable(
+        "bottom",
+        "punch_stress_bottom",
+        "Pa",
+        "axial stress on the bottom punch (compression positive)",
+    )
+    rec.variable(
+        "wall", "wall_stress", "Pa", "radial stress on the die wall (compression positive)"
+    )
+    rec.variable(
+        "stress",
+        "stress",
+        "Pa",
+        "Love-Weber stress (tension positive)",
+        dims=("time", "i", "j"),
+        shape=(3, 3),
+    )
     rec.variable("density", "relative_density", "1", "relative density sum(m)/(rho_theo V)")
     rec.variable("ke", "kinetic_energy", "J", "kinetic energy (scaled masses)")
     rec.variable("eel", "elastic_energy", "J", "elastic energy in contacts")
@@ -136,15 +172,33 @@ def run(params: DieParams, material: Material | None = None, contact: ContactMod
             sim.run(min(n, 2000))
             # cap the punch speed from the inertia number at the current target pressure
             p_t = max(sim.diag[K.D_SERVO_T], 0.05 * pressure)
-            sim.servo[SV_V_MAX] = 3.0 * inertia_target / d_mean * math.sqrt(p_t / rho_s) * (sim.walls.point[1, 2] - sim.walls.point[0, 2])
+            sim.servo[SV_V_MAX] = (
+                3.0
+                * inertia_target
+                / d_mean
+                * math.sqrt(p_t / rho_s)
+                * (sim.walls.point[1, 2] - sim.walls.point[0, 2])
+            )
         h, V, top, bot, wall = _die_state(sim, R)
         rate = (h - h_prev) / max(sim.t - t_prev, 1e-300) / h
         h_prev, t_prev = h, sim.t
-        rec.append(time=sim.t, target=sim.diag[K.D_SERVO_T], top=top, bottom=bot, wall=wall,
-                   stress=sim.love_weber(V).copy(), density=m_solid / (material.theoretical_density() * V),
-                   ke=sim.kinetic_energy, eel=sim.elastic_energy, z=sim.coordination_number(),
-                   inertia=inertia_number(rate, d_mean, rho_s, max(top, 1.0)), height=h, dmax=sim.diag[K.D_DMAX],
-                   nw=sim.n_wall_contacts, dt=sim.dt)
+        rec.append(
+            time=sim.t,
+            target=sim.diag[K.D_SERVO_T],
+            top=top,
+            bottom=bot,
+            wall=wall,
+            stress=sim.love_weber(V).copy(),
+            density=m_solid / (material.theoretical_density() * V),
+            ke=sim.kinetic_energy,
+            eel=sim.elastic_energy,
+            z=sim.coordination_number(),
+            inertia=inertia_number(rate, d_mean, rho_s, max(top, 1.0)),
+            height=h,
+            dmax=sim.diag[K.D_DMAX],
+            nw=sim.n_wall_contacts,
+            dt=sim.dt,
+        )
         if particle_output is not None:
             particle_output.record(sim, sim.t * time_scaling, len(rec), last=t_next == t_out[-1])
         if bar is not None:
@@ -154,36 +208,75 @@ def run(params: DieParams, material: Material | None = None, contact: ContactMod
         bar.close()
     wall_time = _time.perf_counter() - wall0
     t = np.asarray(rec["time"])
-    attrs = provenance("die", material, contact, pressure=pressure, loading_time=loading_time,
-                        time_scaling=time_scaling, mass_scaling=mass_scaling, inertia_target=inertia_target,
-                        expected_strain=expected_strain, safety=safety, n_particles=len(packing.radii),
-                        die_diameter=2 * R, seed=packing.seed, initial_height=h0, steps=sim.step,
-                        estimated_steps=n_steps_est, wall_time=wall_time, neighbor_rebuilds=sim.rebuilds,
-                        settle_pressure=p_start)
+    attrs = provenance(
+        "die",
+        material,
+        contact,
+        pressure=pressure,
+        loading_time=loading_time,
+        time_scaling=time_scaling,
+        mass_scaling=mass_scaling,
+        inertia_target=inertia_target,
+        expected_strain=expected_strain,
+        safety=safety,
+        n_particles=len(packing.radii),
+        die_diameter=2 * R,
+        seed=packing.seed,
+        initial_height=h0,
+        steps=sim.step,
+        estimated_steps=n_steps_est,
+        wall_time=wall_time,
+        neighbor_rebuilds=sim.rebuilds,
+        settle_pressure=p_start,
+    )
     ratio = np.asarray(rec["ke"]) / np.maximum(np.asarray(rec["eel"]), 1e-300)
     # quasi-static check: the ramp start (switch from the settle state) is excluded
     sel = np.asarray(rec["target"]) >= 0.2 * pressure
-    attrs["max_kinetic_to_elastic_ratio"] = float(ratio[sel].max()) if sel.any() else float(ratio.max())
-    attrs["max_kinetic_to_elastic_ratio_note"] = "maximum of kinetic/elastic energy over samples with target >= 20 % of the final pressure"
-    return rec.dataset(coords={"physical_time": ("time", t * time_scaling, {"units": "s", "long_name": "process time"}),
-                               "i": ["x", "y", "z"], "j": ["x", "y", "z"]}, attrs=attrs)
+    attrs["max_kinetic_to_elastic_ratio"] = (
+        float(ratio[sel].max()) if sel.any() else float(ratio.max())
+    )
+    attrs["max_kinetic_to_elastic_ratio_note"] = (
+        "maximum of kinetic/elastic energy over samples with target >= 20 % of the final pressure"
+    )
+    return rec.dataset(
+        coords={
+            "physical_time": (
+                "time",
+                t * time_scaling,
+                {"units": "s", "long_name": "process time"},
+            ),
+            "i": ["x", "y", "z"],
+            "j": ["x", "y", "z"],
+        },
+        attrs=attrs,
+    )
 
 
-
-def die(packing: DiePacking | None = None, material: Material | None = None,
-        contact: ContactModel | None = None, *, pressure: float = _D["pressure"],
-        loading_time: float = _D["loading_time"], inertia_target: float = _D["inertia_target"],
-        expected_strain: float = _D["expected_strain"], mass_scaling: float = _D["mass_scaling"],
-        safety: float = _D["safety"], n_output: int = _D["n_output"], servo_band: float = _D["servo_band"],
-        progress: bool = False, packing_kw: dict | None = None,
-        particle_output: ParticleOutput | None = None) -> xr.Dataset:
+def die(
+    packing: DiePacking | None = None,
+    material: Material | None = None,
+    contact: ContactModel | None = None,
+    *,
+    pressure: float = _D["pressure"],
+    loading_time: float = _D["loading_time"],
+    inertia_target: float = _D["inertia_target"],
+    expected_strain: float = _D["expected_strain"],
+    mass_scaling: float = _D["mass_scaling"],
+    safety: float = _D["safety"],
+    n_output: int = _D["n_output"],
+    servo_band: float = _D["servo_band"],
+    progress: bool = False,
+    packing_kw: dict | None = None,
+    particle_output: ParticleOutput | None = None,
+) -> xr.Dataset:
     """Die compaction at room temperature (:func:`run` of :class:`DieParams`).
 
     Parameters
     ----------
     packing, material, contact, progress, packing_kw, particle_output
         As :func:`run`.
-    pressure, loading_time, inertia_target, expected_strain, mass_scaling, safety, n_output, servo_band
+    pressure, loading_time, inertia_target, expected_strain, mass_scaling, safety, n_output,
+    servo_band
         The fields of :class:`DieParams` (defaults, units and bounds there).
 
     Returns
@@ -191,18 +284,34 @@ def die(packing: DiePacking | None = None, material: Material | None = None,
     xarray.Dataset
         See :func:`run`.
     """
-    p = DieParams(pressure=pressure, loading_time=loading_time, inertia_target=inertia_target,
-                  expected_strain=expected_strain, mass_scaling=mass_scaling, safety=safety, n_output=n_output,
-                  servo_band=servo_band)
-    return run(p, material, contact, packing=packing, progress=progress, packing_kw=packing_kw,
-               particle_output=particle_output)
+    p = DieParams(
+        pressure=pressure,
+        loading_time=loading_time,
+        inertia_target=inertia_target,
+        expected_strain=expected_strain,
+        mass_scaling=mass_scaling,
+        safety=safety,
+        n_output=n_output,
+        servo_band=servo_band,
+    )
+    return run(
+        p,
+        material,
+        contact,
+        packing=packing,
+        progress=progress,
+        packing_kw=packing_kw,
+        particle_output=particle_output,
+    )
 
 
 def from_file(v) -> dict:
     """The keyword arguments of :func:`die` from a scene file's values ``v``
-    (``workflows.scenefile.FileValues``): the packing (:func:`dem.scenes.die_packing.packing_from_file`)
+    (``workflows.scenefile.FileValues``): the packing
+    (:func:`dem.scenes.die_packing.packing_from_file`)
     and the parameters given."""
     from .die_packing import packing_from_file
+
     kw = packing_from_file(v)
     kw.update(v.given(DieParams, "protocol"))
     nu = v.given(DieParams, "numerics")
@@ -212,12 +321,16 @@ def from_file(v) -> dict:
 
 
 def table(ds):
-    """Columns (name, values): time, target pressure, punch and wall stresses, density, coordination."""
-    return [("time [s]", ds["time"].values), ("physical time [s]", ds["physical_time"].values),
-            ("target pressure [Pa]", ds["pressure"].values),
-            ("top punch stress [Pa]", ds["punch_stress_top"].values),
-            ("bottom punch stress [Pa]", ds["punch_stress_bottom"].values),
-            ("wall stress [Pa]", ds["wall_stress"].values),
-            ("Love-Weber -sigma_zz [Pa]", -ds["stress"].sel(i="z", j="z").values),
-            ("relative density", ds["relative_density"].values),
-            ("coordination number", ds["coordination_number"].values)]
+    """Columns (name, values): time, target pressure, punch and wall stresses, density,
+    coordination."""
+    return [
+        ("time [s]", ds["time"].values),
+        ("physical time [s]", ds["physical_time"].values),
+        ("target pressure [Pa]", ds["pressure"].values),
+        ("top punch stress [Pa]", ds["punch_stress_top"].values),
+        ("bottom punch stress [Pa]", ds["punch_stress_bottom"].values),
+        ("wall stress [Pa]", ds["wall_stress"].values),
+        ("Love-Weber -sigma_zz [Pa]", -ds["stress"].sel(i="z", j="z").values),
+        ("relative density", ds["relative_density"].values),
+        ("coordination number", ds["coordination_number"].values),
+    ]

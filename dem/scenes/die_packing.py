@@ -1,4 +1,5 @@
 """The loose packing in the die shared by the die and hot-pressing scenes (SPEC 5)."""
+
 from __future__ import annotations
 
 import math
@@ -11,8 +12,8 @@ from ..material import Material, get_material
 from ..packing import height_for_fraction, random_loose_cylinder, sample_radii
 from ..recording import variable
 from ..simulation import SETTLE_FORCE_RATIO, ContactModel, Simulation, SimulationError, Walls
-from ._common import progress_bar
 from . import common_params as P
+from ._common import progress_bar
 from ._params import SizeDistribution, check, defaults, param
 
 
@@ -41,25 +42,47 @@ class DiePacking:
     seed: int
 
     def to_dataset(self) -> xr.Dataset:
-        """The packing as a dataset (``position``, ``radius``; attrs ``die_radius``, ``height``, ``seed``)."""
-        return xr.Dataset({"position": variable(("particle", "xyz"), self.positions, "m", "particle centre"),
-                           "radius": variable(("particle",), self.radii, "m", "particle radius")},
-                          attrs={"die_radius": self.die_radius, "height": self.height, "seed": self.seed,
-                                 "kind": "die_packing"})
+        """The packing as a dataset (``position``, ``radius``; attrs ``die_radius``, ``height``,
+        ``seed``)."""
+        return xr.Dataset(
+            {
+                "position": variable(("particle", "xyz"), self.positions, "m", "particle centre"),
+                "radius": variable(("particle",), self.radii, "m", "particle radius"),
+            },
+            attrs={
+                "die_radius": self.die_radius,
+                "height": self.height,
+                "seed": self.seed,
+                "kind": "die_packing",
+            },
+        )
 
     @classmethod
     def from_dataset(cls, ds) -> "DiePacking":
         """The packing of a dataset written by :meth:`to_dataset`."""
-        return cls(ds["position"].values, ds["radius"].values, float(ds.attrs["die_radius"]),
-                   float(ds.attrs["height"]), int(ds.attrs["seed"]))
+        return cls(
+            ds["position"].values,
+            ds["radius"].values,
+            float(ds.attrs["die_radius"]),
+            float(ds.attrs["height"]),
+            int(ds.attrs["seed"]),
+        )
 
 
 def _die_walls(R, height):
-    return Walls.build([
-        {"name": "bottom", "kind": "plane", "point": [R, R, 0.0], "normal": [0, 0, 1]},
-        {"name": "top", "kind": "plane", "point": [R, R, height], "normal": [0, 0, -1]},
-        {"name": "die", "kind": "cylinder", "point": [R, R, 0.0], "normal": [0, 0, 1], "radius": R},
-    ])
+    return Walls.build(
+        [
+            {"name": "bottom", "kind": "plane", "point": [R, R, 0.0], "normal": [0, 0, 1]},
+            {"name": "top", "kind": "plane", "point": [R, R, height], "normal": [0, 0, -1]},
+            {
+                "name": "die",
+                "kind": "cylinder",
+                "point": [R, R, 0.0],
+                "normal": [0, 0, 1],
+                "radius": R,
+            },
+        ]
+    )
 
 
 def _die_state(sim, R):
@@ -82,12 +105,26 @@ class DiePackingParams(SizeDistribution):
     seed: int = P.seed()
     distribution: str = P.distribution("normal")
     insertion_solid_fraction: float = P.insertion_solid_fraction(0.35)
-    settle_pressure: float = param(0.1e6, "punch pressure of the loose packing", units="Pa", section="packing",
-                                   lo=0.0)
-    switch_fraction: float = param(0.5, "solid fraction where generation switches to pressure control", units="1",
-                                   section="packing", lo=0.0, hi=0.74)
-    friction: float | None = param(None, "friction during generation (default: the material's)", units="1",
-                                   section="packing", type="float", lo=0.0, lo_open=False)
+    settle_pressure: float = param(
+        0.1e6, "punch pressure of the loose packing", units="Pa", section="packing", lo=0.0
+    )
+    switch_fraction: float = param(
+        0.5,
+        "solid fraction where generation switches to pressure control",
+        units="1",
+        section="packing",
+        lo=0.0,
+        hi=0.74,
+    )
+    friction: float | None = param(
+        None,
+        "friction during generation (default: the material's)",
+        units="1",
+        section="packing",
+        type="float",
+        lo=0.0,
+        lo_open=False,
+    )
     safety: float = P.generation_safety()
 
     def __post_init__(self):
@@ -97,8 +134,13 @@ class DiePackingParams(SizeDistribution):
 _D = defaults(DiePackingParams)
 
 
-def run(params: DiePackingParams, material: Material | None = None, *, progress: bool = False,
-        debug: bool = False) -> DiePacking:
+def run(
+    params: DiePackingParams,
+    material: Material | None = None,
+    *,
+    progress: bool = False,
+    debug: bool = False,
+) -> DiePacking:
     """Random loose insertion in the die (solid fraction ``insertion_solid_fraction``), then dynamic
     densification by the top punch (contracting boundary): constant speed up to ``switch_fraction``,
     then pressure control at a small ``settle_pressure`` until the assembly is at rest: the loose
@@ -128,22 +170,40 @@ def run(params: DiePackingParams, material: Material | None = None, *, progress:
         The packing did not settle at ``settle_pressure``.
     """
     p = params
-    n_particles, die_diameter, seed, distribution = p.n_particles, p.die_diameter, p.seed, p.distribution
-    insertion_solid_fraction, settle_pressure, switch_fraction = (p.insertion_solid_fraction, p.settle_pressure,
-                                                                  p.switch_fraction)
+    n_particles, die_diameter, seed, distribution = (
+        p.n_particles,
+        p.die_diameter,
+        p.seed,
+        p.distribution,
+    )
+    insertion_solid_fraction, settle_pressure, switch_fraction = (
+        p.insertion_solid_fraction,
+        p.settle_pressure,
+        p.switch_fraction,
+    )
     friction, safety, dist_kw = p.friction, p.safety, p.size_kw()
     material = material or get_material()
     R = 0.5 * float(die_diameter)
     rng = np.random.default_rng(seed)
     radii = sample_radii(n_particles, rng, distribution, **dist_kw)
     if radii.max() > 0.25 * R:
-        raise ValueError(f"largest particle radius {radii.max():.3e} m is too large for the die radius {R:.3e} m")
+        raise ValueError(
+            f"largest particle radius {radii.max():.3e} m is too large for the die radius {R:.3e} m"
+        )
     area = math.pi * R**2
     h0 = height_for_fraction(radii, area, insertion_solid_fraction)
     pos, radii = random_loose_cylinder(radii, R, h0, rng)
     contact = ContactModel("hertz", friction=friction)
-    sim = Simulation(pos, radii, material, contact, H=np.diag([2 * R, 2 * R, h0]), periodic=[False] * 3,
-                     walls=_die_walls(R, h0), safety=safety)
+    sim = Simulation(
+        pos,
+        radii,
+        material,
+        contact,
+        H=np.diag([2 * R, 2 * R, h0]),
+        periodic=[False] * 3,
+        walls=_die_walls(R, h0),
+        safety=safety,
+    )
     # Phase 1: the top punch contracts at constant speed v_gen (40 % of the fill height in about
     # 30000 steps) until the solid fraction reaches ``switch_fraction``; collisions are damped by
     # the contact dashpots only (no artificial damping).
@@ -168,16 +228,33 @@ def run(params: DiePackingParams, material: Material | None = None, *, progress:
             if phi >= switch_fraction:
                 # Phase 2: pressure control at the settle pressure until the packing is at rest
                 phase = 2
-                sim.set_servo("top", area, settle_pressure, settle_pressure, 0.0, 0.0, 0.3 * v_gen,
-                              0.5 * settle_pressure)
+                sim.set_servo(
+                    "top",
+                    area,
+                    settle_pressure,
+                    settle_pressure,
+                    0.0,
+                    0.0,
+                    0.3 * v_gen,
+                    0.5 * settle_pressure,
+                )
             continue
-        # at rest: the unbalanced-force ratio, which rattlers (no contacts, free to move) do not enter
+        # at rest: the unbalanced-force ratio, which rattlers (no contacts, free to move) do not
+        # enter
         ufr = sim.unbalanced_force_ratio()
         quiet = ufr < SETTLE_FORCE_RATIO
         if debug:
-            print(f"packing step {sim.step}: solid fraction {phi:.4f}, p_top {top:.3e} Pa, p_bottom {bot:.3e} Pa, "
-                  f"KE {sim.kinetic_energy:.3e} J, E_el {sim.elastic_energy:.3e} J, force ratio {ufr:.3e}")
-        if abs(top - settle_pressure) < 0.3 * settle_pressure and abs(bot - settle_pressure) < 0.3 * settle_pressure and quiet:
+            print(
+                f"packing step {sim.step}: solid fraction {phi:.4f}, p_top {top:.3e} Pa, p_bottom "
+                f"{bot:.3e} Pa, "
+                f"KE {sim.kinetic_energy:.3e} J, E_el {sim.elastic_energy:.3e} J, force ratio "
+                f"{ufr:.3e}"
+            )
+        if (
+            abs(top - settle_pressure) < 0.3 * settle_pressure
+            and abs(bot - settle_pressure) < 0.3 * settle_pressure
+            and quiet
+        ):
             settled += 1
             if settled >= 2:
                 break
@@ -192,12 +269,22 @@ def run(params: DiePackingParams, material: Material | None = None, *, progress:
     return DiePacking(sim.pos.copy(), sim.radius.copy(), R, float(h), int(seed))
 
 
-def generate_die_packing(n_particles=_D["n_particles"], die_diameter=_D["die_diameter"], *,
-                         material: Material | None = None, seed=_D["seed"], distribution=_D["distribution"],
-                         insertion_solid_fraction=_D["insertion_solid_fraction"],
-                         settle_pressure=_D["settle_pressure"], switch_fraction=_D["switch_fraction"],
-                         friction=_D["friction"], safety=_D["safety"], progress=False, debug=False,
-                         **dist_kw) -> DiePacking:
+def generate_die_packing(
+    n_particles=_D["n_particles"],
+    die_diameter=_D["die_diameter"],
+    *,
+    material: Material | None = None,
+    seed=_D["seed"],
+    distribution=_D["distribution"],
+    insertion_solid_fraction=_D["insertion_solid_fraction"],
+    settle_pressure=_D["settle_pressure"],
+    switch_fraction=_D["switch_fraction"],
+    friction=_D["friction"],
+    safety=_D["safety"],
+    progress=False,
+    debug=False,
+    **dist_kw,
+) -> DiePacking:
     """The loose packing in the die (:func:`run` of :class:`DiePackingParams`).
 
     Parameters
@@ -214,14 +301,24 @@ switch_fraction, friction, safety
     -------
     DiePacking
     """
-    p = DiePackingParams(n_particles=n_particles, die_diameter=die_diameter, seed=seed, distribution=distribution,
-                         insertion_solid_fraction=insertion_solid_fraction, settle_pressure=settle_pressure,
-                         switch_fraction=switch_fraction, friction=friction, safety=safety, **dist_kw)
+    p = DiePackingParams(
+        n_particles=n_particles,
+        die_diameter=die_diameter,
+        seed=seed,
+        distribution=distribution,
+        insertion_solid_fraction=insertion_solid_fraction,
+        settle_pressure=settle_pressure,
+        switch_fraction=switch_fraction,
+        friction=friction,
+        safety=safety,
+        **dist_kw,
+    )
     return run(p, material, progress=progress, debug=debug)
 
 
 def packing_from_file(v) -> dict:
-    """The die packing of a scene file's values ``v`` (``workflows.scenefile.FileValues``): read from
+    """The die packing of a scene file's values ``v`` (``workflows.scenefile.FileValues``): read
+    from
     ``packing.file`` (returned as ``{"packing": DiePacking}``) or the generation parameters checked
     and set as ``v.packing_kw`` (``{}`` returned); ``output.packing`` sets ``v.save_packing``."""
     sc, pk, op = v.section("scene"), v.section("packing"), v.section("output")
@@ -231,44 +328,86 @@ def packing_from_file(v) -> dict:
     if "file" in pk:
         extra = [k for k in pk if k != "file"]
         if extra:
-            raise v.fail(f"packing.{extra[0]}", pk[extra[0]], "is a generation parameter; it cannot be "
-                         "combined with packing.file (the packing is read, not generated)")
+            raise v.fail(
+                f"packing.{extra[0]}",
+                pk[extra[0]],
+                "is a generation parameter; it cannot be "
+                "combined with packing.file (the packing is read, not generated)",
+            )
         if "packing" in op:
-            raise v.fail("output.packing", op["packing"], "nothing is generated when packing.file is set")
+            raise v.fail(
+                "output.packing", op["packing"], "nothing is generated when packing.file is set"
+            )
         f = v.resolve(pk["file"])
         if f.is_dir():
-            raise v.fail("packing.file", pk["file"], f"{f} is a folder, not a saved packing (netCDF)")
+            raise v.fail(
+                "packing.file", pk["file"], f"{f} is a folder, not a saved packing (netCDF)"
+            )
         if not f.is_file():
             raise v.fail("packing.file", pk["file"], f"no such file: {f}")
         try:
             with xr.open_dataset(f) as ds:
                 packing = DiePacking.from_dataset(ds.load())
         except Exception as e:  # noqa: BLE001 - any unreadable file is a scene error
-            raise v.fail("packing.file", pk["file"], f"cannot read a die packing from {f}: {e}") from None
+            raise v.fail(
+                "packing.file", pk["file"], f"cannot read a die packing from {f}: {e}"
+            ) from None
         if "n_particles" in sc and sc["n_particles"] != len(packing.radii):
-            raise v.fail("scene.n_particles", sc["n_particles"], f"the packing file {f} holds "
-                         f"{len(packing.radii)} particles")
-        if "die_diameter" in sc and not math.isclose(sc["die_diameter"], 2 * packing.die_radius, rel_tol=1e-9):
-            raise v.fail("scene.die_diameter", sc["die_diameter"], f"the packing file {f} has a die "
-                         f"diameter of {2 * packing.die_radius!r} m")
+            raise v.fail(
+                "scene.n_particles",
+                sc["n_particles"],
+                f"the packing file {f} holds {len(packing.radii)} particles",
+            )
+        if "die_diameter" in sc and not math.isclose(
+            sc["die_diameter"], 2 * packing.die_radius, rel_tol=1e-9
+        ):
+            raise v.fail(
+                "scene.die_diameter",
+                sc["die_diameter"],
+                f"the packing file {f} has a die diameter of {2 * packing.die_radius!r} m",
+            )
         v.packing_file = f
         return {"packing": packing}
     isf = pk.get("insertion_solid_fraction", _D["insertion_solid_fraction"])
     sw = pk.get("switch_fraction", _D["switch_fraction"])
     if sw <= isf:
-        raise v.fail("packing.switch_fraction", sw, f"must exceed packing.insertion_solid_fraction ({isf})")
+        raise v.fail(
+            "packing.switch_fraction", sw, f"must exceed packing.insertion_solid_fraction ({isf})"
+        )
     radii = v.trial_radii(n, dist, dist_kw, pk.get("seed", _D["seed"]))
     if radii.max() > 0.25 * R:
-        raise v.fail("scene.die_diameter", 2 * R, f"is too small for the largest particle (radius "
-                     f"{radii.max():.3e} m must not exceed a quarter of the die radius)")
+        raise v.fail(
+            "scene.die_diameter",
+            2 * R,
+            f"is too small for the largest particle (radius "
+            f"{radii.max():.3e} m must not exceed a quarter of the die radius)",
+        )
     fill = float(height_for_fraction(radii, np.pi * R**2, isf))
     if fill < 2 * radii.max():
-        raise v.fail("scene.die_diameter", 2 * R, f"is too large for {n} particles: their loose fill (solid "
-                     f"fraction {isf:g}) would be {fill:.3e} m high, less than one particle diameter "
-                     f"({2 * radii.max():.3e} m); use a smaller die or more particles")
-    v.packing_kw = {"n_particles": n, "die_diameter": 2 * R, "distribution": dist, **dist_kw,
-                    **{k: pk[k] for k in ("seed", "insertion_solid_fraction", "settle_pressure",
-                                          "switch_fraction", "friction") if k in pk}}
+        raise v.fail(
+            "scene.die_diameter",
+            2 * R,
+            f"is too large for {n} particles: their loose fill (solid "
+            f"fraction {isf:g}) would be {fill:.3e} m high, less than one particle diameter "
+            f"({2 * radii.max():.3e} m); use a smaller die or more particles",
+        )
+    v.packing_kw = {
+        "n_particles": n,
+        "die_diameter": 2 * R,
+        "distribution": dist,
+        **dist_kw,
+        **{
+            k: pk[k]
+            for k in (
+                "seed",
+                "insertion_solid_fraction",
+                "settle_pressure",
+                "switch_fraction",
+                "friction",
+            )
+            if k in pk
+        },
+    }
     if "packing" in op:
         v.save_packing = v.resolve(op["packing"])
         why = v.unwritable(v.save_packing)

@@ -1,4 +1,6 @@
-"""The full hot-pressing protocol in the die: loading, heating, sintering, cooling, unloading (SPEC 6)."""
+"""The full hot-pressing protocol in the die: loading, heating, sintering, cooling, unloading (SPEC
+6)."""
+
 from __future__ import annotations
 
 import math
@@ -9,9 +11,14 @@ from dataclasses import dataclass
 import numpy as np
 import xarray as xr
 
-from ..material import T_ROOM, T_SINTER, Material, get_material
 from ..mass_conservation import grow_radii, needs_rebuild
-from ..measures import CORE_MARGIN_DIAMETERS, core_union_solid_fraction, default_spacing, union_solid_fraction
+from ..material import T_ROOM, T_SINTER, Material, get_material
+from ..measures import (
+    CORE_MARGIN_DIAMETERS,
+    core_union_solid_fraction,
+    default_spacing,
+    union_solid_fraction,
+)
 from ..particle_output import ParticleOutput
 from ..quasistatic import EPS_TANGENTIAL, INTEGRATORS, TOL_NECK, QuasiStatic
 from ..recording import Recorder
@@ -19,8 +26,8 @@ from ..schedule import DEFAULT_HOLD, DEFAULT_RAMP_TIME, DEFAULT_RATE_K_PER_MIN, 
 from ..simulation import ContactModel, Simulation
 from ..sintering import KV, S_SWITCHED, S_T_SWITCH
 from ..time_scaling import LogRateWindow, TimeScalingController, inertia_number
-from ._common import progress_bar, provenance
 from . import common_params as P
+from ._common import progress_bar, provenance
 from ._params import check, defaults, param
 from .die_packing import DiePacking, _die_state, _die_walls, generate_die_packing
 
@@ -29,60 +36,132 @@ CHECKPOINT_EVERY = 5  # records between checkpoints (the default of run's checkp
 
 @dataclass(frozen=True)
 class HotPressingParams:
-    """Hot pressing in the die: the five-stage protocol of SPEC 6 at a uniform, prescribed temperature."""
+    """Hot pressing in the die: the five-stage protocol of SPEC 6 at a uniform, prescribed
+    temperature."""
 
-    schedule: ProcessSchedule | None = param(None, "the process schedule (default: the five stages of the "
-                                             "protocol fields below)", type="schedule")
+    schedule: ProcessSchedule | None = param(
+        None,
+        "the process schedule (default: the five stages of the protocol fields below)",
+        type="schedule",
+    )
     pressure: float = P.pressure(doc="punch pressure held from heating to cooling")
-    T_sinter: float = param(T_SINTER, "sintering (hold) temperature, below T_m", units="K", section="protocol",
-                            lo=0.0, key_doc="sintering (hold) temperature [K] (T_sinter_C: degC), below T_m")
-    hold: float = param(DEFAULT_HOLD, "duration of the isothermal sintering stage", units="s", section="protocol",
-                        lo=0.0)
+    T_sinter: float = param(
+        T_SINTER,
+        "sintering (hold) temperature, below T_m",
+        units="K",
+        section="protocol",
+        lo=0.0,
+        key_doc="sintering (hold) temperature [K] (T_sinter_C: degC), below T_m",
+    )
+    hold: float = param(
+        DEFAULT_HOLD,
+        "duration of the isothermal sintering stage",
+        units="s",
+        section="protocol",
+        lo=0.0,
+    )
     loading_time: float = P.loading_time()
-    heating_rate_K_per_min: float = param(DEFAULT_RATE_K_PER_MIN, "heating rate", units="K/min",
-                                          section="protocol", lo=0.0)
-    cooling_rate_K_per_min: float = param(DEFAULT_RATE_K_PER_MIN, "cooling rate", units="K/min",
-                                          section="protocol", lo=0.0)
-    unloading_time: float = param(DEFAULT_RAMP_TIME, "duration of the linear unloading ramp", units="s",
-                                  section="protocol", lo=0.0)
-    die_expansion: float | None = param(None, "thermal expansion coefficient of the die wall (default: the "
-                                        "powder's)", units="1/K", section="scene", type="float", lo=0.0,
-                                        lo_open=False)
+    heating_rate_K_per_min: float = param(
+        DEFAULT_RATE_K_PER_MIN, "heating rate", units="K/min", section="protocol", lo=0.0
+    )
+    cooling_rate_K_per_min: float = param(
+        DEFAULT_RATE_K_PER_MIN, "cooling rate", units="K/min", section="protocol", lo=0.0
+    )
+    unloading_time: float = param(
+        DEFAULT_RAMP_TIME,
+        "duration of the linear unloading ramp",
+        units="s",
+        section="protocol",
+        lo=0.0,
+    )
+    die_expansion: float | None = param(
+        None,
+        "thermal expansion coefficient of the die wall (default: the powder's)",
+        units="1/K",
+        section="scene",
+        type="float",
+        lo=0.0,
+        lo_open=False,
+    )
     sintering_law: str = P.sintering_law()
     neck_cap: str = P.neck_cap()
-    mass_conservation: bool | str = param(False, "radius growth returns the overlap volume (dem.mass_conservation; "
-                                          "true: global mode, or 'global' / 'particle')", section="contact",
-                                          type="bool", key_doc="radius growth returns the overlap volume "
-                                          "(dem.mass_conservation, global mode; default false)")
+    mass_conservation: bool | str = param(
+        False,
+        "radius growth returns the overlap volume (dem.mass_conservation; "
+        "true: global mode, or 'global' / 'particle')",
+        section="contact",
+        type="bool",
+        key_doc="radius growth returns the overlap volume "
+        "(dem.mass_conservation, global mode; default false)",
+    )
     inertia_target: float = P.inertia_target()
     servo_band: float = P.servo_band()
-    min_steps_per_stage: int = param(2000, "fewest time steps per stage (caps the time scaling)", units="1",
-                                     section="numerics", lo=1, lo_open=False)
+    min_steps_per_stage: int = param(
+        2000,
+        "fewest time steps per stage (caps the time scaling)",
+        units="1",
+        section="numerics",
+        lo=1,
+        lo_open=False,
+    )
     chunk_steps: int = P.chunk_steps()
-    rate_window: int = param(1000, "steps over which the punch strain rate is fitted for the time scaling",
-                             units="1", section="numerics", lo=1, lo_open=False)
-    mass_scaling_mode: str = param("uniform", "uniform: every mass times s_m; per_particle: m_i s_m "
-                                   "max(1, (r_mean/r_i)^2)", section="numerics", choices=("uniform", "per_particle"))
+    rate_window: int = param(
+        1000,
+        "steps over which the punch strain rate is fitted for the time scaling",
+        units="1",
+        section="numerics",
+        lo=1,
+        lo_open=False,
+    )
+    mass_scaling_mode: str = param(
+        "uniform",
+        "uniform: every mass times s_m; per_particle: m_i s_m max(1, (r_mean/r_i)^2)",
+        section="numerics",
+        choices=("uniform", "per_particle"),
+    )
     safety: float = P.safety(0.2)
     mass_scaling: float = P.mass_scaling()
-    mass_scaling_radius: float | None = param(None, "reference radius of per-particle mass scaling (default: "
-                                              "the mean radius)", units="m", type="float")
+    mass_scaling_radius: float | None = param(
+        None,
+        "reference radius of per-particle mass scaling (default: the mean radius)",
+        units="m",
+        type="float",
+    )
     n_output: int = P.n_output(40, "number of output records per stage")
-    integrator: str = param("explicit", "the sintering stages above T_switch: explicit (leap-frog, time and mass "
-                            "scaling) or implicit (quasi-static, dem.quasistatic; loading, heating and cooling below "
-                            "T_switch and unloading stay explicit)", section="numerics",
-                            choices=INTEGRATORS)
-    implicit_drag: float = param(EPS_TANGENTIAL, "implicit: tangential drag of a contact over its normal viscous coefficient "
-                                 "(the regularisation of sliding, dem.quasistatic)", units="1", section="numerics",
-                                 lo=0.0, lo_open=False)
-    implicit_tol: float = param(TOL_NECK, "implicit: largest relative change of a neck area per step (the step rule of "
-                                "dem.quasistatic)", units="1", section="numerics", lo=0.0, hi=1.0)
+    integrator: str = param(
+        "explicit",
+        "the sintering stages above T_switch: explicit (leap-frog, time and mass "
+        "scaling) or implicit (quasi-static, dem.quasistatic; loading, heating and cooling below "
+        "T_switch and unloading stay explicit)",
+        section="numerics",
+        choices=INTEGRATORS,
+    )
+    implicit_drag: float = param(
+        EPS_TANGENTIAL,
+        "implicit: tangential drag of a contact over its normal viscous coefficient "
+        "(the regularisation of sliding, dem.quasistatic)",
+        units="1",
+        section="numerics",
+        lo=0.0,
+        lo_open=False,
+    )
+    implicit_tol: float = param(
+        TOL_NECK,
+        "implicit: largest relative change of a neck area per step (the step rule of "
+        "dem.quasistatic)",
+        units="1",
+        section="numerics",
+        lo=0.0,
+        hi=1.0,
+    )
 
     def __post_init__(self):
         check(self)
         mc = self.mass_conservation
         if not (isinstance(mc, (bool, np.bool_)) or mc in ("global", "particle")):
-            raise ValueError(f"contact.mass_conservation must be true, false, 'global' or 'particle', got {mc!r}")
+            raise ValueError(
+                f"contact.mass_conservation must be true, false, 'global' or 'particle', got {mc!r}"
+            )
 
     def process_schedule(self) -> ProcessSchedule:
         """``schedule``, or the five-stage hot-pressing schedule of the protocol fields.
@@ -93,20 +172,33 @@ class HotPressingParams:
         """
         if self.schedule is not None:
             return self.schedule
-        return ProcessSchedule.hot_pressing(pressure=self.pressure, T_sinter=self.T_sinter, hold=self.hold,
-                                            loading_time=self.loading_time,
-                                            heating_rate=self.heating_rate_K_per_min / 60.0,
-                                            cooling_rate=self.cooling_rate_K_per_min / 60.0,
-                                            unloading_time=self.unloading_time)
+        return ProcessSchedule.hot_pressing(
+            pressure=self.pressure,
+            T_sinter=self.T_sinter,
+            hold=self.hold,
+            loading_time=self.loading_time,
+            heating_rate=self.heating_rate_K_per_min / 60.0,
+            cooling_rate=self.cooling_rate_K_per_min / 60.0,
+            unloading_time=self.unloading_time,
+        )
 
 
 _D = defaults(HotPressingParams)
 
 
-def run(params: HotPressingParams, material: Material | None = None, contact: ContactModel | None = None, *,
-        packing: DiePacking | None = None, checkpoint: str | None = None, checkpoint_every: int = CHECKPOINT_EVERY,
-        stop_after_records: int | None = None, progress: bool = False, packing_kw: dict | None = None,
-        particle_output: ParticleOutput | None = None) -> xr.Dataset:
+def run(
+    params: HotPressingParams,
+    material: Material | None = None,
+    contact: ContactModel | None = None,
+    *,
+    packing: DiePacking | None = None,
+    checkpoint: str | None = None,
+    checkpoint_every: int = CHECKPOINT_EVERY,
+    stop_after_records: int | None = None,
+    progress: bool = False,
+    packing_kw: dict | None = None,
+    particle_output: ParticleOutput | None = None,
+) -> xr.Dataset:
     """The full hot-pressing protocol in the die (SPEC 6): loading, heating, sintering, cooling,
     unloading, driven by ``params.process_schedule()``.
 
@@ -122,7 +214,8 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
     Time scaling is adaptive (SPEC 4): after every chunk of ``chunk_steps`` steps the factor is set
     so that the inertia number ``I = eps_dot d sqrt(rho s_m / p)`` equals ``inertia_target``, with
     ``p`` the target pressure (floored at 5 % of the maximum) and ``eps_dot = s_t (|d ln h / dt| +
-    alpha |dT/dt|)``: the punch strain rate in *physical* time is the least-squares slope of ``ln h``
+    alpha |dT/dt|)``: the punch strain rate in *physical* time is the least-squares slope of ``ln
+    h``
     at the chunk ends of the last ``rate_window`` steps of the current stage (a process property,
     independent of the factor, and filtered against the servo's oscillation of the punch), the
     thermal rate is the schedule's. The factor changes by at most 2x per 200 steps (so the punch
@@ -130,8 +223,10 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
     ``min_steps_per_stage`` steps; chunks shortened to land on a record or a stage end use a smaller
     factor for that chunk only. Records ``n_output`` states per stage against physical time.
 
-    Mass scaling (SPEC 4): ``mass_scaling`` s_m on every mass; ``mass_scaling_mode = "per_particle"``
-    scales particle ``i`` by ``s_m max(1, (r_ref / r_i)^2)`` (``r_ref = mass_scaling_radius``, default
+    Mass scaling (SPEC 4): ``mass_scaling`` s_m on every mass; ``mass_scaling_mode =
+    "per_particle"``
+    scales particle ``i`` by ``s_m max(1, (r_ref / r_i)^2)`` (``r_ref = mass_scaling_radius``,
+    default
     the mean radius; see :func:`dem.simulation.per_particle_mass_factors`), which raises the
     critical step by ``r_ref / r_min``. The inertia number uses the scaled masses. The factors are
     reported in the attributes (``mass_scaling_mode``, ``mass_scaling_radius``,
@@ -142,7 +237,8 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
     continuity) to where the schedule's temperature falls back below ``T_switch`` (heating past the
     switch, the hold, cooling down to the switch; :func:`_implicit_now`), with the quasi-static
     implicit step of :class:`dem.quasistatic.QuasiStatic`: no inertia, no time or mass scaling
-    (``time_scaling`` 1, ``inertia_number`` and ``kinetic_energy`` 0 there), the top punch's speed an
+    (``time_scaling`` 1, ``inertia_number`` and ``kinetic_energy`` 0 there), the top punch's speed
+    an
     unknown with the load ``p A`` on its right-hand side (the punch carries the load at the end of
     every step), the step from its neck-change rule (``implicit_tol``), the sliding regularised by
     ``implicit_drag``. The explicit scheme takes over again below ``T_switch``, from rest. The
@@ -181,10 +277,12 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
     Returns
     -------
     xarray.Dataset
-        Over physical process ``time`` [s]: ``stage``, ``temperature`` [K], target ``pressure`` [Pa],
+        Over physical process ``time`` [s]: ``stage``, ``temperature`` [K], target ``pressure``
+        [Pa],
         punch and wall stresses [Pa], ``relative_density``, ``solid_fraction``,
         ``union_solid_fraction`` and ``core_union_solid_fraction`` (the die without its wall layer,
-        :func:`dem.measures.core_union_solid_fraction`) [1], ``radius_growth``, ``mean_neck_radius`` [m],
+        :func:`dem.measures.core_union_solid_fraction`) [1], ``radius_growth``, ``mean_neck_radius``
+        [m],
         ``bonded_contacts``, ``coordination_number``, energies [J], ``time_scaling``,
         ``inertia_number``, ``height`` [m], ``steps``.
 
@@ -196,27 +294,51 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
     p = params
     implicit = p.integrator == "implicit"
     if implicit and checkpoint is not None:
-        raise ValueError("numerics.integrator = 'implicit' does not write checkpoints yet (its step state is not "
-                         "saved): run without a checkpoint")
+        raise ValueError(
+            "numerics.integrator = 'implicit' does not write checkpoints yet (its step state is "
+            "not "
+            "saved): run without a checkpoint"
+        )
     schedule = p.process_schedule()
-    inertia_target, mass_scaling, mass_scaling_mode, mass_scaling_radius = (p.inertia_target, p.mass_scaling,
-                                                                            p.mass_scaling_mode, p.mass_scaling_radius)
+    inertia_target, mass_scaling, mass_scaling_mode, mass_scaling_radius = (
+        p.inertia_target,
+        p.mass_scaling,
+        p.mass_scaling_mode,
+        p.mass_scaling_radius,
+    )
     safety, min_steps_per_stage = p.safety, p.min_steps_per_stage
     chunk_steps, rate_window = p.chunk_steps, p.rate_window
-    n_output, servo_band, sintering_law, neck_cap = p.n_output, p.servo_band, p.sintering_law, p.neck_cap
+    n_output, servo_band, sintering_law, neck_cap = (
+        p.n_output,
+        p.servo_band,
+        p.sintering_law,
+        p.neck_cap,
+    )
     mass_conservation, die_expansion = p.mass_conservation, p.die_expansion
     material = material or get_material()
     contact = (contact or ContactModel()).resolved(material)
     if max(max(st.T_start, st.T_end) for st in schedule.stages) >= material.melting_point:
-        raise ValueError(f"protocol: the schedule reaches the melting point {material.melting_point} K")
+        raise ValueError(
+            f"protocol: the schedule reaches the melting point {material.melting_point} K"
+        )
     if packing is None:
         packing = generate_die_packing(material=material, progress=progress, **(packing_kw or {}))
     R = packing.die_radius
     h0 = packing.height
-    sim = Simulation(packing.positions, packing.radii, material, contact,
-                     H=np.diag([2 * R, 2 * R, h0 * 1.05 + 2 * packing.radii.max()]), periodic=[False] * 3,
-                     walls=_die_walls(R, h0), mass_scaling=mass_scaling, mass_scaling_mode=mass_scaling_mode,
-                     mass_scaling_radius=mass_scaling_radius, safety=safety, overlap_limit=0.05)
+    sim = Simulation(
+        packing.positions,
+        packing.radii,
+        material,
+        contact,
+        H=np.diag([2 * R, 2 * R, h0 * 1.05 + 2 * packing.radii.max()]),
+        periodic=[False] * 3,
+        walls=_die_walls(R, h0),
+        mass_scaling=mass_scaling,
+        mass_scaling_mode=mass_scaling_mode,
+        mass_scaling_radius=mass_scaling_radius,
+        safety=safety,
+        overlap_limit=0.05,
+    )
     sim.enable_sintering(time_scaling=1.0, law=sintering_law, cap=neck_cap)
     alpha_die = material.thermal_expansion if die_expansion is None else float(die_expansion)
     d_mean = float(2 * np.mean(packing.radii))
@@ -224,54 +346,123 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
     p_max = max(max(st.p_start, st.p_end) for st in schedule.stages)
     m_solid = float(np.sum(material.density * 4 / 3 * np.pi * packing.radii**3))
     b = schedule.boundaries
-    keys = ("t", "stage", "T", "p", "top", "bottom", "wall", "density", "solid", "union", "growth", "neck", "z", "ke",
-            "eel", "st", "I", "h", "bonded", "steps", "core")
-    union_spacing = default_spacing(packing.radii)  # one grid for the whole run (the radii at room temperature)
-    core_margin = CORE_MARGIN_DIAMETERS * 2.0 * float(np.mean(packing.radii))  # the core: this far from every wall
+    keys = (
+        "t",
+        "stage",
+        "T",
+        "p",
+        "top",
+        "bottom",
+        "wall",
+        "density",
+        "solid",
+        "union",
+        "growth",
+        "neck",
+        "z",
+        "ke",
+        "eel",
+        "st",
+        "I",
+        "h",
+        "bonded",
+        "steps",
+        "core",
+    )
+    union_spacing = default_spacing(
+        packing.radii
+    )  # one grid for the whole run (the radii at room temperature)
+    core_margin = (
+        CORE_MARGIN_DIAMETERS * 2.0 * float(np.mean(packing.radii))
+    )  # the core: this far from every wall
     rec = Recorder(keys)  # the columns in the order of the checkpoint
     rec.coordinate("t", "time", "s", "physical process time")
     rec.variable("T", "temperature", "K", "prescribed temperature")
     rec.variable("p", "pressure", "Pa", "target punch pressure")
-    rec.variable("top", "punch_stress_top", "Pa", "axial stress on the top punch (compression positive)")
+    rec.variable(
+        "top", "punch_stress_top", "Pa", "axial stress on the top punch (compression positive)"
+    )
     rec.variable("bottom", "punch_stress_bottom", "Pa", "axial stress on the bottom punch")
     rec.variable("wall", "wall_stress", "Pa", "radial stress on the die wall")
     rec.variable("density", "relative_density", "1", "relative density sum(m) / (rho_theo(T) V)")
-    rec.variable("solid", "solid_fraction", "1", "solid fraction with overlap lenses and wall caps subtracted")
-    rec.variable("union", "union_solid_fraction", "1", "solid fraction: the union of the spheres inside the die, "
-                 "measured on a grid of spacing h (attribute spacing, m)", attrs={"spacing": union_spacing})
-    rec.variable("core", "core_union_solid_fraction", "1", "solid fraction of the die's core: the union of the "
-                 "spheres at least a margin (attribute margin, m) from the die wall and both punches",
-                 attrs={"spacing": union_spacing, "margin": core_margin})
-    rec.variable("growth", "radius_growth", "1",
-                 "largest relative radius growth of a particle (mass conservation; 0 without)")
+    rec.variable(
+        "solid",
+        "solid_fraction",
+        "1",
+        "solid fraction with overlap lenses and wall caps subtracted",
+    )
+    rec.variable(
+        "union",
+        "union_solid_fraction",
+        "1",
+        "solid fraction: the union of the spheres inside the die, "
+        "measured on a grid of spacing h (attribute spacing, m)",
+        attrs={"spacing": union_spacing},
+    )
+    rec.variable(
+        "core",
+        "core_union_solid_fraction",
+        "1",
+        "solid fraction of the die's core: the union of the "
+        "spheres at least a margin (attribute margin, m) from the die wall and both punches",
+        attrs={"spacing": union_spacing, "margin": core_margin},
+    )
+    rec.variable(
+        "growth",
+        "radius_growth",
+        "1",
+        "largest relative radius growth of a particle (mass conservation; 0 without)",
+    )
     rec.variable("neck", "mean_neck_radius", "m", "mean neck radius of bonded contacts")
     rec.variable("bonded", "bonded_contacts", "1", "number of bonded (sintered) contacts")
     rec.variable("z", "coordination_number", "1", "mean contacts per particle")
     rec.variable("ke", "kinetic_energy", "J", "kinetic energy (scaled masses)")
     rec.variable("eel", "elastic_energy", "J", "elastic energy estimate in contacts")
-    rec.variable("st", "time_scaling", "1",
-                 "time scaling factor of the controller (a chunk landing on a record uses a smaller one)")
-    rec.variable("I", "inertia_number", "1", "inertia number at that factor from the filtered physical strain rate")
+    rec.variable(
+        "st",
+        "time_scaling",
+        "1",
+        "time scaling factor of the controller (a chunk landing on a record uses a smaller one)",
+    )
+    rec.variable(
+        "I",
+        "inertia_number",
+        "1",
+        "inertia number at that factor from the filtered physical strain rate",
+    )
     rec.variable("h", "height", "m", "distance between the punches")
     rec.variable("steps", "steps", "1", "time steps done so far", dtype=np.int64)
     rec.variable("stage", "stage", "", "process stage")
-    t_rec = np.concatenate([np.linspace(b[k], b[k + 1], n_output + 1)[1:] for k in range(len(schedule.stages))])
+    t_rec = np.concatenate(
+        [np.linspace(b[k], b[k + 1], n_output + 1)[1:] for k in range(len(schedule.stages))]
+    )
     resumed = checkpoint is not None and os.path.exists(checkpoint)
     # s_t I_target / I from the windowed punch rate, at most 2x per 200 steps (the servo can follow)
-    scaling = TimeScalingController(None, inertia_target, int(chunk_steps), max_change=2.0, change_steps=200.0,
-                                    window=LogRateWindow(rate_window))
+    scaling = TimeScalingController(
+        None,
+        inertia_target,
+        int(chunk_steps),
+        max_change=2.0,
+        change_steps=200.0,
+        window=LogRateWindow(rate_window),
+    )
     if resumed:
         extra = sim.restore_checkpoint(checkpoint)
         t_phys, k_rec = float(extra["t_phys"]), int(extra["k_rec"])
         scaling.restore(extra)
         if k_rec > 0:
             for k in keys:
-                vals = np.atleast_1d(extra.get(f"rec_{k}", np.full(k_rec, np.nan)))  # NaN: written before the key
-                rec.columns[k] = [schedule.names[int(v)] for v in vals] if k == "stage" else vals.tolist()
+                vals = np.atleast_1d(
+                    extra.get(f"rec_{k}", np.full(k_rec, np.nan))
+                )  # NaN: written before the key
+                rec.columns[k] = (
+                    [schedule.names[int(v)] for v in vals] if k == "stage" else vals.tolist()
+                )
     else:
         sim.run(1)
         t_phys = 0.0
-        # first guess of the time scaling: the loading ramp at the target inertia number (15 % strain)
+        # first guess of the time scaling: the loading ramp at the target inertia number (15 %
+        # strain)
         rate0 = inertia_target / d_mean * math.sqrt(p_max / rho_s)
         scaling.factor = schedule.stages[0].duration / (0.15 / rate0)
         k_rec = 0
@@ -281,8 +472,11 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
         extra = {"t_phys": t_phys, "s_t": ts.pop("s_t"), "k_rec": k_rec, **ts}
         if k_rec > 0:
             for key, vals in rec.columns.items():
-                extra[f"rec_{key}"] = (np.array([schedule.names.index(x) for x in vals]) if key == "stage"
-                                       else np.asarray(vals, dtype=float))
+                extra[f"rec_{key}"] = (
+                    np.array([schedule.names.index(x) for x in vals])
+                    if key == "stage"
+                    else np.asarray(vals, dtype=float)
+                )
         sim.save_checkpoint(checkpoint, extra)
 
     bar = progress_bar(len(t_rec), f"hot pressing {contact.elastic} {p_max / 1e6:g} MPa", progress)
@@ -302,12 +496,18 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
         return R * (1.0 + alpha_die * (T - T_ROOM))
 
     def mc_step(sim_, dt_):
-        """Mass conservation after a step of ``dt_`` (both schemes); True if it rebuilt the neighbour list."""
+        """Mass conservation after a step of ``dt_`` (both schemes); True if it rebuilt the
+        neighbour list."""
         nonlocal growth, mc_ref, mc_rebuilds
         if sim_.rebuilds != mc_rebuilds:
             mc_ref, mc_rebuilds = sim_.radius.copy(), sim_.rebuilds
-        growth = grow_radii(sim_, r_solid0, dt_, mass_conservation if isinstance(mass_conservation, str)
-                            else "global", union_spacing)
+        growth = grow_radii(
+            sim_,
+            r_solid0,
+            dt_,
+            mass_conservation if isinstance(mass_conservation, str) else "global",
+            union_spacing,
+        )
         if needs_rebuild(sim_, mc_ref):
             sim_.rebuild_neighbor_list()
             return True
@@ -326,10 +526,19 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
             window.start(k, t_phys, sim.walls.point[1, 2] - sim.walls.point[0, 2], sim.step)
         t_next = t_rec[k_rec] if k_rec < len(t_rec) else T_end
         if implicit and _implicit_now(sim, t_phys, t_off):
-            # the quasi-static implicit scheme (dem.quasistatic): physical time, no time or mass scaling
+            # the quasi-static implicit scheme (dem.quasistatic): physical time, no time or mass
+            # scaling
             in_implicit = True
             t_b = min(t_next, t_stage_end, t_off)
-            _implicit_chunk(qs, sim, schedule, t_phys, t_b, die_radius, mc_step_implicit if mass_conservation else None)
+            _implicit_chunk(
+                qs,
+                sim,
+                schedule,
+                t_phys,
+                t_b,
+                die_radius,
+                mc_step_implicit if mass_conservation else None,
+            )
             t_phys = t_b
             T_rate = (st.T_end - st.T_start) / st.duration
             sim.set_temperature(float(schedule.temperature(t_phys)), rate=T_rate)
@@ -338,7 +547,8 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
             I = 0.0
         else:
             if in_implicit:
-                # back to the explicit scheme (cooling below T_switch): from rest, the rate window afresh
+                # back to the explicit scheme (cooling below T_switch): from rest, the rate window
+                # afresh
                 in_implicit = False
                 sim.vel[:] = 0.0
                 sim.walls.velocity[:] = 0.0
@@ -352,7 +562,8 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
             sim.time_scaling = s_c
             T_a = float(schedule.temperature(t_phys))
             if implicit and sim.sprm[S_SWITCHED] == 0.0 and T_rate > 0.0 and T_a < T_sw:
-                # the explicit scheme makes the switch (its first step at T_switch: force continuity),
+                # the explicit scheme makes the switch (its first step at T_switch: force
+                # continuity),
                 # one step more, then hands over to the implicit one
                 n = max(1, min(n, int(math.floor((T_sw - T_a) / (T_rate * s_c * dt))) + 2))
             sim.set_temperature(T_a, rate=T_rate * s_c)
@@ -364,7 +575,9 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
             h = sim.walls.point[1, 2] - sim.walls.point[0, 2]
             v_max = 3.0 * inertia_target / d_mean * math.sqrt(max(p_a, 0.05 * p_max) / rho_s) * h
             A_T = math.pi * float(sim.walls.radius[2]) ** 2
-            sim.set_servo("top", A_T, p_a, p_b, sim.t, sim.t + n * dt, v_max, servo_band * max(p_max, 1.0))
+            sim.set_servo(
+                "top", A_T, p_a, p_b, sim.t, sim.t + n * dt, v_max, servo_band * max(p_max, 1.0)
+            )
             t_sim_a = sim.t
             sim.run(n)
             n_dt = sim.t - t_sim_a  # simulated time advanced (the step may adapt inside run())
@@ -381,29 +594,47 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
             window.add(t_phys, hh, sim.step)  # keeps the last rate_window steps
             rate_phys = window.rate() + material.thermal_expansion * abs(T_rate)
             I = inertia_number(rate_phys * scaling.factor, d_mean, rho_s, max(p_b, 0.05 * p_max))
-            # a saturated servo (the punch at its speed limit, short of the target by more than twice its
-            # band) does not apply the load, and I then measures the punch's speed limit: cut the factor
+            # a saturated servo (the punch at its speed limit, short of the target by more than
+            # twice its
+            # band) does not apply the load, and I then measures the punch's speed limit: cut the
+            # factor
             short = p_b > 0.0 and p_b - top > 2.0 * servo_band * max(p_max, 1.0)
             scaling.update_from_inertia(I, load_ratio=max(top, 0.0) / p_b if short else None)
         if k_rec < len(t_rec) and t_phys >= t_rec[k_rec] * (1 - 1e-9):
             T_now = sim.temperature()
             state, NM, dv, a = sim.contact_state()
             bonded = state != KV  # every contact that has sintered (dem.sintering states)
-            rec.append(t=t_phys, stage=st.name, T=T_now, p=p_b, top=top, bottom=bot, wall=wall,
-                       density=m_solid / (float(material.theoretical_density(T_now)) * V),
-                       solid=(sim.solid_volume() - sim.overlap_volume()) / V,
-                       union=union_solid_fraction(sim, spacing=union_spacing), growth=growth,
-                       core=core_union_solid_fraction(sim, core_margin, spacing=union_spacing),
-                       neck=float(a[bonded].mean()) if bonded.any() else 0.0, z=sim.coordination_number(),
-                       ke=sim.kinetic_energy, eel=sim.elastic_energy, I=I, h=hh,
-                       st=1.0 if in_implicit else scaling.factor,  # implicit: physical time
-                       bonded=int(bonded.sum()), steps=sim.step)
+            rec.append(
+                t=t_phys,
+                stage=st.name,
+                T=T_now,
+                p=p_b,
+                top=top,
+                bottom=bot,
+                wall=wall,
+                density=m_solid / (float(material.theoretical_density(T_now)) * V),
+                solid=(sim.solid_volume() - sim.overlap_volume()) / V,
+                union=union_solid_fraction(sim, spacing=union_spacing),
+                growth=growth,
+                core=core_union_solid_fraction(sim, core_margin, spacing=union_spacing),
+                neck=float(a[bonded].mean()) if bonded.any() else 0.0,
+                z=sim.coordination_number(),
+                ke=sim.kinetic_energy,
+                eel=sim.elastic_energy,
+                I=I,
+                h=hh,
+                st=1.0 if in_implicit else scaling.factor,  # implicit: physical time
+                bonded=int(bonded.sum()),
+                steps=sim.step,
+            )
             k_rec += 1
             if particle_output is not None:
                 particle_output.record(sim, t_phys, k_rec, last=k_rec == len(t_rec))
             if bar is not None:
                 bar.update(1)
-                bar.set_postfix(stage=st.name, density=f"{rec['density'][-1]:.4f}", T=f"{T_now:.0f}K")
+                bar.set_postfix(
+                    stage=st.name, density=f"{rec['density'][-1]:.4f}", T=f"{T_now:.0f}K"
+                )
             stop = stop_after_records is not None and k_rec >= stop_after_records
             if checkpoint is not None and (k_rec % max(1, int(checkpoint_every)) == 0 or stop):
                 save()
@@ -411,37 +642,67 @@ def run(params: HotPressingParams, material: Material | None = None, contact: Co
                 break
     if bar is not None:
         bar.close()
-    attrs = provenance("hot_pressing", material, contact, pressure=p_max, inertia_target=inertia_target,
-                        mass_scaling=mass_scaling, mass_scaling_mode=mass_scaling_mode,
-                        mass_scaling_radius=(sim.mass_scaling_radius if sim.mass_scaling_radius is not None else 0.0),
-                        mass_density_factor=sim.mass_density_factor, mass_scaling_max=float(sim.mass_factors.max()),
-                        chunk_steps=int(chunk_steps), rate_window=int(rate_window), safety=safety,
-                        n_particles=len(packing.radii), die_diameter=2 * R,
-                        seed=packing.seed, steps=sim.step, wall_time=_time.perf_counter() - wall0,
-                        neighbor_rebuilds=sim.rebuilds, sintering_law=sintering_law, neck_cap=neck_cap,
-                        mass_conservation=str(mass_conservation), integrator=p.integrator,
-                        **(_implicit_attrs(p, qs) if implicit else {}),
-                        stage_names=" ".join(schedule.names),
-                        stage_boundaries=" ".join(f"{x:.17g}" for x in b))
+    attrs = provenance(
+        "hot_pressing",
+        material,
+        contact,
+        pressure=p_max,
+        inertia_target=inertia_target,
+        mass_scaling=mass_scaling,
+        mass_scaling_mode=mass_scaling_mode,
+        mass_scaling_radius=(
+            sim.mass_scaling_radius if sim.mass_scaling_radius is not None else 0.0
+        ),
+        mass_density_factor=sim.mass_density_factor,
+        mass_scaling_max=float(sim.mass_factors.max()),
+        chunk_steps=int(chunk_steps),
+        rate_window=int(rate_window),
+        safety=safety,
+        n_particles=len(packing.radii),
+        die_diameter=2 * R,
+        seed=packing.seed,
+        steps=sim.step,
+        wall_time=_time.perf_counter() - wall0,
+        neighbor_rebuilds=sim.rebuilds,
+        sintering_law=sintering_law,
+        neck_cap=neck_cap,
+        mass_conservation=str(mass_conservation),
+        integrator=p.integrator,
+        **(_implicit_attrs(p, qs) if implicit else {}),
+        stage_names=" ".join(schedule.names),
+        stage_boundaries=" ".join(f"{x:.17g}" for x in b),
+    )
     return rec.dataset(attrs=attrs)
 
 
 def _implicit_attrs(p, qs):
     """The implicit scheme's options and counts for the dataset attributes."""
     from multisinter.dem import quasistatic
-    return {"implicit_drag": p.implicit_drag, "implicit_tol": p.implicit_tol, "implicit_steps": qs.steps,
-            "implicit_solves": qs.solves, "implicit_rejected": qs.rejected, "implicit_jumps": qs.jumps,
-            "implicit_new_contacts": qs.new_contacts, "implicit_cpu": qs.cpu,
-            "implicit_new_patterns": qs.factor.patterns, "implicit_refactorisations": qs.factor.refactorisations,
-            "implicit_pcg_solves": qs.factor.pcg_solves, "implicit_pcg_iterations": qs.factor.pcg_iterations,
-            "implicit_solver": "superlu" if quasistatic.qdldl is None else "qdldl"}
+
+    return {
+        "implicit_drag": p.implicit_drag,
+        "implicit_tol": p.implicit_tol,
+        "implicit_steps": qs.steps,
+        "implicit_solves": qs.solves,
+        "implicit_rejected": qs.rejected,
+        "implicit_jumps": qs.jumps,
+        "implicit_new_contacts": qs.new_contacts,
+        "implicit_cpu": qs.cpu,
+        "implicit_new_patterns": qs.factor.patterns,
+        "implicit_refactorisations": qs.factor.refactorisations,
+        "implicit_pcg_solves": qs.factor.pcg_solves,
+        "implicit_pcg_iterations": qs.factor.pcg_iterations,
+        "implicit_solver": "superlu" if quasistatic.qdldl is None else "qdldl",
+    }
 
 
 def _implicit_now(sim, t_phys, t_off):
     """The switch rule of ``numerics.integrator = "implicit"``: the implicit scheme runs once the
     explicit one has made the switch to the Maxwell law (its first step at ``T_switch``, force
-    continuity: :mod:`dem.sintering`), while sintering is on, up to ``t_off`` (:func:`_implicit_end`),
-    where the schedule's temperature falls back below ``T_switch``; the explicit scheme does the rest
+    continuity: :mod:`dem.sintering`), while sintering is on, up to ``t_off``
+    (:func:`_implicit_end`),
+    where the schedule's temperature falls back below ``T_switch``; the explicit scheme does the
+    rest
     (loading, heating up to the switch, cooling below it, unloading)."""
     return sim.sprm[S_SWITCHED] != 0.0 and sim.sintering_active and t_phys < t_off * (1 - 1e-12)
 
@@ -452,13 +713,21 @@ def _implicit_chunk(qs, sim, schedule, t_a, t_b, die_radius, after_step):
     expanding with it, and the top punch (wall 1) pressure-controlled, its speed an unknown with the
     load ``p(t) pi R_die(T)^2`` on its right-hand side."""
     off = t_a - sim.t
-    qs.advance(sim, sim.t + (t_b - t_a), lambda t: float(schedule.temperature(t + off)),
-               pressure=lambda t: float(schedule.pressure(t + off)), servo_wall=sim.walls.index("top"),
-               area=lambda T: math.pi * die_radius(2, T) ** 2, wall_radius=die_radius, after_step=after_step)
+    qs.advance(
+        sim,
+        sim.t + (t_b - t_a),
+        lambda t: float(schedule.temperature(t + off)),
+        pressure=lambda t: float(schedule.pressure(t + off)),
+        servo_wall=sim.walls.index("top"),
+        area=lambda T: math.pi * die_radius(2, T) ** 2,
+        wall_radius=die_radius,
+        after_step=after_step,
+    )
 
 
 def _implicit_end(schedule, T_switch):
-    """The time the implicit window of ``numerics.integrator = "implicit"`` ends: where the schedule's
+    """The time the implicit window of ``numerics.integrator = "implicit"`` ends: where the
+    schedule's
     temperature falls back below ``T_switch`` after having reached it (``inf`` if never)."""
     b = schedule.boundaries
     reached = False
@@ -470,21 +739,39 @@ def _implicit_end(schedule, T_switch):
     return math.inf
 
 
-def hot_pressing(packing: DiePacking | None = None, material: Material | None = None,
-                 contact: ContactModel | None = None, *, schedule=None, pressure: float = _D["pressure"],
-                 T_sinter: float = _D["T_sinter"], hold: float = _D["hold"], inertia_target: float = _D["inertia_target"],
-                 mass_scaling: float = _D["mass_scaling"], mass_scaling_mode: str = _D["mass_scaling_mode"],
-                 mass_scaling_radius: float | None = _D["mass_scaling_radius"], safety: float = _D["safety"],
-                 min_steps_per_stage: int = _D["min_steps_per_stage"], chunk_steps: int = _D["chunk_steps"],
-                 rate_window: int = _D["rate_window"], n_output: int = _D["n_output"],
-                 servo_band: float = _D["servo_band"], sintering_law: str = _D["sintering_law"],
-                 neck_cap: str = _D["neck_cap"], mass_conservation: bool | str = _D["mass_conservation"],
-                 die_expansion: float | None = _D["die_expansion"], integrator: str = _D["integrator"],
-                 implicit_drag: float = _D["implicit_drag"], implicit_tol: float = _D["implicit_tol"],
-                 checkpoint: str | None = None,
-                 checkpoint_every: int = CHECKPOINT_EVERY, stop_after_records: int | None = None,
-                 progress: bool = False, packing_kw: dict | None = None,
-                 particle_output: ParticleOutput | None = None) -> xr.Dataset:
+def hot_pressing(
+    packing: DiePacking | None = None,
+    material: Material | None = None,
+    contact: ContactModel | None = None,
+    *,
+    schedule=None,
+    pressure: float = _D["pressure"],
+    T_sinter: float = _D["T_sinter"],
+    hold: float = _D["hold"],
+    inertia_target: float = _D["inertia_target"],
+    mass_scaling: float = _D["mass_scaling"],
+    mass_scaling_mode: str = _D["mass_scaling_mode"],
+    mass_scaling_radius: float | None = _D["mass_scaling_radius"],
+    safety: float = _D["safety"],
+    min_steps_per_stage: int = _D["min_steps_per_stage"],
+    chunk_steps: int = _D["chunk_steps"],
+    rate_window: int = _D["rate_window"],
+    n_output: int = _D["n_output"],
+    servo_band: float = _D["servo_band"],
+    sintering_law: str = _D["sintering_law"],
+    neck_cap: str = _D["neck_cap"],
+    mass_conservation: bool | str = _D["mass_conservation"],
+    die_expansion: float | None = _D["die_expansion"],
+    integrator: str = _D["integrator"],
+    implicit_drag: float = _D["implicit_drag"],
+    implicit_tol: float = _D["implicit_tol"],
+    checkpoint: str | None = None,
+    checkpoint_every: int = CHECKPOINT_EVERY,
+    stop_after_records: int | None = None,
+    progress: bool = False,
+    packing_kw: dict | None = None,
+    particle_output: ParticleOutput | None = None,
+) -> xr.Dataset:
     """The full hot-pressing protocol in the die (:func:`run` of :class:`HotPressingParams`).
 
     Without ``schedule``: the paper's protocol at ``pressure``, ``T_sinter`` and ``hold`` with the
@@ -492,11 +779,14 @@ def hot_pressing(packing: DiePacking | None = None, material: Material | None = 
 
     Parameters
     ----------
-    packing, material, contact, checkpoint, checkpoint_every, stop_after_records, progress, packing_kw, \
+    packing, material, contact, checkpoint, checkpoint_every, stop_after_records, progress,
+    packing_kw, \
 particle_output
         As :func:`run`.
-    schedule, pressure, T_sinter, hold, inertia_target, mass_scaling, mass_scaling_mode, mass_scaling_radius, \
-safety, min_steps_per_stage, chunk_steps, rate_window, n_output, servo_band, sintering_law, neck_cap, \
+    schedule, pressure, T_sinter, hold, inertia_target, mass_scaling, mass_scaling_mode,
+    mass_scaling_radius, \
+safety, min_steps_per_stage, chunk_steps, rate_window, n_output, servo_band, sintering_law,
+neck_cap, \
 mass_conservation, die_expansion, integrator, implicit_drag, implicit_tol
         The fields of :class:`HotPressingParams` (defaults, units and bounds there).
 
@@ -505,20 +795,52 @@ mass_conservation, die_expansion, integrator, implicit_drag, implicit_tol
     xarray.Dataset
         See :func:`run`.
     """
-    p = HotPressingParams(schedule=schedule, pressure=pressure, T_sinter=T_sinter, hold=hold,
-                          inertia_target=inertia_target, mass_scaling=mass_scaling,
-                          mass_scaling_mode=mass_scaling_mode, mass_scaling_radius=mass_scaling_radius, safety=safety,
-                          min_steps_per_stage=min_steps_per_stage, chunk_steps=chunk_steps, rate_window=rate_window,
-                          n_output=n_output, servo_band=servo_band, sintering_law=sintering_law, neck_cap=neck_cap,
-                          mass_conservation=mass_conservation, die_expansion=die_expansion,
-                          integrator=integrator, implicit_drag=implicit_drag, implicit_tol=implicit_tol)
-    return run(p, material, contact, packing=packing, checkpoint=checkpoint, checkpoint_every=checkpoint_every,
-               stop_after_records=stop_after_records, progress=progress, packing_kw=packing_kw,
-               particle_output=particle_output)
+    p = HotPressingParams(
+        schedule=schedule,
+        pressure=pressure,
+        T_sinter=T_sinter,
+        hold=hold,
+        inertia_target=inertia_target,
+        mass_scaling=mass_scaling,
+        mass_scaling_mode=mass_scaling_mode,
+        mass_scaling_radius=mass_scaling_radius,
+        safety=safety,
+        min_steps_per_stage=min_steps_per_stage,
+        chunk_steps=chunk_steps,
+        rate_window=rate_window,
+        n_output=n_output,
+        servo_band=servo_band,
+        sintering_law=sintering_law,
+        neck_cap=neck_cap,
+        mass_conservation=mass_conservation,
+        die_expansion=die_expansion,
+        integrator=integrator,
+        implicit_drag=implicit_drag,
+        implicit_tol=implicit_tol,
+    )
+    return run(
+        p,
+        material,
+        contact,
+        packing=packing,
+        checkpoint=checkpoint,
+        checkpoint_every=checkpoint_every,
+        stop_after_records=stop_after_records,
+        progress=progress,
+        packing_kw=packing_kw,
+        particle_output=particle_output,
+    )
 
 
-SCHEDULE_KEYS = ("pressure", "T_sinter", "hold", "loading_time", "heating_rate_K_per_min", "cooling_rate_K_per_min",
-                 "unloading_time")
+SCHEDULE_KEYS = (
+    "pressure",
+    "T_sinter",
+    "hold",
+    "loading_time",
+    "heating_rate_K_per_min",
+    "cooling_rate_K_per_min",
+    "unloading_time",
+)
 
 
 def from_file(v) -> dict:
@@ -526,15 +848,20 @@ def from_file(v) -> dict:
     (``workflows.scenefile.FileValues``): the packing, the schedule of the [protocol] keys (checked
     against the material), the sintering law and the parameters given."""
     from .die_packing import packing_from_file
+
     kw = packing_from_file(v)
     pr = v.section("protocol")
     T = pr.get("T_sinter", _D["T_sinter"])
     v.check_sintering_temperature("protocol.T_sinter", T)
     if T <= T_ROOM:  # only with a material whose 0.5 T_m lies below room temperature
-        key = "protocol.T_sinter_C" if "protocol.T_sinter" in v.celsius_given else "protocol.T_sinter"
+        key = (
+            "protocol.T_sinter_C" if "protocol.T_sinter" in v.celsius_given else "protocol.T_sinter"
+        )
         raise v.fail(key, T, f"must exceed room temperature T_room = {T_ROOM} K, got {T!r} K")
     try:
-        kw["schedule"] = HotPressingParams(**{k: pr[k] for k in SCHEDULE_KEYS if k in pr}).process_schedule()
+        kw["schedule"] = HotPressingParams(
+            **{k: pr[k] for k in SCHEDULE_KEYS if k in pr}
+        ).process_schedule()
     except ValueError as e:  # pragma: no cover - every key is range-checked before
         raise v.fail(None, None, f"protocol: cannot build the hot-pressing schedule: {e}") from None
     given = v.given(HotPressingParams)
@@ -549,10 +876,15 @@ def from_file(v) -> dict:
 
 
 def table(ds):
-    """Columns (name, values), one row per record: time, stage, T, p, punch stress, density, neck, bonds."""
-    return [("time [s]", ds["time"].values), ("stage", ds["stage"].values.astype(str)),
-            ("temperature [K]", ds["temperature"].values), ("target pressure [Pa]", ds["pressure"].values),
-            ("top punch stress [Pa]", ds["punch_stress_top"].values),
-            ("relative density", ds["relative_density"].values),
-            ("mean neck radius [m]", ds["mean_neck_radius"].values),
-            ("bonded contacts", ds["bonded_contacts"].values)]
+    """Columns (name, values), one row per record: time, stage, T, p, punch stress, density, neck,
+    bonds."""
+    return [
+        ("time [s]", ds["time"].values),
+        ("stage", ds["stage"].values.astype(str)),
+        ("temperature [K]", ds["temperature"].values),
+        ("target pressure [Pa]", ds["pressure"].values),
+        ("top punch stress [Pa]", ds["punch_stress_top"].values),
+        ("relative density", ds["relative_density"].values),
+        ("mean neck radius [m]", ds["mean_neck_radius"].values),
+        ("bonded contacts", ds["bonded_contacts"].values),
+    ]

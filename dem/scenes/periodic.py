@@ -1,4 +1,5 @@
 """A periodic cell: packing generation and deformation at a constant velocity gradient (SPEC 5)."""
+
 from __future__ import annotations
 
 import math
@@ -13,8 +14,8 @@ from ..packing import cube_for_fraction, random_loose_box, sample_radii
 from ..particle_output import ParticleOutput
 from ..recording import Recorder
 from ..simulation import ContactModel, Simulation
-from ._common import progress_bar, provenance
 from . import common_params as P
+from ._common import progress_bar, provenance
 from ._params import SizeDistribution, check, defaults, param
 
 COMPONENTS = ("xx", "yy", "zz", "xy", "xz", "yz")
@@ -22,18 +23,22 @@ COMPONENTS = ("xx", "yy", "zz", "xy", "xz", "yz")
 
 @dataclass(frozen=True)
 class PeriodicPackingParams(SizeDistribution):
-    """A periodic packing: random insertion in a cube, frictionless isotropic compression, relaxation."""
+    """A periodic packing: random insertion in a cube, frictionless isotropic compression,
+    relaxation."""
 
     n_particles: int = P.n_particles(500)
     seed: int = P.seed()
     distribution: str = P.distribution("monodisperse")
-    solid_fraction: float = param(0.6, "solid fraction of the periodic packing", units="1", section="packing",
-                                  lo=0.0, hi=0.74)
+    solid_fraction: float = param(
+        0.6, "solid fraction of the periodic packing", units="1", section="packing", lo=0.0, hi=0.74
+    )
     insertion_solid_fraction: float = P.insertion_solid_fraction(0.3)
-    strain_per_step: float = param(2e-5, "isotropic compression strain per step", units="1", section="packing",
-                                   lo=0.0)
-    relax_steps: int = param(2000, "relaxation steps at fixed cell", units="1", section="packing", lo=0,
-                             lo_open=False)
+    strain_per_step: float = param(
+        2e-5, "isotropic compression strain per step", units="1", section="packing", lo=0.0
+    )
+    relax_steps: int = param(
+        2000, "relaxation steps at fixed cell", units="1", section="packing", lo=0, lo_open=False
+    )
     safety: float = P.generation_safety()
 
     def __post_init__(self):
@@ -44,10 +49,21 @@ class PeriodicPackingParams(SizeDistribution):
 class PeriodicParams:
     """A periodic cell deformed at a constant macroscopic velocity gradient up to a strain."""
 
-    strain_rate: tuple | None = param(None, "velocity gradient L, dH/dt = L H (default: zero)", units="1/s",
-                                      section="protocol", type="matrix3")
-    strain: float = param(0.05, "largest strain component to reach", units="1", section="protocol", lo=0.0,
-                          lo_open=False)
+    strain_rate: tuple | None = param(
+        None,
+        "velocity gradient L, dH/dt = L H (default: zero)",
+        units="1/s",
+        section="protocol",
+        type="matrix3",
+    )
+    strain: float = param(
+        0.05,
+        "largest strain component to reach",
+        units="1",
+        section="protocol",
+        lo=0.0,
+        lo_open=False,
+    )
     mass_scaling: float = P.mass_scaling()
     safety: float = P.safety(0.2)
     n_output: int = P.n_output(50)
@@ -60,7 +76,9 @@ _PK = defaults(PeriodicPackingParams)
 _D = defaults(PeriodicParams)
 
 
-def run_packing(params: PeriodicPackingParams, material: Material | None = None, *, progress: bool = False):
+def run_packing(
+    params: PeriodicPackingParams, material: Material | None = None, *, progress: bool = False
+):
     """A periodic packing at ``solid_fraction``: random insertion in a cube at
     ``insertion_solid_fraction``, then frictionless isotropic compression by affine cell
     deformation at ``strain_per_step`` and ``relax_steps`` of relaxation at fixed cell.
@@ -83,19 +101,38 @@ def run_packing(params: PeriodicPackingParams, material: Material | None = None,
         The cell matrix (columns: cell vectors) [m].
     """
     p = params
-    n_particles, seed, distribution, solid_fraction = p.n_particles, p.seed, p.distribution, p.solid_fraction
-    insertion_solid_fraction, strain_per_step, safety, relax_steps = (p.insertion_solid_fraction, p.strain_per_step,
-                                                                      p.safety, p.relax_steps)
+    n_particles, seed, distribution, solid_fraction = (
+        p.n_particles,
+        p.seed,
+        p.distribution,
+        p.solid_fraction,
+    )
+    insertion_solid_fraction, strain_per_step, safety, relax_steps = (
+        p.insertion_solid_fraction,
+        p.strain_per_step,
+        p.safety,
+        p.relax_steps,
+    )
     dist_kw = p.size_kw()
     material = material or get_material()
     if not (insertion_solid_fraction < solid_fraction < 0.74):
-        raise ValueError(f"packing.solid_fraction must lie in ({insertion_solid_fraction}, 0.74), got {solid_fraction!r}")
+        raise ValueError(
+            f"packing.solid_fraction must lie in ({insertion_solid_fraction}, 0.74), got "
+            f"{solid_fraction!r}"
+        )
     rng = np.random.default_rng(seed)
     radii = sample_radii(n_particles, rng, distribution, **dist_kw)
     Lb = cube_for_fraction(radii, insertion_solid_fraction)
     pos, radii = random_loose_box(radii, [Lb] * 3, rng)
-    sim = Simulation(pos, radii, material.with_overrides(friction=0.0), ContactModel("hertz"),
-                     H=np.eye(3) * Lb, periodic=[True] * 3, safety=safety)
+    sim = Simulation(
+        pos,
+        radii,
+        material.with_overrides(friction=0.0),
+        ContactModel("hertz"),
+        H=np.eye(3) * Lb,
+        periodic=[True] * 3,
+        safety=safety,
+    )
     target_V = sim.solid_volume() / solid_fraction
     bar = progress_bar(None, "periodic packing", progress)
     while sim.cell_volume() > target_V * (1 + 1e-9):
@@ -118,15 +155,26 @@ def run_packing(params: PeriodicPackingParams, material: Material | None = None,
     return sim.pos.copy(), sim.radius.copy(), sim.H.copy()
 
 
-def periodic_packing(n_particles=_PK["n_particles"], *, material: Material | None = None, seed=_PK["seed"],
-                     distribution=_PK["distribution"], solid_fraction=_PK["solid_fraction"],
-                     insertion_solid_fraction=_PK["insertion_solid_fraction"], strain_per_step=_PK["strain_per_step"],
-                     safety=_PK["safety"], relax_steps=_PK["relax_steps"], progress=False, **dist_kw):
+def periodic_packing(
+    n_particles=_PK["n_particles"],
+    *,
+    material: Material | None = None,
+    seed=_PK["seed"],
+    distribution=_PK["distribution"],
+    solid_fraction=_PK["solid_fraction"],
+    insertion_solid_fraction=_PK["insertion_solid_fraction"],
+    strain_per_step=_PK["strain_per_step"],
+    safety=_PK["safety"],
+    relax_steps=_PK["relax_steps"],
+    progress=False,
+    **dist_kw,
+):
     """A periodic packing (:func:`run_packing` of :class:`PeriodicPackingParams`).
 
     Parameters
     ----------
-    n_particles, seed, distribution, solid_fraction, insertion_solid_fraction, strain_per_step, safety, \
+    n_particles, seed, distribution, solid_fraction, insertion_solid_fraction, strain_per_step,
+    safety, \
 relax_steps
         The fields of :class:`PeriodicPackingParams` (defaults, units and bounds there).
     material, progress
@@ -139,15 +187,32 @@ relax_steps
     tuple
         ``(positions, radii, H)``, see :func:`run_packing`.
     """
-    p = PeriodicPackingParams(n_particles=n_particles, seed=seed, distribution=distribution,
-                              solid_fraction=solid_fraction, insertion_solid_fraction=insertion_solid_fraction,
-                              strain_per_step=strain_per_step, safety=safety, relax_steps=relax_steps, **dist_kw)
+    p = PeriodicPackingParams(
+        n_particles=n_particles,
+        seed=seed,
+        distribution=distribution,
+        solid_fraction=solid_fraction,
+        insertion_solid_fraction=insertion_solid_fraction,
+        strain_per_step=strain_per_step,
+        safety=safety,
+        relax_steps=relax_steps,
+        **dist_kw,
+    )
     return run_packing(p, material, progress=progress)
 
 
-def run(params: PeriodicParams, material: Material | None = None, contact: ContactModel | None = None, *,
-        packing: PeriodicPackingParams | None = None, positions=None, radii=None, H=None, progress: bool = False,
-        particle_output: ParticleOutput | None = None) -> xr.Dataset:
+def run(
+    params: PeriodicParams,
+    material: Material | None = None,
+    contact: ContactModel | None = None,
+    *,
+    packing: PeriodicPackingParams | None = None,
+    positions=None,
+    radii=None,
+    H=None,
+    progress: bool = False,
+    particle_output: ParticleOutput | None = None,
+) -> xr.Dataset:
     """A periodic cell deformed at a constant macroscopic velocity gradient ``strain_rate`` (3x3
     [1/s], e.g. ``-1e3`` on zz for compression, symmetric off-diagonals for shear) until the largest
     strain component reaches ``strain``.
@@ -177,18 +242,35 @@ def run(params: PeriodicParams, material: Material | None = None, contact: Conta
         ``coordination_number``.
     """
     packing = packing if packing is not None else PeriodicPackingParams()
-    strain_rate, strain, mass_scaling, safety, n_output = (params.strain_rate, params.strain, params.mass_scaling,
-                                                           params.safety, params.n_output)
+    strain_rate, strain, mass_scaling, safety, n_output = (
+        params.strain_rate,
+        params.strain,
+        params.mass_scaling,
+        params.safety,
+        params.n_output,
+    )
     seed = packing.seed
     material = material or get_material()
     contact = (contact or ContactModel()).resolved(material)
     if positions is None:
         positions, radii, H = run_packing(packing, material, progress=progress)
-    Lr = np.zeros((3, 3)) if strain_rate is None else np.asarray(strain_rate, dtype=float).reshape(3, 3)
+    Lr = (
+        np.zeros((3, 3))
+        if strain_rate is None
+        else np.asarray(strain_rate, dtype=float).reshape(3, 3)
+    )
     if not np.all(np.isfinite(Lr)):
         raise ValueError("protocol.strain_rate contains non-finite values")
-    sim = Simulation(positions, radii, material, contact, H=H, periodic=[True] * 3,
-                     mass_scaling=mass_scaling, safety=safety)
+    sim = Simulation(
+        positions,
+        radii,
+        material,
+        contact,
+        H=H,
+        periodic=[True] * 3,
+        mass_scaling=mass_scaling,
+        safety=safety,
+    )
     sim.set_velocity_gradient(Lr)
     rmax = float(np.abs(Lr).max())
     duration = strain / rmax if rmax > 0 else 1000 * sim.dt
@@ -197,11 +279,32 @@ def run(params: PeriodicParams, material: Material | None = None, contact: Conta
     D = 0.5 * (Lr + Lr.T)
     rec = Recorder()
     rec.coordinate("time", "time", "s", "simulated time")
-    rec.variable("stress", "stress", "Pa", "Love-Weber stress (tension positive)", dims=("time", "i", "j"), shape=(3, 3))
-    rec.derived("pressure", "Pa", "mean pressure -tr(sigma)/3", lambda r: [-np.trace(s) / 3 for s in r["stress"]])
+    rec.variable(
+        "stress",
+        "stress",
+        "Pa",
+        "Love-Weber stress (tension positive)",
+        dims=("time", "i", "j"),
+        shape=(3, 3),
+    )
+    rec.derived(
+        "pressure",
+        "Pa",
+        "mean pressure -tr(sigma)/3",
+        lambda r: [-np.trace(s) / 3 for s in r["stress"]],
+    )
     rec.variable("density", "relative_density", "1", "solid fraction sum(m)/(rho_theo V)")
-    rec.derived("strain_rate", "1/s", "macroscopic strain rate sym(L)", lambda r: D, dims=("i", "j"))
-    rec.variable("H", "cell", "m", "cell matrix (columns: cell vectors)", dims=("time", "i", "j"), shape=(3, 3))
+    rec.derived(
+        "strain_rate", "1/s", "macroscopic strain rate sym(L)", lambda r: D, dims=("i", "j")
+    )
+    rec.variable(
+        "H",
+        "cell",
+        "m",
+        "cell matrix (columns: cell vectors)",
+        dims=("time", "i", "j"),
+        shape=(3, 3),
+    )
     rec.variable("ke", "kinetic_energy", "J", "kinetic energy of the fluctuating motion")
     rec.variable("eel", "elastic_energy", "J", "elastic energy in contacts")
     rec.variable("z", "coordination_number", "1", "mean contacts per particle")
@@ -214,26 +317,58 @@ def run(params: PeriodicParams, material: Material | None = None, contact: Conta
             n = max(1, int(math.ceil((t_next - sim.t) / sim.dt - 0.5)))
             sim.run(min(n, 2000))
         V = sim.cell_volume()
-        rec.append(time=sim.t, stress=sim.love_weber(V).copy(), density=m_solid / (material.theoretical_density() * V),
-                   ke=sim.kinetic_energy, eel=sim.elastic_energy, z=sim.coordination_number(), H=sim.H.copy())
+        rec.append(
+            time=sim.t,
+            stress=sim.love_weber(V).copy(),
+            density=m_solid / (material.theoretical_density() * V),
+            ke=sim.kinetic_energy,
+            eel=sim.elastic_energy,
+            z=sim.coordination_number(),
+            H=sim.H.copy(),
+        )
         if particle_output is not None:
             particle_output.record(sim, sim.t, k + 1, last=k == len(t_out) - 1)
         if bar is not None:
             bar.update(1)
     if bar is not None:
         bar.close()
-    attrs = provenance("periodic", material, contact, n_particles=len(sim.radius), seed=seed,
-                        mass_scaling=mass_scaling, safety=safety, steps=sim.step,
-                        wall_time=_time.perf_counter() - wall0, neighbor_rebuilds=sim.rebuilds)
+    attrs = provenance(
+        "periodic",
+        material,
+        contact,
+        n_particles=len(sim.radius),
+        seed=seed,
+        mass_scaling=mass_scaling,
+        safety=safety,
+        steps=sim.step,
+        wall_time=_time.perf_counter() - wall0,
+        neighbor_rebuilds=sim.rebuilds,
+    )
     return rec.dataset(coords={"i": ["x", "y", "z"], "j": ["x", "y", "z"]}, attrs=attrs)
 
 
-def periodic(material: Material | None = None, contact: ContactModel | None = None, *, positions=None,
-             radii=None, H=None, n_particles=_PK["n_particles"], seed=_PK["seed"], distribution=_PK["distribution"],
-             solid_fraction=_PK["solid_fraction"], strain_rate=_D["strain_rate"], strain=_D["strain"],
-             mass_scaling=_D["mass_scaling"], safety=_D["safety"], n_output=_D["n_output"], progress=False,
-             packing_kw=None, particle_output: ParticleOutput | None = None) -> xr.Dataset:
-    """A periodic cell deformed at a constant velocity gradient (:func:`run` of :class:`PeriodicParams`).
+def periodic(
+    material: Material | None = None,
+    contact: ContactModel | None = None,
+    *,
+    positions=None,
+    radii=None,
+    H=None,
+    n_particles=_PK["n_particles"],
+    seed=_PK["seed"],
+    distribution=_PK["distribution"],
+    solid_fraction=_PK["solid_fraction"],
+    strain_rate=_D["strain_rate"],
+    strain=_D["strain"],
+    mass_scaling=_D["mass_scaling"],
+    safety=_D["safety"],
+    n_output=_D["n_output"],
+    progress=False,
+    packing_kw=None,
+    particle_output: ParticleOutput | None = None,
+) -> xr.Dataset:
+    """A periodic cell deformed at a constant velocity gradient (:func:`run` of
+    :class:`PeriodicParams`).
 
     Parameters
     ----------
@@ -251,13 +386,31 @@ def periodic(material: Material | None = None, contact: ContactModel | None = No
     xarray.Dataset
         See :func:`run`.
     """
-    params = PeriodicParams(strain_rate=strain_rate, strain=strain, mass_scaling=mass_scaling, safety=safety,
-                            n_output=n_output)
-    packing = PeriodicPackingParams(n_particles=n_particles, seed=seed, distribution=distribution,
-                                    solid_fraction=solid_fraction,
-                                    **((packing_kw or {}) if positions is None else {}))
-    return run(params, material, contact, packing=packing, positions=positions, radii=radii, H=H,
-               progress=progress, particle_output=particle_output)
+    params = PeriodicParams(
+        strain_rate=strain_rate,
+        strain=strain,
+        mass_scaling=mass_scaling,
+        safety=safety,
+        n_output=n_output,
+    )
+    packing = PeriodicPackingParams(
+        n_particles=n_particles,
+        seed=seed,
+        distribution=distribution,
+        solid_fraction=solid_fraction,
+        **((packing_kw or {}) if positions is None else {}),
+    )
+    return run(
+        params,
+        material,
+        contact,
+        packing=packing,
+        positions=positions,
+        radii=radii,
+        H=H,
+        progress=progress,
+        particle_output=particle_output,
+    )
 
 
 def from_file(v) -> dict:
@@ -270,12 +423,17 @@ def from_file(v) -> dict:
     phi = pk.get("solid_fraction", _PK["solid_fraction"])
     isf = pk.get("insertion_solid_fraction", _PK["insertion_solid_fraction"])
     if isf >= phi:
-        raise v.fail("packing.insertion_solid_fraction", isf, f"must be below packing.solid_fraction ({phi})")
+        raise v.fail(
+            "packing.insertion_solid_fraction", isf, f"must be below packing.solid_fraction ({phi})"
+        )
     v.trial_radii(n, dist, dist_kw, pk.get("seed", _PK["seed"]))
     comps = [k for k in pr if k.startswith("strain_rate_")]
     if "strain_rate" in pr and comps:
-        raise v.fail(f"protocol.{comps[0]}", pr[comps[0]], "give protocol.strain_rate (3x3) or per-component "
-                     "keys, not both")
+        raise v.fail(
+            f"protocol.{comps[0]}",
+            pr[comps[0]],
+            "give protocol.strain_rate (3x3) or per-component keys, not both",
+        )
     if "strain_rate" in pr:
         L = np.asarray(pr["strain_rate"], dtype=float)
     else:
@@ -286,14 +444,26 @@ def from_file(v) -> dict:
             L[i, j] = L[j, i] = pr[k]  # a strain rate component: symmetric, no spin
     strain = pr.get("strain", _D["strain"])
     if strain > 0 and not np.any(L):
-        raise v.fail("protocol.strain_rate", L.tolist(), f"is zero, so protocol.strain = {strain!r} is never "
-                     "reached; give a nonzero strain rate (or strain = 0 for a relaxation)")
-    v.packing_kw = {k: pk[k] for k in ("insertion_solid_fraction", "strain_per_step", "relax_steps") if k in pk}
+        raise v.fail(
+            "protocol.strain_rate",
+            L.tolist(),
+            f"is zero, so protocol.strain = {strain!r} is never "
+            "reached; give a nonzero strain rate (or strain = 0 for a relaxation)",
+        )
+    v.packing_kw = {
+        k: pk[k] for k in ("insertion_solid_fraction", "strain_per_step", "relax_steps") if k in pk
+    }
     v.packing_kw.update(dist_kw)
     nu = v.given(PeriodicParams, "numerics")
-    return {"n_particles": n, "distribution": dist, "solid_fraction": phi, "strain_rate": L, "strain": strain,
-            **{k: nu[k] for k in ("safety", "mass_scaling", "n_output") if k in nu},
-            **({"seed": pk["seed"]} if "seed" in pk else {})}
+    return {
+        "n_particles": n,
+        "distribution": dist,
+        "solid_fraction": phi,
+        "strain_rate": L,
+        "strain": strain,
+        **{k: nu[k] for k in ("safety", "mass_scaling", "n_output") if k in nu},
+        **({"seed": pk["seed"]} if "seed" in pk else {}),
+    }
 
 
 def strain(ds):
@@ -321,11 +491,15 @@ def strain(ds):
 
 
 def table(ds):
-    """Columns (name, values): time, strain, the six stress components, pressure, solid fraction, coordination."""
+    """Columns (name, values): time, strain, the six stress components, pressure, solid fraction,
+    coordination."""
     eps, _ = strain(ds)
     cols = [("time [s]", ds["time"].values), ("strain", eps)]
     for a, b in (("x", "x"), ("y", "y"), ("z", "z"), ("x", "y"), ("x", "z"), ("y", "z")):
         cols.append((f"sigma_{a}{b} [Pa]", ds["stress"].sel(i=a, j=b).values))
-    cols += [("pressure [Pa]", ds["pressure"].values), ("solid fraction", ds["relative_density"].values),
-             ("coordination number", ds["coordination_number"].values)]
+    cols += [
+        ("pressure [Pa]", ds["pressure"].values),
+        ("solid fraction", ds["relative_density"].values),
+        ("coordination number", ds["coordination_number"].values),
+    ]
     return cols

@@ -1,4 +1,5 @@
 """Two equal spheres pressed together (the paper's Section 3 test, SPEC 5)."""
+
 from __future__ import annotations
 
 import math
@@ -11,8 +12,8 @@ from ..material import Material, get_material
 from ..particle_output import ParticleOutput
 from ..recording import variable
 from ..simulation import ContactModel, Simulation
-from ._common import provenance
 from . import common_params as P
+from ._common import provenance
 from ._params import MAX_RECORDS, check, defaults, param
 
 
@@ -25,9 +26,11 @@ def fig4_reference(strain, material: Material):
     """
     e = np.asarray(strain, dtype=float)
     E, nu, beta = material.youngs_modulus, material.poisson_ratio, material.stiffness_scaling
-    return {"LM_eq3_4": beta * E * e, "LM_eq21": 2.0 * beta * E * e,
-            "HM_eq22": E / (3.0 * (1.0 - nu**2)) * e**1.5}
-
+    return {
+        "LM_eq3_4": beta * E * e,
+        "LM_eq21": 2.0 * beta * E * e,
+        "HM_eq22": E / (3.0 * (1.0 - nu**2)) * e**1.5,
+    }
 
 
 @dataclass(frozen=True)
@@ -35,15 +38,36 @@ class TwoParticleParams:
     """Two equal spheres pressed together: displacement, force or collision control."""
 
     radius: float = P.radius()
-    mode: str = param("displacement", "two-particle control", section="protocol",
-                      choices=("displacement", "force", "collision"))
+    mode: str = param(
+        "displacement",
+        "two-particle control",
+        section="protocol",
+        choices=("displacement", "force", "collision"),
+    )
     max_strain: float = param(2e-3, "largest u/2R", units="1", section="protocol", lo=0.0, hi=0.2)
-    n_samples: int = param(41, "points on the curve", units="1", section="protocol", lo=2, lo_open=False,
-                           hi=MAX_RECORDS, hi_open=False)
-    impact_velocity: float = param(0.1, "collision: speed of each sphere", units="m/s", section="protocol", lo=0.0)
+    n_samples: int = param(
+        41,
+        "points on the curve",
+        units="1",
+        section="protocol",
+        lo=2,
+        lo_open=False,
+        hi=MAX_RECORDS,
+        hi_open=False,
+    )
+    impact_velocity: float = param(
+        0.1, "collision: speed of each sphere", units="m/s", section="protocol", lo=0.0
+    )
     safety: float = P.safety(0.01)
-    settle_steps: int | None = param(None, "force mode: steps per load level (default 4000)", units="1",
-                                     section="numerics", type="int", lo=1, lo_open=False)
+    settle_steps: int | None = param(
+        None,
+        "force mode: steps per load level (default 4000)",
+        units="1",
+        section="numerics",
+        type="int",
+        lo=1,
+        lo_open=False,
+    )
 
     def __post_init__(self):
         check(self)
@@ -52,8 +76,14 @@ class TwoParticleParams:
 _D = defaults(TwoParticleParams)
 
 
-def run(params: TwoParticleParams, material: Material | None = None, contact: ContactModel | None = None, *,
-        progress: bool = False, particle_output: ParticleOutput | None = None) -> xr.Dataset:
+def run(
+    params: TwoParticleParams,
+    material: Material | None = None,
+    contact: ContactModel | None = None,
+    *,
+    progress: bool = False,
+    particle_output: ParticleOutput | None = None,
+) -> xr.Dataset:
     """Run the two-sphere test of ``params``.
 
     Parameters
@@ -77,8 +107,17 @@ def run(params: TwoParticleParams, material: Material | None = None, contact: Co
         ``sample``; collision: ``contact_time`` [s], kinetic energies [J], ``max_penetration`` [m]
         and the force history over ``time`` [s].
     """
-    radius, mode, max_strain, n_samples = params.radius, params.mode, params.max_strain, params.n_samples
-    impact_velocity, safety, settle_steps = params.impact_velocity, params.safety, params.settle_steps
+    radius, mode, max_strain, n_samples = (
+        params.radius,
+        params.mode,
+        params.max_strain,
+        params.n_samples,
+    )
+    impact_velocity, safety, settle_steps = (
+        params.impact_velocity,
+        params.safety,
+        params.settle_steps,
+    )
     material = material or get_material()
     contact = (contact or ContactModel()).resolved(material)
     R = float(radius)
@@ -90,8 +129,16 @@ def run(params: TwoParticleParams, material: Material | None = None, contact: Co
         v0 = float(impact_velocity)
         gap = 0.02 * R
         pos = np.array([[c, c, c - R - gap], [c, c, c + R + gap]])
-        sim = Simulation(pos, [R, R], material, contact, H=box, periodic=[False] * 3,
-                         velocities=[[0, 0, v0], [0, 0, -v0]], safety=safety)
+        sim = Simulation(
+            pos,
+            [R, R],
+            material,
+            contact,
+            H=box,
+            periodic=[False] * 3,
+            velocities=[[0, 0, v0], [0, 0, -v0]],
+            safety=safety,
+        )
         m = sim.mass
         ke0 = 0.5 * float(np.sum(m * v0**2))
         t_in = t_out = None
@@ -128,14 +175,23 @@ def run(params: TwoParticleParams, material: Material | None = None, contact: Co
             ke1 += 0.5 * float(np.sum(sim.inertia[:, None] * sim.omega**2))
         attrs.update(dt=sim.dt, impact_velocity=v0)
         return xr.Dataset(
-            {"contact_time": variable((), t_out - t_in, "s", "measured contact duration"),
-             "kinetic_energy_before": variable((), ke0, "J", "kinetic energy before impact"),
-             "kinetic_energy_after": variable((), ke1, "J", "kinetic energy after separation"),
-             "max_penetration": variable((), max_pen, "m", "largest penetration u"),
-             "penetration": variable(("time",), pens, "m", "penetration u = 2R - d"),
-             "normal_force": variable(("time",), forces, "N", "contact force")},
-            coords={"time": ("time", np.asarray(times) - t_in, {"units": "s", "long_name": "time since contact"})},
-            attrs=attrs)
+            {
+                "contact_time": variable((), t_out - t_in, "s", "measured contact duration"),
+                "kinetic_energy_before": variable((), ke0, "J", "kinetic energy before impact"),
+                "kinetic_energy_after": variable((), ke1, "J", "kinetic energy after separation"),
+                "max_penetration": variable((), max_pen, "m", "largest penetration u"),
+                "penetration": variable(("time",), pens, "m", "penetration u = 2R - d"),
+                "normal_force": variable(("time",), forces, "N", "contact force"),
+            },
+            coords={
+                "time": (
+                    "time",
+                    np.asarray(times) - t_in,
+                    {"units": "s", "long_name": "time since contact"},
+                )
+            },
+            attrs=attrs,
+        )
 
     strain = np.linspace(0.0, max_strain, int(n_samples))
     u = strain * 2 * R
@@ -145,7 +201,9 @@ def run(params: TwoParticleParams, material: Material | None = None, contact: Co
         Fe = np.zeros_like(u)
         for k, uk in enumerate(u):
             pos = np.array([[c, c, c - R + uk / 2], [c, c, c + R - uk / 2]])
-            sim = Simulation(pos, [R, R], material, contact, H=box, periodic=[False] * 3, overlap_limit=None)
+            sim = Simulation(
+                pos, [R, R], material, contact, H=box, periodic=[False] * 3, overlap_limit=None
+            )
             sim.run(1)  # one force evaluation at rest
             if particle_output is not None:
                 if k == 0:
@@ -178,24 +236,48 @@ def run(params: TwoParticleParams, material: Material | None = None, contact: Co
                 particle_output.record(sim, float(k + 1), k + 1, last=k == len(u) - 1)
         F = Fe
     ds = xr.Dataset(
-        {"penetration": variable(("sample",), u_out, "m", "penetration u = 2R - d"),
-         "normal_force": variable(("sample",), F, "N", "contact normal force"),
-         "normalized_penetration": variable(("sample",), u_out / (2 * R), "1", "u / 2R"),
-         "normalized_force": variable(("sample",), F / (4 * R**2), "Pa", "F / 4R^2"),
-         "reference_LM_eq3_4": variable(("sample",), ref["LM_eq3_4"], "Pa", "F/4R^2 from Eqs. 2-4 (used)"),
-         "reference_LM_eq21": variable(("sample",), ref["LM_eq21"], "Pa", "F/4R^2 from the paper's Eq. 21 (factor 2 above Eqs. 3-4)"),
-         "reference_HM_eq22": variable(("sample",), ref["HM_eq22"], "Pa", "F/4R^2 from Eq. 22 (= Eq. 5)")},
-        coords={"sample": np.arange(len(u))}, attrs=attrs)
-    ds.attrs["eq21_note"] = ("Eq. 21 of the paper gives F/4R^2 = 2 beta E u/2R, a factor 2 above Eqs. 3-4 "
-                             "(F/4R^2 = beta E u/2R for equal spheres); the code uses Eqs. 3-4.")
+        {
+            "penetration": variable(("sample",), u_out, "m", "penetration u = 2R - d"),
+            "normal_force": variable(("sample",), F, "N", "contact normal force"),
+            "normalized_penetration": variable(("sample",), u_out / (2 * R), "1", "u / 2R"),
+            "normalized_force": variable(("sample",), F / (4 * R**2), "Pa", "F / 4R^2"),
+            "reference_LM_eq3_4": variable(
+                ("sample",), ref["LM_eq3_4"], "Pa", "F/4R^2 from Eqs. 2-4 (used)"
+            ),
+            "reference_LM_eq21": variable(
+                ("sample",),
+                ref["LM_eq21"],
+                "Pa",
+                "F/4R^2 from the paper's Eq. 21 (factor 2 above Eqs. 3-4)",
+            ),
+            "reference_HM_eq22": variable(
+                ("sample",), ref["HM_eq22"], "Pa", "F/4R^2 from Eq. 22 (= Eq. 5)"
+            ),
+        },
+        coords={"sample": np.arange(len(u))},
+        attrs=attrs,
+    )
+    ds.attrs["eq21_note"] = (
+        "Eq. 21 of the paper gives F/4R^2 = 2 beta E u/2R, a factor 2 above Eqs. 3-4 "
+        "(F/4R^2 = beta E u/2R for equal spheres); the code uses Eqs. 3-4."
+    )
     return ds
 
 
-def two_particle(material: Material | None = None, contact: ContactModel | None = None, *,
-                 radius: float = _D["radius"], mode: str = _D["mode"], max_strain: float = _D["max_strain"],
-                 n_samples: int = _D["n_samples"], impact_velocity: float = _D["impact_velocity"],
-                 safety: float = _D["safety"], settle_steps: int | None = _D["settle_steps"],
-                 progress: bool = False, particle_output: ParticleOutput | None = None) -> xr.Dataset:
+def two_particle(
+    material: Material | None = None,
+    contact: ContactModel | None = None,
+    *,
+    radius: float = _D["radius"],
+    mode: str = _D["mode"],
+    max_strain: float = _D["max_strain"],
+    n_samples: int = _D["n_samples"],
+    impact_velocity: float = _D["impact_velocity"],
+    safety: float = _D["safety"],
+    settle_steps: int | None = _D["settle_steps"],
+    progress: bool = False,
+    particle_output: ParticleOutput | None = None,
+) -> xr.Dataset:
     """Two equal spheres of radius ``radius`` pressed together (the paper's Section 3 test).
 
     mode ``displacement``: quasi-static steps of the penetration ``u`` up to ``max_strain`` (u/2R),
@@ -217,8 +299,15 @@ def two_particle(material: Material | None = None, contact: ContactModel | None 
     xarray.Dataset
         See :func:`run`.
     """
-    p = TwoParticleParams(radius=radius, mode=mode, max_strain=max_strain, n_samples=n_samples,
-                          impact_velocity=impact_velocity, safety=safety, settle_steps=settle_steps)
+    p = TwoParticleParams(
+        radius=radius,
+        mode=mode,
+        max_strain=max_strain,
+        n_samples=n_samples,
+        impact_velocity=impact_velocity,
+        safety=safety,
+        settle_steps=settle_steps,
+    )
     return run(p, material, contact, progress=progress, particle_output=particle_output)
 
 
@@ -229,17 +318,24 @@ def from_file(v) -> dict:
     pr, nu = v.section("protocol"), v.section("numerics")
     mode = pr.get("mode", _D["mode"])
     if mode != "collision" and "impact_velocity" in pr:
-        raise v.fail("protocol.impact_velocity", pr["impact_velocity"],
-                     f"is only used with protocol.mode = 'collision' (mode is {mode!r})")
+        raise v.fail(
+            "protocol.impact_velocity",
+            pr["impact_velocity"],
+            f"is only used with protocol.mode = 'collision' (mode is {mode!r})",
+        )
     if mode == "collision":
         for k in ("max_strain", "n_samples"):
             if k in pr:
                 raise v.fail(f"protocol.{k}", pr[k], "is not used with protocol.mode = 'collision'")
     if mode != "force" and "settle_steps" in nu:
-        raise v.fail("numerics.settle_steps", nu["settle_steps"], "is only used with protocol.mode = 'force'")
+        raise v.fail(
+            "numerics.settle_steps", nu["settle_steps"], "is only used with protocol.mode = 'force'"
+        )
     op = v.section("output")
     if "table" in op and op["table"] and mode == "collision":
-        raise v.fail("output.table", True, "a collision has no force-penetration table; set it false")
+        raise v.fail(
+            "output.table", True, "a collision has no force-penetration table; set it false"
+        )
     return kw
 
 
@@ -247,8 +343,10 @@ def table(ds):
     """Columns (name, values) of the Fig. 4 curves, forces in Pa; ``None`` for a collision."""
     if "normalized_force" not in ds:
         return None
-    return [("u/2R", ds["normalized_penetration"].values),
-            ("F/4R^2 simulated [Pa]", ds["normalized_force"].values),
-            ("F/4R^2 LM Eqs 3-4 [Pa]", ds["reference_LM_eq3_4"].values),
-            ("F/4R^2 LM Eq 21 [Pa]", ds["reference_LM_eq21"].values),
-            ("F/4R^2 HM Eq 22 [Pa]", ds["reference_HM_eq22"].values)]
+    return [
+        ("u/2R", ds["normalized_penetration"].values),
+        ("F/4R^2 simulated [Pa]", ds["normalized_force"].values),
+        ("F/4R^2 LM Eqs 3-4 [Pa]", ds["reference_LM_eq3_4"].values),
+        ("F/4R^2 LM Eq 21 [Pa]", ds["reference_LM_eq21"].values),
+        ("F/4R^2 HM Eq 22 [Pa]", ds["reference_HM_eq22"].values),
+    ]

@@ -1,4 +1,5 @@
 """Two equal spheres sintering at a constant temperature, free or under load (SPEC 5)."""
+
 from __future__ import annotations
 
 import math
@@ -12,31 +13,58 @@ from ..particle_output import ParticleOutput
 from ..recording import Recorder
 from ..simulation import ContactModel, Simulation, SimulationError
 from ..time_scaling import TimeScalingController, factor_for_rate
-from ._common import provenance
 from . import common_params as P
+from ._common import provenance
 from ._params import check, defaults, param
+
 
 @dataclass(frozen=True)
 class TwoParticleSinteringParams:
-    """Two equal spheres sintering at a constant temperature, free or pressed by a constant force."""
+    """Two equal spheres sintering at a constant temperature, free or pressed by a constant
+    force."""
 
     radius: float = P.radius()
-    temperature: float = param(T_SINTER, "constant sintering temperature, in [0.5 T_m, T_m)", units="K",
-                               section="protocol", lo=0.0,
-                               key_doc="constant sintering temperature [K] (temperature_C: degC), in [0.5 T_m, T_m)")
-    load: float = param(0.0, "constant force pressing the spheres together", units="N", section="protocol",
-                        lo=0.0, lo_open=False)
-    duration: float = param(1800.0, "physical sintering time", units="s", section="protocol", lo=0.0)
-    initial_overlap: float = param(1e-3, "initial overlap delta_0 / R (the neck starts from it)", units="1",
-                                   section="protocol", lo=0.0, hi=0.1)
+    temperature: float = param(
+        T_SINTER,
+        "constant sintering temperature, in [0.5 T_m, T_m)",
+        units="K",
+        section="protocol",
+        lo=0.0,
+        key_doc="constant sintering temperature [K] (temperature_C: degC), in [0.5 T_m, T_m)",
+    )
+    load: float = param(
+        0.0,
+        "constant force pressing the spheres together",
+        units="N",
+        section="protocol",
+        lo=0.0,
+        lo_open=False,
+    )
+    duration: float = param(
+        1800.0, "physical sintering time", units="s", section="protocol", lo=0.0
+    )
+    initial_overlap: float = param(
+        1e-3,
+        "initial overlap delta_0 / R (the neck starts from it)",
+        units="1",
+        section="protocol",
+        lo=0.0,
+        hi=0.1,
+    )
     inertia_target: float = P.inertia_target()
     mass_scaling: float = P.mass_scaling()
     chunk_steps: int = P.chunk_steps()
     n_output: int = P.n_output(100, "number of output records (log-spaced in time)")
     sintering_law: str = P.sintering_law()
     neck_cap: str = P.neck_cap()
-    max_steps: int = param(5_000_000, "give up after this many time steps", units="1", section="numerics",
-                           lo=1, lo_open=False)
+    max_steps: int = param(
+        5_000_000,
+        "give up after this many time steps",
+        units="1",
+        section="numerics",
+        lo=1,
+        lo_open=False,
+    )
 
     def __post_init__(self):
         check(self)
@@ -45,8 +73,14 @@ class TwoParticleSinteringParams:
 _D = defaults(TwoParticleSinteringParams)
 
 
-def run(params: TwoParticleSinteringParams, material: Material | None = None, contact: ContactModel | None = None,
-        *, progress: bool = False, particle_output: ParticleOutput | None = None) -> xr.Dataset:
+def run(
+    params: TwoParticleSinteringParams,
+    material: Material | None = None,
+    contact: ContactModel | None = None,
+    *,
+    progress: bool = False,
+    particle_output: ParticleOutput | None = None,
+) -> xr.Dataset:
     """Two equal spheres sintering at ``params.temperature`` (>= 0.5 T_m of the material).
 
     The spheres start touching with overlap ``initial_overlap * R`` (the neck starts from it) and
@@ -72,7 +106,8 @@ def run(params: TwoParticleSinteringParams, material: Material | None = None, co
     -------
     xarray.Dataset
         Over physical ``time`` [s]: ``penetration`` [m], ``neck_radius`` [m], ``maxwell_force`` [N],
-        ``viscous_overlap`` [m], ``contact_state`` [1], ``time_scaling`` [1], ``kinetic_energy`` [J].
+        ``viscous_overlap`` [m], ``contact_state`` [1], ``time_scaling`` [1], ``kinetic_energy``
+        [J].
 
     Raises
     ------
@@ -84,28 +119,51 @@ def run(params: TwoParticleSinteringParams, material: Material | None = None, co
     p = params
     radius, temperature, load, duration = p.radius, p.temperature, p.load, p.duration
     initial_overlap = p.initial_overlap
-    inertia_target, mass_scaling, chunk_steps, n_output = p.inertia_target, p.mass_scaling, p.chunk_steps, p.n_output
+    inertia_target, mass_scaling, chunk_steps, n_output = (
+        p.inertia_target,
+        p.mass_scaling,
+        p.chunk_steps,
+        p.n_output,
+    )
     sintering_law, neck_cap, max_steps = p.sintering_law, p.neck_cap, p.max_steps
     material = material or get_material()
     contact = (contact or ContactModel()).resolved(material)
     R = float(radius)
     if not (material.T_switch <= temperature < material.melting_point):
-        raise ValueError(f"protocol.temperature must lie in [T_switch = {material.T_switch} K, T_m = "
-                         f"{material.melting_point} K), got {temperature!r}")
+        raise ValueError(
+            f"protocol.temperature must lie in [T_switch = {material.T_switch} K, T_m = "
+            f"{material.melting_point} K), got {temperature!r}"
+        )
     scale = 1.0 + material.thermal_expansion * (temperature - T_ROOM)
     c = 4 * R * scale
     d0 = 2 * R * scale - initial_overlap * R * scale
     pos = np.array([[c, c, c - d0 / 2], [c, c, c + d0 / 2]])
-    sim = Simulation(pos, [R, R], material, contact, H=np.eye(3) * 8 * R * scale, periodic=[False] * 3,
-                     mass_scaling=mass_scaling, overlap_limit=None)
+    sim = Simulation(
+        pos,
+        [R, R],
+        material,
+        contact,
+        H=np.eye(3) * 8 * R * scale,
+        periodic=[False] * 3,
+        mass_scaling=mass_scaling,
+        overlap_limit=None,
+    )
     sim.enable_sintering(time_scaling=1.0, law=sintering_law, cap=neck_cap)
     sim.set_temperature(temperature)
     sim.ext_force[0, 2] = load
     sim.ext_force[1, 2] = -load
     rho_s = material.density * mass_scaling
-    Fs0 = math.pi * material.surface_energy * 4 * R * scale * (1 - math.cos(0.5 * material.dihedral_angle))
+    Fs0 = (
+        math.pi
+        * material.surface_energy
+        * 4
+        * R
+        * scale
+        * (1 - math.cos(0.5 * material.dihedral_angle))
+    )
     t_phys = 0.0
-    # the factor at which the physical approach rate has the target inertia number, 0.5x..2x per chunk
+    # the factor at which the physical approach rate has the target inertia number, 0.5x..2x per
+    # chunk
     scaling = TimeScalingController(1.0, inertia_target, chunk_steps)
     rec = Recorder()
     rec.coordinate("t", "time", "s", "physical time")
@@ -113,7 +171,12 @@ def run(params: TwoParticleSinteringParams, material: Material | None = None, co
     rec.variable("a", "neck_radius", "m", "grain-boundary (neck) radius a")
     rec.variable("NM", "maxwell_force", "N", "Maxwell branch force N_M")
     rec.variable("dv", "viscous_overlap", "m", "viscous overlap delta_v")
-    rec.variable("state", "contact_state", "1", "0 Kelvin-Voigt, 1 sintering, 2 bonded, 3 at the neck cap (cap 'stop')")
+    rec.variable(
+        "state",
+        "contact_state",
+        "1",
+        "0 Kelvin-Voigt, 1 sintering, 2 bonded, 3 at the neck cap (cap 'stop')",
+    )
     rec.variable("st", "time_scaling", "1", "time scaling factor in use")
     rec.variable("ke", "kinetic_energy", "J", "kinetic energy (scaled masses)")
     t_rec = np.geomspace(duration * 1e-4, duration, int(n_output))
@@ -142,9 +205,16 @@ def run(params: TwoParticleSinteringParams, material: Material | None = None, co
             if abs(t_phys - t_rec[k_rec]) < 1e-9 * t_rec[k_rec]:
                 t_phys = t_rec[k_rec]
             st, NM, dv, a = sim.contact_state()
-            rec.append(t=t_phys, delta=d_after, a=float(a[0]) if len(a) else 0.0,
-                       NM=float(NM[0]) if len(NM) else 0.0, dv=float(dv[0]) if len(dv) else 0.0,
-                       state=float(st[0]) if len(st) else 0.0, st=scaling.factor, ke=sim.kinetic_energy)
+            rec.append(
+                t=t_phys,
+                delta=d_after,
+                a=float(a[0]) if len(a) else 0.0,
+                NM=float(NM[0]) if len(NM) else 0.0,
+                dv=float(dv[0]) if len(dv) else 0.0,
+                state=float(st[0]) if len(st) else 0.0,
+                st=scaling.factor,
+                ke=sim.kinetic_energy,
+            )
             k_rec += 1
             if particle_output is not None:
                 particle_output.record(sim, t_phys, k_rec, last=k_rec == len(t_rec))
@@ -153,24 +223,49 @@ def run(params: TwoParticleSinteringParams, material: Material | None = None, co
         rate_sim = abs(d_after - d_before) / (dt_used * n) / (2 * R)
         p = max(load + Fs0, 1e-30) / (2 * R) ** 2
         t_in = 2 * R * math.sqrt(rho_s / p)
-        scaling.update(factor_for_rate(rate_sim / s_c, t_in, inertia_target) if rate_sim > 0 else None)
+        scaling.update(
+            factor_for_rate(rate_sim / s_c, t_in, inertia_target) if rate_sim > 0 else None
+        )
     if t_phys < duration * (1 - 1e-9):
         cause = f"two-particle sintering reached max_steps = {max_steps} at t = {t_phys:.3e} s"
         raise SimulationError(cause, sim.step, sim.t, sim._save_failure(sim.snapshot(), cause))
-    attrs = provenance("two_particle_sintering", material, contact, radius=R, temperature=temperature, load=load,
-                        duration=duration, initial_overlap=initial_overlap, inertia_target=inertia_target,
-                        mass_scaling=mass_scaling, sintering_law=sintering_law, neck_cap=neck_cap, steps=steps)
+    attrs = provenance(
+        "two_particle_sintering",
+        material,
+        contact,
+        radius=R,
+        temperature=temperature,
+        load=load,
+        duration=duration,
+        initial_overlap=initial_overlap,
+        inertia_target=inertia_target,
+        mass_scaling=mass_scaling,
+        sintering_law=sintering_law,
+        neck_cap=neck_cap,
+        steps=steps,
+    )
     return rec.dataset(attrs=attrs)
 
 
-def two_particle_sintering(material: Material | None = None, contact: ContactModel | None = None, *,
-                           radius: float = _D["radius"], temperature: float = _D["temperature"],
-                           load: float = _D["load"], duration: float = _D["duration"],
-                           initial_overlap: float = _D["initial_overlap"], inertia_target: float = _D["inertia_target"],
-                           mass_scaling: float = _D["mass_scaling"], chunk_steps: int = _D["chunk_steps"],
-                           n_output: int = _D["n_output"], sintering_law: str = _D["sintering_law"],
-                           neck_cap: str = _D["neck_cap"], max_steps: int = _D["max_steps"],
-                           particle_output: ParticleOutput | None = None, progress: bool = False) -> xr.Dataset:
+def two_particle_sintering(
+    material: Material | None = None,
+    contact: ContactModel | None = None,
+    *,
+    radius: float = _D["radius"],
+    temperature: float = _D["temperature"],
+    load: float = _D["load"],
+    duration: float = _D["duration"],
+    initial_overlap: float = _D["initial_overlap"],
+    inertia_target: float = _D["inertia_target"],
+    mass_scaling: float = _D["mass_scaling"],
+    chunk_steps: int = _D["chunk_steps"],
+    n_output: int = _D["n_output"],
+    sintering_law: str = _D["sintering_law"],
+    neck_cap: str = _D["neck_cap"],
+    max_steps: int = _D["max_steps"],
+    particle_output: ParticleOutput | None = None,
+    progress: bool = False,
+) -> xr.Dataset:
     """Two equal spheres sintering at a constant ``temperature`` [K] (>= 0.5 T_m), free
     (``load = 0``) or pressed together by a constant force ``load`` [N] (SPEC 5).
 
@@ -178,7 +273,8 @@ def two_particle_sintering(material: Material | None = None, contact: ContactMod
     ----------
     material, contact, particle_output, progress
         As :func:`run`.
-    radius, temperature, load, duration, initial_overlap, inertia_target, mass_scaling, chunk_steps, \
+    radius, temperature, load, duration, initial_overlap, inertia_target, mass_scaling, chunk_steps,
+    \
 n_output, sintering_law, neck_cap, max_steps
         The fields of :class:`TwoParticleSinteringParams` (defaults, units and bounds there).
 
@@ -187,10 +283,20 @@ n_output, sintering_law, neck_cap, max_steps
     xarray.Dataset
         See :func:`run`.
     """
-    p = TwoParticleSinteringParams(radius=radius, temperature=temperature, load=load, duration=duration,
-                                   initial_overlap=initial_overlap, inertia_target=inertia_target,
-                                   mass_scaling=mass_scaling, chunk_steps=chunk_steps, n_output=n_output,
-                                   sintering_law=sintering_law, neck_cap=neck_cap, max_steps=max_steps)
+    p = TwoParticleSinteringParams(
+        radius=radius,
+        temperature=temperature,
+        load=load,
+        duration=duration,
+        initial_overlap=initial_overlap,
+        inertia_target=inertia_target,
+        mass_scaling=mass_scaling,
+        chunk_steps=chunk_steps,
+        n_output=n_output,
+        sintering_law=sintering_law,
+        neck_cap=neck_cap,
+        max_steps=max_steps,
+    )
     return run(p, material, contact, progress=progress, particle_output=particle_output)
 
 
@@ -200,15 +306,24 @@ def from_file(v) -> dict:
     T = v.section("protocol").get("temperature", _D["temperature"])
     v.check_sintering_temperature("protocol.temperature", T)
     given = v.given(TwoParticleSinteringParams)
-    kw = {"radius": given.pop("radius", _D["radius"]), "temperature": given.pop("temperature", T),
-          "sintering_law": given.pop("sintering_law", _D["sintering_law"]),
-          "neck_cap": given.pop("neck_cap", _D["neck_cap"])}
+    kw = {
+        "radius": given.pop("radius", _D["radius"]),
+        "temperature": given.pop("temperature", T),
+        "sintering_law": given.pop("sintering_law", _D["sintering_law"]),
+        "neck_cap": given.pop("neck_cap", _D["neck_cap"]),
+    }
     kw.update(given)
     return kw
 
 
 def table(ds):
-    """Columns (name, values): time, approach, neck radius, Maxwell force, viscous overlap, time scaling."""
-    return [("time [s]", ds["time"].values), ("approach delta [m]", ds["penetration"].values),
-            ("neck radius [m]", ds["neck_radius"].values), ("Maxwell force [N]", ds["maxwell_force"].values),
-            ("viscous overlap [m]", ds["viscous_overlap"].values), ("time scaling", ds["time_scaling"].values)]
+    """Columns (name, values): time, approach, neck radius, Maxwell force, viscous overlap, time
+    scaling."""
+    return [
+        ("time [s]", ds["time"].values),
+        ("approach delta [m]", ds["penetration"].values),
+        ("neck radius [m]", ds["neck_radius"].values),
+        ("Maxwell force [N]", ds["maxwell_force"].values),
+        ("viscous overlap [m]", ds["viscous_overlap"].values),
+        ("time scaling", ds["time_scaling"].values),
+    ]
