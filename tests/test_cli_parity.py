@@ -501,7 +501,7 @@ def test_fe2_refuses_bad_input_before_work(tmp_path, capsys):
         ),
         (
             ["--set", "fem.fill_density=0.6"],
-            "multisinter.fem.fill_density: is not used by a fe2 workflow",
+            "fem.fill_density: is not used by a fe2 workflow",
         ),
         (["--set", "fe2.n_clusers=2"], "did you mean fe2.n_clusters?"),
         (
