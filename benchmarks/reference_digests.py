@@ -5,10 +5,8 @@ and package versions. This script runs a fixed reference set on each commit and 
 digest of every data variable and coordinate of every result (attributes such as wall times are
 left out; they differ between any two runs)::
 
-    python benchmarks/reference_digests.py --commits BEFORE AFTER     # two commits of this
-    repository
-    python benchmarks/reference_digests.py --run --json out.json      # the set on the current tree
-    only
+    python benchmarks/reference_digests.py --commits BEFORE AFTER  # two commits of this repository
+    python benchmarks/reference_digests.py --run --json out.json   # the set on the current tree
 
 Each commit is checked out into its own ``git worktree`` under a temporary folder and run there in
 a fresh process with ``PYTHONPATH`` pointing at it, one numba thread and its own empty numba cache
@@ -31,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import importlib
 import json
 import os
 import subprocess
@@ -40,53 +39,69 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+# the tree whose code runs (a commit's worktree in --commits mode, set by _run_commit)
+ROOT_TREE = Path(os.environ.get("MULTISINTER_REFDIG_TREE", ROOT))
 
 
 # ------------------------------------------------------------------------------------------------
 # the reference set (runs inside the commit's tree: only public entry points that all commits have)
 # ------------------------------------------------------------------------------------------------
+def _module(name):
+    """Our module ``name`` (``"dem.scenes"``) from the tree under test: ``multisinter.<name>`` in a
+    tree with the ``multisinter`` namespace, the top-level ``<name>`` in an older one (whose
+    folders were installed as top-level packages)."""
+    ns = "multisinter." if (ROOT_TREE / "multisinter" / "__init__.py").is_file() else ""
+    return importlib.import_module(ns + name)
+
+
 def _cases():
-    from multisinter.dem.material import get_material
-    from multisinter.dem.scenes import (
-        generate_die_packing,
-        hot_pressing,
-        two_particle,
-        two_particle_sintering,
-    )
-    from multisinter.dem.schedule import ProcessSchedule
-    from multisinter.dem.simulation import ContactModel
+    scenes = _module("dem.scenes")
+    m = _module("dem.material").get_material()
+    ProcessSchedule = _module("dem.schedule").ProcessSchedule
+    ContactModel = _module("dem.simulation").ContactModel
 
-    m = get_material()
-
-    def die_150():
-        pk = generate_die_packing(150, 100e-6, material=m, seed=2)
+    def die_150(integrator="explicit"):
+        pk = scenes.generate_die_packing(150, 100e-6, material=m, seed=2)
         sched = ProcessSchedule.hot_pressing(pressure=30e6, hold=120.0)
-        return hot_pressing(
-            pk, m, ContactModel("hertz"), schedule=sched, n_output=3, inertia_target=3e-3
+        kw = {} if integrator == "explicit" else {"integrator": integrator}
+        return scenes.hot_pressing(
+            pk, m, ContactModel("hertz"), schedule=sched, n_output=3, inertia_target=3e-3, **kw
         )
 
-    def rve():
-        from multisinter.homogenization.rve import run_rve_case
-
-        return run_rve_case(
+    def rve(integrator="explicit"):
+        kw = {} if integrator == "explicit" else {"integrator": integrator}
+        return _module("homogenization.rve").run_rve_case(
             control="hydrostatic",
             pressure=30e6,
             n_particles=100,
             seed=0,
             final_density=0.68,
             n_output=5,
+            **kw,
         )
 
     def fem_default():
-        from multisinter.fem.die import DieConfig, run_die
-        from multisinter.homogenization.olevsky import OlevskyMaterial
+        fem_die = _module("fem.die")
+        olevsky = _module("homogenization.olevsky").OlevskyMaterial()
+        sched = ProcessSchedule.hot_pressing(pressure=30e6)
+        return fem_die.run_die(olevsky, sched, fem_die.DieConfig())
 
-        return run_die(OlevskyMaterial(), ProcessSchedule.hot_pressing(pressure=30e6), DieConfig())
+    def fe2_tiny():
+        """The FE2 test's setting (tests/test_fe2.py) with a 1 s hold: 250-particle RVEs, a 2x1
+        mesh, one cluster."""
+        fe2 = _module("workflows.fe2")
+        Stage = _module("dem.schedule").Stage
+        T, P, PRE = 1673.15, 30e6, 0.3
+        sched = ProcessSchedule((Stage("sintering", 1.0, T, T, P, P),))
+        spec = fe2.RVESpec.from_packing(250, seed=0)
+        start = fe2.initial_state(spec, T, P, PRE)
+        cfg = _module("fem").DieConfig(nr=2, nz=1)
+        return fe2.run_fe2(
+            spec, sched, cfg, initial=start, n_clusters=1, strain_step=0.005, presinter=PRE
+        )
 
     def multiscale_tiny():
         import xarray as xr
-
-        from multisinter.workflows.pipeline import run_multiscale
 
         over = {
             "comparison_material": None,
@@ -113,7 +128,7 @@ def _cases():
             },
         }
         out = Path(tempfile.mkdtemp(prefix="refdig-ms-")) / "run"
-        run_multiscale(
+        _module("workflows.pipeline").run_multiscale(
             ROOT_TREE / "workflows" / "scenes" / "multiscale_nial_30MPa.toml",
             out,
             overrides=over,
@@ -126,18 +141,25 @@ def _cases():
             "fem": xr.load_dataset(out / "fem" / "die.nc"),
         }
 
+    def two(elastic):
+        return scenes.two_particle(m, ContactModel(elastic), n_samples=11)
+
+    def sinter(**load):
+        return scenes.two_particle_sintering(
+            m, ContactModel("hertz"), duration=120.0, n_output=10, **load
+        )
+
     return {
-        "two_particle_hertz": lambda: two_particle(m, ContactModel("hertz"), n_samples=11),
-        "two_particle_linear": lambda: two_particle(m, ContactModel("linear"), n_samples=11),
-        "two_sphere_sintering_free": lambda: two_particle_sintering(
-            m, ContactModel("hertz"), duration=120.0, n_output=10
-        ),
-        "two_sphere_sintering_loaded": lambda: two_particle_sintering(
-            m, ContactModel("hertz"), duration=120.0, load=1e-3, n_output=10
-        ),
+        "two_particle_hertz": lambda: two("hertz"),
+        "two_particle_linear": lambda: two("linear"),
+        "two_sphere_sintering_free": lambda: sinter(),
+        "two_sphere_sintering_loaded": lambda: sinter(load=1e-3),
         "die_150_hot_pressing": die_150,
+        "die_150_hot_pressing_implicit": lambda: die_150("implicit"),
         "periodic_rve": rve,
+        "periodic_rve_implicit": lambda: rve("implicit"),
         "fem_die_default": fem_default,
+        "fe2_tiny": fe2_tiny,
         "multiscale_tiny": multiscale_tiny,
     }
 
@@ -252,7 +274,6 @@ def compare(a: dict, b: dict) -> list[str]:
     return lines
 
 
-ROOT_TREE = Path(os.environ.get("MULTISINTER_REFDIG_TREE", ROOT))
 
 
 def main(argv=None):

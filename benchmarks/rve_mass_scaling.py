@@ -7,8 +7,8 @@ critical step, and the inertia-number time scaling holds the same target on the 
 This script compares two complete main jobs that differ only in that key::
 
     multisinter multiscale workflows/scenes/multiscale_nial_30MPa.toml -o A
-    multisinter multiscale workflows/scenes/multiscale_nial_30MPa.toml -o B --set
-    homogenization.mass_scaling_mode=per_particle
+    multisinter multiscale workflows/scenes/multiscale_nial_30MPa.toml -o B \
+        --set homogenization.mass_scaling_mode=per_particle
     python benchmarks/rve_mass_scaling.py A B [--out benchmarks/results/rve_mass_scaling.md]
 
 It reports, per RVE case, the steps and the run time of both; the two tables at the reference

@@ -22,8 +22,7 @@ adaptive rule may use fewer), the order swapped every round. The ratio two / one
 that of one process (> 1: two threads faster); the table gives its median and lowest value over
 ``--repeats`` processes::
 
-    python benchmarks/threads_loaded.py                 # writes
-    benchmarks/results/threads_loaded.md
+    python benchmarks/threads_loaded.py                 # writes benchmarks/results/
     python benchmarks/threads_loaded.py --quick         # 1 repeat, friction only, 300 steps
 """
 

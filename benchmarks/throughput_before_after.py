@@ -8,8 +8,8 @@ a fresh process that imports the commit's own tree (a ``git worktree``), and the
 of the medians::
 
     python benchmarks/throughput_before_after.py --commits cffd0f0 HEAD
-    python benchmarks/throughput_before_after.py --commits A B --threads 1 --rounds 3 --cases
-    jammed_mono
+    python benchmarks/throughput_before_after.py --commits A B --threads 1 --rounds 3 \
+        --cases jammed_mono
 
 Cases (all on the same packing for both commits, built once by the current tree and cached
 under ``benchmarks/out/throughput_before_after/``):
@@ -51,10 +51,14 @@ CASES = ("jammed_mono", "jammed_poly", "sintering")
 # what a timed process runs inside the commit's tree: public API only (Simulation, ContactModel,
 # get_material, enable_sintering, set_temperature), present in every commit compared
 WORKER = r"""
-import json, os, sys, time
+import importlib, json, os, sys, time
 import numpy as np
-from multisinter.dem.material import get_material
-from multisinter.dem.simulation import ContactModel, Simulation
+# the commit's own code (cwd is its tree): the multisinter namespace, or the top-level packages
+# of a tree from before it
+ns = "multisinter." if os.path.isfile("multisinter/__init__.py") else ""
+get_material = importlib.import_module(ns + "dem.material").get_material
+simulation = importlib.import_module(ns + "dem.simulation")
+ContactModel, Simulation = simulation.ContactModel, simulation.Simulation
 
 case, pack, warmup, psteps = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4])
 z = np.load(pack)

@@ -44,6 +44,11 @@ import functools
 import hashlib
 from pathlib import Path
 
+from numba.core import sigutils
+from numba.core.caching import IndexDataCacheFile
+from numba.core.compiler_lock import global_compiler_lock
+from numba.core.dispatcher import Dispatcher
+
 try:
     import fcntl
 except ImportError:  # pragma: no cover - not POSIX
@@ -88,9 +93,6 @@ def _stamped(init, digest):
 
 
 def _compile_locked(compile_):
-    from numba.core import sigutils
-    from numba.core.compiler_lock import global_compiler_lock
-
     @functools.wraps(compile_)
     def wrapper(self, sig):
         index = getattr(
@@ -117,16 +119,12 @@ def _compile_locked(compile_):
 
 def installed() -> bool:
     """Whether the cache of this process is locked."""
-    from numba.core.caching import IndexDataCacheFile
-
     return bool(getattr(IndexDataCacheFile.save, _MARK, False))
 
 
 def install() -> bool:
     """Lock numba's cache index and its compilations and stamp it with :func:`package_digest` for
     this process (idempotent). Returns whether it is locked."""
-    from numba.core.caching import IndexDataCacheFile
-
     if not getattr(IndexDataCacheFile.__init__, _MARK, False):
         IndexDataCacheFile.__init__ = _stamped(IndexDataCacheFile.__init__, package_digest())
     if fcntl is None:
@@ -134,8 +132,6 @@ def install() -> bool:
     if not installed():
         IndexDataCacheFile.save = _locked(IndexDataCacheFile.save, fcntl.LOCK_EX)
         IndexDataCacheFile.load = _locked(IndexDataCacheFile.load, fcntl.LOCK_SH)
-    from numba.core.dispatcher import Dispatcher
-
     if not getattr(Dispatcher.compile, _MARK, False):
         Dispatcher.compile = _compile_locked(Dispatcher.compile)
     return True

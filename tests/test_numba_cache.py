@@ -149,6 +149,13 @@ def test_a_change_in_another_module_of_dem_recompiles_the_kernels(tmp_path):
 
     pkg = tmp_path / "src" / "dem"
     shutil.copytree(ROOT / "dem", pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    # a source tree of its own: the namespace package finds dem/ beside it (multisinter/__init__.py)
+    shutil.copytree(
+        ROOT / "multisinter",
+        tmp_path / "src" / "multisinter",
+        ignore=shutil.ignore_patterns("__pycache__"),
+    )
+    shutil.copy(ROOT / "pyproject.toml", tmp_path / "src" / "pyproject.toml")
     (pkg / "probe_law.py").write_text("FACTOR = 1.0\n")
     (pkg / "probe_kernel.py").write_text(
         "from numba import njit\nfrom .probe_law import FACTOR\n\n\n"

@@ -325,10 +325,15 @@ def test_packaging_claims_what_it_does():
     extras = proj["optional-dependencies"]
     assert any(r.startswith("bokeh") for r in extras["dashboard"])
     assert any(r.startswith("dask-jobqueue") for r in extras["jobqueue"])
-    data = pp["tool"]["setuptools"].get("package-data", {})
+    setup = pp["tool"]["setuptools"]
+    # one namespace: every installed package is multisinter or below it, from its folder
+    assert all(p == "multisinter" or p.startswith("multisinter.") for p in setup["packages"])
+    folder = setup["package-dir"]
+    assert all((ROOT / folder[p] / "__init__.py").is_file() for p in setup["packages"])
+    data = setup.get("package-data", {})
     for pkg, patterns in data.items():  # every declared data pattern matches a file
         for pat in patterns:
-            assert list((ROOT / pkg).glob(pat)), f"{pkg}: {pat} matches nothing"
+            assert list((ROOT / folder[pkg]).glob(pat)), f"{pkg}: {pat} matches nothing"
     lic = (ROOT / "LICENSE").read_text()
     assert (
         lic.startswith("MIT License")
