@@ -274,8 +274,6 @@ def compare(a: dict, b: dict) -> list[str]:
     return lines
 
 
-
-
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument(
