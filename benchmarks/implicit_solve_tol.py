@@ -90,11 +90,11 @@ def main(argv=None):
     ap.add_argument("--no-die", action="store_true")
     a = ap.parse_args(argv)
     from multisinter.dem.scenes import generate_die_packing
-    from multisinter.workflows.fe2 import RVESpec, _to_rve, initial_state
+    from multisinter.workflows.fe2_tasks import RVESpec, initial_state, to_rve
 
     spec = RVESpec.from_packing(250, seed=0, integrator="implicit", implicit_tol=0.2)
     state, op = initial_state(spec, 1673.15, 30e6, 0.3)
-    D = _to_rve(op["strain_rate"])
+    D = to_rve(op["strain_rate"])
     D = 0.5 * (D + D.T)
     _rve_case(spec, state, D, a.tolerances[0])  # warm-up (compilation)
     rve = {t: [] for t in a.tolerances}

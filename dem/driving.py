@@ -14,6 +14,7 @@ import numpy as np
 
 from . import kernels as K
 from . import layout
+from .state import SimState, cell_volume
 
 
 @dataclass
@@ -64,21 +65,31 @@ class Walls:
 
 class Driving:
     """Wall servo and cell controls of :class:`dem.simulation.Simulation` (see the module
-    docstring)."""
+    docstring).
+
+    Parameters
+    ----------
+    state : SimState
+        Reads ``walls``, ``periodic``, ``dt``, ``S`` and ``H`` (the stress at the start of a
+        cell control); writes ``L``, ``servo`` and ``cservo``.
+    """
+
+    def __init__(self, state: SimState):
+        self.state = state
 
     def set_velocity_gradient(self, L):
         """Macroscopic velocity gradient of a periodic cell: ``dH/dt = L H`` (affine)."""
         L = np.asarray(L, dtype=float).reshape(3, 3)
         if not np.all(np.isfinite(L)):
             raise ValueError("velocity gradient contains non-finite values")
-        self.L = L.copy()
+        self.state.L = L.copy()
 
     def set_servo(self, wall, area, p_start, p_end, t_start, t_end, v_max, band, relax_steps=100):
         """Pressure-controlled plane wall (see :func:`dem.kernels.advance`); the wall velocity
         follows
         the control law with a relaxation time of ``relax_steps`` steps."""
-        w = self.walls.index(wall) if isinstance(wall, str) else int(wall)
-        if self.walls.kind[w] != K.PLANE:
+        w = self.state.walls.index(wall) if isinstance(wall, str) else int(wall)
+        if self.state.walls.kind[w] != K.PLANE:
             raise ValueError("only plane walls can be pressure-controlled")
         if band <= 0 or v_max < 0 or area <= 0:
             raise ValueError(
@@ -89,10 +100,10 @@ class Driving:
         servo[layout.SV_P_START], servo[layout.SV_P_END] = p_start, p_end
         servo[layout.SV_T_START], servo[layout.SV_T_END] = t_start, t_end
         servo[layout.SV_V_MAX], servo[layout.SV_ALPHA] = v_max, 1.0 / max(1.0, float(relax_steps))
-        self.servo = servo
+        self.state.servo = servo
 
     def clear_servo(self):
-        self.servo[layout.SV_WALL] = -1.0
+        self.state.servo[layout.SV_WALL] = -1.0
 
     def set_cell_stress_control(
         self, mask, target, *, band, rate_max, relax_steps=50, integral_steps=1000, reset=False
@@ -107,7 +118,7 @@ class Driving:
         ``integral_steps`` steps (of the current step size). ``reset`` clears the integral and the
         filter (a new control problem); otherwise they carry over, so a control changed between
         chunks stays smooth."""
-        if not self.periodic.all():
+        if not self.state.periodic.all():
             raise ValueError("cell stress control needs a periodic cell in all three directions")
         mask = np.asarray(mask, dtype=bool).reshape(3, 3)
         target = np.asarray(target, dtype=float).reshape(3, 3)
@@ -123,19 +134,21 @@ class Driving:
         ):
             if not np.isfinite(v) or v <= 0:
                 raise ValueError(f"cell stress control: {key} must be > 0, got {v!r}")
-        cs = self.cservo
+        cs = self.state.cservo
         first = cs[K.CS_ACTIVE] == 0.0
         cs[K.CS_ACTIVE] = 1.0
         cs[K.CS_BAND] = band
         cs[K.CS_RATE] = rate_max
         cs[K.CS_ALPHA] = 1.0 / max(1.0, float(relax_steps))
-        cs[K.CS_TAUI] = 1.0 / (float(integral_steps) * self.dt)
+        cs[K.CS_TAUI] = 1.0 / (float(integral_steps) * self.state.dt)
         newmask = mask.reshape(-1).astype(float)
         if reset or first:
             cs[K.CS_INT : K.CS_INT + 9] = 0.0
             # start the filter from the current stress so that the controller does not kick
             cs[K.CS_FILT : K.CS_FILT + 9] = (
-                self.S.reshape(-1) / self.cell_volume() if first else cs[K.CS_RAW : K.CS_RAW + 9]
+                self.state.S.reshape(-1) / cell_volume(self.state)
+                if first
+                else cs[K.CS_RAW : K.CS_RAW + 9]
             )
         else:
             turned_on = (newmask != 0.0) & (cs[K.CS_MASK : K.CS_MASK + 9] == 0.0)
@@ -145,13 +158,13 @@ class Driving:
         cs[K.CS_TARGET : K.CS_TARGET + 9] = target.reshape(-1)
 
     def clear_cell_stress_control(self):
-        self.cservo[:] = 0.0
+        self.state.cservo[:] = 0.0
 
     def mean_cell_stress(self, clear=True):
         """Mean Love-Weber stress (3x3) [Pa] over the steps since the last clear (needs the cell
         servo
         active, see :meth:`set_cell_stress_control`); ``clear`` starts a new average."""
-        cs = self.cservo
+        cs = self.state.cservo
         n = cs[K.CS_NSUM]
         if n < 1:
             raise ValueError(
@@ -167,4 +180,4 @@ class Driving:
     @property
     def cell_stress(self):
         """Love-Weber stress of the last step as the cell servo measured it (3x3) [Pa]."""
-        return self.cservo[K.CS_RAW : K.CS_RAW + 9].reshape(3, 3).copy()
+        return self.state.cservo[K.CS_RAW : K.CS_RAW + 9].reshape(3, 3).copy()

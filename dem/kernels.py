@@ -39,21 +39,25 @@ from .contact_laws import (
     normal_elastic,
 )
 from .neighbors import inv3
+from .pair_geometry import (
+    branch_vector,
+    contact_frame,
+    contact_velocity,
+    effective_mass,
+    pair_distance,
+    pair_geometry,
+    quotient_normal,
+)
 from .sintering import (
+    begin_sintering,
     bond_broken,
     bonded_elastic,
     bonded_normal_force,
-    bonded_offset,
     effective_diffusivity,
-    force_radius,
-    gb_viscosity,
     maxwell_normal_force,
-    maxwell_stiffness,
-    maxwell_update,
-    maxwell_viscous_increment,
-    neck_cap_squared,
-    neck_law,
-    sintering_force,
+    maxwell_params,
+    maxwell_step,
+    neck_limits,
 )
 
 # wall kinds
@@ -123,7 +127,6 @@ from .sintering import (  # noqa: E402
     BONDED,
     EQUILIBRIUM,
     H_A2,
-    H_D0,
     H_DV,
     H_FT,
     H_NM,
@@ -153,17 +156,6 @@ FASTMATH = False
 # ZeroDivisionError without it). It changes nothing for a divisor other than zero.
 
 
-@njit(cache=True, error_model="numpy")
-def branch_vector(pos, H, shift, c, i, j):
-    """``l = x_j - x_i - H s_c`` of pair ``c`` (``s_c`` its periodic image shift in cell units)."""
-    s0, s1, s2 = shift[c, 0], shift[c, 1], shift[c, 2]
-    return (
-        pos[j, 0] - pos[i, 0] - (H[0, 0] * s0 + H[0, 1] * s1 + H[0, 2] * s2),
-        pos[j, 1] - pos[i, 1] - (H[1, 0] * s0 + H[1, 1] * s1 + H[1, 2] * s2),
-        pos[j, 2] - pos[i, 2] - (H[2, 0] * s0 + H[2, 1] * s1 + H[2, 2] * s2),
-    )
-
-
 @njit(cache=True)
 def has_affine_rate(L):
     """Whether the cell deforms (``L != 0``): the pair kernels then add the affine relative
@@ -173,6 +165,107 @@ def has_affine_rate(L):
             if L[a, b] != 0.0:
                 return True
     return False
+
+
+@njit(cache=True, error_model="numpy")
+def tangential_step(f0, f1, f2, g, v0, v1, v2, vn, kt, dt, mu, N):
+    """The Mindlin tangential force (SPEC 3.1, :func:`dem.contact_laws.mindlin_tangential_update`)
+    of a pair with geometry ``g`` after one step of the sliding velocity ``v - vn n``, from the
+    force ``f`` [N], with the stiffness ``kt`` [N/m], the Coulomb limit ``mu N`` [N]. Returns the
+    new force and whether it slid."""
+    return mindlin_tangential_update(
+        f0,
+        f1,
+        f2,
+        g.n0,
+        g.n1,
+        g.n2,
+        v0 - vn * g.n0,
+        v1 - vn * g.n1,
+        v2 - vn * g.n2,
+        kt,
+        dt,
+        mu,
+        N,
+    )
+
+
+@njit(cache=True, error_model="numpy")
+def clear_pair(Fc, Tc, kmc, c, i, j, omega, acc, tacc, torques):
+    """A listed pair out of contact: no force (``Fc``, ``kmc`` zero; with ``torques``, rotation and
+    no ``acc``, zero ``Tc``) and, for the plain loops, its zero terms added to ``acc``, ``tacc`` in
+    their place (:func:`scatter_pair`). ``Fc``, ``Tc``, ``kmc``: the fields of ``pairs`` (the
+    arrays, not the structure: a field read per pair costs a reference count)."""
+    Fc[c, 0] = 0.0
+    Fc[c, 1] = 0.0
+    Fc[c, 2] = 0.0
+    kmc[c] = 0.0
+    if torques and omega is not None and acc is None:
+        for a in range(6):
+            Tc[c, a] = 0.0
+    if acc is not None:
+        scatter_pair(acc, tacc, omega, i, j, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+@njit(cache=True, error_model="numpy")
+def store_pair(Fc, Tc, kmc, c, i, j, g, N, t0, t1, t2, km, omega, ft, acc, tacc, torques):
+    """The force ``F = N n + t`` on ``j`` of a pair in contact (``-F`` on ``i``; the tangential
+    force ``t`` only with friction, ``ft`` not ``None``) and, with rotation, the torques of ``t``
+    on ``i``, ``(r_i,c n) x (-F)``, and on ``j``, ``(-r_j,c n) x F``: stored in ``Fc``, ``Tc``
+    (without ``acc``), ``k_n / m_eff = km`` in ``kmc`` (the arrays of ``pairs``); the plain loops
+    add them to ``acc``, ``tacc`` (:func:`scatter_pair`). Without friction, ``torques`` zeroes
+    ``Tc`` (the sintering kernel's contacts carry no moment)."""
+    F0 = N * g.n0
+    F1 = N * g.n1
+    F2 = N * g.n2
+    tx = 0.0
+    ty = 0.0
+    tz = 0.0
+    if ft is not None:
+        F0 += t0
+        F1 += t1
+        F2 += t2
+        if omega is not None:
+            # only F_t contributes to the torques
+            tx = g.n1 * t2 - g.n2 * t1
+            ty = g.n2 * t0 - g.n0 * t2
+            tz = g.n0 * t1 - g.n1 * t0
+            if acc is None:
+                Tc[c, 0] = -g.ri_c * tx
+                Tc[c, 1] = -g.ri_c * ty
+                Tc[c, 2] = -g.ri_c * tz
+                Tc[c, 3] = -g.rj_c * tx
+                Tc[c, 4] = -g.rj_c * ty
+                Tc[c, 5] = -g.rj_c * tz
+    elif torques and omega is not None and acc is None:
+        for a in range(6):
+            Tc[c, a] = 0.0
+    Fc[c, 0] = F0
+    Fc[c, 1] = F1
+    Fc[c, 2] = F2
+    kmc[c] = km
+    if acc is not None:
+        if ft is not None:
+            ri_c = g.ri_c
+            rj_c = g.rj_c
+            scatter_pair(
+                acc,
+                tacc,
+                omega,
+                i,
+                j,
+                F0,
+                F1,
+                F2,
+                -ri_c * tx,
+                -ri_c * ty,
+                -ri_c * tz,
+                -rj_c * tx,
+                -rj_c * ty,
+                -rj_c * tz,
+            )
+        else:
+            scatter_pair(acc, tacc, omega, i, j, F0, F1, F2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
@@ -197,9 +290,8 @@ def kv_pairs(lo, hi, particles, cell, pairs, laws, dt, omega, ft, acc, tacc):
     acc, tacc : (N, 3) float or None
         ``None`` (the parallel variant): the forces and torques stay in ``pairs.Fc`` and
         ``pairs.Tc`` for :func:`integrate_particles` to gather. Arrays (the plain-loop variant):
-        each
-        pair also adds its force to ``acc`` (``-F`` to ``i``, ``F`` to ``j``) and, with rotation,
-        its torques to ``tacc`` (:func:`scatter_pair`); ``pairs.Tc`` is then not written.
+        each pair also adds its force to ``acc`` (``-F`` to ``i``, ``F`` to ``j``) and, with
+        rotation, its torques to ``tacc`` (:func:`scatter_pair`); ``pairs.Tc`` is then not written.
     """
     pos = particles.pos
     vel = particles.vel
@@ -227,119 +319,32 @@ def kv_pairs(lo, hi, particles, cell, pairs, laws, dt, omega, ft, acc, tacc):
     for c in range(lo, hi):
         i = pi[c]
         j = pj[c]
-        l0, l1, l2 = branch_vector(pos, H, shift, c, i, j)
-        d2 = l0 * l0 + l1 * l1 + l2 * l2
-        rs = radius[i] + radius[j]
-        if d2 >= rs * rs:
-            Fc[c, 0] = 0.0
-            Fc[c, 1] = 0.0
-            Fc[c, 2] = 0.0
-            kmc[c] = 0.0
+        l0, l1, l2, d2, rs = pair_distance(pos, radius, H, shift, c, i, j)
+        if d2 >= rs * rs:  # out of contact (the test on the squared distance)
             if ft is not None:
                 ft[c, 0] = 0.0
                 ft[c, 1] = 0.0
                 ft[c, 2] = 0.0
-                if omega is not None and acc is None:
-                    for a in range(6):
-                        Tc[c, a] = 0.0
-            if acc is not None:
-                scatter_pair(acc, tacc, omega, i, j, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            clear_pair(Fc, Tc, kmc, c, i, j, omega, acc, tacc, ft is not None)
             continue
-        d = math.sqrt(d2)
-        delta = rs - d
-        inv_d = 1.0 / d
-        n0 = l0 * inv_d
-        n1 = l1 * inv_d
-        n2 = l2 * inv_d
-        r_eff = radius[i] * radius[j] / rs
-        m_eff = mass[i] * mass[j] / (mass[i] + mass[j])
-        # relative velocity of j w.r.t. i (fluctuating part + affine part L l)
-        v0 = vel[j, 0] - vel[i, 0]
-        v1 = vel[j, 1] - vel[i, 1]
-        v2 = vel[j, 2] - vel[i, 2]
-        if affine:  # (summed left to right, as before the skip)
-            v0 = v0 + L[0, 0] * l0 + L[0, 1] * l1 + L[0, 2] * l2
-            v1 = v1 + L[1, 0] * l0 + L[1, 1] * l1 + L[1, 2] * l2
-            v2 = v2 + L[2, 0] * l0 + L[2, 1] * l1 + L[2, 2] * l2
-        ri_c = radius[i] - 0.5 * delta
-        rj_c = radius[j] - 0.5 * delta
-        if omega is not None:
-            # contact point velocities: + w_j x (-rj n) - w_i x (ri n)
-            wx = -(rj_c * omega[j, 0] + ri_c * omega[i, 0])
-            wy = -(rj_c * omega[j, 1] + ri_c * omega[i, 1])
-            wz = -(rj_c * omega[j, 2] + ri_c * omega[i, 2])
-            v0 += wy * n2 - wz * n1
-            v1 += wz * n0 - wx * n2
-            v2 += wx * n1 - wy * n0
-        vn = v0 * n0 + v1 * n1 + v2 * n2
-        Ne, kn, Ue = normal_elastic(model, delta, r_eff, E_star, E, beta)
+        g = contact_frame(radius, i, j, l0, l1, l2, d2, rs)
+        m_eff = effective_mass(mass, i, j)
+        v0, v1, v2, vn = contact_velocity(vel, L, affine, omega, i, j, g)
+        Ne, kn, Ue = normal_elastic(model, g.delta, g.r_eff, E_star, E, beta)
         cn = damping_coefficient(kn, m_eff, xi)
         N = kelvin_voigt_normal(Ne, cn, -vn)
-        F0 = N * n0
-        F1 = N * n1
-        F2 = N * n2
-        tx = 0.0
-        ty = 0.0
-        tz = 0.0
+        t0 = 0.0
+        t1 = 0.0
+        t2 = 0.0
         if ft is not None:
-            kt = mindlin_tangential_stiffness(delta, r_eff, G_star)
-            t0, t1, t2, slid = mindlin_tangential_update(
-                ft[c, 0],
-                ft[c, 1],
-                ft[c, 2],
-                n0,
-                n1,
-                n2,
-                v0 - vn * n0,
-                v1 - vn * n1,
-                v2 - vn * n2,
-                kt,
-                dt,
-                mu,
-                N,
+            kt = mindlin_tangential_stiffness(g.delta, g.r_eff, G_star)
+            t0, t1, t2, slid = tangential_step(
+                ft[c, 0], ft[c, 1], ft[c, 2], g, v0, v1, v2, vn, kt, dt, mu, N
             )
             ft[c, 0] = t0
             ft[c, 1] = t1
             ft[c, 2] = t2
-            F0 += t0
-            F1 += t1
-            F2 += t2
-            if omega is not None:
-                # torque on i: (ri n) x (-F) ; on j: (-rj n) x F  (only F_t contributes)
-                tx = n1 * t2 - n2 * t1
-                ty = n2 * t0 - n0 * t2
-                tz = n0 * t1 - n1 * t0
-                if acc is None:
-                    Tc[c, 0] = -ri_c * tx
-                    Tc[c, 1] = -ri_c * ty
-                    Tc[c, 2] = -ri_c * tz
-                    Tc[c, 3] = -rj_c * tx
-                    Tc[c, 4] = -rj_c * ty
-                    Tc[c, 5] = -rj_c * tz
-        Fc[c, 0] = F0
-        Fc[c, 1] = F1
-        Fc[c, 2] = F2
-        kmc[c] = kn / m_eff
-        if acc is not None:
-            if ft is not None:
-                scatter_pair(
-                    acc,
-                    tacc,
-                    omega,
-                    i,
-                    j,
-                    F0,
-                    F1,
-                    F2,
-                    -ri_c * tx,
-                    -ri_c * ty,
-                    -ri_c * tz,
-                    -rj_c * tx,
-                    -rj_c * ty,
-                    -rj_c * tz,
-                )
-            else:
-                scatter_pair(acc, tacc, omega, i, j, F0, F1, F2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        store_pair(Fc, Tc, kmc, c, i, j, g, N, t0, t1, t2, kn / m_eff, omega, ft, acc, tacc, False)
 
 
 @njit(cache=True, error_model="numpy")
@@ -368,6 +373,81 @@ def scatter_pair(acc, tacc, omega, i, j, F0, F1, F2, ti0, ti1, ti2, tj0, tj1, tj
         tacc[j, 2] += tj2
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def sinter_transition(hist, c, state, active, switch_now, g, a_max2, mp):
+    """The state transitions of SPEC 3.3 at the start of a pair's step (states in
+    :mod:`dem.sintering`); returns the new state, also stored in ``hist[c, H_STATE]``.
+
+    While sintering is on (``active``) a Kelvin-Voigt contact becomes a Maxwell contact
+    (:func:`dem.sintering.begin_sintering`; at the first step at the switch temperature,
+    ``switch_now``, it keeps its elastic force: force continuity), a re-heated bonded contact
+    returns to the Maxwell law with its elastic force; after sintering a Maxwell contact and an
+    equilibrium bond (``cap = "stop"``) become bonded (friction on again)."""
+    if active and state == KV:
+        N_M = 0.0
+        if switch_now:
+            Ne0, kn0, Ue0 = normal_elastic(mp.model, g.delta, g.r_eff, mp.E_star, mp.E, mp.beta)
+            N_M = Ne0
+        begin_sintering(hist, c, g.delta, N_M, mp.law, mp.cap, g.r_min, g.r_eff, a_max2)
+        state = SINTERING
+    elif active and state == BONDED:
+        a_ = math.sqrt(hist[c, H_A2])
+        Neb, knb = bonded_elastic(
+            mp.model, g.delta - hist[c, H_DV], g.r_eff, a_, mp.E_star, mp.E, mp.beta
+        )
+        hist[c, H_NM] = Neb
+        state = SINTERING
+    elif (not active) and state == SINTERING:
+        state = BONDED
+    elif (not active) and state == EQUILIBRIUM:
+        state = BONDED
+    hist[c, H_STATE] = float(state)
+    return state
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def sinter_normal_force(hist, c, state, g, delta_dot, m_eff, dt, xi, sigma_t, mp):
+    """The normal force of a pair in the state ``state`` (after :func:`sinter_transition`).
+
+    ``KV``: Kelvin-Voigt (SPEC 3.1); ``SINTERING``: the Maxwell step
+    (:func:`dem.sintering.maxwell_step` at the end neck) and the damped Maxwell force
+    (:func:`dem.sintering.maxwell_normal_force`: damping of the elastic part of the approach rate
+    only, ``dN_M / (k_n dt)``); bonded (``BONDED`` after sintering, ``EQUILIBRIUM`` at the neck cap
+    while sintering): Kelvin-Voigt on the elastic overlap, tension allowed, until the bond breaks
+    (a cohesionless contact from then on).
+
+    Returns
+    -------
+    N : float
+        Normal force [N] (repulsive positive).
+    kn : float
+        Normal stiffness [N/m].
+    delta_t : float
+        The overlap of the tangential stiffness [m]; ``<= 0``: no tangential force (sintering).
+    """
+    if state == KV:
+        # cohesionless Kelvin-Voigt (below the switch, never sintered)
+        Ne, kn, Ue = normal_elastic(mp.model, g.delta, g.r_eff, mp.E_star, mp.E, mp.beta)
+        cn = damping_coefficient(kn, m_eff, xi)
+        return kelvin_voigt_normal(Ne, cn, delta_dot), kn, g.delta
+    if state == SINTERING:
+        NM, NM_old, kn, Fs = maxwell_step(
+            hist, c, g.delta, g.delta, delta_dot, dt, None, g.r_min, g.r_eff, mp
+        )
+        cn = damping_coefficient(kn, m_eff, xi)
+        return maxwell_normal_force(NM, NM_old, Fs, cn, kn, dt), kn, -1.0
+    a = math.sqrt(hist[c, H_A2])
+    Ne, kn = bonded_elastic(mp.model, g.delta - hist[c, H_DV], g.r_eff, a, mp.E_star, mp.E, mp.beta)
+    cn = damping_coefficient(kn, m_eff, xi)
+    N = bonded_normal_force(Ne, cn, delta_dot)
+    if bond_broken(N, a, sigma_t):
+        hist[c, H_STATE] = float(KV)
+        N = 0.0
+    # no tangential force while sintering (state EQUILIBRIUM)
+    delta_t = max(g.delta - hist[c, H_DV], a * a / g.r_eff) if state == BONDED else -1.0
+    return N, kn, delta_t
+
+
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def sinter_pairs(lo, hi, particles, cell, pairs, laws, sprm, dt, omega, ft, acc, tacc):
     """Pair forces of the listed pairs ``lo .. hi - 1`` with the full contact state machine of SPEC
@@ -377,7 +457,9 @@ def sinter_pairs(lo, hi, particles, cell, pairs, laws, sprm, dt, omega, ft, acc,
     (``BONDED``), elastic bond with offset at the neck cap while sintering (``EQUILIBRIUM``,
     ``cap = "stop"``). At the first step at the switch temperature (slot ``S_SWITCH_NOW``) every
     contact in compression becomes a sintering contact carrying its elastic force over (force
-    continuity).
+    continuity). The stages: :func:`sinter_transition`, :func:`sinter_normal_force`, the
+    tangential force of a bonded or Kelvin-Voigt contact (:func:`tangential_step`),
+    :func:`store_pair`.
 
     Parameters
     ----------
@@ -411,213 +493,57 @@ def sinter_pairs(lo, hi, particles, cell, pairs, laws, sprm, dt, omega, ft, acc,
     Tc = pairs.Tc
     kmc = pairs.kmc
     hist = pairs.hist
-    model = laws.model
     prm = laws.prm
-    E_star, G_star, E, beta, xi, mu = (
-        prm[P_E_STAR],
-        prm[P_G_STAR],
-        prm[P_E],
-        prm[P_BETA],
-        prm[P_XI],
-        prm[P_MU],
-    )
+    G_star, xi, mu = prm[P_G_STAR], prm[P_XI], prm[P_MU]
+    mp = maxwell_params(laws.model, prm, sprm)
     affine = has_affine_rate(L)
     active = sprm[SN.S_ACTIVE] != 0.0
     switch_now = sprm[SN.S_SWITCH_NOW] != 0.0
-    D_eff = sprm[SN.S_DEFF]
-    gamma_s, sin_h, cos_h = sprm[SN.S_GAMMA], sprm[SN.S_SIN_HALF], sprm[SN.S_COS_HALF]
-    law = int(sprm[SN.S_LAW])
-    cap = int(sprm[SN.S_CAP])
     sigma_t = sprm[SN.S_SIGMA_T]
     for c in range(lo, hi):
         i = pi[c]
         j = pj[c]
-        l0, l1, l2 = branch_vector(pos, H, shift, c, i, j)
-        d = math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
-        rs = radius[i] + radius[j]
-        delta = rs - d
+        g = pair_geometry(pos, radius, H, shift, c, i, j)
         state = int(hist[c, H_STATE])
-        if state == KV and delta <= 0.0:
-            Fc[c, 0] = 0.0
-            Fc[c, 1] = 0.0
-            Fc[c, 2] = 0.0
-            kmc[c] = 0.0
+        if state == KV and g.delta <= 0.0:
             for a in range(3):
                 hist[c, H_FT + a] = 0.0
-            if omega is not None and acc is None:
-                for a in range(6):
-                    Tc[c, a] = 0.0
-            if acc is not None:
-                scatter_pair(acc, tacc, omega, i, j, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            clear_pair(Fc, Tc, kmc, c, i, j, omega, acc, tacc, True)
             continue
-        inv_d = 1.0 / d
-        n0 = l0 * inv_d
-        n1 = l1 * inv_d
-        n2 = l2 * inv_d
-        r_eff = radius[i] * radius[j] / rs
-        m_eff = mass[i] * mass[j] / (mass[i] + mass[j])
-        r_min = min(radius[i], radius[j])
-        r_star = force_radius(law, r_min, r_eff)
-        a_max2 = neck_cap_squared(r_star, sin_h)
-        v0 = vel[j, 0] - vel[i, 0]
-        v1 = vel[j, 1] - vel[i, 1]
-        v2 = vel[j, 2] - vel[i, 2]
-        if affine:  # (summed left to right, as before the skip)
-            v0 = v0 + L[0, 0] * l0 + L[0, 1] * l1 + L[0, 2] * l2
-            v1 = v1 + L[1, 0] * l0 + L[1, 1] * l1 + L[1, 2] * l2
-            v2 = v2 + L[2, 0] * l0 + L[2, 1] * l1 + L[2, 2] * l2
-        ri_c = radius[i] - 0.5 * delta
-        rj_c = radius[j] - 0.5 * delta
-        if omega is not None:
-            wx = -(rj_c * omega[j, 0] + ri_c * omega[i, 0])
-            wy = -(rj_c * omega[j, 1] + ri_c * omega[i, 1])
-            wz = -(rj_c * omega[j, 2] + ri_c * omega[i, 2])
-            v0 += wy * n2 - wz * n1
-            v1 += wz * n0 - wx * n2
-            v2 += wx * n1 - wy * n0
-        vn = v0 * n0 + v1 * n1 + v2 * n2
+        m_eff = effective_mass(mass, i, j)
+        _, a_max2 = neck_limits(mp.law, g.r_min, g.r_eff, mp.sin_h)
+        v0, v1, v2, vn = contact_velocity(vel, L, affine, omega, i, j, g)
         # approach rate of the overlap, including the thermal growth of the radii (r_i' + r_j'):
         # a free thermal expansion (d' = r_i' + r_j') leaves the sintering dashpot unloaded
-        delta_dot = -vn + rs * sprm[SN.S_RDOT]
-        # --- state transitions ---
-        if active and state == KV:
-            # a contact becomes a sintering contact; at the switch it keeps its elastic force
-            if switch_now:
-                Ne0, kn0, Ue0 = normal_elastic(model, delta, r_eff, E_star, E, beta)
-                hist[c, H_NM] = Ne0
-            else:
-                hist[c, H_NM] = 0.0
-            hist[c, H_DV] = 0.0
-            hist[c, H_D0] = delta
-            a2_0 = neck_law(law, 0.0, delta, delta, r_min, r_eff)
-            hist[c, H_A2] = a2_0 if (cap == SN.CAP_NONE or a2_0 <= a_max2) else a_max2
-            state = SINTERING
-        elif active and state == BONDED:
-            # re-heated bonded contact: back to the Maxwell law, force continuity
-            a_ = math.sqrt(hist[c, H_A2])
-            Neb, knb = bonded_elastic(model, delta - hist[c, H_DV], r_eff, a_, E_star, E, beta)
-            hist[c, H_NM] = Neb
-            state = SINTERING
-        elif (not active) and state == SINTERING:
-            state = BONDED
-        elif (not active) and state == EQUILIBRIUM:
-            state = BONDED  # equilibrium bond (cap "stop") cooled: the same bond, friction on again
-        hist[c, H_STATE] = float(state)
-        F0 = 0.0
-        F1 = 0.0
-        F2 = 0.0
-        if state == KV:
-            # cohesionless Kelvin-Voigt (below the switch, never sintered)
-            Ne, kn, Ue = normal_elastic(model, delta, r_eff, E_star, E, beta)
-            cn = damping_coefficient(kn, m_eff, xi)
-            N = kelvin_voigt_normal(Ne, cn, delta_dot)
-            delta_t = delta
-        elif state == SINTERING:
-            # Maxwell sintering contact
-            a2 = neck_law(law, hist[c, H_A2], delta, hist[c, H_D0], r_min, r_eff)
-            if cap != SN.CAP_NONE and a2 > a_max2:
-                a2 = a_max2
-            hist[c, H_A2] = a2
-            a = math.sqrt(a2)
-            kn = maxwell_stiffness(model, a, delta - hist[c, H_DV], delta, r_eff, E_star, E, beta)
-            eta = gb_viscosity(a, D_eff)
-            NM_old = hist[c, H_NM]
-            NM = maxwell_update(NM_old, delta_dot, kn, eta, dt)
-            hist[c, H_NM] = NM
-            hist[c, H_DV] += maxwell_viscous_increment(delta_dot, dt, NM, NM_old, kn)
-            Fs = 0.0 if a2 >= a_max2 else sintering_force(a, r_star, gamma_s, sin_h, cos_h)
-            cn = damping_coefficient(kn, m_eff, xi)
-            # damping of the elastic part of the approach rate only: dN_M / (k_n dt)
-            N = maxwell_normal_force(NM, NM_old, Fs, cn, kn, dt)
-            delta_t = -1.0  # no tangential force while sintering
-            if cap == SN.CAP_STOP and a2 >= a_max2:
-                # equilibrium neck: an elastic bond from the next step on, its offset set so that
-                # it carries the Maxwell force (force continuity)
-                hist[c, H_DV] = delta - bonded_offset(model, NM, r_eff, a, E_star, E, beta)
-                hist[c, H_STATE] = float(EQUILIBRIUM)
-        else:
-            # bonded: after sintering (state 2), or at the neck cap while sintering (state 3):
-            # Kelvin-Voigt on the elastic overlap, tension allowed
-            a = math.sqrt(hist[c, H_A2])
-            Ne, kn = bonded_elastic(model, delta - hist[c, H_DV], r_eff, a, E_star, E, beta)
-            cn = damping_coefficient(kn, m_eff, xi)
-            N = bonded_normal_force(Ne, cn, delta_dot)
-            if bond_broken(N, a, sigma_t):
-                # bond broken: a cohesionless contact from now on
-                hist[c, H_STATE] = float(KV)
-                N = 0.0
-            # no tangential force while sintering (state 3)
-            delta_t = max(delta - hist[c, H_DV], a * a / r_eff) if state == BONDED else -1.0
-        F0 = N * n0
-        F1 = N * n1
-        F2 = N * n2
-        tx = 0.0
-        ty = 0.0
-        tz = 0.0
+        delta_dot = -vn + g.rs * sprm[SN.S_RDOT]
+        state = sinter_transition(hist, c, state, active, switch_now, g, a_max2, mp)
+        N, kn, delta_t = sinter_normal_force(
+            hist, c, state, g, delta_dot, m_eff, dt, xi, sigma_t, mp
+        )
+        t0 = 0.0
+        t1 = 0.0
+        t2 = 0.0
         if ft is not None:
             if delta_t > 0.0:
-                kt = mindlin_tangential_stiffness(delta_t, r_eff, G_star)
-                t0, t1, t2, slid = mindlin_tangential_update(
+                kt = mindlin_tangential_stiffness(delta_t, g.r_eff, G_star)
+                t0, t1, t2, slid = tangential_step(
                     hist[c, H_FT],
                     hist[c, H_FT + 1],
                     hist[c, H_FT + 2],
-                    n0,
-                    n1,
-                    n2,
-                    v0 - vn * n0,
-                    v1 - vn * n1,
-                    v2 - vn * n2,
+                    g,
+                    v0,
+                    v1,
+                    v2,
+                    vn,
                     kt,
                     dt,
                     mu,
                     abs(N),
                 )
-            else:
-                t0, t1, t2 = 0.0, 0.0, 0.0
             hist[c, H_FT] = t0
             hist[c, H_FT + 1] = t1
             hist[c, H_FT + 2] = t2
-            F0 += t0
-            F1 += t1
-            F2 += t2
-            if omega is not None:
-                tx = n1 * t2 - n2 * t1
-                ty = n2 * t0 - n0 * t2
-                tz = n0 * t1 - n1 * t0
-                if acc is None:
-                    Tc[c, 0] = -ri_c * tx
-                    Tc[c, 1] = -ri_c * ty
-                    Tc[c, 2] = -ri_c * tz
-                    Tc[c, 3] = -rj_c * tx
-                    Tc[c, 4] = -rj_c * ty
-                    Tc[c, 5] = -rj_c * tz
-        elif omega is not None and acc is None:
-            for a_ in range(6):
-                Tc[c, a_] = 0.0
-        Fc[c, 0] = F0
-        Fc[c, 1] = F1
-        Fc[c, 2] = F2
-        kmc[c] = kn / m_eff
-        if acc is not None:
-            if ft is not None:
-                scatter_pair(
-                    acc,
-                    tacc,
-                    omega,
-                    i,
-                    j,
-                    F0,
-                    F1,
-                    F2,
-                    -ri_c * tx,
-                    -ri_c * ty,
-                    -ri_c * tz,
-                    -rj_c * tx,
-                    -rj_c * ty,
-                    -rj_c * tz,
-                )
-            else:
-                scatter_pair(acc, tacc, omega, i, j, F0, F1, F2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        store_pair(Fc, Tc, kmc, c, i, j, g, N, t0, t1, t2, kn / m_eff, omega, ft, acc, tacc, True)
 
 
 @njit(cache=True)
@@ -674,13 +600,8 @@ def measure_pairs(particles, cell, pairs, laws, scratch, ft):
     for c in range(pi.shape[0]):
         if Fc[c, 0] == 0.0 and Fc[c, 1] == 0.0 and Fc[c, 2] == 0.0:
             continue
-        i = pi[c]
-        j = pj[c]
-        l0, l1, l2 = branch_vector(pos, H, shift, c, i, j)
-        d = math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
-        rs = radius[i] + radius[j]
-        delta = rs - d
-        r_eff = radius[i] * radius[j] / rs
+        g = pair_geometry(pos, radius, H, shift, c, pi[c], pj[c])
+        l0, l1, l2, d, delta, r_eff = g.l0, g.l1, g.l2, g.d, g.delta, g.r_eff
         if delta > 0.0:
             Ne, kn, Ue = normal_elastic(model, delta, r_eff, E_star, E, beta)
             diag[D_EEL] += Ue
@@ -1230,26 +1151,139 @@ def gather_integrate(dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega
 
 
 @njit(cache=True)
+def cell_deformation(H, L, Href_inv, dt, pair_range, Hn, Fm):
+    """The cell at the end of the step, ``Hn = H + dt L H``, the deformation since the last
+    neighbour-list build ``Fm = Hn H_ref^-1``, and the affine stretch of a pair at the list's range
+    ``|Fm - I| pair_range`` [m] (returned)."""
+    stretch = 0.0
+    for a in range(3):
+        for b in range(3):
+            Hn[a, b] = H[a, b] + dt * (L[a, 0] * H[0, b] + L[a, 1] * H[1, b] + L[a, 2] * H[2, b])
+    for a in range(3):
+        for b in range(3):
+            Fm[a, b] = (
+                Hn[a, 0] * Href_inv[0, b] + Hn[a, 1] * Href_inv[1, b] + Hn[a, 2] * Href_inv[2, b]
+            )
+            e = Fm[a, b] - (1.0 if a == b else 0.0)
+            stretch += e * e
+    return math.sqrt(stretch) * pair_range
+
+
+@njit(cache=True)
+def thermal_radii(thermal, t, radius, radius0):
+    """Temperature ``T = T_a + T_rate (t - t_a)`` (SPEC 3.2, slots ``TH_*``) and every radius
+    ``radius0 (1 + alpha (T - T_0))``; returns ``T`` [K] and the factor ``1 + alpha (T - T_0)``."""
+    T = thermal[TH_TA] + thermal[TH_RATE] * (t - thermal[TH_TIME_A])
+    scale = 1.0 + thermal[TH_ALPHA] * (T - thermal[TH_T0])
+    for p in range(radius.shape[0]):
+        radius[p] = radius0[p] * scale
+    return T, scale
+
+
+@njit(cache=True)
+def sintering_controls(sprm, T, thermal, scale):
+    """The sintering slots of the step at the temperature ``T``: on above the switch
+    (``S_ACTIVE``), the first step there (``S_SWITCH_NOW``), ``D_eff(T)`` time scaling included
+    (``S_DEFF``), the thermal growth rate of the radii ``r'/r`` (``S_RDOT``). Returns whether
+    sintering is on."""
+    active = T >= sprm[SN.S_T_SWITCH]
+    sprm[SN.S_ACTIVE] = 1.0 if active else 0.0
+    sprm[SN.S_SWITCH_NOW] = 1.0 if (active and sprm[SN.S_SWITCHED] == 0.0) else 0.0
+    sprm[SN.S_DEFF] = effective_diffusivity(
+        T, sprm[SN.S_D0_GB], sprm[SN.S_DH_R], sprm[SN.S_TIME_SCALING]
+    )
+    sprm[SN.S_RDOT] = thermal[TH_ALPHA] * thermal[TH_RATE] / scale  # r'/r
+    return active
+
+
+@njit(cache=True)
+def pair_forces(particles, cell, pairs, laws, sprm, dt, omega, ft, parallel, tacc):
+    """The pair pass of a step: :func:`sinter_pairs` with ``sprm``, else :func:`kv_pairs`; plain
+    loops adding to ``particles.force`` and ``tacc`` (``parallel`` ``None``) or blocks on numba's
+    threads (:func:`pair_pass_sinter`, :func:`pair_pass`)."""
+    n_pairs = pairs.pi.shape[0]
+    force = particles.force
+    if sprm is not None:
+        if parallel is None:
+            sinter_pairs(0, n_pairs, particles, cell, pairs, laws, sprm, dt, omega, ft, force, tacc)
+        else:
+            pair_pass_sinter(particles, cell, pairs, laws, sprm, dt, omega, ft)
+    elif parallel is None:
+        kv_pairs(0, n_pairs, particles, cell, pairs, laws, dt, omega, ft, force, tacc)
+    else:
+        pair_pass(particles, cell, pairs, laws, dt, omega, ft)
+
+
+@njit(cache=True)
+def pressure_servo(walls, t, diag):
+    """The pressure-controlled plane wall (``walls.servo``, slots ``SV_*``; :func:`advance`): its
+    velocity relaxes by the fraction ``SV_ALPHA`` towards ``v_max clip((p_target - p_meas) / band,
+    -1, 1)`` along its normal; ``diag`` gets the measured and the target pressure [Pa]."""
+    wnrm = walls.normal
+    wvel = walls.velocity
+    wforce = walls.force
+    servo = walls.servo
+    sw = int(servo[SV_WALL])
+    p_meas = (
+        -(wforce[sw, 0] * wnrm[sw, 0] + wforce[sw, 1] * wnrm[sw, 1] + wforce[sw, 2] * wnrm[sw, 2])
+        / servo[SV_AREA]
+    )
+    t0, t1 = servo[SV_T_START], servo[SV_T_END]
+    p0, p1 = servo[SV_P_START], servo[SV_P_END]
+    if t >= t1 or t1 <= t0:
+        p_tgt = p1
+    elif t <= t0:
+        p_tgt = p0
+    else:
+        p_tgt = p0 + (p1 - p0) * (t - t0) / (t1 - t0)
+    u = (p_tgt - p_meas) / servo[SV_BAND]
+    if u > 1.0:
+        u = 1.0
+    elif u < -1.0:
+        u = -1.0
+    alpha = servo[SV_ALPHA]
+    for a in range(3):
+        wvel[sw, a] = (1.0 - alpha) * wvel[sw, a] + alpha * servo[SV_V_MAX] * u * wnrm[sw, a]
+    diag[D_SERVO_P] = p_meas
+    diag[D_SERVO_T] = p_tgt
+
+
+@njit(cache=True)
+def start_forces(particles, walls, laws, dt, measure, scratch, omega, wall_ft, parallel, tacc):
+    """Clear the sums of a step and add the external and wall forces first (the particles' sums
+    start from them): ``scratch.S`` when measured, the torques, ``particles.force`` (external
+    plus wall forces, :func:`wall_forces`) and, for the plain loops with rotation, ``tacc``."""
+    force = particles.force
+    ext_force = particles.ext_force
+    torque = particles.torque
+    S = scratch.S
+    n = force.shape[0]
+    has_walls = walls.kind.shape[0] > 0
+    if measure:
+        for a in range(3):
+            for b in range(3):
+                S[a, b] = 0.0
+    if omega is not None:
+        for p in range(n):
+            for a in range(3):
+                torque[p, a] = 0.0
+    if has_walls or parallel is None:
+        for p in range(n):
+            for a in range(3):
+                force[p, a] = ext_force[p, a]
+    if has_walls:
+        wall_forces(particles, walls, laws, dt, measure, scratch, omega, wall_ft)
+    if parallel is None and omega is not None:
+        for p in range(n):
+            for a in range(3):
+                tacc[p, a] = 0.0
+
+
+@njit(cache=True)
 def advance(
-    nsteps,
-    t,
-    dt,
-    skin,
-    ke_limit,
-    vdamp,
-    particles,
-    cell,
-    pairs,
-    walls,
-    laws,
-    scratch,
-    omega,
-    ft,
-    wall_ft,
-    sprm,
-    parallel,
+    stepping, particles, cell, pairs, walls, laws, scratch, omega, ft, wall_ft, sprm, parallel
 ):
-    """Run up to ``nsteps`` leap-frog steps.
+    """Run up to ``stepping.nsteps`` leap-frog steps.
 
     Stops early when the Verlet list must be rebuilt (non-affine displacement plus affine pair
     stretch exceeds the skin) or when the state turns bad (NaN, kinetic energy above
@@ -1257,19 +1291,21 @@ def advance(
     forces of its last step; ``diag[D_KM]`` is the stiffest ``k_n/m_eff`` seen in the last step in
     any case.
 
-    Pressure servo (``walls.servo``, slots ``SV_*``): a pressure-controlled plane wall moving along
-    its normal; its velocity relaxes each step by the fraction ``SV_ALPHA`` towards
-    ``v = v_max clip((p_target - p_meas) / band, -1, 1)`` (a first-order filter that keeps the
-    contact dashpots from driving the servo into chatter), ``p_target`` ramping linearly from
-    ``SV_P_START`` at ``SV_T_START`` to ``SV_P_END`` at ``SV_T_END``; ``SV_WALL < 0`` disables it.
+    Pressure servo (``walls.servo``, slots ``SV_*``, :func:`pressure_servo`): a
+    pressure-controlled plane wall moving along its normal; its velocity relaxes each step by the
+    fraction ``SV_ALPHA`` towards ``v = v_max clip((p_target - p_meas) / band, -1, 1)`` (a
+    first-order filter that keeps the contact dashpots from driving the servo into chatter),
+    ``p_target`` ramping linearly from ``SV_P_START`` at ``SV_T_START`` to ``SV_P_END`` at
+    ``SV_T_END``; ``SV_WALL < 0`` disables it.
 
-    Temperature (SPEC 3.2, ``laws.thermal``, slots ``TH_*``): ``T = T_a + T_rate (t - t_a)`` and
-    every radius ``radius0 (1 + alpha (T - T_0))``, updated each step (``particles.radius`` holds
-    the current radii). Sintering (SPEC 3.3): with ``sprm`` not None the pair forces come from
-    :func:`pair_pass_sinter` on the full ``pairs.hist``; the slots ``dem.sintering.S_D0_GB,
-    S_DH_R, S_TIME_SCALING, S_T_SWITCH, S_SWITCHED`` give ``D_eff(T)`` scaled by the time scaling
-    (into ``S_DEFF``), the switch temperature and whether the switch has happened; ``S_RDOT`` gets
-    the thermal growth rate ``r'/r`` of the radii.
+    Temperature (SPEC 3.2, ``laws.thermal``, slots ``TH_*``, :func:`thermal_radii`): ``T = T_a +
+    T_rate (t - t_a)`` and every radius ``radius0 (1 + alpha (T - T_0))``, updated each step
+    (``particles.radius`` holds the current radii). Sintering (SPEC 3.3): with ``sprm`` not None
+    the pair forces come from :func:`pair_pass_sinter` on the full ``pairs.hist``; the slots
+    ``dem.sintering.S_D0_GB, S_DH_R, S_TIME_SCALING, S_T_SWITCH, S_SWITCHED`` give ``D_eff(T)``
+    scaled by the time scaling (into ``S_DEFF``), the switch temperature and whether the switch
+    has happened; ``S_RDOT`` gets the thermal growth rate ``r'/r`` of the radii
+    (:func:`sintering_controls`).
 
     Cell servo (periodic cells, ``cell.servo``, slots ``CS_*``): with ``CS_ACTIVE`` on, the
     stress-controlled components of ``cell.L`` are updated at the end of every step by
@@ -1278,16 +1314,11 @@ def advance(
 
     Parameters
     ----------
-    nsteps : int
-        Largest number of steps.
-    t, dt : float
-        Time at the start and step [s].
-    skin : float
-        Verlet skin [m].
-    ke_limit : float
-        Kinetic energy above which the run counts as blown up [J].
-    vdamp : float
-        Velocity factor per step (background damping), see :func:`gather_integrate`.
+    stepping : dem.layout.Stepping
+        ``nsteps`` the largest number of steps; ``t``, ``dt`` the time at the start and the step
+        [s]; ``skin`` the Verlet skin [m]; ``ke_limit`` the kinetic energy above which the run
+        counts as blown up [J]; ``vdamp`` the velocity factor per step (background damping, see
+        :func:`gather_integrate`).
     particles, cell, pairs, walls, laws, scratch : dem.layout structures
         The kernel state (updated in place).
     omega, ft, wall_ft, sprm : array or None
@@ -1312,40 +1343,33 @@ def advance(
     code : int
         ``DONE``, ``REBUILD``, ``NAN`` or ``RUNAWAY``.
     """
+    nsteps = stepping.nsteps
+    t = stepping.t
+    dt = stepping.dt
+    skin = stepping.skin
+    ke_limit = stepping.ke_limit
+    vdamp = stepping.vdamp
     pos = particles.pos
     radius = particles.radius
-    radius0 = particles.radius0
     force = particles.force
-    ext_force = particles.ext_force
-    torque = particles.torque
     H = cell.H
     L = cell.L
     cservo = cell.servo
     kmc = pairs.kmc
-    H_ref = pairs.H_ref
     wkind = walls.kind
     wpt = walls.point
-    wnrm = walls.normal
     wvel = walls.velocity
-    wforce = walls.force
-    servo = walls.servo
-    thermal = laws.thermal
-    S = scratch.S
     diag = scratch.diag
     work = scratch.work
-    Sc = scratch.Sc
     n = pos.shape[0]
-    n_pairs = pairs.pi.shape[0]
-    sw = int(servo[SV_WALL])
-    rmax = radius.max()
-    pair_range = 2.0 * rmax + skin
-    Href_inv = inv3(H_ref)
+    sw = int(walls.servo[SV_WALL])
+    pair_range = 2.0 * radius.max() + skin
+    Href_inv = inv3(pairs.H_ref)
     Fm = np.empty((3, 3))
     Hn = np.empty((3, 3))
     ke_p = work[0]
     u_p = work[1]
-    has_walls = wkind.shape[0] > 0
-    fbase = force if has_walls else ext_force
+    fbase = force if wkind.shape[0] > 0 else particles.ext_force
     # the plain loops add the pair forces and torques to the particles as they go (kv_pairs' acc,
     # tacc); the parallel ones gather them afterwards (integrate_particles)
     tacc = np.zeros((n, 3))
@@ -1354,97 +1378,19 @@ def advance(
         for k in range(N_DIAG):
             diag[k] = 0.0
         # deformation since the last rebuild at the end of this step (H_{n+1} = H + dt L H)
-        stretch = 0.0
-        for a in range(3):
-            for b in range(3):
-                Hn[a, b] = H[a, b] + dt * (
-                    L[a, 0] * H[0, b] + L[a, 1] * H[1, b] + L[a, 2] * H[2, b]
-                )
-        for a in range(3):
-            for b in range(3):
-                Fm[a, b] = (
-                    Hn[a, 0] * Href_inv[0, b]
-                    + Hn[a, 1] * Href_inv[1, b]
-                    + Hn[a, 2] * Href_inv[2, b]
-                )
-                e = Fm[a, b] - (1.0 if a == b else 0.0)
-                stretch += e * e
-        stretch = math.sqrt(stretch) * pair_range
-        T = thermal[TH_TA] + thermal[TH_RATE] * (t - thermal[TH_TIME_A])
-        scale = 1.0 + thermal[TH_ALPHA] * (T - thermal[TH_T0])
-        for p in range(n):
-            radius[p] = radius0[p] * scale
-        # external and wall forces first: the particles' sums start from them (fbase)
-        if measure:
-            for a in range(3):
-                for b in range(3):
-                    S[a, b] = 0.0
-        if omega is not None:
-            for p in range(n):
-                for a in range(3):
-                    torque[p, a] = 0.0
-        if has_walls or parallel is None:
-            for p in range(n):
-                for a in range(3):
-                    force[p, a] = ext_force[p, a]
-        if has_walls:
-            wall_forces(particles, walls, laws, dt, measure, scratch, omega, wall_ft)
-        if parallel is None and omega is not None:
-            for p in range(n):
-                for a in range(3):
-                    tacc[p, a] = 0.0
+        stretch = cell_deformation(H, L, Href_inv, dt, pair_range, Hn, Fm)
+        T, scale = thermal_radii(laws.thermal, t, radius, particles.radius0)
+        start_forces(particles, walls, laws, dt, measure, scratch, omega, wall_ft, parallel, tacc)
+        active = False
         if sprm is not None:
-            active = T >= sprm[SN.S_T_SWITCH]
-            sprm[SN.S_ACTIVE] = 1.0 if active else 0.0
-            sprm[SN.S_SWITCH_NOW] = 1.0 if (active and sprm[SN.S_SWITCHED] == 0.0) else 0.0
-            sprm[SN.S_DEFF] = effective_diffusivity(
-                T, sprm[SN.S_D0_GB], sprm[SN.S_DH_R], sprm[SN.S_TIME_SCALING]
-            )
-            sprm[SN.S_RDOT] = thermal[TH_ALPHA] * thermal[TH_RATE] / scale  # r'/r
-            if parallel is None:
-                sinter_pairs(
-                    0, n_pairs, particles, cell, pairs, laws, sprm, dt, omega, ft, force, tacc
-                )
-            else:
-                pair_pass_sinter(particles, cell, pairs, laws, sprm, dt, omega, ft)
-            if active:
-                sprm[SN.S_SWITCHED] = 1.0
-        elif parallel is None:
-            kv_pairs(0, n_pairs, particles, cell, pairs, laws, dt, omega, ft, force, tacc)
-        else:
-            pair_pass(particles, cell, pairs, laws, dt, omega, ft)
+            active = sintering_controls(sprm, T, laws.thermal, scale)
+        pair_forces(particles, cell, pairs, laws, sprm, dt, omega, ft, parallel, tacc)
+        if sprm is not None and active:
+            sprm[SN.S_SWITCHED] = 1.0
         if measure:
             measure_pairs(particles, cell, pairs, laws, scratch, ft)
-        # pressure-controlled wall
         if sw >= 0:
-            p_meas = (
-                -(
-                    wforce[sw, 0] * wnrm[sw, 0]
-                    + wforce[sw, 1] * wnrm[sw, 1]
-                    + wforce[sw, 2] * wnrm[sw, 2]
-                )
-                / servo[SV_AREA]
-            )
-            t0, t1 = servo[SV_T_START], servo[SV_T_END]
-            p0, p1 = servo[SV_P_START], servo[SV_P_END]
-            if t >= t1 or t1 <= t0:
-                p_tgt = p1
-            elif t <= t0:
-                p_tgt = p0
-            else:
-                p_tgt = p0 + (p1 - p0) * (t - t0) / (t1 - t0)
-            u = (p_tgt - p_meas) / servo[SV_BAND]
-            if u > 1.0:
-                u = 1.0
-            elif u < -1.0:
-                u = -1.0
-            alpha = servo[SV_ALPHA]
-            for a in range(3):
-                wvel[sw, a] = (1.0 - alpha) * wvel[sw, a] + alpha * servo[SV_V_MAX] * u * wnrm[
-                    sw, a
-                ]
-            diag[D_SERVO_P] = p_meas
-            diag[D_SERVO_T] = p_tgt
+            pressure_servo(walls, t, diag)
         if parallel is None:
             integrate_particles(
                 0, n, dt, particles, pairs, L, Fm, fbase, ke_p, u_p, vdamp, omega, force, tacc
@@ -1466,19 +1412,28 @@ def advance(
                 H[a, b] = Hn[a, b]
         t += dt
         if cservo[CS_ACTIVE] != 0.0:
-            cell_stress(particles, cell, pairs, Sc)
-            cell_servo_update(cservo, Sc, H, L, dt)
-        if not (math.isfinite(ke) and math.isfinite(umax2)):
+            cell_stress(particles, cell, pairs, scratch.Sc)
+            cell_servo_update(cservo, scratch.Sc, H, L, dt)
+        code = step_code(ke, umax2, stretch, ke_limit, skin)
+        if code != DONE:
             _km(kmc, diag)
-            return step + 1, t, NAN
-        if ke > ke_limit:
-            _km(kmc, diag)
-            return step + 1, t, RUNAWAY
-        if 2.0 * math.sqrt(umax2) + stretch > skin:
-            _km(kmc, diag)
-            return step + 1, t, REBUILD
+            return step + 1, t, code
     _km(kmc, diag)
     return nsteps, t, DONE
+
+
+@njit(cache=True)
+def step_code(ke, umax2, stretch, ke_limit, skin):
+    """The state after a step: ``NAN`` (non-finite kinetic energy or displacement), ``RUNAWAY``
+    (kinetic energy above ``ke_limit``), ``REBUILD`` (twice the largest non-affine displacement
+    plus the affine stretch beyond the skin) or ``DONE`` (go on)."""
+    if not (math.isfinite(ke) and math.isfinite(umax2)):
+        return NAN
+    if ke > ke_limit:
+        return RUNAWAY
+    if 2.0 * math.sqrt(umax2) + stretch > skin:
+        return REBUILD
+    return DONE
 
 
 @njit(cache=True)
@@ -1608,15 +1563,12 @@ def spectral_radii(particles, cell, pairs, walls, laws, xk, xc, iters):
             continue
         i = pi[c]
         j = pj[c]
-        l0, l1, l2 = branch_vector(pos, H, shift, c, i, j)
-        d = math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
-        m_eff = mass[i] * mass[j] / (mass[i] + mass[j])
+        g = pair_geometry(pos, radius, H, shift, c, i, j)
+        m_eff = effective_mass(mass, i, j)
         kn = kmc[c] * m_eff
         qi[q] = i
         qj[q] = j
-        nrm[q, 0] = l0 / d
-        nrm[q, 1] = l1 / d
-        nrm[q, 2] = l2 / d
+        nrm[q, 0], nrm[q, 1], nrm[q, 2] = quotient_normal(g)
         wk[q] = kn
         wc[q] = damping_coefficient(kn, m_eff, xi)
         q += 1

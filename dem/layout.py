@@ -2,7 +2,8 @@
 the packed float arrays inside them.
 
 :class:`dem.simulation.Simulation` owns the arrays (structure of arrays) and groups them, for
-each kernel call, into six named tuples that numba compiles to plain structs:
+each kernel call, into six named tuples that numba compiles to plain structs (and the call's
+controls into a seventh):
 
 ==============  ==================================================================================
 ``Particles``   per particle: position, velocity, current and reference radii, mass, inertia,
@@ -13,6 +14,8 @@ each kernel call, into six named tuples that numba compiles to plain structs:
 ``Walls``       the rigid walls, the forces on them and the wall pressure servo
 ``Laws``        the contact-law id and parameters (``prm``) and the temperature (``thermal``)
 ``Scratch``     the measured Love-Weber sum ``S``, the diagnostics ``diag`` and work space
+``Stepping``    the controls of one :func:`dem.kernels.advance` call: steps, time, step, skin,
+                kinetic-energy limit, background damping
 ==============  ==================================================================================
 
 The optional parts (spin ``omega``, tangential history ``ft`` and ``wall_ft``, sintering
@@ -114,6 +117,21 @@ work : (2, N) float
     Work space of :func:`dem.kernels.advance`.
 Sc : (3, 3) float
     Work space of the cell servo.
+"""
+
+Stepping = namedtuple("Stepping", ["nsteps", "t", "dt", "skin", "ke_limit", "vdamp"])
+Stepping.__doc__ = """The controls of one :func:`dem.kernels.advance` call.
+
+nsteps : int
+    Largest number of steps.
+t, dt : float
+    Time at the start and the step [s].
+skin : float
+    Verlet skin [m].
+ke_limit : float
+    Kinetic energy above which the run counts as blown up [J].
+vdamp : float
+    Velocity factor per step (background damping; 1 in physical runs) [-].
 """
 
 # contact-law parameters ``prm`` (Simulation.prm, from ContactModel.params)

@@ -1,5 +1,4 @@
-"""Mass conservation of overlapping spheres by radius growth (issue 13; after Olmos, Martin and
-Bouvard).
+"""Mass conservation of overlapping spheres by radius growth (after Olmos, Martin and Bouvard).
 
 Spheres that sinter approach and overlap; the lens volume of an overlap is counted by both
 spheres, so without a correction the solid volume the packing occupies (the union of the
@@ -42,6 +41,7 @@ from numba import njit
 
 from . import sintering as SN
 from .layout import TH_ALPHA, TH_T0
+from .measures import _die_geometry, union_solid_fraction
 from .simulation import SimulationError
 
 __all__ = [
@@ -109,8 +109,6 @@ def grow_radii(
         caps = own_caps(sim)
         r_new = np.cbrt(r_own**3 + 3.0 * caps / (4.0 * np.pi))
     else:
-        from .measures import _die_geometry, union_solid_fraction
-
         _, _, R, z0, z1 = _die_geometry(sim)
         v_union = union_solid_fraction(sim, spacing=spacing) * np.pi * R * R * (z1 - z0)
         v_own = 4.0 / 3.0 * np.pi * float(np.sum(r_own**3))

@@ -47,6 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import kernels as K
 from .atomic import write_atomic
 
 __all__ = ["ParticleOutput", "FORMATS", "frame_arrays"]
@@ -126,7 +127,7 @@ class ParticleOutput:
         return self.folder / f"{part}_{frame:05d}.vtu"
 
     def _write_frame(self, sim, time, frame):
-        import meshio
+        import meshio  # start-up time (about 0.4 s): only a run that writes frames needs it
 
         for part, (points, cells, point_data, cell_data) in frame_arrays(sim).items():
             mesh = meshio.Mesh(points, cells, point_data=point_data, cell_data=cell_data)
@@ -248,8 +249,6 @@ def _walls(sim):
     """The walls as surfaces: a cylinder as a quad strip between the planes normal to its axis
     (or the height of the box), those planes as discs of its radius, other planes as squares over
     the box; a periodic cell as the twelve edges of its parallelepiped."""
-    from . import kernels as K
-
     W = sim.walls
     pts: list[np.ndarray] = []
     blocks: dict[str, list] = {}

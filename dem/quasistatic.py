@@ -81,6 +81,7 @@ from __future__ import annotations
 
 import math
 import time as _time
+from collections import namedtuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -96,19 +97,19 @@ except (
 
 from . import sintering as SN
 from .contact_laws import normal_elastic
-from .kernels import branch_vector, wall_gap
+from .kernels import wall_gap
 from .layout import (
     D_NC,
     D_NW,
     P_BETA,
     P_E,
-    P_E_STAR,
     P_E_STAR_WALL,
     TH_ALPHA,
     TH_RATE,
     TH_T0,
     WF_NORMAL,
 )
+from .pair_geometry import pair_geometry, quotient_normal
 from .sintering import (
     EQUILIBRIUM,
     H_A2,
@@ -118,17 +119,16 @@ from .sintering import (
     H_STATE,
     KV,
     SINTERING,
+    begin_sintering,
     bonded_elastic,
-    bonded_offset,
+    capped_neck,
     effective_diffusivity,
-    force_radius,
-    gb_viscosity,
-    maxwell_stiffness,
+    maxwell_coefficients,
+    maxwell_params,
+    maxwell_step,
     maxwell_update,
-    maxwell_viscous_increment,
-    neck_cap_squared,
     neck_law,
-    sintering_force,
+    neck_limits,
 )
 
 __all__ = ["QuasiStatic", "QuasiStaticError", "INTEGRATORS", "TOL_NECK", "EPS_TANGENTIAL"]
@@ -378,92 +378,101 @@ class QuasiStaticError(RuntimeError):
     """The implicit step failed (singular system, non-finite solution, step collapse)."""
 
 
+#: the per-pair terms of an iterate (:func:`contact_terms`), arrays over the listed pairs: normal
+#: ``nrm`` (M, 3) (j from i), ``Bc`` the Maxwell update's ``B`` at the iterate's neck, ``Tc`` the
+#: tangent the matrix carries, ``N0c`` the rest of the force, ``a2e`` the end-of-step neck, ``kind``
+#: (0 none, 1 Maxwell, 2 elastic bond of cap "stop"), ``cross`` the fraction of the step at which a
+#: neck reaches its cap (2: it does not)
+PairTerms = namedtuple("PairTerms", ["nrm", "Bc", "Tc", "N0c", "a2e", "kind", "cross"])
+#: the Newton-linearised wall contacts of an iterate (:func:`wall_terms`), arrays over the entries:
+#: particle ``wp``, wall ``ww``, normal ``wn`` (from the centre to the wall), ``wB``, ``wN0``
+WallTerms = namedtuple("WallTerms", ["wp", "ww", "wn", "wB", "wN0"])
+#: the affine terms of a periodic cell (:func:`cell_terms`): ``va`` the affine normal relative
+#: velocity at the iterate, ``vf`` its prescribed part, ``cD`` its gradient in the cell's rate
+#: unknowns, ``lv`` the branch vectors, ``loadD`` the loads of the rate unknowns
+CellTerms = namedtuple("CellTerms", ["va", "vf", "cD", "lv", "loadD"])
+#: the COO entries of the system matrix (``rows``, ``cols``, ``vals``) and its right-hand side
+System = namedtuple("System", ["rows", "cols", "vals", "rhs"])
+
+
 @njit(cache=True)
-def start_contacts(pos, radius, H, pi, pj, shift, hist, law, cap, sin_h):
+def normal_velocity(u, i, j, n0, n1, n2):
+    """``n . (v_j - v_i)`` of the velocities ``v`` in the unknowns ``u`` (``3 p .. 3 p + 2``)
+    [m/s]."""
+    return (
+        n0 * (u[3 * j] - u[3 * i])
+        + n1 * (u[3 * j + 1] - u[3 * i + 1])
+        + n2 * (u[3 * j + 2] - u[3 * i + 2])
+    )
+
+
+@njit(cache=True)
+def maxwell_or_bond(state):
+    """Whether a contact in ``state`` is one of the implicit integrator's: a Maxwell contact
+    (``SINTERING``) or the elastic bond at the neck cap (``EQUILIBRIUM``, cap "stop")."""
+    return state == SINTERING or state == EQUILIBRIUM
+
+
+@njit(cache=True)
+def implicit_pair(particles, cell, pairs, u, c):
+    """The geometry of pair ``c`` (:func:`dem.pair_geometry.pair_geometry`), its normal ``l / d``
+    and the normal relative velocity ``n . (v_j - v_i)`` of the unknowns ``u`` [m/s]."""
+    i = pairs.pi[c]
+    j = pairs.pj[c]
+    g = pair_geometry(particles.pos, particles.radius, cell.H, pairs.shift, c, i, j)
+    n0, n1, n2 = quotient_normal(g)
+    return g, n0, n1, n2, normal_velocity(u, i, j, n0, n1, n2)
+
+
+@njit(cache=True)
+def start_contacts(particles, cell, pairs, sprm):
     """The state transitions of :func:`dem.kernels.sinter_pairs` at the start of a step while
-    sintering is on: a Kelvin-Voigt pair in overlap becomes a Maxwell contact with ``N_M = 0``,
-    ``delta_v = 0``, ``delta_0 = delta`` and its neck from its overlap (capped). Returns the number
-    of new contacts."""
+    sintering is on: a Kelvin-Voigt pair in overlap becomes a Maxwell contact with ``N_M = 0``
+    (:func:`dem.sintering.begin_sintering`). Returns the number of new contacts."""
+    pi = pairs.pi
+    pj = pairs.pj
+    hist = pairs.hist
+    law = int(sprm[SN.S_LAW])
+    cap = int(sprm[SN.S_CAP])
+    sin_h = sprm[SN.S_SIN_HALF]
     new = 0
     for c in range(pi.shape[0]):
         if int(hist[c, H_STATE]) != KV:
             continue
-        i = pi[c]
-        j = pj[c]
-        l0, l1, l2 = branch_vector(pos, H, shift, c, i, j)
-        d = math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
-        rs = radius[i] + radius[j]
-        delta = rs - d
-        if delta <= 0.0:
+        g = pair_geometry(particles.pos, particles.radius, cell.H, pairs.shift, c, pi[c], pj[c])
+        if g.delta <= 0.0:
             continue
-        r_eff = radius[i] * radius[j] / rs
-        r_min = min(radius[i], radius[j])
-        a_max2 = neck_cap_squared(force_radius(law, r_min, r_eff), sin_h)
-        hist[c, H_NM] = 0.0
-        hist[c, H_DV] = 0.0
-        hist[c, H_D0] = delta
-        a2_0 = neck_law(law, 0.0, delta, delta, r_min, r_eff)
-        hist[c, H_A2] = a2_0 if (cap == SN.CAP_NONE or a2_0 <= a_max2) else a_max2
-        hist[c, H_STATE] = float(SINTERING)
+        _, a_max2 = neck_limits(law, g.r_min, g.r_eff, sin_h)
+        begin_sintering(hist, c, g.delta, 0.0, law, cap, g.r_min, g.r_eff, a_max2)
         new += 1
     return new
 
 
 @njit(cache=True)
-def maxwell_terms(
-    law,
-    cap,
-    a2_old,
-    delta,
-    delta_end,
-    delta0,
-    N_M,
-    delta_v,
-    r_min,
-    r_eff,
-    model,
-    D_eff,
-    dt,
-    theta,
-    E_star,
-    E,
-    beta,
-    gamma_s,
-    sin_h,
-    cos_h,
-):
+def maxwell_terms(mp, a2_old, delta, delta_end, delta0, N_M, delta_v, r_min, r_eff, dt, theta):
     """The end-of-step force of a Maxwell contact whose overlap goes from ``delta`` to
-    ``delta_end``,
-    ``N = A + B rate - F_s`` (module docstring): returns the end neck ``a^2`` (capped), the fraction
-    of
+    ``delta_end``, ``N = A + B rate - F_s`` (module docstring; ``mp`` the
+    :class:`dem.sintering.MaxwellParams`): returns the end neck ``a^2`` (capped), the fraction of
     the step at which it reaches its cap (2: it does not), ``A``, ``B`` and ``F_s``, at the neck of
-    the
-    step ``a^2_old + theta (a^2_end - a^2_old)``."""
-    r_star = force_radius(law, r_min, r_eff)
-    a_max2 = neck_cap_squared(r_star, sin_h)
-    a2 = neck_law(law, a2_old, delta_end, delta0, r_min, r_eff)
+    the step ``a^2_old + theta (a^2_end - a^2_old)``."""
+    r_star, a_max2 = neck_limits(mp.law, r_min, r_eff, mp.sin_h)
+    a2_law = neck_law(mp.law, a2_old, delta_end, delta0, r_min, r_eff)
+    a2 = capped_neck(mp.cap, a2_law, a_max2)
     cross = 2.0
-    if cap != SN.CAP_NONE and a2 > a_max2:
-        if a2_old < a_max2:
-            cross = (a_max2 - a2_old) / (
-                a2 - a2_old
-            )  # fraction of the step at which it reaches the cap
-        a2 = a_max2
+    if mp.cap != SN.CAP_NONE and a2_law > a_max2 and a2_old < a_max2:
+        cross = (a_max2 - a2_old) / (a2_law - a2_old)  # fraction of the step at which it is reached
     a2t = a2_old + theta * (a2 - a2_old)  # the neck of the step: theta = 1 its end, 1/2 its middle
-    a = math.sqrt(a2t)
-    kn = maxwell_stiffness(model, a, delta - delta_v, delta, r_eff, E_star, E, beta)
-    eta = gb_viscosity(a, D_eff)
+    a, kn, eta, Fs = maxwell_coefficients(mp, a2t, delta, delta_v, r_eff, r_star, a_max2)
     A = maxwell_update(N_M, 0.0, kn, eta, dt)
     B = maxwell_update(0.0, 1.0, kn, eta, dt)
-    Fs = 0.0 if a2t >= a_max2 else sintering_force(a, r_star, gamma_s, sin_h, cos_h)
     return a2, cross, A, B, Fs
 
 
 @njit(cache=True)
 def median_active(Bc, kind):
     """The median of ``Bc`` over the contacts with ``kind > 0`` (``numpy.median``'s value), -1
-    without
-    any (the step's ``B_med``; in numba: numpy's wrappers were 4 % of a 250-particle RVE's step)."""
+    without any (the step's ``B_med``; in numba: numpy's wrappers were 4 % of a 250-particle RVE's
+    step)."""
     m = 0
     for c in range(kind.shape[0]):
         if kind[c] > 0:
@@ -480,122 +489,65 @@ def median_active(Bc, kind):
 
 
 @njit(cache=True)
-def contact_terms(
-    pos,
-    radius,
-    H,
-    pi,
-    pj,
-    shift,
-    hist,
-    u,
-    dt,
-    D_eff,
-    rdot,
-    model,
-    prm,
-    sprm,
-    theta,
-    newton,
-    va,
-    vf,
-    nrm,
-    Bc,
-    Tc,
-    N0c,
-    a2e,
-    kind,
-    cross,
-):
+def contact_terms(particles, cell, pairs, laws, sprm, u, dt, rdot, theta, newton, ct, pt):
     """Per listed pair, the affine end-of-step force ``N = N0 + T g.u`` about ``u`` (the
-    unknowns of the current iterate): normal ``nrm`` (j from i), ``Bc`` (the Maxwell update's ``B``
-    at the iterate's neck), ``Tc`` (the tangent the matrix carries: ``dN/d delta_dot`` with the neck
-    following the approach with ``newton``, else ``B``), ``N0c`` (everything but the mechanical
-    approach: ``A - F_s + B (r_i + r_j) r'/r`` for a Maxwell contact without ``newton``), the
-    end-of-step
-    neck ``a2e`` (Maxwell), ``kind`` (0 none, 1 Maxwell, 2 elastic bond of cap "stop") and
-    ``cross``,
-    the fraction of the step at which a neck reaches its cap (2: it does not).
+    unknowns of the current iterate), into the :data:`PairTerms` ``pt``: normal ``nrm`` (j from
+    i), ``Bc`` (the Maxwell update's ``B`` at the iterate's neck), ``Tc`` (the tangent the matrix
+    carries: ``dN/d delta_dot`` with the neck following the approach with ``newton``, else ``B``),
+    ``N0c`` (everything but the mechanical approach: ``A - F_s + B (r_i + r_j) r'/r`` for a Maxwell
+    contact without ``newton``), the end-of-step neck ``a2e`` (Maxwell), ``kind`` (0 none, 1
+    Maxwell, 2 elastic bond of cap "stop") and ``cross``, the fraction of the step at which a neck
+    reaches its cap (2: it does not).
 
     The neck, ``k_n`` and ``eta`` are those of the overlap at the end of the step predicted by
-    ``u`` (backward Euler in the neck, module docstring). Periodic cell: ``va[c] = n . L l`` is the
-    affine part of the pair's normal relative velocity at the iterate (``L`` the prescribed part
-    plus
-    the stress-controlled unknowns), ``vf[c]`` its prescribed part (:func:`cell_terms`); both 0
-    without a cell."""
-    E_star = prm[P_E_STAR]
-    E = prm[P_E]
-    beta = prm[P_BETA]
-    law = int(sprm[SN.S_LAW])
-    cap = int(sprm[SN.S_CAP])
-    gamma_s = sprm[SN.S_GAMMA]
-    sin_h = sprm[SN.S_SIN_HALF]
-    cos_h = sprm[SN.S_COS_HALF]
+    ``u`` (backward Euler in the neck, module docstring); ``D_eff`` is ``sprm[S_DEFF]``, ``rdot``
+    the thermal growth rate ``r'/r`` of the radii [1/s]. Periodic cell (the :data:`CellTerms`
+    ``ct``): ``ct.va[c] = n . L l`` is the affine part of the pair's normal relative velocity at
+    the iterate (``L`` the prescribed part plus the stress-controlled unknowns), ``ct.vf[c]`` its
+    prescribed part (:func:`cell_terms`); both 0 without a cell."""
+    pi = pairs.pi
+    hist = pairs.hist
+    va = ct.va
+    vf = ct.vf
+    nrm = pt.nrm
+    Bc = pt.Bc
+    Tc = pt.Tc
+    N0c = pt.N0c
+    a2e = pt.a2e
+    kind = pt.kind
+    cross = pt.cross
+    mp = maxwell_params(laws.model, laws.prm, sprm)
     for c in range(pi.shape[0]):
         state = int(hist[c, H_STATE])
         kind[c] = 0
         Bc[c] = 0.0
         Tc[c] = 0.0
         N0c[c] = 0.0
-        if state != SINTERING and state != EQUILIBRIUM:
+        if not maxwell_or_bond(state):
             continue
-        i = pi[c]
-        j = pj[c]
-        l0, l1, l2 = branch_vector(pos, H, shift, c, i, j)
-        d = math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
-        n0 = l0 / d
-        n1 = l1 / d
-        n2 = l2 / d
+        g, n0, n1, n2, vn = implicit_pair(particles, cell, pairs, u, c)
         nrm[c, 0] = n0
         nrm[c, 1] = n1
         nrm[c, 2] = n2
-        rs = radius[i] + radius[j]
-        delta = rs - d
-        r_eff = radius[i] * radius[j] / rs
-        r_min = min(radius[i], radius[j])
-        vn = (
-            n0 * (u[3 * j] - u[3 * i])
-            + n1 * (u[3 * j + 1] - u[3 * i + 1])
-            + n2 * (u[3 * j + 2] - u[3 * i + 2])
-        )
-        dd0 = rs * rdot  # thermal part of the approach rate
+        dd0 = g.rs * rdot  # thermal part of the approach rate
         rate = dd0 - vn - va[c]  # approach rate of the iterate
-        delta_end = delta + rate * dt
+        delta_end = g.delta + rate * dt
         a2_old = hist[c, H_A2]
         if state == EQUILIBRIUM:
             a = math.sqrt(a2_old)
             de_end = delta_end - hist[c, H_DV]
-            Ne, kn = bonded_elastic(model, de_end, r_eff, a, E_star, E, beta)
+            Ne, kn = bonded_elastic(mp.model, de_end, g.r_eff, a, mp.E_star, mp.E, mp.beta)
             # N = Ne(de*) + kn (de(u) - de*), de(u) = delta - dv + (dd0 - vf + g.u) dt (g.u = -vn(u)
-            # - the
-            # unknowns' affine part): N = N0 + B g.u
+            # - the unknowns' affine part): N = N0 + B g.u
             Bc[c] = kn * dt
             Tc[c] = kn * dt
             N0c[c] = Ne + kn * (vn + va[c] - vf[c]) * dt
             kind[c] = 2
             a2e[c] = a2_old
             continue
+        delta0, N_M, delta_v = hist[c, H_D0], hist[c, H_NM], hist[c, H_DV]
         a2, cr, A, B, Fs = maxwell_terms(
-            law,
-            cap,
-            a2_old,
-            delta,
-            delta_end,
-            hist[c, H_D0],
-            hist[c, H_NM],
-            hist[c, H_DV],
-            r_min,
-            r_eff,
-            model,
-            D_eff,
-            dt,
-            theta,
-            E_star,
-            E,
-            beta,
-            gamma_s,
-            sin_h,
-            cos_h,
+            mp, a2_old, g.delta, delta_end, delta0, N_M, delta_v, g.r_min, g.r_eff, dt, theta
         )
         cross[c] = cr
         a2e[c] = a2
@@ -604,28 +556,19 @@ def contact_terms(
         if newton:
             # the tangent dN/d(rate) with the neck following the approach (one-sided difference);
             # floored at B / 10 so that the system stays positive definite
-            h = 1e-6 * max(abs(rate), 1e-9 * r_eff / dt)
+            h = 1e-6 * max(abs(rate), 1e-9 * g.r_eff / dt)
             _, _, A2, B2, Fs2 = maxwell_terms(
-                law,
-                cap,
+                mp,
                 a2_old,
-                delta,
+                g.delta,
                 delta_end + h * dt,
-                hist[c, H_D0],
-                hist[c, H_NM],
-                hist[c, H_DV],
-                r_min,
-                r_eff,
-                model,
-                D_eff,
+                delta0,
+                N_M,
+                delta_v,
+                g.r_min,
+                g.r_eff,
                 dt,
                 theta,
-                E_star,
-                E,
-                beta,
-                gamma_s,
-                sin_h,
-                cos_h,
             )
             T = max((A2 + B2 * (rate + h) - Fs2 - N) / h, 0.1 * B)
         Bc[c] = B
@@ -635,32 +578,23 @@ def contact_terms(
 
 
 @njit(cache=True)
-def wall_terms(
-    pos,
-    radius_end,
-    wkind,
-    wpt,
-    wnrm,
-    wrad,
-    wvel,
-    servo_wall,
-    u,
-    dt,
-    model,
-    prm,
-    reach,
-    wp,
-    ww,
-    wn,
-    wB,
-    wN0,
-):
-    """Particle-wall contacts at the end of the step (the end-of-step radii ``radius_end``, the die
-    radius ``wrad`` at the end-of-step temperature), Newton-linearised about the overlap the iterate
-    ``u`` predicts: ``N = N0 + B g.u`` with ``g.u = n . v_p - n . v_wall`` (the servo wall's speed
-    ``w = u[3N]`` along its normal). Candidates: particles within ``reach`` of a wall. Returns the
-    number of entries written to ``wp`` (particle), ``ww`` (wall), ``wn`` (normal from the centre to
-    the wall), ``wB``, ``wN0``."""
+def wall_terms(particles, walls, laws, servo_wall, u, dt, reach, wt):
+    """Particle-wall contacts at the end of the step, Newton-linearised about the overlap the
+    iterate ``u`` predicts: ``N = N0 + B g.u`` with ``g.u = n . v_p - n . v_wall`` (the servo
+    wall's speed ``w = u[3N]`` along its normal). ``particles.radius`` are the end-of-step radii,
+    ``walls.radius`` the die radii at the end-of-step temperature. Candidates: particles within
+    ``reach`` of a wall. Returns the number of entries written to the :data:`WallTerms` ``wt``
+    (-1: more than it holds)."""
+    pos = particles.pos
+    radius_end = particles.radius
+    wkind = walls.kind
+    wpt = walls.point
+    wnrm = walls.normal
+    wrad = walls.radius
+    wvel = walls.velocity
+    wp, ww, wn, wB, wN0 = wt
+    model = laws.model
+    prm = laws.prm
     E = prm[P_E]
     beta = prm[P_BETA]
     E_star_w = prm[P_E_STAR_WALL]
@@ -702,44 +636,21 @@ def wall_terms(
 
 
 @njit(cache=True)
-def assemble(
-    n,
-    nu,
-    pi,
-    pj,
-    nrm,
-    Bc,
-    Tc,
-    N0c,
-    kind,
-    eps_t,
-    wp,
-    ww,
-    wn,
-    wB,
-    wN0,
-    nwc,
-    servo_wall,
-    wnrm,
-    zeta,
-    ext_force,
-    load,
-    cD,
-    loadD,
-    rows,
-    cols,
-    vals,
-    rhs,
-):
-    """COO entries of the system matrix and its right-hand side (module docstring). Pair ``c``:
-    ``g = (+n on i, -n on j, -cD[c] on the cell's rate unknowns)``, the block ``T g g^T`` plus the
-    tangential drag ``eps_t B (I - n n^T)`` on the (fluctuating) relative velocity; wall contact:
-    ``g = (n on p, -(n . normal) on the servo's w)``; the absolute drag ``zeta`` on every velocity
-    and the punch. The ``nD = cD.shape[1]`` unknowns of a periodic cell's stress-controlled
-    components come last, with the loads ``loadD`` (``V sigma* : E_k``, :func:`cell_terms`).
-    Returns the number of entries."""
-    q = 0
-    nD = cD.shape[1]
+def assemble(particles, pairs, walls, pt, wt, nwc, ct, servo_wall, zeta, eps_t, load, system):
+    """COO entries of the system matrix and its right-hand side (module docstring) into the
+    :data:`System` ``system``. Pair ``c`` (the :data:`PairTerms` ``pt``): ``g = (+n on i, -n on j,
+    -cD[c] on the cell's rate unknowns)``, the block ``T g g^T`` plus the tangential drag ``eps_t B
+    (I - n n^T)`` on the (fluctuating) relative velocity; wall contact (the first ``nwc`` entries of
+    the :data:`WallTerms` ``wt``): ``g = (n on p, -(n . normal) on the servo's w)``; the absolute
+    drag ``zeta`` on every velocity and the punch, the load ``load`` on the punch and
+    ``particles.ext_force`` on the particles. The ``nD = cD.shape[1]`` unknowns of a periodic
+    cell's stress-controlled components come last, with the loads ``ct.loadD`` (``V sigma* :
+    E_k``, :func:`cell_terms`). Returns the number of entries."""
+    n = particles.pos.shape[0]
+    ext_force = particles.ext_force
+    rows, cols, vals, rhs = system  # (not a parallel kernel: the unpack compiles correctly)
+    nu = rhs.shape[0]
+    nD = ct.cD.shape[1]
     base = nu - nD
     for k in range(nu):
         rhs[k] = 0.0
@@ -749,12 +660,26 @@ def assemble(
     if servo_wall >= 0:
         rhs[3 * n] = load
     for k in range(nD):
-        rhs[base + k] = loadD[k]
+        rhs[base + k] = ct.loadD[k]
+    q = 0
     for k in range(base):
         rows[q] = k
         cols[q] = k
         vals[q] = zeta
         q += 1
+    q = _assemble_pairs(pairs, pt, ct.cD, eps_t, base, q, system)
+    return _assemble_walls(n, walls.normal, wt, nwc, servo_wall, q, system)
+
+
+@njit(cache=True)
+def _assemble_pairs(pairs, pt, cD, eps_t, base, q, system):
+    """The pair contacts' entries of :func:`assemble` from entry ``q`` on; returns the next
+    entry."""
+    pi = pairs.pi
+    pj = pairs.pj
+    nrm, Bc, Tc, N0c, _, kind, _ = pt
+    rows, cols, vals, rhs = system
+    nD = cD.shape[1]
     for c in range(pi.shape[0]):
         if kind[c] == 0:
             continue
@@ -807,6 +732,15 @@ def assemble(
                 cols[q + 3] = 3 * i + b
                 vals[q + 3] = -m
                 q += 4
+    return q
+
+
+@njit(cache=True)
+def _assemble_walls(n, wnrm, wt, nwc, servo_wall, q, system):
+    """The wall contacts' entries of :func:`assemble` from entry ``q`` on; returns the number of
+    entries."""
+    wp, ww, wn, wB, wN0 = wt
+    rows, cols, vals, rhs = system
     for e in range(nwc):
         p = wp[e]
         w = ww[e]
@@ -843,17 +777,21 @@ def assemble(
 
 
 @njit(cache=True)
-def cell_terms(pos, H, pi, pj, shift, Lfix, comps, vf, cD, lv):
-    """Per listed pair of a periodic cell, at the start of the step: the branch vector ``lv[c] =
-    l``,
-    the prescribed affine part ``vf[c] = n . Lfix l`` of the normal relative velocity, and its
-    gradient in the rates of the stress-controlled components ``comps[k] = (a, b)``
-    (``L_ab = L_ba = D_k``): ``cD[c, k] = n_a l_a`` (a = b), ``n_a l_b + n_b l_a`` (a != b)."""
+def cell_terms(particles, cell, pairs, Lfix, comps, ct):
+    """Per listed pair of a periodic cell, at the start of the step, into the :data:`CellTerms`
+    ``ct``: the branch vector ``lv[c] = l``, the prescribed affine part ``vf[c] = n . Lfix l`` of
+    the normal relative velocity, and its gradient in the rates of the stress-controlled components
+    ``comps[k] = (a, b)`` (``L_ab = L_ba = D_k``): ``cD[c, k] = n_a l_a`` (a = b),
+    ``n_a l_b + n_b l_a`` (a != b)."""
+    pi = pairs.pi
+    pj = pairs.pj
+    vf = ct.vf
+    cD = ct.cD
+    lv = ct.lv
     for c in range(pi.shape[0]):
-        l0, l1, l2 = branch_vector(pos, H, shift, c, pi[c], pj[c])
-        d = math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
-        n = (l0 / d, l1 / d, l2 / d)
-        l = (l0, l1, l2)
+        g = pair_geometry(particles.pos, particles.radius, cell.H, pairs.shift, c, pi[c], pj[c])
+        n = quotient_normal(g)
+        l = (g.l0, g.l1, g.l2)
         s = 0.0
         for a in range(3):
             lv[c, a] = l[a]
@@ -867,75 +805,40 @@ def cell_terms(pos, H, pi, pj, shift, Lfix, comps, vf, cD, lv):
 
 
 @njit(cache=True)
-def update_contacts(
-    pos, radius, H, pi, pj, shift, hist, u, dt, D_eff, rdot, model, prm, sprm, theta, va, Fc
-):
-    """The state update of the step with the solved velocities ``u``, by the explicit kernel's law
-    functions: the neck at the end-of-step overlap (:func:`dem.sintering.neck_law`, capped), the
-    exact Maxwell update of ``N_M`` (:func:`dem.sintering.maxwell_update`) and the viscous overlap
-    (:func:`dem.sintering.maxwell_viscous_increment`); ``cap = "stop"``: the transition to the
-    elastic bond at the cap (force continuity). ``va``: the affine part of the normal relative
-    velocities (:func:`contact_terms`). ``Fc`` gets the force on ``j``. Returns the number of
-    contacts carrying a force."""
-    E_star = prm[P_E_STAR]
-    E = prm[P_E]
-    beta = prm[P_BETA]
-    law = int(sprm[SN.S_LAW])
-    cap = int(sprm[SN.S_CAP])
-    gamma_s = sprm[SN.S_GAMMA]
-    sin_h = sprm[SN.S_SIN_HALF]
-    cos_h = sprm[SN.S_COS_HALF]
+def update_contacts(particles, cell, pairs, laws, sprm, u, dt, rdot, theta, va):
+    """The state update of the step with the solved velocities ``u``: the Maxwell step of every
+    Maxwell contact (:func:`dem.sintering.maxwell_step`, the explicit kernel's: the neck at the
+    end-of-step overlap, capped, taken at ``theta`` through the step; the exact Maxwell update of
+    ``N_M``, the viscous overlap; ``cap = "stop"``: the transition to the elastic bond at the cap),
+    the elastic force of a bond. ``va``: the affine part of the normal relative velocities
+    (:func:`contact_terms`). ``pairs.Fc`` gets the force on ``j``. Returns the number of contacts
+    carrying a force."""
+    pi = pairs.pi
+    hist = pairs.hist
+    Fc = pairs.Fc
+    mp = maxwell_params(laws.model, laws.prm, sprm)
     ncon = 0
     for c in range(pi.shape[0]):
         state = int(hist[c, H_STATE])
         Fc[c, 0] = 0.0
         Fc[c, 1] = 0.0
         Fc[c, 2] = 0.0
-        if state != SINTERING and state != EQUILIBRIUM:
+        if not maxwell_or_bond(state):
             continue
-        i = pi[c]
-        j = pj[c]
-        l0, l1, l2 = branch_vector(pos, H, shift, c, i, j)
-        d = math.sqrt(l0 * l0 + l1 * l1 + l2 * l2)
-        n0 = l0 / d
-        n1 = l1 / d
-        n2 = l2 / d
-        rs = radius[i] + radius[j]
-        delta = rs - d
-        r_eff = radius[i] * radius[j] / rs
-        r_min = min(radius[i], radius[j])
-        vn = (
-            n0 * (u[3 * j] - u[3 * i])
-            + n1 * (u[3 * j + 1] - u[3 * i + 1])
-            + n2 * (u[3 * j + 2] - u[3 * i + 2])
-        )
-        delta_dot = -vn - va[c] + rs * rdot
-        delta_end = delta + delta_dot * dt
+        g, n0, n1, n2, vn = implicit_pair(particles, cell, pairs, u, c)
+        delta_dot = -vn - va[c] + g.rs * rdot
+        delta_end = g.delta + delta_dot * dt
         if state == EQUILIBRIUM:
             a = math.sqrt(hist[c, H_A2])
-            Ne, kn = bonded_elastic(model, delta_end - hist[c, H_DV], r_eff, a, E_star, E, beta)
+            Ne, kn = bonded_elastic(
+                mp.model, delta_end - hist[c, H_DV], g.r_eff, a, mp.E_star, mp.E, mp.beta
+            )
             N = Ne
         else:
-            r_star = force_radius(law, r_min, r_eff)
-            a_max2 = neck_cap_squared(r_star, sin_h)
-            a2 = neck_law(law, hist[c, H_A2], delta_end, hist[c, H_D0], r_min, r_eff)
-            if cap != SN.CAP_NONE and a2 > a_max2:
-                a2 = a_max2
-            a2t = hist[c, H_A2] + theta * (a2 - hist[c, H_A2])
-            hist[c, H_A2] = a2
-            a = math.sqrt(a2t)
-            kn = maxwell_stiffness(model, a, delta - hist[c, H_DV], delta, r_eff, E_star, E, beta)
-            eta = gb_viscosity(a, D_eff)
-            NM_old = hist[c, H_NM]
-            NM = maxwell_update(NM_old, delta_dot, kn, eta, dt)
-            hist[c, H_NM] = NM
-            hist[c, H_DV] += maxwell_viscous_increment(delta_dot, dt, NM, NM_old, kn)
-            Fs = 0.0 if a2t >= a_max2 else sintering_force(a, r_star, gamma_s, sin_h, cos_h)
+            NM, NM_old, kn, Fs = maxwell_step(
+                hist, c, g.delta, delta_end, delta_dot, dt, theta, g.r_min, g.r_eff, mp
+            )
             N = NM - Fs
-            a = math.sqrt(a2)
-            if cap == SN.CAP_STOP and a2 >= a_max2:
-                hist[c, H_DV] = delta_end - bonded_offset(model, NM, r_eff, a, E_star, E, beta)
-                hist[c, H_STATE] = float(EQUILIBRIUM)
         Fc[c, 0] = N * n0
         Fc[c, 1] = N * n1
         Fc[c, 2] = N * n2
@@ -945,9 +848,13 @@ def update_contacts(
 
 
 @njit(cache=True)
-def neck_change(pi, pj, radius, hist, a2e, young):
+def neck_change(particles, pairs, a2e, young):
     """Largest relative change ``|a2e / a^2 - 1|`` over Maxwell contacts past their youth
     (``a^2 > young r_eff^2``)."""
+    pi = pairs.pi
+    pj = pairs.pj
+    radius = particles.radius
+    hist = pairs.hist
     e = 0.0
     for c in range(pi.shape[0]):
         if int(hist[c, H_STATE]) != SINTERING:
@@ -1159,73 +1066,24 @@ class QuasiStatic:
         self.cpu += _time.process_time() - t0
 
     def _step(self, sim, dt, temperature, pressure, servo_wall, area, wall_radius):
-        n = len(sim.radius)
-        servo = servo_wall >= 0
-        cell = self._cell
-        nD = 0 if cell is None else len(cell[0])
-        nu = 3 * n + (1 if servo else 0) + nD
+        """One implicit step of (at most) ``dt`` from ``sim.t``, redone at a smaller step where the
+        rule asks (module docstring); returns ``(dt_used, dt_next, dt_free)``."""
         t_a = sim.t
         T_a = float(temperature(t_a))
-        sprm = sim.sprm
-        prm = sim.prm
-        law, cap, sin_h = int(sprm[SN.S_LAW]), int(sprm[SN.S_CAP]), float(sprm[SN.S_SIN_HALF])
-        self.new_contacts += start_contacts(
-            sim.pos, sim.radius, sim.H, sim.pi, sim.pj, sim.shift, sim.hist, law, cap, sin_h
-        )
+        particles, cell, pairs = sim.kernel_state()[:3]
+        self.new_contacts += start_contacts(particles, cell, pairs, sim.sprm)
         dt_try, e_prev, dt_prev, jump = dt, math.inf, dt, False
         for attempt in range(8):
-            T_b = float(temperature(t_a + dt))
-            T_m = 0.5 * (T_a + T_b)
-            sim.set_temperature(T_a, rate=(T_b - T_a) / dt)
-            th = sim.thermal
-            scale = 1.0 + th[TH_ALPHA] * (T_a - th[TH_T0])
-            rdot = float(th[TH_ALPHA] * th[TH_RATE] / scale)
-            D_eff = effective_diffusivity(T_m, sprm[SN.S_D0_GB], sprm[SN.S_DH_R], 1.0)
-            sprm[SN.S_DEFF] = D_eff
-            radius_end = sim.radius0 * (1.0 + th[TH_ALPHA] * (T_b - th[TH_T0]))
-            W = sim.walls
-            wrad = W.radius.copy()
-            if wall_radius is not None:
-                for w in range(len(W.kind)):
-                    if W.kind[w] != 0:
-                        wrad[w] = wall_radius(w, T_b)
-            load = 0.0
-            if servo:
-                load = float(pressure(t_a + dt)) * float(area(T_b))
-            L_cell = self._cell_terms(sim, n, nu, t_a, dt)
-            u, info = self._solve(sim, n, nu, dt, D_eff, rdot, radius_end, wrad, servo_wall, load)
-            if cell is not None:
-                L_cell = L_cell.copy()
-                for k, (a, b) in enumerate(cell[0]):
-                    L_cell[a, b] = L_cell[b, a] = u[nu - nD + k]
-            # step-size measures
-            e_neck = neck_change(sim.pi, sim.pj, sim.radius, sim.hist, info["a2e"], self.young)
-            e_D = (
-                abs(sprm[SN.S_DH_R] * (1.0 / T_a - 1.0 / T_b) + math.log(T_a / T_b))
-                if T_b != T_a
-                else 0.0
+            trial = self._try_step(
+                sim, dt, t_a, T_a, temperature, pressure, servo_wall, area, wall_radius
             )
-            # the largest displacement relative to the neighbours: the fluctuation plus the affine
-            # stretch of a pair at the list's range
-            disp = float(np.sqrt(np.max(np.sum(u[: 3 * n].reshape(n, 3) ** 2, axis=1)))) * dt
-            if cell is not None:
-                disp += (
-                    float(np.linalg.norm(L_cell)) * (2.0 * float(sim.radius.max()) + sim.skin) * dt
-                )
-            e_x = disp / sim.skin
-            ratios = (
-                self.tol_neck / max(e_neck, 1e-300),
-                self.tol_D / max(e_D, 1e-300),
-                self.tol_x / max(e_x, 1e-300),
-            )
-            ratio = min(ratios)
+            e_neck, e_x, ratio = trial["e_neck"], trial["e_x"], min(trial["ratios"])
             e_step = max(e_neck / self.tol_neck, e_x / self.tol_x)
             if attempt > 0 and e_step > 0.5 * e_prev and dt <= 0.5 * dt_prev:
                 # the change did not shrink with the step: an instantaneous (elastic) response to
-                # the
-                # state the step starts from (a hand-over from the explicit scheme, a contact that
-                # closed), not a rate; taken in this step, and the next one starts at the first
-                # try's
+                # the state the step starts from (a hand-over from the explicit scheme, a contact
+                # that closed), not a rate; taken in this step, and the next one starts at the
+                # first try's
                 self.jumps += 1
                 jump = True
                 break
@@ -1234,40 +1092,102 @@ class QuasiStatic:
                 e_prev, dt_prev = e_step, dt
                 dt = dt * max(0.1, 0.9 * ratio)
                 continue
-            if cap == SN.CAP_STOP and info["cross"] < 0.9 and attempt < 7:
+            cross = trial["info"]["cross"]
+            if int(sim.sprm[SN.S_CAP]) == SN.CAP_STOP and cross < 0.9 and attempt < 7:
                 # cap "stop": the approach ends at the cap; land on it (a step past it would
                 # overshoot)
                 self.rejected += 1
-                dt = dt * max(info["cross"] * 1.001, 1e-3)
+                dt = dt * max(cross * 1.001, 1e-3)
                 continue
             break
-        # state update with the solved velocities (the explicit kernel's law functions)
+        self._apply_step(sim, trial, dt, t_a, T_a, servo_wall)
+        ratio = min(trial["ratios"])
+        if jump:
+            return dt, dt_try, math.inf
+        return dt, dt * min(2.0, max(0.5, 0.9 * ratio)), dt * 0.9 * ratio
+
+    def _try_step(self, sim, dt, t_a, T_a, temperature, pressure, servo_wall, area, wall_radius):
+        """Solve one try of a step of ``dt`` from ``t_a`` (temperature ``T_a``): the thermal and
+        cell terms of the step, the velocities (:meth:`_solve`) and the step-size measures (module
+        docstring). Returns a dict of them."""
+        n = len(sim.radius)
+        servo = servo_wall >= 0
+        cell = self._cell
+        nD = 0 if cell is None else len(cell[0])
+        nu = 3 * n + (1 if servo else 0) + nD
+        sprm = sim.sprm
+        T_b = float(temperature(t_a + dt))
+        T_m = 0.5 * (T_a + T_b)
+        sim.set_temperature(T_a, rate=(T_b - T_a) / dt)
+        th = sim.thermal
+        scale = 1.0 + th[TH_ALPHA] * (T_a - th[TH_T0])
+        rdot = float(th[TH_ALPHA] * th[TH_RATE] / scale)
+        D_eff = effective_diffusivity(T_m, sprm[SN.S_D0_GB], sprm[SN.S_DH_R], 1.0)
+        sprm[SN.S_DEFF] = D_eff
+        radius_end = sim.radius0 * (1.0 + th[TH_ALPHA] * (T_b - th[TH_T0]))
+        W = sim.walls
+        wrad = W.radius.copy()
+        if wall_radius is not None:
+            for w in range(len(W.kind)):
+                if W.kind[w] != 0:
+                    wrad[w] = wall_radius(w, T_b)
+        load = 0.0
+        if servo:
+            load = float(pressure(t_a + dt)) * float(area(T_b))
+        L_cell = self._cell_terms(sim, n, nu, t_a, dt)
+        u, info = self._solve(sim, n, nu, dt, rdot, radius_end, wrad, servo_wall, load)
+        if cell is not None:
+            L_cell = L_cell.copy()
+            for k, (a, b) in enumerate(cell[0]):
+                L_cell[a, b] = L_cell[b, a] = u[nu - nD + k]
+        # step-size measures
+        particles, _, pairs = sim.kernel_state()[:3]
+        e_neck = neck_change(particles, pairs, info["a2e"], self.young)
+        e_D = (
+            abs(sprm[SN.S_DH_R] * (1.0 / T_a - 1.0 / T_b) + math.log(T_a / T_b))
+            if T_b != T_a
+            else 0.0
+        )
+        # the largest displacement relative to the neighbours: the fluctuation plus the affine
+        # stretch of a pair at the list's range
+        disp = float(np.sqrt(np.max(np.sum(u[: 3 * n].reshape(n, 3) ** 2, axis=1)))) * dt
+        if cell is not None:
+            disp += float(np.linalg.norm(L_cell)) * (2.0 * float(sim.radius.max()) + sim.skin) * dt
+        e_x = disp / sim.skin
+        ratios = (
+            self.tol_neck / max(e_neck, 1e-300),
+            self.tol_D / max(e_D, 1e-300),
+            self.tol_x / max(e_x, 1e-300),
+        )
+        return {
+            "T_b": T_b,
+            "rdot": rdot,
+            "wrad": wrad,
+            "L_cell": L_cell,
+            "u": u,
+            "info": info,
+            "e_neck": e_neck,
+            "e_x": e_x,
+            "ratios": ratios,
+        }
+
+    def _apply_step(self, sim, trial, dt, t_a, T_a, servo_wall):
+        """Take the solved try ``trial`` of the step: the contacts' state (:func:`update_contacts`,
+        the explicit kernel's law functions), velocities, positions (and the cell), walls, time and
+        temperature, the counters; the neighbour list rebuilt by the explicit kernel's rule."""
+        n = len(sim.radius)
+        u, info, T_b, L_cell = trial["u"], trial["info"], trial["T_b"], trial["L_cell"]
+        cell = self._cell
         wk = self._work_arrays
+        particles, kcell, pairs, _, laws, _ = sim.kernel_state()
         ncon = update_contacts(
-            sim.pos,
-            sim.radius,
-            sim.H,
-            sim.pi,
-            sim.pj,
-            sim.shift,
-            sim.hist,
-            u,
-            dt,
-            D_eff,
-            rdot,
-            sim.model,
-            prm,
-            sprm,
-            self.theta,
-            wk["va"],
-            sim.Fc,
+            particles, kcell, pairs, laws, sim.sprm, u, dt, trial["rdot"], self.theta, wk["va"]
         )
         v = u[: 3 * n].reshape(n, 3)
         sim.vel[:] = v
         if cell is not None:
-            # the Love-Weber stress of the step (the branch vectors the balance was written with),
-            # then
-            # the affine update of the explicit kernel: x += (v + L x) dt, H += dt L H
+            # the Love-Weber stress of the step (the branch vectors the balance was written
+            # with), then the affine update of the explicit kernel: x += (v + L x) dt, H += dt L H
             S = -(sim.Fc.T @ wk["lv"])
             self.stress = 0.5 * (S + S.T) / sim.cell_volume()
             self.stress_integral += self.stress * dt
@@ -1277,14 +1197,14 @@ class QuasiStatic:
         else:
             sim.pos += v * dt
         W = sim.walls
-        W.radius[:] = wrad
+        W.radius[:] = trial["wrad"]
         sim.wforce[:] = 0.0
         wp, ww, wn, wN = info["walls"]
         for w in np.unique(ww):
             on = ww == w
             sim.wforce[w, :3] = wN[on] @ wn[on]
             sim.wforce[w, WF_NORMAL] = wN[on].sum()
-        if servo:
+        if servo_wall >= 0:
             W.point[servo_wall] += u[3 * n] * W.normal[servo_wall] * dt
             W.velocity[servo_wall] = 0.0
         sim.t = t_a + dt
@@ -1294,11 +1214,11 @@ class QuasiStatic:
         sim.diag[D_NW] = len(wp)
         sim.step += 1
         self.steps += 1
-        self.limits[int(np.argmin(ratios))] += 1
+        self.limits[int(np.argmin(trial["ratios"]))] += 1
         self.u = u
         # neighbour list: the explicit kernel's rule (twice the displacement since the last build;
-        # in a
-        # periodic cell the non-affine one, plus the affine stretch of a pair at the list's range)
+        # in a periodic cell the non-affine one, plus the affine stretch of a pair at the list's
+        # range)
         if cell is not None:
             Fm = sim.H @ np.linalg.inv(sim.H_ref)
             d2 = np.max(np.sum((sim.pos - sim.pos_ref @ Fm.T) ** 2, axis=1))
@@ -1310,39 +1230,45 @@ class QuasiStatic:
         if 2.0 * math.sqrt(d2) + stretch > sim.skin:
             sim.rebuild_neighbor_list()
             self.u = None
-        if jump:
-            return dt, dt_try, math.inf
-        return dt, dt * min(2.0, max(0.5, 0.9 * ratio)), dt * 0.9 * ratio
 
     def _work(self, n, nu, m, nD=0):
         """Work arrays of :meth:`_solve` for ``m`` contact pairs and ``nD`` cell rates (kept while
-        their sizes hold)."""
+        their sizes hold): ``"pair"`` the :data:`PairTerms`, ``"wall"`` the :data:`WallTerms`,
+        ``"system"`` the :data:`System`, and the cell terms by name (:data:`CellTerms`)."""
         key = (n, nu, m, nD)
         if self._work_key != key:
             cap_w = 8 * n + 16
             nnz_max = nu + (36 + 12 * nD + nD * nD) * m + 16 * cap_w
-            self._work_arrays = {
+            w = {
                 "va": np.zeros(m),
                 "vf": np.zeros(m),
                 "cD": np.zeros((m, nD)),
                 "lv": np.zeros((m, 3)),
-                "nrm": np.zeros((m, 3)),
-                "Bc": np.zeros(m),
-                "Tc": np.zeros(m),
-                "N0c": np.zeros(m),
-                "a2e": np.zeros(m),
-                "kind": np.zeros(m, dtype=np.int64),
-                "cross": np.zeros(m),
-                "wp": np.zeros(cap_w, dtype=np.int64),
-                "ww": np.zeros(cap_w, dtype=np.int64),
-                "wn": np.zeros((cap_w, 3)),
-                "wB": np.zeros(cap_w),
-                "wN0": np.zeros(cap_w),
-                "rows": np.zeros(nnz_max, dtype=np.int64),
-                "cols": np.zeros(nnz_max, dtype=np.int64),
-                "vals": np.zeros(nnz_max),
-                "rhs": np.zeros(nu),
+                "loadD": np.zeros(0),
             }
+            w["pair"] = PairTerms(
+                np.zeros((m, 3)),
+                np.zeros(m),
+                np.zeros(m),
+                np.zeros(m),
+                np.zeros(m),
+                np.zeros(m, dtype=np.int64),
+                np.zeros(m),
+            )
+            w["wall"] = WallTerms(
+                np.zeros(cap_w, dtype=np.int64),
+                np.zeros(cap_w, dtype=np.int64),
+                np.zeros((cap_w, 3)),
+                np.zeros(cap_w),
+                np.zeros(cap_w),
+            )
+            w["system"] = System(
+                np.zeros(nnz_max, dtype=np.int64),
+                np.zeros(nnz_max, dtype=np.int64),
+                np.zeros(nnz_max),
+                np.zeros(nu),
+            )
+            self._work_arrays = w
             self._work_key = key
         return self._work_arrays
 
@@ -1357,15 +1283,24 @@ class QuasiStatic:
             return np.zeros((3, 3))
         comps, stress, rate, mask = cell
         Lfix = np.where(mask, 0.0, np.asarray(rate(t_a + 0.5 * dt), dtype=float).reshape(3, 3))
-        cell_terms(
-            sim.pos, sim.H, sim.pi, sim.pj, sim.shift, Lfix, comps, w["vf"], w["cD"], w["lv"]
-        )
+        particles, kcell, pairs = sim.kernel_state()[:3]
+        cell_terms(particles, kcell, pairs, Lfix, comps, self._cell_arrays(w))
         sig = np.asarray(stress(t_a + dt), dtype=float).reshape(3, 3)
         V = sim.cell_volume()
         w["loadD"] = np.array([V * sig[a, b] * (1.0 if a == b else 2.0) for a, b in comps])
         return Lfix
 
-    def _solve(self, sim, n, nu, dt, D_eff, rdot, radius_end, wrad, servo_wall, load):
+    @staticmethod
+    def _cell_arrays(w):
+        """The :data:`CellTerms` of the work arrays ``w``."""
+        return CellTerms(w["va"], w["vf"], w["cD"], w["lv"], w["loadD"])
+
+    def _solve(self, sim, n, nu, dt, rdot, radius_end, wrad, servo_wall, load):
+        """The velocities of a step of ``dt``: the fixed point of the neck and the wall
+        linearisation (module docstring), one linear solve per iteration. Returns the unknowns
+        ``u`` and a dict: the end necks ``"a2e"``, the first cap crossing ``"cross"``, the wall
+        contacts that push at the solution ``"walls"`` (particle, wall, normal, force), the
+        iterations ``"iters"``."""
         m = len(sim.pi)
         u = np.zeros(nu)
         if self.u is not None and len(self.u) == nu:
@@ -1373,117 +1308,27 @@ class QuasiStatic:
         cell = self._cell
         nD = 0 if cell is None else len(cell[0])
         w = self._work(n, nu, m, nD)
-        va, vf, cD = w["va"], w["vf"], w["cD"]
-        loadD = w.get("loadD", np.zeros(0)) if nD else np.zeros(0)
-        nrm, Bc, Tc, N0c, a2e, kind, cross = (
-            w["nrm"],
-            w["Bc"],
-            w["Tc"],
-            w["N0c"],
-            w["a2e"],
-            w["kind"],
-            w["cross"],
-        )
-        cross[:] = 2.0
-        wp, ww, wn, wB, wN0 = w["wp"], w["ww"], w["wn"], w["wB"], w["wN0"]
-        rows, cols, vals, rhs = w["rows"], w["cols"], w["vals"], w["rhs"]
-        W = sim.walls
-        reach = sim.skin
+        ct = self._cell_arrays(w)
+        pt, wt, system = w["pair"], w["wall"], w["system"]
+        pt.cross[:] = 2.0
+        particles, kcell, pairs, walls, laws, _ = sim.kernel_state()
+        # the walls and radii at the end of the step
+        ends = (particles._replace(radius=radius_end), walls._replace(radius=wrad))
+        kstate = (particles, kcell, pairs, laws)
         r_max = float(sim.radius.max())
-
-        def terms(u):
-            if nD:
-                np.add(vf, cD @ u[nu - nD :], out=va)
-            else:
-                va[:] = vf  # the prescribed part only (zeros without a cell)
-            contact_terms(
-                sim.pos,
-                sim.radius,
-                sim.H,
-                sim.pi,
-                sim.pj,
-                sim.shift,
-                sim.hist,
-                u,
-                dt,
-                D_eff,
-                rdot,
-                sim.model,
-                sim.prm,
-                sim.sprm,
-                self.theta,
-                self.newton,
-                va,
-                vf,
-                nrm,
-                Bc,
-                Tc,
-                N0c,
-                a2e,
-                kind,
-                cross,
-            )
-            nwc = wall_terms(
-                sim.pos,
-                radius_end,
-                W.kind,
-                W.point,
-                W.normal,
-                wrad,
-                W.velocity,
-                servo_wall,
-                u,
-                dt,
-                sim.model,
-                sim.prm,
-                reach,
-                wp,
-                ww,
-                wn,
-                wB,
-                wN0,
-            )
-            if nwc < 0:
-                raise QuasiStaticError("too many wall contacts for the work space")
-            return nwc
-
-        nwc = terms(u)
+        nwc = self._terms(kstate, ends, sim.sprm, ct, pt, wt, u, dt, rdot, servo_wall, sim.skin)
         for it in range(self.max_iter):
-            B_med = median_active(Bc, kind)
+            B_med = median_active(pt.Bc, pt.kind)
             if B_med < 0.0:
-                B_med = float(np.median(wB[:nwc])) if nwc else 1.0
+                B_med = float(np.median(wt.wB[:nwc])) if nwc else 1.0
             zeta = self.eps_a * B_med
             q = assemble(
-                n,
-                nu,
-                sim.pi,
-                sim.pj,
-                nrm,
-                Bc,
-                Tc,
-                N0c,
-                kind,
-                self.eps_t,
-                wp,
-                ww,
-                wn,
-                wB,
-                wN0,
-                nwc,
-                servo_wall,
-                W.normal,
-                zeta,
-                sim.ext_force,
-                load,
-                cD,
-                loadD,
-                rows,
-                cols,
-                vals,
-                rhs,
+                particles, pairs, walls, pt, wt, nwc, ct, servo_wall, zeta, self.eps_t, load, system
             )
             try:
-                u_new = self.factor.solve_coo(rows[:q], cols[:q], vals[:q], rhs, u)
+                u_new = self.factor.solve_coo(
+                    system.rows[:q], system.cols[:q], system.vals[:q], system.rhs, u
+                )
             except (RuntimeError, ValueError) as e:
                 raise QuasiStaticError(
                     f"quasi-static system is singular at t = {sim.t:.6e} s: {e}"
@@ -1491,41 +1336,67 @@ class QuasiStatic:
             self.solves += 1
             if not np.all(np.isfinite(u_new)):
                 raise QuasiStaticError(f"non-finite quasi-static velocities at t = {sim.t:.6e} s")
-            # convergence: the neck the solution gives (eta ~ a^4) against the one it was solved
-            # with,
-            # and the velocities (the point the walls were linearised at) against the solution, both
-            # within iter_tol; the terms at the solution are those of the next iteration, if any
-            # (the cell's rates, of other units, against their own scale)
-            a2_used = a2e.copy()
-            nv = nu - nD
-            du = float(np.max(np.abs(u_new[:nv] - u[:nv]))) if nv else 0.0
-            dD = float(np.max(np.abs(u_new[nv:] - u[nv:]))) if nD else 0.0
+            a2_used = pt.a2e.copy()
+            u_old = u
             u = u_new
-            nwc = terms(u)
-            k1 = kind == 1
-            neck_ok = (
-                not k1.any()
-                or float(np.max(np.abs(a2e[k1] / np.maximum(a2_used[k1], 1e-300) - 1.0)))
-                < self.iter_tol
-            )
-            Dmax = float(np.max(np.abs(u[nv:]))) if nD else 0.0
-            v_scale = max(float(np.max(np.abs(u[:nv]))) if nv else 0.0, Dmax * 2.0 * r_max, 1e-300)
-            if (
-                neck_ok
-                and du <= self.iter_tol * v_scale
-                and dD <= self.iter_tol * max(Dmax, 1e-300)
-            ):
+            nwc = self._terms(kstate, ends, sim.sprm, ct, pt, wt, u, dt, rdot, servo_wall, sim.skin)
+            if self._converged(u_old, u, nu - nD, nD, pt, a2_used, r_max):
                 break
-        # the wall forces at the solution (the loop's last terms() were taken at it)
-        g = np.einsum("ea,ea->e", wn[:nwc], u[: 3 * n].reshape(n, 3)[wp[:nwc]])
-        if servo_wall >= 0:
-            on = ww[:nwc] == servo_wall
-            g[on] -= (wn[:nwc][on] @ W.normal[servo_wall]) * u[3 * n]
-        Nw = wN0[:nwc] + wB[:nwc] * g
-        keep = Nw > 0
         return u, {
-            "a2e": a2e,
-            "cross": float(cross.min()) if m else 2.0,
-            "walls": (wp[:nwc][keep], ww[:nwc][keep], wn[:nwc][keep], Nw[keep]),
+            "a2e": pt.a2e,
+            "cross": float(pt.cross.min()) if m else 2.0,
+            "walls": self._pushing_walls(wt, nwc, u, n, servo_wall, walls.normal),
             "iters": it + 1,
         }
+
+    def _terms(self, kstate, ends, sprm, ct, pt, wt, u, dt, rdot, servo_wall, reach):
+        """The linearised pair (:func:`contact_terms`) and wall (:func:`wall_terms`) terms at the
+        iterate ``u``; returns the number of wall entries. ``kstate`` the kernel state
+        ``(particles, cell, pairs, laws)``, ``ends`` the particles and walls at the end of the
+        step."""
+        particles, kcell, pairs, laws = kstate
+        nD = ct.cD.shape[1]
+        if nD:
+            np.add(ct.vf, ct.cD @ u[len(u) - nD :], out=ct.va)
+        else:
+            ct.va[:] = ct.vf  # the prescribed part only (zeros without a cell)
+        contact_terms(
+            particles, kcell, pairs, laws, sprm, u, dt, rdot, self.theta, self.newton, ct, pt
+        )
+        nwc = wall_terms(ends[0], ends[1], laws, servo_wall, u, dt, reach, wt)
+        if nwc < 0:
+            raise QuasiStaticError("too many wall contacts for the work space")
+        return nwc
+
+    def _converged(self, u_old, u, nv, nD, pt, a2_used, r_max):
+        """Whether the fixed point has converged: the neck the solution gives (``eta ~ a^4``)
+        against the one it was solved with, and the velocities (the point the walls were
+        linearised at) against the solution, both within ``iter_tol`` (the cell's rates, of other
+        units, against their own scale)."""
+        du = float(np.max(np.abs(u[:nv] - u_old[:nv]))) if nv else 0.0
+        dD = float(np.max(np.abs(u[nv:] - u_old[nv:]))) if nD else 0.0
+        k1 = pt.kind == 1
+        a2e = pt.a2e
+        neck_ok = (
+            not k1.any()
+            or float(np.max(np.abs(a2e[k1] / np.maximum(a2_used[k1], 1e-300) - 1.0)))
+            < self.iter_tol
+        )
+        Dmax = float(np.max(np.abs(u[nv:]))) if nD else 0.0
+        v_scale = max(float(np.max(np.abs(u[:nv]))) if nv else 0.0, Dmax * 2.0 * r_max, 1e-300)
+        return bool(
+            neck_ok and du <= self.iter_tol * v_scale and dD <= self.iter_tol * max(Dmax, 1e-300)
+        )
+
+    @staticmethod
+    def _pushing_walls(wt, nwc, u, n, servo_wall, wnrm):
+        """The wall contacts of the linearised terms ``wt`` (the last ones, taken at the solution
+        ``u``) that push there: ``(particle, wall, normal, force)``."""
+        wp, ww, wn = wt.wp[:nwc], wt.ww[:nwc], wt.wn[:nwc]
+        g = np.einsum("ea,ea->e", wn, u[: 3 * n].reshape(n, 3)[wp])
+        if servo_wall >= 0:
+            on = ww == servo_wall
+            g[on] -= (wn[on] @ wnrm[servo_wall]) * u[3 * n]
+        Nw = wt.wN0[:nwc] + wt.wB[:nwc] * g
+        keep = Nw > 0
+        return wp[keep], ww[keep], wn[keep], Nw[keep]

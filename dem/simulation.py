@@ -2,16 +2,26 @@
 the run loop with its failure handling, and the measures of the last step. Scenes build one and
 drive it; the heavy lifting is in :mod:`dem.kernels`.
 
-:class:`Simulation` is put together from parts that each live in their own module:
+Its state is one :class:`dem.state.SimState` (``sim.state``; every field is also an attribute,
+``sim.pos is sim.state.pos``). :class:`Simulation` is put together from parts that each live in
+their own module, hold that same state and name the fields they read and write:
 
-- :mod:`dem.thermal`: temperature, thermal expansion and the sintering stage;
-- :mod:`dem.step_control`: the critical and the damped (spectral) step limits;
-- :mod:`dem.driving`: walls, the wall pressure servo, the cell velocity gradient and stress servo;
-- :mod:`dem.checkpoint`: snapshots, checkpoints and failure dumps.
+- ``sim.thermal_control``, :class:`dem.thermal.Thermal`: temperature, thermal expansion and the
+  sintering stage;
+- ``sim.step_control``, :class:`dem.step_control.StepControl`: the critical and the damped
+  (spectral) step limits;
+- ``sim.driving``, :class:`dem.driving.Driving`: walls, the wall pressure servo, the cell velocity
+  gradient and stress servo;
+- ``sim.checkpointing``, :class:`dem.checkpoint.Checkpointing`: snapshots, checkpoints and failure
+  dumps.
+
+The parts' public methods are methods of the simulation as well (``sim.set_temperature`` is
+``sim.thermal_control.set_temperature``).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import time as _time
 from dataclasses import dataclass
@@ -22,11 +32,12 @@ import numpy as np
 from . import kernels as K
 from . import layout
 from . import sintering as SN
+from . import state as ST
 from .checkpoint import Checkpointing
 from .contact_laws import ELASTIC_MODELS
 from .driving import Driving, Walls
 from .material import T_ROOM, Material
-from .neighbors import _wrap, build_neighbor_list, transfer_history
+from .neighbors import _wrap, build_neighbor_list, image_shifts, transfer_history
 from .step_control import (
     DT_COLLAPSE,
     SPECTRAL_FRACTION,
@@ -122,7 +133,165 @@ class ContactModel:
         return tuple(p)
 
 
-class Simulation(Thermal, StepControl, Driving, Checkpointing):
+def _particle_arrays(positions, radii):
+    """Positions (N, 3) and radii (N,) as fresh float arrays, checked: same length, at least one
+    particle, finite positions, finite radii > 0."""
+    pos = np.ascontiguousarray(positions, dtype=float).reshape(-1, 3).copy()
+    rad = np.ascontiguousarray(radii, dtype=float).reshape(-1).copy()
+    if pos.shape[0] != rad.shape[0]:
+        raise ValueError(f"positions ({pos.shape[0]}) and radii ({rad.shape[0]}) differ in length")
+    if pos.shape[0] < 1:
+        raise ValueError("a simulation needs at least one particle")
+    if not np.all(np.isfinite(pos)):
+        raise ValueError("positions contain non-finite values")
+    if np.any(~np.isfinite(rad)) or np.any(rad <= 0):
+        k = int(np.nonzero(~(np.isfinite(rad) & (rad > 0)))[0][0])
+        raise ValueError(f"particle radius must be > 0, got {float(rad[k])!r} (particle {k})")
+    return pos, rad
+
+
+def _check_numerics(mass_scaling, safety):
+    """``numerics.mass_scaling`` > 0 and ``numerics.safety`` in (0, 1)."""
+    for key, v in (("mass_scaling", mass_scaling), ("safety", safety)):
+        if not np.isfinite(v) or v <= 0:
+            raise ValueError(f"numerics.{key} must be > 0, got {v!r}")
+    if safety >= 1.0:
+        raise ValueError(
+            f"numerics.safety must be < 1 (fraction of the critical step), got {safety!r}"
+        )
+
+
+def _mass_factors(rad, mass_scaling: float, mode, radius):
+    """The mass scaling of SPEC 4 per particle.
+
+    Parameters
+    ----------
+    rad : (N,) float
+        Radii [m].
+    mass_scaling : float
+        ``s_m``.
+    mode : str
+        ``"uniform"`` or ``"per_particle"`` (:func:`per_particle_mass_factors`).
+    radius : float or None
+        ``r_ref`` [m] of the per-particle mode; default the mean radius.
+
+    Returns
+    -------
+    r_ref : float or None
+        The reference radius in use (``None`` in the uniform mode) [m].
+    factors : (N,) float
+        The factor on each particle's mass and moment of inertia.
+    """
+    if mode not in ("uniform", "per_particle"):
+        raise ValueError(
+            f"numerics.mass_scaling_mode must be 'uniform' or 'per_particle', got {mode!r}"
+        )
+    if mode == "per_particle":
+        r_ref = float(np.mean(rad)) if radius is None else float(radius)
+        if not np.isfinite(r_ref) or r_ref <= 0:
+            raise ValueError(f"numerics.mass_scaling_radius must be > 0, got {radius!r}")
+        return r_ref, mass_scaling * per_particle_mass_factors(rad, r_ref)
+    if radius is not None:
+        raise ValueError(
+            "numerics.mass_scaling_radius is only used with mass_scaling_mode = 'per_particle'"
+        )
+    return None, np.full(len(rad), mass_scaling)
+
+
+def _skin(rad, skin):
+    """The Verlet skin [m]: ``skin``, default 0.2 r_min; checked > 0."""
+    value = 0.2 * float(rad.min()) if skin is None else float(skin)
+    if not np.isfinite(value) or value <= 0:
+        raise ValueError(f"numerics.skin must be > 0, got {skin!r}")
+    return value
+
+
+def _initial_state(pos, rad, material, contact, H, periodic, walls, numerics, velocities):
+    """The state of a new simulation at rest at room temperature, with an empty pair list.
+
+    ``numerics``: ``mass_scaling``, ``mass_scaling_mode``, ``mass_scaling_radius``,
+    ``mass_factors``, ``safety``, ``hertz_reference_overlap`` and ``skin`` (checked values).
+    """
+    resolved = contact.resolved(material)
+    walls = walls if walls is not None else Walls()
+    # temperature: (alpha, T_0, T_a, t_a, T_rate) -> T(t) = T_a + T_rate (t - t_a)
+    thermal = np.zeros(layout.N_THERMAL)
+    thermal[layout.TH_ALPHA] = material.thermal_expansion
+    thermal[layout.TH_T0] = thermal[layout.TH_TA] = T_ROOM
+    mass0 = material.density * 4.0 / 3.0 * np.pi * rad**3
+    mass = mass0 * numerics["mass_factors"]
+    # off (SV_WALL < 0); area, band and relaxation 1 keep it finite
+    servo = np.zeros(layout.N_SERVO)
+    servo[[layout.SV_WALL, layout.SV_AREA, layout.SV_BAND, layout.SV_ALPHA]] = (-1.0, 1.0, 1.0, 1.0)
+    friction_on = resolved.friction > 0
+    nw = len(walls.kind)
+    return ST.SimState(
+        material=material,
+        contact=resolved,
+        model=ELASTIC_MODELS[resolved.elastic],
+        prm=np.array(contact.params(material), dtype=float),
+        thermal=thermal,
+        friction_on=friction_on,
+        H=np.ascontiguousarray(H, dtype=float).copy(),
+        periodic=np.array(periodic, dtype=np.bool_),
+        L=np.zeros((3, 3)),
+        cservo=np.zeros(K.N_CSERVO),
+        walls=walls,
+        servo=servo,
+        wforce=np.zeros((nw, layout.N_WFORCE)),
+        wall_ft=np.zeros((len(rad), nw, 3)) if friction_on else None,
+        pos=pos,
+        vel=(
+            np.zeros_like(pos)
+            if velocities is None
+            else np.array(velocities, dtype=float).reshape(-1, 3)
+        ),
+        omega=np.zeros_like(pos) if resolved.rotation else None,
+        radius=rad.copy(),  # current radii r_0 (1 + alpha (T - T_0)), updated by the kernel
+        radius0=rad,  # radii at T_0
+        mass=mass,
+        inertia=0.4 * mass * rad**2,
+        ext_force=np.zeros_like(pos),
+        force=np.zeros_like(pos),
+        torque=np.zeros_like(pos),
+        S=np.zeros((3, 3)),
+        diag=np.zeros(K.N_DIAG),
+        work=np.zeros((2, len(rad))),
+        Sc=np.zeros((3, 3)),
+        # mass-weighted mean mass factor: the scaled density of the assembly is rho * this
+        mass_density_factor=(
+            numerics["mass_scaling"]
+            if numerics["mass_scaling_mode"] == "uniform"
+            else float(mass.sum() / mass0.sum())
+        ),
+        **numerics,
+    )
+
+
+def _forward(part: str, method):
+    """A method of :class:`Simulation` that calls ``method`` of its part ``part``."""
+
+    @functools.wraps(method)
+    def forwarded(self, *args, **kwargs):
+        return method(getattr(self, part), *args, **kwargs)
+
+    return forwarded
+
+
+def _forward_property(part: str, prop: property):
+    """A property of :class:`Simulation` that is the property ``prop`` of its part ``part``."""
+
+    def get(self):
+        return prop.fget(getattr(self, part))
+
+    def set_(self, value):
+        prop.fset(getattr(self, part), value)
+
+    return property(get, set_ if prop.fset is not None else None, doc=prop.__doc__)
+
+
+@ST.share_fields
+class Simulation:
     """A DEM assembly ready to integrate.
 
     Parameters
@@ -175,127 +344,40 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
         failure_path: str | None = None,
         velocities=None,
     ):
-        pos = np.ascontiguousarray(positions, dtype=float).reshape(-1, 3).copy()
-        rad = np.ascontiguousarray(radii, dtype=float).reshape(-1).copy()
-        if pos.shape[0] != rad.shape[0]:
-            raise ValueError(
-                f"positions ({pos.shape[0]}) and radii ({rad.shape[0]}) differ in length"
-            )
-        if pos.shape[0] < 1:
-            raise ValueError("a simulation needs at least one particle")
-        if not np.all(np.isfinite(pos)):
-            raise ValueError("positions contain non-finite values")
-        if np.any(~np.isfinite(rad)) or np.any(rad <= 0):
-            k = int(np.nonzero(~(np.isfinite(rad) & (rad > 0)))[0][0])
-            raise ValueError(f"particle radius must be > 0, got {float(rad[k])!r} (particle {k})")
-        for key, v in (("mass_scaling", mass_scaling), ("safety", safety)):
-            if not np.isfinite(v) or v <= 0:
-                raise ValueError(f"numerics.{key} must be > 0, got {v!r}")
-        if safety >= 1.0:
-            raise ValueError(
-                f"numerics.safety must be < 1 (fraction of the critical step), got {safety!r}"
-            )
-        self.material = material
-        self.contact = contact.resolved(material)
-        self.model = ELASTIC_MODELS[self.contact.elastic]
-        self.prm = np.array(contact.params(material), dtype=float)
-        self.H = np.ascontiguousarray(H, dtype=float).copy()
-        self.periodic = np.array(periodic, dtype=np.bool_)
-        self.walls = walls if walls is not None else Walls()
-        self.mass_scaling = float(mass_scaling)
-        if mass_scaling_mode not in ("uniform", "per_particle"):
-            raise ValueError(
-                "numerics.mass_scaling_mode must be 'uniform' or 'per_particle', got "
-                f"{mass_scaling_mode!r}"
-            )
-        self.mass_scaling_mode = mass_scaling_mode
-        if mass_scaling_mode == "per_particle":
-            self.mass_scaling_radius = (
-                float(np.mean(rad)) if mass_scaling_radius is None else float(mass_scaling_radius)
-            )
-            if not np.isfinite(self.mass_scaling_radius) or self.mass_scaling_radius <= 0:
-                raise ValueError(
-                    f"numerics.mass_scaling_radius must be > 0, got {mass_scaling_radius!r}"
-                )
-            self.mass_factors = self.mass_scaling * per_particle_mass_factors(
-                rad, self.mass_scaling_radius
-            )
-        else:
-            if mass_scaling_radius is not None:
-                raise ValueError(
-                    "numerics.mass_scaling_radius is only used with mass_scaling_mode = "
-                    "'per_particle'"
-                )
-            self.mass_scaling_radius = None
-            self.mass_factors = np.full(len(rad), self.mass_scaling)
-        self.safety = float(safety)
-        self.hertz_reference_overlap = float(hertz_reference_overlap)
-        self.pos = pos
-        self.radius0 = rad  # radii at T_0
-        self.radius = rad.copy()  # current radii r_0 (1 + alpha (T - T_0)), updated by the kernel
-        # temperature: (alpha, T_0, T_a, t_a, T_rate) -> T(t) = T_a + T_rate (t - t_a)
-        self.thermal = np.zeros(layout.N_THERMAL)
-        self.thermal[layout.TH_ALPHA] = material.thermal_expansion
-        self.thermal[layout.TH_T0] = self.thermal[layout.TH_TA] = T_ROOM
-        self.sprm = None  # sintering parameters, see enable_sintering()
-        self.vel = (
-            np.zeros_like(pos)
-            if velocities is None
-            else np.array(velocities, dtype=float).reshape(-1, 3)
+        pos, rad = _particle_arrays(positions, radii)
+        _check_numerics(mass_scaling, safety)
+        r_ref, factors = _mass_factors(
+            rad, float(mass_scaling), mass_scaling_mode, mass_scaling_radius
         )
-        mass = material.density * 4.0 / 3.0 * np.pi * rad**3
-        self.mass = mass * self.mass_factors
-        # mass-weighted mean mass factor: the scaled density of the assembly is rho * this
-        self.mass_density_factor = (
-            self.mass_scaling
-            if mass_scaling_mode == "uniform"
-            else float(self.mass.sum() / mass.sum())
+        numerics = dict(
+            mass_scaling=float(mass_scaling),
+            mass_scaling_mode=mass_scaling_mode,
+            mass_scaling_radius=r_ref,
+            mass_factors=factors,
+            safety=float(safety),
+            hertz_reference_overlap=float(hertz_reference_overlap),
+            skin=_skin(rad, skin),
         )
-        self.inertia = 0.4 * self.mass * rad**2
-        self.omega = np.zeros_like(pos) if self.contact.rotation else None
-        self.ext_force = np.zeros_like(pos)
-        self.L = np.zeros((3, 3))
-        self.t = 0.0
-        self.step = 0
-        self.skin = 0.2 * float(rad.min()) if skin is None else float(skin)
-        if not np.isfinite(self.skin) or self.skin <= 0:
-            raise ValueError(f"numerics.skin must be > 0, got {skin!r}")
-        self.failure_path = failure_path
-        self.servo = np.zeros(
-            layout.N_SERVO
-        )  # off (SV_WALL < 0); area, band and relaxation 1 keep it finite
-        self.servo[[layout.SV_WALL, layout.SV_AREA, layout.SV_BAND, layout.SV_ALPHA]] = (
-            -1.0,
-            1.0,
-            1.0,
-            1.0,
+        self.state = _initial_state(
+            pos, rad, material, contact, H, periodic, walls, numerics, velocities
         )
-        self.cservo = np.zeros(K.N_CSERVO)
-        self._Sc = np.zeros((3, 3))
-        self.friction_on = self.contact.friction > 0
-        nw = len(self.walls.kind)
-        self.wall_ft = np.zeros((len(rad), nw, 3)) if self.friction_on else None
-        self.force = np.zeros_like(pos)
-        self.torque = np.zeros_like(pos)
-        self.wforce = np.zeros((nw, layout.N_WFORCE))
-        self.work = np.zeros((2, len(rad)))
-        self.S = np.zeros((3, 3))
-        self.diag = np.zeros(K.N_DIAG)
-        self.rebuilds = 0
-        self._last_contacts = None  # (pi, pj, Fc) of the last step when a rebuild replaced them
-        self.pi = np.zeros(0, dtype=np.int64)
-        self.pj = np.zeros(0, dtype=np.int64)
-        self.hist = np.zeros((0, 3))
+        # the parts, each on the same state
+        self.thermal_control = Thermal(self.state)
+        self.step_control = StepControl(self.state)
+        self.driving = Driving(self.state)
+        self.checkpointing = Checkpointing(self.state, failure_path)
         self._rebuild()
         self._check_initial_overlaps(overlap_limit)
-        self._km_seen = 0.0
+        self._start_step_control(dt)
+
+    def _start_step_control(self, dt):
+        """The power-iteration start vectors of the spectral step estimate and the first step:
+        ``dt``, checked against the critical step, or ``safety`` times the critical step."""
         # power-iteration vectors of the spectral step estimate (warm starts; part of the state)
-        x0 = np.random.default_rng(20261214).standard_normal(3 * len(rad))
+        x0 = np.random.default_rng(20261214).standard_normal(3 * len(self.radius))
         self.spectral_x0 = x0 / np.linalg.norm(x0)
         self.spectral_xk = self.spectral_x0.copy()
         self.spectral_xc = self.spectral_x0.copy()
-        self.spectral_calls = 0
-        self.spectral_lambda = (0.0, 0.0)  # (lam_K, lam_C) of the last estimate [1/s^2, 1/s]
         self.dt_critical = self.critical_step()
         if dt is None:
             self.dt = self.safety * self.dt_critical
@@ -310,9 +392,48 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
                 )
             self.dt = float(dt)
             self.fixed_dt = True
-        self.wall_time = 0.0
-        # velocity damping rate [1/s] applied to every particle; for packing generation only
-        self.background_damping = 0.0
+
+    # -- the parts' methods on the simulation (each part works on self.state) --------------------
+    # temperature and sintering (dem.thermal)
+    temperature = _forward("thermal_control", Thermal.temperature)
+    set_temperature = _forward("thermal_control", Thermal.set_temperature)
+    enable_sintering = _forward("thermal_control", Thermal.enable_sintering)
+    contact_state = _forward("thermal_control", Thermal.contact_state)
+    time_scaling = _forward_property("thermal_control", Thermal.time_scaling)
+    sintering_law = _forward_property("thermal_control", Thermal.sintering_law)
+    neck_cap = _forward_property("thermal_control", Thermal.neck_cap)
+    sintering_active = _forward_property("thermal_control", Thermal.sintering_active)
+    # step limits (dem.step_control)
+    critical_step = _forward("step_control", StepControl.critical_step)
+    spectral_step = _forward("step_control", StepControl.spectral_step)
+    # walls and cell controls (dem.driving)
+    set_velocity_gradient = _forward("driving", Driving.set_velocity_gradient)
+    set_servo = _forward("driving", Driving.set_servo)
+    clear_servo = _forward("driving", Driving.clear_servo)
+    set_cell_stress_control = _forward("driving", Driving.set_cell_stress_control)
+    clear_cell_stress_control = _forward("driving", Driving.clear_cell_stress_control)
+    mean_cell_stress = _forward("driving", Driving.mean_cell_stress)
+    cell_stress = _forward_property("driving", Driving.cell_stress)
+    # state copies (dem.checkpoint)
+    snapshot = _forward("checkpointing", Checkpointing.snapshot)
+    restore = _forward("checkpointing", Checkpointing.restore)
+    checkpoint_dataset = _forward("checkpointing", Checkpointing.checkpoint_dataset)
+    save_checkpoint = _forward("checkpointing", Checkpointing.save_checkpoint)
+    restore_checkpoint = _forward("checkpointing", Checkpointing.restore_checkpoint)
+    _save_failure = _forward("checkpointing", Checkpointing.save_failure)
+    # the state's fields are attributes (ST.share_fields); these two go by the run loop's names
+    _km_seen = ST.SharedField("km_seen")
+    _last_contacts = ST.SharedField("last_contacts")
+
+    @property
+    def failure_path(self):
+        """Where the last good state is written when a run goes bad (None: the temporary
+        folder)."""
+        return self.checkpointing.failure_path
+
+    @failure_path.setter
+    def failure_path(self, path):
+        self.checkpointing.failure_path = path
 
     # -- kernel state ---------------------------------------------------------------------------
     def kernel_state(self):
@@ -326,37 +447,7 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
         tuple
             ``(Particles, Cell, Pairs, Walls, Laws, Scratch)``.
         """
-        W = self.walls
-        return (
-            layout.Particles(
-                self.pos,
-                self.vel,
-                self.radius,
-                self.radius0,
-                self.mass,
-                self.inertia,
-                self.ext_force,
-                self.force,
-                self.torque,
-            ),
-            layout.Cell(self.H, self.L, self.cservo),
-            layout.Pairs(
-                self.pi,
-                self.pj,
-                self.shift,
-                self.adj_start,
-                self.adj_ent,
-                self.hist,
-                self.pos_ref,
-                self.H_ref,
-                self.Fc,
-                self.Tc,
-                self.kmc,
-            ),
-            layout.Walls(W.kind, W.point, W.normal, W.radius, W.velocity, self.wforce, self.servo),
-            layout.Laws(self.model, self.prm, self.thermal),
-            layout.Scratch(self.S, self.diag, self.work, self._Sc),
-        )
+        return ST.kernel_state(self.state)
 
     # -- neighbour list and history ----------------------------------------------------------
     @property
@@ -383,8 +474,6 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
                 bi, bj = self.pi[bonded], self.pj[bonded]
                 missing = ~np.isin(bi * n + bj, keys)
                 if missing.any():
-                    from .neighbors import image_shifts
-
                     pi = np.concatenate([pi, bi[missing]])
                     pj = np.concatenate([pj, bj[missing]])
                     order = np.argsort(pi * n + pj, kind="stable")
@@ -424,33 +513,18 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
                 )
 
     def branch_vectors(self):
-        """Minimum-image branch vectors ``x_j - x_i`` of the listed pairs, shape (M, 3)."""
-        l = self.pos[self.pj] - self.pos[self.pi]
-        if self.periodic.any():
-            s = l @ np.linalg.inv(self.H).T
-            s = s - np.where(self.periodic, np.floor(s + 0.5), 0.0)
-            l = s @ self.H.T
-        return l
+        """Minimum-image branch vectors ``x_j - x_i`` of the listed pairs, shape (M, 3)
+        (:func:`dem.state.branch_vectors`)."""
+        return ST.branch_vectors(self.state)
 
     def pair_overlaps(self):
-        """Overlap / r_eff of every listed pair (negative: gap)."""
-        if len(self.pi) == 0:
-            return np.zeros(0)
-        d = np.linalg.norm(self.branch_vectors(), axis=1)
-        ri, rj = self.radius[self.pi], self.radius[self.pj]
-        return (ri + rj - d) / (ri * rj / (ri + rj))
+        """Overlap / r_eff of every listed pair (negative: gap; :func:`dem.state.pair_overlaps`)."""
+        return ST.pair_overlaps(self.state)
 
     def wall_overlaps(self, w):
-        """Overlap / r of every particle with wall ``w`` (negative: gap)."""
-        W = self.walls
-        dx = self.pos - W.point[w]
-        a = W.normal[w]
-        if W.kind[w] == K.PLANE:
-            dist = dx @ a
-        else:
-            e = dx - np.outer(dx @ a, a)
-            dist = W.radius[w] - np.linalg.norm(e, axis=1)
-        return (self.radius - dist) / self.radius
+        """Overlap / r of every particle with wall ``w`` (negative: gap;
+        :func:`dem.state.wall_overlaps`)."""
+        return ST.wall_overlaps(self.state, w)
 
     def run(self, nsteps, ke_limit=None):
         """Advance ``nsteps`` steps, rebuilding the neighbour list and adapting the step as needed.
@@ -491,12 +565,14 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
             k, t, code = THREADS.call_on(
                 threads,
                 K.advance,
-                chunk,
-                self.t,
-                self.dt,
-                self.skin,
-                lim,
-                math.exp(-self.background_damping * self.dt),
+                layout.Stepping(
+                    chunk,
+                    self.t,
+                    self.dt,
+                    self.skin,
+                    lim,
+                    math.exp(-self.background_damping * self.dt),
+                ),
                 *self.kernel_state(),
                 omega,
                 ft,
@@ -602,7 +678,8 @@ class Simulation(Thermal, StepControl, Driving, Checkpointing):
         return self.S / volume
 
     def cell_volume(self):
-        return abs(float(np.linalg.det(self.H)))
+        """``|det H|`` [m^3]."""
+        return ST.cell_volume(self.state)
 
     def solid_volume(self):
         return float(np.sum(4.0 / 3.0 * np.pi * self.radius**3))

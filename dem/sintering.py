@@ -67,10 +67,12 @@ The kernel parameters ``sprm`` are named by the ``S_*`` slots below.
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 
 from numba import njit
 
 from .contact_laws import HERTZ, hertz_stiffness, linear_stiffness
+from .layout import P_BETA, P_E, P_E_STAR
 
 KV = 0
 SINTERING = 1
@@ -596,3 +598,156 @@ def bonded_offset(model, N, r_eff, a, E_star, E, beta):
     if N <= f_a:
         return N / (2.0 * E_star * a)
     return ((N - f_a) / ((4.0 / 3.0) * E_star * math.sqrt(r_eff)) + d_a**1.5) ** (2.0 / 3.0)
+
+
+# ------------------------------------------------------------------------------------------------
+# the Maxwell contact's step: the laws above composed on a contact's history row, taken by both the
+# explicit kernel (dem.kernels.sinter_pairs) and the implicit integrator (dem.quasistatic)
+# ------------------------------------------------------------------------------------------------
+MaxwellParams = namedtuple(
+    "MaxwellParams",
+    ["model", "law", "cap", "E_star", "E", "beta", "D_eff", "gamma_s", "sin_h", "cos_h"],
+)
+MaxwellParams.__doc__ = """The parameters of a Maxwell contact's step (:func:`maxwell_params`).
+
+model : int
+    ``LINEAR`` or ``HERTZ`` (:mod:`dem.contact_laws`).
+law, cap : int
+    ``LAW_*`` and ``CAP_*``.
+E_star, E, beta : float
+    Contact moduli [Pa] and the linear model's stiffness scaling [-] (``dem.layout.P_*``).
+D_eff : float
+    Effective grain-boundary diffusivity of :func:`gb_viscosity` [m^6/(J s)] (slot ``S_DEFF``).
+gamma_s, sin_h, cos_h : float
+    Surface energy [J/m^2], ``sin(Psi/2)``, ``cos(Psi/2)``.
+"""
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def maxwell_params(model, prm, sprm):
+    """The :class:`MaxwellParams` of the contact-law parameters ``prm`` (``dem.layout.P_*``) and
+    the sintering parameters ``sprm`` (``S_*``; ``S_DEFF`` as set for the step)."""
+    return MaxwellParams(
+        model,
+        int(sprm[S_LAW]),
+        int(sprm[S_CAP]),
+        prm[P_E_STAR],
+        prm[P_E],
+        prm[P_BETA],
+        sprm[S_DEFF],
+        sprm[S_GAMMA],
+        sprm[S_SIN_HALF],
+        sprm[S_COS_HALF],
+    )
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def neck_limits(law, r_min, r_eff, sin_half):
+    """``R_F`` (:func:`force_radius`, Eq. 17) and the cap ``a_max^2`` (:func:`neck_cap_squared`,
+    Eq. 20) of a pair [m, m^2]."""
+    r_star = force_radius(law, r_min, r_eff)
+    return r_star, neck_cap_squared(r_star, sin_half)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def capped_neck(cap, a2, a_max2):
+    """The neck ``a^2`` of the law held at the cap ``a_max^2`` (Eq. 20) unless ``cap`` is
+    ``CAP_NONE`` (module docstring) [m^2]."""
+    if cap != CAP_NONE and a2 > a_max2:
+        return a_max2
+    return a2
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def begin_sintering(hist, c, delta, N_M, law, cap, r_min, r_eff, a_max2):
+    """Contact ``c`` becomes a Maxwell contact (SPEC 3.3): ``N_M`` carried over (the elastic force
+    at the switch, force continuity; 0 for a contact that closes while sintering), ``delta_v = 0``,
+    ``delta_0 = delta`` and the neck of its law at the overlap ``delta`` (Eq. 18), held at the cap
+    ``a_max^2`` unless ``cap`` is ``CAP_NONE``; state ``SINTERING``."""
+    hist[c, H_NM] = N_M
+    hist[c, H_DV] = 0.0
+    hist[c, H_D0] = delta
+    a2_0 = neck_law(law, 0.0, delta, delta, r_min, r_eff)
+    hist[c, H_A2] = a2_0 if (cap == CAP_NONE or a2_0 <= a_max2) else a_max2
+    hist[c, H_STATE] = float(SINTERING)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def maxwell_coefficients(mp, a2, delta, delta_v, r_eff, r_star, a_max2):
+    """``k_n`` (:func:`maxwell_stiffness`), ``eta`` (:func:`gb_viscosity`, Eq. 14) and ``F_s``
+    (:func:`sintering_force`, Eq. 17; 0 at the cap) of a Maxwell contact with the neck ``a^2``
+    [m^2] at the overlap ``delta`` [m], its viscous part ``delta_v`` [m]; ``mp`` the
+    :class:`MaxwellParams`. Returns ``(a, k_n, eta, F_s)`` [m, N/m, N s/m, N]."""
+    a = math.sqrt(a2)
+    kn = maxwell_stiffness(mp.model, a, delta - delta_v, delta, r_eff, mp.E_star, mp.E, mp.beta)
+    eta = gb_viscosity(a, mp.D_eff)
+    Fs = 0.0 if a2 >= a_max2 else sintering_force(a, r_star, mp.gamma_s, mp.sin_h, mp.cos_h)
+    return a, kn, eta, Fs
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def maxwell_step(hist, c, delta, delta_end, delta_dot, dt, theta, r_min, r_eff, mp):
+    """Advance the Maxwell (sintering) contact ``c`` over one step (SPEC 3.3, Eqs. 13-20), in its
+    history row ``hist[c]`` (columns ``H_*``).
+
+    1. The neck: the law's ``a^2`` at the overlap ``delta_end`` (:func:`neck_law`), held at the
+       cap (:func:`capped_neck`); stored.
+    2. The neck of the step ``a^2_s``: the end neck (``theta`` ``None``, the explicit step) or
+       ``a^2_old + theta (a^2 - a^2_old)`` (the implicit one: ``theta = 1/2`` the middle).
+    3. ``k_n``, ``eta``, ``F_s`` at ``a^2_s`` (:func:`maxwell_coefficients`), the exact update of
+       ``N_M`` (:func:`maxwell_update`, Eq. 13) and of the viscous overlap
+       (:func:`maxwell_viscous_increment`).
+    4. ``cap = "stop"`` and the neck at the cap: the contact becomes the elastic bond (state
+       ``EQUILIBRIUM``) with the offset ``delta_v = delta_end - delta_e(N_M)``
+       (:func:`bonded_offset`: force continuity).
+
+    Parameters
+    ----------
+    hist : (M, N_HIST) float
+        Contact history, row ``c`` updated.
+    c : int
+        The contact.
+    delta, delta_end : float
+        Overlap at the start of the step (the stiffness's) and the one the neck follows (the end
+        of the step in the implicit step; ``delta`` in the explicit one) [m].
+    delta_dot : float
+        Approach rate of the overlap, the thermal growth of the radii included (a free thermal
+        expansion leaves the dashpot unloaded, SPEC 3.2) [m/s].
+    dt : float
+        Time step [s].
+    theta : float or None
+        Where in the step the neck is taken (2.); ``None`` compiles the end neck.
+    r_min, r_eff : float
+        ``min(r_i, r_j)`` and the effective radius [m].
+    mp : MaxwellParams
+        The law's parameters.
+
+    Returns
+    -------
+    N_M, N_M_old, k_n, F_s : float
+        Maxwell force after and before the step [N], the stiffness [N/m], the sintering force of
+        the step [N].
+    """
+    r_star, a_max2 = neck_limits(mp.law, r_min, r_eff, mp.sin_h)
+    a2_old = hist[c, H_A2]
+    a2 = capped_neck(
+        mp.cap, neck_law(mp.law, a2_old, delta_end, hist[c, H_D0], r_min, r_eff), a_max2
+    )
+    a2s = a2
+    if theta is not None:
+        a2s = a2_old + theta * (a2 - a2_old)
+    hist[c, H_A2] = a2
+    a, kn, eta, Fs = maxwell_coefficients(mp, a2s, delta, hist[c, H_DV], r_eff, r_star, a_max2)
+    NM_old = hist[c, H_NM]
+    NM = maxwell_update(NM_old, delta_dot, kn, eta, dt)
+    hist[c, H_NM] = NM
+    hist[c, H_DV] += maxwell_viscous_increment(delta_dot, dt, NM, NM_old, kn)
+    if mp.cap == CAP_STOP and a2 >= a_max2:
+        # equilibrium neck: an elastic bond from the next step on, its offset set so that it
+        # carries the Maxwell force (force continuity)
+        a_end = math.sqrt(a2)
+        hist[c, H_DV] = delta_end - bonded_offset(
+            mp.model, NM, r_eff, a_end, mp.E_star, mp.E, mp.beta
+        )
+        hist[c, H_STATE] = float(EQUILIBRIUM)
+    return NM, NM_old, kn, Fs

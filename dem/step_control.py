@@ -2,9 +2,9 @@
 damped stability limit of the whole assembly, and the per-particle mass scaling that evens out
 the critical step over a polydisperse packing.
 
-:class:`StepControl` is a part of :class:`dem.simulation.Simulation`; it reads the simulation's
-material, radii, masses, contacts and walls. The stiffness laws come from
-:mod:`dem.contact_laws`.
+:class:`StepControl` is a part of :class:`dem.simulation.Simulation`; it reads the material,
+radii, masses, contacts and walls of the simulation's state (:class:`dem.state.SimState`). The
+stiffness laws come from :mod:`dem.contact_laws`.
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ import numpy as np
 
 from . import kernels as K
 from .contact_laws import HERTZ, normal_stiffness_bound
+from .state import SimState, kernel_state, pair_overlaps
 
 
 def per_particle_mass_factors(radii, r_ref):
@@ -41,7 +42,7 @@ DT_COLLAPSE = 0.01
 
 # the adaptive step stays below this fraction of the damped multi-contact stability limit
 # (:meth:`Simulation.spectral_step`); power iteration estimates that limit from below, and runs
-# blew up within a few thousand steps once the step reached it (issue 3: 300-particle die, 30 MPa,
+# blew up within a few thousand steps once the step reached it (300-particle die, 30 MPa,
 # D_gb x17.7)
 SPECTRAL_FRACTION = 0.8
 # power iterations per estimate: the first from a random start, then warm-started from the
@@ -51,7 +52,20 @@ SPECTRAL_ITERS = 6
 
 
 class StepControl:
-    """Step limits of :class:`dem.simulation.Simulation` (see the module docstring)."""
+    """Step limits of :class:`dem.simulation.Simulation` (see the module docstring).
+
+    Parameters
+    ----------
+    state : SimState
+        Reads ``material``, ``model``, ``mass_scaling``, ``mass_scaling_mode``,
+        ``hertz_reference_overlap``, ``radius``, ``mass``, ``walls``, ``km_seen``, the pairs
+        (:func:`dem.state.pair_overlaps`) and, for :meth:`spectral_step`, the kernel view
+        (:func:`dem.state.kernel_state`); writes ``spectral_xk``, ``spectral_xc`` (in place),
+        ``spectral_calls`` and ``spectral_lambda``.
+    """
+
+    def __init__(self, state: SimState):
+        self.state = state
 
     def critical_step(self):
         """``2 sqrt(m_eff/k_n)`` on the stiffest contact present or possible (SPEC 4).
@@ -61,33 +75,33 @@ class StepControl:
         ``hertz_reference_overlap``, whichever is larger, on the smallest particle, and the stiffest
         contact of the last step. Wall contacts count only when the scene has walls.
         """
-        m = self.material
-        if self.mass_scaling_mode == "per_particle":
+        m = self.state.material
+        if self.state.mass_scaling_mode == "per_particle":
             return self._critical_step_per_particle()
-        rmin = float(self.radius.min())
-        mmin = m.density * 4 / 3 * np.pi * rmin**3 * self.mass_scaling
-        if self.model == HERTZ:
-            dref = self.hertz_reference_overlap
-            cur = self.pair_overlaps()
+        rmin = float(self.state.radius.min())
+        mmin = m.density * 4 / 3 * np.pi * rmin**3 * self.state.mass_scaling
+        if self.state.model == HERTZ:
+            dref = self.state.hertz_reference_overlap
+            cur = pair_overlaps(self.state)
             if len(cur):
                 dref = max(dref, float(cur.max()))
             # pair of two smallest particles (r_eff = r_min / 2, m_eff = m_min / 2) and smallest
             # particle on a wall (r_eff = r_min, m_eff = m_min)
             km = self._stiffness_bound(dref, rmin / 2, m.E_star) / (mmin / 2)
-            if len(self.walls.kind):
+            if len(self.state.walls.kind):
                 km = max(km, self._stiffness_bound(dref, rmin, m.E_star_wall) / mmin)
         else:
             km = self._stiffness_bound(0.0, rmin, m.E_star) / mmin
-        km = max(km, getattr(self, "_km_seen", 0.0))
+        km = max(km, self.state.km_seen)
         return 2.0 / math.sqrt(km)
 
     def _stiffness_bound(self, overlap_ratio, r_eff, E_star):
         """:func:`dem.contact_laws.normal_stiffness_bound` of this simulation's law and material
         [N/m]."""
-        m = self.material
+        m = self.state.material
         return float(
             normal_stiffness_bound(
-                self.model,
+                self.state.model,
                 float(overlap_ratio),
                 float(r_eff),
                 float(E_star),
@@ -104,20 +118,20 @@ class StepControl:
         than
         the self-pair of the particle with the largest ``r / m``; a wall contact gives ``c_wall
         x``."""
-        m = self.material
-        x = float(np.max(self.radius / self.mass))
-        if self.model == HERTZ:
-            dref = self.hertz_reference_overlap
-            cur = self.pair_overlaps()
+        m = self.state.material
+        x = float(np.max(self.state.radius / self.state.mass))
+        if self.state.model == HERTZ:
+            dref = self.state.hertz_reference_overlap
+            cur = pair_overlaps(self.state)
             if len(cur):
                 dref = max(dref, float(cur.max()))
             # k_n / r_eff (the bound with r_eff = 1) times r / m
             km = self._stiffness_bound(dref, 1.0, m.E_star) * x
-            if len(self.walls.kind):
+            if len(self.state.walls.kind):
                 km = max(km, self._stiffness_bound(dref, 1.0, m.E_star_wall) * x)
         else:
             km = self._stiffness_bound(0.0, 1.0, m.E_star) * x
-        km = max(km, getattr(self, "_km_seen", 0.0))
+        km = max(km, self.state.km_seen)
         return 2.0 / math.sqrt(km)
 
     def spectral_step(self):
@@ -137,21 +151,21 @@ class StepControl:
         contact. Returns ``inf`` without contacts. Tangential springs and rotation are not
         included."""
         # keep every mode present in the warm starts (a new unstable region may appear elsewhere)
-        for x in (self.spectral_xk, self.spectral_xc):
-            x += 0.05 * self.spectral_x0
-        particles, cell, pairs, walls, laws, _ = self.kernel_state()
+        for x in (self.state.spectral_xk, self.state.spectral_xc):
+            x += 0.05 * self.state.spectral_x0
+        particles, cell, pairs, walls, laws, _ = kernel_state(self.state)
         lam_k, lam_c = K.spectral_radii(
             particles,
             cell,
             pairs,
             walls,
             laws,
-            self.spectral_xk,
-            self.spectral_xc,
-            SPECTRAL_ITERS if self.spectral_calls else SPECTRAL_ITERS_FIRST,
+            self.state.spectral_xk,
+            self.state.spectral_xc,
+            SPECTRAL_ITERS if self.state.spectral_calls else SPECTRAL_ITERS_FIRST,
         )
-        self.spectral_calls += 1
-        self.spectral_lambda = (float(lam_k), float(lam_c))
+        self.state.spectral_calls += 1
+        self.state.spectral_lambda = (float(lam_k), float(lam_c))
         if lam_k <= 0.0:
             return math.inf
         return (math.sqrt(lam_c * lam_c + 4.0 * lam_k) - lam_c) / lam_k

@@ -8,17 +8,30 @@ history (slots ``TH_*`` of ``thermal``), the switch to the contact state machine
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 
 from . import layout
 from . import sintering as SN
 from .material import K_BOLTZMANN, R_GAS
+from .state import SimState
 
 
 class Thermal:
     """Temperature and sintering of :class:`dem.simulation.Simulation` (see the module
-    docstring)."""
+    docstring).
+
+    Parameters
+    ----------
+    state : SimState
+        Reads ``thermal``, ``t``, ``material``, ``contact``, ``radius0``, ``sprm``, ``pi``,
+        ``hist`` and ``pos``; writes ``thermal`` and ``radius`` (in place), ``sprm``, ``hist``,
+        ``friction_on`` and ``omega``.
+    """
+
+    def __init__(self, state: SimState):
+        self.state = state
 
     def temperature(self, t=None):
         """The prescribed temperature, ``T_a + T_rate (t - t_a)`` (slots ``TH_*``).
@@ -33,10 +46,10 @@ class Thermal:
         float
             Temperature [K].
         """
-        th = self.thermal
+        th = self.state.thermal
         return float(
             th[layout.TH_TA]
-            + th[layout.TH_RATE] * ((self.t if t is None else t) - th[layout.TH_TIME_A])
+            + th[layout.TH_RATE] * ((self.state.t if t is None else t) - th[layout.TH_TIME_A])
         )
 
     def set_temperature(self, T, rate=0.0):
@@ -51,14 +64,14 @@ class Thermal:
         """
         if not np.isfinite(T) or T <= 0:
             raise ValueError(f"temperature must be > 0 K, got {T!r}")
-        if self.sprm is not None and T >= self.material.melting_point:
+        st = self.state
+        if st.sprm is not None and T >= st.material.melting_point:
             raise ValueError(
-                f"temperature {T} K is at or above the melting point {self.material.melting_point} "
-                "K"
+                f"temperature {T} K is at or above the melting point {st.material.melting_point} K"
             )
-        self.thermal[[layout.TH_TA, layout.TH_TIME_A, layout.TH_RATE]] = (T, self.t, rate)
-        self.radius[:] = self.radius0 * (
-            1.0 + self.thermal[layout.TH_ALPHA] * (T - self.thermal[layout.TH_T0])
+        st.thermal[[layout.TH_TA, layout.TH_TIME_A, layout.TH_RATE]] = (T, st.t, rate)
+        st.radius[:] = st.radius0 * (
+            1.0 + st.thermal[layout.TH_ALPHA] * (T - st.thermal[layout.TH_T0])
         )
 
     def enable_sintering(
@@ -67,15 +80,14 @@ class Thermal:
         """Switch on the contact state machine of SPEC 3.3 (Maxwell contact above 0.5 T_m).
 
         ``time_scaling`` s_t multiplies D_eff (SPEC 4); ``law`` the sintering law, one of
-        ``dem.sintering.LAWS``: ``"coble_min"`` (default, the law before issue 13), ``"kratos"``,
-        ``"paper"`` (Eqs. 17-20 as printed), ``"paper_half"`` (the other reading of Eq. 18);
-        ``cap`` what happens at the neck cap ``a_max``: ``"creep"`` (default), ``"stop"``,
-        ``"none"`` (see :mod:`dem.sintering`; issue 13 asks for ``law = "paper"`` by default once
-        Delta H_gb is calibrated, and for the cap the calibration chooses);
+        ``dem.sintering.LAWS``: ``"coble_min"`` (default), ``"kratos"``, ``"paper"`` (Eqs. 17-20
+        as printed), ``"paper_half"`` (the other reading of Eq. 18); ``cap`` what happens at the
+        neck cap ``a_max``: ``"creep"`` (default), ``"stop"``, ``"none"`` (see
+        :mod:`dem.sintering`);
         ``tensile_strength`` sigma_t [Pa] of bonds after sintering (0: unbreakable).
         ``c_neck``, ``rstar``: deprecated, mapped to a law (2 and "min": coble_min; 2 and "r_eff":
         paper)."""
-        m = self.material
+        m = self.state.material
         law = sintering_law(law, c_neck, rstar)
         cap = SN.DEFAULT_CAP if cap is None else cap
         if cap not in SN.CAPS:
@@ -96,25 +108,26 @@ class Thermal:
         sprm[SN.S_DH_R] = m.dH_gb / R_GAS
         sprm[SN.S_TIME_SCALING] = time_scaling
         sprm[SN.S_T_SWITCH] = m.T_switch
-        self.sprm = sprm
-        hist = np.zeros((len(self.pi), SN.N_HIST))
-        hist[:, SN.H_FT : SN.H_FT + 3] = self.hist[:, SN.H_FT : SN.H_FT + 3]
-        self.hist = hist
-        self.friction_on = self.contact.friction > 0
-        if self.omega is None and self.contact.rotation:
-            self.omega = np.zeros_like(self.pos)
+        st = self.state
+        st.sprm = sprm
+        hist = np.zeros((len(st.pi), SN.N_HIST))
+        hist[:, SN.H_FT : SN.H_FT + 3] = st.hist[:, SN.H_FT : SN.H_FT + 3]
+        st.hist = hist
+        st.friction_on = st.contact.friction > 0
+        if st.omega is None and st.contact.rotation:
+            st.omega = np.zeros_like(st.pos)
 
     @property
     def time_scaling(self):
-        return 1.0 if self.sprm is None else float(self.sprm[SN.S_TIME_SCALING])
+        return 1.0 if self.state.sprm is None else float(self.state.sprm[SN.S_TIME_SCALING])
 
     @property
     def sintering_law(self):
         """The name of the sintering law in use (None before :meth:`enable_sintering`)."""
         return (
             None
-            if self.sprm is None
-            else {v: k for k, v in SN.LAWS.items()}[int(self.sprm[SN.S_LAW])]
+            if self.state.sprm is None
+            else {v: k for k, v in SN.LAWS.items()}[int(self.state.sprm[SN.S_LAW])]
         )
 
     @property
@@ -122,29 +135,29 @@ class Thermal:
         """The neck-cap behaviour in use (None before :meth:`enable_sintering`)."""
         return (
             None
-            if self.sprm is None
-            else {v: k for k, v in SN.CAPS.items()}[int(self.sprm[SN.S_CAP])]
+            if self.state.sprm is None
+            else {v: k for k, v in SN.CAPS.items()}[int(self.state.sprm[SN.S_CAP])]
         )
 
     @time_scaling.setter
     def time_scaling(self, s):
-        if self.sprm is None:
+        if self.state.sprm is None:
             raise ValueError("time scaling applies to sintering: call enable_sintering() first")
         if not np.isfinite(s) or s <= 0:
             raise ValueError(f"numerics.time_scaling must be > 0, got {s!r}")
-        self.sprm[SN.S_TIME_SCALING] = float(s)
+        self.state.sprm[SN.S_TIME_SCALING] = float(s)
 
     @property
     def sintering_active(self):
-        return self.sprm is not None and self.temperature() >= self.sprm[SN.S_T_SWITCH]
+        return self.state.sprm is not None and self.temperature() >= self.state.sprm[SN.S_T_SWITCH]
 
     def contact_state(self):
         """Per listed pair: state (0 KV, 1 sintering, 2 bonded, 3 at the neck cap with cap "stop"),
         N_M, delta_v, neck radius a."""
-        if self.sprm is None:
-            z = np.zeros(len(self.pi))
+        if self.state.sprm is None:
+            z = np.zeros(len(self.state.pi))
             return z, z, z, z
-        h = self.hist
+        h = self.state.hist
         return (
             h[:, SN.H_STATE].copy(),
             h[:, SN.H_NM].copy(),
@@ -159,8 +172,6 @@ def sintering_law(law=None, c_neck=None, rstar=None) -> str:
     ``"r_eff"``: ``"paper"``); ``None`` everywhere gives the default
     ``dem.sintering.DEFAULT_LAW``."""
     if c_neck is not None or rstar is not None:
-        import warnings
-
         c = 2.0 if c_neck is None else float(c_neck)
         r = "min" if rstar is None else rstar
         if r not in ("min", "r_eff"):

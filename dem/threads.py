@@ -1,5 +1,5 @@
-"""How many numba threads a kernel call uses on a shared host (issue 17: two threads never slower
-than one on a loaded host).
+"""How many numba threads a kernel call uses on a shared host, so that two threads are never
+slower than one on a loaded host.
 
 numba runs a ``prange`` loop on a fixed team of threads with a static split of the iterations. When
 another process holds one of two cores, the thread that shares a core with it finishes its half

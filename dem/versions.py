@@ -5,12 +5,13 @@ every dataset the project writes (a chaotic packing's trajectory depends on them
 from __future__ import annotations
 
 import functools
+import platform
 from importlib import metadata
 
-__all__ = ["LIBRARIES", "library_versions", "MODEL_REVISION"]
+__all__ = ["LIBRARIES", "library_versions", "MODEL_REVISION", "version", "model_version"]
 
 # The revision of the numerics: part of every task key of the result store (with the package
-# version, ``workflows.store.model_version``), so results of another revision are recomputed,
+# version, :func:`model_version`), so results of another revision are recomputed,
 # never reused. Bump rule: add one whenever a change can change the numbers of any result (a
 # contact law, an integrator or time-scaling detail, a settling criterion, a default parameter,
 # compiler flags), in the same commit as that change; never for refactors that keep every result
@@ -39,8 +40,6 @@ LIBRARIES = {
 @functools.lru_cache(maxsize=1)
 def library_versions() -> dict:
     """``{"numba_version": "0.68.1", ...}``; ``"not installed"`` for a missing library."""
-    import platform
-
     out = {}
     for attr, dist in LIBRARIES.items():
         if dist is None:
@@ -51,3 +50,19 @@ def library_versions() -> dict:
         except metadata.PackageNotFoundError:
             out[attr] = "not installed"
     return out
+
+
+def version() -> str:
+    """The installed version of the ``multisinter`` distribution, ``"unknown"`` when it is not
+    installed."""
+    try:
+        return metadata.version("multisinter")
+    except Exception:  # noqa: BLE001 - not installed
+        return "unknown"
+
+
+def model_version() -> str:
+    """``"<package version>+rev<MODEL_REVISION>"`` (:data:`MODEL_REVISION`, read at each call): the
+    model version in every task key and result file (``workflows.store``) and in the packing
+    library's files (``homogenization.library``)."""
+    return f"{version()}+rev{int(MODEL_REVISION)}"

@@ -58,6 +58,7 @@ from .forms import (
 )
 from .integrate import TABLEAUS
 from .mesh import check_mesh, die_mesh
+from .output import to_dataset, write_netcdf
 from .solver import DofSets, solve_quasistatic
 
 __all__ = [
@@ -377,6 +378,54 @@ class DieModel:
         eps = 1e-9 * (t1 - t0)
         return (self.schedule.pressure(t1 - eps) - self.schedule.pressure(t0)) / (t1 - t0 - eps)
 
+    def _coefficients(self, t, rho, T, regime, k):
+        """The material at the points of density ``rho`` and temperature ``T`` [K]: ``(G, K,
+        sigma_s, load)``, the viscosities [Pa s], the sintering stress [Pa] and the punch pressure
+        [Pa] in the viscous regime; the compaction tangent moduli [Pa], ``None`` and the punch
+        pressure rate [Pa/s] in the loading regime. A non-positive or non-finite coefficient is a
+        :class:`fem.errors.MaterialError` that names the point."""
+        if regime == VISCOUS:
+            coef = self.material.viscous_coefficients(rho, T)
+            G, K = (
+                np.broadcast_to(coef.shear_viscosity, rho.shape),
+                np.broadcast_to(coef.bulk_viscosity, rho.shape),
+            )
+            s0 = np.broadcast_to(coef.sintering_stress, rho.shape)
+            names = ("shear viscosity G", "bulk viscosity K")
+            load = float(self.schedule.pressure(t))
+        else:
+            tan = self.material.compaction_tangent(rho, T)
+            G, K = (
+                np.broadcast_to(tan.shear_modulus, rho.shape),
+                np.broadcast_to(tan.bulk_modulus, rho.shape),
+            )
+            s0 = None
+            names = ("compaction shear modulus G_t", "compaction bulk modulus K_t")
+            load = self._pressure_rate(t, k)
+        for name, arr in zip(names, (G, K)):
+            badm = ~np.isfinite(arr) | (arr <= 0)
+            if np.any(badm):
+                e, q = np.argwhere(badm)[0]
+                raise MaterialError(
+                    f"material {getattr(self.material, 'name', type(self.material).__name__)!r} "
+                    "returned a "
+                    f"non-positive or non-finite {name} = {arr[e, q]!r} at element {int(e)}, "
+                    "quadrature point "
+                    f"{int(q)} (relative density {rho[e, q]:.6g}, T = {T:.2f} K, t = {t:.6g} s)",
+                    time=t,
+                )
+        if s0 is not None and not np.all(np.isfinite(s0)):
+            e, q = np.argwhere(~np.isfinite(s0))[0]
+            raise MaterialError(
+                f"material {getattr(self.material, 'name', type(self.material).__name__)!r} "
+                "returned a "
+                f"non-finite sintering stress sigma_s = {s0[e, q]!r} at element {int(e)}, "
+                "quadrature point "
+                f"{int(q)} (relative density {rho[e, q]:.6g}, T = {T:.2f} K, t = {t:.6g} s)",
+                time=t,
+            )
+        return G, K, s0, load
+
     def evaluate(self, t, X, S, regime, k, W=None):
         """One quasi-static solve.
 
@@ -422,46 +471,7 @@ class DieModel:
                 f"{int(e)}, "
                 f"quadrature point {int(q)} (the material has no law there)",
             )
-        if regime == VISCOUS:
-            coef = self.material.viscous_coefficients(rho, T)
-            G, K = (
-                np.broadcast_to(coef.shear_viscosity, rho.shape),
-                np.broadcast_to(coef.bulk_viscosity, rho.shape),
-            )
-            s0 = np.broadcast_to(coef.sintering_stress, rho.shape)
-            names = ("shear viscosity G", "bulk viscosity K")
-            load = float(self.schedule.pressure(t))
-        else:
-            tan = self.material.compaction_tangent(rho, T)
-            G, K = (
-                np.broadcast_to(tan.shear_modulus, rho.shape),
-                np.broadcast_to(tan.bulk_modulus, rho.shape),
-            )
-            s0 = None
-            names = ("compaction shear modulus G_t", "compaction bulk modulus K_t")
-            load = self._pressure_rate(t, k)
-        for name, arr in zip(names, (G, K)):
-            badm = ~np.isfinite(arr) | (arr <= 0)
-            if np.any(badm):
-                e, q = np.argwhere(badm)[0]
-                raise MaterialError(
-                    f"material {getattr(self.material, 'name', type(self.material).__name__)!r} "
-                    "returned a "
-                    f"non-positive or non-finite {name} = {arr[e, q]!r} at element {int(e)}, "
-                    "quadrature point "
-                    f"{int(q)} (relative density {rho[e, q]:.6g}, T = {T:.2f} K, t = {t:.6g} s)",
-                    time=t,
-                )
-        if s0 is not None and not np.all(np.isfinite(s0)):
-            e, q = np.argwhere(~np.isfinite(s0))[0]
-            raise MaterialError(
-                f"material {getattr(self.material, 'name', type(self.material).__name__)!r} "
-                "returned a "
-                f"non-finite sintering stress sigma_s = {s0[e, q]!r} at element {int(e)}, "
-                "quadrature point "
-                f"{int(q)} (relative density {rho[e, q]:.6g}, T = {T:.2f} K, t = {t:.6g} s)",
-                time=t,
-            )
+        G, K, s0, load = self._coefficients(t, rho, T, regime, k)
         C = asb.coefficients(viscous_power, geom, G=G, K=K)
         if regime != VISCOUS and cfg.geometric_stiffness:
             C = C + asb.coefficients(
@@ -614,8 +624,6 @@ class DieModel:
         return rec
 
     def _fail(self, exc_type, message, t):
-        from .output import to_dataset, write_netcdf
-
         path = self.config.last_good_path or os.path.join(
             tempfile.gettempdir(), f"multisinter_fem_last_good_{os.getpid()}.nc"
         )
@@ -655,10 +663,7 @@ class DieModel:
             the first one at ``t_start``). A failure raises a :class:`fem.errors.FEMError` after
             writing the last good state.
         """
-        from .output import to_dataset
-
         cfg = self.config
-        tab = TABLEAUS[cfg.method]
         b = np.asarray(self.schedule.boundaries, dtype=float)
         names = [self.schedule.stage_name(0.5 * (b[k] + b[k + 1])) for k in range(len(b) - 1)]
         t = float(b[0]) if t_start is None else float(t_start)
@@ -696,107 +701,133 @@ class DieModel:
         for k in range(k_first, len(b) - 1):
             if b[k] >= t_stop:
                 break
-            regime = COMPACTION if names[k] in cfg.compaction_stages else VISCOUS
-            t0, t1 = float(b[k]), float(b[k + 1])
-            dur = t1 - t0
-            t1 = min(t1, t_stop)
-            if regime == COMPACTION:  # stress state starts from the last recorded stress
-                S = self._last_sigma if hasattr(self, "_last_sigma") else S
-                W = self._last_W if hasattr(self, "_last_W") else W
-            h = cfg.dt_fixed if not cfg.adaptive else cfg.dt_initial_fraction * dur
-            hmax = cfg.dt_max_fraction * dur if cfg.adaptive else cfg.dt_fixed
-            k1 = self._safe_eval(t, X, S, regime, k, W)
-            while t < t1 - 1e-12 * dur:
-                h = min(h, hmax, t1 - t)
-                if t1 - (t + h) < 1e-9 * dur:
-                    h = t1 - t
-                try:
-                    ks = [k1]
-                    for i in range(1, tab.stages):
-                        Xi = X + h * sum(a * kk["V"] for a, kk in zip(tab.a[i], ks))
-                        Si = (
-                            S + h * sum(a * kk["dS"] for a, kk in zip(tab.a[i], ks))
-                            if regime == COMPACTION
-                            else S
-                        )
-                        Wi = (
-                            W + h * sum(a * kk["dW"] for a, kk in zip(tab.a[i], ks))
-                            if regime == COMPACTION
-                            else W
-                        )
-                        ti = t + tab.c[i] * h
-                        ks.append(self.evaluate(ti, Xi, Si, regime, k, Wi))
-                    if tab.fsal:
-                        X_new, S_new, k_new = (
-                            ks[-1]["X"],
-                            ks[-1]["sigma"] if regime == COMPACTION else S,
-                            ks[-1],
-                        )
-                        W_new = ks[-1]["W"]
-                    else:
-                        X_new = X + h * sum(bb * kk["V"] for bb, kk in zip(tab.b, ks))
-                        S_new = (
-                            S + h * sum(bb * kk["dS"] for bb, kk in zip(tab.b, ks))
-                            if regime == COMPACTION
-                            else S
-                        )
-                        W_new = (
-                            W + h * sum(bb * kk["dW"] for bb, kk in zip(tab.b, ks))
-                            if regime == COMPACTION
-                            else W
-                        )
-                        k_new = self.evaluate(t + h, X_new, S_new, regime, k, W_new)
-                except _Reject as rej:
-                    if not cfg.adaptive:
-                        raise self._fail(
-                            StepError if rej.kind == "inversion" else MaterialError,
-                            f"the step dt = {h:.6g} s ({names[k]} stage) gives {rej}",
-                            t,
-                        ) from None
-                    h *= 0.25
-                    if h < cfg.dt_min:
-                        raise self._fail(
-                            StepError if rej.kind == "inversion" else MaterialError,
-                            f"step fell below dt_min = {cfg.dt_min:g} s in the {names[k]} stage: "
-                            f"{rej}",
-                            t,
-                        ) from None
-                    continue
-                except FEMError as exc:
-                    raise self._fail(type(exc), str(exc), t) from None
-                if cfg.adaptive:
-                    eX = h * sum(e * kk["V"] for e, kk in zip(tab.b_err, ks))
-                    H = max(float(np.ptp(X[1])), 1e-300)
-                    err = np.max(np.abs(eX)) / (cfg.rtol * H)
-                    if regime == COMPACTION:
-                        eS = h * sum(e * kk["dS"] for e, kk in zip(tab.b_err, ks))
-                        scale = max(
-                            np.max(np.abs(S_new)), float(self.schedule.pressure(t + h)), 1.0
-                        )
-                        err = max(err, np.max(np.abs(eS)) / (cfg.rtol * scale))
-                    fac = (
-                        5.0
-                        if err == 0
-                        else min(5.0, max(0.2, 0.9 * err ** (-1.0 / (tab.error_order + 1))))
-                    )
-                    if err > 1.0:
-                        h *= fac
-                        if h < cfg.dt_min:
-                            raise self._fail(
-                                StepError,
-                                f"step fell below dt_min = {cfg.dt_min:g} s in the "
-                                f"{names[k]} stage (error control)",
-                                t,
-                            )
-                        continue
-                t, X, S, W, k1 = t + h, X_new, S_new, W_new, k_new
-                self.record(k_new, k, h)
-                if cfg.adaptive:
-                    h *= fac
-            self._last_sigma = k1["sigma"]
-            self._last_W = k1["W"]
+            t, X, S, W = self._run_stage(
+                k, names[k], float(b[k]), float(b[k + 1]), t_stop, t, X, S, W
+            )
         self.wall_time = _time.perf_counter() - t_wall
         return to_dataset(self)
+
+    def _run_stage(self, k, name, t0, t1, t_stop, t, X, S, W):
+        """Integrate stage ``k`` (``name``, from ``t0`` to ``t1`` [s], clipped to ``t_stop``) from
+        the state ``t, X, S, W`` with the Runge-Kutta pair of ``config.method``: fixed steps, or
+        adaptive ones (a rejected step is retried at a quarter of its size on a density or
+        inversion failure, or at the step-size controller's factor on a local error above
+        ``config.rtol``). Records every accepted state; returns the state at the stage's end."""
+        cfg = self.config
+        tab = TABLEAUS[cfg.method]
+        regime = COMPACTION if name in cfg.compaction_stages else VISCOUS
+        dur = t1 - t0
+        t1 = min(t1, t_stop)
+        if regime == COMPACTION:  # stress state starts from the last recorded stress
+            S = self._last_sigma if hasattr(self, "_last_sigma") else S
+            W = self._last_W if hasattr(self, "_last_W") else W
+        h = cfg.dt_fixed if not cfg.adaptive else cfg.dt_initial_fraction * dur
+        hmax = cfg.dt_max_fraction * dur if cfg.adaptive else cfg.dt_fixed
+        k1 = self._safe_eval(t, X, S, regime, k, W)
+        while t < t1 - 1e-12 * dur:
+            h = min(h, hmax, t1 - t)
+            if t1 - (t + h) < 1e-9 * dur:
+                h = t1 - t
+            try:
+                ks, X_new, S_new, W_new, k_new = self._rk_step(tab, t, h, X, S, W, k1, regime, k)
+            except _Reject as rej:
+                if not cfg.adaptive:
+                    raise self._fail(
+                        StepError if rej.kind == "inversion" else MaterialError,
+                        f"the step dt = {h:.6g} s ({name} stage) gives {rej}",
+                        t,
+                    ) from None
+                h *= 0.25
+                if h < cfg.dt_min:
+                    raise self._fail(
+                        StepError if rej.kind == "inversion" else MaterialError,
+                        f"step fell below dt_min = {cfg.dt_min:g} s in the {name} stage: {rej}",
+                        t,
+                    ) from None
+                continue
+            except FEMError as exc:
+                raise self._fail(type(exc), str(exc), t) from None
+            if cfg.adaptive:
+                err = self._step_error(tab, t, h, X, S_new, ks, regime)
+                fac = (
+                    5.0
+                    if err == 0
+                    else min(5.0, max(0.2, 0.9 * err ** (-1.0 / (tab.error_order + 1))))
+                )
+                if err > 1.0:
+                    h *= fac
+                    if h < cfg.dt_min:
+                        raise self._fail(
+                            StepError,
+                            f"step fell below dt_min = {cfg.dt_min:g} s in the "
+                            f"{name} stage (error control)",
+                            t,
+                        )
+                    continue
+            t, X, S, W, k1 = t + h, X_new, S_new, W_new, k_new
+            self.record(k_new, k, h)
+            if cfg.adaptive:
+                h *= fac
+        self._last_sigma = k1["sigma"]
+        self._last_W = k1["W"]
+        return t, X, S, W
+
+    def _rk_step(self, tab, t, h, X, S, W, k1, regime, k):
+        """One Runge-Kutta step of size ``h`` from ``t`` (tableau ``tab``, ``k1`` the evaluation at
+        the start): the node positions, and in the loading regime the integrated stress and
+        friction forces, advanced with the stage rates. Returns ``(stage evaluations, X, S, W,
+        evaluation at the end)``."""
+        ks = [k1]
+        for i in range(1, tab.stages):
+            Xi = X + h * sum(a * kk["V"] for a, kk in zip(tab.a[i], ks))
+            Si = (
+                S + h * sum(a * kk["dS"] for a, kk in zip(tab.a[i], ks))
+                if regime == COMPACTION
+                else S
+            )
+            Wi = (
+                W + h * sum(a * kk["dW"] for a, kk in zip(tab.a[i], ks))
+                if regime == COMPACTION
+                else W
+            )
+            ti = t + tab.c[i] * h
+            ks.append(self.evaluate(ti, Xi, Si, regime, k, Wi))
+        if tab.fsal:
+            X_new, S_new, k_new = (
+                ks[-1]["X"],
+                ks[-1]["sigma"] if regime == COMPACTION else S,
+                ks[-1],
+            )
+            W_new = ks[-1]["W"]
+        else:
+            X_new = X + h * sum(bb * kk["V"] for bb, kk in zip(tab.b, ks))
+            S_new = (
+                S + h * sum(bb * kk["dS"] for bb, kk in zip(tab.b, ks))
+                if regime == COMPACTION
+                else S
+            )
+            W_new = (
+                W + h * sum(bb * kk["dW"] for bb, kk in zip(tab.b, ks))
+                if regime == COMPACTION
+                else W
+            )
+            k_new = self.evaluate(t + h, X_new, S_new, regime, k, W_new)
+        return ks, X_new, S_new, W_new, k_new
+
+    def _step_error(self, tab, t, h, X, S_new, ks, regime):
+        """The step's local error relative to the tolerance (``> 1``: rejected): the embedded
+        estimate of the node positions over ``rtol`` times the specimen height, and in the loading
+        regime also that of the integrated stress over ``rtol`` times its scale (the largest of
+        the stress, the punch pressure and 1 Pa)."""
+        cfg = self.config
+        eX = h * sum(e * kk["V"] for e, kk in zip(tab.b_err, ks))
+        H = max(float(np.ptp(X[1])), 1e-300)
+        err = np.max(np.abs(eX)) / (cfg.rtol * H)
+        if regime == COMPACTION:
+            eS = h * sum(e * kk["dS"] for e, kk in zip(tab.b_err, ks))
+            scale = max(np.max(np.abs(S_new)), float(self.schedule.pressure(t + h)), 1.0)
+            err = max(err, np.max(np.abs(eS)) / (cfg.rtol * scale))
+        return err
 
     def _safe_eval(self, t, X, S, regime, k, W=None):
         try:
@@ -827,7 +858,5 @@ def run_die(material, schedule, config: DieConfig = DieConfig(), mesh=None, outp
     model = DieModel(material, schedule, config, mesh)
     ds = model.run()
     if output is not None:
-        from .output import write_netcdf
-
         write_netcdf(ds, output)
     return ds

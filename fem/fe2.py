@@ -751,8 +751,13 @@ def coupling_dataset(model: DieModel, diag: list, labels) -> xr.Dataset:
         (cell, quadrature_point) and the coordinate ``cluster``.
     """
     ds = to_dataset(model)
-    per = lambda key, i=None: np.stack([x[key] if i is None else x[key][:, i] for x in diag])  # noqa: E731
-    a = lambda units, long_name: {"units": units, "long_name": long_name}  # noqa: E731
+
+    def per(key, i=None):
+        return np.stack([x[key] if i is None else x[key][:, i] for x in diag])
+
+    def a(units, long_name):
+        return {"units": units, "long_name": long_name}
+
     tc = ("time", "cluster")
     ds["cluster_shear_viscosity"] = (
         tc,

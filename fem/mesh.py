@@ -14,7 +14,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-from skfem import MeshQuad, MeshQuad2, MeshTri, MeshTri2
+from skfem import Basis, MeshQuad, MeshQuad2, MeshTri, MeshTri2
 
 from .errors import MeshError
 
@@ -49,8 +49,6 @@ def orientation(mesh) -> np.ndarray:
 
 def jacobians(mesh, intorder: int = 4) -> np.ndarray:
     """Signed Jacobian determinants at quadrature points, shape (n_elements, n_points)."""
-    from skfem import Basis
-
     b = Basis(mesh, mesh.elem(), intorder=intorder)
     return b.mapping.detDF(b.X)
 

@@ -20,6 +20,7 @@ import os
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
+import meshio
 import numpy as np
 import xarray as xr
 
@@ -179,8 +180,6 @@ def write_netcdf(ds: xr.Dataset, path) -> str:
 
 
 def _meshio_cells(ds):
-    import meshio  # noqa: F401
-
     kind = "triangle" if ds.sizes["vertex"] == 3 else "quad"
     return [(kind, ds["cells"].values)]
 
@@ -208,8 +207,6 @@ def _step_data(ds, n):
 def write_vtu_series(ds: xr.Dataset, directory, stride: int = 1) -> str:
     """One VTU per stored step (moving mesh) plus a ParaView ``.pvd`` collection; returns its
     path."""
-    import meshio
-
     os.makedirs(directory, exist_ok=True)
     cells = _meshio_cells(ds)
     entries = []
@@ -236,8 +233,6 @@ def write_vtu_series(ds: xr.Dataset, directory, stride: int = 1) -> str:
 def write_xdmf(ds: xr.Dataset, path, stride: int = 1) -> str:
     """XDMF time series on the initial mesh; the motion is the point field ``displacement``
     (ParaView: Warp By Vector). Data inline as XML (no h5py needed)."""
-    import meshio
-
     cells = _meshio_cells(ds)
     pts0, _, _ = _step_data(ds, 0)
 
@@ -255,6 +250,8 @@ def write_xdmf(ds: xr.Dataset, path, stride: int = 1) -> str:
 def plot_density(ds: xr.Dataset, path, time=None, title=None) -> str:
     """Density field on the deformed mesh at ``time`` (default: end of the sintering hold if the
     schedule has one, else the last step). Writes an image file; returns its path."""
+    # matplotlib (with pyplot about 0.8 s) only for a plot: importing it with the module would add
+    # that to every start of the package and of the command
     import matplotlib
 
     matplotlib.use("Agg")

@@ -42,6 +42,8 @@ from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.linalg.lapack import dgbtrf, dgbtrs
+from scipy.sparse.csgraph import reverse_cuthill_mckee
 from scipy.sparse.linalg import splu
 
 from .errors import StepError
@@ -204,8 +206,6 @@ class Reduction:
     """
 
     def __init__(self, dofs: "DofSets", A):
-        from scipy.sparse.csgraph import reverse_cuthill_mckee
-
         m = dofs.T.shape[1]
         self.indptr, self.indices, self.m = A.indptr.copy(), A.indices.copy(), m
         r = dofs.reduced[np.repeat(np.arange(dofs.n), np.diff(A.indptr))]
@@ -263,8 +263,6 @@ class _BorderedBandLU:
     """The LU of :class:`Reduction` (banded case): ``solve(f)`` in the reduced dofs' order."""
 
     def __init__(self, red: Reduction, data):
-        from scipy.linalg.lapack import dgbtrf
-
         n, kl = red.nb, red.kl
         ab = data[: red.ld * n].reshape(red.ld, n)
         self.red = red
@@ -282,8 +280,6 @@ class _BorderedBandLU:
             self.schur = k22 - self.k21 @ self.w
 
     def _band_solve(self, f):
-        from scipy.linalg.lapack import dgbtrs
-
         x, info = dgbtrs(self.lu, self.red.kl, self.red.kl, f, self.piv)
         return x
 

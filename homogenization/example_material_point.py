@@ -36,6 +36,7 @@ from __future__ import annotations
 import numpy as np
 
 from .material_point import MaterialState
+from .olevsky import OlevskyMaterial
 
 __all__ = ["closed_die_history"]
 
@@ -73,8 +74,6 @@ def closed_die_history(
 
 
 def main():  # pragma: no cover - the printout of the example
-    from .olevsky import OlevskyMaterial
-
     t, rho = closed_die_history(
         OlevskyMaterial(), pressure=30e6, temperature=1673.15, rho0=0.65, duration=1800.0
     )

@@ -39,13 +39,17 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from dataclasses import asdict, fields
 
 import numpy as np
 import xarray as xr
+from scipy.integrate import solve_ivp
 
 from multisinter.dem.material import T_ROOM, T_SINTER, Material, get_material
 from multisinter.dem.versions import library_versions
+
+from .table import TableExtrapolationWarning, TableMaterial
 
 __all__ = [
     "default_cases",
@@ -290,129 +294,15 @@ def identify_table(
     curve ``compaction_axial_stress``, ``compaction_lateral_ratio`` (compaction_density).
     """
     runs = list(runs)
-    if not runs:
-        raise ValueError("identify_table: no runs")
-    fit = [r for r in runs if r.attrs.get("label", "fit") != "holdout"]
-    holdout = [r for r in runs if r.attrs.get("label", "fit") == "holdout"]
-    sinter = [r for r in fit if r.attrs.get("control") not in ("compaction", None)]
-    comp = [r for r in fit if r.attrs.get("control") == "compaction"]
-    if not sinter:
-        raise ValueError(
-            "identify_table: no sintering runs (free_sintering / hydrostatic / closed_die) to fit"
-        )
-    T_ref = round(float(np.mean([r["temperature"].values.mean() for r in sinter])), 6)
-    Ts = [float(r["temperature"].values.mean()) for r in sinter]
-    if max(Ts) - min(Ts) > 1.0:
-        raise ValueError(
-            f"identify_table: the sintering runs must share one temperature (got {min(Ts):.2f} .. "
-            f"{max(Ts):.2f} K); "
-            "other temperatures follow from the D_eff scaling"
-        )
-    bad_ctrl = [
-        r.attrs.get("control")
-        for r in sinter
-        if r.attrs.get("control") not in ISOTROPIC + DEVIATORIC
-    ]
-    if bad_ctrl:
-        raise ValueError(
-            f"identify_table: cannot fit runs with control {bad_ctrl[0]!r} "
-            f"(use {ISOTROPIC + DEVIATORIC} and 'compaction')"
-        )
-    iso = [
-        a
-        for a in (run_arrays(r, stress_tol) for r in sinter if r.attrs["control"] in ISOTROPIC)
-        if len(a["rho"]) >= 2
-    ]
-    dev = [
-        a
-        for a in (run_arrays(r, stress_tol) for r in sinter if r.attrs["control"] in DEVIATORIC)
-        if len(a["rho"]) >= 2
-    ]
-    if len(iso) < min_levels or not dev:
-        raise ValueError(
-            f"identify_table: need at least {min_levels} isotropic runs (free sintering, "
-            "hydrostatic) "
-            f"and one deviatoric run (closed die, uniaxial) with usable records; got {len(iso)} "
-            f"and {len(dev)}"
-        )
+    sinter, comp, holdout, T_ref = _sort_runs(runs)
+    iso, dev = _usable_runs(sinter, stress_tol, min_levels)
     if density_bins is None:
-        lo = min(a["rho"][0] for a in iso)
-        hi = max(a["rho"][-1] for a in iso)
-        grid = np.arange(math.ceil(lo / bin_width) * bin_width, hi + 1e-12, bin_width)
-        counts = np.array([sum(a["rho"][0] <= g <= a["rho"][-1] for a in iso) for g in grid])
-        dcount = np.array([sum(a["rho"][0] <= g <= a["rho"][-1] for a in dev) for g in grid])
-        grid = grid[(counts >= min_levels) & (dcount >= 1)]
-        if len(grid) < 2:
-            raise ValueError(
-                "identify_table: fewer than two density bins are covered by enough runs"
-            )
-        density_bins = grid
-    rho_b = np.asarray(density_bins, dtype=float)
-    nb = len(rho_b)
-    K = np.full(nb, np.nan)
-    ss = np.full(nb, np.nan)
-    G = np.full(nb, np.nan)
-    Gd = np.full(nb, np.nan)
-    n_lev = np.zeros(nb, dtype=int)
-    res = np.full(nb, np.nan)
-    sm_all = np.array([_interp(rho_b, a["rho"], a["sigma_m"]) for a in iso])  # (runs, bins)
-    e_all = np.array([_interp(rho_b, a["rho"], a["e_dot"]) for a in iso])
-    for b in range(nb):
-        ok = np.isfinite(sm_all[:, b]) & np.isfinite(e_all[:, b])
-        x, y = e_all[ok, b], sm_all[ok, b]
-        if ok.sum() >= max(2, min_levels) and np.ptp(y) > 0:
-            A = np.stack([x, np.ones_like(x)], axis=1)
-            (k_b, s_b), *_ = np.linalg.lstsq(A, y, rcond=None)
-            K[b], ss[b] = k_b, s_b
-            n_lev[b] = int(ok.sum())
-            res[b] = float(np.sqrt(np.mean((A @ np.array([k_b, s_b]) - y) ** 2)))
-    g_ax, g_dev = [], []
-    for a in dev:
-        e = _interp(rho_b, a["rho"], a["e_dot"])
-        if a["control"] == "closed_die":
-            sax = _interp(rho_b, a["rho"], a["sigma_ax"])
-            g_ax.append(0.75 * ((sax - ss) / e - K))
-        else:
-            g_ax.append(
-                _interp(rho_b, a["rho"], a["sigma_ax"] - a["sigma_m"])
-                / (2.0 * _interp(rho_b, a["rho"], a["D_dev_ax"]))
-            )
-        Sd = _interp(rho_b, a["rho"], a["sigma_dev"])
-        Dd = _interp(rho_b, a["rho"], a["D_dev"])
-        g_dev.append(np.einsum("bij,bij->b", Sd, Dd) / (2.0 * np.einsum("bij,bij->b", Dd, Dd)))
-    with np.errstate(all="ignore"):
-        G = np.nanmean(np.array(g_ax), axis=0) if np.isfinite(np.array(g_ax)).any() else G
-        Gd = np.nanmean(np.array(g_dev), axis=0) if np.isfinite(np.array(g_dev)).any() else Gd
-    bad = ~(np.isfinite(K) & (K > 0) & np.isfinite(G) & (G > 0) & np.isfinite(ss))
-    if bad.all():
-        raise ValueError(
-            "identify_table: no density bin gave positive K and G (need free/hydrostatic runs at "
-            "two "
-            "stress levels and a deviatoric run)"
-        )
-    if bad.any():
-        keep = ~bad
-        rho_b, K, ss, G, Gd, n_lev, res = (
-            rho_b[keep],
-            K[keep],
-            ss[keep],
-            G[keep],
-            Gd[keep],
-            n_lev[keep],
-            res[keep],
-        )
-    mat = _runs_material(sinter)  # the D_eff of the runs' own material scales the table (SPEC 8)
-    if temperatures is None:
-        temperatures = np.concatenate(
-            [[T_ROOM, mat.T_switch], np.arange(T_ref, mat.T_switch, -100.0)]
-        )
-    Tg = np.asarray(
-        sorted(set(round(float(t), 6) for t in np.atleast_1d(temperatures))), dtype=float
+        density_bins = _default_density_bins(iso, dev, bin_width, min_levels)
+    rho_b, K, ss, G, Gd, n_lev, res = _fit_bins(
+        np.asarray(density_bins, dtype=float), iso, dev, min_levels
     )
-    if np.any(Tg <= 0) or np.any(Tg >= mat.melting_point):
-        raise ValueError(
-            f"identify_table: table temperatures must lie in (0, {mat.melting_point}) K, got {Tg}"
-        )
+    mat = _runs_material(sinter)  # the D_eff of the runs' own material scales the table (SPEC 8)
+    Tg = _table_temperatures(temperatures, mat, T_ref)
     ratio = np.asarray(mat.D_eff(T_ref) / mat.D_eff(Tg))  # K(T) = K(T_ref) D_eff(T_ref) / D_eff(T)
     ds = xr.Dataset(
         {
@@ -482,6 +372,159 @@ def identify_table(
             [_describe(r) | {k: float(v) for k, v in e.items()} for r, e in zip(holdout, err)]
         )
     return ds
+
+
+def _sort_runs(runs):
+    """The runs of :func:`identify_table` by role: ``(sintering runs fitted, compaction runs,
+    holdout runs, reference temperature [K])``; the sintering runs must share one temperature and
+    have a control the law can be fitted to."""
+    if not runs:
+        raise ValueError("identify_table: no runs")
+    fit = [r for r in runs if r.attrs.get("label", "fit") != "holdout"]
+    holdout = [r for r in runs if r.attrs.get("label", "fit") == "holdout"]
+    sinter = [r for r in fit if r.attrs.get("control") not in ("compaction", None)]
+    comp = [r for r in fit if r.attrs.get("control") == "compaction"]
+    if not sinter:
+        raise ValueError(
+            "identify_table: no sintering runs (free_sintering / hydrostatic / closed_die) to fit"
+        )
+    T_ref = round(float(np.mean([r["temperature"].values.mean() for r in sinter])), 6)
+    Ts = [float(r["temperature"].values.mean()) for r in sinter]
+    if max(Ts) - min(Ts) > 1.0:
+        raise ValueError(
+            f"identify_table: the sintering runs must share one temperature (got {min(Ts):.2f} .. "
+            f"{max(Ts):.2f} K); "
+            "other temperatures follow from the D_eff scaling"
+        )
+    bad_ctrl = [
+        r.attrs.get("control")
+        for r in sinter
+        if r.attrs.get("control") not in ISOTROPIC + DEVIATORIC
+    ]
+    if bad_ctrl:
+        raise ValueError(
+            f"identify_table: cannot fit runs with control {bad_ctrl[0]!r} "
+            f"(use {ISOTROPIC + DEVIATORIC} and 'compaction')"
+        )
+    return sinter, comp, holdout, T_ref
+
+
+def _usable_runs(sinter, stress_tol, min_levels):
+    """The :func:`run_arrays` of the isotropic and of the deviatoric sintering runs that have at
+    least two usable records; at least ``min_levels`` isotropic and one deviatoric are needed."""
+    iso = [
+        a
+        for a in (run_arrays(r, stress_tol) for r in sinter if r.attrs["control"] in ISOTROPIC)
+        if len(a["rho"]) >= 2
+    ]
+    dev = [
+        a
+        for a in (run_arrays(r, stress_tol) for r in sinter if r.attrs["control"] in DEVIATORIC)
+        if len(a["rho"]) >= 2
+    ]
+    if len(iso) < min_levels or not dev:
+        raise ValueError(
+            f"identify_table: need at least {min_levels} isotropic runs (free sintering, "
+            "hydrostatic) "
+            f"and one deviatoric run (closed die, uniaxial) with usable records; got {len(iso)} "
+            f"and {len(dev)}"
+        )
+    return iso, dev
+
+
+def _default_density_bins(iso, dev, bin_width, min_levels):
+    """Every ``bin_width`` over the isotropic runs' density range where at least ``min_levels``
+    isotropic runs and one deviatoric run have records."""
+    lo = min(a["rho"][0] for a in iso)
+    hi = max(a["rho"][-1] for a in iso)
+    grid = np.arange(math.ceil(lo / bin_width) * bin_width, hi + 1e-12, bin_width)
+    counts = np.array([sum(a["rho"][0] <= g <= a["rho"][-1] for a in iso) for g in grid])
+    dcount = np.array([sum(a["rho"][0] <= g <= a["rho"][-1] for a in dev) for g in grid])
+    grid = grid[(counts >= min_levels) & (dcount >= 1)]
+    if len(grid) < 2:
+        raise ValueError("identify_table: fewer than two density bins are covered by enough runs")
+    return grid
+
+
+def _fit_bins(rho_b, iso, dev, min_levels):
+    """The law per density bin: ``K`` and ``sigma_s`` from the least-squares line
+    ``sigma_m = K e_dot + sigma_s`` through the isotropic runs, ``G`` from the deviatoric runs'
+    axial response (closed die: ``sigma_zz - sigma_s = (K + 4/3 G) e_dot``; uniaxial:
+    ``G = sigma'_zz / (2 D'_zz)``) and the diagnostic ``G_dev = sigma':D' / (2 D':D')``.
+    Returns ``(rho_b, K, sigma_s, G, G_dev, fit levels, fit residual)`` of the bins where ``K``
+    and ``G`` are positive and ``sigma_s`` finite."""
+    nb = len(rho_b)
+    K = np.full(nb, np.nan)
+    ss = np.full(nb, np.nan)
+    G = np.full(nb, np.nan)
+    Gd = np.full(nb, np.nan)
+    n_lev = np.zeros(nb, dtype=int)
+    res = np.full(nb, np.nan)
+    sm_all = np.array([_interp(rho_b, a["rho"], a["sigma_m"]) for a in iso])  # (runs, bins)
+    e_all = np.array([_interp(rho_b, a["rho"], a["e_dot"]) for a in iso])
+    for b in range(nb):
+        ok = np.isfinite(sm_all[:, b]) & np.isfinite(e_all[:, b])
+        x, y = e_all[ok, b], sm_all[ok, b]
+        if ok.sum() >= max(2, min_levels) and np.ptp(y) > 0:
+            A = np.stack([x, np.ones_like(x)], axis=1)
+            (k_b, s_b), *_ = np.linalg.lstsq(A, y, rcond=None)
+            K[b], ss[b] = k_b, s_b
+            n_lev[b] = int(ok.sum())
+            res[b] = float(np.sqrt(np.mean((A @ np.array([k_b, s_b]) - y) ** 2)))
+    g_ax, g_dev = [], []
+    for a in dev:
+        e = _interp(rho_b, a["rho"], a["e_dot"])
+        if a["control"] == "closed_die":
+            sax = _interp(rho_b, a["rho"], a["sigma_ax"])
+            g_ax.append(0.75 * ((sax - ss) / e - K))
+        else:
+            g_ax.append(
+                _interp(rho_b, a["rho"], a["sigma_ax"] - a["sigma_m"])
+                / (2.0 * _interp(rho_b, a["rho"], a["D_dev_ax"]))
+            )
+        Sd = _interp(rho_b, a["rho"], a["sigma_dev"])
+        Dd = _interp(rho_b, a["rho"], a["D_dev"])
+        g_dev.append(np.einsum("bij,bij->b", Sd, Dd) / (2.0 * np.einsum("bij,bij->b", Dd, Dd)))
+    with np.errstate(all="ignore"):
+        G = np.nanmean(np.array(g_ax), axis=0) if np.isfinite(np.array(g_ax)).any() else G
+        Gd = np.nanmean(np.array(g_dev), axis=0) if np.isfinite(np.array(g_dev)).any() else Gd
+    bad = ~(np.isfinite(K) & (K > 0) & np.isfinite(G) & (G > 0) & np.isfinite(ss))
+    if bad.all():
+        raise ValueError(
+            "identify_table: no density bin gave positive K and G (need free/hydrostatic runs at "
+            "two "
+            "stress levels and a deviatoric run)"
+        )
+    if bad.any():
+        keep = ~bad
+        rho_b, K, ss, G, Gd, n_lev, res = (
+            rho_b[keep],
+            K[keep],
+            ss[keep],
+            G[keep],
+            Gd[keep],
+            n_lev[keep],
+            res[keep],
+        )
+    return rho_b, K, ss, G, Gd, n_lev, res
+
+
+def _table_temperatures(temperatures, mat, T_ref):
+    """The table's temperature coordinate [K], sorted and without repeats (default: room
+    temperature, the switch temperature and 100 K steps from ``T_ref`` down to the switch); every
+    one must lie between 0 and the melting point."""
+    if temperatures is None:
+        temperatures = np.concatenate(
+            [[T_ROOM, mat.T_switch], np.arange(T_ref, mat.T_switch, -100.0)]
+        )
+    Tg = np.asarray(
+        sorted(set(round(float(t), 6) for t in np.atleast_1d(temperatures))), dtype=float
+    )
+    if np.any(Tg <= 0) or np.any(Tg >= mat.melting_point):
+        raise ValueError(
+            f"identify_table: table temperatures must lie in (0, {mat.melting_point}) K, got {Tg}"
+        )
+    return Tg
 
 
 def run_material(run: xr.Dataset) -> Material | None:
@@ -733,8 +776,6 @@ def law_rate(table, control: str, pressure: float, rho, T, *, extrapolation="err
     """Volumetric strain rate ``e_dot`` the identified law gives for a control at density ``rho``:
     free sintering ``-sigma_s/K``; hydrostatic ``(-p - sigma_s)/K``; closed die
     ``(-p - sigma_s)/(K + 4/3 G)``; uniaxial ``(-p/3 - sigma_s)/K``."""
-    from .table import TableMaterial
-
     c = TableMaterial(table, extrapolation=extrapolation).viscous_coefficients(rho, T)
     K, G, s = c.bulk_viscosity, c.shear_viscosity, c.sintering_stress
     if control == "free_sintering":
@@ -755,12 +796,6 @@ def law_density_history(
     ``solve_ivp`` (LSODA, rtol 1e-8) from ``rho0`` at ``times[0]``. The integrator may probe a
     little past the table's edge; there the edge value is used (a history that really leaves the
     table shows up as a large density error, not as a number taken on trust)."""
-    import warnings
-
-    from scipy.integrate import solve_ivp
-
-    from .table import TableExtrapolationWarning
-
     times = np.asarray(times, dtype=float)
 
     def f(t, y):

@@ -7,7 +7,8 @@ costs a fresh process its longest numba compilation (the loose insertion and the
 compression: about 20 s of the ~45 s a one-thread worker compiles) plus the settling run, and a
 chaotic packing differs in its bits from one CPU or library version to another. The library holds
 the packings the default workflows start from (:data:`SHIPPED`), generated once by
-``python -m multisinter.homogenization.library`` and stored as netCDF under
+``python -m multisinter.homogenization.library`` (:func:`homogenization.rve.regenerate_library`)
+and stored as netCDF under
 ``homogenization/packings/``:
 every machine then starts its RVE runs from the same packing, and the main job's workers compile
 only the kernels of the runs themselves.
@@ -34,7 +35,9 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-__all__ = ["LIBRARY_DIR", "SHIPPED", "packing_name", "lookup", "write_packing", "regenerate"]
+from multisinter.dem import versions
+
+__all__ = ["LIBRARY_DIR", "SHIPPED", "packing_inputs", "packing_name", "lookup", "write_packing"]
 
 log = logging.getLogger("multisinter.library")
 
@@ -45,7 +48,8 @@ LIBRARY_DIR = Path(__file__).resolve().parent / "packings"
 SHIPPED = ((300, 0, 0.1e6, "hertz", "{}"), (300, 1, 0.1e6, "hertz", "{}"))
 
 
-def _inputs(n_particles, seed, jamming_pressure, elastic, material_json) -> dict:
+def packing_inputs(n_particles, seed, jamming_pressure, elastic, material_json) -> dict:
+    """The inputs of a packing as plain JSON values (the overrides parsed): the key of its file."""
     return {
         "n_particles": int(n_particles),
         "seed": int(seed),
@@ -58,7 +62,7 @@ def _inputs(n_particles, seed, jamming_pressure, elastic, material_json) -> dict
 def packing_name(n_particles, seed, jamming_pressure, elastic, material_json) -> str:
     """File name of a packing in the library: the count, the seed and a digest of all inputs."""
     key = json.dumps(
-        _inputs(n_particles, seed, jamming_pressure, elastic, material_json),
+        packing_inputs(n_particles, seed, jamming_pressure, elastic, material_json),
         sort_keys=True,
         separators=(",", ":"),
     )
@@ -71,9 +75,8 @@ def lookup(
 ):
     """``(positions, radii, H)`` of the library's packing for these inputs (the arguments of
     :func:`homogenization.rve.cached_packing`), or ``None``: no such file, or one written under
-    another model revision (a warning says so unless ``quiet``)."""
-    from multisinter.dem.versions import MODEL_REVISION
-
+    another model revision (a warning says so unless ``quiet``); the revision is read at each
+    call."""
     path = Path(directory or LIBRARY_DIR) / packing_name(
         n_particles, seed, jamming_pressure, elastic, material_json
     )
@@ -81,11 +84,11 @@ def lookup(
         return None
     with xr.open_dataset(path) as ds:
         ds.load()
-    want = _inputs(n_particles, seed, jamming_pressure, elastic, material_json)
+    want = packing_inputs(n_particles, seed, jamming_pressure, elastic, material_json)
     got = json.loads(ds.attrs["inputs"])
     if got != want:  # a digest collision or a hand-edited file
         raise ValueError(f"packing library file {path} holds the packing of {got}, not of {want}")
-    if int(ds.attrs["model_revision"]) != int(MODEL_REVISION):
+    if int(ds.attrs["model_revision"]) != int(versions.MODEL_REVISION):
         if quiet:
             return None
         log.warning(
@@ -94,7 +97,7 @@ def lookup(
             "multisinter.homogenization.library)",
             path.name,
             ds.attrs["model_revision"],
-            MODEL_REVISION,
+            versions.MODEL_REVISION,
         )
         return None
     return (
@@ -107,9 +110,6 @@ def lookup(
 def write_packing(path, pos, rad, H, inputs: dict):
     """Write one library file (atomically: a temporary file renamed), with the packing's solid
     fraction at 20 degC in its attributes."""
-    from multisinter.dem.versions import MODEL_REVISION, library_versions
-    from multisinter.workflows.store import model_version
-
     ds = xr.Dataset(
         {
             "positions": (("particle", "xyz"), np.asarray(pos, float), {"units": "m"}),
@@ -128,10 +128,10 @@ def write_packing(path, pos, rad, H, inputs: dict):
     ds.attrs = {
         "title": "jammed periodic RVE packing (homogenization.rve.generate_rve)",
         "inputs": json.dumps(inputs, sort_keys=True),
-        "model_revision": int(MODEL_REVISION),
-        "multisinter_model": model_version(),
+        "model_revision": int(versions.MODEL_REVISION),
+        "multisinter_model": versions.model_version(),
         "machine": f"{platform.machine()} {platform.processor()}".strip(),
-        **library_versions(),
+        **versions.library_versions(),
     }
     ds.attrs["relative_density"] = float(
         np.sum(4.0 / 3.0 * np.pi * np.asarray(rad, float) ** 3)
@@ -144,37 +144,9 @@ def write_packing(path, pos, rad, H, inputs: dict):
     return path
 
 
-def regenerate(entries=SHIPPED, directory=None, progress=True) -> list:
-    """Generate every packing of ``entries`` (tuples of :func:`lookup`'s arguments) into the
-    library; returns the paths written."""
-    from multisinter.dem.material import get_material
-    from multisinter.dem.simulation import ContactModel
-
-    from .rve import generate_rve
-
-    out = []
-    directory = Path(directory or LIBRARY_DIR)
-    directory.mkdir(parents=True, exist_ok=True)
-    for n, seed, p, elastic, mjson in entries:
-        pos, rad, H = generate_rve(
-            n,
-            seed=seed,
-            jamming_pressure=p,
-            material=get_material(**json.loads(mjson)),
-            contact=ContactModel(elastic),
-            progress=progress,
-        )
-        path = write_packing(
-            directory / packing_name(n, seed, p, elastic, mjson),
-            pos,
-            rad,
-            H,
-            _inputs(n, seed, p, elastic, mjson),
-        )
-        out.append(path)
-        print(f"{path}: {n} particles, seed {seed}")
-    return out
-
-
 if __name__ == "__main__":
-    regenerate()
+    # The command that regenerates the library. The generator is homogenization.rve, which takes
+    # its packings from this module, so it is imported only where this module runs as a program.
+    from multisinter.homogenization.rve import regenerate_library
+
+    regenerate_library()

@@ -47,6 +47,7 @@ import numpy as np
 import xarray as xr
 
 from multisinter.dem.material import R_GAS, T_SINTER, Material, get_material
+from multisinter.dem.schedule import ProcessSchedule
 
 from .material_point import (
     CompactionTangent,
@@ -247,11 +248,11 @@ def olevsky_closed_die(
         [s]; attrs ``scene``, ``pressure`` (the schedule's first stage end pressure [Pa]),
         ``fill_density``, ``stage_names``, ``stage_boundaries`` and the law's attrs.
     """
+    # scipy.integrate (about 0.3 s) only for this history: this module is imported at every start
+    # of the command, which most runs never call
     from scipy.integrate import solve_ivp
 
     if schedule is None:
-        from multisinter.dem.schedule import ProcessSchedule
-
         schedule = ProcessSchedule.hot_pressing()
     sched = schedule
     mat = olevsky_from_params(olevsky, material)

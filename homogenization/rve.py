@@ -32,9 +32,11 @@ import json
 import math
 import time as _time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import xarray as xr
+from tqdm import tqdm
 
 from multisinter.dem import kernels as K
 from multisinter.dem.material import T_ROOM, T_SINTER, Material, get_material
@@ -45,6 +47,8 @@ from multisinter.dem.simulation import SETTLE_FORCE_RATIO, ContactModel, Simulat
 from multisinter.dem.sintering import DEFAULT_CAP, DEFAULT_LAW, KV, S_SWITCHED
 from multisinter.dem.time_scaling import TimeScalingController, inertia_number
 from multisinter.dem.versions import library_versions
+
+from .library import LIBRARY_DIR, SHIPPED, lookup, packing_inputs, packing_name, write_packing
 
 __all__ = [
     "Control",
@@ -58,6 +62,7 @@ __all__ = [
     "compile_sintering_kernels",
     "SettlingError",
     "SETTLE_MAX_STEPS",
+    "regenerate_library",
 ]
 
 # Bound on the steps a packing may take to come to rest (RVE.equilibrate, generate_rve). The
@@ -223,6 +228,21 @@ def generate_rve(
 
 class SettlingError(RuntimeError):
     """A packing that did not come to rest within its bounded number of steps."""
+
+
+@dataclass(frozen=True)
+class _ExplicitDrive:
+    """What an explicit :meth:`RVE.run` drives the cell with: the reference stress ``p_ref``
+    [Pa], the scaled solid density ``rho_s`` [kg/m^3], the target strain rate in simulated time
+    ``rate_target`` [1/s], the prescribed mechanical strain rate ``D_phys`` (physical, 3x3 [1/s]),
+    the time-scaling controller and whether its factor adapts to the inertia number."""
+
+    p_ref: float
+    rho_s: float
+    rate_target: float
+    D_phys: np.ndarray
+    scaling: TimeScalingController
+    adaptive: bool
 
 
 def _recorder() -> Recorder:
@@ -558,38 +578,8 @@ class RVE:
         shape-changing control such as uniaxial stress would otherwise shear the cell below the
         width the neighbour search needs). Raises ``RuntimeError`` if ``max_steps`` run out
         first."""
-        if not isinstance(control, Control):
-            raise TypeError(
-                f"control must be a homogenization.rve.Control, got {type(control).__name__}"
-            )
-        if duration is None and final_density is None:
-            raise ValueError("RVE.run needs a duration or a final_density")
-        if duration is not None and (not np.isfinite(duration) or duration <= 0):
-            raise ValueError(f"RVE.run: duration must be > 0 s, got {duration!r}")
-        if duration is not None and duration <= 1e-12 * max(abs(self.time), 1e-300):
-            raise ValueError(
-                f"RVE.run: duration {duration!r} s is below the resolution of the RVE's clock "
-                f"(t = {self.time!r} s)"
-            )
-        rho0 = self.relative_density
-        if final_density is not None:
-            if not (np.isfinite(final_density) and rho0 < final_density < 1.0):
-                raise ValueError(
-                    f"RVE.run: final_density must lie in ({rho0:.4f} (now), 1), got "
-                    f"{final_density!r}"
-                )
-        if int(n_output) < 1:
-            raise ValueError(f"RVE.run: n_output must be >= 1, got {n_output!r}")
-        if not np.isfinite(temperature_rate):
-            raise ValueError(f"RVE.run: temperature_rate must be finite, got {temperature_rate!r}")
-        if temperature_rate != 0.0 and duration is None:
-            raise ValueError("RVE.run: a temperature_rate needs a duration")
-        if duration is not None and temperature_rate != 0.0:
-            T_end = self.temperature + temperature_rate * duration
-            if T_end >= self.material.melting_point or T_end <= 0:
-                raise ValueError(f"RVE.run: the temperature would reach {T_end:.1f} K")
+        rho0 = self._check_run(control, duration, final_density, n_output, temperature_rate)
         sim, mat = self.sim, self.material
-        alpha = mat.thermal_expansion
         p_ref = self._reference_stress(control)
         rho_s = mat.density * sim.mass_density_factor  # scaled density (uniform: rho s_m)
         rate_target = (
@@ -627,6 +617,59 @@ class RVE:
                 0.0
             )
             self._implicit_last = False
+        scaling, adaptive = self._start_explicit(control, kv_only, duration, p_ref, rate_target, nD)
+        drive = _ExplicitDrive(p_ref, rho_s, rate_target, D_phys, scaling, adaptive)
+        return self._run_explicit(
+            control,
+            drive,
+            rho0,
+            duration=duration,
+            final_density=final_density,
+            temperature_rate=temperature_rate,
+            n_output=n_output,
+            max_steps=max_steps,
+            max_strain=max_strain,
+            progress=progress,
+        )
+
+    def _check_run(self, control, duration, final_density, n_output, temperature_rate) -> float:
+        """The arguments of :meth:`run` checked (an error names the offending one); returns the
+        relative density at the start."""
+        if not isinstance(control, Control):
+            raise TypeError(
+                f"control must be a homogenization.rve.Control, got {type(control).__name__}"
+            )
+        if duration is None and final_density is None:
+            raise ValueError("RVE.run needs a duration or a final_density")
+        if duration is not None and (not np.isfinite(duration) or duration <= 0):
+            raise ValueError(f"RVE.run: duration must be > 0 s, got {duration!r}")
+        if duration is not None and duration <= 1e-12 * max(abs(self.time), 1e-300):
+            raise ValueError(
+                f"RVE.run: duration {duration!r} s is below the resolution of the RVE's clock "
+                f"(t = {self.time!r} s)"
+            )
+        rho0 = self.relative_density
+        if final_density is not None:
+            if not (np.isfinite(final_density) and rho0 < final_density < 1.0):
+                raise ValueError(
+                    f"RVE.run: final_density must lie in ({rho0:.4f} (now), 1), got "
+                    f"{final_density!r}"
+                )
+        if int(n_output) < 1:
+            raise ValueError(f"RVE.run: n_output must be >= 1, got {n_output!r}")
+        if not np.isfinite(temperature_rate):
+            raise ValueError(f"RVE.run: temperature_rate must be finite, got {temperature_rate!r}")
+        if temperature_rate != 0.0 and duration is None:
+            raise ValueError("RVE.run: a temperature_rate needs a duration")
+        if duration is not None and temperature_rate != 0.0:
+            T_end = self.temperature + temperature_rate * duration
+            if T_end >= self.material.melting_point or T_end <= 0:
+                raise ValueError(f"RVE.run: the temperature would reach {T_end:.1f} K")
+        return rho0
+
+    def _start_explicit(self, control, kv_only, duration, p_ref, rate_target, nD):
+        """The explicit run's first time-scaling factor (``self.s_t``) and stress servo; returns
+        the time-scaling controller and whether the factor adapts to the inertia number."""
         if kv_only:
             # rate-independent contacts: the time scaling only maps the run onto the physical time;
             # it is fixed: the exact factor for pure rate control, else such that a strain of 5 %
@@ -645,7 +688,7 @@ class RVE:
             # the servo reaches its target within a small strain) and let the factor grow by at
             # most 2 per chunk towards the target inertia number
             self.s_t = 1.0 if self.s_t is None else 0.01 * self.s_t
-        sim.set_cell_stress_control(
+        self.sim.set_cell_stress_control(
             control.stress_mask,
             control.target(0.0),
             band=self.servo_band * p_ref,
@@ -658,6 +701,28 @@ class RVE:
         scaling = TimeScalingController(
             self.s_t, self.inertia_target, self.chunk_steps, about_chunk=True
         )
+        return scaling, adaptive
+
+    def _run_explicit(
+        self,
+        control,
+        drive,
+        rho0,
+        *,
+        duration,
+        final_density,
+        temperature_rate,
+        n_output,
+        max_steps,
+        max_strain,
+        progress,
+    ):
+        """The chunk loop of :meth:`run` with the explicit scheme (``drive``: its time scaling and
+        stress servo as :meth:`_start_explicit` set them up): a record whenever the next mark (of
+        time, or of density) is reached, the stress and target averaged over the steps since the
+        previous record."""
+        sim = self.sim
+        p_ref = drive.p_ref
         t0 = self.time
         t_end = None if duration is None else t0 + duration
         if t_end is not None:
@@ -665,8 +730,6 @@ class RVE:
         else:
             marks = np.linspace(rho0, final_density, int(n_output) + 1)[1:]
         rec = _recorder()
-        from tqdm import tqdm
-
         bar = tqdm(total=len(marks), desc=f"RVE {control.name}", disable=not progress, leave=False)
         S_acc = np.zeros((3, 3))
         tgt_acc = np.zeros((3, 3))
@@ -689,35 +752,12 @@ class RVE:
                     f"raise max_steps or the inertia target"
                 )
             # the chunk; with a duration it lands exactly on the next record at a smaller factor
-            n, s_t = scaling.plan(
-                None if t_end is None else min(marks[k_mark], t_end) - self.time, sim.dt
-            )
-            sim.time_scaling = s_t
-            T_a = self.temperature
-            sim.set_temperature(T_a, rate=temperature_rate * s_t)
-            thermal_rate = alpha * temperature_rate / (1 + alpha * (T_a - T_ROOM))  # physical
-            L = s_t * (D_phys + thermal_rate * np.eye(3))
-            sim.set_velocity_gradient(np.where(control.stress_mask, sim.L, L))
+            horizon = None if t_end is None else min(marks[k_mark], t_end) - self.time
             frac = 0.0 if t_end is None else (self.time - t0) / duration
-            sim.set_cell_stress_control(
-                control.stress_mask,
-                control.target(frac),
-                band=self.servo_band * p_ref,
-                rate_max=3.0 * rate_target,
-            )
-            H_a = sim.H.copy()
-            t_sim = sim.t
-            sim.run(n)
-            dt_sim = sim.t - t_sim
-            self.time += s_t * dt_sim
+            n, s_t, I = self._explicit_chunk(control, drive, temperature_rate, horizon, frac)
             S_acc += sim.mean_cell_stress(clear=True) * n
             tgt_acc += control.target(frac) * n
             n_acc += n
-            # chunk strain rate (simulated) -> inertia number -> next time scaling
-            Dm = _log_rate(H_a, sim.H, dt_sim)
-            I = inertia_number(float(np.linalg.norm(Dm)), self.d_mean, rho_s, p_ref)
-            if adaptive:
-                self.s_t = scaling.update_from_inertia(I)
             rho = self.relative_density
             reached = (
                 (self.time >= marks[k_mark] * (1 - 1e-12))
@@ -763,6 +803,39 @@ class RVE:
             _time.perf_counter() - wall0,
             "explicit",
         )
+
+    def _explicit_chunk(self, control, drive, temperature_rate, horizon, frac):
+        """One chunk of the explicit run: the steps and time-scaling factor the controller plans
+        for the ``horizon`` [s of physical time, ``None``: open], the temperature, the velocity
+        gradient of the rate-controlled components (mechanical plus thermal rate) and the servo
+        target at the run's fraction ``frac``, then the steps; the physical clock advances by
+        ``s_t`` times the simulated time. Returns ``(steps, s_t, inertia number of the chunk)``;
+        an adaptive controller takes its next factor from that inertia number."""
+        sim, alpha = self.sim, self.material.thermal_expansion
+        n, s_t = drive.scaling.plan(horizon, sim.dt)
+        sim.time_scaling = s_t
+        T_a = self.temperature
+        sim.set_temperature(T_a, rate=temperature_rate * s_t)
+        thermal_rate = alpha * temperature_rate / (1 + alpha * (T_a - T_ROOM))  # physical
+        L = s_t * (drive.D_phys + thermal_rate * np.eye(3))
+        sim.set_velocity_gradient(np.where(control.stress_mask, sim.L, L))
+        sim.set_cell_stress_control(
+            control.stress_mask,
+            control.target(frac),
+            band=self.servo_band * drive.p_ref,
+            rate_max=3.0 * drive.rate_target,
+        )
+        H_a = sim.H.copy()
+        t_sim = sim.t
+        sim.run(n)
+        dt_sim = sim.t - t_sim
+        self.time += s_t * dt_sim
+        # chunk strain rate (simulated) -> inertia number -> next time scaling
+        Dm = _log_rate(H_a, sim.H, dt_sim)
+        I = inertia_number(float(np.linalg.norm(Dm)), self.d_mean, drive.rho_s, drive.p_ref)
+        if drive.adaptive:
+            self.s_t = drive.scaling.update_from_inertia(I)
+        return n, s_t, I
 
     def _record(self, rec, control, p_ref, S_mean, tgt_mean, H_rec, t_rec, T_rec, s_t, I):
         """Append the state now to ``rec``: ``S_mean``/``tgt_mean`` the mean stress and target since
@@ -864,8 +937,6 @@ class RVE:
             return t_end is None and rho >= marks[k_mark]
 
         rec = _recorder()
-        from tqdm import tqdm
-
         bar = tqdm(
             total=len(marks),
             desc=f"RVE {control.name} (implicit)",
@@ -1028,8 +1099,6 @@ def packing_source(
     ``"generated"`` (once per process and inputs: the pipeline asks for every case, each run once
     more)."""
     if source == "library":
-        from .library import lookup, packing_name
-
         if (
             lookup(n_particles, seed, jamming_pressure, elastic, material_json, quiet=True)
             is not None
@@ -1070,8 +1139,6 @@ def cached_packing(n_particles, seed, jamming_pressure, elastic, material_json, 
         raise ValueError(f"packing source must be one of {PACKING_SOURCES}, got {source!r}")
     shipped = None
     if source == "library":
-        from .library import lookup
-
         shipped = lookup(n_particles, seed, jamming_pressure, elastic, material_json)
     if shipped is not None:
         pos, rad, H = shipped
@@ -1086,6 +1153,34 @@ def cached_packing(n_particles, seed, jamming_pressure, elastic, material_json, 
     for a in (pos, rad, H):
         a.setflags(write=False)
     return pos, rad, H
+
+
+def regenerate_library(entries=SHIPPED, directory=None, progress=True) -> list:
+    """Generate every packing of ``entries`` (tuples of the arguments of
+    :func:`homogenization.library.lookup`) with :func:`generate_rve` into the packing library
+    (``python -m multisinter.homogenization.library``); returns the paths written."""
+    out = []
+    directory = Path(directory or LIBRARY_DIR)
+    directory.mkdir(parents=True, exist_ok=True)
+    for n, seed, p, elastic, mjson in entries:
+        pos, rad, H = generate_rve(
+            n,
+            seed=seed,
+            jamming_pressure=p,
+            material=get_material(**json.loads(mjson)),
+            contact=ContactModel(elastic),
+            progress=progress,
+        )
+        path = write_packing(
+            directory / packing_name(n, seed, p, elastic, mjson),
+            pos,
+            rad,
+            H,
+            packing_inputs(n, seed, p, elastic, mjson),
+        )
+        out.append(path)
+        print(f"{path}: {n} particles, seed {seed}")
+    return out
 
 
 def run_rve_case(

@@ -15,7 +15,10 @@ from pathlib import Path
 
 import pytest
 
-from multisinter.workflows import cli, scenefile
+from multisinter.dem.atomic import write_atomic
+from multisinter.dem.scenes import MAX_PARTICLES
+from multisinter.workflows import cli, outputs, scenefile
+from multisinter.workflows.errors import SceneError
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -829,14 +832,14 @@ def test_read_only_output_folder_is_refused_before_work(tmp_path, capsys, monkey
     holds for root, which writes through permission bits."""
     ro = tmp_path / "ro"
     ro.mkdir()
-    real = scenefile._probe
+    real = outputs._probe
 
     def probe(folder):
         if Path(folder).resolve() == ro.resolve():
             raise PermissionError(13, "Permission denied")
         return real(folder)
 
-    monkeypatch.setattr(scenefile, "_probe", probe)
+    monkeypatch.setattr(outputs, "_probe", probe)
     src = tmp_path / "in.toml"
     src.write_text({"run": TP, "sweep": SW, "multiscale": MS, "report": TP}[cmd])
     if cmd == "report":
@@ -856,7 +859,7 @@ def test_really_read_only_folders(tmp_path, capsys):
     src.write_text(TP)
     try:
         candidates = [ro] + [Path("/sys")] * Path("/sys").is_dir()
-        folder = next((c for c in candidates if scenefile.unwritable(c, folder=True)), None)
+        folder = next((c for c in candidates if outputs.unwritable(c, folder=True)), None)
         if folder is None:
             pytest.skip("every folder is writable here")
         err = _refused(
@@ -875,7 +878,7 @@ def test_write_atomic_names_the_users_file_not_the_temporary_one(tmp_path, monke
 
     monkeypatch.setattr(tempfile, "mkstemp", refuse)
     with pytest.raises(OSError) as e:
-        scenefile.write_atomic(tmp_path / "o.nc", lambda tmp: None)
+        write_atomic(tmp_path / "o.nc", lambda tmp: None)
     assert "o.nc" in str(e.value) and ".part" not in str(e.value)
 
 
@@ -928,10 +931,10 @@ def test_the_program_exits_2_without_a_traceback(tmp_path, case):
 
 def test_scene_api_rules():
     """The rules hold for scene dicts too (the Python API), not only for files."""
-    with pytest.raises(scenefile.SceneError) as e:
-        scenefile.load_scene({"scene": {"kind": "die", "n_particles": scenefile.MAX_PARTICLES + 1}})
+    with pytest.raises(SceneError) as e:
+        scenefile.load_scene({"scene": {"kind": "die", "n_particles": MAX_PARTICLES + 1}})
     assert e.value.key == "scene.n_particles"
-    with pytest.raises(scenefile.SceneError) as e:
+    with pytest.raises(SceneError) as e:
         scenefile.load_scene(
             {
                 "scene": {"kind": "die"},

@@ -22,7 +22,7 @@ from multisinter.workflows.calibrate import (
     run_calibration,
     write_material,
 )
-from multisinter.workflows.scenefile import SceneError
+from multisinter.workflows.errors import SceneError
 
 
 # ------------------------------------------------------------------------------------------------

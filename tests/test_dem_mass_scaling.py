@@ -155,7 +155,8 @@ def test_option_errors():
 
 
 def test_scene_file_key():
-    from multisinter.workflows.scenefile import SceneError, load_scene
+    from multisinter.workflows.errors import SceneError
+    from multisinter.workflows.scenefile import load_scene
 
     base = {"scene": {"kind": "hot_pressing", "n_particles": 200, "die_diameter": 110e-6}}
     s = load_scene({**base, "numerics": {"mass_scaling_mode": "per_particle"}})

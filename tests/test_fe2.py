@@ -242,7 +242,7 @@ def test_resume_from_checkpoint_gives_identical_numbers(spec, start, full, tmp_p
 def test_checkpoint_json_round_trip_is_exact():
     import json
 
-    from multisinter.workflows.fe2 import _from_json, _to_json
+    from multisinter.workflows.fe2_checkpoint import from_json, to_json
 
     x = {
         "X": np.array([[0.1, 1 / 3], [np.nan, -np.inf]]),
@@ -254,13 +254,13 @@ def test_checkpoint_json_round_trip_is_exact():
         "pair": (1, "a"),
         "rows": [{"s": "sintering", "v": 1e-300}],
     }
-    y = _from_json(json.loads(json.dumps(_to_json(x))))
+    y = from_json(json.loads(json.dumps(to_json(x))))
     np.testing.assert_array_equal(y["X"], x["X"])  # NaN at the same place, every other bit the same
     assert y["X"].dtype == np.float64 and y["labels"].dtype == np.int64 and y["idle"].dtype == bool
     assert y["t"] == 2 / 3 and y["step"] == 7 and y["flag"] is True and y["pair"] == (1, "a")
     assert y["rows"] == [{"s": "sintering", "v": 1e-300}]
     with pytest.raises(FE2Error, match="cannot store a object"):
-        _to_json({"bad": object()})
+        to_json({"bad": object()})
 
 
 def test_coupling_residual_measures_mean_stress_and_deviator_along_the_rate():

@@ -81,7 +81,7 @@ def test_a_file_of_another_revision_is_not_used(tmp_path, monkeypatch, caplog):
     entry = library.SHIPPED[0]
     path = tmp_path / library.packing_name(*entry)
     pos, rad, H = library.lookup(*entry)
-    library.write_packing(path, pos, rad, H, library._inputs(*entry))
+    library.write_packing(path, pos, rad, H, library.packing_inputs(*entry))
     assert library.lookup(*entry, directory=tmp_path) is not None
     monkeypatch.setattr(versions, "MODEL_REVISION", versions.MODEL_REVISION + 1)
     with caplog.at_level(logging.WARNING, logger="multisinter.library"):
@@ -95,7 +95,7 @@ def test_a_file_that_holds_other_inputs_is_refused(tmp_path):
     pos, rad, H = library.lookup(*entry)
     other = (entry[0], entry[1] + 7) + entry[2:]
     library.write_packing(
-        tmp_path / library.packing_name(*entry), pos, rad, H, library._inputs(*other)
+        tmp_path / library.packing_name(*entry), pos, rad, H, library.packing_inputs(*other)
     )
     with pytest.raises(ValueError, match="holds the packing of"):
         library.lookup(*entry, directory=tmp_path)
@@ -107,7 +107,7 @@ def test_bad_source():
 
 
 def test_the_workflow_option_asks_for_generation():
-    from multisinter.workflows.scenefile import SceneError
+    from multisinter.workflows.errors import SceneError
 
     wf = load_workflow(
         SCENES / "multiscale_nial_30MPa.toml", {"homogenization": {"packing": "generate"}}

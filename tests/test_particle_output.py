@@ -15,7 +15,8 @@ from multisinter.dem.material import T_ROOM
 from multisinter.dem.particle_output import ParticleOutput
 from multisinter.dem.scenes import DiePacking, hot_pressing
 from multisinter.workflows import cli
-from multisinter.workflows.scenefile import load_scene, run_scene
+from multisinter.workflows.dispatch import run_scene
+from multisinter.workflows.scenefile import load_scene
 
 HP_FILE = (
     Path(__file__).resolve().parents[1] / "workflows" / "scenes" / "hot_pressing_hertz_30MPa.toml"

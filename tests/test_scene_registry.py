@@ -12,14 +12,10 @@ import pytest
 import multisinter.dem.scenes as S
 from multisinter.dem.scenes import SCENES, Scene, param
 from multisinter.dem.scenes._params import check, defaults, specs
-from multisinter.workflows import scenefile
-from multisinter.workflows.scenefile import (
-    SCHEMA,
-    SceneError,
-    build_schema,
-    example_file,
-    load_scene,
-)
+from multisinter.workflows import schema
+from multisinter.workflows.errors import SceneError
+from multisinter.workflows.scenefile import load_scene
+from multisinter.workflows.schema import SCHEMA, build_schema, example_file
 
 PUBLIC = {  # public function -> the parameter classes its keyword defaults come from
     S.two_particle: (S.TwoParticleParams,),
@@ -78,7 +74,7 @@ def test_parameters_are_frozen_and_checked():
 
 def test_schema_keys_are_the_registered_parameters():
     for kind in SCENES:
-        for sec, name, cls in scenefile.scene_parameters(kind):
+        for sec, name, cls in schema.scene_parameters(kind):
             key = SCHEMA[sec][name]
             assert kind in key.kinds
             m = specs(cls)[name]
@@ -89,7 +85,7 @@ def test_schema_keys_are_the_registered_parameters():
                 m["choices"],
             )
     assert SCHEMA["scene"]["kind"].choices == tuple(SCENES)
-    assert scenefile.TABLE_DEFAULT == {k for k, sc in SCENES.items() if sc.table_default}
+    assert schema.TABLE_DEFAULT == {k for k, sc in SCENES.items() if sc.table_default}
 
 
 def test_example_files_load():

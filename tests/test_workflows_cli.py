@@ -18,9 +18,13 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from multisinter.dem.atomic import write_atomic
 from multisinter.workflows import cli
+from multisinter.workflows.dispatch import run_scene
+from multisinter.workflows.errors import SceneError
 from multisinter.workflows.plots import format_table, plot_die, write_table
-from multisinter.workflows.scenefile import SCHEMA, SceneError, load_scene, run_scene, write_atomic
+from multisinter.workflows.scenefile import load_scene
+from multisinter.workflows.schema import SCHEMA
 
 SCENES = Path(__file__).resolve().parents[1] / "workflows" / "scenes"
 # workflow files (a [workflow] section) are run by tests/test_workflows_pipeline.py

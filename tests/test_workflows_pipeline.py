@@ -540,8 +540,8 @@ def test_comparison_table_mode_rescales_only_a_material_of_another_d_eff():
     main job: dH_gb 163 kJ/mol against 184), else the chain runs its own RVE sweep and says why;
     "run" always runs it; a bad value is a clear error at load time, and the key is refused on the
     Olevsky path (no RVE runs to spare there)."""
+    from multisinter.workflows.errors import SceneError
     from multisinter.workflows.pipeline import comparison_table_mode
-    from multisinter.workflows.scenefile import SceneError
 
     main = SCENES / "multiscale_nial_30MPa.toml"
     wf = load_workflow(main)

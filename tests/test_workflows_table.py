@@ -305,7 +305,7 @@ def test_run_folder_parents_are_created_a_file_in_the_way_is_an_error(tmp_path):
     """The README's main job writes to results/multiscale_30MPa in a fresh checkout, where
     results/ does not exist yet."""
     from multisinter.workflows.cli import _out_dir
-    from multisinter.workflows.scenefile import SceneError
+    from multisinter.workflows.errors import SceneError
 
     assert (
         _out_dir(str(tmp_path / "results" / "multiscale_30MPa"))

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from multisinter.workflows.scenefile import SceneError
+from multisinter.workflows.errors import SceneError
 from multisinter.workflows.workflow import inside, load_workflow
 
 SCENES = Path(__file__).resolve().parents[1] / "workflows" / "scenes"

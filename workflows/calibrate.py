@@ -47,9 +47,20 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from multisinter.dem.atomic import write_atomic
+from multisinter.dem.material import K_BOLTZMANN, R_GAS, get_material
+from multisinter.dem.sintering import CAPS, DEFAULT_CAP, DEFAULT_LAW, LAWS
+from multisinter.dem.versions import library_versions, model_version
+
+from .accessor import POINT_TIMES, read_measured
+from .errors import scene_error
 from .logs import SUMMARY, get_logger, run_log
-from .scenefile import Key, SceneError, parse_toml, read_text_file, write_atomic
+from .schema import Key, unknown_key_message
 from .store import Store, canonical_json
+from .sweep import dask_client, run_sweep
+from .tasks import material_from_params
+from .tomlio import deep_merge, parse_toml, read_text_file, resolve_material_file
+from .workflow import WORKFLOW_SCHEMA, _check_protocol, _check_table, _material_of
 
 log = get_logger("calibrate")
 
@@ -102,11 +113,8 @@ def _k(type_, doc, **kw):
 
 
 def _schema():
-    from multisinter.dem.sintering import CAPS, LAWS
-
-    from .accessor import POINT_TIMES
-    from .workflow import WORKFLOW_SCHEMA
-
+    """The keys of a calibration file, section by section (the shared ones from the workflow
+    schema)."""
     return {
         "calibration": {
             "parameter": _k("str", "the fitted material field", choices=tuple(PARAMETERS)),
@@ -190,7 +198,7 @@ def _schema():
     }
 
 
-CALIBRATION_SCHEMA = None  # filled on first use (it reads the workflow schema)
+CALIBRATION_SCHEMA = _schema()
 
 
 @dataclass(frozen=True)
@@ -235,38 +243,22 @@ class CalibrationConfig:
 
     @property
     def law(self) -> str:
-        from multisinter.dem.sintering import DEFAULT_LAW
-
         return self.sintering_law or DEFAULT_LAW
 
     @property
     def cap(self) -> str:
-        from multisinter.dem.sintering import DEFAULT_CAP
-
         return self.neck_cap or DEFAULT_CAP
 
     @property
     def paper_value(self) -> float:
-        from multisinter.dem.material import get_material
-
         return float(getattr(get_material(), self.parameter))
-
-
-def _fail(path, key, value, msg):
-    return SceneError(f"{key}: {msg}" if key else msg, path=path, key=key, value=value)
 
 
 def load_calibration(source=None, overrides: dict | None = None) -> CalibrationConfig:
     """A :class:`CalibrationConfig` from a TOML file (or a dict; ``None``: every default), with
     ``overrides`` (``{"section": {"key": value}}``, as ``--set``) merged in. Every key and value is
-    checked before anything runs; errors are :class:`workflows.scenefile.SceneError` naming the
+    checked before anything runs; errors are :class:`workflows.errors.SceneError` naming the
     key."""
-    from .scenefile import deep_merge, resolve_material_file
-    from .workflow import _check_protocol, _check_table, _material_of
-
-    global CALIBRATION_SCHEMA
-    if CALIBRATION_SCHEMA is None:
-        CALIBRATION_SCHEMA = _schema()
     schema = CALIBRATION_SCHEMA
     path, text = None, None
     if source is None:
@@ -285,9 +277,7 @@ def load_calibration(source=None, overrides: dict | None = None) -> CalibrationC
     sens_in = cfg.pop("sensitivity", None)
     for sec in cfg:
         if sec not in schema:
-            from .scenefile import unknown_key_message
-
-            raise _fail(
+            raise scene_error(
                 path,
                 sec,
                 None,
@@ -320,11 +310,11 @@ def load_calibration(source=None, overrides: dict | None = None) -> CalibrationC
     if "bounds" in c:
         b = c["bounds"]
         if len(b) != 2:
-            raise _fail(
+            raise scene_error(
                 path, "calibration.bounds", b, f"must be [lower, upper], got {len(b)} values"
             )
         if not b[0] < b[1]:
-            raise _fail(
+            raise scene_error(
                 path,
                 "calibration.bounds",
                 b,
@@ -335,14 +325,16 @@ def load_calibration(source=None, overrides: dict | None = None) -> CalibrationC
         kw["held_out_pressures"] = tuple(float(x) for x in c["held_out_pressures"])
     if "seeds" in c:
         if len(set(c["seeds"])) != len(c["seeds"]):
-            raise _fail(path, "calibration.seeds", c["seeds"], "has a seed twice")
+            raise scene_error(path, "calibration.seeds", c["seeds"], "has a seed twice")
         kw["seeds"] = tuple(int(x) for x in c["seeds"])
     if "measured_file" in c:
         mf = Path(c["measured_file"])
         if not mf.is_absolute() and path is not None:
             mf = path.parent / mf
         if not mf.exists():
-            raise _fail(path, "calibration.measured_file", c["measured_file"], f"no such file {mf}")
+            raise scene_error(
+                path, "calibration.measured_file", c["measured_file"], f"no such file {mf}"
+            )
         kw["measured_file"] = str(mf)
     d = vals["die"]
     for k in ("n_particles", "die_diameter"):
@@ -388,10 +380,8 @@ def _packing_of(d: dict) -> dict:
 
 
 def _check_sensitivity(path, items, material_table, parameter) -> list[dict]:
-    from .workflow import _check_protocol
-
     if not isinstance(items, list) or not all(isinstance(x, dict) for x in items):
-        raise _fail(
+        raise scene_error(
             path,
             "sensitivity",
             items,
@@ -406,8 +396,6 @@ def _check_sensitivity(path, items, material_table, parameter) -> list[dict]:
         **{k: schema["die"][k] for k in PACKING_KEYS},
         **{k: schema["protocol"][k] for k in PROTOCOL_KEYS},
     }
-    from .workflow import _check_table, _material_of
-
     out, names = [], set()
     for i, item in enumerate(items):
         label = f"sensitivity[{i}]"
@@ -420,21 +408,21 @@ def _check_sensitivity(path, items, material_table, parameter) -> list[dict]:
                 path, f"{label}.material", mat_over, schema["material"], celsius={"melting_point"}
             )
             if "preset" in mo or "file" in mo:
-                raise _fail(
+                raise scene_error(
                     path,
                     f"{label}.material",
                     mat_over,
                     "changes material fields only (no preset or file)",
                 )
             if parameter in mo:
-                raise _fail(
+                raise scene_error(
                     path,
                     f"{label}.material.{parameter}",
                     mo[parameter],
                     "is the fitted parameter: every alternative fits it again",
                 )
             if not mo:
-                raise _fail(
+                raise scene_error(
                     path,
                     f"{label}.material",
                     mat_over,
@@ -443,11 +431,11 @@ def _check_sensitivity(path, items, material_table, parameter) -> list[dict]:
             _material_of(path, f"{label}.material", {**material_table, **mo})
             vals["material"] = mo
         if "name" not in vals:
-            raise _fail(path, f"{label}.name", None, "missing: every alternative has a name")
+            raise scene_error(path, f"{label}.name", None, "missing: every alternative has a name")
         if vals["name"] in names:
-            raise _fail(path, f"{label}.name", vals["name"], "is used twice")
+            raise scene_error(path, f"{label}.name", vals["name"], "is used twice")
         if len(vals) == 1:
-            raise _fail(
+            raise scene_error(
                 path,
                 label,
                 item,
@@ -463,15 +451,13 @@ def _check_sensitivity(path, items, material_table, parameter) -> list[dict]:
 
 
 def _check_points(cfg: CalibrationConfig, path):
-    from .accessor import read_measured
-
     rows = read_measured(cfg.measured_file)
     have = sorted({r["pressure_MPa"] for r in rows})
     for key, p in [("calibration.fit_pressure", cfg.fit_pressure)] + [
         ("calibration.held_out_pressures", p) for p in cfg.held_out_pressures
     ]:
         if not any(abs(r["pressure_MPa"] * 1e6 - p) < 1.0 for r in rows):
-            raise _fail(
+            raise scene_error(
                 path,
                 key,
                 p,
@@ -479,7 +465,7 @@ def _check_points(cfg: CalibrationConfig, path):
                 f"{', '.join(f'{x:g}' for x in have)} MPa)",
             )
     if any(abs(p - cfg.fit_pressure) < 1.0 for p in cfg.held_out_pressures):
-        raise _fail(
+        raise scene_error(
             path,
             "calibration.held_out_pressures",
             list(cfg.held_out_pressures),
@@ -487,7 +473,7 @@ def _check_points(cfg: CalibrationConfig, path):
         )
     lo, hi = cfg.bounds
     if cfg.xtol >= hi - lo:
-        raise _fail(
+        raise scene_error(
             path,
             "calibration.xtol",
             cfg.xtol,
@@ -663,8 +649,6 @@ class Calibrator:
         }
 
     def _run(self, params_list):
-        from .sweep import run_sweep
-
         res = run_sweep(
             TASK,
             params_list,
@@ -845,8 +829,6 @@ def run_calibration(
             write_atomic(out / "calibration.toml", lambda tmp: Path(tmp).write_text(cfg.text))
         retries = cfg.cluster.get("retries", 0) if retries is None else retries
         if client is None:
-            from .sweep import dask_client
-
             with dask_client(
                 scheduler or cfg.cluster.get("scheduler"), n_workers or cfg.cluster.get("n_workers")
             ) as c:
@@ -973,6 +955,8 @@ def _calibrate(cfg, out, client, retries, progress, sensitivity, verification, s
     write_material(out / "material.toml", cfg, best, fit, summary)
     _write_trials(out / "calibration.nc", cal, fit, held, paper, summary)
     _write_json(out / "calibration.json", summary)
+    # matplotlib (through .calibration_report) only when a report is written: the command line's
+    # file checks import this module too
     from .calibration_report import make_calibration_report
 
     summary["report"] = str(
@@ -994,10 +978,6 @@ def pressure_dependence(cfg: CalibrationConfig, fit: dict, per_pressure: dict) -
     ``dH_gb`` and exactly one held-out pressure was searched."""
     if cfg.parameter != "dH_gb" or len(per_pressure) != 1:
         return None
-    from multisinter.dem.material import K_BOLTZMANN, R_GAS
-
-    from .tasks import material_from_params
-
     ((p_h, r_h),) = per_pressure.items()
     p_f = cfg.fit_pressure
     slope = (fit["best"] - r_h["best"]) / (p_f - p_h)
@@ -1079,10 +1059,6 @@ def _fit_summary(r: dict) -> dict:
 
 
 def _versions() -> dict:
-    from multisinter.dem.versions import library_versions
-
-    from .store import model_version
-
     return {"model": model_version(), **library_versions()}
 
 

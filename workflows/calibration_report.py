@@ -1,7 +1,6 @@
 """The report of ``multisinter calibrate`` (:mod:`workflows.calibrate`): ``DIR/report/index.md``
-with
-``fit.png`` (density curves of the fitted and of the paper's value with the measured points) and
-``objective.png`` (the RMS difference against the parameter for every search)."""
+with ``fit.png`` (density curves of the fitted and of the paper's value with the measured points)
+and ``objective.png`` (the RMS difference against the parameter for every search)."""
 
 from __future__ import annotations
 
@@ -9,12 +8,14 @@ from pathlib import Path
 
 import numpy as np
 
+from multisinter.dem.atomic import write_atomic
+
 from .plots import _save, plt
 from .report import _md_table
 
 __all__ = ["make_calibration_report", "TARGETS"]
 
-TARGETS = {"fit_rms": 0.02, "fit_max": 0.04, "held_out_max": 0.05}  # issue 13: what must be true
+TARGETS = {"fit_rms": 0.02, "fit_max": 0.04, "held_out_max": 0.05}  # a calibration's acceptance
 
 
 def _curve(trial, measure):
@@ -189,6 +190,30 @@ def _activation_volume_reading(v_omega):
 
 
 def make_calibration_report(out, cal, fit, held, paper, per_pressure, summary) -> Path:
+    """Write ``out/report/index.md`` of a calibration with ``fit.png`` and ``objective.png``.
+
+    Parameters
+    ----------
+    out : str or pathlib.Path
+        The calibration's output folder.
+    cal
+        The calibration (its configuration ``cal.cfg`` and its trials ``cal.trials``).
+    fit : dict
+        The search at the fitted pressure (``best``, ``trial``, ``at_bound``, ...).
+    held : dict
+        Pressure [Pa] -> the held-out trial at the fitted value.
+    paper : dict
+        Pressure [Pa] -> the paper's measured points.
+    per_pressure : dict
+        Pressure [Pa] -> the search at that pressure alone.
+    summary : dict
+        The calibration's summary (versions, wall times, sensitivity, verification, failures).
+
+    Returns
+    -------
+    pathlib.Path
+        The path of ``index.md``.
+    """
     cfg = cal.cfg
     rep = Path(out) / "report"
     rep.mkdir(parents=True, exist_ok=True)
@@ -205,6 +230,22 @@ def make_calibration_report(out, cal, fit, held, paper, per_pressure, summary) -
     _plot_fit(rep / "fit.png", cal, fit, held, paper, ver_trials)
     searches = [fit, *per_pressure.values()]
     _plot_objective(rep / "objective.png", searches)
+    tr = fit["trial"]
+    L = _summary_lines(out, cal, fit, held, summary)
+    L += _points_lines(cfg, tr, held, paper, ver_trials, summary)
+    L += _per_pressure_lines(searches, fit, summary)
+    L += ["![objective](objective.png)", ""]
+    L += _sensitivity_lines(summary, fit, tr, held)
+    L += _appendix_lines(summary, cfg)
+    path = rep / "index.md"
+    text = "\n".join(L)
+    write_atomic(path, lambda tmp: Path(tmp).write_text(text))
+    return path
+
+
+def _summary_lines(out, cal, fit, held, summary) -> list[str]:
+    """The title and the first paragraphs: the fitted value, the targets, the model, the cost."""
+    cfg = cal.cfg
     tr = fit["trial"]
     L = [
         f"# Calibration of {cfg.parameter} against Table 2",
@@ -260,6 +301,13 @@ def make_calibration_report(out, cal, fit, held, paper, per_pressure, summary) -
         "![fit](fit.png)",
         "",
     ]
+    return L
+
+
+def _points_lines(cfg, tr, held, paper, ver_trials, summary) -> list[str]:
+    """Why the fit falls short (when the densest trial is below measured points), and the
+    point-by-point tables of the fitted and the held-out pressures."""
+    L = []
     gaps = _stage_gaps(tr)
     top = max(
         float(np.max(tr.measured)), *[float(np.max(t.measured)) for t in held.values() if t.ok]
@@ -307,6 +355,13 @@ def make_calibration_report(out, cal, fit, held, paper, per_pressure, summary) -
             ]
         else:
             L += [f"failed: {t.error}", ""]
+    return L
+
+
+def _per_pressure_lines(searches, fit, summary) -> list[str]:
+    """The best value per pressure, how far the optima differ and, when measured, the
+    pressure dependence of dH_gb that closes the gap."""
+    L = []
     L += [
         "## Best value per pressure",
         "",
@@ -377,7 +432,12 @@ def make_calibration_report(out, cal, fit, held, paper, per_pressure, summary) -
             + _activation_volume_reading(pdep["slope_in_omega"]),
             "",
         ]
-    L += ["![objective](objective.png)", ""]
+    return L
+
+
+def _sensitivity_lines(summary, fit, tr, held) -> list[str]:
+    """The sensitivity section: the search again with one input changed (when run)."""
+    L = []
     if summary["sensitivity"]:
         L += [
             "## Sensitivity to the inputs the paper does not give",
@@ -432,6 +492,13 @@ def make_calibration_report(out, cal, fit, held, paper, per_pressure, summary) -
                 f"({(vals[k] - fit['best']) / 1e3:+.1f} kJ/mol).",
                 "",
             ]
+    return L
+
+
+def _appendix_lines(summary, cfg) -> list[str]:
+    """The verification at the paper's particle count (when run), the failed trials and the
+    files of the folder."""
+    L = []
     if summary["verification"]:
         L += ["## Verification at the paper's particle count", ""]
         rows = []
@@ -480,9 +547,4 @@ def make_calibration_report(out, cal, fit, held, paper, per_pressure, summary) -
         "- `run.log`: the log.",
         "",
     ]
-    path = rep / "index.md"
-    text = "\n".join(L)
-    from .scenefile import write_atomic
-
-    write_atomic(path, lambda tmp: Path(tmp).write_text(text))
-    return path
+    return L

@@ -9,11 +9,12 @@ runs it and print the resolved parameters, writing nothing).
 
 Every command checks everything it can before any work starts, and a problem found then is exit
 status 2 with a message naming the ``section.key``, option or path, and nothing written: the scene
-or workflow file completely (:mod:`workflows.scenefile`, :mod:`workflows.workflow`: types, ranges,
-finite numbers, particle counts, ...), ``--set`` items, the numbers of ``--threads`` / ``--workers``
-(at most ``MAX_WORKERS``) / ``--retries`` (at most ``MAX_RETRIES``), ``--scheduler`` (an address, or
-a scheduler file that exists; not together with ``--workers``) and the output location ``-o``
-(:func:`workflows.scenefile.check_writable`: its folder, or the nearest existing folder above a run
+or workflow file completely (:mod:`workflows.scenefile`, :mod:`workflows.schema`,
+:mod:`workflows.workflow`: types, ranges, finite numbers, particle counts, ...), ``--set`` items,
+the numbers of ``--threads`` / ``--workers`` (at most ``MAX_WORKERS``) / ``--retries`` (at most
+``MAX_RETRIES``), ``--scheduler`` (an address, or a scheduler file that exists; not together with
+``--workers``) and the output location ``-o``
+(:func:`workflows.outputs.check_writable`: its folder, or the nearest existing folder above a run
 folder still to be created, must be a writable folder; probed with a file removed at once).
 
 Every subcommand takes ``--log-level`` (DEBUG | INFO | WARNING | ERROR | CRITICAL, default INFO):
@@ -26,28 +27,46 @@ print only their own summary lines to stdout.
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
+import re
 import sys
-import tomllib
+from importlib.metadata import version
 from pathlib import Path
 
-from multisinter.dem.scenes.hot_pressing import CHECKPOINT_EVERY as _CHECKPOINT_EVERY
+import numba
+import numpy as np
+import xarray as xr
 
-from .scenefile import (
-    CHECKPOINT_KINDS,
-    TABLE_DEFAULT,
-    SceneError,
-    check_writable,
-    deep_merge,
-    load_scene,
-    write_atomic,
+from multisinter.dem.atomic import write_atomic
+from multisinter.dem.material import get_material
+from multisinter.dem.scenes import SCENES
+from multisinter.dem.scenes.hot_pressing import CHECKPOINT_EVERY as _CHECKPOINT_EVERY
+from multisinter.dem.simulation import SimulationError
+from multisinter.homogenization.olevsky import olevsky_from_params
+
+from .calibrate import CalibrationError, load_calibration, run_calibration
+from .dispatch import jsonable, run_scene
+from .errors import SceneError
+from .logs import LEVELS, configure, get_logger, run_log
+from .outputs import check_writable
+from .scenefile import load_scene
+from .schema import CHECKPOINT_KINDS, DIES, TABLE_DEFAULT
+from .store import KEY_ATTR, Store, data_digest
+from .tasks import TASKS
+from .tomlio import parse_set, read_text_file
+from .workflow import (
+    MAX_RETRIES,
+    MAX_WORKERS,
+    OUTPUT_DEFAULTS,
+    check_scheduler,
+    fe2_quadrature_points,
+    load_workflow,
 )
-from .workflow import MAX_RETRIES, MAX_WORKERS, check_scheduler
 
 
 def _kinds_text(kinds) -> str:
     """``a, b and c`` of the scene kinds ``kinds``, in registry order."""
-    from multisinter.dem.scenes import SCENES
-
     names = [k for k in SCENES if k in kinds]
     return names[0] if len(names) == 1 else ", ".join(names[:-1]) + " and " + names[-1]
 
@@ -57,8 +76,7 @@ EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
 
 
 def _max_threads():
-    import numba
-
+    """The threads numba can use (``NUMBA_NUM_THREADS``: the cores, unless set lower)."""
     return int(numba.config.NUMBA_NUM_THREADS)
 
 
@@ -80,25 +98,6 @@ def _whole_number(minimum, maximum=None):
 
 
 _threads = _whole_number(1)
-
-
-def parse_set(items):
-    """``["section.key=VALUE", ...]`` -> nested overrides; VALUE is read as a TOML value (``300``,
-    ``1e-3``, ``true``, ``[1, 2]``, ``"text"``); a bare word that is no TOML value is a string."""
-    over: dict = {}
-    for item in items or []:
-        name, sep, text = item.partition("=")
-        parts = name.strip().split(".")
-        if not sep or len(parts) != 2 or not all(parts):
-            raise SceneError(
-                f"--set expects SECTION.KEY=VALUE (e.g. scene.n_particles=300), got {item!r}"
-            )
-        try:
-            value = tomllib.loads(f"v = {text.strip()}")["v"]
-        except tomllib.TOMLDecodeError:
-            value = text.strip()
-        over = deep_merge(over, {parts[0]: {parts[1]: value}})
-    return over
 
 
 # ------------------------------------------------------------------------------------------------
@@ -176,8 +175,9 @@ def add_run(sub):
 
 
 def cmd_run(args) -> int:
+    # matplotlib is imported here, not at the top: it adds ~0.5 s to every command's start-up
+    # (multisinter --help included), and only a run that plots or tabulates needs it
     from . import plots
-    from .scenefile import run_scene
 
     out = Path(args.output)
     # everything that can be checked is checked before the run starts
@@ -311,11 +311,8 @@ def _checkpoint_tag(ck: Path) -> Path:
 
 
 def _scene_fingerprint(scene) -> dict:
-    import json
-
-    from .scenefile import _jsonable
-
-    return json.loads(json.dumps(_jsonable(scene.config), sort_keys=True))
+    """The validated configuration of ``scene`` as JSON data, as the checkpoint's tag holds it."""
+    return json.loads(json.dumps(jsonable(scene.config), sort_keys=True))
 
 
 def _checkpoint_args(args, out: Path, scene):
@@ -352,8 +349,6 @@ def _checkpoint_args(args, out: Path, scene):
                 "--resume; --checkpoint writes one)"
             )
         if tag.is_file():
-            import json
-
             try:
                 written = json.loads(tag.read_text()).get("scene_config")
             except (OSError, ValueError, AttributeError):
@@ -382,8 +377,6 @@ def _checkpoint_args(args, out: Path, scene):
 
 def _start_checkpoint(ck: Path, scene):
     """Create the checkpoint's folder and write the file naming its scene (atomic)."""
-    import json
-
     ck.parent.mkdir(parents=True, exist_ok=True)
     tag = {
         "scene_file": str(scene.path) if scene.path else None,
@@ -497,8 +490,9 @@ def add_sweep(sub):
 
 
 def cmd_sweep(args) -> int:
+    # the pipeline is imported here, not at the top: it imports scikit-fem, ~60 ms of every
+    # command's start-up (multisinter --help included)
     from .pipeline import run_workflow_sweep
-    from .workflow import load_workflow
 
     out = _out_dir(args.output)
     wf = load_workflow(args.workflow, parse_set(args.set) or None)
@@ -548,8 +542,9 @@ def add_multiscale(sub):
 
 
 def cmd_multiscale(args) -> int:
+    # the pipeline is imported here, not at the top: it imports scikit-fem, ~60 ms of every
+    # command's start-up (multisinter --help included)
     from .pipeline import PipelineError, run_multiscale
-    from .workflow import load_workflow
 
     out = _out_dir(args.output)
     wf = load_workflow(args.workflow, parse_set(args.set) or None)
@@ -635,10 +630,6 @@ def add_fem(sub):
 def _read_table(text: str):
     """The constitutive table ``--table PATH`` and its key: the store key it was written under (a
     table of a multiscale run), else the digest of its data."""
-    import xarray as xr
-
-    from .store import KEY_ATTR, data_digest
-
     f = Path(text)
     if f.is_dir():
         raise SceneError(f"--table {text}: is a folder, not a constitutive table (netCDF)")
@@ -668,7 +659,8 @@ def _read_table(text: str):
 
 
 def cmd_fem(args) -> int:
-    from .logs import run_log
+    # the pipeline is imported here, not at the top: it imports scikit-fem, ~60 ms of every
+    # command's start-up (multisinter --help included)
     from .pipeline import (
         PipelineError,
         fe_stage,
@@ -676,8 +668,6 @@ def cmd_fem(args) -> int:
         table_material,
         write_fe_outputs,
     )
-    from .store import Store
-    from .workflow import load_workflow
 
     out = _out_dir(args.output)
     wf = load_workflow(args.workflow, parse_set(args.set) or None)
@@ -721,8 +711,6 @@ def cmd_fem(args) -> int:
                 value="table",
             )
         material, mat_params = olevsky_material(wf)
-    from .logs import get_logger
-
     log = get_logger("fem")
     with run_log(out):
         log.info("FE die model of %r (%s material) into %s", wf.name, mat_params["kind"], out)
@@ -791,8 +779,9 @@ def add_fe2(sub):
 
 
 def cmd_fe2(args) -> int:
+    # the FE^2 driver is imported here, not at the top: with scikit-fem and matplotlib (its plot)
+    # it adds ~0.6 s to every command's start-up (multisinter --help included)
     from .fe2 import FE2_RESULT, FE2Error, FE2Incomplete, check_fe2_checkpoint, run_fe2_workflow
-    from .workflow import load_workflow
 
     out = _out_dir(args.output)
     wf = load_workflow(args.workflow, parse_set(args.set) or None)
@@ -876,8 +865,9 @@ def add_report(sub):
 
 
 def cmd_report(args) -> int:
+    # the report is imported here, not at the top: its matplotlib adds ~0.5 s to every command's
+    # start-up (multisinter --help included)
     from .report import make_report
-    from .store import Store
 
     print(f"wrote {make_report(args.run, args.output)}")
     summ = Store(args.run).summary()
@@ -942,8 +932,6 @@ def add_calibrate(sub):
 
 
 def cmd_calibrate(args) -> int:
-    from .calibrate import CalibrationError, load_calibration, run_calibration
-
     out = _out_dir(args.output)
     cfg = load_calibration(args.calibration, parse_set(args.set) or None)
     _cluster_args(args, cfg.cluster, cfg.path)
@@ -987,8 +975,6 @@ def detect_file_type(path) -> str | None:
     ``[calibration]`` table (a header, or a dotted key ``scene.kind = ...`` at the top); ``None``
     when the file cannot be read or has none of them. The text is only looked at here: the
     loader of the type reads and checks the file itself (so its messages are the command's)."""
-    import re
-
     try:
         with open(path, "rb") as fh:
             text = fh.read(MAX_DETECT_BYTES).decode("utf-8", errors="replace")
@@ -1011,10 +997,6 @@ def detect_file_type(path) -> str | None:
 def _plain(obj, limit: int = 64):
     """``obj`` as JSON data: dataclasses as tables, arrays as lists (larger ones as a summary:
     shape, min, max), paths as strings."""
-    import dataclasses
-
-    import numpy as np
-
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         return {f.name: _plain(getattr(obj, f.name), limit) for f in dataclasses.fields(obj)}
     if isinstance(obj, np.ndarray):
@@ -1042,10 +1024,6 @@ def _plain(obj, limit: int = 64):
 def resolved_scene(scene) -> dict:
     """What ``multisinter run`` would run: the validated configuration, the resolved material and
     contact model and the keyword arguments of the ``dem.scenes`` function."""
-    from multisinter.dem.scenes import SCENES
-
-    from .scenefile import DIES
-
     kw = dict(scene.kwargs)
     if "packing" in kw:  # a packing read from packing.file
         pk = kw["packing"]
@@ -1084,10 +1062,11 @@ def resolved_scene(scene) -> dict:
 def resolved_workflow(wf) -> dict:
     """What ``multisinter multiscale`` / ``sweep`` would run: the validated configuration, the
     resolved material, schedule, FE configuration and the tasks."""
+    # the FE model and the pipeline are imported here, not at the top: with scikit-fem they add
+    # ~60 ms to every command's start-up (multisinter --help included)
     from multisinter import fem
-    from multisinter.dem.material import get_material
 
-    from .workflow import OUTPUT_DEFAULTS
+    from .pipeline import comparison_table_mode, rve_cases
 
     mat = dict(wf.section("material"))
     out = {
@@ -1100,8 +1079,6 @@ def resolved_workflow(wf) -> dict:
         "material": get_material(mat.pop("preset", "NiAl"), **mat),
     }
     if wf.kind == "sweep":
-        from .tasks import TASKS
-
         params = wf.sweep_params()
         out.update(
             {
@@ -1115,12 +1092,8 @@ def resolved_workflow(wf) -> dict:
         out["schedule"] = wf.schedule()
         h = {"material": wf.material_kind}
         if wf.material_kind == "olevsky":
-            from .tasks import olevsky_from_params
-
             h["olevsky"] = olevsky_from_params(wf.olevsky_params(), wf.section("material")).attrs()
         else:
-            from .pipeline import rve_cases
-
             cases = rve_cases(wf)
             h.update(
                 {
@@ -1133,8 +1106,6 @@ def resolved_workflow(wf) -> dict:
             if (
                 wf.comparison() is not None
             ):  # the comparison chain's table: rescaled or its own RVE runs
-                from .pipeline import comparison_table_mode
-
                 h["comparison_table"] = dict(
                     zip(("mode", "reason"), comparison_table_mode(wf, wf.comparison()))
                 )
@@ -1150,8 +1121,6 @@ def resolved_workflow(wf) -> dict:
         }
         out["output"] = {**OUTPUT_DEFAULTS, **wf.section("output")}
     elif wf.kind == "fe2":
-        from .workflow import fe2_quadrature_points
-
         spec_kw, run_kw = wf.fe2_options()
         out.update(
             {
@@ -1177,8 +1146,8 @@ def resolved_workflow(wf) -> dict:
 
 
 def resolved_calibration(cfg) -> dict:
-    import dataclasses
-
+    """What ``multisinter calibrate`` would run: every field of the calibration and the paper's
+    value of the parameter."""
     d = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg) if f.name != "text"}
     return _plain(
         {
@@ -1191,7 +1160,7 @@ def resolved_calibration(cfg) -> dict:
     )
 
 
-MAX_DETECT_BYTES = 11 * 2**20  # more than a scene file may hold (scenefile.MAX_FILE_BYTES)
+MAX_DETECT_BYTES = 11 * 2**20  # more than a scene file may hold (tomlio.MAX_FILE_BYTES)
 MAX_LISTED = 20  # tasks / RVE cases printed by check (the count is printed too)
 
 
@@ -1237,12 +1206,8 @@ def add_check(sub):
 
 
 def cmd_check(args) -> int:
-    import json
-
     t = args.as_type or detect_file_type(args.file)
     if t is None:
-        from .scenefile import read_text_file
-
         read_text_file(args.file, "scene, workflow or calibration file")  # names an unreadable file
         raise SceneError(
             "has no [scene], [workflow] or [calibration] table, so it is none of a scene, workflow "
@@ -1253,14 +1218,10 @@ def cmd_check(args) -> int:
     if t == "scene":
         res = resolved_scene(load_scene(args.file, overrides or None))
     elif t == "workflow":
-        from .workflow import load_workflow
-
         wf = load_workflow(args.file, overrides or None)
         _cluster_args(args, wf.section("cluster"), wf.path)
         res = resolved_workflow(wf)
     else:
-        from .calibrate import load_calibration
-
         cfg = load_calibration(args.file, overrides or None)
         _cluster_args(args, cfg.cluster, cfg.path)
         res = resolved_calibration(cfg)
@@ -1290,15 +1251,11 @@ def build_parser() -> argparse.ArgumentParser:
         "same program.",
     )
     try:
-        from importlib.metadata import version
-
         v = version("multisinter")
     except Exception:  # noqa: BLE001 - not installed
         v = "unknown"
     parser.add_argument("--version", action="version", version=f"{PROG} {v}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    from .logs import LEVELS
-
     for add in COMMANDS.values():
         p = add(sub)
         p.add_argument(
@@ -1316,8 +1273,6 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    from .logs import configure
-
     configure(args.log_level, summaries=False)  # the commands print their summaries on stdout
     try:
         return args.func(args)
@@ -1331,8 +1286,6 @@ def main(argv=None) -> int:
         print(f"{PROG}: error: {e}", file=sys.stderr)
         return EXIT_FAILED
     except Exception as e:  # noqa: BLE001
-        from multisinter.dem.simulation import SimulationError
-
         # a plain RuntimeError is how a scene reports a run that did not finish (a step budget
         # spent)
         if isinstance(e, SimulationError) or type(e) is RuntimeError:

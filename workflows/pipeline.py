@@ -56,17 +56,35 @@ import json
 import logging
 import shutil
 import time
+import warnings
 from pathlib import Path
 
 import xarray as xr
 
+from multisinter import fem
+from multisinter.dem.atomic import write_atomic
+from multisinter.homogenization.identify import (
+    DIFFUSION_FIELDS,
+    as_material,
+    default_cases,
+    identify_table,
+    relative_cost,
+    rescalable,
+    rescale_table,
+)
 from multisinter.homogenization.olevsky import olevsky_from_params, olevsky_table
-from multisinter.homogenization.table import table_coverage
+from multisinter.homogenization.rve import compile_sintering_kernels, packing_source
+from multisinter.homogenization.table import (
+    TableExtrapolationWarning,
+    TableMaterial,
+    table_coverage,
+)
 
+from .errors import SceneError
 from .logs import SUMMARY, get_logger, run_log
-from .scenefile import SceneError, check_writable, write_atomic
+from .outputs import check_writable
 from .store import Store, _write_json_atomic, canonical_json, model_version, task_key
-from .sweep import SweepResult, run_sweep
+from .sweep import SweepResult, dask_client, run_sweep
 from .tasks import olevsky_closed_die_task
 from .workflow import Workflow, load_workflow
 
@@ -136,8 +154,6 @@ def stored(store: Store, kind: str, name: str, params: dict, compute, extra_attr
 
 def rve_cases(wf: Workflow) -> list[dict]:
     """The RVE cases of the identification: ``default_cases(**[homogenization] options)``."""
-    from multisinter.homogenization.identify import default_cases
-
     opts = wf.case_options()
     over = {k: v for k, v in wf.section("material").items() if k != "preset"}
     if over and "material" not in opts:
@@ -161,14 +177,12 @@ def _rve_priority(case: dict) -> int:
     """The slowest RVE runs first (:func:`homogenization.identify.relative_cost`: free sintering,
     then the closed dies, ...), so that on a few workers the sweep does not end with one of them
     running alone."""
-    from multisinter.homogenization.identify import relative_cost
-
     return int(round(1e9 * relative_cost(case)))
 
 
 def _client(wf: Workflow, scheduler, n_workers, verbose=True):
-    from .sweep import dask_client
-
+    """The workflow's dask client (:func:`workflows.sweep.dask_client`): ``scheduler`` and
+    ``n_workers`` if given, else those of [cluster]."""
     cl = wf.section("cluster")
     return dask_client(
         scheduler or cl.get("scheduler"), n_workers or cl.get("n_workers"), verbose=verbose
@@ -227,14 +241,12 @@ def _workflow_sweep(wf, out, client, scheduler, n_workers, retries, progress, qu
         task, params, kind = wf.section("sweep")["task"], wf.sweep_params(), None
     elif wf.material_kind == "table":
         task, params, kind = "rve_case", rve_cases(wf), "rve"
-        from multisinter.homogenization.rve import packing_source
-
         # a packing to generate is generated once per worker when its cases share one; the
         # library's need no placement (dask balances the runs itself)
         if any(packing_source(*_packing_of(c)) == "generated" for c in params):
             group = _packing_of
         priority = _rve_priority
-        from multisinter.homogenization.rve import compile_sintering_kernels as warmup
+        warmup = compile_sintering_kernels
     else:
         raise SceneError(
             "homogenization.material is 'olevsky': this multiscale workflow has no RVE sweep "
@@ -295,8 +307,6 @@ def comparison_table_mode(wf: Workflow, cmp_wf: Workflow) -> tuple[str, str]:
     differs from [material] only in the ``D_eff`` parameters
     (:data:`homogenization.identify.DIFFUSION_FIELDS`); else ``("run", why)``: the chain runs its
     own RVE sweep (or, on the Olevsky path, tabulates the Olevsky law of its material)."""
-    from multisinter.homogenization.identify import DIFFUSION_FIELDS, as_material, rescalable
-
     if wf.material_kind != "table":
         return (
             "run",
@@ -520,9 +530,7 @@ def _chains(
     man["wall_s"] = round(time.perf_counter() - t0, 2)
     _write_json_atomic(out / "manifest.json", man)
     if report:
-        from .report import make_report
-
-        index = make_report(out, paths["report"])
+        index = _make_report(out, paths["report"])
         man["report"] = str(Path(index).resolve().relative_to(out.resolve()))
         _write_json_atomic(out / "manifest.json", man)
         _say(f"report: {index}", quiet)
@@ -546,8 +554,6 @@ def table_material(wf: Workflow, table: xr.Dataset, tkey: str, fem_cfg: dict):
     ``homogenization.extrapolation``: ``(TableMaterial, params, fem_cfg)``; the FE fill is the
     table's
     ``fill_density`` unless ``[fem] fill_density`` is given."""
-    from multisinter.homogenization.table import TableMaterial
-
     extrap = wf.section("homogenization").get("extrapolation", "error")
     material = TableMaterial(table, extrapolation=extrap)
     mat_params = {"kind": "table", "table": tkey, "extrapolation": extrap}
@@ -561,18 +567,12 @@ def run_die_task(material, schedule, kw: dict, last_good_path: str, mat_kind: st
     """``fem.run_die`` of stage 3 (in this process or on a dask worker): the table material's
     clamped evaluations counted (``attrs["table_extrapolated_points"]``) instead of one warning
     each; a failed FE run is a :class:`PipelineError`."""
-    import warnings
-
-    from multisinter import fem
-
     counted = hasattr(material, "extrapolated")
     if counted:
         material.extrapolated = 0
     try:
         with warnings.catch_warnings():
             if counted:  # one warning per clamped call would flood the console: counted instead
-                from multisinter.homogenization.table import TableExtrapolationWarning
-
                 warnings.simplefilter("ignore", TableExtrapolationWarning)
             ds = fem.run_die(material, schedule, fem.DieConfig(**kw, last_good_path=last_good_path))
     except fem.FEMError as e:
@@ -657,8 +657,6 @@ def write_fe_outputs(wf: Workflow, die_ds: xr.Dataset, fem_dir: Path, quiet=Fals
     """``fem_dir/die.nc`` (atomic) and the VTU series / XDMF file the [fem] section asks for
     (``vtu``, ``xdmf``, ``output_stride``); returns ``{"fem": path, "vtu": path, "xdmf": path}``
     (those written)."""
-    from multisinter import fem
-
     die_nc = fem_dir / "die.nc"
     write_atomic(die_nc, lambda tmp: die_ds.to_netcdf(tmp))
     out = {"fem": die_nc}
@@ -680,8 +678,6 @@ def _rescaled(wf: Workflow, store: Store, rescale: dict, stale: dict):
     """The comparison chain's table from the main one
     (:func:`homogenization.identify.rescale_table`),
     stored: ``(table, key, was_cached)``."""
-    from multisinter.homogenization.identify import rescale_table
-
     mat_cfg = wf.section("material")
     return stored(
         store,
@@ -709,16 +705,13 @@ def _stages(
     after_table=None,
     fe_future=None,
 ) -> dict:
-    """Stages 1-4 of ``wf`` into ``out``; ``rescale`` (the comparison chain,
-    :func:`comparison_table_mode`):
-    ``{"table": Dataset, "key": its store key}``, the main table that
-    :func:`homogenization.identify.rescale_table` turns into this chain's instead of stages 1-2
-    (with
-    ``"done": (table, key, was_cached, stale)`` when that was done already). ``after_table(table,
-    key)``
-    is called once the table is there, before stage 3; ``fe_future``: stage 3 already running on
-    dask
-    (:func:`submit_fe`)."""
+    """Stages 1-4 of ``wf`` into ``out``.
+
+    ``rescale`` (the comparison chain, :func:`comparison_table_mode`): ``{"table": Dataset,
+    "key": its store key}``, the main table that :func:`homogenization.identify.rescale_table`
+    turns into this chain's instead of stages 1-2 (with ``"done": (table, key, was_cached,
+    stale)`` when that was done already). ``after_table(table, key)`` is called once the table is
+    there, before stage 3; ``fe_future``: stage 3 already running on dask (:func:`submit_fe`)."""
     store = Store(out)
     root = out.resolve()
     rel = lambda p: str(Path(p).resolve().relative_to(root))  # noqa: E731
@@ -731,29 +724,13 @@ def _stages(
     stale = {}  # kind -> stale results of another model version recomputed by this run
     schedule = wf.schedule()
     fem_cfg = wf.fem_config()
-    fill = fem_cfg.get("fill_density", 0.60)  # Olevsky path; the table path takes the table's fill
-    protocol = wf.section("protocol")
 
     # 1-2. RVE sweep and identification, or the rescaled main table, or the Olevsky table
     if wf.material_kind == "table" and rescale is not None:
-        if "done" in rescale:
-            table, tkey, cached, pre_stale = rescale["done"]
-            stale.update(pre_stale)
-        else:
-            table, tkey, cached = _rescaled(wf, store, rescale, stale)
-        manifest["table_source"] = "rescaled"
-        manifest["diffusivity_ratio"] = float(table.attrs["diffusivity_ratio"])
-        _say(
-            f"constitutive table: the main table ({rescale['key'][:12]}) rescaled, K and G / "
-            f"{manifest['diffusivity_ratio']:.4g} at the reference temperature (D_eff ratio); no "
-            "RVE runs",
-            quiet,
-        )
+        table, tkey, cached = _rescaled_table(wf, store, rescale, stale, manifest, quiet)
         material, mat_params, fem_cfg = table_material(wf, table, tkey, fem_cfg)
     elif wf.material_kind == "table":
-        res = run_workflow_sweep(
-            wf,
-            out,
+        sweep = dict(
             client=client,
             scheduler=scheduler,
             n_workers=n_workers,
@@ -761,69 +738,12 @@ def _stages(
             progress=progress,
             quiet=quiet,
         )
-        manifest["stages"]["rve"] = {
-            "computed": len(res.computed),
-            "cached": len(res.cached),
-            "failed": len(res.failed),
-        }
-        if res.stale:
-            stale["rve"] = len(res.stale)
-        if res.failed:
-            raise PipelineError(
-                f"{len(res.failed)} of {len(dict.fromkeys(res.keys))} RVE runs failed after "
-                f"their retries (errors under {store.root / 'errors' / 'rve'}); the table is "
-                "identified only from a complete sweep. Run the same command again to retry them."
-            )
-        keys = list(dict.fromkeys(res.keys))
-        opts = wf.identify_options()
-
-        def identify():
-            from multisinter.homogenization.identify import identify_table
-
-            return identify_table([store.load("rve", k) for k in keys], **opts)
-
-        # the D_eff the table is scaled with in temperature (the runs' material) is in the key: a
-        # table identified before issue 17 was scaled with the NiAl preset's whatever the runs'
-        # material
-        from multisinter.homogenization.identify import DIFFUSION_FIELDS, as_material
-
-        runs_mat = as_material(wf.section("material"))
-        scaling = {f: getattr(runs_mat, f) for f in DIFFUSION_FIELDS}
-        table, tkey, cached = stored(
-            store,
-            "table",
-            "homogenization.identify.identify_table",
-            {"runs": keys, "options": opts, "temperature_scaling": scaling},
-            identify,
-            stale=stale,
-        )
-        manifest["table_source"] = "identified"
+        table, tkey, cached = _identified_table(wf, out, store, stale, manifest, sweep)
         material, mat_params, fem_cfg = table_material(wf, table, tkey, fem_cfg)
     else:
-        op = wf.olevsky_params()
-        table, tkey, cached = stored(
-            store,
-            "table",
-            "multisinter.workflows.pipeline:olevsky_table",
-            {"olevsky": op, "material": wf.section("material"), "fill_density": fill},
-            lambda: olevsky_table(op, wf.section("material"), fill),
-            stale=stale,
+        table, tkey, cached, material, mat_params = _olevsky_tables(
+            wf, store, stale, manifest, fem_cfg, rel
         )
-        material, mat_params = olevsky_material(wf)
-        ref, rkey, rc = stored(
-            store,
-            "reference",
-            "multisinter.workflows.tasks:olevsky_closed_die",
-            {
-                "protocol": protocol,
-                "olevsky": op,
-                "material": wf.section("material"),
-                "fill_density": fill,
-            },
-            lambda: olevsky_closed_die_task(protocol, op, wf.section("material"), fill),
-            stale=stale,
-        )
-        manifest["reference"] = rel(store.path("reference", rkey))
     manifest["stages"]["table"] = "reused" if cached else "computed"
     manifest["table_key"] = tkey
     paths["table"].parent.mkdir(parents=True, exist_ok=True)
@@ -849,15 +769,7 @@ def _stages(
     manifest["stages"]["fem"] = "reused" if cached else "computed"
     if wf.material_kind == "table":
         manifest["table_coverage"] = table_coverage(table, die_ds)
-        cov = manifest["table_coverage"]
-        _say(
-            f"FE density range {cov['fe_min']:.4f} .. {cov['fe_max']:.4f} (viscous stages) against "
-            "the table's "
-            f"{cov['table_min']:.4f} .. {cov['table_max']:.4f}: {cov['extrapolated_points']} "
-            "material-point "
-            f"evaluations outside it ({cov['extrapolation']})",
-            quiet,
-        )
+        _say_coverage(manifest["table_coverage"], quiet)
     manifest.update({k: rel(v) for k, v in write_fe_outputs(wf, die_ds, fem_dir, quiet).items()})
     manifest["stale"] = stale
     if stale:
@@ -872,10 +784,125 @@ def _stages(
 
     # 4. report
     if report:
-        from .report import make_report
-
-        index = make_report(out, paths["report"])
+        index = _make_report(out, paths["report"])
         manifest["report"] = rel(index)
         _write_json_atomic(out / "manifest.json", manifest)
         _say(f"report: {index}", quiet)
     return manifest
+
+
+def _rescaled_table(wf, store: Store, rescale: dict, stale: dict, manifest: dict, quiet):
+    """Stages 1-2 of the comparison chain with ``homogenization.comparison = "rescale"``: the main
+    table rescaled (:func:`_rescaled`, or ``rescale["done"]`` when that was done already);
+    ``(table, key, was_cached)``, the manifest's ``table_source`` and ``diffusivity_ratio``."""
+    if "done" in rescale:
+        table, tkey, cached, pre_stale = rescale["done"]
+        stale.update(pre_stale)
+    else:
+        table, tkey, cached = _rescaled(wf, store, rescale, stale)
+    manifest["table_source"] = "rescaled"
+    manifest["diffusivity_ratio"] = float(table.attrs["diffusivity_ratio"])
+    _say(
+        f"constitutive table: the main table ({rescale['key'][:12]}) rescaled, K and G / "
+        f"{manifest['diffusivity_ratio']:.4g} at the reference temperature (D_eff ratio); no "
+        "RVE runs",
+        quiet,
+    )
+    return table, tkey, cached
+
+
+def _identified_table(wf, out, store: Store, stale: dict, manifest: dict, sweep: dict):
+    """Stages 1-2 on the table path: the RVE sweep (:func:`run_workflow_sweep` with ``sweep``'s
+    keywords) and the table identified from its runs (stored under the runs' keys, the options and
+    the D_eff parameters of the runs' material); ``(table, key, was_cached)``. A failed RVE run
+    is a :class:`PipelineError`."""
+    res = run_workflow_sweep(wf, out, **sweep)
+    manifest["stages"]["rve"] = {
+        "computed": len(res.computed),
+        "cached": len(res.cached),
+        "failed": len(res.failed),
+    }
+    if res.stale:
+        stale["rve"] = len(res.stale)
+    if res.failed:
+        raise PipelineError(
+            f"{len(res.failed)} of {len(dict.fromkeys(res.keys))} RVE runs failed after "
+            f"their retries (errors under {store.root / 'errors' / 'rve'}); the table is "
+            "identified only from a complete sweep. Run the same command again to retry them."
+        )
+    keys = list(dict.fromkeys(res.keys))
+    opts = wf.identify_options()
+
+    def identify():
+        return identify_table([store.load("rve", k) for k in keys], **opts)
+
+    # the D_eff the table is scaled with in temperature (the runs' material) is in the key: runs
+    # of materials with other D_eff parameters give another table
+    runs_mat = as_material(wf.section("material"))
+    scaling = {f: getattr(runs_mat, f) for f in DIFFUSION_FIELDS}
+    table, tkey, cached = stored(
+        store,
+        "table",
+        "homogenization.identify.identify_table",
+        {"runs": keys, "options": opts, "temperature_scaling": scaling},
+        identify,
+        stale=stale,
+    )
+    manifest["table_source"] = "identified"
+    return table, tkey, cached
+
+
+def _olevsky_tables(wf, store: Store, stale: dict, manifest: dict, fem_cfg: dict, rel):
+    """Stages 1-2 on the Olevsky path: the Olevsky law tabulated on a grid and the closed-die
+    reference curve (:func:`workflows.tasks.olevsky_closed_die_task`), both stored, at the fill
+    density of [fem] (0.60 by default); ``(table, key, was_cached, material, material params)``
+    and the manifest's ``reference`` (a path relative to the run folder, by ``rel``)."""
+    fill = fem_cfg.get("fill_density", 0.60)
+    protocol = wf.section("protocol")
+    op = wf.olevsky_params()
+    table, tkey, cached = stored(
+        store,
+        "table",
+        "multisinter.workflows.pipeline:olevsky_table",
+        {"olevsky": op, "material": wf.section("material"), "fill_density": fill},
+        lambda: olevsky_table(op, wf.section("material"), fill),
+        stale=stale,
+    )
+    material, mat_params = olevsky_material(wf)
+    ref, rkey, rc = stored(
+        store,
+        "reference",
+        "multisinter.workflows.tasks:olevsky_closed_die",
+        {
+            "protocol": protocol,
+            "olevsky": op,
+            "material": wf.section("material"),
+            "fill_density": fill,
+        },
+        lambda: olevsky_closed_die_task(protocol, op, wf.section("material"), fill),
+        stale=stale,
+    )
+    manifest["reference"] = rel(store.path("reference", rkey))
+    return table, tkey, cached, material, mat_params
+
+
+def _say_coverage(cov: dict, quiet):
+    """The status line of ``manifest["table_coverage"]``: the FE density range against the
+    table's, and the material-point evaluations outside it."""
+    _say(
+        f"FE density range {cov['fe_min']:.4f} .. {cov['fe_max']:.4f} (viscous stages) against "
+        "the table's "
+        f"{cov['table_min']:.4f} .. {cov['table_max']:.4f}: {cov['extrapolated_points']} "
+        "material-point "
+        f"evaluations outside it ({cov['extrapolation']})",
+        quiet,
+    )
+
+
+def _make_report(out, folder):
+    """:func:`workflows.report.make_report` of the run folder ``out`` into ``folder``."""
+    # matplotlib (through .report) is imported only when a report is written: the command line's
+    # planning commands and the dask workers that run run_die_task import this module too
+    from .report import make_report
+
+    return make_report(out, folder)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import textwrap
 from pathlib import Path
 
 import matplotlib
@@ -31,6 +32,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from multisinter.dem.atomic import write_atomic  # noqa: E402
 from multisinter.dem.scenes import SCENES, register_plot  # noqa: E402
 from multisinter.dem.scenes.die import table as die_table  # noqa: E402,F401 (the tables live with their scenes)
 from multisinter.dem.scenes.hot_pressing import table as hot_pressing_table  # noqa: E402
@@ -38,6 +40,9 @@ from multisinter.dem.scenes.periodic import strain as periodic_strain  # noqa: E
 from multisinter.dem.scenes.periodic import table as periodic_table  # noqa: E402,F401
 from multisinter.dem.scenes.two_particle import table as two_particle_table  # noqa: E402
 from multisinter.dem.scenes.two_particle_sintering import table as two_particle_sintering_table  # noqa: E402
+
+from . import accessor  # noqa: E402,F401 - registers ds.sinter (measured_points)
+from .accessor import DEFAULT_POINT_TIMES  # noqa: E402
 
 EQ21_NOTE = (
     "Eq. 21 of the paper is a factor 2 above Eqs. 3-4 for the linear model (LM); the code "
@@ -57,8 +62,6 @@ def _label(ds):
 
 
 def _save(fig, path, layout=True):
-    from .scenefile import write_atomic
-
     if layout:
         fig.tight_layout()
     write_atomic(path, lambda tmp: fig.savefig(tmp, dpi=130, format="png"))
@@ -124,8 +127,7 @@ def plot_two_particle(ds, path):
 
 
 def _wrap(text, width):
-    import textwrap
-
+    """``text`` wrapped to lines of at most ``width`` characters."""
     return "\n".join(textwrap.wrap(text, width))
 
 
@@ -403,10 +405,6 @@ def measured_points(ds):
     """The paper's measured densities (Table 2) at the run's pressure, at the default assumed
     times (``workflows.accessor.POINT_TIMES``), as ``plot_hot_pressing``'s ``measured``; ``None``
     where the paper has none (another pressure, or no heating and hold stage)."""
-    from multisinter import workflows  # noqa: F401 - ds.sinter
-
-    from .accessor import DEFAULT_POINT_TIMES
-
     try:
         cmp = ds.sinter.compare_measured()
     except KeyError:
@@ -468,8 +466,6 @@ def write_table(ds, path, fmt=None):
     LM Eq 21, HM Eq 22; hot_pressing: time, stage, T, p, punch stress, density, neck, bonds; ...)
     as CSV or markdown (``fmt``, default from the suffix: ``.md`` is markdown). Returns the path, or
     ``None`` if the dataset has no table."""
-    from .scenefile import write_atomic
-
     cols = table_frame(ds)
     if cols is None:
         return None

@@ -21,7 +21,7 @@ one folder (default ``DIR/report``):
 Before anything is written the run folder is checked (:func:`read_manifest`): ``manifest.json``
 must be readable UTF-8 JSON, a table whose ``fem`` and ``table`` (and optional ``reference``) name
 files inside the folder that open as netCDF, and the report folder must be writable. A damaged or
-truncated manifest or result file is a :class:`~workflows.scenefile.SceneError` naming the file
+truncated manifest or result file is a :class:`~workflows.errors.SceneError` naming the file
 (``multisinter report``: exit status 2), never a traceback.
 """
 
@@ -39,10 +39,20 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import xarray as xr  # noqa: E402
 
+from multisinter import fem  # noqa: E402
+from multisinter.dem.atomic import write_atomic  # noqa: E402
+from multisinter.dem.material import get_material  # noqa: E402
+from multisinter.dem.versions import model_version  # noqa: E402
+from multisinter.homogenization.table import table_coverage  # noqa: E402
+
 from . import accessor  # noqa: F401,E402 - ds.sinter
 from .accessor import POINT_TIMES  # noqa: E402
+from .errors import SceneError  # noqa: E402
+from .outputs import check_writable  # noqa: E402
 from .plots import STAGE_COLORS, _save  # noqa: E402
-from .scenefile import SceneError, check_writable, read_text_file, write_atomic  # noqa: E402
+from .store import Store  # noqa: E402
+from .tomlio import read_text_file  # noqa: E402
+from .workflow import inside  # noqa: E402
 
 __all__ = ["make_report", "read_manifest", "store_lines", "BENCHMARK_RESULTS"]
 
@@ -66,8 +76,6 @@ def read_manifest(run) -> dict:
     """``run/manifest.json`` checked: JSON text holding a table whose ``fem`` / ``table`` /
     ``reference`` entries are paths of files inside ``run``; SceneError naming the file
     otherwise."""
-    from .workflow import inside
-
     run = Path(run)
     mf = run / "manifest.json"
     if not run.is_dir():
@@ -158,8 +166,6 @@ def _shade(ax, stages):
 
 def _material_label(params) -> str:
     """``NiAl, dH_gb 184 kJ/mol`` of a [material] table (the preset's value when not overridden)."""
-    from multisinter.dem.material import get_material
-
     p = dict(params or {})
     try:
         m = get_material(p.pop("preset", "NiAl"), **{k: v for k, v in p.items() if k != "file"})
@@ -361,8 +367,6 @@ def _md_table(header, rows):
 def _table_section(table, die) -> list:
     """Markdown on an RVE-identified table: what it was fitted to, its ranges, the held-out error
     and where the FE run went against it."""
-    from multisinter.homogenization.table import table_coverage
-
     a = table.attrs
     cov = table_coverage(table, die)
     lines = [
@@ -463,8 +467,6 @@ def store_lines(run, manifest) -> list[str]:
     """The markdown lines on the store of ``run``: the model version of the run, the stale results
     it recomputed (``manifest["stale"]``) and, per kind, the valid and stale files now
     (:meth:`workflows.store.Store.summary`)."""
-    from .store import Store, model_version
-
     summ = Store(run).summary()
     lines = [
         "## Stored results",
@@ -561,11 +563,6 @@ def make_report(run_dir, report_dir=None) -> Path:
         other_cmp = other.sinter.compare_measured() if other is not None else None
     except KeyError:
         comparison = other_cmp = None
-    figs = {
-        "density_vs_time.png": "Relative density vs process time",
-        "density_field.png": "Density field at the end of the hold",
-        "constitutive_table.png": "Constitutive table",
-    }
     identified = (
         "compaction_density" in table and "n_fit_runs" in table.attrs
     )  # RVE-identified table
@@ -583,21 +580,59 @@ def make_report(run_dir, report_dir=None) -> Path:
         (other, other_label) if other is not None else None,
         main_label,
     )
-    from multisinter import fem
+    figs = _other_figures(run, out, die, table)
+    bench = _copy_benchmarks(out)
 
+    lines = _summary_lines(run, manifest, die, other, table)
+    if comparison is not None:
+        lines += _measured_lines(manifest, die, other, other_cmp)
+    if identified:
+        lines += _table_section(table, die)
+    lines += store_lines(run, manifest)
+    lines += ["## Figures", ""] + [f"![{t}]({n})" for n, t in figs.items()] + [""]
+    lines += [
+        "## Files",
+        "",
+        f"- FE dataset: `{manifest['fem']}`; constitutive table: `{manifest['table']}`",
+    ]
+    for k in ("vtu", "xdmf"):
+        if manifest.get(k):
+            lines.append(f"- {k.upper()}: `{manifest[k]}` (ParaView)")
+    if bench:
+        lines += ["", "## Benchmarks (speed vs error)", ""]
+        lines += [f"- [{p.stem}](benchmarks/{p.name})" for p in bench]
+    lines.append("")
+    index = out / "index.md"
+    write_atomic(index, lambda tmp: Path(tmp).write_text("\n".join(lines)))
+    return index
+
+
+def _other_figures(run, out, die, table) -> dict:
+    """The report's figures after the density history: the density field at the end of the hold,
+    the constitutive table and (when the run has RVE runs) the RVE runs; returns file name ->
+    caption of every figure of the report."""
+    figs = {
+        "density_vs_time.png": "Relative density vs process time",
+        "density_field.png": "Density field at the end of the hold",
+        "constitutive_table.png": "Constitutive table",
+    }
     tmp = out / f".density_field.{os.getpid()}.png"  # plot_density picks the format by the suffix
     fem.plot_density(die, tmp)
     os.replace(tmp, out / "density_field.png")
     plot_table(table, out / "constitutive_table.png")
     rve = run / "tasks" / "rve"
     if rve.is_dir():
-        from .store import Store
-
         st = Store(run)
         runs = [st.load("rve", k) for k in st.keys("rve")]
         if runs:
             plot_rve_runs(runs, out / "rve_runs.png")
             figs["rve_runs.png"] = "RVE runs"
+    return figs
+
+
+def _copy_benchmarks(out) -> list:
+    """The benchmark results (:data:`BENCHMARK_RESULTS`: markdown and PNG) copied into
+    ``out/benchmarks``; returns the markdown files, in name order."""
     bench = []
     if BENCHMARK_RESULTS.is_dir():
         (out / "benchmarks").mkdir(exist_ok=True)
@@ -606,7 +641,14 @@ def make_report(run_dir, report_dir=None) -> Path:
                 shutil.copyfile(p, out / "benchmarks" / p.name)
                 if p.suffix == ".md":
                     bench.append(p)
+    return bench
 
+
+def _summary_lines(run, manifest, die, other, table) -> list[str]:
+    """The report's title and first paragraphs: material, pressure, mesh, wall time, the
+    densities at the end of the hold and after unloading, the stages, and the comparison chain's
+    end (or why it did not finish)."""
+    mats = manifest.get("material_params", {})
     sint = die.sinter.stage("sintering")
     lines = [
         f"# multisinter report: {manifest.get('workflow', run.name)}",
@@ -639,47 +681,34 @@ def make_report(run_dir, report_dir=None) -> Path:
             f"{float(other.sinter.density[-1]):.4f}." + _comparison_table_sentence(manifest, table),
             "",
         ]
-    if comparison is not None:
+    return lines
+
+
+def _measured_lines(manifest, die, other, other_cmp) -> list[str]:
+    """The section on the paper's measured points (Table 2), one table per assumption on the
+    point times (:data:`workflows.accessor.POINT_TIMES`), with the comparison chain's column when
+    it has the points too (``other_cmp`` not ``None``)."""
+    mats = manifest.get("material_params", {})
+    lines = [
+        "## Simulated vs measured (Table 2 of the paper)",
+        "",
+        "Times of the points are an assumption (not in the paper; "
+        "workflows.accessor.POINT_TIMES), "
+        "so both are shown: `heating_hold` (the default: points 1-3 on the heating ramp at "
+        "1100/1250/1400 °C, 4-6 at 1/3, 2/3 and the end of the hold; the plot's markers) and "
+        "`hold` "
+        "(all six in the hold, 0, 6, ..., 30 min: the shipped calibration's).",
+        "",
+    ]
+    if other_cmp is not None:
         lines += [
-            "## Simulated vs measured (Table 2 of the paper)",
-            "",
-            "Times of the points are an assumption (not in the paper; "
-            "workflows.accessor.POINT_TIMES), "
-            "so both are shown: `heating_hold` (the default: points 1-3 on the heating ramp at "
-            "1100/1250/1400 °C, 4-6 at 1/3, 2/3 and the end of the hold; the plot's markers) and "
-            "`hold` "
-            "(all six in the hold, 0, 6, ..., 30 min: the shipped calibration's).",
+            f"Both chains: **{_material_label(mats.get('main'))}** ([material]) and "
+            f"**{_material_label(mats.get('comparison'))}** ([comparison_material], "
+            f"`{manifest['comparison']}`).",
             "",
         ]
-        if other_cmp is not None:
-            lines += [
-                f"Both chains: **{_material_label(mats.get('main'))}** ([material]) and "
-                f"**{_material_label(mats.get('comparison'))}** ([comparison_material], "
-                f"`{manifest['comparison']}`).",
-                "",
-            ]
-        for name in POINT_TIMES:
-            main_c = die.sinter.compare_measured(point_times=name)
-            other_c = (
-                other.sinter.compare_measured(point_times=name) if other_cmp is not None else None
-            )
-            lines += _measured_section(name, main_c, other_c)
-    if identified:
-        lines += _table_section(table, die)
-    lines += store_lines(run, manifest)
-    lines += ["## Figures", ""] + [f"![{t}]({n})" for n, t in figs.items()] + [""]
-    lines += [
-        "## Files",
-        "",
-        f"- FE dataset: `{manifest['fem']}`; constitutive table: `{manifest['table']}`",
-    ]
-    for k in ("vtu", "xdmf"):
-        if manifest.get(k):
-            lines.append(f"- {k.upper()}: `{manifest[k]}` (ParaView)")
-    if bench:
-        lines += ["", "## Benchmarks (speed vs error)", ""]
-        lines += [f"- [{p.stem}](benchmarks/{p.name})" for p in bench]
-    lines.append("")
-    index = out / "index.md"
-    write_atomic(index, lambda tmp: Path(tmp).write_text("\n".join(lines)))
-    return index
+    for name in POINT_TIMES:
+        main_c = die.sinter.compare_measured(point_times=name)
+        other_c = other.sinter.compare_measured(point_times=name) if other_cmp is not None else None
+        lines += _measured_section(name, main_c, other_c)
+    return lines

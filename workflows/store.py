@@ -40,7 +40,7 @@ along ``task`` (scalars, nested tables flattened with ``.``: ``ds.sel(task=key)`
 ``ds.where(ds.control == "die", drop=True)``, ``ds.groupby("control")``). With xarray alone::
 
     xr.open_mfdataset("DIR/tasks/<kind>/*.nc", preprocess=workflows.store.as_run,
-    **workflows.store.MF_OPTIONS)
+                      **workflows.store.MF_OPTIONS)
 
 (:func:`as_run` does the renaming per file; :data:`MF_OPTIONS` spells out ``combine``,
 ``concat_dim``, ``join``, ``compat``, ``coords``, ``data_vars`` and ``combine_attrs``, so no
@@ -60,9 +60,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from multisinter.dem.versions import library_versions
-
-from .scenefile import write_atomic
+from multisinter.dem.atomic import write_atomic
+from multisinter.dem.versions import library_versions, model_version, version
 
 __all__ = [
     "canonical_json",
@@ -96,23 +95,6 @@ MF_OPTIONS = {
     "combine_attrs": "drop_conflicts",
     "engine": "netcdf4",
 }
-
-
-def version() -> str:
-    try:
-        from importlib.metadata import version as _v
-
-        return _v("multisinter")
-    except Exception:  # noqa: BLE001 - not installed
-        return "unknown"
-
-
-def model_version() -> str:
-    """``"<package version>+rev<MODEL_REVISION>"`` (``dem.versions.MODEL_REVISION``, read at each
-    call): the model version in every task key and result file."""
-    from multisinter.dem import versions
-
-    return f"{version()}+rev{int(versions.MODEL_REVISION)}"
 
 
 def _plain(obj):
@@ -288,6 +270,7 @@ class Store:
             out.to_netcdf(tmp, engine="netcdf4")
             with xr.open_dataset(tmp, engine="netcdf4", cache=False) as back:
                 digest = data_digest(back.load())
+            # netCDF4 is imported on first use: the command line imports this module at start
             import netCDF4
 
             with netCDF4.Dataset(tmp, "a") as nc:
@@ -434,7 +417,7 @@ class Store:
 def _file_attrs(path) -> dict | None:
     """The global attributes of a netCDF file, ``None`` if it does not open."""
     try:
-        import netCDF4
+        import netCDF4  # on first use: the command line imports this module at start
 
         with netCDF4.Dataset(str(path), "r") as nc:
             return {k: nc.getncattr(k) for k in nc.ncattrs()}

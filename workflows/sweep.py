@@ -32,12 +32,14 @@ import logging
 import os
 import sys
 import time
+import traceback
 from dataclasses import dataclass, field
 
 import xarray as xr
+from tqdm.auto import tqdm
 
 from .logs import get_logger
-from .store import Store, canonical_json, task_key
+from .store import MODEL_ATTR, Store, _file_attrs, canonical_json, task_key
 from .tasks import execute, resolve
 
 log = get_logger("sweep")
@@ -106,8 +108,7 @@ class SweepResult:
 
 
 def _progress(total, desc, progress):
-    from tqdm.auto import tqdm
-
+    """A tqdm bar of ``total`` tasks on stderr (``progress=False``: none)."""
     return tqdm(
         total=total, desc=desc, unit="task", disable=None if progress else True, file=sys.stderr
     )
@@ -164,6 +165,55 @@ def run_sweep(
     keys = [task_key(name, p) for p in params_list]
     res = SweepResult(store, kind, name, keys, params_list)
     store.remove_partials(kind)
+    pending, stale_files = _pending(store, kind, name, keys, params_list, res)
+
+    def done(k, ds):
+        store.write(kind, k, ds, name, pending[k])
+        for q in stale_files.get(k, ()):
+            q.unlink(missing_ok=True)
+        res.computed.append(k)
+        if on_result is not None:
+            on_result(k, "done")
+
+    def failed(k, err, attempts, tb=None):
+        path = store.record_error(kind, k, name, pending[k], err, attempts, tb)
+        res.failed[k] = (
+            f"{type(err).__name__}: {err}" if isinstance(err, BaseException) else str(err)
+        )
+        if tb is None and isinstance(err, BaseException):
+            tb = "".join(traceback.format_exception(type(err), err, err.__traceback__))
+        log.error(
+            "%s task %s failed after %d attempt(s): %s (params %s; recorded in %s)\n%s",
+            kind,
+            k[:12],
+            attempts,
+            res.failed[k],
+            canonical_json(pending[k]),
+            path,
+            (tb or "").rstrip(),
+        )
+        if on_result is not None:
+            on_result(k, "failed")
+
+    bar = _progress(len(pending), kind, progress)
+    try:
+        if client is None:
+            _run_here(pending, ref, kind, retries, done, failed, bar)
+        else:
+            order = dict(group=group, priority=priority, warmup=warmup)
+            _run_on_dask(client, pending, ref, kind, retries, order, done, failed, bar)
+    finally:
+        bar.close()
+        store.remove_partials(kind)
+        res.wall_s = time.perf_counter() - t0
+    return res
+
+
+def _pending(store: Store, kind: str, name: str, keys: list, params_list: list, res: SweepResult):
+    """The tasks of a sweep still to run: ``(pending, stale_files)``, ``pending`` key -> params
+    (each key once), ``stale_files`` key -> the stale result files it replaces. A valid result is
+    counted in ``res.cached``, an unusable one deleted and counted in ``res.replaced``, the model
+    versions of stale ones in ``res.stale``."""
     pending = {}
     for k, p in zip(keys, params_list):
         if k in pending or k in res.cached:
@@ -200,160 +250,130 @@ def run_sweep(
         len(res.cached),
         len(pending),
     )
+    return pending, stale_files
 
-    def done(k, ds):
-        store.write(kind, k, ds, name, pending[k])
-        for q in stale_files.get(k, ()):
-            q.unlink(missing_ok=True)
-        res.computed.append(k)
-        if on_result is not None:
-            on_result(k, "done")
 
-    def failed(k, err, attempts, tb=None):
-        path = store.record_error(kind, k, name, pending[k], err, attempts, tb)
-        res.failed[k] = (
-            f"{type(err).__name__}: {err}" if isinstance(err, BaseException) else str(err)
-        )
-        if tb is None and isinstance(err, BaseException):
-            import traceback as _tb
-
-            tb = "".join(_tb.format_exception(type(err), err, err.__traceback__))
-        log.error(
-            "%s task %s failed after %d attempt(s): %s (params %s; recorded in %s)\n%s",
-            kind,
-            k[:12],
-            attempts,
-            res.failed[k],
-            canonical_json(pending[k]),
-            path,
-            (tb or "").rstrip(),
-        )
-        if on_result is not None:
-            on_result(k, "failed")
-
-    bar = _progress(len(pending), kind, progress)
-    try:
-        if client is None:
-            for k, p in pending.items():
-                for attempt in range(retries + 1):
-                    try:
-                        ds = execute(ref, p)
-                    except Exception as e:  # noqa: BLE001 - recorded, the sweep goes on
-                        if attempt == retries:
-                            failed(k, e, attempt + 1)
-                        else:
-                            log.warning(
-                                "%s task %s: attempt %d of %d failed (%s: %s); retrying",
-                                kind,
-                                k[:12],
-                                attempt + 1,
-                                retries + 1,
-                                type(e).__name__,
-                                e,
-                            )
-                    else:
-                        done(k, ds)
-                        break
-                bar.update(1)
-        else:
-            from distributed import as_completed
-
-            where = (
-                _placement(client, [group(p) for p in pending.values()])
-                if group is not None
-                else {}
-            )
-            workers = sorted(client.scheduler_info().get("workers", {}))
-            queue = list(pending.items())
-            window = len(queue)  # every task at once; with a priority, one per worker at a time
-            if priority is not None:
-                # dask places a task on a worker when it is submitted and runs a worker's queue in
-                # the order it came, so the order is kept by handing out the next task only when a
-                # worker is free: the slowest first, then whichever is next for the worker that ends
-                queue.sort(key=lambda kp: -priority(kp[1]))
-                window = max(1, len(workers))
-            queue.reverse()  # popped from the end
-            warm = None
-            if warmup is not None and queue and len(workers) >= 2:
-                warm = client.submit(
-                    warmup,
-                    workers=[workers[1]],
-                    allow_other_workers=False,
-                    pure=False,
-                    key=f"{kind}-warmup",
-                )
-            futures = {}
-
-            def submit_next():
-                k, p = queue.pop()
-                w = where.get(group(p)) if where else None
-                extra = {"workers": [w], "allow_other_workers": True} if w else {}
-                fut = client.submit(
-                    execute, ref, p, key=f"{kind}-{k}", retries=retries, pure=False, **extra
-                )
-                futures[fut] = k
-                return fut
-
-            first = [submit_next() for _ in range(min(len(queue), window - (warm is not None)))]
+def _run_here(pending: dict, ref, kind: str, retries: int, done, failed, bar):
+    """The pending tasks one after the other in this process, each tried ``retries + 1`` times;
+    ``done(key, ds)`` or ``failed(key, error, attempts)`` for each."""
+    for k, p in pending.items():
+        for attempt in range(retries + 1):
             try:
-                pending_futures = as_completed(first + ([warm] if warm is not None else []))
-                for fut in pending_futures:
-                    if fut is warm:  # the second worker is free: its first task
-                        if warm.status == "error":
-                            log.warning(
-                                "%s: the warm-up task failed (%s); the tasks do not need it",
-                                kind,
-                                warm.exception(),
-                            )
-                        if queue:
-                            pending_futures.add(submit_next())
-                        continue
-                    k = futures[fut]
-                    if fut.status not in ("finished", "error", "cancelled"):
-                        # finished on a worker that died before the result was fetched: dask
-                        # recomputes it elsewhere, so wait for it again instead of calling it failed
-                        log.warning(
-                            "%s task %s: its result was lost with its worker; recomputed elsewhere",
-                            kind,
-                            k[:12],
-                        )
-                        pending_futures.add(fut)
-                        continue
-                    if fut.status == "finished":
-                        done(k, fut.result())
-                    else:
-                        try:
-                            err, tb = fut.exception(), fut.traceback()
-                        except BaseException as e:  # noqa: BLE001 - cancelled (the cluster went away)
-                            err, tb = e, None
-                        import traceback as _tb
+                ds = execute(ref, p)
+            except Exception as e:  # noqa: BLE001 - recorded, the sweep goes on
+                if attempt == retries:
+                    failed(k, e, attempt + 1)
+                else:
+                    log.warning(
+                        "%s task %s: attempt %d of %d failed (%s: %s); retrying",
+                        kind,
+                        k[:12],
+                        attempt + 1,
+                        retries + 1,
+                        type(e).__name__,
+                        e,
+                    )
+            else:
+                done(k, ds)
+                break
+        bar.update(1)
 
-                        text = (
-                            "".join(_tb.format_exception(type(err), err, tb))
-                            if tb is not None
-                            else None
-                        )
-                        failed(k, err, retries + 1, text)
-                    fut.release()
-                    bar.update(1)
-                    if queue:
-                        pending_futures.add(submit_next())
-            finally:
-                for fut in list(futures) + ([warm] if warm is not None else []):
-                    if (
-                        fut.status == "pending"
-                    ):  # an interrupted sweep leaves nothing running on the cluster
-                        fut.cancel()
+
+def _run_on_dask(
+    client, pending: dict, ref, kind: str, retries: int, order: dict, done, failed, bar
+):
+    """The pending tasks on the dask ``client`` (dask retries ``retries`` times), each result
+    handed to ``done(key, ds)`` or ``failed(key, error, attempts, traceback text)`` as it
+    completes. ``order``: the ``group``, ``priority`` and ``warmup`` of :func:`run_sweep`. An
+    interrupted sweep cancels what it submitted."""
+    # distributed takes 0.6 s to import: sweeps in this process (client=None) never import it
+    from distributed import as_completed
+
+    group, priority, warmup = order["group"], order["priority"], order["warmup"]
+    where = _placement(client, [group(p) for p in pending.values()]) if group is not None else {}
+    workers = sorted(client.scheduler_info().get("workers", {}))
+    queue = list(pending.items())
+    window = len(queue)  # every task at once; with a priority, one per worker at a time
+    if priority is not None:
+        # dask places a task on a worker when it is submitted and runs a worker's queue in
+        # the order it came, so the order is kept by handing out the next task only when a
+        # worker is free: the slowest first, then whichever is next for the worker that ends
+        queue.sort(key=lambda kp: -priority(kp[1]))
+        window = max(1, len(workers))
+    queue.reverse()  # popped from the end
+    warm = None
+    if warmup is not None and queue and len(workers) >= 2:
+        warm = client.submit(
+            warmup,
+            workers=[workers[1]],
+            allow_other_workers=False,
+            pure=False,
+            key=f"{kind}-warmup",
+        )
+    futures = {}
+
+    def submit_next():
+        k, p = queue.pop()
+        w = where.get(group(p)) if where else None
+        extra = {"workers": [w], "allow_other_workers": True} if w else {}
+        fut = client.submit(
+            execute, ref, p, key=f"{kind}-{k}", retries=retries, pure=False, **extra
+        )
+        futures[fut] = k
+        return fut
+
+    first = [submit_next() for _ in range(min(len(queue), window - (warm is not None)))]
+    try:
+        pending_futures = as_completed(first + ([warm] if warm is not None else []))
+        for fut in pending_futures:
+            if fut is warm:  # the second worker is free: its first task
+                if warm.status == "error":
+                    log.warning(
+                        "%s: the warm-up task failed (%s); the tasks do not need it",
+                        kind,
+                        warm.exception(),
+                    )
+                if queue:
+                    pending_futures.add(submit_next())
+                continue
+            k = futures[fut]
+            if fut.status not in ("finished", "error", "cancelled"):
+                # finished on a worker that died before the result was fetched: dask
+                # recomputes it elsewhere, so wait for it again instead of calling it failed
+                log.warning(
+                    "%s task %s: its result was lost with its worker; recomputed elsewhere",
+                    kind,
+                    k[:12],
+                )
+                pending_futures.add(fut)
+                continue
+            if fut.status == "finished":
+                done(k, fut.result())
+            else:
+                try:
+                    err, tb = fut.exception(), fut.traceback()
+                except BaseException as e:  # noqa: BLE001 - cancelled (the cluster went away)
+                    err, tb = e, None
+                text = (
+                    "".join(traceback.format_exception(type(err), err, tb))
+                    if tb is not None
+                    else None
+                )
+                failed(k, err, retries + 1, text)
+            fut.release()
+            bar.update(1)
+            if queue:
+                pending_futures.add(submit_next())
     finally:
-        bar.close()
-        store.remove_partials(kind)
-        res.wall_s = time.perf_counter() - t0
-    return res
+        for fut in list(futures) + ([warm] if warm is not None else []):
+            if (
+                fut.status == "pending"
+            ):  # an interrupted sweep leaves nothing running on the cluster
+                fut.cancel()
 
 
 def _model_of(path) -> str:
-    from .store import MODEL_ATTR, _file_attrs
-
+    """The model version a stored result file was computed by."""
     return str((_file_attrs(path) or {}).get(MODEL_ATTR, "before model versions"))
 
 
@@ -372,6 +392,7 @@ def dask_client(
     kept from WARNING up (they go to the run's ``run.log``, :mod:`workflows.logs`). Logs the
     dashboard address (when bokeh is installed: ``pip install -e ".[dashboard]"``) at INFO if
     ``verbose``."""
+    # distributed takes 0.6 s to import: only a sweep on dask needs it, not this module's users
     from distributed import Client, LocalCluster
 
     if scheduler:

@@ -27,14 +27,29 @@ Registered tasks:
 
 from __future__ import annotations
 
+import difflib
 import importlib
+import inspect
+import json
 import os
 
+import numba
 import numpy as np
 import xarray as xr
+from numba.np.ufunc import parallel
 
-from multisinter.dem.material import T_SINTER
-from multisinter.homogenization.olevsky import olevsky_from_params  # noqa: F401 - re-exported: workflows.cli imports it from here
+from multisinter.dem.material import T_SINTER, get_material
+from multisinter.dem.scenes import (
+    generate_die_packing,
+    hot_pressing,
+    periodic,
+    two_particle_sintering,
+)
+from multisinter.dem.schedule import ProcessSchedule
+from multisinter.dem.simulation import ContactModel
+from multisinter.dem.sintering import DEFAULT_CAP, DEFAULT_LAW
+from multisinter.homogenization.olevsky import olevsky_closed_die
+from multisinter.homogenization.rve import run_rve_case
 
 __all__ = [
     "TASKS",
@@ -77,8 +92,6 @@ def schedule_from_protocol(protocol: dict):
     -------
     dem.schedule.ProcessSchedule
     """
-    from multisinter.dem.schedule import ProcessSchedule
-
     p = {**PROTOCOL_DEFAULTS, **protocol}
     return ProcessSchedule.hot_pressing(
         pressure=p["pressure"],
@@ -95,8 +108,6 @@ def material_from_params(material: dict | None):
     """A :class:`dem.material.Material` from a ``[material]`` table: ``preset`` (default ``"NiAl"``)
     and overrides of its fields (SI units).
     """
-    from multisinter.dem.material import get_material
-
     m = dict(material or {})
     return get_material(m.pop("preset", "NiAl"), **m)
 
@@ -133,8 +144,6 @@ def olevsky_closed_die_task(
     xarray.Dataset
         ``relative_density`` [1], ``temperature`` [K], ``pressure`` [Pa], ``stage`` on ``time`` [s].
     """
-    from multisinter.homogenization.olevsky import olevsky_closed_die
-
     return olevsky_closed_die(
         schedule_from_protocol(protocol or {}), olevsky, material, fill_density, n_output, rtol
     )
@@ -142,16 +151,10 @@ def olevsky_closed_die_task(
 
 def two_particle_sintering_task(material: dict | None = None, **params) -> xr.Dataset:
     """``dem.scenes.two_particle_sintering(material, **params)`` (a cheap real DEM task)."""
-    from multisinter.dem.scenes import two_particle_sintering
-
     return two_particle_sintering(material_from_params(material), **params)
 
 
 def _tps_parameters():
-    import inspect
-
-    from multisinter.dem.scenes import two_particle_sintering
-
     names = [n for n in inspect.signature(two_particle_sintering).parameters if n != "contact"]
     return names
 
@@ -171,8 +174,6 @@ def periodic_compression_task(
 ) -> xr.Dataset:
     """A periodic cell of ``n_particles`` (monodisperse NiAl, 7.5 um) packed to ``solid_fraction``
     and compressed along z at ``strain_rate_zz`` [1/s] to ``strain`` (``dem.scenes.periodic``)."""
-    from multisinter.dem.scenes import periodic
-
     L = np.zeros((3, 3))
     L[2, 2] = strain_rate_zz
     return periodic(
@@ -191,16 +192,10 @@ def periodic_compression_task(
 def rve_case_task(**case) -> xr.Dataset:
     """One periodic-RVE run of the homogenization layer:
     ``homogenization.rve.run_rve_case(**case)``."""
-    from multisinter.homogenization.rve import run_rve_case
-
     return run_rve_case(**case)
 
 
 def _rve_parameters():
-    import inspect
-
-    from multisinter.homogenization.rve import run_rve_case
-
     return list(inspect.signature(run_rve_case).parameters)
 
 
@@ -249,10 +244,6 @@ def die_packing(
     -------
     dem.scenes.DiePacking
     """
-    import json
-
-    from multisinter.dem.scenes import generate_die_packing
-
     pk = {**DIE_PACKING_DEFAULTS, **(packing or {})}
     mat = material_from_params(material)
     elastic = {
@@ -289,10 +280,6 @@ def die_hot_pressing_task(
     law and neck cap (default: ``dem.sintering``'s), ``mass_conservation`` (radius growth,
     :mod:`dem.mass_conservation`), ``numerics`` of ``hot_pressing``
     (:data:`DIE_NUMERICS_DEFAULTS`)."""
-    from multisinter.dem.scenes import hot_pressing
-    from multisinter.dem.simulation import ContactModel
-    from multisinter.dem.sintering import DEFAULT_CAP, DEFAULT_LAW
-
     num = {**DIE_NUMERICS_DEFAULTS, **(numerics or {})}
     pk = die_packing(n_particles, die_diameter, seed, packing, material)
     ds = hot_pressing(
@@ -345,8 +332,6 @@ def resolve(task):
         return task, TASKS[task]
     if ":" in task:
         return task, task
-    import difflib
-
     hint = difflib.get_close_matches(task, list(TASKS), n=1, cutoff=0.6)
     raise ValueError(
         f"unknown task {task!r}"
@@ -373,11 +358,6 @@ def _numba_config_from_environment():
     and refuses one whose ``NUMBA_NUM_THREADS`` differs from the count its threads were started
     with, so the first kernel a worker compiles (a fresh clone, an empty numba cache) would fail.
     Re-read here, while no thread runs yet; a no-op where the two agree."""
-    try:
-        import numba
-        from numba.np.ufunc import parallel
-    except ImportError:
-        return
     env = os.environ.get("NUMBA_NUM_THREADS")
     if (
         env is not None
@@ -392,10 +372,8 @@ def pin_numba_threads():
     :func:`_numba_config_from_environment`: the first call of every task on a worker."""
     _numba_config_from_environment()
     try:
-        import numba
-
         numba.set_num_threads(1)
-    except Exception:  # noqa: BLE001 - numba absent or already pinned lower
+    except Exception:  # noqa: BLE001 - numba's threads already pinned lower
         pass
 
 

@@ -43,11 +43,11 @@ Sections (every key is optional unless said so; units SI, temperatures also in C
 
 A workflow file is data: no value is evaluated or imported (a sweep names a task of the registry,
 never a module); every output path must resolve inside the output folder (absolute paths and
-``..`` that leave it are errors). Errors are :class:`workflows.scenefile.SceneError` naming the
+``..`` that leave it are errors). Errors are :class:`workflows.errors.SceneError` naming the
 file, ``section.key`` and the value, with the closest valid key for a misspelt one.
 
 Every value is checked by value at load time, before anything is computed or written, with the
-rules of scene files (:mod:`workflows.scenefile`: types, finite numbers also inside lists, 64-bit
+rules of scene files (:mod:`workflows.schema`: types, finite numbers also inside lists, 64-bit
 integers, at most ``MAX_PARTICLES`` particles, the file readable UTF-8 text without repeated keys):
 
 - ``[fem]``: each field by its type and range (:data:`FEM_RULES`: ``nr``/``nz`` >= 1, ``element``
@@ -71,32 +71,34 @@ integers, at most ``MAX_PARTICLES`` particles, the file readable UTF-8 text with
 from __future__ import annotations
 
 import dataclasses
+import functools
 import inspect
 import itertools
 import os
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
-from multisinter.dem.material import T_SINTER
+from multisinter.dem.material import T_SINTER, get_material
 from multisinter.dem.quasistatic import INTEGRATORS
-from multisinter.homogenization.olevsky import OLEVSKY_KEYS
+from multisinter.dem.scenes import MAX_PARTICLES
+from multisinter.dem.schedule import STAGE_NAMES, ProcessSchedule, Stage
+from multisinter.homogenization.identify import default_cases, identify_table
+from multisinter.homogenization.olevsky import OLEVSKY_KEYS, olevsky_from_params
+from multisinter.homogenization.rve import CONTROLS, PACKING_SOURCES
 
-from .scenefile import (
+from .errors import SceneError, scene_error
+from .schema import (
     CELSIUS_OFFSET,
-    MAX_PARTICLES,
     Key,
-    SceneError,
-    _check_sintering_temperature,
-    _check_value,
-    _suggest,
-    deep_merge,
-    parse_toml,
-    read_text_file,
-    resolve_material_file,
+    check_sintering_temperature,
+    check_value,
+    suggest,
     unknown_key_message,
 )
-from .scenefile import SCHEMA as SCENE_SCHEMA
-from .tasks import TASKS, load_function
+from .schema import SCHEMA as SCENE_SCHEMA
+from .tasks import TASKS, load_function, schedule_from_protocol
+from .tomlio import deep_merge, parse_toml, read_text_file, resolve_material_file
 
 __all__ = [
     "Workflow",
@@ -193,8 +195,9 @@ FEM_RULES = {  # ranges of the fem.DieConfig fields ([fem]); types come from the
 def _fem_keys():
     """Keys of [fem]: the fields of fem.DieConfig (typed by their defaults, ranges of
     :data:`FEM_RULES`) and the export options."""
+    # scikit-fem is imported here, not at the top: it adds ~60 ms to every command's start-up
+    # (multisinter --help included), and the [fem] keys are built on the first workflow loaded
     from multisinter import fem
-    from multisinter.dem.schedule import STAGE_NAMES
     from multisinter.fem.integrate import TABLEAUS
 
     rules = {
@@ -464,72 +467,71 @@ def _schema():
     return WORKFLOW_SCHEMA
 
 
-def _err(path, key, value, msg):
-    return SceneError(f"{key}: {msg}" if key else msg, path=path, key=key, value=value)
-
-
 def inside(root, rel, key="output", path=None) -> Path:
     """``root / rel`` if it stays inside ``root``; else a SceneError naming ``key``. Refused:
     absolute paths, ``~``, ``..`` that climb out (checked on the text), and, when ``root`` is
     given, any path that resolves outside it through a symbolic link."""
     if not isinstance(rel, str) or not rel.strip():
-        raise _err(path, key, rel, "must be a non-empty relative path inside the output folder")
+        raise scene_error(
+            path, key, rel, "must be a non-empty relative path inside the output folder"
+        )
     if os.path.isabs(rel) or rel.startswith("~"):
-        raise _err(
+        raise scene_error(
             path, key, rel, "must be a relative path inside the output folder, not an absolute one"
         )
     norm = os.path.normpath(rel)
     if norm == os.curdir:
-        raise _err(
+        raise scene_error(
             path, key, rel, "must name something inside the output folder, not the folder itself"
         )
     if norm == os.pardir or norm.startswith(os.pardir + os.sep):
-        raise _err(path, key, rel, "leaves the output folder ('..' climbs out of it)")
+        raise scene_error(path, key, rel, "leaves the output folder ('..' climbs out of it)")
     if root is None:
         return Path(norm)
     base = Path(root).resolve()
     target = (base / norm).resolve()
     if base not in target.parents:
-        raise _err(
+        raise scene_error(
             path, key, rel, f"leaves the output folder {base} (resolves to {target} through a link)"
         )
     return target
 
 
 def _value(path, label, spec, v):
-    """:func:`_check_value` of the value at ``label`` (``section.key``, possibly dotted deeper)."""
+    """:func:`workflows.schema.check_value` of the value at ``label`` (``section.key``, possibly
+    dotted deeper)."""
     sec, _, name = label.rpartition(".")
-    return _check_value(path, sec, name, spec, v) if sec else _check_value(path, label, "", spec, v)
+    return check_value(path, sec, name, spec, v) if sec else check_value(path, label, "", spec, v)
 
 
 def _check_table(path, label, body, keys, celsius=frozenset()) -> dict:
     """A table under ``label`` whose keys are ``keys`` (name -> Key); ``name_C`` for a name of
     ``celsius`` is the same temperature in degC. Returns the converted values."""
     if not isinstance(body, dict):
-        raise _err(path, label, body, f"[{label}] must be a table of keys, got {body!r}")
+        raise scene_error(path, label, body, f"[{label}] must be a table of keys, got {body!r}")
     vals = {}
     for name, v in body.items():
         shown = name
         if name.endswith("_C") and name[:-2] in celsius:
             if name[:-2] in body:
-                raise _err(
+                raise scene_error(
                     path,
                     f"{label}.{name}",
                     v,
                     f"give either {label}.{name[:-2]} [K] or {label}.{name} [degC], not both",
                 )
-            c = _check_value(path, label, name, Key("float"), v)
+            c = check_value(path, label, name, Key("float"), v)
             name, v = name[:-2], c + CELSIUS_OFFSET
         spec = keys.get(name)
         if spec is None:
             msg = unknown_key_message(label, name, list(keys), {})
-            raise _err(
+            raise scene_error(
                 path,
                 f"{label}.{name}",
                 v,
                 msg + f" (keys of [{label}]: {', '.join(keys) or 'none'})",
             )
-        vals[name] = _check_value(path, label, shown, spec, v)
+        vals[name] = check_value(path, label, shown, spec, v)
     return vals
 
 
@@ -545,7 +547,7 @@ def _check_any(path, key, v):
     if isinstance(v, (int, float)):
         _value(path, key, Key("int" if isinstance(v, int) else "float"), v)
         return v
-    raise _err(
+    raise scene_error(
         path, key, v, f"must be a number, string, boolean, list or table, got {type(v).__name__}"
     )
 
@@ -568,8 +570,6 @@ def parameter_rules() -> dict[str, Key]:
     name means the same thing in each; where a scene file has the same quantity its rule is used."""
     if _RULES:
         return _RULES
-    from multisinter.homogenization.rve import CONTROLS, PACKING_SOURCES
-
     pressure = {"hi": 1e9, "hi_open": False}
     _RULES.update(
         {
@@ -663,8 +663,6 @@ def _default_rule(fn, name):
 
 def _material_of(path, label, mat):
     """A dem Material of a [material]-like table (checked like the section)."""
-    from multisinter.dem.material import get_material
-
     vals = _check_table(path, label, mat, WORKFLOW_SCHEMA["material"], celsius={"melting_point"})
     try:
         return get_material(
@@ -673,7 +671,7 @@ def _material_of(path, label, mat):
     except (ValueError, KeyError) as e:
         msg = e.args[0] if e.args else str(e)
         key = next((f"{label}.{k}" for k in vals if f"material.{k}" in str(msg)), None)
-        raise _err(path, key, None, f"[{label}]: {msg}") from None
+        raise scene_error(path, key, None, f"[{label}]: {msg}") from None
 
 
 def _check_protocol(path, label, pr, material):
@@ -682,7 +680,7 @@ def _check_protocol(path, label, pr, material):
     T = vals.get("T_sinter", T_SINTER)
     if not (material.T_switch <= T < material.melting_point):
         shown = f"{T - CELSIUS_OFFSET:g} degC" if "T_sinter_C" in pr else f"{T:g} K"
-        raise _err(
+        raise scene_error(
             path,
             f"{label}.T_sinter",
             T,
@@ -690,11 +688,9 @@ def _check_protocol(path, label, pr, material):
             f"{material.melting_point:g} K), got {shown}",
         )
     try:
-        from .tasks import schedule_from_protocol
-
         schedule_from_protocol(vals)
     except ValueError as e:
-        raise _err(path, None, None, f"[{label}]: {e}") from None
+        raise scene_error(path, None, None, f"[{label}]: {e}") from None
     return vals
 
 
@@ -702,11 +698,9 @@ def _check_olevsky(path, label, params, material_cfg):
     keys = {k: WORKFLOW_SCHEMA["homogenization"][k] for k in OLEVSKY_KEYS}
     vals = _check_table(path, label, params, keys)
     try:
-        from multisinter.homogenization.olevsky import olevsky_from_params
-
         olevsky_from_params(vals, material_cfg)
     except ValueError as e:
-        raise _err(path, None, None, f"[{label}]: {e}") from None
+        raise scene_error(path, None, None, f"[{label}]: {e}") from None
     return vals
 
 
@@ -715,7 +709,7 @@ def _check_parameter(path, label, fn, name, v, materials=(), material_cfg=None):
     returns it as written, integers as int."""
     if name == "material":
         if not isinstance(v, dict):
-            raise _err(
+            raise scene_error(
                 path,
                 label,
                 v,
@@ -725,13 +719,13 @@ def _check_parameter(path, label, fn, name, v, materials=(), material_cfg=None):
         return v
     if name == "protocol":
         if not isinstance(v, dict):
-            raise _err(path, label, v, f"must be a table of [protocol] keys, got {v!r}")
+            raise scene_error(path, label, v, f"must be a table of [protocol] keys, got {v!r}")
         for m in materials:
             _check_protocol(path, label, v, m)
         return v
     if name == "olevsky":
         if not isinstance(v, dict):
-            raise _err(
+            raise scene_error(
                 path,
                 label,
                 v,
@@ -743,9 +737,9 @@ def _check_parameter(path, label, fn, name, v, materials=(), material_cfg=None):
     if rule is None:
         return _check_any(path, label, v)
     sec, key = label.rsplit(".", 1)
-    out = _check_value(path, sec, key, rule, v)
+    out = check_value(path, sec, key, rule, v)
     if name == "density_bins" and any(b <= a for a, b in zip(out, out[1:])):
-        raise _err(path, label, v, f"must be increasing, got {v!r}")
+        raise scene_error(path, label, v, f"must be increasing, got {v!r}")
     return out if rule.type in ("int", "int_list") else v
 
 
@@ -780,8 +774,8 @@ def _check_params(
         names = [n for n in names if n not in exclude]
     for k in params if names is not None else ():
         if k not in names:
-            hint = _suggest(k, names)
-            raise _err(
+            hint = suggest(k, names)
+            raise scene_error(
                 path,
                 f"{section}.{k}",
                 params[k],
@@ -795,7 +789,7 @@ def _check_params(
         label = f"{section}.{k}"
         values = v if grid else [v]
         if grid and (not isinstance(v, list) or not v):
-            raise _err(path, label, v, "must be a non-empty list of values (the grid axis)")
+            raise scene_error(path, label, v, "must be a non-empty list of values (the grid axis)")
         checked = []
         for i, x in enumerate(values):
             try:
@@ -818,12 +812,10 @@ def _check_params(
                     value=e.value,
                 ) from None
             if sintering and k == "temperature":
-
-                def fail(key, value, msg):
-                    return _err(path, key, value, msg)
-
                 for m in materials:
-                    _check_sintering_temperature(fail, m, label, float(x), ())
+                    check_sintering_temperature(
+                        functools.partial(scene_error, path), m, label, float(x), ()
+                    )
         out[k] = checked if grid else checked[0]
     return out
 
@@ -864,8 +856,8 @@ class Workflow:
         return self.section("homogenization").get("material", "olevsky")
 
     def schedule(self):
-        from .tasks import schedule_from_protocol
-
+        """The five-stage hot-pressing schedule of [protocol]
+        (:func:`workflows.tasks.schedule_from_protocol`)."""
         return schedule_from_protocol(self.section("protocol"))
 
     def olevsky_params(self) -> dict:
@@ -904,8 +896,6 @@ class Workflow:
     def fe2_schedule(self):
         """The schedule of an FE^2 run: the isothermal hold of [protocol] (one stage, "sintering"),
         or with ``fe2.protocol = "full"`` the five-stage schedule of [protocol]."""
-        from multisinter.dem.schedule import ProcessSchedule, Stage
-
         if self.fe2_protocol == "full":
             return self.schedule()
         pr = self.section("protocol")
@@ -987,8 +977,8 @@ def load_workflow(source, overrides: dict | None = None) -> Workflow:
     schema = _schema()
     for sec, body in cfg.items():
         if sec not in schema:
-            hint = _suggest(sec, schema)
-            raise _err(
+            hint = suggest(sec, schema)
+            raise scene_error(
                 path,
                 sec,
                 body,
@@ -997,22 +987,22 @@ def load_workflow(source, overrides: dict | None = None) -> Workflow:
                 + f" (sections: {', '.join(f'[{s}]' for s in schema)})",
             )
         if not isinstance(body, dict):
-            raise _err(path, sec, body, f"[{sec}] must be a table of keys, got {body!r}")
+            raise scene_error(path, sec, body, f"[{sec}] must be a table of keys, got {body!r}")
     wf = cfg.get("workflow", {})
     if "kind" not in wf:
-        raise _err(
+        raise scene_error(
             path,
             "workflow.kind",
             None,
             f"missing: every workflow file needs [workflow] kind = "
             f"{' | '.join(repr(k) for k in KINDS)}",
         )
-    kind = _check_value(path, "workflow", "kind", schema["workflow"]["kind"], wf["kind"])
+    kind = check_value(path, "workflow", "kind", schema["workflow"]["kind"], wf["kind"])
     out: dict[str, dict] = {}
     for sec, body in cfg.items():
         if kind not in SECTION_KINDS[sec]:
             users = " and ".join(sorted(SECTION_KINDS[sec]))
-            raise _err(
+            raise scene_error(
                 path,
                 sec,
                 body,
@@ -1022,19 +1012,19 @@ def load_workflow(source, overrides: dict | None = None) -> Workflow:
         for name, v in body.items():
             if (sec, name) in SUBTABLES:
                 if not isinstance(v, dict):
-                    raise _err(path, f"{sec}.{name}", v, f"must be a table ([{sec}.{name}])")
+                    raise scene_error(path, f"{sec}.{name}", v, f"must be a table ([{sec}.{name}])")
                 vals[name] = _check_any(path, f"{sec}.{name}", v)  # by value in _cross_checks
                 continue
             shown = name
             if name.endswith("_C") and (sec, name[:-2]) in CELSIUS:
                 if name[:-2] in body:
-                    raise _err(
+                    raise scene_error(
                         path,
                         f"{sec}.{name}",
                         v,
                         f"give either {sec}.{name[:-2]} [K] or {sec}.{name} [degC], not both",
                     )
-                c = _check_value(path, sec, name, Key("float"), v)
+                c = check_value(path, sec, name, Key("float"), v)
                 name, v = name[:-2], c + CELSIUS_OFFSET
             spec = schema[sec].get(name)
             if spec is None:
@@ -1044,13 +1034,13 @@ def load_workflow(source, overrides: dict | None = None) -> Workflow:
                 msg = unknown_key_message(
                     sec, name, list(schema[sec]) + [s for (t, s) in SUBTABLES if t == sec], schema
                 )
-                raise _err(
+                raise scene_error(
                     path,
                     f"{sec}.{name}",
                     v,
                     msg + f" (keys of [{sec}]: {', '.join(schema[sec]) or 'none'})",
                 )
-            vals[name] = _check_value(path, sec, shown, spec, v)
+            vals[name] = check_value(path, sec, shown, spec, v)
         out[sec] = vals
     _cross_checks(kind, out, path)
     return Workflow(kind, out, path, text)
@@ -1059,10 +1049,8 @@ def load_workflow(source, overrides: dict | None = None) -> Workflow:
 def check_scheduler(address, key="cluster.scheduler", path=None, exists=False) -> str:
     """A dask scheduler address: ``scheme://host:port``, ``host:port`` or a scheduler file ending in
     ``.json`` (``exists``: the file must exist and be readable, checked when the run starts)."""
-    import re
-
     if not isinstance(address, str) or not address.strip():
-        raise _err(
+        raise scene_error(
             path,
             key,
             address,
@@ -1072,12 +1060,12 @@ def check_scheduler(address, key="cluster.scheduler", path=None, exists=False) -
         if exists:
             f = Path(address)
             if not f.is_file():
-                raise _err(path, key, address, f"no such scheduler file: {f}")
+                raise scene_error(path, key, address, f"no such scheduler file: {f}")
             if not os.access(f, os.R_OK):
-                raise _err(path, key, address, f"cannot read the scheduler file {f}")
+                raise scene_error(path, key, address, f"cannot read the scheduler file {f}")
         return address
     if not re.fullmatch(r"[A-Za-z][A-Za-z0-9+.-]*://\S+|[^\s/]+:\d{1,5}", address):
-        raise _err(
+        raise scene_error(
             path,
             key,
             address,
@@ -1095,6 +1083,7 @@ def fe2_quadrature_points(fe: dict) -> int:
     """Quadrature points of the FE mesh of a [fem] table (what ``fe2.n_clusters`` may not exceed):
     cells (``nr * nz * 4**refine``, twice that for triangles) times the points of the rule
     (``intorder``, default ``2 * order + 1``)."""
+    # scikit-fem is imported here, not at the top: it adds ~60 ms to every command's start-up
     from skfem.quadrature import get_quadrature
     from skfem.refdom import RefQuad, RefTri
 
@@ -1112,7 +1101,7 @@ def _fe2_checks(cfg, path):
     full = f2.get("protocol", "hold") == "full"
     for k in ("table", "table_final_density"):
         if not full and k in f2:
-            raise _err(
+            raise scene_error(
                 path,
                 f"fe2.{k}",
                 f2[k],
@@ -1120,7 +1109,7 @@ def _fe2_checks(cfg, path):
                 f"or remove fe2.{k})",
             )
     if "table_final_density" in f2 and f2.get("table", "identify") != "identify":
-        raise _err(
+        raise scene_error(
             path,
             "fe2.table_final_density",
             f2["table_final_density"],
@@ -1128,7 +1117,7 @@ def _fe2_checks(cfg, path):
         )
     for k, v in pr.items():
         if k not in FE2_PROTOCOL and not full:
-            raise _err(
+            raise scene_error(
                 path,
                 f"protocol.{k}",
                 v,
@@ -1139,7 +1128,7 @@ def _fe2_checks(cfg, path):
             )
     for k, v in fe.items():
         if k in (FE2_FEM_UNUSED_FULL if full else FE2_FEM_UNUSED):
-            raise _err(
+            raise scene_error(
                 path,
                 f"fem.{k}",
                 v,
@@ -1150,7 +1139,7 @@ def _fe2_checks(cfg, path):
             )
     n = f2.get("n_clusters", 1)
     if _fem_cells(fe) <= MAX_FE_CELLS and n > fe2_quadrature_points(fe):
-        raise _err(
+        raise scene_error(
             path,
             "fe2.n_clusters",
             n,
@@ -1161,104 +1150,132 @@ def _fe2_checks(cfg, path):
 
 
 def _cross_checks(kind, cfg, path):
-    from multisinter.dem.material import get_material
-
+    """The rules between keys and sections of a workflow of ``kind``, and the values checked by
+    the functions that take them (the material, the schedule, the Olevsky law, the RVE cases,
+    ``fem.DieConfig``); ``cfg`` holds the values checked one by one (:func:`load_workflow`)."""
     if "comparison_material" in cfg:
         _material_of(path, "comparison_material", cfg["comparison_material"])
+    material = _section_material(cfg, path)
+    _check_cluster(cfg.get("cluster", {}), path)
+    if kind == "sweep":
+        _check_sweep(cfg, path, material)
+        return
+    pr = cfg.get("protocol", {})
+    if kind == "fe2":
+        _fe2_checks(cfg, path)
+    _check_hold_temperature(pr, material, path)
+    if kind == "multiscale":
+        try:
+            schedule_from_protocol(pr)
+        except ValueError as e:
+            raise scene_error(path, None, None, f"[protocol]: {e}") from None
+    if kind != "fe2":  # fe2 has no [homogenization]: the material of every point is a live RVE
+        _check_homogenization(cfg, path, material)
+    _check_fem(cfg.get("fem", {}), path)
+    for k, v in cfg.get("output", {}).items():
+        inside(None, v, f"output.{k}", path)
 
+
+def _section_material(cfg, path):
+    """The dem Material of the [material] section."""
     mat = dict(cfg.get("material", {}))
     try:
-        material = get_material(mat.pop("preset", "NiAl"), **mat)
+        return get_material(mat.pop("preset", "NiAl"), **mat)
     except (ValueError, KeyError) as e:
-        raise _err(path, None, None, f"[material]: {e.args[0] if e.args else e}") from None
-    cl = cfg.get("cluster", {})
+        raise scene_error(path, None, None, f"[material]: {e.args[0] if e.args else e}") from None
+
+
+def _check_cluster(cl, path):
+    """[cluster]: the scheduler address, and not both a scheduler and a local cluster's size."""
     if "scheduler" in cl:
         check_scheduler(cl["scheduler"], "cluster.scheduler", path)
     if "scheduler" in cl and "n_workers" in cl:
-        raise _err(
+        raise scene_error(
             path,
             "cluster.n_workers",
             cl["n_workers"],
             "sizes the local cluster; it cannot be combined "
             "with cluster.scheduler (the existing cluster has its own workers)",
         )
-    if kind == "sweep":
-        sw = cfg.get("sweep", {})
-        if "task" not in sw:
-            raise _err(
-                path, "sweep.task", None, f"missing: a sweep names its task ({' | '.join(TASKS)})"
+
+
+def _check_sweep(cfg, path, material):
+    """A sweep workflow: its task, the grid (non-empty lists, at most :data:`MAX_SWEEP_TASKS`
+    tasks) and every parameter of [sweep.fixed] and [sweep.grid] by name and value; the checked
+    values replace those of ``cfg["sweep"]``."""
+    sw = cfg.get("sweep", {})
+    if "task" not in sw:
+        raise scene_error(
+            path, "sweep.task", None, f"missing: a sweep names its task ({' | '.join(TASKS)})"
+        )
+    fn = load_function(TASKS[sw["task"]])
+    fixed, grid = sw.get("fixed", {}), sw.get("grid", {})
+    for k, v in grid.items():
+        if not isinstance(v, list) or not v:
+            raise scene_error(
+                path, f"sweep.grid.{k}", v, "must be a non-empty list of values (the grid axis)"
             )
-        fn = load_function(TASKS[sw["task"]])
-        fixed, grid = sw.get("fixed", {}), sw.get("grid", {})
-        for k, v in grid.items():
-            if not isinstance(v, list) or not v:
-                raise _err(
-                    path, f"sweep.grid.{k}", v, "must be a non-empty list of values (the grid axis)"
-                )
-            if k in fixed:
-                raise _err(path, f"sweep.grid.{k}", v, "is also in [sweep.fixed]; give it once")
-        n_tasks = 1
-        for v in grid.values():
-            n_tasks *= len(v)
-        if n_tasks > MAX_SWEEP_TASKS:
-            k = max(grid, key=lambda g: len(grid[g]))
-            raise _err(
-                path,
-                f"sweep.grid.{k}",
-                f"{len(grid[k])} values",
-                f"the grid makes {n_tasks:,} tasks "
-                f"({' x '.join(str(len(v)) for v in grid.values())}); at most {MAX_SWEEP_TASKS:,}",
-            )
-        # the material of the tasks: [sweep.fixed] material, else the [material] section
-        mat_cfg = fixed.get("material", cfg.get("material") or None)
-        if "material" in fixed:
-            material = _material_of(path, "sweep.fixed.material", fixed["material"])
-        materials = [material]
-        if "material" in grid:
-            _check_params(path, "sweep.grid", fn, {"material": grid["material"]}, grid=True)
-            materials = [_material_of(path, "sweep.grid.material", m) for m in grid["material"]]
-        sintering = sw["task"] in SINTERING_TASKS
-        if "fixed" in sw:
-            sw["fixed"] = _check_params(
-                path, "sweep.fixed", fn, fixed, [material], mat_cfg, sintering=sintering
-            )
-        if "grid" in sw:
-            sw["grid"] = _check_params(
-                path, "sweep.grid", fn, grid, materials, mat_cfg, grid=True, sintering=sintering
-            )
-        return
-    pr = cfg.get("protocol", {})
-    if kind == "fe2":
-        _fe2_checks(cfg, path)
+        if k in fixed:
+            raise scene_error(path, f"sweep.grid.{k}", v, "is also in [sweep.fixed]; give it once")
+    n_tasks = 1
+    for v in grid.values():
+        n_tasks *= len(v)
+    if n_tasks > MAX_SWEEP_TASKS:
+        k = max(grid, key=lambda g: len(grid[g]))
+        raise scene_error(
+            path,
+            f"sweep.grid.{k}",
+            f"{len(grid[k])} values",
+            f"the grid makes {n_tasks:,} tasks "
+            f"({' x '.join(str(len(v)) for v in grid.values())}); at most {MAX_SWEEP_TASKS:,}",
+        )
+    # the material of the tasks: [sweep.fixed] material, else the [material] section
+    mat_cfg = fixed.get("material", cfg.get("material") or None)
+    if "material" in fixed:
+        material = _material_of(path, "sweep.fixed.material", fixed["material"])
+    materials = [material]
+    if "material" in grid:
+        _check_params(path, "sweep.grid", fn, {"material": grid["material"]}, grid=True)
+        materials = [_material_of(path, "sweep.grid.material", m) for m in grid["material"]]
+    sintering = sw["task"] in SINTERING_TASKS
+    if "fixed" in sw:
+        sw["fixed"] = _check_params(
+            path, "sweep.fixed", fn, fixed, [material], mat_cfg, sintering=sintering
+        )
+    if "grid" in sw:
+        sw["grid"] = _check_params(
+            path, "sweep.grid", fn, grid, materials, mat_cfg, grid=True, sintering=sintering
+        )
+
+
+def _check_hold_temperature(pr, material, path):
+    """``protocol.T_sinter`` (default :data:`dem.material.T_SINTER`) in [T_switch, T_m)."""
     T = pr.get("T_sinter", T_SINTER)
     if not (material.T_switch <= T < material.melting_point):
         shown = f"{T - CELSIUS_OFFSET:g} degC" if "T_sinter" in pr else f"{T:g} K"
-        raise _err(
+        raise scene_error(
             path,
             "protocol.T_sinter",
             T,
             f"must lie in [T_switch = {material.T_switch:g} K, T_m = "
             f"{material.melting_point:g} K), got {shown}",
         )
-    if kind == "multiscale":
-        try:
-            from .tasks import schedule_from_protocol
 
-            schedule_from_protocol(pr)
-        except ValueError as e:
-            raise _err(path, None, None, f"[protocol]: {e}") from None
+
+def _check_homogenization(cfg, path, material):
+    """[homogenization] of a multiscale workflow: the Olevsky parameters (checked by
+    ``olevsky_from_params``), or with ``material = 'table'`` the options of the RVE cases and of
+    the identification by name and value, then ``default_cases`` itself."""
     h = cfg.get("homogenization", {})
     mk = h.get("material", "olevsky")
     extra = {
         k: v for k, v in h.items() if k not in WORKFLOW_SCHEMA["homogenization"] and k != "identify"
     }
-    if kind == "fe2":
-        pass  # no [homogenization]: the material of every point is a live RVE
-    elif mk == "olevsky":
+    if mk == "olevsky":
         table_only = [k for k in ("identify", "extrapolation", "comparison") if k in h]
         if extra or table_only:
             k = next(iter(extra), table_only[0] if table_only else None)
-            raise _err(
+            raise scene_error(
                 path,
                 f"homogenization.{k}",
                 h[k],
@@ -1266,67 +1283,62 @@ def _cross_checks(kind, cfg, path):
                 "homogenization.material = 'table' (material is 'olevsky')",
             )
         try:
-            from multisinter.homogenization.olevsky import olevsky_from_params
-
             olevsky_from_params(
                 {k: v for k, v in h.items() if k in OLEVSKY_KEYS}, cfg.get("material")
             )
         except ValueError as e:
-            raise _err(path, None, None, f"[homogenization]: {e}") from None
-    else:
-        oly = [k for k in h if k in OLEVSKY_KEYS]
-        if oly:
-            raise _err(
-                path,
-                f"homogenization.{oly[0]}",
-                h[oly[0]],
-                "is a parameter of the Olevsky material, "
-                "not used with homogenization.material = 'table'",
-            )
-        try:
-            from multisinter.homogenization.identify import default_cases, identify_table
-            from multisinter.homogenization.table import TableMaterial  # noqa: F401
-        except ImportError as e:
-            raise _err(
-                path,
-                "homogenization.material",
-                mk,
-                f"'table' needs homogenization.identify and "
-                f"homogenization.table, which this installation lacks ({e})",
-            ) from None
-        # by name and by value (the RVE runs use the [material] section), then default_cases itself
-        _check_params(
+            raise scene_error(path, None, None, f"[homogenization]: {e}") from None
+        return
+    oly = [k for k in h if k in OLEVSKY_KEYS]
+    if oly:
+        raise scene_error(
             path,
-            "homogenization",
-            default_cases,
-            extra,
-            [material],
-            cfg.get("material"),
-            sintering=True,
+            f"homogenization.{oly[0]}",
+            h[oly[0]],
+            "is a parameter of the Olevsky material, "
+            "not used with homogenization.material = 'table'",
         )
-        _check_params(
+    # by name and by value (the RVE runs use the [material] section), then default_cases itself
+    _check_params(
+        path,
+        "homogenization",
+        default_cases,
+        extra,
+        [material],
+        cfg.get("material"),
+        sintering=True,
+    )
+    _check_params(
+        path,
+        "homogenization.identify",
+        identify_table,
+        h.get("identify", {}),
+        exclude=("runs",),
+    )
+    try:
+        default_cases(**extra)
+    except (ValueError, TypeError) as e:
+        msg = str(e)
+        key = next((f"homogenization.{k}" for k in extra if k in msg), None)
+        raise scene_error(
             path,
-            "homogenization.identify",
-            identify_table,
-            h.get("identify", {}),
-            exclude=("runs",),
-        )
-        try:
-            default_cases(**extra)
-        except (ValueError, TypeError) as e:
-            msg = str(e)
-            key = next((f"homogenization.{k}" for k in extra if k in msg), None)
-            raise _err(
-                path,
-                key,
-                extra.get(key[len("homogenization.") :]) if key else None,
-                f"[homogenization]: {msg}",
-            ) from None
-    fe = cfg.get("fem", {})
+            key,
+            extra.get(key[len("homogenization.") :]) if key else None,
+            f"[homogenization]: {msg}",
+        ) from None
+
+
+def _check_fem(fe, path):
+    """[fem]: the mesh at most :data:`MAX_FE_CELLS` cells, then ``fem.DieConfig`` constructed
+    (its own checks)."""
+    # scikit-fem is imported here, not at the top: it adds ~60 ms to every command's start-up
+    # (multisinter --help included) and only the FE checks and runs need it
+    from multisinter import fem
+
     cells = _fem_cells(fe)
     if cells > MAX_FE_CELLS:
         k = "refine" if "refine" in fe else ("nr" if fe.get("nr", 8) >= fe.get("nz", 4) else "nz")
-        raise _err(
+        raise scene_error(
             path,
             f"fem.{k}",
             fe.get(k),
@@ -1334,8 +1346,6 @@ def _cross_checks(kind, cfg, path):
             f"{fe.get('nr', 8)} * {fe.get('nz', 4)} * 4**{fe.get('refine', 0)}); at most "
             f"{MAX_FE_CELLS:,}",
         )
-    from multisinter import fem
-
     try:
         fem.DieConfig(
             **{
@@ -1347,6 +1357,4 @@ def _cross_checks(kind, cfg, path):
     except (ValueError, TypeError) as e:
         msg = str(e)
         key = next((f"fem.{k}" for k in fe if f"DieConfig.{k}" in msg), None)
-        raise _err(path, key, fe.get(key[4:]) if key else None, msg) from None
-    for k, v in cfg.get("output", {}).items():
-        inside(None, v, f"output.{k}", path)
+        raise scene_error(path, key, fe.get(key[4:]) if key else None, msg) from None

@@ -4,10 +4,12 @@ cell.
 Each scene is one module of this package: a frozen parameter dataclass (defaults, units, bounds
 and a one-line doc per field; :func:`dem.scenes._params.param`, and for a parameter several scenes
 share, its one declaration in :mod:`dem.scenes.common_params`), a ``run(params, material,
-contact, ...) -> xarray.Dataset``, a public function with keyword arguments (``hot_pressing(...)``)
-that builds the parameters and runs, a table of its dataset and ``from_file``, its cross-key rules
-as a scene file states them. It is registered once, below, in :data:`SCENES`; the scene-file
-schema, the ``--set`` keys and the dispatch of ``workflows`` (run, plot, table) come from there.
+contact, ...) -> xarray.Dataset``, its public function with keyword arguments
+(``hot_pressing(...)``) built from the two by :func:`dem.scenes._params.keyword_function`
+(signature, defaults and parameter docs from the fields), a table of its dataset and
+``from_file``, its cross-key rules as a scene file states them. It is registered once, below, in
+:data:`SCENES`; the scene-file schema, the ``--set`` keys and the dispatch of ``workflows`` (run,
+plot, table) come from there.
 
 The public functions keep the names of the scenes, so ``dem.scenes.hot_pressing`` is the function;
 the module is ``sys.modules["dem.scenes.hot_pressing"]`` (import from it with ``from

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from tqdm.auto import tqdm
+
 from ..material import Material
 from ..simulation import ContactModel
 from ..versions import library_versions
@@ -11,11 +13,7 @@ VERSION = "0.1.0"
 
 def progress_bar(total, desc, enabled):
     """A tqdm progress bar of ``total`` steps (``None``: open-ended) named ``desc``, shown when
-    ``enabled`` and stderr is a terminal; ``None`` without tqdm."""
-    try:
-        from tqdm.auto import tqdm
-    except ImportError:  # pragma: no cover - tqdm is a dependency
-        return None
+    ``enabled`` and stderr is a terminal."""
     return tqdm(total=total, desc=desc, disable=None if enabled else True, leave=False)
 
 

@@ -6,6 +6,11 @@ default, the unit, the bounds and a one-line description of each live there and 
 ``protocol``, ``numerics``), which is where a scene file puts it; a field without a section is a
 parameter of the Python call only (an array, a schedule object, a checkpoint path).
 
+A scene's public function with keyword arguments (``hot_pressing(packing, material, contact,
+pressure=..., ...)``) is built from its parameter class and its ``run`` by
+:func:`keyword_function`: its signature, defaults and the parameter section of its docstring come
+from the fields, so that each parameter is stated once.
+
 :class:`Scene` ties a parameter class to its run function, its table and (registered from
 ``workflows.plots``, which holds the matplotlib code) its plot; :data:`SCENES` maps the scene
 kind to it.
@@ -14,7 +19,9 @@ kind to it.
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
+import textwrap
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -154,6 +161,199 @@ def check(params) -> None:
             raise ValueError(f"{key} must be one of {', '.join(m['choices'])}, got {v!r}")
 
 
+# ------------------------------------------------------------------------------------------------
+# the public keyword function of a scene, built from its parameter class and its run
+# ------------------------------------------------------------------------------------------------
+_POSITIONAL = inspect.Parameter.POSITIONAL_OR_KEYWORD
+_KEYWORD = inspect.Parameter.KEYWORD_ONLY
+
+
+def _doc_sections(doc: str | None) -> dict[str, list[str]]:
+    """The sections of a numpy-style docstring: ``{"": summary lines, "Parameters": lines, ...}``
+    (the lines of each section without its title and underline)."""
+    lines = inspect.cleandoc(doc or "").splitlines()
+    out: dict[str, list[str]] = {"": []}
+    title = ""
+    i = 0
+    while i < len(lines):
+        if i + 1 < len(lines) and lines[i].strip() and set(lines[i + 1].strip()) == {"-"}:
+            title = lines[i].strip()
+            out[title] = []
+            i += 2
+            continue
+        out[title].append(lines[i])
+        i += 1
+    return out
+
+
+def _doc_entries(lines: list[str]) -> dict[str, list[str]]:
+    """``{name: entry lines}`` of a numpy-style ``Parameters`` section; an entry that documents
+    several names (``positions, radii, H : numpy.ndarray``) is the same list under each."""
+    out: dict[str, list[str]] = {}
+    entry: list[str] | None = None
+    for line in lines:
+        if line.strip() and not line.startswith(" "):
+            entry = [line]
+            for name in line.split(" : ")[0].split(","):
+                out[name.strip()] = entry
+        elif entry is not None:
+            entry.append(line)
+    for entry in out.values():
+        while entry and not entry[-1].strip():
+            entry.pop()
+    return out
+
+
+def _field_doc(f: dataclasses.Field) -> list[str]:
+    """The docstring entry of a parameter field: type and default, then its doc, unit, scene-file
+    key and bounds."""
+    m = f.metadata.get("param")
+    head = f"{f.name} : {f.type}, default {f.default!r}"
+    if m is None:
+        return [head]
+    text = m["doc"] + (f" [{m['units']}]" if m["units"] else "")
+    if m["section"]:
+        text += f"; scene file ``{m['section']}.{f.name}``"
+    rng = range_text(m) if m["type"] in ("float", "int") else ""
+    if rng:
+        text += f"; must {rng}"
+    if m["choices"]:
+        text += f"; one of {', '.join(m['choices'])}"
+    return [head, textwrap.fill(f"{text}.", 96, initial_indent="    ", subsequent_indent="    ")]
+
+
+def keyword_function(
+    run: Callable,
+    params: type,
+    name: str,
+    summary: str,
+    *,
+    leading: tuple[str, ...] = ("material", "contact"),
+    packing: type | None = None,
+    packing_fields: tuple[str, ...] = (),
+    packing_kw_unless: str | None = None,
+) -> Callable:
+    """The public function of a scene with keyword arguments, built from its parameter class.
+
+    The function takes ``leading`` (fields of ``params`` or arguments of ``run``) by position or
+    keyword, then by keyword only every field of ``params`` (their defaults), the fields
+    ``packing_fields`` of ``packing`` and every further option of ``run`` (its defaults). A call
+    builds ``params(**fields)`` (which checks them), with ``packing`` also
+    ``packing(**packing_fields, **packing_kw)`` (``packing_kw`` left out where the argument
+    ``packing_kw_unless`` is given), and returns ``run(params, **the rest)``. An unknown keyword
+    raises ``TypeError`` naming it.
+
+    Parameters
+    ----------
+    run : callable
+        ``run(params, material=None, contact=None, *, options...)``.
+    params : type
+        The frozen parameter dataclass of the scene.
+    name : str
+        The function's name (the attribute of the scene module it is assigned to).
+    summary : str
+        The first paragraph(s) of its docstring; the parameter section is generated.
+    leading : tuple of str
+        The arguments taken by position, in order.
+    packing : type, optional
+        A parameter class of the packing, built by the function and passed as ``run``'s
+        ``packing``; its fields ``packing_fields`` are keywords and the keyword ``packing_kw``
+        (a dict) gives the others.
+    packing_fields : tuple of str
+        The fields of ``packing`` that are keywords of the function.
+    packing_kw_unless : str, optional
+        An argument of ``run`` whose value (not ``None``) makes the packing generation moot, so
+        that ``packing_kw`` is left out.
+
+    Returns
+    -------
+    callable
+        With ``__signature__``, ``__doc__``, ``__module__`` (that of ``params``) and the
+        attributes ``params`` and ``run``.
+    """
+    fields = {f.name: f for f in dataclasses.fields(params)}
+    pk_fields = {f.name: f for f in dataclasses.fields(packing)} if packing is not None else {}
+    options = list(inspect.signature(run).parameters.values())[1:]  # after params
+    by_option = {o.name: o for o in options}
+    if packing is not None:
+        del by_option["packing"]
+
+    def field_parameter(f, kind):
+        return inspect.Parameter(f.name, kind, default=f.default, annotation=f.type)
+
+    sig_params = []
+    for n in leading:
+        if n in fields:
+            sig_params.append(field_parameter(fields[n], _POSITIONAL))
+        else:
+            sig_params.append(by_option[n].replace(kind=_POSITIONAL))
+    sig_params += [field_parameter(f, _KEYWORD) for n, f in fields.items() if n not in leading]
+    sig_params += [field_parameter(pk_fields[n], _KEYWORD) for n in packing_fields]
+    sig_params += [o.replace(kind=_KEYWORD) for n, o in by_option.items() if n not in leading]
+    if packing is not None:
+        sig_params.append(
+            inspect.Parameter("packing_kw", _KEYWORD, default=None, annotation="dict")
+        )
+    sig = inspect.Signature(sig_params, return_annotation=inspect.signature(run).return_annotation)
+
+    def scene_function(*args, **kwargs):
+        try:
+            bound = sig.bind(*args, **kwargs)
+        except TypeError as e:
+            raise TypeError(f"{name}() {e}") from None
+        bound.apply_defaults()
+        a = dict(bound.arguments)
+        p = params(**{k: a.pop(k) for k in fields})
+        if packing is not None:
+            extra = a.pop("packing_kw") or {}
+            if packing_kw_unless is not None and a[packing_kw_unless] is not None:
+                extra = {}
+            a["packing"] = packing(**{k: a.pop(k) for k in packing_fields}, **extra)
+        return run(p, **a)
+
+    scene_function.__name__ = scene_function.__qualname__ = name
+    scene_function.__module__ = params.__module__
+    scene_function.__signature__ = sig
+    scene_function.__doc__ = _keyword_doc(sig, run, params, packing, summary)
+    scene_function.params = params
+    scene_function.run = run
+    return scene_function
+
+
+def _keyword_doc(sig, run, params, packing, summary) -> str:
+    """The docstring of a :func:`keyword_function`: ``summary``, an entry per argument (a field's
+    from its metadata, an option's from ``run``'s docstring), and ``run``'s Returns and Raises."""
+    run_doc = _doc_sections(run.__doc__)
+    options = _doc_entries(run_doc.get("Parameters", []))
+    fields = {f.name: f for f in dataclasses.fields(params)}
+    pk_fields = {f.name: f for f in dataclasses.fields(packing)} if packing is not None else {}
+    lines = [inspect.cleandoc(summary), "", "Parameters", "----------"]
+    done = []
+    for n in sig.parameters:
+        if n in fields:
+            lines += _field_doc(fields[n])
+        elif n in pk_fields:
+            lines += _field_doc(pk_fields[n])
+        elif n == "packing_kw" and packing is not None:
+            lines += [
+                "packing_kw : dict, optional",
+                f"    Further fields of :class:`{packing.__name__}` (the packing generated).",
+            ]
+        elif n in options:
+            if not any(options[n] is e for e in done):
+                done.append(options[n])
+                lines += options[n]
+        else:
+            lines += [n, f"    As :func:`{run.__name__}`."]
+    for title in ("Returns", "Raises"):
+        body = [x for x in run_doc.get(title, [])]
+        while body and not body[-1].strip():
+            body.pop()
+        if body:
+            lines += ["", title, "-" * len(title), *body]
+    return "\n".join(lines) + "\n"
+
+
 @dataclass(frozen=True)
 class Scene:
     """One registered scene.
@@ -224,6 +424,7 @@ class Scene:
         xarray.Dataset
         """
         if self.function is not None:
+            # lazy: dem.scenes imports this module (the registry lives here)
             from multisinter.dem import scenes
 
             return getattr(scenes, self.function)(material=material, contact=contact, **kwargs)

@@ -18,8 +18,14 @@ from ..simulation import ContactModel, Simulation
 from ..time_scaling import inertia_number
 from . import common_params as P
 from ._common import progress_bar, provenance
-from ._params import check, defaults, param
-from .die_packing import DiePacking, _die_state, _die_walls, generate_die_packing
+from ._params import check, keyword_function, param
+from .die_packing import (
+    DiePacking,
+    _die_state,
+    _die_walls,
+    generate_die_packing,
+    packing_from_file,
+)
 
 
 @dataclass(frozen=True)
@@ -39,9 +45,6 @@ class DieParams:
 
     def __post_init__(self):
         check(self)
-
-
-_D = defaults(DieParams)
 
 
 def run(
@@ -89,15 +92,11 @@ def run(
         ``coordination_number``, ``inertia_number``, ``height`` [m], ``max_overlap``, ``dt`` [s].
     """
     p = params
-    pressure, loading_time = p.pressure, p.loading_time
-    inertia_target, expected_strain = p.inertia_target, p.expected_strain
-    mass_scaling, safety, n_output, servo_band = p.mass_scaling, p.safety, p.n_output, p.servo_band
     material = material or get_material()
     contact = (contact or ContactModel()).resolved(material)
     if packing is None:
         packing = generate_die_packing(material=material, progress=progress, **(packing_kw or {}))
     R = packing.die_radius
-    A = math.pi * R**2
     h0 = packing.height
     sim = Simulation(
         packing.positions,
@@ -107,24 +106,84 @@ def run(
         H=np.diag([2 * R, 2 * R, h0 * 1.001 + 2 * packing.radii.max()]),
         periodic=[False] * 3,
         walls=_die_walls(R, h0),
-        mass_scaling=mass_scaling,
-        safety=safety,
+        mass_scaling=p.mass_scaling,
+        safety=p.safety,
         overlap_limit=0.05,
     )
     d_mean = float(2 * np.mean(packing.radii))
-    rho_s = material.density * mass_scaling
-    rate_final = inertia_target / d_mean * math.sqrt(pressure / rho_s)
-    t_sim = expected_strain / rate_final
-    time_scaling = loading_time / t_sim
-    # settle at the packing's pressure under this contact model, then ramp
+    rho_s = material.density * p.mass_scaling
+    rate_final = p.inertia_target / d_mean * math.sqrt(p.pressure / rho_s)
+    t_sim = p.expected_strain / rate_final
+    time_scaling = p.loading_time / t_sim
+    p_start = _settle_and_start_ramp(p, sim, R, h0, t_sim, rate_final)
+    n_steps_est = int(t_sim / sim.dt)
+    rec = _recorder()
+    wall0 = _time.perf_counter()
+    _ramp(p, sim, rec, material, packing, contact, t_sim, time_scaling, progress, particle_output)
+    wall_time = _time.perf_counter() - wall0
+    attrs = provenance(
+        "die",
+        material,
+        contact,
+        pressure=p.pressure,
+        loading_time=p.loading_time,
+        time_scaling=time_scaling,
+        mass_scaling=p.mass_scaling,
+        inertia_target=p.inertia_target,
+        expected_strain=p.expected_strain,
+        safety=p.safety,
+        n_particles=len(packing.radii),
+        die_diameter=2 * R,
+        seed=packing.seed,
+        initial_height=h0,
+        steps=sim.step,
+        estimated_steps=n_steps_est,
+        wall_time=wall_time,
+        neighbor_rebuilds=sim.rebuilds,
+        settle_pressure=p_start,
+    )
+    ratio = np.asarray(rec["ke"]) / np.maximum(np.asarray(rec["eel"]), 1e-300)
+    # quasi-static check: the ramp start (switch from the settle state) is excluded
+    sel = np.asarray(rec["target"]) >= 0.2 * p.pressure
+    attrs["max_kinetic_to_elastic_ratio"] = (
+        float(ratio[sel].max()) if sel.any() else float(ratio.max())
+    )
+    attrs["max_kinetic_to_elastic_ratio_note"] = (
+        "maximum of kinetic/elastic energy over samples with target >= 20 % of the final pressure"
+    )
+    t = np.asarray(rec["time"])
+    return rec.dataset(
+        coords={
+            "physical_time": (
+                "time",
+                t * time_scaling,
+                {"units": "s", "long_name": "process time"},
+            ),
+            "i": ["x", "y", "z"],
+            "j": ["x", "y", "z"],
+        },
+        attrs=attrs,
+    )
+
+
+def _settle_and_start_ramp(p, sim, R, h0, t_sim, rate_final) -> float:
+    """One step to settle at the packing's pressure under this contact model, then the top punch's
+    servo on the ramp from there (at most 1 % of ``pressure``) to ``pressure`` over the simulated
+    time ``t_sim`` [s], its speed capped at ``3 rate_final h0``; the clock restarts at 0. Returns
+    the ramp's start pressure [Pa]."""
+    A = math.pi * R**2
     sim.run(1)
     _, _, p0, _, _ = _die_state(sim, R)
-    p_start = max(0.0, min(p0, 0.01 * pressure))
+    p_start = max(0.0, min(p0, 0.01 * p.pressure))
     sim.set_servo(
-        "top", A, p_start, pressure, 0.0, t_sim, 3 * rate_final * h0, servo_band * pressure
+        "top", A, p_start, p.pressure, 0.0, t_sim, 3 * rate_final * h0, p.servo_band * p.pressure
     )
     sim.t = 0.0
-    n_steps_est = int(t_sim / sim.dt)
+    return p_start
+
+
+def _recorder() -> Recorder:
+    """The columns of the dataset over simulated time."""
     rec = Recorder()
     rec.coordinate("time", "time", "s", "simulated (scaled) time")
     rec.variable("target", "pressure", "Pa", "target punch pressure")
@@ -158,11 +217,20 @@ def run(
     rec.variable("nw", "wall_contacts", "1", "number of particle-wall contacts")
     rec.variable("dt", "dt", "s", "time step")
     rec.derived("stage", "", "process stage", lambda r: np.array(["loading"] * len(r)))
-    t_out = np.linspace(0.0, t_sim, int(n_output) + 1)[1:]
-    bar = progress_bar(len(t_out), f"die {contact.elastic} {pressure / 1e6:g} MPa", progress)
+    return rec
+
+
+def _ramp(p, sim, rec, material, packing, contact, t_sim, time_scaling, progress, particle_output):
+    """The pressure ramp over the simulated time ``t_sim`` [s], recorded ``n_output`` times into
+    ``rec``; the punch speed capped from the inertia number at the current target pressure."""
+    R = packing.die_radius
+    h0 = packing.height
+    d_mean = float(2 * np.mean(packing.radii))
+    rho_s = material.density * p.mass_scaling
+    t_out = np.linspace(0.0, t_sim, int(p.n_output) + 1)[1:]
+    bar = progress_bar(len(t_out), f"die {contact.elastic} {p.pressure / 1e6:g} MPa", progress)
     h_prev, t_prev = h0, 0.0
     m_solid = float(np.sum(material.density * 4 / 3 * np.pi * packing.radii**3))
-    wall0 = _time.perf_counter()
     if particle_output is not None:
         particle_output.begin(sim, 0.0)
     for t_next in t_out:
@@ -171,10 +239,10 @@ def run(
             n = max(1, int(math.ceil((t_next - sim.t) / sim.dt - 0.5)))
             sim.run(min(n, 2000))
             # cap the punch speed from the inertia number at the current target pressure
-            p_t = max(sim.diag[K.D_SERVO_T], 0.05 * pressure)
+            p_t = max(sim.diag[K.D_SERVO_T], 0.05 * p.pressure)
             sim.servo[SV_V_MAX] = (
                 3.0
-                * inertia_target
+                * p.inertia_target
                 / d_mean
                 * math.sqrt(p_t / rho_s)
                 * (sim.walls.point[1, 2] - sim.walls.point[0, 2])
@@ -206,103 +274,17 @@ def run(
             bar.set_postfix(density=f"{rec['density'][-1]:.4f}", p=f"{top / 1e6:.2f}MPa")
     if bar is not None:
         bar.close()
-    wall_time = _time.perf_counter() - wall0
-    t = np.asarray(rec["time"])
-    attrs = provenance(
-        "die",
-        material,
-        contact,
-        pressure=pressure,
-        loading_time=loading_time,
-        time_scaling=time_scaling,
-        mass_scaling=mass_scaling,
-        inertia_target=inertia_target,
-        expected_strain=expected_strain,
-        safety=safety,
-        n_particles=len(packing.radii),
-        die_diameter=2 * R,
-        seed=packing.seed,
-        initial_height=h0,
-        steps=sim.step,
-        estimated_steps=n_steps_est,
-        wall_time=wall_time,
-        neighbor_rebuilds=sim.rebuilds,
-        settle_pressure=p_start,
-    )
-    ratio = np.asarray(rec["ke"]) / np.maximum(np.asarray(rec["eel"]), 1e-300)
-    # quasi-static check: the ramp start (switch from the settle state) is excluded
-    sel = np.asarray(rec["target"]) >= 0.2 * pressure
-    attrs["max_kinetic_to_elastic_ratio"] = (
-        float(ratio[sel].max()) if sel.any() else float(ratio.max())
-    )
-    attrs["max_kinetic_to_elastic_ratio_note"] = (
-        "maximum of kinetic/elastic energy over samples with target >= 20 % of the final pressure"
-    )
-    return rec.dataset(
-        coords={
-            "physical_time": (
-                "time",
-                t * time_scaling,
-                {"units": "s", "long_name": "process time"},
-            ),
-            "i": ["x", "y", "z"],
-            "j": ["x", "y", "z"],
-        },
-        attrs=attrs,
-    )
 
 
-def die(
-    packing: DiePacking | None = None,
-    material: Material | None = None,
-    contact: ContactModel | None = None,
-    *,
-    pressure: float = _D["pressure"],
-    loading_time: float = _D["loading_time"],
-    inertia_target: float = _D["inertia_target"],
-    expected_strain: float = _D["expected_strain"],
-    mass_scaling: float = _D["mass_scaling"],
-    safety: float = _D["safety"],
-    n_output: int = _D["n_output"],
-    servo_band: float = _D["servo_band"],
-    progress: bool = False,
-    packing_kw: dict | None = None,
-    particle_output: ParticleOutput | None = None,
-) -> xr.Dataset:
-    """Die compaction at room temperature (:func:`run` of :class:`DieParams`).
-
-    Parameters
-    ----------
-    packing, material, contact, progress, packing_kw, particle_output
-        As :func:`run`.
-    pressure, loading_time, inertia_target, expected_strain, mass_scaling, safety, n_output,
-    servo_band
-        The fields of :class:`DieParams` (defaults, units and bounds there).
-
-    Returns
-    -------
-    xarray.Dataset
-        See :func:`run`.
-    """
-    p = DieParams(
-        pressure=pressure,
-        loading_time=loading_time,
-        inertia_target=inertia_target,
-        expected_strain=expected_strain,
-        mass_scaling=mass_scaling,
-        safety=safety,
-        n_output=n_output,
-        servo_band=servo_band,
-    )
-    return run(
-        p,
-        material,
-        contact,
-        packing=packing,
-        progress=progress,
-        packing_kw=packing_kw,
-        particle_output=particle_output,
-    )
+die = keyword_function(
+    run,
+    DieParams,
+    "die",
+    """Die compaction at room temperature: the top punch follows a linear pressure ramp
+    (:func:`run` of :class:`DieParams`).
+    """,
+    leading=("packing", "material", "contact"),
+)
 
 
 def from_file(v) -> dict:
@@ -310,8 +292,6 @@ def from_file(v) -> dict:
     (``workflows.scenefile.FileValues``): the packing
     (:func:`dem.scenes.die_packing.packing_from_file`)
     and the parameters given."""
-    from .die_packing import packing_from_file
-
     kw = packing_from_file(v)
     kw.update(v.given(DieParams, "protocol"))
     nu = v.given(DieParams, "numerics")

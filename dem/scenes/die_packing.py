@@ -14,7 +14,7 @@ from ..recording import variable
 from ..simulation import SETTLE_FORCE_RATIO, ContactModel, Simulation, SimulationError, Walls
 from . import common_params as P
 from ._common import progress_bar
-from ._params import SizeDistribution, check, defaults, param
+from ._params import SizeDistribution, check, defaults, keyword_function, param
 
 
 @dataclass
@@ -269,51 +269,15 @@ def run(
     return DiePacking(sim.pos.copy(), sim.radius.copy(), R, float(h), int(seed))
 
 
-def generate_die_packing(
-    n_particles=_D["n_particles"],
-    die_diameter=_D["die_diameter"],
-    *,
-    material: Material | None = None,
-    seed=_D["seed"],
-    distribution=_D["distribution"],
-    insertion_solid_fraction=_D["insertion_solid_fraction"],
-    settle_pressure=_D["settle_pressure"],
-    switch_fraction=_D["switch_fraction"],
-    friction=_D["friction"],
-    safety=_D["safety"],
-    progress=False,
-    debug=False,
-    **dist_kw,
-) -> DiePacking:
-    """The loose packing in the die (:func:`run` of :class:`DiePackingParams`).
-
-    Parameters
-    ----------
-    n_particles, die_diameter, seed, distribution, insertion_solid_fraction, settle_pressure, \
-switch_fraction, friction, safety
-        The fields of :class:`DiePackingParams` (defaults, units and bounds there).
-    material, progress, debug
-        As :func:`run`.
-    **dist_kw
-        Parameters of the size distribution (:class:`dem.scenes.SizeDistribution`).
-
-    Returns
-    -------
-    DiePacking
-    """
-    p = DiePackingParams(
-        n_particles=n_particles,
-        die_diameter=die_diameter,
-        seed=seed,
-        distribution=distribution,
-        insertion_solid_fraction=insertion_solid_fraction,
-        settle_pressure=settle_pressure,
-        switch_fraction=switch_fraction,
-        friction=friction,
-        safety=safety,
-        **dist_kw,
-    )
-    return run(p, material, progress=progress, debug=debug)
+generate_die_packing = keyword_function(
+    run,
+    DiePackingParams,
+    "generate_die_packing",
+    """The loose packing in the die: random insertion, then densification by the top punch
+    (:func:`run` of :class:`DiePackingParams`).
+    """,
+    leading=("n_particles", "die_diameter"),
+)
 
 
 def packing_from_file(v) -> dict:

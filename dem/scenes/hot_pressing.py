@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 import xarray as xr
 
+from .. import quasistatic
 from ..mass_conservation import grow_radii, needs_rebuild
 from ..material import T_ROOM, T_SINTER, Material, get_material
 from ..measures import (
@@ -28,8 +29,14 @@ from ..sintering import KV, S_SWITCHED, S_T_SWITCH
 from ..time_scaling import LogRateWindow, TimeScalingController, inertia_number
 from . import common_params as P
 from ._common import progress_bar, provenance
-from ._params import check, defaults, param
-from .die_packing import DiePacking, _die_state, _die_walls, generate_die_packing
+from ._params import check, defaults, keyword_function, param
+from .die_packing import (
+    DiePacking,
+    _die_state,
+    _die_walls,
+    generate_die_packing,
+    packing_from_file,
+)
 
 CHECKPOINT_EVERY = 5  # records between checkpoints (the default of run's checkpoint_every)
 
@@ -232,7 +239,7 @@ def run(
     reported in the attributes (``mass_scaling_mode``, ``mass_scaling_radius``,
     ``mass_density_factor``, ``mass_scaling_max``).
 
-    Integrator (``integrator``, issue 17): ``"explicit"`` (the default) runs every stage as above.
+    Integrator (``integrator``): ``"explicit"`` (the default) runs every stage as above.
     ``"implicit"`` runs the sintering window, from the explicit step that makes the switch (force
     continuity) to where the schedule's temperature falls back below ``T_switch`` (heating past the
     switch, the hold, cooling down to the switch; :func:`_implicit_now`), with the quasi-static
@@ -292,29 +299,12 @@ def run(
         A schedule that reaches the melting point of the material.
     """
     p = params
-    implicit = p.integrator == "implicit"
-    if implicit and checkpoint is not None:
+    if p.integrator == "implicit" and checkpoint is not None:
         raise ValueError(
             "numerics.integrator = 'implicit' does not write checkpoints yet (its step state is "
-            "not "
-            "saved): run without a checkpoint"
+            "not saved): run without a checkpoint"
         )
     schedule = p.process_schedule()
-    inertia_target, mass_scaling, mass_scaling_mode, mass_scaling_radius = (
-        p.inertia_target,
-        p.mass_scaling,
-        p.mass_scaling_mode,
-        p.mass_scaling_radius,
-    )
-    safety, min_steps_per_stage = p.safety, p.min_steps_per_stage
-    chunk_steps, rate_window = p.chunk_steps, p.rate_window
-    n_output, servo_band, sintering_law, neck_cap = (
-        p.n_output,
-        p.servo_band,
-        p.sintering_law,
-        p.neck_cap,
-    )
-    mass_conservation, die_expansion = p.mass_conservation, p.die_expansion
     material = material or get_material()
     contact = (contact or ContactModel()).resolved(material)
     if max(max(st.T_start, st.T_end) for st in schedule.stages) >= material.melting_point:
@@ -323,6 +313,22 @@ def run(
         )
     if packing is None:
         packing = generate_die_packing(material=material, progress=progress, **(packing_kw or {}))
+    drive = _Drive(p, schedule, material, contact, packing, checkpoint)
+    drive.start()
+    bar = progress_bar(
+        len(drive.t_rec), f"hot pressing {contact.elastic} {drive.p_max / 1e6:g} MPa", progress
+    )
+    wall0 = _time.perf_counter()
+    drive.prepare_stages(particle_output)
+    drive.stages(checkpoint_every, stop_after_records, bar, particle_output)
+    if bar is not None:
+        bar.close()
+    return drive.rec.dataset(attrs=drive.attrs(_time.perf_counter() - wall0))
+
+
+def _die_simulation(p, material, contact, packing) -> Simulation:
+    """The packing in the die (its height with 5 % room above the top punch), with the mass
+    scaling and the step safety of ``p``, sintering with the law and cap of ``p``."""
     R = packing.die_radius
     h0 = packing.height
     sim = Simulation(
@@ -333,49 +339,45 @@ def run(
         H=np.diag([2 * R, 2 * R, h0 * 1.05 + 2 * packing.radii.max()]),
         periodic=[False] * 3,
         walls=_die_walls(R, h0),
-        mass_scaling=mass_scaling,
-        mass_scaling_mode=mass_scaling_mode,
-        mass_scaling_radius=mass_scaling_radius,
-        safety=safety,
+        mass_scaling=p.mass_scaling,
+        mass_scaling_mode=p.mass_scaling_mode,
+        mass_scaling_radius=p.mass_scaling_radius,
+        safety=p.safety,
         overlap_limit=0.05,
     )
-    sim.enable_sintering(time_scaling=1.0, law=sintering_law, cap=neck_cap)
-    alpha_die = material.thermal_expansion if die_expansion is None else float(die_expansion)
-    d_mean = float(2 * np.mean(packing.radii))
-    rho_s = material.density * sim.mass_density_factor  # scaled density (uniform: rho s_m)
-    p_max = max(max(st.p_start, st.p_end) for st in schedule.stages)
-    m_solid = float(np.sum(material.density * 4 / 3 * np.pi * packing.radii**3))
-    b = schedule.boundaries
-    keys = (
-        "t",
-        "stage",
-        "T",
-        "p",
-        "top",
-        "bottom",
-        "wall",
-        "density",
-        "solid",
-        "union",
-        "growth",
-        "neck",
-        "z",
-        "ke",
-        "eel",
-        "st",
-        "I",
-        "h",
-        "bonded",
-        "steps",
-        "core",
-    )
-    union_spacing = default_spacing(
-        packing.radii
-    )  # one grid for the whole run (the radii at room temperature)
-    core_margin = (
-        CORE_MARGIN_DIAMETERS * 2.0 * float(np.mean(packing.radii))
-    )  # the core: this far from every wall
-    rec = Recorder(keys)  # the columns in the order of the checkpoint
+    sim.enable_sintering(time_scaling=1.0, law=p.sintering_law, cap=p.neck_cap)
+    return sim
+
+
+RECORD_KEYS = (  # the recorder's columns, in the order of the checkpoint
+    "t",
+    "stage",
+    "T",
+    "p",
+    "top",
+    "bottom",
+    "wall",
+    "density",
+    "solid",
+    "union",
+    "growth",
+    "neck",
+    "z",
+    "ke",
+    "eel",
+    "st",
+    "I",
+    "h",
+    "bonded",
+    "steps",
+    "core",
+)
+
+
+def _recorder(union_spacing, core_margin) -> Recorder:
+    """The columns of the dataset over physical process time; ``union_spacing`` [m] is the grid of
+    the union solid fractions, ``core_margin`` [m] the distance of the core from every wall."""
+    rec = Recorder(RECORD_KEYS)
     rec.coordinate("t", "time", "s", "physical process time")
     rec.variable("T", "temperature", "K", "prescribed temperature")
     rec.variable("p", "pressure", "Pa", "target punch pressure")
@@ -433,252 +435,344 @@ def run(
     rec.variable("h", "height", "m", "distance between the punches")
     rec.variable("steps", "steps", "1", "time steps done so far", dtype=np.int64)
     rec.variable("stage", "stage", "", "process stage")
-    t_rec = np.concatenate(
-        [np.linspace(b[k], b[k + 1], n_output + 1)[1:] for k in range(len(schedule.stages))]
-    )
-    resumed = checkpoint is not None and os.path.exists(checkpoint)
-    # s_t I_target / I from the windowed punch rate, at most 2x per 200 steps (the servo can follow)
-    scaling = TimeScalingController(
-        None,
-        inertia_target,
-        int(chunk_steps),
-        max_change=2.0,
-        change_steps=200.0,
-        window=LogRateWindow(rate_window),
-    )
-    if resumed:
-        extra = sim.restore_checkpoint(checkpoint)
-        t_phys, k_rec = float(extra["t_phys"]), int(extra["k_rec"])
-        scaling.restore(extra)
-        if k_rec > 0:
-            for k in keys:
-                vals = np.atleast_1d(
-                    extra.get(f"rec_{k}", np.full(k_rec, np.nan))
-                )  # NaN: written before the key
-                rec.columns[k] = (
-                    [schedule.names[int(v)] for v in vals] if k == "stage" else vals.tolist()
-                )
-    else:
-        sim.run(1)
-        t_phys = 0.0
-        # first guess of the time scaling: the loading ramp at the target inertia number (15 %
-        # strain)
-        rate0 = inertia_target / d_mean * math.sqrt(p_max / rho_s)
-        scaling.factor = schedule.stages[0].duration / (0.15 / rate0)
-        k_rec = 0
+    return rec
 
-    def save():
-        ts = scaling.state()  # s_t and the rate window (win_stage, win_t, win_lnh, win_k)
-        extra = {"t_phys": t_phys, "s_t": ts.pop("s_t"), "k_rec": k_rec, **ts}
-        if k_rec > 0:
-            for key, vals in rec.columns.items():
+
+class _Drive:
+    """The driver of one hot-pressing run: the simulation, the schedule, the time scaling, the
+    recorder and the state that a checkpoint saves (``t_phys``, ``k_rec``), advanced chunk by
+    chunk through the stages of the schedule.
+
+    Parameters
+    ----------
+    p : HotPressingParams
+    schedule : dem.schedule.ProcessSchedule
+    material : dem.material.Material
+    contact : dem.simulation.ContactModel
+        Resolved against the material.
+    packing : DiePacking
+    checkpoint : str or None
+        The checkpoint path (resumed from where it exists).
+    """
+
+    def __init__(self, p, schedule, material, contact, packing, checkpoint):
+        self.p, self.schedule, self.material, self.contact = p, schedule, material, contact
+        self.packing, self.checkpoint = packing, checkpoint
+        self.implicit = p.integrator == "implicit"
+        self.sim = sim = _die_simulation(p, material, contact, packing)
+        self.R = packing.die_radius
+        die_expansion = p.die_expansion
+        self.alpha_die = (
+            material.thermal_expansion if die_expansion is None else float(die_expansion)
+        )
+        self.d_mean = float(2 * np.mean(packing.radii))
+        self.rho_s = material.density * sim.mass_density_factor  # scaled density (uniform: rho s_m)
+        self.p_max = max(max(st.p_start, st.p_end) for st in schedule.stages)
+        self.m_solid = float(np.sum(material.density * 4 / 3 * np.pi * packing.radii**3))
+        self.b = b = schedule.boundaries
+        # one grid for the whole run (the radii at room temperature)
+        self.union_spacing = default_spacing(packing.radii)
+        # the core: this far from every wall
+        self.core_margin = CORE_MARGIN_DIAMETERS * 2.0 * float(np.mean(packing.radii))
+        self.rec = _recorder(self.union_spacing, self.core_margin)
+        self.t_rec = np.concatenate(
+            [np.linspace(b[k], b[k + 1], p.n_output + 1)[1:] for k in range(len(schedule.stages))]
+        )
+        self.resumed = checkpoint is not None and os.path.exists(checkpoint)
+        # s_t I_target / I from the windowed punch rate, at most 2x per 200 steps (the servo can
+        # follow)
+        self.scaling = TimeScalingController(
+            None,
+            p.inertia_target,
+            int(p.chunk_steps),
+            max_change=2.0,
+            change_steps=200.0,
+            window=LogRateWindow(p.rate_window),
+        )
+
+    def start(self):
+        """Resume from the checkpoint, or take the first step and the first guess of the time
+        scaling: the loading ramp at the target inertia number (15 % strain)."""
+        sim, scaling, schedule, rec = self.sim, self.scaling, self.schedule, self.rec
+        if self.resumed:
+            extra = sim.restore_checkpoint(self.checkpoint)
+            self.t_phys, self.k_rec = float(extra["t_phys"]), int(extra["k_rec"])
+            scaling.restore(extra)
+            if self.k_rec > 0:
+                for k in RECORD_KEYS:
+                    vals = np.atleast_1d(
+                        extra.get(f"rec_{k}", np.full(self.k_rec, np.nan))
+                    )  # NaN: written before the key
+                    rec.columns[k] = (
+                        [schedule.names[int(v)] for v in vals] if k == "stage" else vals.tolist()
+                    )
+        else:
+            sim.run(1)
+            self.t_phys = 0.0
+            rate0 = self.p.inertia_target / self.d_mean * math.sqrt(self.p_max / self.rho_s)
+            scaling.factor = schedule.stages[0].duration / (0.15 / rate0)
+            self.k_rec = 0
+
+    def save(self):
+        """Write the checkpoint: the simulation and this driver's state."""
+        ts = self.scaling.state()  # s_t and the rate window (win_stage, win_t, win_lnh, win_k)
+        extra = {"t_phys": self.t_phys, "s_t": ts.pop("s_t"), "k_rec": self.k_rec, **ts}
+        if self.k_rec > 0:
+            for key, vals in self.rec.columns.items():
                 extra[f"rec_{key}"] = (
-                    np.array([schedule.names.index(x) for x in vals])
+                    np.array([self.schedule.names.index(x) for x in vals])
                     if key == "stage"
                     else np.asarray(vals, dtype=float)
                 )
-        sim.save_checkpoint(checkpoint, extra)
+        self.sim.save_checkpoint(self.checkpoint, extra)
 
-    bar = progress_bar(len(t_rec), f"hot pressing {contact.elastic} {p_max / 1e6:g} MPa", progress)
-    wall0 = _time.perf_counter()
-    T_end = b[-1]
-    mc_ref, mc_rebuilds = sim.radius.copy(), sim.rebuilds  # radii when the neighbour list was built
-    r_solid0 = np.array(packing.radii, dtype=float, copy=True)  # the particles' own radii at T_0
-    growth = float(np.max(sim.radius0 / r_solid0) - 1.0)
-    if particle_output is not None:
-        particle_output.begin(sim, t_phys, resume_at=k_rec if resumed else None)
-    qs = QuasiStatic(eps_tangential=p.implicit_drag, tol_neck=p.implicit_tol) if implicit else None
-    T_sw = float(sim.sprm[S_T_SWITCH])
-    t_off = _implicit_end(schedule, T_sw)
-    in_implicit = False
+    def prepare_stages(self, particle_output):
+        """The state of the stages: mass conservation's reference radii and growth, the particle
+        output's first frame, the implicit scheme and its window."""
+        sim = self.sim
+        # radii when the neighbour list was built
+        self.mc_ref, self.mc_rebuilds = sim.radius.copy(), sim.rebuilds
+        # the particles' own radii at T_0
+        self.r_solid0 = np.array(self.packing.radii, dtype=float, copy=True)
+        self.growth = float(np.max(sim.radius0 / self.r_solid0) - 1.0)
+        if particle_output is not None:
+            particle_output.begin(sim, self.t_phys, resume_at=self.k_rec if self.resumed else None)
+        p = self.p
+        self.qs = (
+            QuasiStatic(eps_tangential=p.implicit_drag, tol_neck=p.implicit_tol)
+            if self.implicit
+            else None
+        )
+        self.T_sw = float(sim.sprm[S_T_SWITCH])
+        self.t_off = _implicit_end(self.schedule, self.T_sw)
+        self.in_implicit = False
 
-    def die_radius(w, T):
-        return R * (1.0 + alpha_die * (T - T_ROOM))
+    def die_radius(self, w, T):
+        """The die wall's radius [m] at the temperature ``T`` [K] (``w``: the wall index)."""
+        return self.R * (1.0 + self.alpha_die * (T - T_ROOM))
 
-    def mc_step(sim_, dt_):
+    def mc_step(self, sim_, dt_):
         """Mass conservation after a step of ``dt_`` (both schemes); True if it rebuilt the
         neighbour list."""
-        nonlocal growth, mc_ref, mc_rebuilds
-        if sim_.rebuilds != mc_rebuilds:
-            mc_ref, mc_rebuilds = sim_.radius.copy(), sim_.rebuilds
-        growth = grow_radii(
+        if sim_.rebuilds != self.mc_rebuilds:
+            self.mc_ref, self.mc_rebuilds = sim_.radius.copy(), sim_.rebuilds
+        mc = self.p.mass_conservation
+        self.growth = grow_radii(
             sim_,
-            r_solid0,
+            self.r_solid0,
             dt_,
-            mass_conservation if isinstance(mass_conservation, str) else "global",
-            union_spacing,
+            mc if isinstance(mc, str) else "global",
+            self.union_spacing,
         )
-        if needs_rebuild(sim_, mc_ref):
+        if needs_rebuild(sim_, self.mc_ref):
             sim_.rebuild_neighbor_list()
             return True
         return False
 
-    def mc_step_implicit(sim_, dt_):
-        if mc_step(sim_, dt_):
-            qs.u = None  # the warm start belongs to the former contact list
+    def mc_step_implicit(self, sim_, dt_):
+        """:meth:`mc_step` after an implicit step; a rebuild drops the implicit warm start."""
+        if self.mc_step(sim_, dt_):
+            self.qs.u = None  # the warm start belongs to the former contact list
 
-    while t_phys < T_end * (1 - 1e-12):
-        k = int(schedule.stage_index(t_phys))
-        st = schedule.stages[k]
-        t_stage_end = b[k + 1]
-        window = scaling.window
-        if k != window.stage:  # a new stage: the rate window starts afresh
-            window.start(k, t_phys, sim.walls.point[1, 2] - sim.walls.point[0, 2], sim.step)
-        t_next = t_rec[k_rec] if k_rec < len(t_rec) else T_end
-        if implicit and _implicit_now(sim, t_phys, t_off):
-            # the quasi-static implicit scheme (dem.quasistatic): physical time, no time or mass
-            # scaling
-            in_implicit = True
-            t_b = min(t_next, t_stage_end, t_off)
-            _implicit_chunk(
-                qs,
-                sim,
-                schedule,
-                t_phys,
-                t_b,
-                die_radius,
-                mc_step_implicit if mass_conservation else None,
-            )
-            t_phys = t_b
-            T_rate = (st.T_end - st.T_start) / st.duration
-            sim.set_temperature(float(schedule.temperature(t_phys)), rate=T_rate)
-            p_b = float(schedule.pressure(t_phys))
-            hh, V, top, bot, wall = _die_state(sim, float(sim.walls.radius[2]))
-            I = 0.0
-        else:
-            if in_implicit:
-                # back to the explicit scheme (cooling below T_switch): from rest, the rate window
-                # afresh
-                in_implicit = False
-                sim.vel[:] = 0.0
-                sim.walls.velocity[:] = 0.0
+    def stages(self, checkpoint_every, stop_after_records, bar, particle_output):
+        """Chunks through the stages up to the end of the schedule (or ``stop_after_records``),
+        recording at the record times, writing the checkpoint every ``checkpoint_every`` records."""
+        sim, schedule, scaling, b = self.sim, self.schedule, self.scaling, self.b
+        T_end = b[-1]
+        while self.t_phys < T_end * (1 - 1e-12):
+            t_phys = self.t_phys
+            k = int(schedule.stage_index(t_phys))
+            st = schedule.stages[k]
+            t_stage_end = b[k + 1]
+            window = scaling.window
+            if k != window.stage:  # a new stage: the rate window starts afresh
                 window.start(k, t_phys, sim.walls.point[1, 2] - sim.walls.point[0, 2], sim.step)
-            # the stage sets an upper bound on the time scaling
-            scaling.cap(st.duration / (min_steps_per_stage * sim.dt))
-            dt = sim.dt
-            # land exactly on the record / stage end: this chunk uses a slightly smaller factor s_c
-            n, s_c = scaling.plan(min(t_next, t_stage_end) - t_phys, dt)
-            T_rate = (st.T_end - st.T_start) / st.duration
-            sim.time_scaling = s_c
-            T_a = float(schedule.temperature(t_phys))
-            if implicit and sim.sprm[S_SWITCHED] == 0.0 and T_rate > 0.0 and T_a < T_sw:
-                # the explicit scheme makes the switch (its first step at T_switch: force
-                # continuity),
-                # one step more, then hands over to the implicit one
-                n = max(1, min(n, int(math.floor((T_sw - T_a) / (T_rate * s_c * dt))) + 2))
-            sim.set_temperature(T_a, rate=T_rate * s_c)
-            # die wall radius at the mid-chunk temperature
-            T_mid = T_a + 0.5 * T_rate * s_c * dt * n
-            sim.walls.radius[2] = R * (1.0 + alpha_die * (T_mid - T_ROOM))
-            t_b = min(t_phys + s_c * dt * n, t_stage_end)
-            p_a, p_b = float(schedule.pressure(t_phys)), float(schedule.pressure(t_b))
-            h = sim.walls.point[1, 2] - sim.walls.point[0, 2]
-            v_max = 3.0 * inertia_target / d_mean * math.sqrt(max(p_a, 0.05 * p_max) / rho_s) * h
-            A_T = math.pi * float(sim.walls.radius[2]) ** 2
-            sim.set_servo(
-                "top", A_T, p_a, p_b, sim.t, sim.t + n * dt, v_max, servo_band * max(p_max, 1.0)
-            )
-            t_sim_a = sim.t
-            sim.run(n)
-            n_dt = sim.t - t_sim_a  # simulated time advanced (the step may adapt inside run())
-            if mass_conservation:
-                mc_step(sim, n_dt)
-            t_phys = t_phys + s_c * n_dt
-            if abs(t_phys - t_stage_end) < max(1e-6 * (t_stage_end - b[k]), s_c * max(dt, sim.dt)):
-                # the step adapted inside the chunk (a rebuild): the chunk ends within a step of the
-                # stage end; snap to it, temperature with it (else the next stage would start from a
-                # record past its start taken at this stage's temperature)
-                t_phys = t_stage_end
-                sim.set_temperature(float(schedule.temperature(t_phys)), rate=T_rate * s_c)
-            hh, V, top, bot, wall = _die_state(sim, float(sim.walls.radius[2]))
-            window.add(t_phys, hh, sim.step)  # keeps the last rate_window steps
-            rate_phys = window.rate() + material.thermal_expansion * abs(T_rate)
-            I = inertia_number(rate_phys * scaling.factor, d_mean, rho_s, max(p_b, 0.05 * p_max))
-            # a saturated servo (the punch at its speed limit, short of the target by more than
-            # twice its
-            # band) does not apply the load, and I then measures the punch's speed limit: cut the
-            # factor
-            short = p_b > 0.0 and p_b - top > 2.0 * servo_band * max(p_max, 1.0)
-            scaling.update_from_inertia(I, load_ratio=max(top, 0.0) / p_b if short else None)
-        if k_rec < len(t_rec) and t_phys >= t_rec[k_rec] * (1 - 1e-9):
-            T_now = sim.temperature()
-            state, NM, dv, a = sim.contact_state()
-            bonded = state != KV  # every contact that has sintered (dem.sintering states)
-            rec.append(
-                t=t_phys,
-                stage=st.name,
-                T=T_now,
-                p=p_b,
-                top=top,
-                bottom=bot,
-                wall=wall,
-                density=m_solid / (float(material.theoretical_density(T_now)) * V),
-                solid=(sim.solid_volume() - sim.overlap_volume()) / V,
-                union=union_solid_fraction(sim, spacing=union_spacing),
-                growth=growth,
-                core=core_union_solid_fraction(sim, core_margin, spacing=union_spacing),
-                neck=float(a[bonded].mean()) if bonded.any() else 0.0,
-                z=sim.coordination_number(),
-                ke=sim.kinetic_energy,
-                eel=sim.elastic_energy,
-                I=I,
-                h=hh,
-                st=1.0 if in_implicit else scaling.factor,  # implicit: physical time
-                bonded=int(bonded.sum()),
-                steps=sim.step,
-            )
-            k_rec += 1
-            if particle_output is not None:
-                particle_output.record(sim, t_phys, k_rec, last=k_rec == len(t_rec))
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(
-                    stage=st.name, density=f"{rec['density'][-1]:.4f}", T=f"{T_now:.0f}K"
-                )
-            stop = stop_after_records is not None and k_rec >= stop_after_records
-            if checkpoint is not None and (k_rec % max(1, int(checkpoint_every)) == 0 or stop):
-                save()
-            if stop:
-                break
-    if bar is not None:
-        bar.close()
-    attrs = provenance(
-        "hot_pressing",
-        material,
-        contact,
-        pressure=p_max,
-        inertia_target=inertia_target,
-        mass_scaling=mass_scaling,
-        mass_scaling_mode=mass_scaling_mode,
-        mass_scaling_radius=(
-            sim.mass_scaling_radius if sim.mass_scaling_radius is not None else 0.0
-        ),
-        mass_density_factor=sim.mass_density_factor,
-        mass_scaling_max=float(sim.mass_factors.max()),
-        chunk_steps=int(chunk_steps),
-        rate_window=int(rate_window),
-        safety=safety,
-        n_particles=len(packing.radii),
-        die_diameter=2 * R,
-        seed=packing.seed,
-        steps=sim.step,
-        wall_time=_time.perf_counter() - wall0,
-        neighbor_rebuilds=sim.rebuilds,
-        sintering_law=sintering_law,
-        neck_cap=neck_cap,
-        mass_conservation=str(mass_conservation),
-        integrator=p.integrator,
-        **(_implicit_attrs(p, qs) if implicit else {}),
-        stage_names=" ".join(schedule.names),
-        stage_boundaries=" ".join(f"{x:.17g}" for x in b),
-    )
-    return rec.dataset(attrs=attrs)
+            t_next = self.t_rec[self.k_rec] if self.k_rec < len(self.t_rec) else T_end
+            if self.implicit and _implicit_now(sim, t_phys, self.t_off):
+                state = self.implicit_chunk(st, t_next, t_stage_end)
+            else:
+                state = self.explicit_chunk(k, st, t_next, t_stage_end)
+            if self.k_rec < len(self.t_rec) and self.t_phys >= self.t_rec[self.k_rec] * (1 - 1e-9):
+                self.record(st, *state, bar, particle_output)
+                stop = stop_after_records is not None and self.k_rec >= stop_after_records
+                if self.checkpoint is not None and (
+                    self.k_rec % max(1, int(checkpoint_every)) == 0 or stop
+                ):
+                    self.save()
+                if stop:
+                    break
+
+    def implicit_chunk(self, st, t_next, t_stage_end):
+        """The quasi-static implicit scheme (dem.quasistatic) up to the next record, the stage end
+        or the end of the implicit window: physical time, no time or mass scaling. Returns the
+        target pressure at the chunk end, the die state and the inertia number (0)."""
+        sim, schedule = self.sim, self.schedule
+        self.in_implicit = True
+        t_b = min(t_next, t_stage_end, self.t_off)
+        _implicit_chunk(
+            self.qs,
+            sim,
+            schedule,
+            self.t_phys,
+            t_b,
+            self.die_radius,
+            self.mc_step_implicit if self.p.mass_conservation else None,
+        )
+        self.t_phys = t_b
+        T_rate = (st.T_end - st.T_start) / st.duration
+        sim.set_temperature(float(schedule.temperature(self.t_phys)), rate=T_rate)
+        p_b = float(schedule.pressure(self.t_phys))
+        hh, V, top, bot, wall = _die_state(sim, float(sim.walls.radius[2]))
+        I = 0.0
+        return p_b, hh, V, top, bot, wall, I
+
+    def explicit_chunk(self, k, st, t_next, t_stage_end):
+        """One chunk of the explicit scheme: time scaling planned to land on the next record or
+        the stage end, temperature and die radius prescribed, the top punch servo ramping the
+        pressure, then the time scaling updated from the inertia number of the filtered punch
+        rate. Returns the target pressure at the chunk end, the die state and the inertia
+        number."""
+        sim, schedule, scaling, p = self.sim, self.schedule, self.scaling, self.p
+        window = scaling.window
+        p_max, servo_band = self.p_max, p.servo_band
+        if self.in_implicit:
+            # back to the explicit scheme (cooling below T_switch): from rest, the rate window
+            # afresh
+            self.in_implicit = False
+            sim.vel[:] = 0.0
+            sim.walls.velocity[:] = 0.0
+            window.start(k, self.t_phys, sim.walls.point[1, 2] - sim.walls.point[0, 2], sim.step)
+        t_phys = self.t_phys
+        # the stage sets an upper bound on the time scaling
+        scaling.cap(st.duration / (p.min_steps_per_stage * sim.dt))
+        dt = sim.dt
+        # land exactly on the record / stage end: this chunk uses a slightly smaller factor s_c
+        n, s_c = scaling.plan(min(t_next, t_stage_end) - t_phys, dt)
+        T_rate = (st.T_end - st.T_start) / st.duration
+        sim.time_scaling = s_c
+        T_a = float(schedule.temperature(t_phys))
+        T_sw = self.T_sw
+        if self.implicit and sim.sprm[S_SWITCHED] == 0.0 and T_rate > 0.0 and T_a < T_sw:
+            # the explicit scheme makes the switch (its first step at T_switch: force
+            # continuity), one step more, then hands over to the implicit one
+            n = max(1, min(n, int(math.floor((T_sw - T_a) / (T_rate * s_c * dt))) + 2))
+        sim.set_temperature(T_a, rate=T_rate * s_c)
+        # die wall radius at the mid-chunk temperature
+        T_mid = T_a + 0.5 * T_rate * s_c * dt * n
+        sim.walls.radius[2] = self.R * (1.0 + self.alpha_die * (T_mid - T_ROOM))
+        t_b = min(t_phys + s_c * dt * n, t_stage_end)
+        p_a, p_b = float(schedule.pressure(t_phys)), float(schedule.pressure(t_b))
+        h = sim.walls.point[1, 2] - sim.walls.point[0, 2]
+        v_max = (
+            3.0
+            * p.inertia_target
+            / self.d_mean
+            * math.sqrt(max(p_a, 0.05 * p_max) / self.rho_s)
+            * h
+        )
+        A_T = math.pi * float(sim.walls.radius[2]) ** 2
+        sim.set_servo(
+            "top", A_T, p_a, p_b, sim.t, sim.t + n * dt, v_max, servo_band * max(p_max, 1.0)
+        )
+        t_sim_a = sim.t
+        sim.run(n)
+        n_dt = sim.t - t_sim_a  # simulated time advanced (the step may adapt inside run())
+        if p.mass_conservation:
+            self.mc_step(sim, n_dt)
+        t_phys = t_phys + s_c * n_dt
+        if abs(t_phys - t_stage_end) < max(1e-6 * (t_stage_end - self.b[k]), s_c * max(dt, sim.dt)):
+            # the step adapted inside the chunk (a rebuild): the chunk ends within a step of the
+            # stage end; snap to it, temperature with it (else the next stage would start from a
+            # record past its start taken at this stage's temperature)
+            t_phys = t_stage_end
+            sim.set_temperature(float(schedule.temperature(t_phys)), rate=T_rate * s_c)
+        self.t_phys = t_phys
+        hh, V, top, bot, wall = _die_state(sim, float(sim.walls.radius[2]))
+        window.add(t_phys, hh, sim.step)  # keeps the last rate_window steps
+        rate_phys = window.rate() + self.material.thermal_expansion * abs(T_rate)
+        I = inertia_number(
+            rate_phys * scaling.factor, self.d_mean, self.rho_s, max(p_b, 0.05 * p_max)
+        )
+        # a saturated servo (the punch at its speed limit, short of the target by more than twice
+        # its band) does not apply the load, and I then measures the punch's speed limit: cut the
+        # factor
+        short = p_b > 0.0 and p_b - top > 2.0 * servo_band * max(p_max, 1.0)
+        scaling.update_from_inertia(I, load_ratio=max(top, 0.0) / p_b if short else None)
+        return p_b, hh, V, top, bot, wall, I
+
+    def record(self, st, p_b, hh, V, top, bot, wall, I, bar, particle_output):
+        """One record of the dataset at ``t_phys`` in the stage ``st`` (and a particle frame)."""
+        sim, material, rec = self.sim, self.material, self.rec
+        T_now = sim.temperature()
+        state, NM, dv, a = sim.contact_state()
+        bonded = state != KV  # every contact that has sintered (dem.sintering states)
+        rec.append(
+            t=self.t_phys,
+            stage=st.name,
+            T=T_now,
+            p=p_b,
+            top=top,
+            bottom=bot,
+            wall=wall,
+            density=self.m_solid / (float(material.theoretical_density(T_now)) * V),
+            solid=(sim.solid_volume() - sim.overlap_volume()) / V,
+            union=union_solid_fraction(sim, spacing=self.union_spacing),
+            growth=self.growth,
+            core=core_union_solid_fraction(sim, self.core_margin, spacing=self.union_spacing),
+            neck=float(a[bonded].mean()) if bonded.any() else 0.0,
+            z=sim.coordination_number(),
+            ke=sim.kinetic_energy,
+            eel=sim.elastic_energy,
+            I=I,
+            h=hh,
+            st=1.0 if self.in_implicit else self.scaling.factor,  # implicit: physical time
+            bonded=int(bonded.sum()),
+            steps=sim.step,
+        )
+        self.k_rec += 1
+        if particle_output is not None:
+            particle_output.record(sim, self.t_phys, self.k_rec, last=self.k_rec == len(self.t_rec))
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(stage=st.name, density=f"{rec['density'][-1]:.4f}", T=f"{T_now:.0f}K")
+
+    def attrs(self, wall_time) -> dict:
+        """The dataset attributes: provenance, the numerical options and counts, the stages."""
+        p, sim, packing = self.p, self.sim, self.packing
+        return provenance(
+            "hot_pressing",
+            self.material,
+            self.contact,
+            pressure=self.p_max,
+            inertia_target=p.inertia_target,
+            mass_scaling=p.mass_scaling,
+            mass_scaling_mode=p.mass_scaling_mode,
+            mass_scaling_radius=(
+                sim.mass_scaling_radius if sim.mass_scaling_radius is not None else 0.0
+            ),
+            mass_density_factor=sim.mass_density_factor,
+            mass_scaling_max=float(sim.mass_factors.max()),
+            chunk_steps=int(p.chunk_steps),
+            rate_window=int(p.rate_window),
+            safety=p.safety,
+            n_particles=len(packing.radii),
+            die_diameter=2 * self.R,
+            seed=packing.seed,
+            steps=sim.step,
+            wall_time=wall_time,
+            neighbor_rebuilds=sim.rebuilds,
+            sintering_law=p.sintering_law,
+            neck_cap=p.neck_cap,
+            mass_conservation=str(p.mass_conservation),
+            integrator=p.integrator,
+            **(_implicit_attrs(p, self.qs) if self.implicit else {}),
+            stage_names=" ".join(self.schedule.names),
+            stage_boundaries=" ".join(f"{x:.17g}" for x in self.b),
+        )
 
 
 def _implicit_attrs(p, qs):
     """The implicit scheme's options and counts for the dataset attributes."""
-    from multisinter.dem import quasistatic
-
     return {
         "implicit_drag": p.implicit_drag,
         "implicit_tol": p.implicit_tol,
@@ -739,97 +833,17 @@ def _implicit_end(schedule, T_switch):
     return math.inf
 
 
-def hot_pressing(
-    packing: DiePacking | None = None,
-    material: Material | None = None,
-    contact: ContactModel | None = None,
-    *,
-    schedule=None,
-    pressure: float = _D["pressure"],
-    T_sinter: float = _D["T_sinter"],
-    hold: float = _D["hold"],
-    inertia_target: float = _D["inertia_target"],
-    mass_scaling: float = _D["mass_scaling"],
-    mass_scaling_mode: str = _D["mass_scaling_mode"],
-    mass_scaling_radius: float | None = _D["mass_scaling_radius"],
-    safety: float = _D["safety"],
-    min_steps_per_stage: int = _D["min_steps_per_stage"],
-    chunk_steps: int = _D["chunk_steps"],
-    rate_window: int = _D["rate_window"],
-    n_output: int = _D["n_output"],
-    servo_band: float = _D["servo_band"],
-    sintering_law: str = _D["sintering_law"],
-    neck_cap: str = _D["neck_cap"],
-    mass_conservation: bool | str = _D["mass_conservation"],
-    die_expansion: float | None = _D["die_expansion"],
-    integrator: str = _D["integrator"],
-    implicit_drag: float = _D["implicit_drag"],
-    implicit_tol: float = _D["implicit_tol"],
-    checkpoint: str | None = None,
-    checkpoint_every: int = CHECKPOINT_EVERY,
-    stop_after_records: int | None = None,
-    progress: bool = False,
-    packing_kw: dict | None = None,
-    particle_output: ParticleOutput | None = None,
-) -> xr.Dataset:
+hot_pressing = keyword_function(
+    run,
+    HotPressingParams,
+    "hot_pressing",
     """The full hot-pressing protocol in the die (:func:`run` of :class:`HotPressingParams`).
 
     Without ``schedule``: the paper's protocol at ``pressure``, ``T_sinter`` and ``hold`` with the
     documented default ramps (:meth:`dem.schedule.ProcessSchedule.hot_pressing`).
-
-    Parameters
-    ----------
-    packing, material, contact, checkpoint, checkpoint_every, stop_after_records, progress,
-    packing_kw, \
-particle_output
-        As :func:`run`.
-    schedule, pressure, T_sinter, hold, inertia_target, mass_scaling, mass_scaling_mode,
-    mass_scaling_radius, \
-safety, min_steps_per_stage, chunk_steps, rate_window, n_output, servo_band, sintering_law,
-neck_cap, \
-mass_conservation, die_expansion, integrator, implicit_drag, implicit_tol
-        The fields of :class:`HotPressingParams` (defaults, units and bounds there).
-
-    Returns
-    -------
-    xarray.Dataset
-        See :func:`run`.
-    """
-    p = HotPressingParams(
-        schedule=schedule,
-        pressure=pressure,
-        T_sinter=T_sinter,
-        hold=hold,
-        inertia_target=inertia_target,
-        mass_scaling=mass_scaling,
-        mass_scaling_mode=mass_scaling_mode,
-        mass_scaling_radius=mass_scaling_radius,
-        safety=safety,
-        min_steps_per_stage=min_steps_per_stage,
-        chunk_steps=chunk_steps,
-        rate_window=rate_window,
-        n_output=n_output,
-        servo_band=servo_band,
-        sintering_law=sintering_law,
-        neck_cap=neck_cap,
-        mass_conservation=mass_conservation,
-        die_expansion=die_expansion,
-        integrator=integrator,
-        implicit_drag=implicit_drag,
-        implicit_tol=implicit_tol,
-    )
-    return run(
-        p,
-        material,
-        contact,
-        packing=packing,
-        checkpoint=checkpoint,
-        checkpoint_every=checkpoint_every,
-        stop_after_records=stop_after_records,
-        progress=progress,
-        packing_kw=packing_kw,
-        particle_output=particle_output,
-    )
+    """,
+    leading=("packing", "material", "contact"),
+)
 
 
 SCHEDULE_KEYS = (
@@ -847,8 +861,6 @@ def from_file(v) -> dict:
     """The keyword arguments of :func:`hot_pressing` from a scene file's values ``v``
     (``workflows.scenefile.FileValues``): the packing, the schedule of the [protocol] keys (checked
     against the material), the sintering law and the parameters given."""
-    from .die_packing import packing_from_file
-
     kw = packing_from_file(v)
     pr = v.section("protocol")
     T = pr.get("T_sinter", _D["T_sinter"])

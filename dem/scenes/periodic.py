@@ -16,7 +16,7 @@ from ..recording import Recorder
 from ..simulation import ContactModel, Simulation
 from . import common_params as P
 from ._common import progress_bar, provenance
-from ._params import SizeDistribution, check, defaults, param
+from ._params import SizeDistribution, check, defaults, keyword_function, param
 
 COMPONENTS = ("xx", "yy", "zz", "xy", "xz", "yz")
 
@@ -155,50 +155,15 @@ def run_packing(
     return sim.pos.copy(), sim.radius.copy(), sim.H.copy()
 
 
-def periodic_packing(
-    n_particles=_PK["n_particles"],
-    *,
-    material: Material | None = None,
-    seed=_PK["seed"],
-    distribution=_PK["distribution"],
-    solid_fraction=_PK["solid_fraction"],
-    insertion_solid_fraction=_PK["insertion_solid_fraction"],
-    strain_per_step=_PK["strain_per_step"],
-    safety=_PK["safety"],
-    relax_steps=_PK["relax_steps"],
-    progress=False,
-    **dist_kw,
-):
-    """A periodic packing (:func:`run_packing` of :class:`PeriodicPackingParams`).
-
-    Parameters
-    ----------
-    n_particles, seed, distribution, solid_fraction, insertion_solid_fraction, strain_per_step,
-    safety, \
-relax_steps
-        The fields of :class:`PeriodicPackingParams` (defaults, units and bounds there).
-    material, progress
-        As :func:`run_packing`.
-    **dist_kw
-        Parameters of the size distribution (:class:`dem.scenes.SizeDistribution`).
-
-    Returns
-    -------
-    tuple
-        ``(positions, radii, H)``, see :func:`run_packing`.
-    """
-    p = PeriodicPackingParams(
-        n_particles=n_particles,
-        seed=seed,
-        distribution=distribution,
-        solid_fraction=solid_fraction,
-        insertion_solid_fraction=insertion_solid_fraction,
-        strain_per_step=strain_per_step,
-        safety=safety,
-        relax_steps=relax_steps,
-        **dist_kw,
-    )
-    return run_packing(p, material, progress=progress)
+periodic_packing = keyword_function(
+    run_packing,
+    PeriodicPackingParams,
+    "periodic_packing",
+    """A periodic packing at ``solid_fraction``: random insertion in a cube, frictionless isotropic
+    compression, relaxation (:func:`run_packing` of :class:`PeriodicPackingParams`).
+    """,
+    leading=("n_particles",),
+)
 
 
 def run(
@@ -347,70 +312,19 @@ def run(
     return rec.dataset(coords={"i": ["x", "y", "z"], "j": ["x", "y", "z"]}, attrs=attrs)
 
 
-def periodic(
-    material: Material | None = None,
-    contact: ContactModel | None = None,
-    *,
-    positions=None,
-    radii=None,
-    H=None,
-    n_particles=_PK["n_particles"],
-    seed=_PK["seed"],
-    distribution=_PK["distribution"],
-    solid_fraction=_PK["solid_fraction"],
-    strain_rate=_D["strain_rate"],
-    strain=_D["strain"],
-    mass_scaling=_D["mass_scaling"],
-    safety=_D["safety"],
-    n_output=_D["n_output"],
-    progress=False,
-    packing_kw=None,
-    particle_output: ParticleOutput | None = None,
-) -> xr.Dataset:
+periodic = keyword_function(
+    run,
+    PeriodicParams,
+    "periodic",
     """A periodic cell deformed at a constant velocity gradient (:func:`run` of
-    :class:`PeriodicParams`).
-
-    Parameters
-    ----------
-    material, contact, positions, radii, H, progress, particle_output
-        As :func:`run`.
-    n_particles, seed, distribution, solid_fraction
-        Fields of :class:`PeriodicPackingParams` (the packing generated without ``positions``).
-    strain_rate, strain, mass_scaling, safety, n_output
-        The fields of :class:`PeriodicParams` (defaults, units and bounds there).
-    packing_kw : dict, optional
-        Further fields of :class:`PeriodicPackingParams` and size-distribution parameters.
-
-    Returns
-    -------
-    xarray.Dataset
-        See :func:`run`.
-    """
-    params = PeriodicParams(
-        strain_rate=strain_rate,
-        strain=strain,
-        mass_scaling=mass_scaling,
-        safety=safety,
-        n_output=n_output,
-    )
-    packing = PeriodicPackingParams(
-        n_particles=n_particles,
-        seed=seed,
-        distribution=distribution,
-        solid_fraction=solid_fraction,
-        **((packing_kw or {}) if positions is None else {}),
-    )
-    return run(
-        params,
-        material,
-        contact,
-        packing=packing,
-        positions=positions,
-        radii=radii,
-        H=H,
-        progress=progress,
-        particle_output=particle_output,
-    )
+    :class:`PeriodicParams`); without ``positions``, on the packing of ``n_particles``, ``seed``,
+    ``distribution``, ``solid_fraction`` and ``packing_kw`` (the further fields of
+    :class:`PeriodicPackingParams` and the size-distribution parameters).
+    """,
+    packing=PeriodicPackingParams,
+    packing_fields=("n_particles", "seed", "distribution", "solid_fraction"),
+    packing_kw_unless="positions",
+)
 
 
 def from_file(v) -> dict:

@@ -14,7 +14,7 @@ from ..recording import variable
 from ..simulation import ContactModel, Simulation
 from . import common_params as P
 from ._common import provenance
-from ._params import MAX_RECORDS, check, defaults, param
+from ._params import MAX_RECORDS, check, defaults, keyword_function, param
 
 
 def fig4_reference(strain, material: Material):
@@ -107,134 +107,149 @@ def run(
         ``sample``; collision: ``contact_time`` [s], kinetic energies [J], ``max_penetration`` [m]
         and the force history over ``time`` [s].
     """
-    radius, mode, max_strain, n_samples = (
-        params.radius,
-        params.mode,
-        params.max_strain,
-        params.n_samples,
-    )
-    impact_velocity, safety, settle_steps = (
-        params.impact_velocity,
-        params.safety,
-        params.settle_steps,
-    )
     material = material or get_material()
     contact = (contact or ContactModel()).resolved(material)
-    R = float(radius)
-    box = np.eye(3) * 8 * R
-    c = 4 * R
-    ref = fig4_reference(np.zeros(1), material)  # noqa: F841 (validates material)
-    attrs = provenance("two_particle", material, contact, mode=mode, radius=R)
-    if mode == "collision":
-        v0 = float(impact_velocity)
-        gap = 0.02 * R
-        pos = np.array([[c, c, c - R - gap], [c, c, c + R + gap]])
-        sim = Simulation(
-            pos,
-            [R, R],
-            material,
-            contact,
-            H=box,
-            periodic=[False] * 3,
-            velocities=[[0, 0, v0], [0, 0, -v0]],
-            safety=safety,
-        )
-        m = sim.mass
-        ke0 = 0.5 * float(np.sum(m * v0**2))
-        t_in = t_out = None
-        max_pen = 0.0
-        times, pens, forces = [], [], []
-        # fly until just before contact in one chunk, then step by step
-        n_fly = int(gap / (v0 * sim.dt)) - 2
-        if particle_output is not None:
-            particle_output.begin(sim, sim.t)
-        if n_fly > 0:
-            sim.run(n_fly)
-        limit = 10**6
-        for _ in range(limit):
-            sim.run(1)
-            pen = 2 * R - float(np.linalg.norm(sim.pos[1] - sim.pos[0]))
-            if sim.n_contacts and t_in is None:
-                t_in = sim.t - sim.dt  # forces of the last step used x_n at t - dt
-            if t_in is not None:
-                times.append(sim.t - sim.dt)
-                pens.append(pen)
-                forces.append(float(np.linalg.norm(sim.force[1])))
-                max_pen = max(max_pen, pen)
-                if particle_output is not None:
-                    particle_output.record(sim, sim.t, len(times), last=sim.n_contacts == 0)
-                if sim.n_contacts == 0:
-                    t_out = sim.t - sim.dt
-                    break
-        if t_out is None:
-            raise RuntimeError("the collision did not end within the step budget")
-        sim.run(5)
-        v = sim.vel
-        ke1 = 0.5 * float(np.sum(m[:, None] * v**2))
-        if sim.omega is not None:
-            ke1 += 0.5 * float(np.sum(sim.inertia[:, None] * sim.omega**2))
-        attrs.update(dt=sim.dt, impact_velocity=v0)
-        return xr.Dataset(
-            {
-                "contact_time": variable((), t_out - t_in, "s", "measured contact duration"),
-                "kinetic_energy_before": variable((), ke0, "J", "kinetic energy before impact"),
-                "kinetic_energy_after": variable((), ke1, "J", "kinetic energy after separation"),
-                "max_penetration": variable((), max_pen, "m", "largest penetration u"),
-                "penetration": variable(("time",), pens, "m", "penetration u = 2R - d"),
-                "normal_force": variable(("time",), forces, "N", "contact force"),
-            },
-            coords={
-                "time": (
-                    "time",
-                    np.asarray(times) - t_in,
-                    {"units": "s", "long_name": "time since contact"},
-                )
-            },
-            attrs=attrs,
-        )
-
-    strain = np.linspace(0.0, max_strain, int(n_samples))
+    R = float(params.radius)
+    fig4_reference(np.zeros(1), material)  # validates the material
+    attrs = provenance("two_particle", material, contact, mode=params.mode, radius=R)
+    if params.mode == "collision":
+        return _collision(params, material, contact, R, attrs, particle_output)
+    strain = np.linspace(0.0, params.max_strain, int(params.n_samples))
     u = strain * 2 * R
     ref = fig4_reference(strain, material)
-    if mode == "displacement":
-        F = np.zeros_like(u)
-        Fe = np.zeros_like(u)
-        for k, uk in enumerate(u):
-            pos = np.array([[c, c, c - R + uk / 2], [c, c, c + R - uk / 2]])
-            sim = Simulation(
-                pos, [R, R], material, contact, H=box, periodic=[False] * 3, overlap_limit=None
-            )
-            sim.run(1)  # one force evaluation at rest
-            if particle_output is not None:
-                if k == 0:
-                    particle_output.begin(sim, 0.0)
-                particle_output.record(sim, float(k + 1), k + 1, last=k == len(u) - 1)
-            F[k] = sim.force[1, 2] if sim.n_contacts else 0.0
-            F[k] = abs(F[k])
-            Fe[k] = F[k]
-        u_out = u
+    if params.mode == "displacement":
+        u_out, F = _displacement_curve(u, R, material, contact, particle_output)
     else:
-        # force control: apply the displacement-curve force, relax under damping to equilibrium
-        u_out = np.zeros_like(u)
-        Fe = np.zeros_like(u)
-        if contact.elastic == "hertz":
-            F_target = 4.0 / 3.0 * material.E_star * math.sqrt(R / 2) * u**1.5
-        else:
-            F_target = 4 * material.stiffness_scaling * material.youngs_modulus * (R / 2) * u
-        pos = np.array([[c, c, c - R], [c, c, c + R]])
-        sim = Simulation(pos, [R, R], material, contact, H=box, periodic=[False] * 3, safety=0.1)
-        if particle_output is not None:
-            particle_output.begin(sim, 0.0)
-        for k in range(len(u)):
-            sim.ext_force[0, 2] = F_target[k]
-            sim.ext_force[1, 2] = -F_target[k]
-            n_settle = settle_steps or 4000
-            sim.run(n_settle)
-            u_out[k] = 2 * R - float(np.linalg.norm(sim.pos[1] - sim.pos[0]))
-            Fe[k] = F_target[k]
+        u_out, F = _force_curve(u, R, material, contact, params.settle_steps, particle_output)
+    return _curve_dataset(u_out, F, R, ref, attrs)
+
+
+def _collision(params, material, contact, R, attrs, particle_output) -> xr.Dataset:
+    """The head-on impact of the two spheres, each at ``impact_velocity``: fly to just before
+    contact in one chunk, then step by step through the contact; the contact time, the kinetic
+    energies before and after and the force history."""
+    box = np.eye(3) * 8 * R
+    c = 4 * R
+    v0 = float(params.impact_velocity)
+    gap = 0.02 * R
+    pos = np.array([[c, c, c - R - gap], [c, c, c + R + gap]])
+    sim = Simulation(
+        pos,
+        [R, R],
+        material,
+        contact,
+        H=box,
+        periodic=[False] * 3,
+        velocities=[[0, 0, v0], [0, 0, -v0]],
+        safety=params.safety,
+    )
+    m = sim.mass
+    ke0 = 0.5 * float(np.sum(m * v0**2))
+    t_in = t_out = None
+    max_pen = 0.0
+    times, pens, forces = [], [], []
+    # fly until just before contact in one chunk, then step by step
+    n_fly = int(gap / (v0 * sim.dt)) - 2
+    if particle_output is not None:
+        particle_output.begin(sim, sim.t)
+    if n_fly > 0:
+        sim.run(n_fly)
+    limit = 10**6
+    for _ in range(limit):
+        sim.run(1)
+        pen = 2 * R - float(np.linalg.norm(sim.pos[1] - sim.pos[0]))
+        if sim.n_contacts and t_in is None:
+            t_in = sim.t - sim.dt  # forces of the last step used x_n at t - dt
+        if t_in is not None:
+            times.append(sim.t - sim.dt)
+            pens.append(pen)
+            forces.append(float(np.linalg.norm(sim.force[1])))
+            max_pen = max(max_pen, pen)
             if particle_output is not None:
-                particle_output.record(sim, float(k + 1), k + 1, last=k == len(u) - 1)
-        F = Fe
+                particle_output.record(sim, sim.t, len(times), last=sim.n_contacts == 0)
+            if sim.n_contacts == 0:
+                t_out = sim.t - sim.dt
+                break
+    if t_out is None:
+        raise RuntimeError("the collision did not end within the step budget")
+    sim.run(5)
+    v = sim.vel
+    ke1 = 0.5 * float(np.sum(m[:, None] * v**2))
+    if sim.omega is not None:
+        ke1 += 0.5 * float(np.sum(sim.inertia[:, None] * sim.omega**2))
+    attrs.update(dt=sim.dt, impact_velocity=v0)
+    return xr.Dataset(
+        {
+            "contact_time": variable((), t_out - t_in, "s", "measured contact duration"),
+            "kinetic_energy_before": variable((), ke0, "J", "kinetic energy before impact"),
+            "kinetic_energy_after": variable((), ke1, "J", "kinetic energy after separation"),
+            "max_penetration": variable((), max_pen, "m", "largest penetration u"),
+            "penetration": variable(("time",), pens, "m", "penetration u = 2R - d"),
+            "normal_force": variable(("time",), forces, "N", "contact force"),
+        },
+        coords={
+            "time": (
+                "time",
+                np.asarray(times) - t_in,
+                {"units": "s", "long_name": "time since contact"},
+            )
+        },
+        attrs=attrs,
+    )
+
+
+def _displacement_curve(u, R, material, contact, particle_output):
+    """Displacement control: for each penetration ``u`` [m] a fresh pair at rest at that overlap
+    and one force evaluation. Returns the penetrations and the normal forces [N]."""
+    box = np.eye(3) * 8 * R
+    c = 4 * R
+    F = np.zeros_like(u)
+    for k, uk in enumerate(u):
+        pos = np.array([[c, c, c - R + uk / 2], [c, c, c + R - uk / 2]])
+        sim = Simulation(
+            pos, [R, R], material, contact, H=box, periodic=[False] * 3, overlap_limit=None
+        )
+        sim.run(1)  # one force evaluation at rest
+        if particle_output is not None:
+            if k == 0:
+                particle_output.begin(sim, 0.0)
+            particle_output.record(sim, float(k + 1), k + 1, last=k == len(u) - 1)
+        F[k] = sim.force[1, 2] if sim.n_contacts else 0.0
+        F[k] = abs(F[k])
+    return u, F
+
+
+def _force_curve(u, R, material, contact, settle_steps, particle_output):
+    """Force control: the force of the displacement curve at each ``u`` (Hertz: ``4/3 E* sqrt(R/2)
+    u^1.5``; linear: ``4 beta E R/2 u``) applied as external load, the pair relaxed under damping
+    for ``settle_steps`` (default 4000) steps. Returns the penetrations [m] and the forces [N]."""
+    box = np.eye(3) * 8 * R
+    c = 4 * R
+    u_out = np.zeros_like(u)
+    Fe = np.zeros_like(u)
+    if contact.elastic == "hertz":
+        F_target = 4.0 / 3.0 * material.E_star * math.sqrt(R / 2) * u**1.5
+    else:
+        F_target = 4 * material.stiffness_scaling * material.youngs_modulus * (R / 2) * u
+    pos = np.array([[c, c, c - R], [c, c, c + R]])
+    sim = Simulation(pos, [R, R], material, contact, H=box, periodic=[False] * 3, safety=0.1)
+    if particle_output is not None:
+        particle_output.begin(sim, 0.0)
+    for k in range(len(u)):
+        sim.ext_force[0, 2] = F_target[k]
+        sim.ext_force[1, 2] = -F_target[k]
+        n_settle = settle_steps or 4000
+        sim.run(n_settle)
+        u_out[k] = 2 * R - float(np.linalg.norm(sim.pos[1] - sim.pos[0]))
+        Fe[k] = F_target[k]
+        if particle_output is not None:
+            particle_output.record(sim, float(k + 1), k + 1, last=k == len(u) - 1)
+    return u_out, Fe
+
+
+def _curve_dataset(u_out, F, R, ref, attrs) -> xr.Dataset:
+    """The force-penetration curve over ``sample`` with the references of
+    :func:`fig4_reference`."""
     ds = xr.Dataset(
         {
             "penetration": variable(("sample",), u_out, "m", "penetration u = 2R - d"),
@@ -254,7 +269,7 @@ def run(
                 ("sample",), ref["HM_eq22"], "Pa", "F/4R^2 from Eq. 22 (= Eq. 5)"
             ),
         },
-        coords={"sample": np.arange(len(u))},
+        coords={"sample": np.arange(len(u_out))},
         attrs=attrs,
     )
     ds.attrs["eq21_note"] = (
@@ -264,51 +279,20 @@ def run(
     return ds
 
 
-def two_particle(
-    material: Material | None = None,
-    contact: ContactModel | None = None,
-    *,
-    radius: float = _D["radius"],
-    mode: str = _D["mode"],
-    max_strain: float = _D["max_strain"],
-    n_samples: int = _D["n_samples"],
-    impact_velocity: float = _D["impact_velocity"],
-    safety: float = _D["safety"],
-    settle_steps: int | None = _D["settle_steps"],
-    progress: bool = False,
-    particle_output: ParticleOutput | None = None,
-) -> xr.Dataset:
+two_particle = keyword_function(
+    run,
+    TwoParticleParams,
+    "two_particle",
     """Two equal spheres of radius ``radius`` pressed together (the paper's Section 3 test).
 
     mode ``displacement``: quasi-static steps of the penetration ``u`` up to ``max_strain`` (u/2R),
-        the contact force evaluated with both spheres at rest;
-    mode ``force``: the force ``F(u)`` of the displacement curve applied as external load, the pair
-        relaxed to equilibrium under damping, and the resulting penetration recorded;
-    mode ``collision``: head-on impact at relative velocity ``2 impact_velocity``; records the
-        contact duration and the kinetic energy before and after.
-
-    Parameters
-    ----------
-    material, contact, progress, particle_output
-        As :func:`run`.
-    radius, mode, max_strain, n_samples, impact_velocity, safety, settle_steps
-        The fields of :class:`TwoParticleParams` (defaults, units and bounds there).
-
-    Returns
-    -------
-    xarray.Dataset
-        See :func:`run`.
-    """
-    p = TwoParticleParams(
-        radius=radius,
-        mode=mode,
-        max_strain=max_strain,
-        n_samples=n_samples,
-        impact_velocity=impact_velocity,
-        safety=safety,
-        settle_steps=settle_steps,
-    )
-    return run(p, material, contact, progress=progress, particle_output=particle_output)
+    the contact force evaluated with both spheres at rest; mode ``force``: the force ``F(u)`` of
+    the displacement curve applied as external load, the pair relaxed to equilibrium under
+    damping, and the resulting penetration recorded; mode ``collision``: head-on impact at
+    relative velocity ``2 impact_velocity``; records the contact duration and the kinetic energy
+    before and after (:func:`run` of :class:`TwoParticleParams`).
+    """,
+)
 
 
 def from_file(v) -> dict:

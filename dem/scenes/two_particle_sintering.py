@@ -15,7 +15,7 @@ from ..simulation import ContactModel, Simulation, SimulationError
 from ..time_scaling import TimeScalingController, factor_for_rate
 from . import common_params as P
 from ._common import provenance
-from ._params import check, defaults, param
+from ._params import check, defaults, keyword_function, param
 
 
 @dataclass(frozen=True)
@@ -117,42 +117,15 @@ def run(
         ``max_steps`` reached before ``duration``.
     """
     p = params
-    radius, temperature, load, duration = p.radius, p.temperature, p.load, p.duration
-    initial_overlap = p.initial_overlap
-    inertia_target, mass_scaling, chunk_steps, n_output = (
-        p.inertia_target,
-        p.mass_scaling,
-        p.chunk_steps,
-        p.n_output,
-    )
-    sintering_law, neck_cap, max_steps = p.sintering_law, p.neck_cap, p.max_steps
     material = material or get_material()
     contact = (contact or ContactModel()).resolved(material)
-    R = float(radius)
-    if not (material.T_switch <= temperature < material.melting_point):
+    R = float(p.radius)
+    if not (material.T_switch <= p.temperature < material.melting_point):
         raise ValueError(
             f"protocol.temperature must lie in [T_switch = {material.T_switch} K, T_m = "
-            f"{material.melting_point} K), got {temperature!r}"
+            f"{material.melting_point} K), got {p.temperature!r}"
         )
-    scale = 1.0 + material.thermal_expansion * (temperature - T_ROOM)
-    c = 4 * R * scale
-    d0 = 2 * R * scale - initial_overlap * R * scale
-    pos = np.array([[c, c, c - d0 / 2], [c, c, c + d0 / 2]])
-    sim = Simulation(
-        pos,
-        [R, R],
-        material,
-        contact,
-        H=np.eye(3) * 8 * R * scale,
-        periodic=[False] * 3,
-        mass_scaling=mass_scaling,
-        overlap_limit=None,
-    )
-    sim.enable_sintering(time_scaling=1.0, law=sintering_law, cap=neck_cap)
-    sim.set_temperature(temperature)
-    sim.ext_force[0, 2] = load
-    sim.ext_force[1, 2] = -load
-    rho_s = material.density * mass_scaling
+    sim, scale = _touching_pair(p, material, contact, R)
     Fs0 = (
         math.pi
         * material.surface_energy
@@ -161,10 +134,56 @@ def run(
         * scale
         * (1 - math.cos(0.5 * material.dihedral_angle))
     )
-    t_phys = 0.0
-    # the factor at which the physical approach rate has the target inertia number, 0.5x..2x per
-    # chunk
-    scaling = TimeScalingController(1.0, inertia_target, chunk_steps)
+    rec = _recorder()
+    steps, t_phys = _sinter(p, sim, rec, material.density * p.mass_scaling, Fs0, particle_output)
+    if t_phys < p.duration * (1 - 1e-9):
+        cause = f"two-particle sintering reached max_steps = {p.max_steps} at t = {t_phys:.3e} s"
+        raise SimulationError(cause, sim.step, sim.t, sim._save_failure(sim.snapshot(), cause))
+    attrs = provenance(
+        "two_particle_sintering",
+        material,
+        contact,
+        radius=R,
+        temperature=p.temperature,
+        load=p.load,
+        duration=p.duration,
+        initial_overlap=p.initial_overlap,
+        inertia_target=p.inertia_target,
+        mass_scaling=p.mass_scaling,
+        sintering_law=p.sintering_law,
+        neck_cap=p.neck_cap,
+        steps=steps,
+    )
+    return rec.dataset(attrs=attrs)
+
+
+def _touching_pair(p, material, contact, R):
+    """The two spheres at ``p.temperature`` (thermally expanded by ``scale``), touching with the
+    overlap ``initial_overlap R``, sintering from the first step, pressed by ``p.load``. Returns
+    the simulation and ``scale``."""
+    scale = 1.0 + material.thermal_expansion * (p.temperature - T_ROOM)
+    c = 4 * R * scale
+    d0 = 2 * R * scale - p.initial_overlap * R * scale
+    pos = np.array([[c, c, c - d0 / 2], [c, c, c + d0 / 2]])
+    sim = Simulation(
+        pos,
+        [R, R],
+        material,
+        contact,
+        H=np.eye(3) * 8 * R * scale,
+        periodic=[False] * 3,
+        mass_scaling=p.mass_scaling,
+        overlap_limit=None,
+    )
+    sim.enable_sintering(time_scaling=1.0, law=p.sintering_law, cap=p.neck_cap)
+    sim.set_temperature(p.temperature)
+    sim.ext_force[0, 2] = p.load
+    sim.ext_force[1, 2] = -p.load
+    return sim, scale
+
+
+def _recorder() -> Recorder:
+    """The columns of the dataset over physical time."""
     rec = Recorder()
     rec.coordinate("t", "time", "s", "physical time")
     rec.variable("delta", "penetration", "m", "overlap delta = 2R(T) - d")
@@ -179,7 +198,23 @@ def run(
     )
     rec.variable("st", "time_scaling", "1", "time scaling factor in use")
     rec.variable("ke", "kinetic_energy", "J", "kinetic energy (scaled masses)")
-    t_rec = np.geomspace(duration * 1e-4, duration, int(n_output))
+    return rec
+
+
+def _sinter(p, sim, rec, rho_s, Fs0, particle_output):
+    """Sinter the pair up to ``p.duration`` (physical time) or ``p.max_steps``, chunk by chunk at
+    the adaptive time scaling, recording at ``n_output`` log-spaced times into ``rec``.
+
+    ``rho_s`` is the scaled density [kg/m^3], ``Fs0`` the sintering force [N] that, with the load,
+    sets the stress ``p = N / (2R)^2`` of the inertia number. Returns the steps done and the
+    physical time reached."""
+    R = float(p.radius)
+    duration, load, inertia_target = p.duration, p.load, p.inertia_target
+    t_phys = 0.0
+    # the factor at which the physical approach rate has the target inertia number, 0.5x..2x per
+    # chunk
+    scaling = TimeScalingController(1.0, inertia_target, p.chunk_steps)
+    t_rec = np.geomspace(duration * 1e-4, duration, int(p.n_output))
     k_rec = 0
 
     def delta_now():
@@ -189,7 +224,7 @@ def run(
     steps = 0
     if particle_output is not None:
         particle_output.begin(sim, 0.0)
-    while t_phys < duration and steps < max_steps:
+    while t_phys < duration and steps < p.max_steps:
         # land exactly on the next record: this chunk uses a slightly smaller factor s_c
         t_next = t_rec[k_rec] if k_rec < len(t_rec) else duration
         n, s_c = scaling.plan(t_next - t_phys, sim.dt)
@@ -221,83 +256,23 @@ def run(
         # adaptive time scaling from the inertia number of the last chunk (its physical approach
         # rate; a shortened landing chunk does not pull the factor down)
         rate_sim = abs(d_after - d_before) / (dt_used * n) / (2 * R)
-        p = max(load + Fs0, 1e-30) / (2 * R) ** 2
-        t_in = 2 * R * math.sqrt(rho_s / p)
+        p_contact = max(load + Fs0, 1e-30) / (2 * R) ** 2
+        t_in = 2 * R * math.sqrt(rho_s / p_contact)
         scaling.update(
             factor_for_rate(rate_sim / s_c, t_in, inertia_target) if rate_sim > 0 else None
         )
-    if t_phys < duration * (1 - 1e-9):
-        cause = f"two-particle sintering reached max_steps = {max_steps} at t = {t_phys:.3e} s"
-        raise SimulationError(cause, sim.step, sim.t, sim._save_failure(sim.snapshot(), cause))
-    attrs = provenance(
-        "two_particle_sintering",
-        material,
-        contact,
-        radius=R,
-        temperature=temperature,
-        load=load,
-        duration=duration,
-        initial_overlap=initial_overlap,
-        inertia_target=inertia_target,
-        mass_scaling=mass_scaling,
-        sintering_law=sintering_law,
-        neck_cap=neck_cap,
-        steps=steps,
-    )
-    return rec.dataset(attrs=attrs)
+    return steps, t_phys
 
 
-def two_particle_sintering(
-    material: Material | None = None,
-    contact: ContactModel | None = None,
-    *,
-    radius: float = _D["radius"],
-    temperature: float = _D["temperature"],
-    load: float = _D["load"],
-    duration: float = _D["duration"],
-    initial_overlap: float = _D["initial_overlap"],
-    inertia_target: float = _D["inertia_target"],
-    mass_scaling: float = _D["mass_scaling"],
-    chunk_steps: int = _D["chunk_steps"],
-    n_output: int = _D["n_output"],
-    sintering_law: str = _D["sintering_law"],
-    neck_cap: str = _D["neck_cap"],
-    max_steps: int = _D["max_steps"],
-    particle_output: ParticleOutput | None = None,
-    progress: bool = False,
-) -> xr.Dataset:
+two_particle_sintering = keyword_function(
+    run,
+    TwoParticleSinteringParams,
+    "two_particle_sintering",
     """Two equal spheres sintering at a constant ``temperature`` [K] (>= 0.5 T_m), free
-    (``load = 0``) or pressed together by a constant force ``load`` [N] (SPEC 5).
-
-    Parameters
-    ----------
-    material, contact, particle_output, progress
-        As :func:`run`.
-    radius, temperature, load, duration, initial_overlap, inertia_target, mass_scaling, chunk_steps,
-    \
-n_output, sintering_law, neck_cap, max_steps
-        The fields of :class:`TwoParticleSinteringParams` (defaults, units and bounds there).
-
-    Returns
-    -------
-    xarray.Dataset
-        See :func:`run`.
-    """
-    p = TwoParticleSinteringParams(
-        radius=radius,
-        temperature=temperature,
-        load=load,
-        duration=duration,
-        initial_overlap=initial_overlap,
-        inertia_target=inertia_target,
-        mass_scaling=mass_scaling,
-        chunk_steps=chunk_steps,
-        n_output=n_output,
-        sintering_law=sintering_law,
-        neck_cap=neck_cap,
-        max_steps=max_steps,
-    )
-    return run(p, material, contact, progress=progress, particle_output=particle_output)
+    (``load = 0``) or pressed together by a constant force ``load`` [N] (SPEC 5; :func:`run` of
+    :class:`TwoParticleSinteringParams`).
+    """,
+)
 
 
 def from_file(v) -> dict:
