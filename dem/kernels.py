@@ -40,13 +40,15 @@ from .contact_laws import (
 )
 from .neighbors import inv3
 from .pair_geometry import (
+    affine_velocity,
     branch_vector,
     contact_frame,
-    contact_velocity,
     effective_mass,
     pair_distance,
     pair_geometry,
     quotient_normal,
+    spin_velocity,
+    velocity_difference,
 )
 from .sintering import (
     begin_sintering,
@@ -127,6 +129,7 @@ from .sintering import (  # noqa: E402
     BONDED,
     EQUILIBRIUM,
     H_A2,
+    H_D0,
     H_DV,
     H_FT,
     H_NM,
@@ -327,9 +330,14 @@ def kv_pairs(lo, hi, particles, cell, pairs, laws, dt, omega, ft, acc, tacc):
                 ft[c, 2] = 0.0
             clear_pair(Fc, Tc, kmc, c, i, j, omega, acc, tacc, ft is not None)
             continue
-        g = contact_frame(radius, i, j, l0, l1, l2, d2, rs)
+        g = contact_frame(radius, i, j, l0, l1, l2, d2, math.sqrt(d2), rs)
         m_eff = effective_mass(mass, i, j)
-        v0, v1, v2, vn = contact_velocity(vel, L, affine, omega, i, j, g)
+        v0, v1, v2 = velocity_difference(vel, i, j)
+        if affine:
+            v0, v1, v2 = affine_velocity(v0, v1, v2, L, g.l0, g.l1, g.l2)
+        if omega is not None:
+            v0, v1, v2 = spin_velocity(v0, v1, v2, omega, i, j, g.n0, g.n1, g.n2, g.ri_c, g.rj_c)
+        vn = v0 * g.n0 + v1 * g.n1 + v2 * g.n2
         Ne, kn, Ue = normal_elastic(model, g.delta, g.r_eff, E_star, E, beta)
         cn = damping_coefficient(kn, m_eff, xi)
         N = kelvin_voigt_normal(Ne, cn, -vn)
@@ -374,40 +382,39 @@ def scatter_pair(acc, tacc, omega, i, j, F0, F1, F2, ti0, ti1, ti2, tj0, tj1, tj
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def sinter_transition(hist, c, state, active, switch_now, g, a_max2, mp):
+def sinter_transition(state, active, switch_now, g, a_max2, mp, NM, dv, d0, a2):
     """The state transitions of SPEC 3.3 at the start of a pair's step (states in
-    :mod:`dem.sintering`); returns the new state, also stored in ``hist[c, H_STATE]``.
+    :mod:`dem.sintering`), on the pair's history ``N_M, delta_v, delta_0, a^2`` [N, m, m, m^2].
 
     While sintering is on (``active``) a Kelvin-Voigt contact becomes a Maxwell contact
     (:func:`dem.sintering.begin_sintering`; at the first step at the switch temperature,
     ``switch_now``, it keeps its elastic force: force continuity), a re-heated bonded contact
     returns to the Maxwell law with its elastic force; after sintering a Maxwell contact and an
-    equilibrium bond (``cap = "stop"``) become bonded (friction on again)."""
+    equilibrium bond (``cap = "stop"``) become bonded (friction on again). Returns the new
+    ``(state, N_M, delta_v, delta_0, a^2)``."""
     if active and state == KV:
         N_M = 0.0
         if switch_now:
             Ne0, kn0, Ue0 = normal_elastic(mp.model, g.delta, g.r_eff, mp.E_star, mp.E, mp.beta)
             N_M = Ne0
-        begin_sintering(hist, c, g.delta, N_M, mp.law, mp.cap, g.r_min, g.r_eff, a_max2)
+        NM, dv, d0, a2 = begin_sintering(g.delta, N_M, mp.law, mp.cap, g.r_min, g.r_eff, a_max2)
         state = SINTERING
     elif active and state == BONDED:
-        a_ = math.sqrt(hist[c, H_A2])
-        Neb, knb = bonded_elastic(
-            mp.model, g.delta - hist[c, H_DV], g.r_eff, a_, mp.E_star, mp.E, mp.beta
-        )
-        hist[c, H_NM] = Neb
+        a_ = math.sqrt(a2)
+        Neb, knb = bonded_elastic(mp.model, g.delta - dv, g.r_eff, a_, mp.E_star, mp.E, mp.beta)
+        NM = Neb
         state = SINTERING
     elif (not active) and state == SINTERING:
         state = BONDED
     elif (not active) and state == EQUILIBRIUM:
         state = BONDED
-    hist[c, H_STATE] = float(state)
-    return state
+    return state, NM, dv, d0, a2
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def sinter_normal_force(hist, c, state, g, delta_dot, m_eff, dt, xi, sigma_t, mp):
-    """The normal force of a pair in the state ``state`` (after :func:`sinter_transition`).
+def sinter_normal_force(state, g, delta_dot, m_eff, dt, xi, sigma_t, mp, NM, dv, d0, a2):
+    """The normal force of a pair in the state ``state`` (after :func:`sinter_transition`), with
+    its history ``N_M, delta_v, delta_0, a^2``.
 
     ``KV``: Kelvin-Voigt (SPEC 3.1); ``SINTERING``: the Maxwell step
     (:func:`dem.sintering.maxwell_step` at the end neck) and the damped Maxwell force
@@ -424,28 +431,42 @@ def sinter_normal_force(hist, c, state, g, delta_dot, m_eff, dt, xi, sigma_t, mp
         Normal stiffness [N/m].
     delta_t : float
         The overlap of the tangential stiffness [m]; ``<= 0``: no tangential force (sintering).
+    state, N_M, delta_v, a2 : int, float, float, float
+        The pair's new state and history.
     """
     if state == KV:
         # cohesionless Kelvin-Voigt (below the switch, never sintered)
         Ne, kn, Ue = normal_elastic(mp.model, g.delta, g.r_eff, mp.E_star, mp.E, mp.beta)
         cn = damping_coefficient(kn, m_eff, xi)
-        return kelvin_voigt_normal(Ne, cn, delta_dot), kn, g.delta
+        return kelvin_voigt_normal(Ne, cn, delta_dot), kn, g.delta, state, NM, dv, a2
     if state == SINTERING:
-        NM, NM_old, kn, Fs = maxwell_step(
-            hist, c, g.delta, g.delta, delta_dot, dt, None, g.r_min, g.r_eff, mp
+        a2, NM_new, dv, equilibrium, kn, Fs = maxwell_step(
+            a2, d0, dv, NM, g.delta, g.delta, delta_dot, dt, None, g.r_min, g.r_eff, mp
         )
         cn = damping_coefficient(kn, m_eff, xi)
-        return maxwell_normal_force(NM, NM_old, Fs, cn, kn, dt), kn, -1.0
-    a = math.sqrt(hist[c, H_A2])
-    Ne, kn = bonded_elastic(mp.model, g.delta - hist[c, H_DV], g.r_eff, a, mp.E_star, mp.E, mp.beta)
+        N = maxwell_normal_force(NM_new, NM, Fs, cn, kn, dt)
+        return N, kn, -1.0, EQUILIBRIUM if equilibrium else state, NM_new, dv, a2
+    a = math.sqrt(a2)
+    Ne, kn = bonded_elastic(mp.model, g.delta - dv, g.r_eff, a, mp.E_star, mp.E, mp.beta)
     cn = damping_coefficient(kn, m_eff, xi)
     N = bonded_normal_force(Ne, cn, delta_dot)
+    new_state = state
     if bond_broken(N, a, sigma_t):
-        hist[c, H_STATE] = float(KV)
+        new_state = KV
         N = 0.0
     # no tangential force while sintering (state EQUILIBRIUM)
-    delta_t = max(g.delta - hist[c, H_DV], a * a / g.r_eff) if state == BONDED else -1.0
-    return N, kn, delta_t
+    delta_t = max(g.delta - dv, a * a / g.r_eff) if state == BONDED else -1.0
+    return N, kn, delta_t, new_state, NM, dv, a2
+
+
+@njit(cache=True, error_model="numpy")
+def store_history(hist, c, state, NM, dv, d0, a2):
+    """Row ``c`` of the contact history: state, ``N_M``, ``delta_v``, ``delta_0``, ``a^2``."""
+    hist[c, H_STATE] = float(state)
+    hist[c, H_NM] = NM
+    hist[c, H_DV] = dv
+    hist[c, H_D0] = d0
+    hist[c, H_A2] = a2
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
@@ -503,23 +524,34 @@ def sinter_pairs(lo, hi, particles, cell, pairs, laws, sprm, dt, omega, ft, acc,
     for c in range(lo, hi):
         i = pi[c]
         j = pj[c]
-        g = pair_geometry(pos, radius, H, shift, c, i, j)
+        l0, l1, l2, d2, rs = pair_distance(pos, radius, H, shift, c, i, j)
+        d = math.sqrt(d2)
         state = int(hist[c, H_STATE])
-        if state == KV and g.delta <= 0.0:
+        if state == KV and rs - d <= 0.0:
             for a in range(3):
                 hist[c, H_FT + a] = 0.0
             clear_pair(Fc, Tc, kmc, c, i, j, omega, acc, tacc, True)
             continue
+        g = contact_frame(radius, i, j, l0, l1, l2, d2, d, rs)
         m_eff = effective_mass(mass, i, j)
         _, a_max2 = neck_limits(mp.law, g.r_min, g.r_eff, mp.sin_h)
-        v0, v1, v2, vn = contact_velocity(vel, L, affine, omega, i, j, g)
+        v0, v1, v2 = velocity_difference(vel, i, j)
+        if affine:
+            v0, v1, v2 = affine_velocity(v0, v1, v2, L, g.l0, g.l1, g.l2)
+        if omega is not None:
+            v0, v1, v2 = spin_velocity(v0, v1, v2, omega, i, j, g.n0, g.n1, g.n2, g.ri_c, g.rj_c)
+        vn = v0 * g.n0 + v1 * g.n1 + v2 * g.n2
         # approach rate of the overlap, including the thermal growth of the radii (r_i' + r_j'):
         # a free thermal expansion (d' = r_i' + r_j') leaves the sintering dashpot unloaded
         delta_dot = -vn + g.rs * sprm[SN.S_RDOT]
-        state = sinter_transition(hist, c, state, active, switch_now, g, a_max2, mp)
-        N, kn, delta_t = sinter_normal_force(
-            hist, c, state, g, delta_dot, m_eff, dt, xi, sigma_t, mp
+        NM, dv, d0, a2 = hist[c, H_NM], hist[c, H_DV], hist[c, H_D0], hist[c, H_A2]
+        state, NM, dv, d0, a2 = sinter_transition(
+            state, active, switch_now, g, a_max2, mp, NM, dv, d0, a2
         )
+        N, kn, delta_t, state, NM, dv, a2 = sinter_normal_force(
+            state, g, delta_dot, m_eff, dt, xi, sigma_t, mp, NM, dv, d0, a2
+        )
+        store_history(hist, c, state, NM, dv, d0, a2)
         t0 = 0.0
         t1 = 0.0
         t2 = 0.0

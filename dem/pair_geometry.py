@@ -1,10 +1,12 @@
 """The geometry of a particle pair: what every pair loop of both integrators computes first.
 
-One function, :func:`pair_geometry`, gives a listed pair ``c = (i, j)`` its branch vector, distance,
-overlap, normal and effective radius (SPEC 1, 3.1); the explicit kernels (:mod:`dem.kernels`) and
-the implicit quasi-static integrator (:mod:`dem.quasistatic`) read these fields instead of writing
-the preamble again. :func:`contact_velocity` adds the relative velocity at the contact point and
-the normal approach rate of the explicit kernels.
+:func:`pair_geometry` gives a listed pair ``c = (i, j)`` its branch vector, distance, overlap,
+normal and effective radius (SPEC 1, 3.1) as a :class:`PairGeometry`; the explicit kernels
+(:mod:`dem.kernels`) and the implicit quasi-static integrator (:mod:`dem.quasistatic`) read these
+fields instead of writing the preamble again. A loop that skips the pairs out of contact calls its
+two halves, :func:`pair_distance` (the contact test) and :func:`contact_frame` (the rest, for the
+pairs in contact only). :func:`velocity_difference`, :func:`affine_velocity` and
+:func:`spin_velocity` give the relative velocity at the contact point in the explicit kernels.
 
 Conventions (as in :mod:`dem.kernels`): ``l = x_j - x_i - H s_c`` (the periodic image shift ``s_c``
 of ``j`` in cell units), ``d = |l|``, ``n = l / d`` from ``i`` to ``j``, overlap
@@ -15,10 +17,12 @@ fields ``n0, n1, n2``); the implicit integrator and the spectral estimate divide
 ``l / d`` (:func:`quotient_normal`). The two differ in the last bit; each integrator keeps its own,
 so that its results stay bit for bit.
 
-Inlining: these are plain ``@njit`` functions, which LLVM inlines into each loop. Measured on a
-300-particle periodic packing (one thread): ``inline="always"`` (numba's own inlining) made the
-Kelvin-Voigt pass slower, so it is used only for the Maxwell step of :mod:`dem.sintering`, where
-it was faster.
+Inlining: these are small plain ``@njit`` functions, which LLVM inlines into each loop. Two
+measured rules (``benchmarks/throughput_before_after.py``, 2000 particles, one thread): a helper
+that takes arrays must stay small (a composite one, the whole contact velocity in one function,
+was not inlined and cost the Kelvin-Voigt pass a third of its throughput), and numba's own
+``inline="always"`` is kept for functions of scalars (the Maxwell step, :mod:`dem.sintering`): an
+array passed to an inlined function costs a reference count per call.
 """
 
 from __future__ import annotations
@@ -86,10 +90,10 @@ def pair_distance(pos, radius, H, shift, c, i, j):
 
 
 @njit(cache=True, error_model="numpy")
-def contact_frame(radius, i, j, l0, l1, l2, d2, rs):
-    """The rest of :func:`pair_geometry` from :func:`pair_distance`'s values: distance, overlap,
-    normal, radii (:class:`PairGeometry`)."""
-    d = math.sqrt(d2)
+def contact_frame(radius, i, j, l0, l1, l2, d2, d, rs):
+    """The rest of :func:`pair_geometry` from :func:`pair_distance`'s values and the distance
+    ``d = sqrt(d2)`` (a loop that tests the overlap ``rs - d`` first takes its root once):
+    overlap, normal, radii (:class:`PairGeometry`)."""
     ri = radius[i]
     rj = radius[j]
     delta = rs - d
@@ -140,7 +144,7 @@ def pair_geometry(pos, radius, H, shift, c, i, j):
         the explicit integrator reports as a NaN state.
     """
     l0, l1, l2, d2, rs = pair_distance(pos, radius, H, shift, c, i, j)
-    return contact_frame(radius, i, j, l0, l1, l2, d2, rs)
+    return contact_frame(radius, i, j, l0, l1, l2, d2, math.sqrt(d2), rs)
 
 
 @njit(cache=True, error_model="numpy")
@@ -157,48 +161,27 @@ def effective_mass(mass, i, j):
 
 
 @njit(cache=True, error_model="numpy")
-def contact_velocity(vel, L, affine, omega, i, j, g):
-    """Relative velocity of ``j`` with respect to ``i`` at the contact point and its normal part.
+def velocity_difference(vel, i, j):
+    """``v_j - v_i`` of the fluctuating velocities [m/s]."""
+    return vel[j, 0] - vel[i, 0], vel[j, 1] - vel[i, 1], vel[j, 2] - vel[i, 2]
 
-    ``v = v'_j - v'_i + L l + w_j x (-r_j,c n) - w_i x (r_i,c n)``: the fluctuating velocities,
-    the affine part ``L l`` of a deforming cell (only with ``affine``: otherwise it is zero and
-    skipped) and, with ``omega`` not ``None``, the spins at the contact point.
 
-    Parameters
-    ----------
-    vel : (N, 3) float
-        Fluctuating velocities [m/s].
-    L : (3, 3) float
-        Velocity gradient of the cell [1/s].
-    affine : bool
-        Whether ``L != 0`` (:func:`dem.kernels.has_affine_rate`).
-    omega : (N, 3) float or None
-        Spins [1/s]; ``None`` compiles no rotation.
-    i, j : int
-        The two particles.
-    g : PairGeometry
-        The pair's geometry.
+@njit(cache=True, error_model="numpy")
+def affine_velocity(v0, v1, v2, L, l0, l1, l2):
+    """``v + L l``: the relative velocity with the affine part of a deforming cell, summed left
+    to right, ``(v + L_a0 l0) + L_a1 l1 + L_a2 l2`` [m/s]."""
+    return (
+        v0 + L[0, 0] * l0 + L[0, 1] * l1 + L[0, 2] * l2,
+        v1 + L[1, 0] * l0 + L[1, 1] * l1 + L[1, 2] * l2,
+        v2 + L[2, 0] * l0 + L[2, 1] * l1 + L[2, 2] * l2,
+    )
 
-    Returns
-    -------
-    v0, v1, v2, vn : float
-        The relative velocity [m/s] and its normal component ``v . n`` (``-vn`` is the approach
-        rate of the overlap without thermal growth).
-    """
-    v0 = vel[j, 0] - vel[i, 0]
-    v1 = vel[j, 1] - vel[i, 1]
-    v2 = vel[j, 2] - vel[i, 2]
-    if affine:  # summed left to right: (v + L_a0 l0) + L_a1 l1 + L_a2 l2
-        v0 = v0 + L[0, 0] * g.l0 + L[0, 1] * g.l1 + L[0, 2] * g.l2
-        v1 = v1 + L[1, 0] * g.l0 + L[1, 1] * g.l1 + L[1, 2] * g.l2
-        v2 = v2 + L[2, 0] * g.l0 + L[2, 1] * g.l1 + L[2, 2] * g.l2
-    if omega is not None:
-        # contact point velocities: + w_j x (-rj n) - w_i x (ri n)
-        wx = -(g.rj_c * omega[j, 0] + g.ri_c * omega[i, 0])
-        wy = -(g.rj_c * omega[j, 1] + g.ri_c * omega[i, 1])
-        wz = -(g.rj_c * omega[j, 2] + g.ri_c * omega[i, 2])
-        v0 += wy * g.n2 - wz * g.n1
-        v1 += wz * g.n0 - wx * g.n2
-        v2 += wx * g.n1 - wy * g.n0
-    vn = v0 * g.n0 + v1 * g.n1 + v2 * g.n2
-    return v0, v1, v2, vn
+
+@njit(cache=True, error_model="numpy")
+def spin_velocity(v0, v1, v2, omega, i, j, n0, n1, n2, ri_c, rj_c):
+    """``v + w_j x (-r_j,c n) - w_i x (r_i,c n)``: the spins' part of the relative velocity at the
+    contact point [m/s]."""
+    wx = -(rj_c * omega[j, 0] + ri_c * omega[i, 0])
+    wy = -(rj_c * omega[j, 1] + ri_c * omega[i, 1])
+    wz = -(rj_c * omega[j, 2] + ri_c * omega[i, 2])
+    return v0 + (wy * n2 - wz * n1), v1 + (wz * n0 - wx * n2), v2 + (wx * n1 - wy * n0)

@@ -129,6 +129,8 @@ from .sintering import (
     maxwell_update,
     neck_law,
     neck_limits,
+    store_maxwell,
+    store_sintering_start,
 )
 
 __all__ = ["QuasiStatic", "QuasiStaticError", "INTEGRATORS", "TOL_NECK", "EPS_TANGENTIAL"]
@@ -443,7 +445,8 @@ def start_contacts(particles, cell, pairs, sprm):
         if g.delta <= 0.0:
             continue
         _, a_max2 = neck_limits(law, g.r_min, g.r_eff, sin_h)
-        begin_sintering(hist, c, g.delta, 0.0, law, cap, g.r_min, g.r_eff, a_max2)
+        NM, dv, d0, a2 = begin_sintering(g.delta, 0.0, law, cap, g.r_min, g.r_eff, a_max2)
+        store_sintering_start(hist, c, NM, dv, d0, a2)
         new += 1
     return new
 
@@ -835,9 +838,21 @@ def update_contacts(particles, cell, pairs, laws, sprm, u, dt, rdot, theta, va):
             )
             N = Ne
         else:
-            NM, NM_old, kn, Fs = maxwell_step(
-                hist, c, g.delta, delta_end, delta_dot, dt, theta, g.r_min, g.r_eff, mp
+            a2, NM, dv, equilibrium, kn, Fs = maxwell_step(
+                hist[c, H_A2],
+                hist[c, H_D0],
+                hist[c, H_DV],
+                hist[c, H_NM],
+                g.delta,
+                delta_end,
+                delta_dot,
+                dt,
+                theta,
+                g.r_min,
+                g.r_eff,
+                mp,
             )
+            store_maxwell(hist, c, a2, NM, dv, equilibrium)
             N = NM - Fs
         Fc[c, 0] = N * n0
         Fc[c, 1] = N * n1

@@ -659,17 +659,17 @@ def capped_neck(cap, a2, a_max2):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def begin_sintering(hist, c, delta, N_M, law, cap, r_min, r_eff, a_max2):
-    """Contact ``c`` becomes a Maxwell contact (SPEC 3.3): ``N_M`` carried over (the elastic force
-    at the switch, force continuity; 0 for a contact that closes while sintering), ``delta_v = 0``,
-    ``delta_0 = delta`` and the neck of its law at the overlap ``delta`` (Eq. 18), held at the cap
-    ``a_max^2`` unless ``cap`` is ``CAP_NONE``; state ``SINTERING``."""
-    hist[c, H_NM] = N_M
-    hist[c, H_DV] = 0.0
-    hist[c, H_D0] = delta
+def begin_sintering(delta, N_M, law, cap, r_min, r_eff, a_max2):
+    """A contact becomes a Maxwell contact (SPEC 3.3, state ``SINTERING``): its history
+    ``(N_M, delta_v, delta_0, a^2)`` [N, m, m, m^2]. ``N_M`` is carried over (the elastic force at
+    the switch, force continuity; 0 for a contact that closes while sintering), ``delta_v = 0``,
+    ``delta_0 = delta`` and the neck is that of its law at the overlap ``delta`` (Eq. 18), held at
+    the cap ``a_max^2`` unless ``cap`` is ``CAP_NONE``.
+
+    A pure function of scalars, inlined: the callers read and write the history row (an array
+    passed to an inlined function costs a reference count per call)."""
     a2_0 = neck_law(law, 0.0, delta, delta, r_min, r_eff)
-    hist[c, H_A2] = a2_0 if (cap == CAP_NONE or a2_0 <= a_max2) else a_max2
-    hist[c, H_STATE] = float(SINTERING)
+    return N_M, 0.0, delta, a2_0 if (cap == CAP_NONE or a2_0 <= a_max2) else a_max2
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -686,12 +686,13 @@ def maxwell_coefficients(mp, a2, delta, delta_v, r_eff, r_star, a_max2):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def maxwell_step(hist, c, delta, delta_end, delta_dot, dt, theta, r_min, r_eff, mp):
-    """Advance the Maxwell (sintering) contact ``c`` over one step (SPEC 3.3, Eqs. 13-20), in its
-    history row ``hist[c]`` (columns ``H_*``).
+def maxwell_step(
+    a2_old, delta0, delta_v, NM_old, delta, delta_end, delta_dot, dt, theta, r_min, r_eff, mp
+):
+    """Advance a Maxwell (sintering) contact over one step (SPEC 3.3, Eqs. 13-20).
 
     1. The neck: the law's ``a^2`` at the overlap ``delta_end`` (:func:`neck_law`), held at the
-       cap (:func:`capped_neck`); stored.
+       cap (:func:`capped_neck`).
     2. The neck of the step ``a^2_s``: the end neck (``theta`` ``None``, the explicit step) or
        ``a^2_old + theta (a^2 - a^2_old)`` (the implicit one: ``theta = 1/2`` the middle).
     3. ``k_n``, ``eta``, ``F_s`` at ``a^2_s`` (:func:`maxwell_coefficients`), the exact update of
@@ -701,12 +702,15 @@ def maxwell_step(hist, c, delta, delta_end, delta_dot, dt, theta, r_min, r_eff, 
        ``EQUILIBRIUM``) with the offset ``delta_v = delta_end - delta_e(N_M)``
        (:func:`bonded_offset`: force continuity).
 
+    A pure function of scalars, inlined into both integrators: the callers read the contact's
+    history row (columns ``H_A2, H_D0, H_DV, H_NM``) and store the new one
+    (:func:`store_maxwell`).
+
     Parameters
     ----------
-    hist : (M, N_HIST) float
-        Contact history, row ``c`` updated.
-    c : int
-        The contact.
+    a2_old, delta0, delta_v, NM_old : float
+        The contact's history at the start of the step: neck ``a^2`` [m^2], overlap at the start
+        of sintering [m], viscous overlap [m], Maxwell force [N].
     delta, delta_end : float
         Overlap at the start of the step (the stiffness's) and the one the neck follows (the end
         of the step in the implicit step; ``delta`` in the explicit one) [m].
@@ -724,30 +728,46 @@ def maxwell_step(hist, c, delta, delta_end, delta_dot, dt, theta, r_min, r_eff, 
 
     Returns
     -------
-    N_M, N_M_old, k_n, F_s : float
-        Maxwell force after and before the step [N], the stiffness [N/m], the sintering force of
-        the step [N].
+    a2, NM, delta_v, equilibrium : float, float, float, bool
+        The new history: neck [m^2], Maxwell force [N], viscous overlap [m], and whether the
+        contact became the equilibrium bond (4.).
+    kn, Fs : float
+        The stiffness [N/m] and the sintering force [N] of the step.
     """
     r_star, a_max2 = neck_limits(mp.law, r_min, r_eff, mp.sin_h)
-    a2_old = hist[c, H_A2]
-    a2 = capped_neck(
-        mp.cap, neck_law(mp.law, a2_old, delta_end, hist[c, H_D0], r_min, r_eff), a_max2
-    )
+    a2 = capped_neck(mp.cap, neck_law(mp.law, a2_old, delta_end, delta0, r_min, r_eff), a_max2)
     a2s = a2
     if theta is not None:
         a2s = a2_old + theta * (a2 - a2_old)
-    hist[c, H_A2] = a2
-    a, kn, eta, Fs = maxwell_coefficients(mp, a2s, delta, hist[c, H_DV], r_eff, r_star, a_max2)
-    NM_old = hist[c, H_NM]
+    a, kn, eta, Fs = maxwell_coefficients(mp, a2s, delta, delta_v, r_eff, r_star, a_max2)
     NM = maxwell_update(NM_old, delta_dot, kn, eta, dt)
-    hist[c, H_NM] = NM
-    hist[c, H_DV] += maxwell_viscous_increment(delta_dot, dt, NM, NM_old, kn)
-    if mp.cap == CAP_STOP and a2 >= a_max2:
+    dv = delta_v + maxwell_viscous_increment(delta_dot, dt, NM, NM_old, kn)
+    equilibrium = mp.cap == CAP_STOP and a2 >= a_max2
+    if equilibrium:
         # equilibrium neck: an elastic bond from the next step on, its offset set so that it
         # carries the Maxwell force (force continuity)
         a_end = math.sqrt(a2)
-        hist[c, H_DV] = delta_end - bonded_offset(
-            mp.model, NM, r_eff, a_end, mp.E_star, mp.E, mp.beta
-        )
+        dv = delta_end - bonded_offset(mp.model, NM, r_eff, a_end, mp.E_star, mp.E, mp.beta)
+    return a2, NM, dv, equilibrium, kn, Fs
+
+
+@njit(cache=True, error_model="numpy")
+def store_maxwell(hist, c, a2, NM, delta_v, equilibrium):
+    """Store a Maxwell contact's new history (:func:`maxwell_step`) in row ``c`` of ``hist``; the
+    equilibrium bond (``cap = "stop"``) also gets its state ``EQUILIBRIUM``."""
+    hist[c, H_A2] = a2
+    hist[c, H_NM] = NM
+    hist[c, H_DV] = delta_v
+    if equilibrium:
         hist[c, H_STATE] = float(EQUILIBRIUM)
-    return NM, NM_old, kn, Fs
+
+
+@njit(cache=True, error_model="numpy")
+def store_sintering_start(hist, c, NM, delta_v, delta0, a2):
+    """Store the history of a contact that becomes a Maxwell contact (:func:`begin_sintering`) in
+    row ``c`` of ``hist``, state ``SINTERING``."""
+    hist[c, H_NM] = NM
+    hist[c, H_DV] = delta_v
+    hist[c, H_D0] = delta0
+    hist[c, H_A2] = a2
+    hist[c, H_STATE] = float(SINTERING)
