@@ -10,34 +10,30 @@ Sections (every key is optional unless said so; units SI, temperatures also in C
                       with this material into DIR/comparison/, and the report shows both (e.g. the
                       calibrated material in [material], the paper's Table 1 here)
     [protocol]        the five-stage hot-pressing schedule (SPEC 6): pressure, T_sinter
-    (T_sinter_C),
-                      hold, loading_time, heating_rate_K_per_min, cooling_rate_K_per_min,
-                      unloading_time
+                      (T_sinter_C), hold, loading_time, heating_rate_K_per_min,
+                      cooling_rate_K_per_min, unloading_time
     [homogenization]  material = "olevsky" | "table"; Olevsky parameters (eta0_ref, T_ref,
-    arrhenius,
-                      particle_radius, heckel_coefficient, lateral_stress_ratio); with "table":
-                      extrapolation, comparison = "rescale" | "run" (the comparison chain's table:
-                      the main one rescaled by the D_eff ratio where allowed, or its own RVE runs),
-                      every other key goes to homogenization.identify.default_cases and the
-                      sub-table [homogenization.identify] to identify_table
+                      arrhenius, particle_radius, heckel_coefficient, lateral_stress_ratio);
+                      with "table": extrapolation, comparison = "rescale" | "run" (the
+                      comparison chain's table: the main one rescaled by the D_eff ratio where
+                      allowed, or its own RVE runs), every other key goes to
+                      homogenization.identify.default_cases and the sub-table
+                      [homogenization.identify] to identify_table
     [sweep]           (kind = "sweep") task = a name of workflows.tasks.TASKS; [sweep.fixed]
-    parameters
-                      of every task; [sweep.grid] lists whose Cartesian product makes the tasks
-    [fem]             fem.DieConfig fields (radius, height, fill_density, nr, nz, wall_friction,
-    ...)
-                      plus vtu, xdmf (write them, default true) and output_stride
+                      parameters of every task; [sweep.grid] lists whose Cartesian product
+                      makes the tasks
+    [fem]             fem.DieConfig fields (radius, height, fill_density, nr, nz,
+                      wall_friction, ...) plus vtu, xdmf (write them, default true) and
+                      output_stride
     [fe2]             (kind = "fe2", ``multisinter fe2``) the options of workflows.fe2.run_fe2
-    (n_clusters,
-                      presinter, strain_step, dt_max, max_steps, iterations, tolerance) and of each
-                      cluster's
-                      RVE (workflows.fe2.RVESpec.from_packing: n_particles, seed, jamming_pressure,
-                      elastic,
-                      inertia_target, probe_strain); [protocol] is the hold only (pressure,
-                      T_sinter, hold),
+                      (n_clusters, presinter, strain_step, dt_max, max_steps, iterations,
+                      tolerance) and of each cluster's RVE (workflows.fe2.RVESpec.from_packing:
+                      n_particles, seed, jamming_pressure, elastic, inertia_target,
+                      probe_strain); [protocol] is the hold only (pressure, T_sinter, hold),
                       [fem] the mesh, punch and friction keys (the driver sets the fill and its
-                      steps);
-                      protocol = "full" runs the whole [protocol] (the RVEs at or above the switch
-                      temperature, the outside table fe2.table elsewhere, [fem]'s steps there)
+                      steps); protocol = "full" runs the whole [protocol] (the RVEs at or above
+                      the switch temperature, the outside table fe2.table elsewhere, [fem]'s
+                      steps there)
     [cluster]         n_workers, scheduler (address of an existing dask scheduler), retries
     [output]          table, fem, report: paths inside the output folder
 
