@@ -1,4 +1,4 @@
-"""Quasi-static implicit integration of the viscous (sintering) stages (issue 17, part 1).
+"""Quasi-static implicit integration of the viscous (sintering) stages.
 
 Above the switch temperature every particle contact is a Maxwell contact (SPEC 3.3; rotations and
 tangential forces off) and the assembly is in quasi-static equilibrium: the inertia the explicit
@@ -88,7 +88,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 from numba import njit
 
-try:  # LDL^T with a reusable symbolic analysis (issue 17); SuperLU in symmetric mode without it
+try:  # LDL^T with a reusable symbolic analysis; SuperLU in symmetric mode without it
     import qdldl
 except (
     ImportError

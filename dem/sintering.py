@@ -16,7 +16,7 @@ r_j)``.
 law              R_F      neck
 ===============  =======  ==========================================================================
 ``coble_min``    R_min    Coble, ``a^2 = max(a^2, 2 R_min delta)``, non-decreasing: the default of
-                          this project before issue 13, kept bit for bit.
+                          the first releases of this project, kept bit for bit.
 ``kratos``       R_min    the authors' later Kratos DEM code (``DEM_sintering_continuum_CL.cpp``):
                           ``a = 1.43 sqrt(R_min^2 - (b/2)^2)``, ``b = 2 R_min - delta`` (the centre
                           distance for equal spheres), from the *current* overlap (not a ratchet);
@@ -122,7 +122,7 @@ CAP_CREEP = 0
 CAP_STOP = 1
 CAP_NONE = 2
 CAPS = {"creep": CAP_CREEP, "stop": CAP_STOP, "none": CAP_NONE}
-DEFAULT_LAW = "paper"  # SPEC 3.3 [decision, revised]: the paper's law (issue 13)
+DEFAULT_LAW = "paper"  # SPEC 3.3 [decision, revised]: the paper's law
 # SPEC 3.3: Table 2 rejects "stop" and does not separate "creep" from "none" (README, "Calibration")
 DEFAULT_CAP = "creep"
 KRATOS_NECK_FACTOR = 1.43  # a = 1.43 sqrt(R*^2 - (b/2)^2) in the Kratos code

@@ -15,13 +15,7 @@ __all__ = ["LIBRARIES", "library_versions", "MODEL_REVISION", "version", "model_
 # never reused. Bump rule: add one whenever a change can change the numbers of any result (a
 # contact law, an integrator or time-scaling detail, a settling criterion, a default parameter,
 # compiler flags), in the same commit as that change; never for refactors that keep every result
-# bit for bit. History: 1 up to the numba cache lock; 2 kernels without fast-math, packings settle
-# by the unbalanced-force ratio (SETTLE_MAX_STEPS); 3 the paper's sintering law by default
-# (dem.sintering.DEFAULT_LAW, issue 13); 4 the time scaling of hot pressing cut while the punch
-# servo is saturated (dem.time_scaling, issue 13) and the core solid fraction recorded; 5 the RVE
-# runs start from the shipped packing library where it holds their packing (homogenization.library,
-# issue 17: the same packing on every machine), the multiscale workflows' RVE runs with per-particle
-# mass scaling.
+# bit for bit. What each revision changed: CHANGELOG.md ("Model revisions").
 MODEL_REVISION = 5
 
 # attribute name -> distribution name

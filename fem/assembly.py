@@ -1,4 +1,4 @@
-"""Assembly on the moving Lagrangian mesh, with the structure built once (issue 17).
+"""Assembly on the moving Lagrangian mesh, with the structure built once.
 
 The die model moves the nodes of one mesh: the element connectivity, the reference basis
 functions at the quadrature points and the sparsity pattern of the matrix never change; only the

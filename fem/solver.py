@@ -22,7 +22,7 @@ Boundaries (node sets of the mesh's named facets; vector dofs are interleaved, n
   viscosity grows without bound: the changes stall at 2-5e-10 against ``picard_tol`` = 1e-10.
   ``mu = 0`` compiles no friction: the solve is one linear solve.
 
-Linear algebra (issue 17): the friction terms of the Picard and Newton matrices live in the rows
+Linear algebra: the friction terms of the Picard and Newton matrices live in the rows
 of the ``k`` sliding (tangential) dofs only, ``K = K0 + E M`` (``E`` those rows of the identity,
 ``M`` a dense ``k x n`` block), so every iteration solves with the one factorization of the
 frictionless ``K0`` by the Sherman-Morrison-Woodbury identity

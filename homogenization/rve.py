@@ -322,7 +322,7 @@ class RVE:
     integrator : ``"explicit"`` (default: leap-frog with time and mass scaling, the servo on the
         velocity gradient) or ``"implicit"``: a run at or above the switch temperature throughout
         (the sintering regime) takes the quasi-static implicit steps of
-        :class:`dem.quasistatic.QuasiStatic` (issue 17): physical time, no inertia, no time or mass
+        :class:`dem.quasistatic.QuasiStatic`: physical time, no inertia, no time or mass
         scaling and no servo; the rates of the stress-controlled components are unknowns of each
         step, so the controlled stress is met in every step, not on average. The first run above
         the switch makes the switch with one explicit step (force continuity). Runs that reach

@@ -967,8 +967,7 @@ def _calibrate(cfg, out, client, retries, progress, sensitivity, verification, s
 
 
 def pressure_dependence(cfg: CalibrationConfig, fit: dict, per_pressure: dict) -> dict | None:
-    """The second parameter measured by the per-pressure searches (issue 13): ``dH_gb`` linear in
-    the
+    """The second parameter measured by the per-pressure searches: ``dH_gb`` linear in the
     applied pressure through the optima of the two pressures, ``dH_gb(p) = dH_0 + V* p``. At each of
     the two pressures its value is that pressure's optimum, so its errors there are the measured
     ones

@@ -268,7 +268,7 @@ def _summary_lines(out, cal, fit, held, summary) -> list[str]:
     ok_fit = tr.rms <= TARGETS["fit_rms"] and tr.max_abs <= TARGETS["fit_max"]
     ok_held = all(t.ok and t.max_abs <= TARGETS["held_out_max"] for t in held.values())
     L += [
-        f"- Targets (issue 13): fit RMS ≤ {TARGETS['fit_rms']} and every point within "
+        f"- Targets (SPEC 10): fit RMS ≤ {TARGETS['fit_rms']} and every point within "
         f"{TARGETS['fit_max']}: "
         f"**{'met' if ok_fit else 'not met'}**; held out, every point within "
         f"{TARGETS['held_out_max']}: "
