@@ -314,6 +314,25 @@ def test_every_subcommand_takes_log_level(tmp_path, capsys):
     assert "--log-level" in capsys.readouterr().err
 
 
+def test_log_options_before_or_after_the_subcommand():
+    """``--log-level`` (any case), ``-v`` and ``-q`` work before and after the subcommand's name;
+    one given after it wins, each -v/-q moves one level, held within DEBUG..CRITICAL."""
+    parser = cli.build_parser()
+    for argv, level in [
+        (["--log-level", "debug", "report", "d"], "DEBUG"),
+        (["report", "d", "--log-level", "Error"], "ERROR"),
+        (["--log-level", "ERROR", "report", "d"], "ERROR"),
+        (["--log-level", "DEBUG", "report", "d", "--log-level", "warning"], "WARNING"),
+        (["-v", "report", "d"], "DEBUG"),
+        (["report", "d", "-qq"], "ERROR"),
+        (["--log-level", "warning", "report", "d", "-v"], "INFO"),
+        (["-qqqqqq", "report", "d"], "CRITICAL"),
+        (["-vvv", "report", "d"], "DEBUG"),
+        (["report", "d"], "INFO"),
+    ]:
+        assert cli.log_level(parser.parse_args(argv)) == level, argv
+
+
 # ------------------------------------------------------------------------------------------------
 # 3. packaging
 # ------------------------------------------------------------------------------------------------

@@ -17,8 +17,9 @@ the numbers of ``--threads`` / ``--workers`` (at most ``MAX_WORKERS``) / ``--ret
 (:func:`workflows.outputs.check_writable`: its folder, or the nearest existing folder above a run
 folder still to be created, must be a writable folder; probed with a file removed at once).
 
-Every subcommand takes ``--log-level`` (DEBUG | INFO | WARNING | ERROR | CRITICAL, default INFO):
-the ``multisinter`` log (:mod:`workflows.logs`: progress, status, failed tasks) goes to stderr
+``--log-level`` (DEBUG | INFO | WARNING | ERROR | CRITICAL in any case, default INFO), ``-v``
+(one level more) and ``-q`` (one level less) go before or after the subcommand: the
+``multisinter`` log (:mod:`workflows.logs`: progress, status, failed tasks) goes to stderr
 from that level up; ``sweep``, ``multiscale``, ``calibrate``, ``fem`` and ``fe2`` also write it to
 ``DIR/run.log``. The commands
 print only their own summary lines to stdout.
@@ -1241,6 +1242,43 @@ COMMANDS = {
 }
 
 
+def add_log_options(p, top: bool) -> None:
+    """``--log-level``, ``-v`` and ``-q`` on the program (``top``) and on each subcommand, so that
+    they work before or after the subcommand's name; a subcommand's copy sets a value only when it
+    is given (``SUPPRESS``), so it never resets one given before the name."""
+    default = {} if top else {"default": argparse.SUPPRESS}
+    p.add_argument(
+        "--log-level",
+        metavar="LEVEL",
+        type=str.upper,
+        choices=LEVELS,
+        help="log on stderr from this level up: " + " | ".join(LEVELS) + " (any case; default: "
+        "INFO); the commands with a run folder (-o DIR) also write the log to DIR/run.log",
+        **({"default": "INFO"} if top else default),
+    )
+    p.add_argument(
+        "-v",
+        "--verbose",
+        action="count",
+        help="one level more per -v than --log-level (-v: DEBUG)",
+        **({"default": 0} if top else default),
+    )
+    p.add_argument(
+        "-q",
+        "--quiet",
+        action="count",
+        help="one level less per -q than --log-level (-q: WARNING, -qq: ERROR)",
+        **({"default": 0} if top else default),
+    )
+
+
+def log_level(args) -> str:
+    """The level of ``--log-level`` moved by ``-v`` (one level down each) and ``-q`` (one up),
+    held within :data:`LEVELS`."""
+    i = LEVELS.index(args.log_level) - args.verbose + args.quiet
+    return LEVELS[min(max(i, 0), len(LEVELS) - 1)]
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog=PROG,
@@ -1255,25 +1293,17 @@ def build_parser() -> argparse.ArgumentParser:
     except Exception:  # noqa: BLE001 - not installed
         v = "unknown"
     parser.add_argument("--version", action="version", version=f"{PROG} {v}")
+    add_log_options(parser, top=True)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for add in COMMANDS.values():
-        p = add(sub)
-        p.add_argument(
-            "--log-level",
-            metavar="LEVEL",
-            default="INFO",
-            type=str.upper,
-            choices=LEVELS,
-            help="log on stderr from this level up: " + " | ".join(LEVELS) + " (default: INFO); "
-            "the commands with a run folder (-o DIR) also write the log to DIR/run.log",
-        )
+        add_log_options(add(sub), top=False)
     return parser
 
 
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    configure(args.log_level, summaries=False)  # the commands print their summaries on stdout
+    configure(log_level(args), summaries=False)  # the commands print their summaries on stdout
     try:
         return args.func(args)
     except SceneError as e:
