@@ -9,7 +9,7 @@ from scipy.integrate import solve_ivp
 from scipy.special import beta as beta_fn
 
 from multisinter.dem.material import get_material
-from multisinter.dem.scenes import fig4_reference, two_particle
+from multisinter.dem.scenes import two_particle
 from multisinter.dem.simulation import ContactModel, Simulation, Walls
 
 R = 10e-6
@@ -50,16 +50,51 @@ def test_force_penetration_equals_eqs_3_to_5(elastic):
 
 
 def test_fig4_hm_softer_than_lm_below_50MPa():
-    """The paper's reading of Fig. 4: up to 50 MPa HM predicts a softer response than LM (beta =
-    0.5)."""
-    m = get_material()
-    e = np.linspace(1e-5, 2e-3, 400)
-    ref = fig4_reference(e, m)
-    below = ref["HM_eq22"] <= 50e6
-    assert np.all(ref["HM_eq22"][below] < ref["LM_eq3_4"][below])
-    # crossing of the curves (beta E e = E/(3(1-nu^2)) e^1.5): e* = (3 beta (1-nu^2))^2
-    e_star = (3 * 0.5 * (1 - 0.318**2)) ** 2
-    assert 0.5 * 183e9 * e_star > 50e6  # the crossing stress lies far above the hot-pressing range
+    """Fig. 4 from the two-sphere scene itself: both laws pressed by displacement control up to
+    u/2R = 0.01, past F/4R^2 = 50 MPa of HM (reached at u/2R = 8.2e-3), with the moduli computed
+    here from Table 1 (E = 183 GPa, nu = 0.318, beta = 0.5). Each normalised curve follows its
+    closed form, Eqs. 3-4 as Eq. 21 halved (LM: beta E u/2R) and Eq. 22 = Eq. 5 (HM:
+    E / (3 (1 - nu^2)) (u/2R)^1.5), to 1e-6 (measured 6e-13: round-off of the positions); and the
+    paper's statement on Eqs. 21-22 holds on the code's forces: "the HM predicts a softer
+    behavior in the standard range of hot pressing pressure up to 50 MPa", against Eqs. 3-4 and
+    against Eq. 21, with the ratio HM/LM at every sample equal to its closed form
+    sqrt(u/2R) / (3 beta (1 - nu^2)) (0.067 at 50 MPa)."""
+    E, nu, beta = 183e9, 0.318, 0.5  # Table 1
+    E_star = 1.0 / (2 * (1 - nu**2) / E)  # Eq. 6, two equal spheres
+    runs = {
+        el: two_particle(
+            get_material(),
+            ContactModel(el),
+            radius=R,
+            mode="displacement",
+            max_strain=1e-2,
+            n_samples=41,
+        )
+        for el in ("hertz", "linear")
+    }
+    hm, lm = runs["hertz"], runs["linear"]
+    u = hm.penetration.values
+    np.testing.assert_array_equal(u, lm.penetration.values)  # the same imposed approach
+    e, sel = u / (2 * R), u > 0
+    s_hm = hm.normal_force.values / (4 * R**2)
+    s_lm = lm.normal_force.values / (4 * R**2)
+    # the forces against Eqs. 3-5 with r_eff = R/2 (Eq. 4), then normalised as the paper does
+    np.testing.assert_allclose(
+        hm.normal_force.values[sel], (4 / 3 * E_star * math.sqrt(R / 2) * u**1.5)[sel], rtol=1e-6
+    )
+    np.testing.assert_allclose(
+        lm.normal_force.values[sel], (4 * beta * E * R / 2 * u)[sel], rtol=1e-6
+    )
+    np.testing.assert_allclose(s_hm[sel], (E / (3 * (1 - nu**2)) * e**1.5)[sel], rtol=1e-6)
+    np.testing.assert_allclose(s_lm[sel], (beta * E * e)[sel], rtol=1e-6)
+    np.testing.assert_allclose(hm.normalized_force.values, s_hm, rtol=1e-12)
+    np.testing.assert_allclose(lm.reference_LM_eq21.values, 2 * beta * E * e, rtol=1e-12)
+    range_ = sel & (s_hm <= 50e6)
+    assert s_hm.max() > 50e6 and range_.sum() >= 30  # the whole range to 50 MPa is sampled
+    assert np.all(s_hm[range_] < s_lm[range_]) and np.all(s_hm[range_] < 2 * beta * E * e[range_])
+    np.testing.assert_allclose(
+        (s_hm / s_lm)[sel], (np.sqrt(e) / (3 * beta * (1 - nu**2)))[sel], rtol=1e-6
+    )
 
 
 @pytest.mark.parametrize("elastic", ["hertz", "linear"])

@@ -43,14 +43,16 @@ def test_frictionless_fe2_reproduces_the_closed_die_rve(spec, start, full):
     rho_fe = float(full["mean_relative_density"].values[-1])
     assert full["time"].values[-1] == pytest.approx(HOLD, rel=1e-12)
     assert full["mean_relative_density"].values[0] == pytest.approx(rho0, abs=1e-12)
-    # tolerance 0.004 in relative density: the packing scatter of the densification of a
-    # 250-particle RVE (500 particles, 3 seeds: +-0.0015 over the full protocol, benchmarks/results/
-    # rve_vs_die.md; x sqrt(2) for half the particles, two standard deviations: 0.004). Measured
-    # (3 s hold, implicit coupling): |diff| = 0.0003.
-    assert abs(rho_fe - rho_ref) < 0.004
-    assert (
-        rho_fe - rho0 > 0.005
-    )  # it did densify (more than the tolerance above, so the check has teeth)
+    # Both runs start from the same pre-sintered packing, so packing scatter is not part of the
+    # difference; what differs is (a) the FE^2 time step and (b) the coupling tolerance. (a)
+    # measured by halving strain_step: diff 1.47e-4 / 2.40e-4 / 2.81e-4 at 0.005 / 0.0025 /
+    # 0.00125 (the changes 9.2e-5, 4.1e-5 fall as a first-order method's: the zero-step limit is
+    # about 3.2e-4, so this step's error is about 1.7e-4). (b) the implicit coupling accepts a
+    # step with the RVE's mean stress within 5 % of the FE's (tolerance 0.05), which moves the
+    # densification rate by up to 5 %: 0.05 x 0.0164 (this run's densification) = 8.2e-4.
+    # Tolerance 1e-3 = (a) + (b), 7x the measured difference.
+    assert abs(rho_fe - rho_ref) < 1e-3, rho_fe - rho_ref
+    assert rho_fe - rho0 > 0.01  # it did densify (measured 0.0165), 10x the tolerance above
     # homogeneous: every cell at the same density; mass conserved to round-off
     cells = full["relative_density"].values[-1]
     assert np.ptp(cells) < 1e-9

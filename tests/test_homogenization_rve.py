@@ -54,18 +54,33 @@ def test_jammed_packing(packing):
     assert r.sim.coordination_number() > 4.0
 
 
-def test_closed_die_is_frame_indifferent_and_the_stress_symmetric(closed_die_runs):
-    """The same packing loaded along x, y or z: the time to densify by 0.03 agrees within the
-    packing's scatter. Measured (300 particles, seeds 3-7, each along x, y and z): spread
-    (max - min)/mean over the axes 0.213 / 0.247 / 0.173 / 0.173 / 0.275 with one numba thread, and
-    0.362 for seed 3 with two threads in CI (another trajectory of the same packing). The range of
-    three draws is about 1.7 sigma on average, so the six give sigma = 0.24 / 1.7 = 0.14 for one
-    axis's time; the range of three draws exceeds 4.1 sigma (0.58) with probability 1 %: asserted
-    < 0.6 (an axis that densified twice as fast as the others would alone give 0.6). Lateral stress
-    ratio: range over the axes 0.078 / 0.061 /
-    0.092 / 0.074 / 0.090 (mean + 3 sd 0.12, asserted < 0.15), mean 0.625-0.669 (asserted in
-    (0.4, 0.9)). Servo error at the end at most 1e-3 (asserted 0.005); the stress asymmetry
-    ~2e-17 relative (round-off; asserted 1e-12)."""
+# a cyclic permutation of the axes, a proper rotation (det +1): new x = old z, new y = old x,
+# new z = old y; old axis i is new axis ROT.index(i)
+ROT = [2, 0, 1]
+
+
+def test_closed_die_is_frame_indifferent_and_the_stress_symmetric(closed_die_runs, packing):
+    """Frame indifference, exact: the same packing turned by a rotation of the frame and loaded
+    along the turned axis is the same physical problem, so every record (time to densify by 0.03,
+    density, stress with its components turned) must equal the unturned run's up to round-off,
+    for every trajectory: measured 3e-11 relative in time, 2e-13 in density, 1e-12 of the punch
+    stress in the stress (one and two numba threads); asserted 1e-8, the margin for round-off
+    amplified by a chaotic packing on another install. An axis-dependent term (a servo, cell
+    update or stress index that treats one axis differently) shows at the scale of the physics.
+
+    Packing isotropy (a statistical property of a finite packing, not of the code): along x, y
+    and z of the unturned packing the times to densify by 0.03 agree within the packing's scatter.
+    Measured (300 particles, seeds 3-7, each along x, y and z): spread (max - min)/mean over the
+    axes 0.213 / 0.247 / 0.173 / 0.173 / 0.275 with one numba thread, and 0.362 for seed 3 with two
+    threads in CI (another trajectory of the same packing). The range of three draws is about 1.7
+    sigma on average, so sigma = 0.24 / 1.7 = 0.14 for one axis's time; the range of three draws
+    exceeds 4.1 sigma (0.58) with probability 1 %: asserted < 0.6. Lateral stress ratio: range over
+    the axes 0.078 / 0.061 / 0.092 / 0.074 / 0.090 (mean + 3 sd 0.12, asserted < 0.15), mean
+    0.625-0.669 (asserted in (0.4, 0.9)). Servo error at the end at most 1e-3 (asserted 0.005);
+    the stress asymmetry ~2e-17 relative (round-off; asserted 1e-12)."""
+    pos, rad, H = packing
+    pos_t = np.ascontiguousarray(pos[:, ROT])
+    H_t = np.ascontiguousarray(H[ROT][:, ROT])
     times, k0 = [], []
     for a, (rve, ds) in closed_die_runs.items():
         ax = "xyz".index(a)
@@ -81,6 +96,23 @@ def test_closed_die_is_frame_indifferent_and_the_stress_symmetric(closed_die_run
         # central forces while sintering: the Love-Weber sum is symmetric to round-off
         Sraw = rve.sim.S
         assert np.abs(Sraw - Sraw.T).max() < 1e-12 * np.abs(Sraw).max()
+        # the turned problem
+        r = RVE(pos_t, rad, H_t, inertia_target=2e-3)
+        r.set_temperature(T_S)
+        turned = "xyz"[ROT.index(ax)]
+        dt = r.run(
+            Control.closed_die(30e6, turned),
+            final_density=r.relative_density + 0.03,
+            n_output=24,
+        )
+        assert dt.sizes["time"] == ds.sizes["time"]
+        np.testing.assert_allclose(dt["time"].values, ds["time"].values, rtol=1e-8, atol=0)
+        np.testing.assert_allclose(
+            dt["relative_density"].values, ds["relative_density"].values, rtol=1e-8, atol=0
+        )
+        inv = np.argsort(ROT)  # old axis i is new axis inv[i]
+        S_t = dt["stress"].values[:, inv][:, :, inv]  # the turned run's stress in the old axes
+        np.testing.assert_allclose(S_t, ds["stress"].values, rtol=0, atol=1e-8 * 30e6)
     spread = (max(times) - min(times)) / np.mean(times)
     assert spread < 0.6
     assert max(k0) - min(k0) < 0.15

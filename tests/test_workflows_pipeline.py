@@ -20,6 +20,7 @@ import netCDF4
 import numpy as np
 import pytest
 import xarray as xr
+from closed_die_reference import closed_die_density, hot_pressing_stages
 
 from multisinter import workflows  # noqa: F401 - ds.sinter
 from multisinter.homogenization.olevsky import olevsky_table
@@ -371,9 +372,12 @@ def test_shipped_sweep_workflow_on_the_local_cluster(tmp_path, client):
 
 def test_multiscale_frictionless_reproduces_the_closed_die_ode(tmp_path):
     """SPEC 9: a frictionless die with uniform T is homogeneous and must reproduce the closed-die
-    history of its material (here the Olevsky ODE). FE steps are adaptive with rtol 1e-4 on
-    positions (1e-3 here); 2e-3 in density covers it with margin; mass is conserved exactly by
-    rho*exp(-e dt)."""
+    history of its material: here the Olevsky ODE written out and integrated independently in
+    tests/closed_die_reference.py (SPEC 6's stages, SPEC 8's formulas), over the whole protocol.
+    The FE difference is its time integration's: measured max 1.2e-4 at rtol 1e-3 (this run),
+    3.2e-5 at rtol 1e-4 (it falls with rtol: no modelling difference left); 5e-4 is 4x the
+    measured. The pipeline's stored reference curve (LSODA, rtol 1e-8) differs by 9.8e-8
+    (1.3e-9 at rtol 1e-10); 1e-6 is 10x that. Mass is conserved exactly by rho*exp(-e dt)."""
     over = {**TINY_FEM, "fem": {**TINY_FEM["fem"], "wall_friction": 0.0}}
     m = run_multiscale(
         SCENES / "multiscale_nial_30MPa_olevsky.toml",
@@ -384,12 +388,16 @@ def test_multiscale_frictionless_reproduces_the_closed_die_ode(tmp_path):
     )
     die = xr.open_dataset(tmp_path / m["fem"]).load()
     ode = xr.open_dataset(tmp_path / m["reference"]).load()
+    # the workflow's protocol: 30 MPa, 1400 degC, hold 1800 s, 60 s ramps, 20 K/min
+    stages = hot_pressing_stages(30e6, hold=1800.0)
+    ref = closed_die_density(stages, die.time.values, fill=0.60)
+    err = np.abs(die["mean_relative_density"].values - ref).max()
+    assert err < 5e-4, err
     end = die.sinter.stage("sintering").sinter.density[-1]
-    ode_end = ode.sinter.stage("sintering").sinter.density[-1]
-    assert abs(float(end) - float(ode_end)) < 2e-3
-    assert (
-        abs(float(ode_end) - 0.979) < 1e-3
-    )  # homogenization/olevsky.py: 0.60 fill -> 0.979 at 30 MPa
+    i_end = np.flatnonzero(die.stage.values == "sintering")[-1]
+    assert abs(float(end) - ref[i_end]) < 5e-4
+    ref_ode = closed_die_density(stages, ode.time.values, fill=0.60)
+    assert np.abs(ode["relative_density"].values - ref_ode).max() < 1e-6
     mass = die["mass"].values
     assert np.max(np.abs(mass / mass[0] - 1)) < 1e-10
     r = die["relative_density"].isel(time=-1).values
@@ -459,10 +467,26 @@ def test_multiscale_5MPa_workflow(tmp_path):
     assert m["pressure"] == 5e6 and float(die["pressure"].max()) == pytest.approx(5e6, rel=1e-12)
     cmp = die.sinter.compare_measured()
     np.testing.assert_allclose(cmp["measured"].values, [0.788, 0.804, 0.887, 0.902, 0.907, 0.922])
-    # homogenization/olevsky.py: the same eta0 gives 0.788 at 5 MPa in a frictionless die; the
-    # wall friction (0.3) can only lower the mean
+    # bounds from the independent closed-die ODE (tests/closed_die_reference.py). Above: the
+    # frictionless die at 5 MPa (0.78745 at the end of the hold); wall friction only takes axial
+    # force away, so it cannot densify more (margin 1e-4: the frictionless FE's time error here is
+    # 1.1e-5). Below: Janssen, the axial stress decays with depth as exp(-4 mu k z / D), so no
+    # column carries less than q = exp(-4 mu k H0 / D) of the punch pressure, with mu = 0.3, the
+    # fill height H0 = 30 mm (the specimen only gets lower), D = 120 mm and the closed-die
+    # lateral stress ratio k = (K - 2/3 G) / (K + 4/3 G) = 0.70 at rho = 0.80 (the largest k the
+    # hold reaches below that density; Heckel loading has k0 = 0.4): q = 0.81, and the ODE at
+    # q * 5 MPa gives 0.764. Measured 0.7797 (the bottom carries 0.87 of the punch force, Janssen
+    # with the hold's height and k: 0.86).
     end = float(die.sinter.stage("sintering").sinter.density[-1])
-    assert 0.70 < end < 0.790
+    i_end = np.flatnonzero(die.stage.values == "sintering")[-1]
+    t_end = die.time.values[[i_end]]
+    upper = closed_die_density(hot_pressing_stages(5e6), t_end, fill=0.60)[0]
+    rho_k, mu, H0, D = 0.80, 0.3, 0.03, 0.12
+    kg = 4 / 3 * rho_k / (1 - rho_k)  # K / G of the Olevsky law
+    q = np.exp(-4 * mu * (kg - 2 / 3) / (kg + 4 / 3) * H0 / D)
+    lower = closed_die_density(hot_pressing_stages(q * 5e6), t_end, fill=0.60)[0]
+    assert lower < end < upper + 1e-4, (lower, end, upper)
+    assert end < upper - 1e-3  # friction does lower the mean (measured -7.8e-3 on this mesh)
 
 
 def test_cli_errors_are_usage_errors(tmp_path, capsys):
