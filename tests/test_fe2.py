@@ -65,17 +65,16 @@ def test_frictionless_fe2_reproduces_the_closed_die_rve(spec, start, full):
 
 def test_fe2_with_implicit_rves_densifies_as_with_explicit_ones(start, full):
     """The RVEs on the quasi-static implicit scheme (``RVESpec(integrator="implicit")``: the probes
-    and
-    advances under pure strain-rate control), from the same pre-sintered state: the final mean
-    density within 0.004 of the explicit RVEs' (the tolerance of the test above, the packing
-    scatter;
-    measured 2.5e-4), in the same time; it did densify by more than that."""
+    and advances under pure strain-rate control), from the same pre-sintered state and packing: the
+    final mean density within 1.2e-3 of the explicit RVEs' (the coupling's stress tolerance, 5 % of
+    a densification of 0.0165, 8.2e-4, plus the two schemes' own difference; measured 2.5e-4), in
+    the same time; it did densify by more than 0.005."""
     spec_i = RVESpec.from_packing(250, seed=0, integrator="implicit")
     ds = run_fe2(spec_i, SCHED, CFG, initial=start, **KW)
     assert ds.attrs["fe2_integrator"] == "implicit"
     assert ds["time"].values[-1] == pytest.approx(HOLD, rel=1e-12)
     rho_i, rho_e = (float(d["mean_relative_density"].values[-1]) for d in (ds, full))
-    assert abs(rho_i - rho_e) < 0.004
+    assert abs(rho_i - rho_e) < 1.2e-3
     assert rho_i - float(ds["mean_relative_density"].values[0]) > 0.005
 
 
