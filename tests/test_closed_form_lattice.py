@@ -234,3 +234,19 @@ def test_table_reproduces_the_closed_form(runs, table):
     assert max(e2.values()) < 1e-2
     # not a trivial check: over those 100 K the closed form's viscosities grow by a factor 2.2
     assert np.all(K2 / closed_form(m, BINS, T_SINTER)[0] > 2)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="RVE.run with final_density and no duration moves to the next density mark once per "
+    "record: an implicit step that crosses several marks runs past final_density "
+    "(homogenization/rve.py; this lattice ends at 0.7575, the neck cap)",
+)
+def test_a_density_target_stops_the_run_there():
+    """``RVE.run(final_density=0.58)`` without a duration stops at that density: the last record
+    at most 0.005 above it. The lattice's implicit steps change the density by about 5e-4 per
+    record of the duration-driven runs above (160 records from 0.524 to 0.60), so 0.005 is ten
+    such steps."""
+    ds = _lattice(get_material()).run(Control.free_sintering(), final_density=0.58, n_output=120)
+    rho_end = float(ds.relative_density.values[-1])
+    assert 0.58 <= rho_end <= 0.585
