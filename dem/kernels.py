@@ -143,7 +143,7 @@ from .sintering import (  # noqa: E402
 # fields (``pi, pj, ..., kmc = pairs.pi, pairs.pj, ..., pairs.kmc``): the last array was not
 # written.
 
-# No fast-math in the pair kernels (README "Reproducibility"): the former flags
+# No fast-math in the pair kernels (docs/reproducibility.md): the former flags
 # {"nsz", "arcp", "contract", "afn", "reassoc"} bought nothing (benchmarks/fastmath.py, N = 2000,
 # one thread: strict / fast-math time 0.98 with friction, 0.96 sintering; the same positions to
 # the bit after 1000 steps), while "reassoc" and "contract" (FMA) let the rounding, and so a

@@ -39,7 +39,7 @@ is no law of the paper or of the authors' code and is no longer offered.
 What happens when the neck reaches ``a_max`` (``cap``; **[decision, open]**, SPEC 3.3):
 
 - ``"creep"`` (**the default**; Table 2 rejects "stop" and does not separate "creep" from "none",
-  README "Calibration"): the neck is frozen at ``a_max``,
+  docs/calibration.md): the neck is frozen at ``a_max``,
   ``F_s = 0``, the dashpot goes on at ``eta(a_max)``: under a load ``F`` the approach rate is
   ``F / eta(a_max)`` for ever.
 - ``"stop"`` (SPEC 3.3 and the authors' code): the contact has reached equilibrium and becomes an
@@ -123,7 +123,7 @@ CAP_STOP = 1
 CAP_NONE = 2
 CAPS = {"creep": CAP_CREEP, "stop": CAP_STOP, "none": CAP_NONE}
 DEFAULT_LAW = "paper"  # SPEC 3.3 [decision, revised]: the paper's law
-# SPEC 3.3: Table 2 rejects "stop" and does not separate "creep" from "none" (README, "Calibration")
+# SPEC 3.3: Table 2 rejects "stop" and does not separate "creep" from "none" (docs/calibration.md)
 DEFAULT_CAP = "creep"
 KRATOS_NECK_FACTOR = 1.43  # a = 1.43 sqrt(R*^2 - (b/2)^2) in the Kratos code
 

@@ -1,6 +1,6 @@
 """The versions of the libraries that decide a result's numbers, for the provenance attributes of
-every dataset the project writes (a chaotic packing's trajectory depends on them: README,
-"Reproducibility")."""
+every dataset the project writes (a chaotic packing's trajectory depends on them:
+docs/reproducibility.md)."""
 
 from __future__ import annotations
 

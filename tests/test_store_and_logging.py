@@ -191,9 +191,9 @@ def test_a_parameter_named_like_a_variable(tmp_path):
             )
 
 
-def test_readme_example_of_a_real_sweep_raises_no_warning(tmp_path):
+def test_docs_example_of_a_real_sweep_raises_no_warning(tmp_path):
     res = run_sweep(ODE, CHEAP, tmp_path, progress=False)
-    readme = (ROOT / "README.md").read_text()
+    readme = (ROOT / "docs" / "workflows.md").read_text()
     assert (
         'xr.open_mfdataset("DIR/tasks/rve/*.nc", preprocess=store.as_run, **store.MF_OPTIONS)'
         in readme

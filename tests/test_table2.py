@@ -136,7 +136,7 @@ def test_higher_pressure_densifies_more_at_every_point(runs):
 @pytest.mark.xfail(
     strict=True,
     raises=AssertionError,
-    reason="known (README, 'Calibration against Table 2'): held out at 5 MPa the largest "
+    reason="known (docs/calibration.md): held out at 5 MPa the largest "
     "difference is 0.080 against the target 0.05; one dH_gb does not serve both pressures",
 )
 def test_calibrated_die_meets_the_held_out_target_at_5MPa(runs):
