@@ -44,40 +44,9 @@ SNAPSHOT_ARRAYS = (
     "spectral_xk",
     "spectral_xc",
 )
-# the arrays of the state that a checkpoint records, under their field names
-CKPT_ARRAYS = (
-    "pos",
-    "vel",
-    "omega",
-    "H",
-    "hist",
-    "pi",
-    "pj",
-    "shift",
-    "adj_start",
-    "adj_ent",
-    "wall_ft",
-    "pos_ref",
-    "H_ref",
-    "Fc",
-    "Tc",
-    "kmc",
-    "radius",
-    "radius0",
-    "thermal",
-    "sprm",
-    "ext_force",
-    "L",
-    "servo",
-    "cservo",
-    "diag",
-    "S",
-    "wforce",
-    "force",
-    "torque",
-    "spectral_xk",
-    "spectral_xc",
-)
+# the arrays of the state that a checkpoint records, under their field names: a snapshot's and
+# what a run started from a file needs beyond it
+CKPT_ARRAYS = SNAPSHOT_ARRAYS + ("ext_force", "servo", "diag", "S", "wforce", "force", "torque")
 # the scalars a checkpoint records as attributes: attribute name -> state field
 CKPT_SCALARS = {
     "t": "t",
